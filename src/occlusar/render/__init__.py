@@ -1,0 +1,1 @@
+"""Offscreen rendering (pyrender on Mesa EGL) and compositing with depth-only occluders."""
