@@ -1,0 +1,1 @@
+"""Structure-from-Motion: camera init, SIFT features, matching, incremental mapping (via pycolmap)."""
