@@ -1,0 +1,142 @@
+"""Metrics on cases with known answers: masks, boundary bands, meshes, camera poses, ATE."""
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from occlusar.errors import InputError
+from occlusar.geometry import se3
+from occlusar.metrics import (ate, ate_rmse, boundary_iou, mask_boundary, mask_iou, mesh_metrics, pooled_iou,
+                              pose_errors)
+
+
+def _square(h=40, w=40, y0=10, x0=10, s=10):
+    m = np.zeros((h, w), bool)
+    m[y0:y0 + s, x0:x0 + s] = True
+    return m
+
+
+def test_mask_iou_known_answers():
+    a = _square()
+    assert mask_iou(a, a) == 1.0
+    assert mask_iou(a, _square(y0=25, x0=25)) == 0.0
+    # shift by 5 px in x: intersection 10x5=50, union 150
+    assert mask_iou(a, _square(x0=15)) == pytest.approx(50 / 150)
+    # uint8 0/255 masks read as the same booleans
+    assert mask_iou(a.astype(np.uint8) * 255, a) == 1.0
+    assert mask_iou(np.zeros((4, 4), bool), np.zeros((4, 4), bool)) == 1.0
+    with pytest.raises(InputError):
+        mask_iou(np.zeros((4, 4)), np.zeros((5, 4)))
+
+
+def test_pooled_iou_is_sum_of_intersections_over_sum_of_unions():
+    a, b = _square(), _square(x0=15)
+    empty = np.zeros_like(a)
+    # frame 1: I=100, U=100; frame 2: I=50, U=150; frame 3 empty both (weighs nothing)
+    assert pooled_iou([a, a, empty], [a, b, empty]) == pytest.approx(150 / 250)
+    assert pooled_iou([a], [empty]) == 0.0
+
+
+def test_boundary_band_and_boundary_iou():
+    a = _square(s=10)
+    band = mask_boundary(a, band_px=3)
+    # a 10x10 square minus its 4x4 core
+    assert band.sum() == 100 - 16
+    assert not band[14:16, 14:16].any() and band[10, 10]
+    assert boundary_iou(a, a, band_px=3) == 1.0
+    assert boundary_iou(a, _square(y0=25, x0=25), band_px=3) == 0.0
+    # large masks shifted by 1 px: region IoU stays high, boundary IoU drops much more
+    big, shifted = _square(200, 200, 20, 20, 150), _square(200, 200, 20, 21, 150)
+    assert mask_iou(big, shifted) > 0.98
+    assert boundary_iou(big, shifted, 3) < 0.9
+    # pooled over a stack of frames
+    stack_p, stack_t = np.stack([a, a]), np.stack([a, _square(y0=25, x0=25)])
+    assert boundary_iou(stack_p, stack_t, 3) == pytest.approx(84 / (84 + 84 + 84))
+    # border pixels count as boundary
+    full = np.ones((20, 20), bool)
+    assert mask_boundary(full, 2).sum() == 400 - 16 * 16
+
+
+def test_mesh_metrics_self_and_offset():
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    m = mesh_metrics(box, box, n_samples=20_000)
+    assert m["accuracy_m"] < 1e-6 and m["completeness_m"] < 1e-6
+    assert m["fscore@1cm"] == 1.0
+    # a copy shifted by 3 cm along z: top/bottom faces are 3 cm off, sides 0
+    moved = box.copy()
+    moved.apply_translation([0, 0, 0.03])
+    m = mesh_metrics(moved, box, n_samples=20_000)
+    assert m["precision@2cm"] < 0.9 and m["precision@5cm"] == 1.0
+    assert m["fscore@5cm"] == 1.0
+    # half of the truth missing: completeness suffers, accuracy does not
+    plane = trimesh.creation.box((2.0, 1.0, 0.001))
+    half = trimesh.creation.box((1.0, 1.0, 0.001))
+    half.apply_translation([-0.5, 0, 0])
+    m = mesh_metrics(half, plane, n_samples=20_000)
+    assert m["precision@1cm"] > 0.99
+    assert 0.45 < m["recall@1cm"] < 0.55
+    assert m["completeness_m"] > 0.0 and m["accuracy_m"] < 1e-3
+
+
+def _ring(n=12, r=3.0):
+    poses = {}
+    for i, a in enumerate(np.linspace(0, 2 * np.pi, n, endpoint=False)):
+        c = np.array([r * np.cos(a), r * np.sin(a), 1.0])
+        z = -c / np.linalg.norm(c)
+        x = np.cross(z, [0, 0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        poses[f"img{i:02d}"] = se3(np.stack([x, y, z], 1), c)
+    return poses
+
+
+def test_pose_errors_invariant_to_similarity_and_detects_known_rotation():
+    true = _ring()
+    S = Rotation.from_euler("xyz", [10, -20, 35], degrees=True).as_matrix()
+    s, t = 0.37, np.array([1.0, -2.0, 0.5])
+    est = {}
+    for n, T in true.items():  # the truth in another frame: X_est = s S X + t
+        est[n] = se3(S @ T[:3, :3], s * S @ T[:3, 3] + t)
+    e = pose_errors(est, true)
+    assert e["n_matched"] == 12
+    assert e["median_rotation_error_deg"] < 1e-4  # arccos resolution near 0
+    assert e["median_center_error_m"] < 1e-9
+    assert e["scale"] == pytest.approx(1 / s)
+    assert e["scene_distance_m"] == pytest.approx(3.0)
+    # one camera rotated by 2 degrees about its optical axis
+    bad = dict(est)
+    bad["img03"] = bad["img03"] @ se3(Rotation.from_euler("z", 2, degrees=True).as_matrix(), np.zeros(3))
+    e = pose_errors(bad, true)
+    assert e["per_item"]["img03"]["rotation_error_deg"] == pytest.approx(2.0, abs=1e-4)
+    assert e["max_rotation_error_deg"] == pytest.approx(2.0, abs=1e-4)
+    assert e["median_rotation_error_deg"] < 1e-4  # arccos resolution near 0
+    # missing cameras are left out; fewer than 3 matches is an input error
+    assert pose_errors({k: est[k] for k in list(est)[:5]}, true)["n_matched"] == 5
+    with pytest.raises(InputError):
+        pose_errors({k: est[k] for k in list(est)[:2]}, true)
+
+
+def test_ate_rmse_rigid_alignment_and_known_error():
+    rng = np.random.default_rng(0)
+    n = 50
+    true = np.stack([se3(Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix(), rng.normal(0, 1, 3))
+                     for _ in range(n)])
+    G = se3(Rotation.from_euler("xyz", [5, 30, -12], degrees=True).as_matrix(), [0.3, 2, -1])
+    est = np.stack([G @ T for T in true])
+    assert ate_rmse(est, true) < 1e-9
+    # alternate +-1 cm offsets along x of the estimate: no rigid motion removes them -> RMSE ~1 cm
+    noisy = est.copy()
+    offs = np.where(np.arange(n) % 2 == 0, 0.01, -0.01)
+    noisy[:, :3, 3] += G[:3, :3] @ np.array([1.0, 0, 0]) * offs[:, None]
+    assert ate_rmse(noisy, true) == pytest.approx(0.01, rel=0.05)
+    # scale is only removed when asked
+    scaled = est.copy()
+    scaled[:, :3, 3] *= 2.0
+    assert ate_rmse(scaled, true) > 0.1
+    assert ate_rmse(scaled, true, with_scale=True) < 1e-9
+    # frames without a pose are skipped
+    lost = est.copy()
+    lost[[3, 7]] = np.nan
+    d = ate(lost, true)
+    assert d["n_used"] == n - 2 and np.isnan(d["per_frame_m"][3]) and d["rmse_m"] < 1e-9
