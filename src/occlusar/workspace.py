@@ -115,6 +115,26 @@ class Workspace:
         return self.root / "images"
 
     @property
+    def image_list_path(self) -> Path:
+        """JSON list of the imported photos: source file, working size, scale, EXIF camera and focal."""
+        return self.root / "images.json"
+
+    @property
+    def cameras_path(self) -> Path:
+        """JSON of the camera groups and their initial intrinsics (camera init stage)."""
+        return self.root / "cameras.json"
+
+    @property
+    def pairs_path(self) -> Path:
+        """Image pairs to match, one "name1 name2" a line (sub-quadratic matching of large sets)."""
+        return self.root / "pairs.txt"
+
+    @property
+    def sfm_report_path(self) -> Path:
+        """JSON report of the SfM run: registered/failed photos and why, other models, per-stage times."""
+        return self.reports_dir / "sfm.json"
+
+    @property
     def database_path(self) -> Path:
         return self.root / "database.db"
 
@@ -129,6 +149,20 @@ class Workspace:
     @property
     def dense_dir(self) -> Path:
         return self.root / "dense"
+
+    @property
+    def dense_images_dir(self) -> Path:
+        """Undistorted (PINHOLE) images written by the undistort stage."""
+        return self.dense_dir / "images"
+
+    @property
+    def dense_sparse_dir(self) -> Path:
+        """The sparse model of the undistorted images (PINHOLE cameras, same frame as sparse/)."""
+        return self.dense_dir / "sparse"
+
+    def filtered_depth_path(self, image_name: str) -> Path:
+        """Per-view depth after the geometric-consistency filter (npz, like depth_path)."""
+        return self.root / "depth_filtered" / (Path(image_name).stem + ".npz")
 
     @property
     def depth_dir(self) -> Path:

@@ -5,7 +5,12 @@ Model I/O lives here; the SfM stages (features, matching, mapping) add their pyc
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -74,3 +79,274 @@ def _matrix44(rigid) -> np.ndarray:
     T = np.eye(4)
     T[:3, :4] = rigid.matrix()
     return T
+
+
+def read_features(database_path: str | Path, names: list[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """SIFT features of a COLMAP database: {image name: (keypoints (N, 2) float64, descriptors (N, 128) uint8)}.
+
+    Row i of both arrays is the image's points2D[i] in a reconstruction made from this database
+    (COLMAP pixel convention: centre of the top-left pixel = 0.5). `names` restricts the images read.
+    Added for model tracking (occlusar.track.map).
+    """
+    pycolmap = _pycolmap()
+    path = Path(database_path)
+    if not path.is_file():
+        raise InputError(f"no COLMAP database at {path}")
+    db = pycolmap.Database.open(str(path))
+    try:
+        out = {}
+        for im in db.read_all_images():
+            if names is not None and im.name not in names:
+                continue
+            if not db.exists_keypoints(im.image_id) or not db.exists_descriptors(im.image_id):
+                continue
+            kp = np.asarray(db.read_keypoints(im.image_id), float)
+            desc = db.read_descriptors(im.image_id)
+            desc = np.asarray(getattr(desc, "data", desc))
+            out[im.name] = (kp[:, :2].copy(), np.ascontiguousarray(desc, np.uint8))
+        return out
+    finally:
+        db.close()
+
+
+# ---- SfM stages (engineer A, issue 2) ---------------------------------------------------------------
+
+# Parameter strings of the camera models offered by --camera-model, from a focal length f and a
+# principal point (cx, cy); distortion terms start at 0.
+CAMERA_MODELS = {
+    "SIMPLE_PINHOLE": lambda f, cx, cy: [f, cx, cy],
+    "PINHOLE": lambda f, cx, cy: [f, f, cx, cy],
+    "SIMPLE_RADIAL": lambda f, cx, cy: [f, cx, cy, 0.0],
+    "RADIAL": lambda f, cx, cy: [f, cx, cy, 0.0, 0.0],
+    "OPENCV": lambda f, cx, cy: [f, f, cx, cy, 0.0, 0.0, 0.0, 0.0],
+}
+
+
+@contextlib.contextmanager
+def colmap_log(log_path: str | Path, threads: int | None = None) -> Iterator[None]:
+    """Send COLMAP's console output (glog and Ceres write to file descriptors 1 and 2) to `log_path`.
+
+    Python's `sys.stderr` is pointed at a copy of the terminal's stderr meanwhile, so progress bars
+    drawn from callbacks still reach the user. Seeds pycolmap's PRNG when entering.
+    """
+    pycolmap = _pycolmap()
+    pycolmap.logging.logtostderr = True  # no glog files in /tmp: everything through fd 2, i.e. the log
+    pycolmap.logging.minloglevel = 0
+    Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+    for s in (sys.stdout, sys.stderr):
+        s.flush()
+    saved = os.dup(1), os.dup(2)
+    py_stderr = sys.stderr
+    term = os.fdopen(os.dup(saved[1]), "w", buffering=1)
+    try:
+        with open(log_path, "ab") as f:
+            os.dup2(f.fileno(), 1)
+            os.dup2(f.fileno(), 2)
+        sys.stderr = term
+        yield
+    finally:
+        sys.stderr = py_stderr
+        term.close()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+
+
+def infer_focal_from_exif(image_path: str | Path) -> float | None:
+    """Focal length in pixels of the image's own size from EXIF and COLMAP's sensor database, or None."""
+    pycolmap = _pycolmap()
+    try:
+        cam = pycolmap.infer_camera_from_image(str(image_path))
+    except Exception:  # noqa: BLE001 - unreadable metadata just means no prior
+        return None
+    return float(cam.mean_focal_length()) if cam.has_prior_focal_length else None
+
+
+def extract_sift(database_path: str | Path, image_dir: str | Path, image_names: list[str], camera_model: str,
+                 camera_params: list[float] | None, max_num_features: int, num_threads: int = -1) -> None:
+    """SIFT features of `image_names` (one shared camera for all of them) into the database.
+
+    camera_params: initial parameters in `camera_model`'s order (marked as a focal prior), or None to let
+    COLMAP guess (1.2 x the larger image side).
+    """
+    pycolmap = _pycolmap()
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = camera_model
+    if camera_params is not None:
+        reader.camera_params = ",".join(f"{v:.6f}" for v in camera_params)
+    opts = pycolmap.FeatureExtractionOptions()
+    opts.num_threads = num_threads
+    opts.sift.max_num_features = max_num_features
+    pycolmap.extract_features(str(database_path), str(image_dir), image_names=list(image_names),
+                              camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                              extraction_options=opts, device=pycolmap.Device.cpu)
+
+
+def database_images(database_path: str | Path) -> dict[str, dict]:
+    """{image name: {"image_id", "camera_id", "keypoints"}} of a COLMAP database."""
+    pycolmap = _pycolmap()
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        return {im.name: {"image_id": int(im.image_id), "camera_id": int(im.camera_id),
+                          "keypoints": int(db.num_keypoints_for_image(im.image_id))}
+                for im in db.read_all_images()}
+    finally:
+        db.close()
+
+
+def database_cameras(database_path: str | Path) -> dict[int, dict]:
+    """{camera id: {"model", "width", "height", "params", "prior_focal"}} of a COLMAP database."""
+    pycolmap = _pycolmap()
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        return {int(c.camera_id): {"model": c.model.name, "width": int(c.width), "height": int(c.height),
+                                   "params": [float(v) for v in c.params],
+                                   "prior_focal": bool(c.has_prior_focal_length)}
+                for c in db.read_all_cameras()}
+    finally:
+        db.close()
+
+
+def match_features(database_path: str | Path, pairs_path: str | Path | None, num_threads: int = -1) -> None:
+    """Match SIFT descriptors (mutual nearest neighbours, ratio test) without geometric verification.
+
+    pairs_path: a text file with one "name1 name2" pair a line, or None for all pairs (exhaustive).
+    """
+    pycolmap = _pycolmap()
+    opts = pycolmap.FeatureMatchingOptions()
+    opts.num_threads = num_threads
+    opts.skip_geometric_verification = True
+    if pairs_path is None:
+        pycolmap.match_exhaustive(str(database_path), matching_options=opts, device=pycolmap.Device.cpu)
+    else:
+        pairing = pycolmap.ImportedPairingOptions()
+        pairing.match_list_path = str(pairs_path)
+        pycolmap.match_image_pairs(str(database_path), matching_options=opts, pairing_options=pairing,
+                                   device=pycolmap.Device.cpu)
+
+
+def verify_matches(database_path: str | Path, min_num_inliers: int = 15, num_threads: int = -1,
+                   seed: int = 0) -> None:
+    """Two-view geometric verification (E/F/H with RANSAC) of every matched pair in the database."""
+    pycolmap = _pycolmap()
+    verifier = pycolmap.GeometricVerifierOptions()
+    verifier.num_threads = num_threads
+    geom = pycolmap.TwoViewGeometryOptions()
+    geom.min_num_inliers = min_num_inliers
+    geom.ransac.random_seed = seed
+    pycolmap.geometric_verification(str(database_path), verifier_options=verifier, two_view_geometry_options=geom)
+
+
+def verified_pairs(database_path: str | Path) -> list[tuple[str, str, int]]:
+    """[(name1, name2, inlier matches)] of every geometrically verified pair in the database."""
+    pycolmap = _pycolmap()
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        names = {int(im.image_id): im.name for im in db.read_all_images()}
+        pair_ids, counts = db.read_two_view_geometry_num_inliers()
+        out = []
+        for pid, n in zip(pair_ids, counts):
+            if n <= 0:
+                continue
+            a, b = pycolmap.pair_id_to_image_pair(pid)
+            out.append((names[int(a)], names[int(b)], int(n)))
+        return out
+    finally:
+        db.close()
+
+
+@dataclass(frozen=True)
+class MapperOptions:
+    """Knobs of COLMAP's incremental mapper that occlusar sets (the rest stay at COLMAP's defaults)."""
+
+    init_min_num_inliers: int = 100
+    init_min_tri_angle: float = 16.0
+    abs_pose_min_num_inliers: int = 30
+    refine_focal_length: bool = True
+    refine_extra_params: bool = True
+    min_model_size: int = 3
+    seed: int = 0
+    num_threads: int = -1
+
+
+def incremental_mapping(database_path: str | Path, image_dir: str | Path, out_dir: str | Path,
+                        options: MapperOptions, on_image=None) -> list:
+    """Incremental SfM with bundle adjustment; returns the pycolmap reconstructions, largest first.
+
+    on_image: called with no argument each time an image is registered (for a progress bar).
+    """
+    pycolmap = _pycolmap()
+    pycolmap.set_random_seed(options.seed)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = options.num_threads
+    opts.random_seed = options.seed
+    opts.min_model_size = options.min_model_size
+    opts.ba_refine_focal_length = options.refine_focal_length
+    opts.ba_refine_extra_params = options.refine_extra_params
+    opts.mapper.init_min_num_inliers = options.init_min_num_inliers
+    opts.mapper.init_min_tri_angle = options.init_min_tri_angle
+    opts.mapper.abs_pose_min_num_inliers = options.abs_pose_min_num_inliers
+    opts.mapper.abs_pose_refine_focal_length = options.refine_focal_length
+    opts.mapper.abs_pose_refine_extra_params = options.refine_extra_params
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    recs = pycolmap.incremental_mapping(str(database_path), str(image_dir), str(out_dir), opts,
+                                        next_image_callback=on_image)
+    return sorted(recs.values(), key=lambda r: (-r.num_reg_images(), -r.num_points3D()))
+
+
+def reconstruction_stats(rec) -> dict:
+    """Registered image names, points, mean reprojection error (px) and track length of a reconstruction."""
+    names = sorted(rec.images[i].name for i in rec.reg_image_ids())
+    return {"registered": names, "num_registered": len(names), "num_points": int(rec.num_points3D()),
+            "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+            "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0}
+
+
+def write_reconstruction(rec, out_dir: str | Path) -> None:
+    """Write a pycolmap reconstruction as a COLMAP binary model folder."""
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    rec.write_binary(str(out_dir))
+
+
+def synthetic_scene(database_path: str | Path, num_images: int, num_points: int, seed: int,
+                    pixel_noise: float = 0.5) -> SparseModel:
+    """A seeded synthetic scene with features and matches written to a new database (unit tests).
+
+    Returns the ground truth as a SparseModel (one SIMPLE_RADIAL camera, `num_images` frames).
+    """
+    pycolmap = _pycolmap()
+    pycolmap.set_random_seed(seed)
+    opts = pycolmap.SyntheticDatasetOptions()
+    opts.num_rigs = 1
+    opts.num_cameras_per_rig = 1
+    opts.num_frames_per_rig = num_images
+    opts.num_points3D = num_points
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        truth = pycolmap.synthesize_dataset(opts, db)
+        model = model_from_reconstruction(truth)
+        if pixel_noise > 0:  # perturbs the keypoints in the database (and in `truth`, already copied)
+            noise = pycolmap.SyntheticNoiseOptions()
+            noise.point2D_stddev = pixel_noise
+            pycolmap.synthesize_noise(noise, truth, db)
+    finally:
+        db.close()
+    return model
+
+
+# ---- dense: undistortion (engineer C) ----------------------------------------------------------
+
+def undistort_images(sparse_dir: str | Path, image_dir: str | Path, out_dir: str | Path,
+                     image_names: list[str] | None = None, max_image_size: int = -1) -> None:
+    """Undistort the registered images of the model in `sparse_dir` into a COLMAP dense folder `out_dir`.
+
+    Writes out_dir/images/NAME (PINHOLE, undistorted) and out_dir/sparse/ (the model with PINHOLE cameras,
+    same world frame). `max_image_size` > 0 also downscales the undistorted images.
+    """
+    pycolmap = _pycolmap()
+    opts = pycolmap.UndistortCameraOptions()
+    if max_image_size and max_image_size > 0:
+        opts.max_image_size = int(max_image_size)
+    pycolmap.undistort_images(str(out_dir), str(sparse_dir), str(image_dir), image_names=list(image_names or []),
+                              undistort_options=opts)

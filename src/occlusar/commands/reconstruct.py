@@ -1,0 +1,69 @@
+"""`occlusar reconstruct PHOTOS`: photos -> SfM model (sparse/) [-> dense depth -> scene mesh, issue 4]."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..console import summary
+from ..sfm.cameras import CAMERA_MODES
+from ..sfm.colmap_adapter import CAMERA_MODELS
+from ..sfm.matching import MATCHERS
+from ..sfm.pipeline import SfmConfig, SfmResult, run_sfm
+from ..workspace import Workspace
+
+
+def default_workspace(photos: Path) -> Path:
+    """./occlusar_ws/<photo folder name> (the photo folder itself may be read-only)."""
+    return Path.cwd() / "occlusar_ws" / photos.resolve().name
+
+
+@click.command("reconstruct")
+@click.argument("photos", type=click.Path(path_type=Path))
+@click.option("-w", "--workspace", type=click.Path(path_type=Path), default=None,
+              help="Workspace folder (default ./occlusar_ws/<PHOTOS name>).")
+@click.option("--max-image-size", type=click.IntRange(0), default=1600, show_default=True,
+              help="Downscale working copies so their longer side is at most this many pixels (0: full size).")
+@click.option("--camera-model", type=click.Choice(list(CAMERA_MODELS), case_sensitive=False),
+              default="SIMPLE_RADIAL", show_default=True, help="COLMAP camera model.")
+@click.option("--camera-mode", type=click.Choice(CAMERA_MODES), default="auto", show_default=True,
+              help="auto: one camera per device/size/zoom (EXIF); single: one for all; per_image.")
+@click.option("--matcher", type=click.Choice(MATCHERS), default="auto", show_default=True,
+              help="auto: exhaustive up to 120 photos, sequential (+ loop pairs) beyond.")
+@click.option("--max-features", type=click.IntRange(100), default=8192, show_default=True,
+              help="Most SIFT features per photo.")
+@click.option("--force", is_flag=True, help="Rerun every stage (and accept a workspace of other photos).")
+def command(photos: Path, workspace: Path | None, max_image_size: int, camera_model: str, camera_mode: str,
+            matcher: str, max_features: int, force: bool) -> None:
+    """Reconstruct the scene seen in the photos of folder PHOTOS (SfM on the CPU)."""
+    ws = Workspace(workspace or default_workspace(photos))
+    cfg = SfmConfig(str(photos.resolve()), max_image_size=max_image_size, camera_model=camera_model.upper(),
+                    camera_mode=camera_mode, matcher=matcher, max_num_features=max_features)
+    sfm = run_sfm(ws, cfg, force=force)
+    print_sfm_summary(sfm)
+
+    # dense + mesh stages (issue 4) run here
+
+    click.echo(f"workspace: {ws.root}")
+
+
+def print_sfm_summary(sfm: SfmResult) -> None:
+    """Photos found/registered/failed (and why), points, reprojection error, per-stage time."""
+    m = sfm.mapping
+    rows = [("photos", f"{sfm.num_photos} imported" + (f", {len(sfm.skipped_files)} files skipped"
+                                                        if sfm.skipped_files else "")),
+            ("registered", f"{m['num_registered']} / {sfm.num_photos}"),
+            ("points", m["num_points"]),
+            ("mean reprojection error", f"{m['mean_reprojection_error_px']:.3f} px"),
+            ("cameras / matcher", f"{sfm.num_cameras} / {sfm.matcher}")]
+    for name, reason in sfm.skipped_files:
+        rows.append((f"skipped {name}", reason))
+    for name, reason in m["unregistered"].items():
+        rows.append((f"failed {name}", reason))
+    for o in m["others"]:
+        rows.append((f"other model {o['index']}", f"{o['num_registered']} photos: {', '.join(o['registered'])}"))
+    for stage, t in sfm.stage_times.items():
+        rows.append((f"time {stage}", "skipped (done)" if stage in sfm.skipped_stages else f"{t:.1f} s"))
+    rows.append(("model", str(sfm.sparse_dir)))
+    summary("SfM", rows)

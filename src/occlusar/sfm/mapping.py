@@ -1,0 +1,122 @@
+"""Mapping stage: incremental SfM with bundle adjustment; the largest model goes to `ws.sparse_dir`.
+
+Further disconnected models go to `ws.sparse_others_dir/1, 2, ...` and are reported (which photos).
+Both folders are built under temporary names and renamed into place only when mapping succeeded, so a
+killed or failed run leaves any earlier model untouched.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..atomic import atomic_path
+from ..console import progress
+from ..errors import StageFailed
+from ..workspace import Workspace
+from . import colmap_adapter as colmap
+
+log = logging.getLogger(__name__)
+
+STAGE = "mapping"
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Options of the incremental mapper.
+
+    The initial-pair and registration thresholds are lower than COLMAP's (100 inliers, 16 degrees, 30
+    inliers): on weakly textured or sparse rings (Middlebury temple, 16 views 22 degrees apart) COLMAP's
+    defaults register 13/16, these 16/16 (see benchmarks/sfm_eval.py).
+    """
+
+    init_min_num_inliers: int = 50
+    init_min_tri_angle: float = 8.0
+    abs_pose_min_num_inliers: int = 15
+    refine_focal_length: bool = True
+    refine_extra_params: bool = True
+    seed: int = 0
+    num_threads: int = -1
+
+
+@dataclass(frozen=True)
+class MappingResult:
+    sparse_dir: Path
+    stats: dict
+    """num_registered, registered (names), num_points, mean_reprojection_error_px, mean_track_length,
+    others ([{"index", "num_registered", "registered"}]), unregistered ({name: reason})."""
+    skipped_stage: bool = False
+
+
+def unregistered_reasons(names: list[str], registered: set[str], keypoints: dict, neighbours: dict,
+                         others: list[dict]) -> dict[str, str]:
+    """Why each photo outside the main model is missing from it (pure function)."""
+    in_other = {n: o for o in others for n in o["registered"]}
+    out = {}
+    for n in names:
+        if n in registered:
+            continue
+        if keypoints.get(n, 0) == 0:
+            out[n] = "no SIFT features"
+        elif neighbours.get(n, 0) == 0:
+            out[n] = "no verified matches with any other photo"
+        elif n in in_other:
+            o = in_other[n]
+            out[n] = f"in separate model {o['index']} ({o['num_registered']} photos)"
+        else:
+            out[n] = "not registered (too few 2D-3D matches)"
+    return out
+
+
+def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: dict, force: bool = False
+                ) -> MappingResult:
+    """Run incremental mapping on `ws.database_path`; raises StageFailed when nothing reconstructs."""
+    inputs = {"verification": ws.stage("verification").fingerprint}
+    if not force and ws.is_done(STAGE, cfg, inputs):
+        return MappingResult(ws.sparse_dir, ws.stage(STAGE).stats, skipped_stage=True)
+    t0 = ws.begin(STAGE, cfg, inputs)
+    names = sorted(keypoints)
+    options = colmap.MapperOptions(cfg.init_min_num_inliers, cfg.init_min_tri_angle, cfg.abs_pose_min_num_inliers,
+                                   cfg.refine_focal_length, cfg.refine_extra_params, seed=cfg.seed,
+                                   num_threads=cfg.num_threads)
+    scratch = Path(tempfile.mkdtemp(prefix=".tmp-mapping-", dir=ws.root))
+    try:
+        with atomic_path(ws.sparse_dir) as tmp_main, atomic_path(ws.sparse_others_dir) as tmp_others:
+            bar = progress(total=len(names), desc="mapping", unit="img")
+            with colmap.colmap_log(ws.log_file(STAGE)):
+                recs = colmap.incremental_mapping(ws.database_path, ws.images_dir, scratch, options,
+                                                  on_image=lambda: bar.update(1))
+            bar.close()
+            if not recs:
+                msg = _nothing_message(names, neighbours)
+                ws.fail(STAGE, t0, msg)
+                raise StageFailed(msg)
+            stats = colmap.reconstruction_stats(recs[0])
+            colmap.write_reconstruction(recs[0], tmp_main)
+            tmp_others.mkdir()
+            others = []
+            for i, rec in enumerate(recs[1:], start=1):
+                colmap.write_reconstruction(rec, tmp_others / str(i))
+                o = colmap.reconstruction_stats(rec)
+                others.append({"index": i, "num_registered": o["num_registered"], "registered": o["registered"]})
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    stats["others"] = others
+    stats["unregistered"] = unregistered_reasons(names, set(stats["registered"]), keypoints, neighbours, others)
+    for o in others:
+        log.warning("separate model %d with %d photos (%s) kept in %s", o["index"], o["num_registered"],
+                    ", ".join(o["registered"]), ws.sparse_others_dir / str(o["index"]))
+    rec = ws.finish(STAGE, t0, outputs={"sparse": ws.sparse_dir, "others": ws.sparse_others_dir}, stats=stats)
+    return MappingResult(ws.sparse_dir, rec.stats)
+
+
+def _nothing_message(names: list[str], neighbours: dict) -> str:
+    linked = sorted(n for n in names if neighbours.get(n, 0) > 0)
+    if not linked:
+        return (f"nothing could be reconstructed: none of the {len(names)} photos share verified matches "
+                "(do they overlap?); registered: none")
+    return (f"nothing could be reconstructed: no pair of photos gave a usable initial geometry "
+            f"({len(linked)} of {len(names)} photos have verified matches: {', '.join(linked)}); registered: none")

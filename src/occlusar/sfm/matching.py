@@ -1,0 +1,105 @@
+"""Matching stage: SIFT descriptor matching between image pairs (no geometry yet; see verification.py).
+
+Small sets are matched exhaustively. Large sets (no vocabulary tree can be downloaded for retrieval)
+are matched sequentially by file name order: each photo with its `window` next neighbours, plus
+photos 2, 4, 8, ... apart (loop closures along the capture path), with the order taken as cyclic so
+that a ring of photos closes. That is O(n (window + log n)) pairs instead of O(n^2).
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..atomic import atomic_path
+from ..errors import InputError
+from ..workspace import Workspace
+from . import colmap_adapter as colmap
+from .features import FeatureResult
+
+log = logging.getLogger(__name__)
+
+STAGE = "matching"
+MATCHERS = ("auto", "exhaustive", "sequential")
+EXHAUSTIVE_MAX_IMAGES = 120  # 7140 pairs; beyond this "auto" switches to sequential
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    """Options of the matching stage."""
+
+    matcher: str = "auto"
+    """auto (exhaustive up to 120 photos, else sequential), exhaustive or sequential."""
+    window: int = 10
+    """Sequential: neighbours matched on each side."""
+    num_threads: int = -1
+
+
+@dataclass(frozen=True)
+class MatchingResult:
+    database_path: Path
+    matcher: str
+    num_pairs: int
+    skipped_stage: bool = False
+
+
+def choose_matcher(matcher: str, num_images: int) -> str:
+    """The matcher actually used for `num_images` photos."""
+    if matcher not in MATCHERS:
+        raise InputError(f"unknown matcher {matcher!r}; choose one of {', '.join(MATCHERS)}")
+    if matcher == "auto":
+        return "exhaustive" if num_images <= EXHAUSTIVE_MAX_IMAGES else "sequential"
+    return matcher
+
+
+def sequential_pairs(names: list[str], window: int = 10, cyclic: bool = True) -> list[tuple[str, str]]:
+    """Pairs of a sequence: neighbours within `window`, plus offsets 2^k (k >= 0) beyond it.
+
+    names : photos in capture order. cyclic: offsets wrap around (a closed ring of photos).
+    Each unordered pair appears once.
+    """
+    n = len(names)
+    offsets = set(range(1, window + 1))
+    k = 1
+    while k < n:
+        offsets.add(k)
+        k *= 2
+    pairs = set()
+    for i in range(n):
+        for d in offsets:
+            j = i + d
+            if j >= n:
+                if not cyclic:
+                    continue
+                j %= n
+            if j != i:
+                pairs.add((min(i, j), max(i, j)))
+    return [(names[i], names[j]) for i, j in sorted(pairs)]
+
+
+def run_matching(ws: Workspace, cfg: MatchingConfig, features: FeatureResult, force: bool = False
+                 ) -> MatchingResult:
+    """Match features of the photo pairs chosen by `cfg.matcher`, in a copy of the database renamed into place."""
+    inputs = {"features": ws.stage("features").fingerprint}
+    names = sorted(features.keypoints)
+    matcher = choose_matcher(cfg.matcher, len(names))
+    if not force and ws.is_done(STAGE, cfg, inputs):
+        st = ws.stage(STAGE).stats
+        return MatchingResult(ws.database_path, st["matcher"], st["pairs"], skipped_stage=True)
+    t0 = ws.begin(STAGE, cfg, inputs)
+    if matcher == "exhaustive":
+        num_pairs, pairs_path = len(names) * (len(names) - 1) // 2, None
+    else:
+        pairs = sequential_pairs(names, cfg.window)
+        with atomic_path(ws.pairs_path) as tmp:
+            tmp.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+        num_pairs, pairs_path = len(pairs), ws.pairs_path
+    log.info("matching %d pairs (%s)", num_pairs, matcher)
+    with atomic_path(ws.database_path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
+        shutil.copy2(ws.database_path, tmp)
+        colmap.match_features(tmp, pairs_path, cfg.num_threads)
+    outputs = {"database": ws.database_path} | ({"pairs": ws.pairs_path} if pairs_path else {})
+    ws.finish(STAGE, t0, outputs=outputs, stats={"matcher": matcher, "pairs": num_pairs})
+    return MatchingResult(ws.database_path, matcher, num_pairs)
