@@ -1,0 +1,47 @@
+"""Configuration of the dense stages and the `--quality draft|normal|high` presets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+QUALITIES = ("draft", "normal", "high")
+
+
+@dataclass(frozen=True)
+class DenseConfig:
+    """Options of undistortion, per-view depth estimation and depth filtering."""
+
+    max_image_size: int = 800
+    """Longest side (px) of the images depth is estimated on (0 = the undistorted images as they are)."""
+    num_neighbours: int = 3
+    """Stereo partners per reference view (rectified semi-global matching against each)."""
+    min_angle_deg: float = 3.0
+    """Smallest triangulation angle (deg) between a view and a partner, from their shared SfM points."""
+    max_angle_deg: float = 45.0
+    """Largest triangulation angle (deg) for a partner."""
+    max_disparities: int = 192
+    """Cap on disparity hypotheses per pair (rounded up to a multiple of 16)."""
+    block_size: int = 5
+    """Matching window (px) of the semi-global matcher (odd)."""
+    uniqueness: int = 5
+    """StereoSGBM uniqueness ratio (percent margin of the best cost over the second best)."""
+    pair_agreement: float = 0.01
+    """Relative depth tolerance for two pairs (or two views) to agree."""
+    min_consistent_views: int = 2
+    """Geometric filter: a depth is kept when it agrees with at least this many other views."""
+    filter_neighbours: int = 6
+    """Views checked by the geometric filter (the best-overlapping ones)."""
+
+
+_PRESETS = {
+    "draft": dict(max_image_size=640, num_neighbours=2, max_disparities=128, min_consistent_views=1),
+    "normal": dict(max_image_size=1000, num_neighbours=3, max_disparities=192),
+    "high": dict(max_image_size=0, num_neighbours=4, max_disparities=256, filter_neighbours=8),
+}
+
+
+def dense_config_for_quality(quality: str, **overrides) -> DenseConfig:
+    """The DenseConfig of a quality preset, with `overrides` applied."""
+    if quality not in _PRESETS:
+        raise ValueError(f"quality must be one of {QUALITIES}, got {quality!r}")
+    return replace(DenseConfig(**_PRESETS[quality]), **overrides)

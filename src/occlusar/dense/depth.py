@@ -1,0 +1,210 @@
+"""Stage `depth`: one depth map per registered view, each an independent task over workspace files.
+
+`estimate_view_depth(ws, name, cfg)` reads the undistorted model and images, matches the view against
+its best partners (rectified semi-global matching, OpenCV StereoSGBM: SGM path aggregation, left-right
+check, sub-pixel disparity), merges the pairs by consensus and writes ws.depth_path(name)
+(npz: depth (H, W) float32 world units along the optical axis, 0 = unknown; confidence (H, W) float32 in
+[0, 1]; normals (H, W, 3) float16, camera frame; K (3, 3) index convention; cam_from_world (4, 4); key).
+A Dask/Ray map over the view names could call it as is; `run_depth` runs it for the views not done.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..atomic import atomic_path
+from ..console import progress
+from ..errors import InputError, StageFailed
+from ..sfm import colmap_adapter
+from ..sfm.model import SparseModel
+from ..workspace import Workspace, config_dict, digest
+from .config import DenseConfig
+from .stereo import combine_pairs, pair_depth
+from .views import DenseView, dense_views, depth_range, select_neighbours, view_points
+
+log = logging.getLogger(__name__)
+
+STAGE = "depth"
+MIN_TEXTURE = 1.5  # grey-level std in the matching window below which a pixel is left unknown (sky, walls)
+
+
+@dataclass(frozen=True)
+class DenseScene:
+    """What every depth task needs: the undistorted model, its views at the working scale, seen points."""
+
+    model: SparseModel
+    views: dict[str, DenseView]
+    seen: dict[str, np.ndarray]
+
+
+@functools.lru_cache(maxsize=4)
+def _scene_cached(sparse_dir: str, mtime_ns: int, max_image_size: int) -> DenseScene:
+    model = colmap_adapter.read_model(sparse_dir)
+    return DenseScene(model, dense_views(model, max_image_size), view_points(model))
+
+
+def load_scene(ws: Workspace, cfg: DenseConfig) -> DenseScene:
+    """The dense scene of a workspace (cached per process)."""
+    images_bin = ws.dense_sparse_dir / "images.bin"
+    if not images_bin.exists():
+        raise InputError(f"no undistorted model in {ws.dense_sparse_dir}: run the undistort stage first")
+    return _scene_cached(str(ws.dense_sparse_dir), images_bin.stat().st_mtime_ns, cfg.max_image_size)
+
+
+def load_image(ws: Workspace, view: DenseView, grey: bool = True) -> np.ndarray:
+    """The undistorted image of a view at the working size: (H, W) uint8 grey or (H, W, 3) uint8 RGB."""
+    path = ws.dense_images_dir / view.name
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"cannot read undistorted image {path}")
+    if img.shape[1] != view.width or img.shape[0] != view.height:
+        img = cv2.resize(img, (view.width, view.height), interpolation=cv2.INTER_AREA)
+    return img if grey else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def texture_mask(grey: np.ndarray, block: int, min_std: float = MIN_TEXTURE) -> np.ndarray:
+    """(H, W) bool: pixels whose block x block neighbourhood has grey-level std >= min_std."""
+    g = grey.astype(np.float32)
+    m = cv2.blur(g, (block, block))
+    v = cv2.blur(g * g, (block, block)) - m * m
+    return np.sqrt(np.maximum(v, 0)) >= min_std
+
+
+def depth_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Normals (H, W, 3) float32, camera frame, facing the camera (0 where depth is unknown).
+
+    depth : (H, W) float32, NaN or 0 = unknown; K : (3, 3) index convention.
+    """
+    h, w = depth.shape
+    d = np.where(depth > 0, depth, np.nan).astype(np.float32)
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    P = np.stack([(uu - K[0, 2]) / K[0, 0] * d, (vv - K[1, 2]) / K[1, 1] * d, d], -1)
+    du = np.zeros_like(P)
+    dv = np.zeros_like(P)
+    du[:, 1:-1] = P[:, 2:] - P[:, :-2]
+    dv[1:-1] = P[2:] - P[:-2]
+    n = np.cross(dv, du)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = n / norm
+    flip = np.sum(n * P, -1) > 0  # must face the camera: n . P < 0
+    n[flip] *= -1
+    n[~np.isfinite(n).all(-1)] = 0
+    return n.astype(np.float32)
+
+
+def view_key(cfg: DenseConfig, upstream: str) -> str:
+    """Identity of a per-view depth file: a file with another key is recomputed."""
+    return digest({"config": config_dict(cfg), "upstream": upstream})
+
+
+def compute_view_depth(scene: DenseScene, name: str, cfg: DenseConfig, load) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Depth (H, W) float32 (NaN = unknown), confidence (H, W) float32 and the partners used, for view `name`.
+
+    `load(view) -> (H, W) uint8` supplies grey images at the working scale.
+    """
+    ref = scene.views[name]
+    partners = select_neighbours(scene.model, name, cfg.num_neighbours + 2, cfg.min_angle_deg, cfg.max_angle_deg,
+                                 scene.seen)
+    near, far = depth_range(scene.model, name, scene.seen)
+    img = load(ref)
+    depths, used = [], []
+    if far > 0:
+        for p in partners:
+            if len(used) == cfg.num_neighbours:
+                break
+            src = scene.views[p]
+            d = pair_depth(img, load(src), ref.K, ref.cam_from_world, src.K, src.cam_from_world, near, far,
+                           cfg.max_disparities, cfg.block_size, cfg.uniqueness)
+            if d is not None:
+                depths.append(d)
+                used.append(p)
+    if not depths:
+        return np.full(img.shape, np.nan, np.float32), np.zeros(img.shape, np.float32), []
+    depth, conf = combine_pairs(depths, cfg.pair_agreement)
+    depth[~texture_mask(img, cfg.block_size)] = np.nan
+    depth[(depth < near) | (depth > far)] = np.nan
+    conf[~np.isfinite(depth)] = 0
+    return depth, conf, used
+
+
+def save_depth(path: Path, view: DenseView, depth: np.ndarray, confidence: np.ndarray, key: str, **extra) -> None:
+    """Write one view's depth npz atomically (depth 0 = unknown; normals from the depth)."""
+    d = np.nan_to_num(depth, nan=0.0).astype(np.float32)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, depth=d, confidence=confidence.astype(np.float32),
+                                normals=depth_normals(d, view.K).astype(np.float16), K=view.K,
+                                cam_from_world=view.cam_from_world, key=np.array(key), **extra)
+
+
+def load_depth(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of a depth npz (see module docstring)."""
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _has_key(path: Path, key: str) -> bool:
+    try:
+        with np.load(path) as z:
+            return str(z["key"]) == key
+    except (OSError, KeyError, ValueError, EOFError):
+        return False
+
+
+def estimate_view_depth(ws: Workspace, view_name: str, cfg: DenseConfig, upstream: str = "") -> dict:
+    """Compute and save the depth map of one registered view; returns per-view stats."""
+    scene = load_scene(ws, cfg)
+    if view_name not in scene.views:
+        raise InputError(f"{view_name} is not a registered view of {ws.dense_sparse_dir}")
+    depth, conf, used = compute_view_depth(scene, view_name, cfg, lambda v: load_image(ws, v))
+    save_depth(ws.depth_path(view_name), scene.views[view_name], depth, conf, view_key(cfg, upstream),
+               partners=np.array(used))
+    return {"view": view_name, "partners": used, "valid_fraction": float(np.isfinite(depth).mean())}
+
+
+@dataclass(frozen=True)
+class DepthResult:
+    """Per-view depth files by view name, how many were computed now, mean valid fraction."""
+
+    depth_paths: dict[str, Path]
+    computed: int
+    valid_fraction: float
+    skipped: bool
+
+
+def run_depth(ws: Workspace, cfg: DenseConfig, force: bool = False) -> DepthResult:
+    """Depth maps of every registered view; views already done with this config are kept (resume)."""
+    up = ws.stage("undistort")
+    if up is None or up.status != "done":
+        raise InputError("run the undistort stage before depth estimation")
+    inputs = {"undistort": up.fingerprint}
+    scene = load_scene(ws, cfg)
+    names = sorted(scene.views)
+    paths = {n: ws.depth_path(n) for n in names}
+    if not force and ws.is_done(STAGE, cfg, inputs):
+        st = ws.stage(STAGE).stats
+        return DepthResult(paths, 0, float(st.get("valid_fraction", 0)), True)
+    t0 = ws.begin(STAGE, cfg, inputs)
+    key = view_key(cfg, up.fingerprint)
+    todo = [n for n in names if force or not _has_key(paths[n], key)]
+    try:
+        for n in progress(todo, total=len(todo), desc="depth maps", unit="view"):
+            estimate_view_depth(ws, n, cfg, up.fingerprint)
+    except Exception as e:
+        ws.fail(STAGE, t0, str(e))
+        raise
+    fracs = [float((load_depth(p)["depth"] > 0).mean()) for p in paths.values()]
+    if not any(f > 0 for f in fracs):
+        ws.fail(STAGE, t0, "no depth in any view")
+        raise StageFailed("depth estimation found no depth in any view (too little overlap or texture?)")
+    stats = {"views": len(names), "computed": len(todo), "valid_fraction": round(float(np.mean(fracs)), 4),
+             "working_size": [scene.views[names[0]].width, scene.views[names[0]].height]}
+    ws.finish(STAGE, t0, outputs={"depth": {n: p for n, p in paths.items()}}, stats=stats)
+    return DepthResult(paths, len(todo), stats["valid_fraction"], False)

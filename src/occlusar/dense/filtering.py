@@ -1,0 +1,117 @@
+"""Stage `depth_filter`: keep the depths that agree with enough neighbouring views (geometric consistency).
+
+A reference depth is back-projected to the world, projected into each checked view and compared with that
+view's own depth there; it is kept when at least `min_consistent_views` views agree within the relative
+tolerance. The kept depth is the mean of the agreeing reprojected depths and its own (less noise).
+Output: ws.filtered_depth_path(name), same npz layout as the depth stage; confidence = agreeing / checked.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..console import progress
+from ..errors import InputError, StageFailed
+from ..workspace import Workspace
+from .config import DenseConfig
+from .depth import load_depth, load_scene, save_depth
+from .previews import write_preview
+from .views import DenseView, select_neighbours
+
+log = logging.getLogger(__name__)
+
+STAGE = "depth_filter"
+
+
+def backproject(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points (N, 3) of the known pixels of depth (H, W) (0/NaN unknown), and their flat indices (N,)."""
+    h, w = depth.shape
+    idx = np.flatnonzero(depth.ravel() > 0)
+    v, u = np.divmod(idx, w)
+    z = depth.ravel()[idx].astype(np.float64)
+    Xc = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], 1)
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    return (Xc - t) @ R, idx
+
+
+def consistency(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView, np.ndarray]], tol: float):
+    """Agreement of a depth map with other views' depth maps.
+
+    Returns (count (H, W) int, depth_sum (H, W) float64): per pixel, how many other views agree, and the sum
+    of the agreeing views' depths expressed along this view's ray (for averaging).
+    """
+    h, w = depth.shape
+    count = np.zeros(h * w, np.int32)
+    dsum = np.zeros(h * w, np.float64)
+    X, idx = backproject(depth, view.K, view.cam_from_world)
+    if len(idx) == 0:
+        return count.reshape(h, w), dsum.reshape(h, w)
+    z_ref = depth.ravel()[idx].astype(np.float64)
+    for ov, od in others:
+        Xo = X @ ov.cam_from_world[:3, :3].T + ov.cam_from_world[:3, 3]
+        zo = Xo[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uo = np.rint(ov.K[0, 0] * Xo[:, 0] / zo + ov.K[0, 2])
+            vo = np.rint(ov.K[1, 1] * Xo[:, 1] / zo + ov.K[1, 2])
+        ok = (zo > 0) & (uo >= 0) & (uo < ov.width) & (vo >= 0) & (vo < ov.height)
+        sel = np.flatnonzero(ok)
+        d_other = od[vo[sel].astype(np.int64), uo[sel].astype(np.int64)].astype(np.float64)
+        agree = (d_other > 0) & (np.abs(d_other - zo[sel]) <= tol * zo[sel])
+        hit = sel[agree]
+        count[idx[hit]] += 1
+        dsum[idx[hit]] += z_ref[hit] * d_other[agree] / zo[hit]  # the other view's depth, along our ray
+    return count.reshape(h, w), dsum.reshape(h, w)
+
+
+def filter_depth(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView, np.ndarray]], tol: float,
+                 min_views: int) -> tuple[np.ndarray, np.ndarray]:
+    """(filtered depth (H, W) float32, NaN = dropped; confidence (H, W) float32 = agreeing / checked views)."""
+    count, dsum = consistency(depth, view, others, tol)
+    keep = (depth > 0) & (count >= min_views)
+    out = np.full(depth.shape, np.nan, np.float32)
+    out[keep] = ((depth[keep] + dsum[keep]) / (count[keep] + 1)).astype(np.float32)
+    conf = np.where(keep, count / max(len(others), 1), 0).astype(np.float32)
+    return out, conf
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """Filtered depth files by view name; mean fraction of pixels kept; skipped when already done."""
+
+    depth_paths: dict[str, Path]
+    kept_fraction: float
+    skipped: bool
+
+
+def run_depth_filter(ws: Workspace, cfg: DenseConfig, force: bool = False) -> FilterResult:
+    """Filter every view's depth by geometric consistency; writes filtered npz files and PNG previews."""
+    up = ws.stage("depth")
+    if up is None or up.status != "done":
+        raise InputError("run the depth stage before depth filtering")
+    inputs = {"depth": up.fingerprint}
+    scene = load_scene(ws, cfg)
+    names = sorted(scene.views)
+    paths = {n: ws.filtered_depth_path(n) for n in names}
+    if not force and ws.is_done(STAGE, cfg, inputs):
+        return FilterResult(paths, float(ws.stage(STAGE).stats.get("kept_fraction", 0)), True)
+    t0 = ws.begin(STAGE, cfg, inputs)
+    raw = {n: load_depth(ws.depth_path(n))["depth"] for n in names}
+    kept, previews = [], {}
+    for n in progress(names, total=len(names), desc="depth filter", unit="view"):
+        nb = select_neighbours(scene.model, n, cfg.filter_neighbours, 1.0, 90.0, scene.seen)
+        others = [(scene.views[o], raw[o]) for o in nb]
+        d, c = filter_depth(raw[n], scene.views[n], others, cfg.pair_agreement, cfg.min_consistent_views)
+        save_depth(paths[n], scene.views[n], d, c, "filtered")
+        previews[n] = write_preview(ws.depth_previews_dir / (Path(n).stem + ".png"), d)
+        kept.append(float(np.isfinite(d).mean()))
+    if not any(k > 0 for k in kept):
+        ws.fail(STAGE, t0, "the filter kept no depth")
+        raise StageFailed("no depth survived the consistency filter (views disagree: poses or overlap too poor)")
+    stats = {"views": len(names), "kept_fraction": round(float(np.mean(kept)), 4),
+             "raw_fraction": round(float(np.mean([(r > 0).mean() for r in raw.values()])), 4)}
+    ws.finish(STAGE, t0, outputs={"depth": paths, "previews": previews}, stats=stats)
+    return FilterResult(paths, stats["kept_fraction"], False)

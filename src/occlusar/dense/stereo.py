@@ -1,0 +1,151 @@
+"""Pairwise depth: rectify a reference view with a partner, semi-global matching, disparity -> reference depth.
+
+Rectification is done here (not cv2.stereoRectify) so that the reference is always the *left* camera:
+the rectified x axis points along the baseline from the reference centre to the partner centre. Both
+rectified cameras share the rotation `rect_from_world` and the intrinsics `K_rect`; the partner sits at
+(B, 0, 0) in the reference's rectified frame, so disparity d = u_ref - u_partner = f B / Z_rect > 0.
+All K here use the array-index pixel convention (see dense.views).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+MAX_CANVAS_GROWTH = 3.0  # a pair whose rectified canvas exceeds this many times the image area is skipped
+
+
+@dataclass(frozen=True)
+class RectifiedPair:
+    """Homographies and shared intrinsics of a rectified (reference, partner) pair.
+
+    H_ref, H_src : (3, 3) pixel of the original image -> pixel of the rectified canvas; K_rect : (3, 3);
+    size : (width, height) of the canvas; baseline : distance between the centres (world units).
+    """
+
+    H_ref: np.ndarray
+    H_src: np.ndarray
+    K_rect: np.ndarray
+    size: tuple[int, int]
+    baseline: float
+
+
+def _corners(w: int, h: int) -> np.ndarray:
+    return np.array([[0, 0, 1], [w - 1, 0, 1], [w - 1, h - 1, 1], [0, h - 1, 1]], float).T
+
+
+def _apply(H: np.ndarray, pts_h: np.ndarray) -> np.ndarray:
+    q = H @ pts_h
+    return q[:2] / q[2]
+
+
+def rectify(K_ref, cam_from_world_ref, size_ref, K_src, cam_from_world_src, size_src) -> RectifiedPair | None:
+    """Rectify a pair so that the reference is the left camera; None when the pair rectifies badly."""
+    R1, R2 = cam_from_world_ref[:3, :3], cam_from_world_src[:3, :3]
+    c1 = -R1.T @ cam_from_world_ref[:3, 3]
+    c2 = -R2.T @ cam_from_world_src[:3, 3]
+    base = c2 - c1
+    B = float(np.linalg.norm(base))
+    if B < 1e-12:
+        return None
+    x = base / B
+    z = R1[2] + R2[2]  # mean optical axis, world frame
+    y = np.cross(z, x)
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    rect_from_world = np.stack([x, y, z])
+    f = 0.5 * (K_ref[0, 0] + K_ref[1, 1])
+    M1 = rect_from_world @ R1.T @ np.linalg.inv(K_ref)
+    M2 = rect_from_world @ R2.T @ np.linalg.inv(K_src)
+    c_ref, c_src = _corners(*size_ref), _corners(*size_src)
+    if np.any((M1 @ c_ref)[2] <= 0) or np.any((M2 @ c_src)[2] <= 0):
+        return None
+    K0 = np.array([[f, 0, 0], [0, f, 0], [0, 0, 1.0]])
+    p1, p2 = _apply(K0 @ M1, c_ref), _apply(K0 @ M2, c_src)
+    x0, x1 = min(p1[0].min(), p2[0].min()), max(p1[0].max(), p2[0].max())
+    y0, y1 = p1[1].min(), p1[1].max()
+    w, h = int(np.ceil(x1 - x0)) + 1, int(np.ceil(y1 - y0)) + 1
+    if w * h > MAX_CANVAS_GROWTH * size_ref[0] * size_ref[1]:
+        return None
+    K_rect = np.array([[f, 0, -x0], [0, f, -y0], [0, 0, 1.0]])
+    return RectifiedPair(K_rect @ M1, K_rect @ M2, K_rect, (w, h), B)
+
+
+def disparity_bounds(pair: RectifiedPair, near: float, far: float, max_disparities: int) -> tuple[int, int]:
+    """(minDisparity, numDisparities) for StereoSGBM covering depths [near, far] (num a multiple of 16)."""
+    fB = pair.K_rect[0, 0] * pair.baseline
+    d_lo = int(np.floor(fB / far)) if far > 0 else 0
+    d_hi = int(np.ceil(fB / max(near, 1e-9)))
+    num = int(np.ceil(max(d_hi - d_lo, 16) / 16.0) * 16)
+    cap = int(np.ceil(max_disparities / 16.0) * 16)
+    if num > cap:  # keep the far end (most of a scene), lose the very near
+        num = cap
+    return max(d_lo, 0), num
+
+
+def sgbm_disparity(left: np.ndarray, right: np.ndarray, min_disp: int, num_disp: int, block: int = 5,
+                   uniqueness: int = 5) -> np.ndarray:
+    """Disparity (H, W) float32 of the left image, NaN where invalid (left-right check, speckles, texture)."""
+    cn = 1 if left.ndim == 2 else left.shape[2]
+    m = cv2.StereoSGBM_create(minDisparity=min_disp, numDisparities=num_disp, blockSize=block,
+                              P1=8 * cn * block * block, P2=32 * cn * block * block, disp12MaxDiff=1,
+                              preFilterCap=31, uniquenessRatio=uniqueness, speckleWindowSize=80, speckleRange=2,
+                              mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    d = m.compute(left, right).astype(np.float32) / 16.0
+    d[d < min_disp] = np.nan
+    return d
+
+
+def pair_depth(img_ref: np.ndarray, img_src: np.ndarray, K_ref, cam_from_world_ref, K_src, cam_from_world_src,
+               near: float, far: float, max_disparities: int = 192, block: int = 5,
+               uniqueness: int = 5) -> np.ndarray | None:
+    """Depth (H, W) float32 of the reference image from one partner (NaN where unknown), or None.
+
+    img_ref, img_src : (H, W) uint8 grey images at the scale of K_ref / K_src. Depth is along the
+    reference optical axis, in world units.
+    """
+    h, w = img_ref.shape[:2]
+    pair = rectify(K_ref, cam_from_world_ref, (w, h), K_src, cam_from_world_src, img_src.shape[1::-1])
+    if pair is None:
+        return None
+    W, H = pair.size
+    left = cv2.warpPerspective(img_ref, pair.H_ref, (W, H), flags=cv2.INTER_LINEAR)
+    right = cv2.warpPerspective(img_src, pair.H_src, (W, H), flags=cv2.INTER_LINEAR)
+    d0, nd = disparity_bounds(pair, near, far, max_disparities)
+    disp = sgbm_disparity(left, right, d0, nd, block, uniqueness)
+    # every reference pixel: its place on the rectified canvas, and the homogeneous scale w of H_ref
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    q = pair.H_ref @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
+    qx, qy = (q[0] / q[2]).reshape(h, w).astype(np.float32), (q[1] / q[2]).reshape(h, w).astype(np.float32)
+    valid = np.isfinite(disp).astype(np.float32)
+    d_lin = cv2.remap(np.nan_to_num(disp), qx, qy, cv2.INTER_LINEAR, borderValue=0)
+    v_lin = cv2.remap(valid, qx, qy, cv2.INTER_LINEAR, borderValue=0)
+    d_near = cv2.remap(disp, qx, qy, cv2.INTER_NEAREST, borderValue=np.nan)
+    d_ref = np.where(v_lin > 0.999, d_lin / np.maximum(v_lin, 1e-6), d_near)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = pair.K_rect[0, 0] * pair.baseline / (d_ref * q[2].reshape(h, w))
+    depth[~(depth > 0) | (d_ref <= 0)] = np.nan
+    return depth.astype(np.float32)
+
+
+def combine_pairs(depths: list[np.ndarray], tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel consensus of pairwise depths (N, H, W): (depth (H, W) float32, confidence (H, W) float32).
+
+    The depth is the mean of the pairs agreeing (relative `tol`) with the median of the valid ones;
+    confidence = agreeing pairs / pairs. With two or more pairs a pixel needs two agreeing pairs, so a
+    depth from a single pair survives only when it is the only pair at all.
+    """
+    D = np.stack(depths).astype(np.float32)
+    n = D.shape[0]
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(D, axis=0) if n > 1 else D[0]
+        agree = np.abs(D - med) <= tol * med
+        cnt = agree.sum(0)
+        depth = np.where(cnt > 0, np.nansum(np.where(agree, D, 0), 0) / np.maximum(cnt, 1), np.nan)
+    need = 1 if n == 1 else 2
+    depth[cnt < need] = np.nan
+    conf = (cnt / n).astype(np.float32)
+    conf[~np.isfinite(depth)] = 0
+    return depth.astype(np.float32), conf

@@ -1,0 +1,86 @@
+"""Mesh filtering: degenerate and long-edged triangles, small components (floaters), light smoothing, decimation.
+
+All functions take and return an open3d.geometry.TriangleMesh (legacy), so they test without disk.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def clean(mesh):
+    """Remove degenerate / duplicated triangles and unreferenced vertices (in place; returns the mesh)."""
+    mesh.remove_degenerate_triangles()
+    mesh.remove_duplicated_triangles()
+    mesh.remove_duplicated_vertices()
+    mesh.remove_unreferenced_vertices()
+    return mesh
+
+
+def remove_long_edges(mesh, factor: float) -> int:
+    """Drop triangles whose longest edge exceeds `factor` x the median edge length; returns how many."""
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    if len(F) == 0:
+        return 0
+    e = np.stack([np.linalg.norm(V[F[:, i]] - V[F[:, (i + 1) % 3]], axis=1) for i in range(3)], 1)
+    longest = e.max(1)
+    bad = longest > factor * np.median(e)
+    if bad.any():
+        mesh.remove_triangles_by_mask(bad)
+        mesh.remove_unreferenced_vertices()
+    return int(bad.sum())
+
+
+def remove_small_components(mesh, min_fraction: float) -> tuple[int, int]:
+    """Drop connected components smaller than `min_fraction` of the largest one (floaters).
+
+    Returns (components removed, triangles removed).
+    """
+    if len(mesh.triangles) == 0:
+        return 0, 0
+    labels, counts, _ = mesh.cluster_connected_triangles()
+    labels, counts = np.asarray(labels), np.asarray(counts)
+    small = counts < min_fraction * counts.max()
+    bad = small[labels]
+    if bad.any():
+        mesh.remove_triangles_by_mask(bad)
+        mesh.remove_unreferenced_vertices()
+    return int(small.sum()), int(bad.sum())
+
+
+def smooth(mesh, iterations: int):
+    """Taubin smoothing (lambda/mu: no shrinkage; few iterations keep creases); returns the new mesh."""
+    if iterations <= 0 or len(mesh.triangles) == 0:
+        return mesh
+    out = mesh.filter_smooth_taubin(number_of_iterations=int(iterations))
+    out.vertex_colors = mesh.vertex_colors
+    return out
+
+
+def decimate(mesh, max_faces: int):
+    """Quadric decimation to at most `max_faces` triangles (vertex colours kept); returns the new mesh."""
+    if max_faces <= 0 or len(mesh.triangles) <= max_faces:
+        return mesh
+    return clean(mesh.simplify_quadric_decimation(target_number_of_triangles=int(max_faces)))
+
+
+def filter_mesh(mesh, long_edge_factor: float = 4.0, min_component_fraction: float = 0.05,
+                smooth_iterations: int = 2, max_faces: int = 300_000) -> tuple[object, dict]:
+    """The whole mesh filter; returns (mesh, stats)."""
+    n0 = len(mesh.triangles)
+    clean(mesh)
+    n_long = remove_long_edges(mesh, long_edge_factor)
+    n_comp, n_comp_tri = remove_small_components(mesh, min_component_fraction)
+    mesh = smooth(mesh, smooth_iterations)
+    mesh.compute_vertex_normals()
+    n_pre = len(mesh.triangles)
+    mesh = decimate(mesh, max_faces)
+    mesh.compute_vertex_normals()
+    stats = {"faces_fused": n0, "long_edge_faces_removed": n_long, "components_removed": n_comp,
+             "component_faces_removed": n_comp_tri, "faces_before_decimation": n_pre,
+             "faces": len(mesh.triangles), "vertices": len(mesh.vertices)}
+    return mesh, stats

@@ -1,0 +1,120 @@
+"""Stage `mesh`: fuse the filtered depth maps into WORKSPACE/mesh/scene.ply and scene.obj (SfM frame)."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..console import progress
+from ..errors import InputError, StageFailed
+from ..workspace import Workspace
+from .filtering import filter_mesh
+from .fusion import auto_voxel_size, tsdf_fuse
+
+log = logging.getLogger(__name__)
+
+STAGE = "mesh"
+
+
+@dataclass(frozen=True)
+class MeshConfig:
+    """Options of fusion and mesh filtering."""
+
+    voxel_px: float = 1.5
+    """TSDF voxel edge in pixels of footprint at the median depth (ignored when voxel_size > 0)."""
+    voxel_size: float = 0.0
+    """TSDF voxel edge in world units (0 = from voxel_px)."""
+    trunc_voxels: float = 4.0
+    """TSDF truncation distance in voxels."""
+    weight_threshold: float = 2.0
+    """Views that must have observed a voxel for it to be meshed (TSDF weight)."""
+    long_edge_factor: float = 4.0
+    """Triangles with an edge longer than this x the median edge are removed."""
+    min_component_fraction: float = 0.05
+    """Connected components smaller than this fraction of the largest are removed (floaters)."""
+    smooth_iterations: int = 2
+    """Taubin smoothing iterations (0 = none)."""
+    max_faces: int = 300_000
+    """Decimate to at most this many triangles (0 = keep all)."""
+    colors: bool = True
+    """Vertex colours from the images."""
+
+
+@dataclass(frozen=True)
+class MeshResult:
+    """Paths of the exported mesh and its stats."""
+
+    ply: Path
+    obj: Path
+    stats: dict
+    skipped: bool
+
+
+def _frames(ws: Workspace, colors: bool):
+    from ..dense.depth import load_depth, load_image
+    from ..dense.views import DenseView
+
+    for path in sorted(ws.filtered_depth_path("x").parent.glob("*.npz")):
+        z = load_depth(path)
+        rgb = None
+        if colors:
+            name = _image_name(ws, path.stem)
+            h, w = z["depth"].shape
+            rgb = load_image(ws, DenseView(name, z["K"], z["cam_from_world"], w, h, 1.0), grey=False)
+        yield z["depth"], rgb, z["K"], z["cam_from_world"]
+
+
+def _image_name(ws: Workspace, stem: str) -> str:
+    for p in ws.dense_images_dir.iterdir():
+        if p.stem == stem:
+            return p.name
+    raise InputError(f"no undistorted image for depth map {stem}")
+
+
+def write_mesh(mesh, ply: Path, obj: Path) -> None:
+    """Write the mesh as binary PLY and OBJ (vertex colours), each atomically."""
+    import open3d as o3d
+
+    for path in (ply, obj):
+        with atomic_path(path) as tmp:
+            if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, write_vertex_normals=True,
+                                              write_vertex_colors=True, print_progress=False):
+                raise StageFailed(f"could not write {path}")
+
+
+def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
+    """Fuse, filter and export the scene mesh."""
+    up = ws.stage("depth_filter")
+    if up is None or up.status != "done":
+        raise InputError("run the depth filter stage before meshing")
+    inputs = {"depth_filter": up.fingerprint}
+    if not force and ws.is_done(STAGE, cfg, inputs):
+        return MeshResult(ws.scene_ply, ws.scene_obj, ws.stage(STAGE).stats, True)
+    t0 = ws.begin(STAGE, cfg, inputs)
+    frames = list(progress(_frames(ws, cfg.colors), desc="loading depth", unit="view"))
+    if not frames:
+        ws.fail(STAGE, t0, "no filtered depth maps")
+        raise InputError(f"no filtered depth maps in {ws.filtered_depth_path('x').parent}")
+    focal = float(np.median([f[2][0, 0] for f in frames]))
+    voxel = cfg.voxel_size or auto_voxel_size([f[0] for f in frames], focal, cfg.voxel_px)
+    depth_max = float(max(f[0].max() for f in frames)) * 1.05
+    if voxel <= 0:
+        ws.fail(STAGE, t0, "no depth to fuse")
+        raise StageFailed("the filtered depth maps are empty: nothing to mesh")
+    mesh = tsdf_fuse(frames, voxel, depth_max, cfg.trunc_voxels, cfg.weight_threshold)
+    if len(mesh.triangles) == 0:
+        ws.fail(STAGE, t0, "TSDF fusion gave an empty mesh")
+        raise StageFailed("TSDF fusion produced an empty mesh (try a lower weight threshold or --quality high)")
+    mesh, stats = filter_mesh(mesh, cfg.long_edge_factor, cfg.min_component_fraction, cfg.smooth_iterations,
+                              cfg.max_faces)
+    if not cfg.colors:
+        mesh.vertex_colors.clear() if hasattr(mesh.vertex_colors, "clear") else None
+    ws.mesh_dir.mkdir(parents=True, exist_ok=True)
+    write_mesh(mesh, ws.scene_ply, ws.scene_obj)
+    stats.update(voxel_size=voxel, views=len(frames))
+    ws.finish(STAGE, t0, outputs={"ply": ws.scene_ply, "obj": ws.scene_obj}, stats=stats)
+    return MeshResult(ws.scene_ply, ws.scene_obj, stats, False)
