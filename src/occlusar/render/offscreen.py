@@ -51,7 +51,11 @@ class Renderer:
         pr = self.pyrender
         if self._r.viewport_width != width or self._r.viewport_height != height:
             self._r.viewport_width, self._r.viewport_height = width, height
-        cam = pr.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], znear=znear, zfar=zfar)
+        # OpenCV puts pixel centres at integer coordinates (pixel u covers [u-0.5, u+0.5)); pyrender's
+        # IntrinsicsCamera puts them at u+0.5. Shifting the principal point by half a pixel makes a
+        # world point that projects to (u, v) with K land in the centre of pixel (u, v).
+        cam = pr.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5,
+                                  znear=znear, zfar=zfar)
         pose_gl = opengl_from_opencv_pose(invert(cam_from_world))
         if self._cam_node is not None:
             self.scene.remove_node(self._cam_node)
@@ -73,6 +77,21 @@ class Renderer:
         color, depth = self._r.render(self.scene, flags=flags)
         self._set_visible(None)
         return np.ascontiguousarray(color[..., :3]), depth.astype(np.float32)
+
+    def render_rgba(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
+                    only: list[str] | None = None, light: float = 2.5, znear: float = 0.01,
+                    zfar: float = 1000.0, flat: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Premultiplied colour + coverage (H, W, 4) uint8 and depth (H, W) float32 metres (0 = empty).
+
+        The background is transparent black, so after the 4x multisample resolve the RGB of a silhouette
+        pixel is colour x coverage and alpha is the coverage: blend as `rgb + (1 - a) * frame` (no halo).
+        """
+        self._setup(K, cam_from_world, width, height, light, znear, zfar)
+        self._set_visible(None if only is None else set(only))
+        flags = self.pyrender.RenderFlags.RGBA | (self.pyrender.RenderFlags.FLAT if flat else 0)
+        color, depth = self._r.render(self.scene, flags=flags)
+        self._set_visible(None)
+        return np.ascontiguousarray(color), depth.astype(np.float32)
 
     def render_depth(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
                      only: list[str] | None = None, znear: float = 0.01, zfar: float = 1000.0) -> np.ndarray:

@@ -1,0 +1,114 @@
+"""`occlusar composite`: draw virtual OBJ objects into a video, hidden where the real scene is nearer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..console import summary
+from ..errors import InputError
+
+
+@click.command("composite")
+@click.argument("video", type=click.Path(path_type=Path))
+@click.option("--virtual", "virtual", multiple=True, required=True, type=click.Path(path_type=Path),
+              help="OBJ to draw (MTL/textures beside it); repeat for several. Reconstruction coordinates.")
+@click.option("-w", "--workspace", type=click.Path(path_type=Path), required=True,
+              help="Workspace with the scene mesh (mesh/scene.ply) and tracking map.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
+              help="Output video (.mp4); any other name writes a folder of PNG frames.")
+@click.option("--masks", "masks_dir", type=click.Path(path_type=Path),
+              help="Write DIR/000000.png...: 255 where a virtual pixel is visible after occlusion.")
+@click.option("--poses", "poses_out", type=click.Path(path_type=Path),
+              help="Write the per-frame world_from_cam used (TUM; nan = no pose).")
+@click.option("--poses-in", type=click.Path(path_type=Path),
+              help="Use these poses (TUM world_from_cam per frame, nan = lost) instead of tracking.")
+@click.option("--compare", type=click.Path(path_type=Path),
+              help="Also write a side-by-side video: without | with occlusion handling.")
+@click.option("--intrinsics", type=click.Path(path_type=Path),
+              help='Video camera JSON {"K": 3x3, "width", "height"} (default: the tracker\'s / workspace camera).')
+@click.option("--mesh", type=click.Path(path_type=Path), help="Occluder mesh instead of the workspace's.")
+@click.option("--position", multiple=True, help="x,y,z added to the OBJ's coordinates (once, or once per OBJ).")
+@click.option("--rotation", multiple=True, help="rx,ry,rz degrees about the OBJ origin (extrinsic x, y, z).")
+@click.option("--scale", multiple=True, type=float, help="Uniform scale about the OBJ origin.")
+@click.option("--placement", type=click.Path(path_type=Path),
+              help="JSON placement (one for all, or keyed by OBJ file name); composes with the options above.")
+@click.option("--no-occlusion", is_flag=True, help="Draw the objects over everything (baseline).")
+@click.option("--depth-bias", type=float, default=0.005, show_default=True,
+              help="Relative depth bias: virtual wins where Z_v < Z_real*(1+bias) (no z-fighting on contact).")
+@click.option("--depth-bias-abs", type=float, default=0.0, show_default=True,
+              help="Absolute depth bias in reconstruction units, added to the relative one.")
+@click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
+@click.option("--force", is_flag=True, help="Redo even if the same composite was already made.")
+def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, compare, intrinsics, mesh,
+            position, rotation, scale, placement, no_occlusion, depth_bias, depth_bias_abs, fps, force):
+    """Composite virtual OBJ objects into VIDEO, occluded by the reconstructed scene (depth only).
+
+    VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
+    is composited with its sensor depth as the occluder.
+    """
+    from ..render.stage import CompositeConfig, is_rgbd_folder, run_composite
+    from ..workspace import Workspace
+
+    virtual = [Path(v) for v in virtual]
+    if is_rgbd_folder(video):
+        return _rgbd(video, virtual, workspace, output, masks_dir, poses_out, compare, force)
+    placements = _placements(virtual, position, rotation, scale, placement)
+    cfg = CompositeConfig(video=video, virtual=virtual, output=output, placements=placements,
+                          masks_dir=masks_dir, poses_out=poses_out, compare=compare, poses_in=poses_in,
+                          intrinsics=intrinsics, mesh=mesh, occlusion=not no_occlusion,
+                          depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs, fps=fps)
+    ws = Workspace(workspace)
+    res = run_composite(ws, cfg, force=force)
+    s = res.stats
+    sec = s["seconds"]
+    rows = [("frames", s["frames"]), ("frames without pose (passed through)", s["lost_frames"]),
+            ("frames with objects in view", s["frames_with_objects_in_view"]),
+            ("speed", f"{s['fps']} fps ({s['wall_s']} s)"),
+            ("time split (s)", ", ".join(f"{k} {v}" for k, v in sec.items())),
+            ("output", res.output)]
+    rows += [(k, v) for k, v in (("masks", res.masks_dir), ("poses", res.poses_out),
+                                 ("comparison", res.compare)) if v is not None]
+    if s["objects_never_in_view"]:
+        rows.append(("WARNING outside every frame", ", ".join(s["objects_never_in_view"])))
+    summary("composite", rows)
+
+
+def _per_object(values: tuple, n: int, what: str) -> list:
+    if not values:
+        return [None] * n
+    if len(values) == 1:
+        return list(values) * n
+    if len(values) != n:
+        raise InputError(f"--{what} given {len(values)} times for {n} --virtual objects (give it once or per object)")
+    return list(values)
+
+
+def _placements(virtual, position, rotation, scale, placement_json):
+    """One Placement per OBJ: the JSON's (if any), then the command-line options on top."""
+    from ..render.virtual import Placement, parse_triple, read_placement_json
+
+    n = len(virtual)
+    base = read_placement_json(placement_json, virtual) if placement_json else [None] * n
+    out = []
+    for b, p, r, s in zip(base, _per_object(position, n, "position"), _per_object(rotation, n, "rotation"),
+                          _per_object(scale, n, "scale")):
+        if s is not None and not s > 0:
+            raise InputError(f"--scale must be positive, got {s}")
+        opt = Placement(parse_triple(p, "position") if p else (0.0, 0.0, 0.0),
+                        parse_triple(r, "rotation") if r else (0.0, 0.0, 0.0), 1.0 if s is None else float(s))
+        if b is not None:  # world_from_object = M_options @ M_json
+            opt = Placement(matrix=tuple(map(tuple, opt.world_from_object() @ b.world_from_object())))
+        out.append(opt)
+    return out
+
+
+def _rgbd(video, virtual, workspace, output, masks_dir, poses_out, compare, force):
+    try:
+        from ..rgbd.composite import run_rgbd_composite
+    except ImportError as e:
+        raise InputError(f"{video} is an RGB-D sequence, but RGB-D compositing (occlusar.rgbd.composite) "
+                         "is not available in this build") from e
+    return run_rgbd_composite(video=video, virtual=virtual, workspace=workspace, output=output,
+                              masks_dir=masks_dir, poses_out=poses_out, compare=compare, force=force)

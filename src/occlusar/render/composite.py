@@ -1,0 +1,212 @@
+"""Per-frame compositing: virtual objects drawn only where they are nearer than the real scene.
+
+Two pieces:
+
+* `composite_frame` (pure numpy): given a frame, a rendered virtual layer (premultiplied colour,
+  coverage, depth) and the real scene's depth (a rendered mesh, or a depth sensor), draws the virtual
+  pixels that pass the depth test and returns the frame and the visibility mask. The RGB-D path reuses
+  it with sensor depth as Z_real.
+* `OcclusionRenderer`: renders, for one cam_from_world, the virtual objects in colour and the scene mesh
+  into depth only (it never reaches the colour buffer: the "DepthMask" of the original Unity design),
+  both restricted to the image region the virtual objects' bounding boxes cover.
+
+Depth test with bias. A virtual pixel is visible where ``Z_virtual < Z_real + bias(Z_real)`` with
+``bias = abs_m + rel * Z_real`` (defaults: 0 + 0.5 % of the real depth). A virtual object that rests on
+a real surface shares its depth along the contact (or over a whole face, for a rug on the floor); the
+bias lets the virtual surface win there instead of flickering between the two (z-fighting). It is
+relative by default because a photo reconstruction's scale is arbitrary; 0.5 % is well above the
+24-bit depth buffer's resolution at the near/far planes chosen here, and small enough that a real
+object 1 cm in front of a virtual one at 2 m still hides it. Z_real = 0 means "no real surface there":
+the virtual pixel is visible.
+
+Edges. Rendering is at the frame's own resolution and pixel grid (no resampling). The colour comes out
+of pyrender's 4x multisample resolve premultiplied by coverage, so silhouettes are blended as
+``rgb + (1 - a) * frame`` without dark or bright halos; occlusion edges follow the per-pixel depth test.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import project
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DepthBias:
+    """Virtual wins the depth test where Z_virtual < Z_real + abs_m + rel * Z_real (world units)."""
+
+    abs_m: float = 0.0
+    rel: float = 0.005
+
+    def threshold(self, real_depth: np.ndarray) -> np.ndarray:
+        return real_depth + (self.abs_m + self.rel * real_depth)
+
+
+Roi = tuple[int, int, int, int]  # x0, y0, x1, y1 (half-open), pixels
+
+
+def visibility_mask(virtual_depth: np.ndarray, real_depth: np.ndarray | None,
+                    bias: DepthBias = DepthBias()) -> np.ndarray:
+    """Boolean (H, W): a virtual surface is there and (no real depth test, or it passes the test)."""
+    vis = virtual_depth > 0
+    if real_depth is None:
+        return vis
+    return vis & ((real_depth <= 0) | (virtual_depth < bias.threshold(real_depth)))
+
+
+def composite_frame(frame_rgb: np.ndarray, virtual_rgb: np.ndarray, virtual_depth: np.ndarray,
+                    real_depth: np.ndarray | None, depth_bias: DepthBias = DepthBias(),
+                    virtual_alpha: np.ndarray | None = None, roi: Roi | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Draw virtual pixels nearer than the real scene into a copy of the frame.
+
+    Parameters
+    ----------
+    frame_rgb : (H, W, 3) uint8, the camera frame.
+    virtual_rgb : (h, w, 3) uint8, virtual colour; premultiplied by `virtual_alpha` when that is given.
+    virtual_depth : (h, w) float, virtual depth along the optical axis, 0 = no virtual surface.
+    real_depth : (h, w) or (H, W) float, the real scene's depth (0 = none); None = no occlusion handling.
+    depth_bias : see `DepthBias`.
+    virtual_alpha : (h, w) uint8 coverage, or None for opaque.
+    roi : (x0, y0, x1, y1) where the (h, w) layers sit in the frame; None = the layers are full frame.
+
+    Returns
+    -------
+    out_rgb : (H, W, 3) uint8, the composited frame.
+    mask : (H, W) uint8, 255 where a virtual pixel is visible after occlusion, else 0.
+    """
+    H, W = frame_rgb.shape[:2]
+    x0, y0, x1, y1 = roi if roi is not None else (0, 0, W, H)
+    if virtual_depth.shape != (y1 - y0, x1 - x0):
+        raise ValueError(f"virtual layer {virtual_depth.shape} does not match roi {(y1 - y0, x1 - x0)}")
+    if real_depth is not None and real_depth.shape == (H, W) and (H, W) != virtual_depth.shape:
+        real_depth = real_depth[y0:y1, x0:x1]
+    vis = visibility_mask(virtual_depth, real_depth, depth_bias)
+    out = frame_rgb.copy()
+    mask = np.zeros((H, W), np.uint8)
+    if not vis.any():
+        return out, mask
+    mask[y0:y1, x0:x1][vis] = 255
+    region = out[y0:y1, x0:x1]
+    v = virtual_rgb[vis].astype(np.uint16)
+    if virtual_alpha is None:
+        region[vis] = v
+    else:
+        inv = 255 - virtual_alpha[vis].astype(np.uint16)[:, None]
+        f = region[vis].astype(np.uint16)
+        region[vis] = np.minimum(v + (f * inv + 127) // 255, 255).astype(np.uint8)
+    return out, mask
+
+
+@dataclass
+class Layers:
+    """What `OcclusionRenderer.render` produced for one pose, all (h, w) arrays inside `roi`."""
+
+    roi: Roi
+    rgb: np.ndarray  # (h, w, 3) uint8 premultiplied virtual colour
+    alpha: np.ndarray  # (h, w) uint8 coverage
+    depth: np.ndarray  # (h, w) float32 virtual depth, 0 = none
+    real_depth: np.ndarray | None  # (h, w) float32 scene depth, 0 = none; None without a scene mesh
+    in_view: list[str]  # names of the virtual objects whose boxes reach the image
+    render_s: float = 0.0
+
+
+class OcclusionRenderer:
+    """Renders virtual objects (colour) and the scene mesh (depth only) for a pose, inside the objects' ROI.
+
+    Uses one `Renderer` for its lifetime. The ROI is the bounding rectangle of the projected
+    bounding-box corners of the objects, plus `margin` pixels, grown to a multiple of `quantum` pixels
+    (so the offscreen framebuffer is not reallocated every frame). Rendering a crop is exact: the
+    principal point is shifted by the crop's integer offset, so the pixel grid is unchanged.
+    """
+
+    def __init__(self, K: np.ndarray, width: int, height: int, objects: list, scene_mesh=None,
+                 renderer=None, margin: int = 2, quantum: int = 32, light: float = 2.5):
+        from .offscreen import Renderer
+
+        self.K = np.asarray(K, dtype=np.float64)
+        self.width, self.height = int(width), int(height)
+        self.objects = list(objects)
+        self.margin, self.quantum, self.light = margin, quantum, light
+        self.renderer = renderer or Renderer(self.width, self.height)
+        self._own_renderer = renderer is None
+        self.names = [f"virtual:{i}:{o.name}" for i, o in enumerate(self.objects)]
+        for name, o in zip(self.names, self.objects):
+            self.renderer.add_mesh(name, o.scene, pose=o.world_from_object)
+        self.has_scene = scene_mesh is not None
+        if self.has_scene:
+            self.renderer.add_mesh("scene", scene_mesh)
+        corners = [o.corners_world() for o in self.objects]
+        pts = np.concatenate(corners + ([np.asarray(scene_mesh.bounds)] if self.has_scene else []))
+        diag = float(np.linalg.norm(pts.max(0) - pts.min(0))) or 1.0
+        # near/far from the scene's size (a reconstruction's units are arbitrary): 24-bit depth keeps
+        # ~1e-4 relative precision at 100 x znear, far below the depth bias.
+        self.znear, self.zfar = 1e-4 * diag, 1e3 * diag
+        self._corners = corners
+
+    def object_rects(self, cam_from_world: np.ndarray) -> list[Roi | None]:
+        """Per object: its bounding box's image rectangle (clipped), None when it cannot reach the image."""
+        out = []
+        for c in self._corners:
+            uv, z = project(self.K, cam_from_world, c)
+            if np.all(z <= self.znear):
+                out.append(None)
+                continue
+            if np.any(z <= self.znear):  # the box straddles the camera plane: it may cover anything
+                out.append((0, 0, self.width, self.height))
+                continue
+            x0, y0 = np.floor(uv.min(0)).astype(int) - self.margin
+            x1, y1 = np.ceil(uv.max(0)).astype(int) + 1 + self.margin
+            x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, self.width), min(y1, self.height)
+            out.append((x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None)
+        return out
+
+    def roi(self, rects: list[Roi | None]) -> Roi | None:
+        """Union of the object rectangles, grown to a multiple of `quantum` inside the image."""
+        rects = [r for r in rects if r is not None]
+        if not rects:
+            return None
+        x0, y0 = min(r[0] for r in rects), min(r[1] for r in rects)
+        x1, y1 = max(r[2] for r in rects), max(r[3] for r in rects)
+        q = self.quantum
+        w = min(self.width, -(-(x1 - x0) // q) * q)
+        h = min(self.height, -(-(y1 - y0) // q) * q)
+        x0, y0 = min(x0, self.width - w), min(y0, self.height - h)
+        return x0, y0, x0 + w, y0 + h
+
+    def render(self, cam_from_world: np.ndarray, occlusion: bool = True) -> Layers | None:
+        """Virtual colour/coverage/depth and scene depth inside the ROI; None when no object is in view."""
+        t0 = time.perf_counter()
+        rects = self.object_rects(cam_from_world)
+        roi = self.roi(rects)
+        if roi is None:
+            return None
+        x0, y0, x1, y1 = roi
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        w, h = x1 - x0, y1 - y0
+        rgba, depth = self.renderer.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light,
+                                                znear=self.znear, zfar=self.zfar)
+        real = None
+        if occlusion and self.has_scene and np.any(depth > 0):
+            real = self.renderer.render_depth(K, cam_from_world, w, h, only=["scene"],
+                                              znear=self.znear, zfar=self.zfar)
+        elif occlusion and self.has_scene:
+            real = np.zeros_like(depth)
+        in_view = [o.name for o, r in zip(self.objects, rects) if r is not None]
+        return Layers(roi, rgba[..., :3], rgba[..., 3], depth, real, in_view, time.perf_counter() - t0)
+
+    def close(self) -> None:
+        for name in self.names:
+            self.renderer.remove_mesh(name)
+        if self.has_scene:
+            self.renderer.remove_mesh("scene")
+        if self._own_renderer:
+            self.renderer.close()

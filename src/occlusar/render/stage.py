@@ -1,0 +1,367 @@
+"""The composite stage: a video, a pose per frame and the scene mesh -> the video with virtual objects.
+
+`run_composite(ws, cfg)` renders, per frame with a pose, the virtual objects in colour and the workspace's
+scene mesh into depth only (`OcclusionRenderer`), draws the virtual pixels nearer than the scene
+(`composite_frame`), and writes the video (H.264, same size, frame count and rate), optionally the
+visibility masks, the poses and a side-by-side without/with occlusion handling. Frames without a pose
+pass through unchanged and are counted. Every output is written under a temporary name and renamed
+into place only when the whole video is done.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..console import progress
+from ..errors import InputError
+from ..geometry import invert
+from ..poses_io import read_tum, write_tum
+from ..video_io import VIDEO_SUFFIXES, FrameSource, VideoWriter, open_frames
+from ..workspace import Workspace, fingerprint_files
+from .composite import DepthBias, OcclusionRenderer, composite_frame
+from .virtual import Placement, VirtualObject, load_virtual
+
+log = logging.getLogger(__name__)
+
+STAGE = "composite"
+TIMED = ("decode", "tracking", "rendering", "compositing", "encode")
+
+
+@dataclass
+class CompositeConfig:
+    """Options of `occlusar composite`."""
+
+    video: Path
+    """Input video file or folder of frames."""
+    virtual: list[Path]
+    """OBJ files (MTL and textures beside them); coordinates are reconstruction coordinates."""
+    output: Path
+    """Output video (.mp4, ...) or, for any other name, a folder of PNG frames."""
+    placements: list[Placement] = field(default_factory=list)
+    """One placement per OBJ (composed on top of its own coordinates); empty = none."""
+    masks_dir: Path | None = None
+    """Write DIR/000000.png...: 8-bit, 255 where a virtual pixel is visible after occlusion."""
+    poses_out: Path | None = None
+    """Write the per-frame world_from_cam used (TUM format, nan = no pose)."""
+    compare: Path | None = None
+    """Write a side-by-side video: without occlusion handling | with it."""
+    poses_in: Path | None = None
+    """Use these poses (TUM world_from_cam, one line per frame, nan = lost) instead of tracking."""
+    intrinsics: Path | None = None
+    """JSON with the video camera: {"K": 3x3, "width", "height"} (or under "video"); default: tracker's."""
+    mesh: Path | None = None
+    """Scene mesh to use as the occluder instead of the workspace's mesh/scene.ply."""
+    occlusion: bool = True
+    """False draws the virtual objects over everything (the no-occlusion baseline)."""
+    depth_bias_rel: float = 0.005
+    """Relative depth bias: virtual wins where Z_v < Z_real * (1 + rel) + abs (see render.composite)."""
+    depth_bias_abs: float = 0.0
+    """Absolute depth bias in world units."""
+    fps: float = 30.0
+    """Frame rate of a folder of frames."""
+
+
+@dataclass(frozen=True)
+class CompositeResult:
+    """Paths written and per-run statistics (frames, lost frames, timings)."""
+
+    output: Path
+    masks_dir: Path | None
+    poses_out: Path | None
+    compare: Path | None
+    stats: dict
+
+
+# ---- inputs -------------------------------------------------------------------------------------
+
+def read_intrinsics_json(path: Path) -> tuple[np.ndarray, int, int]:
+    """K (3, 3), width, height from {"K", "width", "height"} or {"video": {...}} (the synth truth layout)."""
+    try:
+        d = json.loads(Path(path).read_text())
+        d = d.get("video", d)
+        K = np.asarray(d["K"], dtype=np.float64).reshape(3, 3)
+        return K, int(d["width"]), int(d["height"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(f"cannot read intrinsics {path}: expected JSON with K (3x3), width, height ({e})") from e
+
+
+def _scaled_K(K: np.ndarray, w0: int, h0: int, w: int, h: int, src: str) -> np.ndarray:
+    if (w0, h0) == (w, h):
+        return K
+    if abs(w / w0 - h / h0) > 0.01 * w / w0:
+        raise InputError(f"{src} is for {w0}x{h0} but the video is {w}x{h} (another aspect ratio); "
+                         "give the video's intrinsics with --intrinsics")
+    S = np.diag([w / w0, h / h0, 1.0])
+    K2 = S @ K
+    K2[0, 2] = (K[0, 2] + 0.5) * w / w0 - 0.5  # pixel centres at integers (OpenCV)
+    K2[1, 2] = (K[1, 2] + 0.5) * h / h0 - 0.5
+    return K2
+
+
+def load_scene_mesh(ws: Workspace, override: Path | None):
+    """The occluder mesh (trimesh.Trimesh): `override` or the workspace's mesh/scene.ply."""
+    import trimesh
+
+    path = Path(override) if override else ws.scene_ply
+    if not path.is_file():
+        if override:
+            raise InputError(f"scene mesh {path} does not exist")
+        raise InputError(f"workspace {ws.root} has no scene mesh ({path.relative_to(ws.root)}); "
+                         "run `occlusar reconstruct` first, or pass --mesh")
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as e:
+        raise InputError(f"cannot load scene mesh {path}: {e.__class__.__name__}: {e}") from e
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InputError(f"scene mesh {path} has no triangles")
+    return mesh, path
+
+
+def _check_writable(path: Path | None, what: str) -> None:
+    if path is None:
+        return
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe = path.parent / f".tmp-probe-{path.name}"
+        probe.touch()
+        probe.unlink()
+    except OSError as e:
+        raise InputError(f"cannot write {what} {path}: {e.strerror or e}") from e
+
+
+def is_rgbd_folder(path: Path) -> bool:
+    """An RGB-D sequence: a folder with depth.txt (TUM) or color/ and depth/ subfolders."""
+    path = Path(path)
+    return path.is_dir() and ((path / "depth.txt").is_file() or
+                              ((path / "color").is_dir() and (path / "depth").is_dir()))
+
+
+class _PoseSource:
+    """cam_from_world per frame from a TUM file (world_from_cam per line) or from the tracker."""
+
+    def __init__(self, ws: Workspace, cfg: CompositeConfig, src: FrameSource):
+        self.tracker = None
+        self.K = None
+        if cfg.poses_in is not None:
+            _, wfc = read_tum(cfg.poses_in)
+            if len(wfc) < src.count:
+                raise InputError(f"{cfg.poses_in} has {len(wfc)} poses but the video has {src.count} frames")
+            if len(wfc) > src.count:
+                log.warning("%s has %d poses for %d frames; using the first %d", cfg.poses_in, len(wfc),
+                            src.count, src.count)
+            self.world_from_cam = wfc
+        else:
+            self.tracker, self.K = _make_tracker(ws, src)
+
+    def cam_from_world(self, i: int, rgb: np.ndarray) -> np.ndarray | None:
+        if self.tracker is None:
+            if i >= len(self.world_from_cam):
+                return None
+            T = self.world_from_cam[i]
+            return invert(T) if np.all(np.isfinite(T)) else None
+        fp = self.tracker.process(rgb)
+        return None if fp.cam_from_world is None else np.asarray(fp.cam_from_world, dtype=np.float64)
+
+
+def _make_tracker(ws: Workspace, src: FrameSource):
+    """The model tracker of `occlusar.track` for this workspace and video, and its intrinsics K."""
+    try:
+        from ..track import tracker as track_mod  # engineer D's module
+    except ImportError as e:
+        raise InputError("tracking is not available in this build; give per-frame poses with --poses-in") from e
+    tr = track_mod.make_tracker(ws, src.width, src.height)
+    return tr, np.asarray(tr.K, dtype=np.float64)
+
+
+def _resolve_K(ws: Workspace, cfg: CompositeConfig, src: FrameSource, poses: _PoseSource) -> np.ndarray:
+    if cfg.intrinsics is not None:
+        K, w, h = read_intrinsics_json(cfg.intrinsics)
+        return _scaled_K(K, w, h, src.width, src.height, f"intrinsics {cfg.intrinsics}")
+    if poses.K is not None:
+        return poses.K
+    if ws.sparse_dir.is_dir():
+        from ..sfm.colmap_adapter import read_model
+
+        cam = next(iter(read_model(ws.sparse_dir).cameras.values()))
+        log.info("video intrinsics: the photos' camera (%s) scaled to %dx%d", cam.model, src.width, src.height)
+        return _scaled_K(np.asarray(cam.K), cam.width, cam.height, src.width, src.height,
+                         f"the workspace camera ({ws.sparse_dir})")
+    raise InputError("no intrinsics for the video: pass --intrinsics JSON (K, width, height)")
+
+
+def load_objects(cfg: CompositeConfig) -> list[VirtualObject]:
+    if not cfg.virtual:
+        raise InputError("no virtual object: give at least one --virtual OBJ")
+    placements = cfg.placements or [Placement()] * len(cfg.virtual)
+    if len(placements) != len(cfg.virtual):
+        raise InputError(f"{len(placements)} placements for {len(cfg.virtual)} --virtual objects")
+    return [load_virtual(p, pl) for p, pl in zip(cfg.virtual, placements)]
+
+
+def _inputs(cfg: CompositeConfig, mesh_path: Path) -> dict:
+    video = Path(cfg.video)
+    files = sorted(video.iterdir()) if video.is_dir() else [video]
+    objs = []
+    for p in cfg.virtual:  # the OBJ and everything beside it (MTL, textures)
+        objs += [f for f in Path(p).parent.iterdir() if f.is_file()]
+    extra = [p for p in (cfg.poses_in, cfg.intrinsics) if p is not None]
+    return {"video": fingerprint_files(files), "virtual": fingerprint_files(objs),
+            "mesh": fingerprint_files([mesh_path]), "extra": fingerprint_files(extra)}
+
+
+# ---- outputs ------------------------------------------------------------------------------------
+
+class _FrameSink:
+    """A video file (VideoWriter) or a folder of PNG frames written atomically."""
+
+    def __init__(self, stack: contextlib.ExitStack, path: Path, fps: float, width: int, height: int):
+        self.video = Path(path).suffix.lower() in VIDEO_SUFFIXES
+        if self.video:
+            self.writer = stack.enter_context(VideoWriter(path, fps, width, height))
+        else:
+            self.folder = stack.enter_context(atomic_path(path))
+            self.folder.mkdir(parents=True)
+        self.n = 0
+
+    def write(self, rgb: np.ndarray) -> None:
+        import cv2
+
+        if self.video:
+            self.writer.write(rgb)
+        else:
+            cv2.imwrite(str(self.folder / f"{self.n:06d}.png"), rgb[..., ::-1])
+        self.n += 1
+
+
+def _write_mask(folder: Path, i: int, mask: np.ndarray) -> None:
+    import cv2
+
+    cv2.imwrite(str(folder / f"{i:06d}.png"), mask, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+
+
+# ---- the stage ----------------------------------------------------------------------------------
+
+def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, renderer=None) -> CompositeResult:
+    """Composite the virtual objects into every frame of `cfg.video`; see the module docstring."""
+    src = open_frames(cfg.video, cfg.fps)
+    objects = load_objects(cfg)
+    mesh, mesh_path = load_scene_mesh(ws, cfg.mesh)
+    for p, what in ((cfg.output, "output"), (cfg.masks_dir, "masks folder"), (cfg.poses_out, "poses file"),
+                    (cfg.compare, "comparison video")):
+        _check_writable(p, what)
+    inputs = _inputs(cfg, mesh_path)
+    if not force and ws.is_done(STAGE, cfg, inputs):
+        rec = ws.stage(STAGE)
+        log.info("composite: unchanged inputs and options, outputs kept (use --force to redo)")
+        return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, rec.stats)
+    poses = _PoseSource(ws, cfg, src)
+    K = _resolve_K(ws, cfg, src, poses)
+    t0 = ws.begin(STAGE, cfg, inputs)
+    try:
+        stats = _composite_loop(cfg, src, poses, K, objects, mesh, renderer)
+    except BaseException as e:
+        ws.fail(STAGE, t0, f"{e.__class__.__name__}: {e}")
+        raise
+    outputs = {"output": cfg.output.resolve()}
+    for k in ("masks_dir", "poses_out", "compare"):
+        if getattr(cfg, k) is not None:
+            outputs[k] = Path(getattr(cfg, k)).resolve()
+    ws.finish(STAGE, t0, outputs=outputs, stats=stats)
+    return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, stats)
+
+
+def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, K: np.ndarray,
+                    objects: list[VirtualObject], mesh, renderer) -> dict:
+    bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
+    occ = OcclusionRenderer(K, src.width, src.height, objects, mesh if cfg.occlusion else None, renderer)
+    t = dict.fromkeys(TIMED, 0.0)
+    n = lost = in_view = 0
+    roi_px = visible_px = 0
+    seen = dict.fromkeys((o.name for o in objects), 0)
+    times, world_from_cam = [], []
+    t_start = time.perf_counter()
+    try:
+        with contextlib.ExitStack() as stack:
+            out = _FrameSink(stack, cfg.output, src.fps, src.width, src.height)
+            cmp_out = _FrameSink(stack, cfg.compare, src.fps, 2 * src.width, src.height) if cfg.compare else None
+            masks = None
+            if cfg.masks_dir is not None:
+                masks = stack.enter_context(atomic_path(cfg.masks_dir))
+                masks.mkdir(parents=True)
+            frames = iter(src.frames())
+            bar = progress(total=src.count, desc="composite", unit="frame")
+            stack.callback(bar.close)
+            while True:
+                c = time.perf_counter()
+                item = next(frames, None)
+                t["decode"] += time.perf_counter() - c
+                if item is None:
+                    break
+                i, ti, rgb = item
+                c = time.perf_counter()
+                cfw = poses.cam_from_world(i, rgb)
+                t["tracking"] += time.perf_counter() - c
+                times.append(ti)
+                world_from_cam.append(None if cfw is None else invert(cfw))
+                layers = None
+                if cfw is None:
+                    lost += 1
+                else:
+                    c = time.perf_counter()
+                    layers = occ.render(cfw, occlusion=cfg.occlusion)
+                    t["rendering"] += time.perf_counter() - c
+                c = time.perf_counter()
+                if layers is None:
+                    frame, mask = rgb, None
+                else:
+                    in_view += 1
+                    for name in layers.in_view:
+                        seen[name] += 1
+                    frame, mask = composite_frame(rgb, layers.rgb, layers.depth, layers.real_depth, bias,
+                                                  layers.alpha, layers.roi)
+                    x0, y0, x1, y1 = layers.roi
+                    roi_px += (x1 - x0) * (y1 - y0)
+                    visible_px += int(np.count_nonzero(mask))
+                plain = None
+                if cmp_out is not None:
+                    plain = rgb if layers is None else composite_frame(
+                        rgb, layers.rgb, layers.depth, None, bias, layers.alpha, layers.roi)[0]
+                t["compositing"] += time.perf_counter() - c
+                c = time.perf_counter()
+                out.write(frame)
+                if cmp_out is not None:
+                    cmp_out.write(np.concatenate([plain, frame], axis=1))
+                if masks is not None:
+                    _write_mask(masks, i, mask if mask is not None else np.zeros(rgb.shape[:2], np.uint8))
+                t["encode"] += time.perf_counter() - c
+                n += 1
+                bar.update(1)
+                bar.set_postfix(lost=lost)
+            if n == 0:
+                raise InputError(f"no frames decoded from {cfg.video}")
+            c = time.perf_counter()
+        t["encode"] += time.perf_counter() - c  # flushing the encoders on close
+    finally:
+        occ.close()
+    if cfg.poses_out is not None:
+        write_tum(cfg.poses_out, np.array(times), world_from_cam)
+    for name, k in seen.items():
+        if k == 0:
+            log.warning("virtual object %s is outside every frame (never reaches the image)", name)
+    wall = time.perf_counter() - t_start
+    return {"frames": n, "lost_frames": lost, "frames_with_objects_in_view": in_view,
+            "objects_never_in_view": [k for k, v in seen.items() if v == 0],
+            "visible_virtual_px": visible_px,
+            "mean_roi_fraction": round(roi_px / max(in_view, 1) / (src.width * src.height), 4),
+            "fps": round(n / wall, 2), "wall_s": round(wall, 3),
+            "seconds": {k: round(v, 3) for k, v in t.items()},
+            "depth_bias": asdict(bias), "occlusion": cfg.occlusion}

@@ -1,0 +1,139 @@
+"""Virtual objects: OBJ (+ MTL materials and textures) loading and placement in reconstruction coordinates.
+
+With no placement an OBJ's own coordinates are taken as reconstruction (world) coordinates, so an object
+exported from a tool that loaded `mesh/scene.obj` lands where it was placed. A `Placement` composes on
+top: `world_from_object = T(position) @ R(rotation) @ S(scale)`, i.e. scale and rotation act about the
+OBJ's origin, then the translation moves it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..errors import InputError
+from ..geometry import se3
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where to put an OBJ: position (3,) world units, rotation (3,) degrees (extrinsic x, y, z), scale."""
+
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    scale: float = 1.0
+    matrix: tuple | None = None  # optional explicit world_from_object (4x4 nested tuple), applied last
+
+    def world_from_object(self) -> np.ndarray:
+        """(4, 4) float64 transform from OBJ coordinates to reconstruction (world) coordinates."""
+        T = se3(Rotation.from_euler("xyz", self.rotation_deg, degrees=True).as_matrix() * self.scale,
+                self.position)
+        if self.matrix is not None:
+            T = np.asarray(self.matrix, dtype=np.float64) @ T
+        return T
+
+
+@dataclass
+class VirtualObject:
+    """One loaded OBJ: its trimesh.Scene (object coordinates) and world_from_object (4, 4)."""
+
+    name: str
+    path: Path
+    scene: object  # trimesh.Scene
+    world_from_object: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    def corners_world(self) -> np.ndarray:
+        """The 8 corners (8, 3) of the object's bounding box, world frame."""
+        lo, hi = np.asarray(self.scene.bounds, dtype=np.float64)
+        c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        return c @ self.world_from_object[:3, :3].T + self.world_from_object[:3, 3]
+
+
+def load_virtual(path: str | Path, placement: Placement | None = None, name: str | None = None) -> VirtualObject:
+    """Load an OBJ with its MTL materials and textures; InputError naming the file if it is unusable."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"virtual object {path} does not exist")
+    try:
+        scene = trimesh.load(str(path), force="scene", process=False)
+    except Exception as e:  # trimesh raises many types on garbage
+        raise InputError(f"cannot load virtual object {path}: {e.__class__.__name__}: {e}") from e
+    geoms = [g for g in scene.geometry.values() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+    if not geoms:
+        raise InputError(f"virtual object {path} has no triangles (not a usable OBJ)")
+    bounds = np.asarray(scene.bounds, dtype=np.float64)
+    if not np.all(np.isfinite(bounds)):
+        raise InputError(f"virtual object {path} has non-finite vertex coordinates")
+    T = (placement or Placement()).world_from_object()
+    return VirtualObject(name or path.stem, path, scene, T)
+
+
+def _triple(v, what: str, src: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(x) for x in (v.split(",") if isinstance(v, str) else v))
+    except (TypeError, ValueError):
+        vals = ()
+    if len(vals) != 3 or not all(np.isfinite(vals)):
+        raise InputError(f"{src}: {what} must be three numbers x,y,z, got {v!r}")
+    return vals
+
+
+def parse_triple(text: str, what: str) -> tuple[float, float, float]:
+    """'x,y,z' -> (x, y, z); InputError naming the option on bad text."""
+    return _triple(text, what, f"--{what}")
+
+
+def placement_from_dict(d: dict, src: str) -> Placement:
+    """A Placement from {"position": [x,y,z], "rotation_deg": [rx,ry,rz], "scale": s, "matrix": 4x4}."""
+    if not isinstance(d, dict):
+        raise InputError(f"{src}: a placement must be a JSON object, got {type(d).__name__}")
+    unknown = set(d) - {"position", "rotation_deg", "rotation", "scale", "matrix"}
+    if unknown:
+        raise InputError(f"{src}: unknown placement keys {sorted(unknown)}")
+    matrix = None
+    if "matrix" in d:
+        m = np.asarray(d["matrix"], dtype=np.float64)
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+            raise InputError(f"{src}: matrix must be 4x4 numbers")
+        matrix = tuple(map(tuple, m))
+    scale = float(d.get("scale", 1.0))
+    if not scale > 0:
+        raise InputError(f"{src}: scale must be positive, got {scale}")
+    return Placement(_triple(d.get("position", (0, 0, 0)), "position", src),
+                     _triple(d.get("rotation_deg", d.get("rotation", (0, 0, 0))), "rotation", src), scale, matrix)
+
+
+def read_placement_json(path: str | Path, obj_paths: list[Path]) -> list[Placement]:
+    """Placements for `obj_paths` from a JSON file.
+
+    The file is either one placement object (applies to every OBJ) or a mapping from OBJ file name
+    or stem to a placement (OBJs not named get no placement).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"cannot read placement file {path}: {e}") from e
+    if isinstance(data, dict) and set(data) <= {"position", "rotation_deg", "rotation", "scale", "matrix"}:
+        p = placement_from_dict(data, str(path))
+        return [p] * len(obj_paths)
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a placement object or a mapping of OBJ names to placements")
+    known = {k for o in obj_paths for k in (o.name, o.stem)}
+    for k in data:
+        if k not in known:
+            raise InputError(f"{path}: placement for {k!r}, which is not among the --virtual objects")
+    out = []
+    for o in obj_paths:
+        d = data.get(o.name, data.get(o.stem))
+        out.append(Placement() if d is None else placement_from_dict(d, f"{path} [{o.name}]"))
+    return out

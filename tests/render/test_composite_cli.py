@@ -1,0 +1,126 @@
+"""`occlusar composite` end to end on a small rendered scene with known poses (no SfM in the loop)."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from occlusar.cli import main
+from occlusar.geometry import invert, se3
+from occlusar.metrics import pooled_iou
+from occlusar.poses_io import write_tum
+from occlusar.render.offscreen import Renderer
+from occlusar.video_io import VideoWriter, open_frames
+
+W, H, N = 96, 64, 6
+K = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+
+
+def look_at(center, target, up=(0, 0, 1)):
+    z = np.asarray(target, float) - center
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return se3(R, -R @ np.asarray(center, float))
+
+
+def box(lo, hi, color):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    m = trimesh.creation.box(hi - lo, transform=se3(np.eye(3), (lo + hi) / 2))
+    m.visual.face_colors = color
+    return m
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """A floor and a pillar (the real scene), a video orbiting them, truth masks for a virtual box."""
+    d = tmp_path_factory.mktemp("scene")
+    real = trimesh.util.concatenate([box([-3, -3, -0.1], [3, 3, 0], [90, 120, 90, 255]),
+                                     box([-0.15, -0.9, 0], [0.15, -0.6, 1.0], [200, 80, 60, 255])])
+    virt = box([-0.3, -0.3, 0], [0.3, 0.3, 0.5], [60, 90, 220, 255])
+    virt.export(d / "virt.obj")
+    ws = d / "ws"
+    (ws / "mesh").mkdir(parents=True)
+    real.export(ws / "mesh" / "scene.ply")
+    cfws = [look_at([2.2 * np.sin(a), -2.2 * np.cos(a), 1.0], [0, 0, 0.3]) for a in np.linspace(-0.5, 0.5, N)]
+    r = Renderer(W, H)
+    r.add_mesh("real", real)
+    r.add_mesh("virt", virt)
+    truth = []
+    with VideoWriter(d / "video.mp4", 10.0, W, H) as vw:
+        for cfw in cfws:
+            rgb, real_d = r.render(K, cfw, W, H, only=["real"])
+            virt_d = r.render_depth(K, cfw, W, H, only=["virt"])
+            vw.write(rgb)
+            truth.append((virt_d > 0) & ((real_d == 0) | (virt_d < real_d)))
+    r.close()
+    wfc = [invert(c) for c in cfws]
+    wfc[2] = None  # tracking lost on frame 2
+    write_tum(d / "poses.txt", np.arange(N) / 10.0, wfc)
+    (d / "intr.json").write_text(json.dumps({"video": {"K": K.tolist(), "width": W, "height": H}}))
+    truth[2][:] = False
+    return d, ws, truth
+
+
+def composite(d, ws, *extra):
+    args = ["composite", str(d / "video.mp4"), "--virtual", str(d / "virt.obj"), "-w", str(ws),
+            "--poses-in", str(d / "poses.txt"), "--intrinsics", str(d / "intr.json"), *extra]
+    with pytest.raises(SystemExit) as e:
+        main(args)
+        raise SystemExit(0)
+    return e.value.code
+
+
+def read_masks(folder):
+    return [cv2.imread(str(folder / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED) for i in range(N)]
+
+
+def test_composite_video_masks_poses_compare(scene, tmp_path, capsys):
+    d, ws, truth = scene
+    out = tmp_path / "out.mp4"
+    code = composite(d, ws, "-o", str(out), "--masks", str(tmp_path / "m"), "--poses", str(tmp_path / "p.txt"),
+                     "--compare", str(tmp_path / "cmp.mp4"), "--force")
+    assert code == 0, capsys.readouterr().err
+    src = open_frames(out)
+    assert (src.width, src.height, src.count) == (W, H, N) and abs(src.fps - 10.0) < 1e-6
+    assert open_frames(tmp_path / "cmp.mp4").width == 2 * W
+    masks = read_masks(tmp_path / "m")
+    assert all(m.shape == (H, W) and m.dtype == np.uint8 for m in masks)
+    assert set(np.unique(np.concatenate([m.ravel() for m in masks]))) <= {0, 255}
+    iou = pooled_iou(masks, truth)
+    assert iou > 0.95, iou
+    # the pillar really hides part of the box: drawing without occlusion is clearly worse
+    code = composite(d, ws, "-o", str(tmp_path / "plain.mp4"), "--masks", str(tmp_path / "m0"), "--no-occlusion")
+    assert code == 0
+    assert pooled_iou(read_masks(tmp_path / "m0"), truth) < iou - 0.05
+    # the lost frame passes through unchanged (up to the codec) and is reported
+    assert masks[2].max() == 0
+    assert "without pose" in capsys.readouterr().out
+    lines = (tmp_path / "p.txt").read_text().splitlines()
+    assert len(lines) == N and "nan" in lines[2] and "nan" not in lines[1]
+
+
+def test_bad_inputs_are_one_line_errors(scene, tmp_path, capsys):
+    d, ws, _ = scene
+    assert composite(d, ws, "--virtual", str(tmp_path / "missing.obj"), "-o", str(tmp_path / "o.mp4")) != 0
+    assert "missing.obj" in capsys.readouterr().err
+    empty_ws = tmp_path / "empty_ws"
+    assert composite(d, empty_ws, "-o", str(tmp_path / "o.mp4")) != 0
+    err = capsys.readouterr().err
+    assert "no scene mesh" in err and err.count("\n") == 1
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert composite(d, ws, "-o", str(blocker / "o.mp4")) != 0
+    assert "cannot write" in capsys.readouterr().err
+    assert not (tmp_path / "o.mp4").exists()
+
+
+def test_object_outside_every_frame_warns(scene, tmp_path, capsys):
+    d, ws, _ = scene
+    code = composite(d, ws, "-o", str(tmp_path / "o.mp4"), "--position", "0,-40,0", "--force")
+    assert code == 0
+    captured = capsys.readouterr()
+    assert "outside every frame" in captured.err + captured.out
