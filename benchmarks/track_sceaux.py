@@ -1,0 +1,86 @@
+"""Sceaux: track 3 held-out photos (as a frame folder) against a reconstruction of the other 8, and compare
+their poses with a reconstruction of all 11 (after aligning 8-photo model to the 11-photo one on the 8 shared cameras).
+
+    .venv/bin/python benchmarks/track_sceaux.py [--work /tmp/track_sceaux]
+
+Builds both SfM workspaces with pycolmap (defaults, single camera) unless they exist, then runs `occlusar track`.
+Prints rotation error (deg) and centre error relative to the distance to the facade (median depth of the
+11-photo model's points seen by that camera).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from occlusar.geometry import camera_center, invert, rotation_error_deg
+from occlusar.metrics import align_similarity, align_world_from_cam
+from occlusar.poses_io import read_tum
+from occlusar.sfm.colmap_adapter import read_model
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "sceaux_castle"
+HELD_OUT = ["100_7101.JPG", "100_7105.JPG", "100_7109.JPG"]
+
+
+def sfm(root: Path, names: list[str]) -> None:
+    import pycolmap
+
+    if (root / "sparse" / "cameras.bin").exists():
+        return
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    for n in names:
+        shutil.copy(DATA / n, root / "images" / n)
+    db = root / "database.db"
+    pycolmap.extract_features(db, root / "images", camera_mode=pycolmap.CameraMode.SINGLE)
+    pycolmap.match_exhaustive(db)
+    recs = pycolmap.incremental_mapping(db, root / "images", root / "out")
+    best = max(recs.values(), key=lambda r: r.num_reg_images())
+    (root / "sparse").mkdir(exist_ok=True)
+    best.write(root / "sparse")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", type=Path, default=Path("/tmp/track_sceaux"))
+    args = ap.parse_args()
+    names = sorted(p.name for p in DATA.glob("*.JPG"))
+    full, train, frames = args.work / "all11", args.work / "train8", args.work / "frames3"
+    sfm(full, names)
+    sfm(train, [n for n in names if n not in HELD_OUT])
+    frames.mkdir(parents=True, exist_ok=True)
+    for n in HELD_OUT:
+        if not (frames / n).exists():
+            (frames / n).symlink_to(DATA / n)
+    poses = args.work / "poses3.txt"
+    subprocess.run([str(Path(sys.executable).parent / "occlusar"), "track", str(frames), "-w", str(train),
+                    "--poses", str(poses)], check=True)
+    _, wfc = read_tum(poses)
+    m_full, m_train = read_model(full / "sparse"), read_model(train / "sparse")
+    common = [im.name for im in m_train.images.values()]
+    c_est = np.array([m_train.image_by_name(n).center for n in common])
+    c_true = np.array([m_full.image_by_name(n).center for n in common])
+    s, R, t = align_similarity(c_est, c_true)
+    pidx = m_full.point_index()
+    print(f"aligned on {len(common)} shared photos; scale {s:.4f}")
+    for n, T in zip(HELD_OUT, wfc):
+        im = m_full.image_by_name(n)
+        if not np.all(np.isfinite(T)):
+            print(f"{n}: no pose")
+            continue
+        a = align_world_from_cam(T, s, R, t)
+        true_wfc = invert(im.cam_from_world)
+        rot = rotation_error_deg(a[:3, :3], true_wfc[:3, :3])
+        cen = np.linalg.norm(a[:3, 3] - true_wfc[:3, 3])
+        X = m_full.points_xyz[[pidx[int(p)] for p in im.point3D_ids if p >= 0]]
+        depth = float(np.median((X @ im.cam_from_world[:3, :3].T + im.cam_from_world[:3, 3])[:, 2]))
+        print(f"{n}: rotation error {rot:.3f} deg, centre error {cen:.4f} = {100 * cen / depth:.2f} % "
+              f"of the distance to the facade ({depth:.2f})")
+
+
+if __name__ == "__main__":
+    main()

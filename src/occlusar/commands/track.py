@@ -1,0 +1,46 @@
+"""`occlusar track`: a camera pose for every frame of a video of the reconstructed scene."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..console import summary
+
+
+@click.command("track")
+@click.argument("video", type=click.Path(path_type=Path))
+@click.option("-w", "--workspace", type=click.Path(path_type=Path), required=True,
+              help="Workspace with a reconstruction (sparse/ and database.db).")
+@click.option("--poses", "poses_path", type=click.Path(path_type=Path), required=True,
+              help="Output TUM file: 't tx ty tz qx qy qz qw' = world_from_cam per frame (OpenCV axes), nan = lost.")
+@click.option("--intrinsics", help="fx,fy,cx,cy[,k1,k2,p1,p2] of the video (pixels, top-left pixel centre 0.5); "
+                                   "default: the reconstruction's camera scaled to the frame size.")
+@click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
+@click.option("--rebuild-map", is_flag=True, help="Rebuild the tracking map even if it is up to date.")
+def command(video, workspace, poses_path, intrinsics, fps, rebuild_map):
+    """Track VIDEO (a video file or a folder of frames) against the workspace's reconstruction."""
+    from ..errors import InputError
+    from ..poses_io import write_tum
+    from ..track.map import build_tracking_map
+    from ..track.run import TrackConfig, parse_intrinsics, run_tracking
+    from ..video_io import open_frames
+    from ..workspace import Workspace
+
+    if intrinsics:
+        parse_intrinsics(intrinsics)  # fail on bad text before any work
+    if not Path(workspace).is_dir():
+        raise InputError(f"workspace {workspace} does not exist; run `occlusar reconstruct` first")
+    ws = Workspace(workspace)
+    tmap = build_tracking_map(ws, force=rebuild_map)
+    source = open_frames(video, fps=fps)
+    res = run_tracking(ws, source, TrackConfig(intrinsics=intrinsics), tmap=tmap)
+    write_tum(poses_path, res.times, res.world_from_cam)
+    s = res.stats()
+    n = s["frames"]
+    summary("track", [("frames", n), ("tracked", s["tracked"]), ("relocalised", s["relocalised"]),
+                      ("lost (no pose)", f"{s['lost']} ({100 * s['lost'] / n:.1f} %)"),
+                      ("median inliers / reprojection", f"{s['median_inliers']:.0f} / {s['median_reproj_px']:.2f} px"),
+                      ("speed", f"{s['fps']:.1f} fps (tracking alone {n / max(res.track_s, 1e-9):.1f} fps)"),
+                      ("poses", poses_path)])

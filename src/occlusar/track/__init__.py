@@ -1,0 +1,22 @@
+"""Model tracking: a camera pose for every video frame by PnP against the reconstruction.
+
+API (for the compositor and the `track` command)::
+
+    from occlusar.track import build_tracking_map, load_tracking_map, Tracker, TrackerConfig, FramePose
+    tmap = load_tracking_map(ws)              # TrackingMap; built from ws.sparse_dir + ws.database_path on first use
+    K, dist = frame_intrinsics(tmap, w, h)    # the reconstruction camera scaled to the frame (COLMAP convention)
+    tracker = Tracker(tmap, K, w, h, TrackerConfig(), dist)
+    fp = tracker.process(rgb)                 # rgb (h, w, 3) uint8, frames in order
+    fp.cam_from_world                         # (4, 4) float64 reconstruction frame, OpenCV axes; None when lost
+    fp.status, fp.confidence, fp.n_inliers, fp.reproj_err   # "tracked" | "relocalised" | "lost", 0..1, int, px
+
+    res = run_tracking(ws, open_frames(path), TrackConfig(), on_frame=None)   # whole video -> TrackingResult
+"""
+
+from .map import TrackingMap, build_tracking_map, load_tracking_map, map_from_model, map_from_views
+from .run import TrackConfig, TrackingResult, frame_intrinsics, parse_intrinsics, run_tracking
+from .tracker import FramePose, Tracker, TrackerConfig
+
+__all__ = ["TrackingMap", "build_tracking_map", "load_tracking_map", "map_from_model", "map_from_views",
+           "TrackConfig", "TrackingResult", "frame_intrinsics", "parse_intrinsics", "run_tracking",
+           "FramePose", "Tracker", "TrackerConfig"]

@@ -1,0 +1,91 @@
+"""SIFT on video frames in COLMAP's descriptor form, and descriptor matching against the tracking map."""
+
+from __future__ import annotations
+
+import numpy as np
+
+_SIFT = {}
+
+
+def _sift(n_features: int):
+    import cv2
+
+    if n_features not in _SIFT:
+        _SIFT[n_features] = cv2.SIFT_create(nfeatures=n_features)
+    return _SIFT[n_features]
+
+
+def rootsift_u8(desc: np.ndarray) -> np.ndarray:
+    """OpenCV SIFT descriptors (N, 128) float -> COLMAP's form: L1-normalised, square root, x512, uint8."""
+    d = np.asarray(desc, np.float32)
+    d = np.sqrt(d / np.maximum(d.sum(1, keepdims=True), 1e-12))
+    return np.clip(np.round(512.0 * d), 0, 255).astype(np.uint8)
+
+
+def to_gray(img: np.ndarray) -> np.ndarray:
+    """uint8 gray (H, W) from RGB (H, W, 3) or gray."""
+    import cv2
+
+    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+
+
+def detect_sift(img: np.ndarray, n_features: int = 2000, max_side: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT keypoints and descriptors of an image, detected at most `max_side` pixels wide.
+
+    Returns xy (N, 2) float64 in the full image's pixels, COLMAP convention (top-left pixel centre = 0.5),
+    and desc (N, 128) uint8 RootSIFT as stored in COLMAP's database.
+    """
+    import cv2
+
+    gray = to_gray(img)
+    s = 1.0
+    if max_side and max(gray.shape) > max_side:
+        s = max_side / max(gray.shape)
+        gray = cv2.resize(gray, (round(gray.shape[1] * s), round(gray.shape[0] * s)), interpolation=cv2.INTER_AREA)
+    kps, desc = _sift(n_features).detectAndCompute(gray, None)
+    if desc is None or not kps:
+        return np.zeros((0, 2)), np.zeros((0, 128), np.uint8)
+    xy = (np.array([k.pt for k in kps], float) + 0.5) / s  # OpenCV centre-0 -> COLMAP centre-0.5, full size
+    return xy, rootsift_u8(desc)
+
+
+class MapMatcher:
+    """Nearest-neighbour search of frame descriptors among the map's observation descriptors (FLANN kd-trees).
+
+    The ratio test compares the best match with the best match of a *different* 3D point, so several
+    observations of one point do not make it ambiguous.
+    """
+
+    def __init__(self, obs_desc: np.ndarray, obs_point: np.ndarray, trees: int = 4, checks: int = 64):
+        import cv2
+
+        self.obs_point = np.asarray(obs_point)
+        self._desc = np.ascontiguousarray(obs_desc, np.float32)
+        self._flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": trees}, {"checks": checks})
+        self._flann.add([self._desc])
+        self._flann.train()
+
+    def match(self, desc: np.ndarray, ratio: float = 0.8, k: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """Matches of frame descriptors (N, 128): (frame indices (M,), map point rows (M,)), one per point."""
+        if len(desc) == 0 or len(self._desc) < 2:
+            return np.zeros(0, int), np.zeros(0, int)
+        knn = self._flann.knnMatch(np.ascontiguousarray(desc, np.float32), k=min(k, len(self._desc)))
+        qi, pi, dist = [], [], []
+        for ms in knn:
+            if not ms:
+                continue
+            best = ms[0]
+            p0 = self.obs_point[best.trainIdx]
+            second = next((m for m in ms[1:] if self.obs_point[m.trainIdx] != p0), None)
+            if second is not None and best.distance > ratio * second.distance:
+                continue
+            qi.append(best.queryIdx)
+            pi.append(p0)
+            dist.append(best.distance)
+        if not qi:
+            return np.zeros(0, int), np.zeros(0, int)
+        qi, pi, dist = np.array(qi), np.array(pi), np.array(dist)
+        order = np.argsort(dist)  # keep the best frame feature per 3D point
+        _, first = np.unique(pi[order], return_index=True)
+        keep = order[first]
+        return qi[keep], pi[keep]

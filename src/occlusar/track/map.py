@@ -1,0 +1,228 @@
+"""The tracking map: 2D-3D observations of the registered photos with their SIFT descriptors.
+
+Built once per reconstruction from the sparse model (ws.sparse_dir) and COLMAP's database (ws.database_path,
+whose keypoints are aligned with each image's points2D), saved as ws.tracking_map_path (npz), and read by the
+tracker. Pixel coordinates use COLMAP's convention (centre of the top-left pixel = 0.5) like the model's cameras.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import InputError, StageFailed
+from ..workspace import Workspace, fingerprint_files
+
+log = logging.getLogger(__name__)
+
+MAP_VERSION = 1
+STAGE = "tracking_map"
+
+
+@dataclass
+class TrackingMap:
+    """Observations of 3D points in the map photos, with descriptors for relocalisation.
+
+    points_xyz : (P, 3) float64, world frame
+    obs_point : (O,) int32, row of points_xyz each observation sees
+    obs_image : (O,) int32, index into the image arrays
+    obs_xy : (O, 2) float32, pixel position in that photo (COLMAP convention)
+    obs_desc : (O, 128) uint8, RootSIFT descriptor (COLMAP's L1-root, x512, clipped to 255)
+    image_names : (I,) str; image_cam_from_world : (I, 4, 4); image_K : (I, 3, 3); image_size : (I, 2) (w, h)
+    camera_K : (3, 3), camera_size (w, h), camera_dist (4,) OpenCV k1 k2 p1 p2: the reconstruction's camera,
+        the default intrinsics of a video from the same device
+    """
+
+    points_xyz: np.ndarray
+    obs_point: np.ndarray
+    obs_image: np.ndarray
+    obs_xy: np.ndarray
+    obs_desc: np.ndarray
+    image_names: np.ndarray
+    image_cam_from_world: np.ndarray
+    image_K: np.ndarray
+    image_size: np.ndarray
+    camera_K: np.ndarray
+    camera_size: np.ndarray
+    camera_dist: np.ndarray = field(default_factory=lambda: np.zeros(4))
+
+    @property
+    def n_points(self) -> int:
+        return len(self.points_xyz)
+
+    @property
+    def n_obs(self) -> int:
+        return len(self.obs_point)
+
+    def image_centers(self) -> np.ndarray:
+        """Camera centres (I, 3) of the map photos, world frame."""
+        R = self.image_cam_from_world[:, :3, :3]
+        t = self.image_cam_from_world[:, :3, 3]
+        return -np.einsum("nji,nj->ni", R, t)
+
+    def save(self, path: str | Path) -> None:
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, version=MAP_VERSION, **{k: getattr(self, k) for k in self.__dataclass_fields__})
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TrackingMap":
+        try:
+            z = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise InputError(f"cannot read tracking map {path}: {e}") from e
+        if int(z["version"]) != MAP_VERSION:
+            raise InputError(f"tracking map {path} has version {int(z['version'])}, expected {MAP_VERSION}; rebuild it")
+        return cls(**{k: z[k] for k in cls.__dataclass_fields__})
+
+
+def dist_from_colmap(model: str, params: np.ndarray) -> np.ndarray:
+    """OpenCV distortion (k1, k2, p1, p2) of a COLMAP camera model; zeros for pinhole models."""
+    p = np.asarray(params, float)
+    if model in ("SIMPLE_RADIAL",):
+        return np.array([p[3], 0, 0, 0])
+    if model in ("RADIAL",):
+        return np.array([p[3], p[4], 0, 0])
+    if model in ("OPENCV", "FULL_OPENCV"):
+        return np.array(p[4:8], float)
+    if model in ("PINHOLE", "SIMPLE_PINHOLE"):
+        return np.zeros(4)
+    raise InputError(f"camera model {model} is not supported by the tracker (use PINHOLE/SIMPLE_RADIAL/RADIAL/OPENCV)")
+
+
+def map_from_model(model, features: dict[str, tuple[np.ndarray, np.ndarray]],
+                   max_point_error: float = 4.0) -> TrackingMap:
+    """Tracking map of a SparseModel and its database features ({name: (keypoints (N, 2), desc (N, 128))})."""
+    pidx = model.point_index()
+    good_pt = np.asarray(model.points_error, float) <= max_point_error
+    obs_point, obs_image, obs_xy, obs_desc = [], [], [], []
+    names, cfw, Ks, sizes = [], [], [], []
+    for im in sorted(model.images.values(), key=lambda m: m.name):
+        feats = features.get(im.name)
+        if feats is None or len(feats[0]) != len(im.point3D_ids):
+            log.warning("tracking map: no matching features for %s in the database; skipped", im.name)
+            continue
+        sel = np.flatnonzero(im.point3D_ids >= 0)
+        rows = np.array([pidx.get(int(p), -1) for p in im.point3D_ids[sel]], np.int64)
+        keep = rows >= 0
+        sel, rows = sel[keep], rows[keep]
+        keep = good_pt[rows]
+        sel, rows = sel[keep], rows[keep]
+        cam = model.cameras[im.camera_id]
+        k = len(names)
+        names.append(im.name)
+        cfw.append(im.cam_from_world)
+        Ks.append(cam.K)
+        sizes.append((cam.width, cam.height))
+        obs_point.append(rows)
+        obs_image.append(np.full(len(rows), k))
+        obs_xy.append(im.keypoints[sel])
+        obs_desc.append(feats[1][sel])
+    if not names:
+        raise StageFailed("tracking map: no registered image has features in the database")
+    cam0 = model.cameras[model.image_by_name(names[0]).camera_id]
+    return TrackingMap(
+        points_xyz=np.asarray(model.points_xyz, float),
+        obs_point=np.concatenate(obs_point).astype(np.int32),
+        obs_image=np.concatenate(obs_image).astype(np.int32),
+        obs_xy=np.concatenate(obs_xy).astype(np.float32),
+        obs_desc=np.concatenate(obs_desc).astype(np.uint8),
+        image_names=np.array(names),
+        image_cam_from_world=np.array(cfw, float),
+        image_K=np.array(Ks, float),
+        image_size=np.array(sizes, np.int64),
+        camera_K=cam0.K,
+        camera_size=np.array([cam0.width, cam0.height], np.int64),
+        camera_dist=dist_from_colmap(cam0.model, cam0.params),
+    )
+
+
+def map_from_views(views: list[dict], n_features: int = 2000) -> TrackingMap:
+    """Tracking map of photos with known geometry: each view a dict of
+    `name`, `rgb` (H, W, 3) uint8, `depth` (H, W) float metres along z (0 = none), `K` (3, 3) (COLMAP convention),
+    `cam_from_world` (4, 4). SIFT keypoints get their 3D point from the depth (one point per observation).
+    Used for synthetic scenes and for photos whose depth comes from the scene mesh.
+    """
+    from .features import detect_sift
+
+    pts, obs_image, obs_xy, obs_desc = [], [], [], []
+    for k, v in enumerate(views):
+        xy, desc = detect_sift(v["rgb"], n_features)
+        depth = np.asarray(v["depth"], float)
+        h, w = depth.shape
+        ij = np.floor(xy).astype(int)  # COLMAP convention: pixel i spans [i, i+1)
+        ok = (ij[:, 0] >= 1) & (ij[:, 1] >= 1) & (ij[:, 0] < w - 1) & (ij[:, 1] < h - 1)
+        xy, desc, ij = xy[ok], desc[ok], ij[ok]
+        z = depth[ij[:, 1], ij[:, 0]]
+        win = np.stack([depth[ij[:, 1] + dy, ij[:, 0] + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], 1)
+        smooth = (win.min(1) > 0) & (win.max(1) - win.min(1) < 0.02 * np.maximum(z, 1e-6))  # no depth edges
+        xy, desc, z = xy[smooth], desc[smooth], z[smooth]
+        Kinv = np.linalg.inv(v["K"])
+        rays = np.c_[xy, np.ones(len(xy))] @ Kinv.T
+        Xc = rays * z[:, None]
+        wfc = np.linalg.inv(v["cam_from_world"])
+        pts.append(Xc @ wfc[:3, :3].T + wfc[:3, 3])
+        obs_image.append(np.full(len(xy), k))
+        obs_xy.append(xy)
+        obs_desc.append(desc)
+    pts_all = np.concatenate(pts)
+    w0, h0 = views[0]["rgb"].shape[1], views[0]["rgb"].shape[0]
+    return TrackingMap(
+        points_xyz=pts_all,
+        obs_point=np.arange(len(pts_all), dtype=np.int32),
+        obs_image=np.concatenate(obs_image).astype(np.int32),
+        obs_xy=np.concatenate(obs_xy).astype(np.float32),
+        obs_desc=np.concatenate(obs_desc).astype(np.uint8),
+        image_names=np.array([v["name"] for v in views]),
+        image_cam_from_world=np.array([v["cam_from_world"] for v in views], float),
+        image_K=np.array([v["K"] for v in views], float),
+        image_size=np.array([(v["rgb"].shape[1], v["rgb"].shape[0]) for v in views], np.int64),
+        camera_K=np.asarray(views[0]["K"], float),
+        camera_size=np.array([w0, h0], np.int64),
+    )
+
+
+def _map_inputs(ws: Workspace) -> dict:
+    if not (ws.sparse_dir / "cameras.bin").exists() and not (ws.sparse_dir / "cameras.txt").exists():
+        raise InputError(f"workspace {ws.root} has no reconstruction (no model in {ws.sparse_dir}); "
+                         "run `occlusar reconstruct` first")
+    if not ws.database_path.is_file():
+        raise InputError(f"workspace {ws.root} has no COLMAP database ({ws.database_path}); rerun reconstruct")
+    # The model files only: opening the database can touch its mtime, and reconstruct rewrites both together.
+    return {"model": fingerprint_files(p for p in ws.sparse_dir.iterdir() if p.is_file())}
+
+
+def build_tracking_map(ws: Workspace, force: bool = False, max_point_error: float = 4.0) -> TrackingMap:
+    """Build (or reuse) the workspace's tracking map from its sparse model and database; returns it.
+
+    A stage `tracking_map` in the manifest; skipped when the model and database are unchanged.
+    """
+    from ..sfm.colmap_adapter import read_features, read_model
+
+    cfg = {"version": MAP_VERSION, "max_point_error": max_point_error}
+    inputs = _map_inputs(ws)
+    if not force and ws.is_done(STAGE, cfg, inputs):
+        return TrackingMap.load(ws.tracking_map_path)
+    t0 = ws.begin(STAGE, cfg, inputs)
+    try:
+        model = read_model(ws.sparse_dir)
+        features = read_features(ws.database_path, [im.name for im in model.images.values()])
+        tmap = map_from_model(model, features, max_point_error)
+    except StageFailed as e:
+        ws.fail(STAGE, t0, str(e))
+        raise
+    ws.tracking_dir.mkdir(parents=True, exist_ok=True)
+    tmap.save(ws.tracking_map_path)
+    ws.finish(STAGE, t0, outputs={"map": ws.tracking_map_path},
+              stats={"images": len(tmap.image_names), "points": tmap.n_points, "observations": tmap.n_obs})
+    log.info("tracking map: %d photos, %d points, %d observations", len(tmap.image_names), tmap.n_points, tmap.n_obs)
+    return tmap
+
+
+def load_tracking_map(ws: Workspace) -> TrackingMap:
+    """The workspace's tracking map, built on first use (or when the reconstruction changed)."""
+    return build_tracking_map(ws)

@@ -1,0 +1,309 @@
+"""The frame-by-frame model tracker: KLT tracking of map points, PnP, SIFT relocalisation against the map.
+
+Per frame: predict the pose from the last two (constant velocity), follow the tracked 2D-3D correspondences
+with pyramidal KLT (forward-backward checked, seeded by the prediction), solve PnP with RANSAC and refine
+it (Levenberg-Marquardt on the inliers). Every `refresh_every` frames, or when few tracks are left, SIFT
+features of the frame are matched to the map and gated by the current pose, which re-anchors the tracks to
+the map (no drift) and replenishes them. When tracking fails, the frame is relocalised from scratch against
+all map descriptors. A pose that fails the quality checks (inliers, reprojection error, jump from the
+prediction) is not reported: the frame is "lost".
+
+Pixel coordinates inside this module are OpenCV's (top-left pixel centre = 0); `K` given to the tracker
+is in COLMAP's convention (centre = 0.5), like the reconstruction's cameras and the renderer.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import camera_center, invert, rotation_error_deg, se3
+from .features import MapMatcher, detect_sift, to_gray
+from .map import TrackingMap
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrackerConfig:
+    """Options of the model tracker (pixel values are in the video frame's pixels)."""
+
+    max_tracks: int = 300
+    """KLT tracks kept per frame (spread over a grid)."""
+    min_tracks: int = 80
+    """Fewer tracked inliers than this triggers a SIFT refresh against the map."""
+    refresh_every: int = 10
+    """Re-anchor the tracks to the map with SIFT at least every this many frames (0 = only when weak)."""
+    sift_features: int = 1500
+    """SIFT features detected per relocalisation/refresh."""
+    sift_max_side: int = 960
+    """Frames are downscaled to this many pixels (longer side) for SIFT."""
+    ratio: float = 0.8
+    """Lowe ratio for descriptor matches."""
+    reproj_px: float = 3.0
+    """RANSAC inlier threshold for tracked points (relocalisation uses 1.5x)."""
+    max_rms_px: float = 2.0
+    """A pose whose inlier RMS reprojection error exceeds this is rejected."""
+    min_inliers_track: int = 15
+    """Fewest inliers for a tracked pose."""
+    min_inliers_reloc: int = 30
+    """Fewest inliers for a relocalised pose (stricter: matches come from the whole map)."""
+    min_inlier_ratio_reloc: float = 0.2
+    """Fewest inliers among the descriptor matches for a relocalised pose."""
+    max_jump_deg: float = 15.0
+    """Largest rotation from the predicted pose in one frame."""
+    max_jump_frac: float = 0.25
+    """Largest camera displacement from the prediction, as a fraction of the median scene depth."""
+    strong_reloc_inliers: int = 50
+    """A relocalisation with this many inliers is trusted even when it jumps from the prediction."""
+    klt_win: int = 21
+    klt_levels: int = 3
+    fb_px: float = 1.0
+    """Forward-backward KLT consistency threshold."""
+    ransac_iters: int = 1000
+
+
+@dataclass(frozen=True)
+class FramePose:
+    """The tracker's answer for one frame.
+
+    cam_from_world : (4, 4) float64 in the reconstruction's frame (OpenCV camera axes), or None when lost
+    status : "tracked" | "relocalised" | "lost"
+    confidence : 0..1 (inlier ratio x inlier count x reprojection quality)
+    n_inliers : PnP inliers; reproj_err : their RMS reprojection error (px)
+    """
+
+    cam_from_world: np.ndarray | None
+    status: str
+    confidence: float = 0.0
+    n_inliers: int = 0
+    reproj_err: float = float("nan")
+
+    @property
+    def world_from_cam(self) -> np.ndarray | None:
+        return None if self.cam_from_world is None else invert(self.cam_from_world)
+
+
+@dataclass
+class _Solve:
+    cam_from_world: np.ndarray
+    inliers: np.ndarray  # bool mask over the input correspondences
+    rms: float
+    depth: float  # median depth of inliers
+
+
+LOST = FramePose(None, "lost")
+
+
+class Tracker:
+    """Tracks a camera through video frames against a TrackingMap.
+
+    K : (3, 3) frame intrinsics, COLMAP convention; width, height : frame size; dist : OpenCV (k1, k2, p1, p2).
+    Call `process(rgb)` once per frame in order; `reset()` forgets the motion state (e.g. at a cut).
+    """
+
+    def __init__(self, tmap: TrackingMap, K: np.ndarray, width: int, height: int,
+                 cfg: TrackerConfig | None = None, dist: np.ndarray | None = None):
+        self.map = tmap
+        self.cfg = cfg or TrackerConfig()
+        self.width, self.height = int(width), int(height)
+        self.K = np.asarray(K, float)
+        self.Kcv = self.K.copy()
+        self.Kcv[0, 2] -= 0.5  # COLMAP (centre 0.5) -> OpenCV (centre 0) pixel convention
+        self.Kcv[1, 2] -= 0.5
+        self.dist = np.zeros(4) if dist is None else np.asarray(dist, float).reshape(-1)
+        self._matcher: MapMatcher | None = None
+        self.reset()
+
+    @property
+    def matcher(self) -> MapMatcher:
+        if self._matcher is None:
+            self._matcher = MapMatcher(self.map.obs_desc, self.map.obs_point)
+        return self._matcher
+
+    def reset(self) -> None:
+        """Forget tracks and motion (the next frame is relocalised)."""
+        self._prev_gray = None
+        self._tr_xy = np.zeros((0, 2), np.float32)
+        self._tr_pid = np.zeros(0, np.int64)
+        self._last = None
+        self._vel = np.eye(4)
+        self._since_refresh = 0
+
+    # ---- public --------------------------------------------------------------------------------
+    def process(self, rgb: np.ndarray) -> FramePose:
+        """Pose of the next frame: rgb (H, W, 3) uint8 (or gray (H, W))."""
+        gray = to_gray(rgb)
+        if gray.shape != (self.height, self.width):
+            raise ValueError(f"frame is {gray.shape[1]}x{gray.shape[0]}, tracker expects {self.width}x{self.height}")
+        pred = None if self._last is None else self._vel @ self._last
+        status, sol = "tracked", None
+        if pred is not None and len(self._tr_pid) >= self.cfg.min_inliers_track:
+            sol = self._track(gray, pred)
+            if sol is not None:
+                n = int(sol.inliers.sum())
+                if n < self.cfg.min_tracks or (self.cfg.refresh_every and self._since_refresh >= self.cfg.refresh_every):
+                    sol = self._refresh(gray, sol) or sol
+        if sol is None:
+            status = "relocalised"
+            sol = self._relocalise(gray, pred)
+        self._prev_gray = gray
+        if sol is None:
+            self._tr_xy, self._tr_pid = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
+            self._last, self._vel = None, np.eye(4)
+            return LOST
+        cfw = sol.cam_from_world
+        self._vel = cfw @ invert(self._last) if (self._last is not None and status == "tracked") else np.eye(4)
+        self._last = cfw
+        n = int(sol.inliers.sum())
+        ratio = n / max(len(sol.inliers), 1)
+        thr = self.cfg.reproj_px
+        conf = float(np.clip(ratio * min(1.0, n / 100.0) * (1.0 - sol.rms / (2 * thr)), 0.0, 1.0))
+        return FramePose(cfw, status, conf, n, float(sol.rms))
+
+    # ---- steps ---------------------------------------------------------------------------------
+    def _track(self, gray: np.ndarray, pred: np.ndarray) -> _Solve | None:
+        """KLT from the previous frame (seeded by the predicted pose), then PnP; None when it fails checks."""
+        import cv2
+
+        cfg = self.cfg
+        p0 = self._tr_xy.reshape(-1, 1, 2)
+        guess = self._project(pred, self.map.points_xyz[self._tr_pid])[0].astype(np.float32).reshape(-1, 1, 2)
+        lk = dict(winSize=(cfg.klt_win, cfg.klt_win), maxLevel=cfg.klt_levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(self._prev_gray, gray, p0, guess.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self._prev_gray, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        p1 = p1.reshape(-1, 2)
+        ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(p0b.reshape(-1, 2) - self._tr_xy, axis=1) < cfg.fb_px)
+        ok &= self._inside(p1)
+        xy, pid = p1[ok], self._tr_pid[ok]
+        self._since_refresh += 1
+        if len(pid) < cfg.min_inliers_track:
+            return None
+        sol = self._solve(self.map.points_xyz[pid], xy, cfg.reproj_px)
+        if sol is None or not self._accept(sol, cfg.min_inliers_track, 0.5, pred, 1.0):
+            return None
+        self._keep_tracks(xy[sol.inliers], pid[sol.inliers])
+        return sol
+
+    def _refresh(self, gray: np.ndarray, sol: _Solve) -> _Solve | None:
+        """Match SIFT to the map, keep matches the current pose explains, re-solve with the tracks."""
+        cfg = self.cfg
+        self._since_refresh = 0
+        xy, pid = self._sift_matches(gray)
+        if len(pid) == 0:
+            return None
+        uv, z = self._project(sol.cam_from_world, self.map.points_xyz[pid])
+        near = (z > 0) & (np.linalg.norm(uv - xy, axis=1) < 2 * cfg.reproj_px)
+        xy, pid = xy[near], pid[near]
+        new = ~np.isin(pid, self._tr_pid)
+        xy = np.concatenate([self._tr_xy, xy[new].astype(np.float32)])
+        pid = np.concatenate([self._tr_pid, pid[new]])
+        sol2 = self._solve(self.map.points_xyz[pid], xy, cfg.reproj_px)
+        if sol2 is None or not self._accept(sol2, cfg.min_inliers_track, 0.5, sol.cam_from_world, 0.5):
+            return None
+        self._keep_tracks(xy[sol2.inliers], pid[sol2.inliers])
+        return sol2
+
+    def _relocalise(self, gray: np.ndarray, prior: np.ndarray | None) -> _Solve | None:
+        """Pose from SIFT matches against the whole map; None when the checks fail."""
+        cfg = self.cfg
+        self._since_refresh = 0
+        xy, pid = self._sift_matches(gray)
+        if len(pid) < cfg.min_inliers_reloc:
+            return None
+        sol = self._solve(self.map.points_xyz[pid], xy, 1.5 * cfg.reproj_px)
+        if sol is None or not self._accept(sol, cfg.min_inliers_reloc, cfg.min_inlier_ratio_reloc, None, 0.0):
+            return None
+        strong = int(sol.inliers.sum()) >= cfg.strong_reloc_inliers
+        if prior is not None and not strong and not self._accept(sol, 0, 0.0, prior, 2.0):
+            return None
+        if not self._spread_ok(xy[sol.inliers]):
+            return None
+        self._keep_tracks(xy[sol.inliers].astype(np.float32), pid[sol.inliers])
+        return sol
+
+    # ---- helpers -------------------------------------------------------------------------------
+    def _sift_matches(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frame SIFT matched to the map: xy (M, 2) OpenCV pixels, map point rows (M,)."""
+        xy, desc = detect_sift(gray, self.cfg.sift_features, self.cfg.sift_max_side)
+        qi, pid = self.matcher.match(desc, self.cfg.ratio)
+        return xy[qi] - 0.5, pid.astype(np.int64)
+
+    def _project(self, cam_from_world: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """OpenCV pixels (N, 2) and depths (N,) of world points, with the frame's distortion."""
+        import cv2
+
+        if len(X) == 0:
+            return np.zeros((0, 2)), np.zeros(0)
+        R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+        z = X @ R[2] + t[2]
+        rvec = cv2.Rodrigues(R)[0]
+        uv = cv2.projectPoints(np.ascontiguousarray(X, np.float64), rvec, t.astype(np.float64), self.Kcv, self.dist)[0]
+        return uv.reshape(-1, 2), z
+
+    def _solve(self, X: np.ndarray, xy: np.ndarray, thr: float) -> _Solve | None:
+        """RANSAC PnP (SQPnP hypotheses) + LM refinement on the inliers, twice."""
+        import cv2
+
+        if len(X) < 6:
+            return None
+        X = np.ascontiguousarray(X, np.float64)
+        x = np.ascontiguousarray(xy, np.float64).reshape(-1, 1, 2)
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(X, x, self.Kcv, self.dist, iterationsCount=self.cfg.ransac_iters,
+                                                 reprojectionError=thr, confidence=0.999, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok or inl is None or len(inl) < 6:
+            return None
+        mask = np.zeros(len(X), bool)
+        mask[inl.ravel()] = True
+        for _ in range(2):
+            rvec, tvec = cv2.solvePnPRefineLM(X[mask], x[mask], self.Kcv, self.dist, rvec, tvec)
+            cfw = se3(cv2.Rodrigues(rvec)[0], tvec.ravel())
+            uv, z = self._project(cfw, X)
+            err = np.linalg.norm(uv - x.reshape(-1, 2), axis=1)
+            mask = (err < thr) & (z > 0)
+            if mask.sum() < 6:
+                return None
+        return _Solve(cfw, mask, float(np.sqrt(np.mean(err[mask] ** 2))), float(np.median(z[mask])))
+
+    def _accept(self, sol: _Solve, min_inliers: int, min_ratio: float, prior: np.ndarray | None,
+                jump_scale: float) -> bool:
+        """Quality checks: inlier count and ratio, RMS error, and jump from the prior pose."""
+        n = int(sol.inliers.sum())
+        if n < min_inliers or n < min_ratio * len(sol.inliers) or sol.rms > self.cfg.max_rms_px:
+            return False
+        if prior is not None:
+            rot = rotation_error_deg(sol.cam_from_world[:3, :3], prior[:3, :3])
+            move = np.linalg.norm(camera_center(sol.cam_from_world) - camera_center(prior))
+            if rot > jump_scale * self.cfg.max_jump_deg or move > jump_scale * self.cfg.max_jump_frac * sol.depth:
+                log.debug("pose rejected: jump of %.1f deg, %.3f (depth %.3f)", rot, move, sol.depth)
+                return False
+        return True
+
+    def _spread_ok(self, xy: np.ndarray) -> bool:
+        """Inliers must cover a fair part of the frame (a cluster of chance matches does not)."""
+        lo, hi = np.percentile(xy, 10, axis=0), np.percentile(xy, 90, axis=0)
+        return bool((hi - lo).prod() > 0.02 * self.width * self.height)
+
+    def _inside(self, xy: np.ndarray) -> np.ndarray:
+        m = 2.0
+        return (xy[:, 0] >= m) & (xy[:, 1] >= m) & (xy[:, 0] < self.width - 1 - m) & (xy[:, 1] < self.height - 1 - m)
+
+    def _keep_tracks(self, xy: np.ndarray, pid: np.ndarray) -> None:
+        """Keep at most max_tracks tracks, spread over a grid of cells."""
+        n = self.cfg.max_tracks
+        xy = np.asarray(xy, np.float32)
+        if len(pid) > n:
+            cells = 8
+            cx = np.clip((xy[:, 0] * cells / self.width).astype(int), 0, cells - 1)
+            cy = np.clip((xy[:, 1] * cells / self.height).astype(int), 0, cells - 1)
+            cell = cy * cells + cx
+            order = np.lexsort((np.arange(len(pid)), cell))
+            rank = np.empty(len(pid), int)
+            starts = np.searchsorted(cell[order], cell[order], side="left")
+            rank[order] = np.arange(len(pid)) - starts  # position within its cell
+            keep = np.argsort(rank, kind="stable")[:n]
+            xy, pid = xy[keep], pid[keep]
+        self._tr_xy, self._tr_pid = xy, np.asarray(pid, np.int64)

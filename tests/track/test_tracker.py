@@ -1,0 +1,94 @@
+"""Tracker on exact synthetic geometry: rendered photos with depth make the map, a rendered video is tracked."""
+
+import numpy as np
+import pytest
+
+from occlusar.errors import InputError
+from occlusar.geometry import camera_center, rotation_error_deg
+from occlusar.track import Tracker, TrackerConfig, TrackingMap, frame_intrinsics, map_from_views, parse_intrinsics
+
+
+@pytest.fixture(scope="module")
+def tmap(synth):
+    return map_from_views(synth.views())
+
+
+def _errors(poses, truth):
+    rot, pos = [], []
+    for fp, T in zip(poses, truth):
+        if fp.cam_from_world is not None:
+            rot.append(rotation_error_deg(fp.cam_from_world[:3, :3], T[:3, :3]))
+            pos.append(np.linalg.norm(camera_center(fp.cam_from_world) - camera_center(T)))
+    return np.array(rot), np.array(pos)
+
+
+def test_tracks_smooth_video_accurately(synth, tmap):
+    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    poses = [tr.process(f) for f in synth.frames]
+    rot, pos = _errors(poses, synth.video_cfw)
+    statuses = [p.status for p in poses]
+    assert statuses[0] == "relocalised"
+    assert statuses.count("lost") <= 0.02 * len(poses)
+    assert statuses.count("tracked") >= 0.9 * len(poses)  # KLT carries most frames, SIFT relocalises few
+    assert np.median(rot) < 0.3 and rot.max() < 0.6
+    assert np.median(pos) < 0.01 * synth.distance
+    ok = [p for p in poses if p.cam_from_world is not None]
+    assert all(p.n_inliers >= 15 and p.reproj_err < 2.0 and 0 < p.confidence <= 1 for p in ok)
+
+
+def test_cut_in_video_relocalises_without_wrong_pose(synth, tmap):
+    order = list(range(0, 15)) + list(range(45, 60))  # a jump of 30 frames (about 40 degrees round the scene)
+    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    poses = [tr.process(synth.frames[i]) for i in order]
+    rot, pos = _errors(poses, [synth.video_cfw[i] for i in order])
+    assert rot.max() < 0.6 and pos.max() < 0.02 * synth.distance  # every pose reported is right
+    assert poses[15].status in ("relocalised", "lost")
+    assert sum(p.cam_from_world is not None for p in poses) >= len(order) - 2
+
+
+def test_other_scene_gives_no_pose(synth, tmap, synth_factory):
+    other = synth_factory(n_photos=0, n_frames=8, seed=7)  # same layout, other textures
+    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    poses = [tr.process(f) for f in other.frames]
+    assert all(p.status == "lost" and p.cam_from_world is None for p in poses)
+
+
+def test_blank_frames_are_lost_then_tracking_resumes(synth, tmap):
+    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    blank = np.zeros_like(synth.frames[0])
+    seq = [synth.frames[0], synth.frames[1], blank, blank, synth.frames[4], synth.frames[5]]
+    poses = [tr.process(f) for f in seq]
+    assert [p.status for p in poses[2:4]] == ["lost", "lost"]
+    assert poses[4].status == "relocalised" and poses[5].status == "tracked"
+    rot, _ = _errors([poses[4], poses[5]], [synth.video_cfw[4], synth.video_cfw[5]])
+    assert rot.max() < 0.3
+
+
+def test_wrong_frame_size_is_refused(synth, tmap):
+    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    with pytest.raises(ValueError):
+        tr.process(np.zeros((10, 10, 3), np.uint8))
+
+
+def test_map_roundtrip(tmp_path, tmap):
+    tmap.save(tmp_path / "map.npz")
+    back = TrackingMap.load(tmp_path / "map.npz")
+    assert np.array_equal(back.obs_desc, tmap.obs_desc) and np.allclose(back.points_xyz, tmap.points_xyz)
+    assert list(back.image_names) == list(tmap.image_names)
+
+
+def test_parse_intrinsics():
+    K, dist = parse_intrinsics("500,510,320.5,240.5")
+    assert K[0, 0] == 500 and K[1, 1] == 510 and K[0, 2] == 320.5 and np.all(dist == 0)
+    K, dist = parse_intrinsics("500, 500, 320, 240, -0.1, 0.01, 0, 0")
+    assert np.allclose(dist, [-0.1, 0.01, 0, 0])
+    for bad in ("500,500,320", "a,b,c,d", "0,500,320,240", "500,500,320,240,1,2,3", "nan,1,2,3"):
+        with pytest.raises(InputError):
+            parse_intrinsics(bad)
+
+
+def test_frame_intrinsics_scale_the_reconstruction_camera(tmap):
+    K, dist = frame_intrinsics(tmap, 320, 240)
+    assert np.allclose(K, np.diag([0.5, 0.5, 1]) @ tmap.camera_K)
+    K2, _ = frame_intrinsics(tmap, 320, 240, "100,100,160,120")
+    assert K2[0, 0] == 100
