@@ -1,0 +1,70 @@
+"""`occlusar reconstruct` on bad input: one-line error, non-zero exit, no traceback, workspace kept."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+from PIL import Image
+
+
+def _run(*args, cwd=None):
+    p = subprocess.run([sys.executable, "-m", "occlusar", "reconstruct", *map(str, args)], capture_output=True,
+                       text=True, cwd=cwd, timeout=120)
+    return p.returncode, p.stdout, p.stderr
+
+
+def _error_line(stderr):
+    assert "Traceback" not in stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert lines and lines[-1].startswith("error: ")
+    assert sum(ln.startswith("error: ") for ln in lines) == 1
+    return lines[-1]
+
+
+def _noise(path, seed):
+    rng = np.random.default_rng(seed)
+    img = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8).repeat(2, 0).repeat(2, 1)
+    Image.fromarray(img).save(path, quality=92)
+
+
+def test_missing_empty_and_imageless_folders(tmp_path):
+    rc, _, err = _run(tmp_path / "nope", "-w", tmp_path / "ws")
+    assert rc == 2 and "does not exist" in _error_line(err)
+    (tmp_path / "empty").mkdir()
+    rc, _, err = _run(tmp_path / "empty", "-w", tmp_path / "ws")
+    assert rc == 2 and "is empty" in _error_line(err)
+    (tmp_path / "text").mkdir()
+    (tmp_path / "text" / "a.jpg").write_text("not a jpeg")
+    rc, _, err = _run(tmp_path / "text", "-w", tmp_path / "ws")
+    assert rc == 2 and "no readable images" in _error_line(err)
+    assert "skipping a.jpg" in err
+    (tmp_path / "one").mkdir()
+    _noise(tmp_path / "one" / "a.jpg", 0)
+    rc, _, err = _run(tmp_path / "one", "-w", tmp_path / "ws")
+    assert rc == 2 and "only one readable image" in _error_line(err)
+
+
+def test_non_overlapping_photos_then_other_photo_set(tmp_path):
+    a = tmp_path / "a"
+    a.mkdir()
+    for i in range(3):
+        _noise(a / f"{i}.jpg", i)
+    (a / "broken.jpg").write_bytes((a / "0.jpg").read_bytes()[:500])
+    (a / "notes.md").write_text("# notes")
+    ws = tmp_path / "ws"
+    rc, _, err = _run(a, "-w", ws)
+    line = _error_line(err)
+    assert rc == 3 and "nothing could be reconstructed" in line and "registered: none" in line
+    assert "skipping broken.jpg: corrupt" in err and "skipping notes.md: not an image" in err
+    manifest = json.loads((ws / "manifest.json").read_text())
+    assert manifest["stages"]["features"]["status"] == "done"
+    assert manifest["stages"]["mapping"]["status"] == "failed"
+    b = tmp_path / "b"
+    b.mkdir()
+    for i in range(2):
+        _noise(b / f"{i}.jpg", 10 + i)
+    rc, _, err = _run(b, "-w", ws)
+    assert rc == 2 and "belongs to another photos set" in _error_line(err)
+    after = json.loads((ws / "manifest.json").read_text())
+    assert after == manifest and (ws / "database.db").exists()

@@ -1,0 +1,69 @@
+"""Integration: the real CLI on 7 Middlebury temple photos (ground-truth cameras), kill + resume, rerun skip."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from occlusar.sfm.colmap_adapter import read_model
+from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par
+
+# A connected arc of the ring (in this set 2-3 share no verified matches; 3-5 link to the rest via 11-16)
+NAMES = [f"templeSR{i:04d}.png" for i in (6, 7, 8, 9, 10, 1, 2)]
+
+
+def _cmd(photos, ws):
+    return [sys.executable, "-m", "occlusar", "reconstruct", str(photos), "-w", str(ws)]
+
+
+def _stages(ws):
+    p = ws / "manifest.json"
+    return json.loads(p.read_text())["stages"] if p.exists() else {}
+
+
+@pytest.mark.slow
+def test_temple_seven_views(shared_datasets, tmp_path):
+    src = shared_datasets / "temple_sparse_ring"
+    photos = tmp_path / "temple7"
+    photos.mkdir()
+    for n in NAMES:
+        shutil.copy(src / n, photos / n)
+    ws = tmp_path / "ws"
+
+    # kill -9 once the run is past feature extraction, then resume
+    proc = subprocess.Popen(_cmd(photos, ws), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and proc.poll() is None:
+        st = _stages(ws)
+        if st.get("features", {}).get("status") == "done":
+            break
+        time.sleep(0.05)
+    killed = proc.poll() is None
+    if killed:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert killed, "the run finished before it could be killed"
+    assert _stages(ws).get("mapping", {}).get("status") != "done"
+
+    out = subprocess.run(_cmd(photos, ws), capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "7 / 7" in out.stdout
+    model = read_model(ws / "sparse")
+    truth, _ = read_middlebury_par(src / "templeSR_par.txt")
+    ev = evaluate_against_truth(model, {n: truth[n] for n in NAMES})
+    assert ev["num_registered"] == 7
+    assert ev["rotation_deg_median"] < 1.0
+    assert ev["centre_err_rel_median"] < 0.02
+    m = _stages(ws)["mapping"]["stats"]
+    assert m["mean_reprojection_error_px"] < 1.0 and m["num_points"] > 300
+
+    t0 = time.perf_counter()
+    again = subprocess.run(_cmd(photos, ws), capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0
+    assert again.stdout.count("skipped (done)") == 6
+    assert time.perf_counter() - t0 < 10

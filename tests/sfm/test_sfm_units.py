@@ -1,0 +1,70 @@
+"""Pure helpers of the SfM stages: pair schemes, matcher choice, camera grouping, failure reasons."""
+
+import pytest
+
+from occlusar.errors import InputError
+from occlusar.sfm.cameras import CameraInitConfig, group_cameras
+from occlusar.sfm.images import ImageInfo
+from occlusar.sfm.mapping import unregistered_reasons
+from occlusar.sfm.matching import EXHAUSTIVE_MAX_IMAGES, choose_matcher, sequential_pairs
+from occlusar.sfm.verification import neighbour_counts
+
+
+def _info(name, make="KODAK", model="Z612", focal_mm=5.85, w=1416, h=1064, focal_px=1432.0):
+    return ImageInfo(name, f"/x/{name}", w, h, 2 * w, 2 * h, 0.5, make, model, focal_mm, focal_px)
+
+
+def test_sequential_pairs_are_subquadratic_unique_and_close_the_ring():
+    names = [f"{i:04d}.jpg" for i in range(1000)]
+    pairs = sequential_pairs(names, window=10)
+    assert len(set(pairs)) == len(pairs)
+    assert all(a < b for a, b in pairs)
+    assert len(pairs) < 20 * 1000  # window 10 + ~10 powers of two per photo, vs 499500 exhaustive
+    assert ("0000.jpg", "0999.jpg") in pairs  # cyclic: the ring closes
+    assert ("0000.jpg", "0512.jpg") in pairs  # long-range loop pair
+    assert ("0000.jpg", "0011.jpg") not in pairs  # 11 apart: neither window nor a power of two
+    small = sequential_pairs(["a", "b", "c"], window=10)
+    assert sorted(small) == [("a", "b"), ("a", "c"), ("b", "c")]
+
+
+def test_choose_matcher():
+    assert choose_matcher("auto", 11) == "exhaustive"
+    assert choose_matcher("auto", EXHAUSTIVE_MAX_IMAGES + 1) == "sequential"
+    assert choose_matcher("sequential", 5) == "sequential"
+    with pytest.raises(InputError, match="unknown matcher"):
+        choose_matcher("vocab", 5)
+
+
+def test_one_camera_per_device_and_zoom():
+    ims = [_info("a.jpg"), _info("b.jpg"), _info("c.jpg", model="Other"), _info("d.jpg", focal_mm=12.0)]
+    groups = group_cameras(ims, CameraInitConfig())
+    assert sorted(len(g.images) for g in groups) == [1, 1, 2]
+    main = next(g for g in groups if len(g.images) == 2)
+    assert main.prior_focal and main.params == (1432.0, 708.0, 532.0, 0.0)
+    assert main.device == "KODAK Z612"
+    assert len(group_cameras(ims, CameraInitConfig(camera_mode="single"))) == 1
+    assert len(group_cameras(ims, CameraInitConfig(camera_mode="per_image"))) == 4
+
+
+def test_camera_without_exif_gets_the_default_guess_unmarked():
+    g, = group_cameras([_info("a.png", "", "", None, 640, 480, None), _info("b.png", "", "", None, 640, 480, None)],
+                       CameraInitConfig(camera_model="PINHOLE"))
+    assert not g.prior_focal and g.params == (768.0, 768.0, 320.0, 240.0)
+
+
+def test_camera_options_are_checked():
+    with pytest.raises(InputError, match="unknown camera model"):
+        group_cameras([_info("a.jpg")], CameraInitConfig(camera_model="FISHEYE9"))
+    mixed = [_info("a.jpg"), _info("b.jpg", w=800, h=600)]
+    with pytest.raises(InputError, match="one size"):
+        group_cameras(mixed, CameraInitConfig(camera_mode="single"))
+
+
+def test_unregistered_reasons():
+    names = ["a", "b", "c", "d", "e"]
+    nb = neighbour_counts(names, [("a", "b", 50), ("a", "d", 30), ("d", "e", 40)])
+    assert nb == {"a": 2, "b": 1, "c": 0, "d": 2, "e": 1}
+    others = [{"index": 1, "num_registered": 2, "registered": ["d", "e"]}]
+    r = unregistered_reasons(names, {"a", "b"}, {"a": 9, "b": 9, "c": 9, "d": 9, "e": 0}, nb, others)
+    assert r == {"c": "no verified matches with any other photo", "d": "in separate model 1 (2 photos)",
+                 "e": "no SIFT features"}
