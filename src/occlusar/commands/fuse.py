@@ -1,0 +1,52 @@
+"""`occlusar fuse`: an RGB-D sequence -> camera trajectory (frame-to-model ICP) and TSDF scene mesh."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..console import summary
+
+
+@click.command("fuse")
+@click.argument("rgbd", type=click.Path(path_type=Path))
+@click.option("-w", "--workspace", type=click.Path(path_type=Path), required=True,
+              help="Workspace folder (trajectory.txt, mesh/scene.ply, mesh/scene.obj are written there).")
+@click.option("--layout", type=click.Choice(["auto", "tum", "redwood"]), default="auto", show_default=True,
+              help="TUM (rgb.txt, depth.txt, depth/5000) or Redwood/Open3D (color/, depth/, depth/1000).")
+@click.option("--intrinsics", help="fx,fy,cx,cy in pixels. Default: intrinsics.json in RGBD, else TUM fr1 "
+              "517.3,516.5,318.6,255.3 or Redwood 525,525,319.5,239.5 (scaled from 640x480).")
+@click.option("--depth-scale", type=float, help="Depth units per metre (default 5000 TUM, 1000 Redwood).")
+@click.option("--max-depth", type=float, default=4.0, show_default=True, help="Ignore depth beyond this (m).")
+@click.option("--voxel-size", type=float, default=0.01, show_default=True, help="TSDF voxel size (m).")
+@click.option("--mesh-min-weight", type=float, default=3.0, show_default=True,
+              help="Mesh only surfaces seen in at least this many frames.")
+@click.option("--max-frames", type=int, default=0, help="Use only the first N frames (0 = all).")
+@click.option("--stride", type=int, default=1, show_default=True, help="Use every N-th frame.")
+@click.option("--force", is_flag=True, help="Redo even if already fused, or rebuild a workspace of other input.")
+def command(rgbd, workspace, layout, intrinsics, depth_scale, max_depth, voxel_size, mesh_min_weight,
+            max_frames, stride, force):
+    """Track an RGB-D sequence by point-to-plane ICP against the fused model and fuse it into a TSDF mesh."""
+    from ..errors import InputError
+    from ..rgbd.fuse import FuseConfig, run_fuse
+    from ..rgbd.io import parse_intrinsics
+    from ..workspace import Workspace
+
+    if voxel_size <= 0 or stride < 1 or max_frames < 0:
+        raise InputError("--voxel-size must be positive, --stride at least 1, --max-frames not negative")
+    cfg = FuseConfig(rgbd=rgbd, layout=layout, intrinsics=parse_intrinsics(intrinsics), depth_scale=depth_scale,
+                     max_depth=max_depth, voxel_size=voxel_size, mesh_weight_threshold=mesh_min_weight,
+                     max_frames=max_frames, stride=stride)
+    res = run_fuse(Workspace(workspace), cfg, force=force)
+    s = res.stats
+    rows = [("frames", f"{s['tracked']} tracked of {s['frames']} ({s['lost']} lost, {s['skipped']} unusable)"),
+            ("image size", f"{s['width']}x{s['height']}"),
+            ("speed", f"{s['fps']} fps ({s['wall_s']} s)"),
+            ("per frame (ms)", f"raycast {s['raycast_ms']}, ICP {s['icp_ms']}, integrate {s['integrate_ms']}, "
+                               f"read {s['read_ms']}"),
+            ("mesh", f"{s['mesh_vertices']} vertices, {s['mesh_faces']} faces"),
+            ("trajectory", res.trajectory), ("scene mesh", f"{res.scene_ply} (+ .obj)")]
+    if res.skipped:
+        rows.insert(0, ("status", "up to date (skipped; --force to redo)"))
+    summary("fuse", rows)

@@ -1,0 +1,206 @@
+"""The `fuse` stage: RGB-D frames -> frame-to-model ICP tracking + TSDF fusion -> trajectory and scene mesh.
+
+Per frame (KinectFusion): the depth is bilateral-filtered for tracking, turned into a vertex/normal pyramid,
+and aligned by point-to-plane ICP to the model depth raycast from the fused volume at the last tracked
+pose (frame-to-model), starting from the previous pose. A tracked frame's raw depth is fused into the TSDF.
+A frame whose alignment fails (too few matches, large residual) is reported and left out of the volume.
+The world frame is the first frame's camera. Outputs: ws.trajectory_path (TUM, world_from_cam),
+ws.scene_ply and ws.scene_obj.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..atomic import atomic_path
+from ..console import progress
+from ..errors import StageFailed
+from ..geometry import invert
+from ..poses_io import read_tum, write_tum
+from ..workspace import Workspace
+from .icp import ICPConfig, icp, normal_map, pyramid, vertex_map
+from .io import FrameError, RGBDSequence, open_rgbd
+from .tsdf import TSDFVolume
+
+log = logging.getLogger(__name__)
+STAGE = "fuse"
+
+
+@dataclass(frozen=True)
+class FuseConfig:
+    """Options of `occlusar fuse`."""
+
+    rgbd: Path
+    """RGB-D folder (TUM: rgb.txt, depth.txt, rgb/, depth/; Redwood: color/, depth/)."""
+    layout: str = "auto"
+    """tum, redwood or auto."""
+    intrinsics: tuple[float, float, float, float] | None = None
+    """fx, fy, cx, cy; default per layout (TUM fr1 517.3,516.5,318.6,255.3; Redwood 525,525,319.5,239.5)."""
+    depth_scale: float | None = None
+    """Depth units per metre; default 5000 (TUM) or 1000 (Redwood)."""
+    max_depth: float = 4.0
+    """Depth readings beyond this (metres) are ignored."""
+    voxel_size: float = 0.01
+    """TSDF voxel size (metres)."""
+    trunc_voxels: float = 4.0
+    """TSDF truncation distance in voxels."""
+    mesh_weight_threshold: float = 3.0
+    """Mesh only voxels observed by at least this many frames (0 keeps single-view surfaces)."""
+    model_scale: float = 0.5
+    """Resolution of the raycast model map that frames are tracked against, relative to the frames."""
+    icp: ICPConfig = field(default_factory=ICPConfig)
+    """Point-to-plane ICP settings."""
+    bilateral: bool = True
+    """Bilateral-filter the depth used for tracking (the raw depth is fused)."""
+    max_frames: int = 0
+    """Use only the first N frames (0 = all)."""
+    stride: int = 1
+    """Use every N-th frame."""
+
+
+@dataclass(frozen=True)
+class FuseResult:
+    """Paths and figures of a finished fuse stage."""
+
+    trajectory: Path
+    scene_ply: Path
+    scene_obj: Path
+    stats: dict
+    skipped: bool = False
+
+
+def open_sequence(cfg: FuseConfig) -> RGBDSequence:
+    """The RGB-D sequence named by the config."""
+    return open_rgbd(cfg.rgbd, cfg.layout, cfg.intrinsics, cfg.depth_scale, cfg.max_depth)
+
+
+def run_fuse(ws: Workspace, cfg: FuseConfig, force: bool = False) -> FuseResult:
+    """Track and fuse the sequence into `ws`; skipped when done with the same config and input."""
+    seq = open_sequence(cfg)
+    fp = seq.fingerprint()
+    ws.bind_source("rgbd", cfg.rgbd, fp, force)
+    inputs = {"rgbd": fp}
+    if not force and ws.is_done(STAGE, cfg, inputs):
+        log.info("fuse: up to date, skipped (use --force to redo)")
+        return FuseResult(ws.trajectory_path, ws.scene_ply, ws.scene_obj, ws.stage(STAGE).stats, skipped=True)
+    t0 = ws.begin(STAGE, cfg, inputs)
+    try:
+        times, world_from_cam, vol, stats = track_and_fuse(seq, cfg)
+    except StageFailed as e:
+        ws.fail(STAGE, t0, str(e))
+        raise
+    mesh = vol.extract_mesh(cfg.mesh_weight_threshold)
+    if len(mesh.faces) == 0:
+        ws.fail(STAGE, t0, "the fused volume holds no surface")
+        raise StageFailed("fuse: the fused volume holds no surface (check --depth-scale and --max-depth)")
+    write_tum(ws.trajectory_path, times, world_from_cam)
+    for path in (ws.scene_ply, ws.scene_obj):
+        with atomic_path(path) as tmp:
+            mesh.export(tmp)
+    stats.update(mesh_vertices=len(mesh.vertices), mesh_faces=len(mesh.faces))
+    ws.finish(STAGE, t0, outputs={"trajectory": ws.trajectory_path, "scene_ply": ws.scene_ply,
+                                  "scene_obj": ws.scene_obj}, stats=stats)
+    return FuseResult(ws.trajectory_path, ws.scene_ply, ws.scene_obj, stats)
+
+
+def tracking_depth(depth: np.ndarray, bilateral: bool) -> np.ndarray:
+    """Depth for ICP: bilateral-filtered (5 px, 3 cm) where there is a reading, as KinectFusion."""
+    if not bilateral:
+        return depth
+    f = cv2.bilateralFilter(depth, 5, 0.03, 4.5)
+    return np.where(depth > 0, f, 0).astype(np.float32)
+
+
+class Tracker:
+    """Frame-to-model tracking state: the volume, the last tracked pose and the model map raycast there."""
+
+    def __init__(self, seq: RGBDSequence, cfg: FuseConfig):
+        self.cfg, self.K = cfg, seq.K
+        self.vol = TSDFVolume(cfg.voxel_size, cfg.trunc_voxels, cfg.max_depth)
+        self.wm, self.hm = max(8, round(seq.width * cfg.model_scale)), max(8, round(seq.height * cfg.model_scale))
+        sx, sy = self.wm / seq.width, self.hm / seq.height
+        self.Km = np.array([[seq.K[0, 0] * sx, 0, (seq.K[0, 2] + 0.5) * sx - 0.5],
+                            [0, seq.K[1, 1] * sy, (seq.K[1, 2] + 0.5) * sy - 0.5], [0, 0, 1.0]])
+        self.world_from_last: np.ndarray | None = None
+        self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0}
+
+    def step(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """Track one frame and fuse it; returns (world_from_cam or None, failure reason)."""
+        if self.world_from_last is None:
+            self._integrate(depth, rgb, np.eye(4))
+            return np.eye(4), ""
+        t = time.perf_counter()
+        ref = self.world_from_last
+        model = self.vol.raycast_depth(self.Km, invert(ref), self.wm, self.hm)
+        Vt = vertex_map(model, self.Km)
+        Nt = normal_map(Vt)
+        t1 = time.perf_counter()
+        src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K, len(self.cfg.icp.iterations))
+        res = icp(src, Vt, Nt, self.Km, np.eye(4), self.cfg.icp)
+        t2 = time.perf_counter()
+        self.timing["raycast_s"] += t1 - t
+        self.timing["icp_s"] += t2 - t1
+        if not res.ok:
+            return None, res.reason
+        world_from_cam = ref @ res.ref_from_cam
+        self._integrate(depth, rgb, world_from_cam)
+        return world_from_cam, ""
+
+    def _integrate(self, depth, rgb, world_from_cam) -> None:
+        t = time.perf_counter()
+        self.vol.integrate(depth, rgb, self.K, invert(world_from_cam))
+        self.timing["integrate_s"] += time.perf_counter() - t
+        self.world_from_last = world_from_cam
+
+
+def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
+    """Run the tracker over the sequence: (times (N,), [world_from_cam or None], TSDFVolume, stats)."""
+    frames = seq.frames[:: max(1, cfg.stride)]
+    if cfg.max_frames:
+        frames = frames[: cfg.max_frames]
+    tracker = Tracker(seq, cfg)
+    times, poses, bad, lost = [], [], [], []
+    t_start = time.perf_counter()
+    t_read = 0.0
+    for frame in progress(frames, total=len(frames), desc="fuse", unit="frame"):
+        times.append(frame.timestamp)
+        t = time.perf_counter()
+        try:
+            rgb, depth = seq.read(frame)
+        except FrameError as e:
+            bad.append(str(e))
+            poses.append(None)
+            continue
+        t_read += time.perf_counter() - t
+        world_from_cam, reason = tracker.step(rgb, depth)
+        if world_from_cam is None:
+            lost.append(f"{frame.name} ({reason})")
+        poses.append(world_from_cam)
+    wall = time.perf_counter() - t_start
+    if bad:
+        log.warning("skipped %d unusable frames: %s%s", len(bad), "; ".join(bad[:3]), " ..." if len(bad) > 3 else "")
+    if lost:
+        log.warning("tracking failed on %d frames (kept out of the model): %s%s", len(lost), "; ".join(lost[:3]),
+                    " ..." if len(lost) > 3 else "")
+    tracked = sum(p is not None for p in poses)
+    if tracked < 2:
+        raise StageFailed(f"fuse: only {tracked} of {len(frames)} frames could be tracked")
+    n = max(tracked - 1, 1)
+    tm = tracker.timing
+    stats = {"frames": len(frames), "tracked": tracked, "lost": len(lost), "skipped": len(bad),
+             "fps": round(len(frames) / wall, 2), "wall_s": round(wall, 2), "read_ms": round(1e3 * t_read / len(frames), 1),
+             "raycast_ms": round(1e3 * tm["raycast_s"] / n, 1), "icp_ms": round(1e3 * tm["icp_s"] / n, 1),
+             "integrate_ms": round(1e3 * tm["integrate_s"] / tracked, 1),
+             "width": seq.width, "height": seq.height, "lost_frames": lost[:20], "skipped_frames": bad[:20]}
+    return np.array(times), poses, tracker.vol, stats
+
+
+def load_trajectory(ws: Workspace) -> tuple[np.ndarray, np.ndarray]:
+    """The fused trajectory: times (N,), world_from_cam (N, 4, 4) (NaN where tracking failed)."""
+    return read_tum(ws.trajectory_path)

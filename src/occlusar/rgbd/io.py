@@ -1,0 +1,253 @@
+"""RGB-D sequence readers: the TUM RGB-D layout and the Redwood/Open3D layout.
+
+TUM layout (https://cvg.cit.tum.de/data/datasets/rgbd-dataset/file_formats)::
+
+    RGBD/rgb.txt, depth.txt      "timestamp filename" per line, '#' comments
+    RGBD/rgb/*.png, depth/*.png  8-bit colour; 16-bit depth, metres = value / 5000, 0 = no reading
+    default intrinsics: freiburg1 fx 517.3, fy 516.5, cx 318.6, cy 255.3 (at 640x480)
+
+Colour and depth are paired by nearest timestamp within `max_dt` (0.02 s, as TUM's associate.py), each
+used once. Redwood/Open3D layout::
+
+    RGBD/color/*.jpg|png, depth/*.png   paired by file stem (else by sorted order); 16-bit, metres = value / 1000
+    default intrinsics: PrimeSense fx 525, fy 525, cx 319.5, cy 239.5 (at 640x480); 30 fps timestamps
+
+Either layout may hold `intrinsics.json` ({"K": 3x3} or Open3D's {"intrinsic_matrix": 9 column-major}),
+used when `--intrinsics` is not given. Default intrinsics are scaled when the images are not 640x480.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+from ..workspace import fingerprint_files
+
+log = logging.getLogger(__name__)
+
+DEFAULT_INTRINSICS = {"tum": (517.3, 516.5, 318.6, 255.3), "redwood": (525.0, 525.0, 319.5, 239.5)}
+DEFAULT_DEPTH_SCALE = {"tum": 5000.0, "redwood": 1000.0}
+_IMAGE_EXT = {".png", ".jpg", ".jpeg"}
+
+
+class FrameError(ValueError):
+    """One frame cannot be used (unreadable, wrong dtype or size, no depth); the caller skips it."""
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    """One associated colour/depth pair."""
+
+    index: int
+    timestamp: float
+    rgb_path: Path
+    depth_path: Path
+
+    @property
+    def name(self) -> str:
+        return self.depth_path.name
+
+
+@dataclass
+class RGBDSequence:
+    """An opened RGB-D sequence: frames, pinhole K (3, 3), image size and depth scale (units per metre)."""
+
+    root: Path
+    layout: str
+    frames: list[RGBDFrame]
+    K: np.ndarray
+    width: int
+    height: int
+    depth_scale: float
+    max_depth: float
+    unpaired: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def fingerprint(self) -> str:
+        """Cheap identity of the input files (names, sizes, mtimes)."""
+        return fingerprint_files([f.depth_path for f in self.frames] + [f.rgb_path for f in self.frames])
+
+    def read(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
+        """Colour (H, W, 3) uint8 RGB and depth (H, W) float32 metres (0 = no reading, beyond max_depth = 0).
+
+        Raises FrameError when the pair cannot be used.
+        """
+        depth_raw = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
+        if depth_raw is None:
+            raise FrameError(f"{frame.depth_path.name}: unreadable depth image")
+        if depth_raw.dtype != np.uint16 or depth_raw.ndim != 2:
+            raise FrameError(f"{frame.depth_path.name}: depth must be a 16-bit single-channel PNG, "
+                             f"got {depth_raw.dtype} with shape {depth_raw.shape}")
+        bgr = cv2.imread(str(frame.rgb_path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise FrameError(f"{frame.rgb_path.name}: unreadable colour image")
+        if depth_raw.shape != (self.height, self.width) or bgr.shape[:2] != (self.height, self.width):
+            raise FrameError(f"{frame.name}: size {depth_raw.shape[::-1]} / {bgr.shape[1::-1]} differs from the "
+                             f"sequence's {self.width}x{self.height}")
+        depth = depth_raw.astype(np.float32) / np.float32(self.depth_scale)
+        depth[depth > self.max_depth] = 0.0
+        if not np.any(depth > 0):
+            raise FrameError(f"{frame.name}: empty depth frame (no reading within {self.max_depth} m)")
+        return np.ascontiguousarray(bgr[:, :, ::-1]), depth
+
+
+def detect_layout(root: Path) -> str:
+    """'tum' when rgb.txt/depth.txt or rgb/ exists, 'redwood' when color/ exists."""
+    if (root / "rgb.txt").exists() or (root / "depth.txt").exists() or (root / "rgb").is_dir():
+        return "tum"
+    if (root / "color").is_dir():
+        return "redwood"
+    raise InputError(f"{root}: not an RGB-D folder (expected rgb.txt + depth.txt (TUM) or color/ + depth/ (Redwood))")
+
+
+def open_rgbd(path: str | Path, layout: str = "auto", intrinsics: tuple[float, float, float, float] | None = None,
+              depth_scale: float | None = None, max_depth: float = 4.0, max_dt: float = 0.02) -> RGBDSequence:
+    """Open an RGB-D folder; `intrinsics` = (fx, fy, cx, cy), `depth_scale` in depth units per metre."""
+    root = Path(path)
+    if not root.is_dir():
+        raise InputError(f"RGB-D input {root} is not a folder")
+    layout = detect_layout(root) if layout == "auto" else layout
+    if layout not in DEFAULT_INTRINSICS:
+        raise InputError(f"unknown RGB-D layout {layout!r} (use tum, redwood or auto)")
+    frames, unpaired = _tum_frames(root, max_dt) if layout == "tum" else _redwood_frames(root)
+    if not frames:
+        raise InputError(f"{root}: no colour/depth pairs found")
+    if unpaired:
+        log.warning("%d colour/depth images have no partner and are skipped: %s%s", len(unpaired),
+                    ", ".join(unpaired[:5]), " ..." if len(unpaired) > 5 else "")
+    if max_depth <= 0:
+        raise InputError(f"--max-depth must be positive, got {max_depth}")
+    width, height = _probe_size(frames[0])
+    K = _intrinsics(root, layout, intrinsics, width, height)
+    scale = float(depth_scale or DEFAULT_DEPTH_SCALE[layout])
+    if scale <= 0:
+        raise InputError(f"--depth-scale must be positive, got {scale}")
+    return RGBDSequence(root, layout, frames, K, width, height, scale, float(max_depth), unpaired)
+
+
+def _read_list(path: Path) -> list[tuple[float, str]]:
+    if not path.exists():
+        raise InputError(f"{path.parent}: {path.name} is missing (TUM layout needs rgb.txt and depth.txt)")
+    out = []
+    for ln, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        try:
+            out.append((float(parts[0]), parts[1]))
+        except (ValueError, IndexError):
+            raise InputError(f"{path}:{ln}: expected 'timestamp filename', got {line!r}") from None
+    return out
+
+
+def associate(t_a: np.ndarray, t_b: np.ndarray, max_dt: float) -> list[tuple[int, int]]:
+    """Pairs (i, j) with |t_a[i] - t_b[j]| < max_dt, closest first, each index used once, sorted by i."""
+    t_a, t_b = np.asarray(t_a, float), np.asarray(t_b, float)
+    if len(t_a) == 0 or len(t_b) == 0:
+        return []
+    diff = np.abs(t_a[:, None] - t_b[None, :])
+    ii, jj = np.nonzero(diff < max_dt)
+    order = np.argsort(diff[ii, jj], kind="stable")
+    used_a, used_b, pairs = set(), set(), []
+    for k in order:
+        i, j = int(ii[k]), int(jj[k])
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+            pairs.append((i, j))
+    return sorted(pairs)
+
+
+def _tum_frames(root: Path, max_dt: float) -> tuple[list[RGBDFrame], list[str]]:
+    rgb = _read_list(root / "rgb.txt")
+    depth = _read_list(root / "depth.txt")
+    pairs = associate(np.array([t for t, _ in rgb]), np.array([t for t, _ in depth]), max_dt)
+    if not pairs and rgb and depth:
+        raise InputError(f"{root}: no colour timestamp lies within {max_dt} s of a depth timestamp")
+    frames, missing = [], []
+    for i, j in pairs:
+        rp, dp = root / rgb[i][1], root / depth[j][1]
+        if not rp.exists() or not dp.exists():
+            missing.append(depth[j][1] if not dp.exists() else rgb[i][1])
+            continue
+        frames.append(RGBDFrame(len(frames), depth[j][0], rp, dp))
+    paired_r, paired_d = {i for i, _ in pairs}, {j for _, j in pairs}
+    unpaired = [rgb[i][1] for i in range(len(rgb)) if i not in paired_r]
+    unpaired += [depth[j][1] for j in range(len(depth)) if j not in paired_d]
+    return frames, unpaired + [f"{m} (file missing)" for m in missing]
+
+
+def _images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_EXT) if folder.is_dir() else []
+
+
+def _redwood_frames(root: Path) -> tuple[list[RGBDFrame], list[str]]:
+    colors, depths = _images(root / "color"), _images(root / "depth")
+    if not depths:
+        raise InputError(f"{root}: depth/ is missing or holds no images (Redwood layout: color/ and depth/)")
+    by_stem = {p.stem: p for p in colors}
+    if all(d.stem in by_stem for d in depths):
+        pairs = [(by_stem[d.stem], d) for d in depths]
+    else:
+        n = min(len(colors), len(depths))
+        pairs = list(zip(colors[:n], depths[:n]))
+    used = {c for c, _ in pairs} | {d for _, d in pairs}
+    unpaired = [p.name for p in colors + depths if p not in used]
+    return [RGBDFrame(i, i / 30.0, c, d) for i, (c, d) in enumerate(pairs)], unpaired
+
+
+def _probe_size(frame: RGBDFrame) -> tuple[int, int]:
+    d = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
+    if d is None:
+        raise InputError(f"{frame.depth_path}: unreadable depth image")
+    if d.dtype != np.uint16 or d.ndim != 2:
+        raise InputError(f"{frame.depth_path}: depth must be a 16-bit single-channel PNG, got {d.dtype} {d.shape}")
+    return d.shape[1], d.shape[0]
+
+
+def _intrinsics(root: Path, layout: str, given, width: int, height: int) -> np.ndarray:
+    if given is not None:
+        fx, fy, cx, cy = (float(v) for v in given)
+    elif (root / "intrinsics.json").exists():
+        return _read_intrinsics_json(root / "intrinsics.json")
+    else:
+        fx, fy, cx, cy = DEFAULT_INTRINSICS[layout]
+        sx, sy = width / 640.0, height / 480.0
+        if (width, height) != (640, 480):
+            log.warning("no intrinsics given: scaling the %s defaults from 640x480 to %dx%d", layout, width, height)
+        fx, cx, fy, cy = fx * sx, (cx + 0.5) * sx - 0.5, fy * sy, (cy + 0.5) * sy - 0.5
+    if fx <= 0 or fy <= 0:
+        raise InputError(f"intrinsics must have positive focal lengths, got fx={fx} fy={fy}")
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+def _read_intrinsics_json(path: Path) -> np.ndarray:
+    try:
+        d = json.loads(path.read_text())
+        if "K" in d:
+            return np.asarray(d["K"], float).reshape(3, 3)
+        return np.asarray(d["intrinsic_matrix"], float).reshape(3, 3).T  # Open3D stores column-major
+    except (ValueError, KeyError, TypeError) as e:
+        raise InputError(f"{path}: expected {{'K': 3x3}} or Open3D's {{'intrinsic_matrix': [9]}} ({e})") from e
+
+
+def parse_intrinsics(text: str | None) -> tuple[float, float, float, float] | None:
+    """'fx,fy,cx,cy' -> 4 floats (None stays None); InputError on anything else."""
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 4:
+        raise InputError(f"--intrinsics expects fx,fy,cx,cy (4 numbers), got {text!r}")
+    return vals

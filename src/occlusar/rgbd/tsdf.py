@@ -1,0 +1,71 @@
+"""TSDF fusion with open3d's tensor VoxelBlockGrid: integrate frames, raycast model depth, extract a mesh.
+
+The legacy ScalableTSDFVolume returned empty meshes with open3d 0.20 here; the tensor VoxelBlockGrid works.
+Depth is passed as float32 metres (depth_scale 1), colour as float32 in [0, 1]; poses are cam_from_world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class TSDFVolume:
+    """A sparse TSDF volume with colour (voxel size in metres, truncation = `trunc_voxels` voxels)."""
+
+    def __init__(self, voxel_size: float = 0.01, trunc_voxels: float = 4.0, max_depth: float = 4.0,
+                 block_count: int = 40000):
+        import open3d as o3d
+        import open3d.core as o3c
+
+        self.o3d, self.o3c = o3d, o3c
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # range-map reallocation chatter
+        self.device = o3c.Device("CPU:0")
+        self.voxel_size, self.trunc_voxels, self.max_depth = voxel_size, trunc_voxels, max_depth
+        self.grid = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+            attr_channels=((1), (1), (3)), voxel_size=voxel_size, block_resolution=8,
+            block_count=block_count, device=self.device)
+        self.frames = 0
+
+    def _tensors(self, K: np.ndarray, cam_from_world: np.ndarray):
+        o3c = self.o3c
+        return o3c.Tensor(np.asarray(K, np.float64)), o3c.Tensor(np.asarray(cam_from_world, np.float64))
+
+    def integrate(self, depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> None:
+        """Fuse depth (H, W) float32 metres and colour (H, W, 3) uint8 seen from cam_from_world (4, 4)."""
+        o3d, o3c = self.o3d, self.o3c
+        intr, extr = self._tensors(K, cam_from_world)
+        d = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth, np.float32)))
+        c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.float32) / np.float32(255.0)))
+        blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, 1.0, self.max_depth,
+                                                            self.trunc_voxels)
+        self.grid.integrate(blocks, d, c, intr, intr, extr, 1.0, self.max_depth, self.trunc_voxels)
+        self._last_blocks = blocks
+        self.frames += 1
+
+    def raycast_depth(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
+                      weight_threshold: float = 1.0) -> np.ndarray:
+        """Model depth (height, width) float32 metres seen from cam_from_world; 0 where no surface."""
+        intr, extr = self._tensors(K, cam_from_world)
+        # the blocks the last integrated frame touched: the model near the pose we predict from (as Open3D's SLAM)
+        blocks = getattr(self, "_last_blocks", None)
+        if blocks is None:
+            return np.zeros((height, width), np.float32)
+        r = self.grid.ray_cast(blocks, intr, extr, width, height, render_attributes=["depth"], depth_scale=1.0,
+                               depth_min=0.05, depth_max=self.max_depth, weight_threshold=weight_threshold,
+                               trunc_voxel_multiplier=self.trunc_voxels, range_map_down_factor=8)
+        d = r["depth"].numpy()[..., 0].astype(np.float32)
+        d[~np.isfinite(d)] = 0
+        d[d >= self.max_depth] = 0
+        return d
+
+    def extract_mesh(self, weight_threshold: float = 2.0):
+        """Coloured triangle mesh (trimesh.Trimesh, world frame) of voxels seen with at least that weight."""
+        import trimesh
+
+        m = self.grid.extract_triangle_mesh(weight_threshold=weight_threshold).to_legacy()
+        v = np.asarray(m.vertices)
+        f = np.asarray(m.triangles)
+        col = np.asarray(m.vertex_colors) if m.has_vertex_colors() else np.full((len(v), 3), 0.7)
+        rgba = np.concatenate([np.clip(col * 255, 0, 255), np.full((len(v), 1), 255)], 1).astype(np.uint8)
+        return trimesh.Trimesh(v, f, vertex_colors=rgba, process=False)
