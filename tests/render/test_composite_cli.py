@@ -15,7 +15,7 @@ from occlusar.render.offscreen import Renderer
 from occlusar.video_io import VideoWriter, open_frames
 
 W, H, N = 96, 64, 6
-K = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+K = np.array([[80.0, 0, 48.0], [0, 80.0, 32.0], [0, 0, 1]])
 
 
 def look_at(center, target, up=(0, 0, 1)):

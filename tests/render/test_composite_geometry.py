@@ -10,7 +10,7 @@ from occlusar.render.offscreen import Renderer
 from occlusar.render.virtual import VirtualObject
 
 W, H = 120, 90
-K = np.array([[90.0, 0, 59.5], [0, 90.0, 44.5], [0, 0, 1]])
+K = np.array([[90.0, 0, 60.0], [0, 90.0, 45.0], [0, 0, 1]])  # COLMAP pixel convention
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def look_at(center, target, up=(0, 0, 1)) -> np.ndarray:
 
 def rays(cam_from_world):
     """Camera centre (3,) and per-pixel world directions (H, W, 3) scaled so that t = camera depth."""
-    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)  # pixel centres, COLMAP's convention
     d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1)
     R = cam_from_world[:3, :3]
     return -R.T @ cam_from_world[:3, 3], d_cam @ R
@@ -131,7 +131,7 @@ def test_object_resting_on_plane_has_no_z_fighting(renderer):
 def test_object_half_out_of_frame_and_roi_equals_full_frame(renderer):
     cfw = look_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
     wall_lo, wall_hi = [-5.0, 1.0, -2.0], [5.0, 1.2, 3.0]
-    # right image edge at x = (W - 1 - cx) / fx * depth ~ 1.99 at depth 3; the box spans x 1.4..2.6
+    # right image edge at x = (W - cx) / fx * depth = 2.0 at depth 3; the box spans x 1.4..2.6
     virt_lo, virt_hi = [1.4, -0.3, 0.2], [2.6, 0.3, 0.8]
     o, d = rays(cfw)
     tv, tr = ray_box(o, d, virt_lo, virt_hi), ray_box(o, d, wall_lo, wall_hi)

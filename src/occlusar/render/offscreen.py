@@ -51,11 +51,9 @@ class Renderer:
         pr = self.pyrender
         if self._r.viewport_width != width or self._r.viewport_height != height:
             self._r.viewport_width, self._r.viewport_height = width, height
-        # OpenCV puts pixel centres at integer coordinates (pixel u covers [u-0.5, u+0.5)); pyrender's
-        # IntrinsicsCamera puts them at u+0.5. Shifting the principal point by half a pixel makes a
-        # world point that projects to (u, v) with K land in the centre of pixel (u, v).
-        cam = pr.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5,
-                                  znear=znear, zfar=zfar)
+        # K is in COLMAP's pixel convention, like the reconstruction's cameras: pixel (i, j) covers
+        # [i, i+1) x [j, j+1), its centre at (i+0.5, j+0.5). pyrender's IntrinsicsCamera uses the same.
+        cam = pr.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], znear=znear, zfar=zfar)
         pose_gl = opengl_from_opencv_pose(invert(cam_from_world))
         if self._cam_node is not None:
             self.scene.remove_node(self._cam_node)

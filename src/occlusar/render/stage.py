@@ -55,8 +55,9 @@ class CompositeConfig:
     """Write a side-by-side video: without occlusion handling | with it."""
     poses_in: Path | None = None
     """Use these poses (TUM world_from_cam, one line per frame, nan = lost) instead of tracking."""
-    intrinsics: Path | None = None
-    """JSON with the video camera: {"K": 3x3, "width", "height"} (or under "video"); default: tracker's."""
+    intrinsics: str | None = None
+    """Video camera: a JSON file {"K": 3x3, "width", "height"} (or under "video"), or "fx,fy,cx,cy[,k1,k2,p1,p2]"
+    (COLMAP pixel convention); default: the reconstruction's camera scaled to the frame size."""
     mesh: Path | None = None
     """Scene mesh to use as the occluder instead of the workspace's mesh/scene.ply."""
     occlusion: bool = True
@@ -99,11 +100,7 @@ def _scaled_K(K: np.ndarray, w0: int, h0: int, w: int, h: int, src: str) -> np.n
     if abs(w / w0 - h / h0) > 0.01 * w / w0:
         raise InputError(f"{src} is for {w0}x{h0} but the video is {w}x{h} (another aspect ratio); "
                          "give the video's intrinsics with --intrinsics")
-    S = np.diag([w / w0, h / h0, 1.0])
-    K2 = S @ K
-    K2[0, 2] = (K[0, 2] + 0.5) * w / w0 - 0.5  # pixel centres at integers (OpenCV)
-    K2[1, 2] = (K[1, 2] + 0.5) * h / h0 - 0.5
-    return K2
+    return np.diag([w / w0, h / h0, 1.0]) @ K  # COLMAP's pixel convention (centre 0.5) scales exactly
 
 
 def load_scene_mesh(ws: Workspace, override: Path | None):
@@ -160,7 +157,14 @@ class _PoseSource:
                             src.count, src.count)
             self.world_from_cam = wfc
         else:
-            self.tracker, self.K = _make_tracker(ws, src)
+            text = None
+            if cfg.intrinsics is not None and Path(cfg.intrinsics).is_file():  # JSON: as fx,fy,cx,cy
+                K, w, h = read_intrinsics_json(Path(cfg.intrinsics))
+                K = _scaled_K(K, w, h, src.width, src.height, f"intrinsics {cfg.intrinsics}")
+                text = ",".join(f"{v:.9g}" for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
+            elif cfg.intrinsics is not None:
+                text = str(cfg.intrinsics)
+            self.tracker, self.K = _make_tracker(ws, src, text)
 
     def cam_from_world(self, i: int, rgb: np.ndarray) -> np.ndarray | None:
         if self.tracker is None:
@@ -172,22 +176,31 @@ class _PoseSource:
         return None if fp.cam_from_world is None else np.asarray(fp.cam_from_world, dtype=np.float64)
 
 
-def _make_tracker(ws: Workspace, src: FrameSource):
-    """The model tracker of `occlusar.track` for this workspace and video, and its intrinsics K."""
-    try:
-        from ..track import tracker as track_mod  # engineer D's module
-    except ImportError as e:
-        raise InputError("tracking is not available in this build; give per-frame poses with --poses-in") from e
-    tr = track_mod.make_tracker(ws, src.width, src.height)
-    return tr, np.asarray(tr.K, dtype=np.float64)
+def _make_tracker(ws: Workspace, src: FrameSource, intrinsics: str | None):
+    """The model tracker (occlusar.track) for this workspace and video, and its K (COLMAP convention)."""
+    from ..track.map import load_tracking_map
+    from ..track.run import frame_intrinsics
+    from ..track.tracker import Tracker
+
+    tmap = load_tracking_map(ws)
+    K, dist = frame_intrinsics(tmap, src.width, src.height, intrinsics)
+    if np.any(np.abs(dist) > 1e-3):
+        log.warning("the video camera has lens distortion %s; the virtual objects are rendered with a "
+                    "pinhole camera, so they may drift by a pixel or more near the frame edges", np.round(dist, 4))
+    return Tracker(tmap, K, src.width, src.height, None, dist), K
 
 
 def _resolve_K(ws: Workspace, cfg: CompositeConfig, src: FrameSource, poses: _PoseSource) -> np.ndarray:
-    if cfg.intrinsics is not None:
-        K, w, h = read_intrinsics_json(cfg.intrinsics)
-        return _scaled_K(K, w, h, src.width, src.height, f"intrinsics {cfg.intrinsics}")
+    """The video camera K (3, 3), COLMAP pixel convention (the renderer's)."""
     if poses.K is not None:
         return poses.K
+    if cfg.intrinsics is not None:
+        if Path(cfg.intrinsics).suffix.lower() == ".json" or Path(cfg.intrinsics).is_file():
+            K, w, h = read_intrinsics_json(Path(cfg.intrinsics))
+            return _scaled_K(K, w, h, src.width, src.height, f"intrinsics {cfg.intrinsics}")
+        from ..track.run import parse_intrinsics
+
+        return parse_intrinsics(str(cfg.intrinsics))[0]
     if ws.sparse_dir.is_dir():
         from ..sfm.colmap_adapter import read_model
 
@@ -195,7 +208,7 @@ def _resolve_K(ws: Workspace, cfg: CompositeConfig, src: FrameSource, poses: _Po
         log.info("video intrinsics: the photos' camera (%s) scaled to %dx%d", cam.model, src.width, src.height)
         return _scaled_K(np.asarray(cam.K), cam.width, cam.height, src.width, src.height,
                          f"the workspace camera ({ws.sparse_dir})")
-    raise InputError("no intrinsics for the video: pass --intrinsics JSON (K, width, height)")
+    raise InputError("no intrinsics for the video: pass --intrinsics (JSON with K, width, height; or fx,fy,cx,cy)")
 
 
 def load_objects(cfg: CompositeConfig) -> list[VirtualObject]:
@@ -213,7 +226,7 @@ def _inputs(cfg: CompositeConfig, mesh_path: Path) -> dict:
     objs = []
     for p in cfg.virtual:  # the OBJ and everything beside it (MTL, textures)
         objs += [f for f in Path(p).parent.iterdir() if f.is_file()]
-    extra = [p for p in (cfg.poses_in, cfg.intrinsics) if p is not None]
+    extra = [Path(p) for p in (cfg.poses_in, cfg.intrinsics) if p is not None and Path(p).is_file()]
     return {"video": fingerprint_files(files), "virtual": fingerprint_files(objs),
             "mesh": fingerprint_files([mesh_path]), "extra": fingerprint_files(extra)}
 
