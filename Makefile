@@ -21,7 +21,10 @@ system-deps:
 	fi
 
 $(VENV)/.installed: pyproject.toml
-	@test -x $(PY) || python3.11 -m venv $(VENV) || python3 -m venv $(VENV)
+	@test -x $(PY) || python3.11 -m venv $(VENV) 2>/dev/null || python3 -m venv $(VENV) || { \
+	  echo "python venv support missing: installing python3-venv"; rm -rf $(VENV); \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq python3-venv && python3 -m venv $(VENV); }
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $@
