@@ -1,6 +1,6 @@
 """SfM benchmark: registration, reprojection error and (temple) camera errors against the ground truth.
 
-    .venv/bin/python benchmarks/sfm_eval.py temple [--colmap-defaults] [-w WS]
+    .venv/bin/python benchmarks/sfm_eval.py temple [--colmap-defaults] [--known-k --camera-model PINHOLE] [-w WS]
     .venv/bin/python benchmarks/sfm_eval.py sceaux --max-image-size 1416 [-w WS]
 
 `--colmap-defaults` runs the mapper with COLMAP's own initial-pair / registration thresholds, to show
@@ -31,11 +31,17 @@ def main() -> None:
     ap.add_argument("-w", "--workspace", type=Path, default=None)
     ap.add_argument("--max-image-size", type=int, default=1600)
     ap.add_argument("--camera-model", default="SIMPLE_RADIAL")
+    ap.add_argument("--known-k", action="store_true", help="temple: give the true K (templeSR_par.txt)")
     ap.add_argument("--colmap-defaults", action="store_true", help="COLMAP's mapper thresholds")
     args = ap.parse_args()
     photos = DATASETS / SETS[args.dataset]
     ws_root = args.workspace or Path(tempfile.mkdtemp(prefix=f"sfm_eval_{args.dataset}_"))
+    known_k = None
+    if args.known_k:
+        K = read_middlebury_par(photos / "templeSR_par.txt")[1]["templeSR0001.png"]
+        known_k = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
     cfg = SfmConfig(str(photos), max_image_size=args.max_image_size, camera_model=args.camera_model,
+                    intrinsics=known_k,
                     mapping=COLMAP_DEFAULTS if args.colmap_defaults else MappingConfig())
     t0 = time.perf_counter()
     res = run_sfm(Workspace(ws_root), cfg)
@@ -43,7 +49,8 @@ def main() -> None:
     m = res.mapping
     print(f"{args.dataset}: registered {m['num_registered']}/{res.num_photos}, {m['num_points']} points, "
           f"mean reprojection error {m['mean_reprojection_error_px']:.3f} px, SfM wall {wall:.1f} s "
-          f"(mapper: {'COLMAP defaults' if args.colmap_defaults else 'occlusar'})")
+          f"(mapper: {'COLMAP defaults' if args.colmap_defaults else 'occlusar'}, "
+          f"{args.camera_model}{', known K' if known_k else ''})")
     print("stage times:", ", ".join(f"{k} {v:.1f} s" for k, v in res.stage_times.items()))
     if args.dataset == "temple":
         truth, _ = read_middlebury_par(photos / "templeSR_par.txt")

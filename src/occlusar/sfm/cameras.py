@@ -12,6 +12,8 @@ import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..atomic import write_json
 from ..errors import InputError
 from ..workspace import Workspace
@@ -33,6 +35,9 @@ class CameraInitConfig:
     """COLMAP camera model: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL or OPENCV."""
     camera_mode: str = "auto"
     """auto: one camera per device/size/zoom; single: one camera for all; per_image: one each."""
+    intrinsics: tuple[float, float, float, float] | None = None
+    """Known fx, fy, cx, cy of every photo, in pixels of the original photos (OpenCV convention: centre
+    of the top-left pixel = 0); scaled to the working copies. Overrides EXIF."""
 
 
 @dataclass(frozen=True)
@@ -73,18 +78,35 @@ def group_cameras(images: list[ImageInfo], cfg: CameraInitConfig) -> list[Camera
         keys.setdefault(key, []).append(im)
     if cfg.camera_mode == "single" and len({(i.width, i.height) for i in images}) > 1:
         raise InputError("--camera-mode single needs photos of one size; these differ (use auto)")
-    return [_group(members, cfg.camera_model) for members in keys.values()]
+    return [_group(members, cfg.camera_model, cfg.intrinsics) for members in keys.values()]
 
 
-def _group(members: list[ImageInfo], model: str) -> CameraGroup:
+def _group(members: list[ImageInfo], model: str, intrinsics: tuple | None) -> CameraGroup:
     first = members[0]
-    focals = [m.focal_px for m in members if m.focal_px]
-    prior = bool(focals)
-    f = sum(focals) / len(focals) if prior else DEFAULT_FOCAL_FACTOR * max(first.width, first.height)
-    params = CAMERA_MODELS[model](f, first.width / 2.0, first.height / 2.0)
+    if intrinsics is not None:
+        fx, fy, cx, cy = intrinsics
+        s = first.scale  # OpenCV pixel centres -> COLMAP's (+0.5), then scaled
+        params, prior = CAMERA_MODELS[model](fx * s, fy * s, (cx + 0.5) * s, (cy + 0.5) * s), True
+    else:
+        focals = [m.focal_px for m in members if m.focal_px]
+        prior = bool(focals)
+        f = sum(focals) / len(focals) if prior else DEFAULT_FOCAL_FACTOR * max(first.width, first.height)
+        params = CAMERA_MODELS[model](f, f, first.width / 2.0, first.height / 2.0)
     device = " ".join(s for s in (first.make, first.model) if s)
     return CameraGroup(model, first.width, first.height, tuple(round(p, 4) for p in params), prior,
                        tuple(m.name for m in members), device)
+
+
+def read_intrinsics_file(path: str | Path) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) of a text file holding a 3x3 camera matrix K (9 numbers, row by row)."""
+    path = Path(path)
+    try:
+        K = np.array(path.read_text().split(), float).reshape(3, 3)
+    except (OSError, ValueError) as e:
+        raise InputError(f"{path} does not hold a 3x3 camera matrix ({e})") from e
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise InputError(f"{path} is not a camera matrix (need fx, fy > 0 and last row 0 0 1)")
+    return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
 
 
 def run_camera_init(ws: Workspace, cfg: CameraInitConfig, imported: ImportResult, force: bool = False
@@ -101,7 +123,7 @@ def run_camera_init(ws: Workspace, cfg: CameraInitConfig, imported: ImportResult
         ws.fail(STAGE, t0, str(e))
         raise
     for g in groups:
-        src = "EXIF" if g.prior_focal else "default guess"
+        src = "given" if cfg.intrinsics else "EXIF" if g.prior_focal else "default guess"
         log.info("camera %s %dx%d %s: f=%.1f px (%s), %d photos", g.device or "(no EXIF)", g.width, g.height,
                  g.model, g.params[0], src, len(g.images))
     write_json(ws.cameras_path, [asdict(g) for g in groups])

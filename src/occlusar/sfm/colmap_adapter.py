@@ -111,14 +111,14 @@ def read_features(database_path: str | Path, names: list[str] | None = None) -> 
 
 # ---- SfM stages (engineer A, issue 2) ---------------------------------------------------------------
 
-# Parameter strings of the camera models offered by --camera-model, from a focal length f and a
-# principal point (cx, cy); distortion terms start at 0.
+# Initial parameters of the camera models offered by --camera-model, from focal lengths fx, fy and a
+# principal point cx, cy (COLMAP pixel convention); one-focal models take the mean; distortion starts at 0.
 CAMERA_MODELS = {
-    "SIMPLE_PINHOLE": lambda f, cx, cy: [f, cx, cy],
-    "PINHOLE": lambda f, cx, cy: [f, f, cx, cy],
-    "SIMPLE_RADIAL": lambda f, cx, cy: [f, cx, cy, 0.0],
-    "RADIAL": lambda f, cx, cy: [f, cx, cy, 0.0, 0.0],
-    "OPENCV": lambda f, cx, cy: [f, f, cx, cy, 0.0, 0.0, 0.0, 0.0],
+    "SIMPLE_PINHOLE": lambda fx, fy, cx, cy: [(fx + fy) / 2, cx, cy],
+    "PINHOLE": lambda fx, fy, cx, cy: [fx, fy, cx, cy],
+    "SIMPLE_RADIAL": lambda fx, fy, cx, cy: [(fx + fy) / 2, cx, cy, 0.0],
+    "RADIAL": lambda fx, fy, cx, cy: [(fx + fy) / 2, cx, cy, 0.0, 0.0],
+    "OPENCV": lambda fx, fy, cx, cy: [fx, fy, cx, cy, 0.0, 0.0, 0.0, 0.0],
 }
 
 

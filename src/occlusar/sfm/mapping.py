@@ -85,11 +85,11 @@ def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: 
     scratch = Path(tempfile.mkdtemp(prefix=".tmp-mapping-", dir=ws.root))
     try:
         with atomic_path(ws.sparse_dir) as tmp_main, atomic_path(ws.sparse_others_dir) as tmp_others:
-            bar = progress(total=len(names), desc="mapping", unit="img")
-            with colmap.colmap_log(ws.log_file(STAGE)):
+            with colmap.colmap_log(ws.log_file(STAGE)):  # the bar must be made inside: it keeps the terminal
+                bar = progress(total=len(names), desc="mapping", unit="img")
                 recs = colmap.incremental_mapping(ws.database_path, ws.images_dir, scratch, options,
                                                   on_image=lambda: bar.update(1))
-            bar.close()
+                bar.close()
             if not recs:
                 msg = _nothing_message(names, neighbours)
                 ws.fail(STAGE, t0, msg)

@@ -7,7 +7,7 @@ stage reruns, every later stage reruns too (they read the database it rewrote).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..atomic import write_json
@@ -33,6 +33,8 @@ class SfmConfig:
     """Longer side of the working copies in pixels (0: full size)."""
     camera_model: str = "SIMPLE_RADIAL"
     camera_mode: str = "auto"
+    intrinsics: tuple[float, float, float, float] | None = None
+    """Known fx, fy, cx, cy (original photo pixels); the mapper then keeps the focal length fixed."""
     matcher: str = "auto"
     max_num_features: int = 8192
     mapping: MappingConfig = field(default_factory=MappingConfig)
@@ -70,7 +72,7 @@ def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
 
     imported = run_image_import(ws, ImportConfig(cfg.photos_dir, cfg.max_image_size), force=force)
     force |= note("image_import", imported)
-    cameras = run_camera_init(ws, CameraInitConfig(cfg.camera_model, cfg.camera_mode), imported, force=force)
+    cameras = run_camera_init(ws, CameraInitConfig(cfg.camera_model, cfg.camera_mode, cfg.intrinsics), imported, force=force)
     force |= note("camera_init", cameras)
     features = run_features(ws, FeatureConfig(cfg.max_num_features, cfg.num_threads), cameras, force=force)
     force |= note("features", features)
@@ -79,7 +81,8 @@ def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
     verification = run_verification(ws, VerificationConfig(seed=cfg.seed, num_threads=cfg.num_threads), matching,
                                     sorted(features.keypoints), force=force)
     force |= note("verification", verification)
-    mapping = run_mapping(ws, cfg.mapping, features.keypoints, verification.neighbours, force=force)
+    mapping_cfg = replace(cfg.mapping, refine_focal_length=False) if cfg.intrinsics else cfg.mapping
+    mapping = run_mapping(ws, mapping_cfg, features.keypoints, verification.neighbours, force=force)
     note("mapping", mapping)
     result = SfmResult(ws.sparse_dir, len(imported.images), imported.skipped, mapping.stats, times, tuple(skipped),
                        matching.matcher, len(cameras.groups), ws.sfm_report_path)
