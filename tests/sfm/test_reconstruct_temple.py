@@ -18,7 +18,8 @@ NAMES = [f"templeSR{i:04d}.png" for i in (6, 7, 8, 9, 10, 1, 2)]
 
 
 def _cmd(photos, ws):
-    return [sys.executable, "-m", "occlusar", "reconstruct", str(photos), "-w", str(ws)]
+    # sequential pairs (the large-set scheme; with 7 photos it pairs them all), exhaustive is in test_reconstruct_cli
+    return [sys.executable, "-m", "occlusar", "reconstruct", str(photos), "-w", str(ws), "--matcher", "sequential"]
 
 
 def _stages(ws):
@@ -67,3 +68,4 @@ def test_temple_seven_views(shared_datasets, tmp_path):
     assert again.returncode == 0
     assert again.stdout.count("skipped (done)") == 6
     assert time.perf_counter() - t0 < 10
+    assert (ws / "pairs.txt").read_text().count("\n") == 21

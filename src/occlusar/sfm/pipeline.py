@@ -10,7 +10,7 @@ import logging
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ..atomic import write_json
+from ..atomic import remove, write_json
 from ..workspace import Workspace
 from .cameras import CameraInitConfig, run_camera_init
 from .features import FeatureConfig, run_features
@@ -61,6 +61,7 @@ class SfmResult:
 def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
     """Run (or resume) SfM on `cfg.photos_dir` in `ws`; the largest model ends in `ws.sparse_dir`."""
     times, skipped = {}, []
+    _remove_stale_temporaries(ws)
 
     def note(stage: str, result) -> bool:
         if result.skipped_stage:
@@ -91,3 +92,10 @@ def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
                                     "verified_pairs": verification.num_verified_pairs,
                                     "mapping": mapping.stats, "stage_times_s": times})
     return result
+
+
+def _remove_stale_temporaries(ws: Workspace) -> None:
+    """Delete `.tmp-*` leftovers of a killed run (one run per workspace at a time)."""
+    for p in ws.root.glob(".tmp-*"):
+        log.debug("removing leftover %s", p.name)
+        remove(p)
