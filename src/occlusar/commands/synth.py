@@ -1,0 +1,56 @@
+"""`occlusar synth OUT`: render a synthetic scene with its full ground truth (photos, video, RGB-D, masks)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..console import summary
+
+
+@click.command("synth")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (same seed, same scene).")
+@click.option("--photos", "n_photos", type=int, default=24, show_default=True, help="Photos on an arc at two heights.")
+@click.option("--photo-size", default="640x480", show_default=True, help="Photo resolution WxH.")
+@click.option("--frames", "n_frames", type=int, default=90, show_default=True, help="Video frames.")
+@click.option("--video-size", default="640x480", show_default=True, help="Video resolution WxH.")
+@click.option("--fps", type=float, default=30.0, show_default=True)
+@click.option("--texture", type=click.Choice(["rich", "low", "repeated"]), default="rich", show_default=True,
+              help="rich: unique multi-scale texture; low: nearly uniform; repeated: one tile repeated.")
+@click.option("--specular", is_flag=True, help="Shiny objects (view-dependent highlights).")
+@click.option("--rgbd-noise", is_flag=True, help="Kinect-like noise on the RGB-D depth (truth depth stays clean).")
+@click.option("--no-rgbd", is_flag=True, help="Do not write the rgbd/ TUM folder.")
+@click.option("--no-video-frames", is_flag=True, help="Do not write video_frames/ (video.mp4 only).")
+@click.option("--depth-format", type=click.Choice(["npy", "png"]), default="npy", show_default=True,
+              help="Per-frame truth depth: float32 .npy metres, or 16-bit .png (metres * 5000).")
+@click.option("--no-truth-depth", is_flag=True, help="Do not write truth/depth/ (derivable from scene.ply + poses).")
+@click.option("--texture-px", type=int, default=1024, show_default=True, help="Texture resolution scale.")
+def command(out, seed, n_photos, photo_size, n_frames, video_size, fps, texture, specular, rgbd_noise, no_rgbd,
+            no_video_frames, depth_format, no_truth_depth, texture_px):
+    """Write a seeded synthetic scene with ground truth to OUT (layout: `occlusar.synth` module doc)."""
+    from ..synth import SynthConfig, generate_scene
+
+    pw, ph = _size(photo_size, "--photo-size")
+    vw, vh = _size(video_size, "--video-size")
+    cfg = SynthConfig(seed=seed, n_photos=n_photos, photo_width=pw, photo_height=ph, n_frames=n_frames,
+                      video_width=vw, video_height=vh, fps=fps, texture=texture, specular=specular,
+                      texture_px=texture_px, rgbd=not no_rgbd, rgbd_noise=rgbd_noise,
+                      video_frames=not no_video_frames, depth_format=depth_format,
+                      truth_depth=not no_truth_depth)
+    s = generate_scene(out, cfg)
+    summary("synthetic scene", [("folder", str(s.root)), ("photos", len(s.photos)), ("video frames", s.n_frames),
+                                ("occluded fraction of virtual objects",
+                                 f"{s.stats['occluded_fraction_min']:.2f}-{s.stats['occluded_fraction_max']:.2f}"),
+                                ("time", f"{s.wall_s:.1f} s")])
+
+
+def _size(text: str, opt: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected WxH like 640x480, got {text!r}", param_hint=opt) from None
+    if w < 16 or h < 16:
+        raise click.BadParameter(f"{text} is too small", param_hint=opt)
+    return w, h

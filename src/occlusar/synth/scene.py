@@ -1,0 +1,249 @@
+"""Procedural scene content: textured floor, back wall and objects; the two virtual objects; camera paths.
+
+World frame: metres, z up, floor at z = 0, back wall at y = WALL_Y facing -y (cameras stand at y < 0).
+Every mesh is built with unmerged vertices and planar-projected UVs onto its own procedural texture,
+so each surface has unique texture (no tiling) unless the `repeated` variant is asked for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+WALL_Y = 1.5
+SCENE_CENTER = np.array([0.0, 0.25, 0.3])
+
+
+@dataclass
+class SceneMesh:
+    """One real object: its name, textured mesh (for rendering) and geometry (for the truth)."""
+
+    name: str
+    mesh: trimesh.Trimesh
+
+
+# ---- textures -----------------------------------------------------------------------------------
+
+def noise_texture(rng: np.random.Generator, size: int, kind: str = "rich",
+                  base: np.ndarray | None = None) -> np.ndarray:
+    """Procedural RGB texture (size, size, 3) uint8.
+
+    kind: "rich" = multi-scale value noise plus random coloured patches and strokes (SIFT-friendly,
+    nowhere repeating); "low" = nearly uniform colour with faint low-frequency shading;
+    "repeated" = one small rich tile repeated 8x8 times (a self-similar pattern that confuses matching).
+    """
+    import cv2
+
+    base = rng.uniform(60, 190, 3) if base is None else np.asarray(base, float)
+    if kind == "repeated":
+        tile = noise_texture(rng, max(size // 8, 16), "rich", base)
+        return np.tile(tile, (8, 8, 1))[:size, :size]
+    img = np.zeros((size, size, 3), np.float32)
+    octaves = [4, 8, 16, 32, 64, 128, 256] if kind == "rich" else [2, 4]
+    amp_total = 0.0
+    for k in octaves:
+        if k > size:
+            break
+        amp = (k ** -0.35) if kind == "rich" else 1.0
+        grid = rng.normal(0, 1, (k, k, 3)).astype(np.float32)
+        grid[..., 1:] = 0.55 * grid[..., 1:] + 0.45 * grid[..., :1]  # correlated channels: luminance detail
+        img += amp * cv2.resize(grid, (size, size), interpolation=cv2.INTER_CUBIC)
+        amp_total += amp
+    img = base + (70.0 if kind == "rich" else 6.0) * img / amp_total
+    if kind == "rich":
+        n_patch = int(size * size / 1200)
+        for _ in range(n_patch):
+            c = tuple(float(v) for v in rng.uniform(0, 255, 3))
+            x, y = (int(v) for v in rng.integers(0, size, 2))
+            r = int(rng.integers(2, max(3, size // 90)))
+            shape = rng.integers(0, 3)
+            if shape == 0:
+                cv2.circle(img, (x, y), r, c, -1, lineType=cv2.LINE_AA)
+            elif shape == 1:
+                cv2.rectangle(img, (x, y), (x + r, y + int(rng.integers(2, 2 * r + 3))), c, -1)
+            else:
+                x2, y2 = x + int(rng.integers(-4 * r, 4 * r)), y + int(rng.integers(-4 * r, 4 * r))
+                cv2.line(img, (x, y), (x2, y2), c, int(rng.integers(1, 4)), lineType=cv2.LINE_AA)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def textured(mesh: trimesh.Trimesh, texture: np.ndarray, metallic: float = 0.0,
+             roughness: float = 0.9) -> trimesh.Trimesh:
+    """Copy of `mesh` with unmerged vertices and UVs by planar projection along each face's dominant axis.
+
+    The UVs span the mesh's bounding box, so the whole texture covers the object once (no repeats).
+    """
+    from PIL import Image
+
+    m = mesh.copy()
+    m.unmerge_vertices()
+    lo, hi = m.bounds
+    span = float(np.max(hi - lo)) or 1.0
+    axis = np.abs(m.face_normals).argmax(1)
+    uv = np.zeros((len(m.vertices), 2))
+    for a in range(3):
+        f = np.nonzero(axis == a)[0]
+        if len(f) == 0:
+            continue
+        others = [i for i in range(3) if i != a]
+        vid = m.faces[f].ravel()
+        uv[vid] = (m.vertices[vid][:, others] - lo[others]) / span
+    uv = 0.02 + 0.96 * uv
+    mat = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(texture),
+                                              metallicFactor=metallic, roughnessFactor=roughness)
+    m.visual = trimesh.visual.TextureVisuals(uv=uv, material=mat)
+    return m
+
+
+def _quad(corners: np.ndarray, subdiv: int = 1) -> trimesh.Trimesh:
+    """Planar quad from 4 corners (counter-clockwise seen from its front side)."""
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    return trimesh.Trimesh(np.asarray(corners, float), faces, process=False)
+
+
+# ---- the real scene -----------------------------------------------------------------------------
+
+def build_scene(rng: np.random.Generator, texture: str = "rich", specular: bool = False,
+                texture_px: int = 1024) -> list[SceneMesh]:
+    """Floor, back wall and six objects, each with its own procedural texture.
+
+    texture: "rich" | "low" | "repeated" (see `noise_texture`); `specular` makes the objects shiny
+    (low roughness, some metal), which gives view-dependent highlights.
+    """
+    objs: list[tuple[str, trimesh.Trimesh]] = []
+    floor = _quad([[-5, -4, 0], [5, -4, 0], [5, WALL_Y, 0], [-5, WALL_Y, 0]])
+    wall = _quad([[-5, WALL_Y, 0], [5, WALL_Y, 0], [5, WALL_Y, 3.0], [-5, WALL_Y, 3.0]])
+    # both quads are counter-clockwise seen from the cameras: floor faces +z, wall faces -y
+    objs += [("floor", floor), ("wall", wall)]
+
+    def box(name, size, xy, yaw_deg=0.0):
+        b = trimesh.creation.box(size)
+        T = trimesh.transformations.rotation_matrix(np.radians(yaw_deg), [0, 0, 1])
+        T[:3, 3] = [xy[0], xy[1], size[2] / 2]
+        b.apply_transform(T)
+        objs.append((name, b))
+
+    box("box_left", (0.5, 0.4, 0.5), (-0.55, 0.3), 10)
+    box("box_tall", (0.3, 0.3, 0.9), (0.65, 0.6), -20)
+    box("box_small", (0.25, 0.25, 0.2), (-1.1, -0.35), 35)
+    cyl = trimesh.creation.cylinder(radius=0.17, height=0.6, sections=48)
+    cyl.apply_translation([0.15, -0.05, 0.3])
+    objs.append(("cylinder", cyl))
+    sph = trimesh.creation.icosphere(subdivisions=3, radius=0.2)
+    sph.apply_translation([1.0, -0.35, 0.2])
+    objs.append(("sphere", sph))
+    cone = trimesh.creation.cone(radius=0.18, height=0.45, sections=48)
+    cone.apply_translation([-0.15, 0.85, 0.0])
+    objs.append(("cone", cone))
+
+    out = []
+    for name, m in objs:
+        big = name in ("floor", "wall")
+        size = int(texture_px * 2.5) if big else texture_px // 2
+        tex = noise_texture(rng, size, texture)
+        shiny = specular and not big
+        out.append(SceneMesh(name, textured(m, tex, metallic=0.5 if shiny else 0.0,
+                                            roughness=0.15 if shiny else 0.9)))
+    return out
+
+
+def scene_geometry(meshes: list[SceneMesh]) -> trimesh.Trimesh:
+    """All real surfaces as one untextured mesh (vertices merged), world frame."""
+    parts = [trimesh.Trimesh(m.mesh.vertices, m.mesh.faces, process=False) for m in meshes]
+    g = trimesh.util.concatenate(parts)
+    g.merge_vertices()
+    return g
+
+
+# ---- virtual objects ----------------------------------------------------------------------------
+
+VIRTUAL = {
+    # name: (colour RGB 0-1, builder); object_behind stands behind box_left and sticks out above and to
+    # the right of it; object_front sits on the floor in front of the cylinder.
+    "object_behind": (0.9, 0.15, 0.1),
+    "object_front": (0.1, 0.35, 0.95),
+}
+
+
+def build_virtual() -> dict[str, trimesh.Trimesh]:
+    """The virtual objects in world coordinates: one partly behind a real object, one in front."""
+    behind = trimesh.creation.box((0.28, 0.22, 0.75))
+    behind.apply_translation([-0.3, 0.72, 0.375])
+    front = trimesh.creation.icosphere(subdivisions=3, radius=0.13)
+    front.apply_translation([0.3, -0.75, 0.13])
+    out = {}
+    for name, m in (("object_behind", behind), ("object_front", front)):
+        c = np.array(VIRTUAL[name])
+        m.visual = trimesh.visual.ColorVisuals(m, face_colors=np.tile(np.r_[c * 255, 255], (len(m.faces), 1)))
+        out[name] = m
+    return out
+
+
+def write_obj_with_mtl(mesh: trimesh.Trimesh, path, color) -> None:
+    """Write a mesh as OBJ (v, vn, f) with a one-material .mtl next to it (diffuse colour `color`)."""
+    from pathlib import Path
+
+    from ..atomic import atomic_path
+
+    path = Path(path)
+    mtl = path.with_suffix(".mtl")
+    name = path.stem
+    with atomic_path(mtl) as tmp:
+        tmp.write_text(f"newmtl {name}\nKa 0 0 0\nKd {color[0]:.4f} {color[1]:.4f} {color[2]:.4f}\n"
+                       "Ks 0.1 0.1 0.1\nNs 20\nd 1\nillum 2\n")
+    lines = [f"# occlusar synthetic virtual object {name} (world frame, metres, z up)", f"mtllib {mtl.name}",
+             f"o {name}"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertex_normals]
+    lines.append(f"usemtl {name}")
+    lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in mesh.faces + 1]
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+
+
+# ---- cameras ------------------------------------------------------------------------------------
+
+def look_at(center: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """world_from_cam (4, 4), OpenCV axes (x right, y down, z forward) at `center` looking at `target`."""
+    z = np.asarray(target, float) - center
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], 1)
+    T[:3, 3] = center
+    return T
+
+
+def photo_path(rng: np.random.Generator, n: int, radius: float = 3.0, heights=(0.9, 1.7),
+               arc_deg: float = 130.0) -> list[np.ndarray]:
+    """world_from_cam of `n` photos on an arc in front of the wall at two heights, looking at the centre."""
+    out = []
+    per = [n - n // 2, n // 2]
+    for level, (h, k) in enumerate(zip(heights, per)):
+        if k == 0:
+            continue
+        angles = np.linspace(-arc_deg / 2, arc_deg / 2, k) + (level * arc_deg / max(k, 1) / 2)
+        for a in np.radians(angles):
+            c = np.array([radius * np.sin(a), -radius * np.cos(a), h]) + rng.normal(0, 0.03, 3)
+            out.append(look_at(c, SCENE_CENTER + rng.normal(0, 0.05, 3)))
+    return out
+
+
+def video_path(n: int, radius: float = 2.4, height: float = 1.15, arc_deg: float = 70.0) -> list[np.ndarray]:
+    """world_from_cam of `n` video frames: a smooth eased sweep across the scene with a gentle bob.
+
+    Along it the cylinder and box_left slide across the virtual objects, so their occlusion changes.
+    """
+    out = []
+    for i in range(n):
+        s = i / max(n - 1, 1)
+        e = 0.5 - 0.5 * np.cos(np.pi * s)  # ease in/out: smooth start and stop
+        a = np.radians(-arc_deg / 2 + arc_deg * e)
+        c = np.array([radius * np.sin(a), -radius * np.cos(a), height + 0.12 * np.sin(2 * np.pi * s)])
+        target = SCENE_CENTER + np.array([0.25 * np.sin(np.pi * s), 0.0, 0.05 * np.cos(2 * np.pi * s)])
+        out.append(look_at(c, target))
+    return out
