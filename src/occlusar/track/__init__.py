@@ -10,13 +10,14 @@ API (for the compositor and the `track` command)::
     fp.cam_from_world                         # (4, 4) float64 reconstruction frame, OpenCV axes; None when lost
     fp.status, fp.confidence, fp.n_inliers, fp.reproj_err   # "tracked" | "relocalised" | "lost", 0..1, int, px
 
+    tracker = make_tracker(ws, w, h)          # the same in one call; tracker.K_opencv is for the Renderer
     res = run_tracking(ws, open_frames(path), TrackConfig(), on_frame=None)   # whole video -> TrackingResult
 """
 
 from .map import TrackingMap, build_tracking_map, load_tracking_map, map_from_model, map_from_views
 from .run import TrackConfig, TrackingResult, frame_intrinsics, parse_intrinsics, run_tracking
-from .tracker import FramePose, Tracker, TrackerConfig
+from .tracker import FramePose, Tracker, TrackerConfig, make_tracker
 
 __all__ = ["TrackingMap", "build_tracking_map", "load_tracking_map", "map_from_model", "map_from_views",
            "TrackConfig", "TrackingResult", "frame_intrinsics", "parse_intrinsics", "run_tracking",
-           "FramePose", "Tracker", "TrackerConfig"]
+           "FramePose", "Tracker", "TrackerConfig", "make_tracker"]

@@ -34,12 +34,18 @@ class TrackerConfig:
     """KLT tracks kept per frame (spread over a grid)."""
     min_tracks: int = 80
     """Fewer tracked inliers than this triggers a SIFT refresh against the map."""
-    refresh_every: int = 10
+    refresh_every: int = 15
     """Re-anchor the tracks to the map with SIFT at least every this many frames (0 = only when weak)."""
     sift_features: int = 1500
-    """SIFT features detected per relocalisation/refresh."""
+    """SIFT features detected per relocalisation (refreshes detect 800)."""
     sift_max_side: int = 960
-    """Frames are downscaled to this many pixels (longer side) for SIFT."""
+    """Frames are downscaled to this many pixels (longer side) for relocalisation SIFT."""
+    refresh_max_side: int = 480
+    """... and to this many for refresh SIFT, which is matched guided by the pose (OpenCV's SIFT doubles it)."""
+    guided_radius_px: float = 6.0
+    """A refresh match must lie this close to the point's projection by the current pose."""
+    max_desc_dist: float = 300.0
+    """Largest descriptor distance (uint8 RootSIFT, norm 512) of a guided match."""
     ratio: float = 0.8
     """Lowe ratio for descriptor matches."""
     reproj_px: float = 3.0
@@ -113,8 +119,10 @@ class Tracker:
         self.Kcv = self.K.copy()
         self.Kcv[0, 2] -= 0.5  # COLMAP (centre 0.5) -> OpenCV (centre 0) pixel convention
         self.Kcv[1, 2] -= 0.5
+        self.K_opencv = self.Kcv  # for the Renderer, which takes OpenCV-convention intrinsics
         self.dist = np.zeros(4) if dist is None else np.asarray(dist, float).reshape(-1)
         self._matcher: MapMatcher | None = None
+        self._csr = None
         self.reset()
 
     @property
@@ -172,9 +180,11 @@ class Tracker:
         p0 = self._tr_xy.reshape(-1, 1, 2)
         guess = self._project(pred, self.map.points_xyz[self._tr_pid])[0].astype(np.float32).reshape(-1, 1, 2)
         lk = dict(winSize=(cfg.klt_win, cfg.klt_win), maxLevel=cfg.klt_levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(self._prev_gray, gray, p0, guess.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self._prev_gray, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(self._prev_gray, gray, p0, guess.copy(), **lk)
+        lk["maxLevel"] = 1  # backward check starts at the known answer: no coarse levels needed
+        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self._prev_gray, p1, p0.copy(), **lk)
         p1 = p1.reshape(-1, 2)
         ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(p0b.reshape(-1, 2) - self._tr_xy, axis=1) < cfg.fb_px)
         ok &= self._inside(p1)
@@ -192,12 +202,9 @@ class Tracker:
         """Match SIFT to the map, keep matches the current pose explains, re-solve with the tracks."""
         cfg = self.cfg
         self._since_refresh = 0
-        xy, pid = self._sift_matches(gray)
+        xy, pid = self._guided_matches(gray, sol.cam_from_world)
         if len(pid) == 0:
             return None
-        uv, z = self._project(sol.cam_from_world, self.map.points_xyz[pid])
-        near = (z > 0) & (np.linalg.norm(uv - xy, axis=1) < 2 * cfg.reproj_px)
-        xy, pid = xy[near], pid[near]
         new = ~np.isin(pid, self._tr_pid)
         xy = np.concatenate([self._tr_xy, xy[new].astype(np.float32)])
         pid = np.concatenate([self._tr_pid, pid[new]])
@@ -231,6 +238,60 @@ class Tracker:
         xy, desc = detect_sift(gray, self.cfg.sift_features, self.cfg.sift_max_side)
         qi, pid = self.matcher.match(desc, self.cfg.ratio)
         return xy[qi] - 0.5, pid.astype(np.int64)
+
+    def _guided_matches(self, gray: np.ndarray, cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frame SIFT matched to the map points projecting near them (radius `guided_radius_px`) by the pose.
+
+        Descriptor distance of a point = its nearest observation's; a keypoint takes its best point when the
+        distance is below `max_desc_dist` and clearly better than the second point in the radius (ratio test).
+        """
+        from scipy.spatial import cKDTree
+
+        cfg = self.cfg
+        xy, desc = detect_sift(gray, 800, cfg.refresh_max_side)
+        if len(xy) == 0:
+            return np.zeros((0, 2)), np.zeros(0, np.int64)
+        xy = xy - 0.5
+        uv, z = self._project(cam_from_world, self.map.points_xyz)
+        vis = np.flatnonzero((z > 0) & self._inside(uv))
+        if len(vis) == 0:
+            return np.zeros((0, 2)), np.zeros(0, np.int64)
+        near = cKDTree(uv[vis]).query_ball_point(xy, cfg.guided_radius_px)
+        kp = np.repeat(np.arange(len(xy)), [len(n) for n in near])
+        if len(kp) == 0:
+            return np.zeros((0, 2)), np.zeros(0, np.int64)
+        pts = vis[np.concatenate([np.asarray(n, int) for n in near])]
+        order, start = self._obs_by_point()
+        cnt = start[pts + 1] - start[pts]
+        pair = np.repeat(np.arange(len(kp)), cnt)  # one row per (keypoint, observation of a candidate point)
+        first = np.repeat(start[pts], cnt)
+        offs = np.arange(len(pair)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        obs = order[first + offs]
+        d = np.linalg.norm(desc[kp[pair]].astype(np.float32) - self.map.obs_desc[obs].astype(np.float32), axis=1)
+        dmin = np.full(len(kp), np.inf)
+        np.minimum.at(dmin, pair, d)  # distance of each (keypoint, point) pair
+        o = np.lexsort((dmin, kp))  # by keypoint, then distance
+        kp_s, d_s, p_s = kp[o], dmin[o], pts[o]
+        head = np.r_[True, kp_s[1:] != kp_s[:-1]]
+        idx = np.flatnonzero(head)
+        second = np.full(len(idx), np.inf)
+        has2 = np.r_[kp_s[1:] == kp_s[:-1], False][idx]
+        second[has2] = d_s[idx[has2] + 1]
+        good = (d_s[idx] < cfg.max_desc_dist) & (d_s[idx] < cfg.ratio * second)
+        sel = idx[good]
+        k_sel, p_sel, d_sel = kp_s[sel], p_s[sel], d_s[sel]
+        o2 = np.argsort(d_sel)  # one keypoint per point: the closest descriptor
+        _, u = np.unique(p_sel[o2], return_index=True)
+        keep = o2[u]
+        return xy[k_sel[keep]], p_sel[keep].astype(np.int64)
+
+    def _obs_by_point(self) -> tuple[np.ndarray, np.ndarray]:
+        """Observations grouped by point: order (O,) and start (P + 1,), point p owns order[start[p]:start[p+1]]."""
+        if self._csr is None:
+            order = np.argsort(self.map.obs_point, kind="stable")
+            start = np.searchsorted(self.map.obs_point[order], np.arange(self.map.n_points + 1))
+            self._csr = (order, start)
+        return self._csr
 
     def _project(self, cam_from_world: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """OpenCV pixels (N, 2) and depths (N,) of world points, with the frame's distortion."""
@@ -307,3 +368,19 @@ class Tracker:
             keep = np.argsort(rank, kind="stable")[:n]
             xy, pid = xy[keep], pid[keep]
         self._tr_xy, self._tr_pid = xy, np.asarray(pid, np.int64)
+
+
+def make_tracker(ws, width: int, height: int, cfg: TrackerConfig | None = None,
+                 intrinsics: str | None = None) -> Tracker:
+    """A Tracker for frames of this size against the workspace's map (built on first use).
+
+    Intrinsics: `intrinsics` text 'fx,fy,cx,cy[,k1,k2,p1,p2]' (COLMAP convention) or the reconstruction's camera
+    scaled to the frame. `tracker.K` is COLMAP-convention, `tracker.K_opencv` the same camera for the Renderer,
+    `tracker.dist` the OpenCV distortion (k1, k2, p1, p2) the poses were solved with.
+    """
+    from .map import load_tracking_map
+    from .run import frame_intrinsics
+
+    tmap = load_tracking_map(ws)
+    K, dist = frame_intrinsics(tmap, width, height, intrinsics)
+    return Tracker(tmap, K, width, height, cfg, dist)

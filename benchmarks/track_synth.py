@@ -1,0 +1,78 @@
+"""Synthetic: reconstruct the generator's photos, track its video, compare with the true video poses.
+
+    .venv/bin/python benchmarks/track_synth.py [--work /tmp/track_synth] [--frames 120]
+
+Steps: `occlusar.synth.generate_scene` (unless WORK/scene exists), `occlusar reconstruct WORK/scene/photos`,
+`occlusar track WORK/scene/video.mp4 --intrinsics <true video K>` (the generator's video has another focal
+length than its photos). The reconstruction is aligned to the truth with a similarity fitted on the photo
+camera centres; errors are per video frame against truth/video_world_from_cam.txt. Camera-to-scene distance:
+median of the true depth maps over the frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from occlusar.geometry import rotation_error_deg
+from occlusar.metrics import align_similarity, align_world_from_cam
+from occlusar.poses_io import read_tum
+from occlusar.sfm.colmap_adapter import read_model
+from occlusar.geometry import invert
+
+
+def main() -> None:
+    from occlusar.synth.generate import SynthConfig, generate_scene, read_truth, read_truth_depth
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", type=Path, default=Path("/tmp/track_synth"))
+    ap.add_argument("--frames", type=int, default=120)
+    args = ap.parse_args()
+    scene, ws, poses = args.work / "scene", args.work / "ws", args.work / "poses.txt"
+    if not (scene / "truth" / "intrinsics.json").exists():
+        generate_scene(scene, SynthConfig(n_frames=args.frames, rgbd=False))
+    exe = str(Path(sys.executable).parent / "occlusar")
+    subprocess.run([exe, "reconstruct", str(scene / "photos"), "-w", str(ws)], check=True)
+    truth = read_truth(scene)
+    K = truth.K_video  # renderer/OpenCV convention -> COLMAP convention (+0.5 px)
+    intr = f"{K[0, 0]},{K[1, 1]},{K[0, 2] + 0.5},{K[1, 2] + 0.5}"
+    t0 = time.perf_counter()
+    subprocess.run([exe, "track", str(scene / "video.mp4"), "-w", str(ws), "--poses", str(poses),
+                    "--intrinsics", intr], check=True)
+    print(f"track command wall time {time.perf_counter() - t0:.1f} s")
+    model = read_model(ws / "sparse")
+    names = [n for n in truth.photos_world_from_cam if any(im.name == n for im in model.images.values())]
+    c_est = np.array([model.image_by_name(n).center for n in names])
+    c_true = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])
+    s, R, t = align_similarity(c_est, c_true)
+    _, wfc = read_tum(poses)
+    rot, pos, lost = [], [], 0
+    for T_est, T_true in zip(wfc, truth.video_world_from_cam):
+        if not np.all(np.isfinite(T_est)):
+            lost += 1
+            continue
+        a = align_world_from_cam(T_est, s, R, t)
+        rot.append(rotation_error_deg(a[:3, :3], T_true[:3, :3]))
+        pos.append(np.linalg.norm(a[:3, 3] - T_true[:3, 3]))
+    n = len(truth.video_world_from_cam)
+    depth = []
+    for i in range(0, n, max(1, n // 10)):
+        d = read_truth_depth(truth, i)
+        depth.append(np.median(d[d > 0]))
+    dist = float(np.median(depth))
+    rot, pos = np.array(rot), np.array(pos)
+    print(f"photos registered {len(names)}/{len(truth.photos_world_from_cam)}, similarity scale {s:.4f}")
+    print(f"frames {n}, without pose {lost} ({100 * lost / n:.1f} %)")
+    print(f"rotation error deg: median {np.median(rot):.3f}, p90 {np.percentile(rot, 90):.3f}, max {rot.max():.3f}")
+    print(f"position error: median {np.median(pos):.4f} m = {100 * np.median(pos) / dist:.2f} % of the "
+          f"camera-to-scene distance ({dist:.2f} m), p90 {100 * np.percentile(pos, 90) / dist:.2f} %, "
+          f"max {100 * pos.max() / dist:.2f} %")
+
+
+if __name__ == "__main__":
+    main()
