@@ -350,3 +350,35 @@ def undistort_images(sparse_dir: str | Path, image_dir: str | Path, out_dir: str
         opts.max_image_size = int(max_image_size)
     pycolmap.undistort_images(str(out_dir), str(sparse_dir), str(image_dir), image_names=list(image_names or []),
                               undistort_options=opts)
+
+
+# ---- benchmark baseline (engineer B) ------------------------------------------------------------
+
+def bare_sfm(image_dir: str | Path, work_dir: str | Path, log_path: str | Path) -> dict:
+    """Bare pycolmap with its defaults: extract_features + match_exhaustive + incremental_mapping.
+
+    The speed/quality baseline `occlusar bench` compares against (same photos, same run). Returns the
+    stage times (s), registered images and mean reprojection error (px) of the largest model.
+    """
+    import time
+
+    pycolmap = _pycolmap()
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    db = work / "database.db"
+    db.unlink(missing_ok=True)
+    out: dict = {}
+    with colmap_log(log_path):
+        t0 = time.perf_counter()
+        pycolmap.extract_features(str(db), str(image_dir), device=pycolmap.Device.cpu)
+        t1 = time.perf_counter()
+        pycolmap.match_exhaustive(str(db), device=pycolmap.Device.cpu)
+        t2 = time.perf_counter()
+        (work / "sparse").mkdir(exist_ok=True)
+        recs = pycolmap.incremental_mapping(str(db), str(image_dir), str(work / "sparse"))
+        t3 = time.perf_counter()
+    best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
+    out.update(extract_s=t1 - t0, match_s=t2 - t1, map_s=t3 - t2, total_s=t3 - t0,
+               registered=int(best.num_reg_images()) if best else 0,
+               mean_reprojection_error_px=float(best.compute_mean_reprojection_error()) if best else float("nan"))
+    return out
