@@ -14,8 +14,8 @@ from occlusar.poses_io import write_tum
 from occlusar.render.offscreen import Renderer
 from occlusar.video_io import VideoWriter, open_frames
 
-W, H, N = 96, 64, 6
-K = np.array([[80.0, 0, 48.0], [0, 80.0, 32.0], [0, 0, 1]])
+W, H, N = 192, 128, 6
+K = np.array([[160.0, 0, 96.0], [0, 160.0, 64.0], [0, 0, 1]])
 
 
 def look_at(center, target, up=(0, 0, 1)):
@@ -50,12 +50,15 @@ def scene(tmp_path_factory):
     r.add_mesh("real", real)
     r.add_mesh("virt", virt)
     truth = []
+    S = 4  # truth from 4x supersampled depth: visible where most of the pixel's area is visible
+    K4 = np.diag([S, S, 1.0]) @ K  # COLMAP pixel convention scales exactly
     with VideoWriter(d / "video.mp4", 10.0, W, H) as vw:
         for cfw in cfws:
-            rgb, real_d = r.render(K, cfw, W, H, only=["real"])
-            virt_d = r.render_depth(K, cfw, W, H, only=["virt"])
-            vw.write(rgb)
-            truth.append((virt_d > 0) & ((real_d == 0) | (virt_d < real_d)))
+            vw.write(r.render(K, cfw, W, H, only=["real"])[0])
+            real_d = r.render_depth(K4, cfw, S * W, S * H, only=["real"])
+            virt_d = r.render_depth(K4, cfw, S * W, S * H, only=["virt"])
+            vis = (virt_d > 0) & ((real_d == 0) | (virt_d < real_d))
+            truth.append(vis.reshape(H, S, W, S).mean(axis=(1, 3)) > 0.5)
     r.close()
     wfc = [invert(c) for c in cfws]
     wfc[2] = None  # tracking lost on frame 2
@@ -92,6 +95,11 @@ def test_composite_video_masks_poses_compare(scene, tmp_path, capsys):
     assert set(np.unique(np.concatenate([m.ravel() for m in masks]))) <= {0, 255}
     iou = pooled_iou(masks, truth)
     assert iou > 0.95, iou
+    k = np.ones((3, 3), np.uint8)
+    for m, t in zip(masks, truth):  # every disagreement is within a pixel of the true edge
+        t8 = t.astype(np.uint8)
+        edge = cv2.dilate(t8, k).astype(bool) & ~cv2.erode(t8, k).astype(bool)
+        assert not np.any(((m > 0) != t) & ~edge)
     # the pillar really hides part of the box: drawing without occlusion is clearly worse
     code = composite(d, ws, "-o", str(tmp_path / "plain.mp4"), "--masks", str(tmp_path / "m0"), "--no-occlusion")
     assert code == 0

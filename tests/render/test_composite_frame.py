@@ -59,3 +59,16 @@ def test_premultiplied_edges_blend_without_halo():
     out, _ = composite_frame(frame, np.zeros((1, 3, 3), np.uint8), np.ones((1, 3), np.float32), None,
                              virtual_alpha=alpha)
     assert out[0, :, 0].tolist() == [0, round(200 * 127 / 255), round(200 * 191 / 255)]
+
+
+def test_blend_premultiplied_places_layer_and_thresholds_coverage_at_half():
+    from occlusar.render.composite import blend_premultiplied
+
+    frame = np.full((3, 6, 3), 100, np.uint8)
+    alpha = np.array([[0, 64, 128, 191, 255]], np.uint8)
+    rgb = np.repeat(alpha[..., None], 3, axis=2)  # white, premultiplied
+    out, mask = blend_premultiplied(frame, rgb, alpha, roi=(1, 1, 6, 2))
+    assert mask[1].tolist() == [0, 0, 0, 255, 255, 255] and mask[0].max() == 0 and mask[2].max() == 0
+    expect = [100] + [round(a + 100 * (255 - a) / 255) for a in alpha[0].astype(int)]
+    assert np.abs(out[1, :, 0].astype(int) - expect).max() <= 1
+    assert np.all(out[0] == 100) and np.all(out[2] == 100)

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from occlusar.geometry import se3
-from occlusar.render.composite import DepthBias, OcclusionRenderer, composite_frame
+from occlusar.render.composite import DepthBias, OcclusionRenderer, blend_premultiplied, composite_frame
 from occlusar.render.offscreen import Renderer
 from occlusar.render.virtual import VirtualObject
 
@@ -83,15 +83,19 @@ def assert_matches_within_a_pixel(mask, analytic):
 
 
 def run(renderer, cam_from_world, objects, scene_mesh, bias=DepthBias()):
+    """Both occlusion paths: two passes + per-pixel depth test, and one pass with the scene as depth mask."""
     occ = OcclusionRenderer(K, W, H, objects, scene_mesh, renderer)
     try:
         layers = occ.render(cam_from_world)
+        one = occ.render_occluded(cam_from_world, bias.rel)
     finally:
         occ.close()
     frame = np.full((H, W, 3), 50, np.uint8)
     out, mask = composite_frame(frame, layers.rgb, layers.depth, layers.real_depth, bias, layers.alpha,
                                 layers.roi)
-    return out, mask, layers
+    out1, mask1 = blend_premultiplied(frame, one.rgb, one.alpha, one.roi)
+    assert one.roi == layers.roi
+    return (out, out1), (mask, mask1), layers
 
 
 def test_box_behind_box(renderer):
@@ -102,10 +106,15 @@ def test_box_behind_box(renderer):
     tv, tr = ray_box(o, d, virt_lo, virt_hi), ray_box(o, d, real_lo, real_hi)
     analytic = np.isfinite(tv) & (tv < tr)
     assert 0.2 < np.count_nonzero(analytic) / np.count_nonzero(np.isfinite(tv)) < 0.9  # really partly hidden
-    out, mask, _ = run(renderer, cfw, [virtual("v", box_mesh(virt_lo, virt_hi))], box_mesh(real_lo, real_hi))
-    assert_matches_within_a_pixel(mask, analytic)
-    # the real mesh never reaches colour: outside the visible mask the frame is untouched
-    assert np.all(out[mask == 0] == 50)
+    outs, masks, _ = run(renderer, cfw, [virtual("v", box_mesh(virt_lo, virt_hi))], box_mesh(real_lo, real_hi))
+    for out, mask in zip(outs, masks):
+        assert_matches_within_a_pixel(mask, analytic)
+    # the real mesh never reaches colour: the frame is untouched wherever no virtual sample is visible
+    assert np.all(outs[0][masks[0] == 0] == 50)
+    import cv2
+
+    far = cv2.dilate(masks[1], np.ones((3, 3), np.uint8)) == 0
+    assert np.all(outs[1][far] == 50)
 
 
 def test_object_resting_on_plane_has_no_z_fighting(renderer):
@@ -118,14 +127,15 @@ def test_object_resting_on_plane_has_no_z_fighting(renderer):
     o, d = rays(cfw)
     t_box, t_rug = ray_box(o, d, box_lo, box_hi), ray_rect_z(o, d, 0.0, rug_lo, rug_hi)
     analytic = np.isfinite(t_box) | np.isfinite(t_rug)  # nothing real is in front of either
-    out, mask, _ = run(renderer, cfw, [virtual("box", box_mesh(box_lo, box_hi)), virtual("rug", rug)],
-                       box_mesh(floor_lo, floor_hi))
-    assert_matches_within_a_pixel(mask, analytic)
+    _, masks, _ = run(renderer, cfw, [virtual("box", box_mesh(box_lo, box_hi)), virtual("rug", rug)],
+                      box_mesh(floor_lo, floor_hi))
     rug_px = np.isfinite(t_rug) & ~np.isfinite(t_box)
     import cv2
 
     inner = cv2.erode(rug_px.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    assert inner.sum() > 200 and np.all(mask[inner] == 255)  # coplanar rug: every inner pixel wins
+    for mask in masks:
+        assert_matches_within_a_pixel(mask, analytic)
+        assert inner.sum() > 200 and np.all(mask[inner] == 255)  # coplanar rug: every inner pixel wins
 
 
 def test_object_half_out_of_frame_and_roi_equals_full_frame(renderer):
@@ -138,8 +148,9 @@ def test_object_half_out_of_frame_and_roi_equals_full_frame(renderer):
     analytic = np.isfinite(tv) & (tv < tr)
     assert analytic[:, -1].any() and not analytic[:, : W // 2].any()
     obj = virtual("v", box_mesh(virt_lo, virt_hi))
-    out, mask, layers = run(renderer, cfw, [obj], box_mesh(wall_lo, wall_hi))
-    assert_matches_within_a_pixel(mask, analytic)
+    _, masks, layers = run(renderer, cfw, [obj], box_mesh(wall_lo, wall_hi))
+    for mask in masks:
+        assert_matches_within_a_pixel(mask, analytic)
     x0, y0, x1, y1 = layers.roi
     assert x1 == W and (x1 - x0) * (y1 - y0) < 0.6 * W * H  # rendered only around the object
     # the cropped render is the full-frame render, pixel for pixel

@@ -26,8 +26,8 @@ from ..errors import InputError
               help="Use these poses (TUM world_from_cam per frame, nan = lost) instead of tracking.")
 @click.option("--compare", type=click.Path(path_type=Path),
               help="Also write a side-by-side video: without | with occlusion handling.")
-@click.option("--intrinsics",
-              help='Video camera: JSON {"K", "width", "height"} or fx,fy,cx,cy[,k1,k2,p1,p2] (COLMAP pixels); default: reconstruction camera scaled.')
+@click.option("--intrinsics", help='Video camera: JSON {"K", "width", "height"} or fx,fy,cx,cy[,k1,k2,p1,p2] '
+              "(COLMAP pixel convention); default: the reconstruction's camera scaled to the frames.")
 @click.option("--mesh", type=click.Path(path_type=Path), help="Occluder mesh instead of the workspace's.")
 @click.option("--position", multiple=True, help="x,y,z added to the OBJ's coordinates (once, or once per OBJ).")
 @click.option("--rotation", multiple=True, help="rx,ry,rz degrees about the OBJ origin (extrinsic x, y, z).")
@@ -48,13 +48,15 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
     VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
     is composited with its sensor depth as the occluder.
     """
+    from ..render.composite import DepthBias
     from ..render.stage import CompositeConfig, is_rgbd_folder, run_composite
     from ..workspace import Workspace
 
     virtual = [Path(v) for v in virtual]
-    if is_rgbd_folder(video):
-        return _rgbd(video, virtual, workspace, output, masks_dir, poses_out, compare, force)
     placements = _placements(virtual, position, rotation, scale, placement)
+    if is_rgbd_folder(video):
+        return _rgbd(video, virtual, placements, workspace, output, masks_dir, poses_out, compare, force,
+                     DepthBias(depth_bias_abs, depth_bias))
     cfg = CompositeConfig(video=video, virtual=virtual, output=output, placements=placements,
                           masks_dir=masks_dir, poses_out=poses_out, compare=compare, poses_in=poses_in,
                           intrinsics=intrinsics, mesh=mesh, occlusion=not no_occlusion,
@@ -104,11 +106,17 @@ def _placements(virtual, position, rotation, scale, placement_json):
     return out
 
 
-def _rgbd(video, virtual, workspace, output, masks_dir, poses_out, compare, force):
+def _rgbd(video, virtual, placements, workspace, output, masks_dir, poses_out, compare, force, bias):
+    """An RGB-D folder: composite with its sensor depth as Z_real (occlusar.rgbd.composite)."""
     try:
         from ..rgbd.composite import run_rgbd_composite
     except ImportError as e:
         raise InputError(f"{video} is an RGB-D sequence, but RGB-D compositing (occlusar.rgbd.composite) "
                          "is not available in this build") from e
-    return run_rgbd_composite(video=video, virtual=virtual, workspace=workspace, output=output,
-                              masks_dir=masks_dir, poses_out=poses_out, compare=compare, force=force)
+    from ..render.virtual import load_virtual
+
+    objects = [load_virtual(p, pl) for p, pl in zip(virtual, placements)]
+    res = run_rgbd_composite(video=video, virtual=objects, workspace=workspace, output=output,
+                             masks_dir=masks_dir, poses_out=poses_out, compare=compare, force=force,
+                             depth_bias=bias)
+    summary("composite (RGB-D, sensor depth)", [(k, v) for k, v in res.stats.items()] + [("output", res.output)])

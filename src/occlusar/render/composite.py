@@ -8,7 +8,11 @@ Two pieces:
   it with sensor depth as Z_real.
 * `OcclusionRenderer`: renders, for one cam_from_world, the virtual objects in colour and the scene mesh
   into depth only (it never reaches the colour buffer: the "DepthMask" of the original Unity design),
-  both restricted to the image region the virtual objects' bounding boxes cover.
+  both restricted to the image region the virtual objects' bounding boxes cover. Two ways:
+  `render_occluded` draws everything in ONE pass, the scene as a depth mask (transparent black), so the
+  GPU's depth test does the occlusion per multisample and `blend_premultiplied` composites the result;
+  `render` draws the virtual layer and the scene depth separately (two passes) for `composite_frame`,
+  which the no-occlusion comparison, an absolute depth bias and sensor depth need.
 
 Depth test with bias. A virtual pixel is visible where ``Z_virtual < Z_real + bias(Z_real)`` with
 ``bias = abs_m + rel * Z_real`` (defaults: 0 + 0.5 % of the real depth). A virtual object that rests on
@@ -20,8 +24,13 @@ object 1 cm in front of a virtual one at 2 m still hides it. Z_real = 0 means "n
 the virtual pixel is visible.
 
 Edges. Rendering is at the frame's own resolution and pixel grid (no resampling). The colour comes out
-of pyrender's 4x multisample resolve premultiplied by coverage, so silhouettes are blended as
-``rgb + (1 - a) * frame`` without dark or bright halos; occlusion edges follow the per-pixel depth test.
+of pyrender's 4x multisample resolve premultiplied by coverage, so edges are blended as
+``rgb + (1 - a) * frame`` without dark or bright halos. In the one-pass path occlusion edges are
+anti-aliased too, and the mask is "visible coverage >= 1/2"; in the two-pass path the occlusion edge
+follows one depth sample per pixel (pyrender resolves multisample depth by taking one sample, about
+(0.375, 0.875) px into the pixel, not its centre), so masks there are up to half a pixel off.
+The relative bias in the one-pass path is exact (scene scaled about the camera centre, see
+`render_occluded`); K follows COLMAP's pixel convention like the renderer.
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import project
+from ..geometry import project, se3
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +126,38 @@ class Layers:
     render_s: float = 0.0
 
 
+@dataclass
+class Occluded:
+    """What `OcclusionRenderer.render_occluded` produced: the virtual layer after occlusion, inside `roi`."""
+
+    roi: Roi
+    rgb: np.ndarray  # (h, w, 3) uint8 premultiplied colour of the visible virtual surfaces
+    alpha: np.ndarray  # (h, w) uint8 visible coverage (0 where hidden by the scene or empty)
+    in_view: list[str]
+    render_s: float = 0.0
+
+
+def blend_premultiplied(frame_rgb: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi,
+                        mask_threshold: int = 128) -> tuple[np.ndarray, np.ndarray]:
+    """Blend a premultiplied layer (h, w) placed at `roi` over the frame: ``rgb + (1 - a) * frame``.
+
+    Returns the frame (H, W, 3) uint8 and the mask (H, W) uint8: 255 where the visible coverage is
+    at least `mask_threshold`/255 (half the pixel by default), 0 elsewhere.
+    """
+    x0, y0, x1, y1 = roi
+    out = frame_rgb.copy()
+    mask = np.zeros(frame_rgb.shape[:2], np.uint8)
+    drawn = alpha > 0
+    if not drawn.any():
+        return out, mask
+    region = out[y0:y1, x0:x1]
+    inv = 255 - alpha[drawn].astype(np.uint16)[:, None]
+    region[drawn] = np.minimum(rgb[drawn].astype(np.uint16) + (region[drawn].astype(np.uint16) * inv + 127)
+                               // 255, 255).astype(np.uint8)
+    mask[y0:y1, x0:x1][alpha >= mask_threshold] = 255
+    return out, mask
+
+
 class OcclusionRenderer:
     """Renders virtual objects (colour) and the scene mesh (depth only) for a pose, inside the objects' ROI.
 
@@ -140,8 +181,8 @@ class OcclusionRenderer:
         for name, o in zip(self.names, self.objects):
             self.renderer.add_mesh(name, o.scene, pose=o.world_from_object)
         self.has_scene = scene_mesh is not None
-        if self.has_scene:
-            self.renderer.add_mesh("scene", scene_mesh)
+        if self.has_scene:  # depth only, never colour (also serves the depth-only pass of `render`)
+            self.renderer.add_depth_mask("scene", scene_mesh)
         corners = [o.corners_world() for o in self.objects]
         pts = np.concatenate(corners + ([np.asarray(scene_mesh.bounds)] if self.has_scene else []))
         diag = float(np.linalg.norm(pts.max(0) - pts.min(0))) or 1.0
@@ -183,15 +224,12 @@ class OcclusionRenderer:
     def render(self, cam_from_world: np.ndarray, occlusion: bool = True) -> Layers | None:
         """Virtual colour/coverage/depth and scene depth inside the ROI; None when no object is in view."""
         t0 = time.perf_counter()
-        rects = self.object_rects(cam_from_world)
-        roi = self.roi(rects)
-        if roi is None:
+        crop = self._crop(cam_from_world)
+        if crop is None:
             return None
-        x0, y0, x1, y1 = roi
-        K = self.K.copy()
-        K[0, 2] -= x0
-        K[1, 2] -= y0
-        w, h = x1 - x0, y1 - y0
+        roi, rects, K, w, h = crop
+        if self.has_scene:
+            self.renderer.set_pose("scene", np.eye(4))
         rgba, depth = self.renderer.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light,
                                                 znear=self.znear, zfar=self.zfar)
         real = None
@@ -202,6 +240,41 @@ class OcclusionRenderer:
             real = np.zeros_like(depth)
         in_view = [o.name for o, r in zip(self.objects, rects) if r is not None]
         return Layers(roi, rgba[..., :3], rgba[..., 3], depth, real, in_view, time.perf_counter() - t0)
+
+    def _crop(self, cam_from_world: np.ndarray):
+        """ROI, per-object rectangles, K of the crop (principal point shifted), crop width and height."""
+        rects = self.object_rects(cam_from_world)
+        roi = self.roi(rects)
+        if roi is None:
+            return None
+        x0, y0, x1, y1 = roi
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        return roi, rects, K, x1 - x0, y1 - y0
+
+    def render_occluded(self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel) -> Occluded | None:
+        """One pass: virtual objects in colour, the scene mesh as a depth mask; None when nothing is in view.
+
+        The GPU depth test does the occlusion per multisample, so the resolved coverage is
+        anti-aliased along occlusion edges as well as silhouettes. The relative depth bias is exact: the
+        scene mesh is scaled by (1 + rel_bias) about the camera centre, which multiplies every scene
+        depth by (1 + rel_bias) and leaves its image unchanged.
+        """
+        t0 = time.perf_counter()
+        crop = self._crop(cam_from_world)
+        if crop is None:
+            return None
+        roi, rects, K, w, h = crop
+        only = list(self.names)
+        if self.has_scene:
+            C = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+            self.renderer.set_pose("scene", se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
+            only.append("scene")
+        rgba, _ = self.renderer.render_rgba(K, cam_from_world, w, h, only=only, light=self.light,
+                                            znear=self.znear, zfar=self.zfar)
+        in_view = [o.name for o, r in zip(self.objects, rects) if r is not None]
+        return Occluded(roi, rgba[..., :3], rgba[..., 3], in_view, time.perf_counter() - t0)
 
     def close(self) -> None:
         for name in self.names:

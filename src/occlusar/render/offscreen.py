@@ -33,6 +33,28 @@ class Renderer:
         self._nodes[name] = [self.scene.add(pr.Mesh.from_trimesh(g, smooth=smooth), name=name, pose=pose)
                              for g in geoms]
 
+    def add_depth_mask(self, name: str, mesh, pose: np.ndarray | None = None) -> None:
+        """Add a mesh that writes depth but no colour: it renders as transparent black (0, 0, 0, 0).
+
+        The "DepthMask" of AR compositing: drawn with the other meshes, it hides what lies behind it
+        and leaves the background where it is nearest. Black, fully metallic, opaque with base alpha 0:
+        the PBR shader gives exactly zero diffuse, specular and ambient colour, and alpha 0.
+        """
+        import trimesh
+
+        pr = self.pyrender
+        plain = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+        mat = pr.MetallicRoughnessMaterial(baseColorFactor=[0.0, 0.0, 0.0, 0.0], metallicFactor=1.0,
+                                           roughnessFactor=1.0, alphaMode="OPAQUE", doubleSided=True)
+        pose = np.eye(4) if pose is None else pose
+        self._nodes[name] = [self.scene.add(pr.Mesh.from_trimesh(plain, material=mat, smooth=False),
+                                            name=name, pose=pose)]
+
+    def set_pose(self, name: str, pose: np.ndarray) -> None:
+        """Move the mesh `name` (world_from_mesh, 4x4)."""
+        for n in self._nodes[name]:
+            self.scene.set_pose(n, pose)
+
     def remove_mesh(self, name: str) -> None:
         for n in self._nodes.pop(name, []):
             self.scene.remove_node(n)

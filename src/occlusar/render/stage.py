@@ -26,13 +26,13 @@ from ..geometry import invert
 from ..poses_io import read_tum, write_tum
 from ..video_io import VIDEO_SUFFIXES, FrameSource, VideoWriter, open_frames
 from ..workspace import Workspace, fingerprint_files
-from .composite import DepthBias, OcclusionRenderer, composite_frame
+from .composite import DepthBias, OcclusionRenderer, blend_premultiplied, composite_frame
 from .virtual import Placement, VirtualObject, load_virtual
 
 log = logging.getLogger(__name__)
 
 STAGE = "composite"
-TIMED = ("decode", "tracking", "rendering", "compositing", "encode")
+TIMED = ("decode", "tracking", "rendering", "compositing", "encode", "write_masks")
 
 
 @dataclass
@@ -296,6 +296,8 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
                     objects: list[VirtualObject], mesh, renderer) -> dict:
     bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
     occ = OcclusionRenderer(K, src.width, src.height, objects, mesh if cfg.occlusion else None, renderer)
+    # the scene as a depth mask in the objects' own pass; an absolute bias needs the two-pass depth test
+    one_pass = cfg.occlusion and bias.abs_m == 0.0
     t = dict.fromkeys(TIMED, 0.0)
     n = lost = in_view = 0
     roi_px = visible_px = 0
@@ -325,12 +327,17 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
                 t["tracking"] += time.perf_counter() - c
                 times.append(ti)
                 world_from_cam.append(None if cfw is None else invert(cfw))
-                layers = None
+                layers = plain_layers = None
                 if cfw is None:
                     lost += 1
                 else:
                     c = time.perf_counter()
-                    layers = occ.render(cfw, occlusion=cfg.occlusion)
+                    if one_pass:
+                        layers = occ.render_occluded(cfw, bias.rel)
+                        if cmp_out is not None and layers is not None:
+                            plain_layers = occ.render(cfw, occlusion=False)
+                    else:
+                        layers = plain_layers = occ.render(cfw, occlusion=cfg.occlusion)
                     t["rendering"] += time.perf_counter() - c
                 c = time.perf_counter()
                 if layers is None:
@@ -339,23 +346,29 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
                     in_view += 1
                     for name in layers.in_view:
                         seen[name] += 1
-                    frame, mask = composite_frame(rgb, layers.rgb, layers.depth, layers.real_depth, bias,
-                                                  layers.alpha, layers.roi)
+                    if one_pass:
+                        frame, mask = blend_premultiplied(rgb, layers.rgb, layers.alpha, layers.roi)
+                    else:
+                        frame, mask = composite_frame(rgb, layers.rgb, layers.depth, layers.real_depth, bias,
+                                                      layers.alpha, layers.roi)
                     x0, y0, x1, y1 = layers.roi
                     roi_px += (x1 - x0) * (y1 - y0)
                     visible_px += int(np.count_nonzero(mask))
                 plain = None
                 if cmp_out is not None:
-                    plain = rgb if layers is None else composite_frame(
-                        rgb, layers.rgb, layers.depth, None, bias, layers.alpha, layers.roi)[0]
+                    plain = rgb if plain_layers is None else composite_frame(
+                        rgb, plain_layers.rgb, plain_layers.depth, None, bias, plain_layers.alpha,
+                        plain_layers.roi)[0]
                 t["compositing"] += time.perf_counter() - c
                 c = time.perf_counter()
                 out.write(frame)
                 if cmp_out is not None:
                     cmp_out.write(np.concatenate([plain, frame], axis=1))
+                t["encode"] += time.perf_counter() - c
+                c = time.perf_counter()
                 if masks is not None:
                     _write_mask(masks, i, mask if mask is not None else np.zeros(rgb.shape[:2], np.uint8))
-                t["encode"] += time.perf_counter() - c
+                t["write_masks"] += time.perf_counter() - c
                 n += 1
                 bar.update(1)
                 bar.set_postfix(lost=lost)
@@ -377,4 +390,5 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
             "mean_roi_fraction": round(roi_px / max(in_view, 1) / (src.width * src.height), 4),
             "fps": round(n / wall, 2), "wall_s": round(wall, 3),
             "seconds": {k: round(v, 3) for k, v in t.items()},
-            "depth_bias": asdict(bias), "occlusion": cfg.occlusion}
+            "depth_bias": asdict(bias), "occlusion": cfg.occlusion,
+            "occlusion_pass": "one pass, scene as depth mask" if one_pass else "two passes, per-pixel depth test"}

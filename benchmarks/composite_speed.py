@@ -1,0 +1,121 @@
+"""Composite speed at 720p: fps split into decode / tracking / rendering / compositing / encode, and the
+ratio to a plain decode + encode of the same video; plus the mask IoU against the truth on the way.
+
+    nice .venv/bin/python benchmarks/composite_speed.py [--frames 60] [--width 1280 --height 720]
+        [--scene DIR] [--workspace WS_WITH_TRACKING_MAP]
+
+Without --workspace the poses are the synthetic truth (tracking = reading a TUM line); with a
+reconstructed workspace of the same scene the model tracker runs in the loop. Timings on a shared
+2-core machine are noisy: compare the ratios printed by one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def plain_decode_encode(video: Path, out: Path) -> dict:
+    from occlusar.video_io import VideoWriter, open_frames
+
+    src = open_frames(video)
+    t_dec = t_enc = 0.0
+    n = 0
+    t0 = time.perf_counter()
+    with VideoWriter(out, src.fps, src.width, src.height) as w:
+        it = iter(src.frames())
+        while True:
+            c = time.perf_counter()
+            item = next(it, None)
+            t_dec += time.perf_counter() - c
+            if item is None:
+                break
+            c = time.perf_counter()
+            w.write(item[2])
+            t_enc += time.perf_counter() - c
+            n += 1
+        c = time.perf_counter()
+    t_enc += time.perf_counter() - c
+    wall = time.perf_counter() - t0
+    return {"frames": n, "fps": n / wall, "wall_s": wall, "decode_s": t_dec, "encode_s": t_enc}
+
+
+def ious(masks_dir: Path, truth_dir: Path) -> tuple[float, float]:
+    import cv2
+
+    from occlusar.metrics import boundary_iou, pooled_iou
+
+    read = lambda d: [cv2.imread(f, cv2.IMREAD_UNCHANGED) for f in sorted(glob.glob(str(d / "*.png")))]
+    p, t = read(masks_dir), read(truth_dir)
+    return pooled_iou(p, t), boundary_iou(p, t, 3)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--width", type=int, default=1280)
+    ap.add_argument("--height", type=int, default=720)
+    ap.add_argument("--scene", type=Path, help="existing synthetic scene folder (default: generate one)")
+    ap.add_argument("--workspace", type=Path, help="reconstructed workspace of the scene: track in the loop")
+    ap.add_argument("--full-frame", action="store_true", help="also time rendering the whole frame (no ROI)")
+    args = ap.parse_args()
+
+    from occlusar.render.composite import OcclusionRenderer
+    from occlusar.render.stage import CompositeConfig, run_composite
+    from occlusar.synth.generate import SynthConfig, generate_scene
+    from occlusar.workspace import Workspace
+
+    tmp = Path(tempfile.mkdtemp(prefix="composite_bench_"))
+    scene = args.scene
+    if scene is None:
+        scene = tmp / "scene"
+        t = time.perf_counter()
+        generate_scene(scene, SynthConfig(n_photos=2, n_frames=args.frames, video_width=args.width,
+                                          video_height=args.height, rgbd=False, video_frames=False))
+        print(f"generated {args.width}x{args.height} x {args.frames} frames in {time.perf_counter() - t:.1f} s")
+    video = scene / "video.mp4"
+    plain = plain_decode_encode(video, tmp / "plain.mp4")
+
+    def composite(name: str, **kw) -> dict:
+        ws = Workspace(args.workspace or tmp / "ws")
+        cfg = CompositeConfig(video=video, virtual=[scene / "virtual" / "object_behind.obj",
+                                                    scene / "virtual" / "object_front.obj"],
+                              output=tmp / f"{name}.mp4", masks_dir=tmp / f"{name}_masks",
+                              mesh=scene / "truth" / "scene.ply", intrinsics=str(scene / "truth" / "intrinsics.json"),
+                              poses_in=None if args.workspace else scene / "truth" / "video_world_from_cam.txt", **kw)
+        s = run_composite(ws, cfg, force=True).stats
+        s["pooled_iou"], s["boundary_iou_3px"] = ious(cfg.masks_dir, scene / "truth" / "masks")
+        return s
+
+    runs = {"occlusion": composite("occ"), "no_occlusion": composite("plain_overlay", occlusion=False)}
+    if args.full_frame:
+        orig = OcclusionRenderer.__init__
+
+        def full(self, *a, **kw):
+            orig(self, *a, **kw)
+            self.margin = 10 ** 6  # the ROI grows to the whole frame
+
+        OcclusionRenderer.__init__ = full
+        runs["occlusion_full_frame_render"] = composite("full")
+        OcclusionRenderer.__init__ = orig
+
+    print(f"\nplain decode+encode: {plain['fps']:.1f} fps (decode {plain['decode_s']:.2f} s, "
+          f"encode {plain['encode_s']:.2f} s, {plain['frames']} frames {args.width}x{args.height})")
+    for name, s in runs.items():
+        sec = s["seconds"]
+        split = ", ".join(f"{k} {v:.2f}s ({1000 * v / s['frames']:.1f} ms/f)" for k, v in sec.items())
+        print(f"{name}: {s['fps']:.1f} fps = {s['fps'] / plain['fps']:.2f} x plain; {split}; "
+              f"ROI {100 * s['mean_roi_fraction']:.0f}% of frame; pooled IoU {s['pooled_iou']:.4f}, "
+              f"boundary IoU {s['boundary_iou_3px']:.4f}")
+    print(json.dumps({"plain": plain, **runs}, default=str))
+
+
+if __name__ == "__main__":
+    main()
