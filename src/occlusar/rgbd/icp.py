@@ -167,7 +167,7 @@ class ICPConfig:
     iterations: tuple[int, ...] = (4, 5, 8)
     """Gauss-Newton iterations per pyramid level, fine to coarse (the length is the number of levels)."""
     dist_threshold: float = 0.10
-    """Correspondences further apart than this (metres) are rejected."""
+    """Correspondences further apart than this (metres) are rejected at the finest level (x2 per coarser level)."""
     angle_threshold_deg: float = 30.0
     """Correspondences whose normals differ by more than this are rejected."""
     huber: float = 0.02
@@ -208,9 +208,10 @@ def icp(source_pyramid: list, target_vertices: np.ndarray, target_normals: np.nd
     levels = min(len(cfg.iterations), len(source_pyramid))
     for lvl in reversed(range(levels)):
         Vs, Ns, _ = source_pyramid[lvl]
+        dist = cfg.dist_threshold * 2.0**lvl  # coarse levels reach further, fine levels reject more
         for _ in range(cfg.iterations[lvl]):
             A, b, n_in, err2 = _accumulate(Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy,
-                                           cfg.dist_threshold, cos_thr, cfg.huber)
+                                           dist, cos_thr, cfg.huber)
             total_iters += 1
             if n_in < 6:
                 break

@@ -34,7 +34,13 @@ class TSDFVolume:
     def integrate(self, depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> None:
         """Fuse depth (H, W) float32 metres and colour (H, W, 3) uint8 seen from cam_from_world (4, 4)."""
         o3d, o3c = self.o3d, self.o3c
-        intr, extr = self._tensors(K, cam_from_world)
+        # Open3D 0.20's integrate takes the pixel at int(u) (truncation) for a voxel projecting to u; with
+        # OpenCV's pixel centres at integers the nearest pixel is round(u) = int(u + 0.5): shift cx, cy by
+        # +0.5. Without it the surface lands half a pixel off (2.4 mm at 2.4 m; 0.28 cm one-step ICP error,
+        # 0.07 cm with it: tests/rgbd/test_tsdf.py).
+        K_int = np.array(K, np.float64)
+        K_int[:2, 2] += 0.5
+        intr, extr = self._tensors(K_int, cam_from_world)
         d = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth, np.float32)))
         c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.float32) / np.float32(255.0)))
         blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, 1.0, self.max_depth,
@@ -45,8 +51,18 @@ class TSDFVolume:
 
     def raycast_depth(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
                       weight_threshold: float = 1.0) -> np.ndarray:
-        """Model depth (height, width) float32 metres seen from cam_from_world; 0 where no surface."""
-        intr, extr = self._tensors(K, cam_from_world)
+        """Model depth (height, width) float32 metres seen from cam_from_world; 0 where no surface.
+
+        Open3D 0.20's ray_cast reads the voxel at floor(x / voxel) for a ray point x, while integrate stores
+        the TSDF at voxel corners: the surface it finds lies +voxel/2 along each world axis (measured here:
+        +0.96 voxel depth bias on a plane, ICP offset (0.7, 0.6, 0.6) voxel). Frame-to-model tracking then
+        drifts by that much per frame. We cast from the camera moved by the same half voxel instead:
+        cam_from_world @ T(-voxel/2 (1, 1, 1)) sees the shifted surface where the unshifted one is (bias left:
+        about 0.1-0.25 voxel, tests/rgbd/test_tsdf.py).
+        """
+        shift = np.eye(4)
+        shift[:3, 3] = -0.5 * self.voxel_size
+        intr, extr = self._tensors(K, np.asarray(cam_from_world, np.float64) @ shift)
         # the blocks the last integrated frame touched: the model near the pose we predict from (as Open3D's SLAM)
         blocks = getattr(self, "_last_blocks", None)
         if blocks is None:

@@ -1,0 +1,114 @@
+"""Accuracy of the RGB-D path: ATE, mesh F-score and depth-based occlusion IoU on a synthetic scene,
+ATE on the real TUM fr1_rpy excerpt.
+
+    .venv/bin/python benchmarks/rgbd_eval.py synth SYNTH_DIR WORKSPACE   # SYNTH_DIR from occlusar.synth
+    .venv/bin/python benchmarks/rgbd_eval.py tum TUM_DIR WORKSPACE        # e.g. ../shared/datasets/tum_fr1_rpy
+
+synth: fuses SYNTH_DIR/rgbd (its intrinsics.json), then
+  - ATE RMSE (TUM definition: camera centres, rigid alignment, nearest timestamp) vs truth/video_world_from_cam.txt
+  - mesh accuracy/completeness/F-score at 1, 2, 5 cm vs truth/scene.ply, after that same rigid alignment
+  - the depth-based composite of virtual/*.obj (placed in the fused frame through the FIRST frame's true pose:
+    no alignment to the truth beyond where frame 0 was) vs truth/masks: pooled IoU and mean per-frame IoU.
+Pass --generate N to first write a Kinect-noise synthetic scene with N frames into SYNTH_DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from occlusar.geometry import invert, se3  # noqa: E402
+from occlusar.poses_io import read_tum  # noqa: E402
+from occlusar.rgbd.evaluate import ate_rmse  # noqa: E402
+from occlusar.rgbd.fuse import FuseConfig, run_fuse  # noqa: E402
+from occlusar.workspace import Workspace  # noqa: E402
+
+
+def _fuse(rgbd: Path, ws_dir: Path, **kw):
+    ws = Workspace(ws_dir)
+    res = run_fuse(ws, FuseConfig(rgbd=rgbd, **kw), force=True)
+    return ws, res
+
+
+def _ate(ws: Workspace, gt_path: Path) -> tuple[dict, np.ndarray, np.ndarray]:
+    te, Pe = read_tum(ws.trajectory_path)
+    tg, Pg = read_tum(gt_path)
+    return ate_rmse(te, Pe, tg, Pg), te, Pe
+
+
+def eval_synth(root: Path, ws_dir: Path, generate: int) -> dict:
+    import trimesh
+
+    from occlusar.geometry import umeyama
+    from occlusar.metrics import mesh_metrics, pooled_iou, mask_iou
+    from occlusar.render.virtual import Placement, load_virtual
+    from occlusar.rgbd.composite import run_rgbd_composite
+
+    if generate:
+        from occlusar.synth.generate import SynthConfig, generate_scene
+
+        generate_scene(root, SynthConfig(n_photos=0, n_frames=generate, rgbd_noise=True, video_frames=False,
+                                         texture_px=512))
+    ws, res = _fuse(root / "rgbd", ws_dir)
+    ate, te, Pe = _ate(ws, root / "truth" / "video_world_from_cam.txt")
+    # mesh in the truth frame through the ATE alignment (truth ~ R fused + t)
+    tg, Pg = read_tum(root / "truth" / "video_world_from_cam.txt")
+    ok = np.all(np.isfinite(Pe[:, :3, 3]), axis=1)
+    _, R, t = umeyama(Pe[ok, :3, 3], Pg[ok, :3, 3], with_scale=False)
+    mesh = trimesh.load(str(ws.scene_ply), force="mesh", process=False)
+    mesh.apply_transform(se3(R, t))
+    mm = mesh_metrics(mesh, trimesh.load(str(root / "truth" / "scene.ply"), force="mesh", process=False),
+                      n_samples=60_000)
+    # composite: virtual objects (truth frame) -> fused frame via the first frame's true pose
+    fused_from_truth = invert(Pg[0])
+    objs = [load_virtual(p, Placement(matrix=tuple(map(tuple, fused_from_truth))))
+            for p in sorted((root / "virtual").glob("*.obj"))]
+    out = ws_dir / "composite.mp4"
+    masks = ws_dir / "masks"
+    t0 = time.perf_counter()
+    comp = run_rgbd_composite(root / "rgbd", objs, ws, out, masks_dir=masks)
+    t_comp = time.perf_counter() - t0
+    preds, trues, ious = [], [], []
+    for p in sorted((root / "truth" / "masks").glob("*.png")):
+        tr = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 0
+        pr = cv2.imread(str(masks / p.name), cv2.IMREAD_GRAYSCALE) > 0
+        preds.append(pr)
+        trues.append(tr)
+        if tr.any() or pr.any():
+            ious.append(mask_iou(pr, tr))
+    return {"fuse": res.stats, "ate_m": ate, "mesh": {k: v for k, v in mm.items() if "cm" in k or "_m" in k},
+            "occlusion_iou_pooled": pooled_iou(preds, trues), "occlusion_iou_mean": float(np.mean(ious)),
+            "occlusion_iou_min": float(np.min(ious)), "composite_fps": round(len(preds) / t_comp, 2),
+            "composite": comp.stats}
+
+
+def eval_tum(root: Path, ws_dir: Path) -> dict:
+    ws, res = _fuse(root, ws_dir)
+    ate, _, _ = _ate(ws, root / "groundtruth.txt")
+    return {"fuse": res.stats, "ate_m": ate}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("kind", choices=["synth", "tum"])
+    ap.add_argument("data", type=Path)
+    ap.add_argument("workspace", type=Path)
+    ap.add_argument("--generate", type=int, default=0, help="synth: first generate a scene with N frames")
+    a = ap.parse_args(argv)
+    r = eval_synth(a.data, a.workspace, a.generate) if a.kind == "synth" else eval_tum(a.data, a.workspace)
+    r["fuse"] = {k: v for k, v in r["fuse"].items() if not k.endswith("_frames")}
+    json.dump(r, sys.stdout, indent=1, default=float)
+    print()
+
+
+if __name__ == "__main__":
+    main()
