@@ -3,7 +3,8 @@ their poses with a reconstruction of all 11 (after aligning 8-photo model to the
 
     .venv/bin/python benchmarks/track_sceaux.py [--work /tmp/track_sceaux]
 
-Builds both SfM workspaces with pycolmap (defaults, single camera) unless they exist, then runs `occlusar track`.
+Builds both SfM workspaces with pycolmap (defaults, single camera) unless they exist (or --train-ws names the
+8-photo one), then runs `occlusar track`.
 Prints rotation error (deg) and centre error relative to the distance to the facade (median depth of the
 11-photo model's points seen by that camera).
 """
@@ -47,11 +48,14 @@ def sfm(root: Path, names: list[str]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", type=Path, default=Path("/tmp/track_sceaux"))
+    ap.add_argument("--train-ws", type=Path, help="an existing workspace of the 8 photos (e.g. made by "
+                                                   "`occlusar reconstruct`) instead of building one with pycolmap")
     args = ap.parse_args()
     names = sorted(p.name for p in DATA.glob("*.JPG"))
-    full, train, frames = args.work / "all11", args.work / "train8", args.work / "frames3"
+    full, train, frames = args.work / "all11", args.train_ws or args.work / "train8", args.work / "frames3"
     sfm(full, names)
-    sfm(train, [n for n in names if n not in HELD_OUT])
+    if args.train_ws is None:
+        sfm(train, [n for n in names if n not in HELD_OUT])
     frames.mkdir(parents=True, exist_ok=True)
     for n in HELD_OUT:
         if not (frames / n).exists():

@@ -1,6 +1,6 @@
 """Synthetic: reconstruct the generator's photos, track its video, compare with the true video poses.
 
-    .venv/bin/python benchmarks/track_synth.py [--work /tmp/track_synth] [--frames 120]
+    .venv/bin/python benchmarks/track_synth.py [--work /tmp/track_synth] [--frames 120] [--smooth]
 
 Steps: `occlusar.synth.generate_scene` (unless WORK/scene exists), `occlusar reconstruct WORK/scene/photos`,
 `occlusar track WORK/scene/video.mp4 --intrinsics <true video K>` (the generator's video has another focal
@@ -32,6 +32,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", type=Path, default=Path("/tmp/track_synth"))
     ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--smooth", action="store_true", help="track with --smooth")
     args = ap.parse_args()
     scene, ws, poses = args.work / "scene", args.work / "ws", args.work / "poses.txt"
     if not (scene / "truth" / "intrinsics.json").exists():
@@ -43,7 +44,7 @@ def main() -> None:
     intr = f"{K[0, 0]},{K[1, 1]},{K[0, 2] + 0.5},{K[1, 2] + 0.5}"
     t0 = time.perf_counter()
     subprocess.run([exe, "track", str(scene / "video.mp4"), "-w", str(ws), "--poses", str(poses),
-                    "--intrinsics", intr], check=True)
+                    "--intrinsics", intr] + (["--smooth"] if args.smooth else []), check=True)
     print(f"track command wall time {time.perf_counter() - t0:.1f} s")
     model = read_model(ws / "sparse")
     names = [n for n in truth.photos_world_from_cam if any(im.name == n for im in model.images.values())]

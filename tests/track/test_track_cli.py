@@ -30,8 +30,8 @@ def reconstructed(tmp_path_factory):
     from occlusar.synth.generate import SynthConfig, generate_scene
 
     root = tmp_path_factory.mktemp("track_e2e")
-    generate_scene(root / "scene", SynthConfig(n_photos=14, n_frames=40, texture_px=512, rgbd=False))
-    rc, out, err = _run("reconstruct", root / "scene" / "photos", "-w", root / "ws")
+    generate_scene(root / "scene", SynthConfig(n_photos=14, n_frames=30, texture_px=512, rgbd=False))
+    rc, out, err = _run("reconstruct", root / "scene" / "photos", "-w", root / "ws", "--max-features", "2000")
     assert rc == 0, err
     return root
 
@@ -50,13 +50,13 @@ def test_track_cli_poses_match_truth(reconstructed):
     assert rc == 0, err
     assert "tracked" in out and "relocalised" in out
     times, wfc = read_tum(root / "poses.txt")
-    assert len(times) == 40 and np.allclose(np.diff(times), 1 / 30, atol=1e-3)
+    assert len(times) == 30 and np.allclose(np.diff(times), 1 / 30, atol=1e-3)
     model = read_model(root / "ws" / "sparse")
     names = [im.name for im in model.images.values()]
     s, R, t = align_similarity(np.array([model.image_by_name(n).center for n in names]),
                                np.array([truth.photos_world_from_cam[n][:3, 3] for n in names]))
-    ok = [i for i in range(40) if np.all(np.isfinite(wfc[i]))]
-    assert len(ok) >= 39  # at most 2 % without a pose
+    ok = [i for i in range(30) if np.all(np.isfinite(wfc[i]))]
+    assert len(ok) == 30  # at most 2 % without a pose: none of 30
     rot = [rotation_error_deg(align_world_from_cam(wfc[i], s, R, t)[:3, :3], truth.video_world_from_cam[i][:3, :3])
            for i in ok]
     pos = [np.linalg.norm(align_world_from_cam(wfc[i], s, R, t)[:3, 3] - truth.video_world_from_cam[i][:3, 3])

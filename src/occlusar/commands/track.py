@@ -18,13 +18,15 @@ from ..console import summary
 @click.option("--intrinsics", help="fx,fy,cx,cy[,k1,k2,p1,p2] of the video (pixels, top-left pixel centre 0.5); "
                                    "default: the reconstruction's camera scaled to the frame size.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
+@click.option("--smooth", is_flag=True, help="Smooth the poses (adaptive constant-velocity filter, no lag).")
 @click.option("--rebuild-map", is_flag=True, help="Rebuild the tracking map even if it is up to date.")
-def command(video, workspace, poses_path, intrinsics, fps, rebuild_map):
+def command(video, workspace, poses_path, intrinsics, fps, smooth, rebuild_map):
     """Track VIDEO (a video file or a folder of frames) against the workspace's reconstruction."""
     from ..errors import InputError
     from ..poses_io import write_tum
     from ..track.map import build_tracking_map
     from ..track.run import TrackConfig, parse_intrinsics, run_tracking
+    from ..track.tracker import TrackerConfig
     from ..video_io import open_frames
     from ..workspace import Workspace
 
@@ -35,7 +37,7 @@ def command(video, workspace, poses_path, intrinsics, fps, rebuild_map):
     ws = Workspace(workspace)
     tmap = build_tracking_map(ws, force=rebuild_map)
     source = open_frames(video, fps=fps)
-    res = run_tracking(ws, source, TrackConfig(intrinsics=intrinsics), tmap=tmap)
+    res = run_tracking(ws, source, TrackConfig(intrinsics=intrinsics, tracker=TrackerConfig(smooth=smooth)), tmap=tmap)
     write_tum(poses_path, res.times, res.world_from_cam)
     s = res.stats()
     n = s["frames"]

@@ -22,6 +22,7 @@ import numpy as np
 from ..geometry import camera_center, invert, rotation_error_deg, se3
 from .features import MapMatcher, detect_sift, to_gray
 from .map import TrackingMap
+from .smoothing import PoseSmoother
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +70,9 @@ class TrackerConfig:
     fb_px: float = 1.0
     """Forward-backward KLT consistency threshold."""
     ransac_iters: int = 1000
+    smooth: bool = False
+    """Smooth the reported poses (adaptive alpha-beta filter: no lag at constant velocity); the tracker's
+    own state stays unsmoothed."""
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,7 @@ class Tracker:
         self._last = None
         self._vel = np.eye(4)
         self._since_refresh = 0
+        self._smoother = PoseSmoother() if self.cfg.smooth else None
 
     # ---- public --------------------------------------------------------------------------------
     def process(self, rgb: np.ndarray) -> FramePose:
@@ -161,6 +166,8 @@ class Tracker:
         if sol is None:
             self._tr_xy, self._tr_pid = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
             self._last, self._vel = None, np.eye(4)
+            if self._smoother is not None:
+                self._smoother.reset()
             return LOST
         cfw = sol.cam_from_world
         self._vel = cfw @ invert(self._last) if (self._last is not None and status == "tracked") else np.eye(4)
@@ -169,7 +176,8 @@ class Tracker:
         ratio = n / max(len(sol.inliers), 1)
         thr = self.cfg.reproj_px
         conf = float(np.clip(ratio * min(1.0, n / 100.0) * (1.0 - sol.rms / (2 * thr)), 0.0, 1.0))
-        return FramePose(cfw, status, conf, n, float(sol.rms))
+        out = cfw if self._smoother is None else self._smoother(cfw, sol.depth)
+        return FramePose(out, status, conf, n, float(sol.rms))
 
     # ---- steps ---------------------------------------------------------------------------------
     def _track(self, gray: np.ndarray, pred: np.ndarray) -> _Solve | None:
