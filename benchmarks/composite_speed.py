@@ -94,7 +94,8 @@ def main() -> None:
         s["pooled_iou"], s["boundary_iou_3px"] = ious(cfg.masks_dir, scene / "truth" / "masks")
         return s
 
-    runs = {"occlusion": composite("occ"), "no_occlusion": composite("plain_overlay", occlusion=False)}
+    runs = {"depth_mask": composite("occ"), "depth_test": composite("occ2", occlusion_pass="depth-test"),
+            "no_occlusion": composite("plain_overlay", occlusion=False)}
     if args.full_frame:
         orig = OcclusionRenderer.__init__
 
@@ -103,7 +104,7 @@ def main() -> None:
             self.margin = 10 ** 6  # the ROI grows to the whole frame
 
         OcclusionRenderer.__init__ = full
-        runs["occlusion_full_frame_render"] = composite("full")
+        runs["depth_mask_full_frame_render"] = composite("full")
         OcclusionRenderer.__init__ = orig
 
     print(f"\nplain decode+encode: {plain['fps']:.1f} fps (decode {plain['decode_s']:.2f} s, "

@@ -39,10 +39,14 @@ from ..errors import InputError
               help="Relative depth bias: virtual wins where Z_v < Z_real*(1+bias) (no z-fighting on contact).")
 @click.option("--depth-bias-abs", type=float, default=0.0, show_default=True,
               help="Absolute depth bias in reconstruction units, added to the relative one.")
+@click.option("--occlusion-pass", type=click.Choice(["depth-mask", "depth-test"]), default="depth-mask",
+              show_default=True, help="depth-mask: scene drawn with the objects as a depth mask (anti-aliased "
+              "occlusion edges); depth-test: scene depth compared per pixel (faster, one sample per pixel).")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
 @click.option("--force", is_flag=True, help="Redo even if the same composite was already made.")
 def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, compare, intrinsics, mesh,
-            position, rotation, scale, placement, no_occlusion, depth_bias, depth_bias_abs, fps, force):
+            position, rotation, scale, placement, no_occlusion, depth_bias, depth_bias_abs, occlusion_pass, fps,
+            force):
     """Composite virtual OBJ objects into VIDEO, occluded by the reconstructed scene (depth only).
 
     VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
@@ -60,14 +64,15 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
     cfg = CompositeConfig(video=video, virtual=virtual, output=output, placements=placements,
                           masks_dir=masks_dir, poses_out=poses_out, compare=compare, poses_in=poses_in,
                           intrinsics=intrinsics, mesh=mesh, occlusion=not no_occlusion,
-                          depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs, fps=fps)
+                          depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
+                          occlusion_pass=occlusion_pass, fps=fps)
     ws = Workspace(workspace)
     res = run_composite(ws, cfg, force=force)
     s = res.stats
     sec = s["seconds"]
     rows = [("frames", s["frames"]), ("frames without pose (passed through)", s["lost_frames"]),
             ("frames with objects in view", s["frames_with_objects_in_view"]),
-            ("speed", f"{s['fps']} fps ({s['wall_s']} s)"),
+            ("occlusion", s["occlusion_pass"]), ("speed", f"{s['fps']} fps ({s['wall_s']} s)"),
             ("time split (s)", ", ".join(f"{k} {v}" for k, v in sec.items())),
             ("output", res.output)]
     rows += [(k, v) for k, v in (("masks", res.masks_dir), ("poses", res.poses_out),

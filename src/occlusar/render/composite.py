@@ -9,8 +9,8 @@ Two pieces:
 * `OcclusionRenderer`: renders, for one cam_from_world, the virtual objects in colour and the scene mesh
   into depth only (it never reaches the colour buffer: the "DepthMask" of the original Unity design),
   both restricted to the image region the virtual objects' bounding boxes cover. Two ways:
-  `render_occluded` draws everything in ONE pass, the scene as a depth mask (transparent black), so the
-  GPU's depth test does the occlusion per multisample and `blend_premultiplied` composites the result;
+  `render_occluded` draws the objects together with the scene as a depth mask (transparent black), so
+  the GPU's depth test does the occlusion per multisample and `blend_premultiplied` composites the result;
   `render` draws the virtual layer and the scene depth separately (two passes) for `composite_frame`,
   which the no-occlusion comparison, an absolute depth bias and sensor depth need.
 
@@ -25,11 +25,11 @@ the virtual pixel is visible.
 
 Edges. Rendering is at the frame's own resolution and pixel grid (no resampling). The colour comes out
 of pyrender's 4x multisample resolve premultiplied by coverage, so edges are blended as
-``rgb + (1 - a) * frame`` without dark or bright halos. In the one-pass path occlusion edges are
+``rgb + (1 - a) * frame`` without dark or bright halos. In the depth-mask path occlusion edges are
 anti-aliased too, and the mask is "visible coverage >= 1/2"; in the two-pass path the occlusion edge
 follows one depth sample per pixel (pyrender resolves multisample depth by taking one sample, about
 (0.375, 0.875) px into the pixel, not its centre), so masks there are up to half a pixel off.
-The relative bias in the one-pass path is exact (scene scaled about the camera centre, see
+The relative bias in the depth-mask path is exact (scene scaled about the camera centre, see
 `render_occluded`); K follows COLMAP's pixel convention like the renderer.
 """
 
@@ -162,7 +162,7 @@ class OcclusionRenderer:
     """Renders virtual objects (colour) and the scene mesh (depth only) for a pose, inside the objects' ROI.
 
     Uses one `Renderer` for its lifetime. The ROI is the bounding rectangle of the projected
-    bounding-box corners of the objects, plus `margin` pixels, grown to a multiple of `quantum` pixels
+    convex-hull vertices of the objects, plus `margin` pixels, grown to a multiple of `quantum` pixels
     (so the offscreen framebuffer is not reallocated every frame). Rendering a crop is exact: the
     principal point is shifted by the crop's integer offset, so the pixel grid is unchanged.
     """
@@ -183,7 +183,7 @@ class OcclusionRenderer:
         self.has_scene = scene_mesh is not None
         if self.has_scene:  # depth only, never colour (also serves the depth-only pass of `render`)
             self.renderer.add_depth_mask("scene", scene_mesh)
-        corners = [o.corners_world() for o in self.objects]
+        corners = [o.hull_world() for o in self.objects]
         pts = np.concatenate(corners + ([np.asarray(scene_mesh.bounds)] if self.has_scene else []))
         diag = float(np.linalg.norm(pts.max(0) - pts.min(0))) or 1.0
         # near/far from the scene's size (a reconstruction's units are arbitrary): 24-bit depth keeps
@@ -192,14 +192,14 @@ class OcclusionRenderer:
         self._corners = corners
 
     def object_rects(self, cam_from_world: np.ndarray) -> list[Roi | None]:
-        """Per object: its bounding box's image rectangle (clipped), None when it cannot reach the image."""
+        """Per object: its convex hull's image rectangle (clipped), None when it cannot reach the image."""
         out = []
         for c in self._corners:
             uv, z = project(self.K, cam_from_world, c)
             if np.all(z <= self.znear):
                 out.append(None)
                 continue
-            if np.any(z <= self.znear):  # the box straddles the camera plane: it may cover anything
+            if np.any(z <= self.znear):  # the hull straddles the camera plane: it may cover anything
                 out.append((0, 0, self.width, self.height))
                 continue
             x0, y0 = np.floor(uv.min(0)).astype(int) - self.margin
@@ -254,27 +254,34 @@ class OcclusionRenderer:
         return roi, rects, K, x1 - x0, y1 - y0
 
     def render_occluded(self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel) -> Occluded | None:
-        """One pass: virtual objects in colour, the scene mesh as a depth mask; None when nothing is in view.
+        """Virtual colour after occlusion, the GPU depth test doing the occlusion; None when nothing is in view.
 
-        The GPU depth test does the occlusion per multisample, so the resolved coverage is
-        anti-aliased along occlusion edges as well as silhouettes. The relative depth bias is exact: the
-        scene mesh is scaled by (1 + rel_bias) about the camera centre, which multiplies every scene
-        depth by (1 + rel_bias) and leaves its image unchanged.
+        Pass 1 (unlit, cheap shader): the virtual objects and the scene mesh as a depth mask together;
+        the multisample resolve gives each pixel's visible virtual coverage, so occlusion edges come out
+        anti-aliased and the mask is "visible coverage >= 1/2". Pass 2: the virtual objects alone, lit;
+        their colour is rescaled from silhouette coverage to visible coverage. (One lit pass with the
+        scene would shade every scene pixel with the PBR shader: three times slower on llvmpipe.)
+        The relative depth bias is exact: the scene mesh is scaled by (1 + rel_bias) about the camera
+        centre, which multiplies every scene depth by (1 + rel_bias) and leaves its image unchanged.
         """
         t0 = time.perf_counter()
         crop = self._crop(cam_from_world)
         if crop is None:
             return None
         roi, rects, K, w, h = crop
-        only = list(self.names)
-        if self.has_scene:
-            C = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
-            self.renderer.set_pose("scene", se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
-            only.append("scene")
-        rgba, _ = self.renderer.render_rgba(K, cam_from_world, w, h, only=only, light=self.light,
-                                            znear=self.znear, zfar=self.zfar)
-        in_view = [o.name for o, r in zip(self.objects, rects) if r is not None]
-        return Occluded(roi, rgba[..., :3], rgba[..., 3], in_view, time.perf_counter() - t0)
+        r, kw = self.renderer, dict(znear=self.znear, zfar=self.zfar)
+        in_view = [o.name for o, rc in zip(self.objects, rects) if rc is not None]
+        lit, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light, **kw)
+        if not self.has_scene:
+            return Occluded(roi, lit[..., :3], lit[..., 3], in_view, time.perf_counter() - t0)
+        C = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+        r.set_pose("scene", se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
+        vis, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names + ["scene"], flat=True, **kw)
+        a_vis = vis[..., 3].astype(np.uint16)
+        a_sil = lit[..., 3].astype(np.uint16)
+        rgb = (lit[..., :3].astype(np.uint32) * np.minimum(a_vis, a_sil)[..., None]
+               // np.maximum(a_sil, 1)[..., None]).astype(np.uint8)
+        return Occluded(roi, rgb, np.minimum(a_vis, a_sil).astype(np.uint8), in_view, time.perf_counter() - t0)
 
     def close(self) -> None:
         for name in self.names:

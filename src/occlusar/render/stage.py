@@ -65,7 +65,11 @@ class CompositeConfig:
     depth_bias_rel: float = 0.005
     """Relative depth bias: virtual wins where Z_v < Z_real * (1 + rel) + abs (see render.composite)."""
     depth_bias_abs: float = 0.0
-    """Absolute depth bias in world units."""
+    """Absolute depth bias in world units (needs the depth-test pass)."""
+    occlusion_pass: str = "depth-mask"
+    """depth-mask: the scene drawn with the objects as a depth mask, GPU depth test per multisample
+    (anti-aliased occlusion edges, coverage masks); depth-test: scene depth rendered apart and compared
+    per pixel (about 20 % faster here; edges follow one depth sample per pixel)."""
     fps: float = 30.0
     """Frame rate of a folder of frames."""
 
@@ -296,8 +300,11 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
                     objects: list[VirtualObject], mesh, renderer) -> dict:
     bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
     occ = OcclusionRenderer(K, src.width, src.height, objects, mesh if cfg.occlusion else None, renderer)
-    # the scene as a depth mask in the objects' own pass; an absolute bias needs the two-pass depth test
-    one_pass = cfg.occlusion and bias.abs_m == 0.0
+    if cfg.occlusion_pass not in ("depth-mask", "depth-test"):
+        raise InputError(f"unknown occlusion pass {cfg.occlusion_pass!r}: choose depth-mask or depth-test")
+    if cfg.occlusion_pass == "depth-mask" and bias.abs_m != 0.0:
+        log.info("an absolute depth bias needs the depth-test pass; using it")
+    one_pass = cfg.occlusion and cfg.occlusion_pass == "depth-mask" and bias.abs_m == 0.0
     t = dict.fromkeys(TIMED, 0.0)
     n = lost = in_view = 0
     roi_px = visible_px = 0
@@ -391,4 +398,4 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
             "fps": round(n / wall, 2), "wall_s": round(wall, 3),
             "seconds": {k: round(v, 3) for k, v in t.items()},
             "depth_bias": asdict(bias), "occlusion": cfg.occlusion,
-            "occlusion_pass": "one pass, scene as depth mask" if one_pass else "two passes, per-pixel depth test"}
+            "occlusion_pass": ("depth-mask" if one_pass else "depth-test") if cfg.occlusion else "none"}

@@ -56,6 +56,21 @@ class VirtualObject:
         return c @ self.world_from_object[:3, :3].T + self.world_from_object[:3, 3]
 
 
+    def hull_world(self) -> np.ndarray:
+        """Vertices (M, 3) of the object's convex hull, world frame: a tight bound of its image."""
+        import trimesh
+        from scipy.spatial import ConvexHull, QhullError
+
+        meshes = [g for g in self.scene.dump() if isinstance(g, trimesh.Trimesh)]
+        pts = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in meshes])
+        try:
+            pts = pts[ConvexHull(pts).vertices]
+        except (QhullError, ValueError):  # flat or degenerate: keep the box corners
+            lo, hi = pts.min(0), pts.max(0)
+            pts = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        return pts @ self.world_from_object[:3, :3].T + self.world_from_object[:3, 3]
+
+
 def load_virtual(path: str | Path, placement: Placement | None = None, name: str | None = None) -> VirtualObject:
     """Load an OBJ with its MTL materials and textures; InputError naming the file if it is unusable."""
     import trimesh
