@@ -132,3 +132,24 @@ def test_object_outside_every_frame_warns(scene, tmp_path, capsys):
     assert code == 0
     captured = capsys.readouterr()
     assert "outside every frame" in captured.err + captured.out
+
+
+def test_frame_folder_in_frame_folder_out(scene, tmp_path, capsys):
+    d, ws, truth = scene
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, _, rgb in open_frames(d / "video.mp4").frames():
+        cv2.imwrite(str(frames / f"{i:06d}.png"), rgb[..., ::-1])
+    args = ["composite", str(frames), "--virtual", str(d / "virt.obj"), "-w", str(ws), "--fps", "10",
+            "--poses-in", str(d / "poses.txt"), "--intrinsics", str(d / "intr.json"), "-o", str(tmp_path / "out"),
+            "--masks", str(tmp_path / "m")]
+    with pytest.raises(SystemExit) as e:
+        main(args)
+        raise SystemExit(0)
+    assert e.value.code == 0, capsys.readouterr().err
+    out = sorted((tmp_path / "out").iterdir())
+    assert [p.name for p in out] == [f"{i:06d}.png" for i in range(N)]
+    assert cv2.imread(str(out[0])).shape == (H, W, 3)
+    # lost frame 2 passes through exactly (PNG in, PNG out)
+    assert np.array_equal(cv2.imread(str(out[2])), cv2.imread(str(frames / "000002.png")))
+    assert pooled_iou(read_masks(tmp_path / "m"), truth) > 0.95

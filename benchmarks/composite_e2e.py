@@ -1,0 +1,109 @@
+"""End to end on the synthetic scene: photos -> SfM -> dense mesh -> tracking -> composite -> mask IoU.
+
+    nice .venv/bin/python benchmarks/composite_e2e.py [--scene DIR] [--work DIR] [--frames 60]
+        [--quality draft|normal|high]
+
+Pooled IoU of the composite's masks against the truth masks (exact, ray-cast at pixel centres), with
+(1) the reconstructed mesh and tracked poses (the real pipeline), (2) the true mesh mapped into the
+reconstruction with tracked poses (isolates the mesh's share of the error), and (3) the objects drawn
+with no occlusion handling (the baseline). The virtual objects, defined in the synthetic world, are
+placed in the reconstruction by the similarity that maps the SfM photo centres onto the true ones
+(the placement a user gets by exporting them from a tool that loaded mesh/scene.obj).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def _masks(folder: Path):
+    import cv2
+
+    return [cv2.imread(f, cv2.IMREAD_UNCHANGED) for f in sorted(glob.glob(str(folder / "*.png")))]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", type=Path)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/composite_e2e"))
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--quality", default="draft")
+    args = ap.parse_args()
+
+    import numpy as np
+    import trimesh
+
+    from occlusar.dense.pipeline import run_dense
+    from occlusar.geometry import camera_center, invert, se3, umeyama
+    from occlusar.metrics import boundary_iou, pooled_iou
+    from occlusar.render.stage import CompositeConfig, run_composite
+    from occlusar.render.virtual import Placement
+    from occlusar.sfm.colmap_adapter import read_model
+    from occlusar.sfm.pipeline import SfmConfig, run_sfm
+    from occlusar.synth.generate import SynthConfig, generate_scene, read_truth
+    from occlusar.workspace import Workspace
+
+    work = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    scene = args.scene or work / "scene"
+    times = {}
+    if not (scene / "truth" / "intrinsics.json").exists():
+        t = time.perf_counter()
+        generate_scene(scene, SynthConfig(n_frames=args.frames, rgbd=False, video_frames=False))
+        times["generate_s"] = time.perf_counter() - t
+    truth = read_truth(scene)
+    ws = Workspace(work / "ws")
+    t = time.perf_counter()
+    sfm = run_sfm(ws, SfmConfig(photos_dir=str(scene / "photos")))
+    times["sfm_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    run_dense(ws, quality=args.quality)
+    times["dense_mesh_s"] = time.perf_counter() - t
+
+    # similarity reconstruction -> truth from the photo centres: X_true = s R X_rec + t
+    model = read_model(ws.sparse_dir)
+    names = [im.name for im in model.images.values() if im.name in truth.photos_world_from_cam]
+    rec = np.array([camera_center(model.image_by_name(n).cam_from_world) for n in names])
+    tru = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])
+    s, R, tt = umeyama(rec, tru)
+    true_from_rec = se3(s * R, tt)
+    rec_from_true = np.linalg.inv(true_from_rec)
+    resid = np.linalg.norm((rec @ R.T) * s + tt - tru, axis=1)
+    matrix = tuple(map(tuple, rec_from_true))
+    objs = [scene / "virtual" / "object_behind.obj", scene / "virtual" / "object_front.obj"]
+    truth_mesh_rec = work / "truth_mesh_in_rec.ply"
+    m = trimesh.load(truth.scene_ply, force="mesh", process=False)
+    m.apply_transform(rec_from_true)
+    m.export(truth_mesh_rec)
+
+    def composite(name, **kw):
+        cfg = CompositeConfig(video=scene / "video.mp4", virtual=objs, output=work / f"{name}.mp4",
+                              masks_dir=work / f"{name}_masks", poses_out=work / f"{name}_poses.txt",
+                              placements=[Placement(matrix=matrix)] * 2,
+                              intrinsics=str(scene / "truth" / "intrinsics.json"), **kw)
+        st = run_composite(ws, cfg, force=True).stats
+        p, tr = _masks(cfg.masks_dir), _masks(scene / "truth" / "masks")
+        st["pooled_iou"], st["boundary_iou_3px"] = pooled_iou(p, tr), boundary_iou(p, tr, 3)
+        return st
+
+    runs = {"reconstructed_mesh_tracked": composite("rec"),
+            "true_mesh_tracked": composite("truemesh", mesh=truth_mesh_rec),
+            "no_occlusion_tracked": composite("plain", occlusion=False)}
+    print(f"SfM: {sfm.mapping.get('num_registered')} photos registered; similarity scale {s:.4f}, "
+          f"photo-centre residual median {np.median(resid) * 100:.2f} cm; times "
+          + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
+    for k, st in runs.items():
+        print(f"{k}: pooled IoU {st['pooled_iou']:.4f}, boundary IoU {st['boundary_iou_3px']:.4f}, "
+              f"lost {st['lost_frames']}/{st['frames']}, {st['fps']} fps, split {st['seconds']}")
+    print(json.dumps({"times": times, **runs}, default=str))
+
+
+if __name__ == "__main__":
+    main()
