@@ -92,3 +92,22 @@ def test_frame_intrinsics_scale_the_reconstruction_camera(tmap):
     assert np.allclose(K, np.diag([0.5, 0.5, 1]) @ tmap.camera_K)
     K2, _ = frame_intrinsics(tmap, 320, 240, "100,100,160,120")
     assert K2[0, 0] == 100
+
+
+def test_focal_of_another_camera_is_estimated(synth, tmap):
+    from occlusar.render.offscreen import Renderer
+    from occlusar.track.focal import estimate_focal
+
+    K_true = synth.K.copy()
+    K_true[0, 0] = K_true[1, 1] = 470.0  # the video camera is wider than the photos' (520 px)
+    K_render = K_true - np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+    with Renderer(synth.w, synth.h) as r:
+        r.add_mesh("scene", synth.scene)
+        frames = [r.render(K_render, synth.video_cfw[i], synth.w, synth.h, flat=True)[0] for i in (0, 10, 20, 30)]
+    K, info = estimate_focal(tmap, frames, synth.K, np.zeros(4))
+    assert info["frames_used"] == 4
+    assert abs(K[0, 0] - 470.0) < 0.003 * 470.0 and K[0, 0] == K[1, 1]
+    assert np.allclose(K[:2, 2], synth.K[:2, 2])
+    tr = Tracker(tmap, K, synth.w, synth.h)
+    fp = tr.process(frames[0])
+    assert rotation_error_deg(fp.cam_from_world[:3, :3], synth.video_cfw[0][:3, :3]) < 0.2

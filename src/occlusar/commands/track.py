@@ -18,9 +18,11 @@ from ..console import summary
 @click.option("--intrinsics", help="fx,fy,cx,cy[,k1,k2,p1,p2] of the video (pixels, top-left pixel centre 0.5); "
                                    "default: the reconstruction's camera scaled to the frame size.")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
+@click.option("--estimate-focal", is_flag=True, help="Fit the video's focal length on its first frames (another "
+                                                       "camera or zoom than the photos); ignored with --intrinsics.")
 @click.option("--smooth", is_flag=True, help="Smooth the poses (adaptive constant-velocity filter, no lag).")
 @click.option("--rebuild-map", is_flag=True, help="Rebuild the tracking map even if it is up to date.")
-def command(video, workspace, poses_path, intrinsics, fps, smooth, rebuild_map):
+def command(video, workspace, poses_path, intrinsics, fps, estimate_focal, smooth, rebuild_map):
     """Track VIDEO (a video file or a folder of frames) against the workspace's reconstruction."""
     from ..errors import InputError
     from ..poses_io import write_tum
@@ -37,12 +39,14 @@ def command(video, workspace, poses_path, intrinsics, fps, smooth, rebuild_map):
     ws = Workspace(workspace)
     tmap = build_tracking_map(ws, force=rebuild_map)
     source = open_frames(video, fps=fps)
-    res = run_tracking(ws, source, TrackConfig(intrinsics=intrinsics, tracker=TrackerConfig(smooth=smooth)), tmap=tmap)
+    res = run_tracking(ws, source, TrackConfig(intrinsics=intrinsics, estimate_focal=estimate_focal,
+                                                      tracker=TrackerConfig(smooth=smooth)), tmap=tmap)
     write_tum(poses_path, res.times, res.world_from_cam)
     s = res.stats()
     n = s["frames"]
     summary("track", [("frames", n), ("tracked", s["tracked"]), ("relocalised", s["relocalised"]),
                       ("lost (no pose)", f"{s['lost']} ({100 * s['lost'] / n:.1f} %)"),
                       ("median inliers / reprojection", f"{s['median_inliers']:.0f} / {s['median_reproj_px']:.2f} px"),
+                      ("intrinsics fx fy cx cy", " ".join(f"{v:.1f}" for v in res.K[[0, 1, 0, 1], [0, 1, 2, 2]])),
                       ("speed", f"{s['fps']:.1f} fps (tracking alone {n / max(res.track_s, 1e-9):.1f} fps)"),
                       ("poses", poses_path)])

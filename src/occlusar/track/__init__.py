@@ -12,6 +12,10 @@ API (for the compositor and the `track` command)::
 
     tracker = make_tracker(ws, w, h)          # the same in one call; tracker.K_opencv is for the Renderer
     res = run_tracking(ws, open_frames(path), TrackConfig(), on_frame=None)   # whole video -> TrackingResult
+
+Options: TrackerConfig(smooth=True) smooths the reported poses without lag (track.smoothing);
+TrackConfig(estimate_focal=True) fits the video's focal length on its first frames (track.focal), for a
+video from another camera or zoom than the photos. A lost frame has cam_from_world None: draw nothing on it.
 """
 
 from .map import TrackingMap, build_tracking_map, load_tracking_map, map_from_model, map_from_views

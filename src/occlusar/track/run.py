@@ -27,6 +27,10 @@ class TrackConfig:
     intrinsics: str | None = None
     """fx,fy,cx,cy[,k1,k2,p1,p2] of the video frames (pixels, COLMAP convention: top-left pixel centre 0.5);
     default: the reconstruction's camera scaled to the frame size."""
+    estimate_focal: bool = False
+    """Fit the focal length on a few early frames (a video from another camera or zoom than the photos)."""
+    focal_frames: int = 6
+    """Frames used for the focal fit, spread over the first 2 seconds."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
 
@@ -41,6 +45,7 @@ class TrackingResult:
     poses: list[FramePose]
     fps: float
     track_s: float
+    K: np.ndarray  # (3, 3) frame intrinsics used (COLMAP convention)
 
     def count(self, status: str) -> int:
         return sum(p.status == status for p in self.poses)
@@ -98,6 +103,8 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     cfg = cfg or TrackConfig()
     tmap = tmap or load_tracking_map(ws)
     K, dist = frame_intrinsics(tmap, source.width, source.height, cfg.intrinsics)
+    if cfg.estimate_focal and not cfg.intrinsics:
+        K = _fit_focal(tmap, source, K, dist, cfg.focal_frames)
     tracker = Tracker(tmap, K, source.width, source.height, cfg.tracker, dist)
     times, poses = [], []
     t0, t_track = time.perf_counter(), 0.0
@@ -118,8 +125,26 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     if not poses:
         raise InputError(f"video {source.path} has no frames")
     wall = time.perf_counter() - t0
-    res = TrackingResult(np.array(times), poses, len(poses) / max(wall, 1e-9), t_track)
+    res = TrackingResult(np.array(times), poses, len(poses) / max(wall, 1e-9), t_track, K)
     if res.count("lost") == len(poses):
         raise StageFailed(f"no frame of {source.path} could be localised in the reconstruction "
                           f"({len(poses)} frames); is it a video of the reconstructed scene?")
     return res
+
+
+def _fit_focal(tmap: TrackingMap, source: FrameSource, K: np.ndarray, dist: np.ndarray, n: int) -> np.ndarray:
+    """K with the focal length fitted on `n` frames spread over the first 2 s of the video."""
+    from .focal import estimate_focal
+
+    span = max(1, min(source.count or 60, int(round(2 * (source.fps or 30)))))
+    step = max(1, span // max(n, 1))
+    frames = []
+    for i, _, rgb in source.frames():
+        if i >= span:
+            break
+        if i % step == 0:
+            frames.append(rgb)
+    K_fit, info = estimate_focal(tmap, frames, K, dist)
+    log.info("video focal length: %.1f px (photos' camera scaled: %.1f px), %d frames used",
+             K_fit[0, 0], K[0, 0], info["frames_used"])
+    return K_fit
