@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from occlusar.geometry import se3
-from occlusar.render.composite import DepthBias, OcclusionRenderer, blend_premultiplied, composite_frame
+from occlusar.render.composite import DepthBias, OcclusionRenderer, blend_patches, composite_frame
 from occlusar.render.offscreen import Renderer
 from occlusar.render.virtual import VirtualObject
 
@@ -87,14 +87,13 @@ def run(renderer, cam_from_world, objects, scene_mesh, bias=DepthBias()):
     occ = OcclusionRenderer(K, W, H, objects, scene_mesh, renderer)
     try:
         layers = occ.render(cam_from_world)
-        one = occ.render_occluded(cam_from_world, bias.rel)
+        patches = occ.render_occluded(cam_from_world, bias.rel)
     finally:
         occ.close()
     frame = np.full((H, W, 3), 50, np.uint8)
     out, mask = composite_frame(frame, layers.rgb, layers.depth, layers.real_depth, bias, layers.alpha,
                                 layers.roi)
-    out1, mask1 = blend_premultiplied(frame, one.rgb, one.alpha, one.roi)
-    assert one.roi == layers.roi
+    out1, mask1 = blend_patches(frame, patches)
     return (out, out1), (mask, mask1), layers
 
 
@@ -173,3 +172,28 @@ def test_object_out_of_view_gives_no_layers(renderer):
         assert occ.render(cfw) is None
     finally:
         occ.close()
+
+
+def test_far_apart_objects_render_as_separate_patches_with_the_same_result(renderer):
+    cfw = look_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
+    wall = box_mesh([-5.0, 1.0, -2.0], [5.0, 1.2, 3.0])
+    objs = [virtual("left", box_mesh([-1.6, -0.2, 0.9], [-1.3, 0.2, 1.2])),
+            virtual("right", box_mesh([1.3, -0.2, -0.1], [1.6, 0.2, 0.2]))]
+    occ = OcclusionRenderer(K, W, H, objs, wall, renderer, quantum=8)
+    try:
+        rects = occ.object_rects(cfw)
+        patches = occ.render_occluded(cfw)
+        occ.cluster_waste = 1e9  # one patch over the union
+        (whole,) = occ.render_occluded(cfw)
+    finally:
+        occ.close()
+    assert len(patches) == 2
+    a, b = (p.roi for p in patches)
+    assert not (a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3])  # disjoint
+    union = occ.roi(rects)
+    assert sum((p.roi[2] - p.roi[0]) * (p.roi[3] - p.roi[1]) for p in patches) < 0.5 * (
+        (union[2] - union[0]) * (union[3] - union[1]))
+    frame = np.zeros((H, W, 3), np.uint8)
+    _, mask = blend_patches(frame, patches)
+    out_union, mask_union = blend_patches(frame, [whole])
+    assert np.count_nonzero(mask) > 300 and np.count_nonzero(mask != mask_union) <= 2

@@ -128,13 +128,24 @@ class Layers:
 
 @dataclass
 class Occluded:
-    """What `OcclusionRenderer.render_occluded` produced: the virtual layer after occlusion, inside `roi`."""
+    """One patch of `OcclusionRenderer.render_occluded`: the virtual layer after occlusion, inside `roi`."""
 
     roi: Roi
     rgb: np.ndarray  # (h, w, 3) uint8 premultiplied colour of the visible virtual surfaces
     alpha: np.ndarray  # (h, w) uint8 visible coverage (0 where hidden by the scene or empty)
     in_view: list[str]
     render_s: float = 0.0
+
+
+def blend_patches(frame_rgb: np.ndarray, patches: list[Occluded], mask_threshold: int = 128
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """`blend_premultiplied` for disjoint patches: the composited frame and the full-frame mask."""
+    out = frame_rgb
+    mask = np.zeros(frame_rgb.shape[:2], np.uint8)
+    for p in patches:
+        out, m = blend_premultiplied(out, p.rgb, p.alpha, p.roi, mask_threshold)
+        mask |= m
+    return (frame_rgb.copy() if out is frame_rgb else out), mask
 
 
 def blend_premultiplied(frame_rgb: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi,
@@ -175,6 +186,7 @@ class OcclusionRenderer:
         self.width, self.height = int(width), int(height)
         self.objects = list(objects)
         self.margin, self.quantum, self.light = margin, quantum, light
+        self.cluster_waste = 1.5
         self.renderer = renderer or Renderer(self.width, self.height)
         self._own_renderer = renderer is None
         self.names = [f"virtual:{i}:{o.name}" for i, o in enumerate(self.objects)]
@@ -208,18 +220,55 @@ class OcclusionRenderer:
             out.append((x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None)
         return out
 
-    def roi(self, rects: list[Roi | None]) -> Roi | None:
-        """Union of the object rectangles, grown to a multiple of `quantum` inside the image."""
-        rects = [r for r in rects if r is not None]
-        if not rects:
-            return None
-        x0, y0 = min(r[0] for r in rects), min(r[1] for r in rects)
-        x1, y1 = max(r[2] for r in rects), max(r[3] for r in rects)
+    def _grow(self, x0: int, y0: int, x1: int, y1: int) -> Roi:
+        """A rectangle grown to a multiple of `quantum` pixels, kept inside the image."""
         q = self.quantum
         w = min(self.width, -(-(x1 - x0) // q) * q)
         h = min(self.height, -(-(y1 - y0) // q) * q)
         x0, y0 = min(x0, self.width - w), min(y0, self.height - h)
         return x0, y0, x0 + w, y0 + h
+
+    def roi(self, rects: list[Roi | None]) -> Roi | None:
+        """Union of the object rectangles, grown to a multiple of `quantum` inside the image."""
+        rects = [r for r in rects if r is not None]
+        if not rects:
+            return None
+        return self._grow(min(r[0] for r in rects), min(r[1] for r in rects),
+                          max(r[2] for r in rects), max(r[3] for r in rects))
+
+    def clusters(self, rects: list[Roi | None]) -> list[Roi]:
+        """Disjoint grown rectangles covering the object rectangles, one per group of nearby objects.
+
+        Two groups are merged when their grown rectangles overlap or when their union is at most
+        `cluster_waste` times their summed areas: rendering costs per pixel, and each render call too.
+        """
+        waste = self.cluster_waste
+        groups = [r for r in rects if r is not None]
+        area = lambda r: (r[2] - r[0]) * (r[3] - r[1])
+        union = lambda a, b: (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+        overlap = lambda a, b: a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+        merged = True
+        while merged and len(groups) > 1:
+            merged = False
+            for i in range(len(groups)):
+                for j in range(i + 1, len(groups)):
+                    a, b = groups[i], groups[j]
+                    if overlap(self._grow(*a), self._grow(*b)) or area(union(a, b)) <= waste * (area(a) + area(b)):
+                        groups[i] = union(a, b)
+                        del groups[j]
+                        merged = True
+                        break
+                if merged:
+                    break
+        return [self._grow(*g) for g in groups]
+
+    def _crop_K(self, roi: Roi) -> tuple[np.ndarray, int, int]:
+        """K of a crop (principal point shifted by its integer offset), its width and height."""
+        x0, y0, x1, y1 = roi
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        return K, x1 - x0, y1 - y0
 
     def render(self, cam_from_world: np.ndarray, occlusion: bool = True) -> Layers | None:
         """Virtual colour/coverage/depth and scene depth inside the ROI; None when no object is in view."""
@@ -242,46 +291,48 @@ class OcclusionRenderer:
         return Layers(roi, rgba[..., :3], rgba[..., 3], depth, real, in_view, time.perf_counter() - t0)
 
     def _crop(self, cam_from_world: np.ndarray):
-        """ROI, per-object rectangles, K of the crop (principal point shifted), crop width and height."""
+        """ROI, per-object rectangles, K of the crop, crop width and height; None when nothing is in view."""
         rects = self.object_rects(cam_from_world)
         roi = self.roi(rects)
         if roi is None:
             return None
-        x0, y0, x1, y1 = roi
-        K = self.K.copy()
-        K[0, 2] -= x0
-        K[1, 2] -= y0
-        return roi, rects, K, x1 - x0, y1 - y0
+        return (roi, rects, *self._crop_K(roi))
 
-    def render_occluded(self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel) -> Occluded | None:
-        """Virtual colour after occlusion, the GPU depth test doing the occlusion; None when nothing is in view.
+    def render_occluded(self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel) -> list[Occluded]:
+        """Virtual colour after occlusion, the GPU depth test doing the occlusion; [] when nothing is in view.
 
-        Pass 1 (unlit, cheap shader): the virtual objects and the scene mesh as a depth mask together;
-        the multisample resolve gives each pixel's visible virtual coverage, so occlusion edges come out
-        anti-aliased and the mask is "visible coverage >= 1/2". Pass 2: the virtual objects alone, lit;
-        their colour is rescaled from silhouette coverage to visible coverage. (One lit pass with the
-        scene would shade every scene pixel with the PBR shader: three times slower on llvmpipe.)
-        The relative depth bias is exact: the scene mesh is scaled by (1 + rel_bias) about the camera
-        centre, which multiplies every scene depth by (1 + rel_bias) and leaves its image unchanged.
+        One `Occluded` patch per cluster of nearby objects (`clusters`; patches are disjoint), each
+        rendering every object and the scene inside its rectangle. Pass 1 (unlit, cheap shader): the
+        virtual objects and the scene mesh as a depth mask together; the multisample resolve gives each
+        pixel's visible virtual coverage, so occlusion edges come out anti-aliased and the mask is
+        "visible coverage >= 1/2". Pass 2: the virtual objects alone, lit; their colour is rescaled from
+        silhouette coverage to visible coverage. (One lit pass with the scene would shade every scene
+        pixel with the PBR shader: three times slower on llvmpipe.) The relative depth bias is exact:
+        the scene mesh is scaled by (1 + rel_bias) about the camera centre, which multiplies every scene
+        depth by (1 + rel_bias) and leaves its image unchanged.
         """
         t0 = time.perf_counter()
-        crop = self._crop(cam_from_world)
-        if crop is None:
-            return None
-        roi, rects, K, w, h = crop
-        r, kw = self.renderer, dict(znear=self.znear, zfar=self.zfar)
+        rects = self.object_rects(cam_from_world)
         in_view = [o.name for o, rc in zip(self.objects, rects) if rc is not None]
-        lit, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light, **kw)
-        if not self.has_scene:
-            return Occluded(roi, lit[..., :3], lit[..., 3], in_view, time.perf_counter() - t0)
-        C = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
-        r.set_pose("scene", se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
-        vis, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names + ["scene"], flat=True, **kw)
-        a_vis = vis[..., 3].astype(np.uint16)
-        a_sil = lit[..., 3].astype(np.uint16)
-        rgb = (lit[..., :3].astype(np.uint32) * np.minimum(a_vis, a_sil)[..., None]
-               // np.maximum(a_sil, 1)[..., None]).astype(np.uint8)
-        return Occluded(roi, rgb, np.minimum(a_vis, a_sil).astype(np.uint8), in_view, time.perf_counter() - t0)
+        r, kw = self.renderer, dict(znear=self.znear, zfar=self.zfar)
+        if self.has_scene:
+            C = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+            r.set_pose("scene", se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
+        out = []
+        for roi in self.clusters(rects):
+            K, w, h = self._crop_K(roi)
+            lit, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light, **kw)
+            if not self.has_scene:
+                out.append(Occluded(roi, lit[..., :3], lit[..., 3], in_view))
+                continue
+            vis, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names + ["scene"], flat=True, **kw)
+            a = np.minimum(vis[..., 3], lit[..., 3])
+            rgb = (lit[..., :3].astype(np.uint32) * a[..., None]
+                   // np.maximum(lit[..., 3], 1)[..., None].astype(np.uint32)).astype(np.uint8)
+            out.append(Occluded(roi, rgb, a, in_view))
+        if out:
+            out[0].render_s = time.perf_counter() - t0
+        return out
 
     def close(self) -> None:
         for name in self.names:

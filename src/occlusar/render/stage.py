@@ -26,7 +26,7 @@ from ..geometry import invert
 from ..poses_io import read_tum, write_tum
 from ..video_io import VIDEO_SUFFIXES, FrameSource, VideoWriter, open_frames
 from ..workspace import Workspace, fingerprint_files
-from .composite import DepthBias, OcclusionRenderer, blend_premultiplied, composite_frame
+from .composite import DepthBias, OcclusionRenderer, blend_patches, composite_frame
 from .virtual import Placement, VirtualObject, load_virtual
 
 log = logging.getLogger(__name__)
@@ -340,8 +340,9 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
                 else:
                     c = time.perf_counter()
                     if one_pass:
-                        layers = occ.render_occluded(cfw, bias.rel)
-                        if cmp_out is not None and layers is not None:
+                        patches = occ.render_occluded(cfw, bias.rel)
+                        layers = patches or None
+                        if cmp_out is not None and patches:
                             plain_layers = occ.render(cfw, occlusion=False)
                     else:
                         layers = plain_layers = occ.render(cfw, occlusion=cfg.occlusion)
@@ -351,15 +352,15 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
                     frame, mask = rgb, None
                 else:
                     in_view += 1
-                    for name in layers.in_view:
+                    patches = layers if one_pass else [layers]
+                    for name in patches[0].in_view:
                         seen[name] += 1
                     if one_pass:
-                        frame, mask = blend_premultiplied(rgb, layers.rgb, layers.alpha, layers.roi)
+                        frame, mask = blend_patches(rgb, patches)
                     else:
                         frame, mask = composite_frame(rgb, layers.rgb, layers.depth, layers.real_depth, bias,
                                                       layers.alpha, layers.roi)
-                    x0, y0, x1, y1 = layers.roi
-                    roi_px += (x1 - x0) * (y1 - y0)
+                    roi_px += sum((p.roi[2] - p.roi[0]) * (p.roi[3] - p.roi[1]) for p in patches)
                     visible_px += int(np.count_nonzero(mask))
                 plain = None
                 if cmp_out is not None:
