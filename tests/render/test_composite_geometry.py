@@ -197,3 +197,26 @@ def test_far_apart_objects_render_as_separate_patches_with_the_same_result(rende
     _, mask = blend_patches(frame, patches)
     out_union, mask_union = blend_patches(frame, [whole])
     assert np.count_nonzero(mask) > 300 and np.count_nonzero(mask != mask_union) <= 2
+
+
+def test_split_mesh_partitions_faces_and_culled_chunks_give_the_same_mask(renderer):
+    from occlusar.render.composite import split_mesh
+
+    floor = trimesh.creation.box((6.0, 6.0, 0.1), transform=se3(np.eye(3), [0, 0, -0.05]))
+    floor = floor.subdivide().subdivide().subdivide()  # 768 faces
+    chunks = split_mesh(floor, max_faces=100)
+    assert len(chunks) > 4 and sum(len(c.faces) for c, _ in chunks) == len(floor.faces)
+    assert np.isclose(sum(c.area for c, _ in chunks), floor.area)
+    cfw = look_at([1.2, -0.9, 1.1], [1.2, 0.7, 0.0])
+    obj = virtual("box", box_mesh([1.0, 0.5, -0.1], [1.35, 0.9, 0.3]))  # sunk 10 cm into the floor
+    masks = []
+    for chunk_faces in (100, 10 ** 6):
+        occ = OcclusionRenderer(K, W, H, [obj], floor, renderer, chunk_faces=chunk_faces)
+        try:
+            patches = occ.render_occluded(cfw)
+            if chunk_faces == 100:
+                assert 0 < len(occ._chunks_in(patches[0].roi, cfw)) < len(occ.scene_chunks)
+        finally:
+            occ.close()
+        masks.append(blend_patches(np.zeros((H, W, 3), np.uint8), patches)[1])
+    assert np.count_nonzero(masks[0]) > 300 and np.count_nonzero(masks[0] != masks[1]) <= 2

@@ -169,6 +169,38 @@ def blend_premultiplied(frame_rgb: np.ndarray, rgb: np.ndarray, alpha: np.ndarra
     return out, mask
 
 
+def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]:
+    """Split a trimesh into spatial chunks of about `max_faces` faces (a grid over face centroids).
+
+    Returns (chunk trimesh, its bounding-box corners (8, 3)) pairs; the chunks' faces partition the
+    mesh's faces, so rendering them all renders the mesh. Lets the renderer skip, per image region,
+    the chunks that cannot appear there (a 300k-face reconstruction costs ~30 ms a pass on llvmpipe
+    even when it covers a few pixels).
+    """
+    import trimesh
+
+    faces = np.asarray(mesh.faces)
+    verts = np.asarray(mesh.vertices, dtype=np.float64)
+    n = max(1, int(np.ceil(len(faces) / max_faces)))
+    cent = verts[faces].mean(axis=1)
+    lo, hi = cent.min(0), cent.max(0)
+    ext = np.maximum(hi - lo, 1e-12)
+    big = ext > 1e-3 * ext.max()  # a flat mesh is split in its plane only
+    side = (np.prod(ext[big]) / n) ** (1.0 / big.sum())  # cubic-ish cells, about n of them
+    g = np.where(big, np.maximum(1, np.round(ext / side)), 1).astype(int)
+    cell = np.minimum(((cent - lo) / ext * g).astype(int), g - 1)
+    key = (cell[:, 0] * g[1] + cell[:, 1]) * g[2] + cell[:, 2]
+    out = []
+    for k in np.unique(key):
+        f = faces[key == k]
+        used, inv = np.unique(f, return_inverse=True)
+        chunk = trimesh.Trimesh(verts[used], inv.reshape(-1, 3), process=False)
+        a, b = verts[used].min(0), verts[used].max(0)
+        corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
+        out.append((chunk, corners))
+    return out
+
+
 class OcclusionRenderer:
     """Renders virtual objects (colour) and the scene mesh (depth only) for a pose, inside the objects' ROI.
 
@@ -179,7 +211,8 @@ class OcclusionRenderer:
     """
 
     def __init__(self, K: np.ndarray, width: int, height: int, objects: list, scene_mesh=None,
-                 renderer=None, margin: int = 2, quantum: int = 32, light: float = 2.5):
+                 renderer=None, margin: int = 2, quantum: int = 32, light: float = 2.5,
+                 chunk_faces: int = 20_000):
         from .offscreen import Renderer
 
         self.K = np.asarray(K, dtype=np.float64)
@@ -187,14 +220,18 @@ class OcclusionRenderer:
         self.objects = list(objects)
         self.margin, self.quantum, self.light = margin, quantum, light
         self.cluster_waste = 1.5
+        self.chunk_faces = chunk_faces
         self.renderer = renderer or Renderer(self.width, self.height)
         self._own_renderer = renderer is None
         self.names = [f"virtual:{i}:{o.name}" for i, o in enumerate(self.objects)]
         for name, o in zip(self.names, self.objects):
             self.renderer.add_mesh(name, o.scene, pose=o.world_from_object)
         self.has_scene = scene_mesh is not None
+        self.scene_chunks: list[tuple[str, np.ndarray]] = []  # (node name, box corners (8, 3) world)
         if self.has_scene:  # depth only, never colour (also serves the depth-only pass of `render`)
-            self.renderer.add_depth_mask("scene", scene_mesh)
+            for k, (chunk, box) in enumerate(split_mesh(scene_mesh, self.chunk_faces)):
+                self.renderer.add_depth_mask(f"scene:{k}", chunk)
+                self.scene_chunks.append((f"scene:{k}", box))
         corners = [o.hull_world() for o in self.objects]
         pts = np.concatenate(corners + ([np.asarray(scene_mesh.bounds)] if self.has_scene else []))
         diag = float(np.linalg.norm(pts.max(0) - pts.min(0))) or 1.0
@@ -262,6 +299,26 @@ class OcclusionRenderer:
                     break
         return [self._grow(*g) for g in groups]
 
+    def _set_scene_pose(self, world_from_mesh: np.ndarray) -> None:
+        for name, _ in self.scene_chunks:
+            self.renderer.set_pose(name, world_from_mesh)
+
+    def _chunks_in(self, roi: Roi, cam_from_world: np.ndarray) -> list[str]:
+        """Names of the scene chunks whose boxes can reach the image rectangle `roi` (CPU frustum culling)."""
+        x0, y0, x1, y1 = roi
+        out = []
+        for name, corners in self.scene_chunks:
+            uv, z = project(self.K, cam_from_world, corners)
+            if np.all(z <= self.znear):
+                continue
+            if np.any(z <= self.znear):  # straddles the camera plane: keep
+                out.append(name)
+                continue
+            lo, hi = uv.min(0), uv.max(0)
+            if lo[0] < x1 and hi[0] > x0 and lo[1] < y1 and hi[1] > y0:
+                out.append(name)
+        return out
+
     def _crop_K(self, roi: Roi) -> tuple[np.ndarray, int, int]:
         """K of a crop (principal point shifted by its integer offset), its width and height."""
         x0, y0, x1, y1 = roi
@@ -278,12 +335,12 @@ class OcclusionRenderer:
             return None
         roi, rects, K, w, h = crop
         if self.has_scene:
-            self.renderer.set_pose("scene", np.eye(4))
+            self._set_scene_pose(np.eye(4))
         rgba, depth = self.renderer.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light,
                                                 znear=self.znear, zfar=self.zfar)
         real = None
         if occlusion and self.has_scene and np.any(depth > 0):
-            real = self.renderer.render_depth(K, cam_from_world, w, h, only=["scene"],
+            real = self.renderer.render_depth(K, cam_from_world, w, h, only=self._chunks_in(roi, cam_from_world),
                                               znear=self.znear, zfar=self.zfar)
         elif occlusion and self.has_scene:
             real = np.zeros_like(depth)
@@ -317,7 +374,7 @@ class OcclusionRenderer:
         r, kw = self.renderer, dict(znear=self.znear, zfar=self.zfar)
         if self.has_scene:
             C = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
-            r.set_pose("scene", se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
+            self._set_scene_pose(se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
         out = []
         for roi in self.clusters(rects):
             K, w, h = self._crop_K(roi)
@@ -325,7 +382,8 @@ class OcclusionRenderer:
             if not self.has_scene:
                 out.append(Occluded(roi, lit[..., :3], lit[..., 3], in_view))
                 continue
-            vis, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names + ["scene"], flat=True, **kw)
+            vis, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names + self._chunks_in(roi, cam_from_world),
+                                   flat=True, **kw)
             a = np.minimum(vis[..., 3], lit[..., 3])
             rgb = (lit[..., :3].astype(np.uint32) * a[..., None]
                    // np.maximum(lit[..., 3], 1)[..., None].astype(np.uint32)).astype(np.uint8)
@@ -337,7 +395,7 @@ class OcclusionRenderer:
     def close(self) -> None:
         for name in self.names:
             self.renderer.remove_mesh(name)
-        if self.has_scene:
-            self.renderer.remove_mesh("scene")
+        for name, _ in self.scene_chunks:
+            self.renderer.remove_mesh(name)
         if self._own_renderer:
             self.renderer.close()

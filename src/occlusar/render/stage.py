@@ -296,107 +296,164 @@ def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, rend
     return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, stats)
 
 
+@dataclass
+class _Tally:
+    """Counters and timings of one run."""
+
+    names: list[str]
+    frames: int = 0
+    lost: int = 0
+    in_view: int = 0
+    roi_px: int = 0
+    visible_px: int = 0
+    seen: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=lambda: dict.fromkeys(TIMED, 0.0))
+
+    def __post_init__(self):
+        self.seen = dict.fromkeys(self.names, 0)
+
+
+class _FrameCompositor:
+    """One frame: the composited frame, its mask (None = nothing drawn) and, if asked, the no-occlusion frame."""
+
+    def __init__(self, occ: OcclusionRenderer, bias: DepthBias, one_pass: bool, occlusion: bool, want_plain: bool):
+        self.occ, self.bias, self.one_pass, self.occlusion, self.want_plain = occ, bias, one_pass, occlusion, want_plain
+
+    def __call__(self, rgb: np.ndarray, cfw: np.ndarray | None, tally: _Tally):
+        sec = tally.seconds
+        if cfw is None:
+            tally.lost += 1
+            return rgb, None, rgb
+        c = time.perf_counter()
+        plain_layers = None
+        if self.one_pass:
+            patches = self.occ.render_occluded(cfw, self.bias.rel)
+            if patches and self.want_plain:
+                plain_layers = self.occ.render(cfw, occlusion=False)
+        else:
+            layers = plain_layers = self.occ.render(cfw, occlusion=self.occlusion)
+            patches = [layers] if layers is not None else []
+        sec["rendering"] += time.perf_counter() - c
+        if not patches:
+            return rgb, None, rgb
+        c = time.perf_counter()
+        tally.in_view += 1
+        for name in patches[0].in_view:
+            tally.seen[name] += 1
+        if self.one_pass:
+            frame, mask = blend_patches(rgb, patches)
+        else:
+            frame, mask = composite_frame(rgb, layers.rgb, layers.depth, layers.real_depth, self.bias,
+                                          layers.alpha, layers.roi)
+        plain = None
+        if self.want_plain:
+            plain = rgb if plain_layers is None else composite_frame(
+                rgb, plain_layers.rgb, plain_layers.depth, None, self.bias, plain_layers.alpha, plain_layers.roi)[0]
+        tally.roi_px += sum((p.roi[2] - p.roi[0]) * (p.roi[3] - p.roi[1]) for p in patches)
+        tally.visible_px += int(np.count_nonzero(mask))
+        sec["compositing"] += time.perf_counter() - c
+        return frame, mask, plain
+
+
+class _Writers:
+    """The output, comparison and mask writers, fed in order from one background thread.
+
+    Encoding (PyAV/libx264) and PNG writing release the GIL, so they overlap the next frame's
+    rendering; at most `depth` frames wait. An error in the thread is raised at the next `submit`.
+    """
+
+    def __init__(self, stack: contextlib.ExitStack, cfg: CompositeConfig, src: FrameSource, tally: _Tally,
+                 depth: int = 3):
+        from collections import deque
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.out = _FrameSink(stack, cfg.output, src.fps, src.width, src.height)
+        self.cmp = _FrameSink(stack, cfg.compare, src.fps, 2 * src.width, src.height) if cfg.compare else None
+        self.masks = None
+        if cfg.masks_dir is not None:
+            self.masks = stack.enter_context(atomic_path(cfg.masks_dir))
+            self.masks.mkdir(parents=True)
+        self.shape, self.tally, self.depth = (src.height, src.width), tally, depth
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="composite-writer")
+        stack.callback(self.pool.shutdown, wait=True, cancel_futures=True)  # runs before the sinks close
+        self.pending = deque()
+
+    def _write(self, i: int, frame, mask, plain) -> None:
+        sec = self.tally.seconds
+        c = time.perf_counter()
+        self.out.write(frame)
+        if self.cmp is not None:
+            self.cmp.write(np.concatenate([plain, frame], axis=1))
+        sec["encode"] += time.perf_counter() - c
+        if self.masks is not None:
+            c = time.perf_counter()
+            _write_mask(self.masks, i, mask if mask is not None else np.zeros(self.shape, np.uint8))
+            sec["write_masks"] += time.perf_counter() - c
+
+    def submit(self, i: int, frame, mask, plain) -> None:
+        self.pending.append(self.pool.submit(self._write, i, frame, mask, plain))
+        while len(self.pending) > self.depth or (self.pending and self.pending[0].done()):
+            self.pending.popleft().result()
+
+    def drain(self) -> None:
+        while self.pending:
+            self.pending.popleft().result()
+
+
 def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, K: np.ndarray,
                     objects: list[VirtualObject], mesh, renderer) -> dict:
     bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
-    occ = OcclusionRenderer(K, src.width, src.height, objects, mesh if cfg.occlusion else None, renderer)
     if cfg.occlusion_pass not in ("depth-mask", "depth-test"):
         raise InputError(f"unknown occlusion pass {cfg.occlusion_pass!r}: choose depth-mask or depth-test")
-    if cfg.occlusion_pass == "depth-mask" and bias.abs_m != 0.0:
+    if cfg.occlusion and cfg.occlusion_pass == "depth-mask" and bias.abs_m != 0.0:
         log.info("an absolute depth bias needs the depth-test pass; using it")
     one_pass = cfg.occlusion and cfg.occlusion_pass == "depth-mask" and bias.abs_m == 0.0
-    t = dict.fromkeys(TIMED, 0.0)
-    n = lost = in_view = 0
-    roi_px = visible_px = 0
-    seen = dict.fromkeys((o.name for o in objects), 0)
+    occ = OcclusionRenderer(K, src.width, src.height, objects, mesh if cfg.occlusion else None, renderer)
+    tally = _Tally([o.name for o in objects])
+    sec = tally.seconds
+    step = _FrameCompositor(occ, bias, one_pass, cfg.occlusion, cfg.compare is not None)
     times, world_from_cam = [], []
     t_start = time.perf_counter()
     try:
         with contextlib.ExitStack() as stack:
-            out = _FrameSink(stack, cfg.output, src.fps, src.width, src.height)
-            cmp_out = _FrameSink(stack, cfg.compare, src.fps, 2 * src.width, src.height) if cfg.compare else None
-            masks = None
-            if cfg.masks_dir is not None:
-                masks = stack.enter_context(atomic_path(cfg.masks_dir))
-                masks.mkdir(parents=True)
+            writers = _Writers(stack, cfg, src, tally)
             frames = iter(src.frames())
-            bar = progress(total=src.count, desc="composite", unit="frame")
-            stack.callback(bar.close)
+            bar = stack.enter_context(progress(total=src.count, desc="composite", unit="frame"))
             while True:
                 c = time.perf_counter()
                 item = next(frames, None)
-                t["decode"] += time.perf_counter() - c
+                sec["decode"] += time.perf_counter() - c
                 if item is None:
                     break
                 i, ti, rgb = item
                 c = time.perf_counter()
                 cfw = poses.cam_from_world(i, rgb)
-                t["tracking"] += time.perf_counter() - c
+                sec["tracking"] += time.perf_counter() - c
                 times.append(ti)
                 world_from_cam.append(None if cfw is None else invert(cfw))
-                layers = plain_layers = None
-                if cfw is None:
-                    lost += 1
-                else:
-                    c = time.perf_counter()
-                    if one_pass:
-                        patches = occ.render_occluded(cfw, bias.rel)
-                        layers = patches or None
-                        if cmp_out is not None and patches:
-                            plain_layers = occ.render(cfw, occlusion=False)
-                    else:
-                        layers = plain_layers = occ.render(cfw, occlusion=cfg.occlusion)
-                    t["rendering"] += time.perf_counter() - c
-                c = time.perf_counter()
-                if layers is None:
-                    frame, mask = rgb, None
-                else:
-                    in_view += 1
-                    patches = layers if one_pass else [layers]
-                    for name in patches[0].in_view:
-                        seen[name] += 1
-                    if one_pass:
-                        frame, mask = blend_patches(rgb, patches)
-                    else:
-                        frame, mask = composite_frame(rgb, layers.rgb, layers.depth, layers.real_depth, bias,
-                                                      layers.alpha, layers.roi)
-                    roi_px += sum((p.roi[2] - p.roi[0]) * (p.roi[3] - p.roi[1]) for p in patches)
-                    visible_px += int(np.count_nonzero(mask))
-                plain = None
-                if cmp_out is not None:
-                    plain = rgb if plain_layers is None else composite_frame(
-                        rgb, plain_layers.rgb, plain_layers.depth, None, bias, plain_layers.alpha,
-                        plain_layers.roi)[0]
-                t["compositing"] += time.perf_counter() - c
-                c = time.perf_counter()
-                out.write(frame)
-                if cmp_out is not None:
-                    cmp_out.write(np.concatenate([plain, frame], axis=1))
-                t["encode"] += time.perf_counter() - c
-                c = time.perf_counter()
-                if masks is not None:
-                    _write_mask(masks, i, mask if mask is not None else np.zeros(rgb.shape[:2], np.uint8))
-                t["write_masks"] += time.perf_counter() - c
-                n += 1
+                writers.submit(i, *step(rgb, cfw, tally))
+                tally.frames += 1
                 bar.update(1)
-                bar.set_postfix(lost=lost)
-            if n == 0:
+                bar.set_postfix(lost=tally.lost)
+            writers.drain()
+            if tally.frames == 0:
                 raise InputError(f"no frames decoded from {cfg.video}")
             c = time.perf_counter()
-        t["encode"] += time.perf_counter() - c  # flushing the encoders on close
+        sec["encode"] += time.perf_counter() - c  # flushing the encoders on close
     finally:
         occ.close()
     if cfg.poses_out is not None:
         write_tum(cfg.poses_out, np.array(times), world_from_cam)
-    for name, k in seen.items():
-        if k == 0:
-            log.warning("virtual object %s is outside every frame (never reaches the image)", name)
+    never = [k for k, v in tally.seen.items() if v == 0]
+    for name in never:
+        log.warning("virtual object %s is outside every frame (never reaches the image)", name)
     wall = time.perf_counter() - t_start
-    return {"frames": n, "lost_frames": lost, "frames_with_objects_in_view": in_view,
-            "objects_never_in_view": [k for k, v in seen.items() if v == 0],
-            "visible_virtual_px": visible_px,
-            "mean_roi_fraction": round(roi_px / max(in_view, 1) / (src.width * src.height), 4),
+    n = tally.frames
+    return {"frames": n, "lost_frames": tally.lost, "frames_with_objects_in_view": tally.in_view,
+            "objects_never_in_view": never, "visible_virtual_px": tally.visible_px,
+            "mean_roi_fraction": round(tally.roi_px / max(tally.in_view, 1) / (src.width * src.height), 4),
             "fps": round(n / wall, 2), "wall_s": round(wall, 3),
-            "seconds": {k: round(v, 3) for k, v in t.items()},
+            "seconds": {k: round(v, 3) for k, v in sec.items()},
+            "seconds_note": "encode and write_masks run in a writer thread, overlapping the others",
             "depth_bias": asdict(bias), "occlusion": cfg.occlusion,
             "occlusion_pass": ("depth-mask" if one_pass else "depth-test") if cfg.occlusion else "none"}
