@@ -15,16 +15,19 @@ class DenseConfig:
     """Longest side (px) of the images depth is estimated on (0 = the undistorted images as they are)."""
     num_neighbours: int = 3
     """Stereo partners per reference view (rectified semi-global matching against each)."""
-    min_angle_deg: float = 3.0
+    min_angle_deg: float = 2.0
     """Smallest triangulation angle (deg) between a view and a partner, from their shared SfM points."""
     max_angle_deg: float = 45.0
     """Largest triangulation angle (deg) for a partner."""
-    max_disparities: int = 192
+    max_disparities: int = 256
     """Cap on disparity hypotheses per pair (rounded up to a multiple of 16)."""
-    block_size: int = 5
+    block_size: int = 3
     """Matching window (px) of the semi-global matcher (odd)."""
     uniqueness: int = 5
     """StereoSGBM uniqueness ratio (percent margin of the best cost over the second best)."""
+    min_texture_std: float = 0.0
+    """Pixels whose matching window has a grey-level std below this are left unknown (0 = keep all; SGM
+    path aggregation carries depth across weakly textured areas, the consensus filters drop what is wrong)."""
     pair_agreement: float = 0.01
     """Relative depth tolerance for two pairs (or two views) to agree."""
     min_consistent_views: int = 2
@@ -34,9 +37,9 @@ class DenseConfig:
 
 
 _PRESETS = {
-    "draft": dict(max_image_size=640, num_neighbours=2, max_disparities=128, min_consistent_views=1),
-    "normal": dict(max_image_size=1000, num_neighbours=3, max_disparities=192),
-    "high": dict(max_image_size=0, num_neighbours=4, max_disparities=256, filter_neighbours=8),
+    "draft": dict(max_image_size=640, num_neighbours=2, max_disparities=192, min_consistent_views=1),
+    "normal": dict(max_image_size=1000, num_neighbours=4, max_disparities=256),
+    "high": dict(max_image_size=0, num_neighbours=5, max_disparities=384, filter_neighbours=8),
 }
 
 

@@ -31,7 +31,6 @@ from .views import DenseView, dense_views, depth_range, select_neighbours, view_
 log = logging.getLogger(__name__)
 
 STAGE = "depth"
-MIN_TEXTURE = 1.5  # grey-level std in the matching window below which a pixel is left unknown (sky, walls)
 
 
 @dataclass(frozen=True)
@@ -68,7 +67,7 @@ def load_image(ws: Workspace, view: DenseView, grey: bool = True) -> np.ndarray:
     return img if grey else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def texture_mask(grey: np.ndarray, block: int, min_std: float = MIN_TEXTURE) -> np.ndarray:
+def texture_mask(grey: np.ndarray, block: int, min_std: float) -> np.ndarray:
     """(H, W) bool: pixels whose block x block neighbourhood has grey-level std >= min_std."""
     g = grey.astype(np.float32)
     m = cv2.blur(g, (block, block))
@@ -128,7 +127,8 @@ def compute_view_depth(scene: DenseScene, name: str, cfg: DenseConfig, load) -> 
     if not depths:
         return np.full(img.shape, np.nan, np.float32), np.zeros(img.shape, np.float32), []
     depth, conf = combine_pairs(depths, cfg.pair_agreement)
-    depth[~texture_mask(img, cfg.block_size)] = np.nan
+    if cfg.min_texture_std > 0:
+        depth[~texture_mask(img, cfg.block_size, cfg.min_texture_std)] = np.nan
     depth[(depth < near) | (depth > far)] = np.nan
     conf[~np.isfinite(depth)] = 0
     return depth, conf, used

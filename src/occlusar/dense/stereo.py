@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-MAX_CANVAS_GROWTH = 3.0  # a pair whose rectified canvas exceeds this many times the image area is skipped
+MAX_CANVAS_GROWTH = 4.0  # a pair whose rectified canvas exceeds this many times the image area is skipped
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,39 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, min_disp: int, num_disp:
     return d
 
 
+def refine_disparity(left: np.ndarray, right: np.ndarray, disp: np.ndarray, window: int = 5,
+                     iterations: int = 2) -> np.ndarray:
+    """Sub-pixel refinement of a disparity map (H, W) float32 (NaN = invalid) by 1-D Lucas-Kanade.
+
+    StereoSGBM's own sub-pixel step locks to integers (measured: a true shift of 37.62 px reads 37.875,
+    37.25 reads 37.06). Here each disparity is moved by the Gauss-Newton step that minimises the squared
+    difference between left(x) and right(x - d) over a window x window patch, twice. Steps over 1 px are
+    rejected (the pixel keeps its SGBM value).
+    """
+    h, w = disp.shape
+    L = left.astype(np.float32)
+    R = right.astype(np.float32)
+    gx = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8.0)
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    ok = np.isfinite(disp)
+    d = np.where(ok, disp, 0).astype(np.float32)
+    for _ in range(iterations):
+        mx = xs - d
+        Rw = cv2.remap(R, mx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        Gw = cv2.remap(gx, mx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        e = Rw - L
+        num = cv2.boxFilter(Gw * e, -1, (window, window), normalize=False)
+        den = cv2.boxFilter(Gw * Gw, -1, (window, window), normalize=False)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(den > 1e-3, num / den, 0).astype(np.float32)
+        step[np.abs(step) > 1.0] = 0
+        d = d + step
+    out = np.where(ok, d, np.nan).astype(np.float32)
+    bad = ok & (np.abs(out - disp) > 1.0)
+    out[bad] = disp[bad]
+    return out
+
+
 def pair_depth(img_ref: np.ndarray, img_src: np.ndarray, K_ref, cam_from_world_ref, K_src, cam_from_world_src,
                near: float, far: float, max_disparities: int = 192, block: int = 5,
                uniqueness: int = 5) -> np.ndarray | None:
@@ -114,7 +147,7 @@ def pair_depth(img_ref: np.ndarray, img_src: np.ndarray, K_ref, cam_from_world_r
     left = cv2.warpPerspective(img_ref, pair.H_ref, (W, H), flags=cv2.INTER_LINEAR)
     right = cv2.warpPerspective(img_src, pair.H_src, (W, H), flags=cv2.INTER_LINEAR)
     d0, nd = disparity_bounds(pair, near, far, max_disparities)
-    disp = sgbm_disparity(left, right, d0, nd, block, uniqueness)
+    disp = refine_disparity(left, right, sgbm_disparity(left, right, d0, nd, block, uniqueness))
     # every reference pixel: its place on the rectified canvas, and the homogeneous scale w of H_ref
     uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     q = pair.H_ref @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])

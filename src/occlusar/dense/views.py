@@ -14,6 +14,9 @@ from ..geometry import camera_center
 from ..sfm.model import SparseModel
 
 
+PREFERRED_ANGLE_DEG = 8.0
+
+
 @dataclass(frozen=True)
 class DenseView:
     """One registered, undistorted view at the working scale.
@@ -73,7 +76,9 @@ def select_neighbours(model: SparseModel, ref: str, k: int, min_angle_deg: float
     """The `k` best stereo partners of view `ref`, best first.
 
     Score (as COLMAP's and OpenMVS's view selection): over the SfM points both views see, the sum of a
-    weight that rises with the triangulation angle up to ~15 deg and falls outside [min, max]. Partners
+    weight that peaks at a triangulation angle of PREFERRED_ANGLE_DEG and is 0 outside [min, max]. Small
+    angles win over wide ones on purpose: on slanted surfaces (floors) wide pairs distort the matching
+    window too much (measured: floor coverage within 1 % roughly 0.6 vs 0.3 for 8 vs 20 deg partners). Partners
     whose baseline points along the reference optical axis (forward motion) are skipped: they rectify badly.
     """
     seen = view_points(model) if seen is None else seen
@@ -94,7 +99,7 @@ def select_neighbours(model: SparseModel, ref: str, k: int, min_angle_deg: float
         a, b = X - c_r, X - c
         cosang = np.sum(a * b, 1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1) + 1e-12)
         ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
-        w = np.clip(ang / 15.0, 0, 1)
+        w = np.minimum(ang / PREFERRED_ANGLE_DEG, (PREFERRED_ANGLE_DEG / np.maximum(ang, 1e-6)) ** 2)
         w[(ang < min_angle_deg) | (ang > max_angle_deg)] = 0
         scores.append((float(w.sum()), im.name))
     scores.sort(reverse=True)

@@ -1,4 +1,5 @@
-"""TSDF fusion of depth maps into a triangle mesh (Open3D tensor VoxelBlockGrid, CPU).
+"""Fusion of depth maps into a triangle mesh: TSDF (Open3D tensor VoxelBlockGrid) or fused oriented points
+plus screened Poisson with trimming (distance to the points and low density).
 
 The legacy ScalableTSDFVolume returned empty meshes with this Open3D build; the tensor VoxelBlockGrid
 works. Its extraction weight threshold is the number of (weighted) views that must have seen a voxel.
@@ -40,11 +41,59 @@ def tsdf_fuse(frames: Iterable[tuple[np.ndarray, np.ndarray | None, np.ndarray, 
         d = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth, np.float32)))
         Kt = o3c.Tensor(np.asarray(K, np.float64))
         Tt = o3c.Tensor(np.asarray(cam_from_world, np.float64))
-        blocks = vbg.compute_unique_block_coordinates(d, Kt, Tt, 1.0, depth_max, trunc_voxels)
+        blocks = vbg.compute_unique_block_coordinates(d, Kt, Tt, 1.0, float(depth_max), float(trunc_voxels))
         if rgb is None:
-            vbg.integrate(blocks, d, Kt, Tt, 1.0, depth_max, trunc_voxels)
+            vbg.integrate(blocks, d, Kt, Tt, 1.0, float(depth_max), float(trunc_voxels))
         else:
             c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.float32) / 255.0))
-            vbg.integrate(blocks, d, c, Kt, Kt, Tt, 1.0, depth_max, trunc_voxels)
+            vbg.integrate(blocks, d, c, Kt, Kt, Tt, 1.0, float(depth_max), float(trunc_voxels))
     mesh = vbg.extract_triangle_mesh(weight_threshold=float(weight_threshold)).to_legacy()
+    return mesh
+
+
+def fused_points(frames, normals, voxel_size: float):
+    """Oriented, coloured world points of all frames, voxel-downsampled: open3d.geometry.PointCloud.
+
+    frames : as tsdf_fuse; normals : per frame (H, W, 3) camera-frame normals (0 = unknown).
+    """
+    import open3d as o3d
+
+    from ..dense.filtering import backproject
+
+    P, N, C = [], [], []
+    for (depth, rgb, K, cam_from_world), nc in zip(frames, normals):
+        X, idx = backproject(depth, K, cam_from_world)
+        n = nc.reshape(-1, 3)[idx].astype(np.float64) @ cam_from_world[:3, :3]  # camera -> world: R^T n
+        ok = np.linalg.norm(n, axis=1) > 0.5
+        P.append(X[ok])
+        N.append(n[ok])
+        C.append(rgb.reshape(-1, 3)[idx][ok] / 255.0 if rgb is not None else np.full((ok.sum(), 3), 0.7))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(P)))
+    pcd.normals = o3d.utility.Vector3dVector(np.concatenate(N))
+    pcd.colors = o3d.utility.Vector3dVector(np.concatenate(C))
+    return pcd.voxel_down_sample(voxel_size)
+
+
+def poisson_depth_for(points: np.ndarray, cell: float) -> int:
+    """Octree depth whose cells are about `cell` wide over the robust (1-99 %) extent of points (N, 3)."""
+    lo, hi = np.percentile(points, [1, 99], axis=0)
+    extent = float(np.max(hi - lo)) * 1.1
+    return int(np.clip(np.round(np.log2(max(extent / cell, 2.0))), 6, 11))
+
+
+def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.0, density_quantile: float = 0.02):
+    """Screened Poisson surface of an oriented cloud, trimmed to within `trim_voxels` voxels of the points
+    and above the `density_quantile` of vertex densities; open3d.geometry.TriangleMesh with colours.
+    `depth` 0: from the voxel size (poisson_depth_for)."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(pcd.points)
+    depth = depth or poisson_depth_for(pts, 2 * voxel_size)  # measured: cells of 2 voxels lose nothing vs 1, 2.4x faster
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, n_threads=-1)
+    dens = np.asarray(dens)
+    dist, _ = cKDTree(pts).query(np.asarray(mesh.vertices), distance_upper_bound=trim_voxels * voxel_size * 2)
+    bad = (dist > trim_voxels * voxel_size) | (dens < np.quantile(dens, density_quantile))
+    mesh.remove_vertices_by_mask(bad)
+    log.info("poisson depth %d: %d faces after trimming", depth, len(mesh.triangles))
     return mesh

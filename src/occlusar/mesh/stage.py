@@ -13,7 +13,7 @@ from ..console import progress
 from ..errors import InputError, StageFailed
 from ..workspace import Workspace
 from .filtering import filter_mesh
-from .fusion import auto_voxel_size, tsdf_fuse
+from .fusion import auto_voxel_size, fused_points, poisson_mesh, tsdf_fuse
 
 log = logging.getLogger(__name__)
 
@@ -24,6 +24,10 @@ STAGE = "mesh"
 class MeshConfig:
     """Options of fusion and mesh filtering."""
 
+    method: str = "poisson"
+    """tsdf (truncated signed distance fusion) | poisson (fused oriented points, screened Poisson, trimmed)."""
+    poisson_depth: int = 0
+    """Poisson octree depth (0 = cells of about 2 voxels over the scene extent)."""
     voxel_px: float = 1.5
     """TSDF voxel edge in pixels of footprint at the median depth (ignored when voxel_size > 0)."""
     voxel_size: float = 0.0
@@ -54,11 +58,21 @@ class MeshResult:
     skipped: bool
 
 
+def _depth_files(ws: Workspace) -> list[Path]:
+    return sorted(ws.filtered_depth_path("x").parent.glob("*.npz"))
+
+
+def _normals(ws: Workspace, path: Path) -> np.ndarray:
+    from ..dense.depth import load_depth
+
+    return load_depth(path)["normals"].astype(np.float32)
+
+
 def _frames(ws: Workspace, colors: bool):
     from ..dense.depth import load_depth, load_image
     from ..dense.views import DenseView
 
-    for path in sorted(ws.filtered_depth_path("x").parent.glob("*.npz")):
+    for path in _depth_files(ws):
         z = load_depth(path)
         rgb = None
         if colors:
@@ -105,7 +119,11 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
     if voxel <= 0:
         ws.fail(STAGE, t0, "no depth to fuse")
         raise StageFailed("the filtered depth maps are empty: nothing to mesh")
-    mesh = tsdf_fuse(frames, voxel, depth_max, cfg.trunc_voxels, cfg.weight_threshold)
+    if cfg.method == "poisson":
+        mesh = poisson_mesh(fused_points(frames, [_normals(ws, f) for f in _depth_files(ws)], voxel), voxel,
+                            cfg.poisson_depth)
+    else:
+        mesh = tsdf_fuse(frames, voxel, depth_max, cfg.trunc_voxels, cfg.weight_threshold)
     if len(mesh.triangles) == 0:
         ws.fail(STAGE, t0, "TSDF fusion gave an empty mesh")
         raise StageFailed("TSDF fusion produced an empty mesh (try a lower weight threshold or --quality high)")

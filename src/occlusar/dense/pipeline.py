@@ -1,0 +1,76 @@
+"""The dense half of `occlusar reconstruct`: undistort -> depth -> depth_filter -> mesh, resumable.
+
+`run_dense(ws, quality, max_faces, until)` runs the stages in order (each skipped when done with the same
+config and inputs) and stops after `until`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+
+from ..console import summary
+from ..workspace import Workspace
+from .config import dense_config_for_quality
+from .depth import run_depth
+from .filtering import run_depth_filter
+from .undistort import run_undistort
+
+log = logging.getLogger(__name__)
+
+DENSE_STAGES = ("undistort", "depth", "depth_filter", "mesh")
+
+
+@dataclass
+class DenseRunResult:
+    """Per-stage results (by stage name), wall times (s) and the stages skipped as already done."""
+
+    results: dict = field(default_factory=dict)
+    times: dict = field(default_factory=dict)
+    skipped: list = field(default_factory=list)
+
+
+def run_dense(ws: Workspace, quality: str = "normal", max_faces: int = 300_000, until: str = "mesh",
+              force: bool = False) -> DenseRunResult:
+    """Run the dense stages up to and including `until` (one of DENSE_STAGES)."""
+    from ..mesh import MeshConfig, run_mesh
+
+    if until not in DENSE_STAGES:
+        raise ValueError(f"until must be one of {DENSE_STAGES}")
+    dcfg = dense_config_for_quality(quality)
+    mcfg = replace(MeshConfig(), max_faces=max_faces)
+    steps = {"undistort": lambda: run_undistort(ws, None, force=force),
+             "depth": lambda: run_depth(ws, dcfg, force=force),
+             "depth_filter": lambda: run_depth_filter(ws, dcfg, force=force),
+             "mesh": lambda: run_mesh(ws, mcfg, force=force)}
+    out = DenseRunResult()
+    for name in DENSE_STAGES:
+        t0 = time.perf_counter()
+        res = steps[name]()
+        out.results[name], out.times[name] = res, time.perf_counter() - t0
+        if res.skipped:
+            out.skipped.append(name)
+        if name == until:
+            break
+    return out
+
+
+def print_dense_summary(ws: Workspace, run: DenseRunResult) -> None:
+    """Depth coverage, faces, outputs and per-stage time."""
+    rows = []
+    if "depth" in run.results:
+        st = ws.stage("depth").stats
+        rows.append(("depth maps", f"{st['views']} views at {st['working_size'][0]}x{st['working_size'][1]}, "
+                                   f"{100 * st['valid_fraction']:.0f}% of pixels"))
+    if "depth_filter" in run.results:
+        rows.append(("after consistency filter", f"{100 * ws.stage('depth_filter').stats['kept_fraction']:.0f}%"
+                                                 f" of pixels; previews in {ws.depth_previews_dir}"))
+    if "mesh" in run.results:
+        st = ws.stage("mesh").stats
+        rows.append(("mesh", f"{st['faces']} faces, {st['vertices']} vertices "
+                             f"({st['components_removed']} small components removed)"))
+        rows.append(("outputs", f"{ws.scene_ply}, {ws.scene_obj}"))
+    for name, t in run.times.items():
+        rows.append((f"time {name}", "skipped (done)" if name in run.skipped else f"{t:.1f} s"))
+    summary("Dense + mesh", rows)

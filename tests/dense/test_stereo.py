@@ -1,0 +1,76 @@
+"""Pairwise depth on an exactly known plane, and the consensus of pairs."""
+
+import cv2
+import numpy as np
+
+from occlusar.dense.stereo import combine_pairs, pair_depth, rectify
+from occlusar.geometry import se3
+
+
+def _texture(rng, w, h):
+    t = rng.random((h // 4 + 1, w // 4 + 1)).astype(np.float32)
+    t = cv2.resize(t, (w, h), interpolation=cv2.INTER_CUBIC) + 0.3 * rng.random((h, w)).astype(np.float32)
+    return cv2.normalize(t, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+
+
+def _rot_y(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def _plane_pair(rng, Z=2.0, baseline=0.25, yaw=-4.0, w=320, h=240):
+    """Reference image of a fronto-parallel textured plane at depth Z, and a second view by the plane homography."""
+    K = np.array([[300.0, 0, w / 2 - 0.5], [0, 300.0, h / 2 - 0.5], [0, 0, 1]])
+    ref = se3(np.eye(3), np.zeros(3))
+    R = _rot_y(yaw)
+    c = np.array([baseline, 0.02, 0.0])
+    src = se3(R, -R @ c)
+    # plane n.X = Z in the reference frame; X_src = R X + t; H = K (R + t n^T / Z) K^-1 maps ref -> src pixels
+    n = np.array([0, 0, 1.0])
+    H = K @ (R + np.outer(src[:3, 3], n) / Z) @ np.linalg.inv(K)
+    big = _texture(rng, 2 * w, 2 * h)
+    img_ref = big[h // 2:h // 2 + h, w // 2:w // 2 + w].copy()
+    # render the source view from the reference texture (plane covers far more than the reference view)
+    off = np.array([[1, 0, w // 2], [0, 1, h // 2], [0, 0, 1.0]])
+    img_src = cv2.warpPerspective(big, H @ np.linalg.inv(off), (w, h), flags=cv2.INTER_LINEAR)
+    return K, ref, src, img_ref, img_src
+
+
+def test_plane_pair_depth_within_half_percent():
+    rng = np.random.default_rng(0)
+    Z = 2.0
+    K, ref, src, img_ref, img_src = _plane_pair(rng, Z)
+    d = pair_depth(img_ref, img_src, K, ref, K, src, near=1.0, far=4.0, max_disparities=128)
+    assert d is not None
+    ok = np.isfinite(d)
+    assert ok.mean() > 0.7                      # the part of the plane both views see
+    err = np.abs(d[ok] - Z) / Z
+    assert np.median(err) < 0.003            # SGBM alone: 0.7 % (sub-pixel locking), refined: 0.15 %
+    assert np.mean(err < 0.01) > 0.95
+
+
+def test_rectify_puts_reference_left_whichever_side_the_partner_is():
+    rng = np.random.default_rng(1)
+    for baseline in (0.25, -0.25):
+        K, ref, src, img_ref, img_src = _plane_pair(rng, 2.0, baseline=baseline, yaw=0.0)
+        pair = rectify(K, ref, (320, 240), K, src, (320, 240))
+        X = np.array([0.1, -0.05, 2.0, 1.0])  # a point in front of both
+        x_ref = pair.H_ref @ np.append(K @ X[:3] / X[2], 1)[:3]
+        Xs = src @ X
+        x_src = pair.H_src @ (K @ Xs[:3] / Xs[2])
+        x_ref, x_src = x_ref[:2] / x_ref[2], x_src[:2] / x_src[2]
+        assert abs(x_ref[1] - x_src[1]) < 1e-6          # same row
+        assert x_ref[0] - x_src[0] > 0                   # positive disparity: reference is the left camera
+        assert np.isclose(x_ref[0] - x_src[0], pair.K_rect[0, 0] * pair.baseline / 2.0, rtol=1e-6)
+
+
+def test_combine_pairs_keeps_the_agreeing_majority():
+    good = np.full((4, 4), 2.0, np.float32)
+    near_good = good * 1.004
+    outlier = np.full((4, 4), 3.0, np.float32)
+    depth, conf = combine_pairs([good, near_good, outlier], tol=0.01)
+    assert np.allclose(depth, 2.004, rtol=1e-3)
+    assert np.allclose(conf, 2 / 3)
+    lone = np.full((4, 4), np.nan, np.float32)
+    depth, conf = combine_pairs([good, lone, outlier], tol=0.01)  # two pairs that disagree: unknown
+    assert np.isnan(depth).all() and (conf == 0).all()
