@@ -101,4 +101,13 @@ def test_bad_videos_with_a_reconstruction(reconstructed, tmp_path):
     (tmp_path / "junk.mp4").write_bytes(b"\x00garbage" * 100)
     rc, _, err = _run("track", tmp_path / "junk.mp4", "-w", ws, "--poses", tmp_path / "p.txt")
     assert rc == 2 and "cannot read video" in _error_line(err)
+    import cv2
+
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    first = cv2.imread(str(reconstructed / "scene" / "video_frames" / "000000.png"))
+    cv2.imwrite(str(mixed / "000000.png"), first)
+    cv2.imwrite(str(mixed / "000001.png"), cv2.resize(first, (320, 240)))
+    rc, _, err = _run("track", mixed, "-w", ws, "--poses", tmp_path / "p.txt")
+    assert rc == 2 and "all frames must have one size" in _error_line(err)
     assert not (tmp_path / "p.txt").exists()

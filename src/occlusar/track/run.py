@@ -11,7 +11,7 @@ from typing import Callable
 import numpy as np
 
 from ..console import progress
-from ..errors import InputError, StageFailed
+from ..errors import InputError, OcclusarError, StageFailed
 from ..video_io import FrameSource
 from ..workspace import Workspace
 from .map import TrackingMap, load_tracking_map
@@ -110,7 +110,10 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     t0, t_track = time.perf_counter(), 0.0
     bar = progress(total=source.count or None, desc="track", unit="frame")
     try:
-        for i, t, rgb in source.frames():
+        for i, t, rgb in _decoded(source):
+            if rgb.shape[:2] != (source.height, source.width):
+                raise InputError(f"frame {i} of {source.path} is {rgb.shape[1]}x{rgb.shape[0]}, the first frame "
+                                 f"{source.width}x{source.height}; all frames must have one size")
             t1 = time.perf_counter()
             fp = tracker.process(rgb)
             t_track += time.perf_counter() - t1
@@ -132,6 +135,23 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     return res
 
 
+def _decoded(source: FrameSource):
+    """source.frames(), with a decoding failure mid-video turned into a one-line InputError."""
+    it = iter(source.frames())
+    i = 0
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except OcclusarError:
+            raise
+        except Exception as e:  # PyAV raises many types for a corrupt stream
+            raise InputError(f"cannot decode frame {i} of {source.path}: {e.__class__.__name__}: {e}") from e
+        i += 1
+        yield item
+
+
 def _fit_focal(tmap: TrackingMap, source: FrameSource, K: np.ndarray, dist: np.ndarray, n: int) -> np.ndarray:
     """K with the focal length fitted on `n` frames spread over the first 2 s of the video."""
     from .focal import estimate_focal
@@ -139,7 +159,7 @@ def _fit_focal(tmap: TrackingMap, source: FrameSource, K: np.ndarray, dist: np.n
     span = max(1, min(source.count or 60, int(round(2 * (source.fps or 30)))))
     step = max(1, span // max(n, 1))
     frames = []
-    for i, _, rgb in source.frames():
+    for i, _, rgb in _decoded(source):
         if i >= span:
             break
         if i % step == 0:
