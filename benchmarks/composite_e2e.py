@@ -35,6 +35,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/composite_e2e"))
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--quality", default="draft")
+    ap.add_argument("--biases", default="", help="also sweep these relative depth biases, e.g. 0,0.01,0.02")
     args = ap.parse_args()
 
     import numpy as np
@@ -93,9 +94,22 @@ def main() -> None:
         st["pooled_iou"], st["boundary_iou_3px"] = pooled_iou(p, tr), boundary_iou(p, tr, 3)
         return st
 
-    runs = {"reconstructed_mesh_tracked": composite("rec"),
+    # the true video poses expressed in the reconstruction: X_rec = (1/s) R^T X_true - (1/s) R^T t
+    from occlusar.geometry import apply_similarity_to_cam_from_world
+    from occlusar.poses_io import write_tum
+
+    Ri, si = R.T, 1.0 / s
+    ti = -si * R.T @ tt
+    true_in_rec = [invert(apply_similarity_to_cam_from_world(invert(T), si, Ri, ti)) for T in truth.video_world_from_cam]
+    true_poses = work / "true_poses_in_rec.txt"
+    write_tum(true_poses, truth.video_times, true_in_rec)
+    runs = {"reconstructed_mesh_true_poses": composite("rec_truepose", poses_in=true_poses),
+            "true_mesh_true_poses": composite("true_truepose", poses_in=true_poses, mesh=truth_mesh_rec),
+            "reconstructed_mesh_tracked": composite("rec"),
             "true_mesh_tracked": composite("truemesh", mesh=truth_mesh_rec),
             "no_occlusion_tracked": composite("plain", occlusion=False)}
+    for b in [float(x) for x in args.biases.split(",") if x]:
+        runs[f"reconstructed_mesh_tracked_bias_{b}"] = composite(f"rec_b{b}", depth_bias_rel=b)
     print(f"SfM: {sfm.mapping.get('num_registered')} photos registered; similarity scale {s:.4f}, "
           f"photo-centre residual median {np.median(resid) * 100:.2f} cm; times "
           + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
