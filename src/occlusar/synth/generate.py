@@ -265,7 +265,10 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
             with atomic_path(out / "rgbd" / fname) as tmp:
                 tmp.write_text(hdr + "\n".join(lines) + "\n")
         write_tum(out / "rgbd" / "groundtruth.txt", times, poses)
-        write_json(out / "rgbd" / "intrinsics.json", {"width": w, "height": h, "K": K.tolist(),
+        K_cv = K.copy()
+        K_cv[:2, 2] -= 0.5  # Open3D / OpenCV pixel convention (pixel centres at integers), as TUM's own K
+        write_json(out / "rgbd" / "intrinsics.json", {"width": w, "height": h, "K": K_cv.tolist(),
+                                                      "convention": "OpenCV (pixel centres at integers)",
                                                       "depth_scale": TUM_DEPTH_SCALE, "noise": cfg.rgbd_noise})
     vis = np.array(visible_px)
     occ = np.array(occluded_px)

@@ -1,0 +1,1 @@
+"""Benchmarks against ground truth: jobs (dataset -> CLI steps -> scores), batch runs with resume, reports."""

@@ -1,0 +1,120 @@
+"""Unattended batch runs: a YAML list of jobs, a state file, resume, and one outcome per job.
+
+JOBS.yaml::
+
+    out: batch_results            # optional; --out overrides it
+    jobs:
+      - name: synth_rich          # unique; names the job's folder and OUT/<name>.json
+        kind: synthetic           # synthetic | photos | rgbd
+        options: {seed: 0, photos: 20, frames: 60}
+      - name: temple
+        kind: photos
+        dataset: ../shared/datasets/temple_sparse_ring
+        steps: [reconstruct, bare]
+      - {name: tum_rpy, kind: rgbd, dataset: ../shared/datasets/tum_fr1_rpy, options: {max_frames: 300}}
+
+The state file (OUT/batch_state.json) records each job's status (running / done / failed), its spec and
+wall time. A rerun skips jobs that are `done` with the same spec, so a killed batch resumes where it
+stopped. One failing job never stops the others.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from ..atomic import write_json
+from ..errors import InputError
+from ..workspace import digest
+from .jobs import Job, run_job
+
+log = logging.getLogger(__name__)
+
+
+def read_jobs(path: Path) -> tuple[list[Job], dict]:
+    """Parse JOBS.yaml into Jobs (paths relative to the file); one-line InputError on a bad file."""
+    import yaml
+
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise InputError(f"cannot read jobs file {path}: {e.strerror}") from e
+    except yaml.YAMLError as e:
+        raise InputError(f"jobs file {path} is not valid YAML: {str(e).splitlines()[0]}") from e
+    if not isinstance(doc, dict) or not isinstance(doc.get("jobs"), list) or not doc["jobs"]:
+        raise InputError(f"jobs file {path} needs a non-empty list `jobs:`")
+    jobs, seen = [], set()
+    for i, j in enumerate(doc["jobs"]):
+        if not isinstance(j, dict) or "name" not in j or "kind" not in j:
+            raise InputError(f"{path}: job {i + 1} needs at least `name` and `kind`")
+        unknown = set(j) - {"name", "kind", "dataset", "steps", "options"}
+        if unknown:
+            raise InputError(f"{path}: job {j['name']}: unknown keys {sorted(unknown)}")
+        if j["name"] in seen:
+            raise InputError(f"{path}: job name {j['name']!r} appears twice")
+        seen.add(j["name"])
+        ds = str(j.get("dataset", ""))
+        if ds and not Path(ds).is_absolute():
+            ds = str((path.parent / ds).resolve())
+        if j["kind"] != "synthetic" and not Path(ds).exists():
+            log.warning("job %s: dataset %s does not exist (the job will fail)", j["name"], ds)
+        jobs.append(Job(str(j["name"]), str(j["kind"]), ds, list(j.get("steps") or []), dict(j.get("options") or {})))
+    return jobs, doc
+
+
+def run_batch(jobs: list[Job], out_dir: Path, force: bool = False) -> dict:
+    """Run every job not already done (same spec) into out_dir; returns the state {name: record}."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    state_path = out_dir / "batch_state.json"
+    state = _load_state(state_path)
+    for job in jobs:
+        spec = digest(asdict(job))
+        rec = state.get(job.name, {})
+        if not force and rec.get("status") == "done" and rec.get("spec") == spec and (out_dir / f"{job.name}.json").exists():
+            log.info("job %s: done before, skipped", job.name)
+            rec["skipped_this_run"] = True
+            continue
+        state[job.name] = {"status": "running", "spec": spec, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        write_json(state_path, state)
+        t0 = time.perf_counter()
+        try:
+            res = run_job(job, out_dir)
+            status, err = res["status"], ", ".join(res.get("failed_steps", []))
+        except Exception as e:  # noqa: BLE001 - one broken job must not stop the batch
+            log.exception("job %s crashed", job.name)
+            status, err = "failed", f"{e.__class__.__name__}: {e}"[:300]
+        state[job.name] = {"status": status, "spec": spec, "error": err, "result": f"{job.name}.json",
+                           "wall_s": round(time.perf_counter() - t0, 1),
+                           "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        write_json(state_path, state)
+    return state
+
+
+def _load_state(path: Path) -> dict:
+    import json
+
+    if not path.exists():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        log.warning("batch state %s unreadable; starting over", path)
+        return {}
+
+
+def load_results(jobs: list[Job], out_dir: Path) -> list[dict]:
+    """The result JSONs of these jobs that exist in out_dir, in job order."""
+    import json
+
+    out = []
+    for j in jobs:
+        p = Path(out_dir) / f"{j.name}.json"
+        if p.exists():
+            out.append(json.loads(p.read_text()))
+        else:
+            out.append({"name": j.name, "status": "failed", "failed_steps": ["(no result)"], "steps": {}})
+    return out

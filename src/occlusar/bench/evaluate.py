@@ -1,0 +1,133 @@
+"""Score pipeline outputs against ground truth: SfM cameras, mesh, tracking, occlusion masks, RGB-D poses.
+
+Every function takes paths or arrays of finished outputs and returns a JSON-able dict; frames are named
+as in `occlusar.metrics` (world_from_cam 4x4, OpenCV camera axes).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ..geometry import invert, rotation_error_deg
+from ..metrics import align_similarity, align_world_from_cam, ate, boundary_iou, mesh_metrics, pooled_iou, pose_errors
+
+log = logging.getLogger(__name__)
+
+
+def sfm_model_summary(sparse_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """Registered images, points and mean reprojection error of a COLMAP model; plus {name: world_from_cam}."""
+    from ..sfm.colmap_adapter import read_model
+
+    model = read_model(sparse_dir)
+    est = {im.name: invert(im.cam_from_world) for im in model.images.values()}
+    err = np.asarray(model.points_error, float)
+    return ({"registered": len(est), "points": int(len(model.points_xyz)),
+             "mean_reprojection_error_px": float(err.mean()) if err.size else float("nan")}, est)
+
+
+def camera_errors(est: dict[str, np.ndarray], true: dict[str, np.ndarray]) -> tuple[dict, tuple | None]:
+    """pose_errors of estimated cameras against the truth, and the similarity (s, R, t) true ≈ s R est + t."""
+    names = [n for n in true if n in est]
+    if len(names) < 3:
+        return {"n_true": len(true), "n_matched": len(names), "error": "fewer than 3 registered"}, None
+    sim = align_similarity(np.array([est[n][:3, 3] for n in names]), np.array([true[n][:3, 3] for n in names]))
+    return pose_errors(est, true), sim
+
+
+def transform_mesh(mesh, sim):
+    """Copy of a trimesh mapped by X' = s R X + t."""
+    s, R, t = sim
+    m = mesh.copy()
+    m.vertices = s * np.asarray(m.vertices) @ R.T + t
+    return m
+
+
+def mesh_vs_truth(mesh_path: Path, truth_mesh_path: Path, sim=None, n_samples: int = 100_000) -> dict:
+    """Accuracy / completeness / F-score of a mesh (optionally mapped into the truth frame by `sim`)."""
+    import trimesh
+
+    pred = trimesh.load(mesh_path, force="mesh")
+    if sim is not None:
+        pred = transform_mesh(pred, sim)
+    return mesh_metrics(pred, trimesh.load(truth_mesh_path, force="mesh"), n_samples=n_samples)
+
+
+def tracking_errors(est: np.ndarray, true: np.ndarray, sim=None) -> dict:
+    """Per-frame tracking errors of est (N, 4, 4) world_from_cam (NaN = lost) against the truth (N, 4, 4).
+
+    With `sim` (the photo cameras' similarity into the truth frame) the frames are compared in the truth
+    frame without refitting; the TUM ATE (own similarity fit) is given as well.
+    """
+    n = min(len(est), len(true))
+    est, true = est[:n], true[:n]
+    lost = ~np.all(np.isfinite(est.reshape(n, -1)), 1)
+    out = {"frames": int(n), "lost": int(lost.sum()), "lost_fraction": float(lost.mean()) if n else 0.0}
+    rot = np.full(n, np.nan)
+    cen = np.full(n, np.nan)
+    if sim is not None:
+        s, R, t = sim
+        for i in np.nonzero(~lost)[0]:
+            a = align_world_from_cam(est[i], s, R, t)
+            rot[i] = rotation_error_deg(a[:3, :3], true[i][:3, :3])
+            cen[i] = np.linalg.norm(a[:3, 3] - true[i][:3, 3])
+        ok = ~lost
+        if ok.any():
+            out.update(median_rotation_error_deg=float(np.median(rot[ok])), max_rotation_error_deg=float(rot[ok].max()),
+                       median_center_error_m=float(np.median(cen[ok])), max_center_error_m=float(cen[ok].max()))
+    if (~lost).sum() >= 3:
+        a = ate(est, true, with_scale=True)
+        out.update(ate_rmse_m=a["rmse_m"], ate_per_frame_m=_nan_list(a["per_frame_m"]))
+    out["rotation_error_deg_per_frame"] = _nan_list(rot)
+    out["center_error_m_per_frame"] = _nan_list(cen)
+    return out
+
+
+def _nan_list(a) -> list:
+    return [None if not np.isfinite(v) else round(float(v), 6) for v in np.asarray(a, float)]
+
+
+def _read_masks(folder: Path, n: int | None = None) -> list[np.ndarray]:
+    import cv2
+
+    files = sorted(Path(folder).glob("*.png"))[:n]
+    return [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
+
+
+def occlusion_scores(pred_dir: Path, true_dir: Path, band_px: int = 3) -> dict:
+    """Pooled IoU, pooled boundary IoU and per-frame IoU of predicted masks against the true masks."""
+    from ..metrics import mask_iou
+
+    pred, true = _read_masks(pred_dir), _read_masks(true_dir)
+    n = min(len(pred), len(true))
+    if n == 0:
+        return {"error": f"no masks in {pred_dir}"}
+    pred, true = pred[:n], true[:n]
+    return {"frames": n, "pooled_iou": pooled_iou(pred, true), "boundary_iou": boundary_iou(pred, true, band_px),
+            "iou_per_frame": [round(mask_iou(p, t), 4) for p, t in zip(pred, true)]}
+
+
+def rgbd_trajectory_errors(traj_path: Path, gt_path: Path, max_dt: float = 0.02) -> tuple[dict, tuple | None]:
+    """ATE (rigid, metric) of an RGB-D trajectory against TUM ground truth, frames associated by time stamp."""
+    from ..poses_io import read_tum
+    from ..rgbd.io import associate
+
+    te, pe = read_tum(traj_path)
+    tg, pg = read_tum(gt_path)
+    pairs = associate(te, tg, max_dt)
+    if len(pairs) < 3:
+        return {"error": f"only {len(pairs)} frames matched the ground truth by time"}, None
+    ie, ig = np.array(pairs).T
+    a = ate(pe[ie], pg[ig], with_scale=False)
+    ok = np.isfinite(a["per_frame_m"])
+    from ..geometry import umeyama
+
+    sim = umeyama(pe[ie][ok, :3, 3], pg[ig][ok, :3, 3], with_scale=False)
+    lost = int((~np.all(np.isfinite(pe.reshape(len(pe), -1)), 1)).sum())
+    return ({"frames": int(len(pe)), "matched_to_truth": int(len(pairs)), "lost": lost,
+             "ate_rmse_m": a["rmse_m"], "ate_median_m": a["median_m"], "ate_max_m": a["max_m"],
+             "ate_per_frame_m": _nan_list(a["per_frame_m"]),
+             "est_xyz": np.round(pe[ie][:, :3, 3], 4).tolist(), "true_xyz": np.round(pg[ig][:, :3, 3], 4).tolist()},
+            sim)

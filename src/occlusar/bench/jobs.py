@@ -1,0 +1,342 @@
+"""Benchmark jobs: one dataset through the pipeline's CLI commands, scored against its ground truth.
+
+A job is `Job(name, kind, dataset, steps, options)`:
+
+- kind "synthetic": `dataset` is ignored; `occlusar.synth.generate_scene` makes the scene (options: seed,
+  photos, frames, width, height, texture, specular, rgbd_noise), then reconstruct, bare (pycolmap
+  baseline), track, composite, fuse, each scored against the scene's truth.
+- kind "photos": a folder of photos; reconstruct + bare; camera errors when the folder has Middlebury
+  `*_par.txt` truth.
+- kind "rgbd": a TUM RGB-D folder; fuse; ATE against its groundtruth.txt.
+
+Every step is a subprocess `occlusar <command> ...`; a missing or failing command is recorded (status,
+exit code, last log line) and the job goes on with the steps that do not need it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import write_json
+from . import evaluate as ev
+from .runner import StepOutcome, run_cli, timed_call
+
+log = logging.getLogger(__name__)
+
+DEFAULT_STEPS = {"synthetic": ["reconstruct", "bare", "track", "composite", "fuse"],
+                 "photos": ["reconstruct", "bare"], "rgbd": ["fuse"]}
+
+
+@dataclass
+class Job:
+    """One dataset run: name (unique, used for file names), kind, dataset path, steps, options."""
+
+    name: str
+    kind: str
+    dataset: str = ""
+    steps: list[str] = field(default_factory=list)
+    options: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.kind not in DEFAULT_STEPS:
+            from ..errors import InputError
+
+            raise InputError(f"job {self.name}: unknown kind {self.kind!r} (synthetic, photos or rgbd)")
+        self.steps = list(self.steps or DEFAULT_STEPS[self.kind])
+
+
+class JobRun:
+    """State of one job while it runs: its folders, the step outcomes and the scores so far."""
+
+    def __init__(self, job: Job, out_dir: Path):
+        self.job = job
+        self.root = Path(out_dir) / job.name
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.logs = self.root / "logs"
+        self.result: dict = {"name": job.name, "kind": job.kind, "dataset": job.dataset, "steps": {},
+                             "job": asdict(job), "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        self.est: dict = {}  # {photo name: world_from_cam} of the reconstruction, once scored
+
+    def step(self, name: str, args: list, timeout_s: float = 3600.0) -> StepOutcome:
+        out = run_cli(args, self.logs / f"{name}.log", timeout_s)
+        self.result["steps"][name] = out.to_dict()
+        log.info("%s / %s: %s (%.1f s)", self.job.name, name, out.status, out.wall_s)
+        return out
+
+    def record(self, name: str, outcome: StepOutcome) -> None:
+        self.result["steps"][name] = outcome.to_dict()
+
+    def skip(self, name: str, why: str) -> None:
+        self.result["steps"][name] = StepOutcome("skipped", error=why).to_dict()
+
+    def wants(self, name: str) -> bool:
+        return name in self.job.steps
+
+    def score(self, key: str, fn, *a, **kw):
+        """Run a scoring function; an exception is stored as the score's error instead of aborting the job."""
+        try:
+            val = fn(*a, **kw)
+        except Exception as e:  # noqa: BLE001 - scoring a broken output must not stop the benchmark
+            log.warning("%s: scoring %s failed: %s", self.job.name, key, e)
+            self.result[key] = {"error": f"{e.__class__.__name__}: {e}"[:300]}
+            return None
+        return val
+
+
+def run_job(job: Job, out_dir: Path) -> dict:
+    """Run a job's steps and scoring; writes OUT/<name>.json and returns the result dict."""
+    run = JobRun(job, out_dir)
+    t0 = time.perf_counter()
+    {"synthetic": _synthetic, "photos": _photos, "rgbd": _rgbd}[job.kind](run)
+    run.result["wall_s"] = round(time.perf_counter() - t0, 1)
+    failed = [k for k, v in run.result["steps"].items() if v["status"] in ("failed", "missing")]
+    run.result["status"] = "failed" if failed else "done"
+    run.result["failed_steps"] = failed
+    write_json(Path(out_dir) / f"{job.name}.json", run.result)
+    return run.result
+
+
+# ---- shared pieces ------------------------------------------------------------------------------
+
+def _reconstruct(run: JobRun, photos: Path, extra: list | None = None) -> Path | None:
+    ws = run.root / "ws"
+    if not run.wants("reconstruct"):
+        return ws if (ws / "sparse").exists() else None
+    out = run.step("reconstruct", ["reconstruct", photos, "-w", ws, *(extra or [])])
+    from ..workspace import Workspace
+
+    if (ws / "manifest.json").exists():
+        run.result["stage_times_s"] = {k: v.get("wall_s", 0.0) for k, v in
+                                       json.loads((ws / "manifest.json").read_text())["stages"].items()}
+    if not (ws / "sparse").exists():
+        return None
+    summ = run.score("sfm", lambda: ev.sfm_model_summary(Workspace(ws).sparse_dir))
+    if summ:
+        run.result["sfm"], run.est = summ
+    return ws if out.status == "ok" or (ws / "sparse").exists() else None
+
+
+def _bare(run: JobRun, ws: Path | None) -> None:
+    if not run.wants("bare"):
+        return
+    if ws is None or not (ws / "images").is_dir():
+        run.skip("bare", "no workspace images (reconstruct did not run)")
+        return
+    from ..sfm.colmap_adapter import bare_sfm
+
+    outcome, res = timed_call(bare_sfm, ws / "images", run.root / "bare_pycolmap", run.logs / "bare_pycolmap.log")
+    run.record("bare", outcome)
+    if res:
+        run.result["bare_pycolmap"] = res
+        rec = run.result["steps"].get("reconstruct", {})
+        if rec.get("status") == "ok" and res["total_s"] > 0:
+            sfm_s = sum(v for k, v in run.result.get("stage_times_s", {}).items() if not k.startswith(("dense", "mesh", "depth", "fuse")))
+            run.result.setdefault("speed", {}).update(
+                sfm_s=round(sfm_s, 2), bare_pycolmap_s=round(res["total_s"], 2),
+                sfm_over_bare=round(sfm_s / res["total_s"], 3),
+                reconstruct_over_bare=round(rec["wall_s"] / res["total_s"], 3))
+
+
+def _mesh_path(ws: Path | None) -> Path | None:
+    if ws is None:
+        return None
+    p = ws / "mesh" / "scene.ply"
+    return p if p.exists() else None
+
+
+def _decode_encode_s(video: Path, out: Path) -> float:
+    """Seconds to decode `video` and encode it again (the floor any video-in/video-out tool pays)."""
+    from ..video_io import VideoWriter, open_frames
+
+    src = open_frames(video)
+    t0 = time.perf_counter()
+    with VideoWriter(out, src.fps, src.width, src.height) as w:
+        for _, _, rgb in src.frames():
+            w.write(rgb)
+    dt = time.perf_counter() - t0
+    out.unlink(missing_ok=True)
+    return dt
+
+
+# ---- synthetic ----------------------------------------------------------------------------------
+
+def _synth_config(opts: dict):
+    from ..synth import SynthConfig
+
+    w, h = opts.get("width", 640), opts.get("height", 480)
+    return SynthConfig(seed=opts.get("seed", 0), n_photos=opts.get("photos", 24), photo_width=w, photo_height=h,
+                       n_frames=opts.get("frames", 90), video_width=w, video_height=h,
+                       texture=opts.get("texture", "rich"), specular=opts.get("specular", False),
+                       rgbd_noise=opts.get("rgbd_noise", True), video_frames=False)
+
+
+def _synthetic(run: JobRun) -> None:
+    from ..synth import generate_scene, read_truth
+
+    scene_dir = run.root / "scene"
+    outcome, scene = timed_call(generate_scene, scene_dir, _synth_config(run.job.options))
+    run.record("synth", outcome)
+    if scene is None:
+        return
+    truth = read_truth(scene_dir)
+    run.result["scene"] = {"path": str(scene_dir), "photos": len(scene.photos), "frames": scene.n_frames,
+                           **scene.stats}
+    ws = _reconstruct(run, scene_dir / "photos")
+    _bare(run, ws)
+    sim = None
+    if run.est:
+        cams, sim = run.score("cameras", ev.camera_errors, run.est, truth.photos_world_from_cam) or ({}, None)
+        run.result["cameras"] = cams
+    mesh = _mesh_path(ws)
+    if mesh and sim:
+        run.result["mesh"] = run.score("mesh", ev.mesh_vs_truth, mesh, truth.scene_ply, sim)
+    elif run.wants("reconstruct"):
+        run.result["mesh"] = {"error": "no mesh/scene.ply in the workspace" if sim else "no camera alignment"}
+    poses = _track(run, ws, scene_dir, truth, sim)
+    _composite(run, ws, scene_dir, truth, sim, poses)
+    _fuse_synthetic(run, scene_dir, truth)
+
+
+def _intrinsics_arg(K: np.ndarray) -> str:
+    return f"{K[0, 0]:.6f},{K[1, 1]:.6f},{K[0, 2]:.6f},{K[1, 2]:.6f}"
+
+
+def _track(run: JobRun, ws, scene_dir: Path, truth, sim) -> Path | None:
+    if not run.wants("track"):
+        return None
+    if ws is None:
+        run.skip("track", "no reconstruction")
+        return None
+    poses = run.root / "track_poses.txt"
+    out = run.step("track", ["track", scene_dir / "video.mp4", "-w", ws, "--poses", poses,
+                             "--intrinsics", _intrinsics_arg(truth.K_video)])
+    if out.status != "ok" or not poses.exists():
+        return None
+    from ..poses_io import read_tum
+
+    _, est = read_tum(poses)
+    run.result["tracking"] = run.score("tracking", ev.tracking_errors, est, truth.video_world_from_cam, sim)
+    if out.wall_s > 0:
+        run.result.setdefault("speed", {})["track_fps"] = round(len(est) / out.wall_s, 2)
+    return poses
+
+
+def _virtual_in_reconstruction(scene_dir: Path, sim, out_dir: Path) -> list[Path]:
+    """The scene's virtual OBJs mapped from the truth frame into the reconstruction frame (inverse of sim)."""
+    import trimesh
+
+    from ..synth.scene import VIRTUAL, write_obj_with_mtl
+
+    s, R, t = sim
+    out = []
+    for name, color in VIRTUAL.items():
+        m = trimesh.load(scene_dir / "virtual" / f"{name}.obj", force="mesh")
+        m.vertices = (np.asarray(m.vertices) - t) @ R / s  # X_rec = R^T (X_true - t) / s
+        p = out_dir / f"{name}.obj"
+        write_obj_with_mtl(m, p, color)
+        out.append(p)
+    return out
+
+
+def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None) -> None:
+    if not run.wants("composite"):
+        return
+    if ws is None or sim is None or poses is None:
+        run.skip("composite", "needs a reconstruction aligned to the truth and tracked poses")
+        return
+    virt = _virtual_in_reconstruction(scene_dir, sim, run.root / "virtual_rec")
+    vargs = [a for p in virt for a in ("--virtual", p)]
+    common = ["composite", scene_dir / "video.mp4", *vargs, "-w", ws, "--poses-in", poses,
+              "--intrinsics", _intrinsics_arg(truth.K_video)]
+    # the true mesh in the reconstruction frame: occlusion quality with a perfect mesh and the tracked poses
+    import trimesh
+
+    s, R, t = sim
+    tm = trimesh.load(truth.scene_ply, force="mesh")
+    tm.vertices = (np.asarray(tm.vertices) - t) @ R / s
+    tm_path = run.root / "truth_mesh_rec.ply"
+    tm.export(tm_path)
+    has_mesh = _mesh_path(ws) is not None
+    variants = {"composite": [], "composite_true_mesh": ["--mesh", tm_path],
+                # the no-occlusion baseline ignores the mesh; the true one lets it run without a reconstructed one
+                "composite_no_occlusion": ["--no-occlusion"] + ([] if has_mesh else ["--mesh", tm_path])}
+    occ = {}
+    for name, extra in variants.items():
+        masks = run.root / f"masks_{name}"
+        out = run.step(name, [*common, *extra, "-o", run.root / f"{name}.mp4", "--masks", masks, "--force"])
+        if out.status != "ok":
+            continue
+        occ[name] = run.score(name, ev.occlusion_scores, masks, truth.masks_dir)
+        if "composite_fps" not in run.result.get("speed", {}) and name != "composite_no_occlusion" and out.wall_s > 0:
+            n = truth.video_world_from_cam.shape[0]
+            dec = _decode_encode_s(scene_dir / "video.mp4", run.root / "decode_encode.mp4")
+            run.result.setdefault("speed", {}).update(
+                composite_fps=round(n / out.wall_s, 2), composite_timed=name, decode_encode_s=round(dec, 2),
+                composite_over_decode_encode=round(out.wall_s / dec, 2) if dec > 0 else None)
+    run.result["occlusion"] = occ
+
+
+def _fuse_synthetic(run: JobRun, scene_dir: Path, truth) -> None:
+    if not run.wants("fuse"):
+        return
+    ws = run.root / "ws_rgbd"
+    out = run.step("fuse", ["fuse", scene_dir / "rgbd", "-w", ws])
+    traj = ws / "trajectory.txt"
+    if out.status != "ok" or not traj.exists():
+        return
+    res = run.score("rgbd", ev.rgbd_trajectory_errors, traj, scene_dir / "rgbd" / "groundtruth.txt")
+    if not res:
+        return
+    run.result["rgbd"], sim = res
+    if sim and (ws / "mesh" / "scene.ply").exists():
+        s, R, t = sim
+        run.result["rgbd"]["mesh"] = run.score("rgbd_mesh", ev.mesh_vs_truth, ws / "mesh" / "scene.ply",
+                                               truth.scene_ply, (1.0, R, t))
+    if out.wall_s > 0:
+        run.result.setdefault("speed", {})["fuse_fps"] = round(truth.video_world_from_cam.shape[0] / out.wall_s, 2)
+
+
+# ---- real photo sets and RGB-D sequences --------------------------------------------------------
+
+def _photos(run: JobRun) -> None:
+    photos = Path(run.job.dataset)
+    extra = []
+    if run.job.options.get("max_image_size"):
+        extra = ["--max-image-size", str(run.job.options["max_image_size"])]
+    ws = _reconstruct(run, photos, extra)
+    _bare(run, ws)
+    par = sorted(photos.glob("*_par.txt"))
+    if run.est and par:
+        from ..sfm.evaluate import read_middlebury_par
+
+        truth, _ = read_middlebury_par(par[0])
+        cams, _ = run.score("cameras", ev.camera_errors, run.est, truth) or ({}, None)
+        run.result["cameras"] = cams
+
+
+def _rgbd(run: JobRun) -> None:
+    seq = Path(run.job.dataset)
+    ws = run.root / "ws_rgbd"
+    if not run.wants("fuse"):
+        return
+    args = ["fuse", seq, "-w", ws]
+    for k in ("max_frames", "stride"):
+        if run.job.options.get(k):
+            args += [f"--{k.replace('_', '-')}", str(run.job.options[k])]
+    out = run.step("fuse", args)
+    if (ws / "manifest.json").exists():
+        run.result["stage_times_s"] = {k: v.get("wall_s", 0.0) for k, v in
+                                       json.loads((ws / "manifest.json").read_text())["stages"].items()}
+    traj, gt = ws / "trajectory.txt", seq / "groundtruth.txt"
+    if out.status == "ok" and traj.exists() and gt.exists():
+        res = run.score("rgbd", ev.rgbd_trajectory_errors, traj, gt)
+        if res:
+            run.result["rgbd"] = res[0]
+            n = res[0]["frames"]
+            run.result.setdefault("speed", {})["fuse_fps"] = round(n / out.wall_s, 2) if out.wall_s else None

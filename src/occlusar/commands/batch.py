@@ -1,0 +1,36 @@
+"""`occlusar batch JOBS.yaml`: run many datasets unattended, resume a half-done batch, report outcomes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..console import summary
+
+
+@click.command("batch")
+@click.argument("jobs_file", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), help="Output folder (default: `out:` in the file, "
+              "else batch_results next to it).")
+@click.option("--force", is_flag=True, help="Rerun jobs already done.")
+def command(jobs_file, out, force):
+    """Run the jobs of JOBS_FILE (YAML; format: occlusar.bench.batch); exit non-zero if any failed."""
+    from ..bench.batch import load_results, read_jobs, run_batch
+    from ..bench.report import markdown_table, write_html, write_summary
+    from ..errors import OcclusarError
+
+    jobs, doc = read_jobs(jobs_file)
+    out = Path(out or (Path(jobs_file).parent / doc.get("out", "batch_results")))
+    state = run_batch(jobs, out, force=force)
+    results = load_results(jobs, out)
+    cmd = f"occlusar batch {jobs_file} --out {out}"
+    write_summary(results, out, cmd)
+    write_html(results, out, cmd)
+    click.echo(markdown_table(results))
+    summary("batch", [(j.name, state.get(j.name, {}).get("status", "?")
+                       + (" (done before, skipped)" if state.get(j.name, {}).get("skipped_this_run") else ""))
+                      for j in jobs] + [("report", str(out / "report.html"))])
+    failed = [j.name for j in jobs if state.get(j.name, {}).get("status") != "done"]
+    if failed:
+        raise OcclusarError(f"{len(failed)} of {len(jobs)} jobs failed: {', '.join(failed)} (state: {out / 'batch_state.json'})")
