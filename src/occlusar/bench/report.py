@@ -187,8 +187,10 @@ def previews(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
     root, fdir, name = Path(out_dir) / result["name"], Path(out_dir) / "figures", result["name"]
     fdir.mkdir(parents=True, exist_ok=True)
     out = []
-    comp, base = root / "composite.mp4", root / "composite_no_occlusion.mp4"
-    ious = _g(result, "occlusion", "composite", "iou_per_frame")
+    base = root / "composite_no_occlusion.mp4"
+    variant = next((v for v in ("composite", "composite_true_mesh") if (root / f"{v}.mp4").exists()), "composite")
+    comp = root / f"{variant}.mp4"
+    ious = _g(result, "occlusion", variant, "iou_per_frame")
     if comp.exists() and base.exists() and ious:
         k = len(ious) // 2
         a, b = _frame_at(base, k), _frame_at(comp, k)
@@ -196,7 +198,7 @@ def previews(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
             p = fdir / f"{name}_before_after.jpg"
             with atomic_path(p) as tmp:
                 cv2.imwrite(str(tmp), cv2.cvtColor(np.hstack([a, b]), cv2.COLOR_RGB2BGR))
-            out.append((f"frame {k}: without occlusion | with occlusion", p))
+            out.append((f"frame {k}: without occlusion | with occlusion ({variant.replace('_', ' ')})", p))
     prev = sorted((root / "ws" / "depth_previews").glob("*.png"))
     if prev:
         p = fdir / f"{name}_depth.png"
