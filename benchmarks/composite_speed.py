@@ -65,6 +65,7 @@ def main() -> None:
     ap.add_argument("--scene", type=Path, help="existing synthetic scene folder (default: generate one)")
     ap.add_argument("--workspace", type=Path, help="reconstructed workspace of the scene: track in the loop")
     ap.add_argument("--full-frame", action="store_true", help="also time rendering the whole frame (no ROI)")
+    ap.add_argument("--repeat", type=int, default=2, help="runs of each variant, interleaved; the fastest is kept")
     args = ap.parse_args()
 
     from occlusar.render.composite import OcclusionRenderer
@@ -81,7 +82,6 @@ def main() -> None:
                                           video_height=args.height, rgbd=False, video_frames=False))
         print(f"generated {args.width}x{args.height} x {args.frames} frames in {time.perf_counter() - t:.1f} s")
     video = scene / "video.mp4"
-    plain = plain_decode_encode(video, tmp / "plain.mp4")
 
     def composite(name: str, **kw) -> dict:
         ws = Workspace(args.workspace or tmp / "ws")
@@ -94,8 +94,17 @@ def main() -> None:
         s["pooled_iou"], s["boundary_iou_3px"] = ious(cfg.masks_dir, scene / "truth" / "masks")
         return s
 
-    runs = {"depth_mask": composite("occ"), "depth_test": composite("occ2", occlusion_pass="depth-test"),
-            "no_occlusion": composite("plain_overlay", occlusion=False)}
+    variants = {"plain": lambda: plain_decode_encode(video, tmp / "plain.mp4"),
+                "depth_mask": lambda: composite("occ"),
+                "depth_test": lambda: composite("occ2", occlusion_pass="depth-test"),
+                "no_occlusion": lambda: composite("plain_overlay", occlusion=False)}
+    runs: dict = {}
+    for _ in range(args.repeat):  # interleaved, so that a busy moment of the machine hits all variants
+        for name, fn in variants.items():
+            r = fn()
+            if name not in runs or r["fps"] > runs[name]["fps"]:
+                runs[name] = r
+    plain = runs.pop("plain")
     if args.full_frame:
         orig = OcclusionRenderer.__init__
 
