@@ -153,3 +153,31 @@ def test_frame_folder_in_frame_folder_out(scene, tmp_path, capsys):
     # lost frame 2 passes through exactly (PNG in, PNG out)
     assert np.array_equal(cv2.imread(str(out[2])), cv2.imread(str(frames / "000002.png")))
     assert pooled_iou(read_masks(tmp_path / "m"), truth) > 0.95
+
+
+def test_rgbd_folder_dispatches_to_the_rgbd_compositor(scene, tmp_path, monkeypatch, capsys):
+    import occlusar.rgbd.composite as rc
+    from occlusar.render.stage import is_rgbd_folder
+
+    d, ws, _ = scene
+    tum = tmp_path / "tum"
+    (tum / "rgb").mkdir(parents=True)
+    (tum / "depth.txt").write_text("# none\n")
+    redwood = tmp_path / "redwood"
+    (redwood / "color").mkdir(parents=True)
+    (redwood / "depth").mkdir()
+    assert is_rgbd_folder(tum) and is_rgbd_folder(redwood) and not is_rgbd_folder(d) and not is_rgbd_folder(tum / "rgb")
+    seen = {}
+
+    def fake(**kw):  # records what the dispatcher hands over (the RGB-D path has its own tests)
+        seen.update(kw)
+        return rc.RGBDCompositeResult(kw["output"], None, None, {"frames": 0})
+
+    monkeypatch.setattr(rc, "run_rgbd_composite", fake)
+    with pytest.raises(SystemExit) as e:
+        main(["composite", str(tum), "--virtual", str(d / "virt.obj"), "-w", str(ws), "-o", str(tmp_path / "o.mp4"),
+              "--position", "1,2,3", "--depth-bias", "0.02"])
+        raise SystemExit(0)
+    assert e.value.code == 0, capsys.readouterr().err
+    (obj,) = seen["virtual"]
+    assert np.allclose(obj.world_from_object[:3, 3], [1, 2, 3]) and seen["depth_bias"].rel == 0.02
