@@ -30,14 +30,16 @@ class DenseConfig:
     path aggregation carries depth across weakly textured areas, the consensus filters drop what is wrong)."""
     pair_agreement: float = 0.01
     """Relative depth tolerance for two pairs (or two views) to agree."""
-    min_consistent_views: int = 2
-    """Geometric filter: a depth is kept when it agrees with at least this many other views."""
+    min_consistent_views: int = 1
+    """Geometric filter: a depth is kept when it agrees with at least this many other views (on top of the
+    two agreeing stereo pairs it already needs; measured on the synthetic scene: 1 gives F@2cm 0.82, 2 gives
+    0.79 with fewer far outliers)."""
     filter_neighbours: int = 6
     """Views checked by the geometric filter (the best-overlapping ones)."""
 
 
 _PRESETS = {
-    "draft": dict(max_image_size=640, num_neighbours=2, max_disparities=192, min_consistent_views=1),
+    "draft": dict(max_image_size=640, num_neighbours=2, max_disparities=192),
     "normal": dict(max_image_size=1000, num_neighbours=4, max_disparities=256),
     "high": dict(max_image_size=0, num_neighbours=5, max_disparities=384, filter_neighbours=8),
 }

@@ -98,9 +98,13 @@ def depth_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     return n.astype(np.float32)
 
 
+FILTER_FIELDS = ("min_consistent_views", "filter_neighbours")  # used by the filter stage only
+
+
 def view_key(cfg: DenseConfig, upstream: str) -> str:
-    """Identity of a per-view depth file: a file with another key is recomputed."""
-    return digest({"config": config_dict(cfg), "upstream": upstream})
+    """Identity of a per-view depth file (the options depth estimation uses); another key is recomputed."""
+    c = {k: v for k, v in config_dict(cfg).items() if k not in FILTER_FIELDS}
+    return digest({"config": c, "upstream": upstream})
 
 
 def compute_view_depth(scene: DenseScene, name: str, cfg: DenseConfig, load) -> tuple[np.ndarray, np.ndarray, list[str]]:

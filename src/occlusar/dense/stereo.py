@@ -9,6 +9,7 @@ All K here use the array-index pixel convention (see dense.views).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -172,7 +173,8 @@ def combine_pairs(depths: list[np.ndarray], tol: float) -> tuple[np.ndarray, np.
     """
     D = np.stack(depths).astype(np.float32)
     n = D.shape[0]
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels: median NaN, handled below
         med = np.nanmedian(D, axis=0) if n > 1 else D[0]
         agree = np.abs(D - med) <= tol * med
         cnt = agree.sum(0)

@@ -51,17 +51,22 @@ def tsdf_fuse(frames: Iterable[tuple[np.ndarray, np.ndarray | None, np.ndarray, 
     return mesh
 
 
-def fused_points(frames, normals, voxel_size: float):
+def fused_points(frames, normals, voxel_size: float, stride: int = 1):
     """Oriented, coloured world points of all frames, voxel-downsampled: open3d.geometry.PointCloud.
 
-    frames : as tsdf_fuse; normals : per frame (H, W, 3) camera-frame normals (0 = unknown).
+    frames : as tsdf_fuse; normals : per frame (H, W, 3) camera-frame normals (0 = unknown); every
+    `stride`-th pixel in both directions is used (overlapping views keep the cloud dense).
     """
     import open3d as o3d
 
     from ..dense.filtering import backproject
 
     P, N, C = [], [], []
+    S = np.diag([1.0 / stride, 1.0 / stride, 1.0])
     for (depth, rgb, K, cam_from_world), nc in zip(frames, normals):
+        if stride > 1:  # pixel (u, v) of the subsampled grid is pixel (stride u, stride v): K' = S K
+            depth, nc, K = depth[::stride, ::stride], nc[::stride, ::stride], S @ K
+            rgb = None if rgb is None else rgb[::stride, ::stride]
         X, idx = backproject(depth, K, cam_from_world)
         n = nc.reshape(-1, 3)[idx].astype(np.float64) @ cam_from_world[:3, :3]  # camera -> world: R^T n
         ok = np.linalg.norm(n, axis=1) > 0.5

@@ -28,6 +28,10 @@ class MeshConfig:
     """tsdf (truncated signed distance fusion) | poisson (fused oriented points, screened Poisson, trimmed)."""
     poisson_depth: int = 0
     """Poisson octree depth (0 = cells of about 2 voxels over the scene extent)."""
+    point_stride: int = 2
+    """Poisson: use every n-th pixel of each depth map (views overlap; measured no loss at 2)."""
+    trim_voxels: float = 1.5
+    """Poisson: faces farther than this many voxels (x point_stride) from the fused points are cut."""
     voxel_px: float = 1.5
     """TSDF voxel edge in pixels of footprint at the median depth (ignored when voxel_size > 0)."""
     voxel_size: float = 0.0
@@ -120,8 +124,9 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
         ws.fail(STAGE, t0, "no depth to fuse")
         raise StageFailed("the filtered depth maps are empty: nothing to mesh")
     if cfg.method == "poisson":
-        mesh = poisson_mesh(fused_points(frames, [_normals(ws, f) for f in _depth_files(ws)], voxel), voxel,
-                            cfg.poisson_depth)
+        normals = [_normals(ws, f) for f in _depth_files(ws)]
+        cloud = fused_points(frames, normals, voxel, cfg.point_stride)
+        mesh = poisson_mesh(cloud, voxel, cfg.poisson_depth, cfg.trim_voxels * cfg.point_stride)
     else:
         mesh = tsdf_fuse(frames, voxel, depth_max, cfg.trunc_voxels, cfg.weight_threshold)
     if len(mesh.triangles) == 0:
