@@ -355,7 +355,8 @@ class OcclusionRenderer:
             return None
         return (roi, rects, *self._crop_K(roi))
 
-    def render_occluded(self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel) -> list[Occluded]:
+    def render_occluded(self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel,
+                        occlusion: bool = True) -> list[Occluded]:
         """Virtual colour after occlusion, the GPU depth test doing the occlusion; [] when nothing is in view.
 
         One `Occluded` patch per cluster of nearby objects (`clusters`; patches are disjoint), each
@@ -366,7 +367,7 @@ class OcclusionRenderer:
         silhouette coverage to visible coverage. (One lit pass with the scene would shade every scene
         pixel with the PBR shader: three times slower on llvmpipe.) The relative depth bias is exact:
         the scene mesh is scaled by (1 + rel_bias) about the camera centre, which multiplies every scene
-        depth by (1 + rel_bias) and leaves its image unchanged.
+        depth by (1 + rel_bias) and leaves its image unchanged. `occlusion=False` skips the scene.
         """
         t0 = time.perf_counter()
         rects = self.object_rects(cam_from_world)
@@ -379,7 +380,7 @@ class OcclusionRenderer:
         for roi in self.clusters(rects):
             K, w, h = self._crop_K(roi)
             lit, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light, **kw)
-            if not self.has_scene:
+            if not (self.has_scene and occlusion):
                 out.append(Occluded(roi, lit[..., :3], lit[..., 3], in_view))
                 continue
             vis, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names + self._chunks_in(roi, cam_from_world),

@@ -87,13 +87,17 @@ class CompositeResult:
 
 # ---- inputs -------------------------------------------------------------------------------------
 
-def read_intrinsics_json(path: Path) -> tuple[np.ndarray, int, int]:
-    """K (3, 3), width, height from {"K", "width", "height"} or {"video": {...}} (the synth truth layout)."""
+def read_intrinsics_json(path: Path) -> tuple[np.ndarray, int, int, np.ndarray]:
+    """K (3, 3), width, height, dist (4,) from {"K", "width", "height"[, "dist": k1,k2,p1,p2]}, or the same
+    under "video" (the synth truth layout)."""
     try:
         d = json.loads(Path(path).read_text())
         d = d.get("video", d)
         K = np.asarray(d["K"], dtype=np.float64).reshape(3, 3)
-        return K, int(d["width"]), int(d["height"])
+        dist = np.zeros(4)
+        given = np.asarray(d.get("dist", []), dtype=np.float64).ravel()[:4]
+        dist[: len(given)] = given
+        return K, int(d["width"]), int(d["height"]), dist
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise InputError(f"cannot read intrinsics {path}: expected JSON with K (3x3), width, height ({e})") from e
 
@@ -151,7 +155,7 @@ class _PoseSource:
 
     def __init__(self, ws: Workspace, cfg: CompositeConfig, src: FrameSource):
         self.tracker = None
-        self.K = None
+        self.K = self.dist = None
         if cfg.poses_in is not None:
             _, wfc = read_tum(cfg.poses_in)
             if len(wfc) < src.count:
@@ -162,13 +166,10 @@ class _PoseSource:
             self.world_from_cam = wfc
         else:
             text = None
-            if cfg.intrinsics is not None and Path(cfg.intrinsics).is_file():  # JSON: as fx,fy,cx,cy
-                K, w, h = read_intrinsics_json(Path(cfg.intrinsics))
-                K = _scaled_K(K, w, h, src.width, src.height, f"intrinsics {cfg.intrinsics}")
-                text = ",".join(f"{v:.9g}" for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
-            elif cfg.intrinsics is not None:
-                text = str(cfg.intrinsics)
-            self.tracker, self.K = _make_tracker(ws, src, text)
+            if cfg.intrinsics is not None:  # the tracker takes fx,fy,cx,cy,k1,k2,p1,p2 text
+                K, dist = _intrinsics_option(cfg.intrinsics, src)
+                text = ",".join(f"{v:.9g}" for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2], *dist))
+            self.tracker, self.K, self.dist = _make_tracker(ws, src, text)
 
     def cam_from_world(self, i: int, rgb: np.ndarray) -> np.ndarray | None:
         if self.tracker is None:
@@ -188,30 +189,35 @@ def _make_tracker(ws: Workspace, src: FrameSource, intrinsics: str | None):
 
     tmap = load_tracking_map(ws)
     K, dist = frame_intrinsics(tmap, src.width, src.height, intrinsics)
-    if np.any(np.abs(dist) > 1e-3):
-        log.warning("the video camera has lens distortion %s; the virtual objects are rendered with a "
-                    "pinhole camera, so they may drift by a pixel or more near the frame edges", np.round(dist, 4))
-    return Tracker(tmap, K, src.width, src.height, None, dist), K
+    return Tracker(tmap, K, src.width, src.height, None, dist), K, np.asarray(dist, dtype=np.float64)
 
 
-def _resolve_K(ws: Workspace, cfg: CompositeConfig, src: FrameSource, poses: _PoseSource) -> np.ndarray:
-    """The video camera K (3, 3), COLMAP pixel convention (the renderer's)."""
+def _intrinsics_option(value: str, src: FrameSource) -> tuple[np.ndarray, np.ndarray]:
+    """--intrinsics: a JSON file (scaled to the frame size) or fx,fy,cx,cy[,k1,k2,p1,p2] text."""
+    if Path(value).suffix.lower() == ".json" or Path(value).is_file():
+        K, w, h, dist = read_intrinsics_json(Path(value))
+        return _scaled_K(K, w, h, src.width, src.height, f"intrinsics {value}"), dist
+    from ..track.run import parse_intrinsics
+
+    return parse_intrinsics(str(value))
+
+
+def _resolve_K(ws: Workspace, cfg: CompositeConfig, src: FrameSource,
+               poses: _PoseSource) -> tuple[np.ndarray, np.ndarray]:
+    """The video camera: K (3, 3), COLMAP pixel convention (the renderer's), and dist (k1, k2, p1, p2)."""
     if poses.K is not None:
-        return poses.K
+        return poses.K, poses.dist
     if cfg.intrinsics is not None:
-        if Path(cfg.intrinsics).suffix.lower() == ".json" or Path(cfg.intrinsics).is_file():
-            K, w, h = read_intrinsics_json(Path(cfg.intrinsics))
-            return _scaled_K(K, w, h, src.width, src.height, f"intrinsics {cfg.intrinsics}")
-        from ..track.run import parse_intrinsics
-
-        return parse_intrinsics(str(cfg.intrinsics))[0]
+        return _intrinsics_option(cfg.intrinsics, src)
     if ws.sparse_dir.is_dir():
         from ..sfm.colmap_adapter import read_model
+        from ..track.map import dist_from_colmap
 
         cam = next(iter(read_model(ws.sparse_dir).cameras.values()))
         log.info("video intrinsics: the photos' camera (%s) scaled to %dx%d", cam.model, src.width, src.height)
-        return _scaled_K(np.asarray(cam.K), cam.width, cam.height, src.width, src.height,
-                         f"the workspace camera ({ws.sparse_dir})")
+        K = _scaled_K(np.asarray(cam.K), cam.width, cam.height, src.width, src.height,
+                      f"the workspace camera ({ws.sparse_dir})")
+        return K, np.asarray(dist_from_colmap(cam.model, np.asarray(cam.params)), dtype=np.float64)
     raise InputError("no intrinsics for the video: pass --intrinsics (JSON with K, width, height; or fx,fy,cx,cy)")
 
 
@@ -281,10 +287,10 @@ def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, rend
         log.info("composite: unchanged inputs and options, outputs kept (use --force to redo)")
         return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, rec.stats)
     poses = _PoseSource(ws, cfg, src)
-    K = _resolve_K(ws, cfg, src, poses)
+    K, dist = _resolve_K(ws, cfg, src, poses)
     t0 = ws.begin(STAGE, cfg, inputs)
     try:
-        stats = _composite_loop(cfg, src, poses, K, objects, mesh, renderer)
+        stats = _composite_loop(cfg, src, poses, K, dist, objects, mesh, renderer)
     except BaseException as e:
         ws.fail(STAGE, t0, f"{e.__class__.__name__}: {e}")
         raise
@@ -316,8 +322,16 @@ class _Tally:
 class _FrameCompositor:
     """One frame: the composited frame, its mask (None = nothing drawn) and, if asked, the no-occlusion frame."""
 
-    def __init__(self, occ: OcclusionRenderer, bias: DepthBias, one_pass: bool, occlusion: bool, want_plain: bool):
+    def __init__(self, occ: OcclusionRenderer, bias: DepthBias, one_pass: bool, occlusion: bool, want_plain: bool,
+                 warp=None):
         self.occ, self.bias, self.one_pass, self.occlusion, self.want_plain = occ, bias, one_pass, occlusion, want_plain
+        self.warp = warp
+
+    def _patches(self, cfw: np.ndarray, occlusion: bool) -> list:
+        patches = self.occ.render_occluded(cfw, self.bias.rel, occlusion=occlusion)
+        if self.warp is not None:
+            patches = [q for q in (self.warp.warp(p) for p in patches) if q is not None]
+        return patches
 
     def __call__(self, rgb: np.ndarray, cfw: np.ndarray | None, tally: _Tally):
         sec = tally.seconds
@@ -325,11 +339,11 @@ class _FrameCompositor:
             tally.lost += 1
             return rgb, None, rgb
         c = time.perf_counter()
-        plain_layers = None
+        plain_layers = plain_patches = None
         if self.one_pass:
-            patches = self.occ.render_occluded(cfw, self.bias.rel)
+            patches = self._patches(cfw, self.occlusion)
             if patches and self.want_plain:
-                plain_layers = self.occ.render(cfw, occlusion=False)
+                plain_patches = self._patches(cfw, False)
         else:
             layers = plain_layers = self.occ.render(cfw, occlusion=self.occlusion)
             patches = [layers] if layers is not None else []
@@ -346,9 +360,11 @@ class _FrameCompositor:
             frame, mask = composite_frame(rgb, layers.rgb, layers.depth, layers.real_depth, self.bias,
                                           layers.alpha, layers.roi)
         plain = None
-        if self.want_plain:
-            plain = rgb if plain_layers is None else composite_frame(
-                rgb, plain_layers.rgb, plain_layers.depth, None, self.bias, plain_layers.alpha, plain_layers.roi)[0]
+        if plain_patches is not None:
+            plain = blend_patches(rgb, plain_patches)[0]
+        elif self.want_plain:
+            plain = composite_frame(rgb, plain_layers.rgb, plain_layers.depth, None, self.bias, plain_layers.alpha,
+                                    plain_layers.roi)[0]
         tally.roi_px += sum((p.roi[2] - p.roi[0]) * (p.roi[3] - p.roi[1]) for p in patches)
         tally.visible_px += int(np.count_nonzero(mask))
         sec["compositing"] += time.perf_counter() - c
@@ -400,18 +416,35 @@ class _Writers:
             self.pending.popleft().result()
 
 
-def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, K: np.ndarray,
-                    objects: list[VirtualObject], mesh, renderer) -> dict:
-    bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
+def _occlusion_path(cfg: CompositeConfig, bias: DepthBias, distorted: bool) -> bool:
+    """True for the depth-mask path (render_occluded), False for the depth-test path (render)."""
     if cfg.occlusion_pass not in ("depth-mask", "depth-test"):
         raise InputError(f"unknown occlusion pass {cfg.occlusion_pass!r}: choose depth-mask or depth-test")
+    if distorted:
+        if cfg.occlusion_pass == "depth-test" or bias.abs_m != 0.0:
+            log.warning("lens distortion is handled by the depth-mask pass only (relative bias); using it")
+        return True
     if cfg.occlusion and cfg.occlusion_pass == "depth-mask" and bias.abs_m != 0.0:
         log.info("an absolute depth bias needs the depth-test pass; using it")
-    one_pass = cfg.occlusion and cfg.occlusion_pass == "depth-mask" and bias.abs_m == 0.0
-    occ = OcclusionRenderer(K, src.width, src.height, objects, mesh if cfg.occlusion else None, renderer)
+    return not cfg.occlusion or (cfg.occlusion_pass == "depth-mask" and bias.abs_m == 0.0)
+
+
+def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, K: np.ndarray, dist: np.ndarray,
+                    objects: list[VirtualObject], mesh, renderer) -> dict:
+    bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
+    warp = None
+    if dist is not None and np.any(np.abs(dist) > 1e-6):
+        from .distortion import LensWarp
+
+        warp = LensWarp(K, dist, src.width, src.height)
+        log.info("lens distortion %s: rendering a %dx%d pinhole canvas, warped per patch",
+                 np.round(dist, 5), *warp.canvas_size)
+    one_pass = _occlusion_path(cfg, bias, warp is not None)
+    rK, (rw, rh) = (K, (src.width, src.height)) if warp is None else (warp.canvas_K, warp.canvas_size)
+    occ = OcclusionRenderer(rK, rw, rh, objects, mesh if cfg.occlusion else None, renderer)
     tally = _Tally([o.name for o in objects])
     sec = tally.seconds
-    step = _FrameCompositor(occ, bias, one_pass, cfg.occlusion, cfg.compare is not None)
+    step = _FrameCompositor(occ, bias, one_pass, cfg.occlusion, cfg.compare is not None, warp)
     times, world_from_cam = [], []
     t_start = time.perf_counter()
     try:
@@ -456,4 +489,5 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
             "seconds": {k: round(v, 3) for k, v in sec.items()},
             "seconds_note": "encode and write_masks run in a writer thread, overlapping the others",
             "depth_bias": asdict(bias), "occlusion": cfg.occlusion,
-            "occlusion_pass": ("depth-mask" if one_pass else "depth-test") if cfg.occlusion else "none"}
+            "occlusion_pass": ("depth-mask" if one_pass else "depth-test") if cfg.occlusion else "none",
+            "lens_distortion": None if warp is None else [float(v) for v in warp.dist]}
