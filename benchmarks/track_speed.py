@@ -19,6 +19,17 @@ import numpy as np
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
+def colmap_K(scene: Path, which: str) -> np.ndarray:
+    """The generator's true K of "photos" or "video" in COLMAP's pixel convention (older scenes wrote OpenCV's)."""
+    import json
+
+    intr = json.loads((scene / "truth" / "intrinsics.json").read_text())
+    K = np.array(intr[which]["K"], float)
+    if str(intr.get("convention", "")).startswith("OpenCV"):
+        K[:2, 2] += 0.5
+    return K
+
+
 def build_map(scene: Path):
     import cv2
     import trimesh
@@ -29,15 +40,14 @@ def build_map(scene: Path):
 
     truth = read_truth(scene)
     w, h = truth.photo_size
-    K_cv = truth.K_photos
-    K = K_cv + np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])  # OpenCV -> COLMAP pixel convention
+    K = colmap_K(scene, "photos")  # the renderer takes COLMAP-convention K too
     views = []
     with Renderer(w, h) as r:
         r.add_mesh("scene", trimesh.load(truth.scene_ply, force="mesh"))
         for name, wfc in sorted(truth.photos_world_from_cam.items()):
             cfw = np.linalg.inv(wfc)
             rgb = cv2.imread(str(scene / "photos" / name))[..., ::-1]
-            views.append({"name": name, "rgb": rgb, "depth": r.render_depth(K_cv, cfw, w, h), "K": K,
+            views.append({"name": name, "rgb": rgb, "depth": r.render_depth(K, cfw, w, h), "K": K,
                           "cam_from_world": cfw})
     return map_from_views(views), truth
 
@@ -60,7 +70,7 @@ def main() -> None:
                                           rgbd=False, video_frames=False))
     tmap, truth = build_map(scene)
     src = open_frames(scene / "video.mp4")
-    Kv = truth.K_video + np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+    Kv = colmap_K(scene, "video")
 
     t0 = time.perf_counter()
     n_dec = sum(1 for _ in src.frames())

@@ -26,6 +26,17 @@ from occlusar.sfm.colmap_adapter import read_model
 from occlusar.geometry import invert
 
 
+def colmap_K(scene: Path, which: str) -> np.ndarray:
+    """The generator's true K of "photos" or "video" in COLMAP's pixel convention (older scenes wrote OpenCV's)."""
+    import json
+
+    intr = json.loads((scene / "truth" / "intrinsics.json").read_text())
+    K = np.array(intr[which]["K"], float)
+    if str(intr.get("convention", "")).startswith("OpenCV"):
+        K[:2, 2] += 0.5
+    return K
+
+
 def main() -> None:
     from occlusar.synth.generate import SynthConfig, generate_scene, read_truth, read_truth_depth
 
@@ -40,8 +51,8 @@ def main() -> None:
     exe = str(Path(sys.executable).parent / "occlusar")
     subprocess.run([exe, "reconstruct", str(scene / "photos"), "-w", str(ws)], check=True)
     truth = read_truth(scene)
-    K = truth.K_video  # renderer/OpenCV convention -> COLMAP convention (+0.5 px)
-    intr = f"{K[0, 0]},{K[1, 1]},{K[0, 2] + 0.5},{K[1, 2] + 0.5}"
+    K = colmap_K(scene, "video")
+    intr = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
     t0 = time.perf_counter()
     subprocess.run([exe, "track", str(scene / "video.mp4"), "-w", str(ws), "--poses", str(poses),
                     "--intrinsics", intr] + (["--smooth"] if args.smooth else []), check=True)

@@ -77,10 +77,8 @@ class SynthData:
         from occlusar.render.offscreen import Renderer
 
         self.w, self.h = w, h
-        # The renderer takes K in OpenCV's pixel convention (pixel centre at integers); the tracker and the
-        # reconstruction use COLMAP's (centre at +0.5): the same camera has cx, cy half a pixel larger.
-        self.K_render = np.array([[520.0, 0, w / 2 - 0.5], [0, 520.0, h / 2 - 0.5], [0, 0, 1]])
-        self.K = self.K_render + np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+        # COLMAP's pixel convention (top-left pixel centre at 0.5), as the renderer, SfM and the tracker use.
+        self.K = np.array([[520.0, 0, w / 2], [0, 520.0, h / 2], [0, 0, 1]])
         self.scene = make_scene(seed)
         target = np.array([0, 0, 0.3])
         self.photo_cfw = [look_at([3.2 * np.cos(a), 3.2 * np.sin(a), 1.6 + 0.4 * (i % 2)], target)
@@ -91,8 +89,8 @@ class SynthData:
         self.distance = 2.6  # camera to scene centre, for relative position errors
         with Renderer(w, h) as r:
             r.add_mesh("scene", self.scene)
-            self.photos = [r.render(self.K_render, T, w, h, flat=True) for T in self.photo_cfw]
-            self.frames = [r.render(self.K_render, T, w, h, flat=True)[0] for T in self.video_cfw]
+            self.photos = [r.render(self.K, T, w, h, flat=True) for T in self.photo_cfw]
+            self.frames = [r.render(self.K, T, w, h, flat=True)[0] for T in self.video_cfw]
 
     def views(self):
         return [{"name": f"photo_{i:03d}.png", "rgb": rgb, "depth": d, "K": self.K, "cam_from_world": T}

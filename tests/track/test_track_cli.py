@@ -44,7 +44,7 @@ def test_track_cli_poses_match_truth(reconstructed):
     root = reconstructed
     truth = read_truth(root / "scene")
     K = truth.K_video
-    intr = f"{K[0, 0]},{K[1, 1]},{K[0, 2] + 0.5},{K[1, 2] + 0.5}"  # truth is OpenCV convention; COLMAP's +0.5
+    intr = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"  # the truth K is in COLMAP's convention, as --intrinsics
     rc, out, err = _run("track", root / "scene" / "video.mp4", "-w", root / "ws", "--poses", root / "poses.txt",
                         "--intrinsics", intr)
     assert rc == 0, err

@@ -100,10 +100,9 @@ def test_focal_of_another_camera_is_estimated(synth, tmap):
 
     K_true = synth.K.copy()
     K_true[0, 0] = K_true[1, 1] = 470.0  # the video camera is wider than the photos' (520 px)
-    K_render = K_true - np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
     with Renderer(synth.w, synth.h) as r:
         r.add_mesh("scene", synth.scene)
-        frames = [r.render(K_render, synth.video_cfw[i], synth.w, synth.h, flat=True)[0] for i in (0, 10, 20, 30)]
+        frames = [r.render(K_true, synth.video_cfw[i], synth.w, synth.h, flat=True)[0] for i in (0, 10, 20, 30)]
     K, info = estimate_focal(tmap, frames, synth.K, np.zeros(4))
     assert info["frames_used"] == 4
     assert abs(K[0, 0] - 470.0) < 0.003 * 470.0 and K[0, 0] == K[1, 1]

@@ -10,7 +10,7 @@ API (for the compositor and the `track` command)::
     fp.cam_from_world                         # (4, 4) float64 reconstruction frame, OpenCV axes; None when lost
     fp.status, fp.confidence, fp.n_inliers, fp.reproj_err   # "tracked" | "relocalised" | "lost", 0..1, int, px
 
-    tracker = make_tracker(ws, w, h)          # the same in one call; tracker.K_opencv is for the Renderer
+    tracker = make_tracker(ws, w, h)          # the same in one call; tracker.K (COLMAP convention) is for the Renderer
     res = run_tracking(ws, open_frames(path), TrackConfig(), on_frame=None)   # whole video -> TrackingResult
 
 Options: TrackerConfig(smooth=True) smooths the reported poses without lag (track.smoothing);

@@ -123,7 +123,7 @@ class Tracker:
         self.Kcv = self.K.copy()
         self.Kcv[0, 2] -= 0.5  # COLMAP (centre 0.5) -> OpenCV (centre 0) pixel convention
         self.Kcv[1, 2] -= 0.5
-        self.K_opencv = self.Kcv  # for the Renderer, which takes OpenCV-convention intrinsics
+        self.K_opencv = self.Kcv  # the same camera for OpenCV-convention consumers (cv2, Open3D)
         self.dist = np.zeros(4) if dist is None else np.asarray(dist, float).reshape(-1)
         self._matcher: MapMatcher | None = None
         self._csr = None
@@ -383,7 +383,7 @@ def make_tracker(ws, width: int, height: int, cfg: TrackerConfig | None = None,
     """A Tracker for frames of this size against the workspace's map (built on first use).
 
     Intrinsics: `intrinsics` text 'fx,fy,cx,cy[,k1,k2,p1,p2]' (COLMAP convention) or the reconstruction's camera
-    scaled to the frame. `tracker.K` is COLMAP-convention, `tracker.K_opencv` the same camera for the Renderer,
+    scaled to the frame. `tracker.K` is COLMAP-convention (as the Renderer takes), `tracker.K_opencv` for cv2,
     `tracker.dist` the OpenCV distortion (k1, k2, p1, p2) the poses were solved with.
     """
     from .map import load_tracking_map
