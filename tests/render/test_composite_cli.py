@@ -124,6 +124,9 @@ def test_bad_inputs_are_one_line_errors(scene, tmp_path, capsys):
     assert composite(d, ws, "-o", str(blocker / "o.mp4")) != 0
     assert "cannot write" in capsys.readouterr().err
     assert not (tmp_path / "o.mp4").exists()
+    # the no-occlusion baseline needs no scene mesh
+    assert composite(d, empty_ws, "-o", str(tmp_path / "o.mp4"), "--no-occlusion") == 0
+    assert (tmp_path / "o.mp4").exists()
 
 
 def test_object_outside_every_frame_warns(scene, tmp_path, capsys):

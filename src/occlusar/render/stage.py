@@ -230,7 +230,7 @@ def load_objects(cfg: CompositeConfig) -> list[VirtualObject]:
     return [load_virtual(p, pl) for p, pl in zip(cfg.virtual, placements)]
 
 
-def _inputs(cfg: CompositeConfig, mesh_path: Path) -> dict:
+def _inputs(cfg: CompositeConfig, mesh_path: Path | None) -> dict:
     video = Path(cfg.video)
     files = sorted(video.iterdir()) if video.is_dir() else [video]
     objs = []
@@ -238,7 +238,7 @@ def _inputs(cfg: CompositeConfig, mesh_path: Path) -> dict:
         objs += [f for f in Path(p).parent.iterdir() if f.is_file()]
     extra = [Path(p) for p in (cfg.poses_in, cfg.intrinsics) if p is not None and Path(p).is_file()]
     return {"video": fingerprint_files(files), "virtual": fingerprint_files(objs),
-            "mesh": fingerprint_files([mesh_path]), "extra": fingerprint_files(extra)}
+            "mesh": fingerprint_files([mesh_path] if mesh_path else []), "extra": fingerprint_files(extra)}
 
 
 # ---- outputs ------------------------------------------------------------------------------------
@@ -277,7 +277,7 @@ def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, rend
     """Composite the virtual objects into every frame of `cfg.video`; see the module docstring."""
     src = open_frames(cfg.video, cfg.fps)
     objects = load_objects(cfg)
-    mesh, mesh_path = load_scene_mesh(ws, cfg.mesh)
+    mesh, mesh_path = load_scene_mesh(ws, cfg.mesh) if cfg.occlusion else (None, None)  # no occluder needed
     for p, what in ((cfg.output, "output"), (cfg.masks_dir, "masks folder"), (cfg.poses_out, "poses file"),
                     (cfg.compare, "comparison video")):
         _check_writable(p, what)
