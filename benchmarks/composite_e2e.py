@@ -34,6 +34,7 @@ def main() -> None:
     ap.add_argument("--scene", type=Path)
     ap.add_argument("--work", type=Path, default=Path("/tmp/composite_e2e"))
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--video-size", default="640x480", help="WxH of the video (the photos stay 640x480)")
     ap.add_argument("--quality", default="draft")
     ap.add_argument("--biases", default="", help="also sweep these relative depth biases, e.g. 0,0.01,0.02")
     args = ap.parse_args()
@@ -57,7 +58,9 @@ def main() -> None:
     times = {}
     if not (scene / "truth" / "intrinsics.json").exists():
         t = time.perf_counter()
-        generate_scene(scene, SynthConfig(n_frames=args.frames, rgbd=False, video_frames=False))
+        vw, vh = (int(v) for v in args.video_size.lower().split("x"))
+        generate_scene(scene, SynthConfig(n_frames=args.frames, video_width=vw, video_height=vh, rgbd=False,
+                                          video_frames=False))
         times["generate_s"] = time.perf_counter() - t
     truth = read_truth(scene)
     ws = Workspace(work / "ws")

@@ -42,7 +42,7 @@ def test_object_near_the_corner_lands_where_the_lens_puts_it():
     Kc[:2, 2] -= 0.5
     corners = np.asarray(box.vertices)
     proj, _ = cv2.projectPoints(corners + [0, 0, 1.0], np.zeros(3), np.zeros(3), Kc, DIST)
-    lo, hi = proj.reshape(-1, 2).min(0), proj.reshape(-1, 2).max(0)
+    lo = proj.reshape(-1, 2).min(0)
     # the mask spans the distorted projection of the box (front face corners are its extremes here)
     assert abs(xs.min() - lo[0]) < 1.5 and abs(ys.min() - lo[1]) < 1.5
     # and is far from where a pinhole camera would draw it (the corner is pulled inwards)

@@ -2,10 +2,13 @@
 
 `run_composite(ws, cfg)` renders, per frame with a pose, the virtual objects in colour and the workspace's
 scene mesh into depth only (`OcclusionRenderer`), draws the virtual pixels nearer than the scene
-(`composite_frame`), and writes the video (H.264, same size, frame count and rate), optionally the
-visibility masks, the poses and a side-by-side without/with occlusion handling. Frames without a pose
-pass through unchanged and are counted. Every output is written under a temporary name and renamed
-into place only when the whole video is done.
+(default: the depth-mask path, `render_occluded` + `blend_patches`; or the depth-test path, `render` +
+`composite_frame`), and writes the video (H.264, same size, frame count and rate), optionally the
+visibility masks, the poses and a side-by-side without/with occlusion handling. Poses come from
+`--poses-in` or the model tracker (occlusar.track); a camera with lens distortion renders onto a
+pinhole canvas warped into the frame (`render.distortion`). Frames without a pose pass through
+unchanged and are counted. Encoding and mask PNGs run in a writer thread. Every output is written
+under a temporary name and renamed into place only when the whole video is done.
 """
 
 from __future__ import annotations
