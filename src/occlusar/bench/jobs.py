@@ -108,7 +108,8 @@ def _reconstruct(run: JobRun, photos: Path, extra: list | None = None) -> Path |
     ws = run.root / "ws"
     if not run.wants("reconstruct"):
         return ws if (ws / "sparse").exists() else None
-    out = run.step("reconstruct", ["reconstruct", photos, "-w", ws, *(extra or [])])
+    out = run.step("reconstruct", ["reconstruct", photos, "-w", ws, *(extra or [])],
+                   timeout_s=run.job.options.get("timeout_s", 1800))
     from ..workspace import Workspace
 
     if (ws / "manifest.json").exists():
@@ -286,7 +287,7 @@ def _fuse_synthetic(run: JobRun, scene_dir: Path, truth) -> None:
     if not run.wants("fuse"):
         return
     ws = run.root / "ws_rgbd"
-    out = run.step("fuse", ["fuse", scene_dir / "rgbd", "-w", ws])
+    out = run.step("fuse", ["fuse", scene_dir / "rgbd", "-w", ws], timeout_s=run.job.options.get("fuse_timeout_s", 600))
     traj = ws / "trajectory.txt"
     if out.status != "ok" or not traj.exists():
         return
@@ -329,7 +330,7 @@ def _rgbd(run: JobRun) -> None:
     for k in ("max_frames", "stride"):
         if run.job.options.get(k):
             args += [f"--{k.replace('_', '-')}", str(run.job.options[k])]
-    out = run.step("fuse", args)
+    out = run.step("fuse", args, timeout_s=run.job.options.get("timeout_s", 1800))
     if (ws / "manifest.json").exists():
         run.result["stage_times_s"] = {k: v.get("wall_s", 0.0) for k, v in
                                        json.loads((ws / "manifest.json").read_text())["stages"].items()}

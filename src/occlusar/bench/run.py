@@ -23,7 +23,7 @@ SHARED = Path(__file__).resolve().parents[4] / "shared" / "datasets"
 def default_jobs(shared: Path = SHARED, quick: bool = False) -> list[Job]:
     """The benchmark's job list: the synthetic scene and whichever shared sets exist."""
     opts = {"seed": 0, "photos": 12, "frames": 30, "width": 480, "height": 360} if quick else \
-           {"seed": 0, "photos": 24, "frames": 90}
+           {"seed": 0, "photos": 24, "frames": 90, "fuse_timeout_s": 300}
     jobs = [Job("synthetic", "synthetic", options=opts)]
     if (shared / "sceaux_castle").is_dir():
         jobs.append(Job("sceaux_castle", "photos", str(shared / "sceaux_castle"), options={"max_image_size": 1416}))

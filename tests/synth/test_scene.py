@@ -1,0 +1,68 @@
+"""Scene content: texture variants, virtual objects placement, camera paths, the synth CLI's errors."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+from occlusar.synth.noise import KinectNoise, corrupt_depth
+from occlusar.synth.scene import build_virtual, look_at, noise_texture, photo_path, video_path
+
+
+def test_texture_variants():
+    rng = np.random.default_rng(0)
+    rich = noise_texture(rng, 256, "rich").astype(float)
+    low = noise_texture(rng, 256, "low").astype(float)
+    rep = noise_texture(rng, 256, "repeated")
+    # rich: strong fine detail (gradients); low: nearly flat
+    grad = lambda im: np.abs(np.diff(im.mean(2), axis=1)).mean()
+    assert grad(rich) > 10 * grad(low) and low.std(axis=(0, 1)).max() < 8
+    # repeated: 8x8 copies of one 32 px tile; rich: no such period
+    assert np.array_equal(rep[:32, :32], rep[32:64, 96:128])
+    assert np.abs(rich[:32, :32] - rich[32:64, 96:128]).mean() > 10
+
+
+def test_look_at_is_opencv_axes():
+    T = look_at(np.array([0.0, -3.0, 1.0]), np.array([0.0, 0.0, 1.0]))
+    assert np.allclose(T[:3, 2], [0, 1, 0])   # z forward
+    assert np.allclose(T[:3, 0], [1, 0, 0])   # x right
+    assert np.allclose(T[:3, 1], [0, 0, -1])  # y down (world z is up)
+    assert np.isclose(np.linalg.det(T[:3, :3]), 1.0)
+
+
+def test_paths_are_smooth_and_distinct():
+    photos = photo_path(np.random.default_rng(0), 24)
+    video = video_path(90)
+    assert len(photos) == 24 and len(video) == 90
+    c = np.array([T[:3, 3] for T in video])
+    step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    assert step.max() < 0.06                     # < 1.8 m/s at 30 fps
+    assert np.abs(np.diff(step)).max() < 0.002   # no jumps: speed changes smoothly
+    heights = sorted({round(T[2, 3], 1) for T in photos})
+    assert min(heights) < 1.0 and max(heights) > 1.6
+
+
+def test_virtual_objects_sit_on_the_floor():
+    v = build_virtual()
+    assert set(v) == {"object_behind", "object_front"}
+    for m in v.values():
+        assert abs(m.bounds[0, 2]) < 1e-6
+
+
+def test_kinect_noise_grows_with_depth():
+    rng = np.random.default_rng(0)
+    near, far = np.full((200, 200), 1.0, np.float32), np.full((200, 200), 3.5, np.float32)
+    en = np.abs(corrupt_depth(near, rng) - 1.0)
+    ef = np.abs(corrupt_depth(far, rng) - 3.5)
+    en, ef = en[en < 1], ef[ef < 1]  # drop the holes
+    assert np.median(ef) > 3 * np.median(en)
+    d = np.full((100, 100), 2.0, np.float32)
+    d[:, 50:] = 3.0  # a depth edge: holes along it
+    out = corrupt_depth(d, rng, KinectNoise(dropout=0.0))
+    assert (out[:, 47:53] == 0).mean() > 0.5 and (out[:, :40] == 0).mean() < 0.01
+
+
+def test_synth_cli_bad_size_is_one_line():
+    p = subprocess.run([sys.executable, "-m", "occlusar", "synth", "/tmp/never", "--photo-size", "big"],
+                       capture_output=True, text=True)
+    assert p.returncode != 0 and "Traceback" not in p.stderr and "WxH" in p.stderr
