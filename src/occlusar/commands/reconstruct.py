@@ -12,6 +12,10 @@ from ..sfm.colmap_adapter import CAMERA_MODELS
 from ..sfm.matching import MATCHERS
 from ..sfm.pipeline import SfmConfig, SfmResult, run_sfm
 from ..workspace import Workspace
+from ..dense.config import QUALITIES
+from ..dense.pipeline import DENSE_STAGES, print_dense_summary, run_dense
+
+UNTIL_STAGES = ("sfm",) + DENSE_STAGES
 
 
 def default_workspace(photos: Path) -> Path:
@@ -35,9 +39,16 @@ def default_workspace(photos: Path) -> Path:
               help="auto: exhaustive up to 120 photos, sequential (+ loop pairs) beyond.")
 @click.option("--max-features", type=click.IntRange(100), default=8192, show_default=True,
               help="Most SIFT features per photo.")
+@click.option("--quality", type=click.Choice(QUALITIES), default="normal", show_default=True,
+              help="Dense depth preset: draft (640 px, 2 partners), normal (1000 px, 4), high (full size, 5).")
+@click.option("--max-faces", type=click.IntRange(0), default=300_000, show_default=True,
+              help="Decimate the scene mesh to at most this many triangles (0: keep all).")
+@click.option("--until", type=click.Choice(UNTIL_STAGES), default="mesh", show_default=True,
+              help="Stop after this stage (sfm: sparse model only).")
 @click.option("--force", is_flag=True, help="Rerun every stage (and accept a workspace of other photos).")
 def command(photos: Path, workspace: Path | None, max_image_size: int, camera_model: str, camera_mode: str,
-            intrinsics: Path | None, matcher: str, max_features: int, force: bool) -> None:
+            intrinsics: Path | None, matcher: str, max_features: int, quality: str, max_faces: int, until: str,
+            force: bool) -> None:
     """Reconstruct the scene seen in the photos of folder PHOTOS (SfM on the CPU)."""
     ws = Workspace(workspace or default_workspace(photos))
     known_k = read_intrinsics_file(intrinsics) if intrinsics else None
@@ -46,7 +57,9 @@ def command(photos: Path, workspace: Path | None, max_image_size: int, camera_mo
     sfm = run_sfm(ws, cfg, force=force)
     print_sfm_summary(sfm)
 
-    # dense + mesh stages (issue 4) run here
+    if until != "sfm":  # dense + mesh stages (issue 4)
+        dense = run_dense(ws, quality=quality, max_faces=max_faces, until=until, force=force)
+        print_dense_summary(ws, dense)
 
     click.echo(f"workspace: {ws.root}")
 

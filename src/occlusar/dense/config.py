@@ -25,9 +25,12 @@ class DenseConfig:
     """Matching window (px) of the semi-global matcher (odd)."""
     uniqueness: int = 5
     """StereoSGBM uniqueness ratio (percent margin of the best cost over the second best)."""
-    min_texture_std: float = 0.0
-    """Pixels whose matching window has a grey-level std below this are left unknown (0 = keep all; SGM
-    path aggregation carries depth across weakly textured areas, the consensus filters drop what is wrong)."""
+    min_texture_std: float = 1.0
+    """Pixels whose texture_window neighbourhood has a grey-level std below this are left unknown (0 = keep
+    all). SGM carries depth across weakly textured areas, which is right on walls but wrong in the sky next
+    to a roof: there every view makes the same error and the consistency filters cannot see it."""
+    texture_window: int = 9
+    """Window (px) of the texture test."""
     pair_agreement: float = 0.01
     """Relative depth tolerance for two pairs (or two views) to agree."""
     min_consistent_views: int = 1

@@ -132,7 +132,7 @@ def compute_view_depth(scene: DenseScene, name: str, cfg: DenseConfig, load) -> 
         return np.full(img.shape, np.nan, np.float32), np.zeros(img.shape, np.float32), []
     depth, conf = combine_pairs(depths, cfg.pair_agreement)
     if cfg.min_texture_std > 0:
-        depth[~texture_mask(img, cfg.block_size, cfg.min_texture_std)] = np.nan
+        depth[~texture_mask(img, cfg.texture_window, cfg.min_texture_std)] = np.nan
     depth[(depth < near) | (depth > far)] = np.nan
     conf[~np.isfinite(depth)] = 0
     return depth, conf, used
