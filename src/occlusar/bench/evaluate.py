@@ -74,6 +74,11 @@ def tracking_errors(est: np.ndarray, true: np.ndarray, sim=None) -> dict:
             rot[i] = rotation_error_deg(a[:3, :3], true[i][:3, :3])
             cen[i] = np.linalg.norm(a[:3, 3] - true[i][:3, 3])
         ok = ~lost
+        aligned = np.full((n, 3), np.nan)
+        for i in np.nonzero(ok)[0]:
+            aligned[i] = align_world_from_cam(est[i], s, R, t)[:3, 3]
+        out["est_xyz"] = [[None if not np.isfinite(v) else round(float(v), 4) for v in p] for p in aligned]
+        out["true_xyz"] = np.round(true[:, :3, 3], 4).tolist()
         if ok.any():
             out.update(median_rotation_error_deg=float(np.median(rot[ok])), max_rotation_error_deg=float(rot[ok].max()),
                        median_center_error_m=float(np.median(cen[ok])), max_center_error_m=float(cen[ok].max()))

@@ -128,6 +128,15 @@ def figures(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
         ax[1].plot(r, color="C1")
         ax[1].set(title="tracking: rotation error per frame", xlabel="frame", ylabel="deg")
         figs.append(("tracking errors", _save(fig, fdir / f"{name}_tracking.png")))
+    if tr.get("est_xyz"):
+        e = np.array([[np.nan if v is None else v for v in p] for p in tr["est_xyz"]], float)
+        t = np.array(tr["true_xyz"], float)
+        fig, ax = plt.subplots(figsize=(5, 4))
+        ax.plot(t[:, 0], t[:, 1], "k-", label="truth")
+        ax.plot(e[:, 0], e[:, 1], "C0.", ms=3, label="tracked (photo alignment)")
+        ax.set(title="video camera path, top view (m)", aspect="equal", xlabel="x", ylabel="y")
+        ax.legend(fontsize=8)
+        figs.append(("video trajectory: truth vs tracked", _save(fig, fdir / f"{name}_trajectory.png")))
     occ = result.get("occlusion") or {}
     if any("iou_per_frame" in (v or {}) for v in occ.values()):
         fig, ax = plt.subplots(figsize=(6, 3))
