@@ -135,13 +135,26 @@ def _bare(run: JobRun, ws: Path | None) -> None:
     run.record("bare", outcome)
     if res:
         run.result["bare_pycolmap"] = res
-        rec = run.result["steps"].get("reconstruct", {})
-        if rec.get("status") == "ok" and res["total_s"] > 0:
-            sfm_s = sum(v for k, v in run.result.get("stage_times_s", {}).items() if not k.startswith(("dense", "mesh", "depth", "fuse")))
-            run.result.setdefault("speed", {}).update(
-                sfm_s=round(sfm_s, 2), bare_pycolmap_s=round(res["total_s"], 2),
-                sfm_over_bare=round(sfm_s / res["total_s"], 3),
-                reconstruct_over_bare=round(rec["wall_s"] / res["total_s"], 3))
+        derive_speed(run.result)
+
+
+SFM_STAGES = ("image_import", "camera_init", "features", "matching", "verification", "mapping")
+
+
+def derive_speed(result: dict) -> dict:
+    """Speed figures derived from the raw stage times and the bare pycolmap run (kept in one place so the
+    JSON, the table and the report agree): SfM and dense+mesh seconds and their ratios to bare pycolmap."""
+    times, bare = result.get("stage_times_s") or {}, (result.get("bare_pycolmap") or {}).get("total_s")
+    rec = result.get("steps", {}).get("reconstruct", {})
+    if not times or not bare or rec.get("status") != "ok":
+        return result
+    sfm = sum(v for k, v in times.items() if k in SFM_STAGES)
+    dense = sum(v for k, v in times.items() if k not in SFM_STAGES)
+    result.setdefault("speed", {}).update(
+        sfm_s=round(sfm, 2), dense_mesh_s=round(dense, 2), bare_pycolmap_s=round(bare, 2),
+        sfm_over_bare=round(sfm / bare, 3), dense_mesh_over_bare=round(dense / bare, 3) if dense else None,
+        reconstruct_over_bare=round(rec["wall_s"] / bare, 3))
+    return result
 
 
 def _mesh_path(ws: Path | None) -> Path | None:

@@ -54,6 +54,8 @@ COLUMNS = [
     ("RGB-D ATE cm", lambda r: _f(_g(r, "rgbd", "ate_rmse_m"), ".2f", 100)),
     ("SfM s", lambda r: _f(_g(r, "speed", "sfm_s"), ".1f")),
     ("x bare pycolmap", lambda r: _f(_g(r, "speed", "sfm_over_bare"), ".2f")),
+    ("dense+mesh s", lambda r: _f(_g(r, "speed", "dense_mesh_s"), ".1f")),
+    ("dense+mesh x bare", lambda r: _f(_g(r, "speed", "dense_mesh_over_bare"), ".2f")),
     ("composite fps", lambda r: _f(_g(r, "speed", "composite_fps"), ".1f")),
     ("x decode+encode", lambda r: _f(_g(r, "speed", "composite_over_decode_encode"), ".1f")),
     ("fuse fps", lambda r: _f(_g(r, "speed", "fuse_fps"), ".1f")),

@@ -14,7 +14,8 @@ import sys
 from pathlib import Path
 
 from .batch import load_results, run_batch
-from .jobs import Job
+from ..atomic import write_json
+from .jobs import Job, derive_speed
 from .report import markdown_table, write_html, write_summary
 
 SHARED = Path(__file__).resolve().parents[4] / "shared" / "datasets"
@@ -40,7 +41,10 @@ def bench(out: Path, only: list[str] | None = None, quick: bool = False, force: 
     """Run (or resume) the benchmark into `out`; print the table; write summary.md and report.html."""
     jobs = [j for j in default_jobs(quick=quick) if not only or j.name in only]
     run_batch(jobs, out, force=force)
-    results = load_results(jobs, out)
+    results = [derive_speed(r) for r in load_results(jobs, out)]
+    for r in results:
+        if (out / f"{r['name']}.json").exists():
+            write_json(out / f"{r['name']}.json", r)
     write_summary(results, out, command)
     write_html(results, out, command)
     print(markdown_table(results))

@@ -17,13 +17,14 @@ from ..console import summary
 def command(jobs_file, out, force):
     """Run the jobs of JOBS_FILE (YAML; format: occlusar.bench.batch); exit non-zero if any failed."""
     from ..bench.batch import load_results, read_jobs, run_batch
+    from ..bench.jobs import derive_speed
     from ..bench.report import markdown_table, write_html, write_summary
     from ..errors import OcclusarError
 
     jobs, doc = read_jobs(jobs_file)
     out = Path(out or (Path(jobs_file).parent / doc.get("out", "batch_results")))
     state = run_batch(jobs, out, force=force)
-    results = load_results(jobs, out)
+    results = [derive_speed(r) for r in load_results(jobs, out)]
     cmd = f"occlusar batch {jobs_file} --out {out}"
     write_summary(results, out, cmd)
     write_html(results, out, cmd)
