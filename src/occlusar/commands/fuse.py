@@ -44,7 +44,7 @@ def command(rgbd, workspace, layout, intrinsics, depth_scale, max_depth, voxel_s
             ("image size", f"{s['width']}x{s['height']}"),
             ("speed", f"{s['fps']} fps ({s['wall_s']} s)"),
             ("per frame (ms)", f"raycast {s['raycast_ms']}, ICP {s['icp_ms']}, integrate {s['integrate_ms']}, "
-                               f"read {s['read_ms']}"),
+                               f"waiting for decode {s['read_wait_ms']}"),
             ("mesh", f"{s['mesh_vertices']} vertices, {s['mesh_faces']} faces"),
             ("trajectory", res.trajectory), ("scene mesh", f"{res.scene_ply} (+ .obj)")]
     if res.skipped:

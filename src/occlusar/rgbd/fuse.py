@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,6 +55,9 @@ class FuseConfig:
     """Mesh only voxels observed by at least this many frames (0 keeps single-view surfaces)."""
     model_scale: float = 0.5
     """Resolution of the raycast model map that frames are tracked against, relative to the frames."""
+    model_every: int = 1
+    """Raycast the model map every N tracked frames (frames between are tracked against the last map,
+    at its pose); 1 = every frame, as KinectFusion."""
     icp: ICPConfig = field(default_factory=ICPConfig)
     """Point-to-plane ICP settings."""
     bilateral: bool = True
@@ -128,6 +132,8 @@ class Tracker:
         self.Km = np.array([[seq.K[0, 0] * sx, 0, (seq.K[0, 2] + 0.5) * sx - 0.5],
                             [0, seq.K[1, 1] * sy, (seq.K[1, 2] + 0.5) * sy - 0.5], [0, 0, 1.0]])
         self.world_from_last: np.ndarray | None = None
+        self._model = None  # (world_from_ref, vertices, normals) of the last raycast
+        self._since_raycast = 0
         self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0}
 
     def step(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -136,13 +142,18 @@ class Tracker:
             self._integrate(depth, rgb, np.eye(4))
             return np.eye(4), ""
         t = time.perf_counter()
-        ref = self.world_from_last
-        model = self.vol.raycast_depth(self.Km, invert(ref), self.wm, self.hm)
-        Vt = vertex_map(model, self.Km)
-        Nt = normal_map(Vt)
+        if self._model is None or self._since_raycast >= self.cfg.model_every:
+            ref = self.world_from_last
+            model = self.vol.raycast_depth(self.Km, invert(ref), self.wm, self.hm)
+            Vt = vertex_map(model, self.Km)
+            self._model = (ref, Vt, normal_map(Vt))
+            self._since_raycast = 0
+        ref, Vt, Nt = self._model
+        self._since_raycast += 1
         t1 = time.perf_counter()
         src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K, len(self.cfg.icp.iterations))
-        res = icp(src, Vt, Nt, self.Km, np.eye(4), self.cfg.icp)
+        # initial guess: the previous frame's pose (ref_from_prev), as KinectFusion
+        res = icp(src, Vt, Nt, self.Km, invert(ref) @ self.world_from_last, self.cfg.icp)
         t2 = time.perf_counter()
         self.timing["raycast_s"] += t1 - t
         self.timing["icp_s"] += t2 - t1
@@ -168,20 +179,22 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
     times, poses, bad, lost = [], [], [], []
     t_start = time.perf_counter()
     t_read = 0.0
-    for frame in progress(frames, total=len(frames), desc="fuse", unit="frame"):
-        times.append(frame.timestamp)
-        t = time.perf_counter()
-        try:
-            rgb, depth = seq.read(frame)
-        except FrameError as e:
-            bad.append(str(e))
-            poses.append(None)
-            continue
-        t_read += time.perf_counter() - t
-        world_from_cam, reason = tracker.step(rgb, depth)
-        if world_from_cam is None:
-            lost.append(f"{frame.name} ({reason})")
-        poses.append(world_from_cam)
+    with ThreadPoolExecutor(max_workers=1) as pool:  # decode the next pair while this one is tracked
+        pending = pool.submit(_read, seq, frames[0]) if frames else None
+        for k, frame in enumerate(progress(frames, total=len(frames), desc="fuse", unit="frame")):
+            times.append(frame.timestamp)
+            t = time.perf_counter()
+            rgb, depth, error = pending.result()
+            t_read += time.perf_counter() - t
+            pending = pool.submit(_read, seq, frames[k + 1]) if k + 1 < len(frames) else None
+            if error:
+                bad.append(error)
+                poses.append(None)
+                continue
+            world_from_cam, reason = tracker.step(rgb, depth)
+            if world_from_cam is None:
+                lost.append(f"{frame.name} ({reason})")
+            poses.append(world_from_cam)
     wall = time.perf_counter() - t_start
     if bad:
         log.warning("skipped %d unusable frames: %s%s", len(bad), "; ".join(bad[:3]), " ..." if len(bad) > 3 else "")
@@ -194,11 +207,18 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
     n = max(tracked - 1, 1)
     tm = tracker.timing
     stats = {"frames": len(frames), "tracked": tracked, "lost": len(lost), "skipped": len(bad),
-             "fps": round(len(frames) / wall, 2), "wall_s": round(wall, 2), "read_ms": round(1e3 * t_read / len(frames), 1),
+             "fps": round(len(frames) / wall, 2), "wall_s": round(wall, 2), "read_wait_ms": round(1e3 * t_read / len(frames), 1),
              "raycast_ms": round(1e3 * tm["raycast_s"] / n, 1), "icp_ms": round(1e3 * tm["icp_s"] / n, 1),
              "integrate_ms": round(1e3 * tm["integrate_s"] / tracked, 1),
              "width": seq.width, "height": seq.height, "lost_frames": lost[:20], "skipped_frames": bad[:20]}
     return np.array(times), poses, tracker.vol, stats
+
+
+def _read(seq: RGBDSequence, frame) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    try:
+        return (*seq.read(frame), "")
+    except FrameError as e:
+        return None, None, str(e)
 
 
 def load_trajectory(ws: Workspace) -> tuple[np.ndarray, np.ndarray]:
