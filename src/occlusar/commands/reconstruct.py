@@ -45,15 +45,19 @@ def default_workspace(photos: Path) -> Path:
               help="Decimate the scene mesh to at most this many triangles (0: keep all).")
 @click.option("--until", type=click.Choice(UNTIL_STAGES), default="mesh", show_default=True,
               help="Stop after this stage (sfm: sparse model only).")
+@click.option("--align-to", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Known camera centres (JSON {photo: 4x4 world_from_cam} or 'name x y z' lines): the model is "
+                   "moved into that frame (metric scale, your axes) before the dense stages.")
 @click.option("--force", is_flag=True, help="Rerun every stage (and accept a workspace of other photos).")
 def command(photos: Path, workspace: Path | None, max_image_size: int, camera_model: str, camera_mode: str,
             intrinsics: Path | None, matcher: str, max_features: int, quality: str, max_faces: int, until: str,
-            force: bool) -> None:
+            align_to: Path | None, force: bool) -> None:
     """Reconstruct the scene seen in the photos of folder PHOTOS (SfM on the CPU)."""
     ws = Workspace(workspace or default_workspace(photos))
     known_k = read_intrinsics_file(intrinsics) if intrinsics else None
     cfg = SfmConfig(str(photos.resolve()), max_image_size=max_image_size, camera_model=camera_model.upper(),
-                    camera_mode=camera_mode, intrinsics=known_k, matcher=matcher, max_num_features=max_features)
+                    camera_mode=camera_mode, intrinsics=known_k, matcher=matcher, max_num_features=max_features,
+                    align_to=str(align_to) if align_to else None)
     sfm = run_sfm(ws, cfg, force=force)
     print_sfm_summary(sfm)
 
@@ -81,5 +85,8 @@ def print_sfm_summary(sfm: SfmResult) -> None:
         rows.append((f"other model {o['index']}", f"{o['num_registered']} photos: {', '.join(o['registered'])}"))
     for stage, t in sfm.stage_times.items():
         rows.append((f"time {stage}", "skipped (done)" if stage in sfm.skipped_stages else f"{t:.1f} s"))
+    if sfm.alignment is not None:
+        a = sfm.alignment
+        rows.append(("aligned to reference", f"{a.num_used} photos, scale {a.scale:.4g}, centre RMSE {a.rmse:.3g}"))
     rows.append(("model", str(sfm.sparse_dir)))
     summary("SfM", rows)

@@ -382,3 +382,13 @@ def bare_sfm(image_dir: str | Path, work_dir: str | Path, log_path: str | Path) 
                registered=int(best.num_reg_images()) if best else 0,
                mean_reprojection_error_px=float(best.compute_mean_reprojection_error()) if best else float("nan"))
     return out
+
+
+# ---- alignment (georegistration) -------------------------------------------------------------------------------
+def transform_model(src_dir: str | Path, dst_dir: str | Path, s: float, R: np.ndarray, t: np.ndarray) -> None:
+    """Write the model of `src_dir` to `dst_dir` in the frame X' = s R X + t (cameras and points)."""
+    pycolmap = _pycolmap()
+    rec = pycolmap.Reconstruction(str(src_dir))
+    rec.transform(pycolmap.Sim3d(float(s), pycolmap.Rotation3d(np.asarray(R, float)), np.asarray(t, float)))
+    Path(dst_dir).mkdir(parents=True, exist_ok=True)
+    rec.write(str(dst_dir))

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ..atomic import remove, write_json
 from ..workspace import Workspace
+from .align import AlignConfig, AlignResult, run_alignment
 from .cameras import CameraInitConfig, run_camera_init
 from .features import FeatureConfig, run_features
 from .images import ImportConfig, run_image_import
@@ -21,7 +22,7 @@ from .verification import VerificationConfig, run_verification
 
 log = logging.getLogger(__name__)
 
-STAGES = ("image_import", "camera_init", "features", "matching", "verification", "mapping")
+STAGES = ("image_import", "camera_init", "features", "matching", "verification", "mapping", "alignment")
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,8 @@ class SfmConfig:
     mapping: MappingConfig = field(default_factory=MappingConfig)
     num_threads: int = -1
     seed: int = 0
+    align_to: str | None = None
+    """Reference camera centres (see sfm/align.py): the model is moved into that frame after mapping."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,7 @@ class SfmResult:
     matcher: str
     num_cameras: int
     report_path: Path
+    alignment: AlignResult | None = None
 
 
 def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
@@ -84,9 +88,15 @@ def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
     force |= note("verification", verification)
     mapping_cfg = replace(cfg.mapping, refine_focal_length=False) if cfg.intrinsics else cfg.mapping
     mapping = run_mapping(ws, mapping_cfg, features.keypoints, verification.neighbours, force=force)
-    note("mapping", mapping)
+    force |= note("mapping", mapping)
+    alignment = None
+    if cfg.align_to:
+        alignment = run_alignment(ws, AlignConfig(str(Path(cfg.align_to).resolve())), force=force)
+        note("alignment", alignment)
+    elif ws.stage("alignment") is not None:
+        ws.invalidate(["alignment"])  # the model of this run is in SfM's own frame again
     result = SfmResult(ws.sparse_dir, len(imported.images), imported.skipped, mapping.stats, times, tuple(skipped),
-                       matching.matcher, len(cameras.groups), ws.sfm_report_path)
+                       matching.matcher, len(cameras.groups), ws.sfm_report_path, alignment)
     write_json(ws.sfm_report_path, {"photos": result.num_photos, "skipped_files": [list(s) for s in imported.skipped],
                                     "matcher": result.matcher, "cameras": result.num_cameras,
                                     "verified_pairs": verification.num_verified_pairs,
