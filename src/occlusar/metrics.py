@@ -107,13 +107,16 @@ def _surface_distance(points: np.ndarray, mesh) -> np.ndarray:
     return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(np.float64)
 
 
-def mesh_metrics(pred, true, thresholds=(0.01, 0.02, 0.05), n_samples: int = 100_000, seed: int = 0) -> dict:
+def mesh_metrics(pred, true, thresholds=(0.01, 0.02, 0.05), n_samples: int = 100_000, seed: int = 0,
+                 true_points: np.ndarray | None = None) -> dict:
     """Accuracy, completeness and precision/recall/F-score of a reconstructed mesh against the true mesh.
 
     `pred`: trimesh.Trimesh (or Scene, or (vertices (V, 3), faces (F, 3))); `true`: trimesh.Trimesh; same
     frame and unit (metres). `n_samples` points are drawn uniformly (by area) on each surface.
     accuracy = median distance of pred samples to the true surface; completeness = median distance of
     true samples to the pred surface; precision@d / recall@d = fraction of pred / true samples within d.
+    `true_points` (M, 3), if given, replaces the uniform true samples (e.g. only the truth the cameras saw,
+    so completeness is not charged for surfaces no photo shows); precision still uses the whole true mesh.
     """
     import trimesh
 
@@ -122,12 +125,13 @@ def mesh_metrics(pred, true, thresholds=(0.01, 0.02, 0.05), n_samples: int = 100
         raise InputError("predicted mesh has no faces")
     rng = np.random.default_rng(seed)
     sp, _ = trimesh.sample.sample_surface(pred, n_samples, seed=rng)
-    st, _ = trimesh.sample.sample_surface(true, n_samples, seed=rng)
+    st = (trimesh.sample.sample_surface(true, n_samples, seed=rng)[0] if true_points is None
+          else np.asarray(true_points, float))
     d_pt = _surface_distance(np.asarray(sp), true)   # pred -> true: accuracy / precision
     d_tp = _surface_distance(np.asarray(st), pred)   # true -> pred: completeness / recall
     out = {"accuracy_m": float(np.median(d_pt)), "completeness_m": float(np.median(d_tp)),
            "accuracy_mean_m": float(d_pt.mean()), "completeness_mean_m": float(d_tp.mean()),
-           "n_samples": int(n_samples), "pred_faces": int(len(pred.faces))}
+           "n_samples": int(n_samples), "n_true_samples": int(len(st)), "pred_faces": int(len(pred.faces))}
     for d in thresholds:
         p, r = float(np.mean(d_pt <= d)), float(np.mean(d_tp <= d))
         f = 0.0 if p + r == 0 else 2 * p * r / (p + r)

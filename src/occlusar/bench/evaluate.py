@@ -45,14 +45,53 @@ def transform_mesh(mesh, sim):
     return m
 
 
-def mesh_vs_truth(mesh_path: Path, truth_mesh_path: Path, sim=None, n_samples: int = 100_000) -> dict:
-    """Accuracy / completeness / F-score of a mesh (optionally mapped into the truth frame by `sim`)."""
+def visible_true_points(truth_mesh, cameras: list[tuple[np.ndarray, np.ndarray, int, int]], n: int = 100_000,
+                        min_views: int = 2, seed: int = 0) -> np.ndarray:
+    """Uniform samples (<= n, 3) of the true surface seen by at least `min_views` cameras.
+
+    cameras: [(K (3, 3) COLMAP pixel convention, cam_from_world (4, 4), width, height)]; a sample is seen
+    when it projects inside the image in front of the camera and the ray-cast true depth there is within
+    1 cm + 1 % of its own depth (not hidden).
+    """
+    import trimesh
+
+    from ..geometry import project
+    from ..synth.raycast import DepthCaster
+
+    rng = np.random.default_rng(seed)
+    pts = np.asarray(trimesh.sample.sample_surface(truth_mesh, 3 * n, seed=rng)[0])
+    caster = DepthCaster(truth_mesh.vertices, truth_mesh.faces)
+    views = np.zeros(len(pts), int)
+    for K, cam_from_world, w, h in cameras:
+        depth = caster.depth(K, cam_from_world, w, h)
+        uv, z = project(K, cam_from_world, pts)
+        c, r = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        ok = (z > 0) & (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        d = np.zeros(len(pts))
+        d[ok] = depth[r[ok], c[ok]]
+        views += ok & (np.abs(d - z) < 0.01 + 0.01 * z)
+    seen = pts[views >= min_views]
+    return seen[:n]
+
+
+def mesh_vs_truth(mesh_path: Path, truth_mesh_path: Path, sim=None, n_samples: int = 100_000,
+                  cameras: list | None = None) -> dict:
+    """Accuracy / completeness / F-score of a mesh (optionally mapped into the truth frame by `sim`).
+
+    With `cameras` (see `visible_true_points`), completeness and recall count only the truth seen by
+    at least two of them; `visible_fraction` says how much of the true surface that is.
+    """
     import trimesh
 
     pred = trimesh.load(mesh_path, force="mesh")
     if sim is not None:
         pred = transform_mesh(pred, sim)
-    return mesh_metrics(pred, trimesh.load(truth_mesh_path, force="mesh"), n_samples=n_samples)
+    true = trimesh.load(truth_mesh_path, force="mesh")
+    tp = visible_true_points(true, cameras, n_samples) if cameras else None
+    out = mesh_metrics(pred, true, n_samples=n_samples, true_points=tp)
+    if tp is not None:
+        out["truth_restricted_to"] = "surface seen by >= 2 cameras"
+    return out
 
 
 def tracking_errors(est: np.ndarray, true: np.ndarray, sim=None) -> dict:
@@ -127,12 +166,20 @@ def rgbd_trajectory_errors(traj_path: Path, gt_path: Path, max_dt: float = 0.02)
     ie, ig = np.array(pairs).T
     a = ate(pe[ie], pg[ig], with_scale=False)
     ok = np.isfinite(a["per_frame_m"])
-    from ..geometry import umeyama
-
-    sim = umeyama(pe[ie][ok, :3, 3], pg[ig][ok, :3, 3], with_scale=False)
+    sim = _rigid_from_poses(pe[ie][ok], pg[ig][ok])
     lost = int((~np.all(np.isfinite(pe.reshape(len(pe), -1)), 1)).sum())
     return ({"frames": int(len(pe)), "matched_to_truth": int(len(pairs)), "lost": lost,
              "ate_rmse_m": a["rmse_m"], "ate_median_m": a["median_m"], "ate_max_m": a["max_m"],
              "ate_per_frame_m": _nan_list(a["per_frame_m"]),
              "est_xyz": np.round(pe[ie][:, :3, 3], 4).tolist(), "true_xyz": np.round(pg[ig][:, :3, 3], 4).tolist()},
             sim)
+
+
+def _rigid_from_poses(est: np.ndarray, true: np.ndarray) -> tuple:
+    """Rigid (1, R, t) with true ≈ R est + t from whole poses (N, 4, 4): R from the rotations (chordal mean
+    of R_true R_est^T), t from the centres. Unlike a centre-only fit it is defined for a straight path."""
+    M = sum(t[:3, :3] @ e[:3, :3].T for e, t in zip(est, true))
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    t = (true[:, :3, 3] - est[:, :3, 3] @ R.T).mean(0)
+    return 1.0, R, t

@@ -208,8 +208,9 @@ def _synthetic(run: JobRun) -> None:
         cams, sim = run.score("cameras", ev.camera_errors, run.est, truth.photos_world_from_cam) or ({}, None)
         run.result["cameras"] = cams
     mesh = _mesh_path(ws)
+    photo_cams = [(truth.K_photos, np.linalg.inv(T), *truth.photo_size) for T in truth.photos_world_from_cam.values()]
     if mesh and sim:
-        run.result["mesh"] = run.score("mesh", ev.mesh_vs_truth, mesh, truth.scene_ply, sim)
+        run.result["mesh"] = run.score("mesh", ev.mesh_vs_truth, mesh, truth.scene_ply, sim, cameras=photo_cams)
     elif run.wants("reconstruct"):
         run.result["mesh"] = {"error": "no mesh/scene.ply in the workspace" if sim else "no camera alignment"}
     poses = _track(run, ws, scene_dir, truth, sim)
@@ -310,8 +311,9 @@ def _fuse_synthetic(run: JobRun, scene_dir: Path, truth) -> None:
     run.result["rgbd"], sim = res
     if sim and (ws / "mesh" / "scene.ply").exists():
         s, R, t = sim
+        video_cams = [(truth.K_video, np.linalg.inv(T), *truth.video_size) for T in truth.video_world_from_cam]
         run.result["rgbd"]["mesh"] = run.score("rgbd_mesh", ev.mesh_vs_truth, ws / "mesh" / "scene.ply",
-                                               truth.scene_ply, (1.0, R, t))
+                                               truth.scene_ply, (1.0, R, t), cameras=video_cams[::3])
     if out.wall_s > 0:
         run.result.setdefault("speed", {})["fuse_fps"] = round(truth.video_world_from_cam.shape[0] / out.wall_s, 2)
 
