@@ -74,9 +74,15 @@ def test_exif_focal_matches_truth(scene):
     assert f35 == pytest.approx(fx, rel=1e-3)
 
 
-def test_same_seed_same_photos(scene, tmp_path):
-    again = generate_scene(tmp_path, SynthConfig(**{**CFG.__dict__, "n_frames": 0, "rgbd": False}))
-    assert (again.photos[2].read_bytes() == scene.photos[2].read_bytes())
+def test_same_seed_same_photos_and_finished_scene_is_kept(scene, tmp_path):
+    cfg = SynthConfig(**{**CFG.__dict__, "n_frames": 0, "rgbd": False})
+    again = generate_scene(tmp_path, cfg)
+    assert again.photos[2].read_bytes() == scene.photos[2].read_bytes()
+    mtime = again.photos[2].stat().st_mtime_ns
+    kept = generate_scene(tmp_path, cfg)
+    assert kept.photos == again.photos and kept.photos[2].stat().st_mtime_ns == mtime
+    other = generate_scene(tmp_path, SynthConfig(**{**cfg.__dict__, "seed": 4}))
+    assert other.photos[2].read_bytes() != scene.photos[2].read_bytes()
 
 
 def _disc(center, radius, normal_from_cam):

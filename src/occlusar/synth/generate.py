@@ -110,12 +110,28 @@ def _add_lights(renderer) -> None:
         renderer.scene.add(pr.DirectionalLight(color=np.ones(3), intensity=intensity), pose=T)
 
 
-def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig()) -> SynthScene:
+def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force: bool = False) -> SynthScene:
     """Build, render and write a synthetic scene with its ground truth under `out_dir` (layout: module doc
-    of `occlusar.synth`). Seeded by `cfg.seed`; returns the main paths and timings."""
-    from PIL import Image
+    of `occlusar.synth`). Seeded by `cfg.seed`; returns the main paths and timings.
+
+    A folder already holding a finished scene of the same config is kept as it is (files, and so their
+    fingerprints, unchanged: downstream workspaces stay valid) unless `force`.
+    """
+    import json
 
     from ..render.offscreen import Renderer
+
+    done = Path(out_dir) / "truth" / "stats.json"
+    if not force and done.exists() and (Path(out_dir) / "truth" / "config.json").exists():
+        try:
+            same = json.loads((Path(out_dir) / "truth" / "config.json").read_text()) == json.loads(json.dumps(asdict(cfg)))
+            if same:
+                intr = json.loads((Path(out_dir) / "truth" / "intrinsics.json").read_text())
+                log.info("synthetic scene in %s is up to date", out_dir)
+                return SynthScene(Path(out_dir), sorted((Path(out_dir) / "photos").glob("photo_*.jpg")),
+                                  Path(out_dir) / "video.mp4", cfg.n_frames, intr, 0.0, json.loads(done.read_text()))
+        except (OSError, ValueError):
+            pass
 
     if cfg.texture not in ("rich", "low", "repeated"):
         raise InputError(f"unknown texture {cfg.texture!r}: choose rich, low or repeated")
@@ -127,6 +143,7 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig()) -> Syn
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     truth = out / "truth"
+    done.unlink(missing_ok=True)
     rng = np.random.default_rng(cfg.seed)
     meshes = build_scene(rng, cfg.texture, cfg.specular, cfg.texture_px)
     virtual = build_virtual()
