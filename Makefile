@@ -35,11 +35,21 @@ test: setup
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow" tests
 
+# The bundled sample (data/sample_scene, synthetic): photos -> aligned reconstruction -> composite of the video.
+# --align-to puts the model in the scene's own metric frame, where virtual/*.obj were modelled; the video camera
+# (data/sample_scene/truth/intrinsics.json, "video") has another focal length than the photos.
+SAMPLE := data/sample_scene
+DEMO_WS := demo_workspace
 demo: setup
-	$(VENV)/bin/occlusar demo data/ -w demo_workspace
+	$(VENV)/bin/occlusar reconstruct $(SAMPLE)/photos -w $(DEMO_WS) --align-to $(SAMPLE)/truth/photos_world_from_cam.json
+	$(VENV)/bin/occlusar composite $(SAMPLE)/video.mp4 -w $(DEMO_WS) \
+	  --virtual $(SAMPLE)/virtual/object_behind.obj --virtual $(SAMPLE)/virtual/object_front.obj \
+	  --intrinsics 499.2,499.2,320,240 \
+	  -o $(DEMO_WS)/composite.mp4 --masks $(DEMO_WS)/masks --poses $(DEMO_WS)/poses.txt --compare $(DEMO_WS)/compare.mp4
+	@echo "demo result: $(DEMO_WS)/composite.mp4 (without | with occlusion: $(DEMO_WS)/compare.mp4; mesh: $(DEMO_WS)/mesh/scene.obj)"
 
 bench: setup
 	$(PY) -m occlusar.bench.run --out bench_results
 
 clean:
-	rm -rf demo_workspace bench_results
+	rm -rf $(DEMO_WS) bench_results
