@@ -40,7 +40,7 @@ def default_workspace(photos: Path) -> Path:
 @click.option("--max-features", type=click.IntRange(100), default=8192, show_default=True,
               help="Most SIFT features per photo.")
 @click.option("--quality", type=click.Choice(QUALITIES), default="normal", show_default=True,
-              help="Dense depth preset: draft (640 px, 2 partners), normal (1000 px, 4), high (full size, 5).")
+              help="Dense depth preset: draft (640 px, 2 partners), normal (800 px, 4), high (full size, 5).")
 @click.option("--max-faces", type=click.IntRange(0), default=300_000, show_default=True,
               help="Decimate the scene mesh to at most this many triangles (0: keep all).")
 @click.option("--until", type=click.Choice(UNTIL_STAGES), default="mesh", show_default=True,

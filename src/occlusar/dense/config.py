@@ -43,7 +43,7 @@ class DenseConfig:
 
 _PRESETS = {
     "draft": dict(max_image_size=640, num_neighbours=2, max_disparities=192),
-    "normal": dict(max_image_size=1000, num_neighbours=4, max_disparities=256),
+    "normal": dict(max_image_size=800, num_neighbours=4, max_disparities=256),
     "high": dict(max_image_size=0, num_neighbours=5, max_disparities=384, filter_neighbours=8),
 }
 

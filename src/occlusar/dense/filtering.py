@@ -12,6 +12,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from ..console import progress
@@ -41,30 +42,56 @@ def backproject(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) ->
 def consistency(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView, np.ndarray]], tol: float):
     """Agreement of a depth map with other views' depth maps.
 
-    Returns (count (H, W) int, depth_sum (H, W) float64): per pixel, how many other views agree, and the sum
+    Returns (count (H, W) int32, depth_sum (H, W) float64): per pixel, how many other views agree, and the sum
     of the agreeing views' depths expressed along this view's ray (for averaging).
     """
     h, w = depth.shape
-    count = np.zeros(h * w, np.int32)
-    dsum = np.zeros(h * w, np.float64)
-    X, idx = backproject(depth, view.K, view.cam_from_world)
-    if len(idx) == 0:
-        return count.reshape(h, w), dsum.reshape(h, w)
-    z_ref = depth.ravel()[idx].astype(np.float64)
-    for ov, od in others:
-        Xo = X @ ov.cam_from_world[:3, :3].T + ov.cam_from_world[:3, 3]
-        zo = Xo[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uo = np.rint(ov.K[0, 0] * Xo[:, 0] / zo + ov.K[0, 2])
-            vo = np.rint(ov.K[1, 1] * Xo[:, 1] / zo + ov.K[1, 2])
-        ok = (zo > 0) & (uo >= 0) & (uo < ov.width) & (vo >= 0) & (vo < ov.height)
-        sel = np.flatnonzero(ok)
-        d_other = od[vo[sel].astype(np.int64), uo[sel].astype(np.int64)].astype(np.float64)
-        agree = (d_other > 0) & (np.abs(d_other - zo[sel]) <= tol * zo[sel])
-        hit = sel[agree]
-        count[idx[hit]] += 1
-        dsum[idx[hit]] += z_ref[hit] * d_other[agree] / zo[hit]  # the other view's depth, along our ray
-    return count.reshape(h, w), dsum.reshape(h, w)
+    if not others:
+        return np.zeros((h, w), np.int32), np.zeros((h, w), np.float64)
+    hm = max(d.shape[0] for _, d in others)
+    wm = max(d.shape[1] for _, d in others)
+    D = np.zeros((len(others), hm, wm), np.float32)
+    for i, (_, d) in enumerate(others):
+        D[i, :d.shape[0], :d.shape[1]] = d
+    Ks = np.stack([ov.K for ov, _ in others]).astype(np.float64)
+    Ts = np.stack([ov.cam_from_world for ov, _ in others]).astype(np.float64)
+    sizes = np.array([[d.shape[1], d.shape[0]] for _, d in others], np.int64)
+    world_from_ref = np.linalg.inv(view.cam_from_world)
+    return _consistency_kernel(np.ascontiguousarray(depth, np.float32), view.K.astype(np.float64), world_from_ref,
+                               D, Ks, Ts, sizes, float(tol))
+
+
+@numba.njit(parallel=True, cache=True)
+def _consistency_kernel(depth, K, world_from_ref, D, Ks, Ts, sizes, tol):  # pragma: no cover - compiled
+    h, w = depth.shape
+    count = np.zeros((h, w), np.int32)
+    dsum = np.zeros((h, w), np.float64)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    for v in numba.prange(h):
+        for u in range(w):
+            z = depth[v, u]
+            if not (z > 0):
+                continue
+            xc, yc = (u - cx) / fx * z, (v - cy) / fy * z
+            X = world_from_ref[0, 0] * xc + world_from_ref[0, 1] * yc + world_from_ref[0, 2] * z + world_from_ref[0, 3]
+            Y = world_from_ref[1, 0] * xc + world_from_ref[1, 1] * yc + world_from_ref[1, 2] * z + world_from_ref[1, 3]
+            Z = world_from_ref[2, 0] * xc + world_from_ref[2, 1] * yc + world_from_ref[2, 2] * z + world_from_ref[2, 3]
+            for i in range(D.shape[0]):
+                T = Ts[i]
+                xo = T[0, 0] * X + T[0, 1] * Y + T[0, 2] * Z + T[0, 3]
+                yo = T[1, 0] * X + T[1, 1] * Y + T[1, 2] * Z + T[1, 3]
+                zo = T[2, 0] * X + T[2, 1] * Y + T[2, 2] * Z + T[2, 3]
+                if zo <= 0:
+                    continue
+                uo = int(np.rint(Ks[i, 0, 0] * xo / zo + Ks[i, 0, 2]))
+                vo = int(np.rint(Ks[i, 1, 1] * yo / zo + Ks[i, 1, 2]))
+                if uo < 0 or vo < 0 or uo >= sizes[i, 0] or vo >= sizes[i, 1]:
+                    continue
+                do = D[i, vo, uo]
+                if do > 0 and abs(do - zo) <= tol * zo:
+                    count[v, u] += 1
+                    dsum[v, u] += z * do / zo  # the other view's depth, along our ray
+    return count, dsum
 
 
 def filter_depth(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView, np.ndarray]], tol: float,

@@ -9,7 +9,6 @@ All K here use the array-index pixel convention (see dense.views).
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -42,8 +41,14 @@ def _apply(H: np.ndarray, pts_h: np.ndarray) -> np.ndarray:
     return q[:2] / q[2]
 
 
-def rectify(K_ref, cam_from_world_ref, size_ref, K_src, cam_from_world_src, size_src) -> RectifiedPair | None:
-    """Rectify a pair so that the reference is the left camera; None when the pair rectifies badly."""
+def rectify(K_ref, cam_from_world_ref, size_ref, K_src, cam_from_world_src, size_src,
+            near: float = 0.0) -> RectifiedPair | None:
+    """Rectify a pair so that the reference is the left camera; None when the pair rectifies badly.
+
+    The canvas spans the reference rows and, in x, the reference columns plus what a match can reach to
+    their left: down to f B / near px when `near` > 0 (the partner's columns right of the reference are
+    never matched and are cut).
+    """
     R1, R2 = cam_from_world_ref[:3, :3], cam_from_world_src[:3, :3]
     c1 = -R1.T @ cam_from_world_ref[:3, 3]
     c2 = -R2.T @ cam_from_world_src[:3, 3]
@@ -65,7 +70,9 @@ def rectify(K_ref, cam_from_world_ref, size_ref, K_src, cam_from_world_src, size
         return None
     K0 = np.array([[f, 0, 0], [0, f, 0], [0, 0, 1.0]])
     p1, p2 = _apply(K0 @ M1, c_ref), _apply(K0 @ M2, c_src)
-    x0, x1 = min(p1[0].min(), p2[0].min()), max(p1[0].max(), p2[0].max())
+    x0, x1 = min(p1[0].min(), p2[0].min()), p1[0].max()
+    if near > 0:
+        x0 = max(x0, p1[0].min() - f * B / near - 2)
     y0, y1 = p1[1].min(), p1[1].max()
     w, h = int(np.ceil(x1 - x0)) + 1, int(np.ceil(y1 - y0)) + 1
     if w * h > MAX_CANVAS_GROWTH * size_ref[0] * size_ref[1]:
@@ -141,7 +148,7 @@ def pair_depth(img_ref: np.ndarray, img_src: np.ndarray, K_ref, cam_from_world_r
     reference optical axis, in world units.
     """
     h, w = img_ref.shape[:2]
-    pair = rectify(K_ref, cam_from_world_ref, (w, h), K_src, cam_from_world_src, img_src.shape[1::-1])
+    pair = rectify(K_ref, cam_from_world_ref, (w, h), K_src, cam_from_world_src, img_src.shape[1::-1], near)
     if pair is None:
         return None
     W, H = pair.size
@@ -164,6 +171,17 @@ def pair_depth(img_ref: np.ndarray, img_src: np.ndarray, K_ref, cam_from_world_r
     return depth.astype(np.float32)
 
 
+def _nanmedian0(D: np.ndarray) -> np.ndarray:
+    """np.nanmedian(D, axis=0) for a few layers, without a warning per all-NaN pixel (NaN there)."""
+    S = np.sort(D, axis=0)  # NaN last
+    k = np.isfinite(D).sum(0)
+    lo = np.take_along_axis(S, np.maximum((k - 1) // 2, 0)[None], 0)[0]
+    hi = np.take_along_axis(S, np.maximum(k // 2, 0)[None], 0)[0]
+    out = 0.5 * (lo + hi)
+    out[k == 0] = np.nan
+    return out
+
+
 def combine_pairs(depths: list[np.ndarray], tol: float) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel consensus of pairwise depths (N, H, W): (depth (H, W) float32, confidence (H, W) float32).
 
@@ -173,9 +191,8 @@ def combine_pairs(depths: list[np.ndarray], tol: float) -> tuple[np.ndarray, np.
     """
     D = np.stack(depths).astype(np.float32)
     n = D.shape[0]
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels: median NaN, handled below
-        med = np.nanmedian(D, axis=0) if n > 1 else D[0]
+    with np.errstate(all="ignore"):
+        med = _nanmedian0(D) if n > 1 else D[0]
         agree = np.abs(D - med) <= tol * med
         cnt = agree.sum(0)
         depth = np.where(cnt > 0, np.nansum(np.where(agree, D, 0), 0) / np.maximum(cnt, 1), np.nan)
