@@ -120,6 +120,9 @@ def _reconstruct(run: JobRun, photos: Path, extra: list | None = None) -> Path |
     summ = run.score("sfm", lambda: ev.sfm_model_summary(Workspace(ws).sparse_dir))
     if summ:
         run.result["sfm"], run.est = summ
+        from ..video_io import IMAGE_SUFFIXES
+
+        run.result["sfm"]["photos"] = sum(1 for f in Path(photos).iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
     return ws if out.status == "ok" or (ws / "sparse").exists() else None
 
 
@@ -153,8 +156,17 @@ def derive_speed(result: dict) -> dict:
     result.setdefault("speed", {}).update(
         sfm_s=round(sfm, 2), dense_mesh_s=round(dense, 2), bare_pycolmap_s=round(bare, 2),
         sfm_over_bare=round(sfm / bare, 3), dense_mesh_over_bare=round(dense / bare, 3) if dense else None,
-        reconstruct_over_bare=round(rec["wall_s"] / bare, 3))
+        reconstruct_over_bare=round((sfm + dense) / bare, 3))
     return result
+
+
+def _stage_wall(ws: Path, stage: str) -> float | None:
+    """wall_s of a stage in a workspace manifest (the run that made it, even when this call skipped it)."""
+    try:
+        rec = json.loads((Path(ws) / "manifest.json").read_text())["stages"][stage]
+    except (OSError, ValueError, KeyError):
+        return None
+    return rec.get("wall_s") if rec.get("status") == "done" else None
 
 
 def _mesh_path(ws: Path | None) -> Path | None:
@@ -314,8 +326,9 @@ def _fuse_synthetic(run: JobRun, scene_dir: Path, truth) -> None:
         video_cams = [(truth.K_video, np.linalg.inv(T), *truth.video_size) for T in truth.video_world_from_cam]
         run.result["rgbd"]["mesh"] = run.score("rgbd_mesh", ev.mesh_vs_truth, ws / "mesh" / "scene.ply",
                                                truth.scene_ply, (1.0, R, t), cameras=video_cams[::3])
-    if out.wall_s > 0:
-        run.result.setdefault("speed", {})["fuse_fps"] = round(truth.video_world_from_cam.shape[0] / out.wall_s, 2)
+    wall = _stage_wall(ws, "fuse") or out.wall_s
+    if wall:
+        run.result.setdefault("speed", {})["fuse_fps"] = round(truth.video_world_from_cam.shape[0] / wall, 2)
 
 
 # ---- real photo sets and RGB-D sequences --------------------------------------------------------
@@ -354,5 +367,5 @@ def _rgbd(run: JobRun) -> None:
         res = run.score("rgbd", ev.rgbd_trajectory_errors, traj, gt)
         if res:
             run.result["rgbd"] = res[0]
-            n = res[0]["frames"]
-            run.result.setdefault("speed", {})["fuse_fps"] = round(n / out.wall_s, 2) if out.wall_s else None
+            wall = _stage_wall(ws, "fuse") or out.wall_s
+            run.result.setdefault("speed", {})["fuse_fps"] = round(res[0]["frames"] / wall, 2) if wall else None

@@ -35,7 +35,7 @@ COLUMNS = [
     # (header, function of a result -> text)
     ("dataset", lambda r: r["name"]),
     ("status", lambda r: r.get("status", "?") + (f" ({', '.join(r['failed_steps'])})" if r.get("failed_steps") else "")),
-    ("registered", lambda r: (f"{_g(r, 'sfm', 'registered')}/{_g(r, 'scene', 'photos') or _g(r, 'cameras', 'n_true') or '?'}"
+    ("registered", lambda r: (f"{_g(r, 'sfm', 'registered')}/{_g(r, 'sfm', 'photos') or _g(r, 'scene', 'photos') or '?'}"
                               if _g(r, "sfm", "registered") is not None else "-")),
     ("reproj px", lambda r: _f(_g(r, "sfm", "mean_reprojection_error_px"), ".3f")),
     ("rot err deg", lambda r: _f(_g(r, "cameras", "median_rotation_error_deg"), ".3f")),
