@@ -56,6 +56,7 @@ COLUMNS = [
     ("x bare pycolmap", lambda r: _f(_g(r, "speed", "sfm_over_bare"), ".2f")),
     ("dense+mesh s", lambda r: _f(_g(r, "speed", "dense_mesh_s"), ".1f")),
     ("dense+mesh x bare", lambda r: _f(_g(r, "speed", "dense_mesh_over_bare"), ".2f")),
+    ("track fps", lambda r: _f(_g(r, "speed", "track_fps"), ".1f")),
     ("composite fps", lambda r: _f(_g(r, "speed", "composite_fps"), ".1f")),
     ("x decode+encode", lambda r: _f(_g(r, "speed", "composite_over_decode_encode"), ".1f")),
     ("fuse fps", lambda r: _f(_g(r, "speed", "fuse_fps"), ".1f")),
