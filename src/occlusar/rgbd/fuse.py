@@ -58,6 +58,9 @@ class FuseConfig:
     model_every: int = 1
     """Raycast the model map every N tracked frames (frames between are tracked against the last map,
     at its pose); 1 = every frame, as KinectFusion."""
+    constant_velocity: bool = False
+    """Always also try ICP from the previous pose times the last frame-to-frame motion (else only when the
+    previous-pose start fails or ends with a residual above half of `icp.max_rms`), keep the better."""
     icp: ICPConfig = field(default_factory=ICPConfig)
     """Point-to-plane ICP settings."""
     bilateral: bool = True
@@ -134,6 +137,7 @@ class Tracker:
         self.world_from_last: np.ndarray | None = None
         self._model = None  # (world_from_ref, vertices, normals) of the last raycast
         self._since_raycast = 0
+        self._velocity = np.eye(4)  # prev_from_cam of the last tracked step
         self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0}
 
     def step(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -152,14 +156,23 @@ class Tracker:
         self._since_raycast += 1
         t1 = time.perf_counter()
         src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K, len(self.cfg.icp.iterations))
-        # initial guess: the previous frame's pose (ref_from_prev), as KinectFusion
-        res = icp(src, Vt, Nt, self.Km, invert(ref) @ self.world_from_last, self.cfg.icp)
+        # initial guess: the previous frame's pose (KinectFusion); when that does not converge cleanly, retry
+        # from the constant-velocity prediction and keep the better of the two
+        prev = np.eye(4) if ref is self.world_from_last else invert(ref) @ self.world_from_last
+        res = icp(src, Vt, Nt, self.Km, prev, self.cfg.icp)
+        if self.cfg.constant_velocity or not res.ok or res.rms > 0.5 * self.cfg.icp.max_rms:
+            alt = icp(src, Vt, Nt, self.Km, prev @ self._velocity, self.cfg.icp)
+            if (alt.ok, alt.inlier_fraction - alt.rms / self.cfg.icp.max_rms) > \
+                    (res.ok, res.inlier_fraction - res.rms / self.cfg.icp.max_rms):
+                res = alt
         t2 = time.perf_counter()
         self.timing["raycast_s"] += t1 - t
         self.timing["icp_s"] += t2 - t1
         if not res.ok:
+            self._velocity = np.eye(4)
             return None, res.reason
         world_from_cam = ref @ res.ref_from_cam
+        self._velocity = invert(self.world_from_last) @ world_from_cam
         self._integrate(depth, rgb, world_from_cam)
         return world_from_cam, ""
 

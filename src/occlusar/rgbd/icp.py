@@ -180,8 +180,9 @@ class ICPConfig:
     """... and translates less than this (metres)."""
     min_inlier_fraction: float = 0.15
     """Tracking fails when fewer of the frame's valid pixels find a correspondence at the finest level."""
-    max_rms: float = 0.02
-    """Tracking fails when the finest level's RMS point-to-plane residual exceeds this (metres)."""
+    max_rms: float = 0.04
+    """Tracking fails when the finest level's RMS point-to-plane residual exceeds this (metres). Real Kinect
+    frames with motion blur reach 2-2.5 cm (tum_fr1_rpy) while tracked well; a lost frame is far above."""
 
 
 @dataclass(frozen=True)
@@ -213,7 +214,7 @@ def icp(source_pyramid: list, target_vertices: np.ndarray, target_normals: np.nd
         dist = cfg.dist_threshold * 2.0**lvl  # coarse levels reach further, fine levels reject more
         for _ in range(cfg.iterations[lvl]):
             A, b, n_in, err2 = _accumulate(Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy,
-                                           dist, cos_thr, cfg.huber)
+                                           dist, cos_thr, cfg.huber * 2.0**lvl)
             total_iters += 1
             if n_in < 6:
                 break
