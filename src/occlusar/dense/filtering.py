@@ -61,13 +61,13 @@ def consistency(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView
                                D, Ks, Ts, sizes, float(tol))
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)  # no parallel=True: numba's OpenMP layer next to Open3D's crashed Poisson (SIGSEGV)
 def _consistency_kernel(depth, K, world_from_ref, D, Ks, Ts, sizes, tol):  # pragma: no cover - compiled
     h, w = depth.shape
     count = np.zeros((h, w), np.int32)
     dsum = np.zeros((h, w), np.float64)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    for v in numba.prange(h):
+    for v in range(h):
         for u in range(w):
             z = depth[v, u]
             if not (z > 0):

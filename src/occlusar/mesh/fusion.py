@@ -100,5 +100,5 @@ def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.
     dist, _ = cKDTree(pts).query(np.asarray(mesh.vertices), distance_upper_bound=trim_voxels * voxel_size * 2)
     bad = (dist > trim_voxels * voxel_size) | (dens < np.quantile(dens, density_quantile))
     mesh.remove_vertices_by_mask(bad)
-    log.info("poisson depth %d: %d faces after trimming", depth, len(mesh.triangles))
+    log.debug("poisson depth %d: %d faces after trimming", depth, len(mesh.triangles))
     return mesh

@@ -134,8 +134,13 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
         raise StageFailed("TSDF fusion produced an empty mesh (try a lower weight threshold or --quality high)")
     mesh, stats = filter_mesh(mesh, cfg.long_edge_factor, cfg.min_component_fraction, cfg.smooth_iterations,
                               cfg.max_faces)
-    if not cfg.colors:
-        mesh.vertex_colors.clear() if hasattr(mesh.vertex_colors, "clear") else None
+    import open3d as o3d
+
+    if cfg.colors:
+        mesh.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0))
+    else:
+        mesh.vertex_colors = o3d.utility.Vector3dVector()
+    mesh.triangle_normals = o3d.utility.Vector3dVector()  # OBJ cannot store them; vertex normals stay
     ws.mesh_dir.mkdir(parents=True, exist_ok=True)
     write_mesh(mesh, ws.scene_ply, ws.scene_obj)
     stats.update(voxel_size=voxel, views=len(frames))
