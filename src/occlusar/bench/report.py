@@ -54,6 +54,7 @@ COLUMNS = [
     ("RGB-D ATE cm", lambda r: _f(_g(r, "rgbd", "ate_rmse_m"), ".2f", 100)),
     ("SfM s", lambda r: _f(_g(r, "speed", "sfm_s"), ".1f")),
     ("x bare pycolmap", lambda r: _f(_g(r, "speed", "sfm_over_bare"), ".2f")),
+    ("bare registered", lambda r: str(_g(r, "bare_pycolmap", "registered", default="-"))),
     ("dense+mesh s", lambda r: _f(_g(r, "speed", "dense_mesh_s"), ".1f")),
     ("dense+mesh x bare", lambda r: _f(_g(r, "speed", "dense_mesh_over_bare"), ".2f")),
     ("track fps", lambda r: _f(_g(r, "speed", "track_fps"), ".1f")),
@@ -204,7 +205,9 @@ def previews(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
     comp = root / f"{variant}.mp4"
     ious = _g(result, "occlusion", variant, "iou_per_frame")
     if comp.exists() and base.exists() and ious:
-        k = len(ious) // 2
+        # the frame where ignoring occlusion is most wrong: there the difference shows
+        base_ious = _g(result, "occlusion", "composite_no_occlusion", "iou_per_frame") or ious
+        k = int(np.argmin(base_ious)) if base_ious else len(ious) // 2
         a, b = _frame_at(base, k), _frame_at(comp, k)
         if a is not None and b is not None:
             p = fdir / f"{name}_before_after.jpg"
@@ -219,7 +222,7 @@ def previews(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
         out.append((f"depth map {prev[0].name}", p))
     mesh = root / "ws" / "mesh" / "scene.ply"
     if mesh.exists():
-        img = _mesh_preview(mesh)
+        img = _mesh_preview(mesh, root / "ws" / "sparse")
         if img is not None:
             p = fdir / f"{name}_mesh.png"
             with atomic_path(p) as tmp:
@@ -228,22 +231,25 @@ def previews(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
     return out
 
 
-def _mesh_preview(mesh_path: Path, size=(640, 480)) -> np.ndarray | None:
-    """Shaded rendering of a mesh from a camera looking at its centre from its -y side, slightly above."""
+def _mesh_preview(mesh_path: Path, sparse_dir: Path, width: int = 640) -> np.ndarray | None:
+    """Shaded rendering of a mesh seen from the first registered photo of the SfM model (same frame)."""
     try:
         import trimesh
 
         from ..render.offscreen import Renderer
-        from ..synth.scene import look_at
+        from ..sfm.colmap_adapter import read_model
 
+        model = read_model(sparse_dir)
+        im = model.images[min(model.images)]
+        cam = model.cameras[im.camera_id]
+        f = width / cam.width
+        K = np.diag([f, f, 1.0]) @ cam.K
+        size = (width, int(round(cam.height * f)))
         m = trimesh.load(mesh_path, force="mesh")
         m.visual = trimesh.visual.ColorVisuals(m, face_colors=[200, 200, 200, 255])
-        c, ext = m.bounding_box.centroid, float(np.max(m.extents))
-        world_from_cam = look_at(c + np.array([0.0, -1.2, -0.6]) * ext, c, up=(0.0, -1.0, 0.0))
-        K = np.array([[500.0, 0, size[0] / 2], [0, 500.0, size[1] / 2], [0, 0, 1]])
         with Renderer(*size) as r:
             r.add_mesh("mesh", m)
-            rgb, _ = r.render(K, np.linalg.inv(world_from_cam), *size)
+            rgb, _ = r.render(K, im.cam_from_world, *size)
         return rgb
     except Exception as e:  # noqa: BLE001 - a preview is optional
         log.warning("mesh preview failed: %s", e)
