@@ -26,7 +26,6 @@ sys.path.insert(0, str(ROOT / "src"))
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from occlusar.bench.runner import run_cli  # noqa: E402
-from occlusar.dense.pipeline import run_dense  # noqa: E402
 from occlusar.dense.truth import observed_mesh_metrics, observed_truth_samples, truth_workspace  # noqa: E402
 from occlusar.metrics import align_similarity, mesh_metrics  # noqa: E402
 from occlusar.sfm.colmap_adapter import read_model  # noqa: E402
@@ -59,6 +58,21 @@ def aligned_mesh(ws: Workspace, truth):
     return mesh, {"registered": len(names), "centre_residual_median_m": round(float(np.median(resid)), 4)}
 
 
+def dense_in_child(ws_root: Path, quality: str) -> tuple[float, float]:
+    """Run the dense stages in a child process; (wall s, peak RSS MB of that process alone)."""
+    import subprocess
+
+    code = ("import sys; sys.path.insert(0, %r); from occlusar.workspace import Workspace; "
+            "from occlusar.dense.pipeline import run_dense; run_dense(Workspace(%r), %r)"
+            % (str(ROOT / "src"), str(ws_root), quality))
+    t0 = time.perf_counter()
+    p = subprocess.Popen([sys.executable, "-c", code])
+    _, status, usage = os.wait4(p.pid, 0)
+    if status != 0:
+        sys.exit(f"dense stages failed (status {status})")
+    return time.perf_counter() - t0, usage.ru_maxrss / 1024.0
+
+
 def main() -> None:
     import trimesh
 
@@ -81,10 +95,11 @@ def main() -> None:
     if a.poses in ("truth", "both"):
         ws = Workspace(a.out / "ws_truth")
         truth_workspace(scene, ws)
-        t0 = time.perf_counter()
-        run = run_dense(ws, a.quality)
-        report["truth_poses"] = {"dense_mesh_s": round(time.perf_counter() - t0, 1),
-                                 "stage_s": {k: round(v, 1) for k, v in run.times.items()},
+        wall, peak_mb = dense_in_child(ws.root, a.quality)
+        ws = Workspace(ws.root)
+        stages = {k: v["wall_s"] for k, v in json.loads(ws.manifest_path.read_text())["stages"].items()}
+        report["truth_poses"] = {"dense_mesh_s": round(wall, 1), "dense_mesh_peak_rss_mb": round(peak_mb, 1),
+                                 "stage_s": stages, "mesh": ws.stage("mesh").stats,
                                  **score(trimesh.load(ws.scene_ply, process=False), true, observed)}
     if a.poses in ("sfm", "both"):
         wsdir = a.out / "ws_sfm"
