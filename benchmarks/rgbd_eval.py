@@ -68,6 +68,7 @@ def eval_synth(root: Path, ws_dir: Path, generate: int) -> dict:
     mesh.apply_transform(se3(R, t))
     mm = mesh_metrics(mesh, trimesh.load(str(root / "truth" / "scene.ply"), force="mesh", process=False),
                       n_samples=60_000)
+    mm_seen = seen_region_fscore(root, mesh, Pg)
     # composite: virtual objects (truth frame) -> fused frame via the first frame's true pose
     fused_from_truth = invert(Pg[0])
     objs = [load_virtual(p, Placement(matrix=tuple(map(tuple, fused_from_truth))))
@@ -86,9 +87,41 @@ def eval_synth(root: Path, ws_dir: Path, generate: int) -> dict:
         if tr.any() or pr.any():
             ious.append(mask_iou(pr, tr))
     return {"fuse": res.stats, "ate_m": ate, "mesh": {k: v for k, v in mm.items() if "cm" in k or "_m" in k},
+            "mesh_seen_region": mm_seen,
             "occlusion_iou_pooled": pooled_iou(preds, trues), "occlusion_iou_mean": float(np.mean(ious)),
             "occlusion_iou_min": float(np.min(ious)), "composite_fps": round(len(preds) / t_comp, 2),
             "composite": comp.stats}
+
+
+def seen_region_fscore(root: Path, mesh_truth_frame, Pg: np.ndarray, d: float = 0.02, n: int = 60_000) -> dict:
+    """Precision/recall/F at d where recall counts only true-surface samples some frame saw (truth depth).
+
+    The whole-scene recall is bounded by what the camera path looks at; this one is not.
+    """
+    import trimesh
+
+    from occlusar.geometry import project
+    from occlusar.metrics import _surface_distance
+    from occlusar.synth.generate import read_truth, read_truth_depth
+
+    truth = read_truth(root)
+    true_mesh = trimesh.load(str(truth.scene_ply), force="mesh", process=False)
+    rng = np.random.default_rng(0)
+    pts, _ = trimesh.sample.sample_surface(true_mesh, n, seed=rng)
+    seen = np.zeros(len(pts), bool)
+    w, h = truth.video_size
+    for i in range(0, len(Pg), 4):
+        uv, z = project(truth.K_video, invert(Pg[i]), pts)
+        u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        ok = (z > 0) & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+        depth = read_truth_depth(truth, i)
+        ok[ok] &= np.abs(depth[v[ok], u[ok]] - z[ok]) < 0.01
+        seen |= ok
+    pred_pts, _ = trimesh.sample.sample_surface(mesh_truth_frame, n, seed=rng)
+    precision = float(np.mean(_surface_distance(np.asarray(pred_pts), true_mesh) <= d))
+    recall = float(np.mean(_surface_distance(np.asarray(pts[seen]), mesh_truth_frame) <= d))
+    return {"seen_fraction_of_scene": float(seen.mean()), f"precision@{d * 100:g}cm": precision,
+            f"recall_seen@{d * 100:g}cm": recall, f"fscore_seen@{d * 100:g}cm": 2 * precision * recall / (precision + recall)}
 
 
 def eval_tum(root: Path, ws_dir: Path) -> dict:

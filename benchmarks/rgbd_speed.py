@@ -52,8 +52,8 @@ def resized_copy(seq, out: Path, width: int, height: int, n: int) -> Path:
     return out
 
 
-def fuse_speed(rgbd: Path, n: int) -> dict:
-    cfg = FuseConfig(rgbd=rgbd, max_frames=n)
+def fuse_speed(rgbd: Path, n: int, **kw) -> dict:
+    cfg = FuseConfig(rgbd=rgbd, max_frames=n, **kw)
     seq = open_sequence(cfg)
     track_and_fuse(seq, FuseConfig(rgbd=rgbd, max_frames=3))  # numba compile / warm-up
     _, _, _, stats = track_and_fuse(seq, cfg)
@@ -107,10 +107,12 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     a = ap.parse_args()
     seq = open_sequence(FuseConfig(rgbd=a.rgbd))
-    rows = {f"{seq.width}x{seq.height}": fuse_speed(a.rgbd, a.frames)}
+    rows = {f"{seq.width}x{seq.height}": fuse_speed(a.rgbd, a.frames),
+            f"{seq.width}x{seq.height}, model every 2nd frame": fuse_speed(a.rgbd, a.frames, model_every=2)}
     with tempfile.TemporaryDirectory() as tmp:
         small = resized_copy(seq, Path(tmp) / "small", 170, 128, a.frames)
         rows["170x128"] = fuse_speed(small, a.frames)
+        rows["170x128, 2 cm voxels"] = fuse_speed(small, a.frames, voxel_size=0.02)
     for k, v in rows.items():
         print(f"fuse {k}: {json.dumps(v)}")
     gt = a.rgbd / "groundtruth.txt"

@@ -54,7 +54,8 @@ class FuseConfig:
     mesh_weight_threshold: float = 3.0
     """Mesh only voxels observed by at least this many frames (0 keeps single-view surfaces)."""
     model_scale: float = 0.5
-    """Resolution of the raycast model map that frames are tracked against, relative to the frames."""
+    """Resolution of the raycast model map that frames are tracked against, relative to the frames (the map
+    is kept at least 160 px wide)."""
     model_every: int = 1
     """Raycast the model map every N tracked frames (frames between are tracked against the last map,
     at its pose); 1 = every frame, as KinectFusion."""
@@ -130,7 +131,10 @@ class Tracker:
     def __init__(self, seq: RGBDSequence, cfg: FuseConfig):
         self.cfg, self.K = cfg, seq.K
         self.vol = TSDFVolume(cfg.voxel_size, cfg.trunc_voxels, cfg.max_depth)
-        self.wm, self.hm = max(8, round(seq.width * cfg.model_scale)), max(8, round(seq.height * cfg.model_scale))
+        # the model map: model_scale of the frame, but not under 160 px wide (at the study's 170x128 a half-size
+        # map of 85x64 lost the second frame of tum_fr1_rpy)
+        scale = min(1.0, max(cfg.model_scale, 160 / seq.width))
+        self.wm, self.hm = round(seq.width * scale), round(seq.height * scale)
         sx, sy = self.wm / seq.width, self.hm / seq.height
         self.Km = np.array([[seq.K[0, 0] * sx, 0, (seq.K[0, 2] + 0.5) * sx - 0.5],
                             [0, seq.K[1, 1] * sy, (seq.K[1, 2] + 0.5) * sy - 0.5], [0, 0, 1.0]])

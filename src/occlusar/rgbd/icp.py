@@ -164,10 +164,10 @@ def twist_to_se3(xi: np.ndarray) -> np.ndarray:
 class ICPConfig:
     """Point-to-plane ICP settings."""
 
-    iterations: tuple[int, ...] = (0, 5, 8)
-    """Gauss-Newton iterations per pyramid level, fine to coarse (the length is the number of levels). The
-    finest level only scores the result by default: the model map is raycast at half size, and iterating
-    there too cost 60 % more ICP time for the same ATE on tum_fr1_rpy (1.36 vs 1.33 cm)."""
+    iterations: tuple[int, ...] = (3, 5, 8)
+    """Gauss-Newton iterations per pyramid level, fine to coarse (the length is the number of levels).
+    Iterating at the finest level matters on clean-geometry scenes (synthetic ATE 2.9 mm with (0, 5, 8),
+    2.0 mm with (4, 5, 8)); on tum_fr1_rpy it made no difference (1.33-1.37 cm)."""
     dist_threshold: float = 0.10
     """Correspondences further apart than this (metres) are rejected at the finest level (x2 per coarser level)."""
     angle_threshold_deg: float = 30.0
