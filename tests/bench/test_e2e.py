@@ -12,7 +12,7 @@ def test_synthetic_pipeline_end_to_end(tmp_path):
               options={"seed": 1, "photos": 12, "frames": 30, "width": 480, "height": 360, "rgbd_noise": False})
     r = run_job(job, tmp_path)
     steps = r["steps"]
-    for s in ("synth", "reconstruct", "track", "composite_true_mesh", "composite_no_occlusion"):
+    for s in ("synth", "reconstruct", "track", "composite", "composite_true_mesh", "composite_no_occlusion"):
         assert steps[s]["status"] == "ok", (s, steps[s])
     # SfM: every photo registered, cameras right after a similarity alignment
     assert r["sfm"]["registered"] == 12
@@ -30,7 +30,8 @@ def test_synthetic_pipeline_end_to_end(tmp_path):
     assert occ["composite_true_mesh"]["pooled_iou"] > 0.9
     assert occ["composite_true_mesh"]["boundary_iou"] > 0.6
     assert occ["composite_no_occlusion"]["pooled_iou"] < occ["composite_true_mesh"]["pooled_iou"] - 0.1
-    # with the reconstructed mesh, once reconstruct produces one
-    if steps["composite"]["status"] == "ok":
-        assert occ["composite"]["pooled_iou"] > 0.8
-        assert r["mesh"]["fscore@5cm"] > 0.5
+    # the whole pipeline: reconstructed mesh (measured 0.69 F@2cm, 0.3 cm accuracy) as the occluder
+    assert steps["composite"]["status"] == "ok", steps["composite"]
+    assert r["mesh"]["fscore@2cm"] > 0.6 and r["mesh"]["accuracy_m"] < 0.01
+    assert occ["composite"]["pooled_iou"] > 0.88
+    assert occ["composite"]["pooled_iou"] > occ["composite_no_occlusion"]["pooled_iou"] + 0.15
