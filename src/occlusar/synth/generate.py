@@ -8,8 +8,8 @@ principal point). For OpenCV's convention (pixel centres at integers) subtract 0
 Colour comes from pyrender (4x multisampled, resolved by averaging: unbiased). True depth and the
 occlusion masks are ray cast exactly through the pixel centres (Open3D), NOT read from pyrender's depth
 buffer: pyrender blits its 4x multisampled depth with GL_NEAREST, i.e. takes sample 0, which on Mesa
-llvmpipe lies at (+0.375, +0.875) px from the pixel's top-left corner, so its depth maps are offset by
-(-0.125, +0.375) px from the colour image. `tests/synth/test_generate.py` checks both numerically.
+llvmpipe lies at (+0.375, +0.875) px from the pixel's top-left corner: its depth is sampled 0.125 px left
+of and 0.375 px below the pixel centre (silhouettes in it appear shifted by (+0.125, -0.375) px). `tests/synth/test_generate.py` checks both numerically.
 """
 
 from __future__ import annotations
