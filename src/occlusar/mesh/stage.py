@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import logging
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
 from ..console import progress
 from ..errors import InputError, StageFailed
 from ..workspace import Workspace
@@ -98,10 +99,13 @@ def write_mesh(mesh, ply: Path, obj: Path) -> None:
     import open3d as o3d
 
     for path in (ply, obj):
-        with atomic_path(path) as tmp:
+        # write under the final name in a scratch folder (the OBJ header records the name), then rename
+        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".tmp-") as tmp_dir:
+            tmp = Path(tmp_dir) / path.name
             if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, write_vertex_normals=True,
                                               write_vertex_colors=True, print_progress=False):
                 raise StageFailed(f"could not write {path}")
+            os.replace(tmp, path)
 
 
 def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
