@@ -3,7 +3,6 @@
 Asserts on the accuracy of the mesh against the true surface, on the outputs, and on resuming.
 """
 
-import numpy as np
 import pytest
 import trimesh
 
