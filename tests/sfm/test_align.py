@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from occlusar.dense.undistort import upstream_fingerprint
 from occlusar.errors import InputError, StageFailed
 from occlusar.geometry import camera_center, invert, se3
 from occlusar.sfm.align import AlignConfig, read_reference_centres, run_alignment, similarity_to_reference
@@ -32,7 +33,9 @@ def test_alignment_moves_model_into_reference_frame(tmp_path):
     s, R, t = 2.0, Rotation.from_euler("xyz", [20, -40, 90], degrees=True).as_matrix(), np.array([1.0, 2, 3])
     ref = {im.name: (se3(np.eye(3), s * R @ im.center + t)).tolist() for im in model.images.values()}
     (tmp_path / "ref.json").write_text(json.dumps(ref))
+    before = upstream_fingerprint(ws)
     res = run_alignment(ws, AlignConfig(str(tmp_path / "ref.json")))
+    assert upstream_fingerprint(ws) != before  # dense stages redo their work in the aligned frame
     assert res.num_used == 5 and abs(res.scale - 2.0) < 1e-9 and res.rmse < 1e-9
     aligned = read_model(ws.sparse_dir)
     for iid, im in aligned.images.items():

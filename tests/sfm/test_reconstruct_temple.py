@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from occlusar.dense.pipeline import DENSE_STAGES
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par
 
@@ -66,6 +67,7 @@ def test_temple_seven_views(shared_datasets, tmp_path):
     t0 = time.perf_counter()
     again = subprocess.run(_cmd(photos, ws), capture_output=True, text=True, timeout=60)
     assert again.returncode == 0
-    assert again.stdout.count("skipped (done)") == 6
+    # every stage skipped: the 6 SfM stages and the dense + mesh stages
+    assert again.stdout.count("skipped (done)") == 6 + len(DENSE_STAGES)
     assert time.perf_counter() - t0 < 10
     assert (ws / "pairs.txt").read_text().count("\n") == 21

@@ -27,9 +27,15 @@ class UndistortResult:
 
 
 def upstream_fingerprint(ws: Workspace) -> str:
-    """Fingerprint of the SfM result this stage reads (the mapping stage, else the sparse files)."""
+    """Fingerprint of the SfM result this stage reads (mapping [+ alignment], else the sparse files).
+
+    The alignment stage rewrites sparse/ in another frame, so it is part of the identity when it ran.
+    """
     rec = ws.stage(UPSTREAM)
     if rec is not None and rec.status == "done":
+        aligned = ws.stage("alignment")
+        if aligned is not None and aligned.status == "done":
+            return rec.fingerprint + "+" + aligned.fingerprint
         return rec.fingerprint
     from ..workspace import fingerprint_files
 
