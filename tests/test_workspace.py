@@ -52,3 +52,14 @@ def test_atomic_path_keeps_old_on_failure(tmp_path):
     with atomic_path(p) as tmp:
         tmp.write_text("new")
     assert p.read_text() == "new"
+
+
+def test_require_names_the_missing_stage(tmp_path):
+    ws = Workspace(tmp_path)
+    with pytest.raises(InputError, match="run the depth filter stage before meshing"):
+        ws.require("depth_filter", "meshing")
+    t0 = ws.begin("depth_filter", {}, {})
+    with pytest.raises(InputError):
+        ws.require("depth_filter")  # running, not done
+    ws.finish("depth_filter", t0, {})
+    assert ws.require("depth_filter").status == "done"

@@ -250,6 +250,14 @@ class Workspace:
         rec = self._manifest["stages"].get(name)
         return StageRecord(**rec) if rec else None
 
+    def require(self, name: str, what: str | None = None) -> StageRecord:
+        """The record of stage `name`, which must be done; else InputError naming the stage to run first."""
+        rec = self.stage(name)
+        if rec is None or rec.status != "done":
+            raise InputError(f"run the {name.replace('_', ' ')} stage before {what or 'this one'} "
+                             f"(workspace {self.root})")
+        return rec
+
     def is_done(self, name: str, config: Mapping, inputs: Mapping) -> bool:
         """True when stage `name` finished with this config and these input fingerprints, outputs present."""
         rec = self.stage(name)

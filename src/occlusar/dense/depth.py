@@ -185,9 +185,7 @@ class DepthResult:
 
 def run_depth(ws: Workspace, cfg: DenseConfig, force: bool = False) -> DepthResult:
     """Depth maps of every registered view; views already done with this config are kept (resume)."""
-    up = ws.stage("undistort")
-    if up is None or up.status != "done":
-        raise InputError("run the undistort stage before depth estimation")
+    up = ws.require("undistort", "depth estimation")
     inputs = {"undistort": up.fingerprint}
     scene = load_scene(ws, cfg)
     names = sorted(scene.views)

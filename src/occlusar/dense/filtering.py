@@ -16,7 +16,7 @@ import numba
 import numpy as np
 
 from ..console import progress
-from ..errors import InputError, StageFailed
+from ..errors import StageFailed
 from ..workspace import Workspace
 from .config import DenseConfig
 from .depth import load_depth, load_scene, save_depth
@@ -116,9 +116,7 @@ class FilterResult:
 
 def run_depth_filter(ws: Workspace, cfg: DenseConfig, force: bool = False) -> FilterResult:
     """Filter every view's depth by geometric consistency; writes filtered npz files and PNG previews."""
-    up = ws.stage("depth")
-    if up is None or up.status != "done":
-        raise InputError("run the depth stage before depth filtering")
+    up = ws.require("depth", "depth filtering")
     inputs = {"depth": up.fingerprint}
     scene = load_scene(ws, cfg)
     names = sorted(scene.views)

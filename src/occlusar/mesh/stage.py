@@ -110,9 +110,7 @@ def write_mesh(mesh, ply: Path, obj: Path) -> None:
 
 def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
     """Fuse, filter and export the scene mesh."""
-    up = ws.stage("depth_filter")
-    if up is None or up.status != "done":
-        raise InputError("run the depth filter stage before meshing")
+    up = ws.require("depth_filter", "meshing")
     inputs = {"depth_filter": up.fingerprint}
     if not force and ws.is_done(STAGE, cfg, inputs):
         return MeshResult(ws.scene_ply, ws.scene_obj, ws.stage(STAGE).stats, True)
