@@ -22,14 +22,14 @@ from pathlib import Path
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
-def plain_decode_encode(video: Path, out: Path) -> dict:
+def plain_decode_encode(video: Path, out: Path, preset: str) -> dict:
     from occlusar.video_io import VideoWriter, open_frames
 
     src = open_frames(video)
     t_dec = t_enc = 0.0
     n = 0
     t0 = time.perf_counter()
-    with VideoWriter(out, src.fps, src.width, src.height) as w:
+    with VideoWriter(out, src.fps, src.width, src.height, preset=preset) as w:
         it = iter(src.frames())
         while True:
             c = time.perf_counter()
@@ -66,6 +66,8 @@ def main() -> None:
     ap.add_argument("--workspace", type=Path, help="reconstructed workspace of the scene: track in the loop")
     ap.add_argument("--full-frame", action="store_true", help="also time rendering the whole frame (no ROI)")
     ap.add_argument("--repeat", type=int, default=2, help="runs of each variant, interleaved; the fastest is kept")
+    ap.add_argument("--preset", default="superfast", help="libx264 preset of every encode, the baseline's too")
+    ap.add_argument("--variants", default="depth_mask,depth_test,no_occlusion", help="composite variants to run")
     args = ap.parse_args()
 
     from occlusar.render.composite import OcclusionRenderer
@@ -89,15 +91,18 @@ def main() -> None:
                                                     scene / "virtual" / "object_front.obj"],
                               output=tmp / f"{name}.mp4", masks_dir=tmp / f"{name}_masks",
                               mesh=scene / "truth" / "scene.ply", intrinsics=str(scene / "truth" / "intrinsics.json"),
-                              poses_in=None if args.workspace else scene / "truth" / "video_world_from_cam.txt", **kw)
+                              poses_in=None if args.workspace else scene / "truth" / "video_world_from_cam.txt",
+                              encoder_preset=args.preset, **kw)
         s = run_composite(ws, cfg, force=True).stats
         s["pooled_iou"], s["boundary_iou_3px"] = ious(cfg.masks_dir, scene / "truth" / "masks")
         return s
 
-    variants = {"plain": lambda: plain_decode_encode(video, tmp / "plain.mp4"),
+    variants = {"plain": lambda: plain_decode_encode(video, tmp / "plain.mp4", args.preset),
                 "depth_mask": lambda: composite("occ"),
                 "depth_test": lambda: composite("occ2", occlusion_pass="depth-test"),
                 "no_occlusion": lambda: composite("plain_overlay", occlusion=False)}
+    keep = {"plain", *args.variants.split(",")}
+    variants = {k: v for k, v in variants.items() if k in keep}
     runs: dict = {}
     for _ in range(args.repeat):  # interleaved, so that a busy moment of the machine hits all variants
         for name, fn in variants.items():
@@ -116,7 +121,8 @@ def main() -> None:
         runs["depth_mask_full_frame_render"] = composite("full")
         OcclusionRenderer.__init__ = orig
 
-    print(f"\nplain decode+encode: {plain['fps']:.1f} fps (decode {plain['decode_s']:.2f} s, "
+    print(f"\nlibx264 preset {args.preset} (CRF 18) for every encode")
+    print(f"plain decode+encode: {plain['fps']:.1f} fps (decode {plain['decode_s']:.2f} s, "
           f"encode {plain['encode_s']:.2f} s, {plain['frames']} frames {args.width}x{args.height})")
     for name, s in runs.items():
         sec = s["seconds"]

@@ -113,7 +113,8 @@ class VideoWriter:
     Use as a context manager: on an exception the partial file is removed and nothing appears at `path`.
     """
 
-    def __init__(self, path: str | Path, fps: float, width: int, height: int, crf: int = 18):
+    def __init__(self, path: str | Path, fps: float, width: int, height: int, crf: int = 18,
+                 preset: str = "veryfast"):
         import av
         from fractions import Fraction
 
@@ -128,7 +129,7 @@ class VideoWriter:
         self._s = self._c.add_stream("libx264", rate=rate)
         self._s.width, self._s.height = width, height
         self._s.pix_fmt = "yuv420p"
-        self._s.options = {"crf": str(crf), "preset": "veryfast"}
+        self._s.options = {"crf": str(crf), "preset": preset}  # libx264 speed/size trade-off
         self.frames_written = 0
 
     def write(self, rgb: np.ndarray) -> None:

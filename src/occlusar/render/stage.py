@@ -75,6 +75,9 @@ class CompositeConfig:
     per pixel (about 20 % faster here; edges follow one depth sample per pixel)."""
     fps: float = 30.0
     """Frame rate of a folder of frames."""
+    encoder_preset: str = "superfast"
+    """libx264 preset of the output videos (CRF 18). At 720p here: veryfast 22 ms/frame, superfast 14 ms
+    (files ~1.7x larger, same PSNR), ultrafast 8 ms (~3x larger)."""
 
 
 @dataclass(frozen=True)
@@ -249,10 +252,11 @@ def _inputs(cfg: CompositeConfig, mesh_path: Path | None) -> dict:
 class _FrameSink:
     """A video file (VideoWriter) or a folder of PNG frames written atomically."""
 
-    def __init__(self, stack: contextlib.ExitStack, path: Path, fps: float, width: int, height: int):
+    def __init__(self, stack: contextlib.ExitStack, path: Path, fps: float, width: int, height: int,
+                 preset: str = "superfast"):
         self.video = Path(path).suffix.lower() in VIDEO_SUFFIXES
         if self.video:
-            self.writer = stack.enter_context(VideoWriter(path, fps, width, height))
+            self.writer = stack.enter_context(VideoWriter(path, fps, width, height, preset=preset))
         else:
             self.folder = stack.enter_context(atomic_path(path))
             self.folder.mkdir(parents=True)
@@ -386,8 +390,9 @@ class _Writers:
         from collections import deque
         from concurrent.futures import ThreadPoolExecutor
 
-        self.out = _FrameSink(stack, cfg.output, src.fps, src.width, src.height)
-        self.cmp = _FrameSink(stack, cfg.compare, src.fps, 2 * src.width, src.height) if cfg.compare else None
+        self.out = _FrameSink(stack, cfg.output, src.fps, src.width, src.height, cfg.encoder_preset)
+        self.cmp = (_FrameSink(stack, cfg.compare, src.fps, 2 * src.width, src.height, cfg.encoder_preset)
+                    if cfg.compare else None)
         self.masks = None
         if cfg.masks_dir is not None:
             self.masks = stack.enter_context(atomic_path(cfg.masks_dir))
