@@ -140,12 +140,11 @@ class Occluded:
 def blend_patches(frame_rgb: np.ndarray, patches: list[Occluded], mask_threshold: int = 128
                   ) -> tuple[np.ndarray, np.ndarray]:
     """`blend_premultiplied` for disjoint patches: the composited frame and the full-frame mask."""
-    out = frame_rgb
+    out = frame_rgb.copy()
     mask = np.zeros(frame_rgb.shape[:2], np.uint8)
     for p in patches:
-        out, m = blend_premultiplied(out, p.rgb, p.alpha, p.roi, mask_threshold)
-        mask |= m
-    return (frame_rgb.copy() if out is frame_rgb else out), mask
+        _blend_into(out, mask, p.rgb, p.alpha, p.roi, mask_threshold)
+    return out, mask
 
 
 def blend_premultiplied(frame_rgb: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi,
@@ -155,18 +154,24 @@ def blend_premultiplied(frame_rgb: np.ndarray, rgb: np.ndarray, alpha: np.ndarra
     Returns the frame (H, W, 3) uint8 and the mask (H, W) uint8: 255 where the visible coverage is
     at least `mask_threshold`/255 (half the pixel by default), 0 elsewhere.
     """
-    x0, y0, x1, y1 = roi
     out = frame_rgb.copy()
     mask = np.zeros(frame_rgb.shape[:2], np.uint8)
+    _blend_into(out, mask, rgb, alpha, roi, mask_threshold)
+    return out, mask
+
+
+def _blend_into(out: np.ndarray, mask: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi,
+                mask_threshold: int) -> None:
+    """`blend_premultiplied` in place: `out` (H, W, 3) and `mask` (H, W) are written inside `roi`."""
+    x0, y0, x1, y1 = roi
     drawn = alpha > 0
     if not drawn.any():
-        return out, mask
+        return
     region = out[y0:y1, x0:x1]
     inv = 255 - alpha[drawn].astype(np.uint16)[:, None]
     region[drawn] = np.minimum(rgb[drawn].astype(np.uint16) + (region[drawn].astype(np.uint16) * inv + 127)
                                // 255, 255).astype(np.uint8)
     mask[y0:y1, x0:x1][alpha >= mask_threshold] = 255
-    return out, mask
 
 
 def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]:
