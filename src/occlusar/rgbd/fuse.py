@@ -159,7 +159,8 @@ class Tracker:
         ref, Vt, Nt = self._model
         self._since_raycast += 1
         t1 = time.perf_counter()
-        src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K, len(self.cfg.icp.iterations))
+        src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K, len(self.cfg.icp.iterations),
+                      self.cfg.icp.fine_step)
         # initial guess: the previous frame's pose (KinectFusion); when that does not converge cleanly, retry
         # from the constant-velocity prediction and keep the better of the two
         prev = np.eye(4) if ref is self.world_from_last else invert(ref) @ self.world_from_last

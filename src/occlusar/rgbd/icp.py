@@ -37,21 +37,22 @@ def _vertices(d, fx, fy, cx, cy):
     return out
 
 
-def normal_map(vertices: np.ndarray, max_jump: float = 0.05) -> np.ndarray:
+def normal_map(vertices: np.ndarray, max_jump: float = 0.05, step: int = 1) -> np.ndarray:
     """(H, W, 3) vertices -> (H, W, 3) unit normals facing the camera, zero where a neighbour is missing.
 
     n(u, v) = (V(u+1, v) - V(u-1, v)) x (V(u, v+1) - V(u, v-1)); pixels whose neighbours differ in depth by
-    more than `max_jump` times their depth (a silhouette) get no normal.
+    more than `max_jump` times their depth (a silhouette) get no normal. With `step` > 1 only every step-th
+    pixel of every step-th row gets a normal (the grid ICP's `fine_step` reads).
     """
-    return _normals(np.ascontiguousarray(vertices, np.float32), np.float32(max_jump))
+    return _normals(np.ascontiguousarray(vertices, np.float32), np.float32(max_jump), step)
 
 
 @numba.njit(cache=True, fastmath=True)
-def _normals(V, max_jump):
+def _normals(V, max_jump, step):
     h, w = V.shape[0], V.shape[1]
     n = np.zeros_like(V)
-    for y in range(1, h - 1):
-        for x in range(1, w - 1):
+    for y in range(step, h - 1, step):
+        for x in range(step, w - 1, step):
             z = V[y, x, 2]
             if z <= 0:
                 continue
@@ -99,8 +100,9 @@ def _downsample(d, max_jump):
     return out
 
 
-def pyramid(depth: np.ndarray, K: np.ndarray, levels: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """[(vertices, normals, K_level)] from fine (level 0) to coarse."""
+def pyramid(depth: np.ndarray, K: np.ndarray, levels: int,
+            fine_step: int = 1) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """[(vertices, normals, K_level)] from fine (level 0) to coarse; level 0 has normals on the fine_step grid."""
     out, d, Kl = [], depth, K.astype(np.float64)
     for lvl in range(levels):
         if lvl:
@@ -109,7 +111,7 @@ def pyramid(depth: np.ndarray, K: np.ndarray, levels: int) -> list[tuple[np.ndar
             Kl[:2, :2] *= 0.5
             Kl[:2, 2] = (Kl[:2, 2] + 0.5) * 0.5 - 0.5
         V = vertex_map(d, Kl)
-        out.append((V, normal_map(V), Kl))
+        out.append((V, normal_map(V, step=fine_step if lvl == 0 else 1), Kl))
     return out
 
 
