@@ -4,7 +4,8 @@ Open3D's point-to-plane RGB-D odometry on the same frame pairs.
     nice .venv/bin/python benchmarks/rgbd_speed.py [RGBD_DIR] [--frames 60]
 
 RGBD_DIR defaults to ../shared/datasets/tum_fr1_rpy. Prints fps and per-frame ms (raycast of the model,
-ICP incl. pyramid, TSDF integration, time waiting for PNG decode) per resolution, then for 30 consecutive
+ICP, TSDF integration, time waiting for PNG decode; since the ICP pyramid is built in the decode thread,
+overlapped, its own time is pyramid_ms and ICP excludes it) per resolution, then for 30 consecutive
 frame pairs the time and the error against groundtruth.txt of the relative motion for both ICPs. Timings
 on a shared machine are noisy: compare the figures of one run.
 """
@@ -58,7 +59,7 @@ def fuse_speed(rgbd: Path, n: int, **kw) -> dict:
     track_and_fuse(seq, FuseConfig(rgbd=rgbd, max_frames=3))  # numba compile / warm-up
     _, _, _, stats = track_and_fuse(seq, cfg)
     return {k: stats[k] for k in ("width", "height", "frames", "tracked", "fps", "raycast_ms", "icp_ms",
-                                  "integrate_ms", "read_wait_ms")}
+                                  "integrate_ms", "pyramid_ms", "read_wait_ms") if k in stats}
 
 
 def icp_comparison(seq, gt_path: Path, pairs: int = 30) -> dict:

@@ -142,10 +142,21 @@ class Tracker:
         self._model = None  # (world_from_ref, vertices, normals) of the last raycast
         self._since_raycast = 0
         self._velocity = np.eye(4)  # prev_from_cam of the last tracked step
-        self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0}
+        self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0, "pyramid_s": 0.0}
 
-    def step(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray | None, str]:
-        """Track one frame and fuse it; returns (world_from_cam or None, failure reason)."""
+    def prepare(self, depth: np.ndarray) -> list:
+        """The frame's ICP source pyramid (from the tracking depth); thread-safe, so the next frame's pyramid
+        is built in the decode thread while this frame is tracked and fused (the numba kernels drop the GIL)."""
+        t = time.perf_counter()
+        src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K, len(self.cfg.icp.iterations),
+                      self.cfg.icp.fine_step)
+        self.timing["pyramid_s"] += time.perf_counter() - t  # only the decode thread writes this entry
+        return src
+
+    def step(self, rgb: np.ndarray, depth: np.ndarray, src: list | None = None) -> tuple[np.ndarray | None, str]:
+        """Track one frame and fuse it; returns (world_from_cam or None, failure reason).
+
+        `src` is the frame's `prepare(depth)` when already built."""
         if self.world_from_last is None:
             self._integrate(depth, rgb, np.eye(4))
             return np.eye(4), ""
@@ -159,8 +170,8 @@ class Tracker:
         ref, Vt, Nt = self._model
         self._since_raycast += 1
         t1 = time.perf_counter()
-        src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K, len(self.cfg.icp.iterations),
-                      self.cfg.icp.fine_step)
+        if src is None:
+            src = self.prepare(depth)
         # initial guess: the previous frame's pose (KinectFusion); when that does not converge cleanly, retry
         # from the constant-velocity prediction and keep the better of the two
         prev = np.eye(4) if ref is self.world_from_last else invert(ref) @ self.world_from_last
@@ -197,19 +208,20 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
     times, poses, bad, lost = [], [], [], []
     t_start = time.perf_counter()
     t_read = 0.0
-    with ThreadPoolExecutor(max_workers=1) as pool:  # decode the next pair while this one is tracked
-        pending = pool.submit(_read, seq, frames[0]) if frames else None
+    # decode the next pair and build its ICP pyramid while this one is tracked and fused
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(_read, seq, frames[0], tracker) if frames else None
         for k, frame in enumerate(progress(frames, total=len(frames), desc="fuse", unit="frame")):
             times.append(frame.timestamp)
             t = time.perf_counter()
-            rgb, depth, error = pending.result()
+            rgb, depth, src, error = pending.result()
             t_read += time.perf_counter() - t
-            pending = pool.submit(_read, seq, frames[k + 1]) if k + 1 < len(frames) else None
+            pending = pool.submit(_read, seq, frames[k + 1], tracker) if k + 1 < len(frames) else None
             if error:
                 bad.append(error)
                 poses.append(None)
                 continue
-            world_from_cam, reason = tracker.step(rgb, depth)
+            world_from_cam, reason = tracker.step(rgb, depth, src)
             if world_from_cam is None:
                 lost.append(f"{frame.name} ({reason})")
             poses.append(world_from_cam)
@@ -228,15 +240,18 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
              "fps": round(len(frames) / wall, 2), "wall_s": round(wall, 2), "read_wait_ms": round(1e3 * t_read / len(frames), 1),
              "raycast_ms": round(1e3 * tm["raycast_s"] / n, 1), "icp_ms": round(1e3 * tm["icp_s"] / n, 1),
              "integrate_ms": round(1e3 * tm["integrate_s"] / tracked, 1),
+             "pyramid_ms": round(1e3 * tm["pyramid_s"] / len(frames), 1),  # in the decode thread, overlapped
              "width": seq.width, "height": seq.height, "lost_frames": lost[:20], "skipped_frames": bad[:20]}
     return np.array(times), poses, tracker.vol, stats
 
 
-def _read(seq: RGBDSequence, frame) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+def _read(seq: RGBDSequence, frame, tracker: Tracker) -> tuple:
+    """(rgb, depth, ICP source pyramid, "") of a frame, or (None, None, None, error)."""
     try:
-        return (*seq.read(frame), "")
+        rgb, depth = seq.read(frame)
     except FrameError as e:
-        return None, None, str(e)
+        return None, None, None, str(e)
+    return rgb, depth, tracker.prepare(depth), ""
 
 
 def load_trajectory(ws: Workspace) -> tuple[np.ndarray, np.ndarray]:

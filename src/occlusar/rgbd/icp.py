@@ -21,7 +21,7 @@ def vertex_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
                      float(K[1, 2]))
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _vertices(d, fx, fy, cx, cy):
     h, w = d.shape
     out = np.empty((h, w, 3), np.float32)
@@ -47,7 +47,7 @@ def normal_map(vertices: np.ndarray, max_jump: float = 0.05, step: int = 1) -> n
     return _normals(np.ascontiguousarray(vertices, np.float32), np.float32(max_jump), step)
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _normals(V, max_jump, step):
     h, w = V.shape[0], V.shape[1]
     n = np.zeros_like(V)
@@ -79,7 +79,7 @@ def downsample_depth(depth: np.ndarray, max_jump: float = 0.03) -> np.ndarray:
     return _downsample(np.ascontiguousarray(depth, np.float32), np.float32(max_jump))
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _downsample(d, max_jump):
     h, w = d.shape[0] // 2, d.shape[1] // 2
     out = np.zeros((h, w), np.float32)
@@ -115,7 +115,7 @@ def pyramid(depth: np.ndarray, K: np.ndarray, levels: int,
     return out
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _accumulate(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, step=1):
     """One Gauss-Newton system A (6, 6), b (6,) for the twist (w, t); also inlier count and squared error.
 
