@@ -1,7 +1,7 @@
 """End to end on the synthetic scene: photos -> SfM -> dense mesh -> tracking -> composite -> mask IoU.
 
     nice .venv/bin/python benchmarks/composite_e2e.py [--scene DIR] [--work DIR] [--frames 60]
-        [--quality draft|normal|high]
+        [--quality draft|normal|high] [--video-size 1280x720]
 
 Pooled IoU of the composite's masks against the truth masks (exact, ray-cast at pixel centres), with
 (1) the reconstructed mesh and tracked poses (the real pipeline), (2) the true mesh mapped into the
@@ -35,7 +35,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/composite_e2e"))
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--video-size", default="640x480", help="WxH of the video (the photos stay 640x480)")
-    ap.add_argument("--quality", default="draft")
+    ap.add_argument("--quality", default="normal", help="dense quality (normal: `occlusar reconstruct`'s default)")
     ap.add_argument("--biases", default="", help="also sweep these relative depth biases, e.g. 0,0.01,0.02")
     args = ap.parse_args()
 

@@ -43,13 +43,15 @@ from ..errors import InputError
               show_default=True, help="depth-mask: scene drawn with the objects as a depth mask (anti-aliased "
               "occlusion edges); depth-test: scene depth compared per pixel (faster, one sample per pixel).")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
+@click.option("--occluder-faces", type=int, default=120_000, show_default=True,
+              help="Decimate the scene mesh to at most this many triangles for the depth mask (0 = as it is).")
 @click.option("--preset", "encoder_preset", type=click.Choice(["ultrafast", "superfast", "veryfast", "faster",
               "fast", "medium", "slow"]), default="superfast", show_default=True,
               help="libx264 preset of the output video (CRF 18): faster presets write larger files.")
 @click.option("--force", is_flag=True, help="Redo even if the same composite was already made.")
 def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, compare, intrinsics, mesh,
             position, rotation, scale, placement, no_occlusion, depth_bias, depth_bias_abs, occlusion_pass, fps,
-            encoder_preset, force):
+            occluder_faces, encoder_preset, force):
     """Composite virtual OBJ objects into VIDEO, occluded by the reconstructed scene (depth only).
 
     VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
@@ -68,7 +70,8 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
                           masks_dir=masks_dir, poses_out=poses_out, compare=compare, poses_in=poses_in,
                           intrinsics=intrinsics, mesh=mesh, occlusion=not no_occlusion,
                           depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
-                          occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset)
+                          occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset,
+                          occluder_faces=occluder_faces)
     ws = Workspace(workspace)
     res = run_composite(ws, cfg, force=force)
     s = res.stats

@@ -75,6 +75,9 @@ class CompositeConfig:
     per pixel (about 20 % faster here; edges follow one depth sample per pixel)."""
     fps: float = 30.0
     """Frame rate of a folder of frames."""
+    occluder_faces: int = 120_000
+    """The scene mesh is decimated (quadric) to at most this many triangles before it is drawn as the depth
+    mask (0 = as it is). Synthetic 720p, 282k-face reconstruction: 120k renders 24 % faster, same IoU."""
     encoder_preset: str = "superfast"
     """libx264 preset of the output videos (CRF 18). At 720p here: veryfast 22 ms/frame, superfast 14 ms
     (files ~1.7x larger, same PSNR), ultrafast 8 ms (~3x larger)."""
@@ -134,6 +137,25 @@ def load_scene_mesh(ws: Workspace, override: Path | None):
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(f"scene mesh {path} has no triangles")
     return mesh, path
+
+
+def decimate_occluder(mesh, max_faces: int):
+    """The occluder mesh (trimesh.Trimesh) with at most `max_faces` triangles (quadric decimation, Open3D).
+
+    Depth-only drawing needs no more triangles than keep its silhouettes: a reconstruction's 300k faces
+    cost llvmpipe ~15 ms a 720p frame more than 120k, with the same masks. Returns `mesh` when it is small.
+    """
+    import open3d as o3d
+    import trimesh
+
+    if max_faces <= 0 or len(mesh.faces) <= max_faces:
+        return mesh
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices, np.float64)),
+                                  o3d.utility.Vector3iVector(np.asarray(mesh.faces, np.int32)))
+    d = m.simplify_quadric_decimation(int(max_faces))
+    out = trimesh.Trimesh(np.asarray(d.vertices), np.asarray(d.triangles), process=False)
+    log.info("occluder mesh decimated from %d to %d faces", len(mesh.faces), len(out.faces))
+    return out
 
 
 def _check_writable(path: Path | None, what: str) -> None:
@@ -300,7 +322,12 @@ def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, rend
     K, dist = _resolve_K(ws, cfg, src, poses)
     t0 = ws.begin(STAGE, cfg, inputs)
     try:
+        faces_in = 0 if mesh is None else len(mesh.faces)
+        if mesh is not None:
+            mesh = decimate_occluder(mesh, cfg.occluder_faces)
         stats = _composite_loop(cfg, src, poses, K, dist, objects, mesh, renderer)
+        if mesh is not None:
+            stats["occluder_faces"] = {"mesh": faces_in, "drawn": len(mesh.faces)}
     except BaseException as e:
         ws.fail(STAGE, t0, f"{e.__class__.__name__}: {e}")
         raise
