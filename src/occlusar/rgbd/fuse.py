@@ -55,7 +55,9 @@ class FuseConfig:
     """Mesh only voxels observed by at least this many frames (0 keeps single-view surfaces)."""
     model_scale: float = 0.5
     """Resolution of the raycast model map that frames are tracked against, relative to the frames (the map
-    is kept at least 160 px wide)."""
+    is kept at least 160 px wide). Measured at 640x480 (benchmarks/rgbd_eval.py): 0.5 tum_fr1_rpy ATE
+    1.36-1.37 cm, synthetic 1.60 mm; 0.4 raycast about 25% cheaper, 1.37 cm, 1.66 mm, occlusion IoU 0.948 vs
+    0.952; 0.25 1.45 cm. 0.375 (a 240x180 map) did not finish in 10 minutes on tum_fr1_rpy (not investigated)."""
     model_every: int = 1
     """Raycast the model map every N tracked frames (frames between are tracked against the last map,
     at its pose); 1 = every frame, as KinectFusion."""
