@@ -8,7 +8,9 @@ Pooled IoU of the composite's masks against the truth masks (exact, ray-cast at 
 reconstruction with tracked poses (isolates the mesh's share of the error), and (3) the objects drawn
 with no occlusion handling (the baseline). The virtual objects, defined in the synthetic world, are
 placed in the reconstruction by the similarity that maps the SfM photo centres onto the true ones
-(the placement a user gets by exporting them from a tool that loaded mesh/scene.obj).
+(the placement a user gets by exporting them from a tool that loaded mesh/scene.obj); `--align poses`
+re-fits its rotation to the photo orientations (the synthetic SfM is tilted ~0.05 deg against the
+centre-only fit, which shifts the objects ~1 px against the reconstructed scene in the 720p video).
 """
 
 from __future__ import annotations
@@ -36,6 +38,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--video-size", default="640x480", help="WxH of the video (the photos stay 640x480)")
     ap.add_argument("--quality", default="normal", help="dense quality (normal: `occlusar reconstruct`'s default)")
+    ap.add_argument("--align", choices=["centres", "poses"], default="centres",
+                    help="reconstruction -> truth similarity: umeyama on the photo centres, or its rotation "
+                         "re-fitted to the photo orientations (scale and centroid from the centres)")
     ap.add_argument("--biases", default="", help="also sweep these relative depth biases, e.g. 0,0.01,0.02")
     args = ap.parse_args()
 
@@ -43,7 +48,7 @@ def main() -> None:
     import trimesh
 
     from occlusar.dense.pipeline import run_dense
-    from occlusar.geometry import camera_center, invert, se3, umeyama
+    from occlusar.geometry import camera_center, invert, rotation_error_deg, se3, umeyama
     from occlusar.metrics import boundary_iou, pooled_iou
     from occlusar.render.stage import CompositeConfig, run_composite
     from occlusar.render.virtual import Placement
@@ -77,6 +82,14 @@ def main() -> None:
     rec = np.array([camera_center(model.image_by_name(n).cam_from_world) for n in names])
     tru = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])
     s, R, tt = umeyama(rec, tru)
+    rot_change = 0.0
+    if args.align == "poses":  # R minimising sum ||cam_from_rec R^T - cam_from_true||_F over the photos
+        M = sum(model.image_by_name(n).cam_from_world[:3, :3].T @ invert(truth.photos_world_from_cam[n])[:3, :3]
+                for n in names)
+        U, _, Vt = np.linalg.svd(M)
+        R_poses = (U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt).T
+        rot_change = rotation_error_deg(R, R_poses)
+        R, tt = R_poses, tru.mean(0) - s * R_poses @ rec.mean(0)
     true_from_rec = se3(s * R, tt)
     rec_from_true = np.linalg.inv(true_from_rec)
     resid = np.linalg.norm((rec @ R.T) * s + tt - tru, axis=1)
@@ -114,7 +127,8 @@ def main() -> None:
     for b in [float(x) for x in args.biases.split(",") if x]:
         runs[f"reconstructed_mesh_tracked_bias_{b}"] = composite(f"rec_b{b}", depth_bias_rel=b)
     print(f"SfM: {sfm.mapping.get('num_registered')} photos registered; similarity scale {s:.4f}, "
-          f"photo-centre residual median {np.median(resid) * 100:.2f} cm; times "
+          f"photo-centre residual median {np.median(resid) * 100:.2f} cm; alignment {args.align} (rotation "
+          f"{rot_change:.3f} deg from the centre fit); times "
           + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
     for k, st in runs.items():
         print(f"{k}: pooled IoU {st['pooled_iou']:.4f}, boundary IoU {st['boundary_iou_3px']:.4f}, "
