@@ -62,7 +62,7 @@ class FuseConfig:
     """Raycast the model map every N tracked frames (frames between are tracked against the last map,
     at its pose); 1 = every frame, as KinectFusion. 2 is broken over whole sequences: it lost 85 of 150
     tum_fr1_rpy frames and 55 of 120 synthetic ones (ATE 1.9 cm, 5.4 cm; all of the first 60 tracked, so
-    benchmarks/rgbd_speed.py's 60-frame row does not show it); cause not found yet."""
+    benchmarks/rgbd_speed.py's 60-frame row does not show it; the same at 66d79f0); cause not found yet."""
     constant_velocity: bool = False
     """Always also try ICP from the previous pose times the last frame-to-frame motion (else only when the
     previous-pose start fails or ends with a residual above half of `icp.max_rms`), keep the better."""
