@@ -46,6 +46,7 @@ demo: setup
 	  --virtual $(SAMPLE)/virtual/object_behind.obj --virtual $(SAMPLE)/virtual/object_front.obj \
 	  --intrinsics 499.2,499.2,320,240 \
 	  -o $(DEMO_WS)/composite.mp4 --masks $(DEMO_WS)/masks --poses $(DEMO_WS)/poses.txt --compare $(DEMO_WS)/compare.mp4
+	$(PY) benchmarks/score_masks.py $(DEMO_WS)/masks $(SAMPLE)/truth/masks
 	@echo "demo result: $(DEMO_WS)/composite.mp4 (without | with occlusion: $(DEMO_WS)/compare.mp4; mesh: $(DEMO_WS)/mesh/scene.obj)"
 
 bench: setup
