@@ -39,3 +39,15 @@ def test_tum_roundtrip_with_missing(tmp_path):
     times, poses = read_tum(tmp_path / "p.txt")
     assert np.allclose(times, [0, 0.033]) and np.allclose(poses[0], T, atol=1e-8)
     assert np.all(np.isnan(poses[1]))
+
+
+def test_looking_at_directions_and_axes():
+    from occlusar.geometry import cam_from_world_looking_at, world_from_cam_looking_at
+
+    T = world_from_cam_looking_at([0.0, -3.0, 1.0], [0.0, 0.0, 1.0])
+    assert np.allclose(T[:3, 3], [0, -3, 1]) and np.allclose(T[:3, 2], [0, 1, 0])  # z forward
+    assert np.allclose(T[:3, 1], [0, 0, -1])  # y down (world z up)
+    assert np.allclose(cam_from_world_looking_at([0.0, -3.0, 1.0], [0.0, 0.0, 1.0]), invert(T))
+    K = np.array([[500, 0, 320], [0, 500, 240], [0, 0, 1.0]])
+    uv, z = project(K, invert(T), np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.5]]))
+    assert np.allclose(uv[0], [320, 240]) and z[0] == 3.0 and uv[1][1] < 240  # higher in the world = up

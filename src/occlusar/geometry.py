@@ -37,6 +37,27 @@ def opengl_from_opencv_pose(world_from_cam_cv: np.ndarray) -> np.ndarray:
     return np.asarray(world_from_cam_cv, dtype=np.float64) @ _CV_TO_GL
 
 
+def world_from_cam_looking_at(center, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """world_from_cam (4, 4) of a camera at `center` (3,) looking at `target` (3,); OpenCV axes, `up` = world up.
+
+    The camera's y axis (down in the image) points away from `up`.
+    """
+    c, t = np.asarray(center, float), np.asarray(target, float)
+    z = (t - c) / np.linalg.norm(t - c)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], 1)
+    T[:3, 3] = c
+    return T
+
+
+def cam_from_world_looking_at(center, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """cam_from_world (4, 4): the inverse of `world_from_cam_looking_at`."""
+    return invert(world_from_cam_looking_at(center, target, up))
+
+
 def camera_center(cam_from_world: np.ndarray) -> np.ndarray:
     """Camera centre (3,) in the world frame."""
     R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]

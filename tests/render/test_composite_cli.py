@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from occlusar.cli import main
-from occlusar.geometry import invert, se3
+from occlusar.geometry import cam_from_world_looking_at, invert, se3
 from occlusar.metrics import pooled_iou
 from occlusar.poses_io import write_tum
 from occlusar.render.offscreen import Renderer
@@ -17,14 +17,6 @@ from occlusar.video_io import VideoWriter, open_frames
 W, H, N = 192, 128, 6
 K = np.array([[160.0, 0, 96.0], [0, 160.0, 64.0], [0, 0, 1]])
 
-
-def look_at(center, target, up=(0, 0, 1)):
-    z = np.asarray(target, float) - center
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return se3(R, -R @ np.asarray(center, float))
 
 
 def box(lo, hi, color):
@@ -45,7 +37,7 @@ def scene(tmp_path_factory):
     ws = d / "ws"
     (ws / "mesh").mkdir(parents=True)
     real.export(ws / "mesh" / "scene.ply")
-    cfws = [look_at([2.2 * np.sin(a), -2.2 * np.cos(a), 1.0], [0, 0, 0.3]) for a in np.linspace(-0.5, 0.5, N)]
+    cfws = [cam_from_world_looking_at([2.2 * np.sin(a), -2.2 * np.cos(a), 1.0], [0, 0, 0.3]) for a in np.linspace(-0.5, 0.5, N)]
     r = Renderer(W, H)
     r.add_mesh("real", real)
     r.add_mesh("virt", virt)

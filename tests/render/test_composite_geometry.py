@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from occlusar.geometry import se3
+from occlusar.geometry import cam_from_world_looking_at, se3
 from occlusar.render.composite import DepthBias, OcclusionRenderer, blend_patches, composite_frame
 from occlusar.render.offscreen import Renderer
 from occlusar.render.virtual import VirtualObject
@@ -19,17 +19,6 @@ def renderer():
     yield r
     r.close()
 
-
-def look_at(center, target, up=(0, 0, 1)) -> np.ndarray:
-    """cam_from_world for a camera at `center` looking at `target` (OpenCV axes: y down)."""
-    center, target = np.asarray(center, float), np.asarray(target, float)
-    z = target - center
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return se3(R, -R @ center)
 
 
 def rays(cam_from_world):
@@ -98,7 +87,7 @@ def run(renderer, cam_from_world, objects, scene_mesh, bias=DepthBias()):
 
 
 def test_box_behind_box(renderer):
-    cfw = look_at([0.3, -3.0, 1.0], [0.0, 0.0, 0.5])
+    cfw = cam_from_world_looking_at([0.3, -3.0, 1.0], [0.0, 0.0, 0.5])
     real_lo, real_hi = [-0.6, -1.0, 0.0], [0.05, -0.6, 1.2]  # a real box nearer to the camera
     virt_lo, virt_hi = [-0.4, -0.2, 0.0], [0.5, 0.4, 0.9]  # a virtual box partly behind it
     o, d = rays(cfw)
@@ -117,7 +106,7 @@ def test_box_behind_box(renderer):
 
 
 def test_object_resting_on_plane_has_no_z_fighting(renderer):
-    cfw = look_at([0.2, -1.6, 1.1], [0.2, 0.0, 0.0])
+    cfw = cam_from_world_looking_at([0.2, -1.6, 1.1], [0.2, 0.0, 0.0])
     floor_lo, floor_hi = [-3.0, -3.0, -0.05], [3.0, 3.0, 0.0]
     box_lo, box_hi = [-0.3, -0.2, 0.0], [0.05, 0.2, 0.3]  # stands on the floor
     rug_lo, rug_hi = np.array([0.25, -0.3]), np.array([0.7, 0.3])  # lies exactly on the floor (z = 0)
@@ -138,7 +127,7 @@ def test_object_resting_on_plane_has_no_z_fighting(renderer):
 
 
 def test_object_half_out_of_frame_and_roi_equals_full_frame(renderer):
-    cfw = look_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
+    cfw = cam_from_world_looking_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
     wall_lo, wall_hi = [-5.0, 1.0, -2.0], [5.0, 1.2, 3.0]
     # right image edge at x = (W - cx) / fx * depth = 2.0 at depth 3; the box spans x 1.4..2.6
     virt_lo, virt_hi = [1.4, -0.3, 0.2], [2.6, 0.3, 0.8]
@@ -163,7 +152,7 @@ def test_object_half_out_of_frame_and_roi_equals_full_frame(renderer):
 
 
 def test_object_out_of_view_gives_no_layers(renderer):
-    cfw = look_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
+    cfw = cam_from_world_looking_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
     behind = virtual("behind", box_mesh([-0.2, -4.5, 0.3], [0.2, -4.0, 0.7]))  # behind the camera
     aside = virtual("aside", box_mesh([8.0, -0.2, 0.3], [9.0, 0.2, 0.7]))  # far outside the field of view
     occ = OcclusionRenderer(K, W, H, [behind, aside], None, renderer)
@@ -175,7 +164,7 @@ def test_object_out_of_view_gives_no_layers(renderer):
 
 
 def test_far_apart_objects_render_as_separate_patches_with_the_same_result(renderer):
-    cfw = look_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
+    cfw = cam_from_world_looking_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
     wall = box_mesh([-5.0, 1.0, -2.0], [5.0, 1.2, 3.0])
     objs = [virtual("left", box_mesh([-1.6, -0.2, 0.9], [-1.3, 0.2, 1.2])),
             virtual("right", box_mesh([1.3, -0.2, -0.1], [1.6, 0.2, 0.2]))]
@@ -207,7 +196,7 @@ def test_split_mesh_partitions_faces_and_culled_chunks_give_the_same_mask(render
     chunks = split_mesh(floor, max_faces=100)
     assert len(chunks) > 4 and sum(len(c.faces) for c, _ in chunks) == len(floor.faces)
     assert np.isclose(sum(c.area for c, _ in chunks), floor.area)
-    cfw = look_at([1.2, -0.9, 1.1], [1.2, 0.7, 0.0])
+    cfw = cam_from_world_looking_at([1.2, -0.9, 1.1], [1.2, 0.7, 0.0])
     obj = virtual("box", box_mesh([1.0, 0.5, -0.1], [1.35, 0.9, 0.3]))  # sunk 10 cm into the floor
     masks = []
     for chunk_faces in (100, 10 ** 6):

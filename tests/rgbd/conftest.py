@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from occlusar.geometry import world_from_cam_looking_at
+
 K_TEST = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
 
 
@@ -26,20 +28,8 @@ def planes_depth(K: np.ndarray, cam_from_world: np.ndarray, width: int, height: 
     return best.astype(np.float32)
 
 
-def look_at(center, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """world_from_cam (OpenCV axes) of a camera at `center` looking at `target`."""
-    c, t = np.asarray(center, float), np.asarray(target, float)
-    z = (t - c) / np.linalg.norm(t - c)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], 1)
-    T[:3, 3] = c
-    return T
-
 
 @pytest.fixture
 def scene():
-    """(K, planes_depth, look_at) for building analytic depth maps of a room corner."""
-    return K_TEST, planes_depth, look_at
+    """(K, planes_depth, world_from_cam_looking_at) for building analytic depth maps of a room corner."""
+    return K_TEST, planes_depth, world_from_cam_looking_at

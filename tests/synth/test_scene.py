@@ -6,7 +6,8 @@ import sys
 import numpy as np
 
 from occlusar.synth.noise import KinectNoise, corrupt_depth
-from occlusar.synth.scene import build_virtual, look_at, noise_texture, photo_path, video_path
+from occlusar.geometry import world_from_cam_looking_at
+from occlusar.synth.scene import build_virtual, noise_texture, photo_path, video_path
 
 
 def test_texture_variants():
@@ -23,7 +24,7 @@ def test_texture_variants():
 
 
 def test_look_at_is_opencv_axes():
-    T = look_at(np.array([0.0, -3.0, 1.0]), np.array([0.0, 0.0, 1.0]))
+    T = world_from_cam_looking_at(np.array([0.0, -3.0, 1.0]), np.array([0.0, 0.0, 1.0]))
     assert np.allclose(T[:3, 2], [0, 1, 0])   # z forward
     assert np.allclose(T[:3, 0], [1, 0, 0])   # x right
     assert np.allclose(T[:3, 1], [0, 0, -1])  # y down (world z is up)

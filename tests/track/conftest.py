@@ -5,20 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """cam_from_world (4, 4), OpenCV axes (x right, y down, z forward), world z up."""
-    eye, target, up = (np.asarray(v, float) for v in (eye, target, up))
-    f = target - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    d = np.cross(f, r)
-    R = np.stack([r, d, f])  # rows: camera axes in world coordinates
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ eye
-    return T
+from occlusar.geometry import cam_from_world_looking_at
 
 
 def _texture(rng, size=512):
@@ -81,10 +68,10 @@ class SynthData:
         self.K = np.array([[520.0, 0, w / 2], [0, 520.0, h / 2], [0, 0, 1]])
         self.scene = make_scene(seed)
         target = np.array([0, 0, 0.3])
-        self.photo_cfw = [look_at([3.2 * np.cos(a), 3.2 * np.sin(a), 1.6 + 0.4 * (i % 2)], target)
+        self.photo_cfw = [cam_from_world_looking_at([3.2 * np.cos(a), 3.2 * np.sin(a), 1.6 + 0.4 * (i % 2)], target)
                           for i, a in enumerate(np.linspace(0, 2 * np.pi, n_photos, endpoint=False))]
         ang = np.linspace(0.2, 1.6, n_frames)
-        self.video_cfw = [look_at([2.6 * np.cos(a), 2.6 * np.sin(a), 1.3 + 0.2 * np.sin(3 * a)],
+        self.video_cfw = [cam_from_world_looking_at([2.6 * np.cos(a), 2.6 * np.sin(a), 1.3 + 0.2 * np.sin(3 * a)],
                                   target + [0.2 * np.sin(2 * a), 0, 0]) for a in ang]
         self.distance = 2.6  # camera to scene centre, for relative position errors
         with Renderer(w, h) as r:

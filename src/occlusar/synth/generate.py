@@ -100,12 +100,12 @@ def _exif(width: int, height: int, fx: float):
 
 def _add_lights(renderer) -> None:
     """Two fixed world lights (view-independent Lambertian shading, as in a real room)."""
-    from .scene import look_at
+    from ..geometry import world_from_cam_looking_at
 
     pr = renderer.pyrender
     for pos, intensity in (((-2.0, -3.0, 3.5), 2.2), ((2.5, -1.0, 2.5), 1.2)):
-        T = look_at(np.array(pos), np.zeros(3))
-        # a pyrender light shines along its -z axis (OpenGL); look_at gives OpenCV axes (+z forward)
+        T = world_from_cam_looking_at(np.array(pos), np.zeros(3))
+        # a pyrender light shines along its -z axis (OpenGL); world_from_cam_looking_at gives OpenCV axes (+z forward)
         T = T @ np.diag([1.0, -1.0, -1.0, 1.0])
         renderer.scene.add(pr.DirectionalLight(color=np.ones(3), intensity=intensity), pose=T)
 

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from ..geometry import world_from_cam_looking_at
+
 WALL_Y = 1.5
 SCENE_CENTER = np.array([0.0, 0.25, 0.3])
 
@@ -205,18 +207,6 @@ def write_obj_with_mtl(mesh: trimesh.Trimesh, path, color) -> None:
 
 # ---- cameras ------------------------------------------------------------------------------------
 
-def look_at(center: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """world_from_cam (4, 4), OpenCV axes (x right, y down, z forward) at `center` looking at `target`."""
-    z = np.asarray(target, float) - center
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], 1)
-    T[:3, 3] = center
-    return T
-
 
 def photo_path(rng: np.random.Generator, n: int, radius: float = 3.0, heights=(0.9, 1.7),
                arc_deg: float = 130.0) -> list[np.ndarray]:
@@ -229,7 +219,7 @@ def photo_path(rng: np.random.Generator, n: int, radius: float = 3.0, heights=(0
         angles = np.linspace(-arc_deg / 2, arc_deg / 2, k) + (level * arc_deg / max(k, 1) / 2)
         for a in np.radians(angles):
             c = np.array([radius * np.sin(a), -radius * np.cos(a), h]) + rng.normal(0, 0.03, 3)
-            out.append(look_at(c, SCENE_CENTER + rng.normal(0, 0.05, 3)))
+            out.append(world_from_cam_looking_at(c, SCENE_CENTER + rng.normal(0, 0.05, 3)))
     return out
 
 
@@ -245,5 +235,5 @@ def video_path(n: int, radius: float = 2.4, height: float = 1.15, arc_deg: float
         a = np.radians(-arc_deg / 2 + arc_deg * e)
         c = np.array([radius * np.sin(a), -radius * np.cos(a), height + 0.12 * np.sin(2 * np.pi * s)])
         target = SCENE_CENTER + np.array([0.25 * np.sin(np.pi * s), 0.0, 0.05 * np.cos(2 * np.pi * s)])
-        out.append(look_at(c, target))
+        out.append(world_from_cam_looking_at(c, target))
     return out
