@@ -216,14 +216,14 @@ class OcclusionRenderer:
     """
 
     def __init__(self, K: np.ndarray, width: int, height: int, objects: list, scene_mesh=None,
-                 renderer=None, margin: int = 2, quantum: int = 32, light: float = 2.5,
-                 chunk_faces: int = 20_000):
+                 renderer=None, margin: int = 2, quantum: int = 32,
+                 lambert: tuple[float, float] = (0.45, 0.55), chunk_faces: int = 20_000):
         from .offscreen import Renderer
 
         self.K = np.asarray(K, dtype=np.float64)
         self.width, self.height = int(width), int(height)
         self.objects = list(objects)
-        self.margin, self.quantum, self.light = margin, quantum, light
+        self.margin, self.quantum, self.lambert = margin, quantum, lambert
         self.cluster_waste = 1.5
         self.chunk_faces = chunk_faces
         self.renderer = renderer or Renderer(self.width, self.height)
@@ -341,7 +341,7 @@ class OcclusionRenderer:
         roi, rects, K, w, h = crop
         if self.has_scene:
             self._set_scene_pose(np.eye(4))
-        rgba, depth = self.renderer.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light,
+        rgba, depth = self.renderer.render_rgba(K, cam_from_world, w, h, only=self.names, lambert=self.lambert,
                                                 znear=self.znear, zfar=self.zfar)
         real = None
         if occlusion and self.has_scene and np.any(depth > 0):
@@ -365,35 +365,28 @@ class OcclusionRenderer:
         """Virtual colour after occlusion, the GPU depth test doing the occlusion; [] when nothing is in view.
 
         One `Occluded` patch per cluster of nearby objects (`clusters`; patches are disjoint), each
-        rendering every object and the scene inside its rectangle. Pass 1 (unlit, cheap shader): the
-        virtual objects and the scene mesh as a depth mask together; the multisample resolve gives each
-        pixel's visible virtual coverage, so occlusion edges come out anti-aliased and the mask is
-        "visible coverage >= 1/2". Pass 2: the virtual objects alone, lit; their colour is rescaled from
-        silhouette coverage to visible coverage. (One lit pass with the scene would shade every scene
-        pixel with the PBR shader: three times slower on llvmpipe.) The relative depth bias is exact:
-        the scene mesh is scaled by (1 + rel_bias) about the camera centre, which multiplies every scene
-        depth by (1 + rel_bias) and leaves its image unchanged. `occlusion=False` skips the scene.
+        rendering every object and the scene inside its rectangle in one pass: the virtual objects lit
+        (occlusar's cheap shader, see `Renderer.render_rgba`) and the scene mesh as a depth mask. The
+        multisample resolve then gives each pixel the colour of its visible virtual samples,
+        premultiplied, and their coverage, so occlusion edges come out anti-aliased and the mask is
+        "visible coverage >= 1/2". The relative depth bias is exact: the scene mesh is scaled by
+        (1 + rel_bias) about the camera centre, which multiplies every scene depth by (1 + rel_bias) and
+        leaves its image unchanged. `occlusion=False` skips the scene.
         """
         t0 = time.perf_counter()
         rects = self.object_rects(cam_from_world)
         in_view = [o.name for o, rc in zip(self.objects, rects) if rc is not None]
-        r, kw = self.renderer, dict(znear=self.znear, zfar=self.zfar)
-        if self.has_scene:
+        r, kw = self.renderer, dict(znear=self.znear, zfar=self.zfar, lambert=self.lambert)
+        with_scene = self.has_scene and occlusion
+        if with_scene:
             C = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
             self._set_scene_pose(se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
         out = []
         for roi in self.clusters(rects):
             K, w, h = self._crop_K(roi)
-            lit, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names, light=self.light, **kw)
-            if not (self.has_scene and occlusion):
-                out.append(Occluded(roi, lit[..., :3], lit[..., 3], in_view))
-                continue
-            vis, _ = r.render_rgba(K, cam_from_world, w, h, only=self.names + self._chunks_in(roi, cam_from_world),
-                                   flat=True, **kw)
-            a = np.minimum(vis[..., 3], lit[..., 3])
-            rgb = (lit[..., :3].astype(np.uint32) * a[..., None]
-                   // np.maximum(lit[..., 3], 1)[..., None].astype(np.uint32)).astype(np.uint8)
-            out.append(Occluded(roi, rgb, a, in_view))
+            only = self.names + (self._chunks_in(roi, cam_from_world) if with_scene else [])
+            rgba, _ = r.render_rgba(K, cam_from_world, w, h, only=only, **kw)
+            out.append(Occluded(roi, rgba[..., :3], rgba[..., 3], in_view))
         if out:
             out[0].render_s = time.perf_counter() - t0
         return out

@@ -2,14 +2,55 @@
 
 A pyrender mesh bound to one OffscreenRenderer cannot be drawn by another, so a `Renderer` owns one
 OffscreenRenderer for its lifetime and resizes its viewport as needed.
+
+Two shadings. `render` uses pyrender's PBR shader (the synthetic generator's photos). `render_rgba`, the
+compositor's, uses occlusar's own shader (`shaders/shaded.*`, installed in place of pyrender's FLAT
+program): base colour x (ambient + key x |cos|) with the key light shining from the camera, or the base
+colour unlit. It costs llvmpipe a fraction of the PBR shader, so the virtual objects and the scene's
+depth mask are drawn together in one pass.
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 
 from ..geometry import invert, opengl_from_opencv_pose
 from .compat import import_pyrender
+
+SHADER_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "shaders")
+
+
+def _program_cache(pyrender):
+    """A pyrender ShaderProgramCache that serves FLAT-pass programs from occlusar's `shaded.*` shaders.
+
+    `lambert` (None = unlit, else (ambient, key)) is read when a program is requested, so the two
+    shadings are two cached programs. Every other pass keeps pyrender's own shaders.
+    """
+    from pyrender.shader_program import ShaderProgramCache
+
+    class _Cache(ShaderProgramCache):
+        lambert: tuple[float, float] | None = None
+
+        def __init__(self):
+            super().__init__()
+            self._ours = ShaderProgramCache(shader_dir=SHADER_DIR)
+
+        def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+            if fragment_shader != "flat.frag":
+                return super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
+            defines = dict(defines or {})
+            if self.lambert is not None:
+                defines.update(OCCLUSAR_LAMBERT=1, OCCLUSAR_AMBIENT=f"{self.lambert[0]:.6f}",
+                               OCCLUSAR_KEY=f"{self.lambert[1]:.6f}")
+            return self._ours.get_program("shaded.vert", "shaded.frag", None, defines)
+
+        def clear(self):
+            super().clear()
+            self._ours.clear()
+
+    return _Cache()
 
 
 class Renderer:
@@ -18,6 +59,8 @@ class Renderer:
     def __init__(self, width: int = 640, height: int = 480, ambient: float = 0.35):
         self.pyrender = import_pyrender()
         self._r = self.pyrender.OffscreenRenderer(width, height)
+        self._programs = _program_cache(self.pyrender)
+        self._r._renderer._program_cache = self._programs  # pyrender 0.1.45's one program cache
         self.scene = self.pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[ambient] * 3)
         self._nodes: dict[str, list] = {}
         self._cam_node = None
@@ -37,18 +80,17 @@ class Renderer:
         """Add a mesh that writes depth but no colour: it renders as transparent black (0, 0, 0, 0).
 
         The "DepthMask" of AR compositing: drawn with the other meshes, it hides what lies behind it
-        and leaves the background where it is nearest. Black, fully metallic, opaque with base alpha 0:
-        the PBR shader gives exactly zero diffuse, specular and ambient colour, and alpha 0.
+        and leaves the background where it is nearest. Base colour and alpha 0, opaque (no blending):
+        the FLAT pass writes (0, 0, 0, 0) and its depth (so does the PBR shader: black, fully metallic).
         """
-        import trimesh
-
         pr = self.pyrender
-        plain = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
         mat = pr.MetallicRoughnessMaterial(baseColorFactor=[0.0, 0.0, 0.0, 0.0], metallicFactor=1.0,
                                            roughnessFactor=1.0, alphaMode="OPAQUE", doubleSided=True)
+        # shared vertices and no normals: a sixth of the vertex work of pyrender's per-face copies
+        prim = pr.Primitive(positions=np.asarray(mesh.vertices, np.float32),
+                            indices=np.asarray(mesh.faces, np.uint32), material=mat, mode=pr.GLTF.TRIANGLES)
         pose = np.eye(4) if pose is None else pose
-        self._nodes[name] = [self.scene.add(pr.Mesh.from_trimesh(plain, material=mat, smooth=False),
-                                            name=name, pose=pose)]
+        self._nodes[name] = [self.scene.add(pr.Mesh([prim]), name=name, pose=pose)]
 
     def set_pose(self, name: str, pose: np.ndarray) -> None:
         """Move the mesh `name` (world_from_mesh, 4x4)."""
@@ -93,22 +135,28 @@ class Renderer:
         """
         self._setup(K, cam_from_world, width, height, light, znear, zfar)
         self._set_visible(None if only is None else set(only))
+        self._programs.lambert = None  # FLAT here is the unlit base colour
         flags = self.pyrender.RenderFlags.FLAT if flat else self.pyrender.RenderFlags.NONE
         color, depth = self._r.render(self.scene, flags=flags)
         self._set_visible(None)
         return np.ascontiguousarray(color[..., :3]), depth.astype(np.float32)
 
     def render_rgba(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-                    only: list[str] | None = None, light: float = 2.5, znear: float = 0.01,
-                    zfar: float = 1000.0, flat: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                    only: list[str] | None = None, lambert: tuple[float, float] | None = (0.45, 0.55),
+                    znear: float = 0.01, zfar: float = 1000.0) -> tuple[np.ndarray, np.ndarray]:
         """Premultiplied colour + coverage (H, W, 4) uint8 and depth (H, W) float32 metres (0 = empty).
 
-        The background is transparent black, so after the 4x multisample resolve the RGB of a silhouette
-        pixel is colour x coverage and alpha is the coverage: blend as `rgb + (1 - a) * frame` (no halo).
+        Shading (occlusar's shader): base colour x (ambient + key x |cos(normal, optical axis)|) for
+        `lambert` = (ambient, key), so a face that looks at the camera shows its base colour when they
+        sum to 1; None = unlit base colour. The background is transparent black, so after the 4x
+        multisample resolve the RGB of a silhouette pixel is colour x coverage and alpha is the
+        coverage: blend as `rgb + (1 - a) * frame` (no halo). Depth-mask meshes drawn in the same pass
+        hide what lies behind them and leave (0, 0, 0, 0).
         """
-        self._setup(K, cam_from_world, width, height, light, znear, zfar)
+        self._setup(K, cam_from_world, width, height, 0.0, znear, zfar)
         self._set_visible(None if only is None else set(only))
-        flags = self.pyrender.RenderFlags.RGBA | (self.pyrender.RenderFlags.FLAT if flat else 0)
+        self._programs.lambert = None if lambert is None else (float(lambert[0]), float(lambert[1]))
+        flags = self.pyrender.RenderFlags.RGBA | self.pyrender.RenderFlags.FLAT
         color, depth = self._r.render(self.scene, flags=flags)
         self._set_visible(None)
         return np.ascontiguousarray(color), depth.astype(np.float32)

@@ -7,7 +7,8 @@ scene mesh into depth only (`OcclusionRenderer`), draws the virtual pixels neare
 visibility masks, the poses and a side-by-side without/with occlusion handling. Poses come from
 `--poses-in` or the model tracker (occlusar.track); a camera with lens distortion renders onto a
 pinhole canvas warped into the frame (`render.distortion`). Frames without a pose pass through
-unchanged and are counted. Encoding and mask PNGs run in a writer thread. Every output is written
+unchanged and are counted. Decoding and tracking run in a reader thread, encoding and mask PNGs in a
+writer thread, so both overlap the rendering. Every output is written
 under a temporary name and renamed into place only when the whole video is done.
 """
 
@@ -70,9 +71,10 @@ class CompositeConfig:
     depth_bias_abs: float = 0.0
     """Absolute depth bias in world units (needs the depth-test pass)."""
     occlusion_pass: str = "depth-mask"
-    """depth-mask: the scene drawn with the objects as a depth mask, GPU depth test per multisample
-    (anti-aliased occlusion edges, coverage masks); depth-test: scene depth rendered apart and compared
-    per pixel (about 20 % faster here; edges follow one depth sample per pixel)."""
+    """depth-mask: the scene drawn with the objects as a depth mask in one pass, GPU depth test per
+    multisample (anti-aliased occlusion edges, coverage masks); depth-test: scene depth rendered in a
+    second pass and compared per pixel (synthetic 720p: 1.6x the rendering time; edges follow one depth
+    sample per pixel; needed for an absolute depth bias)."""
     fps: float = 30.0
     """Frame rate of a folder of frames."""
     occluder_faces: int = 120_000
@@ -454,6 +456,75 @@ class _Writers:
             self.pending.popleft().result()
 
 
+class _PosedFrames:
+    """Decoded frames with their poses, (i, time, rgb, cam_from_world | None), from a reader thread.
+
+    Decoding and tracking (OpenCV and PyAV release the GIL) of the next frames overlap the rendering of
+    this one; at most `depth` frames wait. Iterate inside `with`: leaving it stops the thread. An error
+    in the thread is raised by the iteration.
+    """
+
+    _END = object()
+
+    def __init__(self, src: FrameSource, poses: "_PoseSource", seconds: dict, depth: int = 2):
+        import queue
+        import threading
+
+        self.src, self.poses, self.seconds = src, poses, seconds
+        self.queue: queue.Queue = queue.Queue(maxsize=depth)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="composite-reader", daemon=True)
+
+    def _put(self, item) -> bool:
+        import queue
+
+        while not self.stop.is_set():
+            try:
+                self.queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        sec = self.seconds
+        try:
+            frames = iter(self.src.frames())
+            while not self.stop.is_set():
+                c = time.perf_counter()
+                item = next(frames, None)
+                sec["decode"] += time.perf_counter() - c
+                if item is None:
+                    break
+                i, ti, rgb = item
+                c = time.perf_counter()
+                cfw = self.poses.cam_from_world(i, rgb)
+                sec["tracking"] += time.perf_counter() - c
+                if not self._put((i, ti, rgb, cfw)):
+                    return
+        except BaseException as e:  # handed to the consumer
+            self._put(e)
+            return
+        self._put(self._END)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join()
+
+    def __iter__(self):
+        while True:
+            item = self.queue.get()
+            if item is self._END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+
+
 def _occlusion_path(cfg: CompositeConfig, bias: DepthBias, distorted: bool) -> bool:
     """True for the depth-mask path (render_occluded), False for the depth-test path (render)."""
     if cfg.occlusion_pass not in ("depth-mask", "depth-test"):
@@ -488,18 +559,9 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
     try:
         with contextlib.ExitStack() as stack:
             writers = _Writers(stack, cfg, src, tally)
-            frames = iter(src.frames())
+            posed = stack.enter_context(_PosedFrames(src, poses, sec))
             bar = stack.enter_context(progress(total=src.count, desc="composite", unit="frame"))
-            while True:
-                c = time.perf_counter()
-                item = next(frames, None)
-                sec["decode"] += time.perf_counter() - c
-                if item is None:
-                    break
-                i, ti, rgb = item
-                c = time.perf_counter()
-                cfw = poses.cam_from_world(i, rgb)
-                sec["tracking"] += time.perf_counter() - c
+            for i, ti, rgb, cfw in posed:
                 times.append(ti)
                 world_from_cam.append(None if cfw is None else invert(cfw))
                 writers.submit(i, *step(rgb, cfw, tally))
@@ -525,7 +587,8 @@ def _composite_loop(cfg: CompositeConfig, src: FrameSource, poses: _PoseSource, 
             "mean_roi_fraction": round(tally.roi_px / max(tally.in_view, 1) / (src.width * src.height), 4),
             "fps": round(n / wall, 2), "wall_s": round(wall, 3),
             "seconds": {k: round(v, 3) for k, v in sec.items()},
-            "seconds_note": "encode and write_masks run in a writer thread, overlapping the others",
+            "seconds_note": "decode and tracking run in a reader thread, encode and write_masks in a writer thread, "
+                            "overlapping rendering and compositing",
             "depth_bias": asdict(bias), "occlusion": cfg.occlusion,
             "occlusion_pass": ("depth-mask" if one_pass else "depth-test") if cfg.occlusion else "none",
             "lens_distortion": None if warp is None else [float(v) for v in warp.dist]}
