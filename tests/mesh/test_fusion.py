@@ -5,7 +5,7 @@ import pytest
 
 from occlusar.dense.depth import depth_normals
 from occlusar.geometry import se3
-from occlusar.mesh.fusion import fused_points, poisson_mesh, tsdf_fuse
+from occlusar.mesh.fusion import fused_points, poisson_mesh, trimmed_faces_to_keep_as_holes, tsdf_fuse
 
 W, H = 120, 90
 K = np.array([[100.0, 0, 59.5], [0, 100.0, 44.5], [0, 0, 1]])
@@ -37,3 +37,54 @@ def test_fusion_recovers_a_plane(method):
     assert V[:, 0].max() - V[:, 0].min() > 2.0
     assert mesh.has_vertex_colors()
     assert np.allclose(np.asarray(mesh.vertex_colors).mean(0), 200 / 255, atol=0.02)
+
+
+def _grid(n):
+    """An n x n grid of unit quads (2 n^2 faces) and each face's centre (F, 2)."""
+    ij = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = ij[:-1, :-1].ravel(), ij[:-1, 1:].ravel(), ij[1:, 1:].ravel(), ij[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    y, x = np.divmod(np.concatenate([np.arange(n * n)] * 2), n)
+    return faces, np.stack([x + 0.5, y + 0.5], 1)
+
+
+def test_small_trimmed_patches_inside_the_surface_are_holes_and_the_rim_is_not():
+    faces, c = _grid(20)
+    hole = (np.abs(c[:, 0] - 10) < 2) & (np.abs(c[:, 1] - 10) < 2)  # 4 x 4 quads in the middle
+    rim = (c.min(1) < 1) | (c.max(1) > 19)  # the outer ring: surface beyond the data
+    island = np.zeros((2, 3), int) + len(faces)  # a separate, wholly trimmed blob (2 faces on new vertices)
+    island += np.array([[0, 1, 2], [0, 2, 3]]) + 1000
+    all_faces = np.concatenate([faces, island])
+    trimmed = np.concatenate([hole | rim, [True, True]])
+    keep = trimmed_faces_to_keep_as_holes(all_faces, trimmed, hole_fraction=0.1)
+    assert keep[: len(faces)][hole].all()
+    assert not keep[: len(faces)][rim].any()
+    assert not keep[len(faces):].any()  # touches no kept face
+    assert not keep[~trimmed].any()
+    # a hole larger than hole_fraction x the kept faces is cut like the rest
+    assert not trimmed_faces_to_keep_as_holes(all_faces, trimmed, hole_fraction=0.02).any()
+
+
+def test_poisson_spans_a_hole_the_points_leave_inside_a_wall():
+    frames = []
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    for depth, rgb, k, pose in _frames():
+        d = depth.copy()
+        # no depth on a disc of the wall around (0, 0, 2): 0.25 m radius
+        X = (u + 0.5 - K[0, 2]) / K[0, 0] * 2.0 - pose[0, 3]
+        Y = (v + 0.5 - K[1, 2]) / K[1, 1] * 2.0
+        d[np.hypot(X, Y) < 0.25] = 0
+        frames.append((d, rgb, k, pose))
+    voxel = 0.02
+    cloud = fused_points(frames, [depth_normals(f[0], K) for f in frames], voxel)
+
+    def covered(mesh):  # vertices within 0.15 m of the disc centre
+        V = np.asarray(mesh.vertices)
+        return int(np.sum(np.hypot(V[:, 0], V[:, 1]) < 0.15))
+
+    open_ = poisson_mesh(cloud, voxel, depth=7, trim_voxels=1.5, hole_fraction=0.0)
+    filled = poisson_mesh(cloud, voxel, depth=7, trim_voxels=1.5, hole_fraction=0.02)
+    assert covered(open_) == 0 and covered(filled) > 10
+    V = np.asarray(filled.vertices)
+    assert np.abs(V[np.hypot(V[:, 0], V[:, 1]) < 0.15, 2] - 2.0).max() < 2 * voxel  # spanned flat, on the wall
+    assert V[:, 0].max() - V[:, 0].min() < 3.0  # and no extrapolation beyond the wall

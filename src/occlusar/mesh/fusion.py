@@ -86,10 +86,16 @@ def poisson_depth_for(points: np.ndarray, cell: float) -> int:
     return int(np.clip(np.round(np.log2(max(extent / cell, 2.0))), 6, 11))
 
 
-def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.0, density_quantile: float = 0.02):
+def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.0, density_quantile: float = 0.02,
+                 hole_fraction: float = 0.02):
     """Screened Poisson surface of an oriented cloud, trimmed to within `trim_voxels` voxels of the points
     and above the `density_quantile` of vertex densities; open3d.geometry.TriangleMesh with colours.
-    `depth` 0: from the voxel size (poisson_depth_for)."""
+    `depth` 0: from the voxel size (poisson_depth_for).
+
+    Holes are kept: a connected patch of trimmed faces that borders kept faces and has at most
+    `hole_fraction` x the kept faces is the Poisson surface spanning a gap the points leave inside a
+    surface (typically an object's side that the photos see only at grazing angles), not the surface
+    Poisson extrapolates beyond the data, which is one large patch around the whole scene."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
@@ -99,6 +105,52 @@ def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.
     dens = np.asarray(dens)
     dist, _ = cKDTree(pts).query(np.asarray(mesh.vertices), distance_upper_bound=trim_voxels * voxel_size * 2)
     bad = (dist > trim_voxels * voxel_size) | (dens < np.quantile(dens, density_quantile))
+    faces = np.asarray(mesh.triangles)
+    if hole_fraction > 0 and len(faces):
+        keep_face = ~trimmed_faces_to_keep_as_holes(faces, bad[faces].any(axis=1), hole_fraction)
+        n_holes = int((~keep_face).sum())
+        # faces to drop: trimmed and not a hole; vertices used only by them go
+        drop = bad[faces].any(axis=1) & keep_face
+        mesh.remove_triangles_by_mask(drop)
+        mesh.remove_unreferenced_vertices()
+        log.debug("poisson depth %d: %d faces after trimming (%d in holes kept)", depth, len(mesh.triangles), n_holes)
+        return mesh
     mesh.remove_vertices_by_mask(bad)
     log.debug("poisson depth %d: %d faces after trimming", depth, len(mesh.triangles))
     return mesh
+
+
+def trimmed_faces_to_keep_as_holes(faces: np.ndarray, trimmed: np.ndarray, hole_fraction: float) -> np.ndarray:
+    """Bool (F,): trimmed faces in edge-connected patches that touch kept faces and are small (holes).
+
+    faces (F, 3) int, trimmed (F,) bool. A patch is small when it has at most `hole_fraction` x the number
+    of kept (untrimmed) faces.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    F = len(faces)
+    out = np.zeros(F, bool)
+    if not trimmed.any() or trimmed.all():
+        return out
+    # face adjacency through shared edges: sort each edge's vertex pair, group equal edges
+    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    f_of_e = np.repeat(np.arange(F), 3)
+    order = np.lexsort((e[:, 1], e[:, 0]))
+    e, f_of_e = e[order], f_of_e[order]
+    same = np.all(e[1:] == e[:-1], axis=1)
+    a, b = f_of_e[:-1][same], f_of_e[1:][same]
+    both = trimmed[a] & trimmed[b]
+    idx = np.flatnonzero(trimmed)
+    pos = np.full(F, -1)
+    pos[idx] = np.arange(len(idx))
+    g = coo_matrix((np.ones(both.sum()), (pos[a[both]], pos[b[both]])), shape=(len(idx), len(idx)))
+    n, label = connected_components(g, directed=False)
+    size = np.bincount(label, minlength=n)
+    touches = np.zeros(n, bool)  # patch borders a kept face
+    mixed = trimmed[a] != trimmed[b]
+    tf = np.where(trimmed[a[mixed]], a[mixed], b[mixed])
+    touches[label[pos[tf]]] = True
+    small = size <= hole_fraction * (F - len(idx))
+    out[idx] = (touches & small)[label]
+    return out

@@ -33,6 +33,9 @@ class MeshConfig:
     """Poisson: use every n-th pixel of each depth map (views overlap; measured no loss at 2)."""
     trim_voxels: float = 1.5
     """Poisson: faces farther than this many voxels (x point_stride) from the fused points are cut."""
+    hole_fraction: float = 0.02
+    """Poisson: a trimmed patch bordered by kept surface and at most this fraction of its faces is kept (a hole
+    the points leave, e.g. an object's side seen only at grazing angles); 0 = cut every trimmed face."""
     voxel_px: float = 1.5
     """TSDF voxel edge in pixels of footprint at the median depth (ignored when voxel_size > 0)."""
     voxel_size: float = 0.0
@@ -128,7 +131,8 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
     if cfg.method == "poisson":
         normals = [_normals(ws, f) for f in _depth_files(ws)]
         cloud = fused_points(frames, normals, voxel, cfg.point_stride)
-        mesh = poisson_mesh(cloud, voxel, cfg.poisson_depth, cfg.trim_voxels * cfg.point_stride)
+        mesh = poisson_mesh(cloud, voxel, cfg.poisson_depth, cfg.trim_voxels * cfg.point_stride,
+                            hole_fraction=cfg.hole_fraction)
     else:
         mesh = tsdf_fuse(frames, voxel, depth_max, cfg.trunc_voxels, cfg.weight_threshold)
     if len(mesh.triangles) == 0:
