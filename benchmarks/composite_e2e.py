@@ -6,11 +6,15 @@
 Pooled IoU of the composite's masks against the truth masks (exact, ray-cast at pixel centres), with
 (1) the reconstructed mesh and tracked poses (the real pipeline), (2) the true mesh mapped into the
 reconstruction with tracked poses (isolates the mesh's share of the error), and (3) the objects drawn
-with no occlusion handling (the baseline). The virtual objects, defined in the synthetic world, are
-placed in the reconstruction by the similarity that maps the SfM photo centres onto the true ones
-(the placement a user gets by exporting them from a tool that loaded mesh/scene.obj); `--align poses`
-re-fits its rotation to the photo orientations (the synthetic SfM is tilted ~0.05 deg against the
-centre-only fit, which shifts the objects ~1 px against the reconstructed scene in the 720p video).
+with no occlusion handling (the baseline), plus true poses with either mesh (the tracker's share).
+
+The virtual objects are defined in the synthetic world; a user places them relative to the
+reconstruction instead. The evaluation therefore needs the similarity truth -> reconstruction, and its
+error is the evaluation's, not the pipeline's. Default (`--align poses`): rotation fitted to the 24 SfM
+photo orientations, scale and centroid from the photo centres. `--align centres` is Umeyama on the
+centres alone (COLMAP's model_aligner): its rotation is ~0.05 deg less certain (centre noise over a
+ring of photos), which shifts the objects ~1 px against the reconstructed scene in a 720p video. The
+real pipeline is scored under both.
 """
 
 from __future__ import annotations
@@ -38,9 +42,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--video-size", default="640x480", help="WxH of the video (the photos stay 640x480)")
     ap.add_argument("--quality", default="normal", help="dense quality (normal: `occlusar reconstruct`'s default)")
-    ap.add_argument("--align", choices=["centres", "poses"], default="centres",
-                    help="reconstruction -> truth similarity: umeyama on the photo centres, or its rotation "
-                         "re-fitted to the photo orientations (scale and centroid from the centres)")
+    ap.add_argument("--align", choices=["centres", "poses"], default="poses",
+                    help="reconstruction -> truth similarity: its rotation fitted to the photo orientations, "
+                         "scale and centroid from the photo centres (poses), or umeyama on the photo centres "
+                         "alone (centres); the real pipeline is also scored under the other one")
     ap.add_argument("--biases", default="", help="also sweep these relative depth biases, e.g. 0,0.01,0.02")
     args = ap.parse_args()
 
@@ -76,34 +81,39 @@ def main() -> None:
     run_dense(ws, quality=args.quality)
     times["dense_mesh_s"] = time.perf_counter() - t
 
-    # similarity reconstruction -> truth from the photo centres: X_true = s R X_rec + t
+    # similarity reconstruction -> truth: X_true = s R X_rec + t
     model = read_model(ws.sparse_dir)
     names = [im.name for im in model.images.values() if im.name in truth.photos_world_from_cam]
     rec = np.array([camera_center(model.image_by_name(n).cam_from_world) for n in names])
     tru = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])
-    s, R, tt = umeyama(rec, tru)
-    rot_change = 0.0
-    if args.align == "poses":  # R minimising sum ||cam_from_rec R^T - cam_from_true||_F over the photos
-        M = sum(model.image_by_name(n).cam_from_world[:3, :3].T @ invert(truth.photos_world_from_cam[n])[:3, :3]
-                for n in names)
-        U, _, Vt = np.linalg.svd(M)
-        R_poses = (U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt).T
-        rot_change = rotation_error_deg(R, R_poses)
-        R, tt = R_poses, tru.mean(0) - s * R_poses @ rec.mean(0)
-    true_from_rec = se3(s * R, tt)
-    rec_from_true = np.linalg.inv(true_from_rec)
+    s, R_centres, t_centres = umeyama(rec, tru)
+    # R minimising sum ||cam_from_rec R^T - cam_from_true||_F over the photos; scale and centroid from the centres
+    M = sum(model.image_by_name(n).cam_from_world[:3, :3].T @ invert(truth.photos_world_from_cam[n])[:3, :3]
+            for n in names)
+    U, _, Vt = np.linalg.svd(M)
+    R_poses = (U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt).T
+    alignments = {"centres": (R_centres, t_centres),
+                  "poses": (R_poses, tru.mean(0) - s * R_poses @ rec.mean(0))}
+    rot_change = rotation_error_deg(R_centres, R_poses)
+    R, tt = alignments[args.align]
+    other = "centres" if args.align == "poses" else "poses"
+
+    def rec_from_true_of(R, tt):
+        return tuple(map(tuple, np.linalg.inv(se3(s * R, tt))))
+
+    rec_from_true = np.linalg.inv(se3(s * R, tt))
     resid = np.linalg.norm((rec @ R.T) * s + tt - tru, axis=1)
-    matrix = tuple(map(tuple, rec_from_true))
+    matrix = rec_from_true_of(R, tt)
     objs = [scene / "virtual" / "object_behind.obj", scene / "virtual" / "object_front.obj"]
     truth_mesh_rec = work / "truth_mesh_in_rec.ply"
     m = trimesh.load(truth.scene_ply, force="mesh", process=False)
     m.apply_transform(rec_from_true)
     m.export(truth_mesh_rec)
 
-    def composite(name, **kw):
+    def composite(name, placement=matrix, **kw):
         cfg = CompositeConfig(video=scene / "video.mp4", virtual=objs, output=work / f"{name}.mp4",
                               masks_dir=work / f"{name}_masks", poses_out=work / f"{name}_poses.txt",
-                              placements=[Placement(matrix=matrix)] * 2,
+                              placements=[Placement(matrix=placement)] * 2,
                               intrinsics=str(scene / "truth" / "intrinsics.json"), **kw)
         st = run_composite(ws, cfg, force=True).stats
         p, tr = _masks(cfg.masks_dir), _masks(scene / "truth" / "masks")
@@ -123,12 +133,14 @@ def main() -> None:
             "true_mesh_true_poses": composite("true_truepose", poses_in=true_poses, mesh=truth_mesh_rec),
             "reconstructed_mesh_tracked": composite("rec"),
             "true_mesh_tracked": composite("truemesh", mesh=truth_mesh_rec),
-            "no_occlusion_tracked": composite("plain", occlusion=False)}
+            "no_occlusion_tracked": composite("plain", occlusion=False),
+            f"reconstructed_mesh_tracked_{other}_alignment": composite("rec_other",
+                                                                       placement=rec_from_true_of(*alignments[other]))}
     for b in [float(x) for x in args.biases.split(",") if x]:
         runs[f"reconstructed_mesh_tracked_bias_{b}"] = composite(f"rec_b{b}", depth_bias_rel=b)
     print(f"SfM: {sfm.mapping.get('num_registered')} photos registered; similarity scale {s:.4f}, "
-          f"photo-centre residual median {np.median(resid) * 100:.2f} cm; alignment {args.align} (rotation "
-          f"{rot_change:.3f} deg from the centre fit); times "
+          f"photo-centre residual median {np.median(resid) * 100:.2f} cm; alignment {args.align} (the two "
+          f"alignments' rotations differ by {rot_change:.3f} deg); times "
           + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
     for k, st in runs.items():
         print(f"{k}: pooled IoU {st['pooled_iou']:.4f}, boundary IoU {st['boundary_iou_3px']:.4f}, "
