@@ -41,9 +41,10 @@ from ..errors import InputError
               help="Absolute depth bias in reconstruction units, added to the relative one.")
 @click.option("--occlusion-pass", type=click.Choice(["depth-mask", "depth-test"]), default="depth-mask",
               show_default=True, help="depth-mask: scene drawn with the objects as a depth mask (anti-aliased "
-              "occlusion edges); depth-test: scene depth compared per pixel (faster, one sample per pixel).")
+              "occlusion edges; one pass, the faster); depth-test: scene depth compared per pixel (a second "
+              "pass, one sample per pixel; needed for an absolute depth bias).")
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
-@click.option("--occluder-faces", type=int, default=120_000, show_default=True,
+@click.option("--occluder-faces", type=int, default=60_000, show_default=True,
               help="Decimate the scene mesh to at most this many triangles for the depth mask (0 = as it is).")
 @click.option("--preset", "encoder_preset", type=click.Choice(["ultrafast", "superfast", "veryfast", "faster",
               "fast", "medium", "slow"]), default="superfast", show_default=True,

@@ -77,9 +77,10 @@ class CompositeConfig:
     sample per pixel; needed for an absolute depth bias)."""
     fps: float = 30.0
     """Frame rate of a folder of frames."""
-    occluder_faces: int = 120_000
+    occluder_faces: int = 60_000
     """The scene mesh is decimated (quadric) to at most this many triangles before it is drawn as the depth
-    mask (0 = as it is). Synthetic 720p, 282k-face reconstruction: 120k renders 24 % faster, same IoU."""
+    mask (0 = as it is). Synthetic 720p, 294k-face reconstruction, true poses: 120k / 60k / 30k faces cost
+    19.8 / 14.7 / 12.2 ms of CPU a frame to render, for pooled IoU 0.9816 / 0.9813 / 0.9812 (all faces 0.9816)."""
     encoder_preset: str = "superfast"
     """libx264 preset of the output videos (CRF 18). At 720p here: veryfast 22 ms/frame, superfast 14 ms
     (files ~1.7x larger, same PSNR), ultrafast 8 ms (~3x larger)."""
@@ -145,7 +146,8 @@ def decimate_occluder(mesh, max_faces: int):
     """The occluder mesh (trimesh.Trimesh) with at most `max_faces` triangles (quadric decimation, Open3D).
 
     Depth-only drawing needs no more triangles than keep its silhouettes: a reconstruction's 300k faces
-    cost llvmpipe ~15 ms a 720p frame more than 120k, with the same masks. Returns `mesh` when it is small.
+    cost llvmpipe several ms a 720p frame more than 60k, with nearly the same masks (see CompositeConfig).
+    Returns `mesh` when it is small.
     """
     import open3d as o3d
     import trimesh
