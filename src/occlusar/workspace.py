@@ -188,6 +188,11 @@ class Workspace:
     def scene_obj(self) -> Path:
         return self.mesh_dir / "scene.obj"
 
+    def occluder_path(self, mesh: Path, max_faces: int) -> Path:
+        """The composite's cached decimated occluder of `mesh` (any scene mesh file) for `max_faces` triangles;
+        the name carries the mesh file's fingerprint, so a new mesh never reuses an old cache."""
+        return self.root / "composite" / f"occluder_{max_faces}_{fingerprint_files([mesh])[:16]}.ply"
+
     @property
     def tracking_dir(self) -> Path:
         return self.root / "tracking"

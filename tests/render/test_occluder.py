@@ -22,3 +22,25 @@ def test_small_meshes_and_zero_budget_are_left_alone():
     assert decimate_occluder(box, 1000) is box
     sphere = trimesh.creation.icosphere(subdivisions=3)
     assert decimate_occluder(sphere, 0) is sphere
+
+
+def test_the_decimated_occluder_is_cached_per_mesh_file_and_rebuilt_for_a_new_one(tmp_path, monkeypatch):
+    import occlusar.render.stage as stage
+    from occlusar.workspace import Workspace
+
+    ws = Workspace(tmp_path / "ws")
+    path = tmp_path / "scene.ply"
+    sphere = trimesh.creation.icosphere(subdivisions=5)
+    sphere.export(path)
+    calls = []
+    real = stage.decimate_occluder
+    monkeypatch.setattr(stage, "decimate_occluder", lambda m, n: calls.append(n) or real(m, n))
+    first = stage.cached_occluder(ws, sphere, path, 2000)
+    assert ws.occluder_path(path, 2000).is_file() and calls == [2000]
+    again = stage.cached_occluder(ws, sphere, path, 2000)
+    assert calls == [2000]  # read from the cache
+    assert len(again.faces) == len(first.faces) and np.allclose(again.vertices, first.vertices, atol=1e-6)
+    trimesh.creation.icosphere(subdivisions=4).export(path)  # the mesh file changes: a new cache, the old one goes
+    stage.cached_occluder(ws, trimesh.load(path, process=False), path, 2000)
+    assert calls == [2000, 2000]
+    assert len(list(ws.occluder_path(path, 2000).parent.glob("occluder_2000_*.ply"))) == 1

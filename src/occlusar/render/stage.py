@@ -162,6 +162,29 @@ def decimate_occluder(mesh, max_faces: int):
     return out
 
 
+def cached_occluder(ws: Workspace, mesh, mesh_path: Path, max_faces: int):
+    """`decimate_occluder(mesh, max_faces)`, kept in the workspace (`ws.occluder_path`) for the next run."""
+    import trimesh
+
+    if max_faces <= 0 or len(mesh.faces) <= max_faces:
+        return mesh
+    path = ws.occluder_path(mesh_path, max_faces)
+    if path.is_file():
+        try:
+            cached = trimesh.load(str(path), force="mesh", process=False)
+            if isinstance(cached, trimesh.Trimesh) and 0 < len(cached.faces) <= max_faces:
+                return cached
+        except Exception as e:  # a damaged cache is rebuilt
+            log.warning("ignoring the cached occluder %s: %s", path, e)
+    out = decimate_occluder(mesh, max_faces)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for old in path.parent.glob(f"occluder_{max_faces}_*.ply"):  # caches of earlier meshes
+        old.unlink(missing_ok=True)
+    with atomic_path(path) as tmp:
+        out.export(str(tmp), file_type="ply")
+    return out
+
+
 def _check_writable(path: Path | None, what: str) -> None:
     if path is None:
         return
@@ -328,7 +351,7 @@ def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, rend
     try:
         faces_in = 0 if mesh is None else len(mesh.faces)
         if mesh is not None:
-            mesh = decimate_occluder(mesh, cfg.occluder_faces)
+            mesh = cached_occluder(ws, mesh, mesh_path, cfg.occluder_faces)
         stats = _composite_loop(cfg, src, poses, K, dist, objects, mesh, renderer)
         if mesh is not None:
             stats["occluder_faces"] = {"mesh": faces_in, "drawn": len(mesh.faces)}
