@@ -129,6 +129,12 @@ def main() -> None:
     true_in_rec = [invert(apply_similarity_to_cam_from_world(invert(T), si, Ri, ti)) for T in truth.video_world_from_cam]
     true_poses = work / "true_poses_in_rec.txt"
     write_tum(true_poses, truth.video_times, true_in_rec)
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from composite_speed import plain_decode_encode
+
+    plain = plain_decode_encode(scene / "video.mp4", work / "plain_decode_encode.mp4", "superfast")
     runs = {"reconstructed_mesh_true_poses": composite("rec_truepose", poses_in=true_poses),
             "true_mesh_true_poses": composite("true_truepose", poses_in=true_poses, mesh=truth_mesh_rec),
             "reconstructed_mesh_tracked": composite("rec"),
@@ -142,10 +148,12 @@ def main() -> None:
           f"photo-centre residual median {np.median(resid) * 100:.2f} cm; alignment {args.align} (the two "
           f"alignments' rotations differ by {rot_change:.3f} deg); times "
           + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
+    print(f"plain decode+encode of the video (x264 superfast, as the composites): {plain['fps']:.1f} fps")
     for k, st in runs.items():
         print(f"{k}: pooled IoU {st['pooled_iou']:.4f}, boundary IoU {st['boundary_iou_3px']:.4f}, "
-              f"lost {st['lost_frames']}/{st['frames']}, {st['fps']} fps, split {st['seconds']}")
-    print(json.dumps({"times": times, **runs}, default=str))
+              f"lost {st['lost_frames']}/{st['frames']}, {st['fps']} fps = {st['fps'] / plain['fps']:.2f}x plain, "
+              f"split {st['seconds']}")
+    print(json.dumps({"times": times, "plain_decode_encode": plain, **runs}, default=str))
 
 
 if __name__ == "__main__":

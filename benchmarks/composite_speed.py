@@ -2,10 +2,12 @@
 ratio to a plain decode + encode of the same video; plus the mask IoU against the truth on the way.
 
     nice .venv/bin/python benchmarks/composite_speed.py [--frames 60] [--width 1280 --height 720]
-        [--scene DIR] [--workspace WS_WITH_TRACKING_MAP]
+        [--scene DIR]
 
-Without --workspace the poses are the synthetic truth (tracking = reading a TUM line); with a
-reconstructed workspace of the same scene the model tracker runs in the loop. Timings on a shared
+The poses and the occluder are the synthetic truth (tracking = reading a TUM line), so this times the
+compositor alone; `benchmarks/composite_e2e.py` prints the same split with the reconstructed mesh and
+the model tracker in the loop (the objects placed by the truth -> reconstruction alignment, which a
+workspace alone does not give). Timings on a shared
 2-core machine are noisy: compare the ratios printed by one run.
 """
 
@@ -63,7 +65,6 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--scene", type=Path, help="existing synthetic scene folder (default: generate one)")
-    ap.add_argument("--workspace", type=Path, help="reconstructed workspace of the scene: track in the loop")
     ap.add_argument("--full-frame", action="store_true", help="also time rendering the whole frame (no ROI)")
     ap.add_argument("--repeat", type=int, default=2, help="runs of each variant, interleaved; the fastest is kept")
     ap.add_argument("--preset", default="superfast", help="libx264 preset of every encode, the baseline's too")
@@ -86,12 +87,12 @@ def main() -> None:
     video = scene / "video.mp4"
 
     def composite(name: str, **kw) -> dict:
-        ws = Workspace(args.workspace or tmp / "ws")
+        ws = Workspace(tmp / "ws")
         cfg = CompositeConfig(video=video, virtual=[scene / "virtual" / "object_behind.obj",
                                                     scene / "virtual" / "object_front.obj"],
                               output=tmp / f"{name}.mp4", masks_dir=tmp / f"{name}_masks",
                               mesh=scene / "truth" / "scene.ply", intrinsics=str(scene / "truth" / "intrinsics.json"),
-                              poses_in=None if args.workspace else scene / "truth" / "video_world_from_cam.txt",
+                              poses_in=scene / "truth" / "video_world_from_cam.txt",
                               encoder_preset=args.preset, **kw)
         s = run_composite(ws, cfg, force=True).stats
         s["pooled_iou"], s["boundary_iou_3px"] = ious(cfg.masks_dir, scene / "truth" / "masks")
