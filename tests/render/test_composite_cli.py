@@ -111,6 +111,7 @@ def test_bad_inputs_are_one_line_errors(scene, tmp_path, capsys):
     assert composite(d, empty_ws, "-o", str(tmp_path / "o.mp4")) != 0
     err = capsys.readouterr().err
     assert "no scene mesh" in err and err.count("\n") == 1
+    assert not empty_ws.exists()  # a failed run leaves no empty workspace behind
     blocker = tmp_path / "file"
     blocker.write_text("x")
     assert composite(d, ws, "-o", str(blocker / "o.mp4")) != 0

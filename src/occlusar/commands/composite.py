@@ -73,6 +73,13 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
                           depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
                           occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset,
                           occluder_faces=occluder_faces)
+    if not Path(workspace).is_dir():  # fail before creating a folder that would hold nothing
+        if mesh is None and not no_occlusion:
+            raise InputError(f"workspace {workspace} does not exist, so it has no scene mesh: run `occlusar "
+                             "reconstruct` first, or pass --mesh")
+        if poses_in is None:
+            raise InputError(f"workspace {workspace} does not exist, so there is no reconstruction to track "
+                             "against: run `occlusar reconstruct` first, or pass --poses-in")
     ws = Workspace(workspace)
     res = run_composite(ws, cfg, force=force)
     s = res.stats
