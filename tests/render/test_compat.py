@@ -73,3 +73,15 @@ def test_depth_mask_in_the_same_pass_writes_transparent_black_and_hides_what_is_
     assert tuple(rgba[24, 40]) == (0, 0, 0, 0)  # behind the mask: nothing drawn, background untouched
     assert rgba[24, 20, 3] == 255 and rgba[24, 20, 1] > 150  # beside it: the virtual square
     r.close()
+
+
+def test_a_semi_transparent_material_keeps_its_alpha_over_transparent_black():
+    """pyrender's blend squared alpha (0.5 -> 0.25); the compat fix keeps it, premultiplied colour unchanged."""
+    r = Renderer(64, 48)
+    K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    cfw = se3(np.diag([1.0, -1.0, -1.0]), [0, 0, 3])
+    r.add_mesh("glass", _plane(0, [200, 100, 40, 128]))
+    rgba, _ = r.render_rgba(K, cfw, 64, 48, lambert=None)
+    assert abs(int(rgba[24, 32, 3]) - 128) <= 1
+    assert np.all(np.abs(rgba[24, 32, :3].astype(int) - [100, 50, 20]) <= 1)
+    r.close()
