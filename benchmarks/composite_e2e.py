@@ -101,9 +101,9 @@ def main() -> None:
     def rec_from_true_of(R, tt):
         return tuple(map(tuple, np.linalg.inv(se3(s * R, tt))))
 
-    rec_from_true = np.linalg.inv(se3(s * R, tt))
     resid = np.linalg.norm((rec @ R.T) * s + tt - tru, axis=1)
     matrix = rec_from_true_of(R, tt)
+    rec_from_true = np.array(matrix)
     objs = [scene / "virtual" / "object_behind.obj", scene / "virtual" / "object_front.obj"]
     truth_mesh_rec = work / "truth_mesh_in_rec.ply"
     m = trimesh.load(truth.scene_ply, force="mesh", process=False)

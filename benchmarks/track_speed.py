@@ -19,17 +19,6 @@ import numpy as np
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
-def colmap_K(scene: Path, which: str) -> np.ndarray:
-    """The generator's true K of "photos" or "video" in COLMAP's pixel convention (older scenes wrote OpenCV's)."""
-    import json
-
-    intr = json.loads((scene / "truth" / "intrinsics.json").read_text())
-    K = np.array(intr[which]["K"], float)
-    if str(intr.get("convention", "")).startswith("OpenCV"):
-        K[:2, 2] += 0.5
-    return K
-
-
 def build_map(scene: Path):
     import cv2
     import trimesh
@@ -40,7 +29,7 @@ def build_map(scene: Path):
 
     truth = read_truth(scene)
     w, h = truth.photo_size
-    K = colmap_K(scene, "photos")  # the renderer takes COLMAP-convention K too
+    K = truth.K_photos  # COLMAP pixel convention, as the renderer takes
     views = []
     with Renderer(w, h) as r:
         r.add_mesh("scene", trimesh.load(truth.scene_ply, force="mesh"))
@@ -70,7 +59,7 @@ def main() -> None:
                                           rgbd=False, video_frames=False))
     tmap, truth = build_map(scene)
     src = open_frames(scene / "video.mp4")
-    Kv = colmap_K(scene, "video")
+    Kv = truth.K_video
 
     t0 = time.perf_counter()
     n_dec = sum(1 for _ in src.frames())

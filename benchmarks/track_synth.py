@@ -26,17 +26,6 @@ from occlusar.sfm.colmap_adapter import read_model
 from occlusar.geometry import invert
 
 
-def colmap_K(scene: Path, which: str) -> np.ndarray:
-    """The generator's true K of "photos" or "video" in COLMAP's pixel convention (older scenes wrote OpenCV's)."""
-    import json
-
-    intr = json.loads((scene / "truth" / "intrinsics.json").read_text())
-    K = np.array(intr[which]["K"], float)
-    if str(intr.get("convention", "")).startswith("OpenCV"):
-        K[:2, 2] += 0.5
-    return K
-
-
 def main() -> None:
     from occlusar.synth.generate import SynthConfig, generate_scene, read_truth, read_truth_depth
 
@@ -51,7 +40,7 @@ def main() -> None:
     exe = str(Path(sys.executable).parent / "occlusar")
     subprocess.run([exe, "reconstruct", str(scene / "photos"), "-w", str(ws)], check=True)
     truth = read_truth(scene)
-    K = colmap_K(scene, "video")
+    K = truth.K_video
     intr = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
     t0 = time.perf_counter()
     subprocess.run([exe, "track", str(scene / "video.mp4"), "-w", str(ws), "--poses", str(poses),

@@ -312,7 +312,7 @@ class SynthTruth:
 
 
 def read_truth(root: str | Path) -> SynthTruth:
-    """Read `root/truth/*` (see the layout in `occlusar.synth`)."""
+    """Read `root/truth/*` (see the layout in `occlusar.synth`); K in COLMAP's pixel convention."""
     import json
 
     root = Path(root)
@@ -323,9 +323,13 @@ def read_truth(root: str | Path) -> SynthTruth:
     except (OSError, json.JSONDecodeError) as e:
         raise InputError(f"{root} is not a synthetic scene folder (truth/ unreadable: {e})") from e
     times, poses = read_tum(t / "video_world_from_cam.txt")
-    return SynthTruth(np.array(intr["photos"]["K"]), (intr["photos"]["width"], intr["photos"]["height"]),
+    K = {which: np.array(intr[which]["K"], float) for which in ("photos", "video")}
+    if str(intr.get("convention", "")).startswith("OpenCV"):  # scenes of early versions: pixel centre at 0
+        for k in K.values():
+            k[:2, 2] += 0.5
+    return SynthTruth(K["photos"], (intr["photos"]["width"], intr["photos"]["height"]),
                       {k: np.array(v) for k, v in photos.items()},
-                      np.array(intr["video"]["K"]), (intr["video"]["width"], intr["video"]["height"]),
+                      K["video"], (intr["video"]["width"], intr["video"]["height"]),
                       times, poses, t / "scene.ply", t / "masks", t / "depth")
 
 
