@@ -1,42 +1,90 @@
-"""Write-then-rename helpers: an output either exists complete under its final name, or not at all."""
+"""Write-then-rename helpers: an output either exists complete under its final name, or not at all.
+
+Temporaries are named `.tmp-<pid>-<random>-<name>` beside their final path, so that a run taking a
+workspace's write lock can tell the leftovers of a dead process (removed by `remove_stale_temporaries`)
+from those of a live one (kept: a reader command may be writing its cache at that moment). Nothing reads a
+`.tmp-*` name as a result.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import json
 import os
+import re
 import shutil
+import signal
 import uuid
 from pathlib import Path
 from typing import Iterator
 
+TMP_PREFIX = ".tmp-"
+_TMP_RE = re.compile(r"^\.tmp-(\d+)-[0-9a-f]{8}-")
 
-def _tmp_sibling(path: Path) -> Path:
-    return path.with_name(f".tmp-{uuid.uuid4().hex[:8]}-{path.name}")
+# Test hook for resume tests: OCCLUSAR_KILL_AT="<stage>" SIGKILLs this process when that stage's body
+# starts; "<stage>@<n>" just before the stage's n-th atomic rename (its temporary complete, n-1 outputs
+# already renamed). `enter_stage` is called by Workspace.run_stage.
+KILL_ENV = "OCCLUSAR_KILL_AT"
+_stage: dict = {"name": None, "renames": 0}
+
+
+def enter_stage(name: str | None) -> None:
+    """Note the stage now running (for the kill hook); kills here when the hook names the stage alone."""
+    _stage.update(name=name, renames=0)
+    if name is not None and os.environ.get(KILL_ENV) == name:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _before_rename() -> None:
+    target = os.environ.get(KILL_ENV)
+    if not target or "@" not in target or _stage["name"] is None:
+        return
+    _stage["renames"] += 1
+    name, n = target.rsplit("@", 1)
+    if name == _stage["name"] and str(_stage["renames"]) == n:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def tmp_sibling(path: Path) -> Path:
+    """A fresh temporary name beside `path`, carrying this process id."""
+    path = Path(path)
+    return path.with_name(f"{TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}-{path.name}")
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary sibling of `path` (file or folder) to write; rename it onto `path` on success.
 
-    On an exception the temporary is removed and an existing `path` is left untouched. The suffix of
+    On an exception the temporary is removed and an existing `path` is left untouched. The name of
     `path` is kept at the end of the temporary name so that writers choosing a format by extension work.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_sibling(path)
+    tmp = tmp_sibling(path)
     try:
         yield tmp
+        _before_rename()
         replace(tmp, path)
     finally:
         remove(tmp)
+
+
+@contextlib.contextmanager
+def scratch_dir(parent: str | os.PathLike, label: str) -> Iterator[Path]:
+    """A temporary folder in `parent` (named like the other temporaries), removed on exit."""
+    p = tmp_sibling(Path(parent) / label)
+    p.mkdir(parents=True)
+    try:
+        yield p
+    finally:
+        remove(p)
 
 
 def replace(src: Path, dst: Path) -> None:
     """Move `src` onto `dst`, replacing a file or a whole folder (the old folder is removed after)."""
     src, dst = Path(src), Path(dst)
     if dst.is_dir() and not dst.is_symlink():
-        old = _tmp_sibling(dst)
+        old = tmp_sibling(dst)
         os.replace(dst, old)
         os.replace(src, dst)
         shutil.rmtree(old, ignore_errors=True)
@@ -50,7 +98,41 @@ def remove(path: Path) -> None:
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path, ignore_errors=True)
     elif path.exists() or path.is_symlink():
-        path.unlink()
+        path.unlink(missing_ok=True)
+
+
+def is_temporary(name: str) -> bool:
+    """True for a name written by these helpers (or any `.tmp-*` name)."""
+    return name.startswith(TMP_PREFIX)
+
+
+def _owner_alive(name: str) -> bool:
+    m = _TMP_RE.match(name)
+    if not m:
+        return False  # no process id in the name: nobody can be writing it under the write lock
+    pid = int(m.group(1))
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(root: str | os.PathLike) -> list[Path]:
+    """Remove every `.tmp-*` file or folder under `root` whose writing process is gone; returns them."""
+    removed = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in list(dirnames) + filenames:
+            if is_temporary(name) and not _owner_alive(name):
+                p = Path(dirpath) / name
+                remove(p)
+                removed.append(p)
+        dirnames[:] = [d for d in dirnames if not is_temporary(d)]
+    return removed
 
 
 def write_json(path: str | os.PathLike, obj) -> None:

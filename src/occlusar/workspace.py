@@ -4,6 +4,7 @@ Layout (all paths come from here; nothing else builds workspace paths by hand)::
 
     WORKSPACE/
       manifest.json          per stage: status, config, input fingerprints, outputs, stats, timings, versions
+      .lock                  write lock (flock) of the command writing the workspace: pid, command, start time
       logs/                  COLMAP's and other libraries' console logs
       images/                working copies of the photos (downscaled to --max-image-size)
       database.db            COLMAP features and matches
@@ -17,22 +18,27 @@ Layout (all paths come from here; nothing else builds workspace paths by hand)::
       trajectory.txt         RGB-D workspaces: world_from_cam per frame (TUM format)
       reports/               per-stage JSON and HTML reports
 
-A stage is skipped when its record is `done` with the same config and input fingerprints. Outputs are
-written under temporary names and renamed into place; the manifest is updated last.
+Every stage runs inside `Workspace.run_stage`: skipped when its record is `done` with the same config and
+input fingerprints and its recorded outputs exist; otherwise recorded running, then done or failed. Outputs
+are written under temporary names and renamed into place; the manifest is updated last. Downstream stages
+read the paths that upstream stages recorded (`Workspace.output`), never a folder listing.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
+import os
 import time
 from dataclasses import asdict, dataclass, field, is_dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Iterator, Mapping
 
-from .atomic import write_json
+from .atomic import enter_stage, remove_stale_temporaries, write_json
 from .errors import InputError
 
 log = logging.getLogger(__name__)
@@ -218,6 +224,15 @@ class Workspace:
         return p
 
     # ---- manifest ----------------------------------------------------------------------------
+    @property
+    def lock_path(self) -> Path:
+        """The write lock (flock) of the workspace; holds the holder's pid, command and start time."""
+        return self.root / ".lock"
+
+    @property
+    def _manifest_lock_path(self) -> Path:
+        return self.root / ".manifest.lock"
+
     def _load_manifest(self) -> dict:
         if not self.manifest_path.exists():
             return {"version": MANIFEST_VERSION, "source": {}, "stages": {}}
@@ -229,8 +244,26 @@ class Workspace:
         m.setdefault("stages", {})
         return m
 
-    def _save_manifest(self) -> None:
-        write_json(self.manifest_path, self._manifest)
+    def _update_manifest(self, change: Callable[[dict], None]) -> None:
+        """Apply `change` to the manifest as it is on disk now and write it back, under a short lock.
+
+        Each update reloads the file, so a command recording its own stage (a reader without the write
+        lock) never clobbers the records another process wrote since this one loaded the manifest.
+        """
+        with _flock(self._manifest_lock_path, blocking=True):
+            m = self._load_manifest()
+            change(m)
+            write_json(self.manifest_path, m)
+        self._manifest = m
+
+    def _set_stage(self, name: str, rec: dict) -> StageRecord:
+        rec = json.loads(json.dumps(rec, default=_default))
+        self._update_manifest(lambda m: m["stages"].__setitem__(name, rec))
+        return StageRecord(**rec)
+
+    def reload(self) -> None:
+        """Re-read the manifest from disk (records other processes wrote since)."""
+        self._manifest = self._load_manifest()
 
     @property
     def source(self) -> dict:
@@ -247,8 +280,7 @@ class Workspace:
                 "choose a new workspace with -w, or --force to rebuild this one"
             )
         if old != new:
-            self._manifest["source"] = new
-            self._save_manifest()
+            self._update_manifest(lambda m: m.__setitem__("source", new))
 
     def stage(self, name: str) -> StageRecord | None:
         """The manifest record of stage `name`, if any."""
@@ -263,50 +295,171 @@ class Workspace:
                              f"(workspace {self.root})")
         return rec
 
-    def is_done(self, name: str, config: Mapping, inputs: Mapping) -> bool:
-        """True when stage `name` finished with this config and these input fingerprints, outputs present."""
-        rec = self.stage(name)
-        if rec is None or rec.status != "done":
-            return False
-        if rec.config != config_dict(config) or rec.inputs != json.loads(json.dumps(dict(inputs), default=str)):
-            return False
-        return all((self.root / p).exists() for p in _flat_paths(rec.outputs))
+    def output(self, stage: str, key: str, what: str | None = None):
+        """Output `key` that stage `stage` recorded (absolute path(s) for path entries); the stage must be done."""
+        rec = self.require(stage, what)
+        if key not in rec.outputs:
+            raise InputError(f"the {stage.replace('_', ' ')} stage of workspace {self.root} recorded no {key}; "
+                             "rerun it with --force")
+        return _absolute(rec.outputs[key], self.root)
 
-    def begin(self, name: str, config: Mapping, inputs: Mapping) -> float:
-        """Mark stage `name` running (so a kill leaves it visibly not done); returns the start time."""
-        self._manifest["stages"][name] = asdict(
-            StageRecord(status="running", config=config_dict(config), inputs=json.loads(json.dumps(dict(inputs), default=str)),
-                        started=time.strftime("%Y-%m-%dT%H:%M:%S"))
-        )
-        self._save_manifest()
+    def _skippable(self, name: str, config: dict, inputs: dict) -> StageRecord | None:
+        rec = self.stage(name)
+        if rec is None or rec.status != "done" or rec.config != config or rec.inputs != inputs:
+            return None
+        if not all((self.root / p).exists() for p in _flat_paths(rec.outputs)):
+            return None
+        return rec
+
+    @contextlib.contextmanager
+    def run_stage(self, name: str, cfg: Any, inputs: Mapping, force: bool = False) -> Iterator["StageRun"]:
+        """The one stage protocol: skip, or record running -> done (outputs, stats, time) | failed.
+
+        Yields a StageRun. When the stage is done with the same config and inputs and its recorded outputs
+        exist (and not `force`), `run.skipped` is True and `run.record` is the earlier record: the body
+        returns its result from it. Otherwise the stage is recorded "running" (a killed run never looks
+        done), the body does the work and sets `run.outputs` (paths, absolute or relative to the root) and
+        `run.stats`; on a normal exit the stage is recorded "done", on any exception "failed" with a
+        one-line reason, and the exception propagates.
+        """
+        config = config_dict(cfg)
+        inputs = json.loads(json.dumps(dict(inputs), default=_default))
+        done = None if force else self._skippable(name, config, inputs)
+        if done is not None:
+            yield StageRun(name, skipped=True, record=done)
+            return
+        started = time.strftime("%Y-%m-%dT%H:%M:%S")
+        self._set_stage(name, asdict(StageRecord(status="running", config=config, inputs=inputs, started=started)))
+        run = StageRun(name, skipped=False, record=None)
+        t0 = time.perf_counter()
+        enter_stage(name)
+        try:
+            yield run
+        except BaseException as e:
+            self._set_stage(name, asdict(StageRecord(
+                status="failed", config=config, inputs=inputs, started=started, error=one_line_reason(e),
+                wall_s=round(time.perf_counter() - t0, 3), versions=library_versions())))
+            raise
+        finally:
+            enter_stage(None)
+        run.record = self._set_stage(name, asdict(StageRecord(
+            status="done", config=config, inputs=inputs, outputs=_relative(dict(run.outputs), self.root),
+            stats=dict(run.stats), wall_s=round(time.perf_counter() - t0, 3), started=started,
+            versions=library_versions())))
+
+    @contextlib.contextmanager
+    def write_lock(self, command: str) -> Iterator[None]:
+        """Hold the workspace's exclusive write lock while writing it; a second writer gets InputError.
+
+        fcntl.flock on WS/.lock, which the kernel drops when the holder exits or is killed, so a crashed
+        run leaves no stale lock. On taking it, temporaries that dead processes left anywhere in the
+        workspace are removed (a killed run resumes from its last complete output). Re-entrant within a
+        process.
+        """
+        key = str(self.root)
+        if key in _HELD:
+            _HELD[key][1] += 1
+            try:
+                yield
+            finally:
+                _HELD[key][1] -= 1
+            return
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _read_holder(fd)
+            os.close(fd)
+            raise InputError(f"workspace {self.root} is being written by {holder}; wait for it to finish "
+                             "or use another workspace") from None
+        try:
+            info = {"pid": os.getpid(), "command": command, "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+            _HELD[key] = [fd, 1]
+            for p in remove_stale_temporaries(self.root):
+                log.debug("removed leftover %s", p)
+            self.reload()
+            yield
+        finally:
+            _HELD.pop(key, None)
+            os.ftruncate(fd, 0)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+    # Step-by-step protocol for code not yet on run_stage (same records, same merge).
+    def is_done(self, name: str, config: Any, inputs: Mapping) -> bool:
+        return self._skippable(name, config_dict(config), json.loads(json.dumps(dict(inputs), default=_default))) is not None
+
+    def begin(self, name: str, config: Any, inputs: Mapping) -> float:
+        self._set_stage(name, asdict(StageRecord(
+            status="running", config=config_dict(config), inputs=json.loads(json.dumps(dict(inputs), default=_default)),
+            started=time.strftime("%Y-%m-%dT%H:%M:%S"))))
         return time.perf_counter()
 
     def finish(self, name: str, t0: float, outputs: Mapping, stats: Mapping | None = None) -> StageRecord:
-        """Mark stage `name` done with its outputs (paths relative to the root) and stats; saves the manifest."""
-        rec = self._manifest["stages"][name]
+        rec = dict(self._manifest["stages"][name])
         rec.update(status="done", outputs=_relative(dict(outputs), self.root), stats=dict(stats or {}),
                    wall_s=round(time.perf_counter() - t0, 3), versions=library_versions())
-        self._manifest["stages"][name] = json.loads(json.dumps(rec, default=_default))
-        self._save_manifest()
-        return StageRecord(**self._manifest["stages"][name])
+        return self._set_stage(name, rec)
 
     def fail(self, name: str, t0: float, error: str) -> None:
-        """Mark stage `name` failed with a one-line reason."""
         rec = self._manifest["stages"].get(name)
-        if rec is None:
-            return
-        rec.update(status="failed", error=error, wall_s=round(time.perf_counter() - t0, 3))
-        self._save_manifest()
+        if rec is not None:
+            self._set_stage(name, dict(rec, status="failed", error=error, wall_s=round(time.perf_counter() - t0, 3)))
 
     def invalidate(self, names: Iterable[str]) -> None:
         """Forget the records of stages (e.g. downstream of a forced rerun)."""
-        for n in names:
-            self._manifest["stages"].pop(n, None)
-        self._save_manifest()
+        names = list(names)
+
+        def drop(m: dict) -> None:
+            for n in names:
+                m["stages"].pop(n, None)
+
+        self._update_manifest(drop)
 
     def path(self, rel: str) -> Path:
         """Absolute path of an output recorded relative to the root."""
         return self.root / rel
+
+
+@dataclass
+class StageRun:
+    """What `Workspace.run_stage` yields: the skip decision, then the outputs and stats the body sets."""
+
+    name: str
+    skipped: bool
+    record: StageRecord | None
+    """The earlier record when skipped; the new "done" record once the stage finished."""
+    outputs: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+
+def one_line_reason(e: BaseException) -> str:
+    """`Type: first line of the message` (the manifest's failure reason)."""
+    msg = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {msg[0]}" if msg else type(e).__name__
+
+
+_HELD: dict[str, list] = {}  # workspace root -> [lock fd, depth] of the write locks this process holds
+
+
+def _read_holder(fd: int) -> str:
+    try:
+        info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+        return f"occlusar {info['command']} (pid {info['pid']}, since {info['since']})"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another occlusar process"
+
+
+@contextlib.contextmanager
+def _flock(path: Path, blocking: bool) -> Iterator[None]:
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX if blocking else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
 
 
 def _default(o):
@@ -331,6 +484,16 @@ def _relative(outputs: dict, root: Path) -> dict:
         return v
 
     return {k: rel(v) for k, v in outputs.items()}
+
+
+def _absolute(v, root: Path):
+    if isinstance(v, str):
+        return root / v
+    if isinstance(v, dict):
+        return {k: _absolute(x, root) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_absolute(x, root) for x in v]
+    return v
 
 
 def _flat_paths(outputs: dict) -> list[str]:
