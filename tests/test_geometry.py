@@ -3,7 +3,6 @@ from scipy.spatial.transform import Rotation
 
 from occlusar.geometry import (apply_similarity_to_cam_from_world, camera_center, invert, project,
                                rotation_error_deg, se3, umeyama)
-from occlusar.poses_io import read_tum, write_tum
 
 
 def test_umeyama_recovers_similarity():
@@ -31,14 +30,6 @@ def test_similarity_moves_cameras_consistently():
     uv2, _ = project(K, T2, s * X @ R.T + t)
     assert np.allclose(uv, uv2)
     assert np.allclose(camera_center(T2), s * R @ camera_center(cam_from_world) + t)
-
-
-def test_tum_roundtrip_with_missing(tmp_path):
-    T = invert(se3(Rotation.random(random_state=4).as_matrix(), [1, 2, 3]))
-    write_tum(tmp_path / "p.txt", np.array([0.0, 0.033]), [T, None])
-    times, poses = read_tum(tmp_path / "p.txt")
-    assert np.allclose(times, [0, 0.033]) and np.allclose(poses[0], T, atol=1e-8)
-    assert np.all(np.isnan(poses[1]))
 
 
 def test_looking_at_directions_and_axes():

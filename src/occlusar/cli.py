@@ -1,16 +1,22 @@
 """The `occlusar` command line: a click group whose commands live in `occlusar.commands.<name>`.
 
 Each command module defines one click command named `command`; it builds a config, opens the
-workspace, calls the stage's `run_*` function and prints a summary. Expected failures raise
-`OcclusarError`, which reaches the user as one line on stderr and a non-zero exit code.
+workspace, calls the stage's `run_*` function and prints a summary. Every failure reaches the user as
+one line on stderr and a non-zero exit code: `OcclusarError` (expected: bad input, a stage that cannot
+produce its result) with its own message and code, an `OSError` (disk full, permissions) naming the path,
+anything else as "unexpected <Type>" (exit 1, traceback with -v). "interrupted" (exit 130) is for Ctrl-C
+only.
 """
 
 from __future__ import annotations
 
+import errno
+import functools
 import importlib
 import logging
 import pkgutil
 import sys
+import traceback
 
 import click
 
@@ -18,6 +24,13 @@ from . import __version__, commands
 from .errors import OcclusarError
 
 log = logging.getLogger("occlusar")
+
+EXIT_UNEXPECTED = 1
+EXIT_INTERRUPTED = 130
+
+# Output-like parameters of the commands, named in a disk-full message when the OSError has no path.
+_OUTPUT_PARAMS = ("output", "out", "workspace", "masks_dir", "poses_out", "poses_path", "compare")
+_run: dict = {"verbose": 0, "params": {}}
 
 
 class _LazyGroup(click.Group):
@@ -31,7 +44,22 @@ class _LazyGroup(click.Group):
         if name not in self.list_commands(ctx):
             return None
         mod = importlib.import_module(f"{commands.__name__}.{name.replace('-', '_')}")
-        return mod.command
+        return _noting_params(mod.command)
+
+
+def _noting_params(cmd: click.Command) -> click.Command:
+    """Wrap the command's callback once so that the error handler knows its parameters."""
+    if cmd.callback is not None and not getattr(cmd.callback, "_notes_params", False):
+        callback = cmd.callback
+
+        @functools.wraps(callback)
+        def noting(*args, **kwargs):
+            _run["params"] = kwargs
+            return callback(*args, **kwargs)
+
+        noting._notes_params = True
+        cmd.callback = noting
+    return cmd
 
 
 def _configure_logging(verbosity: int) -> None:
@@ -47,34 +75,77 @@ def _configure_logging(verbosity: int) -> None:
 
 @click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="occlusar")
-@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")
+@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug); tracebacks of unexpected errors.")
 @click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors.")
 @click.pass_context
 def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
     """occlusar: real scenes as invisible depth masks under virtual objects, on the CPU."""
     ctx.ensure_object(dict)
     ctx.obj["quiet"] = quiet
+    _run["verbose"] = 0 if quiet else verbose
     _configure_logging(-1 if quiet else verbose)
 
 
+def _fail(message: str, code: int, color: str = "red") -> None:
+    click.secho(message, fg=color, err=True)
+    sys.exit(code)
+
+
+def _interrupted() -> None:
+    _fail("interrupted; finished stages are kept, rerun to resume", EXIT_INTERRUPTED, "yellow")
+
+
+def _os_error_line(e: OSError) -> str:
+    """One line for an OSError: what went wrong and on which path (the command's outputs if it has none)."""
+    what = e.strerror or str(e) or type(e).__name__
+    if e.errno == errno.ENOSPC:
+        what = "no space left on device"
+    paths = [p for p in (e.filename, e.filename2) if p]
+    if paths:
+        return f"error: {what}: {' -> '.join(map(str, paths))}"
+    outputs = [str(v) for k, v in _run["params"].items() if k in _OUTPUT_PARAMS and v]
+    where = f" while writing {', '.join(outputs)}" if outputs else ""
+    hint = "; free some space and rerun (finished stages are kept)" if e.errno == errno.ENOSPC else ""
+    return f"error: {what}{where}{hint}"
+
+
+def _unexpected_line(e: BaseException) -> str:
+    text = " ".join(str(e).split()) or "(no message)"
+    return f"error: unexpected {type(e).__name__}: {text} (rerun with -v for the traceback)"
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Console entry point: runs the group, turning OcclusarError and Ctrl-C into one line + exit code."""
+    """Console entry point: runs the group; every failure becomes one line on stderr and an exit code."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    _run.update(verbose=0, params={})
     try:
-        cli.main(args=argv, prog_name="occlusar", standalone_mode=False)
+        # Not cli.main(): it turns KeyboardInterrupt and EOFError alike into click's Abort, so an
+        # unexpected EOFError (a truncated file) would read as an interruption.
+        with cli.make_context("occlusar", args) as ctx:
+            cli.invoke(ctx)
     except OcclusarError as e:
-        click.secho(f"error: {e}", fg="red", err=True)
-        sys.exit(e.exit_code)
-    except click.exceptions.Abort:
-        click.secho("interrupted; finished stages are kept, rerun to resume", fg="yellow", err=True)
-        sys.exit(130)
+        _fail(f"error: {e}", e.exit_code)
     except KeyboardInterrupt:
-        click.secho("interrupted; finished stages are kept, rerun to resume", fg="yellow", err=True)
-        sys.exit(130)
+        _interrupted()
+    except click.exceptions.Exit as e:
+        sys.exit(e.exit_code)
+    except click.exceptions.Abort as e:  # raised by click prompts; Ctrl-C only when caused by one
+        if isinstance(e.__cause__ or e.__context__, KeyboardInterrupt):
+            _interrupted()
+        _fail("error: aborted", EXIT_UNEXPECTED)
     except click.ClickException as e:
         e.show()
         sys.exit(e.exit_code)
-    except click.exceptions.Exit as e:
-        sys.exit(e.exit_code)
+    except OSError as e:
+        if e.errno == errno.EPIPE:  # stdout closed by the reader (`occlusar ... | head`): not an error
+            sys.exit(EXIT_UNEXPECTED)
+        if _run["verbose"] > 0:
+            traceback.print_exc()
+        _fail(_os_error_line(e), EXIT_UNEXPECTED)
+    except Exception as e:  # noqa: BLE001 - the last resort: one line, the traceback on request
+        if _run["verbose"] > 0:
+            traceback.print_exc()
+        _fail(_unexpected_line(e), EXIT_UNEXPECTED)
 
 
 if __name__ == "__main__":

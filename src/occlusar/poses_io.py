@@ -29,23 +29,50 @@ def write_tum(path: str | Path, times: np.ndarray, world_from_cam: list[np.ndarr
 
 
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a TUM file: times (N,) and world_from_cam (N, 4, 4), all-NaN matrices for missing poses."""
-    times, poses = [], []
+    """Read a TUM file: times (N,) and world_from_cam (N, 4, 4), all-NaN matrices for missing poses.
+
+    InputError naming the file (and the line) when it is not a text file of 8 numbers per line, or a
+    pose has an infinite value or a zero quaternion. A line with any NaN is a frame without a pose.
+    """
+    path = Path(path)
     try:
-        text = Path(path).read_text()
+        data = path.read_bytes()
     except OSError as e:
         raise InputError(f"cannot read pose file {path}: {e.strerror}") from e
+    if b"\x00" in data:
+        raise InputError(f"pose file {path} is binary, not a TUM text file ('t tx ty tz qx qy qz qw' per line)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"pose file {path} is not UTF-8 text (byte {e.start}): not a TUM pose file") from e
+    times, poses = [], []
     for ln, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
-        parts = line.split()
-        if len(parts) != 8:
-            raise InputError(f"{path}:{ln}: expected 8 numbers 't tx ty tz qx qy qz qw', got {len(parts)}")
-        vals = np.array([float(v) for v in parts])
-        times.append(vals[0])
-        if np.any(np.isnan(vals[1:])):
-            poses.append(np.full((4, 4), np.nan))
-        else:
-            poses.append(se3(R_from_quat_xyzw(vals[4:8]), vals[1:4]))
+        times_i, pose = _parse_line(line, f"{path}:{ln}")
+        times.append(times_i)
+        poses.append(pose)
     return np.array(times), np.array(poses).reshape(-1, 4, 4)
+
+
+def _parse_line(line: str, where: str) -> tuple[float, np.ndarray]:
+    """(t, world_from_cam (4, 4)) of one TUM line; all-NaN pose when the line has a NaN."""
+    parts = line.split()
+    if len(parts) != 8:
+        raise InputError(f"{where}: expected 8 numbers 't tx ty tz qx qy qz qw', got {len(parts)}")
+    try:
+        vals = np.array([float(v) for v in parts])
+    except ValueError:
+        raise InputError(f"{where}: expected 8 numbers 't tx ty tz qx qy qz qw', got {line[:60]!r}") from None
+    if not np.isfinite(vals[0]):
+        raise InputError(f"{where}: the timestamp must be a finite number, got {parts[0]}")
+    if np.any(np.isnan(vals[1:])):
+        return vals[0], np.full((4, 4), np.nan)
+    if not np.all(np.isfinite(vals[1:])):
+        raise InputError(f"{where}: infinite pose value (write nan for a frame without a pose)")
+    q = vals[4:8]
+    n = np.linalg.norm(q)
+    if not n > 1e-6:  # scipy would fail on it; a quaternion of norm 0 is no rotation at all
+        raise InputError(f"{where}: zero quaternion (qx qy qz qw = {' '.join(parts[4:8])}): not a rotation")
+    return vals[0], se3(R_from_quat_xyzw(q / n), vals[1:4])

@@ -72,7 +72,11 @@ class VirtualObject:
 
 
 def load_virtual(path: str | Path, placement: Placement | None = None, name: str | None = None) -> VirtualObject:
-    """Load an OBJ with its MTL materials and textures; InputError naming the file if it is unusable."""
+    """Load an OBJ with its MTL materials and textures; InputError naming the file if it is unusable.
+
+    A material library or texture that the OBJ names but that is missing is drawn grey (trimesh's
+    fallback) with one warning naming each missing file.
+    """
     import trimesh
 
     path = Path(path)
@@ -80,16 +84,95 @@ def load_virtual(path: str | Path, placement: Placement | None = None, name: str
         raise InputError(f"virtual object {path} does not exist")
     try:
         scene = trimesh.load(str(path), force="scene", process=False)
+    except IndexError as e:  # a face refers to a vertex the file does not have
+        raise InputError(_bad_face_line(path) or f"cannot load virtual object {path}: a face index is out of "
+                         "range") from e
     except Exception as e:  # trimesh raises many types on garbage
-        raise InputError(f"cannot load virtual object {path}: {e.__class__.__name__}: {e}") from e
+        raise InputError(f"cannot load virtual object {path}: {_one_line(e)}") from e
     geoms = [g for g in scene.geometry.values() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
     if not geoms:
         raise InputError(f"virtual object {path} has no triangles (not a usable OBJ)")
     bounds = np.asarray(scene.bounds, dtype=np.float64)
     if not np.all(np.isfinite(bounds)):
         raise InputError(f"virtual object {path} has non-finite vertex coordinates")
+    for kind, missing in missing_material_files(path):
+        log.warning("virtual object %s: %s %s not found, drawn %s", path.name, kind, missing,
+                    "grey" if kind == "material library" else "in the material's plain colour")
     T = (placement or Placement()).world_from_object()
     return VirtualObject(name or path.stem, path, scene, T)
+
+
+def _one_line(e: Exception) -> str:
+    return f"{type(e).__name__}: {' '.join(str(e).split())}"
+
+
+def _obj_lines(path: Path):
+    """(line number, keyword, rest) of every statement of an OBJ or MTL file (undecodable bytes replaced)."""
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for ln, line in enumerate(f, 1):
+            parts = line.strip().split(None, 1)
+            if parts and not parts[0].startswith("#"):
+                yield ln, parts[0], parts[1] if len(parts) > 1 else ""
+
+
+def _bad_face_line(path: Path) -> str | None:
+    """The message for the first face whose v/vt/vn index is out of range, None if there is none."""
+    kinds = ("v", "vt", "vn")
+    total = dict.fromkeys(kinds, 0)
+    for _, kw, _ in _obj_lines(path):
+        if kw in total:
+            total[kw] += 1
+    seen = dict.fromkeys(kinds, 0)
+    for ln, kw, rest in _obj_lines(path):
+        if kw in seen:
+            seen[kw] += 1
+        if kw != "f":
+            continue
+        for corner in rest.split():
+            for kind, text in zip(kinds, corner.split("/")):
+                if not text:
+                    continue
+                try:
+                    i = int(text)
+                except ValueError:
+                    return f"virtual object {path}, line {ln}: face index {text!r} is not an integer"
+                # positive indices count from the file's first vertex, negative ones back from this line
+                have, where = (total[kind], "in the file") if i > 0 else (seen[kind], "before it")
+                if not (1 <= i <= have if i > 0 else -have <= i <= -1):
+                    return (f"virtual object {path}, line {ln}: face 'f {rest.strip()}' refers to {kind} {i}, "
+                            f"but there are {have} {kind} lines {where}")
+    return None
+
+
+def missing_material_files(path: str | Path) -> list[tuple[str, str]]:
+    """Material libraries (`mtllib`) and texture maps (`map_*`) an OBJ names that do not exist.
+
+    Relative names resolve against the OBJ's folder (libraries) and the MTL's folder (maps).
+    Returns ("material library" | "texture", name as written), once each, in the order found.
+    """
+    path = Path(path)
+    missing: list[tuple[str, str]] = []
+    for _, kw, rest in _obj_lines(path):
+        if kw != "mtllib" or not rest.strip():
+            continue
+        name = rest.strip()
+        mtl = path.parent / name
+        if not mtl.is_file():
+            split = [path.parent / n for n in name.split()]  # several libraries on one line
+            if len(split) > 1 and all(p.is_file() for p in split):
+                libs = split
+            else:
+                missing.append(("material library", name))
+                continue
+        else:
+            libs = [mtl]
+        for lib in libs:
+            for _, mkw, mrest in _obj_lines(lib):
+                if mkw.lower().startswith("map_") or mkw.lower() in ("bump", "disp", "decal", "refl", "norm"):
+                    tex = mrest.split()[-1] if mrest.split() else ""  # options (-s 1 1 1 ...) come first
+                    if tex and not (lib.parent / tex).is_file() and ("texture", tex) not in missing:
+                        missing.append(("texture", tex))
+    return missing
 
 
 def _triple(v, what: str, src: str) -> tuple[float, float, float]:
@@ -107,6 +190,16 @@ def parse_triple(text: str, what: str) -> tuple[float, float, float]:
     return _triple(text, what, f"--{what}")
 
 
+def _number(v, what: str, src: str) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        x = float("nan")
+    if isinstance(v, bool) or not np.isfinite(x):
+        raise InputError(f"{src}: {what} must be a number, got {v!r}")
+    return x
+
+
 def placement_from_dict(d: dict, src: str) -> Placement:
     """A Placement from {"position": [x,y,z], "rotation_deg": [rx,ry,rz], "scale": s, "matrix": 4x4}."""
     if not isinstance(d, dict):
@@ -116,11 +209,14 @@ def placement_from_dict(d: dict, src: str) -> Placement:
         raise InputError(f"{src}: unknown placement keys {sorted(unknown)}")
     matrix = None
     if "matrix" in d:
-        m = np.asarray(d["matrix"], dtype=np.float64)
+        try:
+            m = np.asarray(d["matrix"], dtype=np.float64)
+        except (TypeError, ValueError):
+            m = np.full(1, np.nan)
         if m.shape != (4, 4) or not np.all(np.isfinite(m)):
             raise InputError(f"{src}: matrix must be 4x4 numbers")
         matrix = tuple(map(tuple, m))
-    scale = float(d.get("scale", 1.0))
+    scale = _number(d.get("scale", 1.0), "scale", src)
     if not scale > 0:
         raise InputError(f"{src}: scale must be positive, got {scale}")
     return Placement(_triple(d.get("position", (0, 0, 0)), "position", src),
@@ -136,8 +232,10 @@ def read_placement_json(path: str | Path, obj_paths: list[Path]) -> list[Placeme
     path = Path(path)
     try:
         data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"cannot read placement file {path}: {e}") from e
+    except OSError as e:
+        raise InputError(f"cannot read placement file {path}: {e.strerror}") from e
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"placement file {path} is not JSON: {_one_line(e)}") from e
     if isinstance(data, dict) and set(data) <= {"position", "rotation_deg", "rotation", "scale", "matrix"}:
         p = placement_from_dict(data, str(path))
         return [p] * len(obj_paths)
