@@ -1,0 +1,176 @@
+"""Placing virtual objects on real surfaces: OBJ axis/unit conventions, pixel rays, ray casting, standing upright.
+
+Pure numpy (arrays in, arrays out); the workspace lookups (a photo's pose and camera, the scene mesh) live in
+the composite orchestration. Frames: `scene` is the reconstruction's frame (upright: +z is up), `object` is the
+OBJ file's own coordinates. The placed object is
+
+    scene_from_object = T(anchor) @ R_up @ Rz(yaw) @ M_options @ C(obj_up, obj_units)
+
+C converts the OBJ's axes and units to the scene's, M_options is the `Placement` of --position/--rotation/--scale/
+--placement (scene units, about the object's origin, as without these options), Rz(yaw) turns about up and T(anchor)
+stands the object's origin on the anchor point (a ray-cast hit or a point given in scene coordinates). R_up takes
++z to the scene's up; the scene frame is upright, so it is the identity unless another up is given.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+
+OBJ_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+OBJ_UP = ("y", "z")
+SCENE_UP = np.array([0.0, 0.0, 1.0])
+
+# OBJ y up -> scene z up: a right-handed +90 degree turn about x, (x, y, z) -> (x, -z, y). Blender's OBJ export
+# (forward -Z, up Y) maps Blender (x, y, z) to (x, z, -y), so this is its exact inverse: a model made in a z-up
+# tool and exported y-up comes back with its own axes.
+_Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class AtPixel:
+    """--at PHOTO:u,v: a pixel of a reconstructed photo (COLMAP convention: top-left pixel centre at 0.5, 0.5)."""
+
+    photo: str
+    uv: tuple[float, float]
+
+    def __str__(self) -> str:
+        return f"{self.photo}:{self.uv[0]:g},{self.uv[1]:g}"
+
+
+@dataclass(frozen=True)
+class AtPoint:
+    """--at x,y,z: a point in scene coordinates."""
+
+    xyz: tuple[float, float, float]
+
+    def __str__(self) -> str:
+        return ",".join(f"{v:g}" for v in self.xyz)
+
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def parse_at(text: str) -> AtPixel | AtPoint:
+    """'PHOTO:u,v' -> AtPixel, 'x,y,z' -> AtPoint; InputError on anything else."""
+    text = str(text).strip()
+    m = re.fullmatch(rf"(.+):\s*({_NUM})\s*,\s*({_NUM})", text)
+    if m:
+        return AtPixel(m.group(1), (float(m.group(2)), float(m.group(3))))
+    m = re.fullmatch(rf"({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})", text)
+    if m:
+        return AtPoint(tuple(float(g) for g in m.groups()))
+    raise InputError(f"--at {text!r}: expected PHOTO:u,v (a pixel of a reconstructed photo) or x,y,z "
+                     "(scene coordinates)")
+
+
+def conventions_matrix(obj_up: str = "z", obj_units: str = "m") -> np.ndarray:
+    """C (4, 4): OBJ coordinates (axes `obj_up` up, lengths in `obj_units`) -> scene axes (z up) and metres.
+
+    obj_up "z" with units "m" is the identity (OBJ coordinates are scene coordinates).
+    """
+    if obj_up not in OBJ_UP:
+        raise InputError(f"--obj-up must be one of {', '.join(OBJ_UP)}, got {obj_up!r}")
+    if obj_units not in OBJ_UNITS:
+        raise InputError(f"--obj-units must be one of {', '.join(OBJ_UNITS)}, got {obj_units!r}")
+    C = np.eye(4)
+    C[:3, :3] = (_Y_UP_TO_Z_UP if obj_up == "y" else np.eye(3)) * OBJ_UNITS[obj_units]
+    return C
+
+
+def rotation_z_to(up) -> np.ndarray:
+    """R (3, 3): the smallest rotation taking +z to the unit vector `up` (3,)."""
+    u = np.asarray(up, dtype=np.float64)
+    u = u / np.linalg.norm(u)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ u)
+    if c < -1.0 + 1e-12:  # upside down: half a turn about x
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.cross(z, u)
+    V = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + V + V @ V / (1.0 + c)
+
+
+def standing_pose(anchor, yaw_deg: float = 0.0, up=SCENE_UP) -> np.ndarray:
+    """scene_from_placed (4, 4) = T(anchor) @ R_up @ Rz(yaw): origin on `anchor` (3,), +z along `up`, turned by yaw.
+
+    Yaw is counter-clockwise seen from above (right-handed about up), degrees.
+    """
+    a = np.radians(float(yaw_deg))
+    Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = rotation_z_to(up) @ Rz
+    T[:3, 3] = np.asarray(anchor, dtype=np.float64).reshape(3)
+    return T
+
+
+def scene_from_object(options: np.ndarray, anchor=None, yaw_deg: float = 0.0, obj_up: str = "z",
+                      obj_units: str = "m", up=SCENE_UP) -> np.ndarray:
+    """The full placement (4, 4): standing_pose(anchor or origin, yaw) @ options (4, 4) @ conventions_matrix."""
+    anchor = np.zeros(3) if anchor is None else anchor
+    return standing_pose(anchor, yaw_deg, up) @ np.asarray(options, np.float64) @ conventions_matrix(obj_up, obj_units)
+
+
+def pixel_in_image(uv, width: int, height: int) -> bool:
+    """True when the pixel position (u, v) lies on the image (COLMAP convention: the image spans [0, W] x [0, H])."""
+    u, v = float(uv[0]), float(uv[1])
+    return 0.0 <= u <= width and 0.0 <= v <= height
+
+
+def pixel_ray(K: np.ndarray, cam_from_world: np.ndarray, uv, dist=None) -> tuple[np.ndarray, np.ndarray]:
+    """The viewing ray of pixel position `uv` (2,): origin (3,) = camera centre and unit direction (3,), world frame.
+
+    K (3, 3) and uv share one pixel convention (COLMAP's here); dist (k1, k2, p1, p2) OpenCV radial-tangential
+    distortion of the photo, undone before the ray is formed (None or zeros: a pinhole camera).
+    """
+    K = np.asarray(K, dtype=np.float64)
+    uv = np.asarray(uv, dtype=np.float64).reshape(1, 2)
+    if dist is not None and np.any(np.abs(np.asarray(dist, np.float64)) > 0):
+        import cv2
+
+        # the (cx, cy) shift between pixel conventions cancels in (u - cx) / fx, so COLMAP K and uv work as they are
+        # iterated to convergence: the default 5 iterations leave ~1e-5 px near the corners
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+        xy = cv2.undistortPoints(uv.reshape(1, 1, 2), K, np.asarray(dist, np.float64).ravel(),
+                                 criteria=crit).reshape(2)
+        d_cam = np.array([xy[0], xy[1], 1.0])
+    else:
+        d_cam = np.linalg.solve(K, np.array([uv[0, 0], uv[0, 1], 1.0]))
+    R, t = np.asarray(cam_from_world, np.float64)[:3, :3], np.asarray(cam_from_world, np.float64)[:3, 3]
+    d = R.T @ d_cam
+    return -R.T @ t, d / np.linalg.norm(d)
+
+
+def ray_mesh_hit(vertices: np.ndarray, faces: np.ndarray, origin, direction,
+                 eps: float = 1e-12) -> tuple[float, np.ndarray, int] | None:
+    """Nearest intersection of one ray with a triangle mesh (both sides of every face), float64 Moller-Trumbore.
+
+    vertices (V, 3), faces (F, 3) int, origin (3,), direction (3,) (any length; t is in its units).
+    Returns (t, point (3,), face index) of the nearest hit with t > 0, or None when the ray misses.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    o, d = np.asarray(origin, np.float64).reshape(3), np.asarray(direction, np.float64).reshape(3)
+    if len(F) == 0:
+        return None
+    a = V[F[:, 0]]
+    e1, e2 = V[F[:, 1]] - a, V[F[:, 2]] - a
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > eps * np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1) * np.linalg.norm(d)
+    inv = np.zeros_like(det)
+    inv[ok] = 1.0 / det[ok]
+    s = o - a
+    u = np.einsum("ij,ij->i", s, p) * inv
+    q = np.cross(s, e1)
+    v = (q @ d) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    if not hit.any():
+        return None
+    i = int(np.flatnonzero(hit)[np.argmin(t[hit])])
+    return float(t[i]), o + t[i] * d, i
