@@ -44,6 +44,7 @@ def build_map(scene: Path):
 def main() -> None:
     from occlusar.geometry import camera_center, invert, rotation_error_deg
     from occlusar.synth.generate import SynthConfig, generate_scene
+    from occlusar.camera import Camera
     from occlusar.track import Tracker
     from occlusar.video_io import open_frames
 
@@ -65,7 +66,7 @@ def main() -> None:
     n_dec = sum(1 for _ in src.frames())
     t_dec = time.perf_counter() - t0
 
-    tracker = Tracker(tmap, Kv, src.width, src.height)
+    tracker = Tracker(tmap, Camera.from_K(Kv, src.width, src.height))
     _ = tracker.matcher  # build the descriptor index outside the timed loop (done once per map)
     poses, t_track = [], 0.0
     t0 = time.perf_counter()

@@ -64,19 +64,31 @@ def intrinsics_help(convention: Convention, default: str) -> str:
     return f"Intrinsics: {FORMATS_HELP}; numbers in the {CONVENTION_HELP[convention]}. Default: {default}"
 
 
+PIXEL_SHIFT = 0.5
+"""COLMAP's pixel coordinates minus OpenCV's, on both axes."""
+
+
+def opencv_from_colmap_px(xy: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel positions moved from COLMAP's convention to OpenCV's."""
+    return np.asarray(xy) - PIXEL_SHIFT
+
+
+def colmap_from_opencv_px(xy: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel positions moved from OpenCV's convention to COLMAP's."""
+    return np.asarray(xy) + PIXEL_SHIFT
+
+
 def opencv_from_colmap(K: np.ndarray) -> np.ndarray:
     """(3, 3) K with the principal point moved from COLMAP's pixel convention to OpenCV's (-0.5 px)."""
     out = np.array(K, dtype=np.float64, copy=True)
-    out[0, 2] -= 0.5
-    out[1, 2] -= 0.5
+    out[:2, 2] -= PIXEL_SHIFT
     return out
 
 
 def colmap_from_opencv(K: np.ndarray) -> np.ndarray:
     """(3, 3) K with the principal point moved from OpenCV's pixel convention to COLMAP's (+0.5 px)."""
     out = np.array(K, dtype=np.float64, copy=True)
-    out[0, 2] += 0.5
-    out[1, 2] += 0.5
+    out[:2, 2] += PIXEL_SHIFT
     return out
 
 
@@ -233,6 +245,21 @@ class Camera:
         """{"K", "width", "height", "dist", "convention"}, readable by `parse_intrinsics`."""
         return {"K": self.K_colmap.tolist(), "width": self.width, "height": self.height,
                 "dist": list(self.dist), "convention": "COLMAP"}
+
+
+def camera_from_colmap(model: str, params, width: int, height: int) -> Camera:
+    """Camera of a COLMAP camera model (its params in COLMAP's convention); InputError for fisheye and
+    other models without an OpenCV (k1, k2, p1, p2) equivalent."""
+    p = [float(v) for v in np.asarray(params, dtype=np.float64).ravel()]
+    if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
+        f, cx, cy, dist = p[0], p[1], p[2], p[3:5]
+        return Camera.from_params(f, f, cx, cy, width, height, dist)
+    if model in ("PINHOLE", "OPENCV"):
+        return Camera.from_params(*p[:4], width, height, p[4:8])
+    if model == "FULL_OPENCV" and not any(p[8:]):  # k3..k6 zero: the same as OPENCV
+        return Camera.from_params(*p[:4], width, height, p[4:8])
+    raise InputError(f"camera model {model} is not supported (use SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, "
+                     "RADIAL or OPENCV)")
 
 
 # ---- parsing ------------------------------------------------------------------------------------

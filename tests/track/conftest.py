@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from occlusar.camera import Camera
 from occlusar.geometry import cam_from_world_looking_at
 
 
@@ -66,6 +67,7 @@ class SynthData:
         self.w, self.h = w, h
         # COLMAP's pixel convention (top-left pixel centre at 0.5), as the renderer, SfM and the tracker use.
         self.K = np.array([[520.0, 0, w / 2], [0, 520.0, h / 2], [0, 0, 1]])
+        self.camera = Camera.from_K(self.K, w, h)
         self.scene = make_scene(seed)
         target = np.array([0, 0, 0.3])
         self.photo_cfw = [cam_from_world_looking_at([3.2 * np.cos(a), 3.2 * np.sin(a), 1.6 + 0.4 * (i % 2)], target)

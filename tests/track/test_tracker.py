@@ -5,7 +5,8 @@ import pytest
 
 from occlusar.errors import InputError
 from occlusar.geometry import camera_center, rotation_error_deg
-from occlusar.track import Tracker, TrackerConfig, TrackingMap, frame_intrinsics, map_from_views, parse_intrinsics
+from occlusar.camera import COLMAP, Camera, parse_intrinsics
+from occlusar.track import Tracker, TrackingMap, frame_camera, map_from_views
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +24,7 @@ def _errors(poses, truth):
 
 
 def test_tracks_smooth_video_accurately(synth, tmap):
-    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    tr = Tracker(tmap, synth.camera)
     poses = [tr.process(f) for f in synth.frames]
     rot, pos = _errors(poses, synth.video_cfw)
     statuses = [p.status for p in poses]
@@ -38,7 +39,7 @@ def test_tracks_smooth_video_accurately(synth, tmap):
 
 def test_cut_in_video_relocalises_without_wrong_pose(synth, tmap):
     order = list(range(0, 15)) + list(range(45, 60))  # a jump of 30 frames (about 40 degrees round the scene)
-    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    tr = Tracker(tmap, synth.camera)
     poses = [tr.process(synth.frames[i]) for i in order]
     rot, pos = _errors(poses, [synth.video_cfw[i] for i in order])
     assert rot.max() < 0.6 and pos.max() < 0.02 * synth.distance  # every pose reported is right
@@ -48,13 +49,13 @@ def test_cut_in_video_relocalises_without_wrong_pose(synth, tmap):
 
 def test_other_scene_gives_no_pose(synth, tmap, synth_factory):
     other = synth_factory(n_photos=0, n_frames=8, seed=7)  # same layout, other textures
-    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    tr = Tracker(tmap, synth.camera)
     poses = [tr.process(f) for f in other.frames]
     assert all(p.status == "lost" and p.cam_from_world is None for p in poses)
 
 
 def test_blank_frames_are_lost_then_tracking_resumes(synth, tmap):
-    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    tr = Tracker(tmap, synth.camera)
     blank = np.zeros_like(synth.frames[0])
     seq = [synth.frames[0], synth.frames[1], blank, blank, synth.frames[4], synth.frames[5]]
     poses = [tr.process(f) for f in seq]
@@ -65,7 +66,7 @@ def test_blank_frames_are_lost_then_tracking_resumes(synth, tmap):
 
 
 def test_wrong_frame_size_is_refused(synth, tmap):
-    tr = Tracker(tmap, synth.K, synth.w, synth.h)
+    tr = Tracker(tmap, synth.camera)
     with pytest.raises(ValueError):
         tr.process(np.zeros((10, 10, 3), np.uint8))
 
@@ -77,21 +78,16 @@ def test_map_roundtrip(tmp_path, tmap):
     assert list(back.image_names) == list(tmap.image_names)
 
 
-def test_parse_intrinsics():
-    K, dist = parse_intrinsics("500,510,320.5,240.5")
-    assert K[0, 0] == 500 and K[1, 1] == 510 and K[0, 2] == 320.5 and np.all(dist == 0)
-    K, dist = parse_intrinsics("500, 500, 320, 240, -0.1, 0.01, 0, 0")
-    assert np.allclose(dist, [-0.1, 0.01, 0, 0])
-    for bad in ("500,500,320", "a,b,c,d", "0,500,320,240", "500,500,320,240,1,2,3", "nan,1,2,3"):
-        with pytest.raises(InputError):
-            parse_intrinsics(bad)
-
-
-def test_frame_intrinsics_scale_the_reconstruction_camera(tmap):
-    K, dist = frame_intrinsics(tmap, 320, 240)
-    assert np.allclose(K, np.diag([0.5, 0.5, 1]) @ tmap.camera_K)
-    K2, _ = frame_intrinsics(tmap, 320, 240, "100,100,160,120")
-    assert K2[0, 0] == 100
+def test_frame_camera_scales_the_reconstruction_camera(tmap):
+    cam = frame_camera(tmap, 320, 240)
+    assert cam.size == (320, 240)
+    np.testing.assert_allclose(cam.K_colmap, np.diag([0.5, 0.5, 1]) @ tmap.camera_K)
+    given = frame_camera(tmap, 320, 240, parse_intrinsics("100,100,160,120", COLMAP))
+    assert given.params() == (100, 100, 160, 120) and given.size == (320, 240)  # bare numbers: not scaled
+    sized = frame_camera(tmap, 320, 240, Camera.from_params(200, 200, 320, 240, 640, 480))
+    assert sized.params() == (100, 100, 160, 120)  # a camera of known size is scaled to the frames
+    with pytest.raises(InputError, match="aspect"):
+        frame_camera(tmap, 320, 180)
 
 
 def test_focal_of_another_camera_is_estimated(synth, tmap):
@@ -103,10 +99,10 @@ def test_focal_of_another_camera_is_estimated(synth, tmap):
     with Renderer(synth.w, synth.h) as r:
         r.add_mesh("scene", synth.scene)
         frames = [r.render(K_true, synth.video_cfw[i], synth.w, synth.h, flat=True)[0] for i in (0, 10, 20, 30)]
-    K, info = estimate_focal(tmap, frames, synth.K, np.zeros(4))
+    cam, info = estimate_focal(tmap, frames, synth.camera)
     assert info["frames_used"] == 4
-    assert abs(K[0, 0] - 470.0) < 0.003 * 470.0 and K[0, 0] == K[1, 1]
-    assert np.allclose(K[:2, 2], synth.K[:2, 2])
-    tr = Tracker(tmap, K, synth.w, synth.h)
+    assert abs(cam.fx - 470.0) < 0.003 * 470.0 and cam.fx == cam.fy
+    assert np.allclose(cam.K_colmap[:2, 2], synth.K[:2, 2])
+    tr = Tracker(tmap, cam)
     fp = tr.process(frames[0])
     assert rotation_error_deg(fp.cam_from_world[:3, :3], synth.video_cfw[0][:3, :3]) < 0.2

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from ..camera import COLMAP, intrinsics_help
 from ..console import summary
 from ..errors import InputError
 
@@ -26,8 +27,7 @@ from ..errors import InputError
               help="Use these poses (TUM world_from_cam per frame, nan = lost) instead of tracking.")
 @click.option("--compare", type=click.Path(path_type=Path),
               help="Also write a side-by-side video: without | with occlusion handling.")
-@click.option("--intrinsics", help='Video camera: JSON {"K", "width", "height"} or fx,fy,cx,cy[,k1,k2,p1,p2] '
-              "(COLMAP pixel convention); default: the reconstruction's camera scaled to the frames.")
+@click.option("--intrinsics", help=intrinsics_help(COLMAP, "the reconstruction's camera scaled to the frames."))
 @click.option("--mesh", type=click.Path(path_type=Path), help="Occluder mesh instead of the workspace's.")
 @click.option("--position", multiple=True, help="x,y,z added to the OBJ's coordinates (once, or once per OBJ).")
 @click.option("--rotation", multiple=True, help="rx,ry,rz degrees about the OBJ origin (extrinsic x, y, z).")

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from ..camera import COLMAP, intrinsics_help
 from ..console import summary
 
 
@@ -15,8 +16,7 @@ from ..console import summary
               help="Workspace with a reconstruction (sparse/ and database.db).")
 @click.option("--poses", "poses_path", type=click.Path(path_type=Path), required=True,
               help="Output TUM file: 't tx ty tz qx qy qz qw' = world_from_cam per frame (OpenCV axes), nan = lost.")
-@click.option("--intrinsics", help="fx,fy,cx,cy[,k1,k2,p1,p2] of the video (pixels, top-left pixel centre 0.5); "
-                                   "default: the reconstruction's camera scaled to the frame size.")
+@click.option("--intrinsics", help=intrinsics_help(COLMAP, "the reconstruction's camera scaled to the frames."))
 @click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
 @click.option("--estimate-focal", is_flag=True, help="Fit the video's focal length on its first frames (another "
                                                        "camera or zoom than the photos); ignored with --intrinsics.")
@@ -27,19 +27,19 @@ def command(video, workspace, poses_path, intrinsics, fps, estimate_focal, smoot
     from ..errors import InputError
     from ..poses_io import write_tum
     from ..track.map import build_tracking_map
-    from ..track.run import TrackConfig, parse_intrinsics, run_tracking
+    from ..camera import parse_intrinsics
+    from ..track.run import TrackConfig, run_tracking
     from ..track.tracker import TrackerConfig
     from ..video_io import open_frames
     from ..workspace import Workspace
 
-    if intrinsics:
-        parse_intrinsics(intrinsics)  # fail on bad text before any work
+    camera = parse_intrinsics(intrinsics, COLMAP) if intrinsics else None  # fails before any work
     if not Path(workspace).is_dir():
         raise InputError(f"workspace {workspace} does not exist; run `occlusar reconstruct` first")
     ws = Workspace(workspace)
     tmap = build_tracking_map(ws, force=rebuild_map)
     source = open_frames(video, fps=fps)
-    res = run_tracking(ws, source, TrackConfig(intrinsics=intrinsics, estimate_focal=estimate_focal,
+    res = run_tracking(ws, source, TrackConfig(intrinsics=camera, estimate_focal=estimate_focal,
                                                       tracker=TrackerConfig(smooth=smooth)), tmap=tmap)
     write_tum(poses_path, res.times, res.world_from_cam)
     s = res.stats()
@@ -47,6 +47,6 @@ def command(video, workspace, poses_path, intrinsics, fps, estimate_focal, smoot
     summary("track", [("frames", n), ("tracked", s["tracked"]), ("relocalised", s["relocalised"]),
                       ("lost (no pose)", f"{s['lost']} ({100 * s['lost'] / n:.1f} %)"),
                       ("median inliers / reprojection", f"{s['median_inliers']:.0f} / {s['median_reproj_px']:.2f} px"),
-                      ("intrinsics fx fy cx cy", " ".join(f"{v:.1f}" for v in res.K[[0, 1, 0, 1], [0, 1, 2, 2]])),
+                      ("intrinsics fx fy cx cy", " ".join(f"{v:.1f}" for v in res.camera.params())),
                       ("speed", f"{s['fps']:.1f} fps (tracking alone {n / max(res.track_s, 1e-9):.1f} fps)"),
                       ("poses", poses_path)])

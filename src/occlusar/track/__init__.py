@@ -4,24 +4,24 @@ API (for the compositor and the `track` command)::
 
     from occlusar.track import build_tracking_map, load_tracking_map, Tracker, TrackerConfig, FramePose
     tmap = load_tracking_map(ws)              # TrackingMap; built from ws.sparse_dir + ws.database_path on first use
-    K, dist = frame_intrinsics(tmap, w, h)    # the reconstruction camera scaled to the frame (COLMAP convention)
-    tracker = Tracker(tmap, K, w, h, TrackerConfig(), dist)
+    camera = frame_camera(tmap, w, h)         # occlusar.camera.Camera: the reconstruction camera scaled to the frame
+    tracker = Tracker(tmap, camera, TrackerConfig())
     fp = tracker.process(rgb)                 # rgb (h, w, 3) uint8, frames in order
     fp.cam_from_world                         # (4, 4) float64 reconstruction frame, OpenCV axes; None when lost
     fp.status, fp.confidence, fp.n_inliers, fp.reproj_err   # "tracked" | "relocalised" | "lost", 0..1, int, px
 
-    tracker = make_tracker(ws, w, h)          # the same in one call; tracker.K (COLMAP convention) is for the Renderer
-    res = run_tracking(ws, open_frames(path), TrackConfig(), on_frame=None)   # whole video -> TrackingResult
+    res = run_tracking(ws, open_frames(path), TrackConfig())   # whole video -> TrackingResult
 
 Options: TrackerConfig(smooth=True) smooths the reported poses without lag (track.smoothing);
 TrackConfig(estimate_focal=True) fits the video's focal length on its first frames (track.focal), for a
 video from another camera or zoom than the photos. A lost frame has cam_from_world None: draw nothing on it.
+PnP itself (RANSAC + refinement, projection) is track.pnp.
 """
 
 from .map import TrackingMap, build_tracking_map, load_tracking_map, map_from_model, map_from_views
-from .run import TrackConfig, TrackingResult, frame_intrinsics, parse_intrinsics, run_tracking
-from .tracker import FramePose, Tracker, TrackerConfig, make_tracker
+from .run import TrackConfig, TrackingResult, frame_camera, run_tracking
+from .tracker import FramePose, Tracker, TrackerConfig
 
 __all__ = ["TrackingMap", "build_tracking_map", "load_tracking_map", "map_from_model", "map_from_views",
-           "TrackConfig", "TrackingResult", "frame_intrinsics", "parse_intrinsics", "run_tracking",
-           "FramePose", "Tracker", "TrackerConfig", "make_tracker"]
+           "TrackConfig", "TrackingResult", "frame_camera", "run_tracking",
+           "FramePose", "Tracker", "TrackerConfig"]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..camera import colmap_from_opencv_px, opencv_from_colmap_px
+
 _SIFT = {}
 
 
@@ -45,8 +47,16 @@ def detect_sift(img: np.ndarray, n_features: int = 2000, max_side: int | None = 
     kps, desc = _sift(n_features).detectAndCompute(gray, None)
     if desc is None or not kps:
         return np.zeros((0, 2)), np.zeros((0, 128), np.uint8)
-    xy = (np.array([k.pt for k in kps], float) + 0.5) / s  # OpenCV centre-0 -> COLMAP centre-0.5, full size
+    xy = colmap_from_opencv_px(np.array([k.pt for k in kps], float)) / s  # COLMAP's convention scales exactly
     return xy, rootsift_u8(desc)
+
+
+def match_to_map(img: np.ndarray, matcher: "MapMatcher", n_features: int, max_side: int | None,
+                 ratio: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT of a frame matched to the whole map: xy (M, 2) OpenCV pixels, map point rows (M,) int64."""
+    xy, desc = detect_sift(img, n_features, max_side)
+    qi, pid = matcher.match(desc, ratio)
+    return opencv_from_colmap_px(xy[qi]), pid.astype(np.int64)
 
 
 class MapMatcher:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
+from ..camera import Camera, camera_from_colmap
 from ..errors import InputError, StageFailed
 from ..workspace import Workspace, fingerprint_files
 
@@ -58,11 +59,11 @@ class TrackingMap:
     def n_obs(self) -> int:
         return len(self.obs_point)
 
-    def image_centers(self) -> np.ndarray:
-        """Camera centres (I, 3) of the map photos, world frame."""
-        R = self.image_cam_from_world[:, :3, :3]
-        t = self.image_cam_from_world[:, :3, 3]
-        return -np.einsum("nji,nj->ni", R, t)
+    @property
+    def camera(self) -> Camera:
+        """The reconstruction's camera (first map photo's), the default for a video from the same device."""
+        w, h = (int(v) for v in self.camera_size)
+        return Camera.from_K(self.camera_K, w, h, self.camera_dist)
 
     def save(self, path: str | Path) -> None:
         with atomic_path(path) as tmp:
@@ -78,20 +79,6 @@ class TrackingMap:
         if int(z["version"]) != MAP_VERSION:
             raise InputError(f"tracking map {path} has version {int(z['version'])}, expected {MAP_VERSION}; rebuild it")
         return cls(**{k: z[k] for k in cls.__dataclass_fields__})
-
-
-def dist_from_colmap(model: str, params: np.ndarray) -> np.ndarray:
-    """OpenCV distortion (k1, k2, p1, p2) of a COLMAP camera model; zeros for pinhole models."""
-    p = np.asarray(params, float)
-    if model in ("SIMPLE_RADIAL",):
-        return np.array([p[3], 0, 0, 0])
-    if model in ("RADIAL",):
-        return np.array([p[3], p[4], 0, 0])
-    if model in ("OPENCV", "FULL_OPENCV"):
-        return np.array(p[4:8], float)
-    if model in ("PINHOLE", "SIMPLE_PINHOLE"):
-        return np.zeros(4)
-    raise InputError(f"camera model {model} is not supported by the tracker (use PINHOLE/SIMPLE_RADIAL/RADIAL/OPENCV)")
 
 
 def map_from_model(model, features: dict[str, tuple[np.ndarray, np.ndarray]],
@@ -137,7 +124,7 @@ def map_from_model(model, features: dict[str, tuple[np.ndarray, np.ndarray]],
         image_size=np.array(sizes, np.int64),
         camera_K=cam0.K,
         camera_size=np.array([cam0.width, cam0.height], np.int64),
-        camera_dist=dist_from_colmap(cam0.model, cam0.params),
+        camera_dist=camera_from_colmap(cam0.model, cam0.params, cam0.width, cam0.height).dist_array,
     )
 
 

@@ -5,11 +5,10 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
+from ..camera import Camera
 from ..console import progress
 from ..errors import InputError, OcclusarError, StageFailed
 from ..video_io import FrameSource
@@ -24,8 +23,8 @@ log = logging.getLogger(__name__)
 class TrackConfig:
     """Options of `occlusar track`."""
 
-    intrinsics: str | None = None
-    """fx,fy,cx,cy[,k1,k2,p1,p2] of the video frames (pixels, COLMAP convention: top-left pixel centre 0.5);
+    intrinsics: Camera | None = None
+    """The video frames' camera (`camera.parse_intrinsics`), scaled to the frames when its size is known;
     default: the reconstruction's camera scaled to the frame size."""
     estimate_focal: bool = False
     """Fit the focal length on a few early frames (a video from another camera or zoom than the photos)."""
@@ -45,7 +44,7 @@ class TrackingResult:
     poses: list[FramePose]
     fps: float
     track_s: float
-    K: np.ndarray  # (3, 3) frame intrinsics used (COLMAP convention)
+    camera: Camera  # the frames' intrinsics used
 
     def count(self, status: str) -> int:
         return sum(p.status == status for p in self.poses)
@@ -62,50 +61,26 @@ class TrackingResult:
                 "median_reproj_px": float(np.median([p.reproj_err for p in ok])) if ok else float("nan")}
 
 
-def parse_intrinsics(text: str) -> tuple[np.ndarray, np.ndarray]:
-    """'fx,fy,cx,cy[,k1,k2,p1,p2]' -> K (3, 3), dist (4,); InputError naming the problem otherwise."""
-    try:
-        vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
-    except ValueError as e:
-        raise InputError(f"--intrinsics {text!r}: not numbers ({e}); expected fx,fy,cx,cy[,k1,k2,p1,p2]") from e
-    if len(vals) not in (4, 5, 6, 8) or not np.all(np.isfinite(vals)):
-        raise InputError(f"--intrinsics {text!r}: expected 4 (fx,fy,cx,cy) or 8 (+k1,k2,p1,p2) finite numbers, "
-                         f"got {len(vals)}")
-    fx, fy, cx, cy = vals[:4]
-    if fx <= 0 or fy <= 0:
-        raise InputError(f"--intrinsics {text!r}: focal lengths must be positive")
-    dist = np.zeros(4)
-    dist[: len(vals) - 4] = vals[4:]
-    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), dist
-
-
-def frame_intrinsics(tmap: TrackingMap, width: int, height: int, text: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """K (3, 3), dist (4,) for frames of this size: parsed `text`, else the map camera scaled to the frame."""
-    if text:
-        return parse_intrinsics(text)
-    w0, h0 = (int(v) for v in tmap.camera_size)
-    sx, sy = width / w0, height / h0
-    if abs(sx - sy) > 0.02 * max(sx, sy):
-        log.warning("video %dx%d has another aspect ratio than the photos (%dx%d); scaling each axis separately; "
-                    "pass --intrinsics if the video was cropped", width, height, w0, h0)
-    K = np.diag([sx, sy, 1.0]) @ tmap.camera_K  # COLMAP convention scales exactly
-    return K, np.asarray(tmap.camera_dist, float).copy()
+def frame_camera(tmap: TrackingMap, width: int, height: int, given: Camera | None = None) -> Camera:
+    """The camera of frames of this size: `given` (scaled when its size is known), else the
+    reconstruction's camera scaled to the frame (`Camera.scaled_to`'s aspect policy)."""
+    if given is not None:
+        return given.scaled_to(width, height, "--intrinsics")
+    return tmap.camera.scaled_to(width, height, "the reconstruction's camera")
 
 
 def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = None,
-                 on_frame: Callable[[int, float, np.ndarray, FramePose], None] | None = None,
                  tmap: TrackingMap | None = None) -> TrackingResult:
     """Track every frame of `source` against the workspace's map (built on first use).
 
-    `on_frame(index, time_s, rgb, frame_pose)` is called per frame (e.g. by a compositor).
     Raises StageFailed when no frame could be localised (a video of another scene).
     """
     cfg = cfg or TrackConfig()
     tmap = tmap or load_tracking_map(ws)
-    K, dist = frame_intrinsics(tmap, source.width, source.height, cfg.intrinsics)
-    if cfg.estimate_focal and not cfg.intrinsics:
-        K = _fit_focal(tmap, source, K, dist, cfg.focal_frames)
-    tracker = Tracker(tmap, K, source.width, source.height, cfg.tracker, dist)
+    camera = frame_camera(tmap, source.width, source.height, cfg.intrinsics)
+    if cfg.estimate_focal and cfg.intrinsics is None:
+        camera = _fit_focal(tmap, source, camera, cfg.focal_frames)
+    tracker = Tracker(tmap, camera, cfg.tracker)
     times, poses = [], []
     t0, t_track = time.perf_counter(), 0.0
     bar = progress(total=source.count or None, desc="track", unit="frame")
@@ -119,8 +94,6 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
             t_track += time.perf_counter() - t1
             times.append(t)
             poses.append(fp)
-            if on_frame is not None:
-                on_frame(i, t, rgb, fp)
             bar.update(1)
             bar.set_postfix(fps=f"{len(poses) / (time.perf_counter() - t0):.1f}", state=fp.status[0])
     finally:
@@ -128,7 +101,7 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     if not poses:
         raise InputError(f"video {source.path} has no frames")
     wall = time.perf_counter() - t0
-    res = TrackingResult(np.array(times), poses, len(poses) / max(wall, 1e-9), t_track, K)
+    res = TrackingResult(np.array(times), poses, len(poses) / max(wall, 1e-9), t_track, camera)
     if res.count("lost") == len(poses):
         raise StageFailed(f"no frame of {source.path} could be localised in the reconstruction "
                           f"({len(poses)} frames); is it a video of the reconstructed scene?")
@@ -152,8 +125,8 @@ def _decoded(source: FrameSource):
         yield item
 
 
-def _fit_focal(tmap: TrackingMap, source: FrameSource, K: np.ndarray, dist: np.ndarray, n: int) -> np.ndarray:
-    """K with the focal length fitted on `n` frames spread over the first 2 s of the video."""
+def _fit_focal(tmap: TrackingMap, source: FrameSource, camera: Camera, n: int) -> Camera:
+    """`camera` with the focal length fitted on `n` frames spread over the first 2 s of the video."""
     from .focal import estimate_focal
 
     span = max(1, min(source.count or 60, int(round(2 * (source.fps or 30)))))
@@ -164,7 +137,7 @@ def _fit_focal(tmap: TrackingMap, source: FrameSource, K: np.ndarray, dist: np.n
             break
         if i % step == 0:
             frames.append(rgb)
-    K_fit, info = estimate_focal(tmap, frames, K, dist)
+    fitted, info = estimate_focal(tmap, frames, camera)
     log.info("video focal length: %.1f px (photos' camera scaled: %.1f px), %d frames used",
-             K_fit[0, 0], K[0, 0], info["frames_used"])
-    return K_fit
+             fitted.fx, camera.fx, info["frames_used"])
+    return fitted

@@ -8,8 +8,8 @@ the map (no drift) and replenishes them. When tracking fails, the frame is reloc
 all map descriptors. A pose that fails the quality checks (inliers, reprojection error, jump from the
 prediction) is not reported: the frame is "lost".
 
-Pixel coordinates inside this module are OpenCV's (top-left pixel centre = 0); `K` given to the tracker
-is in COLMAP's convention (centre = 0.5), like the reconstruction's cameras and the renderer.
+Pixel coordinates inside this module are OpenCV's (top-left pixel centre = 0), as cv2's KLT and PnP
+use them; the tracker's `Camera` hands out the matching K (`Camera.K_opencv`).
 """
 
 from __future__ import annotations
@@ -19,9 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import camera_center, invert, rotation_error_deg, se3
-from .features import MapMatcher, detect_sift, to_gray
+from ..camera import Camera, opencv_from_colmap_px
+from ..geometry import camera_center, invert, rotation_error_deg
+from .features import MapMatcher, detect_sift, match_to_map, to_gray
 from .map import TrackingMap
+from .pnp import PnPSolution, project, solve_pnp
 from .smoothing import PoseSmoother
 
 log = logging.getLogger(__name__)
@@ -96,35 +98,23 @@ class FramePose:
         return None if self.cam_from_world is None else invert(self.cam_from_world)
 
 
-@dataclass
-class _Solve:
-    cam_from_world: np.ndarray
-    inliers: np.ndarray  # bool mask over the input correspondences
-    rms: float
-    depth: float  # median depth of inliers
-
-
 LOST = FramePose(None, "lost")
 
 
 class Tracker:
     """Tracks a camera through video frames against a TrackingMap.
 
-    K : (3, 3) frame intrinsics, COLMAP convention; width, height : frame size; dist : OpenCV (k1, k2, p1, p2).
+    camera : the video frames' camera, its size the frame size (see `run.frame_camera`).
     Call `process(rgb)` once per frame in order; `reset()` forgets the motion state (e.g. at a cut).
     """
 
-    def __init__(self, tmap: TrackingMap, K: np.ndarray, width: int, height: int,
-                 cfg: TrackerConfig | None = None, dist: np.ndarray | None = None):
+    def __init__(self, tmap: TrackingMap, camera: Camera, cfg: TrackerConfig | None = None):
+        if camera.size is None:
+            raise ValueError("the tracker's camera needs the frame size (Camera.with_size / scaled_to)")
         self.map = tmap
         self.cfg = cfg or TrackerConfig()
-        self.width, self.height = int(width), int(height)
-        self.K = np.asarray(K, float)
-        self.Kcv = self.K.copy()
-        self.Kcv[0, 2] -= 0.5  # COLMAP (centre 0.5) -> OpenCV (centre 0) pixel convention
-        self.Kcv[1, 2] -= 0.5
-        self.K_opencv = self.Kcv  # the same camera for OpenCV-convention consumers (cv2, Open3D)
-        self.dist = np.zeros(4) if dist is None else np.asarray(dist, float).reshape(-1)
+        self.camera = camera
+        self.width, self.height = camera.size
         self._matcher: MapMatcher | None = None
         self._csr = None
         self.reset()
@@ -180,7 +170,7 @@ class Tracker:
         return FramePose(out, status, conf, n, float(sol.rms))
 
     # ---- steps ---------------------------------------------------------------------------------
-    def _track(self, gray: np.ndarray, pred: np.ndarray) -> _Solve | None:
+    def _track(self, gray: np.ndarray, pred: np.ndarray) -> PnPSolution | None:
         """KLT from the previous frame (seeded by the predicted pose), then PnP; None when it fails checks."""
         import cv2
 
@@ -206,7 +196,7 @@ class Tracker:
         self._keep_tracks(xy[sol.inliers], pid[sol.inliers])
         return sol
 
-    def _refresh(self, gray: np.ndarray, sol: _Solve) -> _Solve | None:
+    def _refresh(self, gray: np.ndarray, sol: PnPSolution) -> PnPSolution | None:
         """Match SIFT to the map, keep matches the current pose explains, re-solve with the tracks."""
         cfg = self.cfg
         self._since_refresh = 0
@@ -222,7 +212,7 @@ class Tracker:
         self._keep_tracks(xy[sol2.inliers], pid[sol2.inliers])
         return sol2
 
-    def _relocalise(self, gray: np.ndarray, prior: np.ndarray | None) -> _Solve | None:
+    def _relocalise(self, gray: np.ndarray, prior: np.ndarray | None) -> PnPSolution | None:
         """Pose from SIFT matches against the whole map; None when the checks fail."""
         cfg = self.cfg
         self._since_refresh = 0
@@ -243,9 +233,7 @@ class Tracker:
     # ---- helpers -------------------------------------------------------------------------------
     def _sift_matches(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Frame SIFT matched to the map: xy (M, 2) OpenCV pixels, map point rows (M,)."""
-        xy, desc = detect_sift(gray, self.cfg.sift_features, self.cfg.sift_max_side)
-        qi, pid = self.matcher.match(desc, self.cfg.ratio)
-        return xy[qi] - 0.5, pid.astype(np.int64)
+        return match_to_map(gray, self.matcher, self.cfg.sift_features, self.cfg.sift_max_side, self.cfg.ratio)
 
     def _guided_matches(self, gray: np.ndarray, cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Frame SIFT matched to the map points projecting near them (radius `guided_radius_px`) by the pose.
@@ -259,7 +247,7 @@ class Tracker:
         xy, desc = detect_sift(gray, 800, cfg.refresh_max_side)
         if len(xy) == 0:
             return np.zeros((0, 2)), np.zeros(0, np.int64)
-        xy = xy - 0.5
+        xy = opencv_from_colmap_px(xy)
         uv, z = self._project(cam_from_world, self.map.points_xyz)
         vis = np.flatnonzero((z > 0) & self._inside(uv))
         if len(vis) == 0:
@@ -303,41 +291,12 @@ class Tracker:
 
     def _project(self, cam_from_world: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """OpenCV pixels (N, 2) and depths (N,) of world points, with the frame's distortion."""
-        import cv2
+        return project(self.camera, cam_from_world, X)
 
-        if len(X) == 0:
-            return np.zeros((0, 2)), np.zeros(0)
-        R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
-        z = X @ R[2] + t[2]
-        rvec = cv2.Rodrigues(R)[0]
-        uv = cv2.projectPoints(np.ascontiguousarray(X, np.float64), rvec, t.astype(np.float64), self.Kcv, self.dist)[0]
-        return uv.reshape(-1, 2), z
+    def _solve(self, X: np.ndarray, xy: np.ndarray, thr: float) -> PnPSolution | None:
+        return solve_pnp(self.camera, X, xy, thr, self.cfg.ransac_iters)
 
-    def _solve(self, X: np.ndarray, xy: np.ndarray, thr: float) -> _Solve | None:
-        """RANSAC PnP (SQPnP hypotheses) + LM refinement on the inliers, twice."""
-        import cv2
-
-        if len(X) < 6:
-            return None
-        X = np.ascontiguousarray(X, np.float64)
-        x = np.ascontiguousarray(xy, np.float64).reshape(-1, 1, 2)
-        ok, rvec, tvec, inl = cv2.solvePnPRansac(X, x, self.Kcv, self.dist, iterationsCount=self.cfg.ransac_iters,
-                                                 reprojectionError=thr, confidence=0.999, flags=cv2.SOLVEPNP_SQPNP)
-        if not ok or inl is None or len(inl) < 6:
-            return None
-        mask = np.zeros(len(X), bool)
-        mask[inl.ravel()] = True
-        for _ in range(2):
-            rvec, tvec = cv2.solvePnPRefineLM(X[mask], x[mask], self.Kcv, self.dist, rvec, tvec)
-            cfw = se3(cv2.Rodrigues(rvec)[0], tvec.ravel())
-            uv, z = self._project(cfw, X)
-            err = np.linalg.norm(uv - x.reshape(-1, 2), axis=1)
-            mask = (err < thr) & (z > 0)
-            if mask.sum() < 6:
-                return None
-        return _Solve(cfw, mask, float(np.sqrt(np.mean(err[mask] ** 2))), float(np.median(z[mask])))
-
-    def _accept(self, sol: _Solve, min_inliers: int, min_ratio: float, prior: np.ndarray | None,
+    def _accept(self, sol: PnPSolution, min_inliers: int, min_ratio: float, prior: np.ndarray | None,
                 jump_scale: float) -> bool:
         """Quality checks: inlier count and ratio, RMS error, and jump from the prior pose."""
         n = int(sol.inliers.sum())
@@ -377,18 +336,3 @@ class Tracker:
             xy, pid = xy[keep], pid[keep]
         self._tr_xy, self._tr_pid = xy, np.asarray(pid, np.int64)
 
-
-def make_tracker(ws, width: int, height: int, cfg: TrackerConfig | None = None,
-                 intrinsics: str | None = None) -> Tracker:
-    """A Tracker for frames of this size against the workspace's map (built on first use).
-
-    Intrinsics: `intrinsics` text 'fx,fy,cx,cy[,k1,k2,p1,p2]' (COLMAP convention) or the reconstruction's camera
-    scaled to the frame. `tracker.K` is COLMAP-convention (as the Renderer takes), `tracker.K_opencv` for cv2,
-    `tracker.dist` the OpenCV distortion (k1, k2, p1, p2) the poses were solved with.
-    """
-    from .map import load_tracking_map
-    from .run import frame_intrinsics
-
-    tmap = load_tracking_map(ws)
-    K, dist = frame_intrinsics(tmap, width, height, intrinsics)
-    return Tracker(tmap, K, width, height, cfg, dist)

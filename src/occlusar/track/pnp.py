@@ -1,0 +1,70 @@
+"""Camera pose from 2D-3D correspondences: RANSAC PnP with Levenberg-Marquardt refinement, and projection.
+
+Pixel positions here are OpenCV's (top-left pixel centre at (0, 0)), the convention cv2 works in; the
+camera's K is taken as `Camera.K_opencv`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Camera
+from ..geometry import se3
+
+
+@dataclass
+class PnPSolution:
+    """cam_from_world (4, 4) world -> camera (OpenCV axes); inliers (N,) bool over the input
+    correspondences; rms: their reprojection error (px); depth: their median depth (world units)."""
+
+    cam_from_world: np.ndarray
+    inliers: np.ndarray
+    rms: float
+    depth: float
+
+
+def project(camera: Camera, cam_from_world: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV pixels (N, 2) and depths (N,) of world points X (N, 3), the camera's distortion applied."""
+    import cv2
+
+    if len(X) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    z = X @ R[2] + t[2]
+    rvec = cv2.Rodrigues(R)[0]
+    uv = cv2.projectPoints(np.ascontiguousarray(X, np.float64), rvec, t.astype(np.float64),
+                           camera.K_opencv, camera.dist_array)[0]
+    return uv.reshape(-1, 2), z
+
+
+def solve_pnp(camera: Camera, X: np.ndarray, xy: np.ndarray, thr: float,
+              ransac_iters: int = 1000) -> PnPSolution | None:
+    """Pose of the camera seeing world points X (N, 3) at OpenCV pixels xy (N, 2).
+
+    RANSAC over SQPnP hypotheses (inlier threshold `thr` px), then two rounds of LM refinement on the
+    inliers, reselected after each; None with fewer than 6 inliers.
+    """
+    import cv2
+
+    if len(X) < 6:
+        return None
+    K, dist = camera.K_opencv, camera.dist_array
+    X = np.ascontiguousarray(X, np.float64)
+    x = np.ascontiguousarray(xy, np.float64).reshape(-1, 1, 2)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(X, x, K, dist, iterationsCount=ransac_iters,
+                                             reprojectionError=thr, confidence=0.999, flags=cv2.SOLVEPNP_SQPNP)
+    if not ok or inl is None or len(inl) < 6:
+        return None
+    mask = np.zeros(len(X), bool)
+    mask[inl.ravel()] = True
+    for _ in range(2):
+        rvec, tvec = cv2.solvePnPRefineLM(X[mask], x[mask], K, dist, rvec, tvec)
+        cfw = se3(cv2.Rodrigues(rvec)[0], tvec.ravel())
+        uv, z = project(camera, cfw, X)
+        err = np.linalg.norm(uv - x.reshape(-1, 2), axis=1)
+        mask = (err < thr) & (z > 0)
+        if mask.sum() < 6:
+            return None
+    return PnPSolution(cfw, mask, float(np.sqrt(np.mean(err[mask] ** 2))), float(np.median(z[mask])))
