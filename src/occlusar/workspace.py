@@ -10,10 +10,12 @@ Layout (all paths come from here; nothing else builds workspace paths by hand)::
       database.db            COLMAP features and matches
       sparse/                the SfM model (COLMAP binary: cameras.bin, images.bin, points3D.bin)
       sparse_others/N/       further disconnected models, if any
+      sparse_scene/          the SfM model in the scene frame (alignment stage): what later stages read
+      scene_frame.json       4x4 similarity scene_from_sfm, scale and source of the scene frame
       dense/                 undistorted images + sparse model in PINHOLE form (pycolmap.undistort_images)
       depth/NAME.npz         per-view depth, confidence and normals
       depth_previews/        PNG previews of depth maps
-      mesh/scene.ply, .obj   the final scene mesh, same frame as sparse/
+      mesh/scene.ply, .obj   the final scene mesh, same frame as sparse_scene/
       tracking/map.npz       2D-3D tracking map for model tracking
       trajectory.txt         RGB-D workspaces: world_from_cam per frame (TUM format)
       reports/               per-stage JSON and HTML reports
@@ -151,6 +153,25 @@ class Workspace:
     @property
     def sparse_others_dir(self) -> Path:
         return self.root / "sparse_others"
+
+    @property
+    def sparse_scene_dir(self) -> Path:
+        """The SfM model moved into the scene frame (alignment stage); sparse/ stays in SfM's own frame."""
+        return self.root / "sparse_scene"
+
+    @property
+    def scene_frame_path(self) -> Path:
+        """JSON of the scene frame: 4x4 similarity scene_from_sfm, its scale and source (alignment stage)."""
+        return self.root / "scene_frame.json"
+
+    @property
+    def scene_model_dir(self) -> Path:
+        """The model in the scene frame that undistortion, tracking and composite read: the one the alignment
+        stage recorded. A workspace without that stage (built from true cameras) has its model in sparse/."""
+        rec = self.stage("alignment")
+        if rec is None:
+            return self.sparse_dir
+        return self.output("alignment", "sparse", "using the reconstruction")
 
     @property
     def dense_dir(self) -> Path:

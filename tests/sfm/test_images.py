@@ -37,7 +37,7 @@ def test_import_downscales_and_binds(tmp_path):
     assert [(i.width, i.height, i.scale) for i in res.images] == [(400, 300, 0.5)] * 2
     assert Image.open(ws.images_dir / "a.jpg").size == (400, 300)
     assert ws.source["kind"] == "photos"
-    assert run_image_import(ws, ImportConfig(str(photos), max_image_size=400)).skipped_stage
+    assert run_image_import(ws, ImportConfig(str(photos), max_image_size=400)).skipped
 
 
 @pytest.mark.parametrize("setup, message", [

@@ -1,5 +1,6 @@
 """The mapping stage on pycolmap's seeded synthetic scenes: poses recovered, protocol and failures."""
 
+import json
 import shutil
 
 import numpy as np
@@ -18,8 +19,8 @@ def _workspace_with_db(tmp_path, num_images=8, seed=3, noise=0.5):
     ws = Workspace(tmp_path / "ws")
     truth = colmap.synthetic_scene(ws.database_path, num_images, 300, seed=seed, pixel_noise=noise)
     ws.images_dir.mkdir()
-    t0 = ws.begin("verification", {}, {})  # stands in for the upstream stages
-    ws.finish("verification", t0, outputs={})
+    with ws.run_stage("verification", {}, {}):  # stands in for the upstream stages
+        pass
     names = sorted(im.name for im in truth.images.values())
     return ws, truth, names
 
@@ -36,17 +37,20 @@ def test_mapping_recovers_synthetic_poses(tmp_path):
     assert ev["rotation_deg_max"] < 0.2
     assert ev["centre_err_rel_median"] < 0.01
     again = run_mapping(ws, MappingConfig(num_threads=1), keypoints, {n: 7 for n in names})
-    assert again.skipped_stage and again.stats["num_registered"] == 8
+    assert again.skipped and again.stats["num_registered"] == 8
 
 
 def test_interrupted_mapping_is_rerun(tmp_path):
     ws, truth, names = _workspace_with_db(tmp_path, num_images=5, seed=5, noise=0.0)
     kp, nb = {n: 100 for n in names}, {n: 4 for n in names}
     run_mapping(ws, MappingConfig(num_threads=1), kp, nb)
-    ws.begin("mapping", MappingConfig(num_threads=1), {"verification": ws.stage("verification").fingerprint})
-    shutil.rmtree(ws.sparse_dir)  # a kill mid-mapping: record "running", model half gone
+    # a kill mid-mapping: record "running", model half gone
+    m = json.loads(ws.manifest_path.read_text())
+    m["stages"]["mapping"]["status"] = "running"
+    ws.manifest_path.write_text(json.dumps(m))
+    shutil.rmtree(ws.sparse_dir)
     res = run_mapping(Workspace(ws.root), MappingConfig(num_threads=1), kp, nb)
-    assert not res.skipped_stage and res.stats["num_registered"] == 5
+    assert not res.skipped and res.stats["num_registered"] == 5
     assert (ws.sparse_dir / "images.bin").exists()
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from ..camera import OPENCV, intrinsics_help
 from ..console import summary
 
 
@@ -15,8 +16,8 @@ from ..console import summary
               help="Workspace folder (trajectory.txt, mesh/scene.ply, mesh/scene.obj are written there).")
 @click.option("--layout", type=click.Choice(["auto", "tum", "redwood"]), default="auto", show_default=True,
               help="TUM (rgb.txt, depth.txt, depth/5000) or Redwood/Open3D (color/, depth/, depth/1000).")
-@click.option("--intrinsics", help="fx,fy,cx,cy in pixels. Default: intrinsics.json in RGBD, else TUM fr1 "
-              "517.3,516.5,318.6,255.3 or Redwood 525,525,319.5,239.5 (scaled from 640x480).")
+@click.option("--intrinsics", help=intrinsics_help(OPENCV, "intrinsics.json in RGBD, else TUM fr1 517.3,516.5,318.6,"
+                                                      "255.3 or Redwood 525,525,319.5,239.5 (scaled from 640x480)."))
 @click.option("--depth-scale", type=float, help="Depth units per metre (default 5000 TUM, 1000 Redwood).")
 @click.option("--max-depth", type=float, default=4.0, show_default=True, help="Ignore depth beyond this (m).")
 @click.option("--voxel-size", type=float, default=0.01, show_default=True, help="TSDF voxel size (m).")
@@ -30,15 +31,17 @@ def command(rgbd, workspace, layout, intrinsics, depth_scale, max_depth, voxel_s
     """Track an RGB-D sequence by point-to-plane ICP against the fused model and fuse it into a TSDF mesh."""
     from ..errors import InputError
     from ..rgbd.fuse import FuseConfig, run_fuse
-    from ..rgbd.io import parse_intrinsics
+    from ..camera import parse_intrinsics
     from ..workspace import Workspace
 
     if voxel_size <= 0 or stride < 1 or max_frames < 0:
         raise InputError("--voxel-size must be positive, --stride at least 1, --max-frames not negative")
-    cfg = FuseConfig(rgbd=rgbd, layout=layout, intrinsics=parse_intrinsics(intrinsics), depth_scale=depth_scale,
+    cfg = FuseConfig(rgbd=rgbd, layout=layout, intrinsics=parse_intrinsics(intrinsics, OPENCV) if intrinsics else None, depth_scale=depth_scale,
                      max_depth=max_depth, voxel_size=voxel_size, mesh_weight_threshold=mesh_min_weight,
                      max_frames=max_frames, stride=stride)
-    res = run_fuse(Workspace(workspace), cfg, force=force)
+    ws = Workspace(workspace)
+    with ws.write_lock("fuse"):
+        res = run_fuse(ws, cfg, force=force)
     s = res.stats
     rows = [("frames", f"{s['tracked']} tracked of {s['frames']} ({s['lost']} lost, {s['skipped']} unusable)"),
             ("image size", f"{s['width']}x{s['height']}"),

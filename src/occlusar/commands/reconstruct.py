@@ -1,4 +1,4 @@
-"""`occlusar reconstruct PHOTOS`: photos -> SfM model (sparse/) [-> dense depth -> scene mesh, issue 4]."""
+"""`occlusar reconstruct PHOTOS`: photos -> SfM model (sparse/, sparse_scene/) -> dense depth -> scene mesh."""
 
 from __future__ import annotations
 
@@ -58,12 +58,12 @@ def command(photos: Path, workspace: Path | None, max_image_size: int, camera_mo
     cfg = SfmConfig(str(photos.resolve()), max_image_size=max_image_size, camera_model=camera_model.upper(),
                     camera_mode=camera_mode, intrinsics=known_k, matcher=matcher, max_num_features=max_features,
                     align_to=str(align_to) if align_to else None)
-    sfm = run_sfm(ws, cfg, force=force)
-    print_sfm_summary(sfm)
-
-    if until != "sfm":  # dense + mesh stages (issue 4)
-        dense = run_dense(ws, quality=quality, max_faces=max_faces, until=until, force=force)
-        print_dense_summary(ws, dense)
+    with ws.write_lock("reconstruct"):
+        sfm = run_sfm(ws, cfg, force=force)
+        print_sfm_summary(sfm)
+        if until != "sfm":
+            dense = run_dense(ws, quality=quality, max_faces=max_faces, until=until, force=force)
+            print_dense_summary(ws, dense)
 
     click.echo(f"workspace: {ws.root}")
 
@@ -85,7 +85,7 @@ def print_sfm_summary(sfm: SfmResult) -> None:
         rows.append((f"other model {o['index']}", f"{o['num_registered']} photos: {', '.join(o['registered'])}"))
     for stage, t in sfm.stage_times.items():
         rows.append((f"time {stage}", "skipped (done)" if stage in sfm.skipped_stages else f"{t:.1f} s"))
-    if sfm.alignment is not None:
+    if sfm.alignment.frame.source != "none":
         a = sfm.alignment
         rows.append(("aligned to reference", f"{a.num_used} photos, scale {a.scale:.4g}, centre RMSE {a.rmse:.3g}"))
     rows.append(("model", str(sfm.sparse_dir)))

@@ -190,23 +190,17 @@ def run_depth(ws: Workspace, cfg: DenseConfig, force: bool = False) -> DepthResu
     scene = load_scene(ws, cfg)
     names = sorted(scene.views)
     paths = {n: ws.depth_path(n) for n in names}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        st = ws.stage(STAGE).stats
-        return DepthResult(paths, 0, float(st.get("valid_fraction", 0)), True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    key = view_key(cfg, up.fingerprint)
-    todo = [n for n in names if force or not _has_key(paths[n], key)]
-    try:
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            return DepthResult(paths, 0, float(st.record.stats.get("valid_fraction", 0)), True)
+        key = view_key(cfg, up.fingerprint)
+        todo = [n for n in names if force or not _has_key(paths[n], key)]
         for n in progress(todo, total=len(todo), desc="depth maps", unit="view"):
             estimate_view_depth(ws, n, cfg, up.fingerprint)
-    except Exception as e:
-        ws.fail(STAGE, t0, str(e))
-        raise
-    fracs = [float((load_depth(p)["depth"] > 0).mean()) for p in paths.values()]
-    if not any(f > 0 for f in fracs):
-        ws.fail(STAGE, t0, "no depth in any view")
-        raise StageFailed("depth estimation found no depth in any view (too little overlap or texture?)")
-    stats = {"views": len(names), "computed": len(todo), "valid_fraction": round(float(np.mean(fracs)), 4),
-             "working_size": [scene.views[names[0]].width, scene.views[names[0]].height]}
-    ws.finish(STAGE, t0, outputs={"depth": {n: p for n, p in paths.items()}}, stats=stats)
-    return DepthResult(paths, len(todo), stats["valid_fraction"], False)
+        fracs = [float((load_depth(p)["depth"] > 0).mean()) for p in paths.values()]
+        if not any(f > 0 for f in fracs):
+            raise StageFailed("depth estimation found no depth in any view (too little overlap or texture?)")
+        st.outputs = {"depth": dict(paths)}
+        st.stats = {"views": len(names), "computed": len(todo), "valid_fraction": round(float(np.mean(fracs)), 4),
+                    "working_size": [scene.views[names[0]].width, scene.views[names[0]].height]}
+    return DepthResult(paths, len(todo), st.stats["valid_fraction"], False)

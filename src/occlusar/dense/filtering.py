@@ -16,7 +16,7 @@ import numba
 import numpy as np
 
 from ..console import progress
-from ..errors import StageFailed
+from ..errors import InputError, StageFailed
 from ..workspace import Workspace
 from .config import DenseConfig
 from .depth import load_depth, load_scene, save_depth
@@ -121,22 +121,25 @@ def run_depth_filter(ws: Workspace, cfg: DenseConfig, force: bool = False) -> Fi
     scene = load_scene(ws, cfg)
     names = sorted(scene.views)
     paths = {n: ws.filtered_depth_path(n) for n in names}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        return FilterResult(paths, float(ws.stage(STAGE).stats.get("kept_fraction", 0)), True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    raw = {n: load_depth(ws.depth_path(n))["depth"] for n in names}
-    kept, previews = [], {}
-    for n in progress(names, total=len(names), desc="depth filter", unit="view"):
-        nb = select_neighbours(scene.model, n, cfg.filter_neighbours, 1.0, 90.0, scene.seen)
-        others = [(scene.views[o], raw[o]) for o in nb]
-        d, c = filter_depth(raw[n], scene.views[n], others, cfg.pair_agreement, cfg.min_consistent_views)
-        save_depth(paths[n], scene.views[n], d, c, "filtered")
-        previews[n] = write_preview(ws.depth_previews_dir / (Path(n).stem + ".png"), d)
-        kept.append(float(np.isfinite(d).mean()))
-    if not any(k > 0 for k in kept):
-        ws.fail(STAGE, t0, "the filter kept no depth")
-        raise StageFailed("no depth survived the consistency filter (views disagree: poses or overlap too poor)")
-    stats = {"views": len(names), "kept_fraction": round(float(np.mean(kept)), 4),
-             "raw_fraction": round(float(np.mean([(r > 0).mean() for r in raw.values()])), 4)}
-    ws.finish(STAGE, t0, outputs={"depth": paths, "previews": previews}, stats=stats)
-    return FilterResult(paths, stats["kept_fraction"], False)
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            return FilterResult(paths, float(st.record.stats.get("kept_fraction", 0)), True)
+        raw_paths = ws.output("depth", "depth", "depth filtering")
+        missing = sorted(set(names) - set(raw_paths))
+        if missing:
+            raise InputError(f"the depth stage recorded no depth map of {', '.join(missing)}; rerun it with --force")
+        raw = {n: load_depth(raw_paths[n])["depth"] for n in names}
+        kept, previews = [], {}
+        for n in progress(names, total=len(names), desc="depth filter", unit="view"):
+            nb = select_neighbours(scene.model, n, cfg.filter_neighbours, 1.0, 90.0, scene.seen)
+            others = [(scene.views[o], raw[o]) for o in nb]
+            d, c = filter_depth(raw[n], scene.views[n], others, cfg.pair_agreement, cfg.min_consistent_views)
+            save_depth(paths[n], scene.views[n], d, c, "filtered")
+            previews[n] = write_preview(ws.depth_previews_dir / (Path(n).stem + ".png"), d)
+            kept.append(float(np.isfinite(d).mean()))
+        if not any(k > 0 for k in kept):
+            raise StageFailed("no depth survived the consistency filter (views disagree: poses or overlap too poor)")
+        st.outputs = {"depth": paths, "previews": previews}
+        st.stats = {"views": len(names), "kept_fraction": round(float(np.mean(kept)), 4),
+                    "raw_fraction": round(float(np.mean([(r > 0).mean() for r in raw.values()])), 4)}
+    return FilterResult(paths, st.stats["kept_fraction"], False)

@@ -45,14 +45,15 @@ def run_dense(ws: Workspace, quality: str = "normal", max_faces: int = 300_000, 
              "depth_filter": lambda: run_depth_filter(ws, dcfg, force=force),
              "mesh": lambda: run_mesh(ws, mcfg, force=force)}
     out = DenseRunResult()
-    for name in DENSE_STAGES:
-        t0 = time.perf_counter()
-        res = steps[name]()
-        out.results[name], out.times[name] = res, time.perf_counter() - t0
-        if res.skipped:
-            out.skipped.append(name)
-        if name == until:
-            break
+    with ws.write_lock("reconstruct"):
+        for name in DENSE_STAGES:
+            t0 = time.perf_counter()
+            res = steps[name]()
+            out.results[name], out.times[name] = res, time.perf_counter() - t0
+            if res.skipped:
+                out.skipped.append(name)
+            if name == until:
+                break
     return out
 
 

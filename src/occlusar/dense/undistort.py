@@ -9,12 +9,12 @@ from pathlib import Path
 from ..atomic import atomic_path
 from ..errors import InputError, StageFailed
 from ..sfm import colmap_adapter
-from ..workspace import Workspace
+from ..workspace import Workspace, fingerprint_files
 
 log = logging.getLogger(__name__)
 
 STAGE = "undistort"
-UPSTREAM = "mapping"
+UPSTREAM = "alignment"
 
 
 @dataclass(frozen=True)
@@ -26,43 +26,38 @@ class UndistortResult:
     skipped: bool
 
 
+MODEL_FILES = ("cameras.bin", "images.bin", "points3D.bin")
+
+
 def upstream_fingerprint(ws: Workspace) -> str:
-    """Fingerprint of the SfM result this stage reads (mapping [+ alignment], else the sparse files).
-
-    The alignment stage rewrites sparse/ in another frame, so it is part of the identity when it ran.
-    """
+    """Fingerprint of the model this stage reads: the alignment stage's record (which chains mapping's), or
+    for a workspace built without SfM stages the files of its model."""
     rec = ws.stage(UPSTREAM)
-    if rec is not None and rec.status == "done":
-        aligned = ws.stage("alignment")
-        if aligned is not None and aligned.status == "done":
-            return rec.fingerprint + "+" + aligned.fingerprint
-        return rec.fingerprint
-    from ..workspace import fingerprint_files
-
-    files = [p for p in ws.sparse_dir.glob("*.bin")]
-    if not files:
+    if rec is not None:
+        return ws.require(UPSTREAM, "undistortion").fingerprint
+    files = [ws.sparse_dir / n for n in MODEL_FILES]
+    if not all(f.is_file() for f in files):
         raise InputError(f"no sparse model in {ws.sparse_dir}: run the SfM stages first")
     return fingerprint_files(files)
 
 
 def run_undistort(ws: Workspace, cfg=None, force: bool = False) -> UndistortResult:
-    """Undistort the registered images of ws.sparse_dir into ws.dense_dir (PINHOLE; same world frame)."""
+    """Undistort the registered images of the scene-frame model into ws.dense_dir (PINHOLE; same frame)."""
     cfg = cfg or {}
-    inputs = {UPSTREAM: upstream_fingerprint(ws)}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        return UndistortResult(ws.dense_dir, int(ws.stage(STAGE).stats["num_images"]), True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    try:
-        with atomic_path(ws.dense_dir) as tmp, colmap_adapter.colmap_log(ws.log_file(STAGE)):
-            colmap_adapter.undistort_images(ws.sparse_dir, ws.images_dir, tmp)
-            n = len(list((tmp / "images").iterdir()))
-    except Exception as e:  # pycolmap raises RuntimeError with its own message
-        ws.fail(STAGE, t0, str(e))
-        raise StageFailed(f"undistortion failed: {e}") from e
-    if n == 0:
-        ws.fail(STAGE, t0, "no images undistorted")
-        raise StageFailed("undistortion wrote no images (is the sparse model empty?)")
-    ws.finish(STAGE, t0, outputs={"dense": ws.dense_dir, "images": ws.dense_images_dir,
-                                  "sparse": ws.dense_sparse_dir}, stats={"num_images": n})
+    inputs = {"model": upstream_fingerprint(ws)}
+    model_dir = ws.scene_model_dir
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            return UndistortResult(ws.dense_dir, int(st.record.stats["num_images"]), True)
+        try:
+            with atomic_path(ws.dense_dir) as tmp, colmap_adapter.colmap_log(ws.log_file(STAGE)):
+                colmap_adapter.undistort_images(model_dir, ws.images_dir, tmp)
+                n = len(list((tmp / "images").iterdir()))
+        except RuntimeError as e:  # pycolmap raises RuntimeError with its own message
+            raise StageFailed(f"undistortion failed: {e}") from e
+        if n == 0:
+            raise StageFailed("undistortion wrote no images (is the sparse model empty?)")
+        st.outputs = {"dense": ws.dense_dir, "images": ws.dense_images_dir, "sparse": ws.dense_sparse_dir}
+        st.stats = {"num_images": n}
     log.info("undistorted %d images into %s", n, ws.dense_dir)
     return UndistortResult(ws.dense_dir, n, False)

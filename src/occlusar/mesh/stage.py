@@ -1,15 +1,15 @@
-"""Stage `mesh`: fuse the filtered depth maps into WORKSPACE/mesh/scene.ply and scene.obj (SfM frame)."""
+"""Stage `mesh`: fuse the filtered depth maps depth_filter recorded into WORKSPACE/mesh/scene.ply and scene.obj
+(scene frame)."""
 
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import replace, scratch_dir
 from ..console import progress
 from ..errors import InputError, StageFailed
 from ..workspace import Workspace
@@ -66,35 +66,28 @@ class MeshResult:
     skipped: bool
 
 
-def _depth_files(ws: Workspace) -> list[Path]:
-    return sorted(ws.filtered_depth_path("x").parent.glob("*.npz"))
+def _depth_files(ws: Workspace) -> dict[str, Path]:
+    """{image name: filtered depth file} as the depth_filter stage recorded them."""
+    return dict(sorted(ws.output("depth_filter", "depth", "meshing").items()))
 
 
-def _normals(ws: Workspace, path: Path) -> np.ndarray:
-    from ..dense.depth import load_depth
-
-    return load_depth(path)["normals"].astype(np.float32)
-
-
-def _frames(ws: Workspace, colors: bool):
+def _frames(ws: Workspace, files: dict[str, Path], colors: bool):
     from ..dense.depth import load_depth, load_image
     from ..dense.views import DenseView
 
-    for path in _depth_files(ws):
+    for name, path in files.items():
         z = load_depth(path)
         rgb = None
         if colors:
-            name = _image_name(ws, path.stem)
             h, w = z["depth"].shape
             rgb = load_image(ws, DenseView(name, z["K"], z["cam_from_world"], w, h, 1.0), grey=False)
         yield z["depth"], rgb, z["K"], z["cam_from_world"]
 
 
-def _image_name(ws: Workspace, stem: str) -> str:
-    for p in ws.dense_images_dir.iterdir():
-        if p.stem == stem:
-            return p.name
-    raise InputError(f"no undistorted image for depth map {stem}")
+def _normals(path: Path) -> np.ndarray:
+    from ..dense.depth import load_depth
+
+    return load_depth(path)["normals"].astype(np.float32)
 
 
 def write_mesh(mesh, ply: Path, obj: Path) -> None:
@@ -103,52 +96,54 @@ def write_mesh(mesh, ply: Path, obj: Path) -> None:
 
     for path in (ply, obj):
         # write under the final name in a scratch folder (the OBJ header records the name), then rename
-        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".tmp-") as tmp_dir:
-            tmp = Path(tmp_dir) / path.name
+        with scratch_dir(path.parent, path.name) as tmp_dir:
+            tmp = tmp_dir / path.name
             if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, write_vertex_normals=True,
                                               write_vertex_colors=True, print_progress=False):
                 raise StageFailed(f"could not write {path}")
-            os.replace(tmp, path)
+            replace(tmp, path)
 
 
 def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
     """Fuse, filter and export the scene mesh."""
     up = ws.require("depth_filter", "meshing")
     inputs = {"depth_filter": up.fingerprint}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        return MeshResult(ws.scene_ply, ws.scene_obj, ws.stage(STAGE).stats, True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    frames = list(progress(_frames(ws, cfg.colors), desc="loading depth", unit="view"))
-    if not frames:
-        ws.fail(STAGE, t0, "no filtered depth maps")
-        raise InputError(f"no filtered depth maps in {ws.filtered_depth_path('x').parent}")
-    focal = float(np.median([f[2][0, 0] for f in frames]))
-    voxel = cfg.voxel_size or auto_voxel_size([f[0] for f in frames], focal, cfg.voxel_px)
-    depth_max = float(max(f[0].max() for f in frames)) * 1.05
-    if voxel <= 0:
-        ws.fail(STAGE, t0, "no depth to fuse")
-        raise StageFailed("the filtered depth maps are empty: nothing to mesh")
-    if cfg.method == "poisson":
-        normals = [_normals(ws, f) for f in _depth_files(ws)]
-        cloud = fused_points(frames, normals, voxel, cfg.point_stride)
-        mesh = poisson_mesh(cloud, voxel, cfg.poisson_depth, cfg.trim_voxels * cfg.point_stride,
-                            hole_fraction=cfg.hole_fraction)
-    else:
-        mesh = tsdf_fuse(frames, voxel, depth_max, cfg.trunc_voxels, cfg.weight_threshold)
-    if len(mesh.triangles) == 0:
-        ws.fail(STAGE, t0, "TSDF fusion gave an empty mesh")
-        raise StageFailed("TSDF fusion produced an empty mesh (try a lower weight threshold or --quality high)")
-    mesh, stats = filter_mesh(mesh, cfg.long_edge_factor, cfg.min_component_fraction, cfg.smooth_iterations,
-                              cfg.max_faces)
-    import open3d as o3d
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            return MeshResult(ws.scene_ply, ws.scene_obj, st.record.stats, True)
+        files = _depth_files(ws)
+        frames = list(progress(_frames(ws, files, cfg.colors), total=len(files), desc="loading depth",
+                               unit="view"))
+        if not frames:
+            raise InputError("the depth filter stage recorded no depth maps: nothing to mesh")
+        focal = float(np.median([f[2][0, 0] for f in frames]))
+        voxel = cfg.voxel_size or auto_voxel_size([f[0] for f in frames], focal, cfg.voxel_px)
+        depth_max = float(max(f[0].max() for f in frames)) * 1.05
+        if voxel <= 0:
+            raise StageFailed("the filtered depth maps are empty: nothing to mesh")
+        if cfg.method == "poisson":
+            normals = [_normals(p) for p in files.values()]
+            cloud = fused_points(frames, normals, voxel, cfg.point_stride)
+            mesh = poisson_mesh(cloud, voxel, cfg.poisson_depth, cfg.trim_voxels * cfg.point_stride,
+                                hole_fraction=cfg.hole_fraction)
+            empty_hint = "Poisson meshing of the fused points produced an empty mesh (too few points?)"
+        else:
+            mesh = tsdf_fuse(frames, voxel, depth_max, cfg.trunc_voxels, cfg.weight_threshold)
+            empty_hint = "TSDF fusion produced an empty mesh (try a lower weight threshold or --quality high)"
+        if len(mesh.triangles) == 0:
+            raise StageFailed(empty_hint)
+        mesh, stats = filter_mesh(mesh, cfg.long_edge_factor, cfg.min_component_fraction, cfg.smooth_iterations,
+                                  cfg.max_faces)
+        import open3d as o3d
 
-    if cfg.colors:
-        mesh.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0))
-    else:
-        mesh.vertex_colors = o3d.utility.Vector3dVector()
-    mesh.triangle_normals = o3d.utility.Vector3dVector()  # OBJ cannot store them; vertex normals stay
-    ws.mesh_dir.mkdir(parents=True, exist_ok=True)
-    write_mesh(mesh, ws.scene_ply, ws.scene_obj)
-    stats.update(voxel_size=voxel, views=len(frames))
-    ws.finish(STAGE, t0, outputs={"ply": ws.scene_ply, "obj": ws.scene_obj}, stats=stats)
-    return MeshResult(ws.scene_ply, ws.scene_obj, stats, False)
+        if cfg.colors:
+            mesh.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0))
+        else:
+            mesh.vertex_colors = o3d.utility.Vector3dVector()
+        mesh.triangle_normals = o3d.utility.Vector3dVector()  # OBJ cannot store them; vertex normals stay
+        ws.mesh_dir.mkdir(parents=True, exist_ok=True)
+        write_mesh(mesh, ws.scene_ply, ws.scene_obj)
+        stats.update(voxel_size=voxel, views=len(frames))
+        st.outputs = {"ply": ws.scene_ply, "obj": ws.scene_obj}
+        st.stats = stats
+    return MeshResult(ws.scene_ply, ws.scene_obj, st.record.stats, False)

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from ..atomic import atomic_path
+from ..camera import Camera
 from ..console import progress
 from ..errors import StageFailed
 from ..geometry import invert
@@ -28,6 +29,7 @@ from ..workspace import Workspace
 from .icp import ICPConfig, icp, normal_map, pyramid, vertex_map
 from .io import FrameError, RGBDSequence, open_rgbd
 from .tsdf import TSDFVolume
+from .watchdog import CallBudget
 
 log = logging.getLogger(__name__)
 STAGE = "fuse"
@@ -41,8 +43,9 @@ class FuseConfig:
     """RGB-D folder (TUM: rgb.txt, depth.txt, rgb/, depth/; Redwood: color/, depth/)."""
     layout: str = "auto"
     """tum, redwood or auto."""
-    intrinsics: tuple[float, float, float, float] | None = None
-    """fx, fy, cx, cy; default per layout (TUM fr1 517.3,516.5,318.6,255.3; Redwood 525,525,319.5,239.5)."""
+    intrinsics: Camera | None = None
+    """The sensor's camera (`camera.parse_intrinsics`, OpenCV pixel convention); default: the folder's
+    intrinsics.json, else per layout (`rgbd.io.DEFAULT_INTRINSICS`)."""
     depth_scale: float | None = None
     """Depth units per metre; default 5000 (TUM) or 1000 (Redwood)."""
     max_depth: float = 4.0
@@ -74,6 +77,9 @@ class FuseConfig:
     """Use only the first N frames (0 = all)."""
     stride: int = 1
     """Use every N-th frame."""
+    timeout_s: float = 120.0
+    """Seconds one frame (tracking and fusion) or the final mesh extraction may take; past it the stage stops
+    with an error naming the frame, rather than waiting forever on a library call that hangs (0 = no limit)."""
 
 
 @dataclass(frozen=True)
@@ -98,26 +104,21 @@ def run_fuse(ws: Workspace, cfg: FuseConfig, force: bool = False) -> FuseResult:
     fp = seq.fingerprint()
     ws.bind_source("rgbd", cfg.rgbd, fp, force)
     inputs = {"rgbd": fp}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        log.info("fuse: up to date, skipped (use --force to redo)")
-        return FuseResult(ws.trajectory_path, ws.scene_ply, ws.scene_obj, ws.stage(STAGE).stats, skipped=True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    try:
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            log.info("fuse: up to date, skipped (use --force to redo)")
+            return FuseResult(ws.trajectory_path, ws.scene_ply, ws.scene_obj, st.record.stats, skipped=True)
         times, world_from_cam, vol, stats = track_and_fuse(seq, cfg)
-    except StageFailed as e:
-        ws.fail(STAGE, t0, str(e))
-        raise
-    mesh = vol.extract_mesh(cfg.mesh_weight_threshold)
-    if len(mesh.faces) == 0:
-        ws.fail(STAGE, t0, "the fused volume holds no surface")
-        raise StageFailed("fuse: the fused volume holds no surface (check --depth-scale and --max-depth)")
-    write_tum(ws.trajectory_path, times, world_from_cam)
-    for path in (ws.scene_ply, ws.scene_obj):
-        with atomic_path(path) as tmp:
-            mesh.export(tmp)
-    stats.update(mesh_vertices=len(mesh.vertices), mesh_faces=len(mesh.faces))
-    ws.finish(STAGE, t0, outputs={"trajectory": ws.trajectory_path, "scene_ply": ws.scene_ply,
-                                  "scene_obj": ws.scene_obj}, stats=stats)
+        mesh = CallBudget(cfg.timeout_s, STAGE).run("mesh extraction", vol.extract_mesh, cfg.mesh_weight_threshold)
+        if len(mesh.faces) == 0:
+            raise StageFailed("fuse: the fused volume holds no surface (check --depth-scale and --max-depth)")
+        write_tum(ws.trajectory_path, times, world_from_cam)
+        for path in (ws.scene_ply, ws.scene_obj):
+            with atomic_path(path) as tmp:
+                mesh.export(tmp)
+        stats.update(mesh_vertices=len(mesh.vertices), mesh_faces=len(mesh.faces))
+        st.outputs = {"trajectory": ws.trajectory_path, "scene_ply": ws.scene_ply, "scene_obj": ws.scene_obj}
+        st.stats = stats
     return FuseResult(ws.trajectory_path, ws.scene_ply, ws.scene_obj, stats)
 
 
@@ -133,15 +134,14 @@ class Tracker:
     """Frame-to-model tracking state: the volume, the last tracked pose and the model map raycast there."""
 
     def __init__(self, seq: RGBDSequence, cfg: FuseConfig):
-        self.cfg, self.K = cfg, seq.K
+        self.cfg, self.K = cfg, seq.K_opencv
         self.vol = TSDFVolume(cfg.voxel_size, cfg.trunc_voxels, cfg.max_depth)
         # the model map: model_scale of the frame, but not under 160 px wide (at the study's 170x128 a half-size
         # map of 85x64 lost the second frame of tum_fr1_rpy)
         scale = min(1.0, max(cfg.model_scale, 160 / seq.width))
         self.wm, self.hm = round(seq.width * scale), round(seq.height * scale)
         sx, sy = self.wm / seq.width, self.hm / seq.height
-        self.Km = np.array([[seq.K[0, 0] * sx, 0, (seq.K[0, 2] + 0.5) * sx - 0.5],
-                            [0, seq.K[1, 1] * sy, (seq.K[1, 2] + 0.5) * sy - 0.5], [0, 0, 1.0]])
+        self.Km = seq.camera.scaled_by(sx, sy).K_opencv
         self.world_from_last: np.ndarray | None = None
         self._model = None  # (world_from_ref, vertices, normals) of the last raycast
         self._since_raycast = 0
@@ -209,6 +209,7 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
     if cfg.max_frames:
         frames = frames[: cfg.max_frames]
     tracker = Tracker(seq, cfg)
+    budget = CallBudget(cfg.timeout_s, STAGE)  # a frame that hangs stops the stage with its name
     times, poses, bad, lost = [], [], [], []
     t_start = time.perf_counter()
     t_read = 0.0
@@ -225,7 +226,8 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
                 bad.append(error)
                 poses.append(None)
                 continue
-            world_from_cam, reason = tracker.step(rgb, depth, src)
+            world_from_cam, reason = budget.run(f"frame {k + 1}/{len(frames)} ({frame.name})", tracker.step,
+                                                rgb, depth, src)
             if world_from_cam is None:
                 lost.append(f"{frame.name} ({reason})")
             poses.append(world_from_cam)

@@ -1,10 +1,18 @@
-"""Alignment stage: move the SfM model into a reference frame given by known camera centres.
+"""Alignment stage: the SfM model in the scene frame, the frame every later stage works in.
 
-Like COLMAP's `model_aligner`: the similarity (scale, rotation, translation) that best maps the
-reconstructed camera centres onto reference centres (Umeyama, least squares) is applied to every camera
-and point of `ws.sparse_dir`. The model then has metric scale and the reference's axes, so virtual
-objects modelled in that frame (e.g. the synthetic truth's `virtual/*.obj`) land where they belong, and
-every later stage (depth, mesh, tracking) works in that frame.
+Mapping writes its model in SfM's own arbitrary frame to `ws.sparse_dir` and this stage never touches it.
+It always runs after mapping: it estimates the similarity `scene_from_sfm` (4x4, X_scene = s R X_sfm + t)
+by one of the modes below, applies it once (sfm/colmap_adapter.transform_model) and writes the moved model
+to `ws.sparse_scene_dir` plus the transform to `ws.scene_frame_path`. Undistortion, depth, mesh and
+tracking read the model this stage recorded, so the files always match the manifest, whatever the order
+of runs with and without a reference.
+
+Modes (`source` in scene_frame.json):
+  none      identity: the scene frame is SfM's frame.
+  align-to  like COLMAP's `model_aligner`: the similarity that best maps the reconstructed camera centres
+            onto known reference centres (Umeyama, least squares). The model then has metric scale and the
+            reference's axes, so virtual objects modelled in that frame (e.g. the synthetic truth's
+            `virtual/*.obj`) land where they belong.
 
 Reference files: JSON `{photo name: 4x4 world_from_cam}` (the generator's `truth/photos_world_from_cam.json`)
 or text lines `name x y z` (COLMAP's reference-images format: camera centres).
@@ -16,10 +24,11 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, write_json
 from ..errors import InputError, StageFailed
 from ..geometry import umeyama
 from ..workspace import Workspace, fingerprint_files
@@ -28,22 +37,47 @@ from . import colmap_adapter as colmap
 log = logging.getLogger(__name__)
 
 STAGE = "alignment"
+MODES = ("none", "align-to")
 
 
 @dataclass(frozen=True)
 class AlignConfig:
-    reference: str
-    """Path of the reference camera centres (JSON world_from_cam per photo, or `name x y z` lines)."""
+    mode: str = "none"
+    """How the scene frame is found: one of MODES."""
+    reference: str | None = None
+    """align-to: path of the reference camera centres (JSON world_from_cam per photo, or `name x y z` lines)."""
     min_images: int = 3
 
 
 @dataclass(frozen=True)
-class AlignResult:
-    num_used: int
+class SceneFrame:
+    """The similarity from SfM's frame to the scene frame and how it was found."""
+
+    scene_from_sfm: np.ndarray
+    """(4, 4) float64: [s R | t; 0 0 0 1], X_scene = s R X_sfm + t."""
     scale: float
-    rmse: float
-    """RMS distance (reference units) between aligned and reference centres."""
-    skipped_stage: bool = False
+    source: str
+    stats: dict
+
+
+@dataclass(frozen=True)
+class AlignResult:
+    sparse_dir: Path
+    """The model in the scene frame (what downstream stages read)."""
+    frame: SceneFrame
+    skipped: bool = False
+
+    @property
+    def num_used(self) -> int:
+        return int(self.frame.stats.get("num_used", 0))
+
+    @property
+    def scale(self) -> float:
+        return self.frame.scale
+
+    @property
+    def rmse(self) -> float:
+        return float(self.frame.stats.get("rmse", 0.0))
 
 
 def read_reference_centres(path: str | Path) -> dict[str, np.ndarray]:
@@ -87,24 +121,68 @@ def similarity_to_reference(model_centres: dict[str, np.ndarray], reference: dic
     return s, R, t, rmse, len(names)
 
 
-def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> AlignResult:
-    """Align ws.sparse_dir to the reference centres in place (written to a temporary, then renamed)."""
-    ref_path = Path(cfg.reference)
-    inputs = {"mapping": ws.stage("mapping").fingerprint, "reference": fingerprint_files([ref_path])}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        st = ws.stage(STAGE).stats
-        return AlignResult(st["num_used"], st["scale"], st["rmse"], skipped_stage=True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    reference = read_reference_centres(ref_path)
-    model = colmap.read_model(ws.sparse_dir)
+def similarity_matrix(s: float, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(4, 4) matrix of X' = s R X + t."""
+    T = np.eye(4)
+    T[:3, :3] = s * np.asarray(R, float)
+    T[:3, 3] = t
+    return T
+
+
+def split_similarity(T: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(s, R, t) of a (4, 4) similarity matrix (inverse of `similarity_matrix`)."""
+    T = np.asarray(T, float)
+    s = float(np.cbrt(np.linalg.det(T[:3, :3])))
+    return s, T[:3, :3] / s, T[:3, 3].copy()
+
+
+def _identity_frame(model, cfg: AlignConfig) -> SceneFrame:
+    return SceneFrame(np.eye(4), 1.0, "none", {})
+
+
+def _reference_frame(model, cfg: AlignConfig) -> SceneFrame:
+    if not cfg.reference:
+        raise InputError("alignment mode align-to needs a reference file")
+    reference = read_reference_centres(cfg.reference)
     centres = {im.name: im.center for im in model.images.values()}
-    try:
-        s, R, t, rmse, n = similarity_to_reference(centres, reference, cfg.min_images)
-    except StageFailed as e:
-        ws.fail(STAGE, t0, str(e))
-        raise
-    with atomic_path(ws.sparse_dir) as tmp:
-        colmap.transform_model(ws.sparse_dir, tmp, s, R, t)
-    log.info("aligned %d photos to %s: scale %.4g, centre RMSE %.3g", n, ref_path.name, s, rmse)
-    ws.finish(STAGE, t0, {"sparse": ws.sparse_dir}, {"num_used": n, "scale": s, "rmse": rmse})
-    return AlignResult(n, s, rmse)
+    s, R, t, rmse, n = similarity_to_reference(centres, reference, cfg.min_images)
+    log.info("aligned %d photos to %s: scale %.4g, centre RMSE %.3g", n, Path(cfg.reference).name, s, rmse)
+    return SceneFrame(similarity_matrix(s, R, t), s, "align-to", {"num_used": n, "rmse": rmse})
+
+
+_ESTIMATORS: dict[str, Callable] = {"none": _identity_frame, "align-to": _reference_frame}
+
+
+def _inputs(ws: Workspace, cfg: AlignConfig) -> dict:
+    inputs = {"mapping": ws.require("mapping", "alignment").fingerprint}
+    if cfg.reference:
+        inputs["reference"] = fingerprint_files([Path(cfg.reference)])
+    return inputs
+
+
+def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> AlignResult:
+    """Write the mapped model in the scene frame to ws.sparse_scene_dir and the transform to scene_frame.json."""
+    if cfg.mode not in _ESTIMATORS:
+        raise InputError(f"unknown alignment mode {cfg.mode!r}; choose one of {', '.join(_ESTIMATORS)}")
+    mapped = ws.output("mapping", "sparse", "alignment")
+    with ws.run_stage(STAGE, cfg, _inputs(ws, cfg), force=force) as st:
+        if st.skipped:
+            return AlignResult(ws.path(st.record.outputs["sparse"]), read_scene_frame(ws), skipped=True)
+        frame = _ESTIMATORS[cfg.mode](colmap.read_model(mapped), cfg)
+        s, R, t = split_similarity(frame.scene_from_sfm)
+        with atomic_path(ws.sparse_scene_dir) as tmp:
+            colmap.transform_model(mapped, tmp, s, R, t)
+        write_json(ws.scene_frame_path, {"source": frame.source, "scale": frame.scale,
+                                         "scene_from_sfm": frame.scene_from_sfm.tolist(), "stats": frame.stats})
+        st.outputs = {"sparse": ws.sparse_scene_dir, "scene_frame": ws.scene_frame_path}
+        st.stats = {"source": frame.source, "scale": frame.scale, **frame.stats}
+    return AlignResult(ws.sparse_scene_dir, frame)
+
+
+def read_scene_frame(ws: Workspace) -> SceneFrame:
+    """The scene frame the alignment stage recorded (identity for workspaces without one)."""
+    rec = ws.stage(STAGE)
+    if rec is None or rec.status != "done" or "scene_frame" not in rec.outputs:
+        return SceneFrame(np.eye(4), 1.0, "none", {})
+    d = json.loads(ws.path(rec.outputs["scene_frame"]).read_text())
+    return SceneFrame(np.asarray(d["scene_from_sfm"], float), float(d["scale"]), d["source"], d.get("stats", {}))

@@ -58,7 +58,7 @@ class CameraGroup:
 class CameraInitResult:
     groups: tuple[CameraGroup, ...]
     path: Path
-    skipped_stage: bool = False
+    skipped: bool = False
 
 
 def group_cameras(images: list[ImageInfo], cfg: CameraInitConfig) -> list[CameraGroup]:
@@ -113,22 +113,18 @@ def run_camera_init(ws: Workspace, cfg: CameraInitConfig, imported: ImportResult
                     ) -> CameraInitResult:
     """Write `ws.cameras_path` with the camera groups of the imported photos."""
     inputs = {"images": ws.stage("image_import").fingerprint}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        groups = tuple(_load_group(d) for d in json.loads(ws.cameras_path.read_text()))
-        return CameraInitResult(groups, ws.cameras_path, skipped_stage=True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    try:
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            groups = tuple(_load_group(d) for d in json.loads(ws.cameras_path.read_text()))
+            return CameraInitResult(groups, ws.cameras_path, skipped=True)
         groups = tuple(group_cameras(list(imported.images), cfg))
-    except InputError as e:
-        ws.fail(STAGE, t0, str(e))
-        raise
-    for g in groups:
-        src = "given" if cfg.intrinsics else "EXIF" if g.prior_focal else "default guess"
-        log.info("camera %s %dx%d %s: f=%.1f px (%s), %d photos", g.device or "(no EXIF)", g.width, g.height,
-                 g.model, g.params[0], src, len(g.images))
-    write_json(ws.cameras_path, [asdict(g) for g in groups])
-    ws.finish(STAGE, t0, outputs={"cameras": ws.cameras_path},
-              stats={"cameras": len(groups), "with_exif_focal": sum(g.prior_focal for g in groups)})
+        for g in groups:
+            src = "given" if cfg.intrinsics else "EXIF" if g.prior_focal else "default guess"
+            log.info("camera %s %dx%d %s: f=%.1f px (%s), %d photos", g.device or "(no EXIF)", g.width, g.height,
+                     g.model, g.params[0], src, len(g.images))
+        write_json(ws.cameras_path, [asdict(g) for g in groups])
+        st.outputs = {"cameras": ws.cameras_path}
+        st.stats = {"cameras": len(groups), "with_exif_focal": sum(g.prior_focal for g in groups)}
     return CameraInitResult(groups, ws.cameras_path)
 
 

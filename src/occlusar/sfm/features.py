@@ -33,27 +33,29 @@ class FeatureConfig:
 class FeatureResult:
     database_path: Path
     keypoints: dict  # {image name: number of SIFT keypoints}
-    skipped_stage: bool = False
+    skipped: bool = False
 
 
 def run_features(ws: Workspace, cfg: FeatureConfig, cameras: CameraInitResult, force: bool = False
                  ) -> FeatureResult:
     """Extract SIFT features of all photos into a fresh `ws.database_path`, one camera per camera group."""
     inputs = {"cameras": ws.stage("camera_init").fingerprint}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        return FeatureResult(ws.database_path, ws.stage(STAGE).stats["keypoints"], skipped_stage=True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    with atomic_path(ws.database_path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
-        bar = progress(total=sum(len(g.images) for g in cameras.groups), desc="features", unit="img")
-        for g in cameras.groups:
-            colmap.extract_sift(tmp, ws.images_dir, list(g.images), g.model,
-                                list(g.params) if g.prior_focal else None, cfg.max_num_features, cfg.num_threads)
-            bar.update(len(g.images))
-        bar.close()
-        keypoints = {n: d["keypoints"] for n, d in colmap.database_images(tmp).items()}
-    empty = sorted(n for n, k in keypoints.items() if k == 0)
-    if empty:
-        log.warning("no SIFT features in %d photos: %s", len(empty), ", ".join(empty))
-    ws.finish(STAGE, t0, outputs={"database": ws.database_path},
-              stats={"keypoints": keypoints, "mean_keypoints": round(sum(keypoints.values()) / max(1, len(keypoints)))})
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            return FeatureResult(ws.database_path, st.record.stats["keypoints"], skipped=True)
+        with atomic_path(ws.database_path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
+            bar = progress(total=sum(len(g.images) for g in cameras.groups), desc="features", unit="img")
+            for g in cameras.groups:
+                colmap.extract_sift(tmp, ws.images_dir, list(g.images), g.model,
+                                    list(g.params) if g.prior_focal else None, cfg.max_num_features,
+                                    cfg.num_threads)
+                bar.update(len(g.images))
+            bar.close()
+            keypoints = {n: d["keypoints"] for n, d in colmap.database_images(tmp).items()}
+        empty = sorted(n for n, k in keypoints.items() if k == 0)
+        if empty:
+            log.warning("no SIFT features in %d photos: %s", len(empty), ", ".join(empty))
+        st.outputs = {"database": ws.database_path}
+        st.stats = {"keypoints": keypoints,
+                    "mean_keypoints": round(sum(keypoints.values()) / max(1, len(keypoints)))}
     return FeatureResult(ws.database_path, keypoints)

@@ -58,11 +58,12 @@ class ImageInfo:
 @dataclass(frozen=True)
 class ImportResult:
     images: tuple[ImageInfo, ...]
-    skipped: tuple[tuple[str, str], ...]
+    skipped_files: tuple[tuple[str, str], ...]
     """(file name, reason) of every file that was not imported."""
     images_dir: Path
     fingerprint: str
-    skipped_stage: bool = False
+    skipped: bool = False
+    """True when the stage was already done (nothing rerun)."""
 
 
 def scan_photos(folder: Path) -> tuple[list[Path], list[tuple[str, str]]]:
@@ -111,17 +112,17 @@ def run_image_import(ws: Workspace, cfg: ImportConfig, force: bool = False) -> I
     fingerprint = fingerprint_files(photos)
     ws.bind_source("photos", folder, fingerprint, force=force)
     inputs = {"photos": fingerprint}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        return ImportResult(_load_infos(ws), tuple(skipped), ws.images_dir, fingerprint, skipped_stage=True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    infos = []
-    with atomic_path(ws.images_dir) as tmp:
-        tmp.mkdir()
-        for p in progress(photos, total=len(photos), desc="import", unit="img"):
-            infos.append(_import_one(p, tmp, cfg.max_image_size))
-    write_json(ws.image_list_path, [asdict(i) for i in infos])
-    ws.finish(STAGE, t0, outputs={"images": ws.images_dir, "list": ws.image_list_path},
-              stats={"imported": len(infos), "skipped": [list(s) for s in skipped]})
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            return ImportResult(_load_infos(ws), tuple(skipped), ws.images_dir, fingerprint, skipped=True)
+        infos = []
+        with atomic_path(ws.images_dir) as tmp:
+            tmp.mkdir()
+            for p in progress(photos, total=len(photos), desc="import", unit="img"):
+                infos.append(_import_one(p, tmp, cfg.max_image_size))
+        write_json(ws.image_list_path, [asdict(i) for i in infos])
+        st.outputs = {"images": ws.images_dir, "list": ws.image_list_path}
+        st.stats = {"imported": len(infos), "skipped": [list(s) for s in skipped]}
     return ImportResult(tuple(infos), tuple(skipped), ws.images_dir, fingerprint)
 
 

@@ -8,12 +8,10 @@ killed or failed run leaves any earlier model untouched.
 from __future__ import annotations
 
 import logging
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, scratch_dir
 from ..console import progress
 from ..errors import StageFailed
 from ..workspace import Workspace
@@ -48,7 +46,7 @@ class MappingResult:
     stats: dict
     """num_registered, registered (names), num_points, mean_reprojection_error_px, mean_track_length,
     others ([{"index", "num_registered", "registered"}]), unregistered ({name: reason})."""
-    skipped_stage: bool = False
+    skipped: bool = False
 
 
 def unregistered_reasons(names: list[str], registered: set[str], keypoints: dict, neighbours: dict,
@@ -75,25 +73,22 @@ def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: 
                 ) -> MappingResult:
     """Run incremental mapping on `ws.database_path`; raises StageFailed when nothing reconstructs."""
     inputs = {"verification": ws.stage("verification").fingerprint}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        return MappingResult(ws.sparse_dir, ws.stage(STAGE).stats, skipped_stage=True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    names = sorted(keypoints)
-    options = colmap.MapperOptions(cfg.init_min_num_inliers, cfg.init_min_tri_angle, cfg.abs_pose_min_num_inliers,
-                                   cfg.refine_focal_length, cfg.refine_extra_params, seed=cfg.seed,
-                                   num_threads=cfg.num_threads)
-    scratch = Path(tempfile.mkdtemp(prefix=".tmp-mapping-", dir=ws.root))
-    try:
-        with atomic_path(ws.sparse_dir) as tmp_main, atomic_path(ws.sparse_others_dir) as tmp_others:
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            return MappingResult(ws.sparse_dir, st.record.stats, skipped=True)
+        names = sorted(keypoints)
+        options = colmap.MapperOptions(cfg.init_min_num_inliers, cfg.init_min_tri_angle,
+                                       cfg.abs_pose_min_num_inliers, cfg.refine_focal_length,
+                                       cfg.refine_extra_params, seed=cfg.seed, num_threads=cfg.num_threads)
+        with scratch_dir(ws.root, "mapping") as scratch, atomic_path(ws.sparse_dir) as tmp_main, \
+                atomic_path(ws.sparse_others_dir) as tmp_others:
             with colmap.colmap_log(ws.log_file(STAGE)):  # the bar must be made inside: it keeps the terminal
                 bar = progress(total=len(names), desc="mapping", unit="img")
                 recs = colmap.incremental_mapping(ws.database_path, ws.images_dir, scratch, options,
                                                   on_image=lambda: bar.update(1))
                 bar.close()
             if not recs:
-                msg = _nothing_message(names, neighbours)
-                ws.fail(STAGE, t0, msg)
-                raise StageFailed(msg)
+                raise StageFailed(_nothing_message(names, neighbours))
             stats = colmap.reconstruction_stats(recs[0])
             colmap.write_reconstruction(recs[0], tmp_main)
             tmp_others.mkdir()
@@ -102,15 +97,15 @@ def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: 
                 colmap.write_reconstruction(rec, tmp_others / str(i))
                 o = colmap.reconstruction_stats(rec)
                 others.append({"index": i, "num_registered": o["num_registered"], "registered": o["registered"]})
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-    stats["others"] = others
-    stats["unregistered"] = unregistered_reasons(names, set(stats["registered"]), keypoints, neighbours, others)
-    for o in others:
-        log.warning("separate model %d with %d photos (%s) kept in %s", o["index"], o["num_registered"],
-                    ", ".join(o["registered"]), ws.sparse_others_dir / str(o["index"]))
-    rec = ws.finish(STAGE, t0, outputs={"sparse": ws.sparse_dir, "others": ws.sparse_others_dir}, stats=stats)
-    return MappingResult(ws.sparse_dir, rec.stats)
+        stats["others"] = others
+        stats["unregistered"] = unregistered_reasons(names, set(stats["registered"]), keypoints, neighbours,
+                                                     others)
+        for o in others:
+            log.warning("separate model %d with %d photos (%s) kept in %s", o["index"], o["num_registered"],
+                        ", ".join(o["registered"]), ws.sparse_others_dir / str(o["index"]))
+        st.outputs = {"sparse": ws.sparse_dir, "others": ws.sparse_others_dir}
+        st.stats = stats
+    return MappingResult(ws.sparse_dir, st.record.stats)
 
 
 def _nothing_message(names: list[str], neighbours: dict) -> str:

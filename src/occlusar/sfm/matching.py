@@ -42,7 +42,7 @@ class MatchingResult:
     database_path: Path
     matcher: str
     num_pairs: int
-    skipped_stage: bool = False
+    skipped: bool = False
 
 
 def choose_matcher(matcher: str, num_images: int) -> str:
@@ -85,21 +85,21 @@ def run_matching(ws: Workspace, cfg: MatchingConfig, features: FeatureResult, fo
     inputs = {"features": ws.stage("features").fingerprint}
     names = sorted(features.keypoints)
     matcher = choose_matcher(cfg.matcher, len(names))
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        st = ws.stage(STAGE).stats
-        return MatchingResult(ws.database_path, st["matcher"], st["pairs"], skipped_stage=True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    if matcher == "exhaustive":
-        num_pairs, pairs_path = len(names) * (len(names) - 1) // 2, None
-    else:
-        pairs = sequential_pairs(names, cfg.window)
-        with atomic_path(ws.pairs_path) as tmp:
-            tmp.write_text("".join(f"{a} {b}\n" for a, b in pairs))
-        num_pairs, pairs_path = len(pairs), ws.pairs_path
-    log.info("matching %d pairs (%s)", num_pairs, matcher)
-    with atomic_path(ws.database_path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
-        shutil.copy2(ws.database_path, tmp)
-        colmap.match_features(tmp, pairs_path, cfg.num_threads)
-    outputs = {"database": ws.database_path} | ({"pairs": ws.pairs_path} if pairs_path else {})
-    ws.finish(STAGE, t0, outputs=outputs, stats={"matcher": matcher, "pairs": num_pairs})
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            s = st.record.stats
+            return MatchingResult(ws.database_path, s["matcher"], s["pairs"], skipped=True)
+        if matcher == "exhaustive":
+            num_pairs, pairs_path = len(names) * (len(names) - 1) // 2, None
+        else:
+            pairs = sequential_pairs(names, cfg.window)
+            with atomic_path(ws.pairs_path) as tmp:
+                tmp.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+            num_pairs, pairs_path = len(pairs), ws.pairs_path
+        log.info("matching %d pairs (%s)", num_pairs, matcher)
+        with atomic_path(ws.database_path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
+            shutil.copy2(ws.database_path, tmp)
+            colmap.match_features(tmp, pairs_path, cfg.num_threads)
+        st.outputs = {"database": ws.database_path} | ({"pairs": ws.pairs_path} if pairs_path else {})
+        st.stats = {"matcher": matcher, "pairs": num_pairs}
     return MatchingResult(ws.database_path, matcher, num_pairs)

@@ -1,4 +1,5 @@
-"""`run_sfm`: the SfM stages chained with skip/resume (import, cameras, features, matching, verification, mapping).
+"""`run_sfm`: the SfM stages chained with skip/resume (import, cameras, features, matching, verification, mapping,
+alignment).
 
 Each stage is skipped when the workspace holds its result for the same config and inputs. Once a
 stage reruns, every later stage reruns too (they read the database it rewrote).
@@ -10,7 +11,7 @@ import logging
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ..atomic import remove, write_json
+from ..atomic import write_json
 from ..workspace import Workspace
 from .align import AlignConfig, AlignResult, run_alignment
 from .cameras import CameraInitConfig, run_camera_init
@@ -42,12 +43,13 @@ class SfmConfig:
     num_threads: int = -1
     seed: int = 0
     align_to: str | None = None
-    """Reference camera centres (see sfm/align.py): the model is moved into that frame after mapping."""
+    """Reference camera centres (see sfm/align.py): the scene frame is theirs (else SfM's own frame)."""
 
 
 @dataclass(frozen=True)
 class SfmResult:
     sparse_dir: Path
+    """The model in the scene frame (the alignment stage's output; mapping's own is ws.sparse_dir)."""
     num_photos: int
     skipped_files: tuple[tuple[str, str], ...]
     """(file, reason) of files in the photo folder that were not imported."""
@@ -59,21 +61,26 @@ class SfmResult:
     matcher: str
     num_cameras: int
     report_path: Path
-    alignment: AlignResult | None = None
+    alignment: AlignResult
 
 
 def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
-    """Run (or resume) SfM on `cfg.photos_dir` in `ws`; the largest model ends in `ws.sparse_dir`."""
+    """Run (or resume) SfM on `cfg.photos_dir` in `ws` under its write lock; the largest model ends in
+    `ws.sparse_dir` (SfM's frame) and, moved into the scene frame, in `result.sparse_dir`."""
+    with ws.write_lock("reconstruct"):
+        return _run_sfm(ws, cfg, force)
+
+
+def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool) -> SfmResult:
     times, skipped = {}, []
-    _remove_stale_temporaries(ws)
 
     def note(stage: str, result) -> bool:
-        if result.skipped_stage:
+        if result.skipped:
             skipped.append(stage)
             times[stage] = 0.0
         else:
             times[stage] = ws.stage(stage).wall_s
-        return not result.skipped_stage
+        return not result.skipped
 
     imported = run_image_import(ws, ImportConfig(cfg.photos_dir, cfg.max_image_size), force=force)
     force |= note("image_import", imported)
@@ -89,23 +96,14 @@ def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
     mapping_cfg = replace(cfg.mapping, refine_focal_length=False) if cfg.intrinsics else cfg.mapping
     mapping = run_mapping(ws, mapping_cfg, features.keypoints, verification.neighbours, force=force)
     force |= note("mapping", mapping)
-    alignment = None
-    if cfg.align_to:
-        alignment = run_alignment(ws, AlignConfig(str(Path(cfg.align_to).resolve())), force=force)
-        note("alignment", alignment)
-    elif ws.stage("alignment") is not None:
-        ws.invalidate(["alignment"])  # the model of this run is in SfM's own frame again
-    result = SfmResult(ws.sparse_dir, len(imported.images), imported.skipped, mapping.stats, times, tuple(skipped),
+    align_cfg = (AlignConfig("align-to", str(Path(cfg.align_to).resolve())) if cfg.align_to
+                 else AlignConfig("none"))
+    alignment = run_alignment(ws, align_cfg, force=force)
+    note("alignment", alignment)
+    result = SfmResult(alignment.sparse_dir, len(imported.images), imported.skipped_files, mapping.stats, times, tuple(skipped),
                        matching.matcher, len(cameras.groups), ws.sfm_report_path, alignment)
-    write_json(ws.sfm_report_path, {"photos": result.num_photos, "skipped_files": [list(s) for s in imported.skipped],
+    write_json(ws.sfm_report_path, {"photos": result.num_photos, "skipped_files": [list(s) for s in imported.skipped_files],
                                     "matcher": result.matcher, "cameras": result.num_cameras,
                                     "verified_pairs": verification.num_verified_pairs,
                                     "mapping": mapping.stats, "stage_times_s": times})
     return result
-
-
-def _remove_stale_temporaries(ws: Workspace) -> None:
-    """Delete `.tmp-*` leftovers of a killed run (one run per workspace at a time)."""
-    for p in ws.root.glob(".tmp-*"):
-        log.debug("removing leftover %s", p.name)
-        remove(p)

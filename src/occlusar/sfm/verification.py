@@ -36,7 +36,7 @@ class VerificationResult:
     database_path: Path
     num_verified_pairs: int
     neighbours: dict  # {image name: number of verified partner photos}
-    skipped_stage: bool = False
+    skipped: bool = False
 
 
 def neighbour_counts(names: list[str], pairs: list[tuple[str, str, int]]) -> dict[str, int]:
@@ -52,18 +52,18 @@ def run_verification(ws: Workspace, cfg: VerificationConfig, matching: MatchingR
                      force: bool = False) -> VerificationResult:
     """Verify every matched pair of the database (in a copy renamed into place)."""
     inputs = {"matching": ws.stage("matching").fingerprint}
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        st = ws.stage(STAGE).stats
-        return VerificationResult(ws.database_path, st["verified_pairs"], st["neighbours"], skipped_stage=True)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    with atomic_path(ws.database_path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
-        shutil.copy2(ws.database_path, tmp)
-        colmap.verify_matches(tmp, cfg.min_num_inliers, cfg.num_threads, cfg.seed)
-        pairs = colmap.verified_pairs(tmp)
-    neighbours = neighbour_counts(names, pairs)
-    lonely = sorted(n for n, k in neighbours.items() if k == 0)
-    if lonely:
-        log.warning("%d photos share no verified matches with any other: %s", len(lonely), ", ".join(lonely))
-    ws.finish(STAGE, t0, outputs={"database": ws.database_path},
-              stats={"verified_pairs": len(pairs), "neighbours": neighbours})
+    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+        if st.skipped:
+            s = st.record.stats
+            return VerificationResult(ws.database_path, s["verified_pairs"], s["neighbours"], skipped=True)
+        with atomic_path(ws.database_path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
+            shutil.copy2(ws.database_path, tmp)
+            colmap.verify_matches(tmp, cfg.min_num_inliers, cfg.num_threads, cfg.seed)
+            pairs = colmap.verified_pairs(tmp)
+        neighbours = neighbour_counts(names, pairs)
+        lonely = sorted(n for n, k in neighbours.items() if k == 0)
+        if lonely:
+            log.warning("%d photos share no verified matches with any other: %s", len(lonely), ", ".join(lonely))
+        st.outputs = {"database": ws.database_path}
+        st.stats = {"verified_pairs": len(pairs), "neighbours": neighbours}
     return VerificationResult(ws.database_path, len(pairs), neighbours)

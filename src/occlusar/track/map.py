@@ -1,6 +1,6 @@
 """The tracking map: 2D-3D observations of the registered photos with their SIFT descriptors.
 
-Built once per reconstruction from the sparse model (ws.sparse_dir) and COLMAP's database (ws.database_path,
+Built once per reconstruction from the scene-frame model (ws.scene_model_dir) and COLMAP's database (ws.database_path,
 whose keypoints are aligned with each image's points2D), saved as ws.tracking_map_path (npz), and read by the
 tracker. Pixel coordinates use COLMAP's convention (centre of the top-left pixel = 0.5) like the model's cameras.
 """
@@ -173,39 +173,36 @@ def map_from_views(views: list[dict], n_features: int = 2000) -> TrackingMap:
     )
 
 
-def _map_inputs(ws: Workspace) -> dict:
-    if not (ws.sparse_dir / "cameras.bin").exists() and not (ws.sparse_dir / "cameras.txt").exists():
-        raise InputError(f"workspace {ws.root} has no reconstruction (no model in {ws.sparse_dir}); "
+def _map_inputs(ws: Workspace, model_dir: Path) -> dict:
+    if not (model_dir / "cameras.bin").exists() and not (model_dir / "cameras.txt").exists():
+        raise InputError(f"workspace {ws.root} has no reconstruction (no model in {model_dir}); "
                          "run `occlusar reconstruct` first")
     if not ws.database_path.is_file():
         raise InputError(f"workspace {ws.root} has no COLMAP database ({ws.database_path}); rerun reconstruct")
     # The model files only: opening the database can touch its mtime, and reconstruct rewrites both together.
-    return {"model": fingerprint_files(p for p in ws.sparse_dir.iterdir() if p.is_file())}
+    return {"model": fingerprint_files(model_dir / n for n in ("cameras.bin", "images.bin", "points3D.bin")
+                                       if (model_dir / n).is_file())}
 
 
 def build_tracking_map(ws: Workspace, force: bool = False, max_point_error: float = 4.0) -> TrackingMap:
-    """Build (or reuse) the workspace's tracking map from its sparse model and database; returns it.
+    """Build (or reuse) the workspace's tracking map from its scene-frame model and database; returns it.
 
     A stage `tracking_map` in the manifest; skipped when the model and database are unchanged.
     """
     from ..sfm.colmap_adapter import read_features, read_model
 
     cfg = {"version": MAP_VERSION, "max_point_error": max_point_error}
-    inputs = _map_inputs(ws)
-    if not force and ws.is_done(STAGE, cfg, inputs):
-        return TrackingMap.load(ws.tracking_map_path)
-    t0 = ws.begin(STAGE, cfg, inputs)
-    try:
-        model = read_model(ws.sparse_dir)
+    model_dir = ws.scene_model_dir
+    with ws.run_stage(STAGE, cfg, _map_inputs(ws, model_dir), force=force) as st:
+        if st.skipped:
+            return TrackingMap.load(ws.path(st.record.outputs["map"]))
+        model = read_model(model_dir)
         features = read_features(ws.database_path, [im.name for im in model.images.values()])
         tmap = map_from_model(model, features, max_point_error)
-    except StageFailed as e:
-        ws.fail(STAGE, t0, str(e))
-        raise
-    ws.tracking_dir.mkdir(parents=True, exist_ok=True)
-    tmap.save(ws.tracking_map_path)
-    ws.finish(STAGE, t0, outputs={"map": ws.tracking_map_path},
-              stats={"images": len(tmap.image_names), "points": tmap.n_points, "observations": tmap.n_obs})
+        ws.tracking_dir.mkdir(parents=True, exist_ok=True)
+        tmap.save(ws.tracking_map_path)
+        st.outputs = {"map": ws.tracking_map_path}
+        st.stats = {"images": len(tmap.image_names), "points": tmap.n_points, "observations": tmap.n_obs}
     log.info("tracking map: %d photos, %d points, %d observations", len(tmap.image_names), tmap.n_points, tmap.n_obs)
     return tmap
 
