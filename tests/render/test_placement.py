@@ -6,7 +6,7 @@ import pytest
 
 from occlusar.errors import InputError
 from occlusar.geometry import cam_from_world_looking_at, se3
-from occlusar.render.placement import (AtPixel, AtPoint, conventions_matrix, parse_at, pixel_in_image, pixel_ray,
+from occlusar.render.placement import (AtPixel, AtPoint, base_point, conventions_matrix, parse_at, pixel_in_image, pixel_ray,
                                        ray_mesh_hit, rotation_z_to, scene_from_object, standing_pose)
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]])
@@ -135,3 +135,16 @@ def test_pixel_in_image():
     assert pixel_in_image((0.0, 0.0), 640, 480) and pixel_in_image((640.0, 480.0), 640, 480)
     assert not pixel_in_image((-0.1, 10), 640, 480)
     assert not pixel_in_image((10, 480.5), 640, 480)
+
+
+def test_anchor_base_stands_the_bounding_box_bottom_on_the_anchor():
+    """An OBJ modelled off its origin (y up, cm) stands with the centre of its base on the anchor."""
+    bounds = np.array([[100.0, 50.0, -30.0], [140.0, 135.0, -10.0]])  # 40 x 85 x 20 cm, floor at y = 50
+    C = conventions_matrix("y", "cm")
+    np.testing.assert_allclose(base_point(bounds, C), [1.2, 0.2, 0.5], atol=1e-12)
+    anchor = np.array([0.4, -0.3, 0.02])
+    T = scene_from_object(np.eye(4), anchor=anchor, yaw_deg=30.0, obj_up="y", obj_units="cm", bounds=bounds)
+    bottom_centre = np.array([120.0, 50.0, -20.0, 1.0])
+    np.testing.assert_allclose((T @ bottom_centre)[:3], anchor, atol=1e-12)
+    top_centre = np.array([120.0, 135.0, -20.0, 1.0])
+    np.testing.assert_allclose((T @ top_centre)[:3], anchor + [0, 0, 0.85], atol=1e-12)  # upright, 85 cm tall

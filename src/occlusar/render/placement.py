@@ -108,11 +108,31 @@ def standing_pose(anchor, yaw_deg: float = 0.0, up=SCENE_UP) -> np.ndarray:
     return T
 
 
+def base_point(bounds, conventions: np.ndarray) -> np.ndarray:
+    """The centre of the bottom of an OBJ's bounding box (3,), in scene axes and units (after `conventions`).
+
+    bounds : (2, 3) lower and upper corner, OBJ coordinates. What stands on the anchor with `--anchor base`.
+    """
+    lo, hi = np.asarray(bounds, dtype=np.float64)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    c = corners @ conventions[:3, :3].T + conventions[:3, 3]
+    mid = (c.min(0) + c.max(0)) / 2.0
+    return np.array([mid[0], mid[1], c[:, 2].min()])
+
+
 def scene_from_object(options: np.ndarray, anchor=None, yaw_deg: float = 0.0, obj_up: str = "z",
-                      obj_units: str = "m", up=SCENE_UP) -> np.ndarray:
-    """The full placement (4, 4): standing_pose(anchor or origin, yaw) @ options (4, 4) @ conventions_matrix."""
+                      obj_units: str = "m", up=SCENE_UP, bounds=None) -> np.ndarray:
+    """The full placement (4, 4): standing_pose(anchor or origin, yaw) @ options (4, 4) @ conventions_matrix.
+
+    With `bounds` (2, 3) (OBJ coordinates), the base point of the bounding box (`base_point`) stands on the
+    anchor instead of the OBJ's origin: T(-base) goes between the options and the conventions.
+    """
     anchor = np.zeros(3) if anchor is None else anchor
-    return standing_pose(anchor, yaw_deg, up) @ np.asarray(options, np.float64) @ conventions_matrix(obj_up, obj_units)
+    C = conventions_matrix(obj_up, obj_units)
+    if bounds is not None:
+        C = C.copy()
+        C[:3, 3] -= base_point(bounds, C)
+    return standing_pose(anchor, yaw_deg, up) @ np.asarray(options, np.float64) @ C
 
 
 def pixel_in_image(uv, width: int, height: int) -> bool:
