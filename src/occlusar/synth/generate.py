@@ -27,7 +27,8 @@ from ..errors import InputError
 from ..geometry import invert
 from ..poses_io import read_tum, write_tum
 from .noise import KinectNoise, corrupt_depth
-from .scene import VIRTUAL, build_scene, build_virtual, photo_path, scene_geometry, video_path, write_obj_with_mtl
+from .scene import (MARKER_LIFT, VIRTUAL, build_scene, build_virtual, marker_mesh, photo_path, scene_geometry,
+                    video_path, write_obj_with_mtl)
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,7 @@ class SynthConfig:
     video_frames: bool = True     # write the video as a folder of PNG frames too
     depth_format: str = "npy"     # truth depth per frame: npy (float32 metres) | png (uint16, /5000 m)
     truth_depth: bool = True      # write truth/depth/ (it can be re-derived from truth/scene.ply and the poses)
+    marker_size: float = 0.0      # side (m) of a printed ArUco marker (DICT_4X4_50, id 0) on the floor; 0: none
 
 
 @dataclass(frozen=True)
@@ -146,6 +148,10 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
     done.unlink(missing_ok=True)
     rng = np.random.default_rng(cfg.seed)
     meshes = build_scene(rng, cfg.texture, cfg.specular, cfg.texture_px)
+    marker_corners = None
+    if cfg.marker_size > 0:  # built without the seeded generator: the rest of the scene stays the same
+        marker, marker_corners = marker_mesh(cfg.marker_size)
+        meshes.append(marker)
     virtual = build_virtual()
     geometry = scene_geometry(meshes)
     truth.mkdir(exist_ok=True)
@@ -163,6 +169,7 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
             "depth_scale_png": TUM_DEPTH_SCALE}
     write_json(truth / "intrinsics.json", intr)
     write_json(truth / "config.json", asdict(cfg))
+    write_json(truth / "frame.json", frame_truth(cfg, marker_corners))
 
     renderer = Renderer(max(cfg.photo_width, cfg.video_width), max(cfg.photo_height, cfg.video_height))
     try:
@@ -185,6 +192,18 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
     write_json(truth / "stats.json", stats)
     log.info("synthetic scene in %s: %d photos, %d frames, %.1f s", out, len(photos), cfg.n_frames, wall)
     return SynthScene(out, photos, out / "video.mp4", cfg.n_frames, intr, wall, stats)
+
+
+def frame_truth(cfg: SynthConfig, marker_corners: np.ndarray | None) -> dict:
+    """truth/frame.json: the world frame's up, floor plane and units, and the printed marker if any."""
+    out = {"up": [0.0, 0.0, 1.0], "floor_plane": {"normal": [0.0, 0.0, 1.0], "d": 0.0},
+           "units": "metres", "metres_per_unit": 1.0, "marker": None,
+           "convention": "floor plane: points X with normal . X = d; z up, floor at z = 0"}
+    if marker_corners is not None:
+        out["marker"] = {"dictionary": "DICT_4X4_50", "id": 0, "size_m": cfg.marker_size, "lift_m": MARKER_LIFT,
+                         "corners": np.asarray(marker_corners).tolist(),
+                         "corner_order": "OpenCV: top-left, top-right, bottom-right, bottom-left"}
+    return out
 
 
 def _write_photos(renderer, out: Path, cfg: SynthConfig, K, rng, real) -> list[Path]:

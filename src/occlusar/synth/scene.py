@@ -159,6 +159,45 @@ def scene_geometry(meshes: list[SceneMesh]) -> trimesh.Trimesh:
     return g
 
 
+MARKER_CENTER_XY = (-0.35, -0.85)
+"""Where the printed marker lies on the floor: in front of the objects, seen by every photo of the arc."""
+MARKER_YAW_DEG = 15.0
+MARKER_LIFT = 0.001
+"""The marker's paper lies this far above the floor (metres): no depth fighting with the floor."""
+
+
+def marker_mesh(size: float, marker_id: int = 0, dictionary: str = "4x4_50", px: int = 512,
+                center_xy=MARKER_CENTER_XY, yaw_deg: float = MARKER_YAW_DEG) -> tuple[SceneMesh, np.ndarray]:
+    """A printed ArUco marker lying on the floor: its textured paper and the black square's corners.
+
+    size : side of the black square in metres (what `--marker-size` means); the paper adds a white
+    half-side margin all round. The square's edges fall on texel 256 and 768 of a 1024 texture, on the
+    grid of every mipmap level the renderer samples: a misaligned level's 2x2 averaging would move them. Returns the mesh and the corners (4, 3), world frame, in OpenCV's
+    order (the marker's top-left, top-right, bottom-right, bottom-left; its top faces +y rotated by yaw).
+    """
+    import cv2
+    from PIL import Image
+
+    aruco = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, "DICT_" + dictionary.upper()))
+    img = cv2.aruco.generateImageMarker(aruco, marker_id, px)
+    pad = px // 2
+    img = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+    img = np.repeat((55 + img.astype(np.float32) * (200 / 255)).astype(np.uint8)[..., None], 3, axis=2)
+    a = np.radians(yaw_deg)
+    ex, ey = np.array([np.cos(a), np.sin(a), 0.0]), np.array([-np.sin(a), np.cos(a), 0.0])
+    c = np.array([center_xy[0], center_xy[1], MARKER_LIFT])
+
+    def quad(h):  # top-left, top-right, bottom-right, bottom-left seen from above (+z)
+        return np.array([c - h * ex + h * ey, c + h * ex + h * ey, c + h * ex - h * ey, c - h * ex - h * ey])
+
+    paper = quad(size)
+    mesh = trimesh.Trimesh(paper, np.array([[3, 2, 1], [3, 1, 0]]), process=False)  # counter-clockwise from +z
+    mat = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(img), metallicFactor=0.0,
+                                              roughnessFactor=0.9)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float), material=mat)
+    return SceneMesh("marker", mesh), quad(0.5 * size)
+
+
 # ---- virtual objects ----------------------------------------------------------------------------
 
 VIRTUAL = {
