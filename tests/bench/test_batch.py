@@ -16,7 +16,15 @@ from occlusar.errors import InputError
 def test_read_jobs_rejects_bad_files(tmp_path):
     bad = tmp_path / "bad.yaml"
     for text in ("jobs: [", "jobs: []", "jobs:\n  - {name: a}\n", "jobs:\n  - {name: a, kind: photos}\n  - {name: a, kind: rgbd}\n",
-                 "jobs:\n  - {name: a, kind: nope}\n", "jobs:\n  - {name: a, kind: rgbd, colour: red}\n"):
+                 "jobs:\n  - {name: a, kind: nope}\n", "jobs:\n  - {name: a, kind: rgbd, colour: red}\n",
+                 # steps are checked against the kind: unknown, or one the kind cannot run
+                 "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, trakc]}\n",
+                 "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, track]}\n",
+                 "jobs:\n  - {name: a, kind: rgbd, steps: [composite]}\n",
+                 # gates: unknown name, non-numeric limit, wrong type
+                 "jobs:\n  - {name: a, kind: rgbd, gates: {min_iuo: 0.9}}\n",
+                 "jobs:\n  - {name: a, kind: rgbd, gates: {max_ate_cm: low}}\n",
+                 "jobs:\n  - {name: a, kind: rgbd, gates: [max_ate_cm]}\n"):
         bad.write_text(text)
         with pytest.raises(InputError):
             read_jobs(bad)
@@ -34,7 +42,7 @@ def _jobs_file(tmp_path):
     f = tmp_path / "jobs.yaml"
     f.write_text("out: results\njobs:\n"
                  "  - {name: broken, kind: photos, dataset: empty, steps: [reconstruct]}\n"
-                 "  - {name: nothing_to_do, kind: rgbd, dataset: empty, steps: [none]}\n")
+                 "  - {name: nothing_to_do, kind: photos, dataset: empty, steps: [bare]}\n")
     return f
 
 
@@ -43,7 +51,7 @@ def test_batch_continues_past_failure_and_resumes(tmp_path):
     out = tmp_path / "results"
     state = run_batch(jobs, out)
     assert state["broken"]["status"] == "failed" and "reconstruct" in state["broken"]["error"]
-    assert state["nothing_to_do"]["status"] == "done"
+    assert state["nothing_to_do"]["status"] == "done"  # bare skips: no workspace images
     res = json.loads((out / "broken.json").read_text())
     assert res["steps"]["reconstruct"]["status"] == "failed" and res["steps"]["reconstruct"]["rc"] != 0
     saved = json.loads((out / "batch_state.json").read_text())
@@ -84,3 +92,73 @@ def test_table_and_report_show_the_json_numbers(tmp_path):
 def test_unknown_kind_is_an_input_error():
     with pytest.raises(InputError):
         Job("x", "video")
+
+
+def test_scene_job_without_rgbd_cannot_fuse(tmp_path):
+    (tmp_path / "scene" / "photos").mkdir(parents=True)
+    with pytest.raises(InputError, match="no rgbd"):
+        Job("s", "scene", str(tmp_path / "scene"), steps=["reconstruct", "fuse"])
+    assert "fuse" not in Job("s", "scene", str(tmp_path / "scene")).steps
+    (tmp_path / "scene" / "rgbd").mkdir()
+    assert "fuse" in Job("s", "scene", str(tmp_path / "scene")).steps
+
+
+def test_gates_pass_fail_and_unmeasured():
+    from occlusar.bench.jobs import apply_gates
+
+    job = Job("g", "synthetic", gates={"min_registered": 20, "min_iou": 0.95, "max_ate_cm": 1.0, "max_track_lost": 2})
+    r = {"run_status": "done", "sfm": {"registered": 20}, "occlusion": {"composite": {"pooled_iou": 0.93}},
+         "rgbd": {"ate_rmse_m": 0.004}, "tracking": {"lost": None}}
+    apply_gates(job, r)
+    assert r["gates"]["min_registered"]["ok"] and r["gates"]["max_ate_cm"]["ok"]
+    assert abs(r["gates"]["max_ate_cm"]["value"] - 0.4) < 1e-9  # in the gate's unit (cm)
+    assert not r["gates"]["min_iou"]["ok"] and not r["gates"]["max_track_lost"]["ok"]
+    assert r["failed_gates"] == ["min_iou: 0.93 < 0.95", "max_track_lost: not measured"]
+    assert r["status"] == "failed"
+    assert "min_iou: 0.93 < 0.95" in markdown_table([{"name": "g", **r}])
+    job.gates = {"min_registered": 20.0}
+    assert apply_gates(job, r)["status"] == "done"
+
+
+def test_raised_gate_fails_a_done_job_on_resume_without_rerunning(tmp_path):
+    """A done job is not rerun when only a limit changes; its gates are checked again on the stored result."""
+    (tmp_path / "empty").mkdir()
+    f = tmp_path / "jobs.yaml"
+    f.write_text("jobs:\n  - {name: j, kind: photos, dataset: empty, steps: [bare], gates: {}}\n")
+    out = tmp_path / "results"
+    jobs, _ = read_jobs(f)
+    assert run_batch(jobs, out)["j"]["status"] == "done"
+    res = json.loads((out / "j.json").read_text())
+    res["sfm"] = {"registered": 3}
+    (out / "j.json").write_text(json.dumps(res))
+    f.write_text("jobs:\n  - {name: j, kind: photos, dataset: empty, steps: [bare], gates: {min_registered: 4}}\n")
+    jobs, _ = read_jobs(f)
+    state = run_batch(jobs, out)
+    assert state["j"]["skipped_this_run"] and state["j"]["status"] == "failed"
+    assert "min_registered: 3 < 4" in state["j"]["error"]
+    assert json.loads((out / "j.json").read_text())["sfm"] == {"registered": 3}  # not rerun
+
+
+def test_micmac_centres_and_agreement(tmp_path):
+    import numpy as np
+
+    from occlusar.bench.micmac import centre_agreement, read_micmac_centres
+
+    ref = {"a.JPG": [0.0, 0, 0], "b.JPG": [1.0, 0, 0], "c.JPG": [0.0, 2, 0], "d.JPG": [0.0, 0, 3]}
+    for n, c in ref.items():
+        (tmp_path / f"Orientation-{n}.xml").write_text(
+            "<?xml version='1.0' ?><ExportAPERO><OrientationConique><Externe>"
+            f"<Centre>{c[0]} {c[1]} {c[2]}</Centre></Externe></OrientationConique></ExportAPERO>")
+    got = read_micmac_centres(tmp_path)
+    assert sorted(got) == sorted(ref) and np.allclose(got["d.JPG"], [0, 0, 3])
+    # an estimate in another similarity frame agrees exactly; moving one centre shows up in the residuals
+    R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    est = {n: 0.5 * R @ np.array(c) + [3, 4, 5] for n, c in ref.items()}
+    a = centre_agreement(est, got)
+    assert a["n_matched"] == 4 and a["rms_m"] < 1e-9 and abs(a["scale"] - 2.0) < 1e-9
+    est["d.JPG"] = est["d.JPG"] + [0.05, 0, 0]
+    assert centre_agreement(est, got)["max_m"] > 0.01
+    assert "error" in centre_agreement({"a.JPG": np.zeros(3)}, got)
+    (tmp_path / "Orientation-e.JPG.xml").write_text("<ExportAPERO>")
+    with pytest.raises(InputError):
+        read_micmac_centres(tmp_path)

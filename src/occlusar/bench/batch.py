@@ -5,21 +5,29 @@ JOBS.yaml::
     out: batch_results            # optional; --out overrides it
     jobs:
       - name: synth_rich          # unique; names the job's folder and OUT/<name>.json
-        kind: synthetic           # synthetic | photos | rgbd
+        kind: synthetic           # synthetic | scene | photos | rgbd (occlusar.bench.jobs)
         options: {seed: 0, photos: 20, frames: 60}
+        gates: {min_registered: 20, min_iou: 0.9}     # occlusar.bench.gates: limits that fail the job
+      - name: sample
+        kind: scene
+        dataset: sample_scene     # paths are relative to the jobs file
+        steps: [reconstruct, track, composite]
       - name: temple
         kind: photos
         dataset: ../shared/datasets/temple_sparse_ring
         steps: [reconstruct, bare]
       - {name: tum_rpy, kind: rgbd, dataset: ../shared/datasets/tum_fr1_rpy, options: {max_frames: 300}}
 
-The state file (OUT/batch_state.json) records each job's status (running / done / failed), its spec and
-wall time. A rerun skips jobs that are `done` with the same spec, so a killed batch resumes where it
-stopped. One failing job never stops the others.
+The state file (OUT/batch_state.json) records each job's status (running / done / failed: a step or a
+gate failed), whether its steps all ran (`run_status`), its spec and wall time. A rerun skips jobs whose
+steps ran with the same spec (gates are not part of it) and checks their gates again on the stored
+result, so a killed batch resumes where it stopped and a changed limit needs no rerun. One failing job
+never stops the others.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import asdict
@@ -28,7 +36,7 @@ from pathlib import Path
 from ..atomic import write_json
 from ..errors import InputError
 from ..workspace import digest
-from .jobs import Job, run_job
+from .jobs import Job, apply_gates, run_job
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +50,7 @@ def read_jobs(path: Path) -> tuple[list[Job], dict]:
         doc = yaml.safe_load(path.read_text())
     except OSError as e:
         raise InputError(f"cannot read jobs file {path}: {e.strerror}") from e
-    except yaml.YAMLError as e:
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
         raise InputError(f"jobs file {path} is not valid YAML: {str(e).splitlines()[0]}") from e
     if not isinstance(doc, dict) or not isinstance(doc.get("jobs"), list) or not doc["jobs"]:
         raise InputError(f"jobs file {path} needs a non-empty list `jobs:`")
@@ -50,7 +58,7 @@ def read_jobs(path: Path) -> tuple[list[Job], dict]:
     for i, j in enumerate(doc["jobs"]):
         if not isinstance(j, dict) or "name" not in j or "kind" not in j:
             raise InputError(f"{path}: job {i + 1} needs at least `name` and `kind`")
-        unknown = set(j) - {"name", "kind", "dataset", "steps", "options"}
+        unknown = set(j) - {"name", "kind", "dataset", "steps", "options", "gates"}
         if unknown:
             raise InputError(f"{path}: job {j['name']}: unknown keys {sorted(unknown)}")
         if j["name"] in seen:
@@ -61,7 +69,11 @@ def read_jobs(path: Path) -> tuple[list[Job], dict]:
             ds = str((path.parent / ds).resolve())
         if j["kind"] != "synthetic" and not Path(ds).exists():
             log.warning("job %s: dataset %s does not exist (the job will fail)", j["name"], ds)
-        jobs.append(Job(str(j["name"]), str(j["kind"]), ds, list(j.get("steps") or []), dict(j.get("options") or {})))
+        for key, typ in (("steps", list), ("options", dict), ("gates", dict)):
+            if j.get(key) is not None and not isinstance(j[key], typ):
+                raise InputError(f"{path}: job {j['name']}: `{key}` must be a {'list' if typ is list else 'mapping'}")
+        jobs.append(Job(str(j["name"]), str(j["kind"]), ds, list(j.get("steps") or []), dict(j.get("options") or {}),
+                        dict(j.get("gates") or {})))
     return jobs, doc
 
 
@@ -72,31 +84,43 @@ def run_batch(jobs: list[Job], out_dir: Path, force: bool = False) -> dict:
     state_path = out_dir / "batch_state.json"
     state = _load_state(state_path)
     for job in jobs:
-        spec = digest(asdict(job))
+        spec = job_spec(job)
         rec = state.get(job.name, {})
-        if not force and rec.get("status") == "done" and rec.get("spec") == spec and (out_dir / f"{job.name}.json").exists():
-            log.info("job %s: done before, skipped", job.name)
-            rec["skipped_this_run"] = True
+        result_path = out_dir / f"{job.name}.json"
+        if not force and rec.get("run_status") == "done" and rec.get("spec") == spec and result_path.exists():
+            log.info("job %s: done before, skipped (gates checked again)", job.name)
+            res = apply_gates(job, json.loads(result_path.read_text()))
+            write_json(result_path, res)
+            state[job.name] = {**rec, "status": res["status"], "error": "; ".join(res["failed_gates"]),
+                               "skipped_this_run": True}
+            write_json(state_path, state)
             continue
         state[job.name] = {"status": "running", "spec": spec, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
         write_json(state_path, state)
         t0 = time.perf_counter()
         try:
             res = run_job(job, out_dir)
-            status, err = res["status"], ", ".join(res.get("failed_steps", []))
+            status, run_status = res["status"], res["run_status"]
+            err = "; ".join([", ".join(res["failed_steps"])] * bool(res["failed_steps"]) + res["failed_gates"])
         except Exception as e:  # noqa: BLE001 - one broken job must not stop the batch
             log.exception("job %s crashed", job.name)
-            status, err = "failed", f"{e.__class__.__name__}: {e}"[:300]
-        state[job.name] = {"status": status, "spec": spec, "error": err, "result": f"{job.name}.json",
+            status, run_status, err = "failed", "failed", f"{e.__class__.__name__}: {e}"[:300]
+        state[job.name] = {"status": status, "run_status": run_status, "spec": spec, "error": err,
+                           "result": f"{job.name}.json",
                            "wall_s": round(time.perf_counter() - t0, 1),
                            "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
         write_json(state_path, state)
     return state
 
 
-def _load_state(path: Path) -> dict:
-    import json
+def job_spec(job: Job) -> str:
+    """Digest of what a job runs (kind, dataset, steps, options); its gates are checked, not run."""
+    spec = asdict(job)
+    spec.pop("gates")
+    return digest(spec)
 
+
+def _load_state(path: Path) -> dict:
     if not path.exists():
         return {}
     try:
@@ -108,8 +132,6 @@ def _load_state(path: Path) -> dict:
 
 def load_results(jobs: list[Job], out_dir: Path) -> list[dict]:
     """The result JSONs of these jobs that exist in out_dir, in job order."""
-    import json
-
     out = []
     for j in jobs:
         p = Path(out_dir) / f"{j.name}.json"

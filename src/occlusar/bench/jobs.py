@@ -1,16 +1,20 @@
 """Benchmark jobs: one dataset through the pipeline's CLI commands, scored against its ground truth.
 
-A job is `Job(name, kind, dataset, steps, options)`:
+A job is `Job(name, kind, dataset, steps, options, gates)`:
 
 - kind "synthetic": `dataset` is ignored; `occlusar.synth.generate_scene` makes the scene (options: seed,
-  photos, frames, width, height, texture, specular, rgbd_noise), then reconstruct, bare (pycolmap
-  baseline), track, composite, fuse, each scored against the scene's truth.
+  photos, frames, width, height, texture, specular, rgbd_noise), then it runs as a "scene" job.
+- kind "scene": a folder in `occlusar synth`'s layout (e.g. data/sample_scene): reconstruct, bare
+  (pycolmap baseline), track, composite (reconstructed mesh as the occluder), composite_baselines (true
+  mesh, no occlusion), fuse (only when the folder has rgbd/), each scored against the folder's truth.
 - kind "photos": a folder of photos; reconstruct + bare; camera errors when the folder has Middlebury
-  `*_par.txt` truth.
+  `*_par.txt` truth; camera-centre agreement with MicMac's solution when it has `micmac_orientation/`.
 - kind "rgbd": a TUM RGB-D folder; fuse; ATE against its groundtruth.txt.
 
-Every step is a subprocess `occlusar <command> ...`; a missing or failing command is recorded (status,
-exit code, last log line) and the job goes on with the steps that do not need it.
+Steps are checked against the kind when the job is made: an unknown step, or one the kind (or the
+dataset) cannot run, is an InputError. Every step is a subprocess `occlusar <command> ...`; a missing or
+failing command is recorded (status, exit code, last log line) and the job goes on with the steps that
+do not need it. `gates` (occlusar.bench.gates) are limits on the scores that fail the job.
 """
 
 from __future__ import annotations
@@ -29,26 +33,42 @@ from .runner import StepOutcome, run_cli, timed_call
 
 log = logging.getLogger(__name__)
 
-DEFAULT_STEPS = {"synthetic": ["reconstruct", "bare", "track", "composite", "fuse"],
-                 "photos": ["reconstruct", "bare"], "rgbd": ["fuse"]}
+SCENE_STEPS = ("reconstruct", "bare", "track", "composite", "composite_baselines", "fuse")
+# the steps each kind can run, in the order they run; by default a job runs all of them
+KIND_STEPS = {"synthetic": SCENE_STEPS, "scene": SCENE_STEPS, "photos": ("reconstruct", "bare"), "rgbd": ("fuse",)}
+DEFAULT_STEPS = {k: list(v) for k, v in KIND_STEPS.items()}
 
 
 @dataclass
 class Job:
-    """One dataset run: name (unique, used for file names), kind, dataset path, steps, options."""
+    """One dataset run: name (unique, used for file names), kind, dataset path, steps, options, gates."""
 
     name: str
     kind: str
     dataset: str = ""
     steps: list[str] = field(default_factory=list)
     options: dict = field(default_factory=dict)
+    gates: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.kind not in DEFAULT_STEPS:
-            from ..errors import InputError
+        from ..errors import InputError
+        from .gates import validate_gates
 
-            raise InputError(f"job {self.name}: unknown kind {self.kind!r} (synthetic, photos or rgbd)")
-        self.steps = list(self.steps or DEFAULT_STEPS[self.kind])
+        if self.kind not in KIND_STEPS:
+            raise InputError(f"job {self.name}: unknown kind {self.kind!r} ({', '.join(KIND_STEPS)})")
+        can = list(KIND_STEPS[self.kind])
+        rgbd_missing = self.kind == "scene" and Path(self.dataset).is_dir() and not (Path(self.dataset) / "rgbd").is_dir()
+        if rgbd_missing:
+            can.remove("fuse")
+        for s in self.steps:
+            if s not in SCENE_STEPS:
+                raise InputError(f"job {self.name}: unknown step {s!r} (known: {', '.join(SCENE_STEPS)})")
+            if s not in can:
+                why = f"{self.dataset} has no rgbd/ folder" if s == "fuse" and rgbd_missing else \
+                    f"a {self.kind} job can run {', '.join(can)}"
+                raise InputError(f"job {self.name}: step {s} cannot run here ({why})")
+        self.steps = list(self.steps or can)
+        self.gates = validate_gates(self.name, self.gates)
 
 
 class JobRun:
@@ -90,25 +110,45 @@ class JobRun:
 
 
 def run_job(job: Job, out_dir: Path) -> dict:
-    """Run a job's steps and scoring; writes OUT/<name>.json and returns the result dict."""
+    """Run a job's steps, scoring and gates; writes OUT/<name>.json and returns the result dict.
+
+    `run_status` says whether every step ran (done / failed); `status` is failed when a step or a gate
+    failed (`failed_steps`, `failed_gates`).
+    """
     run = JobRun(job, out_dir)
     t0 = time.perf_counter()
-    {"synthetic": _synthetic, "photos": _photos, "rgbd": _rgbd}[job.kind](run)
+    {"synthetic": _synthetic, "scene": _scene_job, "photos": _photos, "rgbd": _rgbd}[job.kind](run)
     run.result["wall_s"] = round(time.perf_counter() - t0, 1)
     failed = [k for k, v in run.result["steps"].items() if v["status"] in ("failed", "missing")]
-    run.result["status"] = "failed" if failed else "done"
+    run.result["run_status"] = "failed" if failed else "done"
     run.result["failed_steps"] = failed
+    apply_gates(job, run.result)
     write_json(Path(out_dir) / f"{job.name}.json", run.result)
     return run.result
 
 
+def apply_gates(job: Job, result: dict) -> dict:
+    """Check the job's gates on a result (in place): `gates`, `failed_gates` and the overall `status`."""
+    from .gates import check_gates, describe_failures
+
+    result["gates"] = check_gates(job.gates, result)
+    result["failed_gates"] = describe_failures(result["gates"])
+    result["status"] = "done" if result.get("run_status", "failed") == "done" and not result["failed_gates"] else "failed"
+    return result
+
+
 # ---- shared pieces ------------------------------------------------------------------------------
 
-def _reconstruct(run: JobRun, photos: Path, extra: list | None = None) -> Path | None:
+RECONSTRUCT_OPTIONS = ("max_image_size", "quality", "max_faces")
+
+
+def _reconstruct(run: JobRun, photos: Path) -> Path | None:
     ws = run.root / "ws"
     if not run.wants("reconstruct"):
         return ws if (ws / "sparse").exists() else None
-    out = run.step("reconstruct", ["reconstruct", photos, "-w", ws, *(extra or [])],
+    extra = [a for k in RECONSTRUCT_OPTIONS if run.job.options.get(k) is not None
+             for a in (f"--{k.replace('_', '-')}", str(run.job.options[k]))]
+    out = run.step("reconstruct", ["reconstruct", photos, "-w", ws, *extra],
                    timeout_s=run.job.options.get("timeout_s", 1800))
     from ..workspace import Workspace
 
@@ -117,6 +157,8 @@ def _reconstruct(run: JobRun, photos: Path, extra: list | None = None) -> Path |
                                        json.loads((ws / "manifest.json").read_text())["stages"].items()}
     if not (ws / "sparse").exists():
         return None
+    if _mesh_path(ws):
+        run.result["mesh_faces"] = run.score("mesh_faces", ply_face_count, _mesh_path(ws))
     summ = run.score("sfm", lambda: ev.sfm_model_summary(Workspace(ws).sparse_dir))
     if summ:
         run.result["sfm"], run.est = summ
@@ -169,6 +211,18 @@ def _stage_wall(ws: Path, stage: str) -> float | None:
     return rec.get("wall_s") if rec.get("status") == "done" else None
 
 
+def ply_face_count(path: Path) -> int:
+    """Number of faces a PLY file declares in its header (without loading the mesh)."""
+    with open(path, "rb") as f:
+        for raw in f:
+            line = raw.decode("ascii", "replace").strip()
+            if line.startswith("element face "):
+                return int(line.split()[2])
+            if line == "end_header":
+                break
+    return 0
+
+
 def _mesh_path(ws: Path | None) -> Path | None:
     if ws is None:
         return None
@@ -203,16 +257,36 @@ def _synth_config(opts: dict):
 
 
 def _synthetic(run: JobRun) -> None:
-    from ..synth import generate_scene, read_truth
+    from ..synth import generate_scene
 
     scene_dir = run.root / "scene"
     outcome, scene = timed_call(generate_scene, scene_dir, _synth_config(run.job.options))
     run.record("synth", outcome)
     if scene is None:
         return
-    truth = read_truth(scene_dir)
     run.result["scene"] = {"path": str(scene_dir), "photos": len(scene.photos), "frames": scene.n_frames,
                            **scene.stats}
+    _scene(run, scene_dir)
+
+
+def _scene_job(run: JobRun) -> None:
+    from ..synth import read_truth
+
+    scene_dir = Path(run.job.dataset)
+    outcome, truth = timed_call(read_truth, scene_dir)
+    if truth is None:  # not a scene folder: the job fails with the reason, the batch goes on
+        run.record("read_truth", outcome)
+        return
+    run.result["scene"] = {"path": str(scene_dir), "photos": len(truth.photos_world_from_cam),
+                           "frames": int(truth.video_world_from_cam.shape[0])}
+    _scene(run, scene_dir)
+
+
+def _scene(run: JobRun, scene_dir: Path) -> None:
+    """The steps of a scene folder in `occlusar synth`'s layout, scored against its truth/."""
+    from ..synth import read_truth
+
+    truth = read_truth(scene_dir)
     ws = _reconstruct(run, scene_dir / "photos")
     _bare(run, ws)
     sim = None
@@ -272,10 +346,13 @@ def _virtual_in_reconstruction(scene_dir: Path, sim, out_dir: Path) -> list[Path
 
 
 def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None) -> None:
-    if not run.wants("composite"):
+    """composite: the reconstructed mesh as the occluder; composite_baselines: the true mesh and none."""
+    wanted = [s for s in ("composite", "composite_baselines") if run.wants(s)]
+    if not wanted:
         return
     if ws is None or sim is None or poses is None:
-        run.skip("composite", "needs a reconstruction aligned to the truth and tracked poses")
+        for s in wanted:
+            run.skip(s, "needs a reconstruction aligned to the truth and tracked poses")
         return
     virt = _virtual_in_reconstruction(scene_dir, sim, run.root / "virtual_rec")
     vargs = [a for p in virt for a in ("--virtual", p)]
@@ -293,6 +370,10 @@ def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None)
     variants = {"composite": [], "composite_true_mesh": ["--mesh", tm_path],
                 # the no-occlusion baseline ignores the mesh; the true one lets it run without a reconstructed one
                 "composite_no_occlusion": ["--no-occlusion"] + ([] if has_mesh else ["--mesh", tm_path])}
+    if not run.wants("composite"):
+        del variants["composite"]
+    if not run.wants("composite_baselines"):
+        del variants["composite_true_mesh"], variants["composite_no_occlusion"]
     occ = {}
     for name, extra in variants.items():
         masks = run.root / f"masks_{name}"
@@ -335,11 +416,16 @@ def _fuse_synthetic(run: JobRun, scene_dir: Path, truth) -> None:
 
 def _photos(run: JobRun) -> None:
     photos = Path(run.job.dataset)
-    extra = []
-    if run.job.options.get("max_image_size"):
-        extra = ["--max-image-size", str(run.job.options["max_image_size"])]
-    ws = _reconstruct(run, photos, extra)
+    ws = _reconstruct(run, photos)
     _bare(run, ws)
+    ref = photos / "micmac_orientation"
+    if run.est and ref.is_dir():
+        from .micmac import centre_agreement, read_micmac_centres
+
+        centres = {n: T[:3, 3] for n, T in run.est.items()}
+        agree = run.score("reference", lambda: centre_agreement(centres, read_micmac_centres(ref)))
+        if agree:
+            run.result["reference"] = {"source": "MicMac micmac_orientation/Orientation-*.xml", **agree}
     par = sorted(photos.glob("*_par.txt"))
     if run.est and par:
         from ..sfm.evaluate import read_middlebury_par

@@ -35,11 +35,14 @@ COLUMNS = [
     # (header, function of a result -> text)
     ("dataset", lambda r: r["name"]),
     ("status", lambda r: r.get("status", "?") + (f" ({', '.join(r['failed_steps'])})" if r.get("failed_steps") else "")),
+    ("gates", lambda r: _gates_text(r)),
     ("registered", lambda r: (f"{_g(r, 'sfm', 'registered')}/{_g(r, 'sfm', 'photos') or _g(r, 'scene', 'photos') or '?'}"
                               if _g(r, "sfm", "registered") is not None else "-")),
     ("reproj px", lambda r: _f(_g(r, "sfm", "mean_reprojection_error_px"), ".3f")),
     ("rot err deg", lambda r: _f(_g(r, "cameras", "median_rotation_error_deg"), ".3f")),
     ("centre err %", lambda r: _f(_g(r, "cameras", "median_center_error_rel"), ".2f", 100)),
+    ("vs reference cm", lambda r: _f(_g(r, "reference", "rms_m"), ".2f", 100)),
+    ("mesh faces", lambda r: str(_g(r, "mesh_faces", default="-"))),
     ("mesh acc cm", lambda r: _f(_g(r, "mesh", "accuracy_m"), ".2f", 100)),
     ("mesh compl cm", lambda r: _f(_g(r, "mesh", "completeness_m"), ".2f", 100)),
     ("F@2cm", lambda r: _f(_g(r, "mesh", "fscore@2cm"), ".3f")),
@@ -63,6 +66,15 @@ COLUMNS = [
     ("fuse fps", lambda r: _f(_g(r, "speed", "fuse_fps"), ".1f")),
     ("peak MB", lambda r: _f(max([s.get("peak_rss_mb") or 0 for s in r.get("steps", {}).values()] or [0]) or None, ".0f")),
 ]
+
+
+def _gates_text(r: dict) -> str:
+    """'3/3 ok' or the failed gates ('min_iou: 0.91 < 0.95'); '-' for a job without gates."""
+    gates = r.get("gates") or {}
+    if not gates:
+        return "-"
+    failed = r.get("failed_gates") or []
+    return "; ".join(failed) if failed else f"{len(gates)}/{len(gates)} ok"
 
 
 def summary_rows(results: list[dict]) -> tuple[list[str], list[list[str]]]:
@@ -275,6 +287,11 @@ def write_html(results: list[dict], out_dir: Path, command: str) -> Path:
             err = f" — {html.escape(v['error'])}" if v.get("error") else ""
             parts.append(f"<li{cls}><b>{html.escape(k)}</b>: {v['status']}, {v.get('wall_s', 0):.1f} s, "
                          f"peak {v.get('peak_rss_mb', 0):.0f} MB{err}</li>")
+        for k, g in (r.get("gates") or {}).items():
+            cls = "" if g["ok"] else " class='fail'"
+            val = "not measured" if g["value"] is None else f"{g['value']:.4g}"
+            parts.append(f"<li{cls}>gate <b>{html.escape(k)}</b> ({html.escape(g.get('what', ''))}): {val}, "
+                         f"limit {g['limit']:.4g}: {'ok' if g['ok'] else 'FAILED'}</li>")
         parts.append(f"</ul><p>Full numbers: <a href='{html.escape(r['name'])}.json'>{html.escape(r['name'])}.json</a></p>")
         for title, p in figures(r, out_dir) + previews(r, out_dir):
             rel = p.relative_to(out_dir)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import click
@@ -15,7 +16,7 @@ from ..console import summary
               "else batch_results next to it).")
 @click.option("--force", is_flag=True, help="Rerun jobs already done.")
 def command(jobs_file, out, force):
-    """Run the jobs of JOBS_FILE (YAML; format: occlusar.bench.batch); exit non-zero if any failed."""
+    """Run the jobs of JOBS_FILE (YAML; format: occlusar.bench.batch); exit non-zero if a step or a gate failed."""
     from ..bench.batch import load_results, read_jobs, run_batch
     from ..bench.jobs import derive_speed
     from ..bench.report import markdown_table, write_html, write_summary
@@ -23,15 +24,19 @@ def command(jobs_file, out, force):
 
     jobs, doc = read_jobs(jobs_file)
     out = Path(out or (Path(jobs_file).parent / doc.get("out", "batch_results")))
+    t0 = time.perf_counter()
     state = run_batch(jobs, out, force=force)
     results = [derive_speed(r) for r in load_results(jobs, out)]
     cmd = f"occlusar batch {jobs_file} --out {out}"
     write_summary(results, out, cmd)
-    write_html(results, out, cmd)
+    report = write_html(results, out, cmd)
     click.echo(markdown_table(results))
-    summary("batch", [(j.name, state.get(j.name, {}).get("status", "?")
-                       + (" (done before, skipped)" if state.get(j.name, {}).get("skipped_this_run") else ""))
-                      for j in jobs] + [("report", str(out / "report.html"))])
+    rows = []
+    for j in jobs:
+        rec = state.get(j.name, {})
+        text = rec.get("status", "?") + (" (steps done before, skipped)" if rec.get("skipped_this_run") else "")
+        rows.append((j.name, text + (f": {rec['error']}" if rec.get("error") else "")))
+    summary("batch", rows + [("time", f"{time.perf_counter() - t0:.0f} s"), ("report", str(report))])
     failed = [j.name for j in jobs if state.get(j.name, {}).get("status") != "done"]
     if failed:
         raise OcclusarError(f"{len(failed)} of {len(jobs)} jobs failed: {', '.join(failed)} (state: {out / 'batch_state.json'})")
