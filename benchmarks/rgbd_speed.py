@@ -45,11 +45,7 @@ def resized_copy(seq, out: Path, width: int, height: int, n: int) -> Path:
         depth_lines.append(f"{f.timestamp:.6f} depth/{f.depth_path.name}")
     (out / "rgb.txt").write_text("\n".join(rgb_lines) + "\n")
     (out / "depth.txt").write_text("\n".join(depth_lines) + "\n")
-    sx, sy = width / seq.width, height / seq.height
-    K = seq.K.copy()
-    K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
-    (out / "intrinsics.json").write_text(json.dumps({"K": K.tolist()}))
+    (out / "intrinsics.json").write_text(json.dumps(seq.camera.scaled_to(width, height).to_json()))
     return out
 
 
@@ -72,7 +68,7 @@ def icp_comparison(seq, gt_path: Path, pairs: int = 30) -> dict:
     def gt(t):
         return Pg[int(np.argmin(np.abs(tg - t)))]
 
-    K = seq.K
+    K = seq.K_opencv
     intr = o3c.Tensor(K)
     crit = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(i) for i in (8, 5, 0)]  # coarse .. fine? see below
     # Open3D lists criteria fine to coarse (iterations per level, finest first): mirror ours (0, 5, 8)

@@ -14,6 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from occlusar.camera import OPENCV, Camera
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par
 from occlusar.sfm.mapping import MappingConfig
@@ -39,7 +40,7 @@ def main() -> None:
     known_k = None
     if args.known_k:
         K = read_middlebury_par(photos / "templeSR_par.txt")[1]["templeSR0001.png"]
-        known_k = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        known_k = Camera.from_K(K, convention=OPENCV)
     cfg = SfmConfig(str(photos), max_image_size=args.max_image_size, camera_model=args.camera_model,
                     intrinsics=known_k,
                     mapping=COLMAP_DEFAULTS if args.colmap_defaults else MappingConfig())

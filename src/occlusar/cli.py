@@ -109,8 +109,12 @@ def _os_error_line(e: OSError) -> str:
     return f"error: {what}{where}{hint}"
 
 
+def _flat(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def _unexpected_line(e: BaseException) -> str:
-    text = " ".join(str(e).split()) or "(no message)"
+    text = _flat(str(e)) or "(no message)"
     return f"error: unexpected {type(e).__name__}: {text} (rerun with -v for the traceback)"
 
 
@@ -133,9 +137,11 @@ def main(argv: list[str] | None = None) -> None:
         if isinstance(e.__cause__ or e.__context__, KeyboardInterrupt):
             _interrupted()
         _fail("error: aborted", EXIT_UNEXPECTED)
+    except click.UsageError as e:  # click prints usage + a blank line + the error: keep it one line
+        where = e.ctx.command_path if e.ctx is not None else "occlusar"
+        _fail(f"error: {_flat(e.format_message())} (see `{where} --help`)", e.exit_code)
     except click.ClickException as e:
-        e.show()
-        sys.exit(e.exit_code)
+        _fail(f"error: {_flat(e.format_message())}", e.exit_code)
     except OSError as e:
         if e.errno == errno.EPIPE:  # stdout closed by the reader (`occlusar ... | head`): not an error
             sys.exit(EXIT_UNEXPECTED)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from occlusar.errors import InputError
-from occlusar.rgbd.io import FrameError, associate, open_rgbd, parse_intrinsics
+from occlusar.camera import OPENCV, Camera, parse_intrinsics
+from occlusar.rgbd.io import FrameError, associate, open_rgbd
 
 
 def _write_tum(root, rgb_times, depth_times, size=(64, 48), depth_value=10000):
@@ -45,14 +46,24 @@ def test_tum_reader_associates_by_timestamp_and_warns_about_the_rest(tmp_path, c
     assert rgb.shape == (48, 64, 3) and rgb.dtype == np.uint8
     assert depth.dtype == np.float32 and np.allclose(depth, 2.0)  # 10000 / 5000
     # TUM fr1 defaults, scaled from 640x480 to 64x48
-    assert np.allclose(seq.K[0, 0], 51.73) and np.allclose(seq.K[1, 1], 51.65)
+    assert np.allclose(seq.K_opencv[0, 0], 51.73) and np.allclose(seq.K_opencv[1, 1], 51.65)
+    assert np.allclose(seq.K_opencv[:2, 2], [(318.6 + 0.5) / 10 - 0.5, (255.3 + 0.5) / 10 - 0.5])
 
 
 def test_tum_options_override_defaults(tmp_path):
     _write_tum(tmp_path, [0.0, 0.1], [0.0, 0.1], depth_value=2000)
     cv2.imwrite(str(tmp_path / "depth" / "0.100000.png"), np.full((48, 64), 3000, np.uint16))
-    seq = open_rgbd(tmp_path, intrinsics=(100, 101, 31.5, 23.5), depth_scale=1000, max_depth=2.5)
-    assert np.allclose(seq.K, [[100, 0, 31.5], [0, 101, 23.5], [0, 0, 1]])
+    cam = parse_intrinsics("100,101,31.5,23.5", OPENCV)
+    seq = open_rgbd(tmp_path, intrinsics=cam, depth_scale=1000, max_depth=2.5)
+    assert np.allclose(seq.K_opencv, [[100, 0, 31.5], [0, 101, 23.5], [0, 0, 1]])
+    assert np.allclose(seq.K_colmap[:2, 2], [32.0, 24.0])
+    # the camera as fuse's manifest records it (asdict), and as older versions recorded it
+    from dataclasses import asdict
+    assert open_rgbd(tmp_path, intrinsics=asdict(seq.camera)).camera == seq.camera
+    assert np.allclose(open_rgbd(tmp_path, intrinsics=[100, 101, 31.5, 23.5]).K_opencv, seq.K_opencv)
+    # a camera of another size is scaled to the images
+    big = Camera.from_params(200, 202, 63.5, 47.5, 128, 96, convention=OPENCV)
+    assert np.allclose(open_rgbd(tmp_path, intrinsics=big).K_opencv, seq.K_opencv)
     _, depth = seq.read(seq.frames[0])
     assert np.allclose(depth, 2.0)  # 2000 / 1000
     with pytest.raises(FrameError, match="empty depth frame"):  # 3.0 m > --max-depth 2.5: nothing left
@@ -63,7 +74,7 @@ def test_intrinsics_json_in_the_folder_is_used(tmp_path):
     _write_tum(tmp_path, [0.0], [0.0])
     K = [[60.0, 0, 32.0], [0, 60.0, 24.0], [0, 0, 1]]
     (tmp_path / "intrinsics.json").write_text(json.dumps({"K": K}))
-    assert np.allclose(open_rgbd(tmp_path).K, K)
+    assert np.allclose(open_rgbd(tmp_path).K_opencv, K)  # OpenCV convention, as TUM's own
 
 
 @pytest.mark.parametrize("missing", ["rgb.txt", "depth.txt"])
@@ -100,8 +111,8 @@ def test_bad_folder_and_options(tmp_path):
     with pytest.raises(InputError, match="not an RGB-D folder"):
         open_rgbd(tmp_path)
     with pytest.raises(InputError, match="fx,fy,cx,cy"):
-        parse_intrinsics("1,2,3")
-    assert parse_intrinsics("517.3,516.5,318.6,255.3") == (517.3, 516.5, 318.6, 255.3)
+        parse_intrinsics("1,2,3", OPENCV)
+    assert parse_intrinsics("517.3,516.5,318.6,255.3", OPENCV).params(OPENCV) == (517.3, 516.5, 318.6, 255.3)
 
 
 def test_redwood_layout_pairs_by_stem_and_uses_scale_1000(tmp_path):
@@ -115,4 +126,4 @@ def test_redwood_layout_pairs_by_stem_and_uses_scale_1000(tmp_path):
     assert np.isclose(seq.frames[2].timestamp, 2 / 30)
     _, depth = seq.read(seq.frames[1])
     assert np.allclose(depth, 1.5)
-    assert np.isclose(seq.K[0, 0], 52.5)  # PrimeSense 525 scaled to 64 px wide
+    assert np.isclose(seq.K_opencv[0, 0], 52.5)  # PrimeSense 525 scaled to 64 px wide

@@ -3,7 +3,8 @@
 import pytest
 
 from occlusar.errors import InputError
-from occlusar.sfm.cameras import CameraInitConfig, group_cameras, read_intrinsics_file
+from occlusar.camera import OPENCV, parse_intrinsics
+from occlusar.sfm.cameras import CameraInitConfig, group_cameras
 from occlusar.sfm.images import ImageInfo
 from occlusar.sfm.mapping import unregistered_reasons
 from occlusar.sfm.matching import EXHAUSTIVE_MAX_IMAGES, choose_matcher, sequential_pairs
@@ -73,10 +74,10 @@ def test_unregistered_reasons():
 def test_known_intrinsics_are_scaled_to_the_working_copies(tmp_path):
     k = tmp_path / "K.txt"
     k.write_text("2905.88 0 1416\n0 2905.88 1064\n0 0 1\n")
-    fx, fy, cx, cy = read_intrinsics_file(k)
-    assert (fx, fy, cx, cy) == (2905.88, 2905.88, 1416.0, 1064.0)
-    g, = group_cameras([_info("a.jpg"), _info("b.jpg")], CameraInitConfig("PINHOLE", intrinsics=(fx, fy, cx, cy)))
+    cam = parse_intrinsics(k, OPENCV)
+    assert cam.params(OPENCV) == (2905.88, 2905.88, 1416.0, 1064.0)
+    g, = group_cameras([_info("a.jpg"), _info("b.jpg")], CameraInitConfig("PINHOLE", intrinsics=cam))
     assert g.prior_focal and g.params == (1452.94, 1452.94, 708.25, 532.25)  # scale 0.5, +0.5 px centre shift
     (tmp_path / "bad.txt").write_text("1 2 3")
     with pytest.raises(InputError, match="3x3 camera matrix"):
-        read_intrinsics_file(tmp_path / "bad.txt")
+        parse_intrinsics(tmp_path / "bad.txt", OPENCV)

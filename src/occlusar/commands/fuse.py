@@ -36,7 +36,8 @@ def command(rgbd, workspace, layout, intrinsics, depth_scale, max_depth, voxel_s
 
     if voxel_size <= 0 or stride < 1 or max_frames < 0:
         raise InputError("--voxel-size must be positive, --stride at least 1, --max-frames not negative")
-    cfg = FuseConfig(rgbd=rgbd, layout=layout, intrinsics=parse_intrinsics(intrinsics, OPENCV) if intrinsics else None, depth_scale=depth_scale,
+    camera = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
+    cfg = FuseConfig(rgbd=rgbd, layout=layout, intrinsics=camera, depth_scale=depth_scale,
                      max_depth=max_depth, voxel_size=voxel_size, mesh_weight_threshold=mesh_min_weight,
                      max_frames=max_frames, stride=stride)
     ws = Workspace(workspace)

@@ -7,7 +7,8 @@ from pathlib import Path
 import click
 
 from ..console import summary
-from ..sfm.cameras import CAMERA_MODES, read_intrinsics_file
+from ..camera import OPENCV, intrinsics_help, parse_intrinsics
+from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
 from ..sfm.matching import MATCHERS
 from ..sfm.pipeline import SfmConfig, SfmResult, run_sfm
@@ -33,8 +34,9 @@ def default_workspace(photos: Path) -> Path:
               default="SIMPLE_RADIAL", show_default=True, help="COLMAP camera model.")
 @click.option("--camera-mode", type=click.Choice(CAMERA_MODES), default="auto", show_default=True,
               help="auto: one camera per device/size/zoom (EXIF); single: one for all; per_image.")
-@click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="Text file with the known 3x3 camera matrix K of the photos (original pixels); focal kept fixed.")
+@click.option("--intrinsics", default=None,
+              help=intrinsics_help(OPENCV, "EXIF focal length. Known intrinsics of the photos (bare numbers in "
+                                   "original photo pixels); the focal length is kept fixed."))
 @click.option("--matcher", type=click.Choice(MATCHERS), default="auto", show_default=True,
               help="auto: exhaustive up to 120 photos, sequential (+ loop pairs) beyond.")
 @click.option("--max-features", type=click.IntRange(100), default=8192, show_default=True,
@@ -50,11 +52,11 @@ def default_workspace(photos: Path) -> Path:
                    "moved into that frame (metric scale, your axes) before the dense stages.")
 @click.option("--force", is_flag=True, help="Rerun every stage (and accept a workspace of other photos).")
 def command(photos: Path, workspace: Path | None, max_image_size: int, camera_model: str, camera_mode: str,
-            intrinsics: Path | None, matcher: str, max_features: int, quality: str, max_faces: int, until: str,
+            intrinsics: str | None, matcher: str, max_features: int, quality: str, max_faces: int, until: str,
             align_to: Path | None, force: bool) -> None:
     """Reconstruct the scene seen in the photos of folder PHOTOS (SfM on the CPU)."""
     ws = Workspace(workspace or default_workspace(photos))
-    known_k = read_intrinsics_file(intrinsics) if intrinsics else None
+    known_k = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
     cfg = SfmConfig(str(photos.resolve()), max_image_size=max_image_size, camera_model=camera_model.upper(),
                     camera_mode=camera_mode, intrinsics=known_k, matcher=matcher, max_num_features=max_features,
                     align_to=str(align_to) if align_to else None)

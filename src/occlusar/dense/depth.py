@@ -123,7 +123,7 @@ def compute_view_depth(scene: DenseScene, name: str, cfg: DenseConfig, load) -> 
             if len(used) == cfg.num_neighbours:
                 break
             src = scene.views[p]
-            d = pair_depth(img, load(src), ref.K, ref.cam_from_world, src.K, src.cam_from_world, near, far,
+            d = pair_depth(img, load(src), ref.K_opencv, ref.cam_from_world, src.K_opencv, src.cam_from_world, near, far,
                            cfg.max_disparities, cfg.block_size, cfg.uniqueness)
             if d is not None:
                 depths.append(d)
@@ -144,7 +144,7 @@ def save_depth(path: Path, view: DenseView, depth: np.ndarray, confidence: np.nd
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez_compressed(f, depth=d, confidence=confidence.astype(np.float32),
-                                normals=depth_normals(d, view.K).astype(np.float16), K=view.K,
+                                normals=depth_normals(d, view.K_opencv).astype(np.float16), K=view.K_opencv,
                                 cam_from_world=view.cam_from_world, key=np.array(key), **extra)
 
 

@@ -53,11 +53,11 @@ def consistency(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView
     D = np.zeros((len(others), hm, wm), np.float32)
     for i, (_, d) in enumerate(others):
         D[i, :d.shape[0], :d.shape[1]] = d
-    Ks = np.stack([ov.K for ov, _ in others]).astype(np.float64)
+    Ks = np.stack([ov.K_opencv for ov, _ in others]).astype(np.float64)
     Ts = np.stack([ov.cam_from_world for ov, _ in others]).astype(np.float64)
     sizes = np.array([[d.shape[1], d.shape[0]] for _, d in others], np.int64)
     world_from_ref = np.linalg.inv(view.cam_from_world)
-    return _consistency_kernel(np.ascontiguousarray(depth, np.float32), view.K.astype(np.float64), world_from_ref,
+    return _consistency_kernel(np.ascontiguousarray(depth, np.float32), view.K_opencv.astype(np.float64), world_from_ref,
                                D, Ks, Ts, sizes, float(tol))
 
 

@@ -1,7 +1,7 @@
 """Views of the dense workspace: scaled pinhole cameras, neighbour selection and depth ranges.
 
-Pixel convention: `K` of a `DenseView` is in *array index* form (the centre of the top-left pixel is
-(0, 0), as OpenCV's warps use it); COLMAP's K has that centre at (0.5, 0.5), so cx, cy are shifted by -0.5.
+Pixel convention: `DenseView.K_opencv` is in OpenCV's (array index) form, the centre of the top-left
+pixel at (0, 0), as OpenCV's warps and depth back-projection use it (`occlusar.camera`).
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera import Camera
 from ..geometry import camera_center
 from ..sfm.model import SparseModel
 
@@ -21,12 +22,12 @@ PREFERRED_ANGLE_DEG = 8.0
 class DenseView:
     """One registered, undistorted view at the working scale.
 
-    K : (3, 3) float64, index convention; cam_from_world : (4, 4) float64; width, height : working size (px);
+    K_opencv : (3, 3) float64, OpenCV's pixel convention; cam_from_world : (4, 4) float64; width, height : working size (px);
     scale : working size / undistorted image size.
     """
 
     name: str
-    K: np.ndarray
+    K_opencv: np.ndarray
     cam_from_world: np.ndarray
     width: int
     height: int
@@ -51,12 +52,7 @@ def dense_views(model: SparseModel, max_image_size: int) -> dict[str, DenseView]
         cam = model.cameras[im.camera_id]
         s = working_scale(cam.width, cam.height, max_image_size)
         w, h = int(round(cam.width * s)), int(round(cam.height * s))
-        sx, sy = w / cam.width, h / cam.height
-        K = cam.K.copy()
-        K[0] *= sx
-        K[1] *= sy
-        K[0, 2] -= 0.5
-        K[1, 2] -= 0.5
+        K = Camera.from_K(cam.K).scaled_by(w / cam.width, h / cam.height).K_opencv
         out[im.name] = DenseView(im.name, K, np.asarray(im.cam_from_world, float), w, h, s)
     return out
 

@@ -114,7 +114,7 @@ def run_rgbd_composite(video: Path, virtual: list, workspace, output: Path, mask
     poses = poses_for_frames(seq, times, wfc)
     objects = [v if isinstance(v, VirtualObject) else load_virtual(v) for v in virtual]
     mesh = _load_mesh(ws) if fill_holes else None
-    occ = OcclusionRenderer(seq.K, seq.width, seq.height, objects, scene_mesh=mesh, renderer=renderer)
+    occ = OcclusionRenderer(seq.K_opencv, seq.width, seq.height, objects, scene_mesh=mesh, renderer=renderer)
     stats = {"frames": 0, "frames_without_pose": 0, "unusable_frames": 0, "frames_with_objects_in_view": 0,
              "hole_pixels_filled": 0}
     t0 = time.perf_counter()

@@ -134,7 +134,7 @@ class Tracker:
     """Frame-to-model tracking state: the volume, the last tracked pose and the model map raycast there."""
 
     def __init__(self, seq: RGBDSequence, cfg: FuseConfig):
-        self.cfg, self.K = cfg, seq.K_opencv
+        self.cfg, self.K_opencv = cfg, seq.K_opencv
         self.vol = TSDFVolume(cfg.voxel_size, cfg.trunc_voxels, cfg.max_depth)
         # the model map: model_scale of the frame, but not under 160 px wide (at the study's 170x128 a half-size
         # map of 85x64 lost the second frame of tum_fr1_rpy)
@@ -152,7 +152,7 @@ class Tracker:
         """The frame's ICP source pyramid (from the tracking depth); thread-safe, so the next frame's pyramid
         is built in the decode thread while this frame is tracked and fused (the numba kernels drop the GIL)."""
         t = time.perf_counter()
-        src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K, len(self.cfg.icp.iterations),
+        src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K_opencv, len(self.cfg.icp.iterations),
                       self.cfg.icp.fine_step)
         self.timing["pyramid_s"] += time.perf_counter() - t  # only the decode thread writes this entry
         return src
@@ -198,7 +198,7 @@ class Tracker:
 
     def _integrate(self, depth, rgb, world_from_cam) -> None:
         t = time.perf_counter()
-        self.vol.integrate(depth, rgb, self.K, invert(world_from_cam))
+        self.vol.integrate(depth, rgb, self.K_opencv, invert(world_from_cam))
         self.timing["integrate_s"] += time.perf_counter() - t
         self.world_from_last = world_from_cam
 

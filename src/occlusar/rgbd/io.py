@@ -12,13 +12,15 @@ used once. Redwood/Open3D layout::
     RGBD/color/*.jpg|png, depth/*.png   paired by file stem (else by sorted order); 16-bit, metres = value / 1000
     default intrinsics: PrimeSense fx 525, fy 525, cx 319.5, cy 239.5 (at 640x480); 30 fps timestamps
 
-Either layout may hold `intrinsics.json` ({"K": 3x3} or Open3D's {"intrinsic_matrix": 9 column-major}),
-used when `--intrinsics` is not given. Default intrinsics are scaled when the images are not 640x480.
+Either layout may hold `intrinsics.json` (any format of `occlusar.camera.parse_intrinsics`: {"K": 3x3},
+Open3D's {"intrinsic_matrix": 9 column-major}, ...), used when `--intrinsics` is not given. Intrinsics of
+RGB-D data are in OpenCV's pixel convention (TUM's, Open3D's) unless a JSON file says otherwise; the
+sequence hands out both (`RGBDSequence.camera`). Default intrinsics are scaled when the images are not
+640x480 (`Camera.scaled_to`'s aspect policy).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,12 +28,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..camera import OPENCV, Camera, read_intrinsics_file
 from ..errors import InputError
 from ..workspace import fingerprint_files
 
 log = logging.getLogger(__name__)
 
 DEFAULT_INTRINSICS = {"tum": (517.3, 516.5, 318.6, 255.3), "redwood": (525.0, 525.0, 319.5, 239.5)}
+"""fx, fy, cx, cy at 640x480, OpenCV's pixel convention."""
 DEFAULT_DEPTH_SCALE = {"tum": 5000.0, "redwood": 1000.0}
 _IMAGE_EXT = {".png", ".jpg", ".jpeg"}
 
@@ -56,12 +60,12 @@ class RGBDFrame:
 
 @dataclass
 class RGBDSequence:
-    """An opened RGB-D sequence: frames, pinhole K (3, 3), image size and depth scale (units per metre)."""
+    """An opened RGB-D sequence: frames, camera (its size the images'), depth scale (units per metre)."""
 
     root: Path
     layout: str
     frames: list[RGBDFrame]
-    K: np.ndarray
+    camera: Camera
     width: int
     height: int
     depth_scale: float
@@ -70,6 +74,16 @@ class RGBDSequence:
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    @property
+    def K_opencv(self) -> np.ndarray:
+        """(3, 3) K, OpenCV's pixel convention: depth back-projection, ICP, TSDF (Open3D)."""
+        return self.camera.K_opencv
+
+    @property
+    def K_colmap(self) -> np.ndarray:
+        """(3, 3) K, COLMAP's pixel convention: the renderer's."""
+        return self.camera.K_colmap
 
     def fingerprint(self) -> str:
         """Cheap identity of the input files (names, sizes, mtimes)."""
@@ -108,9 +122,11 @@ def detect_layout(root: Path) -> str:
     raise InputError(f"{root}: not an RGB-D folder (expected rgb.txt + depth.txt (TUM) or color/ + depth/ (Redwood))")
 
 
-def open_rgbd(path: str | Path, layout: str = "auto", intrinsics: tuple[float, float, float, float] | None = None,
+def open_rgbd(path: str | Path, layout: str = "auto", intrinsics: Camera | dict | None = None,
               depth_scale: float | None = None, max_depth: float = 4.0, max_dt: float = 0.02) -> RGBDSequence:
-    """Open an RGB-D folder; `intrinsics` = (fx, fy, cx, cy), `depth_scale` in depth units per metre."""
+    """Open an RGB-D folder; `intrinsics`: a Camera (scaled to the images when its size is known; a
+    dict is a Camera's recorded fields, as fuse's manifest config holds them), `depth_scale` in depth
+    units per metre."""
     root = Path(path)
     if not root.is_dir():
         raise InputError(f"RGB-D input {root} is not a folder")
@@ -126,11 +142,11 @@ def open_rgbd(path: str | Path, layout: str = "auto", intrinsics: tuple[float, f
     if max_depth <= 0:
         raise InputError(f"--max-depth must be positive, got {max_depth}")
     width, height = _probe_size(frames[0])
-    K = _intrinsics(root, layout, intrinsics, width, height)
+    camera = _camera(root, layout, intrinsics, width, height)
     scale = float(depth_scale or DEFAULT_DEPTH_SCALE[layout])
     if scale <= 0:
         raise InputError(f"--depth-scale must be positive, got {scale}")
-    return RGBDSequence(root, layout, frames, K, width, height, scale, float(max_depth), unpaired)
+    return RGBDSequence(root, layout, frames, camera, width, height, scale, float(max_depth), unpaired)
 
 
 def _read_list(path: Path) -> list[tuple[float, str]]:
@@ -214,40 +230,17 @@ def _probe_size(frame: RGBDFrame) -> tuple[int, int]:
     return d.shape[1], d.shape[0]
 
 
-def _intrinsics(root: Path, layout: str, given, width: int, height: int) -> np.ndarray:
+def _camera(root: Path, layout: str, given, width: int, height: int) -> Camera:
+    """The given camera, else the folder's intrinsics.json, else the layout's defaults; for width x height."""
+    if isinstance(given, dict):
+        given = Camera(**{**given, "dist": tuple(given.get("dist", (0.0,) * 4))})
+    elif given is not None and not isinstance(given, Camera):  # (fx, fy, cx, cy): records of older versions
+        given = Camera.from_params(*(float(v) for v in given), convention=OPENCV)
     if given is not None:
-        fx, fy, cx, cy = (float(v) for v in given)
-    elif (root / "intrinsics.json").exists():
-        return _read_intrinsics_json(root / "intrinsics.json")
-    else:
-        fx, fy, cx, cy = DEFAULT_INTRINSICS[layout]
-        sx, sy = width / 640.0, height / 480.0
-        if (width, height) != (640, 480):
-            log.warning("no intrinsics given: scaling the %s defaults from 640x480 to %dx%d", layout, width, height)
-        fx, cx, fy, cy = fx * sx, (cx + 0.5) * sx - 0.5, fy * sy, (cy + 0.5) * sy - 0.5
-    if fx <= 0 or fy <= 0:
-        raise InputError(f"intrinsics must have positive focal lengths, got fx={fx} fy={fy}")
-    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-
-
-def _read_intrinsics_json(path: Path) -> np.ndarray:
-    try:
-        d = json.loads(path.read_text())
-        if "K" in d:
-            return np.asarray(d["K"], float).reshape(3, 3)
-        return np.asarray(d["intrinsic_matrix"], float).reshape(3, 3).T  # Open3D stores column-major
-    except (ValueError, KeyError, TypeError) as e:
-        raise InputError(f"{path}: expected {{'K': 3x3}} or Open3D's {{'intrinsic_matrix': [9]}} ({e})") from e
-
-
-def parse_intrinsics(text: str | None) -> tuple[float, float, float, float] | None:
-    """'fx,fy,cx,cy' -> 4 floats (None stays None); InputError on anything else."""
-    if text is None:
-        return None
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        vals = ()
-    if len(vals) != 4:
-        raise InputError(f"--intrinsics expects fx,fy,cx,cy (4 numbers), got {text!r}")
-    return vals
+        return given.scaled_to(width, height, "--intrinsics")
+    if (root / "intrinsics.json").exists():
+        return read_intrinsics_file(root / "intrinsics.json", OPENCV).scaled_to(width, height, "intrinsics.json")
+    if (width, height) != (640, 480):
+        log.warning("no intrinsics given: scaling the %s defaults from 640x480 to %dx%d", layout, width, height)
+    default = Camera.from_params(*DEFAULT_INTRINSICS[layout], 640, 480, convention=OPENCV)
+    return default.scaled_to(width, height, f"the {layout} default intrinsics")

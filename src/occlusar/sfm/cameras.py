@@ -12,9 +12,8 @@ import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
-
 from ..atomic import write_json
+from ..camera import COLMAP, Camera
 from ..errors import InputError
 from ..workspace import Workspace
 from .colmap_adapter import CAMERA_MODELS
@@ -35,9 +34,9 @@ class CameraInitConfig:
     """COLMAP camera model: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL or OPENCV."""
     camera_mode: str = "auto"
     """auto: one camera per device/size/zoom; single: one camera for all; per_image: one each."""
-    intrinsics: tuple[float, float, float, float] | None = None
-    """Known fx, fy, cx, cy of every photo, in pixels of the original photos (OpenCV convention: centre
-    of the top-left pixel = 0); scaled to the working copies. Overrides EXIF."""
+    intrinsics: Camera | None = None
+    """Known camera of every photo (`camera.parse_intrinsics`; bare numbers in pixels of the original
+    photos, OpenCV's pixel convention); scaled to the working copies. Overrides EXIF."""
 
 
 @dataclass(frozen=True)
@@ -81,12 +80,12 @@ def group_cameras(images: list[ImageInfo], cfg: CameraInitConfig) -> list[Camera
     return [_group(members, cfg.camera_model, cfg.intrinsics) for members in keys.values()]
 
 
-def _group(members: list[ImageInfo], model: str, intrinsics: tuple | None) -> CameraGroup:
+def _group(members: list[ImageInfo], model: str, intrinsics: Camera | None) -> CameraGroup:
     first = members[0]
     if intrinsics is not None:
-        fx, fy, cx, cy = intrinsics
-        s = first.scale  # OpenCV pixel centres -> COLMAP's (+0.5), then scaled
-        params, prior = CAMERA_MODELS[model](fx * s, fy * s, (cx + 0.5) * s, (cy + 0.5) * s), True
+        cam = intrinsics.scaled_to(first.width, first.height, "--intrinsics") if intrinsics.size else \
+            intrinsics.scaled_by(first.scale)  # bare numbers are for the original photos
+        params, prior = CAMERA_MODELS[model](*cam.params(COLMAP)), True
     else:
         focals = [m.focal_px for m in members if m.focal_px]
         prior = bool(focals)
@@ -95,18 +94,6 @@ def _group(members: list[ImageInfo], model: str, intrinsics: tuple | None) -> Ca
     device = " ".join(s for s in (first.make, first.model) if s)
     return CameraGroup(model, first.width, first.height, tuple(round(p, 4) for p in params), prior,
                        tuple(m.name for m in members), device)
-
-
-def read_intrinsics_file(path: str | Path) -> tuple[float, float, float, float]:
-    """(fx, fy, cx, cy) of a text file holding a 3x3 camera matrix K (9 numbers, row by row)."""
-    path = Path(path)
-    try:
-        K = np.array(path.read_text().split(), float).reshape(3, 3)
-    except (OSError, ValueError) as e:
-        raise InputError(f"{path} does not hold a 3x3 camera matrix ({e})") from e
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
-        raise InputError(f"{path} is not a camera matrix (need fx, fy > 0 and last row 0 0 1)")
-    return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
 
 
 def run_camera_init(ws: Workspace, cfg: CameraInitConfig, imported: ImportResult, force: bool = False

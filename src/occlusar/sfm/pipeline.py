@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..atomic import write_json
+from ..camera import Camera
 from ..workspace import Workspace
 from .align import AlignConfig, AlignResult, run_alignment
 from .cameras import CameraInitConfig, run_camera_init
@@ -35,8 +36,8 @@ class SfmConfig:
     """Longer side of the working copies in pixels (0: full size)."""
     camera_model: str = "SIMPLE_RADIAL"
     camera_mode: str = "auto"
-    intrinsics: tuple[float, float, float, float] | None = None
-    """Known fx, fy, cx, cy (original photo pixels); the mapper then keeps the focal length fixed."""
+    intrinsics: Camera | None = None
+    """Known camera of the photos (see CameraInitConfig.intrinsics); the mapper then keeps the focal fixed."""
     matcher: str = "auto"
     max_num_features: int = 8192
     mapping: MappingConfig = field(default_factory=MappingConfig)
