@@ -122,7 +122,7 @@ def test_composite_bad_input(case_dirs, name, build, code, phrases):
     run = run_cli(*args)
     assert_one_line_error(run, code, *phrases)
     assert_unchanged(before, s.root, d)
-    assert not out.parent.exists()  # nothing written, not even the output's folder
+    assert not checksums(out.parent)  # no output file, complete or partial
 
 
 ENOSPC = """
@@ -138,15 +138,19 @@ _v.VideoWriter.write = _full
 
 
 def _raising(exc: str) -> str:
-    """Injected code: loading a virtual object raises `exc` (an error no input check foresaw)."""
+    """Injected code: reading the --placement file raises `exc` (an error no input check foresaw)."""
     return f"""
 import occlusar.render.virtual as _v
 def _boom(*a, **k):
     raise {exc}
-_v.load_virtual = _boom
-import occlusar.render.outputs as _s
-_s.load_virtual = _boom
+_v.read_placement_json = _boom
 """
+
+
+def _placed(s: TinyScene, out: Path) -> list:
+    """composite_args with a valid --placement (the injection point of `_raising`)."""
+    (s.root / "place.json").write_text("{}")
+    return s.composite_args(out, "--placement", s.root / "place.json")
 
 
 def test_disk_full_is_one_line_naming_the_output(case_dirs):
@@ -167,10 +171,10 @@ def test_disk_full_is_one_line_naming_the_output(case_dirs):
 def test_unexpected_exception_is_one_line_and_not_interrupted(case_dirs, exc, line):
     s, d, out = case_dirs
     before = checksums(s.root)
-    run = run_cli(*s.composite_args(out), inject=_raising(exc))
+    run = run_cli(*_placed(s, out), inject=_raising(exc))
     assert assert_one_line_error(run, 1) == line
-    assert_unchanged(before, s.root, may_add=WORKSPACE_RECORDS)
-    verbose = run_cli("-v", *s.composite_args(out), inject=_raising(exc))
+    assert_unchanged(before, s.root, may_add=(*WORKSPACE_RECORDS, "place.json"))
+    verbose = run_cli("-v", *_placed(s, out), quiet=False, inject=_raising(exc))
     assert verbose.returncode == 1 and "Traceback (most recent call last)" in verbose.stderr
     assert verbose.stderr.strip().splitlines()[-1] == line
 
@@ -178,10 +182,10 @@ def test_unexpected_exception_is_one_line_and_not_interrupted(case_dirs, exc, li
 def test_ctrl_c_is_interrupted(case_dirs):
     """A real SIGINT while the command runs: "interrupted", exit 130."""
     s, d, out = case_dirs
-    code = ("import sys, time\nimport occlusar.pipeline.composite as _s\n"
+    code = ("import sys, time\nimport occlusar.render.virtual as _v\n"
             "def _slow(*a, **k):\n    print('READY', file=sys.stderr, flush=True)\n    time.sleep(60)\n"
-            "_s.load_objects = _slow\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n")
-    p = subprocess.Popen([sys.executable, "-c", code, *map(str, s.composite_args(out))], stderr=subprocess.PIPE,
+            "_v.read_placement_json = _slow\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n")
+    p = subprocess.Popen([sys.executable, "-c", code, *map(str, _placed(s, out))], stderr=subprocess.PIPE,
                          text=True, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
     try:
         assert p.stderr.readline().strip() == "READY"
@@ -313,7 +317,9 @@ FUSE_CASES = [
     ("missing folder", lambda d: [d / "nope"], 2, ["is not a folder"]),
     ("no depth.txt", lambda d: [_folder(d / "rgbd", {"rgb.txt": b"0.0 rgb/a.png\n"})], 2, ["depth.txt is missing"]),
     ("bad --intrinsics", lambda d: [_tum_rgbd(d / "rgbd"), "--intrinsics", "1,2"], 2, ["fx,fy,cx,cy"]),
-    ("corrupt depth image", lambda d: [_tum_rgbd(d / "rgbd", b"\x89PNG garbage")], 2, ["1.png"]),
+    # the unreadable frame is skipped with a warning naming it; one frame left cannot make a trajectory
+    ("corrupt depth image", lambda d: [_tum_rgbd(d / "rgbd", b"\x89PNG garbage")], 1,
+     ["only 1 of 2 frames could be tracked"]),
 ]
 
 

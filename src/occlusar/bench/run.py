@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .batch import load_results, run_batch
 from ..atomic import write_json
+from ..errors import InputError
 from .jobs import Job, derive_speed
 from .report import markdown_table, write_html, write_summary
 
@@ -39,7 +40,12 @@ def default_jobs(shared: Path = SHARED, quick: bool = False) -> list[Job]:
 def bench(out: Path, only: list[str] | None = None, quick: bool = False, force: bool = False,
           command: str = "") -> list[dict]:
     """Run (or resume) the benchmark into `out`; print the table; write summary.md and report.html."""
-    jobs = [j for j in default_jobs(quick=quick) if not only or j.name in only]
+    available = default_jobs(quick=quick)
+    unknown = sorted(set(only or ()) - {j.name for j in available})
+    if unknown:  # before anything is written to `out`
+        raise InputError(f"--only {', '.join(unknown)}: no such dataset here (available: "
+                         f"{', '.join(j.name for j in available)})")
+    jobs = [j for j in available if not only or j.name in only]
     run_batch(jobs, out, force=force)
     results = [derive_speed(r) for r in load_results(jobs, out)]
     for r in results:
