@@ -356,6 +356,10 @@ class Workspace:
         enter_stage(name)
         try:
             yield run
+            run.record = self._set_stage(name, asdict(StageRecord(
+                status="done", config=config, inputs=inputs, outputs=_relative(dict(run.outputs), self.root),
+                stats=dict(run.stats), wall_s=round(time.perf_counter() - t0, 3), started=started,
+                versions=library_versions())))
         except BaseException as e:
             self._set_stage(name, asdict(StageRecord(
                 status="failed", config=config, inputs=inputs, started=started, error=one_line_reason(e),
@@ -363,10 +367,6 @@ class Workspace:
             raise
         finally:
             enter_stage(None)
-        run.record = self._set_stage(name, asdict(StageRecord(
-            status="done", config=config, inputs=inputs, outputs=_relative(dict(run.outputs), self.root),
-            stats=dict(run.stats), wall_s=round(time.perf_counter() - t0, 3), started=started,
-            versions=library_versions())))
 
     @contextlib.contextmanager
     def write_lock(self, command: str) -> Iterator[None]:
