@@ -10,6 +10,7 @@ from ..console import summary
 from ..camera import OPENCV, intrinsics_help, parse_intrinsics
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
+from ..sfm.markers import DICTIONARIES as MARKER_DICTIONARIES
 from ..sfm.matching import MATCHERS
 from ..sfm.pipeline import SfmConfig, SfmResult, run_sfm
 from ..workspace import Workspace
@@ -50,16 +51,33 @@ def default_workspace(photos: Path) -> Path:
 @click.option("--align-to", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Known camera centres (JSON {photo: 4x4 world_from_cam} or 'name x y z' lines): the model is "
                    "moved into that frame (metric scale, your axes) before the dense stages.")
+@click.option("--frame", type=click.Choice(["auto", "none"]), default="auto", show_default=True,
+              help="Scene frame: auto = upright (z up, floor at z = 0, x/y along the main wall, origin on the floor "
+                   "under the middle of the scene); none = SfM's own frame. --align-to and --gcp take precedence.")
+@click.option("--marker-size", type=click.FloatRange(0.0, min_open=True), default=None,
+              help="Side in metres of the ArUco markers (black square) in the scene, seen in >= 2 photos: the scene "
+                   "frame is then in metres (else in reconstruction units).")
+@click.option("--marker-dict", type=click.Choice(MARKER_DICTIONARIES), default="4x4_50", show_default=True,
+              help="OpenCV ArUco dictionary of the markers.")
+@click.option("--gcp", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Ground control points: 'name x y z' lines or MicMac DicoAppuisFlottant XML; with --gcp-pixels "
+                   "they fix the whole scene frame.")
+@click.option("--gcp-pixels", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Their pixel measures: 'photo point u v' lines or MicMac SetOfMesureAppuisFlottants XML; pixels "
+                   "of the photo as stored (EXIF rotation not applied), top-left pixel centre at (0, 0).")
 @click.option("--force", is_flag=True, help="Rerun every stage (and accept a workspace of other photos).")
 def command(photos: Path, workspace: Path | None, max_image_size: int, camera_model: str, camera_mode: str,
             intrinsics: str | None, matcher: str, max_features: int, quality: str, max_faces: int, until: str,
-            align_to: Path | None, force: bool) -> None:
+            align_to: Path | None, frame: str, marker_size: float | None, marker_dict: str, gcp: Path | None,
+            gcp_pixels: Path | None, force: bool) -> None:
     """Reconstruct the scene seen in the photos of folder PHOTOS (SfM on the CPU)."""
     ws = Workspace(workspace or default_workspace(photos))
     known_k = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
     cfg = SfmConfig(str(photos.resolve()), max_image_size=max_image_size, camera_model=camera_model.upper(),
                     camera_mode=camera_mode, intrinsics=known_k, matcher=matcher, max_num_features=max_features,
-                    align_to=str(align_to) if align_to else None)
+                    align_to=str(align_to) if align_to else None, frame=frame, marker_size=marker_size or 0.0,
+                    marker_dict=marker_dict, gcp=str(gcp) if gcp else None,
+                    gcp_pixels=str(gcp_pixels) if gcp_pixels else None)
     with ws.write_lock("reconstruct"):
         sfm = run_sfm(ws, cfg, force=force)
         print_sfm_summary(sfm)
@@ -68,6 +86,26 @@ def command(photos: Path, workspace: Path | None, max_image_size: int, camera_mo
             print_dense_summary(ws, dense)
 
     click.echo(f"workspace: {ws.root}")
+
+
+def frame_rows(frame) -> list[tuple[str, str]]:
+    """Summary lines of the scene frame: how up, floor and scale were found, and the units."""
+    st = frame.stats
+    if frame.source in ("auto", "marker"):
+        rows = [("scene frame", f"{frame.source}: up from {st.get('up_source')} (photos' roll spread "
+                                f"{st.get('up_spread_deg', 0):.2f} deg), floor from {st.get('floor_source')} "
+                                f"({st.get('floor_inliers', 0)} points), x/y from {st.get('wall_source')}")]
+        if frame.source == "marker":
+            rows.append(("scale", f"{frame.scale:.5g} m per SfM unit from marker(s) "
+                                  f"{', '.join(map(str, st.get('marker_ids', [])))} (corner reprojection "
+                                  f"{st.get('marker_reprojection_px', 0):.2f} px)"))
+    elif frame.source == "gcp":
+        rows = [("scene frame", f"ground control: {len(st.get('gcp_used', []))} points, RMS residual "
+                                f"{st.get('gcp_rms', 0):.4g}")]
+    else:
+        rows = []
+    rows.append(("units", st.get("units", "metres" if frame.source == "align-to" else "reconstruction units")))
+    return rows
 
 
 def print_sfm_summary(sfm: SfmResult) -> None:
@@ -87,8 +125,9 @@ def print_sfm_summary(sfm: SfmResult) -> None:
         rows.append((f"other model {o['index']}", f"{o['num_registered']} photos: {', '.join(o['registered'])}"))
     for stage, t in sfm.stage_times.items():
         rows.append((f"time {stage}", "skipped (done)" if stage in sfm.skipped_stages else f"{t:.1f} s"))
-    if sfm.alignment.frame.source != "none":
+    if sfm.alignment.frame.source == "align-to":
         a = sfm.alignment
         rows.append(("aligned to reference", f"{a.num_used} photos, scale {a.scale:.4g}, centre RMSE {a.rmse:.3g}"))
+    rows.extend(frame_rows(sfm.alignment.frame))
     rows.append(("model", str(sfm.sparse_dir)))
     summary("SfM", rows)

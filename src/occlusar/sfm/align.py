@@ -9,6 +9,12 @@ of runs with and without a reference.
 
 Modes (`source` in scene_frame.json):
   none      identity: the scene frame is SfM's frame.
+  auto      upright frame estimated from the model (sfm/scene_frame.py): z up, floor at z = 0, x along the
+            dominant wall, origin on the floor under the middle of the scene; metres when `marker_size` is
+            given and an ArUco marker of that size is seen in >= 2 photos (source "marker"; a marker lying
+            flat on the floor also fixes the floor), else reconstruction units.
+  gcp       ground control points (sfm/gcp.py): each point triangulated from its pixel measures with the
+            SfM cameras, the similarity onto their given positions (Umeyama) is the frame.
   align-to  like COLMAP's `model_aligner`: the similarity that best maps the reconstructed camera centres
             onto known reference centres (Umeyama, least squares). The model then has metric scale and the
             reference's axes, so virtual objects modelled in that frame (e.g. the synthetic truth's
@@ -37,7 +43,7 @@ from . import colmap_adapter as colmap
 log = logging.getLogger(__name__)
 
 STAGE = "alignment"
-MODES = ("none", "align-to")
+MODES = ("none", "align-to", "auto", "gcp")
 
 
 @dataclass(frozen=True)
@@ -47,6 +53,14 @@ class AlignConfig:
     reference: str | None = None
     """align-to: path of the reference camera centres (JSON world_from_cam per photo, or `name x y z` lines)."""
     min_images: int = 3
+    marker_size: float = 0.0
+    """auto: side in metres of the ArUco markers in the scene (0: none; the frame stays in model units)."""
+    marker_dict: str = "4x4_50"
+    """auto: OpenCV ArUco dictionary of the markers (sfm/markers.py DICTIONARIES)."""
+    gcp: str | None = None
+    """gcp: control point positions (text `name x y z` or MicMac DicoAppuisFlottant XML)."""
+    gcp_pixels: str | None = None
+    """gcp: their pixel measures (text `photo point u v` or MicMac SetOfMesureAppuisFlottants XML)."""
 
 
 @dataclass(frozen=True)
@@ -136,11 +150,11 @@ def split_similarity(T: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     return s, T[:3, :3] / s, T[:3, 3].copy()
 
 
-def _identity_frame(model, cfg: AlignConfig) -> SceneFrame:
+def _identity_frame(model, cfg: AlignConfig, ws: Workspace | None = None) -> SceneFrame:
     return SceneFrame(np.eye(4), 1.0, "none", {})
 
 
-def _reference_frame(model, cfg: AlignConfig) -> SceneFrame:
+def _reference_frame(model, cfg: AlignConfig, ws: Workspace | None = None) -> SceneFrame:
     if not cfg.reference:
         raise InputError("alignment mode align-to needs a reference file")
     reference = read_reference_centres(cfg.reference)
@@ -150,13 +164,32 @@ def _reference_frame(model, cfg: AlignConfig) -> SceneFrame:
     return SceneFrame(similarity_matrix(s, R, t), s, "align-to", {"num_used": n, "rmse": rmse})
 
 
-_ESTIMATORS: dict[str, Callable] = {"none": _identity_frame, "align-to": _reference_frame}
+def _auto_frame(model, cfg: AlignConfig, ws: Workspace) -> SceneFrame:
+    from .frame_modes import auto_frame
+
+    T, source, stats = auto_frame(model, ws, cfg.marker_size, cfg.marker_dict)
+    return SceneFrame(T, float(np.cbrt(np.linalg.det(T[:3, :3]))), source, stats)
+
+
+def _gcp_frame(model, cfg: AlignConfig, ws: Workspace) -> SceneFrame:
+    from .frame_modes import gcp_frame
+
+    if not cfg.gcp or not cfg.gcp_pixels:
+        raise InputError("ground control needs both --gcp (point positions) and --gcp-pixels (their pixel measures)")
+    T, stats = gcp_frame(model, ws, cfg.gcp, cfg.gcp_pixels)
+    return SceneFrame(T, float(np.cbrt(np.linalg.det(T[:3, :3]))), "gcp", stats)
+
+
+_ESTIMATORS: dict[str, Callable] = {"none": _identity_frame, "align-to": _reference_frame, "auto": _auto_frame,
+                                    "gcp": _gcp_frame}
 
 
 def _inputs(ws: Workspace, cfg: AlignConfig) -> dict:
     inputs = {"mapping": ws.require("mapping", "alignment").fingerprint}
     if cfg.reference:
         inputs["reference"] = fingerprint_files([Path(cfg.reference)])
+    if cfg.mode == "gcp" and cfg.gcp and cfg.gcp_pixels:
+        inputs["gcp"] = fingerprint_files([Path(cfg.gcp), Path(cfg.gcp_pixels)])
     return inputs
 
 
@@ -168,7 +201,7 @@ def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> Align
     with ws.run_stage(STAGE, cfg, _inputs(ws, cfg), force=force) as st:
         if st.skipped:
             return AlignResult(ws.path(st.record.outputs["sparse"]), read_scene_frame(ws), skipped=True)
-        frame = _ESTIMATORS[cfg.mode](colmap.read_model(mapped), cfg)
+        frame = _ESTIMATORS[cfg.mode](colmap.read_model(mapped), cfg, ws)
         s, R, t = split_similarity(frame.scene_from_sfm)
         with atomic_path(ws.sparse_scene_dir) as tmp:
             colmap.transform_model(mapped, tmp, s, R, t)

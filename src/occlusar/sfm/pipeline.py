@@ -45,6 +45,26 @@ class SfmConfig:
     seed: int = 0
     align_to: str | None = None
     """Reference camera centres (see sfm/align.py): the scene frame is theirs (else SfM's own frame)."""
+    frame: str = "auto"
+    """Scene frame without a reference: auto (upright, floor z = 0) or none (SfM's own frame)."""
+    marker_size: float = 0.0
+    """Side in metres of ArUco markers in the scene: the auto frame's scale (0: none)."""
+    marker_dict: str = "4x4_50"
+    gcp: str | None = None
+    """Ground control point positions; with `gcp_pixels` they fix the frame (after `align_to`)."""
+    gcp_pixels: str | None = None
+
+
+def align_config(cfg: SfmConfig) -> AlignConfig:
+    """The alignment stage's mode: --align-to wins, then ground control, then --frame (auto | none)."""
+    if cfg.align_to:
+        return AlignConfig("align-to", str(Path(cfg.align_to).resolve()))
+    if cfg.gcp or cfg.gcp_pixels:
+        return AlignConfig("gcp", gcp=str(Path(cfg.gcp).resolve()) if cfg.gcp else None,
+                           gcp_pixels=str(Path(cfg.gcp_pixels).resolve()) if cfg.gcp_pixels else None)
+    if cfg.frame == "auto":
+        return AlignConfig("auto", marker_size=cfg.marker_size, marker_dict=cfg.marker_dict)
+    return AlignConfig("none")
 
 
 @dataclass(frozen=True)
@@ -97,9 +117,7 @@ def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool) -> SfmResult:
     mapping_cfg = replace(cfg.mapping, refine_focal_length=False) if cfg.intrinsics else cfg.mapping
     mapping = run_mapping(ws, mapping_cfg, features.keypoints, verification.neighbours, force=force)
     force |= note("mapping", mapping)
-    align_cfg = (AlignConfig("align-to", str(Path(cfg.align_to).resolve())) if cfg.align_to
-                 else AlignConfig("none"))
-    alignment = run_alignment(ws, align_cfg, force=force)
+    alignment = run_alignment(ws, align_config(cfg), force=force)
     note("alignment", alignment)
     result = SfmResult(alignment.sparse_dir, len(imported.images), imported.skipped_files, mapping.stats, times, tuple(skipped),
                        matching.matcher, len(cameras.groups), ws.sfm_report_path, alignment)
