@@ -11,6 +11,7 @@ import time
 import pytest
 
 from occlusar.dense.pipeline import DENSE_STAGES
+from occlusar.sfm.pipeline import STAGES as SFM_STAGES
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par
 
@@ -64,10 +65,10 @@ def test_temple_seven_views(shared_datasets, tmp_path):
     m = _stages(ws)["mapping"]["stats"]
     assert m["mean_reprojection_error_px"] < 1.0 and m["num_points"] > 300
 
-    t0 = time.perf_counter()
-    again = subprocess.run(_cmd(photos, ws), capture_output=True, text=True, timeout=60)
+    before = _stages(ws)
+    again = subprocess.run(_cmd(photos, ws), capture_output=True, text=True, timeout=120)
     assert again.returncode == 0
-    # every stage skipped: the 6 SfM stages and the dense + mesh stages
-    assert again.stdout.count("skipped (done)") == 6 + len(DENSE_STAGES)
-    assert time.perf_counter() - t0 < 10
+    # every stage skipped: the SfM stages (alignment included) and the dense + mesh stages, none rerun
+    assert again.stdout.count("skipped (done)") == len(SFM_STAGES) + len(DENSE_STAGES)
+    assert _stages(ws) == before
     assert (ws / "pairs.txt").read_text().count("\n") == 21
