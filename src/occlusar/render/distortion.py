@@ -5,21 +5,15 @@ as the tracker estimates them). `LensWarp` renders onto a pinhole "canvas" that 
 distorted frame once undistorted, and resamples each rendered patch into frame pixels with one
 bilinear `cv2.remap` per patch. The layers are premultiplied by coverage, so bilinear resampling blends
 edges without halos. K is in COLMAP's pixel convention (pixel centre 0.5) like everywhere in occlusar;
-OpenCV's functions get K with cx, cy - 0.5.
+OpenCV's functions get `occlusar.camera.opencv_from_colmap(K)`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..camera import opencv_from_colmap as _cv_K
 from .composite import Occluded
-
-
-def _cv_K(K: np.ndarray) -> np.ndarray:
-    Kc = np.asarray(K, dtype=np.float64).copy()
-    Kc[0, 2] -= 0.5  # COLMAP (pixel centre 0.5) -> OpenCV (pixel centre 0)
-    Kc[1, 2] -= 0.5
-    return Kc
 
 
 def distort_pixels(K: np.ndarray, dist: np.ndarray, uv: np.ndarray) -> np.ndarray:

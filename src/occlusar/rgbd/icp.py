@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from ..camera import OPENCV, Camera
+
 
 def vertex_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(H, W) depth in metres -> (H, W, 3) float32 camera-frame points, zero where depth is 0."""
@@ -107,9 +109,7 @@ def pyramid(depth: np.ndarray, K: np.ndarray, levels: int,
     for lvl in range(levels):
         if lvl:
             d = downsample_depth(d)
-            Kl = Kl.copy()
-            Kl[:2, :2] *= 0.5
-            Kl[:2, 2] = (Kl[:2, 2] + 0.5) * 0.5 - 0.5
+            Kl = Camera.from_K(Kl, convention=OPENCV).scaled_by(0.5).K_opencv
         V = vertex_map(d, Kl)
         out.append((V, normal_map(V, step=fine_step if lvl == 0 else 1), Kl))
     return out

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path, write_json
+from ..camera import colmap_from_opencv, opencv_from_colmap
 from ..console import progress
 from ..errors import InputError
 from ..geometry import invert
@@ -301,8 +302,7 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
             with atomic_path(out / "rgbd" / fname) as tmp:
                 tmp.write_text(hdr + "\n".join(lines) + "\n")
         write_tum(out / "rgbd" / "groundtruth.txt", times, poses)
-        K_cv = K.copy()
-        K_cv[:2, 2] -= 0.5  # Open3D / OpenCV pixel convention (pixel centres at integers), as TUM's own K
+        K_cv = opencv_from_colmap(K)  # Open3D / OpenCV pixel convention (pixel centres at integers), as TUM's own K
         write_json(out / "rgbd" / "intrinsics.json", {"width": w, "height": h, "K": K_cv.tolist(),
                                                       "convention": "OpenCV (pixel centres at integers)",
                                                       "depth_scale": TUM_DEPTH_SCALE, "noise": cfg.rgbd_noise})
@@ -344,8 +344,7 @@ def read_truth(root: str | Path) -> SynthTruth:
     times, poses = read_tum(t / "video_world_from_cam.txt")
     K = {which: np.array(intr[which]["K"], float) for which in ("photos", "video")}
     if str(intr.get("convention", "")).startswith("OpenCV"):  # scenes of early versions: pixel centre at 0
-        for k in K.values():
-            k[:2, 2] += 0.5
+        K = {which: colmap_from_opencv(k) for which, k in K.items()}
     return SynthTruth(K["photos"], (intr["photos"]["width"], intr["photos"]["height"]),
                       {k: np.array(v) for k, v in photos.items()},
                       K["video"], (intr["video"]["width"], intr["video"]["height"]),
