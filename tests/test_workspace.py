@@ -58,9 +58,11 @@ def test_failing_stage_is_recorded_and_rerun(tmp_path):
 
 def test_killed_stage_is_not_done(tmp_path):
     ws = Workspace(tmp_path)
-    ws.begin("mapping", {}, {})
+    held = ws.run_stage("mapping", {}, {})
+    held.__enter__()  # the body runs; the process dies here (held: no clean-up runs)
     assert json.loads(ws.manifest_path.read_text())["stages"]["mapping"]["status"] == "running"
-    assert not Workspace(tmp_path).is_done("mapping", {}, {})
+    with Workspace(tmp_path).run_stage("mapping", {}, {}) as st:
+        assert not st.skipped
 
 
 def test_records_of_other_processes_are_kept(tmp_path):

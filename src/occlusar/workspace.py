@@ -408,27 +408,6 @@ class Workspace:
             fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
 
-    # Step-by-step protocol for code not yet on run_stage (same records, same merge).
-    def is_done(self, name: str, config: Any, inputs: Mapping) -> bool:
-        return self._skippable(name, config_dict(config), json.loads(json.dumps(dict(inputs), default=_default))) is not None
-
-    def begin(self, name: str, config: Any, inputs: Mapping) -> float:
-        self._set_stage(name, asdict(StageRecord(
-            status="running", config=config_dict(config), inputs=json.loads(json.dumps(dict(inputs), default=_default)),
-            started=time.strftime("%Y-%m-%dT%H:%M:%S"))))
-        return time.perf_counter()
-
-    def finish(self, name: str, t0: float, outputs: Mapping, stats: Mapping | None = None) -> StageRecord:
-        rec = dict(self._manifest["stages"][name])
-        rec.update(status="done", outputs=_relative(dict(outputs), self.root), stats=dict(stats or {}),
-                   wall_s=round(time.perf_counter() - t0, 3), versions=library_versions())
-        return self._set_stage(name, rec)
-
-    def fail(self, name: str, t0: float, error: str) -> None:
-        rec = self._manifest["stages"].get(name)
-        if rec is not None:
-            self._set_stage(name, dict(rec, status="failed", error=error, wall_s=round(time.perf_counter() - t0, 3)))
-
     def invalidate(self, names: Iterable[str]) -> None:
         """Forget the records of stages (e.g. downstream of a forced rerun)."""
         names = list(names)

@@ -68,3 +68,30 @@ def test_non_overlapping_photos_then_other_photo_set(tmp_path):
     assert rc == 2 and "belongs to another photos set" in _error_line(err)
     after = json.loads((ws / "manifest.json").read_text())
     assert after == manifest and (ws / "database.db").exists()
+
+
+_HOLDER = """
+import sys, time
+from occlusar.workspace import Workspace
+with Workspace(sys.argv[1]).write_lock("reconstruct"):
+    print("locked", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_second_reconstruct_on_a_workspace_is_refused(tmp_path):
+    photos = tmp_path / "p"
+    photos.mkdir()
+    for i in range(2):
+        _noise(photos / f"{i}.jpg", i)
+    ws = tmp_path / "ws"
+    holder = subprocess.Popen([sys.executable, "-c", _HOLDER, str(ws)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        rc, _, err = _run(photos, "-w", ws)
+        line = _error_line(err)
+        assert rc == 2 and f"is being written by occlusar reconstruct (pid {holder.pid}, since" in line
+        assert not (ws / "manifest.json").exists()  # the refused run wrote nothing
+    finally:
+        holder.kill()
+        holder.wait()
