@@ -55,7 +55,8 @@ def main() -> None:
     from occlusar.dense.pipeline import run_dense
     from occlusar.geometry import camera_center, invert, rotation_error_deg, se3, umeyama
     from occlusar.metrics import boundary_iou, pooled_iou
-    from occlusar.render.stage import CompositeConfig, run_composite
+    from occlusar.pipeline.composite import run_composite
+    from occlusar.render.config import CompositeConfig
     from occlusar.render.virtual import Placement
     from occlusar.sfm.colmap_adapter import read_model
     from occlusar.sfm.pipeline import SfmConfig, run_sfm

@@ -72,7 +72,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from occlusar.render.composite import OcclusionRenderer
-    from occlusar.render.stage import CompositeConfig, run_composite
+    from occlusar.pipeline.composite import run_composite
+    from occlusar.render.config import CompositeConfig
     from occlusar.synth.generate import SynthConfig, generate_scene
     from occlusar.workspace import Workspace
 

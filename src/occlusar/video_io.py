@@ -1,21 +1,32 @@
-"""Reading frames from a video file or a folder of images, and writing H.264 video atomically.
+"""Frames in and out: a video file or a folder of images to read; H.264 files and PNG folders to write.
 
-Frames are RGB uint8 arrays (H, W, 3). Times are in seconds from the first frame.
+Frames are RGB uint8 arrays (H, W, 3). Times are in seconds from the first frame. Every writer works
+under a temporary name (`occlusar.atomic`, carrying the writer's pid) renamed into place when complete;
+`claim_output` refuses, before any work, an output path whose present content the command did not write,
+and removes what a killed run of it left beside that path.
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Literal
 
 import numpy as np
 
+from .atomic import atomic_path, remove, tmp_sibling
 from .errors import InputError
+
+log = logging.getLogger(__name__)
 
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm"}
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+FRAME_FILE = re.compile(r"^\d{6}\.png$")
+"""Names of the PNG frames and masks the writers here produce: 000000.png, 000001.png, ..."""
 
 
 @dataclass
@@ -120,7 +131,7 @@ class VideoWriter:
 
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(f".tmp-{self.path.stem}{self.path.suffix or '.mp4'}")
+        self.tmp = tmp_sibling(self.path)  # the name's suffix stays last: PyAV picks the container by it
         try:
             self._c = av.open(str(self.tmp), mode="w")
         except Exception as e:
@@ -160,3 +171,201 @@ class VideoWriter:
             self.close()
         else:
             self.abort()
+
+
+def is_rgbd_folder(path: Path) -> bool:
+    """An RGB-D sequence: a folder with depth.txt (TUM) or color/ and depth/ subfolders."""
+    path = Path(path)
+    return path.is_dir() and ((path / "depth.txt").is_file() or
+                              ((path / "color").is_dir() and (path / "depth").is_dir()))
+
+
+def is_video_path(path: Path) -> bool:
+    """True when `path` names a video file by its suffix (the writers' choice: else a PNG folder)."""
+    return Path(path).suffix.lower() in VIDEO_SUFFIXES
+
+
+def _mask_png_params() -> list[int]:
+    """No row filter, run-length zlib: a 720p mask in about half the time of the default filters."""
+    import cv2
+
+    return [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
+            cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+
+
+class PngFolder:
+    """A folder of 000000.png, 000001.png ... written under a temporary name, renamed into place on close.
+
+    `write(image)` takes RGB (H, W, 3) or grey (H, W) uint8. Use as a context manager: on an exception
+    the partial folder is removed and an existing folder at `path` is left as it was.
+    """
+
+    def __init__(self, path: str | os.PathLike, fast: bool = False):
+        self.path = Path(path)
+        self._params = _mask_png_params() if fast else []
+        self._stack = contextlib.ExitStack()
+        self.n = 0
+
+    def __enter__(self):
+        self.folder = self._stack.enter_context(atomic_path(self.path))
+        self.folder.mkdir(parents=True)
+        return self
+
+    def write(self, image: np.ndarray) -> None:
+        import cv2
+
+        img = image[..., ::-1] if image.ndim == 3 else image  # cv2 writes BGR
+        if not cv2.imwrite(str(self.folder / f"{self.n:06d}.png"), img, self._params):
+            raise OSError(f"cannot write {self.folder / f'{self.n:06d}.png'}")
+        self.n += 1
+
+    def __exit__(self, *exc):
+        return self._stack.__exit__(*exc)
+
+
+class FrameSink:
+    """Composited frames out: an H.264 file for a video suffix (.mp4 ...), else a folder of PNG frames."""
+
+    def __init__(self, path: str | os.PathLike, fps: float, width: int, height: int, preset: str = "superfast"):
+        self.path = Path(path)
+        self._sink = (VideoWriter(self.path, fps, width, height, preset=preset) if is_video_path(self.path)
+                      else PngFolder(self.path))
+
+    def __enter__(self):
+        self._sink = self._sink.__enter__()
+        return self
+
+    def write(self, rgb: np.ndarray) -> None:
+        self._sink.write(rgb)
+
+    def __exit__(self, *exc):
+        return self._sink.__exit__(*exc)
+
+
+# ---- output paths: refuse what the command did not write ------------------------------------------
+
+OutputKind = Literal["video", "frames", "masks", "poses"]
+_LEFTOVER = r"^\.tmp-(\d+)-[0-9a-f]{8}-"
+
+
+def output_kind(path: Path) -> OutputKind:
+    """"video" for a video suffix, else "frames" (a PNG folder)."""
+    return "video" if is_video_path(path) else "frames"
+
+
+def claim_output(path: str | os.PathLike, kind: OutputKind, what: str, overwrite: bool = False,
+                 inputs: tuple = (), written_before: bool = False) -> None:
+    """Check before any work that writing `path` loses nothing the command did not write; InputError if not.
+
+    A missing path is fine. An existing one is refused unless `overwrite` (or `written_before`: the
+    caller's own record says it wrote this path), and even then only when it holds nothing but the
+    kind of file written here (a folder of 000000.png... for frames and masks, a
+    video file for a video, a TUM text file for poses). The current folder, a folder above it, a
+    workspace, and any of `inputs` (or a folder holding one) are always refused. Temporaries that a
+    killed run left beside `path` (`.tmp-<pid>-...-NAME` of a dead process, holding only that kind of
+    file) are removed first.
+    """
+    path = Path(path)
+    remove_leftovers(path, kind)
+    full = path.resolve()
+    if full == Path.cwd().resolve() or full in Path.cwd().resolve().parents:
+        raise InputError(f"{what} {path} is the current folder (or one above it); give a new name")
+    for inp in inputs:
+        if inp is None:
+            continue
+        inp = Path(inp).resolve()
+        if full == inp or full in inp.parents:
+            raise InputError(f"{what} {path} is (or holds) an input of this command; give another name")
+    if not path.exists() and not path.is_symlink():
+        _check_parent_writable(path, what)
+        return
+    if (path / "manifest.json").is_file():
+        raise InputError(f"{what} {path} is a workspace; give a new name")
+    if kind in ("frames", "masks"):
+        if not path.is_dir() or path.is_symlink():
+            raise InputError(f"{what} {path} exists and is not a folder; give a new folder name "
+                             f"(or a .mp4 name for a video)" if kind == "frames" else
+                             f"{what} {path} exists and is not a folder; give a new folder name")
+        entries = list(path.iterdir())
+        if not entries:
+            return
+        foreign = [e.name for e in entries if not (e.is_file() and FRAME_FILE.match(e.name))]
+        if foreign:
+            raise InputError(f"{what} {path} holds files this command did not write ({foreign[0]}"
+                             f"{', ...' if len(foreign) > 1 else ''}); give a new or empty folder")
+        if not (overwrite or written_before):
+            raise InputError(f"{what} {path} already holds {len(entries)} PNG files; pass --overwrite to "
+                             "replace them, or give a new folder")
+        return
+    if path.is_dir():
+        raise InputError(f"{what} {path} is a folder; give a file name")
+    if not (overwrite or written_before):
+        raise InputError(f"{what} {path} exists; pass --overwrite to replace it, or give a new name")
+    if kind == "video" and not is_video_path(path):
+        raise InputError(f"{what} {path} is not a video file; give a new name")
+    if kind == "poses" and not _looks_like_tum(path):
+        raise InputError(f"{what} {path} is not a TUM poses file; give a new name")
+
+
+def remove_leftovers(path: str | os.PathLike, kind: OutputKind) -> list[Path]:
+    """Remove the temporaries of `path` that a killed run left beside it (dead writer, our kind only)."""
+    path = Path(path)
+    parent = path.parent
+    if not parent.is_dir():
+        return []
+    pattern = re.compile(_LEFTOVER + re.escape(path.name) + "$")
+    removed = []
+    for p in parent.iterdir():
+        m = pattern.match(p.name)
+        if not m or _alive(int(m.group(1))):
+            continue
+        if p.is_dir() and not p.is_symlink():
+            if any(not (e.is_file() and FRAME_FILE.match(e.name)) for e in p.iterdir()):
+                continue  # not only what the writers here produce: leave it
+        elif kind in ("frames", "masks"):
+            continue
+        remove(p)
+        removed.append(p)
+        log.info("removed %s, left by an interrupted run", p)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _check_parent_writable(path: Path, what: str) -> None:
+    """InputError unless `path` can be created: its nearest existing ancestor is a writable folder.
+
+    Creates nothing (a command failing later leaves no empty folder behind)."""
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"cannot write {what} {path}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write {what} {path}: {parent} is not writable")
+
+
+def _looks_like_tum(path: Path) -> bool:
+    """Every line is blank, a # comment or 8 numbers (nan allowed): what `write_tum` writes."""
+    try:
+        with open(path, "r", encoding="utf-8") as f:
+            for line in f:
+                parts = line.split()
+                if not parts or parts[0].startswith("#"):
+                    continue
+                if len(parts) != 8:
+                    return False
+                [float(v) for v in parts]
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return True

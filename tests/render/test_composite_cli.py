@@ -153,7 +153,7 @@ def test_frame_folder_in_frame_folder_out(scene, tmp_path, capsys):
 
 def test_rgbd_folder_dispatches_to_the_rgbd_compositor(scene, tmp_path, monkeypatch, capsys):
     import occlusar.rgbd.composite as rc
-    from occlusar.render.stage import is_rgbd_folder
+    from occlusar.video_io import is_rgbd_folder
 
     d, ws, _ = scene
     tum = tmp_path / "tum"
@@ -165,9 +165,12 @@ def test_rgbd_folder_dispatches_to_the_rgbd_compositor(scene, tmp_path, monkeypa
     assert is_rgbd_folder(tum) and is_rgbd_folder(redwood) and not is_rgbd_folder(d) and not is_rgbd_folder(tum / "rgb")
     seen = {}
 
-    def fake(**kw):  # records what the dispatcher hands over (the RGB-D path has its own tests)
-        seen.update(kw)
-        return rc.RGBDCompositeResult(kw["output"], None, None, {"frames": 0})
+    def fake(ws, cfg, **kw):  # records what the dispatcher hands over (the RGB-D path has its own tests)
+        from occlusar.render.config import CompositeResult
+        from occlusar.render.outputs import load_objects
+
+        seen.update(cfg=cfg, virtual=load_objects(cfg))
+        return CompositeResult(cfg.output, None, None, None, {"frames": 0, "lost_frames": 0, "fps": 0, "wall_s": 0})
 
     monkeypatch.setattr(rc, "run_rgbd_composite", fake)
     with pytest.raises(SystemExit) as e:
@@ -176,4 +179,4 @@ def test_rgbd_folder_dispatches_to_the_rgbd_compositor(scene, tmp_path, monkeypa
         raise SystemExit(0)
     assert e.value.code == 0, capsys.readouterr().err
     (obj,) = seen["virtual"]
-    assert np.allclose(obj.world_from_object[:3, 3], [1, 2, 3]) and seen["depth_bias"].rel == 0.02
+    assert np.allclose(obj.world_from_object[:3, 3], [1, 2, 3]) and seen["cfg"].depth_bias_rel == 0.02

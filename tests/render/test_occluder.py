@@ -1,9 +1,9 @@
-"""The occluder mesh decimation of the composite stage."""
+"""The occluder: decimation of the scene mesh for the depth mask, and its cache in the workspace."""
 
 import numpy as np
 import trimesh
 
-from occlusar.render.stage import decimate_occluder
+from occlusar.render.occluder import decimate_occluder
 
 
 def test_decimation_keeps_the_surface_and_the_face_budget():
@@ -25,7 +25,7 @@ def test_small_meshes_and_zero_budget_are_left_alone():
 
 
 def test_the_decimated_occluder_is_cached_per_mesh_file_and_rebuilt_for_a_new_one(tmp_path, monkeypatch):
-    import occlusar.render.stage as stage
+    import occlusar.render.occluder as stage
     from occlusar.workspace import Workspace
 
     ws = Workspace(tmp_path / "ws")

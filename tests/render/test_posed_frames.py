@@ -5,7 +5,7 @@ import threading
 import numpy as np
 import pytest
 
-from occlusar.render.stage import TIMED, _PosedFrames
+from occlusar.render.threads import TIMED, PosedFrames
 
 
 class Frames:
@@ -30,7 +30,7 @@ class Poses:
 def test_frames_come_in_order_with_their_poses_from_another_thread():
     sec = dict.fromkeys(TIMED, 0.0)
     poses = Poses()
-    with _PosedFrames(Frames(), poses, sec) as posed:
+    with PosedFrames(Frames(), poses, sec) as posed:
         out = list(posed)
     assert [o[0] for o in out] == list(range(50))
     assert all(o[2][0, 0, 0] == o[0] for o in out)
@@ -42,14 +42,14 @@ def test_frames_come_in_order_with_their_poses_from_another_thread():
 
 def test_an_error_in_the_thread_is_raised_by_the_iteration():
     with pytest.raises(RuntimeError, match="frame 5"):
-        with _PosedFrames(Frames(), Poses(fail_at=5), dict.fromkeys(TIMED, 0.0)) as posed:
+        with PosedFrames(Frames(), Poses(fail_at=5), dict.fromkeys(TIMED, 0.0)) as posed:
             for _ in posed:
                 pass
 
 
 def test_leaving_early_stops_the_thread():
     poses = Poses()
-    pf = _PosedFrames(Frames(), poses, dict.fromkeys(TIMED, 0.0), depth=2)
+    pf = PosedFrames(Frames(), poses, dict.fromkeys(TIMED, 0.0), depth=2)
     with pf as posed:
         for i, *_ in posed:
             if i == 3:

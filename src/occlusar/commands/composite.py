@@ -9,6 +9,7 @@ import click
 from ..camera import COLMAP, intrinsics_help
 from ..console import summary
 from ..errors import InputError
+from ..render.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES
 
 
 @click.command("composite")
@@ -35,7 +36,7 @@ from ..errors import InputError
 @click.option("--placement", type=click.Path(path_type=Path),
               help="JSON placement (one for all, or keyed by OBJ file name); composes with the options above.")
 @click.option("--no-occlusion", is_flag=True, help="Draw the objects over everything (baseline).")
-@click.option("--depth-bias", type=float, default=0.005, show_default=True,
+@click.option("--depth-bias", type=float, default=DEFAULT_DEPTH_BIAS, show_default=True,
               help="Relative depth bias: virtual wins where Z_v < Z_real*(1+bias) (no z-fighting on contact).")
 @click.option("--depth-bias-abs", type=float, default=0.0, show_default=True,
               help="Absolute depth bias in reconstruction units, added to the relative one.")
@@ -43,57 +44,76 @@ from ..errors import InputError
               show_default=True, help="depth-mask: scene drawn with the objects as a depth mask (anti-aliased "
               "occlusion edges; one pass, the faster); depth-test: scene depth compared per pixel (a second "
               "pass, one sample per pixel; needed for an absolute depth bias).")
-@click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of a folder of frames.")
-@click.option("--occluder-faces", type=int, default=60_000, show_default=True,
+@click.option("--fps", type=float, help="Frame rate of a folder of frames [default: 30]; for an RGB-D folder, "
+              "of the output [default: from its timestamps].")
+@click.option("--occluder-faces", type=int, default=DEFAULT_OCCLUDER_FACES, show_default=True,
               help="Decimate the scene mesh to at most this many triangles for the depth mask (0 = as it is).")
 @click.option("--preset", "encoder_preset", type=click.Choice(["ultrafast", "superfast", "veryfast", "faster",
               "fast", "medium", "slow"]), default="superfast", show_default=True,
               help="libx264 preset of the output video (CRF 18): faster presets write larger files.")
+@click.option("--estimate-focal", is_flag=True, help="Fit the video's focal length on its first frames before "
+              "tracking (another camera or zoom than the photos); not with --intrinsics or --poses-in.")
+@click.option("--overwrite", is_flag=True, help="Replace existing outputs (only files of the kinds this command "
+              "writes: a video, PNG frames or masks, a TUM poses file; anything else is still refused).")
 @click.option("--force", is_flag=True, help="Redo even if the same composite was already made.")
 def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, compare, intrinsics, mesh,
             position, rotation, scale, placement, no_occlusion, depth_bias, depth_bias_abs, occlusion_pass, fps,
-            occluder_faces, encoder_preset, force):
+            occluder_faces, encoder_preset, estimate_focal, overwrite, force):
     """Composite virtual OBJ objects into VIDEO, occluded by the reconstructed scene (depth only).
 
     VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
     is composited with its sensor depth as the occluder.
     """
-    from ..render.composite import DepthBias
-    from ..render.stage import CompositeConfig, is_rgbd_folder, run_composite
+    from ..pipeline.composite import run_composite
+    from ..render.config import CompositeConfig
+    from ..video_io import is_rgbd_folder
     from ..workspace import Workspace
 
     virtual = [Path(v) for v in virtual]
-    placements = _placements(virtual, position, rotation, scale, placement)
-    if is_rgbd_folder(video):
-        return _rgbd(video, virtual, placements, workspace, output, masks_dir, poses_out, compare, force,
-                     DepthBias(depth_bias_abs, depth_bias))
-    cfg = CompositeConfig(video=video, virtual=virtual, output=output, placements=placements,
+    cfg = CompositeConfig(video=video, virtual=virtual, output=output,
+                          placements=_placements(virtual, position, rotation, scale, placement),
                           masks_dir=masks_dir, poses_out=poses_out, compare=compare, poses_in=poses_in,
-                          intrinsics=intrinsics, mesh=mesh, occlusion=not no_occlusion,
-                          depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
+                          intrinsics=intrinsics, estimate_focal=estimate_focal, mesh=mesh,
+                          occlusion=not no_occlusion, depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
                           occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset,
-                          occluder_faces=occluder_faces)
-    if not Path(workspace).is_dir():  # fail before creating a folder that would hold nothing
-        if mesh is None and not no_occlusion:
-            raise InputError(f"workspace {workspace} does not exist, so it has no scene mesh: run `occlusar "
-                             "reconstruct` first, or pass --mesh")
-        if poses_in is None:
-            raise InputError(f"workspace {workspace} does not exist, so there is no reconstruction to track "
-                             "against: run `occlusar reconstruct` first, or pass --poses-in")
-    ws = Workspace(workspace)
-    res = run_composite(ws, cfg, force=force)
+                          occluder_faces=occluder_faces, overwrite=overwrite)
+    _check_workspace(Path(workspace), cfg, is_rgbd_folder(video))
+    res = run_composite(Workspace(workspace), cfg, force=force)
+    _summary(res)
+
+
+def _check_workspace(workspace: Path, cfg, rgbd: bool) -> None:
+    """Fail before creating a workspace folder that would hold nothing."""
+    if workspace.is_dir():
+        return
+    if rgbd:
+        raise InputError(f"workspace {workspace} does not exist: run `occlusar fuse {cfg.video} -w {workspace}` "
+                         "first")
+    if cfg.mesh is None and cfg.occlusion:
+        raise InputError(f"workspace {workspace} does not exist, so it has no scene mesh: run `occlusar "
+                         "reconstruct` first, or pass --mesh")
+    if cfg.poses_in is None:
+        raise InputError(f"workspace {workspace} does not exist, so there is no reconstruction to track "
+                         "against: run `occlusar reconstruct` first, or pass --poses-in")
+
+
+def _summary(res) -> None:
     s = res.stats
-    sec = s["seconds"]
-    rows = [("frames", s["frames"]), ("frames without pose (passed through)", s["lost_frames"]),
-            ("frames with objects in view", s["frames_with_objects_in_view"]),
-            ("occlusion", s["occlusion_pass"]), ("speed", f"{s['fps']} fps ({s['wall_s']} s)"),
-            ("time split (s)", ", ".join(f"{k} {v}" for k, v in sec.items())),
-            ("output", res.output)]
+    rows = [tuple(s["pose_summary"])] if "pose_summary" in s else []
+    rows += [("frames", s["frames"]), ("frames without pose (passed through)", s["lost_frames"]),
+             ("frames with virtual pixels visible", s.get("frames_with_visible_objects", "-")),
+             ("occlusion", s.get("occlusion_pass", "-")), ("speed", f"{s['fps']} fps ({s['wall_s']} s)")]
+    if "seconds" in s:
+        rows.append(("time split (s)", ", ".join(f"{k} {v}" for k, v in s["seconds"].items())))
+    rows.append(("output", res.output))
     rows += [(k, v) for k, v in (("masks", res.masks_dir), ("poses", res.poses_out),
                                  ("comparison", res.compare)) if v is not None]
-    if s["objects_never_in_view"]:
+    if s.get("objects_never_in_view"):
         rows.append(("WARNING outside every frame", ", ".join(s["objects_never_in_view"])))
-    summary("composite", rows)
+    rows += [("WARNING", w) for w in s.get("warnings", [])]
+    title = "composite" + (" (RGB-D, sensor depth)" if s.get("rgbd") else "") + (" (skipped: unchanged)"
+                                                                                   if res.skipped else "")
+    summary(title, rows)
 
 
 def _per_object(values: tuple, n: int, what: str) -> list:
@@ -123,19 +143,3 @@ def _placements(virtual, position, rotation, scale, placement_json):
             opt = Placement(matrix=tuple(map(tuple, opt.world_from_object() @ b.world_from_object())))
         out.append(opt)
     return out
-
-
-def _rgbd(video, virtual, placements, workspace, output, masks_dir, poses_out, compare, force, bias):
-    """An RGB-D folder: composite with its sensor depth as Z_real (occlusar.rgbd.composite)."""
-    try:
-        from ..rgbd.composite import run_rgbd_composite
-    except ImportError as e:
-        raise InputError(f"{video} is an RGB-D sequence, but RGB-D compositing (occlusar.rgbd.composite) "
-                         "is not available in this build") from e
-    from ..render.virtual import load_virtual
-
-    objects = [load_virtual(p, pl) for p, pl in zip(virtual, placements)]
-    res = run_rgbd_composite(video=video, virtual=objects, workspace=workspace, output=output,
-                             masks_dir=masks_dir, poses_out=poses_out, compare=compare, force=force,
-                             depth_bias=bias)
-    summary("composite (RGB-D, sensor depth)", [(k, v) for k, v in res.stats.items()] + [("output", res.output)])

@@ -12,36 +12,24 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..atomic import atomic_path
 from ..console import progress
-from ..errors import InputError
+from ..errors import InputError, StageFailed
 from ..geometry import invert
 from ..poses_io import read_tum, write_tum
 from ..render.composite import DepthBias, OcclusionRenderer, composite_frame
-from ..render.virtual import VirtualObject, load_virtual
-from ..video_io import VideoWriter
-from ..workspace import Workspace
+from ..render.config import CompositeConfig, CompositeResult
+from ..render.outputs import claim_outputs, load_objects, stage_config, written_list
+from ..video_io import FrameSink, PngFolder
+from ..workspace import Workspace, fingerprint_files
 from .fuse import STAGE as FUSE_STAGE
 from .io import FrameError, RGBDSequence, open_rgbd
 
 log = logging.getLogger(__name__)
-VIDEO_SUFFIXES = {".mp4", ".mov", ".mkv", ".avi"}
-
-
-@dataclass(frozen=True)
-class RGBDCompositeResult:
-    """Where the outputs went and per-run figures."""
-
-    output: Path
-    masks_dir: Path | None
-    poses_out: Path | None
-    stats: dict
 
 
 def sequence_of_workspace(rgbd_folder: Path, ws: Workspace) -> RGBDSequence:
@@ -97,54 +85,123 @@ def real_depth_with_holes_filled(sensor_depth: np.ndarray, mesh_depth: np.ndarra
     return np.where(holes, fill, sensor).astype(np.float32)
 
 
-def run_rgbd_composite(video: Path, virtual: list, workspace, output: Path, masks_dir: Path | None = None,
-                       poses_out: Path | None = None, compare: Path | None = None, force: bool = False,
-                       depth_bias: DepthBias = DepthBias(), fill_holes: bool = True, renderer=None
-                       ) -> RGBDCompositeResult:
-    """Composite `virtual` (OBJ paths or VirtualObjects) into the RGB-D sequence `video`, occluded by its depth.
+STAGE = "rgbd_composite"
 
-    `workspace` is a Workspace (or its folder) holding a finished `fuse`. Writes `output` (.mp4, or a folder
-    of PNG frames), `masks_dir/000000.png ...` (255 where a virtual pixel is visible) and `poses_out` (TUM).
+REFUSED = {"intrinsics": "--intrinsics: an RGB-D folder is drawn with the camera `fuse` used (give --intrinsics "
+                         "to `occlusar fuse`)",
+           "estimate_focal": "--estimate-focal: an RGB-D folder is drawn with the camera `fuse` used, and tracked "
+                             "by `fuse`, not by the model tracker"}
+"""Composite options the RGB-D path cannot honour, with the one-line reason given when they are set."""
+
+
+def check_options(cfg: CompositeConfig) -> None:
+    """InputError naming the first composite option this path cannot honour (see REFUSED)."""
+    for key, why in REFUSED.items():
+        if getattr(cfg, key):
+            raise InputError(f"{why}; drop it for {cfg.video}")
+    if cfg.occlusion_pass != "depth-mask":
+        log.info("an RGB-D folder is occluded per pixel by its sensor depth; --occlusion-pass is not used")
+
+
+def run_rgbd_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, renderer=None) -> CompositeResult:
+    """Composite cfg's virtual objects into the RGB-D sequence `cfg.video`, occluded by its sensor depth.
+
+    `ws` holds a finished `fuse` (layout, intrinsics, trajectory, fused mesh). Poses: `cfg.poses_in`
+    (TUM, matched by timestamp) or the fused trajectory. Z_real: the sensor depth, its holes filled from
+    `cfg.mesh` or the fused mesh (decimated to `cfg.occluder_faces`); `cfg.occlusion` False draws over
+    everything. Writes cfg.output (.mp4, or a folder of PNG frames), masks, poses and a without | with
+    occlusion comparison, recorded as the workspace's "rgbd_composite" stage.
     """
-    ws = workspace if isinstance(workspace, Workspace) else Workspace(workspace)
-    if compare is not None:
-        log.warning("--compare is not supported for RGB-D input; ignored")
-    seq = sequence_of_workspace(Path(video), ws)
-    times, wfc = read_tum(ws.trajectory_path)
+    check_options(cfg)
+    seq = sequence_of_workspace(Path(cfg.video), ws)
+    objects = load_objects(cfg)
+    mesh_path = _mesh_path(ws, cfg)
+    claim_outputs(ws, cfg, mesh_path, STAGE)
+    inputs = {"sequence": seq.fingerprint(), "virtual": fingerprint_files(
+        [f for p in cfg.virtual for f in Path(p).parent.iterdir() if f.is_file()]),
+        "poses": fingerprint_files([Path(cfg.poses_in) if cfg.poses_in else ws.trajectory_path]),
+        "mesh": fingerprint_files([mesh_path] if mesh_path else [])}
+    written = written_list(ws, STAGE, cfg)
+    with ws.run_stage(STAGE, stage_config(cfg), inputs, force=force) as st:
+        if st.skipped:
+            log.info("composite (RGB-D): unchanged inputs and options, outputs kept (use --force to redo)")
+            rec = st.record
+            return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, rec.stats, True)
+        st.stats = {**_composite(ws, cfg, seq, objects, mesh_path, renderer), "written": written}
+        st.outputs = {k: Path(getattr(cfg, a)).resolve() for k, a in
+                      (("output", "output"), ("masks_dir", "masks_dir"), ("poses_out", "poses_out"),
+                       ("compare", "compare")) if getattr(cfg, a) is not None}
+    return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, st.stats)
+
+
+def _composite(ws: Workspace, cfg: CompositeConfig, seq: RGBDSequence, objects, mesh_path, renderer) -> dict:
+    from ..render.occluder import load_occluder
+
+    times, wfc = read_tum(Path(cfg.poses_in) if cfg.poses_in else ws.trajectory_path)
     poses = poses_for_frames(seq, times, wfc)
-    objects = [v if isinstance(v, VirtualObject) else load_virtual(v) for v in virtual]
-    mesh = _load_mesh(ws) if fill_holes else None
-    occ = OcclusionRenderer(seq.K_opencv, seq.width, seq.height, objects, scene_mesh=mesh, renderer=renderer)
-    stats = {"frames": 0, "frames_without_pose": 0, "unusable_frames": 0, "frames_with_objects_in_view": 0,
-             "hole_pixels_filled": 0}
+    mesh = None
+    if cfg.occlusion and mesh_path is not None:
+        mesh = load_occluder(ws, mesh_path, cfg.occluder_faces)[0]
+    bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
+    # the sequence's K is in OpenCV's pixel convention (TUM, Open3D); the renderer takes COLMAP's
+    occ = OcclusionRenderer(seq.K_colmap, seq.width, seq.height, objects, scene_mesh=mesh,
+                            renderer=renderer)
+    stats = {"rgbd": True, "frames": 0, "frames_with_pose": 0, "lost_frames": 0, "unusable_frames": 0,
+             "frames_with_objects_in_view": 0, "frames_with_visible_objects": 0, "hole_pixels_filled": 0,
+             "occlusion": cfg.occlusion}
+    fps = cfg.fps or _fps(seq)
     t0 = time.perf_counter()
     try:
         with contextlib.ExitStack() as stack:
-            write = _frame_sink(stack, Path(output), _fps(seq), seq.width, seq.height)
-            mdir = None
-            if masks_dir is not None:
-                mdir = stack.enter_context(atomic_path(Path(masks_dir)))
-                mdir.mkdir(parents=True)
-            for i, (frame, world_from_cam) in enumerate(progress(list(zip(seq.frames, poses)), total=len(seq),
-                                                                 desc="composite", unit="frame")):
-                out, mask = _one_frame(seq, frame, world_from_cam, occ, depth_bias, stats)
-                write(out)
-                if mdir is not None:
-                    cv2.imwrite(str(mdir / f"{i:06d}.png"), mask, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            out = stack.enter_context(FrameSink(cfg.output, fps, seq.width, seq.height, cfg.encoder_preset))
+            cmp = (stack.enter_context(FrameSink(cfg.compare, fps, 2 * seq.width, seq.height, cfg.encoder_preset))
+                   if cfg.compare else None)
+            masks = stack.enter_context(PngFolder(cfg.masks_dir, fast=True)) if cfg.masks_dir else None
+            for frame, world_from_cam in progress(list(zip(seq.frames, poses)), total=len(seq), desc="composite",
+                                                  unit="frame"):
+                rgb, mask, plain = _one_frame(seq, frame, world_from_cam, occ, bias, stats, cfg.occlusion,
+                                              cmp is not None)
+                out.write(rgb)
+                if cmp is not None:
+                    cmp.write(np.concatenate([plain, rgb], axis=1))
+                if masks is not None:
+                    masks.write(mask)
                 stats["frames"] += 1
+                stats["frames_with_visible_objects"] += bool(mask.any())
+            stats["lost_frames"] = stats["frames"] - stats["frames_with_pose"]
+            if stats["frames"] and stats["frames_with_pose"] == 0:
+                raise StageFailed(f"0/{stats['frames']} frames of {cfg.video} have a pose in "
+                                  f"{cfg.poses_in or ws.trajectory_path} (matched by timestamp): nothing to composite")
     finally:
         occ.close()
-    if poses_out is not None:
-        write_tum(poses_out, np.array([f.timestamp for f in seq.frames]), poses)
+    if cfg.poses_out is not None:
+        write_tum(cfg.poses_out, np.array([f.timestamp for f in seq.frames]), poses)
     wall = time.perf_counter() - t0
-    stats.update(wall_s=round(wall, 2), fps=round(stats["frames"] / max(wall, 1e-9), 2))
-    log.info("composite (RGB-D, sensor depth): %d frames, %d without pose, %d with objects in view, %.1f fps -> %s",
-             stats["frames"], stats["frames_without_pose"], stats["frames_with_objects_in_view"], stats["fps"], output)
-    return RGBDCompositeResult(Path(output), Path(masks_dir) if masks_dir else None,
-                               Path(poses_out) if poses_out else None, stats)
+    stats.update(wall_s=round(wall, 2), fps=round(stats["frames"] / max(wall, 1e-9), 2),
+                 pose_summary=["frames with a pose", f"{stats['frames_with_pose']}/{stats['frames']}"],
+                 occlusion_pass="sensor depth" if cfg.occlusion else "none")
+    log.info("composite (RGB-D, sensor depth): %d frames, %d without pose, %d with objects visible, %.1f fps -> %s",
+             stats["frames"], stats["lost_frames"], stats["frames_with_visible_objects"], stats["fps"], cfg.output)
+    return stats
 
 
-def _one_frame(seq, frame, world_from_cam, occ: OcclusionRenderer, bias: DepthBias, stats: dict):
+def _mesh_path(ws: Workspace, cfg: CompositeConfig) -> Path | None:
+    """The mesh filling sensor holes: --mesh, else the fused mesh (None, with a warning, when there is none)."""
+    if not cfg.occlusion:
+        return None
+    if cfg.mesh is not None:
+        if not Path(cfg.mesh).is_file():
+            raise InputError(f"scene mesh {cfg.mesh} does not exist")
+        return Path(cfg.mesh)
+    if not ws.scene_ply.exists():
+        log.warning("no fused mesh at %s: sensor holes stay holes (virtual objects show there)", ws.scene_ply)
+        return None
+    return ws.scene_ply
+
+
+def _one_frame(seq, frame, world_from_cam, occ: OcclusionRenderer, bias: DepthBias, stats: dict,
+               occlusion: bool = True, want_plain: bool = False):
+    """(frame with the objects, mask (H, W) uint8, the frame drawn without occlusion or None)."""
     try:
         rgb, depth = seq.read(frame)
     except FrameError as e:
@@ -152,47 +209,29 @@ def _one_frame(seq, frame, world_from_cam, occ: OcclusionRenderer, bias: DepthBi
         stats["unusable_frames"] += 1
         rgb = cv2.imread(str(frame.rgb_path), cv2.IMREAD_COLOR)
         rgb = np.zeros((seq.height, seq.width, 3), np.uint8) if rgb is None else rgb[:, :, ::-1]
-        return rgb, np.zeros(rgb.shape[:2], np.uint8)
+        return rgb, np.zeros(rgb.shape[:2], np.uint8), rgb
     empty = np.zeros(rgb.shape[:2], np.uint8)
     if world_from_cam is None:
-        stats["frames_without_pose"] += 1
-        return rgb, empty
-    layers = occ.render(invert(world_from_cam))
+        return rgb, empty, rgb
+    stats["frames_with_pose"] += 1
+    layers = occ.render(invert(world_from_cam), occlusion=occlusion)
     if layers is None:
-        return rgb, empty
+        return rgb, empty, rgb
     stats["frames_with_objects_in_view"] += 1
+    plain = None
+    if want_plain:
+        plain = composite_frame(rgb, layers.rgb, layers.depth, None, bias, layers.alpha, layers.roi)[0]
+    if not occlusion:
+        out, mask = composite_frame(rgb, layers.rgb, layers.depth, None, bias, layers.alpha, layers.roi)
+        return out, mask, plain
     x0, y0, x1, y1 = layers.roi
     stats["hole_pixels_filled"] += int(np.count_nonzero((depth[y0:y1, x0:x1] <= 0) & (layers.depth > 0)))
     real = real_depth_with_holes_filled(depth, layers.real_depth, layers.roi)
-    return composite_frame(rgb, layers.rgb, layers.depth, real, bias, layers.alpha, layers.roi)
+    out, mask = composite_frame(rgb, layers.rgb, layers.depth, real, bias, layers.alpha, layers.roi)
+    return out, mask, plain
 
 
 def _fps(seq: RGBDSequence) -> float:
     dt = np.diff([f.timestamp for f in seq.frames])
     dt = dt[dt > 0]
     return float(np.clip(1.0 / np.median(dt), 1.0, 120.0)) if len(dt) else 30.0
-
-
-def _load_mesh(ws: Workspace):
-    import trimesh
-
-    if not ws.scene_ply.exists():
-        log.warning("no fused mesh at %s: sensor holes stay holes (virtual objects show there)", ws.scene_ply)
-        return None
-    m = trimesh.load(str(ws.scene_ply), force="mesh", process=False)
-    return m if len(m.faces) else None
-
-
-def _frame_sink(stack: contextlib.ExitStack, path: Path, fps: float, width: int, height: int):
-    if path.suffix.lower() in VIDEO_SUFFIXES:
-        writer = stack.enter_context(VideoWriter(path, fps, width, height))
-        return writer.write
-    folder = stack.enter_context(atomic_path(path))
-    folder.mkdir(parents=True)
-    n = [0]
-
-    def write(rgb):
-        cv2.imwrite(str(folder / f"{n[0]:06d}.png"), rgb[..., ::-1])
-        n[0] += 1
-
-    return write

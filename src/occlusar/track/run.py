@@ -79,7 +79,7 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     tmap = tmap or load_tracking_map(ws)
     camera = frame_camera(tmap, source.width, source.height, cfg.intrinsics)
     if cfg.estimate_focal and cfg.intrinsics is None:
-        camera = _fit_focal(tmap, source, camera, cfg.focal_frames)
+        camera = fit_focal(tmap, source, camera, cfg.focal_frames)
     tracker = Tracker(tmap, camera, cfg.tracker)
     times, poses = [], []
     t0, t_track = time.perf_counter(), 0.0
@@ -125,7 +125,7 @@ def _decoded(source: FrameSource):
         yield item
 
 
-def _fit_focal(tmap: TrackingMap, source: FrameSource, camera: Camera, n: int) -> Camera:
+def fit_focal(tmap: TrackingMap, source: FrameSource, camera: Camera, n: int = 6) -> Camera:
     """`camera` with the focal length fitted on `n` frames spread over the first 2 s of the video."""
     from .focal import estimate_focal
 

@@ -1,0 +1,140 @@
+"""The video camera and a pose per frame for the composite: from a poses file, or from the model tracker."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import COLMAP, Camera, camera_from_colmap, parse_intrinsics
+from ..errors import InputError
+from ..geometry import invert
+from ..poses_io import read_tum
+from ..render.config import CompositeConfig
+from ..video_io import FrameSource
+from ..workspace import Workspace
+
+log = logging.getLogger(__name__)
+
+FOCAL_MISMATCH_PX = 2.0
+"""Median reprojection error (px) of the tracked frames above which the video's focal length is suspect
+(a reconstruction's own frames track well under 1 px)."""
+
+
+class FilePoses:
+    """cam_from_world per frame from a TUM file (world_from_cam per line, nan = no pose)."""
+
+    def __init__(self, path: Path, n_frames: int):
+        _, wfc = read_tum(path)
+        if len(wfc) < n_frames:
+            raise InputError(f"{path} has {len(wfc)} poses but the video has {n_frames} frames")
+        if len(wfc) > n_frames:
+            log.warning("%s has %d poses for %d frames; using the first %d", path, len(wfc), n_frames, n_frames)
+        self.path, self.world_from_cam = Path(path), wfc
+
+    def cam_from_world(self, i: int, rgb: np.ndarray) -> np.ndarray | None:
+        if i >= len(self.world_from_cam):
+            return None
+        T = self.world_from_cam[i]
+        return invert(T) if np.all(np.isfinite(T)) else None
+
+    def describe_failure(self, n: int) -> str:
+        return f"0/{n} frames have a pose in {self.path}: nothing to composite"
+
+    def summary(self, n: int, with_pose: int) -> tuple[str, str]:
+        return "frames with a pose (--poses-in)", f"{with_pose}/{n}"
+
+
+class TrackedPoses:
+    """cam_from_world per frame from the model tracker (occlusar.track) against the workspace."""
+
+    def __init__(self, ws: Workspace, src: FrameSource, given: Camera | None, estimate_focal: bool):
+        from ..track.map import load_tracking_map
+        from ..track.run import fit_focal, frame_camera
+        from ..track.tracker import Tracker
+
+        tmap = load_tracking_map(ws)
+        camera = frame_camera(tmap, src.width, src.height, given)
+        if estimate_focal and given is None:
+            camera = fit_focal(tmap, src, camera)
+        self.estimated_focal = estimate_focal and given is None
+        self.given = given is not None
+        self.photos_size = tuple(int(v) for v in tmap.camera_size)
+        self.video_size = (src.width, src.height)
+        self.camera = camera
+        self.tracker = Tracker(tmap, camera)
+        self.path = src.path
+        self.reproj: list[float] = []
+
+    def cam_from_world(self, i: int, rgb: np.ndarray) -> np.ndarray | None:
+        fp = self.tracker.process(rgb)
+        if fp.cam_from_world is None:
+            return None
+        self.reproj.append(fp.reproj_err)
+        return np.asarray(fp.cam_from_world, dtype=np.float64)
+
+    def describe_failure(self, n: int) -> str:
+        return (f"0/{n} frames tracked: no frame of {self.path} could be localised in the reconstruction; "
+                "is it a video of the reconstructed scene?" + self._focal_hint())
+
+    def summary(self, n: int, with_pose: int) -> tuple[str, str]:
+        return "frames tracked", f"{with_pose}/{n}"
+
+    def _focal_hint(self) -> str:
+        return "" if self.given or self.estimated_focal else " (another camera or zoom: try --estimate-focal)"
+
+    def warnings(self) -> list[str]:
+        """Signs that the default intrinsics do not fit the video, with what to do about it."""
+        if self.given or self.estimated_focal:
+            return []
+        out = []
+        (w0, h0), (w, h) = self.photos_size, self.video_size
+        if (w0, h0) != (w, h):
+            out.append(f"the video is {w}x{h}, the photos {w0}x{h0}: its intrinsics are the photos' camera "
+                       "scaled, which holds only for the same camera and zoom; pass --intrinsics, or "
+                       "--estimate-focal to fit the focal length")
+        med = float(np.median(self.reproj)) if self.reproj else float("nan")
+        if med > FOCAL_MISMATCH_PX:
+            out.append(f"median reprojection error of the tracked frames is {med:.1f} px (over "
+                       f"{FOCAL_MISMATCH_PX:g} px suggests another focal length than the photos'); "
+                       "try --estimate-focal or --intrinsics")
+        return out
+
+
+def video_camera(ws: Workspace, cfg: CompositeConfig, src: FrameSource) -> Camera | None:
+    """The video camera from --intrinsics, scaled to the frames when its size is known; None if not given."""
+    if cfg.intrinsics is None:
+        return None
+    return parse_intrinsics(cfg.intrinsics, COLMAP).scaled_to(src.width, src.height, f"--intrinsics {cfg.intrinsics}")
+
+
+def workspace_camera(ws: Workspace, src: FrameSource) -> Camera:
+    """The reconstruction's first camera scaled to the frames (the video camera when none is given)."""
+    if not ws.sparse_dir.is_dir():
+        raise InputError("no intrinsics for the video: pass --intrinsics (JSON with K, width, height; "
+                         "or fx,fy,cx,cy)")
+    from ..sfm.colmap_adapter import read_model
+
+    cam = next(iter(read_model(ws.sparse_dir).cameras.values()))
+    log.info("video intrinsics: the photos' camera (%s) scaled to %dx%d", cam.model, src.width, src.height)
+    return camera_from_colmap(cam.model, cam.params, cam.width, cam.height).scaled_to(
+        src.width, src.height, f"the workspace camera ({ws.sparse_dir})")
+
+
+def file_poses(cfg: CompositeConfig, src: FrameSource) -> FilePoses | None:
+    """The --poses-in file read and checked against the video (before any work), or None."""
+    if cfg.poses_in is None:
+        return None
+    if cfg.estimate_focal:
+        raise InputError("--estimate-focal needs the tracker; it cannot be used with --poses-in")
+    return FilePoses(cfg.poses_in, src.count)
+
+
+def pose_source(ws: Workspace, cfg: CompositeConfig, src: FrameSource, from_file: FilePoses | None = None):
+    """(pose source, video Camera): the poses file when given (`file_poses`), else the tracker and its camera."""
+    given = video_camera(ws, cfg, src)
+    if from_file is not None:
+        return from_file, given or workspace_camera(ws, src)
+    poses = TrackedPoses(ws, src, given, cfg.estimate_focal)
+    return poses, poses.camera

@@ -1,0 +1,75 @@
+"""Options and result of the composite stage (video and RGB-D input alike)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .virtual import Placement
+
+DEFAULT_DEPTH_BIAS = 0.005
+DEFAULT_OCCLUDER_FACES = 60_000
+DEFAULT_FPS = 30.0
+
+
+@dataclass
+class CompositeConfig:
+    """Options of `occlusar composite`."""
+
+    video: Path
+    """Input video file, folder of frames, or RGB-D folder."""
+    virtual: list[Path]
+    """OBJ files (MTL and textures beside them); coordinates are reconstruction coordinates."""
+    output: Path
+    """Output video (.mp4, ...) or, for any other name, a folder of PNG frames."""
+    placements: list[Placement] = field(default_factory=list)
+    """One placement per OBJ (composed on top of its own coordinates); empty = none."""
+    masks_dir: Path | None = None
+    """Write DIR/000000.png...: 8-bit, 255 where a virtual pixel is visible after occlusion."""
+    poses_out: Path | None = None
+    """Write the per-frame world_from_cam used (TUM format, nan = no pose)."""
+    compare: Path | None = None
+    """Write a side-by-side video: without occlusion handling | with it."""
+    poses_in: Path | None = None
+    """Use these poses (TUM world_from_cam, one line per frame, nan = lost) instead of tracking; for an
+    RGB-D folder, matched to the frames by timestamp instead of the fused trajectory."""
+    intrinsics: str | None = None
+    """Video camera: a JSON file {"K": 3x3, "width", "height"} (or under "video"), or "fx,fy,cx,cy[,k1,k2,p1,p2]"
+    (COLMAP pixel convention); default: the reconstruction's camera scaled to the frame size."""
+    estimate_focal: bool = False
+    """Fit the video's focal length on its first frames before tracking (another camera or zoom)."""
+    mesh: Path | None = None
+    """Scene mesh to use as the occluder instead of the workspace's mesh/scene.ply."""
+    occlusion: bool = True
+    """False draws the virtual objects over everything (the no-occlusion baseline)."""
+    depth_bias_rel: float = DEFAULT_DEPTH_BIAS
+    """Relative depth bias: virtual wins where Z_v < Z_real * (1 + rel) + abs (see render.composite)."""
+    depth_bias_abs: float = 0.0
+    """Absolute depth bias in world units (needs the depth-test pass)."""
+    occlusion_pass: str = "depth-mask"
+    """depth-mask: the scene drawn with the objects as a depth mask in one pass, GPU depth test per
+    multisample (anti-aliased occlusion edges, coverage masks); depth-test: scene depth rendered in a
+    second pass and compared per pixel (slower; edges follow one depth sample per pixel; needed for an
+    absolute depth bias)."""
+    fps: float | None = None
+    """Frame rate of a folder of frames (default 30) or of an RGB-D folder's output (default: from its
+    timestamps); a video file keeps its own."""
+    occluder_faces: int = DEFAULT_OCCLUDER_FACES
+    """The scene mesh is decimated (quadric) to at most this many triangles before it is drawn as the depth
+    mask (0 = as it is): depth-only drawing needs only its silhouettes (figures in the README)."""
+    encoder_preset: str = "superfast"
+    """libx264 preset of the output videos (CRF 18): faster presets write larger files."""
+    overwrite: bool = False
+    """Replace existing outputs, when they hold only the kind of files this command writes."""
+
+
+@dataclass(frozen=True)
+class CompositeResult:
+    """Paths written and per-run statistics (frames, frames with a pose, timings)."""
+
+    output: Path
+    masks_dir: Path | None
+    poses_out: Path | None
+    compare: Path | None
+    stats: dict
+    skipped: bool = False

@@ -1,0 +1,90 @@
+"""The occluder: the scene mesh drawn as the composite's depth mask, loaded, decimated and cached."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import InputError
+from ..workspace import Workspace
+
+log = logging.getLogger(__name__)
+
+
+def scene_mesh_path(ws: Workspace, override: Path | None) -> Path:
+    """`override` or the workspace's mesh/scene.ply, which must exist (InputError naming what to run)."""
+    path = Path(override) if override else ws.scene_ply
+    if not path.is_file():
+        if override:
+            raise InputError(f"scene mesh {path} does not exist")
+        raise InputError(f"workspace {ws.root} has no scene mesh ({path.relative_to(ws.root)}); "
+                         "run `occlusar reconstruct` first, or pass --mesh")
+    return path
+
+
+def load_scene_mesh(ws: Workspace, override: Path | None):
+    """(trimesh.Trimesh, its path): `override` or the workspace's mesh/scene.ply; InputError if unusable."""
+    import trimesh
+
+    path = scene_mesh_path(ws, override)
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as e:
+        raise InputError(f"cannot load scene mesh {path}: {e.__class__.__name__}: {e}") from e
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InputError(f"scene mesh {path} has no triangles")
+    return mesh, path
+
+
+def decimate_occluder(mesh, max_faces: int):
+    """`mesh` (trimesh.Trimesh) with at most `max_faces` triangles (mesh.filtering's quadric decimation).
+
+    Depth-only drawing needs no more triangles than keep its silhouettes: a reconstruction's 300k faces
+    cost the software rasteriser several ms a 720p frame more than 60k, with nearly the same masks.
+    Returns `mesh` itself when it is small or `max_faces` <= 0.
+    """
+    import open3d as o3d
+    import trimesh
+
+    from ..mesh.filtering import decimate
+
+    if max_faces <= 0 or len(mesh.faces) <= max_faces:
+        return mesh
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices, np.float64)),
+                                  o3d.utility.Vector3iVector(np.asarray(mesh.faces, np.int32)))
+    d = decimate(m, max_faces)
+    out = trimesh.Trimesh(np.asarray(d.vertices), np.asarray(d.triangles), process=False)
+    log.info("occluder mesh decimated from %d to %d faces", len(mesh.faces), len(out.faces))
+    return out
+
+
+def cached_occluder(ws: Workspace, mesh, mesh_path: Path, max_faces: int):
+    """`decimate_occluder(mesh, max_faces)`, kept in the workspace (`ws.occluder_path`) for the next run."""
+    import trimesh
+
+    if max_faces <= 0 or len(mesh.faces) <= max_faces:
+        return mesh
+    path = ws.occluder_path(mesh_path, max_faces)
+    if path.is_file():
+        try:
+            cached = trimesh.load(str(path), force="mesh", process=False)
+            if isinstance(cached, trimesh.Trimesh) and 0 < len(cached.faces) <= max_faces:
+                return cached
+        except Exception as e:  # a damaged cache is rebuilt
+            log.warning("ignoring the cached occluder %s: %s", path, e)
+    out = decimate_occluder(mesh, max_faces)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for old in path.parent.glob(f"occluder_{max_faces}_*.ply"):  # caches of earlier meshes
+        old.unlink(missing_ok=True)
+    with atomic_path(path) as tmp:
+        out.export(str(tmp), file_type="ply")
+    return out
+
+
+def load_occluder(ws: Workspace, override: Path | None, max_faces: int):
+    """(occluder trimesh, scene mesh path, faces before decimation) for the composite's depth mask."""
+    mesh, path = load_scene_mesh(ws, override)
+    return cached_occluder(ws, mesh, path, max_faces), path, len(mesh.faces)

@@ -1,0 +1,131 @@
+"""The composite's two helper threads: a reader (decode + pose per frame) and a writer (encode + PNGs).
+
+Decoding, tracking, H.264 encoding and PNG writing release the GIL (OpenCV, PyAV, libx264), so in
+threads they overlap the rendering of the frame in between. Each thread keeps at most a few frames
+waiting and hands its errors to the main thread.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Protocol
+
+import numpy as np
+
+TIMED = ("decode", "tracking", "rendering", "compositing", "encode", "write_masks")
+"""Keys of the per-run seconds: reader (decode, tracking), main (rendering, compositing), writer (the rest)."""
+
+
+class PoseSource(Protocol):
+    def cam_from_world(self, i: int, rgb: np.ndarray) -> np.ndarray | None:
+        """cam_from_world (4, 4) of frame `i` (RGB (H, W, 3) uint8), or None without a pose."""
+
+
+class PosedFrames:
+    """Decoded frames with their poses, (i, time, rgb, cam_from_world | None), from a reader thread.
+
+    At most `depth` frames wait. Iterate inside `with`: leaving it stops the thread. An error in the
+    thread is raised by the iteration.
+    """
+
+    _END = object()
+
+    def __init__(self, src, poses: PoseSource, seconds: dict, depth: int = 2):
+        import queue
+        import threading
+
+        self.src, self.poses, self.seconds = src, poses, seconds
+        self.queue: queue.Queue = queue.Queue(maxsize=depth)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="composite-reader", daemon=True)
+
+    def _put(self, item) -> bool:
+        import queue
+
+        while not self.stop.is_set():
+            try:
+                self.queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        sec = self.seconds
+        try:
+            frames = iter(self.src.frames())
+            while not self.stop.is_set():
+                c = time.perf_counter()
+                item = next(frames, None)
+                sec["decode"] += time.perf_counter() - c
+                if item is None:
+                    break
+                i, ti, rgb = item
+                c = time.perf_counter()
+                cfw = self.poses.cam_from_world(i, rgb)
+                sec["tracking"] += time.perf_counter() - c
+                if not self._put((i, ti, rgb, cfw)):
+                    return
+        except BaseException as e:  # handed to the consumer
+            self._put(e)
+            return
+        self._put(self._END)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join()
+
+    def __iter__(self):
+        while True:
+            item = self.queue.get()
+            if item is self._END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+
+
+class FrameWriters:
+    """The output, comparison and mask sinks (video_io.FrameSink / PngFolder), fed in order by one thread.
+
+    `submit(frame, mask, plain)`: frame (H, W, 3), mask (H, W) uint8 or None (= nothing visible), plain
+    (the no-occlusion frame, for the comparison). At most `depth` frames wait; an error in the thread
+    is raised at the next `submit` or `drain`. Shut down (`close`) before the sinks are closed.
+    """
+
+    def __init__(self, out, compare, masks, shape: tuple[int, int], seconds: dict, depth: int = 3):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.out, self.cmp, self.masks = out, compare, masks
+        self.shape, self.seconds, self.depth = shape, seconds, depth
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="composite-writer")
+        self.pending: deque = deque()
+
+    def _write(self, frame, mask, plain) -> None:
+        sec = self.seconds
+        c = time.perf_counter()
+        self.out.write(frame)
+        if self.cmp is not None:
+            self.cmp.write(np.concatenate([plain, frame], axis=1))
+        sec["encode"] += time.perf_counter() - c
+        if self.masks is not None:
+            c = time.perf_counter()
+            self.masks.write(mask if mask is not None else np.zeros(self.shape, np.uint8))
+            sec["write_masks"] += time.perf_counter() - c
+
+    def submit(self, frame, mask, plain) -> None:
+        self.pending.append(self.pool.submit(self._write, frame, mask, plain))
+        while len(self.pending) > self.depth or (self.pending and self.pending[0].done()):
+            self.pending.popleft().result()
+
+    def drain(self) -> None:
+        while self.pending:
+            self.pending.popleft().result()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
