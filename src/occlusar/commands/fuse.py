@@ -25,9 +25,12 @@ from ..console import summary
               help="Mesh only surfaces seen in at least this many frames.")
 @click.option("--max-frames", type=int, default=0, help="Use only the first N frames (0 = all).")
 @click.option("--stride", type=int, default=1, show_default=True, help="Use every N-th frame.")
+@click.option("--frame-timeout", type=click.FloatRange(min=0), default=120.0, show_default=True,
+              help="Seconds one frame (or the mesh extraction) may take before fuse stops with an error naming "
+                   "it (0 = no limit).")
 @click.option("--force", is_flag=True, help="Redo even if already fused, or rebuild a workspace of other input.")
 def command(rgbd, workspace, layout, intrinsics, depth_scale, max_depth, voxel_size, mesh_min_weight,
-            max_frames, stride, force):
+            max_frames, stride, frame_timeout, force):
     """Track an RGB-D sequence by point-to-plane ICP against the fused model and fuse it into a TSDF mesh."""
     from ..errors import InputError
     from ..rgbd.fuse import FuseConfig, run_fuse
@@ -39,7 +42,7 @@ def command(rgbd, workspace, layout, intrinsics, depth_scale, max_depth, voxel_s
     camera = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
     cfg = FuseConfig(rgbd=rgbd, layout=layout, intrinsics=camera, depth_scale=depth_scale,
                      max_depth=max_depth, voxel_size=voxel_size, mesh_weight_threshold=mesh_min_weight,
-                     max_frames=max_frames, stride=stride)
+                     max_frames=max_frames, stride=stride, timeout_s=frame_timeout)
     ws = Workspace(workspace)
     with ws.write_lock("fuse"):
         res = run_fuse(ws, cfg, force=force)

@@ -53,6 +53,7 @@ class CallBudget:
         self._jobs.put((fn, args, kwargs, box, done))
         if not done.wait(self.seconds):
             self._broken = True
+            self._jobs.put(None)  # the worker ends if the stuck call ever returns
             _stuck.append(self._worker)
             raise StageFailed(f"{self.stage}: {what} did not finish within {self.seconds:g} s (stuck in a library "
                               "call?); stopped")
@@ -61,15 +62,15 @@ class CallBudget:
         return box["value"]
 
     def _serve(self) -> None:
-        while True:
-            fn, args, kwargs, box, done = self._jobs.get()
+        while (job := self._jobs.get()) is not None:
+            fn, args, kwargs, box, done = job
             try:
                 box["value"] = fn(*args, **kwargs)
             except BaseException as e:  # handed to the caller, raised there
                 box["error"] = e
             finally:
                 done.set()
-                box = None  # drop references to the result before waiting for the next job
+                job = box = None  # drop references to the call and its result before waiting for the next one
 
 
 def stuck_threads() -> list[threading.Thread]:
