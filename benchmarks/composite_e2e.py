@@ -52,7 +52,7 @@ def main() -> None:
     import numpy as np
     import trimesh
 
-    from occlusar.dense.pipeline import run_dense
+    from occlusar.pipeline.dense import run_dense
     from occlusar.geometry import camera_center, invert, rotation_error_deg, se3, umeyama
     from occlusar.metrics import boundary_iou, pooled_iou
     from occlusar.pipeline.composite import run_composite

@@ -63,7 +63,7 @@ def dense_in_child(ws_root: Path, quality: str) -> tuple[float, float]:
     import subprocess
 
     code = ("import sys; sys.path.insert(0, %r); from occlusar.workspace import Workspace; "
-            "from occlusar.dense.pipeline import run_dense; run_dense(Workspace(%r), %r)"
+            "from occlusar.pipeline.dense import run_dense; run_dense(Workspace(%r), %r)"
             % (str(ROOT / "src"), str(ws_root), quality))
     t0 = time.perf_counter()
     p = subprocess.Popen([sys.executable, "-c", code])

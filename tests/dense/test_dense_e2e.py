@@ -8,7 +8,7 @@ import trimesh
 
 from occlusar.dense.depth import run_depth
 from occlusar.dense.config import dense_config_for_quality
-from occlusar.dense.pipeline import run_dense
+from occlusar.pipeline.dense import run_dense
 from occlusar.dense.truth import observed_mesh_metrics, observed_truth_samples, truth_workspace
 from occlusar.synth.generate import SynthConfig, generate_scene, read_truth
 from occlusar.workspace import Workspace

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from occlusar.atomic import KILL_ENV
-from occlusar.dense.pipeline import DENSE_STAGES
+from occlusar.pipeline.dense import DENSE_STAGES
 from occlusar.sfm.pipeline import STAGES as SFM_STAGES
 
 STAGES = SFM_STAGES + DENSE_STAGES

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from occlusar.dense.pipeline import DENSE_STAGES
+from occlusar.pipeline.dense import DENSE_STAGES
 from occlusar.sfm.pipeline import STAGES as SFM_STAGES
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par

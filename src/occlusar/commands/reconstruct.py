@@ -15,7 +15,7 @@ from ..sfm.matching import MATCHERS
 from ..sfm.pipeline import SfmConfig, SfmResult, run_sfm
 from ..workspace import Workspace
 from ..dense.config import QUALITIES
-from ..dense.pipeline import DENSE_STAGES, print_dense_summary, run_dense
+from ..pipeline.dense import DENSE_STAGES, print_dense_summary, run_dense
 
 UNTIL_STAGES = ("sfm",) + DENSE_STAGES
 

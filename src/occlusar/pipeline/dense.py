@@ -1,5 +1,8 @@
 """The dense half of `occlusar reconstruct`: undistort -> depth -> depth_filter -> mesh, resumable.
 
+It lives here, not in dense/, because it runs the mesh stage too: mesh/ reads dense/'s outputs, and
+dense/ does not import mesh/.
+
 `run_dense(ws, quality, max_faces, until)` runs the stages in order (each skipped when done with the same
 config and inputs) and stops after `until`.
 """
@@ -12,10 +15,11 @@ from dataclasses import dataclass, field, replace
 
 from ..console import summary
 from ..workspace import Workspace
-from .config import dense_config_for_quality
-from .depth import run_depth
-from .filtering import run_depth_filter
-from .undistort import run_undistort
+from ..dense.config import dense_config_for_quality
+from ..dense.depth import run_depth
+from ..dense.filtering import run_depth_filter
+from ..dense.undistort import run_undistort
+from ..mesh import MeshConfig, run_mesh
 
 log = logging.getLogger(__name__)
 
@@ -34,8 +38,6 @@ class DenseRunResult:
 def run_dense(ws: Workspace, quality: str = "normal", max_faces: int = 300_000, until: str = "mesh",
               force: bool = False) -> DenseRunResult:
     """Run the dense stages up to and including `until` (one of DENSE_STAGES)."""
-    from ..mesh import MeshConfig, run_mesh
-
     if until not in DENSE_STAGES:
         raise ValueError(f"until must be one of {DENSE_STAGES}")
     dcfg = dense_config_for_quality(quality)
