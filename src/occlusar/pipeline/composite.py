@@ -52,6 +52,8 @@ def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, rend
             stats["occluder_faces"] = {"mesh": faces_in, "drawn": len(occluder.faces)}
         label, value = poses.summary(stats["frames"], stats["frames_with_pose"])
         stats["pose_summary"] = [label, value]
+        if hasattr(poses, "stats"):
+            stats["tracking"] = poses.stats()
         stats["warnings"] = poses.warnings() if hasattr(poses, "warnings") else []
         for w in stats["warnings"]:
             log.warning("%s", w)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from pathlib import Path
 
@@ -20,6 +21,12 @@ log = logging.getLogger(__name__)
 FOCAL_MISMATCH_PX = 2.0
 """Median reprojection error (px) of the tracked frames above which the video's focal length is suspect
 (a reconstruction's own frames track well under 1 px)."""
+FOCAL_MISMATCH = 0.02
+"""Relative difference between the photos' focal length (scaled) and one fitted on the video above which
+composite warns: PnP absorbs a wrong focal into the camera distance, so the reprojection error alone
+hardly shows it, while the drawn objects come out at another size."""
+FOCAL_CHECK_FRAMES = 3
+"""Frames of the focal check run when no intrinsics are given (a few seconds)."""
 
 
 class FilePoses:
@@ -56,8 +63,12 @@ class TrackedPoses:
 
         tmap = load_tracking_map(ws)
         camera = frame_camera(tmap, src.width, src.height, given)
+        self.focal_check = None  # (focal fitted on a few frames, focal used) when the default camera is used
         if estimate_focal and given is None:
             camera = fit_focal(tmap, src, camera)
+        elif given is None:
+            with _quiet("occlusar.track"):  # a check, not a fit the user asked for: its messages would mislead
+                self.focal_check = (fit_focal(tmap, src, camera, FOCAL_CHECK_FRAMES).fx, camera.fx)
         self.estimated_focal = estimate_focal and given is None
         self.given = given is not None
         self.photos_size = tuple(int(v) for v in tmap.camera_size)
@@ -84,6 +95,12 @@ class TrackedPoses:
     def _focal_hint(self) -> str:
         return "" if self.given or self.estimated_focal else " (another camera or zoom: try --estimate-focal)"
 
+    def stats(self) -> dict:
+        med = float(np.median(self.reproj)) if self.reproj else float("nan")
+        return {"median_reproj_px": round(med, 3), "focal_px": round(self.camera.fx, 2),
+                "estimated_focal": self.estimated_focal,
+                "focal_check_px": None if self.focal_check is None else round(self.focal_check[0], 2)}
+
     def warnings(self) -> list[str]:
         """Signs that the default intrinsics do not fit the video, with what to do about it."""
         if self.given or self.estimated_focal:
@@ -94,6 +111,12 @@ class TrackedPoses:
             out.append(f"the video is {w}x{h}, the photos {w0}x{h0}: its intrinsics are the photos' camera "
                        "scaled, which holds only for the same camera and zoom; pass --intrinsics, or "
                        "--estimate-focal to fit the focal length")
+        if self.focal_check is not None:
+            fitted, used = self.focal_check
+            if abs(fitted / used - 1.0) > FOCAL_MISMATCH:
+                out.append(f"the video's focal length looks like {fitted:.1f} px, not the photos' {used:.1f} px "
+                           f"({100 * (fitted / used - 1):+.1f} %): another camera or zoom? rerun with "
+                           "--estimate-focal, or give --intrinsics")
         med = float(np.median(self.reproj)) if self.reproj else float("nan")
         if med > FOCAL_MISMATCH_PX:
             out.append(f"median reprojection error of the tracked frames is {med:.1f} px (over "
@@ -138,3 +161,15 @@ def pose_source(ws: Workspace, cfg: CompositeConfig, src: FrameSource, from_file
         return from_file, given or workspace_camera(ws, src)
     poses = TrackedPoses(ws, src, given, cfg.estimate_focal)
     return poses, poses.camera
+
+
+@contextlib.contextmanager
+def _quiet(logger: str):
+    """Errors only from `logger` and its children inside the block."""
+    lg = logging.getLogger(logger)
+    level = lg.level
+    lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        lg.setLevel(level)

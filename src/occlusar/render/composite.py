@@ -205,6 +205,11 @@ def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]
     return out
 
 
+def _diagonal(points: np.ndarray) -> float:
+    """Length of the bounding-box diagonal of (N, 3) points (1.0 for a single point)."""
+    return float(np.linalg.norm(points.max(0) - points.min(0))) or 1.0
+
+
 class OcclusionRenderer:
     """Renders virtual objects (colour) and the scene mesh (depth only) for a pose, inside the objects' ROI.
 
@@ -237,11 +242,14 @@ class OcclusionRenderer:
                 self.renderer.add_depth_mask(f"scene:{k}", chunk)
                 self.scene_chunks.append((f"scene:{k}", box))
         corners = [o.hull_world() for o in self.objects]
-        pts = np.concatenate(corners + ([np.asarray(scene_mesh.bounds)] if self.has_scene else []))
-        diag = float(np.linalg.norm(pts.max(0) - pts.min(0))) or 1.0
-        # near/far from the scene's size (a reconstruction's units are arbitrary): 24-bit depth keeps
-        # ~1e-4 relative precision at 100 x znear, far below the depth bias.
-        self.znear, self.zfar = 1e-4 * diag, 1e3 * diag
+        scene_pts = [np.asarray(scene_mesh.bounds)] if self.has_scene else []
+        diag = _diagonal(np.concatenate(corners + scene_pts))
+        # near/far from the geometry's size (a reconstruction's units are arbitrary): 24-bit depth keeps
+        # ~1e-4 relative precision at 100 x znear, far below the depth bias. The near plane follows the
+        # real scene, which must stay drawn in front of the objects: a huge object (scaled by 1e12) must
+        # not push it beyond the real wall, which would then be clipped and the object drawn over it.
+        near_ref = min(diag, _diagonal(scene_pts[0])) if self.has_scene else diag
+        self.znear, self.zfar = 1e-4 * near_ref, 1e3 * diag
         self._corners = corners
 
     def object_rects(self, cam_from_world: np.ndarray) -> list[Roi | None]:
