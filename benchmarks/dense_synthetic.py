@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "src"))
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from occlusar.bench.runner import run_cli  # noqa: E402
-from occlusar.dense.truth import observed_mesh_metrics, observed_truth_samples, truth_workspace  # noqa: E402
+from occlusar.synth.truth_workspace import observed_truth_samples, truth_workspace  # noqa: E402
 from occlusar.metrics import align_similarity, mesh_metrics  # noqa: E402
 from occlusar.sfm.colmap_adapter import read_model  # noqa: E402
 from occlusar.synth.generate import SynthConfig, generate_scene, read_truth  # noqa: E402
@@ -39,7 +39,7 @@ def _round(d: dict) -> dict:
 
 def score(mesh, true, observed) -> dict:
     whole = mesh_metrics(mesh, true)
-    obs = observed_mesh_metrics(mesh, true, observed)
+    obs = mesh_metrics(mesh, true, true_points=observed)
     return {"whole_scene": _round(whole), "observed_surface": _round(obs)}
 
 

@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 
 from occlusar.geometry import invert, se3  # noqa: E402
 from occlusar.poses_io import read_tum  # noqa: E402
-from occlusar.rgbd.evaluate import ate_rmse  # noqa: E402
+from occlusar.metrics import ate_by_time  # noqa: E402
 from occlusar.rgbd.fuse import FuseConfig, run_fuse  # noqa: E402
 from occlusar.workspace import Workspace  # noqa: E402
 
@@ -42,7 +42,9 @@ def _fuse(rgbd: Path, ws_dir: Path, **kw):
 def _ate(ws: Workspace, gt_path: Path) -> tuple[dict, np.ndarray, np.ndarray]:
     te, Pe = read_tum(ws.trajectory_path)
     tg, Pg = read_tum(gt_path)
-    return ate_rmse(te, Pe, tg, Pg), te, Pe
+    a = ate_by_time(te, Pe, tg, Pg)
+    scalars = {k: v for k, v in a.items() if np.isscalar(v)}  # rmse_m, median_m, max_m, matched, path_length_m
+    return scalars, te, Pe
 
 
 def eval_synth(root: Path, ws_dir: Path, generate: int) -> dict:
@@ -101,7 +103,7 @@ def seen_region_fscore(root: Path, mesh_truth_frame, Pg: np.ndarray, d: float = 
     import trimesh
 
     from occlusar.geometry import project
-    from occlusar.metrics import _surface_distance
+    from occlusar.metrics import surface_distance
     from occlusar.synth.generate import read_truth, read_truth_depth
 
     truth = read_truth(root)
@@ -118,8 +120,8 @@ def seen_region_fscore(root: Path, mesh_truth_frame, Pg: np.ndarray, d: float = 
         ok[ok] &= np.abs(depth[v[ok], u[ok]] - z[ok]) < 0.01
         seen |= ok
     pred_pts, _ = trimesh.sample.sample_surface(mesh_truth_frame, n, seed=rng)
-    precision = float(np.mean(_surface_distance(np.asarray(pred_pts), true_mesh) <= d))
-    recall = float(np.mean(_surface_distance(np.asarray(pts[seen]), mesh_truth_frame) <= d))
+    precision = float(np.mean(surface_distance(np.asarray(pred_pts), true_mesh) <= d))
+    recall = float(np.mean(surface_distance(np.asarray(pts[seen]), mesh_truth_frame) <= d))
     return {"seen_fraction_of_scene": float(seen.mean()), f"precision@{d * 100:g}cm": precision,
             f"recall_seen@{d * 100:g}cm": recall, f"fscore_seen@{d * 100:g}cm": 2 * precision * recall / (precision + recall)}
 

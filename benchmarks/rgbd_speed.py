@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from occlusar.geometry import invert, rotation_error_deg
+from occlusar.metrics import nearest_in_time
 from occlusar.poses_io import read_tum
 from occlusar.rgbd.fuse import FuseConfig, open_sequence, track_and_fuse
 from occlusar.rgbd.icp import ICPConfig, icp, normal_map, pyramid, vertex_map
@@ -66,7 +67,7 @@ def icp_comparison(seq, gt_path: Path, pairs: int = 30) -> dict:
     tg, Pg = read_tum(gt_path)
 
     def gt(t):
-        return Pg[int(np.argmin(np.abs(tg - t)))]
+        return Pg[nearest_in_time([t], tg, np.inf)[0]]
 
     K = seq.K_opencv
     intr = o3c.Tensor(K)

@@ -58,8 +58,8 @@ def main() -> None:
         ev = evaluate_against_truth(read_model(res.sparse_dir), truth)
         print(f"vs ground truth: {ev['num_registered']}/{ev['num_truth']} registered, rotation error median "
               f"{ev['rotation_deg_median']:.3f} deg (max {ev['rotation_deg_max']:.3f}), centre error median "
-              f"{ev['centre_err_median'] * 1000:.2f} mm = {ev['centre_err_rel_median'] * 100:.2f}% of the ring "
-              f"spread (max {ev['centre_err_max'] * 1000:.2f} mm); missing: {', '.join(ev['missing']) or 'none'}")
+              f"{ev['centre_err_median'] * 1000:.2f} mm = {ev['centre_err_rel_median'] * 100:.2f}% of the median "
+              f"distance of the true cameras from their centroid (max {ev['centre_err_max'] * 1000:.2f} mm); missing: {', '.join(ev['missing']) or 'none'}")
     print(f"workspace: {ws_root}")
 
 

@@ -7,8 +7,8 @@ from scipy.spatial.transform import Rotation
 
 from occlusar.errors import InputError
 from occlusar.geometry import se3
-from occlusar.metrics import (ate, ate_rmse, boundary_iou, mask_boundary, mask_iou, mesh_metrics, pooled_iou,
-                              pose_errors)
+from occlusar.metrics import (associate, ate, ate_by_time, ate_rmse, boundary_iou, mask_boundary, mask_iou,
+                              mesh_metrics, nearest_in_time, pooled_iou, pose_errors, scene_distance)
 
 
 def _square(h=40, w=40, y0=10, x0=10, s=10):
@@ -140,3 +140,71 @@ def test_ate_rmse_rigid_alignment_and_known_error():
     lost[[3, 7]] = np.nan
     d = ate(lost, true)
     assert d["n_used"] == n - 2 and np.isnan(d["per_frame_m"][3]) and d["rmse_m"] < 1e-9
+
+
+def test_relative_centre_error_is_relative_to_the_median_distance_from_the_centroid():
+    """The README's definition, used by pose_errors and by sfm.evaluate alike (not the RMS spread)."""
+    from occlusar.sfm.evaluate import evaluate_against_truth
+    from occlusar.sfm.model import CameraModel, ImageModel, SparseModel
+    from occlusar.geometry import invert
+
+    centres = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 5.0]])
+    # centroid (0, 0, 1): distances sqrt(2) x 4 and 4 -> median sqrt(2); the RMS spread would be 2.19
+    assert scene_distance(centres) == pytest.approx(np.sqrt(2))
+    true = {f"c{i}": se3(np.eye(3), c) for i, c in enumerate(centres)}
+    est = {k: T.copy() for k, T in true.items()}
+    est["c4"][:3, 3] += [0.01, 0, 0]
+    e = pose_errors(est, true, with_scale=False)
+    cen = np.array([v["center_error_m"] for v in e["per_item"].values()])
+    assert e["median_center_error_rel"] == pytest.approx(np.median(cen) / np.sqrt(2))
+    cam = CameraModel(1, "PINHOLE", 100, 100, np.array([100.0, 100, 50, 50]))
+    images = {i + 1: ImageModel(i + 1, n, 1, invert(T), np.zeros((0, 2)), np.zeros(0, np.int64))
+              for i, (n, T) in enumerate(est.items())}
+    model = SparseModel({1: cam}, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
+                        np.zeros(0))
+    ev = evaluate_against_truth(model, true)
+    assert ev["num_registered"] == 5
+    assert ev["centre_err_rel_median"] == pytest.approx(pose_errors(est, true)["median_center_error_rel"])
+
+
+def test_associate_pairs_one_to_one_and_nearest_in_time_may_repeat():
+    a = np.array([0.00, 0.033, 0.066, 0.100, 0.500])
+    b = np.array([0.005, 0.030, 0.040, 0.090, 0.300])
+    assert associate(a, b, 0.02) == [(0, 0), (1, 1), (3, 3)]  # 0.066: 0.040 is 26 ms away
+    assert associate(b, a, 0.02) == [(0, 0), (1, 1), (3, 3)]
+    # 0.040 is nearest to 0.033 too, but 0.030 was taken by the closer pair; a lookup may reuse samples
+    assert list(nearest_in_time([0.033, 0.036, 0.2, 0.5], b, 0.02)) == [1, 2, -1, -1]
+    assert list(nearest_in_time([0.036, 0.0], [0.030], 0.01)) == [0, -1]
+    assert len(nearest_in_time([], b)) == 0 and list(nearest_in_time([1.0], [])) == [-1]
+
+
+def test_ate_by_time_matches_frames_by_timestamp():
+    rng = np.random.default_rng(1)
+    t_true = np.arange(0, 3, 0.01)  # 100 Hz ground truth
+    path = np.stack([np.sin(t_true), np.cos(2 * t_true), 0.3 * t_true], 1)
+    true = np.stack([se3(np.eye(3), p) for p in path])
+    idx = np.arange(0, len(t_true), 3)  # 33 Hz estimate at nearly the same instants, in another frame
+    t_est = t_true[idx] + rng.uniform(-0.004, 0.004, len(idx))
+    G = se3(Rotation.from_euler("z", 40, degrees=True).as_matrix(), [1.0, 2, 3])
+    est = np.stack([G @ true[i] for i in idx])
+    est[5] = np.nan  # a lost frame
+    a = ate_by_time(t_est, est, t_true, true)
+    assert a["matched"] == len(idx) and a["n_used"] == len(idx) - 1
+    assert a["rmse_m"] < 1e-9 and list(a["index_true"]) == list(idx)
+    assert a["path_length_m"] == pytest.approx(np.linalg.norm(np.diff(path[idx], axis=0), axis=1).sum())
+    with pytest.raises(InputError, match="match the ground truth"):
+        ate_by_time(t_est + 10, est, t_true, true)
+
+
+def test_mesh_metrics_with_observed_true_points():
+    box = trimesh.creation.box((1, 1, 1))
+    observed = np.asarray(trimesh.sample.sample_surface(box, 2000, seed=np.random.default_rng(0))[0])
+    observed = observed[observed[:, 2] > 0.49]  # only the top face was seen
+    top = trimesh.Trimesh([[-0.5, -0.5, 0.5], [0.5, -0.5, 0.5], [0.5, 0.5, 0.5], [-0.5, 0.5, 0.5]],
+                          [[0, 1, 2], [0, 2, 3]])  # the reconstruction holds only the top face
+    m = mesh_metrics(top, box, n_samples=5000, true_points=observed)
+    assert m["n_true_samples"] == len(observed)
+    assert m["recall@1cm"] == pytest.approx(1.0)  # the seen truth is all there
+    assert m["completeness_m"] < 1e-6 and m["precision@1cm"] == pytest.approx(1.0)
+    whole = mesh_metrics(top, box, n_samples=5000)
+    assert whole["recall@1cm"] < 0.3  # the five unseen faces count against it

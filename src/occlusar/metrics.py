@@ -3,6 +3,8 @@
 Every number occlusar claims is one of these, computed against a synthetic scene's truth or a
 dataset's ground truth. Conventions: masks are (H, W) bool (or 0/255 uint8) arrays; poses are 4x4
 `world_from_cam` matrices with OpenCV camera axes; meshes are `trimesh.Trimesh` in metres.
+Timestamps (s) are matched here too: `associate` (one-to-one pairs, as TUM's associate.py) and
+`nearest_in_time` (a sample for every query).
 """
 
 from __future__ import annotations
@@ -97,7 +99,7 @@ def _as_trimesh(mesh):
     raise InputError(f"expected a trimesh or (vertices, faces), got {type(mesh).__name__}")
 
 
-def _surface_distance(points: np.ndarray, mesh) -> np.ndarray:
+def surface_distance(points: np.ndarray, mesh) -> np.ndarray:
     """Unsigned distance (N,) from points (N, 3) to the surface of a triangle mesh (Open3D raycasting BVH)."""
     import open3d as o3d
 
@@ -127,8 +129,8 @@ def mesh_metrics(pred, true, thresholds=(0.01, 0.02, 0.05), n_samples: int = 100
     sp, _ = trimesh.sample.sample_surface(pred, n_samples, seed=rng)
     st = (trimesh.sample.sample_surface(true, n_samples, seed=rng)[0] if true_points is None
           else np.asarray(true_points, float))
-    d_pt = _surface_distance(np.asarray(sp), true)   # pred -> true: accuracy / precision
-    d_tp = _surface_distance(np.asarray(st), pred)   # true -> pred: completeness / recall
+    d_pt = surface_distance(np.asarray(sp), true)   # pred -> true: accuracy / precision
+    d_tp = surface_distance(np.asarray(st), pred)   # true -> pred: completeness / recall
     out = {"accuracy_m": float(np.median(d_pt)), "completeness_m": float(np.median(d_tp)),
            "accuracy_mean_m": float(d_pt.mean()), "completeness_mean_m": float(d_tp.mean()),
            "n_samples": int(n_samples), "n_true_samples": int(len(st)), "pred_faces": int(len(pred.faces))}
@@ -162,8 +164,9 @@ def pose_errors(est: Mapping[str, np.ndarray], true: Mapping[str, np.ndarray], w
     """Camera errors of estimated world_from_cam (name -> 4x4) against the truth, after similarity alignment.
 
     The similarity is fitted on the centres of the names present in both. `scene_distance_m` is the median
-    distance of the true camera centres from their centroid (the ring radius for a ring of photos);
-    `median_center_error_rel` is the median centre error divided by it. Per-item errors are listed by name.
+    distance of the true camera centres from their centroid (the ring radius for a ring of photos,
+    `scene_distance`); `median_center_error_rel` is the median centre error divided by it. Per-item
+    errors are listed by name.
     """
     names = [n for n in true if n in est and np.all(np.isfinite(est[n]))]
     if len(names) < 3:
@@ -177,7 +180,7 @@ def pose_errors(est: Mapping[str, np.ndarray], true: Mapping[str, np.ndarray], w
         rot.append(rotation_error_deg(a[:3, :3], true[n][:3, :3]))
         cen.append(float(np.linalg.norm(a[:3, 3] - true[n][:3, 3])))
     rot, cen = np.array(rot), np.array(cen)
-    scene_d = float(np.median(np.linalg.norm(ct - ct.mean(0), axis=1)))
+    scene_d = scene_distance(ct)
     return {
         "n_true": len(true), "n_matched": len(names),
         "median_rotation_error_deg": float(np.median(rot)), "max_rotation_error_deg": float(rot.max()),
@@ -188,6 +191,13 @@ def pose_errors(est: Mapping[str, np.ndarray], true: Mapping[str, np.ndarray], w
         "per_item": {n: {"rotation_error_deg": float(r), "center_error_m": float(c)}
                      for n, r, c in zip(names, rot, cen)},
     }
+
+
+def scene_distance(true_centers: np.ndarray) -> float:
+    """The length relative camera errors are divided by: the median distance of the true camera centres
+    (N, 3) from their centroid."""
+    c = np.asarray(true_centers, float)
+    return float(np.median(np.linalg.norm(c - c.mean(0), axis=1)))
 
 
 def ate_rmse(est: np.ndarray, true: np.ndarray, with_scale: bool = False) -> float:
@@ -214,3 +224,62 @@ def ate(est: np.ndarray, true: np.ndarray, with_scale: bool = False) -> dict:
     e = err[ok]
     return {"rmse_m": float(np.sqrt(np.mean(e**2))), "median_m": float(np.median(e)), "max_m": float(e.max()),
             "n_used": int(ok.sum()), "n_frames": int(len(est)), "scale": float(s), "per_frame_m": err}
+
+
+def ate_by_time(times_est: np.ndarray, est: np.ndarray, times_true: np.ndarray, true: np.ndarray,
+                max_dt: float = 0.02, with_scale: bool = False) -> dict:
+    """ATE of a trajectory against ground truth sampled at other times (TUM's evaluate_ate.py).
+
+    times_* : (N,) / (M,) s; est, true : (N, 4, 4) / (M, 4, 4) world_from_cam (NaN = no pose). Frames are
+    paired one-to-one by `associate`; then `ate` on the pairs. Adds matched (pairs), index_est /
+    index_true (M',) int (the pairs), path_length_m (of the matched true centres).
+    """
+    pairs = associate(times_est, times_true, max_dt)
+    if len(pairs) < 3:
+        raise InputError(f"only {len(pairs)} frames match the ground truth within {max_dt} s; need >= 3")
+    ie, it = (np.array(v, int) for v in zip(*pairs))
+    est, true = np.asarray(est, float)[ie], np.asarray(true, float)[it]
+    out = ate(est, true, with_scale)
+    path = true[:, :3, 3][np.all(np.isfinite(true[:, :3, 3]), axis=1)]
+    out.update(matched=len(pairs), index_est=ie, index_true=it,
+               path_length_m=float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
+    return out
+
+
+# ---- timestamps ---------------------------------------------------------------------------------
+
+def associate(t_a: np.ndarray, t_b: np.ndarray, max_dt: float = 0.02) -> list[tuple[int, int]]:
+    """One-to-one pairs (i, j) with |t_a[i] - t_b[j]| <= max_dt, closest first, sorted by i (TUM's associate.py)."""
+    t_a, t_b = np.asarray(t_a, float).ravel(), np.asarray(t_b, float).ravel()
+    if len(t_a) == 0 or len(t_b) == 0:
+        return []
+    diff = np.abs(t_a[:, None] - t_b[None, :])
+    ii, jj = np.nonzero(diff <= max_dt)
+    order = np.argsort(diff[ii, jj], kind="stable")
+    used_a, used_b, pairs = set(), set(), []
+    for k in order:
+        i, j = int(ii[k]), int(jj[k])
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+            pairs.append((i, j))
+    return sorted(pairs)
+
+
+def nearest_in_time(t_query: np.ndarray, t_ref: np.ndarray, max_dt: float = 0.02) -> np.ndarray:
+    """(N,) int: for each query time the index of the nearest reference time within max_dt, else -1.
+
+    Unlike `associate`, a reference sample may serve several queries (a pose looked up per frame).
+    """
+    tq, tr = np.asarray(t_query, float).ravel(), np.asarray(t_ref, float).ravel()
+    out = np.full(len(tq), -1, int)
+    if len(tq) == 0 or len(tr) == 0:
+        return out
+    order = np.argsort(tr, kind="stable")
+    ts = tr[order]
+    k = np.clip(np.searchsorted(ts, tq), 1, max(len(ts) - 1, 1)) if len(ts) > 1 else np.zeros(len(tq), int)
+    if len(ts) > 1:
+        k = np.where(np.abs(tq - ts[k - 1]) <= np.abs(ts[k] - tq), k - 1, k)
+    ok = np.abs(ts[k] - tq) <= max_dt
+    out[ok] = order[k[ok]]
+    return out

@@ -9,7 +9,8 @@ import trimesh
 from occlusar.dense.depth import run_depth
 from occlusar.dense.config import dense_config_for_quality
 from occlusar.pipeline.dense import run_dense
-from occlusar.dense.truth import observed_mesh_metrics, observed_truth_samples, truth_workspace
+from occlusar.metrics import mesh_metrics
+from occlusar.synth.truth_workspace import observed_truth_samples, truth_workspace
 from occlusar.synth.generate import SynthConfig, generate_scene, read_truth
 from occlusar.workspace import Workspace
 
@@ -30,7 +31,7 @@ def test_dense_reconstruction_of_a_synthetic_scene(tmp_path):
     truth = read_truth(scene)
     true = trimesh.load(truth.scene_ply, process=False)
     observed = observed_truth_samples(true, truth.K_photos, truth.photo_size, truth.photos_world_from_cam, 30_000)
-    m = observed_mesh_metrics(trimesh.load(ws.scene_ply, process=False), true, observed, n_samples=30_000)
+    m = mesh_metrics(trimesh.load(ws.scene_ply, process=False), true, n_samples=30_000, true_points=observed)
     assert m["accuracy_m"] < 0.008                 # measured 0.004 m (scene 10 x 5.5 x 3 m, 400 px photos)
     assert m["precision@2cm"] > 0.9                # measured 0.95
     assert m["recall@5cm"] > 0.35                  # measured 0.43 (draft: 2 partners, both must agree)

@@ -5,7 +5,7 @@ import shutil
 import pytest
 
 from occlusar.pipeline.dense import run_dense
-from occlusar.dense.truth import truth_workspace
+from occlusar.synth.truth_workspace import truth_workspace
 from occlusar.mesh import MeshConfig, run_mesh
 from occlusar.synth.generate import SynthConfig, generate_scene
 from occlusar.workspace import Workspace

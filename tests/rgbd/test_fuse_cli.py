@@ -9,7 +9,7 @@ import pytest
 from occlusar.cli import main
 from occlusar.geometry import invert
 from occlusar.poses_io import read_tum
-from occlusar.rgbd.evaluate import ate_rmse
+from occlusar.metrics import ate_by_time
 
 
 def _run(argv):
@@ -39,9 +39,9 @@ def test_fuse_tracks_fuses_and_composites_a_noisy_synthetic_sequence(synth, tmp_
     te, Pe = read_tum(ws / "trajectory.txt")
     tg, Pg = read_tum(synth / "truth" / "video_world_from_cam.txt")
     assert len(te) == 40 and np.allclose(Pe[0], np.eye(4))  # world = first camera
-    ate = ate_rmse(te, Pe, tg, Pg)
-    assert ate["path_length"] > 1.0  # metres of camera path
-    assert ate["rmse"] < 0.01, ate
+    ate = ate_by_time(te, Pe, tg, Pg)
+    assert ate["path_length_m"] > 1.0  # metres of camera path
+    assert ate["rmse_m"] < 0.01, ate
     assert (ws / "mesh" / "scene.ply").stat().st_size > 10_000 and (ws / "mesh" / "scene.obj").exists()
 
     # rerun: skipped from the manifest

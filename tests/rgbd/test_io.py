@@ -9,7 +9,8 @@ import pytest
 
 from occlusar.errors import InputError
 from occlusar.camera import OPENCV, Camera, parse_intrinsics
-from occlusar.rgbd.io import FrameError, associate, open_rgbd
+from occlusar.metrics import associate
+from occlusar.rgbd.io import FrameError, open_rgbd
 
 
 def _write_tum(root, rgb_times, depth_times, size=(64, 48), depth_value=10000):

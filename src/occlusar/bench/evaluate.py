@@ -11,8 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from ..geometry import invert, rotation_error_deg
-from ..metrics import align_similarity, align_world_from_cam, ate, boundary_iou, mesh_metrics, pooled_iou, pose_errors
+from ..metrics import (align_similarity, align_world_from_cam, ate, ate_by_time, boundary_iou, mask_iou,
+                       mesh_metrics, pooled_iou, pose_errors)
 
 log = logging.getLogger(__name__)
 
@@ -142,8 +144,6 @@ def _read_masks(folder: Path, n: int | None = None) -> list[np.ndarray]:
 
 def occlusion_scores(pred_dir: Path, true_dir: Path, band_px: int = 3) -> dict:
     """Pooled IoU, pooled boundary IoU and per-frame IoU of predicted masks against the true masks."""
-    from ..metrics import mask_iou
-
     pred, true = _read_masks(pred_dir), _read_masks(true_dir)
     n = min(len(pred), len(true))
     if n == 0:
@@ -156,19 +156,18 @@ def occlusion_scores(pred_dir: Path, true_dir: Path, band_px: int = 3) -> dict:
 def rgbd_trajectory_errors(traj_path: Path, gt_path: Path, max_dt: float = 0.02) -> tuple[dict, tuple | None]:
     """ATE (rigid, metric) of an RGB-D trajectory against TUM ground truth, frames associated by time stamp."""
     from ..poses_io import read_tum
-    from ..rgbd.io import associate
 
     te, pe = read_tum(traj_path)
     tg, pg = read_tum(gt_path)
-    pairs = associate(te, tg, max_dt)
-    if len(pairs) < 3:
-        return {"error": f"only {len(pairs)} frames matched the ground truth by time"}, None
-    ie, ig = np.array(pairs).T
-    a = ate(pe[ie], pg[ig], with_scale=False)
+    try:
+        a = ate_by_time(te, pe, tg, pg, max_dt, with_scale=False)
+    except InputError as e:  # too few frames matched by time, or too few with a pose
+        return {"error": str(e)}, None
+    ie, ig = a["index_est"], a["index_true"]
     ok = np.isfinite(a["per_frame_m"])
     sim = _rigid_from_poses(pe[ie][ok], pg[ig][ok])
     lost = int((~np.all(np.isfinite(pe.reshape(len(pe), -1)), 1)).sum())
-    return ({"frames": int(len(pe)), "matched_to_truth": int(len(pairs)), "lost": lost,
+    return ({"frames": int(len(pe)), "matched_to_truth": int(a["matched"]), "lost": lost,
              "ate_rmse_m": a["rmse_m"], "ate_median_m": a["median_m"], "ate_max_m": a["max_m"],
              "ate_per_frame_m": _nan_list(a["per_frame_m"]),
              "est_xyz": np.round(pe[ie][:, :3, 3], 4).tolist(), "true_xyz": np.round(pg[ig][:, :3, 3], 4).tolist()},

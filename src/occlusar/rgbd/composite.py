@@ -20,6 +20,7 @@ import numpy as np
 from ..console import progress
 from ..errors import InputError, StageFailed
 from ..geometry import invert
+from ..metrics import nearest_in_time
 from ..poses_io import read_tum, write_tum
 from ..render.composite import DepthBias, OcclusionRenderer, composite_frame
 from ..render.config import CompositeConfig, CompositeResult
@@ -48,12 +49,8 @@ def sequence_of_workspace(rgbd_folder: Path, ws: Workspace) -> RGBDSequence:
 def poses_for_frames(seq: RGBDSequence, times: np.ndarray, world_from_cam: np.ndarray,
                      max_dt: float = 0.02) -> list[np.ndarray | None]:
     """Per frame: the trajectory's world_from_cam at the nearest timestamp (within max_dt), else None."""
-    out = []
-    for f in seq.frames:
-        j = int(np.argmin(np.abs(times - f.timestamp))) if len(times) else -1
-        ok = j >= 0 and abs(times[j] - f.timestamp) <= max_dt and np.all(np.isfinite(world_from_cam[j]))
-        out.append(world_from_cam[j] if ok else None)
-    return out
+    idx = nearest_in_time([f.timestamp for f in seq.frames], times, max_dt)
+    return [world_from_cam[j] if j >= 0 and np.all(np.isfinite(world_from_cam[j])) else None for j in idx]
 
 
 def real_depth_with_holes_filled(sensor_depth: np.ndarray, mesh_depth: np.ndarray | None,

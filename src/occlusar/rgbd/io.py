@@ -30,6 +30,7 @@ import numpy as np
 
 from ..camera import OPENCV, Camera, read_intrinsics_file
 from ..errors import InputError
+from ..metrics import associate
 from ..workspace import fingerprint_files
 
 log = logging.getLogger(__name__)
@@ -163,24 +164,6 @@ def _read_list(path: Path) -> list[tuple[float, str]]:
         except (ValueError, IndexError):
             raise InputError(f"{path}:{ln}: expected 'timestamp filename', got {line!r}") from None
     return out
-
-
-def associate(t_a: np.ndarray, t_b: np.ndarray, max_dt: float) -> list[tuple[int, int]]:
-    """Pairs (i, j) with |t_a[i] - t_b[j]| < max_dt, closest first, each index used once, sorted by i."""
-    t_a, t_b = np.asarray(t_a, float), np.asarray(t_b, float)
-    if len(t_a) == 0 or len(t_b) == 0:
-        return []
-    diff = np.abs(t_a[:, None] - t_b[None, :])
-    ii, jj = np.nonzero(diff < max_dt)
-    order = np.argsort(diff[ii, jj], kind="stable")
-    used_a, used_b, pairs = set(), set(), []
-    for k in order:
-        i, j = int(ii[k]), int(jj[k])
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-            pairs.append((i, j))
-    return sorted(pairs)
 
 
 def _tum_frames(root: Path, max_dt: float) -> tuple[list[RGBDFrame], list[str]]:

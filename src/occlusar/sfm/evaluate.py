@@ -7,40 +7,32 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import apply_similarity_to_cam_from_world, camera_center, invert, rotation_error_deg, se3, umeyama
+from ..geometry import invert, se3
+from ..metrics import pose_errors
 from .model import SparseModel
 
 
 def evaluate_against_truth(model: SparseModel, truth_world_from_cam: dict[str, np.ndarray]) -> dict:
     """Registration and pose errors of `model` against true poses keyed by image name.
 
-    truth_world_from_cam : {name: (4, 4) world_from_cam, OpenCV axes}. The model's camera centres are
-    aligned to the true ones with a similarity (Umeyama), then each registered camera is compared.
-    Returns num_truth, num_registered (of the truth's images), missing (names), and, with >= 3
-    registered: rotation_deg / centre_err (median, max; centre errors in truth units and relative to
-    the spread of the true centres, i.e. their RMS distance from their centroid), scale, per_image.
+    truth_world_from_cam : {name: (4, 4) world_from_cam, OpenCV axes}. The errors are
+    `occlusar.metrics.pose_errors` (similarity alignment of the camera centres; relative centre error
+    = median centre error / median distance of the true cameras from their centroid). Returns
+    num_truth, num_registered (of the truth's images), missing (names), and, with >= 3 registered:
+    rotation_deg / centre_err (median, max; centre errors in truth units), centre_err_rel_median,
+    scale, per_image.
     """
-    est = {im.name: im.cam_from_world for im in model.images.values() if im.name in truth_world_from_cam}
-    names = sorted(est)
-    out = {"num_truth": len(truth_world_from_cam), "num_registered": len(names),
+    est = {im.name: invert(im.cam_from_world) for im in model.images.values() if im.name in truth_world_from_cam}
+    out = {"num_truth": len(truth_world_from_cam), "num_registered": len(est),
            "missing": sorted(set(truth_world_from_cam) - set(est))}
-    if len(names) < 3:
+    if len(est) < 3:
         return out
-    c_est = np.array([camera_center(est[n]) for n in names])
-    c_true = np.array([truth_world_from_cam[n][:3, 3] for n in names])
-    s, R, t = umeyama(c_est, c_true)
-    spread = float(np.sqrt(((c_true - c_true.mean(0)) ** 2).sum(1).mean()))
-    per_image = {}
-    for n, ce, ct in zip(names, c_est, c_true):
-        aligned = apply_similarity_to_cam_from_world(est[n], s, R, t)
-        true_cfw = invert(truth_world_from_cam[n])
-        per_image[n] = {"rotation_deg": rotation_error_deg(aligned[:3, :3], true_cfw[:3, :3]),
-                        "centre_err": float(np.linalg.norm(s * R @ ce + t - ct))}
-    rot = np.array([v["rotation_deg"] for v in per_image.values()])
-    cen = np.array([v["centre_err"] for v in per_image.values()])
-    out.update(rotation_deg_median=float(np.median(rot)), rotation_deg_max=float(rot.max()),
-               centre_err_median=float(np.median(cen)), centre_err_max=float(cen.max()),
-               centre_err_rel_median=float(np.median(cen) / spread), scale=s, per_image=per_image)
+    e = pose_errors(est, truth_world_from_cam)
+    out.update(rotation_deg_median=e["median_rotation_error_deg"], rotation_deg_max=e["max_rotation_error_deg"],
+               centre_err_median=e["median_center_error_m"], centre_err_max=e["max_center_error_m"],
+               centre_err_rel_median=e["median_center_error_rel"], scale=e["scale"],
+               per_image={n: {"rotation_deg": v["rotation_error_deg"], "centre_err": v["center_error_m"]}
+                          for n, v in sorted(e["per_item"].items())})
     return out
 
 
