@@ -81,3 +81,33 @@ def test_known_intrinsics_are_scaled_to_the_working_copies(tmp_path):
     (tmp_path / "bad.txt").write_text("1 2 3")
     with pytest.raises(InputError, match="3x3 camera matrix"):
         parse_intrinsics(tmp_path / "bad.txt", OPENCV)
+
+
+def test_images_numbered_by_name_keep_their_features(tmp_path):
+    """Extraction order must not decide image ids (they steer the mapper): ids follow the names."""
+    import sqlite3
+
+    import numpy as np
+    from PIL import Image
+
+    from occlusar.sfm import colmap_adapter as colmap
+
+    rng = np.random.default_rng(0)
+    for n in "abc":
+        Image.fromarray(rng.integers(0, 255, (120, 160), dtype=np.uint8).repeat(2, 0).repeat(2, 1)).save(
+            tmp_path / f"{n}.png")
+    db = tmp_path / "database.db"
+    for names in (["c.png"], ["a.png", "b.png"]):  # c first: ids c=1, a=2, b=3
+        colmap.extract_sift(db, tmp_path, names, "SIMPLE_RADIAL", None, 500, num_threads=1)
+    before = colmap.read_features(db)
+    assert colmap.database_images(db)["c.png"]["image_id"] == 1
+    colmap.number_images_by_name(db)
+    ids = {n: d["image_id"] for n, d in colmap.database_images(db).items()}
+    assert ids == {"a.png": 1, "b.png": 2, "c.png": 3}
+    after = colmap.read_features(db)
+    for n in before:
+        assert all(np.array_equal(x, y) for x, y in zip(before[n], after[n]))
+    con = sqlite3.connect(db)
+    frames = dict(con.execute("SELECT data_id, frame_id FROM frame_data"))
+    con.close()
+    assert frames == {1: 1, 2: 2, 3: 3}

@@ -183,6 +183,52 @@ def extract_sift(database_path: str | Path, image_dir: str | Path, image_names: 
                               extraction_options=opts, device=pycolmap.Device.cpu)
 
 
+_CAMERA_SENSOR = 0  # COLMAP's SensorType::CAMERA in frame_data / pose_priors
+
+
+def number_images_by_name(database_path: str | Path) -> None:
+    """Renumber a feature database's images (and their one-image frames) 1..N in name order.
+
+    Multi-threaded extraction stores images in the order their features finish, and image ids steer the
+    mapper (initial pair, registration order): without this, the same photos gave different models from
+    run to run. Call before matching (pair ids derive from image ids).
+    """
+    import sqlite3
+
+    off = 1 << 30
+    con = sqlite3.connect(str(database_path))
+    try:
+        with con:
+            if con.execute("SELECT COUNT(*) FROM matches").fetchone()[0] or \
+                    con.execute("SELECT COUNT(*) FROM two_view_geometries").fetchone()[0]:
+                raise ValueError("number_images_by_name: the database already holds matches")
+            rows = con.execute("SELECT image_id FROM images ORDER BY name").fetchall()
+            mapping = [(old, new) for new, (old,) in enumerate(rows, 1)]
+            if all(old == new for old, new in mapping):
+                return
+            con.execute("CREATE TEMP TABLE idmap (old INTEGER PRIMARY KEY, new INTEGER NOT NULL)")
+            con.executemany("INSERT INTO idmap VALUES (?, ?)", mapping)
+            remap = f"(SELECT new FROM idmap WHERE old = {{col}} - {off})"
+            for table, col, where in (("images", "image_id", ""), ("keypoints", "image_id", ""),
+                                      ("descriptors", "image_id", ""),
+                                      ("frame_data", "data_id", f" WHERE sensor_type = {_CAMERA_SENSOR}"),
+                                      ("pose_priors", "corr_data_id", f" WHERE corr_sensor_type = {_CAMERA_SENSOR}")):
+                con.execute(f"UPDATE {table} SET {col} = {col} + {off}{where}")
+                shifted = f" WHERE {col} >= {off}" + (where.replace(" WHERE", " AND") if where else "")
+                con.execute(f"UPDATE {table} SET {col} = {remap.format(col=col)}{shifted}")
+            # frames of one image each follow their image's new id, so frame order matches image order
+            one_each = con.execute("SELECT COUNT(*) = COUNT(DISTINCT frame_id) AND COUNT(*) = "
+                                   "(SELECT COUNT(*) FROM frames) FROM frame_data").fetchone()[0]
+            if one_each:
+                con.execute("DELETE FROM idmap")
+                con.execute("INSERT INTO idmap SELECT frame_id, data_id FROM frame_data")
+                for table in ("frames", "frame_data"):
+                    con.execute(f"UPDATE {table} SET frame_id = frame_id + {off}")
+                    con.execute(f"UPDATE {table} SET frame_id = {remap.format(col='frame_id')}")
+    finally:
+        con.close()
+
+
 def database_images(database_path: str | Path) -> dict[str, dict]:
     """{image name: {"image_id", "camera_id", "keypoints"}} of a COLMAP database."""
     pycolmap = _pycolmap()

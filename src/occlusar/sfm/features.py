@@ -51,6 +51,7 @@ def run_features(ws: Workspace, cfg: FeatureConfig, cameras: CameraInitResult, f
                                     cfg.num_threads)
                 bar.update(len(g.images))
             bar.close()
+            colmap.number_images_by_name(tmp)
             keypoints = {n: d["keypoints"] for n, d in colmap.database_images(tmp).items()}
         empty = sorted(n for n, k in keypoints.items() if k == 0)
         if empty:
