@@ -7,7 +7,7 @@ import pytest
 from occlusar.errors import InputError
 from occlusar.geometry import cam_from_world_looking_at, se3
 from occlusar.render.placement import (AtPixel, AtPoint, base_point, conventions_matrix, parse_at, pixel_in_image, pixel_ray,
-                                       ray_mesh_hit, rotation_z_to, scene_from_object, standing_pose)
+                                       ray_mesh_hit, refine_hit, rotation_z_to, scene_from_object, standing_pose)
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]])
 
@@ -148,3 +148,36 @@ def test_anchor_base_stands_the_bounding_box_bottom_on_the_anchor():
     np.testing.assert_allclose((T @ bottom_centre)[:3], anchor, atol=1e-12)
     top_centre = np.array([120.0, 135.0, -20.0, 1.0])
     np.testing.assert_allclose((T @ top_centre)[:3], anchor + [0, 0, 0.85], atol=1e-12)  # upright, 85 cm tall
+
+
+def test_refined_hit_averages_mesh_noise_and_keeps_curvature():
+    import trimesh
+
+    rng = np.random.default_rng(5)
+    g = np.linspace(-1.0, 1.0, 101)  # 2 cm spacing
+    x, y = np.meshgrid(g, g)
+    verts = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
+    i = (np.arange(100)[:, None] * 101 + np.arange(100)[None, :]).ravel()
+    faces = np.concatenate([np.stack([i, i + 1, i + 102], 1), np.stack([i, i + 102, i + 101], 1)])
+    noisy = verts + rng.normal(0, 0.002, verts.shape) * [0, 0, 1]  # 2 mm of depth noise
+    mesh = trimesh.Trimesh(noisy, faces, process=False)
+    errs_raw, errs_fit = [], []
+    for _ in range(30):
+        o = np.array([rng.uniform(-0.3, 0.3), -2.0, 0.8])
+        d = np.array([rng.uniform(-0.2, 0.2), 2.0, -0.8])
+        d /= np.linalg.norm(d)
+        t, p, f = ray_mesh_hit(mesh.vertices, mesh.faces, o, d)
+        t2 = refine_hit(mesh.vertices, mesh.vertex_normals, o, d, t, mesh.face_normals[f], 0.15)
+        true_t = -o[2] / d[2]
+        errs_raw.append(abs(t - true_t))
+        errs_fit.append(abs(t2 - true_t))
+    assert np.median(errs_fit) < 0.5 * np.median(errs_raw)
+    # a sphere (no noise): the quadric stays on it where a plane would cut the curvature
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=0.2)
+    o, d = np.array([0.03, -2.0, 0.05]), np.array([0.0, 1.0, 0.0])
+    t, p, f = ray_mesh_hit(ball.vertices, ball.faces, o, d)
+    t2 = refine_hit(ball.vertices, ball.vertex_normals, o, d, t, ball.face_normals[f], 0.08)
+    true_t = 2.0 - np.sqrt(0.2 ** 2 - 0.03 ** 2 - 0.05 ** 2)
+    assert abs(t2 - true_t) < max(abs(t - true_t), 2e-4)
+    # too few supporting vertices: the bare hit
+    assert refine_hit(ball.vertices, ball.vertex_normals, o, d, t, ball.face_normals[f], 1e-4) == t

@@ -194,3 +194,43 @@ def ray_mesh_hit(vertices: np.ndarray, faces: np.ndarray, origin, direction,
         return None
     i = int(np.flatnonzero(hit)[np.argmin(t[hit])])
     return float(t[i]), o + t[i] * d, i
+
+
+def refine_hit(vertices: np.ndarray, vertex_normals: np.ndarray, origin, direction, t_hit: float,
+               hit_normal, radius: float, max_normal_deg: float = 25.0, min_points: int = 20) -> float:
+    """The ray parameter t where the ray meets a quadric fitted to the mesh around its hit.
+
+    A reconstructed mesh is noisy at the scale of a few millimetres; the surface fitted to its vertices within
+    `radius` of the hit (those whose normal is within `max_normal_deg` of `hit_normal`, so a neighbouring face
+    of an edge does not count) averages the noise out, and a quadric (not a plane) keeps curved surfaces.
+    vertices, vertex_normals (V, 3); origin, direction (3,); returns `t_hit` when too few vertices support a
+    fit or the fit moves the point further than `radius`.
+    """
+    o, d = np.asarray(origin, np.float64), np.asarray(direction, np.float64)
+    hit = o + t_hit * d
+    V = np.asarray(vertices, np.float64)
+    near = np.einsum("ij,ij->i", V - hit, V - hit) <= radius * radius
+    n0 = np.asarray(hit_normal, np.float64) / np.linalg.norm(hit_normal)
+    near &= np.abs(np.asarray(vertex_normals, np.float64) @ n0) >= np.cos(np.radians(max_normal_deg))
+    P = V[near] - hit
+    if len(P) < min_points:
+        return t_hit
+    B = np.linalg.svd(P - P.mean(0))[2]  # rows: two tangent axes, then the normal
+    L = P @ B.T
+    x, y = L[:, 0], L[:, 1]
+    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], 1)
+    c = np.linalg.lstsq(A, L[:, 2], rcond=None)[0]  # local height h(x, y) above the tangent plane
+    ol, dl = B @ (o - hit), B @ d
+    t = t_hit
+    for _ in range(20):  # Newton on g(t) = z(t) - h(x(t), y(t))
+        q = ol + t * dl
+        g = q[2] - c @ [q[0] ** 2, q[0] * q[1], q[1] ** 2, q[0], q[1], 1.0]
+        grad = np.array([2 * c[0] * q[0] + c[1] * q[1] + c[3], c[1] * q[0] + 2 * c[2] * q[1] + c[4]])
+        dg = dl[2] - grad @ dl[:2]
+        if abs(dg) < 1e-12:
+            return t_hit
+        step = g / dg
+        t -= step
+        if abs(step) < 1e-12 * max(1.0, abs(t)):
+            break
+    return float(t) if np.isfinite(t) and abs(t - t_hit) * np.linalg.norm(d) <= radius else t_hit
