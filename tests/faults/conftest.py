@@ -11,6 +11,7 @@ Shared by every test module in tests/faults/:
 - `CliRun.problems()`: the stderr lines that are neither blank nor an `ALLOWED_WARNINGS` line.
 - `assert_one_line_error(run, code, *phrases) -> str`: exit code `code`, no traceback, exactly one
   remaining stderr line, starting with "error: " and containing every phrase (case-sensitive); returns it.
+  With OCCLUSAR_FAULTS_LOG=FILE set, every checked case is appended to FILE as one JSON line.
 - `checksums(*roots) -> dict`: sha256 of every file under the given files/folders (path -> digest), and
   `assert_unchanged(before, *roots, may_add=WORKSPACE_RECORDS)`: the same files with the same contents
   afterwards; new files only where a pattern of `may_add` (fnmatch on the path relative to its root)
@@ -91,7 +92,18 @@ def assert_one_line_error(run: CliRun, code: int, *phrases: str) -> str:
     for phrase in phrases:
         assert phrase in line, f"{phrase!r} not in {line!r}"
     assert "interrupted" not in line
+    _log_case(run, line)
     return line
+
+
+def _log_case(run: CliRun, line: str) -> None:
+    """With OCCLUSAR_FAULTS_LOG=FILE, append {test, command, exit code, line} as JSON (the cases table)."""
+    path = os.environ.get("OCCLUSAR_FAULTS_LOG")
+    if path:
+        test = os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]
+        cmd = next((a for a in run.args if not a.startswith("-")), "")
+        with open(path, "a") as f:
+            f.write(json.dumps({"test": test, "command": cmd, "code": run.returncode, "line": line}) + "\n")
 
 
 def checksums(*roots) -> dict[str, str]:

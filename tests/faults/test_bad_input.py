@@ -140,6 +140,7 @@ _v.VideoWriter.write = _full
 def _raising(exc: str) -> str:
     """Injected code: reading the --placement file raises `exc` (an error no input check foresaw)."""
     return f"""
+import errno, click
 import occlusar.render.virtual as _v
 def _boom(*a, **k):
     raise {exc}
@@ -167,7 +168,7 @@ def test_disk_full_is_one_line_naming_the_output(case_dirs):
                                            "(rerun with -v for the traceback)"),
     # click's own main() turns EOFError into Abort: it must not read as an interruption
     ("EOFError('Ran out of input')", "error: unexpected EOFError: Ran out of input (rerun with -v for the traceback)"),
-])
+], ids=["RuntimeError", "EOFError"])
 def test_unexpected_exception_is_one_line_and_not_interrupted(case_dirs, exc, line):
     s, d, out = case_dirs
     before = checksums(s.root)
@@ -177,6 +178,28 @@ def test_unexpected_exception_is_one_line_and_not_interrupted(case_dirs, exc, li
     verbose = run_cli("-v", *_placed(s, out), quiet=False, inject=_raising(exc))
     assert verbose.returncode == 1 and "Traceback (most recent call last)" in verbose.stderr
     assert verbose.stderr.strip().splitlines()[-1] == line
+
+
+@pytest.mark.parametrize("exc, code, line", [
+    ("OSError(errno.ENOSPC, 'No space left on device', '/data/ws/depth/a.npy')", 1,
+     "error: no space left on device: /data/ws/depth/a.npy"),
+    ("PermissionError(errno.EACCES, 'Permission denied', '/data/ws/mesh')", 1, "error: Permission denied: /data/ws/mesh"),
+    ("click.exceptions.Abort()", 1, "error: aborted"),  # an Abort that no Ctrl-C caused
+], ids=["ENOSPC with a path", "EACCES", "Abort without Ctrl-C"])
+def test_os_errors_and_abort_are_one_line(case_dirs, exc, code, line):
+    s, d, out = case_dirs
+    run = run_cli(*_placed(s, out), inject=_raising(exc))
+    assert assert_one_line_error(run, code) == line
+
+
+def test_error_line_is_last_at_normal_verbosity(case_dirs):
+    """Without -q progress messages come first; the error is still one "error:" line, the last."""
+    s, d, out = case_dirs
+    run = run_cli(*_with_poses(s, out, _bad_poses(s, d, "zero quaternion")), quiet=False)
+    lines = [ln for ln in run.stderr.splitlines() if ln.strip()]
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert lines[-1].startswith("error: ") and "zero quaternion" in lines[-1]
+    assert sum(ln.startswith("error: ") for ln in lines) == 1
 
 
 def test_ctrl_c_is_interrupted(case_dirs):
@@ -205,7 +228,7 @@ def test_ctrl_c_is_interrupted(case_dirs):
     ("missing texture", "mtllib thing.mtl\nusemtl red\n" + TRIANGLE + "vt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n",
      "newmtl red\nKd 0.8 0.2 0.2\nmap_Kd wood.png\n",
      "virtual object thing.obj: texture wood.png not found, drawn in the material's plain colour"),
-])
+], ids=["missing mtl", "missing texture"])
 def test_missing_material_is_drawn_with_one_warning(case_dirs, what, obj_text, mtl_text, warning):
     s, d, out = case_dirs
     obj = _obj(d, "thing.obj", obj_text.replace("v 0 0 0", "v -0.3 0 0.1").replace("v 1 0 0", "v 0.3 0 0.1")
@@ -225,6 +248,10 @@ RECONSTRUCT_CASES = [
     ("empty folder", lambda d: [_empty_dir(d / "empty")], 2, ["is empty"]),
     ("no readable image", lambda d: [_folder(d / "text", {"a.jpg": b"not a jpeg"})], 2, ["no readable images"]),
     ("a single photo", lambda d: [_photos(d / "one", 1)], 2, ["only one readable image"]),
+    ("--intrinsics binary file", lambda d: [_photos(d / "two", 2), "--intrinsics", _obj(d, "K.json", b"\x00\xffK")], 2,
+     ["--intrinsics", "K.json: cannot read"]),
+    ("--intrinsics not numbers", lambda d: [_photos(d / "two", 2), "--intrinsics", "1,2,x"], 2,
+     ["--intrinsics '1,2,x': not numbers and not a file"]),
     ("--max-image-size not a number", lambda d: [_photos(d / "two", 2), "--max-image-size", "huge"], 2,
      ["--max-image-size", "(see `occlusar reconstruct --help`)"]),
 ]
@@ -318,7 +345,7 @@ FUSE_CASES = [
     ("no depth.txt", lambda d: [_folder(d / "rgbd", {"rgb.txt": b"0.0 rgb/a.png\n"})], 2, ["depth.txt is missing"]),
     ("bad --intrinsics", lambda d: [_tum_rgbd(d / "rgbd"), "--intrinsics", "1,2"], 2, ["fx,fy,cx,cy"]),
     # the unreadable frame is skipped with a warning naming it; one frame left cannot make a trajectory
-    ("corrupt depth image", lambda d: [_tum_rgbd(d / "rgbd", b"\x89PNG garbage")], 1,
+    ("corrupt depth image", lambda d: [_tum_rgbd(d / "rgbd", b"\x89PNG garbage"), "--intrinsics", "25,25,16,12"], 1,
      ["only 1 of 2 frames could be tracked"]),
 ]
 
