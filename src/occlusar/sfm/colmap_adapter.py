@@ -241,19 +241,6 @@ def database_images(database_path: str | Path) -> dict[str, dict]:
         db.close()
 
 
-def database_cameras(database_path: str | Path) -> dict[int, dict]:
-    """{camera id: {"model", "width", "height", "params", "prior_focal"}} of a COLMAP database."""
-    pycolmap = _pycolmap()
-    db = pycolmap.Database.open(str(database_path))
-    try:
-        return {int(c.camera_id): {"model": c.model.name, "width": int(c.width), "height": int(c.height),
-                                   "params": [float(v) for v in c.params],
-                                   "prior_focal": bool(c.has_prior_focal_length)}
-                for c in db.read_all_cameras()}
-    finally:
-        db.close()
-
-
 def match_features(database_path: str | Path, pairs_path: str | Path | None, num_threads: int = -1) -> None:
     """Match SIFT descriptors (mutual nearest neighbours, ratio test) without geometric verification.
 
