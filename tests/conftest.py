@@ -1,4 +1,9 @@
-"""Shared fixtures: the shared datasets folder (tests using it skip cleanly when it is absent)."""
+"""Shared fixtures: the shared datasets folder (tests using it skip cleanly when it is absent).
+
+Tests that need ../shared/datasets take the `shared_datasets` fixture; they are marked `shared` here
+(so `-m shared` runs just them, `-m "not shared"` leaves them out), and a test marked `shared` by hand
+skips without the folder too.
+"""
 
 import os
 from pathlib import Path
@@ -15,3 +20,11 @@ def shared_datasets() -> Path:
     if not SHARED.is_dir():
         pytest.skip("../shared/datasets not present")
     return SHARED
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "shared_datasets" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.shared)
+        if item.get_closest_marker("shared") and not SHARED.is_dir():
+            item.add_marker(pytest.mark.skip(reason="../shared/datasets not present"))

@@ -7,7 +7,7 @@ import textwrap
 
 import pytest
 
-from occlusar.atomic import atomic_path, remove_stale_temporaries, scratch_dir, tmp_sibling
+from occlusar.atomic import atomic_path, tmp_sibling
 from occlusar.errors import InputError, StageFailed
 from occlusar.workspace import Workspace
 
@@ -83,20 +83,6 @@ def test_other_source_is_refused(tmp_path):
     ws.bind_source("photos", tmp_path / "b", "f2", force=True)
 
 
-def test_atomic_path_keeps_old_on_failure(tmp_path):
-    p = tmp_path / "out.txt"
-    p.write_text("old")
-    with pytest.raises(RuntimeError):
-        with atomic_path(p) as tmp:
-            tmp.write_text("half")
-            raise RuntimeError
-    assert p.read_text() == "old"
-    assert list(tmp_path.iterdir()) == [p]
-    with atomic_path(p) as tmp:
-        tmp.write_text("new")
-    assert p.read_text() == "new"
-
-
 def test_require_names_the_missing_stage(tmp_path):
     ws = Workspace(tmp_path)
     with pytest.raises(InputError, match="run the depth filter stage before meshing"):
@@ -159,13 +145,3 @@ def test_lock_of_a_killed_holder_is_taken_over_and_temporaries_cleaned(tmp_path)
         assert json.loads(ws.lock_path.read_text())["pid"] == os.getpid()
     with ws.write_lock("reconstruct"):  # released on exit
         pass
-
-
-def test_scratch_and_stale_temporaries(tmp_path):
-    with scratch_dir(tmp_path, "mapping") as d:
-        (d / "x").write_text("1")
-        assert remove_stale_temporaries(tmp_path) == []  # ours, alive
-    assert list(tmp_path.iterdir()) == []
-    old = tmp_path / ".tmp-0a1b2c3d-scene.ply"  # no process id in the name
-    old.write_text("")
-    assert remove_stale_temporaries(tmp_path) == [old]

@@ -30,6 +30,7 @@ def _stages(ws):
 
 
 @pytest.mark.slow
+@pytest.mark.shared
 def test_temple_seven_views(shared_datasets, tmp_path):
     src = shared_datasets / "temple_sparse_ring"
     photos = tmp_path / "temple7"

@@ -1,0 +1,71 @@
+"""The offscreen renderer (occlusar.render.offscreen.Renderer): metric depth in OpenCV camera axes,
+the compositor's ambient + key-light shading, and depth-mask meshes drawn in the same pass."""
+
+import numpy as np
+import trimesh
+
+from occlusar.geometry import se3
+from occlusar.render.offscreen import Renderer
+
+
+def test_depth_of_box_face_is_metric():
+    r = Renderer(64, 48)
+    r.add_mesh("box", trimesh.creation.box((1, 1, 1)))
+    K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    depth = r.render_depth(K, se3(np.eye(3), [0, 0, 3]), 64, 48)
+    assert abs(depth[24, 32] - 2.5) < 1e-3
+    assert depth[0, 0] == 0
+    # a box shifted right in the world appears to the right in the image (x right, OpenCV axes)
+    r.remove_mesh("box")
+    r.add_mesh("box", trimesh.creation.box((0.2, 0.2, 0.2)), pose=se3(np.eye(3), [0.5, 0.3, 0]))
+    depth = r.render_depth(K, se3(np.eye(3), [0, 0, 3]), 64, 48)
+    ys, xs = np.nonzero(depth)
+    assert abs(xs.mean() - (32 + 50 * 0.5 / 2.9)) < 1.5 and abs(ys.mean() - (24 + 50 * 0.3 / 2.9)) < 1.5
+    r.close()
+
+
+def _plane(normal_tilt_deg: float, color):
+    """A 2 x 2 square at z = 0 (facing +z) tilted about the y axis, with one base colour."""
+    import math
+
+    m = trimesh.creation.box((2.0, 2.0, 1e-3))
+    a = math.radians(normal_tilt_deg)
+    R = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+    m.apply_transform(se3(R, [0, 0, 0]))
+    m.visual.face_colors = color
+    return m
+
+
+def test_compositor_shading_is_ambient_plus_key_light_from_the_camera():
+    """render_rgba: base x (ambient + key x |cos|); a face looking at the camera shows its base colour."""
+    r = Renderer(64, 48)
+    K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    from scipy.spatial.transform import Rotation
+
+    G = se3(Rotation.from_euler("xyz", [50, -30, 20], degrees=True).as_matrix(), [0.3, -0.2, 0.1])
+    # camera at z = +3 looking down -z at the square; the whole set moved by G (no world axis is special)
+    cfw = se3(np.diag([1.0, -1.0, -1.0]), [0, 0, 3]) @ np.linalg.inv(G)
+    base = np.array([200, 100, 40])
+    for tilt, ambient, key in [(0, 0.45, 0.55), (60, 0.45, 0.55), (60, 0.2, 0.3)]:
+        r.add_mesh("sq", _plane(tilt, [*base, 255]), pose=G)
+        rgba, depth = r.render_rgba(K, cfw, 64, 48, lambert=(ambient, key))
+        expect = base * (ambient + key * np.cos(np.radians(tilt)))
+        assert np.all(np.abs(rgba[24, 32, :3].astype(float) - expect) <= 2.0), (tilt, rgba[24, 32], expect)
+        assert rgba[24, 32, 3] == 255 and (tilt != 0 or abs(depth[24, 32] - 3.0) < 1e-2)
+        unlit, _ = r.render_rgba(K, cfw, 64, 48, lambert=None)
+        assert np.all(np.abs(unlit[24, 32, :3].astype(int) - base) <= 1)
+        r.remove_mesh("sq")
+    r.close()
+
+
+def test_depth_mask_in_the_same_pass_writes_transparent_black_and_hides_what_is_behind():
+    r = Renderer(64, 48)
+    K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    cfw = se3(np.diag([1.0, -1.0, -1.0]), [0, 0, 3])
+    r.add_mesh("virtual", _plane(0, [30, 200, 30, 255]))  # z = 0, 3 from the camera
+    mask = trimesh.creation.box((1.0, 1.0, 1e-3), transform=se3(np.eye(3), [0.5, 0, 1.0]))  # nearer, right half
+    r.add_depth_mask("real", mask)
+    rgba, _ = r.render_rgba(K, cfw, 64, 48)
+    assert tuple(rgba[24, 40]) == (0, 0, 0, 0)  # behind the mask: nothing drawn, background untouched
+    assert rgba[24, 20, 3] == 255 and rgba[24, 20, 1] > 150  # beside it: the virtual square
+    r.close()
