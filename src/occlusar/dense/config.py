@@ -35,8 +35,7 @@ class DenseConfig:
     """Relative depth tolerance for two pairs (or two views) to agree."""
     min_consistent_views: int = 1
     """Geometric filter: a depth is kept when it agrees with at least this many other views (on top of the
-    two agreeing stereo pairs it already needs; measured on the synthetic scene: 1 gives F@2cm 0.82, 2 gives
-    0.79 with fewer far outliers)."""
+    two agreeing stereo pairs it already needs; 2 trades completeness for fewer far outliers)."""
     filter_neighbours: int = 6
     """Views checked by the geometric filter (the best-overlapping ones)."""
 

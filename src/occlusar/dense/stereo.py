@@ -110,8 +110,7 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disp: np.ndarray, wind
                      iterations: int = 2) -> np.ndarray:
     """Sub-pixel refinement of a disparity map (H, W) float32 (NaN = invalid) by 1-D Lucas-Kanade.
 
-    StereoSGBM's own sub-pixel step locks to integers (measured: a true shift of 37.62 px reads 37.875,
-    37.25 reads 37.06). Here each disparity is moved by the Gauss-Newton step that minimises the squared
+    StereoSGBM's own sub-pixel step locks to integers (figures in docs/design-notes.md). Here each disparity is moved by the Gauss-Newton step that minimises the squared
     difference between left(x) and right(x - d) over a window x window patch, twice. Steps over 1 px are
     rejected (the pixel keeps its SGBM value).
     """

@@ -74,7 +74,7 @@ def select_neighbours(model: SparseModel, ref: str, k: int, min_angle_deg: float
     Score (as COLMAP's and OpenMVS's view selection): over the SfM points both views see, the sum of a
     weight that peaks at a triangulation angle of PREFERRED_ANGLE_DEG and is 0 outside [min, max]. Small
     angles win over wide ones on purpose: on slanted surfaces (floors) wide pairs distort the matching
-    window too much (measured: floor coverage within 1 % roughly 0.6 vs 0.3 for 8 vs 20 deg partners). Partners
+    window too much (floor coverage halves, docs/design-notes.md). Partners
     whose baseline points along the reference optical axis (forward motion) are skipped: they rectify badly.
     """
     seen = view_points(model) if seen is None else seen

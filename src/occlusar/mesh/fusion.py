@@ -100,7 +100,7 @@ def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.
     from scipy.spatial import cKDTree
 
     pts = np.asarray(pcd.points)
-    depth = depth or poisson_depth_for(pts, 2 * voxel_size)  # measured: cells of 2 voxels lose nothing vs 1, 2.4x faster
+    depth = depth or poisson_depth_for(pts, 2 * voxel_size)  # cells of 2 voxels: no loss vs 1, faster
     mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, n_threads=-1)
     dens = np.asarray(dens)
     dist, _ = cKDTree(pts).query(np.asarray(mesh.vertices), distance_upper_bound=trim_voxels * voxel_size * 2)

@@ -30,7 +30,7 @@ class MeshConfig:
     poisson_depth: int = 0
     """Poisson octree depth (0 = cells of about 2 voxels over the scene extent)."""
     point_stride: int = 2
-    """Poisson: use every n-th pixel of each depth map (views overlap; measured no loss at 2)."""
+    """Poisson: use every n-th pixel of each depth map (the views overlap, so 2 loses nothing)."""
     trim_voxels: float = 1.5
     """Poisson: faces farther than this many voxels (x point_stride) from the fused points are cut."""
     hole_fraction: float = 0.02

@@ -168,7 +168,7 @@ def _blend_into(out: np.ndarray, mask: np.ndarray, rgb: np.ndarray, alpha: np.nd
     x0, y0, x1, y1 = roi
     region = out[y0:y1, x0:x1]
     inv = cv2.merge([255 - alpha] * 3)  # (h, w, 3) uint8
-    # rgb + round(frame * (255 - a) / 255), saturated: the same as the integer formula, 4x faster than masking
+    # rgb + round(frame * (255 - a) / 255), saturated: the same as the integer formula, faster than masking
     cv2.add(np.ascontiguousarray(rgb), cv2.multiply(region, inv, scale=1 / 255.0), dst=region)
     mask[y0:y1, x0:x1][alpha >= mask_threshold] = 255
 
@@ -178,8 +178,8 @@ def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]
 
     Returns (chunk trimesh, its bounding-box corners (8, 3)) pairs; the chunks' faces partition the
     mesh's faces, so rendering them all renders the mesh. Lets the renderer skip, per image region,
-    the chunks that cannot appear there (a 300k-face reconstruction costs ~30 ms a pass on llvmpipe
-    even when it covers a few pixels).
+    the chunks that cannot appear there (a whole reconstruction costs a full pass on the software
+    rasteriser even when it covers a few pixels).
     """
     import trimesh
 

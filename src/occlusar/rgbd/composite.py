@@ -61,8 +61,7 @@ def real_depth_with_holes_filled(sensor_depth: np.ndarray, mesh_depth: np.ndarra
     mixed pixels), i.e. exactly on occlusion boundaries. A hole takes the NEARER of the fused mesh's depth
     there (`mesh_depth`, (h, w) inside roi, 0 = none) and the nearest sensor reading within `edge_px`
     pixels: the mesh alone lets a thin foreground edge lost in the band fall back to the background
-    (synthetic Kinect noise, true poses: pooled IoU 0.974 with the mesh alone, 0.983 with this rule,
-    1.000 with the true depth in the holes).
+    (figures in docs/design-notes.md).
     """
     x0, y0, x1, y1 = roi if roi is not None else (0, 0, sensor_depth.shape[1], sensor_depth.shape[0])
     sensor = sensor_depth[y0:y1, x0:x1]

@@ -58,14 +58,12 @@ class FuseConfig:
     """Mesh only voxels observed by at least this many frames (0 keeps single-view surfaces)."""
     model_scale: float = 0.5
     """Resolution of the raycast model map that frames are tracked against, relative to the frames (the map
-    is kept at least 160 px wide). Measured at 640x480 (benchmarks/rgbd_eval.py): 0.5 tum_fr1_rpy ATE
-    1.36-1.37 cm, synthetic 1.60 mm; 0.4 raycast about 25% cheaper, 1.37 cm, 1.66 mm, occlusion IoU 0.948 vs
-    0.952; 0.25 1.45 cm. 0.375 (a 240x180 map) did not finish in 10 minutes on tum_fr1_rpy (not investigated)."""
+    is kept at least 160 px wide): a smaller map raycasts faster and tracks slightly worse
+    (docs/design-notes.md)."""
     model_every: int = 1
     """Raycast the model map every N tracked frames (frames between are tracked against the last map,
-    at its pose); 1 = every frame, as KinectFusion. 2 is broken over whole sequences: it lost 85 of 150
-    tum_fr1_rpy frames and 55 of 120 synthetic ones (ATE 1.9 cm, 5.4 cm; all of the first 60 tracked, so
-    benchmarks/rgbd_speed.py's 60-frame row does not show it; the same at 66d79f0); cause not found yet."""
+    at its pose); 1 = every frame, as KinectFusion. 2 loses many frames over whole sequences, cause not
+    found (docs/design-notes.md)."""
     constant_velocity: bool = False
     """Always also try ICP from the previous pose times the last frame-to-frame motion (else only when the
     previous-pose start fails or ends with a residual above half of `icp.max_rms`), keep the better."""
@@ -136,8 +134,7 @@ class Tracker:
     def __init__(self, seq: RGBDSequence, cfg: FuseConfig):
         self.cfg, self.K_opencv = cfg, seq.K_opencv
         self.vol = TSDFVolume(cfg.voxel_size, cfg.trunc_voxels, cfg.max_depth)
-        # the model map: model_scale of the frame, but not under 160 px wide (at the study's 170x128 a half-size
-        # map of 85x64 lost the second frame of tum_fr1_rpy)
+        # the model map: model_scale of the frame, but not under 160 px wide (a smaller map loses tracking)
         scale = min(1.0, max(cfg.model_scale, 160 / seq.width))
         self.wm, self.hm = round(seq.width * scale), round(seq.height * scale)
         sx, sy = self.wm / seq.width, self.hm / seq.height

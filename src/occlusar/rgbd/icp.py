@@ -235,8 +235,8 @@ class ICPConfig:
 
     iterations: tuple[int, ...] = (3, 5, 8)
     """Gauss-Newton iterations per pyramid level, fine to coarse (the length is the number of levels).
-    Iterating at the finest level matters on clean-geometry scenes (synthetic ATE 2.9 mm with (0, 5, 8),
-    2.0 mm with (4, 5, 8)); on tum_fr1_rpy it made no difference (1.33-1.37 cm)."""
+    Iterating at the finest level matters on clean-geometry scenes, not on noisy sensor depth
+    (docs/design-notes.md)."""
     dist_threshold: float = 0.10
     """Correspondences further apart than this (metres) are rejected at the finest level (x2 per coarser level)."""
     angle_threshold_deg: float = 30.0
@@ -246,8 +246,7 @@ class ICPConfig:
     fine_step: int = 2
     """Use every n-th pixel of every n-th row at the finest level (its iterations and the quality check);
     coarser levels use every pixel. The model map is half size, so 2 still gives about one source pixel per
-    model pixel: ICP 45 -> 24 ms per frame at 640x480, ATE unchanged (synthetic 1.63 -> 1.59 mm, tum_fr1_rpy
-    1.357 -> 1.353 cm, benchmarks/rgbd_eval.py)."""
+    model pixel: half the ICP time, the same accuracy (docs/design-notes.md)."""
     stop_rotation_deg: float = 0.01
     """A level stops when the update rotates less than this ..."""
     stop_translation: float = 1e-4

@@ -40,14 +40,13 @@ class TSDFVolume:
         o3d, o3c = self.o3d, self.o3c
         # Open3D 0.20's integrate takes the pixel at int(u) (truncation) for a voxel projecting to u; with
         # OpenCV's pixel centres at integers the nearest pixel is round(u) = int(u + 0.5): shift cx, cy by
-        # +0.5. Without it the surface lands half a pixel off (2.4 mm at 2.4 m; 0.28 cm one-step ICP error,
-        # 0.07 cm with it: tests/rgbd/test_tsdf.py).
+        # +0.5. Without it the surface lands half a pixel off (tests/rgbd/test_tsdf.py).
         K_int = np.array(K, np.float64)
         K_int[:2, 2] += 0.5
         intr, extr = self._tensors(K_int, cam_from_world)
         if self.max_depth * DEPTH_UNITS < 65535:
-            # Open3D's (uint16 depth, uint8 colour) kernel: no float colour image to build, integration ~20%
-            # faster, the same mesh (depth kept to 0.2 mm, the TUM sensor's own unit)
+            # Open3D's (uint16 depth, uint8 colour) kernel: no float colour image to build, faster, the same
+            # mesh (depth kept to 0.2 mm, the TUM sensor's own unit)
             d = o3d.t.geometry.Image(o3c.Tensor(np.clip(depth * DEPTH_UNITS + 0.5, 0, 65535).astype(np.uint16)))
             c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.uint8)))
             scale = DEPTH_UNITS

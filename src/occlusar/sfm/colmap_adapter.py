@@ -109,7 +109,7 @@ def read_features(database_path: str | Path, names: list[str] | None = None) -> 
         db.close()
 
 
-# ---- SfM stages (engineer A, issue 2) ---------------------------------------------------------------
+# ---- SfM stages ---------------------------------------------------------------------------------
 
 # Initial parameters of the camera models offered by --camera-model, from focal lengths fx, fy and a
 # principal point cx, cy (COLMAP pixel convention); one-focal models take the mean; distortion starts at 0.
@@ -368,7 +368,7 @@ def synthetic_scene(database_path: str | Path, num_images: int, num_points: int,
     return model
 
 
-# ---- dense: undistortion (engineer C) ----------------------------------------------------------
+# ---- dense: undistortion --------------------------------------------------------------------
 
 def undistort_images(sparse_dir: str | Path, image_dir: str | Path, out_dir: str | Path,
                      image_names: list[str] | None = None, max_image_size: int = -1) -> None:
@@ -385,7 +385,7 @@ def undistort_images(sparse_dir: str | Path, image_dir: str | Path, out_dir: str
                               undistort_options=opts)
 
 
-# ---- benchmark baseline (engineer B) ------------------------------------------------------------
+# ---- benchmark baseline ----------------------------------------------------------------------
 
 def bare_sfm(image_dir: str | Path, work_dir: str | Path, log_path: str | Path) -> dict:
     """Bare pycolmap with its defaults: extract_features + match_exhaustive + incremental_mapping.

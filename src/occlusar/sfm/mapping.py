@@ -27,8 +27,8 @@ class MappingConfig:
     """Options of the incremental mapper.
 
     The initial-pair and registration thresholds are lower than COLMAP's (100 inliers, 16 degrees, 30
-    inliers): on weakly textured or sparse rings (Middlebury temple, 16 views 22 degrees apart) COLMAP's
-    defaults register 13/16, these 16/16 (see benchmarks/sfm_eval.py).
+    inliers): COLMAP's defaults leave views of weakly textured or sparse rings unregistered (figures in
+    docs/design-notes.md).
     """
 
     init_min_num_inliers: int = 50
