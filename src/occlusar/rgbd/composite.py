@@ -139,7 +139,7 @@ def _composite(ws: Workspace, cfg: CompositeConfig, seq: RGBDSequence, objects, 
     if cfg.occlusion and mesh_path is not None:
         mesh = load_occluder(ws, mesh_path, cfg.occluder_faces)[0]
     bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
-    # the sequence's K is in OpenCV's pixel convention (TUM, Open3D); the renderer takes COLMAP's
+    # the renderer takes COLMAP's pixel convention; TUM/Open3D intrinsics are OpenCV's (seq.camera converts)
     occ = OcclusionRenderer(seq.K_colmap, seq.width, seq.height, objects, scene_mesh=mesh,
                             renderer=renderer)
     stats = {"rgbd": True, "frames": 0, "frames_with_pose": 0, "lost_frames": 0, "unusable_frames": 0,
