@@ -15,11 +15,14 @@ from ..render.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES
 @click.command("composite")
 @click.argument("video", type=click.Path(path_type=Path))
 @click.option("--virtual", "virtual", multiple=True, required=True, type=click.Path(path_type=Path),
-              help="OBJ to draw (MTL/textures beside it); repeat for several. Reconstruction coordinates.")
-@click.option("-w", "--workspace", type=click.Path(path_type=Path), required=True,
-              help="Workspace with the scene mesh (mesh/scene.ply) and tracking map.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
-              help="Output video (.mp4); any other name writes a folder of PNG frames.")
+              help="OBJ to draw (MTL/textures beside it); repeat for several. Its coordinates are scene "
+              "coordinates unless it is placed with --at.")
+@click.option("-w", "--workspace", type=click.Path(path_type=Path),
+              help="Workspace with the scene mesh (mesh/scene.ply) and tracking map [default: the one "
+              "workspace under ./occlusar_ws/].")
+@click.option("-o", "--output", type=click.Path(path_type=Path),
+              help="Output video (.mp4); any other name writes a folder of PNG frames [default: VIDEO_occlusar.mp4 "
+              "beside VIDEO; an existing file is kept unless --overwrite].")
 @click.option("--masks", "masks_dir", type=click.Path(path_type=Path),
               help="Write DIR/000000.png...: 255 where a virtual pixel is visible after occlusion.")
 @click.option("--poses", "poses_out", type=click.Path(path_type=Path),
@@ -35,6 +38,28 @@ from ..render.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES
 @click.option("--scale", multiple=True, type=float, help="Uniform scale about the OBJ origin.")
 @click.option("--placement", type=click.Path(path_type=Path),
               help="JSON placement (one for all, or keyed by OBJ file name); composes with the options above.")
+@click.option("--at", "at", multiple=True,
+              help="Stand the object on a real surface (once, or once per OBJ). PHOTO:u,v ray casts pixel (u, v) "
+              "of a reconstructed photo (its file name; pixel coordinates in the photo file, COLMAP pixel "
+              "convention: the top-left pixel's centre is (0.5, 0.5), so column c, row r is c+0.5, r+0.5) onto "
+              "the scene mesh; x,y,z is a point in scene coordinates. The object's origin (see --anchor) goes "
+              "there, upright along the scene's up (+z). Order: the OBJ conventions, then --position/--rotation/"
+              "--scale/--placement (about the origin, scene units), then --yaw, then --at.")
+@click.option("--yaw", multiple=True, type=float,
+              help="Degrees about the scene's up (+z) through the --at point (or the origin), counter-clockwise "
+              "seen from above.")
+@click.option("--obj-up", multiple=True, type=click.Choice(["y", "z"]),
+              help="The OBJ's up axis: y (Blender, Maya and most downloaded OBJ files) or z. Default: y with --at; "
+              "without --at, z: the OBJ's coordinates are scene coordinates, as with no placement option.")
+@click.option("--obj-units", multiple=True, type=click.Choice(["m", "cm", "mm"]),
+              help="Length unit of the OBJ, converted to metres [default: m] (the scene is metric when "
+              "reconstructed with a marker or control points; otherwise in reconstruction units).")
+@click.option("--anchor", multiple=True, type=click.Choice(["origin", "base"]),
+              help="What stands on --at: the OBJ's origin [default], or the centre of the bottom of its bounding "
+              "box (for models not built around their base).")
+@click.option("--preview", type=click.Path(path_type=Path),
+              help="Write one PNG of the placed objects, occluded by the scene, over the --at photo (or the first "
+              "video frame), and stop: a check of the placement before compositing a long video.")
 @click.option("--no-occlusion", is_flag=True, help="Draw the objects over everything (baseline).")
 @click.option("--depth-bias", type=float, default=DEFAULT_DEPTH_BIAS, show_default=True,
               help="Relative depth bias: virtual wins where Z_v < Z_real*(1+bias) (no z-fighting on contact).")
@@ -58,7 +83,8 @@ from ..render.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES
 @click.option("--force", is_flag=True, help="Redo even if the same composite was already made.")
 def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, compare, intrinsics, mesh,
             position, rotation, scale, placement, no_occlusion, depth_bias, depth_bias_abs, occlusion_pass, fps,
-            occluder_faces, encoder_preset, estimate_focal, overwrite, force):
+            occluder_faces, encoder_preset, estimate_focal, overwrite, force, at, yaw, obj_up, obj_units, anchor,
+            preview):
     """Composite virtual OBJ objects into VIDEO, occluded by the reconstructed scene (depth only).
 
     VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
@@ -70,6 +96,8 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
     from ..workspace import Workspace
 
     virtual = [Path(v) for v in virtual]
+    workspace = Path(workspace) if workspace is not None else only_workspace(Path.cwd() / "occlusar_ws")
+    output = Path(output) if output is not None else default_output(Path(video))
     cfg = CompositeConfig(video=video, virtual=virtual, output=output,
                           placements=_placements(virtual, position, rotation, scale, placement),
                           masks_dir=masks_dir, poses_out=poses_out, compare=compare, poses_in=poses_in,
@@ -78,8 +106,53 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
                           occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset,
                           occluder_faces=occluder_faces, overwrite=overwrite)
     _check_workspace(Path(workspace), cfg, is_rgbd_folder(video))
-    res = run_composite(Workspace(workspace), cfg, force=force)
+    ws = Workspace(workspace)
+    cfg.placements = _placed(ws, cfg, at, yaw, obj_up, obj_units, anchor)
+    if preview is not None:
+        return _preview(ws, cfg, preview, at)
+    res = run_composite(ws, cfg, force=force)
     _summary(res)
+
+
+def only_workspace(root: Path) -> Path:
+    """The one workspace (a folder with manifest.json) under `root`; InputError listing them otherwise."""
+    found = sorted(p for p in root.glob("*/") if (p / "manifest.json").is_file()) if root.is_dir() else []
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        raise InputError(f"no workspace under {root}: run `occlusar reconstruct PHOTOS/` first, or pass -w")
+    raise InputError(f"{len(found)} workspaces under {root} ({', '.join(p.name for p in found)}): choose one "
+                     f"with -w {root.name}/NAME")
+
+
+def default_output(video: Path) -> Path:
+    """VIDEO_occlusar.mp4 beside the video file (or beside the folder of frames)."""
+    stem = video.stem if video.is_file() else video.resolve().name
+    return video.resolve().parent / f"{stem}_occlusar.mp4"
+
+
+def _placed(ws, cfg, at, yaw, obj_up, obj_units, anchor) -> list:
+    """cfg.placements with --at/--yaw/--obj-up/--obj-units/--anchor composed on top (pipeline.placement)."""
+    from ..pipeline.placement import PlacementRequest, resolve_placements
+    from ..render.placement import parse_at
+
+    n = len(cfg.virtual)
+    reqs = [PlacementRequest(parse_at(a) if a else None, y, u, un, an) for a, y, u, un, an in
+            zip(_per_object(at, n, "at"), _per_object(yaw, n, "yaw"), _per_object(obj_up, n, "obj-up"),
+                _per_object(obj_units, n, "obj-units"), _per_object(anchor, n, "anchor"))]
+    return resolve_placements(ws, cfg.virtual, cfg.placements, reqs, cfg.mesh)
+
+
+def _preview(ws, cfg, path: Path, at) -> None:
+    """--preview: one image over the first --at photo (or the first frame), then stop."""
+    from ..pipeline.placement import render_preview
+    from ..render.placement import AtPixel, parse_at
+    from ..video_io import is_rgbd_folder
+
+    if is_rgbd_folder(cfg.video):
+        raise InputError("--preview needs a photo reconstruction; an RGB-D folder has no photos to preview on")
+    photo = next((p.photo for p in (parse_at(a) for a in at) if isinstance(p, AtPixel)), None)
+    summary("composite preview", list(render_preview(ws, cfg, path, photo).items()))
 
 
 def _check_workspace(workspace: Path, cfg, rgbd: bool) -> None:

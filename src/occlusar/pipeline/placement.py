@@ -125,7 +125,7 @@ def anchor_point(ws: Workspace, at: AtPixel | AtPoint, mesh) -> np.ndarray:
     f = float(np.mean(np.diag(view.camera.K_colmap)[:2]))
     t = refine_hit(mesh.vertices, mesh.vertex_normals, origin, direction, t_hit, mesh.face_normals[face],
                    t_hit * SURFACE_FIT_PX / f)
-    log.info("--at %s: scene point %s at %.3f along the ray", at, np.round(origin + t * direction, 4), t)
+    log.debug("--at %s: scene point %s at %.3f along the ray", at, np.round(origin + t * direction, 4), t)
     return origin + t * direction
 
 
@@ -172,10 +172,10 @@ def _obj_bounds(path: Path) -> np.ndarray:
 def _warn_if_not_metric(ws: Workspace) -> None:
     """--obj-units converts to metres: say so when the scene frame has no metric scale."""
     try:
-        frame = json.loads(ws.scene_frame_path.read_text())
+        source = json.loads(ws.scene_frame_path.read_text()).get("source")
     except (OSError, ValueError, AttributeError):
-        frame = {}
-    if not frame.get("metric", False):
+        return  # no alignment stage: a workspace built from known cameras
+    if source in ("none", "auto"):  # marker, control points and --align-to give metres
         log.warning("the scene is in reconstruction units (no --marker-size, --gcp or --known-distance "
                     "at reconstruct): --obj-units converts to metres, so the objects' size is arbitrary here")
 
