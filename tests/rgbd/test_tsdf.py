@@ -26,7 +26,7 @@ def test_raycast_matches_the_surface_from_another_pose_and_icp_on_it_is_exact(sc
     both = (model > 0) & (db > 0)
     assert both.mean() > 0.8
     diff = model[both] - db[both]
-    # without the two Open3D offset corrections: median ~ +9 mm
+    # with Open3D's own ray_cast and integrate uncorrected (half a voxel, half a pixel off): median ~ +9 mm
     assert abs(np.median(diff)) < 1.5e-3 and np.median(np.abs(diff)) < 4e-3  # nearest-voxel sampling noise
     # one tracking step against the raycast model lands within 2.5 mm / 0.06 deg of the truth (~7 mm uncorrected)
     Vt = vertex_map(model, K)

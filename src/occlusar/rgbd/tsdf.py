@@ -1,5 +1,7 @@
 """TSDF fusion with open3d's tensor VoxelBlockGrid: integrate frames, raycast model depth, extract a mesh.
 
+Integration and mesh extraction are Open3D's; the model raycast is occlusar's own (`raycast.py`).
+
 The legacy ScalableTSDFVolume returned empty meshes with open3d 0.20 here; the tensor VoxelBlockGrid works.
 Depth is given as float32 metres and handed to Open3D as uint16 in units of 1/5000 m with uint8 colour (float32
 metres and float colour when max_depth does not fit in uint16 units); poses are cam_from_world.
@@ -8,6 +10,8 @@ metres and float colour when max_depth does not fit in uint16 units); poses are 
 from __future__ import annotations
 
 import numpy as np
+
+from .raycast import block_table, raycast
 
 DEPTH_UNITS = 5000.0
 """Depth units per metre of the uint16 depth handed to Open3D's integration."""
@@ -30,6 +34,7 @@ class TSDFVolume:
             attr_channels=((1), (1), (3)), voxel_size=voxel_size, block_resolution=8,
             block_count=block_count, device=self.device)
         self.frames = 0
+        self._last_blocks: np.ndarray | None = None
 
     def _tensors(self, K: np.ndarray, cam_from_world: np.ndarray):
         o3c = self.o3c
@@ -57,34 +62,38 @@ class TSDFVolume:
         blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, scale, self.max_depth,
                                                             self.trunc_voxels)
         self.grid.integrate(blocks, d, c, intr, intr, extr, scale, self.max_depth, self.trunc_voxels)
-        self._last_blocks = blocks
+        self._last_blocks = blocks.numpy().copy()  # (M, 3) int32 block coordinates this frame touched
         self.frames += 1
+
+    def blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The volume's memory, read in place: (keys (N, 3) int32 block coordinates of the active blocks,
+        buf (N,) int32 their rows, tsdf, weight (capacity, R, R, R) float32 [row, z, y, x]).
+
+        The arrays are views of Open3D's buffers, valid until the next integrate (which may reallocate them).
+        """
+        hashmap = self.grid.hashmap()
+        buf = hashmap.active_buf_indices().numpy().astype(np.int32)
+        keys = hashmap.key_tensor().numpy()[buf]
+        tsdf = self.grid.attribute("tsdf").numpy()[..., 0]
+        weight = self.grid.attribute("weight").numpy()[..., 0]
+        return keys, buf, tsdf, weight
 
     def raycast_depth(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
                       weight_threshold: float = 1.0) -> np.ndarray:
         """Model depth (height, width) float32 metres seen from cam_from_world; 0 where no surface.
 
-        Open3D 0.20's ray_cast reads the voxel at floor(x / voxel) for a ray point x, while integrate stores
-        the TSDF at voxel corners: the surface it finds lies +voxel/2 along each world axis (measured here:
-        +0.96 voxel depth bias on a plane, ICP offset (0.7, 0.6, 0.6) voxel). Frame-to-model tracking then
-        drifts by that much per frame. We cast from the camera moved by the same half voxel instead:
-        cam_from_world @ T(-voxel/2 (1, 1, 1)) sees the shifted surface where the unshifted one is (bias left:
-        about 0.1-0.25 voxel, tests/rgbd/test_tsdf.py).
+        occlusar's own ray marcher over every active block (`raycast.py`): Open3D 0.20's ray_cast can hang
+        forever on some calls, and it reads the voxel at floor(x / voxel) where integrate stores the TSDF at
+        voxel corners (a half-voxel offset along each axis). K has pixel centres at integers.
         """
-        shift = np.eye(4)
-        shift[:3, 3] = -0.5 * self.voxel_size
-        intr, extr = self._tensors(K, np.asarray(cam_from_world, np.float64) @ shift)
-        # the blocks the last integrated frame touched: the model near the pose we predict from (as Open3D's SLAM)
-        blocks = getattr(self, "_last_blocks", None)
-        if blocks is None:
+        keys, buf, tsdf, weight = self.blocks()
+        if len(buf) == 0:
             return np.zeros((height, width), np.float32)
-        r = self.grid.ray_cast(blocks, intr, extr, width, height, render_attributes=["depth"], depth_scale=1.0,
-                               depth_min=0.05, depth_max=self.max_depth, weight_threshold=weight_threshold,
-                               trunc_voxel_multiplier=self.trunc_voxels, range_map_down_factor=8)
-        d = r["depth"].numpy()[..., 0].astype(np.float32)
-        d[~np.isfinite(d)] = 0
-        d[d >= self.max_depth] = 0
-        return d
+        # the blocks the last integrated frame touched bound the rays (the model near the pose we predict
+        # from, as Open3D's SLAM pipeline does); the march itself reads every block
+        return raycast(keys, block_table(keys, buf), tsdf, weight, self.voxel_size,
+                       self.trunc_voxels * self.voxel_size, K, cam_from_world, width, height, 0.05, self.max_depth,
+                       weight_threshold, range_keys=self._last_blocks)
 
     def extract_mesh(self, weight_threshold: float = 2.0):
         """Coloured triangle mesh (trimesh.Trimesh, world frame) of voxels seen with at least that weight."""
