@@ -52,7 +52,7 @@ def test_frame_recovers_floor_wall_and_scale_in_an_arbitrary_sfm_frame():
     assert np.degrees(np.arccos(np.clip(A[2, 2], -1, 1))) < 0.05
     assert abs(np.linalg.det(frame.scene_from_sfm[:3, :3]) ** (1 / 3) * s - 1) < 1e-9
     assert frame.stats["floor_source"] == "plane" and frame.stats["wall_source"] == "wall plane"
-    assert frame.stats["up_source"] == "floor plane"
+    assert frame.stats["up_source"] == "photos + floor plane"
     assert frame.stats["floor_inliers"] >= 3000
 
 

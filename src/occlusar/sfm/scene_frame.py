@@ -96,12 +96,14 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 def ransac_plane(points: np.ndarray, threshold: float, axis: np.ndarray, angle_range_deg: tuple[float, float],
                  rng: np.random.Generator, hypotheses: int = 400, max_score_points: int = 5000,
-                 accept=None) -> Plane | None:
+                 accept=None, axis_hypotheses: int = 0) -> Plane | None:
     """Largest plane whose normal makes an angle within `angle_range_deg` with `axis` (3,).
 
     points : (P, 3). Three-point hypotheses outside the angle range (or refused by `accept(n, d)`) are
     dropped before scoring; the best is refined by least squares on its inliers (a few rounds, the
-    normal free but kept in range). Returns None when no hypothesis survives.
+    normal free but kept in range). `axis_hypotheses` more hypotheses have the normal `axis` itself
+    through one random point each: a plane of few points among many is found that way when `axis` is
+    nearly its normal. Returns None when no hypothesis survives.
     """
     P = len(points)
     if P < 3:
@@ -117,6 +119,9 @@ def ransac_plane(points: np.ndarray, threshold: float, axis: np.ndarray, angle_r
     ang = np.degrees(np.arccos(np.clip(n @ axis, -1.0, 1.0)))
     ok = (ang >= angle_range_deg[0]) & (ang <= angle_range_deg[1])
     n, a = n[ok][:hypotheses], a[ok][:hypotheses]
+    if axis_hypotheses:
+        n = np.concatenate([n, np.tile(axis, (axis_hypotheses, 1))])
+        a = np.concatenate([a, points[rng.integers(0, P, axis_hypotheses)]])
     d = np.einsum("ij,ij->i", n, a)
     if accept is not None and len(n):
         good = np.array([accept(ni, di) for ni, di in zip(n, d)], bool)
@@ -191,12 +196,12 @@ def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: 
     stats: dict = {"up_spread_deg": round(cams.spread_deg, 3), "up_outlier_photos": len(cams.outliers),
                    "up_source": "photos", "scene_size_units": size}
 
-    floor = _find_floor(points, up, centres, thr, rng)
+    floor = _find_floor(points, up, centres, thr, rng, max_angle_deg=15.0 if cams.degenerate else 5.0)
     wall = None
     if floor is not None:
         stats["up_photos_vs_floor_deg"] = round(_angle(up, floor.normal), 3)
-        up = floor.normal
-        stats["up_source"] = "floor plane"
+        up = fuse_up(cams, len(cfw), floor, points)
+        stats["up_source"] = "floor plane" if cams.degenerate else "photos + floor plane"
     wall = _find_wall(points if floor is None else points[~floor.inliers], up, thr, rng)
     if floor is None and wall is not None:
         refined = up_from_cameras(cfw, wall_normal=wall.normal)
@@ -236,35 +241,65 @@ def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: 
     return FrameEstimate(T, up, floor, wall.normal if wall is not None else None, stats)
 
 
-def _find_floor(points, up, centres, thr, rng, max_angle_deg: float = 15.0, candidates: int = 3) -> Plane | None:
-    """Largest horizontal plane below most cameras; among planes of similar support, the lowest."""
+SYSTEMATIC_DEG = 0.1
+"""Error floor of either up estimate (SfM's own rotation error, a slightly bent model) when weighing them."""
+
+
+def fuse_up(cams: UpEstimate, n_photos: int, floor: Plane, points: np.ndarray) -> np.ndarray:
+    """Up (3,) as the inverse-variance weighted mean of the photos' estimate and the floor's normal.
+
+    The photos' variance is (roll spread^2 + floor^2) / n, the plane's (fit variance of its normal +
+    floor^2), floor = SYSTEMATIC_DEG: with photos held casually (a degree or two of roll) the floor
+    wins, with photos rolled by less than the model's own error the photos do; photos all facing one
+    way (degenerate) leave the floor's normal alone.
+    """
+    if cams.degenerate:
+        return floor.normal
+    sys_rad = np.radians(SYSTEMATIC_DEG)
+    var_cam = (np.radians(cams.spread_deg) ** 2 + sys_rad**2) / max(1, n_photos - len(cams.outliers))
+    inl = points[floor.inliers]
+    res = inl @ floor.normal - floor.d
+    spread = np.linalg.svd(inl - inl.mean(0), compute_uv=False)  # in-plane extents: the two largest
+    var_fit = np.mean(res**2) / max(spread[1] ** 2, 1e-12)  # sum over N of in-plane squared distances
+    var_floor = var_fit + sys_rad**2
+    up = cams.up / var_cam + floor.normal / var_floor
+    return up / np.linalg.norm(up)
+
+
+def _find_floor(points, up, centres, thr, rng, max_angle_deg: float = 15.0, candidates: int = 2) -> Plane | None:
+    """Largest plane within `max_angle_deg` of horizontal with 90 % of the cameras above it."""
     if len(points) < 30:
         return None
     found, rest = [], np.ones(len(points), bool)
     for _ in range(candidates):
         idx = np.flatnonzero(rest)
         pl = ransac_plane(points[idx], thr, up, (0.0, max_angle_deg), rng,
-                          accept=lambda n, d: np.mean(centres @ n > d) >= 0.9)
+                          accept=lambda n, d: np.mean(centres @ n > d) >= 0.9, axis_hypotheses=200)
         if pl is None or pl.inliers.sum() < max(30, 0.03 * len(points)):
             break
         full = np.zeros(len(points), bool)
         full[idx[pl.inliers]] = True
-        found.append(Plane(pl.normal, pl.d, full))
+        if _is_patch(points[full], thr):
+            found.append(Plane(pl.normal, pl.d, full))
         rest &= ~full
     found = [p for p in found if np.mean(centres @ p.normal > p.d) >= 0.9]  # refits may have moved them
     if not found:
         return None
-    best = max(p.inliers.sum() for p in found)
-    return min((p for p in found if p.inliers.sum() >= 0.3 * best), key=lambda p: p.d)  # normals point up
+    return max(found, key=lambda p: p.inliers.sum())
 
 
 def _find_wall(points, up, thr, rng, max_tilt_deg: float = 15.0) -> Plane | None:
     if len(points) < 30:
         return None
     pl = ransac_plane(points, thr, up, (90.0 - max_tilt_deg, 90.0), rng)
-    if pl is None or pl.inliers.sum() < max(30, 0.05 * len(points)):
+    if pl is None or pl.inliers.sum() < max(30, 0.05 * len(points)) or not _is_patch(points[pl.inliers], thr):
         return None
     return pl
+
+
+def _is_patch(points: np.ndarray, thr: float) -> bool:
+    """Whether inliers (P, 3) spread over a surface, not along a line (a horizontal band across a wall)."""
+    return bool(np.linalg.svd(points - points.mean(0), compute_uv=False)[1] / np.sqrt(len(points)) > 5 * thr)
 
 
 def _horizontal(v: np.ndarray, up: np.ndarray) -> np.ndarray:
