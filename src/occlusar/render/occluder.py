@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, remove_stale_temporaries
 from ..errors import InputError
 from ..workspace import Workspace
 
@@ -68,6 +68,8 @@ def cached_occluder(ws: Workspace, mesh, mesh_path: Path, max_faces: int):
     if max_faces <= 0 or len(mesh.faces) <= max_faces:
         return mesh
     path = ws.occluder_path(mesh_path, max_faces)
+    if path.parent.is_dir():  # a composite killed while writing the cache left its temporary
+        remove_stale_temporaries(path.parent)
     if path.is_file():
         try:
             cached = trimesh.load(str(path), force="mesh", process=False)
