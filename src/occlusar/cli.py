@@ -17,6 +17,7 @@ import logging
 import pkgutil
 import sys
 import traceback
+from pathlib import Path
 
 import click
 
@@ -101,6 +102,8 @@ def _os_error_line(e: OSError) -> str:
     if e.errno == errno.ENOSPC:
         what = "no space left on device"
     paths = [p for p in (e.filename, e.filename2) if p]
+    if e.errno == errno.EEXIST and paths and Path(paths[0]).is_file():  # a folder was to be made there
+        return f"error: {paths[0]} is a file, not a folder"
     if paths:
         return f"error: {what}: {' -> '.join(map(str, paths))}"
     outputs = [str(v) for k, v in _run["params"].items() if k in _OUTPUT_PARAMS and v]

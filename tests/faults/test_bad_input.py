@@ -367,7 +367,7 @@ def test_synth_bad_input(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("keep me")
     run = run_cli("synth", blocker, "--photos", "2", "--frames", "2")
-    assert str(blocker) in assert_one_line_error(run, 1)
+    assert assert_one_line_error(run, 1) == f"error: {blocker} is a file, not a folder"
     assert blocker.read_text() == "keep me"
 
 
@@ -400,7 +400,7 @@ def test_bench_bad_input(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("keep me")
     run = run_cli("bench", "--out", blocker, "--only", "synthetic")
-    assert str(blocker) in assert_one_line_error(run, 1)
+    assert assert_one_line_error(run, 1) == f"error: {blocker} is a file, not a folder"
     assert blocker.read_text() == "keep me"
 
 

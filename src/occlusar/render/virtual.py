@@ -234,8 +234,10 @@ def read_placement_json(path: str | Path, obj_paths: list[Path]) -> list[Placeme
         data = json.loads(path.read_text())
     except OSError as e:
         raise InputError(f"cannot read placement file {path}: {e.strerror}") from e
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"placement file {path} is not JSON: {_one_line(e)}") from e
+    except UnicodeDecodeError as e:
+        raise InputError(f"placement file {path} is not JSON: not UTF-8 text (byte {e.start})") from e
+    except json.JSONDecodeError as e:
+        raise InputError(f"placement file {path} is not JSON: {e}") from e
     if isinstance(data, dict) and set(data) <= {"position", "rotation_deg", "rotation", "scale", "matrix"}:
         p = placement_from_dict(data, str(path))
         return [p] * len(obj_paths)
