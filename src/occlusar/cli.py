@@ -32,6 +32,7 @@ EXIT_INTERRUPTED = 130
 # Output-like parameters of the commands, named in a disk-full message when the OSError has no path.
 _OUTPUT_PARAMS = ("output", "out", "workspace", "masks_dir", "poses_out", "poses_path", "compare")
 _run: dict = {"verbose": 0, "params": {}}
+_NO_ARGS_IS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())  # click >= 8.2
 
 
 class _LazyGroup(click.Group):
@@ -141,6 +142,9 @@ def main(argv: list[str] | None = None) -> None:
             _interrupted()
         _fail("error: aborted", EXIT_UNEXPECTED)
     except click.UsageError as e:  # click prints usage + a blank line + the error: keep it one line
+        if isinstance(e, _NO_ARGS_IS_HELP):  # `occlusar` alone: the help, as click shows it
+            e.show()
+            sys.exit(e.exit_code)
         where = e.ctx.command_path if e.ctx is not None else "occlusar"
         _fail(f"error: {_flat(e.format_message())} (see `{where} --help`)", e.exit_code)
     except click.ClickException as e:

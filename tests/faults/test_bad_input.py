@@ -407,3 +407,9 @@ def test_bench_bad_input(tmp_path):
 def test_unknown_command_and_option_are_one_line():
     assert_one_line_error(run_cli("frobnicate"), 2, "No such command 'frobnicate'")
     assert_one_line_error(run_cli("composite", "--bogus"), 2, "--bogus", "(see `occlusar composite --help`)")
+
+
+def test_no_command_shows_the_help():
+    run = run_cli(quiet=False)
+    assert run.returncode == 2 and "error:" not in run.stderr
+    assert (run.stdout + run.stderr).startswith("Usage: occlusar [OPTIONS] COMMAND")
