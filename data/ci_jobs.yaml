@@ -13,12 +13,15 @@ jobs:
             min_mesh_faces: 50000, max_mesh_acc_cm: 1.0, min_fscore_2cm: 0.75,
             max_track_lost: 3, max_track_rot_deg: 0.3, max_track_centre_cm: 1.0,
             min_iou: 0.90, min_boundary_iou: 0.55}
-  # MicMac's 4 real photos of a wall (EXIF orientation 8): all registered, a mesh, cameras where MicMac put them
+  # MicMac's 4 real photos of a wall (EXIF orientation 8): all registered, a mesh, the scene frame fixed by its
+  # control points (residuals in its ground units, metres), camera centres where MicMac's own solution puts them
   - name: micmac_wall
     kind: photos
     dataset: micmac_mur_saint_martin
     steps: [reconstruct]
-    gates: {min_registered: 4, max_reproj_px: 0.5, min_mesh_faces: 20000, max_ref_centre_cm: 1.5}
+    options: {gcp: Ground-Pts3D.xml, gcp_pixels: GroundMeasure.xml}
+    gates: {min_registered: 4, max_reproj_px: 0.5, min_mesh_faces: 20000, max_gcp_rms_cm: 4.0,
+            max_ref_centre_cm: 1.5}
   # the RGB-D path: no RGB-D sequence is bundled, so a small seeded synthetic one is rendered (about 10 s)
   - name: synthetic_rgbd
     kind: synthetic

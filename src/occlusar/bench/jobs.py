@@ -57,7 +57,8 @@ class Job:
         if self.kind not in KIND_STEPS:
             raise InputError(f"job {self.name}: unknown kind {self.kind!r} ({', '.join(KIND_STEPS)})")
         can = list(KIND_STEPS[self.kind])
-        rgbd_missing = self.kind == "scene" and Path(self.dataset).is_dir() and not (Path(self.dataset) / "rgbd").is_dir()
+        ds = Path(self.dataset)
+        rgbd_missing = self.kind == "scene" and ds.is_dir() and not (ds / "rgbd").is_dir()
         if rgbd_missing:
             can.remove("fuse")
         for s in self.steps:
@@ -133,33 +134,46 @@ def apply_gates(job: Job, result: dict) -> dict:
 
     result["gates"] = check_gates(job.gates, result)
     result["failed_gates"] = describe_failures(result["gates"])
-    result["status"] = "done" if result.get("run_status", "failed") == "done" and not result["failed_gates"] else "failed"
+    ran = result.get("run_status", "failed") == "done"
+    result["status"] = "done" if ran and not result["failed_gates"] else "failed"
     return result
 
 
 # ---- shared pieces ------------------------------------------------------------------------------
 
 RECONSTRUCT_OPTIONS = ("max_image_size", "quality", "max_faces")
+RECONSTRUCT_FILES = ("gcp", "gcp_pixels")  # file options, relative to the dataset folder
+
+
+def _flag(option: str) -> str:
+    return f"--{option.replace('_', '-')}"
 
 
 def _reconstruct(run: JobRun, photos: Path) -> Path | None:
     ws = run.root / "ws"
     if not run.wants("reconstruct"):
         return ws if (ws / "sparse").exists() else None
-    extra = [a for k in RECONSTRUCT_OPTIONS if run.job.options.get(k) is not None
-             for a in (f"--{k.replace('_', '-')}", str(run.job.options[k]))]
+    opts = run.job.options
+    extra = [a for k in RECONSTRUCT_OPTIONS if opts.get(k) is not None for a in (_flag(k), str(opts[k]))]
+    extra += [a for k in RECONSTRUCT_FILES if opts.get(k) for a in (_flag(k), Path(run.job.dataset) / opts[k])]
     out = run.step("reconstruct", ["reconstruct", photos, "-w", ws, *extra],
                    timeout_s=run.job.options.get("timeout_s", 1800))
     from ..workspace import Workspace
 
     if (ws / "manifest.json").exists():
-        run.result["stage_times_s"] = {k: v.get("wall_s", 0.0) for k, v in
-                                       json.loads((ws / "manifest.json").read_text())["stages"].items()}
+        stages = json.loads((ws / "manifest.json").read_text())["stages"]
+        run.result["stage_times_s"] = {k: v.get("wall_s", 0.0) for k, v in stages.items()}
+        frame = (stages.get("alignment") or {}).get("stats") or {}
+        if "gcp_rms" in frame:  # ground control fixed the scene frame: its residuals, in ground units
+            run.result["gcp"] = {"rms": frame["gcp_rms"], "used": frame.get("gcp_used"),
+                                 "residuals": frame.get("gcp_residuals"),
+                                 "reprojection_px": frame.get("gcp_reprojection_px")}
     if not (ws / "sparse").exists():
         return None
     if _mesh_path(ws):
         run.result["mesh_faces"] = run.score("mesh_faces", ply_face_count, _mesh_path(ws))
-    summ = run.score("sfm", lambda: ev.sfm_model_summary(Workspace(ws).sparse_dir))
+    # the model in the scene frame: the one the mesh and the tracked poses are in
+    summ = run.score("sfm", lambda: ev.sfm_model_summary(Workspace(ws).scene_model_dir))
     if summ:
         run.result["sfm"], run.est = summ
         from ..video_io import IMAGE_SUFFIXES

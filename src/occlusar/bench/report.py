@@ -42,6 +42,7 @@ COLUMNS = [
     ("rot err deg", lambda r: _f(_g(r, "cameras", "median_rotation_error_deg"), ".3f")),
     ("centre err %", lambda r: _f(_g(r, "cameras", "median_center_error_rel"), ".2f", 100)),
     ("vs reference cm", lambda r: _f(_g(r, "reference", "rms_m"), ".2f", 100)),
+    ("GCP RMS cm", lambda r: _f(_g(r, "gcp", "rms"), ".2f", 100)),
     ("mesh faces", lambda r: str(_g(r, "mesh_faces", default="-"))),
     ("mesh acc cm", lambda r: _f(_g(r, "mesh", "accuracy_m"), ".2f", 100)),
     ("mesh compl cm", lambda r: _f(_g(r, "mesh", "completeness_m"), ".2f", 100)),
@@ -234,7 +235,7 @@ def previews(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
         out.append((f"depth map {prev[0].name}", p))
     mesh = root / "ws" / "mesh" / "scene.ply"
     if mesh.exists():
-        img = _mesh_preview(mesh, root / "ws" / "sparse")
+        img = _mesh_preview(mesh, root / "ws")
         if img is not None:
             p = fdir / f"{name}_mesh.png"
             with atomic_path(p) as tmp:
@@ -243,15 +244,16 @@ def previews(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
     return out
 
 
-def _mesh_preview(mesh_path: Path, sparse_dir: Path, width: int = 640) -> np.ndarray | None:
+def _mesh_preview(mesh_path: Path, ws_dir: Path, width: int = 640) -> np.ndarray | None:
     """Shaded rendering of a mesh seen from the first registered photo of the SfM model (same frame)."""
     try:
         import trimesh
 
         from ..render.offscreen import Renderer
         from ..sfm.colmap_adapter import read_model
+        from ..workspace import Workspace
 
-        model = read_model(sparse_dir)
+        model = read_model(Workspace(ws_dir).scene_model_dir)  # the mesh's frame
         im = model.images[min(model.images)]
         cam = model.cameras[im.camera_id]
         f = width / cam.width

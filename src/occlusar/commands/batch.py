@@ -39,4 +39,5 @@ def command(jobs_file, out, force):
     summary("batch", rows + [("time", f"{time.perf_counter() - t0:.0f} s"), ("report", str(report))])
     failed = [j.name for j in jobs if state.get(j.name, {}).get("status") != "done"]
     if failed:
-        raise OcclusarError(f"{len(failed)} of {len(jobs)} jobs failed: {', '.join(failed)} (state: {out / 'batch_state.json'})")
+        raise OcclusarError(f"{len(failed)} of {len(jobs)} jobs failed: {', '.join(failed)} "
+                            f"(state: {out / 'batch_state.json'})")
