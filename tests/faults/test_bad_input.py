@@ -1,8 +1,10 @@
 """Bad input through the real CLI, for every command: exit code, one stderr line, no traceback, no user
 file changed (sha256 of every input and workspace file before and after).
 
-Each case is (id, arguments built from the case's folder, exit code, phrases the error line must hold).
-Inputs are tiny (64x48 video of 4 frames, noise photos of 160x120); fixtures are made once per session.
+Table cases are (id, arguments built from the case's folders, exit code, phrases the error line must
+hold). Faults that files cannot make (a full disk, an unforeseen exception, Ctrl-C) are injected into the
+CLI process (`run_cli(inject=...)`). Inputs are tiny (64x48 video of 4 frames, noise photos of 160x120);
+fixtures are made once per session. Helpers: tests/faults/conftest.py.
 """
 
 from __future__ import annotations
@@ -13,12 +15,12 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from tests.faults.conftest import WORKSPACE_RECORDS, TinyScene, assert_one_line_error, assert_unchanged, checksums, noise_photo, run_cli
+from tests.faults.conftest import (WORKSPACE_RECORDS, TinyScene, assert_one_line_error, assert_unchanged, checksums,
+                                   noise_photo, run_cli)
 
 
 def _obj(folder: Path, name: str, text: str | bytes) -> Path:
@@ -107,7 +109,7 @@ def _empty_dir(p: Path) -> Path:
 
 @pytest.fixture
 def case_dirs(tiny_scene, tmp_path):
-    """(private scene copy, folder for bad files, output path, checksums of both before the run)."""
+    """(a private copy of the tiny scene, an empty folder for bad files, an output path not yet made)."""
     s = tiny_scene.copy_to(tmp_path)
     d = tmp_path / "bad"
     d.mkdir()
@@ -183,7 +185,8 @@ def test_unexpected_exception_is_one_line_and_not_interrupted(case_dirs, exc, li
 @pytest.mark.parametrize("exc, code, line", [
     ("OSError(errno.ENOSPC, 'No space left on device', '/data/ws/depth/a.npy')", 1,
      "error: no space left on device: /data/ws/depth/a.npy"),
-    ("PermissionError(errno.EACCES, 'Permission denied', '/data/ws/mesh')", 1, "error: Permission denied: /data/ws/mesh"),
+    ("PermissionError(errno.EACCES, 'Permission denied', '/data/ws/mesh')", 1,
+     "error: Permission denied: /data/ws/mesh"),
     ("click.exceptions.Abort()", 1, "error: aborted"),  # an Abort that no Ctrl-C caused
 ], ids=["ENOSPC with a path", "EACCES", "Abort without Ctrl-C"])
 def test_os_errors_and_abort_are_one_line(case_dirs, exc, code, line):
