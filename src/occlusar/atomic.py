@@ -106,7 +106,8 @@ def is_temporary(name: str) -> bool:
     return name.startswith(TMP_PREFIX)
 
 
-def _owner_alive(name: str) -> bool:
+def owner_alive(name: str) -> bool:
+    """True when the process named in a temporary's name (`.tmp-<pid>-...`) is still running."""
     m = _TMP_RE.match(name)
     if not m:
         return False  # no process id in the name: nobody can be writing it under the write lock
@@ -127,7 +128,7 @@ def remove_stale_temporaries(root: str | os.PathLike) -> list[Path]:
     removed = []
     for dirpath, dirnames, filenames in os.walk(root):
         for name in list(dirnames) + filenames:
-            if is_temporary(name) and not _owner_alive(name):
+            if is_temporary(name) and not owner_alive(name):
                 p = Path(dirpath) / name
                 remove(p)
                 removed.append(p)

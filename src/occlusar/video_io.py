@@ -18,7 +18,7 @@ from typing import Iterator, Literal
 
 import numpy as np
 
-from .atomic import atomic_path, remove, tmp_sibling
+from .atomic import atomic_path, owner_alive, remove, tmp_sibling
 from .errors import InputError
 
 log = logging.getLogger(__name__)
@@ -245,7 +245,7 @@ class FrameSink:
 # ---- output paths: refuse what the command did not write ------------------------------------------
 
 OutputKind = Literal["video", "frames", "masks", "poses"]
-_LEFTOVER = r"^\.tmp-(\d+)-[0-9a-f]{8}-"
+_LEFTOVER = r"^\.tmp-\d+-[0-9a-f]{8}-"
 
 
 def output_kind(path: Path) -> OutputKind:
@@ -316,8 +316,7 @@ def remove_leftovers(path: str | os.PathLike, kind: OutputKind) -> list[Path]:
     pattern = re.compile(_LEFTOVER + re.escape(path.name) + "$")
     removed = []
     for p in parent.iterdir():
-        m = pattern.match(p.name)
-        if not m or _alive(int(m.group(1))):
+        if not pattern.match(p.name) or owner_alive(p.name):
             continue
         if p.is_dir() and not p.is_symlink():
             if any(not (e.is_file() and FRAME_FILE.match(e.name)) for e in p.iterdir()):
@@ -328,18 +327,6 @@ def remove_leftovers(path: str | os.PathLike, kind: OutputKind) -> list[Path]:
         removed.append(p)
         log.info("removed %s, left by an interrupted run", p)
     return removed
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _check_parent_writable(path: Path, what: str) -> None:

@@ -44,7 +44,8 @@ def command(video, workspace, poses_path, intrinsics, fps, estimate_focal, smoot
     write_tum(poses_path, res.times, res.world_from_cam)
     s = res.stats()
     n = s["frames"]
-    summary("track", [("frames", n), ("tracked", s["tracked"]), ("relocalised", s["relocalised"]),
+    summary("track", [("frames tracked", f"{n - s['lost']}/{n}"), ("tracked", s["tracked"]),
+                      ("relocalised", s["relocalised"]),
                       ("lost (no pose)", f"{s['lost']} ({100 * s['lost'] / n:.1f} %)"),
                       ("median inliers / reprojection", f"{s['median_inliers']:.0f} / {s['median_reproj_px']:.2f} px"),
                       ("intrinsics fx fy cx cy", " ".join(f"{v:.1f}" for v in res.camera.params())),

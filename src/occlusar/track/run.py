@@ -103,8 +103,9 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     wall = time.perf_counter() - t0
     res = TrackingResult(np.array(times), poses, len(poses) / max(wall, 1e-9), t_track, camera)
     if res.count("lost") == len(poses):
-        raise StageFailed(f"no frame of {source.path} could be localised in the reconstruction "
-                          f"({len(poses)} frames); is it a video of the reconstructed scene?")
+        hint = "" if cfg.intrinsics is not None or cfg.estimate_focal else " (another camera or zoom: try --estimate-focal)"
+        raise StageFailed(f"0/{len(poses)} frames tracked: no frame of {source.path} could be localised in the "
+                          f"reconstruction; is it a video of the reconstructed scene?{hint}")
     return res
 
 
