@@ -10,6 +10,7 @@ import pytest
 from occlusar.geometry import rotation_error_deg
 from occlusar.metrics import align_similarity, align_world_from_cam
 from occlusar.poses_io import read_tum
+from occlusar.workspace import Workspace
 
 
 def _run(*args, timeout=300):
@@ -51,7 +52,7 @@ def test_track_cli_poses_match_truth(reconstructed):
     assert "tracked" in out and "relocalised" in out
     times, wfc = read_tum(root / "poses.txt")
     assert len(times) == 30 and np.allclose(np.diff(times), 1 / 30, atol=1e-3)
-    model = read_model(root / "ws" / "sparse")
+    model = read_model(Workspace(root / "ws").scene_model_dir)  # poses are in the frame the tracker read
     names = [im.name for im in model.images.values()]
     s, R, t = align_similarity(np.array([model.image_by_name(n).center for n in names]),
                                np.array([truth.photos_world_from_cam[n][:3, 3] for n in names]))
