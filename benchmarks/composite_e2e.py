@@ -83,7 +83,7 @@ def main() -> None:
     times["dense_mesh_s"] = time.perf_counter() - t
 
     # similarity reconstruction -> truth: X_true = s R X_rec + t
-    model = read_model(ws.sparse_dir)
+    model = read_model(ws.scene_model_dir)  # the frame of the mesh and the tracker
     names = [im.name for im in model.images.values() if im.name in truth.photos_world_from_cam]
     rec = np.array([camera_center(model.image_by_name(n).cam_from_world) for n in names])
     tru = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])

@@ -47,7 +47,7 @@ def aligned_mesh(ws: Workspace, truth):
     """The workspace mesh in the truth frame: similarity fitted on SfM vs true camera centres."""
     import trimesh
 
-    model = read_model(ws.sparse_dir)
+    model = read_model(ws.scene_model_dir)  # the frame of the mesh
     names = [im.name for im in model.images.values() if im.name in truth.photos_world_from_cam]
     est = np.array([model.image_by_name(n).center for n in names])
     tru = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])
