@@ -151,3 +151,17 @@ def test_preview_over_the_at_photo_shows_the_object_standing_there(scene, tmp_pa
     assert px[2] > px[0] + 60 and px[2] > px[1] + 40, px  # blue: the object is drawn there
     c, r = project(K, cfw_photo, (SPOT + [0, 0, 0.7])[None])[0][0]  # above it: the photo as it was
     assert img[int(r), int(c)][2] < img[int(r), int(c)][1] + 40
+
+
+def test_preview_without_an_at_photo_is_the_first_video_frame(scene, tmp_path, capsys):
+    d, ws, _, _ = scene
+    png = tmp_path / "first.png"
+    code = run("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
+               "--poses-in", str(d / "poses.txt"), "--intrinsics", str(d / "intr.json"),
+               "--at", "-0.6,0.3,0", "--preview", str(png))  # in view of frame 0, clear of the pillar
+    assert code == 0, capsys.readouterr().err
+    assert "frame 0" in capsys.readouterr().out
+    first = next(iter(open_frames(d / "video.mp4").frames()))[2]
+    img = cv2.imread(str(png))[..., ::-1].astype(int)
+    changed = np.abs(img - first).sum(2) > 60
+    assert 20 < changed.sum() < 0.5 * W * H  # the object drawn over the frame, the rest as it was
