@@ -19,7 +19,9 @@ Shared by every test module in tests/faults/:
 - Session fixtures, made once: `tiny_scene` (a 64x48, 4-frame video with its poses, intrinsics, a scene
   mesh workspace and a virtual OBJ; see `TinyScene`), and `photo_sets` (noise photos that share no
   features, and a workspace that ran reconstruct on one set: "a workspace of other photos").
-  Copy from them (`tiny_scene.copy_to(tmp_path)`) before a case that might write.
+  `sfm_workspace` (a sparse model of 8 photos of data/sample_scene and a 6-frame clip of its video:
+  what `track` needs, in about 20 s). Copy from them (`tiny_scene.copy_to(tmp_path)`) before a case
+  that might write.
 """
 
 from __future__ import annotations
@@ -238,3 +240,39 @@ def photo_sets(tmp_path_factory) -> PhotoSets:
     before = checksums(a)
     first = run_cli("reconstruct", a, "-w", root / "ws_a")
     return PhotoSets(a, b, root / "ws_a", first, before)
+
+
+SAMPLE = Path(__file__).resolve().parents[2] / "data" / "sample_scene"
+
+
+@dataclass
+class SfmWorkspace:
+    """`ws`: a workspace with a sparse model only (`reconstruct --until sfm`) of 8 photos of the bundled
+    sample scene, tracked once; `clip`: the first 6 frames of the sample's video (640x480), which track
+    against it."""
+
+    ws: Path
+    clip: Path
+
+
+@pytest.fixture(scope="session")
+def sfm_workspace(tmp_path_factory) -> SfmWorkspace:
+    from occlusar.video_io import VideoWriter, open_frames
+
+    root = tmp_path_factory.mktemp("sfm_ws")
+    (root / "photos").mkdir()
+    for i in range(0, 16, 2):
+        shutil.copy(SAMPLE / "photos" / f"photo_{i:03d}.jpg", root / "photos")
+    run = run_cli("reconstruct", root / "photos", "-w", root / "ws", "--until", "sfm", "--max-features", "2000")
+    assert run.returncode == 0, str(run)
+    src = open_frames(SAMPLE / "video.mp4")
+    with VideoWriter(root / "clip.mp4", src.fps, src.width, src.height) as w:
+        for i, _, rgb in src.frames():
+            if i >= 6:
+                break
+            w.write(rgb)
+    # one good track first: it builds the tracking map in the workspace, so that the cases compare a
+    # workspace in its settled state
+    run = run_cli("track", root / "clip.mp4", "-w", root / "ws", "--poses", root / "clip_poses.txt")
+    assert run.returncode == 0, str(run)
+    return SfmWorkspace(root / "ws", root / "clip.mp4")

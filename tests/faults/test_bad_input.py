@@ -416,3 +416,45 @@ def test_no_command_shows_the_help():
     run = run_cli(quiet=False)
     assert run.returncode == 2 and "error:" not in run.stderr
     assert (run.stdout + run.stderr).startswith("Usage: occlusar [OPTIONS] COMMAND")
+
+
+def _frames(folder: Path, sizes: list[tuple[int, int]]) -> Path:
+    import cv2
+    import numpy as np
+
+    folder.mkdir()
+    for i, (w, h) in enumerate(sizes):
+        cv2.imwrite(str(folder / f"{i:06d}.png"), np.full((h, w, 3), 80, np.uint8))
+    return folder
+
+
+TRACK_VIDEO_CASES = [
+    ("unreadable video", lambda d, t: [_obj(d, "junk.mp4", b"\x00garbage" * 100)], 2, ["cannot read video", "junk.mp4"]),
+    ("missing video", lambda d, t: [d / "nope.mp4"], 2, ["nope.mp4 does not exist"]),
+    ("empty frame folder", lambda d, t: [_empty_dir(d / "frames")], 2, ["no frames (png/jpg) in folder"]),
+    ("frames of two sizes", lambda d, t: [_frames(d / "frames", [(64, 48), (32, 24)])], 2,
+     ["frame 1", "is 32x24, the first frame 64x48"]),
+    ("video of another scene", lambda d, t: [t.video], 3, ["0/4 frames tracked", "could be localised"]),
+    ("--fps not a number", lambda d, t: [t.video, "--fps", "fast"], 2, ["--fps", "(see `occlusar track --help`)"]),
+]
+
+
+@pytest.mark.parametrize("name, build, code, phrases", TRACK_VIDEO_CASES, ids=[c[0] for c in TRACK_VIDEO_CASES])
+def test_track_bad_video_with_a_reconstruction(sfm_workspace, tiny_scene, tmp_path, name, build, code, phrases):
+    d = tmp_path / "in"
+    d.mkdir()
+    args = build(d, tiny_scene)
+    poses = tmp_path / "p.txt"
+    before = checksums(sfm_workspace.ws, d, tiny_scene.root)
+    run = run_cli("track", *args, "-w", sfm_workspace.ws, "--poses", poses)
+    assert_one_line_error(run, code, *phrases)
+    assert_unchanged(before, sfm_workspace.ws, d, tiny_scene.root, may_add=())
+    assert not poses.exists()
+
+
+def test_track_poses_under_a_regular_file(sfm_workspace, tmp_path):
+    blocker = tmp_path / "notes"
+    blocker.write_text("keep me")
+    run = run_cli("track", sfm_workspace.clip, "-w", sfm_workspace.ws, "--poses", blocker / "p.txt")
+    assert "is a file, not a folder" in assert_one_line_error(run, run.returncode)
+    assert run.returncode != 0 and blocker.read_text() == "keep me"
