@@ -458,3 +458,13 @@ def test_track_poses_under_a_regular_file(sfm_workspace, tmp_path):
     run = run_cli("track", sfm_workspace.clip, "-w", sfm_workspace.ws, "--poses", blocker / "p.txt")
     assert "is a file, not a folder" in assert_one_line_error(run, run.returncode)
     assert run.returncode != 0 and blocker.read_text() == "keep me"
+
+
+def test_fetch_bad_input(tmp_path):
+    """No network needed: an unknown sample and a local --zip that is not one."""
+    assert_one_line_error(run_cli("fetch", "nosuch"), 2, "'nosuch'", "(see `occlusar fetch --help`)")
+    bad = _obj(tmp_path, "photos.zip", b"not a zip")
+    before = checksums(tmp_path)
+    run = run_cli("fetch", "gravillon", "--zip", bad, "--out", tmp_path / "photos")
+    assert_one_line_error(run, 2, "photos.zip is not a readable zip file")
+    assert_unchanged(before, tmp_path, may_add=())
