@@ -162,3 +162,15 @@ def test_micmac_centres_and_agreement(tmp_path):
     (tmp_path / "Orientation-e.JPG.xml").write_text("<ExportAPERO>")
     with pytest.raises(InputError):
         read_micmac_centres(tmp_path)
+
+
+def test_failure_reason_skips_native_library_reports(tmp_path):
+    from occlusar.bench.runner import _last_error_line
+
+    log = tmp_path / "fuse.log"
+    log.write_text("fuse\n  frames  40 tracked of 40\n  scene mesh  ws/mesh/scene.ply\n"
+                   "[Open3D INFO] Memory Statistics: (Device) (#Malloc) (#Free)\n[Open3D INFO] -------\n"
+                   "\x1b[1;33m[Open3D WARNING] CPU:0: 568 560 --> 8 with 410624000 total bytes\x1b[0;m\n")
+    assert _last_error_line(log, 1) == "exit code 1 after: scene mesh  ws/mesh/scene.ply"
+    log.write_text("progress\nerror: no readable images in x\n[Open3D INFO] bye\n")
+    assert _last_error_line(log, 2) == "error: no readable images in x"

@@ -41,7 +41,7 @@ def command_exists(name: str) -> bool:
     return importlib.util.find_spec(f"occlusar.commands.{name.replace('-', '_')}") is not None
 
 
-def _last_error_line(log_path: Path) -> str:
+def _last_error_line(log_path: Path, rc: int | None = None) -> str:
     try:
         lines = [ln.strip() for ln in log_path.read_text(errors="replace").splitlines() if ln.strip()]
     except OSError:
@@ -49,7 +49,10 @@ def _last_error_line(log_path: Path) -> str:
     for ln in reversed(lines):
         if ln.lower().startswith(("error", "traceback")) or "Error" in ln:
             return ln[:300]
-    return lines[-1][:300] if lines else ""
+    # no error line: the exit code and the command's own last line (not a native library's report at
+    # exit, such as Open3D's memory statistics)
+    own = [ln for ln in lines if not ln.startswith(("[Open3D", "\x1b[")) and ln.strip("-= ")]
+    return f"exit code {rc}" + (f" after: {own[-1][:240]}" if own else "")
 
 
 def _watch_hwm(pid: int, peak: list) -> None:
@@ -91,7 +94,7 @@ def run_cli(args: list[str], log_path: Path, timeout_s: float = 3600.0, env: dic
     out = StepOutcome("ok" if p.returncode == 0 else "failed", p.returncode, round(wall, 2),
                       round(peak[0], 1), str(log_path), cmd=" ".join(["occlusar", *map(str, args)]))
     if p.returncode != 0:
-        out.error = ("timed out" if wall >= timeout_s else _last_error_line(log_path)) or f"exit code {p.returncode}"
+        out.error = ("timed out" if wall >= timeout_s else _last_error_line(log_path, p.returncode)) or f"exit code {p.returncode}"
         log.warning("step failed: %s -> %s", out.cmd, out.error)
     return out
 
