@@ -7,7 +7,8 @@ given to it). For pixels of a few photos whose true ray meets an upward-facing s
 from depth edges, the anchor `composite --at` computes (`pipeline.placement.anchor_point`: the photo's pose
 and camera from the workspace, ray cast onto its mesh) is compared with the true surface point (the true
 pose and K ray cast onto the true mesh). Only the scorer uses truth: the scene frame is mapped to the true
-one by the similarity fitted to the photo centres (Umeyama). Prints the 3D and vertical errors (cm).
+one by the similarity fitted to the photo centres (Umeyama; `--rigid`: rotation and translation only, for a
+metric scene frame). Prints the 3D and vertical errors (cm).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ def flat_upward(tmesh, K, cfw, uv, step=4.0):
     return hits[0][0] if max(z) - min(z) < 1e-4 else None
 
 
-def evaluate(scene: Path, ws_path: Path, n_photos: int, per_photo: int, rng) -> dict:
+def evaluate(scene: Path, ws_path: Path, n_photos: int, per_photo: int, rng, rigid: bool = False) -> dict:
     truth = read_truth(scene)
     ws = Workspace(ws_path)
     model = read_model(ws.scene_model_dir)
@@ -52,7 +53,7 @@ def evaluate(scene: Path, ws_path: Path, n_photos: int, per_photo: int, rng) -> 
     names = sorted(im.name for im in model.images.values())
     est_c = np.array([model.image_by_name(n).center for n in names])
     true_c = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])
-    s, R, t = umeyama(est_c, true_c)  # scorer only: scene frame -> true frame
+    s, R, t = umeyama(est_c, true_c, with_scale=not rigid)  # scorer only: scene frame -> true frame
     w, h = truth.photo_size
     errs, vert, misses = [], [], 0
     for name in names[:: max(1, len(names) // n_photos)][:n_photos]:
@@ -88,12 +89,14 @@ def main(argv=None) -> int:
     ap.add_argument("--photos", type=int, default=5)
     ap.add_argument("--per-photo", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rigid", action="store_true", help="fit rotation and translation only: the scene's own "
+                    "scale (a marker's metres) is scored too")
     a = ap.parse_args(argv)
     rng = np.random.default_rng(a.seed)
     rows = []
     for pair in a.pairs:
         scene, ws = pair.split(":", 1)
-        r = evaluate(Path(scene), Path(ws), a.photos, a.per_photo, rng)
+        r = evaluate(Path(scene), Path(ws), a.photos, a.per_photo, rng, a.rigid)
         rows.append(r)
         print(f"{r['scene']}: {r['points']} points ({r['no_hit']} pixels on holes of the mesh refused), 3D error median {r['median_cm']:.2f} cm, p90 "
               f"{r['p90_cm']:.2f}, max {r['max_cm']:.2f}, {100 * r['within_1cm']:.0f} % within 1 cm; vertical "

@@ -1,15 +1,16 @@
 """Placing virtual objects on real surfaces: OBJ axis/unit conventions, pixel rays, ray casting, standing upright.
 
 Pure numpy (arrays in, arrays out); the workspace lookups (a photo's pose and camera, the scene mesh) live in
-the composite orchestration. Frames: `scene` is the reconstruction's frame (upright: +z is up), `object` is the
-OBJ file's own coordinates. The placed object is
+`pipeline.placement`. Frames: `scene` is the reconstruction's frame (upright: +z is up), `object` is the OBJ
+file's own coordinates. The placed object is
 
-    scene_from_object = T(anchor) @ R_up @ Rz(yaw) @ M_options @ C(obj_up, obj_units)
+    scene_from_object = T(anchor) @ R_up @ Rz(yaw) @ M_options @ T(-base) @ C(obj_up, obj_units)
 
-C converts the OBJ's axes and units to the scene's, M_options is the `Placement` of --position/--rotation/--scale/
---placement (scene units, about the object's origin, as without these options), Rz(yaw) turns about up and T(anchor)
-stands the object's origin on the anchor point (a ray-cast hit or a point given in scene coordinates). R_up takes
-+z to the scene's up; the scene frame is upright, so it is the identity unless another up is given.
+C converts the OBJ's axes and units to the scene's, T(-base) (only with `--anchor base`) moves the centre of the
+bounding box's base to the origin, M_options is the `Placement` of --position/--rotation/--scale/--placement
+(scene units, about the object's origin, as without these options), Rz(yaw) turns about up and T(anchor) stands
+the origin on the anchor point (a ray-cast hit, refined on the mesh around it, or a point given in scene
+coordinates). R_up takes +z to the scene's up: the identity in the upright scene frame.
 """
 
 from __future__ import annotations
