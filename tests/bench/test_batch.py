@@ -174,3 +174,14 @@ def test_failure_reason_skips_native_library_reports(tmp_path):
     assert _last_error_line(log, 1) == "exit code 1 after: scene mesh  ws/mesh/scene.ply"
     log.write_text("progress\nerror: no readable images in x\n[Open3D INFO] bye\n")
     assert _last_error_line(log, 2) == "error: no readable images in x"
+
+
+def test_scene_job_on_a_folder_without_truth_fails_with_the_reason(tmp_path):
+    from occlusar.bench.jobs import run_job
+
+    (tmp_path / "not_a_scene").mkdir()
+    r = run_job(Job("s", "scene", str(tmp_path / "not_a_scene"), steps=["reconstruct"],
+                    gates={"min_registered": 1}), tmp_path / "out")
+    assert r["status"] == "failed" and r["failed_steps"] == ["read_truth"]
+    assert "not a synthetic scene folder" in r["steps"]["read_truth"]["error"]
+    assert r["failed_gates"] == ["min_registered: not measured"]
