@@ -36,14 +36,14 @@ def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, rend
     objects = load_objects(cfg)
     mesh_path = scene_mesh_path(ws, cfg.mesh) if cfg.occlusion else None
     from_file = file_poses(cfg, src)  # bad input fails before anything is written
-    video_camera(ws, cfg, src)
+    given = video_camera(cfg, src)
     claim_outputs(ws, cfg, mesh_path)
     written = written_list(ws, STAGE, cfg)
     with ws.run_stage(STAGE, stage_config(cfg), _inputs(cfg, mesh_path), force=force) as st:
         if st.skipped:
             log.info("composite: unchanged inputs and options, outputs kept (use --force to redo)")
             return _result(cfg, st.record.stats, skipped=True)
-        poses, camera = pose_source(ws, cfg, src, from_file)
+        poses, camera = pose_source(ws, cfg, src, from_file, given)
         occluder, faces_in = None, 0
         if cfg.occlusion:
             occluder, _, faces_in = load_occluder(ws, cfg.mesh, cfg.occluder_faces)

@@ -125,7 +125,7 @@ class TrackedPoses:
         return out
 
 
-def video_camera(ws: Workspace, cfg: CompositeConfig, src: FrameSource) -> Camera | None:
+def video_camera(cfg: CompositeConfig, src: FrameSource) -> Camera | None:
     """The video camera from --intrinsics, scaled to the frames when its size is known; None if not given."""
     if cfg.intrinsics is None:
         return None
@@ -154,9 +154,16 @@ def file_poses(cfg: CompositeConfig, src: FrameSource) -> FilePoses | None:
     return FilePoses(cfg.poses_in, src.count)
 
 
-def pose_source(ws: Workspace, cfg: CompositeConfig, src: FrameSource, from_file: FilePoses | None = None):
-    """(pose source, video Camera): the poses file when given (`file_poses`), else the tracker and its camera."""
-    given = video_camera(ws, cfg, src)
+def pose_source(ws: Workspace, cfg: CompositeConfig, src: FrameSource, from_file: FilePoses | None = None,
+                given: Camera | None = None):
+    """(pose source, video Camera): the poses file of --poses-in, else the tracker.
+
+    `from_file` / `given`: `file_poses` / `video_camera` already made for this cfg (else made here). The
+    camera is --intrinsics' or, without it, the tracker's (the reconstruction's camera scaled, or its
+    focal fitted) or, with a poses file, the reconstruction's camera scaled.
+    """
+    from_file = from_file or file_poses(cfg, src)
+    given = given or video_camera(cfg, src)
     if from_file is not None:
         return from_file, given or workspace_camera(ws, src)
     poses = TrackedPoses(ws, src, given, cfg.estimate_focal)
