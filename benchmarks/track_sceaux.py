@@ -19,10 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from occlusar.geometry import camera_center, invert, rotation_error_deg
-from occlusar.metrics import align_similarity, align_world_from_cam
+from occlusar.bench.evaluate import tracking_errors
+from occlusar.geometry import invert
+from occlusar.metrics import align_similarity
 from occlusar.poses_io import read_tum
 from occlusar.sfm.colmap_adapter import read_model
+from occlusar.workspace import Workspace
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "sceaux_castle"
 HELD_OUT = ["100_7101.JPG", "100_7105.JPG", "100_7109.JPG"]
@@ -64,22 +66,20 @@ def main() -> None:
     subprocess.run([str(Path(sys.executable).parent / "occlusar"), "track", str(frames), "-w", str(train),
                     "--poses", str(poses)], check=True)
     _, wfc = read_tum(poses)
-    m_full, m_train = read_model(full / "sparse"), read_model(train / "sparse")
+    m_full, m_train = read_model(full / "sparse"), read_model(Workspace(train).scene_model_dir)
     common = [im.name for im in m_train.images.values()]
     c_est = np.array([m_train.image_by_name(n).center for n in common])
     c_true = np.array([m_full.image_by_name(n).center for n in common])
     s, R, t = align_similarity(c_est, c_true)
     pidx = m_full.point_index()
     print(f"aligned on {len(common)} shared photos; scale {s:.4f}")
-    for n, T in zip(HELD_OUT, wfc):
+    true = np.array([invert(m_full.image_by_name(n).cam_from_world) for n in HELD_OUT])
+    err = tracking_errors(np.asarray(wfc)[:len(HELD_OUT)], true, (s, R, t))
+    for n, rot, cen in zip(HELD_OUT, err["rotation_error_deg_per_frame"], err["center_error_m_per_frame"]):
         im = m_full.image_by_name(n)
-        if not np.all(np.isfinite(T)):
+        if rot is None:
             print(f"{n}: no pose")
             continue
-        a = align_world_from_cam(T, s, R, t)
-        true_wfc = invert(im.cam_from_world)
-        rot = rotation_error_deg(a[:3, :3], true_wfc[:3, :3])
-        cen = np.linalg.norm(a[:3, 3] - true_wfc[:3, 3])
         X = m_full.points_xyz[[pidx[int(p)] for p in im.point3D_ids if p >= 0]]
         depth = float(np.median((X @ im.cam_from_world[:3, :3].T + im.cam_from_world[:3, 3])[:, 2]))
         print(f"{n}: rotation error {rot:.3f} deg, centre error {cen:.4f} = {100 * cen / depth:.2f} % "

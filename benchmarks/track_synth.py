@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from occlusar.geometry import rotation_error_deg
-from occlusar.metrics import align_similarity, align_world_from_cam
+from occlusar.bench.evaluate import tracking_errors
+from occlusar.metrics import align_similarity
 from occlusar.poses_io import read_tum
 from occlusar.sfm.colmap_adapter import read_model
-from occlusar.geometry import invert
+from occlusar.workspace import Workspace
 
 
 def main() -> None:
@@ -46,27 +46,22 @@ def main() -> None:
     subprocess.run([exe, "track", str(scene / "video.mp4"), "-w", str(ws), "--poses", str(poses),
                     "--intrinsics", intr] + (["--smooth"] if args.smooth else []), check=True)
     print(f"track command wall time {time.perf_counter() - t0:.1f} s")
-    model = read_model(ws / "sparse")
+    model = read_model(Workspace(ws).scene_model_dir)  # the frame the tracker works in
     names = [n for n in truth.photos_world_from_cam if any(im.name == n for im in model.images.values())]
     c_est = np.array([model.image_by_name(n).center for n in names])
     c_true = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])
     s, R, t = align_similarity(c_est, c_true)
     _, wfc = read_tum(poses)
-    rot, pos, lost = [], [], 0
-    for T_est, T_true in zip(wfc, truth.video_world_from_cam):
-        if not np.all(np.isfinite(T_est)):
-            lost += 1
-            continue
-        a = align_world_from_cam(T_est, s, R, t)
-        rot.append(rotation_error_deg(a[:3, :3], T_true[:3, :3]))
-        pos.append(np.linalg.norm(a[:3, 3] - T_true[:3, 3]))
+    err = tracking_errors(wfc, np.asarray(truth.video_world_from_cam), (s, R, t))
+    lost = err["lost"]
+    rot = np.array([v for v in err["rotation_error_deg_per_frame"] if v is not None])
+    pos = np.array([v for v in err["center_error_m_per_frame"] if v is not None])
     n = len(truth.video_world_from_cam)
     depth = []
     for i in range(0, n, max(1, n // 10)):
         d = read_truth_depth(truth, i)
         depth.append(np.median(d[d > 0]))
     dist = float(np.median(depth))
-    rot, pos = np.array(rot), np.array(pos)
     print(f"photos registered {len(names)}/{len(truth.photos_world_from_cam)}, similarity scale {s:.4f}")
     print(f"frames {n}, without pose {lost} ({100 * lost / n:.1f} %)")
     print(f"rotation error deg: median {np.median(rot):.3f}, p90 {np.percentile(rot, 90):.3f}, max {rot.max():.3f}")
