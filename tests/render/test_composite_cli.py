@@ -180,3 +180,24 @@ def test_rgbd_folder_dispatches_to_the_rgbd_compositor(scene, tmp_path, monkeypa
     assert e.value.code == 0, capsys.readouterr().err
     (obj,) = seen["virtual"]
     assert np.allclose(obj.world_from_object[:3, 3], [1, 2, 3]) and seen["cfg"].depth_bias_rel == 0.02
+
+
+def test_the_run_is_recorded_and_no_pose_at_all_is_a_recorded_failure(scene, tmp_path, capsys):
+    from occlusar.workspace import Workspace
+
+    d, ws, _ = scene
+    assert composite(d, ws, "-o", str(tmp_path / "o.mp4"), "--force") == 0
+    rec = Workspace(ws).stage("composite")
+    assert rec.status == "done" and rec.stats["frames_with_pose"] == N - 1 and rec.outputs["output"].endswith("o.mp4")
+    capsys.readouterr()
+    write_tum(tmp_path / "lost.txt", np.arange(N) / 10.0, [None] * N)
+    args = ["composite", str(d / "video.mp4"), "--virtual", str(d / "virt.obj"), "-w", str(ws), "--intrinsics",
+            str(d / "intr.json"), "--poses-in", str(tmp_path / "lost.txt"), "-o", str(tmp_path / "lost.mp4")]
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    assert e.value.code == 3
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: 0/{N} frames have a pose") and err.count("\n") == 1
+    assert not (tmp_path / "lost.mp4").exists() and not list(tmp_path.glob(".tmp-*"))
+    rec = Workspace(ws).stage("composite")
+    assert rec.status == "failed" and "StageFailed" in rec.error

@@ -44,7 +44,7 @@ def claim_outputs(ws: Workspace, cfg: CompositeConfig, mesh_path: Path | None = 
             raise InputError(f"{_WHAT[key]} and {_WHAT[seen[full]]} are the same path {path}")
         seen[full] = key
     for key, path in outs.items():
-        claim_output(path, _KIND[key] if key != "output" else output_kind(path), _WHAT[key],
+        claim_output(path, _KIND.get(key) or output_kind(path), _WHAT[key],
                      cfg.overwrite, inputs, written_before=Path(path).resolve() in written_before(ws, stage))
 
 
@@ -70,7 +70,7 @@ def stage_config(cfg: CompositeConfig) -> dict:
 
 
 _WHAT = {"output": "output", "masks_dir": "masks folder", "poses_out": "poses file", "compare": "comparison video"}
-_KIND = {"masks_dir": "masks", "poses_out": "poses", "compare": "video"}
+_KIND = {"masks_dir": "masks", "poses_out": "poses"}  # output and compare: a video or a PNG folder, by name
 
 
 def outputs_of(cfg: CompositeConfig) -> dict:
