@@ -107,7 +107,8 @@ def run_fuse(ws: Workspace, cfg: FuseConfig, force: bool = False) -> FuseResult:
             log.info("fuse: up to date, skipped (use --force to redo)")
             return FuseResult(ws.trajectory_path, ws.scene_ply, ws.scene_obj, st.record.stats, skipped=True)
         times, world_from_cam, vol, stats = track_and_fuse(seq, cfg)
-        mesh = CallBudget(cfg.timeout_s, STAGE).run("mesh extraction", vol.extract_mesh, cfg.mesh_weight_threshold)
+        with CallBudget(cfg.timeout_s, STAGE) as budget:
+            mesh = budget.run("mesh extraction", vol.extract_mesh, cfg.mesh_weight_threshold)
         if len(mesh.faces) == 0:
             raise StageFailed("fuse: the fused volume holds no surface (check --depth-scale and --max-depth)")
         write_tum(ws.trajectory_path, times, world_from_cam)
@@ -228,6 +229,7 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
             if world_from_cam is None:
                 lost.append(f"{frame.name} ({reason})")
             poses.append(world_from_cam)
+    budget.close()
     wall = time.perf_counter() - t_start
     if bad:
         log.warning("skipped %d unusable frames: %s%s", len(bad), "; ".join(bad[:3]), " ..." if len(bad) > 3 else "")

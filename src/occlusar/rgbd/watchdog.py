@@ -61,6 +61,18 @@ class CallBudget:
             raise box["error"]
         return box["value"]
 
+    def close(self) -> None:
+        """End the worker (after its current call, if it is not stuck); `run` starts a new one if needed."""
+        if self._worker is not None and not self._broken:
+            self._jobs.put(None)
+            self._worker = None
+
+    def __enter__(self) -> "CallBudget":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def _serve(self) -> None:
         while (job := self._jobs.get()) is not None:
             fn, args, kwargs, box, done = job
@@ -70,7 +82,9 @@ class CallBudget:
                 box["error"] = e
             finally:
                 done.set()
-                job = box = None  # drop references to the call and its result before waiting for the next one
+                # hold nothing while idle: a volume kept alive by this thread outlives its library's teardown
+                # (Open3D then reports leaked memory and the process exits with code 1)
+                job = fn = args = kwargs = box = done = None
 
 
 def stuck_threads() -> list[threading.Thread]:
