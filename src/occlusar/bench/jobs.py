@@ -391,7 +391,9 @@ def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None)
     occ = {}
     for name, extra in variants.items():
         masks = run.root / f"masks_{name}"
-        out = run.step(name, [*common, *extra, "-o", run.root / f"{name}.mp4", "--masks", masks, "--force"])
+        # --overwrite: a rerun replaces the bench's own outputs of an earlier run
+        out = run.step(name, [*common, *extra, "-o", run.root / f"{name}.mp4", "--masks", masks, "--force",
+                              "--overwrite"])
         if out.status != "ok":
             continue
         occ[name] = run.score(name, ev.occlusion_scores, masks, truth.masks_dir)
