@@ -32,6 +32,17 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "datasets"
 OCCLUSAR = [sys.executable, "-m", "occlusar"]
 
 
+REFRESH = False
+"""--refresh-frame: forget the alignment stage's record first, so a changed estimator reruns on cached SfM."""
+
+
+def forget_frame(ws: Path) -> None:
+    if REFRESH and (ws / "manifest.json").exists():
+        from occlusar.workspace import Workspace
+
+        Workspace(ws).invalidate(["alignment"])
+
+
 def run(cmd: list[str]) -> float:
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
@@ -52,8 +63,10 @@ def eval_synth(seed: int, work: Path, marker: float) -> dict:
     from occlusar.geometry import umeyama
 
     scene, ws = work / f"synth_{seed}", work / f"ws_synth_{seed}"
-    run(OCCLUSAR + ["synth", str(scene), "--seed", str(seed), "--frames", "0", "--no-rgbd", "--no-video-frames",
-                    "--no-truth-depth", "--marker-size", str(marker)])
+    if not (scene / "truth" / "frame.json").exists():  # kept: a regenerated scene would need a new workspace
+        run(OCCLUSAR + ["synth", str(scene), "--seed", str(seed), "--frames", "0", "--no-rgbd", "--no-video-frames",
+                        "--no-truth-depth", "--marker-size", str(marker)])
+    forget_frame(ws)
     run(OCCLUSAR + ["reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
                     "--marker-size", str(marker)])
     rec = alignment_record(ws)
@@ -82,6 +95,7 @@ def eval_micmac(work: Path) -> dict:
 
     d = SHARED / "micmac_mur_saint_martin"
     ws = work / "ws_micmac"
+    forget_frame(ws)
     run(OCCLUSAR + ["reconstruct", str(d), "-w", str(ws), "--until", "sfm", "--gcp", str(d / "Ground-Pts3D.xml"),
                     "--gcp-pixels", str(d / "GroundMeasure.xml")])
     rec = alignment_record(ws)
@@ -109,6 +123,7 @@ def eval_sceaux(work: Path) -> dict:
 
     d = SHARED / "sceaux_castle"
     ws = work / "ws_sceaux"
+    forget_frame(ws)
     total = run(OCCLUSAR + ["reconstruct", str(d), "-w", str(ws), "--quality", "draft", "--max-image-size", "1416"])
     m = json.loads((ws / "manifest.json").read_text())["stages"]
     stage_sum = sum(r.get("wall_s", 0.0) for r in m.values())
@@ -141,7 +156,11 @@ def main() -> None:
     ap.add_argument("--marker-size", type=float, default=0.15)
     ap.add_argument("--work", type=Path, default=Path("/tmp/scene_frame_eval"))
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--refresh-frame", action="store_true",
+                    help="rerun the alignment stage on cached workspaces (after changing the estimators)")
     a = ap.parse_args()
+    global REFRESH
+    REFRESH = a.refresh_frame
     a.work.mkdir(parents=True, exist_ok=True)
     if a.what == "synth":
         rows = [eval_synth(s, a.work, a.marker_size) for s in a.seeds]
