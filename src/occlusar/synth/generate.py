@@ -28,8 +28,8 @@ from ..errors import InputError
 from ..geometry import invert
 from ..poses_io import read_tum, write_tum
 from .noise import KinectNoise, corrupt_depth
-from .scene import (MARKER_LIFT, VIRTUAL, build_scene, build_virtual, marker_mesh, photo_path, scene_geometry,
-                    video_path, write_obj_with_mtl)
+from .scene import (MARKER_LIFT, ROOM_VIDEO_RADIUS, VIRTUAL, build_scene, build_virtual, marker_mesh, photo_path,
+                    scene_geometry, video_path, write_obj_with_mtl)
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +62,7 @@ class SynthConfig:
     depth_format: str = "npy"     # truth depth per frame: npy (float32 metres) | png (uint16, /5000 m)
     truth_depth: bool = True      # write truth/depth/ (it can be re-derived from truth/scene.ply and the poses)
     marker_size: float = 0.0      # side (m) of a printed ArUco marker (DICT_4X4_50, id 0) on the floor; 0: none
+    room: bool = False            # closed room (side walls, ceiling), video 3.4 m from the objects: depths 1.5-6+ m
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,7 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
     truth = out / "truth"
     done.unlink(missing_ok=True)
     rng = np.random.default_rng(cfg.seed)
-    meshes = build_scene(rng, cfg.texture, cfg.specular, cfg.texture_px)
+    meshes = build_scene(rng, cfg.texture, cfg.specular, cfg.texture_px, room=cfg.room)
     marker_corners = None
     if cfg.marker_size > 0:  # built without the seeded generator: the rest of the scene stays the same
         marker, marker_corners = marker_mesh(cfg.marker_size)
@@ -251,7 +252,7 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
     w, h, n = cfg.video_width, cfg.video_height, cfg.n_frames
     if n == 0:
         return {"frames": 0, "virtual_visible_px_mean": 0.0, "occluded_fraction_min": 0.0, "occluded_fraction_max": 0.0}
-    poses = video_path(n)
+    poses = video_path(n, radius=ROOM_VIDEO_RADIUS, height=1.3) if cfg.room else video_path(n)
     times = np.arange(n) / cfg.fps
     dirs = {k: out / k for k in ("video_frames", "truth/masks", "truth/depth", "rgbd/rgb", "rgbd/depth")}
     for k, d in dirs.items():

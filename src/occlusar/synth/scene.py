@@ -107,15 +107,24 @@ def _quad(corners: np.ndarray, subdiv: int = 1) -> trimesh.Trimesh:
 
 # ---- the real scene -----------------------------------------------------------------------------
 
+ROOM_BACK_Y = -6.5
+"""The room variant's fourth wall, behind the cameras (the side walls stand at x = -5 and 5, the ceiling at z = 3)."""
+ROOM_VIDEO_RADIUS = 3.4
+"""Distance (m) of the room variant's video path from the scene centre: the objects lie 3-4 m away, the back
+wall 4.5-5.5 m, the side walls further (beyond fuse's default --max-depth of 4 m)."""
+
+
 def build_scene(rng: np.random.Generator, texture: str = "rich", specular: bool = False,
-                texture_px: int = 1024) -> list[SceneMesh]:
-    """Floor, back wall and six objects, each with its own procedural texture.
+                texture_px: int = 1024, room: bool = False) -> list[SceneMesh]:
+    """Floor, back wall and six objects, each with its own procedural texture; with `room`, also side walls,
+    a ceiling and a wall behind the cameras (a closed 10 x 8 x 3 m room), and the floor reaches that wall.
 
     texture: "rich" | "low" | "repeated" (see `noise_texture`); `specular` makes the objects shiny
     (low roughness, some metal), which gives view-dependent highlights.
     """
     objs: list[tuple[str, trimesh.Trimesh]] = []
-    floor = _quad([[-5, -4, 0], [5, -4, 0], [5, WALL_Y, 0], [-5, WALL_Y, 0]])
+    y0 = ROOM_BACK_Y if room else -4
+    floor = _quad([[-5, y0, 0], [5, y0, 0], [5, WALL_Y, 0], [-5, WALL_Y, 0]])
     wall = _quad([[-5, WALL_Y, 0], [5, WALL_Y, 0], [5, WALL_Y, 3.0], [-5, WALL_Y, 3.0]])
     # both quads are counter-clockwise seen from the cameras: floor faces +z, wall faces -y
     objs += [("floor", floor), ("wall", wall)]
@@ -139,6 +148,8 @@ def build_scene(rng: np.random.Generator, texture: str = "rich", specular: bool 
     cone = trimesh.creation.cone(radius=0.18, height=0.45, sections=48)
     cone.apply_translation([-0.15, 0.85, 0.0])
     objs.append(("cone", cone))
+    if room:  # after the objects, so their textures (drawn from rng in order) stay those of the open scene
+        objs += room_walls()
 
     out = []
     for name, m in objs:
@@ -149,6 +160,15 @@ def build_scene(rng: np.random.Generator, texture: str = "rich", specular: bool 
         out.append(SceneMesh(name, textured(m, tex, metallic=0.5 if shiny else 0.0,
                                             roughness=0.15 if shiny else 0.9)))
     return out
+
+
+def room_walls() -> list[tuple[str, trimesh.Trimesh]]:
+    """The room variant's side walls, ceiling and wall behind the cameras, each facing into the room."""
+    b, f, h = ROOM_BACK_Y, WALL_Y, 3.0
+    return [("wall_left", _quad([[-5, b, 0], [-5, f, 0], [-5, f, h], [-5, b, h]])),      # faces +x
+            ("wall_right", _quad([[5, f, 0], [5, b, 0], [5, b, h], [5, f, h]])),        # faces -x
+            ("wall_behind", _quad([[5, b, 0], [-5, b, 0], [-5, b, h], [5, b, h]])),     # faces +y
+            ("ceiling", _quad([[-5, b, h], [-5, f, h], [5, f, h], [5, b, h]]))]         # faces -z
 
 
 def scene_geometry(meshes: list[SceneMesh]) -> trimesh.Trimesh:
