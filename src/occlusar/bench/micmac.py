@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..metrics import align_similarity
+from ..metrics import align_similarity, scene_distance
 
 _NAME = re.compile(r"^Orientation-(.+)\.xml$")
 
@@ -50,7 +50,7 @@ def centre_agreement(est_centres: dict[str, np.ndarray], ref_centres: dict[str, 
     ref = np.array([ref_centres[n] for n in names])
     s, R, t = align_similarity(est, ref)
     res = np.linalg.norm(s * est @ R.T + t - ref, axis=1)
-    base = float(np.median(np.linalg.norm(ref - ref.mean(0), axis=1)))
+    base = scene_distance(ref)
     rms = float(np.sqrt(np.mean(res**2)))
     return {"n_ref": len(ref_centres), "n_matched": len(names), "rms_m": rms, "max_m": float(res.max()),
             "baseline_m": base, "rms_rel": rms / base if base > 0 else float("nan"), "scale": float(s),
