@@ -252,6 +252,11 @@ class OcclusionRenderer:
         self.znear, self.zfar = 1e-4 * near_ref, 1e3 * diag
         self._corners = corners
 
+    @property
+    def object_hulls(self) -> list[np.ndarray]:
+        """Per object: its convex hull's vertices (M, 3), world frame."""
+        return self._corners
+
     def object_rects(self, cam_from_world: np.ndarray) -> list[Roi | None]:
         """Per object: its convex hull's image rectangle (clipped), None when it cannot reach the image."""
         out = []

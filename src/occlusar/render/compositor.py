@@ -99,6 +99,21 @@ class FrameCompositor:
         return frame, mask, plain
 
 
+SCALE_WARN = 1e3
+"""An object this many times larger or smaller than the scene mesh is warned about (wrong units?)."""
+
+
+def warn_out_of_scale(objects: list[VirtualObject], hulls: list[np.ndarray], scene_bounds: np.ndarray) -> None:
+    """Warn about objects whose size is absurd next to the scene's: (M, 3) hull vertices, (2, 3) scene bounds."""
+    scene = float(np.linalg.norm(scene_bounds[1] - scene_bounds[0])) or 1.0
+    for o, hull in zip(objects, hulls):
+        ratio = float(np.linalg.norm(hull.max(0) - hull.min(0))) / scene
+        if ratio > SCALE_WARN or 0 < ratio < 1 / SCALE_WARN:
+            log.warning("virtual object %s is %.3g times the size of the scene: wrong units or --scale? (beyond "
+                        "the depth range it is not drawn, with the camera inside it only faces towards the "
+                        "camera show)", o.name, ratio)
+
+
 def choose_occlusion_pass(cfg: CompositeConfig, bias: DepthBias, distorted: bool) -> bool:
     """True for the depth-mask path (render_occluded), False for the depth-test path (render)."""
     if cfg.occlusion_pass not in ("depth-mask", "depth-test"):
@@ -131,6 +146,8 @@ def composite_frames(cfg: CompositeConfig, src, poses, K: np.ndarray, dist: np.n
     one_pass = choose_occlusion_pass(cfg, bias, warp is not None)
     rK, (rw, rh) = (K, (src.width, src.height)) if warp is None else (warp.canvas_K, warp.canvas_size)
     occ = OcclusionRenderer(rK, rw, rh, objects, occluder if cfg.occlusion else None, renderer)
+    if occluder is not None:
+        warn_out_of_scale(objects, occ.object_hulls, np.asarray(occluder.bounds))
     tally = Tally([o.name for o in objects])
     sec = tally.seconds
     step = FrameCompositor(occ, bias, one_pass, cfg.occlusion, cfg.compare is not None, warp)
