@@ -5,6 +5,7 @@ Layout (all paths come from here; nothing else builds workspace paths by hand)::
     WORKSPACE/
       manifest.json          per stage: status, config, input fingerprints, outputs, stats, timings, versions
       .lock                  write lock (flock) of the command writing the workspace: pid, command, start time
+      .manifest.lock         held for the moment of one manifest update (reload, merge one record, write)
       logs/                  COLMAP's and other libraries' console logs
       images/                working copies of the photos (downscaled to --max-image-size)
       database.db            COLMAP features and matches
