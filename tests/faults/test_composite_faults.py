@@ -18,9 +18,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.faults.conftest import assert_one_line_error, assert_unchanged, checksums, run_cli
-
-SAMPLE = Path(__file__).resolve().parents[2] / "data" / "sample_scene"
+from tests.faults.conftest import SAMPLE, assert_one_line_error, assert_unchanged, checksums, run_cli
 
 
 def _dead_pid() -> int:
@@ -198,33 +196,15 @@ def test_sigkill_mid_video_then_rerun_completes_and_leaves_nothing_behind(case, 
 
 # ---- a video of another scene, depth range, intrinsics ---------------------------------------------------
 
-@pytest.fixture(scope="session")
-def sample_ws(tmp_path_factory):
-    """The bundled sample reconstructed (a minute or two on 2 cores), and its first 20 frames as a video."""
-    from occlusar.video_io import VideoWriter, open_frames
-
-    root = tmp_path_factory.mktemp("sample")
-    run = run_cli("reconstruct", SAMPLE / "photos", "-w", root / "ws", "--align-to",
-                  SAMPLE / "truth" / "photos_world_from_cam.json", timeout=900)
-    assert run.returncode == 0, str(run)
-    src = open_frames(SAMPLE / "video.mp4")
-    with VideoWriter(root / "video20.mp4", src.fps, src.width, src.height) as vw:
-        for i, _, rgb in src.frames():
-            if i >= 20:
-                break
-            vw.write(rgb)
-    return root
+def _sample_args(sfm, video: Path, out: Path, *extra):
+    """composite of the sample's objects against `sfm_workspace` (SfM only: drawn without occlusion)."""
+    return ["composite", video, "-w", sfm.ws, "-o", out, "--virtual", SAMPLE / "virtual" / "object_behind.obj",
+            "--virtual", SAMPLE / "virtual" / "object_front.obj", "--no-occlusion", *extra]
 
 
-def _sample_args(root: Path, video: Path, out: Path, *extra):
-    return ["composite", video, "-w", root / "ws", "-o", out, "--virtual", SAMPLE / "virtual" / "object_behind.obj",
-            "--virtual", SAMPLE / "virtual" / "object_front.obj", *extra]
-
-
-@pytest.mark.slow
-def test_video_of_another_scene_reports_the_tracked_count_and_fails(sample_ws, tiny_scene, tmp_path):
+def test_video_of_another_scene_reports_the_tracked_count_and_fails(sfm_workspace, tiny_scene, tmp_path):
     before = checksums(tiny_scene.root)
-    run = run_cli(*_sample_args(sample_ws, tiny_scene.video, tmp_path / "o.mp4", "--masks", tmp_path / "m"))
+    run = run_cli(*_sample_args(sfm_workspace, tiny_scene.video, tmp_path / "o.mp4", "--masks", tmp_path / "m"))
     line = assert_one_line_error(run, 3, "0/4 frames tracked")
     assert line.startswith("error: 0/4 frames tracked")  # the count first
     assert not (tmp_path / "o.mp4").exists() and not (tmp_path / "m").exists()
@@ -232,18 +212,18 @@ def test_video_of_another_scene_reports_the_tracked_count_and_fails(sample_ws, t
     assert_unchanged(before, tiny_scene.root)
 
 
-@pytest.mark.slow
-def test_focal_mismatch_is_warned_with_the_fix_and_estimate_focal_is_accepted(sample_ws, tmp_path):
-    video = sample_ws / "video20.mp4"
-    run = run_cli(*_sample_args(sample_ws, video, tmp_path / "a.mp4"), quiet=False)
+def test_focal_mismatch_is_warned_with_the_fix_and_estimate_focal_is_accepted(sfm_workspace, tmp_path):
+    """The sample's video has another focal length than its photos (0.78 vs 0.809 of the width)."""
+    video = sfm_workspace.clip
+    run = run_cli(*_sample_args(sfm_workspace, video, tmp_path / "a.mp4"), quiet=False)
     assert run.returncode == 0, str(run)
     assert "frames tracked" in run.stdout.splitlines()[1]  # the tracked count is the first row
     warn = [ln for ln in run.stderr.splitlines() if "focal length looks like" in ln]
     assert len(warn) == 1 and "--estimate-focal" in warn[0], run.stderr
-    run = run_cli(*_sample_args(sample_ws, video, tmp_path / "b.mp4", "--estimate-focal"), quiet=False)
+    run = run_cli(*_sample_args(sfm_workspace, video, tmp_path / "b.mp4", "--estimate-focal"), quiet=False)
     assert run.returncode == 0, str(run)
     assert "focal length looks like" not in run.stderr and "focal length estimated" in run.stderr
-    run = run_cli(*_sample_args(sample_ws, video, tmp_path / "c.mp4", "--intrinsics", "499.2,499.2,320,240"),
+    run = run_cli(*_sample_args(sfm_workspace, video, tmp_path / "c.mp4", "--intrinsics", "499.2,499.2,320,240"),
                   quiet=False)
     assert run.returncode == 0 and "focal length looks like" not in run.stderr, str(run)
 
