@@ -52,7 +52,8 @@ def test_frame_recovers_floor_wall_and_scale_in_an_arbitrary_sfm_frame():
     assert np.degrees(np.arccos(np.clip(A[2, 2], -1, 1))) < 0.05
     assert abs(np.linalg.det(frame.scene_from_sfm[:3, :3]) ** (1 / 3) * s - 1) < 1e-9
     assert frame.stats["floor_source"] == "plane" and frame.stats["wall_source"] == "wall plane"
-    assert frame.stats["up_source"] == "photos + floor plane"
+    assert frame.stats["up_source"] == "photos + floor plane + wall plane"
+    assert frame.stats["wall_tilt_before_deg"] < 0.05  # the wall, left out, agrees with photos + floor
     assert frame.stats["floor_inliers"] >= 3000
 
 
@@ -95,3 +96,15 @@ def test_no_floor_falls_back_to_lowest_points_and_marker_fixes_floor():
     assert marked.stats["floor_source"] == "marker"
     X = points @ marked.scene_from_sfm[:3, :3].T + marked.scene_from_sfm[:3, 3]
     assert np.median(X[floor, 2]) == pytest.approx(-0.05, abs=2e-3)
+
+
+def test_sloping_ground_gives_way_to_the_wall_and_photos():
+    rng = np.random.default_rng(5)
+    points, floor, wall = _room(rng)
+    slope = Rotation.from_rotvec([np.radians(3.0), 0, 0]).as_matrix()  # ground tilted 3 deg towards the wall
+    points[floor] = points[floor] @ slope.T
+    cams = _arc_cameras(rng, roll_deg=1.0)
+    frame = estimate_scene_frame(points, cams)
+    assert frame.stats["up_source"] == "photos + wall plane"
+    assert frame.stats["floor_slope_deg"] == pytest.approx(3.0, abs=0.3)
+    assert abs(90 - np.degrees(np.arccos(abs(frame.up @ [0, 1.0, 0])))) < 0.1  # the wall is vertical

@@ -182,8 +182,10 @@ def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: 
     floor_point : (3,) a point known to lie on the floor (a marker's centre), SfM frame: the floor passes
     through it even when a floor plane is found (it then only serves as a check).
     plane_threshold : inlier distance of plane fits, as a fraction of `scene_size`.
-    Order: up from the photos; the floor (largest horizontal plane below the cameras) refines up to its
-    normal; else the dominant vertical plane constrains up; x/y from that wall; origin under the middle.
+    Order: up from the photos; the floor (largest near-horizontal plane below the cameras) and then the
+    dominant vertical plane refine it (`UpInformation`; the wall only when its tilt from the up found
+    without it is within the expected error, recorded as wall_tilt_before_deg); x/y from that wall;
+    origin under the middle.
     """
     points = np.asarray(points, float).reshape(-1, 3)
     cfw = np.asarray(cam_from_world, float)
@@ -196,18 +198,37 @@ def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: 
     stats: dict = {"up_spread_deg": round(cams.spread_deg, 3), "up_outlier_photos": len(cams.outliers),
                    "up_source": "photos", "scene_size_units": size}
 
-    floor = _find_floor(points, up, centres, thr, rng, max_angle_deg=15.0 if cams.degenerate else 5.0)
-    wall = None
+    photos = UpInformation.from_photos(cfw, cams)
+    window = float(np.clip(3 * photos.sigma_deg() + 3.0, 5.0, 15.0))  # the photos' weakest direction
+    floor = _find_floor(points, up, centres, thr, rng, max_angle_deg=window)
+    info = photos
     if floor is not None:
         stats["up_photos_vs_floor_deg"] = round(_angle(up, floor.normal), 3)
-        up = fuse_up(cams, len(cfw), floor, points)
-        stats["up_source"] = "floor plane" if cams.degenerate else "photos + floor plane"
+        info = info.with_plane(floor.normal, _normal_variance(points[floor.inliers]), horizontal=True)
+        up = info.up(cams.up)
+        stats["up_source"] = "photos + floor plane"
     wall = _find_wall(points if floor is None else points[~floor.inliers], up, thr, rng)
-    if floor is None and wall is not None:
-        refined = up_from_cameras(cfw, wall_normal=wall.normal)
-        stats["up_photos_vs_wall_deg"] = round(_angle(up, refined.up), 3)
-        up = refined.up
-        stats["up_source"] = "photos + wall plane"
+    if wall is not None:
+        # the wall's tilt from the up found without it: an independent check of verticality
+        tilt = abs(90.0 - _angle(up, wall.normal))
+        stats["wall_tilt_before_deg"] = round(tilt, 3)
+        stats["wall_tilt_photos_deg"] = round(abs(90.0 - _angle(cams.up, wall.normal)), 3)
+        stats["photos_sigma_towards_wall_deg"] = round(photos.sigma_deg(wall.normal), 3)
+        rest = points[~floor.inliers] if floor is not None else points  # what the wall was fitted on
+        wall_info = photos.with_plane(wall.normal, _normal_variance(rest[wall.inliers]), horizontal=False)
+        if tilt <= max(1.0, 4 * info.sigma_deg(wall.normal)):
+            info = info.with_plane(wall.normal, _normal_variance(rest[wall.inliers]), horizontal=False)
+            up = info.up(cams.up)
+            stats["up_source"] += " + wall plane"
+        elif floor is not None and (abs(90.0 - _angle(cams.up, wall.normal))
+                                    <= max(1.0, 4 * photos.sigma_deg(wall.normal))):
+            # photos and wall agree, the floor does not: ground slopes, buildings do not lean
+            up = wall_info.up(cams.up)
+            stats["up_source"] = "photos + wall plane"
+            log.warning("the floor slopes %.1f deg from the vertical of the main wall and the photos; "
+                        "up follows the wall", _angle(up, floor.normal))
+    if floor is not None:
+        stats["floor_slope_deg"] = round(_angle(up, floor.normal), 3)
     stats["floor_inliers"] = int(floor.inliers.sum()) if floor is not None else 0
     stats["wall_inliers"] = int(wall.inliers.sum()) if wall is not None else 0
 
@@ -245,25 +266,59 @@ SYSTEMATIC_DEG = 0.1
 """Error floor of either up estimate (SfM's own rotation error, a slightly bent model) when weighing them."""
 
 
-def fuse_up(cams: UpEstimate, n_photos: int, floor: Plane, points: np.ndarray) -> np.ndarray:
-    """Up (3,) as the inverse-variance weighted mean of the photos' estimate and the floor's normal.
+@dataclass(frozen=True)
+class UpInformation:
+    """What the photos and planes say about up, as a quadratic form: up = argmin u^T M u over unit u.
 
-    The photos' variance is (roll spread^2 + floor^2) / n, the plane's (fit variance of its normal +
-    floor^2), floor = SYSTEMATIC_DEG: with photos held casually (a degree or two of roll) the floor
-    wins, with photos rolled by less than the model's own error the photos do; photos all facing one
-    way (degenerate) leave the floor's normal alone.
+    A photo's x axis should be horizontal (u . x = 0, its roll with variance spread^2 + floor^2); a
+    horizontal plane's normal should be u (|u - n|^2 over the plane's normal variance); a vertical
+    plane's normal should be horizontal (u . n = 0). The form keeps each constraint's direction, so
+    photos that all face one way constrain up only about their common x axis, and a floor or a wall
+    fills in the rest; floor = SYSTEMATIC_DEG, the model's own error (a slightly bent model).
     """
-    if cams.degenerate:
-        return floor.normal
-    sys_rad = np.radians(SYSTEMATIC_DEG)
-    var_cam = (np.radians(cams.spread_deg) ** 2 + sys_rad**2) / max(1, n_photos - len(cams.outliers))
-    inl = points[floor.inliers]
-    res = inl @ floor.normal - floor.d
-    spread = np.linalg.svd(inl - inl.mean(0), compute_uv=False)  # in-plane extents: the two largest
-    var_fit = np.mean(res**2) / max(spread[1] ** 2, 1e-12)  # sum over N of in-plane squared distances
-    var_floor = var_fit + sys_rad**2
-    up = cams.up / var_cam + floor.normal / var_floor
-    return up / np.linalg.norm(up)
+
+    M: np.ndarray
+
+    @classmethod
+    def from_photos(cls, cam_from_world: np.ndarray, cams: UpEstimate) -> "UpInformation":
+        keep = np.setdiff1d(np.arange(len(cam_from_world)), cams.outliers)
+        x = np.asarray(cam_from_world, float)[keep, 0, :3]
+        var = np.radians(cams.spread_deg) ** 2 + np.radians(SYSTEMATIC_DEG) ** 2
+        return cls(x.T @ x / var)
+
+    def with_plane(self, normal: np.ndarray, variance: float, horizontal: bool) -> "UpInformation":
+        n = np.asarray(normal, float)
+        var = variance + np.radians(SYSTEMATIC_DEG) ** 2
+        return UpInformation(self.M + ((np.eye(3) - np.outer(n, n)) if horizontal else np.outer(n, n)) / var)
+
+    def up(self, hint: np.ndarray) -> np.ndarray:
+        """The minimiser, on the side of `hint`; `hint` breaks ties in directions nothing constrains."""
+        h = np.asarray(hint, float)
+        w, V = np.linalg.eigh(self.M + 1e-9 * np.trace(self.M) * (np.eye(3) - np.outer(h, h)))
+        u = V[:, 0]
+        return u if u @ h > 0 else -u
+
+    def sigma_deg(self, direction: np.ndarray | None = None) -> float:
+        """Standard deviation (deg) of up's tilt towards `direction` (default: the weakest one)."""
+        w, V = np.linalg.eigh(self.M)
+        if direction is None:
+            return float(np.degrees(1.0 / np.sqrt(max(w[1], 1e-12))))  # w[0]: up itself, unconstrained
+        d = np.asarray(direction, float)
+        u = V[:, 0]
+        d = d - (d @ u) * u
+        nd = np.linalg.norm(d)
+        if nd < 1e-9:
+            return float(np.degrees(1.0 / np.sqrt(max(w[1], 1e-12))))
+        d /= nd
+        return float(np.degrees(1.0 / np.sqrt(max(d @ self.M @ d, 1e-12))))
+
+
+def _normal_variance(inliers: np.ndarray) -> float:
+    """Variance (rad^2) of the least-squares normal of a plane's inliers (P, 3): residual variance over
+    the sum of squared in-plane distances along its narrower extent."""
+    sv = np.linalg.svd(inliers - inliers.mean(0), compute_uv=False)  # sqrt(sum of squares) per axis
+    residual_var = sv[2] ** 2 / max(len(inliers) - 3, 1)
+    return float(residual_var / max(sv[1] ** 2, 1e-12))
 
 
 def _find_floor(points, up, centres, thr, rng, max_angle_deg: float = 15.0, candidates: int = 2) -> Plane | None:
