@@ -52,9 +52,9 @@ def run_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, rend
             stats["occluder_faces"] = {"mesh": faces_in, "drawn": len(occluder.faces)}
         label, value = poses.summary(stats["frames"], stats["frames_with_pose"])
         stats["pose_summary"] = [label, value]
-        if hasattr(poses, "stats"):
+        if poses.stats():
             stats["tracking"] = poses.stats()
-        stats["warnings"] = poses.warnings() if hasattr(poses, "warnings") else []
+        stats["warnings"] = poses.warnings()
         for w in stats["warnings"]:
             log.warning("%s", w)
         st.outputs = {k: Path(v).resolve() for k, v in outputs_of(cfg).items()}

@@ -52,6 +52,12 @@ class FilePoses:
     def summary(self, n: int, with_pose: int) -> tuple[str, str]:
         return "frames with a pose (--poses-in)", f"{with_pose}/{n}"
 
+    def stats(self) -> dict:
+        return {}
+
+    def warnings(self) -> list[str]:
+        return []
+
 
 class TrackedPoses:
     """cam_from_world per frame from the model tracker (occlusar.track) against the workspace."""

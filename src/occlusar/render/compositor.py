@@ -21,7 +21,7 @@ from ..poses_io import write_tum
 from ..video_io import FrameSink, PngFolder
 from .composite import DepthBias, OcclusionRenderer, blend_patches, composite_frame
 from .config import CompositeConfig
-from .threads import TIMED, FrameWriters, PosedFrames
+from .threads import TIMED, FrameWriters, PosedFrames, PoseSource
 from .virtual import VirtualObject
 
 log = logging.getLogger(__name__)
@@ -127,7 +127,7 @@ def choose_occlusion_pass(cfg: CompositeConfig, bias: DepthBias, distorted: bool
     return not cfg.occlusion or (cfg.occlusion_pass == "depth-mask" and bias.abs_m == 0.0)
 
 
-def composite_frames(cfg: CompositeConfig, src, poses, K: np.ndarray, dist: np.ndarray | None,
+def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray, dist: np.ndarray | None,
                      objects: list[VirtualObject], occluder, renderer=None) -> dict:
     """Composite every frame of `src` (video_io.FrameSource) and write cfg's outputs; returns the stats.
 
@@ -174,9 +174,7 @@ def composite_frames(cfg: CompositeConfig, src, poses, K: np.ndarray, dist: np.n
             if tally.frames == 0:
                 raise InputError(f"no frames decoded from {cfg.video}")
             if tally.lost == tally.frames:  # nothing to composite: no output (the temporaries go)
-                describe = getattr(poses, "describe_failure", None)
-                raise StageFailed(describe(tally.frames) if describe else
-                                  f"0/{tally.frames} frames have a pose; nothing was composited")
+                raise StageFailed(poses.describe_failure(tally.frames))
             c = time.perf_counter()
         sec["encode"] += time.perf_counter() - c  # flushing the encoders on close
     finally:

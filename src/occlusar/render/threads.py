@@ -18,8 +18,13 @@ TIMED = ("decode", "tracking", "rendering", "compositing", "encode", "write_mask
 
 
 class PoseSource(Protocol):
+    """A pose per frame (a poses file, a tracker): what the reader thread asks for each decoded frame."""
+
     def cam_from_world(self, i: int, rgb: np.ndarray) -> np.ndarray | None:
         """cam_from_world (4, 4) of frame `i` (RGB (H, W, 3) uint8), or None without a pose."""
+
+    def describe_failure(self, n: int) -> str:
+        """The one-line reason when none of the `n` frames got a pose, starting with "0/n frames"."""
 
 
 class PosedFrames:
