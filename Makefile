@@ -35,19 +35,26 @@ test: setup
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow" tests
 
-# The bundled sample (data/sample_scene, synthetic): photos -> aligned reconstruction -> composite of the video.
-# --align-to puts the model in the scene's own metric frame, where virtual/*.obj were modelled; the video camera
-# (data/sample_scene/truth/intrinsics.json, "video") has another focal length than the photos.
+# The bundled sample (data/sample_scene, synthetic) as a user's own photos and video: no ground truth goes in.
+# reconstruct: upright metric scene frame from the printed 15 cm marker on the floor. composite: each object stands
+# on the floor point under a pixel of photo_015.jpg (--at; the sample's OBJs are z-up metres, modelled where they
+# stand: --obj-up z --anchor base), the video's focal length fitted on its first frames (another camera than the
+# photos'). Only the final score reads the truth.
 SAMPLE := data/sample_scene
 DEMO_WS := demo_workspace
 demo: setup
-	$(VENV)/bin/occlusar reconstruct $(SAMPLE)/photos -w $(DEMO_WS) --align-to $(SAMPLE)/truth/photos_world_from_cam.json
+	$(VENV)/bin/occlusar reconstruct $(SAMPLE)/photos -w $(DEMO_WS) --marker-size 0.15
 	$(VENV)/bin/occlusar composite $(SAMPLE)/video.mp4 -w $(DEMO_WS) \
-	  --virtual $(SAMPLE)/virtual/object_behind.obj --virtual $(SAMPLE)/virtual/object_front.obj \
-	  --intrinsics 499.2,499.2,320,240 \
+	  --virtual $(SAMPLE)/virtual/object_behind.obj --at photo_015.jpg:303,250 \
+	  --virtual $(SAMPLE)/virtual/object_front.obj --at photo_015.jpg:342,373 \
+	  --obj-up z --anchor base --preview $(DEMO_WS)/preview.png
+	$(VENV)/bin/occlusar composite $(SAMPLE)/video.mp4 -w $(DEMO_WS) \
+	  --virtual $(SAMPLE)/virtual/object_behind.obj --at photo_015.jpg:303,250 \
+	  --virtual $(SAMPLE)/virtual/object_front.obj --at photo_015.jpg:342,373 \
+	  --obj-up z --anchor base --estimate-focal \
 	  -o $(DEMO_WS)/composite.mp4 --masks $(DEMO_WS)/masks --poses $(DEMO_WS)/poses.txt --compare $(DEMO_WS)/compare.mp4
 	$(PY) benchmarks/score_masks.py $(DEMO_WS)/masks $(SAMPLE)/truth/masks
-	@echo "demo result: $(DEMO_WS)/composite.mp4 (without | with occlusion: $(DEMO_WS)/compare.mp4; mesh: $(DEMO_WS)/mesh/scene.obj)"
+	@echo "demo result: $(DEMO_WS)/composite.mp4 (without | with occlusion: $(DEMO_WS)/compare.mp4; placement check: $(DEMO_WS)/preview.png; mesh: $(DEMO_WS)/mesh/scene.obj)"
 
 bench: setup
 	$(PY) -m occlusar.bench.run --out bench_results
