@@ -1,10 +1,11 @@
 """Depth-based occlusion for RGB-D input: virtual objects drawn where they are nearer than the SENSOR depth.
 
-Poses are the fused trajectory (ws.trajectory_path, from `occlusar fuse`), matched to the frames by
-timestamp. Z_real is the frame's own depth reading; where the sensor has a hole (0) it is filled from the
-fused mesh rendered at that pose, or from the nearest reading 2 px away when that is nearer (see
-`real_depth_with_holes_filled`). The per-pixel test and blending are `occlusar.render.composite`'s
-(`composite_frame`, `DepthBias`), the virtual layer comes from its `OcclusionRenderer`.
+Poses are the fused trajectory (ws.trajectory_path, from `occlusar fuse`) or --poses-in, matched to the
+frames by timestamp. Z_real is the frame's own depth reading; where the sensor has a hole (0) it is filled
+from the fused mesh (or --mesh) rendered at that pose, or from the nearest reading 2 px away when that is
+nearer (see `real_depth_with_holes_filled`). The per-pixel test and blending are `occlusar.render.composite`'s
+(`composite_frame`, `DepthBias`), the virtual layer comes from its `OcclusionRenderer`, drawn with the
+sequence's camera in COLMAP's pixel convention. Options the path cannot honour are refused (`REFUSED`).
 """
 
 from __future__ import annotations
