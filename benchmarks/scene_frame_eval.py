@@ -13,7 +13,9 @@ of the wall. micmac: `reconstruct --gcp Ground-Pts3D.xml --gcp-pixels GroundMeas
 residuals are those of the fit, camera centres are compared with MicMac's `Orientation-*.xml` `Centre` directly
 (both in the ground frame, no further fit). sceaux: default frame; verticality = 90 deg minus the angle
 between up and the normal of the largest vertical plane of the sparse points (RANSAC, 1 % of the scene size),
-plus the same for the photos-only up estimate.
+plus the same for the photos-only up estimate, an independent vertical from the photos' near-vertical line
+segments (vanishing direction, `vertical_from_lines`) against both, and the stage's own figures (the facade's tilt before it joined
+the estimate, the ground's slope from the final up).
 """
 
 from __future__ import annotations
@@ -141,12 +143,65 @@ def eval_sceaux(work: Path) -> dict:
     def tilt(u):
         return float(abs(90.0 - np.degrees(np.arccos(np.clip(abs(u @ wall.normal), 0, 1)))))
 
+    vertical, n_lines = vertical_from_lines(sfm, ws / "images", up_sfm)
+
+    def angle(a, b):
+        return float(np.degrees(np.arccos(np.clip(abs(a @ b), 0, 1))))
+
     return {"registered": len(sfm.images), "facade_inliers": int(wall.inliers.sum()), "points": len(pts),
             "facade_tilt_deg": tilt(up_sfm), "facade_tilt_photos_only_deg": tilt(photos_up),
+            "line_vertical_vs_up_deg": angle(vertical, up_sfm), "line_vertical_vs_photos_up_deg":
+                angle(vertical, photos_up), "line_vertical_facade_tilt_deg": tilt(vertical),
+            "vertical_segments": n_lines,
             "up_source": rec["stats"].get("up_source"), "floor_source": rec["stats"].get("floor_source"),
             "up_spread_deg": rec["stats"].get("up_spread_deg"),
+            "wall_tilt_before_deg": rec["stats"].get("wall_tilt_before_deg"),
+            "wall_tilt_photos_deg": rec["stats"].get("wall_tilt_photos_deg"),
+            "photos_sigma_towards_wall_deg": rec["stats"].get("photos_sigma_towards_wall_deg"),
+            "floor_slope_deg": rec["stats"].get("floor_slope_deg"),
             "frame_s": rec["wall_s"], "stages_s": stage_sum, "process_s": total,
             "frame_share_pct": 100 * rec["wall_s"] / stage_sum}
+
+
+def vertical_from_lines(model, images_dir: Path, up: np.ndarray, min_len_px: float = 40.0) -> tuple[np.ndarray, int]:
+    """The vertical (3,) of the photos' near-vertical line segments (OpenCV LSD), SfM frame, and how many.
+
+    A segment's interpretation plane (through the camera centre) contains its 3D line: a vertical segment's
+    plane contains the vertical, so the vertical is the direction most orthogonal to those planes' normals
+    (world frame through the SfM rotations). Segments start as candidates when their plane holds `up` within
+    5 deg, then 2 deg around the refitted vertical: an estimate independent of the planes and photo rolls.
+    """
+    import cv2
+
+    from occlusar.sfm.triangulation import normalized_from_pixels
+
+    lsd = cv2.createLineSegmentDetector()
+    normals, weights = [], []
+    for im in model.images.values():
+        gray = cv2.imread(str(images_dir / im.name), cv2.IMREAD_GRAYSCALE)
+        seg = lsd.detect(gray)[0]
+        if seg is None:
+            continue
+        seg = seg.reshape(-1, 4).astype(float)
+        length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+        seg = seg[length >= min_len_px]
+        if not len(seg):
+            continue
+        cam = model.cameras[im.camera_id]
+        a = normalized_from_pixels(cam, seg[:, :2] + 0.5)  # LSD: OpenCV pixel centres
+        b = normalized_from_pixels(cam, seg[:, 2:] + 0.5)
+        n = np.cross(np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))])
+        n = n / np.linalg.norm(n, axis=1, keepdims=True) @ im.cam_from_world[:3, :3]  # rows: R^T n
+        normals.append(n)
+        weights.append(np.hypot(*(seg[:, 2:] - seg[:, :2]).T))
+    n, w = np.concatenate(normals), np.concatenate(weights)
+    v = np.asarray(up, float)
+    for gate in (5.0, 2.0, 2.0):
+        sel = np.abs(n @ v) < np.sin(np.radians(gate))
+        A = (n[sel] * w[sel, None]).T @ n[sel]
+        v_new = np.linalg.eigh(A)[1][:, 0]
+        v = v_new if v_new @ v > 0 else -v_new
+    return v, int(sel.sum())
 
 
 def main() -> None:
