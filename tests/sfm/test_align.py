@@ -99,3 +99,18 @@ def test_run_without_align_to_after_one_with_it_uses_the_mapped_model(tmp_path):
     now = _centres(again.sparse_dir)
     assert now.keys() == mapped.keys()
     assert all(np.allclose(now[n], mapped[n], atol=1e-9) for n in mapped)
+
+
+def test_workspace_aligned_in_place_by_an_older_version_is_mapped_again(tmp_path):
+    from occlusar.sfm.pipeline import aligned_in_place
+
+    ws = Workspace(tmp_path)
+    ws.sparse_dir.mkdir()
+    for stage, outputs in (("mapping", {"sparse": ws.sparse_dir}), ("alignment", {"sparse": ws.sparse_dir})):
+        with ws.run_stage(stage, {}, {}) as st:
+            st.outputs = outputs
+    assert aligned_in_place(ws)
+    with ws.run_stage("alignment", {"mode": "none"}, {}) as st:
+        st.outputs = {"sparse": ws.sparse_dir.parent / "sparse_scene"}
+        (ws.root / "sparse_scene").mkdir()
+    assert not aligned_in_place(ws)

@@ -92,6 +92,13 @@ def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False) -> SfmResult:
         return _run_sfm(ws, cfg, force)
 
 
+def aligned_in_place(ws: Workspace) -> bool:
+    """True for a workspace whose alignment stage rewrote mapping's own sparse/ (occlusar before the scene
+    frame had its own folder): that model is no longer mapping's, so mapping must run again."""
+    rec = ws.stage("alignment")
+    return rec is not None and rec.outputs.get("sparse") == "sparse"
+
+
 def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool) -> SfmResult:
     times, skipped = {}, []
 
@@ -115,6 +122,10 @@ def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool) -> SfmResult:
                                     sorted(features.keypoints), force=force)
     force |= note("verification", verification)
     mapping_cfg = replace(cfg.mapping, refine_focal_length=False) if cfg.intrinsics else cfg.mapping
+    if aligned_in_place(ws):
+        log.info("the model in %s was moved into a reference frame by an older occlusar: mapping again",
+                 ws.sparse_dir)
+        ws.invalidate(["mapping", "alignment"])
     mapping = run_mapping(ws, mapping_cfg, features.keypoints, verification.neighbours, force=force)
     force |= note("mapping", mapping)
     alignment = run_alignment(ws, align_config(cfg), force=force)
