@@ -6,7 +6,8 @@ Sets: MicMac's 4-photo wall (data/micmac_mur_saint_martin, bundled) and Gravillo
 when `occlusar fetch gravillon` has put it there). Per tool: wall time, registered photos, mean
 reprojection error (mean over 3D points, the same function for both), points, mesh faces, and the camera
 centres against MicMac's own solution (micmac_orientation/Orientation-*.xml `Centre`) after a similarity
-fit: RMS residual in MicMac's units (metres) and relative to the camera spread.
+fit: RMS residual in MicMac's units (metres) and relative to the camera spread. CPU s (user + system, all
+threads) is given beside the wall time because it depends less on what else the machine runs.
 
 - occlusar: `occlusar reconstruct PHOTOS -w WS --force` as a subprocess (photos -> SfM -> dense -> mesh);
   its SfM time is the sum of the SfM stages in the workspace manifest.
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import resource
 import shutil
 import sys
 import tempfile
@@ -40,11 +42,18 @@ ROOT = Path(__file__).resolve().parents[1]
 STUDY_GRAVILLON_S = {"Meshroom": 106.0, "Regard3D": 293.0}
 
 
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run_occlusar(photos: Path, work: Path) -> dict:
     """Whole `occlusar reconstruct` as a subprocess; figures from its workspace."""
     ws = work / "occlusar_ws"
+    c0 = _children_cpu_s()
     out = run_cli(["reconstruct", photos, "-w", ws, "--force"], work / "occlusar.log", timeout_s=1800)
-    res = {"tool": "occlusar", "status": out.status, "wall_s": out.wall_s, "error": out.error}
+    res = {"tool": "occlusar", "status": out.status, "wall_s": out.wall_s, "error": out.error,
+           "cpu_s": round(_children_cpu_s() - c0, 2)}
     if not (ws / "sparse").exists():
         return res
     summ, est = ev.sfm_model_summary(ws / "sparse")
@@ -60,12 +69,13 @@ def run_bare(images: Path, work: Path) -> dict:
     """bare pycolmap on the same working copies; the largest model's figures."""
     bare_dir = work / "bare_pycolmap"
     shutil.rmtree(bare_dir, ignore_errors=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()  # process_time: every thread of this process
     try:
         raw = bare_sfm(images, bare_dir, work / "bare_pycolmap.log")
     except Exception as e:  # noqa: BLE001 - a benchmark records the failure and goes on
         return {"tool": "bare pycolmap", "status": "failed", "error": f"{e.__class__.__name__}: {e}"[:300]}
     res = {"tool": "bare pycolmap", "status": "ok", "wall_s": round(time.perf_counter() - t0, 2),
+           "cpu_s": round(time.process_time() - c0, 2),
            "sfm_s": round(raw["total_s"], 2), "mesh_faces": None}
     models = [d for d in sorted((bare_dir / "sparse").iterdir()) if (d / "cameras.bin").exists()]
     best = None
@@ -99,7 +109,7 @@ def _f(v, fmt):
 
 
 def table(rows: list[dict], with_study: bool) -> str:
-    head = ["data set", "tool", "time s (SfM s)", "registered", "reproj px", "points", "mesh faces",
+    head = ["data set", "tool", "time s (SfM s)", "CPU s", "registered", "reproj px", "points", "mesh faces",
             "centres vs MicMac: RMS cm (% of spread)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -107,12 +117,12 @@ def table(rows: list[dict], with_study: bool) -> str:
         agree = "-" if "rms_m" not in vm else f"{vm['rms_m'] * 100:.2f} ({vm['rms_rel'] * 100:.2f} %)"
         reg = f"{r['registered']}/{r['photos']}" if r.get("registered") is not None else f"- ({r.get('status')})"
         lines.append(f"| {r['dataset']} | {r['tool']} | {_f(r.get('wall_s'), '.1f')} ({_f(r.get('sfm_s'), '.1f')}) | "
-                     f"{reg} | {_f(r.get('mean_reprojection_error_px'), '.3f')} | {_f(r.get('points'), 'd')} | "
+                     f"{_f(r.get('cpu_s'), '.1f')} | {reg} | {_f(r.get('mean_reprojection_error_px'), '.3f')} | {_f(r.get('points'), 'd')} | "
                      f"{_f(r.get('mesh_faces'), 'd')} | {agree} |")
     if with_study:
         for tool, s in STUDY_GRAVILLON_S.items():
             lines.append(f"| gravillon (the study's machine) | {tool} | {s:.0f} ({int(s) // 60} min {int(s) % 60} s) "
-                         "| - | - | - | - | - |")
+                         "| - | - | - | - | - | - |")
     return "\n".join(lines)
 
 
