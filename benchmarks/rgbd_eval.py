@@ -47,12 +47,13 @@ def _ate(ws: Workspace, gt_path: Path) -> tuple[dict, np.ndarray, np.ndarray]:
     return scalars, te, Pe
 
 
-def eval_synth(root: Path, ws_dir: Path, generate: int) -> dict:
+def eval_synth(root: Path, ws_dir: Path, generate: int, composite: bool = True) -> dict:
     import trimesh
 
     from occlusar.geometry import umeyama
     from occlusar.metrics import mesh_metrics, pooled_iou, mask_iou
-    from occlusar.render.virtual import Placement, load_virtual
+    from occlusar.render.config import CompositeConfig
+    from occlusar.render.virtual import Placement
     from occlusar.rgbd.composite import run_rgbd_composite
 
     if generate:
@@ -71,14 +72,18 @@ def eval_synth(root: Path, ws_dir: Path, generate: int) -> dict:
     mm = mesh_metrics(mesh, trimesh.load(str(root / "truth" / "scene.ply"), force="mesh", process=False),
                       n_samples=60_000)
     mm_seen = seen_region_fscore(root, mesh, Pg)
+    scores = {"fuse": res.stats, "ate_m": ate, "mesh": {k: v for k, v in mm.items() if "cm" in k or "_m" in k},
+              "mesh_seen_region": mm_seen}
+    if not composite:
+        return scores
     # composite: virtual objects (truth frame) -> fused frame via the first frame's true pose
-    fused_from_truth = invert(Pg[0])
-    objs = [load_virtual(p, Placement(matrix=tuple(map(tuple, fused_from_truth))))
-            for p in sorted((root / "virtual").glob("*.obj"))]
-    out = ws_dir / "composite.mp4"
+    fused_from_truth = tuple(map(tuple, invert(Pg[0])))
+    objs = sorted((root / "virtual").glob("*.obj"))
     masks = ws_dir / "masks"
+    cfg = CompositeConfig(video=root / "rgbd", virtual=objs, output=ws_dir / "composite.mp4",
+                          placements=[Placement(matrix=fused_from_truth)] * len(objs), masks_dir=masks)
     t0 = time.perf_counter()
-    comp = run_rgbd_composite(root / "rgbd", objs, ws, out, masks_dir=masks)
+    comp = run_rgbd_composite(ws, cfg, force=True)
     t_comp = time.perf_counter() - t0
     preds, trues, ious = [], [], []
     for p in sorted((root / "truth" / "masks").glob("*.png")):
@@ -88,9 +93,7 @@ def eval_synth(root: Path, ws_dir: Path, generate: int) -> dict:
         trues.append(tr)
         if tr.any() or pr.any():
             ious.append(mask_iou(pr, tr))
-    return {"fuse": res.stats, "ate_m": ate, "mesh": {k: v for k, v in mm.items() if "cm" in k or "_m" in k},
-            "mesh_seen_region": mm_seen,
-            "occlusion_iou_pooled": pooled_iou(preds, trues), "occlusion_iou_mean": float(np.mean(ious)),
+    return {**scores, "occlusion_iou_pooled": pooled_iou(preds, trues), "occlusion_iou_mean": float(np.mean(ious)),
             "occlusion_iou_min": float(np.min(ious)), "composite_fps": round(len(preds) / t_comp, 2),
             "composite": comp.stats}
 
@@ -138,8 +141,12 @@ def main(argv=None) -> None:
     ap.add_argument("data", type=Path)
     ap.add_argument("workspace", type=Path)
     ap.add_argument("--generate", type=int, default=0, help="synth: first generate a scene with N frames")
+    ap.add_argument("--no-composite", action="store_true", help="synth: fuse and mesh scores only")
     a = ap.parse_args(argv)
-    r = eval_synth(a.data, a.workspace, a.generate) if a.kind == "synth" else eval_tum(a.data, a.workspace)
+    if a.kind == "synth":
+        r = eval_synth(a.data, a.workspace, a.generate, not a.no_composite)
+    else:
+        r = eval_tum(a.data, a.workspace)
     r["fuse"] = {k: v for k, v in r["fuse"].items() if not k.endswith("_frames")}
     json.dump(r, sys.stdout, indent=1, default=float)
     print()
