@@ -73,27 +73,79 @@ def test_triangulated_marker_gives_the_scale_and_its_residuals():
     assert squareness(np.array([[0, 0, 0], [2, 0, 0], [2, 1, 0], [0, 1, 0]], float)) > 0.2
 
 
-@pytest.mark.timeout(600)
-def test_reconstruct_with_the_generator_marker_is_metric_and_upright(tmp_path):
-    scene, ws = tmp_path / "scene", tmp_path / "ws"
-    env_cmd = [sys.executable, "-m", "occlusar"]
-    subprocess.run(env_cmd + ["synth", str(scene), "--photos", "12", "--frames", "0", "--no-rgbd",
-                              "--no-video-frames", "--no-truth-depth", "--marker-size", "0.15"], check=True)
-    truth = json.loads((scene / "truth" / "frame.json").read_text())
-    assert truth["marker"]["size_m"] == 0.15 and truth["up"] == [0.0, 0.0, 1.0]
-    subprocess.run(env_cmd + ["reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
-                              "--marker-size", "0.15"], check=True)
-    rec = json.loads((ws / "manifest.json").read_text())["stages"]["alignment"]
-    assert rec["stats"]["source"] == "marker" and rec["stats"]["units"] == "metres"
-    assert rec["stats"]["marker_ids"] == [0]
+@pytest.fixture(scope="module")
+def marker_scene(tmp_path_factory):
+    """A 12-photo generator scene with a 15 cm floor marker, reconstructed with --marker-size (SfM only)."""
+    root = tmp_path_factory.mktemp("marker_scene")
+    scene, ws = root / "scene", root / "ws"
+    subprocess.run(OCCLUSAR + ["synth", str(scene), "--photos", "12", "--frames", "0", "--no-rgbd",
+                               "--no-video-frames", "--no-truth-depth", "--marker-size", "0.15"], check=True)
+    subprocess.run(OCCLUSAR + ["reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
+                               "--marker-size", "0.15"], check=True)
+    return scene, ws
+
+
+OCCLUSAR = [sys.executable, "-m", "occlusar"]
+
+
+def _truth_from_scene(scene, ws):
+    """(s, R, t): truth = s R scene + t over the camera centres of the scene-frame model."""
     from occlusar.geometry import umeyama
     from occlusar.sfm import colmap_adapter as colmap
 
     model = colmap.read_model(ws / "sparse_scene")
     poses = json.loads((scene / "truth" / "photos_world_from_cam.json").read_text())
     names = sorted(im.name for im in model.images.values())
-    s, R, t = umeyama(np.array([model.image_by_name(n).center for n in names]),
-                      np.array([np.array(poses[n])[:3, 3] for n in names]))
+    return umeyama(np.array([model.image_by_name(n).center for n in names]),
+                   np.array([np.array(poses[n])[:3, 3] for n in names]))
+
+
+@pytest.mark.timeout(600)
+def test_reconstruct_with_the_generator_marker_is_metric_and_upright(marker_scene):
+    scene, ws = marker_scene
+    truth = json.loads((scene / "truth" / "frame.json").read_text())
+    assert truth["marker"]["size_m"] == 0.15 and truth["up"] == [0.0, 0.0, 1.0]
+    rec = json.loads((ws / "manifest.json").read_text())["stages"]["alignment"]
+    assert rec["stats"]["source"] == "marker" and rec["stats"]["units"] == "metres"
+    assert rec["stats"]["marker_ids"] == [0]
+    s, R, t = _truth_from_scene(scene, ws)
     assert abs(s - 1) < 0.01                                   # metres
-    assert np.degrees(np.arccos(np.clip((R @ [0, 0, 1.0])[2], -1, 1))) < 1.0  # z up
-    assert abs(t[2]) < 0.03                                    # our floor z = 0 is the true floor
+    assert np.degrees(np.arccos(np.clip((R @ [0, 0, 1.0])[2], -1, 1))) < 0.5  # z up
+    assert abs(t[2]) < 0.02                                    # our floor z = 0 is the true floor
+
+
+@pytest.mark.timeout(600)
+def test_reconstruct_with_ground_control_takes_its_frame(marker_scene, tmp_path):
+    from occlusar.geometry import invert
+
+    scene, ws = marker_scene
+    K = np.array(json.loads((scene / "truth" / "intrinsics.json").read_text())["photos"]["K"])
+    poses = json.loads((scene / "truth" / "photos_world_from_cam.json").read_text())
+    points = {"f1": (-1.0, -1.0, 0.0), "f2": (1.0, -0.5, 0.0), "w1": (0.5, 1.5, 1.0), "w2": (-0.8, 1.5, 0.5),
+              "f3": (0.0, -1.5, 0.0)}
+    lines = []
+    for photo, T in sorted(poses.items()):
+        uv, z = project(K, invert(np.array(T)), np.array(list(points.values())))
+        for name, p, d in zip(points, uv - 0.5, z):  # pixel indices: the top-left pixel's centre at (0, 0)
+            if d > 0 and 0 <= p[0] < 640 and 0 <= p[1] < 480:
+                lines.append(f"{photo} {name} {p[0]:.3f} {p[1]:.3f}")
+    (tmp_path / "gcp.txt").write_text("".join(f"{n} {x} {y} {z}\n" for n, (x, y, z) in points.items())
+                                      + "unseen 0 0 0\n")
+    (tmp_path / "pixels.txt").write_text("\n".join(lines) + "\n")
+    run = subprocess.run(OCCLUSAR + ["reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
+                                     "--gcp", str(tmp_path / "gcp.txt"), "--gcp-pixels", str(tmp_path / "pixels.txt")],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert "unseen" in run.stderr  # named on one warning line
+    rec = json.loads((ws / "manifest.json").read_text())["stages"]["alignment"]
+    assert rec["stats"]["source"] == "gcp" and len(rec["stats"]["gcp_used"]) == 5
+    assert rec["stats"]["gcp_rms"] < 0.01
+    s, R, t = _truth_from_scene(scene, ws)                     # the frame is the control points' own
+    assert abs(s - 1) < 0.005 and np.degrees(np.arccos((np.trace(R) - 1) / 2)) < 0.2 and np.linalg.norm(t) < 0.02
+    (tmp_path / "two.txt").write_text("f1 -1 -1 0\nf2 1 -0.5 0\n")
+    bad = subprocess.run(OCCLUSAR + ["-q", "reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
+                                     "--gcp", str(tmp_path / "two.txt"), "--gcp-pixels", str(tmp_path / "pixels.txt")],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0
+    err = bad.stderr.strip().splitlines()
+    assert "Traceback" not in bad.stderr and err[-1].startswith("error: ground control needs at least 3 points")
