@@ -44,8 +44,9 @@ def auto_frame(model: SparseModel, ws: Workspace, marker_size: float = 0.0,
     stats["units"] = "metres" if source == "marker" else "reconstruction units"
     stats["scale_source"] = "marker" if source == "marker" else "none"
     if stats["up_spread_deg"] > SPREAD_WARN_DEG or stats["up_outlier_photos"]:
-        log.warning("the photos disagree about up: roll spread %.1f deg, %d photo(s) held sideways left out",
-                    stats["up_spread_deg"], stats["up_outlier_photos"])
+        sideways = stats["up_outlier_photos"]
+        log.warning("the photos disagree about up: roll spread %.1f deg%s", stats["up_spread_deg"],
+                    f", {sideways} photo(s) held sideways left out" if sideways else "")
     if source != "marker":
         log.info("no scale given or found: the scene frame is in reconstruction units")
     log.info("scene frame: up from %s (photo spread %.2f deg), floor from %s (%d inliers), x/y from %s, units %s",
