@@ -108,3 +108,14 @@ def test_sloping_ground_gives_way_to_the_wall_and_photos():
     assert frame.stats["up_source"] == "photos + wall plane"
     assert frame.stats["floor_slope_deg"] == pytest.approx(3.0, abs=0.3)
     assert abs(90 - np.degrees(np.arccos(abs(frame.up @ [0, 1.0, 0])))) < 0.1  # the wall is vertical
+
+
+def test_a_marker_on_a_table_does_not_move_the_floor():
+    rng = np.random.default_rng(6)
+    points, floor, wall = _room(rng)
+    cams = _arc_cameras(rng)
+    frame = estimate_scene_frame(points, cams, floor_point=np.array([0.0, 0.2, 0.8]))  # on the box's top
+    assert frame.stats["floor_source"] == "plane"
+    assert frame.stats["marker_above_floor_plane_units"] == pytest.approx(0.8, abs=0.01)
+    X = points @ frame.scene_from_sfm[:3, :3].T + frame.scene_from_sfm[:3, 3]
+    assert abs(np.median(X[floor, 2])) < 1e-3

@@ -179,8 +179,9 @@ def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: 
 
     points : (P, 3) sparse points, SfM frame. cam_from_world : (N, 4, 4) registered photos.
     scale : metres per model unit (1: the frame stays in model units).
-    floor_point : (3,) a point known to lie on the floor (a marker's centre), SfM frame: the floor passes
-    through it even when a floor plane is found (it then only serves as a check).
+    floor_point : (3,) a point that should lie on the floor (a flat marker's centre), SfM frame: the floor
+    passes through it, unless a floor plane lies more than twice the plane threshold away from it (the
+    marker is on a table: the plane is the floor).
     plane_threshold : inlier distance of plane fits, as a fraction of `scene_size`.
     Order: up from the photos; the floor (largest near-horizontal plane below the cameras) and then the
     dominant vertical plane refine it (`UpInformation`; the wall only when its tilt from the up found
@@ -233,12 +234,13 @@ def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: 
     stats["wall_inliers"] = int(wall.inliers.sum()) if wall is not None else 0
 
     heights = points @ up
-    if floor_point is not None:
+    above = None if floor_point is None or floor is None else float(floor.height(floor_point))
+    if above is not None:
+        stats["marker_above_floor_plane_units"] = above
+    if floor_point is not None and (above is None or abs(above) <= 2 * thr):
         floor_h = float(np.asarray(floor_point, float) @ up)
         stats["floor_source"] = "marker"
-        if floor is not None:
-            stats["marker_above_floor_plane_units"] = floor_h - floor.d
-    elif floor is not None:
+    elif floor is not None:  # a marker well above the floor plane lies on a table: the plane is the floor
         floor_h = floor.d
         stats["floor_source"] = "plane"
     else:
