@@ -25,10 +25,9 @@ from ..console import summary
 def command(video, workspace, poses_path, intrinsics, fps, estimate_focal, smooth, rebuild_map):
     """Track VIDEO (a video file or a folder of frames) against the workspace's reconstruction."""
     from ..errors import InputError
-    from ..poses_io import write_tum
     from ..track.map import build_tracking_map
     from ..camera import parse_intrinsics
-    from ..track.run import TrackConfig, run_tracking
+    from ..track.run import TrackConfig, run_tracking, write_poses
     from ..track.tracker import TrackerConfig
     from ..video_io import open_frames
     from ..workspace import Workspace
@@ -41,7 +40,7 @@ def command(video, workspace, poses_path, intrinsics, fps, estimate_focal, smoot
     source = open_frames(video, fps=fps)
     res = run_tracking(ws, source, TrackConfig(intrinsics=camera, estimate_focal=estimate_focal,
                                                       tracker=TrackerConfig(smooth=smooth)), tmap=tmap)
-    write_tum(poses_path, res.times, res.world_from_cam)
+    write_poses(poses_path, res)
     s = res.stats()
     n = s["frames"]
     summary("track", [("frames tracked", f"{n - s['lost']}/{n}"), ("tracked", s["tracked"]),

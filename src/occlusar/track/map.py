@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, remove_stale_temporaries
 from ..camera import Camera, camera_from_colmap
 from ..errors import InputError, StageFailed
 from ..workspace import Workspace, fingerprint_files
@@ -193,6 +193,10 @@ def build_tracking_map(ws: Workspace, force: bool = False, max_point_error: floa
 
     cfg = {"version": MAP_VERSION, "max_point_error": max_point_error}
     model_dir = ws.scene_model_dir
+    # track and composite build the map without the workspace's write lock (which would clean them): remove
+    # here what a killed build left (only dead writers' temporaries, so a concurrent reader's build survives)
+    if ws.tracking_dir.is_dir():
+        remove_stale_temporaries(ws.tracking_dir)
     with ws.run_stage(STAGE, cfg, _map_inputs(ws, model_dir), force=force) as st:
         if st.skipped:
             return TrackingMap.load(ws.path(st.record.outputs["map"]))

@@ -5,13 +5,15 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from ..camera import Camera
 from ..console import progress
 from ..errors import InputError, OcclusarError, StageFailed
-from ..video_io import FrameSource
+from ..poses_io import write_tum
+from ..video_io import FrameSource, remove_leftovers
 from ..workspace import Workspace
 from .map import TrackingMap, load_tracking_map
 from .tracker import FramePose, Tracker, TrackerConfig
@@ -107,6 +109,13 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
         raise StageFailed(f"0/{len(poses)} frames tracked: no frame of {source.path} could be localised in the "
                           f"reconstruction; is it a video of the reconstructed scene?{hint}")
     return res
+
+
+def write_poses(path: Path, res: TrackingResult) -> None:
+    """Write the tracked poses (TUM, world_from_cam, nan = lost) to `path`, first removing the temporaries of
+    `path` that a killed run left beside it."""
+    remove_leftovers(path, "poses")
+    write_tum(path, res.times, res.world_from_cam)
 
 
 def _decoded(source: FrameSource):
