@@ -1,6 +1,6 @@
 """Repeated `occlusar fuse` runs on one synthetic room sequence: does every run finish, and with what ATE?
 
-    nice .venv/bin/python benchmarks/fuse_repeat.py [--scene DIR] [--runs 20] [--frames 36] [--timeout 300]
+    nice .venv/bin/python benchmarks/fuse_repeat.py [--scene DIR] [--runs 20] [--frames 40] [--timeout 300]
 
 Writes (once; kept when present with the same options) a Kinect-noise synthetic sequence of the closed room
 variant (`occlusar.synth`, room=True: depths 1.5-7 m, about half beyond fuse's default --max-depth of 4 m) at
@@ -64,7 +64,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", type=Path, default=Path(tempfile.gettempdir()) / "occlusar_room")
     ap.add_argument("--runs", type=int, default=20)
-    ap.add_argument("--frames", type=int, default=36)
+    ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds before a run counts as hung")
     ap.add_argument("--tree", type=Path, help="run this source tree's occlusar instead of the installed one")
     ap.add_argument("--work", type=Path, help="workspaces here (default: a temporary folder)")
