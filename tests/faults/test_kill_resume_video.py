@@ -23,7 +23,7 @@ import pytest
 
 from occlusar.atomic import KILL_ENV
 
-from .conftest import run_cli
+from tests.faults.conftest import run_cli
 
 
 def _kill_at_call(target: str, n: int) -> str:
@@ -106,6 +106,7 @@ def test_track_killed_at_each_stage_resumes_with_the_same_poses(sfm_workspace, t
 
     def map_done_no_poses():
         assert _stages(ws)["tracking_map"]["status"] == "done"
+        assert _temporaries(ws) == []  # the map temporary of the killed build is gone (no write lock took it)
         assert not (out / "p.txt").exists()
 
     def poses_temporary():
@@ -140,14 +141,16 @@ def rgbd(tmp_path_factory) -> Path:
     return root / "rgbd"
 
 
-def _mesh(ws: Path) -> tuple[int, float]:
+def _mesh(ws: Path) -> tuple[int, np.ndarray, float]:
+    """Face count, vertices (V, 3) in lexicographic order, and area of the workspace's scene.ply."""
     import trimesh
 
     m = trimesh.load(ws / "mesh" / "scene.ply", process=False)
-    return len(m.faces), float(m.area)
+    v = np.asarray(m.vertices)
+    return len(m.faces), v[np.lexsort(v.T[::-1])], float(m.area)
 
 
-def test_fuse_killed_at_start_mid_sequence_and_mid_write_resumes_with_the_same_trajectory(rgbd, tmp_path):
+def test_fuse_killed_at_start_mid_sequence_and_mid_write_resumes_with_the_same_outputs(rgbd, tmp_path):
     clean_ws, ws = tmp_path / "clean", tmp_path / "ws"
     fuse = ["fuse", rgbd, "--max-frames", "10", "--voxel-size", "0.02"]
     run = run_cli(*fuse, "-w", clean_ws)
@@ -165,13 +168,16 @@ def test_fuse_killed_at_start_mid_sequence_and_mid_write_resumes_with_the_same_t
               ("frame 5 of 10", None, _kill_at_call("occlusar.rgbd.fuse.Tracker.step", 5), [],
                running(temporary=False)),
               ("trajectory before rename", "fuse@1", None, [], running(temporary=True)),
-              ("scene.ply before rename", "fuse@2", None, [], running("trajectory.txt", temporary=True))]
+              ("scene.ply before rename", "fuse@2", None, [], running("trajectory.txt", temporary=True)),
+              ("scene.obj before rename", "fuse@3", None, [],
+               running("trajectory.txt", "mesh/scene.ply", temporary=True))]
     rerun_s = _kill_in_turn(points, [*fuse, "-w", ws], [ws])
     assert _stages(ws)["fuse"]["status"] == "done"
     # measured: the trajectory is byte-identical over repeated runs (ICP and TSDF deterministic here)
     assert (ws / "trajectory.txt").read_bytes() == (clean_ws / "trajectory.txt").read_bytes()
-    # Open3D's mesh extraction runs multi-threaded: the same surface, vertex order and file bytes vary
-    faces, area = _mesh(ws)
-    faces0, area0 = _mesh(clean_ws)
-    assert faces == pytest.approx(faces0, rel=1e-3) and area == pytest.approx(area0, rel=1e-3)
+    # Open3D's mesh extraction runs multi-threaded: vertex order (so the file's bytes) varies from run to run,
+    # the vertices and faces do not (measured over ten runs)
+    faces, vertices, area = _mesh(ws)
+    faces0, vertices0, area0 = _mesh(clean_ws)
+    assert faces == faces0 and np.array_equal(vertices, vertices0) and area == pytest.approx(area0, rel=1e-9)
     print("fuse: seconds of the run after each kill:", {k: round(v, 1) for k, v in rerun_s.items()})
