@@ -42,7 +42,7 @@ def block_table(keys: np.ndarray, buf: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return _build(np.ascontiguousarray(keys, np.int32), np.ascontiguousarray(buf, np.int32), size)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _slot(x, y, z, mask):
     return ((np.int64(x) * 73856093) ^ (np.int64(y) * 19349669) ^ (np.int64(z) * 83492791)) & mask
 
@@ -61,7 +61,7 @@ def _build(keys, buf, size):
     return tk, tb
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _find(tk, tb, bx, by, bz):
     mask = tb.shape[0] - 1
     s = _slot(bx, by, bz, mask)
@@ -76,7 +76,7 @@ _OFF = 1 << 22
 """Voxel-index offset so that int() truncation is floor() for any point within 40 km (at 1 cm) of the origin."""
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _floor(x):
     return int(x + _OFF) - _OFF
 
