@@ -30,7 +30,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset", choices=sorted(SETS))
     ap.add_argument("-w", "--workspace", type=Path, default=None)
-    ap.add_argument("--max-image-size", type=int, default=1600)
+    ap.add_argument("--max-image-size", type=int, default=SfmConfig.max_image_size)
     ap.add_argument("--camera-model", default="SIMPLE_RADIAL")
     ap.add_argument("--known-k", action="store_true", help="temple: give the true K (templeSR_par.txt)")
     ap.add_argument("--colmap-defaults", action="store_true", help="COLMAP's mapper thresholds")

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import click
 
-from ..console import summary
 from ..camera import OPENCV, intrinsics_help, parse_intrinsics
+from ..console import summary
+from ..mesh import MeshConfig
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
 from ..sfm.markers import DICTIONARIES as MARKER_DICTIONARIES
@@ -29,7 +30,7 @@ def default_workspace(photos: Path) -> Path:
 @click.argument("photos", type=click.Path(path_type=Path))
 @click.option("-w", "--workspace", type=click.Path(path_type=Path), default=None,
               help="Workspace folder (default ./occlusar_ws/<PHOTOS name>).")
-@click.option("--max-image-size", type=click.IntRange(0), default=1600, show_default=True,
+@click.option("--max-image-size", type=click.IntRange(0), default=SfmConfig.max_image_size, show_default=True,
               help="Downscale working copies so their longer side is at most this many pixels (0: full size).")
 @click.option("--camera-model", type=click.Choice(list(CAMERA_MODELS), case_sensitive=False),
               default="SIMPLE_RADIAL", show_default=True, help="COLMAP camera model.")
@@ -40,11 +41,11 @@ def default_workspace(photos: Path) -> Path:
                                    "original photo pixels); the focal length is kept fixed."))
 @click.option("--matcher", type=click.Choice(MATCHERS), default="auto", show_default=True,
               help="auto: exhaustive up to 120 photos, sequential (+ loop pairs) beyond.")
-@click.option("--max-features", type=click.IntRange(100), default=8192, show_default=True,
+@click.option("--max-features", type=click.IntRange(100), default=SfmConfig.max_num_features, show_default=True,
               help="Most SIFT features per photo.")
 @click.option("--quality", type=click.Choice(QUALITIES), default="normal", show_default=True,
               help="Dense depth preset: draft (640 px, 2 partners), normal (800 px, 4), high (full size, 5).")
-@click.option("--max-faces", type=click.IntRange(0), default=300_000, show_default=True,
+@click.option("--max-faces", type=click.IntRange(0), default=MeshConfig.max_faces, show_default=True,
               help="Decimate the scene mesh to at most this many triangles (0: keep all).")
 @click.option("--until", type=click.Choice(UNTIL_STAGES), default="mesh", show_default=True,
               help="Stop after this stage (sfm: sparse model only).")

@@ -69,7 +69,7 @@ def decimate(mesh, max_faces: int):
 
 
 def filter_mesh(mesh, long_edge_factor: float = 4.0, min_component_fraction: float = 0.05,
-                smooth_iterations: int = 2, max_faces: int = 300_000) -> tuple[object, dict]:
+                smooth_iterations: int = 2, max_faces: int = 0) -> tuple[object, dict]:
     """The whole mesh filter; returns (mesh, stats)."""
     n0 = len(mesh.triangles)
     clean(mesh)

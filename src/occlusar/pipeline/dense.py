@@ -35,7 +35,7 @@ class DenseRunResult:
     skipped: list = field(default_factory=list)
 
 
-def run_dense(ws: Workspace, quality: str = "normal", max_faces: int = 300_000, until: str = "mesh",
+def run_dense(ws: Workspace, quality: str = "normal", max_faces: int = MeshConfig.max_faces, until: str = "mesh",
               force: bool = False) -> DenseRunResult:
     """Run the dense stages up to and including `until` (one of DENSE_STAGES)."""
     if until not in DENSE_STAGES:

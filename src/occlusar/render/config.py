@@ -5,9 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .composite import DepthBias
 from .virtual import Placement
 
-DEFAULT_DEPTH_BIAS = 0.005
+DEFAULT_DEPTH_BIAS = DepthBias.rel
 DEFAULT_OCCLUDER_FACES = 60_000
 DEFAULT_FPS = 30.0
 

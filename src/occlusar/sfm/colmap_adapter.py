@@ -289,32 +289,25 @@ def verified_pairs(database_path: str | Path) -> list[tuple[str, str, int]]:
         db.close()
 
 
-@dataclass(frozen=True)
-class MapperOptions:
-    """Knobs of COLMAP's incremental mapper that occlusar sets (the rest stay at COLMAP's defaults)."""
-
-    init_min_num_inliers: int = 100
-    init_min_tri_angle: float = 16.0
-    abs_pose_min_num_inliers: int = 30
-    refine_focal_length: bool = True
-    refine_extra_params: bool = True
-    min_model_size: int = 3
-    seed: int = 0
-    num_threads: int = -1
+MIN_MODEL_SIZE = 3
+"""Smallest separate model kept (COLMAP's default, 10, would drop small groups of photos unreported)."""
 
 
 def incremental_mapping(database_path: str | Path, image_dir: str | Path, out_dir: str | Path,
-                        options: MapperOptions, on_image=None) -> list:
+                        options, on_image=None) -> list:
     """Incremental SfM with bundle adjustment; returns the pycolmap reconstructions, largest first.
 
-    on_image: called with no argument each time an image is registered (for a progress bar).
+    options: the mapping stage's `sfm.mapping.MappingConfig` (init_min_num_inliers, init_min_tri_angle,
+    abs_pose_min_num_inliers, refine_focal_length, refine_extra_params, seed, num_threads); COLMAP's
+    other mapper options keep their defaults. on_image: called with no argument each time an image is
+    registered (for a progress bar).
     """
     pycolmap = _pycolmap()
     pycolmap.set_random_seed(options.seed)
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = options.num_threads
     opts.random_seed = options.seed
-    opts.min_model_size = options.min_model_size
+    opts.min_model_size = MIN_MODEL_SIZE
     opts.ba_refine_focal_length = options.refine_focal_length
     opts.ba_refine_extra_params = options.refine_extra_params
     opts.mapper.init_min_num_inliers = options.init_min_num_inliers

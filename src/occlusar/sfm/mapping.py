@@ -77,14 +77,11 @@ def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: 
         if st.skipped:
             return MappingResult(ws.sparse_dir, st.record.stats, skipped=True)
         names = sorted(keypoints)
-        options = colmap.MapperOptions(cfg.init_min_num_inliers, cfg.init_min_tri_angle,
-                                       cfg.abs_pose_min_num_inliers, cfg.refine_focal_length,
-                                       cfg.refine_extra_params, seed=cfg.seed, num_threads=cfg.num_threads)
         with scratch_dir(ws.root, "mapping") as scratch, atomic_path(ws.sparse_dir) as tmp_main, \
                 atomic_path(ws.sparse_others_dir) as tmp_others:
             with colmap.colmap_log(ws.log_file(STAGE)):  # the bar must be made inside: it keeps the terminal
                 bar = progress(total=len(names), desc="mapping", unit="img")
-                recs = colmap.incremental_mapping(ws.database_path, ws.images_dir, scratch, options,
+                recs = colmap.incremental_mapping(ws.database_path, ws.images_dir, scratch, cfg,
                                                   on_image=lambda: bar.update(1))
                 bar.close()
             if not recs:

@@ -32,14 +32,14 @@ class SfmConfig:
     """Options of `occlusar reconstruct`'s SfM part (the CLI options map onto these)."""
 
     photos_dir: str
-    max_image_size: int = 1600
+    max_image_size: int = ImportConfig.max_image_size
     """Longer side of the working copies in pixels (0: full size)."""
     camera_model: str = "SIMPLE_RADIAL"
     camera_mode: str = "auto"
     intrinsics: Camera | None = None
     """Known camera of the photos (see CameraInitConfig.intrinsics); the mapper then keeps the focal fixed."""
     matcher: str = "auto"
-    max_num_features: int = 8192
+    max_num_features: int = FeatureConfig.max_num_features
     mapping: MappingConfig = field(default_factory=MappingConfig)
     num_threads: int = -1
     seed: int = 0
