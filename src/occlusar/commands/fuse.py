@@ -8,6 +8,7 @@ import click
 
 from ..camera import OPENCV, intrinsics_help
 from ..console import summary
+from ..rgbd.fuse import FuseConfig
 
 
 @click.command("fuse")
@@ -19,13 +20,13 @@ from ..console import summary
 @click.option("--intrinsics", help=intrinsics_help(OPENCV, "intrinsics.json in RGBD, else TUM fr1 517.3,516.5,318.6,"
                                                       "255.3 or Redwood 525,525,319.5,239.5 (scaled from 640x480)."))
 @click.option("--depth-scale", type=float, help="Depth units per metre (default 5000 TUM, 1000 Redwood).")
-@click.option("--max-depth", type=float, default=4.0, show_default=True, help="Ignore depth beyond this (m).")
-@click.option("--voxel-size", type=float, default=0.01, show_default=True, help="TSDF voxel size (m).")
-@click.option("--mesh-min-weight", type=float, default=3.0, show_default=True,
+@click.option("--max-depth", type=float, default=FuseConfig.max_depth, show_default=True, help="Ignore depth beyond this (m).")
+@click.option("--voxel-size", type=float, default=FuseConfig.voxel_size, show_default=True, help="TSDF voxel size (m).")
+@click.option("--mesh-min-weight", type=float, default=FuseConfig.mesh_weight_threshold, show_default=True,
               help="Mesh only surfaces seen in at least this many frames.")
-@click.option("--max-frames", type=int, default=0, help="Use only the first N frames (0 = all).")
-@click.option("--stride", type=int, default=1, show_default=True, help="Use every N-th frame.")
-@click.option("--frame-timeout", type=click.FloatRange(min=0), default=120.0, show_default=True,
+@click.option("--max-frames", type=int, default=FuseConfig.max_frames, help="Use only the first N frames (0 = all).")
+@click.option("--stride", type=int, default=FuseConfig.stride, show_default=True, help="Use every N-th frame.")
+@click.option("--frame-timeout", type=click.FloatRange(min=0), default=FuseConfig.timeout_s, show_default=True,
               help="Seconds one frame (or the mesh extraction) may take before fuse stops with an error naming "
                    "it (0 = no limit).")
 @click.option("--force", is_flag=True, help="Redo even if already fused, or rebuild a workspace of other input.")
@@ -33,7 +34,7 @@ def command(rgbd, workspace, layout, intrinsics, depth_scale, max_depth, voxel_s
             max_frames, stride, frame_timeout, force):
     """Track an RGB-D sequence by point-to-plane ICP against the fused model and fuse it into a TSDF mesh."""
     from ..errors import InputError
-    from ..rgbd.fuse import FuseConfig, run_fuse
+    from ..rgbd.fuse import run_fuse
     from ..camera import parse_intrinsics
     from ..workspace import Workspace
 
