@@ -445,10 +445,19 @@ def test_track_bad_video_with_a_reconstruction(sfm_workspace, tiny_scene, tmp_pa
     d.mkdir()
     args = build(d, tiny_scene)
     poses = tmp_path / "p.txt"
+    manifest = sfm_workspace.ws / "manifest.json"
+    stages_before = json.loads(manifest.read_text())["stages"]
+    tracking_before = stages_before.pop("tracking", None)
     before = checksums(sfm_workspace.ws, d, tiny_scene.root)
+    before.pop(str(manifest))
     run = run_cli("track", *args, "-w", sfm_workspace.ws, "--poses", poses)
     assert_one_line_error(run, code, *phrases)
-    assert_unchanged(before, sfm_workspace.ws, d, tiny_scene.root, may_add=())
+    assert_unchanged(before, sfm_workspace.ws, d, tiny_scene.root, may_add=("manifest.json",))
+    # the manifest may only gain the failed tracking record; every other stage's record is untouched
+    stages_after = json.loads(manifest.read_text())["stages"]
+    tracking = stages_after.pop("tracking", None)
+    assert stages_after == stages_before
+    assert tracking == tracking_before or tracking["status"] == "failed"
     assert not poses.exists()
 
 

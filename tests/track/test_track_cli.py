@@ -64,6 +64,8 @@ def test_track_cli_poses_match_truth(reconstructed):
            for i in ok]
     assert np.median(rot) < 0.3
     assert np.median(pos) < 0.01 * 2.4  # the video circles the scene at 2.4 m
+    rec = Workspace(root / "ws").stage("tracking")
+    assert rec.status == "done" and rec.stats["frames"] == 30 and rec.stats["lost"] == 0
 
 
 @pytest.mark.slow
@@ -75,6 +77,8 @@ def test_video_of_another_scene_is_refused(reconstructed, tmp_path):
                       "--poses", tmp_path / "p.txt")
     assert rc == 3 and "no frame" in _error_line(err) and "could be localised" in err
     assert not (tmp_path / "p.txt").exists()
+    rec = Workspace(reconstructed / "ws").stage("tracking")
+    assert rec.status == "failed" and "0/6 frames tracked" in rec.error
 
 
 def test_bad_inputs(tmp_path):

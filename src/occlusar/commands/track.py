@@ -27,7 +27,7 @@ def command(video, workspace, poses_path, intrinsics, fps, estimate_focal, smoot
     from ..errors import InputError
     from ..track.map import build_tracking_map
     from ..camera import parse_intrinsics
-    from ..track.run import TrackConfig, run_tracking, write_poses
+    from ..track.run import TrackConfig, run_track_video
     from ..track.tracker import TrackerConfig
     from ..video_io import open_frames
     from ..workspace import Workspace
@@ -38,9 +38,8 @@ def command(video, workspace, poses_path, intrinsics, fps, estimate_focal, smoot
     ws = Workspace(workspace)
     tmap = build_tracking_map(ws, force=rebuild_map)
     source = open_frames(video, fps=fps)
-    res = run_tracking(ws, source, TrackConfig(intrinsics=camera, estimate_focal=estimate_focal,
-                                                      tracker=TrackerConfig(smooth=smooth)), tmap=tmap)
-    write_poses(poses_path, res)
+    cfg = TrackConfig(intrinsics=camera, estimate_focal=estimate_focal, tracker=TrackerConfig(smooth=smooth))
+    res = run_track_video(ws, source, cfg, poses_path, tmap=tmap)
     s = res.stats()
     n = s["frames"]
     summary("track", [("frames tracked", f"{n - s['lost']}/{n}"), ("tracked", s["tracked"]),

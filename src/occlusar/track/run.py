@@ -14,7 +14,7 @@ from ..console import progress
 from ..errors import InputError, OcclusarError, StageFailed
 from ..poses_io import write_tum
 from ..video_io import FrameSource, remove_leftovers
-from ..workspace import Workspace
+from ..workspace import Workspace, config_dict, fingerprint_files
 from .map import TrackingMap, load_tracking_map
 from .tracker import FramePose, Tracker, TrackerConfig
 
@@ -108,6 +108,28 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
         hint = "" if cfg.intrinsics is not None or cfg.estimate_focal else " (another camera or zoom: try --estimate-focal)"
         raise StageFailed(f"0/{len(poses)} frames tracked: no frame of {source.path} could be localised in the "
                           f"reconstruction; is it a video of the reconstructed scene?{hint}")
+    return res
+
+
+STAGE = "tracking"
+
+
+def run_track_video(ws: Workspace, source: FrameSource, cfg: TrackConfig, poses_path: Path,
+                    tmap: TrackingMap | None = None) -> TrackingResult:
+    """`occlusar track`: track `source`, write its poses (TUM) to `poses_path`, and record a `tracking` stage.
+
+    The record (config, the video's and the map's fingerprints, tracked counts, failure reason) is for
+    provenance and the batch report; tracking always runs, since its output lives outside the workspace
+    and costs about as much as decoding the video.
+    """
+    tmap = tmap or load_tracking_map(ws)
+    files = sorted(source.path.iterdir()) if source.path.is_dir() else [source.path]
+    config = {**config_dict(cfg), "video": str(source.path), "poses": str(poses_path)}
+    inputs = {"video": fingerprint_files(files), "tracking_map": ws.stage("tracking_map").fingerprint}
+    with ws.run_stage(STAGE, config, inputs, force=True) as st:
+        res = run_tracking(ws, source, cfg, tmap=tmap)
+        write_poses(poses_path, res)
+        st.stats = res.stats()
     return res
 
 
