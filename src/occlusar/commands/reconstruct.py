@@ -33,13 +33,13 @@ def default_workspace(photos: Path) -> Path:
 @click.option("--max-image-size", type=click.IntRange(0), default=SfmConfig.max_image_size, show_default=True,
               help="Downscale working copies so their longer side is at most this many pixels (0: full size).")
 @click.option("--camera-model", type=click.Choice(list(CAMERA_MODELS), case_sensitive=False),
-              default="SIMPLE_RADIAL", show_default=True, help="COLMAP camera model.")
-@click.option("--camera-mode", type=click.Choice(CAMERA_MODES), default="auto", show_default=True,
+              default=SfmConfig.camera_model, show_default=True, help="COLMAP camera model.")
+@click.option("--camera-mode", type=click.Choice(CAMERA_MODES), default=SfmConfig.camera_mode, show_default=True,
               help="auto: one camera per device/size/zoom (EXIF); single: one for all; per_image.")
 @click.option("--intrinsics", default=None,
               help=intrinsics_help(OPENCV, "EXIF focal length. Known intrinsics of the photos (bare numbers in "
                                    "original photo pixels); the focal length is kept fixed."))
-@click.option("--matcher", type=click.Choice(MATCHERS), default="auto", show_default=True,
+@click.option("--matcher", type=click.Choice(MATCHERS), default=SfmConfig.matcher, show_default=True,
               help="auto: exhaustive up to 120 photos, sequential (+ loop pairs) beyond.")
 @click.option("--max-features", type=click.IntRange(100), default=SfmConfig.max_num_features, show_default=True,
               help="Most SIFT features per photo.")
@@ -52,14 +52,14 @@ def default_workspace(photos: Path) -> Path:
 @click.option("--align-to", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Known camera centres (JSON {photo: 4x4 world_from_cam} or 'name x y z' lines): the model is "
                    "moved into that frame (metric scale, your axes) before the dense stages.")
-@click.option("--frame", type=click.Choice(["auto", "none"]), default="auto", show_default=True,
+@click.option("--frame", type=click.Choice(["auto", "none"]), default=SfmConfig.frame, show_default=True,
               help="Scene frame: auto = upright (z up, floor at z = 0, x/y along the main wall, origin on the floor "
                    "under the middle of the scene); none = SfM's own frame. --align-to and --gcp take precedence.")
 @click.option("--marker-size", type=click.FloatRange(0.0, min_open=True), default=None,
               help="Side in metres of the ArUco markers (black square) in the scene, seen in >= 2 photos: the scene "
                    "frame is then in metres (else in reconstruction units).")
-@click.option("--marker-dict", type=click.Choice(MARKER_DICTIONARIES), default="4x4_50", show_default=True,
-              help="OpenCV ArUco dictionary of the markers.")
+@click.option("--marker-dict", type=click.Choice(MARKER_DICTIONARIES), default=SfmConfig.marker_dict,
+              show_default=True, help="OpenCV ArUco dictionary of the markers.")
 @click.option("--gcp", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Ground control points: 'name x y z' lines or MicMac DicoAppuisFlottant XML; with --gcp-pixels "
                    "they fix the whole scene frame.")

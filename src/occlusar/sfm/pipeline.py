@@ -34,11 +34,11 @@ class SfmConfig:
     photos_dir: str
     max_image_size: int = ImportConfig.max_image_size
     """Longer side of the working copies in pixels (0: full size)."""
-    camera_model: str = "SIMPLE_RADIAL"
-    camera_mode: str = "auto"
+    camera_model: str = CameraInitConfig.camera_model
+    camera_mode: str = CameraInitConfig.camera_mode
     intrinsics: Camera | None = None
     """Known camera of the photos (see CameraInitConfig.intrinsics); the mapper then keeps the focal fixed."""
-    matcher: str = "auto"
+    matcher: str = MatchingConfig.matcher
     max_num_features: int = FeatureConfig.max_num_features
     mapping: MappingConfig = field(default_factory=MappingConfig)
     num_threads: int = -1
