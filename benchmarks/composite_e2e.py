@@ -25,6 +25,7 @@ import json
 import os
 import time
 from pathlib import Path
+from occlusar.camera import COLMAP, parse_intrinsics
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
@@ -115,7 +116,7 @@ def main() -> None:
         cfg = CompositeConfig(video=scene / "video.mp4", virtual=objs, output=work / f"{name}.mp4",
                               masks_dir=work / f"{name}_masks", poses_out=work / f"{name}_poses.txt",
                               placements=[Placement(matrix=placement)] * 2,
-                              intrinsics=str(scene / "truth" / "intrinsics.json"), **kw)
+                              intrinsics=parse_intrinsics(scene / "truth" / "intrinsics.json", COLMAP), **kw)
         st = run_composite(ws, cfg, force=True).stats
         p, tr = _masks(cfg.masks_dir), _masks(scene / "truth" / "masks")
         st["pooled_iou"], st["boundary_iou_3px"] = pooled_iou(p, tr), boundary_iou(p, tr, 3)

@@ -20,6 +20,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from occlusar.camera import COLMAP, parse_intrinsics
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
@@ -92,7 +93,7 @@ def main() -> None:
         cfg = CompositeConfig(video=video, virtual=[scene / "virtual" / "object_behind.obj",
                                                     scene / "virtual" / "object_front.obj"],
                               output=tmp / f"{name}.mp4", masks_dir=tmp / f"{name}_masks",
-                              mesh=scene / "truth" / "scene.ply", intrinsics=str(scene / "truth" / "intrinsics.json"),
+                              mesh=scene / "truth" / "scene.ply", intrinsics=parse_intrinsics(scene / "truth" / "intrinsics.json", COLMAP),
                               poses_in=scene / "truth" / "video_world_from_cam.txt",
                               encoder_preset=args.preset, **kw)
         s = run_composite(ws, cfg, force=True).stats

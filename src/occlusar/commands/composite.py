@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ..camera import COLMAP, intrinsics_help
+from ..camera import COLMAP, intrinsics_help, parse_intrinsics
 from ..console import summary
 from ..errors import InputError
 from ..render.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES
@@ -101,7 +101,8 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
     cfg = CompositeConfig(video=video, virtual=virtual, output=output,
                           placements=_placements(virtual, position, rotation, scale, placement),
                           masks_dir=masks_dir, poses_out=poses_out, compare=compare, poses_in=poses_in,
-                          intrinsics=intrinsics, estimate_focal=estimate_focal, mesh=mesh,
+                          intrinsics=parse_intrinsics(intrinsics, COLMAP) if intrinsics else None,
+                          estimate_focal=estimate_focal, mesh=mesh,
                           occlusion=not no_occlusion, depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
                           occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset,
                           occluder_faces=occluder_faces, overwrite=overwrite)

@@ -68,7 +68,7 @@ def _inputs(cfg: CompositeConfig, mesh_path: Path | None) -> dict:
     objs = []
     for p in cfg.virtual:  # the OBJ and everything beside it (MTL, textures)
         objs += [f for f in Path(p).parent.iterdir() if f.is_file()]
-    extra = [Path(p) for p in (cfg.poses_in, cfg.intrinsics) if p is not None and Path(p).is_file()]
+    extra = [Path(cfg.poses_in)] if cfg.poses_in is not None and Path(cfg.poses_in).is_file() else []
     return {"video": fingerprint_files(files), "virtual": fingerprint_files(objs),
             "mesh": fingerprint_files([mesh_path] if mesh_path else []), "extra": fingerprint_files(extra)}
 

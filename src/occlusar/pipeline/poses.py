@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import COLMAP, Camera, camera_from_colmap, parse_intrinsics
+from ..camera import Camera, camera_from_colmap
 from ..errors import InputError
 from ..geometry import invert
 from ..poses_io import read_tum
@@ -135,7 +135,7 @@ def video_camera(cfg: CompositeConfig, src: FrameSource) -> Camera | None:
     """The video camera from --intrinsics, scaled to the frames when its size is known; None if not given."""
     if cfg.intrinsics is None:
         return None
-    return parse_intrinsics(cfg.intrinsics, COLMAP).scaled_to(src.width, src.height, f"--intrinsics {cfg.intrinsics}")
+    return cfg.intrinsics.scaled_to(src.width, src.height, "--intrinsics")
 
 
 def workspace_camera(ws: Workspace, src: FrameSource) -> Camera:

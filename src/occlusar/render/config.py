@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..camera import Camera
 from .composite import DepthBias
 from .virtual import Placement
 
@@ -34,9 +35,9 @@ class CompositeConfig:
     poses_in: Path | None = None
     """Use these poses (TUM world_from_cam, one line per frame, nan = lost) instead of tracking; for an
     RGB-D folder, matched to the frames by timestamp instead of the fused trajectory."""
-    intrinsics: str | None = None
-    """Video camera: a JSON file {"K": 3x3, "width", "height"} (or under "video"), or "fx,fy,cx,cy[,k1,k2,p1,p2]"
-    (COLMAP pixel convention); default: the reconstruction's camera scaled to the frame size."""
+    intrinsics: Camera | None = None
+    """Video camera (`camera.parse_intrinsics` of --intrinsics), scaled to the frames when its size is known;
+    default: the reconstruction's camera scaled to the frame size."""
     estimate_focal: bool = False
     """Fit the video's focal length on its first frames before tracking (another camera or zoom)."""
     mesh: Path | None = None

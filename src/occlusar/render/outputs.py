@@ -30,8 +30,7 @@ def claim_outputs(ws: Workspace, cfg: CompositeConfig, mesh_path: Path | None = 
     See `video_io.claim_output`; the outputs that the last finished run of `stage` recorded in `ws` are
     this command's own and are replaced without --overwrite (a rerun with other options).
     """
-    inputs = (cfg.video, *cfg.virtual, cfg.poses_in, cfg.mesh, mesh_path,
-              Path(cfg.intrinsics) if cfg.intrinsics and Path(cfg.intrinsics).exists() else None)
+    inputs = (cfg.video, *cfg.virtual, cfg.poses_in, cfg.mesh, mesh_path)
     outs = outputs_of(cfg)
     for key, path in outs.items():
         full = Path(path).resolve()
