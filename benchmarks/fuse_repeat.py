@@ -82,7 +82,8 @@ def main() -> None:
                   f"{r['tracked'] if r['tracked'] is not None else '-'}/{a.frames} | {ate} |"
                   + (f" {r['error']}" if r["error"] else ""), flush=True)
     ates = [r["ate_m"] for r in rows if r["ate_m"] is not None]
-    print(json.dumps({"runs": len(rows), "finished": sum(r["finished"] for r in rows),
+    print(json.dumps({"tree": str(a.tree) if a.tree else "installed", "runs": len(rows),
+                      "finished": sum(r["finished"] for r in rows),
                       "exit_0": sum(r["exit"] == 0 for r in rows), "frames": a.frames, "size": "720x540",
                       "ate_mm_min": round(min(ates) * 1000, 3) if ates else None,
                       "ate_mm_max": round(max(ates) * 1000, 3) if ates else None,
