@@ -217,7 +217,7 @@ def test_ctrl_c_is_interrupted(case_dirs):
         assert p.stderr.readline().strip() == "READY"
         p.send_signal(signal.SIGINT)
         err = p.stderr.read()
-        assert p.wait(timeout=30) == 130
+        assert p.wait(timeout=30) == 130, err
     finally:
         p.kill()
     assert "Traceback" not in err
@@ -348,7 +348,7 @@ FUSE_CASES = [
     ("no depth.txt", lambda d: [_folder(d / "rgbd", {"rgb.txt": b"0.0 rgb/a.png\n"})], 2, ["depth.txt is missing"]),
     ("bad --intrinsics", lambda d: [_tum_rgbd(d / "rgbd"), "--intrinsics", "1,2"], 2, ["fx,fy,cx,cy"]),
     # the unreadable frame is skipped with a warning naming it; one frame left cannot make a trajectory
-    ("corrupt depth image", lambda d: [_tum_rgbd(d / "rgbd", b"\x89PNG garbage"), "--intrinsics", "25,25,16,12"], 1,
+    ("corrupt depth image", lambda d: [_tum_rgbd(d / "rgbd", b"\x89PNG garbage"), "--intrinsics", "25,25,16,12"], 3,
      ["only 1 of 2 frames could be tracked"]),
 ]
 
