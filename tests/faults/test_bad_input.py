@@ -211,8 +211,11 @@ def test_ctrl_c_is_interrupted(case_dirs):
     code = ("import sys, time\nimport occlusar.render.virtual as _v\n"
             "def _slow(*a, **k):\n    print('READY', file=sys.stderr, flush=True)\n    time.sleep(60)\n"
             "_v.read_placement_json = _slow\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n")
+    # A shell starting a job in the background (CI runners may) sets SIGINT to "ignore", which children
+    # inherit and Python then keeps: restore the default, as in a terminal, so that Ctrl-C reaches occlusar.
     p = subprocess.Popen([sys.executable, "-c", code, *map(str, _placed(s, out))], stderr=subprocess.PIPE,
-                         text=True, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
+                         text=True, env={**os.environ, "PYOPENGL_PLATFORM": "egl"},
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         assert p.stderr.readline().strip() == "READY"
         p.send_signal(signal.SIGINT)
