@@ -141,7 +141,7 @@ def apply_gates(job: Job, result: dict) -> dict:
 
 # ---- shared pieces ------------------------------------------------------------------------------
 
-RECONSTRUCT_OPTIONS = ("max_image_size", "quality", "max_faces")
+RECONSTRUCT_OPTIONS = ("max_image_size", "quality", "max_faces", "frame", "marker_size")
 RECONSTRUCT_FILES = ("gcp", "gcp_pixels")  # file options, relative to the dataset folder
 
 
