@@ -5,10 +5,9 @@ import json
 import cv2
 import numpy as np
 import pytest
-import trimesh
 
 from occlusar.cli import main
-from occlusar.geometry import cam_from_world_looking_at, invert, se3
+from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.metrics import pooled_iou
 from occlusar.poses_io import write_tum
 from occlusar.render.offscreen import Renderer
@@ -19,19 +18,11 @@ K = np.array([[160.0, 0, 96.0], [0, 160.0, 64.0], [0, 0, 1]])
 
 
 
-def box(lo, hi, color):
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    m = trimesh.creation.box(hi - lo, transform=se3(np.eye(3), (lo + hi) / 2))
-    m.visual.face_colors = color
-    return m
-
-
 @pytest.fixture(scope="module")
-def scene(tmp_path_factory):
+def scene(tmp_path_factory, box, floor_and_pillar):
     """A floor and a pillar (the real scene), a video orbiting them, truth masks for a virtual box."""
     d = tmp_path_factory.mktemp("scene")
-    real = trimesh.util.concatenate([box([-3, -3, -0.1], [3, 3, 0], [90, 120, 90, 255]),
-                                     box([-0.15, -0.9, 0], [0.15, -0.6, 1.0], [200, 80, 60, 255])])
+    real = floor_and_pillar.copy()
     virt = box([-0.3, -0.3, 0], [0.3, 0.3, 0.5], [60, 90, 220, 255])
     virt.export(d / "virt.obj")
     ws = d / "ws"

@@ -5,10 +5,9 @@ import json
 import cv2
 import numpy as np
 import pytest
-import trimesh
 
 from occlusar.cli import main
-from occlusar.geometry import cam_from_world_looking_at, invert, project, se3
+from occlusar.geometry import cam_from_world_looking_at, invert, project
 from occlusar.pipeline.placement import PlacementRequest, resolve_placements
 from occlusar.poses_io import write_tum
 from occlusar.render.offscreen import Renderer
@@ -25,21 +24,13 @@ SPOT = np.array([0.4, 0.3, 0.0])  # a floor point the photo sees, where the obje
 BLUE = [60, 90, 220, 255]
 
 
-def box(lo, hi, color):
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    m = trimesh.creation.box(hi - lo, transform=se3(np.eye(3), (lo + hi) / 2))
-    m.visual.face_colors = color
-    return m
-
-
 @pytest.fixture(scope="module")
-def scene(tmp_path_factory):
+def scene(tmp_path_factory, box, floor_and_pillar):
     """./occlusar_ws/room: floor + pillar mesh, one reconstructed photo; a video with its poses beside it."""
     from occlusar.sfm.colmap_adapter import write_model
 
     d = tmp_path_factory.mktemp("placement")
-    real = trimesh.util.concatenate([box([-3, -3, -0.1], [3, 3, 0], [90, 120, 90, 255]),
-                                     box([-0.15, -0.9, 0], [0.15, -0.6, 1.0], [200, 80, 60, 255])])
+    real = floor_and_pillar.copy()
     # a y-up OBJ (as exported by Blender), 30 cm wide, 50 cm tall, origin at the centre of its base
     box([-0.15, 0.0, -0.15], [0.15, 0.5, 0.15], BLUE).export(d / "stove.obj")
     ws = Workspace(d / "occlusar_ws" / "room")
