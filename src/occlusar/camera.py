@@ -310,7 +310,11 @@ def _from_json(path: Path, raw: str, convention: Convention, what: str) -> Camer
         w, h = d.get("width"), d.get("height")
         size = (int(w), int(h)) if w is not None and h is not None else (None, None)
         dist = d.get("dist")
-    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        if dist is not None:
+            if not isinstance(dist, list):
+                raise TypeError(f"dist must be a list of numbers, got {dist!r}")
+            dist = np.asarray(dist, dtype=np.float64).ravel()
+    except (ValueError, KeyError, TypeError, AttributeError, OverflowError) as e:
         raise InputError(f"{what} {path}: expected JSON with K (3x3), width, height, or Open3D's "
                          f"intrinsic_matrix ({e.__class__.__name__}: {e})") from e
     conv = str(d.get("convention") or "").strip().lower()

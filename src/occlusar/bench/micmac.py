@@ -23,14 +23,19 @@ def read_micmac_centres(folder: str | Path) -> dict[str, np.ndarray]:
     """{photo name: camera centre (3,) float64, MicMac ground frame} of every Orientation-*.xml in folder."""
     out = {}
     for p in sorted(Path(folder).glob("Orientation-*.xml")):
+        m = _NAME.match(p.name)
+        if not p.is_file() or not m:  # a folder, or Orientation-.xml (no photo name)
+            continue
         try:
             text = ET.parse(p).getroot().findtext(".//Externe/Centre")
             centre = np.array([float(v) for v in (text or "").split()], float)
-        except (ET.ParseError, ValueError) as e:
-            raise InputError(f"{p}: not a MicMac orientation file ({e})") from e
-        if centre.shape != (3,):
-            raise InputError(f"{p}: no Externe/Centre with 3 numbers")
-        out[_NAME.match(p.name).group(1)] = centre
+        except (ET.ParseError, ValueError, LookupError) as e:  # LookupError: an unknown encoding declared
+            raise InputError(f"{p}: not a MicMac orientation file ({' '.join(str(e).split())})") from e
+        except OSError as e:
+            raise InputError(f"cannot read {p}: {e.strerror}") from e
+        if centre.shape != (3,) or not np.all(np.isfinite(centre)):
+            raise InputError(f"{p}: no Externe/Centre with 3 finite numbers")
+        out[m.group(1)] = centre
     if not out:
         raise InputError(f"no Orientation-*.xml in {folder}")
     return out

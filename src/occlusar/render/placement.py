@@ -61,12 +61,19 @@ def parse_at(text: str) -> AtPixel | AtPoint:
     text = str(text).strip()
     m = re.fullmatch(rf"(.+):\s*({_NUM})\s*,\s*({_NUM})", text)
     if m:
-        return AtPixel(m.group(1), (float(m.group(2)), float(m.group(3))))
+        return AtPixel(m.group(1), _finite(m.groups()[1:], text))
     m = re.fullmatch(rf"({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})", text)
     if m:
-        return AtPoint(tuple(float(g) for g in m.groups()))
+        return AtPoint(_finite(m.groups(), text))
     raise InputError(f"--at {text!r}: expected PHOTO:u,v (a pixel of a reconstructed photo) or x,y,z "
                      "(scene coordinates)")
+
+
+def _finite(groups, text: str) -> tuple[float, ...]:
+    vals = tuple(float(g) for g in groups)
+    if not all(np.isfinite(vals)):  # 1e999 reads as inf
+        raise InputError(f"--at {text!r}: a coordinate is too large")
+    return vals
 
 
 def conventions_matrix(obj_up: str = "z", obj_units: str = "m") -> np.ndarray:

@@ -101,12 +101,18 @@ def read_reference_centres(path: str | Path) -> dict[str, np.ndarray]:
         text = path.read_text()
     except OSError as e:
         raise InputError(f"cannot read reference file {path}: {e.strerror}") from e
+    except UnicodeDecodeError as e:
+        raise InputError(f"reference file {path} is not UTF-8 text (byte {e.start})") from e
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
-            return {Path(k).name: np.asarray(v, float).reshape(4, 4)[:3, 3] for k, v in data.items()}
-        except (ValueError, TypeError) as e:
+            out = {Path(k).name: np.asarray(v, float).reshape(4, 4)[:3, 3] for k, v in data.items()}
+        except (ValueError, TypeError, AttributeError) as e:
             raise InputError(f"{path}: expected JSON {{photo name: 4x4 world_from_cam}} ({e})") from e
+        bad = [k for k, v in out.items() if not np.all(np.isfinite(v))]
+        if bad:
+            raise InputError(f"{path}: the camera centre of {bad[0]} is not finite")
+        return out
     out = {}
     for ln, line in enumerate(text.splitlines(), 1):
         parts = line.split()
@@ -118,6 +124,8 @@ def read_reference_centres(path: str | Path) -> dict[str, np.ndarray]:
             out[Path(parts[0]).name] = np.array([float(v) for v in parts[1:]])
         except ValueError as e:
             raise InputError(f"{path}:{ln}: expected 'name x y z' ({e})") from e
+        if not np.all(np.isfinite(out[Path(parts[0]).name])):
+            raise InputError(f"{path}:{ln}: expected 'name x y z' with finite numbers")
     return out
 
 
