@@ -5,6 +5,8 @@ site_description: Offline CPU pipeline that puts virtual objects inside real foo
 docs_dir: docs
 site_dir: site
 use_directory_urls: false  # the built site works opened from disk (site/index.html)
+validation:
+  anchors: warn  # a link to a missing #heading fails the --strict build too
 
 theme:
   name: material
