@@ -29,6 +29,9 @@ markdown_extensions:
   - toc:
       permalink: true
   - mkdocs-click
+  - pymdownx.snippets:  # docs/changelog.md includes CHANGELOG.md (paths from the repository root)
+      base_path: ["."]
+      check_paths: true
 
 nav:
   - Home: index.md
@@ -50,3 +53,4 @@ nav:
       - Scaling: scaling.md
       - Dense reconstruction: dense.md
       - Design notes: design-notes.md
+  - Changelog: changelog.md
