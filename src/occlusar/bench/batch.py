@@ -59,13 +59,20 @@ def read_jobs(path: Path) -> tuple[list[Job], dict]:
     for i, j in enumerate(doc["jobs"]):
         if not isinstance(j, dict) or "name" not in j or "kind" not in j:
             raise InputError(f"{path}: job {i + 1} needs at least `name` and `kind`")
+        name = j["name"]
+        if not isinstance(name, (str, int)) or isinstance(name, bool) or not _plain_name(str(name)):
+            raise InputError(f"{path}: job {i + 1}: `name` must be a plain file name (no / or ..), "
+                             f"got {repr(name)[:60]}")
         unknown = set(j) - {"name", "kind", "dataset", "steps", "options", "gates"}
         if unknown:
-            raise InputError(f"{path}: job {j['name']}: unknown keys {sorted(unknown)}")
-        if j["name"] in seen:
-            raise InputError(f"{path}: job name {j['name']!r} appears twice")
-        seen.add(j["name"])
+            raise InputError(f"{path}: job {name}: unknown keys {sorted(map(str, unknown))}")
+        name = str(name)
+        if name in seen:
+            raise InputError(f"{path}: job name {name!r} appears twice")
+        seen.add(name)
         ds = str(j.get("dataset", ""))
+        if "\x00" in ds:
+            raise InputError(f"{path}: job {name}: `dataset` holds a NUL character")
         if ds and not Path(ds).is_absolute():
             ds = str((path.parent / ds).resolve())
         if j["kind"] != "synthetic" and not Path(ds).exists():
@@ -76,6 +83,11 @@ def read_jobs(path: Path) -> tuple[list[Job], dict]:
         jobs.append(Job(str(j["name"]), str(j["kind"]), ds, list(j.get("steps") or []), dict(j.get("options") or {}),
                         dict(j.get("gates") or {})))
     return jobs, doc
+
+
+def _plain_name(name: str) -> bool:
+    """A job's name names its folder and result file inside OUT: one path component, nothing above OUT."""
+    return bool(name.strip()) and name not in (".", "..") and not any(c in name for c in "/\\\x00")
 
 
 def run_batch(jobs: list[Job], out_dir: Path, force: bool = False, executor: Executor | None = None) -> dict:

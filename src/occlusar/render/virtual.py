@@ -92,6 +92,8 @@ def load_virtual(path: str | Path, placement: Placement | None = None, name: str
     geoms = [g for g in scene.geometry.values() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
     if not geoms:
         raise InputError(f"virtual object {path} has no triangles (not a usable OBJ)")
+    if any(np.asarray(g.vertices).ndim != 2 or np.asarray(g.vertices).shape[1] != 3 for g in geoms):
+        raise InputError(f"virtual object {path}: a vertex line does not have 3 coordinates (v x y z)")
     bounds = np.asarray(scene.bounds, dtype=np.float64)
     if not np.all(np.isfinite(bounds)):
         raise InputError(f"virtual object {path} has non-finite vertex coordinates")

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..camera import OPENCV, Camera, read_intrinsics_file
 from ..errors import InputError
-from ..metrics import associate
+from ..timestamps import associate
 from ..workspace import fingerprint_files
 
 log = logging.getLogger(__name__)
@@ -153,8 +153,14 @@ def open_rgbd(path: str | Path, layout: str = "auto", intrinsics: Camera | dict 
 def _read_list(path: Path) -> list[tuple[float, str]]:
     if not path.exists():
         raise InputError(f"{path.parent}: {path.name} is missing (TUM layout needs rgb.txt and depth.txt)")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path} is not a text file (byte {e.start} is not UTF-8)") from e
+    except OSError as e:
+        raise InputError(f"cannot read {path}: {e.strerror}") from e
     out = []
-    for ln, line in enumerate(path.read_text().splitlines(), 1):
+    for ln, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
