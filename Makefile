@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgles2 libgomp1
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup system-deps setup-blender venv test test-fast demo bench docs clean
+.PHONY: setup system-deps setup-blender venv test test-fast demo bench fuzz docs clean
 
 setup: system-deps $(VENV)/.installed
 
@@ -64,6 +64,13 @@ demo: setup
 
 bench: setup
 	$(PY) -m occlusar.bench.run --out bench_results
+	$(MAKE) fuzz
+
+# The parser fuzz suite (tests/fuzz) as a longer campaign: FUZZ_EXAMPLES random cases per parser test
+# (CI runs a fixed, derandomized few hundred each).
+FUZZ_EXAMPLES ?= 5000
+fuzz: setup
+	OCCLUSAR_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest -q -p no:cacheprovider tests/fuzz
 
 # The documentation site (mkdocs.yml; docs/cli.md is generated from the click commands) -> site/index.html.
 # --strict: a broken link, a missing nav page or a warning fails the build. Offline: no web fonts, no plugins.

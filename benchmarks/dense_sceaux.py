@@ -44,7 +44,7 @@ def render_mesh(ws: Workspace, png: Path, view_index: int = 5) -> None:
     import cv2
     import trimesh
 
-    from occlusar.render.offscreen import Renderer
+    from occlusar.view.offscreen import Renderer
 
     model = read_model(ws.dense_sparse_dir)
     im = sorted(model.images.values(), key=lambda i: i.name)[view_index]

@@ -31,6 +31,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 from occlusar.bench.runner import run_cli  # noqa: E402
 from occlusar.synth.truth_workspace import observed_truth_samples, truth_workspace, visible_points  # noqa: E402
 from occlusar.metrics import align_similarity, mesh_metrics, recall_by_group, surface_distance  # noqa: E402
+from occlusar.view.raycast import MeshCaster  # noqa: E402
 from occlusar.sfm.colmap_adapter import read_model  # noqa: E402
 from occlusar.synth.generate import SynthConfig, generate_scene, read_truth  # noqa: E402
 from occlusar.workspace import Workspace  # noqa: E402
@@ -70,9 +71,10 @@ def observed_groups(scene: Path, cfg, true, truth, n: int = 100_000) -> tuple[np
     pts = np.asarray(pts, float)
     normal = np.asarray(true.face_normals)[face]
     count, best_cos = np.zeros(len(pts), int), np.zeros(len(pts))
+    caster = MeshCaster.from_trimesh(true)
     for w in truth.photos_world_from_cam.values():
         w = np.asarray(w, float)
-        idx, _ = visible_points(pts, true, truth.K_photos, invert(w), *truth.photo_size)
+        idx, _ = visible_points(pts, caster, truth.K_photos, invert(w), *truth.photo_size)
         count[idx] += 1
         ray = pts[idx] - w[:3, 3]
         cos = np.abs(np.sum(normal[idx] * ray, 1)) / np.linalg.norm(ray, axis=1)

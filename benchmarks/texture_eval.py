@@ -37,7 +37,7 @@ from occlusar.camera import colmap_from_opencv  # noqa: E402
 from occlusar.mesh.raster import bilinear_rgb  # noqa: E402
 from occlusar.mesh.texture import TextureConfig, load_views, texture_mesh, write_textured  # noqa: E402
 from occlusar.mesh.view_selection import face_view_areas, project_vertices  # noqa: E402
-from occlusar.render.offscreen import Renderer  # noqa: E402
+from occlusar.view.offscreen import Renderer  # noqa: E402
 from occlusar.sfm.pipeline import STAGES as SFM_STAGES  # noqa: E402
 from occlusar.workspace import Workspace  # noqa: E402
 

@@ -27,7 +27,7 @@ def build_map(scene: Path):
     import cv2
     import trimesh
 
-    from occlusar.render.offscreen import Renderer
+    from occlusar.view.offscreen import Renderer
     from occlusar.synth.generate import read_truth
     from occlusar.track import map_from_views
 
@@ -75,7 +75,7 @@ def main() -> None:
     import trimesh
 
     from occlusar.track import TrackerConfig
-    from occlusar.track.lifting import MeshRaycaster
+    from occlusar.view.raycast import MeshCaster
 
     mesh = trimesh.load(truth.scene_ply, force="mesh")
     best: dict = {}
@@ -87,7 +87,7 @@ def main() -> None:
                                 refresh_every=int(name[7:]) if name.startswith("refresh") else
                                 TrackerConfig.refresh_every)
             tracker = Tracker(tmap, Camera.from_K(Kv, src.width, src.height), cfg,
-                              mesh=(lambda: MeshRaycaster.from_trimesh(mesh)) if cfg.lift else None)
+                              mesh=(lambda: MeshCaster.from_trimesh(mesh)) if cfg.lift else None)
             _ = tracker.matcher  # build the descriptor index outside the timed loop (done once per map)
             poses, t_track = [], 0.0
             t0 = time.perf_counter()

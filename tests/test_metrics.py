@@ -7,8 +7,8 @@ from scipy.spatial.transform import Rotation
 
 from occlusar.errors import InputError
 from occlusar.geometry import se3
-from occlusar.metrics import (associate, ate, ate_by_time, ate_rmse, boundary_iou, edge_distance_of_errors,
-                              edge_error_split, flicker_counts, flicker_rate, mask_boundary, mask_iou, mesh_metrics, nearest_in_time, pooled_iou, pose_errors,
+from occlusar.metrics import (ate, ate_by_time, ate_rmse, boundary_iou, edge_distance_of_errors,
+                              edge_error_split, flicker_counts, flicker_rate, mask_boundary, mask_iou, mesh_metrics, pooled_iou, pose_errors,
                               scene_distance)
 
 
@@ -218,17 +218,6 @@ def test_relative_centre_error_is_relative_to_the_median_distance_from_the_centr
     ev = evaluate_against_truth(model, true)
     assert ev["num_registered"] == 5
     assert ev["centre_err_rel_median"] == pytest.approx(pose_errors(est, true)["median_center_error_rel"])
-
-
-def test_associate_pairs_one_to_one_and_nearest_in_time_may_repeat():
-    a = np.array([0.00, 0.033, 0.066, 0.100, 0.500])
-    b = np.array([0.005, 0.030, 0.040, 0.090, 0.300])
-    assert associate(a, b, 0.02) == [(0, 0), (1, 1), (3, 3)]  # 0.066: 0.040 is 26 ms away
-    assert associate(b, a, 0.02) == [(0, 0), (1, 1), (3, 3)]
-    # 0.040 is nearest to 0.033 too, but 0.030 was taken by the closer pair; a lookup may reuse samples
-    assert list(nearest_in_time([0.033, 0.036, 0.2, 0.5], b, 0.02)) == [1, 2, -1, -1]
-    assert list(nearest_in_time([0.036, 0.0], [0.030], 0.01)) == [0, -1]
-    assert len(nearest_in_time([], b)) == 0 and list(nearest_in_time([1.0], [])) == [-1]
 
 
 def test_ate_by_time_matches_frames_by_timestamp():

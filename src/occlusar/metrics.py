@@ -3,8 +3,7 @@
 Every number occlusar claims is one of these, computed against a synthetic scene's truth or a
 dataset's ground truth. Conventions: masks are (H, W) bool (or 0/255 uint8) arrays; poses are 4x4
 `world_from_cam` matrices with OpenCV camera axes; meshes are `trimesh.Trimesh` in metres.
-Timestamps (s) are matched here too: `associate` (one-to-one pairs, as TUM's associate.py) and
-`nearest_in_time` (a sample for every query).
+Trajectories sampled at other times are paired by `timestamps.associate`.
 """
 
 from __future__ import annotations
@@ -16,6 +15,8 @@ import numpy as np
 
 from .errors import InputError
 from .geometry import rotation_error_deg, umeyama
+from .timestamps import associate, nearest_in_time  # noqa: F401  (nearest_in_time: callers of the old home)
+from .view.raycast import MeshCaster
 
 log = logging.getLogger(__name__)
 
@@ -177,13 +178,8 @@ def _as_trimesh(mesh):
 
 
 def surface_distance(points: np.ndarray, mesh) -> np.ndarray:
-    """Unsigned distance (N,) from points (N, 3) to the surface of a triangle mesh (Open3D raycasting BVH)."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(np.float64)
+    """Unsigned distance (N,) from points (N, 3) to the surface of a triangle mesh (`view.raycast.MeshCaster`)."""
+    return MeshCaster(mesh.vertices, mesh.faces).distance(points)
 
 
 def mesh_metrics(pred, true, thresholds=(0.01, 0.02, 0.05), n_samples: int = 100_000, seed: int = 0,
@@ -342,43 +338,4 @@ def ate_by_time(times_est: np.ndarray, est: np.ndarray, times_true: np.ndarray, 
     path = true[:, :3, 3][np.all(np.isfinite(true[:, :3, 3]), axis=1)]
     out.update(matched=len(pairs), index_est=ie, index_true=it,
                path_length_m=float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
-    return out
-
-
-# ---- timestamps ---------------------------------------------------------------------------------
-
-def associate(t_a: np.ndarray, t_b: np.ndarray, max_dt: float = 0.02) -> list[tuple[int, int]]:
-    """One-to-one pairs (i, j) with |t_a[i] - t_b[j]| <= max_dt, closest first, sorted by i (TUM's associate.py)."""
-    t_a, t_b = np.asarray(t_a, float).ravel(), np.asarray(t_b, float).ravel()
-    if len(t_a) == 0 or len(t_b) == 0:
-        return []
-    diff = np.abs(t_a[:, None] - t_b[None, :])
-    ii, jj = np.nonzero(diff <= max_dt)
-    order = np.argsort(diff[ii, jj], kind="stable")
-    used_a, used_b, pairs = set(), set(), []
-    for k in order:
-        i, j = int(ii[k]), int(jj[k])
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-            pairs.append((i, j))
-    return sorted(pairs)
-
-
-def nearest_in_time(t_query: np.ndarray, t_ref: np.ndarray, max_dt: float = 0.02) -> np.ndarray:
-    """(N,) int: for each query time the index of the nearest reference time within max_dt, else -1.
-
-    Unlike `associate`, a reference sample may serve several queries (a pose looked up per frame).
-    """
-    tq, tr = np.asarray(t_query, float).ravel(), np.asarray(t_ref, float).ravel()
-    out = np.full(len(tq), -1, int)
-    if len(tq) == 0 or len(tr) == 0:
-        return out
-    order = np.argsort(tr, kind="stable")
-    ts = tr[order]
-    k = np.clip(np.searchsorted(ts, tq), 1, max(len(ts) - 1, 1)) if len(ts) > 1 else np.zeros(len(tq), int)
-    if len(ts) > 1:
-        k = np.where(np.abs(tq - ts[k - 1]) <= np.abs(ts[k] - tq), k - 1, k)
-    ok = np.abs(ts[k] - tq) <= max_dt
-    out[ok] = order[k[ok]]
     return out

@@ -16,7 +16,7 @@ from occlusar.cli import main
 from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.mesh.stage import write_mesh
 from occlusar.poses_io import write_tum
-from occlusar.render.offscreen import Renderer
+from occlusar.view.offscreen import Renderer
 from occlusar.video_io import VideoWriter
 from tests.render.conftest import box, floor_and_pillar  # noqa: F401 - the render tests' scene pieces
 

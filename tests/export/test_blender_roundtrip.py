@@ -1,6 +1,6 @@
 """The exported scene through real Blender: its Workbench renders match occlusar's renders of the same frames.
 
-Blender renders one sample per pixel centre; occlusar's renderer (`render.offscreen.Renderer`, the
+Blender renders one sample per pixel centre; occlusar's renderer (`view.offscreen.Renderer`, the
 compositor's) renders at 4x the size, each pixel visible where at least half of its 4 x 4 sub-pixels'
 coverage is (the composite's "coverage >= 1/2", without the 4x multisample's quantisation). Frame 4 has
 no pose: Blender holds frame 3's camera and hides the virtual object, as composite passes it through.
@@ -21,7 +21,7 @@ import pytest
 
 from occlusar.export.cameras import gl_world_from_cam
 from occlusar.geometry import invert
-from occlusar.render.offscreen import Renderer
+from occlusar.view.offscreen import Renderer
 from occlusar.render.virtual import load_virtual
 from tests.export.conftest import H, K, LOST, W, export, placed_virtual
 from tests.export.silhouettes import compare

@@ -6,8 +6,9 @@ The files handed to a parser are checksummed before and after: parsing changes n
 
 Deterministic: hypothesis runs `derandomize=True` (the cases are a function of the test's code) with no
 example database, so CI sees the same cases every run. The budget of a test is `examples(n)`: `n` in CI,
-or OCCLUSAR_FUZZ_EXAMPLES=N for a longer campaign (`make fuzz`; then the cases are random, a different
-set each run, seeded from OCCLUSAR_FUZZ_SEED when it is set).
+or OCCLUSAR_FUZZ_EXAMPLES=N for a longer campaign (`make fuzz`, also run by `make bench`; then the cases
+are random, a different set each run: pytest's `--hypothesis-seed=S` repeats one, and a failure prints
+the `@reproduce_failure` blob of its case).
 """
 
 from __future__ import annotations
@@ -30,9 +31,10 @@ settings.register_profile(
 settings.load_profile("occlusar-fuzz")
 
 
-def examples(n: int) -> settings:
-    """hypothesis settings running `n` cases (OCCLUSAR_FUZZ_EXAMPLES cases in a campaign)."""
-    return settings(max_examples=CAMPAIGN or n)
+def examples(n: int, share: float = 1.0) -> settings:
+    """hypothesis settings running `n` cases (OCCLUSAR_FUZZ_EXAMPLES x `share` in a campaign: a test whose
+    case runs a whole command takes a smaller share)."""
+    return settings(max_examples=max(n, int(CAMPAIGN * share)) if CAMPAIGN else n)
 
 
 class Checked:
@@ -89,3 +91,14 @@ def fresh_dir(root: Path, name: str = "case") -> Path:
         shutil.rmtree(d)
     d.mkdir(parents=True)
     return d
+
+
+def pytest_collection_modifyitems(config, items):
+    """A hang fails the test: each fuzz test gets a time limit (120 s at the CI budget, a minute per
+    hundred cases in a campaign)."""
+    import pytest
+
+    limit = 120 if not CAMPAIGN else max(120, CAMPAIGN * 60 // 100)
+    for item in items:
+        if "tests/fuzz/" in str(item.fspath).replace("\\", "/") and not item.get_closest_marker("timeout"):
+            item.add_marker(pytest.mark.timeout(limit))

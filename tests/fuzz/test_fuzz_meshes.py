@@ -94,7 +94,10 @@ def test_virtual_object(tmp_path, obj, mtl):
 
 
 def _occluder_mesh(path: Path):
-    from occlusar.composite.occluder import load_scene_mesh
+    try:
+        from occlusar.composite.occluder import load_scene_mesh
+    except ImportError:  # before the composite package
+        from occlusar.render.occluder import load_scene_mesh
 
     return load_scene_mesh(None, path)
 

@@ -1,11 +1,10 @@
-"""Fusion of exact depth maps of a known plane: TSDF and Poisson both return the plane."""
+"""Fusion of exact depth maps of a known plane: the fused points and Poisson return the plane."""
 
 import numpy as np
-import pytest
 
 from occlusar.dense.depth import depth_normals
 from occlusar.geometry import se3
-from occlusar.mesh.fusion import fused_points, poisson_mesh, trimmed_faces_to_keep_as_holes, tsdf_fuse
+from occlusar.mesh.fusion import fused_points, poisson_mesh, trimmed_faces_to_keep_as_holes
 
 W, H = 120, 90
 K = np.array([[100.0, 0, 59.5], [0, 100.0, 44.5], [0, 0, 1]])
@@ -21,15 +20,11 @@ def _frames():
     return frames
 
 
-@pytest.mark.parametrize("method", ["tsdf", "poisson"])
-def test_fusion_recovers_a_plane(method):
+def test_fusion_recovers_a_plane():
     frames = _frames()
     voxel = 0.02
-    if method == "tsdf":
-        mesh = tsdf_fuse(frames, voxel, depth_max=5.0, weight_threshold=1.0)
-    else:
-        cloud = fused_points(frames, [depth_normals(f[0], K) for f in frames], voxel)
-        mesh = poisson_mesh(cloud, voxel, depth=7, trim_voxels=3.0)
+    cloud = fused_points(frames, [depth_normals(f[0], K) for f in frames], voxel)
+    mesh = poisson_mesh(cloud, voxel, depth=7, trim_voxels=3.0)
     V = np.asarray(mesh.vertices)
     assert len(mesh.triangles) > 100
     assert np.abs(V[:, 2] - 2.0).max() < 0.5 * voxel + 1e-3

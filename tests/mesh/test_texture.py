@@ -128,7 +128,7 @@ def test_seam_levelling_removes_an_exposure_step():
 def test_rendered_textured_obj_shows_the_photo_colours(textured, tmp_path):
     import trimesh
 
-    from occlusar.render.offscreen import Renderer
+    from occlusar.view.offscreen import Renderer
 
     obj = tmp_path / "scene_textured.obj"
     mtl, pages = write_textured(obj, textured, "jpg")

@@ -6,7 +6,7 @@ import trimesh
 
 from occlusar.geometry import cam_from_world_looking_at, se3
 from occlusar.render.composite import DepthBias, OcclusionRenderer, blend_patches, composite_frame
-from occlusar.render.offscreen import Renderer
+from occlusar.view.offscreen import Renderer
 from occlusar.render.virtual import VirtualObject
 
 W, H = 120, 90

@@ -9,7 +9,7 @@ import pytest
 
 from occlusar.errors import InputError
 from occlusar.camera import OPENCV, Camera, parse_intrinsics
-from occlusar.metrics import associate
+from occlusar.timestamps import associate
 from occlusar.rgbd.io import FrameError, open_rgbd
 
 

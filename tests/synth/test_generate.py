@@ -97,7 +97,7 @@ def _disc(center, radius, normal_from_cam):
 def _markers_centroid_error(K, cam_from_world, w, h, points, offset):
     """Render white fronto-parallel discs (8 px radius) centred on `points`; max distance (px) of their
     coverage-weighted centroids (pixel centre at col + offset, row + offset) from the points' projections."""
-    from occlusar.render.offscreen import Renderer
+    from occlusar.view.offscreen import Renderer
 
     R_wc = invert(cam_from_world)[:3, :3]
     uv, z = project(K, cam_from_world, points)

@@ -80,7 +80,7 @@ class SynthData:
     """Photos (ring, radius 3.2 m) and a video (arc, radius 2.6 m) with true cam_from_world."""
 
     def __init__(self, n_photos=12, n_frames=60, w=640, h=480, seed=0):
-        from occlusar.render.offscreen import Renderer
+        from occlusar.view.offscreen import Renderer
 
         self.w, self.h = w, h
         # COLMAP's pixel convention (top-left pixel centre at 0.5), as the renderer, SfM and the tracker use.

@@ -6,7 +6,8 @@ import pytest
 
 from occlusar.geometry import camera_center, rotation_error_deg
 from occlusar.track import Tracker, TrackingMap
-from occlusar.track.lifting import MeshRaycaster, lift_points
+from occlusar.track.lifting import lift_points
+from occlusar.view.raycast import MeshCaster
 from occlusar.track.pnp import project
 
 
@@ -16,7 +17,7 @@ def _mesh(scene):
 
 @pytest.fixture(scope="module")
 def caster(synth):
-    return MeshRaycaster.from_trimesh(synth.scene)
+    return MeshCaster.from_trimesh(synth.scene)
 
 
 @pytest.fixture(scope="module")

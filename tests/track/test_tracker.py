@@ -91,7 +91,7 @@ def test_frame_camera_scales_the_reconstruction_camera(tmap):
 
 
 def test_focal_of_another_camera_is_estimated(synth, tmap):
-    from occlusar.render.offscreen import Renderer
+    from occlusar.view.offscreen import Renderer
     from occlusar.track.focal import estimate_focal
 
     K_true = synth.K.copy()

@@ -58,14 +58,14 @@ def visible_true_points(truth_mesh, cameras: list[tuple[np.ndarray, np.ndarray, 
     import trimesh
 
     from ..geometry import project
-    from ..synth.raycast import DepthCaster
+    from ..view.raycast import MeshCaster
 
     rng = np.random.default_rng(seed)
     pts = np.asarray(trimesh.sample.sample_surface(truth_mesh, 3 * n, seed=rng)[0])
-    caster = DepthCaster(truth_mesh.vertices, truth_mesh.faces)
+    caster = MeshCaster(truth_mesh.vertices, truth_mesh.faces)
     views = np.zeros(len(pts), int)
     for K, cam_from_world, w, h in cameras:
-        depth = caster.depth(K, cam_from_world, w, h)
+        depth = caster.depth_image(K, cam_from_world, w, h)
         uv, z = project(K, cam_from_world, pts)
         c, r = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
         ok = (z > 0) & (c >= 0) & (c < w) & (r >= 0) & (r < h)

@@ -250,7 +250,7 @@ def _mesh_preview(mesh_path: Path, ws_dir: Path, width: int = 640) -> np.ndarray
     try:
         import trimesh
 
-        from ..render.offscreen import Renderer
+        from ..view.offscreen import Renderer
         from ..sfm.colmap_adapter import read_model
         from ..workspace import Workspace
 

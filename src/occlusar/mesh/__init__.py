@@ -1,4 +1,5 @@
-"""Scene meshing: TSDF fusion of filtered depth maps, mesh filtering, colours and export (stage `mesh`)."""
+"""Scene meshing: the filtered depth maps fused into oriented points, screened Poisson, mesh filtering, colours
+and export (stage `mesh`), then texture pages from the photos (stage `texture`)."""
 
 from .stage import MeshConfig, MeshResult, run_mesh
 

@@ -1,9 +1,6 @@
-"""Fusion of depth maps into a triangle mesh: TSDF (Open3D tensor VoxelBlockGrid) or fused oriented points
-plus screened Poisson with trimming (distance to the points and low density) and the vertices snapped back
-onto the points (`snap_to_points`: Poisson rounds edges, which moves occlusion silhouettes).
-
-The legacy ScalableTSDFVolume returned empty meshes with this Open3D build; the tensor VoxelBlockGrid
-works. Its extraction weight threshold is the number of (weighted) views that must have seen a voxel.
+"""Fusion of depth maps into a triangle mesh: fused oriented points, screened Poisson with trimming (distance
+to the points and low density) and the vertices snapped back onto the points (`snap_to_points`: Poisson rounds
+edges, which moves occlusion silhouettes). TSDF fusion is the RGB-D path's (`rgbd.tsdf`).
 """
 
 from __future__ import annotations
@@ -24,38 +21,11 @@ def auto_voxel_size(depths: Iterable[np.ndarray], focal_px: float, voxel_px: flo
     return float(np.median(meds) / focal_px * voxel_px)
 
 
-def tsdf_fuse(frames: Iterable[tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]], voxel_size: float,
-              depth_max: float, trunc_voxels: float = 4.0, weight_threshold: float = 1.0):
-    """Fuse (depth (H, W) float32 0=unknown, rgb (H, W, 3) uint8 or None, K (3, 3) index convention,
-    cam_from_world (4, 4)) frames; returns an open3d.geometry.TriangleMesh (legacy; vertex colours in [0, 1]).
-    """
-    import open3d as o3d
-    import open3d.core as o3c
-
-    f32 = o3c.float32
-    vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight", "color"), attr_dtypes=(f32, f32, f32),
-                                        attr_channels=((1), (1), (3)), voxel_size=float(voxel_size),
-                                        block_resolution=8, block_count=50000)
-    for depth, rgb, K, cam_from_world in frames:
-        if not np.any(depth > 0):
-            continue
-        d = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth, np.float32)))
-        Kt = o3c.Tensor(np.asarray(K, np.float64))
-        Tt = o3c.Tensor(np.asarray(cam_from_world, np.float64))
-        blocks = vbg.compute_unique_block_coordinates(d, Kt, Tt, 1.0, float(depth_max), float(trunc_voxels))
-        if rgb is None:
-            vbg.integrate(blocks, d, Kt, Tt, 1.0, float(depth_max), float(trunc_voxels))
-        else:
-            c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.float32) / 255.0))
-            vbg.integrate(blocks, d, c, Kt, Kt, Tt, 1.0, float(depth_max), float(trunc_voxels))
-    mesh = vbg.extract_triangle_mesh(weight_threshold=float(weight_threshold)).to_legacy()
-    return mesh
-
-
 def fused_points(frames, normals, voxel_size: float, stride: int = 1):
     """Oriented, coloured world points of all frames, voxel-downsampled: open3d.geometry.PointCloud.
 
-    frames : as tsdf_fuse; normals : per frame (H, W, 3) camera-frame normals (0 = unknown); every
+    frames : (depth (H, W) float32 0 = unknown, rgb (H, W, 3) uint8 or None, K (3, 3) index convention,
+    cam_from_world (4, 4)) per view; normals : per frame (H, W, 3) camera-frame normals (0 = unknown); every
     `stride`-th pixel in both directions is used (overlapping views keep the cloud dense).
     """
     import open3d as o3d

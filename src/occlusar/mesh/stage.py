@@ -14,7 +14,7 @@ from ..console import progress
 from ..errors import InputError, StageFailed
 from ..workspace import Workspace
 from .filtering import filter_mesh
-from .fusion import auto_voxel_size, fused_points, poisson_mesh, tsdf_fuse
+from .fusion import auto_voxel_size, fused_points, poisson_mesh
 
 log = logging.getLogger(__name__)
 
@@ -25,31 +25,26 @@ STAGE = "mesh"
 class MeshConfig:
     """Options of fusion and mesh filtering."""
 
-    method: str = "poisson"
-    """tsdf (truncated signed distance fusion) | poisson (fused oriented points, screened Poisson, trimmed)."""
     poisson_depth: int = 0
     """Poisson octree depth (0 = cells of about 2 voxels over the scene extent)."""
     point_stride: int = 2
-    """Poisson: use every n-th pixel of each depth map (the views overlap, so 2 loses nothing)."""
+    """Use every n-th pixel of each depth map (the views overlap, so 2 loses nothing)."""
     trim_voxels: float = 1.5
-    """Poisson: faces farther than this many voxels (x point_stride) from the fused points are cut."""
+    """Faces farther than this many voxels (x point_stride) from the fused points are cut."""
     hole_fraction: float = 0.02
-    """Poisson: a trimmed patch bordered by kept surface and at most this fraction of its faces is kept (a hole
+    """A trimmed patch bordered by kept surface and at most this fraction of its faces is kept (a hole
     the points leave, e.g. an object's side seen only at grazing angles); 0 = cut every trimmed face."""
     trim_spacing: float = 1.5
-    """Poisson: where the fused points are sparser than the voxels (far or grazing surfaces), faces within this
+    """Where the fused points are sparser than the voxels (far or grazing surfaces), faces within this
     many local point spacings of the points are kept too (at most 8 voxels); 0 = the fixed reach only."""
     snap_iterations: int = 2
-    """Poisson: rounds of moving each vertex along its normal onto the nearby fused points (Poisson rounds
+    """Rounds of moving each vertex along its normal onto the nearby fused points (Poisson rounds
     edges off, which moves occlusion silhouettes); 0 = none."""
     voxel_px: float = 1.5
-    """TSDF voxel edge in pixels of footprint at the median depth (ignored when voxel_size > 0)."""
+    """Voxel edge (the points' downsampling grid, Poisson's cell scale) in pixels of footprint at the median
+    depth (ignored when voxel_size > 0)."""
     voxel_size: float = 0.0
-    """TSDF voxel edge in world units (0 = from voxel_px)."""
-    trunc_voxels: float = 4.0
-    """TSDF truncation distance in voxels."""
-    weight_threshold: float = 2.0
-    """Views that must have observed a voxel for it to be meshed (TSDF weight)."""
+    """Voxel edge in world units (0 = from voxel_px)."""
     long_edge_factor: float = 4.0
     """Triangles with an edge longer than this x the median edge are removed."""
     min_component_fraction: float = 0.05
@@ -124,21 +119,15 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
             raise InputError("the depth filter stage recorded no depth maps: nothing to mesh")
         focal = float(np.median([f[2][0, 0] for f in frames]))
         voxel = cfg.voxel_size or auto_voxel_size([f[0] for f in frames], focal, cfg.voxel_px)
-        depth_max = float(max(f[0].max() for f in frames)) * 1.05
         if voxel <= 0:
             raise StageFailed("the filtered depth maps are empty: nothing to mesh")
-        if cfg.method == "poisson":
-            normals = [_normals(p) for p in files.values()]
-            cloud = fused_points(frames, normals, voxel, cfg.point_stride)
-            mesh = poisson_mesh(cloud, voxel, cfg.poisson_depth, cfg.trim_voxels * cfg.point_stride,
-                                hole_fraction=cfg.hole_fraction, trim_spacing=cfg.trim_spacing,
-                                snap_iterations=cfg.snap_iterations)
-            empty_hint = "Poisson meshing of the fused points produced an empty mesh (too few points?)"
-        else:
-            mesh = tsdf_fuse(frames, voxel, depth_max, cfg.trunc_voxels, cfg.weight_threshold)
-            empty_hint = "TSDF fusion produced an empty mesh (try a lower weight threshold or --quality high)"
+        normals = [_normals(p) for p in files.values()]
+        cloud = fused_points(frames, normals, voxel, cfg.point_stride)
+        mesh = poisson_mesh(cloud, voxel, cfg.poisson_depth, cfg.trim_voxels * cfg.point_stride,
+                            hole_fraction=cfg.hole_fraction, trim_spacing=cfg.trim_spacing,
+                            snap_iterations=cfg.snap_iterations)
         if len(mesh.triangles) == 0:
-            raise StageFailed(empty_hint)
+            raise StageFailed("Poisson meshing of the fused points produced an empty mesh (too few points?)")
         mesh, stats = filter_mesh(mesh, cfg.long_edge_factor, cfg.min_component_fraction, cfg.smooth_iterations,
                                   cfg.max_faces)
         import open3d as o3d

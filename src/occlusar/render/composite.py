@@ -222,7 +222,7 @@ class OcclusionRenderer:
     def __init__(self, K: np.ndarray, width: int, height: int, objects: list, scene_mesh=None,
                  renderer=None, margin: int = 2, quantum: int = 32,
                  lambert: tuple[float, float] = (0.45, 0.55), chunk_faces: int = 20_000):
-        from .offscreen import Renderer
+        from ..view.offscreen import Renderer
 
         self.K = np.asarray(K, dtype=np.float64)
         self.width, self.height = int(width), int(height)

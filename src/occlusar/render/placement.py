@@ -1,4 +1,4 @@
-"""Placing virtual objects on real surfaces: OBJ axis/unit conventions, pixel rays, ray casting, standing upright.
+"""Placing virtual objects on real surfaces: OBJ axis/unit conventions, pixel rays, ray hits, standing upright.
 
 Pure numpy (arrays in, arrays out); the workspace lookups (a photo's pose and camera, the scene mesh) live in
 `pipeline.placement`. Frames: `scene` is the reconstruction's frame (upright: +z is up), `object` is the OBJ
@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..view.raycast import MeshCaster
 
 OBJ_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 OBJ_UP = ("y", "z")
@@ -173,35 +174,13 @@ def pixel_ray(K: np.ndarray, cam_from_world: np.ndarray, uv, dist=None) -> tuple
     return -R.T @ t, d / np.linalg.norm(d)
 
 
-def ray_mesh_hit(vertices: np.ndarray, faces: np.ndarray, origin, direction,
-                 eps: float = 1e-12) -> tuple[float, np.ndarray, int] | None:
-    """Nearest intersection of one ray with a triangle mesh (both sides of every face), float64 Moller-Trumbore.
+def ray_mesh_hit(vertices: np.ndarray, faces: np.ndarray, origin, direction) -> tuple[float, np.ndarray, int] | None:
+    """Nearest intersection of one ray with a triangle mesh (both sides of every face): `MeshCaster.exact_hit`.
 
     vertices (V, 3), faces (F, 3) int, origin (3,), direction (3,) (any length; t is in its units).
     Returns (t, point (3,), face index) of the nearest hit with t > 0, or None when the ray misses.
     """
-    V = np.asarray(vertices, dtype=np.float64)
-    F = np.asarray(faces, dtype=np.int64)
-    o, d = np.asarray(origin, np.float64).reshape(3), np.asarray(direction, np.float64).reshape(3)
-    if len(F) == 0:
-        return None
-    a = V[F[:, 0]]
-    e1, e2 = V[F[:, 1]] - a, V[F[:, 2]] - a
-    p = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, p)
-    ok = np.abs(det) > eps * np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1) * np.linalg.norm(d)
-    inv = np.zeros_like(det)
-    inv[ok] = 1.0 / det[ok]
-    s = o - a
-    u = np.einsum("ij,ij->i", s, p) * inv
-    q = np.cross(s, e1)
-    v = (q @ d) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
-    if not hit.any():
-        return None
-    i = int(np.flatnonzero(hit)[np.argmin(t[hit])])
-    return float(t[i]), o + t[i] * d, i
+    return MeshCaster(vertices, faces).exact_hit(origin, direction)
 
 
 def refine_hit(vertices: np.ndarray, vertex_normals: np.ndarray, origin, direction, t_hit: float,

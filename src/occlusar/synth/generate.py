@@ -126,7 +126,7 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
     """
     import json
 
-    from ..render.offscreen import Renderer
+    from ..view.offscreen import Renderer
 
     done = Path(out_dir) / "truth" / "stats.json"
     if not force and done.exists() and (Path(out_dir) / "truth" / "config.json").exists():
@@ -247,11 +247,11 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
     import cv2
     import trimesh
 
-    from .raycast import DepthCaster
+    from ..view.raycast import MeshCaster
 
-    real_caster = DepthCaster(geometry.vertices, geometry.faces)
+    real_caster = MeshCaster(geometry.vertices, geometry.faces)
     v = trimesh.util.concatenate(list(virtual.values()))
-    virtual_caster = DepthCaster(v.vertices, v.faces)
+    virtual_caster = MeshCaster(v.vertices, v.faces)
     real = [n for n in renderer.names if n not in virtual]
 
     from ..video_io import VideoWriter
@@ -276,8 +276,8 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
         for i, world_from_cam in enumerate(progress(poses, n, "video", "frame")):
             cam_from_world = invert(world_from_cam)
             rgb, _ = renderer.render(K, cam_from_world, w, h, only=real, light=0.0)
-            rays = real_caster.rays(K, cam_from_world, w, h)    # exact depth at pixel centres (module doc)
-            depth, vdepth = real_caster.cast(rays, w, h), virtual_caster.cast(rays, w, h)
+            rays = real_caster.pixel_rays(K, cam_from_world, w, h)    # exact depth at pixel centres (module doc)
+            depth, vdepth = real_caster.depth_of_rays(rays, w, h), virtual_caster.depth_of_rays(rays, w, h)
             mask = (vdepth > 0) & ((depth == 0) | (vdepth < depth))
             visible_px.append(int(mask.sum()))
             occluded_px.append(int(((vdepth > 0) & ~mask).sum()))

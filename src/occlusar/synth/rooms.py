@@ -125,7 +125,7 @@ def generate_room(out_dir: str | Path, cfg: RoomConfig = RoomConfig(), force: bo
     """
     from PIL import Image
 
-    from ..render.offscreen import Renderer
+    from ..view.offscreen import Renderer
     from .generate import _K, _add_lights, _exif
 
     out = Path(out_dir)

@@ -18,15 +18,16 @@ import numpy as np
 from ..geometry import invert
 from ..sfm.colmap_adapter import write_model
 from ..sfm.model import CameraModel, ImageModel, SparseModel
+from ..view.raycast import MeshCaster
 from ..workspace import Workspace
 from .generate import read_truth
 
 
-def visible_points(points: np.ndarray, mesh, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-                   tol: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (M,) of points (N, 3) visible in a COLMAP-convention camera, and their pixels (M, 2)."""
-    import open3d as o3d
+def visible_points(points: np.ndarray, caster: MeshCaster, K: np.ndarray, cam_from_world: np.ndarray, width: int,
+                   height: int, tol: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (M,) of points (N, 3) visible in a COLMAP-convention camera, and their pixels (M, 2).
 
+    `caster` casts onto the surface that may hide them (`MeshCaster` of the true mesh)."""
     Xc = points @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
     z = Xc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -36,11 +37,7 @@ def visible_points(points: np.ndarray, mesh, K: np.ndarray, cam_from_world: np.n
     c = invert(cam_from_world)[:3, 3]
     ray_d = points[idx] - c
     dist = np.linalg.norm(ray_d, axis=1)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    rays = np.concatenate([np.repeat(c[None], len(idx), 0), ray_d / dist[:, None]], 1).astype(np.float32)
-    hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    hit, _ = caster.cast(np.repeat(c[None], len(idx), 0), ray_d / dist[:, None])
     vis = hit >= dist * (1 - tol) - tol
     return idx[vis], uv[idx[vis]]
 
@@ -56,9 +53,10 @@ def truth_model(K: np.ndarray, size: tuple[int, int], photos_world_from_cam: dic
     w, h = size
     cam = CameraModel(1, "PINHOLE", w, h, np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]], float))
     images, seen_by = {}, np.zeros(len(pts), int)
+    caster = MeshCaster.from_trimesh(mesh)
     for i, name in enumerate(sorted(photos_world_from_cam)):
         cfw = invert(np.asarray(photos_world_from_cam[name], float))
-        idx, uv = visible_points(pts, mesh, K, cfw, w, h)
+        idx, uv = visible_points(pts, caster, K, cfw, w, h)
         images[i + 1] = ImageModel(i + 1, name, 1, cfw, uv, idx.astype(np.int64))
         seen_by[idx] += 1
     return SparseModel({1: cam}, images, np.arange(len(pts), dtype=np.int64), pts,
@@ -88,7 +86,8 @@ def observed_truth_samples(mesh, K: np.ndarray, size: tuple[int, int], photos_wo
     pts, _ = trimesh.sample.sample_surface(mesh, n_samples, seed=np.random.default_rng(seed))
     pts = np.asarray(pts, float)
     count = np.zeros(len(pts), int)
+    caster = MeshCaster.from_trimesh(mesh)
     for w in photos_world_from_cam.values():
-        idx, _ = visible_points(pts, mesh, K, invert(np.asarray(w, float)), *size)
+        idx, _ = visible_points(pts, caster, K, invert(np.asarray(w, float)), *size)
         count[idx] += 1
     return pts[count >= min_views]

@@ -12,7 +12,7 @@ API (for the compositor and the `track` command)::
 
     res = run_tracking(ws, open_frames(path), TrackConfig())   # whole video -> TrackingResult
 
-Lifting: Tracker(tmap, camera, cfg, mesh=trimesh_or_MeshRaycaster) lifts new corners onto the scene mesh
+Lifting: Tracker(tmap, camera, cfg, mesh=trimesh_or_MeshCaster) lifts new corners onto the scene mesh
 where the map's points are few (track.lifting; `run.make_tracker` takes the workspace's mesh); each FramePose
 has a state TRACKED / LIMITED / LOST (track.states, `write_states` for the --states CSV).
 

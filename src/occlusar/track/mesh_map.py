@@ -1,10 +1,10 @@
 """A tracking map from a mesh alone (a model target): SIFT on rendered views around the mesh, 3D by ray casting.
 
 The mesh must carry appearance (an OBJ texture through its MTL, or vertex colours): views are rendered
-unlit (`render.offscreen.Renderer`, one OffscreenRenderer for all views) from directions spread over a
+unlit (`view.offscreen.Renderer`, one OffscreenRenderer for all views) from directions spread over a
 sphere around the mesh at several distances (`view_sphere`), SIFT is detected on each render, and every
-keypoint gets its 3D point by casting its ray onto the mesh (exact, where the rendered depth buffer is
-sampled off the pixel centre); keypoints on depth edges, at grazing angles or whose ray disagrees with the
+keypoint gets its 3D point by casting its ray onto the mesh (`view.raycast.MeshCaster.front_depth`: exact,
+where the rendered depth buffer is sampled off the pixel centre); keypoints on depth edges, at grazing angles or whose ray disagrees with the
 rendered depth (a hidden surface) are dropped. Observations of one surface point from several views are
 merged into one map point, so the tracker's ratio test (best match against the best *other* point) does
 not reject them as ambiguous.
@@ -27,6 +27,8 @@ import numpy as np
 from ..atomic import remove_stale_temporaries
 from ..console import progress
 from ..errors import InputError, StageFailed
+from ..view.offscreen import Renderer
+from ..view.raycast import MeshCaster
 from ..workspace import Workspace, config_dict, digest
 from .map import MAP_VERSION, TrackingMap
 
@@ -161,51 +163,8 @@ def render_K(cfg: MeshMapConfig) -> np.ndarray:
     return np.array([[f, 0.0, cfg.width / 2], [0.0, f, cfg.height / 2], [0.0, 0.0, 1.0]])
 
 
-class _Caster:
-    """Rays through pixels onto the mesh (Open3D BVH): depth along z and |cos| with the surface."""
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import open3d as o3d
-
-        self._o3d = o3d
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-
-    def cast(self, K: np.ndarray, cam_from_world: np.ndarray, xy: np.ndarray,
-             passes: int = 4) -> tuple[np.ndarray, np.ndarray]:
-        """xy (N, 2) COLMAP pixels -> depth (N,) along the optical axis (0 = no hit) and |cos| (N,).
-
-        Back-facing hits are passed through (cast again from just beyond them), as the renderer culls
-        back faces: a view from behind a wall sees what lies beyond it.
-        """
-        R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
-        d_world = (np.c_[xy, np.ones(len(xy))] @ np.linalg.inv(K).T) @ R  # camera z = 1: t is the depth
-        z, cos = np.zeros(len(xy)), np.zeros(len(xy))
-        start = np.zeros(len(xy))
-        todo = np.arange(len(xy))
-        unit = d_world / np.linalg.norm(d_world, axis=1, keepdims=True)
-        for _ in range(passes):
-            if len(todo) == 0:
-                break
-            rays = np.empty((len(todo), 6), np.float32)
-            rays[:, :3] = (-R.T @ t) + start[todo, None] * d_world[todo]
-            rays[:, 3:] = d_world[todo]
-            hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))
-            th = hit["t_hit"].numpy().astype(float)
-            n = hit["primitive_normals"].numpy().astype(float)
-            ok = np.isfinite(th)
-            c = np.sum(n * unit[todo], 1)
-            front = ok & (c < 0)
-            idx = todo[front]
-            z[idx], cos[idx] = start[idx] + th[front], -c[front]
-            back = ok & (c >= 0)
-            start[todo[back]] += th[back] + 1e-4 * (start[todo[back]] + th[back] + 1.0)
-            todo = todo[back]
-        return z, cos
-
-
 def _view_observations(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray,
-                       caster: _Caster, cfg: MeshMapConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       caster: MeshCaster, cfg: MeshMapConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SIFT of one rendered view with their 3D points: xy (N, 2) COLMAP px, desc (N, 128) uint8, X (N, 3) world."""
     from .features import detect_sift
 
@@ -216,7 +175,7 @@ def _view_observations(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_fr
     xy, desc, ij = xy[ok], desc[ok], ij[ok]
     win = np.stack([depth[ij[:, 1] + dy, ij[:, 0] + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], 1)
     zr = depth[ij[:, 1], ij[:, 0]]
-    z, cos = caster.cast(K, cam_from_world, xy)
+    z, cos = caster.front_depth(K, cam_from_world, xy)
     good = (win.min(1) > 0) & (win.max(1) - win.min(1) < 0.02 * np.maximum(zr, 1e-6))  # no depth edge
     good &= (z > 0) & (np.abs(z - zr) < 0.015 * np.maximum(zr, 1e-6))  # the ray hits the surface drawn there
     good &= cos >= cfg.min_cos
@@ -250,14 +209,13 @@ def merge_observations(X: np.ndarray, desc: np.ndarray, radius: np.ndarray, max_
 
 def map_from_mesh(scene, cfg: MeshMapConfig, renderer=None) -> tuple[TrackingMap, dict]:
     """The tracking map of a trimesh.Scene with appearance, and stats (views rendered / used, points)."""
-    from ..render.offscreen import Renderer
     from .view_sphere import surface_centre_and_extent, view_poses
 
     V, F = triangles(scene)
     centre, extent = surface_centre_and_extent(V, F)
     poses = view_poses(centre, extent, cfg.directions, tuple(cfg.distances))
     K = render_K(cfg)
-    caster = _Caster(V, F)
+    caster = MeshCaster(V, F)
     own = renderer is None
     r = Renderer(cfg.width, cfg.height) if own else renderer
     views, xys, descs, Xs, radii, obs_image = [], [], [], [], [], []

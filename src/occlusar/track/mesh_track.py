@@ -108,13 +108,13 @@ def mesh_tracker_config(cfg, width: int, height: int, map_side: int = 640):
 
 
 def mesh_caster(mesh_path: Path):
-    """The mesh's triangles as a `lifting.MeshRaycaster` (the tracker lifts new features onto it)."""
+    """The mesh's triangles as a `view.raycast.MeshCaster` (the tracker lifts new features onto it)."""
     import trimesh
 
-    from .lifting import MeshRaycaster
+    from ..view.raycast import MeshCaster
     from .mesh_map import load_mesh, triangles
 
-    return MeshRaycaster.from_trimesh(trimesh.Trimesh(*triangles(load_mesh(mesh_path)), process=False))
+    return MeshCaster.from_trimesh(trimesh.Trimesh(*triangles(load_mesh(mesh_path)), process=False))
 
 
 def run_mesh_tracking(mesh_path: Path, source: FrameSource, cfg: TrackConfig, poses_path: Path,

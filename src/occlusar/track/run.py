@@ -92,11 +92,11 @@ def scene_mesh_file(ws: Workspace) -> Path | None:
 
 
 def load_caster(path: Path):
-    """A `lifting.MeshRaycaster` of the mesh file `path`, or None (with one log line) when it is empty or
+    """A `view.raycast.MeshCaster` of the mesh file `path`, or None (with one log line) when it is empty or
     unreadable."""
     import trimesh
 
-    from .lifting import MeshRaycaster
+    from ..view.raycast import MeshCaster
 
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
@@ -106,12 +106,12 @@ def load_caster(path: Path):
     if len(getattr(mesh, "faces", ())) == 0:
         log.info("scene mesh %s is empty: tracking without lifting", path)
         return None
-    return MeshRaycaster.from_trimesh(mesh)
+    return MeshCaster.from_trimesh(mesh)
 
 
 def make_tracker(ws: Workspace | None, tmap: TrackingMap, camera: Camera, cfg: TrackerConfig,
                  mesh=None) -> Tracker:
-    """The tracker, with the scene mesh for lifting when `cfg.lift`: `mesh` (MeshRaycaster, trimesh, or a
+    """The tracker, with the scene mesh for lifting when `cfg.lift`: `mesh` (MeshCaster, trimesh, or a
     function returning one) or, when None, the workspace's (read when lifting is first needed)."""
     if cfg.lift and mesh is None and ws is not None:
         path = scene_mesh_file(ws)

@@ -32,8 +32,9 @@ import numpy as np
 
 from ..camera import Camera, opencv_from_colmap_px
 from ..geometry import camera_center, invert, rotation_error_deg
+from ..view.raycast import MeshCaster
 from .features import MapMatcher, detect_sift, match_to_map, to_gray
-from .lifting import LiftConfig, MeshRaycaster, lift_points
+from .lifting import LiftConfig, lift_points
 from .map import TrackingMap, point_errors
 from .pnp import PnPSolution, project, solve_pnp
 from .smoothing import PoseSmoother
@@ -169,7 +170,7 @@ class Tracker:
     """Tracks a camera through video frames against a TrackingMap.
 
     camera : the video frames' camera, its size the frame size (see `run.frame_camera`).
-    mesh : the scene mesh in the map's frame (a `lifting.MeshRaycaster`, a trimesh, or a function returning
+    mesh : the scene mesh in the map's frame (a `view.raycast.MeshCaster`, a trimesh, or a function returning
         either or None, run in a background thread once the tracks first thin out (`lift_warn`): reading the
         mesh and importing Open3D take about a second once, which a well-covered video never pays and a
         frame that needs lifting should not wait for), for lifting; None tracks against the map's points only.
@@ -231,7 +232,7 @@ class Tracker:
 
     def _warm(self) -> None:
         """Start building the ray caster in a background thread (once; a no-op when it is given built)."""
-        if callable(self._mesh) and not isinstance(self._mesh, MeshRaycaster):
+        if callable(self._mesh) and not isinstance(self._mesh, MeshCaster):
             from concurrent.futures import ThreadPoolExecutor
 
             pool = ThreadPoolExecutor(1, thread_name_prefix="lift-mesh")
@@ -239,14 +240,14 @@ class Tracker:
             pool.shutdown(wait=False)
 
     @property
-    def caster(self) -> MeshRaycaster | None:
+    def caster(self) -> MeshCaster | None:
         """The mesh's ray caster (the first call waits for the background build if still running), None
         without lifting."""
         self._warm()
-        if self._mesh is not None and not isinstance(self._mesh, MeshRaycaster):
+        if self._mesh is not None and not isinstance(self._mesh, MeshCaster):
             t0 = time.perf_counter()
             m = self._mesh.result() if hasattr(self._mesh, "result") else self._mesh  # waits only if still building
-            self._mesh = m if m is None or isinstance(m, MeshRaycaster) else MeshRaycaster.from_trimesh(m)
+            self._mesh = m if m is None or isinstance(m, MeshCaster) else MeshCaster.from_trimesh(m)
             self.lifting = self._mesh is not None
             self.seconds["lift"] += time.perf_counter() - t0
         return self._mesh

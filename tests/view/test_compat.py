@@ -1,11 +1,11 @@
-"""pyrender through occlusar.render.compat: the NumPy 2 alias and the alpha blending fix."""
+"""pyrender through occlusar.view.compat: the NumPy 2 alias and the alpha blending fix."""
 
 import numpy as np
 import trimesh
 
 from occlusar.geometry import se3
-from occlusar.render.compat import import_pyrender
-from occlusar.render.offscreen import Renderer
+from occlusar.view.compat import import_pyrender
+from occlusar.view.offscreen import Renderer
 
 
 def test_mesh_bounds_works_on_numpy2():

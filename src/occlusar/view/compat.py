@@ -11,7 +11,7 @@ transparent virtual object came out at 25 % coverage (too faint in the composite
 The fix: pyrender's renderer module gets a glBlendFunc that keeps that colour blend and accumulates alpha
 as "over" (ONE, ONE_MINUS_SRC_ALPHA), leaving alpha a. Opaque output and RGB renders are unchanged.
 
-`import_pyrender()` is the only way occlusar imports pyrender; tests/render/test_compat.py covers both.
+`import_pyrender()` is the only way occlusar imports pyrender; tests/view/test_compat.py covers both.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
-"""The offscreen renderer (occlusar.render.offscreen.Renderer): metric depth in OpenCV camera axes,
+"""The offscreen renderer (occlusar.view.offscreen.Renderer): metric depth in OpenCV camera axes,
 the compositor's ambient + key-light shading, and depth-mask meshes drawn in the same pass."""
 
 import numpy as np
 import trimesh
 
 from occlusar.geometry import se3
-from occlusar.render.offscreen import Renderer
+from occlusar.view.offscreen import Renderer
 
 
 def test_depth_of_box_face_is_metric():
