@@ -38,6 +38,9 @@ class FrameSource:
     width: int
     height: int
     count: int  # number of frames (exact for folders; container's count for video, may be 0 if unknown)
+    rotation: int = 0
+    """Degrees counter-clockwise (0, 90, 180, 270) the container's display matrix turns the decoded frames
+    (phones store portrait video as landscape plus this tag); frames, width and height are as displayed."""
 
     @property
     def is_folder(self) -> bool:
@@ -63,13 +66,29 @@ class FrameSource:
             for i, frame in enumerate(container.decode(stream)):
                 t = float(frame.time) if frame.time is not None else i / self.fps
                 t0 = t if t0 is None else t0
-                yield i, t - t0, frame.to_ndarray(format="rgb24")
+                yield i, t - t0, displayed(frame.to_ndarray(format="rgb24"), self.rotation)
 
     def frame_names(self) -> list[str]:
         """Per-frame names: file names for a folder, 000000.png... for a video."""
         if self.is_folder:
             return [f.name for f in _image_files(self.path)]
         return [f"{i:06d}.png" for i in range(self.count)]
+
+
+def displayed(rgb: np.ndarray, rotation: int) -> np.ndarray:
+    """The frame (H, W, 3) as shown: turned `rotation` degrees counter-clockwise (a multiple of 90)."""
+    k = (rotation // 90) % 4
+    return rgb if k == 0 else np.ascontiguousarray(np.rot90(rgb, k))
+
+
+def _rotation(container, stream) -> int:
+    """The display rotation of the first decoded frame, rounded to 0/90/180/270 (0 when none or unreadable)."""
+    try:
+        frame = next(container.decode(stream))
+        deg = float(getattr(frame, "rotation", 0) or 0)
+    except Exception:  # no decodable frame here: the count below decides whether the video is usable
+        return 0
+    return int(round(deg / 90.0)) % 4 * 90
 
 
 def _natural_key(p: Path):
@@ -107,7 +126,9 @@ def open_frames(path: str | Path, fps: float = 30.0) -> FrameSource:
             s = container.streams.video[0]
             rate = float(s.average_rate) if s.average_rate else fps
             width, height, count = s.codec_context.width, s.codec_context.height, s.frames
+            rotation = _rotation(container, s)
             if count == 0:  # container without a frame count: count by demuxing (no decode)
+                container.seek(0)
                 count = sum(1 for p in container.demux(s) if p.size)
     except InputError:
         raise
@@ -115,17 +136,21 @@ def open_frames(path: str | Path, fps: float = 30.0) -> FrameSource:
         raise InputError(f"cannot read video {path}: {e.__class__.__name__}: {e}") from e
     if count == 0 or width == 0:
         raise InputError(f"video {path} has no frames")
-    return FrameSource(path, rate, width, height, count)
+    if rotation in (90, 270):
+        width, height = height, width
+    return FrameSource(path, rate, width, height, count, rotation)
 
 
 class VideoWriter:
     """Writes RGB frames to an H.264 file under a temporary name; `close()` renames it into place.
 
     Use as a context manager: on an exception the partial file is removed and nothing appears at `path`.
+    `rotation` (0, 90, 180, 270 degrees counter-clockwise): frames of `width` x `height` as shown are
+    stored turned back, with the container's display rotation set (as a phone writes portrait video).
     """
 
     def __init__(self, path: str | Path, fps: float, width: int, height: int, crf: int = 18,
-                 preset: str = "veryfast"):
+                 preset: str = "veryfast", rotation: int = 0):
         import av
         from fractions import Fraction
 
@@ -138,7 +163,12 @@ class VideoWriter:
             raise InputError(f"cannot write {self.path}: {e}") from e
         rate = Fraction(fps).limit_denominator(1001)
         self._s = self._c.add_stream("libx264", rate=rate)
+        self.rotation = int(rotation) % 360
+        if self.rotation in (90, 270):
+            width, height = height, width
         self._s.width, self._s.height = width, height
+        if self.rotation:
+            self._s.set_display_rotation(self.rotation)
         self._s.pix_fmt = "yuv420p"
         self._s.options = {"crf": str(crf), "preset": preset}  # libx264 speed/size trade-off
         self.frames_written = 0
@@ -146,6 +176,8 @@ class VideoWriter:
     def write(self, rgb: np.ndarray) -> None:
         import av
 
+        if self.rotation:
+            rgb = np.rot90(rgb, -(self.rotation // 90))  # stored as decoded; `displayed` turns it back
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
         for packet in self._s.encode(frame):
             self._c.mux(packet)

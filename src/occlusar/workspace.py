@@ -7,6 +7,8 @@ Layout (all paths come from here; nothing else builds workspace paths by hand)::
       .lock                  write lock (flock) of the command writing the workspace: pid, command, start time
       .manifest.lock         held for the moment of one manifest update (reload, merge one record, write)
       logs/                  COLMAP's and other libraries' console logs
+      keyframes/, keyframes.json  a video's chosen frames (the photos of a video workspace) and their frame
+                             indices and times (sfm/video_frames.py)
       images/                working copies of the photos (downscaled to --max-image-size)
       database.db            COLMAP features and matches
       sparse/                the SfM model (COLMAP binary: cameras.bin, images.bin, points3D.bin)
@@ -123,6 +125,16 @@ class Workspace:
     @property
     def images_dir(self) -> Path:
         return self.root / "images"
+
+    @property
+    def keyframes_dir(self) -> Path:
+        """A video workspace's keyframes as images (the keyframes stage): the photos it imports."""
+        return self.root / "keyframes"
+
+    @property
+    def keyframes_path(self) -> Path:
+        """JSON of a video's keyframes: frame index, time and sharpness of each (sfm/video_frames.py)."""
+        return self.root / "keyframes.json"
 
     @property
     def image_list_path(self) -> Path:

@@ -1,17 +1,22 @@
-"""`occlusar reconstruct PHOTOS`: photos -> SfM model (sparse/, sparse_scene/) -> dense depth -> scene mesh."""
+"""`occlusar reconstruct PHOTOS`: photos (or a video's keyframes) -> SfM model (sparse/, sparse_scene/) -> dense
+depth -> scene mesh."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import click
 
 from ..camera import OPENCV, intrinsics_help, parse_intrinsics
 from ..console import summary
+from ..errors import OcclusarError
+from ..video_io import is_video_path
 from ..executors import EXECUTORS, Executor, ExecutorConfig
 from ..mesh import MeshConfig
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
+from ..sfm.keyframes import KeyframeConfig
 from ..sfm.intrinsics_refine import MODES as PP_MODES, summary_text as principal_point_text
 from ..sfm.mapping import MappingConfig
 from ..sfm.markers import DICTIONARIES as MARKER_DICTIONARIES
@@ -25,8 +30,9 @@ UNTIL_STAGES = ("sfm",) + DENSE_STAGES
 
 
 def default_workspace(photos: Path) -> Path:
-    """./occlusar_ws/<photo folder name> (the photo folder itself may be read-only)."""
-    return Path.cwd() / "occlusar_ws" / photos.resolve().name
+    """./occlusar_ws/<photo folder name>, or <video file stem> (the input's folder may be read-only)."""
+    photos = photos.resolve()
+    return Path.cwd() / "occlusar_ws" / (photos.stem if photos.is_file() else photos.name)
 
 
 @click.command("reconstruct")
@@ -83,22 +89,62 @@ def default_workspace(photos: Path) -> Path:
 @click.option("--workers", type=click.IntRange(0), default=ExecutorConfig.workers, show_default=True,
               help="Local executor: processes (0: one per core).")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Dask scheduler address (--executor dask).")
+@click.option("--max-frames", type=click.IntRange(0), default=KeyframeConfig.max_frames,
+              help="Video input: most keyframes [default: 5 per second of video, 30 to 300].")
+@click.option("--every", type=click.IntRange(0), default=KeyframeConfig.every,
+              help="Video input: one keyframe per N frames (the sharpest of each N) instead of choosing them by "
+                   "parallax [default: by parallax].")
 @click.option("--force", is_flag=True, help="Rerun every stage (and accept a workspace of other photos).")
 def command(photos: Path, workspace: Path | None, max_image_size: int, camera_model: str, camera_mode: str,
             intrinsics: str | None, refine_pp: str, matcher: str, max_features: int, quality: str, max_faces: int, until: str,
             align_to: Path | None, frame: str, marker_size: float | None, marker_dict: str, gcp: Path | None,
             gcp_pixels: Path | None, texture: bool, executor: str, workers: int, scheduler: str | None,
-            force: bool) -> None:
-    """Reconstruct the scene seen in the photos of folder PHOTOS (SfM on the CPU)."""
+            max_frames: int, every: int, force: bool) -> None:
+    """Reconstruct the scene seen in PHOTOS: a folder of photos, or a video file (its keyframes are chosen:
+    sharp, with parallax between neighbours) (SfM on the CPU)."""
+    from ..sfm.video_frames import open_video
+
+    video = photos.is_file() or (not photos.exists() and is_video_path(photos))
+    keyframes = KeyframeConfig(max_frames=max_frames, every=every) if video else None
+    if video:
+        open_video(photos)  # a missing, unreadable or empty video fails before a workspace is made
     ex = Executor(ExecutorConfig(executor, workers, scheduler), preload=TASK_MODULES)
-    ws = Workspace(workspace or default_workspace(photos))
+    root = Path(workspace or default_workspace(photos))
+    with _removed_if_failed(root, fresh=video and not root.exists()):
+        _reconstruct(ex, Workspace(root), photos, keyframes, max_image_size, camera_model, camera_mode, intrinsics,
+                     refine_pp, matcher, max_features, quality, max_faces, until, align_to, frame, marker_size,
+                     marker_dict, gcp, gcp_pixels, texture, force)
+
+
+class _removed_if_failed:
+    """Remove the workspace folder `root` when it was made by this command (`fresh`) and the command fails
+    with a one-line error before any stage is done (a bad video leaves nothing behind)."""
+
+    def __init__(self, root: Path, fresh: bool):
+        self.root, self.fresh = root, fresh
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self.fresh and exc_type is not None and issubclass(exc_type, OcclusarError) and self.root.is_dir():
+            ws = Workspace(self.root)
+            rec = ws.stage("keyframes")
+            if rec is None or rec.status != "done":
+                shutil.rmtree(self.root, ignore_errors=True)
+        return False
+
+
+def _reconstruct(ex, ws, photos, keyframes, max_image_size, camera_model, camera_mode, intrinsics, refine_pp,
+                 matcher, max_features, quality, max_faces, until, align_to, frame, marker_size, marker_dict, gcp,
+                 gcp_pixels, texture, force) -> None:
     known_k = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
     cfg = SfmConfig(str(photos.resolve()), max_image_size=max_image_size, camera_model=camera_model.upper(),
                     camera_mode=camera_mode, intrinsics=known_k, matcher=matcher, max_num_features=max_features,
                     align_to=str(align_to) if align_to else None, frame=frame, marker_size=marker_size or 0.0,
                     marker_dict=marker_dict, gcp=str(gcp) if gcp else None,
                     gcp_pixels=str(gcp_pixels) if gcp_pixels else None,
-                    mapping=MappingConfig(refine_principal_point=refine_pp))
+                    mapping=MappingConfig(refine_principal_point=refine_pp), keyframes=keyframes)
     with ws.write_lock("reconstruct"), ex:
         if until != "sfm":
             ex.start()  # the dense workers' imports run beside SfM, not in the depth stage's time
@@ -135,7 +181,14 @@ def frame_rows(frame) -> list[tuple[str, str]]:
 def print_sfm_summary(sfm: SfmResult) -> None:
     """Photos found/registered/failed (and why), points, reprojection error, per-stage time."""
     m = sfm.mapping
-    rows = [("photos", f"{sfm.num_photos} imported" + (f", {len(sfm.skipped_files)} files skipped"
+    rows = []
+    if sfm.keyframes is not None:
+        k = sfm.keyframes
+        rows.append(("video", f"{k['frames']} frames, {k['duration_s']:.2f} s, {k['width']}x{k['height']}"
+                              + (f" (rotated {k['rotation']} deg)" if k["rotation"] else "")))
+        rows.append(("keyframes", f"{len(k['keyframes'])} (of at most {k['max_frames']}; {len(k['blurred'])} "
+                                  "frames blurred, never keyframes)"))
+    rows += [("photos", f"{sfm.num_photos} imported" + (f", {len(sfm.skipped_files)} files skipped"
                                                         if sfm.skipped_files else "")),
             ("registered", f"{m['num_registered']} / {sfm.num_photos}"),
             ("points", m["num_points"]),

@@ -106,8 +106,9 @@ def _unreadable_reason(path: Path) -> str | None:
     return None
 
 
-def run_image_import(ws: Workspace, cfg: ImportConfig, force: bool = False) -> ImportResult:
-    """Import the photos of `cfg.photos_dir` into `ws.images_dir`; binds the workspace to this photo set."""
+def run_image_import(ws: Workspace, cfg: ImportConfig, force: bool = False, bind: bool = True) -> ImportResult:
+    """Import the photos of `cfg.photos_dir` into `ws.images_dir`; binds the workspace to this photo set
+    (`bind` False: the photos are a stage's output, e.g. a video's keyframes, and the source is bound already)."""
     folder = Path(cfg.photos_dir)
     photos, skipped = scan_photos(folder)
     for name, reason in skipped:
@@ -117,7 +118,8 @@ def run_image_import(ws: Workspace, cfg: ImportConfig, force: bool = False) -> I
     if len(photos) < 2:
         raise InputError(f"only one readable image in {folder} ({photos[0].name}); SfM needs at least 2")
     fingerprint = fingerprint_files(photos)
-    ws.bind_source("photos", folder, fingerprint, force=force)
+    if bind:
+        ws.bind_source("photos", folder, fingerprint, force=force)
     inputs = {"photos": fingerprint}
     with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
         if st.skipped:

@@ -18,13 +18,15 @@ from .align import AlignConfig, AlignResult, run_alignment
 from .cameras import CameraInitConfig, run_camera_init
 from .features import FeatureConfig, run_features
 from .images import ImportConfig, run_image_import
+from .keyframes import KeyframeConfig
 from .mapping import MappingConfig, run_mapping
 from .matching import MatchingConfig, run_matching
 from .verification import VerificationConfig, run_verification
+from .video_frames import run_keyframes
 
 log = logging.getLogger(__name__)
 
-STAGES = ("image_import", "camera_init", "features", "matching", "verification", "mapping", "alignment")
+STAGES = ("keyframes", "image_import", "camera_init", "features", "matching", "verification", "mapping", "alignment")
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,7 @@ class SfmConfig:
     """Options of `occlusar reconstruct`'s SfM part (the CLI options map onto these)."""
 
     photos_dir: str
+    """Folder of photos, or a video file when `keyframes` is set."""
     max_image_size: int = ImportConfig.max_image_size
     """Longer side of the working copies in pixels (0: full size)."""
     camera_model: str = CameraInitConfig.camera_model
@@ -53,6 +56,8 @@ class SfmConfig:
     gcp: str | None = None
     """Ground control point positions; with `gcp_pixels` they fix the frame (after `align_to`)."""
     gcp_pixels: str | None = None
+    keyframes: KeyframeConfig | None = None
+    """Set for a video: its keyframes (sfm/video_frames.py) are the photos, with one camera for all."""
 
 
 def align_config(cfg: SfmConfig) -> AlignConfig:
@@ -83,6 +88,8 @@ class SfmResult:
     num_cameras: int
     report_path: Path
     alignment: AlignResult
+    keyframes: dict | None = None
+    """A video's keyframe record (sfm/video_frames.py: frame index and time of each), None for photos."""
 
 
 def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False, executor=None) -> SfmResult:
@@ -111,9 +118,15 @@ def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool, executor=None) -> SfmRe
             times[stage] = ws.stage(stage).wall_s
         return not result.skipped
 
-    imported = run_image_import(ws, ImportConfig(cfg.photos_dir, cfg.max_image_size), force=force)
+    photos_dir, camera_mode, keyframes = cfg.photos_dir, cfg.camera_mode, None
+    if cfg.keyframes is not None:  # a video: its keyframes are the photos, all from one camera
+        keyframes = run_keyframes(ws, Path(cfg.photos_dir), cfg.keyframes, force=force)
+        force |= note("keyframes", keyframes)
+        photos_dir, camera_mode = str(keyframes.folder), "single" if camera_mode == "auto" else camera_mode
+    imported = run_image_import(ws, ImportConfig(photos_dir, cfg.max_image_size), force=force,
+                                bind=cfg.keyframes is None)
     force |= note("image_import", imported)
-    cameras = run_camera_init(ws, CameraInitConfig(cfg.camera_model, cfg.camera_mode, cfg.intrinsics), imported, force=force)
+    cameras = run_camera_init(ws, CameraInitConfig(cfg.camera_model, camera_mode, cfg.intrinsics), imported, force=force)
     force |= note("camera_init", cameras)
     features = run_features(ws, FeatureConfig(cfg.max_num_features, cfg.num_threads), cameras, force=force,
                             executor=executor)
@@ -136,7 +149,8 @@ def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool, executor=None) -> SfmRe
     alignment = run_alignment(ws, align_config(cfg), force=force)
     note("alignment", alignment)
     result = SfmResult(alignment.sparse_dir, len(imported.images), imported.skipped_files, mapping.stats, times, tuple(skipped),
-                       matching.matcher, len(cameras.groups), ws.sfm_report_path, alignment)
+                       matching.matcher, len(cameras.groups), ws.sfm_report_path, alignment,
+                       keyframes.record if keyframes is not None else None)
     write_json(ws.sfm_report_path, {"photos": result.num_photos, "skipped_files": [list(s) for s in imported.skipped_files],
                                     "matcher": result.matcher, "cameras": result.num_cameras,
                                     "verified_pairs": verification.num_verified_pairs,

@@ -49,11 +49,16 @@ def close_up_path(n: int, target=CLOSE_UP_TARGET, distance: float = 0.6, slide=(
     return out
 
 
-PATHS = ("sweep", "close-up")
+PATHS = ("sweep", "close-up", "handheld")
 
 
-def camera_path(kind: str, n: int, default) -> list[np.ndarray]:
-    """world_from_cam of `n` frames of path `kind` ("sweep": `default(n)`, the generator's own; "close-up")."""
+def camera_path(kind: str, n: int, default, seed: int = 0, fps: float = 30.0) -> list[np.ndarray]:
+    """world_from_cam of `n` frames of path `kind` ("sweep": `default(n)`, the generator's own; "close-up";
+    "handheld": the sweep with a seeded hand shake, `synth.handheld`)."""
     if kind not in PATHS:
-        raise InputError(f"unknown video path {kind!r}: choose {' or '.join(PATHS)}")
+        raise InputError(f"unknown video path {kind!r}: choose {', '.join(PATHS)}")
+    if kind == "handheld":
+        from .handheld import handheld_path
+
+        return handheld_path(n, seed, fps)
     return close_up_path(n) if kind == "close-up" else default(n)

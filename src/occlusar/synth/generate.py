@@ -30,6 +30,7 @@ from ..poses_io import read_tum, write_tum
 from .noise import KinectNoise, corrupt_depth
 from .scene import (MARKER_LIFT, ROOM_VIDEO_RADIUS, VIRTUAL, build_scene, build_virtual, marker_mesh, photo_path,
                     scene_geometry, video_path, write_obj_with_mtl)
+from .handheld import blur_plan, motion_blur
 from .textured import TEXTURED_DIR, write_textured_obj
 
 log = logging.getLogger(__name__)
@@ -65,6 +66,9 @@ class SynthConfig:
     marker_size: float = 0.0      # side (m) of a printed ArUco marker (DICT_4X4_50, id 0) on the floor; 0: none
     room: bool = False            # closed room (side walls, ceiling), video 3.4 m from the objects: depths 1.5-6+ m
     video_path: str = "sweep"     # sweep | close-up (synth.camera_paths: in to 0.6 m of a wall part few photos see)
+    #                               | handheld (synth.handheld: the sweep with a hand's shake)
+    blur_frames: float = 0.0      # fraction of video frames motion-blurred (synth.handheld); truth/video_blur.json
+    video_rotation: int = 0       # display rotation (deg counter-clockwise) of video.mp4; frames and truth as shown
     furniture: bool = False       # thin objects too (shelf, table, chair: 2-4 cm boards and legs, grazing sides)
 
 
@@ -262,7 +266,8 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
     from .camera_paths import camera_path  # "close-up": near a wall part the photos hardly cover
 
     poses = (video_path(n, radius=ROOM_VIDEO_RADIUS, height=1.3) if cfg.room
-             else camera_path(cfg.video_path, n, video_path))
+             else camera_path(cfg.video_path, n, video_path, cfg.seed, cfg.fps))
+    blur = blur_plan(n, cfg.blur_frames, cfg.seed, w)
     times = np.arange(n) / cfg.fps
     dirs = {k: out / k for k in ("video_frames", "truth/masks", "truth/depth", "rgbd/rgb", "rgbd/depth")}
     for k, d in dirs.items():
@@ -272,12 +277,14 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
         d.mkdir(parents=True, exist_ok=True)
     visible_px, occluded_px, rgb_lines, depth_lines, assoc = [], [], [], [], []
     noise_rng = np.random.default_rng(cfg.seed + 1)
-    with VideoWriter(out / "video.mp4", cfg.fps, w, h) as vw:
+    with VideoWriter(out / "video.mp4", cfg.fps, w, h, rotation=cfg.video_rotation) as vw:
         for i, world_from_cam in enumerate(progress(poses, n, "video", "frame")):
             cam_from_world = invert(world_from_cam)
             rgb, _ = renderer.render(K, cam_from_world, w, h, only=real, light=0.0)
             rays = real_caster.pixel_rays(K, cam_from_world, w, h)    # exact depth at pixel centres (module doc)
             depth, vdepth = real_caster.depth_of_rays(rays, w, h), virtual_caster.depth_of_rays(rays, w, h)
+            if i in blur:
+                rgb = motion_blur(rgb, *blur[i])
             mask = (vdepth > 0) & ((depth == 0) | (vdepth < depth))
             visible_px.append(int(mask.sum()))
             occluded_px.append(int(((vdepth > 0) & ~mask).sum()))
@@ -307,6 +314,10 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
                 depth_lines.append(f"{t} depth/{name}")
                 assoc.append(f"{t} rgb/{name} {t} depth/{name}")
     write_tum(out / "truth" / "video_world_from_cam.txt", times, poses)
+    if blur:
+        write_json(out / "truth" / "video_blur.json", {
+            "blurred_frames": sorted(blur), "length_px_direction_deg": {str(k): v for k, v in blur.items()},
+            "rotation": cfg.video_rotation, "convention": "frame indices 0-based as decoded; sizes as shown"})
     if cfg.rgbd:
         hdr = "# occlusar synthetic RGB-D sequence (TUM layout); depth PNG uint16 = metres * 5000\n"
         for fname, lines in (("rgb.txt", rgb_lines), ("depth.txt", depth_lines), ("associations.txt", assoc)):

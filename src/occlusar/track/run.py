@@ -70,6 +70,7 @@ class TrackingResult:
         ok = [p for p in self.poses if p.cam_from_world is not None]
         measured = [p for p in ok if p.n_inliers > 0]
         return {"frames": len(self.poses), "tracked": self.count("tracked"), "relocalised": self.count("relocalised"),
+                "keyframes": self.count("keyframe"),
                 "predicted": self.count("predicted"), "lost": self.count("lost"), "fps": round(self.fps, 2),
                 "median_inliers": float(np.median([p.n_inliers for p in measured])) if measured else 0.0,
                 "median_reproj_px": float(np.median([p.reproj_err for p in measured])) if measured else float("nan"),
@@ -129,12 +130,16 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
 
     Raises StageFailed when no frame could be localised (a video of another scene).
     """
+    from .keyframed import is_source_video, keyframed_tracking
+
     cfg = cfg or TrackConfig()
     tmap = tmap or load_tracking_map(ws)
     camera = frame_camera(tmap, source.width, source.height, cfg.intrinsics)
-    if cfg.estimate_focal and cfg.intrinsics is None:
+    own_video = cfg.intrinsics is None and is_source_video(ws, source.path)  # the same camera: no focal fit
+    if cfg.estimate_focal and cfg.intrinsics is None and not own_video:
         camera = fit_focal(tmap, source, camera, cfg.focal_frames)
     tracker = make_tracker(ws, tmap, camera, cfg.tracker, mesh)
+    keyed = keyframed_tracking(ws, tmap, tracker, source) if own_video else None
     times, poses = [], []
     t0, t_track = time.perf_counter(), 0.0
     bar = progress(total=source.count or None, desc="track", unit="frame")
@@ -144,7 +149,7 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
                 raise InputError(f"frame {i} of {source.path} is {rgb.shape[1]}x{rgb.shape[0]}, the first frame "
                                  f"{source.width}x{source.height}; all frames must have one size")
             t1 = time.perf_counter()
-            fp = tracker.process(rgb)
+            fp = tracker.process(rgb) if keyed is None else keyed.process(i, rgb)
             t_track += time.perf_counter() - t1
             times.append(t)
             poses.append(fp)

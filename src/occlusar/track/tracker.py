@@ -297,6 +297,27 @@ class Tracker:
         return FramePose(out, status, conf, n, float(sol.rms), state, spread,
                          int((self._tr_pid >= self._n_map).sum()))
 
+    def anchor(self, rgb: np.ndarray, cam_from_world: np.ndarray, xy: np.ndarray, pid: np.ndarray) -> FramePose:
+        """Take a frame whose pose is known (a keyframe of the reconstruction): its observations `xy` (M, 2),
+        OpenCV pixels of this frame, of map points `pid` (M,) become the tracks and `cam_from_world` (4, 4)
+        the pose, reported as it is; the next frames are tracked on from here (no relocalisation)."""
+        gray = to_gray(rgb)
+        vel = self._vel if self._last is not None else np.eye(4)
+        self.reset()
+        self._prev_gray = self._klt_image(gray)
+        cfw = np.asarray(cam_from_world, np.float64)
+        xy = np.asarray(xy, np.float32).reshape(-1, 2)
+        inside = self._inside(xy)
+        self._keep_tracks(xy[inside], np.asarray(pid, np.int64)[inside])
+        self._last, self._vel = cfw, vel
+        if self.lifting:
+            self._lift_new(gray, cfw)
+        n = len(self._tr_pid)
+        uv, _ = self._project(cfw, self._X[self._tr_pid])
+        rms = float(np.sqrt(np.mean(np.sum((uv - self._tr_xy) ** 2, axis=1)))) if n else float("nan")
+        spread = spread_fraction(self._tr_xy, self.width, self.height)
+        return FramePose(cfw, "keyframe", 1.0, n, rms, frame_state(True, True, n, spread, self.cfg.states), spread)
+
     def _no_measurement(self, pred: np.ndarray | None) -> FramePose:
         """No pose measured: the prediction as a LIMITED pose while coasting is allowed, else lost."""
         self._tr_xy, self._tr_pid = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
