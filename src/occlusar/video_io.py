@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm"}
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+_IMAGE_FORMATS = {"image2"}
+"""FFmpeg demuxers of still images (with every `*_pipe` one: jpeg_pipe, png_pipe ...): such a file opens as a
+one-frame "video". Animated formats (gif, apng) are videos."""
 FRAME_FILE = re.compile(r"^\d{6}\.png$")
 """Names of the PNG frames and masks the writers here produce: 000000.png, 000001.png, ..."""
 
@@ -62,17 +65,53 @@ class FrameSource:
         with av.open(str(self.path)) as container:
             stream = container.streams.video[0]
             stream.thread_type = "AUTO"
-            t0 = None
-            for i, frame in enumerate(container.decode(stream)):
+            t0, i, skipped = None, 0, 0
+            for frame in _decodable_frames(container, stream, self.path):
+                if frame is None:
+                    skipped += 1
+                    continue
                 t = float(frame.time) if frame.time is not None else i / self.fps
                 t0 = t if t0 is None else t0
                 yield i, t - t0, displayed(frame.to_ndarray(format="rgb24"), self.rotation)
+                i += 1
+            if skipped or (self.count and i < self.count):
+                log.warning("video %s: %d of %d frames could not be decoded (corrupt or truncated file); "
+                            "used the %d that decode", self.path.name, max(self.count - i, skipped),
+                            max(self.count, i + skipped), i)
 
     def frame_names(self) -> list[str]:
         """Per-frame names: file names for a folder, 000000.png... for a video."""
         if self.is_folder:
             return [f.name for f in _image_files(self.path)]
         return [f"{i:06d}.png" for i in range(self.count)]
+
+
+def _decodable_frames(container, stream, path: Path):
+    """The stream's frames in order, None for each packet that fails to decode (corrupt data).
+
+    Decoding packet by packet keeps the frames after a corrupt packet; a demuxer that fails (a file cut
+    mid-packet) ends the stream there.
+    """
+    import av
+
+    packets = container.demux(stream)
+    while True:
+        try:
+            packet = next(packets)
+        except StopIteration:
+            return
+        except av.error.FFmpegError as e:
+            log.debug("video %s: demuxing stopped: %s", path, e)
+            with contextlib.suppress(av.error.FFmpegError):  # the frames the decoder still holds
+                yield from stream.codec_context.decode(None)
+            return
+        try:
+            frames = packet.decode()
+        except av.error.FFmpegError as e:
+            log.debug("video %s: packet at pts %s not decoded: %s", path, packet.pts, e)
+            yield None
+            continue
+        yield from frames
 
 
 def displayed(rgb: np.ndarray, rotation: int) -> np.ndarray:
@@ -119,10 +158,15 @@ def open_frames(path: str | Path, fps: float = 30.0) -> FrameSource:
         return FrameSource(path, fps, first.shape[1], first.shape[0], len(files))
     import av
 
+    if path.stat().st_size == 0:
+        raise InputError(f"video {path} is an empty file (0 bytes)")
     try:
         with av.open(str(path)) as container:
             if not container.streams.video:
                 raise InputError(f"{path} has no video stream")
+            if container.format.name in _IMAGE_FORMATS or container.format.name.endswith("_pipe"):
+                raise InputError(f"{path} is a single image ({container.format.name}), not a video; give a "
+                                 "video file or a folder of frames")
             s = container.streams.video[0]
             rate = float(s.average_rate) if s.average_rate else fps
             width, height, count = s.codec_context.width, s.codec_context.height, s.frames
@@ -132,6 +176,9 @@ def open_frames(path: str | Path, fps: float = 30.0) -> FrameSource:
                 count = sum(1 for p in container.demux(s) if p.size)
     except InputError:
         raise
+    except av.error.InvalidDataError as e:
+        raise InputError(f"cannot read video {path}: not a video file, or one cut short before its index "
+                         f"({e.strerror})") from e
     except Exception as e:  # PyAV raises many types for garbage input
         raise InputError(f"cannot read video {path}: {e.__class__.__name__}: {e}") from e
     if count == 0 or width == 0:
