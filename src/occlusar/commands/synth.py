@@ -12,6 +12,9 @@ from ..console import summary
 @click.command("synth")
 @click.argument("out", type=click.Path(path_type=Path))
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (same seed, same scene).")
+@click.option("--video-only", is_flag=True, help="A phone video and its truth only: no photos, RGB-D or frame "
+              "folder; a handheld path (the sweep with a hand's shake), 10 % of the frames motion-blurred "
+              "(truth/video_blur.json), portrait, stored landscape with a 270 deg rotation tag.")
 @click.option("--photos", "n_photos", type=int, default=24, show_default=True, help="Photos on an arc at two heights.")
 @click.option("--photo-size", default="640x480", show_default=True, help="Photo resolution WxH.")
 @click.option("--frames", "n_frames", type=int, default=90, show_default=True, help="Video frames.")
@@ -33,7 +36,7 @@ from ..console import summary
               "legs, sides the photos see only at grazing angles).")
 @click.option("--marker-size", type=click.FloatRange(0.0), default=0.0, show_default=True,
               help="Side in metres of a printed ArUco marker (DICT_4X4_50, id 0) lying on the floor; 0: none.")
-def command(out, seed, n_photos, photo_size, n_frames, video_size, fps, texture, specular, rgbd_noise, no_rgbd,
+def command(out, seed, video_only, n_photos, photo_size, n_frames, video_size, fps, texture, specular, rgbd_noise, no_rgbd,
             no_video_frames, depth_format, no_truth_depth, texture_px, room, furniture, marker_size):
     """Write a seeded synthetic scene with ground truth to OUT (layout: `occlusar.synth` module doc)."""
     from ..synth import SynthConfig, generate_scene
@@ -46,6 +49,10 @@ def command(out, seed, n_photos, photo_size, n_frames, video_size, fps, texture,
                       video_frames=not no_video_frames, depth_format=depth_format,
                       truth_depth=not no_truth_depth, marker_size=marker_size, room=room,
                       furniture=furniture)
+    if video_only:
+        from ..synth.handheld import video_only_config
+
+        cfg = video_only_config(cfg)
     s = generate_scene(out, cfg)
     summary("synthetic scene", [("folder", str(s.root)), ("photos", len(s.photos)), ("video frames", s.n_frames),
                                 ("occluded fraction of virtual objects",

@@ -83,3 +83,14 @@ def motion_blur(rgb: np.ndarray, length_px: float, angle_deg: float) -> np.ndarr
         kernel[int(round(np.clip(y, 0, size - 1))), int(round(np.clip(x, 0, size - 1)))] = 1.0
     kernel /= kernel.sum()
     return cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REFLECT)
+
+
+def video_only_config(cfg, blur_fraction: float = 0.1, rotation: int = 270):
+    """`occlusar synth --video-only`: `cfg` (a SynthConfig) as a phone video and nothing else: no photos, no
+    RGB-D, no frame folder; the handheld path with `blur_fraction` of the frames motion-blurred; portrait
+    (a landscape --video-size is turned) stored landscape with a `rotation` display tag, as phones write it."""
+    from dataclasses import replace
+
+    w, h = cfg.video_width, cfg.video_height
+    return replace(cfg, n_photos=0, rgbd=False, video_frames=False, video_path="handheld",
+                   blur_frames=blur_fraction, video_rotation=rotation, video_width=min(w, h), video_height=max(w, h))

@@ -1,0 +1,41 @@
+"""End to end on the generator's video only: reconstruct VIDEO (SfM), then track the same video through the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.faults.conftest import run_cli
+
+
+@pytest.mark.slow
+def test_video_only_reconstruct_then_track(tmp_path):
+    from occlusar.metrics import pose_errors
+    from occlusar.poses_io import read_tum
+    from occlusar.synth import SynthConfig, generate_scene, read_truth
+    from occlusar.synth.handheld import video_only_config
+
+    scene = tmp_path / "scene"
+    generate_scene(scene, video_only_config(SynthConfig(seed=1, n_frames=40, video_width=320, video_height=240,
+                                                        truth_depth=False, texture_px=512)))
+    video, ws = scene / "video.mp4", tmp_path / "ws"
+    run = run_cli("reconstruct", str(video), "-w", str(ws), "--until", "sfm")
+    assert run.returncode == 0, run.stderr
+    rec = json.loads((ws / "keyframes.json").read_text())
+    blurred = set(json.loads((scene / "truth" / "video_blur.json").read_text())["blurred_frames"])
+    keys = [k["frame"] for k in rec["keyframes"]]
+    assert rec["rotation"] == 270 and (rec["width"], rec["height"]) == (240, 320) and rec["frames"] == 40
+    assert len(keys) >= 6 and not blurred & set(keys) and blurred <= set(rec["blurred"])
+    assert all(abs(k["time_s"] - k["frame"] / 30.0) < 1e-3 for k in rec["keyframes"])
+    assert sorted(p.name for p in (ws / "keyframes").iterdir()) == [k["name"] for k in rec["keyframes"]]
+
+    poses = tmp_path / "poses.txt"
+    run = run_cli("track", str(video), "-w", str(ws), "--poses", str(poses))
+    assert run.returncode == 0, run.stderr
+    _, est = read_tum(poses)
+    truth = read_truth(scene)
+    assert len(est) == 40 and all(np.all(np.isfinite(T)) for T in est)  # every frame posed
+    err = pose_errors({i: T for i, T in enumerate(est)}, dict(enumerate(truth.video_world_from_cam)))
+    assert err["median_rotation_error_deg"] < 0.6  # 0.36 at this 240x320 size; 0.05 at 480x640 (docs)
