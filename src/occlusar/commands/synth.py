@@ -36,8 +36,15 @@ from ..console import summary
               "legs, sides the photos see only at grazing angles).")
 @click.option("--marker-size", type=click.FloatRange(0.0), default=0.0, show_default=True,
               help="Side in metres of a printed ArUco marker (DICT_4X4_50, id 0) lying on the floor; 0: none.")
+@click.option("--movers", type=click.IntRange(0), default=0, show_default=True,
+              help="Textured person-sized things walking through the video only (never the photos): even ones "
+              "between the camera and the virtual objects, odd ones behind the front object; in the truth masks.")
+@click.option("--exposure-drift", type=click.FloatRange(0.0, 0.9), default=0.0, show_default=True,
+              help="Smooth per-frame exposure and white-balance gain of the video, at most this far from 1 "
+              "(0.3: +-30 %).")
 def command(out, seed, video_only, n_photos, photo_size, n_frames, video_size, fps, texture, specular, rgbd_noise, no_rgbd,
-            no_video_frames, depth_format, no_truth_depth, texture_px, room, furniture, marker_size):
+            no_video_frames, depth_format, no_truth_depth, texture_px, room, furniture, marker_size, movers,
+            exposure_drift):
     """Write a seeded synthetic scene with ground truth to OUT (layout: `occlusar.synth` module doc)."""
     from ..synth import SynthConfig, generate_scene
 
@@ -48,7 +55,7 @@ def command(out, seed, video_only, n_photos, photo_size, n_frames, video_size, f
                       texture_px=texture_px, rgbd=not no_rgbd, rgbd_noise=rgbd_noise,
                       video_frames=not no_video_frames, depth_format=depth_format,
                       truth_depth=not no_truth_depth, marker_size=marker_size, room=room,
-                      furniture=furniture)
+                      furniture=furniture, movers=movers, exposure_drift=exposure_drift)
     if video_only:
         from ..synth.handheld import video_only_config
 
@@ -57,6 +64,8 @@ def command(out, seed, video_only, n_photos, photo_size, n_frames, video_size, f
     summary("synthetic scene", [("folder", str(s.root)), ("photos", len(s.photos)), ("video frames", s.n_frames),
                                 ("occluded fraction of virtual objects",
                                  f"{s.stats['occluded_fraction_min']:.2f}-{s.stats['occluded_fraction_max']:.2f}"),
+                                *([("frames with a mover in front of a virtual object",
+                                    s.stats.get("frames_mover_in_front", 0))] if movers else []),
                                 ("time", f"{s.wall_s:.1f} s")])
 
 

@@ -14,6 +14,8 @@ Layout written under OUT::
     truth/frame.json                the world frame: up, floor plane (z = 0), units, the printed floor marker if any
     truth/masks/000000.png ...      255 where a virtual pixel is visible after occlusion by the real scene
     truth/depth/000000.npy|png      per video frame true depth (metres)
+    truth/mover_masks/000000.png    with --movers: 255 where a mover hides a virtual object, 128 mover elsewhere
+    truth/movers.json               with --movers or --exposure-drift: the walks, per frame what they hide, gains
     virtual/object_behind.obj, object_front.obj (+ .mtl)   virtual objects in world coordinates
 """
 

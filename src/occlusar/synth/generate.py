@@ -30,6 +30,7 @@ from ..poses_io import read_tum, write_tum
 from .noise import KinectNoise, corrupt_depth
 from .scene import (MARKER_LIFT, ROOM_VIDEO_RADIUS, VIRTUAL, build_scene, build_virtual, marker_mesh, photo_path,
                     scene_geometry, video_path, write_obj_with_mtl)
+from .movers import apply_gain, build_movers, exposure_gains
 from .handheld import blur_plan, motion_blur
 from .textured import TEXTURED_DIR, write_textured_obj
 
@@ -70,6 +71,8 @@ class SynthConfig:
     blur_frames: float = 0.0      # fraction of video frames motion-blurred (synth.handheld); truth/video_blur.json
     video_rotation: int = 0       # display rotation (deg counter-clockwise) of video.mp4; frames and truth as shown
     furniture: bool = False       # thin objects too (shelf, table, chair: 2-4 cm boards and legs, grazing sides)
+    movers: int = 0               # textured person-sized things walking through the video only (synth.movers)
+    exposure_drift: float = 0.0   # per-frame exposure / white-balance gain of the video, at most this far from 1
 
 
 @dataclass(frozen=True)
@@ -164,6 +167,7 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
         marker, marker_corners = marker_mesh(cfg.marker_size)
         meshes.append(marker)
     virtual = build_virtual()
+    movers = build_movers(cfg.seed, cfg.movers, max(64, cfg.texture_px // 4))  # own generator: scene unchanged
     geometry = scene_geometry(meshes)
     truth.mkdir(exist_ok=True)
     with atomic_path(truth / "scene.ply") as tmp:
@@ -190,12 +194,14 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
             renderer.add_mesh(m.name, m.mesh)
         for name, m in virtual.items():
             renderer.add_mesh(name, m)
+        for m in movers:
+            renderer.add_mesh(m.name, m.mesh)
         _add_lights(renderer)
         real = [m.name for m in meshes]
         t_ph = time.perf_counter()
         photos = _write_photos(renderer, out, cfg, Kp, rng, real)
         t_vid = time.perf_counter()
-        stats = _write_video(renderer, out, cfg, Kv, geometry, virtual)
+        stats = _write_video(renderer, out, cfg, Kv, geometry, virtual, movers)
         t_end = time.perf_counter()
     finally:
         renderer.close()
@@ -246,8 +252,9 @@ def _write_depth_png(path: Path, depth: np.ndarray) -> None:
         cv2.imwrite(str(tmp), d)
 
 
-def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: dict) -> dict:
-    """Video (mp4 + frames), per-frame truth depth and occlusion masks, RGB-D TUM folder."""
+def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: dict, movers: list) -> dict:
+    """Video (mp4 + frames), per-frame truth depth and occlusion masks, RGB-D TUM folder; with movers,
+    truth/mover_masks/ and truth/movers.json too (`_mover_truth`)."""
     import cv2
     import trimesh
 
@@ -256,7 +263,9 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
     real_caster = MeshCaster(geometry.vertices, geometry.faces)
     v = trimesh.util.concatenate(list(virtual.values()))
     virtual_caster = MeshCaster(v.vertices, v.faces)
-    real = [n for n in renderer.names if n not in virtual]
+    mover_names = {m.name for m in movers}
+    static = [n for n in renderer.names if n not in virtual and n not in mover_names]
+    gains = exposure_gains(cfg.seed, cfg.n_frames, cfg.exposure_drift)
 
     from ..video_io import VideoWriter
 
@@ -269,20 +278,30 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
              else camera_path(cfg.video_path, n, video_path, cfg.seed, cfg.fps))
     blur = blur_plan(n, cfg.blur_frames, cfg.seed, w)
     times = np.arange(n) / cfg.fps
-    dirs = {k: out / k for k in ("video_frames", "truth/masks", "truth/depth", "rgbd/rgb", "rgbd/depth")}
+    dirs = {k: out / k for k in ("video_frames", "truth/masks", "truth/depth", "rgbd/rgb", "rgbd/depth",
+                                 "truth/mover_masks")}
     for k, d in dirs.items():
         if (k == "video_frames" and not cfg.video_frames or k.startswith("rgbd") and not cfg.rgbd
-                or k == "truth/depth" and not cfg.truth_depth):
+                or k == "truth/depth" and not cfg.truth_depth or k == "truth/mover_masks" and not movers):
             continue
         d.mkdir(parents=True, exist_ok=True)
-    visible_px, occluded_px, rgb_lines, depth_lines, assoc = [], [], [], [], []
+    visible_px, occluded_px, rgb_lines, depth_lines, assoc, mover_rows = [], [], [], [], [], []
     noise_rng = np.random.default_rng(cfg.seed + 1)
     with VideoWriter(out / "video.mp4", cfg.fps, w, h, rotation=cfg.video_rotation) as vw:
         for i, world_from_cam in enumerate(progress(poses, n, "video", "frame")):
             cam_from_world = invert(world_from_cam)
-            rgb, _ = renderer.render(K, cam_from_world, w, h, only=real, light=0.0)
+            s = i / max(n - 1, 1)
+            present = _place_movers(renderer, movers, s)
+            rgb, _ = renderer.render(K, cam_from_world, w, h, only=static + present, light=0.0)
+            rgb = apply_gain(rgb, gains[i]) if cfg.exposure_drift > 0 else rgb
             rays = real_caster.pixel_rays(K, cam_from_world, w, h)    # exact depth at pixel centres (module doc)
             depth, vdepth = real_caster.depth_of_rays(rays, w, h), virtual_caster.depth_of_rays(rays, w, h)
+            if movers:
+                depth, mover_px = _with_movers(depth, vdepth, movers, s, rays, w, h)
+                with atomic_path(dirs["truth/mover_masks"] / f"{i:06d}.png") as tmp:
+                    cv2.imwrite(str(tmp), mover_px)
+                mover_rows.append({"frame": i, "present": present, "hidden_virtual_px": int((mover_px == 255).sum()),
+                                   "mover_px": int((mover_px > 0).sum())})
             if i in blur:
                 rgb = motion_blur(rgb, *blur[i])
             mask = (vdepth > 0) & ((depth == 0) | (vdepth < depth))
@@ -318,6 +337,10 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
         write_json(out / "truth" / "video_blur.json", {
             "blurred_frames": sorted(blur), "length_px_direction_deg": {str(k): v for k, v in blur.items()},
             "rotation": cfg.video_rotation, "convention": "frame indices 0-based as decoded; sizes as shown"})
+    if movers:
+        write_json(out / "truth" / "movers.json", _mover_truth(movers, mover_rows, gains))
+    elif cfg.exposure_drift > 0:
+        write_json(out / "truth" / "movers.json", _mover_truth([], [], gains))
     if cfg.rgbd:
         hdr = "# occlusar synthetic RGB-D sequence (TUM layout); depth PNG uint16 = metres * 5000\n"
         for fname, lines in (("rgb.txt", rgb_lines), ("depth.txt", depth_lines), ("associations.txt", assoc)):
@@ -333,7 +356,46 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
     frac = occ / np.maximum(vis + occ, 1)
     return {"frames": n, "virtual_visible_px_mean": float(vis.mean()) if n else 0.0,
             "occluded_fraction_min": float(frac.min()) if n else 0.0,
-            "occluded_fraction_max": float(frac.max()) if n else 0.0}
+            "occluded_fraction_max": float(frac.max()) if n else 0.0,
+            "frames_mover_in_front": sum(r["hidden_virtual_px"] > 0 for r in mover_rows)}
+
+
+def _place_movers(renderer, movers: list, s: float) -> list[str]:
+    """Pose the movers at time fraction `s`; the names of those present."""
+    present = []
+    for m in movers:
+        T = m.world_from_mover(s)
+        if T is not None:
+            renderer.set_pose(m.name, T)
+            present.append(m.name)
+    return present
+
+
+def _with_movers(depth: np.ndarray, vdepth: np.ndarray, movers: list, s: float, rays, w: int, h: int):
+    """The true depth (H, W) with the movers present at `s`, and the mover image (H, W) uint8: 255 where a
+    mover is the nearest real surface and nearer than a virtual object there (it hides it), 128 where it is
+    the nearest real surface elsewhere, 0 elsewhere."""
+    from ..view.raycast import MeshCaster
+    from .movers import mover_triangles
+
+    tri = mover_triangles(movers, s)
+    out = np.zeros((h, w), np.uint8)
+    if tri is None:
+        return depth, out
+    mdepth = MeshCaster(*tri).depth_of_rays(rays, w, h)
+    nearest = (mdepth > 0) & ((depth == 0) | (mdepth < depth))
+    out[nearest] = 128
+    out[nearest & (vdepth > 0) & (mdepth < vdepth)] = 255
+    return np.where(nearest, mdepth, depth).astype(np.float32), out
+
+
+def _mover_truth(movers: list, rows: list[dict], gains: np.ndarray) -> dict:
+    """truth/movers.json: each mover's walk and size, per frame who is present and what it hides, the gains."""
+    return {"movers": [{"name": m.name, "start_xy": list(m.start), "end_xy": list(m.end), "t0": m.t0, "t1": m.t1,
+                        "bounds": np.asarray(m.mesh.bounds).tolist()} for m in movers],
+            "frames": rows, "exposure_gains": np.round(gains, 5).tolist(),
+            "convention": "mover_masks/*.png: 255 mover nearer than a virtual object (must hide it), 128 mover "
+                          "elsewhere, 0 no mover; t in video time fractions i / (frames - 1)"}
 
 
 @dataclass(frozen=True)
