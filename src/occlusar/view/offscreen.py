@@ -25,8 +25,9 @@ SHADER_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "shaders")
 def _program_cache(pyrender):
     """A pyrender ShaderProgramCache that serves FLAT-pass programs from occlusar's `shaded.*` shaders.
 
-    `lambert` (None = unlit, else (ambient, key)) is read when a program is requested, so the two
-    shadings are two cached programs. Every other pass keeps pyrender's own shaders.
+    `lambert` (None = unlit, else (ambient, key), or a light with a `shader_defines()` dict: world-frame
+    lighting, see `render_rgba`) is read when a program is requested, so each shading is a cached program.
+    Every other pass keeps pyrender's own shaders.
     """
     from pyrender.shader_program import ShaderProgramCache
 
@@ -41,7 +42,9 @@ def _program_cache(pyrender):
             if fragment_shader != "flat.frag":
                 return super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
             defines = dict(defines or {})
-            if self.lambert is not None:
+            if hasattr(self.lambert, "shader_defines"):
+                defines.update(OCCLUSAR_LIT=1, **self.lambert.shader_defines())
+            elif self.lambert is not None:
                 defines.update(OCCLUSAR_LAMBERT=1, OCCLUSAR_AMBIENT=f"{self.lambert[0]:.6f}",
                                OCCLUSAR_KEY=f"{self.lambert[1]:.6f}")
             return self._ours.get_program("shaded.vert", "shaded.frag", None, defines)
@@ -151,11 +154,13 @@ class Renderer:
         sum to 1; None = unlit base colour. The background is transparent black, so after the 4x
         multisample resolve the RGB of a silhouette pixel is colour x coverage and alpha is the
         coverage: blend as `rgb + (1 - a) * frame` (no halo). Depth-mask meshes drawn in the same pass
-        hide what lies behind them and leave (0, 0, 0, 0).
+        hide what lies behind them and leave (0, 0, 0, 0). `lambert` may instead be a world-frame light
+        (an object with `shader_defines()`, e.g. `light.shading.ShaderLight`): ambient SH plus key lights.
         """
         self._setup(K, cam_from_world, width, height, 0.0, znear, zfar)
         self._set_visible(None if only is None else set(only))
-        self._programs.lambert = None if lambert is None else (float(lambert[0]), float(lambert[1]))
+        self._programs.lambert = (lambert if lambert is None or hasattr(lambert, "shader_defines")
+                                  else (float(lambert[0]), float(lambert[1])))
         flags = self.pyrender.RenderFlags.RGBA | self.pyrender.RenderFlags.FLAT
         color, depth = self._r.render(self.scene, flags=flags)
         self._set_visible(None)

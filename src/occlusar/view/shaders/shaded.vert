@@ -21,6 +21,11 @@ uniform mat4 P;
 #ifdef NORMAL_LOC
 out vec3 view_normal;
 #endif
+#ifdef OCCLUSAR_LIT
+out vec3 world_normal;
+out vec3 world_position;
+out vec3 world_eye;
+#endif
 #ifdef TEXCOORD_0_LOC
 out vec2 uv_0;
 #endif
@@ -34,6 +39,16 @@ void main()
     gl_Position = P * VM * vec4(position, 1.0);
 #ifdef NORMAL_LOC
     view_normal = transpose(inverse(mat3(VM))) * normal;
+#endif
+#ifdef OCCLUSAR_LIT
+    mat4 WM = M * inst_m;
+#ifdef NORMAL_LOC
+    world_normal = transpose(inverse(mat3(WM))) * normal;
+#else
+    world_normal = vec3(0.0, 0.0, 1.0);
+#endif
+    world_position = (WM * vec4(position, 1.0)).xyz;
+    world_eye = inverse(V)[3].xyz;
 #endif
 #ifdef TEXCOORD_0_LOC
     uv_0 = texcoord_0;

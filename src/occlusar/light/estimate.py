@@ -1,0 +1,306 @@
+"""Estimate the scene's light from photos of it and its mesh: ambient SH plus a key light, or ambient only.
+
+Observations are surface points seen in the photos: linear radiance (N, 3) (EXIF exposure divided out),
+point (N, 3) and unit normal (N, 3) turned towards the camera, world frame. Their model is
+
+    radiance = albedo x A x (1 + r x max(0, n . l) x V_l(p))      (per channel for A, r)
+
+with the albedo unknown per point. Albedo is taken as shared within small cells of space (`cells`): a
+cell's log albedo is the mean log residual of its points, so what fits the light is how radiance changes
+inside a cell: with the normal (the key's cosine) and across the edges of cast shadows (V_l: shadow rays
+towards l against the mesh). The ambient is fitted as uniform (its SH beyond the constant term left at 0):
+a cell's normals change mostly where one object meets another, whose albedos differ, so a gradient of the
+ambient over the normal is confounded with albedo and came out with the wrong sign on generated scenes; the
+key's ratio is then relative to the ambient on the surfaces its shadows fall on. Textured surfaces vary much more than light does,
+so the fit is robust (Huber weights) and the direction is found by search: a grid over the upper half of
+the sphere, then a local refinement, then, for a lamp, a search along that direction for a position.
+
+A key light is claimed only when cast shadows explain the photos: the same model with V = 1 everywhere
+(any smooth function of the normal, which also fits a flat or frontal light) must fit clearly worse on the
+points the key's shadows darken. The
+absolute level is not observable from radiance alone (a dark room brightly lit looks like a bright room
+dimly lit): it is fixed by assuming the surfaces' mean albedo (`mean_albedo`, photographers' middle grey),
+in luminance; the ambient's colour is taken as neutral and the key's colour relative to it.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .model import KeyLight, SceneLight, luminance
+from .sh import Y00
+
+log = logging.getLogger(__name__)
+
+Visibility = Callable[..., np.ndarray]
+"""(key lights (K), index (M,) of observations or None = all) -> (K, M) fraction of each light seen from
+those observations' points (a shadow ray against the mesh)."""
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    """Options of the light estimate."""
+
+    mean_albedo: float = 0.18
+    """Assumed mean linear albedo of the photographed surfaces (fixes the absolute level)."""
+    cell_fraction: float = 0.04
+    """Albedo cells: cubes of this fraction of the observations' extent (diagonal)."""
+    directions: int = 400
+    """Candidate key directions on the upper half sphere (Fibonacci grid) in the search."""
+    min_gain: float = 0.25
+    """A key light is claimed when, on the points its cast shadows darken, shadows lower the robust residual
+    by at least this fraction..."""
+    min_ratio: float = 0.25
+    """...and its light is at least this fraction of the ambient's (luminance, facing it)."""
+    lamp_gain: float = 0.01
+    """A point light replaces the directional one when it lowers the residual by this fraction more."""
+    size_rad: float = 0.02
+    """Angular radius given to the key light (soft shadow edges); not estimated."""
+    huber: float = 0.15
+    """Huber scale of the log-radiance residuals."""
+    search_points: int = 12000
+    """Observations the direction grid search uses (a random subset; the refinement uses all)."""
+
+
+def cells(points: np.ndarray, fraction: float) -> np.ndarray:
+    """(N,) int cell index of points (N, 3): cubes of `fraction` of the points' bounding-box diagonal."""
+    lo, hi = np.percentile(points, 1, axis=0), np.percentile(points, 99, axis=0)
+    size = max(float(np.linalg.norm(hi - lo)) * fraction, 1e-9)
+    q = np.floor((points - lo) / size).astype(np.int64)
+    _, idx = np.unique(q, axis=0, return_inverse=True)
+    return idx.reshape(-1)
+
+
+def fibonacci_hemisphere(n: int, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(n, 3) unit directions spread evenly over the half sphere around `up` (z up), elevation > 5 degrees."""
+    k = np.arange(n) + 0.5
+    z = np.sin(np.radians(5)) + (1 - np.sin(np.radians(5))) * k / n
+    a = k * 2.399963229728653
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(a), r * np.sin(a), z], 1)
+
+
+class _Fit:
+    """Robust least squares of y = log radiance (N,) with a free offset per cell."""
+
+    def __init__(self, y: np.ndarray, cell: np.ndarray, normals: np.ndarray, huber: float):
+        self.y, self.cell, self.n, self.huber = y, cell, normals, huber
+        self.n_cells = int(cell.max()) + 1 if len(cell) else 0
+        self.w = np.ones(len(y))
+
+    def _demean(self, v: np.ndarray, w: np.ndarray) -> np.ndarray:
+        s = np.bincount(self.cell, v * w, self.n_cells)
+        c = np.bincount(self.cell, w, self.n_cells)
+        return v - (s / np.maximum(c, 1e-12))[self.cell]
+
+    def cost(self, shading: np.ndarray, subset: np.ndarray | None = None) -> float:
+        """Robust cost (mean Huber loss) of a relative shading (N,) > 0, cell offsets eliminated; over
+        `subset` (bool (N,)) of the points only if given."""
+        r = self._demean(self.y - np.log(np.maximum(shading, 1e-6)), self.w)
+        a = np.abs(r) if subset is None else np.abs(r[subset])
+        h = self.huber
+        return float(np.mean(np.where(a < h, 0.5 * a * a, h * (a - 0.5 * h)))) if len(a) else 0.0
+
+    def solve(self, cos_v: np.ndarray, iters: int = 6, g_free: bool = True) -> tuple[float, np.ndarray, float]:
+        """Best key ratio r >= 0 (and, if `g_free`, ambient gradient g (3,)) for the key term cos_v (N,) =
+        max(0, n.l) V: Gauss-Newton on log(1 + g.n + r cos_v) with Huber reweighting. Returns (r, g, cost).
+
+        Sums are element-wise (no BLAS matrix products: those are tiny here, and a threaded BLAS on a busy
+        machine spends far longer waking its threads than multiplying)."""
+        r, g = 1.0, np.zeros(3)
+        self.w = np.ones(len(self.y))
+        n = self.n
+        for _ in range(iters):
+            s = np.maximum(1 + n[:, 0] * g[0] + n[:, 1] * g[1] + n[:, 2] * g[2] + r * cos_v, 1e-3)
+            res = self._demean(self.y - np.log(s), self.w)
+            a = np.abs(res)
+            self.w = np.where(a < self.huber, 1.0, self.huber / np.maximum(a, 1e-12))
+            cols = [cos_v / s] + ([n[:, k] / s for k in range(3)] if g_free else [])
+            Jd = [self._demean(c, self.w) for c in cols]
+            k = len(Jd)
+            A = np.array([[np.sum(self.w * Jd[i] * Jd[j]) for j in range(k)] for i in range(k)]) + 1e-6 * np.eye(k)
+            b = np.array([np.sum(self.w * Jd[i] * res) for i in range(k)])
+            step = np.linalg.solve(A, b)
+            r = float(np.clip(r + step[0], 0.0, 50.0))
+            if g_free:
+                g = g + step[1:]
+                g *= min(1.0, 0.9 / max(float(np.linalg.norm(g)), 1e-12))  # ambient stays positive
+        s = np.maximum(1 + n[:, 0] * g[0] + n[:, 1] * g[1] + n[:, 2] * g[2] + r * cos_v, 1e-3)
+        return r, g, self.cost(s)
+
+
+def _cos(normals: np.ndarray, towards: np.ndarray) -> np.ndarray:
+    return np.clip(np.sum(normals * towards, axis=-1), 0, None)
+
+
+def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray, visibility: Visibility,
+                   cfg: EstimateConfig = EstimateConfig()) -> SceneLight:
+    """The light of observations (radiance (N, 3) linear, points (N, 3), normals (N, 3), world frame, z up).
+
+    `visibility(key)` gives the fraction of a key light seen from each point (shadow rays against the mesh).
+    Returns the SceneLight with `stats`: what was tried and how sure the answer is.
+    """
+    lum = luminance(radiance)
+    keep = lum > 1e-4
+    radiance, points, normals, lum = radiance[keep], points[keep], normals[keep], lum[keep]
+    if len(lum) < 200:
+        raise ValueError(f"only {len(lum)} usable observations")
+    cell = cells(points, cfg.cell_fraction)
+    fit = _Fit(np.log(lum), cell, normals, cfg.huber)
+    centre = np.median(points, axis=0)
+    dirs = fibonacci_hemisphere(cfg.directions)
+    sub = np.random.default_rng(0).permutation(len(lum))[:cfg.search_points]  # the grid search's points
+    fit_s = _Fit(np.log(lum[sub]), cell[sub], normals[sub], cfg.huber)
+
+    # without cast shadows: the best smooth function of the normal (the baseline a key must beat)
+    flat = [(fit_s.solve(_cos(normals[sub], d), iters=3)[2], d) for d in dirs[:: max(1, len(dirs) // 60)]]
+    d0 = min(flat, key=lambda t: t[0])[1]
+    r0, g0, cost0 = fit.solve(_cos(normals, d0))
+    # with cast shadows: search the direction, then refine it
+    scored = []
+    for b in range(0, len(dirs), 25):  # one cast for 25 directions
+        batch = dirs[b:b + 25]
+        vis = visibility([KeyLight("directional", tuple(d), size=0.0) for d in batch], sub)
+        scored += [(fit_s.solve(_cos(normals[sub], d) * v, iters=3, g_free=False)[2], tuple(d))
+                   for d, v in zip(batch, vis)]
+    scored.sort()
+    best = _refine_direction(fit, normals, visibility, [np.array(d) for _, d in scored[:3]])
+    d_best, (r, g, cost) = best
+    # the evidence: on the points the best key's cast shadows darken, how much better do shadows fit?
+    v_best = visibility([KeyLight("directional", tuple(d_best), size=0.0)])[0]
+    cos_best = _cos(normals, d_best)
+    shadowed = (v_best < 0.5) & (cos_best > 0.2)
+    fit.solve(cos_best * v_best, g_free=False)
+    c_with = fit.cost(1 + r * cos_best * v_best, shadowed)
+    c_without = fit.cost(1 + np.sum(normals * g0, axis=1) + r0 * _cos(normals, d0), shadowed)
+    gain = 1 - c_with / max(c_without, 1e-12) if shadowed.sum() >= 50 else 0.0
+    stats = {"observations": int(len(lum)), "cells": int(fit.n_cells), "shadowed_points": int(shadowed.sum()),
+             "cost_without_shadows": round(c_without, 6), "cost_with_shadows": round(c_with, 6),
+             "shadow_gain": round(gain, 4), "key_ratio": round(r, 4), "best_direction": np.round(d_best, 4).tolist(),
+             "direction_spread_deg": _spread_deg(scored, d_best)}
+    claimed = gain >= cfg.min_gain and r >= cfg.min_ratio
+    key = None
+    if claimed:
+        key = KeyLight("directional", tuple(d_best), size=cfg.size_rad)
+        lamp = _try_lamp(fit, normals, points, visibility, d_best, centre, cost, cfg)
+        if lamp is not None:
+            key, (r, g, cost), stats["lamp_gain"] = lamp
+        cos_v = _cos(normals, key.towards(points)) * key.falloff(points) * visibility([key])[0]
+    else:
+        r, cos_v = 0.0, np.zeros(len(lum))
+    g = np.zeros(3)
+    light = _absolute(radiance, normals, cos_v, cell, g, key, cfg, fit.w)
+    confidence = float(np.clip(gain / (3 * cfg.min_gain), 0, 1)) if claimed else 0.0
+    stats.update(key_claimed=bool(claimed), confidence=round(confidence, 3), key_kind=key.kind if key else None,
+                 reason=_reason(claimed, gain, r, cfg))
+    if key is not None:
+        light = SceneLight(light.sh, (KeyLight(key.kind, key.direction, light.keys[0].colour,
+                                               light.keys[0].intensity, key.position, key.reference_distance,
+                                               key.size, round(confidence, 3)),), light.albedo_scale)
+    return SceneLight(light.sh, light.keys, light.albedo_scale, stats).with_relative()
+
+
+def _reason(claimed: bool, gain: float, r: float, cfg: EstimateConfig) -> str:
+    if claimed:
+        return f"cast shadows lower the residual by {100 * gain:.1f} % (key {r:.2f} x ambient)"
+    if gain < cfg.min_gain:
+        return (f"no key light: cast shadows lower the residual by only {100 * gain:.1f} % "
+                f"(< {100 * cfg.min_gain:.0f} %)")
+    return f"no key light: its best fit is only {r:.2f} x the ambient (< {cfg.min_ratio})"
+
+
+def _refine_direction(fit: _Fit, normals, visibility, starts: list[np.ndarray], rounds: int = 3):
+    """Local pattern search of the key direction around each start (steps 4, 2, 1 degrees); the best
+    (direction, (r, g, cost))."""
+    best = None
+    for d in starts:
+        cur = d / np.linalg.norm(d)
+        res = fit.solve(_cos(normals, cur) * visibility([KeyLight("directional", tuple(cur), size=0.0)])[0],
+                        g_free=False)
+        for step in np.radians([4.0, 2.0, 1.0])[:rounds]:
+            improved = True
+            while improved:
+                improved = False
+                u = np.cross(cur, [0, 0, 1.0] if abs(cur[2]) < 0.95 else [1.0, 0, 0])
+                u /= np.linalg.norm(u)
+                v = np.cross(cur, u)
+                cands = [c for c in (cur * np.cos(step) + e * np.sin(step) for e in (u, -u, v, -v)) if c[2] > 0.02]
+                vis = visibility([KeyLight("directional", tuple(c), size=0.0) for c in cands])
+                for cand, vc in zip(cands, vis):
+                    rc = fit.solve(_cos(normals, cand) * vc, g_free=False)
+                    if rc[2] < res[2] - 1e-9:
+                        cur, res, improved = cand, rc, True
+        if best is None or res[2] < best[1][2]:
+            best = (cur, res)
+    return best
+
+
+def _spread_deg(scored: list, d_best: np.ndarray) -> float:
+    """How sharp the direction is: mean angle (deg) to the best of the 10 best-scoring grid directions."""
+    top = np.array([d for _, d in scored[:10]])
+    return round(float(np.degrees(np.mean(np.arccos(np.clip(top @ d_best, -1, 1))))), 2)
+
+
+def _try_lamp(fit: _Fit, normals, points, visibility, d: np.ndarray, centre: np.ndarray, cost_dir: float,
+              cfg: EstimateConfig):
+    """A point light along direction d from the scene centre, at the distance that fits best, if it beats
+    the directional light by `lamp_gain`: (KeyLight, (r, g, cost), gain) or None."""
+    extent = float(np.linalg.norm(np.percentile(points, 95, 0) - np.percentile(points, 5, 0)))
+    best = None
+    top = np.percentile(points[:, 2], 95)
+    for dist in extent * np.array([0.3, 0.45, 0.6, 0.8, 1.0, 1.3, 1.7, 2.2, 3.0]):
+        keys = [KeyLight("point", tuple(dd), position=tuple(centre + dist * dd), reference_distance=float(dist),
+                         size=0.0) for dd in _around(d, np.radians(6)) if (centre + dist * dd)[2] > top]
+        if not keys:
+            continue
+        for key, v in zip(keys, visibility(keys)):
+            res = fit.solve(_cos(normals, key.towards(points)) * key.falloff(points) * v, iters=4, g_free=False)
+            if best is None or res[2] < best[1][2]:
+                best = (key, res)
+    if best is None:
+        return None
+    gain = 1 - best[1][2] / max(cost_dir, 1e-12)
+    if gain < cfg.lamp_gain:
+        return None
+    key = best[0]
+    size = cfg.size_rad * key.reference_distance
+    return KeyLight("point", key.direction, position=key.position, reference_distance=key.reference_distance,
+                    size=size), best[1], round(float(gain), 4)
+
+
+def _around(d: np.ndarray, step: float) -> list[np.ndarray]:
+    """d and four directions `step` radians from it."""
+    u = np.cross(d, [0, 0, 1.0] if abs(d[2]) < 0.95 else [1.0, 0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    return [d] + [d * np.cos(step) + e * np.sin(step) for e in (u, -u, v, -v)]
+
+
+def _absolute(radiance, normals, cos_v, cell, g, key: KeyLight | None, cfg: EstimateConfig, w) -> SceneLight:
+    """Per-channel key ratios with the direction fixed, then the absolute level from the mean albedo."""
+    ratios = np.zeros(3)
+    if key is not None:
+        for c in range(3):
+            fc = _Fit(np.log(np.maximum(radiance[:, c], 1e-5)), cell, normals, cfg.huber)
+            fc.w = w.copy()
+            ratios[c] = fc.solve(cos_v, iters=8, g_free=False)[0]
+    rel_lum = float(luminance(ratios)) if key is not None else 0.0
+    shading = 1 + rel_lum * cos_v  # luminance shading relative to the ambient's mean
+    albedo_times_a = luminance(radiance) / np.maximum(shading, 1e-3)
+    inlier = w > 0.5
+    a = float(np.mean(albedo_times_a[inlier] if inlier.any() else albedo_times_a)) / cfg.mean_albedo
+    sh = np.zeros((9, 3))
+    sh[0] = a / Y00
+    for k, gi in zip((3, 1, 2), g):
+        sh[k] = a * gi / 0.488603
+    keys = ()
+    if key is not None:
+        k_rgb = a * ratios
+        inten = float(k_rgb.max())
+        keys = (KeyLight(key.kind, key.direction, tuple(np.round(k_rgb / max(inten, 1e-12), 4)), inten,
+                         key.position, key.reference_distance, key.size),)
+    return SceneLight(sh, keys, f"mean surface albedo {cfg.mean_albedo} (luminance); ambient colour neutral")
