@@ -1,0 +1,137 @@
+"""How near a thing that is not in the reconstruction is: the contact rule.
+
+A person, a pet or a door stands in the scene. Where the bottom of a foreground blob (along the scene's up
+axis, as the image shows it) rests on a reconstructed surface that faces up (the floor, a table), the thing
+is taken to stand there: a vertical plane through that contact point, facing the camera, gives the depth of
+each of its pixels (its vertical extent). Where no such contact is visible (the blob's bottom leaves the
+region or the image, or what lies below it is not an upward-facing surface), the thing is taken to be in
+front of everything, as phone AR treats people without depth. A virtual pixel is hidden where the thing is
+nearer than the virtual surface.
+
+Pure numpy / OpenCV; depths are z along the optical axis, cameras in COLMAP's pixel convention.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+IN_FRONT = 0.0
+"""Depth of a blob without a visible contact: nearer than anything."""
+NO_MOVER = np.inf
+"""Depth where there is no blob."""
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One foreground blob: its pixel count, whether a contact was found, the contact (3,) world point."""
+
+    pixels: int
+    contact: np.ndarray | None
+    depth_median: float
+
+
+def down_direction(K: np.ndarray, cam_from_world: np.ndarray, up: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(2,) unit image direction of the scene's down (-up) at pinhole pixel `uv` (2,)."""
+    R = cam_from_world[:3, :3]
+    x = np.linalg.solve(K, np.array([uv[0], uv[1], 1.0]))
+    x2 = x + 0.05 * (R @ -np.asarray(up, float))
+    if x2[2] <= 1e-6:
+        return np.array([0.0, 1.0])
+    p2 = (K @ x2)[:2] / (K @ x2)[2]
+    d = p2 - uv
+    n = np.linalg.norm(d)
+    return np.array([0.0, 1.0]) if n < 1e-9 else d / n
+
+
+def _world_points(uv: np.ndarray, z: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> np.ndarray:
+    """World points (N, 3) of pinhole pixels uv (N, 2) at depths z (N,)."""
+    rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(K).T
+    Xc = rays * z[:, None]
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    return (Xc - t) @ R
+
+
+def _faces_up(plate_depth: np.ndarray, pinhole_uv: np.ndarray, y: int, x: int, K, cfw, up, r: int = 3,
+              min_cos: float = 0.75) -> bool:
+    """Whether the plate's surface at region pixel (y, x) faces up (its normal within ~40 deg of `up`)."""
+    h, w = plate_depth.shape
+    ys = [min(max(y + d, 0), h - 1) for d in (-r, r, 0, 0)]
+    xs = [min(max(x + d, 0), w - 1) for d in (0, 0, -r, r)]
+    z = plate_depth[ys, xs]
+    if np.any(z <= 0):
+        return False
+    P = _world_points(pinhole_uv[ys, xs], z, K, cfw)
+    n = np.cross(P[1] - P[0], P[3] - P[2])
+    norm = np.linalg.norm(n)
+    return bool(norm > 0 and abs(n @ up) / norm >= min_cos)
+
+
+def blob_depths(mask: np.ndarray, plate_depth: np.ndarray, pinhole_uv: np.ndarray, K: np.ndarray,
+                cam_from_world: np.ndarray, up, probe_px: tuple[int, int] = (3, 10),
+                min_contact: float = 0.4) -> tuple[np.ndarray, list[Blob]]:
+    """Per-pixel depth (h, w) float32 of the foreground blobs of one region, and the blobs.
+
+    mask: (h, w) bool foreground of the region; plate_depth: (h, w) float32 z of the reconstructed scene
+    there (0 = none); pinhole_uv: (h, w, 2) float64 pinhole pixel coordinates (COLMAP convention) of the
+    region's pixels (the frame's pixels undistorted); K: (3, 3) of that pinhole camera; cam_from_world:
+    (4, 4); up: (3,) the scene's up, world frame. Returns NO_MOVER (inf) off the blobs, IN_FRONT (0) on a
+    blob without a visible contact, else the depth of the contact's vertical plane (module docstring).
+    Probes step `probe_px` pixels beyond each bottom pixel along the image's down; a contact needs at least
+    `min_contact` of the bottom pixels to reach an upward-facing surface.
+    """
+    import cv2
+
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    h, w = mask.shape
+    out = np.full((h, w), NO_MOVER, np.float32)
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    blobs = []
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    centre = -R.T @ t
+    for k in range(1, n):
+        ys, xs = np.nonzero(labels == k)
+        cy, cx = int(np.median(ys)), int(np.median(xs))
+        d = down_direction(K, cam_from_world, up, pinhole_uv[cy, cx])
+        s = xs * d[0] + ys * d[1]
+        bottom = s > s.max() - 3.0
+        contacts = []
+        for y, x in zip(ys[bottom], xs[bottom]):
+            for step in range(probe_px[0], probe_px[1] + 1):
+                qy, qx = int(round(y + step * d[1])), int(round(x + step * d[0]))
+                if not (0 <= qy < h and 0 <= qx < w):
+                    break  # the bottom leaves the region: nothing below it is seen here
+                if mask[qy, qx] or plate_depth[qy, qx] <= 0:
+                    continue
+                if _faces_up(plate_depth, pinhole_uv, qy, qx, K, cam_from_world, up):
+                    contacts.append((qy, qx))
+                break
+        depth = out[ys, xs]
+        contact = None
+        if len(contacts) >= max(1, min_contact * bottom.sum()):
+            q = np.array(contacts)
+            P = _world_points(pinhole_uv[q[:, 0], q[:, 1]], plate_depth[q[:, 0], q[:, 1]], K, cam_from_world)
+            contact = np.median(P, axis=0)
+            normal = centre - contact
+            normal -= (normal @ up) * up  # vertical plane: its normal is horizontal, towards the camera
+            if np.linalg.norm(normal) > 1e-9:
+                nc = R @ (normal / np.linalg.norm(normal))
+                rays = np.c_[pinhole_uv[ys, xs], np.ones(len(ys))] @ np.linalg.inv(K).T
+                denom = rays @ nc
+                z = (nc @ (R @ contact + t)) / np.where(np.abs(denom) > 1e-9, denom, np.nan)
+                depth = np.where(np.isfinite(z) & (z > 0), z, IN_FRONT).astype(np.float32)
+            else:
+                contact = None
+        if contact is None:
+            depth = np.full(len(ys), IN_FRONT, np.float32)
+        out[ys, xs] = depth
+        blobs.append(Blob(len(ys), contact, float(np.median(depth))))
+    return out, blobs
+
+
+def pinhole_grid(x0: int, y0: int, w: int, h: int) -> np.ndarray:
+    """(h, w, 2) float64 pinhole pixel coordinates (COLMAP: centre of pixel (r, c) at (c+0.5, r+0.5)) of the
+    region at (x0, y0) of an undistorted frame."""
+    u, v = np.meshgrid(np.arange(x0, x0 + w) + 0.5, np.arange(y0, y0 + h) + 0.5)
+    return np.stack([u, v], -1)

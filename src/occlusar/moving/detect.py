@@ -1,0 +1,266 @@
+"""What is not the scene: a video frame compared with its background plate (the textured reconstruction).
+
+Pure numpy / OpenCV on one image region. The comparison has to survive what differs between a render of
+the reconstruction and the real frame when nothing moved:
+
+* exposure and white balance (a phone changes them along a video; the texture is an average of photos):
+  a per-channel gain fitted robustly on the pixels that agree (`fit_gain`);
+* a pixel or two of misregistration (tracking, mesh): the frame is compared with the range of the plate
+  over a small window, not with the plate pixel (`range_difference`), and the local structure (a census
+  of signs of grey differences) with the best of the plate's small shifts (`census_difference`);
+* texture seams, specular highlights and noise: a pixel is foreground only where colour and structure both
+  differ (or colour differs very strongly), evidence is pooled over a window, and thin or small blobs are
+  removed (`cleanup`).
+
+`MoverDetector` keeps the state along a video: the previous frame's foreground (a weaker threshold holds a
+region that was foreground, hysteresis in time) and the previous gain (one per frame, fitted over all its
+regions; the start of the next fit, and kept when a mover covers most of the view).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Thresholds of the comparison; lengths in pixels of the region as given (the caller's working scale)."""
+
+    tolerance_px: int = 2
+    """Misregistration the comparison forgives: the plate's min/max over a (2t+1)^2 window."""
+    noise_grey: float = 10.0
+    """Grey levels (0-255) of difference that are never foreground (encoder noise, texture blur)."""
+    strong: float = 3.0
+    """A seed pixel: colour difference beyond the tolerance, in units of the agreeing pixels' noise."""
+    weak: float = 1.5
+    """A pixel joins a seeded region (or keeps last frame's foreground) above this."""
+    very_strong: float = 6.0
+    """Colour alone is enough above this (a flat mover over a flat surface has no structure to differ)."""
+    structure: float = 0.35
+    """Share of census signs that must differ, at the plate's best small shift, besides the colour."""
+    census_deadband: float = 6.0
+    """Grey difference (0-255) below which a census sign is 'equal': flat regions agree whatever the noise."""
+    pool_px: int = 2
+    """Evidence is pooled over a (2p+1)^2 window (majority), before the hysteresis."""
+    min_area: float = 0.004
+    """Foreground blobs smaller than this share of the region are dropped."""
+    open_px: int = 2
+    """Morphological opening radius: removes lines thinner than 2r+1 (seams, silhouettes off by a pixel)."""
+    carry_px: int = 6
+    """Last frame's foreground, dilated by this, may hold the weak threshold (the mover moved a little)."""
+
+
+def _grey(rgb: np.ndarray) -> np.ndarray:
+    return rgb @ np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def fit_gain(frame: np.ndarray, plate: np.ndarray, valid: np.ndarray, start: np.ndarray | None = None,
+             iterations: int = 3) -> tuple[np.ndarray, float, np.ndarray]:
+    """Per-channel photometric gain, frame ~ gain * plate, fitted on the pixels that agree.
+
+    frame, plate: (h, w, 3) float32, 0-255; valid: (h, w) bool, where the plate shows the scene. `start`:
+    the previous frame's gain (3,) (exposure drifts smoothly: its inliers are today's, even where a mover
+    covers most of the view), else the median ratio starts it (robust while less than half the pixels
+    disagree). Each iteration keeps the pixels within 3 robust sigmas (12 to 30 grey levels) in every
+    channel and solves least squares on them. A gain alone, no offset: an offset fitted on a small or
+    low-contrast region trades against the gain and runs away. Returns gain (3,), the residual sigma (grey
+    levels) and the (h, w) bool mask of the agreeing pixels.
+    """
+    f = frame[valid].astype(np.float64)
+    p = plate[valid].astype(np.float64)
+    ok = (f.max(1) < 250) & (f.min(1) > 3) & (p.max(1) < 252) & (p.min(1) > 8)  # saturated or black: no gain
+    agree = np.zeros(valid.shape, bool)
+    if ok.sum() < 50:
+        return (np.ones(3) if start is None else np.asarray(start, float)), 8.0, agree
+    f, p = f[ok], p[ok]
+    gain = np.asarray(start, float).copy() if start is not None else np.median(f / p, axis=0)
+    sigma = 8.0
+    inl = np.ones(len(f), bool)
+    for _ in range(iterations):
+        r = f - gain * p
+        mad = np.median(np.abs(r - np.median(r, 0)), 0) * 1.4826
+        sigma = float(max(np.max(mad), 1.0))
+        # capped: where a mover covers most of the region its residuals must not widen the inlier band
+        cand = np.all(np.abs(r) < min(max(3.0 * sigma, 12.0), 30.0), axis=1)
+        if cand.sum() < 30:
+            break
+        inl = cand
+        gain = (f[inl] * p[inl]).sum(0) / np.maximum((p[inl] ** 2).sum(0), 1e-9)
+    gain = np.clip(gain, 0.3, 3.0)
+    # the noise of the agreeing pixels (not of all: a mover's residuals are not noise)
+    r = f[inl] - gain * p[inl]
+    sigma = float(max(np.max(np.median(np.abs(r - np.median(r, 0)), 0) * 1.4826), 1.0))
+    idx = np.flatnonzero(valid.ravel())[ok]
+    agree.ravel()[idx[inl]] = True
+    return gain, sigma, agree
+
+
+def range_difference(frame: np.ndarray, plate: np.ndarray, tolerance_px: int) -> np.ndarray:
+    """(h, w) float32: per pixel, how far the frame's colour lies outside the plate's range over a window.
+
+    frame, plate: (h, w, 3) float32 (the plate already normalised); the range is each channel's min and max
+    over a (2t+1)^2 window, so a plate off by up to t pixels still contains the frame's value at an edge.
+    The largest channel's distance, 0 inside the range.
+    """
+    import cv2
+
+    k = np.ones((2 * tolerance_px + 1,) * 2, np.uint8)
+    lo, hi = cv2.erode(plate, k), cv2.dilate(plate, k)
+    d = np.maximum(lo - frame, frame - hi)
+    return np.maximum(d.max(-1), 0.0).astype(np.float32)
+
+
+_CENSUS_OFFSETS = [(-2, -2), (-2, 0), (-2, 2), (0, -2), (0, 2), (2, -2), (2, 0), (2, 2)]
+
+
+def _census(grey: np.ndarray, deadband: float) -> np.ndarray:
+    """(8, h, w) int8 ternary census: the sign of grey(x + d) - grey(x) for 8 offsets at 2 px, 0 within
+    `deadband` (edges replicated)."""
+    h, w = grey.shape
+    pad = np.pad(grey, 2, mode="edge")
+    out = np.empty((len(_CENSUS_OFFSETS), h, w), np.int8)
+    for k, (dy, dx) in enumerate(_CENSUS_OFFSETS):
+        d = pad[2 + dy:2 + dy + h, 2 + dx:2 + dx + w] - grey
+        out[k] = np.where(d > deadband, 1, np.where(d < -deadband, -1, 0))
+    return out
+
+
+def census_difference(frame: np.ndarray, plate: np.ndarray, deadband: float, shift_px: int = 1) -> np.ndarray:
+    """(h, w) float32 in [0, 1]: the share of census signs that differ between frame and plate, at the
+    plate's best shift within +-`shift_px` (a pixel of misregistration does not count as structure).
+
+    frame, plate: (h, w, 3) float32 (plate normalised).
+    """
+    cf = _census(_grey(frame), deadband)
+    cp = _census(_grey(plate), deadband)
+    h, w = cf.shape[1:]
+    s = shift_px
+    pad = np.pad(cp, ((0, 0), (s, s), (s, s)), mode="edge")
+    best = np.full((h, w), len(_CENSUS_OFFSETS), np.int16)
+    for dy in range(-s, s + 1):
+        for dx in range(-s, s + 1):
+            sh = pad[:, s + dy:s + dy + h, s + dx:s + dx + w]
+            best = np.minimum(best, (sh != cf).sum(0, dtype=np.int16))
+    return best.astype(np.float32) / len(_CENSUS_OFFSETS)
+
+
+def evidence(frame: np.ndarray, plate: np.ndarray, valid: np.ndarray, cfg: DetectConfig,
+             gains: tuple | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Strong and weak foreground evidence (h, w) bool of a frame region against its plate.
+
+    frame, plate: (h, w, 3) uint8 or float32 RGB; valid: (h, w) bool where the plate shows the scene;
+    gains: (gain (3,), sigma) fitted beforehand (`fit_gain` over the whole frame's regions), else fitted
+    here. Returns (strong, weak, info) with info = {"gain", "sigma", "agree_fraction"}.
+    """
+    import cv2
+
+    f = np.ascontiguousarray(frame, np.float32)
+    p = np.ascontiguousarray(plate, np.float32)
+    if gains is None:
+        gain, sigma, agree = fit_gain(f, p, valid)
+    else:
+        gain, sigma = np.asarray(gains[0], float), float(gains[1])
+        agree = np.zeros(valid.shape, bool)
+    q = (p * gain.astype(np.float32)).astype(np.float32)
+    # a slight blur of both: the texture is resampled from photos, the frame is sharp and noisy
+    f = cv2.GaussianBlur(f, (0, 0), 0.8)
+    q = cv2.GaussianBlur(q, (0, 0), 0.8)
+    col = range_difference(f, q, cfg.tolerance_px) / np.float32(max(sigma, cfg.noise_grey / 3.0))
+    col[col * max(sigma, cfg.noise_grey / 3.0) < cfg.noise_grey] = 0.0
+    struct = census_difference(f, q, cfg.census_deadband)
+    k = 2 * cfg.pool_px + 1
+
+    def pooled(b):
+        return cv2.blur(b.astype(np.float32), (k, k)) > 0.5
+
+    strong = pooled((col > cfg.strong) & (struct > cfg.structure) | (col > cfg.very_strong)) & valid
+    weak = pooled((col > cfg.weak) & (struct > cfg.structure * 0.5) | (col > cfg.strong)) & valid
+    info = {"gain": gain, "sigma": sigma,
+            "agree_fraction": float(agree.sum()) / max(int(valid.sum()), 1)}
+    return strong, weak, info
+
+
+def hysteresis(strong: np.ndarray, weak: np.ndarray, carried: np.ndarray | None = None) -> np.ndarray:
+    """(h, w) bool: the connected regions of `weak | strong` that hold a `strong` pixel, or that overlap
+    `carried` (last frame's foreground, already dilated; there the weak evidence alone holds)."""
+    import cv2
+
+    grow = (weak | strong).astype(np.uint8)
+    n, labels = cv2.connectedComponents(grow, connectivity=8)
+    if n <= 1:
+        return np.zeros(strong.shape, bool)
+    keep = np.zeros(n, bool)
+    keep[np.unique(labels[strong])] = True
+    if carried is not None:
+        keep[np.unique(labels[carried & (grow > 0)])] = True
+    keep[0] = False
+    return keep[labels]
+
+
+def cleanup(mask: np.ndarray, cfg: DetectConfig) -> np.ndarray:
+    """(h, w) bool: `mask` opened (thin lines go), closed, its holes filled, blobs below `min_area` dropped."""
+    import cv2
+
+    m = mask.astype(np.uint8)
+    if cfg.open_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.open_px + 1,) * 2)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7)))
+    n, labels, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    min_px = cfg.min_area * m.size
+    keep = np.zeros(n, bool)
+    keep[1:] = st[1:, cv2.CC_STAT_AREA] >= min_px
+    m = keep[labels].astype(np.uint8)
+    # fill holes: background not connected to the region's border
+    inv = 1 - m
+    n, labels = cv2.connectedComponents(inv, connectivity=4)
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    hole = np.ones(n, bool)
+    hole[border] = False
+    hole[0] = False
+    return (m > 0) | (hole[labels] & (inv > 0))
+
+
+class MoverDetector:
+    """Foreground of image regions per frame, with the state carried along the video (module doc)."""
+
+    def __init__(self, cfg: DetectConfig = DetectConfig()):
+        self.cfg = cfg
+        self.gain: np.ndarray | None = None
+        self.sigma = 8.0
+
+    def fit(self, frames: list[np.ndarray], plates: list[np.ndarray], valids: list[np.ndarray]) -> tuple:
+        """One gain for the frame (one exposure), over all its regions: (gain (3,), sigma, agree fraction).
+
+        frames, plates: (h_i, w_i, 3) per region; valids: (h_i, w_i) bool. Started from the last frame's gain
+        when that fit was trustworthy (a third of the pixels agreed).
+        """
+        f = np.concatenate([np.asarray(x, np.float32).reshape(-1, 3) for x in frames])[:, None]
+        p = np.concatenate([np.asarray(x, np.float32).reshape(-1, 3) for x in plates])[:, None]
+        v = np.concatenate([x.reshape(-1) for x in valids])[:, None]
+        gain, sigma, agree = fit_gain(f, p, v, self.gain)
+        frac = float(agree.sum()) / max(int(v.sum()), 1)
+        if frac > 0.3:
+            self.gain, self.sigma = gain, sigma
+        elif self.gain is not None:  # too few agree (a mover covers the view): keep the last exposure
+            gain, sigma = self.gain, self.sigma
+        return gain, sigma, frac
+
+    def detect(self, frame: np.ndarray, plate: np.ndarray, valid: np.ndarray,
+               previous: np.ndarray | None = None, gains: tuple | None = None) -> tuple[np.ndarray, dict]:
+        """Foreground (h, w) bool of `frame` (h, w, 3) against `plate` (h, w, 3) where `valid` (h, w) bool.
+
+        previous: (h, w) bool, last frame's foreground over the same pixels (None: none); gains: (gain,
+        sigma) of `fit` (None: fitted on this region alone). Returns the mask and the evidence info.
+        """
+        import cv2
+
+        strong, weak, info = evidence(frame, plate, valid, self.cfg, gains)
+        carried = None
+        if previous is not None and previous.any():
+            k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * self.cfg.carry_px + 1,) * 2)
+            carried = cv2.dilate(previous.astype(np.uint8), k) > 0
+        mask = cleanup(hysteresis(strong, weak, carried), self.cfg)
+        return mask, info

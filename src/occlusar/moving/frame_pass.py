@@ -1,0 +1,250 @@
+"""One frame's moving-occluder pass: plate, comparison, contact depth, and the virtual pixels hidden.
+
+Runs after the composite has rendered a frame's virtual patches (premultiplied colour and coverage, frame
+pixels) and before they are blended. Per cluster of virtual objects, a detection region (their rectangle
+plus a margin, and more below, where the feet of whatever stands in front of them are) is compared with
+the background plate; what is not the scene is matted (edges snapped to the frame's edges with a
+colour-guided filter), given a depth by the contact rule (`moving.depth`) and removed from the patches
+where it is nearer than the virtual surface.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..render.composite import Occluded
+from ..render.edge_refine import guided_filter
+from .depth import blob_depths
+from .detect import DetectConfig, MoverDetector
+from .plate import PlateRenderer, Rect
+
+
+@dataclass(frozen=True)
+class MovingConfig:
+    """Where the pass looks and at which scale it compares."""
+
+    margin_px: int = 16
+    """Detection region: the objects' rectangle grown by this many pixels..."""
+    margin_frac: float = 0.25
+    """...or this share of its size, whichever is larger, on every side..."""
+    below_frac: float = 1.0
+    """...and by this share of its height below it (in the image), where a thing in front stands."""
+    scale: int = 2
+    """The comparison runs on every `scale`-th pixel (blobs are large); the matte comes back at full size."""
+    snap_radius_720: float = 6.0
+    """Guided-filter radius (pixels of a 720-line frame) snapping the matte's edges to the frame's."""
+    snap_eps: float = 1e-3
+    detect: DetectConfig = field(default_factory=DetectConfig)
+
+
+def _merge(rects: list[Rect]) -> list[Rect]:
+    """Overlapping rectangles merged into their unions until none overlap."""
+    rects = list(rects)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(rects)):
+            for j in range(i + 1, len(rects)):
+                a, b = rects[i], rects[j]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    rects[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    del rects[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return rects
+
+
+def detection_regions(rects: list[Rect | None], width: int, height: int, cfg: MovingConfig) -> list[Rect]:
+    """Detection regions (merged, clipped to width x height) around the objects' image rectangles."""
+    out = []
+    for r in rects:
+        if r is None:
+            continue
+        x0, y0, x1, y1 = r
+        m = max(cfg.margin_px, int(cfg.margin_frac * max(x1 - x0, y1 - y0)))
+        below = int(cfg.below_frac * (y1 - y0))
+        out.append((max(x0 - m, 0), max(y0 - m, 0), min(x1 + m, width), min(y1 + m + below, height)))
+    q = max(1, cfg.scale)  # corners on the working scale's grid
+    out = [(x0 // q * q, y0 // q * q, x1 // q * q, y1 // q * q) for x0, y0, x1, y1 in _merge(out)]
+    return [r for r in out if r[2] - r[0] >= 4 * q and r[3] - r[1] >= 4 * q]
+
+
+@dataclass
+class FrameMoving:
+    """What the pass found in one frame: the full-frame matte (H, W) uint8 and the counts."""
+
+    matte: np.ndarray
+    hidden_px: int = 0
+    foreground_px: int = 0
+    region_px: int = 0
+    seconds: float = 0.0
+
+
+class MovingOccluders:
+    """The pass along one video (state: last frame's foreground, the photometric gains).
+
+    renderer: the compositor's offscreen Renderer; mesh: the scene mesh with appearance (world frame);
+    occ: the compositor's `OcclusionRenderer` (its pinhole camera, object rectangles and virtual meshes);
+    frame_size: (W, H) of the video; warp: its `render.distortion.LensWarp` or None; up: (3,) the scene's
+    up, world frame.
+    """
+
+    def __init__(self, renderer, mesh, occ, frame_size: tuple[int, int], warp=None, up=(0.0, 0.0, 1.0),
+                 cfg: MovingConfig = MovingConfig()):
+        self.renderer, self.occ, self.warp, self.cfg = renderer, occ, warp, cfg
+        self.width, self.height = int(frame_size[0]), int(frame_size[1])
+        self.up = np.asarray(up, float)
+        self.plate = PlateRenderer(renderer, mesh, occ.K, occ.width, occ.height, occ.znear, occ.zfar)
+        self.detector = MoverDetector(cfg.detect)
+        self.previous = np.zeros((self.height, self.width), bool)
+
+    def _plate(self, rect: Rect, cam_from_world: np.ndarray, rgb: np.ndarray):
+        """A region's frame crop and plate at the working scale, or None when it leaves the frame.
+
+        Returns (frame rect (full-size pixels, sides multiples of `scale`), frame crop (full size), then at
+        the working scale: frame, plate colour, plate depth, pinhole uv (h, w, 2) of the pixels' centres in
+        full-size pinhole pixels).
+        """
+        import cv2
+
+        s = self.cfg.scale
+        if self.warp is None:  # no lens: the plate is drawn at the working scale directly
+            x0, y0, x1, y1 = rect
+            K = self.occ.K.copy()
+            K[:2] /= s
+            w, h = (x1 - x0) // s, (y1 - y0) // s
+            plate, depth = self.plate.render(cam_from_world, (x0 // s, y0 // s, x0 // s + w, y0 // s + h), K)
+            fr = (x0, y0, x0 + w * s, y0 + h * s)
+            u, v = np.meshgrid(x0 + (np.arange(w) + 0.5) * s, y0 + (np.arange(h) + 0.5) * s)
+            uv = np.stack([u, v], -1)
+        else:
+            plate, depth = self.plate.render(cam_from_world, rect)
+            q = self.warp.warp(Occluded(rect, plate, ((depth > 0) * 255).astype(np.uint8), []))
+            if q is None:
+                return None
+            fx0, fy0, fx1, fy1 = q.roi
+            w, h = (fx1 - fx0) // s, (fy1 - fy0) // s
+            if w < 4 or h < 4:
+                return None
+            fr = (fx0, fy0, fx0 + w * s, fy0 + h * s)
+            m = self.warp.map[fy0:fy0 + h * s, fx0:fx0 + w * s]
+            d = cv2.remap(depth, m[..., 0] - np.float32(rect[0]), m[..., 1] - np.float32(rect[1]), cv2.INTER_NEAREST,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            d[q.alpha[:h * s, :w * s] < 255] = 0  # a plate pixel mixing scene and nothing is no clean background
+            plate = cv2.resize(q.rgb[:h * s, :w * s], (w, h), interpolation=cv2.INTER_AREA)
+            depth = d[s // 2::s, s // 2::s][:h, :w]
+            # canvas pixel coordinates (OpenCV) of the frame pixels -> the pinhole's COLMAP convention
+            uv = m[s // 2::s, s // 2::s][:h, :w].astype(np.float64) + 0.5
+            uv += self.warp.offset  # the canvas is the pinhole image shifted by `offset`
+        x0, y0, x1, y1 = fr
+        crop = rgb[y0:y1, x0:x1]
+        small = cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA) if s > 1 else crop
+        return fr, crop, small, plate, depth, uv
+
+    def _virtual_depth(self, rect: Rect, frame_rect: Rect, cam_from_world: np.ndarray) -> np.ndarray:
+        """Depth (h, w) float32 of the virtual objects alone in the frame rectangle (0 = none)."""
+        import cv2
+
+        K = self.occ.K.copy()
+        if self.warp is None:
+            x0, y0, x1, y1 = frame_rect
+        else:
+            x0, y0, x1, y1 = rect
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        z = self.renderer.render_depth(K, cam_from_world, x1 - x0, y1 - y0, only=self.occ.names,
+                                       znear=self.occ.znear, zfar=self.occ.zfar)
+        if self.warp is None:
+            return z
+        fx0, fy0, fx1, fy1 = frame_rect
+        m = self.warp.map[fy0:fy1, fx0:fx1]
+        return cv2.remap(z, m[..., 0] - np.float32(x0), m[..., 1] - np.float32(y0), cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def _matte(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """(h, w) float32 in [0, 1]: the binary mask with its edges snapped to the frame's (guided filter)."""
+        import cv2
+
+        r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
+        q = np.clip(guided_filter(frame.astype(np.float32) / 255.0, mask.astype(np.float32), r, self.cfg.snap_eps),
+                    0.0, 1.0)
+        k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+        inner = cv2.erode(mask.astype(np.uint8), k) > 0
+        outer = cv2.dilate(mask.astype(np.uint8), k) > 0
+        q[inner] = 1.0
+        q[~outer] = 0.0
+        return q
+
+    def __call__(self, rgb: np.ndarray, cam_from_world: np.ndarray, patches: list[Occluded]
+                 ) -> tuple[list[Occluded], FrameMoving]:
+        """The patches (frame pixels) with the virtual pixels that a nearer moving thing covers removed.
+
+        rgb: (H, W, 3) uint8 frame; patches: the frame's `Occluded` patches in frame pixels. Returns new
+        patches (the inputs are not changed) and what was found.
+        """
+        import cv2
+
+        t0 = time.perf_counter()
+        s = self.cfg.scale
+        out = FrameMoving(np.zeros((self.height, self.width), np.uint8))
+        fg_full = np.zeros((self.height, self.width), bool)
+        hide_full = np.zeros((self.height, self.width), np.float32)
+        regions = detection_regions(self.occ.object_rects(cam_from_world), self.occ.width, self.occ.height,
+                                    self.cfg)
+        items = [(rect, got) for rect in regions if (got := self._plate(rect, cam_from_world, rgb)) is not None]
+        if not items:
+            self.previous = fg_full
+            return list(patches), out
+        gains = self.detector.fit([g[2] for _, g in items], [g[3] for _, g in items], [g[4] > 0 for _, g in items])
+        r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
+        k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+        for rect, ((fx0, fy0, fx1, fy1), crop, small, plate, depth, uv) in items:
+            out.region_px += crop.shape[0] * crop.shape[1]
+            prev = self.previous[fy0:fy1, fx0:fx1][s // 2::s, s // 2::s][:small.shape[0], :small.shape[1]]
+            mask, _ = self.detector.detect(small, plate, depth > 0, prev, gains[:2])
+            if not mask.any():
+                continue
+            z_small, blobs = blob_depths(mask, depth, uv, self.occ.K, cam_from_world, self.up,
+                                         probe_px=(max(1, 3 // s), max(2, 10 // s)))
+            full = (fy1 - fy0, fx1 - fx0)
+            if s > 1:
+                mask = cv2.resize(mask.astype(np.float32), full[::-1], interpolation=cv2.INTER_LINEAR) > 0.5
+                z = cv2.resize(np.where(np.isfinite(z_small), z_small, 1e30).astype(np.float32), full[::-1],
+                               interpolation=cv2.INTER_NEAREST)
+            else:
+                z = np.where(np.isfinite(z_small), z_small, 1e30).astype(np.float32)
+            fg_full[fy0:fy1, fx0:fx1] |= mask
+            matte = self._matte(crop, mask)
+            # the matte reaches a little beyond the mask: the nearest blob's depth holds there too (min filter)
+            z = cv2.erode(z, k)
+            near = z <= 0.0  # no visible contact: in front of everything
+            if any(b.contact is not None for b in blobs):
+                zv = self._virtual_depth(rect, (fx0, fy0, fx1, fy1), cam_from_world)
+                near |= (zv > 0) & (z < zv)
+            hide_full[fy0:fy1, fx0:fx1] = np.maximum(hide_full[fy0:fy1, fx0:fx1], matte * near)
+            out.matte[fy0:fy1, fx0:fx1] = np.maximum(out.matte[fy0:fy1, fx0:fx1],
+                                                     np.rint(matte * 255).astype(np.uint8))
+        self.previous = fg_full
+        out.foreground_px = int(fg_full.sum())
+        new = []
+        for p in patches:
+            x0, y0, x1, y1 = p.roi
+            h = hide_full[y0:y1, x0:x1]
+            if not h.any():
+                new.append(p)
+                continue
+            keep = 1.0 - h
+            alpha = np.rint(p.alpha * keep).astype(np.uint8)
+            col = np.rint(p.rgb * keep[..., None]).astype(np.uint8)
+            out.hidden_px += int(((p.alpha >= 128) & (alpha < 128)).sum())
+            new.append(Occluded(p.roi, col, alpha, p.in_view, p.render_s))
+        out.seconds = time.perf_counter() - t0
+        return new, out
+
+    def close(self) -> None:
+        self.plate.close()

@@ -1,0 +1,70 @@
+"""The contact rule on a synthetic floor: a blob standing on it gets the depth of its vertical plane."""
+
+import numpy as np
+
+from occlusar.geometry import invert, world_from_cam_looking_at
+from occlusar.moving.depth import IN_FRONT, NO_MOVER, blob_depths, down_direction, pinhole_grid
+
+W, H = 160, 120
+K = np.array([[120.0, 0, W / 2], [0, 120.0, H / 2], [0, 0, 1]])
+CFW = invert(world_from_cam_looking_at(np.array([0.0, -3.0, 1.2]), np.array([0.0, 0.0, 0.6])))
+
+
+def _floor_depth():
+    """z of the floor (world z = 0) at every pixel centre, 0 above the horizon."""
+    uv = pinhole_grid(0, 0, W, H).reshape(-1, 2)
+    rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(K).T
+    R, t = CFW[:3, :3], CFW[:3, 3]
+    C = -R.T @ t
+    d_world = rays @ R  # rows: R^T r
+    s = -C[2] / d_world[:, 2]
+    return np.where(s > 0, s, 0).reshape(H, W).astype(np.float32)  # rays have z = 1 in the camera: s is z
+
+
+def _project(X):
+    Xc = CFW[:3, :3] @ X + CFW[:3, 3]
+    return (K @ Xc)[:2] / Xc[2], Xc[2]
+
+
+def test_down_is_down_for_an_upright_camera():
+    d = down_direction(K, CFW, np.array([0, 0, 1.0]), np.array([W / 2, H / 2]))
+    assert d[1] > 0.99
+
+
+def test_a_blob_standing_on_the_floor_gets_its_contact_depth():
+    floor = _floor_depth()
+    foot, z_foot = _project(np.array([0.0, 0.0, 0.0]))  # a thing standing at the world origin
+    head, _ = _project(np.array([0.0, 0.0, 1.0]))
+    mask = np.zeros((H, W), bool)
+    x0, x1 = int(foot[0]) - 8, int(foot[0]) + 8
+    mask[int(head[1]):int(foot[1]), x0:x1] = True
+    depth = floor.copy()
+    depth[mask] = 0.0  # the reconstruction knows no thing there: under the blob the plate shows the floor behind
+    z, blobs = blob_depths(mask, np.where(mask, floor, depth), pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1])
+    assert len(blobs) == 1 and blobs[0].contact is not None
+    assert abs(blobs[0].contact[2]) < 0.05 and np.linalg.norm(blobs[0].contact[:2]) < 0.1
+    # each pixel at the depth of the vertical plane through the contact facing the camera (here y = 0)
+    ys, xs = np.nonzero(mask)
+    rays = np.c_[xs + 0.5, ys + 0.5, np.ones(len(xs))] @ np.linalg.inv(K).T
+    R, t = CFW[:3, :3], CFW[:3, 3]
+    C = -R.T @ t
+    expected = -C[1] / (rays @ R)[:, 1]  # ray C + z R^T r meets y = 0
+    assert np.all(np.abs(z[mask] - expected) < 0.03 * expected)
+    assert abs(np.median(z[mask]) - z_foot) < 0.1 * z_foot
+    assert np.all(z[~mask] == NO_MOVER)
+
+
+def test_a_blob_without_visible_contact_is_in_front():
+    floor = _floor_depth()
+    mask = np.zeros((H, W), bool)
+    mask[60:, 40:70] = True  # its bottom leaves the image
+    z, blobs = blob_depths(mask, floor, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1])
+    assert blobs[0].contact is None and np.all(z[mask] == IN_FRONT)
+
+
+def test_a_blob_above_a_wall_is_in_front():
+    mask = np.zeros((H, W), bool)
+    mask[20:50, 40:70] = True
+    wall = np.full((H, W), 3.0, np.float32)  # a fronto-parallel wall below it: no upward-facing contact
+    z, blobs = blob_depths(mask, wall, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1])
+    assert blobs[0].contact is None and np.all(z[mask] == IN_FRONT)

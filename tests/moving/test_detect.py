@@ -1,0 +1,94 @@
+"""The comparison of a frame with its background plate, on synthetic arrays."""
+
+import cv2
+import numpy as np
+
+from occlusar.moving.detect import (DetectConfig, MoverDetector, census_difference, cleanup, fit_gain, hysteresis,
+                                    range_difference)
+
+
+def _texture(seed, h=120, w=160):
+    rng = np.random.default_rng(seed)
+    img = np.zeros((h, w, 3), np.float32)
+    for k in (4, 8, 16, 32):
+        img += cv2.resize(rng.normal(0, 1, (k, k, 3)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+    return np.clip(120 + 25 * img, 10, 240).astype(np.float32)
+
+
+def _frame(plate, gain=(1.0, 1.0, 1.0), shift=(0, 0), noise=2.0, seed=0):
+    f = np.roll(plate, shift, axis=(0, 1)) * np.float32(gain)
+    f += np.random.default_rng(seed).normal(0, noise, f.shape).astype(np.float32)
+    return np.clip(f, 0, 255).astype(np.uint8)
+
+
+def test_fit_gain_recovers_exposure_with_40_percent_covered():
+    plate = _texture(0)
+    frame = _frame(plate, (1.25, 0.8, 1.1)).astype(np.float32)
+    frame[20:100, 10:90] = _texture(1)[20:100, 10:90]  # a mover over 40 % of the region
+    gain, sigma, agree = fit_gain(frame, plate, np.ones(plate.shape[:2], bool))
+    assert np.allclose(gain, [1.25, 0.8, 1.1], atol=0.02)
+    assert sigma < 5 and agree[:, 100:].mean() > 0.9 and agree[30:90, 20:80].mean() < 0.2
+
+
+def test_fit_gain_from_the_last_frame_holds_when_a_mover_covers_most():
+    plate = _texture(0)
+    frame = _frame(plate, (0.75, 0.75, 0.75)).astype(np.float32)
+    frame[:, :110] = _texture(2)[:, :110]  # 70 % covered: a median ratio alone would follow the mover
+    gain, _, _ = fit_gain(frame, plate, np.ones(plate.shape[:2], bool), start=np.array([0.76, 0.74, 0.75]))
+    assert np.allclose(gain, 0.75, atol=0.02)
+
+
+def test_range_and_census_differences_forgive_a_pixel_of_misregistration():
+    plate = _texture(0)
+    shifted = np.roll(plate, (1, -1), axis=(0, 1))
+    inner = (slice(3, -3), slice(3, -3))  # np.roll wraps the border around
+    assert np.percentile(range_difference(shifted, plate, 1)[inner], 99) < 1.0
+    assert np.percentile(census_difference(shifted, plate, 6.0)[inner], 99) <= 0.25
+    other = _texture(5)
+    assert np.median(census_difference(other, plate, 6.0)) > 0.4
+
+
+def test_no_mover_under_exposure_change_noise_and_misregistration():
+    plate = _texture(0)
+    frame = _frame(plate, (1.3, 1.2, 0.75), shift=(1, 1), noise=3.0)
+    mask, info = MoverDetector().detect(frame, plate.astype(np.uint8), np.ones(plate.shape[:2], bool))
+    assert mask.mean() < 0.005
+
+
+def test_a_textured_mover_is_found_whole():
+    plate = _texture(0)
+    frame = _frame(plate, (0.9, 1.0, 1.1))
+    truth = np.zeros(plate.shape[:2], bool)
+    truth[30:110, 50:95] = True
+    frame[truth] = _texture(3)[truth].astype(np.uint8)
+    mask, _ = MoverDetector().detect(frame, plate.astype(np.uint8), np.ones(plate.shape[:2], bool))
+    iou = (mask & truth).sum() / (mask | truth).sum()
+    assert iou > 0.9
+
+
+def test_a_flat_mover_over_a_flat_wall_is_found_by_colour_alone():
+    plate = np.full((80, 80, 3), 150, np.float32)
+    frame = _frame(plate, noise=1.0)
+    frame[20:70, 30:50] = (60, 90, 200)
+    mask, _ = MoverDetector().detect(frame, plate.astype(np.uint8), np.ones((80, 80), bool))
+    assert mask[25:65, 33:47].all() and not mask[:, :25].any()
+
+
+def test_hysteresis_keeps_seeded_and_carried_regions_only():
+    weak = np.zeros((40, 40), bool)
+    weak[5:15, 5:15] = weak[25:35, 25:35] = weak[5:15, 25:35] = True
+    strong = np.zeros_like(weak)
+    strong[8, 8] = True
+    carried = np.zeros_like(weak)
+    carried[30, 30] = True
+    out = hysteresis(strong, weak, carried)
+    assert out[5:15, 5:15].all() and out[25:35, 25:35].all() and not out[5:15, 25:35].any()
+
+
+def test_cleanup_drops_thin_lines_and_fills_holes():
+    m = np.zeros((100, 100), bool)
+    m[20:80, 20:60] = True
+    m[40:50, 30:40] = False  # a hole
+    m[90, :] = True  # a one-pixel line (a seam)
+    out = cleanup(m, DetectConfig())
+    assert out[40:50, 30:40].all() and not out[90].any() and out[25:75, 25:55].all()

@@ -1,0 +1,50 @@
+"""The plate's mesh: appearance checks (one line each) and the chunks that partition it."""
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from occlusar.errors import InputError
+from occlusar.moving.plate import has_appearance, load_appearance_mesh, split_textured
+
+
+def _textured_obj(folder, with_texture=True):
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "scene.mtl").write_text("newmtl page0\nKd 1 1 1\nmap_Kd scene_0.jpg\n")
+    (folder / "scene.obj").write_text("mtllib scene.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n"
+                                      "usemtl page0\nf 1/1 2/2 3/3\n")
+    if with_texture:
+        Image.fromarray(np.random.default_rng(0).integers(0, 255, (8, 8, 3), np.uint8)).save(folder / "scene_0.jpg")
+    return folder / "scene.obj"
+
+
+def test_a_textured_obj_loads_with_its_appearance(tmp_path):
+    mesh = load_appearance_mesh(_textured_obj(tmp_path / "ok"))
+    assert has_appearance(mesh)
+
+
+def test_a_missing_texture_is_one_line_naming_it(tmp_path):
+    with pytest.raises(InputError, match=r"texture .*scene_0.jpg named by .*scene.mtl is missing"):
+        load_appearance_mesh(_textured_obj(tmp_path / "bad", with_texture=False))
+
+
+def test_a_mesh_without_appearance_is_one_line(tmp_path):
+    m = trimesh.creation.box()
+    m.export(tmp_path / "plain.ply")
+    with pytest.raises(InputError, match="has no appearance"):
+        load_appearance_mesh(tmp_path / "plain.ply")
+    m.visual.vertex_colors = np.random.default_rng(0).integers(0, 255, (len(m.vertices), 4), np.uint8)
+    m.export(tmp_path / "coloured.ply")
+    assert has_appearance(load_appearance_mesh(tmp_path / "coloured.ply"))
+
+
+def test_chunks_partition_the_faces_and_keep_the_visuals():
+    m = trimesh.creation.icosphere(subdivisions=4)
+    m.visual.vertex_colors = np.random.default_rng(1).integers(0, 255, (len(m.vertices), 4), np.uint8)
+    chunks = split_textured(m, max_faces=500)
+    assert len(chunks) > 5 and all(len(c.faces) <= 500 for c, _ in chunks)
+    assert sum(len(c.faces) for c, _ in chunks) == len(m.faces)
+    assert all(has_appearance(c) for c, _ in chunks)
+    for c, box in chunks:
+        assert np.all(c.vertices >= box.min(0) - 1e-9) and np.all(c.vertices <= box.max(0) + 1e-9)
