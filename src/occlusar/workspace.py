@@ -296,9 +296,17 @@ class Workspace:
             write_json(self.manifest_path, m)
         self._manifest = m
 
-    def _set_stage(self, name: str, rec: dict) -> StageRecord:
+    def _set_stage(self, name: str, rec: dict, merge: tuple[str, ...] = ()) -> StageRecord:
         rec = json.loads(json.dumps(rec, default=_default))
-        self._update_manifest(lambda m: m["stages"].__setitem__(name, rec))
+
+        def put(m: dict) -> None:
+            on_disk = (m["stages"].get(name) or {}).get("stats") or {}
+            for key in merge:
+                mine = list(rec["stats"].get(key) or [])
+                rec["stats"][key] = mine + [v for v in on_disk.get(key) or [] if v not in mine]
+            m["stages"][name] = rec
+
+        self._update_manifest(put)
         return StageRecord(**rec)
 
     def reload(self) -> None:
@@ -352,7 +360,8 @@ class Workspace:
         return rec
 
     @contextlib.contextmanager
-    def run_stage(self, name: str, cfg: Any, inputs: Mapping, force: bool = False) -> Iterator["StageRun"]:
+    def run_stage(self, name: str, cfg: Any, inputs: Mapping, force: bool = False,
+                  merge_stats: Iterable[str] = ()) -> Iterator["StageRun"]:
         """The one stage protocol: skip, or record running -> done (outputs, stats, time) | failed.
 
         Yields a StageRun. When the stage is done with the same config and inputs and its recorded outputs
@@ -361,6 +370,10 @@ class Workspace:
         done), the body does the work and sets `run.outputs` (paths, absolute or relative to the root) and
         `run.stats`; on a normal exit the stage is recorded "done", on any exception "failed" with a
         one-line reason, and the exception propagates.
+
+        `merge_stats`: keys of `run.stats` holding lists that runs of the stage add to (several may run at
+        once: composites of one workspace): when recorded done, each is joined with the list of the record
+        on disk at that moment, under the manifest lock, so that a run finishing later keeps the others'.
         """
         config = config_dict(cfg)
         inputs = json.loads(json.dumps(dict(inputs), default=_default))
@@ -378,7 +391,7 @@ class Workspace:
             run.record = self._set_stage(name, asdict(StageRecord(
                 status="done", config=config, inputs=inputs, outputs=_relative(dict(run.outputs), self.root),
                 stats=dict(run.stats), wall_s=round(time.perf_counter() - t0, 3), started=started,
-                versions=library_versions())))
+                versions=library_versions())), merge=tuple(merge_stats))
         except BaseException as e:
             self._set_stage(name, asdict(StageRecord(
                 status="failed", config=config, inputs=inputs, started=started, error=one_line_reason(e),
