@@ -37,7 +37,7 @@ import numpy as np
 from ..atomic import atomic_path, write_json
 from ..errors import InputError, StageFailed
 from ..geometry import umeyama
-from ..workspace import Workspace, fingerprint_files
+from ..workspace import Workspace, config_dict, fingerprint_files
 from . import colmap_adapter as colmap
 
 log = logging.getLogger(__name__)
@@ -61,6 +61,9 @@ class AlignConfig:
     """gcp: control point positions (text `name x y z` or MicMac DicoAppuisFlottant XML)."""
     gcp_pixels: str | None = None
     """gcp: their pixel measures (text `photo point u v` or MicMac SetOfMesureAppuisFlottants XML)."""
+    known_distance: tuple[float, ...] | None = None
+    """Any mode: (ax, ay, az, bx, by, bz, metres), two points in SfM's frame and the distance between them in
+    metres: the frame found by the mode is then scaled about its origin so that they lie that far apart."""
 
 
 @dataclass(frozen=True)
@@ -206,10 +209,12 @@ def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> Align
     if cfg.mode not in _ESTIMATORS:
         raise InputError(f"unknown alignment mode {cfg.mode!r}; choose one of {', '.join(_ESTIMATORS)}")
     mapped = ws.output("mapping", "sparse", "alignment")
-    with ws.run_stage(STAGE, cfg, _inputs(ws, cfg), force=force) as st:
+    with ws.run_stage(STAGE, _recorded_config(cfg), _inputs(ws, cfg), force=force) as st:
         if st.skipped:
             return AlignResult(ws.path(st.record.outputs["sparse"]), read_scene_frame(ws), skipped=True)
         frame = _ESTIMATORS[cfg.mode](colmap.read_model(mapped), cfg, ws)
+        if cfg.known_distance is not None:
+            frame = with_known_distance(frame, cfg.known_distance)
         s, R, t = split_similarity(frame.scene_from_sfm)
         with atomic_path(ws.sparse_scene_dir) as tmp:
             colmap.transform_model(mapped, tmp, s, R, t)
@@ -218,6 +223,47 @@ def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> Align
         st.outputs = {"sparse": ws.sparse_scene_dir, "scene_frame": ws.scene_frame_path}
         st.stats = {"source": frame.source, "scale": frame.scale, **frame.stats}
     return AlignResult(ws.sparse_scene_dir, frame)
+
+
+def _recorded_config(cfg: AlignConfig) -> dict:
+    """The config as the manifest records it: without `known_distance` when it is not given, so workspaces
+    aligned before the option existed keep their config hash (and their dense stages)."""
+    d = config_dict(cfg)
+    if cfg.known_distance is None:
+        d.pop("known_distance")
+    return d
+
+
+def recorded_align_config(ws: Workspace) -> AlignConfig | None:
+    """The AlignConfig of the workspace's last alignment run (None without one)."""
+    rec = ws.stage(STAGE)
+    if rec is None:
+        return None
+    d = dict(rec.config)
+    if d.get("known_distance") is not None:
+        d["known_distance"] = tuple(float(v) for v in d["known_distance"])
+    return AlignConfig(**{k: v for k, v in d.items() if k in AlignConfig.__dataclass_fields__})
+
+
+def with_known_distance(frame: SceneFrame, known: tuple[float, ...]) -> SceneFrame:
+    """`frame` scaled about the scene origin so that the SfM points a, b of `known` (ax, ay, az, bx, by, bz,
+    metres) lie `metres` apart: scene_from_sfm' = diag(k, k, k, 1) @ scene_from_sfm. The origin, the axes
+    and the floor (z = 0) stay; only the units become metres."""
+    vals = np.asarray(known, dtype=np.float64).reshape(-1)
+    if vals.shape != (7,) or not np.all(np.isfinite(vals)) or not vals[6] > 0:
+        raise InputError(f"known distance: expected two points and a positive distance in metres, got {known!r}")
+    T = np.asarray(frame.scene_from_sfm, np.float64)
+    a, b = (T[:3, :3] @ vals[i:i + 3] + T[:3, 3] for i in (0, 3))
+    d = float(np.linalg.norm(a - b))
+    if not d > 1e-12:
+        raise InputError("known distance: the two points are the same point")
+    k = float(vals[6]) / d
+    S = np.diag([k, k, k, 1.0])
+    stats = {**frame.stats, "units": "metres", "scale_source": "known distance",
+             "known_distance_m": float(vals[6]), "known_distance_units_before": d,
+             "frame_scale_before": frame.scale}
+    log.info("known distance: %.6g units -> %.6g m (scale x%.6g)", d, vals[6], k)
+    return SceneFrame(S @ T, frame.scale * k, frame.source, stats)
 
 
 def read_scene_frame(ws: Workspace) -> SceneFrame:

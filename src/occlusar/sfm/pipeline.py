@@ -58,10 +58,17 @@ class SfmConfig:
     gcp_pixels: str | None = None
     keyframes: KeyframeConfig | None = None
     """Set for a video: its keyframes (sfm/video_frames.py) are the photos, with one camera for all."""
+    known_distance: tuple[float, ...] | None = None
+    """Two SfM-frame points and their distance in metres (AlignConfig.known_distance): scales any frame."""
 
 
 def align_config(cfg: SfmConfig) -> AlignConfig:
-    """The alignment stage's mode: --align-to wins, then ground control, then --frame (auto | none)."""
+    """The alignment stage's mode (--align-to wins, then ground control, then --frame: auto | none), with the
+    known distance, if any, on top."""
+    return replace(_align_mode(cfg), known_distance=cfg.known_distance)
+
+
+def _align_mode(cfg: SfmConfig) -> AlignConfig:
     if cfg.align_to:
         return AlignConfig("align-to", str(Path(cfg.align_to).resolve()))
     if cfg.gcp or cfg.gcp_pixels:
