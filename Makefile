@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgles2 libgomp1
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup system-deps setup-blender venv test test-fast demo bench fuzz docs clean
+.PHONY: setup system-deps setup-blender setup-browser venv test test-fast demo bench fuzz docs clean
 
 setup: system-deps $(VENV)/.installed
 
@@ -25,6 +25,13 @@ system-deps:
 setup-blender:
 	@command -v blender >/dev/null || { echo "installing blender"; SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq blender; }
+
+# Chromium, for the studio's browser tests (tests/studio; skipped without it), only when missing: Debian's package,
+# run headless with software WebGL and driven by Playwright (whose own browser download cannot work offline).
+# CI (.ci/run) runs it.
+setup-browser:
+	@command -v chromium >/dev/null || { echo "installing chromium"; SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium; }
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || python3.11 -m venv $(VENV) 2>/dev/null || python3 -m venv $(VENV) || { \

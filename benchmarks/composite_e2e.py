@@ -116,8 +116,8 @@ def main() -> None:
     from occlusar.pipeline.dense import run_dense
     from occlusar.geometry import camera_center, invert, rotation_error_deg, se3, umeyama
     from occlusar.metrics import boundary_iou, flicker_rate, pooled_iou
-    from occlusar.pipeline.composite import run_composite
-    from occlusar.render.config import CompositeConfig
+    from occlusar.composite.config import CompositeConfig
+    from occlusar.composite.run import run_composite
     from occlusar.render.virtual import Placement
     from occlusar.sfm.colmap_adapter import read_model
     from occlusar.sfm.pipeline import SfmConfig, run_sfm
@@ -130,7 +130,7 @@ def main() -> None:
     if args.edge_set:
         import functools
 
-        import occlusar.render.compositor as compositor
+        import occlusar.composite.frames as compositor
 
         edge_set = {k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in args.edge_set.split(","))}
         compositor.EdgeRefine = functools.partial(compositor.EdgeRefine, **edge_set)  # read as EdgeRefine()
@@ -209,7 +209,8 @@ def main() -> None:
         from occlusar.track.tracker import TrackerConfig
 
         tcfg = TrackerConfig(lift=args.lift == "on", **tracker_set)
-        st = run_composite(ws, cfg, force=True, tracker=tcfg).stats
+        cfg.workspace, cfg.force, cfg.tracker = ws.root, True, tcfg
+        st = run_composite(cfg).stats
         p, tr = _masks(cfg.masks_dir), _masks(scene / "truth" / "masks")
         st["pooled_iou"], st["boundary_iou_3px"] = pooled_iou(p, tr), boundary_iou(p, tr, 3)
         st["flicker_rate"] = flicker_rate(p, tr)

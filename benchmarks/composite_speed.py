@@ -94,8 +94,8 @@ def main() -> None:
         return tracker_main(args)
 
     from occlusar.render.composite import OcclusionRenderer
-    from occlusar.pipeline.composite import run_composite
-    from occlusar.render.config import CompositeConfig
+    from occlusar.composite.config import CompositeConfig
+    from occlusar.composite.run import run_composite
     from occlusar.synth.generate import SynthConfig, generate_scene
     from occlusar.workspace import Workspace
 
@@ -116,8 +116,8 @@ def main() -> None:
                               output=tmp / f"{name}.mp4", masks_dir=tmp / f"{name}_masks",
                               mesh=scene / "truth" / "scene.ply", intrinsics=parse_intrinsics(scene / "truth" / "intrinsics.json", COLMAP),
                               poses_in=scene / "truth" / "video_world_from_cam.txt",
-                              encoder_preset=args.preset, **kw)
-        s = run_composite(ws, cfg, force=True).stats
+                              encoder_preset=args.preset, workspace=ws.root, force=True, **kw)
+        s = run_composite(cfg).stats
         s["pooled_iou"], s["boundary_iou_3px"] = ious(cfg.masks_dir, scene / "truth" / "masks")
         return s
 
@@ -172,10 +172,10 @@ def tracker_main(args) -> None:
     import sys
 
     from occlusar.camera import Camera
-    from occlusar.render.compositor import composite_frames
-    from occlusar.render.config import CompositeConfig
-    from occlusar.render.occluder import load_occluder
-    from occlusar.render.outputs import load_objects
+    from occlusar.composite.config import CompositeConfig
+    from occlusar.composite.inputs import load_objects
+    from occlusar.composite.occluder import load_occluder
+    from occlusar.composite.run import composite_frames
     from occlusar.synth.generate import SynthConfig, generate_scene, read_truth
     from occlusar.track.run import load_caster
     from occlusar.track.states import summary_line
@@ -210,7 +210,7 @@ def tracker_main(args) -> None:
     def run(name: str, lift: bool | None) -> dict:
         cfg = cfg_of(name)
         if lift is None:
-            from occlusar.pipeline.poses import FilePoses
+            from occlusar.composite.poses import FilePoses
 
             poses, tr = FilePoses(cfg.poses_in, src.count), None
         else:

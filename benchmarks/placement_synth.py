@@ -4,7 +4,7 @@
 
 SCENE is an `occlusar synth` folder, WS the workspace `occlusar reconstruct SCENE/photos -w WS` made (no truth
 given to it). For pixels of a few photos whose true ray meets an upward-facing surface (floor, box tops) away
-from depth edges, the anchor `composite --at` computes (`pipeline.placement.anchor_point`: the photo's pose
+from depth edges, the anchor `composite --at` computes (`composite.placement.anchor_point`: the photo's pose
 and camera from the workspace, ray cast onto its mesh) is compared with the true surface point (the true
 pose and K ray cast onto the true mesh). Only the scorer uses truth: the scene frame is mapped to the true
 one by the similarity fitted to the photo centres (Umeyama; `--rigid`: rotation and translation only, for a
@@ -22,7 +22,7 @@ import trimesh
 
 from occlusar.errors import InputError
 from occlusar.geometry import camera_center, invert, umeyama
-from occlusar.pipeline.placement import anchor_point, photo_view
+from occlusar.composite.placement import anchor_point, photo_view
 from occlusar.render.placement import AtPixel, pixel_ray, ray_mesh_hit
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.synth.generate import read_truth

@@ -52,9 +52,9 @@ def eval_synth(root: Path, ws_dir: Path, generate: int, composite: bool = True) 
 
     from occlusar.geometry import umeyama
     from occlusar.metrics import mesh_metrics, pooled_iou, mask_iou
-    from occlusar.render.config import CompositeConfig
+    from occlusar.composite.config import CompositeConfig
+    from occlusar.composite.rgbd import run_rgbd_composite
     from occlusar.render.virtual import Placement
-    from occlusar.rgbd.composite import run_rgbd_composite
 
     if generate:
         from occlusar.synth.generate import SynthConfig, generate_scene
@@ -81,9 +81,10 @@ def eval_synth(root: Path, ws_dir: Path, generate: int, composite: bool = True) 
     objs = sorted((root / "virtual").glob("*.obj"))
     masks = ws_dir / "masks"
     cfg = CompositeConfig(video=root / "rgbd", virtual=objs, output=ws_dir / "composite.mp4",
-                          placements=[Placement(matrix=fused_from_truth)] * len(objs), masks_dir=masks)
+                          placements=[Placement(matrix=fused_from_truth)] * len(objs), masks_dir=masks,
+                          workspace=ws.root, force=True)
     t0 = time.perf_counter()
-    comp = run_rgbd_composite(ws, cfg, force=True)
+    comp = run_rgbd_composite(cfg)
     t_comp = time.perf_counter() - t0
     preds, trues, ious = [], [], []
     for p in sorted((root / "truth" / "masks").glob("*.png")):

@@ -168,7 +168,7 @@ def test_sigkill_mid_video_then_rerun_completes_and_leaves_nothing_behind(case, 
     write_tum(tmp_path / "long_poses.txt", np.arange(n) / 10.0, [wfc[i % len(wfc)] for i in range(n)])
     args = ["composite", long_video, "--virtual", s.obj, "-w", s.ws, "-o", d / "o.mp4", "--masks", d / "m",
             "--compare", d / "c.mp4", "--poses-in", tmp_path / "long_poses.txt", "--intrinsics", s.intrinsics]
-    slow = ("import time\nimport occlusar.render.compositor as _c\n_call = _c.FrameCompositor.__call__\n"
+    slow = ("import time\nimport occlusar.composite.frames as _c\n_call = _c.FrameCompositor.__call__\n"
             "def _slow(self, *a):\n    time.sleep(0.05)\n    return _call(self, *a)\n"
             "_c.FrameCompositor.__call__ = _slow\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n")
     p = subprocess.Popen([sys.executable, "-c", "import sys\n" + slow, *map(str, args)],
@@ -235,7 +235,7 @@ def _floor_pixels(s) -> list[np.ndarray]:
     from occlusar.camera import COLMAP, parse_intrinsics
     from occlusar.geometry import invert
     from occlusar.poses_io import read_tum
-    from occlusar.view.offscreen import Renderer
+    from occlusar.render.offscreen import Renderer
 
     cam = parse_intrinsics(str(s.intrinsics), COLMAP)
     _, wfc = read_tum(s.poses)

@@ -10,7 +10,7 @@ from occlusar.cli import main
 from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.metrics import pooled_iou
 from occlusar.poses_io import write_tum
-from occlusar.view.offscreen import Renderer
+from occlusar.render.offscreen import Renderer
 from occlusar.video_io import VideoWriter, open_frames
 
 W, H, N = 192, 128, 6
@@ -143,7 +143,7 @@ def test_frame_folder_in_frame_folder_out(scene, tmp_path, capsys):
 
 
 def test_rgbd_folder_dispatches_to_the_rgbd_compositor(scene, tmp_path, monkeypatch, capsys):
-    import occlusar.rgbd.composite as rc
+    import occlusar.composite.rgbd as rc
     from occlusar.video_io import is_rgbd_folder
 
     d, ws, _ = scene
@@ -156,11 +156,11 @@ def test_rgbd_folder_dispatches_to_the_rgbd_compositor(scene, tmp_path, monkeypa
     assert is_rgbd_folder(tum) and is_rgbd_folder(redwood) and not is_rgbd_folder(d) and not is_rgbd_folder(tum / "rgb")
     seen = {}
 
-    def fake(ws, cfg, **kw):  # records what the dispatcher hands over (the RGB-D path has its own tests)
-        from occlusar.render.config import CompositeResult
-        from occlusar.render.outputs import load_objects
+    def fake(cfg, **kw):  # records what the dispatcher hands over (the RGB-D path has its own tests)
+        from occlusar.composite.config import CompositeResult
+        from occlusar.composite.inputs import load_objects, resolve_target
 
-        seen.update(cfg=cfg, virtual=load_objects(cfg))
+        seen.update(cfg=cfg, virtual=load_objects(cfg, resolve_target(cfg).placements))
         return CompositeResult(cfg.output, None, None, None, {"frames": 0, "lost_frames": 0, "fps": 0, "wall_s": 0})
 
     monkeypatch.setattr(rc, "run_rgbd_composite", fake)

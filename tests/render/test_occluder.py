@@ -3,7 +3,7 @@
 import numpy as np
 import trimesh
 
-from occlusar.render.occluder import decimate_occluder
+from occlusar.composite.occluder import decimate_occluder
 
 
 def test_decimation_keeps_the_surface_and_the_face_budget():
@@ -25,7 +25,7 @@ def test_small_meshes_and_zero_budget_are_left_alone():
 
 
 def test_the_decimated_occluder_is_cached_per_mesh_file_and_rebuilt_for_a_new_one(tmp_path, monkeypatch):
-    import occlusar.render.occluder as stage
+    import occlusar.composite.occluder as stage
     from occlusar.workspace import Workspace
 
     ws = Workspace(tmp_path / "ws")

@@ -1,4 +1,4 @@
-"""The RGB-D composite (occlusar.rgbd.composite): exact image geometry of the virtual layer, and every
+"""The RGB-D composite (occlusar.composite.rgbd, rgbd.occlusion): exact image geometry of the virtual layer, and every
 composite option honoured or refused with one line."""
 
 import cv2

@@ -48,17 +48,16 @@ def test_fuse_tracks_fuses_and_composites_a_noisy_synthetic_sequence(synth, tmp_
 
     # depth-based composite: virtual objects (truth frame) placed in the fused frame via frame 0's true pose
     from occlusar.metrics import pooled_iou
-    from occlusar.render.config import CompositeConfig
+    from occlusar.composite.config import CompositeConfig
+    from occlusar.composite.rgbd import run_rgbd_composite
     from occlusar.render.virtual import Placement
-    from occlusar.rgbd.composite import run_rgbd_composite
-    from occlusar.workspace import Workspace
 
     fused_from_truth = tuple(map(tuple, invert(Pg[0])))
     objs = sorted((synth / "virtual").glob("*.obj"))
     cfg = CompositeConfig(video=synth / "rgbd", virtual=objs, output=tmp_path / "out.mp4",
                           placements=[Placement(matrix=fused_from_truth)] * len(objs),
-                          masks_dir=tmp_path / "masks", poses_out=tmp_path / "poses.txt")
-    res = run_rgbd_composite(Workspace(ws), cfg)
+                          masks_dir=tmp_path / "masks", poses_out=tmp_path / "poses.txt", workspace=ws)
+    res = run_rgbd_composite(cfg)
     assert res.stats["frames"] == 40 and res.stats["lost_frames"] == 0
     assert (tmp_path / "out.mp4").stat().st_size > 0
     preds = [cv2.imread(str(tmp_path / "masks" / f"{i:06d}.png"), 0) > 0 for i in range(40)]

@@ -8,15 +8,22 @@ from ..errors import InputError
 
 
 def placed_from_options(ws, cfg, at, yaw, obj_up, obj_units, anchor) -> list:
-    """cfg.placements with --at/--yaw/--obj-up/--obj-units/--anchor composed on top (pipeline.placement)."""
-    from ..pipeline.placement import PlacementRequest, resolve_placements
+    """cfg.placements with --at/--yaw/--obj-up/--obj-units/--anchor composed on top (composite.placement)."""
+    from ..composite.placement import resolve_placements
+
+    reqs = placement_requests(len(cfg.virtual), at, yaw, obj_up, obj_units, anchor)
+    return resolve_placements(ws, cfg.virtual, cfg.placements, reqs, cfg.mesh)
+
+
+def placement_requests(n: int, at, yaw, obj_up, obj_units, anchor) -> list:
+    """One composite.placement.PlacementRequest per OBJ from the --at/--yaw/--obj-up/--obj-units/--anchor
+    options (each given once for all, or once per OBJ)."""
+    from ..composite.placement import PlacementRequest
     from ..render.placement import parse_at
 
-    n = len(cfg.virtual)
-    reqs = [PlacementRequest(parse_at(a) if a else None, y, u, un, an) for a, y, u, un, an in
+    return [PlacementRequest(parse_at(a) if a else None, y, u, un, an) for a, y, u, un, an in
             zip(per_object(at, n, "at"), per_object(yaw, n, "yaw"), per_object(obj_up, n, "obj-up"),
                 per_object(obj_units, n, "obj-units"), per_object(anchor, n, "anchor"))]
-    return resolve_placements(ws, cfg.virtual, cfg.placements, reqs, cfg.mesh)
 
 
 def per_object(values: tuple, n: int, what: str) -> list:
@@ -35,7 +42,7 @@ def placements_from_options(virtual, position, rotation, scale, placement_json):
     from ..render.virtual import Placement, parse_triple, read_placement_json
 
     n = len(virtual)
-    base = read_placement_json(placement_json, virtual) if placement_json else [None] * n
+    base = _placement_base(placement_json, virtual) if placement_json else [None] * n
     out = []
     for b, p, r, s in zip(base, per_object(position, n, "position"), per_object(rotation, n, "rotation"),
                           per_object(scale, n, "scale")):
@@ -47,3 +54,22 @@ def placements_from_options(virtual, position, rotation, scale, placement_json):
             opt = Placement(matrix=tuple(map(tuple, opt.world_from_object() @ b.world_from_object())))
         out.append(opt)
     return out
+
+
+def _placement_base(path, virtual) -> list:
+    """The placements of --placement FILE: a versioned placement file (the studio's, render.placement_file),
+    or the older JSON of one placement or one per OBJ name."""
+    import json
+    from pathlib import Path
+
+    from ..render.placement_file import is_placement_file, matrices_for, read_placement_file
+    from ..render.virtual import Placement, read_placement_json
+
+    try:
+        versioned = is_placement_file(json.loads(Path(path).read_text()))
+    except (OSError, ValueError):
+        versioned = False  # read_placement_json names the problem
+    if not versioned:
+        return read_placement_json(path, virtual)
+    objects, _ = read_placement_file(path)
+    return [Placement(matrix=tuple(map(tuple, M))) for M in matrices_for(objects, virtual, str(path))]

@@ -8,9 +8,12 @@ import click
 
 from ..camera import COLMAP, intrinsics_help, parse_intrinsics
 from ..console import summary
-from ..errors import InputError
-from ..render.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES
-from ._placement_options import placed_from_options, placements_from_options
+from ..composite.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES, CompositeConfig
+from ..composite.inputs import default_output
+from ..composite.preview import run_preview
+from ..composite.run import run_composite
+from ..track.tracker import TrackerConfig
+from ._placement_options import placement_requests, placements_from_options
 
 
 @click.command("composite")
@@ -102,102 +105,22 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
     VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
     is composited with its sensor depth as the occluder.
     """
-    from ..pipeline.composite import run_composite
-    from ..render.config import CompositeConfig
-    from ..video_io import is_rgbd_folder
-    from ..workspace import Workspace
-
     virtual = [Path(v) for v in virtual]
-    alone = workspace is None and mesh is not None and (map_dir is not None or not _has_workspace(Path.cwd()))
-    if alone:  # the mesh alone: its map folder holds the map, the composite's record and the occluder cache
-        from ..track.mesh_map import default_map_dir
-
-        workspace = Path(map_dir) if map_dir is not None else default_map_dir(mesh)
-        if not Path(mesh).is_file():
-            raise InputError(f"mesh {mesh} does not exist")
-        _check_mesh_alone_at(at)
-    elif map_dir is not None:
-        raise InputError("--map-dir is for --mesh without a workspace (-w)")
-    workspace = Path(workspace) if workspace is not None else only_workspace(Path.cwd() / "occlusar_ws")
-    output = Path(output) if output is not None else default_output(Path(video))
-    cfg = CompositeConfig(video=video, virtual=virtual, output=output,
+    cfg = CompositeConfig(video=Path(video), virtual=virtual, workspace=workspace, map_dir=map_dir,
+                          output=Path(output) if output is not None else default_output(Path(video)),
                           placements=placements_from_options(virtual, position, rotation, scale, placement),
-                          masks_dir=masks_dir, poses_out=poses_out, compare=compare, poses_in=poses_in,
+                          placement_requests=placement_requests(len(virtual), at, yaw, obj_up, obj_units, anchor),
+                          masks_dir=masks_dir, poses_out=poses_out, compare=compare, states=states_path,
+                          preview=preview, poses_in=poses_in,
                           intrinsics=parse_intrinsics(intrinsics, COLMAP) if intrinsics else None,
-                          estimate_focal=estimate_focal, mesh=mesh,
+                          estimate_focal=estimate_focal, tracker=TrackerConfig(lift=lift), mesh=mesh,
                           occlusion=not no_occlusion, depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
                           occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset,
-                          occluder_faces=occluder_faces, edge_refine=edge_refine, overwrite=overwrite)
-    if not alone:
-        _check_workspace(Path(workspace), cfg, is_rgbd_folder(video))
-    ws = Workspace(workspace)
-    cfg.placements = placed_from_options(ws, cfg, at, yaw, obj_up, obj_units, anchor)
+                          occluder_faces=occluder_faces, edge_refine=edge_refine, overwrite=overwrite, force=force)
     if preview is not None:
-        return _preview(ws, cfg, preview, at)
-    from ..track.tracker import TrackerConfig
-
-    res = run_composite(ws, cfg, force=force, tracker=TrackerConfig(lift=lift), states=states_path)
-    _summary(res)
-
-
-def only_workspace(root: Path) -> Path:
-    """The one workspace (a folder with manifest.json) under `root`; InputError listing them otherwise."""
-    found = sorted(p for p in root.glob("*/") if (p / "manifest.json").is_file()) if root.is_dir() else []
-    if len(found) == 1:
-        return found[0]
-    if not found:
-        raise InputError(f"no workspace under {root}: run `occlusar reconstruct PHOTOS/` first, or pass -w")
-    raise InputError(f"{len(found)} workspaces under {root} ({', '.join(p.name for p in found)}): choose one "
-                     f"with -w {root.name}/NAME")
-
-
-def _has_workspace(cwd: Path) -> bool:
-    """Whether ./occlusar_ws/ holds a workspace (then --mesh without -w is its occluder, as before)."""
-    root = cwd / "occlusar_ws"
-    return root.is_dir() and any((p / "manifest.json").is_file() for p in root.glob("*/"))
-
-
-def _check_mesh_alone_at(at) -> None:
-    """--at PHOTO:u,v needs reconstructed photos, which a mesh alone does not have."""
-    from ..render.placement import AtPixel, parse_at
-
-    for a in at:
-        if isinstance(parse_at(a), AtPixel):
-            raise InputError(f"--at {a}: placing on a photo pixel needs a reconstruction's photos; with --mesh "
-                             "alone give --at x,y,z (a point in the mesh's coordinates)")
-
-
-def default_output(video: Path) -> Path:
-    """VIDEO_occlusar.mp4 beside the video file (or beside the folder of frames)."""
-    stem = video.stem if video.is_file() else video.resolve().name
-    return video.resolve().parent / f"{stem}_occlusar.mp4"
-
-
-def _preview(ws, cfg, path: Path, at) -> None:
-    """--preview: one image over the first --at photo (or the first frame), then stop."""
-    from ..pipeline.placement import render_preview
-    from ..render.placement import AtPixel, parse_at
-    from ..video_io import is_rgbd_folder
-
-    if is_rgbd_folder(cfg.video):
-        raise InputError("--preview needs a photo reconstruction; an RGB-D folder has no photos to preview on")
-    photo = next((p.photo for p in (parse_at(a) for a in at) if isinstance(p, AtPixel)), None)
-    summary("composite preview", list(render_preview(ws, cfg, path, photo).items()))
-
-
-def _check_workspace(workspace: Path, cfg, rgbd: bool) -> None:
-    """Fail before creating a workspace folder that would hold nothing."""
-    if workspace.is_dir():
+        summary("composite preview", list(run_preview(cfg).items()))
         return
-    if rgbd:
-        raise InputError(f"workspace {workspace} does not exist: run `occlusar fuse {cfg.video} -w {workspace}` "
-                         "first")
-    if cfg.mesh is None and cfg.occlusion:
-        raise InputError(f"workspace {workspace} does not exist, so it has no scene mesh: run `occlusar "
-                         "reconstruct` first, or pass --mesh")
-    if cfg.poses_in is None:
-        raise InputError(f"workspace {workspace} does not exist, so there is no reconstruction to track "
-                         "against: run `occlusar reconstruct` first, or pass --poses-in")
+    _summary(run_composite(cfg))
 
 
 def _summary(res) -> None:
@@ -217,7 +140,7 @@ def _summary(res) -> None:
                      f"lifted points used {s['tracking']['lifted_points_used']}" if s["tracking"]["lifting"]
                      else f"TRACKED {c['TRACKED']}, LIMITED {c['LIMITED']}, LOST {c['LOST']}; no lifting"))
     rows += [(k, v) for k, v in (("masks", res.masks_dir), ("poses", res.poses_out),
-                                 ("comparison", res.compare)) if v is not None]
+                                 ("comparison", res.compare), ("states", res.states)) if v is not None]
     if s.get("objects_never_in_view"):
         rows.append(("WARNING outside every frame", ", ".join(s["objects_never_in_view"])))
     rows += [("WARNING", w) for w in s.get("warnings", [])]

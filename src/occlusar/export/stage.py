@@ -92,7 +92,7 @@ def build_scene(ws: Workspace, cfg: ExportConfig) -> ExportScene:
         src = open_frames(cfg.video, cfg.fps or 30.0)
 
     def workspace_camera():
-        from ..pipeline.poses import workspace_camera as cam
+        from ..composite.inputs import workspace_camera as cam
 
         return cam(ws, src)
 

@@ -1,5 +1,3 @@
-"""Pipelines that combine several subpackages into one command's work (e.g. composite = tracking + rendering).
-
-The subpackages below stay independent of each other (`render/` knows no tracker, `track/` no renderer);
-the choices between them (a poses file or the tracker, a video or an RGB-D folder) are made here.
+"""Pipelines that combine several subpackages into one command's work: the dense half of `reconstruct`
+(dense depth, then the mesh and texture stages). The composite has its own package, `occlusar.composite`.
 """

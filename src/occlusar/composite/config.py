@@ -1,4 +1,4 @@
-"""Options and result of the composite stage (video and RGB-D input alike)."""
+"""Options and result of the composite (video and RGB-D input alike): everything `run_composite` reads."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..camera import Camera
-from .composite import DepthBias
-from .virtual import Placement
+from ..render.composite import DepthBias
+from ..render.virtual import Placement
+from ..track.tracker import TrackerConfig
+from .placement import PlacementRequest
 
 DEFAULT_DEPTH_BIAS = DepthBias.rel
 DEFAULT_OCCLUDER_FACES = 60_000
@@ -24,14 +26,28 @@ class CompositeConfig:
     """OBJ files (MTL and textures beside them); coordinates are reconstruction coordinates."""
     output: Path
     """Output video (.mp4, ...) or, for any other name, a folder of PNG frames."""
+    workspace: Path | None = None
+    """The workspace (scene mesh, tracking map); None: the one workspace under ./occlusar_ws/, or, with
+    `mesh` and no workspace there, the mesh alone (see `composite.inputs.resolve_target`)."""
+    map_dir: Path | None = None
+    """With `mesh` and no workspace: the folder of the tracking map rendered from the mesh (default
+    MESH_occlusar_map/ beside it); it holds the composite's record too."""
     placements: list[Placement] = field(default_factory=list)
     """One placement per OBJ (composed on top of its own coordinates); empty = none."""
+    placement_requests: list[PlacementRequest] = field(default_factory=list)
+    """One --at/--yaw/--obj-up/--obj-units/--anchor request per OBJ, resolved against the workspace on top
+    of `placements` (`composite.placement.resolve_placements`); empty = none."""
     masks_dir: Path | None = None
     """Write DIR/000000.png...: 8-bit, 255 where a virtual pixel is visible after occlusion."""
     poses_out: Path | None = None
     """Write the per-frame world_from_cam used (TUM format, nan = no pose)."""
     compare: Path | None = None
     """Write a side-by-side video: without occlusion handling | with it."""
+    states: Path | None = None
+    """Write the tracker's state per frame (CSV frame,state,inliers,rms_px; `track.states`); tracker only."""
+    preview: Path | None = None
+    """Write one PNG of the placed objects over the --at photo (or the first frame) instead of the video
+    (`composite.preview.run_preview`)."""
     poses_in: Path | None = None
     """Use these poses (TUM world_from_cam, one line per frame, nan = lost) instead of tracking; for an
     RGB-D folder, matched to the frames by timestamp instead of the fused trajectory."""
@@ -40,6 +56,8 @@ class CompositeConfig:
     default: the reconstruction's camera scaled to the frame size."""
     estimate_focal: bool = False
     """Fit the video's focal length on its first frames before tracking (another camera or zoom)."""
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    """Options of the model tracker (lifting, tracks, thresholds), used when no `poses_in` is given."""
     mesh: Path | None = None
     """Scene mesh to use as the occluder instead of the workspace's mesh/scene.ply."""
     occlusion: bool = True
@@ -66,6 +84,8 @@ class CompositeConfig:
     """libx264 preset of the output videos (CRF 18): faster presets write larger files."""
     overwrite: bool = False
     """Replace existing outputs, when they hold only the kind of files this command writes."""
+    force: bool = False
+    """Redo even if the same composite (same options and inputs) was already made."""
 
 
 @dataclass(frozen=True)
@@ -78,3 +98,4 @@ class CompositeResult:
     compare: Path | None
     stats: dict
     skipped: bool = False
+    states: Path | None = None

@@ -1,29 +1,26 @@
-"""The frame loop of the composite: per frame, render the objects and the occluder, blend, hand to the writers.
+"""One frame of the composite: render the objects and the occluder at the frame's pose, blend them in.
 
-`composite_frames` takes decoded frames with poses (any `threads.PoseSource`), the video camera and
-the objects, and writes the outputs of a `CompositeConfig`; `FrameCompositor` is one frame's work.
-Frames without a pose pass through unchanged and are counted.
+`FrameCompositor` is one frame's work (the frame loop, `composite.run.composite_frames`, calls it once per
+frame; `composite_one` calls it for the --preview image); `Tally` counts what the frames showed. Frames
+without a pose pass through unchanged and are counted.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..console import progress
-from ..errors import InputError, StageFailed
-from ..geometry import invert
-from ..poses_io import write_tum
-from ..video_io import FrameSink, PngFolder
-from .composite import DepthBias, OcclusionRenderer, blend_patches, composite_frame
-from .edge_refine import EdgeRefine, refine_patch
+from ..camera import Camera
+from ..errors import InputError
+from ..render.composite import DepthBias, OcclusionRenderer, blend_patches, composite_frame
+from ..render.distortion import LensWarp
+from ..render.edge_refine import EdgeRefine, refine_patch
+from ..render.threads import TIMED
+from ..render.virtual import VirtualObject
 from .config import CompositeConfig
-from .threads import TIMED, FrameWriters, PosedFrames, PoseSource
-from .virtual import VirtualObject
 
 log = logging.getLogger(__name__)
 
@@ -136,77 +133,48 @@ def choose_occlusion_pass(cfg: CompositeConfig, bias: DepthBias, distorted: bool
     return not cfg.occlusion or (cfg.occlusion_pass == "depth-mask" and bias.abs_m == 0.0)
 
 
-def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray, dist: np.ndarray | None,
-                     objects: list[VirtualObject], occluder, renderer=None) -> dict:
-    """Composite every frame of `src` (video_io.FrameSource) and write cfg's outputs; returns the stats.
+@dataclass
+class FrameSetup:
+    """What every frame of a run shares: the renderer of the objects and occluder, the depth bias, the lens
+    warp (None for a pinhole camera) and the occlusion pass (`one_pass`: the depth-mask path)."""
 
-    K (3, 3): the video camera, COLMAP pixel convention; dist (k1, k2, p1, p2) or None; `occluder`: the
-    scene mesh (trimesh) drawn as the depth mask, None without occlusion. Raises StageFailed, leaving no
-    output, when no frame has a pose.
-    """
+    occ: OcclusionRenderer
+    bias: DepthBias
+    warp: LensWarp | None
+    one_pass: bool
+
+    def compositor(self, cfg: CompositeConfig, want_plain: bool, refine: bool) -> FrameCompositor:
+        """The per-frame step; `want_plain`: also the frame without occlusion; `refine`: edge snapping."""
+        return FrameCompositor(self.occ, self.bias, self.one_pass, cfg.occlusion, want_plain, self.warp,
+                               EdgeRefine() if refine else None)
+
+
+def frame_setup(cfg: CompositeConfig, K: np.ndarray, dist: np.ndarray | None, width: int, height: int,
+                objects: list[VirtualObject], occluder, renderer=None) -> FrameSetup:
+    """The FrameSetup of frames `width` x `height` seen by camera K (3, 3) (COLMAP pixel convention) with
+    distortion `dist` (k1, k2, p1, p2; None = none); `occluder`: trimesh of the scene or None. Close
+    `.occ` when done."""
     bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
     warp = None
     if dist is not None and np.any(np.abs(dist) > 1e-6):
-        from .distortion import LensWarp
-
-        warp = LensWarp(K, dist, src.width, src.height)
-        log.info("lens distortion %s: rendering a %dx%d pinhole canvas, warped per patch",
-                 np.round(dist, 5), *warp.canvas_size)
+        warp = LensWarp(K, dist, width, height)
     one_pass = choose_occlusion_pass(cfg, bias, warp is not None)
-    rK, (rw, rh) = (K, (src.width, src.height)) if warp is None else (warp.canvas_K, warp.canvas_size)
+    rK, (rw, rh) = (K, (width, height)) if warp is None else (warp.canvas_K, warp.canvas_size)
     occ = OcclusionRenderer(rK, rw, rh, objects, occluder if cfg.occlusion else None, renderer)
-    if occluder is not None:
-        warn_out_of_scale(objects, occ.object_hulls, np.asarray(occluder.bounds))
+    return FrameSetup(occ, bias, warp, one_pass)
+
+
+def composite_one(cfg: CompositeConfig, camera: Camera, rgb: np.ndarray, cam_from_world: np.ndarray, objects,
+                  occluder, renderer=None) -> tuple[np.ndarray, np.ndarray, set]:
+    """One image (H, W, 3) uint8 composited as the frame loop does it: (frame, mask (H, W) uint8, names of the
+    objects in view)."""
+    h, w = rgb.shape[:2]
+    setup = frame_setup(cfg, camera.K_colmap, camera.dist_array, w, h, objects, occluder, renderer)
     tally = Tally([o.name for o in objects])
-    sec = tally.seconds
-    step = FrameCompositor(occ, bias, one_pass, cfg.occlusion, cfg.compare is not None, warp,
-                           EdgeRefine() if cfg.edge_refine else None)
-    times, world_from_cam = [], []
-    t_start = time.perf_counter()
     try:
-        with contextlib.ExitStack() as stack:
-            out = stack.enter_context(FrameSink(cfg.output, src.fps, src.width, src.height, cfg.encoder_preset))
-            cmp = (stack.enter_context(FrameSink(cfg.compare, src.fps, 2 * src.width, src.height, cfg.encoder_preset))
-                   if cfg.compare else None)
-            masks = stack.enter_context(PngFolder(cfg.masks_dir, fast=True)) if cfg.masks_dir is not None else None
-            writers = FrameWriters(out, cmp, masks, (src.height, src.width), sec)
-            stack.callback(writers.close)  # runs before the sinks close
-            posed = stack.enter_context(PosedFrames(src, poses, sec))
-            bar = stack.enter_context(progress(total=src.count, desc="composite", unit="frame"))
-            for i, ti, rgb, cfw in posed:
-                times.append(ti)
-                world_from_cam.append(None if cfw is None else invert(cfw))
-                writers.submit(*step(rgb, cfw, tally))
-                tally.frames += 1
-                bar.update(1)
-                bar.set_postfix(lost=tally.lost)
-            writers.drain()
-            if tally.frames == 0:
-                raise InputError(f"no frames decoded from {cfg.video}")
-            if tally.lost == tally.frames:  # nothing to composite: no output (the temporaries go)
-                raise StageFailed(poses.describe_failure(tally.frames))
-            c = time.perf_counter()
-        sec["encode"] += time.perf_counter() - c  # flushing the encoders on close
+        step = FrameCompositor(setup.occ, setup.bias, setup.one_pass, cfg.occlusion, False, setup.warp)
+        frame, mask, _ = step(rgb, cam_from_world, tally)
     finally:
-        occ.close()
-    if cfg.poses_out is not None:
-        write_tum(cfg.poses_out, np.array(times), world_from_cam)
-    never = [k for k, v in tally.seen.items() if v == 0]
-    for name in never:
-        log.warning("virtual object %s is outside every frame (never reaches the image)", name)
-    if tally.visible == 0 and not never:
-        log.warning("no virtual pixel is visible in any frame (hidden by the scene, or the camera inside "
-                    "an object: its inside is not drawn)")
-    wall = time.perf_counter() - t_start
-    n = tally.frames
-    return {"frames": n, "frames_with_pose": n - tally.lost, "lost_frames": tally.lost,
-            "frames_with_objects_in_view": tally.in_view, "frames_with_visible_objects": tally.visible,
-            "objects_never_in_view": never, "visible_virtual_px": tally.visible_px,
-            "mean_roi_fraction": round(tally.roi_px / max(tally.in_view, 1) / (src.width * src.height), 4),
-            "fps": round(n / wall, 2), "wall_s": round(wall, 3),
-            "seconds": {k: round(v, 3) for k, v in sec.items()},
-            "seconds_note": "decode and tracking run in a reader thread, encode and write_masks in a writer thread, "
-                            "overlapping rendering and compositing",
-            "depth_bias": asdict(bias), "occlusion": cfg.occlusion,
-            "occlusion_pass": ("depth-mask" if one_pass else "depth-test") if cfg.occlusion else "none",
-            "lens_distortion": None if warp is None else [float(v) for v in warp.dist]}
+        setup.occ.close()
+    mask = np.zeros((h, w), np.uint8) if mask is None else mask
+    return frame, mask, {k for k, v in tally.seen.items() if v}

@@ -1,11 +1,10 @@
-"""Depth-based occlusion for RGB-D input: virtual objects drawn where they are nearer than the SENSOR depth.
+"""The composite of an RGB-D folder: virtual objects occluded by the sensor depth, recorded as the workspace's
+"rgbd_composite" stage.
 
 Poses are the fused trajectory (ws.trajectory_path, from `occlusar fuse`) or --poses-in, matched to the
-frames by timestamp. Z_real is the frame's own depth reading; where the sensor has a hole (0) it is filled
-from the fused mesh (or --mesh) rendered at that pose, or from the nearest reading 2 px away when that is
-nearer (see `real_depth_with_holes_filled`). The per-pixel test and blending are `occlusar.render.composite`'s
-(`composite_frame`, `DepthBias`), the virtual layer comes from its `OcclusionRenderer`, drawn with the
-sequence's camera in COLMAP's pixel convention. Options the path cannot honour are refused (`REFUSED`).
+frames by timestamp; each frame is `rgbd.occlusion.composite_rgbd_frame` (sensor depth as Z_real, its holes
+filled from the fused mesh). Options the path cannot honour are refused (`REFUSED`). Outputs are claimed
+like the video composite's (`composite.outputs`).
 """
 
 from __future__ import annotations
@@ -15,21 +14,22 @@ import logging
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..console import progress
 from ..errors import InputError, StageFailed
-from ..geometry import invert
-from ..metrics import nearest_in_time
 from ..poses_io import read_tum, write_tum
-from ..render.composite import DepthBias, OcclusionRenderer, composite_frame
-from ..render.config import CompositeConfig, CompositeResult
-from ..render.outputs import claim_outputs, load_objects, stage_config, written_list
+from ..render.composite import DepthBias, OcclusionRenderer
+from ..rgbd.fuse import STAGE as FUSE_STAGE
+from ..rgbd.io import RGBDSequence, open_rgbd
+from ..rgbd.occlusion import composite_rgbd_frame, poses_for_frames
 from ..video_io import FrameSink, PngFolder
 from ..workspace import Workspace, fingerprint_files
-from .fuse import STAGE as FUSE_STAGE
-from .io import FrameError, RGBDSequence, open_rgbd
+from .config import CompositeConfig, CompositeResult
+from .inputs import load_objects, resolve_target
+from .occluder import load_occluder
+from .outputs import RGBD_STAGE as STAGE
+from .outputs import claim_outputs, recorded_outputs, stage_config, written_list
 
 log = logging.getLogger(__name__)
 
@@ -47,47 +47,11 @@ def sequence_of_workspace(rgbd_folder: Path, ws: Workspace) -> RGBDSequence:
     return seq
 
 
-def poses_for_frames(seq: RGBDSequence, times: np.ndarray, world_from_cam: np.ndarray,
-                     max_dt: float = 0.02) -> list[np.ndarray | None]:
-    """Per frame: the trajectory's world_from_cam at the nearest timestamp (within max_dt), else None."""
-    idx = nearest_in_time([f.timestamp for f in seq.frames], times, max_dt)
-    return [world_from_cam[j] if j >= 0 and np.all(np.isfinite(world_from_cam[j])) else None for j in idx]
-
-
-def real_depth_with_holes_filled(sensor_depth: np.ndarray, mesh_depth: np.ndarray | None,
-                                 roi: tuple[int, int, int, int] | None = None, edge_px: int = 2) -> np.ndarray:
-    """Z_real inside `roi`: the sensor depth (H, W) where it has a reading, else a fill.
-
-    Depth sensors lose readings mostly in bands along depth discontinuities (structured-light shadows,
-    mixed pixels), i.e. exactly on occlusion boundaries. A hole takes the NEARER of the fused mesh's depth
-    there (`mesh_depth`, (h, w) inside roi, 0 = none) and the nearest sensor reading within `edge_px`
-    pixels: the mesh alone lets a thin foreground edge lost in the band fall back to the background
-    (figures in docs/design-notes.md).
-    """
-    x0, y0, x1, y1 = roi if roi is not None else (0, 0, sensor_depth.shape[1], sensor_depth.shape[0])
-    sensor = sensor_depth[y0:y1, x0:x1]
-    holes = sensor <= 0
-    if not holes.any():
-        return sensor
-    # nearest reading within edge_px: erosion (a min filter) with holes as +inf, on a margin around roi
-    m = edge_px
-    ya, yb, xa, xb = max(y0 - m, 0), min(y1 + m, sensor_depth.shape[0]), max(x0 - m, 0), min(x1 + m, sensor_depth.shape[1])
-    big = np.where(sensor_depth[ya:yb, xa:xb] > 0, sensor_depth[ya:yb, xa:xb], np.float32(np.inf)).astype(np.float32)
-    near = cv2.erode(big, np.ones((2 * m + 1, 2 * m + 1), np.uint8))[y0 - ya:y0 - ya + (y1 - y0), x0 - xa:x0 - xa + (x1 - x0)]
-    near[~np.isfinite(near)] = 0
-    fill = near
-    if mesh_depth is not None:
-        both = (mesh_depth > 0) & (near > 0)
-        fill = np.where(both, np.minimum(mesh_depth, near), np.maximum(mesh_depth, near))
-    return np.where(holes, fill, sensor).astype(np.float32)
-
-
-STAGE = "rgbd_composite"
-
 REFUSED = {"intrinsics": "--intrinsics: an RGB-D folder is drawn with the camera `fuse` used (give --intrinsics "
                          "to `occlusar fuse`)",
            "estimate_focal": "--estimate-focal: an RGB-D folder is drawn with the camera `fuse` used, and tracked "
-                             "by `fuse`, not by the model tracker"}
+                             "by `fuse`, not by the model tracker",
+           "states": "--states: an RGB-D folder is tracked by `fuse`, which reports no tracking states"}
 """Composite options the RGB-D path cannot honour, with the one-line reason given when they are set."""
 
 
@@ -100,18 +64,20 @@ def check_options(cfg: CompositeConfig) -> None:
         log.info("an RGB-D folder is occluded per pixel by its sensor depth; --occlusion-pass is not used")
 
 
-def run_rgbd_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False, renderer=None) -> CompositeResult:
+def run_rgbd_composite(cfg: CompositeConfig, renderer=None) -> CompositeResult:
     """Composite cfg's virtual objects into the RGB-D sequence `cfg.video`, occluded by its sensor depth.
 
-    `ws` holds a finished `fuse` (layout, intrinsics, trajectory, fused mesh). Poses: `cfg.poses_in`
-    (TUM, matched by timestamp) or the fused trajectory. Z_real: the sensor depth, its holes filled from
-    `cfg.mesh` or the fused mesh (decimated to `cfg.occluder_faces`); `cfg.occlusion` False draws over
-    everything. Writes cfg.output (.mp4, or a folder of PNG frames), masks, poses and a without | with
-    occlusion comparison, recorded as the workspace's "rgbd_composite" stage.
+    The workspace (`composite.inputs.resolve_target`) holds a finished `fuse` (layout, intrinsics,
+    trajectory, fused mesh). Poses: `cfg.poses_in` (TUM, matched by timestamp) or the fused trajectory.
+    Z_real: the sensor depth, its holes filled from `cfg.mesh` or the fused mesh (decimated to
+    `cfg.occluder_faces`); `cfg.occlusion` False draws over everything. Writes cfg.output (.mp4, or a folder
+    of PNG frames), masks, poses and a without | with occlusion comparison.
     """
+    target = resolve_target(cfg)
+    ws = target.ws
     check_options(cfg)
     seq = sequence_of_workspace(Path(cfg.video), ws)
-    objects = load_objects(cfg)
+    objects = load_objects(cfg, target.placements)
     mesh_path = _mesh_path(ws, cfg)
     claim_outputs(ws, cfg, mesh_path, STAGE)
     inputs = {"sequence": seq.fingerprint(), "virtual": fingerprint_files(
@@ -119,21 +85,20 @@ def run_rgbd_composite(ws: Workspace, cfg: CompositeConfig, force: bool = False,
         "poses": fingerprint_files([Path(cfg.poses_in) if cfg.poses_in else ws.trajectory_path]),
         "mesh": fingerprint_files([mesh_path] if mesh_path else [])}
     written = written_list(ws, STAGE, cfg)
-    with ws.run_stage(STAGE, stage_config(cfg), inputs, force=force) as st:
+    with ws.run_stage(STAGE, stage_config(cfg, target.placements, tracker=False), inputs, force=cfg.force) as st:
         if st.skipped:
             log.info("composite (RGB-D): unchanged inputs and options, outputs kept (use --force to redo)")
-            rec = st.record
-            return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, rec.stats, True)
+            return _result(cfg, st.record.stats, skipped=True)
         st.stats = {**_composite(ws, cfg, seq, objects, mesh_path, renderer), "written": written}
-        st.outputs = {k: Path(getattr(cfg, a)).resolve() for k, a in
-                      (("output", "output"), ("masks_dir", "masks_dir"), ("poses_out", "poses_out"),
-                       ("compare", "compare")) if getattr(cfg, a) is not None}
-    return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, st.stats)
+        st.outputs = recorded_outputs(cfg)
+    return _result(cfg, st.stats)
+
+
+def _result(cfg: CompositeConfig, stats: dict, skipped: bool = False) -> CompositeResult:
+    return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, stats, skipped)
 
 
 def _composite(ws: Workspace, cfg: CompositeConfig, seq: RGBDSequence, objects, mesh_path, renderer) -> dict:
-    from ..render.occluder import load_occluder
-
     times, wfc = read_tum(Path(cfg.poses_in) if cfg.poses_in else ws.trajectory_path)
     poses = poses_for_frames(seq, times, wfc)
     mesh = None
@@ -156,7 +121,7 @@ def _composite(ws: Workspace, cfg: CompositeConfig, seq: RGBDSequence, objects, 
             masks = stack.enter_context(PngFolder(cfg.masks_dir, fast=True)) if cfg.masks_dir else None
             for frame, world_from_cam in progress(list(zip(seq.frames, poses)), total=len(seq), desc="composite",
                                                   unit="frame"):
-                rgb, mask, plain = _one_frame(seq, frame, world_from_cam, occ, bias, stats, cfg.occlusion,
+                rgb, mask, plain = composite_rgbd_frame(seq, frame, world_from_cam, occ, bias, stats, cfg.occlusion,
                                               cmp is not None)
                 out.write(rgb)
                 if cmp is not None:
@@ -194,38 +159,6 @@ def _mesh_path(ws: Workspace, cfg: CompositeConfig) -> Path | None:
         log.warning("no fused mesh at %s: sensor holes stay holes (virtual objects show there)", ws.scene_ply)
         return None
     return ws.scene_ply
-
-
-def _one_frame(seq, frame, world_from_cam, occ: OcclusionRenderer, bias: DepthBias, stats: dict,
-               occlusion: bool = True, want_plain: bool = False):
-    """(frame with the objects, mask (H, W) uint8, the frame drawn without occlusion or None)."""
-    try:
-        rgb, depth = seq.read(frame)
-    except FrameError as e:
-        log.warning("frame %s passed through without objects: %s", frame.name, e)
-        stats["unusable_frames"] += 1
-        rgb = cv2.imread(str(frame.rgb_path), cv2.IMREAD_COLOR)
-        rgb = np.zeros((seq.height, seq.width, 3), np.uint8) if rgb is None else rgb[:, :, ::-1]
-        return rgb, np.zeros(rgb.shape[:2], np.uint8), rgb
-    empty = np.zeros(rgb.shape[:2], np.uint8)
-    if world_from_cam is None:
-        return rgb, empty, rgb
-    stats["frames_with_pose"] += 1
-    layers = occ.render(invert(world_from_cam), occlusion=occlusion)
-    if layers is None:
-        return rgb, empty, rgb
-    stats["frames_with_objects_in_view"] += 1
-    plain = None
-    if want_plain:
-        plain = composite_frame(rgb, layers.rgb, layers.depth, None, bias, layers.alpha, layers.roi)[0]
-    if not occlusion:
-        out, mask = composite_frame(rgb, layers.rgb, layers.depth, None, bias, layers.alpha, layers.roi)
-        return out, mask, plain
-    x0, y0, x1, y1 = layers.roi
-    stats["hole_pixels_filled"] += int(np.count_nonzero((depth[y0:y1, x0:x1] <= 0) & (layers.depth > 0)))
-    real = real_depth_with_holes_filled(depth, layers.real_depth, layers.roi)
-    out, mask = composite_frame(rgb, layers.rgb, layers.depth, real, bias, layers.alpha, layers.roi)
-    return out, mask, plain
 
 
 def _fps(seq: RGBDSequence) -> float:

@@ -1,4 +1,6 @@
-"""The video camera and a pose per frame for the composite: from a poses file, or from the model tracker."""
+"""The composite's pose sources (`render.threads.PoseSource`): a poses file, the model tracker against a
+workspace, or the model tracker against a mesh alone. Which one a run uses is decided once, in
+`composite.inputs`."""
 
 from __future__ import annotations
 
@@ -8,11 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Camera, camera_from_colmap
+from ..camera import Camera
 from ..errors import InputError
 from ..geometry import invert
 from ..poses_io import read_tum
-from ..render.config import CompositeConfig
 from ..video_io import FrameSource
 from ..workspace import Workspace
 
@@ -175,61 +176,6 @@ class MeshTrackedPoses(TrackedPoses):
 
     def stats(self) -> dict:
         return {**super().stats(), "intrinsics_from": self.intrinsics.source}
-
-
-def mesh_alone(ws: Workspace, cfg: CompositeConfig) -> bool:
-    """Whether the composite tracks against `cfg.mesh` alone: a mesh given and no reconstruction in `ws`."""
-    return cfg.mesh is not None and not ws.sparse_dir.is_dir()
-
-
-def video_camera(cfg: CompositeConfig, src: FrameSource) -> Camera | None:
-    """The video camera from --intrinsics, scaled to the frames when its size is known; None if not given."""
-    if cfg.intrinsics is None:
-        return None
-    return cfg.intrinsics.scaled_to(src.width, src.height, "--intrinsics")
-
-
-def workspace_camera(ws: Workspace, src: FrameSource) -> Camera:
-    """The reconstruction's first camera scaled to the frames (the video camera when none is given)."""
-    if not ws.sparse_dir.is_dir():
-        raise InputError("no intrinsics for the video: pass --intrinsics (JSON with K, width, height; "
-                         "or fx,fy,cx,cy)")
-    from ..sfm.colmap_adapter import read_model
-
-    cam = next(iter(read_model(ws.sparse_dir).cameras.values()))
-    log.info("video intrinsics: the photos' camera (%s) scaled to %dx%d", cam.model, src.width, src.height)
-    return camera_from_colmap(cam.model, cam.params, cam.width, cam.height).scaled_to(
-        src.width, src.height, f"the workspace camera ({ws.sparse_dir})")
-
-
-def file_poses(cfg: CompositeConfig, src: FrameSource) -> FilePoses | None:
-    """The --poses-in file read and checked against the video (before any work), or None."""
-    if cfg.poses_in is None:
-        return None
-    if cfg.estimate_focal:
-        raise InputError("--estimate-focal needs the tracker; it cannot be used with --poses-in")
-    return FilePoses(cfg.poses_in, src.count)
-
-
-def pose_source(ws: Workspace, cfg: CompositeConfig, src: FrameSource, from_file: FilePoses | None = None,
-                given: Camera | None = None, tracker_cfg=None):
-    """(pose source, video Camera): the poses file of --poses-in, else the tracker.
-
-    `from_file` / `given`: `file_poses` / `video_camera` already made for this cfg (else made here). The
-    camera is --intrinsics' or, without it, the tracker's (the reconstruction's camera scaled, or its
-    focal fitted; with a mesh alone, `MeshTrackedPoses`' intrinsics) or, with a poses file, the
-    reconstruction's camera scaled. `tracker_cfg`: the
-    tracker's options (track.tracker.TrackerConfig; default: its defaults, lifting on).
-    """
-    from_file = from_file or file_poses(cfg, src)
-    given = given or video_camera(cfg, src)
-    if from_file is not None:
-        return from_file, given or workspace_camera(ws, src)
-    if mesh_alone(ws, cfg):
-        poses = MeshTrackedPoses(ws, cfg.mesh, src, given, cfg.estimate_focal, tracker_cfg)
-    else:
-        poses = TrackedPoses(ws, src, given, cfg.estimate_focal, tracker_cfg)
-    return poses, poses.camera
 
 
 @contextlib.contextmanager

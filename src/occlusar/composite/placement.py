@@ -1,10 +1,10 @@
-"""Placement options resolved against a workspace, and the --preview image.
+"""Placement options resolved against a workspace: --at, --yaw, --obj-up, --obj-units, --anchor.
 
 `--at PHOTO:u,v` ray casts a pixel of a reconstructed photo (its pose and camera from the workspace's
 scene-frame model) onto the scene mesh; `--at x,y,z` is a point in scene coordinates; the object's origin
 (or, with `--anchor base`, the centre of its bounding box's base) stands there, upright along the scene's
-+z, turned by `--yaw`. The geometry is `render.placement`; this module looks up photos and meshes.
-`render_preview` composites the placed objects into one image (the --at photo or the first video frame).
++z, turned by `--yaw`. The geometry is `render.placement`; this module looks up photos and meshes. `export`
+places its objects with the same code, so an exported object stands where composite draws it.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from ..render.placement import (AtPixel, AtPoint, pixel_in_image, pixel_ray, ray
                                scene_from_object)
 from ..render.virtual import Placement
 from ..workspace import Workspace
+from .occluder import load_scene_mesh
 
 log = logging.getLogger(__name__)
 
@@ -151,8 +152,6 @@ def resolve_placements(ws: Workspace, virtual: list[Path], placements: list[Plac
             key = str(req.at)
             if key not in anchors:
                 if isinstance(req.at, AtPixel) and mesh is None:
-                    from ..render.occluder import load_scene_mesh
-
                     mesh, _ = load_scene_mesh(ws, mesh_override)
                 anchors[key] = anchor_point(ws, req.at, mesh)
             anchor = anchors[key]
@@ -178,75 +177,3 @@ def _warn_if_not_metric(ws: Workspace) -> None:
     if source in ("none", "auto"):  # marker, control points and --align-to give metres
         log.warning("the scene is in reconstruction units (no --marker-size, --gcp or --known-distance "
                     "at reconstruct): --obj-units converts to metres, so the objects' size is arbitrary here")
-
-
-def render_preview(ws: Workspace, cfg, out: Path, photo: str | None, renderer=None) -> dict:
-    """Composite the placed objects of `cfg` (render.config.CompositeConfig), occluded by the scene, into
-    one image written to `out` (PNG): reconstructed photo `photo` with its own pose and camera, or (None)
-    the first frame of the video with its pose from --poses-in or the tracker. Returns what to report."""
-    import cv2
-
-    from ..atomic import atomic_path
-    from ..errors import StageFailed
-    from ..render.occluder import load_occluder
-    from ..render.outputs import load_objects
-
-    objects = load_objects(cfg)
-    if photo is not None:
-        view = photo_view(ws, photo, "--preview")
-        bgr = cv2.imread(str(view.image_path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise InputError(f"--preview: cannot read the working copy {view.image_path} of photo {view.name}")
-        rgb, cfw, camera, seen = bgr[..., ::-1].copy(), view.cam_from_world, view.camera, f"photo {view.name}"
-    else:
-        from ..video_io import open_frames
-        from .poses import pose_source
-
-        src = open_frames(cfg.video, cfg.fps or 30.0)
-        poses, camera = pose_source(ws, cfg, src)
-        frames = iter(src.frames())
-        _, _, rgb = next(frames)
-        frames.close()
-        cfw = poses.cam_from_world(0, rgb)
-        if cfw is None:
-            raise StageFailed(f"--preview: the first frame of {cfg.video} has no pose (not localised in the "
-                              "reconstruction); preview on a photo with --at PHOTO:u,v")
-        seen = f"frame 0 of {cfg.video}"
-    h, w = rgb.shape[:2]
-    camera = camera.scaled_to(w, h, "the preview camera")
-    occluder = load_occluder(ws, cfg.mesh, cfg.occluder_faces)[0] if cfg.occlusion else None
-    frame, mask, in_view = composite_one(cfg, camera, rgb, cfw, objects, occluder, renderer)
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(Path(out)) as tmp:
-        if not cv2.imwrite(str(tmp), frame[..., ::-1]):
-            raise InputError(f"--preview: cannot write {out} (an image name, e.g. preview.png)")
-    never = [o.name for o in objects if o.name not in in_view]
-    return {"image": Path(out), "view": seen, "visible virtual pixels": int(np.count_nonzero(mask)),
-            "objects outside the view": ", ".join(never) or "none"}
-
-
-def composite_one(cfg, camera: Camera, rgb: np.ndarray, cam_from_world: np.ndarray, objects, occluder,
-                  renderer=None) -> tuple[np.ndarray, np.ndarray, set]:
-    """One image (H, W, 3) uint8 composited as the frame loop does it: (frame, mask (H, W) uint8, names of the
-    objects in view)."""
-    from ..render.composite import DepthBias, OcclusionRenderer
-    from ..render.compositor import FrameCompositor, Tally, choose_occlusion_pass
-
-    h, w = rgb.shape[:2]
-    K, dist = camera.K_colmap, camera.dist_array
-    bias = DepthBias(cfg.depth_bias_abs, cfg.depth_bias_rel)
-    warp = None
-    if np.any(np.abs(dist) > 1e-6):
-        from ..render.distortion import LensWarp
-
-        warp = LensWarp(K, dist, w, h)
-    one_pass = choose_occlusion_pass(cfg, bias, warp is not None)
-    rK, (rw, rh) = (K, (w, h)) if warp is None else (warp.canvas_K, warp.canvas_size)
-    occ = OcclusionRenderer(rK, rw, rh, objects, occluder if cfg.occlusion else None, renderer)
-    tally = Tally([o.name for o in objects])
-    try:
-        frame, mask, _ = FrameCompositor(occ, bias, one_pass, cfg.occlusion, False, warp)(rgb, cam_from_world, tally)
-    finally:
-        occ.close()
-    mask = np.zeros((h, w), np.uint8) if mask is None else mask
-    return frame, mask, {k for k, v in tally.seen.items() if v}

@@ -1,0 +1,90 @@
+"""Per-frame passes of the video composite: the place to add work done on every frame.
+
+A pass is a `FramePass` object; the frame loop (`composite.run.composite_frames`) calls, in the order of
+the list `frame_passes` returns:
+
+* `start(run)` once before the first frame, with the run's `PassRun` (options, camera, frame size, the
+  placed objects, the occluder mesh, and `setup.occ`, the `render.composite.OcclusionRenderer` that
+  draws the objects and the occluder: a pass may add to what it draws);
+* `before(frame)` for every decoded frame, before the objects are rendered and blended: the pass may
+  replace `frame.rgb` (the plate the objects are blended over: e.g. a shadow darkening the real floor)
+  or change what the renderer draws at this pose (e.g. a moving real object as one more occluder);
+* `after(frame)` once the frame is composited: `frame.out` (H, W, 3) uint8, `frame.mask` (H, W) uint8 or
+  None (nothing drawn), `frame.plain` (the frame without occlusion, for --compare) may be changed;
+* `finish()` after the last frame; its dict goes to the run's stats under "passes" / the pass's `name`.
+
+Frames without a pose (`frame.cam_from_world` None) reach `before` and `after` too; they are passed
+through unchanged unless a pass changes them. Passes run on the main thread, between the reader thread
+(decode, tracking) and the writer thread (encode, masks).
+
+To add one: write a `FramePass` subclass (in its own module of this package), and append it in
+`frame_passes` when its option is set (an option of `CompositeConfig`, recorded with the others, so a run
+with the pass is never taken for one without it). With no pass, the loop is exactly the plain composite.
+The --preview image (`composite.preview`) and the RGB-D path (`composite.rgbd`) do not run passes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..render.virtual import VirtualObject
+from .config import CompositeConfig
+from .frames import FrameSetup
+from .inputs import CompositeInputs
+
+
+@dataclass
+class PassRun:
+    """What a pass sees of the whole run: the options, the video camera K (3, 3) (COLMAP pixel convention)
+    with its distortion `dist` (k1, k2, p1, p2, or None), the frame size, the placed objects, the occluder
+    (trimesh of the scene, world frame; None without occlusion) and the per-run render setup."""
+
+    cfg: CompositeConfig
+    K: np.ndarray
+    dist: np.ndarray | None
+    width: int
+    height: int
+    objects: list[VirtualObject]
+    occluder: object | None
+    setup: FrameSetup
+
+
+@dataclass
+class FrameState:
+    """One frame as it goes through the loop: index `i`, time `t` (s), the plate `rgb` (H, W, 3) uint8,
+    `cam_from_world` (4, 4) or None (no pose); after compositing `out`, `mask` and `plain`."""
+
+    i: int
+    t: float
+    rgb: np.ndarray
+    cam_from_world: np.ndarray | None
+    out: np.ndarray | None = None
+    mask: np.ndarray | None = None
+    plain: np.ndarray | None = None
+
+
+class FramePass:
+    """A per-frame pass (see the module docstring); every hook does nothing unless overridden."""
+
+    name = "pass"
+
+    def start(self, run: PassRun) -> None:
+        """Once, before the first frame."""
+
+    def before(self, frame: FrameState) -> None:
+        """Every frame, before the objects are rendered and blended over `frame.rgb`."""
+
+    def after(self, frame: FrameState) -> None:
+        """Every frame, after compositing (`frame.out`, `frame.mask`, `frame.plain` are set)."""
+
+    def finish(self) -> dict:
+        """After the last frame: the pass's stats (JSON-able)."""
+        return {}
+
+
+def frame_passes(inputs: CompositeInputs) -> list[FramePass]:
+    """The passes `inputs.cfg` asks for, in the order they run (none today: the plain composite)."""
+    passes: list[FramePass] = []
+    return passes

@@ -1,0 +1,62 @@
+"""`composite --preview`: one image of the placed objects, occluded by the scene, instead of the video.
+
+The image is the first --at photo (a reconstructed photo, with its own pose and camera) or, without one,
+the first frame of the video with its pose from --poses-in or the tracker; it is composited as the frame
+loop composites a frame (`composite.frames.composite_one`), without the per-frame passes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import InputError, StageFailed
+from ..render.placement import AtPixel
+from ..video_io import is_rgbd_folder
+from .config import CompositeConfig
+from .frames import composite_one
+from .inputs import load_objects, resolve_inputs, resolve_target
+from .occluder import load_occluder
+from .placement import photo_view
+
+
+def run_preview(cfg: CompositeConfig, renderer=None) -> dict:
+    """Write the preview image `cfg.preview` (PNG); returns what to report (image, view, visible pixels,
+    objects outside the view)."""
+    if is_rgbd_folder(cfg.video):
+        raise InputError("--preview needs a photo reconstruction; an RGB-D folder has no photos to preview on")
+    target = resolve_target(cfg)
+    ws, out = target.ws, Path(cfg.preview)
+    photo = next((r.at.photo for r in cfg.placement_requests if isinstance(r.at, AtPixel)), None)
+    objects = load_objects(cfg, target.placements)
+    if photo is not None:
+        view = photo_view(ws, photo, "--preview")
+        bgr = cv2.imread(str(view.image_path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError(f"--preview: cannot read the working copy {view.image_path} of photo {view.name}")
+        rgb, cfw, camera, seen = bgr[..., ::-1].copy(), view.cam_from_world, view.camera, f"photo {view.name}"
+    else:
+        inputs = resolve_inputs(cfg, target)
+        poses, camera = inputs.pose_source()
+        frames = iter(inputs.src.frames())
+        _, _, rgb = next(frames)
+        frames.close()
+        cfw = poses.cam_from_world(0, rgb)
+        if cfw is None:
+            raise StageFailed(f"--preview: the first frame of {cfg.video} has no pose (not localised in the "
+                              "reconstruction); preview on a photo with --at PHOTO:u,v")
+        seen = f"frame 0 of {cfg.video}"
+    h, w = rgb.shape[:2]
+    camera = camera.scaled_to(w, h, "the preview camera")
+    occluder = load_occluder(ws, cfg.mesh, cfg.occluder_faces)[0] if cfg.occlusion else None
+    frame, mask, in_view = composite_one(cfg, camera, rgb, cfw, objects, occluder, renderer)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out) as tmp:
+        if not cv2.imwrite(str(tmp), frame[..., ::-1]):
+            raise InputError(f"--preview: cannot write {out} (an image name, e.g. preview.png)")
+    never = [o.name for o in objects if o.name not in in_view]
+    return {"image": out, "view": seen, "visible virtual pixels": int(np.count_nonzero(mask)),
+            "objects outside the view": ", ".join(never) or "none"}

@@ -1,0 +1,193 @@
+"""The composite stage: a video, a pose per frame and the scene mesh -> the video with virtual objects.
+
+`run_composite(cfg)` resolves what it reads once (`composite.inputs`: the workspace or a mesh alone, the
+placements, the frames, the pose source, the camera), claims every output (`composite.outputs`), then, in
+the workspace's "composite" stage, runs the frame loop `composite_frames`: per frame with a pose, the
+virtual objects are drawn in colour and the scene mesh as a depth mask (`composite.frames`), with the
+per-frame passes of `composite.passes` around that step, and the video (H.264, same size, frame count
+and rate) is written, optionally with the visibility masks, the poses, the tracking states and a
+side-by-side without/with occlusion handling. Outputs are written under temporary names and renamed into
+place when the whole video is done. An RGB-D folder goes to `composite.rgbd`, occluded by its sensor depth.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..console import progress
+from ..errors import InputError, StageFailed
+from ..geometry import invert
+from ..poses_io import write_tum
+from ..render.threads import FrameWriters, PosedFrames, PoseSource
+from ..render.virtual import VirtualObject
+from ..track.states import write_states
+from ..video_io import FrameSink, PngFolder, is_rgbd_folder
+from ..workspace import fingerprint_files
+from .config import CompositeConfig, CompositeResult
+from .frames import Tally, frame_setup, warn_out_of_scale
+from .inputs import CompositeInputs, resolve_inputs
+from .occluder import load_occluder
+from .outputs import STAGE, claim_outputs, recorded_outputs, stage_config, written_list
+from .passes import FramePass, FrameState, PassRun, frame_passes
+
+log = logging.getLogger(__name__)
+
+
+def run_composite(cfg: CompositeConfig, renderer=None) -> CompositeResult:
+    """Composite the virtual objects into every frame of `cfg.video`; see the module docstring.
+
+    `renderer`: an `render.offscreen` renderer to draw with (tests); default: one made for the run.
+    """
+    if is_rgbd_folder(cfg.video):
+        from . import rgbd  # its fuse record reader imports numba (rgbd.icp): only for an RGB-D folder
+
+        return rgbd.run_rgbd_composite(cfg, renderer=renderer)
+    inputs = resolve_inputs(cfg)
+    ws = inputs.ws
+    claim_outputs(ws, cfg, inputs.mesh_path)
+    written = written_list(ws, STAGE, cfg)
+    with ws.run_stage(STAGE, stage_config(cfg, inputs.target.placements), _fingerprints(cfg, inputs.mesh_path),
+                      force=cfg.force) as st:
+        if st.skipped:
+            log.info("composite: unchanged inputs and options, outputs kept (use --force to redo)")
+            return _result(cfg, st.record.stats, skipped=True)
+        stats = _composite(inputs, renderer)
+        st.outputs = recorded_outputs(cfg)
+        st.stats = {**stats, "written": written}
+    return _result(cfg, stats)
+
+
+def _composite(inputs: CompositeInputs, renderer) -> dict:
+    """The stage's work: the pose source, the occluder, the frame loop, the states file; returns the stats."""
+    cfg, ws = inputs.cfg, inputs.ws
+    poses, camera = inputs.pose_source()
+    occluder, faces_in = None, 0
+    if cfg.occlusion:
+        occluder, _, faces_in = load_occluder(ws, cfg.mesh, cfg.occluder_faces)
+    stats = composite_frames(cfg, inputs.src, poses, camera.K_colmap, camera.dist_array, inputs.objects, occluder,
+                             renderer, frame_passes(inputs))
+    if occluder is not None:
+        stats["occluder_faces"] = {"mesh": faces_in, "drawn": len(occluder.faces)}
+    label, value = poses.summary(stats["frames"], stats["frames_with_pose"])
+    stats["pose_summary"] = [label, value]
+    if poses.stats():
+        stats["tracking"] = poses.stats()
+    stats["warnings"] = poses.warnings()
+    for w in stats["warnings"]:
+        log.warning("%s", w)
+    if cfg.states is not None:
+        write_states(cfg.states, poses.frames)
+    return stats
+
+
+def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray, dist: np.ndarray | None,
+                     objects: list[VirtualObject], occluder, renderer=None,
+                     passes: list[FramePass] = ()) -> dict:
+    """The frame loop: composite every frame of `src` (video_io.FrameSource) and write cfg's outputs;
+    returns the stats.
+
+    K (3, 3): the video camera, COLMAP pixel convention; dist (k1, k2, p1, p2) or None; `occluder`: the
+    scene mesh (trimesh) drawn as the depth mask, None without occlusion; `passes`: per-frame passes
+    (`composite.passes`), run around each frame's compositing. Raises StageFailed, leaving no output,
+    when no frame has a pose.
+    """
+    setup = frame_setup(cfg, K, dist, src.width, src.height, objects, occluder, renderer)
+    occ = setup.occ
+    if setup.warp is not None:
+        log.info("lens distortion %s: rendering a %dx%d pinhole canvas, warped per patch",
+                 np.round(dist, 5), *setup.warp.canvas_size)
+    if occluder is not None:
+        warn_out_of_scale(objects, occ.object_hulls, np.asarray(occluder.bounds))
+    tally = Tally([o.name for o in objects])
+    sec = tally.seconds
+    step = setup.compositor(cfg, cfg.compare is not None, cfg.edge_refine)
+    times, world_from_cam = [], []
+    t_start = time.perf_counter()
+    try:
+        for p in passes:
+            p.start(PassRun(cfg, K, dist, src.width, src.height, objects, occluder, setup))
+        with contextlib.ExitStack() as stack:
+            out = stack.enter_context(FrameSink(cfg.output, src.fps, src.width, src.height, cfg.encoder_preset))
+            cmp = (stack.enter_context(FrameSink(cfg.compare, src.fps, 2 * src.width, src.height, cfg.encoder_preset))
+                   if cfg.compare else None)
+            masks = stack.enter_context(PngFolder(cfg.masks_dir, fast=True)) if cfg.masks_dir is not None else None
+            writers = FrameWriters(out, cmp, masks, (src.height, src.width), sec)
+            stack.callback(writers.close)  # runs before the sinks close
+            posed = stack.enter_context(PosedFrames(src, poses, sec))
+            bar = stack.enter_context(progress(total=src.count, desc="composite", unit="frame"))
+            for i, ti, rgb, cfw in posed:
+                times.append(ti)
+                world_from_cam.append(None if cfw is None else invert(cfw))
+                if passes:
+                    writers.submit(*_with_passes(passes, step, FrameState(i, ti, rgb, cfw), tally))
+                else:
+                    writers.submit(*step(rgb, cfw, tally))
+                tally.frames += 1
+                bar.update(1)
+                bar.set_postfix(lost=tally.lost)
+            writers.drain()
+            if tally.frames == 0:
+                raise InputError(f"no frames decoded from {cfg.video}")
+            if tally.lost == tally.frames:  # nothing to composite: no output (the temporaries go)
+                raise StageFailed(poses.describe_failure(tally.frames))
+            c = time.perf_counter()
+        sec["encode"] += time.perf_counter() - c  # flushing the encoders on close
+    finally:
+        occ.close()
+    if cfg.poses_out is not None:
+        write_tum(cfg.poses_out, np.array(times), world_from_cam)
+    never = [k for k, v in tally.seen.items() if v == 0]
+    for name in never:
+        log.warning("virtual object %s is outside every frame (never reaches the image)", name)
+    if tally.visible == 0 and not never:
+        log.warning("no virtual pixel is visible in any frame (hidden by the scene, or the camera inside "
+                    "an object: its inside is not drawn)")
+    wall = time.perf_counter() - t_start
+    n = tally.frames
+    stats = {"frames": n, "frames_with_pose": n - tally.lost, "lost_frames": tally.lost,
+             "frames_with_objects_in_view": tally.in_view, "frames_with_visible_objects": tally.visible,
+             "objects_never_in_view": never, "visible_virtual_px": tally.visible_px,
+             "mean_roi_fraction": round(tally.roi_px / max(tally.in_view, 1) / (src.width * src.height), 4),
+             "fps": round(n / wall, 2), "wall_s": round(wall, 3),
+             "seconds": {k: round(v, 3) for k, v in sec.items()},
+             "seconds_note": "decode and tracking run in a reader thread, encode and write_masks in a writer "
+                             "thread, overlapping rendering and compositing",
+             "depth_bias": asdict(setup.bias), "occlusion": cfg.occlusion,
+             "occlusion_pass": ("depth-mask" if setup.one_pass else "depth-test") if cfg.occlusion else "none",
+             "lens_distortion": None if setup.warp is None else [float(v) for v in setup.warp.dist]}
+    if passes:
+        stats["passes"] = {p.name: p.finish() for p in passes}
+    return stats
+
+
+def _with_passes(passes: list[FramePass], step, frame: FrameState, tally: Tally):
+    """One frame through the passes' `before` hooks, the compositing step and their `after` hooks."""
+    for p in passes:
+        p.before(frame)
+    frame.out, frame.mask, frame.plain = step(frame.rgb, frame.cam_from_world, tally)
+    for p in passes:
+        p.after(frame)
+    return frame.out, frame.mask, frame.plain
+
+
+def _fingerprints(cfg: CompositeConfig, mesh_path: Path | None) -> dict:
+    """The stage's input fingerprints: the video (its frames), the OBJs and what is beside them, the mesh,
+    the poses file."""
+    video = Path(cfg.video)
+    files = sorted(video.iterdir()) if video.is_dir() else [video]
+    objs = []
+    for p in cfg.virtual:  # the OBJ and everything beside it (MTL, textures)
+        objs += [f for f in Path(p).parent.iterdir() if f.is_file()]
+    extra = [Path(cfg.poses_in)] if cfg.poses_in is not None and Path(cfg.poses_in).is_file() else []
+    return {"video": fingerprint_files(files), "virtual": fingerprint_files(objs),
+            "mesh": fingerprint_files([mesh_path] if mesh_path else []), "extra": fingerprint_files(extra)}
+
+
+def _result(cfg: CompositeConfig, stats: dict, skipped: bool = False) -> CompositeResult:
+    return CompositeResult(cfg.output, cfg.masks_dir, cfg.poses_out, cfg.compare, stats, skipped, cfg.states)
