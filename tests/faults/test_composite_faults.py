@@ -235,7 +235,7 @@ def _floor_pixels(s) -> list[np.ndarray]:
     from occlusar.camera import COLMAP, parse_intrinsics
     from occlusar.geometry import invert
     from occlusar.poses_io import read_tum
-    from occlusar.render.offscreen import Renderer
+    from occlusar.view.offscreen import Renderer
 
     cam = parse_intrinsics(str(s.intrinsics), COLMAP)
     _, wfc = read_tum(s.poses)

@@ -10,7 +10,7 @@ from occlusar.cli import main
 from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.metrics import pooled_iou
 from occlusar.poses_io import write_tum
-from occlusar.render.offscreen import Renderer
+from occlusar.view.offscreen import Renderer
 from occlusar.video_io import VideoWriter, open_frames
 
 W, H, N = 192, 128, 6

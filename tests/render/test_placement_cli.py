@@ -10,7 +10,7 @@ from occlusar.cli import main
 from occlusar.geometry import cam_from_world_looking_at, invert, project
 from occlusar.composite.placement import PlacementRequest, resolve_placements
 from occlusar.poses_io import write_tum
-from occlusar.render.offscreen import Renderer
+from occlusar.view.offscreen import Renderer
 from occlusar.render.placement import AtPixel
 from occlusar.render.virtual import Placement
 from occlusar.sfm.model import CameraModel, ImageModel, SparseModel

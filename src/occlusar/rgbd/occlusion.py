@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from ..geometry import invert
-from ..metrics import nearest_in_time
+from ..timestamps import nearest_in_time
 from ..render.composite import DepthBias, OcclusionRenderer, composite_frame
 from .io import FrameError, RGBDSequence
 
