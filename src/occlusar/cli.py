@@ -14,6 +14,7 @@ import errno
 import functools
 import importlib
 import logging
+import os
 import pkgutil
 import sys
 import traceback
@@ -122,10 +123,26 @@ def _unexpected_line(e: BaseException) -> str:
     return f"error: unexpected {type(e).__name__}: {text} (rerun with -v for the traceback)"
 
 
+COMPLETE_VAR = "_OCCLUSAR_COMPLETE"
+"""Click's shell completion variable: `eval "$(_OCCLUSAR_COMPLETE=bash_source occlusar)"` (or zsh_source,
+fish_source) installs completion; the shell then runs occlusar with it set to bash_complete etc."""
+
+
+def _shell_completion() -> None:
+    """Answer a shell's completion request and exit, as click's own `main` would (main below runs the
+    group through `make_context`, which does not look at the completion variable)."""
+    instruction = os.environ.get(COMPLETE_VAR)
+    if instruction:
+        from click.shell_completion import shell_complete
+
+        sys.exit(shell_complete(cli, {}, "occlusar", COMPLETE_VAR, instruction))
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: runs the group; every failure becomes one line on stderr and an exit code."""
     args = sys.argv[1:] if argv is None else list(argv)
     _run.update(verbose=0, params={})
+    _shell_completion()
     try:
         # Not cli.main(): it turns KeyboardInterrupt and EOFError alike into click's Abort, so an
         # unexpected EOFError (a truncated file) would read as an interruption.
