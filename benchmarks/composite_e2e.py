@@ -113,7 +113,7 @@ def main() -> None:
     import numpy as np
     import trimesh
 
-    from occlusar.pipeline.dense import run_dense
+    from occlusar.pipeline.dense import DenseRunConfig, run_dense
     from occlusar.geometry import camera_center, invert, rotation_error_deg, se3, umeyama
     from occlusar.metrics import boundary_iou, flicker_rate, pooled_iou
     from occlusar.composite.config import CompositeConfig
@@ -165,7 +165,7 @@ def main() -> None:
         sfm = run_sfm(ws, SfmConfig(photos_dir=str(scene / "photos")))
         times["sfm_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        run_dense(ws, quality=args.quality)
+        run_dense(ws, DenseRunConfig(quality=args.quality))
         times["dense_mesh_s"] = time.perf_counter() - t
 
     # similarity reconstruction -> truth: X_true = s R X_rec + t

@@ -127,8 +127,8 @@ def dense_in_child(ws_root: Path, quality: str, dense_set: dict | None = None,
     code = ("import sys, dataclasses; sys.path.insert(0, %r); from occlusar.workspace import Workspace; "
             "import occlusar.pipeline.dense as pd; q0, m0 = pd.dense_config_for_quality, pd.MeshConfig; "
             "pd.dense_config_for_quality = lambda q, **kw: q0(q, **{**kw, **%r}); "
-            "pd.MeshConfig = lambda: dataclasses.replace(m0(), **%r); "
-            "pd.run_dense(Workspace(%r), %r)"
+            "pd.DenseRunConfig.mesh_config = lambda self: dataclasses.replace(m0(max_faces=self.max_faces), **%r); "
+            "pd.run_dense(Workspace(%r), pd.DenseRunConfig(%r))"
             % (str(ROOT / "src"), dense_set or {}, mesh_set or {}, str(ws_root), quality))
     t0 = time.perf_counter()
     p = subprocess.Popen([sys.executable, "-c", code])

@@ -151,7 +151,10 @@ cfg = ExecutorConfig('local', int(sys.argv[2]))
 ex = Executor(cfg, preload=dense.TASK_MODULES).start() if hasattr(dense, "TASK_MODULES") else Executor(cfg)
 with ex:
     t = time.perf_counter()
-    dense.run_dense(ws, sys.argv[3], until='depth_filter', force=True, executor=ex)
+    if hasattr(dense, "DenseRunConfig"):
+        dense.run_dense(ws, dense.DenseRunConfig(sys.argv[3], until='depth_filter'), force=True, executor=ex)
+    else:  # a tree from before DenseRunConfig (before/after runs)
+        dense.run_dense(ws, sys.argv[3], until='depth_filter', force=True, executor=ex)
     t = time.perf_counter() - t
 print(json.dumps({"depth_s": ws.stage("depth").wall_s, "depth_filter_s": ws.stage("depth_filter").wall_s,
                   "run_dense_s": t, "depth": ws.stage("depth").stats, "depth_filter": ws.stage("depth_filter").stats}))

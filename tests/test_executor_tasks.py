@@ -14,7 +14,7 @@ from occlusar.executors import Executor, ExecutorConfig
 from occlusar.mesh import texture as texture_stage
 from occlusar.mesh import texture_views
 from occlusar.mesh.texture import TextureConfig, run_texture
-from occlusar.pipeline.dense import run_dense
+from occlusar.pipeline.dense import DenseRunConfig, run_dense
 from occlusar.sfm import features as features_stage
 from occlusar.sfm.cameras import CameraInitConfig, run_camera_init
 from occlusar.sfm.features import FeatureConfig, chunks, chunks_dir, run_features
@@ -107,7 +107,7 @@ def meshed(tmp_path_factory):
     ws = Workspace(root / "ws")
     truth_workspace(root / "scene", ws)
     with Executor(ExecutorConfig("local", workers=1)) as ex:
-        run_dense(ws, "draft", max_faces=10_000, until="mesh", executor=ex)
+        run_dense(ws, DenseRunConfig("draft", max_faces=10_000, until="mesh"), executor=ex)
     serial = copy_ws(ws, root / "serial")
     with Executor(ExecutorConfig("local", workers=1)) as ex:  # one thread
         res = run_texture(serial, TextureConfig(image_format="png"), executor=ex)

@@ -20,7 +20,7 @@ from occlusar.dense.depth import load_depth, run_depth
 from occlusar.errors import InputError, StageFailed
 from occlusar.metrics import mesh_metrics
 from occlusar.executors import Executor, ExecutorConfig, check_workers_see
-from occlusar.pipeline.dense import run_dense
+from occlusar.pipeline.dense import DenseRunConfig, run_dense
 from occlusar.synth.generate import SynthConfig, generate_scene
 from occlusar.synth.truth_workspace import truth_workspace
 from occlusar.workspace import Workspace
@@ -36,7 +36,7 @@ def truth_ws(tmp_path_factory):
                                                photo_height=192, texture_px=256))
     ws = Workspace(root / "ws")
     truth_workspace(root / "scene", ws)
-    run_dense(ws, "draft", until="undistort")
+    run_dense(ws, DenseRunConfig("draft", until="undistort"))
     return ws
 
 
@@ -49,9 +49,9 @@ def test_dask_gives_the_local_depth_maps_and_mesh(truth_ws, cluster, tmp_path):
     local = copy_ws(truth_ws, tmp_path / "local")
     dask = copy_ws(truth_ws, tmp_path / "dask")
     with Executor(ExecutorConfig("local", workers=2)) as ex:
-        run_dense(local, "draft", max_faces=10_000, executor=ex)
+        run_dense(local, DenseRunConfig("draft", max_faces=10_000), executor=ex)
     with Executor(ExecutorConfig("dask", scheduler=cluster.scheduler_address)) as ex:
-        run_dense(dask, "draft", max_faces=10_000, executor=ex)
+        run_dense(dask, DenseRunConfig("draft", max_faces=10_000), executor=ex)
     names = sorted(str(p.relative_to(local.root)) for p in local.root.glob("depth*/*.npz"))
     assert len(names) == 16  # 8 raw + 8 filtered depth maps
     assert names == sorted(str(p.relative_to(dask.root)) for p in dask.root.glob("depth*/*.npz"))
@@ -77,7 +77,7 @@ def test_one_process_and_the_pool_give_the_same_depth_maps(truth_ws, tmp_path):
     for workers in (1, 2):
         ws = copy_ws(truth_ws, tmp_path / f"w{workers}")
         with Executor(ExecutorConfig("local", workers=workers)) as ex:
-            run_dense(ws, "draft", until="depth_filter", executor=ex)
+            run_dense(ws, DenseRunConfig("draft", until="depth_filter"), executor=ex)
         assert ws.stage("depth").stats["computed"] == 8 and ws.stage("depth_filter").stats["computed"] == 8
         out[workers] = {str(p.relative_to(ws.root)): load_depth(p) for p in ws.root.glob("depth*/*.npz")}
     assert len(out[1]) == 16 and sorted(out[1]) == sorted(out[2])

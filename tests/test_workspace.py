@@ -95,6 +95,30 @@ def test_require_names_the_missing_stage(tmp_path):
     assert ws.require("depth_filter").status == "done"
 
 
+def test_declared_upstream_is_required_and_its_fingerprint_recorded(tmp_path):
+    ws = Workspace(tmp_path)
+    with pytest.raises(InputError, match=r"^run the depth filter stage before the mesh stage \(workspace "):
+        with ws.run_stage("mesh", {}, upstream=("depth_filter",)):
+            pass
+    assert ws.stage("mesh") is None  # refused before anything was recorded
+    _run(ws, "depth_filter", {"q": 1}, {}, tmp_path / "d.txt")
+    with ws.run_stage("mesh", {}, {"extra": "e"}, upstream={"filtered": "depth_filter"}) as st:
+        assert st.upstream["filtered"].status == "done"
+    assert ws.stage("mesh").inputs == {"filtered": ws.stage("depth_filter").fingerprint, "extra": "e"}
+    with ws.run_stage("mesh", {}, {"extra": "e"}, upstream={"filtered": "depth_filter"}) as st:
+        assert st.skipped
+    _run(ws, "depth_filter", {"q": 2}, {}, tmp_path / "d.txt")  # upstream rerun with other options
+    with ws.run_stage("mesh", {}, {"extra": "e"}, upstream={"filtered": "depth_filter"}) as st:
+        assert not st.skipped
+
+
+def test_a_missing_sfm_stage_is_one_line_not_an_attribute_error(tmp_path):
+    from occlusar.sfm.cameras import CameraInitConfig, run_camera_init
+
+    with pytest.raises(InputError, match="run the image import stage before the camera init stage"):
+        run_camera_init(Workspace(tmp_path), CameraInitConfig(), imported=None)
+
+
 _HOLDER = textwrap.dedent("""
     import sys, time
     from occlusar.workspace import Workspace

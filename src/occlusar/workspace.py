@@ -28,6 +28,24 @@ Every stage runs inside `Workspace.run_stage`: skipped when its record is `done`
 input fingerprints and its recorded outputs exist; otherwise recorded running, then done or failed. Outputs
 are written under temporary names and renamed into place; the manifest is updated last. Downstream stages
 read the paths that upstream stages recorded (`Workspace.output`), never a folder listing.
+
+A stage declares the stages it reads, and `run_stage` looks them up: each must be done (else the one-line
+InputError of `require`, "run the X stage before the Y stage"), and its fingerprint is recorded among the
+inputs, so rerunning an upstream stage reruns this one. A new stage is one module shaped like this::
+
+    STAGE = "mesh"
+    UPSTREAM = ("depth_filter",)          # or {"input key": "stage"} to record a fingerprint under another key
+
+    def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
+        with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
+            if st.skipped:
+                return MeshResult(..., st.record.stats, skipped=True)
+            files = ws.output("depth_filter", "depth")           # what the upstream stage recorded
+            ...                                                  # write outputs atomically (atomic.py)
+            st.outputs, st.stats = {"ply": ws.scene_ply}, {...}
+        return MeshResult(..., st.record.stats, skipped=False)
+
+Inputs that are not stages (a video's file fingerprint, a model without SfM records) go in `inputs`.
 """
 
 from __future__ import annotations
@@ -360,9 +378,14 @@ class Workspace:
         return rec
 
     @contextlib.contextmanager
-    def run_stage(self, name: str, cfg: Any, inputs: Mapping, force: bool = False,
+    def run_stage(self, name: str, cfg: Any, inputs: Mapping | None = None, force: bool = False,
+                  upstream: Iterable[str] | Mapping[str, str] = (),
                   merge_stats: Iterable[str] = ()) -> Iterator["StageRun"]:
         """The one stage protocol: skip, or record running -> done (outputs, stats, time) | failed.
+
+        `upstream`: the stages this one reads, as names or {input key: stage name}; each must be done (else
+        InputError from `require`), its fingerprint is recorded in the inputs under its key (beside `inputs`,
+        fingerprints of what is not a stage) and its record is in `run.upstream[key]`.
 
         Yields a StageRun. When the stage is done with the same config and inputs and its recorded outputs
         exist (and not `force`), `run.skipped` is True and `run.record` is the earlier record: the body
@@ -376,14 +399,17 @@ class Workspace:
         on disk at that moment, under the manifest lock, so that a run finishing later keeps the others'.
         """
         config = config_dict(cfg)
-        inputs = json.loads(json.dumps(dict(inputs), default=_default))
+        links = dict(upstream) if isinstance(upstream, Mapping) else {s: s for s in upstream}
+        records = {key: self.require(stage, f"the {name.replace('_', ' ')} stage") for key, stage in links.items()}
+        inputs = {**{key: rec.fingerprint for key, rec in records.items()}, **dict(inputs or {})}
+        inputs = json.loads(json.dumps(inputs, default=_default))
         done = None if force else self._skippable(name, config, inputs)
         if done is not None:
-            yield StageRun(name, skipped=True, record=done)
+            yield StageRun(name, skipped=True, record=done, upstream=records)
             return
         started = time.strftime("%Y-%m-%dT%H:%M:%S")
         self._set_stage(name, asdict(StageRecord(status="running", config=config, inputs=inputs, started=started)))
-        run = StageRun(name, skipped=False, record=None)
+        run = StageRun(name, skipped=False, record=None, upstream=records)
         t0 = time.perf_counter()
         enter_stage(name)
         try:
@@ -465,6 +491,8 @@ class StageRun:
     """The earlier record when skipped; the new "done" record once the stage finished."""
     outputs: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    upstream: dict = field(default_factory=dict)
+    """The records of the declared upstream stages, by input key."""
 
 
 def one_line_reason(e: BaseException) -> str:

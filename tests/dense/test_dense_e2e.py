@@ -8,7 +8,7 @@ import trimesh
 
 from occlusar.dense.depth import run_depth
 from occlusar.dense.config import dense_config_for_quality
-from occlusar.pipeline.dense import DENSE_STAGES, run_dense
+from occlusar.pipeline.dense import DENSE_STAGES, DenseRunConfig, run_dense
 from occlusar.metrics import mesh_metrics
 from occlusar.synth.truth_workspace import observed_truth_samples, truth_workspace
 from occlusar.synth.generate import SynthConfig, generate_scene, read_truth
@@ -22,7 +22,7 @@ def test_dense_reconstruction_of_a_synthetic_scene(tmp_path):
                                       photo_height=300, texture_px=512))
     ws = Workspace(tmp_path / "ws")
     truth_workspace(scene, ws)
-    run = run_dense(ws, "draft", max_faces=100_000)
+    run = run_dense(ws, DenseRunConfig("draft", max_faces=100_000))
     assert ws.scene_ply.exists() and ws.scene_obj.exists()
     assert len(list(ws.depth_previews_dir.glob("*.png"))) == 14
     st = ws.stage("mesh").stats
@@ -41,7 +41,7 @@ def test_dense_reconstruction_of_a_synthetic_scene(tmp_path):
     assert mesh.visual.vertex_colors[:, :3].std() > 10   # coloured from the photos, not flat grey
 
     # resume: a second run skips every stage; a lost depth map is recomputed alone
-    again = run_dense(ws, "draft", max_faces=100_000)
+    again = run_dense(ws, DenseRunConfig("draft", max_faces=100_000))
     assert again.skipped == list(DENSE_STAGES)  # every stage run_dense chains (texture included)
     lost = sorted(ws.depth_dir.glob("*.npz"))[3]
     lost.unlink()

@@ -4,7 +4,7 @@ import shutil
 
 import pytest
 
-from occlusar.pipeline.dense import run_dense
+from occlusar.pipeline.dense import DenseRunConfig, run_dense
 from occlusar.synth.truth_workspace import truth_workspace
 from occlusar.mesh import MeshConfig, run_mesh
 from occlusar.synth.generate import SynthConfig, generate_scene
@@ -18,7 +18,7 @@ def test_depth_map_left_from_an_earlier_run_is_not_fused(tmp_path):
                                       photo_height=240, texture_px=256, truth_depth=False))
     ws = Workspace(tmp_path / "ws")
     truth_workspace(scene, ws)
-    run_dense(ws, "draft", max_faces=20_000)
+    run_dense(ws, DenseRunConfig("draft", max_faces=20_000))
     views = ws.stage("mesh").stats["views"]
     assert views == 6
     # a photo removed since an earlier run: its filtered depth map is still in the folder

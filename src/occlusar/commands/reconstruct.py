@@ -24,7 +24,7 @@ from ..sfm.matching import MATCHERS
 from ..sfm.pipeline import SfmConfig, SfmResult, run_sfm
 from ..workspace import Workspace
 from ..dense.config import QUALITIES
-from ..pipeline.dense import DENSE_STAGES, TASK_MODULES, print_dense_summary, run_dense
+from ..pipeline.dense import DENSE_STAGES, TASK_MODULES, DenseRunConfig, print_dense_summary, run_dense
 
 UNTIL_STAGES = ("sfm",) + DENSE_STAGES
 
@@ -151,8 +151,7 @@ def _reconstruct(ex, ws, photos, keyframes, max_image_size, camera_model, camera
         sfm = run_sfm(ws, cfg, force=force, executor=ex)
         print_sfm_summary(sfm)
         if until != "sfm":
-            dense = run_dense(ws, quality=quality, max_faces=max_faces, until=until, force=force, executor=ex,
-                              texture=texture)
+            dense = run_dense(ws, DenseRunConfig(quality, max_faces, until, texture), force=force, executor=ex)
             print_dense_summary(ws, dense)
 
     click.echo(f"workspace: {ws.root}")

@@ -33,6 +33,7 @@ from .views import DenseView, dense_views, depth_range, select_neighbours, view_
 log = logging.getLogger(__name__)
 
 STAGE = "depth"
+UPSTREAM = ("undistort",)
 
 
 @dataclass(frozen=True)
@@ -276,14 +277,13 @@ def run_depth(ws: Workspace, cfg: DenseConfig, force: bool = False, executor: Ex
 
     executor : where the views are computed (default: a local process pool, see occlusar.executors).
     """
-    up = ws.require("undistort", "depth estimation")
-    inputs = {"undistort": up.fingerprint}
-    views = load_views(ws, cfg)
-    names = sorted(views)
-    paths = {n: ws.depth_path(n) for n in names}
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
+        views = load_views(ws, cfg)
+        names = sorted(views)
+        paths = {n: ws.depth_path(n) for n in names}
         if st.skipped:
             return DepthResult(paths, 0, float(st.record.stats.get("valid_fraction", 0)), True)
+        up = st.upstream["undistort"]
         key = view_key(cfg, up.fingerprint)
         todo = [n for n in names if force or not _has_key(paths[n], key)]
         with contextlib.ExitStack() as stack:

@@ -30,6 +30,7 @@ from .views import DenseView, select_neighbours
 log = logging.getLogger(__name__)
 
 STAGE = "depth_filter"
+UPSTREAM = ("depth",)
 
 
 def backproject(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,13 +189,12 @@ def run_depth_filter(ws: Workspace, cfg: DenseConfig, force: bool = False,
 
     One task per view (see occlusar.executors); views filtered before with the same key are kept.
     """
-    up = ws.require("depth", "depth filtering")
-    inputs = {"depth": up.fingerprint}
-    names = sorted(load_views(ws, cfg))
-    paths = {n: ws.filtered_depth_path(n) for n in names}
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
+        names = sorted(load_views(ws, cfg))
+        paths = {n: ws.filtered_depth_path(n) for n in names}
         if st.skipped:
             return FilterResult(paths, float(st.record.stats.get("kept_fraction", 0)), True)
+        up = st.upstream["depth"]
         raw_paths = ws.output("depth", "depth", "depth filtering")
         missing = sorted(set(names) - set(raw_paths))
         if missing:

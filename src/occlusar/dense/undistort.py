@@ -15,6 +15,12 @@ log = logging.getLogger(__name__)
 
 STAGE = "undistort"
 UPSTREAM = "alignment"
+"""The stage whose model this one reads; a workspace built from true cameras has none (its sparse/ files)."""
+
+
+@dataclass(frozen=True)
+class UndistortConfig:
+    """Options of the undistort stage: none yet (pycolmap's undistortion at the photos' working size)."""
 
 
 @dataclass(frozen=True)
@@ -29,24 +35,29 @@ class UndistortResult:
 MODEL_FILES = ("cameras.bin", "images.bin", "points3D.bin")
 
 
-def upstream_fingerprint(ws: Workspace) -> str:
-    """Fingerprint of the model this stage reads: the alignment stage's record (which chains mapping's), or
-    for a workspace built without SfM stages the files of its model."""
-    rec = ws.stage(UPSTREAM)
-    if rec is not None:
-        return ws.require(UPSTREAM, "undistortion").fingerprint
+def model_files_fingerprint(ws: Workspace) -> str:
+    """Fingerprint of the model files of a workspace built without SfM stages (from true cameras)."""
     files = [ws.sparse_dir / n for n in MODEL_FILES]
     if not all(f.is_file() for f in files):
         raise InputError(f"no sparse model in {ws.sparse_dir}: run the SfM stages first")
     return fingerprint_files(files)
 
 
-def run_undistort(ws: Workspace, cfg=None, force: bool = False) -> UndistortResult:
+def upstream_fingerprint(ws: Workspace) -> str:
+    """Fingerprint of the model this stage reads (recorded as its input "model"): the alignment stage's
+    record (which chains mapping's), or for a workspace built without SfM stages the files of its model."""
+    if ws.stage(UPSTREAM) is not None:
+        return ws.require(UPSTREAM, f"the {STAGE} stage").fingerprint
+    return model_files_fingerprint(ws)
+
+
+def run_undistort(ws: Workspace, cfg: UndistortConfig = UndistortConfig(), force: bool = False) -> UndistortResult:
     """Undistort the registered images of the scene-frame model into ws.dense_dir (PINHOLE; same frame)."""
-    cfg = cfg or {}
-    inputs = {"model": upstream_fingerprint(ws)}
+    has_sfm = ws.stage(UPSTREAM) is not None
+    upstream = {"model": UPSTREAM} if has_sfm else {}
+    inputs = {} if has_sfm else {"model": model_files_fingerprint(ws)}
     model_dir = ws.scene_model_dir
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, inputs, force=force, upstream=upstream) as st:
         if st.skipped:
             return UndistortResult(ws.dense_dir, int(st.record.stats["num_images"]), True)
         try:

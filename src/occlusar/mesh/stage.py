@@ -19,6 +19,7 @@ from .fusion import auto_voxel_size, fused_points, poisson_mesh
 log = logging.getLogger(__name__)
 
 STAGE = "mesh"
+UPSTREAM = ("depth_filter",)
 
 
 @dataclass(frozen=True)
@@ -107,9 +108,7 @@ def write_mesh(mesh, ply: Path, obj: Path) -> None:
 
 def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
     """Fuse, filter and export the scene mesh."""
-    up = ws.require("depth_filter", "meshing")
-    inputs = {"depth_filter": up.fingerprint}
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             return MeshResult(ws.scene_ply, ws.scene_obj, st.record.stats, True)
         files = _depth_files(ws)

@@ -34,6 +34,7 @@ from .view_selection import drop_inconsistent, select_labels
 log = logging.getLogger(__name__)
 
 STAGE = "texture"
+UPSTREAM = ("mesh", "undistort")
 
 DISTRIBUTE_FROM = 2_000_000
 """Faces x views from which a Dask executor given to the stage gets the per-view tests as tasks (below, the
@@ -260,13 +261,12 @@ def run_texture(ws: Workspace, cfg: TextureConfig, force: bool = False,
 
     if cfg.image_format not in ("jpg", "png"):
         raise InputError(f"texture image format must be jpg or png, not {cfg.image_format!r}")
-    mesh_rec, und_rec = ws.require("mesh", "texturing"), ws.require("undistort", "texturing")
-    inputs = {"mesh": mesh_rec.fingerprint, "undistort": und_rec.fingerprint}
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             out = st.record.outputs
             return TextureResult(ws.path(out["textured_mesh"]), ws.path(out["mtl"]),
                                  [ws.path(p) for p in out["textures"]], st.record.stats, True)
+        inputs = {key: rec.fingerprint for key, rec in st.upstream.items()}  # the views' keys carry them
         mesh_path = ws.output("mesh", "ply", "texturing")
         src = trimesh.load(mesh_path, process=False)
         if len(src.faces) == 0:

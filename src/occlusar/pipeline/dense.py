@@ -3,8 +3,8 @@
 It lives here, not in dense/, because it runs the mesh stage too: mesh/ reads dense/'s outputs, and
 dense/ does not import mesh/.
 
-`run_dense(ws, quality, max_faces, until)` runs the stages in order (each skipped when done with the same
-config and inputs) and stops after `until`; `texture=False` leaves the texture stage out.
+`run_dense(ws, DenseRunConfig(quality, max_faces, until, texture))` runs the stages in order (each skipped when
+done with the same config and inputs) and stops after `until`; `texture=False` leaves the texture stage out.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from ..console import summary
 from ..executors import Executor
@@ -20,7 +20,7 @@ from ..workspace import Workspace
 from ..dense.config import dense_config_for_quality
 from ..dense.depth import run_depth
 from ..dense.filtering import run_depth_filter
-from ..dense.undistort import run_undistort
+from ..dense.undistort import UndistortConfig, run_undistort
 from ..mesh import MeshConfig, run_mesh
 from ..mesh.texture import TextureConfig, run_texture
 
@@ -32,6 +32,28 @@ TASK_MODULES = (run_depth.__module__, run_depth_filter.__module__)
 pool's workers import them while the caller does other work (reconstruct: while SfM runs)."""
 
 
+@dataclass(frozen=True)
+class DenseRunConfig:
+    """What `occlusar reconstruct` asks of the dense half; each stage's own config follows from it."""
+
+    quality: str = "normal"
+    """draft | normal | high: the depth stages' preset (`dense.config.dense_config_for_quality`)."""
+    max_faces: int = MeshConfig.max_faces
+    """The scene mesh is decimated to at most this many triangles (0 = keep all)."""
+    until: str = "texture"
+    """The last stage to run, one of DENSE_STAGES."""
+    texture: bool = True
+    """False leaves the texture stage out."""
+
+    def __post_init__(self):
+        if self.until not in DENSE_STAGES:
+            raise ValueError(f"until must be one of {DENSE_STAGES}")
+
+    def mesh_config(self) -> MeshConfig:
+        """The mesh stage's config."""
+        return MeshConfig(max_faces=self.max_faces)
+
+
 @dataclass
 class DenseRunResult:
     """Per-stage results (by stage name), wall times (s) and the stages skipped as already done."""
@@ -41,15 +63,13 @@ class DenseRunResult:
     skipped: list = field(default_factory=list)
 
 
-def run_dense(ws: Workspace, quality: str = "normal", max_faces: int = MeshConfig.max_faces, until: str = "texture",
-              force: bool = False, executor: Executor | None = None, texture: bool = True) -> DenseRunResult:
-    """Run the dense stages up to and including `until` (one of DENSE_STAGES); the per-view work of depth
-    and depth_filter on `executor` (default: a local process pool)."""
-    if until not in DENSE_STAGES:
-        raise ValueError(f"until must be one of {DENSE_STAGES}")
-    dcfg = dense_config_for_quality(quality)
-    mcfg = replace(MeshConfig(), max_faces=max_faces)
-    steps = {"undistort": lambda: run_undistort(ws, None, force=force),
+def run_dense(ws: Workspace, cfg: DenseRunConfig = DenseRunConfig(), force: bool = False,
+              executor: Executor | None = None) -> DenseRunResult:
+    """Run the dense stages up to and including `cfg.until`; the per-view work of depth and depth_filter on
+    `executor` (default: a local process pool)."""
+    dcfg = dense_config_for_quality(cfg.quality)
+    mcfg = cfg.mesh_config()
+    steps = {"undistort": lambda: run_undistort(ws, UndistortConfig(), force=force),
              "depth": lambda: run_depth(ws, dcfg, force=force, executor=executor),
              "depth_filter": lambda: run_depth_filter(ws, dcfg, force=force, executor=executor),
              "mesh": lambda: run_mesh(ws, mcfg, force=force),
@@ -58,14 +78,14 @@ def run_dense(ws: Workspace, quality: str = "normal", max_faces: int = MeshConfi
     with ws.write_lock("reconstruct"), contextlib.ExitStack() as stack:
         executor = executor or stack.enter_context(Executor(preload=TASK_MODULES)).start()  # one pool for both
         for name in DENSE_STAGES:
-            if name == "texture" and not texture:
+            if name == "texture" and not cfg.texture:
                 break
             t0 = time.perf_counter()
             res = steps[name]()
             out.results[name], out.times[name] = res, time.perf_counter() - t0
             if res.skipped:
                 out.skipped.append(name)
-            if name == until:
+            if name == cfg.until:
                 break
     return out
 

@@ -43,6 +43,7 @@ from . import colmap_adapter as colmap
 log = logging.getLogger(__name__)
 
 STAGE = "alignment"
+UPSTREAM = ("mapping",)
 MODES = ("none", "align-to", "auto", "gcp")
 
 
@@ -195,8 +196,9 @@ _ESTIMATORS: dict[str, Callable] = {"none": _identity_frame, "align-to": _refere
                                     "gcp": _gcp_frame}
 
 
-def _inputs(ws: Workspace, cfg: AlignConfig) -> dict:
-    inputs = {"mapping": ws.require("mapping", "alignment").fingerprint}
+def _inputs(cfg: AlignConfig) -> dict:
+    """Fingerprints of the files the frame is estimated from, besides the mapped model."""
+    inputs = {}
     if cfg.reference:
         inputs["reference"] = fingerprint_files([Path(cfg.reference)])
     if cfg.mode == "gcp" and cfg.gcp and cfg.gcp_pixels:
@@ -208,8 +210,8 @@ def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> Align
     """Write the mapped model in the scene frame to ws.sparse_scene_dir and the transform to scene_frame.json."""
     if cfg.mode not in _ESTIMATORS:
         raise InputError(f"unknown alignment mode {cfg.mode!r}; choose one of {', '.join(_ESTIMATORS)}")
-    mapped = ws.output("mapping", "sparse", "alignment")
-    with ws.run_stage(STAGE, _recorded_config(cfg), _inputs(ws, cfg), force=force) as st:
+    with ws.run_stage(STAGE, _recorded_config(cfg), _inputs(cfg), force=force, upstream=UPSTREAM) as st:
+        mapped = ws.output("mapping", "sparse", "the alignment stage")
         if st.skipped:
             return AlignResult(ws.path(st.record.outputs["sparse"]), read_scene_frame(ws), skipped=True)
         frame = _ESTIMATORS[cfg.mode](colmap.read_model(mapped), cfg, ws)

@@ -22,6 +22,7 @@ from .images import ImageInfo, ImportResult
 log = logging.getLogger(__name__)
 
 STAGE = "camera_init"
+UPSTREAM = {"images": "image_import"}
 CAMERA_MODES = ("auto", "single", "per_image")
 DEFAULT_FOCAL_FACTOR = 1.2  # COLMAP's default focal guess, x the longer image side
 
@@ -99,8 +100,7 @@ def _group(members: list[ImageInfo], model: str, intrinsics: Camera | None) -> C
 def run_camera_init(ws: Workspace, cfg: CameraInitConfig, imported: ImportResult, force: bool = False
                     ) -> CameraInitResult:
     """Write `ws.cameras_path` with the camera groups of the imported photos."""
-    inputs = {"images": ws.stage("image_import").fingerprint}
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             groups = tuple(_load_group(d) for d in json.loads(ws.cameras_path.read_text()))
             return CameraInitResult(groups, ws.cameras_path, skipped=True)

@@ -30,6 +30,7 @@ from .cameras import CameraInitResult
 log = logging.getLogger(__name__)
 
 STAGE = "features"
+UPSTREAM = {"cameras": "camera_init"}
 
 CHUNK_IMAGES = 10
 """Photos per chunk task on Dask."""
@@ -143,11 +144,10 @@ def run_features(ws: Workspace, cfg: FeatureConfig, cameras: CameraInitResult, f
     executor : a Dask executor extracts chunks of `chunk_images` photos (default CHUNK_IMAGES) as tasks (see
     the module docstring); chunks here have LOCAL_CHUNK_IMAGES by default. The database is the same either way.
     """
-    upstream = ws.stage("camera_init").fingerprint
-    inputs = {"cameras": upstream}
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             return FeatureResult(ws.database_path, st.record.stats["keypoints"], skipped=True)
+        upstream = st.upstream["cameras"].fingerprint
         num_images = sum(len(g.images) for g in cameras.groups)
         stats = {}
         with atomic_path(ws.database_path) as tmp:

@@ -21,6 +21,7 @@ from . import intrinsics_refine
 log = logging.getLogger(__name__)
 
 STAGE = "mapping"
+UPSTREAM = ("verification",)
 
 
 @dataclass(frozen=True)
@@ -77,8 +78,7 @@ def unregistered_reasons(names: list[str], registered: set[str], keypoints: dict
 def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: dict, force: bool = False
                 ) -> MappingResult:
     """Run incremental mapping on `ws.database_path`; raises StageFailed when nothing reconstructs."""
-    inputs = {"verification": ws.stage("verification").fingerprint}
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             return MappingResult(ws.sparse_dir, st.record.stats, skipped=True)
         names = sorted(keypoints)

@@ -27,6 +27,7 @@ from .features import FeatureResult
 log = logging.getLogger(__name__)
 
 STAGE = "matching"
+UPSTREAM = ("features",)
 MATCHERS = ("auto", "exhaustive", "sequential", "retrieval", "video")
 EXHAUSTIVE_MAX_IMAGES = 120  # 7140 pairs; beyond this "auto" switches to retrieval
 
@@ -102,10 +103,9 @@ def sequential_pairs(names: list[str], window: int = 10, cyclic: bool = True, po
 def run_matching(ws: Workspace, cfg: MatchingConfig, features: FeatureResult, force: bool = False
                  ) -> MatchingResult:
     """Match features of the photo pairs chosen by `cfg.matcher`, in a copy of the database renamed into place."""
-    inputs = {"features": ws.stage("features").fingerprint}
     names = sorted(features.keypoints)  # a video's keyframes are named by frame index: video order
     matcher = choose_matcher(cfg.matcher, len(names), video=ws.source.get("kind") == "video")
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             s = st.record.stats
             return MatchingResult(ws.database_path, s["matcher"], s["pairs"], skipped=True)

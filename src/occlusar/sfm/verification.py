@@ -19,6 +19,7 @@ from .matching import MatchingResult
 log = logging.getLogger(__name__)
 
 STAGE = "verification"
+UPSTREAM = ("matching",)
 
 
 @dataclass(frozen=True)
@@ -51,8 +52,7 @@ def neighbour_counts(names: list[str], pairs: list[tuple[str, str, int]]) -> dic
 def run_verification(ws: Workspace, cfg: VerificationConfig, matching: MatchingResult, names: list[str],
                      force: bool = False) -> VerificationResult:
     """Verify every matched pair of the database (in a copy renamed into place)."""
-    inputs = {"matching": ws.stage("matching").fingerprint}
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+    with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             s = st.record.stats
             return VerificationResult(ws.database_path, s["verified_pairs"], s["neighbours"], skipped=True)

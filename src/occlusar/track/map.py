@@ -16,7 +16,7 @@ import numpy as np
 from ..atomic import atomic_path, remove_stale_temporaries
 from ..camera import Camera, camera_from_colmap
 from ..errors import InputError, StageFailed
-from ..workspace import Workspace, fingerprint_files
+from ..workspace import Workspace, config_dict, fingerprint_files
 
 log = logging.getLogger(__name__)
 
@@ -202,25 +202,34 @@ def _map_inputs(ws: Workspace, model_dir: Path) -> dict:
                                        if (model_dir / n).is_file())}
 
 
-def build_tracking_map(ws: Workspace, force: bool = False, max_point_error: float = 4.0) -> TrackingMap:
+@dataclass(frozen=True)
+class TrackingMapConfig:
+    """Options of the tracking map built from a reconstruction."""
+
+    max_point_error: float = 4.0
+    """Model points whose mean reprojection error is above this (px) are left out of the map."""
+
+
+def build_tracking_map(ws: Workspace, cfg: TrackingMapConfig = TrackingMapConfig(),
+                       force: bool = False) -> TrackingMap:
     """Build (or reuse) the workspace's tracking map from its scene-frame model and database; returns it.
 
     A stage `tracking_map` in the manifest; skipped when the model and database are unchanged.
     """
     from ..sfm.colmap_adapter import read_features, read_model
 
-    cfg = {"version": MAP_VERSION, "max_point_error": max_point_error}
+    config = {"version": MAP_VERSION, **config_dict(cfg)}
     model_dir = ws.scene_model_dir
     # track and composite build the map without the workspace's write lock (which would clean them): remove
     # here what a killed build left (only dead writers' temporaries, so a concurrent reader's build survives)
     if ws.tracking_dir.is_dir():
         remove_stale_temporaries(ws.tracking_dir)
-    with ws.run_stage(STAGE, cfg, _map_inputs(ws, model_dir), force=force) as st:
+    with ws.run_stage(STAGE, config, _map_inputs(ws, model_dir), force=force) as st:
         if st.skipped:
             return TrackingMap.load(ws.path(st.record.outputs["map"]))
         model = read_model(model_dir)
         features = read_features(ws.database_path, [im.name for im in model.images.values()])
-        tmap = map_from_model(model, features, max_point_error)
+        tmap = map_from_model(model, features, cfg.max_point_error)
         ws.tracking_dir.mkdir(parents=True, exist_ok=True)
         tmap.save(ws.tracking_map_path)
         st.outputs = {"map": ws.tracking_map_path}

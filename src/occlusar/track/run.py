@@ -186,8 +186,8 @@ def run_track_video(ws: Workspace, source: FrameSource, cfg: TrackConfig, poses_
     files = sorted(source.path.iterdir()) if source.path.is_dir() else [source.path]
     config = {**config_dict(cfg), "video": str(source.path), "poses": str(poses_path),
               "states": None if states_path is None else str(states_path)}
-    inputs = {"video": fingerprint_files(files), "tracking_map": ws.stage("tracking_map").fingerprint}
-    with ws.run_stage(STAGE, config, inputs, force=True) as st:
+    with ws.run_stage(STAGE, config, {"video": fingerprint_files(files)}, force=True,
+                      upstream=("tracking_map",)) as st:
         res = run_tracking(ws, source, cfg, tmap=tmap)
         write_poses(poses_path, res)
         if states_path is not None:
