@@ -85,7 +85,8 @@ def run_rgbd_composite(cfg: CompositeConfig, renderer=None) -> CompositeResult:
         "poses": fingerprint_files([Path(cfg.poses_in) if cfg.poses_in else ws.trajectory_path]),
         "mesh": fingerprint_files([mesh_path] if mesh_path else [])}
     written = written_list(ws, STAGE, cfg)
-    with ws.run_stage(STAGE, stage_config(cfg, target.placements, tracker=False), inputs, force=cfg.force) as st:
+    with ws.run_stage(STAGE, stage_config(cfg, target.placements, tracker=False), inputs, force=cfg.force,
+                      merge_stats=("written",)) as st:
         if st.skipped:
             log.info("composite (RGB-D): unchanged inputs and options, outputs kept (use --force to redo)")
             return _result(cfg, st.record.stats, skipped=True)

@@ -53,7 +53,7 @@ def run_composite(cfg: CompositeConfig, renderer=None) -> CompositeResult:
     claim_outputs(ws, cfg, inputs.mesh_path)
     written = written_list(ws, STAGE, cfg)
     with ws.run_stage(STAGE, stage_config(cfg, inputs.target.placements), _fingerprints(cfg, inputs.mesh_path),
-                      force=cfg.force) as st:
+                      force=cfg.force, merge_stats=("written",)) as st:
         if st.skipped:
             log.info("composite: unchanged inputs and options, outputs kept (use --force to redo)")
             return _result(cfg, st.record.stats, skipped=True)
