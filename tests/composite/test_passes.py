@@ -38,7 +38,8 @@ class Recorder(FramePass):
 
 def test_a_pass_sees_every_frame_and_its_changes_reach_the_outputs(small_scene, tmp_path, monkeypatch):
     s = small_scene
-    assert run_cli(*composite_args(s, "-o", tmp_path / "plain", "--masks", tmp_path / "plain_m")) == 0
+    # the plain composite: no pass (no light.json in the workspace, and no shadows)
+    assert run_cli(*composite_args(s, "-o", tmp_path / "plain", "--masks", tmp_path / "plain_m", "--no-shadows")) == 0
     rec = Recorder()
     monkeypatch.setattr(run, "frame_passes", lambda inputs: [rec])
     assert run_cli(*composite_args(s, "-o", tmp_path / "out", "--masks", tmp_path / "m")) == 0

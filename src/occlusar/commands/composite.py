@@ -10,6 +10,7 @@ from ..camera import COLMAP, intrinsics_help, parse_intrinsics
 from ..console import summary
 from ..composite.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES, CompositeConfig
 from ..composite.inputs import default_output
+from ..composite.light_pass import resolve_light
 from ..composite.preview import run_preview
 from ..composite.run import run_composite
 from ..track.tracker import TrackerConfig
@@ -94,12 +95,19 @@ from ._placement_options import placement_requests, placements_from_options
                    "LOST); with the tracker only.")
 @click.option("--edge-refine/--no-edge-refine", default=True, show_default=True,
               help="Snap occlusion edges (the scene mesh's outline over the objects) to the frame's colour edges.")
+@click.option("--light", "light", default="auto", show_default=True, metavar="auto|headlight|FILE",
+              help="The objects' light: auto = the workspace's light.json (reconstruct's light stage), else the "
+                   "headlight; headlight = fixed, from the camera; or a light.json file.")
+@click.option("--light-dir", default=None, metavar="X,Y,Z",
+              help="The key light's direction (towards the light, world frame), replacing the estimate's.")
+@click.option("--shadows/--no-shadows", default=True, show_default=True,
+              help="Draw the objects' shadows on the real scene (the key light's, and a contact shadow).")
 @click.option("--lift/--no-lift", default=True, show_default=True,
               help="Lift video features onto the scene mesh while tracking where the map's points are few.")
 def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, compare, intrinsics, mesh, map_dir,
             position, rotation, scale, placement, no_occlusion, depth_bias, depth_bias_abs, occlusion_pass, fps,
             occluder_faces, encoder_preset, estimate_focal, overwrite, force, at, yaw, obj_up, obj_units, anchor,
-            preview, states_path, lift, edge_refine):
+            preview, states_path, lift, edge_refine, light, light_dir, shadows):
     """Composite virtual OBJ objects into VIDEO, occluded by the reconstructed scene (depth only).
 
     VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
@@ -116,7 +124,10 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
                           estimate_focal=estimate_focal, tracker=TrackerConfig(lift=lift), mesh=mesh,
                           occlusion=not no_occlusion, depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
                           occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset,
-                          occluder_faces=occluder_faces, edge_refine=edge_refine, overwrite=overwrite, force=force)
+                          occluder_faces=occluder_faces, edge_refine=edge_refine, overwrite=overwrite, force=force,
+                          light=light, light_dir=light_dir, shadows=shadows)
+    if light not in ("auto", "headlight") or light_dir is not None:  # a bad file or direction: one line, early
+        resolve_light(light, light_dir, None)
     if preview is not None:
         summary("composite preview", list(run_preview(cfg).items()))
         return

@@ -80,6 +80,13 @@ class CompositeConfig:
     edge_refine: bool = True
     """Snap occlusion edges (the scene mesh's silhouettes over the objects) to the frame's colour edges
     (`render.edge_refine`; depth-mask pass only)."""
+    light: str = "auto"
+    """The objects' light: auto (the workspace's light.json from the light stage, else the headlight),
+    headlight (fixed, from the camera), or a light.json file (`light.model`)."""
+    light_dir: str | None = None
+    """"x,y,z": the key light's direction (towards the light, world frame), replacing the estimate's."""
+    shadows: bool = True
+    """Draw the objects' shadows on the real scene: the key light's, and a contact shadow (`composite.shadows`)."""
     encoder_preset: str = "superfast"
     """libx264 preset of the output videos (CRF 18): faster presets write larger files."""
     overwrite: bool = False

@@ -85,6 +85,13 @@ class FramePass:
 
 
 def frame_passes(inputs: CompositeInputs) -> list[FramePass]:
-    """The passes `inputs.cfg` asks for, in the order they run (none today: the plain composite)."""
+    """The passes `inputs.cfg` asks for, in the order they run: the light (shading and shadows, unless the
+    headlight without shadows is asked for)."""
+    from .light_pass import LightPass, resolve_light
+
     passes: list[FramePass] = []
+    cfg = inputs.cfg
+    light, source = resolve_light(cfg.light, cfg.light_dir, getattr(inputs.ws, "root", None))
+    if light is not None or cfg.shadows:
+        passes.append(LightPass(light, source, cfg.shadows))
     return passes

@@ -1,0 +1,248 @@
+"""The virtual objects' shadows on the real scene, by differential rendering: which frame pixels darken, how much.
+
+Computed once per run (the objects and the light are static in the world), from depth renders of the run's
+renderer (`view.offscreen.Renderer` through `OcclusionRenderer`: no second renderer):
+
+* the key light's shadow map: a camera at the light (a lamp's position, or far along a sun's direction,
+  nearly orthographic) framing the objects renders their depth and the scene mesh's. A scene texel is
+  shadowed where an object lies between it and the light; the shadow is blurred by a width that grows with
+  the gap between object and surface times the light's angular size (soft edges, sharp at contact). Its
+  strength per channel is the key's share of the light there: key x cos / (ambient SH(n) + key x cos).
+* the contact shadow: the objects' bottoms seen from below and the scene's surface seen from above; where an
+  object hangs low over the surface the ambient is occluded, fading with the gap (ambient occlusion under
+  the objects, drawn with or without a key light).
+
+Per frame (`ShadowCaster.factor`): the scene mesh's depth in the image region the shadows can reach gives
+each pixel's surface point (so only surfaces visible in the frame darken, real things in front included);
+the point is looked up in both maps and the frame there is multiplied by
+``(1 - rho) (1 - ao) + rho (1 - shadow)`` per channel (rho: the key's share; 0 where the real scene already
+keeps the key from that point), in linear radiance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import invert, world_from_cam_looking_at
+from ..light.model import GAMMA, KeyLight, SceneLight
+from ..light.sh import sh_eval
+
+MAP_PX = 512
+"""Side of the light-space maps (texels)."""
+FAR = 40.0
+"""A sun's camera stands this many object radii away (its rays within 1.5 degrees of parallel)."""
+CONTACT_STRENGTH = 0.45
+"""The contact shadow's darkening of the ambient where an object touches the surface."""
+CONTACT_SIZE = 0.15
+"""Its blur, and the gap over which it fades, as a fraction of the objects' size."""
+
+
+@dataclass(frozen=True)
+class MapView:
+    """A pinhole camera of a light-space map: K (3, 3) COLMAP convention, cam_from_world (4, 4), size px."""
+
+    K: np.ndarray
+    cam_from_world: np.ndarray
+    size: int
+    znear: float
+    zfar: float
+
+    def project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points (N, 3) world -> texel coordinates (N, 2) (array index convention) and depth z (N,)."""
+        Xc = rigid(X, self.cam_from_world)
+        z = Xc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = Xc[:, :2] / z[:, None] * [self.K[0, 0], self.K[1, 1]] + [self.K[0, 2], self.K[1, 2]] - 0.5
+        return uv, z
+
+    def unproject(self, depth: np.ndarray) -> np.ndarray:
+        """World points (S, S, 3) of a depth map (S, S) of this camera (nan where empty)."""
+        s = self.size
+        u, v = np.meshgrid(np.arange(s) + 0.5, np.arange(s) + 0.5)
+        d = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1], np.ones_like(u)], -1)
+        X = (d * depth[..., None]) @ invert(self.cam_from_world)[:3, :3].T + invert(self.cam_from_world)[:3, 3]
+        X[depth <= 0] = np.nan
+        return X
+
+
+def rigid(X: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """T (4, 4) applied to points X (N, 3), column by column: a (N, 3) x (3, 3) product through a threaded
+    BLAS costs far more than it computes on a busy machine."""
+    R, t = T[:3, :3], T[:3, 3]
+    return np.stack([X[:, 0] * R[k, 0] + X[:, 1] * R[k, 1] + X[:, 2] * R[k, 2] + t[k] for k in range(3)], 1)
+
+
+def map_view(eye: np.ndarray, target: np.ndarray, radius: float, reach: float, size: int = MAP_PX) -> MapView:
+    """A camera at `eye` looking at `target` whose view covers a ball of `radius` there; depths up to
+    `reach` beyond the target."""
+    dist = float(np.linalg.norm(target - eye))
+    d = (target - eye) / dist
+    up = (0.0, 0.0, 1.0) if abs(d[2]) < 0.95 else (0.0, 1.0, 0.0)
+    half = min(radius / max(dist, 1e-9), np.tan(np.radians(75)))
+    f = size / 2 / half
+    K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
+    return MapView(K, invert(world_from_cam_looking_at(eye, target, up)), size, max(dist - 2 * radius, 1e-3 * dist),
+                   dist + reach)
+
+
+def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    import cv2
+
+    return cv2.GaussianBlur(img, (0, 0), sigma) if sigma > 0.3 else img
+
+
+def _sample(img: np.ndarray, uv: np.ndarray, fill: float = 0.0) -> np.ndarray:
+    """Bilinear samples (N,) or (N, C) of img (S, S[, C]) at texel coordinates uv (N, 2)."""
+    import cv2
+
+    n = len(uv)
+    cols = 1024  # remap's maps are images (at most 32767 on a side)
+    rows = max(-(-n // cols), 1)
+    m = np.full((rows * cols, 2), -10.0, np.float32)
+    m[:n] = uv
+    m = m.reshape(rows, cols, 2)
+    out = cv2.remap(np.ascontiguousarray(img, np.float32), m[..., 0], m[..., 1], cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+    return out.reshape(rows * cols, *img.shape[2:])[:n]
+
+
+def _normals(X: np.ndarray) -> np.ndarray:
+    """Unit normals (S, S, 3) of a map's world points (S, S, 3) (nan where undefined)."""
+    du = np.gradient(X, axis=1)
+    dv = np.gradient(X, axis=0)
+    n = np.cross(du, dv)
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+class ShadowMaps:
+    """The light-space maps of one run (module doc). `render_depth(view, names)` renders a MapView's depth
+    (S, S) of the named meshes; `objects`/`scene` are the renderer's names of the virtual objects and of
+    the scene mesh's chunks; `hull` (M, 3) the objects' hull vertices, world frame."""
+
+    def __init__(self, render_depth, objects: list[str], scene: list[str], hull: np.ndarray, light: SceneLight,
+                 scene_size: float, key_shadows: bool = True, size: int = MAP_PX):
+        self.light = light
+        centre = (hull.min(0) + hull.max(0)) / 2
+        radius = float(np.linalg.norm(hull.max(0) - hull.min(0))) / 2
+        self.object_size = 2 * radius
+        self.key = light.keys[0] if (light.keys and key_shadows) else None
+        self.key_view = self.shadow = self.ratio = self.receiver_depth = None
+        if self.key is not None:
+            self._key_maps(render_depth, objects, scene, centre, radius, scene_size, size)
+        self._contact_maps(render_depth, objects, scene, hull, centre, radius, scene_size, size)
+
+    def _key_maps(self, render_depth, objects, scene, centre, radius, scene_size, size):
+        key = self.key
+        eye = (np.asarray(key.position, np.float64) if key.kind == "point"
+               else centre + FAR * radius * np.asarray(key.direction, np.float64))
+        margin = 1.15 + 2 * np.tan(max(key.size, 0.0) if key.kind != "point" else 0.0)
+        view = map_view(eye, centre, radius * margin, scene_size * 2, size)
+        occ = render_depth(view, objects)
+        rec = render_depth(view, scene)
+        covered = (occ > 0) & ((rec <= 0) | (occ < rec * (1 - 1e-3)))
+        gap = np.where(covered, rec - occ, 0.0)
+        gap[rec <= 0] = 0.0
+        # the blocker's gap near the shadow's edges, for the texels just outside it (the outer penumbra)
+        import cv2
+
+        tan_size = key.size / max(np.median(occ[occ > 0]) if np.any(occ > 0) else 1.0, 1e-9) \
+            if key.kind == "point" else np.tan(key.size)
+        texel = 1.0 / view.K[0, 0] * np.where(rec > 0, rec, np.median(rec[rec > 0]) if np.any(rec > 0) else 1.0)
+        sigma = gap * tan_size / np.maximum(texel, 1e-12)
+        spread = int(min(np.ceil(3 * sigma.max()), size // 4)) * 2 + 1 if sigma.max() > 0 else 1
+        sigma = cv2.dilate(sigma.astype(np.float32), np.ones((spread, spread), np.uint8))
+        self.shadow = _variable_blur(covered.astype(np.float32), sigma)
+        self.shadow[rec <= 0] = 0.0
+        X = view.unproject(rec)
+        n = _normals(X)
+        towards = (np.asarray(key.position) - X) if key.kind == "point" else np.broadcast_to(key.direction, X.shape)
+        towards = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
+        n = np.where(np.sum(n * towards, axis=-1, keepdims=True) < 0, -n, n)
+        cos = np.clip(np.sum(n * towards, axis=-1), 0, None)
+        flat = np.nan_to_num(n.reshape(-1, 3))
+        amb = np.clip(sh_eval(self.light.sh, flat), 1e-6, None).reshape(size, size, 3)
+        fall = key.falloff(np.nan_to_num(X.reshape(-1, 3))).reshape(size, size, 1) if key.kind == "point" else 1.0
+        k = key.radiance()[None, None] * fall * cos[..., None]
+        self.ratio = np.nan_to_num(k / (amb + k)).astype(np.float32)
+        self.key_view, self.receiver_depth = view, rec.astype(np.float32)
+
+    def _contact_maps(self, render_depth, objects, scene, hull, centre, radius, scene_size, size):
+        up = np.array([0.0, 0.0, 1.0])
+        reach = radius * (1 + 6 * CONTACT_SIZE)
+        above = map_view(centre + FAR * radius * up, centre, reach, scene_size * 2, size)
+        below = map_view(centre - FAR * radius * up, centre, reach, scene_size * 2, size)
+        rec = render_depth(above, scene)
+        bottom = render_depth(below, objects)
+        X = above.unproject(rec)
+        flat = np.nan_to_num(X.reshape(-1, 3))
+        uv, _ = below.project(flat)
+        zb = _sample(np.where(bottom > 0, bottom, 0).astype(np.float32), uv)
+        ok = (zb > 0) & (rec.reshape(-1) > 0)
+        z_bottom = (centre[2] - FAR * radius) + zb  # the below camera looks straight up: depth = height gain
+        gap = np.where(ok, z_bottom - flat[:, 2], np.inf)
+        h0 = CONTACT_SIZE * self.object_size
+        w = np.where(ok & (gap > -0.02 * self.object_size), np.exp(-np.clip(gap, 0, None) / h0), 0.0)
+        texel = (FAR * radius) / above.K[0, 0]
+        ao = _blur(w.reshape(size, size).astype(np.float32), h0 / texel)
+        self.contact = (CONTACT_STRENGTH * np.clip(1.5 * ao, 0, 1)).astype(np.float32)
+        self.contact_view, self.contact_top = above, rec.astype(np.float32)
+
+    def reach_points(self) -> np.ndarray:
+        """World points (N, 3) (at most 4000) of where the frame can darken: texels of either map with an
+        effect; their image is the region each frame renders."""
+        pts = []
+        for view, effect, rec in ((self.key_view, self.shadow, self.receiver_depth),
+                                  (self.contact_view, self.contact, self.contact_top)):
+            if view is None:
+                continue
+            m = (effect > 0.01) & (rec > 0)
+            if m.any():
+                X = view.unproject(np.where(m, rec, 0))
+                pts.append(X[m])
+        if not pts:
+            return np.zeros((0, 3))
+        P = np.concatenate(pts)
+        return P[np.random.default_rng(0).permutation(len(P))[:4000]]
+
+    def factor(self, X: np.ndarray) -> np.ndarray:
+        """Per-channel factor (N, 3) of linear radiance at surface points X (N, 3), world frame (module doc)."""
+        out = np.ones((len(X), 3), np.float32)
+        rho = np.zeros((len(X), 3), np.float32)
+        sh = np.zeros(len(X), np.float32)
+        if self.key_view is not None:
+            uv, z = self.key_view.project(X)
+            rec = _sample(self.receiver_depth, uv)
+            lit = (rec > 0) & (z <= rec * 1.01 + 1e-3 * self.object_size)  # the point is what the light sees
+            sh = np.where(lit, _sample(self.shadow, uv), 0.0)
+            rho = np.where(lit[:, None], _sample(self.ratio, uv), 0.0)
+        uv, z = self.contact_view.project(X)
+        top = _sample(self.contact_top, uv)
+        on_top = (top > 0) & (np.abs(z - top) < 0.05 * self.object_size)
+        ao = np.where(on_top, _sample(self.contact, uv), 0.0)
+        out -= (1 - rho) * ao[:, None] + rho * sh[:, None]
+        return np.clip(out, 0.0, 1.0)
+
+
+def _variable_blur(img: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """img (S, S) blurred per texel by sigma (S, S) texels: interpolated between a stack of fixed blurs."""
+    levels = [0.0, 0.75, 1.5, 3.0, 6.0, 12.0, 24.0]
+    stack = np.stack([_blur(img, s) for s in levels])
+    s = np.clip(sigma, 0, levels[-1])
+    hi = np.clip(np.searchsorted(levels, s, side="right"), 1, len(levels) - 1)
+    lo = hi - 1
+    lv = np.asarray(levels)
+    t = np.clip((s - lv[lo]) / (lv[hi] - lv[lo]), 0, 1)
+    ii, jj = np.indices(img.shape)
+    return (1 - t) * stack[lo, ii, jj] + t * stack[hi, ii, jj]
+
+
+def apply_factor(rgb: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """uint8 pixels (N, 3) times a linear-radiance factor (N, 3) (gamma-encoded: factor ** (1 / GAMMA))."""
+    return np.clip(rgb.astype(np.float32) * factor ** (1.0 / GAMMA) + 0.5, 0, 255).astype(np.uint8)
+
+
+def as_key(light: SceneLight) -> KeyLight | None:
+    """The key light whose shadow is drawn (the first), None for ambient only."""
+    return light.keys[0] if light.keys else None
