@@ -47,7 +47,9 @@ nav:
       - CLI reference: cli.md
       - Conventions: conventions.md
       - Reliability: reliability.md
+  - Developers:
       - Architecture: architecture.md
+      - The composite package: composite.md
   - Measurements:
       - Benchmarks: benchmarks.md
       - Scaling: scaling.md
