@@ -62,7 +62,7 @@ def default_workspace(photos: Path) -> Path:
               help="Dense depth preset: draft (640 px, 2 partners), normal (800 px, 4), high (full size, 5).")
 @click.option("--max-faces", type=click.IntRange(0), default=MeshConfig.max_faces, show_default=True,
               help="Decimate the scene mesh to at most this many triangles (0: keep all).")
-@click.option("--until", type=click.Choice(UNTIL_STAGES), default="texture", show_default=True,
+@click.option("--until", type=click.Choice(UNTIL_STAGES), default=UNTIL_STAGES[-1], show_default=True,
               help="Stop after this stage (sfm: sparse model only).")
 @click.option("--texture/--no-texture", default=True, show_default=True,
               help="Texture the scene mesh from the photos (mesh/scene_textured.obj + .mtl + JPEG pages).")

@@ -42,9 +42,12 @@ from ..console import summary
 @click.option("--exposure-drift", type=click.FloatRange(0.0, 0.9), default=0.0, show_default=True,
               help="Smooth per-frame exposure and white-balance gain of the video, at most this far from 1 "
               "(0.3: +-30 %).")
+@click.option("--light", type=click.Choice(["none", "sun", "lamp"]), default="none", show_default=True,
+              help="Light photos and video with a sky-like ambient and one key light casting shadows (a sun or "
+              "a lamp); writes truth/light.json and truth/lit/ (frames with the virtual objects physically there).")
 def command(out, seed, video_only, n_photos, photo_size, n_frames, video_size, fps, texture, specular, rgbd_noise, no_rgbd,
             no_video_frames, depth_format, no_truth_depth, texture_px, room, furniture, marker_size, movers,
-            exposure_drift):
+            exposure_drift, light):
     """Write a seeded synthetic scene with ground truth to OUT (layout: `occlusar.synth` module doc)."""
     from ..synth import SynthConfig, generate_scene
 
@@ -55,7 +58,8 @@ def command(out, seed, video_only, n_photos, photo_size, n_frames, video_size, f
                       texture_px=texture_px, rgbd=not no_rgbd, rgbd_noise=rgbd_noise,
                       video_frames=not no_video_frames, depth_format=depth_format,
                       truth_depth=not no_truth_depth, marker_size=marker_size, room=room,
-                      furniture=furniture, movers=movers, exposure_drift=exposure_drift)
+                      furniture=furniture, movers=movers, exposure_drift=exposure_drift,
+                      light=light)
     if video_only:
         from ..synth.handheld import video_only_config
 

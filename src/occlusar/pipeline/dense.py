@@ -23,10 +23,11 @@ from ..dense.filtering import run_depth_filter
 from ..dense.undistort import UndistortConfig, run_undistort
 from ..mesh import MeshConfig, run_mesh
 from ..mesh.texture import TextureConfig, run_texture
+from ..light.stage import LightConfig, run_light, summary_rows as light_rows
 
 log = logging.getLogger(__name__)
 
-DENSE_STAGES = ("undistort", "depth", "depth_filter", "mesh", "texture")
+DENSE_STAGES = ("undistort", "depth", "depth_filter", "mesh", "texture", "light")
 TASK_MODULES = (run_depth.__module__, run_depth_filter.__module__)
 """The modules of the executor's per-view tasks: `Executor(cfg, preload=TASK_MODULES).start()` has a local
 pool's workers import them while the caller does other work (reconstruct: while SfM runs)."""
@@ -73,13 +74,16 @@ def run_dense(ws: Workspace, cfg: DenseRunConfig = DenseRunConfig(), force: bool
              "depth": lambda: run_depth(ws, dcfg, force=force, executor=executor),
              "depth_filter": lambda: run_depth_filter(ws, dcfg, force=force, executor=executor),
              "mesh": lambda: run_mesh(ws, mcfg, force=force),
-             "texture": lambda: run_texture(ws, TextureConfig(), force=force, executor=executor)}
+             "texture": lambda: run_texture(ws, TextureConfig(), force=force, executor=executor),
+             "light": lambda: run_light(ws, LightConfig(), force=force)}
     out = DenseRunResult()
     with ws.write_lock("reconstruct"), contextlib.ExitStack() as stack:
         executor = executor or stack.enter_context(Executor(preload=TASK_MODULES)).start()  # one pool for both
         for name in DENSE_STAGES:
-            if name == "texture" and not cfg.texture:
-                break
+            if name == "texture" and not cfg.texture:  # the light stage reads the photos, not the texture
+                if cfg.until == "texture":
+                    break
+                continue
             t0 = time.perf_counter()
             res = steps[name]()
             out.results[name], out.times[name] = res, time.perf_counter() - t0
@@ -110,6 +114,8 @@ def print_dense_summary(ws: Workspace, run: DenseRunResult) -> None:
         rows.append(("textured mesh", f"{ws.scene_textured_obj} ({st['pages']} page(s) "
                                       f"{' '.join(f'{w}x{h}' for w, h in st['page_sizes'])}, {st['patches']} patches "
                                       f"from {st['views_used']} photos)"))
+    if "light" in run.results:
+        rows += [(f"light: {k}", v) for k, v in light_rows(run.results["light"].light)]
     for name, t in run.times.items():
         rows.append((f"time {name}", "skipped (done)" if name in run.skipped else f"{t:.1f} s"))
     summary("Dense + mesh", rows)

@@ -17,6 +17,8 @@ Layout written under OUT::
     truth/mover_masks/000000.png    with --movers: 255 where a mover hides a virtual object, 128 mover elsewhere
     truth/movers.json               with --movers or --exposure-drift: the walks, per frame what they hide, gains
     virtual/object_behind.obj, object_front.obj (+ .mtl)   virtual objects in world coordinates
+    truth/light.json, truth/lit/000000.png ...   with --light sun|lamp: the true light (`occlusar.light.model`)
+                                    and each video frame with the virtual objects physically there, lit, casting shadows
 """
 
 from .generate import SynthConfig, SynthScene, SynthTruth, generate_scene, read_truth, read_truth_depth

@@ -26,11 +26,13 @@ from ..camera import colmap_from_opencv, opencv_from_colmap
 from ..console import progress
 from ..errors import InputError
 from ..geometry import invert
+from ..light.model import write_light
 from ..poses_io import read_tum, write_tum
 from .noise import KinectNoise, corrupt_depth
-from .scene import (MARKER_LIFT, ROOM_VIDEO_RADIUS, VIRTUAL, build_scene, build_virtual, marker_mesh, photo_path,
-                    scene_geometry, video_path, write_obj_with_mtl)
+from .scene import (MARKER_LIFT, ROOM_VIDEO_RADIUS, SCENE_CENTER, VIRTUAL, build_scene, build_virtual, marker_mesh,
+                    photo_path, scene_geometry, video_path, write_obj_with_mtl)
 from .movers import apply_gain, build_movers, exposure_gains
+from .lighting import LIGHTS, LitRenderer, truth_light
 from .handheld import blur_plan, motion_blur
 from .textured import TEXTURED_DIR, write_textured_obj
 
@@ -73,6 +75,7 @@ class SynthConfig:
     furniture: bool = False       # thin objects too (shelf, table, chair: 2-4 cm boards and legs, grazing sides)
     movers: int = 0               # textured person-sized things walking through the video only (synth.movers)
     exposure_drift: float = 0.0   # per-frame exposure / white-balance gain of the video, at most this far from 1
+    light: str = "none"           # none | sun | lamp: lit by one key light with cast shadows (synth.lighting)
 
 
 @dataclass(frozen=True)
@@ -153,6 +156,10 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
         raise InputError(f"unknown texture {cfg.texture!r}: choose rich, low or repeated")
     if cfg.depth_format not in ("npy", "png"):
         raise InputError(f"unknown depth format {cfg.depth_format!r}: choose npy or png")
+    if cfg.light not in LIGHTS:
+        raise InputError(f"unknown light {cfg.light!r}: choose {', '.join(LIGHTS)}")
+    if cfg.light != "none" and (cfg.movers or cfg.exposure_drift > 0):
+        raise InputError("--light does not combine with movers or exposure drift")
     if cfg.n_photos < 0 or cfg.n_frames < 0:
         raise InputError("photo and frame counts must be >= 0")
     t0 = time.perf_counter()
@@ -199,9 +206,15 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
         _add_lights(renderer)
         real = [m.name for m in meshes]
         t_ph = time.perf_counter()
-        photos = _write_photos(renderer, out, cfg, Kp, rng, real)
+        lit = None
+        if cfg.light != "none":  # the light has its own generator: the scene and its paths stay the same
+            light = truth_light(cfg.light, cfg.seed, SCENE_CENTER)
+            write_light(truth / "light.json", light)
+            lit = LitRenderer(renderer, real, geometry, {k: (m, VIRTUAL[k]) for k, m in virtual.items()}, light,
+                              cfg.seed)
+        photos = _write_photos(renderer, out, cfg, Kp, rng, real, lit)
         t_vid = time.perf_counter()
-        stats = _write_video(renderer, out, cfg, Kv, geometry, virtual, movers)
+        stats = _write_video(renderer, out, cfg, Kv, geometry, virtual, movers, lit)
         t_end = time.perf_counter()
     finally:
         renderer.close()
@@ -225,7 +238,7 @@ def frame_truth(cfg: SynthConfig, marker_corners: np.ndarray | None) -> dict:
     return out
 
 
-def _write_photos(renderer, out: Path, cfg: SynthConfig, K, rng, real) -> list[Path]:
+def _write_photos(renderer, out: Path, cfg: SynthConfig, K, rng, real, lit=None) -> list[Path]:
     from PIL import Image
 
     folder = out / "photos"
@@ -234,7 +247,11 @@ def _write_photos(renderer, out: Path, cfg: SynthConfig, K, rng, real) -> list[P
     exif = _exif(cfg.photo_width, cfg.photo_height, K[0, 0])
     truth, paths = {}, []
     for i, world_from_cam in enumerate(progress(poses, len(poses), "photos", "img")):
-        rgb, _ = renderer.render(K, invert(world_from_cam), cfg.photo_width, cfg.photo_height, only=real, light=0.0)
+        if lit is not None:
+            rgb = lit.render(K, invert(world_from_cam), cfg.photo_width, cfg.photo_height, with_virtual=False)[0]
+        else:
+            rgb, _ = renderer.render(K, invert(world_from_cam), cfg.photo_width, cfg.photo_height, only=real,
+                                     light=0.0)
         p = folder / f"photo_{i:03d}.jpg"
         with atomic_path(p) as tmp:
             Image.fromarray(rgb).save(tmp, format="JPEG", quality=cfg.jpeg_quality, exif=exif)
@@ -252,7 +269,7 @@ def _write_depth_png(path: Path, depth: np.ndarray) -> None:
         cv2.imwrite(str(tmp), d)
 
 
-def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: dict, movers: list) -> dict:
+def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: dict, movers: list, lit=None) -> dict:
     """Video (mp4 + frames), per-frame truth depth and occlusion masks, RGB-D TUM folder; with movers,
     truth/mover_masks/ and truth/movers.json too (`_mover_truth`)."""
     import cv2
@@ -292,7 +309,11 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
             cam_from_world = invert(world_from_cam)
             s = i / max(n - 1, 1)
             present = _place_movers(renderer, movers, s)
-            rgb, _ = renderer.render(K, cam_from_world, w, h, only=static + present, light=0.0)
+            if lit is not None:  # and the truth frame with the virtual objects physically there (truth/lit/)
+                rgb, lit_truth, _ = lit.render(K, cam_from_world, w, h)
+                _write_lit_truth(out / "truth" / "lit" / f"{i:06d}.png", lit_truth)
+            else:
+                rgb, _ = renderer.render(K, cam_from_world, w, h, only=static + present, light=0.0)
             rgb = apply_gain(rgb, gains[i]) if cfg.exposure_drift > 0 else rgb
             rays = real_caster.pixel_rays(K, cam_from_world, w, h)    # exact depth at pixel centres (module doc)
             depth, vdepth = real_caster.depth_of_rays(rays, w, h), virtual_caster.depth_of_rays(rays, w, h)
@@ -358,6 +379,14 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
             "occluded_fraction_min": float(frac.min()) if n else 0.0,
             "occluded_fraction_max": float(frac.max()) if n else 0.0,
             "frames_mover_in_front": sum(r["hidden_virtual_px"] > 0 for r in mover_rows)}
+
+
+def _write_lit_truth(path: Path, rgb: np.ndarray) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
 
 
 def _place_movers(renderer, movers: list, s: float) -> list[str]:
