@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from occlusar.bench.batch import read_jobs
@@ -52,6 +52,7 @@ def _yaml_text():
 
 @examples(400)
 @given(data=text_or_bytes(_yaml_text()))
+@example(data=b'jobs:\n- name: "0\\r"\n  kind: photos\n  dataset: null\n  7: null\n')  # found by a campaign
 def test_batch_jobs_file(tmp_path, data):
     d = fresh_dir(tmp_path)
     (d / "data").mkdir()

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from occlusar.render.virtual import VirtualObject, load_virtual
@@ -94,18 +94,16 @@ def test_virtual_object(tmp_path, obj, mtl):
 
 
 def _occluder_mesh(path: Path):
-    try:
-        from occlusar.composite.occluder import load_scene_mesh
-    except ImportError:  # before the composite package
-        from occlusar.render.occluder import load_scene_mesh
+    from occlusar.composite.occluder import load_scene_mesh
 
     return load_scene_mesh(None, path)
 
 
+PLY_HEADER = ("ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n"
+              "element face {}\nproperty list uchar int vertex_indices\nend_header\n")
 PLY_TEXT = st.tuples(st.integers(-1, 5), st.integers(-1, 3), st.lists(st.lists(COORD, min_size=3, max_size=3), max_size=5),
                      st.lists(st.lists(INDEX, min_size=3, max_size=4), max_size=3)).map(
-    lambda t: ("ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n"
-               "element face {}\nproperty list uchar int vertex_indices\nend_header\n").format(t[0], t[1])
+    lambda t: PLY_HEADER.format(t[0], t[1])
     + "".join(" ".join(v) + "\n" for v in t[2]) + "".join(f"{len(f)} " + " ".join(f) + "\n" for f in t[3]))
 
 
@@ -113,6 +111,8 @@ PLY_TEXT = st.tuples(st.integers(-1, 5), st.integers(-1, 3), st.lists(st.lists(C
 @given(data=st.one_of(text_or_bytes(OBJ_TEXT).map(lambda b: ("mesh.obj", b)),
                       text_or_bytes(PLY_TEXT).map(lambda b: ("mesh.ply", b)),
                       st.binary(max_size=200).map(lambda b: ("mesh.ply", b"ply\nformat binary_little_endian 1.0\n" + b))))
+@example(data=("mesh.ply", PLY_HEADER.format(1, 1).encode() + b"0 0 3.4028235677973366e+38\n3 0 0 0\n"))  # campaigns
+@example(data=("mesh.ply", PLY_HEADER.format(1, 1).encode() + b"0 0 0\n3 0 0 1\n"))
 def test_occluder_mesh(tmp_path, data):
     name, raw = data
     d = fresh_dir(tmp_path)

@@ -86,8 +86,10 @@ def read_jobs(path: Path) -> tuple[list[Job], dict]:
 
 
 def _plain_name(name: str) -> bool:
-    """A job's name names its folder and result file inside OUT: one path component, nothing above OUT."""
-    return bool(name.strip()) and name not in (".", "..") and not any(c in name for c in "/\\\x00")
+    """A job's name names its folder and result file inside OUT: one path component, nothing above OUT, no
+    control character (it is printed in one-line messages)."""
+    return (bool(name.strip()) and name not in (".", "..")
+            and not any(c in "/\\" or not c.isprintable() for c in name))
 
 
 def run_batch(jobs: list[Job], out_dir: Path, force: bool = False, executor: Executor | None = None) -> dict:

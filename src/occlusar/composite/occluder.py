@@ -36,6 +36,12 @@ def load_scene_mesh(ws: Workspace, override: Path | None):
         raise InputError(f"cannot load scene mesh {path}: {e.__class__.__name__}: {e}") from e
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(f"scene mesh {path} has no triangles")
+    faces, vertices = np.asarray(mesh.faces), np.asarray(mesh.vertices)
+    if faces.min() < 0 or faces.max() >= len(vertices):  # trimesh keeps them with process=False
+        raise InputError(f"scene mesh {path}: a face refers to vertex {int(faces.max())}, but there are "
+                         f"{len(vertices)} vertices")
+    if not np.all(np.isfinite(vertices[np.unique(faces)])):  # float32 overflow reads as inf
+        raise InputError(f"scene mesh {path} has non-finite vertex coordinates")
     return mesh, path
 
 
