@@ -39,3 +39,13 @@ def test_video_only_reconstruct_then_track(tmp_path):
     assert len(est) == 40 and all(np.all(np.isfinite(T)) for T in est)  # every frame posed
     err = pose_errors({i: T for i, T in enumerate(est)}, dict(enumerate(truth.video_world_from_cam)))
     assert err["median_rotation_error_deg"] < 0.6  # 0.36 at this 240x320 size; 0.05 at 480x640 (docs)
+
+    # composite of the same video, its workspace found under ./occlusar_ws by the video: the same poses
+    (tmp_path / "occlusar_ws").mkdir()
+    ws.rename(tmp_path / "occlusar_ws" / "video")
+    comp_poses = tmp_path / "comp_poses.txt"
+    run = run_cli("composite", str(video), "--virtual", str(scene / "virtual" / "object_front.obj"),
+                  "--no-occlusion", "-o", str(tmp_path / "out.mp4"), "--poses", str(comp_poses), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    _, comp = read_tum(comp_poses)
+    assert len(comp) == 40 and np.allclose(np.array(comp), np.array(est), atol=1e-6)

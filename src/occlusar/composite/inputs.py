@@ -29,7 +29,7 @@ from ..workspace import Workspace
 from .config import DEFAULT_FPS, CompositeConfig
 from .occluder import scene_mesh_path
 from .placement import resolve_placements
-from .poses import FilePoses, MeshTrackedPoses, TrackedPoses
+from .poses import FilePoses, KeyframedPoses, MeshTrackedPoses, TrackedPoses
 
 log = logging.getLogger(__name__)
 
@@ -63,11 +63,28 @@ def resolve_target(cfg: CompositeConfig, cwd: Path | None = None) -> Target:
     elif cfg.map_dir is not None:
         raise InputError("--map-dir is for --mesh without a workspace (-w)")
     else:
-        root = Path(cfg.workspace) if cfg.workspace is not None else only_workspace(cwd / WORKSPACES_DIR)
+        root = Path(cfg.workspace) if cfg.workspace is not None else (
+            workspace_of_video(cwd / WORKSPACES_DIR, cfg.video) or only_workspace(cwd / WORKSPACES_DIR))
         _check_workspace(root, cfg, is_rgbd_folder(cfg.video))
     ws = Workspace(root)
     placements = resolve_placements(ws, cfg.virtual, cfg.placements, cfg.placement_requests, cfg.mesh)
     return Target(ws, cfg.mesh is not None and not ws.sparse_dir.is_dir(), placements)
+
+
+def workspace_of_video(root: Path, video: Path) -> Path | None:
+    """The workspace under `root` reconstructed from `video` itself (`occlusar reconstruct VIDEO`), if any."""
+    from ..track.keyframed import is_source_video
+
+    if not root.is_dir() or not Path(video).is_file():
+        return None
+    found = []
+    for p in sorted(root.glob("*/")):
+        try:
+            if (p / "manifest.json").is_file() and is_source_video(Workspace(p), video):
+                found.append(p)
+        except InputError:  # an unreadable manifest: not this video's workspace
+            continue
+    return found[0] if len(found) == 1 else None
 
 
 def only_workspace(root: Path) -> Path:
@@ -192,8 +209,12 @@ class CompositeInputs:
             return self.from_file, self.given or workspace_camera(self.ws, self.src)
         if self.target.mesh_alone:
             poses = MeshTrackedPoses(self.ws, cfg.mesh, self.src, self.given, cfg.estimate_focal, cfg.tracker)
-        else:
-            poses = TrackedPoses(self.ws, self.src, self.given, cfg.estimate_focal, cfg.tracker)
+        else:  # the workspace's own video is posed from its keyframes, with its own camera
+            poses = (KeyframedPoses.of_own_video(self.ws, self.src, cfg.tracker) if self.given is None else None)
+            if poses is not None and cfg.estimate_focal:
+                log.info("%s is the workspace's own video: its camera is the reconstruction's, no focal fit",
+                         self.src.path.name)
+            poses = poses or TrackedPoses(self.ws, self.src, self.given, cfg.estimate_focal, cfg.tracker)
         return poses, poses.camera
 
 

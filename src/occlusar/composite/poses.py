@@ -1,5 +1,6 @@
 """The composite's pose sources (`render.threads.PoseSource`): a poses file, the model tracker against a
-workspace, or the model tracker against a mesh alone. Which one a run uses is decided once, in
+workspace (for the workspace's own video, anchored at its keyframes), or the model tracker against a mesh
+alone. Which one a run uses is decided once, in
 `composite.inputs`."""
 
 from __future__ import annotations
@@ -176,6 +177,55 @@ class MeshTrackedPoses(TrackedPoses):
 
     def stats(self) -> dict:
         return {**super().stats(), "intrinsics_from": self.intrinsics.source}
+
+
+class KeyframedPoses(TrackedPoses):
+    """cam_from_world per frame of the video the workspace was reconstructed from (`track.keyframed`): the
+    keyframes' poses from the reconstruction, the frames between tracked from them, with the reconstruction's
+    camera scaled to the frames (the same camera: no focal fit, no focal check)."""
+
+    def __init__(self, src: FrameSource, tracker, keyed):
+        self.focal_check = None
+        self.estimated_focal = False
+        self.given = True  # the reconstruction's own camera: no other camera to compare the video with
+        self.photos_size = self.video_size = (src.width, src.height)
+        self.camera = tracker.camera
+        self.tracker, self.keyed = tracker, keyed
+        self.path = src.path
+        self.reproj: list[float] = []
+        self.frames: list = []
+
+    @classmethod
+    def of_own_video(cls, ws: Workspace, src: FrameSource, tracker_cfg=None) -> "KeyframedPoses | None":
+        """The pose source of `src` when it is the workspace's own video with registered keyframes, else None."""
+        from ..track.keyframed import is_source_video, keyframed_tracking
+        from ..track.map import load_tracking_map
+        from ..track.run import frame_camera, make_tracker
+        from ..track.tracker import TrackerConfig
+
+        if not is_source_video(ws, src.path):
+            return None
+        tmap = load_tracking_map(ws)
+        tracker = make_tracker(ws, tmap, frame_camera(tmap, src.width, src.height), tracker_cfg or TrackerConfig())
+        keyed = keyframed_tracking(ws, tmap, tracker, src)
+        return None if keyed is None else cls(src, tracker, keyed)
+
+    def cam_from_world(self, i: int, rgb: np.ndarray) -> np.ndarray | None:
+        fp = self.keyed.process(i, rgb)
+        self.frames.append(fp)
+        if fp.cam_from_world is None:
+            return None
+        if fp.n_inliers:
+            self.reproj.append(fp.reproj_err)
+        return np.asarray(fp.cam_from_world, dtype=np.float64)
+
+    def summary(self, n: int, with_pose: int) -> tuple[str, str]:
+        keyed = sum(fp.status == "keyframe" for fp in self.frames)
+        return "frames posed", f"{with_pose}/{n} ({keyed} keyframes from the reconstruction, the rest tracked)"
+
+    def stats(self) -> dict:
+        return {**super().stats(), "keyframes_posed": sum(fp.status == "keyframe" for fp in self.frames),
+                "intrinsics_from": "the reconstruction's camera (the workspace's own video)"}
 
 
 @contextlib.contextmanager
