@@ -43,7 +43,8 @@ def text_or_bytes(text: st.SearchStrategy) -> st.SearchStrategy:
     return st.one_of(encoded, encoded, encoded, RAW_BYTES)
 
 
-JSON_SCALAR = st.one_of(st.none(), st.booleans(), st.integers(-10**20, 10**20), _FLOATS, st.text(max_size=8))
+JSON_SCALAR = st.one_of(st.none(), st.booleans(), st.integers(-10**20, 10**20), _FLOATS, st.text(max_size=8),
+                        st.sampled_from([10**400, -10**400, 2**63, 0]))  # ints past float's range, int64's
 JSON_VALUE = st.recursive(JSON_SCALAR, lambda c: st.one_of(st.lists(c, max_size=5),
                                                           st.dictionaries(st.text(max_size=8), c, max_size=5)),
                           max_leaves=20)

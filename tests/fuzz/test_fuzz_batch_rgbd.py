@@ -53,6 +53,8 @@ def _yaml_text():
 @examples(400)
 @given(data=text_or_bytes(_yaml_text()))
 @example(data=b'jobs:\n- name: "0\\r"\n  kind: photos\n  dataset: null\n  7: null\n')  # found by a campaign
+@example(data=b"jobs:\n- {name: a, kind: synthetic, gates: {min_iou: 1" + b"0" * 400 + b"}}\n")
+@example(data=b"jobs:\n- {name: a, kind: synthetic, gates: {min_iou: .nan}}\n")
 def test_batch_jobs_file(tmp_path, data):
     d = fresh_dir(tmp_path)
     (d / "data").mkdir()

@@ -10,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from occlusar.render.placement import AtPixel, AtPoint, parse_at
+from occlusar.render.placement_file import FORMAT, PlacedObject, read_placement_file
 from occlusar.render.virtual import Placement, parse_triple, read_placement_json
 from tests.fuzz.conftest import examples, fresh_dir, parse, untouched
 from tests.fuzz.strategies import JSON_SCALAR, JSON_VALUE, NUMBER_TEXT, TOKEN, WORD, dumps, matrix, mutated, text_or_bytes
@@ -82,3 +83,39 @@ def test_placement_json(tmp_path, data):
             assert T.shape == (4, 4) and np.all(np.isfinite(T))
     else:
         assert str(p) in c.error
+
+
+def _placement_file_doc():
+    num = st.one_of(st.floats(-360, 360), JSON_SCALAR)
+    good_obj = st.fixed_dictionaries({
+        "name": st.sampled_from(["stove", "chair"]), "obj": st.sampled_from(["/m/box.obj", "box.obj"]),
+        "at": st.sampled_from(["1.2,0.4,0", "photo_015.jpg:303,250"]),
+        "scene_from_object": st.just([[1, 0, 0, 0.5], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])},
+        optional={"yaw_deg": st.floats(-360, 360), "scale": st.floats(0.1, 10), "obj_up": st.sampled_from(["y", "z"]),
+                  "obj_units": st.sampled_from(["m", "cm", "mm"]), "anchor": st.sampled_from(["origin", "base"])})
+    one = mutated(good_obj, {"name": JSON_VALUE, "obj": JSON_VALUE, "at": st.one_of(AT_TEXT, JSON_SCALAR),
+                             "scene_from_object": st.one_of(matrix(4, 4), JSON_VALUE), "yaw_deg": num, "scale": num,
+                             "obj_up": JSON_SCALAR, "obj_units": JSON_SCALAR, "anchor": JSON_SCALAR, "extra": JSON_SCALAR})
+    doc = st.fixed_dictionaries({"format": st.just(FORMAT), "version": st.just(1),
+                                 "objects": st.lists(one, max_size=3)}, optional={"units": JSON_SCALAR})
+    return st.one_of(doc, doc, mutated(doc, {"format": JSON_SCALAR, "version": JSON_SCALAR, "objects": JSON_VALUE}))
+
+
+@examples(400)
+@given(data=text_or_bytes(_placement_file_doc().map(dumps)))
+def test_studio_placement_file(tmp_path, data):
+    d = fresh_dir(tmp_path)
+    p = d / "placement.json"
+    p.write_bytes(data)
+    with untouched(d):
+        c = parse(read_placement_file, p)
+    if c.error is None:
+        objects, units = c.value
+        assert isinstance(units, str)
+        for o in objects:
+            assert isinstance(o, PlacedObject)
+            M = o.matrix()
+            assert M.shape == (4, 4) and np.all(np.isfinite(M))
+            assert math.isfinite(o.yaw_deg) and o.scale > 0
+            parse_at(o.at)
+            o.cli_options()

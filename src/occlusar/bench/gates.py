@@ -54,7 +54,9 @@ def validate_gates(job_name: str, gates: dict) -> dict[str, float]:
         if name not in GATES:
             raise InputError(f"job {job_name}: unknown gate {name!r} (known: {', '.join(GATES)})")
         if isinstance(limit, bool) or not isinstance(limit, (int, float)):
-            raise InputError(f"job {job_name}: gate {name} needs a number, got {limit!r}")
+            raise InputError(f"job {job_name}: gate {name} needs a number, got {repr(limit)[:40]}")
+        if isinstance(limit, int) and abs(limit) > 1e300 or limit != limit:  # past float's range, or nan
+            raise InputError(f"job {job_name}: gate {name} needs a number, got {repr(limit)[:40]}")
         out[name] = float(limit)
     return out
 

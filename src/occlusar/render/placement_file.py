@@ -139,7 +139,7 @@ def _object(d, src: str) -> PlacedObject:
             raise InputError(f"{src}: missing \"{k}\"")
     try:
         M = np.asarray(d["scene_from_object"], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: a JSON integer past float's range
         M = np.full(1, np.nan)
     if M.shape != (4, 4) or not np.all(np.isfinite(M)) or abs(np.linalg.det(M[:3, :3])) < 1e-15:
         raise InputError(f"{src}: scene_from_object must be an invertible 4x4 of numbers")
@@ -156,10 +156,10 @@ def _object(d, src: str) -> PlacedObject:
 def _float(v, what: str, src: str) -> float:
     try:
         x = float(v)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         x = float("nan")
     if isinstance(v, bool) or not math.isfinite(x):
-        raise InputError(f"{src}: {what} must be a number, got {v!r}")
+        raise InputError(f"{src}: {what} must be a number, got {repr(v)[:40]}")
     return x
 
 

@@ -180,7 +180,7 @@ def missing_material_files(path: str | Path) -> list[tuple[str, str]]:
 def _triple(v, what: str, src: str) -> tuple[float, float, float]:
     try:
         vals = tuple(float(x) for x in (v.split(",") if isinstance(v, str) else v))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: a JSON integer past float's range
         vals = ()
     if len(vals) != 3 or not all(np.isfinite(vals)):
         raise InputError(f"{src}: {what} must be three numbers x,y,z, got {v!r}")
@@ -195,10 +195,10 @@ def parse_triple(text: str, what: str) -> tuple[float, float, float]:
 def _number(v, what: str, src: str) -> float:
     try:
         x = float(v)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         x = float("nan")
     if isinstance(v, bool) or not np.isfinite(x):
-        raise InputError(f"{src}: {what} must be a number, got {v!r}")
+        raise InputError(f"{src}: {what} must be a number, got {repr(v)[:40]}")
     return x
 
 
@@ -213,7 +213,7 @@ def placement_from_dict(d: dict, src: str) -> Placement:
     if "matrix" in d:
         try:
             m = np.asarray(d["matrix"], dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             m = np.full(1, np.nan)
         if m.shape != (4, 4) or not np.all(np.isfinite(m)):
             raise InputError(f"{src}: matrix must be 4x4 numbers")

@@ -111,7 +111,7 @@ def read_reference_centres(path: str | Path) -> dict[str, np.ndarray]:
         try:
             data = json.loads(text)
             out = {Path(k).name: np.asarray(v, float).reshape(4, 4)[:3, 3] for k, v in data.items()}
-        except (ValueError, TypeError, AttributeError) as e:
+        except (ValueError, TypeError, AttributeError, OverflowError) as e:
             raise InputError(f"{path}: expected JSON {{photo name: 4x4 world_from_cam}} ({e})") from e
         bad = [k for k, v in out.items() if not np.all(np.isfinite(v))]
         if bad:
