@@ -1,22 +1,32 @@
 """Pose files in TUM format: `t tx ty tz qx qy qz qw` = world_from_cam, OpenCV camera axes.
 
-A frame without a pose is written `t nan nan nan nan nan nan nan`.
+A frame without a pose is written `t nan nan nan nan nan nan nan`. A file may start with a comment line
+`# camera {JSON}`: the camera the poses were made with (`Camera.to_json`, COLMAP's pixel convention, the
+frames' size), as composite writes it, so that `export` needs no --intrinsics.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
 from .atomic import atomic_path
+from .camera import Camera
 from .errors import InputError
 from .geometry import R_from_quat_xyzw, quat_xyzw_from_R, se3
 
 
-def write_tum(path: str | Path, times: np.ndarray, world_from_cam: list[np.ndarray | None]) -> None:
-    """Write one line per frame; `world_from_cam[i]` is a (4, 4) array or None (no pose)."""
-    lines = []
+CAMERA_COMMENT = "# camera "
+"""Start of the comment line that carries the poses' camera (`write_tum(..., camera=)`, `read_tum_camera`)."""
+
+
+def write_tum(path: str | Path, times: np.ndarray, world_from_cam: list[np.ndarray | None],
+              camera: Camera | None = None) -> None:
+    """Write one line per frame; `world_from_cam[i]` is a (4, 4) array or None (no pose); `camera`: the
+    frames' camera, written first as a `# camera {JSON}` comment."""
+    lines = [] if camera is None else [CAMERA_COMMENT + json.dumps(camera.to_json())]
     for t, T in zip(times, world_from_cam):
         if T is None or not np.all(np.isfinite(T)):
             lines.append(f"{t:.6f} " + " ".join(["nan"] * 7))
@@ -54,6 +64,32 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         times.append(times_i)
         poses.append(pose)
     return np.array(times), np.array(poses).reshape(-1, 4, 4)
+
+
+def read_tum_camera(path: str | Path) -> Camera | None:
+    """The camera a TUM file carries in its `# camera {JSON}` comment (see `write_tum`), or None when it has
+    none; InputError naming the file when the comment is there but unreadable."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            for line in f:
+                line = line.strip()
+                if line and not line.startswith("#"):
+                    return None  # the comment comes before the poses
+                if line.startswith(CAMERA_COMMENT):
+                    return _camera_of_comment(line[len(CAMERA_COMMENT):], path)
+    except (OSError, UnicodeDecodeError):
+        return None  # read_tum reports an unreadable file
+    return None
+
+
+def _camera_of_comment(text: str, path) -> Camera:
+    try:
+        d = json.loads(text)
+        return Camera.from_K(np.asarray(d["K"], dtype=np.float64).reshape(3, 3), int(d["width"]), int(d["height"]),
+                             dist=d.get("dist"), convention=str(d.get("convention", "COLMAP")).lower())
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(f"pose file {path}: its '# camera' line is not a camera ({e.__class__.__name__}: {e}); "
+                         "remove the line or pass --intrinsics") from e
 
 
 def _parse_line(line: str, where: str) -> tuple[float, np.ndarray]:

@@ -90,7 +90,8 @@ def test_composite_video_masks_poses_compare(scene, tmp_path, capsys):
     # the lost frame passes through unchanged (up to the codec) and is reported
     assert masks[2].max() == 0
     assert "without pose" in capsys.readouterr().out
-    lines = (tmp_path / "p.txt").read_text().splitlines()
+    camera, *lines = (tmp_path / "p.txt").read_text().splitlines()  # the camera drawn with, then a pose a frame
+    assert camera.startswith("# camera ") and json.loads(camera[len("# camera "):])["K"] == K.tolist()
     assert len(lines) == N and "nan" in lines[2] and "nan" not in lines[1]
 
 

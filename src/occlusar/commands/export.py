@@ -28,8 +28,9 @@ PLACEMENT_OPTIONS = ("position", "rotation", "scale", "placement", "at", "yaw", 
               "images of --transforms.")
 @click.option("--virtual", multiple=True, type=click.Path(path_type=Path),
               help="OBJ to place in the scene (repeat for several); placed by the options below, as in composite.")
-@click.option("--intrinsics", help=intrinsics_help(COLMAP, "the reconstruction's camera scaled to the video "
-              "(pass the --intrinsics composite used, or its fitted focal with --estimate-focal)."))
+@click.option("--intrinsics", help=intrinsics_help(COLMAP, "the camera recorded in the --poses file (composite "
+              "writes the one it used, a fitted --estimate-focal included), else the reconstruction's camera "
+              "scaled to the video."))
 @click.option("--mesh", type=click.Path(path_type=Path), help="Scene mesh instead of the workspace's.")
 @click.option("--fps", type=float, help="Frame rate [default: the video's, else from the pose file's times].")
 @click.option("--blender", type=click.Path(path_type=Path),
@@ -77,7 +78,7 @@ def command(workspace, poses, video, virtual, intrinsics, mesh, fps, blender, sa
     s = res.stats
     rows = [("frames with a pose", f"{s['frames_with_pose']}/{s['frames']} at {s['fps']:g} fps"),
             ("intrinsics fx fy cx cy (COLMAP)", " ".join(f"{v:g}" for v in s["intrinsics_colmap"])
-             + f", {s['size'][0]}x{s['size'][1]}"),
+             + f", {s['size'][0]}x{s['size'][1]} (from {s['intrinsics_from']})"),
             ("Blender lens", f"{s['blender_lens_mm']:.4f} mm on {sensor_width:g} mm, shift "
              f"{s['blender_shift'][0]:.6f} {s['blender_shift'][1]:.6f}"),
             ("vertical field of view", f"{s['vfov_deg']:.4f} deg"),

@@ -3,6 +3,10 @@
 The image is the first --at photo (a reconstructed photo, with its own pose and camera) or, without one,
 the first frame of the video with its pose from --poses-in or the tracker; it is composited as the frame
 loop composites a frame (`composite.frames.composite_one`), without the per-frame passes.
+
+The PNG carries a marker (`PREVIEW_MARK`, a tEXt chunk): a file with it was written by --preview and is
+replaced by the next preview (placements are tried one after the other); any other existing file needs
+--overwrite, like the composite's other outputs (`composite.outputs.claim_outputs`).
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image, PngImagePlugin, UnidentifiedImageError
 
 from ..atomic import atomic_path
 from ..errors import InputError, StageFailed
@@ -20,7 +25,29 @@ from .config import CompositeConfig
 from .frames import composite_one
 from .inputs import load_objects, resolve_inputs, resolve_target
 from .occluder import load_occluder
+from .outputs import claim_outputs
 from .placement import photo_view
+
+PREVIEW_MARK = ("Software", "occlusar composite --preview")
+"""(key, value) of the PNG text chunk that marks an image written by --preview."""
+
+
+def written_by_preview(path: Path) -> bool:
+    """Whether `path` is a PNG that --preview wrote (it carries `PREVIEW_MARK`)."""
+    try:
+        with Image.open(path) as im:
+            return im.format == "PNG" and im.info.get(PREVIEW_MARK[0]) == PREVIEW_MARK[1]
+    except (OSError, UnidentifiedImageError, ValueError):
+        return False
+
+
+def write_preview(path: Path, rgb: np.ndarray) -> None:
+    """Write `rgb` (H, W, 3) uint8 as a PNG carrying `PREVIEW_MARK`, renamed into place when complete."""
+    info = PngImagePlugin.PngInfo()
+    info.add_text(*PREVIEW_MARK)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(rgb)).save(tmp, format="PNG", pnginfo=info)
 
 
 def run_preview(cfg: CompositeConfig, renderer=None) -> dict:
@@ -28,8 +55,12 @@ def run_preview(cfg: CompositeConfig, renderer=None) -> dict:
     objects outside the view)."""
     if is_rgbd_folder(cfg.video):
         raise InputError("--preview needs a photo reconstruction; an RGB-D folder has no photos to preview on")
+    out = Path(cfg.preview)
+    if out.suffix.lower() != ".png":
+        raise InputError(f"--preview {out}: the preview is a PNG image; give a .png name")
     target = resolve_target(cfg)
-    ws, out = target.ws, Path(cfg.preview)
+    ws = target.ws
+    claim_outputs(ws, cfg, preview=True, written={out} if written_by_preview(out) else set())
     photo = next((r.at.photo for r in cfg.placement_requests if isinstance(r.at, AtPixel)), None)
     objects = load_objects(cfg, target.placements)
     if photo is not None:
@@ -53,10 +84,7 @@ def run_preview(cfg: CompositeConfig, renderer=None) -> dict:
     camera = camera.scaled_to(w, h, "the preview camera")
     occluder = load_occluder(ws, cfg.mesh, cfg.occluder_faces)[0] if cfg.occlusion else None
     frame, mask, in_view = composite_one(cfg, camera, rgb, cfw, objects, occluder, renderer)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out) as tmp:
-        if not cv2.imwrite(str(tmp), frame[..., ::-1]):
-            raise InputError(f"--preview: cannot write {out} (an image name, e.g. preview.png)")
+    write_preview(out, frame)
     never = [o.name for o in objects if o.name not in in_view]
     return {"image": out, "view": seen, "visible virtual pixels": int(np.count_nonzero(mask)),
             "objects outside the view": ", ".join(never) or "none"}

@@ -138,11 +138,11 @@ def _composite(ws: Workspace, cfg: CompositeConfig, seq: RGBDSequence, objects, 
     finally:
         occ.close()
     if cfg.poses_out is not None:
-        write_tum(cfg.poses_out, np.array([f.timestamp for f in seq.frames]), poses)
+        write_tum(cfg.poses_out, np.array([f.timestamp for f in seq.frames]), poses, camera=seq.camera)
     wall = time.perf_counter() - t0
     stats.update(wall_s=round(wall, 2), fps=round(stats["frames"] / max(wall, 1e-9), 2),
                  pose_summary=["frames with a pose", f"{stats['frames_with_pose']}/{stats['frames']}"],
-                 occlusion_pass="sensor depth" if cfg.occlusion else "none")
+                 occlusion_pass="sensor depth" if cfg.occlusion else "none", camera=seq.camera.to_json())
     log.info("composite (RGB-D, sensor depth): %d frames, %d without pose, %d with objects visible, %.1f fps -> %s",
              stats["frames"], stats["lost_frames"], stats["frames_with_visible_objects"], stats["fps"], cfg.output)
     return stats

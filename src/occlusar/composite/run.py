@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..camera import Camera
 from ..console import progress
 from ..errors import InputError, StageFailed
 from ..geometry import invert
@@ -140,8 +141,9 @@ def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray
         sec["encode"] += time.perf_counter() - c  # flushing the encoders on close
     finally:
         occ.close()
+    camera = Camera.from_K(K, src.width, src.height, dist=dist)  # recorded with the poses, for `export`
     if cfg.poses_out is not None:
-        write_tum(cfg.poses_out, np.array(times), world_from_cam)
+        write_tum(cfg.poses_out, np.array(times), world_from_cam, camera=camera)
     never = [k for k, v in tally.seen.items() if v == 0]
     for name in never:
         log.warning("virtual object %s is outside every frame (never reaches the image)", name)
@@ -160,7 +162,8 @@ def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray
                              "thread, overlapping rendering and compositing",
              "depth_bias": asdict(setup.bias), "occlusion": cfg.occlusion,
              "occlusion_pass": ("depth-mask" if setup.one_pass else "depth-test") if cfg.occlusion else "none",
-             "lens_distortion": None if setup.warp is None else [float(v) for v in setup.warp.dist]}
+             "lens_distortion": None if setup.warp is None else [float(v) for v in setup.warp.dist],
+             "camera": camera.to_json()}
     if passes:
         stats["passes"] = {p.name: p.finish() for p in passes}
     return stats

@@ -75,6 +75,8 @@ class ExportScene:
     objects: list[PlacedObject]
     metric: bool
     frame_source: str
+    camera_from: str = "--intrinsics"
+    """Where the frames' camera came from: --intrinsics, the poses file, or the workspace camera."""
 
 
 def read_track(poses: Path, camera: Camera, n_frames: int | None = None, fps: float | None = None) -> CameraTrack:
@@ -99,8 +101,10 @@ def read_track(poses: Path, camera: Camera, n_frames: int | None = None, fps: fl
     return CameraTrack(times, wfc, camera, float(fps))
 
 
-def frames_camera(given: Camera | None, size: tuple[int, int] | None, workspace_camera) -> Camera:
-    """The frames' camera: `given` (--intrinsics, scaled to `size` when both sizes are known), else
+def frames_camera(given: Camera | None, size: tuple[int, int] | None, workspace_camera,
+                  recorded: Camera | None = None) -> Camera:
+    """The frames' camera: `given` (--intrinsics), else `recorded` (the camera the poses file carries: the
+    one composite used, a fitted focal included), each scaled to `size` when both sizes are known, else
     `workspace_camera()` (the reconstruction's camera scaled to the video). InputError when no image size
     is known."""
     if given is not None:
@@ -109,6 +113,8 @@ def frames_camera(given: Camera | None, size: tuple[int, int] | None, workspace_
         if given.size is None:
             raise InputError("--intrinsics has no image size: give --video, or a JSON file with width and height")
         return given
+    if recorded is not None:
+        return recorded if size is None else recorded.scaled_to(*size, "the poses file's camera")
     if size is None:
         raise InputError("give --video (the frames' size and the reconstruction's camera scaled to it) or "
                          "--intrinsics with width and height")

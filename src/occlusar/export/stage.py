@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..camera import Camera
 from ..errors import InputError, StageFailed
+from ..poses_io import read_tum_camera
 from ..render.virtual import Placement
 from ..workspace import Workspace, fingerprint_files
 from .cameras import DEFAULT_SENSOR_MM, blender_lens, vertical_fov_deg
@@ -96,7 +97,11 @@ def build_scene(ws: Workspace, cfg: ExportConfig) -> ExportScene:
 
         return cam(ws, src)
 
-    camera = frames_camera(cfg.intrinsics, None if src is None else (src.width, src.height), workspace_camera)
+    recorded = None if cfg.intrinsics is not None else read_tum_camera(cfg.poses)
+    camera = frames_camera(cfg.intrinsics, None if src is None else (src.width, src.height), workspace_camera,
+                           recorded)
+    camera_from = ("--intrinsics" if cfg.intrinsics is not None else
+                   f"the poses file {cfg.poses}" if recorded is not None else "the workspace camera")
     track = read_track(cfg.poses, camera, None if src is None else src.count,
                        cfg.fps or (None if src is None or src.is_folder else src.fps))
     # only the Blender scene and the glTF hold the mesh: a camera-only export needs none
@@ -111,7 +116,7 @@ def build_scene(ws: Workspace, cfg: ExportConfig) -> ExportScene:
         if not o.path.is_file():
             raise InputError(f"virtual object {o.path} does not exist")
     metric, source = frame_units(ws)
-    return ExportScene(track, mesh, textured, cfg.video, objects, metric, source)
+    return ExportScene(track, mesh, textured, cfg.video, objects, metric, source, camera_from)
 
 
 def write_outputs(scene: ExportScene, cfg: ExportConfig, blender_exe: str | None = None) -> dict:
@@ -121,7 +126,7 @@ def write_outputs(scene: ExportScene, cfg: ExportConfig, blender_exe: str | None
     stats = {"frames": len(tr.times), "frames_with_pose": int(tr.tracked.sum()), "fps": round(tr.fps, 4),
              "mesh": None if scene.mesh is None else str(scene.mesh), "mesh_textured": scene.mesh_textured, "objects": len(scene.objects),
              "units": "metres" if scene.metric else "reconstruction units", "scene_frame": scene.frame_source,
-             "intrinsics_colmap": [round(v, 4) for v in tr.camera.params()],
+             "intrinsics_colmap": [round(v, 4) for v in tr.camera.params()], "intrinsics_from": scene.camera_from,
              "size": list(tr.camera.size), "vfov_deg": round(vertical_fov_deg(tr.camera), 6),
              "blender_lens_mm": round(lens.lens_mm, 6), "blender_shift": [round(lens.shift_x, 6),
                                                                           round(lens.shift_y, 6)]}
