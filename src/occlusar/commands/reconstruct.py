@@ -94,12 +94,16 @@ def default_workspace(photos: Path) -> Path:
 @click.option("--every", type=click.IntRange(0), default=KeyframeConfig.every,
               help="Video input: one keyframe per N frames (the sharpest of each N) instead of choosing them by "
                    "parallax [default: by parallax].")
+@click.option("--known-distance", nargs=3, type=(str, str, float), default=None, metavar="A B METRES",
+              help="Two points METRES apart make the scene frame metric: A, B as PHOTO:u,v (a pixel of a reconstructed "
+                   "photo, found on the scene mesh as composite --at does; a first run builds the mesh, then the "
+                   "scale is applied) or x,y,z (scene coordinates). Kept in WS/known_distance.json for later runs.")
 @click.option("--force", is_flag=True, help="Rerun every stage (and accept a workspace of other photos).")
 def command(photos: Path, workspace: Path | None, max_image_size: int, camera_model: str, camera_mode: str,
             intrinsics: str | None, refine_pp: str, matcher: str, max_features: int, quality: str, max_faces: int, until: str,
             align_to: Path | None, frame: str, marker_size: float | None, marker_dict: str, gcp: Path | None,
             gcp_pixels: Path | None, texture: bool, executor: str, workers: int, scheduler: str | None,
-            max_frames: int, every: int, force: bool) -> None:
+            max_frames: int, every: int, known_distance: tuple | None, force: bool) -> None:
     """Reconstruct the scene seen in PHOTOS: a folder of photos, or a video file (its keyframes are chosen:
     sharp, with parallax between neighbours) (SfM on the CPU)."""
     from ..sfm.video_frames import open_video
@@ -113,7 +117,7 @@ def command(photos: Path, workspace: Path | None, max_image_size: int, camera_mo
     with _removed_if_failed(root, fresh=video and not root.exists()):
         _reconstruct(ex, Workspace(root), photos, keyframes, max_image_size, camera_model, camera_mode, intrinsics,
                      refine_pp, matcher, max_features, quality, max_faces, until, align_to, frame, marker_size,
-                     marker_dict, gcp, gcp_pixels, texture, force)
+                     marker_dict, gcp, gcp_pixels, texture, force, known_distance=known_distance)
 
 
 class _removed_if_failed:
@@ -137,14 +141,15 @@ class _removed_if_failed:
 
 def _reconstruct(ex, ws, photos, keyframes, max_image_size, camera_model, camera_mode, intrinsics, refine_pp,
                  matcher, max_features, quality, max_faces, until, align_to, frame, marker_size, marker_dict, gcp,
-                 gcp_pixels, texture, force) -> None:
+                 gcp_pixels, texture, force, known_distance=None) -> None:
     known_k = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
+    kd, kd_later = _known_distance(ws, known_distance, until)
     cfg = SfmConfig(str(photos.resolve()), max_image_size=max_image_size, camera_model=camera_model.upper(),
                     camera_mode=camera_mode, intrinsics=known_k, matcher=matcher, max_num_features=max_features,
                     align_to=str(align_to) if align_to else None, frame=frame, marker_size=marker_size or 0.0,
                     marker_dict=marker_dict, gcp=str(gcp) if gcp else None,
                     gcp_pixels=str(gcp_pixels) if gcp_pixels else None,
-                    mapping=MappingConfig(refine_principal_point=refine_pp), keyframes=keyframes)
+                    mapping=MappingConfig(refine_principal_point=refine_pp), keyframes=keyframes, known_distance=kd)
     with ws.write_lock("reconstruct"), ex:
         if until != "sfm":
             ex.start()  # the dense workers' imports run beside SfM, not in the depth stage's time
@@ -153,8 +158,37 @@ def _reconstruct(ex, ws, photos, keyframes, max_image_size, camera_model, camera
         if until != "sfm":
             dense = run_dense(ws, DenseRunConfig(quality, max_faces, until, texture), force=force, executor=ex)
             print_dense_summary(ws, dense)
+    if kd_later:  # the points are on the mesh this run built: the scale goes on now (alignment and dense again)
+        click.echo("known distance: finding A and B on the new mesh, then applying the scale")
+        return _reconstruct(ex, ws, photos, keyframes, max_image_size, camera_model, camera_mode, intrinsics,
+                            refine_pp, matcher, max_features, quality, max_faces, until, align_to, frame, marker_size,
+                            marker_dict, gcp, gcp_pixels, texture, force, known_distance=known_distance)
 
     click.echo(f"workspace: {ws.root}")
+
+
+def _known_distance(ws, given, until) -> tuple[tuple | None, bool]:
+    """(AlignConfig.known_distance or None, whether the mesh must be built first): --known-distance resolved on
+    the workspace's mesh, or the one recorded earlier (by this option or the studio)."""
+    from ..errors import InputError
+    from ..pipeline.known_distance import (check_metres, known_distance_path, read_known_distance,
+                                           resolve_known_distance, save_known_distance)
+    from ..render.placement import parse_at
+
+    if not given:
+        kd = read_known_distance(ws)
+        if kd is not None:
+            click.echo(f"known distance: {kd.a} to {kd.b} is {kd.metres:g} m ({known_distance_path(ws)})")
+        return (kd.as_config() if kd else None), False
+    parse_at(given[0]), parse_at(given[1]), check_metres(given[2])  # bad text fails now, not after a whole run
+    if not ws.scene_ply.is_file():
+        if until in ("sfm", "undistort", "depth", "depth_filter"):
+            raise InputError("--known-distance finds its points on the scene mesh of a first run: run up to the "
+                             f"mesh (no --until {until})")
+        return None, True
+    kd = resolve_known_distance(ws, *given)
+    save_known_distance(ws, kd)
+    return kd.as_config(), False
 
 
 def frame_rows(frame) -> list[tuple[str, str]]:
@@ -164,7 +198,7 @@ def frame_rows(frame) -> list[tuple[str, str]]:
         rows = [("scene frame", f"{frame.source}: up from {st.get('up_source')} (photos' roll spread "
                                 f"{st.get('up_spread_deg', 0):.2f} deg), floor from {st.get('floor_source')} "
                                 f"({st.get('floor_inliers', 0)} points), x/y from {st.get('wall_source')}")]
-        if frame.source == "marker":
+        if frame.source == "marker" and st.get("scale_source") != "known distance":
             rows.append(("scale", f"{frame.scale:.5g} m per SfM unit from marker(s) "
                                   f"{', '.join(map(str, st.get('marker_ids', [])))} (corner reprojection "
                                   f"{st.get('marker_reprojection_px', 0):.2f} px)"))
@@ -173,6 +207,9 @@ def frame_rows(frame) -> list[tuple[str, str]]:
                                 f"{st.get('gcp_rms', 0):.4g}")]
     else:
         rows = []
+    if st.get("scale_source") == "known distance":
+        rows.append(("scale", f"{frame.scale:.5g} m per SfM unit from the known distance "
+                              f"({st.get('known_distance_m', 0):g} m)"))
     rows.append(("units", st.get("units", "metres" if frame.source == "align-to" else "reconstruction units")))
     return rows
 

@@ -1,0 +1,90 @@
+"""What keeps the studio safe by default: a local address, a free port, a workspace opened read-only while
+another occlusar writes it, and file names that stay inside the workspace.
+
+The web server itself (viser's) serves only the files of its prebuilt client (URL segments `..` are refused);
+the workspace's data reaches the page through the studio's websocket messages, never as files by URL.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import ipaddress
+import json
+import logging
+import os
+import re
+import socket
+from pathlib import Path
+
+from ..errors import InputError
+
+log = logging.getLogger(__name__)
+
+LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
+
+
+def is_local(host: str) -> bool:
+    """Whether `host` is a loopback address (only this machine can reach the studio)."""
+    if host in LOCAL_HOSTS:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_port(host: str, port: int) -> None:
+    """InputError (one line) when `port` on `host` cannot be bound: in use, or not an address of this machine.
+    Port 0 (any free port) always passes."""
+    if not 0 <= int(port) <= 65535:
+        raise InputError(f"--port must be 0-65535, got {port}")
+    if port == 0:
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, int(port)))
+        except OSError as e:
+            if e.errno in (98, 48):  # EADDRINUSE on Linux, macOS
+                raise InputError(f"port {port} on {host} is in use (another studio or server?); choose another "
+                                 "with --port") from None
+            raise InputError(f"cannot listen on {host}:{port}: {e.strerror}") from None
+
+
+def writer_of(lock_path: Path) -> str | None:
+    """Who holds the workspace's write lock (`Workspace.lock_path`, an flock), or None when nobody does.
+
+    A shared lock taken and dropped at once: it fails exactly while a writer holds the exclusive one.
+    """
+    if not lock_path.exists():
+        return None
+    try:
+        fd = os.open(lock_path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    except BlockingIOError:
+        try:
+            info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+            return f"occlusar {info['command']} (pid {info['pid']}, since {info['since']})"
+        except (OSError, ValueError, KeyError, TypeError):
+            return "another occlusar process"
+    finally:
+        os.close(fd)
+
+
+def workspace_file(root: Path, name: str, folder: str = "studio") -> Path:
+    """root/folder/name for a file name typed in the page: a plain name (no folders, no `..`, no leading
+    dot), so whatever is typed the file lands inside the workspace."""
+    name = str(name).strip()
+    if not SAFE_NAME.fullmatch(name) or ".." in name:
+        raise InputError(f"file name {name!r}: use letters, digits, '_', '-' and '.', no folders")
+    path = (Path(root) / folder / name).resolve()
+    if Path(root).resolve() not in path.parents:
+        raise InputError(f"file name {name!r} leaves the workspace")
+    return path

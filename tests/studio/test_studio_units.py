@@ -1,0 +1,127 @@
+"""The studio without a browser: its objects are composite's placements, it is safe by default, and bad input
+is one line."""
+
+import fcntl
+import http.client
+import json
+import os
+import socket
+
+import numpy as np
+import pytest
+
+from occlusar.cli import main
+from occlusar.errors import InputError
+from occlusar.render.placement import scene_from_object
+from occlusar.studio.objects import Placements, equivalent_options, load_model
+from occlusar.studio.safety import check_port, is_local, workspace_file, writer_of
+
+OBJ = "object_front.obj"
+
+
+def _run(*args) -> int:
+    with pytest.raises(SystemExit) as e:
+        main(list(args))
+        raise SystemExit(0)
+    return e.value.code
+
+
+def test_objects_are_the_options_composite_applies(synth_scene):
+    model = load_model(synth_scene / "virtual" / OBJ)
+    pl = Placements()
+    a = pl.add(model, (0.5, 0.25, 0.0), "0.5,0.25,0.0", yaw_deg=20.0, scale=2.0, obj_up="z", anchor="base")
+    S = np.diag([2.0, 2.0, 2.0, 1.0])
+    np.testing.assert_array_equal(a.matrix(), scene_from_object(S, np.array(a.point), 20.0, "z", "m",
+                                                                bounds=model.bounds))
+    b = pl.duplicate(a.name, (1.0, 0.0, 0.0))
+    assert b.name == "object_front_2" and b.at == "1.5,0.25,0.0" and b.yaw_deg == 20.0
+    moved = pl.update(b.name, point=(2.0, 0.0, 0.0), yaw_deg=-10.0)
+    assert moved.at == "2.0,0.0,0.0"
+    opts = equivalent_options(pl.placed())
+    assert opts.count("--virtual") == 2 and opts.count("--scale") == 2  # per-object options line up
+    pl.remove(a.name)
+    assert list(pl.items) == ["object_front_2"]
+    with pytest.raises(InputError, match="no placed object"):
+        pl.remove("nope")
+    restored = Placements()
+    assert restored.load(pl.placed(), {str(model.path): model}) == []
+    np.testing.assert_allclose(restored.get("object_front_2").matrix(), moved.matrix(), atol=1e-12)
+
+
+def test_only_loopback_is_local():
+    assert is_local("127.0.0.1") and is_local("::1") and is_local("localhost")
+    assert not is_local("0.0.0.0") and not is_local("192.168.1.10")
+
+
+def test_a_port_in_use_is_one_line():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(InputError, match=f"port {port} on 127.0.0.1 is in use"):
+            check_port("127.0.0.1", port)
+
+
+@pytest.mark.parametrize("name", ["../x.json", "/etc/passwd", "a/b.json", ".hidden", "x" * 200, "..", ""])
+def test_typed_file_names_stay_in_the_workspace(tmp_path, name):
+    with pytest.raises(InputError):
+        workspace_file(tmp_path, name)
+    assert workspace_file(tmp_path, "placement_2.json") == (tmp_path / "studio" / "placement_2.json").resolve()
+
+
+def test_a_workspace_being_written_is_seen(tmp_path):
+    lock = tmp_path / ".lock"
+    assert writer_of(lock) is None
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.pwrite(fd, json.dumps({"pid": 42, "command": "reconstruct", "since": "now"}).encode(), 0)
+        assert writer_of(lock) == "occlusar reconstruct (pid 42, since now)"
+    finally:
+        os.close(fd)
+    assert writer_of(lock) is None
+
+
+def test_read_only_while_reconstruct_writes_and_no_path_traversal(units_workspace, synth_scene):
+    from occlusar.studio.server import Studio
+    from occlusar.workspace import Workspace
+
+    root, _ = units_workspace
+    with Workspace(root).write_lock("reconstruct"):
+        st = Studio(root, [synth_scene / "virtual" / OBJ], port=0)
+    url = st.start()
+    try:
+        assert st.read_only and "being written by occlusar reconstruct" in st.gui_banner.content
+        with pytest.raises(InputError, match="read-only"):
+            st.save()
+        conn = http.client.HTTPConnection("127.0.0.1", st.server.get_port(), timeout=10)
+        for path in ["/../manifest.json", "/%2e%2e/%2e%2e/etc/passwd", "/..%2fmanifest.json"]:
+            conn.request("GET", path)
+            r = conn.getresponse()
+            r.read()
+            assert r.status == 404, path
+        conn.request("GET", "/")
+        r = conn.getresponse()
+        assert r.status == 200 and b"<html" in r.read().lower()
+    finally:
+        st.stop()
+    assert url.startswith("http://127.0.0.1:")
+
+
+def test_bad_input_is_one_line(units_workspace, synth_scene, tmp_path, capsys):
+    root, _ = units_workspace
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "manifest.json").write_text(json.dumps({"version": 1, "stages": {}}))
+    broken = tmp_path / "broken.obj"
+    broken.write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")
+    cases = [(["-w", str(empty)], "has no scene mesh"),
+             (["-w", str(tmp_path / "nowhere")], "is not an occlusar workspace"),
+             (["-w", str(root), "--virtual", str(broken)], "broken.obj"),
+             (["-w", str(root), "--port", "70000"], "--port must be 0-65535")]
+    for args, message in cases:
+        capsys.readouterr()
+        assert _run("studio", *args) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "nowhere").exists()
