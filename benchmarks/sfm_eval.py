@@ -31,7 +31,7 @@ from occlusar.bench.evaluate import tracking_errors
 from occlusar.camera import OPENCV, Camera
 from occlusar.metrics import align_similarity
 from occlusar.poses_io import read_tum
-from occlusar.sfm.colmap_adapter import drop_images_from_model, read_model
+from occlusar.sfm.colmap_adapter import read_model
 from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par
 from occlusar.sfm.intrinsics_refine import MODES as PP_MODES, summary_text
 from occlusar.sfm.mapping import MappingConfig
@@ -85,6 +85,22 @@ def main() -> None:
         if left_out:
             track_left_out(ws_root, photos, left_out, truth)
     print(f"workspace: {ws_root}")
+
+
+def drop_images_from_model(src_dir: Path, dst_dir: Path, names: list[str]) -> None:
+    """Write the model of `src_dir` to `dst_dir` without the poses and observations of images `names` (as the
+    mapper leaves a photo it could not register)."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(src_dir))
+    for iid in [i for i in rec.reg_image_ids() if rec.images[i].name in set(names)]:
+        im = rec.images[iid]
+        for k, p in enumerate(im.points2D):
+            if p.has_point3D():
+                rec.delete_observation(iid, k)
+        rec.deregister_frame(im.frame_id)
+    Path(dst_dir).mkdir(parents=True, exist_ok=True)
+    rec.write_binary(str(dst_dir))
 
 
 def track_left_out(ws_root: Path, photos: Path, left_out: list[str], truth: dict) -> None:

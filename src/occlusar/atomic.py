@@ -13,37 +13,12 @@ import json
 import os
 import re
 import shutil
-import signal
 import uuid
 from pathlib import Path
 from typing import Iterator
 
 TMP_PREFIX = ".tmp-"
 _TMP_RE = re.compile(r"^\.tmp-(\d+)-[0-9a-f]{8}-")
-
-# Test hook for resume tests: OCCLUSAR_KILL_AT="<stage>" SIGKILLs this process when that stage's body
-# starts; "<stage>@<n>" just before the stage's n-th atomic rename (its temporary complete, n-1 outputs
-# already renamed). `enter_stage` is called by Workspace.run_stage.
-KILL_ENV = "OCCLUSAR_KILL_AT"
-_stage: dict = {"name": None, "renames": 0}
-
-
-def enter_stage(name: str | None) -> None:
-    """Note the stage now running (for the kill hook); kills here when the hook names the stage alone."""
-    _stage.update(name=name, renames=0)
-    if name is not None and os.environ.get(KILL_ENV) == name:
-        os.kill(os.getpid(), signal.SIGKILL)
-
-
-def _before_rename() -> None:
-    target = os.environ.get(KILL_ENV)
-    if not target or "@" not in target or _stage["name"] is None:
-        return
-    _stage["renames"] += 1
-    name, n = target.rsplit("@", 1)
-    if name == _stage["name"] and str(_stage["renames"]) == n:
-        os.kill(os.getpid(), signal.SIGKILL)
-
 
 def tmp_sibling(path: Path) -> Path:
     """A fresh temporary name beside `path`, carrying this process id."""
@@ -63,7 +38,6 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     tmp = tmp_sibling(path)
     try:
         yield tmp
-        _before_rename()
         replace(tmp, path)
     finally:
         remove(tmp)

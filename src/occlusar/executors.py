@@ -20,6 +20,7 @@ A failing item is tried once more; a second failure fails the stage, naming the 
 
 from __future__ import annotations
 
+import errno
 import logging
 import multiprocessing
 import os
@@ -30,7 +31,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-from . import atomic
 from .console import progress
 from .errors import InputError, StageFailed
 
@@ -59,6 +59,15 @@ def cpu_count() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         return os.cpu_count() or 1
+
+
+NOT_RETRIED = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
+"""OSError numbers a second try cannot cure (a full disk, a quota, a read-only file system): raised as they
+are, so that the command stops with the CLI's one line naming the path."""
+
+
+def _not_retried(err: BaseException) -> bool:
+    return isinstance(err, OSError) and err.errno in NOT_RETRIED
 
 
 def _item_failed(item: str, err: BaseException) -> StageFailed:
@@ -147,6 +156,8 @@ class Executor:
                 except (InputError, StageFailed):
                     raise
                 except Exception as e:  # noqa: BLE001 - retried once, then reported with the item
+                    if _not_retried(e):
+                        raise
                     log.warning("%s failed (%s); trying once more", it, e)
                     try:
                         out[it] = fn(it, *args)
@@ -172,6 +183,8 @@ class Executor:
                 except (InputError, StageFailed):
                     raise
                 except Exception as e:  # noqa: BLE001 - a crashed worker process lands here too
+                    if _not_retried(e):
+                        raise
                     tries[it] = tries.get(it, 0) + 1
                     if tries[it] > RETRIES:
                         raise _item_failed(it, e) from e
@@ -183,7 +196,6 @@ class Executor:
                         pending.update({self._local_pool().submit(fn, x, *args): x for x in lost_items})
                     pending[self._local_pool().submit(fn, it, *args)] = it
                     continue
-                _item_renamed()
                 self._on_done(it, out[it])
                 bar.update(1)
         return out
@@ -226,19 +238,14 @@ class Executor:
                 except (InputError, StageFailed):
                     raise
                 except Exception as e:  # noqa: BLE001 - dask already retried it once
+                    if _not_retried(e):
+                        raise
                     raise _item_failed(it, e) from e
-                _item_renamed()
                 self._on_done(it, out[it])
                 bar.update(1)
         finally:
             client.cancel([f for f in futures if not f.done()])
         return out
-
-
-def _item_renamed() -> None:
-    """Count an item a worker wrote for the kill test hook (atomic.KILL_ENV "<stage>@<n>"), which sees
-    only this process's renames: a resume test can then kill a stage whose items are written elsewhere."""
-    atomic._before_rename()
 
 
 def _worker_context(preload: Sequence[str], threads: int):

@@ -10,17 +10,22 @@ Layout (all paths come from here; nothing else builds workspace paths by hand)::
       keyframes/, keyframes.json  a video's chosen frames (the photos of a video workspace) and their frame
                              indices and times (sfm/video_frames.py)
       images/                working copies of the photos (downscaled to --max-image-size)
+      images.json            the imported photos: source file, working size, scale, EXIF camera and focal
+      cameras.json           camera groups and their initial intrinsics (camera init stage)
       database.db            COLMAP features and matches
+      pairs.txt              the image pairs matched, one "name1 name2" a line (matching stage)
       sparse/                the SfM model (COLMAP binary: cameras.bin, images.bin, points3D.bin)
       sparse_others/N/       further disconnected models, if any
       sparse_scene/          the SfM model in the scene frame (alignment stage): what later stages read
       scene_frame.json       4x4 similarity scene_from_sfm, scale and source of the scene frame
       dense/                 undistorted images + sparse model in PINHOLE form (pycolmap.undistort_images)
       depth/NAME.npz         per-view depth, confidence and normals
-      depth_previews/        PNG previews of depth maps
+      depth_filtered/NAME.npz  per-view depth after the geometric-consistency filter (depth filter stage)
+      depth_previews/        PNG previews of the filtered depth maps
       mesh/scene.ply, .obj   the final scene mesh, same frame as sparse_scene/
       mesh/scene_textured.*  the textured scene mesh: OBJ + MTL + texture pages (texture stage)
-      tracking/map.npz       2D-3D tracking map for model tracking
+      tracking/map.npz       2D-3D tracking map for model tracking (mesh_map_KEY.npz: maps rendered from a mesh)
+      composite/             the composite's cached decimated occluders of the scene mesh
       trajectory.txt         RGB-D workspaces: world_from_cam per frame (TUM format)
       reports/               per-stage JSON and HTML reports
 
@@ -62,7 +67,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping
 
-from .atomic import enter_stage, remove_stale_temporaries, write_json
+from .atomic import remove_stale_temporaries, write_json
 from .errors import InputError
 
 log = logging.getLogger(__name__)
@@ -411,7 +416,6 @@ class Workspace:
         self._set_stage(name, asdict(StageRecord(status="running", config=config, inputs=inputs, started=started)))
         run = StageRun(name, skipped=False, record=None, upstream=records)
         t0 = time.perf_counter()
-        enter_stage(name)
         try:
             yield run
             run.record = self._set_stage(name, asdict(StageRecord(
@@ -423,8 +427,6 @@ class Workspace:
                 status="failed", config=config, inputs=inputs, started=started, error=one_line_reason(e),
                 wall_s=round(time.perf_counter() - t0, 3), versions=library_versions())))
             raise
-        finally:
-            enter_stage(None)
 
     @contextlib.contextmanager
     def write_lock(self, command: str) -> Iterator[None]:

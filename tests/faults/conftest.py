@@ -72,7 +72,7 @@ def run_cli(*args, quiet: bool = True, inject: str | None = None, env: dict | No
             timeout: float = 300) -> CliRun:
     """Run `python -m occlusar [-q] ARGS` (or, with `inject`, that code then the CLI) in a new process."""
     args = (["-q"] if quiet else []) + [str(a) for a in args]
-    full_env = {k: v for k, v in os.environ.items() if k != "OCCLUSAR_KILL_AT"}  # no kill hook unless asked
+    full_env = dict(os.environ)
     full_env.update({"PYOPENGL_PLATFORM": "egl", "OCCLUSAR_PROGRESS": "0", **(env or {})})
     if inject is None:
         cmd = [sys.executable, "-m", "occlusar", *args]

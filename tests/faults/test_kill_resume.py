@@ -1,7 +1,7 @@
 """A reconstruct killed with SIGKILL at any stage resumes: the rerun completes with the outputs of an
 uninterrupted run, and no temporary of the killed run is left or read.
 
-The kill comes from occlusar's test hook (`occlusar.atomic.KILL_ENV`): OCCLUSAR_KILL_AT="<stage>@<n>"
+The kill comes from code injected into the command's process (`kill_hook.kill_at("<stage>@<n>")`): it
 SIGKILLs the process just before that stage's n-th write-then-rename, so each kill leaves a complete
 temporary beside its final name (the worst moment: outputs partly renamed, manifest still "running"); in
 the per-view stages, whose files pool workers write, it kills once that many views are done (workers may finish
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -23,11 +22,12 @@ from pathlib import Path
 
 import pytest
 
-from occlusar.atomic import KILL_ENV, is_temporary
+from occlusar.atomic import is_temporary
 from occlusar.pipeline.dense import DENSE_STAGES
 from occlusar.sfm.pipeline import STAGES as SFM_STAGES
+from tests.faults.kill_hook import kill_at
 
-STAGES = SFM_STAGES + DENSE_STAGES
+STAGES = tuple(s for s in SFM_STAGES if s != "keyframes") + DENSE_STAGES  # what a reconstruct of photos runs
 KILL_POINTS = {s: f"{s}@1" for s in STAGES} | {"depth": "depth@3"}  # depth: killed after two of eight views
 # Per-view stages whose files the executor's worker processes write: the hook counts the views they finish
 # and kills this process between views, so what such a kill leaves is some views written, not a temporary.
@@ -36,12 +36,11 @@ N_PHOTOS = 8
 
 
 def _reconstruct(photos: Path, ws: Path, kill: str | None = None) -> tuple[subprocess.CompletedProcess, float]:
-    env = {k: v for k, v in os.environ.items() if k != KILL_ENV}
-    if kill:
-        env[KILL_ENV] = kill
+    main = "\nimport sys\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n"
+    start = ["-c", kill_at(kill) + main] if kill else ["-m", "occlusar"]
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "occlusar", "reconstruct", str(photos), "-w", str(ws),
-                        "--quality", "draft"], capture_output=True, text=True, env=env, timeout=300)
+    p = subprocess.run([sys.executable, *start, "reconstruct", str(photos), "-w", str(ws), "--quality", "draft"],
+                       capture_output=True, text=True, timeout=300)
     return p, time.perf_counter() - t0
 
 

@@ -1,7 +1,7 @@
 """`track` and `fuse` killed with SIGKILL at each of their stages resume: the rerun exits 0 with the outputs of
 an uninterrupted run, and no temporary of a killed run is left in the workspace or beside the outputs.
 
-Kill points: OCCLUSAR_KILL_AT (`occlusar.atomic.KILL_ENV`) for a stage's start ("<stage>") and just before its
+Kill points: `kill_hook.kill_at` for a stage's start ("<stage>") and just before its
 n-th write-then-rename ("<stage>@<n>": a complete temporary beside its final name, the manifest still
 "running"); inside a loop, where nothing is renamed, code injected into the process SIGKILLs it at the n-th
 frame (the tracker's or the fuse tracker's step), and the pose file, written after the tracking stage, is
@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from occlusar.atomic import KILL_ENV
 
 from tests.faults.conftest import run_cli
+from tests.faults.kill_hook import kill_at
 
 
 def _kill_at_call(target: str, n: int) -> str:
@@ -45,7 +45,8 @@ def _kill_before_rename_of(name: str) -> str:
 
 def _run(*args, kill: str | None = None, inject: str | None = None):
     t0 = time.perf_counter()
-    run = run_cli(*args, env={KILL_ENV: kill} if kill else None, inject=inject)
+    code = "".join(c for c in (kill_at(kill) if kill else None, inject) if c)
+    run = run_cli(*args, inject=code or None)
     return run, time.perf_counter() - t0
 
 

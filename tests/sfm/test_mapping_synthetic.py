@@ -7,16 +7,16 @@ import pytest
 
 from occlusar.errors import StageFailed
 from occlusar.geometry import invert
-from occlusar.sfm import colmap_adapter as colmap
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.sfm.evaluate import evaluate_against_truth
 from occlusar.sfm.mapping import MappingConfig, run_mapping
 from occlusar.workspace import Workspace
+from tests.sfm.synthetic_colmap import synthetic_scene
 
 
 def _workspace_with_db(tmp_path, num_images=8, seed=3, noise=0.5):
     ws = Workspace(tmp_path / "ws")
-    truth = colmap.synthetic_scene(ws.database_path, num_images, 300, seed=seed, pixel_noise=noise)
+    truth = synthetic_scene(ws.database_path, num_images, 300, seed=seed, pixel_noise=noise)
     ws.images_dir.mkdir()
     with ws.run_stage("verification", {}, {}):  # stands in for the upstream stages
         pass

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from occlusar.sfm import colmap_adapter as colmap
+from tests.sfm.synthetic_colmap import deregister_images, set_principal_point, synthetic_reconstruction
 from occlusar.sfm.intrinsics_refine import (PrincipalPointRule, decide_error, decide_shift, refine_principal_point,
                                             summary_text, view_spread_deg)
 
@@ -12,9 +13,9 @@ W, H, F = 1024, 768, 1280.0
 
 def _model_started_at_centre(true_pp, seed=2, num_images=12):
     """Synthetic model with its true poses and points, the principal point moved to the image centre."""
-    rec = colmap.synthetic_reconstruction(num_images, 400, [F, true_pp[0], true_pp[1], 0.0], seed=seed,
-                                          pixel_noise=0.5, width=W, height=H)
-    colmap.set_principal_point(rec)
+    rec = synthetic_reconstruction(num_images, 400, [F, true_pp[0], true_pp[1], 0.0], seed=seed,
+                                   pixel_noise=0.5, width=W, height=H)
+    set_principal_point(rec)
     return rec
 
 
@@ -103,7 +104,7 @@ def test_error_must_drop():
 def test_a_model_with_an_unregistered_photo():
     # the mapper's model keeps photos it could not register, without a pose; the covariance must cope
     rec = _model_started_at_centre((540.0, 370.0), num_images=13)
-    colmap.deregister_images(rec, [1])  # synthetic image ids are 1..n
+    deregister_images(rec, [1])  # synthetic image ids are 1..n
     assert colmap.camera_views(rec)[1]["num_images"] == 12
     res = refine_principal_point(rec, "auto")
     assert res.stats["refined"], res.stats["reason"]

@@ -85,11 +85,6 @@ def vertical_fov_deg(camera: Camera) -> float:
     return float(np.degrees(2.0 * np.arctan2(camera.height / 2.0, camera.fy)))
 
 
-def horizontal_fov_deg(camera: Camera) -> float:
-    """Horizontal field of view (degrees) of the image width at fx."""
-    return float(np.degrees(2.0 * np.arctan2(camera.width / 2.0, camera.fx)))
-
-
 def euler_zxy_deg(R: np.ndarray) -> tuple[float, float, float]:
     """(rx, ry, rz) degrees of a rotation (3, 3) in Nuke's default order ZXY: R = Ry(ry) @ Rx(rx) @ Rz(rz)
     (z applied first; Blender's 'ZXY' Euler mode is the same)."""

@@ -24,7 +24,7 @@ from ..camera import Camera
 from ..console import progress
 from ..errors import StageFailed
 from ..geometry import invert
-from ..poses_io import read_tum, write_tum
+from ..poses_io import write_tum
 from ..workspace import Workspace
 from .icp import ICPConfig, icp, normal_map, pyramid, vertex_map
 from .io import FrameError, RGBDSequence, open_rgbd
@@ -257,8 +257,3 @@ def _read(seq: RGBDSequence, frame, tracker: Tracker) -> tuple:
     except FrameError as e:
         return None, None, None, str(e)
     return rgb, depth, tracker.prepare(depth), ""
-
-
-def load_trajectory(ws: Workspace) -> tuple[np.ndarray, np.ndarray]:
-    """The fused trajectory: times (N,), world_from_cam (N, 4, 4) (NaN where tracking failed)."""
-    return read_tum(ws.trajectory_path)

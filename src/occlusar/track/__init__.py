@@ -3,7 +3,7 @@
 API (for the compositor and the `track` command)::
 
     from occlusar.track import build_tracking_map, load_tracking_map, Tracker, TrackerConfig, FramePose
-    tmap = load_tracking_map(ws)              # TrackingMap; built from ws.sparse_dir + ws.database_path on first use
+    tmap = load_tracking_map(ws)              # TrackingMap; built from ws.scene_model_dir + ws.database_path on first use
     camera = frame_camera(tmap, w, h)         # occlusar.camera.Camera: the reconstruction camera scaled to the frame
     tracker = Tracker(tmap, camera, TrackerConfig())
     fp = tracker.process(rgb)                 # rgb (h, w, 3) uint8, frames in order
