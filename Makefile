@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgles2 libgomp1
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup system-deps setup-blender setup-browser venv test test-fast demo bench fuzz docs clean
+.PHONY: setup system-deps setup-blender setup-browser venv test test-fast demo demo-video bench fuzz docs clean
 
 setup: system-deps $(VENV)/.installed
 
@@ -68,6 +68,21 @@ demo: setup
 	  -o $(DEMO_WS)/composite.mp4 --masks $(DEMO_WS)/masks --poses $(DEMO_WS)/poses.txt --compare $(DEMO_WS)/compare.mp4
 	$(PY) benchmarks/score_masks.py $(DEMO_WS)/masks $(SAMPLE)/truth/masks
 	@echo "demo result: $(DEMO_WS)/composite.mp4 (without | with occlusion: $(DEMO_WS)/compare.mp4; placement check: $(DEMO_WS)/preview.png; mesh: $(DEMO_WS)/mesh/scene.obj)"
+
+# The same composite from the video alone (docs/video-input.md): reconstruct data/sample_scene/video.mp4 (its
+# keyframes become the photos), then composite that same video (keyframes posed by the reconstruction, the frames
+# between tracked, its own camera). The objects stand on the floor points of `demo`'s photo_015.jpg pixels, given
+# as pixels of the keyframes that see them (found once with benchmarks/video_input.py at data/sample_scene
+# WS photo_015.jpg:303,250 and :342,373). Only the final score reads the truth.
+DEMO_VIDEO_WS := demo_video_workspace
+demo-video: setup
+	$(VENV)/bin/occlusar reconstruct $(SAMPLE)/video.mp4 -w $(DEMO_VIDEO_WS) --marker-size 0.15
+	$(VENV)/bin/occlusar composite $(SAMPLE)/video.mp4 -w $(DEMO_VIDEO_WS) \
+	  --virtual $(SAMPLE)/virtual/object_behind.obj --at frame_000038.jpg:253.2,254.8 \
+	  --virtual $(SAMPLE)/virtual/object_front.obj --at frame_000032.jpg:339.0,383.9 \
+	  --obj-up z --anchor base \
+	  -o $(DEMO_VIDEO_WS)/composite.mp4 --masks $(DEMO_VIDEO_WS)/masks --poses $(DEMO_VIDEO_WS)/poses.txt
+	$(PY) benchmarks/score_masks.py $(DEMO_VIDEO_WS)/masks $(SAMPLE)/truth/masks
 
 bench: setup
 	$(PY) -m occlusar.bench.run --out bench_results

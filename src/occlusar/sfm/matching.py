@@ -7,7 +7,8 @@ O(n^2), whatever order the photos come in. `sequential` matches by file name ord
 `window` next neighbours, plus photos 2, 4, 8, ... apart (loop closures along the capture path), with the
 order taken as cyclic so that a ring of photos closes. `video` (what auto picks for a video's keyframes)
 matches each keyframe with its `window` next ones along the video (not cyclic), plus, beyond a window's
-reach, its retrieval neighbours: the places the camera comes back to (loop closures).
+reach, its retrieval neighbours: the places the camera comes back to (loop closures); up to 2 windows + 1
+keyframes, every pair.
 """
 
 from __future__ import annotations
