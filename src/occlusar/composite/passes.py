@@ -1,7 +1,7 @@
 """Per-frame passes of the video composite: the place to add work done on every frame.
 
 A pass is a `FramePass` object; the frame loop (`composite.run.composite_frames`) calls, in the order of
-the list `frame_passes` returns:
+the list `composite.pass_list.frame_passes` returns:
 
 * `start(run)` once before the first frame, with the run's `PassRun` (options, camera, frame size, the
   placed objects, the occluder mesh, and `setup.occ`, the `render.composite.OcclusionRenderer` that
@@ -17,8 +17,8 @@ Frames without a pose (`frame.cam_from_world` None) reach `before` and `after` t
 through unchanged unless a pass changes them. Passes run on the main thread, between the reader thread
 (decode, tracking) and the writer thread (encode, masks).
 
-To add one: write a `FramePass` subclass (in its own module of this package), and append it in
-`frame_passes` when its option is set (an option of `CompositeConfig`, recorded with the others, so a run
+To add one: write a `FramePass` subclass (in its own module of this package, importing this one), and
+append it in `composite.pass_list.frame_passes` when its option is set (an option of `CompositeConfig`, recorded with the others, so a run
 with the pass is never taken for one without it). With no pass, the loop is exactly the plain composite.
 The --preview image (`composite.preview`) and the RGB-D path (`composite.rgbd`) do not run passes.
 """
@@ -32,7 +32,6 @@ import numpy as np
 from ..render.virtual import VirtualObject
 from .config import CompositeConfig
 from .frames import FrameSetup
-from .inputs import CompositeInputs
 
 
 @dataclass
@@ -82,16 +81,3 @@ class FramePass:
     def finish(self) -> dict:
         """After the last frame: the pass's stats (JSON-able)."""
         return {}
-
-
-def frame_passes(inputs: CompositeInputs) -> list[FramePass]:
-    """The passes `inputs.cfg` asks for, in the order they run: the light (shading and shadows, unless the
-    headlight without shadows is asked for)."""
-    from .light_pass import LightPass, resolve_light
-
-    passes: list[FramePass] = []
-    cfg = inputs.cfg
-    light, source = resolve_light(cfg.light, cfg.light_dir, getattr(inputs.ws, "root", None))
-    if light is not None or cfg.shadows:
-        passes.append(LightPass(light, source, cfg.shadows))
-    return passes

@@ -35,7 +35,8 @@ from .frames import Tally, frame_setup, warn_out_of_scale
 from .inputs import CompositeInputs, resolve_inputs
 from .occluder import load_occluder
 from .outputs import STAGE, claim_outputs, recorded_outputs, stage_config, written_list
-from .passes import FramePass, FrameState, PassRun, frame_passes
+from .pass_list import frame_passes
+from .passes import FramePass, FrameState, PassRun
 
 log = logging.getLogger(__name__)
 
