@@ -171,9 +171,10 @@ def _obj_bounds(path: Path) -> np.ndarray:
 def _warn_if_not_metric(ws: Workspace) -> None:
     """--obj-units converts to metres: say so when the scene frame has no metric scale."""
     try:
-        source = json.loads(ws.scene_frame_path.read_text()).get("source")
+        frame = json.loads(ws.scene_frame_path.read_text())
+        source, units = frame.get("source"), frame.get("stats", {}).get("units")
     except (OSError, ValueError, AttributeError):
         return  # no alignment stage: a workspace built from known cameras
-    if source in ("none", "auto"):  # marker, control points and --align-to give metres
+    if source in ("none", "auto") and units != "metres":  # a marker, control points, --align-to, a known distance
         log.warning("the scene is in reconstruction units (no --marker-size, --gcp or --known-distance "
                     "at reconstruct): --obj-units converts to metres, so the objects' size is arbitrary here")
