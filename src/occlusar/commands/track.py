@@ -67,7 +67,8 @@ def command(video, workspace, mesh, map_dir, map_directions, poses_path, intrins
     res = run_track_video(ws, source, cfg, poses_path, tmap=tmap, states_path=states_path)
     s = res.stats()
     n = s["frames"]
-    summary("track", [("frames tracked", f"{n - s['lost']}/{n}"), ("tracked", s["tracked"]),
+    keyframes = [("keyframes (posed by the reconstruction)", s["keyframes"])] if s.get("keyframes") else []
+    summary("track", [("frames tracked", f"{n - s['lost']}/{n}"), *keyframes, ("tracked", s["tracked"]),
                       ("relocalised", s["relocalised"]),
                       ("lost (no pose)", f"{s['lost']} ({100 * s['lost'] / n:.1f} %)"),
                       ("median inliers / reprojection", f"{s['median_inliers']:.0f} / {s['median_reproj_px']:.2f} px"),
