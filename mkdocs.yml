@@ -38,6 +38,7 @@ nav:
   - Install: install.md
   - Guide:
       - Your own photos: photos.md
+      - One video in: video-input.md
       - Placing objects: placement.md
       - Composite and tracking: tracking.md
       - A mesh alone: mesh-alone.md
