@@ -61,16 +61,24 @@ def _bytes(path: Path, data: bytes) -> Path:
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
-def test_bad_video_is_one_line_and_leaves_no_workspace(case, tmp_path):
+def test_bad_video_is_one_line_and_leaves_no_workspace(case, tmp_path, monkeypatch, capsys):
+    """In this process (the CLI's own entry point; a subprocess per case costs its imports): exit 2, one line."""
+    from occlusar.cli import main
+
     _, make, phrases = case
     video = make(tmp_path, np.random.default_rng(0))
-    run = run_cli("reconstruct", str(video), cwd=tmp_path)
-    assert_one_line_error(run, 2, *phrases)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as ex:
+        main(["-q", "reconstruct", str(video)])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert ex.value.code == 2 and len(err) == 1 and err[0].startswith("error: "), err
+    assert all(p in err[0] for p in phrases), err
     assert not (tmp_path / "occlusar_ws" / video.stem).exists()
 
 
 def test_bad_video_keeps_an_existing_workspace(tmp_path):
-    """A failing video run in a workspace that was there before removes nothing of it."""
+    """A failing video run in a workspace that was there before removes nothing of it (the real CLI, a
+    process of its own)."""
     ws = tmp_path / "ws"
     ws.mkdir()
     (ws / "notes.txt").write_text("mine")
