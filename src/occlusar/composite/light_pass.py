@@ -80,8 +80,9 @@ class LightPass(FramePass):
             log.warning("shadows are drawn for pinhole cameras only (this video has lens distortion): not drawn")
             return
         t0 = time.perf_counter()
-        self.occ = occ
+        self.occ, self.znear, self.zfar = occ, occ.znear, occ.zfar
         bounds = np.asarray(run.occluder.bounds)
+        self.half = (max(run.width // 2, 1), max(run.height // 2, 1))
         self.chunks = [n for n, _ in occ.scene_chunks]
         self.maps = ShadowMaps(self._map_depth, occ.names, self.chunks, np.concatenate(occ.object_hulls),
                                self.light or headlight(), float(np.linalg.norm(bounds[1] - bounds[0])))
@@ -91,7 +92,7 @@ class LightPass(FramePass):
         self.setup_s = time.perf_counter() - t0
 
     def _map_depth(self, view, names) -> np.ndarray:
-        self.occ._set_scene_pose(np.eye(4))
+        self.occ._set_scene_pose(np.eye(4))  # the depth-mask pass scales it per frame (its depth bias)
         return self.occ.renderer.render_depth(view.K, view.cam_from_world, view.size, view.size, only=names,
                                               znear=view.znear, zfar=view.zfar)
 
@@ -131,17 +132,20 @@ class LightPass(FramePass):
         the scene mesh's depth there and resized to the frame's pixels."""
         import cv2
 
-        x0, y0, x1, y1 = roi
-        w, h = max((x1 - x0) // 2, 1), max((y1 - y0) // 2, 1)
-        sx, sy = w / (x1 - x0), h / (y1 - y0)
+        W, H = self.size
         K = self.K.copy()
-        K[0, 2] -= x0
-        K[1, 2] -= y0
-        K[0] *= sx
-        K[1] *= sy  # COLMAP convention: scaling K scales the pixel grid, corner at the origin
+        K[0] *= self.half[0] / W
+        K[1] *= self.half[1] / H  # COLMAP convention: scaling K scales the pixel grid, corner at the origin
+        x0, y0, x1, y1 = roi
+        hx0, hy0 = x0 * self.half[0] // W, y0 * self.half[1] // H
+        hx1, hy1 = -(-x1 * self.half[0] // W), -(-y1 * self.half[1] // H)
+        x0, y0 = hx0 * W // self.half[0], hy0 * H // self.half[1]  # the crop on the half grid, in frame pixels
+        x1, y1 = min(-(-hx1 * W // self.half[0]), W), min(-(-hy1 * H // self.half[1]), H)
+        w, h = hx1 - hx0, hy1 - hy0
+        K[0, 2] -= hx0
+        K[1, 2] -= hy0
         self.occ._set_scene_pose(np.eye(4))
-        depth = self.occ.renderer.render_depth(K, cfw, w, h, only=self.chunks, znear=self.occ.znear,
-                                               zfar=self.occ.zfar)
+        depth = self.occ.renderer.render_depth(K, cfw, w, h, only=self.chunks, znear=self.znear, zfar=self.zfar)
         vy, vx = np.nonzero(depth > 0)
         if len(vx) == 0:
             return

@@ -209,19 +209,23 @@ class ShadowMaps:
     def factor(self, X: np.ndarray) -> np.ndarray:
         """Per-channel factor (N, 3) of linear radiance at surface points X (N, 3), world frame (module doc)."""
         out = np.ones((len(X), 3), np.float32)
-        rho = np.zeros((len(X), 3), np.float32)
-        sh = np.zeros(len(X), np.float32)
-        if self.key_view is not None:
-            uv, z = self.key_view.project(X)
-            rec = _sample(self.receiver_depth, uv)
-            lit = (rec > 0) & (z <= rec * 1.01 + 1e-3 * self.object_size)  # the point is what the light sees
-            sh = np.where(lit, _sample(self.shadow, uv), 0.0)
-            rho = np.where(lit[:, None], _sample(self.ratio, uv), 0.0)
         uv, z = self.contact_view.project(X)
         top = _sample(self.contact_top, uv)
         on_top = (top > 0) & (np.abs(z - top) < 0.05 * self.object_size)
         ao = np.where(on_top, _sample(self.contact, uv), 0.0)
-        out -= (1 - rho) * ao[:, None] + rho * sh[:, None]
+        sh = np.zeros(len(X), np.float32)
+        key_uv = None
+        if self.key_view is not None:
+            key_uv, zk = self.key_view.project(X)
+            rec = _sample(self.receiver_depth, key_uv)
+            lit = (rec > 0) & (zk <= rec * 1.01 + 1e-3 * self.object_size)  # the point is what the light sees
+            sh = np.where(lit, _sample(self.shadow, key_uv), 0.0)
+        some = np.nonzero((ao > 1e-3) | (sh > 1e-3))[0]
+        if len(some) == 0:
+            return out
+        rho = _sample(self.ratio, key_uv[some]) if key_uv is not None else np.zeros((len(some), 3), np.float32)
+        rho = np.where((sh[some] > 0)[:, None] | (rho > 0), rho, 0.0)
+        out[some] -= (1 - rho) * ao[some, None] + rho * sh[some, None]
         return np.clip(out, 0.0, 1.0)
 
 

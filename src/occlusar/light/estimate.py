@@ -145,8 +145,13 @@ def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray
     Returns the SceneLight with `stats`: what was tried and how sure the answer is.
     """
     lum = luminance(radiance)
-    keep = lum > 1e-4
-    radiance, points, normals, lum = radiance[keep], points[keep], normals[keep], lum[keep]
+    kept = np.nonzero(lum > 1e-4)[0]  # black pixels say nothing of the light (log radiance)
+    radiance, points, normals, lum = radiance[kept], points[kept], normals[kept], lum[kept]
+    outer = visibility
+
+    def visibility(keys, idx=None):  # indices into the kept observations -> the caller's
+        return outer(keys, kept if idx is None else kept[idx])
+
     if len(lum) < 200:
         raise ValueError(f"only {len(lum)} usable observations")
     cell = cells(points, cfg.cell_fraction)

@@ -1,0 +1,223 @@
+"""Light estimate, shading and shadows against generated lit scenes, and the flat bundled sample.
+
+    nice .venv/bin/python benchmarks/light_shadows.py --out DIR [--seeds 0 1 2 3 4] [--lights sun lamp]
+        [--frames 30] [--speed-rounds 2] [--sample data/sample_scene]
+
+Per seed and light: `synth --light` writes photos, video frames and the truth (light.json, truth/lit/ frames
+with the virtual objects physically there); the light is estimated from the photos with the TRUE mesh and
+poses (`light.stage.light_from_photos`, what the light stage runs on a reconstruction); the objects are
+composited into the lossless frames with the true poses and mesh (`--light EST`), and, as the before,
+with the fixed headlight and no shadows. Scores per scene:
+
+- key light direction error (deg) against truth/light.json (a lamp: its direction from the scene centre);
+- shadow IoU: pixels darkened by more than 20 % (linear luminance against the plate) outside the objects
+  (truth mask or drawn mask), composite against truth frame; median over frames;
+- median relative luminance error over the objects' visible pixels (in both masks), median over frames.
+
+The sample (flat light): whether a key light is claimed, and per frame the pixels darkened by more than 5 %
+outside the contact shadow's reach (the objects' footprints on the floor, grown by the contact shadow's
+size). Speed: the composite of one scene with shadows and without (--no-shadows), alternated, fps of each
+from the stage stats; the ratio of medians. Prints one JSON report and writes it to OUT/report.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from occlusar.camera import COLMAP, parse_intrinsics
+from occlusar.composite.config import CompositeConfig
+from occlusar.composite.run import run_composite
+from occlusar.light.model import luminance, read_light, to_linear, write_light
+from occlusar.light.observe import exposure_factor
+from occlusar.light.stage import light_from_photos
+from occlusar.synth import SynthConfig, generate_scene, read_truth
+from occlusar.synth.scene import SCENE_CENTER
+
+
+def estimate(scene: Path, out: Path) -> dict:
+    """Estimate the light of a generated scene from its photos, true mesh and true poses -> out."""
+    import trimesh
+
+    tr = read_truth(scene)
+    mesh = trimesh.load(tr.scene_ply, process=False)
+    photos = []
+    for name, wfc in sorted(tr.photos_world_from_cam.items()):
+        rgb = cv2.cvtColor(cv2.imread(str(scene / "photos" / name)), cv2.COLOR_BGR2RGB)
+        photos.append((tr.K_photos, np.linalg.inv(wfc), rgb, exposure_factor(scene / "photos" / name)))
+    t0 = time.perf_counter()
+    light = light_from_photos(mesh.vertices, mesh.faces, photos)
+    write_light(out, light)
+    return {"estimate_s": round(time.perf_counter() - t0, 1), **light.stats}
+
+
+def composite(scene: Path, out: Path, light: str, shadows: bool, png: bool = True) -> dict:
+    tr = read_truth(scene)
+    K = tr.K_video
+    cam = parse_intrinsics(f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", COLMAP)
+    objs = sorted((scene / "virtual").glob("*.obj"))
+    cfg = CompositeConfig(video=scene / "video_frames", virtual=objs, output=out / ("frames" if png else "out.mp4"),
+                          masks_dir=(out / "masks") if png else None, poses_in=scene / "truth" / "video_world_from_cam.txt",
+                          intrinsics=cam, mesh=tr.scene_ply, light=light, shadows=shadows, overwrite=True, force=True,
+                          workspace=out / "ws")
+    return run_composite(cfg).stats
+
+
+def score(scene: Path, comp: Path) -> dict:
+    """Shadow IoU and luminance error per frame (module doc), medians."""
+    ious, errs = [], []
+    for fp in sorted((scene / "video_frames").glob("*.png")):
+        plate = cv2.imread(str(fp))[..., ::-1]
+        truth = cv2.imread(str(scene / "truth" / "lit" / fp.name))[..., ::-1]
+        out = cv2.imread(str(comp / "frames" / fp.name))[..., ::-1]
+        tm = cv2.imread(str(scene / "truth" / "masks" / fp.name), 0) > 0
+        cm = cv2.imread(str(comp / "masks" / fp.name), 0) > 0
+        L0, Lt, Lo = (luminance(to_linear(x)) for x in (plate, truth, out))
+        outside = ~tm & ~cm
+        dt, do = (Lt < 0.8 * L0) & outside, (Lo < 0.8 * L0) & outside
+        union = (dt | do).sum()
+        if union:
+            ious.append((dt & do).sum() / union)
+        vis = tm & cm
+        if vis.sum() >= 20:
+            errs.append(float(np.median(np.abs(Lo[vis] - Lt[vis]) / np.maximum(Lt[vis], 1e-4))))
+    return {"shadow_iou": round(float(np.median(ious)), 4) if ious else None,
+            "shadow_iou_min": round(float(np.min(ious)), 4) if ious else None,
+            "luminance_error": round(float(np.median(errs)), 4) if errs else None, "frames": len(errs)}
+
+
+def direction_error(est: Path, truth: Path) -> float | None:
+    e, t = read_light(est), read_light(truth)
+    if not e.keys:
+        return None
+    tk = t.keys[0]
+    td = np.asarray(tk.direction) if tk.kind != "point" else (np.asarray(tk.position) - SCENE_CENTER)
+    ed = np.asarray(e.keys[0].direction) if e.keys[0].kind != "point" else (np.asarray(e.keys[0].position) - SCENE_CENTER)
+    c = np.dot(td, ed) / np.linalg.norm(td) / np.linalg.norm(ed)
+    return round(float(np.degrees(np.arccos(np.clip(c, -1, 1)))), 2)
+
+
+def sample_check(sample: Path, out: Path) -> dict:
+    """The flat sample: key claimed?, and darkening > 5 % beyond the contact shadow's reach."""
+    est = out / "light.json"
+    st = estimate(sample, est)
+    if not (sample / "video_frames").is_dir():  # the sample ships an mp4: decode it to frames once
+        frames = out / "plate"
+        frames.mkdir(parents=True, exist_ok=True)
+        cap = cv2.VideoCapture(str(sample / "video.mp4"))
+        i = 0
+        while True:
+            ok, f = cap.read()
+            if not ok:
+                break
+            cv2.imwrite(str(frames / f"{i:06d}.png"), f)
+            i += 1
+        plate_dir = frames
+    else:
+        plate_dir = sample / "video_frames"
+    tr = read_truth(sample)
+    K = tr.K_video
+    cam = parse_intrinsics(f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", COLMAP)
+    objs = sorted((sample / "virtual").glob("*.obj"))
+    cfg = CompositeConfig(video=plate_dir, virtual=objs, output=out / "frames", masks_dir=out / "masks",
+                          poses_in=sample / "truth" / "video_world_from_cam.txt", intrinsics=cam, mesh=tr.scene_ply,
+                          light=str(est), shadows=True, overwrite=True, force=True, workspace=out / "ws")
+    run_composite(cfg)
+    reach = _contact_reach(objs, tr)
+    worst, frames_over = 0.0, 0
+    for i, fp in enumerate(sorted(plate_dir.glob("*.png"))):
+        plate = cv2.imread(str(fp))[..., ::-1]
+        o = cv2.imread(str(out / "frames" / fp.name))[..., ::-1]
+        m = cv2.imread(str(out / "masks" / fp.name), 0) > 0
+        L0, Lo = luminance(to_linear(plate)), luminance(to_linear(o))
+        near = cv2.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0  # the objects' anti-aliased edges
+        dark = (Lo < 0.95 * L0) & ~near & ~reach(i, m.shape)
+        worst = max(worst, float(dark.mean()))
+        frames_over += bool(dark.sum() > 0)
+    return {"key_claimed": st["key_claimed"], "reason": st["reason"], "frames_darkened_beyond_contact": frames_over,
+            "worst_fraction_beyond_contact": round(worst, 6), "frames": i + 1}
+
+
+def _contact_reach(objs, tr):
+    """A function (frame, shape) -> bool image of the floor discs under the objects (footprint radius x 1.9,
+    the contact shadow's blur and fade: `composite.shadows.CONTACT_SIZE`), projected into the frame."""
+    import trimesh
+
+    from occlusar.composite.shadows import CONTACT_SIZE
+
+    discs = []
+    for p in objs:
+        m = trimesh.load(p, force="mesh", process=False)
+        lo, hi = m.bounds
+        size = float(np.linalg.norm(hi - lo))
+        c = (lo + hi) / 2
+        r = 0.5 * max(hi[0] - lo[0], hi[1] - lo[1]) + 6 * CONTACT_SIZE * size
+        a = np.linspace(0, 2 * np.pi, 64)
+        discs.append(np.c_[c[0] + r * np.cos(a), c[1] + r * np.sin(a), np.full(64, lo[2])])
+
+    def reach(i, shape):
+        cfw = np.linalg.inv(tr.video_world_from_cam[i])
+        img = np.zeros(shape, np.uint8)
+        for d in discs:
+            Xc = d @ cfw[:3, :3].T + cfw[:3, 3]
+            uv = Xc[:, :2] / Xc[:, 2:] * [tr.K_video[0, 0], tr.K_video[1, 1]] + tr.K_video[:2, 2] - 0.5
+            cv2.fillPoly(img, [np.round(uv).astype(np.int32)], 1)
+        return img > 0
+    return reach
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--lights", nargs="+", default=["sun", "lamp"])
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--speed-rounds", type=int, default=2)
+    ap.add_argument("--sample", type=Path, default=Path("data/sample_scene"))
+    args = ap.parse_args()
+    rows = []
+    for kind in args.lights:
+        for seed in args.seeds:
+            scene = args.out / f"{kind}_{seed}" / "scene"
+            generate_scene(scene, SynthConfig(seed=seed, light=kind, n_frames=args.frames, rgbd=False,
+                                              texture_px=512, truth_depth=False))
+            work = args.out / f"{kind}_{seed}"
+            est = estimate(scene, work / "light.json")
+            composite(scene, work / "after", str(work / "light.json"), True)
+            composite(scene, work / "before", "headlight", False)
+            row = {"light": kind, "seed": seed, "direction_error_deg": direction_error(work / "light.json",
+                                                                                          scene / "truth" / "light.json"),
+                   "key_claimed": est["key_claimed"], "key_ratio": est["key_ratio"], "estimate_s": est["estimate_s"],
+                   "after": score(scene, work / "after"), "before": score(scene, work / "before")}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    report = {"scenes": rows}
+    if rows:
+        for k in ("direction_error_deg",):
+            v = [r[k] for r in rows if r[k] is not None]
+            report[f"{k}_max"] = max(v) if v else None
+        report["shadow_iou_min_of_medians"] = min(r["after"]["shadow_iou"] or 0 for r in rows)
+        report["luminance_error_max_of_medians"] = max(r["after"]["luminance_error"] or 1 for r in rows)
+        scene = args.out / f"{rows[0]['light']}_{rows[0]['seed']}" / "scene"
+        fps = {"shadows": [], "no_shadows": []}
+        for _ in range(args.speed_rounds):
+            for key, sh in (("shadows", True), ("no_shadows", False)):
+                fps[key].append(composite(scene, args.out / f"speed_{key}", str(args.out / f"{rows[0]['light']}_"
+                                                                                  f"{rows[0]['seed']}" / "light.json"),
+                                          sh, png=False)["fps"])
+        report["speed"] = {**fps, "ratio_of_medians": round(float(np.median(fps["shadows"]) /
+                                                                   np.median(fps["no_shadows"])), 3)}
+    if args.sample and args.sample.is_dir():
+        report["sample"] = sample_check(args.sample, args.out / "sample")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "report.json").write_text(json.dumps(report, indent=1))
+    print(json.dumps({k: v for k, v in report.items() if k != "scenes"}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
