@@ -9,6 +9,7 @@ from those of a live one (kept: a reader command may be writing its cache at tha
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import re
@@ -16,6 +17,8 @@ import shutil
 import uuid
 from pathlib import Path
 from typing import Iterator
+
+from .errors import StageFailed
 
 TMP_PREFIX = ".tmp-"
 _TMP_RE = re.compile(r"^\.tmp-(\d+)-[0-9a-f]{8}-")
@@ -39,8 +42,34 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         replace(tmp, path)
+    except OSError as e:
+        if e.filename is None and e.errno in FULL_DISK:  # a write() error names no file: name the output
+            raise OSError(e.errno, e.strerror, str(path)) from e
+        raise
     finally:
         remove(tmp)
+
+
+FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
+LOW_SPACE_BYTES = 1 << 20
+"""Free space below which a writer's bare failure (a library that returns False) reads as a full disk."""
+
+
+def write_failed(path: str | os.PathLike, what: str = "could not write"):
+    """The error for a writer that failed without saying why (cv2.imwrite, Open3D's writers return False):
+    OSError(ENOSPC) naming `path` when its file system is (nearly) full, else StageFailed naming it."""
+    path = Path(path)
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    try:
+        st = os.statvfs(parent)
+        free = st.f_bavail * st.f_frsize
+    except OSError:
+        free = LOW_SPACE_BYTES
+    if free < LOW_SPACE_BYTES:
+        return OSError(errno.ENOSPC, "No space left on device", str(path))
+    return StageFailed(f"{what} {path}")
 
 
 @contextlib.contextmanager

@@ -16,6 +16,7 @@ import importlib
 import logging
 import os
 import pkgutil
+import re
 import sys
 import traceback
 from pathlib import Path
@@ -103,7 +104,7 @@ def _os_error_line(e: OSError) -> str:
     what = e.strerror or str(e) or type(e).__name__
     if e.errno == errno.ENOSPC:
         what = "no space left on device"
-    paths = [p for p in (e.filename, e.filename2) if p]
+    paths = [_final_name(p) for p in (e.filename, e.filename2) if p]
     if e.errno == errno.EEXIST and paths and Path(paths[0]).is_file():  # a folder was to be made there
         return f"error: {paths[0]} is a file, not a folder"
     if paths:
@@ -112,6 +113,13 @@ def _os_error_line(e: OSError) -> str:
     where = f" while writing {', '.join(outputs)}" if outputs else ""
     hint = "; free some space and rerun (finished stages are kept)" if e.errno == errno.ENOSPC else ""
     return f"error: {what}{where}{hint}"
+
+
+def _final_name(path) -> str:
+    """The output a temporary (atomic.tmp_sibling's `.tmp-<pid>-<hex>-NAME`) was written for; other paths as given."""
+    p = Path(str(path))
+    m = re.match(r"\.tmp-\d+-[0-9a-f]{8}-(.+)", p.name)
+    return str(p.with_name(m.group(1))) if m else str(path)
 
 
 def _flat(text: str) -> str:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import replace, scratch_dir
+from ..atomic import replace, scratch_dir, write_failed
 from ..console import progress
 from ..errors import InputError, StageFailed
 from ..workspace import Workspace
@@ -102,7 +102,7 @@ def write_mesh(mesh, ply: Path, obj: Path) -> None:
             tmp = tmp_dir / path.name
             if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, write_vertex_normals=True,
                                               write_vertex_colors=True, print_progress=False):
-                raise StageFailed(f"could not write {path}")
+                raise write_failed(path)
             replace(tmp, path)
 
 

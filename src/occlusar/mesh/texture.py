@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, write_failed
 from ..errors import InputError, StageFailed
 from ..executors import Executor, cpu_count
 from ..workspace import Workspace
@@ -196,7 +196,7 @@ def write_textured(obj: Path, mesh: TexturedMesh, image_format: str) -> tuple[Pa
     for path, img in zip(pages, mesh.pages):
         with atomic_path(path) as tmp:
             if not cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), params):
-                raise StageFailed(f"could not write {path}")
+                raise write_failed(path)
     materials = [f"page{k}" for k in range(len(pages))]
     with atomic_path(mtl) as tmp:
         tmp.write_text("".join(f"newmtl {m}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {p.name}\n\n"
