@@ -8,11 +8,13 @@ import click
 
 from ..camera import COLMAP, intrinsics_help, parse_intrinsics
 from ..console import summary
+from ..errors import InputError
 from ..composite.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES, CompositeConfig
 from ..composite.inputs import default_output
 from ..composite.light_pass import resolve_light
 from ..composite.preview import run_preview
 from ..composite.run import run_composite
+from ..video_io import is_rgbd_folder
 from ..track.tracker import TrackerConfig
 from ._placement_options import placement_requests, placements_from_options
 
@@ -104,10 +106,17 @@ from ._placement_options import placement_requests, placements_from_options
               help="Draw the objects' shadows on the real scene (the key light's, and a contact shadow).")
 @click.option("--lift/--no-lift", default=True, show_default=True,
               help="Lift video features onto the scene mesh while tracking where the map's points are few.")
+@click.option("--moving", type=click.Choice(["auto", "on", "off"]), default="auto", show_default=True,
+              help="Things the photos never saw (a person, a door) hide the objects where they are nearer: each "
+              "frame is compared with the textured reconstruction near the objects. auto: when the scene mesh "
+              "has a texture or vertex colours (else a warning); on: required; off: the scene mesh alone hides.")
+@click.option("--moving-masks", type=click.Path(path_type=Path),
+              help="Write DIR/000000.png...: the matte of the moving things found near the objects, per frame "
+              "(a garbage matte for Nuke or Blender).")
 def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, compare, intrinsics, mesh, map_dir,
             position, rotation, scale, placement, no_occlusion, depth_bias, depth_bias_abs, occlusion_pass, fps,
             occluder_faces, encoder_preset, estimate_focal, overwrite, force, at, yaw, obj_up, obj_units, anchor,
-            preview, states_path, lift, edge_refine, light, light_dir, shadows):
+            preview, states_path, lift, edge_refine, light, light_dir, shadows, moving, moving_masks):
     """Composite virtual OBJ objects into VIDEO, occluded by the reconstructed scene (depth only).
 
     VIDEO is a video file or a folder of frames; an RGB-D folder (depth.txt, or color/ + depth/)
@@ -125,7 +134,10 @@ def command(video, virtual, workspace, output, masks_dir, poses_out, poses_in, c
                           occlusion=not no_occlusion, depth_bias_rel=depth_bias, depth_bias_abs=depth_bias_abs,
                           occlusion_pass=occlusion_pass, fps=fps, encoder_preset=encoder_preset,
                           occluder_faces=occluder_faces, edge_refine=edge_refine, overwrite=overwrite, force=force,
-                          light=light, light_dir=light_dir, shadows=shadows)
+                          light=light, light_dir=light_dir, shadows=shadows, moving=moving, moving_masks=moving_masks)
+    if moving_masks is not None and is_rgbd_folder(Path(video)):
+        raise InputError("--moving-masks: an RGB-D composite finds no mattes, its sensor depth already hides "
+                         "what moves in front of the objects")
     if light not in ("auto", "headlight") or light_dir is not None:  # a bad file or direction: one line, early
         resolve_light(light, light_dir, None)
     if preview is not None:
@@ -154,7 +166,23 @@ def _summary(res) -> None:
                                  ("comparison", res.compare), ("states", res.states)) if v is not None]
     if s.get("objects_never_in_view"):
         rows.append(("WARNING outside every frame", ", ".join(s["objects_never_in_view"])))
+    rows += _moving_rows(s)
     rows += [("WARNING", w) for w in s.get("warnings", [])]
     title = "composite" + (" (RGB-D, sensor depth)" if s.get("rgbd") else "") + (" (skipped: unchanged)"
                                                                                    if res.skipped else "")
     summary(title, rows)
+
+
+def _moving_rows(s: dict) -> list[tuple]:
+    """The summary's lines about moving occluders (things not in the reconstruction)."""
+    if s.get("rgbd"):
+        return [("moving occluders", "handled by the sensor depth (a person in front is nearer in it)")]
+    m = s.get("passes", {}).get("moving")
+    if m is None:
+        return [("moving occluders", "off")]
+    rows = [("moving occluders", f"in front of a virtual object in {m['frames_in_front']} frames, hid "
+                                 f"{m['hidden_virtual_px']} virtual pixels (something found in "
+                                 f"{m['frames_with_movers']} frames; {m['seconds']} s)")]
+    if m.get("masks"):
+        rows.append(("moving masks", m["masks"]))
+    return rows

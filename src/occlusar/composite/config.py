@@ -80,6 +80,12 @@ class CompositeConfig:
     edge_refine: bool = True
     """Snap occlusion edges (the scene mesh's silhouettes over the objects) to the frame's colour edges
     (`render.edge_refine`; depth-mask pass only)."""
+    moving: str = "auto"
+    """Things the photos never saw (a person, a door) hide the objects where they are nearer
+    (`composite.moving`): auto (when the scene mesh has an appearance to compare the frames with; else a
+    warning and off), on (a mesh without appearance is an error), off."""
+    moving_masks: Path | None = None
+    """Write DIR/000000.png...: the matte (8-bit) of the moving things found near the objects, per frame."""
     light: str = "auto"
     """The objects' light: auto (the workspace's light.json from the light stage, else the headlight),
     headlight (fixed, from the camera), or a light.json file (`light.model`)."""

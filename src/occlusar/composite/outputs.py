@@ -20,9 +20,9 @@ STAGE = "composite"
 RGBD_STAGE = "rgbd_composite"
 
 WHAT = {"output": "output", "masks_dir": "masks folder", "poses_out": "poses file", "compare": "comparison video",
-        "states": "states file", "preview": "preview image"}
+        "states": "states file", "preview": "preview image", "moving_masks": "moving masks folder"}
 """The name of each output in messages, by its CompositeConfig field."""
-_KIND = {"masks_dir": "masks", "poses_out": "poses", "states": "states", "preview": "image"}
+_KIND = {"masks_dir": "masks", "poses_out": "poses", "states": "states", "preview": "image", "moving_masks": "masks"}
 """`video_io.claim_output` kinds; output and compare: a video or a PNG folder, by name."""
 STATES_HEADER = "frame,state,inliers,rms_px"
 """First line of a states CSV (`track.states.write_states`)."""
@@ -38,7 +38,7 @@ def outputs_of(cfg: CompositeConfig, preview: bool = False) -> dict[str, Path]:
     if preview:
         return {"preview": Path(cfg.preview)}
     out = {"output": Path(cfg.output)}
-    for k in ("masks_dir", "poses_out", "compare", "states"):
+    for k in ("masks_dir", "poses_out", "compare", "states", "moving_masks"):
         if getattr(cfg, k) is not None:
             out[k] = Path(getattr(cfg, k))
     return out

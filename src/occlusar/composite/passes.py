@@ -11,7 +11,9 @@ the list `composite.pass_list.frame_passes` returns:
   or change what the renderer draws at this pose (e.g. a moving real object as one more occluder);
 * `after(frame)` once the frame is composited: `frame.out` (H, W, 3) uint8, `frame.mask` (H, W) uint8 or
   None (nothing drawn), `frame.plain` (the frame without occlusion, for --compare) may be changed;
-* `finish()` after the last frame; its dict goes to the run's stats under "passes" / the pass's `name`.
+* `finish()` after the last frame; its dict goes to the run's stats under "passes" / the pass's `name`;
+* `outputs()` a context manager entered with the run's outputs (a pass's own files: kept only when the
+  whole video is done, removed when the run fails).
 
 Frames without a pose (`frame.cam_from_world` None) reach `before` and `after` too; they are passed
 through unchanged unless a pass changes them. Passes run on the main thread, between the reader thread
@@ -81,3 +83,9 @@ class FramePass:
     def finish(self) -> dict:
         """After the last frame: the pass's stats (JSON-able)."""
         return {}
+
+    def outputs(self):
+        """The pass's own outputs, a context manager entered with the run's (default: none)."""
+        import contextlib
+
+        return contextlib.nullcontext()

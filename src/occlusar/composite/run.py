@@ -35,6 +35,7 @@ from .frames import Tally, frame_setup, warn_out_of_scale
 from .inputs import CompositeInputs, resolve_inputs
 from .occluder import load_occluder
 from .outputs import STAGE, claim_outputs, recorded_outputs, stage_config, written_list
+from .moving import resolve_moving
 from .pass_list import frame_passes
 from .passes import FramePass, FrameState, PassRun
 
@@ -52,6 +53,7 @@ def run_composite(cfg: CompositeConfig, renderer=None) -> CompositeResult:
         return rgbd.run_rgbd_composite(cfg, renderer=renderer)
     inputs = resolve_inputs(cfg)
     ws = inputs.ws
+    resolve_moving(cfg, ws)  # a missing texture or a mesh without appearance fails before any work
     claim_outputs(ws, cfg, inputs.mesh_path)
     written = written_list(ws, STAGE, cfg)
     with ws.run_stage(STAGE, stage_config(cfg, inputs.target.placements), _fingerprints(cfg, inputs.mesh_path),
@@ -121,6 +123,8 @@ def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray
             masks = stack.enter_context(PngFolder(cfg.masks_dir, fast=True)) if cfg.masks_dir is not None else None
             writers = FrameWriters(out, cmp, masks, (src.height, src.width), sec)
             stack.callback(writers.close)  # runs before the sinks close
+            for p in passes:
+                stack.enter_context(p.outputs())
             posed = stack.enter_context(PosedFrames(src, poses, sec))
             bar = stack.enter_context(progress(total=src.count, desc="composite", unit="frame"))
             for i, ti, rgb, cfw in posed:

@@ -1,11 +1,10 @@
 """One frame's moving-occluder pass: plate, comparison, contact depth, and the virtual pixels hidden.
 
-Runs after the composite has rendered a frame's virtual patches (premultiplied colour and coverage, frame
-pixels) and before they are blended. Per cluster of virtual objects, a detection region (their rectangle
-plus a margin, and more below, where the feet of whatever stands in front of them are) is compared with
-the background plate; what is not the scene is matted (edges snapped to the frame's edges with a
-colour-guided filter), given a depth by the contact rule (`moving.depth`) and removed from the patches
-where it is nearer than the virtual surface.
+Per cluster of virtual objects, a detection region (their rectangle plus a margin, and more below, where the
+feet of whatever stands in front of them are) is compared with the background plate; what is not the scene
+is matted (edges snapped to the frame's edges with a colour-guided filter) and given a depth by the contact
+rule (`moving.depth`); where it is nearer than the virtual surface the composite shows the frame instead
+(`apply_hide`: exactly the blend of the virtual layer with its coverage reduced by the matte).
 """
 
 from __future__ import annotations
@@ -76,13 +75,38 @@ def detection_regions(rects: list[Rect | None], width: int, height: int, cfg: Mo
 
 @dataclass
 class FrameMoving:
-    """What the pass found in one frame: the full-frame matte (H, W) uint8 and the counts."""
+    """What the pass found in one frame: the matte (H, W) uint8 of the things found (255 = all thing), `hide`
+    (H, W) float32 in [0, 1] (the share of each pixel that is a thing nearer than the virtual surface), the
+    foreground and detection-region pixel counts and the pass's seconds."""
 
     matte: np.ndarray
-    hidden_px: int = 0
+    hide: np.ndarray
     foreground_px: int = 0
     region_px: int = 0
     seconds: float = 0.0
+
+
+def apply_hide(out: np.ndarray, frame: np.ndarray, mask: np.ndarray | None, hide: np.ndarray) -> tuple[int, np.ndarray]:
+    """Show the frame where a nearer thing hides the virtual objects; returns (virtual pixels hidden, mask).
+
+    out: (H, W, 3) uint8 composited frame, changed in place to (1 - hide) * out + hide * frame: the same as
+    blending the virtual layer with its coverage times (1 - hide); frame: (H, W, 3) uint8 the frame under
+    it; mask: (H, W) uint8 visibility mask (255 = visible virtual pixel) or None; hide: (H, W) float32.
+    The mask's pixels hidden by half or more are cleared (a new array; `mask` is not changed).
+    """
+    ys, xs = np.nonzero(hide > 0)
+    if len(ys) == 0:
+        return 0, mask
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    h = hide[y0:y1, x0:x1, None]
+    o = out[y0:y1, x0:x1].astype(np.float32)
+    out[y0:y1, x0:x1] = np.rint(o * (1.0 - h) + frame[y0:y1, x0:x1].astype(np.float32) * h).astype(np.uint8)
+    if mask is None:
+        return 0, mask
+    gone = (mask > 0) & (hide >= 0.5)
+    new = mask.copy()
+    new[gone] = 0
+    return int(gone.sum()), new
 
 
 class MovingOccluders:
@@ -180,27 +204,25 @@ class MovingOccluders:
         q[~outer] = 0.0
         return q
 
-    def __call__(self, rgb: np.ndarray, cam_from_world: np.ndarray, patches: list[Occluded]
-                 ) -> tuple[list[Occluded], FrameMoving]:
-        """The patches (frame pixels) with the virtual pixels that a nearer moving thing covers removed.
+    def __call__(self, rgb: np.ndarray, cam_from_world: np.ndarray) -> FrameMoving:
+        """What moves in frame `rgb` (H, W, 3) uint8 seen from `cam_from_world` (4, 4), near the objects.
 
-        rgb: (H, W, 3) uint8 frame; patches: the frame's `Occluded` patches in frame pixels. Returns new
-        patches (the inputs are not changed) and what was found.
+        Returns the matte of what was found and `hide` (H, W) float32 in [0, 1]: how much of each pixel is a
+        thing nearer than the virtual surface there (the composite shows the frame there, `apply`).
         """
         import cv2
 
         t0 = time.perf_counter()
         s = self.cfg.scale
-        out = FrameMoving(np.zeros((self.height, self.width), np.uint8))
+        out = FrameMoving(np.zeros((self.height, self.width), np.uint8),
+                          np.zeros((self.height, self.width), np.float32))
         fg_full = np.zeros((self.height, self.width), bool)
-        hide_full = np.zeros((self.height, self.width), np.float32)
         regions = detection_regions(self.occ.object_rects(cam_from_world), self.occ.width, self.occ.height,
                                     self.cfg)
         items = [(rect, got) for rect in regions if (got := self._plate(rect, cam_from_world, rgb)) is not None]
-        if not items:
-            self.previous = fg_full
-            return list(patches), out
-        gains = self.detector.fit([g[2] for _, g in items], [g[3] for _, g in items], [g[4] > 0 for _, g in items])
+        if items:
+            gains = self.detector.fit([g[2] for _, g in items], [g[3] for _, g in items],
+                                      [g[4] > 0 for _, g in items])
         r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
         k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
         for rect, ((fx0, fy0, fx1, fy1), crop, small, plate, depth, uv) in items:
@@ -211,13 +233,11 @@ class MovingOccluders:
                 continue
             z_small, blobs = blob_depths(mask, depth, uv, self.occ.K, cam_from_world, self.up,
                                          probe_px=(max(1, 3 // s), max(2, 10 // s)))
-            full = (fy1 - fy0, fx1 - fx0)
+            z = np.where(np.isfinite(z_small), z_small, 1e30).astype(np.float32)
             if s > 1:
-                mask = cv2.resize(mask.astype(np.float32), full[::-1], interpolation=cv2.INTER_LINEAR) > 0.5
-                z = cv2.resize(np.where(np.isfinite(z_small), z_small, 1e30).astype(np.float32), full[::-1],
-                               interpolation=cv2.INTER_NEAREST)
-            else:
-                z = np.where(np.isfinite(z_small), z_small, 1e30).astype(np.float32)
+                size = (fx1 - fx0, fy1 - fy0)
+                mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_LINEAR) > 0.5
+                z = cv2.resize(z, size, interpolation=cv2.INTER_NEAREST)
             fg_full[fy0:fy1, fx0:fx1] |= mask
             matte = self._matte(crop, mask)
             # the matte reaches a little beyond the mask: the nearest blob's depth holds there too (min filter)
@@ -226,25 +246,13 @@ class MovingOccluders:
             if any(b.contact is not None for b in blobs):
                 zv = self._virtual_depth(rect, (fx0, fy0, fx1, fy1), cam_from_world)
                 near |= (zv > 0) & (z < zv)
-            hide_full[fy0:fy1, fx0:fx1] = np.maximum(hide_full[fy0:fy1, fx0:fx1], matte * near)
-            out.matte[fy0:fy1, fx0:fx1] = np.maximum(out.matte[fy0:fy1, fx0:fx1],
-                                                     np.rint(matte * 255).astype(np.uint8))
+            region = (slice(fy0, fy1), slice(fx0, fx1))
+            out.hide[region] = np.maximum(out.hide[region], matte * near)
+            out.matte[region] = np.maximum(out.matte[region], np.rint(matte * 255).astype(np.uint8))
         self.previous = fg_full
         out.foreground_px = int(fg_full.sum())
-        new = []
-        for p in patches:
-            x0, y0, x1, y1 = p.roi
-            h = hide_full[y0:y1, x0:x1]
-            if not h.any():
-                new.append(p)
-                continue
-            keep = 1.0 - h
-            alpha = np.rint(p.alpha * keep).astype(np.uint8)
-            col = np.rint(p.rgb * keep[..., None]).astype(np.uint8)
-            out.hidden_px += int(((p.alpha >= 128) & (alpha < 128)).sum())
-            new.append(Occluded(p.roi, col, alpha, p.in_view, p.render_s))
         out.seconds = time.perf_counter() - t0
-        return new, out
+        return out
 
     def close(self) -> None:
         self.plate.close()

@@ -83,19 +83,36 @@ def load_appearance_mesh(path: Path):
     return mesh
 
 
-def split_textured(mesh, max_faces: int = 4_000) -> list[tuple[object, np.ndarray]]:
+def _sub(mesh, faces_idx: np.ndarray):
+    """The trimesh of faces `faces_idx` of `mesh`, its vertices, UVs or vertex colours and material kept."""
+    import trimesh
+
+    f = np.asarray(mesh.faces)[faces_idx]
+    used, inv = np.unique(f, return_inverse=True)
+    vis = mesh.visual
+    out = trimesh.Trimesh(np.asarray(mesh.vertices)[used], inv.reshape(-1, 3), process=False)
+    if vis.kind == "texture":
+        out.visual = trimesh.visual.TextureVisuals(uv=np.asarray(vis.uv)[used], material=vis.material)
+    elif vis.kind == "vertex":
+        out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=np.asarray(vis.vertex_colors)[used])
+    elif vis.kind == "face":
+        out.visual = trimesh.visual.ColorVisuals(out, face_colors=np.asarray(vis.face_colors)[faces_idx])
+    return out
+
+
+def split_textured(mesh, max_faces: int = 8_000) -> list[tuple[object, np.ndarray]]:
     """Spatial chunks of a textured or coloured trimesh, visuals kept: faces split at the median centroid
     along the longest side until a chunk holds at most `max_faces` (chunks of equal size wherever the
     mesh is dense, so a small rectangle draws few faces).
 
     Returns (chunk, its bounding-box corners (8, 3) world) pairs; the chunks' faces partition the mesh's.
     """
-    cent = np.asarray(mesh.triangles_center)
+    cent = np.asarray(mesh.vertices)[np.asarray(mesh.faces)].mean(axis=1)
     groups, todo = [], [np.arange(len(cent))]
     while todo:
         idx = todo.pop()
         if len(idx) <= max_faces:
-            groups.append(idx)
+            groups.append(np.sort(idx))
             continue
         c = cent[idx]
         axis = int(np.argmax(c.max(0) - c.min(0)))
@@ -103,7 +120,7 @@ def split_textured(mesh, max_faces: int = 4_000) -> list[tuple[object, np.ndarra
         todo += [order[:len(order) // 2], order[len(order) // 2:]]
     out = []
     for idx in groups:
-        chunk = mesh.submesh([np.sort(idx)], append=True)
+        chunk = _sub(mesh, idx)
         a, b = chunk.bounds
         corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
         out.append((chunk, corners))
@@ -119,15 +136,17 @@ class PlateRenderer:
     """
 
     def __init__(self, renderer, mesh, K: np.ndarray, width: int, height: int, znear: float, zfar: float,
-                 chunk_faces: int = 4_000):
+                 chunk_faces: int = 8_000):
         self.renderer = renderer
         self.K = np.asarray(K, float)
         self.width, self.height = int(width), int(height)
         self.znear, self.zfar = znear, zfar
         self.chunks: list[tuple[str, np.ndarray]] = []
+        material = None  # one material (one texture upload) shared by every chunk
         for k, (chunk, box) in enumerate(split_textured(mesh, chunk_faces)):
             name = f"plate:{k}"
-            renderer.add_mesh(name, chunk, smooth=True)  # indexed vertices: a third of the vertex work
+            renderer.add_mesh(name, chunk, smooth=True, material=material)  # indexed vertices: less vertex work
+            material = material or renderer.material_of(name)
             self.chunks.append((name, box))
 
     def _chunks_in(self, rect: Rect, cam_from_world: np.ndarray) -> list[str]:

@@ -69,15 +69,24 @@ class Renderer:
         self._cam_node = None
         self._light_node = None
 
-    def add_mesh(self, name: str, mesh, smooth: bool = False, pose: np.ndarray | None = None) -> None:
-        """Add a trimesh.Trimesh or trimesh.Scene under `name` (world frame; `pose` = world_from_mesh)."""
+    def add_mesh(self, name: str, mesh, smooth: bool = False, pose: np.ndarray | None = None,
+                 material=None) -> None:
+        """Add a trimesh.Trimesh or trimesh.Scene under `name` (world frame; `pose` = world_from_mesh).
+
+        `material`: a pyrender material to draw it with instead of its own (shared by meshes that share a
+        texture, the texture is uploaded once); its UVs and vertex colours are kept.
+        """
         import trimesh
 
         pr = self.pyrender
         geoms = mesh.dump() if isinstance(mesh, trimesh.Scene) else [mesh]
         pose = np.eye(4) if pose is None else pose
-        self._nodes[name] = [self.scene.add(pr.Mesh.from_trimesh(g, smooth=smooth), name=name, pose=pose)
-                             for g in geoms]
+        self._nodes[name] = [self.scene.add(pr.Mesh.from_trimesh(g, smooth=smooth, material=material), name=name,
+                                            pose=pose) for g in geoms]
+
+    def material_of(self, name: str):
+        """The pyrender material of the first primitive of mesh `name` (to share with `add_mesh`)."""
+        return self._nodes[name][0].mesh.primitives[0].material
 
     def add_depth_mask(self, name: str, mesh, pose: np.ndarray | None = None) -> None:
         """Add a mesh that writes depth but no colour: it renders as transparent black (0, 0, 0, 0).
