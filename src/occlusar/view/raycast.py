@@ -20,14 +20,17 @@ Every Open3D call goes through `native_call_budget`: Open3D holds the GIL while 
 gets no turn), so a thread watchdog like rgbd's CallBudget cannot interrupt a call that never returns;
 faulthandler's timer runs in its own native thread and ends the process past the budget (exit code 1, the
 stacks of every thread on stderr) instead of letting it hang forever. A stage killed this way stays
-"running" in its workspace and is redone by the next run.
+"running" in its workspace and is redone by the next run. The timer is armed lazily and cancelled by an idle
+watcher thread (`native_call_budget`), so a guarded cast costs what an unguarded one does.
 """
 
 from __future__ import annotations
 
 import contextlib
 import faulthandler
+import os
 import threading
+import time
 from typing import Iterator
 
 import numpy as np
@@ -35,33 +38,75 @@ import numpy as np
 from ..camera import Camera
 
 CAST_BUDGET_S = 300.0
-"""Seconds one Open3D call may take before the process is ended (a full 4K frame casts in about a second)."""
+"""Seconds an Open3D call may take (at least half of them) before the process is ended; a full 4K frame casts
+in about a second."""
 
-_budget_lock = threading.Lock()
-_calls_in_flight = 0
+
+class _NativeTimer:
+    """One faulthandler timer shared by every guarded call of the process, armed lazily and cancelled by an
+    idle watcher: arming and cancelling start and join faulthandler's thread, and a join next to Open3D's
+    spinning worker threads cost 20 ms per cast of 5000 rays here (1 ms unguarded)."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.deadline = 0.0  # monotonic time the armed timer fires (0: not armed)
+        self.in_flight = 0
+        self.last_exit = 0.0
+        self.watcher: threading.Thread | None = None
+
+    def enter(self, seconds: float) -> None:
+        with self.lock:
+            self.in_flight += 1
+            now = time.monotonic()
+            if self.deadline - now < seconds / 2:  # every call gets at least half of its budget
+                faulthandler.dump_traceback_later(seconds, exit=True, file=2)
+                self.deadline = now + seconds
+            if self.watcher is None:
+                self.watcher = threading.Thread(target=self._watch, name="cast-budget", daemon=True)
+                self.watcher.start()
+
+    def exit(self) -> None:
+        with self.lock:
+            self.in_flight -= 1
+            self.last_exit = time.monotonic()
+
+    def _watch(self) -> None:
+        # cancels the timer once no call has been in flight for IDLE_S; it needs the GIL, so while a call
+        # that holds it hangs, this never runs and the timer fires
+        while True:
+            time.sleep(IDLE_S)
+            with self.lock:
+                if self.deadline and self.in_flight == 0 and time.monotonic() - self.last_exit >= IDLE_S:
+                    faulthandler.cancel_dump_traceback_later()
+                    self.deadline = 0.0
+
+    def reset_after_fork(self) -> None:
+        self.lock, self.deadline, self.in_flight, self.watcher = threading.Lock(), 0.0, 0, None
+
+
+IDLE_S = 0.05
+"""The timer is cancelled this long after the last guarded call returned."""
+_timer = _NativeTimer()
+os.register_at_fork(after_in_child=_timer.reset_after_fork)  # a child has no timer thread
 
 
 @contextlib.contextmanager
 def native_call_budget(seconds: float = CAST_BUDGET_S) -> Iterator[None]:
-    """End the process (faulthandler: stacks on stderr, exit code 1) if the body runs longer than `seconds`.
+    """End the process (faulthandler: stacks on stderr, exit code 1) if the body runs past its budget.
 
-    For native calls that hold the GIL and may never return; 0 = no budget. Nested and concurrent uses
-    share one timer, re-armed at each entry and cancelled when the last one leaves.
+    For native calls that hold the GIL and may never return; 0 = no budget. The budget is between
+    `seconds` / 2 and `seconds` (one timer serves nested and concurrent calls and is re-armed when less than
+    half is left). Until the idle watcher cancels it (IDLE_S after the last call), the timer would also end
+    a non-guarded call that holds the GIL for that long right after a cast.
     """
-    global _calls_in_flight
     if seconds <= 0:
         yield
         return
-    with _budget_lock:
-        _calls_in_flight += 1
-        faulthandler.dump_traceback_later(seconds, exit=True, file=2)
+    _timer.enter(seconds)
     try:
         yield
     finally:
-        with _budget_lock:
-            _calls_in_flight -= 1
-            if _calls_in_flight == 0:
-                faulthandler.cancel_dump_traceback_later()
+        _timer.exit()
 
 
 class MeshCaster:
