@@ -6,7 +6,8 @@
 
 `poses`: the TUM poses written by `track --poses` / `composite --poses` (world_from_cam per frame, nan = no
 pose) against truth/video_world_from_cam.txt, after a similarity alignment of the camera centres
-(`metrics.pose_errors`): frames posed, median / 95th percentile / max rotation error (deg).
+(`metrics.pose_errors`): frames posed, median / 95th percentile / max rotation error (deg); and the same after
+the rotation that best aligns the orientations (the centre fit's own rotation error enters every frame alike).
 `keyframes`: the workspace's keyframes.json against truth/video_blur.json (the generator's blurred frames).
 `at`: the true 3D point seen at pixel (u, v) of photo PHOTO (COLMAP pixel convention), projected with the
 true video poses into the workspace's keyframe that sees it nearest the image centre: an `--at` for a video
@@ -36,8 +37,17 @@ def poses(scene: Path, path: Path) -> dict:
     s, R, t = align_similarity(ce, ct, True)
     rot = np.array([rotation_error_deg(align_world_from_cam(est[i], s, R, t)[:3, :3],
                                        truth.video_world_from_cam[i][:3, :3]) for i in ok])
+    # the rotation that best aligns the orientations themselves: along a video's path (an arc, nearly a line)
+    # the centres leave the rotation about it loosely fixed, and the centre fit's error enters every frame
+    M = sum(truth.video_world_from_cam[i][:3, :3] @ est[i][:3, :3].T for i in ok)
+    U, _, Vt = np.linalg.svd(M)
+    Rp = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    rot_p = np.array([rotation_error_deg(Rp @ est[i][:3, :3], truth.video_world_from_cam[i][:3, :3]) for i in ok])
     return {"frames": n, "posed": len(ok), "rotation_deg_median": round(float(np.median(rot)), 4),
-            "rotation_deg_p95": round(float(np.percentile(rot, 95)), 4), "rotation_deg_max": round(float(rot.max()), 4)}
+            "rotation_deg_p95": round(float(np.percentile(rot, 95)), 4), "rotation_deg_max": round(float(rot.max()), 4),
+            "centre_fit_rotation_deg": round(rotation_error_deg(R, Rp), 4),
+            "orientation_aligned_rotation_deg_median": round(float(np.median(rot_p)), 4),
+            "orientation_aligned_rotation_deg_max": round(float(rot_p.max()), 4)}
 
 
 def keyframes(scene: Path, ws: Path) -> dict:

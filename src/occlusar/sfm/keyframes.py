@@ -13,8 +13,8 @@ A pure core on arrays (the video is measured by `sfm/video_frames.py`):
 
 Selection walks the video from the first sharp frame: the next keyframe is the first sharp frame whose
 parallax from the current keyframe reaches `min_parallax`, or, when the overlap would fall below
-`min_overlap` first, the last sharp frame that still overlaps enough (so that neighbours always chain).
-Blurred frames are never keyframes. With more keyframes than `max_frames`, the parallax step is raised
+`min_overlap` first, the last sharp frame that still overlaps enough (so that neighbours always chain);
+the last sharp frame of the video ends the chain when it adds half a step. Blurred frames are never keyframes. With more keyframes than `max_frames`, the parallax step is raised
 (bisection) until they fit.
 """
 
