@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from occlusar.geometry import invert, rotation_error_deg
-from occlusar.metrics import nearest_in_time
+from occlusar.timestamps import nearest_in_time
 from occlusar.poses_io import read_tum
 from occlusar.rgbd.fuse import FuseConfig, open_sequence, track_and_fuse
 from occlusar.rgbd.icp import ICPConfig, icp, normal_map, pyramid, vertex_map

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 from .atomic import atomic_path, tmp_sibling
+from .console import progress
 from .errors import InputError
 
 log = logging.getLogger(__name__)
@@ -93,8 +94,6 @@ def fetch_dataset(name: str, dest: Path | None = None, url: str | None = None, z
 
 def download(url: str, out: Path, timeout_s: float = 60.0, site: str = "its web site") -> Path:
     """Stream `url` into `out`; InputError (one line) when it cannot be reached or is not there."""
-    from .console import progress
-
     try:
         with urllib.request.urlopen(url, timeout=timeout_s) as r, open(out, "wb") as f:
             total = int(r.headers.get("Content-Length") or 0) or None

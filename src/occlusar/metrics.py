@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import InputError
 from .geometry import rotation_error_deg, umeyama
-from .timestamps import associate, nearest_in_time  # noqa: F401  (nearest_in_time: callers of the old home)
+from .timestamps import associate
 from .view.raycast import MeshCaster
 
 log = logging.getLogger(__name__)

@@ -12,17 +12,18 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import invert, rotation_error_deg
+from ..geometry import invert, project, rotation_error_deg
 from ..metrics import (align_similarity, align_world_from_cam, ate, ate_by_time, boundary_iou, flicker_rate,
                        mask_iou, mesh_metrics, pooled_iou, pose_errors)
+from ..poses_io import read_tum
+from ..sfm.colmap_adapter import read_model
+from ..view.raycast import MeshCaster
 
 log = logging.getLogger(__name__)
 
 
 def sfm_model_summary(sparse_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
     """Registered images, points and mean reprojection error of a COLMAP model; plus {name: world_from_cam}."""
-    from ..sfm.colmap_adapter import read_model
-
     model = read_model(sparse_dir)
     est = {im.name: invert(im.cam_from_world) for im in model.images.values()}
     err = np.asarray(model.points_error, float)
@@ -56,9 +57,6 @@ def visible_true_points(truth_mesh, cameras: list[tuple[np.ndarray, np.ndarray, 
     1 cm + 1 % of its own depth (not hidden).
     """
     import trimesh
-
-    from ..geometry import project
-    from ..view.raycast import MeshCaster
 
     rng = np.random.default_rng(seed)
     pts = np.asarray(trimesh.sample.sample_surface(truth_mesh, 3 * n, seed=rng)[0])
@@ -157,8 +155,6 @@ def occlusion_scores(pred_dir: Path, true_dir: Path, band_px: int = 3) -> dict:
 
 def rgbd_trajectory_errors(traj_path: Path, gt_path: Path, max_dt: float = 0.02) -> tuple[dict, tuple | None]:
     """ATE (rigid, metric) of an RGB-D trajectory against TUM ground truth, frames associated by time stamp."""
-    from ..poses_io import read_tum
-
     te, pe = read_tum(traj_path)
     tg, pg = read_tum(gt_path)
     try:

@@ -28,7 +28,15 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_json
+from ..errors import InputError
+from ..poses_io import read_tum
+from ..sfm.colmap_adapter import bare_sfm
+from ..sfm.evaluate import read_middlebury_par
+from ..video_io import IMAGE_SUFFIXES, VideoWriter, open_frames
+from ..workspace import Workspace
 from . import evaluate as ev
+from .gates import check_gates, describe_failures, validate_gates
+from .micmac import centre_agreement, read_micmac_centres
 from .runner import StepOutcome, run_cli, timed_call
 
 log = logging.getLogger(__name__)
@@ -51,9 +59,6 @@ class Job:
     gates: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        from ..errors import InputError
-        from .gates import validate_gates
-
         if self.kind not in KIND_STEPS:
             raise InputError(f"job {self.name}: unknown kind {self.kind!r} ({', '.join(KIND_STEPS)})")
         can = list(KIND_STEPS[self.kind])
@@ -130,8 +135,6 @@ def run_job(job: Job, out_dir: Path) -> dict:
 
 def apply_gates(job: Job, result: dict) -> dict:
     """Check the job's gates on a result (in place): `gates`, `failed_gates` and the overall `status`."""
-    from .gates import check_gates, describe_failures
-
     result["gates"] = check_gates(job.gates, result)
     result["failed_gates"] = describe_failures(result["gates"])
     ran = result.get("run_status", "failed") == "done"
@@ -158,8 +161,6 @@ def _reconstruct(run: JobRun, photos: Path) -> Path | None:
     extra += [a for k in RECONSTRUCT_FILES if opts.get(k) for a in (_flag(k), Path(run.job.dataset) / opts[k])]
     out = run.step("reconstruct", ["reconstruct", photos, "-w", ws, *extra],
                    timeout_s=run.job.options.get("timeout_s", 1800))
-    from ..workspace import Workspace
-
     if (ws / "manifest.json").exists():
         stages = json.loads((ws / "manifest.json").read_text())["stages"]
         run.result["stage_times_s"] = {k: v.get("wall_s", 0.0) for k, v in stages.items()}
@@ -176,8 +177,6 @@ def _reconstruct(run: JobRun, photos: Path) -> Path | None:
     summ = run.score("sfm", lambda: ev.sfm_model_summary(Workspace(ws).scene_model_dir))
     if summ:
         run.result["sfm"], run.est = summ
-        from ..video_io import IMAGE_SUFFIXES
-
         run.result["sfm"]["photos"] = sum(1 for f in Path(photos).iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
     return ws if out.status == "ok" or (ws / "sparse").exists() else None
 
@@ -188,8 +187,6 @@ def _bare(run: JobRun, ws: Path | None) -> None:
     if ws is None or not (ws / "images").is_dir():
         run.skip("bare", "no workspace images (reconstruct did not run)")
         return
-    from ..sfm.colmap_adapter import bare_sfm
-
     outcome, res = timed_call(bare_sfm, ws / "images", run.root / "bare_pycolmap", run.logs / "bare_pycolmap.log")
     run.record("bare", outcome)
     if res:
@@ -246,8 +243,6 @@ def _mesh_path(ws: Path | None) -> Path | None:
 
 def _decode_encode_s(video: Path, out: Path) -> float:
     """Seconds to decode `video` and encode it again (the floor any video-in/video-out tool pays)."""
-    from ..video_io import VideoWriter, open_frames
-
     src = open_frames(video)
     t0 = time.perf_counter()
     with VideoWriter(out, src.fps, src.width, src.height) as w:
@@ -333,8 +328,6 @@ def _track(run: JobRun, ws, scene_dir: Path, truth, sim) -> Path | None:
                              "--intrinsics", _intrinsics_arg(truth.K_video)])
     if out.status != "ok" or not poses.exists():
         return None
-    from ..poses_io import read_tum
-
     _, est = read_tum(poses)
     run.result["tracking"] = run.score("tracking", ev.tracking_errors, est, truth.video_world_from_cam, sim)
     if out.wall_s > 0:
@@ -436,16 +429,12 @@ def _photos(run: JobRun) -> None:
     _bare(run, ws)
     ref = photos / "micmac_orientation"
     if run.est and ref.is_dir():
-        from .micmac import centre_agreement, read_micmac_centres
-
         centres = {n: T[:3, 3] for n, T in run.est.items()}
         agree = run.score("reference", lambda: centre_agreement(centres, read_micmac_centres(ref)))
         if agree:
             run.result["reference"] = {"source": "MicMac micmac_orientation/Orientation-*.xml", **agree}
     par = sorted(photos.glob("*_par.txt"))
     if run.est and par:
-        from ..sfm.evaluate import read_middlebury_par
-
         truth, _ = read_middlebury_par(par[0])
         cams, _ = run.score("cameras", ev.camera_errors, run.est, truth) or ({}, None)
         run.result["cameras"] = cams

@@ -13,6 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
+from ..sfm.colmap_adapter import read_model
+from ..video_io import open_frames
+from ..view.offscreen import Renderer
+from ..workspace import Workspace
 
 log = logging.getLogger(__name__)
 
@@ -196,8 +200,6 @@ def figures(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
 
 
 def _frame_at(video: Path, index: int) -> np.ndarray | None:
-    from ..video_io import open_frames
-
     try:
         for i, _, rgb in open_frames(video).frames():
             if i == index:
@@ -249,10 +251,6 @@ def _mesh_preview(mesh_path: Path, ws_dir: Path, width: int = 640) -> np.ndarray
     """Shaded rendering of a mesh seen from the first registered photo of the SfM model (same frame)."""
     try:
         import trimesh
-
-        from ..view.offscreen import Renderer
-        from ..sfm.colmap_adapter import read_model
-        from ..workspace import Workspace
 
         model = read_model(Workspace(ws_dir).scene_model_dir)  # the mesh's frame
         im = model.images[min(model.images)]

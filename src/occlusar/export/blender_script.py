@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
+from ..video_io import open_frames
 from .cameras import DEFAULT_SENSOR_MM, blender_lens, gl_world_from_cam
 from .scene import ExportScene
 
@@ -58,8 +59,6 @@ def _clip_path(video: Path) -> Path:
     """What Blender loads as a movie clip: the video file, or the first image of a folder of frames."""
     if not video.is_dir():
         return video.resolve()
-    from ..video_io import open_frames
-
     return (video / open_frames(video).frame_names()[0]).resolve()
 
 

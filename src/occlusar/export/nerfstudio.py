@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
+from ..video_io import open_frames
 from .cameras import gl_world_from_cam
 from .scene import CameraTrack
 
@@ -51,8 +52,6 @@ def write_transforms(path: Path, track: CameraTrack, video: Path | None) -> int:
 
 def _write_images(folder: Path, video: Path, track: CameraTrack) -> None:
     import cv2
-
-    from ..video_io import open_frames
 
     keep = set(np.flatnonzero(track.tracked).tolist())
     with atomic_path(folder) as tmp:

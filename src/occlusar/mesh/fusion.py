@@ -10,6 +10,8 @@ from typing import Iterable
 
 import numpy as np
 
+from ..dense.filtering import backproject
+
 log = logging.getLogger(__name__)
 
 
@@ -29,8 +31,6 @@ def fused_points(frames, normals, voxel_size: float, stride: int = 1):
     `stride`-th pixel in both directions is used (overlapping views keep the cloud dense).
     """
     import open3d as o3d
-
-    from ..dense.filtering import backproject
 
     P, N, C = [], [], []
     S = np.diag([1.0 / stride, 1.0 / stride, 1.0])

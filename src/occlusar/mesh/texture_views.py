@@ -19,8 +19,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..atomic import atomic_path
-from ..errors import StageFailed
+from ..dense.depth import load_image, undistorted_views
 from ..dense.views import DenseView
+from ..errors import StageFailed
 from ..workspace import Workspace, digest
 from .texture_config import TextureConfig
 from .view_selection import face_geometry, view_face_areas, view_face_colours
@@ -112,8 +113,6 @@ def _mesh_cached(path: str, mtime_ns: int) -> tuple[np.ndarray, ...]:
 def _view_task(name: str, root: str, mesh_path: str, size: int, cfg: TextureConfig, key: str) -> dict:
     """One view's tests, written to view_path(ws, name), for an executor's worker (which reads the mesh, the
     undistorted model and the photo from the workspace at `root` itself)."""
-    from ..dense.depth import load_image, undistorted_views
-
     ws = Workspace(root)
     vertices, faces, normal, centroid = _mesh_cached(mesh_path, Path(mesh_path).stat().st_mtime_ns)
     view = undistorted_views(ws, size)[name]

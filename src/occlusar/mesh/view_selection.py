@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..dense.views import DenseView
-from .raster import face_tests, potts_step, zbuffer
+from .raster import bilinear_rgb, drop_outliers, face_tests, potts_step, zbuffer
 
 
 def project_vertices(vertices: np.ndarray, view: DenseView) -> tuple[np.ndarray, np.ndarray]:
@@ -120,8 +120,6 @@ def view_face_colours(centroid: np.ndarray, visible: np.ndarray, view: DenseView
     centroid) where visible (F,) > 0, else 0. centroid : (F, 3) world; image : (h, w, 3) uint8 RGB."""
     import cv2
 
-    from .raster import bilinear_rgb
-
     out = np.zeros((len(centroid), 3), np.float32)
     sel = np.flatnonzero(visible > 0)
     if len(sel):
@@ -133,8 +131,6 @@ def view_face_colours(centroid: np.ndarray, visible: np.ndarray, view: DenseView
 def drop_inconsistent(visible: np.ndarray, colours: np.ndarray, threshold: float) -> np.ndarray:
     """`visible` (F, L) with the views whose colour colours (F, L, 3) of a face disagrees with the others' set
     to 0 (see `consistent_views`)."""
-    from .raster import drop_outliers
-
     out = visible.copy()
     drop_outliers(out, colours, threshold)
     return out

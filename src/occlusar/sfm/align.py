@@ -39,6 +39,7 @@ from ..errors import InputError, StageFailed
 from ..geometry import umeyama
 from ..workspace import Workspace, config_dict, fingerprint_files
 from . import colmap_adapter as colmap
+from .frame_modes import auto_frame, gcp_frame
 
 log = logging.getLogger(__name__)
 
@@ -177,15 +178,11 @@ def _reference_frame(model, cfg: AlignConfig, ws: Workspace | None = None) -> Sc
 
 
 def _auto_frame(model, cfg: AlignConfig, ws: Workspace) -> SceneFrame:
-    from .frame_modes import auto_frame
-
     T, source, stats = auto_frame(model, ws, cfg.marker_size, cfg.marker_dict)
     return SceneFrame(T, float(np.cbrt(np.linalg.det(T[:3, :3]))), source, stats)
 
 
 def _gcp_frame(model, cfg: AlignConfig, ws: Workspace) -> SceneFrame:
-    from .frame_modes import gcp_frame
-
     if not cfg.gcp or not cfg.gcp_pixels:
         raise InputError("ground control needs both --gcp (point positions) and --gcp-pixels (their pixel measures)")
     T, stats = gcp_frame(model, ws, cfg.gcp, cfg.gcp_pixels)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera import colmap_from_opencv_px
 from .model import SparseModel
 from .triangulation import normalized_from_pixels, triangulate
 
@@ -37,8 +38,6 @@ def detect_markers(gray: np.ndarray, dictionary: str = "4x4_50") -> dict[int, np
     (`refine_corners_by_edges`); an id seen twice in one image (ambiguous) is dropped.
     """
     import cv2
-
-    from ..camera import colmap_from_opencv_px
 
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # refine_corners_by_edges does better

@@ -10,14 +10,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera import camera_from_colmap, opencv_from_colmap_px
 from .model import CameraModel
 
 
 def normalized_from_pixels(camera: CameraModel, uv: np.ndarray) -> np.ndarray:
     """Pixels (N, 2) of `camera` (COLMAP convention) -> undistorted normalized coordinates (N, 2) = (x/z, y/z)."""
     import cv2
-
-    from ..camera import camera_from_colmap, opencv_from_colmap_px
 
     cam = camera_from_colmap(camera.model, camera.params, camera.width, camera.height)
     uv = np.asarray(uv, float).reshape(-1, 2)

@@ -16,7 +16,9 @@ import numpy as np
 from ..atomic import atomic_path, remove_stale_temporaries
 from ..camera import Camera, camera_from_colmap
 from ..errors import InputError, StageFailed
+from ..sfm.colmap_adapter import read_features, read_model
 from ..workspace import Workspace, config_dict, fingerprint_files
+from .features import detect_sift
 
 log = logging.getLogger(__name__)
 
@@ -152,8 +154,6 @@ def map_from_views(views: list[dict], n_features: int = 2000) -> TrackingMap:
     `cam_from_world` (4, 4). SIFT keypoints get their 3D point from the depth (one point per observation).
     Used for synthetic scenes and for photos whose depth comes from the scene mesh.
     """
-    from .features import detect_sift
-
     pts, obs_image, obs_xy, obs_desc = [], [], [], []
     for k, v in enumerate(views):
         xy, desc = detect_sift(v["rgb"], n_features)
@@ -216,8 +216,6 @@ def build_tracking_map(ws: Workspace, cfg: TrackingMapConfig = TrackingMapConfig
 
     A stage `tracking_map` in the manifest; skipped when the model and database are unchanged.
     """
-    from ..sfm.colmap_adapter import read_features, read_model
-
     config = {"version": MAP_VERSION, **config_dict(cfg)}
     model_dir = ws.scene_model_dir
     # track and composite build the map without the workspace's write lock (which would clean them): remove

@@ -30,7 +30,9 @@ from ..errors import InputError, StageFailed
 from ..view.offscreen import Renderer
 from ..view.raycast import MeshCaster
 from ..workspace import Workspace, config_dict, digest
+from .features import detect_sift
 from .map import MAP_VERSION, TrackingMap
+from .view_sphere import surface_centre_and_extent, view_poses
 
 log = logging.getLogger(__name__)
 
@@ -166,8 +168,6 @@ def render_K(cfg: MeshMapConfig) -> np.ndarray:
 def _view_observations(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray,
                        caster: MeshCaster, cfg: MeshMapConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SIFT of one rendered view with their 3D points: xy (N, 2) COLMAP px, desc (N, 128) uint8, X (N, 3) world."""
-    from .features import detect_sift
-
     xy, desc = detect_sift(rgb, cfg.features)
     h, w = depth.shape
     ij = np.floor(xy).astype(int)  # COLMAP convention: pixel i spans [i, i+1)
@@ -209,8 +209,6 @@ def merge_observations(X: np.ndarray, desc: np.ndarray, radius: np.ndarray, max_
 
 def map_from_mesh(scene, cfg: MeshMapConfig, renderer=None) -> tuple[TrackingMap, dict]:
     """The tracking map of a trimesh.Scene with appearance, and stats (views rendered / used, points)."""
-    from .view_sphere import surface_centre_and_extent, view_poses
-
     V, F = triangles(scene)
     centre, extent = surface_centre_and_extent(V, F)
     poses = view_poses(centre, extent, cfg.directions, tuple(cfg.distances))

@@ -13,11 +13,16 @@ from functools import partial
 from pathlib import Path
 
 from ..camera import Camera
-from ..errors import StageFailed
-from ..video_io import FrameSource
+from ..errors import InputError, StageFailed
+from ..sfm.colmap_adapter import infer_focal_from_exif
+from ..video_io import FrameSource, open_frames, remove_leftovers
+from ..view.raycast import MeshCaster
+from .focal import estimate_focal
 from .map import TrackingMap
-from .mesh_map import MeshMap, MeshMapConfig, build_mesh_map, open_map_dir
+from .mesh_map import MeshMap, MeshMapConfig, build_mesh_map, load_mesh, open_map_dir, triangles
 from .run import TrackConfig, TrackingResult, early_frames, run_tracking, write_poses
+from .states import summary_line, write_states
+from .tracker import TrackerConfig
 
 log = logging.getLogger(__name__)
 
@@ -39,8 +44,6 @@ def exif_camera(source: FrameSource) -> Camera | None:
     centre, no distortion), or None (a video file, or photos without focal metadata)."""
     if not source.is_folder:
         return None
-    from ..sfm.colmap_adapter import infer_focal_from_exif
-
     f = infer_focal_from_exif(source.path / source.frame_names()[0])
     if f is None or not f > 0:
         return None
@@ -52,8 +55,6 @@ def estimate_intrinsics(tmap: TrackingMap, source: FrameSource, seed: Camera | N
                         n_frames: int = 6) -> tuple[Camera, dict]:
     """Focal length fitted on early frames against the map, from `seed` or from each of FOCAL_SEEDS; the
     fit that localises the most frames (then the lowest RMS) wins. StageFailed when none localises."""
-    from .focal import estimate_focal
-
     frames = early_frames(source, n_frames)
     w, h = source.width, source.height
     seeds = [seed] if seed is not None else [Camera.from_params(s * max(w, h), s * max(w, h), w / 2, h / 2, w, h)
@@ -111,9 +112,6 @@ def mesh_caster(mesh_path: Path):
     """The mesh's triangles as a `view.raycast.MeshCaster` (the tracker lifts new features onto it)."""
     import trimesh
 
-    from ..view.raycast import MeshCaster
-    from .mesh_map import load_mesh, triangles
-
     return MeshCaster.from_trimesh(trimesh.Trimesh(*triangles(load_mesh(mesh_path)), process=False))
 
 
@@ -134,9 +132,6 @@ def run_mesh_tracking(mesh_path: Path, source: FrameSource, cfg: TrackConfig, po
     res = run_tracking(None, source, run_cfg, tmap=mm.tmap, mesh=caster)
     write_poses(poses_path, res)
     if states_path is not None:
-        from ..video_io import remove_leftovers
-        from .states import write_states
-
         remove_leftovers(states_path, "poses")  # a text file, as the poses
         write_states(states_path, res.poses)
     return res, mm, intr
@@ -146,15 +141,9 @@ def track_command(video: Path, mesh: Path, workspace: Path | None, poses_path: P
                   fps: float, estimate_focal: bool, smooth: bool, rebuild_map: bool, map_dir: Path | None,
                   map_directions: int, states_path: Path | None = None, lift: bool = True) -> list[tuple[str, object]]:
     """`occlusar track VIDEO --mesh MESH`: run it and return the summary rows."""
-    from ..errors import InputError
-    from ..video_io import open_frames
-    from .tracker import TrackerConfig
-
     if workspace is not None:
         raise InputError("give either -w WORKSPACE or --mesh MESH, not both (--mesh tracks against the mesh alone)")
     source = open_frames(video, fps=fps)
-    from .states import summary_line
-
     cfg = TrackConfig(intrinsics=camera, estimate_focal=estimate_focal,
                       tracker=TrackerConfig(smooth=smooth, lift=lift))
     res, mm, intr = run_mesh_tracking(mesh, source, cfg, poses_path, map_dir,

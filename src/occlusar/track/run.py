@@ -14,7 +14,10 @@ from ..console import progress
 from ..errors import InputError, OcclusarError, StageFailed
 from ..poses_io import write_tum
 from ..video_io import FrameSource, remove_leftovers
+from ..view.raycast import MeshCaster
 from ..workspace import Workspace, config_dict, fingerprint_files
+from .focal import estimate_focal
+from .keyframed import is_source_video, keyframed_tracking
 from .map import TrackingMap, load_tracking_map
 from .states import summarise, summary_line, write_states
 from .tracker import FramePose, Tracker, TrackerConfig
@@ -97,8 +100,6 @@ def load_caster(path: Path):
     unreadable."""
     import trimesh
 
-    from ..view.raycast import MeshCaster
-
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for a broken file; tracking goes on without lifting
@@ -130,8 +131,6 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
 
     Raises StageFailed when no frame could be localised (a video of another scene).
     """
-    from .keyframed import is_source_video, keyframed_tracking
-
     cfg = cfg or TrackConfig()
     tmap = tmap or load_tracking_map(ws)
     camera = frame_camera(tmap, source.width, source.height, cfg.intrinsics)
@@ -236,8 +235,6 @@ def early_frames(source: FrameSource, n: int = 6) -> list:
 
 def fit_focal(tmap: TrackingMap, source: FrameSource, camera: Camera, n: int = 6) -> Camera:
     """`camera` with the focal length fitted on `n` frames spread over the first 2 s of the video."""
-    from .focal import estimate_focal
-
     fitted, info = estimate_focal(tmap, early_frames(source, n), camera)
     log.info("video focal length: %.1f px (photos' camera scaled: %.1f px), %d frames used",
              fitted.fx, camera.fx, info["frames_used"])
