@@ -48,3 +48,20 @@ def test_chunks_partition_the_faces_and_keep_the_visuals():
     assert all(has_appearance(c) for c, _ in chunks)
     for c, box in chunks:
         assert np.all(c.vertices >= box.min(0) - 1e-9) and np.all(c.vertices <= box.max(0) + 1e-9)
+
+
+def test_the_cached_mesh_is_the_mesh_and_a_new_texture_is_read_again(tmp_path):
+    import os
+
+    from occlusar.moving.plate import cached_appearance_mesh
+
+    obj = _textured_obj(tmp_path / "m")
+    first = cached_appearance_mesh(obj, tmp_path / "cache")
+    again = cached_appearance_mesh(obj, tmp_path / "cache")
+    assert np.array_equal(first.vertices, again.vertices) and np.allclose(first.visual.uv, again.visual.uv)
+    assert np.array_equal(np.asarray(first.visual.material.image), np.asarray(again.visual.material.image))
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "m" / "scene_0.jpg")
+    os.utime(tmp_path / "m" / "scene_0.jpg", ns=(1, 1))  # another texture: another fingerprint
+    third = cached_appearance_mesh(obj, tmp_path / "cache")
+    assert np.asarray(third.visual.material.image).max() < 10
+    assert len(list((tmp_path / "cache").glob("plate_*.npz"))) == 1

@@ -98,9 +98,10 @@ class MovingPass(FramePass):
 
     name = "moving"
 
-    def __init__(self, mesh_path: Path, masks_dir: Path | None = None):
+    def __init__(self, mesh_path: Path, masks_dir: Path | None = None, cache_dir: Path | None = None):
         self.mesh_path = Path(mesh_path)
         self.masks_dir = masks_dir
+        self.cache_dir = cache_dir
         self.mov: MovingOccluders | None = None
         self.masks = None
         self.raw: np.ndarray | None = None
@@ -108,9 +109,9 @@ class MovingPass(FramePass):
                        "foreground_px": 0, "region_px": 0, "seconds": 0.0}
 
     def start(self, run: PassRun) -> None:
-        from ..moving.plate import load_appearance_mesh
+        from ..moving.plate import cached_appearance_mesh
 
-        mesh = load_appearance_mesh(self.mesh_path)
+        mesh = cached_appearance_mesh(self.mesh_path, self.cache_dir)
         occ = run.setup.occ
         self.mov = MovingOccluders(occ.renderer, mesh, occ, (run.width, run.height), run.setup.warp)
         self.size = (run.height, run.width)

@@ -20,7 +20,7 @@ def frame_passes(inputs: CompositeInputs) -> list[FramePass]:
     cfg = inputs.cfg
     plate_mesh = resolve_moving(cfg, inputs.ws)
     if plate_mesh is not None:  # first: it sees the frame before any pass changes it
-        passes.append(MovingPass(plate_mesh, cfg.moving_masks))
+        passes.append(MovingPass(plate_mesh, cfg.moving_masks, inputs.ws.root / "composite"))
     light, source = resolve_light(cfg.light, cfg.light_dir, getattr(inputs.ws, "root", None))
     if light is not None or cfg.shadows:
         passes.append(LightPass(light, source, cfg.shadows))

@@ -100,6 +100,53 @@ def _sub(mesh, faces_idx: np.ndarray):
     return out
 
 
+def cached_appearance_mesh(path: Path, cache_dir: Path | None):
+    """`load_appearance_mesh(path)`, kept in `cache_dir` as arrays (+ its texture as one PNG) for the next run:
+    parsing a reconstruction's OBJ costs seconds, the arrays a fraction of one. The cache's name carries
+    the fingerprint of the mesh and of the files it names, so an edited mesh or texture is read again."""
+    import trimesh
+    from PIL import Image
+
+    from ..atomic import atomic_path
+    from ..workspace import fingerprint_files
+
+    path = Path(path)
+    if cache_dir is None:
+        return load_appearance_mesh(path)
+    check_appearance_files(path)
+    named = [f for _, f in _obj_textures(path)] if path.suffix.lower() == ".obj" else []
+    key = fingerprint_files([path, *named])[:16]
+    arrays, image = Path(cache_dir) / f"plate_{key}.npz", Path(cache_dir) / f"plate_{key}.png"
+    if arrays.is_file():
+        try:
+            with np.load(arrays) as z:
+                mesh = trimesh.Trimesh(z["vertices"], z["faces"], process=False)
+                if "uv" in z:
+                    mat = trimesh.visual.material.SimpleMaterial(image=Image.open(image).convert("RGB"))
+                    mesh.visual = trimesh.visual.TextureVisuals(uv=z["uv"], material=mat)
+                else:
+                    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=z["colors"])
+            return mesh
+        except (OSError, KeyError, ValueError) as e:  # a damaged cache is rebuilt
+            log.warning("ignoring the cached plate mesh %s: %s", arrays, e)
+    mesh = load_appearance_mesh(path)
+    Path(cache_dir).mkdir(parents=True, exist_ok=True)
+    for old in Path(cache_dir).glob("plate_*"):  # caches of earlier meshes
+        old.unlink(missing_ok=True)
+    data = {"vertices": np.asarray(mesh.vertices), "faces": np.asarray(mesh.faces)}
+    if mesh.visual.kind == "texture":
+        data["uv"] = np.asarray(mesh.visual.uv)
+        img = getattr(mesh.visual.material, "image", None) or mesh.visual.material.baseColorTexture
+        with atomic_path(image) as tmp:
+            img.convert("RGB").save(tmp, format="PNG", compress_level=1)
+    else:
+        data["colors"] = np.asarray(mesh.visual.vertex_colors)
+    with atomic_path(arrays) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **data)
+    return mesh
+
+
 def split_textured(mesh, max_faces: int = 8_000) -> list[tuple[object, np.ndarray]]:
     """Spatial chunks of a textured or coloured trimesh, visuals kept: faces split at the median centroid
     along the longest side until a chunk holds at most `max_faces` (chunks of equal size wherever the
