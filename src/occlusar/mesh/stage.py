@@ -11,6 +11,8 @@ import numpy as np
 
 from ..atomic import replace, scratch_dir, write_failed
 from ..console import progress
+from ..dense.depth import load_depth, load_image
+from ..dense.views import DenseView
 from ..errors import InputError, StageFailed
 from ..workspace import Workspace
 from .filtering import filter_mesh
@@ -74,9 +76,6 @@ def _depth_files(ws: Workspace) -> dict[str, Path]:
 
 
 def _frames(ws: Workspace, files: dict[str, Path], colors: bool):
-    from ..dense.depth import load_depth, load_image
-    from ..dense.views import DenseView
-
     for name, path in files.items():
         z = load_depth(path)
         rgb = None
@@ -87,8 +86,6 @@ def _frames(ws: Workspace, files: dict[str, Path], colors: bool):
 
 
 def _normals(path: Path) -> np.ndarray:
-    from ..dense.depth import load_depth
-
     return load_depth(path)["normals"].astype(np.float32)
 
 

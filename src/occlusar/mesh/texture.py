@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from ..atomic import atomic_path, write_failed
+from ..dense.depth import load_image, undistorted_views
 from ..errors import InputError, StageFailed
 from ..executors import Executor, cpu_count
 from ..workspace import Workspace
@@ -222,15 +223,11 @@ def load_views(ws: Workspace, max_image_size: int, page_size: int, skip: tuple[s
 
 def texture_dense_views(ws: Workspace, size: int, skip: tuple[str, ...] = ()) -> list:
     """The undistorted views (DenseView, longer side at most `size`), in name order."""
-    from ..dense.depth import undistorted_views
-
     return [v for n, v in sorted(undistorted_views(ws, size).items()) if n not in skip]
 
 
 def load_images(ws: Workspace, views: list, threads: int = 1) -> list[np.ndarray]:
     """The views' undistorted photos, (h, w, 3) uint8 RGB at their size, decoded on `threads` threads."""
-    from ..dense.depth import load_image
-
     with ThreadPoolExecutor(max(1, threads)) as pool:
         return list(pool.map(lambda v: load_image(ws, v, grey=False), views))
 
