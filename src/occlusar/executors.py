@@ -70,6 +70,14 @@ def _not_retried(err: BaseException) -> bool:
     return isinstance(err, OSError) and err.errno in NOT_RETRIED
 
 
+def _scheduler_lost(client, err: BaseException) -> bool:
+    """Whether a Dask item failed because the connection to the scheduler went away (not by its own fault)."""
+    from distributed.comm import CommClosedError
+
+    return (isinstance(err, CommClosedError) or "scheduler-connection-lost" in str(err)
+            or client.status not in ("running", "connecting"))
+
+
 def _item_failed(item: str, err: BaseException) -> StageFailed:
     reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
     return StageFailed(f"{item} failed twice: {reason}")
@@ -214,6 +222,8 @@ class Executor:
                 from distributed import Client
             except ImportError as e:  # pragma: no cover - an optional dependency
                 raise InputError("--executor dask needs the 'distributed' package (pip install distributed)") from e
+            if not log.isEnabledFor(logging.DEBUG):  # its connection errors reach the user as our one line
+                logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
             try:
                 self._client = Client(self.cfg.scheduler, timeout=30)
             except (OSError, TimeoutError) as e:
@@ -240,6 +250,9 @@ class Executor:
                 except Exception as e:  # noqa: BLE001 - dask already retried it once
                     if _not_retried(e):
                         raise
+                    if _scheduler_lost(client, e):
+                        raise StageFailed(f"lost the Dask scheduler {self.cfg.scheduler} mid-stage, after {len(out)} "
+                                          f"of {len(items)} items; rerun to resume") from e
                     raise _item_failed(it, e) from e
                 self._on_done(it, out[it])
                 bar.update(1)
