@@ -3,15 +3,17 @@
 Observations are surface points seen in the photos: linear radiance (N, 3) (EXIF exposure divided out),
 point (N, 3) and unit normal (N, 3) turned towards the camera, world frame. Their model is
 
-    radiance = albedo x A x (1 + r x max(0, n . l) x V_l(p))      (per channel for A, r)
+    radiance = albedo x A x (1 + g . n + r x max(0, n . l) x V_l(p))      (per channel for A, g, r)
 
 with the albedo unknown per point. Albedo is taken as shared within small cells of space (`cells`): a
 cell's log albedo is the mean log residual of its points, so what fits the light is how radiance changes
 inside a cell: with the normal (the key's cosine) and across the edges of cast shadows (V_l: shadow rays
-towards l against the mesh). The ambient is fitted as uniform (its SH beyond the constant term left at 0):
-a cell's normals change mostly where one object meets another, whose albedos differ, so a gradient of the
-ambient over the normal is confounded with albedo and came out with the wrong sign on generated scenes; the
-key's ratio is then relative to the ambient on the surfaces its shadows fall on. Textured surfaces vary much more than light does,
+towards l against the mesh). The search fits a uniform ambient; once the key is found, the ambient's
+gradient g over the normal (SH order 1) and the key's ratio are fitted together on cells split by normal
+direction too: a cell's normals change mostly where one object meets another, whose albedos differ, so
+with mixed normals a gradient is confounded with albedo (it came out with the wrong sign on generated
+scenes); with one normal per cell what remains is the cast shadows, whose depth at each orientation, key
+over ambient(n), separates the two. The SH's order-2 coefficients are left at 0. Textured surfaces vary much more than light does,
 so the fit is robust (Huber weights) and the direction is found by search: a grid over the upper half of
 the sphere, then a local refinement, then, for a lamp, a search along that direction for a position.
 
@@ -64,6 +66,10 @@ class EstimateConfig:
     """Huber scale of the log-radiance residuals."""
     search_points: int = 12000
     """Observations the direction grid search uses (a random subset; the refinement uses all)."""
+    final_cell_fraction: float = 0.02
+    """Cells of the final fit of ratio and ambient gradient (split by normal direction as well)."""
+    gradient_ridge: float = 0.0003
+    """Pull of the ambient gradient towards 0 in that fit, per unit weight of the observations."""
 
 
 def cells(points: np.ndarray, fraction: float) -> np.ndarray:
@@ -72,6 +78,14 @@ def cells(points: np.ndarray, fraction: float) -> np.ndarray:
     size = max(float(np.linalg.norm(hi - lo)) * fraction, 1e-9)
     q = np.floor((points - lo) / size).astype(np.int64)
     _, idx = np.unique(q, axis=0, return_inverse=True)
+    return idx.reshape(-1)
+
+
+def normal_cells(points: np.ndarray, normals: np.ndarray, fraction: float) -> np.ndarray:
+    """(N,) int cells of space (`cells`) split by the normal's dominant axis and sign (6 bins)."""
+    a = np.argmax(np.abs(normals), axis=1)
+    b = 2 * a + (normals[np.arange(len(normals)), a] > 0)
+    _, idx = np.unique(np.c_[cells(points, fraction), b], axis=0, return_inverse=True)
     return idx.reshape(-1)
 
 
@@ -91,6 +105,7 @@ class _Fit:
         self.y, self.cell, self.n, self.huber = y, cell, normals, huber
         self.n_cells = int(cell.max()) + 1 if len(cell) else 0
         self.w = np.ones(len(y))
+        self.g_ridge = 0.0
 
     def _demean(self, v: np.ndarray, w: np.ndarray) -> np.ndarray:
         s = np.bincount(self.cell, v * w, self.n_cells)
@@ -124,6 +139,10 @@ class _Fit:
             k = len(Jd)
             A = np.array([[np.sum(self.w * Jd[i] * Jd[j]) for j in range(k)] for i in range(k)]) + 1e-6 * np.eye(k)
             b = np.array([np.sum(self.w * Jd[i] * res) for i in range(k)])
+            if g_free:  # a weak pull of g towards 0: directions the shadows leave undetermined stay at 0
+                lam = self.g_ridge * float(np.sum(self.w))
+                A[1:, 1:] += lam * np.eye(3)
+                b[1:] -= lam * g
             step = np.linalg.solve(A, b)
             r = float(np.clip(r + step[0], 0.0, 50.0))
             if g_free:
@@ -197,8 +216,14 @@ def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray
         cos_v = _cos(normals, key.towards(points)) * key.falloff(points) * visibility([key])[0]
     else:
         r, cos_v = 0.0, np.zeros(len(lum))
+    cell_n = normal_cells(points, normals, cfg.final_cell_fraction)
     g = np.zeros(3)
-    light = _absolute(radiance, normals, cos_v, cell, g, key, cfg, fit.w)
+    if key is not None:
+        fit_n = _Fit(np.log(lum), cell_n, normals, cfg.huber)
+        fit_n.g_ridge = cfg.gradient_ridge
+        r, g, _ = fit_n.solve(cos_v, iters=12)
+        stats.update(key_ratio=round(r, 4), ambient_gradient=np.round(g, 4).tolist())
+    light = _absolute(radiance, normals, cos_v, cell_n, g, key, cfg, np.ones(len(lum)))
     confidence = float(np.clip(gain / (3 * cfg.min_gain), 0, 1)) if claimed else 0.0
     stats.update(key_claimed=bool(claimed), confidence=round(confidence, 3), key_kind=key.kind if key else None,
                  reason=_reason(claimed, gain, r, cfg))
@@ -287,21 +312,21 @@ def _around(d: np.ndarray, step: float) -> list[np.ndarray]:
 
 def _absolute(radiance, normals, cos_v, cell, g, key: KeyLight | None, cfg: EstimateConfig, w) -> SceneLight:
     """Per-channel key ratios with the direction fixed, then the absolute level from the mean albedo."""
-    ratios = np.zeros(3)
+    ratios, grads = np.zeros(3), np.tile(g, (3, 1))
     if key is not None:
         for c in range(3):
             fc = _Fit(np.log(np.maximum(radiance[:, c], 1e-5)), cell, normals, cfg.huber)
-            fc.w = w.copy()
-            ratios[c] = fc.solve(cos_v, iters=8, g_free=False)[0]
+            fc.g_ridge = cfg.gradient_ridge
+            ratios[c], grads[c], _ = fc.solve(cos_v, iters=10)
     rel_lum = float(luminance(ratios)) if key is not None else 0.0
-    shading = 1 + rel_lum * cos_v  # luminance shading relative to the ambient's mean
+    shading = 1 + np.sum(normals * g, axis=1) + rel_lum * cos_v  # luminance shading relative to the ambient's mean
     albedo_times_a = luminance(radiance) / np.maximum(shading, 1e-3)
     inlier = w > 0.5
     a = float(np.mean(albedo_times_a[inlier] if inlier.any() else albedo_times_a)) / cfg.mean_albedo
     sh = np.zeros((9, 3))
     sh[0] = a / Y00
-    for k, gi in zip((3, 1, 2), g):
-        sh[k] = a * gi / 0.488603
+    for k, axis in zip((3, 1, 2), range(3)):  # Y_11 ~ x, Y_1-1 ~ y, Y_10 ~ z
+        sh[k] = a * grads[:, axis] / 0.488603
     keys = ()
     if key is not None:
         k_rgb = a * ratios
