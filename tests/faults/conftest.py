@@ -47,6 +47,7 @@ ALLOWED_WARNINGS = [
     re.compile(r"\d+ photos share no verified matches with any other: .*"),  # reconstruct, before "nothing ..."
     re.compile(r"skipped \d+ unusable frames: .*"),  # fuse's reader, before "only n of m frames ..."
     re.compile(r"virtual object \S+: (material library|texture) \S+ not found, drawn .*"),
+    re.compile(r"scene mesh \S+ has no appearance \(no texture, no vertex colours\): moving occluders are off .*"),
 ]
 
 

@@ -16,7 +16,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from occlusar.cli import main
-from tests.faults.conftest import tiny_scene  # noqa: F401 - the fixture
+from tests.faults.conftest import CliRun, tiny_scene  # noqa: F401 - tiny_scene: the fixture
 from tests.fuzz.conftest import digests, examples, fresh_dir
 from tests.fuzz.test_fuzz_meshes import OBJ_TEXT
 from tests.fuzz.test_fuzz_placement import AT_TEXT
@@ -51,13 +51,12 @@ def _args(root: Path, out: Path, **over) -> list:
 
 def _check(root: Path, out: Path, args: list, inputs_before: dict) -> None:
     code, err = run_main(args)
-    lines = [ln for ln in err.splitlines() if ln.strip()]
     assert "Traceback" not in err, err
     if code == 0:
         assert out.is_file(), err
     else:
         assert code == 2, f"exit {code}: {err}"
-        problems = [ln for ln in lines if not ln.startswith(("virtual object ", "WARNING"))]
+        problems = CliRun(args, code, "", err).problems()  # the fault suite's allowed warnings aside
         assert len(problems) == 1 and problems[0].startswith("error: "), err
         assert not out.exists()
     after = {k: v for k, v in digests(root).items() if not k.startswith("ws/")}
