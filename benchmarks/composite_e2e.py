@@ -25,6 +25,8 @@ import json
 import os
 import time
 from pathlib import Path
+
+from occlusar.bench.harness import decode_encode
 from occlusar.camera import COLMAP, parse_intrinsics
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -233,12 +235,7 @@ def main() -> None:
     mesh_points = mesh_points[np.random.default_rng(0).choice(len(mesh_points), min(20000, len(mesh_points)),
                                                               replace=False)]
     write_tum(true_poses, truth.video_times, true_in_rec)
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from composite_speed import plain_decode_encode
-
-    plain = plain_decode_encode(scene / "video.mp4", work / "plain_decode_encode.mp4", "superfast")
+    plain = decode_encode(scene / "video.mp4", work / "plain_decode_encode.mp4", "superfast")
     todo = {"reconstructed_mesh_true_poses": lambda: composite("rec_truepose", poses_in=true_poses),
             "true_mesh_true_poses": lambda: composite("true_truepose", poses_in=true_poses, mesh=truth_mesh_rec),
             "reconstructed_mesh_tracked": lambda: composite("rec"),

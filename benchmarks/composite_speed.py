@@ -26,45 +26,12 @@ import os
 import tempfile
 import time
 from pathlib import Path
+
+from occlusar.bench.harness import decode_encode, median_interleaved
+from occlusar.bench.truth_map import truth_tracking_map
 from occlusar.camera import COLMAP, parse_intrinsics
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-
-
-def fastest_interleaved(variants: dict, repeat: int) -> dict:
-    """{name: the fastest (highest fps) of `repeat` runs of variants[name]()}, run interleaved, so that a busy
-    moment of the machine hits all variants."""
-    runs: dict = {}
-    for _ in range(repeat):
-        for name, fn in variants.items():
-            r = fn()
-            if name not in runs or r["fps"] > runs[name]["fps"]:
-                runs[name] = r
-    return runs
-
-def plain_decode_encode(video: Path, out: Path, preset: str) -> dict:
-    from occlusar.video_io import VideoWriter, open_frames
-
-    src = open_frames(video)
-    t_dec = t_enc = 0.0
-    n = 0
-    t0 = time.perf_counter()
-    with VideoWriter(out, src.fps, src.width, src.height, preset=preset) as w:
-        it = iter(src.frames())
-        while True:
-            c = time.perf_counter()
-            item = next(it, None)
-            t_dec += time.perf_counter() - c
-            if item is None:
-                break
-            c = time.perf_counter()
-            w.write(item[2])
-            t_enc += time.perf_counter() - c
-            n += 1
-        c = time.perf_counter()
-    t_enc += time.perf_counter() - c
-    wall = time.perf_counter() - t0
-    return {"frames": n, "fps": n / wall, "wall_s": wall, "decode_s": t_dec, "encode_s": t_enc}
 
 
 def ious(masks_dir: Path, truth_dir: Path) -> tuple[float, float]:
@@ -84,7 +51,7 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--scene", type=Path, help="existing synthetic scene folder (default: generate one)")
     ap.add_argument("--full-frame", action="store_true", help="also time rendering the whole frame (no ROI)")
-    ap.add_argument("--repeat", type=int, default=2, help="runs of each variant, interleaved; the fastest is kept")
+    ap.add_argument("--repeat", type=int, default=2, help="runs of each variant, interleaved; the median is kept")
     ap.add_argument("--preset", default="superfast", help="libx264 preset of every encode, the baseline's too")
     ap.add_argument("--variants", default="depth_mask,depth_test,no_occlusion", help="composite variants to run")
     ap.add_argument("--tracker", action="store_true", help="the model tracker in the loop, with and without lifting")
@@ -121,13 +88,13 @@ def main() -> None:
         s["pooled_iou"], s["boundary_iou_3px"] = ious(cfg.masks_dir, scene / "truth" / "masks")
         return s
 
-    variants = {"plain": lambda: plain_decode_encode(video, tmp / "plain.mp4", args.preset),
+    variants = {"plain": lambda: decode_encode(video, tmp / "plain.mp4", args.preset),
                 "depth_mask": lambda: composite("occ"),
                 "depth_test": lambda: composite("occ2", occlusion_pass="depth-test"),
                 "no_occlusion": lambda: composite("plain_overlay", occlusion=False)}
     keep = {"plain", *args.variants.split(",")}
     variants = {k: v for k, v in variants.items() if k in keep}
-    runs = fastest_interleaved(variants, args.repeat)
+    runs = median_interleaved(variants, args.repeat, key="fps")
     plain = runs.pop("plain")
     if args.full_frame:
         orig = OcclusionRenderer.__init__
@@ -169,8 +136,6 @@ class _TrackerPoses:
 
 def tracker_main(args) -> None:
     """--tracker: composite with the tracker in the loop, with and without lifting, interleaved."""
-    import sys
-
     from occlusar.camera import Camera
     from occlusar.composite.config import CompositeConfig
     from occlusar.composite.inputs import load_objects
@@ -183,9 +148,6 @@ def tracker_main(args) -> None:
     from occlusar.video_io import open_frames
     from occlusar.workspace import Workspace
 
-    sys.path.insert(0, str(Path(__file__).parent))
-    from track_speed import build_map
-
     tmp = Path(tempfile.mkdtemp(prefix="composite_track_bench_"))
     scene = args.scene or tmp / "scene"
     t = time.perf_counter()
@@ -194,7 +156,7 @@ def tracker_main(args) -> None:
                                           rgbd=False, video_frames=False, truth_depth=False, video_path=args.path))
     path = json.loads((scene / "truth" / "config.json").read_text()).get("video_path", "sweep")
     print(f"scene {scene} ({read_truth(scene).video_size}, {path} path) in {time.perf_counter() - t:.1f} s")
-    tmap, truth = build_map(scene)
+    tmap, truth = truth_tracking_map(scene)
     video = scene / "video.mp4"
     src = open_frames(video)
     camera = Camera.from_K(truth.K_video, src.width, src.height)
@@ -228,12 +190,12 @@ def tracker_main(args) -> None:
             s["pose_error"] = _pose_errors(poses.frames, truth.video_world_from_cam)
         return s
 
-    variants = {"plain": lambda: plain_decode_encode(video, tmp / "plain.mp4", args.preset),
+    variants = {"plain": lambda: decode_encode(video, tmp / "plain.mp4", args.preset),
                 "tracked_lift": lambda: run("lift", True), "tracked_no_lift": lambda: run("nolift", False),
                 "true_poses": lambda: run("true", None)}
-    runs = fastest_interleaved(variants, args.repeat)
+    runs = median_interleaved(variants, args.repeat, key="fps")
     plain = runs.pop("plain")
-    print(f"\nlibx264 preset {args.preset}; {args.width}x{args.height}, {plain['frames']} frames; fastest of "
+    print(f"\nlibx264 preset {args.preset}; {args.width}x{args.height}, {plain['frames']} frames; median of "
           f"{args.repeat} interleaved runs each")
     print(f"plain decode+encode: {plain['fps']:.1f} fps (decode {1000 * plain['decode_s'] / plain['frames']:.1f} "
           f"ms/f, encode {1000 * plain['encode_s'] / plain['frames']:.1f} ms/f)")

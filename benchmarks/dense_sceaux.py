@@ -21,19 +21,16 @@ import shutil
 import sys
 from pathlib import Path
 
-import resource
 import time
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+from occlusar.bench.harness import bare_pycolmap, become_subreaper, children_cpu_s, reap_orphans
+from occlusar.bench.runner import run_cli
+from occlusar.sfm.colmap_adapter import read_model
+from occlusar.workspace import Workspace
 
-from occlusar.bench.runner import run_cli  # noqa: E402
-from scaling import become_subreaper, children_cpu_s, reap_orphans  # noqa: E402
-from occlusar.sfm.colmap_adapter import bare_sfm, read_model  # noqa: E402
-from occlusar.workspace import Workspace  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 PHOTOS = ROOT.parent / "shared" / "datasets" / "sceaux_castle"
 
@@ -77,10 +74,8 @@ def run_measured(args: list, log: Path) -> tuple[object, float]:
 
 def bare_measured(ws: Workspace, out: Path) -> tuple[dict, float]:
     """The bare pycolmap baseline in this process; its result and CPU seconds (pycolmap's threads included)."""
-    r0 = resource.getrusage(resource.RUSAGE_SELF)
-    bare = bare_sfm(ws.images_dir, out / "bare", out / "bare.log")  # same working images, same run
-    r1 = resource.getrusage(resource.RUSAGE_SELF)
-    return bare, r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime
+    bare = bare_pycolmap(ws.images_dir, out / "bare", out / "bare.log")  # same working images, same run
+    return bare, bare["cpu_s"]
 
 
 def main() -> None:

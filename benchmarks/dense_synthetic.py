@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from occlusar.bench.harness import MemoryWatch  # noqa: E402
 from occlusar.bench.runner import run_cli  # noqa: E402
 from occlusar.synth.truth_workspace import observed_truth_samples, truth_workspace, visible_points  # noqa: E402
 from occlusar.metrics import align_similarity, mesh_metrics, recall_by_group, surface_distance  # noqa: E402
@@ -119,23 +119,24 @@ def parse_sets(items: list[str]) -> dict:
 
 def dense_in_child(ws_root: Path, quality: str, dense_set: dict | None = None,
                    mesh_set: dict | None = None) -> tuple[float, float]:
-    """Run the dense stages in a child process; (wall s, peak RSS MB of that process alone).
+    """Run the dense stages in a child process; (wall s, its peak memory MB: occlusar.bench.harness.MemoryWatch).
 
     dense_set / mesh_set: DenseConfig / MeshConfig fields to override (to measure an option's effect)."""
     import subprocess
 
-    code = ("import sys, dataclasses; sys.path.insert(0, %r); from occlusar.workspace import Workspace; "
+    code = ("import dataclasses; from occlusar.workspace import Workspace; "
             "import occlusar.pipeline.dense as pd; q0, m0 = pd.dense_config_for_quality, pd.MeshConfig; "
             "pd.dense_config_for_quality = lambda q, **kw: q0(q, **{**kw, **%r}); "
             "pd.DenseRunConfig.mesh_config = lambda self: dataclasses.replace(m0(max_faces=self.max_faces), **%r); "
             "pd.run_dense(Workspace(%r), pd.DenseRunConfig(%r))"
-            % (str(ROOT / "src"), dense_set or {}, mesh_set or {}, str(ws_root), quality))
+            % (dense_set or {}, mesh_set or {}, str(ws_root), quality))
     t0 = time.perf_counter()
     p = subprocess.Popen([sys.executable, "-c", code])
-    _, status, usage = os.wait4(p.pid, 0)
-    if status != 0:
-        sys.exit(f"dense stages failed (status {status})")
-    return time.perf_counter() - t0, usage.ru_maxrss / 1024.0
+    with MemoryWatch(p.pid) as mem:
+        p.wait()
+    if p.returncode != 0:
+        sys.exit(f"dense stages failed (exit {p.returncode})")
+    return time.perf_counter() - t0, mem.peak_mb
 
 
 def main() -> None:

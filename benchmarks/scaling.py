@@ -1,6 +1,6 @@
 """Scaling benchmark: the large generator room at 25, 100 and 300 photos (random order) through reconstruct.
 
-Per scene: time per photo of every stage (from the workspace manifest), peak memory (sum of the RSS of
+Per scene: time per photo of every stage (from the workspace manifest), peak memory (occlusar.bench.harness.MemoryWatch:
 the reconstruct process and its worker processes, sampled every 0.2 s), registered fraction and mesh
 accuracy against the true room (the reconstruction mapped onto the truth by the similarity of the camera
 centres). Writes OUT/scaling.json and OUT/scaling.png.
@@ -26,70 +26,26 @@ from pathlib import Path
 
 import numpy as np
 
+from occlusar.bench.harness import MemoryWatch, become_subreaper, children_cpu_s, reap_orphans
+
 STAGES = ("image_import", "camera_init", "features", "matching", "verification", "mapping", "alignment",
           "undistort", "depth", "depth_filter", "mesh")
 
 
-def tree_rss(proc) -> int:
-    """Resident memory (bytes) of a psutil process and all its descendants."""
-    import psutil
-
-    total = 0
-    for p in [proc] + proc.children(recursive=True):
-        try:
-            total += p.memory_info().rss
-        except psutil.Error:
-            pass
-    return total
-
-
-def become_subreaper() -> None:
-    """Have orphaned descendants re-parented to this process (Linux prctl PR_SET_CHILD_SUBREAPER), so that
-    reap_orphans can wait for them and their CPU time counts in RUSAGE_CHILDREN."""
-    import ctypes
-
-    ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)
-
-
-def reap_orphans(timeout_s: float = 15.0) -> None:
-    """Wait for every remaining child (after the command's own wait): its orphaned forkserver and workers."""
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < timeout_s:
-        try:
-            pid, _ = os.waitpid(-1, os.WNOHANG)
-        except ChildProcessError:
-            return
-        if pid == 0:
-            time.sleep(0.05)
-
-
-def children_cpu_s() -> float:
-    """User + system CPU seconds of the children (and their descendants) waited for so far."""
-    import resource
-
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
-
-
 def run_sampled(cmd: list[str], log: Path) -> tuple[float, int, list, float]:
-    """Run `cmd`; returns (wall s, peak summed RSS bytes, [(t, rss)] samples, CPU s of it and its workers)."""
-    import psutil
-
+    """Run `cmd`; returns (wall s, peak memory bytes, [(t, summed RSS)] samples, CPU s of it and its workers)."""
     become_subreaper()
     cpu0 = children_cpu_s()
     t0 = time.perf_counter()
     with open(log, "w") as f:
         p = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)
-        proc = psutil.Process(p.pid)
-        samples = []
-        while p.poll() is None:
-            samples.append((time.perf_counter() - t0, tree_rss(proc)))
-            time.sleep(0.2)
+        with MemoryWatch(p.pid, interval_s=0.2) as mem:
+            p.wait()
     wall = time.perf_counter() - t0
     if p.returncode:
         raise SystemExit(f"{' '.join(cmd)} exited {p.returncode}; see {log}")
     reap_orphans()
-    return wall, max(r for _, r in samples) if samples else 0, samples, children_cpu_s() - cpu0
+    return wall, mem.peak_bytes, mem.samples, children_cpu_s() - cpu0
 
 
 def score(scene: Path, ws_root: Path) -> dict:

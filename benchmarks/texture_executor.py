@@ -27,7 +27,6 @@ from pathlib import Path
 
 import psutil
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from occlusar.executors import Executor, ExecutorConfig  # noqa: E402
 from occlusar.mesh import texture  # noqa: E402

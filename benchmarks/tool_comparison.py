@@ -24,36 +24,28 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import resource
-import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 from occlusar.bench import evaluate as ev
+from occlusar.bench.harness import bare_pycolmap, children_cpu_s
 from occlusar.bench.jobs import SFM_STAGES, ply_face_count
 from occlusar.bench.micmac import centre_agreement, read_micmac_centres
 from occlusar.bench.runner import run_cli
-from occlusar.sfm.colmap_adapter import bare_sfm
 
 ROOT = Path(__file__).resolve().parents[1]
 # the study's figures for Gravillon (its machine, its versions): whole reconstruction time
 STUDY_GRAVILLON_S = {"Meshroom": 106.0, "Regard3D": 293.0}
 
 
-def _children_cpu_s() -> float:
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
-
-
 def run_occlusar(photos: Path, work: Path) -> dict:
     """Whole `occlusar reconstruct` as a subprocess; figures from its workspace."""
     ws = work / "occlusar_ws"
-    c0 = _children_cpu_s()
+    c0 = children_cpu_s()
     out = run_cli(["reconstruct", photos, "-w", ws, "--force"], work / "occlusar.log", timeout_s=1800)
     res = {"tool": "occlusar", "status": out.status, "wall_s": out.wall_s, "error": out.error,
-           "cpu_s": round(_children_cpu_s() - c0, 2)}
+           "cpu_s": round(children_cpu_s() - c0, 2)}
     if not (ws / "sparse").exists():
         return res
     summ, est = ev.sfm_model_summary(ws / "sparse")
@@ -67,24 +59,15 @@ def run_occlusar(photos: Path, work: Path) -> dict:
 
 def run_bare(images: Path, work: Path) -> dict:
     """bare pycolmap on the same working copies; the largest model's figures."""
-    bare_dir = work / "bare_pycolmap"
-    shutil.rmtree(bare_dir, ignore_errors=True)
-    t0, c0 = time.perf_counter(), time.process_time()  # process_time: every thread of this process
     try:
-        raw = bare_sfm(images, bare_dir, work / "bare_pycolmap.log")
+        raw = bare_pycolmap(images, work / "bare_pycolmap", work / "bare_pycolmap.log")
     except Exception as e:  # noqa: BLE001 - a benchmark records the failure and goes on
         return {"tool": "bare pycolmap", "status": "failed", "error": f"{e.__class__.__name__}: {e}"[:300]}
-    res = {"tool": "bare pycolmap", "status": "ok", "wall_s": round(time.perf_counter() - t0, 2),
-           "cpu_s": round(time.process_time() - c0, 2),
+    res = {"tool": "bare pycolmap", "status": "ok", "wall_s": raw["wall_s"], "cpu_s": raw["cpu_s"],
            "sfm_s": round(raw["total_s"], 2), "mesh_faces": None}
-    models = [d for d in sorted((bare_dir / "sparse").iterdir()) if (d / "cameras.bin").exists()]
-    best = None
-    for d in models:
-        summ, est = ev.sfm_model_summary(d)
-        if best is None or summ["registered"] > best[0]["registered"]:
-            best = (summ, est)
-    if best:
-        res.update(best[0], centres={n: T[:3, 3].tolist() for n, T in best[1].items()})
+    if raw["best_model"]:
+        summ, est = ev.sfm_model_summary(Path(raw["best_model"]))
+        res.update(summ, centres={n: T[:3, 3].tolist() for n, T in est.items()})
     return res
 
 

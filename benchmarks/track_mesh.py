@@ -1,7 +1,6 @@
 """Tracking with a mesh alone (`occlusar track VIDEO --mesh MESH`, no workspace), scored against truth.
 
     .venv/bin/python benchmarks/track_mesh.py synth [--work /tmp/track_mesh] [--frames 120] [--intrinsics true|estimate]
-    .venv/bin/python benchmarks/track_mesh.py sceaux [--work /tmp/track_mesh]
 
 synth: the generator's scene (`occlusar.synth.generate_scene`, unless WORK/scene exists); its video is tracked
   (a) against the true textured mesh truth/textured/scene.obj (errors in the truth frame directly), and
@@ -10,10 +9,7 @@ synth: the generator's scene (`occlusar.synth.generate_scene`, unless WORK/scene
   photo centres onto the true ones (the scorer's use of the workspace: the tracker never sees it).
   Intrinsics: the true video K (`--intrinsics true`) or a fit against the mesh (`estimate`).
   Camera-to-scene distance: median of the true depth maps.
-sceaux: `occlusar reconstruct` of 8 photos (WORK/sceaux/ws8), then the other 3 photos (a frame folder) are
-  tracked with --mesh ws8/mesh/scene.obj only and with --mesh ws8/mesh/scene_textured.obj (when reconstruct's
-  texture stage wrote it), intrinsics from EXIF or the set's K.txt, and, beside them, with -w ws8; all scored
-  against a pycolmap reconstruction of all 11 after aligning the 8 shared cameras (as track_sceaux.py).
+The real-photo counterpart (3 Sceaux photos tracked with a mesh alone) is `track_sceaux.py --mesh-alone`.
 """
 
 from __future__ import annotations
@@ -97,68 +93,14 @@ def synth(args) -> None:
     report(label, poses, true_wfc, sim, dist)
 
 
-def sceaux(args) -> None:
-    sys.path.insert(0, str(Path(__file__).parent))
-    from track_sceaux import DATA, HELD_OUT, sfm
-
-    from occlusar.geometry import invert
-
-    root = args.work / "sceaux"
-    names = sorted(p.name for p in DATA.glob("*.JPG"))
-    photos8, frames, ws8, full = root / "photos8", root / "frames3", root / "ws8", root / "all11"
-    for folder, sel in ((photos8, [m for m in names if m not in HELD_OUT]), (frames, HELD_OUT)):
-        folder.mkdir(parents=True, exist_ok=True)
-        for m in sel:
-            if not (folder / m).exists():
-                (folder / m).symlink_to(DATA / m)
-    if not Workspace(ws8).scene_obj.is_file():
-        occlusar("reconstruct", photos8, "-w", ws8)
-    sfm(full, names)
-    m_full, m_train = read_model(full / "sparse"), read_model(Workspace(ws8).scene_model_dir)
-    common = [im.name for im in m_train.images.values()]
-    sim = align_similarity(np.array([m_train.image_by_name(m).center for m in common]),
-                           np.array([m_full.image_by_name(m).center for m in common]))
-    print(f"aligned on {len(common)} shared photos; scale {sim[0]:.4f}")
-    true = np.array([invert(m_full.image_by_name(m).cam_from_world) for m in HELD_OUT])
-    pidx = m_full.point_index()
-    k = np.loadtxt(DATA / "K.txt")  # the set's own camera matrix (no distortion): what a user could pass
-    given = ["--intrinsics", f"{k[0, 0]},{k[1, 1]},{k[0, 2]},{k[1, 2]}"]
-    plain = ["--mesh", Workspace(ws8).scene_obj, "--map-dir", root / "map8"]
-    runs = [("mesh alone, EXIF", plain), ("mesh alone, K.txt", plain + given)]
-    textured = Workspace(ws8).mesh_dir / "scene_textured.obj"  # reconstruct's texture stage, when it ran
-    if textured.is_file():
-        tex = ["--mesh", textured, "--map-dir", root / "map8_textured"]
-        runs += [("textured mesh alone, EXIF", tex), ("textured mesh alone, K.txt", tex + given)]
-    runs.append(("workspace", ["-w", ws8]))
-    for label, extra in runs:
-        poses = root / f"poses3_{label.replace(' ', '_').replace(',', '').replace('.', '')}.txt"
-        poses.unlink(missing_ok=True)
-        wall = occlusar("track", frames, *extra, "--poses", poses, check=False)
-        if not poses.is_file():
-            print(f"[{label}] no frame localised")
-            continue
-        _, wfc = read_tum(poses)
-        err = tracking_errors(np.asarray(wfc)[:len(HELD_OUT)], true, sim)
-        print(f"[{label}] track wall {wall:.1f} s")
-        for m, rot, cen in zip(HELD_OUT, err["rotation_error_deg_per_frame"], err["center_error_m_per_frame"]):
-            im = m_full.image_by_name(m)
-            if rot is None:
-                print(f"[{label}] {m}: no pose")
-                continue
-            X = m_full.points_xyz[[pidx[int(p)] for p in im.point3D_ids if p >= 0]]
-            depth = float(np.median((X @ im.cam_from_world[:3, :3].T + im.cam_from_world[:3, 3])[:, 2]))
-            print(f"[{label}] {m}: rotation error {rot:.3f} deg, centre error {cen:.4f} = "
-                  f"{100 * cen / depth:.2f} % of the distance to the facade ({depth:.2f})", flush=True)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("which", choices=["synth", "sceaux"])
+    ap.add_argument("which", choices=["synth"], help="the synthetic scene (Sceaux: track_sceaux.py --mesh-alone)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/track_mesh"))
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--intrinsics", choices=["true", "estimate"], default="true")
     args = ap.parse_args()
-    synth(args) if args.which == "synth" else sceaux(args)
+    synth(args)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@
 The generator (occlusar.synth) renders the scene's photos and a 720p video; the tracking map is built from the
 photos with exact depth (truth mesh rendered), so the figure measures the tracker, not the reconstruction.
 Prints decode fps, decode+track fps, tracking-alone fps and the ratio, plus pose accuracy as a sanity check,
-for each variant of the tracker (interleaved runs, the fastest kept): `default` (lifting onto the true mesh),
+for each variant of the tracker (interleaved runs, the median kept): `default` (lifting onto the true mesh),
 `no-lift`, `kltN` (KLT on the frame downscaled to N px), `winN` (KLT window N px), `refreshN` (SIFT
 re-anchoring every N frames), the last three with lifting on; and the tracker's own split (klt, pnp, sift, lift).
 """
@@ -22,27 +22,8 @@ import numpy as np
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-
-def build_map(scene: Path):
-    import cv2
-    import trimesh
-
-    from occlusar.view.offscreen import Renderer
-    from occlusar.synth.generate import read_truth
-    from occlusar.track import map_from_views
-
-    truth = read_truth(scene)
-    w, h = truth.photo_size
-    K = truth.K_photos  # COLMAP pixel convention, as the renderer takes
-    views = []
-    with Renderer(w, h) as r:
-        r.add_mesh("scene", trimesh.load(truth.scene_ply, force="mesh"))
-        for name, wfc in sorted(truth.photos_world_from_cam.items()):
-            cfw = np.linalg.inv(wfc)
-            rgb = cv2.imread(str(scene / "photos" / name))[..., ::-1]
-            views.append({"name": name, "rgb": rgb, "depth": r.render_depth(K, cfw, w, h), "K": K,
-                          "cam_from_world": cfw})
-    return map_from_views(views), truth
+from occlusar.bench.harness import median_interleaved  # noqa: E402
+from occlusar.bench.truth_map import truth_tracking_map  # noqa: E402
 
 
 def main() -> None:
@@ -64,7 +45,7 @@ def main() -> None:
     if not (scene / "truth" / "intrinsics.json").exists():
         generate_scene(scene, SynthConfig(n_frames=args.frames, video_width=args.width, video_height=args.height,
                                           rgbd=False, video_frames=False))
-    tmap, truth = build_map(scene)
+    tmap, truth = truth_tracking_map(scene)
     src = open_frames(scene / "video.mp4")
     Kv = truth.K_video
 
@@ -78,26 +59,28 @@ def main() -> None:
     from occlusar.view.raycast import MeshCaster
 
     mesh = trimesh.load(truth.scene_ply, force="mesh")
-    best: dict = {}
-    for _ in range(args.repeat):
-        for name in args.variants.split(","):
-            cfg = TrackerConfig(lift=name != "no-lift",
-                                klt_max_side=int(name[3:]) if name.startswith("klt") else 0,
-                                klt_win=int(name[3:]) if name.startswith("win") else TrackerConfig.klt_win,
-                                refresh_every=int(name[7:]) if name.startswith("refresh") else
-                                TrackerConfig.refresh_every)
-            tracker = Tracker(tmap, Camera.from_K(Kv, src.width, src.height), cfg,
-                              mesh=(lambda: MeshCaster.from_trimesh(mesh)) if cfg.lift else None)
-            _ = tracker.matcher  # build the descriptor index outside the timed loop (done once per map)
-            poses, t_track = [], 0.0
-            t0 = time.perf_counter()
-            for _, _, rgb in src.frames():
-                t1 = time.perf_counter()
-                poses.append(tracker.process(rgb))
-                t_track += time.perf_counter() - t1
-            t_all = time.perf_counter() - t0
-            if name not in best or t_track < best[name][2]:
-                best[name] = (poses, t_all, t_track, dict(tracker.seconds), tracker.n_promoted)
+
+    def run(name: str) -> dict:
+        cfg = TrackerConfig(lift=name != "no-lift",
+                            klt_max_side=int(name[3:]) if name.startswith("klt") else 0,
+                            klt_win=int(name[3:]) if name.startswith("win") else TrackerConfig.klt_win,
+                            refresh_every=int(name[7:]) if name.startswith("refresh") else
+                            TrackerConfig.refresh_every)
+        tracker = Tracker(tmap, Camera.from_K(Kv, src.width, src.height), cfg,
+                          mesh=(lambda: MeshCaster.from_trimesh(mesh)) if cfg.lift else None)
+        _ = tracker.matcher  # build the descriptor index outside the timed loop (done once per map)
+        poses, t_track = [], 0.0
+        t0 = time.perf_counter()
+        for _, _, rgb in src.frames():
+            t1 = time.perf_counter()
+            poses.append(tracker.process(rgb))
+            t_track += time.perf_counter() - t1
+        return {"track_s": t_track, "run": (poses, time.perf_counter() - t0, t_track, dict(tracker.seconds),
+                                            tracker.n_promoted)}
+
+    best = {name: r["run"] for name, r in median_interleaved(
+        {name: (lambda name=name: run(name)) for name in args.variants.split(",")}, args.repeat,
+        key="track_s").items()}
     print(f"video {src.width}x{src.height}, {n_dec} frames; map {len(tmap.image_names)} photos, {tmap.n_points} points")
     print(f"decode only        {n_dec / t_dec:7.1f} fps ({1000 * t_dec / n_dec:.1f} ms/frame)")
     for name, (poses, t_all, t_track, sec, promoted) in best.items():

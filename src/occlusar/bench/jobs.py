@@ -28,13 +28,15 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_json
+from ..composite.config import CompositeConfig
 from ..errors import InputError
 from ..poses_io import read_tum
 from ..sfm.colmap_adapter import bare_sfm
 from ..sfm.evaluate import read_middlebury_par
-from ..video_io import IMAGE_SUFFIXES, VideoWriter, open_frames
+from ..video_io import IMAGE_SUFFIXES
 from ..workspace import Workspace
 from . import evaluate as ev
+from .harness import decode_encode
 from .gates import check_gates, describe_failures, validate_gates
 from .micmac import centre_agreement, read_micmac_centres
 from .runner import StepOutcome, run_cli, timed_call
@@ -241,18 +243,6 @@ def _mesh_path(ws: Path | None) -> Path | None:
     return p if p.exists() else None
 
 
-def _decode_encode_s(video: Path, out: Path) -> float:
-    """Seconds to decode `video` and encode it again (the floor any video-in/video-out tool pays)."""
-    src = open_frames(video)
-    t0 = time.perf_counter()
-    with VideoWriter(out, src.fps, src.width, src.height) as w:
-        for _, _, rgb in src.frames():
-            w.write(rgb)
-    dt = time.perf_counter() - t0
-    out.unlink(missing_ok=True)
-    return dt
-
-
 # ---- synthetic ----------------------------------------------------------------------------------
 
 def _synth_config(opts: dict):
@@ -392,7 +382,9 @@ def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None)
         occ[name] = run.score(name, ev.occlusion_scores, masks, truth.masks_dir)
         if "composite_fps" not in run.result.get("speed", {}) and name != "composite_no_occlusion" and out.wall_s > 0:
             n = truth.video_world_from_cam.shape[0]
-            dec = _decode_encode_s(scene_dir / "video.mp4", run.root / "decode_encode.mp4")
+            dec = decode_encode(scene_dir / "video.mp4", run.root / "decode_encode.mp4",
+                                CompositeConfig.encoder_preset)["wall_s"]
+            (run.root / "decode_encode.mp4").unlink(missing_ok=True)
             run.result.setdefault("speed", {}).update(
                 composite_fps=round(n / out.wall_s, 2), composite_timed=name, decode_encode_s=round(dec, 2),
                 composite_over_decode_encode=round(out.wall_s / dec, 2) if dec > 0 else None)

@@ -1,8 +1,7 @@
 """Run one `occlusar` CLI command as a subprocess: exit code, wall time, peak memory, log file.
 
-Peak memory is the child's own high-water resident set size (VmHWM in /proc/PID/status, polled every
-0.1 s while it runs). Not getrusage: on Linux a forked child inherits the parent's high-water mark
-(it survives exec), so the children's ru_maxrss would report the benchmark process's own size.
+Peak memory is the harness's one measure (occlusar.bench.harness.MemoryWatch): the larger of the
+command's own high-water mark and the summed resident set of it and its workers, polled every 0.1 s.
 """
 
 from __future__ import annotations
@@ -16,6 +15,8 @@ import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from .harness import MemoryWatch
 
 log = logging.getLogger(__name__)
 
@@ -55,21 +56,6 @@ def _last_error_line(log_path: Path, rc: int | None = None) -> str:
     return f"exit code {rc}" + (f" after: {own[-1][:240]}" if own else "")
 
 
-def _watch_hwm(pid: int, peak: list) -> None:
-    """Poll VmHWM (MiB) of process `pid` into peak[0] until the process is gone."""
-    status = Path(f"/proc/{pid}/status")
-    while True:
-        try:
-            text = status.read_text()
-        except OSError:
-            return
-        hwm = [ln for ln in text.splitlines() if ln.startswith("VmHWM:")]
-        if not hwm:  # a zombie: it has exited
-            return
-        peak[0] = max(peak[0], int(hwm[0].split()[1]) / 1024.0)
-        time.sleep(0.1)
-
-
 def run_cli(args: list[str], log_path: Path, timeout_s: float = 3600.0, env: dict | None = None) -> StepOutcome:
     """Run `occlusar ARGS...` with stdout+stderr to `log_path`; never raises for a failing command."""
     cmd = [sys.executable, "-m", "occlusar", *map(str, args)]
@@ -82,17 +68,14 @@ def run_cli(args: list[str], log_path: Path, timeout_s: float = 3600.0, env: dic
         p = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=full_env)
         timer = threading.Timer(timeout_s, p.kill)
         timer.start()
-        peak = [0.0]
-        watcher = threading.Thread(target=_watch_hwm, args=(p.pid, peak), daemon=True)
-        watcher.start()
         try:
-            p.wait()
+            with MemoryWatch(p.pid) as mem:
+                p.wait()
         finally:
             timer.cancel()
-        watcher.join(1.0)
     wall = time.perf_counter() - t0
     out = StepOutcome("ok" if p.returncode == 0 else "failed", p.returncode, round(wall, 2),
-                      round(peak[0], 1), str(log_path), cmd=" ".join(["occlusar", *map(str, args)]))
+                      round(mem.peak_mb, 1), str(log_path), cmd=" ".join(["occlusar", *map(str, args)]))
     if p.returncode != 0:
         out.error = ("timed out" if wall >= timeout_s else _last_error_line(log_path, p.returncode)) or f"exit code {p.returncode}"
         log.warning("step failed: %s -> %s", out.cmd, out.error)
