@@ -12,7 +12,7 @@ from tests.faults.conftest import run_cli
 
 @pytest.mark.slow
 def test_video_only_reconstruct_then_track(tmp_path):
-    from occlusar.metrics import pose_errors
+    from occlusar.geometry import rotation_error_deg
     from occlusar.poses_io import read_tum
     from occlusar.synth import SynthConfig, generate_scene, read_truth
     from occlusar.synth.handheld import video_only_config
@@ -37,8 +37,13 @@ def test_video_only_reconstruct_then_track(tmp_path):
     _, est = read_tum(poses)
     truth = read_truth(scene)
     assert len(est) == 40 and all(np.all(np.isfinite(T)) for T in est)  # every frame posed
-    err = pose_errors({i: T for i, T in enumerate(est)}, dict(enumerate(truth.video_world_from_cam)))
-    assert err["median_rotation_error_deg"] < 0.6  # 0.36 at this 240x320 size; 0.05 at 480x640 (docs)
+    # orientations aligned (along a video path a similarity of the centres fixes the rotation loosely, and its
+    # error enters every frame: 0.36 and 0.63 deg in two runs here); 0.10 deg at this 240x320 size, 0.02 at 480x640
+    true_R = [T[:3, :3] for T in truth.video_world_from_cam]
+    U, _, Vt = np.linalg.svd(sum(t @ T[:3, :3].T for t, T in zip(true_R, est)))
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    errs = [rotation_error_deg(R @ T[:3, :3], t) for T, t in zip(est, true_R)]
+    assert np.median(errs) < 0.3 and max(errs) < 1.0
 
     # composite of the same video, its workspace found under ./occlusar_ws by the video: the same poses
     (tmp_path / "occlusar_ws").mkdir()
