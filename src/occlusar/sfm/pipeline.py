@@ -26,7 +26,9 @@ from .video_frames import run_keyframes
 
 log = logging.getLogger(__name__)
 
-STAGES = ("keyframes", "image_import", "camera_init", "features", "matching", "verification", "mapping", "alignment")
+STAGES = ("image_import", "camera_init", "features", "matching", "verification", "mapping", "alignment")
+VIDEO_STAGES = ("keyframes",) + STAGES
+"""A video's SfM stages: its keyframes first (sfm/video_frames.py), then the photos' stages on them."""
 
 
 @dataclass(frozen=True)
