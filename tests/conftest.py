@@ -16,6 +16,15 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
 
 
 @pytest.fixture(scope="session")
+def cli():
+    """`occlusar ARGS` for a test: cli(*args) -> exit code (in this process); cli.process(*args) ->
+    CompletedProcess (a child process, its stdout and stderr). One runner for every test (tests/cli_runner.py)."""
+    from tests.cli_runner import Cli
+
+    return Cli()
+
+
+@pytest.fixture(scope="session")
 def shared_datasets() -> Path:
     if not SHARED.is_dir():
         pytest.skip("../shared/datasets not present")

@@ -12,9 +12,9 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from occlusar.cli import main
 from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.mesh.stage import write_mesh
+from tests.cli_runner import run_cli  # noqa: F401 - the export tests take it from here
 from occlusar.poses_io import write_tum
 from occlusar.view.offscreen import Renderer
 from occlusar.video_io import VideoWriter
@@ -30,13 +30,6 @@ def cams_from_world():
     """(N, 4, 4) cam_from_world of an orbit around the pillar, looking slightly down."""
     return [cam_from_world_looking_at([2.4 * np.sin(a), -2.4 * np.cos(a), 1.1 + 0.2 * a], [0.1, 0.0, 0.35])
             for a in np.linspace(-0.6, 0.5, N)]
-
-
-def run_cli(*args) -> int:
-    with pytest.raises(SystemExit) as e:
-        main([str(a) for a in args])
-        raise SystemExit(0)
-    return e.value.code
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ import cv2
 import numpy as np
 import pytest
 
-from occlusar.cli import main
 from occlusar.geometry import cam_from_world_looking_at, invert, project
 from occlusar.composite.placement import PlacementRequest, resolve_placements
 from occlusar.poses_io import write_tum
@@ -15,6 +14,7 @@ from occlusar.render.placement import AtPixel
 from occlusar.render.virtual import Placement
 from occlusar.sfm.model import CameraModel, ImageModel, SparseModel
 from occlusar.video_io import VideoWriter, open_frames
+from tests.cli_runner import run_cli
 from occlusar.workspace import Workspace
 
 W, H, N = 192, 128, 3
@@ -57,13 +57,6 @@ def scene(tmp_path_factory, box, floor_and_pillar):
     return d, ws, cfw_photo, uv
 
 
-def run(*args) -> int:
-    with pytest.raises(SystemExit) as e:
-        main(list(args))
-        raise SystemExit(0)
-    return e.value.code
-
-
 def test_at_pixel_stands_the_object_on_the_floor(scene):
     d, ws, _, uv = scene
     req = PlacementRequest(at=AtPixel(PHOTO, tuple(uv)))
@@ -83,7 +76,7 @@ def test_no_w_no_o_uses_the_one_workspace_and_writes_beside_the_video(scene, mon
     out = d / "video_occlusar.mp4"
     args = ["composite", "video.mp4", "--virtual", "stove.obj", "--poses-in", "poses.txt",
             "--intrinsics", "intr.json", "--at", f"{PHOTO}:{uv[0]},{uv[1]}"]
-    assert run(*args) == 0, capsys.readouterr().err
+    assert run_cli(*args) == 0, capsys.readouterr().err
     assert str(out) in capsys.readouterr().out  # the path is printed
     assert open_frames(out).count == N
     # an existing file that this command did not write is never replaced without --overwrite
@@ -92,11 +85,11 @@ def test_no_w_no_o_uses_the_one_workspace_and_writes_beside_the_video(scene, mon
     theirs.write_bytes((d / "video.mp4").read_bytes())
     before = theirs.read_bytes()
     args[1] = "clip.mp4"
-    assert run(*args) != 0
+    assert run_cli(*args) != 0
     err = capsys.readouterr().err
     assert "clip_occlusar.mp4" in err and "--overwrite" in err and err.count("\n") == 1, err
     assert theirs.read_bytes() == before
-    assert run(*args, "--overwrite") == 0
+    assert run_cli(*args, "--overwrite") == 0
     assert theirs.read_bytes() != before and open_frames(theirs).count == N
 
 
@@ -104,14 +97,14 @@ def test_no_w_with_none_or_several_workspaces_asks_for_one(scene, tmp_path, monk
     d, *_ = scene
     monkeypatch.chdir(tmp_path)
     args = ["composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "--poses-in", str(d / "poses.txt")]
-    assert run(*args) != 0
+    assert run_cli(*args) != 0
     err = capsys.readouterr().err
     assert "no workspace under" in err and "-w" in err and err.count("\n") == 1
     for name in ("kitchen", "garden"):
         (tmp_path / "occlusar_ws" / name).mkdir(parents=True)
         (tmp_path / "occlusar_ws" / name / "manifest.json").write_text("{}")
     (tmp_path / "occlusar_ws" / "not_a_workspace").mkdir()
-    assert run(*args) != 0
+    assert run_cli(*args) != 0
     err = capsys.readouterr().err
     assert "2 workspaces" in err and "garden, kitchen" in err and "-w" in err and err.count("\n") == 1
 
@@ -121,7 +114,7 @@ def test_no_w_with_none_or_several_workspaces_asks_for_one(scene, tmp_path, monk
                                        (f"{PHOTO}:96,2", "hits no surface")])
 def test_at_bad_inputs_are_one_line_naming_photo_and_pixel(scene, tmp_path, capsys, at, expect):
     d, ws, _, _ = scene
-    code = run("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
+    code = run_cli("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
                "--poses-in", str(d / "poses.txt"), "--at", at, "--preview", str(tmp_path / "p.png"))
     err = capsys.readouterr().err
     assert code == 2 and expect in err and err.count("\n") == 1, err
@@ -132,7 +125,7 @@ def test_at_bad_inputs_are_one_line_naming_photo_and_pixel(scene, tmp_path, caps
 def test_preview_over_the_at_photo_shows_the_object_standing_there(scene, tmp_path, capsys):
     d, ws, cfw_photo, uv = scene
     png = tmp_path / "preview.png"
-    code = run("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
+    code = run_cli("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
                "--at", f"{PHOTO}:{uv[0]},{uv[1]}", "--preview", str(png))
     assert code == 0, capsys.readouterr().err
     img = cv2.imread(str(png))[..., ::-1]
@@ -147,7 +140,7 @@ def test_preview_over_the_at_photo_shows_the_object_standing_there(scene, tmp_pa
 def test_preview_without_an_at_photo_is_the_first_video_frame(scene, tmp_path, capsys):
     d, ws, _, _ = scene
     png = tmp_path / "first.png"
-    code = run("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
+    code = run_cli("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
                "--poses-in", str(d / "poses.txt"), "--intrinsics", str(d / "intr.json"),
                "--at", "-0.6,0.3,0", "--preview", str(png))  # in view of frame 0, clear of the pillar
     assert code == 0, capsys.readouterr().err

@@ -6,21 +6,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from occlusar.cli import main
 from occlusar.poses_io import write_tum
 from occlusar.workspace import Workspace
+from tests.cli_runner import run_cli
 
 W, H, N = 64, 48, 3
 FX, FY, CX, CY = 60.0, 60.0, 31.3, 23.7  # OpenCV's pixel convention (TUM): top-left pixel centre at (0, 0)
 Z, HX, HY = 2.0, 0.4, 0.3  # a quad facing the camera at depth Z, half-sizes HX x HY
-
-
-def _run(argv):
-    try:
-        main([str(a) for a in argv])
-    except SystemExit as e:
-        return e.code
-    return 0
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +54,7 @@ def _args(root, out, *extra, seq="seq"):
 def test_virtual_layer_sits_on_the_opencv_pixel_grid_of_the_sequence(rgbd, tmp_path):
     """The quad's mask is centred where the sequence's (OpenCV-convention) K projects it: a renderer
     fed that K unconverted (COLMAP's convention) would draw it half a pixel up and left."""
-    assert _run(_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m")) == 0
+    assert run_cli(*_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m")) == 0
     mask = cv2.imread(str(tmp_path / "m" / "000000.png"), cv2.IMREAD_UNCHANGED) > 0
     # OpenCV convention: pixel (x, y) is centred at (x, y). The quad projects onto cx +- fx*HX/Z,
     # cy +- fy*HY/Z, edges 0.3 px from the nearest pixel centres, so the mask is exactly the pixels
@@ -83,10 +75,10 @@ QUAD_PX = 24 * 18
 
 
 def test_occlusion_by_the_sensor_and_no_occlusion_and_compare(rgbd, tmp_path):
-    assert _run(_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m", "--compare", tmp_path / "c.mp4",
+    assert run_cli(*_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m", "--compare", tmp_path / "c.mp4",
                       seq="near")) == 0
     assert all(m.sum() == 0 for m in _masks(tmp_path / "m"))  # the wall at 1.5 m hides the quad at 2 m
-    assert _run(_args(rgbd, tmp_path / "p.mp4", "--masks", tmp_path / "m0", "--no-occlusion", seq="near")) == 0
+    assert run_cli(*_args(rgbd, tmp_path / "p.mp4", "--masks", tmp_path / "m0", "--no-occlusion", seq="near")) == 0
     assert all(m.sum() == QUAD_PX for m in _masks(tmp_path / "m0"))
     from occlusar.video_io import open_frames
 
@@ -102,18 +94,18 @@ def test_poses_in_replaces_the_trajectory(rgbd, tmp_path):
     shifted = np.eye(4)
     shifted[0, 3] = 0.5  # camera 0.5 m to the right: the quad moves fx * 0.5 / Z = 15 px left
     write_tum(tmp_path / "p.txt", np.arange(N) / 30, [shifted] * N)
-    assert _run(_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m", "--poses-in", tmp_path / "p.txt")) == 0
+    assert run_cli(*_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m", "--poses-in", tmp_path / "p.txt")) == 0
     xs = np.nonzero(_masks(tmp_path / "m")[0].any(0))[0]
     assert (xs[0], xs[-1]) == (20 - 15, 43 - 15)
 
 
 def test_a_mesh_fills_the_sensor_holes_and_is_decimated(rgbd, tmp_path):
-    assert _run(_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m", seq="holes")) == 0
+    assert run_cli(*_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m", seq="holes")) == 0
     assert all(m.sum() == QUAD_PX for m in _masks(tmp_path / "m"))  # holes, no fused mesh: nothing hides it
     wall = trimesh.creation.icosphere(subdivisions=4, radius=0.01)  # 5120 faces, flattened into a wall at 1.5 m
     wall.vertices = wall.vertices * [300, 300, 1] + [0, 0, 1.5]
     wall.export(tmp_path / "wall.ply")
-    assert _run(_args(rgbd, tmp_path / "o2.mp4", "--masks", tmp_path / "m2", "--mesh", tmp_path / "wall.ply",
+    assert run_cli(*_args(rgbd, tmp_path / "o2.mp4", "--masks", tmp_path / "m2", "--mesh", tmp_path / "wall.ply",
                       "--occluder-faces", "500", seq="holes")) == 0
     assert all(m.sum() == 0 for m in _masks(tmp_path / "m2"))
     cached = Workspace(rgbd / "ws").occluder_path(tmp_path / "wall.ply", 500)
@@ -123,8 +115,8 @@ def test_a_mesh_fills_the_sensor_holes_and_is_decimated(rgbd, tmp_path):
 def test_preset_and_fps_reach_the_video(rgbd, tmp_path):
     from occlusar.video_io import open_frames
 
-    assert _run(_args(rgbd, tmp_path / "fast.mp4", "--preset", "ultrafast", "--fps", "12")) == 0
-    assert _run(_args(rgbd, tmp_path / "default.mp4")) == 0
+    assert run_cli(*_args(rgbd, tmp_path / "fast.mp4", "--preset", "ultrafast", "--fps", "12")) == 0
+    assert run_cli(*_args(rgbd, tmp_path / "default.mp4")) == 0
     assert abs(open_frames(tmp_path / "fast.mp4").fps - 12) < 1e-6 and abs(open_frames(tmp_path / "default.mp4").fps - 30) < 0.1
     # libx264 writes its settings into the stream: ultrafast turns CABAC off, superfast keeps it
     assert b"cabac=0" in (tmp_path / "fast.mp4").read_bytes() and b"cabac=1" in (tmp_path / "default.mp4").read_bytes()
@@ -132,7 +124,7 @@ def test_preset_and_fps_reach_the_video(rgbd, tmp_path):
 
 @pytest.mark.parametrize("flag", [["--intrinsics", "60,60,32,24"], ["--estimate-focal"]])
 def test_options_it_cannot_honour_are_refused_with_one_line(rgbd, tmp_path, capsys, flag):
-    assert _run(_args(rgbd, tmp_path / "o.mp4", *flag)) == 2
+    assert run_cli(*_args(rgbd, tmp_path / "o.mp4", *flag)) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and flag[0] in err and "Traceback" not in err
     assert not (tmp_path / "o.mp4").exists()
@@ -140,7 +132,7 @@ def test_options_it_cannot_honour_are_refused_with_one_line(rgbd, tmp_path, caps
 
 def test_no_pose_for_any_frame_is_a_stage_failure(rgbd, tmp_path, capsys):
     (tmp_path / "p.txt").write_text("".join(f"{i / 30 + 100:.6f} 0 0 0 0 0 0 1\n" for i in range(N)))  # other times
-    assert _run(_args(rgbd, tmp_path / "o.mp4", "--poses-in", tmp_path / "p.txt")) == 3
+    assert run_cli(*_args(rgbd, tmp_path / "o.mp4", "--poses-in", tmp_path / "p.txt")) == 3
     errors = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1 and "0/3 frames" in errors[0]
     assert not (tmp_path / "o.mp4").exists()

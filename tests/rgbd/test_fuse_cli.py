@@ -4,18 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from occlusar.cli import main
 from occlusar.geometry import invert
 from occlusar.poses_io import read_tum
 from occlusar.metrics import ate_by_time
-
-
-def _run(argv):
-    try:
-        main(argv)
-    except SystemExit as e:
-        return e.code
-    return 0
+from tests.cli_runner import run_cli
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +23,7 @@ def synth(tmp_path_factory):
 @pytest.mark.slow
 def test_fuse_tracks_fuses_and_composites_a_noisy_synthetic_sequence(synth, tmp_path, capsys):
     ws = tmp_path / "ws"
-    assert _run(["fuse", str(synth / "rgbd"), "-w", str(ws)]) == 0
+    assert run_cli(*["fuse", str(synth / "rgbd"), "-w", str(ws)]) == 0
     out = capsys.readouterr().out
     assert "40 tracked of 40" in out
     te, Pe = read_tum(ws / "trajectory.txt")
@@ -43,7 +35,7 @@ def test_fuse_tracks_fuses_and_composites_a_noisy_synthetic_sequence(synth, tmp_
     assert (ws / "mesh" / "scene.ply").stat().st_size > 10_000 and (ws / "mesh" / "scene.obj").exists()
 
     # rerun: skipped from the manifest
-    assert _run(["fuse", str(synth / "rgbd"), "-w", str(ws)]) == 0
+    assert run_cli(*["fuse", str(synth / "rgbd"), "-w", str(ws)]) == 0
     assert "up to date" in capsys.readouterr().out
 
     # depth-based composite: virtual objects (truth frame) placed in the fused frame via frame 0's true pose
@@ -70,9 +62,9 @@ def test_fuse_tracks_fuses_and_composites_a_noisy_synthetic_sequence(synth, tmp_
 def test_fuse_bad_input_is_one_line(tmp_path, capsys):
     (tmp_path / "rgbd").mkdir()
     (tmp_path / "rgbd" / "rgb.txt").write_text("0.0 rgb/a.png\n")
-    code = _run(["fuse", str(tmp_path / "rgbd"), "-w", str(tmp_path / "ws")])
+    code = run_cli(*["fuse", str(tmp_path / "rgbd"), "-w", str(tmp_path / "ws")])
     err = capsys.readouterr().err
     assert code == 2
     assert "depth.txt is missing" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
-    code = _run(["fuse", str(tmp_path / "rgbd"), "-w", str(tmp_path / "ws"), "--intrinsics", "1,2"])
+    code = run_cli(*["fuse", str(tmp_path / "rgbd"), "-w", str(tmp_path / "ws"), "--intrinsics", "1,2"])
     assert code == 2 and "fx,fy,cx,cy" in capsys.readouterr().err

@@ -7,10 +7,11 @@ import sys
 import numpy as np
 from PIL import Image
 
+from tests.cli_runner import run_cli_process
+
 
 def _run(*args, cwd=None):
-    p = subprocess.run([sys.executable, "-m", "occlusar", "reconstruct", *map(str, args)], capture_output=True,
-                       text=True, cwd=cwd, timeout=120)
+    p = run_cli_process("reconstruct", *args, cwd=cwd)
     return p.returncode, p.stdout, p.stderr
 
 
