@@ -69,7 +69,7 @@ def test_bad_video_is_one_line_and_leaves_no_workspace(case, tmp_path, monkeypat
     video = make(tmp_path, np.random.default_rng(0))
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as ex:
-        main(["-q", "reconstruct", str(video)])
+        main(["-q", "reconstruct", str(video), "--until", "sfm"])  # no dense worker pool in the test process
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert ex.value.code == 2 and len(err) == 1 and err[0].startswith("error: "), err
     assert all(p in err[0] for p in phrases), err
