@@ -223,7 +223,8 @@ class Executor:
             except ImportError as e:  # pragma: no cover - an optional dependency
                 raise InputError("--executor dask needs the 'distributed' package (pip install distributed)") from e
             if not log.isEnabledFor(logging.DEBUG):  # its connection errors reach the user as our one line
-                logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
+                for name in ("distributed", "distributed.client", "distributed.batched"):
+                    logging.getLogger(name).setLevel(logging.CRITICAL)
             try:
                 self._client = Client(self.cfg.scheduler, timeout=30)
             except (OSError, TimeoutError) as e:
