@@ -74,9 +74,12 @@ def test_text_format():
     cam = parse_intrinsics("500,500,320,240,-0.1,0.01,0,0", OPENCV)
     assert cam.params() == (500, 500, 320.5, 240.5) and cam.dist == (-0.1, 0.01, 0, 0)
     assert parse_intrinsics("500,500,320,240,-0.1", COLMAP).dist == (-0.1, 0, 0, 0)
-    for bad in ("1,2,3", "a,b,c,d", "0,500,320,240", "500,500,320,240,1,2,3", "nan,1,1,1", "x.json"):
-        with pytest.raises(InputError, match="--intrinsics"):
-            parse_intrinsics(bad, COLMAP)
+
+
+@pytest.mark.parametrize("bad", ["1,2,3", "a,b,c,d", "0,500,320,240", "500,500,320,240,1,2,3", "nan,1,1,1", "x.json"])
+def test_text_format_rejects(bad):
+    with pytest.raises(InputError, match="--intrinsics"):
+        parse_intrinsics(bad, COLMAP)
 
 
 def test_json_formats(tmp_path):

@@ -13,21 +13,25 @@ from occlusar.bench.runner import run_cli
 from occlusar.errors import InputError
 
 
-def test_read_jobs_rejects_bad_files(tmp_path):
+@pytest.mark.parametrize("text", [
+    "jobs: [", "jobs: []", "jobs:\n  - {name: a}\n", "jobs:\n  - {name: a, kind: photos}\n  - {name: a, kind: rgbd}\n",
+    "jobs:\n  - {name: a, kind: nope}\n", "jobs:\n  - {name: a, kind: rgbd, colour: red}\n",
+    # steps are checked against the kind: unknown, or one the kind cannot run
+    "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, trakc]}\n",
+    "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, track]}\n",
+    "jobs:\n  - {name: a, kind: rgbd, steps: [composite]}\n",
+    # gates: unknown name, non-numeric limit, wrong type
+    "jobs:\n  - {name: a, kind: rgbd, gates: {min_iuo: 0.9}}\n",
+    "jobs:\n  - {name: a, kind: rgbd, gates: {max_ate_cm: low}}\n",
+    "jobs:\n  - {name: a, kind: rgbd, gates: [max_ate_cm]}\n"])
+def test_read_jobs_rejects_bad_files(tmp_path, text):
     bad = tmp_path / "bad.yaml"
-    for text in ("jobs: [", "jobs: []", "jobs:\n  - {name: a}\n", "jobs:\n  - {name: a, kind: photos}\n  - {name: a, kind: rgbd}\n",
-                 "jobs:\n  - {name: a, kind: nope}\n", "jobs:\n  - {name: a, kind: rgbd, colour: red}\n",
-                 # steps are checked against the kind: unknown, or one the kind cannot run
-                 "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, trakc]}\n",
-                 "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, track]}\n",
-                 "jobs:\n  - {name: a, kind: rgbd, steps: [composite]}\n",
-                 # gates: unknown name, non-numeric limit, wrong type
-                 "jobs:\n  - {name: a, kind: rgbd, gates: {min_iuo: 0.9}}\n",
-                 "jobs:\n  - {name: a, kind: rgbd, gates: {max_ate_cm: low}}\n",
-                 "jobs:\n  - {name: a, kind: rgbd, gates: [max_ate_cm]}\n"):
-        bad.write_text(text)
-        with pytest.raises(InputError):
-            read_jobs(bad)
+    bad.write_text(text)
+    with pytest.raises(InputError):
+        read_jobs(bad)
+
+
+def test_read_jobs_rejects_a_missing_file(tmp_path):
     with pytest.raises(InputError):
         read_jobs(tmp_path / "missing.yaml")
 

@@ -104,12 +104,12 @@ def test_yaw_turns_about_up_through_the_anchor():
     assert np.degrees(np.arctan2(x[1], x[0])) == pytest.approx(30.0)
 
 
-def test_rotation_z_to_any_up():
-    for up in ([0, 0, 1], [0, 0, -1], [1, 0, 0], [0.3, -0.4, 0.8]):
-        R = rotation_z_to(up)
-        np.testing.assert_allclose(R @ [0, 0, 1], np.asarray(up) / np.linalg.norm(up), atol=1e-12)
-        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
-        assert np.linalg.det(R) == pytest.approx(1.0)
+@pytest.mark.parametrize("up", [[0, 0, 1], [0, 0, -1], [1, 0, 0], [0.3, -0.4, 0.8]], ids=str)
+def test_rotation_z_to_any_up(up):
+    R = rotation_z_to(up)
+    np.testing.assert_allclose(R @ [0, 0, 1], np.asarray(up) / np.linalg.norm(up), atol=1e-12)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
 
 
 def test_options_compose_between_conventions_and_standing():
@@ -126,9 +126,12 @@ def test_parse_at():
     assert parse_at("sub/dir:x.jpg: 12 , 7") == AtPixel("sub/dir:x.jpg", (12.0, 7.0))
     assert parse_at("0.1,-2,3e-1") == AtPoint((0.1, -2.0, 0.3))
     assert str(parse_at("a.jpg:1.5,2")) == "a.jpg:1.5,2"
-    for bad in ("photo.jpg", "photo.jpg:1", "1,2", "1,2,x", ":1,2"):
-        with pytest.raises(InputError, match="--at"):
-            parse_at(bad)
+
+
+@pytest.mark.parametrize("bad", ["photo.jpg", "photo.jpg:1", "1,2", "1,2,x", ":1,2"])
+def test_parse_at_rejects(bad):
+    with pytest.raises(InputError, match="--at"):
+        parse_at(bad)
 
 
 def test_pixel_in_image():
