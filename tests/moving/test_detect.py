@@ -92,3 +92,15 @@ def test_cleanup_drops_thin_lines_and_fills_holes():
     m[90, :] = True  # a one-pixel line (a seam)
     out = cleanup(m, DetectConfig())
     assert out[40:50, 30:40].all() and not out[90].any() and out[25:75, 25:55].all()
+
+
+def test_small_blobs_inside_the_region_go_and_those_entering_it_stay():
+    import dataclasses
+
+    m = np.zeros((100, 100), bool)
+    m[40:52, 40:52] = True  # 144 px inside: a missed thin object
+    m[70:100, 0:10] = True  # 300 px entering from the border
+    cfg = dataclasses.replace(DetectConfig(), min_interior_px=400)
+    out = cleanup(m, cfg)
+    assert not out[40:52, 40:52].any() and out[75:100, 0:8].all()
+    assert cleanup(m, DetectConfig())[42:50, 42:50].all()

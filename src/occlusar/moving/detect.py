@@ -46,6 +46,10 @@ class DetectConfig:
     """Evidence is pooled over a (2p+1)^2 window (majority), before the hysteresis."""
     min_area: float = 0.004
     """Foreground blobs smaller than this share of the region are dropped."""
+    min_interior_px: int = 0
+    """Blobs that do not touch the region's border (a thing entering it does) must have this many pixels:
+    a small blob inside is more often a part of the scene the reconstruction missed (a thin object) than a
+    thing that moved (set by the caller from the frame's size)."""
     open_px: int = 2
     """Morphological opening radius: removes lines thinner than 2r+1 (seams, silhouettes off by a pixel)."""
     carry_px: int = 6
@@ -200,7 +204,8 @@ def hysteresis(strong: np.ndarray, weak: np.ndarray, carried: np.ndarray | None 
 
 
 def cleanup(mask: np.ndarray, cfg: DetectConfig) -> np.ndarray:
-    """(h, w) bool: `mask` opened (thin lines go), closed, its holes filled, blobs below `min_area` dropped."""
+    """(h, w) bool: `mask` opened (thin lines go), closed, its holes filled, blobs below `min_area` (inside the
+    region: below `min_interior_px`) dropped."""
     import cv2
 
     m = mask.astype(np.uint8)
@@ -212,6 +217,10 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig) -> np.ndarray:
     min_px = cfg.min_area * m.size
     keep = np.zeros(n, bool)
     keep[1:] = st[1:, cv2.CC_STAT_AREA] >= min_px
+    if cfg.min_interior_px > 0:
+        x, y, w, h = (st[1:, k] for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+        border = (x == 0) | (y == 0) | (x + w == m.shape[1]) | (y + h == m.shape[0])
+        keep[1:] &= border | (st[1:, cv2.CC_STAT_AREA] >= cfg.min_interior_px)
     m = keep[labels].astype(np.uint8)
     # fill holes: background not connected to the region's border
     inv = 1 - m

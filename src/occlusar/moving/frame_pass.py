@@ -9,6 +9,7 @@ rule (`moving.depth`); where it is nearer than the virtual surface the composite
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -33,14 +34,21 @@ class MovingConfig:
     """...and by this share of its height below it (in the image), where a thing in front stands."""
     scale: int = 2
     """The comparison runs on every `scale`-th pixel (blobs are large); the matte comes back at full size."""
+    merge_waste: float = 1.0
+    """Regions are drawn as one when their union is at most this many times their summed areas: the plate's
+    render costs per triangle drawn much more than per pixel."""
     snap_radius_720: float = 6.0
     """Guided-filter radius (pixels of a 720-line frame) snapping the matte's edges to the frame's."""
     snap_eps: float = 1e-3
+    min_interior_frac: float = 0.005
+    """A blob inside its region (not entering it) must cover this share of the frame (`DetectConfig`)."""
     detect: DetectConfig = field(default_factory=DetectConfig)
 
 
-def _merge(rects: list[Rect]) -> list[Rect]:
-    """Overlapping rectangles merged into their unions until none overlap."""
+def _merge(rects: list[Rect], waste: float = 1.0) -> list[Rect]:
+    """Rectangles merged into their unions until none overlap and no union of two is at most `waste` times
+    their summed areas."""
+    area = lambda r: (r[2] - r[0]) * (r[3] - r[1])  # noqa: E731
     rects = list(rects)
     merged = True
     while merged:
@@ -48,8 +56,10 @@ def _merge(rects: list[Rect]) -> list[Rect]:
         for i in range(len(rects)):
             for j in range(i + 1, len(rects)):
                 a, b = rects[i], rects[j]
-                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
-                    rects[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                u = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                overlap = a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+                if overlap or area(u) <= waste * (area(a) + area(b)):
+                    rects[i] = u
                     del rects[j]
                     merged = True
                     break
@@ -69,7 +79,7 @@ def detection_regions(rects: list[Rect | None], width: int, height: int, cfg: Mo
         below = int(cfg.below_frac * (y1 - y0))
         out.append((max(x0 - m, 0), max(y0 - m, 0), min(x1 + m, width), min(y1 + m + below, height)))
     q = max(1, cfg.scale)  # corners on the working scale's grid
-    out = [(x0 // q * q, y0 // q * q, x1 // q * q, y1 // q * q) for x0, y0, x1, y1 in _merge(out)]
+    out = [(x0 // q * q, y0 // q * q, x1 // q * q, y1 // q * q) for x0, y0, x1, y1 in _merge(out, cfg.merge_waste)]
     return [r for r in out if r[2] - r[0] >= 4 * q and r[3] - r[1] >= 4 * q]
 
 
@@ -124,7 +134,8 @@ class MovingOccluders:
         self.width, self.height = int(frame_size[0]), int(frame_size[1])
         self.up = np.asarray(up, float)
         self.plate = PlateRenderer(renderer, mesh, occ.K, occ.width, occ.height, occ.znear, occ.zfar)
-        self.detector = MoverDetector(cfg.detect)
+        interior = int(cfg.min_interior_frac * self.width * self.height / max(cfg.scale, 1) ** 2)
+        self.detector = MoverDetector(dataclasses.replace(cfg.detect, min_interior_px=interior))
         self.previous = np.zeros((self.height, self.width), bool)
 
     def _plate(self, rect: Rect, cam_from_world: np.ndarray, rgb: np.ndarray):
