@@ -12,7 +12,9 @@ with the fixed headlight and no shadows. Scores per scene:
 - key light direction error (deg) against truth/light.json (a lamp: its direction from the scene centre);
 - shadow IoU: pixels darkened by more than 20 % (linear luminance against the plate) outside the objects
   (truth mask or drawn mask), composite against truth frame; median over frames;
-- median relative luminance error over the objects' visible pixels (in both masks), median over frames.
+- median relative luminance error over the objects' visible pixels (in both masks), median over frames; and
+  the same after one gain per scene (`luminance_error_one_gain`): the absolute level of the light is fixed
+  by an assumed mean albedo (`light.estimate`), which a scene's own albedo can miss by a large factor.
 
 The sample (flat light): whether a key light is claimed, and per frame the pixels darkened by more than 5 %
 outside the contact shadow's reach (the objects' footprints on the floor, grown by the contact shadow's
@@ -70,7 +72,8 @@ def composite(scene: Path, out: Path, light: str, shadows: bool, png: bool = Tru
 
 def score(scene: Path, comp: Path) -> dict:
     """Shadow IoU and luminance error per frame (module doc), medians."""
-    ious, errs = [], []
+    ious, errs, errs_gain = [], [], []
+    ratios, pairs = [], []
     for fp in sorted((scene / "video_frames").glob("*.png")):
         plate = cv2.imread(str(fp))[..., ::-1]
         truth = cv2.imread(str(scene / "truth" / "lit" / fp.name))[..., ::-1]
@@ -86,7 +89,13 @@ def score(scene: Path, comp: Path) -> dict:
         vis = tm & cm
         if vis.sum() >= 20:
             errs.append(float(np.median(np.abs(Lo[vis] - Lt[vis]) / np.maximum(Lt[vis], 1e-4))))
+            ratios.append(Lt[vis] / np.maximum(Lo[vis], 1e-4))
+            pairs.append((Lo[vis], Lt[vis]))
+    if pairs:  # the same error after one gain for the whole scene: the shading's shape, apart from its level
+        gain = float(np.median(np.concatenate(ratios)))
+        errs_gain = [float(np.median(np.abs(gain * lo - lt) / np.maximum(lt, 1e-4))) for lo, lt in pairs]
     return {"shadow_iou": round(float(np.median(ious)), 4) if ious else None,
+            "luminance_error_one_gain": round(float(np.median(errs_gain)), 4) if errs_gain else None,
             "shadow_iou_min": round(float(np.min(ious)), 4) if ious else None,
             "luminance_error": round(float(np.median(errs)), 4) if errs else None, "frames": len(errs)}
 

@@ -65,13 +65,14 @@ class LightPass(FramePass):
     def __init__(self, light: SceneLight | None, source: str, shadows: bool = True):
         self.light, self.source, self.shadows = light, source, shadows
         self.maps = None
-        self.frames = self.darkened = 0
+        self.frames = self.darkened = self.objects_shadowed = 0
         self.seconds = 0.0
 
     def start(self, run: PassRun) -> None:
         occ = run.setup.occ
         if self.light is not None:
             occ.lambert = ShaderLight(self.light)
+            self.ambient_only = ShaderLight(replace(self.light, keys=()))
         if not self.shadows:
             return
         if not occ.has_scene:  # no occlusion: no scene to cast on
@@ -163,9 +164,43 @@ class LightPass(FramePass):
         frame.rgb = rgb
         self.darkened += 1
 
+    def after(self, frame: FrameState) -> None:
+        """The real scene's shadow on the objects: their visible pixels that the scene hides from the key
+        light show their ambient-lit colour (an ambient-only render of the objects at this pose)."""
+        if self.maps is None or self.maps.key_view is None or frame.mask is None or frame.cam_from_world is None:
+            return
+        t0 = time.perf_counter()
+        ys, xs = np.nonzero(frame.mask)
+        if len(xs):
+            self._shade_objects(frame, ys, xs)
+        self.seconds += time.perf_counter() - t0
+
+    def _shade_objects(self, frame: FrameState, ys: np.ndarray, xs: np.ndarray) -> None:
+        cfw = frame.cam_from_world
+        x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        rgba, depth = self.occ.renderer.render_rgba(K, cfw, x1 - x0, y1 - y0, only=self.occ.names,
+                                                    lambert=self.ambient_only, znear=self.znear, zfar=self.zfar)
+        ly, lx = ys - y0, xs - x0
+        full = (rgba[ly, lx, 3] == 255) & (depth[ly, lx] > 0)  # inside the objects (edges keep their blend)
+        ly, lx = ly[full], lx[full]
+        if len(lx) == 0:
+            return
+        z = depth[ly, lx].astype(np.float64)
+        d = np.c_[(lx + 0.5 - K[0, 2]) / K[0, 0], (ly + 0.5 - K[1, 2]) / K[1, 1], np.ones(len(lx))]
+        dark = self.maps.in_real_shadow(rigid(d * z[:, None], invert(cfw)))
+        if dark.any():
+            out = frame.out.copy()
+            out[ly[dark] + y0, lx[dark] + x0] = rgba[ly[dark], lx[dark], :3]
+            frame.out = out
+            self.objects_shadowed += 1
+
     def finish(self) -> dict:
         out = {"source": self.source, "key": None, "shadows": self.maps is not None,
-               "frames_darkened": self.darkened, "seconds": round(self.seconds, 3)}
+               "frames_darkened": self.darkened, "frames_objects_in_real_shadow": self.objects_shadowed,
+               "seconds": round(self.seconds, 3)}
         if self.light is not None and self.light.keys:
             k = self.light.keys[0]
             out["key"] = {"kind": k.kind, "direction": np.round(k.direction, 4).tolist(),

@@ -8,6 +8,8 @@ renderer (`view.offscreen.Renderer` through `OcclusionRenderer`: no second rende
   shadowed where an object lies between it and the light; the shadow is blurred by a width that grows with
   the gap between object and surface times the light's angular size (soft edges, sharp at contact). Its
   strength per channel is the key's share of the light there: key x cos / (ambient SH(n) + key x cos).
+* the real scene's shadow on the objects: an object's visible pixel whose point lies beyond the scene's
+  surface in the key's map shows its ambient-lit colour (`LightPass.after`);
 * the contact shadow: the objects' bottoms seen from below and the scene's surface seen from above; where an
   object hangs low over the surface the ambient is occluded, fading with the gap (ambient occlusion under
   the objects, drawn with or without a key light).
@@ -205,6 +207,14 @@ class ShadowMaps:
             return np.zeros((0, 3))
         P = np.concatenate(pts)
         return P[np.random.default_rng(0).permutation(len(P))[:4000]]
+
+    def in_real_shadow(self, X: np.ndarray) -> np.ndarray:
+        """(N,) bool: the scene mesh keeps the key light from points X (N, 3) (world frame) of the objects."""
+        if self.key_view is None:
+            return np.zeros(len(X), bool)
+        uv, z = self.key_view.project(X)
+        rec = _sample(self.receiver_depth, uv)
+        return (rec > 0) & (z > rec * 1.01 + 1e-2 * self.object_size)
 
     def factor(self, X: np.ndarray) -> np.ndarray:
         """Per-channel factor (N, 3) of linear radiance at surface points X (N, 3), world frame (module doc)."""

@@ -70,6 +70,8 @@ class EstimateConfig:
     """Cells of the final fit of ratio and ambient gradient (split by normal direction as well)."""
     gradient_ridge: float = 0.0003
     """Pull of the ambient gradient towards 0 in that fit, per unit weight of the observations."""
+    min_gradient_agreement: float = 0.75
+    """That fit is kept when its key ratio is at least this fraction of the search's."""
 
 
 def cells(points: np.ndarray, fraction: float) -> np.ndarray:
@@ -221,9 +223,18 @@ def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray
     if key is not None:
         fit_n = _Fit(np.log(lum), cell_n, normals, cfg.huber)
         fit_n.g_ridge = cfg.gradient_ridge
-        r, g, _ = fit_n.solve(cos_v, iters=12)
-        stats.update(key_ratio=round(r, 4), ambient_gradient=np.round(g, 4).tolist())
-    light = _absolute(radiance, normals, cos_v, cell_n, g, key, cfg, np.ones(len(lum)))
+        r_n, g_n, _ = fit_n.solve(cos_v, iters=12)
+        # a noisy mesh (a reconstruction's normals) leaves its small one-normal cells little to fit: when the
+        # key comes out much weaker there than in the search's cells, keep the uniform ambient and the search's
+        kept_fit = r_n >= cfg.min_gradient_agreement * r
+        if kept_fit:
+            r, g = r_n, g_n
+        else:
+            cell_n = cell
+        stats.update(key_ratio=round(r, 4), ambient_gradient=np.round(g, 4).tolist(),
+                     gradient_fit="kept" if kept_fit else f"rejected (key {r_n:.2f} x ambient there)")
+    light = _absolute(radiance, normals, cos_v, cell_n, g, key, cfg, np.ones(len(lum)),
+                      g_free=key is not None and stats.get("gradient_fit") == "kept")
     confidence = float(np.clip(gain / (3 * cfg.min_gain), 0, 1)) if claimed else 0.0
     stats.update(key_claimed=bool(claimed), confidence=round(confidence, 3), key_kind=key.kind if key else None,
                  reason=_reason(claimed, gain, r, cfg))
@@ -310,14 +321,15 @@ def _around(d: np.ndarray, step: float) -> list[np.ndarray]:
     return [d] + [d * np.cos(step) + e * np.sin(step) for e in (u, -u, v, -v)]
 
 
-def _absolute(radiance, normals, cos_v, cell, g, key: KeyLight | None, cfg: EstimateConfig, w) -> SceneLight:
+def _absolute(radiance, normals, cos_v, cell, g, key: KeyLight | None, cfg: EstimateConfig, w,
+              g_free: bool = True) -> SceneLight:
     """Per-channel key ratios with the direction fixed, then the absolute level from the mean albedo."""
     ratios, grads = np.zeros(3), np.tile(g, (3, 1))
     if key is not None:
         for c in range(3):
             fc = _Fit(np.log(np.maximum(radiance[:, c], 1e-5)), cell, normals, cfg.huber)
             fc.g_ridge = cfg.gradient_ridge
-            ratios[c], grads[c], _ = fc.solve(cos_v, iters=10)
+            ratios[c], grads[c], _ = fc.solve(cos_v, iters=10, g_free=g_free)
     rel_lum = float(luminance(ratios)) if key is not None else 0.0
     shading = 1 + np.sum(normals * g, axis=1) + rel_lum * cos_v  # luminance shading relative to the ambient's mean
     albedo_times_a = luminance(radiance) / np.maximum(shading, 1e-3)
