@@ -88,6 +88,7 @@ class LightPass(FramePass):
         self.maps = ShadowMaps(self._map_depth, occ.names, self.chunks, np.concatenate(occ.object_hulls),
                                self.light or headlight(), float(np.linalg.norm(bounds[1] - bounds[0])))
         self.reach = self.maps.reach_points()
+        self.real_shadow_on_objects = self.light is not None and _any_in_real_shadow(self.maps, run.objects)
         self.K, self.size = np.asarray(run.K, np.float64), (run.width, run.height)
         self.seconds += time.perf_counter() - t0
         self.setup_s = time.perf_counter() - t0
@@ -167,7 +168,8 @@ class LightPass(FramePass):
     def after(self, frame: FrameState) -> None:
         """The real scene's shadow on the objects: their visible pixels that the scene hides from the key
         light show their ambient-lit colour (an ambient-only render of the objects at this pose)."""
-        if self.maps is None or self.maps.key_view is None or frame.mask is None or frame.cam_from_world is None:
+        if (self.maps is None or not self.real_shadow_on_objects or frame.mask is None
+                or frame.cam_from_world is None):
             return
         t0 = time.perf_counter()
         ys, xs = np.nonzero(frame.mask)
@@ -206,3 +208,21 @@ class LightPass(FramePass):
             out["key"] = {"kind": k.kind, "direction": np.round(k.direction, 4).tolist(),
                           "relative_to_ambient": k.relative_to_ambient}
         return out
+
+
+def _any_in_real_shadow(maps: ShadowMaps, objects: list, samples: int = 3000) -> bool:
+    """Whether the scene keeps the key light from any part of the objects (sampled on their surfaces; the
+    objects and the light are static, so frames need the test only when this is true)."""
+    import trimesh
+
+    if maps.key_view is None:
+        return False
+    for o in objects:
+        for g in o.scene.dump():
+            if not isinstance(g, trimesh.Trimesh) or len(g.faces) == 0:
+                continue
+            pts, _ = trimesh.sample.sample_surface(g, samples, seed=0)
+            pts = rigid(np.asarray(pts, np.float64), np.asarray(o.world_from_object, np.float64))
+            if maps.in_real_shadow(pts).any():
+                return True
+    return False
