@@ -31,12 +31,11 @@ from ..atomic import write_json
 from ..composite.config import CompositeConfig
 from ..errors import InputError
 from ..poses_io import read_tum
-from ..sfm.colmap_adapter import bare_sfm
 from ..sfm.evaluate import read_middlebury_par
 from ..video_io import IMAGE_SUFFIXES
 from ..workspace import Workspace
 from . import evaluate as ev
-from .harness import decode_encode
+from .harness import bare_pycolmap, decode_encode
 from .gates import check_gates, describe_failures, validate_gates
 from .micmac import centre_agreement, read_micmac_centres
 from .runner import StepOutcome, run_cli, timed_call
@@ -189,7 +188,7 @@ def _bare(run: JobRun, ws: Path | None) -> None:
     if ws is None or not (ws / "images").is_dir():
         run.skip("bare", "no workspace images (reconstruct did not run)")
         return
-    outcome, res = timed_call(bare_sfm, ws / "images", run.root / "bare_pycolmap", run.logs / "bare_pycolmap.log")
+    outcome, res = timed_call(bare_pycolmap, ws / "images", run.root / "bare_pycolmap", run.logs / "bare_pycolmap.log")
     run.record("bare", outcome)
     if res:
         run.result["bare_pycolmap"] = res
