@@ -41,6 +41,7 @@ nav:
       - One video in: video-input.md
       - Placing objects: placement.md
       - Composite and tracking: tracking.md
+      - Moving occluders: moving-occluders.md
       - A mesh alone: mesh-alone.md
       - RGB-D sequences: rgbd.md
       - Blender, Nuke, glTF: export.md
