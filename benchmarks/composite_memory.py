@@ -19,15 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from occlusar.bench.harness import ping_pong
+
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample_scene"
-
-
-def ping_pong(n_src: int, n: int) -> list[int]:
-    """Source frame indices 0, 1, ..., n_src-1, n_src-2, ..., 1, 0, 1, ... of length n (a smooth path)."""
-    period = max(2 * n_src - 2, 1)
-    return [k if k < n_src else period - k for k in (i % period for i in range(n))]
 
 
 def make_inputs(work: Path, n: int) -> tuple[Path, Path]:

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from occlusar.bench.harness import MemoryWatch, decode_encode, median_interleaved
+from occlusar.bench.harness import MemoryWatch, decode_encode, median_interleaved, ping_pong
 
 SAMPLE_VIDEO = Path(__file__).resolve().parents[2] / "data" / "sample_scene" / "video.mp4"
 
@@ -51,3 +51,9 @@ def test_decode_encode_writes_every_frame(tmp_path):
     assert out["frames"] == src.count > 0
     assert open_frames(tmp_path / "copy.mp4").count == src.count
     assert out["fps"] > 0 and out["decode_s"] + out["encode_s"] <= out["wall_s"] + 1e-6
+
+
+def test_ping_pong_walks_back_and_forth_without_jumps():
+    idx = ping_pong(4, 11)
+    assert idx == [0, 1, 2, 3, 2, 1, 0, 1, 2, 3, 2]
+    assert ping_pong(1, 3) == [0, 0, 0]

@@ -154,6 +154,13 @@ def children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def ping_pong(n_src: int, n: int) -> list[int]:
+    """Source frame indices 0, 1, ..., n_src-1, n_src-2, ..., 1, 0, 1, ... of length n: a long video made of a
+    short one along a smooth path, so that every stretch of the long one is a stretch of the short one."""
+    period = max(2 * n_src - 2, 1)
+    return [k if k < n_src else period - k for k in (i % period for i in range(n))]
+
+
 def decode_encode(video: Path, out: Path, preset: str = "superfast") -> dict:
     """Decode `video` and encode it again with libx264 `preset` into `out`, as the compositor does.
 
