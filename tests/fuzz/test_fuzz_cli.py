@@ -13,7 +13,6 @@ import shutil
 from pathlib import Path
 
 from hypothesis import given
-from hypothesis import strategies as st
 
 from occlusar.cli import main
 from tests.faults.conftest import CliRun, tiny_scene  # noqa: F401 - tiny_scene: the fixture

@@ -11,8 +11,7 @@ from occlusar.bench.micmac import read_micmac_centres
 from occlusar.sfm.align import read_reference_centres
 from occlusar.sfm.gcp import read_measures, read_points
 from tests.fuzz.conftest import examples, fresh_dir, parse, untouched
-from tests.fuzz.strategies import (JSON_VALUE, NUMBER_TEXT, TOKEN, WORD, dumps, line_of, lines_file, matrix,
-                                   text_or_bytes)
+from tests.fuzz.strategies import JSON_VALUE, NUMBER_TEXT, WORD, dumps, line_of, lines_file, matrix, text_or_bytes
 
 NAME = st.one_of(st.sampled_from(["P1", "P2", "photo_000.jpg", "dir/photo_001.JPG", "a b", ""]), WORD)
 XML_TEXT = st.one_of(st.lists(NUMBER_TEXT, max_size=4).map(" ".join), st.text(max_size=10), st.just(""))

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from occlusar.render.virtual import VirtualObject, load_virtual
 from tests.fuzz.conftest import examples, fresh_dir, parse, untouched
-from tests.fuzz.strategies import NUMBER_TEXT, TOKEN, WORD, text_or_bytes
+from tests.fuzz.strategies import NUMBER_TEXT, TOKEN, text_or_bytes
 
 COORD = st.one_of(st.floats(-10, 10).map(lambda v: f"{v:.4g}"), NUMBER_TEXT)
 INDEX = st.one_of(st.integers(-6, 8).map(str), st.sampled_from(["0", "x", "", "1.5", "99999999999999999999"]))
