@@ -91,7 +91,6 @@ class Studio:
         self._build_gui()
         self._load_scene()
         self.server.scene.on_click()(lambda ev: self._guarded("click", self._clicked, ev))
-        self.server.on_client_connect(lambda client: self._guarded("connect", self._connected, client))
         threading.Thread(target=self._watch_lock, daemon=True, name="studio-lock-watch").start()
         return self.url
 
@@ -172,6 +171,7 @@ class Studio:
         with gui.add_folder("Photos"):
             photos = tuple(p.name for p in self.photos) or ("(no photos)",)
             self.gui_photo = gui.add_dropdown("Photo", photos)
+            self.gui_show_photos = gui.add_checkbox("Show the photos", True)
             self.gui_look = gui.add_button("Look through")
             self.gui_free = gui.add_button("Free view")
             self.gui_render = gui.add_button("Render composite")
@@ -194,6 +194,7 @@ class Studio:
         self.gui_free.on_click(lambda ev: g("free view", self._free_view, ev.client))
         self.gui_render.on_click(lambda ev: g("render", self._render, self.gui_photo.value))
         self.gui_save.on_click(lambda _: g("save", self.save))
+        self.gui_show_photos.on_update(lambda _: g("photos", self._show_frustums, self.looking_through))
 
     def _banner_text(self) -> str:
         units = wsscene.scene_units(self.ws)
@@ -233,20 +234,23 @@ class Studio:
         sc = self.server.scene
         shown, what = wsscene.browser_mesh(self.ws, self.mesh)
         self.mesh_text = what
-        self.mesh_handle = sc.add_mesh_trimesh("/mesh", shown)
+        # no shadows: software WebGL (a machine without a GPU) would draw every frame twice for them
+        self.mesh_handle = sc.add_mesh_trimesh("/mesh", shown, cast_shadow=False, receive_shadow=False)
         lo, hi = np.asarray(self.mesh.bounds, np.float64)
-        extent = float(np.max(hi[:2] - lo[:2]))
+        core = np.percentile(np.asarray(self.mesh.vertices)[:, :2], [10, 90], axis=0)  # the scene, not stray parts
+        extent = float(np.max(core[1] - core[0]))
         self.grid_step = wsscene.grid_step(extent)
         size = 2 * max(abs(lo[:2]).max(), abs(hi[:2]).max()) + 2 * self.grid_step
         sc.add_grid("/floor", width=size, height=size, plane="xy", cell_size=self.grid_step,
-                    section_size=10 * self.grid_step, position=(0.0, 0.0, 0.0))
+                    section_size=10 * self.grid_step, position=(0.0, 0.0, 0.0), shadow_opacity=0.0)
         self.frustum_scale = self._frustum_size()
         self.frustums = {}
         for p in self.photos:
             s, wxyz, t = _similarity_parts(p.world_from_cam)
             h = sc.add_camera_frustum(f"/photos/{_node(p.name)}", fov=p.fov_y, aspect=p.aspect,
                                       scale=self.frustum_scale, image=p.thumbnail, wxyz=wxyz, position=t,
-                                      color=(40, 110, 220), thickness=1.5, thickness_units="screen")
+                                      color=(40, 110, 220), thickness=1.5, thickness_units="screen",
+                                      cast_shadow=False, receive_shadow=False)
             h.on_click(lambda ev, name=p.name: self._guarded("photo", self._frustum_clicked, ev.client, name))
             self.frustums[p.name] = h
         path = wsscene.tracked_path(self.ws, self.video)
@@ -259,11 +263,11 @@ class Studio:
         self._initial_view()
 
     def _frustum_size(self) -> float:
-        """A tenth of the median distance from the photos to the middle of the mesh."""
+        """A twentieth of the median distance from the photos to the middle of the mesh."""
         target = np.median(np.asarray(self.mesh.vertices), axis=0)
         if not self.photos:
             return 0.05 * float(np.max(self.mesh.extents))
-        return 0.1 * float(np.median([np.linalg.norm(p.world_from_cam[:3, 3] - target) for p in self.photos]))
+        return 0.05 * float(np.median([np.linalg.norm(p.world_from_cam[:3, 3] - target) for p in self.photos]))
 
     def _initial_view(self) -> None:
         """Start behind the photos, looking at the middle of the mesh (its median vertex: outliers aside)."""
@@ -285,15 +289,13 @@ class Studio:
             self._photos = wsscene.read_photos(self.ws)
         return self._photos
 
-    def _connected(self, client) -> None:
-        client.scene.set_up_direction("+z")
-
     def _draw(self, name: str) -> None:
         inst = self.placements.get(name)
         s, wxyz, t = _similarity_parts(inst.matrix())
         if not hasattr(inst.model, "_glb"):
             object.__setattr__(inst.model, "_glb", _glb(inst.model.scene))
-        h = self.server.scene.add_glb(f"/objects/{_node(name)}", inst.model._glb, scale=s, wxyz=wxyz, position=t)
+        h = self.server.scene.add_glb(f"/objects/{_node(name)}", inst.model._glb, scale=s, wxyz=wxyz, position=t,
+                                      cast_shadow=False, receive_shadow=False)
         h.on_click(lambda _ev, n=name: self._guarded("select", self._select, n))
 
     def _draw_gizmo(self) -> None:
@@ -523,7 +525,7 @@ class Studio:
 
     def _show_frustums(self, hide: str | None = None) -> None:
         for name, h in self.frustums.items():
-            h.visible = name != hide
+            h.visible = name != hide and self.gui_show_photos.value
 
     def _free_view(self, client) -> None:
         self.looking_through = None
