@@ -24,6 +24,8 @@ from .shadows import ShadowMaps, rigid
 log = logging.getLogger(__name__)
 
 LIGHT_FILE = "light.json"
+SHADOW_STEP = 3
+"""The shadows are computed on a grid this many times coarser than the frame (they are soft), then resized."""
 QUANTUM = 32
 """The shadow region's rectangle grows to a multiple of this (fewer framebuffer reallocations)."""
 
@@ -83,12 +85,19 @@ class LightPass(FramePass):
         t0 = time.perf_counter()
         self.occ, self.znear, self.zfar = occ, occ.znear, occ.zfar
         bounds = np.asarray(run.occluder.bounds)
-        self.half = (max(run.width // 2, 1), max(run.height // 2, 1))
+        self.half = (max(run.width // SHADOW_STEP, 1), max(run.height // SHADOW_STEP, 1))
         self.chunks = [n for n, _ in occ.scene_chunks]
         self.maps = ShadowMaps(self._map_depth, occ.names, self.chunks, np.concatenate(occ.object_hulls),
                                self.light or headlight(), float(np.linalg.norm(bounds[1] - bounds[0])))
         self.reach = self.maps.reach_points()
         self.real_shadow_on_objects = self.light is not None and _any_in_real_shadow(self.maps, run.objects)
+        from ..view.raycast import MeshCaster
+
+        # per frame the surface points come from ray casts on a coarse grid: a depth render costs llvmpipe
+        # a fixed ~50 ms a call, casting the grid a fraction of it
+        self.scene_rays = MeshCaster.from_trimesh(run.occluder)
+        self.object_rays = MeshCaster.from_trimesh(_objects_mesh(run.objects)) if self.real_shadow_on_objects \
+            else None
         self.K, self.size = np.asarray(run.K, np.float64), (run.width, run.height)
         self.seconds += time.perf_counter() - t0
         self.setup_s = time.perf_counter() - t0
@@ -130,7 +139,7 @@ class LightPass(FramePass):
         self.seconds += time.perf_counter() - t0
 
     def _darken(self, frame: FrameState, cfw: np.ndarray, roi) -> None:
-        """Darken frame.rgb inside roi: the factor is computed at half resolution (shadows are soft) on
+        """Darken frame.rgb inside roi: the factor is computed on a coarser grid (SHADOW_STEP) on
         the scene mesh's depth there and resized to the frame's pixels."""
         import cv2
 
@@ -146,14 +155,16 @@ class LightPass(FramePass):
         w, h = hx1 - hx0, hy1 - hy0
         K[0, 2] -= hx0
         K[1, 2] -= hy0
-        self.occ._set_scene_pose(np.eye(4))
-        depth = self.occ.renderer.render_depth(K, cfw, w, h, only=self.chunks, znear=self.znear, zfar=self.zfar)
-        vy, vx = np.nonzero(depth > 0)
-        if len(vx) == 0:
+        gy, gx = np.mgrid[0:h, 0:w]
+        d = np.c_[(gx.ravel() + 0.5 - K[0, 2]) / K[0, 0], (gy.ravel() + 0.5 - K[1, 2]) / K[1, 1], np.ones(w * h)]
+        wfc = invert(cfw)
+        dirs = rigid(d, wfc) - wfc[:3, 3]
+        t, _ = self.scene_rays.cast(np.broadcast_to(wfc[:3, 3], dirs.shape), dirs)  # t = depth (camera z = 1)
+        hit = np.nonzero(np.isfinite(t))[0]
+        if len(hit) == 0:
             return
-        z = depth[vy, vx].astype(np.float64)
-        d = np.c_[(vx + 0.5 - K[0, 2]) / K[0, 0], (vy + 0.5 - K[1, 2]) / K[1, 1], np.ones(len(vx))]
-        f = self.maps.factor(rigid(d * z[:, None], invert(cfw)))
+        vy, vx = gy.ravel()[hit], gx.ravel()[hit]
+        f = self.maps.factor(wfc[:3, 3] + dirs[hit] * t[hit, None])
         if not np.any(f < 0.998):
             return
         full = np.ones((h, w, 3), np.float32)
@@ -179,6 +190,16 @@ class LightPass(FramePass):
 
     def _shade_objects(self, frame: FrameState, ys: np.ndarray, xs: np.ndarray) -> None:
         cfw = frame.cam_from_world
+        wfc = invert(cfw)
+        d = np.c_[(xs + 0.5 - self.K[0, 2]) / self.K[0, 0], (ys + 0.5 - self.K[1, 2]) / self.K[1, 1], np.ones(len(xs))]
+        dirs = rigid(d, wfc) - wfc[:3, 3]
+        t, _ = self.object_rays.cast(np.broadcast_to(wfc[:3, 3], dirs.shape), dirs)
+        ok = np.isfinite(t)
+        shadowed = np.zeros(len(xs), bool)
+        shadowed[ok] = self.maps.in_real_shadow(wfc[:3, 3] + dirs[ok] * t[ok, None])
+        if not shadowed.any():  # nothing to redraw: no render this frame
+            return
+        ys, xs = ys[shadowed], xs[shadowed]
         x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
         K = self.K.copy()
         K[0, 2] -= x0
@@ -188,14 +209,9 @@ class LightPass(FramePass):
         ly, lx = ys - y0, xs - x0
         full = (rgba[ly, lx, 3] == 255) & (depth[ly, lx] > 0)  # inside the objects (edges keep their blend)
         ly, lx = ly[full], lx[full]
-        if len(lx) == 0:
-            return
-        z = depth[ly, lx].astype(np.float64)
-        d = np.c_[(lx + 0.5 - K[0, 2]) / K[0, 0], (ly + 0.5 - K[1, 2]) / K[1, 1], np.ones(len(lx))]
-        dark = self.maps.in_real_shadow(rigid(d * z[:, None], invert(cfw)))
-        if dark.any():
+        if len(lx):
             out = frame.out.copy()
-            out[ly[dark] + y0, lx[dark] + x0] = rgba[ly[dark], lx[dark], :3]
+            out[ly + y0, lx + x0] = rgba[ly, lx, :3]
             frame.out = out
             self.objects_shadowed += 1
 
@@ -226,3 +242,17 @@ def _any_in_real_shadow(maps: ShadowMaps, objects: list, samples: int = 3000) ->
             if maps.in_real_shadow(pts).any():
                 return True
     return False
+
+
+def _objects_mesh(objects: list):
+    """The objects' triangles as one trimesh, world frame."""
+    import trimesh
+
+    parts = []
+    for o in objects:
+        for g in o.scene.dump():
+            if isinstance(g, trimesh.Trimesh) and len(g.faces):
+                m = g.copy()
+                m.apply_transform(np.asarray(o.world_from_object, np.float64))
+                parts.append(m)
+    return trimesh.util.concatenate(parts)
