@@ -115,7 +115,7 @@ class MovingPass(FramePass):
         occ = run.setup.occ
         self.mov = MovingOccluders(occ.renderer, mesh, occ, (run.width, run.height), run.setup.warp)
         self.size = (run.height, run.width)
-        log.info("moving occluders: background plate from %s (%d faces)", self.mesh_path, len(mesh.faces))
+        log.debug("moving occluders: background plate from %s (%d faces)", self.mesh_path, len(mesh.faces))
 
     def outputs(self):
         """The mattes folder, renamed into place when the whole video is done (removed if it fails)."""

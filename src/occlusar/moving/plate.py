@@ -192,7 +192,8 @@ class PlateRenderer:
         material = None  # one material (one texture upload) shared by every chunk
         for k, (chunk, box) in enumerate(split_textured(mesh, chunk_faces)):
             name = f"plate:{k}"
-            renderer.add_mesh(name, chunk, smooth=True, material=material)  # indexed vertices: less vertex work
+            # indexed vertices (less vertex work) unless colours are per face, which needs them unshared
+            renderer.add_mesh(name, chunk, smooth=chunk.visual.kind != "face", material=material)
             material = material or renderer.material_of(name)
             self.chunks.append((name, box))
 
