@@ -1,8 +1,6 @@
 """ArUco markers: sub-pixel corners, triangulation and scale (sfm/markers.py), and the CLI on a generator scene."""
 
 import json
-import subprocess
-import sys
 
 import cv2
 import numpy as np
@@ -11,6 +9,7 @@ import pytest
 from occlusar.geometry import cam_from_world_looking_at, project
 from occlusar.sfm.markers import detect_markers, scale_from_markers, squareness, triangulate_markers
 from occlusar.sfm.model import CameraModel, ImageModel, SparseModel
+from tests.cli_runner import run_cli_process
 
 SIZE = 0.15
 K = np.array([[520.0, 0, 320.0], [0, 520.0, 240.0], [0, 0, 1]])  # COLMAP convention
@@ -78,14 +77,12 @@ def marker_scene(tmp_path_factory):
     """A 12-photo generator scene with a 15 cm floor marker, reconstructed with --marker-size (SfM only)."""
     root = tmp_path_factory.mktemp("marker_scene")
     scene, ws = root / "scene", root / "ws"
-    subprocess.run(OCCLUSAR + ["synth", str(scene), "--photos", "12", "--frames", "0", "--no-rgbd",
-                               "--no-video-frames", "--no-truth-depth", "--marker-size", "0.15"], check=True)
-    subprocess.run(OCCLUSAR + ["reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
-                               "--marker-size", "0.15"], check=True)
+    for args in (["synth", scene, "--photos", "12", "--frames", "0", "--no-rgbd", "--no-video-frames",
+                  "--no-truth-depth", "--marker-size", "0.15"],
+                 ["reconstruct", scene / "photos", "-w", ws, "--until", "sfm", "--marker-size", "0.15"]):
+        p = run_cli_process(*args, timeout=600)
+        assert p.returncode == 0, p.stderr
     return scene, ws
-
-
-OCCLUSAR = [sys.executable, "-m", "occlusar"]
 
 
 def _truth_from_scene(scene, ws):
@@ -100,6 +97,7 @@ def _truth_from_scene(scene, ws):
                    np.array([np.array(poses[n])[:3, 3] for n in names]))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_reconstruct_with_the_generator_marker_is_metric_and_upright(marker_scene):
     scene, ws = marker_scene
@@ -114,6 +112,7 @@ def test_reconstruct_with_the_generator_marker_is_metric_and_upright(marker_scen
     assert abs(t[2]) < 0.02                                    # our floor z = 0 is the true floor
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_reconstruct_with_ground_control_takes_its_frame(marker_scene, tmp_path):
     from occlusar.geometry import invert
@@ -132,9 +131,8 @@ def test_reconstruct_with_ground_control_takes_its_frame(marker_scene, tmp_path)
     (tmp_path / "gcp.txt").write_text("".join(f"{n} {x} {y} {z}\n" for n, (x, y, z) in points.items())
                                       + "unseen 0 0 0\n")
     (tmp_path / "pixels.txt").write_text("\n".join(lines) + "\n")
-    run = subprocess.run(OCCLUSAR + ["reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
-                                     "--gcp", str(tmp_path / "gcp.txt"), "--gcp-pixels", str(tmp_path / "pixels.txt")],
-                         capture_output=True, text=True)
+    run = run_cli_process("reconstruct", scene / "photos", "-w", ws, "--until", "sfm",
+                          "--gcp", tmp_path / "gcp.txt", "--gcp-pixels", tmp_path / "pixels.txt", timeout=600)
     assert run.returncode == 0, run.stderr
     assert "unseen" in run.stderr  # named on one warning line
     rec = json.loads((ws / "manifest.json").read_text())["stages"]["alignment"]
@@ -143,9 +141,8 @@ def test_reconstruct_with_ground_control_takes_its_frame(marker_scene, tmp_path)
     s, R, t = _truth_from_scene(scene, ws)                     # the frame is the control points' own
     assert abs(s - 1) < 0.005 and np.degrees(np.arccos((np.trace(R) - 1) / 2)) < 0.2 and np.linalg.norm(t) < 0.02
     (tmp_path / "two.txt").write_text("f1 -1 -1 0\nf2 1 -0.5 0\n")
-    bad = subprocess.run(OCCLUSAR + ["-q", "reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
-                                     "--gcp", str(tmp_path / "two.txt"), "--gcp-pixels", str(tmp_path / "pixels.txt")],
-                         capture_output=True, text=True)
+    bad = run_cli_process("-q", "reconstruct", scene / "photos", "-w", ws, "--until", "sfm",
+                          "--gcp", tmp_path / "two.txt", "--gcp-pixels", tmp_path / "pixels.txt", timeout=600)
     assert bad.returncode != 0
     err = bad.stderr.strip().splitlines()
     assert "Traceback" not in bad.stderr and err[-1].startswith("error: ground control needs at least 3 points")

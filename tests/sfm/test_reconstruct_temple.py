@@ -75,6 +75,7 @@ def test_temple_seven_views(shared_datasets, tmp_path):
     assert (ws / "pairs.txt").read_text().count("\n") == 21
 
 
+@pytest.mark.slow
 @pytest.mark.shared
 def test_temple_ring_principal_point_refined_without_the_true_k(shared_datasets, tmp_path):
     """All 16 views, no K given: auto frees the principal point (the set's is 17 px off the centre) and the

@@ -7,15 +7,12 @@ import pytest
 
 from occlusar.camera import Camera
 from occlusar.geometry import cam_from_world_looking_at
+from tests.cli_runner import run_cli_process
 
 
 def run_occlusar(*args, timeout=300, cwd=None):
     """`python -m occlusar ARGS...` in a subprocess: (returncode, stdout, stderr)."""
-    import subprocess
-    import sys
-
-    p = subprocess.run([sys.executable, "-m", "occlusar", *map(str, args)], capture_output=True, text=True,
-                       timeout=timeout, cwd=cwd)
+    p = run_cli_process(*args, cwd=cwd, timeout=timeout)
     return p.returncode, p.stdout, p.stderr
 
 

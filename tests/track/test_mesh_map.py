@@ -37,6 +37,7 @@ def mesh_tracked(synth, mesh_and_frames):
     return args, run_occlusar(*args)
 
 
+@pytest.mark.slow
 def test_track_with_mesh_alone_matches_truth_and_reuses_map(synth, mesh_and_frames, mesh_tracked):
     root, obj = mesh_and_frames
     args, (rc, out, err) = mesh_tracked
@@ -62,6 +63,7 @@ def test_track_with_mesh_alone_matches_truth_and_reuses_map(synth, mesh_and_fram
     assert np.allclose(np.nan_to_num(wfc2), np.nan_to_num(wfc))
 
 
+@pytest.mark.slow
 def test_composite_with_mesh_alone(synth, mesh_and_frames, mesh_tracked):
     """composite --mesh without a workspace: tracked against the map the track run built (the last one built
     for this mesh), the mesh as occluder; an object standing on the middle box is drawn in every frame."""
