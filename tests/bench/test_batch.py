@@ -1,8 +1,6 @@
 """Batch runs: job file validation, continuing past a failing job, state file, resume; report rendering."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -65,9 +63,9 @@ def test_batch_continues_past_failure_and_resumes(tmp_path):
     assert state["nothing_to_do"].get("skipped_this_run") and not state["broken"].get("skipped_this_run")
 
 
-def test_batch_cli_exit_code_and_report(tmp_path):
+def test_batch_cli_exit_code_and_report(tmp_path, cli):
     f = _jobs_file(tmp_path)
-    p = subprocess.run([sys.executable, "-m", "occlusar", "batch", str(f)], capture_output=True, text=True)
+    p = cli.process("batch", f)
     assert p.returncode != 0
     assert "1 of 2 jobs failed: broken" in p.stderr and "Traceback" not in p.stderr
     assert (tmp_path / "results" / "report.html").exists()

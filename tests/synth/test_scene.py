@@ -1,8 +1,5 @@
 """Scene content: texture variants, virtual objects placement, camera paths, the synth CLI's errors."""
 
-import subprocess
-import sys
-
 import numpy as np
 
 from occlusar.synth.noise import KinectNoise, corrupt_depth
@@ -81,7 +78,6 @@ def test_kinect_noise_grows_with_depth():
     assert (out[:, 47:53] == 0).mean() > 0.5 and (out[:, :40] == 0).mean() < 0.01
 
 
-def test_synth_cli_bad_size_is_one_line():
-    p = subprocess.run([sys.executable, "-m", "occlusar", "synth", "/tmp/never", "--photo-size", "big"],
-                       capture_output=True, text=True)
+def test_synth_cli_bad_size_is_one_line(cli):
+    p = cli.process("synth", "/tmp/never", "--photo-size", "big")
     assert p.returncode != 0 and "Traceback" not in p.stderr and "WxH" in p.stderr
