@@ -125,3 +125,40 @@ def test_bad_input_is_one_line(units_workspace, synth_scene, tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
     assert not (tmp_path / "nowhere").exists()
+
+
+def test_the_render_button_composites_over_a_photo(units_workspace, synth_scene):
+    import cv2
+
+    from occlusar.studio.server import Studio
+
+    root, _ = units_workspace
+    st = Studio(root, [synth_scene / "virtual" / OBJ], port=0)
+    st.start()
+    try:
+        with pytest.raises(InputError, match="nothing placed"):
+            st.render_photo("photo_001.jpg")
+        st.gui_up.value = "z"
+        st.place("object_front", np.array([0.0, 0.0, 0.0]), "0.0,0.0,0.0")
+        frame = st.render_photo("photo_001.jpg")
+    finally:
+        st.stop()
+    photo = cv2.imread(str(root / "images" / "photo_001.jpg"))[..., ::-1]
+    drawn = np.any(np.abs(frame.astype(int) - photo.astype(int)) > 30, axis=2)
+    assert frame.shape == photo.shape and 0.002 < drawn.mean() < 0.5  # the object, over part of the photo
+
+
+def test_the_tracked_path_is_the_last_composite_poses(units_workspace, tmp_path):
+    from occlusar.poses_io import write_tum
+    from occlusar.studio.scene import tracked_path
+    from occlusar.workspace import Workspace
+
+    ws = Workspace(tmp_path / "ws")
+    T = [np.eye(4) for _ in range(3)]
+    for i, M in enumerate(T):
+        M[:3, 3] = [i, 0.0, 1.0]
+    write_tum(tmp_path / "poses.txt", np.arange(3) / 10.0, T)
+    with ws.run_stage("composite", {"video": str(tmp_path / "v.mp4")}, {}) as st:
+        st.outputs = {"poses_out": tmp_path / "poses.txt"}
+    np.testing.assert_allclose(tracked_path(ws, tmp_path / "v.mp4"), [[0, 0, 1], [1, 0, 1], [2, 0, 1]])
+    assert tracked_path(ws, tmp_path / "other.mp4") is None and tracked_path(ws, None) is None

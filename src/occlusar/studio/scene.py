@@ -139,14 +139,14 @@ def grid_step(extent: float) -> float:
 
 
 def tracked_path(ws: Workspace, video: Path | None) -> np.ndarray | None:
-    """Camera centres (N, 3) of the video's last composite run in this workspace (its --poses TUM file), or
-    None when there is none."""
+    """Camera centres (N, 3) of the video's last composite run in this workspace (its --poses TUM file, the
+    record's output `poses_out`), or None when there is none."""
     from ..poses_io import read_tum
 
     rec = ws.stage("composite")
     if rec is None or video is None:
         return None
-    poses = rec.outputs.get("poses") if isinstance(rec.outputs, dict) else None
+    poses = rec.outputs.get("poses_out") if isinstance(rec.outputs, dict) else None
     if not poses:
         return None
     cfg_video = str(rec.config.get("video", ""))
