@@ -162,3 +162,34 @@ def test_the_tracked_path_is_the_last_composite_poses(units_workspace, tmp_path)
         st.outputs = {"poses_out": tmp_path / "poses.txt"}
     np.testing.assert_allclose(tracked_path(ws, tmp_path / "v.mp4"), [[0, 0, 1], [1, 0, 1], [2, 0, 1]])
     assert tracked_path(ws, tmp_path / "other.mp4") is None and tracked_path(ws, None) is None
+
+
+def test_the_frame_slider_composites_a_posed_video_frame(workspace_copy, synth_scene):
+    from occlusar.poses_io import read_tum, write_tum
+    from occlusar.studio.server import Studio
+    from occlusar.workspace import Workspace
+
+    from .conftest import UNITS
+
+    root, _ = workspace_copy
+    video = synth_scene / "video.mp4"
+    times, world_from_cam = read_tum(synth_scene / "truth" / "video_world_from_cam.txt")
+    for T in world_from_cam:
+        T[:3, 3] *= UNITS
+    write_tum(root / "poses.txt", times, world_from_cam)
+    with Workspace(root).run_stage("composite", {"video": str(video)}, {}) as rec:  # as composite --poses records
+        rec.outputs = {"poses_out": root / "poses.txt"}
+    st = Studio(root, [synth_scene / "virtual" / OBJ], video=video, port=0)
+    st.start()
+    try:
+        assert st.frames.count == 6 and st.gui_frame.max == 5
+        st.gui_up.value = "z"
+        st.place("object_front", np.array([0.0, 0.0, 0.0]), "0.0,0.0,0.0")
+        frame = st.render_frame(3)
+        raw = st.frames.frame(3)
+        with pytest.raises(InputError, match="outside"):
+            st.render_frame(6)
+    finally:
+        st.stop()
+    drawn = np.any(np.abs(frame.astype(int) - raw.astype(int)) > 30, axis=2)
+    assert 0.002 < drawn.mean() < 0.5

@@ -14,8 +14,8 @@ import click
               help="OBJ to place (MTL/textures beside it); repeat for several. The objects of a placement saved "
               "earlier (WS/studio/placement.json) are loaded too.")
 @click.option("--video", type=click.Path(path_type=Path),
-              help="The video to composite: named in the composite command shown, and its tracked path drawn "
-              "when an earlier composite wrote its poses.")
+              help="The video to composite: named in the composite command shown; when an earlier composite of "
+              "it wrote --poses, its tracked path is drawn and a frame slider composites its frames.")
 @click.option("--host", default="127.0.0.1", show_default=True,
               help="Address to listen on; anything but this machine's loopback lets others reach the studio.")
 @click.option("--port", type=int, default=8080, show_default=True, help="Port to listen on (0: any free one).")

@@ -138,9 +138,9 @@ def grid_step(extent: float) -> float:
     return next(m * p for m in (1.0, 2.0, 5.0, 10.0) if m * p >= raw)
 
 
-def tracked_path(ws: Workspace, video: Path | None) -> np.ndarray | None:
-    """Camera centres (N, 3) of the video's last composite run in this workspace (its --poses TUM file, the
-    record's output `poses_out`), or None when there is none."""
+def video_poses(ws: Workspace, video: Path | None) -> list[np.ndarray] | None:
+    """world_from_cam (4, 4) per frame of the video's last composite run in this workspace (its --poses TUM
+    file, the record's output `poses_out`; nan where the frame was lost), or None when there is none."""
     from ..poses_io import read_tum
 
     rec = ws.stage("composite")
@@ -156,7 +156,15 @@ def tracked_path(ws: Workspace, video: Path | None) -> np.ndarray | None:
         _, world_from_cam = read_tum(ws.path(poses) if not Path(poses).is_absolute() else Path(poses))
     except (OSError, ValueError, InputError):
         return None
-    c = np.asarray([T[:3, 3] for T in world_from_cam if np.all(np.isfinite(T))])
+    return [np.asarray(T, np.float64) for T in world_from_cam]
+
+
+def tracked_path(ws: Workspace, video: Path | None) -> np.ndarray | None:
+    """Camera centres (N, 3) of the posed frames of `video_poses`, or None with fewer than two."""
+    poses = video_poses(ws, video)
+    if poses is None:
+        return None
+    c = np.asarray([T[:3, 3] for T in poses if np.all(np.isfinite(T))])
     return c if len(c) >= 2 else None
 
 

@@ -175,11 +175,31 @@ class Studio:
             self.gui_look = gui.add_button("Look through")
             self.gui_free = gui.add_button("Free view")
             self.gui_render = gui.add_button("Render composite")
+        self._build_video_gui()
         with gui.add_folder("Save"):
             self.gui_save = gui.add_button("Save placement")
             self.gui_command = gui.add_markdown(self._command_text())
         self._wire_gui()
         self._sync_selected()
+
+    def _build_video_gui(self) -> None:
+        """With --video and its poses from an earlier `composite --poses`: a frame slider and a render button."""
+        from .watch import VideoFrames
+
+        self.frames = None
+        if self.video is None:
+            return
+        poses = wsscene.video_poses(self.ws, self.video)
+        with self.server.gui.add_folder("Video"):
+            if poses is None:
+                self.server.gui.add_markdown(f"No poses for {self.video.name} yet: composite it once with "
+                                             "`--poses FILE` and the frames can be shown here.")
+                return
+            self.frames = VideoFrames(self.ws, self.video, poses)
+            self.gui_frame = self.server.gui.add_slider("Frame", 0, max(self.frames.count - 1, 0), 1, 0)
+            self.gui_render_frame = self.server.gui.add_button("Render frame")
+            self.gui_render_frame.on_click(lambda _: self._guarded("render frame", self._render_frame,
+                                                                    int(self.gui_frame.value)))
 
     def _wire_gui(self) -> None:
         g = self._guarded
@@ -536,36 +556,54 @@ class Studio:
     def _render(self, photo: str) -> None:
         """The occluded composite of the placed objects over `photo`, drawn server-side by composite's own
         frame function, shown in the page."""
-        image = self.render_photo(photo)
+        self._show_image(self.render_photo(photo), f"composite over {photo}")
+
+    def _render_frame(self, i: int) -> None:
+        self._show_image(self.render_frame(i), f"composite of frame {i}")
+
+    def _show_image(self, image: np.ndarray, label: str) -> None:
         if getattr(self, "gui_image", None) is None:
-            self.gui_image = self.server.gui.add_image(image, label=f"composite over {photo}")
+            self.gui_image = self.server.gui.add_image(image, label=label)
         else:
             self.gui_image.image = image
-            self.gui_image.label = f"composite over {photo}"
-        self._say(f"rendered the composite over {photo}")
+            self.gui_image.label = label
+        self._say(f"rendered the {label}")
+
+    def render_frame(self, i: int) -> np.ndarray:
+        """(H, W, 3) uint8: the objects over frame i of --video with its composite pose, occluded by the scene."""
+        if self.frames is None:
+            raise InputError("no video frames with poses (--video, and an earlier composite --poses of it)")
+        rgb = self.frames.frame(i)
+        return self._composite_view(self.frames.camera, rgb, self.frames.cam_from_world(i))
 
     def render_photo(self, photo: str) -> np.ndarray:
         """(H, W, 3) uint8: the objects over the working copy of `photo`, occluded by the scene mesh."""
         import cv2
 
-        from ..composite.config import CompositeConfig
-        from ..composite.frames import composite_one
-        from ..composite.occluder import load_occluder
         from ..composite.placement import photo_view
-        from ..render.virtual import Placement, load_virtual
 
-        if not self.placements.items:
-            raise InputError("nothing placed to render")
         view = photo_view(self.ws, photo, "render")
         bgr = cv2.imread(str(view.image_path), cv2.IMREAD_COLOR)
         if bgr is None:
             raise InputError(f"cannot read the working copy {view.image_path}")
+        return self._composite_view(view.camera, bgr[..., ::-1].copy(), view.cam_from_world)
+
+    def _composite_view(self, camera, rgb: np.ndarray, cam_from_world: np.ndarray) -> np.ndarray:
+        """composite.frames.composite_one of the placed objects over `rgb` seen by `camera` from cam_from_world."""
+        from ..composite.config import CompositeConfig
+        from ..composite.frames import composite_one
+        from ..composite.occluder import load_occluder
+        from ..render.virtual import Placement, load_virtual
+
+        if not self.placements.items:
+            raise InputError("nothing placed to render")
         objects = [load_virtual(i.model.path, Placement(matrix=tuple(map(tuple, i.matrix()))), i.name)
                    for i in self.placements.items.values()]
         cfg = CompositeConfig(video=Path("."), virtual=[i.model.path for i in self.placements.items.values()],
                               output=Path("."), workspace=self.ws.root)
         occluder = load_occluder(self.ws, None, cfg.occluder_faces)[0]
-        frame, _, _ = composite_one(cfg, view.camera, bgr[..., ::-1].copy(), view.cam_from_world, objects, occluder)
+        frame, _, _ = composite_one(cfg, camera.scaled_to(rgb.shape[1], rgb.shape[0], "the view"), rgb,
+                                    cam_from_world, objects, occluder)
         return frame
 
     # ---- saving -------------------------------------------------------------------------------
