@@ -83,3 +83,16 @@ def test_not_json_is_one_line(tmp_path):
     with pytest.raises(InputError, match="is not JSON"):
         read_placement_file(tmp_path / "p.json")
     assert isinstance(_objects(tmp_path)[0], PlacedObject)
+
+
+def test_composite_and_export_placement_option_reads_it(tmp_path):
+    from occlusar.commands._placement_options import placements_from_options
+
+    objs = _objects(tmp_path)
+    path = write_placement_file(tmp_path / "p.json", objs, "metres")
+    virtual = [tmp_path / "stove.obj", tmp_path / "lamp.obj"]
+    placements = placements_from_options(virtual, (), (), (), path)  # what both commands call for --placement
+    for pl, o in zip(placements, objs):
+        np.testing.assert_array_equal(pl.world_from_object(), o.matrix())
+    with pytest.raises(InputError, match="give the --virtual objects in the file's order"):
+        placements_from_options(virtual[::-1], (), (), (), path)

@@ -193,3 +193,10 @@ def test_the_frame_slider_composites_a_posed_video_frame(workspace_copy, synth_s
         st.stop()
     drawn = np.any(np.abs(frame.astype(int) - raw.astype(int)) > 30, axis=2)
     assert 0.002 < drawn.mean() < 0.5
+
+
+def test_listening_beyond_loopback_warns():
+    from occlusar.studio.server import host_warning
+
+    assert host_warning("127.0.0.1") is None
+    assert "anyone who can reach this machine" in host_warning("0.0.0.0")
