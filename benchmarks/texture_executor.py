@@ -1,5 +1,5 @@
 """The texture stage in this process against its per-view tests on a local pool: wall and CPU seconds (this
-process and every descendant: the pool's workers and their server), fastest of N interleaved rounds, and whether
+process and every descendant: the pool's workers and their server), the median of N interleaved rounds, and whether
 the written files are byte-identical. Each run is a fresh process (as the stage runs once per reconstruct: numba's
 first calls and the per-process caches count), the variants interleaved.
 
@@ -28,6 +28,7 @@ from pathlib import Path
 import psutil
 
 
+from occlusar.bench.harness import median_interleaved  # noqa: E402
 from occlusar.executors import Executor, ExecutorConfig  # noqa: E402
 from occlusar.mesh import texture  # noqa: E402
 from occlusar.workspace import Workspace  # noqa: E402
@@ -91,18 +92,16 @@ def main() -> None:
         if not dst.exists():
             shutil.copytree(a.ws, dst)
         spaces[v] = Workspace(dst)
-    best: dict = {}
-    for r in range(a.rounds):
-        for v in variants:
-            proc = subprocess.run([sys.executable, __file__, "--ws", str(spaces[v].root), "--work", str(a.work),
-                                   "--workers", str(a.workers), "--one", v], capture_output=True, text=True, check=True)
-            out = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[7:])
-            print(f"round {r} {v}: wall {out['wall_s']:.2f} s, cpu {out['cpu_s']:.2f} s, files {out['hash']}",
-                  flush=True)
-            if v not in best or out["wall_s"] < best[v]["wall_s"]:
-                best[v] = out
+    def one(v: str) -> dict:
+        proc = subprocess.run([sys.executable, __file__, "--ws", str(spaces[v].root), "--work", str(a.work),
+                               "--workers", str(a.workers), "--one", v], capture_output=True, text=True, check=True)
+        out = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[7:])
+        print(f"{v}: wall {out['wall_s']:.2f} s, cpu {out['cpu_s']:.2f} s, files {out['hash']}", flush=True)
+        return out
+
+    best = median_interleaved({v: (lambda v=v: one(v)) for v in variants}, a.rounds)
     first = best[variants[0]]
-    print(f"\n{first['faces']} faces x {first['views']} views, fastest of {a.rounds}, {a.workers} workers:")
+    print(f"\n{first['faces']} faces x {first['views']} views, median of {a.rounds}, {a.workers} workers:")
     for v, out in best.items():
         print(f"  {v:10s} wall {out['wall_s']:.2f} s ({out['wall_s'] / first['wall_s']:.2f}x)  cpu {out['cpu_s']:.2f} s"
               f"  views by executor {out['views_by_executor']}  files {'same' if out['hash'] == first['hash'] else 'DIFFERENT'}")
