@@ -115,7 +115,7 @@ def test_seam_levelling_removes_an_exposure_step():
         tex = texture_mesh(vertices, faces, views, photos, TextureConfig(page_size=512, level_seams=level))
         a = tex.atlas
         pairs = seam_pairs(a)
-        assert len(pairs) > 10
+        assert len(pairs) > 10, f"level_seams={level}"
         page_of = a.patch_page[a.vt_patch]
         col = np.zeros((len(a.vt_vertex), 3), np.float32)
         for k, page in enumerate(tex.pages):

@@ -32,10 +32,10 @@ def test_formats_are_detected_by_content(tmp_path):
     (tmp_path / "m.xml").write_text(MEASURES_XML)
     for p in ("p.txt", "p.xml"):
         pts = read_points(tmp_path / p)
-        assert set(pts) == {"A", "B"} and np.allclose(pts["B"], [1, 2, 3])
+        assert set(pts) == {"A", "B"} and np.allclose(pts["B"], [1, 2, 3]), p
     for m in ("m.txt", "m.xml"):
         meas = read_measures(tmp_path / m)
-        assert np.allclose(meas["IMG_1.JPG"]["A"], [10.5, 20.25])
+        assert np.allclose(meas["IMG_1.JPG"]["A"], [10.5, 20.25]), m
     with pytest.raises(InputError, match="DicoAppuisFlottant"):
         read_points(tmp_path / "m.xml")
     (tmp_path / "bad.txt").write_text("A 1 2\n")

@@ -29,9 +29,9 @@ def test_layout_and_counts(scene):
     assert len(list((root / "truth" / "depth").glob("*.npy"))) == 8
     assert (root / "video.mp4").stat().st_size > 0
     for name in ("object_behind", "object_front"):
-        assert (root / "virtual" / f"{name}.obj").exists() and (root / "virtual" / f"{name}.mtl").exists()
+        assert (root / "virtual" / f"{name}.obj").exists() and (root / "virtual" / f"{name}.mtl").exists(), name
         obj = trimesh.load(root / "virtual" / f"{name}.obj", force="mesh")
-        assert len(obj.faces) > 10
+        assert len(obj.faces) > 10, name
     intr = json.loads((root / "truth" / "intrinsics.json").read_text())
     assert intr["photos"]["width"] == 320 and np.array(intr["video"]["K"]).shape == (3, 3)
     times, poses = read_tum(root / "truth" / "video_world_from_cam.txt")
