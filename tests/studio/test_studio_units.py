@@ -200,3 +200,37 @@ def test_listening_beyond_loopback_warns():
 
     assert host_warning("127.0.0.1") is None
     assert "anyone who can reach this machine" in host_warning("0.0.0.0")
+
+
+@pytest.mark.slow
+def test_the_composite_button_runs_composite_with_its_progress(workspace_copy, synth_scene, monkeypatch):
+    import occlusar.studio.watch as watch
+    from occlusar.poses_io import read_tum, write_tum
+    from occlusar.studio.server import Studio
+    from occlusar.workspace import Workspace
+
+    from .conftest import UNITS
+
+    root, _ = workspace_copy
+    video = synth_scene / "video.mp4"
+    times, world_from_cam = read_tum(synth_scene / "truth" / "video_world_from_cam.txt")
+    for T in world_from_cam:
+        T[:3, 3] *= UNITS
+    write_tum(root / "poses.txt", times, world_from_cam)
+    with Workspace(root).run_stage("composite", {"video": str(video)}, {}) as rec:
+        rec.outputs = {"poses_out": root / "poses.txt"}
+    st = Studio(root, [synth_scene / "virtual" / OBJ], video=video, port=0)
+    st.start()
+    try:
+        st.gui_up.value = "z"
+        st.place("object_front", np.array([0.0, 0.0, 0.0]), "0.0,0.0,0.0")
+        seen, real = [], watch.run_occlusar
+        monkeypatch.setattr(watch, "run_occlusar",
+                            lambda argv, cb: real(argv, lambda d, t: (seen.append((d, t)), cb(d, t))))
+        out = st.composite_video()
+        assert seen and seen[-1][1] == 6  # the frame bar reached the page
+    finally:
+        st.stop()
+    assert out == root / "studio" / "composite.mp4" and out.stat().st_size > 1000
+    assert st.gui_progress.value == 100.0 and st.gui_result.content.startswith("<video")
+    assert (root / "studio" / "placement.json").is_file()  # saved first: what the command reads

@@ -191,6 +191,10 @@ class Studio:
             return
         poses = wsscene.video_poses(self.ws, self.video)
         with self.server.gui.add_folder("Video"):
+            self.gui_composite = self.server.gui.add_button("Composite the video")
+            self.gui_progress = self.server.gui.add_progress_bar(0.0)
+            self.gui_result = self.server.gui.add_html("")
+            self.gui_composite.on_click(lambda _: self._guarded("composite", self._start_composite))
             if poses is None:
                 self.server.gui.add_markdown(f"No poses for {self.video.name} yet: composite it once with "
                                              "`--poses FILE` and the frames can be shown here.")
@@ -568,6 +572,37 @@ class Studio:
             self.gui_image.image = image
             self.gui_image.label = label
         self._say(f"rendered the {label}")
+
+    def _start_composite(self) -> None:
+        if self.read_only:
+            raise InputError("the workspace is read-only now")
+        threading.Thread(target=self._guarded, args=("composite", self.composite_video), daemon=True,
+                         name="studio-composite").start()
+
+    def composite_video(self) -> Path:
+        """`occlusar composite` of --video with the saved placement, into WS/studio/composite.mp4 (with the
+        poses of the earlier composite when there are some: no tracking again), its progress in the page."""
+        from .watch import run_occlusar, video_html
+
+        self.save()  # what the command reads
+        out = workspace_file(self.ws.root, "composite.mp4")
+        argv = composite_command(str(self.video), self.ws.root, self.placements.placed(), self.placement_path)
+        poses = self.ws.stage("composite").outputs.get("poses_out") if self.frames is not None else None
+        argv += ["-o", str(out)] + (["--poses-in", str(self.ws.path(poses) if not Path(poses).is_absolute()
+                                                      else poses)] if poses else [])
+        self._say("composite: " + shlex.join(["occlusar", *argv]))
+        self.gui_composite.disabled = True
+        try:
+            code, last = run_occlusar(argv, lambda done, total: setattr(self.gui_progress, "value",
+                                                                          100.0 * done / max(total, 1)))
+        finally:
+            self.gui_composite.disabled = False
+        if code != 0:
+            raise InputError(f"composite failed (exit {code}): {last}")
+        self.gui_progress.value = 100.0
+        self.gui_result.content = video_html(out) or f"<p>wrote {out}</p>"
+        self._say(f"composite written to {out}")
+        return out
 
     def render_frame(self, i: int) -> np.ndarray:
         """(H, W, 3) uint8: the objects over frame i of --video with its composite pose, occluded by the scene."""

@@ -1,4 +1,5 @@
-"""The video's frames for the studio's frame slider: frame i with its pose from the video's last composite.
+"""The studio's video: frame i with its pose from the video's last composite (the frame slider), and the
+whole composite run as the real command in a child process (the composite button).
 
 The poses are those `composite --poses` wrote (world_from_cam per frame, scene frame); the camera is the
 workspace's, scaled to the frames (what composite uses without --intrinsics or --estimate-focal).
@@ -6,6 +7,11 @@ workspace's, scaled to the frames (what composite uses without --intrinsics or -
 
 from __future__ import annotations
 
+import base64
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -50,3 +56,34 @@ class VideoFrames:
         if not np.all(np.isfinite(T)):
             raise InputError(f"frame {i} has no pose (the tracker lost it)")
         return np.linalg.inv(T)
+
+
+PROGRESS = re.compile(r"composite:.*?(\d+)/(\d+)")
+
+
+def run_occlusar(argv: list[str], on_progress) -> tuple[int, str]:
+    """Run `occlusar ARGV` in a child process (the real command, its own locks and atomic writes); calls
+    on_progress(done, total) as its frame bar moves. Returns (exit code, its last line of output)."""
+    env = {**os.environ, "OCCLUSAR_PROGRESS": "1", "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM", "egl")}
+    proc = subprocess.Popen([sys.executable, "-m", "occlusar", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, env=env)
+    buf, last = b"", ""
+    while chunk := proc.stdout.read1(4096):
+        *lines, buf = re.split(rb"[\r\n]", buf + chunk)
+        for raw in lines:
+            line = raw.decode(errors="replace").strip()
+            m = PROGRESS.search(line)
+            if m:
+                on_progress(int(m.group(1)), int(m.group(2)))
+            elif line:
+                last = line
+    code = proc.wait()
+    return code, buf.decode(errors="replace").strip() or last
+
+
+def video_html(path: Path, max_bytes: int = 40_000_000) -> str | None:
+    """An HTML <video> of the file, inline (the studio serves no files by URL); None when it is too large."""
+    if not path.is_file() or path.stat().st_size > max_bytes:
+        return None
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f'<video controls style="width:100%" src="data:video/mp4;base64,{data}"></video>'
