@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from tests.cli_runner import run_cli_process
@@ -29,21 +30,33 @@ def _noise(path, seed):
     Image.fromarray(img).save(path, quality=92)
 
 
-def test_missing_empty_and_imageless_folders(tmp_path):
-    rc, _, err = _run(tmp_path / "nope", "-w", tmp_path / "ws")
-    assert rc == 2 and "does not exist" in _error_line(err)
-    (tmp_path / "empty").mkdir()
-    rc, _, err = _run(tmp_path / "empty", "-w", tmp_path / "ws")
-    assert rc == 2 and "is empty" in _error_line(err)
-    (tmp_path / "text").mkdir()
-    (tmp_path / "text" / "a.jpg").write_text("not a jpeg")
-    rc, _, err = _run(tmp_path / "text", "-w", tmp_path / "ws")
-    assert rc == 2 and "no readable images" in _error_line(err)
-    assert "skipping a.jpg" in err
-    (tmp_path / "one").mkdir()
-    _noise(tmp_path / "one" / "a.jpg", 0)
-    rc, _, err = _run(tmp_path / "one", "-w", tmp_path / "ws")
-    assert rc == 2 and "only one readable image" in _error_line(err)
+def _photos_none(d):
+    pass
+
+
+def _photos_empty(d):
+    d.mkdir()
+
+
+def _photos_text(d):
+    d.mkdir()
+    (d / "a.jpg").write_text("not a jpeg")
+
+
+def _photos_one(d):
+    d.mkdir()
+    _noise(d / "a.jpg", 0)
+
+
+@pytest.mark.parametrize("make, message", [
+    (_photos_none, "does not exist"), (_photos_empty, "is empty"), (_photos_text, "no readable images"),
+    (_photos_one, "only one readable image")], ids=["missing", "empty", "text-only", "one-photo"])
+def test_missing_empty_and_imageless_folders(tmp_path, make, message):
+    make(tmp_path / "photos")
+    rc, _, err = _run(tmp_path / "photos", "-w", tmp_path / "ws")
+    assert rc == 2 and message in _error_line(err)
+    if make is _photos_text:
+        assert "skipping a.jpg" in err
 
 
 def test_non_overlapping_photos_then_other_photo_set(tmp_path):
