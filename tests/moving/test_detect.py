@@ -51,7 +51,7 @@ def test_range_and_census_differences_forgive_a_pixel_of_misregistration():
 def test_no_mover_under_exposure_change_noise_and_misregistration():
     plate = _texture(0)
     frame = _frame(plate, (1.3, 1.2, 0.75), shift=(1, 1), noise=3.0)
-    mask, info = MoverDetector().detect(frame, plate.astype(np.uint8), np.ones(plate.shape[:2], bool))
+    mask, _ = MoverDetector().detect(frame, plate.astype(np.uint8), np.ones(plate.shape[:2], bool))
     assert mask.mean() < 0.005
 
 

@@ -48,7 +48,10 @@ class MovingConfig:
 def _merge(rects: list[Rect], waste: float = 1.0) -> list[Rect]:
     """Rectangles merged into their unions until none overlap and no union of two is at most `waste` times
     their summed areas."""
-    area = lambda r: (r[2] - r[0]) * (r[3] - r[1])  # noqa: E731
+
+    def area(r):
+        return (r[2] - r[0]) * (r[3] - r[1])
+
     rects = list(rects)
     merged = True
     while merged:
