@@ -72,14 +72,17 @@ def test_typed_file_names_stay_in_the_workspace(tmp_path, name):
 def test_a_workspace_being_written_is_seen(tmp_path):
     lock = tmp_path / ".lock"
     assert writer_of(lock) is None
+    lock.write_text(json.dumps({"pid": 2 ** 22 + 12345, "command": "reconstruct", "since": "then"}))
+    assert writer_of(lock) is None  # left by a process that died: not held
     fd = os.open(lock, os.O_RDWR | os.O_CREAT)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        os.pwrite(fd, json.dumps({"pid": 42, "command": "reconstruct", "since": "now"}).encode(), 0)
-        assert writer_of(lock) == "occlusar reconstruct (pid 42, since now)"
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps({"pid": os.getpid(), "command": "reconstruct", "since": "now"}).encode(), 0)
+        assert writer_of(lock) == f"occlusar reconstruct (pid {os.getpid()}, since now)"
     finally:
         os.close(fd)
-    assert writer_of(lock) is None
+    assert writer_of(lock) is None  # released (the pid is alive, the lock is free)
 
 
 def test_read_only_while_reconstruct_writes_and_no_path_traversal(units_workspace, synth_scene):

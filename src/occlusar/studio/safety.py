@@ -56,10 +56,22 @@ def check_port(host: str, port: int) -> None:
 def writer_of(lock_path: Path) -> str | None:
     """Who holds the workspace's write lock (`Workspace.lock_path`, an flock), or None when nobody does.
 
-    A shared lock taken and dropped at once: it fails exactly while a writer holds the exclusive one.
+    The holder writes its pid into the file and empties it on release, so an empty file or a dead pid means
+    free without touching the lock (a poll must never make a starting `reconstruct` find it taken); only a
+    live pid is confirmed with a shared lock taken and dropped at once, which fails exactly while a writer
+    holds the exclusive one.
     """
-    if not lock_path.exists():
+    try:
+        info = json.loads(lock_path.read_text() or "{}")
+        pid = int(info["pid"])
+    except (OSError, ValueError, KeyError, TypeError):
         return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:
+        pass  # alive, another user's
     try:
         fd = os.open(lock_path, os.O_RDONLY)
     except OSError:
@@ -69,11 +81,7 @@ def writer_of(lock_path: Path) -> str | None:
         fcntl.flock(fd, fcntl.LOCK_UN)
         return None
     except BlockingIOError:
-        try:
-            info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
-            return f"occlusar {info['command']} (pid {info['pid']}, since {info['since']})"
-        except (OSError, ValueError, KeyError, TypeError):
-            return "another occlusar process"
+        return f"occlusar {info.get('command', '?')} (pid {pid}, since {info.get('since', '?')})"
     finally:
         os.close(fd)
 
