@@ -65,3 +65,22 @@ def test_the_cached_mesh_is_the_mesh_and_a_new_texture_is_read_again(tmp_path):
     third = cached_appearance_mesh(obj, tmp_path / "cache")
     assert np.asarray(third.visual.material.image).max() < 10
     assert len(list((tmp_path / "cache").glob("plate_*.npz"))) == 1
+
+
+def test_the_plate_of_a_chunked_vertex_coloured_mesh_shows_its_colours():
+    from occlusar.geometry import cam_from_world_looking_at
+    from occlusar.moving.plate import PlateRenderer
+    from occlusar.view.offscreen import Renderer
+
+    floor = trimesh.creation.box([4.0, 4.0, 0.1]).subdivide().subdivide().subdivide()
+    floor.visual.vertex_colors = np.tile([200, 60, 30, 255], (len(floor.vertices), 1)).astype(np.uint8)
+    K = np.array([[80.0, 0, 48], [0, 80.0, 32], [0, 0, 1]])
+    r = Renderer(96, 64)
+    try:
+        plate = PlateRenderer(r, floor, K, 96, 64, 0.01, 100.0, chunk_faces=200)
+        assert len(plate.chunks) >= 4
+        rgb, depth = plate.render(cam_from_world_looking_at([0.0, -2.0, 1.5], [0.0, 0.0, 0.0]), (16, 16, 80, 48))
+    finally:
+        r.close()
+    assert rgb.shape == (32, 64, 3) and (depth > 0).all()
+    assert np.abs(rgb.reshape(-1, 3).mean(0) - [200, 60, 30]).max() < 3

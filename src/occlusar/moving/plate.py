@@ -194,7 +194,8 @@ class PlateRenderer:
             name = f"plate:{k}"
             # indexed vertices (less vertex work) unless colours are per face, which needs them unshared
             renderer.add_mesh(name, chunk, smooth=chunk.visual.kind != "face", material=material)
-            material = material or renderer.material_of(name)
+            if chunk.visual.kind == "texture":  # pyrender drops vertex colours when given a material
+                material = material or renderer.material_of(name)
             self.chunks.append((name, box))
 
     def _chunks_in(self, rect: Rect, cam_from_world: np.ndarray) -> list[str]:
