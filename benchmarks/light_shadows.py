@@ -16,7 +16,8 @@ with the fixed headlight and no shadows. Scores per scene:
   the same after one gain per scene (`luminance_error_one_gain`): the absolute level of the light is fixed
   by an assumed mean albedo (`light.estimate`), which a scene's own albedo can miss by a large factor.
 
-The sample (flat light): whether a key light is claimed, and per frame the pixels darkened by more than 5 %
+The sample (flat light): whether a key light is claimed, and per frame the pixels the shadow pass darkens by
+more than 5 % (the composite with shadows against the same without, so the objects' own edges do not count)
 outside the contact shadow's reach (the objects' footprints on the floor, grown by the contact shadow's
 size). Speed: the composite of one scene with shadows and without (--no-shadows), alternated, fps of each
 from the stage stats; the ratio of medians. Prints one JSON report and writes it to OUT/report.json.
@@ -133,19 +134,19 @@ def sample_check(sample: Path, out: Path) -> dict:
     K = tr.K_video
     cam = parse_intrinsics(f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", COLMAP)
     objs = sorted((sample / "virtual").glob("*.obj"))
-    cfg = CompositeConfig(video=plate_dir, virtual=objs, output=out / "frames", masks_dir=out / "masks",
-                          poses_in=sample / "truth" / "video_world_from_cam.txt", intrinsics=cam, mesh=tr.scene_ply,
-                          light=str(est), shadows=True, overwrite=True, force=True, workspace=out / "ws")
-    run_composite(cfg)
+    for name, shadows in (("shadows", True), ("no_shadows", False)):  # the pass's own darkening: with / without
+        cfg = CompositeConfig(video=plate_dir, virtual=objs, output=out / name / "frames", masks_dir=out / name / "masks",
+                              poses_in=sample / "truth" / "video_world_from_cam.txt", intrinsics=cam,
+                              mesh=tr.scene_ply, light=str(est), shadows=shadows, overwrite=True, force=True,
+                              workspace=out / name / "ws")
+        run_composite(cfg)
     reach = _contact_reach(objs, tr)
     worst, frames_over = 0.0, 0
     for i, fp in enumerate(sorted(plate_dir.glob("*.png"))):
-        plate = cv2.imread(str(fp))[..., ::-1]
-        o = cv2.imread(str(out / "frames" / fp.name))[..., ::-1]
-        m = cv2.imread(str(out / "masks" / fp.name), 0) > 0
-        L0, Lo = luminance(to_linear(plate)), luminance(to_linear(o))
-        near = cv2.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0  # the objects' anti-aliased edges
-        dark = (Lo < 0.95 * L0) & ~near & ~reach(i, m.shape)
+        o, p = (cv2.imread(str(out / k / "frames" / fp.name))[..., ::-1] for k in ("shadows", "no_shadows"))
+        m = np.logical_or(*(cv2.imread(str(out / k / "masks" / fp.name), 0) > 0 for k in ("shadows", "no_shadows")))
+        Lp, Lo = luminance(to_linear(p)), luminance(to_linear(o))
+        dark = (Lo < 0.95 * Lp) & ~m & ~reach(i, m.shape)
         worst = max(worst, float(dark.mean()))
         frames_over += bool(dark.sum() > 0)
     return {"key_claimed": st["key_claimed"], "reason": st["reason"], "frames_darkened_beyond_contact": frames_over,

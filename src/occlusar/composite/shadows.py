@@ -187,7 +187,15 @@ class ShadowMaps:
         h0 = CONTACT_SIZE * self.object_size
         w = np.where(ok & (gap > -0.02 * self.object_size), np.exp(-np.clip(gap, 0, None) / h0), 0.0)
         texel = (FAR * radius) / above.K[0, 0]
-        ao = _blur(w.reshape(size, size).astype(np.float32), h0 / texel)
+        w = w.reshape(size, size).astype(np.float32)
+        sigma = h0 / texel
+        ao = _blur(w, sigma)
+        # the blur spreads the shadow sideways; a surface standing higher than the bottoms it comes from (the
+        # top of a real box next to the object) is not under them: fade it by its height above those bottoms
+        zb_img = np.where(w > 0, z_bottom.reshape(size, size), 0).astype(np.float32)
+        near_bottom = _blur(zb_img * w, sigma) / np.maximum(ao, 1e-6)
+        above_bottom = np.clip(np.nan_to_num(X[..., 2], nan=-np.inf) - near_bottom, 0, None)
+        ao = ao * np.exp(-above_bottom / h0)
         self.contact = (CONTACT_STRENGTH * np.clip(1.5 * ao, 0, 1)).astype(np.float32)
         self.contact_view, self.contact_top = above, rec.astype(np.float32)
 
