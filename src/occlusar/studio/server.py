@@ -115,8 +115,8 @@ class Studio:
         except OcclusarError as e:
             self._say(f"{what}: {e}", error=True)
         except Exception as e:  # noqa: BLE001 - the server outlives any one request
-            log.exception("studio %s failed", what)
-            self._say(f"{what} failed: {type(e).__name__}: {' '.join(str(e).split())}", error=True)
+            log.debug("studio %s failed", what, exc_info=True)  # the traceback with -vv
+            self._say(f"{what} failed: unexpected {type(e).__name__}: {' '.join(str(e).split())}", error=True)
         return None
 
     def _say(self, text: str, error: bool = False) -> None:
