@@ -149,8 +149,9 @@ def speedup(ws_src: Path, out: Path, rounds: int, quality: str = "draft") -> dic
         return t["depth_s"] + t["depth_filter_s"]
 
     best = {w: min(dense(t) for t in v) for w, v in times.items()}
+    per_round = [dense(a) / dense(b) for a, b in zip(times[1], times[2])]
     return {"quality": quality, "runs": times, "speedup_best": best[1] / best[2],
-            "speedup_per_round": [dense(a) / dense(b) for a, b in zip(times[1], times[2])],
+            "speedup_median": float(np.median(per_round)), "speedup_per_round": per_round,
             "speedup_depth_per_round": [a["depth_s"] / b["depth_s"] for a, b in zip(times[1], times[2])],
             "speedup_filter_per_round": [a["depth_filter_s"] / b["depth_filter_s"] for a, b in zip(times[1], times[2])]}
 
