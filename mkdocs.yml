@@ -42,6 +42,8 @@ nav:
       - Placing objects: placement.md
       - Composite and tracking: tracking.md
       - Moving occluders: moving-occluders.md
+      - Light and shadows: light.md
+      - The studio: studio.md
       - A mesh alone: mesh-alone.md
       - RGB-D sequences: rgbd.md
       - Blender, Nuke, glTF: export.md
