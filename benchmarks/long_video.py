@@ -4,7 +4,7 @@
 
 The workspace: a sparse model of 8 photos of the bundled sample (`reconstruct --until sfm`; the tracking map
 is built from it on first use) with the sample's true mesh as the scene mesh. The videos: the sample's 60
-frames played forwards and backwards to each length (benchmarks/composite_memory.ping_pong), so every
+frames played forwards and backwards to each length (occlusar.bench.harness.ping_pong), so every
 stretch of the long video is a stretch of the short one. Each length runs `occlusar composite` with the
 tracker (no --poses-in) and prints peak RSS (VmHWM of the process), seconds per frame of the frame loop (the
 summary's speed line; the command adds a fixed start-up), and the frames without a pose; then the long /
@@ -18,16 +18,15 @@ import json
 import os
 import re
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from occlusar.bench.harness import ping_pong
 
-from composite_memory import SAMPLE, ping_pong  # noqa: E402
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample_scene"
 
 
 def workspace(work: Path) -> Path:
