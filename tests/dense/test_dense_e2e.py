@@ -42,7 +42,8 @@ def test_dense_reconstruction_of_a_synthetic_scene(tmp_path):
 
     # resume: a second run skips every stage; a lost depth map is recomputed alone
     again = run_dense(ws, DenseRunConfig("draft", max_faces=100_000))
-    assert again.skipped == list(DENSE_STAGES)  # every stage run_dense chains (texture included)
+    # every stage run_dense chains up to DenseRunConfig.until (texture; the light stage comes after it)
+    assert again.skipped == list(DENSE_STAGES[: DENSE_STAGES.index(DenseRunConfig.until) + 1])
     lost = sorted(ws.depth_dir.glob("*.npz"))[3]
     lost.unlink()
     res = run_depth(ws, dense_config_for_quality("draft"))

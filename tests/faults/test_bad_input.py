@@ -242,7 +242,8 @@ def test_missing_material_is_drawn_with_one_warning(case_dirs, what, obj_text, m
     if mtl_text:
         _obj(d, "thing.mtl", mtl_text)
     before = checksums(d)
-    run = run_cli(*_with_obj(s, out, obj))
+    # the tiny scene's mesh has no appearance: moving occluders off, so the material warning is the only line
+    run = run_cli(*_with_obj(s, out, obj), "--moving", "off")
     assert run.returncode == 0, str(run)
     assert [ln for ln in run.stderr.splitlines() if ln.strip()] == [warning]
     assert out.is_file()
