@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgles2 libgomp1
 export PYOPENGL_PLATFORM := egl
 
-.PHONY: setup system-deps setup-blender setup-browser venv test test-fast demo demo-video bench fuzz docs clean
+.PHONY: setup system-deps setup-blender setup-browser venv test test-fast demo demo-video bench fuzz docs lint clean
 
 setup: system-deps $(VENV)/.installed
 
@@ -98,6 +98,11 @@ fuzz: setup
 # --strict: a broken link, a missing nav page or a warning fails the build. Offline: no web fonts, no plugins.
 docs: setup
 	$(VENV)/bin/mkdocs build --strict --site-dir site
+
+# ruff, configured in pyproject.toml: the lint rules and the formatter's layout (ruff format . applies it)
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 clean:
 	rm -rf $(DEMO_WS) bench_results

@@ -73,11 +73,20 @@ def pose_displacement(poses_path: Path, true_cam_from_world: list, camera, point
     d = np.array(disp)
     ok = np.isfinite(d)
     if not ok.any():
-        return {"disp_px_mean": float("nan"), "disp_px_median": float("nan"), "disp_px_p90": float("nan"),
-                "rot_deg_median": float("nan"), "per_frame_px": disp}
-    return {"disp_px_mean": round(float(d[ok].mean()), 3), "disp_px_median": round(float(np.median(d[ok])), 3),
-            "disp_px_p90": round(float(np.percentile(d[ok], 90)), 3),
-            "rot_deg_median": round(float(np.median(rot)), 4), "per_frame_px": [round(x, 3) for x in disp]}
+        return {
+            "disp_px_mean": float("nan"),
+            "disp_px_median": float("nan"),
+            "disp_px_p90": float("nan"),
+            "rot_deg_median": float("nan"),
+            "per_frame_px": disp,
+        }
+    return {
+        "disp_px_mean": round(float(d[ok].mean()), 3),
+        "disp_px_median": round(float(np.median(d[ok])), 3),
+        "disp_px_p90": round(float(np.percentile(d[ok], 90)), 3),
+        "rot_deg_median": round(float(np.median(rot)), 4),
+        "per_frame_px": [round(x, 3) for x in disp],
+    }
 
 
 def main() -> None:
@@ -87,46 +96,79 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--video-size", default="640x480", help="WxH of the video (the photos stay 640x480)")
     ap.add_argument("--quality", default="normal", help="dense quality (normal: `occlusar reconstruct`'s default)")
-    ap.add_argument("--align", choices=["centres", "poses"], default="poses",
-                    help="reconstruction -> truth similarity: its rotation fitted to the photo orientations, "
-                         "scale and centroid from the photo centres (poses), or umeyama on the photo centres "
-                         "alone (centres); the real pipeline is also scored under the other one")
+    ap.add_argument(
+        "--align",
+        choices=["centres", "poses"],
+        default="poses",
+        help="reconstruction -> truth similarity: its rotation fitted to the photo orientations, "
+        "scale and centroid from the photo centres (poses), or umeyama on the photo centres "
+        "alone (centres); the real pipeline is also scored under the other one",
+    )
     ap.add_argument("--biases", default="", help="also sweep these relative depth biases, e.g. 0,0.01,0.02")
-    ap.add_argument("--ws", type=Path, help="a workspace already reconstructed from these photos (or the same "
-                                             "scene's photos at another video size): reconstruct is skipped")
+    ap.add_argument(
+        "--ws",
+        type=Path,
+        help="a workspace already reconstructed from these photos (or the same "
+        "scene's photos at another video size): reconstruct is skipped",
+    )
     ap.add_argument("--occluder-faces", type=int, help="composite's --occluder-faces (default: its own)")
-    ap.add_argument("--edge-refine", choices=["on", "off"], default="on",
-                    help="composite's occlusion edges snapped to the frame's edges (render.edge_refine)")
-    ap.add_argument("--poses", type=Path, help="also run reconstructed_mesh_given_poses: this TUM file of video "
-                                                "poses in the reconstruction's frame")
-    ap.add_argument("--lift", choices=["on", "off"], default="on",
-                    help="the tracker lifts features onto the scene mesh (composite's --lift/--no-lift)")
-    ap.add_argument("--tracker-set", default="", help="TrackerConfig fields for the tracked runs, e.g. "
-                                                      "robust_px=0.5,smooth=True (Python literals)")
-    ap.add_argument("--edge-set", default="", help="render.edge_refine.EdgeRefine fields, e.g. band_720=3,eps=1e-3 "
-                                                   "(the compositor's defaults replaced for this run)")
-    ap.add_argument("--seed", type=int, help="OpenCV's random seed for the tracker (RANSAC), set in the thread that "
-                                             "tracks: the spread of a figure over seeds tells a change from luck")
+    ap.add_argument(
+        "--edge-refine",
+        choices=["on", "off"],
+        default="on",
+        help="composite's occlusion edges snapped to the frame's edges (render.edge_refine)",
+    )
+    ap.add_argument(
+        "--poses",
+        type=Path,
+        help="also run reconstructed_mesh_given_poses: this TUM file of video poses in the reconstruction's frame",
+    )
+    ap.add_argument(
+        "--lift",
+        choices=["on", "off"],
+        default="on",
+        help="the tracker lifts features onto the scene mesh (composite's --lift/--no-lift)",
+    )
+    ap.add_argument(
+        "--tracker-set",
+        default="",
+        help="TrackerConfig fields for the tracked runs, e.g. robust_px=0.5,smooth=True (Python literals)",
+    )
+    ap.add_argument(
+        "--edge-set",
+        default="",
+        help="render.edge_refine.EdgeRefine fields, e.g. band_720=3,eps=1e-3 "
+        "(the compositor's defaults replaced for this run)",
+    )
+    ap.add_argument(
+        "--seed",
+        type=int,
+        help="OpenCV's random seed for the tracker (RANSAC), set in the thread that "
+        "tracks: the spread of a figure over seeds tells a change from luck",
+    )
     ap.add_argument("--tag", default="", help="suffix of this run's output names (keeps an earlier run's masks)")
-    ap.add_argument("--only", default="", help="comma-separated run names (e.g. true_mesh_true_poses,"
-                                               "reconstructed_mesh_tracked): only these")
+    ap.add_argument(
+        "--only",
+        default="",
+        help="comma-separated run names (e.g. true_mesh_true_poses,reconstructed_mesh_tracked): only these",
+    )
     args = ap.parse_args()
+
+    import ast
 
     import numpy as np
     import trimesh
 
-    from occlusar.pipeline.dense import DenseRunConfig, run_dense
-    from occlusar.geometry import camera_center, invert, rotation_error_deg, se3, umeyama
-    from occlusar.metrics import boundary_iou, flicker_rate, pooled_iou
     from occlusar.composite.config import CompositeConfig
     from occlusar.composite.run import run_composite
+    from occlusar.geometry import camera_center, invert, rotation_error_deg, se3, umeyama
+    from occlusar.metrics import boundary_iou, flicker_rate, pooled_iou
+    from occlusar.pipeline.dense import DenseRunConfig, run_dense
     from occlusar.render.virtual import Placement
     from occlusar.sfm.colmap_adapter import read_model
     from occlusar.sfm.pipeline import SfmConfig, run_sfm
     from occlusar.synth.generate import SynthConfig, generate_scene, read_truth
     from occlusar.workspace import Workspace
-
-    import ast
 
     tracker_set = {k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in args.tracker_set.split(",") if a)}
     if args.edge_set:
@@ -157,14 +199,15 @@ def main() -> None:
     if not (scene / "truth" / "intrinsics.json").exists():
         t = time.perf_counter()
         vw, vh = (int(v) for v in args.video_size.lower().split("x"))
-        generate_scene(scene, SynthConfig(n_frames=args.frames, video_width=vw, video_height=vh, rgbd=False,
-                                          video_frames=False))
+        generate_scene(
+            scene, SynthConfig(n_frames=args.frames, video_width=vw, video_height=vh, rgbd=False, video_frames=False)
+        )
         times["generate_s"] = time.perf_counter() - t
     truth = read_truth(scene)
     ws = Workspace(args.ws or work / "ws")
     if args.ws is None:
         t = time.perf_counter()
-        sfm = run_sfm(ws, SfmConfig(photos_dir=str(scene / "photos")))
+        run_sfm(ws, SfmConfig(photos_dir=str(scene / "photos")))
         times["sfm_s"] = time.perf_counter() - t
         t = time.perf_counter()
         run_dense(ws, DenseRunConfig(quality=args.quality))
@@ -177,12 +220,12 @@ def main() -> None:
     tru = np.array([truth.photos_world_from_cam[n][:3, 3] for n in names])
     s, R_centres, t_centres = umeyama(rec, tru)
     # R minimising sum ||cam_from_rec R^T - cam_from_true||_F over the photos; scale and centroid from the centres
-    M = sum(model.image_by_name(n).cam_from_world[:3, :3].T @ invert(truth.photos_world_from_cam[n])[:3, :3]
-            for n in names)
+    M = sum(
+        model.image_by_name(n).cam_from_world[:3, :3].T @ invert(truth.photos_world_from_cam[n])[:3, :3] for n in names
+    )
     U, _, Vt = np.linalg.svd(M)
     R_poses = (U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt).T
-    alignments = {"centres": (R_centres, t_centres),
-                  "poses": (R_poses, tru.mean(0) - s * R_poses @ rec.mean(0))}
+    alignments = {"centres": (R_centres, t_centres), "poses": (R_poses, tru.mean(0) - s * R_poses @ rec.mean(0))}
     rot_change = rotation_error_deg(R_centres, R_poses)
     R, tt = alignments[args.align]
     other = "centres" if args.align == "poses" else "poses"
@@ -204,10 +247,16 @@ def main() -> None:
         kw.setdefault("edge_refine", args.edge_refine == "on")
         if args.occluder_faces is not None:
             kw.setdefault("occluder_faces", args.occluder_faces)
-        cfg = CompositeConfig(video=scene / "video.mp4", virtual=objs, output=work / f"{name}.mp4",
-                              masks_dir=work / f"{name}_masks", poses_out=work / f"{name}_poses.txt",
-                              placements=[Placement(matrix=placement)] * 2,
-                              intrinsics=parse_intrinsics(scene / "truth" / "intrinsics.json", COLMAP), **kw)
+        cfg = CompositeConfig(
+            video=scene / "video.mp4",
+            virtual=objs,
+            output=work / f"{name}.mp4",
+            masks_dir=work / f"{name}_masks",
+            poses_out=work / f"{name}_poses.txt",
+            placements=[Placement(matrix=placement)] * 2,
+            intrinsics=parse_intrinsics(scene / "truth" / "intrinsics.json", COLMAP),
+            **kw,
+        )
         from occlusar.track.tracker import TrackerConfig
 
         tcfg = TrackerConfig(lift=args.lift == "on", **tracker_set)
@@ -226,23 +275,29 @@ def main() -> None:
 
     Ri, si = R.T, 1.0 / s
     ti = -si * R.T @ tt
-    true_in_rec = [invert(apply_similarity_to_cam_from_world(invert(T), si, Ri, ti)) for T in truth.video_world_from_cam]
+    true_in_rec = [
+        invert(apply_similarity_to_cam_from_world(invert(T), si, Ri, ti)) for T in truth.video_world_from_cam
+    ]
     true_poses = work / "true_poses_in_rec.txt"
     true_cfw = [invert(T) for T in true_in_rec]  # true_in_rec holds world_from_cam (TUM's direction)
     video_cam = parse_intrinsics(scene / "truth" / "intrinsics.json", COLMAP)
     video_size = video_cam.size
     mesh_points = np.asarray(m.vertices)  # the true scene in the reconstruction's frame
-    mesh_points = mesh_points[np.random.default_rng(0).choice(len(mesh_points), min(20000, len(mesh_points)),
-                                                              replace=False)]
+    mesh_points = mesh_points[
+        np.random.default_rng(0).choice(len(mesh_points), min(20000, len(mesh_points)), replace=False)
+    ]
     write_tum(true_poses, truth.video_times, true_in_rec)
     plain = decode_encode(scene / "video.mp4", work / "plain_decode_encode.mp4", "superfast")
-    todo = {"reconstructed_mesh_true_poses": lambda: composite("rec_truepose", poses_in=true_poses),
-            "true_mesh_true_poses": lambda: composite("true_truepose", poses_in=true_poses, mesh=truth_mesh_rec),
-            "reconstructed_mesh_tracked": lambda: composite("rec"),
-            "true_mesh_tracked": lambda: composite("truemesh", mesh=truth_mesh_rec),
-            "no_occlusion_tracked": lambda: composite("plain", occlusion=False),
-            f"reconstructed_mesh_tracked_{other}_alignment":
-                lambda: composite("rec_other", placement=rec_from_true_of(*alignments[other]))}
+    todo = {
+        "reconstructed_mesh_true_poses": lambda: composite("rec_truepose", poses_in=true_poses),
+        "true_mesh_true_poses": lambda: composite("true_truepose", poses_in=true_poses, mesh=truth_mesh_rec),
+        "reconstructed_mesh_tracked": lambda: composite("rec"),
+        "true_mesh_tracked": lambda: composite("truemesh", mesh=truth_mesh_rec),
+        "no_occlusion_tracked": lambda: composite("plain", occlusion=False),
+        f"reconstructed_mesh_tracked_{other}_alignment": lambda: composite(
+            "rec_other", placement=rec_from_true_of(*alignments[other])
+        ),
+    }
     if args.poses is not None:
         todo["reconstructed_mesh_given_poses"] = lambda: composite("rec_given", poses_in=args.poses)
     for b in [float(x) for x in args.biases.split(",") if x]:
@@ -253,20 +308,27 @@ def main() -> None:
         raise SystemExit(f"unknown runs {unknown}; choose from {sorted(todo)}")
     runs = {k: f() for k, f in todo.items() if not only or k in only}
     registered = len(model.images)
-    print(f"SfM: {registered} photos registered; similarity scale {s:.4f}, "
-          f"photo-centre residual median {np.median(resid) * 100:.2f} cm; alignment {args.align} (the two "
-          f"alignments' rotations differ by {rot_change:.3f} deg); times "
-          + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
+    print(
+        f"SfM: {registered} photos registered; similarity scale {s:.4f}, "
+        f"photo-centre residual median {np.median(resid) * 100:.2f} cm; alignment {args.align} (the two "
+        f"alignments' rotations differ by {rot_change:.3f} deg); times "
+        + ", ".join(f"{k} {v:.0f}" for k, v in times.items())
+    )
     print(f"plain decode+encode of the video (x264 superfast, as the composites): {plain['fps']:.1f} fps")
     for k, st in runs.items():
-        print(f"{k}: pooled IoU {st['pooled_iou']:.4f}, boundary IoU {st['boundary_iou_3px']:.4f}, "
-              f"flicker {100 * st['flicker_rate']:.3f} %, "
-              f"lost {st['lost_frames']}/{st['frames']}, {st['fps']} fps = {st['fps'] / plain['fps']:.2f}x plain, "
-              f"split {st['seconds']}"
-              + ("" if "pose_error" not in st else
-                 f"; pose error: displacement mean {st['pose_error']['disp_px_mean']} px, median "
-                 f"{st['pose_error']['disp_px_median']}, p90 {st['pose_error']['disp_px_p90']}, rotation median "
-                 f"{st['pose_error']['rot_deg_median']} deg"))
+        print(
+            f"{k}: pooled IoU {st['pooled_iou']:.4f}, boundary IoU {st['boundary_iou_3px']:.4f}, "
+            f"flicker {100 * st['flicker_rate']:.3f} %, "
+            f"lost {st['lost_frames']}/{st['frames']}, {st['fps']} fps = {st['fps'] / plain['fps']:.2f}x plain, "
+            f"split {st['seconds']}"
+            + (
+                ""
+                if "pose_error" not in st
+                else f"; pose error: displacement mean {st['pose_error']['disp_px_mean']} px, median "
+                f"{st['pose_error']['disp_px_median']}, p90 {st['pose_error']['disp_px_p90']}, rotation median "
+                f"{st['pose_error']['rot_deg_median']} deg"
+            )
+        )
     print(json.dumps({"times": times, "plain_decode_encode": plain, **runs}, default=str))
 
 

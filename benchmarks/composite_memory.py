@@ -49,9 +49,21 @@ def composite_peak(work: Path, n: int, masks: bool) -> dict:
     from occlusar.bench.runner import run_cli
 
     video, poses = make_inputs(work, n)
-    args = ["composite", video, "-w", work / f"ws_{n}", "-o", work / f"out_{n}.mp4",
-            "--poses-in", poses, "--intrinsics", SAMPLE / "truth" / "intrinsics.json",
-            "--mesh", SAMPLE / "truth" / "scene.ply", "--force"]
+    args = [
+        "composite",
+        video,
+        "-w",
+        work / f"ws_{n}",
+        "-o",
+        work / f"out_{n}.mp4",
+        "--poses-in",
+        poses,
+        "--intrinsics",
+        SAMPLE / "truth" / "intrinsics.json",
+        "--mesh",
+        SAMPLE / "truth" / "scene.ply",
+        "--force",
+    ]
     for obj in sorted((SAMPLE / "virtual").glob("*.obj")):
         args += ["--virtual", obj]
     if masks:
@@ -59,8 +71,13 @@ def composite_peak(work: Path, n: int, masks: bool) -> dict:
     out = run_cli([str(a) for a in args], work / f"composite_{n}.log")
     if out.status != "ok":
         raise SystemExit(f"composite on {n} frames failed: {out.error} (log: {out.log})")
-    return {"frames": n, "peak_rss_mb": out.peak_rss_mb, "wall_s": out.wall_s,
-            "fps": round(n / out.wall_s, 1), "command": out.cmd}
+    return {
+        "frames": n,
+        "peak_rss_mb": out.peak_rss_mb,
+        "wall_s": out.wall_s,
+        "fps": round(n / out.wall_s, 1),
+        "command": out.cmd,
+    }
 
 
 def main() -> None:
@@ -76,8 +93,10 @@ def main() -> None:
         print(f"{r['frames']:5d} frames: peak RSS {r['peak_rss_mb']:.0f} MiB, {r['wall_s']:.1f} s ({r['fps']} fps)")
     if len(rows) > 1:
         a, b = rows[0], rows[-1]
-        print(f"{b['frames']} / {a['frames']} frames: peak RSS x{b['peak_rss_mb'] / a['peak_rss_mb']:.3f} "
-              f"(+{b['peak_rss_mb'] - a['peak_rss_mb']:.0f} MiB) for x{b['frames'] / a['frames']:.0f} the frames")
+        print(
+            f"{b['frames']} / {a['frames']} frames: peak RSS x{b['peak_rss_mb'] / a['peak_rss_mb']:.3f} "
+            f"(+{b['peak_rss_mb'] - a['peak_rss_mb']:.0f} MiB) for x{b['frames'] / a['frames']:.0f} the frames"
+        )
     print(json.dumps(rows, indent=1))
 
 

@@ -60,9 +60,9 @@ def main() -> None:
     if args.tracker:
         return tracker_main(args)
 
-    from occlusar.render.composite import OcclusionRenderer
     from occlusar.composite.config import CompositeConfig
     from occlusar.composite.run import run_composite
+    from occlusar.render.composite import OcclusionRenderer
     from occlusar.synth.generate import SynthConfig, generate_scene
     from occlusar.workspace import Workspace
 
@@ -71,27 +71,45 @@ def main() -> None:
     if scene is None:
         scene = tmp / "scene"
         t = time.perf_counter()
-        generate_scene(scene, SynthConfig(n_photos=2, n_frames=args.frames, video_width=args.width,
-                                          video_height=args.height, rgbd=False, video_frames=False))
+        generate_scene(
+            scene,
+            SynthConfig(
+                n_photos=2,
+                n_frames=args.frames,
+                video_width=args.width,
+                video_height=args.height,
+                rgbd=False,
+                video_frames=False,
+            ),
+        )
         print(f"generated {args.width}x{args.height} x {args.frames} frames in {time.perf_counter() - t:.1f} s")
     video = scene / "video.mp4"
 
     def composite(name: str, **kw) -> dict:
         ws = Workspace(tmp / "ws")
-        cfg = CompositeConfig(video=video, virtual=[scene / "virtual" / "object_behind.obj",
-                                                    scene / "virtual" / "object_front.obj"],
-                              output=tmp / f"{name}.mp4", masks_dir=tmp / f"{name}_masks",
-                              mesh=scene / "truth" / "scene.ply", intrinsics=parse_intrinsics(scene / "truth" / "intrinsics.json", COLMAP),
-                              poses_in=scene / "truth" / "video_world_from_cam.txt",
-                              encoder_preset=args.preset, workspace=ws.root, force=True, **kw)
+        cfg = CompositeConfig(
+            video=video,
+            virtual=[scene / "virtual" / "object_behind.obj", scene / "virtual" / "object_front.obj"],
+            output=tmp / f"{name}.mp4",
+            masks_dir=tmp / f"{name}_masks",
+            mesh=scene / "truth" / "scene.ply",
+            intrinsics=parse_intrinsics(scene / "truth" / "intrinsics.json", COLMAP),
+            poses_in=scene / "truth" / "video_world_from_cam.txt",
+            encoder_preset=args.preset,
+            workspace=ws.root,
+            force=True,
+            **kw,
+        )
         s = run_composite(cfg).stats
         s["pooled_iou"], s["boundary_iou_3px"] = ious(cfg.masks_dir, scene / "truth" / "masks")
         return s
 
-    variants = {"plain": lambda: decode_encode(video, tmp / "plain.mp4", args.preset),
-                "depth_mask": lambda: composite("occ"),
-                "depth_test": lambda: composite("occ2", occlusion_pass="depth-test"),
-                "no_occlusion": lambda: composite("plain_overlay", occlusion=False)}
+    variants = {
+        "plain": lambda: decode_encode(video, tmp / "plain.mp4", args.preset),
+        "depth_mask": lambda: composite("occ"),
+        "depth_test": lambda: composite("occ2", occlusion_pass="depth-test"),
+        "no_occlusion": lambda: composite("plain_overlay", occlusion=False),
+    }
     keep = {"plain", *args.variants.split(",")}
     variants = {k: v for k, v in variants.items() if k in keep}
     runs = median_interleaved(variants, args.repeat, key="fps")
@@ -101,21 +119,25 @@ def main() -> None:
 
         def full(self, *a, **kw):
             orig(self, *a, **kw)
-            self.margin = 10 ** 6  # the ROI grows to the whole frame
+            self.margin = 10**6  # the ROI grows to the whole frame
 
         OcclusionRenderer.__init__ = full
         runs["depth_mask_full_frame_render"] = composite("full")
         OcclusionRenderer.__init__ = orig
 
     print(f"\nlibx264 preset {args.preset} (CRF 18) for every encode")
-    print(f"plain decode+encode: {plain['fps']:.1f} fps (decode {plain['decode_s']:.2f} s, "
-          f"encode {plain['encode_s']:.2f} s, {plain['frames']} frames {args.width}x{args.height})")
+    print(
+        f"plain decode+encode: {plain['fps']:.1f} fps (decode {plain['decode_s']:.2f} s, "
+        f"encode {plain['encode_s']:.2f} s, {plain['frames']} frames {args.width}x{args.height})"
+    )
     for name, s in runs.items():
         sec = s["seconds"]
         split = ", ".join(f"{k} {v:.2f}s ({1000 * v / s['frames']:.1f} ms/f)" for k, v in sec.items())
-        print(f"{name}: {s['fps']:.1f} fps = {s['fps'] / plain['fps']:.2f} x plain; {split}; "
-              f"ROI {100 * s['mean_roi_fraction']:.0f}% of frame; pooled IoU {s['pooled_iou']:.4f}, "
-              f"boundary IoU {s['boundary_iou_3px']:.4f}")
+        print(
+            f"{name}: {s['fps']:.1f} fps = {s['fps'] / plain['fps']:.2f} x plain; {split}; "
+            f"ROI {100 * s['mean_roi_fraction']:.0f}% of frame; pooled IoU {s['pooled_iou']:.4f}, "
+            f"boundary IoU {s['boundary_iou_3px']:.4f}"
+        )
     print(json.dumps({"plain": plain, **runs}, default=str))
 
 
@@ -152,8 +174,18 @@ def tracker_main(args) -> None:
     scene = args.scene or tmp / "scene"
     t = time.perf_counter()
     if not (scene / "truth" / "stats.json").exists():  # a given finished scene is used as it is
-        generate_scene(scene, SynthConfig(n_frames=args.frames, video_width=args.width, video_height=args.height,
-                                          rgbd=False, video_frames=False, truth_depth=False, video_path=args.path))
+        generate_scene(
+            scene,
+            SynthConfig(
+                n_frames=args.frames,
+                video_width=args.width,
+                video_height=args.height,
+                rgbd=False,
+                video_frames=False,
+                truth_depth=False,
+                video_path=args.path,
+            ),
+        )
     path = json.loads((scene / "truth" / "config.json").read_text()).get("video_path", "sweep")
     print(f"scene {scene} ({read_truth(scene).video_size}, {path} path) in {time.perf_counter() - t:.1f} s")
     tmap, truth = truth_tracking_map(scene)
@@ -161,11 +193,16 @@ def tracker_main(args) -> None:
     src = open_frames(video)
     camera = Camera.from_K(truth.K_video, src.width, src.height)
     ws = Workspace(tmp / "ws")
-    cfg_of = lambda name: CompositeConfig(video=video, virtual=[scene / "virtual" / "object_behind.obj",
-                                                                scene / "virtual" / "object_front.obj"],
-                                          output=tmp / f"{name}.mp4", masks_dir=tmp / f"{name}_masks",
-                                          mesh=truth.scene_ply, intrinsics=camera, encoder_preset=args.preset,
-                                          poses_in=truth.scene_ply.parent / "video_world_from_cam.txt")
+    cfg_of = lambda name: CompositeConfig(
+        video=video,
+        virtual=[scene / "virtual" / "object_behind.obj", scene / "virtual" / "object_front.obj"],
+        output=tmp / f"{name}.mp4",
+        masks_dir=tmp / f"{name}_masks",
+        mesh=truth.scene_ply,
+        intrinsics=camera,
+        encoder_preset=args.preset,
+        poses_in=truth.scene_ply.parent / "video_world_from_cam.txt",
+    )
     objects = load_objects(cfg_of("x"))
     occluder, _, _ = load_occluder(ws, truth.scene_ply, cfg_of("x").occluder_faces)
 
@@ -177,12 +214,12 @@ def tracker_main(args) -> None:
             poses, tr = FilePoses(cfg.poses_in, src.count), None
         else:
             # the mesh as the pipeline reads it (track.run.make_tracker): in a background thread from the start
-            tr = Tracker(tmap, camera, TrackerConfig(lift=lift),
-                         mesh=(lambda: load_caster(truth.scene_ply)) if lift else None)
+            tr = Tracker(
+                tmap, camera, TrackerConfig(lift=lift), mesh=(lambda: load_caster(truth.scene_ply)) if lift else None
+            )
             _ = tr.matcher  # the descriptor index is built once per map, outside the timed loop
             poses = _TrackerPoses(tr)
-        s = composite_frames(cfg, open_frames(video), poses, camera.K_colmap, camera.dist_array, objects,
-                             occluder)
+        s = composite_frames(cfg, open_frames(video), poses, camera.K_colmap, camera.dist_array, objects, occluder)
         if tr is not None:
             s["tracker"] = {k: round(v, 3) for k, v in tr.seconds.items()}
             s["states"] = summary_line([fp.state for fp in poses.frames])
@@ -190,15 +227,22 @@ def tracker_main(args) -> None:
             s["pose_error"] = _pose_errors(poses.frames, truth.video_world_from_cam)
         return s
 
-    variants = {"plain": lambda: decode_encode(video, tmp / "plain.mp4", args.preset),
-                "tracked_lift": lambda: run("lift", True), "tracked_no_lift": lambda: run("nolift", False),
-                "true_poses": lambda: run("true", None)}
+    variants = {
+        "plain": lambda: decode_encode(video, tmp / "plain.mp4", args.preset),
+        "tracked_lift": lambda: run("lift", True),
+        "tracked_no_lift": lambda: run("nolift", False),
+        "true_poses": lambda: run("true", None),
+    }
     runs = median_interleaved(variants, args.repeat, key="fps")
     plain = runs.pop("plain")
-    print(f"\nlibx264 preset {args.preset}; {args.width}x{args.height}, {plain['frames']} frames; median of "
-          f"{args.repeat} interleaved runs each")
-    print(f"plain decode+encode: {plain['fps']:.1f} fps (decode {1000 * plain['decode_s'] / plain['frames']:.1f} "
-          f"ms/f, encode {1000 * plain['encode_s'] / plain['frames']:.1f} ms/f)")
+    print(
+        f"\nlibx264 preset {args.preset}; {args.width}x{args.height}, {plain['frames']} frames; median of "
+        f"{args.repeat} interleaved runs each"
+    )
+    print(
+        f"plain decode+encode: {plain['fps']:.1f} fps (decode {1000 * plain['decode_s'] / plain['frames']:.1f} "
+        f"ms/f, encode {1000 * plain['encode_s'] / plain['frames']:.1f} ms/f)"
+    )
     for name, s in runs.items():
         n = s["frames"]
         split = ", ".join(f"{k} {1000 * v / n:.1f}" for k, v in s["seconds"].items())

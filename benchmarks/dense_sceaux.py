@@ -19,9 +19,8 @@ import json
 import os
 import shutil
 import sys
-from pathlib import Path
-
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -84,8 +83,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("/tmp/dense_sceaux"))
     ap.add_argument("--max-image-size", type=int, default=1416)
     ap.add_argument("--quality", default="normal")
-    ap.add_argument("--split", action="store_true", help="reconstruct --until sfm, the baseline, then the dense "
-                                                         "stages in a second reconstruct (the first benchmark's way)")
+    ap.add_argument(
+        "--split",
+        action="store_true",
+        help="reconstruct --until sfm, the baseline, then the dense "
+        "stages in a second reconstruct (the first benchmark's way)",
+    )
     ap.add_argument("--png", type=Path, default=None)
     a = ap.parse_args()
     if not a.photos.is_dir():
@@ -111,18 +114,26 @@ def main() -> None:
     stages = {k: v["wall_s"] for k, v in records.items()}
     total = sum(r.wall_s for r in runs.values())
     report = {
-        "photos": str(a.photos), "max_image_size": a.max_image_size, "quality": a.quality,
+        "photos": str(a.photos),
+        "max_image_size": a.max_image_size,
+        "quality": a.quality,
         "mode": "split: --until sfm, then the dense stages" if a.split else "one reconstruct command",
-        "bare_pycolmap_sfm_s": round(bare["total_s"], 1), "bare_registered": bare["registered"],
+        "bare_pycolmap_sfm_s": round(bare["total_s"], 1),
+        "bare_registered": bare["registered"],
         "bare_cpu_s": round(bare_cpu, 1),
-        "reconstruct_s": {k: r.wall_s for k, r in runs.items()}, "reconstruct_total_s": round(total, 1),
+        "reconstruct_s": {k: r.wall_s for k, r in runs.items()},
+        "reconstruct_total_s": round(total, 1),
         "ratio_total_to_bare": round(total / bare["total_s"], 3),
-        "reconstruct_cpu_s": round(sum(cpu.values()), 1), "cpu_ratio_to_bare": round(sum(cpu.values()) / bare_cpu, 3),
+        "reconstruct_cpu_s": round(sum(cpu.values()), 1),
+        "cpu_ratio_to_bare": round(sum(cpu.values()) / bare_cpu, 3),
         "outside_stages_s": round(total - sum(stages.values()), 2),
         "peak_rss_mb": {k: r.peak_rss_mb for k, r in runs.items()},
-        "stage_wall_s": stages, "mesh": ws.stage("mesh").stats,
-        "depth": ws.stage("depth").stats, "depth_filter": ws.stage("depth_filter").stats,
-        "load_average_1min": os.getloadavg()[0], "started_utc": time.strftime("%H:%M:%S", time.gmtime(t0)),
+        "stage_wall_s": stages,
+        "mesh": ws.stage("mesh").stats,
+        "depth": ws.stage("depth").stats,
+        "depth_filter": ws.stage("depth_filter").stats,
+        "load_average_1min": os.getloadavg()[0],
+        "started_utc": time.strftime("%H:%M:%S", time.gmtime(t0)),
     }
     print(json.dumps(report, indent=2))
     (a.out / "report.json").write_text(json.dumps(report, indent=2))

@@ -29,11 +29,11 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from occlusar.bench.harness import MemoryWatch  # noqa: E402
 from occlusar.bench.runner import run_cli  # noqa: E402
-from occlusar.synth.truth_workspace import observed_truth_samples, truth_workspace, visible_points  # noqa: E402
 from occlusar.metrics import align_similarity, mesh_metrics, recall_by_group, surface_distance  # noqa: E402
-from occlusar.view.raycast import MeshCaster  # noqa: E402
 from occlusar.sfm.colmap_adapter import read_model  # noqa: E402
 from occlusar.synth.generate import SynthConfig, generate_scene, read_truth  # noqa: E402
+from occlusar.synth.truth_workspace import observed_truth_samples, truth_workspace, visible_points  # noqa: E402
+from occlusar.view.raycast import MeshCaster  # noqa: E402
 from occlusar.workspace import Workspace  # noqa: E402
 
 
@@ -117,19 +117,21 @@ def parse_sets(items: list[str]) -> dict:
     return out
 
 
-def dense_in_child(ws_root: Path, quality: str, dense_set: dict | None = None,
-                   mesh_set: dict | None = None) -> tuple[float, float]:
+def dense_in_child(
+    ws_root: Path, quality: str, dense_set: dict | None = None, mesh_set: dict | None = None
+) -> tuple[float, float]:
     """Run the dense stages in a child process; (wall s, its peak memory MB: occlusar.bench.harness.MemoryWatch).
 
     dense_set / mesh_set: DenseConfig / MeshConfig fields to override (to measure an option's effect)."""
     import subprocess
 
-    code = ("import dataclasses; from occlusar.workspace import Workspace; "
-            "import occlusar.pipeline.dense as pd; q0, m0 = pd.dense_config_for_quality, pd.MeshConfig; "
-            "pd.dense_config_for_quality = lambda q, **kw: q0(q, **{**kw, **%r}); "
-            "pd.DenseRunConfig.mesh_config = lambda self: dataclasses.replace(m0(max_faces=self.max_faces), **%r); "
-            "pd.run_dense(Workspace(%r), pd.DenseRunConfig(%r))"
-            % (dense_set or {}, mesh_set or {}, str(ws_root), quality))
+    code = (
+        "import dataclasses; from occlusar.workspace import Workspace; "  # noqa: UP031 - %r quotes the values
+        "import occlusar.pipeline.dense as pd; q0, m0 = pd.dense_config_for_quality, pd.MeshConfig; "
+        "pd.dense_config_for_quality = lambda q, **kw: q0(q, **{**kw, **%r}); "
+        "pd.DenseRunConfig.mesh_config = lambda self: dataclasses.replace(m0(max_faces=self.max_faces), **%r); "
+        "pd.run_dense(Workspace(%r), pd.DenseRunConfig(%r))" % (dense_set or {}, mesh_set or {}, str(ws_root), quality)
+    )
     t0 = time.perf_counter()
     p = subprocess.Popen([sys.executable, "-c", code])
     with MemoryWatch(p.pid) as mem:
@@ -151,35 +153,63 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--furniture", action="store_true", help="the scene with thin objects (shelf, table, chair)")
     ap.add_argument("--keep-scene", action="store_true", help="reuse OUT/scene when it has the same config")
-    ap.add_argument("--dense-set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a DenseConfig field in the truth-pose run (e.g. lone_pair=false)")
-    ap.add_argument("--mesh-set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a MeshConfig field in the truth-pose run (e.g. hole_fraction=0)")
+    ap.add_argument(
+        "--dense-set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a DenseConfig field in the truth-pose run (e.g. lone_pair=false)",
+    )
+    ap.add_argument(
+        "--mesh-set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a MeshConfig field in the truth-pose run (e.g. hole_fraction=0)",
+    )
     ap.add_argument("--no-breakdown", action="store_true", help="skip the recall per surface and viewing angle")
     a = ap.parse_args()
     scene = a.out / "scene"
-    for old in ([p for p in a.out.iterdir() if p.name != "scene"] if a.keep_scene and a.out.is_dir() else [a.out]):
+    for old in [p for p in a.out.iterdir() if p.name != "scene"] if a.keep_scene and a.out.is_dir() else [a.out]:
         shutil.rmtree(old) if old.is_dir() else old.unlink(missing_ok=True)
-    cfg = SynthConfig(seed=a.seed, n_photos=a.photos, n_frames=1, rgbd=False, video_frames=False,
-                      photo_width=a.width, photo_height=a.width * 3 // 4, furniture=a.furniture)
+    cfg = SynthConfig(
+        seed=a.seed,
+        n_photos=a.photos,
+        n_frames=1,
+        rgbd=False,
+        video_frames=False,
+        photo_width=a.width,
+        photo_height=a.width * 3 // 4,
+        furniture=a.furniture,
+    )
     generate_scene(scene, cfg)
     truth = read_truth(scene)
     true = trimesh.load(truth.scene_ply, process=False)
     observed = observed_truth_samples(true, truth.K_photos, truth.photo_size, truth.photos_world_from_cam)
     groups = None if a.no_breakdown else observed_groups(scene, cfg, true, truth)
-    report = {"photos": a.photos, "size": list(truth.photo_size), "quality": a.quality, "seed": a.seed,
-              "furniture": a.furniture,
-              "dense_set": parse_sets(a.dense_set), "mesh_set": parse_sets(a.mesh_set),
-              "observed_fraction_of_true_surface": round(len(observed) / 100_000, 4)}
+    report = {
+        "photos": a.photos,
+        "size": list(truth.photo_size),
+        "quality": a.quality,
+        "seed": a.seed,
+        "furniture": a.furniture,
+        "dense_set": parse_sets(a.dense_set),
+        "mesh_set": parse_sets(a.mesh_set),
+        "observed_fraction_of_true_surface": round(len(observed) / 100_000, 4),
+    }
     if a.poses in ("truth", "both"):
         ws = Workspace(a.out / "ws_truth")
         truth_workspace(scene, ws)
         wall, peak_mb = dense_in_child(ws.root, a.quality, parse_sets(a.dense_set), parse_sets(a.mesh_set))
         ws = Workspace(ws.root)
         stages = {k: v["wall_s"] for k, v in json.loads(ws.manifest_path.read_text())["stages"].items()}
-        report["truth_poses"] = {"dense_mesh_s": round(wall, 1), "dense_mesh_peak_rss_mb": round(peak_mb, 1),
-                                 "stage_s": stages, "mesh": ws.stage("mesh").stats,
-                                 **score(trimesh.load(ws.scene_ply, process=False), true, observed, groups)}
+        report["truth_poses"] = {
+            "dense_mesh_s": round(wall, 1),
+            "dense_mesh_peak_rss_mb": round(peak_mb, 1),
+            "stage_s": stages,
+            "mesh": ws.stage("mesh").stats,
+            **score(trimesh.load(ws.scene_ply, process=False), true, observed, groups),
+        }
     if a.poses in ("sfm", "both"):
         wsdir = a.out / "ws_sfm"
         out = run_cli(["reconstruct", scene / "photos", "-w", wsdir, "--quality", a.quality], a.out / "sfm.log")
@@ -188,8 +218,12 @@ def main() -> None:
         else:
             ws = Workspace(wsdir)
             mesh, align = aligned_mesh(ws, truth)
-            report["sfm_poses"] = {"reconstruct_s": out.wall_s, "peak_rss_mb": out.peak_rss_mb, **align,
-                                   **score(mesh, true, observed, groups)}
+            report["sfm_poses"] = {
+                "reconstruct_s": out.wall_s,
+                "peak_rss_mb": out.peak_rss_mb,
+                **align,
+                **score(mesh, true, observed, groups),
+            }
     print(json.dumps(report, indent=2))
     (a.out / "report.json").write_text(json.dumps(report, indent=2))
 

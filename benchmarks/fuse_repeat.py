@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from occlusar.poses_io import read_tum
 from occlusar.metrics import ate_by_time
+from occlusar.poses_io import read_tum
 
 
 def room_sequence(root: Path, frames: int) -> Path:
@@ -32,8 +32,18 @@ def room_sequence(root: Path, frames: int) -> Path:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     from occlusar.synth.generate import SynthConfig, generate_scene
 
-    generate_scene(root, SynthConfig(n_photos=0, n_frames=frames, video_width=720, video_height=540,
-                                     rgbd_noise=True, video_frames=False, room=True))
+    generate_scene(
+        root,
+        SynthConfig(
+            n_photos=0,
+            n_frames=frames,
+            video_width=720,
+            video_height=540,
+            rgbd_noise=True,
+            video_frames=False,
+            room=True,
+        ),
+    )
     return root
 
 
@@ -44,14 +54,25 @@ def fuse_once(scene: Path, ws: Path, timeout: float, tree: Path | None) -> dict:
         env["PYTHONPATH"] = str(Path(tree).resolve() / "src")
     t0 = time.perf_counter()
     try:
-        p = subprocess.run([sys.executable, "-m", "occlusar", "-q", "fuse", str(scene / "rgbd"), "-w", str(ws)],
-                           capture_output=True, text=True, timeout=timeout, env=env)
+        p = subprocess.run(
+            [sys.executable, "-m", "occlusar", "-q", "fuse", str(scene / "rgbd"), "-w", str(ws)],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=env,
+        )
         finished, code, err = True, p.returncode, p.stderr.strip().splitlines()[-1:] or [""]
     except subprocess.TimeoutExpired:
         finished, code, err = False, None, [f"killed after {timeout:g} s"]
     wall = time.perf_counter() - t0
-    row = {"finished": finished, "exit": code, "wall_s": round(wall, 1), "tracked": None, "ate_m": None,
-           "error": err[0] if code else ""}
+    row = {
+        "finished": finished,
+        "exit": code,
+        "wall_s": round(wall, 1),
+        "tracked": None,
+        "ate_m": None,
+        "error": err[0] if code else "",
+    }
     if finished and code == 0:
         te, Pe = read_tum(ws / "trajectory.txt")
         tg, Pg = read_tum(scene / "truth" / "video_world_from_cam.txt")
@@ -78,16 +99,28 @@ def main() -> None:
             r = fuse_once(scene, work / f"ws_{i:02d}", a.timeout, a.tree)
             rows.append(r)
             ate = f"{r['ate_m'] * 1000:.2f}" if r["ate_m"] is not None else "-"
-            print(f"| {i + 1} | {'yes' if r['finished'] else 'NO'} | {r['exit']} | {r['wall_s']} | "
-                  f"{r['tracked'] if r['tracked'] is not None else '-'}/{a.frames} | {ate} |"
-                  + (f" {r['error']}" if r["error"] else ""), flush=True)
+            print(
+                f"| {i + 1} | {'yes' if r['finished'] else 'NO'} | {r['exit']} | {r['wall_s']} | "
+                f"{r['tracked'] if r['tracked'] is not None else '-'}/{a.frames} | {ate} |"
+                + (f" {r['error']}" if r["error"] else ""),
+                flush=True,
+            )
     ates = [r["ate_m"] for r in rows if r["ate_m"] is not None]
-    print(json.dumps({"tree": str(a.tree) if a.tree else "installed", "runs": len(rows),
-                      "finished": sum(r["finished"] for r in rows),
-                      "exit_0": sum(r["exit"] == 0 for r in rows), "frames": a.frames, "size": "720x540",
-                      "ate_mm_min": round(min(ates) * 1000, 3) if ates else None,
-                      "ate_mm_max": round(max(ates) * 1000, 3) if ates else None,
-                      "wall_s_max": max(r["wall_s"] for r in rows) if rows else None}))
+    print(
+        json.dumps(
+            {
+                "tree": str(a.tree) if a.tree else "installed",
+                "runs": len(rows),
+                "finished": sum(r["finished"] for r in rows),
+                "exit_0": sum(r["exit"] == 0 for r in rows),
+                "frames": a.frames,
+                "size": "720x540",
+                "ate_mm_min": round(min(ates) * 1000, 3) if ates else None,
+                "ate_mm_max": round(max(ates) * 1000, 3) if ates else None,
+                "wall_s_max": max(r["wall_s"] for r in rows) if rows else None,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

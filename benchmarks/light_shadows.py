@@ -64,10 +64,20 @@ def composite(scene: Path, out: Path, light: str, shadows: bool, png: bool = Tru
     K = tr.K_video
     cam = parse_intrinsics(f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", COLMAP)
     objs = sorted((scene / "virtual").glob("*.obj"))
-    cfg = CompositeConfig(video=scene / "video_frames", virtual=objs, output=out / ("frames" if png else "out.mp4"),
-                          masks_dir=(out / "masks") if png else None, poses_in=scene / "truth" / "video_world_from_cam.txt",
-                          intrinsics=cam, mesh=tr.scene_ply, light=light, shadows=shadows, overwrite=True, force=True,
-                          workspace=out / "ws")
+    cfg = CompositeConfig(
+        video=scene / "video_frames",
+        virtual=objs,
+        output=out / ("frames" if png else "out.mp4"),
+        masks_dir=(out / "masks") if png else None,
+        poses_in=scene / "truth" / "video_world_from_cam.txt",
+        intrinsics=cam,
+        mesh=tr.scene_ply,
+        light=light,
+        shadows=shadows,
+        overwrite=True,
+        force=True,
+        workspace=out / "ws",
+    )
     return run_composite(cfg).stats
 
 
@@ -95,10 +105,13 @@ def score(scene: Path, comp: Path) -> dict:
     if pairs:  # the same error after one gain for the whole scene: the shading's shape, apart from its level
         gain = float(np.median(np.concatenate(ratios)))
         errs_gain = [float(np.median(np.abs(gain * lo - lt) / np.maximum(lt, 1e-4))) for lo, lt in pairs]
-    return {"shadow_iou": round(float(np.median(ious)), 4) if ious else None,
-            "luminance_error_one_gain": round(float(np.median(errs_gain)), 4) if errs_gain else None,
-            "shadow_iou_min": round(float(np.min(ious)), 4) if ious else None,
-            "luminance_error": round(float(np.median(errs)), 4) if errs else None, "frames": len(errs)}
+    return {
+        "shadow_iou": round(float(np.median(ious)), 4) if ious else None,
+        "luminance_error_one_gain": round(float(np.median(errs_gain)), 4) if errs_gain else None,
+        "shadow_iou_min": round(float(np.min(ious)), 4) if ious else None,
+        "luminance_error": round(float(np.median(errs)), 4) if errs else None,
+        "frames": len(errs),
+    }
 
 
 def direction_error(est: Path, truth: Path) -> float | None:
@@ -107,7 +120,11 @@ def direction_error(est: Path, truth: Path) -> float | None:
         return None
     tk = t.keys[0]
     td = np.asarray(tk.direction) if tk.kind != "point" else (np.asarray(tk.position) - SCENE_CENTER)
-    ed = np.asarray(e.keys[0].direction) if e.keys[0].kind != "point" else (np.asarray(e.keys[0].position) - SCENE_CENTER)
+    ed = (
+        np.asarray(e.keys[0].direction)
+        if e.keys[0].kind != "point"
+        else (np.asarray(e.keys[0].position) - SCENE_CENTER)
+    )
     c = np.dot(td, ed) / np.linalg.norm(td) / np.linalg.norm(ed)
     return round(float(np.degrees(np.arccos(np.clip(c, -1, 1)))), 2)
 
@@ -135,10 +152,20 @@ def sample_check(sample: Path, out: Path) -> dict:
     cam = parse_intrinsics(f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", COLMAP)
     objs = sorted((sample / "virtual").glob("*.obj"))
     for name, shadows in (("shadows", True), ("no_shadows", False)):  # the pass's own darkening: with / without
-        cfg = CompositeConfig(video=plate_dir, virtual=objs, output=out / name / "frames", masks_dir=out / name / "masks",
-                              poses_in=sample / "truth" / "video_world_from_cam.txt", intrinsics=cam,
-                              mesh=tr.scene_ply, light=str(est), shadows=shadows, overwrite=True, force=True,
-                              workspace=out / name / "ws")
+        cfg = CompositeConfig(
+            video=plate_dir,
+            virtual=objs,
+            output=out / name / "frames",
+            masks_dir=out / name / "masks",
+            poses_in=sample / "truth" / "video_world_from_cam.txt",
+            intrinsics=cam,
+            mesh=tr.scene_ply,
+            light=str(est),
+            shadows=shadows,
+            overwrite=True,
+            force=True,
+            workspace=out / name / "ws",
+        )
         run_composite(cfg)
     reach = _contact_reach(objs, tr)
     worst, frames_over = 0.0, 0
@@ -149,8 +176,13 @@ def sample_check(sample: Path, out: Path) -> dict:
         dark = (Lo < 0.95 * Lp) & ~m & ~reach(i, m.shape)
         worst = max(worst, float(dark.mean()))
         frames_over += bool(dark.sum() > 0)
-    return {"key_claimed": st["key_claimed"], "reason": st["reason"], "frames_darkened_beyond_contact": frames_over,
-            "worst_fraction_beyond_contact": round(worst, 6), "frames": i + 1}
+    return {
+        "key_claimed": st["key_claimed"],
+        "reason": st["reason"],
+        "frames_darkened_beyond_contact": frames_over,
+        "worst_fraction_beyond_contact": round(worst, 6),
+        "frames": i + 1,
+    }
 
 
 def _contact_reach(objs, tr):
@@ -178,6 +210,7 @@ def _contact_reach(objs, tr):
             uv = Xc[:, :2] / Xc[:, 2:] * [tr.K_video[0, 0], tr.K_video[1, 1]] + tr.K_video[:2, 2] - 0.5
             cv2.fillPoly(img, [np.round(uv).astype(np.int32)], 1)
         return img > 0
+
     return reach
 
 
@@ -194,16 +227,24 @@ def main() -> None:
     for kind in args.lights:
         for seed in args.seeds:
             scene = args.out / f"{kind}_{seed}" / "scene"
-            generate_scene(scene, SynthConfig(seed=seed, light=kind, n_frames=args.frames, rgbd=False,
-                                              texture_px=512, truth_depth=False))
+            generate_scene(
+                scene,
+                SynthConfig(seed=seed, light=kind, n_frames=args.frames, rgbd=False, texture_px=512, truth_depth=False),
+            )
             work = args.out / f"{kind}_{seed}"
             est = estimate(scene, work / "light.json")
             composite(scene, work / "after", str(work / "light.json"), True)
             composite(scene, work / "before", "headlight", False)
-            row = {"light": kind, "seed": seed, "direction_error_deg": direction_error(work / "light.json",
-                                                                                          scene / "truth" / "light.json"),
-                   "key_claimed": est["key_claimed"], "key_ratio": est["key_ratio"], "estimate_s": est["estimate_s"],
-                   "after": score(scene, work / "after"), "before": score(scene, work / "before")}
+            row = {
+                "light": kind,
+                "seed": seed,
+                "direction_error_deg": direction_error(work / "light.json", scene / "truth" / "light.json"),
+                "key_claimed": est["key_claimed"],
+                "key_ratio": est["key_ratio"],
+                "estimate_s": est["estimate_s"],
+                "after": score(scene, work / "after"),
+                "before": score(scene, work / "before"),
+            }
             rows.append(row)
             print(json.dumps(row), flush=True)
     report = {"scenes": rows}
@@ -217,11 +258,19 @@ def main() -> None:
         fps = {"shadows": [], "no_shadows": []}
         for _ in range(args.speed_rounds):
             for key, sh in (("shadows", True), ("no_shadows", False)):
-                fps[key].append(composite(scene, args.out / f"speed_{key}", str(args.out / f"{rows[0]['light']}_"
-                                                                                  f"{rows[0]['seed']}" / "light.json"),
-                                          sh, png=False)["fps"])
-        report["speed"] = {**fps, "ratio_of_medians": round(float(np.median(fps["shadows"]) /
-                                                                   np.median(fps["no_shadows"])), 3)}
+                fps[key].append(
+                    composite(
+                        scene,
+                        args.out / f"speed_{key}",
+                        str(args.out / f"{rows[0]['light']}_{rows[0]['seed']}" / "light.json"),
+                        sh,
+                        png=False,
+                    )["fps"]
+                )
+        report["speed"] = {
+            **fps,
+            "ratio_of_medians": round(float(np.median(fps["shadows"]) / np.median(fps["no_shadows"])), 3),
+        }
     if args.sample and args.sample.is_dir():
         report["sample"] = sample_check(args.sample, args.out / "sample")
     args.out.mkdir(parents=True, exist_ok=True)

@@ -39,8 +39,10 @@ def workspace(work: Path) -> Path:
         photos.mkdir(parents=True, exist_ok=True)
         for i in range(0, 16, 2):
             shutil.copy(SAMPLE / "photos" / f"photo_{i:03d}.jpg", photos)
-        out = run_cli(["reconstruct", str(photos), "-w", str(ws), "--until", "sfm", "--max-features", "2000"],
-                      work / "reconstruct.log")
+        out = run_cli(
+            ["reconstruct", str(photos), "-w", str(ws), "--until", "sfm", "--max-features", "2000"],
+            work / "reconstruct.log",
+        )
         if out.status != "ok":
             raise SystemExit(f"reconstruct failed: {out.error} (log: {out.log})")
         (ws / "mesh").mkdir(exist_ok=True)
@@ -72,8 +74,18 @@ def run(work: Path, ws: Path, n: int) -> dict:
     from occlusar.poses_io import read_tum
 
     poses = work / f"poses_{n}.txt"
-    args = ["composite", video(work, n), "-w", ws, "-o", work / f"out_{n}.mp4", "--poses", poses, "--force",
-            "--overwrite"]
+    args = [
+        "composite",
+        video(work, n),
+        "-w",
+        ws,
+        "-o",
+        work / f"out_{n}.mp4",
+        "--poses",
+        poses,
+        "--force",
+        "--overwrite",
+    ]
     for obj in sorted((SAMPLE / "virtual").glob("*.obj")):
         args += ["--virtual", obj]
     out = run_cli([str(a) for a in args], work / f"composite_{n}.log")
@@ -84,8 +96,16 @@ def run(work: Path, ws: Path, n: int) -> dict:
     # the frame loop's own seconds (the summary's speed line): the command's wall time adds a fixed start-up
     m = re.search(r"speed\s+[\d.]+ fps \(([\d.]+) s\)", Path(out.log).read_text())
     loop_s = float(m.group(1)) if m else float("nan")
-    return {"frames": n, "peak_rss_mb": out.peak_rss_mb, "wall_s": out.wall_s, "loop_s": loop_s,
-            "s_per_frame": loop_s / n, "lost": lost, "lost_per_1000": 1000 * lost / n, "command": out.cmd}
+    return {
+        "frames": n,
+        "peak_rss_mb": out.peak_rss_mb,
+        "wall_s": out.wall_s,
+        "loop_s": loop_s,
+        "s_per_frame": loop_s / n,
+        "lost": lost,
+        "lost_per_1000": 1000 * lost / n,
+        "command": out.cmd,
+    }
 
 
 def main() -> None:
@@ -98,13 +118,17 @@ def main() -> None:
     ws = workspace(work)
     rows = [run(work, ws, n) for n in args.frames]
     for r in rows:
-        print(f"{r['frames']:6d} frames: peak RSS {r['peak_rss_mb']:.0f} MiB, {1000 * r['s_per_frame']:.0f} ms a frame "
-              f"(frame loop {r['loop_s']:.0f} s, command {r['wall_s']:.0f} s), {r['lost']} frames without a pose")
+        print(
+            f"{r['frames']:6d} frames: peak RSS {r['peak_rss_mb']:.0f} MiB, {1000 * r['s_per_frame']:.0f} ms a frame "
+            f"(frame loop {r['loop_s']:.0f} s, command {r['wall_s']:.0f} s), {r['lost']} frames without a pose"
+        )
     if len(rows) > 1:
         a, b = rows[0], rows[-1]
-        print(f"{b['frames']} / {a['frames']} frames: peak RSS x{b['peak_rss_mb'] / a['peak_rss_mb']:.3f}, "
-              f"time per frame x{b['s_per_frame'] / a['s_per_frame']:.3f}, lost per 1000 frames "
-              f"{a['lost_per_1000']:.1f} -> {b['lost_per_1000']:.1f}")
+        print(
+            f"{b['frames']} / {a['frames']} frames: peak RSS x{b['peak_rss_mb'] / a['peak_rss_mb']:.3f}, "
+            f"time per frame x{b['s_per_frame'] / a['s_per_frame']:.3f}, lost per 1000 frames "
+            f"{a['lost_per_1000']:.1f} -> {b['lost_per_1000']:.1f}"
+        )
     print(json.dumps(rows, indent=1))
 
 

@@ -53,23 +53,63 @@ def scene(root: Path, seed: int, args, **kw) -> Path:
     from occlusar.synth import SynthConfig, generate_scene
 
     vw, vh = (int(v) for v in args.video_size.split("x"))
-    generate_scene(root, SynthConfig(seed=seed, n_photos=args.photos, n_frames=args.frames, video_width=vw,
-                                     video_height=vh, texture_px=512, rgbd=False, video_frames=False, **kw))
+    generate_scene(
+        root,
+        SynthConfig(
+            seed=seed,
+            n_photos=args.photos,
+            n_frames=args.frames,
+            video_width=vw,
+            video_height=vh,
+            texture_px=512,
+            rgbd=False,
+            video_frames=False,
+            **kw,
+        ),
+    )
     return root
 
 
 def reconstruct(photos_root: Path, ws: Path) -> Path:
     if not (ws / "mesh" / "scene_textured.obj").is_file():
-        _run([BIN, "reconstruct", photos_root / "photos", "-w", ws, "--quality", "draft", "--align-to",
-              photos_root / "truth" / "photos_world_from_cam.json", "--frame", "none"])
+        _run(
+            [
+                BIN,
+                "reconstruct",
+                photos_root / "photos",
+                "-w",
+                ws,
+                "--quality",
+                "draft",
+                "--align-to",
+                photos_root / "truth" / "photos_world_from_cam.json",
+                "--frame",
+                "none",
+            ]
+        )
     return ws
 
 
 def composite(root: Path, ws: Path, out: Path, mode: str, poses: str, objs_root: Path | None = None) -> dict:
     """One composite (CLI) of `root`'s video; returns its stage stats."""
     objs_root = objs_root or root
-    cmd = [BIN, "composite", root / "video.mp4", "-w", ws, "-o", out / f"{mode}.mp4", "--masks", out / f"{mode}_masks",
-           "--intrinsics", root / "truth" / "intrinsics.json", "--moving", mode, "--force", "--overwrite"]
+    cmd = [
+        BIN,
+        "composite",
+        root / "video.mp4",
+        "-w",
+        ws,
+        "-o",
+        out / f"{mode}.mp4",
+        "--masks",
+        out / f"{mode}_masks",
+        "--intrinsics",
+        root / "truth" / "intrinsics.json",
+        "--moving",
+        mode,
+        "--force",
+        "--overwrite",
+    ]
     for o in OBJS:
         cmd += ["--virtual", objs_root / "virtual" / f"{o}.obj"]
     if poses == "true":
@@ -168,15 +208,22 @@ def main() -> None:
             st = {m: composite(movers, ws, base / "out_movers", m, args.poses) for m in ("off", "auto")}
             row["movers"] = score_movers(movers, base / "out_movers")
             mv = st["auto"]["passes"]["moving"]
-            row["movers"].update(fps_auto=st["auto"]["fps"], fps_off=st["off"]["fps"],
-                                 speed_ratio=st["auto"]["fps"] / st["off"]["fps"],
-                                 frames_in_front_found=mv["frames_in_front"], hidden_px=mv["hidden_virtual_px"])
-            print(f"seed {seed} movers: IoU in front {row['movers']['iou_front_auto']:.4f} (off "
-                  f"{row['movers']['iou_front_off']:.4f}, {row['movers']['frames_mover_in_front']} frames), all "
-                  f"{row['movers']['iou_all_auto']:.4f} (off {row['movers']['iou_all_off']:.4f}), drawn over a "
-                  f"nearer mover {100 * row['movers']['drawn_over_mover_auto']:.2f} % (off "
-                  f"{100 * row['movers']['drawn_over_mover_off']:.2f} %), speed {row['movers']['speed_ratio']:.2f}x "
-                  f"({st['auto']['fps']} / {st['off']['fps']} fps)", flush=True)
+            row["movers"].update(
+                fps_auto=st["auto"]["fps"],
+                fps_off=st["off"]["fps"],
+                speed_ratio=st["auto"]["fps"] / st["off"]["fps"],
+                frames_in_front_found=mv["frames_in_front"],
+                hidden_px=mv["hidden_virtual_px"],
+            )
+            print(
+                f"seed {seed} movers: IoU in front {row['movers']['iou_front_auto']:.4f} (off "
+                f"{row['movers']['iou_front_off']:.4f}, {row['movers']['frames_mover_in_front']} frames), all "
+                f"{row['movers']['iou_all_auto']:.4f} (off {row['movers']['iou_all_off']:.4f}), drawn over a "
+                f"nearer mover {100 * row['movers']['drawn_over_mover_auto']:.2f} % (off "
+                f"{100 * row['movers']['drawn_over_mover_off']:.2f} %), speed {row['movers']['speed_ratio']:.2f}x "
+                f"({st['auto']['fps']} / {st['off']['fps']} fps)",
+                flush=True,
+            )
         for name, kw in (("static", {}), ("drift", {"exposure_drift": 0.3})):
             if name in skip:
                 continue
@@ -185,10 +232,13 @@ def main() -> None:
             row[name] = score_static(root, base / f"out_{name}")
             row[name]["frames_with_movers"] = st["auto"]["passes"]["moving"]["frames_with_movers"]
             row[name]["speed_ratio"] = st["auto"]["fps"] / st["off"]["fps"]
-            print(f"seed {seed} {name}: IoU auto {row[name]['auto']:.4f} off {row[name]['off']:.4f} "
-                  f"(diff {row[name]['iou_auto_minus_off']:+.4f}), false foreground "
-                  f"{100 * row[name]['false_foreground']:.3f} % of the objects' rectangles, frames with a mover "
-                  f"found {row[name]['frames_with_movers']}", flush=True)
+            print(
+                f"seed {seed} {name}: IoU auto {row[name]['auto']:.4f} off {row[name]['off']:.4f} "
+                f"(diff {row[name]['iou_auto_minus_off']:+.4f}), false foreground "
+                f"{100 * row[name]['false_foreground']:.3f} % of the objects' rectangles, frames with a mover "
+                f"found {row[name]['frames_with_movers']}",
+                flush=True,
+            )
         summary[seed] = row
     if args.sample:
         repo = Path(__file__).resolve().parent.parent
@@ -197,17 +247,30 @@ def main() -> None:
         for m in ("off", "auto"):
             composite(sample, ws, args.work / "out_sample", m, "true")
         summary["sample"] = score_static(sample, args.work / "out_sample")
-        print(f"sample: IoU auto {summary['sample']['auto']:.4f} off {summary['sample']['off']:.4f}, false "
-              f"foreground {100 * summary['sample']['false_foreground']:.3f} %", flush=True)
+        print(
+            f"sample: IoU auto {summary['sample']['auto']:.4f} off {summary['sample']['off']:.4f}, false "
+            f"foreground {100 * summary['sample']['false_foreground']:.3f} %",
+            flush=True,
+        )
     seeds = [k for k in summary if k != "sample"]
     med = {}
-    for video, key in (("movers", "iou_front_auto"), ("movers", "iou_all_auto"), ("movers", "drawn_over_mover_auto"),
-                       ("movers", "speed_ratio"), ("static", "iou_auto_minus_off"), ("static", "false_foreground"),
-                       ("drift", "iou_auto_minus_off"), ("drift", "false_foreground")):
+    for video, key in (
+        ("movers", "iou_front_auto"),
+        ("movers", "iou_all_auto"),
+        ("movers", "drawn_over_mover_auto"),
+        ("movers", "speed_ratio"),
+        ("static", "iou_auto_minus_off"),
+        ("static", "false_foreground"),
+        ("drift", "iou_auto_minus_off"),
+        ("drift", "false_foreground"),
+    ):
         vals = [summary[s][video][key] for s in seeds if video in summary[s]]
         if vals:
-            med[f"{video}.{key}"] = {"median": float(np.median(vals)), "min": float(np.min(vals)),
-                                     "max": float(np.max(vals))}
+            med[f"{video}.{key}"] = {
+                "median": float(np.median(vals)),
+                "min": float(np.min(vals)),
+                "max": float(np.max(vals)),
+            }
     print(json.dumps({"poses": args.poses, "seeds": summary, "over_seeds": med}, indent=1, default=float))
 
 

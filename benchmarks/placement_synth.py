@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from occlusar.errors import InputError
-from occlusar.geometry import camera_center, invert, umeyama
 from occlusar.composite.placement import anchor_point, photo_view
+from occlusar.errors import InputError
+from occlusar.geometry import invert, umeyama
 from occlusar.render.placement import AtPixel, pixel_ray, ray_mesh_hit
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.synth.generate import read_truth
@@ -76,11 +76,19 @@ def evaluate(scene: Path, ws_path: Path, n_photos: int, per_photo: int, rng, rig
             errs.append(np.linalg.norm(p - p_true))
             vert.append(abs(p[2] - p_true[2]))
     e, v = np.array(errs) * 100, np.array(vert) * 100
-    return {"scene": str(scene), "points": len(e), "no_hit": misses, "scale_to_truth": s,
-            "centre_rms_cm": float(np.sqrt(np.mean(np.sum((s * est_c @ R.T + t - true_c) ** 2, 1)))) * 100,
-            "median_cm": float(np.median(e)), "p90_cm": float(np.percentile(e, 90)), "max_cm": float(e.max()),
-            "within_1cm": float(np.mean(e <= 1.0)), "vertical_median_cm": float(np.median(v)),
-            "vertical_max_cm": float(v.max())}
+    return {
+        "scene": str(scene),
+        "points": len(e),
+        "no_hit": misses,
+        "scale_to_truth": s,
+        "centre_rms_cm": float(np.sqrt(np.mean(np.sum((s * est_c @ R.T + t - true_c) ** 2, 1)))) * 100,
+        "median_cm": float(np.median(e)),
+        "p90_cm": float(np.percentile(e, 90)),
+        "max_cm": float(e.max()),
+        "within_1cm": float(np.mean(e <= 1.0)),
+        "vertical_median_cm": float(np.median(v)),
+        "vertical_max_cm": float(v.max()),
+    }
 
 
 def main(argv=None) -> int:
@@ -89,8 +97,11 @@ def main(argv=None) -> int:
     ap.add_argument("--photos", type=int, default=5)
     ap.add_argument("--per-photo", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--rigid", action="store_true", help="fit rotation and translation only: the scene's own "
-                    "scale (a marker's metres) is scored too")
+    ap.add_argument(
+        "--rigid",
+        action="store_true",
+        help="fit rotation and translation only: the scene's own scale (a marker's metres) is scored too",
+    )
     a = ap.parse_args(argv)
     rng = np.random.default_rng(a.seed)
     rows = []
@@ -98,15 +109,19 @@ def main(argv=None) -> int:
         scene, ws = pair.split(":", 1)
         r = evaluate(Path(scene), Path(ws), a.photos, a.per_photo, rng, a.rigid)
         rows.append(r)
-        print(f"{r['scene']}: {r['points']} points ({r['no_hit']} pixels on holes of the mesh refused), 3D error median {r['median_cm']:.2f} cm, p90 "
-              f"{r['p90_cm']:.2f}, max {r['max_cm']:.2f}, {100 * r['within_1cm']:.0f} % within 1 cm; vertical "
-              f"median {r['vertical_median_cm']:.2f}, max {r['vertical_max_cm']:.2f} cm (photo centres "
-              f"fit to truth: rms {r['centre_rms_cm']:.2f} cm)")
+        print(
+            f"{r['scene']}: {r['points']} points ({r['no_hit']} pixels on holes of the mesh refused), 3D error median {r['median_cm']:.2f} cm, p90 "
+            f"{r['p90_cm']:.2f}, max {r['max_cm']:.2f}, {100 * r['within_1cm']:.0f} % within 1 cm; vertical "
+            f"median {r['vertical_median_cm']:.2f}, max {r['vertical_max_cm']:.2f} cm (photo centres "
+            f"fit to truth: rms {r['centre_rms_cm']:.2f} cm)"
+        )
     allp = sum(r["points"] for r in rows)
     if len(rows) > 1:
-        print(f"all: {allp} points, worst scene median {max(r['median_cm'] for r in rows):.2f} cm, "
-              f"worst p90 {max(r['p90_cm'] for r in rows):.2f} cm, "
-              f"{100 * sum(r['within_1cm'] * r['points'] for r in rows) / allp:.1f} % within 1 cm")
+        print(
+            f"all: {allp} points, worst scene median {max(r['median_cm'] for r in rows):.2f} cm, "
+            f"worst p90 {max(r['p90_cm'] for r in rows):.2f} cm, "
+            f"{100 * sum(r['within_1cm'] * r['points'] for r in rows) / allp:.1f} % within 1 cm"
+        )
     return 0
 
 

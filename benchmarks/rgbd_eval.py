@@ -27,8 +27,8 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from occlusar.geometry import invert, se3  # noqa: E402
-from occlusar.poses_io import read_tum  # noqa: E402
 from occlusar.metrics import ate_by_time  # noqa: E402
+from occlusar.poses_io import read_tum  # noqa: E402
 from occlusar.rgbd.fuse import FuseConfig, run_fuse  # noqa: E402
 from occlusar.workspace import Workspace  # noqa: E402
 
@@ -50,17 +50,18 @@ def _ate(ws: Workspace, gt_path: Path) -> tuple[dict, np.ndarray, np.ndarray]:
 def eval_synth(root: Path, ws_dir: Path, generate: int, composite: bool = True) -> dict:
     import trimesh
 
-    from occlusar.geometry import umeyama
-    from occlusar.metrics import mesh_metrics, pooled_iou, mask_iou
     from occlusar.composite.config import CompositeConfig
     from occlusar.composite.rgbd import run_rgbd_composite
+    from occlusar.geometry import umeyama
+    from occlusar.metrics import mask_iou, mesh_metrics, pooled_iou
     from occlusar.render.virtual import Placement
 
     if generate:
         from occlusar.synth.generate import SynthConfig, generate_scene
 
-        generate_scene(root, SynthConfig(n_photos=0, n_frames=generate, rgbd_noise=True, video_frames=False,
-                                         texture_px=512))
+        generate_scene(
+            root, SynthConfig(n_photos=0, n_frames=generate, rgbd_noise=True, video_frames=False, texture_px=512)
+        )
     ws, res = _fuse(root / "rgbd", ws_dir)
     ate, te, Pe = _ate(ws, root / "truth" / "video_world_from_cam.txt")
     # mesh in the truth frame through the ATE alignment (truth ~ R fused + t)
@@ -69,20 +70,31 @@ def eval_synth(root: Path, ws_dir: Path, generate: int, composite: bool = True) 
     _, R, t = umeyama(Pe[ok, :3, 3], Pg[ok, :3, 3], with_scale=False)
     mesh = trimesh.load(str(ws.scene_ply), force="mesh", process=False)
     mesh.apply_transform(se3(R, t))
-    mm = mesh_metrics(mesh, trimesh.load(str(root / "truth" / "scene.ply"), force="mesh", process=False),
-                      n_samples=60_000)
+    mm = mesh_metrics(
+        mesh, trimesh.load(str(root / "truth" / "scene.ply"), force="mesh", process=False), n_samples=60_000
+    )
     mm_seen = seen_region_fscore(root, mesh, Pg)
-    scores = {"fuse": res.stats, "ate_m": ate, "mesh": {k: v for k, v in mm.items() if "cm" in k or "_m" in k},
-              "mesh_seen_region": mm_seen}
+    scores = {
+        "fuse": res.stats,
+        "ate_m": ate,
+        "mesh": {k: v for k, v in mm.items() if "cm" in k or "_m" in k},
+        "mesh_seen_region": mm_seen,
+    }
     if not composite:
         return scores
     # composite: virtual objects (truth frame) -> fused frame via the first frame's true pose
     fused_from_truth = tuple(map(tuple, invert(Pg[0])))
     objs = sorted((root / "virtual").glob("*.obj"))
     masks = ws_dir / "masks"
-    cfg = CompositeConfig(video=root / "rgbd", virtual=objs, output=ws_dir / "composite.mp4",
-                          placements=[Placement(matrix=fused_from_truth)] * len(objs), masks_dir=masks,
-                          workspace=ws.root, force=True)
+    cfg = CompositeConfig(
+        video=root / "rgbd",
+        virtual=objs,
+        output=ws_dir / "composite.mp4",
+        placements=[Placement(matrix=fused_from_truth)] * len(objs),
+        masks_dir=masks,
+        workspace=ws.root,
+        force=True,
+    )
     t0 = time.perf_counter()
     comp = run_rgbd_composite(cfg)
     t_comp = time.perf_counter() - t0
@@ -94,9 +106,14 @@ def eval_synth(root: Path, ws_dir: Path, generate: int, composite: bool = True) 
         trues.append(tr)
         if tr.any() or pr.any():
             ious.append(mask_iou(pr, tr))
-    return {**scores, "occlusion_iou_pooled": pooled_iou(preds, trues), "occlusion_iou_mean": float(np.mean(ious)),
-            "occlusion_iou_min": float(np.min(ious)), "composite_fps": round(len(preds) / t_comp, 2),
-            "composite": comp.stats}
+    return {
+        **scores,
+        "occlusion_iou_pooled": pooled_iou(preds, trues),
+        "occlusion_iou_mean": float(np.mean(ious)),
+        "occlusion_iou_min": float(np.min(ious)),
+        "composite_fps": round(len(preds) / t_comp, 2),
+        "composite": comp.stats,
+    }
 
 
 def seen_region_fscore(root: Path, mesh_truth_frame, Pg: np.ndarray, d: float = 0.02, n: int = 60_000) -> dict:
@@ -126,8 +143,12 @@ def seen_region_fscore(root: Path, mesh_truth_frame, Pg: np.ndarray, d: float = 
     pred_pts, _ = trimesh.sample.sample_surface(mesh_truth_frame, n, seed=rng)
     precision = float(np.mean(surface_distance(np.asarray(pred_pts), true_mesh) <= d))
     recall = float(np.mean(surface_distance(np.asarray(pts[seen]), mesh_truth_frame) <= d))
-    return {"seen_fraction_of_scene": float(seen.mean()), f"precision@{d * 100:g}cm": precision,
-            f"recall_seen@{d * 100:g}cm": recall, f"fscore_seen@{d * 100:g}cm": 2 * precision * recall / (precision + recall)}
+    return {
+        "seen_fraction_of_scene": float(seen.mean()),
+        f"precision@{d * 100:g}cm": precision,
+        f"recall_seen@{d * 100:g}cm": recall,
+        f"fscore_seen@{d * 100:g}cm": 2 * precision * recall / (precision + recall),
+    }
 
 
 def eval_tum(root: Path, ws_dir: Path) -> dict:

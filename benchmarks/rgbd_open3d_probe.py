@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-CHILD = r'''
+CHILD = r"""
 import sys, time
 import numpy as np
 import open3d as o3d, open3d.core as o3c
@@ -52,15 +52,19 @@ for r in range(reps):
     elif mode == "extract":
         grid.extract_triangle_mesh(weight_threshold=3.0)
     print(f"{mode} {r + 1} {time.perf_counter() - t0:.2f}", flush=True)
-'''
+"""
 
 
 def probe(scene: Path, mode: str, procs: int, reps: int, timeout: float) -> dict:
     done, hung = [], 0
     for _ in range(procs):
         try:
-            p = subprocess.run([sys.executable, "-c", CHILD, str(scene), mode, str(reps)], capture_output=True,
-                               text=True, timeout=timeout)
+            p = subprocess.run(
+                [sys.executable, "-c", CHILD, str(scene), mode, str(reps)],
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+            )
             out = p.stdout
             if p.returncode:
                 raise RuntimeError(p.stderr.strip().splitlines()[-1])
@@ -68,8 +72,15 @@ def probe(scene: Path, mode: str, procs: int, reps: int, timeout: float) -> dict
             hung += 1
             out = e.stdout.decode() if isinstance(e.stdout, bytes) else (e.stdout or "")
         done.append(sum(1 for line in out.splitlines() if line.startswith(mode)))
-    return {"mode": mode, "processes": procs, "calls_per_process": reps, "hung_processes": hung,
-            "calls_finished": sum(done), "calls_finished_per_process": done, "timeout_s": timeout}
+    return {
+        "mode": mode,
+        "processes": procs,
+        "calls_per_process": reps,
+        "hung_processes": hung,
+        "calls_finished": sum(done),
+        "calls_finished_per_process": done,
+        "timeout_s": timeout,
+    }
 
 
 def main() -> None:

@@ -22,10 +22,10 @@ import cv2
 import numpy as np
 
 from occlusar.geometry import invert, rotation_error_deg
-from occlusar.timestamps import nearest_in_time
 from occlusar.poses_io import read_tum
 from occlusar.rgbd.fuse import FuseConfig, open_sequence, track_and_fuse
 from occlusar.rgbd.icp import ICPConfig, icp, normal_map, pyramid, vertex_map
+from occlusar.timestamps import nearest_in_time
 
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "tum_fr1_rpy"
 
@@ -37,11 +37,14 @@ def resized_copy(seq, out: Path, width: int, height: int, n: int) -> Path:
     rgb_lines, depth_lines = [], []
     for f in seq.frames[:n]:
         rgb, depth = seq.read(f)
-        cv2.imwrite(str(out / "rgb" / f.rgb_path.name), cv2.resize(rgb[:, :, ::-1], (width, height),
-                                                                 interpolation=cv2.INTER_AREA))
+        cv2.imwrite(
+            str(out / "rgb" / f.rgb_path.name),
+            cv2.resize(rgb[:, :, ::-1], (width, height), interpolation=cv2.INTER_AREA),
+        )
         d16 = np.round(depth * 5000).astype(np.uint16)
-        cv2.imwrite(str(out / "depth" / f.depth_path.name), cv2.resize(d16, (width, height),
-                                                                     interpolation=cv2.INTER_NEAREST))
+        cv2.imwrite(
+            str(out / "depth" / f.depth_path.name), cv2.resize(d16, (width, height), interpolation=cv2.INTER_NEAREST)
+        )
         rgb_lines.append(f"{f.timestamp:.6f} rgb/{f.rgb_path.name}")
         depth_lines.append(f"{f.timestamp:.6f} depth/{f.depth_path.name}")
     (out / "rgb.txt").write_text("\n".join(rgb_lines) + "\n")
@@ -55,8 +58,22 @@ def fuse_speed(rgbd: Path, n: int, **kw) -> dict:
     seq = open_sequence(cfg)
     track_and_fuse(seq, FuseConfig(rgbd=rgbd, max_frames=3))  # numba compile / warm-up
     _, _, _, stats = track_and_fuse(seq, cfg)
-    return {k: stats[k] for k in ("width", "height", "frames", "tracked", "fps", "raycast_ms", "icp_ms",
-                                  "integrate_ms", "pyramid_ms", "read_wait_ms") if k in stats}
+    return {
+        k: stats[k]
+        for k in (
+            "width",
+            "height",
+            "frames",
+            "tracked",
+            "fps",
+            "raycast_ms",
+            "icp_ms",
+            "integrate_ms",
+            "pyramid_ms",
+            "read_wait_ms",
+        )
+        if k in stats
+    }
 
 
 def icp_comparison(seq, gt_path: Path, pairs: int = 30) -> dict:
@@ -88,8 +105,8 @@ def icp_comparison(seq, gt_path: Path, pairs: int = 30) -> dict:
         dst = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(rgb_a)), o3d.t.geometry.Image(o3c.Tensor(da)))
         t2 = time.perf_counter()
         r = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-            src, dst, intr, o3c.Tensor(np.eye(4)), 1.0, 3.0, crit,
-            o3d.t.pipelines.odometry.Method.PointToPlane)
+            src, dst, intr, o3c.Tensor(np.eye(4)), 1.0, 3.0, crit, o3d.t.pipelines.odometry.Method.PointToPlane
+        )
         t3 = time.perf_counter()
         T_o3d = r.transformation.numpy()  # target_from_source = a_from_b
         for name, T, ms in (("ours", res.ref_from_cam, t1 - t0), ("open3d", T_o3d, t3 - t2)):
@@ -105,8 +122,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     a = ap.parse_args()
     seq = open_sequence(FuseConfig(rgbd=a.rgbd))
-    rows = {f"{seq.width}x{seq.height}": fuse_speed(a.rgbd, a.frames),
-            f"{seq.width}x{seq.height}, model every 2nd frame": fuse_speed(a.rgbd, a.frames, model_every=2)}
+    rows = {
+        f"{seq.width}x{seq.height}": fuse_speed(a.rgbd, a.frames),
+        f"{seq.width}x{seq.height}, model every 2nd frame": fuse_speed(a.rgbd, a.frames, model_every=2),
+    }
     with tempfile.TemporaryDirectory() as tmp:
         small = resized_copy(seq, Path(tmp) / "small", 170, 128, a.frames)
         rows["170x128"] = fuse_speed(small, a.frames)

@@ -15,7 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-CHILD = r'''
+CHILD = r"""
 import json, sys, tempfile
 from pathlib import Path
 tree, rgbd, n = Path(sys.argv[1]).resolve(), Path(sys.argv[2]), int(sys.argv[3])
@@ -28,7 +28,7 @@ with tempfile.TemporaryDirectory() as tmp:
     small = B.resized_copy(seq, Path(tmp) / "small", 170, 128, n)
     for name, path in (("640x480", rgbd), ("170x128", small)):
         print(json.dumps({"tree": str(sys.argv[1]), "size": name, **B.fuse_speed(path, n)}), flush=True)
-'''
+"""
 
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "tum_fr1_rpy"
 
@@ -42,8 +42,11 @@ def main() -> None:
     a = ap.parse_args()
     for _ in range(a.rounds):
         for tree in a.trees:
-            subprocess.run([sys.executable, "-c", CHILD, str(tree), str(a.rgbd), str(a.frames)], check=True,
-                           stderr=subprocess.DEVNULL)
+            subprocess.run(
+                [sys.executable, "-c", CHILD, str(tree), str(a.rgbd), str(a.frames)],
+                check=True,
+                stderr=subprocess.DEVNULL,
+            )
 
 
 if __name__ == "__main__":

@@ -28,8 +28,19 @@ import numpy as np
 
 from occlusar.bench.harness import MemoryWatch, become_subreaper, children_cpu_s, reap_orphans
 
-STAGES = ("image_import", "camera_init", "features", "matching", "verification", "mapping", "alignment",
-          "undistort", "depth", "depth_filter", "mesh")
+STAGES = (
+    "image_import",
+    "camera_init",
+    "features",
+    "matching",
+    "verification",
+    "mapping",
+    "alignment",
+    "undistort",
+    "depth",
+    "depth_filter",
+    "mesh",
+)
 
 
 def run_sampled(cmd: list[str], log: Path) -> tuple[float, int, list, float]:
@@ -54,10 +65,15 @@ def score(scene: Path, ws_root: Path) -> dict:
     from occlusar.workspace import Workspace
 
     ws = Workspace(ws_root)
-    truth = {k: np.array(v) for k, v in json.loads((scene / "truth" / "photos_world_from_cam.json").read_text()).items()}
+    truth = {
+        k: np.array(v) for k, v in json.loads((scene / "truth" / "photos_world_from_cam.json").read_text()).items()
+    }
     summary, est = sfm_model_summary(ws.sparse_scene_dir)
-    out = {"registered": summary["registered"], "registered_fraction": summary["registered"] / len(truth),
-           "mean_reprojection_error_px": summary["mean_reprojection_error_px"]}
+    out = {
+        "registered": summary["registered"],
+        "registered_fraction": summary["registered"] / len(truth),
+        "mean_reprojection_error_px": summary["mean_reprojection_error_px"],
+    }
     errs, sim = camera_errors(est, truth)
     out["median_rotation_error_deg"] = errs.get("median_rotation_error_deg")
     out["median_center_error_m"] = errs.get("median_center_error_m")
@@ -76,8 +92,23 @@ def run_scene(n: int, out: Path, args) -> dict:
     ws_root = out / f"ws{n}"
     if args.fresh and not args.collect:
         shutil.rmtree(ws_root, ignore_errors=True)
-    cmd = [sys.executable, "-m", "occlusar", "reconstruct", str(scene / "photos"), "-w", str(ws_root),
-           "--matcher", args.matcher, "--quality", "draft", "--until", args.until, "--workers", str(args.workers)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "occlusar",
+        "reconstruct",
+        str(scene / "photos"),
+        "-w",
+        str(ws_root),
+        "--matcher",
+        args.matcher,
+        "--quality",
+        "draft",
+        "--until",
+        args.until,
+        "--workers",
+        str(args.workers),
+    ]
     samples, cpu = [], float("nan")
     if args.collect:  # score a workspace an earlier (or still running) command wrote; no timing of our own
         wall, peak = float("nan"), float("nan")
@@ -85,11 +116,20 @@ def run_scene(n: int, out: Path, args) -> dict:
         wall, peak, samples, cpu = run_sampled(cmd, out / f"reconstruct{n}.log")
     ws = Workspace(ws_root)
     stages = {s: ws.stage(s).wall_s for s in STAGES if ws.stage(s) is not None}
-    res = {"photos": n, "wall_s": wall, "cpu_s": cpu, "cpu_per_photo_s": cpu / n, "peak_rss_mb": peak / 2**20,
-           "stage_s": stages,
-           "per_photo_s": {s: t / n for s, t in stages.items()}, "total_per_photo_s": sum(stages.values()) / n,
-           "matching": ws.stage("matching").stats, "command": " ".join(cmd),
-           "load_average": os.getloadavg(), "rss_mb_every_2s": [round(r / 2**20) for _, r in samples[::10]]}
+    res = {
+        "photos": n,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "cpu_per_photo_s": cpu / n,
+        "peak_rss_mb": peak / 2**20,
+        "stage_s": stages,
+        "per_photo_s": {s: t / n for s, t in stages.items()},
+        "total_per_photo_s": sum(stages.values()) / n,
+        "matching": ws.stage("matching").stats,
+        "command": " ".join(cmd),
+        "load_average": os.getloadavg(),
+        "rss_mb_every_2s": [round(r / 2**20) for _, r in samples[::10]],
+    }
     res.update(score(scene, ws_root))
     print(json.dumps({k: v for k, v in res.items() if k != "command"}, default=float), flush=True)
     return res
@@ -123,25 +163,36 @@ def speedup(ws_src: Path, out: Path, rounds: int, quality: str = "draft") -> dic
     included) and the per-view task totals."""
     become_subreaper()
     times = {1: [], 2: []}
-    for r in range(rounds):
+    for _ in range(rounds):
         for workers in (1, 2):
             ws = out / f"speedup_ws{workers}"
             shutil.rmtree(ws, ignore_errors=True)
-            shutil.copytree(ws_src, ws, ignore=shutil.ignore_patterns("depth", "depth_filtered", "mesh", "depth_previews",
-                                                                  "composite", "masks", "*.mp4", "tracking"))
+            shutil.copytree(
+                ws_src,
+                ws,
+                ignore=shutil.ignore_patterns(
+                    "depth", "depth_filtered", "mesh", "depth_previews", "composite", "masks", "*.mp4", "tracking"
+                ),
+            )
             cpu0, t0 = children_cpu_s(), time.perf_counter()
-            res = subprocess.run([sys.executable, "-c", _SPEEDUP_RUN, str(ws), str(workers), quality],
-                                 capture_output=True, text=True)
+            res = subprocess.run(
+                [sys.executable, "-c", _SPEEDUP_RUN, str(ws), str(workers), quality], capture_output=True, text=True
+            )
             wall = time.perf_counter() - t0
             reap_orphans()
             if res.returncode:
                 raise SystemExit(res.stderr[-2000:])
             o = json.loads(res.stdout.strip().splitlines()[-1])
-            row = {"depth_s": o["depth_s"], "depth_filter_s": o["depth_filter_s"], "run_dense_s": round(o["run_dense_s"], 3),
-                   "command_s": round(wall, 2), "command_cpu_s": round(children_cpu_s() - cpu0, 2),
-                   "task_s": {k: o[k].get("task_s_total") for k in ("depth", "depth_filter")},
-                   "task_cpu_s": {k: o[k].get("task_cpu_s_total") for k in ("depth", "depth_filter")},
-                   "load_average": os.getloadavg()}
+            row = {
+                "depth_s": o["depth_s"],
+                "depth_filter_s": o["depth_filter_s"],
+                "run_dense_s": round(o["run_dense_s"], 3),
+                "command_s": round(wall, 2),
+                "command_cpu_s": round(children_cpu_s() - cpu0, 2),
+                "task_s": {k: o[k].get("task_s_total") for k in ("depth", "depth_filter")},
+                "task_cpu_s": {k: o[k].get("task_cpu_s_total") for k in ("depth", "depth_filter")},
+                "load_average": os.getloadavg(),
+            }
             times[workers].append(row)
             print(workers, "process(es):", json.dumps(row), flush=True)
 
@@ -150,10 +201,15 @@ def speedup(ws_src: Path, out: Path, rounds: int, quality: str = "draft") -> dic
 
     best = {w: min(dense(t) for t in v) for w, v in times.items()}
     per_round = [dense(a) / dense(b) for a, b in zip(times[1], times[2])]
-    return {"quality": quality, "runs": times, "speedup_best": best[1] / best[2],
-            "speedup_median": float(np.median(per_round)), "speedup_per_round": per_round,
-            "speedup_depth_per_round": [a["depth_s"] / b["depth_s"] for a, b in zip(times[1], times[2])],
-            "speedup_filter_per_round": [a["depth_filter_s"] / b["depth_filter_s"] for a, b in zip(times[1], times[2])]}
+    return {
+        "quality": quality,
+        "runs": times,
+        "speedup_best": best[1] / best[2],
+        "speedup_median": float(np.median(per_round)),
+        "speedup_per_round": per_round,
+        "speedup_depth_per_round": [a["depth_s"] / b["depth_s"] for a, b in zip(times[1], times[2])],
+        "speedup_filter_per_round": [a["depth_filter_s"] / b["depth_filter_s"] for a, b in zip(times[1], times[2])],
+    }
 
 
 def plot(results: list[dict], path: Path) -> None:
@@ -197,7 +253,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--fresh", action="store_true", help="remove earlier workspaces first")
     ap.add_argument("--collect", action="store_true", help="only read and score the workspaces already in OUT")
-    ap.add_argument("--speedup", type=Path, default=None, help="a finished workspace: time its dense stage at 1 and 2 processes")
+    ap.add_argument(
+        "--speedup", type=Path, default=None, help="a finished workspace: time its dense stage at 1 and 2 processes"
+    )
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--quality", default="draft", help="--speedup: the dense preset (draft, as the scenes above)")
     args = ap.parse_args()

@@ -66,11 +66,26 @@ def eval_synth(seed: int, work: Path, marker: float) -> dict:
 
     scene, ws = work / f"synth_{seed}", work / f"ws_synth_{seed}"
     if not (scene / "truth" / "frame.json").exists():  # kept: a regenerated scene would need a new workspace
-        run(OCCLUSAR + ["synth", str(scene), "--seed", str(seed), "--frames", "0", "--no-rgbd", "--no-video-frames",
-                        "--no-truth-depth", "--marker-size", str(marker)])
+        run(
+            OCCLUSAR
+            + [
+                "synth",
+                str(scene),
+                "--seed",
+                str(seed),
+                "--frames",
+                "0",
+                "--no-rgbd",
+                "--no-video-frames",
+                "--no-truth-depth",
+                "--marker-size",
+                str(marker),
+            ]
+        )
     forget_frame(ws)
-    run(OCCLUSAR + ["reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm",
-                    "--marker-size", str(marker)])
+    run(
+        OCCLUSAR + ["reconstruct", str(scene / "photos"), "-w", str(ws), "--until", "sfm", "--marker-size", str(marker)]
+    )
     rec = alignment_record(ws)
     model = scene_model(ws)
     truth = json.loads((scene / "truth" / "photos_world_from_cam.json").read_text())
@@ -84,12 +99,20 @@ def eval_synth(seed: int, work: Path, marker: float) -> dict:
     ours = (area - t) @ R / s  # into our frame, then straight down onto our floor z = 0
     ours[:, 2] = 0.0
     heights = (s * ours @ R.T + t)[:, 2]  # true height of our floor there
-    return {"seed": seed, "registered": len(names), "source": rec["stats"].get("source"),
-            "marker_photos": next(iter(rec["stats"].get("markers", {}).values()), {}).get("photos", 0),
-            "up_err_deg": up_err, "floor_rms_cm": float(np.sqrt(np.mean(heights**2)) * 100),
-            "floor_max_cm": float(np.abs(heights).max() * 100), "scale_err_pct": float((s - 1) * 100),
-            "up_source": rec["stats"].get("up_source"), "floor_source": rec["stats"].get("floor_source"),
-            "up_spread_deg": rec["stats"].get("up_spread_deg"), "frame_s": rec["wall_s"]}
+    return {
+        "seed": seed,
+        "registered": len(names),
+        "source": rec["stats"].get("source"),
+        "marker_photos": next(iter(rec["stats"].get("markers", {}).values()), {}).get("photos", 0),
+        "up_err_deg": up_err,
+        "floor_rms_cm": float(np.sqrt(np.mean(heights**2)) * 100),
+        "floor_max_cm": float(np.abs(heights).max() * 100),
+        "scale_err_pct": float((s - 1) * 100),
+        "up_source": rec["stats"].get("up_source"),
+        "floor_source": rec["stats"].get("floor_source"),
+        "up_spread_deg": rec["stats"].get("up_spread_deg"),
+        "frame_s": rec["wall_s"],
+    }
 
 
 def eval_micmac(work: Path) -> dict:
@@ -98,14 +121,27 @@ def eval_micmac(work: Path) -> dict:
     d = SHARED / "micmac_mur_saint_martin"
     ws = work / "ws_micmac"
     forget_frame(ws)
-    run(OCCLUSAR + ["reconstruct", str(d), "-w", str(ws), "--until", "sfm", "--gcp", str(d / "Ground-Pts3D.xml"),
-                    "--gcp-pixels", str(d / "GroundMeasure.xml")])
+    run(
+        OCCLUSAR
+        + [
+            "reconstruct",
+            str(d),
+            "-w",
+            str(ws),
+            "--until",
+            "sfm",
+            "--gcp",
+            str(d / "Ground-Pts3D.xml"),
+            "--gcp-pixels",
+            str(d / "GroundMeasure.xml"),
+        ]
+    )
     rec = alignment_record(ws)
     model = scene_model(ws)
     centres = {}
     for p in sorted((d / "micmac_orientation").glob("Orientation-*.xml")):
         c = ET.parse(p).getroot().findtext(".//Externe/Centre")
-        centres[p.name[len("Orientation-"):-len(".xml")]] = np.array([float(v) for v in c.split()])
+        centres[p.name[len("Orientation-") : -len(".xml")]] = np.array([float(v) for v in c.split()])
     cam = {}
     for name, c in centres.items():
         try:
@@ -113,10 +149,15 @@ def eval_micmac(work: Path) -> dict:
         except KeyError:
             cam[name] = None
     st = rec["stats"]
-    return {"registered": len(model.images), "gcp_used": st["gcp_used"],
-            "gcp_residual_cm": {k: v * 100 for k, v in st["gcp_residuals"].items()},
-            "gcp_rms_cm": st["gcp_rms"] * 100, "gcp_reprojection_px": st["gcp_reprojection_px"],
-            "camera_centre_err_cm": cam, "frame_s": rec["wall_s"]}
+    return {
+        "registered": len(model.images),
+        "gcp_used": st["gcp_used"],
+        "gcp_residual_cm": {k: v * 100 for k, v in st["gcp_residuals"].items()},
+        "gcp_rms_cm": st["gcp_rms"] * 100,
+        "gcp_reprojection_px": st["gcp_reprojection_px"],
+        "camera_centre_err_cm": cam,
+        "frame_s": rec["wall_s"],
+    }
 
 
 def eval_sceaux(work: Path) -> dict:
@@ -148,19 +189,28 @@ def eval_sceaux(work: Path) -> dict:
     def angle(a, b):
         return float(np.degrees(np.arccos(np.clip(abs(a @ b), 0, 1))))
 
-    return {"registered": len(sfm.images), "facade_inliers": int(wall.inliers.sum()), "points": len(pts),
-            "facade_tilt_deg": tilt(up_sfm), "facade_tilt_photos_only_deg": tilt(photos_up),
-            "line_vertical_vs_up_deg": angle(vertical, up_sfm), "line_vertical_vs_photos_up_deg":
-                angle(vertical, photos_up), "line_vertical_facade_tilt_deg": tilt(vertical),
-            "vertical_segments": n_lines,
-            "up_source": rec["stats"].get("up_source"), "floor_source": rec["stats"].get("floor_source"),
-            "up_spread_deg": rec["stats"].get("up_spread_deg"),
-            "wall_tilt_before_deg": rec["stats"].get("wall_tilt_before_deg"),
-            "wall_tilt_photos_deg": rec["stats"].get("wall_tilt_photos_deg"),
-            "photos_sigma_towards_wall_deg": rec["stats"].get("photos_sigma_towards_wall_deg"),
-            "floor_slope_deg": rec["stats"].get("floor_slope_deg"),
-            "frame_s": rec["wall_s"], "stages_s": stage_sum, "process_s": total,
-            "frame_share_pct": 100 * rec["wall_s"] / stage_sum}
+    return {
+        "registered": len(sfm.images),
+        "facade_inliers": int(wall.inliers.sum()),
+        "points": len(pts),
+        "facade_tilt_deg": tilt(up_sfm),
+        "facade_tilt_photos_only_deg": tilt(photos_up),
+        "line_vertical_vs_up_deg": angle(vertical, up_sfm),
+        "line_vertical_vs_photos_up_deg": angle(vertical, photos_up),
+        "line_vertical_facade_tilt_deg": tilt(vertical),
+        "vertical_segments": n_lines,
+        "up_source": rec["stats"].get("up_source"),
+        "floor_source": rec["stats"].get("floor_source"),
+        "up_spread_deg": rec["stats"].get("up_spread_deg"),
+        "wall_tilt_before_deg": rec["stats"].get("wall_tilt_before_deg"),
+        "wall_tilt_photos_deg": rec["stats"].get("wall_tilt_photos_deg"),
+        "photos_sigma_towards_wall_deg": rec["stats"].get("photos_sigma_towards_wall_deg"),
+        "floor_slope_deg": rec["stats"].get("floor_slope_deg"),
+        "frame_s": rec["wall_s"],
+        "stages_s": stage_sum,
+        "process_s": total,
+        "frame_share_pct": 100 * rec["wall_s"] / stage_sum,
+    }
 
 
 def vertical_from_lines(model, images_dir: Path, up: np.ndarray, min_len_px: float = 40.0) -> tuple[np.ndarray, int]:
@@ -211,16 +261,30 @@ def main() -> None:
     ap.add_argument("--marker-size", type=float, default=0.15)
     ap.add_argument("--work", type=Path, default=Path("/tmp/scene_frame_eval"))
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--refresh-frame", action="store_true",
-                    help="rerun the alignment stage on cached workspaces (after changing the estimators)")
+    ap.add_argument(
+        "--refresh-frame",
+        action="store_true",
+        help="rerun the alignment stage on cached workspaces (after changing the estimators)",
+    )
     a = ap.parse_args()
     global REFRESH
     REFRESH = a.refresh_frame
     a.work.mkdir(parents=True, exist_ok=True)
     if a.what == "synth":
         rows = [eval_synth(s, a.work, a.marker_size) for s in a.seeds]
-        keys = ["seed", "registered", "source", "marker_photos", "up_source", "floor_source", "up_err_deg",
-                "floor_rms_cm", "floor_max_cm", "scale_err_pct", "frame_s"]
+        keys = [
+            "seed",
+            "registered",
+            "source",
+            "marker_photos",
+            "up_source",
+            "floor_source",
+            "up_err_deg",
+            "floor_rms_cm",
+            "floor_max_cm",
+            "scale_err_pct",
+            "frame_s",
+        ]
         print("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
         for r in rows:
             print("| " + " | ".join(f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k]) for k in keys) + " |")

@@ -57,8 +57,15 @@ def overlay(frame: np.ndarray | None, pred: np.ndarray, true: np.ndarray, band_p
     return img
 
 
-def per_frame(pred_dir: Path, true_dir: Path, first: int, last: int, band_px: float | None,
-              overlay_dir: Path | None, video: Path | None) -> None:
+def per_frame(
+    pred_dir: Path,
+    true_dir: Path,
+    first: int,
+    last: int,
+    band_px: float | None,
+    overlay_dir: Path | None,
+    video: Path | None,
+) -> None:
     """Per-frame IoU and wrong pixels (shown where hidden / hidden where shown) of frames first..last."""
     import cv2
 
@@ -74,25 +81,34 @@ def per_frame(pred_dir: Path, true_dir: Path, first: int, last: int, band_px: fl
         if p is None or t is None:
             print(f"frame {i}: no mask")
             continue
-        line = (f"frame {i}: IoU {mask_iou(p, t):.4f}, {int((p & ~t).sum())} px shown where hidden, "
-                f"{int((t & ~p).sum())} px hidden where shown")
+        line = (
+            f"frame {i}: IoU {mask_iou(p, t):.4f}, {int((p & ~t).sum())} px shown where hidden, "
+            f"{int((t & ~p).sum())} px hidden where shown"
+        )
         if band_px is not None:
             s = edge_error_split(p, t, band_px)
             totals += [s["shown_near"], s["shown_far"], s["hidden_near"], s["hidden_far"]]
-            line += (f"; within {band_px:g} px of the true edge / farther: shown {s['shown_near']} / "
-                     f"{s['shown_far']}, hidden {s['hidden_near']} / {s['hidden_far']}")
+            line += (
+                f"; within {band_px:g} px of the true edge / farther: shown {s['shown_near']} / "
+                f"{s['shown_far']}, hidden {s['hidden_near']} / {s['hidden_far']}"
+            )
         print(line)
         if overlay_dir:
             with atomic_path(overlay_dir / f"{i:06d}.png") as tmp:
                 cv2.imwrite(str(tmp), overlay(frames.get(i), p, t, band_px or 2.0))
     if band_px is not None:
-        print(f"frames {first}-{last}: within {band_px:g} px / farther: shown {totals[0]} / {totals[1]}, "
-              f"hidden {totals[2]} / {totals[3]}")
+        print(
+            f"frames {first}-{last}: within {band_px:g} px / farther: shown {totals[0]} / {totals[1]}, "
+            f"hidden {totals[2]} / {totals[3]}"
+        )
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap = argparse.ArgumentParser(
+        description=__doc__.strip().splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__,
+    )
     ap.add_argument("masks", type=Path)
     ap.add_argument("true_masks", type=Path)
     ap.add_argument("--frames", help="A-B: per-frame figures of frames A..B")
@@ -107,9 +123,11 @@ def main(argv: list[str]) -> int:
     if "error" in s:
         print(f"error: {s['error']}", file=sys.stderr)
         return 2
-    print(f"{s['frames']} frames: pooled IoU {s['pooled_iou']:.4f}, boundary IoU {s['boundary_iou']:.4f}, "
-          f"flicker {100 * s['flicker_rate']:.3f} % "
-          f"(masks {a.masks} vs truth {a.true_masks})")
+    print(
+        f"{s['frames']} frames: pooled IoU {s['pooled_iou']:.4f}, boundary IoU {s['boundary_iou']:.4f}, "
+        f"flicker {100 * s['flicker_rate']:.3f} % "
+        f"(masks {a.masks} vs truth {a.true_masks})"
+    )
     return 0
 
 

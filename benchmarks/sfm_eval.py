@@ -33,7 +33,8 @@ from occlusar.metrics import align_similarity
 from occlusar.poses_io import read_tum
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par
-from occlusar.sfm.intrinsics_refine import MODES as PP_MODES, summary_text
+from occlusar.sfm.intrinsics_refine import MODES as PP_MODES
+from occlusar.sfm.intrinsics_refine import summary_text
 from occlusar.sfm.mapping import MappingConfig
 from occlusar.sfm.pipeline import SfmConfig, run_sfm
 from occlusar.workspace import Workspace
@@ -63,25 +64,34 @@ def main() -> None:
         known_k = Camera.from_K(K, convention=OPENCV)
     mapping = COLMAP_DEFAULTS if args.colmap_defaults else MappingConfig()
     mapping = replace(mapping, refine_principal_point=args.refine_principal_point)
-    cfg = SfmConfig(str(photos), max_image_size=args.max_image_size, camera_model=args.camera_model,
-                    intrinsics=known_k, mapping=mapping)
+    cfg = SfmConfig(
+        str(photos),
+        max_image_size=args.max_image_size,
+        camera_model=args.camera_model,
+        intrinsics=known_k,
+        mapping=mapping,
+    )
     t0 = time.perf_counter()
     res = run_sfm(Workspace(ws_root), cfg)
     wall = time.perf_counter() - t0
     m = res.mapping
-    print(f"{args.dataset}: registered {m['num_registered']}/{res.num_photos}, {m['num_points']} points, "
-          f"mean reprojection error {m['mean_reprojection_error_px']:.3f} px, SfM wall {wall:.1f} s "
-          f"(mapper: {'COLMAP defaults' if args.colmap_defaults else 'occlusar'}, "
-          f"{args.camera_model}{', known K' if known_k else ''})")
+    print(
+        f"{args.dataset}: registered {m['num_registered']}/{res.num_photos}, {m['num_points']} points, "
+        f"mean reprojection error {m['mean_reprojection_error_px']:.3f} px, SfM wall {wall:.1f} s "
+        f"(mapper: {'COLMAP defaults' if args.colmap_defaults else 'occlusar'}, "
+        f"{args.camera_model}{', known K' if known_k else ''})"
+    )
     print(f"principal point ({args.refine_principal_point}): {summary_text(m.get('principal_point'))}")
     print("stage times:", ", ".join(f"{k} {v:.1f} s" for k, v in res.stage_times.items()))
     if args.dataset == "temple":
         truth, _ = read_middlebury_par(photos / "templeSR_par.txt")
         ev = evaluate_against_truth(read_model(res.sparse_dir), truth)
-        print(f"vs ground truth: {ev['num_registered']}/{ev['num_truth']} registered, rotation error median "
-              f"{ev['rotation_deg_median']:.3f} deg (mean {ev['rotation_deg_mean']:.3f}, max {ev['rotation_deg_max']:.3f}), centre error median "
-              f"{ev['centre_err_median'] * 1000:.2f} mm = {ev['centre_err_rel_median'] * 100:.2f}% of the median "
-              f"distance of the true cameras from their centroid (max {ev['centre_err_max'] * 1000:.2f} mm); missing: {', '.join(ev['missing']) or 'none'}")
+        print(
+            f"vs ground truth: {ev['num_registered']}/{ev['num_truth']} registered, rotation error median "
+            f"{ev['rotation_deg_median']:.3f} deg (mean {ev['rotation_deg_mean']:.3f}, max {ev['rotation_deg_max']:.3f}), centre error median "
+            f"{ev['centre_err_median'] * 1000:.2f} mm = {ev['centre_err_rel_median'] * 100:.2f}% of the median "
+            f"distance of the true cameras from their centroid (max {ev['centre_err_max'] * 1000:.2f} mm); missing: {', '.join(ev['missing']) or 'none'}"
+        )
         if left_out:
             track_left_out(ws_root, photos, left_out, truth)
     print(f"workspace: {ws_root}")
@@ -119,20 +129,29 @@ def track_left_out(ws_root: Path, photos: Path, left_out: list[str], truth: dict
     for n in left_out:
         shutil.copy(photos / n, frames / n)
     poses = copy_root / "left_out_poses.txt"
-    subprocess.run([sys.executable, "-m", "occlusar", "track", str(frames), "-w", str(copy_root), "--poses",
-                    str(poses)], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-m", "occlusar", "track", str(frames), "-w", str(copy_root), "--poses", str(poses)],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     _, wfc = read_tum(poses)
     model = read_model(copy.scene_model_dir)  # the frame the tracker's poses are in
     names = [im.name for im in model.images.values() if im.name in truth]
-    s, R, t = align_similarity(np.array([model.image_by_name(n).center for n in names]),
-                               np.array([truth[n][:3, 3] for n in names]))
+    s, R, t = align_similarity(
+        np.array([model.image_by_name(n).center for n in names]), np.array([truth[n][:3, 3] for n in names])
+    )
     order = sorted(left_out)  # frames of a folder are read in name order
-    err = tracking_errors(np.asarray(wfc)[:len(order)], np.array([truth[n] for n in order]), (s, R, t))
+    err = tracking_errors(np.asarray(wfc)[: len(order)], np.array([truth[n] for n in order]), (s, R, t))
     rots = [r for r in err["rotation_error_deg_per_frame"] if r is not None]
-    print(f"left out, tracked: {len(rots)}/{len(order)} posed, rotation error median "
-          f"{np.median(rots) if rots else float('nan'):.3f} deg (mean {np.mean(rots) if rots else float('nan'):.3f}; "
-          + ", ".join(f"{n} {'lost' if r is None else f'{r:.3f}'}" for n, r in zip(order, err["rotation_error_deg_per_frame"]))
-          + ")")
+    print(
+        f"left out, tracked: {len(rots)}/{len(order)} posed, rotation error median "
+        f"{np.median(rots) if rots else float('nan'):.3f} deg (mean {np.mean(rots) if rots else float('nan'):.3f}; "
+        + ", ".join(
+            f"{n} {'lost' if r is None else f'{r:.3f}'}" for n, r in zip(order, err["rotation_error_deg_per_frame"])
+        )
+        + ")"
+    )
 
 
 if __name__ == "__main__":

@@ -34,8 +34,13 @@ def one_run(browser, ws: str, virtual: list[str]) -> tuple[float, float]:
     cmd = [sys.executable, "-m", "occlusar", "studio", "-w", ws, "--port", "0"]
     for v in virtual:
         cmd += ["--virtual", v]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, "PYOPENGL_PLATFORM": "egl"},
+    )
     try:
         url = next(m.group(1) for line in proc.stdout if (m := re.search(r"studio: (http://\S+)", line)))
         t_url = time.perf_counter() - t0

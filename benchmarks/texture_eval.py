@@ -35,15 +35,15 @@ from occlusar.camera import colmap_from_opencv  # noqa: E402
 from occlusar.mesh.raster import bilinear_rgb  # noqa: E402
 from occlusar.mesh.texture import TextureConfig, load_views, texture_mesh, write_textured  # noqa: E402
 from occlusar.mesh.view_selection import face_view_areas, project_vertices  # noqa: E402
-from occlusar.view.offscreen import Renderer  # noqa: E402
 from occlusar.sfm.pipeline import STAGES as SFM_STAGES  # noqa: E402
+from occlusar.view.offscreen import Renderer  # noqa: E402
 from occlusar.workspace import Workspace  # noqa: E402
 
 
 def psnr(pred: np.ndarray, true: np.ndarray, mask: np.ndarray) -> float:
     """PSNR in dB of uint8 RGB images (H, W, 3) over the pixels of mask (H, W) bool."""
     d = pred.astype(np.float64)[mask] - true.astype(np.float64)[mask]
-    return float(10 * np.log10(255.0 ** 2 / max(np.mean(d ** 2), 1e-12)))
+    return float(10 * np.log10(255.0**2 / max(np.mean(d**2), 1e-12)))
 
 
 def loo_vertex_colours(vertices, faces, views, images, cfg: TextureConfig) -> np.ndarray:
@@ -86,8 +86,10 @@ def figure(path: Path, photo, textured, vertex, crop_frac=0.38) -> None:
     for crop in (False, True):
         panels = []
         for img in (photo, textured, vertex):
-            im = img[y0:y0 + ch, x0:x0 + cw] if crop else img
-            panels.append(cv2.resize(im, (pw, int(round(im.shape[0] * pw / im.shape[1]))), interpolation=cv2.INTER_AREA))
+            im = img[y0 : y0 + ch, x0 : x0 + cw] if crop else img
+            panels.append(
+                cv2.resize(im, (pw, int(round(im.shape[0] * pw / im.shape[1]))), interpolation=cv2.INTER_AREA)
+            )
         rows.append(np.concatenate([np.pad(p, ((2, 2), (2, 2), (0, 0)), constant_values=255) for p in panels], 1))
     out = np.concatenate(rows, 0)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -101,8 +103,13 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--figure-view", default=None, help="photo name for the figure (default: the first held out)")
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="TextureConfig field for the leave-one-out runs (e.g. level_seams=0), repeatable")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="TextureConfig field for the leave-one-out runs (e.g. level_seams=0), repeatable",
+    )
     args = ap.parse_args()
 
     ws = Workspace(args.workspace)
@@ -135,10 +142,14 @@ def main() -> None:
         mask = depth > 0
         img_vloo, _ = render(r, coloured(V, F, loo_vertex_colours(V, F, ov, oi, cfg)), views[i])
         img_vst, _ = render(r, coloured(V, F, stage_colours), views[i])
-        row = {"photo": name, "covered": round(float(mask.mean()), 3), "texture_s": round(t_tex, 2),
-               "psnr_textured_loo": psnr(img_tex, images[i], mask),
-               "psnr_vertex_loo": psnr(img_vloo, images[i], mask),
-               "psnr_vertex_stage": psnr(img_vst, images[i], mask)}
+        row = {
+            "photo": name,
+            "covered": round(float(mask.mean()), 3),
+            "texture_s": round(t_tex, 2),
+            "psnr_textured_loo": psnr(img_tex, images[i], mask),
+            "psnr_vertex_loo": psnr(img_vloo, images[i], mask),
+            "psnr_vertex_stage": psnr(img_vst, images[i], mask),
+        }
         if full is not None:
             row["psnr_textured_all"] = psnr(render(r, full, views[i])[0], images[i], mask)
         rows.append(row)
@@ -152,8 +163,11 @@ def main() -> None:
     stages = json.loads(ws.manifest_path.read_text())["stages"]
     sfm_s = sum(stages[s]["wall_s"] for s in SFM_STAGES if s in stages)
     if "texture" in stages:
-        summary.update(texture_stage_s=stages["texture"]["wall_s"], sfm_s=round(sfm_s, 2),
-                       texture_over_sfm=round(stages["texture"]["wall_s"] / sfm_s, 3))
+        summary.update(
+            texture_stage_s=stages["texture"]["wall_s"],
+            sfm_s=round(sfm_s, 2),
+            texture_over_sfm=round(stages["texture"]["wall_s"] / sfm_s, 3),
+        )
     summary["held_out"] = len(rows)
     print(json.dumps(summary))
     if args.json:

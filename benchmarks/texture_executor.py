@@ -27,7 +27,6 @@ from pathlib import Path
 
 import psutil
 
-
 from occlusar.bench.harness import median_interleaved  # noqa: E402
 from occlusar.executors import Executor, ExecutorConfig  # noqa: E402
 from occlusar.mesh import texture  # noqa: E402
@@ -56,7 +55,7 @@ def run(ws: Workspace, variant: str, workers: int) -> dict:
     if variant == "one":
         ex = Executor(ExecutorConfig("local", workers=1))
     elif variant == "here":
-        texture.LOCAL_DISTRIBUTE_FROM = float('inf')
+        texture.LOCAL_DISTRIBUTE_FROM = float("inf")
         ex = Executor(ExecutorConfig("local", workers=workers))
     else:
         texture.LOCAL_DISTRIBUTE_FROM = 0
@@ -69,8 +68,14 @@ def run(ws: Workspace, variant: str, workers: int) -> dict:
     wall, cpu = time.perf_counter() - t0, tree_cpu() - c0
     if ex is not None:
         ex.close()
-    return {"wall_s": wall, "cpu_s": cpu, "hash": files_hash(ws), "views_by_executor":
-            res.stats["views_tested_by_executor"], "faces": res.stats["faces"], "views": res.stats["views"]}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "hash": files_hash(ws),
+        "views_by_executor": res.stats["views_tested_by_executor"],
+        "faces": res.stats["faces"],
+        "views": res.stats["views"],
+    }
 
 
 def main() -> None:
@@ -92,9 +97,25 @@ def main() -> None:
         if not dst.exists():
             shutil.copytree(a.ws, dst)
         spaces[v] = Workspace(dst)
+
     def one(v: str) -> dict:
-        proc = subprocess.run([sys.executable, __file__, "--ws", str(spaces[v].root), "--work", str(a.work),
-                               "--workers", str(a.workers), "--one", v], capture_output=True, text=True, check=True)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                __file__,
+                "--ws",
+                str(spaces[v].root),
+                "--work",
+                str(a.work),
+                "--workers",
+                str(a.workers),
+                "--one",
+                v,
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         out = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[7:])
         print(f"{v}: wall {out['wall_s']:.2f} s, cpu {out['cpu_s']:.2f} s, files {out['hash']}", flush=True)
         return out
@@ -103,8 +124,10 @@ def main() -> None:
     first = best[variants[0]]
     print(f"\n{first['faces']} faces x {first['views']} views, median of {a.rounds}, {a.workers} workers:")
     for v, out in best.items():
-        print(f"  {v:10s} wall {out['wall_s']:.2f} s ({out['wall_s'] / first['wall_s']:.2f}x)  cpu {out['cpu_s']:.2f} s"
-              f"  views by executor {out['views_by_executor']}  files {'same' if out['hash'] == first['hash'] else 'DIFFERENT'}")
+        print(
+            f"  {v:10s} wall {out['wall_s']:.2f} s ({out['wall_s'] / first['wall_s']:.2f}x)  cpu {out['cpu_s']:.2f} s"
+            f"  views by executor {out['views_by_executor']}  files {'same' if out['hash'] == first['hash'] else 'DIFFERENT'}"
+        )
 
 
 if __name__ == "__main__":

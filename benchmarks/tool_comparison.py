@@ -44,14 +44,23 @@ def run_occlusar(photos: Path, work: Path) -> dict:
     ws = work / "occlusar_ws"
     c0 = children_cpu_s()
     out = run_cli(["reconstruct", photos, "-w", ws, "--force"], work / "occlusar.log", timeout_s=1800)
-    res = {"tool": "occlusar", "status": out.status, "wall_s": out.wall_s, "error": out.error,
-           "cpu_s": round(children_cpu_s() - c0, 2)}
+    res = {
+        "tool": "occlusar",
+        "status": out.status,
+        "wall_s": out.wall_s,
+        "error": out.error,
+        "cpu_s": round(children_cpu_s() - c0, 2),
+    }
     if not (ws / "sparse").exists():
         return res
     summ, est = ev.sfm_model_summary(ws / "sparse")
     stages = json.loads((ws / "manifest.json").read_text())["stages"]
-    res.update(summ, sfm_s=round(sum(v.get("wall_s", 0.0) for k, v in stages.items() if k in SFM_STAGES), 2),
-               images_dir=str(ws / "images"), centres={n: T[:3, 3].tolist() for n, T in est.items()})
+    res.update(
+        summ,
+        sfm_s=round(sum(v.get("wall_s", 0.0) for k, v in stages.items() if k in SFM_STAGES), 2),
+        images_dir=str(ws / "images"),
+        centres={n: T[:3, 3].tolist() for n, T in est.items()},
+    )
     mesh = ws / "mesh" / "scene.ply"
     res["mesh_faces"] = ply_face_count(mesh) if mesh.exists() else None
     return res
@@ -63,8 +72,14 @@ def run_bare(images: Path, work: Path) -> dict:
         raw = bare_pycolmap(images, work / "bare_pycolmap", work / "bare_pycolmap.log")
     except Exception as e:  # noqa: BLE001 - a benchmark records the failure and goes on
         return {"tool": "bare pycolmap", "status": "failed", "error": f"{e.__class__.__name__}: {e}"[:300]}
-    res = {"tool": "bare pycolmap", "status": "ok", "wall_s": raw["wall_s"], "cpu_s": raw["cpu_s"],
-           "sfm_s": round(raw["total_s"], 2), "mesh_faces": None}
+    res = {
+        "tool": "bare pycolmap",
+        "status": "ok",
+        "wall_s": raw["wall_s"],
+        "cpu_s": raw["cpu_s"],
+        "sfm_s": round(raw["total_s"], 2),
+        "mesh_faces": None,
+    }
     if raw["best_model"]:
         summ, est = ev.sfm_model_summary(Path(raw["best_model"]))
         res.update(summ, centres={n: T[:3, 3].tolist() for n, T in est.items()})
@@ -92,20 +107,33 @@ def _f(v, fmt):
 
 
 def table(rows: list[dict], with_study: bool) -> str:
-    head = ["data set", "tool", "time s (SfM s)", "CPU s", "registered", "reproj px", "points", "mesh faces",
-            "centres vs MicMac: RMS cm (% of spread)"]
+    head = [
+        "data set",
+        "tool",
+        "time s (SfM s)",
+        "CPU s",
+        "registered",
+        "reproj px",
+        "points",
+        "mesh faces",
+        "centres vs MicMac: RMS cm (% of spread)",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         vm = r.get("vs_micmac") or {}
         agree = "-" if "rms_m" not in vm else f"{vm['rms_m'] * 100:.2f} ({vm['rms_rel'] * 100:.2f} %)"
         reg = f"{r['registered']}/{r['photos']}" if r.get("registered") is not None else f"- ({r.get('status')})"
-        lines.append(f"| {r['dataset']} | {r['tool']} | {_f(r.get('wall_s'), '.1f')} ({_f(r.get('sfm_s'), '.1f')}) | "
-                     f"{_f(r.get('cpu_s'), '.1f')} | {reg} | {_f(r.get('mean_reprojection_error_px'), '.3f')} | {_f(r.get('points'), 'd')} | "
-                     f"{_f(r.get('mesh_faces'), 'd')} | {agree} |")
+        lines.append(
+            f"| {r['dataset']} | {r['tool']} | {_f(r.get('wall_s'), '.1f')} ({_f(r.get('sfm_s'), '.1f')}) | "
+            f"{_f(r.get('cpu_s'), '.1f')} | {reg} | {_f(r.get('mean_reprojection_error_px'), '.3f')} | {_f(r.get('points'), 'd')} | "
+            f"{_f(r.get('mesh_faces'), 'd')} | {agree} |"
+        )
     if with_study:
         for tool, s in STUDY_GRAVILLON_S.items():
-            lines.append(f"| gravillon (the study's machine) | {tool} | {s:.0f} ({int(s) // 60} min {int(s) % 60} s) "
-                         "| - | - | - | - | - | - |")
+            lines.append(
+                f"| gravillon (the study's machine) | {tool} | {s:.0f} ({int(s) // 60} min {int(s) % 60} s) "
+                "| - | - | - | - | - | - |"
+            )
     return "\n".join(lines)
 
 

@@ -76,8 +76,10 @@ def mesh_alone(args) -> None:
     sfm(full, names)
     m_full, m_train = read_model(full / "sparse"), read_model(Workspace(ws8).scene_model_dir)
     common = [im.name for im in m_train.images.values()]
-    sim = align_similarity(np.array([m_train.image_by_name(m).center for m in common]),
-                           np.array([m_full.image_by_name(m).center for m in common]))
+    sim = align_similarity(
+        np.array([m_train.image_by_name(m).center for m in common]),
+        np.array([m_full.image_by_name(m).center for m in common]),
+    )
     print(f"aligned on {len(common)} shared photos; scale {sim[0]:.4f}")
     true = np.array([invert(m_full.image_by_name(m).cam_from_world) for m in HELD_OUT])
     pidx = m_full.point_index()
@@ -98,7 +100,7 @@ def mesh_alone(args) -> None:
             print(f"[{label}] no frame localised")
             continue
         _, wfc = read_tum(poses)
-        err = tracking_errors(np.asarray(wfc)[:len(HELD_OUT)], true, sim)
+        err = tracking_errors(np.asarray(wfc)[: len(HELD_OUT)], true, sim)
         print(f"[{label}] track wall {wall:.1f} s")
         for m, rot, cen in zip(HELD_OUT, err["rotation_error_deg_per_frame"], err["center_error_m_per_frame"]):
             im = m_full.image_by_name(m)
@@ -107,18 +109,28 @@ def mesh_alone(args) -> None:
                 continue
             X = m_full.points_xyz[[pidx[int(p)] for p in im.point3D_ids if p >= 0]]
             depth = float(np.median((X @ im.cam_from_world[:3, :3].T + im.cam_from_world[:3, 3])[:, 2]))
-            print(f"[{label}] {m}: rotation error {rot:.3f} deg, centre error {cen:.4f} = "
-                  f"{100 * cen / depth:.2f} % of the distance to the facade ({depth:.2f})", flush=True)
+            print(
+                f"[{label}] {m}: rotation error {rot:.3f} deg, centre error {cen:.4f} = "
+                f"{100 * cen / depth:.2f} % of the distance to the facade ({depth:.2f})",
+                flush=True,
+            )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", type=Path, default=Path("/tmp/track_sceaux"))
-    ap.add_argument("--train-ws", type=Path, help="an existing workspace of the 8 photos (e.g. made by "
-                                                   "`occlusar reconstruct`) instead of building one with pycolmap")
+    ap.add_argument(
+        "--train-ws",
+        type=Path,
+        help="an existing workspace of the 8 photos (e.g. made by "
+        "`occlusar reconstruct`) instead of building one with pycolmap",
+    )
     ap.add_argument("--runs", default="lift", help="comma-separated: lift, no-lift")
-    ap.add_argument("--mesh-alone", action="store_true", help="instead: `occlusar reconstruct` of the 8 photos, "
-                                                               "then track the 3 with its mesh alone (--mesh)")
+    ap.add_argument(
+        "--mesh-alone",
+        action="store_true",
+        help="instead: `occlusar reconstruct` of the 8 photos, then track the 3 with its mesh alone (--mesh)",
+    )
     args = ap.parse_args()
     if args.mesh_alone:
         return mesh_alone(args)
@@ -133,8 +145,21 @@ def main() -> None:
             (frames / n).symlink_to(DATA / n)
     for run in args.runs.split(","):
         poses = args.work / f"poses3_{run}.txt"
-        subprocess.run([str(Path(sys.executable).parent / "occlusar"), "-q", "track", str(frames), "-w", str(train),
-                        "--poses", str(poses), f"--{run}"], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [
+                str(Path(sys.executable).parent / "occlusar"),
+                "-q",
+                "track",
+                str(frames),
+                "-w",
+                str(train),
+                "--poses",
+                str(poses),
+                f"--{run}",
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
         print(f"--{run}:")
         score(full, train, poses)
 
@@ -149,7 +174,7 @@ def score(full: Path, train: Path, poses: Path) -> None:
     pidx = m_full.point_index()
     print(f"aligned on {len(common)} shared photos; scale {s:.4f}")
     true = np.array([invert(m_full.image_by_name(n).cam_from_world) for n in HELD_OUT])
-    err = tracking_errors(np.asarray(wfc)[:len(HELD_OUT)], true, (s, R, t))
+    err = tracking_errors(np.asarray(wfc)[: len(HELD_OUT)], true, (s, R, t))
     for n, rot, cen in zip(HELD_OUT, err["rotation_error_deg_per_frame"], err["center_error_m_per_frame"]):
         im = m_full.image_by_name(n)
         if rot is None:
@@ -157,8 +182,10 @@ def score(full: Path, train: Path, poses: Path) -> None:
             continue
         X = m_full.points_xyz[[pidx[int(p)] for p in im.point3D_ids if p >= 0]]
         depth = float(np.median((X @ im.cam_from_world[:3, :3].T + im.cam_from_world[:3, 3])[:, 2]))
-        print(f"{n}: rotation error {rot:.3f} deg, centre error {cen:.4f} = {100 * cen / depth:.2f} % "
-              f"of the distance to the facade ({depth:.2f})")
+        print(
+            f"{n}: rotation error {rot:.3f} deg, centre error {cen:.4f} = {100 * cen / depth:.2f} % "
+            f"of the distance to the facade ({depth:.2f})"
+        )
 
 
 if __name__ == "__main__":

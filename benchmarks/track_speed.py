@@ -27,9 +27,8 @@ from occlusar.bench.truth_map import truth_tracking_map  # noqa: E402
 
 
 def main() -> None:
-    from occlusar.geometry import camera_center, invert, rotation_error_deg
-    from occlusar.synth.generate import SynthConfig, generate_scene
     from occlusar.camera import Camera
+    from occlusar.synth.generate import SynthConfig, generate_scene
     from occlusar.track import Tracker
     from occlusar.video_io import open_frames
 
@@ -43,8 +42,12 @@ def main() -> None:
     args = ap.parse_args()
     scene = args.work / "scene"
     if not (scene / "truth" / "intrinsics.json").exists():
-        generate_scene(scene, SynthConfig(n_frames=args.frames, video_width=args.width, video_height=args.height,
-                                          rgbd=False, video_frames=False))
+        generate_scene(
+            scene,
+            SynthConfig(
+                n_frames=args.frames, video_width=args.width, video_height=args.height, rgbd=False, video_frames=False
+            ),
+        )
     tmap, truth = truth_tracking_map(scene)
     src = open_frames(scene / "video.mp4")
     Kv = truth.K_video
@@ -61,13 +64,18 @@ def main() -> None:
     mesh = trimesh.load(truth.scene_ply, force="mesh")
 
     def run(name: str) -> dict:
-        cfg = TrackerConfig(lift=name != "no-lift",
-                            klt_max_side=int(name[3:]) if name.startswith("klt") else 0,
-                            klt_win=int(name[3:]) if name.startswith("win") else TrackerConfig.klt_win,
-                            refresh_every=int(name[7:]) if name.startswith("refresh") else
-                            TrackerConfig.refresh_every)
-        tracker = Tracker(tmap, Camera.from_K(Kv, src.width, src.height), cfg,
-                          mesh=(lambda: MeshCaster.from_trimesh(mesh)) if cfg.lift else None)
+        cfg = TrackerConfig(
+            lift=name != "no-lift",
+            klt_max_side=int(name[3:]) if name.startswith("klt") else 0,
+            klt_win=int(name[3:]) if name.startswith("win") else TrackerConfig.klt_win,
+            refresh_every=int(name[7:]) if name.startswith("refresh") else TrackerConfig.refresh_every,
+        )
+        tracker = Tracker(
+            tmap,
+            Camera.from_K(Kv, src.width, src.height),
+            cfg,
+            mesh=(lambda: MeshCaster.from_trimesh(mesh)) if cfg.lift else None,
+        )
         _ = tracker.matcher  # build the descriptor index outside the timed loop (done once per map)
         poses, t_track = [], 0.0
         t0 = time.perf_counter()
@@ -75,12 +83,17 @@ def main() -> None:
             t1 = time.perf_counter()
             poses.append(tracker.process(rgb))
             t_track += time.perf_counter() - t1
-        return {"track_s": t_track, "run": (poses, time.perf_counter() - t0, t_track, dict(tracker.seconds),
-                                            tracker.n_promoted)}
+        return {
+            "track_s": t_track,
+            "run": (poses, time.perf_counter() - t0, t_track, dict(tracker.seconds), tracker.n_promoted),
+        }
 
-    best = {name: r["run"] for name, r in median_interleaved(
-        {name: (lambda name=name: run(name)) for name in args.variants.split(",")}, args.repeat,
-        key="track_s").items()}
+    best = {
+        name: r["run"]
+        for name, r in median_interleaved(
+            {name: (lambda name=name: run(name)) for name in args.variants.split(",")}, args.repeat, key="track_s"
+        ).items()
+    }
     print(f"video {src.width}x{src.height}, {n_dec} frames; map {len(tmap.image_names)} photos, {tmap.n_points} points")
     print(f"decode only        {n_dec / t_dec:7.1f} fps ({1000 * t_dec / n_dec:.1f} ms/frame)")
     for name, (poses, t_all, t_track, sec, promoted) in best.items():
@@ -98,11 +111,15 @@ def report(name, poses, t_all, t_track, t_dec, sec, promoted, truth) -> None:
             pos.append(np.linalg.norm(camera_center(fp.cam_from_world) - wfc[:3, 3]))
     st = [p.status for p in poses]
     split = ", ".join(f"{k} {1000 * v / n:.1f}" for k, v in sec.items())
-    print(f"[{name}] decode + tracking {n / t_all:5.1f} fps; tracking alone {n / t_track:5.1f} fps "
-          f"({1000 * t_track / n:.1f} ms/frame: {split}); tracking time / decode time = {t_track / t_dec:.2f}")
-    print(f"[{name}] status: tracked {st.count('tracked')}, relocalised {st.count('relocalised')}, lost "
-          f"{st.count('lost')}; lifted points used {promoted}; rotation error median {np.median(rot):.3f} deg "
-          f"(max {np.max(rot):.3f}), position error median {1000 * np.median(pos):.1f} mm (max {1000 * np.max(pos):.1f})")
+    print(
+        f"[{name}] decode + tracking {n / t_all:5.1f} fps; tracking alone {n / t_track:5.1f} fps "
+        f"({1000 * t_track / n:.1f} ms/frame: {split}); tracking time / decode time = {t_track / t_dec:.2f}"
+    )
+    print(
+        f"[{name}] status: tracked {st.count('tracked')}, relocalised {st.count('relocalised')}, lost "
+        f"{st.count('lost')}; lifted points used {promoted}; rotation error median {np.median(rot):.3f} deg "
+        f"(max {np.max(rot):.3f}), position error median {1000 * np.median(pos):.1f} mm (max {1000 * np.max(pos):.1f})"
+    )
 
 
 if __name__ == "__main__":

@@ -47,10 +47,28 @@ def _track(exe: str, scene: Path, target: list, out: Path, intr: list, smooth: b
     poses, states = out / "poses.txt", out / "states.csv"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    subprocess.run([exe, "-q", "track", str(scene / "video.mp4"), *map(str, target), "--poses", str(poses),
-                    *intr, "--states", str(states)] + (["--smooth"] if smooth else []), check=True)
-    return {"wall": time.perf_counter() - t0, "poses": poses, "states": [r[1] for r in read_states(states)],
-            "inliers": np.array([r[2] for r in read_states(states)])}
+    subprocess.run(
+        [
+            exe,
+            "-q",
+            "track",
+            str(scene / "video.mp4"),
+            *map(str, target),
+            "--poses",
+            str(poses),
+            *intr,
+            "--states",
+            str(states),
+        ]
+        + (["--smooth"] if smooth else []),
+        check=True,
+    )
+    return {
+        "wall": time.perf_counter() - t0,
+        "poses": poses,
+        "states": [r[1] for r in read_states(states)],
+        "inliers": np.array([r[2] for r in read_states(states)]),
+    }
 
 
 def main() -> None:
@@ -61,15 +79,24 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--path", default="sweep", choices=["sweep", "close-up"])
     ap.add_argument("--smooth", action="store_true", help="track with --smooth")
-    ap.add_argument("--mesh-alone", action="store_true",
-                    help="track with a mesh alone (--mesh, no workspace): the true textured mesh and the "
-                         "reconstruction's mesh, instead of the workspace with --lift and --no-lift")
-    ap.add_argument("--intrinsics", choices=["true", "estimate"], default="true",
-                    help="the true video K (--intrinsics) or a fit (--estimate-focal)")
+    ap.add_argument(
+        "--mesh-alone",
+        action="store_true",
+        help="track with a mesh alone (--mesh, no workspace): the true textured mesh and the "
+        "reconstruction's mesh, instead of the workspace with --lift and --no-lift",
+    )
+    ap.add_argument(
+        "--intrinsics",
+        choices=["true", "estimate"],
+        default="true",
+        help="the true video K (--intrinsics) or a fit (--estimate-focal)",
+    )
     ap.add_argument("--only", choices=["lift", "no-lift", "true-mesh", "reconstructed-mesh"], help="one run")
-    ap.add_argument("--existing", action="store_true",
-                    help="WORK/scene and WORK/ws exist already (e.g. copied from a bench run): neither generate "
-                         "nor reconstruct")
+    ap.add_argument(
+        "--existing",
+        action="store_true",
+        help="WORK/scene and WORK/ws exist already (e.g. copied from a bench run): neither generate nor reconstruct",
+    )
     args = ap.parse_args()
     scene, ws = args.work / "scene", args.work / "ws"
     exe = str(Path(sys.executable).parent / "occlusar")
@@ -78,8 +105,11 @@ def main() -> None:
         subprocess.run([exe, "-q", "reconstruct", str(scene / "photos"), "-w", str(ws)], check=True)
     truth = read_truth(scene)
     K = truth.K_video
-    intr = (["--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"] if args.intrinsics == "true"
-            else ["--estimate-focal"])
+    intr = (
+        ["--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"]
+        if args.intrinsics == "true"
+        else ["--estimate-focal"]
+    )
     model = read_model(Workspace(ws).scene_model_dir)  # the frame the tracker works in
     names = [n for n in truth.photos_world_from_cam if any(im.name == n for im in model.images.values())]
     c_est = np.array([model.image_by_name(n).center for n in names])
@@ -88,16 +118,20 @@ def main() -> None:
     n = len(truth.video_world_from_cam)
     depth = np.array([np.median(d[d > 0]) for d in (read_truth_depth(truth, i) for i in range(n))])
     dist = float(np.median(depth))
-    print(f"path {read_config(scene).get('video_path', 'sweep')}: photos registered {len(names)}/{len(truth.photos_world_from_cam)}, similarity "
-          f"scale {sim[0]:.4f}; {n} frames, camera-to-scene distance median {dist:.2f} m "
-          f"(min {depth.min():.2f} m)")
+    print(
+        f"path {read_config(scene).get('video_path', 'sweep')}: photos registered {len(names)}/{len(truth.photos_world_from_cam)}, similarity "
+        f"scale {sim[0]:.4f}; {n} frames, camera-to-scene distance median {dist:.2f} m "
+        f"(min {depth.min():.2f} m)"
+    )
     identity = (1.0, np.eye(3), np.zeros(3))
     if args.mesh_alone:  # the tracker never sees the workspace; the scorer uses it for the similarity
         true_mesh = scene / "truth" / TEXTURED_DIR / "scene.obj"
         if not true_mesh.exists():
             raise SystemExit(f"{true_mesh} missing: regenerate the scene with this tree's generator")
-        runs = {"true-mesh": (["--mesh", true_mesh, "--map-dir", args.work / "map_true"], identity),
-                "reconstructed-mesh": (["--mesh", Workspace(ws).scene_obj, "--map-dir", args.work / "map_recon"], sim)}
+        runs = {
+            "true-mesh": (["--mesh", true_mesh, "--map-dir", args.work / "map_true"], identity),
+            "reconstructed-mesh": (["--mesh", Workspace(ws).scene_obj, "--map-dir", args.work / "map_recon"], sim),
+        }
     else:
         runs = {"lift": (["-w", ws, "--lift"], sim), "no-lift": (["-w", ws, "--no-lift"], sim)}
     if args.only and args.only not in runs:
@@ -115,25 +149,35 @@ def main() -> None:
         rel = pos[ok] / depth[ok]  # position error relative to each frame's own scene depth
         per_frame[name] = (rot, pos / depth)
         lost = err["lost"]
-        print(f"{name}: without pose {lost}/{n} ({100 * lost / n:.1f} %); states {summary_line(r['states'])}; "
-              f"track command {r['wall']:.1f} s")
+        print(
+            f"{name}: without pose {lost}/{n} ({100 * lost / n:.1f} %); states {summary_line(r['states'])}; "
+            f"track command {r['wall']:.1f} s"
+        )
         if ok.any():
-            print(f"    rotation error deg: median {np.median(rot[ok]):.3f}, p90 {np.percentile(rot[ok], 90):.3f}, "
-                  f"max {rot[ok].max():.3f}")
-            print(f"    position error: median {1000 * np.median(pos[ok]):.1f} mm = "
-                  f"{100 * np.median(pos[ok]) / dist:.2f} % of the median distance, "
-                  f"{100 * np.median(rel):.2f} % of the frame's own depth (p90 {100 * np.percentile(rel, 90):.2f} %, "
-                  f"max {100 * rel.max():.2f} %)")
+            print(
+                f"    rotation error deg: median {np.median(rot[ok]):.3f}, p90 {np.percentile(rot[ok], 90):.3f}, "
+                f"max {rot[ok].max():.3f}"
+            )
+            print(
+                f"    position error: median {1000 * np.median(pos[ok]):.1f} mm = "
+                f"{100 * np.median(pos[ok]) / dist:.2f} % of the median distance, "
+                f"{100 * np.median(rel):.2f} % of the frame's own depth (p90 {100 * np.percentile(rel, 90):.2f} %, "
+                f"max {100 * rel.max():.2f} %)"
+            )
         lost_at = np.flatnonzero(~ok)
         if len(lost_at):
-            print(f"    frames without pose: {lost_at.min()}..{lost_at.max()}; median inliers "
-                  f"{np.median(r['inliers'][ok]):.0f}")
+            print(
+                f"    frames without pose: {lost_at.min()}..{lost_at.max()}; median inliers "
+                f"{np.median(r['inliers'][ok]):.0f}"
+            )
     if len(per_frame) == 2:  # side by side on the frames both runs posed
         both = np.logical_and(*(np.isfinite(rot) for rot, _ in per_frame.values()))
         for name, (rot, rel) in per_frame.items():
-            print(f"on the {both.sum()} frames both posed, {name}: rotation median {np.median(rot[both]):.3f} deg "
-                  f"(max {rot[both].max():.3f}), position median {100 * np.median(rel[both]):.2f} % of the "
-                  f"frame's depth (max {100 * rel[both].max():.2f} %)")
+            print(
+                f"on the {both.sum()} frames both posed, {name}: rotation median {np.median(rot[both]):.3f} deg "
+                f"(max {rot[both].max():.3f}), position median {100 * np.median(rel[both]):.2f} % of the "
+                f"frame's depth (max {100 * rel[both].max():.2f} %)"
+            )
 
 
 if __name__ == "__main__":

@@ -35,19 +35,28 @@ def poses(scene: Path, path: Path) -> dict:
     ce = np.array([est[i][:3, 3] for i in ok])
     ct = np.array([truth.video_world_from_cam[i][:3, 3] for i in ok])
     s, R, t = align_similarity(ce, ct, True)
-    rot = np.array([rotation_error_deg(align_world_from_cam(est[i], s, R, t)[:3, :3],
-                                       truth.video_world_from_cam[i][:3, :3]) for i in ok])
+    rot = np.array(
+        [
+            rotation_error_deg(align_world_from_cam(est[i], s, R, t)[:3, :3], truth.video_world_from_cam[i][:3, :3])
+            for i in ok
+        ]
+    )
     # the rotation that best aligns the orientations themselves: along a video's path (an arc, nearly a line)
     # the centres leave the rotation about it loosely fixed, and the centre fit's error enters every frame
     M = sum(truth.video_world_from_cam[i][:3, :3] @ est[i][:3, :3].T for i in ok)
     U, _, Vt = np.linalg.svd(M)
     Rp = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     rot_p = np.array([rotation_error_deg(Rp @ est[i][:3, :3], truth.video_world_from_cam[i][:3, :3]) for i in ok])
-    return {"frames": n, "posed": len(ok), "rotation_deg_median": round(float(np.median(rot)), 4),
-            "rotation_deg_p95": round(float(np.percentile(rot, 95)), 4), "rotation_deg_max": round(float(rot.max()), 4),
-            "centre_fit_rotation_deg": round(rotation_error_deg(R, Rp), 4),
-            "orientation_aligned_rotation_deg_median": round(float(np.median(rot_p)), 4),
-            "orientation_aligned_rotation_deg_max": round(float(rot_p.max()), 4)}
+    return {
+        "frames": n,
+        "posed": len(ok),
+        "rotation_deg_median": round(float(np.median(rot)), 4),
+        "rotation_deg_p95": round(float(np.percentile(rot, 95)), 4),
+        "rotation_deg_max": round(float(rot.max()), 4),
+        "centre_fit_rotation_deg": round(rotation_error_deg(R, Rp), 4),
+        "orientation_aligned_rotation_deg_median": round(float(np.median(rot_p)), 4),
+        "orientation_aligned_rotation_deg_max": round(float(rot_p.max()), 4),
+    }
 
 
 def keyframes(scene: Path, ws: Path) -> dict:
@@ -56,9 +65,15 @@ def keyframes(scene: Path, ws: Path) -> dict:
     blurred = set(json.loads(blur_path.read_text())["blurred_frames"]) if blur_path.is_file() else set()
     keys = [k["frame"] for k in rec["keyframes"]]
     judged = set(rec["blurred"])
-    return {"frames": rec["frames"], "keyframes": len(keys), "truly_blurred": len(blurred),
-            "truly_blurred_chosen": sorted(blurred & set(keys)), "judged_blurred": len(judged),
-            "truly_blurred_judged": len(blurred & judged), "judged_but_sharp": sorted(judged - blurred)}
+    return {
+        "frames": rec["frames"],
+        "keyframes": len(keys),
+        "truly_blurred": len(blurred),
+        "truly_blurred_chosen": sorted(blurred & set(keys)),
+        "judged_blurred": len(judged),
+        "truly_blurred_judged": len(blurred & judged),
+        "judged_but_sharp": sorted(judged - blurred),
+    }
 
 
 def at_keyframe(scene: Path, ws: Path, at: str) -> str:
@@ -104,6 +119,7 @@ def _caster(ply: Path):
     def cast(o, d):
         rays = o3d.core.Tensor(np.r_[o, d][None].astype(np.float32))
         return float(scene.cast_rays(rays)["t_hit"].numpy()[0])
+
     return cast
 
 

@@ -21,8 +21,9 @@ def run_cli(*args) -> int:
 
 def run_cli_process(*args, cwd=None, timeout: float = 120) -> subprocess.CompletedProcess:
     """`python -m occlusar ARGS` as a child process; returncode, stdout and stderr (text)."""
-    return subprocess.run([sys.executable, "-m", "occlusar", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "occlusar", *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout
+    )
 
 
 class Cli:

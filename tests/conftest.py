@@ -35,8 +35,9 @@ def shared_datasets() -> Path:
 def cluster():
     """A Dask LocalCluster of 2 single-threaded worker processes, one per test module (skips without distributed)."""
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  silence_logs=40) as c:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+    ) as c:
         yield c
 
 

@@ -90,8 +90,15 @@ def test_json_formats(tmp_path):
     assert cam.size == (640, 480) and cam.params() == (500, 500, 320, 240) and cam.dist == (-0.1, 0.01, 0, 0)
     assert parse_intrinsics(p, OPENCV).params() == (500, 500, 320.5, 240.5)
     # synth truth: under "video", with a convention key that wins over the command's
-    p.write_text(json.dumps({"photos": {"K": K, "width": 1, "height": 1},
-                             "video": {"K": K, "width": 320, "height": 240}, "convention": "COLMAP/pyrender"}))
+    p.write_text(
+        json.dumps(
+            {
+                "photos": {"K": K, "width": 1, "height": 1},
+                "video": {"K": K, "width": 320, "height": 240},
+                "convention": "COLMAP/pyrender",
+            }
+        )
+    )
     cam = parse_intrinsics(p, OPENCV)
     assert cam.size == (320, 240) and cam.params() == (500, 500, 320, 240)
     # RGB-D folder intrinsics.json: OpenCV values, said so

@@ -80,11 +80,14 @@ def test_fetch_downloads_checks_and_places_the_photos(tmp_path):
     assert again.already_present and again.photos == res.photos
 
 
-@pytest.mark.parametrize("n_photos, extra, message", [
-    (3, (), "expected 4 JPEG photos in the zip, found 3"),
-    (4, [("Gravillon/more/IMG_9.jpg", _jpeg(9))], "found 5"),
-    (3, [("Gravillon/broken.jpg", b"not a jpeg")], "broken.jpg is not a readable JPEG"),
-])
+@pytest.mark.parametrize(
+    "n_photos, extra, message",
+    [
+        (3, (), "expected 4 JPEG photos in the zip, found 3"),
+        (4, [("Gravillon/more/IMG_9.jpg", _jpeg(9))], "found 5"),
+        (3, [("Gravillon/broken.jpg", b"not a jpeg")], "broken.jpg is not a readable JPEG"),
+    ],
+)
 def test_fetch_refuses_a_zip_of_something_else(tmp_path, n_photos, extra, message):
     z = _zip(tmp_path / "other.zip", n_photos, extra)
     dest = tmp_path / "photos"
@@ -112,13 +115,22 @@ def test_fetch_command_uses_the_url_variable_and_prints_the_next_command(tmp_pat
     dest = tmp_path / "photos"
     cmd = [sys.executable, "-m", "occlusar", "fetch", "gravillon", "--out", str(dest), "--timeout", "10"]
     with serve(site) as base:
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
-                           env={**__import__("os").environ, "OCCLUSAR_GRAVILLON_URL": f"{base}/g.zip"})
+        p = subprocess.run(
+            cmd,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env={**__import__("os").environ, "OCCLUSAR_GRAVILLON_URL": f"{base}/g.zip"},
+        )
     assert p.returncode == 0, p.stderr
     assert f"occlusar reconstruct {dest} -w gravillon_ws" in p.stdout
     assert len(list(dest.glob("*.JPG"))) == 4
     # no network: one line on stderr, non-zero exit, no traceback
-    p = subprocess.run(cmd + ["--force", "--url", f"http://127.0.0.1:{_closed_port()}/g.zip"],
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        cmd + ["--force", "--url", f"http://127.0.0.1:{_closed_port()}/g.zip"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode != 0 and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and "cannot download" in p.stderr

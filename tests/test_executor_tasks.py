@@ -26,11 +26,11 @@ from occlusar.workspace import Workspace
 distributed = pytest.importorskip("distributed")
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample_scene" / "photos"
-TABLES = ("cameras", "images", "rigs", "rig_sensors", "frames", "frame_data", "pose_priors", "keypoints",
-          "descriptors")
+TABLES = ("cameras", "images", "rigs", "rig_sensors", "frames", "frame_data", "pose_priors", "keypoints", "descriptors")
 
 
 # ---- features --------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def photos(tmp_path_factory):
@@ -97,13 +97,18 @@ def test_a_killed_chunked_extraction_keeps_its_finished_chunks(photos, single_db
 
 # ---- texture ---------------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def meshed(tmp_path_factory):
     """A meshed workspace from the true cameras of a tiny synthetic scene (8 photos, 256 x 192) and its serial
     texture (pages as arrays, OBJ text)."""
     root = tmp_path_factory.mktemp("tex")
-    generate_scene(root / "scene", SynthConfig(n_photos=8, n_frames=1, rgbd=False, video_frames=False,
-                                               photo_width=256, photo_height=192, texture_px=256))
+    generate_scene(
+        root / "scene",
+        SynthConfig(
+            n_photos=8, n_frames=1, rgbd=False, video_frames=False, photo_width=256, photo_height=192, texture_px=256
+        ),
+    )
     ws = Workspace(root / "ws")
     truth_workspace(root / "scene", ws)
     with Executor(ExecutorConfig("local", workers=1)) as ex:
@@ -138,8 +143,11 @@ def test_texture_views_on_an_executor_give_the_serial_texture(meshed, kind, requ
     ws = copy_ws(ws0, tmp_path / "ws")
     if kind != "threads":  # threads: 2 in this process, as a local executor gets by default
         request.getfixturevalue("distribute_always")
-    cfg = (ExecutorConfig("dask", scheduler=request.getfixturevalue("cluster").scheduler_address)
-           if kind == "dask" else ExecutorConfig("local", workers=2))
+    cfg = (
+        ExecutorConfig("dask", scheduler=request.getfixturevalue("cluster").scheduler_address)
+        if kind == "dask"
+        else ExecutorConfig("local", workers=2)
+    )
     with Executor(cfg) as ex:
         res = run_texture(ws, TextureConfig(image_format="png"), executor=ex)
     assert res.stats["views_tested_by_executor"] == (0 if kind == "threads" else 8)

@@ -18,8 +18,8 @@ import trimesh
 from occlusar.dense.config import dense_config_for_quality
 from occlusar.dense.depth import load_depth, run_depth
 from occlusar.errors import InputError, StageFailed
-from occlusar.metrics import mesh_metrics
 from occlusar.executors import Executor, ExecutorConfig, check_workers_see
+from occlusar.metrics import mesh_metrics
 from occlusar.pipeline.dense import DenseRunConfig, run_dense
 from occlusar.synth.generate import SynthConfig, generate_scene
 from occlusar.synth.truth_workspace import truth_workspace
@@ -32,8 +32,12 @@ distributed = pytest.importorskip("distributed")
 def truth_ws(tmp_path_factory):
     """A workspace with the true cameras of a tiny synthetic scene (8 photos, 256 x 192), undistorted."""
     root = tmp_path_factory.mktemp("exec")
-    generate_scene(root / "scene", SynthConfig(n_photos=8, n_frames=1, rgbd=False, video_frames=False, photo_width=256,
-                                               photo_height=192, texture_px=256))
+    generate_scene(
+        root / "scene",
+        SynthConfig(
+            n_photos=8, n_frames=1, rgbd=False, video_frames=False, photo_width=256, photo_height=192, texture_px=256
+        ),
+    )
     ws = Workspace(root / "ws")
     truth_workspace(root / "scene", ws)
     run_dense(ws, DenseRunConfig("draft", until="undistort"))
@@ -89,9 +93,11 @@ def test_one_process_and_the_pool_give_the_same_depth_maps(truth_ws, tmp_path):
 def test_pool_workers_exit_when_their_owner_is_killed(tmp_path):
     """A SIGKILLed command leaves no pool workers behind (they hold the pool's queue and would wait forever)."""
     psutil = pytest.importorskip("psutil")
-    code = ("import time\nfrom occlusar.executors import Executor, ExecutorConfig\n"
-            "with Executor(ExecutorConfig('local', 2), preload=('occlusar.dense.depth',)).start() as ex:\n"
-            "    ex.map(time.sleep, [60.0, 60.0, 60.0])\n")
+    code = (
+        "import time\nfrom occlusar.executors import Executor, ExecutorConfig\n"
+        "with Executor(ExecutorConfig('local', 2), preload=('occlusar.dense.depth',)).start() as ex:\n"
+        "    ex.map(time.sleep, [60.0, 60.0, 60.0])\n"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code])
     try:
         deadline = time.time() + 60
@@ -171,8 +177,12 @@ with Executor(ExecutorConfig("dask", scheduler=sys.argv[2])) as ex:
 
 def test_killed_distributed_depth_stage_recomputes_only_the_unfinished_views(truth_ws, cluster, tmp_path):
     ws = copy_ws(truth_ws, tmp_path / "ws")
-    proc = subprocess.Popen([sys.executable, "-c", _KILLED_RUN, str(ws.root), cluster.scheduler_address],
-                            env=os.environ | {"PYTHONUNBUFFERED": "1"}, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _KILLED_RUN, str(ws.root), cluster.scheduler_address],
+        env=os.environ | {"PYTHONUNBUFFERED": "1"},
+        start_new_session=True,
+    )
+
     def finished():
         return list(ws.depth_dir.glob("*.npz")) if ws.depth_dir.exists() else []
 
@@ -201,8 +211,10 @@ def test_batch_jobs_run_one_task_each_on_dask(tmp_path, cluster):
 
     (tmp_path / "empty").mkdir()
     f = tmp_path / "jobs.yaml"
-    f.write_text("jobs:\n  - {name: broken, kind: photos, dataset: empty, steps: [reconstruct]}\n"
-                 "  - {name: nothing_to_do, kind: photos, dataset: empty, steps: [bare]}\n")
+    f.write_text(
+        "jobs:\n  - {name: broken, kind: photos, dataset: empty, steps: [reconstruct]}\n"
+        "  - {name: nothing_to_do, kind: photos, dataset: empty, steps: [bare]}\n"
+    )
     jobs, _ = read_jobs(f)
     with Executor(ExecutorConfig("dask", scheduler=cluster.scheduler_address)) as ex:
         state = run_batch(jobs, tmp_path / "out", executor=ex)

@@ -59,5 +59,7 @@ def test_the_executor_does_not_retry_a_full_disk():
 def test_the_error_line_names_the_file_not_its_temporary():
     line = _os_error_line(OSError(errno.ENOSPC, "No space left on device", "/ws/mesh/.tmp-4242-0123abcd-scene.ply"))
     assert line == "error: no space left on device: /ws/mesh/scene.ply"
-    assert _os_error_line(OSError(errno.EACCES, "Permission denied", "/ws/.tmp-x")) == \
-        "error: Permission denied: /ws/.tmp-x"  # not a temporary's name: as given
+    assert (
+        _os_error_line(OSError(errno.EACCES, "Permission denied", "/ws/.tmp-x"))
+        == "error: Permission denied: /ws/.tmp-x"
+    )  # not a temporary's name: as given

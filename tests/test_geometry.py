@@ -1,8 +1,15 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from occlusar.geometry import (apply_similarity_to_cam_from_world, camera_center, invert, project,
-                               rotation_error_deg, se3, umeyama)
+from occlusar.geometry import (
+    apply_similarity_to_cam_from_world,
+    camera_center,
+    invert,
+    project,
+    rotation_error_deg,
+    se3,
+    umeyama,
+)
 
 
 def test_umeyama_recovers_similarity():

@@ -7,14 +7,27 @@ from scipy.spatial.transform import Rotation
 
 from occlusar.errors import InputError
 from occlusar.geometry import se3
-from occlusar.metrics import (ate, ate_by_time, ate_rmse, boundary_iou, edge_distance_of_errors,
-                              edge_error_split, flicker_counts, flicker_rate, mask_boundary, mask_iou, mesh_metrics, pooled_iou, pose_errors,
-                              scene_distance)
+from occlusar.metrics import (
+    ate,
+    ate_by_time,
+    ate_rmse,
+    boundary_iou,
+    edge_distance_of_errors,
+    edge_error_split,
+    flicker_counts,
+    flicker_rate,
+    mask_boundary,
+    mask_iou,
+    mesh_metrics,
+    pooled_iou,
+    pose_errors,
+    scene_distance,
+)
 
 
 def _square(h=40, w=40, y0=10, x0=10, s=10):
     m = np.zeros((h, w), bool)
-    m[y0:y0 + s, x0:x0 + s] = True
+    m[y0 : y0 + s, x0 : x0 + s] = True
     return m
 
 
@@ -92,12 +105,10 @@ def test_edge_error_split_separates_a_misplaced_edge_from_a_missing_occluder():
     truth = _square(40, 40, 10, 10, 20)  # visible 20x20 square, hidden right of x = 30 by an occluder
     # the edge drawn 2 px too far right: 2 columns of 20 px shown where hidden, all beside the edge
     edge_off = truth | (_square(40, 40, 10, 30, 20) & (np.arange(40) < 32))
-    assert edge_error_split(edge_off, truth, 2) == {"shown_near": 40, "shown_far": 0, "hidden_near": 0,
-                                                    "hidden_far": 0}
+    assert edge_error_split(edge_off, truth, 2) == {"shown_near": 40, "shown_far": 0, "hidden_near": 0, "hidden_far": 0}
     # an occluder missing from the mesh: a 6 px strip shown, 2 columns near the edge, 4 farther
     strip = truth | (_square(40, 40, 10, 30, 20) & (np.arange(40) < 36))
-    assert edge_error_split(strip, truth, 2) == {"shown_near": 40, "shown_far": 80, "hidden_near": 0,
-                                                 "hidden_far": 0}
+    assert edge_error_split(strip, truth, 2) == {"shown_near": 40, "shown_far": 80, "hidden_near": 0, "hidden_far": 0}
     # hidden where shown: the 3 left columns, at 1, 2 and 3 px from the truly hidden left of x = 10; the
     # 4 top and bottom rows of the third column are near the top and bottom edges: 44 near, 16 far
     hidden = truth & (np.arange(40) >= 13)
@@ -107,8 +118,9 @@ def test_edge_error_split_separates_a_misplaced_edge_from_a_missing_occluder():
     assert not shown_d.any() and hidden_d[15, 10] == 1 and hidden_d[15, 12] == 3
     # right pixels are 0 distance; no truth at all: every shown pixel is far
     assert edge_error_split(truth, np.zeros_like(truth), 2)["shown_far"] == 400
-    assert edge_error_split(truth, truth, 2) == dict.fromkeys(("shown_near", "shown_far", "hidden_near",
-                                                               "hidden_far"), 0)
+    assert edge_error_split(truth, truth, 2) == dict.fromkeys(
+        ("shown_near", "shown_far", "hidden_near", "hidden_far"), 0
+    )
 
 
 def test_mesh_metrics_self_and_offset():
@@ -173,8 +185,9 @@ def test_pose_errors_invariant_to_similarity_and_detects_known_rotation():
 def test_ate_rmse_rigid_alignment_and_known_error():
     rng = np.random.default_rng(0)
     n = 50
-    true = np.stack([se3(Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix(), rng.normal(0, 1, 3))
-                     for _ in range(n)])
+    true = np.stack(
+        [se3(Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix(), rng.normal(0, 1, 3)) for _ in range(n)]
+    )
     G = se3(Rotation.from_euler("xyz", [5, 30, -12], degrees=True).as_matrix(), [0.3, 2, -1])
     est = np.stack([G @ T for T in true])
     assert ate_rmse(est, true) < 1e-9
@@ -197,9 +210,9 @@ def test_ate_rmse_rigid_alignment_and_known_error():
 
 def test_relative_centre_error_is_relative_to_the_median_distance_from_the_centroid():
     """The README's definition, used by pose_errors and by sfm.evaluate alike (not the RMS spread)."""
+    from occlusar.geometry import invert
     from occlusar.sfm.evaluate import evaluate_against_truth
     from occlusar.sfm.model import CameraModel, ImageModel, SparseModel
-    from occlusar.geometry import invert
 
     centres = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 5.0]])
     # centroid (0, 0, 1): distances sqrt(2) x 4 and 4 -> median sqrt(2); the RMS spread would be 2.19
@@ -211,10 +224,13 @@ def test_relative_centre_error_is_relative_to_the_median_distance_from_the_centr
     cen = np.array([v["center_error_m"] for v in e["per_item"].values()])
     assert e["median_center_error_rel"] == pytest.approx(np.median(cen) / np.sqrt(2))
     cam = CameraModel(1, "PINHOLE", 100, 100, np.array([100.0, 100, 50, 50]))
-    images = {i + 1: ImageModel(i + 1, n, 1, invert(T), np.zeros((0, 2)), np.zeros(0, np.int64))
-              for i, (n, T) in enumerate(est.items())}
-    model = SparseModel({1: cam}, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
-                        np.zeros(0))
+    images = {
+        i + 1: ImageModel(i + 1, n, 1, invert(T), np.zeros((0, 2)), np.zeros(0, np.int64))
+        for i, (n, T) in enumerate(est.items())
+    }
+    model = SparseModel(
+        {1: cam}, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0)
+    )
     ev = evaluate_against_truth(model, true)
     assert ev["num_registered"] == 5
     assert ev["centre_err_rel_median"] == pytest.approx(pose_errors(est, true)["median_center_error_rel"])
@@ -242,8 +258,9 @@ def test_mesh_metrics_with_observed_true_points():
     box = trimesh.creation.box((1, 1, 1))
     observed = np.asarray(trimesh.sample.sample_surface(box, 2000, seed=np.random.default_rng(0))[0])
     observed = observed[observed[:, 2] > 0.49]  # only the top face was seen
-    top = trimesh.Trimesh([[-0.5, -0.5, 0.5], [0.5, -0.5, 0.5], [0.5, 0.5, 0.5], [-0.5, 0.5, 0.5]],
-                          [[0, 1, 2], [0, 2, 3]])  # the reconstruction holds only the top face
+    top = trimesh.Trimesh(
+        [[-0.5, -0.5, 0.5], [0.5, -0.5, 0.5], [0.5, 0.5, 0.5], [-0.5, 0.5, 0.5]], [[0, 1, 2], [0, 2, 3]]
+    )  # the reconstruction holds only the top face
     m = mesh_metrics(top, box, n_samples=5000, true_points=observed)
     assert m["n_true_samples"] == len(observed)
     assert m["recall@1cm"] == pytest.approx(1.0)  # the seen truth is all there

@@ -23,15 +23,18 @@ def test_unnormalised_quaternion_is_normalised(tmp_path):
     assert np.allclose(poses[0], se3(np.eye(3), [1, 2, 3]))
 
 
-@pytest.mark.parametrize("content, message", [
-    (b"0 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 0\n", r"p\.txt:2: zero quaternion"),
-    (b"0 0 0 0 0 0 0 1\n1 0 0 inf 0 0 0 1\n", r"p\.txt:2: infinite pose value"),
-    (b"0 0 0 0 0 0 0 1 9\n", r"p\.txt:1: expected 8 numbers"),
-    (b"0 0 0 zero 0 0 0 1\n", r"p\.txt:1: expected 8 numbers .*'0 0 0 zero"),
-    (b"nan 0 0 0 0 0 0 1\n", r"p\.txt:1: the timestamp must be a finite number"),
-    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", r"p\.txt is binary"),
-    (b"0 0 0 0 0 0 0 1 \xff\xfe\n", r"p\.txt is not UTF-8 text"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b"0 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 0\n", r"p\.txt:2: zero quaternion"),
+        (b"0 0 0 0 0 0 0 1\n1 0 0 inf 0 0 0 1\n", r"p\.txt:2: infinite pose value"),
+        (b"0 0 0 0 0 0 0 1 9\n", r"p\.txt:1: expected 8 numbers"),
+        (b"0 0 0 zero 0 0 0 1\n", r"p\.txt:1: expected 8 numbers .*'0 0 0 zero"),
+        (b"nan 0 0 0 0 0 0 1\n", r"p\.txt:1: the timestamp must be a finite number"),
+        (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", r"p\.txt is binary"),
+        (b"0 0 0 0 0 0 0 1 \xff\xfe\n", r"p\.txt is not UTF-8 text"),
+    ],
+)
 def test_bad_pose_files_are_one_line_input_errors(tmp_path, content, message):
     (tmp_path / "p.txt").write_bytes(content)
     with pytest.raises(InputError, match=message) as e:

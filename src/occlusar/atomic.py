@@ -15,13 +15,14 @@ import os
 import re
 import shutil
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from .errors import StageFailed
 
 TMP_PREFIX = ".tmp-"
 _TMP_RE = re.compile(r"^\.tmp-(\d+)-[0-9a-f]{8}-")
+
 
 def tmp_sibling(path: Path) -> Path:
     """A fresh temporary name beside `path`, carrying this process id."""

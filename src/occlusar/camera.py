@@ -55,8 +55,10 @@ CONVENTION_HELP = {
     COLMAP: "COLMAP pixel convention: centre of the top-left pixel at (0.5, 0.5)",
     OPENCV: "OpenCV pixel convention: centre of the top-left pixel at (0, 0)",
 }
-FORMATS_HELP = ('fx,fy,cx,cy[,k1,k2,p1,p2], a JSON file {"K","width","height"[,"dist"]} (also under "video", '
-                "or Open3D's intrinsic_matrix), or a text file with a 3x3 K")
+FORMATS_HELP = (
+    'fx,fy,cx,cy[,k1,k2,p1,p2], a JSON file {"K","width","height"[,"dist"]} (also under "video", '
+    "or Open3D's intrinsic_matrix), or a text file with a 3x3 K"
+)
 
 
 def intrinsics_help(convention: Convention, default: str) -> str:
@@ -113,12 +115,15 @@ class Camera:
     def __post_init__(self):
         vals = (self.fx, self.fy, self.cx, self.cy, *self.dist)
         if not np.all(np.isfinite(vals)):
-            raise InputError(f"intrinsics must be finite numbers, got fx={self.fx} fy={self.fy} "
-                             f"cx={self.cx} cy={self.cy} dist={self.dist}")
+            raise InputError(
+                f"intrinsics must be finite numbers, got fx={self.fx} fy={self.fy} "
+                f"cx={self.cx} cy={self.cy} dist={self.dist}"
+            )
         if self.fx <= 0 or self.fy <= 0:
             raise InputError(f"intrinsics must have positive focal lengths, got fx={self.fx} fy={self.fy}")
-        if (self.width is None) != (self.height is None) or (self.width is not None and
-                                                             (self.width <= 0 or self.height <= 0)):
+        if (self.width is None) != (self.height is None) or (
+            self.width is not None and (self.width <= 0 or self.height <= 0)
+        ):
             raise InputError(f"camera size must be two positive integers, got {self.width}x{self.height}")
         if len(self.dist) != 4:
             raise InputError(f"distortion must be k1,k2,p1,p2 (4 numbers), got {self.dist}")
@@ -126,8 +131,14 @@ class Camera:
     # ---- construction ---------------------------------------------------------------------------
 
     @classmethod
-    def from_K(cls, K: np.ndarray, width: int | None = None, height: int | None = None, dist=None,
-               convention: Convention = COLMAP) -> Camera:
+    def from_K(
+        cls,
+        K: np.ndarray,
+        width: int | None = None,
+        height: int | None = None,
+        dist=None,
+        convention: Convention = COLMAP,
+    ) -> Camera:
         """From a (3, 3) K in `convention`; dist: up to 4 numbers (k1, k2, p1, p2), missing ones 0."""
         K = np.asarray(K, dtype=np.float64).reshape(3, 3)
         if not np.allclose(K[2], [0.0, 0.0, 1.0]) or abs(K[1, 0]) > 1e-9:
@@ -142,12 +153,22 @@ class Camera:
             raise InputError(f"distortion must be at most k1,k2,p1,p2 (4 numbers), got {len(given)}")
         d[: len(given)] = given
         size = (None, None) if width is None else (int(width), int(height))
-        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), *size,
-                   dist=tuple(float(v) for v in d))
+        return cls(
+            float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), *size, dist=tuple(float(v) for v in d)
+        )
 
     @classmethod
-    def from_params(cls, fx: float, fy: float, cx: float, cy: float, width: int | None = None,
-                    height: int | None = None, dist=None, convention: Convention = COLMAP) -> Camera:
+    def from_params(
+        cls,
+        fx: float,
+        fy: float,
+        cx: float,
+        cy: float,
+        width: int | None = None,
+        height: int | None = None,
+        dist=None,
+        convention: Convention = COLMAP,
+    ) -> Camera:
         """From fx, fy, cx, cy in `convention`."""
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
         return cls.from_K(K, width, height, dist, convention)
@@ -202,8 +223,9 @@ class Camera:
         known, is rounded to integers.
         """
         sy = sx if sy is None else sy
-        size = {} if self.width is None else {"width": int(round(self.width * sx)),
-                                              "height": int(round(self.height * sy))}
+        size = (
+            {} if self.width is None else {"width": int(round(self.width * sx)), "height": int(round(self.height * sy))}
+        )
         return replace(self, fx=self.fx * sx, fy=self.fy * sy, cx=self.cx * sx, cy=self.cy * sy, **size)
 
     def scaled_to(self, width: int, height: int, what: str = "the intrinsics") -> Camera:
@@ -219,8 +241,10 @@ class Camera:
             return self
         sx, sy = width / self.width, height / self.height
         mismatch = abs(sx - sy) / max(sx, sy)
-        msg = (f"{what} are for {self.width}x{self.height} images, the frames are {width}x{height} "
-               f"(aspect ratios differ by {100 * mismatch:.1f} %)")
+        msg = (
+            f"{what} are for {self.width}x{self.height} images, the frames are {width}x{height} "
+            f"(aspect ratios differ by {100 * mismatch:.1f} %)"
+        )
         if mismatch > ASPECT_RAISE:
             raise InputError(f"{msg}; give the frames' own intrinsics with --intrinsics")
         if mismatch > ASPECT_WARN:
@@ -243,8 +267,13 @@ class Camera:
 
     def to_json(self) -> dict:
         """{"K", "width", "height", "dist", "convention"}, readable by `parse_intrinsics`."""
-        return {"K": self.K_colmap.tolist(), "width": self.width, "height": self.height,
-                "dist": list(self.dist), "convention": "COLMAP"}
+        return {
+            "K": self.K_colmap.tolist(),
+            "width": self.width,
+            "height": self.height,
+            "dist": list(self.dist),
+            "convention": "COLMAP",
+        }
 
 
 def camera_from_colmap(model: str, params, width: int, height: int) -> Camera:
@@ -258,11 +287,13 @@ def camera_from_colmap(model: str, params, width: int, height: int) -> Camera:
         return Camera.from_params(*p[:4], width, height, p[4:8])
     if model == "FULL_OPENCV" and not any(p[8:]):  # k3..k6 zero: the same as OPENCV
         return Camera.from_params(*p[:4], width, height, p[4:8])
-    raise InputError(f"camera model {model} is not supported (use SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, "
-                     "RADIAL or OPENCV)")
+    raise InputError(
+        f"camera model {model} is not supported (use SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL or OPENCV)"
+    )
 
 
 # ---- parsing ------------------------------------------------------------------------------------
+
 
 def parse_intrinsics(value: str | Path, convention: Convention, what: str = "--intrinsics") -> Camera:
     """The Camera described by an --intrinsics value (text or file; formats in the module docstring).
@@ -315,8 +346,10 @@ def _from_json(path: Path, raw: str, convention: Convention, what: str) -> Camer
                 raise TypeError(f"dist must be a list of numbers, got {dist!r}")
             dist = np.asarray(dist, dtype=np.float64).ravel()
     except (ValueError, KeyError, TypeError, AttributeError, OverflowError) as e:
-        raise InputError(f"{what} {path}: expected JSON with K (3x3), width, height, or Open3D's "
-                         f"intrinsic_matrix ({e.__class__.__name__}: {e})") from e
+        raise InputError(
+            f"{what} {path}: expected JSON with K (3x3), width, height, or Open3D's "
+            f"intrinsic_matrix ({e.__class__.__name__}: {e})"
+        ) from e
     conv = str(d.get("convention") or "").strip().lower()
     if conv.startswith("opencv"):
         convention = OPENCV
@@ -339,8 +372,9 @@ def _parse_text(text: str, convention: Convention, what: str) -> Camera:
     except ValueError as e:
         raise InputError(f"{what} {text!r}: not numbers and not a file ({e}); expected {FORMATS_HELP}") from e
     if len(vals) not in (4, 5, 6, 8):
-        raise InputError(f"{what} {text!r}: expected 4 (fx,fy,cx,cy) or up to 8 (+k1,k2,p1,p2) numbers, "
-                         f"got {len(vals)}")
+        raise InputError(
+            f"{what} {text!r}: expected 4 (fx,fy,cx,cy) or up to 8 (+k1,k2,p1,p2) numbers, got {len(vals)}"
+        )
     return _checked(lambda: Camera.from_params(*vals[:4], dist=vals[4:], convention=convention), what, text)
 
 

@@ -41,8 +41,9 @@ class _LazyGroup(click.Group):
     """Finds commands as modules of `occlusar.commands`, importing one only when it is used."""
 
     def list_commands(self, ctx):
-        return sorted(m.name.replace("_", "-") for m in pkgutil.iter_modules(commands.__path__)
-                      if not m.name.startswith("_"))
+        return sorted(
+            m.name.replace("_", "-") for m in pkgutil.iter_modules(commands.__path__) if not m.name.startswith("_")
+        )
 
     def get_command(self, ctx, name):
         if name not in self.list_commands(ctx):
@@ -69,8 +70,7 @@ def _noting_params(cmd: click.Command) -> click.Command:
 def _configure_logging(verbosity: int) -> None:
     level = {-1: logging.WARNING, 0: logging.INFO}.get(verbosity, logging.DEBUG)
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s" if verbosity > 0
-                                           else "%(message)s"))
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s" if verbosity > 0 else "%(message)s"))
     root = logging.getLogger("occlusar")
     root.handlers[:] = [handler]
     root.setLevel(level)

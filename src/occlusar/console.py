@@ -13,8 +13,17 @@ def progress(iterable=None, total: int | None = None, desc: str = "", unit: str 
     import os
 
     disable = not (sys.stderr.isatty() or os.environ.get("OCCLUSAR_PROGRESS") == "1")
-    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=disable, leave=False,
-                dynamic_ncols=True, file=sys.stderr, **kw)
+    return tqdm(
+        iterable,
+        total=total,
+        desc=desc,
+        unit=unit,
+        disable=disable,
+        leave=False,
+        dynamic_ncols=True,
+        file=sys.stderr,
+        **kw,
+    )
 
 
 def summary(title: str, rows: list[tuple[str, object]]) -> None:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-import socket
 import urllib.error
 import urllib.request
 import zipfile
@@ -45,8 +44,11 @@ class SampleSpec:
     site: str
 
 
-SAMPLES = {"gravillon": SampleSpec("gravillon", GRAVILLON_URL, "OCCLUSAR_GRAVILLON_URL", 4,
-                                   "MicMac's web site (micmac.ensg.eu)")}
+SAMPLES = {
+    "gravillon": SampleSpec(
+        "gravillon", GRAVILLON_URL, "OCCLUSAR_GRAVILLON_URL", 4, "MicMac's web site (micmac.ensg.eu)"
+    )
+}
 
 
 @dataclass(frozen=True)
@@ -70,8 +72,14 @@ def sample_url(spec: SampleSpec, url: str | None = None) -> str:
     return url or os.environ.get(spec.url_env) or spec.url
 
 
-def fetch_dataset(name: str, dest: Path | None = None, url: str | None = None, zip_path: Path | None = None,
-                  timeout_s: float = 60.0, force: bool = False) -> FetchResult:
+def fetch_dataset(
+    name: str,
+    dest: Path | None = None,
+    url: str | None = None,
+    zip_path: Path | None = None,
+    timeout_s: float = 60.0,
+    force: bool = False,
+) -> FetchResult:
     """Download (or take `zip_path`), check and place the photos of sample `name` in `dest`."""
     if name not in SAMPLES:
         raise InputError(f"unknown sample {name!r} (known: {', '.join(SAMPLES)})")
@@ -106,12 +114,16 @@ def download(url: str, out: Path, timeout_s: float = 60.0, site: str = "its web 
                     f.write(chunk)
                     bar.update(len(chunk))
     except urllib.error.HTTPError as e:
-        raise InputError(f"cannot download {url}: HTTP {e.code} {e.reason} (look for the zip on {site}, "
-                         f"then pass it with --zip FILE)") from e
-    except (urllib.error.URLError, socket.timeout, ConnectionError, OSError) as e:
+        raise InputError(
+            f"cannot download {url}: HTTP {e.code} {e.reason} (look for the zip on {site}, "
+            f"then pass it with --zip FILE)"
+        ) from e
+    except (TimeoutError, urllib.error.URLError, ConnectionError, OSError) as e:
         reason = getattr(e, "reason", None) or e.strerror or e.__class__.__name__
-        raise InputError(f"cannot download {url}: {reason} (no network? download the zip from {site} "
-                         f"elsewhere and pass it with --zip FILE)") from e
+        raise InputError(
+            f"cannot download {url}: {reason} (no network? download the zip from {site} "
+            f"elsewhere and pass it with --zip FILE)"
+        ) from e
     log.info("downloaded %s (%d bytes)", url, out.stat().st_size)
     return out
 
@@ -120,8 +132,10 @@ def _place(spec: SampleSpec, zip_path: Path, dest: Path, source: str) -> FetchRe
     """Check the zip's photos (count, readable JPEG) and write them flat into dest (renamed into place)."""
     members = zip_photo_members(zip_path)
     if len(members) != spec.n_photos:
-        raise InputError(f"{source}: expected {spec.n_photos} JPEG photos in the zip, found {len(members)}"
-                         + (f" ({', '.join(PurePosixPath(m).name for m in members[:6])})" if members else ""))
+        raise InputError(
+            f"{source}: expected {spec.n_photos} JPEG photos in the zip, found {len(members)}"
+            + (f" ({', '.join(PurePosixPath(m).name for m in members[:6])})" if members else "")
+        )
     names = [PurePosixPath(m).name for m in members]
     if len(set(names)) != len(names):
         raise InputError(f"{source}: two photos in the zip have the same file name")

@@ -25,11 +25,11 @@ import logging
 import multiprocessing
 import os
 import time
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 from .console import progress
 from .errors import InputError, StageFailed
@@ -74,8 +74,11 @@ def _scheduler_lost(client, err: BaseException) -> bool:
     """Whether a Dask item failed because the connection to the scheduler went away (not by its own fault)."""
     from distributed.comm import CommClosedError
 
-    return (isinstance(err, CommClosedError) or "scheduler-connection-lost" in str(err)
-            or client.status not in ("running", "connecting"))
+    return (
+        isinstance(err, CommClosedError)
+        or "scheduler-connection-lost" in str(err)
+        or client.status not in ("running", "connecting")
+    )
 
 
 def _item_failed(item: str, err: BaseException) -> StageFailed:
@@ -97,13 +100,13 @@ class Executor:
         self._client = None
         self._pool = None  # kept between stages: a worker loads the scene once (per-process cache)
 
-    def __enter__(self) -> "Executor":
+    def __enter__(self) -> Executor:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def start(self) -> "Executor":
+    def start(self) -> Executor:
         """Begin starting the local workers' forkserver now, in the background (it imports `preload`);
         a no-op for one process and for Dask. Returns self."""
         if self.cfg.kind == "local" and self.num_workers > 1:
@@ -131,8 +134,15 @@ class Executor:
     def num_workers(self) -> int:
         return self.cfg.workers if self.cfg.workers > 0 else cpu_count()
 
-    def map(self, fn: Callable, items: Sequence[str], args: tuple = (), desc: str = "items",
-            workspace: Path | None = None, on_done: Callable | None = None) -> dict[str, object]:
+    def map(
+        self,
+        fn: Callable,
+        items: Sequence[str],
+        args: tuple = (),
+        desc: str = "items",
+        workspace: Path | None = None,
+        on_done: Callable | None = None,
+    ) -> dict[str, object]:
         """{item: fn(item, *args)} for every item, in any order; raises StageFailed naming a twice-failed item.
 
         workspace : the workspace the tasks read and write, or a file in the folder they use (a Dask run
@@ -211,8 +221,12 @@ class Executor:
     def _local_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
             threads = self._threads_per_worker()
-            self._pool = ProcessPoolExecutor(self.num_workers, mp_context=_worker_context(self.preload, threads),
-                                             initializer=_init_worker, initargs=(threads, os.getpid()))
+            self._pool = ProcessPoolExecutor(
+                self.num_workers,
+                mp_context=_worker_context(self.preload, threads),
+                initializer=_init_worker,
+                initargs=(threads, os.getpid()),
+            )
         return self._pool
 
     # ---- dask ------------------------------------------------------------------------------------
@@ -237,8 +251,12 @@ class Executor:
         client = self._connect()
         if workspace is not None:
             check_workers_see(client, Path(workspace))
-        futures = [client.submit(fn, it, *args, key=f"{getattr(fn, '__name__', 'task')}-{it}-{os.getpid()}",
-                                 retries=RETRIES, pure=False) for it in items]
+        futures = [
+            client.submit(
+                fn, it, *args, key=f"{getattr(fn, '__name__', 'task')}-{it}-{os.getpid()}", retries=RETRIES, pure=False
+            )
+            for it in items
+        ]
         names = {f.key: it for f, it in zip(futures, items)}
         out = {}
         try:
@@ -252,8 +270,10 @@ class Executor:
                     if _not_retried(e):
                         raise
                     if _scheduler_lost(client, e):
-                        raise StageFailed(f"lost the Dask scheduler {self.cfg.scheduler} mid-stage, after {len(out)} "
-                                          f"of {len(items)} items; rerun to resume") from e
+                        raise StageFailed(
+                            f"lost the Dask scheduler {self.cfg.scheduler} mid-stage, after {len(out)} "
+                            f"of {len(items)} items; rerun to resume"
+                        ) from e
                     raise _item_failed(it, e) from e
                 self._on_done(it, out[it])
                 bar.update(1)
@@ -346,5 +366,7 @@ def check_workers_see(client, root: Path) -> None:
         raise InputError(f"the Dask scheduler {client.scheduler.address} has no workers")
     blind = sorted(w for w, ok in seen.items() if not ok)
     if blind:
-        raise InputError(f"Dask worker{'s' if len(blind) > 1 else ''} {', '.join(blind)} cannot see the workspace "
-                         f"{root} (the workers need it at the same path, on a shared filesystem)")
+        raise InputError(
+            f"Dask worker{'s' if len(blind) > 1 else ''} {', '.join(blind)} cannot see the workspace "
+            f"{root} (the workers need it at the same path, on a shared filesystem)"
+        )

@@ -110,7 +110,9 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[
     return s, R, t
 
 
-def apply_similarity_to_cam_from_world(cam_from_world: np.ndarray, s: float, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def apply_similarity_to_cam_from_world(
+    cam_from_world: np.ndarray, s: float, R: np.ndarray, t: np.ndarray
+) -> np.ndarray:
     """Express a camera pose in the frame X' = s R X + t (e.g. a reconstruction aligned to the truth)."""
     Rc, tc = cam_from_world[:3, :3], cam_from_world[:3, 3]
     R_new = Rc @ R.T

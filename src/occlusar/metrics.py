@@ -9,7 +9,7 @@ Trajectories sampled at other times are paired by `timestamps.associate`.
 from __future__ import annotations
 
 import logging
-from typing import Iterable, Mapping
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
@@ -22,6 +22,7 @@ log = logging.getLogger(__name__)
 
 
 # ---- masks --------------------------------------------------------------------------------------
+
 
 def _as_bool(mask: np.ndarray) -> np.ndarray:
     m = np.asarray(mask)
@@ -165,6 +166,7 @@ def edge_error_split(pred: np.ndarray, true: np.ndarray, band_px: float = 2.0) -
 
 # ---- meshes -------------------------------------------------------------------------------------
 
+
 def _as_trimesh(mesh):
     import trimesh
 
@@ -182,8 +184,14 @@ def surface_distance(points: np.ndarray, mesh) -> np.ndarray:
     return MeshCaster(mesh.vertices, mesh.faces).distance(points)
 
 
-def mesh_metrics(pred, true, thresholds=(0.01, 0.02, 0.05), n_samples: int = 100_000, seed: int = 0,
-                 true_points: np.ndarray | None = None) -> dict:
+def mesh_metrics(
+    pred,
+    true,
+    thresholds=(0.01, 0.02, 0.05),
+    n_samples: int = 100_000,
+    seed: int = 0,
+    true_points: np.ndarray | None = None,
+) -> dict:
     """Accuracy, completeness and precision/recall/F-score of a reconstructed mesh against the true mesh.
 
     `pred`: trimesh.Trimesh (or Scene, or (vertices (V, 3), faces (F, 3))); `true`: trimesh.Trimesh; same
@@ -200,20 +208,28 @@ def mesh_metrics(pred, true, thresholds=(0.01, 0.02, 0.05), n_samples: int = 100
         raise InputError("predicted mesh has no faces")
     rng = np.random.default_rng(seed)
     sp, _ = trimesh.sample.sample_surface(pred, n_samples, seed=rng)
-    st = (trimesh.sample.sample_surface(true, n_samples, seed=rng)[0] if true_points is None
-          else np.asarray(true_points, float))
-    d_pt = surface_distance(np.asarray(sp), true)   # pred -> true: accuracy / precision
-    d_tp = surface_distance(np.asarray(st), pred)   # true -> pred: completeness / recall
-    out = {"accuracy_m": float(np.median(d_pt)), "completeness_m": float(np.median(d_tp)),
-           "accuracy_mean_m": float(d_pt.mean()), "completeness_mean_m": float(d_tp.mean()),
-           "n_samples": int(n_samples), "n_true_samples": int(len(st)), "pred_faces": int(len(pred.faces))}
+    st = (
+        trimesh.sample.sample_surface(true, n_samples, seed=rng)[0]
+        if true_points is None
+        else np.asarray(true_points, float)
+    )
+    d_pt = surface_distance(np.asarray(sp), true)  # pred -> true: accuracy / precision
+    d_tp = surface_distance(np.asarray(st), pred)  # true -> pred: completeness / recall
+    out = {
+        "accuracy_m": float(np.median(d_pt)),
+        "completeness_m": float(np.median(d_tp)),
+        "accuracy_mean_m": float(d_pt.mean()),
+        "completeness_mean_m": float(d_tp.mean()),
+        "n_samples": int(n_samples),
+        "n_true_samples": int(len(st)),
+        "pred_faces": int(len(pred.faces)),
+    }
     for d in thresholds:
         p, r = float(np.mean(d_pt <= d)), float(np.mean(d_tp <= d))
         f = 0.0 if p + r == 0 else 2 * p * r / (p + r)
         key = f"{round(d * 100, 3):g}cm"
         out[f"precision@{key}"], out[f"recall@{key}"], out[f"fscore@{key}"] = p, r, f
     return out
-
 
 
 def recall_by_group(dist: np.ndarray, groups: Mapping[str, np.ndarray], thresholds=(0.01, 0.02, 0.05)) -> dict:
@@ -227,8 +243,11 @@ def recall_by_group(dist: np.ndarray, groups: Mapping[str, np.ndarray], threshol
     out = {}
     for name, m in groups.items():
         m = np.asarray(m, bool)
-        row = {"n": int(m.sum()), "share": round(float(m.mean()), 4) if len(m) else 0.0,
-               "median_m": round(float(np.median(dist[m])), 4) if m.any() else None}
+        row = {
+            "n": int(m.sum()),
+            "share": round(float(m.mean()), 4) if len(m) else 0.0,
+            "median_m": round(float(np.median(dist[m])), 4) if m.any() else None,
+        }
         for d in thresholds:
             key = f"{round(d * 100, 3):g}cm"
             miss = dist > d
@@ -237,7 +256,9 @@ def recall_by_group(dist: np.ndarray, groups: Mapping[str, np.ndarray], threshol
         out[name] = row
     return out
 
+
 # ---- poses --------------------------------------------------------------------------------------
+
 
 def align_similarity(est_centers: np.ndarray, true_centers: np.ndarray, with_scale: bool = True):
     """Similarity (s, R, t) with true ≈ s R est + t, fitted on camera centres (N, 3), N >= 3."""
@@ -277,14 +298,18 @@ def pose_errors(est: Mapping[str, np.ndarray], true: Mapping[str, np.ndarray], w
     rot, cen = np.array(rot), np.array(cen)
     scene_d = scene_distance(ct)
     return {
-        "n_true": len(true), "n_matched": len(names),
-        "median_rotation_error_deg": float(np.median(rot)), "max_rotation_error_deg": float(rot.max()),
-        "median_center_error_m": float(np.median(cen)), "max_center_error_m": float(cen.max()),
+        "n_true": len(true),
+        "n_matched": len(names),
+        "median_rotation_error_deg": float(np.median(rot)),
+        "max_rotation_error_deg": float(rot.max()),
+        "median_center_error_m": float(np.median(cen)),
+        "max_center_error_m": float(cen.max()),
         "scene_distance_m": scene_d,
         "median_center_error_rel": float(np.median(cen) / scene_d) if scene_d > 0 else float("nan"),
         "scale": float(s),
-        "per_item": {n: {"rotation_error_deg": float(r), "center_error_m": float(c)}
-                     for n, r, c in zip(names, rot, cen)},
+        "per_item": {
+            n: {"rotation_error_deg": float(r), "center_error_m": float(c)} for n, r, c in zip(names, rot, cen)
+        },
     }
 
 
@@ -317,12 +342,25 @@ def ate(est: np.ndarray, true: np.ndarray, with_scale: bool = False) -> dict:
     err = np.full(len(est), np.nan)
     err[ok] = np.linalg.norm(aligned[ok] - true[ok, :3, 3], axis=1)
     e = err[ok]
-    return {"rmse_m": float(np.sqrt(np.mean(e**2))), "median_m": float(np.median(e)), "max_m": float(e.max()),
-            "n_used": int(ok.sum()), "n_frames": int(len(est)), "scale": float(s), "per_frame_m": err}
+    return {
+        "rmse_m": float(np.sqrt(np.mean(e**2))),
+        "median_m": float(np.median(e)),
+        "max_m": float(e.max()),
+        "n_used": int(ok.sum()),
+        "n_frames": int(len(est)),
+        "scale": float(s),
+        "per_frame_m": err,
+    }
 
 
-def ate_by_time(times_est: np.ndarray, est: np.ndarray, times_true: np.ndarray, true: np.ndarray,
-                max_dt: float = 0.02, with_scale: bool = False) -> dict:
+def ate_by_time(
+    times_est: np.ndarray,
+    est: np.ndarray,
+    times_true: np.ndarray,
+    true: np.ndarray,
+    max_dt: float = 0.02,
+    with_scale: bool = False,
+) -> dict:
     """ATE of a trajectory against ground truth sampled at other times (TUM's evaluate_ate.py).
 
     times_* : (N,) / (M,) s; est, true : (N, 4, 4) / (M, 4, 4) world_from_cam (NaN = no pose). Frames are
@@ -336,6 +374,10 @@ def ate_by_time(times_est: np.ndarray, est: np.ndarray, times_true: np.ndarray, 
     est, true = np.asarray(est, float)[ie], np.asarray(true, float)[it]
     out = ate(est, true, with_scale)
     path = true[:, :3, 3][np.all(np.isfinite(true[:, :3, 3]), axis=1)]
-    out.update(matched=len(pairs), index_est=ie, index_true=it,
-               path_length_m=float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
+    out.update(
+        matched=len(pairs),
+        index_est=ie,
+        index_true=it,
+        path_length_m=float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()),
+    )
     return out

@@ -17,13 +17,13 @@ from .camera import Camera
 from .errors import InputError
 from .geometry import R_from_quat_xyzw, quat_xyzw_from_R, se3
 
-
 CAMERA_COMMENT = "# camera "
 """Start of the comment line that carries the poses' camera (`write_tum(..., camera=)`, `read_tum_camera`)."""
 
 
-def write_tum(path: str | Path, times: np.ndarray, world_from_cam: list[np.ndarray | None],
-              camera: Camera | None = None) -> None:
+def write_tum(
+    path: str | Path, times: np.ndarray, world_from_cam: list[np.ndarray | None], camera: Camera | None = None
+) -> None:
     """Write one line per frame; `world_from_cam[i]` is a (4, 4) array or None (no pose); `camera`: the
     frames' camera, written first as a `# camera {JSON}` comment."""
     lines = [] if camera is None else [CAMERA_COMMENT + json.dumps(camera.to_json())]
@@ -76,7 +76,7 @@ def read_tum_camera(path: str | Path) -> Camera | None:
                 if line and not line.startswith("#"):
                     return None  # the comment comes before the poses
                 if line.startswith(CAMERA_COMMENT):
-                    return _camera_of_comment(line[len(CAMERA_COMMENT):], path)
+                    return _camera_of_comment(line[len(CAMERA_COMMENT) :], path)
     except (OSError, UnicodeDecodeError):
         return None  # read_tum reports an unreadable file
     return None
@@ -85,11 +85,18 @@ def read_tum_camera(path: str | Path) -> Camera | None:
 def _camera_of_comment(text: str, path) -> Camera:
     try:
         d = json.loads(text)
-        return Camera.from_K(np.asarray(d["K"], dtype=np.float64).reshape(3, 3), int(d["width"]), int(d["height"]),
-                             dist=d.get("dist"), convention=str(d.get("convention", "COLMAP")).lower())
+        return Camera.from_K(
+            np.asarray(d["K"], dtype=np.float64).reshape(3, 3),
+            int(d["width"]),
+            int(d["height"]),
+            dist=d.get("dist"),
+            convention=str(d.get("convention", "COLMAP")).lower(),
+        )
     except (ValueError, KeyError, TypeError, AttributeError) as e:
-        raise InputError(f"pose file {path}: its '# camera' line is not a camera ({e.__class__.__name__}: {e}); "
-                         "remove the line or pass --intrinsics") from e
+        raise InputError(
+            f"pose file {path}: its '# camera' line is not a camera ({e.__class__.__name__}: {e}); "
+            "remove the line or pass --intrinsics"
+        ) from e
 
 
 def _parse_line(line: str, where: str) -> tuple[float, np.ndarray]:

@@ -12,9 +12,10 @@ import contextlib
 import logging
 import os
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -75,9 +76,14 @@ class FrameSource:
                 yield i, t - t0, displayed(frame.to_ndarray(format="rgb24"), self.rotation)
                 i += 1
             if skipped or (self.count and i < self.count):
-                log.warning("video %s: %d of %d frames could not be decoded (corrupt or truncated file); "
-                            "used the %d that decode", self.path.name, max(self.count - i, skipped),
-                            max(self.count, i + skipped), i)
+                log.warning(
+                    "video %s: %d of %d frames could not be decoded (corrupt or truncated file); "
+                    "used the %d that decode",
+                    self.path.name,
+                    max(self.count - i, skipped),
+                    max(self.count, i + skipped),
+                    i,
+                )
 
     def frame_names(self) -> list[str]:
         """Per-frame names: file names for a folder, 000000.png... for a video."""
@@ -165,8 +171,10 @@ def open_frames(path: str | Path, fps: float = 30.0) -> FrameSource:
             if not container.streams.video:
                 raise InputError(f"{path} has no video stream")
             if container.format.name in _IMAGE_FORMATS or container.format.name.endswith("_pipe"):
-                raise InputError(f"{path} is a single image ({container.format.name}), not a video; give a "
-                                 "video file or a folder of frames")
+                raise InputError(
+                    f"{path} is a single image ({container.format.name}), not a video; give a "
+                    "video file or a folder of frames"
+                )
             s = container.streams.video[0]
             rate = float(s.average_rate) if s.average_rate else fps
             width, height, count = s.codec_context.width, s.codec_context.height, s.frames
@@ -177,8 +185,9 @@ def open_frames(path: str | Path, fps: float = 30.0) -> FrameSource:
     except InputError:
         raise
     except av.error.InvalidDataError as e:
-        raise InputError(f"cannot read video {path}: not a video file, or one cut short before its index "
-                         f"({e.strerror})") from e
+        raise InputError(
+            f"cannot read video {path}: not a video file, or one cut short before its index ({e.strerror})"
+        ) from e
     except Exception as e:  # PyAV raises many types for garbage input
         raise InputError(f"cannot read video {path}: {e.__class__.__name__}: {e}") from e
     if count == 0 or width == 0:
@@ -196,10 +205,19 @@ class VideoWriter:
     stored turned back, with the container's display rotation set (as a phone writes portrait video).
     """
 
-    def __init__(self, path: str | Path, fps: float, width: int, height: int, crf: int = 18,
-                 preset: str = "veryfast", rotation: int = 0):
-        import av
+    def __init__(
+        self,
+        path: str | Path,
+        fps: float,
+        width: int,
+        height: int,
+        crf: int = 18,
+        preset: str = "veryfast",
+        rotation: int = 0,
+    ):
         from fractions import Fraction
+
+        import av
 
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -255,8 +273,9 @@ class VideoWriter:
 def is_rgbd_folder(path: Path) -> bool:
     """An RGB-D sequence: a folder with depth.txt (TUM) or color/ and depth/ subfolders."""
     path = Path(path)
-    return path.is_dir() and ((path / "depth.txt").is_file() or
-                              ((path / "color").is_dir() and (path / "depth").is_dir()))
+    return path.is_dir() and (
+        (path / "depth.txt").is_file() or ((path / "color").is_dir() and (path / "depth").is_dir())
+    )
 
 
 def is_video_path(path: Path) -> bool:
@@ -268,8 +287,14 @@ def _mask_png_params() -> list[int]:
     """No row filter, run-length zlib: a 720p mask in about half the time of the default filters."""
     import cv2
 
-    return [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
-            cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    return [
+        cv2.IMWRITE_PNG_COMPRESSION,
+        1,
+        cv2.IMWRITE_PNG_FILTER,
+        cv2.IMWRITE_PNG_FILTER_NONE,
+        cv2.IMWRITE_PNG_STRATEGY,
+        cv2.IMWRITE_PNG_STRATEGY_RLE,
+    ]
 
 
 class PngFolder:
@@ -307,8 +332,11 @@ class FrameSink:
 
     def __init__(self, path: str | os.PathLike, fps: float, width: int, height: int, preset: str = "superfast"):
         self.path = Path(path)
-        self._sink = (VideoWriter(self.path, fps, width, height, preset=preset) if is_video_path(self.path)
-                      else PngFolder(self.path))
+        self._sink = (
+            VideoWriter(self.path, fps, width, height, preset=preset)
+            if is_video_path(self.path)
+            else PngFolder(self.path)
+        )
 
     def __enter__(self):
         self._sink = self._sink.__enter__()
@@ -328,12 +356,18 @@ _LEFTOVER = r"^\.tmp-\d+-[0-9a-f]{8}-"
 
 
 def output_kind(path: Path) -> OutputKind:
-    """"video" for a video suffix, else "frames" (a PNG folder)."""
+    """ "video" for a video suffix, else "frames" (a PNG folder)."""
     return "video" if is_video_path(path) else "frames"
 
 
-def claim_output(path: str | os.PathLike, kind: OutputKind, what: str, overwrite: bool = False,
-                 inputs: tuple = (), written_before: bool = False) -> None:
+def claim_output(
+    path: str | os.PathLike,
+    kind: OutputKind,
+    what: str,
+    overwrite: bool = False,
+    inputs: tuple = (),
+    written_before: bool = False,
+) -> None:
     """Check before any work that writing `path` loses nothing the command did not write; InputError if not.
 
     A missing path is fine. An existing one is refused unless `overwrite` (or `written_before`: the
@@ -362,19 +396,25 @@ def claim_output(path: str | os.PathLike, kind: OutputKind, what: str, overwrite
         raise InputError(f"{what} {path} is a workspace; give a new name")
     if kind in ("frames", "masks"):
         if not path.is_dir() or path.is_symlink():
-            raise InputError(f"{what} {path} exists and is not a folder; give a new folder name "
-                             f"(or a .mp4 name for a video)" if kind == "frames" else
-                             f"{what} {path} exists and is not a folder; give a new folder name")
+            raise InputError(
+                f"{what} {path} exists and is not a folder; give a new folder name (or a .mp4 name for a video)"
+                if kind == "frames"
+                else f"{what} {path} exists and is not a folder; give a new folder name"
+            )
         entries = list(path.iterdir())
         if not entries:
             return
         foreign = [e.name for e in entries if not (e.is_file() and FRAME_FILE.match(e.name))]
         if foreign:
-            raise InputError(f"{what} {path} holds files this command did not write ({foreign[0]}"
-                             f"{', ...' if len(foreign) > 1 else ''}); give a new or empty folder")
+            raise InputError(
+                f"{what} {path} holds files this command did not write ({foreign[0]}"
+                f"{', ...' if len(foreign) > 1 else ''}); give a new or empty folder"
+            )
         if not (overwrite or written_before):
-            raise InputError(f"{what} {path} already holds {len(entries)} PNG files; pass --overwrite to "
-                             "replace them, or give a new folder")
+            raise InputError(
+                f"{what} {path} already holds {len(entries)} PNG files; pass --overwrite to "
+                "replace them, or give a new folder"
+            )
         return
     if path.is_dir():
         raise InputError(f"{what} {path} is a folder; give a file name")
@@ -424,7 +464,7 @@ def _check_parent_writable(path: Path, what: str) -> None:
 def _looks_like_tum(path: Path) -> bool:
     """Every line is blank, a # comment or 8 numbers (nan allowed): what `write_tum` writes."""
     try:
-        with open(path, "r", encoding="utf-8") as f:
+        with open(path, encoding="utf-8") as f:
             for line in f:
                 parts = line.split()
                 if not parts or parts[0].startswith("#"):

@@ -62,10 +62,11 @@ import json
 import logging
 import os
 import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field, is_dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Mapping
+from typing import Any
 
 from .atomic import remove_stale_temporaries, write_json
 from .errors import InputError
@@ -362,16 +363,18 @@ class Workspace:
         """The record of stage `name`, which must be done; else InputError naming the stage to run first."""
         rec = self.stage(name)
         if rec is None or rec.status != "done":
-            raise InputError(f"run the {name.replace('_', ' ')} stage before {what or 'this one'} "
-                             f"(workspace {self.root})")
+            raise InputError(
+                f"run the {name.replace('_', ' ')} stage before {what or 'this one'} (workspace {self.root})"
+            )
         return rec
 
     def output(self, stage: str, key: str, what: str | None = None):
         """Output `key` that stage `stage` recorded (absolute path(s) for path entries); the stage must be done."""
         rec = self.require(stage, what)
         if key not in rec.outputs:
-            raise InputError(f"the {stage.replace('_', ' ')} stage of workspace {self.root} recorded no {key}; "
-                             "rerun it with --force")
+            raise InputError(
+                f"the {stage.replace('_', ' ')} stage of workspace {self.root} recorded no {key}; rerun it with --force"
+            )
         return _absolute(rec.outputs[key], self.root)
 
     def _skippable(self, name: str, config: dict, inputs: dict) -> StageRecord | None:
@@ -383,9 +386,15 @@ class Workspace:
         return rec
 
     @contextlib.contextmanager
-    def run_stage(self, name: str, cfg: Any, inputs: Mapping | None = None, force: bool = False,
-                  upstream: Iterable[str] | Mapping[str, str] = (),
-                  merge_stats: Iterable[str] = ()) -> Iterator["StageRun"]:
+    def run_stage(
+        self,
+        name: str,
+        cfg: Any,
+        inputs: Mapping | None = None,
+        force: bool = False,
+        upstream: Iterable[str] | Mapping[str, str] = (),
+        merge_stats: Iterable[str] = (),
+    ) -> Iterator[StageRun]:
         """The one stage protocol: skip, or record running -> done (outputs, stats, time) | failed.
 
         `upstream`: the stages this one reads, as names or {input key: stage name}; each must be done (else
@@ -418,14 +427,37 @@ class Workspace:
         t0 = time.perf_counter()
         try:
             yield run
-            run.record = self._set_stage(name, asdict(StageRecord(
-                status="done", config=config, inputs=inputs, outputs=_relative(dict(run.outputs), self.root),
-                stats=dict(run.stats), wall_s=round(time.perf_counter() - t0, 3), started=started,
-                versions=library_versions())), merge=tuple(merge_stats))
+            run.record = self._set_stage(
+                name,
+                asdict(
+                    StageRecord(
+                        status="done",
+                        config=config,
+                        inputs=inputs,
+                        outputs=_relative(dict(run.outputs), self.root),
+                        stats=dict(run.stats),
+                        wall_s=round(time.perf_counter() - t0, 3),
+                        started=started,
+                        versions=library_versions(),
+                    )
+                ),
+                merge=tuple(merge_stats),
+            )
         except BaseException as e:
-            self._set_stage(name, asdict(StageRecord(
-                status="failed", config=config, inputs=inputs, started=started, error=one_line_reason(e),
-                wall_s=round(time.perf_counter() - t0, 3), versions=library_versions())))
+            self._set_stage(
+                name,
+                asdict(
+                    StageRecord(
+                        status="failed",
+                        config=config,
+                        inputs=inputs,
+                        started=started,
+                        error=one_line_reason(e),
+                        wall_s=round(time.perf_counter() - t0, 3),
+                        versions=library_versions(),
+                    )
+                ),
+            )
             raise
 
     @contextlib.contextmanager
@@ -451,8 +483,9 @@ class Workspace:
         except BlockingIOError:
             holder = _read_holder(fd)
             os.close(fd)
-            raise InputError(f"workspace {self.root} is being written by {holder}; wait for it to finish "
-                             "or use another workspace") from None
+            raise InputError(
+                f"workspace {self.root} is being written by {holder}; wait for it to finish or use another workspace"
+            ) from None
         try:
             info = {"pid": os.getpid(), "command": command, "since": time.strftime("%Y-%m-%d %H:%M:%S")}
             os.ftruncate(fd, 0)

@@ -11,17 +11,25 @@ from occlusar.bench.runner import run_cli
 from occlusar.errors import InputError
 
 
-@pytest.mark.parametrize("text", [
-    "jobs: [", "jobs: []", "jobs:\n  - {name: a}\n", "jobs:\n  - {name: a, kind: photos}\n  - {name: a, kind: rgbd}\n",
-    "jobs:\n  - {name: a, kind: nope}\n", "jobs:\n  - {name: a, kind: rgbd, colour: red}\n",
-    # steps are checked against the kind: unknown, or one the kind cannot run
-    "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, trakc]}\n",
-    "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, track]}\n",
-    "jobs:\n  - {name: a, kind: rgbd, steps: [composite]}\n",
-    # gates: unknown name, non-numeric limit, wrong type
-    "jobs:\n  - {name: a, kind: rgbd, gates: {min_iuo: 0.9}}\n",
-    "jobs:\n  - {name: a, kind: rgbd, gates: {max_ate_cm: low}}\n",
-    "jobs:\n  - {name: a, kind: rgbd, gates: [max_ate_cm]}\n"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "jobs: [",
+        "jobs: []",
+        "jobs:\n  - {name: a}\n",
+        "jobs:\n  - {name: a, kind: photos}\n  - {name: a, kind: rgbd}\n",
+        "jobs:\n  - {name: a, kind: nope}\n",
+        "jobs:\n  - {name: a, kind: rgbd, colour: red}\n",
+        # steps are checked against the kind: unknown, or one the kind cannot run
+        "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, trakc]}\n",
+        "jobs:\n  - {name: a, kind: photos, steps: [reconstruct, track]}\n",
+        "jobs:\n  - {name: a, kind: rgbd, steps: [composite]}\n",
+        # gates: unknown name, non-numeric limit, wrong type
+        "jobs:\n  - {name: a, kind: rgbd, gates: {min_iuo: 0.9}}\n",
+        "jobs:\n  - {name: a, kind: rgbd, gates: {max_ate_cm: low}}\n",
+        "jobs:\n  - {name: a, kind: rgbd, gates: [max_ate_cm]}\n",
+    ],
+)
 def test_read_jobs_rejects_bad_files(tmp_path, text):
     bad = tmp_path / "bad.yaml"
     bad.write_text(text)
@@ -42,9 +50,11 @@ def test_missing_command_is_recorded_not_raised(tmp_path):
 def _jobs_file(tmp_path):
     (tmp_path / "empty").mkdir()
     f = tmp_path / "jobs.yaml"
-    f.write_text("out: results\njobs:\n"
-                 "  - {name: broken, kind: photos, dataset: empty, steps: [reconstruct]}\n"
-                 "  - {name: nothing_to_do, kind: photos, dataset: empty, steps: [bare]}\n")
+    f.write_text(
+        "out: results\njobs:\n"
+        "  - {name: broken, kind: photos, dataset: empty, steps: [reconstruct]}\n"
+        "  - {name: nothing_to_do, kind: photos, dataset: empty, steps: [bare]}\n"
+    )
     return f
 
 
@@ -73,15 +83,29 @@ def test_batch_cli_exit_code_and_report(tmp_path, cli):
 
 
 def test_table_and_report_show_the_json_numbers(tmp_path):
-    r = {"name": "synthetic", "status": "done", "steps": {"track": {"status": "ok", "wall_s": 3.0, "peak_rss_mb": 512.0}},
-         "sfm": {"registered": 23, "mean_reprojection_error_px": 0.4567}, "scene": {"photos": 24},
-         "cameras": {"median_rotation_error_deg": 0.0321, "median_center_error_rel": 0.0045,
-                     "per_item": {"a": {"rotation_error_deg": 0.1, "center_error_m": 0.01}}},
-         "tracking": {"frames": 4, "lost": 1, "median_rotation_error_deg": 0.2, "median_center_error_m": 0.012,
-                      "rotation_error_deg_per_frame": [0.1, None, 0.2, 0.3],
-                      "center_error_m_per_frame": [0.01, None, 0.012, 0.02]},
-         "occlusion": {"composite": {"pooled_iou": 0.9312, "boundary_iou": 0.71, "iou_per_frame": [0.9, 0.95]}},
-         "speed": {"sfm_over_bare": 1.234}, "stage_times_s": {"features": 1.0, "mapping": 2.0}}
+    r = {
+        "name": "synthetic",
+        "status": "done",
+        "steps": {"track": {"status": "ok", "wall_s": 3.0, "peak_rss_mb": 512.0}},
+        "sfm": {"registered": 23, "mean_reprojection_error_px": 0.4567},
+        "scene": {"photos": 24},
+        "cameras": {
+            "median_rotation_error_deg": 0.0321,
+            "median_center_error_rel": 0.0045,
+            "per_item": {"a": {"rotation_error_deg": 0.1, "center_error_m": 0.01}},
+        },
+        "tracking": {
+            "frames": 4,
+            "lost": 1,
+            "median_rotation_error_deg": 0.2,
+            "median_center_error_m": 0.012,
+            "rotation_error_deg_per_frame": [0.1, None, 0.2, 0.3],
+            "center_error_m_per_frame": [0.01, None, 0.012, 0.02],
+        },
+        "occlusion": {"composite": {"pooled_iou": 0.9312, "boundary_iou": 0.71, "iou_per_frame": [0.9, 0.95]}},
+        "speed": {"sfm_over_bare": 1.234},
+        "stage_times_s": {"features": 1.0, "mapping": 2.0},
+    }
     table = markdown_table([r])
     for text in ("23/24", "0.457", "0.032", "0.45", "1/4", "1.20", "0.931", "0.710", "1.23", "512"):
         assert text in table, text
@@ -109,8 +133,13 @@ def test_gates_pass_fail_and_unmeasured():
     from occlusar.bench.jobs import apply_gates
 
     job = Job("g", "synthetic", gates={"min_registered": 20, "min_iou": 0.95, "max_ate_cm": 1.0, "max_track_lost": 2})
-    r = {"run_status": "done", "sfm": {"registered": 20}, "occlusion": {"composite": {"pooled_iou": 0.93}},
-         "rgbd": {"ate_rmse_m": 0.004}, "tracking": {"lost": None}}
+    r = {
+        "run_status": "done",
+        "sfm": {"registered": 20},
+        "occlusion": {"composite": {"pooled_iou": 0.93}},
+        "rgbd": {"ate_rmse_m": 0.004},
+        "tracking": {"lost": None},
+    }
     apply_gates(job, r)
     assert r["gates"]["min_registered"]["ok"] and r["gates"]["max_ate_cm"]["ok"]
     assert abs(r["gates"]["max_ate_cm"]["value"] - 0.4) < 1e-9  # in the gate's unit (cm)
@@ -150,7 +179,8 @@ def test_micmac_centres_and_agreement(tmp_path):
     for n, c in ref.items():
         (tmp_path / f"Orientation-{n}.xml").write_text(
             "<?xml version='1.0' ?><ExportAPERO><OrientationConique><Externe>"
-            f"<Centre>{c[0]} {c[1]} {c[2]}</Centre></Externe></OrientationConique></ExportAPERO>")
+            f"<Centre>{c[0]} {c[1]} {c[2]}</Centre></Externe></OrientationConique></ExportAPERO>"
+        )
     got = read_micmac_centres(tmp_path)
     assert sorted(got) == sorted(ref) and np.allclose(got["d.JPG"], [0, 0, 3])
     # an estimate in another similarity frame agrees exactly; moving one centre shows up in the residuals
@@ -170,9 +200,11 @@ def test_failure_reason_skips_native_library_reports(tmp_path):
     from occlusar.bench.runner import _last_error_line
 
     log = tmp_path / "fuse.log"
-    log.write_text("fuse\n  frames  40 tracked of 40\n  scene mesh  ws/mesh/scene.ply\n"
-                   "[Open3D INFO] Memory Statistics: (Device) (#Malloc) (#Free)\n[Open3D INFO] -------\n"
-                   "\x1b[1;33m[Open3D WARNING] CPU:0: 568 560 --> 8 with 410624000 total bytes\x1b[0;m\n")
+    log.write_text(
+        "fuse\n  frames  40 tracked of 40\n  scene mesh  ws/mesh/scene.ply\n"
+        "[Open3D INFO] Memory Statistics: (Device) (#Malloc) (#Free)\n[Open3D INFO] -------\n"
+        "\x1b[1;33m[Open3D WARNING] CPU:0: 568 560 --> 8 with 410624000 total bytes\x1b[0;m\n"
+    )
     assert _last_error_line(log, 1) == "exit code 1 after: scene mesh  ws/mesh/scene.ply"
     log.write_text("progress\nerror: no readable images in x\n[Open3D INFO] bye\n")
     assert _last_error_line(log, 2) == "error: no readable images in x"
@@ -182,8 +214,10 @@ def test_scene_job_on_a_folder_without_truth_fails_with_the_reason(tmp_path):
     from occlusar.bench.jobs import run_job
 
     (tmp_path / "not_a_scene").mkdir()
-    r = run_job(Job("s", "scene", str(tmp_path / "not_a_scene"), steps=["reconstruct"],
-                    gates={"min_registered": 1}), tmp_path / "out")
+    r = run_job(
+        Job("s", "scene", str(tmp_path / "not_a_scene"), steps=["reconstruct"], gates={"min_registered": 1}),
+        tmp_path / "out",
+    )
     assert r["status"] == "failed" and r["failed_steps"] == ["read_truth"]
     assert "not a synthetic scene folder" in r["steps"]["read_truth"]["error"]
     assert r["failed_gates"] == ["min_registered: not measured"]

@@ -8,8 +8,12 @@ from occlusar.bench.jobs import Job, run_job
 
 @pytest.mark.slow
 def test_synthetic_pipeline_end_to_end(tmp_path):
-    job = Job("e2e", "synthetic", steps=["reconstruct", "track", "composite", "composite_baselines"],
-              options={"seed": 1, "photos": 12, "frames": 30, "width": 480, "height": 360, "rgbd_noise": False})
+    job = Job(
+        "e2e",
+        "synthetic",
+        steps=["reconstruct", "track", "composite", "composite_baselines"],
+        options={"seed": 1, "photos": 12, "frames": 30, "width": 480, "height": 360, "rgbd_noise": False},
+    )
     r = run_job(job, tmp_path)
     steps = r["steps"]
     for s in ("synth", "reconstruct", "track", "composite", "composite_true_mesh", "composite_no_occlusion"):

@@ -17,6 +17,7 @@ def test_median_interleaved_keeps_each_variants_median_run_and_interleaves():
         def run():
             order.append(name)
             return {"wall_s": next(seq[name]), "name": name}
+
         return run
 
     runs = median_interleaved({"a": variant("a"), "b": variant("b")}, repeat=3)
@@ -27,8 +28,11 @@ def test_median_interleaved_keeps_each_variants_median_run_and_interleaves():
 
 def _allocating_child(mb: int, in_worker: bool) -> subprocess.Popen:
     body = f"b = bytearray({mb} * 2**20); b[::4096] = b'x' * len(b[::4096]); import time; time.sleep(0.6)"
-    code = body if not in_worker else (
-        "import subprocess, sys; subprocess.run([sys.executable, '-c', %r], check=True)" % body)
+    code = (
+        body
+        if not in_worker
+        else f"import subprocess, sys; subprocess.run([sys.executable, '-c', {body!r}], check=True)"
+    )
     return subprocess.Popen([sys.executable, "-c", code])
 
 

@@ -29,12 +29,20 @@ def small_scene(tmp_path_factory):
     rng = np.random.default_rng(0)
     for i in range(N):
         cv2.imwrite(str(d / "frames" / f"{i:06d}.png"), rng.integers(60, 120, (H, W, 3), dtype=np.uint8))
-    cfws = [cam_from_world_looking_at([2.0 * np.sin(a), -2.0 * np.cos(a), 1.2], [0, 0, 0.2])
-            for a in np.linspace(-0.3, 0.3, N)]
+    cfws = [
+        cam_from_world_looking_at([2.0 * np.sin(a), -2.0 * np.cos(a), 1.2], [0, 0, 0.2])
+        for a in np.linspace(-0.3, 0.3, N)
+    ]
     write_tum(d / "poses.txt", np.arange(N) / 10.0, [invert(c) for c in cfws])
     (d / "intr.json").write_text(json.dumps({"K": K.tolist(), "width": W, "height": H}))
-    return {"root": d, "ws": d / "ws", "frames": d / "frames", "poses": d / "poses.txt", "intr": d / "intr.json",
-            "virt": d / "virt.obj"}
+    return {
+        "root": d,
+        "ws": d / "ws",
+        "frames": d / "frames",
+        "poses": d / "poses.txt",
+        "intr": d / "intr.json",
+        "virt": d / "virt.obj",
+    }
 
 
 def run_cli(*args) -> int:
@@ -47,5 +55,18 @@ def run_cli(*args) -> int:
 
 def composite_args(s, *extra) -> list:
     """`composite` of the small scene with its poses and intrinsics, plus `extra`."""
-    return ["composite", s["frames"], "--virtual", s["virt"], "-w", s["ws"], "--poses-in", s["poses"],
-            "--intrinsics", s["intr"], "--fps", "10", *extra]
+    return [
+        "composite",
+        s["frames"],
+        "--virtual",
+        s["virt"],
+        "-w",
+        s["ws"],
+        "--poses-in",
+        s["poses"],
+        "--intrinsics",
+        s["intr"],
+        "--fps",
+        "10",
+        *extra,
+    ]

@@ -44,6 +44,18 @@ def test_export_takes_the_camera_composite_recorded(small_scene, tmp_path):
     assert stats["intrinsics_from"] == f"the poses file {poses}"
     # --intrinsics still wins
     (tmp_path / "other.json").write_text(json.dumps({"K": (K * [[2], [2], [1]]).tolist(), "width": W, "height": H}))
-    assert run_cli("export", "-w", s["ws"], "--poses", poses, "--intrinsics", tmp_path / "other.json",
-                   "--transforms", tmp_path / "t2.json") == 0
+    assert (
+        run_cli(
+            "export",
+            "-w",
+            s["ws"],
+            "--poses",
+            poses,
+            "--intrinsics",
+            tmp_path / "other.json",
+            "--transforms",
+            tmp_path / "t2.json",
+        )
+        == 0
+    )
     assert np.isclose(json.loads((tmp_path / "t2.json").read_text())["fl_x"], 2 * K[0, 0])

@@ -29,13 +29,16 @@ def test_light_dir_replaces_or_adds_the_key(tmp_path):
     assert "--light-dir" in source
 
 
-@pytest.mark.parametrize("spec, direction, message", [
-    ("{missing}", None, "cannot read light file"),
-    ("{bad}", None, "is not JSON"),
-    ("{other}", None, "no ambient.sh"),
-    ("headlight", "0,0,0", "--light-dir"),
-    ("headlight", "1,2", "--light-dir"),
-])
+@pytest.mark.parametrize(
+    "spec, direction, message",
+    [
+        ("{missing}", None, "cannot read light file"),
+        ("{bad}", None, "is not JSON"),
+        ("{other}", None, "no ambient.sh"),
+        ("headlight", "0,0,0", "--light-dir"),
+        ("headlight", "1,2", "--light-dir"),
+    ],
+)
 def test_bad_input_is_one_line(tmp_path, spec, direction, message):
     (tmp_path / "bad.json").write_text("{not json")
     (tmp_path / "other.json").write_text('{"frames": 3}')

@@ -17,8 +17,17 @@ def mover_scene(tmp_path_factory):
     """A generated scene with one mover walking in front of the objects (no photos: the true textured mesh
     is the scene, the true poses the tracking)."""
     root = tmp_path_factory.mktemp("moving")
-    cfg = SynthConfig(seed=0, n_photos=0, n_frames=16, video_width=240, video_height=180, texture_px=256,
-                      rgbd=False, video_frames=False, movers=1)
+    cfg = SynthConfig(
+        seed=0,
+        n_photos=0,
+        n_frames=16,
+        video_width=240,
+        video_height=180,
+        texture_px=256,
+        rgbd=False,
+        video_frames=False,
+        movers=1,
+    )
     generate_scene(root / "scene", cfg)
     return root
 
@@ -30,11 +39,29 @@ def _masks(folder):
 def _composite(root, mode, *extra):
     s = root / "scene"
     out = root / f"out_{mode}"
-    args = ["composite", s / "video.mp4", "--mesh", s / "truth" / "textured" / "scene.obj",
-            "--map-dir", root / "map", "--poses-in", s / "truth" / "video_world_from_cam.txt",
-            "--intrinsics", s / "truth" / "intrinsics.json", "-o", out.with_suffix(".mp4"), "--masks", out,
-            "--virtual", s / "virtual" / "object_behind.obj", "--virtual", s / "virtual" / "object_front.obj",
-            "--moving", mode, *extra]
+    args = [
+        "composite",
+        s / "video.mp4",
+        "--mesh",
+        s / "truth" / "textured" / "scene.obj",
+        "--map-dir",
+        root / "map",
+        "--poses-in",
+        s / "truth" / "video_world_from_cam.txt",
+        "--intrinsics",
+        s / "truth" / "intrinsics.json",
+        "-o",
+        out.with_suffix(".mp4"),
+        "--masks",
+        out,
+        "--virtual",
+        s / "virtual" / "object_behind.obj",
+        "--virtual",
+        s / "virtual" / "object_front.obj",
+        "--moving",
+        mode,
+        *extra,
+    ]
     return run_cli(*args), out
 
 
@@ -52,8 +79,10 @@ def test_a_mover_in_front_hides_the_objects(mover_scene):
     iou_on = pooled_iou([on[i] for i in front], [truth[i] for i in front])
     iou_off = pooled_iou([off[i] for i in front], [truth[i] for i in front])
     drawn_over = sum(int(((p > 0) & (m == 255)).sum()) for p, m in zip(on, movers))
-    print(f"IoU over the frames with a mover in front: auto {iou_on:.3f}, off {iou_off:.3f}; drawn over "
-          f"{drawn_over} of {sum(int((m == 255).sum()) for m in movers)}")
+    print(
+        f"IoU over the frames with a mover in front: auto {iou_on:.3f}, off {iou_off:.3f}; drawn over "
+        f"{drawn_over} of {sum(int((m == 255).sum()) for m in movers)}"
+    )
     # the true mesh's textures are albedo while the frames are lit (a reconstruction's texture bakes the light
     # in): a harder plate than a reconstruction's, at a quarter of the benchmark's pixels (its figures:
     # benchmarks/moving_occluders.py); 0.81 / 0.40 and 9 % drawn over when this test was written
@@ -108,8 +137,9 @@ def test_an_unwritable_moving_masks_folder_is_one_line(small_scene, tmp_path, ca
     (tmp_path / "a_file").write_text("not a folder")
     before = _tree_digest(small_scene["root"])
     out = tmp_path / "out"
-    code = run_cli(*composite_args(small_scene, "--mesh", coloured, "-o", out,
-                                   "--moving-masks", tmp_path / "a_file" / "mattes"))
+    code = run_cli(
+        *composite_args(small_scene, "--mesh", coloured, "-o", out, "--moving-masks", tmp_path / "a_file" / "mattes")
+    )
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "moving masks folder" in err[0]

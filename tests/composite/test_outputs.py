@@ -12,8 +12,9 @@ from occlusar.workspace import Workspace
 
 
 def _cfg(tmp_path: Path, **kw) -> CompositeConfig:
-    return CompositeConfig(video=tmp_path / "video.mp4", virtual=[tmp_path / "obj.obj"], output=tmp_path / "o.mp4",
-                           **kw)
+    return CompositeConfig(
+        video=tmp_path / "video.mp4", virtual=[tmp_path / "obj.obj"], output=tmp_path / "o.mp4", **kw
+    )
 
 
 def test_a_states_file_is_claimed_like_the_other_outputs(tmp_path):

@@ -31,7 +31,7 @@ def test_filter_drops_contradicted_depths_and_keeps_consistent_ones():
     kept, conf = filter_depth(ref, views[0], others, tol=0.01, min_views=2)
     assert np.isnan(kept[outliers]).all()
     inside = ~outliers.copy()
-    inside[:, :12] = inside[:, -12:] = False      # columns the shifted views cannot see
+    inside[:, :12] = inside[:, -12:] = False  # columns the shifted views cannot see
     assert np.isfinite(kept[inside]).mean() > 0.99
     assert np.allclose(kept[inside & np.isfinite(kept)], 3.0, rtol=1e-5)
     assert np.allclose(conf[inside & np.isfinite(kept)], 1.0)
@@ -40,7 +40,7 @@ def test_filter_drops_contradicted_depths_and_keeps_consistent_ones():
 def test_min_views_counts_agreeing_views():
     views = [_view("a", 0.0), _view("b", 0.3), _view("c", -0.3)]
     ref = _plane_depth(views[0])
-    wrong = _plane_depth(views[2], 3.5)          # view c disagrees everywhere
+    wrong = _plane_depth(views[2], 3.5)  # view c disagrees everywhere
     others = [(views[1], _plane_depth(views[1])), (views[2], wrong)]
     one, _ = filter_depth(ref, views[0], others, tol=0.01, min_views=1)
     two, _ = filter_depth(ref, views[0], others, tol=0.01, min_views=2)
@@ -68,9 +68,9 @@ def test_points_another_view_sees_through_are_dropped_and_the_real_edge_stays():
     a, b, c = _view("a", 0.0), _view("b", 0.3), _view("c", -0.3)
     fat = [_strip_depth(v, -0.3, 0.3) for v in (a, b)]
     others = [(b, fat[1]), (c, _strip_depth(c, -0.3, 0.1))]
-    x_at_2 = (np.arange(W) - K[0, 2]) / K[0, 0] * 2.0   # view a's pixel columns on the strip's plane
-    air = (x_at_2 > 0.18) & (x_at_2 < 0.27)            # spread depths c sees > 2 px clear of the strip
-    real = (x_at_2 > -0.2) & (x_at_2 < 0.08)           # the strip itself, up to a pixel from its edge
+    x_at_2 = (np.arange(W) - K[0, 2]) / K[0, 0] * 2.0  # view a's pixel columns on the strip's plane
+    air = (x_at_2 > 0.18) & (x_at_2 < 0.27)  # spread depths c sees > 2 px clear of the strip
+    real = (x_at_2 > -0.2) & (x_at_2 < 0.08)  # the strip itself, up to a pixel from its edge
     plain, _ = filter_depth(fat[0], a, others, tol=0.01, min_views=1)
     checked, _ = filter_depth(fat[0], a, others, tol=0.01, min_views=1, free_space_margin=0.05)
     assert np.isfinite(plain[:, air]).all()

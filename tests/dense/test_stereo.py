@@ -29,7 +29,7 @@ def _plane_pair(rng, Z=2.0, baseline=0.25, yaw=-4.0, w=320, h=240):
     n = np.array([0, 0, 1.0])
     H = K @ (R + np.outer(src[:3, 3], n) / Z) @ np.linalg.inv(K)
     big = _texture(rng, 2 * w, 2 * h)
-    img_ref = big[h // 2:h // 2 + h, w // 2:w // 2 + w].copy()
+    img_ref = big[h // 2 : h // 2 + h, w // 2 : w // 2 + w].copy()
     # render the source view from the reference texture (plane covers far more than the reference view)
     off = np.array([[1, 0, w // 2], [0, 1, h // 2], [0, 0, 1.0]])
     img_src = cv2.warpPerspective(big, H @ np.linalg.inv(off), (w, h), flags=cv2.INTER_LINEAR)
@@ -43,9 +43,9 @@ def test_plane_pair_depth_within_half_percent():
     d = pair_depth(img_ref, img_src, K, ref, K, src, near=1.0, far=4.0, max_disparities=128)
     assert d is not None
     ok = np.isfinite(d)
-    assert ok.mean() > 0.7                      # the part of the plane both views see
+    assert ok.mean() > 0.7  # the part of the plane both views see
     err = np.abs(d[ok] - Z) / Z
-    assert np.median(err) < 0.003            # SGBM alone: 0.7 % (sub-pixel locking), refined: 0.15 %
+    assert np.median(err) < 0.003  # SGBM alone: 0.7 % (sub-pixel locking), refined: 0.15 %
     assert np.mean(err < 0.01) > 0.95
 
 
@@ -59,8 +59,8 @@ def test_rectify_puts_reference_left_whichever_side_the_partner_is():
         Xs = src @ X
         x_src = pair.H_src @ (K @ Xs[:3] / Xs[2])
         x_ref, x_src = x_ref[:2] / x_ref[2], x_src[:2] / x_src[2]
-        assert abs(x_ref[1] - x_src[1]) < 1e-6          # same row
-        assert x_ref[0] - x_src[0] > 0                   # positive disparity: reference is the left camera
+        assert abs(x_ref[1] - x_src[1]) < 1e-6  # same row
+        assert x_ref[0] - x_src[0] > 0  # positive disparity: reference is the left camera
         assert np.isclose(x_ref[0] - x_src[0], pair.K_rect[0, 0] * pair.baseline / 2.0, rtol=1e-6)
 
 
@@ -80,9 +80,9 @@ def test_combine_pairs_lone_pair_only_where_no_other_pair_speaks():
     good = np.full((4, 4), 2.0, np.float32)
     unknown = np.full((4, 4), np.nan, np.float32)
     other = unknown.copy()
-    other[0] = 3.0                                   # row 0: a second pair contradicts the first
+    other[0] = 3.0  # row 0: a second pair contradicts the first
     depth, conf = combine_pairs([good, unknown, other], tol=0.01, lone_pair=True)
-    assert np.isnan(depth[0]).all()                  # contradicted: unknown
+    assert np.isnan(depth[0]).all()  # contradicted: unknown
     assert np.allclose(depth[1:], 2.0) and np.allclose(conf[1:], 1 / 3)
     depth, _ = combine_pairs([good, unknown, other], tol=0.01)  # default: two agreeing pairs needed
     assert np.isnan(depth).all()

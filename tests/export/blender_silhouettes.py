@@ -7,13 +7,14 @@ OUT/virtual_FFFF.png (the virtual objects alone, their animated visibility kept)
 OUT/mesh_FFFF.png (the scene mesh alone), RGBA, one sample per pixel at its centre (anti-aliasing off), and
 OUT/cameras.json: the camera's matrix_world per frame (what Blender evaluated).
 """
+
 import json
 import os
 import sys
 
 import bpy
 
-args = sys.argv[sys.argv.index("--") + 1:]
+args = sys.argv[sys.argv.index("--") + 1 :]
 out, frames = args[0], [int(f) for f in args[1:]]
 scene = bpy.context.scene
 scene.render.engine = "BLENDER_WORKBENCH"
@@ -24,7 +25,7 @@ for ob in meshes:
     ob.hide_render = True
 for f in frames:
     scene.frame_set(f)
-    scene.render.filepath = os.path.join(out, "plate_%04d.png" % f)
+    scene.render.filepath = os.path.join(out, f"plate_{f:04d}.png")
     bpy.ops.render.render(write_still=True)
 for ob, h in zip(meshes, hidden):
     ob.hide_render = h
@@ -47,7 +48,7 @@ cameras = {}
 def render(name, frame):
     scene.frame_set(frame)
     cameras[frame] = [list(r) for r in scene.camera.matrix_world]
-    scene.render.filepath = os.path.join(out, "%s_%04d.png" % (name, frame))
+    scene.render.filepath = os.path.join(out, f"{name}_{frame:04d}.png")
     bpy.ops.render.render(write_still=True)
 
 
@@ -64,5 +65,11 @@ for ob in virtual:
 for f in frames:
     render("mesh", f)
 with open(os.path.join(out, "cameras.json"), "w") as fh:
-    json.dump({"frames": cameras, "lens": scene.camera.data.lens, "shift": [scene.camera.data.shift_x,
-               scene.camera.data.shift_y]}, fh)
+    json.dump(
+        {
+            "frames": cameras,
+            "lens": scene.camera.data.lens,
+            "shift": [scene.camera.data.shift_x, scene.camera.data.shift_y],
+        },
+        fh,
+    )

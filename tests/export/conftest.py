@@ -14,10 +14,10 @@ import trimesh
 
 from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.mesh.stage import write_mesh
-from tests.cli_runner import run_cli  # noqa: F401 - the export tests take it from here
 from occlusar.poses_io import write_tum
-from occlusar.view.offscreen import Renderer
 from occlusar.video_io import VideoWriter
+from occlusar.view.offscreen import Renderer
+from tests.cli_runner import run_cli  # noqa: F401 - the export tests take it from here
 from tests.render.conftest import box, floor_and_pillar  # noqa: F401 - the render tests' scene pieces
 
 W, H, N = 480, 360, 8
@@ -28,19 +28,23 @@ PLACEMENT_ARGS = ["--at", "0.45,0.25,0", "--yaw", "30", "--obj-up", "y", "--anch
 
 def cams_from_world():
     """(N, 4, 4) cam_from_world of an orbit around the pillar, looking slightly down."""
-    return [cam_from_world_looking_at([2.4 * np.sin(a), -2.4 * np.cos(a), 1.1 + 0.2 * a], [0.1, 0.0, 0.35])
-            for a in np.linspace(-0.6, 0.5, N)]
+    return [
+        cam_from_world_looking_at([2.4 * np.sin(a), -2.4 * np.cos(a), 1.1 + 0.2 * a], [0.1, 0.0, 0.35])
+        for a in np.linspace(-0.6, 0.5, N)
+    ]
 
 
 @pytest.fixture(scope="module")
-def tracked_scene(tmp_path_factory, floor_and_pillar):
+def tracked_scene(tmp_path_factory, floor_and_pillar):  # noqa: F811 - the fixture
     """dict: root, ws, video, poses, intr (JSON), virt (y-up OBJ), cfw (N cam_from_world), mesh (trimesh)."""
     d = tmp_path_factory.mktemp("export_scene")
     ws = d / "ws"
     (ws / "mesh").mkdir(parents=True)
     real = floor_and_pillar.copy()
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(real.vertices, float)),
-                                  o3d.utility.Vector3iVector(np.asarray(real.faces, np.int32)))
+    m = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(np.asarray(real.vertices, float)),
+        o3d.utility.Vector3iVector(np.asarray(real.faces, np.int32)),
+    )
     colours = np.asarray(real.visual.vertex_colors, float)[:, :3] / 255.0
     m.vertex_colors = o3d.utility.Vector3dVector(colours)
     m.compute_vertex_normals()
@@ -59,14 +63,35 @@ def tracked_scene(tmp_path_factory, floor_and_pillar):
     wfc[LOST] = None
     write_tum(d / "poses.txt", np.arange(N) / 10.0, wfc)
     (d / "intr.json").write_text(json.dumps({"K": K.tolist(), "width": W, "height": H}))
-    return {"root": d, "ws": ws, "video": d / "video.mp4", "poses": d / "poses.txt", "intr": d / "intr.json",
-            "virt": d / "virt.obj", "cfw": cfw, "mesh": real}
+    return {
+        "root": d,
+        "ws": ws,
+        "video": d / "video.mp4",
+        "poses": d / "poses.txt",
+        "intr": d / "intr.json",
+        "virt": d / "virt.obj",
+        "cfw": cfw,
+        "mesh": real,
+    }
 
 
 def export(s, *outputs) -> int:
     """Run `occlusar export` on the tracked scene with the test placement and `outputs` options."""
-    return run_cli("export", "-w", s["ws"], "--poses", s["poses"], "--video", s["video"], "--intrinsics", s["intr"],
-                   "--virtual", s["virt"], *PLACEMENT_ARGS, *outputs)
+    return run_cli(
+        "export",
+        "-w",
+        s["ws"],
+        "--poses",
+        s["poses"],
+        "--video",
+        s["video"],
+        "--intrinsics",
+        s["intr"],
+        "--virtual",
+        s["virt"],
+        *PLACEMENT_ARGS,
+        *outputs,
+    )
 
 
 def placed_virtual(s) -> np.ndarray:
@@ -83,9 +108,22 @@ def exported(tracked_scene):
     """The tracked scene exported to every format once: dict of output paths."""
     out = Path(tracked_scene["root"]) / "out"
     out.mkdir()
-    paths = {"blender": out / "scene.py", "chan": out / "cam.chan", "gltf": out / "scene.glb",
-             "transforms": out / "ns" / "transforms.json"}
-    code = export(tracked_scene, "--blender", paths["blender"], "--chan", paths["chan"], "--gltf", paths["gltf"],
-                  "--transforms", paths["transforms"])
+    paths = {
+        "blender": out / "scene.py",
+        "chan": out / "cam.chan",
+        "gltf": out / "scene.glb",
+        "transforms": out / "ns" / "transforms.json",
+    }
+    code = export(
+        tracked_scene,
+        "--blender",
+        paths["blender"],
+        "--chan",
+        paths["chan"],
+        "--gltf",
+        paths["gltf"],
+        "--transforms",
+        paths["transforms"],
+    )
     assert code == 0
     return paths

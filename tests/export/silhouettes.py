@@ -27,6 +27,10 @@ def compare(a: np.ndarray, b: np.ndarray) -> dict:
     """{"iou", "edge_mean_px", "edge_p99_px", "edge_max_px", "area_px"} of two (H, W) bool masks."""
     d = edge_offsets(a, b)
     both_empty = not a.any() and not b.any()
-    return {"iou": 1.0 if both_empty else mask_iou(a, b), "edge_mean_px": float(d.mean()),
-            "edge_p99_px": float(np.percentile(d, 99)), "edge_max_px": float(d.max()),
-            "area_px": int(a.sum())}
+    return {
+        "iou": 1.0 if both_empty else mask_iou(a, b),
+        "edge_mean_px": float(d.mean()),
+        "edge_p99_px": float(np.percentile(d, 99)),
+        "edge_max_px": float(d.max()),
+        "area_px": int(a.sum()),
+    }

@@ -21,9 +21,9 @@ import pytest
 
 from occlusar.export.cameras import gl_world_from_cam
 from occlusar.geometry import invert
-from occlusar.view.offscreen import Renderer
 from occlusar.render.virtual import load_virtual
-from tests.export.conftest import H, K, LOST, W, export, placed_virtual
+from occlusar.view.offscreen import Renderer
+from tests.export.conftest import LOST, H, K, W, export, placed_virtual
 from tests.export.silhouettes import compare
 
 FRAMES = (1, LOST + 1, 6, 8)
@@ -53,8 +53,18 @@ def saved_blend(blender, tracked_scene, tmp_path_factory):
 def blender_renders(blender, saved_blend, tmp_path_factory):
     """Silhouettes rendered by Blender from the saved .blend (what an artist opens)."""
     out = tmp_path_factory.mktemp("blender_renders")
-    cmd = [blender, "--background", str(saved_blend), "--python-exit-code", "1",
-           "--python", str(HERE / "blender_silhouettes.py"), "--", str(out), *map(str, FRAMES)]
+    cmd = [
+        blender,
+        "--background",
+        str(saved_blend),
+        "--python-exit-code",
+        "1",
+        "--python",
+        str(HERE / "blender_silhouettes.py"),
+        "--",
+        str(out),
+        *map(str, FRAMES),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     return out
@@ -98,15 +108,29 @@ def test_blender_renders_match_occlusars(tracked_scene, blender_renders, capsys)
     with capsys.disabled():
         print("\nBlender round trip (Workbench, one sample per pixel) vs occlusar's renderer (4x4 supersampled):")
         for f, name, c in rows:
-            print(f"  frame {f} {name:8s} IoU {c['iou']:.4f}  edge offset mean {c['edge_mean_px']:.3f} px, "
-                  f"p99 {c['edge_p99_px']:.2f}, max {c['edge_max_px']:.2f}  ({c['area_px']} px)")
+            print(
+                f"  frame {f} {name:8s} IoU {c['iou']:.4f}  edge offset mean {c['edge_mean_px']:.3f} px, "
+                f"p99 {c['edge_p99_px']:.2f}, max {c['edge_max_px']:.2f}  ({c['area_px']} px)"
+            )
 
 
 def test_blenders_nuke_importer_reads_the_chan_file_as_the_camera(blender, tracked_scene, exported, tmp_path):
     """Blender's own .chan importer (order ZXY, Nuke's y up made z up) gives back the exported camera."""
     out = tmp_path / "chan.json"
-    cmd = [blender, "--background", "--factory-startup", "--python-exit-code", "1", "--python",
-           str(HERE / "blender_chan_import.py"), "--", str(exported["chan"]), str(out), "36", str(36.0 * H / W)]
+    cmd = [
+        blender,
+        "--background",
+        "--factory-startup",
+        "--python-exit-code",
+        "1",
+        "--python",
+        str(HERE / "blender_chan_import.py"),
+        "--",
+        str(exported["chan"]),
+        str(out),
+        "36",
+        str(36.0 * H / W),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     got = json.loads(out.read_text())

@@ -41,8 +41,17 @@ def test_fewer_poses_than_frames_and_no_pose_at_all(tracked_scene, tmp_path, cap
     times, wfc = read_tum(tracked_scene["poses"])
     short = tmp_path / "short.txt"
     write_tum(short, times[:5], list(wfc[:5]))
-    args = ["export", "-w", tracked_scene["ws"], "--video", tracked_scene["video"], "--intrinsics",
-            tracked_scene["intr"], "--chan", tmp_path / "c.chan"]
+    args = [
+        "export",
+        "-w",
+        tracked_scene["ws"],
+        "--video",
+        tracked_scene["video"],
+        "--intrinsics",
+        tracked_scene["intr"],
+        "--chan",
+        tmp_path / "c.chan",
+    ]
     assert run_cli(*args, "--poses", short) == 2
     one_line_error(capsys, "5 poses", "8 frames")
     lost = tmp_path / "lost.txt"

@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pygltflib
 
-from occlusar.export.cameras import R_from_euler_zxy_deg, Y_UP_FROM_Z_UP, scene_world_from_cam_of_y_up
+from occlusar.export.cameras import Y_UP_FROM_Z_UP, R_from_euler_zxy_deg, scene_world_from_cam_of_y_up
 from occlusar.export.gltf import CAMERA_NODE, FRAME_NODE, read_camera_keys
 from occlusar.export.nuke_chan import read_chan
 from occlusar.geometry import invert, opengl_from_opencv_pose
-from tests.export.conftest import H, K, LOST, N, W
+from tests.export.conftest import LOST, H, K, N, W
 
 
 def _truth(tracked_scene):
@@ -59,7 +59,13 @@ def test_transforms_json_is_opengl_camera_to_world(tracked_scene, exported):
     data = json.loads(exported["transforms"].read_text())
     keep, truth = _truth(tracked_scene)
     assert (data["fl_x"], data["fl_y"], data["cx"], data["cy"], data["w"], data["h"]) == (
-        K[0, 0], K[1, 1], K[0, 2], K[1, 2], W, H)
+        K[0, 0],
+        K[1, 1],
+        K[0, 2],
+        K[1, 2],
+        W,
+        H,
+    )
     assert [f["file_path"] for f in data["frames"]] == [f"images/frame_{i + 1:05d}.png" for i in keep]
     for f, T in zip(data["frames"], truth):
         assert np.allclose(f["transform_matrix"], opengl_from_opencv_pose(T), atol=1e-8)  # TUM: 9 decimals
@@ -70,7 +76,7 @@ def embedded_data(script) -> dict:
     """The JSON data a Blender script written by export carries."""
     text = script.read_text()
     start = text.index("DATA = json.loads(") + len("DATA = json.loads(")
-    return json.loads(eval(text[start:text.index("\n", start)].rstrip(")")))  # the embedded string literal
+    return json.loads(eval(text[start : text.index("\n", start)].rstrip(")")))  # the embedded string literal
 
 
 def test_blender_script_holds_every_frame_and_the_lens(exported):

@@ -53,7 +53,7 @@ def corrupt_packet(src: Path, dst: Path, which: int | None = None) -> Path:
     spans = packet_spans(src)
     pos, size = spans[len(spans) // 2 if which is None else which]
     data = bytearray(src.read_bytes())
-    data[pos:pos + size] = bytes((i * 37 + 11) % 256 for i in range(size))
+    data[pos : pos + size] = bytes((i * 37 + 11) % 256 for i in range(size))
     dst.write_bytes(bytes(data))
     return dst
 

@@ -62,15 +62,19 @@ class CliRun:
 
     def problems(self) -> list[str]:
         """Non-blank stderr lines that are not an allowed warning."""
-        return [ln for ln in self.stderr.splitlines()
-                if ln.strip() and not any(p.fullmatch(ln.strip()) for p in ALLOWED_WARNINGS)]
+        return [
+            ln
+            for ln in self.stderr.splitlines()
+            if ln.strip() and not any(p.fullmatch(ln.strip()) for p in ALLOWED_WARNINGS)
+        ]
 
     def __str__(self) -> str:
         return f"occlusar {' '.join(self.args)} -> {self.returncode}\n--- stderr:\n{self.stderr}"
 
 
-def run_cli(*args, quiet: bool = True, inject: str | None = None, env: dict | None = None, cwd=None,
-            timeout: float = 300) -> CliRun:
+def run_cli(
+    *args, quiet: bool = True, inject: str | None = None, env: dict | None = None, cwd=None, timeout: float = 300
+) -> CliRun:
     """Run `python -m occlusar [-q] ARGS` (or, with `inject`, that code then the CLI) in a new process."""
     args = (["-q"] if quiet else []) + [str(a) for a in args]
     full_env = dict(os.environ)
@@ -129,8 +133,11 @@ def assert_unchanged(before: dict[str, str], *roots, may_add: tuple[str, ...] = 
     after = checksums(*roots)
     changed = [p for p, h in before.items() if after.get(p) != h]
     assert not changed, f"changed or removed: {changed}"
-    added = [p for p in after if p not in before
-             and not any(fnmatch(os.path.relpath(p, r), pat) for r in map(str, roots) for pat in may_add)]
+    added = [
+        p
+        for p in after
+        if p not in before and not any(fnmatch(os.path.relpath(p, r), pat) for r in map(str, roots) for pat in may_add)
+    ]
     assert not added, f"new files: {added}"
 
 
@@ -166,14 +173,27 @@ class TinyScene:
     def ws(self) -> Path:
         return self.root / "ws"
 
-    def copy_to(self, dst: Path) -> "TinyScene":
+    def copy_to(self, dst: Path) -> TinyScene:
         shutil.copytree(self.root, dst / "scene")
         return TinyScene(dst / "scene")
 
     def composite_args(self, out: Path, *extra) -> list:
         """`composite` on these inputs with the given poses and intrinsics, writing `out`."""
-        return ["composite", self.video, "--virtual", self.obj, "-w", self.ws, "-o", out,
-                "--poses-in", self.poses, "--intrinsics", self.intrinsics, *extra]
+        return [
+            "composite",
+            self.video,
+            "--virtual",
+            self.obj,
+            "-w",
+            self.ws,
+            "-o",
+            out,
+            "--poses-in",
+            self.poses,
+            "--intrinsics",
+            self.intrinsics,
+            *extra,
+        ]
 
 
 @pytest.fixture(scope="session")
@@ -189,8 +209,10 @@ def tiny_scene(tmp_path_factory) -> TinyScene:
     with VideoWriter(root / "video.mp4", 10.0, W, H) as vw:
         for _ in range(N):
             vw.write(rng.integers(0, 255, (H, W, 3), dtype=np.uint8))
-    cfws = [cam_from_world_looking_at([2.0 * np.sin(a), -2.0 * np.cos(a), 1.0], [0, 0, 0.3])
-            for a in np.linspace(-0.3, 0.3, N)]
+    cfws = [
+        cam_from_world_looking_at([2.0 * np.sin(a), -2.0 * np.cos(a), 1.0], [0, 0, 0.3])
+        for a in np.linspace(-0.3, 0.3, N)
+    ]
     write_tum(root / "poses.txt", np.arange(N) / 10.0, [invert(c) for c in cfws])
     K = [[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]]
     (root / "intr.json").write_text(json.dumps({"K": K, "width": W, "height": H}))

@@ -12,7 +12,7 @@ command's process before the CLI starts, it wraps `Workspace.run_stage`, `atomic
 Only this process is patched; a stage that is skipped (done before) counts nothing.
 """
 
-KILL_SOURCE = '''
+KILL_SOURCE = """
 import contextlib as _contextlib, os as _os, signal as _signal
 import occlusar.atomic as _atomic, occlusar.executors as _executors, occlusar.workspace as _workspace
 
@@ -77,7 +77,7 @@ def _map_with_kill(self, fn, items, args=(), desc="items", workspace=None, on_do
 _workspace.Workspace.run_stage = _run_stage_with_kill
 _atomic.replace = _replace_with_kill
 _executors.Executor.map = _map_with_kill
-'''
+"""
 
 
 def kill_at(target: str) -> str:

@@ -19,8 +19,15 @@ from pathlib import Path
 
 import pytest
 
-from tests.faults.conftest import (WORKSPACE_RECORDS, TinyScene, assert_one_line_error, assert_unchanged, checksums,
-                                   noise_photo, run_cli)
+from tests.faults.conftest import (
+    WORKSPACE_RECORDS,
+    TinyScene,
+    assert_one_line_error,
+    assert_unchanged,
+    checksums,
+    noise_photo,
+    run_cli,
+)
 
 
 def _obj(folder: Path, name: str, text: str | bytes) -> Path:
@@ -51,30 +58,70 @@ def _placement(d: Path, obj) -> Path:
 # (id, args(scene, d, out), exit code, phrases). `scene` is a private copy; `d` a folder for bad files.
 COMPOSITE_CASES = [
     ("missing obj", lambda s, d, o: _with_obj(s, o, d / "missing.obj"), 2, ["missing.obj does not exist"]),
-    ("garbage obj", lambda s, d, o: _with_obj(s, o, _obj(d, "junk.obj", b"garbage \x00\x01 not an obj\nv 1 2\n")),
-     2, ["junk.obj"]),
-    ("obj face index out of range", lambda s, d, o: _with_obj(s, o, _obj(d, "oob.obj", TRIANGLE + "f 1 2 7\n")),
-     2, ["oob.obj, line 4: face 'f 1 2 7' refers to v 7, but there are 3 v lines"]),
-    ("binary --poses-in", lambda s, d, o: _with_poses(s, o, _bad_poses(s, d, "binary")), 2,
-     ["poses.bin.txt is binary"]),
-    ("zero quaternion", lambda s, d, o: _with_poses(s, o, _bad_poses(s, d, "zero quaternion")), 2,
-     ["poses_zero_quaternion.txt:2: zero quaternion"]),
-    ("fewer poses than frames", lambda s, d, o: _with_poses(s, o, _bad_poses(s, d, "too few")), 2,
-     ["has 2 poses but the video has 4 frames"]),
-    ('placement "scale": "big"', lambda s, d, o: s.composite_args(o, "--placement", _placement(d, {"scale": "big"})),
-     2, ["place.json: scale must be a number, got 'big'"]),
-    ("placement not JSON", lambda s, d, o: s.composite_args(o, "--placement", _placement(d, b"\x00\xffnot json")), 2,
-     ["place.json is not JSON"]),
-    ("unreadable video", lambda s, d, o: _with_video(s, o, _obj(d, "junk.mp4", b"\x00garbage" * 100)), 2,
-     ["cannot read video", "junk.mp4"]),
+    (
+        "garbage obj",
+        lambda s, d, o: _with_obj(s, o, _obj(d, "junk.obj", b"garbage \x00\x01 not an obj\nv 1 2\n")),
+        2,
+        ["junk.obj"],
+    ),
+    (
+        "obj face index out of range",
+        lambda s, d, o: _with_obj(s, o, _obj(d, "oob.obj", TRIANGLE + "f 1 2 7\n")),
+        2,
+        ["oob.obj, line 4: face 'f 1 2 7' refers to v 7, but there are 3 v lines"],
+    ),
+    (
+        "binary --poses-in",
+        lambda s, d, o: _with_poses(s, o, _bad_poses(s, d, "binary")),
+        2,
+        ["poses.bin.txt is binary"],
+    ),
+    (
+        "zero quaternion",
+        lambda s, d, o: _with_poses(s, o, _bad_poses(s, d, "zero quaternion")),
+        2,
+        ["poses_zero_quaternion.txt:2: zero quaternion"],
+    ),
+    (
+        "fewer poses than frames",
+        lambda s, d, o: _with_poses(s, o, _bad_poses(s, d, "too few")),
+        2,
+        ["has 2 poses but the video has 4 frames"],
+    ),
+    (
+        'placement "scale": "big"',
+        lambda s, d, o: s.composite_args(o, "--placement", _placement(d, {"scale": "big"})),
+        2,
+        ["place.json: scale must be a number, got 'big'"],
+    ),
+    (
+        "placement not JSON",
+        lambda s, d, o: s.composite_args(o, "--placement", _placement(d, b"\x00\xffnot json")),
+        2,
+        ["place.json is not JSON"],
+    ),
+    (
+        "unreadable video",
+        lambda s, d, o: _with_video(s, o, _obj(d, "junk.mp4", b"\x00garbage" * 100)),
+        2,
+        ["cannot read video", "junk.mp4"],
+    ),
     ("missing video", lambda s, d, o: _with_video(s, o, d / "nope.mp4"), 2, ["nope.mp4 does not exist"]),
     ("missing workspace", lambda s, d, o: _with_ws(s, o, d / "nows"), 2, ["nows does not exist"]),
     ("workspace without a mesh", lambda s, d, o: _with_ws(s, o, _empty_dir(d / "emptyws")), 2, ["no scene mesh"]),
-    ("output under a regular file", lambda s, d, o: s.composite_args(_obj(d, "blocker", "x") / "o.mp4"), 2,
-     ["cannot write"]),
+    (
+        "output under a regular file",
+        lambda s, d, o: s.composite_args(_obj(d, "blocker", "x") / "o.mp4"),
+        2,
+        ["cannot write"],
+    ),
     ("bad --intrinsics", lambda s, d, o: s.composite_args(o)[:-2] + ["--intrinsics", "500,x,1"], 2, ["intrinsics"]),
-    ("--scale not a number", lambda s, d, o: s.composite_args(o, "--scale", "big"), 2,
-     ["--scale", "(see `occlusar composite --help`)"]),
+    (
+        "--scale not a number",
+        lambda s, d, o: s.composite_args(o, "--scale", "big"),
+        2,
+        ["--scale", "(see `occlusar composite --help`)"],
+    ),
 ]
 
 
@@ -165,12 +212,21 @@ def test_disk_full_is_one_line_naming_the_output(case_dirs):
     assert not out.exists() and not [p for p in out.parent.glob("*") if p.suffix == ".mp4"]
 
 
-@pytest.mark.parametrize("exc, line", [
-    ("RuntimeError('boom\\nsecond line')", "error: unexpected RuntimeError: boom second line "
-                                           "(rerun with -v for the traceback)"),
-    # click's own main() turns EOFError into Abort: it must not read as an interruption
-    ("EOFError('Ran out of input')", "error: unexpected EOFError: Ran out of input (rerun with -v for the traceback)"),
-], ids=["RuntimeError", "EOFError"])
+@pytest.mark.parametrize(
+    "exc, line",
+    [
+        (
+            "RuntimeError('boom\\nsecond line')",
+            "error: unexpected RuntimeError: boom second line (rerun with -v for the traceback)",
+        ),
+        # click's own main() turns EOFError into Abort: it must not read as an interruption
+        (
+            "EOFError('Ran out of input')",
+            "error: unexpected EOFError: Ran out of input (rerun with -v for the traceback)",
+        ),
+    ],
+    ids=["RuntimeError", "EOFError"],
+)
 def test_unexpected_exception_is_one_line_and_not_interrupted(case_dirs, exc, line):
     s, d, out = case_dirs
     before = checksums(s.root)
@@ -182,13 +238,23 @@ def test_unexpected_exception_is_one_line_and_not_interrupted(case_dirs, exc, li
     assert verbose.stderr.strip().splitlines()[-1] == line
 
 
-@pytest.mark.parametrize("exc, code, line", [
-    ("OSError(errno.ENOSPC, 'No space left on device', '/data/ws/depth/a.npy')", 1,
-     "error: no space left on device: /data/ws/depth/a.npy"),
-    ("PermissionError(errno.EACCES, 'Permission denied', '/data/ws/mesh')", 1,
-     "error: Permission denied: /data/ws/mesh"),
-    ("click.exceptions.Abort()", 1, "error: aborted"),  # an Abort that no Ctrl-C caused
-], ids=["ENOSPC with a path", "EACCES", "Abort without Ctrl-C"])
+@pytest.mark.parametrize(
+    "exc, code, line",
+    [
+        (
+            "OSError(errno.ENOSPC, 'No space left on device', '/data/ws/depth/a.npy')",
+            1,
+            "error: no space left on device: /data/ws/depth/a.npy",
+        ),
+        (
+            "PermissionError(errno.EACCES, 'Permission denied', '/data/ws/mesh')",
+            1,
+            "error: Permission denied: /data/ws/mesh",
+        ),
+        ("click.exceptions.Abort()", 1, "error: aborted"),  # an Abort that no Ctrl-C caused
+    ],
+    ids=["ENOSPC with a path", "EACCES", "Abort without Ctrl-C"],
+)
 def test_os_errors_and_abort_are_one_line(case_dirs, exc, code, line):
     s, d, out = case_dirs
     run = run_cli(*_placed(s, out), inject=_raising(exc))
@@ -208,14 +274,20 @@ def test_error_line_is_last_at_normal_verbosity(case_dirs):
 def test_ctrl_c_is_interrupted(case_dirs):
     """A real SIGINT while the command runs: "interrupted", exit 130."""
     s, d, out = case_dirs
-    code = ("import sys, time\nimport occlusar.render.virtual as _v\n"
-            "def _slow(*a, **k):\n    print('READY', file=sys.stderr, flush=True)\n    time.sleep(60)\n"
-            "_v.read_placement_json = _slow\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n")
+    code = (
+        "import sys, time\nimport occlusar.render.virtual as _v\n"
+        "def _slow(*a, **k):\n    print('READY', file=sys.stderr, flush=True)\n    time.sleep(60)\n"
+        "_v.read_placement_json = _slow\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n"
+    )
     # A shell starting a job in the background (CI runners may) sets SIGINT to "ignore", which children
     # inherit and Python then keeps: restore the default, as in a terminal, so that Ctrl-C reaches occlusar.
-    p = subprocess.Popen([sys.executable, "-c", code, *map(str, _placed(s, out))], stderr=subprocess.PIPE,
-                         text=True, env={**os.environ, "PYOPENGL_PLATFORM": "egl"},
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    p = subprocess.Popen(
+        [sys.executable, "-c", code, *map(str, _placed(s, out))],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYOPENGL_PLATFORM": "egl"},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         assert p.stderr.readline().strip() == "READY"
         p.send_signal(signal.SIGINT)
@@ -224,21 +296,34 @@ def test_ctrl_c_is_interrupted(case_dirs):
     finally:
         p.kill()
     assert "Traceback" not in err
-    assert [ln for ln in err.splitlines() if ln.strip()] == [
-        "interrupted; finished stages are kept, rerun to resume"]
+    assert [ln for ln in err.splitlines() if ln.strip()] == ["interrupted; finished stages are kept, rerun to resume"]
 
 
-@pytest.mark.parametrize("what, obj_text, mtl_text, warning", [
-    ("missing .mtl", "mtllib gone.mtl\nusemtl red\n" + TRIANGLE + "f 1 2 3\n", None,
-     "virtual object thing.obj: material library gone.mtl not found, drawn grey"),
-    ("missing texture", "mtllib thing.mtl\nusemtl red\n" + TRIANGLE + "vt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n",
-     "newmtl red\nKd 0.8 0.2 0.2\nmap_Kd wood.png\n",
-     "virtual object thing.obj: texture wood.png not found, drawn in the material's plain colour"),
-], ids=["missing mtl", "missing texture"])
+@pytest.mark.parametrize(
+    "what, obj_text, mtl_text, warning",
+    [
+        (
+            "missing .mtl",
+            "mtllib gone.mtl\nusemtl red\n" + TRIANGLE + "f 1 2 3\n",
+            None,
+            "virtual object thing.obj: material library gone.mtl not found, drawn grey",
+        ),
+        (
+            "missing texture",
+            "mtllib thing.mtl\nusemtl red\n" + TRIANGLE + "vt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n",
+            "newmtl red\nKd 0.8 0.2 0.2\nmap_Kd wood.png\n",
+            "virtual object thing.obj: texture wood.png not found, drawn in the material's plain colour",
+        ),
+    ],
+    ids=["missing mtl", "missing texture"],
+)
 def test_missing_material_is_drawn_with_one_warning(case_dirs, what, obj_text, mtl_text, warning):
     s, d, out = case_dirs
-    obj = _obj(d, "thing.obj", obj_text.replace("v 0 0 0", "v -0.3 0 0.1").replace("v 1 0 0", "v 0.3 0 0.1")
-               .replace("v 0 1 0", "v 0 0 0.5"))
+    obj = _obj(
+        d,
+        "thing.obj",
+        obj_text.replace("v 0 0 0", "v -0.3 0 0.1").replace("v 1 0 0", "v 0.3 0 0.1").replace("v 0 1 0", "v 0 0 0.5"),
+    )
     if mtl_text:
         _obj(d, "thing.mtl", mtl_text)
     before = checksums(d)
@@ -255,12 +340,24 @@ RECONSTRUCT_CASES = [
     ("empty folder", lambda d: [_empty_dir(d / "empty")], 2, ["is empty"]),
     ("no readable image", lambda d: [_folder(d / "text", {"a.jpg": b"not a jpeg"})], 2, ["no readable images"]),
     ("a single photo", lambda d: [_photos(d / "one", 1)], 2, ["only one readable image"]),
-    ("--intrinsics binary file", lambda d: [_photos(d / "two", 2), "--intrinsics", _obj(d, "K.json", b"\x00\xffK")], 2,
-     ["--intrinsics", "K.json: cannot read"]),
-    ("--intrinsics not numbers", lambda d: [_photos(d / "two", 2), "--intrinsics", "1,2,x"], 2,
-     ["--intrinsics '1,2,x': not numbers and not a file"]),
-    ("--max-image-size not a number", lambda d: [_photos(d / "two", 2), "--max-image-size", "huge"], 2,
-     ["--max-image-size", "(see `occlusar reconstruct --help`)"]),
+    (
+        "--intrinsics binary file",
+        lambda d: [_photos(d / "two", 2), "--intrinsics", _obj(d, "K.json", b"\x00\xffK")],
+        2,
+        ["--intrinsics", "K.json: cannot read"],
+    ),
+    (
+        "--intrinsics not numbers",
+        lambda d: [_photos(d / "two", 2), "--intrinsics", "1,2,x"],
+        2,
+        ["--intrinsics '1,2,x': not numbers and not a file"],
+    ),
+    (
+        "--max-image-size not a number",
+        lambda d: [_photos(d / "two", 2), "--max-image-size", "huge"],
+        2,
+        ["--max-image-size", "(see `occlusar reconstruct --help`)"],
+    ),
 ]
 
 
@@ -323,8 +420,9 @@ def test_track_bad_input(tiny_scene, tmp_path):
     poses = tmp_path / "p.txt"
     assert_one_line_error(run_cli("track", s.video, "-w", tmp_path / "nows", "--poses", poses), 2, "does not exist")
     assert_one_line_error(run_cli("track", s.video, "-w", s.ws, "--poses", poses), 2, "no reconstruction")
-    assert_one_line_error(run_cli("track", s.video, "-w", s.ws, "--poses", poses, "--intrinsics", "500,500,x,1"),
-                          2, "--intrinsics")
+    assert_one_line_error(
+        run_cli("track", s.video, "-w", s.ws, "--poses", poses, "--intrinsics", "500,500,x,1"), 2, "--intrinsics"
+    )
     assert_one_line_error(run_cli("track", s.video, "-w", s.ws), 2, "--poses")
     assert_unchanged(before, s.root)
     assert not poses.exists()
@@ -352,8 +450,12 @@ FUSE_CASES = [
     ("no depth.txt", lambda d: [_folder(d / "rgbd", {"rgb.txt": b"0.0 rgb/a.png\n"})], 2, ["depth.txt is missing"]),
     ("bad --intrinsics", lambda d: [_tum_rgbd(d / "rgbd"), "--intrinsics", "1,2"], 2, ["fx,fy,cx,cy"]),
     # the unreadable frame is skipped with a warning naming it; one frame left cannot make a trajectory
-    ("corrupt depth image", lambda d: [_tum_rgbd(d / "rgbd", b"\x89PNG garbage"), "--intrinsics", "25,25,16,12"], 3,
-     ["only 1 of 2 frames could be tracked"]),
+    (
+        "corrupt depth image",
+        lambda d: [_tum_rgbd(d / "rgbd", b"\x89PNG garbage"), "--intrinsics", "25,25,16,12"],
+        3,
+        ["only 1 of 2 frames could be tracked"],
+    ),
 ]
 
 
@@ -368,8 +470,9 @@ def test_fuse_bad_input(tmp_path, name, build, code, phrases):
 
 
 def test_synth_bad_input(tmp_path):
-    assert_one_line_error(run_cli("synth", tmp_path / "s", "--photo-size", "big"), 2, "WxH",
-                          "(see `occlusar synth --help`)")
+    assert_one_line_error(
+        run_cli("synth", tmp_path / "s", "--photo-size", "big"), 2, "WxH", "(see `occlusar synth --help`)"
+    )
     assert not (tmp_path / "s").exists()
     blocker = tmp_path / "file"
     blocker.write_text("keep me")
@@ -385,8 +488,7 @@ BATCH_CASES = [
     ("no jobs", "out: x\n", 2, ["needs a non-empty list `jobs:`"]),
     ("job without kind", "jobs:\n  - name: x\n", 2, ["job 1 needs at least `name` and `kind`"]),
     ("unknown key", "jobs:\n  - {name: x, kind: synthetic, colour: red}\n", 2, ["unknown keys ['colour']"]),
-    ("duplicate name", "jobs:\n  - {name: x, kind: synthetic}\n  - {name: x, kind: synthetic}\n", 2,
-     ["appears twice"]),
+    ("duplicate name", "jobs:\n  - {name: x, kind: synthetic}\n  - {name: x, kind: synthetic}\n", 2, ["appears twice"]),
 ]
 
 
@@ -433,11 +535,20 @@ def _frames(folder: Path, sizes: list[tuple[int, int]]) -> Path:
 
 
 TRACK_VIDEO_CASES = [
-    ("unreadable video", lambda d, t: [_obj(d, "junk.mp4", b"\x00garbage" * 100)], 2, ["cannot read video", "junk.mp4"]),
+    (
+        "unreadable video",
+        lambda d, t: [_obj(d, "junk.mp4", b"\x00garbage" * 100)],
+        2,
+        ["cannot read video", "junk.mp4"],
+    ),
     ("missing video", lambda d, t: [d / "nope.mp4"], 2, ["nope.mp4 does not exist"]),
     ("empty frame folder", lambda d, t: [_empty_dir(d / "frames")], 2, ["no frames (png/jpg) in folder"]),
-    ("frames of two sizes", lambda d, t: [_frames(d / "frames", [(64, 48), (32, 24)])], 2,
-     ["frame 1", "is 32x24, the first frame 64x48"]),
+    (
+        "frames of two sizes",
+        lambda d, t: [_frames(d / "frames", [(64, 48), (32, 24)])],
+        2,
+        ["frame 1", "is 32x24, the first frame 64x48"],
+    ),
     ("video of another scene", lambda d, t: [t.video], 3, ["0/4 frames tracked", "could be localised"]),
     ("--fps not a number", lambda d, t: [t.video, "--fps", "fast"], 2, ["--fps", "(see `occlusar track --help`)"]),
 ]

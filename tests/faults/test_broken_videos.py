@@ -16,13 +16,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.faults.broken_videos import (SAMPLE_VIDEO, clip, corrupt_packet, cut_mid_stream, empty, image_as_video,
-                                        packet_spans)
+from tests.faults.broken_videos import (
+    SAMPLE_VIDEO,
+    clip,
+    corrupt_packet,
+    cut_mid_stream,
+    empty,
+    image_as_video,
+    packet_spans,
+)
 from tests.faults.conftest import SAMPLE, assert_one_line_error, assert_unchanged, checksums, run_cli
 
 N = 12  # frames of the clip the broken copies are made from
-DECODE_WARNING = re.compile(r"video (\S+): (\d+) of (\d+) frames could not be decoded \(corrupt or truncated "
-                            r"file\); used the (\d+) that decode")
+DECODE_WARNING = re.compile(
+    r"video (\S+): (\d+) of (\d+) frames could not be decoded \(corrupt or truncated "
+    r"file\); used the (\d+) that decode"
+)
 
 
 @pytest.fixture(scope="module")
@@ -31,11 +40,18 @@ def videos(tmp_path_factory) -> dict[str, Path]:
     good = clip(SAMPLE_VIDEO, d / "good.mp4", N)
     index_last = d / "index_last.mp4"  # the sample as encoded: its index (moov) after the frames
     index_last.write_bytes(SAMPLE_VIDEO.read_bytes()[: SAMPLE_VIDEO.stat().st_size // 2])
-    return {"good": good, "cut": cut_mid_stream(good, d / "cut.mp4"), "corrupt": corrupt_packet(good, d / "corrupt.mp4"),
-            "empty": empty(d / "empty.mp4"), "image": image_as_video(d / "photo.mp4"), "index_last": index_last}
+    return {
+        "good": good,
+        "cut": cut_mid_stream(good, d / "cut.mp4"),
+        "corrupt": corrupt_packet(good, d / "corrupt.mp4"),
+        "empty": empty(d / "empty.mp4"),
+        "image": image_as_video(d / "photo.mp4"),
+        "index_last": index_last,
+    }
 
 
 # ---- the reader -----------------------------------------------------------------------------------------
+
 
 def _read_all(path: Path, caplog) -> tuple[int, list[str]]:
     from occlusar.video_io import open_frames
@@ -67,9 +83,14 @@ def test_reader_of_a_good_clip_warns_nothing(videos, caplog):
     assert n == N and warnings == []
 
 
-@pytest.mark.parametrize("name, phrase", [("empty", "is an empty file (0 bytes)"),
-                                          ("image", "is a single image (jpeg_pipe), not a video"),
-                                          ("index_last", "cut short before its index")])
+@pytest.mark.parametrize(
+    "name, phrase",
+    [
+        ("empty", "is an empty file (0 bytes)"),
+        ("image", "is a single image (jpeg_pipe), not a video"),
+        ("index_last", "cut short before its index"),
+    ],
+)
 def test_reader_refuses_what_is_not_a_video(videos, name, phrase):
     from occlusar.errors import InputError
     from occlusar.video_io import open_frames
@@ -88,6 +109,7 @@ def test_broken_copies_are_what_they_claim(videos):
 
 # ---- composite --------------------------------------------------------------------------------------------
 
+
 @pytest.fixture
 def scene(tmp_path) -> Path:
     """A workspace holding the sample's true mesh, its true poses and intrinsics for the first N frames, an OBJ."""
@@ -103,9 +125,25 @@ def scene(tmp_path) -> Path:
 
 
 def _composite(video: Path, root: Path, out: Path):
-    return run_cli("composite", video, "--virtual", root / "virtual" / "object_front.obj", "-w", root / "ws",
-                   "-o", out / "o.mp4", "--masks", out / "masks", "--poses", out / "poses.txt",
-                   "--poses-in", root / "poses.txt", "--intrinsics", root / "intr.json", quiet=False)
+    return run_cli(
+        "composite",
+        video,
+        "--virtual",
+        root / "virtual" / "object_front.obj",
+        "-w",
+        root / "ws",
+        "-o",
+        out / "o.mp4",
+        "--masks",
+        out / "masks",
+        "--poses",
+        out / "poses.txt",
+        "--poses-in",
+        root / "poses.txt",
+        "--intrinsics",
+        root / "intr.json",
+        quiet=False,
+    )
 
 
 def _decoded_warning(run) -> int:
@@ -133,9 +171,14 @@ def test_composite_of_a_damaged_video_uses_the_frames_that_decode(videos, scene,
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, phrase", [("empty", "is an empty file (0 bytes)"),
-                                          ("image", "is a single image (jpeg_pipe), not a video"),
-                                          ("index_last", "cut short before its index")])
+@pytest.mark.parametrize(
+    "name, phrase",
+    [
+        ("empty", "is an empty file (0 bytes)"),
+        ("image", "is a single image (jpeg_pipe), not a video"),
+        ("index_last", "cut short before its index"),
+    ],
+)
 def test_composite_of_what_is_not_a_video_is_one_line(videos, scene, tmp_path, name, phrase):
     out = tmp_path / "out"
     before = checksums(scene, videos[name])
@@ -146,6 +189,7 @@ def test_composite_of_what_is_not_a_video_is_one_line(videos, scene, tmp_path, n
 
 
 # ---- track --------------------------------------------------------------------------------------------------
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["corrupt", "cut"])
@@ -159,8 +203,9 @@ def test_track_of_a_damaged_video_tracks_the_frames_that_decode(videos, sfm_work
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, phrase", [("empty", "is an empty file (0 bytes)"),
-                                          ("image", "is a single image (jpeg_pipe), not a video")])
+@pytest.mark.parametrize(
+    "name, phrase", [("empty", "is an empty file (0 bytes)"), ("image", "is a single image (jpeg_pipe), not a video")]
+)
 def test_track_of_what_is_not_a_video_is_one_line(videos, sfm_workspace, tmp_path, name, phrase):
     poses = tmp_path / "p.txt"
     manifest = sfm_workspace.ws / "manifest.json"

@@ -44,6 +44,7 @@ def case(tiny_scene, tmp_path):
 
 # ---- outputs that are not the command's to replace ---------------------------------------------------
 
+
 def _user_folder(d: Path) -> Path:
     f = d / "holiday"
     _pngs(f, 2)
@@ -133,6 +134,7 @@ def test_rerun_replaces_its_own_outputs_without_overwrite(case):
 
 # ---- a killed run's leftovers --------------------------------------------------------------------------
 
+
 def test_leftover_temporaries_of_a_dead_run_are_removed_and_nothing_else(case):
     s, d = case
     pid = _dead_pid()
@@ -166,14 +168,35 @@ def test_sigkill_mid_video_then_rerun_completes_and_leaves_nothing_behind(case, 
 
     t, wfc = read_tum(s.poses)
     write_tum(tmp_path / "long_poses.txt", np.arange(n) / 10.0, [wfc[i % len(wfc)] for i in range(n)])
-    args = ["composite", long_video, "--virtual", s.obj, "-w", s.ws, "-o", d / "o.mp4", "--masks", d / "m",
-            "--compare", d / "c.mp4", "--poses-in", tmp_path / "long_poses.txt", "--intrinsics", s.intrinsics]
-    slow = ("import time\nimport occlusar.composite.frames as _c\n_call = _c.FrameCompositor.__call__\n"
-            "def _slow(self, *a):\n    time.sleep(0.05)\n    return _call(self, *a)\n"
-            "_c.FrameCompositor.__call__ = _slow\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n")
-    p = subprocess.Popen([sys.executable, "-c", "import sys\n" + slow, *map(str, args)],
-                         env={**os.environ, "PYOPENGL_PLATFORM": "egl"}, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+    args = [
+        "composite",
+        long_video,
+        "--virtual",
+        s.obj,
+        "-w",
+        s.ws,
+        "-o",
+        d / "o.mp4",
+        "--masks",
+        d / "m",
+        "--compare",
+        d / "c.mp4",
+        "--poses-in",
+        tmp_path / "long_poses.txt",
+        "--intrinsics",
+        s.intrinsics,
+    ]
+    slow = (
+        "import time\nimport occlusar.composite.frames as _c\n_call = _c.FrameCompositor.__call__\n"
+        "def _slow(self, *a):\n    time.sleep(0.05)\n    return _call(self, *a)\n"
+        "_c.FrameCompositor.__call__ = _slow\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n"
+    )
+    p = subprocess.Popen(
+        [sys.executable, "-c", "import sys\n" + slow, *map(str, args)],
+        env={**os.environ, "PYOPENGL_PLATFORM": "egl"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and p.poll() is None:  # wait until masks are being written
@@ -196,10 +219,23 @@ def test_sigkill_mid_video_then_rerun_completes_and_leaves_nothing_behind(case, 
 
 # ---- a video of another scene, depth range, intrinsics ---------------------------------------------------
 
+
 def _sample_args(sfm, video: Path, out: Path, *extra):
     """composite of the sample's objects against `sfm_workspace` (SfM only: drawn without occlusion)."""
-    return ["composite", video, "-w", sfm.ws, "-o", out, "--virtual", SAMPLE / "virtual" / "object_behind.obj",
-            "--virtual", SAMPLE / "virtual" / "object_front.obj", "--no-occlusion", *extra]
+    return [
+        "composite",
+        video,
+        "-w",
+        sfm.ws,
+        "-o",
+        out,
+        "--virtual",
+        SAMPLE / "virtual" / "object_behind.obj",
+        "--virtual",
+        SAMPLE / "virtual" / "object_front.obj",
+        "--no-occlusion",
+        *extra,
+    ]
 
 
 def test_video_of_another_scene_reports_the_tracked_count_and_fails(sfm_workspace, tiny_scene, tmp_path):
@@ -223,8 +259,9 @@ def test_focal_mismatch_is_warned_with_the_fix_and_estimate_focal_is_accepted(sf
     run = run_cli(*_sample_args(sfm_workspace, video, tmp_path / "b.mp4", "--estimate-focal"), quiet=False)
     assert run.returncode == 0, str(run)
     assert "focal length looks like" not in run.stderr and "focal length estimated" in run.stderr
-    run = run_cli(*_sample_args(sfm_workspace, video, tmp_path / "c.mp4", "--intrinsics", "499.2,499.2,320,240"),
-                  quiet=False)
+    run = run_cli(
+        *_sample_args(sfm_workspace, video, tmp_path / "c.mp4", "--intrinsics", "499.2,499.2,320,240"), quiet=False
+    )
     assert run.returncode == 0 and "focal length looks like" not in run.stderr, str(run)
 
 
@@ -247,8 +284,7 @@ def _floor_pixels(s) -> list[np.ndarray]:
 def test_object_scaled_by_1e12_behind_the_floor_stays_hidden(case):
     s, d = case
     # the box scaled by 1e12 about its origin and moved below the floor, 1e11 .. 5e11 down
-    run = run_cli(*s.composite_args(d / "o.mp4", "--masks", d / "m", "--scale", "1e12",
-                                    "--position", "0,0,-5e11"))
+    run = run_cli(*s.composite_args(d / "o.mp4", "--masks", d / "m", "--scale", "1e12", "--position", "0,0,-5e11"))
     assert run.returncode == 0, str(run)
     floor = _floor_pixels(s)
     masks = [cv2.imread(str(d / "m" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED) > 0 for i in range(len(floor))]

@@ -32,8 +32,25 @@ def _env() -> dict:
 
 
 def _args(video: Path, ws: Path, out: Path) -> list[str]:
-    return [str(a) for a in ("composite", video, "--virtual", OBJ, "-w", ws, "-o", out / "o.mp4",
-                             "--masks", out / "masks", "--poses", out / "poses.txt", "--occluder-faces", 800)]
+    return [
+        str(a)
+        for a in (
+            "composite",
+            video,
+            "--virtual",
+            OBJ,
+            "-w",
+            ws,
+            "-o",
+            out / "o.mp4",
+            "--masks",
+            out / "masks",
+            "--poses",
+            out / "poses.txt",
+            "--occluder-faces",
+            800,
+        )
+    ]
 
 
 def _sha(path: Path) -> str:
@@ -85,9 +102,16 @@ def test_composites_of_one_workspace_at_once_complete_as_alone(sfm_workspace, tw
 
     ws = _workspace(sfm_workspace, tmp_path / "ws")
     outs = {name: tmp_path / "together" / name for name, _ in jobs}
-    procs = [subprocess.Popen([sys.executable, "-m", "occlusar", "-q", *_args(video, ws, outs[name])],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
-             for name, video in jobs]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "occlusar", "-q", *_args(video, ws, outs[name])],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_env(),
+        )
+        for name, video in jobs
+    ]
     results = [p.communicate(timeout=600) for p in procs]
     for p, (name, _), (_, err) in zip(procs, jobs, results):
         assert p.returncode == 0 and "Traceback" not in err, f"{name}: exit {p.returncode}\n{err}"

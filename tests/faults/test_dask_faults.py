@@ -41,8 +41,20 @@ def _env() -> dict:
 
 
 def _reconstruct_args(photos: Path, ws: Path, *extra) -> list[str]:
-    return [sys.executable, "-m", "occlusar", "-q", "reconstruct", str(photos), "-w", str(ws), "--quality", "draft",
-            "--no-texture", *map(str, extra)]
+    return [
+        sys.executable,
+        "-m",
+        "occlusar",
+        "-q",
+        "reconstruct",
+        str(photos),
+        "-w",
+        str(ws),
+        "--quality",
+        "draft",
+        "--no-texture",
+        *map(str, extra),
+    ]
 
 
 def _run(args: list[str]) -> CliRun:
@@ -54,8 +66,9 @@ class Cluster:
     """A LocalCluster (scheduler + 2 worker processes) in its own process group, so that it can be killed."""
 
     def __enter__(self):
-        self.proc = subprocess.Popen([sys.executable, "-c", CLUSTER], stdout=subprocess.PIPE, text=True, env=_env(),
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", CLUSTER], stdout=subprocess.PIPE, text=True, env=_env(), start_new_session=True
+        )
         self.address = self.proc.stdout.readline().strip()
         assert self.address.startswith("tcp://"), "the cluster did not start"
         return self
@@ -83,8 +96,11 @@ def _first_view_then(ws: Path, proc: subprocess.Popen, action) -> None:
 def _depth(ws: Path) -> dict[str, str]:
     """sha256 of each complete depth map (not the temporaries beside them)."""
     folder = ws / "depth"
-    return {p.name: _sha(p) for p in sorted(folder.glob("*.npz")) if not p.name.startswith(".tmp-")} \
-        if folder.is_dir() else {}
+    return (
+        {p.name: _sha(p) for p in sorted(folder.glob("*.npz")) if not p.name.startswith(".tmp-")}
+        if folder.is_dir()
+        else {}
+    )
 
 
 @pytest.fixture(scope="module")
@@ -93,8 +109,19 @@ def sfm_done(tmp_path_factory) -> tuple[Path, Path, dict]:
     from occlusar.synth.generate import SynthConfig, generate_scene
 
     root = tmp_path_factory.mktemp("dask_faults")
-    generate_scene(root, SynthConfig(n_photos=N_PHOTOS, n_frames=1, rgbd=False, video_frames=False, photo_width=400,
-                                     photo_height=300, texture_px=512, truth_depth=False))
+    generate_scene(
+        root,
+        SynthConfig(
+            n_photos=N_PHOTOS,
+            n_frames=1,
+            rgbd=False,
+            video_frames=False,
+            photo_width=400,
+            photo_height=300,
+            texture_px=512,
+            truth_depth=False,
+        ),
+    )
     photos, ws = root / "photos", root / "ws"
     run = _run(_reconstruct_args(photos, ws, "--until", "undistort"))
     assert run.returncode == 0, str(run)
@@ -113,9 +140,13 @@ def test_a_worker_killed_mid_stage_is_replaced_and_the_stage_completes(sfm_done,
     shutil.copytree(base, ws)
     with Cluster() as cluster:
         victim = cluster.worker_pids()[0]
-        proc = subprocess.Popen(_reconstruct_args(photos, ws, "--until", "depth", "--executor", "dask",
-                                                  "--scheduler", cluster.address),
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+        proc = subprocess.Popen(
+            _reconstruct_args(photos, ws, "--until", "depth", "--executor", "dask", "--scheduler", cluster.address),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_env(),
+        )
         _first_view_then(ws, proc, lambda: os.kill(victim, signal.SIGKILL))
         out, err = proc.communicate(timeout=600)
         assert proc.returncode == 0 and "Traceback" not in err, err

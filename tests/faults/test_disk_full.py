@@ -20,7 +20,7 @@ import pytest
 from tests.faults.conftest import CliRun, assert_one_line_error
 from tests.faults.test_kill_resume import _outputs, _stages, _temporaries
 
-DISK_FULL_SOURCE = '''
+DISK_FULL_SOURCE = """
 import contextlib as _contextlib, errno as _errno, os as _os
 import cv2 as _cv2, numpy as _np, open3d as _o3d
 import occlusar.workspace as _workspace
@@ -75,7 +75,7 @@ _np.savez_compressed = _failing(_np.savez_compressed, "raise")
 _o3d.io.write_triangle_mesh = _failing(_o3d.io.write_triangle_mesh, "false")
 _cv2.imwrite = _failing(_cv2.imwrite, "false")
 _os.statvfs = _statvfs_full
-'''
+"""
 
 # (stage, its n-th write that fails, where the file it names lies in the workspace)
 POINTS = [("depth", 3, "depth/"), ("mesh", 1, "mesh/"), ("texture", 1, "mesh/scene_textured")]
@@ -94,8 +94,19 @@ def photos(tmp_path_factory) -> Path:
     from occlusar.synth.generate import SynthConfig, generate_scene
 
     root = tmp_path_factory.mktemp("disk_full_scene")
-    generate_scene(root, SynthConfig(n_photos=8, n_frames=1, rgbd=False, video_frames=False, photo_width=400,
-                                     photo_height=300, texture_px=512, truth_depth=False))
+    generate_scene(
+        root,
+        SynthConfig(
+            n_photos=8,
+            n_frames=1,
+            rgbd=False,
+            video_frames=False,
+            photo_width=400,
+            photo_height=300,
+            texture_px=512,
+            truth_depth=False,
+        ),
+    )
     return root / "photos"
 
 

@@ -39,8 +39,12 @@ def _reconstruct(photos: Path, ws: Path, kill: str | None = None) -> tuple[subpr
     main = "\nimport sys\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n"
     start = ["-c", kill_at(kill) + main] if kill else ["-m", "occlusar"]
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, *start, "reconstruct", str(photos), "-w", str(ws), "--quality", "draft"],
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, *start, "reconstruct", str(photos), "-w", str(ws), "--quality", "draft"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     return p, time.perf_counter() - t0
 
 
@@ -78,8 +82,19 @@ def photos(tmp_path_factory) -> Path:
     from occlusar.synth.generate import SynthConfig, generate_scene
 
     root = tmp_path_factory.mktemp("kill_scene")
-    generate_scene(root, SynthConfig(n_photos=N_PHOTOS, n_frames=1, rgbd=False, video_frames=False, photo_width=400,
-                                     photo_height=300, texture_px=512, truth_depth=False))
+    generate_scene(
+        root,
+        SynthConfig(
+            n_photos=N_PHOTOS,
+            n_frames=1,
+            rgbd=False,
+            video_frames=False,
+            photo_width=400,
+            photo_height=300,
+            texture_px=512,
+            truth_depth=False,
+        ),
+    )
     return root / "photos"
 
 

@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-
 from tests.faults.conftest import run_cli
 from tests.faults.kill_hook import kill_at
 
@@ -29,18 +28,22 @@ from tests.faults.kill_hook import kill_at
 def _kill_at_call(target: str, n: int) -> str:
     """Python source for run_cli's `inject`: SIGKILL this process at the n-th call of `module.Class.method`."""
     module, cls, meth = target.rsplit(".", 2)
-    return (f"import importlib, os, signal\n_c = getattr(importlib.import_module({module!r}), {cls!r})\n"
-            f"_f, _n = _c.{meth}, [0]\n"
-            f"def _kill(*a, **k):\n    _n[0] += 1\n    if _n[0] == {n}:\n        os.kill(os.getpid(), signal.SIGKILL)\n"
-            f"    return _f(*a, **k)\n_c.{meth} = _kill\n")
+    return (
+        f"import importlib, os, signal\n_c = getattr(importlib.import_module({module!r}), {cls!r})\n"
+        f"_f, _n = _c.{meth}, [0]\n"
+        f"def _kill(*a, **k):\n    _n[0] += 1\n    if _n[0] == {n}:\n        os.kill(os.getpid(), signal.SIGKILL)\n"
+        f"    return _f(*a, **k)\n_c.{meth} = _kill\n"
+    )
 
 
 def _kill_before_rename_of(name: str) -> str:
     """`inject` source: SIGKILL just before a temporary is renamed onto a file called `name` (outside a stage,
     where the OCCLUSAR_KILL_AT hook does not count renames)."""
-    return ("import os, signal\nfrom pathlib import Path\nimport occlusar.atomic as _a\n_r = _a.replace\n"
-            f"def _kill(src, dst):\n    if Path(dst).name == {name!r}:\n        os.kill(os.getpid(), signal.SIGKILL)\n"
-            "    return _r(src, dst)\n_a.replace = _kill\n")
+    return (
+        "import os, signal\nfrom pathlib import Path\nimport occlusar.atomic as _a\n_r = _a.replace\n"
+        f"def _kill(src, dst):\n    if Path(dst).name == {name!r}:\n        os.kill(os.getpid(), signal.SIGKILL)\n"
+        "    return _r(src, dst)\n_a.replace = _kill\n"
+    )
 
 
 def _run(*args, kill: str | None = None, inject: str | None = None):
@@ -88,6 +91,7 @@ def _kill_in_turn(points, args, roots) -> dict:
 
 # ---------------------------------------------------------------------------------------------- track
 
+
 def test_track_killed_at_each_stage_resumes_with_the_same_poses(sfm_workspace, tmp_path):
     clean_ws, ws, out = tmp_path / "clean", tmp_path / "ws", tmp_path / "out"
     shutil.copytree(sfm_workspace.ws, clean_ws)
@@ -103,6 +107,7 @@ def test_track_killed_at_each_stage_resumes_with_the_same_poses(sfm_workspace, t
         def check():
             assert _stages(ws)["tracking_map"]["status"] == "running"
             assert bool(_temporaries(ws / "tracking")) == temporary, "the hook fired at the wrong point"
+
         return check
 
     def map_done_no_poses():
@@ -114,11 +119,18 @@ def test_track_killed_at_each_stage_resumes_with_the_same_poses(sfm_workspace, t
         assert not (out / "p.txt").exists() and [p.name[-6:] for p in _temporaries(out)] == ["-p.txt"]
 
     # the first run forces a rebuild of the fixture's (complete) map, so that the map stage really runs
-    points = [("tracking_map start", "tracking_map", None, ["--rebuild-map"], map_running(False)),
-              ("tracking_map before rename", "tracking_map@1", None, [], map_running(True)),
-              ("tracking, frame 3 of 6", None, _kill_at_call("occlusar.track.tracker.Tracker.process", 3), [],
-               map_done_no_poses),
-              ("poses before rename", None, _kill_before_rename_of("p.txt"), [], poses_temporary)]
+    points = [
+        ("tracking_map start", "tracking_map", None, ["--rebuild-map"], map_running(False)),
+        ("tracking_map before rename", "tracking_map@1", None, [], map_running(True)),
+        (
+            "tracking, frame 3 of 6",
+            None,
+            _kill_at_call("occlusar.track.tracker.Tracker.process", 3),
+            [],
+            map_done_no_poses,
+        ),
+        ("poses before rename", None, _kill_before_rename_of("p.txt"), [], poses_temporary),
+    ]
     rerun_s = _kill_in_turn(points, ["track", clip, "-w", ws, "--poses", out / "p.txt"], [ws, out])
     assert _sha(ws / "tracking" / "map.npz") == _sha(clean_ws / "tracking" / "map.npz")
     got = _poses(out / "p.txt")
@@ -131,14 +143,26 @@ def test_track_killed_at_each_stage_resumes_with_the_same_poses(sfm_workspace, t
 
 # ----------------------------------------------------------------------------------------------- fuse
 
+
 @pytest.fixture(scope="module")
 def rgbd(tmp_path_factory) -> Path:
     """A 320x240 synthetic Kinect-noise RGB-D sequence (TUM layout); the tests fuse its first 10 frames."""
     from occlusar.synth.generate import SynthConfig, generate_scene
 
     root = tmp_path_factory.mktemp("kill_rgbd")
-    generate_scene(root, SynthConfig(n_photos=0, n_frames=40, video_width=320, video_height=240, rgbd_noise=True,
-                                     video_frames=False, texture_px=128, truth_depth=False))
+    generate_scene(
+        root,
+        SynthConfig(
+            n_photos=0,
+            n_frames=40,
+            video_width=320,
+            video_height=240,
+            rgbd_noise=True,
+            video_frames=False,
+            texture_px=128,
+            truth_depth=False,
+        ),
+    )
     return root / "rgbd"
 
 
@@ -163,15 +187,16 @@ def test_fuse_killed_at_start_mid_sequence_and_mid_write_resumes_with_the_same_o
             assert _stages(ws)["fuse"]["status"] == "running"
             assert [n for n in ("trajectory.txt", "mesh/scene.ply") if (ws / n).exists()] == list(present)
             assert bool(_temporaries(ws)) == temporary, "the hook fired at the wrong point"
+
         return check
 
-    points = [("fuse start", "fuse", None, [], running(temporary=False)),
-              ("frame 5 of 10", None, _kill_at_call("occlusar.rgbd.fuse.Tracker.step", 5), [],
-               running(temporary=False)),
-              ("trajectory before rename", "fuse@1", None, [], running(temporary=True)),
-              ("scene.ply before rename", "fuse@2", None, [], running("trajectory.txt", temporary=True)),
-              ("scene.obj before rename", "fuse@3", None, [],
-               running("trajectory.txt", "mesh/scene.ply", temporary=True))]
+    points = [
+        ("fuse start", "fuse", None, [], running(temporary=False)),
+        ("frame 5 of 10", None, _kill_at_call("occlusar.rgbd.fuse.Tracker.step", 5), [], running(temporary=False)),
+        ("trajectory before rename", "fuse@1", None, [], running(temporary=True)),
+        ("scene.ply before rename", "fuse@2", None, [], running("trajectory.txt", temporary=True)),
+        ("scene.obj before rename", "fuse@3", None, [], running("trajectory.txt", "mesh/scene.ply", temporary=True)),
+    ]
     rerun_s = _kill_in_turn(points, [*fuse, "-w", ws], [ws])
     assert _stages(ws)["fuse"]["status"] == "done"
     # measured: the trajectory is byte-identical over repeated runs (ICP and TSDF deterministic here)

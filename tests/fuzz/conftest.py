@@ -25,9 +25,18 @@ from occlusar.errors import OcclusarError
 CAMPAIGN = int(os.environ.get("OCCLUSAR_FUZZ_EXAMPLES", "0") or 0)
 
 settings.register_profile(
-    "occlusar-fuzz", derandomize=not CAMPAIGN, database=None, deadline=None, print_blob=True,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large,
-                           HealthCheck.function_scoped_fixture])
+    "occlusar-fuzz",
+    derandomize=not CAMPAIGN,
+    database=None,
+    deadline=None,
+    print_blob=True,
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.filter_too_much,
+        HealthCheck.data_too_large,
+        HealthCheck.function_scoped_fixture,
+    ],
+)
 settings.load_profile("occlusar-fuzz")
 
 
@@ -69,8 +78,11 @@ def parse(fn, *args, **kwargs) -> Checked:
 
 def digests(folder: Path) -> dict[str, str]:
     """sha256 of every file under `folder` (relative path -> digest)."""
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 @contextmanager

@@ -17,10 +17,10 @@ from hypothesis import given
 from occlusar.cli import main
 from tests.faults.conftest import CliRun, tiny_scene  # noqa: F401 - tiny_scene: the fixture
 from tests.fuzz.conftest import digests, examples, fresh_dir
+from tests.fuzz.strategies import lines_file, text_or_bytes
 from tests.fuzz.test_fuzz_meshes import OBJ_TEXT
 from tests.fuzz.test_fuzz_placement import AT_TEXT
 from tests.fuzz.test_fuzz_text_parsers import INTRINSICS_TEXT, TUM_LINE
-from tests.fuzz.strategies import lines_file, text_or_bytes
 
 
 def run_main(args: list) -> tuple[int, str]:
@@ -43,8 +43,14 @@ def _case(tmp_path, scene):
 
 
 def _args(root: Path, out: Path, **over) -> list:
-    a = {"--virtual": root / "obj" / "box.obj", "-w": root / "ws", "-o": out, "--poses-in": root / "poses.txt",
-         "--intrinsics": root / "intr.json", **over}
+    a = {
+        "--virtual": root / "obj" / "box.obj",
+        "-w": root / "ws",
+        "-o": out,
+        "--poses-in": root / "poses.txt",
+        "--intrinsics": root / "intr.json",
+        **over,
+    }
     return ["composite", root / "video.mp4", *[x for kv in a.items() for x in kv]]
 
 

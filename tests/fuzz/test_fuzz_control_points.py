@@ -31,34 +31,50 @@ def _element(tag: str, child: st.SearchStrategy) -> st.SearchStrategy:
 
 def _points_xml():
     one = st.tuples(_element("NamePt", NAME), _element("Pt", XML_TEXT), st.booleans()).map(
-        lambda t: f"<OneAppuisDAF>{t[0]}{t[1] if t[2] else ''}</OneAppuisDAF>")
+        lambda t: f"<OneAppuisDAF>{t[0]}{t[1] if t[2] else ''}</OneAppuisDAF>"
+    )
     root = st.sampled_from(["DicoAppuisFlottant", "DicoAppuisFlottant", "SetOfMesureAppuisFlottants", "Other"])
     return _doc(root, one)
 
 
 def _measures_xml():
     mes = st.tuples(_element("NamePt", NAME), _element("PtIm", XML_TEXT)).map(
-        lambda t: f"<OneMesureAF1I>{t[0]}{t[1]}</OneMesureAF1I>")
+        lambda t: f"<OneMesureAF1I>{t[0]}{t[1]}</OneMesureAF1I>"
+    )
     im = st.tuples(_element("NameIm", NAME), st.lists(mes, max_size=3)).map(
-        lambda t: f"<MesureAppuiFlottant1Im>{t[0]}{''.join(t[1])}</MesureAppuiFlottant1Im>")
+        lambda t: f"<MesureAppuiFlottant1Im>{t[0]}{''.join(t[1])}</MesureAppuiFlottant1Im>"
+    )
     root = st.sampled_from(["SetOfMesureAppuisFlottants", "SetOfMesureAppuisFlottants", "DicoAppuisFlottant"])
     return _doc(root, im)
 
 
 def _doc(root: st.SearchStrategy, child: st.SearchStrategy):
-    header = st.sampled_from(["", '<?xml version="1.0" ?>\n', '<?xml version="1.0" encoding="UTF-8"?>',
-                              '<?xml version="1.0" encoding="UTF-16"?>', '<?xml version="1.0" encoding="nope"?>',
-                              '<!DOCTYPE x [<!ENTITY a "aaaa">]>'])
-    doc = st.tuples(header, root, st.lists(child, max_size=4), st.sampled_from(["", "", "</x>", "<", "&a;", "]]>"])).map(
-        lambda t: f"{t[0]}<{t[1]}>{''.join(t[2])}</{t[1]}>{t[3]}")
+    header = st.sampled_from(
+        [
+            "",
+            '<?xml version="1.0" ?>\n',
+            '<?xml version="1.0" encoding="UTF-8"?>',
+            '<?xml version="1.0" encoding="UTF-16"?>',
+            '<?xml version="1.0" encoding="nope"?>',
+            '<!DOCTYPE x [<!ENTITY a "aaaa">]>',
+        ]
+    )
+    doc = st.tuples(
+        header, root, st.lists(child, max_size=4), st.sampled_from(["", "", "</x>", "<", "&a;", "]]>"])
+    ).map(lambda t: f"{t[0]}<{t[1]}>{''.join(t[2])}</{t[1]}>{t[3]}")
     # cut short, as a file copied in part
     return st.one_of(doc, doc, st.tuples(doc, st.integers(0, 200)).map(lambda t: t[0][: t[1]]))
 
 
-POINT_LINES = lines_file(st.one_of(line_of(NAME, NUMBER_TEXT, NUMBER_TEXT, NUMBER_TEXT),
-                                   line_of(NAME, NAME, NUMBER_TEXT, NUMBER_TEXT, NUMBER_TEXT)), 8)
-MEASURE_LINES = lines_file(st.one_of(line_of(NAME, NAME, NUMBER_TEXT, NUMBER_TEXT),
-                                     line_of(NAME, NUMBER_TEXT, NUMBER_TEXT)), 8)
+POINT_LINES = lines_file(
+    st.one_of(
+        line_of(NAME, NUMBER_TEXT, NUMBER_TEXT, NUMBER_TEXT), line_of(NAME, NAME, NUMBER_TEXT, NUMBER_TEXT, NUMBER_TEXT)
+    ),
+    8,
+)
+MEASURE_LINES = lines_file(
+    st.one_of(line_of(NAME, NAME, NUMBER_TEXT, NUMBER_TEXT), line_of(NAME, NUMBER_TEXT, NUMBER_TEXT)), 8
+)
 
 
 def _check_table(c, path, width: int, nested: bool) -> None:
@@ -95,17 +111,32 @@ def test_pixel_measures_file(tmp_path, data):
 
 def _orientation_xml():
     centre = _element("Centre", XML_TEXT)
-    body = st.one_of(centre.map(lambda c: f"<OrientationConique><Externe>{c}</Externe></OrientationConique>"),
-                     centre.map(lambda c: f"<OrientationConique>{c}</OrientationConique>"),
-                     st.text(max_size=30))
+    body = st.one_of(
+        centre.map(lambda c: f"<OrientationConique><Externe>{c}</Externe></OrientationConique>"),
+        centre.map(lambda c: f"<OrientationConique>{c}</OrientationConique>"),
+        st.text(max_size=30),
+    )
     return st.one_of(body, st.tuples(body, st.integers(0, 60)).map(lambda t: t[0][: t[1]]))
 
 
 @examples(200)
-@given(files=st.dictionaries(st.sampled_from(["Orientation-a.jpg.xml", "Orientation-b.JPG.xml", "Orientation-.xml",
-                                              "Orientation-c.xml.xml", "orientation-d.xml", "Orientation-e.xml"]),
-                             text_or_bytes(_orientation_xml()), max_size=4),
-       subdir=st.booleans())
+@given(
+    files=st.dictionaries(
+        st.sampled_from(
+            [
+                "Orientation-a.jpg.xml",
+                "Orientation-b.JPG.xml",
+                "Orientation-.xml",
+                "Orientation-c.xml.xml",
+                "orientation-d.xml",
+                "Orientation-e.xml",
+            ]
+        ),
+        text_or_bytes(_orientation_xml()),
+        max_size=4,
+    ),
+    subdir=st.booleans(),
+)
 def test_micmac_orientation_folder(tmp_path, files, subdir):
     d = fresh_dir(tmp_path)
     for name, data in files.items():
@@ -119,11 +150,16 @@ def test_micmac_orientation_folder(tmp_path, files, subdir):
 
 
 @examples(300)
-@given(data=text_or_bytes(st.one_of(
-           lines_file(line_of(NAME, NUMBER_TEXT, NUMBER_TEXT, NUMBER_TEXT), 6),
-           st.dictionaries(NAME, st.one_of(matrix(4, 4), JSON_VALUE), max_size=3).map(dumps),
-           JSON_VALUE.map(dumps))),
-       suffix=st.sampled_from([".json", ".txt"]))
+@given(
+    data=text_or_bytes(
+        st.one_of(
+            lines_file(line_of(NAME, NUMBER_TEXT, NUMBER_TEXT, NUMBER_TEXT), 6),
+            st.dictionaries(NAME, st.one_of(matrix(4, 4), JSON_VALUE), max_size=3).map(dumps),
+            JSON_VALUE.map(dumps),
+        )
+    ),
+    suffix=st.sampled_from([".json", ".txt"]),
+)
 def test_reference_centres_file(tmp_path, data, suffix):
     d = fresh_dir(tmp_path)
     p = d / f"reference{suffix}"

@@ -15,8 +15,12 @@ from tests.fuzz.strategies import NUMBER_TEXT, TOKEN, text_or_bytes
 
 COORD = st.one_of(st.floats(-10, 10).map(lambda v: f"{v:.4g}"), NUMBER_TEXT)
 INDEX = st.one_of(st.integers(-6, 8).map(str), st.sampled_from(["0", "x", "", "1.5", "99999999999999999999"]))
-CORNER = st.one_of(INDEX, st.tuples(INDEX, INDEX).map("/".join), st.tuples(INDEX, INDEX, INDEX).map("/".join),
-                   st.tuples(INDEX, INDEX).map(lambda t: f"{t[0]}//{t[1]}"))
+CORNER = st.one_of(
+    INDEX,
+    st.tuples(INDEX, INDEX).map("/".join),
+    st.tuples(INDEX, INDEX, INDEX).map("/".join),
+    st.tuples(INDEX, INDEX).map(lambda t: f"{t[0]}//{t[1]}"),
+)
 MTL_NAMES = ["box.mtl", "missing.mtl", "a b.mtl", "../box.mtl", "/etc/hostname", ""]
 
 OBJ_LINE = st.one_of(
@@ -40,17 +44,27 @@ def st_kw(kw: str, items) -> str:
 
 
 # a box first, so that most cases have triangles and reach the later checks
-BOX = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
-       "f 1 2 3\nf 1 3 4\nf 5 6 7\nf 5 7 8\n")
+BOX = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nf 1 2 3\nf 1 3 4\nf 5 6 7\nf 5 7 8\n"
 OBJ_TEXT = st.tuples(st.booleans(), st.lists(OBJ_LINE, max_size=14)).map(
-    lambda t: (BOX if t[0] else "") + "\n".join(t[1]) + "\n")
+    lambda t: (BOX if t[0] else "") + "\n".join(t[1]) + "\n"
+)
 
 MTL_LINE = st.one_of(
     st.sampled_from(["newmtl red", "newmtl tex", "newmtl", "illum 2", "d 0.5", "Ns 10", "# c", ""]),
     st.lists(COORD, min_size=0, max_size=4).map(lambda v: "Kd " + " ".join(v)),
     st.lists(COORD, min_size=0, max_size=4).map(lambda v: "Ka " + " ".join(v)),
-    st.sampled_from(["map_Kd tex.png", "map_Kd missing.png", "map_Kd -s 1 1 1 tex.png", "map_Kd", "bump tex.png",
-                     "map_Kd garbage.png", "map_Kd ../../etc/passwd", "map_Kd /"]),
+    st.sampled_from(
+        [
+            "map_Kd tex.png",
+            "map_Kd missing.png",
+            "map_Kd -s 1 1 1 tex.png",
+            "map_Kd",
+            "bump tex.png",
+            "map_Kd garbage.png",
+            "map_Kd ../../etc/passwd",
+            "map_Kd /",
+        ]
+    ),
     st.lists(TOKEN, max_size=4).map(" ".join),
 )
 MTL_TEXT = st.lists(MTL_LINE, max_size=10).map(lambda ls: "\n".join(ls) + "\n")
@@ -99,18 +113,32 @@ def _occluder_mesh(path: Path):
     return load_scene_mesh(None, path)
 
 
-PLY_HEADER = ("ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n"
-              "element face {}\nproperty list uchar int vertex_indices\nend_header\n")
-PLY_TEXT = st.tuples(st.integers(-1, 5), st.integers(-1, 3), st.lists(st.lists(COORD, min_size=3, max_size=3), max_size=5),
-                     st.lists(st.lists(INDEX, min_size=3, max_size=4), max_size=3)).map(
-    lambda t: PLY_HEADER.format(t[0], t[1])
-    + "".join(" ".join(v) + "\n" for v in t[2]) + "".join(f"{len(f)} " + " ".join(f) + "\n" for f in t[3]))
+PLY_HEADER = (
+    "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n"
+    "element face {}\nproperty list uchar int vertex_indices\nend_header\n"
+)
+PLY_TEXT = st.tuples(
+    st.integers(-1, 5),
+    st.integers(-1, 3),
+    st.lists(st.lists(COORD, min_size=3, max_size=3), max_size=5),
+    st.lists(st.lists(INDEX, min_size=3, max_size=4), max_size=3),
+).map(
+    lambda t: (
+        PLY_HEADER.format(t[0], t[1])
+        + "".join(" ".join(v) + "\n" for v in t[2])
+        + "".join(f"{len(f)} " + " ".join(f) + "\n" for f in t[3])
+    )
+)
 
 
 @examples(300)
-@given(data=st.one_of(text_or_bytes(OBJ_TEXT).map(lambda b: ("mesh.obj", b)),
-                      text_or_bytes(PLY_TEXT).map(lambda b: ("mesh.ply", b)),
-                      st.binary(max_size=200).map(lambda b: ("mesh.ply", b"ply\nformat binary_little_endian 1.0\n" + b))))
+@given(
+    data=st.one_of(
+        text_or_bytes(OBJ_TEXT).map(lambda b: ("mesh.obj", b)),
+        text_or_bytes(PLY_TEXT).map(lambda b: ("mesh.ply", b)),
+        st.binary(max_size=200).map(lambda b: ("mesh.ply", b"ply\nformat binary_little_endian 1.0\n" + b)),
+    )
+)
 @example(data=("mesh.ply", PLY_HEADER.format(1, 1).encode() + b"0 0 3.4028235677973366e+38\n3 0 0 0\n"))  # campaigns
 @example(data=("mesh.ply", PLY_HEADER.format(1, 1).encode() + b"0 0 0\n3 0 0 1\n"))
 def test_occluder_mesh(tmp_path, data):

@@ -15,8 +15,18 @@ from hypothesis import strategies as st
 from occlusar.camera import COLMAP, CONVENTIONS, OPENCV, Camera, parse_intrinsics, read_intrinsics_file
 from occlusar.poses_io import read_tum
 from tests.fuzz.conftest import examples, fresh_dir, parse, untouched
-from tests.fuzz.strategies import (JSON_SCALAR, JSON_VALUE, NUMBER_TEXT, TOKEN, dumps, line_of, lines_file,
-                                   matrix, mutated, text_or_bytes)
+from tests.fuzz.strategies import (
+    JSON_SCALAR,
+    JSON_VALUE,
+    NUMBER_TEXT,
+    TOKEN,
+    dumps,
+    line_of,
+    lines_file,
+    matrix,
+    mutated,
+    text_or_bytes,
+)
 
 
 def _write(tmp_path, name: str, data: bytes | str):
@@ -28,8 +38,11 @@ def _write(tmp_path, name: str, data: bytes | str):
 
 # ---- TUM pose files ------------------------------------------------------------------------------
 
-TUM_LINE = st.one_of(line_of(*[NUMBER_TEXT] * 8), line_of(*[NUMBER_TEXT] * 8),
-                     st.lists(NUMBER_TEXT, min_size=6, max_size=10).map(" ".join))
+TUM_LINE = st.one_of(
+    line_of(*[NUMBER_TEXT] * 8),
+    line_of(*[NUMBER_TEXT] * 8),
+    st.lists(NUMBER_TEXT, min_size=6, max_size=10).map(" ".join),
+)
 
 
 @examples(400)
@@ -43,13 +56,15 @@ def test_tum_pose_file(tmp_path, data):
         assert times.shape == (len(world_from_cam),) and world_from_cam.shape[1:] == (4, 4)
         assert np.all(np.isfinite(times))
         for T in world_from_cam:
-            assert np.all(np.isnan(T)) or (np.all(np.isfinite(T)) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3),
-                                                                                   atol=1e-6))
+            assert np.all(np.isnan(T)) or (
+                np.all(np.isfinite(T)) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+            )
     else:
         assert str(p) in c.error
 
 
 # ---- --intrinsics ---------------------------------------------------------------------------------
+
 
 def _sane(cam: Camera) -> None:
     assert isinstance(cam, Camera)
@@ -83,16 +98,35 @@ def _k_json():
     k = matrix(3, 3)
     size = st.one_of(st.integers(-10, 5000), st.floats(allow_nan=True), JSON_SCALAR)
     body = st.fixed_dictionaries(
-        {}, optional={"K": k, "intrinsic_matrix": st.one_of(matrix(1, 9).map(lambda m: m[0] if m else m), k),
-                      "width": size, "height": size, "dist": st.one_of(st.lists(JSON_SCALAR, max_size=6), JSON_VALUE),
-                      "convention": st.one_of(st.sampled_from(["OpenCV", "colmap", "opencv (0,0)", ""]), JSON_SCALAR),
-                      "video": JSON_VALUE})
-    well_formed = st.tuples(st.floats(1, 3000), st.floats(1, 3000), st.floats(0, 2000), st.floats(0, 2000),
-                            st.integers(1, 4000), st.integers(1, 4000)).map(
-        lambda t: {"K": [[t[0], 0, t[2]], [0, t[1], t[3]], [0, 0, 1]], "width": t[4], "height": t[5]})
-    bad_field = mutated(well_formed, {"K": k, "width": size, "height": size, "convention": JSON_SCALAR,
-                                      "dist": st.one_of(st.lists(JSON_SCALAR, max_size=6), JSON_VALUE,
-                                                        st.lists(st.floats(), max_size=5))})
+        {},
+        optional={
+            "K": k,
+            "intrinsic_matrix": st.one_of(matrix(1, 9).map(lambda m: m[0] if m else m), k),
+            "width": size,
+            "height": size,
+            "dist": st.one_of(st.lists(JSON_SCALAR, max_size=6), JSON_VALUE),
+            "convention": st.one_of(st.sampled_from(["OpenCV", "colmap", "opencv (0,0)", ""]), JSON_SCALAR),
+            "video": JSON_VALUE,
+        },
+    )
+    well_formed = st.tuples(
+        st.floats(1, 3000),
+        st.floats(1, 3000),
+        st.floats(0, 2000),
+        st.floats(0, 2000),
+        st.integers(1, 4000),
+        st.integers(1, 4000),
+    ).map(lambda t: {"K": [[t[0], 0, t[2]], [0, t[1], t[3]], [0, 0, 1]], "width": t[4], "height": t[5]})
+    bad_field = mutated(
+        well_formed,
+        {
+            "K": k,
+            "width": size,
+            "height": size,
+            "convention": JSON_SCALAR,
+            "dist": st.one_of(st.lists(JSON_SCALAR, max_size=6), JSON_VALUE, st.lists(st.floats(), max_size=5)),
+        },
+    )
     nested = st.one_of(body, well_formed, bad_field).map(lambda b: {"video": b})
     return st.one_of(body, well_formed, bad_field, bad_field, nested, JSON_VALUE)
 
@@ -110,9 +144,10 @@ def test_intrinsics_json_file(tmp_path, doc, name, convention):
 
 
 K_TEXT = st.one_of(
-    st.lists(NUMBER_TEXT, min_size=9, max_size=9).map(lambda v: "\n".join(" ".join(v[i:i + 3]) for i in (0, 3, 6))),
+    st.lists(NUMBER_TEXT, min_size=9, max_size=9).map(lambda v: "\n".join(" ".join(v[i : i + 3]) for i in (0, 3, 6))),
     st.tuples(st.floats(1, 3000), st.floats(1, 3000), st.floats(-10, 2000), st.floats(-10, 2000)).map(
-        lambda t: f"{t[0]} 0 {t[2]}\n0 {t[1]} {t[3]}\n0 0 1\n"),
+        lambda t: f"{t[0]} 0 {t[2]}\n0 {t[1]} {t[3]}\n0 0 1\n"
+    ),
     lines_file(line_of(NUMBER_TEXT, NUMBER_TEXT, NUMBER_TEXT), 4),
 )
 

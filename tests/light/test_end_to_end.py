@@ -21,13 +21,28 @@ def test_sun_scene_light_and_shadow(tmp_path):
     from occlusar.synth import SynthConfig, generate_scene, read_truth
 
     scene = tmp_path / "scene"
-    generate_scene(scene, SynthConfig(seed=3, light="sun", n_photos=16, photo_width=320, photo_height=240,
-                                      n_frames=4, video_width=320, video_height=240, texture_px=256, rgbd=False,
-                                      truth_depth=False))
+    generate_scene(
+        scene,
+        SynthConfig(
+            seed=3,
+            light="sun",
+            n_photos=16,
+            photo_width=320,
+            photo_height=240,
+            n_frames=4,
+            video_width=320,
+            video_height=240,
+            texture_px=256,
+            rgbd=False,
+            truth_depth=False,
+        ),
+    )
     tr = read_truth(scene)
     mesh = trimesh.load(tr.scene_ply, process=False)
-    photos = [(tr.K_photos, np.linalg.inv(w), cv2.imread(str(scene / "photos" / n))[..., ::-1].copy(), None)
-              for n, w in sorted(tr.photos_world_from_cam.items())]
+    photos = [
+        (tr.K_photos, np.linalg.inv(w), cv2.imread(str(scene / "photos" / n))[..., ::-1].copy(), None)
+        for n, w in sorted(tr.photos_world_from_cam.items())
+    ]
     est = light_from_photos(mesh.vertices, mesh.faces, photos, LightConfig(per_view=1200))
     truth = read_light(scene / "truth" / "light.json")
     assert est.stats["key_claimed"], est.stats
@@ -37,10 +52,24 @@ def test_sun_scene_light_and_shadow(tmp_path):
 
     K = tr.K_video
     out = tmp_path / "out"
-    args = ["composite", str(scene / "video_frames"), "-o", str(out), "--masks", str(tmp_path / "masks"),
-            "--mesh", str(tr.scene_ply), "--poses-in", str(scene / "truth" / "video_world_from_cam.txt"),
-            "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", "--light", str(tmp_path / "light.json"),
-            "-w", str(tmp_path / "ws")]
+    args = [
+        "composite",
+        str(scene / "video_frames"),
+        "-o",
+        str(out),
+        "--masks",
+        str(tmp_path / "masks"),
+        "--mesh",
+        str(tr.scene_ply),
+        "--poses-in",
+        str(scene / "truth" / "video_world_from_cam.txt"),
+        "--intrinsics",
+        f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}",
+        "--light",
+        str(tmp_path / "light.json"),
+        "-w",
+        str(tmp_path / "ws"),
+    ]
     for obj in sorted((scene / "virtual").glob("*.obj")):
         args += ["--virtual", str(obj)]
     with pytest.raises(SystemExit) as e:
@@ -49,10 +78,13 @@ def test_sun_scene_light_and_shadow(tmp_path):
     assert e.value.code == 0
     ious = []
     for fp in sorted((scene / "video_frames").glob("*.png")):
-        plate, lit, comp = (luminance(to_linear(cv2.imread(str(p))[..., ::-1]))
-                            for p in (fp, scene / "truth" / "lit" / fp.name, out / fp.name))
-        objects = (cv2.imread(str(scene / "truth" / "masks" / fp.name), 0) > 0) | \
-                  (cv2.imread(str(tmp_path / "masks" / fp.name), 0) > 0)
+        plate, lit, comp = (
+            luminance(to_linear(cv2.imread(str(p))[..., ::-1]))
+            for p in (fp, scene / "truth" / "lit" / fp.name, out / fp.name)
+        )
+        objects = (cv2.imread(str(scene / "truth" / "masks" / fp.name), 0) > 0) | (
+            cv2.imread(str(tmp_path / "masks" / fp.name), 0) > 0
+        )
         dt, dc = (lit < 0.8 * plate) & ~objects, (comp < 0.8 * plate) & ~objects
         if (dt | dc).sum():
             ious.append((dt & dc).sum() / (dt | dc).sum())

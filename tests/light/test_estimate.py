@@ -10,7 +10,11 @@ from occlusar.light.estimate import EstimateConfig, estimate_light, fibonacci_he
 from occlusar.light.model import KeyLight, SceneLight, luminance, shade
 from occlusar.light.sh import constant_sh
 
-BOXES = [((-1.0, -0.6, 0.0), (-0.5, -0.1, 0.5)), ((0.3, 0.2, 0.0), (0.7, 0.6, 0.8)), ((-0.2, 0.9, 0.0), (0.2, 1.2, 0.3))]
+BOXES = [
+    ((-1.0, -0.6, 0.0), (-0.5, -0.1, 0.5)),
+    ((0.3, 0.2, 0.0), (0.7, 0.6, 0.8)),
+    ((-0.2, 0.9, 0.0), (0.2, 1.2, 0.3)),
+]
 
 
 def _blocked(points, d):
@@ -22,7 +26,7 @@ def _blocked(points, d):
             t2 = (np.array(hi) - points) / d
             tmin = np.nanmax(np.minimum(t1, t2), axis=1)
             tmax = np.nanmin(np.maximum(t1, t2), axis=1)
-            hit |= (tmax > np.maximum(tmin, 1e-6))
+            hit |= tmax > np.maximum(tmin, 1e-6)
     return hit
 
 
@@ -63,6 +67,7 @@ def _visibility(points, normals):
             d = k.towards(p + 1e-4 * n)
             out.append((~_blocked(p + 1e-4 * n, d)).astype(float))
         return np.stack(out)
+
     return vis
 
 

@@ -16,13 +16,17 @@ def test_lit_quad_matches_the_light_model(kind, tmp_path):
 
     base = np.array([0.6, 0.45, 0.3])
     (tmp_path / "q.mtl").write_text("newmtl m\nKd 0.6 0.45 0.3\n")
-    (tmp_path / "q.obj").write_text("mtllib q.mtl\nv -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nvn 0 0 1\nusemtl m\n"
-                                    "f 1//1 2//1 3//1\nf 1//1 3//1 4//1\n")
+    (tmp_path / "q.obj").write_text(
+        "mtllib q.mtl\nv -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nvn 0 0 1\nusemtl m\nf 1//1 2//1 3//1\nf 1//1 3//1 4//1\n"
+    )
     quad = load_virtual(tmp_path / "q.obj").scene
     d = np.array([0.3, -0.2, 0.93])
     d /= np.linalg.norm(d)
-    key = (KeyLight("directional", tuple(d), (1.0, 0.9, 0.8), 0.7) if kind == "directional" else
-           KeyLight("point", tuple(d), (1.0, 0.9, 0.8), 0.7, tuple(2.0 * d), 2.0))
+    key = (
+        KeyLight("directional", tuple(d), (1.0, 0.9, 0.8), 0.7)
+        if kind == "directional"
+        else KeyLight("point", tuple(d), (1.0, 0.9, 0.8), 0.7, tuple(2.0 * d), 2.0)
+    )
     light = SceneLight(gradient_sh([0.1] * 3, [0.3] * 3), (key,))
     K = np.array([[200.0, 0, 32], [0, 200.0, 32], [0, 0, 1]])
     cfw = cam_from_world_looking_at(np.array([0.0, -0.01, 3.0]), np.zeros(3), up=(0, 1, 0))

@@ -54,7 +54,7 @@ def test_small_trimmed_patches_inside_the_surface_are_holes_and_the_rim_is_not()
     keep = trimmed_faces_to_keep_as_holes(all_faces, trimmed, hole_fraction=0.1)
     assert keep[: len(faces)][hole].all()
     assert not keep[: len(faces)][rim].any()
-    assert not keep[len(faces):].any()  # touches no kept face
+    assert not keep[len(faces) :].any()  # touches no kept face
     assert not keep[~trimmed].any()
     # a hole larger than hole_fraction x the kept faces is cut like the rest
     assert not trimmed_faces_to_keep_as_holes(all_faces, trimmed, hole_fraction=0.02).any()
@@ -114,8 +114,8 @@ def test_trim_reach_follows_the_point_spacing():
     fixed = poisson_mesh(pcd, 0.01, depth=7, trim_voxels=1.5, hole_fraction=0)
     spaced = poisson_mesh(pcd, 0.01, depth=7, trim_voxels=1.5, hole_fraction=0, trim_spacing=1.5)
     strip = 0.9 * 0.4  # area of the sparse half's test strip (x 0.55..0.95, y 0.05..0.95)
-    assert _area(fixed, 0.55, 0.95) < 0.2 * strip     # scraps around the points
-    assert _area(spaced, 0.55, 0.95) > 0.85 * strip   # closed (the lowest-density vertices still go)
+    assert _area(fixed, 0.55, 0.95) < 0.2 * strip  # scraps around the points
+    assert _area(spaced, 0.55, 0.95) > 0.85 * strip  # closed (the lowest-density vertices still go)
     assert abs(_area(spaced, 0.05, 0.45) - _area(fixed, 0.05, 0.45)) < 0.02 * strip
     assert np.abs(np.asarray(spaced.vertices)[:, 2]).max() < 0.01
 
@@ -152,8 +152,12 @@ def _box_edge_error(mesh, half=0.15):
     from the corners): median distance to the true box surface (top face or side faces), metres."""
     V = np.asarray(mesh.vertices)
     x, y, z = np.abs(V[:, 0]), np.abs(V[:, 1]), V[:, 2]
-    near = (z > 2 * half - 0.03) & (z < 2 * half + 0.03) & (np.abs(np.maximum(x, y) - half) < 0.03) \
+    near = (
+        (z > 2 * half - 0.03)
+        & (z < 2 * half + 0.03)
+        & (np.abs(np.maximum(x, y) - half) < 0.03)
         & (np.minimum(x, y) < half - 0.04)
+    )
     # distance to the box (solid [-h, h]^2 x [0, 2h]): outside part + inside part
     q = np.stack([np.maximum(x, y) - half, z - 2 * half], 1)
     d = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
@@ -168,8 +172,8 @@ def test_snapping_to_the_points_sharpens_the_edges_poisson_rounds():
     rounded = poisson_mesh(pcd, voxel, depth=5, trim_voxels=2.0, hole_fraction=0, snap_iterations=0)
     snapped = poisson_mesh(pcd, voxel, depth=5, trim_voxels=2.0, hole_fraction=0, snap_iterations=2)
     e0, e1 = _box_edge_error(rounded), _box_edge_error(snapped)
-    assert e0 > 0.002          # the rounding this fixes: about 3 mm at 3 cm cells (measured 3.2 mm)
-    assert e1 < 0.3 * e0       # measured 0.3 mm
+    assert e0 > 0.002  # the rounding this fixes: about 3 mm at 3 cm cells (measured 3.2 mm)
+    assert e1 < 0.3 * e0  # measured 0.3 mm
     V = np.asarray(snapped.vertices)
     top = (np.abs(V[:, 0]) < 0.08) & (np.abs(V[:, 1]) < 0.08) & (V[:, 2] > 0.2)
     assert np.abs(V[top, 2] - 0.3).max() < 0.002  # the flat top stays flat and in place (1 mm point noise)
@@ -188,7 +192,7 @@ def test_snap_moves_along_the_normal_only_onto_agreeing_points():
     V = np.array([[0.1, 0.1, 0.004], [0.1, 0.1, -0.004], [0.1, 0.1, 0.015], [0.1, 0.1, 0.5]])
     N = np.array([[0, 0, 1.0], [0, 0, -1.0], [0, 0, 1.0], [0, 0, 1.0]])
     out = snap_to_points(V, N, tree, pts, normals, radius=0.02, max_step=0.01)
-    assert np.allclose(out[0], [0.1, 0.1, 0.0], atol=1e-9)   # onto the plane, along its normal
-    assert np.allclose(out[1], V[1])                          # the board's other side: normals disagree
-    assert np.allclose(out[2], [0.1, 0.1, 0.005])             # step clipped to max_step
-    assert np.allclose(out[3], V[3])                          # no point within the radius
+    assert np.allclose(out[0], [0.1, 0.1, 0.0], atol=1e-9)  # onto the plane, along its normal
+    assert np.allclose(out[1], V[1])  # the board's other side: normals disagree
+    assert np.allclose(out[2], [0.1, 0.1, 0.005])  # step clipped to max_step
+    assert np.allclose(out[3], V[3])  # no point within the radius

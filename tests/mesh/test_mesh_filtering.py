@@ -28,7 +28,7 @@ def test_long_edge_triangles_are_removed():
     V = np.asarray(grid.vertices).tolist()
     F = np.asarray(grid.triangles).tolist()
     V += [[0, 0, 5], [0.05, 0, 5]]
-    F.append([0, len(V) - 2, len(V) - 1])            # a sliver reaching 5 m away
+    F.append([0, len(V) - 2, len(V) - 1])  # a sliver reaching 5 m away
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F))
     assert remove_long_edges(mesh, 4.0) == 1
     assert np.asarray(mesh.vertices)[:, 2].max() < 0.02
@@ -52,4 +52,4 @@ def test_filter_mesh_end_to_end_stats():
     assert st["components_removed"] == 1
     assert st["faces"] <= 3000 and st["faces"] == len(out.triangles)
     r = np.linalg.norm(np.asarray(out.vertices), axis=1)
-    assert np.abs(r - 1).max() < 0.03         # smoothing kept the shape
+    assert np.abs(r - 1).max() < 0.03  # smoothing kept the shape

@@ -4,18 +4,29 @@ import shutil
 
 import pytest
 
-from occlusar.pipeline.dense import DenseRunConfig, run_dense
-from occlusar.synth.truth_workspace import truth_workspace
 from occlusar.mesh import MeshConfig, run_mesh
+from occlusar.pipeline.dense import DenseRunConfig, run_dense
 from occlusar.synth.generate import SynthConfig, generate_scene
+from occlusar.synth.truth_workspace import truth_workspace
 from occlusar.workspace import Workspace
 
 
 @pytest.mark.slow
 def test_depth_map_left_from_an_earlier_run_is_not_fused(tmp_path):
     scene = tmp_path / "scene"
-    generate_scene(scene, SynthConfig(n_photos=6, n_frames=1, rgbd=False, video_frames=False, photo_width=320,
-                                      photo_height=240, texture_px=256, truth_depth=False))
+    generate_scene(
+        scene,
+        SynthConfig(
+            n_photos=6,
+            n_frames=1,
+            rgbd=False,
+            video_frames=False,
+            photo_width=320,
+            photo_height=240,
+            texture_px=256,
+            truth_depth=False,
+        ),
+    )
     ws = Workspace(tmp_path / "ws")
     truth_workspace(scene, ws)
     run_dense(ws, DenseRunConfig("draft", max_faces=20_000))

@@ -10,8 +10,8 @@ from occlusar.camera import colmap_from_opencv
 from occlusar.dense.views import DenseView
 from occlusar.geometry import cam_from_world_looking_at, camera_center
 from occlusar.mesh.atlas import shelf_pack
-from occlusar.mesh.seam_levelling import seam_pairs
 from occlusar.mesh.raster import bilinear_rgb
+from occlusar.mesh.seam_levelling import seam_pairs
 from occlusar.mesh.texture import TextureConfig, texture_mesh, write_textured
 
 W, H, F = 320, 240, 260.0
@@ -32,8 +32,9 @@ def grid(n, z, half):
     v = np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], 1)
     i = np.arange(n * n).reshape(n, n)
     i = (i // n) * (n + 1) + i % n
-    f = np.concatenate([np.stack([i, i + 1, i + n + 2], -1).reshape(-1, 3),
-                        np.stack([i, i + n + 2, i + n + 1], -1).reshape(-1, 3)])
+    f = np.concatenate(
+        [np.stack([i, i + 1, i + n + 2], -1).reshape(-1, 3), np.stack([i, i + n + 2, i + n + 1], -1).reshape(-1, 3)]
+    )
     return v, f
 
 
@@ -62,7 +63,9 @@ def photo(cam_from_world, gain=0.0):
 
 
 def views_and_photos(gains=(0, 0, 0)):
-    views = [DenseView(f"p{k}.jpg", K, cam_from_world_looking_at(c, (0, 0, 0)), W, H, 1.0) for k, c in enumerate(CENTRES)]
+    views = [
+        DenseView(f"p{k}.jpg", K, cam_from_world_looking_at(c, (0, 0, 0)), W, H, 1.0) for k, c in enumerate(CENTRES)
+    ]
     return views, [photo(v.cam_from_world, g) for v, g in zip(views, gains)]
 
 
@@ -89,7 +92,7 @@ def test_shelf_packing_stays_in_pages_without_overlap():
     occupied = [np.zeros((h, w), int) for w, h in pages]
     for (w, h), p, (x, y) in zip(sizes, page, offset):
         assert x + w <= pages[p][0] and y + h <= pages[p][1]
-        occupied[p][y:y + h, x:x + w] += 1
+        occupied[p][y : y + h, x : x + w] += 1
     assert max(o.max() for o in occupied) == 1
 
 
@@ -165,9 +168,13 @@ def test_stage_records_the_textured_mesh_and_skips_a_rerun(tmp_path):
     ims = {k + 1: ImageModel(k + 1, v.name, 1, v.cam_from_world) for k, v in enumerate(views)}
     ws.dense_images_dir.mkdir(parents=True)
     for v, img in zip(views, photos):
-        cv2.imwrite(str(ws.dense_images_dir / v.name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
-    write_model(SparseModel(cams, ims, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
-                            np.zeros(0)), ws.dense_sparse_dir)
+        cv2.imwrite(
+            str(ws.dense_images_dir / v.name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95]
+        )
+    write_model(
+        SparseModel(cams, ims, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0)),
+        ws.dense_sparse_dir,
+    )
     vertices, faces, _ = scene_mesh()
     ws.mesh_dir.mkdir()
     trimesh.Trimesh(vertices, faces, process=False).export(ws.scene_ply)

@@ -37,7 +37,7 @@ def test_a_blob_standing_on_the_floor_gets_its_contact_depth():
     head, _ = _project(np.array([0.0, 0.0, 1.0]))
     mask = np.zeros((H, W), bool)
     x0, x1 = int(foot[0]) - 8, int(foot[0]) + 8
-    mask[int(head[1]):int(foot[1]), x0:x1] = True
+    mask[int(head[1]) : int(foot[1]), x0:x1] = True
     depth = floor.copy()
     depth[mask] = 0.0  # the reconstruction knows no thing there: under the blob the plate shows the floor behind
     z, blobs = blob_depths(mask, np.where(mask, floor, depth), pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1])

@@ -3,8 +3,15 @@
 import cv2
 import numpy as np
 
-from occlusar.moving.detect import (DetectConfig, MoverDetector, census_difference, cleanup, fit_gain, hysteresis,
-                                    range_difference)
+from occlusar.moving.detect import (
+    DetectConfig,
+    MoverDetector,
+    census_difference,
+    cleanup,
+    fit_gain,
+    hysteresis,
+    range_difference,
+)
 
 
 def _texture(seed, h=120, w=160):

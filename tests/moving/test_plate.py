@@ -12,8 +12,9 @@ from occlusar.moving.plate import has_appearance, load_appearance_mesh, split_te
 def _textured_obj(folder, with_texture=True):
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "scene.mtl").write_text("newmtl page0\nKd 1 1 1\nmap_Kd scene_0.jpg\n")
-    (folder / "scene.obj").write_text("mtllib scene.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n"
-                                      "usemtl page0\nf 1/1 2/2 3/3\n")
+    (folder / "scene.obj").write_text(
+        "mtllib scene.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl page0\nf 1/1 2/2 3/3\n"
+    )
     if with_texture:
         Image.fromarray(np.random.default_rng(0).integers(0, 255, (8, 8, 3), np.uint8)).save(folder / "scene_0.jpg")
     return folder / "scene.obj"

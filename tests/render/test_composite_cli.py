@@ -10,12 +10,11 @@ from occlusar.cli import main
 from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.metrics import pooled_iou
 from occlusar.poses_io import write_tum
-from occlusar.view.offscreen import Renderer
 from occlusar.video_io import VideoWriter, open_frames
+from occlusar.view.offscreen import Renderer
 
 W, H, N = 192, 128, 6
 K = np.array([[160.0, 0, 96.0], [0, 160.0, 64.0], [0, 0, 1]])
-
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +27,10 @@ def scene(tmp_path_factory, box, floor_and_pillar):
     ws = d / "ws"
     (ws / "mesh").mkdir(parents=True)
     real.export(ws / "mesh" / "scene.ply")
-    cfws = [cam_from_world_looking_at([2.2 * np.sin(a), -2.2 * np.cos(a), 1.0], [0, 0, 0.3]) for a in np.linspace(-0.5, 0.5, N)]
+    cfws = [
+        cam_from_world_looking_at([2.2 * np.sin(a), -2.2 * np.cos(a), 1.0], [0, 0, 0.3])
+        for a in np.linspace(-0.5, 0.5, N)
+    ]
     r = Renderer(W, H)
     r.add_mesh("real", real)
     r.add_mesh("virt", virt)
@@ -52,8 +54,19 @@ def scene(tmp_path_factory, box, floor_and_pillar):
 
 
 def composite(d, ws, *extra):
-    args = ["composite", str(d / "video.mp4"), "--virtual", str(d / "virt.obj"), "-w", str(ws),
-            "--poses-in", str(d / "poses.txt"), "--intrinsics", str(d / "intr.json"), *extra]
+    args = [
+        "composite",
+        str(d / "video.mp4"),
+        "--virtual",
+        str(d / "virt.obj"),
+        "-w",
+        str(ws),
+        "--poses-in",
+        str(d / "poses.txt"),
+        "--intrinsics",
+        str(d / "intr.json"),
+        *extra,
+    ]
     with pytest.raises(SystemExit) as e:
         main(args)
         raise SystemExit(0)
@@ -67,8 +80,19 @@ def read_masks(folder):
 def test_composite_video_masks_poses_compare(scene, tmp_path, capsys):
     d, ws, truth = scene
     out = tmp_path / "out.mp4"
-    code = composite(d, ws, "-o", str(out), "--masks", str(tmp_path / "m"), "--poses", str(tmp_path / "p.txt"),
-                     "--compare", str(tmp_path / "cmp.mp4"), "--force")
+    code = composite(
+        d,
+        ws,
+        "-o",
+        str(out),
+        "--masks",
+        str(tmp_path / "m"),
+        "--poses",
+        str(tmp_path / "p.txt"),
+        "--compare",
+        str(tmp_path / "cmp.mp4"),
+        "--force",
+    )
     assert code == 0, capsys.readouterr().err
     src = open_frames(out)
     assert (src.width, src.height, src.count) == (W, H, N) and abs(src.fps - 10.0) < 1e-6
@@ -91,7 +115,7 @@ def test_composite_video_masks_poses_compare(scene, tmp_path, capsys):
     assert masks[2].max() == 0
     assert "without pose" in capsys.readouterr().out
     camera, *lines = (tmp_path / "p.txt").read_text().splitlines()  # the camera drawn with, then a pose a frame
-    assert camera.startswith("# camera ") and json.loads(camera[len("# camera "):])["K"] == K.tolist()
+    assert camera.startswith("# camera ") and json.loads(camera[len("# camera ") :])["K"] == K.tolist()
     assert len(lines) == N and "nan" in lines[2] and "nan" not in lines[1]
 
 
@@ -128,9 +152,24 @@ def test_frame_folder_in_frame_folder_out(scene, tmp_path, capsys):
     frames.mkdir()
     for i, _, rgb in open_frames(d / "video.mp4").frames():
         cv2.imwrite(str(frames / f"{i:06d}.png"), rgb[..., ::-1])
-    args = ["composite", str(frames), "--virtual", str(d / "virt.obj"), "-w", str(ws), "--fps", "10",
-            "--poses-in", str(d / "poses.txt"), "--intrinsics", str(d / "intr.json"), "-o", str(tmp_path / "out"),
-            "--masks", str(tmp_path / "m")]
+    args = [
+        "composite",
+        str(frames),
+        "--virtual",
+        str(d / "virt.obj"),
+        "-w",
+        str(ws),
+        "--fps",
+        "10",
+        "--poses-in",
+        str(d / "poses.txt"),
+        "--intrinsics",
+        str(d / "intr.json"),
+        "-o",
+        str(tmp_path / "out"),
+        "--masks",
+        str(tmp_path / "m"),
+    ]
     with pytest.raises(SystemExit) as e:
         main(args)
         raise SystemExit(0)
@@ -166,8 +205,22 @@ def test_rgbd_folder_dispatches_to_the_rgbd_compositor(scene, tmp_path, monkeypa
 
     monkeypatch.setattr(rc, "run_rgbd_composite", fake)
     with pytest.raises(SystemExit) as e:
-        main(["composite", str(tum), "--virtual", str(d / "virt.obj"), "-w", str(ws), "-o", str(tmp_path / "o.mp4"),
-              "--position", "1,2,3", "--depth-bias", "0.02"])
+        main(
+            [
+                "composite",
+                str(tum),
+                "--virtual",
+                str(d / "virt.obj"),
+                "-w",
+                str(ws),
+                "-o",
+                str(tmp_path / "o.mp4"),
+                "--position",
+                "1,2,3",
+                "--depth-bias",
+                "0.02",
+            ]
+        )
         raise SystemExit(0)
     assert e.value.code == 0, capsys.readouterr().err
     (obj,) = seen["virtual"]
@@ -183,8 +236,20 @@ def test_the_run_is_recorded_and_no_pose_at_all_is_a_recorded_failure(scene, tmp
     assert rec.status == "done" and rec.stats["frames_with_pose"] == N - 1 and rec.outputs["output"].endswith("o.mp4")
     capsys.readouterr()
     write_tum(tmp_path / "lost.txt", np.arange(N) / 10.0, [None] * N)
-    args = ["composite", str(d / "video.mp4"), "--virtual", str(d / "virt.obj"), "-w", str(ws), "--intrinsics",
-            str(d / "intr.json"), "--poses-in", str(tmp_path / "lost.txt"), "-o", str(tmp_path / "lost.mp4")]
+    args = [
+        "composite",
+        str(d / "video.mp4"),
+        "--virtual",
+        str(d / "virt.obj"),
+        "-w",
+        str(ws),
+        "--intrinsics",
+        str(d / "intr.json"),
+        "--poses-in",
+        str(tmp_path / "lost.txt"),
+        "-o",
+        str(tmp_path / "lost.mp4"),
+    ]
     with pytest.raises(SystemExit) as e:
         main(args)
     assert e.value.code == 3

@@ -56,8 +56,9 @@ def test_premultiplied_edges_blend_without_halo():
     assert np.all(out == 255) and np.all(mask == 255)
     # a black object over a grey frame: coverage 64/255 darkens by exactly that fraction
     frame = np.full((1, 3, 3), 200, np.uint8)
-    out, _ = composite_frame(frame, np.zeros((1, 3, 3), np.uint8), np.ones((1, 3), np.float32), None,
-                             virtual_alpha=alpha)
+    out, _ = composite_frame(
+        frame, np.zeros((1, 3, 3), np.uint8), np.ones((1, 3), np.float32), None, virtual_alpha=alpha
+    )
     assert out[0, :, 0].tolist() == [0, round(200 * 127 / 255), round(200 * 191 / 255)]
 
 

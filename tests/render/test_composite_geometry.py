@@ -6,8 +6,8 @@ import trimesh
 
 from occlusar.geometry import cam_from_world_looking_at, se3
 from occlusar.render.composite import DepthBias, OcclusionRenderer, blend_patches, composite_frame
-from occlusar.view.offscreen import Renderer
 from occlusar.render.virtual import VirtualObject
+from occlusar.view.offscreen import Renderer
 
 W, H = 120, 90
 K = np.array([[90.0, 0, 60.0], [0, 90.0, 45.0], [0, 0, 1]])  # COLMAP pixel convention
@@ -18,7 +18,6 @@ def renderer():
     r = Renderer(W, H)
     yield r
     r.close()
-
 
 
 def rays(cam_from_world):
@@ -71,7 +70,7 @@ def assert_matches_within_a_pixel(mask, analytic):
     assert iou > 0.93, iou
 
 
-def run(renderer, cam_from_world, objects, scene_mesh, bias=DepthBias()):
+def run(renderer, cam_from_world, objects, scene_mesh, bias=DepthBias()):  # noqa: B008 - frozen
     """Both occlusion paths: two passes + per-pixel depth test, and one pass with the scene as depth mask."""
     occ = OcclusionRenderer(K, W, H, objects, scene_mesh, renderer)
     try:
@@ -80,8 +79,7 @@ def run(renderer, cam_from_world, objects, scene_mesh, bias=DepthBias()):
     finally:
         occ.close()
     frame = np.full((H, W, 3), 50, np.uint8)
-    out, mask = composite_frame(frame, layers.rgb, layers.depth, layers.real_depth, bias, layers.alpha,
-                                layers.roi)
+    out, mask = composite_frame(frame, layers.rgb, layers.depth, layers.real_depth, bias, layers.alpha, layers.roi)
     out1, mask1 = blend_patches(frame, patches)
     return (out, out1), (mask, mask1), layers
 
@@ -95,7 +93,7 @@ def test_box_behind_box(renderer):
     analytic = np.isfinite(tv) & (tv < tr)
     assert 0.2 < np.count_nonzero(analytic) / np.count_nonzero(np.isfinite(tv)) < 0.9  # really partly hidden
     outs, masks, _ = run(renderer, cfw, [virtual("v", box_mesh(virt_lo, virt_hi))], box_mesh(real_lo, real_hi))
-    for out, mask in zip(outs, masks):
+    for _out, mask in zip(outs, masks):
         assert_matches_within_a_pixel(mask, analytic)
     # the real mesh never reaches colour: the frame is untouched wherever no virtual sample is visible
     assert np.all(outs[0][masks[0] == 0] == 50)
@@ -110,13 +108,15 @@ def test_object_resting_on_plane_has_no_z_fighting(renderer):
     floor_lo, floor_hi = [-3.0, -3.0, -0.05], [3.0, 3.0, 0.0]
     box_lo, box_hi = [-0.3, -0.2, 0.0], [0.05, 0.2, 0.3]  # stands on the floor
     rug_lo, rug_hi = np.array([0.25, -0.3]), np.array([0.7, 0.3])  # lies exactly on the floor (z = 0)
-    rug = trimesh.Trimesh([[*rug_lo, 0], [rug_hi[0], rug_lo[1], 0], [*rug_hi, 0], [rug_lo[0], rug_hi[1], 0]],
-                          [[0, 1, 2], [0, 2, 3]])
+    rug = trimesh.Trimesh(
+        [[*rug_lo, 0], [rug_hi[0], rug_lo[1], 0], [*rug_hi, 0], [rug_lo[0], rug_hi[1], 0]], [[0, 1, 2], [0, 2, 3]]
+    )
     o, d = rays(cfw)
     t_box, t_rug = ray_box(o, d, box_lo, box_hi), ray_rect_z(o, d, 0.0, rug_lo, rug_hi)
     analytic = np.isfinite(t_box) | np.isfinite(t_rug)  # nothing real is in front of either
-    _, masks, _ = run(renderer, cfw, [virtual("box", box_mesh(box_lo, box_hi)), virtual("rug", rug)],
-                      box_mesh(floor_lo, floor_hi))
+    _, masks, _ = run(
+        renderer, cfw, [virtual("box", box_mesh(box_lo, box_hi)), virtual("rug", rug)], box_mesh(floor_lo, floor_hi)
+    )
     rug_px = np.isfinite(t_rug) & ~np.isfinite(t_box)
     import cv2
 
@@ -166,8 +166,10 @@ def test_object_out_of_view_gives_no_layers(renderer):
 def test_far_apart_objects_render_as_separate_patches_with_the_same_result(renderer):
     cfw = cam_from_world_looking_at([0.0, -3.0, 0.5], [0.0, 0.0, 0.5])
     wall = box_mesh([-5.0, 1.0, -2.0], [5.0, 1.2, 3.0])
-    objs = [virtual("left", box_mesh([-1.6, -0.2, 0.9], [-1.3, 0.2, 1.2])),
-            virtual("right", box_mesh([1.3, -0.2, -0.1], [1.6, 0.2, 0.2]))]
+    objs = [
+        virtual("left", box_mesh([-1.6, -0.2, 0.9], [-1.3, 0.2, 1.2])),
+        virtual("right", box_mesh([1.3, -0.2, -0.1], [1.6, 0.2, 0.2])),
+    ]
     occ = OcclusionRenderer(K, W, H, objs, wall, renderer, quantum=8)
     try:
         rects = occ.object_rects(cfw)
@@ -181,7 +183,8 @@ def test_far_apart_objects_render_as_separate_patches_with_the_same_result(rende
     assert not (a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3])  # disjoint
     union = occ.roi(rects)
     assert sum((p.roi[2] - p.roi[0]) * (p.roi[3] - p.roi[1]) for p in patches) < 0.5 * (
-        (union[2] - union[0]) * (union[3] - union[1]))
+        (union[2] - union[0]) * (union[3] - union[1])
+    )
     frame = np.zeros((H, W, 3), np.uint8)
     _, mask = blend_patches(frame, patches)
     out_union, mask_union = blend_patches(frame, [whole])
@@ -199,7 +202,7 @@ def test_split_mesh_partitions_faces_and_culled_chunks_give_the_same_mask(render
     cfw = cam_from_world_looking_at([1.2, -0.9, 1.1], [1.2, 0.7, 0.0])
     obj = virtual("box", box_mesh([1.0, 0.5, -0.1], [1.35, 0.9, 0.3]))  # sunk 10 cm into the floor
     masks = []
-    for chunk_faces in (100, 10 ** 6):
+    for chunk_faces in (100, 10**6):
         occ = OcclusionRenderer(K, W, H, [obj], floor, renderer, chunk_faces=chunk_faces)
         try:
             patches = occ.render_occluded(cfw)

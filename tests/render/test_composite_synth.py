@@ -13,8 +13,9 @@ from occlusar.synth.generate import SynthConfig, generate_scene
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
     root = tmp_path_factory.mktemp("synth")
-    cfg = SynthConfig(n_photos=2, n_frames=24, video_width=320, video_height=240, rgbd=False,
-                      video_frames=False, texture_px=256)
+    cfg = SynthConfig(
+        n_photos=2, n_frames=24, video_width=320, video_height=240, rgbd=False, video_frames=False, texture_px=256
+    )
     generate_scene(root, cfg)
     return root
 
@@ -24,11 +25,27 @@ def _masks(folder):
 
 
 def _composite(root, ws, masks, *extra):
-    args = ["composite", str(root / "video.mp4"), "-w", str(ws), "-o", str(masks.parent / f"{masks.name}.mp4"),
-            "--virtual", str(root / "virtual" / "object_behind.obj"),
-            "--virtual", str(root / "virtual" / "object_front.obj"),
-            "--mesh", str(root / "truth" / "scene.ply"), "--intrinsics", str(root / "truth" / "intrinsics.json"),
-            "--poses-in", str(root / "truth" / "video_world_from_cam.txt"), "--masks", str(masks), *extra]
+    args = [
+        "composite",
+        str(root / "video.mp4"),
+        "-w",
+        str(ws),
+        "-o",
+        str(masks.parent / f"{masks.name}.mp4"),
+        "--virtual",
+        str(root / "virtual" / "object_behind.obj"),
+        "--virtual",
+        str(root / "virtual" / "object_front.obj"),
+        "--mesh",
+        str(root / "truth" / "scene.ply"),
+        "--intrinsics",
+        str(root / "truth" / "intrinsics.json"),
+        "--poses-in",
+        str(root / "truth" / "video_world_from_cam.txt"),
+        "--masks",
+        str(masks),
+        *extra,
+    ]
     with pytest.raises(SystemExit) as e:
         main(args)
         raise SystemExit(0)

@@ -6,8 +6,20 @@ import pytest
 
 from occlusar.errors import InputError
 from occlusar.geometry import cam_from_world_looking_at, se3
-from occlusar.render.placement import (AtPixel, AtPoint, base_point, conventions_matrix, parse_at, pixel_in_image, pixel_ray,
-                                       ray_mesh_hit, refine_hit, rotation_z_to, scene_from_object, standing_pose)
+from occlusar.render.placement import (
+    AtPixel,
+    AtPoint,
+    base_point,
+    conventions_matrix,
+    parse_at,
+    pixel_in_image,
+    pixel_ray,
+    ray_mesh_hit,
+    refine_hit,
+    rotation_z_to,
+    scene_from_object,
+    standing_pose,
+)
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]])
 
@@ -39,8 +51,9 @@ def test_ray_cast_on_a_plane_lands_on_the_plane(dist):
         assert abs((p - p0) @ n) < 1e-6  # on the plane
         # and on the pixel's ray: it projects back onto the same pixel, through the same lens
         rvec = cv2.Rodrigues(cfw[:3, :3])[0]
-        back = cv2.projectPoints(p.reshape(1, 3), rvec, cfw[:3, 3], K,
-                                 np.zeros(4) if dist is None else np.asarray(dist))[0].reshape(2)
+        back = cv2.projectPoints(
+            p.reshape(1, 3), rvec, cfw[:3, 3], K, np.zeros(4) if dist is None else np.asarray(dist)
+        )[0].reshape(2)
         np.testing.assert_allclose(back, uv, atol=1e-6)
         # the object stands on it: its origin maps to the hit point
         T = scene_from_object(np.eye(4), anchor=p)
@@ -180,7 +193,7 @@ def test_refined_hit_averages_mesh_noise_and_keeps_curvature():
     o, d = np.array([0.03, -2.0, 0.05]), np.array([0.0, 1.0, 0.0])
     t, p, f = ray_mesh_hit(ball.vertices, ball.faces, o, d)
     t2 = refine_hit(ball.vertices, ball.vertex_normals, o, d, t, ball.face_normals[f], 0.08)
-    true_t = 2.0 - np.sqrt(0.2 ** 2 - 0.03 ** 2 - 0.05 ** 2)
+    true_t = 2.0 - np.sqrt(0.2**2 - 0.03**2 - 0.05**2)
     assert abs(t2 - true_t) < max(abs(t - true_t), 2e-4)
     # too few supporting vertices: the bare hit
     assert refine_hit(ball.vertices, ball.vertex_normals, o, d, t, ball.face_normals[f], 1e-4) == t

@@ -6,16 +6,16 @@ import cv2
 import numpy as np
 import pytest
 
-from occlusar.geometry import cam_from_world_looking_at, invert, project
 from occlusar.composite.placement import PlacementRequest, resolve_placements
+from occlusar.geometry import cam_from_world_looking_at, invert, project
 from occlusar.poses_io import write_tum
-from occlusar.view.offscreen import Renderer
 from occlusar.render.placement import AtPixel
 from occlusar.render.virtual import Placement
 from occlusar.sfm.model import CameraModel, ImageModel, SparseModel
 from occlusar.video_io import VideoWriter, open_frames
-from tests.cli_runner import run_cli
+from occlusar.view.offscreen import Renderer
 from occlusar.workspace import Workspace
+from tests.cli_runner import run_cli
 
 W, H, N = 192, 128, 3
 K = np.array([[160.0, 0, 96.0], [0, 160.0, 64.0], [0, 0, 1]])
@@ -42,11 +42,22 @@ def scene(tmp_path_factory, box, floor_and_pillar):
     ws.images_dir.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(ws.images_dir / PHOTO), r.render(K, cfw_photo, W, H, only=["real"])[0][..., ::-1])
     cam = CameraModel(1, "PINHOLE", W, H, np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]))
-    write_model(SparseModel({1: cam}, {1: ImageModel(1, PHOTO, 1, cfw_photo)}, np.zeros(0, np.int64),
-                            np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0)), ws.sparse_dir)
+    write_model(
+        SparseModel(
+            {1: cam},
+            {1: ImageModel(1, PHOTO, 1, cfw_photo)},
+            np.zeros(0, np.int64),
+            np.zeros((0, 3)),
+            np.zeros((0, 3), np.uint8),
+            np.zeros(0),
+        ),
+        ws.sparse_dir,
+    )
     (ws.root / "manifest.json").write_text(json.dumps({"version": 1, "stages": {}}))
-    cfws = [cam_from_world_looking_at([2.2 * np.sin(a), -2.2 * np.cos(a), 1.0], [0, 0, 0.3])
-            for a in np.linspace(-0.3, 0.3, N)]
+    cfws = [
+        cam_from_world_looking_at([2.2 * np.sin(a), -2.2 * np.cos(a), 1.0], [0, 0, 0.3])
+        for a in np.linspace(-0.3, 0.3, N)
+    ]
     with VideoWriter(d / "video.mp4", 10.0, W, H) as vw:
         for cfw in cfws:
             vw.write(r.render(K, cfw, W, H, only=["real"])[0])
@@ -74,8 +85,18 @@ def test_no_w_no_o_uses_the_one_workspace_and_writes_beside_the_video(scene, mon
     d, ws, _, uv = scene
     monkeypatch.chdir(d)
     out = d / "video_occlusar.mp4"
-    args = ["composite", "video.mp4", "--virtual", "stove.obj", "--poses-in", "poses.txt",
-            "--intrinsics", "intr.json", "--at", f"{PHOTO}:{uv[0]},{uv[1]}"]
+    args = [
+        "composite",
+        "video.mp4",
+        "--virtual",
+        "stove.obj",
+        "--poses-in",
+        "poses.txt",
+        "--intrinsics",
+        "intr.json",
+        "--at",
+        f"{PHOTO}:{uv[0]},{uv[1]}",
+    ]
     assert run_cli(*args) == 0, capsys.readouterr().err
     assert str(out) in capsys.readouterr().out  # the path is printed
     assert open_frames(out).count == N
@@ -109,13 +130,30 @@ def test_no_w_with_none_or_several_workspaces_asks_for_one(scene, tmp_path, monk
     assert "2 workspaces" in err and "garden, kitchen" in err and "-w" in err and err.count("\n") == 1
 
 
-@pytest.mark.parametrize("at,expect", [("photo_099.png:50,60", "photo_099.png is not in the reconstruction"),
-                                       (f"{PHOTO}:500,60", "outside photo"),
-                                       (f"{PHOTO}:96,2", "hits no surface")])
+@pytest.mark.parametrize(
+    "at,expect",
+    [
+        ("photo_099.png:50,60", "photo_099.png is not in the reconstruction"),
+        (f"{PHOTO}:500,60", "outside photo"),
+        (f"{PHOTO}:96,2", "hits no surface"),
+    ],
+)
 def test_at_bad_inputs_are_one_line_naming_photo_and_pixel(scene, tmp_path, capsys, at, expect):
     d, ws, _, _ = scene
-    code = run_cli("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
-               "--poses-in", str(d / "poses.txt"), "--at", at, "--preview", str(tmp_path / "p.png"))
+    code = run_cli(
+        "composite",
+        str(d / "video.mp4"),
+        "--virtual",
+        str(d / "stove.obj"),
+        "-w",
+        str(ws.root),
+        "--poses-in",
+        str(d / "poses.txt"),
+        "--at",
+        at,
+        "--preview",
+        str(tmp_path / "p.png"),
+    )
     err = capsys.readouterr().err
     assert code == 2 and expect in err and err.count("\n") == 1, err
     assert at.split(":")[0] in err and at.split(":")[1] in err  # names the photo and the pixel
@@ -125,8 +163,18 @@ def test_at_bad_inputs_are_one_line_naming_photo_and_pixel(scene, tmp_path, caps
 def test_preview_over_the_at_photo_shows_the_object_standing_there(scene, tmp_path, capsys):
     d, ws, cfw_photo, uv = scene
     png = tmp_path / "preview.png"
-    code = run_cli("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
-               "--at", f"{PHOTO}:{uv[0]},{uv[1]}", "--preview", str(png))
+    code = run_cli(
+        "composite",
+        str(d / "video.mp4"),
+        "--virtual",
+        str(d / "stove.obj"),
+        "-w",
+        str(ws.root),
+        "--at",
+        f"{PHOTO}:{uv[0]},{uv[1]}",
+        "--preview",
+        str(png),
+    )
     assert code == 0, capsys.readouterr().err
     img = cv2.imread(str(png))[..., ::-1]
     assert img.shape == (H, W, 3)
@@ -140,9 +188,22 @@ def test_preview_over_the_at_photo_shows_the_object_standing_there(scene, tmp_pa
 def test_preview_without_an_at_photo_is_the_first_video_frame(scene, tmp_path, capsys):
     d, ws, _, _ = scene
     png = tmp_path / "first.png"
-    code = run_cli("composite", str(d / "video.mp4"), "--virtual", str(d / "stove.obj"), "-w", str(ws.root),
-               "--poses-in", str(d / "poses.txt"), "--intrinsics", str(d / "intr.json"),
-               "--at", "-0.6,0.3,0", "--preview", str(png))  # in view of frame 0, clear of the pillar
+    code = run_cli(
+        "composite",
+        str(d / "video.mp4"),
+        "--virtual",
+        str(d / "stove.obj"),
+        "-w",
+        str(ws.root),
+        "--poses-in",
+        str(d / "poses.txt"),
+        "--intrinsics",
+        str(d / "intr.json"),
+        "--at",
+        "-0.6,0.3,0",
+        "--preview",
+        str(png),
+    )  # in view of frame 0, clear of the pillar
     assert code == 0, capsys.readouterr().err
     assert "frame 0" in capsys.readouterr().out
     first = next(iter(open_frames(d / "video.mp4").frames()))[2]

@@ -8,15 +8,24 @@ import pytest
 
 from occlusar.errors import InputError
 from occlusar.render.placement import parse_at, scene_from_object
-from occlusar.render.placement_file import (PlacedObject, matrices_for, place, read_placement_file,
-                                            write_placement_file)
+from occlusar.render.placement_file import PlacedObject, matrices_for, place, read_placement_file, write_placement_file
 
 BOUNDS = np.array([[-0.2, 0.0, -0.1], [0.2, 0.5, 0.1]])  # a y-up OBJ, 50 cm tall
 
 
 def _objects(tmp_path):
-    a = place("stove", tmp_path / "stove.obj", (1.25, -0.5, 0.0), "1.25,-0.5,0.0", yaw_deg=30.0, scale=1.5,
-              obj_up="y", obj_units="cm", anchor="base", bounds=BOUNDS)
+    a = place(
+        "stove",
+        tmp_path / "stove.obj",
+        (1.25, -0.5, 0.0),
+        "1.25,-0.5,0.0",
+        yaw_deg=30.0,
+        scale=1.5,
+        obj_up="y",
+        obj_units="cm",
+        anchor="base",
+        bounds=BOUNDS,
+    )
     b = place("lamp", tmp_path / "lamp.obj", (0.1, 0.2, 0.3), "photo_003.jpg:12.5,40.5", obj_up="z")
     return [a, b]
 
@@ -53,15 +62,18 @@ def test_matched_to_the_virtual_objects_in_order(tmp_path):
         matrices_for(objs, [tmp_path / "stove.obj"], "f")
 
 
-@pytest.mark.parametrize("change, message", [
-    (lambda d: d.update(version=2), "version 2; this occlusar reads version 1"),
-    (lambda d: d.pop("format"), "not an occlusar placement file"),
-    (lambda d: d["objects"][0].update(scene_from_object=[[1, 2], [3, 4]]), "invertible 4x4"),
-    (lambda d: d["objects"][0].update(at="here"), "expected PHOTO:u,v"),
-    (lambda d: d["objects"][0].update(colour="red"), "unknown keys"),
-    (lambda d: d["objects"][0].update(yaw_deg="north"), "yaw_deg must be a number"),
-    (lambda d: d["objects"][0].pop("obj"), 'missing "obj"'),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: d.update(version=2), "version 2; this occlusar reads version 1"),
+        (lambda d: d.pop("format"), "not an occlusar placement file"),
+        (lambda d: d["objects"][0].update(scene_from_object=[[1, 2], [3, 4]]), "invertible 4x4"),
+        (lambda d: d["objects"][0].update(at="here"), "expected PHOTO:u,v"),
+        (lambda d: d["objects"][0].update(colour="red"), "unknown keys"),
+        (lambda d: d["objects"][0].update(yaw_deg="north"), "yaw_deg must be a number"),
+        (lambda d: d["objects"][0].pop("obj"), 'missing "obj"'),
+    ],
+)
 def test_a_malformed_file_is_one_line(tmp_path, change, message):
     path = write_placement_file(tmp_path / "p.json", _objects(tmp_path), "metres")
     data = json.loads(path.read_text())

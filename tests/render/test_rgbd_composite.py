@@ -27,11 +27,13 @@ def rgbd(tmp_path_factory):
         _tum_folder(root / name, depth)
     ws = Workspace(root / "ws")
     write_tum(ws.trajectory_path, np.arange(N) / 30, [np.eye(4)] * N)
-    with ws.run_stage("fuse", {"layout": "tum", "intrinsics": [FX, FY, CX, CY], "depth_scale": 5000.0,
-                               "max_depth": 4.0}, {}) as st:
+    with ws.run_stage(
+        "fuse", {"layout": "tum", "intrinsics": [FX, FY, CX, CY], "depth_scale": 5000.0, "max_depth": 4.0}, {}
+    ) as st:
         st.outputs = {"trajectory": ws.trajectory_path}
-    quad = trimesh.Trimesh([[-HX, -HY, Z], [HX, -HY, Z], [HX, HY, Z], [-HX, HY, Z]], [[0, 2, 1], [0, 3, 2]],
-                           process=False)
+    quad = trimesh.Trimesh(
+        [[-HX, -HY, Z], [HX, -HY, Z], [HX, HY, Z], [-HX, HY, Z]], [[0, 2, 1], [0, 3, 2]], process=False
+    )
     quad.visual.face_colors = [255, 255, 255, 255]
     quad.export(root / "quad.obj")
     return root
@@ -75,8 +77,12 @@ QUAD_PX = 24 * 18
 
 
 def test_occlusion_by_the_sensor_and_no_occlusion_and_compare(rgbd, tmp_path):
-    assert run_cli(*_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m", "--compare", tmp_path / "c.mp4",
-                      seq="near")) == 0
+    assert (
+        run_cli(
+            *_args(rgbd, tmp_path / "o.mp4", "--masks", tmp_path / "m", "--compare", tmp_path / "c.mp4", seq="near")
+        )
+        == 0
+    )
     assert all(m.sum() == 0 for m in _masks(tmp_path / "m"))  # the wall at 1.5 m hides the quad at 2 m
     assert run_cli(*_args(rgbd, tmp_path / "p.mp4", "--masks", tmp_path / "m0", "--no-occlusion", seq="near")) == 0
     assert all(m.sum() == QUAD_PX for m in _masks(tmp_path / "m0"))
@@ -105,8 +111,22 @@ def test_a_mesh_fills_the_sensor_holes_and_is_decimated(rgbd, tmp_path):
     wall = trimesh.creation.icosphere(subdivisions=4, radius=0.01)  # 5120 faces, flattened into a wall at 1.5 m
     wall.vertices = wall.vertices * [300, 300, 1] + [0, 0, 1.5]
     wall.export(tmp_path / "wall.ply")
-    assert run_cli(*_args(rgbd, tmp_path / "o2.mp4", "--masks", tmp_path / "m2", "--mesh", tmp_path / "wall.ply",
-                      "--occluder-faces", "500", seq="holes")) == 0
+    assert (
+        run_cli(
+            *_args(
+                rgbd,
+                tmp_path / "o2.mp4",
+                "--masks",
+                tmp_path / "m2",
+                "--mesh",
+                tmp_path / "wall.ply",
+                "--occluder-faces",
+                "500",
+                seq="holes",
+            )
+        )
+        == 0
+    )
     assert all(m.sum() == 0 for m in _masks(tmp_path / "m2"))
     cached = Workspace(rgbd / "ws").occluder_path(tmp_path / "wall.ply", 500)
     assert 0 < len(trimesh.load(cached, process=False).faces) <= 500
@@ -117,7 +137,10 @@ def test_preset_and_fps_reach_the_video(rgbd, tmp_path):
 
     assert run_cli(*_args(rgbd, tmp_path / "fast.mp4", "--preset", "ultrafast", "--fps", "12")) == 0
     assert run_cli(*_args(rgbd, tmp_path / "default.mp4")) == 0
-    assert abs(open_frames(tmp_path / "fast.mp4").fps - 12) < 1e-6 and abs(open_frames(tmp_path / "default.mp4").fps - 30) < 0.1
+    assert (
+        abs(open_frames(tmp_path / "fast.mp4").fps - 12) < 1e-6
+        and abs(open_frames(tmp_path / "default.mp4").fps - 30) < 0.1
+    )
     # libx264 writes its settings into the stream: ultrafast turns CABAC off, superfast keeps it
     assert b"cabac=0" in (tmp_path / "fast.mp4").read_bytes() and b"cabac=1" in (tmp_path / "default.mp4").read_bytes()
 

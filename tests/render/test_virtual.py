@@ -64,11 +64,14 @@ def test_missing_and_garbage_obj_name_the_file(tmp_path):
 TRIANGLE = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
 
 
-@pytest.mark.parametrize("face, message", [
-    ("f 1 2 7", r"bad\.obj, line 4: face 'f 1 2 7' refers to v 7, but there are 3 v lines in the file"),
-    ("f 1 2 -9", r"line 4: face 'f 1 2 -9' refers to v -9, but there are 3 v lines before it"),
-    ("f 1 2 3\nv 0 0 1\nf 4 2 12", r"line 6: face 'f 4 2 12' refers to v 12, but there are 4 v lines"),
-])
+@pytest.mark.parametrize(
+    "face, message",
+    [
+        ("f 1 2 7", r"bad\.obj, line 4: face 'f 1 2 7' refers to v 7, but there are 3 v lines in the file"),
+        ("f 1 2 -9", r"line 4: face 'f 1 2 -9' refers to v -9, but there are 3 v lines before it"),
+        ("f 1 2 3\nv 0 0 1\nf 4 2 12", r"line 6: face 'f 4 2 12' refers to v 12, but there are 4 v lines"),
+    ],
+)
 def test_face_index_out_of_range_names_the_file_and_the_face(tmp_path, face, message):
     bad = tmp_path / "bad.obj"
     bad.write_text(TRIANGLE + face + "\n")
@@ -82,14 +85,16 @@ def test_missing_mtl_or_texture_warns_once_naming_the_file(tmp_path, caplog, tex
     with caplog.at_level("WARNING", logger="occlusar"):
         load_virtual(tmp_path / "nomtl.obj")
     assert [r.getMessage() for r in caplog.records] == [
-        "virtual object nomtl.obj: material library gone.mtl not found, drawn grey"]
+        "virtual object nomtl.obj: material library gone.mtl not found, drawn grey"
+    ]
     caplog.clear()
     (texture,) = [p for p in textured_obj.parent.iterdir() if p.suffix in (".png", ".jpg", ".jpeg")]
     texture.unlink()
     with caplog.at_level("WARNING", logger="occlusar"):
         load_virtual(textured_obj)
     assert [r.getMessage() for r in caplog.records] == [
-        f"virtual object crate.obj: texture {texture.name} not found, drawn in the material's plain colour"]
+        f"virtual object crate.obj: texture {texture.name} not found, drawn in the material's plain colour"
+    ]
 
 
 def test_complete_obj_gives_no_material_warning(textured_obj, caplog):
@@ -98,12 +103,15 @@ def test_complete_obj_gives_no_material_warning(textured_obj, caplog):
     assert not caplog.records
 
 
-@pytest.mark.parametrize("placement, message", [
-    ({"scale": "big"}, "scale must be a number, got 'big'"),
-    ({"scale": -1}, "scale must be positive"),
-    ({"position": [1, "x", 3]}, "position must be three numbers"),
-    ({"matrix": [[1, 0], "no"]}, "matrix must be 4x4 numbers"),
-])
+@pytest.mark.parametrize(
+    "placement, message",
+    [
+        ({"scale": "big"}, "scale must be a number, got 'big'"),
+        ({"scale": -1}, "scale must be positive"),
+        ({"position": [1, "x", 3]}, "position must be three numbers"),
+        ({"matrix": [[1, 0], "no"]}, "matrix must be 4x4 numbers"),
+    ],
+)
 def test_bad_placement_values_are_one_line_errors(tmp_path, textured_obj, placement, message):
     p = tmp_path / "place.json"
     p.write_text(json.dumps(placement))

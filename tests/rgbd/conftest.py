@@ -8,8 +8,13 @@ from occlusar.geometry import world_from_cam_looking_at
 K_TEST = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
 
 
-def planes_depth(K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-                 planes=((0, 0, 1, 0.0), (0, -1, 0, 2.0), (-1, 0, 0, 0.9), (1, 0, 0, 1.5))) -> np.ndarray:
+def planes_depth(
+    K: np.ndarray,
+    cam_from_world: np.ndarray,
+    width: int,
+    height: int,
+    planes=((0, 0, 1, 0.0), (0, -1, 0, 2.0), (-1, 0, 0, 0.9), (1, 0, 0, 1.5)),
+) -> np.ndarray:
     """Z-depth (H, W) of the nearest of planes n.x + d = 0 (world frame) in front of the camera."""
     world_from_cam = np.linalg.inv(cam_from_world)
     u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
@@ -26,7 +31,6 @@ def planes_depth(K: np.ndarray, cam_from_world: np.ndarray, width: int, height: 
         best = np.minimum(best, t)
     best[~np.isfinite(best)] = 0
     return best.astype(np.float32)
-
 
 
 @pytest.fixture

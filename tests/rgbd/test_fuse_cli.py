@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from occlusar.geometry import invert
-from occlusar.poses_io import read_tum
 from occlusar.metrics import ate_by_time
+from occlusar.poses_io import read_tum
 from tests.cli_runner import run_cli
 
 
@@ -15,8 +15,18 @@ def synth(tmp_path_factory):
     from occlusar.synth.generate import SynthConfig, generate_scene
 
     root = tmp_path_factory.mktemp("synth")
-    generate_scene(root, SynthConfig(n_photos=0, n_frames=40, video_width=320, video_height=240, rgbd_noise=True,
-                                     video_frames=False, texture_px=128))
+    generate_scene(
+        root,
+        SynthConfig(
+            n_photos=0,
+            n_frames=40,
+            video_width=320,
+            video_height=240,
+            rgbd_noise=True,
+            video_frames=False,
+            texture_px=128,
+        ),
+    )
     return root
 
 
@@ -39,16 +49,22 @@ def test_fuse_tracks_fuses_and_composites_a_noisy_synthetic_sequence(synth, tmp_
     assert "up to date" in capsys.readouterr().out
 
     # depth-based composite: virtual objects (truth frame) placed in the fused frame via frame 0's true pose
-    from occlusar.metrics import pooled_iou
     from occlusar.composite.config import CompositeConfig
     from occlusar.composite.rgbd import run_rgbd_composite
+    from occlusar.metrics import pooled_iou
     from occlusar.render.virtual import Placement
 
     fused_from_truth = tuple(map(tuple, invert(Pg[0])))
     objs = sorted((synth / "virtual").glob("*.obj"))
-    cfg = CompositeConfig(video=synth / "rgbd", virtual=objs, output=tmp_path / "out.mp4",
-                          placements=[Placement(matrix=fused_from_truth)] * len(objs),
-                          masks_dir=tmp_path / "masks", poses_out=tmp_path / "poses.txt", workspace=ws)
+    cfg = CompositeConfig(
+        video=synth / "rgbd",
+        virtual=objs,
+        output=tmp_path / "out.mp4",
+        placements=[Placement(matrix=fused_from_truth)] * len(objs),
+        masks_dir=tmp_path / "masks",
+        poses_out=tmp_path / "poses.txt",
+        workspace=ws,
+    )
     res = run_rgbd_composite(cfg)
     assert res.stats["frames"] == 40 and res.stats["lost_frames"] == 0
     assert (tmp_path / "out.mp4").stat().st_size > 0

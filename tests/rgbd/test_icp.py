@@ -71,8 +71,10 @@ def _frames(scene, motion):
 
 def test_icp_recovers_a_known_small_motion(scene):
     # 3 deg rotation about a tilted axis and 4 cm translation: a fast hand-held frame-to-frame motion
-    motion = se3(Rotation.from_rotvec(np.radians(3.0) * np.array([0.3, 0.9, 0.3]) / np.linalg.norm([0.3, 0.9, 0.3])).as_matrix(),
-                 [0.03, -0.02, 0.02])
+    motion = se3(
+        Rotation.from_rotvec(np.radians(3.0) * np.array([0.3, 0.9, 0.3]) / np.linalg.norm([0.3, 0.9, 0.3])).as_matrix(),
+        [0.03, -0.02, 0.02],
+    )
     K, da, db = _frames(scene, motion)
     Vt = vertex_map(da, K)
     res = icp(pyramid(db, K, 3), Vt, normal_map(Vt), K, np.eye(4), ICPConfig(iterations=(5, 5, 10)))

@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from occlusar.errors import InputError
 from occlusar.camera import OPENCV, Camera, parse_intrinsics
-from occlusar.timestamps import associate
+from occlusar.errors import InputError
 from occlusar.rgbd.io import FrameError, open_rgbd
+from occlusar.timestamps import associate
 
 
 def _write_tum(root, rgb_times, depth_times, size=(64, 48), depth_value=10000):
@@ -60,6 +60,7 @@ def test_tum_options_override_defaults(tmp_path):
     assert np.allclose(seq.K_colmap[:2, 2], [32.0, 24.0])
     # the camera as fuse's manifest records it (asdict), and as older versions recorded it
     from dataclasses import asdict
+
     assert open_rgbd(tmp_path, intrinsics=asdict(seq.camera)).camera == seq.camera
     assert np.allclose(open_rgbd(tmp_path, intrinsics=[100, 101, 31.5, 23.5]).K_opencv, seq.K_opencv)
     # a camera of another size is scaled to the images

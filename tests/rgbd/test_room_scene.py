@@ -3,8 +3,8 @@
 import numpy as np
 
 from occlusar.geometry import invert
-from occlusar.view.raycast import MeshCaster
 from occlusar.synth.scene import ROOM_VIDEO_RADIUS, build_scene, scene_geometry, video_path
+from occlusar.view.raycast import MeshCaster
 
 
 def test_room_variant_is_closed_and_deeper_than_the_default_max_depth_with_the_same_objects():
@@ -15,8 +15,9 @@ def test_room_variant_is_closed_and_deeper_than_the_default_max_depth_with_the_s
     # the objects keep their textures (the seeded generator draws them in the same order)
     for a, b in zip(room, open_):
         assert a.name == b.name
-        assert np.array_equal(np.asarray(a.mesh.visual.material.baseColorTexture),
-                              np.asarray(b.mesh.visual.material.baseColorTexture))
+        assert np.array_equal(
+            np.asarray(a.mesh.visual.material.baseColorTexture), np.asarray(b.mesh.visual.material.baseColorTexture)
+        )
     g = scene_geometry(room)
     caster = MeshCaster(g.vertices, g.faces)
     K = np.array([[0.78 * 720, 0, 360.0], [0, 0.78 * 720, 270.0], [0, 0, 1]])

@@ -1,18 +1,19 @@
 """TSDF volume: raycast depth and mesh agree with the integrated surface (no half-pixel / half-voxel offsets)."""
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from occlusar.geometry import invert, rotation_error_deg, se3
 from occlusar.rgbd.icp import ICPConfig, icp, normal_map, pyramid, vertex_map
 from occlusar.rgbd.tsdf import TSDFVolume
-from scipy.spatial.transform import Rotation
 
 
 def _corner(scene):
     K, planes_depth, look_at = scene
     world_from_a = look_at((0.1, -0.5, 1.0), (0.7, 2.0, 0.3))
-    world_from_b = world_from_a @ se3(Rotation.from_euler("xy", [1.0, -2.0], degrees=True).as_matrix(),
-                                      [0.04, 0.01, -0.02])
+    world_from_b = world_from_a @ se3(
+        Rotation.from_euler("xy", [1.0, -2.0], degrees=True).as_matrix(), [0.04, 0.01, -0.02]
+    )
     return K, planes_depth, world_from_a, world_from_b
 
 

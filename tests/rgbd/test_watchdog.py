@@ -100,18 +100,21 @@ def test_a_process_left_with_a_stuck_call_ends_at_exit_with_the_stage_failure_co
     import subprocess
     import sys
 
-    code = ("import time\n"
-            "from occlusar.errors import StageFailed\n"
-            "from occlusar.rgbd.watchdog import CallBudget\n"
-            "try:\n"
-            "    CallBudget(0.05, 'fuse').run('frame 1/1 (x.png)', time.sleep, 120)\n"
-            "except StageFailed as e:\n"
-            "    print(e, flush=True)\n")
+    code = (
+        "import time\n"
+        "from occlusar.errors import StageFailed\n"
+        "from occlusar.rgbd.watchdog import CallBudget\n"
+        "try:\n"
+        "    CallBudget(0.05, 'fuse').run('frame 1/1 (x.png)', time.sleep, 120)\n"
+        "except StageFailed as e:\n"
+        "    print(e, flush=True)\n"
+    )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     # exit code 0 would mean a normal interpreter exit; the stuck thread makes it end through os._exit
     assert p.returncode == StageFailed.exit_code, p.stderr
-    assert p.stdout.strip() == ("fuse: frame 1/1 (x.png) did not finish within 0.05 s (stuck in a library call?); "
-                                "stopped")
+    assert p.stdout.strip() == (
+        "fuse: frame 1/1 (x.png) did not finish within 0.05 s (stuck in a library call?); stopped"
+    )
 
 
 def test_a_process_that_fused_through_the_budget_exits_cleanly():
@@ -119,14 +122,16 @@ def test_a_process_that_fused_through_the_budget_exits_cleanly():
     import sys
 
     # a volume the idle worker thread kept alive would outlive Open3D's teardown: leak report, exit code 1
-    code = ("import numpy as np\n"
-            "from occlusar.rgbd.tsdf import TSDFVolume\n"
-            "from occlusar.rgbd.watchdog import CallBudget\n"
-            "K = np.array([[300.0, 0, 159.5], [0, 300, 119.5], [0, 0, 1]])\n"
-            "vol = TSDFVolume(0.01, 4.0, 4.0, 4000)\n"
-            "budget = CallBudget(60, 'fuse')\n"
-            "budget.run('frame 1/1', vol.integrate, np.full((240, 320), 2.0, np.float32),\n"
-            "           np.zeros((240, 320, 3), np.uint8), K, np.eye(4))\n"
-            "budget.run('mesh', vol.extract_mesh, 0.5)\n")
+    code = (
+        "import numpy as np\n"
+        "from occlusar.rgbd.tsdf import TSDFVolume\n"
+        "from occlusar.rgbd.watchdog import CallBudget\n"
+        "K = np.array([[300.0, 0, 159.5], [0, 300, 119.5], [0, 0, 1]])\n"
+        "vol = TSDFVolume(0.01, 4.0, 4.0, 4000)\n"
+        "budget = CallBudget(60, 'fuse')\n"
+        "budget.run('frame 1/1', vol.integrate, np.full((240, 320), 2.0, np.float32),\n"
+        "           np.zeros((240, 320, 3), np.uint8), K, np.eye(4))\n"
+        "budget.run('mesh', vol.extract_mesh, 0.5)\n"
+    )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0 and "Open3D WARNING" not in p.stderr, p.stderr[-2000:]

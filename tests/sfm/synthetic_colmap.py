@@ -35,8 +35,15 @@ def _add_keypoint_noise(rec, db, pixel_noise: float) -> None:
         pycolmap.synthesize_noise(noise, rec, db)
 
 
-def synthetic_reconstruction(num_images: int, num_points: int, camera_params: list[float], seed: int,
-                             pixel_noise: float = 0.5, width: int = 1024, height: int = 768):
+def synthetic_reconstruction(
+    num_images: int,
+    num_points: int,
+    camera_params: list[float],
+    seed: int,
+    pixel_noise: float = 0.5,
+    width: int = 1024,
+    height: int = 768,
+):
     """A seeded synthetic scene (one SIMPLE_RADIAL camera, true poses and points, noisy keypoints) for tests
     of model refinement; returns the pycolmap.Reconstruction (no database kept)."""
     opts = _synthetic_options(num_images, num_points, seed)
@@ -52,8 +59,9 @@ def synthetic_reconstruction(num_images: int, num_points: int, camera_params: li
     return rec
 
 
-def synthetic_scene(database_path: str | Path, num_images: int, num_points: int, seed: int,
-                    pixel_noise: float = 0.5) -> SparseModel:
+def synthetic_scene(
+    database_path: str | Path, num_images: int, num_points: int, seed: int, pixel_noise: float = 0.5
+) -> SparseModel:
     """A seeded synthetic scene with features and matches written to a new database.
 
     Returns the ground truth as a SparseModel (one SIMPLE_RADIAL camera, `num_images` frames).

@@ -7,8 +7,14 @@ from scipy.spatial.transform import Rotation
 from occlusar.dense.undistort import upstream_fingerprint
 from occlusar.errors import InputError, StageFailed
 from occlusar.geometry import se3
-from occlusar.sfm.align import (AlignConfig, read_reference_centres, run_alignment, similarity_matrix,
-                                similarity_to_reference, split_similarity)
+from occlusar.sfm.align import (
+    AlignConfig,
+    read_reference_centres,
+    run_alignment,
+    similarity_matrix,
+    similarity_to_reference,
+    split_similarity,
+)
 from occlusar.sfm.colmap_adapter import read_model, write_model
 from occlusar.sfm.model import CameraModel, ImageModel, SparseModel
 from occlusar.workspace import Workspace
@@ -84,9 +90,19 @@ def test_run_without_align_to_after_one_with_it_uses_the_mapped_model(tmp_path):
     from occlusar.sfm.pipeline import SfmConfig, run_sfm
     from occlusar.synth.generate import SynthConfig, generate_scene
 
-    scene = generate_scene(tmp_path / "scene", SynthConfig(n_photos=8, n_frames=1, rgbd=False, video_frames=False,
-                                                            photo_width=400, photo_height=300, texture_px=512,
-                                                            truth_depth=False))
+    scene = generate_scene(
+        tmp_path / "scene",
+        SynthConfig(
+            n_photos=8,
+            n_frames=1,
+            rgbd=False,
+            video_frames=False,
+            photo_width=400,
+            photo_height=300,
+            texture_px=512,
+            truth_depth=False,
+        ),
+    )
     ws = Workspace(tmp_path / "ws")
     cfg = SfmConfig(str(scene.root / "photos"), num_threads=1)
     mapped = _centres(run_sfm(ws, cfg).sparse_dir)

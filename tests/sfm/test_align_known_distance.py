@@ -9,8 +9,14 @@ from scipy.spatial.transform import Rotation
 
 from occlusar.errors import InputError
 from occlusar.geometry import se3
-from occlusar.sfm.align import (AlignConfig, SceneFrame, read_scene_frame, recorded_align_config, run_alignment,
-                                with_known_distance)
+from occlusar.sfm.align import (
+    AlignConfig,
+    SceneFrame,
+    read_scene_frame,
+    recorded_align_config,
+    run_alignment,
+    with_known_distance,
+)
 from occlusar.sfm.colmap_adapter import read_model, write_model
 from occlusar.sfm.model import CameraModel, ImageModel, SparseModel
 from occlusar.workspace import Workspace, digest
@@ -19,10 +25,20 @@ from occlusar.workspace import Workspace, digest
 def _workspace(tmp_path):
     rng = np.random.default_rng(3)
     cams = {1: CameraModel(1, "PINHOLE", 640, 480, np.array([500.0, 500, 320, 240]))}
-    ims = {i: ImageModel(i, f"p{i}.jpg", 1, se3(Rotation.random(random_state=i).as_matrix(), rng.normal(size=3)),
-                         np.zeros((0, 2)), np.zeros(0, np.int64)) for i in range(1, 5)}
-    model = SparseModel(cams, ims, np.arange(1, 11), rng.normal(size=(10, 3)), np.zeros((10, 3), np.uint8),
-                        np.zeros(10))
+    ims = {
+        i: ImageModel(
+            i,
+            f"p{i}.jpg",
+            1,
+            se3(Rotation.random(random_state=i).as_matrix(), rng.normal(size=3)),
+            np.zeros((0, 2)),
+            np.zeros(0, np.int64),
+        )
+        for i in range(1, 5)
+    }
+    model = SparseModel(
+        cams, ims, np.arange(1, 11), rng.normal(size=(10, 3)), np.zeros((10, 3), np.uint8), np.zeros(10)
+    )
     ws = Workspace(tmp_path / "ws")
     write_model(model, ws.sparse_dir)
     with ws.run_stage("mapping", {}, {}) as st:
@@ -51,9 +67,20 @@ def test_the_alignment_stage_applies_and_records_it(tmp_path):
     plain = run_alignment(ws, AlignConfig("none"))
     record = ws.stage("alignment")
     assert "known_distance" not in record.config  # workspaces aligned before the option keep their hash
-    assert record.fingerprint == digest({"config": {"mode": "none", "reference": None, "min_images": 3,
-                                                    "marker_size": 0.0, "marker_dict": "4x4_50", "gcp": None,
-                                                    "gcp_pixels": None}, "inputs": record.inputs})
+    assert record.fingerprint == digest(
+        {
+            "config": {
+                "mode": "none",
+                "reference": None,
+                "min_images": 3,
+                "marker_size": 0.0,
+                "marker_dict": "4x4_50",
+                "gcp": None,
+                "gcp_pixels": None,
+            },
+            "inputs": record.inputs,
+        }
+    )
     a, b = model.points_xyz[0], model.points_xyz[1]
     d = float(np.linalg.norm(a - b))
     res = run_alignment(ws, AlignConfig("none", known_distance=(*a, *b, 2.0)))

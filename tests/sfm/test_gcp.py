@@ -61,7 +61,7 @@ def test_working_pixels_portrait_downscaled():
     # stored landscape 1728x1152, EXIF 8 (shown portrait 1152x1728), working copy 1067x1600
     uv = working_pixels(np.array([[0.0, 0.0], [1727.0, 1151.0]]), (1728, 1152), 8, (1067, 1600))
     s = np.array([1067 / 1152, 1600 / 1728])
-    assert np.allclose(uv[0], np.array([0.5, 1727.5]) * s)   # stored top-left pixel -> shown bottom-left
+    assert np.allclose(uv[0], np.array([0.5, 1727.5]) * s)  # stored top-left pixel -> shown bottom-left
     assert np.allclose(uv[1], np.array([1151.5, 0.5]) * s)
 
 
@@ -70,8 +70,9 @@ def _model_and_points(rng, n_points=6):
     images = {}
     for i, c in enumerate([[3, -3, 1.5], [0, -4, 1.2], [-3, -3, 1.8]], start=1):
         images[i] = ImageModel(i, f"p{i}.jpg", 1, cam_from_world_looking_at(np.array(c, float), np.zeros(3)))
-    model = SparseModel({1: cam}, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
-                        np.zeros(0))
+    model = SparseModel(
+        {1: cam}, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0)
+    )
     sfm_pts = {f"G{k}": rng.uniform(-1, 1, 3) for k in range(n_points)}
     return model, sfm_pts
 

@@ -40,12 +40,15 @@ def test_import_downscales_and_binds(tmp_path):
     assert run_image_import(ws, ImportConfig(str(photos), max_image_size=400)).skipped
 
 
-@pytest.mark.parametrize("setup, message", [
-    (lambda d: None, "does not exist"),
-    (lambda d: d.mkdir(), "is empty"),
-    (lambda d: (d.mkdir(), (d / "x.txt").write_text("x")), "no readable images"),
-    (lambda d: (d.mkdir(), _photo(d / "one.jpg")), "only one readable image"),
-])
+@pytest.mark.parametrize(
+    "setup, message",
+    [
+        (lambda d: None, "does not exist"),
+        (lambda d: d.mkdir(), "is empty"),
+        (lambda d: (d.mkdir(), (d / "x.txt").write_text("x")), "no readable images"),
+        (lambda d: (d.mkdir(), _photo(d / "one.jpg")), "only one readable image"),
+    ],
+)
 def test_bad_folders(tmp_path, setup, message):
     d = tmp_path / "photos"
     setup(d)

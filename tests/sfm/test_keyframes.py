@@ -4,8 +4,15 @@ import numpy as np
 import pytest
 
 from occlusar.errors import InputError
-from occlusar.sfm.keyframes import (FrameTracks, KeyframeConfig, blurred_frames, default_max_frames,
-                                    every_keyframes, motion, select_keyframes)
+from occlusar.sfm.keyframes import (
+    FrameTracks,
+    KeyframeConfig,
+    blurred_frames,
+    default_max_frames,
+    every_keyframes,
+    motion,
+    select_keyframes,
+)
 
 W, H, F = 640, 480, 500.0
 DIAG = float(np.hypot(W, H))

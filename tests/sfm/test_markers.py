@@ -26,15 +26,18 @@ def _render(cam_from_world, marker_id=3, ss=4):
     H = cv2.getPerspectiveTransform(src, (uv * ss).astype(np.float32))
     # warpPerspective samples at integer (pixel-centre) positions: shift by half a pixel on both sides
     sh = np.array([[1, 0, -0.5], [0, 1, -0.5], [0, 0, 1]]) @ H @ np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]])
-    big = cv2.warpPerspective(tex.astype(np.float32) * 0.7 + 40, sh, (640 * ss, 480 * ss), flags=cv2.INTER_LINEAR,
-                              borderValue=120)
+    big = cv2.warpPerspective(
+        tex.astype(np.float32) * 0.7 + 40, sh, (640 * ss, 480 * ss), flags=cv2.INTER_LINEAR, borderValue=120
+    )
     img = cv2.resize(big, (640, 480), interpolation=cv2.INTER_AREA)
     return np.clip(cv2.GaussianBlur(img, (0, 0), 0.6), 0, 255).astype(np.uint8)
 
 
 def _views():
-    return [cam_from_world_looking_at(np.array(c, float), np.zeros(3))
-            for c in ([0.3, -1.6, 1.1], [-1.0, -1.3, 1.4], [1.2, -1.1, 0.8], [0.0, -1.8, 0.6])]
+    return [
+        cam_from_world_looking_at(np.array(c, float), np.zeros(3))
+        for c in ([0.3, -1.6, 1.1], [-1.0, -1.3, 1.4], [1.2, -1.1, 0.8], [0.0, -1.8, 0.6])
+    ]
 
 
 def test_corners_are_sub_pixel_and_unbiased_on_a_small_oblique_marker():
@@ -60,8 +63,9 @@ def test_triangulated_marker_gives_the_scale_and_its_residuals():
         images[i] = ImageModel(i, f"p{i}.jpg", 1, Ts)
         detections[f"p{i}.jpg"] = detect_markers(_render(T))
     detections["elsewhere.jpg"] = {7: np.zeros((4, 2))}  # not registered: ignored
-    model = SparseModel({1: cam}, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
-                        np.zeros(0))
+    model = SparseModel(
+        {1: cam}, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0)
+    )
     markers = triangulate_markers(detections, model)
     assert [m.marker_id for m in markers] == [3] and len(markers[0].photos) == 4
     ms = scale_from_markers(markers, SIZE)
@@ -77,9 +81,22 @@ def marker_scene(tmp_path_factory):
     """A 12-photo generator scene with a 15 cm floor marker, reconstructed with --marker-size (SfM only)."""
     root = tmp_path_factory.mktemp("marker_scene")
     scene, ws = root / "scene", root / "ws"
-    for args in (["synth", scene, "--photos", "12", "--frames", "0", "--no-rgbd", "--no-video-frames",
-                  "--no-truth-depth", "--marker-size", "0.15"],
-                 ["reconstruct", scene / "photos", "-w", ws, "--until", "sfm", "--marker-size", "0.15"]):
+    for args in (
+        [
+            "synth",
+            scene,
+            "--photos",
+            "12",
+            "--frames",
+            "0",
+            "--no-rgbd",
+            "--no-video-frames",
+            "--no-truth-depth",
+            "--marker-size",
+            "0.15",
+        ],
+        ["reconstruct", scene / "photos", "-w", ws, "--until", "sfm", "--marker-size", "0.15"],
+    ):
         p = run_cli_process(*args, timeout=600)
         assert p.returncode == 0, p.stderr
     return scene, ws
@@ -93,8 +110,9 @@ def _truth_from_scene(scene, ws):
     model = colmap.read_model(ws / "sparse_scene")
     poses = json.loads((scene / "truth" / "photos_world_from_cam.json").read_text())
     names = sorted(im.name for im in model.images.values())
-    return umeyama(np.array([model.image_by_name(n).center for n in names]),
-                   np.array([np.array(poses[n])[:3, 3] for n in names]))
+    return umeyama(
+        np.array([model.image_by_name(n).center for n in names]), np.array([np.array(poses[n])[:3, 3] for n in names])
+    )
 
 
 @pytest.mark.slow
@@ -107,9 +125,9 @@ def test_reconstruct_with_the_generator_marker_is_metric_and_upright(marker_scen
     assert rec["stats"]["source"] == "marker" and rec["stats"]["units"] == "metres"
     assert rec["stats"]["marker_ids"] == [0]
     s, R, t = _truth_from_scene(scene, ws)
-    assert abs(s - 1) < 0.01                                   # metres
+    assert abs(s - 1) < 0.01  # metres
     assert np.degrees(np.arccos(np.clip((R @ [0, 0, 1.0])[2], -1, 1))) < 0.5  # z up
-    assert abs(t[2]) < 0.02                                    # our floor z = 0 is the true floor
+    assert abs(t[2]) < 0.02  # our floor z = 0 is the true floor
 
 
 @pytest.mark.slow
@@ -120,29 +138,58 @@ def test_reconstruct_with_ground_control_takes_its_frame(marker_scene, tmp_path)
     scene, ws = marker_scene
     K = np.array(json.loads((scene / "truth" / "intrinsics.json").read_text())["photos"]["K"])
     poses = json.loads((scene / "truth" / "photos_world_from_cam.json").read_text())
-    points = {"f1": (-1.0, -1.0, 0.0), "f2": (1.0, -0.5, 0.0), "w1": (0.5, 1.5, 1.0), "w2": (-0.8, 1.5, 0.5),
-              "f3": (0.0, -1.5, 0.0)}
+    points = {
+        "f1": (-1.0, -1.0, 0.0),
+        "f2": (1.0, -0.5, 0.0),
+        "w1": (0.5, 1.5, 1.0),
+        "w2": (-0.8, 1.5, 0.5),
+        "f3": (0.0, -1.5, 0.0),
+    }
     lines = []
     for photo, T in sorted(poses.items()):
         uv, z = project(K, invert(np.array(T)), np.array(list(points.values())))
         for name, p, d in zip(points, uv - 0.5, z):  # pixel indices: the top-left pixel's centre at (0, 0)
             if d > 0 and 0 <= p[0] < 640 and 0 <= p[1] < 480:
                 lines.append(f"{photo} {name} {p[0]:.3f} {p[1]:.3f}")
-    (tmp_path / "gcp.txt").write_text("".join(f"{n} {x} {y} {z}\n" for n, (x, y, z) in points.items())
-                                      + "unseen 0 0 0\n")
+    (tmp_path / "gcp.txt").write_text(
+        "".join(f"{n} {x} {y} {z}\n" for n, (x, y, z) in points.items()) + "unseen 0 0 0\n"
+    )
     (tmp_path / "pixels.txt").write_text("\n".join(lines) + "\n")
-    run = run_cli_process("reconstruct", scene / "photos", "-w", ws, "--until", "sfm",
-                          "--gcp", tmp_path / "gcp.txt", "--gcp-pixels", tmp_path / "pixels.txt", timeout=600)
+    run = run_cli_process(
+        "reconstruct",
+        scene / "photos",
+        "-w",
+        ws,
+        "--until",
+        "sfm",
+        "--gcp",
+        tmp_path / "gcp.txt",
+        "--gcp-pixels",
+        tmp_path / "pixels.txt",
+        timeout=600,
+    )
     assert run.returncode == 0, run.stderr
     assert "unseen" in run.stderr  # named on one warning line
     rec = json.loads((ws / "manifest.json").read_text())["stages"]["alignment"]
     assert rec["stats"]["source"] == "gcp" and len(rec["stats"]["gcp_used"]) == 5
     assert rec["stats"]["gcp_rms"] < 0.01
-    s, R, t = _truth_from_scene(scene, ws)                     # the frame is the control points' own
+    s, R, t = _truth_from_scene(scene, ws)  # the frame is the control points' own
     assert abs(s - 1) < 0.005 and np.degrees(np.arccos((np.trace(R) - 1) / 2)) < 0.2 and np.linalg.norm(t) < 0.02
     (tmp_path / "two.txt").write_text("f1 -1 -1 0\nf2 1 -0.5 0\n")
-    bad = run_cli_process("-q", "reconstruct", scene / "photos", "-w", ws, "--until", "sfm",
-                          "--gcp", tmp_path / "two.txt", "--gcp-pixels", tmp_path / "pixels.txt", timeout=600)
+    bad = run_cli_process(
+        "-q",
+        "reconstruct",
+        scene / "photos",
+        "-w",
+        ws,
+        "--until",
+        "sfm",
+        "--gcp",
+        tmp_path / "two.txt",
+        "--gcp-pixels",
+        tmp_path / "pixels.txt",
+        timeout=600,
+    )
     assert bad.returncode != 0
     err = bad.stderr.strip().splitlines()
     assert "Traceback" not in bad.stderr and err[-1].startswith("error: ground control needs at least 3 points")

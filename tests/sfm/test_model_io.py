@@ -9,8 +9,9 @@ def test_model_roundtrip(tmp_path):
     cams = {1: CameraModel(1, "PINHOLE", 640, 480, np.array([500.0, 501, 320, 240]))}
     T = se3(np.eye(3), [0.1, 0, 3])
     ims = {1: ImageModel(1, "a.jpg", 1, T, np.array([[10.0, 20], [30, 40]]), np.array([7, -1]))}
-    model = SparseModel(cams, ims, np.array([7]), np.array([[0.0, 0, 1]]), np.array([[1, 2, 3]], np.uint8),
-                        np.array([0.0]))
+    model = SparseModel(
+        cams, ims, np.array([7]), np.array([[0.0, 0, 1]]), np.array([[1, 2, 3]], np.uint8), np.array([0.0])
+    )
     write_model(model, tmp_path / "m")
     m2 = read_model(tmp_path / "m")
     assert np.allclose(m2.cameras[1].K, cams[1].K)

@@ -4,17 +4,24 @@ import numpy as np
 import pytest
 
 from occlusar.sfm import colmap_adapter as colmap
+from occlusar.sfm.intrinsics_refine import (
+    PrincipalPointRule,
+    decide_error,
+    decide_shift,
+    refine_principal_point,
+    summary_text,
+    view_spread_deg,
+)
 from tests.sfm.synthetic_colmap import deregister_images, set_principal_point, synthetic_reconstruction
-from occlusar.sfm.intrinsics_refine import (PrincipalPointRule, decide_error, decide_shift, refine_principal_point,
-                                            summary_text, view_spread_deg)
 
 W, H, F = 1024, 768, 1280.0
 
 
 def _model_started_at_centre(true_pp, seed=2, num_images=12):
     """Synthetic model with its true poses and points, the principal point moved to the image centre."""
-    rec = synthetic_reconstruction(num_images, 400, [F, true_pp[0], true_pp[1], 0.0], seed=seed,
-                                   pixel_noise=0.5, width=W, height=H)
+    rec = synthetic_reconstruction(
+        num_images, 400, [F, true_pp[0], true_pp[1], 0.0], seed=seed, pixel_noise=0.5, width=W, height=H
+    )
     set_principal_point(rec)
     return rec
 
@@ -75,21 +82,30 @@ def test_view_spread():
 
 
 def _figures(**kw):
-    f = {"shift_px": [12.0, -5.0], "diagonal_px": 800.0, "num_images": 16, "view_spread_deg": 150.0,
-         "sigma_px": 1.5, "significance": 8.0}
+    f = {
+        "shift_px": [12.0, -5.0],
+        "diagonal_px": 800.0,
+        "num_images": 16,
+        "view_spread_deg": 150.0,
+        "sigma_px": 1.5,
+        "significance": 8.0,
+    }
     f.update(kw)
     return f
 
 
-@pytest.mark.parametrize("change, reason", [
-    ({}, None),
-    ({"num_images": 6}, "6 photos"),
-    ({"view_spread_deg": 35.0}, "viewing directions span 35 deg"),
-    ({"shift_px": [60.0, 0.0], "significance": 40.0}, "implausible"),
-    ({"sigma_px": 6.0}, "uncertain"),
-    ({"sigma_px": None, "significance": None}, "could not be estimated"),
-    ({"significance": 2.0}, "within noise"),
-])
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        ({}, None),
+        ({"num_images": 6}, "6 photos"),
+        ({"view_spread_deg": 35.0}, "viewing directions span 35 deg"),
+        ({"shift_px": [60.0, 0.0], "significance": 40.0}, "implausible"),
+        ({"sigma_px": 6.0}, "uncertain"),
+        ({"sigma_px": None, "significance": None}, "could not be estimated"),
+        ({"significance": 2.0}, "within noise"),
+    ],
+)
 def test_decision_on_figures(change, reason):
     why = decide_shift(_figures(**change), PrincipalPointRule())
     assert (why is None) if reason is None else (reason in why)

@@ -48,9 +48,16 @@ def _photos_one(d):
     _noise(d / "a.jpg", 0)
 
 
-@pytest.mark.parametrize("make, message", [
-    (_photos_none, "does not exist"), (_photos_empty, "is empty"), (_photos_text, "no readable images"),
-    (_photos_one, "only one readable image")], ids=["missing", "empty", "text-only", "one-photo"])
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (_photos_none, "does not exist"),
+        (_photos_empty, "is empty"),
+        (_photos_text, "no readable images"),
+        (_photos_one, "only one readable image"),
+    ],
+    ids=["missing", "empty", "text-only", "one-photo"],
+)
 def test_missing_empty_and_imageless_folders(tmp_path, make, message):
     make(tmp_path / "photos")
     rc, _, err = _run(tmp_path / "photos", "-w", tmp_path / "ws")

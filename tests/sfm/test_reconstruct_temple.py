@@ -11,9 +11,9 @@ import time
 import pytest
 
 from occlusar.pipeline.dense import DENSE_STAGES
-from occlusar.sfm.pipeline import STAGES as SFM_STAGES
 from occlusar.sfm.colmap_adapter import read_model
 from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par
+from occlusar.sfm.pipeline import STAGES as SFM_STAGES
 
 # A connected arc of the ring (in this set 2-3 share no verified matches; 3-5 link to the rest via 11-16)
 NAMES = [f"templeSR{i:04d}.png" for i in (6, 7, 8, 9, 10, 1, 2)]

@@ -9,8 +9,14 @@ from PIL import Image
 
 from occlusar.sfm import colmap_adapter as colmap
 from occlusar.sfm.matching import choose_matcher
-from occlusar.sfm.retrieval import (capture_order, num_words, order_agreement, retrieval_neighbours, retrieval_pairs,
-                                    sample_descriptors)
+from occlusar.sfm.retrieval import (
+    capture_order,
+    num_words,
+    order_agreement,
+    retrieval_neighbours,
+    retrieval_pairs,
+    sample_descriptors,
+)
 
 
 def test_pairs_are_neighbours_plus_the_window_along_the_order_each_once():

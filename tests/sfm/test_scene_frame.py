@@ -45,10 +45,10 @@ def test_frame_recovers_floor_wall_and_scale_in_an_arbitrary_sfm_frame():
     pts, cams = _to_sfm(points, _arc_cameras(rng), s, R, t)
     frame = estimate_scene_frame(pts, cams, scale=1 / s)
     X = pts @ frame.scene_from_sfm[:3, :3].T + frame.scene_from_sfm[:3, 3]
-    assert abs(np.median(X[floor, 2])) < 1e-3                       # floor at z = 0, metres
-    assert np.median(X[wall, 1]) > 0.5                              # the wall is along +y, away from the cameras
-    assert np.std(X[wall, 1]) < 0.005                               # ... and x runs along it
-    A = frame.scene_from_sfm[:3, :3] * s @ R                        # scene_from_truth rotation (about z only)
+    assert abs(np.median(X[floor, 2])) < 1e-3  # floor at z = 0, metres
+    assert np.median(X[wall, 1]) > 0.5  # the wall is along +y, away from the cameras
+    assert np.std(X[wall, 1]) < 0.005  # ... and x runs along it
+    A = frame.scene_from_sfm[:3, :3] * s @ R  # scene_from_truth rotation (about z only)
     assert np.degrees(np.arccos(np.clip(A[2, 2], -1, 1))) < 0.05
     assert abs(np.linalg.det(frame.scene_from_sfm[:3, :3]) ** (1 / 3) * s - 1) < 1e-9
     assert frame.stats["floor_source"] == "plane" and frame.stats["wall_source"] == "wall plane"
@@ -72,7 +72,6 @@ def test_up_from_cameras_reports_roll_spread_and_drops_sideways_photos():
 
 
 def test_photos_facing_one_way_are_degenerate_and_a_wall_fixes_up():
-    rng = np.random.default_rng(3)
     cams = []
     for x in np.linspace(-2, 2, 8):  # all looking at the wall, pitched up by 15 degrees
         c = np.array([x, -3.0, 1.5])
@@ -80,7 +79,7 @@ def test_photos_facing_one_way_are_degenerate_and_a_wall_fixes_up():
     cams = np.array(cams)
     est = up_from_cameras(cams)
     assert est.degenerate
-    assert 10 < np.degrees(np.arccos(est.up[2])) < 20            # leans with the photos' pitch
+    assert 10 < np.degrees(np.arccos(est.up[2])) < 20  # leans with the photos' pitch
     fixed = up_from_cameras(cams, wall_normal=np.array([0, 1.0, 0]))
     assert np.degrees(np.arccos(fixed.up[2])) < 0.01
 

@@ -2,8 +2,8 @@
 
 import pytest
 
-from occlusar.errors import InputError
 from occlusar.camera import OPENCV, parse_intrinsics
+from occlusar.errors import InputError
 from occlusar.sfm.cameras import CameraInitConfig, group_cameras
 from occlusar.sfm.images import ImageInfo
 from occlusar.sfm.mapping import unregistered_reasons
@@ -48,8 +48,10 @@ def test_one_camera_per_device_and_zoom():
 
 
 def test_camera_without_exif_gets_the_default_guess_unmarked():
-    g, = group_cameras([_info("a.png", "", "", None, 640, 480, None), _info("b.png", "", "", None, 640, 480, None)],
-                       CameraInitConfig(camera_model="PINHOLE"))
+    (g,) = group_cameras(
+        [_info("a.png", "", "", None, 640, 480, None), _info("b.png", "", "", None, 640, 480, None)],
+        CameraInitConfig(camera_model="PINHOLE"),
+    )
     assert not g.prior_focal and g.params == (768.0, 768.0, 320.0, 240.0)
 
 
@@ -67,8 +69,11 @@ def test_unregistered_reasons():
     assert nb == {"a": 2, "b": 1, "c": 0, "d": 2, "e": 1}
     others = [{"index": 1, "num_registered": 2, "registered": ["d", "e"]}]
     r = unregistered_reasons(names, {"a", "b"}, {"a": 9, "b": 9, "c": 9, "d": 9, "e": 0}, nb, others)
-    assert r == {"c": "no verified matches with any other photo", "d": "in separate model 1 (2 photos)",
-                 "e": "no SIFT features"}
+    assert r == {
+        "c": "no verified matches with any other photo",
+        "d": "in separate model 1 (2 photos)",
+        "e": "no SIFT features",
+    }
 
 
 def test_known_intrinsics_are_scaled_to_the_working_copies(tmp_path):
@@ -76,7 +81,7 @@ def test_known_intrinsics_are_scaled_to_the_working_copies(tmp_path):
     k.write_text("2905.88 0 1416\n0 2905.88 1064\n0 0 1\n")
     cam = parse_intrinsics(k, OPENCV)
     assert cam.params(OPENCV) == (2905.88, 2905.88, 1416.0, 1064.0)
-    g, = group_cameras([_info("a.jpg"), _info("b.jpg")], CameraInitConfig("PINHOLE", intrinsics=cam))
+    (g,) = group_cameras([_info("a.jpg"), _info("b.jpg")], CameraInitConfig("PINHOLE", intrinsics=cam))
     assert g.prior_focal and g.params == (1452.94, 1452.94, 708.25, 532.25)  # scale 0.5, +0.5 px centre shift
     (tmp_path / "bad.txt").write_text("1 2 3")
     with pytest.raises(InputError, match="3x3 camera matrix"):
@@ -95,7 +100,8 @@ def test_images_numbered_by_name_keep_their_features(tmp_path):
     rng = np.random.default_rng(0)
     for n in "abc":
         Image.fromarray(rng.integers(0, 255, (120, 160), dtype=np.uint8).repeat(2, 0).repeat(2, 1)).save(
-            tmp_path / f"{n}.png")
+            tmp_path / f"{n}.png"
+        )
     db = tmp_path / "database.db"
     for names in (["c.png"], ["a.png", "b.png"]):  # c first: ids c=1, a=2, b=3
         colmap.extract_sift(db, tmp_path, names, "SIMPLE_RADIAL", None, 500, num_threads=1)

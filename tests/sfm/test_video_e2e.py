@@ -18,8 +18,12 @@ def test_video_only_reconstruct_then_track(tmp_path):
     from occlusar.synth.handheld import video_only_config
 
     scene = tmp_path / "scene"
-    generate_scene(scene, video_only_config(SynthConfig(seed=1, n_frames=40, video_width=320, video_height=240,
-                                                        truth_depth=False, texture_px=512)))
+    generate_scene(
+        scene,
+        video_only_config(
+            SynthConfig(seed=1, n_frames=40, video_width=320, video_height=240, truth_depth=False, texture_px=512)
+        ),
+    )
     video, ws = scene / "video.mp4", tmp_path / "ws"
     run = run_cli("reconstruct", str(video), "-w", str(ws), "--until", "sfm")
     assert run.returncode == 0, run.stderr
@@ -49,8 +53,18 @@ def test_video_only_reconstruct_then_track(tmp_path):
     (tmp_path / "occlusar_ws").mkdir()
     ws.rename(tmp_path / "occlusar_ws" / "video")
     comp_poses = tmp_path / "comp_poses.txt"
-    run = run_cli("composite", str(video), "--virtual", str(scene / "virtual" / "object_front.obj"),
-                  "--no-occlusion", "-o", str(tmp_path / "out.mp4"), "--poses", str(comp_poses), cwd=tmp_path)
+    run = run_cli(
+        "composite",
+        str(video),
+        "--virtual",
+        str(scene / "virtual" / "object_front.obj"),
+        "--no-occlusion",
+        "-o",
+        str(tmp_path / "out.mp4"),
+        "--poses",
+        str(comp_poses),
+        cwd=tmp_path,
+    )
     assert run.returncode == 0, run.stderr
     _, comp = read_tum(comp_poses)
     assert len(comp) == 40 and np.allclose(np.array(comp), np.array(est), atol=1e-6)

@@ -32,7 +32,7 @@ def _write(path: Path, frames) -> Path:
 def _shifted(rng, n: int) -> list[np.ndarray]:
     """A camera turning on the spot, as the image sees it: the same picture shifted 1 px per frame."""
     big = _texture(rng, 260, 150)
-    return [np.ascontiguousarray(big[:, i:i + 200]) for i in range(n)]
+    return [np.ascontiguousarray(big[:, i : i + 200]) for i in range(n)]
 
 
 def _no_frames(path: Path) -> Path:
@@ -48,9 +48,16 @@ def _no_frames(path: Path) -> Path:
 
 CASES = [
     ("too short", lambda d, rng: _write(d / "short.mp4", _shifted(rng, 3)), ["short.mp4", "too short", "3 frames"]),
-    ("no parallax", lambda d, rng: _write(d / "still.mp4", _shifted(rng, 40)), ["still.mp4", "no parallax", "barely moves"]),
-    ("corrupt", lambda d, rng: _bytes(d / "corrupt.mp4", bytes(rng.integers(0, 256, 5000, dtype=np.uint8))),
-     ["corrupt.mp4"]),
+    (
+        "no parallax",
+        lambda d, rng: _write(d / "still.mp4", _shifted(rng, 40)),
+        ["still.mp4", "no parallax", "barely moves"],
+    ),
+    (
+        "corrupt",
+        lambda d, rng: _bytes(d / "corrupt.mp4", bytes(rng.integers(0, 256, 5000, dtype=np.uint8))),
+        ["corrupt.mp4"],
+    ),
     ("no frames", lambda d, rng: _no_frames(d / "empty.mp4"), ["empty.mp4"]),
 ]
 

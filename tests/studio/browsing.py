@@ -61,9 +61,14 @@ def reported(client, position, look_at=None):
         return np.r_[c.position, c.wxyz, c.fov]
 
     t_set = time.time()
-    wait_for(lambda: client.camera._state.update_timestamp > t_set + 0.2
-             and np.allclose(client.camera.position, position, atol=1e-6)
-             and (look_at is None or np.allclose(client.camera.look_at, look_at, atol=1e-5)), "the page's camera")
+    wait_for(
+        lambda: (
+            client.camera._state.update_timestamp > t_set + 0.2
+            and np.allclose(client.camera.position, position, atol=1e-6)
+            and (look_at is None or np.allclose(client.camera.look_at, look_at, atol=1e-5))
+        ),
+        "the page's camera",
+    )
     before = state()
     for _ in range(60):  # the page's camera controls may still be easing towards it
         time.sleep(1.0)

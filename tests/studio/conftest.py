@@ -28,8 +28,9 @@ def _scaled_model(model, k: float):
         cfw = np.array(im.cam_from_world, float)
         cfw[:3, 3] *= k
         images[i] = ImageModel(im.image_id, im.name, im.camera_id, cfw, im.keypoints, im.point3D_ids)
-    return SparseModel(model.cameras, images, model.point_ids, np.asarray(model.points_xyz) * k, model.points_rgb,
-                       model.points_error)
+    return SparseModel(
+        model.cameras, images, model.point_ids, np.asarray(model.points_xyz) * k, model.points_rgb, model.points_error
+    )
 
 
 @pytest.fixture(scope="session")
@@ -38,9 +39,21 @@ def synth_scene(tmp_path_factory):
     from occlusar.synth.generate import SynthConfig, generate_scene
 
     root = tmp_path_factory.mktemp("studio_scene") / "scene"
-    generate_scene(root, SynthConfig(n_photos=6, photo_width=320, photo_height=240, n_frames=6, video_width=320,
-                                     video_height=240, texture_px=256, rgbd=False, video_frames=False,
-                                     truth_depth=False))
+    generate_scene(
+        root,
+        SynthConfig(
+            n_photos=6,
+            photo_width=320,
+            photo_height=240,
+            n_frames=6,
+            video_width=320,
+            video_height=240,
+            texture_px=256,
+            rgbd=False,
+            video_frames=False,
+            truth_depth=False,
+        ),
+    )
     return root
 
 

@@ -6,8 +6,13 @@ import pytest
 
 from occlusar.errors import InputError
 from occlusar.geometry import project
-from occlusar.pipeline.known_distance import (apply_known_distance, from_scene_points, read_known_distance,
-                                              resolve_known_distance, scene_to_sfm)
+from occlusar.pipeline.known_distance import (
+    apply_known_distance,
+    from_scene_points,
+    read_known_distance,
+    resolve_known_distance,
+    scene_to_sfm,
+)
 from occlusar.sfm.align import read_scene_frame
 from occlusar.workspace import Workspace
 

@@ -38,13 +38,35 @@ def test_a_saved_placement_composites_like_the_same_cli_options(browser, workspa
         T[:3, 3] *= UNITS
     write_tum(tmp_path / "poses.txt", times, world_from_cam)
     masks = {}
-    for how, opts in [("file", ["--placement", str(st.placement_path)]),
-                      ("options", saved["objects"] and _options(saved["objects"][0]))]:
+    for how, opts in [
+        ("file", ["--placement", str(st.placement_path)]),
+        ("options", saved["objects"] and _options(saved["objects"][0])),
+    ]:
         out = tmp_path / how
-        r = subprocess.run([sys.executable, "-m", "occlusar", "composite", str(synth_scene / "video.mp4"), "-w",
-                            str(root), "--virtual", str(obj), *opts, "--poses-in", str(tmp_path / "poses.txt"),
-                            "--masks", str(out / "masks"), "-o", str(out / "frames"), "--no-edge-refine"],
-                           capture_output=True, text=True, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "occlusar",
+                "composite",
+                str(synth_scene / "video.mp4"),
+                "-w",
+                str(root),
+                "--virtual",
+                str(obj),
+                *opts,
+                "--poses-in",
+                str(tmp_path / "poses.txt"),
+                "--masks",
+                str(out / "masks"),
+                "-o",
+                str(out / "frames"),
+                "--no-edge-refine",
+            ],
+            capture_output=True,
+            text=True,
+            env={**os.environ, "PYOPENGL_PLATFORM": "egl"},
+        )
         assert r.returncode == 0, r.stderr
         masks[how] = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((out / "masks").glob("*.png"))]
     assert len(masks["file"]) == 6 and sum(int(np.count_nonzero(m)) for m in masks["file"]) > 100
@@ -53,8 +75,20 @@ def test_a_saved_placement_composites_like_the_same_cli_options(browser, workspa
 
 
 def _options(o):
-    return ["--at", o["at"], "--yaw", repr(o["yaw_deg"]), "--scale", repr(o["scale"]), "--obj-up", o["obj_up"],
-            "--obj-units", o["obj_units"], "--anchor", o["anchor"]]
+    return [
+        "--at",
+        o["at"],
+        "--yaw",
+        repr(o["yaw_deg"]),
+        "--scale",
+        repr(o["scale"]),
+        "--obj-up",
+        o["obj_up"],
+        "--obj-units",
+        o["obj_units"],
+        "--anchor",
+        o["anchor"],
+    ]
 
 
 def test_two_clicks_and_a_distance_make_the_scene_metric(browser, workspace_copy):
@@ -69,7 +103,7 @@ def test_two_clicks_and_a_distance_make_the_scene_metric(browser, workspace_copy
         for px, py in [(120, 450), (690, 250)]:
             n = len(st.measure)
             page.mouse.click(px, py)
-            wait_for(lambda: len(st.measure) > n, "the measured point")
+            wait_for(lambda n=n: len(st.measure) > n, "the measured point")
             truth.append(true_point(mesh, *pixel_ray(pos, R, fov, px, py)))
         np.testing.assert_allclose(client.camera.position, pos, atol=1e-6)  # the view the truth rays are from
         print("measured (m):", [np.round(np.asarray(m) / UNITS, 3) for m in st.measure], "true:", np.round(truth, 3))

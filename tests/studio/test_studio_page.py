@@ -42,7 +42,7 @@ def test_a_click_stands_the_object_on_the_mesh_point_under_it(units_page, units_
     for px, py in [(400, 330), (250, 420)]:
         n = len(st.placements.items)
         page.mouse.click(px, py)
-        wait_for(lambda: len(st.placements.items) > n, "the placed object")
+        wait_for(lambda n=n: len(st.placements.items) > n, "the placed object")
         inst = list(st.placements.items.values())[-1]
         o, d = pixel_ray(pos, R, fov, px, py)
         err = np.linalg.norm(np.asarray(inst.point) / UNITS - true_point(mesh, o, d))

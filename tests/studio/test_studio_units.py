@@ -31,8 +31,9 @@ def test_objects_are_the_options_composite_applies(synth_scene):
     pl = Placements()
     a = pl.add(model, (0.5, 0.25, 0.0), "0.5,0.25,0.0", yaw_deg=20.0, scale=2.0, obj_up="z", anchor="base")
     S = np.diag([2.0, 2.0, 2.0, 1.0])
-    np.testing.assert_array_equal(a.matrix(), scene_from_object(S, np.array(a.point), 20.0, "z", "m",
-                                                                bounds=model.bounds))
+    np.testing.assert_array_equal(
+        a.matrix(), scene_from_object(S, np.array(a.point), 20.0, "z", "m", bounds=model.bounds)
+    )
     b = pl.duplicate(a.name, (1.0, 0.0, 0.0))
     assert b.name == "object_front_2" and b.at == "1.5,0.25,0.0" and b.yaw_deg == 20.0
     moved = pl.update(b.name, point=(2.0, 0.0, 0.0), yaw_deg=-10.0)
@@ -72,7 +73,7 @@ def test_typed_file_names_stay_in_the_workspace(tmp_path, name):
 def test_a_workspace_being_written_is_seen(tmp_path):
     lock = tmp_path / ".lock"
     assert writer_of(lock) is None
-    lock.write_text(json.dumps({"pid": 2 ** 22 + 12345, "command": "reconstruct", "since": "then"}))
+    lock.write_text(json.dumps({"pid": 2**22 + 12345, "command": "reconstruct", "since": "then"}))
     assert writer_of(lock) is None  # left by a process that died: not held
     fd = os.open(lock, os.O_RDWR | os.O_CREAT)
     try:
@@ -118,10 +119,12 @@ def test_bad_input_is_one_line(units_workspace, synth_scene, tmp_path, capsys):
     (empty / "manifest.json").write_text(json.dumps({"version": 1, "stages": {}}))
     broken = tmp_path / "broken.obj"
     broken.write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")
-    cases = [(["-w", str(empty)], "has no scene mesh"),
-             (["-w", str(tmp_path / "nowhere")], "is not an occlusar workspace"),
-             (["-w", str(root), "--virtual", str(broken)], "broken.obj"),
-             (["-w", str(root), "--port", "70000"], "--port must be 0-65535")]
+    cases = [
+        (["-w", str(empty)], "has no scene mesh"),
+        (["-w", str(tmp_path / "nowhere")], "is not an occlusar workspace"),
+        (["-w", str(root), "--virtual", str(broken)], "broken.obj"),
+        (["-w", str(root), "--port", "70000"], "--port must be 0-65535"),
+    ]
     for args, message in cases:
         capsys.readouterr()
         assert _run("studio", *args) == 2
@@ -228,8 +231,9 @@ def test_the_composite_button_runs_composite_with_its_progress(workspace_copy, s
         st.gui_up.value = "z"
         st.place("object_front", np.array([0.0, 0.0, 0.0]), "0.0,0.0,0.0")
         seen, real = [], watch.run_occlusar
-        monkeypatch.setattr(watch, "run_occlusar",
-                            lambda argv, cb: real(argv, lambda d, t: (seen.append((d, t)), cb(d, t))))
+        monkeypatch.setattr(
+            watch, "run_occlusar", lambda argv, cb: real(argv, lambda d, t: (seen.append((d, t)), cb(d, t)))
+        )
         out = st.composite_video()
         assert seen and seen[-1][1] == 6  # the frame bar reached the page
     finally:

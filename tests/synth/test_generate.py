@@ -11,8 +11,17 @@ from occlusar.geometry import invert, project
 from occlusar.poses_io import read_tum
 from occlusar.synth import SynthConfig, generate_scene, read_truth, read_truth_depth
 
-CFG = SynthConfig(seed=3, n_photos=6, photo_width=320, photo_height=240, n_frames=8, video_width=320,
-                  video_height=240, texture_px=256, rgbd_noise=True)
+CFG = SynthConfig(
+    seed=3,
+    n_photos=6,
+    photo_width=320,
+    photo_height=240,
+    n_frames=8,
+    video_width=320,
+    video_height=240,
+    texture_px=256,
+    rgbd_noise=True,
+)
 
 
 @pytest.fixture(scope="module")
@@ -57,9 +66,9 @@ def test_rgbd_noise_is_kinect_like(scene):
     noisy = cv2.imread(str(scene.root / "rgbd" / "depth" / "000003.png"), cv2.IMREAD_UNCHANGED) / 5000.0
     both = (clean > 0) & (noisy > 0)
     holes = (clean > 0) & (noisy == 0)
-    assert 0.005 < holes.mean() < 0.2          # edge holes and dropouts
+    assert 0.005 < holes.mean() < 0.2  # edge holes and dropouts
     err = np.abs(noisy[both] - clean[both])
-    assert 0.0005 < np.median(err) < 0.02      # millimetre-to-centimetre noise at 1-4 m
+    assert 0.0005 < np.median(err) < 0.02  # millimetre-to-centimetre noise at 1-4 m
 
 
 def test_exif_focal_matches_truth(scene):
@@ -109,9 +118,9 @@ def _markers_centroid_error(K, cam_from_world, w, h, points, offset):
             r.add_mesh(f"m{i}", d)
             rgb, _ = r.render(K, cam_from_world, w, h, only=[f"m{i}"], flat=True)
             r.remove_mesh(f"m{i}")
-            wgt = rgb[..., 0].astype(float) / 255.0   # antialiased coverage
+            wgt = rgb[..., 0].astype(float) / 255.0  # antialiased coverage
             rows, cols = np.mgrid[:h, :w]
-            assert 150 < wgt.sum() < 250               # ~pi * 8^2
+            assert 150 < wgt.sum() < 250  # ~pi * 8^2
             c = np.array([(wgt * cols).sum(), (wgt * rows).sum()]) / wgt.sum() + offset
             errs.append(np.linalg.norm(c - uv[i]))
     return max(errs)
@@ -122,8 +131,10 @@ def test_truth_K_convention_reprojects_markers_within_half_pixel(scene):
     truth = read_truth(scene.root)
     rng = np.random.default_rng(0)
     pts = rng.uniform([-0.8, -0.4, 0.1], [0.8, 0.8, 0.8], (6, 3))
-    for K, (w, h), world_from_cam in ((truth.K_photos, truth.photo_size, truth.photos_world_from_cam["photo_001.jpg"]),
-                                      (truth.K_video, truth.video_size, truth.video_world_from_cam[4])):
+    for K, (w, h), world_from_cam in (
+        (truth.K_photos, truth.photo_size, truth.photos_world_from_cam["photo_001.jpg"]),
+        (truth.K_video, truth.video_size, truth.video_world_from_cam[4]),
+    ):
         cam_from_world = invert(world_from_cam)
         assert _markers_centroid_error(K, cam_from_world, w, h, pts, 0.5) < 0.1
         # the OpenCV reading of the same K (pixel centres at integers) is off by ~0.7 px: the test can tell
@@ -137,9 +148,10 @@ def test_truth_reprojects_the_scene_surface_within_half_pixel(scene):
     truth = read_truth(scene.root)
     mesh = trimesh.load(truth.scene_ply, force="mesh")
     rs = o3d.t.geometry.RaycastingScene()
-    rs.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                     o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    K, (w, h) = truth.K_video, truth.video_size
+    rs.add_triangles(
+        o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
+    )
+    K = truth.K_video
     for i in (0, 5):
         depth = read_truth_depth(truth, i)
         world_from_cam = truth.video_world_from_cam[i]

@@ -32,8 +32,18 @@ def test_exposure_gains_stay_within_the_amplitude_and_reach_it():
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    cfg = SynthConfig(seed=0, n_photos=2, photo_width=160, photo_height=120, n_frames=12, video_width=160,
-                      video_height=120, texture_px=128, rgbd=False, movers=2)
+    cfg = SynthConfig(
+        seed=0,
+        n_photos=2,
+        photo_width=160,
+        photo_height=120,
+        n_frames=12,
+        video_width=160,
+        video_height=120,
+        texture_px=128,
+        rgbd=False,
+        movers=2,
+    )
     return generate_scene(tmp_path_factory.mktemp("movers"), cfg)
 
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from occlusar.synth.noise import KinectNoise, corrupt_depth
 from occlusar.geometry import world_from_cam_looking_at
+from occlusar.synth.noise import KinectNoise, corrupt_depth
 from occlusar.synth.scene import build_scene, build_virtual, furniture_parts, noise_texture, photo_path, video_path
 
 
@@ -22,8 +22,8 @@ def test_texture_variants():
 
 def test_look_at_is_opencv_axes():
     T = world_from_cam_looking_at(np.array([0.0, -3.0, 1.0]), np.array([0.0, 0.0, 1.0]))
-    assert np.allclose(T[:3, 2], [0, 1, 0])   # z forward
-    assert np.allclose(T[:3, 0], [1, 0, 0])   # x right
+    assert np.allclose(T[:3, 2], [0, 1, 0])  # z forward
+    assert np.allclose(T[:3, 0], [1, 0, 0])  # x right
     assert np.allclose(T[:3, 1], [0, 0, -1])  # y down (world z is up)
     assert np.isclose(np.linalg.det(T[:3, :3]), 1.0)
 
@@ -34,8 +34,8 @@ def test_paths_are_smooth_and_distinct():
     assert len(photos) == 24 and len(video) == 90
     c = np.array([T[:3, 3] for T in video])
     step = np.linalg.norm(np.diff(c, axis=0), axis=1)
-    assert step.max() < 0.06                     # < 1.8 m/s at 30 fps
-    assert np.abs(np.diff(step)).max() < 0.002   # no jumps: speed changes smoothly
+    assert step.max() < 0.06  # < 1.8 m/s at 30 fps
+    assert np.abs(np.diff(step)).max() < 0.002  # no jumps: speed changes smoothly
     heights = sorted({round(T[2, 3], 1) for T in photos})
     assert min(heights) < 1.0 and max(heights) > 1.6
 
@@ -44,14 +44,14 @@ def test_furniture_is_thin_closed_and_leaves_the_rest_unchanged():
     parts = dict(furniture_parts())
     assert {"shelf_board_0", "table_top", "table_leg_0", "chair_leg_3", "chair_seat"} <= set(parts)
     for name, m in parts.items():
-        assert m.is_watertight and m.bounds[0, 2] >= -1e-9          # closed boards standing on the floor
-        assert np.sort(m.extents)[0] <= 0.04 + 1e-9, name        # every piece is thin in some direction
-        assert m.bounds[1, 1] < 1.5                               # in front of the back wall
+        assert m.is_watertight and m.bounds[0, 2] >= -1e-9  # closed boards standing on the floor
+        assert np.sort(m.extents)[0] <= 0.04 + 1e-9, name  # every piece is thin in some direction
+        assert m.bounds[1, 1] < 1.5  # in front of the back wall
     plain = build_scene(np.random.default_rng(3), texture_px=64)
     with_f = build_scene(np.random.default_rng(3), texture_px=64, furniture=True)
-    assert [m.name for m in with_f[:len(plain)]] == [m.name for m in plain]
+    assert [m.name for m in with_f[: len(plain)]] == [m.name for m in plain]
     a, b = plain[2].mesh.visual.material.baseColorTexture, with_f[2].mesh.visual.material.baseColorTexture
-    assert np.array_equal(np.asarray(a), np.asarray(b))           # same textures: same photos of the rest
+    assert np.array_equal(np.asarray(a), np.asarray(b))  # same textures: same photos of the rest
     # the photo path drawn after the scene is the same too
     r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
     build_scene(r1, texture_px=64), build_scene(r2, texture_px=64, furniture=True)

@@ -51,9 +51,12 @@ def _box(center, size, rng):
     x, y, z = np.diag(s * 2)
     lo = c - s
     faces = [  # (origin, u, v) with u x v pointing outward
-        (lo, y, x), (lo + [0, 0, 2 * s[2]], x, y),
-        (lo, x, z), (lo + [0, 2 * s[1], 0], z, x),
-        (lo, z, y), (lo + [2 * s[0], 0, 0], y, z),
+        (lo, y, x),
+        (lo + [0, 0, 2 * s[2]], x, y),
+        (lo, x, z),
+        (lo + [0, 2 * s[1], 0], z, x),
+        (lo, z, y),
+        (lo + [2 * s[0], 0, 0], y, z),
     ]
     return [_quad(o, u, v, _texture(rng, 256)) for o, u, v in faces]
 
@@ -64,8 +67,12 @@ def make_scene(seed: int = 0):
 
     rng = np.random.default_rng(seed)
     parts = [_quad([-3, -3, 0], [6, 0, 0], [0, 6, 0], _texture(rng, 1024))]
-    for c, s in [((0, 0, 0.4), (0.8, 0.6, 0.8)), ((1.0, 0.8, 0.3), (0.5, 0.5, 0.6)),
-                 ((-0.9, 0.6, 0.5), (0.4, 0.7, 1.0)), ((0.3, -1.0, 0.25), (0.9, 0.4, 0.5))]:
+    for c, s in [
+        ((0, 0, 0.4), (0.8, 0.6, 0.8)),
+        ((1.0, 0.8, 0.3), (0.5, 0.5, 0.6)),
+        ((-0.9, 0.6, 0.5), (0.4, 0.7, 1.0)),
+        ((0.3, -1.0, 0.25), (0.9, 0.4, 0.5)),
+    ]:
         parts += _box(c, s, rng)
     scene = trimesh.Scene()
     for i, p in enumerate(parts):
@@ -85,11 +92,17 @@ class SynthData:
         self.camera = Camera.from_K(self.K, w, h)
         self.scene = make_scene(seed)
         target = np.array([0, 0, 0.3])
-        self.photo_cfw = [cam_from_world_looking_at([3.2 * np.cos(a), 3.2 * np.sin(a), 1.6 + 0.4 * (i % 2)], target)
-                          for i, a in enumerate(np.linspace(0, 2 * np.pi, n_photos, endpoint=False))]
+        self.photo_cfw = [
+            cam_from_world_looking_at([3.2 * np.cos(a), 3.2 * np.sin(a), 1.6 + 0.4 * (i % 2)], target)
+            for i, a in enumerate(np.linspace(0, 2 * np.pi, n_photos, endpoint=False))
+        ]
         ang = np.linspace(0.2, 1.6, n_frames)
-        self.video_cfw = [cam_from_world_looking_at([2.6 * np.cos(a), 2.6 * np.sin(a), 1.3 + 0.2 * np.sin(3 * a)],
-                                  target + [0.2 * np.sin(2 * a), 0, 0]) for a in ang]
+        self.video_cfw = [
+            cam_from_world_looking_at(
+                [2.6 * np.cos(a), 2.6 * np.sin(a), 1.3 + 0.2 * np.sin(3 * a)], target + [0.2 * np.sin(2 * a), 0, 0]
+            )
+            for a in ang
+        ]
         self.distance = 2.6  # camera to scene centre, for relative position errors
         with Renderer(w, h) as r:
             r.add_mesh("scene", self.scene)
@@ -97,8 +110,10 @@ class SynthData:
             self.frames = [r.render(self.K, T, w, h, flat=True)[0] for T in self.video_cfw]
 
     def views(self):
-        return [{"name": f"photo_{i:03d}.png", "rgb": rgb, "depth": d, "K": self.K, "cam_from_world": T}
-                for i, ((rgb, d), T) in enumerate(zip(self.photos, self.photo_cfw))]
+        return [
+            {"name": f"photo_{i:03d}.png", "rgb": rgb, "depth": d, "K": self.K, "cam_from_world": T}
+            for i, ((rgb, d), T) in enumerate(zip(self.photos, self.photo_cfw))
+        ]
 
 
 @pytest.fixture(scope="session")

@@ -7,8 +7,8 @@ import pytest
 from occlusar.geometry import camera_center, rotation_error_deg
 from occlusar.track import Tracker, TrackingMap
 from occlusar.track.lifting import lift_points
-from occlusar.view.raycast import MeshCaster
 from occlusar.track.pnp import project
+from occlusar.view.raycast import MeshCaster
 
 
 def _mesh(scene):
@@ -32,16 +32,27 @@ def _thinned(tmap: TrackingMap, keep: np.ndarray) -> TrackingMap:
     rows[sel] = np.arange(len(sel))
     obs = keep[tmap.obs_point]
     d = {k: getattr(tmap, k) for k in tmap.__dataclass_fields__}
-    d.update(points_xyz=tmap.points_xyz[sel], obs_point=rows[tmap.obs_point[obs]].astype(np.int32),
-             obs_image=tmap.obs_image[obs], obs_xy=tmap.obs_xy[obs], obs_desc=tmap.obs_desc[obs])
+    d.update(
+        points_xyz=tmap.points_xyz[sel],
+        obs_point=rows[tmap.obs_point[obs]].astype(np.int32),
+        obs_image=tmap.obs_image[obs],
+        obs_xy=tmap.obs_xy[obs],
+        obs_desc=tmap.obs_desc[obs],
+    )
     return TrackingMap(**d)
 
 
 def _errors(poses, truth):
-    rot = [rotation_error_deg(p.cam_from_world[:3, :3], T[:3, :3]) for p, T in zip(poses, truth)
-           if p.cam_from_world is not None]
-    pos = [np.linalg.norm(camera_center(p.cam_from_world) - camera_center(T)) for p, T in zip(poses, truth)
-           if p.cam_from_world is not None]
+    rot = [
+        rotation_error_deg(p.cam_from_world[:3, :3], T[:3, :3])
+        for p, T in zip(poses, truth)
+        if p.cam_from_world is not None
+    ]
+    pos = [
+        np.linalg.norm(camera_center(p.cam_from_world) - camera_center(T))
+        for p, T in zip(poses, truth)
+        if p.cam_from_world is not None
+    ]
     return np.array(rot), np.array(pos)
 
 
@@ -72,7 +83,9 @@ def test_depth_edges_and_misses_are_rejected(synth, caster):
     d = caster.depth_map(synth.camera, T).astype(float)
     # pixels with a depth jump of more than 10 % within 2 px (box silhouettes), and pixels that hit nothing
     pad = np.pad(d, 2, mode="edge")
-    win = np.stack([pad[2 + dy: 2 + dy + synth.h, 2 + dx: 2 + dx + synth.w] for dy in (-2, 0, 2) for dx in (-2, 0, 2)])
+    win = np.stack(
+        [pad[2 + dy : 2 + dy + synth.h, 2 + dx : 2 + dx + synth.w] for dy in (-2, 0, 2) for dx in (-2, 0, 2)]
+    )
     edge = (d > 0) & (win.max(0) > 1.1 * win.min(0)) & (win.min(0) > 0)
     r, c = np.nonzero(edge)
     assert len(r) > 100

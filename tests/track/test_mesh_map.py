@@ -6,7 +6,6 @@ import pytest
 
 from occlusar.geometry import invert, rotation_error_deg
 from occlusar.poses_io import read_tum
-
 from tests.track.conftest import error_line, run_occlusar
 
 N_FRAMES = 24
@@ -32,8 +31,18 @@ def mesh_tracked(synth, mesh_and_frames):
     """One `occlusar track FRAMES --mesh MESH` run (it builds the map): its arguments and (rc, stdout, stderr)."""
     root, obj = mesh_and_frames
     K = synth.K
-    args = ["track", root / "frames", "--mesh", obj, "--poses", root / "poses.txt", "--map-directions", "10",
-            "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"]
+    args = [
+        "track",
+        root / "frames",
+        "--mesh",
+        obj,
+        "--poses",
+        root / "poses.txt",
+        "--map-directions",
+        "10",
+        "--intrinsics",
+        f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}",
+    ]
     return args, run_occlusar(*args)
 
 
@@ -78,9 +87,23 @@ def test_composite_with_mesh_alone(synth, mesh_and_frames, mesh_tracked):
     (root / "virtual").mkdir()
     box.export(root / "virtual" / "cube.obj")
     K = synth.K
-    rc, out, err = run_occlusar("composite", root / "frames", "--mesh", obj, "--virtual", root / "virtual" / "cube.obj",
-                        "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", "-o", root / "out.mp4",
-                        "--masks", root / "masks", "--poses", root / "composite_poses.txt", cwd=root)
+    rc, out, err = run_occlusar(
+        "composite",
+        root / "frames",
+        "--mesh",
+        obj,
+        "--virtual",
+        root / "virtual" / "cube.obj",
+        "--intrinsics",
+        f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}",
+        "-o",
+        root / "out.mp4",
+        "--masks",
+        root / "masks",
+        "--poses",
+        root / "composite_poses.txt",
+        cwd=root,
+    )
     assert rc == 0, err
     assert f"{N_FRAMES}/{N_FRAMES}" in out and "intrinsics from" in out
     _, wfc = read_tum(root / "composite_poses.txt")
@@ -99,8 +122,18 @@ def test_mesh_without_appearance_is_refused(mesh_and_frames, tmp_path):
     root, _ = mesh_and_frames
     plain = trimesh.creation.box((1.0, 1.0, 1.0))
     plain.export(tmp_path / "plain.obj")
-    rc, _, err = run_occlusar("track", root / "frames", "--mesh", tmp_path / "plain.obj", "--poses", tmp_path / "p.txt",
-                      "--map-dir", tmp_path / "map", "--intrinsics", "500,500,320,240")
+    rc, _, err = run_occlusar(
+        "track",
+        root / "frames",
+        "--mesh",
+        tmp_path / "plain.obj",
+        "--poses",
+        tmp_path / "p.txt",
+        "--map-dir",
+        tmp_path / "map",
+        "--intrinsics",
+        "500,500,320,240",
+    )
     assert rc == 2 and "appearance" in error_line(err), err
     assert not (tmp_path / "p.txt").exists()
     grey = trimesh.creation.box((1.0, 1.0, 1.0))
@@ -111,6 +144,16 @@ def test_mesh_without_appearance_is_refused(mesh_and_frames, tmp_path):
         build_mesh_map(tmp_path / "grey.ply", ws)
     with pytest.raises(InputError, match="does not exist"):
         build_mesh_map(tmp_path / "missing.obj", ws)
-    rc, _, err = run_occlusar("composite", root / "frames", "--mesh", tmp_path / "plain.obj", "--virtual",
-                      tmp_path / "plain.obj", "--at", "photo.jpg:10,10", "-o", tmp_path / "o.mp4")
+    rc, _, err = run_occlusar(
+        "composite",
+        root / "frames",
+        "--mesh",
+        tmp_path / "plain.obj",
+        "--virtual",
+        tmp_path / "plain.obj",
+        "--at",
+        "photo.jpg:10,10",
+        "-o",
+        tmp_path / "o.mp4",
+    )
     assert rc == 2 and "x,y,z" in error_line(err)

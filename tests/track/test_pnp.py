@@ -76,7 +76,17 @@ def test_point_errors_are_the_mean_photo_reprojection_error():
         uv = Xc[:, :2] / Xc[:, 2:] @ K[:2, :2].T + K[:2, 2]
         for p in range(3):
             obs_point.append(p), obs_image.append(k), obs_xy.append(uv[p] + ([2.0, 0.0] if (p, k) == (1, 1) else 0))
-    tmap = TrackingMap(X, np.array(obs_point), np.array(obs_image), np.array(obs_xy, np.float32),
-                       np.zeros((6, 128), np.uint8), np.array(["a", "b"]), poses, np.stack([K, K]),
-                       np.array([[640, 480]] * 2), K, np.array([640, 480]))
+    tmap = TrackingMap(
+        X,
+        np.array(obs_point),
+        np.array(obs_image),
+        np.array(obs_xy, np.float32),
+        np.zeros((6, 128), np.uint8),
+        np.array(["a", "b"]),
+        poses,
+        np.stack([K, K]),
+        np.array([[640, 480]] * 2),
+        K,
+        np.array([640, 480]),
+    )
     np.testing.assert_allclose(point_errors(tmap), [0.0, 1.0, 0.0], atol=1e-4)

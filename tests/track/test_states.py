@@ -3,8 +3,18 @@
 import numpy as np
 
 from occlusar.track import Tracker, TrackerConfig
-from occlusar.track.states import (LIMITED, LOST, TRACKED, StateConfig, frame_state, read_states, spread_fraction,
-                                   summarise, summary_line, write_states)
+from occlusar.track.states import (
+    LIMITED,
+    LOST,
+    TRACKED,
+    StateConfig,
+    frame_state,
+    read_states,
+    spread_fraction,
+    summarise,
+    summary_line,
+    write_states,
+)
 from occlusar.track.tracker import FramePose
 
 
@@ -27,8 +37,13 @@ def test_spread_fraction():
 
 
 def test_states_csv_roundtrip_and_summary(tmp_path):
-    rows = [FramePose(np.eye(4), "tracked", 0.9, 120, 0.4, TRACKED), FramePose(np.eye(4), "tracked", 0.2, 20, 1.1, LIMITED),
-            FramePose(None, "lost"), FramePose(None, "lost"), FramePose(np.eye(4), "relocalised", 0.5, 60, 0.8, TRACKED)]
+    rows = [
+        FramePose(np.eye(4), "tracked", 0.9, 120, 0.4, TRACKED),
+        FramePose(np.eye(4), "tracked", 0.2, 20, 1.1, LIMITED),
+        FramePose(None, "lost"),
+        FramePose(None, "lost"),
+        FramePose(np.eye(4), "relocalised", 0.5, 60, 0.8, TRACKED),
+    ]
     write_states(tmp_path / "s.csv", rows)
     text = (tmp_path / "s.csv").read_text().splitlines()
     assert text[0] == "frame,state,inliers,rms_px" and text[3] == "2,LOST,0,"

@@ -8,7 +8,6 @@ from occlusar.geometry import rotation_error_deg
 from occlusar.metrics import align_similarity, align_world_from_cam
 from occlusar.poses_io import read_tum
 from occlusar.workspace import Workspace
-
 from tests.track.conftest import error_line, run_occlusar
 
 
@@ -32,8 +31,18 @@ def test_track_cli_poses_match_truth(reconstructed):
     truth = read_truth(root / "scene")
     K = truth.K_video
     intr = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"  # the truth K is in COLMAP's convention, as --intrinsics
-    rc, out, err = run_occlusar("track", root / "scene" / "video.mp4", "-w", root / "ws", "--poses", root / "poses.txt",
-                        "--intrinsics", intr, "--states", root / "states.csv")
+    rc, out, err = run_occlusar(
+        "track",
+        root / "scene" / "video.mp4",
+        "-w",
+        root / "ws",
+        "--poses",
+        root / "poses.txt",
+        "--intrinsics",
+        intr,
+        "--states",
+        root / "states.csv",
+    )
     assert rc == 0, err
     assert "tracked" in out and "relocalised" in out and "TRACKED" in out
     from occlusar.track.states import read_states
@@ -45,14 +54,19 @@ def test_track_cli_poses_match_truth(reconstructed):
     assert len(times) == 30 and np.allclose(np.diff(times), 1 / 30, atol=1e-3)
     model = read_model(Workspace(root / "ws").scene_model_dir)  # poses are in the frame the tracker read
     names = [im.name for im in model.images.values()]
-    s, R, t = align_similarity(np.array([model.image_by_name(n).center for n in names]),
-                               np.array([truth.photos_world_from_cam[n][:3, 3] for n in names]))
+    s, R, t = align_similarity(
+        np.array([model.image_by_name(n).center for n in names]),
+        np.array([truth.photos_world_from_cam[n][:3, 3] for n in names]),
+    )
     ok = [i for i in range(30) if np.all(np.isfinite(wfc[i]))]
     assert len(ok) == 30  # at most 2 % without a pose: none of 30
-    rot = [rotation_error_deg(align_world_from_cam(wfc[i], s, R, t)[:3, :3], truth.video_world_from_cam[i][:3, :3])
-           for i in ok]
-    pos = [np.linalg.norm(align_world_from_cam(wfc[i], s, R, t)[:3, 3] - truth.video_world_from_cam[i][:3, 3])
-           for i in ok]
+    rot = [
+        rotation_error_deg(align_world_from_cam(wfc[i], s, R, t)[:3, :3], truth.video_world_from_cam[i][:3, :3])
+        for i in ok
+    ]
+    pos = [
+        np.linalg.norm(align_world_from_cam(wfc[i], s, R, t)[:3, 3] - truth.video_world_from_cam[i][:3, 3]) for i in ok
+    ]
     assert np.median(rot) < 0.3
     assert np.median(pos) < 0.01 * 2.4  # the video circles the scene at 2.4 m
     rec = Workspace(root / "ws").stage("tracking")
@@ -65,8 +79,9 @@ def test_video_of_another_scene_is_refused(reconstructed, tmp_path):
     from occlusar.synth.generate import SynthConfig, generate_scene
 
     generate_scene(tmp_path / "other", SynthConfig(seed=5, n_photos=0, n_frames=6, texture_px=512, rgbd=False))
-    rc, _, err = run_occlusar("track", tmp_path / "other" / "video_frames", "-w", reconstructed / "ws",
-                      "--poses", tmp_path / "p.txt")
+    rc, _, err = run_occlusar(
+        "track", tmp_path / "other" / "video_frames", "-w", reconstructed / "ws", "--poses", tmp_path / "p.txt"
+    )
     assert rc == 3 and "no frame" in error_line(err) and "could be localised" in err
     assert not (tmp_path / "p.txt").exists()
     rec = Workspace(reconstructed / "ws").stage("tracking")

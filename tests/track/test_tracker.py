@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from occlusar.camera import COLMAP, Camera, parse_intrinsics
 from occlusar.errors import InputError
 from occlusar.geometry import camera_center, rotation_error_deg
-from occlusar.camera import COLMAP, Camera, parse_intrinsics
 from occlusar.track import Tracker, TrackingMap, frame_camera
 
 
@@ -91,8 +91,8 @@ def test_frame_camera_scales_the_reconstruction_camera(tmap):
 
 
 def test_focal_of_another_camera_is_estimated(synth, tmap):
-    from occlusar.view.offscreen import Renderer
     from occlusar.track.focal import estimate_focal
+    from occlusar.view.offscreen import Renderer
 
     K_true = synth.K.copy()
     K_true[0, 0] = K_true[1, 1] = 470.0  # the video camera is wider than the photos' (520 px)

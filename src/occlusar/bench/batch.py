@@ -61,8 +61,9 @@ def read_jobs(path: Path) -> tuple[list[Job], dict]:
             raise InputError(f"{path}: job {i + 1} needs at least `name` and `kind`")
         name = j["name"]
         if not isinstance(name, (str, int)) or isinstance(name, bool) or not _plain_name(str(name)):
-            raise InputError(f"{path}: job {i + 1}: `name` must be a plain file name (no / or ..), "
-                             f"got {repr(name)[:60]}")
+            raise InputError(
+                f"{path}: job {i + 1}: `name` must be a plain file name (no / or ..), got {repr(name)[:60]}"
+            )
         unknown = set(j) - {"name", "kind", "dataset", "steps", "options", "gates"}
         if unknown:
             raise InputError(f"{path}: job {name}: unknown keys {sorted(map(str, unknown))}")
@@ -80,16 +81,23 @@ def read_jobs(path: Path) -> tuple[list[Job], dict]:
         for key, typ in (("steps", list), ("options", dict), ("gates", dict)):
             if j.get(key) is not None and not isinstance(j[key], typ):
                 raise InputError(f"{path}: job {j['name']}: `{key}` must be a {'list' if typ is list else 'mapping'}")
-        jobs.append(Job(str(j["name"]), str(j["kind"]), ds, list(j.get("steps") or []), dict(j.get("options") or {}),
-                        dict(j.get("gates") or {})))
+        jobs.append(
+            Job(
+                str(j["name"]),
+                str(j["kind"]),
+                ds,
+                list(j.get("steps") or []),
+                dict(j.get("options") or {}),
+                dict(j.get("gates") or {}),
+            )
+        )
     return jobs, doc
 
 
 def _plain_name(name: str) -> bool:
     """A job's name names its folder and result file inside OUT: one path component, nothing above OUT, no
     control character (it is printed in one-line messages)."""
-    return (bool(name.strip()) and name not in (".", "..")
-            and not any(c in "/\\" or not c.isprintable() for c in name))
+    return bool(name.strip()) and name not in (".", "..") and not any(c in "/\\" or not c.isprintable() for c in name)
 
 
 def run_batch(jobs: list[Job], out_dir: Path, force: bool = False, executor: Executor | None = None) -> dict:
@@ -111,8 +119,12 @@ def run_batch(jobs: list[Job], out_dir: Path, force: bool = False, executor: Exe
             log.info("job %s: done before, skipped (gates checked again)", job.name)
             res = apply_gates(job, json.loads(result_path.read_text()))
             write_json(result_path, res)
-            state[job.name] = {**rec, "status": res["status"], "error": "; ".join(res["failed_gates"]),
-                               "skipped_this_run": True}
+            state[job.name] = {
+                **rec,
+                "status": res["status"],
+                "error": "; ".join(res["failed_gates"]),
+                "skipped_this_run": True,
+            }
             continue
         state[job.name] = {"status": "running", "spec": spec, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
         todo[job.name] = job
@@ -124,8 +136,14 @@ def run_batch(jobs: list[Job], out_dir: Path, force: bool = False, executor: Exe
 
     ex = executor or Executor(ExecutorConfig("local", workers=1))
     write_json(out_dir / ".batch_probe.json", {})  # lets Dask workers prove they see OUT
-    ex.map(_job_task, list(todo), (todo, out_dir), desc="batch jobs", on_done=finished,
-           workspace=None if ex.cfg.kind == "local" else out_dir / ".batch_probe.json")
+    ex.map(
+        _job_task,
+        list(todo),
+        (todo, out_dir),
+        desc="batch jobs",
+        on_done=finished,
+        workspace=None if ex.cfg.kind == "local" else out_dir / ".batch_probe.json",
+    )
     return state
 
 
@@ -139,8 +157,14 @@ def _job_task(name: str, jobs: dict, out_dir: Path) -> dict:
     except Exception as e:  # noqa: BLE001
         log.exception("job %s crashed", name)
         status, run_status, err = "failed", "failed", f"{e.__class__.__name__}: {e}"[:300]
-    return {"status": status, "run_status": run_status, "error": err, "result": f"{name}.json",
-            "wall_s": round(time.perf_counter() - t0, 1), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    return {
+        "status": status,
+        "run_status": run_status,
+        "error": err,
+        "result": f"{name}.json",
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
 
 
 def job_spec(job: Job) -> str:

@@ -13,8 +13,18 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry import invert, project, rotation_error_deg
-from ..metrics import (align_similarity, align_world_from_cam, ate, ate_by_time, boundary_iou, flicker_rate,
-                       mask_iou, mesh_metrics, pooled_iou, pose_errors)
+from ..metrics import (
+    align_similarity,
+    align_world_from_cam,
+    ate,
+    ate_by_time,
+    boundary_iou,
+    flicker_rate,
+    mask_iou,
+    mesh_metrics,
+    pooled_iou,
+    pose_errors,
+)
 from ..poses_io import read_tum
 from ..sfm.colmap_adapter import read_model
 from ..view.raycast import MeshCaster
@@ -27,8 +37,14 @@ def sfm_model_summary(sparse_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
     model = read_model(sparse_dir)
     est = {im.name: invert(im.cam_from_world) for im in model.images.values()}
     err = np.asarray(model.points_error, float)
-    return ({"registered": len(est), "points": int(len(model.points_xyz)),
-             "mean_reprojection_error_px": float(err.mean()) if err.size else float("nan")}, est)
+    return (
+        {
+            "registered": len(est),
+            "points": int(len(model.points_xyz)),
+            "mean_reprojection_error_px": float(err.mean()) if err.size else float("nan"),
+        },
+        est,
+    )
 
 
 def camera_errors(est: dict[str, np.ndarray], true: dict[str, np.ndarray]) -> tuple[dict, tuple | None]:
@@ -48,8 +64,13 @@ def transform_mesh(mesh, sim):
     return m
 
 
-def visible_true_points(truth_mesh, cameras: list[tuple[np.ndarray, np.ndarray, int, int]], n: int = 100_000,
-                        min_views: int = 2, seed: int = 0) -> np.ndarray:
+def visible_true_points(
+    truth_mesh,
+    cameras: list[tuple[np.ndarray, np.ndarray, int, int]],
+    n: int = 100_000,
+    min_views: int = 2,
+    seed: int = 0,
+) -> np.ndarray:
     """Uniform samples (<= n, 3) of the true surface seen by at least `min_views` cameras.
 
     cameras: [(K (3, 3) COLMAP pixel convention, cam_from_world (4, 4), width, height)]; a sample is seen
@@ -74,8 +95,9 @@ def visible_true_points(truth_mesh, cameras: list[tuple[np.ndarray, np.ndarray, 
     return seen[:n]
 
 
-def mesh_vs_truth(mesh_path: Path, truth_mesh_path: Path, sim=None, n_samples: int = 100_000,
-                  cameras: list | None = None) -> dict:
+def mesh_vs_truth(
+    mesh_path: Path, truth_mesh_path: Path, sim=None, n_samples: int = 100_000, cameras: list | None = None
+) -> dict:
     """Accuracy / completeness / F-score of a mesh (optionally mapped into the truth frame by `sim`).
 
     With `cameras` (see `visible_true_points`), completeness and recall count only the truth seen by
@@ -119,8 +141,12 @@ def tracking_errors(est: np.ndarray, true: np.ndarray, sim=None) -> dict:
         out["est_xyz"] = [[None if not np.isfinite(v) else round(float(v), 4) for v in p] for p in aligned]
         out["true_xyz"] = np.round(true[:, :3, 3], 4).tolist()
         if ok.any():
-            out.update(median_rotation_error_deg=float(np.median(rot[ok])), max_rotation_error_deg=float(rot[ok].max()),
-                       median_center_error_m=float(np.median(cen[ok])), max_center_error_m=float(cen[ok].max()))
+            out.update(
+                median_rotation_error_deg=float(np.median(rot[ok])),
+                max_rotation_error_deg=float(rot[ok].max()),
+                median_center_error_m=float(np.median(cen[ok])),
+                max_center_error_m=float(cen[ok].max()),
+            )
     if (~lost).sum() >= 3:
         a = ate(est, true, with_scale=True)
         out.update(ate_rmse_m=a["rmse_m"], ate_per_frame_m=_nan_list(a["per_frame_m"]))
@@ -148,9 +174,13 @@ def occlusion_scores(pred_dir: Path, true_dir: Path, band_px: int = 3) -> dict:
     if n == 0:
         return {"error": f"no masks in {pred_dir}"}
     pred, true = pred[:n], true[:n]
-    return {"frames": n, "pooled_iou": pooled_iou(pred, true), "boundary_iou": boundary_iou(pred, true, band_px),
-            "flicker_rate": flicker_rate(pred, true),
-            "iou_per_frame": [round(mask_iou(p, t), 4) for p, t in zip(pred, true)]}
+    return {
+        "frames": n,
+        "pooled_iou": pooled_iou(pred, true),
+        "boundary_iou": boundary_iou(pred, true, band_px),
+        "flicker_rate": flicker_rate(pred, true),
+        "iou_per_frame": [round(mask_iou(p, t), 4) for p, t in zip(pred, true)],
+    }
 
 
 def rgbd_trajectory_errors(traj_path: Path, gt_path: Path, max_dt: float = 0.02) -> tuple[dict, tuple | None]:
@@ -165,11 +195,20 @@ def rgbd_trajectory_errors(traj_path: Path, gt_path: Path, max_dt: float = 0.02)
     ok = np.isfinite(a["per_frame_m"])
     sim = _rigid_from_poses(pe[ie][ok], pg[ig][ok])
     lost = int((~np.all(np.isfinite(pe.reshape(len(pe), -1)), 1)).sum())
-    return ({"frames": int(len(pe)), "matched_to_truth": int(a["matched"]), "lost": lost,
-             "ate_rmse_m": a["rmse_m"], "ate_median_m": a["median_m"], "ate_max_m": a["max_m"],
-             "ate_per_frame_m": _nan_list(a["per_frame_m"]),
-             "est_xyz": np.round(pe[ie][:, :3, 3], 4).tolist(), "true_xyz": np.round(pg[ig][:, :3, 3], 4).tolist()},
-            sim)
+    return (
+        {
+            "frames": int(len(pe)),
+            "matched_to_truth": int(a["matched"]),
+            "lost": lost,
+            "ate_rmse_m": a["rmse_m"],
+            "ate_median_m": a["median_m"],
+            "ate_max_m": a["max_m"],
+            "ate_per_frame_m": _nan_list(a["per_frame_m"]),
+            "est_xyz": np.round(pe[ie][:, :3, 3], 4).tolist(),
+            "true_xyz": np.round(pg[ig][:, :3, 3], 4).tolist(),
+        },
+        sim,
+    )
 
 
 def _rigid_from_poses(est: np.ndarray, true: np.ndarray) -> tuple:

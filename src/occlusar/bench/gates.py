@@ -34,16 +34,18 @@ GATES = {
     "max_mesh_acc_cm": Gate(("mesh", "accuracy_m"), "<=", 100, "mesh accuracy (cm)"),
     "min_fscore_2cm": Gate(("mesh", "fscore@2cm"), ">=", what="mesh F-score at 2 cm"),
     "max_track_lost": Gate(("tracking", "lost"), "<=", what="video frames without a pose"),
-    "max_track_rot_deg": Gate(("tracking", "median_rotation_error_deg"), "<=",
-                              what="median tracking rotation error (deg)"),
+    "max_track_rot_deg": Gate(
+        ("tracking", "median_rotation_error_deg"), "<=", what="median tracking rotation error (deg)"
+    ),
     "max_track_centre_cm": Gate(("tracking", "median_center_error_m"), "<=", 100, "median tracking centre error (cm)"),
     "min_iou": Gate(("occlusion", "composite", "pooled_iou"), ">=", what="pooled mask IoU"),
     "min_boundary_iou": Gate(("occlusion", "composite", "boundary_iou"), ">=", what="boundary mask IoU"),
     "max_ate_cm": Gate(("rgbd", "ate_rmse_m"), "<=", 100, "RGB-D ATE RMSE (cm)"),
     # ground units, read as metres
     "max_gcp_rms_cm": Gate(("gcp", "rms"), "<=", 100, "RMS control point residual of the ground-control fit (cm)"),
-    "max_ref_centre_cm": Gate(("reference", "rms_m"), "<=", 100,
-                              "RMS camera-centre residual vs the reference solution (cm)"),
+    "max_ref_centre_cm": Gate(
+        ("reference", "rms_m"), "<=", 100, "RMS camera-centre residual vs the reference solution (cm)"
+    ),
 }
 
 

@@ -24,8 +24,8 @@ import shutil
 import statistics
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import psutil
 
@@ -119,7 +119,7 @@ class MemoryWatch:
             self.peak_bytes = max(self.peak_bytes, hwm, rss)
             self._stop.wait(self.interval_s)
 
-    def __enter__(self) -> "MemoryWatch":
+    def __enter__(self) -> MemoryWatch:
         self._thread.start()
         return self
 

@@ -35,8 +35,8 @@ from ..sfm.evaluate import read_middlebury_par
 from ..video_io import IMAGE_SUFFIXES
 from ..workspace import Workspace
 from . import evaluate as ev
-from .harness import bare_pycolmap, decode_encode
 from .gates import check_gates, describe_failures, validate_gates
+from .harness import bare_pycolmap, decode_encode
 from .micmac import centre_agreement, read_micmac_centres
 from .runner import StepOutcome, run_cli, timed_call
 
@@ -71,8 +71,11 @@ class Job:
             if s not in SCENE_STEPS:
                 raise InputError(f"job {self.name}: unknown step {s!r} (known: {', '.join(SCENE_STEPS)})")
             if s not in can:
-                why = f"{self.dataset} has no rgbd/ folder" if s == "fuse" and rgbd_missing else \
-                    f"a {self.kind} job can run {', '.join(can)}"
+                why = (
+                    f"{self.dataset} has no rgbd/ folder"
+                    if s == "fuse" and rgbd_missing
+                    else f"a {self.kind} job can run {', '.join(can)}"
+                )
                 raise InputError(f"job {self.name}: step {s} cannot run here ({why})")
         self.steps = list(self.steps or can)
         self.gates = validate_gates(self.name, self.gates)
@@ -86,8 +89,14 @@ class JobRun:
         self.root = Path(out_dir) / job.name
         self.root.mkdir(parents=True, exist_ok=True)
         self.logs = self.root / "logs"
-        self.result: dict = {"name": job.name, "kind": job.kind, "dataset": job.dataset, "steps": {},
-                             "job": asdict(job), "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        self.result: dict = {
+            "name": job.name,
+            "kind": job.kind,
+            "dataset": job.dataset,
+            "steps": {},
+            "job": asdict(job),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        }
         self.est: dict = {}  # {photo name: world_from_cam} of the reconstruction, once scored
 
     def step(self, name: str, args: list, timeout_s: float = 3600.0) -> StepOutcome:
@@ -160,16 +169,20 @@ def _reconstruct(run: JobRun, photos: Path) -> Path | None:
     opts = run.job.options
     extra = [a for k in RECONSTRUCT_OPTIONS if opts.get(k) is not None for a in (_flag(k), str(opts[k]))]
     extra += [a for k in RECONSTRUCT_FILES if opts.get(k) for a in (_flag(k), Path(run.job.dataset) / opts[k])]
-    out = run.step("reconstruct", ["reconstruct", photos, "-w", ws, *extra],
-                   timeout_s=run.job.options.get("timeout_s", 1800))
+    out = run.step(
+        "reconstruct", ["reconstruct", photos, "-w", ws, *extra], timeout_s=run.job.options.get("timeout_s", 1800)
+    )
     if (ws / "manifest.json").exists():
         stages = json.loads((ws / "manifest.json").read_text())["stages"]
         run.result["stage_times_s"] = {k: v.get("wall_s", 0.0) for k, v in stages.items()}
         frame = (stages.get("alignment") or {}).get("stats") or {}
         if "gcp_rms" in frame:  # ground control fixed the scene frame: its residuals, in ground units
-            run.result["gcp"] = {"rms": frame["gcp_rms"], "used": frame.get("gcp_used"),
-                                 "residuals": frame.get("gcp_residuals"),
-                                 "reprojection_px": frame.get("gcp_reprojection_px")}
+            run.result["gcp"] = {
+                "rms": frame["gcp_rms"],
+                "used": frame.get("gcp_used"),
+                "residuals": frame.get("gcp_residuals"),
+                "reprojection_px": frame.get("gcp_reprojection_px"),
+            }
     if not (ws / "sparse").exists():
         return None
     if _mesh_path(ws):
@@ -208,9 +221,13 @@ def derive_speed(result: dict) -> dict:
     sfm = sum(v for k, v in times.items() if k in SFM_STAGES)
     dense = sum(v for k, v in times.items() if k not in SFM_STAGES)
     result.setdefault("speed", {}).update(
-        sfm_s=round(sfm, 2), dense_mesh_s=round(dense, 2), bare_pycolmap_s=round(bare, 2),
-        sfm_over_bare=round(sfm / bare, 3), dense_mesh_over_bare=round(dense / bare, 3) if dense else None,
-        reconstruct_over_bare=round((sfm + dense) / bare, 3))
+        sfm_s=round(sfm, 2),
+        dense_mesh_s=round(dense, 2),
+        bare_pycolmap_s=round(bare, 2),
+        sfm_over_bare=round(sfm / bare, 3),
+        dense_mesh_over_bare=round(dense / bare, 3) if dense else None,
+        reconstruct_over_bare=round((sfm + dense) / bare, 3),
+    )
     return result
 
 
@@ -244,14 +261,24 @@ def _mesh_path(ws: Path | None) -> Path | None:
 
 # ---- synthetic ----------------------------------------------------------------------------------
 
+
 def _synth_config(opts: dict):
     from ..synth import SynthConfig
 
     w, h = opts.get("width", 640), opts.get("height", 480)
-    return SynthConfig(seed=opts.get("seed", 0), n_photos=opts.get("photos", 24), photo_width=w, photo_height=h,
-                       n_frames=opts.get("frames", 90), video_width=w, video_height=h,
-                       texture=opts.get("texture", "rich"), specular=opts.get("specular", False),
-                       rgbd_noise=opts.get("rgbd_noise", True), video_frames=False)
+    return SynthConfig(
+        seed=opts.get("seed", 0),
+        n_photos=opts.get("photos", 24),
+        photo_width=w,
+        photo_height=h,
+        n_frames=opts.get("frames", 90),
+        video_width=w,
+        video_height=h,
+        texture=opts.get("texture", "rich"),
+        specular=opts.get("specular", False),
+        rgbd_noise=opts.get("rgbd_noise", True),
+        video_frames=False,
+    )
 
 
 def _synthetic(run: JobRun) -> None:
@@ -262,8 +289,7 @@ def _synthetic(run: JobRun) -> None:
     run.record("synth", outcome)
     if scene is None:
         return
-    run.result["scene"] = {"path": str(scene_dir), "photos": len(scene.photos), "frames": scene.n_frames,
-                           **scene.stats}
+    run.result["scene"] = {"path": str(scene_dir), "photos": len(scene.photos), "frames": scene.n_frames, **scene.stats}
     _scene(run, scene_dir)
 
 
@@ -275,8 +301,11 @@ def _scene_job(run: JobRun) -> None:
     if truth is None:  # not a scene folder: the job fails with the reason, the batch goes on
         run.record("read_truth", outcome)
         return
-    run.result["scene"] = {"path": str(scene_dir), "photos": len(truth.photos_world_from_cam),
-                           "frames": int(truth.video_world_from_cam.shape[0])}
+    run.result["scene"] = {
+        "path": str(scene_dir),
+        "photos": len(truth.photos_world_from_cam),
+        "frames": int(truth.video_world_from_cam.shape[0]),
+    }
     _scene(run, scene_dir)
 
 
@@ -313,8 +342,10 @@ def _track(run: JobRun, ws, scene_dir: Path, truth, sim) -> Path | None:
         run.skip("track", "no reconstruction")
         return None
     poses = run.root / "track_poses.txt"
-    out = run.step("track", ["track", scene_dir / "video.mp4", "-w", ws, "--poses", poses,
-                             "--intrinsics", _intrinsics_arg(truth.K_video)])
+    out = run.step(
+        "track",
+        ["track", scene_dir / "video.mp4", "-w", ws, "--poses", poses, "--intrinsics", _intrinsics_arg(truth.K_video)],
+    )
     if out.status != "ok" or not poses.exists():
         return None
     _, est = read_tum(poses)
@@ -352,8 +383,17 @@ def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None)
         return
     virt = _virtual_in_reconstruction(scene_dir, sim, run.root / "virtual_rec")
     vargs = [a for p in virt for a in ("--virtual", p)]
-    common = ["composite", scene_dir / "video.mp4", *vargs, "-w", ws, "--poses-in", poses,
-              "--intrinsics", _intrinsics_arg(truth.K_video)]
+    common = [
+        "composite",
+        scene_dir / "video.mp4",
+        *vargs,
+        "-w",
+        ws,
+        "--poses-in",
+        poses,
+        "--intrinsics",
+        _intrinsics_arg(truth.K_video),
+    ]
     # the true mesh in the reconstruction frame: occlusion quality with a perfect mesh and the tracked poses
     import trimesh
 
@@ -363,9 +403,12 @@ def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None)
     tm_path = run.root / "truth_mesh_rec.ply"
     tm.export(tm_path)
     has_mesh = _mesh_path(ws) is not None
-    variants = {"composite": [], "composite_true_mesh": ["--mesh", tm_path],
-                # the no-occlusion baseline ignores the mesh; the true one lets it run without a reconstructed one
-                "composite_no_occlusion": ["--no-occlusion"] + ([] if has_mesh else ["--mesh", tm_path])}
+    variants = {
+        "composite": [],
+        "composite_true_mesh": ["--mesh", tm_path],
+        # the no-occlusion baseline ignores the mesh; the true one lets it run without a reconstructed one
+        "composite_no_occlusion": ["--no-occlusion"] + ([] if has_mesh else ["--mesh", tm_path]),
+    }
     if not run.wants("composite"):
         del variants["composite"]
     if not run.wants("composite_baselines"):
@@ -374,19 +417,24 @@ def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None)
     for name, extra in variants.items():
         masks = run.root / f"masks_{name}"
         # --overwrite: a rerun replaces the bench's own outputs of an earlier run
-        out = run.step(name, [*common, *extra, "-o", run.root / f"{name}.mp4", "--masks", masks, "--force",
-                              "--overwrite"])
+        out = run.step(
+            name, [*common, *extra, "-o", run.root / f"{name}.mp4", "--masks", masks, "--force", "--overwrite"]
+        )
         if out.status != "ok":
             continue
         occ[name] = run.score(name, ev.occlusion_scores, masks, truth.masks_dir)
         if "composite_fps" not in run.result.get("speed", {}) and name != "composite_no_occlusion" and out.wall_s > 0:
             n = truth.video_world_from_cam.shape[0]
-            dec = decode_encode(scene_dir / "video.mp4", run.root / "decode_encode.mp4",
-                                CompositeConfig.encoder_preset)["wall_s"]
+            dec = decode_encode(
+                scene_dir / "video.mp4", run.root / "decode_encode.mp4", CompositeConfig.encoder_preset
+            )["wall_s"]
             (run.root / "decode_encode.mp4").unlink(missing_ok=True)
             run.result.setdefault("speed", {}).update(
-                composite_fps=round(n / out.wall_s, 2), composite_timed=name, decode_encode_s=round(dec, 2),
-                composite_over_decode_encode=round(out.wall_s / dec, 2) if dec > 0 else None)
+                composite_fps=round(n / out.wall_s, 2),
+                composite_timed=name,
+                decode_encode_s=round(dec, 2),
+                composite_over_decode_encode=round(out.wall_s / dec, 2) if dec > 0 else None,
+            )
     run.result["occlusion"] = occ
 
 
@@ -405,14 +453,21 @@ def _fuse_synthetic(run: JobRun, scene_dir: Path, truth) -> None:
     if sim and (ws / "mesh" / "scene.ply").exists():
         s, R, t = sim
         video_cams = [(truth.K_video, np.linalg.inv(T), *truth.video_size) for T in truth.video_world_from_cam]
-        run.result["rgbd"]["mesh"] = run.score("rgbd_mesh", ev.mesh_vs_truth, ws / "mesh" / "scene.ply",
-                                               truth.scene_ply, (1.0, R, t), cameras=video_cams[::3])
+        run.result["rgbd"]["mesh"] = run.score(
+            "rgbd_mesh",
+            ev.mesh_vs_truth,
+            ws / "mesh" / "scene.ply",
+            truth.scene_ply,
+            (1.0, R, t),
+            cameras=video_cams[::3],
+        )
     wall = _stage_wall(ws, "fuse") or out.wall_s
     if wall:
         run.result.setdefault("speed", {})["fuse_fps"] = round(truth.video_world_from_cam.shape[0] / wall, 2)
 
 
 # ---- real photo sets and RGB-D sequences --------------------------------------------------------
+
 
 def _photos(run: JobRun) -> None:
     photos = Path(run.job.dataset)
@@ -442,8 +497,9 @@ def _rgbd(run: JobRun) -> None:
             args += [f"--{k.replace('_', '-')}", str(run.job.options[k])]
     out = run.step("fuse", args, timeout_s=run.job.options.get("timeout_s", 1800))
     if (ws / "manifest.json").exists():
-        run.result["stage_times_s"] = {k: v.get("wall_s", 0.0) for k, v in
-                                       json.loads((ws / "manifest.json").read_text())["stages"].items()}
+        run.result["stage_times_s"] = {
+            k: v.get("wall_s", 0.0) for k, v in json.loads((ws / "manifest.json").read_text())["stages"].items()
+        }
     traj, gt = ws / "trajectory.txt", seq / "groundtruth.txt"
     if out.status == "ok" and traj.exists() and gt.exists():
         res = run.score("rgbd", ev.rgbd_trajectory_errors, traj, gt)

@@ -57,6 +57,13 @@ def centre_agreement(est_centres: dict[str, np.ndarray], ref_centres: dict[str, 
     res = np.linalg.norm(s * est @ R.T + t - ref, axis=1)
     base = scene_distance(ref)
     rms = float(np.sqrt(np.mean(res**2)))
-    return {"n_ref": len(ref_centres), "n_matched": len(names), "rms_m": rms, "max_m": float(res.max()),
-            "baseline_m": base, "rms_rel": rms / base if base > 0 else float("nan"), "scale": float(s),
-            "per_item_m": {n: float(r) for n, r in zip(names, res)}}
+    return {
+        "n_ref": len(ref_centres),
+        "n_matched": len(names),
+        "rms_m": rms,
+        "max_m": float(res.max()),
+        "baseline_m": base,
+        "rms_rel": rms / base if base > 0 else float("nan"),
+        "scale": float(s),
+        "per_item_m": {n: float(r) for n, r in zip(names, res)},
+    }

@@ -38,10 +38,19 @@ def _f(v, fmt: str, scale: float = 1.0) -> str:
 COLUMNS = [
     # (header, function of a result -> text)
     ("dataset", lambda r: r["name"]),
-    ("status", lambda r: r.get("status", "?") + (f" ({', '.join(r['failed_steps'])})" if r.get("failed_steps") else "")),
+    (
+        "status",
+        lambda r: r.get("status", "?") + (f" ({', '.join(r['failed_steps'])})" if r.get("failed_steps") else ""),
+    ),
     ("gates", lambda r: _gates_text(r)),
-    ("registered", lambda r: (f"{_g(r, 'sfm', 'registered')}/{_g(r, 'sfm', 'photos') or _g(r, 'scene', 'photos') or '?'}"
-                              if _g(r, "sfm", "registered") is not None else "-")),
+    (
+        "registered",
+        lambda r: (
+            f"{_g(r, 'sfm', 'registered')}/{_g(r, 'sfm', 'photos') or _g(r, 'scene', 'photos') or '?'}"
+            if _g(r, "sfm", "registered") is not None
+            else "-"
+        ),
+    ),
     ("reproj px", lambda r: _f(_g(r, "sfm", "mean_reprojection_error_px"), ".3f")),
     ("rot err deg", lambda r: _f(_g(r, "cameras", "median_rotation_error_deg"), ".3f")),
     ("centre err %", lambda r: _f(_g(r, "cameras", "median_center_error_rel"), ".2f", 100)),
@@ -51,8 +60,10 @@ COLUMNS = [
     ("mesh acc cm", lambda r: _f(_g(r, "mesh", "accuracy_m"), ".2f", 100)),
     ("mesh compl cm", lambda r: _f(_g(r, "mesh", "completeness_m"), ".2f", 100)),
     ("F@2cm", lambda r: _f(_g(r, "mesh", "fscore@2cm"), ".3f")),
-    ("track lost", lambda r: (f"{_g(r, 'tracking', 'lost')}/{_g(r, 'tracking', 'frames')}"
-                              if _g(r, "tracking", "frames") else "-")),
+    (
+        "track lost",
+        lambda r: f"{_g(r, 'tracking', 'lost')}/{_g(r, 'tracking', 'frames')}" if _g(r, "tracking", "frames") else "-",
+    ),
     ("track rot deg", lambda r: _f(_g(r, "tracking", "median_rotation_error_deg"), ".3f")),
     ("track centre cm", lambda r: _f(_g(r, "tracking", "median_center_error_m"), ".2f", 100)),
     ("IoU", lambda r: _f(_g(r, "occlusion", "composite", "pooled_iou"), ".3f")),
@@ -70,7 +81,10 @@ COLUMNS = [
     ("composite fps", lambda r: _f(_g(r, "speed", "composite_fps"), ".1f")),
     ("x decode+encode", lambda r: _f(_g(r, "speed", "composite_over_decode_encode"), ".1f")),
     ("fuse fps", lambda r: _f(_g(r, "speed", "fuse_fps"), ".1f")),
-    ("peak MB", lambda r: _f(max([s.get("peak_rss_mb") or 0 for s in r.get("steps", {}).values()] or [0]) or None, ".0f")),
+    (
+        "peak MB",
+        lambda r: _f(max([s.get("peak_rss_mb") or 0 for s in r.get("steps", {}).values()] or [0]) or None, ".0f"),
+    ),
 ]
 
 
@@ -104,9 +118,13 @@ def write_summary(results: list[dict], out_dir: Path, command: str) -> Path:
     for r in results:
         times = r.get("stage_times_s") or {}
         steps = r.get("steps", {})
-        md.append(f"**{r['name']}** steps: " + ", ".join(
-            f"{k} {v['status']} {v.get('wall_s', 0):.1f} s" + (f" ({v['error']})" if v.get("error") else "")
-            for k, v in steps.items()))
+        md.append(
+            f"**{r['name']}** steps: "
+            + ", ".join(
+                f"{k} {v['status']} {v.get('wall_s', 0):.1f} s" + (f" ({v['error']})" if v.get("error") else "")
+                for k, v in steps.items()
+            )
+        )
         if times:
             md.append("  stages: " + ", ".join(f"{k} {v:.1f} s" for k, v in times.items()))
         md.append("")
@@ -117,6 +135,7 @@ def write_summary(results: list[dict], out_dir: Path, command: str) -> Path:
 
 
 # ---- figures ------------------------------------------------------------------------------------
+
 
 def _plt():
     import matplotlib
@@ -164,7 +183,9 @@ def figures(result: dict, out_dir: Path) -> list[tuple[str, Path]]:
         fig, ax = plt.subplots(figsize=(6, 3))
         for k, v in occ.items():
             if v and "iou_per_frame" in v:
-                ax.plot(v["iou_per_frame"], label=k.replace("composite_", "").replace("composite", "reconstructed mesh"))
+                ax.plot(
+                    v["iou_per_frame"], label=k.replace("composite_", "").replace("composite", "reconstructed mesh")
+                )
         ax.set(title="occlusion mask IoU per frame", xlabel="frame", ylabel="IoU", ylim=(0, 1.02))
         ax.legend(fontsize=8)
         figs.append(("mask IoU per frame", _save(fig, fdir / f"{name}_iou.png")))
@@ -273,12 +294,15 @@ def write_html(results: list[dict], out_dir: Path, command: str) -> Path:
     """OUT/report.html: the summary table, then per dataset its steps, plots and previews (files beside it)."""
     out_dir = Path(out_dir)
     head, rows = summary_rows(results)
-    parts = ["<!doctype html><meta charset='utf-8'><title>occlusar benchmark</title>",
-             "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
-             "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}th{background:#eee}"
-             "img{max-width:100%;margin:6px 0}.fail{color:#b00}</style>",
-             "<h1>occlusar benchmark</h1>", f"<p>Command: <code>{html.escape(command)}</code></p>",
-             "<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>"]
+    parts = [
+        "<!doctype html><meta charset='utf-8'><title>occlusar benchmark</title>",
+        "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
+        "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}th{background:#eee}"
+        "img{max-width:100%;margin:6px 0}.fail{color:#b00}</style>",
+        "<h1>occlusar benchmark</h1>",
+        f"<p>Command: <code>{html.escape(command)}</code></p>",
+        "<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>",
+    ]
     parts += ["<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows]
     parts.append("</table>")
     for r in results:
@@ -286,14 +310,20 @@ def write_html(results: list[dict], out_dir: Path, command: str) -> Path:
         for k, v in r.get("steps", {}).items():
             cls = " class='fail'" if v["status"] in ("failed", "missing") else ""
             err = f" — {html.escape(v['error'])}" if v.get("error") else ""
-            parts.append(f"<li{cls}><b>{html.escape(k)}</b>: {v['status']}, {v.get('wall_s', 0):.1f} s, "
-                         f"peak {v.get('peak_rss_mb', 0):.0f} MB{err}</li>")
+            parts.append(
+                f"<li{cls}><b>{html.escape(k)}</b>: {v['status']}, {v.get('wall_s', 0):.1f} s, "
+                f"peak {v.get('peak_rss_mb', 0):.0f} MB{err}</li>"
+            )
         for k, g in (r.get("gates") or {}).items():
             cls = "" if g["ok"] else " class='fail'"
             val = "not measured" if g["value"] is None else f"{g['value']:.4g}"
-            parts.append(f"<li{cls}>gate <b>{html.escape(k)}</b> ({html.escape(g.get('what', ''))}): {val}, "
-                         f"limit {g['limit']:.4g}: {'ok' if g['ok'] else 'FAILED'}</li>")
-        parts.append(f"</ul><p>Full numbers: <a href='{html.escape(r['name'])}.json'>{html.escape(r['name'])}.json</a></p>")
+            parts.append(
+                f"<li{cls}>gate <b>{html.escape(k)}</b> ({html.escape(g.get('what', ''))}): {val}, "
+                f"limit {g['limit']:.4g}: {'ok' if g['ok'] else 'FAILED'}</li>"
+            )
+        parts.append(
+            f"</ul><p>Full numbers: <a href='{html.escape(r['name'])}.json'>{html.escape(r['name'])}.json</a></p>"
+        )
         for title, p in figures(r, out_dir) + previews(r, out_dir):
             rel = p.relative_to(out_dir)
             parts.append(f"<h3>{html.escape(title)}</h3><img src='{html.escape(str(rel))}'>")

@@ -13,9 +13,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from .batch import load_results, run_batch
 from ..atomic import write_json
 from ..errors import InputError
+from .batch import load_results, run_batch
 from .jobs import Job, derive_speed
 from .report import markdown_table, write_html, write_summary
 
@@ -24,27 +24,33 @@ SHARED = Path(__file__).resolve().parents[4] / "shared" / "datasets"
 
 def default_jobs(shared: Path = SHARED, quick: bool = False) -> list[Job]:
     """The benchmark's job list: the synthetic scene and whichever shared sets exist."""
-    opts = {"seed": 0, "photos": 12, "frames": 30, "width": 480, "height": 360} if quick else \
-           {"seed": 0, "photos": 24, "frames": 90, "fuse_timeout_s": 300}
+    opts = (
+        {"seed": 0, "photos": 12, "frames": 30, "width": 480, "height": 360}
+        if quick
+        else {"seed": 0, "photos": 24, "frames": 90, "fuse_timeout_s": 300}
+    )
     jobs = [Job("synthetic", "synthetic", options=opts)]
     if (shared / "sceaux_castle").is_dir():
         jobs.append(Job("sceaux_castle", "photos", str(shared / "sceaux_castle"), options={"max_image_size": 1416}))
     if (shared / "temple_sparse_ring").is_dir():
         jobs.append(Job("temple_sparse_ring", "photos", str(shared / "temple_sparse_ring")))
     if (shared / "tum_fr1_rpy").is_dir():
-        jobs.append(Job("tum_fr1_rpy", "rgbd", str(shared / "tum_fr1_rpy"),
-                        options={"max_frames": 150} if quick else {}))
+        jobs.append(
+            Job("tum_fr1_rpy", "rgbd", str(shared / "tum_fr1_rpy"), options={"max_frames": 150} if quick else {})
+        )
     return jobs
 
 
-def bench(out: Path, only: list[str] | None = None, quick: bool = False, force: bool = False,
-          command: str = "") -> list[dict]:
+def bench(
+    out: Path, only: list[str] | None = None, quick: bool = False, force: bool = False, command: str = ""
+) -> list[dict]:
     """Run (or resume) the benchmark into `out`; print the table; write summary.md and report.html."""
     available = default_jobs(quick=quick)
     unknown = sorted(set(only or ()) - {j.name for j in available})
     if unknown:  # before anything is written to `out`
-        raise InputError(f"--only {', '.join(unknown)}: no such dataset here (available: "
-                         f"{', '.join(j.name for j in available)})")
+        raise InputError(
+            f"--only {', '.join(unknown)}: no such dataset here (available: {', '.join(j.name for j in available)})"
+        )
     jobs = [j for j in available if not only or j.name in only]
     run_batch(jobs, out, force=force)
     results = [derive_speed(r) for r in load_results(jobs, out)]

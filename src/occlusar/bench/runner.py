@@ -74,10 +74,18 @@ def run_cli(args: list[str], log_path: Path, timeout_s: float = 3600.0, env: dic
         finally:
             timer.cancel()
     wall = time.perf_counter() - t0
-    out = StepOutcome("ok" if p.returncode == 0 else "failed", p.returncode, round(wall, 2),
-                      round(mem.peak_mb, 1), str(log_path), cmd=" ".join(["occlusar", *map(str, args)]))
+    out = StepOutcome(
+        "ok" if p.returncode == 0 else "failed",
+        p.returncode,
+        round(wall, 2),
+        round(mem.peak_mb, 1),
+        str(log_path),
+        cmd=" ".join(["occlusar", *map(str, args)]),
+    )
     if p.returncode != 0:
-        out.error = ("timed out" if wall >= timeout_s else _last_error_line(log_path, p.returncode)) or f"exit code {p.returncode}"
+        out.error = (
+            "timed out" if wall >= timeout_s else _last_error_line(log_path, p.returncode)
+        ) or f"exit code {p.returncode}"
         log.warning("step failed: %s -> %s", out.cmd, out.error)
     return out
 
@@ -88,7 +96,8 @@ def timed_call(fn, *a, **kw) -> tuple[StepOutcome, object]:
     try:
         res = fn(*a, **kw)
     except Exception as e:  # noqa: BLE001 - a benchmark records the failure and goes on
-        return StepOutcome("failed", wall_s=round(time.perf_counter() - t0, 2),
-                           error=f"{e.__class__.__name__}: {e}"[:300]), None
+        return StepOutcome(
+            "failed", wall_s=round(time.perf_counter() - t0, 2), error=f"{e.__class__.__name__}: {e}"[:300]
+        ), None
     # no peak memory: in-process, getrusage would report the benchmark's own high-water mark
     return StepOutcome("ok", 0, round(time.perf_counter() - t0, 2)), res

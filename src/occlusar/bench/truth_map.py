@@ -25,6 +25,7 @@ def truth_tracking_map(scene: Path) -> tuple[TrackingMap, SynthTruth]:
         for name, wfc in sorted(truth.photos_world_from_cam.items()):
             cfw = np.linalg.inv(wfc)
             rgb = cv2.imread(str(scene / "photos" / name))[..., ::-1]
-            views.append({"name": name, "rgb": rgb, "depth": r.render_depth(K, cfw, w, h), "K": K,
-                          "cam_from_world": cfw})
+            views.append(
+                {"name": name, "rgb": rgb, "depth": r.render_depth(K, cfw, w, h), "K": K, "cam_from_world": cfw}
+            )
     return map_from_views(views), truth

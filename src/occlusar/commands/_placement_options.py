@@ -21,9 +21,16 @@ def placement_requests(n: int, at, yaw, obj_up, obj_units, anchor) -> list:
     from ..composite.placement import PlacementRequest
     from ..render.placement import parse_at
 
-    return [PlacementRequest(parse_at(a) if a else None, y, u, un, an) for a, y, u, un, an in
-            zip(per_object(at, n, "at"), per_object(yaw, n, "yaw"), per_object(obj_up, n, "obj-up"),
-                per_object(obj_units, n, "obj-units"), per_object(anchor, n, "anchor"))]
+    return [
+        PlacementRequest(parse_at(a) if a else None, y, u, un, an)
+        for a, y, u, un, an in zip(
+            per_object(at, n, "at"),
+            per_object(yaw, n, "yaw"),
+            per_object(obj_up, n, "obj-up"),
+            per_object(obj_units, n, "obj-units"),
+            per_object(anchor, n, "anchor"),
+        )
+    ]
 
 
 def per_object(values: tuple, n: int, what: str) -> list:
@@ -39,17 +46,21 @@ def per_object(values: tuple, n: int, what: str) -> list:
 
 def placements_from_options(virtual, position, rotation, scale, placement_json):
     """One Placement per OBJ: the JSON's (if any), then the command-line options on top."""
-    from ..render.virtual import Placement, parse_triple, read_placement_json
+    from ..render.virtual import Placement, parse_triple
 
     n = len(virtual)
     base = _placement_base(placement_json, virtual) if placement_json else [None] * n
     out = []
-    for b, p, r, s in zip(base, per_object(position, n, "position"), per_object(rotation, n, "rotation"),
-                          per_object(scale, n, "scale")):
+    for b, p, r, s in zip(
+        base, per_object(position, n, "position"), per_object(rotation, n, "rotation"), per_object(scale, n, "scale")
+    ):
         if s is not None and not s > 0:
             raise InputError(f"--scale must be positive, got {s}")
-        opt = Placement(parse_triple(p, "position") if p else (0.0, 0.0, 0.0),
-                        parse_triple(r, "rotation") if r else (0.0, 0.0, 0.0), 1.0 if s is None else float(s))
+        opt = Placement(
+            parse_triple(p, "position") if p else (0.0, 0.0, 0.0),
+            parse_triple(r, "rotation") if r else (0.0, 0.0, 0.0),
+            1.0 if s is None else float(s),
+        )
         if b is not None:  # world_from_object = M_options @ M_json
             opt = Placement(matrix=tuple(map(tuple, opt.world_from_object() @ b.world_from_object())))
         out.append(opt)

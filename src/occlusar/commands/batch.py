@@ -13,14 +13,27 @@ from ..executors import EXECUTORS, Executor, ExecutorConfig
 
 @click.command("batch")
 @click.argument("jobs_file", type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), help="Output folder (default: `out:` in the file, "
-              "else batch_results next to it).")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    help="Output folder (default: `out:` in the file, else batch_results next to it).",
+)
 @click.option("--force", is_flag=True, help="Rerun jobs already done.")
-@click.option("--executor", type=click.Choice(EXECUTORS), default="local", show_default=True,
-              help="Where the jobs run, one task per job: local (--workers processes) or dask (--scheduler; OUT and "
-                   "the datasets on the workers' shared filesystem, at the same paths).")
-@click.option("--workers", type=click.IntRange(0), default=1, show_default=True,
-              help="Local executor: jobs at a time (1: one after the other, here; 0: one per core).")
+@click.option(
+    "--executor",
+    type=click.Choice(EXECUTORS),
+    default="local",
+    show_default=True,
+    help="Where the jobs run, one task per job: local (--workers processes) or dask (--scheduler; OUT and "
+    "the datasets on the workers' shared filesystem, at the same paths).",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(0),
+    default=1,
+    show_default=True,
+    help="Local executor: jobs at a time (1: one after the other, here; 0: one per core).",
+)
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Dask scheduler address (--executor dask).")
 def command(jobs_file, out, force, executor, workers, scheduler):
     """Run the jobs of JOBS_FILE (YAML; format: occlusar.bench.batch); exit non-zero if a step or a gate failed."""
@@ -47,5 +60,6 @@ def command(jobs_file, out, force, executor, workers, scheduler):
     summary("batch", rows + [("time", f"{time.perf_counter() - t0:.0f} s"), ("report", str(report))])
     failed = [j.name for j in jobs if state.get(j.name, {}).get("status") != "done"]
     if failed:
-        raise OcclusarError(f"{len(failed)} of {len(jobs)} jobs failed: {', '.join(failed)} "
-                            f"(state: {out / 'batch_state.json'})")
+        raise OcclusarError(
+            f"{len(failed)} of {len(jobs)} jobs failed: {', '.join(failed)} (state: {out / 'batch_state.json'})"
+        )

@@ -10,21 +10,22 @@ import click
 
 from ..camera import OPENCV, intrinsics_help, parse_intrinsics
 from ..console import summary
+from ..dense.config import QUALITIES
 from ..errors import OcclusarError
-from ..video_io import is_video_path
 from ..executors import EXECUTORS, Executor, ExecutorConfig
 from ..mesh import MeshConfig
+from ..pipeline.dense import DENSE_STAGES, TASK_MODULES, DenseRunConfig, print_dense_summary, run_dense
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
+from ..sfm.intrinsics_refine import MODES as PP_MODES
+from ..sfm.intrinsics_refine import summary_text as principal_point_text
 from ..sfm.keyframes import KeyframeConfig
-from ..sfm.intrinsics_refine import MODES as PP_MODES, summary_text as principal_point_text
 from ..sfm.mapping import MappingConfig
 from ..sfm.markers import DICTIONARIES as MARKER_DICTIONARIES
 from ..sfm.matching import MATCHERS
 from ..sfm.pipeline import SfmConfig, SfmResult, run_sfm
+from ..video_io import is_video_path
 from ..workspace import Workspace
-from ..dense.config import QUALITIES
-from ..pipeline.dense import DENSE_STAGES, TASK_MODULES, DenseRunConfig, print_dense_summary, run_dense
 
 UNTIL_STAGES = ("sfm",) + DENSE_STAGES
 
@@ -37,73 +38,206 @@ def default_workspace(photos: Path) -> Path:
 
 @click.command("reconstruct")
 @click.argument("photos", type=click.Path(path_type=Path))
-@click.option("-w", "--workspace", type=click.Path(path_type=Path), default=None,
-              help="Workspace folder (default ./occlusar_ws/<PHOTOS name>).")
-@click.option("--max-image-size", type=click.IntRange(0), default=SfmConfig.max_image_size, show_default=True,
-              help="Downscale working copies so their longer side is at most this many pixels (0: full size).")
-@click.option("--camera-model", type=click.Choice(list(CAMERA_MODELS), case_sensitive=False),
-              default=SfmConfig.camera_model, show_default=True, help="COLMAP camera model.")
-@click.option("--camera-mode", type=click.Choice(CAMERA_MODES), default=SfmConfig.camera_mode, show_default=True,
-              help="auto: one camera per device/size/zoom (EXIF); single: one for all; per_image.")
-@click.option("--intrinsics", default=None,
-              help=intrinsics_help(OPENCV, "EXIF focal length. Known intrinsics of the photos (bare numbers in "
-                                   "original photo pixels); the focal length is kept fixed."))
-@click.option("--refine-principal-point", "refine_pp", type=click.Choice(PP_MODES),
-              default=MappingConfig.refine_principal_point, show_default=True,
-              help="Refine the principal point (and distortion) in a final bundle adjustment: auto keeps it only "
-                   "when the photos constrain it (enough photos, spread of viewing directions, small uncertainty, "
-                   "lower reprojection error); on always; off keeps it at the image centre.")
-@click.option("--matcher", type=click.Choice(MATCHERS), default=SfmConfig.matcher, show_default=True,
-              help="auto: exhaustive up to 120 photos, retrieval beyond (a vocabulary trained on the photos' own "
-                   "features, plus a window along the capture order when EXIF times or file names give one).")
-@click.option("--max-features", type=click.IntRange(100), default=SfmConfig.max_num_features, show_default=True,
-              help="Most SIFT features per photo.")
-@click.option("--quality", type=click.Choice(QUALITIES), default="normal", show_default=True,
-              help="Dense depth preset: draft (640 px, 2 partners), normal (800 px, 4), high (full size, 5).")
-@click.option("--max-faces", type=click.IntRange(0), default=MeshConfig.max_faces, show_default=True,
-              help="Decimate the scene mesh to at most this many triangles (0: keep all).")
-@click.option("--until", type=click.Choice(UNTIL_STAGES), default=UNTIL_STAGES[-1], show_default=True,
-              help="Stop after this stage (sfm: sparse model only).")
-@click.option("--texture/--no-texture", default=True, show_default=True,
-              help="Texture the scene mesh from the photos (mesh/scene_textured.obj + .mtl + JPEG pages).")
-@click.option("--align-to", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="Known camera centres (JSON {photo: 4x4 world_from_cam} or 'name x y z' lines): the model is "
-                   "moved into that frame (metric scale, your axes) before the dense stages.")
-@click.option("--frame", type=click.Choice(["auto", "none"]), default=SfmConfig.frame, show_default=True,
-              help="Scene frame: auto = upright (z up, floor at z = 0, x/y along the main wall, origin on the floor "
-                   "under the middle of the scene); none = SfM's own frame. --align-to and --gcp take precedence.")
-@click.option("--marker-size", type=click.FloatRange(0.0, min_open=True), default=None,
-              help="Side in metres of the ArUco markers (black square) in the scene, seen in >= 2 photos: the scene "
-                   "frame is then in metres (else in reconstruction units).")
-@click.option("--marker-dict", type=click.Choice(MARKER_DICTIONARIES), default=SfmConfig.marker_dict,
-              show_default=True, help="OpenCV ArUco dictionary of the markers.")
-@click.option("--gcp", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="Ground control points: 'name x y z' lines or MicMac DicoAppuisFlottant XML; with --gcp-pixels "
-                   "they fix the whole scene frame.")
-@click.option("--gcp-pixels", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="Their pixel measures: 'photo point u v' lines or MicMac SetOfMesureAppuisFlottants XML; pixels "
-                   "of the photo as stored (EXIF rotation not applied), top-left pixel centre at (0, 0).")
-@click.option("--executor", type=click.Choice(EXECUTORS), default=ExecutorConfig.kind, show_default=True,
-              help="Where the per-view dense work runs: local (a process pool) or dask (--scheduler); the workspace "
-                   "must be on a filesystem the Dask workers share, at the same path.")
-@click.option("--workers", type=click.IntRange(0), default=ExecutorConfig.workers, show_default=True,
-              help="Local executor: processes (0: one per core).")
+@click.option(
+    "-w",
+    "--workspace",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Workspace folder (default ./occlusar_ws/<PHOTOS name>).",
+)
+@click.option(
+    "--max-image-size",
+    type=click.IntRange(0),
+    default=SfmConfig.max_image_size,
+    show_default=True,
+    help="Downscale working copies so their longer side is at most this many pixels (0: full size).",
+)
+@click.option(
+    "--camera-model",
+    type=click.Choice(list(CAMERA_MODELS), case_sensitive=False),
+    default=SfmConfig.camera_model,
+    show_default=True,
+    help="COLMAP camera model.",
+)
+@click.option(
+    "--camera-mode",
+    type=click.Choice(CAMERA_MODES),
+    default=SfmConfig.camera_mode,
+    show_default=True,
+    help="auto: one camera per device/size/zoom (EXIF); single: one for all; per_image.",
+)
+@click.option(
+    "--intrinsics",
+    default=None,
+    help=intrinsics_help(
+        OPENCV,
+        "EXIF focal length. Known intrinsics of the photos (bare numbers in "
+        "original photo pixels); the focal length is kept fixed.",
+    ),
+)
+@click.option(
+    "--refine-principal-point",
+    "refine_pp",
+    type=click.Choice(PP_MODES),
+    default=MappingConfig.refine_principal_point,
+    show_default=True,
+    help="Refine the principal point (and distortion) in a final bundle adjustment: auto keeps it only "
+    "when the photos constrain it (enough photos, spread of viewing directions, small uncertainty, "
+    "lower reprojection error); on always; off keeps it at the image centre.",
+)
+@click.option(
+    "--matcher",
+    type=click.Choice(MATCHERS),
+    default=SfmConfig.matcher,
+    show_default=True,
+    help="auto: exhaustive up to 120 photos, retrieval beyond (a vocabulary trained on the photos' own "
+    "features, plus a window along the capture order when EXIF times or file names give one).",
+)
+@click.option(
+    "--max-features",
+    type=click.IntRange(100),
+    default=SfmConfig.max_num_features,
+    show_default=True,
+    help="Most SIFT features per photo.",
+)
+@click.option(
+    "--quality",
+    type=click.Choice(QUALITIES),
+    default="normal",
+    show_default=True,
+    help="Dense depth preset: draft (640 px, 2 partners), normal (800 px, 4), high (full size, 5).",
+)
+@click.option(
+    "--max-faces",
+    type=click.IntRange(0),
+    default=MeshConfig.max_faces,
+    show_default=True,
+    help="Decimate the scene mesh to at most this many triangles (0: keep all).",
+)
+@click.option(
+    "--until",
+    type=click.Choice(UNTIL_STAGES),
+    default=UNTIL_STAGES[-1],
+    show_default=True,
+    help="Stop after this stage (sfm: sparse model only).",
+)
+@click.option(
+    "--texture/--no-texture",
+    default=True,
+    show_default=True,
+    help="Texture the scene mesh from the photos (mesh/scene_textured.obj + .mtl + JPEG pages).",
+)
+@click.option(
+    "--align-to",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Known camera centres (JSON {photo: 4x4 world_from_cam} or 'name x y z' lines): the model is "
+    "moved into that frame (metric scale, your axes) before the dense stages.",
+)
+@click.option(
+    "--frame",
+    type=click.Choice(["auto", "none"]),
+    default=SfmConfig.frame,
+    show_default=True,
+    help="Scene frame: auto = upright (z up, floor at z = 0, x/y along the main wall, origin on the floor "
+    "under the middle of the scene); none = SfM's own frame. --align-to and --gcp take precedence.",
+)
+@click.option(
+    "--marker-size",
+    type=click.FloatRange(0.0, min_open=True),
+    default=None,
+    help="Side in metres of the ArUco markers (black square) in the scene, seen in >= 2 photos: the scene "
+    "frame is then in metres (else in reconstruction units).",
+)
+@click.option(
+    "--marker-dict",
+    type=click.Choice(MARKER_DICTIONARIES),
+    default=SfmConfig.marker_dict,
+    show_default=True,
+    help="OpenCV ArUco dictionary of the markers.",
+)
+@click.option(
+    "--gcp",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Ground control points: 'name x y z' lines or MicMac DicoAppuisFlottant XML; with --gcp-pixels "
+    "they fix the whole scene frame.",
+)
+@click.option(
+    "--gcp-pixels",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Their pixel measures: 'photo point u v' lines or MicMac SetOfMesureAppuisFlottants XML; pixels "
+    "of the photo as stored (EXIF rotation not applied), top-left pixel centre at (0, 0).",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(EXECUTORS),
+    default=ExecutorConfig.kind,
+    show_default=True,
+    help="Where the per-view dense work runs: local (a process pool) or dask (--scheduler); the workspace "
+    "must be on a filesystem the Dask workers share, at the same path.",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(0),
+    default=ExecutorConfig.workers,
+    show_default=True,
+    help="Local executor: processes (0: one per core).",
+)
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Dask scheduler address (--executor dask).")
-@click.option("--max-frames", type=click.IntRange(0), default=KeyframeConfig.max_frames,
-              help="Video input: most keyframes [default: 5 per second of video, 30 to 300].")
-@click.option("--every", type=click.IntRange(0), default=KeyframeConfig.every,
-              help="Video input: one keyframe per N frames (the sharpest of each N) instead of choosing them by "
-                   "parallax [default: by parallax].")
-@click.option("--known-distance", nargs=3, type=(str, str, float), default=None, metavar="A B METRES",
-              help="Two points METRES apart make the scene frame metric: A, B as PHOTO:u,v (a pixel of a reconstructed "
-                   "photo, found on the scene mesh as composite --at does; a first run builds the mesh, then the "
-                   "scale is applied) or x,y,z (scene coordinates). Kept in WS/known_distance.json for later runs.")
+@click.option(
+    "--max-frames",
+    type=click.IntRange(0),
+    default=KeyframeConfig.max_frames,
+    help="Video input: most keyframes [default: 5 per second of video, 30 to 300].",
+)
+@click.option(
+    "--every",
+    type=click.IntRange(0),
+    default=KeyframeConfig.every,
+    help="Video input: one keyframe per N frames (the sharpest of each N) instead of choosing them by "
+    "parallax [default: by parallax].",
+)
+@click.option(
+    "--known-distance",
+    nargs=3,
+    type=(str, str, float),
+    default=None,
+    metavar="A B METRES",
+    help="Two points METRES apart make the scene frame metric: A, B as PHOTO:u,v (a pixel of a reconstructed "
+    "photo, found on the scene mesh as composite --at does; a first run builds the mesh, then the "
+    "scale is applied) or x,y,z (scene coordinates). Kept in WS/known_distance.json for later runs.",
+)
 @click.option("--force", is_flag=True, help="Rerun every stage (and accept a workspace of other photos).")
-def command(photos: Path, workspace: Path | None, max_image_size: int, camera_model: str, camera_mode: str,
-            intrinsics: str | None, refine_pp: str, matcher: str, max_features: int, quality: str, max_faces: int, until: str,
-            align_to: Path | None, frame: str, marker_size: float | None, marker_dict: str, gcp: Path | None,
-            gcp_pixels: Path | None, texture: bool, executor: str, workers: int, scheduler: str | None,
-            max_frames: int, every: int, known_distance: tuple | None, force: bool) -> None:
+def command(
+    photos: Path,
+    workspace: Path | None,
+    max_image_size: int,
+    camera_model: str,
+    camera_mode: str,
+    intrinsics: str | None,
+    refine_pp: str,
+    matcher: str,
+    max_features: int,
+    quality: str,
+    max_faces: int,
+    until: str,
+    align_to: Path | None,
+    frame: str,
+    marker_size: float | None,
+    marker_dict: str,
+    gcp: Path | None,
+    gcp_pixels: Path | None,
+    texture: bool,
+    executor: str,
+    workers: int,
+    scheduler: str | None,
+    max_frames: int,
+    every: int,
+    known_distance: tuple | None,
+    force: bool,
+) -> None:
     """Reconstruct the scene seen in PHOTOS: a folder of photos, or a video file (its keyframes are chosen:
     sharp, with parallax between neighbours) (SfM on the CPU)."""
     from ..sfm.video_frames import open_video
@@ -115,9 +249,31 @@ def command(photos: Path, workspace: Path | None, max_image_size: int, camera_mo
     ex = Executor(ExecutorConfig(executor, workers, scheduler), preload=TASK_MODULES)
     root = Path(workspace or default_workspace(photos))
     with _removed_if_failed(root, fresh=video and not root.exists()):
-        _reconstruct(ex, Workspace(root), photos, keyframes, max_image_size, camera_model, camera_mode, intrinsics,
-                     refine_pp, matcher, max_features, quality, max_faces, until, align_to, frame, marker_size,
-                     marker_dict, gcp, gcp_pixels, texture, force, known_distance=known_distance)
+        _reconstruct(
+            ex,
+            Workspace(root),
+            photos,
+            keyframes,
+            max_image_size,
+            camera_model,
+            camera_mode,
+            intrinsics,
+            refine_pp,
+            matcher,
+            max_features,
+            quality,
+            max_faces,
+            until,
+            align_to,
+            frame,
+            marker_size,
+            marker_dict,
+            gcp,
+            gcp_pixels,
+            texture,
+            force,
+            known_distance=known_distance,
+        )
 
 
 class _removed_if_failed:
@@ -139,17 +295,51 @@ class _removed_if_failed:
         return False
 
 
-def _reconstruct(ex, ws, photos, keyframes, max_image_size, camera_model, camera_mode, intrinsics, refine_pp,
-                 matcher, max_features, quality, max_faces, until, align_to, frame, marker_size, marker_dict, gcp,
-                 gcp_pixels, texture, force, known_distance=None) -> None:
+def _reconstruct(
+    ex,
+    ws,
+    photos,
+    keyframes,
+    max_image_size,
+    camera_model,
+    camera_mode,
+    intrinsics,
+    refine_pp,
+    matcher,
+    max_features,
+    quality,
+    max_faces,
+    until,
+    align_to,
+    frame,
+    marker_size,
+    marker_dict,
+    gcp,
+    gcp_pixels,
+    texture,
+    force,
+    known_distance=None,
+) -> None:
     known_k = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
     kd, kd_later = _known_distance(ws, known_distance, until)
-    cfg = SfmConfig(str(photos.resolve()), max_image_size=max_image_size, camera_model=camera_model.upper(),
-                    camera_mode=camera_mode, intrinsics=known_k, matcher=matcher, max_num_features=max_features,
-                    align_to=str(align_to) if align_to else None, frame=frame, marker_size=marker_size or 0.0,
-                    marker_dict=marker_dict, gcp=str(gcp) if gcp else None,
-                    gcp_pixels=str(gcp_pixels) if gcp_pixels else None,
-                    mapping=MappingConfig(refine_principal_point=refine_pp), keyframes=keyframes, known_distance=kd)
+    cfg = SfmConfig(
+        str(photos.resolve()),
+        max_image_size=max_image_size,
+        camera_model=camera_model.upper(),
+        camera_mode=camera_mode,
+        intrinsics=known_k,
+        matcher=matcher,
+        max_num_features=max_features,
+        align_to=str(align_to) if align_to else None,
+        frame=frame,
+        marker_size=marker_size or 0.0,
+        marker_dict=marker_dict,
+        gcp=str(gcp) if gcp else None,
+        gcp_pixels=str(gcp_pixels) if gcp_pixels else None,
+        mapping=MappingConfig(refine_principal_point=refine_pp),
+        keyframes=keyframes,
+        known_distance=kd,
+    )
     with ws.write_lock("reconstruct"), ex:
         if until != "sfm":
             ex.start()  # the dense workers' imports run beside SfM, not in the depth stage's time
@@ -160,9 +350,31 @@ def _reconstruct(ex, ws, photos, keyframes, max_image_size, camera_model, camera
             print_dense_summary(ws, dense)
     if kd_later:  # the points are on the mesh this run built: the scale goes on now (alignment and dense again)
         click.echo("known distance: finding A and B on the new mesh, then applying the scale")
-        return _reconstruct(ex, ws, photos, keyframes, max_image_size, camera_model, camera_mode, intrinsics,
-                            refine_pp, matcher, max_features, quality, max_faces, until, align_to, frame, marker_size,
-                            marker_dict, gcp, gcp_pixels, texture, force, known_distance=known_distance)
+        return _reconstruct(
+            ex,
+            ws,
+            photos,
+            keyframes,
+            max_image_size,
+            camera_model,
+            camera_mode,
+            intrinsics,
+            refine_pp,
+            matcher,
+            max_features,
+            quality,
+            max_faces,
+            until,
+            align_to,
+            frame,
+            marker_size,
+            marker_dict,
+            gcp,
+            gcp_pixels,
+            texture,
+            force,
+            known_distance=known_distance,
+        )
 
     click.echo(f"workspace: {ws.root}")
 
@@ -171,8 +383,13 @@ def _known_distance(ws, given, until) -> tuple[tuple | None, bool]:
     """(AlignConfig.known_distance or None, whether the mesh must be built first): --known-distance resolved on
     the workspace's mesh, or the one recorded earlier (by this option or the studio)."""
     from ..errors import InputError
-    from ..pipeline.known_distance import (check_metres, known_distance_path, read_known_distance,
-                                           resolve_known_distance, save_known_distance)
+    from ..pipeline.known_distance import (
+        check_metres,
+        known_distance_path,
+        read_known_distance,
+        resolve_known_distance,
+        save_known_distance,
+    )
     from ..render.placement import parse_at
 
     if not given:
@@ -183,8 +400,10 @@ def _known_distance(ws, given, until) -> tuple[tuple | None, bool]:
     parse_at(given[0]), parse_at(given[1]), check_metres(given[2])  # bad text fails now, not after a whole run
     if not ws.scene_ply.is_file():
         if until in ("sfm", "undistort", "depth", "depth_filter"):
-            raise InputError("--known-distance finds its points on the scene mesh of a first run: run up to the "
-                             f"mesh (no --until {until})")
+            raise InputError(
+                "--known-distance finds its points on the scene mesh of a first run: run up to the "
+                f"mesh (no --until {until})"
+            )
         return None, True
     kd = resolve_known_distance(ws, *given)
     save_known_distance(ws, kd)
@@ -195,21 +414,36 @@ def frame_rows(frame) -> list[tuple[str, str]]:
     """Summary lines of the scene frame: how up, floor and scale were found, and the units."""
     st = frame.stats
     if frame.source in ("auto", "marker"):
-        rows = [("scene frame", f"{frame.source}: up from {st.get('up_source')} (photos' roll spread "
-                                f"{st.get('up_spread_deg', 0):.2f} deg), floor from {st.get('floor_source')} "
-                                f"({st.get('floor_inliers', 0)} points), x/y from {st.get('wall_source')}")]
+        rows = [
+            (
+                "scene frame",
+                f"{frame.source}: up from {st.get('up_source')} (photos' roll spread "
+                f"{st.get('up_spread_deg', 0):.2f} deg), floor from {st.get('floor_source')} "
+                f"({st.get('floor_inliers', 0)} points), x/y from {st.get('wall_source')}",
+            )
+        ]
         if frame.source == "marker" and st.get("scale_source") != "known distance":
-            rows.append(("scale", f"{frame.scale:.5g} m per SfM unit from marker(s) "
-                                  f"{', '.join(map(str, st.get('marker_ids', [])))} (corner reprojection "
-                                  f"{st.get('marker_reprojection_px', 0):.2f} px)"))
+            rows.append(
+                (
+                    "scale",
+                    f"{frame.scale:.5g} m per SfM unit from marker(s) "
+                    f"{', '.join(map(str, st.get('marker_ids', [])))} (corner reprojection "
+                    f"{st.get('marker_reprojection_px', 0):.2f} px)",
+                )
+            )
     elif frame.source == "gcp":
-        rows = [("scene frame", f"ground control: {len(st.get('gcp_used', []))} points, RMS residual "
-                                f"{st.get('gcp_rms', 0):.4g}")]
+        rows = [
+            (
+                "scene frame",
+                f"ground control: {len(st.get('gcp_used', []))} points, RMS residual {st.get('gcp_rms', 0):.4g}",
+            )
+        ]
     else:
         rows = []
     if st.get("scale_source") == "known distance":
-        rows.append(("scale", f"{frame.scale:.5g} m per SfM unit from the known distance "
-                              f"({st.get('known_distance_m', 0):g} m)"))
+        rows.append(
+            ("scale", f"{frame.scale:.5g} m per SfM unit from the known distance ({st.get('known_distance_m', 0):g} m)")
+        )
     rows.append(("units", st.get("units", "metres" if frame.source == "align-to" else "reconstruction units")))
     return rows
 
@@ -220,17 +454,31 @@ def print_sfm_summary(sfm: SfmResult) -> None:
     rows = []
     if sfm.keyframes is not None:
         k = sfm.keyframes
-        rows.append(("video", f"{k['frames']} frames, {k['duration_s']:.2f} s, {k['width']}x{k['height']}"
-                              + (f" (rotated {k['rotation']} deg)" if k["rotation"] else "")))
-        rows.append(("keyframes", f"{len(k['keyframes'])} (of at most {k['max_frames']}; {len(k['blurred'])} "
-                                  "frames blurred, never keyframes)"))
-    rows += [("photos", f"{sfm.num_photos} imported" + (f", {len(sfm.skipped_files)} files skipped"
-                                                        if sfm.skipped_files else "")),
-            ("registered", f"{m['num_registered']} / {sfm.num_photos}"),
-            ("points", m["num_points"]),
-            ("mean reprojection error", f"{m['mean_reprojection_error_px']:.3f} px"),
-            ("principal point", principal_point_text(m.get("principal_point"))),
-            ("cameras / matcher", f"{sfm.num_cameras} / {sfm.matcher}")]
+        rows.append(
+            (
+                "video",
+                f"{k['frames']} frames, {k['duration_s']:.2f} s, {k['width']}x{k['height']}"
+                + (f" (rotated {k['rotation']} deg)" if k["rotation"] else ""),
+            )
+        )
+        rows.append(
+            (
+                "keyframes",
+                f"{len(k['keyframes'])} (of at most {k['max_frames']}; {len(k['blurred'])} "
+                "frames blurred, never keyframes)",
+            )
+        )
+    rows += [
+        (
+            "photos",
+            f"{sfm.num_photos} imported" + (f", {len(sfm.skipped_files)} files skipped" if sfm.skipped_files else ""),
+        ),
+        ("registered", f"{m['num_registered']} / {sfm.num_photos}"),
+        ("points", m["num_points"]),
+        ("mean reprojection error", f"{m['mean_reprojection_error_px']:.3f} px"),
+        ("principal point", principal_point_text(m.get("principal_point"))),
+        ("cameras / matcher", f"{sfm.num_cameras} / {sfm.matcher}"),
+    ]
     for name, reason in sfm.skipped_files:
         rows.append((f"skipped {name}", reason))
     for name, reason in m["unregistered"].items():

@@ -8,16 +8,32 @@ import click
 
 
 @click.command("studio")
-@click.option("-w", "--workspace", type=click.Path(path_type=Path),
-              help="Workspace to open [default: the one workspace under ./occlusar_ws/].")
-@click.option("--virtual", "virtual", multiple=True, type=click.Path(path_type=Path),
-              help="OBJ to place (MTL/textures beside it); repeat for several. The objects of a placement saved "
-              "earlier (WS/studio/placement.json) are loaded too.")
-@click.option("--video", type=click.Path(path_type=Path),
-              help="The video to composite: named in the composite command shown; when an earlier composite of "
-              "it wrote --poses, its tracked path is drawn and a frame slider composites its frames.")
-@click.option("--host", default="127.0.0.1", show_default=True,
-              help="Address to listen on; anything but this machine's loopback lets others reach the studio.")
+@click.option(
+    "-w",
+    "--workspace",
+    type=click.Path(path_type=Path),
+    help="Workspace to open [default: the one workspace under ./occlusar_ws/].",
+)
+@click.option(
+    "--virtual",
+    "virtual",
+    multiple=True,
+    type=click.Path(path_type=Path),
+    help="OBJ to place (MTL/textures beside it); repeat for several. The objects of a placement saved "
+    "earlier (WS/studio/placement.json) are loaded too.",
+)
+@click.option(
+    "--video",
+    type=click.Path(path_type=Path),
+    help="The video to composite: named in the composite command shown; when an earlier composite of "
+    "it wrote --poses, its tracked path is drawn and a frame slider composites its frames.",
+)
+@click.option(
+    "--host",
+    default="127.0.0.1",
+    show_default=True,
+    help="Address to listen on; anything but this machine's loopback lets others reach the studio.",
+)
 @click.option("--port", type=int, default=8080, show_default=True, help="Port to listen on (0: any free one).")
 def command(workspace, virtual, video, host, port):
     """Open the workspace in a local web page (viser): the textured mesh, the photos' cameras, the floor grid;

@@ -46,8 +46,16 @@ class Tally:
 class FrameCompositor:
     """One frame: the composited frame, its mask (None = nothing drawn) and, if asked, the no-occlusion frame."""
 
-    def __init__(self, occ: OcclusionRenderer, bias: DepthBias, one_pass: bool, occlusion: bool, want_plain: bool,
-                 warp=None, refine: EdgeRefine | None = None):
+    def __init__(
+        self,
+        occ: OcclusionRenderer,
+        bias: DepthBias,
+        one_pass: bool,
+        occlusion: bool,
+        want_plain: bool,
+        warp=None,
+        refine: EdgeRefine | None = None,
+    ):
         self.occ, self.bias, self.one_pass, self.occlusion, self.want_plain = occ, bias, one_pass, occlusion, want_plain
         self.warp = warp
         # occlusion edges snapped to the frame's edges (depth-mask path; needs the scene and the unoccluded patches)
@@ -89,14 +97,16 @@ class FrameCompositor:
         if self.one_pass:
             frame, mask = blend_patches(rgb, patches)
         else:
-            frame, mask = composite_frame(rgb, layers.rgb, layers.depth, layers.real_depth, self.bias,
-                                          layers.alpha, layers.roi)
+            frame, mask = composite_frame(
+                rgb, layers.rgb, layers.depth, layers.real_depth, self.bias, layers.alpha, layers.roi
+            )
         plain = None
         if plain_patches is not None and self.want_plain:
             plain = blend_patches(rgb, plain_patches)[0]
         elif self.want_plain:
-            plain = composite_frame(rgb, plain_layers.rgb, plain_layers.depth, None, self.bias, plain_layers.alpha,
-                                    plain_layers.roi)[0]
+            plain = composite_frame(
+                rgb, plain_layers.rgb, plain_layers.depth, None, self.bias, plain_layers.alpha, plain_layers.roi
+            )[0]
         tally.roi_px += sum((p.roi[2] - p.roi[0]) * (p.roi[3] - p.roi[1]) for p in patches)
         n_visible = int(np.count_nonzero(mask))
         tally.visible_px += n_visible
@@ -115,9 +125,13 @@ def warn_out_of_scale(objects: list[VirtualObject], hulls: list[np.ndarray], sce
     for o, hull in zip(objects, hulls):
         ratio = float(np.linalg.norm(hull.max(0) - hull.min(0))) / scene
         if ratio > SCALE_WARN or 0 < ratio < 1 / SCALE_WARN:
-            log.warning("virtual object %s is %.3g times the size of the scene: wrong units or --scale? (beyond "
-                        "the depth range it is not drawn, with the camera inside it only faces towards the "
-                        "camera show)", o.name, ratio)
+            log.warning(
+                "virtual object %s is %.3g times the size of the scene: wrong units or --scale? (beyond "
+                "the depth range it is not drawn, with the camera inside it only faces towards the "
+                "camera show)",
+                o.name,
+                ratio,
+            )
 
 
 def choose_occlusion_pass(cfg: CompositeConfig, bias: DepthBias, distorted: bool) -> bool:
@@ -145,12 +159,21 @@ class FrameSetup:
 
     def compositor(self, cfg: CompositeConfig, want_plain: bool, refine: bool) -> FrameCompositor:
         """The per-frame step; `want_plain`: also the frame without occlusion; `refine`: edge snapping."""
-        return FrameCompositor(self.occ, self.bias, self.one_pass, cfg.occlusion, want_plain, self.warp,
-                               EdgeRefine() if refine else None)
+        return FrameCompositor(
+            self.occ, self.bias, self.one_pass, cfg.occlusion, want_plain, self.warp, EdgeRefine() if refine else None
+        )
 
 
-def frame_setup(cfg: CompositeConfig, K: np.ndarray, dist: np.ndarray | None, width: int, height: int,
-                objects: list[VirtualObject], occluder, renderer=None) -> FrameSetup:
+def frame_setup(
+    cfg: CompositeConfig,
+    K: np.ndarray,
+    dist: np.ndarray | None,
+    width: int,
+    height: int,
+    objects: list[VirtualObject],
+    occluder,
+    renderer=None,
+) -> FrameSetup:
     """The FrameSetup of frames `width` x `height` seen by camera K (3, 3) (COLMAP pixel convention) with
     distortion `dist` (k1, k2, p1, p2; None = none); `occluder`: trimesh of the scene or None. Close
     `.occ` when done."""
@@ -164,8 +187,9 @@ def frame_setup(cfg: CompositeConfig, K: np.ndarray, dist: np.ndarray | None, wi
     return FrameSetup(occ, bias, warp, one_pass)
 
 
-def composite_one(cfg: CompositeConfig, camera: Camera, rgb: np.ndarray, cam_from_world: np.ndarray, objects,
-                  occluder, renderer=None) -> tuple[np.ndarray, np.ndarray, set]:
+def composite_one(
+    cfg: CompositeConfig, camera: Camera, rgb: np.ndarray, cam_from_world: np.ndarray, objects, occluder, renderer=None
+) -> tuple[np.ndarray, np.ndarray, set]:
     """One image (H, W, 3) uint8 composited as the frame loop does it: (frame, mask (H, W) uint8, names of the
     objects in view)."""
     h, w = rgb.shape[:2]

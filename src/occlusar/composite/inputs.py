@@ -24,6 +24,8 @@ from ..camera import Camera, camera_from_colmap
 from ..errors import InputError
 from ..render.placement import AtPixel
 from ..render.virtual import Placement, VirtualObject, load_virtual
+from ..sfm.colmap_adapter import read_model
+from ..track.keyframed import is_source_video
 from ..video_io import FrameSource, is_rgbd_folder, open_frames
 from ..workspace import Workspace
 from .config import DEFAULT_FPS, CompositeConfig
@@ -63,8 +65,11 @@ def resolve_target(cfg: CompositeConfig, cwd: Path | None = None) -> Target:
     elif cfg.map_dir is not None:
         raise InputError("--map-dir is for --mesh without a workspace (-w)")
     else:
-        root = Path(cfg.workspace) if cfg.workspace is not None else (
-            workspace_of_video(cwd / WORKSPACES_DIR, cfg.video) or only_workspace(cwd / WORKSPACES_DIR))
+        root = (
+            Path(cfg.workspace)
+            if cfg.workspace is not None
+            else (workspace_of_video(cwd / WORKSPACES_DIR, cfg.video) or only_workspace(cwd / WORKSPACES_DIR))
+        )
         _check_workspace(root, cfg, is_rgbd_folder(cfg.video))
     ws = Workspace(root)
     placements = resolve_placements(ws, cfg.virtual, cfg.placements, cfg.placement_requests, cfg.mesh)
@@ -73,7 +78,6 @@ def resolve_target(cfg: CompositeConfig, cwd: Path | None = None) -> Target:
 
 def workspace_of_video(root: Path, video: Path) -> Path | None:
     """The workspace under `root` reconstructed from `video` itself (`occlusar reconstruct VIDEO`), if any."""
-    from ..track.keyframed import is_source_video
 
     if not root.is_dir() or not Path(video).is_file():
         return None
@@ -94,8 +98,10 @@ def only_workspace(root: Path) -> Path:
         return found[0]
     if not found:
         raise InputError(f"no workspace under {root}: run `occlusar reconstruct PHOTOS/` first, or pass -w")
-    raise InputError(f"{len(found)} workspaces under {root} ({', '.join(p.name for p in found)}): choose one "
-                     f"with -w {root.name}/NAME")
+    raise InputError(
+        f"{len(found)} workspaces under {root} ({', '.join(p.name for p in found)}): choose one "
+        f"with -w {root.name}/NAME"
+    )
 
 
 def default_output(video: Path) -> Path:
@@ -115,8 +121,10 @@ def _check_mesh_alone_at(cfg: CompositeConfig) -> None:
     """--at PHOTO:u,v needs reconstructed photos, which a mesh alone does not have."""
     for r in cfg.placement_requests:
         if isinstance(r.at, AtPixel):
-            raise InputError(f"--at {r.at}: placing on a photo pixel needs a reconstruction's photos; with --mesh "
-                             "alone give --at x,y,z (a point in the mesh's coordinates)")
+            raise InputError(
+                f"--at {r.at}: placing on a photo pixel needs a reconstruction's photos; with --mesh "
+                "alone give --at x,y,z (a point in the mesh's coordinates)"
+            )
 
 
 def _check_workspace(workspace: Path, cfg: CompositeConfig, rgbd: bool) -> None:
@@ -124,14 +132,17 @@ def _check_workspace(workspace: Path, cfg: CompositeConfig, rgbd: bool) -> None:
     if workspace.is_dir():
         return
     if rgbd:
-        raise InputError(f"workspace {workspace} does not exist: run `occlusar fuse {cfg.video} -w {workspace}` "
-                         "first")
+        raise InputError(f"workspace {workspace} does not exist: run `occlusar fuse {cfg.video} -w {workspace}` first")
     if cfg.mesh is None and cfg.occlusion:
-        raise InputError(f"workspace {workspace} does not exist, so it has no scene mesh: run `occlusar "
-                         "reconstruct` first, or pass --mesh")
+        raise InputError(
+            f"workspace {workspace} does not exist, so it has no scene mesh: run `occlusar "
+            "reconstruct` first, or pass --mesh"
+        )
     if cfg.poses_in is None:
-        raise InputError(f"workspace {workspace} does not exist, so there is no reconstruction to track "
-                         "against: run `occlusar reconstruct` first, or pass --poses-in")
+        raise InputError(
+            f"workspace {workspace} does not exist, so there is no reconstruction to track "
+            "against: run `occlusar reconstruct` first, or pass --poses-in"
+        )
 
 
 def load_objects(cfg: CompositeConfig, placements: list[Placement] | None = None) -> list[VirtualObject]:
@@ -156,9 +167,7 @@ def workspace_camera(ws: Workspace, src: FrameSource | None) -> Camera:
     """The reconstruction's first camera scaled to the frames (the video camera when none is given);
     without frames (`src` None), at the photos' size."""
     if not ws.sparse_dir.is_dir():
-        raise InputError("no intrinsics for the video: pass --intrinsics (JSON with K, width, height; "
-                         "or fx,fy,cx,cy)")
-    from ..sfm.colmap_adapter import read_model
+        raise InputError("no intrinsics for the video: pass --intrinsics (JSON with K, width, height; or fx,fy,cx,cy)")
 
     cam = next(iter(read_model(ws.sparse_dir).cameras.values()))
     camera = camera_from_colmap(cam.model, cam.params, cam.width, cam.height)
@@ -210,10 +219,12 @@ class CompositeInputs:
         if self.target.mesh_alone:
             poses = MeshTrackedPoses(self.ws, cfg.mesh, self.src, self.given, cfg.estimate_focal, cfg.tracker)
         else:  # the workspace's own video is posed from its keyframes, with its own camera
-            poses = (KeyframedPoses.of_own_video(self.ws, self.src, cfg.tracker) if self.given is None else None)
+            poses = KeyframedPoses.of_own_video(self.ws, self.src, cfg.tracker) if self.given is None else None
             if poses is not None and cfg.estimate_focal:
-                log.info("%s is the workspace's own video: its camera is the reconstruction's, no focal fit",
-                         self.src.path.name)
+                log.info(
+                    "%s is the workspace's own video: its camera is the reconstruction's, no focal fit",
+                    self.src.path.name,
+                )
             poses = poses or TrackedPoses(self.ws, self.src, self.given, cfg.estimate_focal, cfg.tracker)
         return poses, poses.camera
 

@@ -18,6 +18,7 @@ import numpy as np
 from ..geometry import invert
 from ..light.model import GAMMA, KeyLight, SceneLight, headlight, luminance, parse_direction, read_light
 from ..light.shading import ShaderLight
+from ..view.raycast import MeshCaster
 from .passes import FramePass, FrameState, PassRun
 from .shadows import ShadowMaps, rigid
 
@@ -51,11 +52,18 @@ def resolve_light(spec: str, light_dir: str | None, ws_root: Path | None) -> tup
     light = light or headlight()
     if light.keys:
         k = light.keys[0]
-        key = KeyLight("directional", tuple(direction), k.colour, k.intensity, size=k.size if k.kind != "point"
-                       else 0.02, confidence=1.0)
+        key = KeyLight(
+            "directional",
+            tuple(direction),
+            k.colour,
+            k.intensity,
+            size=k.size if k.kind != "point" else 0.02,
+            confidence=1.0,
+        )
     else:
-        key = KeyLight("directional", tuple(direction), (1.0, 1.0, 1.0),
-                       2.0 * float(luminance(light.ambient_mean)), size=0.02)
+        key = KeyLight(
+            "directional", tuple(direction), (1.0, 1.0, 1.0), 2.0 * float(luminance(light.ambient_mean)), size=0.02
+        )
     return replace(light, keys=(key,) + tuple(light.keys[1:])).with_relative(), f"{source} + --light-dir"
 
 
@@ -87,25 +95,30 @@ class LightPass(FramePass):
         bounds = np.asarray(run.occluder.bounds)
         self.half = (max(run.width // SHADOW_STEP, 1), max(run.height // SHADOW_STEP, 1))
         self.chunks = [n for n, _ in occ.scene_chunks]
-        self.maps = ShadowMaps(self._map_depth, occ.names, self.chunks, np.concatenate(occ.object_hulls),
-                               self.light or headlight(), float(np.linalg.norm(bounds[1] - bounds[0])))
+        self.maps = ShadowMaps(
+            self._map_depth,
+            occ.names,
+            self.chunks,
+            np.concatenate(occ.object_hulls),
+            self.light or headlight(),
+            float(np.linalg.norm(bounds[1] - bounds[0])),
+        )
         self.reach = self.maps.reach_points()
         self.real_shadow_on_objects = self.light is not None and _any_in_real_shadow(self.maps, run.objects)
-        from ..view.raycast import MeshCaster
 
         # per frame the surface points come from ray casts on a coarse grid: a depth render costs llvmpipe
         # a fixed ~50 ms a call, casting the grid a fraction of it
         self.scene_rays = MeshCaster.from_trimesh(run.occluder)
-        self.object_rays = MeshCaster.from_trimesh(_objects_mesh(run.objects)) if self.real_shadow_on_objects \
-            else None
+        self.object_rays = MeshCaster.from_trimesh(_objects_mesh(run.objects)) if self.real_shadow_on_objects else None
         self.K, self.size = np.asarray(run.K, np.float64), (run.width, run.height)
         self.seconds += time.perf_counter() - t0
         self.setup_s = time.perf_counter() - t0
 
     def _map_depth(self, view, names) -> np.ndarray:
         self.occ._set_scene_pose(np.eye(4))  # the depth-mask pass scales it per frame (its depth bias)
-        return self.occ.renderer.render_depth(view.K, view.cam_from_world, view.size, view.size, only=names,
-                                              znear=view.znear, zfar=view.zfar)
+        return self.occ.renderer.render_depth(
+            view.K, view.cam_from_world, view.size, view.size, only=names, znear=view.znear, zfar=view.zfar
+        )
 
     def _roi(self, cfw: np.ndarray):
         """The image rectangle (x0, y0, x1, y1) the shadows can reach at this pose, None if outside."""
@@ -179,8 +192,7 @@ class LightPass(FramePass):
     def after(self, frame: FrameState) -> None:
         """The real scene's shadow on the objects: their visible pixels that the scene hides from the key
         light show their ambient-lit colour (an ambient-only render of the objects at this pose)."""
-        if (self.maps is None or not self.real_shadow_on_objects or frame.mask is None
-                or frame.cam_from_world is None):
+        if self.maps is None or not self.real_shadow_on_objects or frame.mask is None or frame.cam_from_world is None:
             return
         t0 = time.perf_counter()
         ys, xs = np.nonzero(frame.mask)
@@ -204,8 +216,9 @@ class LightPass(FramePass):
         K = self.K.copy()
         K[0, 2] -= x0
         K[1, 2] -= y0
-        rgba, depth = self.occ.renderer.render_rgba(K, cfw, x1 - x0, y1 - y0, only=self.occ.names,
-                                                    lambert=self.ambient_only, znear=self.znear, zfar=self.zfar)
+        rgba, depth = self.occ.renderer.render_rgba(
+            K, cfw, x1 - x0, y1 - y0, only=self.occ.names, lambert=self.ambient_only, znear=self.znear, zfar=self.zfar
+        )
         ly, lx = ys - y0, xs - x0
         full = (rgba[ly, lx, 3] == 255) & (depth[ly, lx] > 0)  # inside the objects (edges keep their blend)
         ly, lx = ly[full], lx[full]
@@ -216,13 +229,21 @@ class LightPass(FramePass):
             self.objects_shadowed += 1
 
     def finish(self) -> dict:
-        out = {"source": self.source, "key": None, "shadows": self.maps is not None,
-               "frames_darkened": self.darkened, "frames_objects_in_real_shadow": self.objects_shadowed,
-               "seconds": round(self.seconds, 3)}
+        out = {
+            "source": self.source,
+            "key": None,
+            "shadows": self.maps is not None,
+            "frames_darkened": self.darkened,
+            "frames_objects_in_real_shadow": self.objects_shadowed,
+            "seconds": round(self.seconds, 3),
+        }
         if self.light is not None and self.light.keys:
             k = self.light.keys[0]
-            out["key"] = {"kind": k.kind, "direction": np.round(k.direction, 4).tolist(),
-                          "relative_to_ambient": k.relative_to_ambient}
+            out["key"] = {
+                "kind": k.kind,
+                "direction": np.round(k.direction, 4).tolist(),
+                "relative_to_ambient": k.relative_to_ambient,
+            }
         return out
 
 

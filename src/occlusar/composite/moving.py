@@ -17,6 +17,14 @@ import numpy as np
 
 from ..errors import InputError
 from ..moving.frame_pass import FrameMoving, MovingOccluders, apply_hide
+from ..moving.plate import (
+    _obj_textures,
+    cached_appearance_mesh,
+    check_appearance_files,
+    has_appearance,
+    load_appearance_mesh,
+)
+from ..video_io import PngFolder
 from .passes import FramePass, FrameState, PassRun
 
 log = logging.getLogger(__name__)
@@ -55,7 +63,6 @@ def check_appearance(path: Path) -> bool:
     """Whether `path` can give a background plate, from its files alone (no full load): an OBJ whose
     materials name existing textures (InputError naming a missing one), or an OBJ or PLY with vertex
     colours; another format is loaded to see."""
-    from ..moving.plate import _obj_textures, check_appearance_files, has_appearance, load_appearance_mesh
 
     suffix = path.suffix.lower()
     if suffix == ".obj":
@@ -85,10 +92,10 @@ def resolve_moving(cfg, ws) -> Path | None:
         return path
     what = f"scene mesh {path} has no appearance (no texture, no vertex colours)" if path else "no scene mesh"
     if cfg.moving == "on" or cfg.moving_masks is not None:
-        raise InputError(f"{what}: moving occluders compare the video with it; give a textured or coloured "
-                         "mesh, or --moving off")
-    log.warning("%s: moving occluders are off (things not in the reconstruction will not hide the objects)",
-                what)
+        raise InputError(
+            f"{what}: moving occluders compare the video with it; give a textured or coloured mesh, or --moving off"
+        )
+    log.warning("%s: moving occluders are off (things not in the reconstruction will not hide the objects)", what)
     return None
 
 
@@ -105,11 +112,16 @@ class MovingPass(FramePass):
         self.mov: MovingOccluders | None = None
         self.masks = None
         self.raw: np.ndarray | None = None
-        self.counts = {"frames_in_front": 0, "hidden_virtual_px": 0, "frames_with_movers": 0,
-                       "foreground_px": 0, "region_px": 0, "seconds": 0.0}
+        self.counts = {
+            "frames_in_front": 0,
+            "hidden_virtual_px": 0,
+            "frames_with_movers": 0,
+            "foreground_px": 0,
+            "region_px": 0,
+            "seconds": 0.0,
+        }
 
     def start(self, run: PassRun) -> None:
-        from ..moving.plate import cached_appearance_mesh
 
         mesh = cached_appearance_mesh(self.mesh_path, self.cache_dir)
         occ = run.setup.occ
@@ -121,7 +133,6 @@ class MovingPass(FramePass):
         """The mattes folder, renamed into place when the whole video is done (removed if it fails)."""
         if self.masks_dir is None:
             return contextlib.nullcontext()
-        from ..video_io import PngFolder
 
         self.masks = PngFolder(self.masks_dir, fast=True)
         return self.masks

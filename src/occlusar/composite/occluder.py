@@ -9,6 +9,7 @@ import numpy as np
 
 from ..atomic import atomic_path, remove_stale_temporaries
 from ..errors import InputError
+from ..mesh.filtering import decimate
 from ..workspace import Workspace
 
 log = logging.getLogger(__name__)
@@ -20,8 +21,10 @@ def scene_mesh_path(ws: Workspace, override: Path | None) -> Path:
     if not path.is_file():
         if override:
             raise InputError(f"scene mesh {path} does not exist")
-        raise InputError(f"workspace {ws.root} has no scene mesh ({path.relative_to(ws.root)}); "
-                         "run `occlusar reconstruct` first, or pass --mesh")
+        raise InputError(
+            f"workspace {ws.root} has no scene mesh ({path.relative_to(ws.root)}); "
+            "run `occlusar reconstruct` first, or pass --mesh"
+        )
     return path
 
 
@@ -38,8 +41,9 @@ def load_scene_mesh(ws: Workspace, override: Path | None):
         raise InputError(f"scene mesh {path} has no triangles")
     faces, vertices = np.asarray(mesh.faces), np.asarray(mesh.vertices)
     if faces.min() < 0 or faces.max() >= len(vertices):  # trimesh keeps them with process=False
-        raise InputError(f"scene mesh {path}: a face refers to vertex {int(faces.max())}, but there are "
-                         f"{len(vertices)} vertices")
+        raise InputError(
+            f"scene mesh {path}: a face refers to vertex {int(faces.max())}, but there are {len(vertices)} vertices"
+        )
     if not np.all(np.isfinite(vertices[np.unique(faces)])):  # float32 overflow reads as inf
         raise InputError(f"scene mesh {path} has non-finite vertex coordinates")
     return mesh, path
@@ -55,12 +59,12 @@ def decimate_occluder(mesh, max_faces: int):
     import open3d as o3d
     import trimesh
 
-    from ..mesh.filtering import decimate
-
     if max_faces <= 0 or len(mesh.faces) <= max_faces:
         return mesh
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices, np.float64)),
-                                  o3d.utility.Vector3iVector(np.asarray(mesh.faces, np.int32)))
+    m = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(np.asarray(mesh.vertices, np.float64)),
+        o3d.utility.Vector3iVector(np.asarray(mesh.faces, np.int32)),
+    )
     d = decimate(m, max_faces)
     out = trimesh.Trimesh(np.asarray(d.vertices), np.asarray(d.triangles), process=False)
     log.info("occluder mesh decimated from %d to %d faces", len(mesh.faces), len(out.faces))

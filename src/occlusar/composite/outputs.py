@@ -19,8 +19,15 @@ from .config import CompositeConfig
 STAGE = "composite"
 RGBD_STAGE = "rgbd_composite"
 
-WHAT = {"output": "output", "masks_dir": "masks folder", "poses_out": "poses file", "compare": "comparison video",
-        "states": "states file", "preview": "preview image", "moving_masks": "moving masks folder"}
+WHAT = {
+    "output": "output",
+    "masks_dir": "masks folder",
+    "poses_out": "poses file",
+    "compare": "comparison video",
+    "states": "states file",
+    "preview": "preview image",
+    "moving_masks": "moving masks folder",
+}
 """The name of each output in messages, by its CompositeConfig field."""
 _KIND = {"masks_dir": "masks", "poses_out": "poses", "states": "states", "preview": "image", "moving_masks": "masks"}
 """`video_io.claim_output` kinds; output and compare: a video or a PNG folder, by name."""
@@ -44,8 +51,14 @@ def outputs_of(cfg: CompositeConfig, preview: bool = False) -> dict[str, Path]:
     return out
 
 
-def claim_outputs(ws: Workspace, cfg: CompositeConfig, mesh_path: Path | None = None, stage: str = STAGE,
-                  preview: bool = False, written: set[Path] | None = None) -> None:
+def claim_outputs(
+    ws: Workspace,
+    cfg: CompositeConfig,
+    mesh_path: Path | None = None,
+    stage: str = STAGE,
+    preview: bool = False,
+    written: set[Path] | None = None,
+) -> None:
     """Refuse, before any work, outputs that would replace what this command did not write.
 
     See `video_io.claim_output`; the outputs that the last finished run of `stage` recorded in `ws` are
@@ -66,8 +79,14 @@ def claim_outputs(ws: Workspace, cfg: CompositeConfig, mesh_path: Path | None = 
         seen[full] = key
     mine = written_before(ws, stage) | {Path(p).resolve() for p in (written or ())}
     for key, path in outs.items():
-        claim_output(path, _KIND.get(key) or output_kind(path), WHAT[key], cfg.overwrite, inputs,
-                     written_before=path.resolve() in mine)
+        claim_output(
+            path,
+            _KIND.get(key) or output_kind(path),
+            WHAT[key],
+            cfg.overwrite,
+            inputs,
+            written_before=path.resolve() in mine,
+        )
         if key == "states" and path.is_file() and not _looks_like_states(path):
             raise InputError(f"{WHAT[key]} {path} is not a tracking states file; give a new name")
 

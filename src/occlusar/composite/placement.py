@@ -18,9 +18,9 @@ import numpy as np
 
 from ..camera import Camera, camera_from_colmap
 from ..errors import InputError
-from ..render.placement import (AtPixel, AtPoint, pixel_in_image, pixel_ray, ray_mesh_hit, refine_hit,
-                               scene_from_object)
-from ..render.virtual import Placement
+from ..render.placement import AtPixel, AtPoint, pixel_in_image, pixel_ray, ray_mesh_hit, refine_hit, scene_from_object
+from ..render.virtual import Placement, load_virtual
+from ..sfm.colmap_adapter import read_model
 from ..workspace import Workspace
 from .occluder import load_scene_mesh
 
@@ -71,7 +71,6 @@ class PhotoView:
 def photo_view(ws: Workspace, name: str, what: str) -> PhotoView:
     """The reconstructed photo `name` (its file name as imported); InputError naming `what` when it is not in
     the reconstruction."""
-    from ..sfm.colmap_adapter import read_model
 
     model_dir = ws.scene_model_dir
     if not model_dir.is_dir():
@@ -93,8 +92,7 @@ def photo_view(ws: Workspace, name: str, what: str) -> PhotoView:
     if info and info.get("source_width") and info.get("width"):
         source = (int(info["source_width"]), int(info["source_height"]))
         scale = cam.width / source[0]
-    return PhotoView(im.name, camera, np.asarray(im.cam_from_world, np.float64), ws.images_dir / im.name,
-                     source, scale)
+    return PhotoView(im.name, camera, np.asarray(im.cam_from_world, np.float64), ws.images_dir / im.name, source, scale)
 
 
 def _image_info(ws: Workspace, name: str) -> dict | None:
@@ -114,24 +112,37 @@ def anchor_point(ws: Workspace, at: AtPixel | AtPoint, mesh) -> np.ndarray:
     view = photo_view(ws, at.photo, f"--at {at}")
     w, h = view.source_size
     if not pixel_in_image(at.uv, w, h):
-        raise InputError(f"--at {at}: pixel ({at.uv[0]:g}, {at.uv[1]:g}) is outside photo {view.name} "
-                         f"({w}x{h})")
+        raise InputError(f"--at {at}: pixel ({at.uv[0]:g}, {at.uv[1]:g}) is outside photo {view.name} ({w}x{h})")
     uv = np.asarray(at.uv, dtype=np.float64) * view.scale  # COLMAP's convention scales exactly
     origin, direction = pixel_ray(view.camera.K_colmap, view.cam_from_world, uv, view.camera.dist_array)
     hit = ray_mesh_hit(np.asarray(mesh.vertices), np.asarray(mesh.faces), origin, direction)
     if hit is None:
-        raise InputError(f"--at {at}: the ray of pixel ({at.uv[0]:g}, {at.uv[1]:g}) of photo {view.name} "
-                         "hits no surface of the scene mesh")
+        raise InputError(
+            f"--at {at}: the ray of pixel ({at.uv[0]:g}, {at.uv[1]:g}) of photo {view.name} "
+            "hits no surface of the scene mesh"
+        )
     t_hit, _, face = hit
     f = float(np.mean(np.diag(view.camera.K_colmap)[:2]))
-    t = refine_hit(mesh.vertices, mesh.vertex_normals, origin, direction, t_hit, mesh.face_normals[face],
-                   t_hit * SURFACE_FIT_PX / f)
+    t = refine_hit(
+        mesh.vertices,
+        mesh.vertex_normals,
+        origin,
+        direction,
+        t_hit,
+        mesh.face_normals[face],
+        t_hit * SURFACE_FIT_PX / f,
+    )
     log.debug("--at %s: scene point %s at %.3f along the ray", at, np.round(origin + t * direction, 4), t)
     return origin + t * direction
 
 
-def resolve_placements(ws: Workspace, virtual: list[Path], placements: list[Placement],
-                       requests: list[PlacementRequest], mesh_override: Path | None = None) -> list[Placement]:
+def resolve_placements(
+    ws: Workspace,
+    virtual: list[Path],
+    placements: list[Placement],
+    requests: list[PlacementRequest],
+    mesh_override: Path | None = None,
+) -> list[Placement]:
     """The final placement of every object: `placements` (the --position/--rotation/--scale/--placement
     options) composed with its request (`render.placement.scene_from_object`). Objects without a request
     keep theirs unchanged; the scene mesh is loaded only when a pixel is ray cast."""
@@ -163,7 +174,6 @@ def resolve_placements(ws: Workspace, virtual: list[Path], placements: list[Plac
 
 
 def _obj_bounds(path: Path) -> np.ndarray:
-    from ..render.virtual import load_virtual
 
     return np.asarray(load_virtual(path).scene.bounds, dtype=np.float64)
 
@@ -176,5 +186,7 @@ def _warn_if_not_metric(ws: Workspace) -> None:
     except (OSError, ValueError, AttributeError):
         return  # no alignment stage: a workspace built from known cameras
     if source in ("none", "auto") and units != "metres":  # a marker, control points, --align-to, a known distance
-        log.warning("the scene is in reconstruction units (no --marker-size, --gcp or --known-distance "
-                    "at reconstruct): --obj-units converts to metres, so the objects' size is arbitrary here")
+        log.warning(
+            "the scene is in reconstruction units (no --marker-size, --gcp or --known-distance "
+            "at reconstruct): --obj-units converts to metres, so the objects' size is arbitrary here"
+        )

@@ -15,6 +15,13 @@ from ..camera import Camera
 from ..errors import InputError
 from ..geometry import invert
 from ..poses_io import read_tum
+from ..track.keyframed import is_source_video, keyframed_tracking
+from ..track.map import load_tracking_map
+from ..track.mesh_map import build_mesh_map
+from ..track.mesh_track import mesh_caster, mesh_tracker_config, video_intrinsics
+from ..track.run import fit_focal, frame_camera, make_tracker
+from ..track.states import summarise
+from ..track.tracker import TrackerConfig
 from ..video_io import FrameSource
 from ..workspace import Workspace
 
@@ -64,11 +71,7 @@ class FilePoses:
 class TrackedPoses:
     """cam_from_world per frame from the model tracker (occlusar.track) against the workspace."""
 
-    def __init__(self, ws: Workspace, src: FrameSource, given: Camera | None, estimate_focal: bool,
-                 tracker_cfg=None):
-        from ..track.map import load_tracking_map
-        from ..track.run import fit_focal, frame_camera, make_tracker
-        from ..track.tracker import TrackerConfig
+    def __init__(self, ws: Workspace, src: FrameSource, given: Camera | None, estimate_focal: bool, tracker_cfg=None):
 
         tmap = load_tracking_map(ws)
         camera = frame_camera(tmap, src.width, src.height, given)
@@ -98,8 +101,10 @@ class TrackedPoses:
         return np.asarray(fp.cam_from_world, dtype=np.float64)
 
     def describe_failure(self, n: int) -> str:
-        return (f"0/{n} frames tracked: no frame of {self.path} could be localised in the reconstruction; "
-                "is it a video of the reconstructed scene?" + self._focal_hint())
+        return (
+            f"0/{n} frames tracked: no frame of {self.path} could be localised in the reconstruction; "
+            "is it a video of the reconstructed scene?" + self._focal_hint()
+        )
 
     def summary(self, n: int, with_pose: int) -> tuple[str, str]:
         return "frames tracked", f"{with_pose}/{n}"
@@ -108,16 +113,20 @@ class TrackedPoses:
         return "" if self.given or self.estimated_focal else " (another camera or zoom: try --estimate-focal)"
 
     def stats(self) -> dict:
-        from ..track.states import summarise
 
         med = float(np.median(self.reproj)) if self.reproj else float("nan")
         t = self.tracker
-        return {"median_reproj_px": round(med, 3), "focal_px": round(self.camera.fx, 2),
-                "estimated_focal": self.estimated_focal,
-                "focal_check_px": None if self.focal_check is None else round(self.focal_check[0], 2),
-                "states": summarise([fp.state for fp in self.frames]), "lifting": t.lifting,
-                "lifted_points": t.n_lifted, "lifted_points_used": t.n_promoted,
-                "tracker_seconds": {k: round(v, 3) for k, v in t.seconds.items()}}
+        return {
+            "median_reproj_px": round(med, 3),
+            "focal_px": round(self.camera.fx, 2),
+            "estimated_focal": self.estimated_focal,
+            "focal_check_px": None if self.focal_check is None else round(self.focal_check[0], 2),
+            "states": summarise([fp.state for fp in self.frames]),
+            "lifting": t.lifting,
+            "lifted_points": t.n_lifted,
+            "lifted_points_used": t.n_promoted,
+            "tracker_seconds": {k: round(v, 3) for k, v in t.seconds.items()},
+        }
 
     def warnings(self) -> list[str]:
         """Signs that the default intrinsics do not fit the video, with what to do about it."""
@@ -126,20 +135,26 @@ class TrackedPoses:
         out = []
         (w0, h0), (w, h) = self.photos_size, self.video_size
         if (w0, h0) != (w, h):
-            out.append(f"the video is {w}x{h}, the photos {w0}x{h0}: its intrinsics are the photos' camera "
-                       "scaled, which holds only for the same camera and zoom; pass --intrinsics, or "
-                       "--estimate-focal to fit the focal length")
+            out.append(
+                f"the video is {w}x{h}, the photos {w0}x{h0}: its intrinsics are the photos' camera "
+                "scaled, which holds only for the same camera and zoom; pass --intrinsics, or "
+                "--estimate-focal to fit the focal length"
+            )
         if self.focal_check is not None:
             fitted, used = self.focal_check
             if abs(fitted / used - 1.0) > FOCAL_MISMATCH:
-                out.append(f"the video's focal length looks like {fitted:.1f} px, not the photos' {used:.1f} px "
-                           f"({100 * (fitted / used - 1):+.1f} %): another camera or zoom? rerun with "
-                           "--estimate-focal, or give --intrinsics")
+                out.append(
+                    f"the video's focal length looks like {fitted:.1f} px, not the photos' {used:.1f} px "
+                    f"({100 * (fitted / used - 1):+.1f} %): another camera or zoom? rerun with "
+                    "--estimate-focal, or give --intrinsics"
+                )
         med = float(np.median(self.reproj)) if self.reproj else float("nan")
         if med > FOCAL_MISMATCH_PX:
-            out.append(f"median reprojection error of the tracked frames is {med:.1f} px (over "
-                       f"{FOCAL_MISMATCH_PX:g} px suggests another focal length than the photos'); "
-                       "try --estimate-focal or --intrinsics")
+            out.append(
+                f"median reprojection error of the tracked frames is {med:.1f} px (over "
+                f"{FOCAL_MISMATCH_PX:g} px suggests another focal length than the photos'); "
+                "try --estimate-focal or --intrinsics"
+            )
         return out
 
 
@@ -148,12 +163,9 @@ class MeshTrackedPoses(TrackedPoses):
     reconstruction, the map rendered from the mesh and kept in the workspace folder `ws` (the map folder).
     Intrinsics: `given`, else the frames' EXIF, else a focal fit against the map (`track.mesh_track`)."""
 
-    def __init__(self, ws: Workspace, mesh: Path, src: FrameSource, given: Camera | None, estimate_focal: bool,
-                 tracker_cfg=None):
-        from ..track.mesh_map import build_mesh_map
-        from ..track.mesh_track import mesh_caster, mesh_tracker_config, video_intrinsics
-        from ..track.run import make_tracker
-        from ..track.tracker import TrackerConfig
+    def __init__(
+        self, ws: Workspace, mesh: Path, src: FrameSource, given: Camera | None, estimate_focal: bool, tracker_cfg=None
+    ):
 
         mm = build_mesh_map(mesh, ws)
         self.intrinsics = video_intrinsics(mm.tmap, src, given, estimate_focal)
@@ -162,8 +174,7 @@ class MeshTrackedPoses(TrackedPoses):
         self.given = True  # no photos' camera to compare the video with
         self.photos_size = self.video_size = (src.width, src.height)
         self.camera = self.intrinsics.camera
-        tcfg = mesh_tracker_config(tracker_cfg or TrackerConfig(), src.width, src.height,
-                                   int(max(mm.tmap.camera_size)))
+        tcfg = mesh_tracker_config(tracker_cfg or TrackerConfig(), src.width, src.height, int(max(mm.tmap.camera_size)))
         lazy = (lambda: mesh_caster(mesh)) if tcfg.lift else None  # read when lifting is first needed
         self.tracker = make_tracker(None, mm.tmap, self.camera, tcfg, lazy)
         self.path = src.path
@@ -171,9 +182,11 @@ class MeshTrackedPoses(TrackedPoses):
         self.frames: list = []
 
     def describe_failure(self, n: int) -> str:
-        return (f"0/{n} frames tracked: no frame of {self.path} could be localised against the mesh; is it a "
-                "video of what the mesh shows?" + ("" if self.intrinsics.source == "--intrinsics" else
-                                                   " (check the intrinsics: pass --intrinsics)"))
+        return (
+            f"0/{n} frames tracked: no frame of {self.path} could be localised against the mesh; is it a "
+            "video of what the mesh shows?"
+            + ("" if self.intrinsics.source == "--intrinsics" else " (check the intrinsics: pass --intrinsics)")
+        )
 
     def stats(self) -> dict:
         return {**super().stats(), "intrinsics_from": self.intrinsics.source}
@@ -196,12 +209,8 @@ class KeyframedPoses(TrackedPoses):
         self.frames: list = []
 
     @classmethod
-    def of_own_video(cls, ws: Workspace, src: FrameSource, tracker_cfg=None) -> "KeyframedPoses | None":
+    def of_own_video(cls, ws: Workspace, src: FrameSource, tracker_cfg=None) -> KeyframedPoses | None:
         """The pose source of `src` when it is the workspace's own video with registered keyframes, else None."""
-        from ..track.keyframed import is_source_video, keyframed_tracking
-        from ..track.map import load_tracking_map
-        from ..track.run import frame_camera, make_tracker
-        from ..track.tracker import TrackerConfig
 
         if not is_source_video(ws, src.path):
             return None
@@ -224,8 +233,11 @@ class KeyframedPoses(TrackedPoses):
         return "frames posed", f"{with_pose}/{n} ({keyed} keyframes from the reconstruction, the rest tracked)"
 
     def stats(self) -> dict:
-        return {**super().stats(), "keyframes_posed": sum(fp.status == "keyframe" for fp in self.frames),
-                "intrinsics_from": "the reconstruction's camera (the workspace's own video)"}
+        return {
+            **super().stats(),
+            "keyframes_posed": sum(fp.status == "keyframe" for fp in self.frames),
+            "intrinsics_from": "the reconstruction's camera (the workspace's own video)",
+        }
 
 
 @contextlib.contextmanager

@@ -77,8 +77,10 @@ def run_preview(cfg: CompositeConfig, renderer=None) -> dict:
         frames.close()
         cfw = poses.cam_from_world(0, rgb)
         if cfw is None:
-            raise StageFailed(f"--preview: the first frame of {cfg.video} has no pose (not localised in the "
-                              "reconstruction); preview on a photo with --at PHOTO:u,v")
+            raise StageFailed(
+                f"--preview: the first frame of {cfg.video} has no pose (not localised in the "
+                "reconstruction); preview on a photo with --at PHOTO:u,v"
+            )
         seen = f"frame 0 of {cfg.video}"
     h, w = rgb.shape[:2]
     camera = camera.scaled_to(w, h, "the preview camera")
@@ -86,5 +88,9 @@ def run_preview(cfg: CompositeConfig, renderer=None) -> dict:
     frame, mask, in_view = composite_one(cfg, camera, rgb, cfw, objects, occluder, renderer)
     write_preview(out, frame)
     never = [o.name for o in objects if o.name not in in_view]
-    return {"image": out, "view": seen, "visible virtual pixels": int(np.count_nonzero(mask)),
-            "objects outside the view": ", ".join(never) or "none"}
+    return {
+        "image": out,
+        "view": seen,
+        "visible virtual pixels": int(np.count_nonzero(mask)),
+        "objects outside the view": ", ".join(never) or "none",
+    }

@@ -33,9 +33,9 @@ from ..workspace import fingerprint_files
 from .config import CompositeConfig, CompositeResult
 from .frames import Tally, frame_setup, warn_out_of_scale
 from .inputs import CompositeInputs, resolve_inputs
+from .moving import resolve_moving
 from .occluder import load_occluder
 from .outputs import STAGE, claim_outputs, recorded_outputs, stage_config, written_list
-from .moving import resolve_moving
 from .pass_list import frame_passes
 from .passes import FramePass, FrameState, PassRun
 
@@ -56,8 +56,13 @@ def run_composite(cfg: CompositeConfig, renderer=None) -> CompositeResult:
     resolve_moving(cfg, ws)  # a missing texture or a mesh without appearance fails before any work
     claim_outputs(ws, cfg, inputs.mesh_path)
     written = written_list(ws, STAGE, cfg)
-    with ws.run_stage(STAGE, stage_config(cfg, inputs.target.placements), _fingerprints(cfg, inputs.mesh_path),
-                      force=cfg.force, merge_stats=("written",)) as st:
+    with ws.run_stage(
+        STAGE,
+        stage_config(cfg, inputs.target.placements),
+        _fingerprints(cfg, inputs.mesh_path),
+        force=cfg.force,
+        merge_stats=("written",),
+    ) as st:
         if st.skipped:
             log.info("composite: unchanged inputs and options, outputs kept (use --force to redo)")
             return _result(cfg, st.record.stats, skipped=True)
@@ -74,8 +79,17 @@ def _composite(inputs: CompositeInputs, renderer) -> dict:
     occluder, faces_in = None, 0
     if cfg.occlusion:
         occluder, _, faces_in = load_occluder(ws, cfg.mesh, cfg.occluder_faces)
-    stats = composite_frames(cfg, inputs.src, poses, camera.K_colmap, camera.dist_array, inputs.objects, occluder,
-                             renderer, frame_passes(inputs))
+    stats = composite_frames(
+        cfg,
+        inputs.src,
+        poses,
+        camera.K_colmap,
+        camera.dist_array,
+        inputs.objects,
+        occluder,
+        renderer,
+        frame_passes(inputs),
+    )
     if occluder is not None:
         stats["occluder_faces"] = {"mesh": faces_in, "drawn": len(occluder.faces)}
     label, value = poses.summary(stats["frames"], stats["frames_with_pose"])
@@ -90,9 +104,17 @@ def _composite(inputs: CompositeInputs, renderer) -> dict:
     return stats
 
 
-def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray, dist: np.ndarray | None,
-                     objects: list[VirtualObject], occluder, renderer=None,
-                     passes: list[FramePass] = ()) -> dict:
+def composite_frames(
+    cfg: CompositeConfig,
+    src,
+    poses: PoseSource,
+    K: np.ndarray,
+    dist: np.ndarray | None,
+    objects: list[VirtualObject],
+    occluder,
+    renderer=None,
+    passes: list[FramePass] = (),
+) -> dict:
     """The frame loop: composite every frame of `src` (video_io.FrameSource) and write cfg's outputs;
     returns the stats.
 
@@ -104,8 +126,11 @@ def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray
     setup = frame_setup(cfg, K, dist, src.width, src.height, objects, occluder, renderer)
     occ = setup.occ
     if setup.warp is not None:
-        log.info("lens distortion %s: rendering a %dx%d pinhole canvas, warped per patch",
-                 np.round(dist, 5), *setup.warp.canvas_size)
+        log.info(
+            "lens distortion %s: rendering a %dx%d pinhole canvas, warped per patch",
+            np.round(dist, 5),
+            *setup.warp.canvas_size,
+        )
     if occluder is not None:
         warn_out_of_scale(objects, occ.object_hulls, np.asarray(occluder.bounds))
     tally = Tally([o.name for o in objects])
@@ -118,8 +143,11 @@ def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray
             p.start(PassRun(cfg, K, dist, src.width, src.height, objects, occluder, setup))
         with contextlib.ExitStack() as stack:
             out = stack.enter_context(FrameSink(cfg.output, src.fps, src.width, src.height, cfg.encoder_preset))
-            cmp = (stack.enter_context(FrameSink(cfg.compare, src.fps, 2 * src.width, src.height, cfg.encoder_preset))
-                   if cfg.compare else None)
+            cmp = (
+                stack.enter_context(FrameSink(cfg.compare, src.fps, 2 * src.width, src.height, cfg.encoder_preset))
+                if cfg.compare
+                else None
+            )
             masks = stack.enter_context(PngFolder(cfg.masks_dir, fast=True)) if cfg.masks_dir is not None else None
             writers = FrameWriters(out, cmp, masks, (src.height, src.width), sec)
             stack.callback(writers.close)  # runs before the sinks close
@@ -153,22 +181,32 @@ def composite_frames(cfg: CompositeConfig, src, poses: PoseSource, K: np.ndarray
     for name in never:
         log.warning("virtual object %s is outside every frame (never reaches the image)", name)
     if tally.visible == 0 and not never:
-        log.warning("no virtual pixel is visible in any frame (hidden by the scene, or the camera inside "
-                    "an object: its inside is not drawn)")
+        log.warning(
+            "no virtual pixel is visible in any frame (hidden by the scene, or the camera inside "
+            "an object: its inside is not drawn)"
+        )
     wall = time.perf_counter() - t_start
     n = tally.frames
-    stats = {"frames": n, "frames_with_pose": n - tally.lost, "lost_frames": tally.lost,
-             "frames_with_objects_in_view": tally.in_view, "frames_with_visible_objects": tally.visible,
-             "objects_never_in_view": never, "visible_virtual_px": tally.visible_px,
-             "mean_roi_fraction": round(tally.roi_px / max(tally.in_view, 1) / (src.width * src.height), 4),
-             "fps": round(n / wall, 2), "wall_s": round(wall, 3),
-             "seconds": {k: round(v, 3) for k, v in sec.items()},
-             "seconds_note": "decode and tracking run in a reader thread, encode and write_masks in a writer "
-                             "thread, overlapping rendering and compositing",
-             "depth_bias": asdict(setup.bias), "occlusion": cfg.occlusion,
-             "occlusion_pass": ("depth-mask" if setup.one_pass else "depth-test") if cfg.occlusion else "none",
-             "lens_distortion": None if setup.warp is None else [float(v) for v in setup.warp.dist],
-             "camera": camera.to_json()}
+    stats = {
+        "frames": n,
+        "frames_with_pose": n - tally.lost,
+        "lost_frames": tally.lost,
+        "frames_with_objects_in_view": tally.in_view,
+        "frames_with_visible_objects": tally.visible,
+        "objects_never_in_view": never,
+        "visible_virtual_px": tally.visible_px,
+        "mean_roi_fraction": round(tally.roi_px / max(tally.in_view, 1) / (src.width * src.height), 4),
+        "fps": round(n / wall, 2),
+        "wall_s": round(wall, 3),
+        "seconds": {k: round(v, 3) for k, v in sec.items()},
+        "seconds_note": "decode and tracking run in a reader thread, encode and write_masks in a writer "
+        "thread, overlapping rendering and compositing",
+        "depth_bias": asdict(setup.bias),
+        "occlusion": cfg.occlusion,
+        "occlusion_pass": ("depth-mask" if setup.one_pass else "depth-test") if cfg.occlusion else "none",
+        "lens_distortion": None if setup.warp is None else [float(v) for v in setup.warp.dist],
+        "camera": camera.to_json(),
+    }
     if passes:
         stats["passes"] = {p.name: p.finish() for p in passes}
     return stats
@@ -193,8 +231,12 @@ def _fingerprints(cfg: CompositeConfig, mesh_path: Path | None) -> dict:
     for p in cfg.virtual:  # the OBJ and everything beside it (MTL, textures)
         objs += [f for f in Path(p).parent.iterdir() if f.is_file()]
     extra = [Path(cfg.poses_in)] if cfg.poses_in is not None and Path(cfg.poses_in).is_file() else []
-    return {"video": fingerprint_files(files), "virtual": fingerprint_files(objs),
-            "mesh": fingerprint_files([mesh_path] if mesh_path else []), "extra": fingerprint_files(extra)}
+    return {
+        "video": fingerprint_files(files),
+        "virtual": fingerprint_files(objs),
+        "mesh": fingerprint_files([mesh_path] if mesh_path else []),
+        "extra": fingerprint_files(extra),
+    }
 
 
 def _result(cfg: CompositeConfig, stats: dict, skipped: bool = False) -> CompositeResult:

@@ -85,8 +85,9 @@ def map_view(eye: np.ndarray, target: np.ndarray, radius: float, reach: float, s
     half = min(radius / max(dist, 1e-9), np.tan(np.radians(75)))
     f = size / 2 / half
     K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
-    return MapView(K, invert(world_from_cam_looking_at(eye, target, up)), size, max(dist - 2 * radius, 1e-3 * dist),
-                   dist + reach)
+    return MapView(
+        K, invert(world_from_cam_looking_at(eye, target, up)), size, max(dist - 2 * radius, 1e-3 * dist), dist + reach
+    )
 
 
 def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
@@ -105,8 +106,14 @@ def _sample(img: np.ndarray, uv: np.ndarray, fill: float = 0.0) -> np.ndarray:
     m = np.full((rows * cols, 2), -10.0, np.float32)
     m[:n] = uv
     m = m.reshape(rows, cols, 2)
-    out = cv2.remap(np.ascontiguousarray(img, np.float32), m[..., 0], m[..., 1], cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+    out = cv2.remap(
+        np.ascontiguousarray(img, np.float32),
+        m[..., 0],
+        m[..., 1],
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=fill,
+    )
     return out.reshape(rows * cols, *img.shape[2:])[:n]
 
 
@@ -123,8 +130,17 @@ class ShadowMaps:
     (S, S) of the named meshes; `objects`/`scene` are the renderer's names of the virtual objects and of
     the scene mesh's chunks; `hull` (M, 3) the objects' hull vertices, world frame."""
 
-    def __init__(self, render_depth, objects: list[str], scene: list[str], hull: np.ndarray, light: SceneLight,
-                 scene_size: float, key_shadows: bool = True, size: int = MAP_PX):
+    def __init__(
+        self,
+        render_depth,
+        objects: list[str],
+        scene: list[str],
+        hull: np.ndarray,
+        light: SceneLight,
+        scene_size: float,
+        key_shadows: bool = True,
+        size: int = MAP_PX,
+    ):
         self.light = light
         centre = (hull.min(0) + hull.max(0)) / 2
         radius = float(np.linalg.norm(hull.max(0) - hull.min(0))) / 2
@@ -137,8 +153,11 @@ class ShadowMaps:
 
     def _key_maps(self, render_depth, objects, scene, centre, radius, scene_size, size):
         key = self.key
-        eye = (np.asarray(key.position, np.float64) if key.kind == "point"
-               else centre + FAR * radius * np.asarray(key.direction, np.float64))
+        eye = (
+            np.asarray(key.position, np.float64)
+            if key.kind == "point"
+            else centre + FAR * radius * np.asarray(key.direction, np.float64)
+        )
         margin = 1.15 + 2 * np.tan(max(key.size, 0.0) if key.kind != "point" else 0.0)
         view = map_view(eye, centre, radius * margin, scene_size * 2, size)
         occ = render_depth(view, objects)
@@ -149,8 +168,11 @@ class ShadowMaps:
         # the blocker's gap near the shadow's edges, for the texels just outside it (the outer penumbra)
         import cv2
 
-        tan_size = key.size / max(np.median(occ[occ > 0]) if np.any(occ > 0) else 1.0, 1e-9) \
-            if key.kind == "point" else np.tan(key.size)
+        tan_size = (
+            key.size / max(np.median(occ[occ > 0]) if np.any(occ > 0) else 1.0, 1e-9)
+            if key.kind == "point"
+            else np.tan(key.size)
+        )
         texel = 1.0 / view.K[0, 0] * np.where(rec > 0, rec, np.median(rec[rec > 0]) if np.any(rec > 0) else 1.0)
         sigma = gap * tan_size / np.maximum(texel, 1e-12)
         spread = int(min(np.ceil(3 * sigma.max()), size // 4)) * 2 + 1 if sigma.max() > 0 else 1
@@ -203,8 +225,10 @@ class ShadowMaps:
         """World points (N, 3) (at most 4000) of where the frame can darken: texels of either map with an
         effect; their image is the region each frame renders."""
         pts = []
-        for view, effect, rec in ((self.key_view, self.shadow, self.receiver_depth),
-                                  (self.contact_view, self.contact, self.contact_top)):
+        for view, effect, rec in (
+            (self.key_view, self.shadow, self.receiver_depth),
+            (self.contact_view, self.contact, self.contact_top),
+        ):
             if view is None:
                 continue
             m = (effect > 0.01) & (rec > 0)

@@ -152,14 +152,17 @@ def view_key(cfg: DenseConfig, upstream: str) -> str:
     return digest({"config": c, "upstream": upstream})
 
 
-def compute_view_depth(scene: DenseScene, name: str, cfg: DenseConfig, load) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def compute_view_depth(
+    scene: DenseScene, name: str, cfg: DenseConfig, load
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Depth (H, W) float32 (NaN = unknown), confidence (H, W) float32 and the partners used, for view `name`.
 
     `load(view) -> (H, W) uint8` supplies grey images at the working scale.
     """
     ref = scene.views[name]
-    partners = select_neighbours(scene.model, name, cfg.num_neighbours + 2, cfg.min_angle_deg, cfg.max_angle_deg,
-                                 scene.seen)
+    partners = select_neighbours(
+        scene.model, name, cfg.num_neighbours + 2, cfg.min_angle_deg, cfg.max_angle_deg, scene.seen
+    )
     near, far = depth_range(scene.model, name, scene.seen)
     img = load(ref)
     depths, used = [], []
@@ -168,8 +171,19 @@ def compute_view_depth(scene: DenseScene, name: str, cfg: DenseConfig, load) -> 
             if len(used) == cfg.num_neighbours:
                 break
             src = scene.views[p]
-            d = pair_depth(img, load(src), ref.K_opencv, ref.cam_from_world, src.K_opencv, src.cam_from_world, near, far,
-                           cfg.max_disparities, cfg.block_size, cfg.uniqueness)
+            d = pair_depth(
+                img,
+                load(src),
+                ref.K_opencv,
+                ref.cam_from_world,
+                src.K_opencv,
+                src.cam_from_world,
+                near,
+                far,
+                cfg.max_disparities,
+                cfg.block_size,
+                cfg.uniqueness,
+            )
             if d is not None:
                 depths.append(d)
                 used.append(p)
@@ -203,9 +217,16 @@ def save_depth(path: Path, view: DenseView, depth: np.ndarray, confidence: np.nd
     d = np.nan_to_num(depth, nan=0.0).astype(np.float32)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            np.savez_compressed(f, depth=d, confidence=confidence.astype(np.float32),
-                                normals=depth_normals(d, view.K_opencv).astype(np.float16), K=view.K_opencv,
-                                cam_from_world=view.cam_from_world, key=np.array(key), **extra)
+            np.savez_compressed(
+                f,
+                depth=d,
+                confidence=confidence.astype(np.float32),
+                normals=depth_normals(d, view.K_opencv).astype(np.float16),
+                K=view.K_opencv,
+                cam_from_world=view.cam_from_world,
+                key=np.array(key),
+                **extra,
+            )
 
 
 def load_depth(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
@@ -230,8 +251,9 @@ def estimate_view_depth(ws: Workspace, view_name: str, cfg: DenseConfig, upstrea
     if view_name not in scene.views:
         raise InputError(f"{view_name} is not a registered view of {ws.dense_sparse_dir}")
     depth, conf, used = compute_view_depth(scene, view_name, cfg, lambda v: load_grey_cached(ws, v))
-    save_depth(ws.depth_path(view_name), scene.views[view_name], depth, conf, view_key(cfg, upstream),
-               partners=np.array(used))
+    save_depth(
+        ws.depth_path(view_name), scene.views[view_name], depth, conf, view_key(cfg, upstream), partners=np.array(used)
+    )
     return {"view": view_name, "partners": used, "valid_fraction": float((np.nan_to_num(depth, nan=0.0) > 0).mean())}
 
 
@@ -268,8 +290,11 @@ def task_stats(results: dict[str, dict]) -> dict:
     stage's wall time x workers against the total says how well the workers were kept busy)."""
     s = [r["task_s"] for r in results.values() if "task_s" in r]
     c = [r["task_cpu_s"] for r in results.values() if "task_cpu_s" in r]
-    return {"task_s_total": round(sum(s), 2), "task_s_max": round(max(s, default=0.0), 2),
-            "task_cpu_s_total": round(sum(c), 2)}
+    return {
+        "task_s_total": round(sum(s), 2),
+        "task_s_max": round(max(s, default=0.0), 2),
+        "task_cpu_s_total": round(sum(c), 2),
+    }
 
 
 def run_depth(ws: Workspace, cfg: DenseConfig, force: bool = False, executor: Executor | None = None) -> DepthResult:
@@ -290,11 +315,19 @@ def run_depth(ws: Workspace, cfg: DenseConfig, force: bool = False, executor: Ex
             ex = executor or stack.enter_context(Executor())
             done = ex.map(_depth_task, todo, (str(ws.root), cfg, up.fingerprint), desc="depth maps", workspace=ws.root)
         # views computed now report their fraction; only those kept from an earlier run are read back
-        fracs = [float(done[n]["valid_fraction"]) if n in done
-                 else float((load_depth(paths[n], ("depth",))["depth"] > 0).mean()) for n in names]
+        fracs = [
+            float(done[n]["valid_fraction"])
+            if n in done
+            else float((load_depth(paths[n], ("depth",))["depth"] > 0).mean())
+            for n in names
+        ]
         if not any(f > 0 for f in fracs):
             raise StageFailed("depth estimation found no depth in any view (too little overlap or texture?)")
         st.outputs = {"depth": dict(paths)}
-        st.stats = {"views": len(names), "computed": len(todo), "valid_fraction": round(float(np.mean(fracs)), 4),
-                    "working_size": [views[names[0]].width, views[names[0]].height]} | task_stats(done)
+        st.stats = {
+            "views": len(names),
+            "computed": len(todo),
+            "valid_fraction": round(float(np.mean(fracs)), 4),
+            "working_size": [views[names[0]].width, views[names[0]].height],
+        } | task_stats(done)
     return DepthResult(paths, len(todo), st.stats["valid_fraction"], False)

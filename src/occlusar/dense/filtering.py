@@ -57,8 +57,13 @@ def _nearest_around(d: np.ndarray, radius: int = FREE_SPACE_RADIUS) -> np.ndarra
     return cv2.erode(known, k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-def consistency(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView, np.ndarray]], tol: float,
-                free_space_margin: float = 0.0):
+def consistency(
+    depth: np.ndarray,
+    view: DenseView,
+    others: list[tuple[DenseView, np.ndarray]],
+    tol: float,
+    free_space_margin: float = 0.0,
+):
     """Agreement of a depth map with other views' depth maps.
 
     Returns (count (H, W) int32, depth_sum (H, W) float64, through (H, W) int32): per pixel, how many other
@@ -76,16 +81,26 @@ def consistency(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView
     D = np.zeros((len(others), hm, wm), np.float32)
     Dnear = np.zeros((len(others), hm, wm), np.float32)
     for i, (_, d) in enumerate(others):
-        D[i, :d.shape[0], :d.shape[1]] = d
+        D[i, : d.shape[0], : d.shape[1]] = d
         if free_space_margin > 0:
-            Dnear[i, :d.shape[0], :d.shape[1]] = _nearest_around(d)
+            Dnear[i, : d.shape[0], : d.shape[1]] = _nearest_around(d)
     Ks = np.stack([ov.K_opencv for ov, _ in others]).astype(np.float64)
     Ts = np.stack([ov.cam_from_world for ov, _ in others]).astype(np.float64)
     sizes = np.array([[d.shape[1], d.shape[0]] for _, d in others], np.int64)
     world_from_ref = np.linalg.inv(view.cam_from_world)
     margin = float(free_space_margin) if free_space_margin > 0 else np.inf
-    return _consistency_kernel(np.ascontiguousarray(depth, np.float32), view.K_opencv.astype(np.float64), world_from_ref,
-                               D, Dnear, Ks, Ts, sizes, float(tol), margin)
+    return _consistency_kernel(
+        np.ascontiguousarray(depth, np.float32),
+        view.K_opencv.astype(np.float64),
+        world_from_ref,
+        D,
+        Dnear,
+        Ks,
+        Ts,
+        sizes,
+        float(tol),
+        margin,
+    )
 
 
 @numba.njit(cache=True)  # no parallel=True: numba's OpenMP layer next to Open3D's crashed Poisson (SIGSEGV)
@@ -124,9 +139,15 @@ def _consistency_kernel(depth, K, world_from_ref, D, Dnear, Ks, Ts, sizes, tol, 
     return count, dsum, through
 
 
-def filter_depth(depth: np.ndarray, view: DenseView, others: list[tuple[DenseView, np.ndarray]], tol: float,
-                 min_views: int, free_space_margin: float = 0.0,
-                 free_space_views: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def filter_depth(
+    depth: np.ndarray,
+    view: DenseView,
+    others: list[tuple[DenseView, np.ndarray]],
+    tol: float,
+    min_views: int,
+    free_space_margin: float = 0.0,
+    free_space_views: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
     """(filtered depth (H, W) float32, NaN = dropped; confidence (H, W) float32 = agreeing / checked views).
 
     A depth is kept when at least `min_views` other views agree with it and, with `free_space_margin` > 0,
@@ -155,10 +176,22 @@ class FilterResult:
 
 def filter_key(cfg: DenseConfig, upstream: str) -> str:
     """Identity of a filtered depth file (filter options and the depth stage it read); another key is redone."""
-    return digest({"filter": {k: getattr(cfg, k) for k in ("filter_neighbours", "pair_agreement",
-                                                           "min_consistent_views", "max_image_size",
-                                                           "free_space_margin", "free_space_views")},
-                   "upstream": upstream})
+    return digest(
+        {
+            "filter": {
+                k: getattr(cfg, k)
+                for k in (
+                    "filter_neighbours",
+                    "pair_agreement",
+                    "min_consistent_views",
+                    "max_image_size",
+                    "free_space_margin",
+                    "free_space_views",
+                )
+            },
+            "upstream": upstream,
+        }
+    )
 
 
 def _filter_task(name: str, root: str, cfg: DenseConfig, raw_paths: dict[str, str], key: str) -> dict:
@@ -169,12 +202,18 @@ def _filter_task(name: str, root: str, cfg: DenseConfig, raw_paths: dict[str, st
         nb = select_neighbours(scene.model, name, cfg.filter_neighbours, 1.0, 90.0, scene.seen)
         raw = load_depth(Path(raw_paths[name]), ("depth",))["depth"]
         others = [(scene.views[o], load_depth(Path(raw_paths[o]), ("depth",))["depth"]) for o in nb]
-        d, c = filter_depth(raw, scene.views[name], others, cfg.pair_agreement, cfg.min_consistent_views,
-                            cfg.free_space_margin, cfg.free_space_views)
+        d, c = filter_depth(
+            raw,
+            scene.views[name],
+            others,
+            cfg.pair_agreement,
+            cfg.min_consistent_views,
+            cfg.free_space_margin,
+            cfg.free_space_views,
+        )
         # the preview first: a view whose npz exists is complete (a killed run's rerun redoes the others)
         write_preview(ws.depth_previews_dir / (Path(name).stem + ".png"), d)
-        save_depth(ws.filtered_depth_path(name), scene.views[name], d, c, key,
-                   raw_fraction=np.array((raw > 0).mean()))
+        save_depth(ws.filtered_depth_path(name), scene.views[name], d, c, key, raw_fraction=np.array((raw > 0).mean()))
     return {"kept": float(np.isfinite(d).mean()), "raw": float((raw > 0).mean())} | t
 
 
@@ -183,8 +222,9 @@ def _filtered_stats(path: Path) -> dict:
     return {"kept": float((z["depth"] > 0).mean()), "raw": float(z["raw_fraction"])}
 
 
-def run_depth_filter(ws: Workspace, cfg: DenseConfig, force: bool = False,
-                     executor: Executor | None = None) -> FilterResult:
+def run_depth_filter(
+    ws: Workspace, cfg: DenseConfig, force: bool = False, executor: Executor | None = None
+) -> FilterResult:
     """Filter every view's depth by geometric consistency; writes filtered npz files and PNG previews.
 
     One task per view (see occlusar.executors); views filtered before with the same key are kept.
@@ -204,13 +244,22 @@ def run_depth_filter(ws: Workspace, cfg: DenseConfig, force: bool = False,
         todo = [n for n in names if force or not (_has_key(paths[n], key) and previews[n].exists())]
         with contextlib.ExitStack() as stack:
             ex = executor or stack.enter_context(Executor())
-            stats = ex.map(_filter_task, todo, (str(ws.root), cfg, {n: str(p) for n, p in raw_paths.items()}, key),
-                           desc="depth filter", workspace=ws.root)
+            stats = ex.map(
+                _filter_task,
+                todo,
+                (str(ws.root), cfg, {n: str(p) for n, p in raw_paths.items()}, key),
+                desc="depth filter",
+                workspace=ws.root,
+            )
         stats |= {n: _filtered_stats(paths[n]) for n in names if n not in stats}
         kept = [stats[n]["kept"] for n in names]
         if not any(k > 0 for k in kept):
             raise StageFailed("no depth survived the consistency filter (views disagree: poses or overlap too poor)")
         st.outputs = {"depth": paths, "previews": previews}
-        st.stats = {"views": len(names), "computed": len(todo), "kept_fraction": round(float(np.mean(kept)), 4),
-                    "raw_fraction": round(float(np.mean([stats[n]["raw"] for n in names])), 4)} | task_stats(stats)
+        st.stats = {
+            "views": len(names),
+            "computed": len(todo),
+            "kept_fraction": round(float(np.mean(kept)), 4),
+            "raw_fraction": round(float(np.mean([stats[n]["raw"] for n in names])), 4),
+        } | task_stats(stats)
     return FilterResult(paths, st.stats["kept_fraction"], False)

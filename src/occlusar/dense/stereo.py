@@ -41,8 +41,9 @@ def _apply(H: np.ndarray, pts_h: np.ndarray) -> np.ndarray:
     return q[:2] / q[2]
 
 
-def rectify(K_ref, cam_from_world_ref, size_ref, K_src, cam_from_world_src, size_src,
-            near: float = 0.0) -> RectifiedPair | None:
+def rectify(
+    K_ref, cam_from_world_ref, size_ref, K_src, cam_from_world_src, size_src, near: float = 0.0
+) -> RectifiedPair | None:
     """Rectify a pair so that the reference is the left camera; None when the pair rectifies badly.
 
     The canvas spans the reference rows and, in x, the reference columns plus what a match can reach to
@@ -93,21 +94,32 @@ def disparity_bounds(pair: RectifiedPair, near: float, far: float, max_dispariti
     return max(d_lo, 0), num
 
 
-def sgbm_disparity(left: np.ndarray, right: np.ndarray, min_disp: int, num_disp: int, block: int = 5,
-                   uniqueness: int = 5) -> np.ndarray:
+def sgbm_disparity(
+    left: np.ndarray, right: np.ndarray, min_disp: int, num_disp: int, block: int = 5, uniqueness: int = 5
+) -> np.ndarray:
     """Disparity (H, W) float32 of the left image, NaN where invalid (left-right check, speckles, texture)."""
     cn = 1 if left.ndim == 2 else left.shape[2]
-    m = cv2.StereoSGBM_create(minDisparity=min_disp, numDisparities=num_disp, blockSize=block,
-                              P1=8 * cn * block * block, P2=32 * cn * block * block, disp12MaxDiff=1,
-                              preFilterCap=31, uniquenessRatio=uniqueness, speckleWindowSize=80, speckleRange=2,
-                              mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    m = cv2.StereoSGBM_create(
+        minDisparity=min_disp,
+        numDisparities=num_disp,
+        blockSize=block,
+        P1=8 * cn * block * block,
+        P2=32 * cn * block * block,
+        disp12MaxDiff=1,
+        preFilterCap=31,
+        uniquenessRatio=uniqueness,
+        speckleWindowSize=80,
+        speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
     d = m.compute(left, right).astype(np.float32) / 16.0
     d[d < min_disp] = np.nan
     return d
 
 
-def refine_disparity(left: np.ndarray, right: np.ndarray, disp: np.ndarray, window: int = 5,
-                     iterations: int = 2) -> np.ndarray:
+def refine_disparity(
+    left: np.ndarray, right: np.ndarray, disp: np.ndarray, window: int = 5, iterations: int = 2
+) -> np.ndarray:
     """Sub-pixel refinement of a disparity map (H, W) float32 (NaN = invalid) by 1-D Lucas-Kanade.
 
     StereoSGBM's own sub-pixel step locks to integers (figures in docs/design-notes.md). Here each disparity is moved by the Gauss-Newton step that minimises the squared
@@ -138,9 +150,19 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disp: np.ndarray, wind
     return out
 
 
-def pair_depth(img_ref: np.ndarray, img_src: np.ndarray, K_ref, cam_from_world_ref, K_src, cam_from_world_src,
-               near: float, far: float, max_disparities: int = 192, block: int = 5,
-               uniqueness: int = 5) -> np.ndarray | None:
+def pair_depth(
+    img_ref: np.ndarray,
+    img_src: np.ndarray,
+    K_ref,
+    cam_from_world_ref,
+    K_src,
+    cam_from_world_src,
+    near: float,
+    far: float,
+    max_disparities: int = 192,
+    block: int = 5,
+    uniqueness: int = 5,
+) -> np.ndarray | None:
     """Depth (H, W) float32 of the reference image from one partner (NaN where unknown), or None.
 
     img_ref, img_src : (H, W) uint8 grey images at the scale of K_ref / K_src. Depth is along the

@@ -14,7 +14,6 @@ from ..camera import Camera
 from ..geometry import camera_center
 from ..sfm.model import SparseModel
 
-
 PREFERRED_ANGLE_DEG = 8.0
 
 
@@ -67,8 +66,14 @@ def view_points(model: SparseModel) -> dict[str, np.ndarray]:
     return out
 
 
-def select_neighbours(model: SparseModel, ref: str, k: int, min_angle_deg: float, max_angle_deg: float,
-                      seen: dict[str, np.ndarray] | None = None) -> list[str]:
+def select_neighbours(
+    model: SparseModel,
+    ref: str,
+    k: int,
+    min_angle_deg: float,
+    max_angle_deg: float,
+    seen: dict[str, np.ndarray] | None = None,
+) -> list[str]:
     """The `k` best stereo partners of view `ref`, best first.
 
     Score (as COLMAP's and OpenMVS's view selection): over the SfM points both views see, the sum of a

@@ -31,8 +31,12 @@ from .cameras import DEFAULT_SENSOR_MM, blender_lens, gl_world_from_cam
 from .scene import ExportScene
 
 
-def script_data(scene: ExportScene, save_blend: Path | None = None, shadow_catcher: bool = False,
-                sensor_width_mm: float = DEFAULT_SENSOR_MM) -> dict:
+def script_data(
+    scene: ExportScene,
+    save_blend: Path | None = None,
+    shadow_catcher: bool = False,
+    sensor_width_mm: float = DEFAULT_SENSOR_MM,
+) -> dict:
     """The JSON data the script builds the scene from (absolute paths; matrices row-major)."""
     tr = scene.track
     lens = blender_lens(tr.camera, sensor_width_mm)
@@ -40,17 +44,35 @@ def script_data(scene: ExportScene, save_blend: Path | None = None, shadow_catch
     for f, ok, T in zip(tr.frame_numbers, tr.tracked, tr.world_from_cam):
         frames.append([int(f), bool(ok), gl_world_from_cam(T).ravel().tolist() if ok else None])
     return {
-        "frames": frames, "fps": tr.fps,
-        "lens": {k: getattr(lens, k) for k in ("lens_mm", "sensor_width_mm", "shift_x", "shift_y",
-                                               "pixel_aspect_x", "pixel_aspect_y", "width", "height")},
+        "frames": frames,
+        "fps": tr.fps,
+        "lens": {
+            k: getattr(lens, k)
+            for k in (
+                "lens_mm",
+                "sensor_width_mm",
+                "shift_x",
+                "shift_y",
+                "pixel_aspect_x",
+                "pixel_aspect_y",
+                "width",
+                "height",
+            )
+        },
         "intrinsics_colmap": list(tr.camera.params()),
         "mesh": None if scene.mesh is None else str(Path(scene.mesh).resolve()),
         "mesh_textured": scene.mesh_textured,
         "video": None if scene.video is None else str(_clip_path(Path(scene.video))),
-        "objects": [{"name": o.name, "path": str(Path(o.path).resolve()),
-                     "world_from_object": np.asarray(o.world_from_object, float).ravel().tolist()}
-                    for o in scene.objects],
-        "metric": scene.metric, "shadow_catcher": bool(shadow_catcher),
+        "objects": [
+            {
+                "name": o.name,
+                "path": str(Path(o.path).resolve()),
+                "world_from_object": np.asarray(o.world_from_object, float).ravel().tolist(),
+            }
+            for o in scene.objects
+        ],
+        "metric": scene.metric,
+        "shadow_catcher": bool(shadow_catcher),
         "save_blend": None if save_blend is None else str(Path(save_blend).resolve()),
     }
 

@@ -23,10 +23,7 @@ from scipy.spatial.transform import Rotation
 from ..camera import Camera
 from ..geometry import opengl_from_opencv_pose
 
-Y_UP_FROM_Z_UP = np.array([[1.0, 0.0, 0.0, 0.0],
-                           [0.0, 0.0, 1.0, 0.0],
-                           [0.0, -1.0, 0.0, 0.0],
-                           [0.0, 0.0, 0.0, 1.0]])
+Y_UP_FROM_Z_UP = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 """(4, 4) scene (z up) -> y-up world (glTF, Nuke): (x, y, z) -> (x, z, -y), a -90 degree turn about x; the
 inverse of `render.placement`'s y-up-to-z-up OBJ convention, so y-up tools see the scene upright."""
 
@@ -75,9 +72,16 @@ def blender_lens(camera: Camera, sensor_width_mm: float = DEFAULT_SENSOR_MM) -> 
     # a positive shift moves the view window right / up, so the optical axis shows left of / below the centre
     ycor = camera.fx / camera.fy  # pixel height / pixel width in view-plane units = aspect_y / aspect_x
     ax, ay = (1.0, ycor) if ycor >= 1.0 else (1.0 / ycor, 1.0)  # Blender wants both >= 1
-    return BlenderLens(lens_mm=camera.fx * sensor_width_mm / W, sensor_width_mm=sensor_width_mm,
-                       shift_x=(W / 2.0 - camera.cx) / W, shift_y=(camera.cy - H / 2.0) * ycor / W,
-                       pixel_aspect_x=ax, pixel_aspect_y=ay, width=int(W), height=int(H))
+    return BlenderLens(
+        lens_mm=camera.fx * sensor_width_mm / W,
+        sensor_width_mm=sensor_width_mm,
+        shift_x=(W / 2.0 - camera.cx) / W,
+        shift_y=(camera.cy - H / 2.0) * ycor / W,
+        pixel_aspect_x=ax,
+        pixel_aspect_y=ay,
+        width=int(W),
+        height=int(H),
+    )
 
 
 def vertical_fov_deg(camera: Camera) -> float:

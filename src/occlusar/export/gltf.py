@@ -86,21 +86,37 @@ def write_gltf(path: Path, scene: ExportScene) -> int:
     cam = scene.track.camera
     fx, fy, cx, cy = cam.params()
     yfov = 2.0 * np.arctan2(cam.height / 2.0, fy)
-    gltf.cameras.append(g.Camera(
-        name=CAMERA_NODE, type="perspective",
-        perspective=g.Perspective(yfov=float(yfov), aspectRatio=float(cam.width * fy / (cam.height * fx)),
-                                  znear=0.01, zfar=None),
-        extras={"intrinsics_colmap": {"fx": fx, "fy": fy, "cx": cx, "cy": cy}, "width": cam.width,
-                "height": cam.height, "frames_without_pose_s": scene.track.seconds[~scene.track.tracked].tolist()}))
-    gltf.nodes.append(g.Node(name=CAMERA_NODE, camera=len(gltf.cameras) - 1, translation=trans[0].tolist(),
-                             rotation=quats[0].tolist()))
+    gltf.cameras.append(
+        g.Camera(
+            name=CAMERA_NODE,
+            type="perspective",
+            perspective=g.Perspective(
+                yfov=float(yfov), aspectRatio=float(cam.width * fy / (cam.height * fx)), znear=0.01, zfar=None
+            ),
+            extras={
+                "intrinsics_colmap": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
+                "width": cam.width,
+                "height": cam.height,
+                "frames_without_pose_s": scene.track.seconds[~scene.track.tracked].tolist(),
+            },
+        )
+    )
+    gltf.nodes.append(
+        g.Node(
+            name=CAMERA_NODE, camera=len(gltf.cameras) - 1, translation=trans[0].tolist(), rotation=quats[0].tolist()
+        )
+    )
     node = len(gltf.nodes) - 1
     gltf.scenes[gltf.scene or 0].nodes.append(node)
     t_acc = accessor(times, "SCALAR", with_bounds=True)
-    samplers = [g.AnimationSampler(input=t_acc, output=accessor(trans, "VEC3"), interpolation="LINEAR"),
-                g.AnimationSampler(input=t_acc, output=accessor(quats, "VEC4"), interpolation="LINEAR")]
-    channels = [g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=node, path="translation")),
-                g.AnimationChannel(sampler=1, target=g.AnimationChannelTarget(node=node, path="rotation"))]
+    samplers = [
+        g.AnimationSampler(input=t_acc, output=accessor(trans, "VEC3"), interpolation="LINEAR"),
+        g.AnimationSampler(input=t_acc, output=accessor(quats, "VEC4"), interpolation="LINEAR"),
+    ]
+    channels = [
+        g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=node, path="translation")),
+        g.AnimationChannel(sampler=1, target=g.AnimationChannelTarget(node=node, path="rotation")),
+    ]
     gltf.animations.append(g.Animation(name="occlusar_camera_track", samplers=samplers, channels=channels))
     gltf.buffers[0].byteLength = len(blob)
     gltf.set_binary_blob(bytes(blob))

@@ -32,11 +32,29 @@ def transforms(track: CameraTrack) -> dict:
     cam = track.camera
     fx, fy, cx, cy = cam.params()
     k1, k2, p1, p2 = cam.dist
-    frames = [{"file_path": frame_file(int(f)), "transform_matrix": gl_world_from_cam(T).tolist(),
-               "occlusar_time_s": float(t)}
-              for f, ok, T, t in zip(track.frame_numbers, track.tracked, track.world_from_cam, track.times) if ok]
-    return {"camera_model": "OPENCV", "fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy, "w": cam.width, "h": cam.height,
-            "k1": k1, "k2": k2, "p1": p1, "p2": p2, "frames": frames}
+    frames = [
+        {
+            "file_path": frame_file(int(f)),
+            "transform_matrix": gl_world_from_cam(T).tolist(),
+            "occlusar_time_s": float(t),
+        }
+        for f, ok, T, t in zip(track.frame_numbers, track.tracked, track.world_from_cam, track.times)
+        if ok
+    ]
+    return {
+        "camera_model": "OPENCV",
+        "fl_x": fx,
+        "fl_y": fy,
+        "cx": cx,
+        "cy": cy,
+        "w": cam.width,
+        "h": cam.height,
+        "k1": k1,
+        "k2": k2,
+        "p1": p1,
+        "p2": p2,
+        "frames": frames,
+    }
 
 
 def write_transforms(path: Path, track: CameraTrack, video: Path | None) -> int:

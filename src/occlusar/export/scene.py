@@ -16,6 +16,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import InputError
 from ..poses_io import read_tum
+from ..sfm.align import read_scene_frame
 from ..workspace import Workspace
 
 log = logging.getLogger(__name__)
@@ -101,8 +102,9 @@ def read_track(poses: Path, camera: Camera, n_frames: int | None = None, fps: fl
     return CameraTrack(times, wfc, camera, float(fps))
 
 
-def frames_camera(given: Camera | None, size: tuple[int, int] | None, workspace_camera,
-                  recorded: Camera | None = None) -> Camera:
+def frames_camera(
+    given: Camera | None, size: tuple[int, int] | None, workspace_camera, recorded: Camera | None = None
+) -> Camera:
     """The frames' camera: `given` (--intrinsics), else `recorded` (the camera the poses file carries: the
     one composite used, a fitted focal included), each scaled to `size` when both sizes are known, else
     `workspace_camera()` (the reconstruction's camera scaled to the video). InputError when no image size
@@ -116,8 +118,10 @@ def frames_camera(given: Camera | None, size: tuple[int, int] | None, workspace_
     if recorded is not None:
         return recorded if size is None else recorded.scaled_to(*size, "the poses file's camera")
     if size is None:
-        raise InputError("give --video (the frames' size and the reconstruction's camera scaled to it) or "
-                         "--intrinsics with width and height")
+        raise InputError(
+            "give --video (the frames' size and the reconstruction's camera scaled to it) or "
+            "--intrinsics with width and height"
+        )
     return workspace_camera()
 
 
@@ -136,8 +140,9 @@ def scene_mesh(ws: Workspace, override: Path | None) -> tuple[Path, bool]:
     for path in (ws.scene_obj, ws.scene_ply):
         if path.is_file():
             return path, False
-    raise InputError(f"workspace {ws.root} has no scene mesh (mesh/scene.obj); run `occlusar reconstruct` "
-                     "first, or pass --mesh")
+    raise InputError(
+        f"workspace {ws.root} has no scene mesh (mesh/scene.obj); run `occlusar reconstruct` first, or pass --mesh"
+    )
 
 
 def _has_mtl(path: Path) -> bool:
@@ -147,7 +152,6 @@ def _has_mtl(path: Path) -> bool:
 
 def frame_units(ws: Workspace) -> tuple[bool, str]:
     """(metric?, source) of the workspace's scene frame (sfm/align.py)."""
-    from ..sfm.align import read_scene_frame
 
     frame = read_scene_frame(ws)
     return frame.source in METRIC_FRAMES, frame.source

@@ -16,11 +16,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..camera import Camera
+from ..composite.inputs import workspace_camera as cam
 from ..errors import InputError, StageFailed
 from ..poses_io import read_tum_camera
 from ..render.virtual import Placement
 from ..workspace import Workspace, fingerprint_files
 from .cameras import DEFAULT_SENSOR_MM, blender_lens, vertical_fov_deg
+from .nerfstudio import IMAGES_DIR
 from .scene import ExportScene, PlacedObject, frame_units, frames_camera, read_track, scene_mesh
 
 log = logging.getLogger(__name__)
@@ -50,8 +52,17 @@ class ExportConfig:
     overwrite: bool = False
 
     def outputs(self) -> dict[str, Path]:
-        return {k: Path(v) for k, v in (("blender", self.blender), ("blend", self.save_blend), ("chan", self.chan),
-                                        ("gltf", self.gltf), ("transforms", self.transforms)) if v is not None}
+        return {
+            k: Path(v)
+            for k, v in (
+                ("blender", self.blender),
+                ("blend", self.save_blend),
+                ("chan", self.chan),
+                ("gltf", self.gltf),
+                ("transforms", self.transforms),
+            )
+            if v is not None
+        }
 
 
 @dataclass(frozen=True)
@@ -70,13 +81,19 @@ def run_export(ws: Workspace, cfg: ExportConfig) -> ExportResult:
     _claim(outputs, cfg)
     blender_exe = _blender_exe() if "blend" in outputs else None
     scene = build_scene(ws, cfg)
-    inputs = {"poses": fingerprint_files([cfg.poses]),
-              "mesh": fingerprint_files([scene.mesh]) if scene.mesh else None,
-              "virtual": fingerprint_files(cfg.virtual) if cfg.virtual else None}
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()
-              if k not in ("intrinsics", "placements", "virtual")}
-    config.update(virtual=[str(v) for v in cfg.virtual], placements=[p.world_from_object().tolist()
-                                                                     for p in cfg.placements])
+    inputs = {
+        "poses": fingerprint_files([cfg.poses]),
+        "mesh": fingerprint_files([scene.mesh]) if scene.mesh else None,
+        "virtual": fingerprint_files(cfg.virtual) if cfg.virtual else None,
+    }
+    config = {
+        k: (str(v) if isinstance(v, Path) else v)
+        for k, v in vars(cfg).items()
+        if k not in ("intrinsics", "placements", "virtual")
+    }
+    config.update(
+        virtual=[str(v) for v in cfg.virtual], placements=[p.world_from_object().tolist() for p in cfg.placements]
+    )
     with ws.run_stage(STAGE, config, inputs, force=True) as st:
         stats = write_outputs(scene, cfg, blender_exe)
         st.outputs = {k: v.resolve() for k, v in outputs.items()}
@@ -93,23 +110,32 @@ def build_scene(ws: Workspace, cfg: ExportConfig) -> ExportScene:
         src = open_frames(cfg.video, cfg.fps or 30.0)
 
     def workspace_camera():
-        from ..composite.inputs import workspace_camera as cam
 
         return cam(ws, src)
 
     recorded = None if cfg.intrinsics is not None else read_tum_camera(cfg.poses)
-    camera = frames_camera(cfg.intrinsics, None if src is None else (src.width, src.height), workspace_camera,
-                           recorded)
-    camera_from = ("--intrinsics" if cfg.intrinsics is not None else
-                   f"the poses file {cfg.poses}" if recorded is not None else "the workspace camera")
-    track = read_track(cfg.poses, camera, None if src is None else src.count,
-                       cfg.fps or (None if src is None or src.is_folder else src.fps))
+    camera = frames_camera(cfg.intrinsics, None if src is None else (src.width, src.height), workspace_camera, recorded)
+    camera_from = (
+        "--intrinsics"
+        if cfg.intrinsics is not None
+        else f"the poses file {cfg.poses}"
+        if recorded is not None
+        else "the workspace camera"
+    )
+    track = read_track(
+        cfg.poses,
+        camera,
+        None if src is None else src.count,
+        cfg.fps or (None if src is None or src.is_folder else src.fps),
+    )
     # only the Blender scene and the glTF hold the mesh: a camera-only export needs none
     mesh, textured = scene_mesh(ws, cfg.mesh) if (cfg.blender or cfg.gltf) else (None, False)
     if any(camera.dist):
-        log.warning("the frames' camera has lens distortion (k1 k2 p1 p2 = %s): the Blender, Nuke and glTF cameras "
-                    "are pinhole, so undistort the plate for them (transforms.json carries it)",
-                    " ".join(f"{v:g}" for v in camera.dist))
+        log.warning(
+            "the frames' camera has lens distortion (k1 k2 p1 p2 = %s): the Blender, Nuke and glTF cameras "
+            "are pinhole, so undistort the plate for them (transforms.json carries it)",
+            " ".join(f"{v:g}" for v in camera.dist),
+        )
     placements = cfg.placements or [Placement()] * len(cfg.virtual)
     objects = [PlacedObject(Path(v).stem, Path(v), p.world_from_object()) for v, p in zip(cfg.virtual, placements)]
     for o in objects:
@@ -123,18 +149,26 @@ def write_outputs(scene: ExportScene, cfg: ExportConfig, blender_exe: str | None
     """Write the outputs; returns stats (frames, keys, lens)."""
     tr = scene.track
     lens = blender_lens(tr.camera, cfg.sensor_width_mm)
-    stats = {"frames": len(tr.times), "frames_with_pose": int(tr.tracked.sum()), "fps": round(tr.fps, 4),
-             "mesh": None if scene.mesh is None else str(scene.mesh), "mesh_textured": scene.mesh_textured, "objects": len(scene.objects),
-             "units": "metres" if scene.metric else "reconstruction units", "scene_frame": scene.frame_source,
-             "intrinsics_colmap": [round(v, 4) for v in tr.camera.params()], "intrinsics_from": scene.camera_from,
-             "size": list(tr.camera.size), "vfov_deg": round(vertical_fov_deg(tr.camera), 6),
-             "blender_lens_mm": round(lens.lens_mm, 6), "blender_shift": [round(lens.shift_x, 6),
-                                                                          round(lens.shift_y, 6)]}
+    stats = {
+        "frames": len(tr.times),
+        "frames_with_pose": int(tr.tracked.sum()),
+        "fps": round(tr.fps, 4),
+        "mesh": None if scene.mesh is None else str(scene.mesh),
+        "mesh_textured": scene.mesh_textured,
+        "objects": len(scene.objects),
+        "units": "metres" if scene.metric else "reconstruction units",
+        "scene_frame": scene.frame_source,
+        "intrinsics_colmap": [round(v, 4) for v in tr.camera.params()],
+        "intrinsics_from": scene.camera_from,
+        "size": list(tr.camera.size),
+        "vfov_deg": round(vertical_fov_deg(tr.camera), 6),
+        "blender_lens_mm": round(lens.lens_mm, 6),
+        "blender_shift": [round(lens.shift_x, 6), round(lens.shift_y, 6)],
+    }
     if cfg.blender is not None:
         from .blender_script import script_data, write_blender_script
 
-        write_blender_script(cfg.blender, script_data(scene, cfg.save_blend, cfg.shadow_catcher,
-                                                      cfg.sensor_width_mm))
+        write_blender_script(cfg.blender, script_data(scene, cfg.save_blend, cfg.shadow_catcher, cfg.sensor_width_mm))
         if cfg.save_blend is not None:
             run_blender(blender_exe, cfg.blender, cfg.save_blend)
     if cfg.chan is not None:
@@ -168,26 +202,35 @@ def run_blender(exe: str, script: Path, blend: Path) -> None:
 def _blender_exe() -> str:
     exe = shutil.which("blender")
     if exe is None:
-        raise InputError("--save-blend runs Blender, which is not installed (`apt-get install blender`, or run "
-                         "the script in Blender yourself)")
+        raise InputError(
+            "--save-blend runs Blender, which is not installed (`apt-get install blender`, or run "
+            "the script in Blender yourself)"
+        )
     return exe
 
 
-_OPTION = {"blender": "--blender", "blend": "--save-blend", "chan": "--chan", "gltf": "--gltf",
-           "transforms": "--transforms", "images": "--transforms' images"}
+_OPTION = {
+    "blender": "--blender",
+    "blend": "--save-blend",
+    "chan": "--chan",
+    "gltf": "--gltf",
+    "transforms": "--transforms",
+    "images": "--transforms' images",
+}
 
 
 def _claim(outputs: dict[str, Path], cfg: ExportConfig) -> None:
     """Refuse an output that exists (unless --overwrite), is a folder, or is an input."""
-    from .nerfstudio import IMAGES_DIR
 
     inputs = [Path(p).resolve() for p in (cfg.poses, cfg.video, cfg.mesh, *cfg.virtual) if p is not None]
     seen = set()
     if "transforms" in outputs and cfg.video is not None:
         images = outputs["transforms"].parent / IMAGES_DIR
         if images.exists() and not cfg.overwrite:
-            raise InputError(f"--transforms writes the frames to {images}, which exists; pass --overwrite to "
-                             "replace it, or write transforms.json to a new folder")
+            raise InputError(
+                f"--transforms writes the frames to {images}, which exists; pass --overwrite to "
+                "replace it, or write transforms.json to a new folder"
+            )
     for key, path in outputs.items():
         what = _OPTION[key]
         full = path.resolve()

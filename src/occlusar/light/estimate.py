@@ -28,8 +28,8 @@ in luminance; the ambient's colour is taken as neutral and the key's colour rela
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -158,8 +158,13 @@ def _cos(normals: np.ndarray, towards: np.ndarray) -> np.ndarray:
     return np.clip(np.sum(normals * towards, axis=-1), 0, None)
 
 
-def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray, visibility: Visibility,
-                   cfg: EstimateConfig = EstimateConfig()) -> SceneLight:
+def estimate_light(
+    radiance: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    visibility: Visibility,
+    cfg: EstimateConfig = EstimateConfig(),
+) -> SceneLight:
     """The light of observations (radiance (N, 3) linear, points (N, 3), normals (N, 3), world frame, z up).
 
     `visibility(key)` gives the fraction of a key light seen from each point (shadow rays against the mesh).
@@ -179,7 +184,7 @@ def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray
     fit = _Fit(np.log(lum), cell, normals, cfg.huber)
     centre = np.median(points, axis=0)
     dirs = fibonacci_hemisphere(cfg.directions)
-    sub = np.random.default_rng(0).permutation(len(lum))[:cfg.search_points]  # the grid search's points
+    sub = np.random.default_rng(0).permutation(len(lum))[: cfg.search_points]  # the grid search's points
     fit_s = _Fit(np.log(lum[sub]), cell[sub], normals[sub], cfg.huber)
 
     # without cast shadows: the best smooth function of the normal (the baseline a key must beat)
@@ -189,10 +194,11 @@ def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray
     # with cast shadows: search the direction, then refine it
     scored = []
     for b in range(0, len(dirs), 25):  # one cast for 25 directions
-        batch = dirs[b:b + 25]
+        batch = dirs[b : b + 25]
         vis = visibility([KeyLight("directional", tuple(d), size=0.0) for d in batch], sub)
-        scored += [(fit_s.solve(_cos(normals[sub], d) * v, iters=3, g_free=False)[2], tuple(d))
-                   for d, v in zip(batch, vis)]
+        scored += [
+            (fit_s.solve(_cos(normals[sub], d) * v, iters=3, g_free=False)[2], tuple(d)) for d, v in zip(batch, vis)
+        ]
     scored.sort()
     best = _refine_direction(fit, normals, visibility, [np.array(d) for _, d in scored[:3]])
     d_best, (r, g, cost) = best
@@ -204,10 +210,17 @@ def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray
     c_with = fit.cost(1 + r * cos_best * v_best, shadowed)
     c_without = fit.cost(1 + np.sum(normals * g0, axis=1) + r0 * _cos(normals, d0), shadowed)
     gain = 1 - c_with / max(c_without, 1e-12) if shadowed.sum() >= 50 else 0.0
-    stats = {"observations": int(len(lum)), "cells": int(fit.n_cells), "shadowed_points": int(shadowed.sum()),
-             "cost_without_shadows": round(c_without, 6), "cost_with_shadows": round(c_with, 6),
-             "shadow_gain": round(gain, 4), "key_ratio": round(r, 4), "best_direction": np.round(d_best, 4).tolist(),
-             "direction_spread_deg": _spread_deg(scored, d_best)}
+    stats = {
+        "observations": int(len(lum)),
+        "cells": int(fit.n_cells),
+        "shadowed_points": int(shadowed.sum()),
+        "cost_without_shadows": round(c_without, 6),
+        "cost_with_shadows": round(c_with, 6),
+        "shadow_gain": round(gain, 4),
+        "key_ratio": round(r, 4),
+        "best_direction": np.round(d_best, 4).tolist(),
+        "direction_spread_deg": _spread_deg(scored, d_best),
+    }
     claimed = gain >= cfg.min_gain and r >= cfg.min_ratio
     key = None
     if claimed:
@@ -231,17 +244,46 @@ def estimate_light(radiance: np.ndarray, points: np.ndarray, normals: np.ndarray
             r, g = r_n, g_n
         else:
             cell_n = cell
-        stats.update(key_ratio=round(r, 4), ambient_gradient=np.round(g, 4).tolist(),
-                     gradient_fit="kept" if kept_fit else f"rejected (key {r_n:.2f} x ambient there)")
-    light = _absolute(radiance, normals, cos_v, cell_n, g, key, cfg, np.ones(len(lum)),
-                      g_free=key is not None and stats.get("gradient_fit") == "kept")
+        stats.update(
+            key_ratio=round(r, 4),
+            ambient_gradient=np.round(g, 4).tolist(),
+            gradient_fit="kept" if kept_fit else f"rejected (key {r_n:.2f} x ambient there)",
+        )
+    light = _absolute(
+        radiance,
+        normals,
+        cos_v,
+        cell_n,
+        g,
+        key,
+        cfg,
+        np.ones(len(lum)),
+        g_free=key is not None and stats.get("gradient_fit") == "kept",
+    )
     confidence = float(np.clip(gain / (3 * cfg.min_gain), 0, 1)) if claimed else 0.0
-    stats.update(key_claimed=bool(claimed), confidence=round(confidence, 3), key_kind=key.kind if key else None,
-                 reason=_reason(claimed, gain, r, cfg))
+    stats.update(
+        key_claimed=bool(claimed),
+        confidence=round(confidence, 3),
+        key_kind=key.kind if key else None,
+        reason=_reason(claimed, gain, r, cfg),
+    )
     if key is not None:
-        light = SceneLight(light.sh, (KeyLight(key.kind, key.direction, light.keys[0].colour,
-                                               light.keys[0].intensity, key.position, key.reference_distance,
-                                               key.size, round(confidence, 3)),), light.albedo_scale)
+        light = SceneLight(
+            light.sh,
+            (
+                KeyLight(
+                    key.kind,
+                    key.direction,
+                    light.keys[0].colour,
+                    light.keys[0].intensity,
+                    key.position,
+                    key.reference_distance,
+                    key.size,
+                    round(confidence, 3),
+                ),
+            ),
+            light.albedo_scale,
+        )
     return SceneLight(light.sh, light.keys, light.albedo_scale, stats).with_relative()
 
 
@@ -249,8 +291,9 @@ def _reason(claimed: bool, gain: float, r: float, cfg: EstimateConfig) -> str:
     if claimed:
         return f"cast shadows lower the residual by {100 * gain:.1f} % (key {r:.2f} x ambient)"
     if gain < cfg.min_gain:
-        return (f"no key light: cast shadows lower the residual by only {100 * gain:.1f} % "
-                f"(< {100 * cfg.min_gain:.0f} %)")
+        return (
+            f"no key light: cast shadows lower the residual by only {100 * gain:.1f} % (< {100 * cfg.min_gain:.0f} %)"
+        )
     return f"no key light: its best fit is only {r:.2f} x the ambient (< {cfg.min_ratio})"
 
 
@@ -260,8 +303,9 @@ def _refine_direction(fit: _Fit, normals, visibility, starts: list[np.ndarray], 
     best = None
     for d in starts:
         cur = d / np.linalg.norm(d)
-        res = fit.solve(_cos(normals, cur) * visibility([KeyLight("directional", tuple(cur), size=0.0)])[0],
-                        g_free=False)
+        res = fit.solve(
+            _cos(normals, cur) * visibility([KeyLight("directional", tuple(cur), size=0.0)])[0], g_free=False
+        )
         for step in np.radians([4.0, 2.0, 1.0])[:rounds]:
             improved = True
             while improved:
@@ -286,16 +330,20 @@ def _spread_deg(scored: list, d_best: np.ndarray) -> float:
     return round(float(np.degrees(np.mean(np.arccos(np.clip(top @ d_best, -1, 1))))), 2)
 
 
-def _try_lamp(fit: _Fit, normals, points, visibility, d: np.ndarray, centre: np.ndarray, cost_dir: float,
-              cfg: EstimateConfig):
+def _try_lamp(
+    fit: _Fit, normals, points, visibility, d: np.ndarray, centre: np.ndarray, cost_dir: float, cfg: EstimateConfig
+):
     """A point light along direction d from the scene centre, at the distance that fits best, if it beats
     the directional light by `lamp_gain`: (KeyLight, (r, g, cost), gain) or None."""
     extent = float(np.linalg.norm(np.percentile(points, 95, 0) - np.percentile(points, 5, 0)))
     best = None
     top = np.percentile(points[:, 2], 95)
     for dist in extent * np.array([0.3, 0.45, 0.6, 0.8, 1.0, 1.3, 1.7, 2.2, 3.0]):
-        keys = [KeyLight("point", tuple(dd), position=tuple(centre + dist * dd), reference_distance=float(dist),
-                         size=0.0) for dd in _around(d, np.radians(6)) if (centre + dist * dd)[2] > top]
+        keys = [
+            KeyLight("point", tuple(dd), position=tuple(centre + dist * dd), reference_distance=float(dist), size=0.0)
+            for dd in _around(d, np.radians(6))
+            if (centre + dist * dd)[2] > top
+        ]
         if not keys:
             continue
         for key, v in zip(keys, visibility(keys)):
@@ -309,8 +357,11 @@ def _try_lamp(fit: _Fit, normals, points, visibility, d: np.ndarray, centre: np.
         return None
     key = best[0]
     size = cfg.size_rad * key.reference_distance
-    return KeyLight("point", key.direction, position=key.position, reference_distance=key.reference_distance,
-                    size=size), best[1], round(float(gain), 4)
+    return (
+        KeyLight("point", key.direction, position=key.position, reference_distance=key.reference_distance, size=size),
+        best[1],
+        round(float(gain), 4),
+    )
 
 
 def _around(d: np.ndarray, step: float) -> list[np.ndarray]:
@@ -321,8 +372,9 @@ def _around(d: np.ndarray, step: float) -> list[np.ndarray]:
     return [d] + [d * np.cos(step) + e * np.sin(step) for e in (u, -u, v, -v)]
 
 
-def _absolute(radiance, normals, cos_v, cell, g, key: KeyLight | None, cfg: EstimateConfig, w,
-              g_free: bool = True) -> SceneLight:
+def _absolute(
+    radiance, normals, cos_v, cell, g, key: KeyLight | None, cfg: EstimateConfig, w, g_free: bool = True
+) -> SceneLight:
     """Per-channel key ratios with the direction fixed, then the absolute level from the mean albedo."""
     ratios, grads = np.zeros(3), np.tile(g, (3, 1))
     if key is not None:
@@ -343,6 +395,15 @@ def _absolute(radiance, normals, cos_v, cell, g, key: KeyLight | None, cfg: Esti
     if key is not None:
         k_rgb = a * ratios
         inten = float(k_rgb.max())
-        keys = (KeyLight(key.kind, key.direction, tuple(np.round(k_rgb / max(inten, 1e-12), 4)), inten,
-                         key.position, key.reference_distance, key.size),)
+        keys = (
+            KeyLight(
+                key.kind,
+                key.direction,
+                tuple(np.round(k_rgb / max(inten, 1e-12), 4)),
+                inten,
+                key.position,
+                key.reference_distance,
+                key.size,
+            ),
+        )
     return SceneLight(sh, keys, f"mean surface albedo {cfg.mean_albedo} (luminance); ambient colour neutral")

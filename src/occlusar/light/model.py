@@ -73,7 +73,7 @@ class KeyLight:
         if self.kind != "point":
             return np.ones(len(points))
         d2 = np.sum((np.asarray(self.position, np.float64) - points) ** 2, axis=1)
-        return self.reference_distance ** 2 / np.maximum(d2, 1e-6)
+        return self.reference_distance**2 / np.maximum(d2, 1e-6)
 
     def radiance(self) -> np.ndarray:
         """(3,) linear radiance a white surface facing the light shows (at the reference distance)."""
@@ -94,7 +94,7 @@ class SceneLight:
         """(3,) the ambient's mean white-surface radiance (its constant term)."""
         return np.asarray(self.sh, np.float64)[0] * 0.282095
 
-    def with_relative(self) -> "SceneLight":
+    def with_relative(self) -> SceneLight:
         """Copy with each key's relative_to_ambient filled in (key luminance / ambient luminance)."""
         amb = max(float(luminance(self.ambient_mean)), 1e-9)
         keys = tuple(replace(k, relative_to_ambient=round(float(luminance(k.radiance())) / amb, 4)) for k in self.keys)
@@ -106,9 +106,15 @@ def headlight() -> SceneLight:
     return SceneLight(constant_sh([0.45] * 3), (), "none", {"source": "headlight"})
 
 
-def shade(albedo: np.ndarray, normals: np.ndarray, points: np.ndarray, light: SceneLight,
-          visibility: np.ndarray | None = None, view_dirs: np.ndarray | None = None,
-          specular: tuple[float, float] | None = None) -> np.ndarray:
+def shade(
+    albedo: np.ndarray,
+    normals: np.ndarray,
+    points: np.ndarray,
+    light: SceneLight,
+    visibility: np.ndarray | None = None,
+    view_dirs: np.ndarray | None = None,
+    specular: tuple[float, float] | None = None,
+) -> np.ndarray:
     """Linear radiance (N, 3) of Lambertian points: albedo (N, 3) linear, unit normals (N, 3), points (N, 3)
     world frame; visibility (N, K) of each key light (default 1). With `view_dirs` (N, 3, unit, towards the
     camera) and `specular` = (strength, exponent), a Blinn-Phong highlight of each key is added."""
@@ -130,14 +136,18 @@ def shade(albedo: np.ndarray, normals: np.ndarray, points: np.ndarray, light: Sc
 def to_dict(light: SceneLight) -> dict:
     """The light.json object (module doc)."""
     light = light.with_relative()
-    return {"version": 1,
-            "ambient": {"sh": np.round(np.asarray(light.sh), 6).tolist(),
-                        "basis": "real SH order 2 (Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22) of the linear "
-                                 "radiance of a white Lambertian surface (irradiance / pi), world frame, z up",
-                        "mean": np.round(light.ambient_mean, 6).tolist()},
-            "keys": [{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(key).items()}
-                     for key in light.keys],
-            "albedo_scale": light.albedo_scale, "stats": light.stats}
+    return {
+        "version": 1,
+        "ambient": {
+            "sh": np.round(np.asarray(light.sh), 6).tolist(),
+            "basis": "real SH order 2 (Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22) of the linear "
+            "radiance of a white Lambertian surface (irradiance / pi), world frame, z up",
+            "mean": np.round(light.ambient_mean, 6).tolist(),
+        },
+        "keys": [{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(key).items()} for key in light.keys],
+        "albedo_scale": light.albedo_scale,
+        "stats": light.stats,
+    }
 
 
 def write_light(path: str | Path, light: SceneLight) -> None:
@@ -172,10 +182,19 @@ def from_dict(d: dict, src: str = "light.json") -> SceneLight:
         ref = float(k.get("reference_distance") or 0.0) if point else None
         if point and not ref > 0:
             raise InputError(f"light file {src}: keys[{i}].reference_distance must be positive")
-        keys.append(KeyLight(k["kind"], tuple(direction / np.linalg.norm(direction)),
-                             _vec(k.get("colour", (1, 1, 1)), 3, f"keys[{i}].colour", src),
-                             float(k.get("intensity", 1.0)), pos, ref, float(k.get("size", 0.01)),
-                             float(k.get("confidence", 1.0)), float(k.get("relative_to_ambient", 0.0))))
+        keys.append(
+            KeyLight(
+                k["kind"],
+                tuple(direction / np.linalg.norm(direction)),
+                _vec(k.get("colour", (1, 1, 1)), 3, f"keys[{i}].colour", src),
+                float(k.get("intensity", 1.0)),
+                pos,
+                ref,
+                float(k.get("size", 0.01)),
+                float(k.get("confidence", 1.0)),
+                float(k.get("relative_to_ambient", 0.0)),
+            )
+        )
     return SceneLight(sh, tuple(keys), str(d.get("albedo_scale", "")), dict(d.get("stats") or {}))
 
 

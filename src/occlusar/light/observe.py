@@ -36,8 +36,15 @@ def exposure_factor(path) -> float | None:
     return t * iso / (n * n) if t > 0 and n > 0 and iso > 0 else None
 
 
-def observe_view(caster, K: np.ndarray, cam_from_world: np.ndarray, rgb8: np.ndarray, n: int,
-                 rng: np.random.Generator, exposure: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def observe_view(
+    caster,
+    K: np.ndarray,
+    cam_from_world: np.ndarray,
+    rgb8: np.ndarray,
+    n: int,
+    rng: np.random.Generator,
+    exposure: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Up to `n` observations of one photo: radiance (M, 3) linear / exposure, points (M, 3), normals (M, 3).
 
     K (3, 3) in COLMAP's pixel convention (pixel (r, c) centre at (c + 0.5, r + 0.5)), cam_from_world (4, 4),

@@ -20,9 +20,20 @@ def sh_basis(normals: np.ndarray) -> np.ndarray:
     """(N, 9) float64 basis values at unit normals (N, 3)."""
     n = np.asarray(normals, np.float64).reshape(-1, 3)
     x, y, z = n[:, 0], n[:, 1], n[:, 2]
-    return np.stack([np.full_like(x, Y00), 0.488603 * y, 0.488603 * z, 0.488603 * x,
-                     1.092548 * x * y, 1.092548 * y * z, 0.315392 * (3 * z * z - 1),
-                     1.092548 * x * z, 0.546274 * (x * x - y * y)], axis=1)
+    return np.stack(
+        [
+            np.full_like(x, Y00),
+            0.488603 * y,
+            0.488603 * z,
+            0.488603 * x,
+            1.092548 * x * y,
+            1.092548 * y * z,
+            0.315392 * (3 * z * z - 1),
+            1.092548 * x * z,
+            0.546274 * (x * x - y * y),
+        ],
+        axis=1,
+    )
 
 
 def sh_eval(sh: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -47,8 +58,9 @@ def gradient_sh(bottom, top, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return sh
 
 
-def fit_sh(normals: np.ndarray, values: np.ndarray, weights: np.ndarray | None = None,
-           ridge: float = 1e-3) -> np.ndarray:
+def fit_sh(
+    normals: np.ndarray, values: np.ndarray, weights: np.ndarray | None = None, ridge: float = 1e-3
+) -> np.ndarray:
     """Least-squares SH coefficients (9, C) with sh_basis(normals) @ sh ~ values (N, C).
 
     A small ridge keeps the coefficients of directions the normals do not cover (e.g. no surface facing

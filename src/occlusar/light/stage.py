@@ -14,11 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..camera import colmap_from_opencv
+from ..dense.depth import load_image, undistorted_views
 from ..errors import StageFailed
 from ..workspace import Workspace
 from .estimate import EstimateConfig, estimate_light
 from .model import SceneLight, read_light, write_light
 from .observe import exposure_factor, observe_view
+from .visibility import ShadowRays
 
 log = logging.getLogger(__name__)
 
@@ -59,11 +62,10 @@ def run_light(ws: Workspace, cfg: LightConfig = LightConfig(), force: bool = Fal
     """Estimate the light of the workspace's scene (module doc) and write WS/light.json."""
     import trimesh
 
-    from ..camera import colmap_from_opencv
-    from ..dense.depth import load_image, undistorted_views
-
-    inputs = {"mesh": ws.require("mesh", "the light stage").fingerprint,
-              "undistort": ws.require("undistort", "the light stage").fingerprint}
+    inputs = {
+        "mesh": ws.require("mesh", "the light stage").fingerprint,
+        "undistort": ws.require("undistort", "the light stage").fingerprint,
+    }
     with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
         if st.skipped:
             return LightResult(light_path(ws), read_light(light_path(ws)), st.record.stats, True)
@@ -72,10 +74,19 @@ def run_light(ws: Workspace, cfg: LightConfig = LightConfig(), force: bool = Fal
         if len(mesh.faces) == 0:
             raise StageFailed("the scene mesh is empty: no light to estimate")
         views = list(undistorted_views(ws, cfg.max_image_size).values())
-        views = [views[i] for i in np.unique(np.linspace(0, len(views) - 1, min(cfg.max_views, len(views))).round()
-                                             .astype(int))]
-        photos = [(colmap_from_opencv(v.K_opencv), v.cam_from_world, load_image(ws, v, grey=False),
-                   exposure_factor(ws.images_dir / v.name)) for v in views]
+        views = [
+            views[i]
+            for i in np.unique(np.linspace(0, len(views) - 1, min(cfg.max_views, len(views))).round().astype(int))
+        ]
+        photos = [
+            (
+                colmap_from_opencv(v.K_opencv),
+                v.cam_from_world,
+                load_image(ws, v, grey=False),
+                exposure_factor(ws.images_dir / v.name),
+            )
+            for v in views
+        ]
         light = light_from_photos(mesh.vertices, mesh.faces, photos, cfg)
         stats = dict(light.stats, wall_s=round(time.perf_counter() - t0, 2))
         light = SceneLight(light.sh, light.keys, light.albedo_scale, stats)
@@ -85,23 +96,24 @@ def run_light(ws: Workspace, cfg: LightConfig = LightConfig(), force: bool = Fal
     return LightResult(light_path(ws), light, stats, False)
 
 
-def light_from_photos(vertices: np.ndarray, faces: np.ndarray, photos: list, cfg: LightConfig = LightConfig()
-                      ) -> SceneLight:
+def light_from_photos(
+    vertices: np.ndarray, faces: np.ndarray, photos: list, cfg: LightConfig = LightConfig()
+) -> SceneLight:
     """The light of a mesh (vertices (V, 3), faces (F, 3), world frame) seen in `photos`: a list of
     (K (3, 3) COLMAP pixel convention, cam_from_world (4, 4), rgb (H, W, 3) uint8, EXIF exposure or None).
 
     Exposures are divided out relative to the photos' median (photos without one count as the median).
     Raises StageFailed when too few surface points are seen.
     """
-    from .visibility import ShadowRays
 
     t0 = time.perf_counter()
     rays = ShadowRays(vertices, faces)
     known = [p[3] for p in photos if p[3]]
     ref = float(np.median(known)) if known else 1.0
     rng = np.random.default_rng(cfg.seed)
-    obs = [observe_view(rays.caster, K, cfw, rgb, cfg.per_view, rng, (e / ref) if e else 1.0)
-           for K, cfw, rgb, e in photos]
+    obs = [
+        observe_view(rays.caster, K, cfw, rgb, cfg.per_view, rng, (e / ref) if e else 1.0) for K, cfw, rgb, e in photos
+    ]
     radiance, points, normals = (np.concatenate([o[k] for o in obs]) for k in range(3))
     t_obs = time.perf_counter() - t0
     offset = 2e-3 * _extent(points) if len(points) else 0.0
@@ -114,8 +126,13 @@ def light_from_photos(vertices: np.ndarray, faces: np.ndarray, photos: list, cfg
         light = estimate_light(radiance, points, normals, visibility, cfg.estimate)
     except ValueError as e:
         raise StageFailed(f"light estimate: {e}") from e
-    stats = dict(light.stats, views=len(photos), exif_exposure=len(known), observe_s=round(t_obs, 2),
-                 estimate_s=round(time.perf_counter() - t0 - t_obs, 2))
+    stats = dict(
+        light.stats,
+        views=len(photos),
+        exif_exposure=len(known),
+        observe_s=round(t_obs, 2),
+        estimate_s=round(time.perf_counter() - t0 - t_obs, 2),
+    )
     return SceneLight(light.sh, light.keys, light.albedo_scale, stats)
 
 
@@ -130,9 +147,17 @@ def summary_rows(light: SceneLight) -> list[tuple[str, str]]:
     rows = [("ambient", f"{amb[0]:.3f} {amb[1]:.3f} {amb[2]:.3f} (linear, {light.albedo_scale})")]
     if light.keys:
         k = light.keys[0]
-        where = (f"point light at {np.round(k.position, 2).tolist()}" if k.kind == "point"
-                 else f"directional, towards {np.round(k.direction, 3).tolist()}")
-        rows.append(("key light", f"{where}, {k.relative_to_ambient:.2f} x the ambient, colour "
-                                  f"{np.round(k.colour, 2).tolist()}, confidence {k.confidence:.2f}"))
+        where = (
+            f"point light at {np.round(k.position, 2).tolist()}"
+            if k.kind == "point"
+            else f"directional, towards {np.round(k.direction, 3).tolist()}"
+        )
+        rows.append(
+            (
+                "key light",
+                f"{where}, {k.relative_to_ambient:.2f} x the ambient, colour "
+                f"{np.round(k.colour, 2).tolist()}, confidence {k.confidence:.2f}",
+            )
+        )
     rows.append(("evidence", str(st.get("reason", ""))))
     return rows

@@ -18,8 +18,16 @@ class ShadowRays:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         self.caster = MeshCaster(vertices, faces)
 
-    def visibility(self, points: np.ndarray, normals: np.ndarray, key: KeyLight, samples: int = 1,
-                   seed: int = 0, offset: float = 2e-3, sample: int | None = None) -> np.ndarray:
+    def visibility(
+        self,
+        points: np.ndarray,
+        normals: np.ndarray,
+        key: KeyLight,
+        samples: int = 1,
+        seed: int = 0,
+        offset: float = 2e-3,
+        sample: int | None = None,
+    ) -> np.ndarray:
         """(N,) float32 fraction of the light seen from points (N, 3), lifted `offset` along normals (N, 3).
 
         With `samples` > 1 the samples are spread over the light's disc (stratified, seeded: the same call
@@ -31,14 +39,15 @@ class ShadowRays:
             return np.zeros(0, np.float32)
         seen = np.zeros(n, np.float32)
         offsets = _disc_offsets(samples, seed)
-        offsets = offsets if sample is None else offsets[sample:sample + 1]
+        offsets = offsets if sample is None else offsets[sample : sample + 1]
         for off in offsets:
             rays = np.empty((n, 6), np.float32)
             rays[:, :3] = pts
             if key.kind == "point":
                 target = np.asarray(key.position, np.float64) + key.size * _in_plane(
-                    np.asarray(key.position) - pts.mean(0), off)
-                rays[:, 3:] = target - pts   # t in units of the distance to the lamp
+                    np.asarray(key.position) - pts.mean(0), off
+                )
+                rays[:, 3:] = target - pts  # t in units of the distance to the lamp
                 hit = self.caster.cast_rays(rays)["t_hit"] < 0.999
             else:
                 d = np.asarray(key.direction, np.float64)
@@ -48,9 +57,9 @@ class ShadowRays:
             seen += ~hit
         return seen / len(offsets)
 
-
-    def hard_visibility(self, points: np.ndarray, normals: np.ndarray, keys: list[KeyLight],
-                        offset: float = 2e-3) -> np.ndarray:
+    def hard_visibility(
+        self, points: np.ndarray, normals: np.ndarray, keys: list[KeyLight], offset: float = 2e-3
+    ) -> np.ndarray:
         """(K, N) bool: each key light's centre seen from points (N, 3) (one shadow ray each, one cast for all)."""
         pts = np.asarray(points, np.float64) + offset * np.asarray(normals, np.float64)
         n = len(pts)

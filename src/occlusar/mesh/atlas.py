@@ -107,8 +107,15 @@ def shelf_pack(sizes: np.ndarray, page_size: int) -> tuple[np.ndarray, np.ndarra
     return page, offset, pages
 
 
-def build_atlas(vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray, adjacency: np.ndarray,
-                views: list[DenseView], pad: int, page_size: int) -> Atlas:
+def build_atlas(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    labels: np.ndarray,
+    adjacency: np.ndarray,
+    views: list[DenseView],
+    pad: int,
+    page_size: int,
+) -> Atlas:
     """Patches of same-label faces, their UVs (projections into their photo) and their packing.
 
     vertices : (N, 3) world frame; faces : (F, 3); labels : (F,) index into `views` or -1 (untextured:

@@ -68,8 +68,13 @@ def decimate(mesh, max_faces: int):
     return clean(mesh.simplify_quadric_decimation(target_number_of_triangles=int(max_faces)))
 
 
-def filter_mesh(mesh, long_edge_factor: float = 4.0, min_component_fraction: float = 0.05,
-                smooth_iterations: int = 2, max_faces: int = 0) -> tuple[object, dict]:
+def filter_mesh(
+    mesh,
+    long_edge_factor: float = 4.0,
+    min_component_fraction: float = 0.05,
+    smooth_iterations: int = 2,
+    max_faces: int = 0,
+) -> tuple[object, dict]:
     """The whole mesh filter; returns (mesh, stats)."""
     n0 = len(mesh.triangles)
     clean(mesh)
@@ -80,7 +85,13 @@ def filter_mesh(mesh, long_edge_factor: float = 4.0, min_component_fraction: flo
     n_pre = len(mesh.triangles)
     mesh = decimate(mesh, max_faces)
     mesh.compute_vertex_normals()
-    stats = {"faces_fused": n0, "long_edge_faces_removed": n_long, "components_removed": n_comp,
-             "component_faces_removed": n_comp_tri, "faces_before_decimation": n_pre,
-             "faces": len(mesh.triangles), "vertices": len(mesh.vertices)}
+    stats = {
+        "faces_fused": n0,
+        "long_edge_faces_removed": n_long,
+        "components_removed": n_comp,
+        "component_faces_removed": n_comp_tri,
+        "faces_before_decimation": n_pre,
+        "faces": len(mesh.triangles),
+        "vertices": len(mesh.vertices),
+    }
     return mesh, stats

@@ -6,7 +6,7 @@ edges, which moves occlusion silhouettes). TSDF fusion is the RGB-D path's (`rgb
 from __future__ import annotations
 
 import logging
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -57,9 +57,17 @@ def poisson_depth_for(points: np.ndarray, cell: float) -> int:
     return int(np.clip(np.round(np.log2(max(extent / cell, 2.0))), 6, 11))
 
 
-def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.0, density_quantile: float = 0.02,
-                 hole_fraction: float = 0.02, trim_spacing: float = 0.0, max_trim_voxels: float = 8.0,
-                 snap_iterations: int = 2):
+def poisson_mesh(
+    pcd,
+    voxel_size: float,
+    depth: int = 0,
+    trim_voxels: float = 2.0,
+    density_quantile: float = 0.02,
+    hole_fraction: float = 0.02,
+    trim_spacing: float = 0.0,
+    max_trim_voxels: float = 8.0,
+    snap_iterations: int = 2,
+):
     """Screened Poisson surface of an oriented cloud, trimmed to within `trim_voxels` voxels of the points
     and above the `density_quantile` of vertex densities; open3d.geometry.TriangleMesh with colours.
     `depth` 0: from the voxel size (poisson_depth_for).
@@ -87,7 +95,9 @@ def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.
     reach = np.full(len(pts), trim_voxels * voxel_size)
     if trim_spacing > 0 and len(pts) > 5:
         spacing = tree.query(pts, k=5)[0][:, -1]
-        reach = np.clip(trim_spacing * spacing, trim_voxels * voxel_size, max(max_trim_voxels, trim_voxels) * voxel_size)
+        reach = np.clip(
+            trim_spacing * spacing, trim_voxels * voxel_size, max(max_trim_voxels, trim_voxels) * voxel_size
+        )
     dist, nn = tree.query(np.asarray(mesh.vertices), distance_upper_bound=2 * float(reach.max()))
     far = dist > reach[np.minimum(nn, len(pts) - 1)]  # nn == len(pts) where nothing is within the bound
     bad = far | (dens < np.quantile(dens, density_quantile))
@@ -106,15 +116,24 @@ def poisson_mesh(pcd, voxel_size: float, depth: int = 0, trim_voxels: float = 2.
     normals = np.asarray(pcd.normals)
     for _ in range(snap_iterations if len(mesh.triangles) and len(normals) == len(pts) else 0):
         mesh.compute_vertex_normals()
-        V = snap_to_points(np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals), tree, pts, normals,
-                           2 * voxel_size, voxel_size)
+        V = snap_to_points(
+            np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals), tree, pts, normals, 2 * voxel_size, voxel_size
+        )
         mesh.vertices = o3d.utility.Vector3dVector(V)
     return mesh
 
 
-def snap_to_points(vertices: np.ndarray, vertex_normals: np.ndarray, tree, points: np.ndarray,
-                   point_normals: np.ndarray, radius: float, max_step: float, k: int = 8,
-                   min_normal_dot: float = 0.5) -> np.ndarray:
+def snap_to_points(
+    vertices: np.ndarray,
+    vertex_normals: np.ndarray,
+    tree,
+    points: np.ndarray,
+    point_normals: np.ndarray,
+    radius: float,
+    max_step: float,
+    k: int = 8,
+    min_normal_dot: float = 0.5,
+) -> np.ndarray:
     """Vertices (V, 3) moved along their normals onto the oriented points they approximate.
 
     vertices, vertex_normals : (V, 3) mesh vertices and unit normals; tree : scipy cKDTree of points (P, 3);
@@ -129,7 +148,7 @@ def snap_to_points(vertices: np.ndarray, vertex_normals: np.ndarray, tree, point
     d, idx = tree.query(vertices, k=k, distance_upper_bound=radius)
     ok = idx < len(points)
     idx = np.where(ok, idx, 0)
-    diff = points[idx] - vertices[:, None, :]                               # (V, k, 3)
+    diff = points[idx] - vertices[:, None, :]  # (V, k, 3)
     along = np.einsum("vkc,vc->vk", diff, vertex_normals)
     agree = np.einsum("vkc,vc->vk", point_normals[idx], vertex_normals) >= min_normal_dot
     w = np.where(ok & agree, np.exp(-2.0 * (np.where(ok, d, 0) / radius) ** 2), 0.0)

@@ -54,8 +54,14 @@ def zbuffer(xy: np.ndarray, z: np.ndarray, faces: np.ndarray, width: int, height
     Returns (height, width) float32 depth, +inf where no face covers the pixel centre.
     """
     out = np.full((height, width), np.inf, np.float64)
-    _zbuffer(np.ascontiguousarray(xy, np.float64), np.ascontiguousarray(z, np.float64),
-             np.ascontiguousarray(faces, np.int64), int(width), int(height), out)
+    _zbuffer(
+        np.ascontiguousarray(xy, np.float64),
+        np.ascontiguousarray(z, np.float64),
+        np.ascontiguousarray(faces, np.int64),
+        int(width),
+        int(height),
+        out,
+    )
     return out.astype(np.float32)
 
 
@@ -80,15 +86,19 @@ def _fill(xy, faces, values, out, mask):
                 mask[y, x] = 1
 
 
-def fill_triangles(xy: np.ndarray, faces: np.ndarray, values: np.ndarray, out: np.ndarray,
-                   mask: np.ndarray) -> None:
+def fill_triangles(xy: np.ndarray, faces: np.ndarray, values: np.ndarray, out: np.ndarray, mask: np.ndarray) -> None:
     """Write per-vertex `values`, interpolated linearly, into the texels each triangle covers.
 
     xy : (N, 2) float64 texel coordinates (texel centres at integers); faces : (F, 3) int; values : (N, C)
     float32; out : (H, W, C) float32 and mask : (H, W) uint8, written in place (mask = 1 where covered).
     """
-    _fill(np.ascontiguousarray(xy, np.float64), np.ascontiguousarray(faces, np.int64),
-          np.ascontiguousarray(values, np.float32), out, mask)
+    _fill(
+        np.ascontiguousarray(xy, np.float64),
+        np.ascontiguousarray(faces, np.int64),
+        np.ascontiguousarray(values, np.float32),
+        out,
+        mask,
+    )
 
 
 @numba.njit(cache=True, nogil=True)
@@ -136,8 +146,9 @@ def bilinear_rgb(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _face_tests(xy, z, xy_c, z_c, faces, normal, centroid, center, zb, s, width, height, min_cos, limit,
-                inside, visible, li):
+def _face_tests(
+    xy, z, xy_c, z_c, faces, normal, centroid, center, zb, s, width, height, min_cos, limit, inside, visible, li
+):
     hs, ws = zb.shape
     for f in range(faces.shape[0]):
         ok = True
@@ -148,7 +159,9 @@ def _face_tests(xy, z, xy_c, z_c, faces, normal, centroid, center, zb, s, width,
         if not ok:
             continue
         rx, ry, rz = centroid[f, 0] - center[0], centroid[f, 1] - center[1], centroid[f, 2] - center[2]
-        cos = abs(rx * normal[f, 0] + ry * normal[f, 1] + rz * normal[f, 2]) / (np.sqrt(rx * rx + ry * ry + rz * rz) + 1e-30)
+        cos = abs(rx * normal[f, 0] + ry * normal[f, 1] + rz * normal[f, 2]) / (
+            np.sqrt(rx * rx + ry * ry + rz * rz) + 1e-30
+        )
         if cos <= min_cos:
             continue
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
@@ -170,14 +183,32 @@ def _face_tests(xy, z, xy_c, z_c, faces, normal, centroid, center, zb, s, width,
             visible[f, li] = area
 
 
-def face_tests(xy, z, xy_c, z_c, faces, normal, centroid, center, zb, s, width, height, min_cos, limit,
-               inside, visible, li) -> None:
+def face_tests(
+    xy, z, xy_c, z_c, faces, normal, centroid, center, zb, s, width, height, min_cos, limit, inside, visible, li
+) -> None:
     """Per face of one view (column li of inside/visible (F, L) float32, written in place): its projected area
     where it lies in the image, in front and not grazing (inside), and where its corners and centroid also pass
     the depth test against z-buffer zb (rendered at scale s of the view) (visible). See
     `view_selection.face_view_areas`."""
-    _face_tests(xy, z, xy_c, z_c, faces, normal, centroid, np.asarray(center, np.float64), zb, float(s),
-                int(width), int(height), float(min_cos), float(limit), inside, visible, int(li))
+    _face_tests(
+        xy,
+        z,
+        xy_c,
+        z_c,
+        faces,
+        normal,
+        centroid,
+        np.asarray(center, np.float64),
+        zb,
+        float(s),
+        int(width),
+        int(height),
+        float(min_cos),
+        float(limit),
+        inside,
+        visible,
+        int(li),
+    )
 
 
 @numba.njit(cache=True, nogil=True)

@@ -44,15 +44,25 @@ def seam_offsets(atlas: Atlas, colours: np.ndarray, smoothness: float, regularis
     seams, edges = seam_pairs(atlas), patch_edges(atlas)
     if len(seams) == 0:
         return np.zeros((T, 3), np.float32)
-    rows = [sp.coo_matrix((np.r_[np.ones(len(seams)), -np.ones(len(seams))],
-                           (np.tile(np.arange(len(seams)), 2), np.r_[seams[:, 0], seams[:, 1]])),
-                          shape=(len(seams), T)),
-            sp.coo_matrix((np.r_[np.full(len(edges), smoothness), np.full(len(edges), -smoothness)],
-                           (np.tile(np.arange(len(edges)), 2), np.r_[edges[:, 0], edges[:, 1]])),
-                          shape=(len(edges), T))]
+    rows = [
+        sp.coo_matrix(
+            (
+                np.r_[np.ones(len(seams)), -np.ones(len(seams))],
+                (np.tile(np.arange(len(seams)), 2), np.r_[seams[:, 0], seams[:, 1]]),
+            ),
+            shape=(len(seams), T),
+        ),
+        sp.coo_matrix(
+            (
+                np.r_[np.full(len(edges), smoothness), np.full(len(edges), -smoothness)],
+                (np.tile(np.arange(len(edges)), 2), np.r_[edges[:, 0], edges[:, 1]]),
+            ),
+            shape=(len(edges), T),
+        ),
+    ]
     A = sp.vstack(rows).tocsr()
     b = np.zeros((A.shape[0], 3))
-    b[:len(seams)] = colours[seams[:, 1]] - colours[seams[:, 0]]
+    b[: len(seams)] = colours[seams[:, 1]] - colours[seams[:, 0]]
     M = (A.T @ A + regularisation * sp.identity(T)).tocsc()
     rhs = A.T @ b
     # one sparse LU (COLAMD ordering) for the three channels: about 1-2 s for 60k unknowns here, where

@@ -97,8 +97,14 @@ def write_mesh(mesh, ply: Path, obj: Path) -> None:
         # write under the final name in a scratch folder (the OBJ header records the name), then rename
         with scratch_dir(path.parent, path.name) as tmp_dir:
             tmp = tmp_dir / path.name
-            if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, write_vertex_normals=True,
-                                              write_vertex_colors=True, print_progress=False):
+            if not o3d.io.write_triangle_mesh(
+                str(tmp),
+                mesh,
+                write_ascii=False,
+                write_vertex_normals=True,
+                write_vertex_colors=True,
+                print_progress=False,
+            ):
                 raise write_failed(path)
             replace(tmp, path)
 
@@ -109,8 +115,7 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
         if st.skipped:
             return MeshResult(ws.scene_ply, ws.scene_obj, st.record.stats, True)
         files = _depth_files(ws)
-        frames = list(progress(_frames(ws, files, cfg.colors), total=len(files), desc="loading depth",
-                               unit="view"))
+        frames = list(progress(_frames(ws, files, cfg.colors), total=len(files), desc="loading depth", unit="view"))
         if not frames:
             raise InputError("the depth filter stage recorded no depth maps: nothing to mesh")
         focal = float(np.median([f[2][0, 0] for f in frames]))
@@ -119,13 +124,20 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
             raise StageFailed("the filtered depth maps are empty: nothing to mesh")
         normals = [_normals(p) for p in files.values()]
         cloud = fused_points(frames, normals, voxel, cfg.point_stride)
-        mesh = poisson_mesh(cloud, voxel, cfg.poisson_depth, cfg.trim_voxels * cfg.point_stride,
-                            hole_fraction=cfg.hole_fraction, trim_spacing=cfg.trim_spacing,
-                            snap_iterations=cfg.snap_iterations)
+        mesh = poisson_mesh(
+            cloud,
+            voxel,
+            cfg.poisson_depth,
+            cfg.trim_voxels * cfg.point_stride,
+            hole_fraction=cfg.hole_fraction,
+            trim_spacing=cfg.trim_spacing,
+            snap_iterations=cfg.snap_iterations,
+        )
         if len(mesh.triangles) == 0:
             raise StageFailed("Poisson meshing of the fused points produced an empty mesh (too few points?)")
-        mesh, stats = filter_mesh(mesh, cfg.long_edge_factor, cfg.min_component_fraction, cfg.smooth_iterations,
-                                  cfg.max_faces)
+        mesh, stats = filter_mesh(
+            mesh, cfg.long_edge_factor, cfg.min_component_fraction, cfg.smooth_iterations, cfg.max_faces
+        )
         import open3d as o3d
 
         if cfg.colors:

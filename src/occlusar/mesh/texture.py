@@ -76,8 +76,14 @@ class TexturedMesh:
     stats: dict
 
 
-def bake_pages(atlas: Atlas, images: list[np.ndarray], offsets: np.ndarray | None,
-               fill_colour: np.ndarray, pad: int, threads: int = 1) -> list[np.ndarray]:
+def bake_pages(
+    atlas: Atlas,
+    images: list[np.ndarray],
+    offsets: np.ndarray | None,
+    fill_colour: np.ndarray,
+    pad: int,
+    threads: int = 1,
+) -> list[np.ndarray]:
     """Texture pages: each patch's photo crop copied to its place, plus the interpolated seam offsets.
 
     images : [(h, w, 3) uint8 RGB] per view; offsets : (T, 3) float32 per vt or None; fill_colour : (3,)
@@ -87,8 +93,8 @@ def bake_pages(atlas: Atlas, images: list[np.ndarray], offsets: np.ndarray | Non
     for p, label in enumerate(atlas.patch_label):
         x0, y0, w, h = atlas.patch_rect[p]
         ox, oy = atlas.patch_offset[p]
-        dst = pages[atlas.patch_page[p]][oy:oy + h, ox:ox + w]
-        dst[:] = images[label][y0:y0 + h, x0:x0 + w] if label >= 0 else np.uint8(fill_colour)
+        dst = pages[atlas.patch_page[p]][oy : oy + h, ox : ox + w]
+        dst[:] = images[label][y0 : y0 + h, x0 : x0 + w] if label >= 0 else np.uint8(fill_colour)
     if offsets is None:
         return pages
     face_page = atlas.face_page
@@ -108,9 +114,16 @@ def bake_pages(atlas: Atlas, images: list[np.ndarray], offsets: np.ndarray | Non
     return [level(k) for k in range(len(pages))]
 
 
-def texture_mesh(vertices: np.ndarray, faces: np.ndarray, views: list, images: list[np.ndarray],
-                 cfg: TextureConfig, vertex_colours: np.ndarray | None = None,
-                 tests: ViewTests | None = None, threads: int = 1) -> TexturedMesh:
+def texture_mesh(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    views: list,
+    images: list[np.ndarray],
+    cfg: TextureConfig,
+    vertex_colours: np.ndarray | None = None,
+    tests: ViewTests | None = None,
+    threads: int = 1,
+) -> TexturedMesh:
     """Texture a mesh from posed photos (no disk): visibility, labels, atlas, seam levelling, pages.
 
     vertices : (N, 3) world frame; faces : (F, 3); views : [DenseView] with images [(h, w, 3) uint8 RGB]
@@ -152,13 +165,17 @@ def texture_mesh(vertices: np.ndarray, faces: np.ndarray, views: list, images: l
         fill = np.asarray(vertex_colours, np.float64)[faces[untextured]].reshape(-1, 3).mean(0)
     pages = bake_pages(atlas, images, offsets, fill, cfg.pad, threads)
     t["bake"] = time.perf_counter()
-    stats = {"faces": len(faces), "patches": int(len(atlas.patch_label) - 1), "pages": len(pages),
-             "page_sizes": [list(s) for s in atlas.page_sizes],
-             "texels_used": int((atlas.patch_rect[:, 2] * atlas.patch_rect[:, 3]).sum()),
-             "faces_visible_fraction": round(float((visible.max(1) > 0).mean()), 4),
-             "faces_untextured": int(untextured.sum()),
-             "seam_offset_mean_abs": round(float(np.abs(offsets).mean()), 3) if offsets is not None else 0.0,
-             "views_used": int(len(np.unique(labels[labels >= 0])))}
+    stats = {
+        "faces": len(faces),
+        "patches": int(len(atlas.patch_label) - 1),
+        "pages": len(pages),
+        "page_sizes": [list(s) for s in atlas.page_sizes],
+        "texels_used": int((atlas.patch_rect[:, 2] * atlas.patch_rect[:, 3]).sum()),
+        "faces_visible_fraction": round(float((visible.max(1) > 0).mean()), 4),
+        "faces_untextured": int(untextured.sum()),
+        "seam_offset_mean_abs": round(float(np.abs(offsets).mean()), 3) if offsets is not None else 0.0,
+        "views_used": int(len(np.unique(labels[labels >= 0]))),
+    }
     names = list(t)
     stats["times_s"] = {n: round(t[n] - t[p], 3) for p, n in zip(names, names[1:])}
     normals = np.asarray(tm.vertex_normals, np.float32)
@@ -185,7 +202,7 @@ def write_obj(path: Path, mtl_name: str, mesh: TexturedMesh, materials: list[str
         fh.write(_lines("vn %.4f %.4f %.4f\n", mesh.normals))
         for k, name in enumerate(materials):
             fh.write(f"usemtl {name}\n")
-            fh.write(_lines("f %d/%d/%d %d/%d/%d %d/%d/%d\n", rows[starts[k]:starts[k + 1]]))
+            fh.write(_lines("f %d/%d/%d %d/%d/%d %d/%d/%d\n", rows[starts[k] : starts[k + 1]]))
 
 
 def write_textured(obj: Path, mesh: TexturedMesh, image_format: str) -> tuple[Path, list[Path]]:
@@ -200,12 +217,16 @@ def write_textured(obj: Path, mesh: TexturedMesh, image_format: str) -> tuple[Pa
                 raise write_failed(path)
     materials = [f"page{k}" for k in range(len(pages))]
     with atomic_path(mtl) as tmp:
-        tmp.write_text("".join(f"newmtl {m}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {p.name}\n\n"
-                               for m, p in zip(materials, pages)))
+        tmp.write_text(
+            "".join(
+                f"newmtl {m}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {p.name}\n\n"
+                for m, p in zip(materials, pages)
+            )
+        )
     with atomic_path(obj) as tmp:
         write_obj(tmp, mtl.name, mesh, materials)
     for old in obj.parent.glob(f"{obj.stem}_*.*"):
-        if old not in pages and old.suffix in (".jpg", ".png") and old.stem[len(obj.stem) + 1:].isdigit():
+        if old not in pages and old.suffix in (".jpg", ".png") and old.stem[len(obj.stem) + 1 :].isdigit():
             old.unlink(missing_ok=True)
     return mtl, pages
 
@@ -246,8 +267,9 @@ def distribute(executor: Executor | None, faces: int, views: int) -> bool:
     return executor.num_workers > 1 and faces * views >= LOCAL_DISTRIBUTE_FROM
 
 
-def run_texture(ws: Workspace, cfg: TextureConfig, force: bool = False,
-                executor: Executor | None = None) -> TextureResult:
+def run_texture(
+    ws: Workspace, cfg: TextureConfig, force: bool = False, executor: Executor | None = None
+) -> TextureResult:
     """Texture the scene mesh the mesh stage recorded from the undistorted photos.
 
     executor : a Dask executor gets the per-view tests (one task per view, see texture_views) when the scene
@@ -261,8 +283,13 @@ def run_texture(ws: Workspace, cfg: TextureConfig, force: bool = False,
     with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             out = st.record.outputs
-            return TextureResult(ws.path(out["textured_mesh"]), ws.path(out["mtl"]),
-                                 [ws.path(p) for p in out["textures"]], st.record.stats, True)
+            return TextureResult(
+                ws.path(out["textured_mesh"]),
+                ws.path(out["mtl"]),
+                [ws.path(p) for p in out["textures"]],
+                st.record.stats,
+                True,
+            )
         inputs = {key: rec.fingerprint for key, rec in st.upstream.items()}  # the views' keys carry them
         mesh_path = ws.output("mesh", "ply", "texturing")
         src = trimesh.load(mesh_path, process=False)
@@ -275,19 +302,37 @@ def run_texture(ws: Workspace, cfg: TextureConfig, force: bool = False,
             with ThreadPoolExecutor(1) as reader:  # the photos load here while the workers test the views
                 images = reader.submit(load_images, ws, views, 1)
                 key = texture_views.view_key(cfg, size, inputs)
-                tests, computed = texture_views.view_tests_on(executor, ws, mesh_path, len(src.faces), views, size,
-                                                              cfg, key)
+                tests, computed = texture_views.view_tests_on(
+                    executor, ws, mesh_path, len(src.faces), views, size, cfg, key
+                )
                 images = images.result()
-            log.info("texture: %d of %d views tested on %s in %.1f s", computed, len(views), executor.description,
-                     time.perf_counter() - t0)
+            log.info(
+                "texture: %d of %d views tested on %s in %.1f s",
+                computed,
+                len(views),
+                executor.description,
+                time.perf_counter() - t0,
+            )
         else:
             images = load_images(ws, views, threads)
         colours = getattr(src.visual, "vertex_colors", None)
-        tex = texture_mesh(src.vertices, src.faces, views, images, cfg,
-                           None if colours is None else np.asarray(colours)[:, :3], tests, threads)
+        tex = texture_mesh(
+            src.vertices,
+            src.faces,
+            views,
+            images,
+            cfg,
+            None if colours is None else np.asarray(colours)[:, :3],
+            tests,
+            threads,
+        )
         mtl, pages = write_textured(ws.scene_textured_obj, tex, cfg.image_format)
         texture_views.remove_view_files(ws)
         st.outputs = {"textured_mesh": ws.scene_textured_obj, "mtl": mtl, "textures": pages}
-        st.stats = dict(tex.stats, views=len(views), texture_size=[views[0].width, views[0].height],
-                        views_tested_by_executor=computed)
+        st.stats = dict(
+            tex.stats,
+            views=len(views),
+            texture_size=[views[0].width, views[0].height],
+            views_tested_by_executor=computed,
+        )
     return TextureResult(ws.scene_textured_obj, mtl, pages, st.record.stats, False)

@@ -41,18 +41,32 @@ class ViewTests:
     colours: np.ndarray | None
 
 
-def one_view(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarray, centroid: np.ndarray, view: DenseView,
-             image: np.ndarray | None, cfg: TextureConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def one_view(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    normal: np.ndarray,
+    centroid: np.ndarray,
+    view: DenseView,
+    image: np.ndarray | None,
+    cfg: TextureConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(visible (F,), inside (F,), colours (F, 3) or None) of one view; image : (h, w, 3) uint8 RGB, needed
     when cfg.consistency_threshold > 0."""
-    visible, inside = view_face_areas(vertices, faces, normal, centroid, view, cfg.depth_tolerance, cfg.min_cos,
-                                      cfg.visibility_size)
+    visible, inside = view_face_areas(
+        vertices, faces, normal, centroid, view, cfg.depth_tolerance, cfg.min_cos, cfg.visibility_size
+    )
     colours = view_face_colours(centroid, visible, view, image) if cfg.consistency_threshold > 0 else None
     return visible, inside, colours
 
 
-def view_tests_here(vertices: np.ndarray, faces: np.ndarray, views: list[DenseView], images: list[np.ndarray],
-                    cfg: TextureConfig, threads: int = 1) -> ViewTests:
+def view_tests_here(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    views: list[DenseView],
+    images: list[np.ndarray],
+    cfg: TextureConfig,
+    threads: int = 1,
+) -> ViewTests:
     """All views' tests in this process, on `threads` threads (the rasterisers release the GIL).
     vertices : (N, 3) float64 world; faces : (F, 3) int."""
     faces = np.ascontiguousarray(faces, np.int64)
@@ -96,8 +110,15 @@ def view_path(ws: Workspace, name: str) -> Path:
 
 def view_key(cfg: TextureConfig, size: int, inputs: dict) -> str:
     """Identity of a per-view file: the options the tests use, the view size, the stage's inputs."""
-    return digest({"config": {k: getattr(cfg, k) > 0 if k == "consistency_threshold" else getattr(cfg, k)
-                              for k in TEST_FIELDS}, "size": size, "inputs": inputs})
+    return digest(
+        {
+            "config": {
+                k: getattr(cfg, k) > 0 if k == "consistency_threshold" else getattr(cfg, k) for k in TEST_FIELDS
+            },
+            "size": size,
+            "inputs": inputs,
+        }
+    )
 
 
 @functools.lru_cache(maxsize=2)
@@ -139,12 +160,19 @@ def _read(path: Path, key: str | None = None) -> dict | None:
         return None
 
 
-def view_tests_on(ex: "Executor", ws: Workspace, mesh_path: Path, F: int, views: list[DenseView], size: int,
-                  cfg: TextureConfig, key: str) -> tuple[ViewTests, int]:
+def view_tests_on(
+    ex: Executor,
+    ws: Workspace,
+    mesh_path: Path,
+    F: int,
+    views: list[DenseView],
+    size: int,
+    cfg: TextureConfig,
+    key: str,
+) -> tuple[ViewTests, int]:
     """All views' tests as one executor task per view not yet written with `key`; (tests, views computed)."""
     todo = [v.name for v in views if _read(view_path(ws, v.name), key) is None]
-    ex.map(_view_task, todo, (str(ws.root), str(mesh_path), size, cfg, key), desc="texture views",
-           workspace=ws.root)
+    ex.map(_view_task, todo, (str(ws.root), str(mesh_path), size, cfg, key), desc="texture views", workspace=ws.root)
     cols = []
     for v in views:
         z = _read(view_path(ws, v.name), key)

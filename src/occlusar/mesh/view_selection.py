@@ -38,9 +38,16 @@ def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, 
     return normal, tri.mean(axis=1)
 
 
-def view_face_areas(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarray, centroid: np.ndarray,
-                    view: DenseView, depth_tolerance: float, min_cos: float,
-                    visibility_size: int) -> tuple[np.ndarray, np.ndarray]:
+def view_face_areas(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    normal: np.ndarray,
+    centroid: np.ndarray,
+    view: DenseView,
+    depth_tolerance: float,
+    min_cos: float,
+    visibility_size: int,
+) -> tuple[np.ndarray, np.ndarray]:
     """One view's column of `face_view_areas`: (visible, inside), both (F,) float32.
 
     normal, centroid : (F, 3) from `face_geometry`; faces : (F, 3) int64 contiguous. A view's column
@@ -54,13 +61,36 @@ def view_face_areas(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarray,
     zb = zbuffer((xy + 0.5) * s - 0.5, z, faces, ws, hs)
     visible = np.zeros((len(faces), 1), np.float32)
     inside = np.zeros_like(visible)
-    face_tests(xy, z, xy_c, z_c, faces, normal, centroid, view.center, zb, s, view.width, view.height,
-               min_cos, 1.0 + depth_tolerance, inside, visible, 0)
+    face_tests(
+        xy,
+        z,
+        xy_c,
+        z_c,
+        faces,
+        normal,
+        centroid,
+        view.center,
+        zb,
+        s,
+        view.width,
+        view.height,
+        min_cos,
+        1.0 + depth_tolerance,
+        inside,
+        visible,
+        0,
+    )
     return visible[:, 0], inside[:, 0]
 
 
-def face_view_areas(vertices: np.ndarray, faces: np.ndarray, views: list[DenseView], depth_tolerance: float,
-                    min_cos: float, visibility_size: int) -> tuple[np.ndarray, np.ndarray]:
+def face_view_areas(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    views: list[DenseView],
+    depth_tolerance: float,
+    min_cos: float,
+    visibility_size: int,
+) -> tuple[np.ndarray, np.ndarray]:
     """Projected area (pixels of each view's working size) of every face in every view.
 
     vertices : (N, 3) float64 world frame; faces : (F, 3) int. Returns (visible, inside), both (F, L)
@@ -74,13 +104,15 @@ def face_view_areas(vertices: np.ndarray, faces: np.ndarray, views: list[DenseVi
     visible = np.zeros((len(faces), len(views)), np.float32)
     inside = np.zeros_like(visible)
     for li, view in enumerate(views):
-        visible[:, li], inside[:, li] = view_face_areas(vertices, faces, normal, centroid, view, depth_tolerance,
-                                                        min_cos, visibility_size)
+        visible[:, li], inside[:, li] = view_face_areas(
+            vertices, faces, normal, centroid, view, depth_tolerance, min_cos, visibility_size
+        )
     return visible, inside
 
 
-def select_labels(visible: np.ndarray, inside: np.ndarray, adjacency: np.ndarray, smoothness: float,
-                  iterations: int, seed: int = 0) -> np.ndarray:
+def select_labels(
+    visible: np.ndarray, inside: np.ndarray, adjacency: np.ndarray, smoothness: float, iterations: int, seed: int = 0
+) -> np.ndarray:
     """One view per face: argmin of data + Potts cost by iterated conditional modes.
 
     visible, inside : (F, L) float32 projected areas from `face_view_areas`; adjacency : (E, 2) int pairs
@@ -114,8 +146,9 @@ CONSISTENCY_BLUR_PX = 2.0
 """Blur (sigma, px) of the photos before a face's colour is read for the consistency check."""
 
 
-def view_face_colours(centroid: np.ndarray, visible: np.ndarray, view: DenseView, image: np.ndarray,
-                      blur_px: float = CONSISTENCY_BLUR_PX) -> np.ndarray:
+def view_face_colours(
+    centroid: np.ndarray, visible: np.ndarray, view: DenseView, image: np.ndarray, blur_px: float = CONSISTENCY_BLUR_PX
+) -> np.ndarray:
     """(F, 3) float32 colour of each face in one view (the photo blurred by `blur_px`, at the projected
     centroid) where visible (F,) > 0, else 0. centroid : (F, 3) world; image : (h, w, 3) uint8 RGB."""
     import cv2
@@ -136,8 +169,15 @@ def drop_inconsistent(visible: np.ndarray, colours: np.ndarray, threshold: float
     return out
 
 
-def consistent_views(visible: np.ndarray, vertices: np.ndarray, faces: np.ndarray, views: list[DenseView],
-                     images: list[np.ndarray], threshold: float, blur_px: float = CONSISTENCY_BLUR_PX) -> np.ndarray:
+def consistent_views(
+    visible: np.ndarray,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    views: list[DenseView],
+    images: list[np.ndarray],
+    threshold: float,
+    blur_px: float = CONSISTENCY_BLUR_PX,
+) -> np.ndarray:
     """`visible` (F, L) with the views whose colour of a face disagrees with the others' set to 0.
 
     Things in front of the scene that the mesh lacks (trees, people, a fringe of sky on an edge) are

@@ -53,8 +53,9 @@ def _world_points(uv: np.ndarray, z: np.ndarray, K: np.ndarray, cam_from_world: 
     return (Xc - t) @ R
 
 
-def _faces_up(plate_depth: np.ndarray, pinhole_uv: np.ndarray, y: int, x: int, K, cfw, up, r: int = 3,
-              min_cos: float = 0.75) -> bool:
+def _faces_up(
+    plate_depth: np.ndarray, pinhole_uv: np.ndarray, y: int, x: int, K, cfw, up, r: int = 3, min_cos: float = 0.75
+) -> bool:
     """Whether the plate's surface at region pixel (y, x) faces up (its normal within ~40 deg of `up`)."""
     h, w = plate_depth.shape
     ys = [min(max(y + d, 0), h - 1) for d in (-r, r, 0, 0)]
@@ -68,9 +69,16 @@ def _faces_up(plate_depth: np.ndarray, pinhole_uv: np.ndarray, y: int, x: int, K
     return bool(norm > 0 and abs(n @ up) / norm >= min_cos)
 
 
-def blob_depths(mask: np.ndarray, plate_depth: np.ndarray, pinhole_uv: np.ndarray, K: np.ndarray,
-                cam_from_world: np.ndarray, up, probe_px: tuple[int, int] = (3, 10),
-                min_contact: float = 0.4) -> tuple[np.ndarray, list[Blob]]:
+def blob_depths(
+    mask: np.ndarray,
+    plate_depth: np.ndarray,
+    pinhole_uv: np.ndarray,
+    K: np.ndarray,
+    cam_from_world: np.ndarray,
+    up,
+    probe_px: tuple[int, int] = (3, 10),
+    min_contact: float = 0.4,
+) -> tuple[np.ndarray, list[Blob]]:
     """Per-pixel depth (h, w) float32 of the foreground blobs of one region, and the blobs.
 
     mask: (h, w) bool foreground of the region; plate_depth: (h, w) float32 z of the reconstructed scene

@@ -60,8 +60,9 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
     return rgb @ np.array([0.299, 0.587, 0.114], np.float32)
 
 
-def fit_gain(frame: np.ndarray, plate: np.ndarray, valid: np.ndarray, start: np.ndarray | None = None,
-             iterations: int = 3) -> tuple[np.ndarray, float, np.ndarray]:
+def fit_gain(
+    frame: np.ndarray, plate: np.ndarray, valid: np.ndarray, start: np.ndarray | None = None, iterations: int = 3
+) -> tuple[np.ndarray, float, np.ndarray]:
     """Per-channel photometric gain, frame ~ gain * plate, fitted on the pixels that agree.
 
     frame, plate: (h, w, 3) float32, 0-255; valid: (h, w) bool, where the plate shows the scene. `start`:
@@ -126,7 +127,7 @@ def _census(grey: np.ndarray, deadband: float) -> np.ndarray:
     pad = np.pad(grey, 2, mode="edge")
     out = np.empty((len(_CENSUS_OFFSETS), h, w), np.int8)
     for k, (dy, dx) in enumerate(_CENSUS_OFFSETS):
-        d = pad[2 + dy:2 + dy + h, 2 + dx:2 + dx + w] - grey
+        d = pad[2 + dy : 2 + dy + h, 2 + dx : 2 + dx + w] - grey
         out[k] = np.where(d > deadband, 1, np.where(d < -deadband, -1, 0))
     return out
 
@@ -145,13 +146,14 @@ def census_difference(frame: np.ndarray, plate: np.ndarray, deadband: float, shi
     best = np.full((h, w), len(_CENSUS_OFFSETS), np.int16)
     for dy in range(-s, s + 1):
         for dx in range(-s, s + 1):
-            sh = pad[:, s + dy:s + dy + h, s + dx:s + dx + w]
+            sh = pad[:, s + dy : s + dy + h, s + dx : s + dx + w]
             best = np.minimum(best, (sh != cf).sum(0, dtype=np.int16))
     return best.astype(np.float32) / len(_CENSUS_OFFSETS)
 
 
-def evidence(frame: np.ndarray, plate: np.ndarray, valid: np.ndarray, cfg: DetectConfig,
-             gains: tuple | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+def evidence(
+    frame: np.ndarray, plate: np.ndarray, valid: np.ndarray, cfg: DetectConfig, gains: tuple | None = None
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Strong and weak foreground evidence (h, w) bool of a frame region against its plate.
 
     frame, plate: (h, w, 3) uint8 or float32 RGB; valid: (h, w) bool where the plate shows the scene;
@@ -181,8 +183,7 @@ def evidence(frame: np.ndarray, plate: np.ndarray, valid: np.ndarray, cfg: Detec
 
     strong = pooled((col > cfg.strong) & (struct > cfg.structure) | (col > cfg.very_strong)) & valid
     weak = pooled((col > cfg.weak) & (struct > cfg.structure * 0.5) | (col > cfg.strong)) & valid
-    info = {"gain": gain, "sigma": sigma,
-            "agree_fraction": float(agree.sum()) / max(int(valid.sum()), 1)}
+    info = {"gain": gain, "sigma": sigma, "agree_fraction": float(agree.sum()) / max(int(valid.sum()), 1)}
     return strong, weak, info
 
 
@@ -257,8 +258,14 @@ class MoverDetector:
             gain, sigma = self.gain, self.sigma
         return gain, sigma, frac
 
-    def detect(self, frame: np.ndarray, plate: np.ndarray, valid: np.ndarray,
-               previous: np.ndarray | None = None, gains: tuple | None = None) -> tuple[np.ndarray, dict]:
+    def detect(
+        self,
+        frame: np.ndarray,
+        plate: np.ndarray,
+        valid: np.ndarray,
+        previous: np.ndarray | None = None,
+        gains: tuple | None = None,
+    ) -> tuple[np.ndarray, dict]:
         """Foreground (h, w) bool of `frame` (h, w, 3) against `plate` (h, w, 3) where `valid` (h, w) bool.
 
         previous: (h, w) bool, last frame's foreground over the same pixels (None: none); gains: (gain,

@@ -131,8 +131,16 @@ class MovingOccluders:
     up, world frame.
     """
 
-    def __init__(self, renderer, mesh, occ, frame_size: tuple[int, int], warp=None, up=(0.0, 0.0, 1.0),
-                 cfg: MovingConfig = MovingConfig()):
+    def __init__(
+        self,
+        renderer,
+        mesh,
+        occ,
+        frame_size: tuple[int, int],
+        warp=None,
+        up=(0.0, 0.0, 1.0),
+        cfg: MovingConfig = MovingConfig(),
+    ):
         self.renderer, self.occ, self.warp, self.cfg = renderer, occ, warp, cfg
         self.width, self.height = int(frame_size[0]), int(frame_size[1])
         self.up = np.asarray(up, float)
@@ -170,14 +178,20 @@ class MovingOccluders:
             if w < 4 or h < 4:
                 return None
             fr = (fx0, fy0, fx0 + w * s, fy0 + h * s)
-            m = self.warp.map[fy0:fy0 + h * s, fx0:fx0 + w * s]
-            d = cv2.remap(depth, m[..., 0] - np.float32(rect[0]), m[..., 1] - np.float32(rect[1]), cv2.INTER_NEAREST,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            d[q.alpha[:h * s, :w * s] < 255] = 0  # a plate pixel mixing scene and nothing is no clean background
-            plate = cv2.resize(q.rgb[:h * s, :w * s], (w, h), interpolation=cv2.INTER_AREA)
-            depth = d[s // 2::s, s // 2::s][:h, :w]
+            m = self.warp.map[fy0 : fy0 + h * s, fx0 : fx0 + w * s]
+            d = cv2.remap(
+                depth,
+                m[..., 0] - np.float32(rect[0]),
+                m[..., 1] - np.float32(rect[1]),
+                cv2.INTER_NEAREST,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0,
+            )
+            d[q.alpha[: h * s, : w * s] < 255] = 0  # a plate pixel mixing scene and nothing is no clean background
+            plate = cv2.resize(q.rgb[: h * s, : w * s], (w, h), interpolation=cv2.INTER_AREA)
+            depth = d[s // 2 :: s, s // 2 :: s][:h, :w]
             # canvas pixel coordinates (OpenCV) of the frame pixels -> the pinhole's COLMAP convention
-            uv = m[s // 2::s, s // 2::s][:h, :w].astype(np.float64) + 0.5
+            uv = m[s // 2 :: s, s // 2 :: s][:h, :w].astype(np.float64) + 0.5
             uv += self.warp.offset  # the canvas is the pinhole image shifted by `offset`
         x0, y0, x1, y1 = fr
         crop = rgb[y0:y1, x0:x1]
@@ -195,22 +209,30 @@ class MovingOccluders:
             x0, y0, x1, y1 = rect
         K[0, 2] -= x0
         K[1, 2] -= y0
-        z = self.renderer.render_depth(K, cam_from_world, x1 - x0, y1 - y0, only=self.occ.names,
-                                       znear=self.occ.znear, zfar=self.occ.zfar)
+        z = self.renderer.render_depth(
+            K, cam_from_world, x1 - x0, y1 - y0, only=self.occ.names, znear=self.occ.znear, zfar=self.occ.zfar
+        )
         if self.warp is None:
             return z
         fx0, fy0, fx1, fy1 = frame_rect
         m = self.warp.map[fy0:fy1, fx0:fx1]
-        return cv2.remap(z, m[..., 0] - np.float32(x0), m[..., 1] - np.float32(y0), cv2.INTER_NEAREST,
-                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return cv2.remap(
+            z,
+            m[..., 0] - np.float32(x0),
+            m[..., 1] - np.float32(y0),
+            cv2.INTER_NEAREST,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
 
     def _matte(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(h, w) float32 in [0, 1]: the binary mask with its edges snapped to the frame's (guided filter)."""
         import cv2
 
         r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
-        q = np.clip(guided_filter(frame.astype(np.float32) / 255.0, mask.astype(np.float32), r, self.cfg.snap_eps),
-                    0.0, 1.0)
+        q = np.clip(
+            guided_filter(frame.astype(np.float32) / 255.0, mask.astype(np.float32), r, self.cfg.snap_eps), 0.0, 1.0
+        )
         k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
         inner = cv2.erode(mask.astype(np.uint8), k) > 0
         outer = cv2.dilate(mask.astype(np.uint8), k) > 0
@@ -228,25 +250,25 @@ class MovingOccluders:
 
         t0 = time.perf_counter()
         s = self.cfg.scale
-        out = FrameMoving(np.zeros((self.height, self.width), np.uint8),
-                          np.zeros((self.height, self.width), np.float32))
+        out = FrameMoving(
+            np.zeros((self.height, self.width), np.uint8), np.zeros((self.height, self.width), np.float32)
+        )
         fg_full = np.zeros((self.height, self.width), bool)
-        regions = detection_regions(self.occ.object_rects(cam_from_world), self.occ.width, self.occ.height,
-                                    self.cfg)
+        regions = detection_regions(self.occ.object_rects(cam_from_world), self.occ.width, self.occ.height, self.cfg)
         items = [(rect, got) for rect in regions if (got := self._plate(rect, cam_from_world, rgb)) is not None]
         if items:
-            gains = self.detector.fit([g[2] for _, g in items], [g[3] for _, g in items],
-                                      [g[4] > 0 for _, g in items])
+            gains = self.detector.fit([g[2] for _, g in items], [g[3] for _, g in items], [g[4] > 0 for _, g in items])
         r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
         k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
         for rect, ((fx0, fy0, fx1, fy1), crop, small, plate, depth, uv) in items:
             out.region_px += crop.shape[0] * crop.shape[1]
-            prev = self.previous[fy0:fy1, fx0:fx1][s // 2::s, s // 2::s][:small.shape[0], :small.shape[1]]
+            prev = self.previous[fy0:fy1, fx0:fx1][s // 2 :: s, s // 2 :: s][: small.shape[0], : small.shape[1]]
             mask, _ = self.detector.detect(small, plate, depth > 0, prev, gains[:2])
             if not mask.any():
                 continue
-            z_small, blobs = blob_depths(mask, depth, uv, self.occ.K, cam_from_world, self.up,
-                                         probe_px=(max(1, 3 // s), max(2, 10 // s)))
+            z_small, blobs = blob_depths(
+                mask, depth, uv, self.occ.K, cam_from_world, self.up, probe_px=(max(1, 3 // s), max(2, 10 // s))
+            )
             z = np.where(np.isfinite(z_small), z_small, 1e30).astype(np.float32)
             if s > 1:
                 size = (fx1 - fx0, fy1 - fy0)

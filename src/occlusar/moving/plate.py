@@ -14,8 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import InputError
 from ..geometry import project
+from ..workspace import fingerprint_files
 
 log = logging.getLogger(__name__)
 
@@ -31,8 +33,7 @@ def _obj_textures(path: Path) -> list[tuple[Path, Path]]:
         if not mtl.is_file():
             out.append((path, mtl))
             continue
-        for tex in re.findall(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", mtl.read_text(errors="replace"),
-                              flags=re.M):
+        for tex in re.findall(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", mtl.read_text(errors="replace"), flags=re.M):
             out.append((mtl, mtl.parent / tex))
     return out
 
@@ -43,8 +44,10 @@ def check_appearance_files(path: Path) -> None:
         return
     for named_by, f in _obj_textures(path):
         if not f.is_file():
-            raise InputError(f"texture {f} named by {named_by} is missing: the background plate of moving "
-                             "occluders needs the scene's appearance (restore it, or --moving off)")
+            raise InputError(
+                f"texture {f} named by {named_by} is missing: the background plate of moving "
+                "occluders needs the scene's appearance (restore it, or --moving off)"
+            )
 
 
 def has_appearance(mesh) -> bool:
@@ -78,8 +81,10 @@ def load_appearance_mesh(path: Path):
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(f"scene mesh {path} has no triangles")
     if not has_appearance(mesh):
-        raise InputError(f"scene mesh {path} has no appearance (no texture, no vertex colours): moving occluders "
-                         "compare the video with it; give a textured or coloured mesh, or --moving off")
+        raise InputError(
+            f"scene mesh {path} has no appearance (no texture, no vertex colours): moving occluders "
+            "compare the video with it; give a textured or coloured mesh, or --moving off"
+        )
     return mesh
 
 
@@ -106,9 +111,6 @@ def cached_appearance_mesh(path: Path, cache_dir: Path | None):
     the fingerprint of the mesh and of the files it names, so an edited mesh or texture is read again."""
     import trimesh
     from PIL import Image
-
-    from ..atomic import atomic_path
-    from ..workspace import fingerprint_files
 
     path = Path(path)
     if cache_dir is None:
@@ -164,7 +166,7 @@ def split_textured(mesh, max_faces: int = 8_000) -> list[tuple[object, np.ndarra
         c = cent[idx]
         axis = int(np.argmax(c.max(0) - c.min(0)))
         order = idx[np.argsort(c[:, axis], kind="stable")]
-        todo += [order[:len(order) // 2], order[len(order) // 2:]]
+        todo += [order[: len(order) // 2], order[len(order) // 2 :]]
     out = []
     for idx in groups:
         chunk = _sub(mesh, idx)
@@ -182,8 +184,17 @@ class PlateRenderer:
     rectangles refer to.
     """
 
-    def __init__(self, renderer, mesh, K: np.ndarray, width: int, height: int, znear: float, zfar: float,
-                 chunk_faces: int = 8_000):
+    def __init__(
+        self,
+        renderer,
+        mesh,
+        K: np.ndarray,
+        width: int,
+        height: int,
+        znear: float,
+        zfar: float,
+        chunk_faces: int = 8_000,
+    ):
         self.renderer = renderer
         self.K = np.asarray(K, float)
         self.width, self.height = int(width), int(height)
@@ -213,8 +224,9 @@ class PlateRenderer:
                 out.append(name)
         return out
 
-    def render(self, cam_from_world: np.ndarray, rect: Rect, K: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def render(
+        self, cam_from_world: np.ndarray, rect: Rect, K: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Plate colour (h, w, 3) uint8 and depth (h, w) float32 (0 = no scene) inside `rect`.
 
         K: the camera the rectangle refers to (default: the renderer's own; a scaled copy draws the plate at
@@ -228,8 +240,9 @@ class PlateRenderer:
         only = self._chunks_in(tuple(int(round(v / scale)) for v in rect), cam_from_world)
         if not only:
             return np.zeros((y1 - y0, x1 - x0, 3), np.uint8), np.zeros((y1 - y0, x1 - x0), np.float32)
-        return self.renderer.render(K, cam_from_world, x1 - x0, y1 - y0, only=only, flat=True,
-                                    znear=self.znear, zfar=self.zfar)
+        return self.renderer.render(
+            K, cam_from_world, x1 - x0, y1 - y0, only=only, flat=True, znear=self.znear, zfar=self.zfar
+        )
 
     def close(self) -> None:
         for name, _ in self.chunks:

@@ -15,15 +15,16 @@ import time
 from dataclasses import dataclass, field
 
 from ..console import summary
-from ..executors import Executor
-from ..workspace import Workspace
 from ..dense.config import dense_config_for_quality
 from ..dense.depth import run_depth
 from ..dense.filtering import run_depth_filter
 from ..dense.undistort import UndistortConfig, run_undistort
+from ..executors import Executor
+from ..light.stage import LightConfig, run_light
+from ..light.stage import summary_rows as light_rows
 from ..mesh import MeshConfig, run_mesh
 from ..mesh.texture import TextureConfig, run_texture
-from ..light.stage import LightConfig, run_light, summary_rows as light_rows
+from ..workspace import Workspace
 
 log = logging.getLogger(__name__)
 
@@ -64,18 +65,21 @@ class DenseRunResult:
     skipped: list = field(default_factory=list)
 
 
-def run_dense(ws: Workspace, cfg: DenseRunConfig = DenseRunConfig(), force: bool = False,
-              executor: Executor | None = None) -> DenseRunResult:
+def run_dense(
+    ws: Workspace, cfg: DenseRunConfig = DenseRunConfig(), force: bool = False, executor: Executor | None = None
+) -> DenseRunResult:
     """Run the dense stages up to and including `cfg.until`; the per-view work of depth and depth_filter on
     `executor` (default: a local process pool)."""
     dcfg = dense_config_for_quality(cfg.quality)
     mcfg = cfg.mesh_config()
-    steps = {"undistort": lambda: run_undistort(ws, UndistortConfig(), force=force),
-             "depth": lambda: run_depth(ws, dcfg, force=force, executor=executor),
-             "depth_filter": lambda: run_depth_filter(ws, dcfg, force=force, executor=executor),
-             "mesh": lambda: run_mesh(ws, mcfg, force=force),
-             "texture": lambda: run_texture(ws, TextureConfig(), force=force, executor=executor),
-             "light": lambda: run_light(ws, LightConfig(), force=force)}
+    steps = {
+        "undistort": lambda: run_undistort(ws, UndistortConfig(), force=force),
+        "depth": lambda: run_depth(ws, dcfg, force=force, executor=executor),
+        "depth_filter": lambda: run_depth_filter(ws, dcfg, force=force, executor=executor),
+        "mesh": lambda: run_mesh(ws, mcfg, force=force),
+        "texture": lambda: run_texture(ws, TextureConfig(), force=force, executor=executor),
+        "light": lambda: run_light(ws, LightConfig(), force=force),
+    }
     out = DenseRunResult()
     with ws.write_lock("reconstruct"), contextlib.ExitStack() as stack:
         executor = executor or stack.enter_context(Executor(preload=TASK_MODULES)).start()  # one pool for both
@@ -99,21 +103,40 @@ def print_dense_summary(ws: Workspace, run: DenseRunResult) -> None:
     rows = []
     if "depth" in run.results:
         st = ws.stage("depth").stats
-        rows.append(("depth maps", f"{st['views']} views at {st['working_size'][0]}x{st['working_size'][1]}, "
-                                   f"{100 * st['valid_fraction']:.0f}% of pixels"))
+        rows.append(
+            (
+                "depth maps",
+                f"{st['views']} views at {st['working_size'][0]}x{st['working_size'][1]}, "
+                f"{100 * st['valid_fraction']:.0f}% of pixels",
+            )
+        )
     if "depth_filter" in run.results:
-        rows.append(("after consistency filter", f"{100 * ws.stage('depth_filter').stats['kept_fraction']:.0f}%"
-                                                 f" of pixels; previews in {ws.depth_previews_dir}"))
+        rows.append(
+            (
+                "after consistency filter",
+                f"{100 * ws.stage('depth_filter').stats['kept_fraction']:.0f}%"
+                f" of pixels; previews in {ws.depth_previews_dir}",
+            )
+        )
     if "mesh" in run.results:
         st = ws.stage("mesh").stats
-        rows.append(("mesh", f"{st['faces']} faces, {st['vertices']} vertices "
-                             f"({st['components_removed']} small components removed)"))
+        rows.append(
+            (
+                "mesh",
+                f"{st['faces']} faces, {st['vertices']} vertices ({st['components_removed']} small components removed)",
+            )
+        )
         rows.append(("outputs", f"{ws.scene_ply}, {ws.scene_obj}"))
     if "texture" in run.results:
         st = ws.stage("texture").stats
-        rows.append(("textured mesh", f"{ws.scene_textured_obj} ({st['pages']} page(s) "
-                                      f"{' '.join(f'{w}x{h}' for w, h in st['page_sizes'])}, {st['patches']} patches "
-                                      f"from {st['views_used']} photos)"))
+        rows.append(
+            (
+                "textured mesh",
+                f"{ws.scene_textured_obj} ({st['pages']} page(s) "
+                f"{' '.join(f'{w}x{h}' for w, h in st['page_sizes'])}, {st['patches']} patches "
+                f"from {st['views_used']} photos)",
+            )
+        )
     if "light" in run.results:
         rows += [(f"light: {k}", v) for k, v in light_rows(run.results["light"].light)]
     for name, t in run.times.items():

@@ -23,8 +23,14 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_json
+from ..composite.occluder import load_scene_mesh
+from ..composite.placement import anchor_point
+from ..dense.config import QUALITIES, dense_config_for_quality
 from ..errors import InputError
-from ..workspace import Workspace
+from ..pipeline.dense import DENSE_STAGES, DenseRunConfig, run_dense
+from ..render.placement import parse_at
+from ..sfm.align import read_scene_frame, recorded_align_config, run_alignment
+from ..workspace import Workspace, config_dict
 
 log = logging.getLogger(__name__)
 
@@ -52,8 +58,14 @@ class KnownDistance:
         return (*self.a_sfm, *self.b_sfm, float(self.metres))
 
     def to_json(self) -> dict:
-        return {"version": VERSION, "a": self.a, "b": self.b, "metres": float(self.metres),
-                "a_sfm": list(map(float, self.a_sfm)), "b_sfm": list(map(float, self.b_sfm))}
+        return {
+            "version": VERSION,
+            "a": self.a,
+            "b": self.b,
+            "metres": float(self.metres),
+            "a_sfm": list(map(float, self.a_sfm)),
+            "b_sfm": list(map(float, self.b_sfm)),
+        }
 
 
 def check_metres(metres: float) -> float:
@@ -76,11 +88,13 @@ def read_known_distance(ws: Workspace) -> KnownDistance | None:
         d = json.loads(path.read_text())
         if d.get("version") != VERSION:
             raise InputError(f"{path}: version {d.get('version')!r}, this occlusar reads version {VERSION}")
-        return KnownDistance(str(d["a"]), str(d["b"]), check_metres(d["metres"]),
-                             _triple(d["a_sfm"]), _triple(d["b_sfm"]))
+        return KnownDistance(
+            str(d["a"]), str(d["b"]), check_metres(d["metres"]), _triple(d["a_sfm"]), _triple(d["b_sfm"])
+        )
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
-        raise InputError(f"{path} is not a known-distance file ({type(e).__name__}: {e}); remove it or set the "
-                         "distance again") from e
+        raise InputError(
+            f"{path} is not a known-distance file ({type(e).__name__}: {e}); remove it or set the distance again"
+        ) from e
 
 
 def _triple(v) -> tuple[float, float, float]:
@@ -98,15 +112,15 @@ def save_known_distance(ws: Workspace, kd: KnownDistance) -> Path:
 
 def scene_to_sfm(ws: Workspace, points) -> np.ndarray:
     """Scene-frame points (N, 3) in SfM's frame (N, 3), through the alignment stage's scene_from_sfm."""
-    from ..sfm.align import read_scene_frame
 
     T = np.linalg.inv(np.asarray(read_scene_frame(ws).scene_from_sfm, np.float64))  # a similarity, not rigid
     P = np.asarray(points, np.float64).reshape(-1, 3)
     return P @ T[:3, :3].T + T[:3, 3]
 
 
-def from_scene_points(ws: Workspace, a, b, metres: float, a_text: str | None = None,
-                      b_text: str | None = None) -> KnownDistance:
+def from_scene_points(
+    ws: Workspace, a, b, metres: float, a_text: str | None = None, b_text: str | None = None
+) -> KnownDistance:
     """A KnownDistance from two scene-frame points (3,) (e.g. two clicks on the mesh)."""
     m = check_metres(metres)
     pa, pb = scene_to_sfm(ws, [a, b])
@@ -119,9 +133,6 @@ def from_scene_points(ws: Workspace, a, b, metres: float, a_text: str | None = N
 def resolve_known_distance(ws: Workspace, a: str, b: str, metres: float) -> KnownDistance:
     """--known-distance A B METRES as SfM-frame points: the recorded ones when A, B and METRES are the same,
     else A and B found on the workspace's scene mesh (InputError naming what to run when it has none)."""
-    from ..composite.occluder import load_scene_mesh
-    from ..composite.placement import anchor_point
-    from ..render.placement import parse_at
 
     m = check_metres(metres)
     at_a, at_b = parse_at(a), parse_at(b)
@@ -129,8 +140,10 @@ def resolve_known_distance(ws: Workspace, a: str, b: str, metres: float) -> Know
     if old is not None and (old.a, old.b, old.metres) == (str(at_a), str(at_b), m):
         return old
     if not ws.scene_ply.is_file():
-        raise InputError(f"--known-distance {a} {b}: workspace {ws.root} has no scene mesh to find the points "
-                         "on; run `occlusar reconstruct` once without --known-distance first")
+        raise InputError(
+            f"--known-distance {a} {b}: workspace {ws.root} has no scene mesh to find the points "
+            "on; run `occlusar reconstruct` once without --known-distance first"
+        )
     mesh, _ = load_scene_mesh(ws, None)
     pa, pb = (anchor_point(ws, at, mesh) for at in (at_a, at_b))
     return from_scene_points(ws, pa, pb, m, str(at_a), str(at_b))
@@ -140,7 +153,6 @@ def apply_known_distance(ws: Workspace, kd: KnownDistance, progress=None) -> dic
     """Record `kd` and rerun the alignment stage with it (the mode and options of its last run), then the dense
     stages this workspace has, with their recorded settings, so the mesh is in metres too. `progress(text)`
     hears each step. Returns {"scale": the new frame's scale, "factor": new / old, "dense": stages rerun}."""
-    from ..sfm.align import read_scene_frame, recorded_align_config, run_alignment
 
     cfg = recorded_align_config(ws)
     if cfg is None:
@@ -157,15 +169,18 @@ def apply_known_distance(ws: Workspace, kd: KnownDistance, progress=None) -> dic
 
 def _rerun_dense(ws: Workspace, say) -> list[str]:
     """The dense stages the workspace had, run again with their recorded quality, faces and texture."""
-    from ..pipeline.dense import DENSE_STAGES, DenseRunConfig, run_dense
 
     had = [s for s in DENSE_STAGES if ws.stage(s) is not None]
     if not had:
         return []
     mesh = ws.stage("mesh")
     max_faces = mesh.config.get("max_faces") if mesh is not None else None
-    cfg = DenseRunConfig(_recorded_quality(ws), until=had[-1], texture="texture" in had,
-                         **({"max_faces": int(max_faces)} if max_faces is not None else {}))
+    cfg = DenseRunConfig(
+        _recorded_quality(ws),
+        until=had[-1],
+        texture="texture" in had,
+        **({"max_faces": int(max_faces)} if max_faces is not None else {}),
+    )
     say(f"dense stages ({', '.join(had)}) at quality {cfg.quality}")
     run_dense(ws, cfg)
     return had
@@ -173,8 +188,6 @@ def _rerun_dense(ws: Workspace, say) -> list[str]:
 
 def _recorded_quality(ws: Workspace) -> str:
     """The --quality whose depth config the workspace recorded (normal when none matches)."""
-    from ..dense.config import QUALITIES, dense_config_for_quality
-    from ..workspace import config_dict
 
     rec = ws.stage("depth")
     for q in QUALITIES:

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import project, se3
+from ..view.offscreen import Renderer
 
 log = logging.getLogger(__name__)
 
@@ -60,8 +61,9 @@ class DepthBias:
 Roi = tuple[int, int, int, int]  # x0, y0, x1, y1 (half-open), pixels
 
 
-def visibility_mask(virtual_depth: np.ndarray, real_depth: np.ndarray | None,
-                    bias: DepthBias = DepthBias()) -> np.ndarray:
+def visibility_mask(
+    virtual_depth: np.ndarray, real_depth: np.ndarray | None, bias: DepthBias = DepthBias()
+) -> np.ndarray:
     """Boolean (H, W): a virtual surface is there and (no real depth test, or it passes the test)."""
     vis = virtual_depth > 0
     if real_depth is None:
@@ -69,10 +71,15 @@ def visibility_mask(virtual_depth: np.ndarray, real_depth: np.ndarray | None,
     return vis & ((real_depth <= 0) | (virtual_depth < bias.threshold(real_depth)))
 
 
-def composite_frame(frame_rgb: np.ndarray, virtual_rgb: np.ndarray, virtual_depth: np.ndarray,
-                    real_depth: np.ndarray | None, depth_bias: DepthBias = DepthBias(),
-                    virtual_alpha: np.ndarray | None = None, roi: Roi | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def composite_frame(
+    frame_rgb: np.ndarray,
+    virtual_rgb: np.ndarray,
+    virtual_depth: np.ndarray,
+    real_depth: np.ndarray | None,
+    depth_bias: DepthBias = DepthBias(),
+    virtual_alpha: np.ndarray | None = None,
+    roi: Roi | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Draw virtual pixels nearer than the real scene into a copy of the frame.
 
     Parameters
@@ -137,8 +144,9 @@ class Occluded:
     render_s: float = 0.0
 
 
-def blend_patches(frame_rgb: np.ndarray, patches: list[Occluded], mask_threshold: int = 128
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def blend_patches(
+    frame_rgb: np.ndarray, patches: list[Occluded], mask_threshold: int = 128
+) -> tuple[np.ndarray, np.ndarray]:
     """`blend_premultiplied` for disjoint patches: the composited frame and the full-frame mask."""
     out = frame_rgb.copy()
     mask = np.zeros(frame_rgb.shape[:2], np.uint8)
@@ -147,8 +155,9 @@ def blend_patches(frame_rgb: np.ndarray, patches: list[Occluded], mask_threshold
     return out, mask
 
 
-def blend_premultiplied(frame_rgb: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi,
-                        mask_threshold: int = 128) -> tuple[np.ndarray, np.ndarray]:
+def blend_premultiplied(
+    frame_rgb: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi, mask_threshold: int = 128
+) -> tuple[np.ndarray, np.ndarray]:
     """Blend a premultiplied layer (h, w) placed at `roi` over the frame: ``rgb + (1 - a) * frame``.
 
     Returns the frame (H, W, 3) uint8 and the mask (H, W) uint8: 255 where the visible coverage is
@@ -160,8 +169,9 @@ def blend_premultiplied(frame_rgb: np.ndarray, rgb: np.ndarray, alpha: np.ndarra
     return out, mask
 
 
-def _blend_into(out: np.ndarray, mask: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi,
-                mask_threshold: int) -> None:
+def _blend_into(
+    out: np.ndarray, mask: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi, mask_threshold: int
+) -> None:
     """`blend_premultiplied` in place: `out` (H, W, 3) and `mask` (H, W) are written inside `roi`."""
     import cv2
 
@@ -219,10 +229,19 @@ class OcclusionRenderer:
     principal point is shifted by the crop's integer offset, so the pixel grid is unchanged.
     """
 
-    def __init__(self, K: np.ndarray, width: int, height: int, objects: list, scene_mesh=None,
-                 renderer=None, margin: int = 2, quantum: int = 32,
-                 lambert: tuple[float, float] = (0.45, 0.55), chunk_faces: int = 20_000):
-        from ..view.offscreen import Renderer
+    def __init__(
+        self,
+        K: np.ndarray,
+        width: int,
+        height: int,
+        objects: list,
+        scene_mesh=None,
+        renderer=None,
+        margin: int = 2,
+        quantum: int = 32,
+        lambert: tuple[float, float] = (0.45, 0.55),
+        chunk_faces: int = 20_000,
+    ):
 
         self.K = np.asarray(K, dtype=np.float64)
         self.width, self.height = int(width), int(height)
@@ -287,8 +306,9 @@ class OcclusionRenderer:
         rects = [r for r in rects if r is not None]
         if not rects:
             return None
-        return self._grow(min(r[0] for r in rects), min(r[1] for r in rects),
-                          max(r[2] for r in rects), max(r[3] for r in rects))
+        return self._grow(
+            min(r[0] for r in rects), min(r[1] for r in rects), max(r[2] for r in rects), max(r[3] for r in rects)
+        )
 
     def clusters(self, rects: list[Roi | None]) -> list[Roi]:
         """Disjoint grown rectangles covering the object rectangles, one per group of nearby objects.
@@ -353,12 +373,14 @@ class OcclusionRenderer:
         roi, rects, K, w, h = crop
         if self.has_scene:
             self._set_scene_pose(np.eye(4))
-        rgba, depth = self.renderer.render_rgba(K, cam_from_world, w, h, only=self.names, lambert=self.lambert,
-                                                znear=self.znear, zfar=self.zfar)
+        rgba, depth = self.renderer.render_rgba(
+            K, cam_from_world, w, h, only=self.names, lambert=self.lambert, znear=self.znear, zfar=self.zfar
+        )
         real = None
         if occlusion and self.has_scene and np.any(depth > 0):
-            real = self.renderer.render_depth(K, cam_from_world, w, h, only=self._chunks_in(roi, cam_from_world),
-                                              znear=self.znear, zfar=self.zfar)
+            real = self.renderer.render_depth(
+                K, cam_from_world, w, h, only=self._chunks_in(roi, cam_from_world), znear=self.znear, zfar=self.zfar
+            )
         elif occlusion and self.has_scene:
             real = np.zeros_like(depth)
         in_view = [o.name for o, r in zip(self.objects, rects) if r is not None]
@@ -372,8 +394,9 @@ class OcclusionRenderer:
             return None
         return (roi, rects, *self._crop_K(roi))
 
-    def render_occluded(self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel,
-                        occlusion: bool = True) -> list[Occluded]:
+    def render_occluded(
+        self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel, occlusion: bool = True
+    ) -> list[Occluded]:
         """Virtual colour after occlusion, the GPU depth test doing the occlusion; [] when nothing is in view.
 
         One `Occluded` patch per cluster of nearby objects (`clusters`; patches are disjoint), each

@@ -58,10 +58,18 @@ class LensWarp:
     def _frame_rect(self, roi) -> tuple[int, int, int, int] | None:
         x0, y0, x1, y1 = roi
         t = np.linspace(0.0, 1.0, 17)
-        border = np.concatenate([np.stack([x0 + t * (x1 - x0), np.full_like(t, y0)], 1),
-                                 np.stack([x0 + t * (x1 - x0), np.full_like(t, y1)], 1),
-                                 np.stack([np.full_like(t, x0), y0 + t * (y1 - y0)], 1),
-                                 np.stack([np.full_like(t, x1), y0 + t * (y1 - y0)], 1)]) - 0.5 + self.offset
+        border = (
+            np.concatenate(
+                [
+                    np.stack([x0 + t * (x1 - x0), np.full_like(t, y0)], 1),
+                    np.stack([x0 + t * (x1 - x0), np.full_like(t, y1)], 1),
+                    np.stack([np.full_like(t, x0), y0 + t * (y1 - y0)], 1),
+                    np.stack([np.full_like(t, x1), y0 + t * (y1 - y0)], 1),
+                ]
+            )
+            - 0.5
+            + self.offset
+        )
         d = distort_pixels(self.K, self.dist, border)
         fx0, fy0 = np.floor(d.min(0)).astype(int) - 2
         fx1, fy1 = np.ceil(d.max(0)).astype(int) + 3
@@ -80,7 +88,7 @@ class LensWarp:
         rgba = np.ascontiguousarray(np.dstack([patch.rgb, patch.alpha]))
         mx = (m[..., 0] - np.float32(patch.roi[0])).astype(np.float32)
         my = (m[..., 1] - np.float32(patch.roi[1])).astype(np.float32)
-        out = cv2.remap(rgba, mx, my, cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return Occluded(rect, np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3]),
-                        patch.in_view, patch.render_s)
+        out = cv2.remap(rgba, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return Occluded(
+            rect, np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3]), patch.in_view, patch.render_s
+        )

@@ -81,8 +81,9 @@ def occlusion_band(visible: np.ndarray, covered: np.ndarray, band_px: int) -> np
     return covered & near_hidden & near_visible
 
 
-def refine_patch(frame_rgb: np.ndarray, occluded: Occluded, unoccluded: Occluded, params: EdgeRefine,
-                 mask_threshold: int = 128) -> Occluded:
+def refine_patch(
+    frame_rgb: np.ndarray, occluded: Occluded, unoccluded: Occluded, params: EdgeRefine, mask_threshold: int = 128
+) -> Occluded:
     """`occluded` with its occlusion edges moved onto the edges of the frame (see the module docstring).
 
     frame_rgb: (H, W, 3) uint8, the whole frame; the patches: the same `roi`, rendered with and without the
@@ -105,7 +106,7 @@ def refine_patch(frame_rgb: np.ndarray, occluded: Occluded, unoccluded: Occluded
     bx0, bx1 = max(xs.min() - m, 0), min(xs.max() + m + 1, band.shape[1])
     sub = (slice(by0, by1), slice(bx0, bx1))
     share = np.where(cover[sub] > 0, occluded.alpha[sub].astype(np.float32) / np.maximum(cover[sub], 1), 0.0)
-    guide = frame_rgb[y0 + by0:y0 + by1, x0 + bx0:x0 + bx1].astype(np.float32) / 255.0
+    guide = frame_rgb[y0 + by0 : y0 + by1, x0 + bx0 : x0 + bx1].astype(np.float32) / 255.0
     q = np.clip(guided_filter(guide, share.astype(np.float32), radius, params.eps), 0.0, 1.0)
     b = band[sub]
     alpha, rgb = occluded.alpha.copy(), occluded.rgb.copy()

@@ -66,8 +66,9 @@ def parse_at(text: str) -> AtPixel | AtPoint:
     m = re.fullmatch(rf"({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})", text)
     if m:
         return AtPoint(_finite(m.groups(), text))
-    raise InputError(f"--at {text!r}: expected PHOTO:u,v (a pixel of a reconstructed photo) or x,y,z "
-                     "(scene coordinates)")
+    raise InputError(
+        f"--at {text!r}: expected PHOTO:u,v (a pixel of a reconstructed photo) or x,y,z (scene coordinates)"
+    )
 
 
 def _finite(groups, text: str) -> tuple[float, ...]:
@@ -129,8 +130,15 @@ def base_point(bounds, conventions: np.ndarray) -> np.ndarray:
     return np.array([mid[0], mid[1], c[:, 2].min()])
 
 
-def scene_from_object(options: np.ndarray, anchor=None, yaw_deg: float = 0.0, obj_up: str = "z",
-                      obj_units: str = "m", up=SCENE_UP, bounds=None) -> np.ndarray:
+def scene_from_object(
+    options: np.ndarray,
+    anchor=None,
+    yaw_deg: float = 0.0,
+    obj_up: str = "z",
+    obj_units: str = "m",
+    up=SCENE_UP,
+    bounds=None,
+) -> np.ndarray:
     """The full placement (4, 4): standing_pose(anchor or origin, yaw) @ options (4, 4) @ conventions_matrix.
 
     With `bounds` (2, 3) (OBJ coordinates), the base point of the bounding box (`base_point`) stands on the
@@ -164,8 +172,7 @@ def pixel_ray(K: np.ndarray, cam_from_world: np.ndarray, uv, dist=None) -> tuple
         # the (cx, cy) shift between pixel conventions cancels in (u - cx) / fx, so COLMAP K and uv work as they are
         # iterated to convergence: the default 5 iterations leave ~1e-5 px near the corners
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
-        xy = cv2.undistortPoints(uv.reshape(1, 1, 2), K, np.asarray(dist, np.float64).ravel(),
-                                 criteria=crit).reshape(2)
+        xy = cv2.undistortPoints(uv.reshape(1, 1, 2), K, np.asarray(dist, np.float64).ravel(), criteria=crit).reshape(2)
         d_cam = np.array([xy[0], xy[1], 1.0])
     else:
         d_cam = np.linalg.solve(K, np.array([uv[0, 0], uv[0, 1], 1.0]))
@@ -183,8 +190,17 @@ def ray_mesh_hit(vertices: np.ndarray, faces: np.ndarray, origin, direction) -> 
     return MeshCaster(vertices, faces).exact_hit(origin, direction)
 
 
-def refine_hit(vertices: np.ndarray, vertex_normals: np.ndarray, origin, direction, t_hit: float,
-               hit_normal, radius: float, max_normal_deg: float = 25.0, min_points: int = 20) -> float:
+def refine_hit(
+    vertices: np.ndarray,
+    vertex_normals: np.ndarray,
+    origin,
+    direction,
+    t_hit: float,
+    hit_normal,
+    radius: float,
+    max_normal_deg: float = 25.0,
+    min_points: int = 20,
+) -> float:
     """The ray parameter t where the ray meets a quadric fitted to the mesh around its hit.
 
     A reconstructed mesh is noisy at the scale of a few millimetres; the surface fitted to its vertices within

@@ -60,16 +60,38 @@ class PlacedObject:
 
     def cli_options(self) -> list[str]:
         """The composite options that place this object the same way (after its --virtual)."""
-        return ["--at", self.at, "--yaw", _num(self.yaw_deg), "--scale", _num(self.scale), "--obj-up", self.obj_up,
-                "--obj-units", self.obj_units, "--anchor", self.anchor]
+        return [
+            "--at",
+            self.at,
+            "--yaw",
+            _num(self.yaw_deg),
+            "--scale",
+            _num(self.scale),
+            "--obj-up",
+            self.obj_up,
+            "--obj-units",
+            self.obj_units,
+            "--anchor",
+            self.anchor,
+        ]
 
 
 def _num(v: float) -> str:
     return repr(float(v))  # shortest text that reads back as the same float
 
 
-def place(name: str, obj: str | Path, anchor_point, at_text: str, yaw_deg: float = 0.0, scale: float = 1.0,
-          obj_up: str = "y", obj_units: str = "m", anchor: str = "origin", bounds=None) -> PlacedObject:
+def place(
+    name: str,
+    obj: str | Path,
+    anchor_point,
+    at_text: str,
+    yaw_deg: float = 0.0,
+    scale: float = 1.0,
+    obj_up: str = "y",
+    obj_units: str = "m",
+    anchor: str = "origin",
+    bounds=None,
+) -> PlacedObject:
     """A PlacedObject standing on `anchor_point` (3,), scene frame, with its matrix computed as composite does.
 
     bounds : (2, 3) the OBJ's bounding box (OBJ coordinates), needed with anchor "base".
@@ -79,10 +101,17 @@ def place(name: str, obj: str | Path, anchor_point, at_text: str, yaw_deg: float
     if not (math.isfinite(scale) and scale > 0):
         raise InputError(f"scale must be a positive number, got {scale!r}")
     S = np.diag([scale, scale, scale, 1.0])
-    M = scene_from_object(S, np.asarray(anchor_point, np.float64), float(yaw_deg), obj_up, obj_units,
-                          bounds=bounds if anchor == "base" else None)
-    return PlacedObject(name, str(obj), at_text, float(yaw_deg), float(scale), obj_up, obj_units, anchor,
-                        tuple(map(tuple, M.tolist())))
+    M = scene_from_object(
+        S,
+        np.asarray(anchor_point, np.float64),
+        float(yaw_deg),
+        obj_up,
+        obj_units,
+        bounds=bounds if anchor == "base" else None,
+    )
+    return PlacedObject(
+        name, str(obj), at_text, float(yaw_deg), float(scale), obj_up, obj_units, anchor, tuple(map(tuple, M.tolist()))
+    )
 
 
 def write_placement_file(path: str | Path, objects: list[PlacedObject], units: str) -> Path:
@@ -90,9 +119,14 @@ def write_placement_file(path: str | Path, objects: list[PlacedObject], units: s
     names = [o.name for o in objects]
     if len(set(names)) != len(names):
         raise InputError(f"placement file: object names must be unique, got {names}")
-    data = {"format": FORMAT, "version": VERSION, "units": units,
-            "objects": [{k: (list(map(list, v)) if k == "scene_from_object" else v) for k, v in asdict(o).items()}
-                        for o in objects]}
+    data = {
+        "format": FORMAT,
+        "version": VERSION,
+        "units": units,
+        "objects": [
+            {k: (list(map(list, v)) if k == "scene_from_object" else v) for k, v in asdict(o).items()} for o in objects
+        ],
+    }
     write_json(Path(path), data)
     return Path(path)
 
@@ -117,13 +151,14 @@ def read_placement_file(path: str | Path) -> tuple[list[PlacedObject], str]:
 def parse_placement_file(data, src: str) -> tuple[list[PlacedObject], str]:
     """(objects, units) from parsed JSON; InputError naming `src` on anything malformed."""
     if not is_placement_file(data):
-        raise InputError(f"{src}: not an occlusar placement file (no \"format\": \"{FORMAT}\")")
+        raise InputError(f'{src}: not an occlusar placement file (no "format": "{FORMAT}")')
     if data.get("version") != VERSION:
-        raise InputError(f"{src}: placement file version {data.get('version')!r}; this occlusar reads "
-                         f"version {VERSION}")
+        raise InputError(
+            f"{src}: placement file version {data.get('version')!r}; this occlusar reads version {VERSION}"
+        )
     objs = data.get("objects")
     if not isinstance(objs, list):
-        raise InputError(f"{src}: \"objects\" must be a list")
+        raise InputError(f'{src}: "objects" must be a list')
     out = [_object(o, f"{src} object {i}") for i, o in enumerate(objs)]
     return out, str(data.get("units", ""))
 
@@ -136,20 +171,30 @@ def _object(d, src: str) -> PlacedObject:
         raise InputError(f"{src}: unknown keys {sorted(unknown)}")
     for k in ("name", "obj", "at", "scene_from_object"):
         if k not in d:
-            raise InputError(f"{src}: missing \"{k}\"")
+            raise InputError(f'{src}: missing "{k}"')
     try:
         M = np.asarray(d["scene_from_object"], dtype=np.float64)
     except (TypeError, ValueError, OverflowError):  # OverflowError: a JSON integer past float's range
         M = np.full(1, np.nan)
     if M.shape != (4, 4) or not np.all(np.isfinite(M)) or abs(np.linalg.det(M[:3, :3])) < 1e-15:
         raise InputError(f"{src}: scene_from_object must be an invertible 4x4 of numbers")
-    o = PlacedObject(str(d["name"]), str(d["obj"]), str(d["at"]), _float(d.get("yaw_deg", 0.0), "yaw_deg", src),
-                     _float(d.get("scale", 1.0), "scale", src), str(d.get("obj_up", "y")),
-                     str(d.get("obj_units", "m")), str(d.get("anchor", "origin")), tuple(map(tuple, M.tolist())))
+    o = PlacedObject(
+        str(d["name"]),
+        str(d["obj"]),
+        str(d["at"]),
+        _float(d.get("yaw_deg", 0.0), "yaw_deg", src),
+        _float(d.get("scale", 1.0), "scale", src),
+        str(d.get("obj_up", "y")),
+        str(d.get("obj_units", "m")),
+        str(d.get("anchor", "origin")),
+        tuple(map(tuple, M.tolist())),
+    )
     parse_at(o.at)
     if o.obj_up not in OBJ_UP or o.obj_units not in OBJ_UNITS or o.anchor not in ANCHORS or not o.scale > 0:
-        raise InputError(f"{src}: obj_up must be one of {OBJ_UP}, obj_units one of {tuple(OBJ_UNITS)}, anchor one "
-                         f"of {ANCHORS}, scale positive")
+        raise InputError(
+            f"{src}: obj_up must be one of {OBJ_UP}, obj_units one of {tuple(OBJ_UNITS)}, anchor one "
+            f"of {ANCHORS}, scale positive"
+        )
     return o
 
 
@@ -166,10 +211,14 @@ def _float(v, what: str, src: str) -> float:
 def matrices_for(objects: list[PlacedObject], virtual: list[Path], src: str) -> list[np.ndarray]:
     """The placement (4, 4) of each --virtual OBJ from the file's objects, matched in order by file name."""
     if len(objects) != len(virtual):
-        raise InputError(f"{src} places {len(objects)} objects ({', '.join(Path(o.obj).name for o in objects)}) "
-                         f"but {len(virtual)} --virtual were given: give them in the file's order")
+        raise InputError(
+            f"{src} places {len(objects)} objects ({', '.join(Path(o.obj).name for o in objects)}) "
+            f"but {len(virtual)} --virtual were given: give them in the file's order"
+        )
     for i, (o, v) in enumerate(zip(objects, virtual)):
         if Path(o.obj).name != Path(v).name:
-            raise InputError(f"{src}: object {i} is {Path(o.obj).name}, but --virtual {i + 1} is {Path(v).name} "
-                             "(give the --virtual objects in the file's order)")
+            raise InputError(
+                f"{src}: object {i} is {Path(o.obj).name}, but --virtual {i + 1} is {Path(v).name} "
+                "(give the --virtual objects in the file's order)"
+            )
     return [o.matrix() for o in objects]

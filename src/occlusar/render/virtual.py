@@ -33,8 +33,7 @@ class Placement:
 
     def world_from_object(self) -> np.ndarray:
         """(4, 4) float64 transform from OBJ coordinates to reconstruction (world) coordinates."""
-        T = se3(Rotation.from_euler("xyz", self.rotation_deg, degrees=True).as_matrix() * self.scale,
-                self.position)
+        T = se3(Rotation.from_euler("xyz", self.rotation_deg, degrees=True).as_matrix() * self.scale, self.position)
         if self.matrix is not None:
             T = np.asarray(self.matrix, dtype=np.float64) @ T
         return T
@@ -54,7 +53,6 @@ class VirtualObject:
         lo, hi = np.asarray(self.scene.bounds, dtype=np.float64)
         c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         return c @ self.world_from_object[:3, :3].T + self.world_from_object[:3, 3]
-
 
     def hull_world(self) -> np.ndarray:
         """Vertices (M, 3) of the object's convex hull, world frame: a tight bound of its image."""
@@ -85,8 +83,9 @@ def load_virtual(path: str | Path, placement: Placement | None = None, name: str
     try:
         scene = trimesh.load(str(path), force="scene", process=False)
     except IndexError as e:  # a face refers to a vertex the file does not have
-        raise InputError(_bad_face_line(path) or f"cannot load virtual object {path}: a face index is out of "
-                         "range") from e
+        raise InputError(
+            _bad_face_line(path) or f"cannot load virtual object {path}: a face index is out of range"
+        ) from e
     except Exception as e:  # trimesh raises many types on garbage
         raise InputError(f"cannot load virtual object {path}: {_one_line(e)}") from e
     geoms = [g for g in scene.geometry.values() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
@@ -98,8 +97,13 @@ def load_virtual(path: str | Path, placement: Placement | None = None, name: str
     if not np.all(np.isfinite(bounds)):
         raise InputError(f"virtual object {path} has non-finite vertex coordinates")
     for kind, missing in missing_material_files(path):
-        log.warning("virtual object %s: %s %s not found, drawn %s", path.name, kind, missing,
-                    "grey" if kind == "material library" else "in the material's plain colour")
+        log.warning(
+            "virtual object %s: %s %s not found, drawn %s",
+            path.name,
+            kind,
+            missing,
+            "grey" if kind == "material library" else "in the material's plain colour",
+        )
     T = (placement or Placement()).world_from_object()
     return VirtualObject(name or path.stem, path, scene, T)
 
@@ -141,8 +145,10 @@ def _bad_face_line(path: Path) -> str | None:
                 # positive indices count from the file's first vertex, negative ones back from this line
                 have, where = (total[kind], "in the file") if i > 0 else (seen[kind], "before it")
                 if not (1 <= i <= have if i > 0 else -have <= i <= -1):
-                    return (f"virtual object {path}, line {ln}: face 'f {rest.strip()}' refers to {kind} {i}, "
-                            f"but there are {have} {kind} lines {where}")
+                    return (
+                        f"virtual object {path}, line {ln}: face 'f {rest.strip()}' refers to {kind} {i}, "
+                        f"but there are {have} {kind} lines {where}"
+                    )
     return None
 
 
@@ -221,8 +227,12 @@ def placement_from_dict(d: dict, src: str) -> Placement:
     scale = _number(d.get("scale", 1.0), "scale", src)
     if not scale > 0:
         raise InputError(f"{src}: scale must be positive, got {scale}")
-    return Placement(_triple(d.get("position", (0, 0, 0)), "position", src),
-                     _triple(d.get("rotation_deg", d.get("rotation", (0, 0, 0))), "rotation", src), scale, matrix)
+    return Placement(
+        _triple(d.get("position", (0, 0, 0)), "position", src),
+        _triple(d.get("rotation_deg", d.get("rotation", (0, 0, 0))), "rotation", src),
+        scale,
+        matrix,
+    )
 
 
 def read_placement_json(path: str | Path, obj_paths: list[Path]) -> list[Placement]:

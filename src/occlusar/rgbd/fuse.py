@@ -150,8 +150,12 @@ class Tracker:
         """The frame's ICP source pyramid (from the tracking depth); thread-safe, so the next frame's pyramid
         is built in the decode thread while this frame is tracked and fused (the numba kernels drop the GIL)."""
         t = time.perf_counter()
-        src = pyramid(tracking_depth(depth, self.cfg.bilateral), self.K_opencv, len(self.cfg.icp.iterations),
-                      self.cfg.icp.fine_step)
+        src = pyramid(
+            tracking_depth(depth, self.cfg.bilateral),
+            self.K_opencv,
+            len(self.cfg.icp.iterations),
+            self.cfg.icp.fine_step,
+        )
         self.timing["pyramid_s"] += time.perf_counter() - t  # only the decode thread writes this entry
         return src
 
@@ -180,8 +184,10 @@ class Tracker:
         res = icp(src, Vt, Nt, self.Km, prev, self.cfg.icp)
         if self.cfg.constant_velocity or not res.ok or res.rms > 0.5 * self.cfg.icp.max_rms:
             alt = icp(src, Vt, Nt, self.Km, prev @ self._velocity, self.cfg.icp)
-            if (alt.ok, alt.inlier_fraction - alt.rms / self.cfg.icp.max_rms) > \
-                    (res.ok, res.inlier_fraction - res.rms / self.cfg.icp.max_rms):
+            if (alt.ok, alt.inlier_fraction - alt.rms / self.cfg.icp.max_rms) > (
+                res.ok,
+                res.inlier_fraction - res.rms / self.cfg.icp.max_rms,
+            ):
                 res = alt
         t2 = time.perf_counter()
         self.timing["raycast_s"] += t1 - t
@@ -224,8 +230,9 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
                 bad.append(error)
                 poses.append(None)
                 continue
-            world_from_cam, reason = budget.run(f"frame {k + 1}/{len(frames)} ({frame.name})", tracker.step,
-                                                rgb, depth, src)
+            world_from_cam, reason = budget.run(
+                f"frame {k + 1}/{len(frames)} ({frame.name})", tracker.step, rgb, depth, src
+            )
             if world_from_cam is None:
                 lost.append(f"{frame.name} ({reason})")
             poses.append(world_from_cam)
@@ -234,19 +241,34 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
     if bad:
         log.warning("skipped %d unusable frames: %s%s", len(bad), "; ".join(bad[:3]), " ..." if len(bad) > 3 else "")
     if lost:
-        log.warning("tracking failed on %d frames (kept out of the model): %s%s", len(lost), "; ".join(lost[:3]),
-                    " ..." if len(lost) > 3 else "")
+        log.warning(
+            "tracking failed on %d frames (kept out of the model): %s%s",
+            len(lost),
+            "; ".join(lost[:3]),
+            " ..." if len(lost) > 3 else "",
+        )
     tracked = sum(p is not None for p in poses)
     if tracked < 2:
         raise StageFailed(f"fuse: only {tracked} of {len(frames)} frames could be tracked")
     n = max(tracked - 1, 1)
     tm = tracker.timing
-    stats = {"frames": len(frames), "tracked": tracked, "lost": len(lost), "skipped": len(bad),
-             "fps": round(len(frames) / wall, 2), "wall_s": round(wall, 2), "read_wait_ms": round(1e3 * t_read / len(frames), 1),
-             "raycast_ms": round(1e3 * tm["raycast_s"] / n, 1), "icp_ms": round(1e3 * tm["icp_s"] / n, 1),
-             "integrate_ms": round(1e3 * tm["integrate_s"] / tracked, 1),
-             "pyramid_ms": round(1e3 * tm["pyramid_s"] / len(frames), 1),  # in the decode thread, overlapped
-             "width": seq.width, "height": seq.height, "lost_frames": lost[:20], "skipped_frames": bad[:20]}
+    stats = {
+        "frames": len(frames),
+        "tracked": tracked,
+        "lost": len(lost),
+        "skipped": len(bad),
+        "fps": round(len(frames) / wall, 2),
+        "wall_s": round(wall, 2),
+        "read_wait_ms": round(1e3 * t_read / len(frames), 1),
+        "raycast_ms": round(1e3 * tm["raycast_s"] / n, 1),
+        "icp_ms": round(1e3 * tm["icp_s"] / n, 1),
+        "integrate_ms": round(1e3 * tm["integrate_s"] / tracked, 1),
+        "pyramid_ms": round(1e3 * tm["pyramid_s"] / len(frames), 1),  # in the decode thread, overlapped
+        "width": seq.width,
+        "height": seq.height,
+        "lost_frames": lost[:20],
+        "skipped_frames": bad[:20],
+    }
     return np.array(times), poses, tracker.vol, stats
 
 

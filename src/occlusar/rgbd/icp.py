@@ -19,8 +19,9 @@ from ..camera import OPENCV, Camera
 
 def vertex_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(H, W) depth in metres -> (H, W, 3) float32 camera-frame points, zero where depth is 0."""
-    return _vertices(np.ascontiguousarray(depth, np.float32), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
-                     float(K[1, 2]))
+    return _vertices(
+        np.ascontiguousarray(depth, np.float32), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    )
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
@@ -60,8 +61,16 @@ def _normals(V, max_jump, step):
                 continue
             zl, zr, zu, zd = V[y, x - 1, 2], V[y, x + 1, 2], V[y - 1, x, 2], V[y + 1, x, 2]
             lim = max_jump * z
-            if (zl <= 0 or zr <= 0 or zu <= 0 or zd <= 0 or abs(zl - z) > lim or abs(zr - z) > lim
-                    or abs(zu - z) > lim or abs(zd - z) > lim):
+            if (
+                zl <= 0
+                or zr <= 0
+                or zu <= 0
+                or zd <= 0
+                or abs(zl - z) > lim
+                or abs(zr - z) > lim
+                or abs(zu - z) > lim
+                or abs(zd - z) > lim
+            ):
                 continue
             ax, ay, az = V[y, x + 1, 0] - V[y, x - 1, 0], V[y, x + 1, 1] - V[y, x - 1, 1], zr - zl
             bx, by, bz = V[y + 1, x, 0] - V[y - 1, x, 0], V[y + 1, x, 1] - V[y - 1, x, 1], zd - zu
@@ -102,8 +111,9 @@ def _downsample(d, max_jump):
     return out
 
 
-def pyramid(depth: np.ndarray, K: np.ndarray, levels: int,
-            fine_step: int = 1) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def pyramid(
+    depth: np.ndarray, K: np.ndarray, levels: int, fine_step: int = 1
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """[(vertices, normals, K_level)] from fine (level 0) to coarse; level 0 has normals on the fine_step grid."""
     out, d, Kl = [], depth, K.astype(np.float64)
     for lvl in range(levels):
@@ -196,8 +206,16 @@ def _accumulate(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, ste
             b5 += w5 * r
             n_in += 1
             err2 += r * r
-    A = np.array([[a00, a01, a02, a03, a04, a05], [a01, a11, a12, a13, a14, a15], [a02, a12, a22, a23, a24, a25],
-                  [a03, a13, a23, a33, a34, a35], [a04, a14, a24, a34, a44, a45], [a05, a15, a25, a35, a45, a55]])
+    A = np.array(
+        [
+            [a00, a01, a02, a03, a04, a05],
+            [a01, a11, a12, a13, a14, a15],
+            [a02, a12, a22, a23, a24, a25],
+            [a03, a13, a23, a33, a34, a35],
+            [a04, a14, a24, a34, a44, a45],
+            [a05, a15, a25, a35, a45, a55],
+        ]
+    )
     b = np.array([b0, b1, b2, b3, b4, b5])
     return A, b, n_in, err2
 
@@ -270,8 +288,14 @@ class ICPResult:
     reason: str = ""
 
 
-def icp(source_pyramid: list, target_vertices: np.ndarray, target_normals: np.ndarray, K_target: np.ndarray,
-        init_ref_from_cam: np.ndarray, cfg: ICPConfig = ICPConfig()) -> ICPResult:
+def icp(
+    source_pyramid: list,
+    target_vertices: np.ndarray,
+    target_normals: np.ndarray,
+    K_target: np.ndarray,
+    init_ref_from_cam: np.ndarray,
+    cfg: ICPConfig = ICPConfig(),
+) -> ICPResult:
     """Align the source pyramid (from `pyramid`) to the target maps seen by a camera with K_target.
 
     `init_ref_from_cam` (4, 4) is the initial guess (e.g. the previous frame's pose). Correspondences are
@@ -287,8 +311,9 @@ def icp(source_pyramid: list, target_vertices: np.ndarray, target_normals: np.nd
         dist = cfg.dist_threshold * 2.0**lvl  # coarse levels reach further, fine levels reject more
         step = max(1, cfg.fine_step) if lvl == 0 else 1
         for _ in range(cfg.iterations[lvl]):
-            A, b, n_in, err2 = _accumulate(Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy,
-                                           dist, cos_thr, cfg.huber * 2.0**lvl, step)
+            A, b, n_in, err2 = _accumulate(
+                Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy, dist, cos_thr, cfg.huber * 2.0**lvl, step
+            )
             total_iters += 1
             if n_in < 6:
                 break
@@ -297,13 +322,17 @@ def icp(source_pyramid: list, target_vertices: np.ndarray, target_normals: np.nd
             except np.linalg.LinAlgError:
                 break
             T = twist_to_se3(xi) @ T
-            if np.degrees(np.linalg.norm(xi[:3])) < cfg.stop_rotation_deg and np.linalg.norm(xi[3:]) < cfg.stop_translation:
+            if (
+                np.degrees(np.linalg.norm(xi[:3])) < cfg.stop_rotation_deg
+                and np.linalg.norm(xi[3:]) < cfg.stop_translation
+            ):
                 break
     # quality at the finest level, at the final pose
     Vs, Ns, _ = source_pyramid[0]
     step = max(1, cfg.fine_step)
-    _, _, n_in, err2 = _accumulate(Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy,
-                                   cfg.dist_threshold, cos_thr, cfg.huber, step)
+    _, _, n_in, err2 = _accumulate(
+        Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy, cfg.dist_threshold, cos_thr, cfg.huber, step
+    )
     n_valid = _count_normals(Ns, step)
     frac = n_in / max(n_valid, 1)
     rms = float(np.sqrt(err2 / max(n_in, 1)))

@@ -99,14 +99,18 @@ class RGBDSequence:
         if depth_raw is None:
             raise FrameError(f"{frame.depth_path.name}: unreadable depth image")
         if depth_raw.dtype != np.uint16 or depth_raw.ndim != 2:
-            raise FrameError(f"{frame.depth_path.name}: depth must be a 16-bit single-channel PNG, "
-                             f"got {depth_raw.dtype} with shape {depth_raw.shape}")
+            raise FrameError(
+                f"{frame.depth_path.name}: depth must be a 16-bit single-channel PNG, "
+                f"got {depth_raw.dtype} with shape {depth_raw.shape}"
+            )
         bgr = cv2.imread(str(frame.rgb_path), cv2.IMREAD_COLOR)
         if bgr is None:
             raise FrameError(f"{frame.rgb_path.name}: unreadable colour image")
         if depth_raw.shape != (self.height, self.width) or bgr.shape[:2] != (self.height, self.width):
-            raise FrameError(f"{frame.name}: size {depth_raw.shape[::-1]} / {bgr.shape[1::-1]} differs from the "
-                             f"sequence's {self.width}x{self.height}")
+            raise FrameError(
+                f"{frame.name}: size {depth_raw.shape[::-1]} / {bgr.shape[1::-1]} differs from the "
+                f"sequence's {self.width}x{self.height}"
+            )
         depth = depth_raw.astype(np.float32) / np.float32(self.depth_scale)
         depth[depth > self.max_depth] = 0.0
         if not np.any(depth > 0):
@@ -123,8 +127,14 @@ def detect_layout(root: Path) -> str:
     raise InputError(f"{root}: not an RGB-D folder (expected rgb.txt + depth.txt (TUM) or color/ + depth/ (Redwood))")
 
 
-def open_rgbd(path: str | Path, layout: str = "auto", intrinsics: Camera | dict | None = None,
-              depth_scale: float | None = None, max_depth: float = 4.0, max_dt: float = 0.02) -> RGBDSequence:
+def open_rgbd(
+    path: str | Path,
+    layout: str = "auto",
+    intrinsics: Camera | dict | None = None,
+    depth_scale: float | None = None,
+    max_depth: float = 4.0,
+    max_dt: float = 0.02,
+) -> RGBDSequence:
     """Open an RGB-D folder; `intrinsics`: a Camera (scaled to the images when its size is known; a
     dict is a Camera's recorded fields, as fuse's manifest config holds them), `depth_scale` in depth
     units per metre."""
@@ -138,8 +148,12 @@ def open_rgbd(path: str | Path, layout: str = "auto", intrinsics: Camera | dict 
     if not frames:
         raise InputError(f"{root}: no colour/depth pairs found")
     if unpaired:
-        log.warning("%d colour/depth images have no partner and are skipped: %s%s", len(unpaired),
-                    ", ".join(unpaired[:5]), " ..." if len(unpaired) > 5 else "")
+        log.warning(
+            "%d colour/depth images have no partner and are skipped: %s%s",
+            len(unpaired),
+            ", ".join(unpaired[:5]),
+            " ..." if len(unpaired) > 5 else "",
+        )
     if max_depth <= 0:
         raise InputError(f"--max-depth must be positive, got {max_depth}")
     width, height = _probe_size(frames[0])

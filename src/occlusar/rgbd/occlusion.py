@@ -15,22 +15,27 @@ import cv2
 import numpy as np
 
 from ..geometry import invert
-from ..timestamps import nearest_in_time
 from ..render.composite import DepthBias, OcclusionRenderer, composite_frame
+from ..timestamps import nearest_in_time
 from .io import FrameError, RGBDSequence
 
 log = logging.getLogger(__name__)
 
 
-def poses_for_frames(seq: RGBDSequence, times: np.ndarray, world_from_cam: np.ndarray,
-                     max_dt: float = 0.02) -> list[np.ndarray | None]:
+def poses_for_frames(
+    seq: RGBDSequence, times: np.ndarray, world_from_cam: np.ndarray, max_dt: float = 0.02
+) -> list[np.ndarray | None]:
     """Per frame: the trajectory's world_from_cam at the nearest timestamp (within max_dt), else None."""
     idx = nearest_in_time([f.timestamp for f in seq.frames], times, max_dt)
     return [world_from_cam[j] if j >= 0 and np.all(np.isfinite(world_from_cam[j])) else None for j in idx]
 
 
-def real_depth_with_holes_filled(sensor_depth: np.ndarray, mesh_depth: np.ndarray | None,
-                                 roi: tuple[int, int, int, int] | None = None, edge_px: int = 2) -> np.ndarray:
+def real_depth_with_holes_filled(
+    sensor_depth: np.ndarray,
+    mesh_depth: np.ndarray | None,
+    roi: tuple[int, int, int, int] | None = None,
+    edge_px: int = 2,
+) -> np.ndarray:
     """Z_real inside `roi`: the sensor depth (H, W) where it has a reading, else a fill.
 
     Depth sensors lose readings mostly in bands along depth discontinuities (structured-light shadows,
@@ -46,9 +51,16 @@ def real_depth_with_holes_filled(sensor_depth: np.ndarray, mesh_depth: np.ndarra
         return sensor
     # nearest reading within edge_px: erosion (a min filter) with holes as +inf, on a margin around roi
     m = edge_px
-    ya, yb, xa, xb = max(y0 - m, 0), min(y1 + m, sensor_depth.shape[0]), max(x0 - m, 0), min(x1 + m, sensor_depth.shape[1])
+    ya, yb, xa, xb = (
+        max(y0 - m, 0),
+        min(y1 + m, sensor_depth.shape[0]),
+        max(x0 - m, 0),
+        min(x1 + m, sensor_depth.shape[1]),
+    )
     big = np.where(sensor_depth[ya:yb, xa:xb] > 0, sensor_depth[ya:yb, xa:xb], np.float32(np.inf)).astype(np.float32)
-    near = cv2.erode(big, np.ones((2 * m + 1, 2 * m + 1), np.uint8))[y0 - ya:y0 - ya + (y1 - y0), x0 - xa:x0 - xa + (x1 - x0)]
+    near = cv2.erode(big, np.ones((2 * m + 1, 2 * m + 1), np.uint8))[
+        y0 - ya : y0 - ya + (y1 - y0), x0 - xa : x0 - xa + (x1 - x0)
+    ]
     near[~np.isfinite(near)] = 0
     fill = near
     if mesh_depth is not None:
@@ -57,8 +69,16 @@ def real_depth_with_holes_filled(sensor_depth: np.ndarray, mesh_depth: np.ndarra
     return np.where(holes, fill, sensor).astype(np.float32)
 
 
-def composite_rgbd_frame(seq, frame, world_from_cam, occ: OcclusionRenderer, bias: DepthBias, stats: dict,
-               occlusion: bool = True, want_plain: bool = False):
+def composite_rgbd_frame(
+    seq,
+    frame,
+    world_from_cam,
+    occ: OcclusionRenderer,
+    bias: DepthBias,
+    stats: dict,
+    occlusion: bool = True,
+    want_plain: bool = False,
+):
     """(frame with the objects, mask (H, W) uint8, the frame drawn without occlusion or None)."""
     try:
         rgb, depth = seq.read(frame)

@@ -208,8 +208,17 @@ def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, R, o, fx, fy, cx, cy,
                 f = tsdf[b, zz, y, x]
                 if have_prev:
                     if prev_f > 0.0 and f <= 0.0:
-                        fa = _trilinear(tk, tb, tsdf, weight, (o[0] + prev_z * dx) * inv_v,
-                                        (o[1] + prev_z * dy) * inv_v, (o[2] + prev_z * dz) * inv_v, shift, wmin)
+                        fa = _trilinear(
+                            tk,
+                            tb,
+                            tsdf,
+                            weight,
+                            (o[0] + prev_z * dx) * inv_v,
+                            (o[1] + prev_z * dy) * inv_v,
+                            (o[2] + prev_z * dz) * inv_v,
+                            shift,
+                            wmin,
+                        )
                         fb = _trilinear(tk, tb, tsdf, weight, gx, gy, gz, shift, wmin)
                         if not (fa > 0.0 and fb <= 0.0):  # also when a corner is missing (nan)
                             fa, fb = prev_f, f
@@ -222,10 +231,22 @@ def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, R, o, fx, fy, cx, cy,
                 z += max(1.6 * f * trunc / voxel, 1.0) * step_min if f > 0.0 else step_min
 
 
-def raycast(keys: np.ndarray, table: tuple[np.ndarray, np.ndarray], tsdf: np.ndarray, weight: np.ndarray, voxel: float,
-            trunc: float, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-            depth_min: float, depth_max: float, weight_threshold: float, range_keys: np.ndarray | None = None
-            ) -> np.ndarray:
+def raycast(
+    keys: np.ndarray,
+    table: tuple[np.ndarray, np.ndarray],
+    tsdf: np.ndarray,
+    weight: np.ndarray,
+    voxel: float,
+    trunc: float,
+    K: np.ndarray,
+    cam_from_world: np.ndarray,
+    width: int,
+    height: int,
+    depth_min: float,
+    depth_max: float,
+    weight_threshold: float,
+    range_keys: np.ndarray | None = None,
+) -> np.ndarray:
     """Depth (height, width) float32 metres (z in the camera, OpenCV axes) of the first surface; 0 = none.
 
     keys: (N, 3) int32 active block coordinates; table: their `block_table`; range_keys: the blocks whose
@@ -238,13 +259,40 @@ def raycast(keys: np.ndarray, table: tuple[np.ndarray, np.ndarray], tsdf: np.nda
     world_from_cam = np.linalg.inv(cam_from_world)
     fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     rk = keys if range_keys is None else range_keys
-    near, far = _range_map(np.ascontiguousarray(rk, np.int32), tsdf.shape[1], float(voxel),
-                           np.ascontiguousarray(cam_from_world[:3, :3]), np.ascontiguousarray(cam_from_world[:3, 3]),
-                           fx, fy, cx, cy, int(width), int(height), float(depth_min))
+    near, far = _range_map(
+        np.ascontiguousarray(rk, np.int32),
+        tsdf.shape[1],
+        float(voxel),
+        np.ascontiguousarray(cam_from_world[:3, :3]),
+        np.ascontiguousarray(cam_from_world[:3, 3]),
+        fx,
+        fy,
+        cx,
+        cy,
+        int(width),
+        int(height),
+        float(depth_min),
+    )
     out = np.zeros((int(height), int(width)), np.float32)
-    args = (table[0], table[1], tsdf, weight, near, far, np.ascontiguousarray(world_from_cam[:3, :3]),
-            np.ascontiguousarray(world_from_cam[:3, 3]), fx, fy, cx, cy, float(voxel), float(trunc),
-            float(depth_min), float(depth_max), float(weight_threshold))
+    args = (
+        table[0],
+        table[1],
+        tsdf,
+        weight,
+        near,
+        far,
+        np.ascontiguousarray(world_from_cam[:3, :3]),
+        np.ascontiguousarray(world_from_cam[:3, 3]),
+        fx,
+        fy,
+        cx,
+        cy,
+        float(voxel),
+        float(trunc),
+        float(depth_min),
+        float(depth_max),
+        float(weight_threshold),
+    )
     # the kernel releases the GIL: every other row on a second thread (disjoint rows of one array)
     n = _THREADS
     if n == 1:

@@ -20,8 +20,9 @@ DEPTH_UNITS = 5000.0
 class TSDFVolume:
     """A sparse TSDF volume with colour (voxel size in metres, truncation = `trunc_voxels` voxels)."""
 
-    def __init__(self, voxel_size: float = 0.01, trunc_voxels: float = 4.0, max_depth: float = 4.0,
-                 block_count: int = 40000):
+    def __init__(
+        self, voxel_size: float = 0.01, trunc_voxels: float = 4.0, max_depth: float = 4.0, block_count: int = 40000
+    ):
         import open3d as o3d
         import open3d.core as o3c
 
@@ -30,9 +31,14 @@ class TSDFVolume:
         self.device = o3c.Device("CPU:0")
         self.voxel_size, self.trunc_voxels, self.max_depth = voxel_size, trunc_voxels, max_depth
         self.grid = o3d.t.geometry.VoxelBlockGrid(
-            attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-            attr_channels=((1), (1), (3)), voxel_size=voxel_size, block_resolution=8,
-            block_count=block_count, device=self.device)
+            attr_names=("tsdf", "weight", "color"),
+            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+            attr_channels=((1), (1), (3)),
+            voxel_size=voxel_size,
+            block_resolution=8,
+            block_count=block_count,
+            device=self.device,
+        )
         self.frames = 0
         self._last_blocks: np.ndarray | None = None
 
@@ -59,8 +65,7 @@ class TSDFVolume:
             d = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth, np.float32)))
             c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.float32) / np.float32(255.0)))
             scale = 1.0
-        blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, scale, self.max_depth,
-                                                            self.trunc_voxels)
+        blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, scale, self.max_depth, self.trunc_voxels)
         self.grid.integrate(blocks, d, c, intr, intr, extr, scale, self.max_depth, self.trunc_voxels)
         self._last_blocks = blocks.numpy().copy()  # (M, 3) int32 block coordinates this frame touched
         self.frames += 1
@@ -78,8 +83,9 @@ class TSDFVolume:
         weight = self.grid.attribute("weight").numpy()[..., 0]
         return keys, buf, tsdf, weight
 
-    def raycast_depth(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-                      weight_threshold: float = 1.0) -> np.ndarray:
+    def raycast_depth(
+        self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int, weight_threshold: float = 1.0
+    ) -> np.ndarray:
         """Model depth (height, width) float32 metres seen from cam_from_world; 0 where no surface.
 
         occlusar's own ray marcher over every active block (`raycast.py`): Open3D 0.20's ray_cast can hang
@@ -91,9 +97,22 @@ class TSDFVolume:
             return np.zeros((height, width), np.float32)
         # the blocks the last integrated frame touched bound the rays (the model near the pose we predict
         # from, as Open3D's SLAM pipeline does); the march itself reads every block
-        return raycast(keys, block_table(keys, buf), tsdf, weight, self.voxel_size,
-                       self.trunc_voxels * self.voxel_size, K, cam_from_world, width, height, 0.05, self.max_depth,
-                       weight_threshold, range_keys=self._last_blocks)
+        return raycast(
+            keys,
+            block_table(keys, buf),
+            tsdf,
+            weight,
+            self.voxel_size,
+            self.trunc_voxels * self.voxel_size,
+            K,
+            cam_from_world,
+            width,
+            height,
+            0.05,
+            self.max_depth,
+            weight_threshold,
+            range_keys=self._last_blocks,
+        )
 
     def extract_mesh(self, weight_threshold: float = 2.0):
         """Coloured triangle mesh (trimesh.Trimesh, world frame) of voxels seen with at least that weight."""

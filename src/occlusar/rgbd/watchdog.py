@@ -18,7 +18,8 @@ import os
 import queue
 import sys
 import threading
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from ..errors import StageFailed
 
@@ -55,8 +56,9 @@ class CallBudget:
             self._broken = True
             self._jobs.put(None)  # the worker ends if the stuck call ever returns
             _stuck.append(self._worker)
-            raise StageFailed(f"{self.stage}: {what} did not finish within {self.seconds:g} s (stuck in a library "
-                              "call?); stopped")
+            raise StageFailed(
+                f"{self.stage}: {what} did not finish within {self.seconds:g} s (stuck in a library call?); stopped"
+            )
         if "error" in box:
             raise box["error"]
         return box["value"]
@@ -67,7 +69,7 @@ class CallBudget:
             self._jobs.put(None)
             self._worker = None
 
-    def __enter__(self) -> "CallBudget":
+    def __enter__(self) -> CallBudget:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -28,9 +28,9 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -134,13 +134,15 @@ def read_reference_centres(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
-def similarity_to_reference(model_centres: dict[str, np.ndarray], reference: dict[str, np.ndarray],
-                            min_images: int = 3) -> tuple[float, np.ndarray, np.ndarray, float, int]:
+def similarity_to_reference(
+    model_centres: dict[str, np.ndarray], reference: dict[str, np.ndarray], min_images: int = 3
+) -> tuple[float, np.ndarray, np.ndarray, float, int]:
     """(s, R, t, rmse, n) with reference ≈ s R model + t over the photos present in both (pure function)."""
     names = sorted(set(model_centres) & set(reference))
     if len(names) < min_images:
-        raise StageFailed(f"alignment needs at least {min_images} registered photos with a reference centre; "
-                          f"found {len(names)}")
+        raise StageFailed(
+            f"alignment needs at least {min_images} registered photos with a reference centre; found {len(names)}"
+        )
     src = np.array([model_centres[n] for n in names])
     dst = np.array([reference[n] for n in names])
     s, R, t = umeyama(src, dst)
@@ -189,8 +191,12 @@ def _gcp_frame(model, cfg: AlignConfig, ws: Workspace) -> SceneFrame:
     return SceneFrame(T, float(np.cbrt(np.linalg.det(T[:3, :3]))), "gcp", stats)
 
 
-_ESTIMATORS: dict[str, Callable] = {"none": _identity_frame, "align-to": _reference_frame, "auto": _auto_frame,
-                                    "gcp": _gcp_frame}
+_ESTIMATORS: dict[str, Callable] = {
+    "none": _identity_frame,
+    "align-to": _reference_frame,
+    "auto": _auto_frame,
+    "gcp": _gcp_frame,
+}
 
 
 def _inputs(cfg: AlignConfig) -> dict:
@@ -217,8 +223,15 @@ def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> Align
         s, R, t = split_similarity(frame.scene_from_sfm)
         with atomic_path(ws.sparse_scene_dir) as tmp:
             colmap.transform_model(mapped, tmp, s, R, t)
-        write_json(ws.scene_frame_path, {"source": frame.source, "scale": frame.scale,
-                                         "scene_from_sfm": frame.scene_from_sfm.tolist(), "stats": frame.stats})
+        write_json(
+            ws.scene_frame_path,
+            {
+                "source": frame.source,
+                "scale": frame.scale,
+                "scene_from_sfm": frame.scene_from_sfm.tolist(),
+                "stats": frame.stats,
+            },
+        )
         st.outputs = {"sparse": ws.sparse_scene_dir, "scene_frame": ws.scene_frame_path}
         st.stats = {"source": frame.source, "scale": frame.scale, **frame.stats}
     return AlignResult(ws.sparse_scene_dir, frame)
@@ -252,15 +265,20 @@ def with_known_distance(frame: SceneFrame, known: tuple[float, ...]) -> SceneFra
     if vals.shape != (7,) or not np.all(np.isfinite(vals)) or not vals[6] > 0:
         raise InputError(f"known distance: expected two points and a positive distance in metres, got {known!r}")
     T = np.asarray(frame.scene_from_sfm, np.float64)
-    a, b = (T[:3, :3] @ vals[i:i + 3] + T[:3, 3] for i in (0, 3))
+    a, b = (T[:3, :3] @ vals[i : i + 3] + T[:3, 3] for i in (0, 3))
     d = float(np.linalg.norm(a - b))
     if not d > 1e-12:
         raise InputError("known distance: the two points are the same point")
     k = float(vals[6]) / d
     S = np.diag([k, k, k, 1.0])
-    stats = {**frame.stats, "units": "metres", "scale_source": "known distance",
-             "known_distance_m": float(vals[6]), "known_distance_units_before": d,
-             "frame_scale_before": frame.scale}
+    stats = {
+        **frame.stats,
+        "units": "metres",
+        "scale_source": "known distance",
+        "known_distance_m": float(vals[6]),
+        "known_distance_units_before": d,
+        "frame_scale_before": frame.scale,
+    }
     log.info("known distance: %.6g units -> %.6g m (scale x%.6g)", d, vals[6], k)
     return SceneFrame(S @ T, frame.scale * k, frame.source, stats)
 

@@ -84,8 +84,11 @@ def group_cameras(images: list[ImageInfo], cfg: CameraInitConfig) -> list[Camera
 def _group(members: list[ImageInfo], model: str, intrinsics: Camera | None) -> CameraGroup:
     first = members[0]
     if intrinsics is not None:
-        cam = intrinsics.scaled_to(first.width, first.height, "--intrinsics") if intrinsics.size else \
-            intrinsics.scaled_by(first.scale)  # bare numbers are for the original photos
+        cam = (
+            intrinsics.scaled_to(first.width, first.height, "--intrinsics")
+            if intrinsics.size
+            else intrinsics.scaled_by(first.scale)
+        )  # bare numbers are for the original photos
         params, prior = CAMERA_MODELS[model](*cam.params(COLMAP)), True
     else:
         focals = [m.focal_px for m in members if m.focal_px]
@@ -93,12 +96,20 @@ def _group(members: list[ImageInfo], model: str, intrinsics: Camera | None) -> C
         f = sum(focals) / len(focals) if prior else DEFAULT_FOCAL_FACTOR * max(first.width, first.height)
         params = CAMERA_MODELS[model](f, f, first.width / 2.0, first.height / 2.0)
     device = " ".join(s for s in (first.make, first.model) if s)
-    return CameraGroup(model, first.width, first.height, tuple(round(p, 4) for p in params), prior,
-                       tuple(m.name for m in members), device)
+    return CameraGroup(
+        model,
+        first.width,
+        first.height,
+        tuple(round(p, 4) for p in params),
+        prior,
+        tuple(m.name for m in members),
+        device,
+    )
 
 
-def run_camera_init(ws: Workspace, cfg: CameraInitConfig, imported: ImportResult, force: bool = False
-                    ) -> CameraInitResult:
+def run_camera_init(
+    ws: Workspace, cfg: CameraInitConfig, imported: ImportResult, force: bool = False
+) -> CameraInitResult:
     """Write `ws.cameras_path` with the camera groups of the imported photos."""
     with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
@@ -107,8 +118,16 @@ def run_camera_init(ws: Workspace, cfg: CameraInitConfig, imported: ImportResult
         groups = tuple(group_cameras(list(imported.images), cfg))
         for g in groups:
             src = "given" if cfg.intrinsics else "EXIF" if g.prior_focal else "default guess"
-            log.info("camera %s %dx%d %s: f=%.1f px (%s), %d photos", g.device or "(no EXIF)", g.width, g.height,
-                     g.model, g.params[0], src, len(g.images))
+            log.info(
+                "camera %s %dx%d %s: f=%.1f px (%s), %d photos",
+                g.device or "(no EXIF)",
+                g.width,
+                g.height,
+                g.model,
+                g.params[0],
+                src,
+                len(g.images),
+            )
         write_json(ws.cameras_path, [asdict(g) for g in groups])
         st.outputs = {"cameras": ws.cameras_path}
         st.stats = {"cameras": len(groups), "with_exif_focal": sum(g.prior_focal for g in groups)}

@@ -8,9 +8,9 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -37,8 +37,10 @@ def read_model(path: str | Path, points: bool = True) -> SparseModel:
 
 def model_from_reconstruction(rec, points: bool = True) -> SparseModel:
     """Convert a pycolmap.Reconstruction into a SparseModel (points=False: no keypoints, no 3D points)."""
-    cameras = {cid: CameraModel(cid, c.model.name, int(c.width), int(c.height), np.array(c.params, float))
-               for cid, c in rec.cameras.items()}
+    cameras = {
+        cid: CameraModel(cid, c.model.name, int(c.width), int(c.height), np.array(c.params, float))
+        for cid, c in rec.cameras.items()
+    }
     images = {}
     for iid, im in rec.images.items():
         if not im.has_pose:
@@ -48,8 +50,9 @@ def model_from_reconstruction(rec, points: bool = True) -> SparseModel:
         ids = np.array([p.point3D_id if p.has_point3D() else -1 for p in pts], np.int64)
         images[iid] = ImageModel(iid, im.name, im.camera_id, _matrix44(im.cam_from_world()), kp, ids)
     if not points:
-        return SparseModel(cameras, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
-                           np.zeros(0))
+        return SparseModel(
+            cameras, images, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0)
+        )
     pids = np.array(sorted(rec.points3D.keys()), np.int64)
     xyz = np.array([rec.points3D[i].xyz for i in pids], float).reshape(-1, 3)
     rgb = np.array([rec.points3D[i].color for i in pids], np.uint8).reshape(-1, 3)
@@ -62,11 +65,16 @@ def write_model(model: SparseModel, path: str | Path) -> None:
     pycolmap = _pycolmap()
     rec = pycolmap.Reconstruction()
     for c in model.cameras.values():
-        rec.add_camera_with_trivial_rig(pycolmap.Camera(model=c.model, width=c.width, height=c.height,
-                                                        params=list(c.params), camera_id=c.camera_id))
+        rec.add_camera_with_trivial_rig(
+            pycolmap.Camera(model=c.model, width=c.width, height=c.height, params=list(c.params), camera_id=c.camera_id)
+        )
     for im in model.images.values():
-        pimg = pycolmap.Image(name=im.name, keypoints=np.asarray(im.keypoints, float).reshape(-1, 2),
-                              camera_id=im.camera_id, image_id=im.image_id)
+        pimg = pycolmap.Image(
+            name=im.name,
+            keypoints=np.asarray(im.keypoints, float).reshape(-1, 2),
+            camera_id=im.camera_id,
+            image_id=im.image_id,
+        )
         rec.add_image_with_trivial_frame(pimg, pycolmap.Rigid3d(np.asarray(im.cam_from_world)[:3, :4]))
     id_map = {}
     for pid, xyz, rgb in zip(model.point_ids, model.points_xyz, model.points_rgb):
@@ -85,7 +93,9 @@ def _matrix44(rigid) -> np.ndarray:
     return T
 
 
-def read_features(database_path: str | Path, names: list[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def read_features(
+    database_path: str | Path, names: list[str] | None = None
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """SIFT features of a COLMAP database: {image name: (keypoints (N, 2) float64, descriptors (N, 128) uint8)}.
 
     Row i of both arrays is the image's points2D[i] in a reconstruction made from this database
@@ -167,8 +177,15 @@ def infer_focal_from_exif(image_path: str | Path) -> float | None:
     return float(cam.mean_focal_length()) if cam.has_prior_focal_length else None
 
 
-def extract_sift(database_path: str | Path, image_dir: str | Path, image_names: list[str], camera_model: str,
-                 camera_params: list[float] | None, max_num_features: int, num_threads: int = -1) -> None:
+def extract_sift(
+    database_path: str | Path,
+    image_dir: str | Path,
+    image_names: list[str],
+    camera_model: str,
+    camera_params: list[float] | None,
+    max_num_features: int,
+    num_threads: int = -1,
+) -> None:
     """SIFT features of `image_names` (one shared camera for all of them) into the database.
 
     camera_params: initial parameters in `camera_model`'s order (marked as a focal prior), or None to let
@@ -178,10 +195,15 @@ def extract_sift(database_path: str | Path, image_dir: str | Path, image_names: 
     opts = pycolmap.FeatureExtractionOptions()
     opts.num_threads = num_threads
     opts.sift.max_num_features = max_num_features
-    pycolmap.extract_features(str(database_path), str(image_dir), image_names=list(image_names),
-                              camera_mode=pycolmap.CameraMode.SINGLE,
-                              reader_options=_reader_options(camera_model, camera_params),
-                              extraction_options=opts, device=pycolmap.Device.cpu)
+    pycolmap.extract_features(
+        str(database_path),
+        str(image_dir),
+        image_names=list(image_names),
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=_reader_options(camera_model, camera_params),
+        extraction_options=opts,
+        device=pycolmap.Device.cpu,
+    )
 
 
 def _reader_options(camera_model: str, camera_params: list[float] | None):
@@ -192,14 +214,24 @@ def _reader_options(camera_model: str, camera_params: list[float] | None):
     return reader
 
 
-def import_images(database_path: str | Path, image_dir: str | Path, image_names: list[str], camera_model: str,
-                  camera_params: list[float] | None) -> None:
+def import_images(
+    database_path: str | Path,
+    image_dir: str | Path,
+    image_names: list[str],
+    camera_model: str,
+    camera_params: list[float] | None,
+) -> None:
     """Add `image_names` to the database as `extract_sift` would (one shared camera, its rig, one frame per
     image, EXIF pose priors), without features; the database is created when missing."""
     pycolmap = _pycolmap()
     pycolmap.Database.open(str(database_path)).close()
-    pycolmap.import_images(str(database_path), str(image_dir), camera_mode=pycolmap.CameraMode.SINGLE,
-                           image_names=list(image_names), options=_reader_options(camera_model, camera_params))
+    pycolmap.import_images(
+        str(database_path),
+        str(image_dir),
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        image_names=list(image_names),
+        options=_reader_options(camera_model, camera_params),
+    )
 
 
 def copy_features(database_path: str | Path, sources: list[str | Path]) -> int:
@@ -211,10 +243,14 @@ def copy_features(database_path: str | Path, sources: list[str | Path]) -> int:
     try:
         for src in sources:
             con.execute("ATTACH DATABASE ? AS src", (str(src),))
-            for table, cols in (("keypoints", "k.rows, k.cols, k.data"),
-                                ("descriptors", "k.type, k.rows, k.cols, k.data")):
-                con.execute(f"INSERT INTO main.{table} SELECT m.image_id, {cols} FROM src.{table} k "
-                            "JOIN src.images s ON s.image_id = k.image_id JOIN main.images m ON m.name = s.name")
+            for table, cols in (
+                ("keypoints", "k.rows, k.cols, k.data"),
+                ("descriptors", "k.type, k.rows, k.cols, k.data"),
+            ):
+                con.execute(
+                    f"INSERT INTO main.{table} SELECT m.image_id, {cols} FROM src.{table} k "
+                    "JOIN src.images s ON s.image_id = k.image_id JOIN main.images m ON m.name = s.name"
+                )
             con.commit()  # ATTACH and DETACH cannot run inside a transaction
             con.execute("DETACH DATABASE src")
         return con.execute("SELECT COUNT(*) FROM keypoints JOIN descriptors USING (image_id)").fetchone()[0]
@@ -238,8 +274,10 @@ def number_images_by_name(database_path: str | Path) -> None:
     con = sqlite3.connect(str(database_path))
     try:
         with con:
-            if con.execute("SELECT COUNT(*) FROM matches").fetchone()[0] or \
-                    con.execute("SELECT COUNT(*) FROM two_view_geometries").fetchone()[0]:
+            if (
+                con.execute("SELECT COUNT(*) FROM matches").fetchone()[0]
+                or con.execute("SELECT COUNT(*) FROM two_view_geometries").fetchone()[0]
+            ):
                 raise ValueError("number_images_by_name: the database already holds matches")
             rows = con.execute("SELECT image_id FROM images ORDER BY name").fetchall()
             mapping = [(old, new) for new, (old,) in enumerate(rows, 1)]
@@ -248,16 +286,21 @@ def number_images_by_name(database_path: str | Path) -> None:
             con.execute("CREATE TEMP TABLE idmap (old INTEGER PRIMARY KEY, new INTEGER NOT NULL)")
             con.executemany("INSERT INTO idmap VALUES (?, ?)", mapping)
             remap = f"(SELECT new FROM idmap WHERE old = {{col}} - {off})"
-            for table, col, where in (("images", "image_id", ""), ("keypoints", "image_id", ""),
-                                      ("descriptors", "image_id", ""),
-                                      ("frame_data", "data_id", f" WHERE sensor_type = {_CAMERA_SENSOR}"),
-                                      ("pose_priors", "corr_data_id", f" WHERE corr_sensor_type = {_CAMERA_SENSOR}")):
+            for table, col, where in (
+                ("images", "image_id", ""),
+                ("keypoints", "image_id", ""),
+                ("descriptors", "image_id", ""),
+                ("frame_data", "data_id", f" WHERE sensor_type = {_CAMERA_SENSOR}"),
+                ("pose_priors", "corr_data_id", f" WHERE corr_sensor_type = {_CAMERA_SENSOR}"),
+            ):
                 con.execute(f"UPDATE {table} SET {col} = {col} + {off}{where}")
                 shifted = f" WHERE {col} >= {off}" + (where.replace(" WHERE", " AND") if where else "")
                 con.execute(f"UPDATE {table} SET {col} = {remap.format(col=col)}{shifted}")
             # frames of one image each follow their image's new id, so frame order matches image order
-            one_each = con.execute("SELECT COUNT(*) = COUNT(DISTINCT frame_id) AND COUNT(*) = "
-                                   "(SELECT COUNT(*) FROM frames) FROM frame_data").fetchone()[0]
+            one_each = con.execute(
+                "SELECT COUNT(*) = COUNT(DISTINCT frame_id) AND COUNT(*) = "
+                "(SELECT COUNT(*) FROM frames) FROM frame_data"
+            ).fetchone()[0]
             if one_each:
                 con.execute("DELETE FROM idmap")
                 con.execute("INSERT INTO idmap SELECT frame_id, data_id FROM frame_data")
@@ -273,9 +316,14 @@ def database_images(database_path: str | Path) -> dict[str, dict]:
     pycolmap = _pycolmap()
     db = pycolmap.Database.open(str(database_path))
     try:
-        return {im.name: {"image_id": int(im.image_id), "camera_id": int(im.camera_id),
-                          "keypoints": int(db.num_keypoints_for_image(im.image_id))}
-                for im in db.read_all_images()}
+        return {
+            im.name: {
+                "image_id": int(im.image_id),
+                "camera_id": int(im.camera_id),
+                "keypoints": int(db.num_keypoints_for_image(im.image_id)),
+            }
+            for im in db.read_all_images()
+        }
     finally:
         db.close()
 
@@ -294,12 +342,12 @@ def match_features(database_path: str | Path, pairs_path: str | Path | None, num
     else:
         pairing = pycolmap.ImportedPairingOptions()
         pairing.match_list_path = str(pairs_path)
-        pycolmap.match_image_pairs(str(database_path), matching_options=opts, pairing_options=pairing,
-                                   device=pycolmap.Device.cpu)
+        pycolmap.match_image_pairs(
+            str(database_path), matching_options=opts, pairing_options=pairing, device=pycolmap.Device.cpu
+        )
 
 
-def verify_matches(database_path: str | Path, min_num_inliers: int = 15, num_threads: int = -1,
-                   seed: int = 0) -> None:
+def verify_matches(database_path: str | Path, min_num_inliers: int = 15, num_threads: int = -1, seed: int = 0) -> None:
     """Two-view geometric verification (E/F/H with RANSAC) of every matched pair in the database."""
     pycolmap = _pycolmap()
     verifier = pycolmap.GeometricVerifierOptions()
@@ -332,8 +380,9 @@ MIN_MODEL_SIZE = 3
 """Smallest separate model kept (COLMAP's default, 10, would drop small groups of photos unreported)."""
 
 
-def incremental_mapping(database_path: str | Path, image_dir: str | Path, out_dir: str | Path,
-                        options, on_image=None) -> list:
+def incremental_mapping(
+    database_path: str | Path, image_dir: str | Path, out_dir: str | Path, options, on_image=None
+) -> list:
     """Incremental SfM with bundle adjustment; returns the pycolmap reconstructions, largest first.
 
     options: the mapping stage's `sfm.mapping.MappingConfig` (init_min_num_inliers, init_min_tri_angle,
@@ -355,17 +404,22 @@ def incremental_mapping(database_path: str | Path, image_dir: str | Path, out_di
     opts.mapper.abs_pose_refine_focal_length = options.refine_focal_length
     opts.mapper.abs_pose_refine_extra_params = options.refine_extra_params
     Path(out_dir).mkdir(parents=True, exist_ok=True)
-    recs = pycolmap.incremental_mapping(str(database_path), str(image_dir), str(out_dir), opts,
-                                        next_image_callback=on_image)
+    recs = pycolmap.incremental_mapping(
+        str(database_path), str(image_dir), str(out_dir), opts, next_image_callback=on_image
+    )
     return sorted(recs.values(), key=lambda r: (-r.num_reg_images(), -r.num_points3D()))
 
 
 def reconstruction_stats(rec) -> dict:
     """Registered image names, points, mean reprojection error (px) and track length of a reconstruction."""
     names = sorted(rec.images[i].name for i in rec.reg_image_ids())
-    return {"registered": names, "num_registered": len(names), "num_points": int(rec.num_points3D()),
-            "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
-            "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0}
+    return {
+        "registered": names,
+        "num_registered": len(names),
+        "num_points": int(rec.num_points3D()),
+        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+        "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0,
+    }
 
 
 def write_reconstruction(rec, out_dir: str | Path) -> None:
@@ -389,9 +443,14 @@ class IntrinsicsFit:
     """Ceres' verdict on the solution (converged, or stopped at the iteration limit with a usable one)."""
 
 
-def global_bundle_adjustment(rec, refine_principal_point: bool, loss_scale_px: float = 1.0,
-                             with_covariance: bool = False, max_iterations: int = 100,
-                             function_tolerance: float = 1e-6) -> IntrinsicsFit:
+def global_bundle_adjustment(
+    rec,
+    refine_principal_point: bool,
+    loss_scale_px: float = 1.0,
+    with_covariance: bool = False,
+    max_iterations: int = 100,
+    function_tolerance: float = 1e-6,
+) -> IntrinsicsFit:
     """Global BA of a copy of `rec`: poses, points, focal length and extra (distortion) parameters, and the
     principal point when asked; soft-L1 loss of scale `loss_scale_px` (outliers within the mapper's
     filtering threshold otherwise pull the principal point).
@@ -452,16 +511,28 @@ def camera_views(rec) -> dict[int, dict]:
         im = rec.images[iid]
         # the optical axis (camera +z) in the world is the third row of R_cam_from_world
         dirs[int(im.camera_id)].append(_matrix44(im.cam_from_world())[2, :3])
-    return {cid: {"num_images": len(d), "view_dirs": np.array(d, float).reshape(-1, 3),
-                  "principal_point": np.array([rec.cameras[cid].principal_point_x, rec.cameras[cid].principal_point_y]),
-                  "width": int(rec.cameras[cid].width), "height": int(rec.cameras[cid].height)}
-            for cid, d in dirs.items()}
+    return {
+        cid: {
+            "num_images": len(d),
+            "view_dirs": np.array(d, float).reshape(-1, 3),
+            "principal_point": np.array([rec.cameras[cid].principal_point_x, rec.cameras[cid].principal_point_y]),
+            "width": int(rec.cameras[cid].width),
+            "height": int(rec.cameras[cid].height),
+        }
+        for cid, d in dirs.items()
+    }
 
 
 # ---- dense: undistortion --------------------------------------------------------------------
 
-def undistort_images(sparse_dir: str | Path, image_dir: str | Path, out_dir: str | Path,
-                     image_names: list[str] | None = None, max_image_size: int = -1) -> None:
+
+def undistort_images(
+    sparse_dir: str | Path,
+    image_dir: str | Path,
+    out_dir: str | Path,
+    image_names: list[str] | None = None,
+    max_image_size: int = -1,
+) -> None:
     """Undistort the registered images of the model in `sparse_dir` into a COLMAP dense folder `out_dir`.
 
     Writes out_dir/images/NAME (PINHOLE, undistorted) and out_dir/sparse/ (the model with PINHOLE cameras,
@@ -471,11 +542,13 @@ def undistort_images(sparse_dir: str | Path, image_dir: str | Path, out_dir: str
     opts = pycolmap.UndistortCameraOptions()
     if max_image_size and max_image_size > 0:
         opts.max_image_size = int(max_image_size)
-    pycolmap.undistort_images(str(out_dir), str(sparse_dir), str(image_dir), image_names=list(image_names or []),
-                              undistort_options=opts)
+    pycolmap.undistort_images(
+        str(out_dir), str(sparse_dir), str(image_dir), image_names=list(image_names or []), undistort_options=opts
+    )
 
 
 # ---- benchmark baseline ----------------------------------------------------------------------
+
 
 def bare_sfm(image_dir: str | Path, work_dir: str | Path, log_path: str | Path) -> dict:
     """Bare pycolmap with its defaults: extract_features + match_exhaustive + incremental_mapping.
@@ -501,9 +574,14 @@ def bare_sfm(image_dir: str | Path, work_dir: str | Path, log_path: str | Path) 
         recs = pycolmap.incremental_mapping(str(db), str(image_dir), str(work / "sparse"))
         t3 = time.perf_counter()
     best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
-    out.update(extract_s=t1 - t0, match_s=t2 - t1, map_s=t3 - t2, total_s=t3 - t0,
-               registered=int(best.num_reg_images()) if best else 0,
-               mean_reprojection_error_px=float(best.compute_mean_reprojection_error()) if best else float("nan"))
+    out.update(
+        extract_s=t1 - t0,
+        match_s=t2 - t1,
+        map_s=t3 - t2,
+        total_s=t3 - t0,
+        registered=int(best.num_reg_images()) if best else 0,
+        mean_reprojection_error_px=float(best.compute_mean_reprojection_error()) if best else float("nan"),
+    )
     return out
 
 
@@ -519,8 +597,10 @@ def transform_model(src_dir: str | Path, dst_dir: str | Path, s: float, R: np.nd
 
 # ---- retrieval: a vocabulary tree trained on the set's own descriptors -----------------------------------------
 
-def build_vocab_tree(descriptors: np.ndarray, tree_path: str | Path, num_words: int, num_threads: int = -1,
-                     iterations: int = 10) -> None:
+
+def build_vocab_tree(
+    descriptors: np.ndarray, tree_path: str | Path, num_words: int, num_threads: int = -1, iterations: int = 10
+) -> None:
     """Train COLMAP's visual index (k-means vocabulary + Hamming embedding) on SIFT descriptors; write it.
 
     descriptors : (N, 128) SIFT descriptors (uint8 or float), a sample of the set's own features.
@@ -532,13 +612,18 @@ def build_vocab_tree(descriptors: np.ndarray, tree_path: str | Path, num_words: 
     opts.num_iterations = int(iterations)
     opts.num_rounds = 1
     opts.num_threads = num_threads
-    index.build(opts, pycolmap.FeatureDescriptorsFloat(pycolmap.FeatureExtractorType.SIFT,
-                                                       np.ascontiguousarray(descriptors, np.float32)))
+    index.build(
+        opts,
+        pycolmap.FeatureDescriptorsFloat(
+            pycolmap.FeatureExtractorType.SIFT, np.ascontiguousarray(descriptors, np.float32)
+        ),
+    )
     index.write(str(tree_path))
 
 
-def vocab_tree_neighbours(database_path: str | Path, tree_path: str | Path, num_neighbours: int,
-                          num_threads: int = -1) -> dict[str, list[str]]:
+def vocab_tree_neighbours(
+    database_path: str | Path, tree_path: str | Path, num_neighbours: int, num_threads: int = -1
+) -> dict[str, list[str]]:
     """{image name: the `num_neighbours` most similar other images, best first} by the vocabulary tree."""
     pycolmap = _pycolmap()
     opts = pycolmap.VocabTreePairingOptions()

@@ -23,17 +23,27 @@ def evaluate_against_truth(model: SparseModel, truth_world_from_cam: dict[str, n
     scale, per_image.
     """
     est = {im.name: invert(im.cam_from_world) for im in model.images.values() if im.name in truth_world_from_cam}
-    out = {"num_truth": len(truth_world_from_cam), "num_registered": len(est),
-           "missing": sorted(set(truth_world_from_cam) - set(est))}
+    out = {
+        "num_truth": len(truth_world_from_cam),
+        "num_registered": len(est),
+        "missing": sorted(set(truth_world_from_cam) - set(est)),
+    }
     if len(est) < 3:
         return out
     e = pose_errors(est, truth_world_from_cam)
-    out.update(rotation_deg_median=e["median_rotation_error_deg"], rotation_deg_max=e["max_rotation_error_deg"],
-               rotation_deg_mean=float(np.mean([v["rotation_error_deg"] for v in e["per_item"].values()])),
-               centre_err_median=e["median_center_error_m"], centre_err_max=e["max_center_error_m"],
-               centre_err_rel_median=e["median_center_error_rel"], scale=e["scale"],
-               per_image={n: {"rotation_deg": v["rotation_error_deg"], "centre_err": v["center_error_m"]}
-                          for n, v in sorted(e["per_item"].items())})
+    out.update(
+        rotation_deg_median=e["median_rotation_error_deg"],
+        rotation_deg_max=e["max_rotation_error_deg"],
+        rotation_deg_mean=float(np.mean([v["rotation_error_deg"] for v in e["per_item"].values()])),
+        centre_err_median=e["median_center_error_m"],
+        centre_err_max=e["max_center_error_m"],
+        centre_err_rel_median=e["median_center_error_rel"],
+        scale=e["scale"],
+        per_image={
+            n: {"rotation_deg": v["rotation_error_deg"], "centre_err": v["center_error_m"]}
+            for n, v in sorted(e["per_item"].items())
+        },
+    )
     return out
 
 
@@ -46,7 +56,7 @@ def read_middlebury_par(path: str | Path) -> tuple[dict[str, np.ndarray], dict[s
     lines = path.read_text().split("\n")
     try:
         n = int(lines[0])
-        rows = [ln.split() for ln in lines[1:1 + n]]
+        rows = [ln.split() for ln in lines[1 : 1 + n]]
         world_from_cam, K = {}, {}
         for r in rows:
             v = np.array(r[1:], float)

@@ -75,9 +75,10 @@ def chunks(cameras: CameraInitResult, cfg: FeatureConfig, upstream: str, size: i
     for gi, g in enumerate(cameras.groups):
         params = tuple(g.params) if g.prior_focal else None
         for ci in range(0, len(g.images), size):
-            images = tuple(g.images[ci:ci + size])
-            key = digest({"images": images, "model": g.model, "params": params, "upstream": upstream,
-                          "config": config_dict(cfg)})[:16]
+            images = tuple(g.images[ci : ci + size])
+            key = digest(
+                {"images": images, "model": g.model, "params": params, "upstream": upstream, "config": config_dict(cfg)}
+            )[:16]
             out.append(Chunk(f"{gi:03d}-{ci // size:05d}-{key}", images, g.model, params))
     return out
 
@@ -93,9 +94,15 @@ def _chunk_task(name: str, root: str, chunk: Chunk, cfg: FeatureConfig) -> dict:
     path = chunks_dir(ws) / f"{name}.db"
     path.parent.mkdir(parents=True, exist_ok=True)
     with _ONE_AT_A_TIME, atomic_path(path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
-        colmap.extract_sift(tmp, ws.images_dir, list(chunk.images), chunk.model,
-                            list(chunk.params) if chunk.params is not None else None, cfg.max_num_features,
-                            cfg.num_threads)
+        colmap.extract_sift(
+            tmp,
+            ws.images_dir,
+            list(chunk.images),
+            chunk.model,
+            list(chunk.params) if chunk.params is not None else None,
+            cfg.max_num_features,
+            cfg.num_threads,
+        )
     return {"chunk": name, "images": len(chunk.images)}
 
 
@@ -104,8 +111,15 @@ def chunked(executor: Executor | None, num_images: int) -> bool:
     return (executor is not None and executor.cfg.kind == "dask") or num_images > LOCAL_CHUNKED_FROM
 
 
-def extract_chunked(ws: Workspace, db: Path, cameras: CameraInitResult, cfg: FeatureConfig, upstream: str,
-                    executor: Executor | None, chunk_images: int = CHUNK_IMAGES) -> int:
+def extract_chunked(
+    ws: Workspace,
+    db: Path,
+    cameras: CameraInitResult,
+    cfg: FeatureConfig,
+    upstream: str,
+    executor: Executor | None,
+    chunk_images: int = CHUNK_IMAGES,
+) -> int:
     """Build the database `db` from per-chunk extraction; the chunks run on a Dask `executor`, else here one
     after the other. Returns the number of chunks extracted now (finished ones are kept from a killed run)."""
     parts = chunks(cameras, cfg, upstream, chunk_images)
@@ -123,13 +137,14 @@ def extract_chunked(ws: Workspace, db: Path, cameras: CameraInitResult, cfg: Fea
         bar.close()
     with colmap.colmap_log(ws.log_file(STAGE)):
         for g in cameras.groups:  # cameras, rigs, frames, images as one call per group makes them
-            colmap.import_images(db, ws.images_dir, list(g.images), g.model,
-                                 list(g.params) if g.prior_focal else None)
+            colmap.import_images(db, ws.images_dir, list(g.images), g.model, list(g.params) if g.prior_focal else None)
     copied = colmap.copy_features(db, [paths[c.name] for c in parts])
     expected = sum(len(g.images) for g in cameras.groups)
     if copied != expected:
-        raise StageFailed(f"features of {expected - copied} of {expected} photos are missing after merging the "
-                          f"chunks (unreadable photos? see {ws.log_file(STAGE)})")
+        raise StageFailed(
+            f"features of {expected - copied} of {expected} photos are missing after merging the "
+            f"chunks (unreadable photos? see {ws.log_file(STAGE)})"
+        )
     return len(todo)
 
 
@@ -137,8 +152,14 @@ def _chunk_task_by_name(name: str, root: str, chunks_by_name: dict, cfg: Feature
     return _chunk_task(name, root, chunks_by_name[name], cfg)
 
 
-def run_features(ws: Workspace, cfg: FeatureConfig, cameras: CameraInitResult, force: bool = False,
-                 executor: Executor | None = None, chunk_images: int | None = None) -> FeatureResult:
+def run_features(
+    ws: Workspace,
+    cfg: FeatureConfig,
+    cameras: CameraInitResult,
+    force: bool = False,
+    executor: Executor | None = None,
+    chunk_images: int | None = None,
+) -> FeatureResult:
     """Extract SIFT features of all photos into a fresh `ws.database_path`, one camera per camera group.
 
     executor : a Dask executor extracts chunks of `chunk_images` photos (default CHUNK_IMAGES) as tasks (see
@@ -161,9 +182,15 @@ def run_features(ws: Workspace, cfg: FeatureConfig, cameras: CameraInitResult, f
                 with colmap.colmap_log(ws.log_file(STAGE)):
                     bar = progress(total=num_images, desc="features", unit="img")
                     for g in cameras.groups:
-                        colmap.extract_sift(tmp, ws.images_dir, list(g.images), g.model,
-                                            list(g.params) if g.prior_focal else None, cfg.max_num_features,
-                                            cfg.num_threads)
+                        colmap.extract_sift(
+                            tmp,
+                            ws.images_dir,
+                            list(g.images),
+                            g.model,
+                            list(g.params) if g.prior_focal else None,
+                            cfg.max_num_features,
+                            cfg.num_threads,
+                        )
                         bar.update(len(g.images))
                     bar.close()
             colmap.number_images_by_name(tmp)
@@ -173,6 +200,7 @@ def run_features(ws: Workspace, cfg: FeatureConfig, cameras: CameraInitResult, f
         if empty:
             log.warning("no SIFT features in %d photos: %s", len(empty), ", ".join(empty))
         st.outputs = {"database": ws.database_path}
-        st.stats = dict(stats, keypoints=keypoints,
-                        mean_keypoints=round(sum(keypoints.values()) / max(1, len(keypoints))))
+        st.stats = dict(
+            stats, keypoints=keypoints, mean_keypoints=round(sum(keypoints.values()) / max(1, len(keypoints)))
+        )
     return FeatureResult(ws.database_path, keypoints)

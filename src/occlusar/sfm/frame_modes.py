@@ -25,8 +25,9 @@ MARKER_FLAT_DEG = 10.0
 """A marker whose normal is within this of up lies on a horizontal surface."""
 
 
-def auto_frame(model: SparseModel, ws: Workspace, marker_size: float = 0.0,
-               marker_dict: str = "4x4_50") -> tuple[np.ndarray, str, dict]:
+def auto_frame(
+    model: SparseModel, ws: Workspace, marker_size: float = 0.0, marker_dict: str = "4x4_50"
+) -> tuple[np.ndarray, str, dict]:
     """(scene_from_sfm, source, stats) of the upright frame; source "marker" when a marker gave the scale."""
     names = sorted(im.name for im in model.images.values())
     cfw = np.array([model.image_by_name(n).cam_from_world for n in names])
@@ -45,13 +46,22 @@ def auto_frame(model: SparseModel, ws: Workspace, marker_size: float = 0.0,
     stats["scale_source"] = "marker" if source == "marker" else "none"
     if stats["up_spread_deg"] > SPREAD_WARN_DEG or stats["up_outlier_photos"]:
         sideways = stats["up_outlier_photos"]
-        log.warning("the photos disagree about up: roll spread %.1f deg%s", stats["up_spread_deg"],
-                    f", {sideways} photo(s) held sideways left out" if sideways else "")
+        log.warning(
+            "the photos disagree about up: roll spread %.1f deg%s",
+            stats["up_spread_deg"],
+            f", {sideways} photo(s) held sideways left out" if sideways else "",
+        )
     if source != "marker":
         log.info("no scale given or found: the scene frame is in reconstruction units")
-    log.info("scene frame: up from %s (photo spread %.2f deg), floor from %s (%d inliers), x/y from %s, units %s",
-             stats["up_source"], stats["up_spread_deg"], stats["floor_source"], stats["floor_inliers"],
-             stats["wall_source"], stats["units"])
+    log.info(
+        "scene frame: up from %s (photo spread %.2f deg), floor from %s (%d inliers), x/y from %s, units %s",
+        stats["up_source"],
+        stats["up_spread_deg"],
+        stats["floor_source"],
+        stats["floor_inliers"],
+        stats["wall_source"],
+        stats["units"],
+    )
     return frame.scene_from_sfm, source, stats
 
 
@@ -66,23 +76,41 @@ def _marker_scale(model, ws, names, size, dictionary, cfw):
     markers = triangulate_markers(detect_in_images(images, dictionary), model)
     ms = scale_from_markers(markers, size)
     if ms is None:
-        log.warning("no ArUco marker (%s) seen in 2 or more registered photos: the scene frame stays in "
-                    "reconstruction units", dictionary)
+        log.warning(
+            "no ArUco marker (%s) seen in 2 or more registered photos: the scene frame stays in reconstruction units",
+            dictionary,
+        )
         return None
-    stats = {"marker_ids": list(ms.marker_ids), "marker_size_m": size, "markers": ms.per_marker,
-             "marker_scale_spread": round(ms.spread, 5),
-             "marker_reprojection_px": round(float(np.mean([m.reprojection_px for m in markers])), 4),
-             "marker_squareness": round(float(np.mean([m.squareness for m in markers])), 5)}
-    log.info("scale from marker(s) %s: %.5g m per unit (corner reprojection %.2f px, squareness %.2f %%)",
-             ", ".join(map(str, ms.marker_ids)), ms.scale, stats["marker_reprojection_px"],
-             100 * stats["marker_squareness"])
+    stats = {
+        "marker_ids": list(ms.marker_ids),
+        "marker_size_m": size,
+        "markers": ms.per_marker,
+        "marker_scale_spread": round(ms.spread, 5),
+        "marker_reprojection_px": round(float(np.mean([m.reprojection_px for m in markers])), 4),
+        "marker_squareness": round(float(np.mean([m.squareness for m in markers])), 5),
+    }
+    log.info(
+        "scale from marker(s) %s: %.5g m per unit (corner reprojection %.2f px, squareness %.2f %%)",
+        ", ".join(map(str, ms.marker_ids)),
+        ms.scale,
+        stats["marker_reprojection_px"],
+        100 * stats["marker_squareness"],
+    )
     if ms.spread > 0.02:
-        log.warning("markers %s disagree about the scale by %.1f %% (RMS): one may not be %.3g m",
-                    ", ".join(map(str, ms.marker_ids)), 100 * ms.spread, size)
+        log.warning(
+            "markers %s disagree about the scale by %.1f %% (RMS): one may not be %.3g m",
+            ", ".join(map(str, ms.marker_ids)),
+            100 * ms.spread,
+            size,
+        )
     up = up_from_cameras(cfw).up
     centres = -np.einsum("nji,nj->ni", cfw[:, :3, :3], cfw[:, :3, 3])
-    flat = [m for m in markers if np.degrees(np.arccos(np.clip(abs(m.normal @ up), 0, 1))) <= MARKER_FLAT_DEG
-            and m.centre @ up < np.median(centres @ up)]
+    flat = [
+        m
+        for m in markers
+        if np.degrees(np.arccos(np.clip(abs(m.normal @ up), 0, 1))) <= MARKER_FLAT_DEG
+        and m.centre @ up < np.median(centres @ up)
+    ]
     floor_point = None
     if flat:  # the lowest flat marker lies on the floor (or on a table: then the floor plane corrects nothing)
         floor_point = min(flat, key=lambda m: m.centre @ up).centre
@@ -103,13 +131,23 @@ def gcp_frame(model: SparseModel, ws: Workspace, points_path: str, measures_path
             continue
         orientation = _exif_orientation(info["source"])
         names = sorted(m)
-        uv = working_pixels(np.array([m[n] for n in names]), (info["source_width"], info["source_height"]),
-                            orientation, (info["width"], info["height"]))
+        uv = working_pixels(
+            np.array([m[n] for n in names]),
+            (info["source_width"], info["source_height"]),
+            orientation,
+            (info["width"], info["height"]),
+        )
         working[photo] = dict(zip(names, uv))
     fit = fit_ground_control(points, working, model)
-    stats = {"units": "ground control units", "scale_source": "gcp", "gcp_used": list(fit.used),
-             "gcp_rms": fit.rms, "gcp_residuals": fit.residuals, "gcp_reprojection_px": fit.reprojection_px,
-             "gcp_views": fit.views}
+    stats = {
+        "units": "ground control units",
+        "scale_source": "gcp",
+        "gcp_used": list(fit.used),
+        "gcp_rms": fit.rms,
+        "gcp_residuals": fit.residuals,
+        "gcp_reprojection_px": fit.reprojection_px,
+        "gcp_views": fit.views,
+    }
     log.info("ground control: %d points, RMS residual %.4g (ground units)", len(fit.used), fit.rms)
     return fit.scene_from_sfm, stats
 

@@ -108,8 +108,9 @@ def read_measures(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     if text.lstrip().startswith("<"):
         root = _xml_root(text, path, "control point measures")
         if root.tag != "SetOfMesureAppuisFlottants":
-            raise InputError(f"{path}: expected MicMac SetOfMesureAppuisFlottants XML for pixel measures, "
-                             f"got <{root.tag}>")
+            raise InputError(
+                f"{path}: expected MicMac SetOfMesureAppuisFlottants XML for pixel measures, got <{root.tag}>"
+            )
         for im in root.iter("MesureAppuiFlottant1Im"):
             photo = Path((im.findtext("NameIm") or "").strip()).name
             for m in im.iter("OneMesureAF1I"):
@@ -134,16 +135,25 @@ def oriented_pixels(uv: np.ndarray, stored_size: tuple[int, int], orientation: i
     """
     u, v = np.asarray(uv, float).reshape(-1, 2).T
     W, H = stored_size
-    table = {1: (u, v), 2: (W - u, v), 3: (W - u, H - v), 4: (u, H - v), 5: (v, u),
-             6: (H - v, u), 7: (H - v, W - u), 8: (v, W - u)}
+    table = {
+        1: (u, v),
+        2: (W - u, v),
+        3: (W - u, H - v),
+        4: (u, H - v),
+        5: (v, u),
+        6: (H - v, u),
+        7: (H - v, W - u),
+        8: (v, W - u),
+    }
     if orientation not in table:
         orientation = 1
     a, b = table[orientation]
     return np.stack([a, b], axis=1)
 
 
-def working_pixels(uv_stored: np.ndarray, stored_size: tuple[int, int], orientation: int,
-                   working_size: tuple[int, int]) -> np.ndarray:
+def working_pixels(
+    uv_stored: np.ndarray, stored_size: tuple[int, int], orientation: int, working_size: tuple[int, int]
+) -> np.ndarray:
     """Stored-image pixel indices (N, 2) (top-left pixel centre at 0) -> working-copy pixels, COLMAP convention."""
     p = oriented_pixels(np.asarray(uv_stored, float) + 0.5, stored_size, orientation)
     ow, oh = (stored_size[1], stored_size[0]) if orientation in (5, 6, 7, 8) else stored_size
@@ -170,8 +180,12 @@ class GcpFit:
         return float(np.sqrt(np.mean(np.square(list(self.residuals.values())))))
 
 
-def fit_ground_control(points: dict[str, np.ndarray], measures: dict[str, dict[str, np.ndarray]],
-                       model: SparseModel, min_points: int = MIN_POINTS) -> GcpFit:
+def fit_ground_control(
+    points: dict[str, np.ndarray],
+    measures: dict[str, dict[str, np.ndarray]],
+    model: SparseModel,
+    min_points: int = MIN_POINTS,
+) -> GcpFit:
     """Triangulate every control point seen in >= 2 registered photos, then fit ground = s R sfm + t.
 
     measures : {photo: {point: (2,) working-copy pixels, COLMAP convention}} (see `working_pixels`).
@@ -202,10 +216,17 @@ def fit_ground_control(points: dict[str, np.ndarray], measures: dict[str, dict[s
         reproj[name] = float(np.sqrt(np.mean(t.errors_px**2)))
     used = sorted(tri)
     if len(used) < min_points:
-        few = ", ".join(f"{n} ({views.get(n, 0)} photo{'s' if views.get(n, 0) != 1 else ''})"
-                        for n in sorted(set(points) & measured)) or "none"
-        raise StageFailed(f"ground control needs at least {min_points} points measured in 2 or more registered "
-                          f"photos; usable: {len(used)} of {len(points)} ({few})")
+        few = (
+            ", ".join(
+                f"{n} ({views.get(n, 0)} photo{'s' if views.get(n, 0) != 1 else ''})"
+                for n in sorted(set(points) & measured)
+            )
+            or "none"
+        )
+        raise StageFailed(
+            f"ground control needs at least {min_points} points measured in 2 or more registered "
+            f"photos; usable: {len(used)} of {len(points)} ({few})"
+        )
     src = np.array([tri[n] for n in used])
     dst = np.array([points[n] for n in used])
     if np.linalg.svd(dst - dst.mean(0), compute_uv=False)[1] < 1e-6 * max(1.0, np.abs(dst).max()):

@@ -157,9 +157,19 @@ def _import_one(src: Path, out_dir: Path, max_size: int) -> ImageInfo:
     sub = exif.get_ifd(_EXIF_IFD) if exif else {}
     focal_mm = _float(sub.get(_EXIF_FOCAL_MM))
     focal_px = _focal_prior_px(src, sub, (ow, oh), (sw, sh)) if focal_mm or sub.get(_EXIF_FOCAL_35MM) else None
-    return ImageInfo(src.name, str(src.resolve()), w, h, sw, sh, round(scale, 6),
-                     str(exif.get(_EXIF_MAKE, "")).strip("\x00 "), str(exif.get(_EXIF_MODEL, "")).strip("\x00 "),
-                     focal_mm, None if focal_px is None else round(focal_px * scale, 3))
+    return ImageInfo(
+        src.name,
+        str(src.resolve()),
+        w,
+        h,
+        sw,
+        sh,
+        round(scale, 6),
+        str(exif.get(_EXIF_MAKE, "")).strip("\x00 "),
+        str(exif.get(_EXIF_MODEL, "")).strip("\x00 "),
+        focal_mm,
+        None if focal_px is None else round(focal_px * scale, 3),
+    )
 
 
 def _focal_prior_px(src: Path, exif_sub, oriented: tuple[int, int], stored: tuple[int, int]) -> float | None:

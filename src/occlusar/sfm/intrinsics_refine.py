@@ -75,12 +75,17 @@ def camera_figures(before: dict, after: dict, sigma0_px: float) -> dict:
     (largest 1-sigma axis, scaled by the observation noise `sigma0_px` per coordinate), significance
     (Mahalanobis length of the shift), diagonal_px, num_images, view_spread_deg."""
     shift = np.asarray(after["principal_point"], float) - np.asarray(before["principal_point"], float)
-    out = {"shift_px": [float(shift[0]), float(shift[1])], "diagonal_px": float(math.hypot(after["width"], after["height"])),
-           "num_images": int(after["num_images"]), "view_spread_deg": view_spread_deg(after["view_dirs"]),
-           "sigma_px": None, "significance": None}
+    out = {
+        "shift_px": [float(shift[0]), float(shift[1])],
+        "diagonal_px": float(math.hypot(after["width"], after["height"])),
+        "num_images": int(after["num_images"]),
+        "view_spread_deg": view_spread_deg(after["view_dirs"]),
+        "sigma_px": None,
+        "significance": None,
+    }
     cov = after.get("pp_cov")
     if cov is not None and np.all(np.isfinite(cov)):
-        cov = np.asarray(cov, float) * sigma0_px ** 2
+        cov = np.asarray(cov, float) * sigma0_px**2
         ev = np.linalg.eigvalsh(cov)
         if ev.min() > 0:
             out["sigma_px"] = float(math.sqrt(ev.max()))
@@ -132,16 +137,18 @@ class PrincipalPointResult:
     sigma0_px."""
 
 
-def refine_principal_point(rec, mode: str = "auto", rule: PrincipalPointRule = PrincipalPointRule()
-                           ) -> PrincipalPointResult:
+def refine_principal_point(
+    rec, mode: str = "auto", rule: PrincipalPointRule = PrincipalPointRule()
+) -> PrincipalPointResult:
     """Refine the principal point of the mapper's model `rec` (pycolmap.Reconstruction) when `mode` and
     the rule allow; see the module docstring. `rec` itself is never changed."""
     if mode not in MODES:
         raise ValueError(f"refine_principal_point mode {mode!r} not in {MODES}")
     before = colmap.camera_views(rec)
     # known intrinsics (--intrinsics) may hold the point elsewhere: the summary then says "kept as given"
-    at_centre = all(np.allclose(v["principal_point"], (v["width"] / 2, v["height"] / 2), atol=0.01)
-                    for v in before.values())
+    at_centre = all(
+        np.allclose(v["principal_point"], (v["width"] / 2, v["height"] / 2), atol=0.01) for v in before.values()
+    )
     stats: dict = {"mode": mode, "refined": False, "reason": None, "cameras": {}, "at_centre": bool(at_centre)}
     if mode == "off":
         stats["reason"] = "off"
@@ -190,8 +197,9 @@ def summary_text(stats: dict | None) -> str:
     if not stats:
         return "kept at centre"
     if stats.get("refined"):
-        shifts = ", ".join(f"({c['shift_px'][0]:+.1f}, {c['shift_px'][1]:+.1f} px)"
-                           for c in stats.get("cameras", {}).values())
+        shifts = ", ".join(
+            f"({c['shift_px'][0]:+.1f}, {c['shift_px'][1]:+.1f} px)" for c in stats.get("cameras", {}).values()
+        )
         return f"refined {shifts}" + (f" ({stats['reason']})" if stats.get("reason") else "")
     where = "at centre" if stats.get("at_centre", True) else "as given"
     return f"kept {where} ({stats.get('reason') or 'not refined'})"

@@ -89,7 +89,7 @@ def blurred_frames(sharpness: np.ndarray, ratio: float = 0.6, window: int = 7) -
     s = np.asarray(sharpness, float)
     out = np.zeros(len(s), bool)
     for i in range(len(s)):
-        nb = np.concatenate([s[max(0, i - window):i], s[i + 1:i + 1 + window]])
+        nb = np.concatenate([s[max(0, i - window) : i], s[i + 1 : i + 1 + window]])
         if len(nb):
             out[i] = s[i] < ratio * float(np.median(nb))
     return out
@@ -188,15 +188,18 @@ class Selection:
     max_parallax_seen: float
 
 
-def select_keyframes(sharpness: np.ndarray, tracks: list[FrameTracks], diag: float, cfg: KeyframeConfig,
-                     max_frames: int) -> Selection:
+def select_keyframes(
+    sharpness: np.ndarray, tracks: list[FrameTracks], diag: float, cfg: KeyframeConfig, max_frames: int
+) -> Selection:
     """Choose the keyframes of a video measured as `sharpness` (N,) and `tracks` (N FrameTracks, analysis
     pixels, image diagonal `diag`), at most `max_frames`. InputError when the video is too short or the
     camera barely moves (fewer than MIN_KEYFRAMES keyframes)."""
     n = len(sharpness)
     if n < MIN_VIDEO_FRAMES:
-        raise InputError(f"the video is too short: {n} frame{'s' * (n != 1)}, at least {MIN_VIDEO_FRAMES} are needed "
-                         "to choose keyframes from")
+        raise InputError(
+            f"the video is too short: {n} frame{'s' * (n != 1)}, at least {MIN_VIDEO_FRAMES} are needed "
+            "to choose keyframes from"
+        )
     blurred = blurred_frames(sharpness, cfg.blur_ratio, cfg.blur_window)
     motions = _Motions(tracks, diag)
     if cfg.every > 0:
@@ -219,11 +222,15 @@ def select_keyframes(sharpness: np.ndarray, tracks: list[FrameTracks], diag: flo
     seen = _max_parallax(keys, blurred, motions)
     if len(keys) < MIN_KEYFRAMES:
         if seen < cfg.min_parallax:
-            raise InputError(f"no parallax: the camera barely moves in this video (at most {100 * seen:.2f} % of the "
-                             f"image diagonal between frames, {100 * cfg.min_parallax:g} % needed); film while "
-                             "moving around the scene, not turning on the spot")
-        raise InputError(f"only {len(keys)} usable keyframe{'s' * (len(keys) != 1)} in the video ({int(blurred.sum())} "
-                         f"of {n} frames blurred); at least {MIN_KEYFRAMES} are needed")
+            raise InputError(
+                f"no parallax: the camera barely moves in this video (at most {100 * seen:.2f} % of the "
+                f"image diagonal between frames, {100 * cfg.min_parallax:g} % needed); film while "
+                "moving around the scene, not turning on the spot"
+            )
+        raise InputError(
+            f"only {len(keys)} usable keyframe{'s' * (len(keys) != 1)} in the video ({int(blurred.sum())} "
+            f"of {n} frames blurred); at least {MIN_KEYFRAMES} are needed"
+        )
     return Selection(keys, blurred, step, seen)
 
 

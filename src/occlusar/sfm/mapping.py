@@ -55,8 +55,9 @@ class MappingResult:
     skipped: bool = False
 
 
-def unregistered_reasons(names: list[str], registered: set[str], keypoints: dict, neighbours: dict,
-                         others: list[dict]) -> dict[str, str]:
+def unregistered_reasons(
+    names: list[str], registered: set[str], keypoints: dict, neighbours: dict, others: list[dict]
+) -> dict[str, str]:
     """Why each photo outside the main model is missing from it (pure function)."""
     in_other = {n: o for o in others for n in o["registered"]}
     out = {}
@@ -75,19 +76,24 @@ def unregistered_reasons(names: list[str], registered: set[str], keypoints: dict
     return out
 
 
-def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: dict, force: bool = False
-                ) -> MappingResult:
+def run_mapping(
+    ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: dict, force: bool = False
+) -> MappingResult:
     """Run incremental mapping on `ws.database_path`; raises StageFailed when nothing reconstructs."""
     with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:
             return MappingResult(ws.sparse_dir, st.record.stats, skipped=True)
         names = sorted(keypoints)
-        with scratch_dir(ws.root, "mapping") as scratch, atomic_path(ws.sparse_dir) as tmp_main, \
-                atomic_path(ws.sparse_others_dir) as tmp_others:
+        with (
+            scratch_dir(ws.root, "mapping") as scratch,
+            atomic_path(ws.sparse_dir) as tmp_main,
+            atomic_path(ws.sparse_others_dir) as tmp_others,
+        ):
             with colmap.colmap_log(ws.log_file(STAGE)):  # the bar must be made inside: it keeps the terminal
                 bar = progress(total=len(names), desc="mapping", unit="img")
-                recs = colmap.incremental_mapping(ws.database_path, ws.images_dir, scratch, cfg,
-                                                  on_image=lambda: bar.update(1))
+                recs = colmap.incremental_mapping(
+                    ws.database_path, ws.images_dir, scratch, cfg, on_image=lambda: bar.update(1)
+                )
                 bar.close()
                 if not recs:
                     raise StageFailed(_nothing_message(names, neighbours))
@@ -103,11 +109,15 @@ def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: 
                 o = colmap.reconstruction_stats(rec)
                 others.append({"index": i, "num_registered": o["num_registered"], "registered": o["registered"]})
         stats["others"] = others
-        stats["unregistered"] = unregistered_reasons(names, set(stats["registered"]), keypoints, neighbours,
-                                                     others)
+        stats["unregistered"] = unregistered_reasons(names, set(stats["registered"]), keypoints, neighbours, others)
         for o in others:
-            log.warning("separate model %d with %d photos (%s) kept in %s", o["index"], o["num_registered"],
-                        ", ".join(o["registered"]), ws.sparse_others_dir / str(o["index"]))
+            log.warning(
+                "separate model %d with %d photos (%s) kept in %s",
+                o["index"],
+                o["num_registered"],
+                ", ".join(o["registered"]),
+                ws.sparse_others_dir / str(o["index"]),
+            )
         st.outputs = {"sparse": ws.sparse_dir, "others": ws.sparse_others_dir}
         st.stats = stats
     return MappingResult(ws.sparse_dir, st.record.stats)
@@ -116,7 +126,11 @@ def run_mapping(ws: Workspace, cfg: MappingConfig, keypoints: dict, neighbours: 
 def _nothing_message(names: list[str], neighbours: dict) -> str:
     linked = sorted(n for n in names if neighbours.get(n, 0) > 0)
     if not linked:
-        return (f"nothing could be reconstructed: none of the {len(names)} photos share verified matches "
-                "(do they overlap?); registered: none")
-    return (f"nothing could be reconstructed: no pair of photos gave a usable initial geometry "
-            f"({len(linked)} of {len(names)} photos have verified matches: {', '.join(linked)}); registered: none")
+        return (
+            f"nothing could be reconstructed: none of the {len(names)} photos share verified matches "
+            "(do they overlap?); registered: none"
+        )
+    return (
+        f"nothing could be reconstructed: no pair of photos gave a usable initial geometry "
+        f"({len(linked)} of {len(names)} photos have verified matches: {', '.join(linked)}); registered: none"
+    )

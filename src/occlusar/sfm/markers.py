@@ -148,8 +148,9 @@ class MarkerEstimate:
         return -n / np.linalg.norm(n)  # the marker's z axis points into the paper; its face looks along -z
 
 
-def triangulate_markers(detections: dict[str, dict[int, np.ndarray]], model: SparseModel,
-                        min_photos: int = 2) -> list[MarkerEstimate]:
+def triangulate_markers(
+    detections: dict[str, dict[int, np.ndarray]], model: SparseModel, min_photos: int = 2
+) -> list[MarkerEstimate]:
     """Triangulate every marker id seen in at least `min_photos` registered photos of `model`."""
     by_name = {im.name: im for im in model.images.values()}
     seen: dict[int, list[tuple[str, np.ndarray]]] = {}
@@ -160,22 +161,34 @@ def triangulate_markers(detections: dict[str, dict[int, np.ndarray]], model: Spa
     out = []
     for mid, views in sorted(seen.items()):
         if len(views) < min_photos:
-            log.warning("marker %d is seen in %d registered photo(s) only (%s): not used", mid, len(views),
-                        ", ".join(n for n, _ in views))
+            log.warning(
+                "marker %d is seen in %d registered photo(s) only (%s): not used",
+                mid,
+                len(views),
+                ", ".join(n for n, _ in views),
+            )
             continue
         cams = [model.cameras[by_name[n].camera_id] for n, _ in views]
         cfw = np.array([by_name[n].cam_from_world for n, _ in views])
         focal = np.array([c.K[0, 0] for c in cams])
         corners, errs = [], []
         for k in range(4):
-            xn = np.array([normalized_from_pixels(cam, c[k:k + 1])[0] for cam, (_, c) in zip(cams, views)])
+            xn = np.array([normalized_from_pixels(cam, c[k : k + 1])[0] for cam, (_, c) in zip(cams, views)])
             t = triangulate(xn, cfw, focal)
             corners.append(t.xyz)
             errs.append(t.errors_px)
         corners = np.array(corners)
         sides = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
-        out.append(MarkerEstimate(mid, corners, tuple(n for n, _ in views), sides,
-                                  float(np.sqrt(np.mean(np.concatenate(errs) ** 2))), squareness(corners)))
+        out.append(
+            MarkerEstimate(
+                mid,
+                corners,
+                tuple(n for n, _ in views),
+                sides,
+                float(np.sqrt(np.mean(np.concatenate(errs) ** 2))),
+                squareness(corners),
+            )
+        )
     return out
 
 
@@ -206,9 +219,16 @@ def scale_from_markers(markers: list[MarkerEstimate], size_m: float) -> MarkerSc
         return None
     sides = np.concatenate([m.sides for m in markers])
     scale = float(size_m / sides.mean())
-    per = {m.marker_id: {"photos": len(m.photos), "side_units": m.side, "scale": size_m / m.side,
-                         "reprojection_px": round(m.reprojection_px, 4), "squareness": round(m.squareness, 5)}
-           for m in markers}
+    per = {
+        m.marker_id: {
+            "photos": len(m.photos),
+            "side_units": m.side,
+            "scale": size_m / m.side,
+            "reprojection_px": round(m.reprojection_px, 4),
+            "squareness": round(m.squareness, 5),
+        }
+        for m in markers
+    }
     scales = np.array([p["scale"] for p in per.values()])
     spread = float(np.sqrt(np.mean((scales / scale - 1.0) ** 2)))
     return MarkerScale(scale, tuple(m.marker_id for m in markers), per, spread)

@@ -75,8 +75,9 @@ def video_pairs(names: list[str], window: int, neighbours: dict[str, list[str]] 
     return sorted(pairs)
 
 
-def sequential_pairs(names: list[str], window: int = 10, cyclic: bool = True, powers: bool = True
-                     ) -> list[tuple[str, str]]:
+def sequential_pairs(
+    names: list[str], window: int = 10, cyclic: bool = True, powers: bool = True
+) -> list[tuple[str, str]]:
     """Pairs of a sequence: neighbours within `window`, plus offsets 2^k (k >= 0) beyond it (`powers`).
 
     names : photos in capture order. cyclic: offsets wrap around (a closed ring of photos).
@@ -101,8 +102,7 @@ def sequential_pairs(names: list[str], window: int = 10, cyclic: bool = True, po
     return [(names[i], names[j]) for i, j in sorted(pairs)]
 
 
-def run_matching(ws: Workspace, cfg: MatchingConfig, features: FeatureResult, force: bool = False
-                 ) -> MatchingResult:
+def run_matching(ws: Workspace, cfg: MatchingConfig, features: FeatureResult, force: bool = False) -> MatchingResult:
     """Match features of the photo pairs chosen by `cfg.matcher`, in a copy of the database renamed into place."""
     names = sorted(features.keypoints)  # a video's keyframes are named by frame index: video order
     matcher = choose_matcher(cfg.matcher, len(names), video=ws.source.get("kind") == "video")
@@ -142,8 +142,9 @@ def _video_pairs(ws: Workspace, cfg: MatchingConfig, names: list[str]) -> tuple[
     k = min(cfg.num_neighbours, len(names) - 1)
     neighbours = retrieval.retrieval_neighbours(ws.database_path, ws.root, k, cfg.num_threads)
     pairs = video_pairs(names, cfg.window, neighbours)
-    log.info("video: %d keyframes, window %d, %d retrieval neighbours each: %d pairs", len(names), cfg.window, k,
-             len(pairs))
+    log.info(
+        "video: %d keyframes, window %d, %d retrieval neighbours each: %d pairs", len(names), cfg.window, k, len(pairs)
+    )
     return pairs, {"num_neighbours": k}
 
 

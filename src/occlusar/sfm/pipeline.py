@@ -74,8 +74,11 @@ def _align_mode(cfg: SfmConfig) -> AlignConfig:
     if cfg.align_to:
         return AlignConfig("align-to", str(Path(cfg.align_to).resolve()))
     if cfg.gcp or cfg.gcp_pixels:
-        return AlignConfig("gcp", gcp=str(Path(cfg.gcp).resolve()) if cfg.gcp else None,
-                           gcp_pixels=str(Path(cfg.gcp_pixels).resolve()) if cfg.gcp_pixels else None)
+        return AlignConfig(
+            "gcp",
+            gcp=str(Path(cfg.gcp).resolve()) if cfg.gcp else None,
+            gcp_pixels=str(Path(cfg.gcp_pixels).resolve()) if cfg.gcp_pixels else None,
+        )
     if cfg.frame == "auto":
         return AlignConfig("auto", marker_size=cfg.marker_size, marker_dict=cfg.marker_dict)
     return AlignConfig("none")
@@ -132,36 +135,67 @@ def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool, executor=None) -> SfmRe
         keyframes = run_keyframes(ws, Path(cfg.photos_dir), cfg.keyframes, force=force)
         force |= note("keyframes", keyframes)
         photos_dir, camera_mode = str(keyframes.folder), "single" if camera_mode == "auto" else camera_mode
-    imported = run_image_import(ws, ImportConfig(photos_dir, cfg.max_image_size), force=force,
-                                bind=cfg.keyframes is None)
+    imported = run_image_import(
+        ws, ImportConfig(photos_dir, cfg.max_image_size), force=force, bind=cfg.keyframes is None
+    )
     force |= note("image_import", imported)
-    cameras = run_camera_init(ws, CameraInitConfig(cfg.camera_model, camera_mode, cfg.intrinsics), imported, force=force)
+    cameras = run_camera_init(
+        ws, CameraInitConfig(cfg.camera_model, camera_mode, cfg.intrinsics), imported, force=force
+    )
     force |= note("camera_init", cameras)
-    features = run_features(ws, FeatureConfig(cfg.max_num_features, cfg.num_threads), cameras, force=force,
-                            executor=executor)
+    features = run_features(
+        ws, FeatureConfig(cfg.max_num_features, cfg.num_threads), cameras, force=force, executor=executor
+    )
     force |= note("features", features)
     matching = run_matching(ws, MatchingConfig(cfg.matcher, num_threads=cfg.num_threads), features, force=force)
     force |= note("matching", matching)
-    verification = run_verification(ws, VerificationConfig(seed=cfg.seed, num_threads=cfg.num_threads), matching,
-                                    sorted(features.keypoints), force=force)
+    verification = run_verification(
+        ws,
+        VerificationConfig(seed=cfg.seed, num_threads=cfg.num_threads),
+        matching,
+        sorted(features.keypoints),
+        force=force,
+    )
     force |= note("verification", verification)
     mapping_cfg = cfg.mapping
     if cfg.intrinsics:  # known intrinsics stay as given unless the principal point is asked for explicitly
-        mapping_cfg = replace(mapping_cfg, refine_focal_length=False, refine_principal_point=(
-            "off" if mapping_cfg.refine_principal_point == "auto" else mapping_cfg.refine_principal_point))
+        mapping_cfg = replace(
+            mapping_cfg,
+            refine_focal_length=False,
+            refine_principal_point=(
+                "off" if mapping_cfg.refine_principal_point == "auto" else mapping_cfg.refine_principal_point
+            ),
+        )
     if aligned_in_place(ws):
-        log.info("the model in %s was moved into a reference frame by an older occlusar: mapping again",
-                 ws.sparse_dir)
+        log.info("the model in %s was moved into a reference frame by an older occlusar: mapping again", ws.sparse_dir)
         ws.invalidate(["mapping", "alignment"])
     mapping = run_mapping(ws, mapping_cfg, features.keypoints, verification.neighbours, force=force)
     force |= note("mapping", mapping)
     alignment = run_alignment(ws, align_config(cfg), force=force)
     note("alignment", alignment)
-    result = SfmResult(alignment.sparse_dir, len(imported.images), imported.skipped_files, mapping.stats, times, tuple(skipped),
-                       matching.matcher, len(cameras.groups), ws.sfm_report_path, alignment,
-                       keyframes.record if keyframes is not None else None)
-    write_json(ws.sfm_report_path, {"photos": result.num_photos, "skipped_files": [list(s) for s in imported.skipped_files],
-                                    "matcher": result.matcher, "cameras": result.num_cameras,
-                                    "verified_pairs": verification.num_verified_pairs,
-                                    "mapping": mapping.stats, "stage_times_s": times})
+    result = SfmResult(
+        alignment.sparse_dir,
+        len(imported.images),
+        imported.skipped_files,
+        mapping.stats,
+        times,
+        tuple(skipped),
+        matching.matcher,
+        len(cameras.groups),
+        ws.sfm_report_path,
+        alignment,
+        keyframes.record if keyframes is not None else None,
+    )
+    write_json(
+        ws.sfm_report_path,
+        {
+            "photos": result.num_photos,
+            "skipped_files": [list(s) for s in imported.skipped_files],
+            "matcher": result.matcher,
+            "cameras": result.num_cameras,
+            "verified_pairs": verification.num_verified_pairs,
+            "mapping": mapping.stats,
+            "stage_times_s": times,
+        },
+    )
     return result

@@ -29,8 +29,9 @@ ORDER_NEIGHBOURS = 5
 """Retrieval neighbours that count when checking whether consecutive file names are consecutive photos."""
 
 
-def sample_descriptors(descriptors: dict[str, np.ndarray], max_total: int = SAMPLE_DESCRIPTORS,
-                       seed: int = 0) -> np.ndarray:
+def sample_descriptors(
+    descriptors: dict[str, np.ndarray], max_total: int = SAMPLE_DESCRIPTORS, seed: int = 0
+) -> np.ndarray:
     """(M, 128) uint8: the same random fraction of every image's (N_i, 128) descriptors, M about max_total."""
     names = sorted(descriptors)
     total = sum(len(descriptors[n]) for n in names)
@@ -50,8 +51,9 @@ def num_words(num_descriptors: int) -> int:
     return int(np.clip(num_descriptors // DESCRIPTORS_PER_WORD, lo, hi))
 
 
-def retrieval_neighbours(database_path: Path, work_dir: Path, num_neighbours: int, num_threads: int = -1,
-                         seed: int = 0) -> dict[str, list[str]]:
+def retrieval_neighbours(
+    database_path: Path, work_dir: Path, num_neighbours: int, num_threads: int = -1, seed: int = 0
+) -> dict[str, list[str]]:
     """{name: its `num_neighbours` most similar photos, best first}, with a vocabulary trained on this set.
 
     work_dir : where the vocabulary lives while it is used (a temporary folder inside, removed after).
@@ -86,8 +88,9 @@ def exif_capture_times(photos_dir: Path, names: list[str]) -> dict[str, str] | N
     return out if len(set(out.values())) == len(out) else None
 
 
-def capture_order(names: list[str], neighbours: dict[str, list[str]], photos_dir: Path | None
-                  ) -> tuple[list[str] | None, str]:
+def capture_order(
+    names: list[str], neighbours: dict[str, list[str]], photos_dir: Path | None
+) -> tuple[list[str] | None, str]:
     """The photos' capture order and where it comes from ("exif", "names"), or (None, "none").
 
     EXIF times give the order when every photo has a distinct one; otherwise the file-name order counts
@@ -114,13 +117,14 @@ def order_agreement(order: list[str], neighbours: dict[str, list[str]]) -> float
     return hits / (len(order) - 1)
 
 
-def retrieval_pairs(neighbours: dict[str, list[str]], order: list[str] | None = None, window: int = 10
-                    ) -> list[tuple[str, str]]:
+def retrieval_pairs(
+    neighbours: dict[str, list[str]], order: list[str] | None = None, window: int = 10
+) -> list[tuple[str, str]]:
     """Unordered pairs (each once, sorted): every photo with its retrieval neighbours, plus the `window`
     next photos along `order` when a capture order is known."""
     pairs = {tuple(sorted((a, b))) for a, nb in neighbours.items() for b in nb if a != b}
     if order is not None:
         for i, a in enumerate(order):
-            for b in order[i + 1:i + 1 + window]:
+            for b in order[i + 1 : i + 1 + window]:
                 pairs.add(tuple(sorted((a, b))))
     return sorted(pairs)

@@ -44,8 +44,9 @@ class Plane:
         return np.asarray(points, float) @ self.normal - self.d
 
 
-def up_from_cameras(cam_from_world: np.ndarray, wall_normal: np.ndarray | None = None,
-                    prior_weight: float = 1e-3) -> UpEstimate:
+def up_from_cameras(
+    cam_from_world: np.ndarray, wall_normal: np.ndarray | None = None, prior_weight: float = 1e-3
+) -> UpEstimate:
     """Up direction from photos held upright: the direction orthogonal to every photo's x axis.
 
     cam_from_world : (N, 4, 4) or (N, 3, 3). Rolling a camera tilts its x axis out of the horizontal
@@ -94,9 +95,17 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     return n, float(n @ c)
 
 
-def ransac_plane(points: np.ndarray, threshold: float, axis: np.ndarray, angle_range_deg: tuple[float, float],
-                 rng: np.random.Generator, hypotheses: int = 400, max_score_points: int = 5000,
-                 accept=None, axis_hypotheses: int = 0) -> Plane | None:
+def ransac_plane(
+    points: np.ndarray,
+    threshold: float,
+    axis: np.ndarray,
+    angle_range_deg: tuple[float, float],
+    rng: np.random.Generator,
+    hypotheses: int = 400,
+    max_score_points: int = 5000,
+    accept=None,
+    axis_hypotheses: int = 0,
+) -> Plane | None:
     """Largest plane whose normal makes an angle within `angle_range_deg` with `axis` (3,).
 
     points : (P, 3). Three-point hypotheses outside the angle range (or refused by `accept(n, d)`) are
@@ -172,9 +181,14 @@ def scene_size(points: np.ndarray, centres: np.ndarray) -> float:
     return float(np.median(dist))
 
 
-def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: float = 1.0,
-                         floor_point: np.ndarray | None = None, seed: int = 0,
-                         plane_threshold: float = 0.01) -> FrameEstimate:
+def estimate_scene_frame(
+    points: np.ndarray,
+    cam_from_world: np.ndarray,
+    scale: float = 1.0,
+    floor_point: np.ndarray | None = None,
+    seed: int = 0,
+    plane_threshold: float = 0.01,
+) -> FrameEstimate:
     """Upright frame of a reconstruction.
 
     points : (P, 3) sparse points, SfM frame. cam_from_world : (N, 4, 4) registered photos.
@@ -196,8 +210,12 @@ def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: 
     thr = plane_threshold * size
     cams = up_from_cameras(cfw)
     up = cams.up
-    stats: dict = {"up_spread_deg": round(cams.spread_deg, 3), "up_outlier_photos": len(cams.outliers),
-                   "up_source": "photos", "scene_size_units": size}
+    stats: dict = {
+        "up_spread_deg": round(cams.spread_deg, 3),
+        "up_outlier_photos": len(cams.outliers),
+        "up_source": "photos",
+        "scene_size_units": size,
+    }
 
     photos = UpInformation.from_photos(cfw, cams)
     window = float(np.clip(3 * photos.sigma_deg() + 3.0, 5.0, 15.0))  # the photos' weakest direction
@@ -221,13 +239,16 @@ def estimate_scene_frame(points: np.ndarray, cam_from_world: np.ndarray, scale: 
             info = info.with_plane(wall.normal, _normal_variance(rest[wall.inliers]), horizontal=False)
             up = info.up(cams.up)
             stats["up_source"] += " + wall plane"
-        elif floor is not None and (abs(90.0 - _angle(cams.up, wall.normal))
-                                    <= max(1.0, 4 * photos.sigma_deg(wall.normal))):
+        elif floor is not None and (
+            abs(90.0 - _angle(cams.up, wall.normal)) <= max(1.0, 4 * photos.sigma_deg(wall.normal))
+        ):
             # photos and wall agree, the floor does not: ground slopes, buildings do not lean
             up = wall_info.up(cams.up)
             stats["up_source"] = "photos + wall plane"
-            log.warning("the floor slopes %.1f deg from the vertical of the main wall and the photos; "
-                        "up follows the wall", _angle(up, floor.normal))
+            log.warning(
+                "the floor slopes %.1f deg from the vertical of the main wall and the photos; up follows the wall",
+                _angle(up, floor.normal),
+            )
     if floor is not None:
         stats["floor_slope_deg"] = round(_angle(up, floor.normal), 3)
     stats["floor_inliers"] = int(floor.inliers.sum()) if floor is not None else 0
@@ -282,13 +303,13 @@ class UpInformation:
     M: np.ndarray
 
     @classmethod
-    def from_photos(cls, cam_from_world: np.ndarray, cams: UpEstimate) -> "UpInformation":
+    def from_photos(cls, cam_from_world: np.ndarray, cams: UpEstimate) -> UpInformation:
         keep = np.setdiff1d(np.arange(len(cam_from_world)), cams.outliers)
         x = np.asarray(cam_from_world, float)[keep, 0, :3]
         var = np.radians(cams.spread_deg) ** 2 + np.radians(SYSTEMATIC_DEG) ** 2
         return cls(x.T @ x / var)
 
-    def with_plane(self, normal: np.ndarray, variance: float, horizontal: bool) -> "UpInformation":
+    def with_plane(self, normal: np.ndarray, variance: float, horizontal: bool) -> UpInformation:
         n = np.asarray(normal, float)
         var = variance + np.radians(SYSTEMATIC_DEG) ** 2
         return UpInformation(self.M + ((np.eye(3) - np.outer(n, n)) if horizontal else np.outer(n, n)) / var)
@@ -330,8 +351,15 @@ def _find_floor(points, up, centres, thr, rng, max_angle_deg: float = 15.0, cand
     found, rest = [], np.ones(len(points), bool)
     for _ in range(candidates):
         idx = np.flatnonzero(rest)
-        pl = ransac_plane(points[idx], thr, up, (0.0, max_angle_deg), rng,
-                          accept=lambda n, d: np.mean(centres @ n > d) >= 0.9, axis_hypotheses=200)
+        pl = ransac_plane(
+            points[idx],
+            thr,
+            up,
+            (0.0, max_angle_deg),
+            rng,
+            accept=lambda n, d: np.mean(centres @ n > d) >= 0.9,
+            axis_hypotheses=200,
+        )
         if pl is None or pl.inliers.sum() < max(30, 0.03 * len(points)):
             break
         full = np.zeros(len(points), bool)

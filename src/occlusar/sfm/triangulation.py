@@ -21,8 +21,9 @@ def normalized_from_pixels(camera: CameraModel, uv: np.ndarray) -> np.ndarray:
     cam = camera_from_colmap(camera.model, camera.params, camera.width, camera.height)
     uv = np.asarray(uv, float).reshape(-1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)  # default 5 iterations miss by 0.1 px
-    und = cv2.undistortPoints(opencv_from_colmap_px(uv).reshape(-1, 1, 2), cam.K_opencv, cam.dist_array,
-                              R=None, P=None, criteria=crit)
+    und = cv2.undistortPoints(
+        opencv_from_colmap_px(uv).reshape(-1, 1, 2), cam.K_opencv, cam.dist_array, R=None, P=None, criteria=crit
+    )
     return und.reshape(-1, 2)
 
 
@@ -36,8 +37,9 @@ class Triangulated:
     """Largest angle between two of its viewing rays (small: poorly conditioned depth)."""
 
 
-def triangulate(normalized: np.ndarray, cam_from_world: np.ndarray, focal_px: np.ndarray | None = None,
-                iterations: int = 10) -> Triangulated:
+def triangulate(
+    normalized: np.ndarray, cam_from_world: np.ndarray, focal_px: np.ndarray | None = None, iterations: int = 10
+) -> Triangulated:
     """Point seen at normalized coordinates (K, 2) by cameras cam_from_world (K, 4, 4), K >= 2.
 
     Linear (DLT) solution refined by Gauss-Newton on the normalized reprojection error. `focal_px` (K,)

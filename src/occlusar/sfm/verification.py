@@ -49,8 +49,9 @@ def neighbour_counts(names: list[str], pairs: list[tuple[str, str, int]]) -> dic
     return out
 
 
-def run_verification(ws: Workspace, cfg: VerificationConfig, matching: MatchingResult, names: list[str],
-                     force: bool = False) -> VerificationResult:
+def run_verification(
+    ws: Workspace, cfg: VerificationConfig, matching: MatchingResult, names: list[str], force: bool = False
+) -> VerificationResult:
     """Verify every matched pair of the database (in a copy renamed into place)."""
     with ws.run_stage(STAGE, cfg, upstream=UPSTREAM, force=force) as st:
         if st.skipped:

@@ -81,18 +81,38 @@ def run_keyframes(ws: Workspace, video: Path, cfg: KeyframeConfig, force: bool =
         with atomic_path(ws.keyframes_dir) as tmp:
             tmp.mkdir()
             _write_frames(source, sel.keyframes, tmp)
-        record = {"version": KEYFRAMES_VERSION, "video": str(video), "fingerprint": fingerprint,
-                  "frames": len(times), "duration_s": round(duration, 6),
-                  "fps": round((len(times) - 1) / duration, 4) if duration > 0 else source.fps,
-                  "rotation": source.rotation, "width": source.width, "height": source.height,
-                  "max_frames": max_frames, "blurred": [int(i) for i in np.flatnonzero(sel.blurred)],
-                  "min_parallax": None if not np.isfinite(sel.min_parallax) else round(sel.min_parallax, 5),
-                  "keyframes": [{"name": keyframe_name(i), "frame": int(i), "time_s": round(float(times[i]), 6),
-                                 "sharpness": round(float(sharp[i]), 2)} for i in sel.keyframes]}
+        record = {
+            "version": KEYFRAMES_VERSION,
+            "video": str(video),
+            "fingerprint": fingerprint,
+            "frames": len(times),
+            "duration_s": round(duration, 6),
+            "fps": round((len(times) - 1) / duration, 4) if duration > 0 else source.fps,
+            "rotation": source.rotation,
+            "width": source.width,
+            "height": source.height,
+            "max_frames": max_frames,
+            "blurred": [int(i) for i in np.flatnonzero(sel.blurred)],
+            "min_parallax": None if not np.isfinite(sel.min_parallax) else round(sel.min_parallax, 5),
+            "keyframes": [
+                {
+                    "name": keyframe_name(i),
+                    "frame": int(i),
+                    "time_s": round(float(times[i]), 6),
+                    "sharpness": round(float(sharp[i]), 2),
+                }
+                for i in sel.keyframes
+            ],
+        }
         write_json(ws.keyframes_path, record)
         st.outputs = {"keyframes": ws.keyframes_dir, "record": ws.keyframes_path}
-        st.stats = {"frames": len(times), "keyframes": len(sel.keyframes), "blurred": int(sel.blurred.sum()),
-                    "max_frames": max_frames, "min_parallax": record["min_parallax"]}
+        st.stats = {
+            "frames": len(times),
+            "keyframes": len(sel.keyframes),
+            "blurred": int(sel.blurred.sum()),
+            "max_frames": max_frames,
+            "min_parallax": record["min_parallax"],
+        }
     return KeyframesResult(ws.keyframes_dir, record)
 
 
@@ -113,7 +133,7 @@ def measure_video(source: FrameSource, side: int) -> tuple[np.ndarray, np.ndarra
 
     times, sharp, tracks = [], [], []
     prev, xy, ids, next_id, diag = None, np.zeros((0, 2), np.float32), np.zeros(0, np.int64), 0, 0.0
-    for i, t, rgb in progress(_decoded(source), total=source.count or None, desc="measure", unit="frame"):
+    for _i, t, rgb in progress(_decoded(source), total=source.count or None, desc="measure", unit="frame"):
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         s = min(1.0, side / max(gray.shape))
         if s < 1.0:
@@ -146,8 +166,15 @@ def _klt(prev: np.ndarray, gray: np.ndarray, xy: np.ndarray, ids: np.ndarray) ->
     back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, prev, p1, None, winSize=(21, 21), maxLevel=3)
     p1, back = p1.reshape(-1, 2), back.reshape(-1, 2)
     h, w = gray.shape
-    ok = ((st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - xy, axis=1) < 1.0)
-          & (p1[:, 0] >= 0) & (p1[:, 1] >= 0) & (p1[:, 0] < w) & (p1[:, 1] < h))
+    ok = (
+        (st.ravel() == 1)
+        & (st2.ravel() == 1)
+        & (np.linalg.norm(back - xy, axis=1) < 1.0)
+        & (p1[:, 0] >= 0)
+        & (p1[:, 1] >= 0)
+        & (p1[:, 0] < w)
+        & (p1[:, 1] < h)
+    )
     return p1[ok], ids[ok]
 
 

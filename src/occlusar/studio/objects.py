@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import InputError
 from ..render.placement import AtPixel, AtPoint, parse_at
 from ..render.placement_file import PlacedObject, place
+from ..render.virtual import load_virtual
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +37,6 @@ class Model:
 
 def load_model(path: Path) -> Model:
     """An OBJ for placing; InputError (one line, from render.virtual.load_virtual) when it is unusable."""
-    from ..render.virtual import load_virtual
 
     vo = load_virtual(Path(path))
     return Model(Path(path).resolve(), np.asarray(vo.scene.bounds, np.float64), vo.scene)
@@ -62,8 +62,18 @@ class Instance:
     anchor: str = "base"
 
     def placed(self) -> PlacedObject:
-        return place(self.name, self.model.path, self.point, self.at, self.yaw_deg, self.scale, self.obj_up,
-                     self.obj_units, self.anchor, self.model.bounds)
+        return place(
+            self.name,
+            self.model.path,
+            self.point,
+            self.at,
+            self.yaw_deg,
+            self.scale,
+            self.obj_up,
+            self.obj_units,
+            self.anchor,
+            self.model.bounds,
+        )
 
     def matrix(self) -> np.ndarray:
         return self.placed().matrix()
@@ -133,8 +143,9 @@ class Placements:
             M = o.matrix()
             at = parse_at(o.at)
             point = tuple(float(v) for v in (at.xyz if isinstance(at, AtPoint) else M[:3, 3]))
-            inst = Instance(self._free_name(o.name), model, point, o.at, o.yaw_deg, o.scale, o.obj_up, o.obj_units,
-                            o.anchor)
+            inst = Instance(
+                self._free_name(o.name), model, point, o.at, o.yaw_deg, o.scale, o.obj_up, o.obj_units, o.anchor
+            )
             if isinstance(at, AtPixel):  # the anchor of a photo pixel: where the matrix puts the anchor
                 inst = replace(inst, point=_anchor_of(inst, M))
             self.items[inst.name] = inst

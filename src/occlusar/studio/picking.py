@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from ..composite.placement import SURFACE_FIT_PX
 from ..render.placement import pixel_in_image, ray_mesh_hit, refine_hit
 
 
@@ -23,7 +24,6 @@ def view_focal_px(fov_y: float, height_px: int) -> float:
 def surface_point(mesh, origin, direction, focal_px: float) -> np.ndarray | None:
     """The refined scene point (3,) where the ray (origin (3,), direction (3,), scene frame) meets `mesh`
     (trimesh.Trimesh), or None when it misses. `focal_px` sets the refinement patch as for a photo."""
-    from ..composite.placement import SURFACE_FIT_PX
 
     o = np.asarray(origin, np.float64)
     d = np.asarray(direction, np.float64)
@@ -32,8 +32,9 @@ def surface_point(mesh, origin, direction, focal_px: float) -> np.ndarray | None
     if hit is None:
         return None
     t_hit, _, face = hit
-    t = refine_hit(mesh.vertices, mesh.vertex_normals, o, d, t_hit, mesh.face_normals[face],
-                   t_hit * SURFACE_FIT_PX / focal_px)
+    t = refine_hit(
+        mesh.vertices, mesh.vertex_normals, o, d, t_hit, mesh.face_normals[face], t_hit * SURFACE_FIT_PX / focal_px
+    )
     return o + t * d
 
 
@@ -59,8 +60,9 @@ def photo_pixel(camera, world_from_cam: np.ndarray, origin, direction) -> tuple[
     d_cam = R.T @ np.asarray(direction, np.float64)
     if d_cam[2] <= 0:
         return None
-    uv = cv2.projectPoints(d_cam.reshape(1, 1, 3), np.zeros(3), np.zeros(3), camera.K_colmap,
-                           camera.dist_array)[0].reshape(2)
+    uv = cv2.projectPoints(d_cam.reshape(1, 1, 3), np.zeros(3), np.zeros(3), camera.K_colmap, camera.dist_array)[
+        0
+    ].reshape(2)
     if not pixel_in_image(uv, camera.width, camera.height):
         return None
     return float(uv[0]), float(uv[1])

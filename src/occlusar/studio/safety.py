@@ -48,8 +48,9 @@ def check_port(host: str, port: int) -> None:
             s.bind((host, int(port)))
         except OSError as e:
             if e.errno in (98, 48):  # EADDRINUSE on Linux, macOS
-                raise InputError(f"port {port} on {host} is in use (another studio or server?); choose another "
-                                 "with --port") from None
+                raise InputError(
+                    f"port {port} on {host} is in use (another studio or server?); choose another with --port"
+                ) from None
             raise InputError(f"cannot listen on {host}:{port}: {e.strerror}") from None
 
 

@@ -15,8 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import Camera, camera_from_colmap
+from ..composite.occluder import decimate_occluder, load_scene_mesh
 from ..errors import InputError
 from ..geometry import invert
+from ..poses_io import read_tum
+from ..sfm.align import read_scene_frame
+from ..sfm.colmap_adapter import read_model
 from ..workspace import Workspace
 
 log = logging.getLogger(__name__)
@@ -53,7 +57,6 @@ def has_workspace(root: Path) -> bool:
 def pick_mesh(ws: Workspace):
     """The scene mesh objects are placed on (trimesh.Trimesh, mesh/scene.ply): the one `composite --at` ray
     casts. InputError (one line) when the workspace has none."""
-    from ..composite.occluder import load_scene_mesh
 
     mesh, _ = load_scene_mesh(ws, None)
     return mesh
@@ -70,13 +73,16 @@ def browser_mesh(ws: Workspace, pick, max_faces: int = BROWSER_FACES):
             m = trimesh.load(str(tex), force="mesh", process=False)
             if isinstance(m, trimesh.Trimesh) and 0 < len(m.faces) <= max_faces:
                 return m, f"textured mesh {tex.name}, {len(m.faces)} faces"
-            log.info("textured mesh %s has %d faces (> %d): showing the decimated scene mesh", tex.name,
-                     len(m.faces), max_faces)
+            log.info(
+                "textured mesh %s has %d faces (> %d): showing the decimated scene mesh",
+                tex.name,
+                len(m.faces),
+                max_faces,
+            )
         except Exception as e:  # noqa: BLE001 - a broken texture must not stop the studio
             log.warning("cannot load %s (%s: %s): showing the untextured mesh", tex, type(e).__name__, e)
     if len(pick.faces) <= max_faces:
         return pick, f"scene mesh {ws.scene_ply.name}, {len(pick.faces)} faces"
-    from ..composite.occluder import decimate_occluder
 
     small = decimate_occluder(pick, max_faces)
     colors = getattr(pick.visual, "vertex_colors", None)
@@ -91,8 +97,6 @@ def browser_mesh(ws: Workspace, pick, max_faces: int = BROWSER_FACES):
 def read_photos(ws: Workspace, thumb_px: int = THUMB_PX) -> list[Photo]:
     """The photos of the scene-frame model, sorted by name (empty when the workspace has no model)."""
     import cv2
-
-    from ..sfm.colmap_adapter import read_model
 
     try:
         model_dir = ws.scene_model_dir
@@ -119,7 +123,6 @@ def read_photos(ws: Workspace, thumb_px: int = THUMB_PX) -> list[Photo]:
 
 def scene_units(ws: Workspace) -> str:
     """'metres' or 'reconstruction units' (or another unit the alignment stage recorded)."""
-    from ..sfm.align import read_scene_frame
 
     try:
         frame = read_scene_frame(ws)
@@ -141,7 +144,6 @@ def grid_step(extent: float) -> float:
 def video_poses(ws: Workspace, video: Path | None) -> list[np.ndarray] | None:
     """world_from_cam (4, 4) per frame of the video's last composite run in this workspace (its --poses TUM
     file, the record's output `poses_out`; nan where the frame was lost), or None when there is none."""
-    from ..poses_io import read_tum
 
     rec = ws.stage("composite")
     if rec is None or video is None:

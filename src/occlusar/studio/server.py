@@ -16,12 +16,21 @@ from pathlib import Path
 
 import numpy as np
 
+from ..composite.config import CompositeConfig
+from ..composite.frames import composite_one
+from ..composite.occluder import load_occluder
+from ..composite.placement import anchor_point, photo_view
 from ..errors import InputError, OcclusarError
+from ..pipeline.known_distance import apply_known_distance, from_scene_points
+from ..render.placement import parse_at
+from ..render.placement_file import read_placement_file, write_placement_file
+from ..render.virtual import Placement, load_virtual
 from ..workspace import Workspace
 from . import scene as wsscene
 from .objects import Instance, Model, Placements, composite_command, equivalent_options, load_model, point_text
 from .picking import drop_point, photo_pixel, surface_point, view_focal_px
 from .safety import is_local, workspace_file, writer_of
+from .watch import VideoFrames, run_occlusar, video_html
 
 log = logging.getLogger(__name__)
 
@@ -55,12 +64,14 @@ def _glb(scene) -> bytes:
 class Studio:
     """One studio session on one workspace. `start()` serves it; `stop()` ends it."""
 
-    def __init__(self, workspace: Path, virtual: list[Path], video: Path | None = None, host: str = "127.0.0.1",
-                 port: int = 8080):
+    def __init__(
+        self, workspace: Path, virtual: list[Path], video: Path | None = None, host: str = "127.0.0.1", port: int = 8080
+    ):
         root = Path(workspace)
         if not wsscene.has_workspace(root):
-            raise InputError(f"{root} is not an occlusar workspace (no manifest.json); run `occlusar reconstruct` "
-                             "first or pass -w")
+            raise InputError(
+                f"{root} is not an occlusar workspace (no manifest.json); run `occlusar reconstruct` first or pass -w"
+            )
         self.ws = Workspace(root)
         self.video = Path(video) if video is not None else None
         self.host, self.port = host, int(port)
@@ -127,7 +138,6 @@ class Studio:
     # ---- restoring a saved placement ---------------------------------------------------------------
     def _restore(self) -> list[str]:
         """Objects of the workspace's saved placement file (their OBJs loaded too); lines on what failed."""
-        from ..render.placement_file import read_placement_file
 
         if not self.placement_path.is_file():
             return []
@@ -184,7 +194,6 @@ class Studio:
 
     def _build_video_gui(self) -> None:
         """With --video and its poses from an earlier `composite --poses`: a frame slider and a render button."""
-        from .watch import VideoFrames
 
         self.frames = None
         if self.video is None:
@@ -196,14 +205,17 @@ class Studio:
             self.gui_result = self.server.gui.add_html("")
             self.gui_composite.on_click(lambda _: self._guarded("composite", self._start_composite))
             if poses is None:
-                self.server.gui.add_markdown(f"No poses for {self.video.name} yet: composite it once with "
-                                             "`--poses FILE` and the frames can be shown here.")
+                self.server.gui.add_markdown(
+                    f"No poses for {self.video.name} yet: composite it once with "
+                    "`--poses FILE` and the frames can be shown here."
+                )
                 return
             self.frames = VideoFrames(self.ws, self.video, poses)
             self.gui_frame = self.server.gui.add_slider("Frame", 0, max(self.frames.count - 1, 0), 1, 0)
             self.gui_render_frame = self.server.gui.add_button("Render frame")
-            self.gui_render_frame.on_click(lambda _: self._guarded("render frame", self._render_frame,
-                                                                    int(self.gui_frame.value)))
+            self.gui_render_frame.on_click(
+                lambda _: self._guarded("render frame", self._render_frame, int(self.gui_frame.value))
+            )
 
     def _wire_gui(self) -> None:
         g = self._guarded
@@ -265,22 +277,41 @@ class Studio:
         extent = float(np.max(core[1] - core[0]))
         self.grid_step = wsscene.grid_step(extent)
         size = 2 * max(abs(lo[:2]).max(), abs(hi[:2]).max()) + 2 * self.grid_step
-        sc.add_grid("/floor", width=size, height=size, plane="xy", cell_size=self.grid_step,
-                    section_size=10 * self.grid_step, position=(0.0, 0.0, 0.0), shadow_opacity=0.0)
+        sc.add_grid(
+            "/floor",
+            width=size,
+            height=size,
+            plane="xy",
+            cell_size=self.grid_step,
+            section_size=10 * self.grid_step,
+            position=(0.0, 0.0, 0.0),
+            shadow_opacity=0.0,
+        )
         self.frustum_scale = self._frustum_size()
         self.frustums = {}
         for p in self.photos:
             s, wxyz, t = _similarity_parts(p.world_from_cam)
-            h = sc.add_camera_frustum(f"/photos/{_node(p.name)}", fov=p.fov_y, aspect=p.aspect,
-                                      scale=self.frustum_scale, image=p.thumbnail, wxyz=wxyz, position=t,
-                                      color=(40, 110, 220), thickness=1.5, thickness_units="screen",
-                                      cast_shadow=False, receive_shadow=False)
+            h = sc.add_camera_frustum(
+                f"/photos/{_node(p.name)}",
+                fov=p.fov_y,
+                aspect=p.aspect,
+                scale=self.frustum_scale,
+                image=p.thumbnail,
+                wxyz=wxyz,
+                position=t,
+                color=(40, 110, 220),
+                thickness=1.5,
+                thickness_units="screen",
+                cast_shadow=False,
+                receive_shadow=False,
+            )
             h.on_click(lambda ev, name=p.name: self._guarded("photo", self._frustum_clicked, ev.client, name))
             self.frustums[p.name] = h
         path = wsscene.tracked_path(self.ws, self.video)
         if path is not None:
-            sc.add_spline_catmull_rom("/video_path", path, color=(230, 120, 20), thickness=3.0,
-                                      thickness_units="screen")
+            sc.add_spline_catmull_rom(
+                "/video_path", path, color=(230, 120, 20), thickness=3.0, thickness_units="screen"
+            )
         for name in list(self.placements.items):
             self._draw(name)
         self.gui_banner.content = self._banner_text()
@@ -318,8 +349,15 @@ class Studio:
         s, wxyz, t = _similarity_parts(inst.matrix())
         if not hasattr(inst.model, "_glb"):
             object.__setattr__(inst.model, "_glb", _glb(inst.model.scene))
-        h = self.server.scene.add_glb(f"/objects/{_node(name)}", inst.model._glb, scale=s, wxyz=wxyz, position=t,
-                                      cast_shadow=False, receive_shadow=False)
+        h = self.server.scene.add_glb(
+            f"/objects/{_node(name)}",
+            inst.model._glb,
+            scale=s,
+            wxyz=wxyz,
+            position=t,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
         h.on_click(lambda _ev, n=name: self._guarded("select", self._select, n))
 
     def _draw_gizmo(self) -> None:
@@ -333,9 +371,14 @@ class Studio:
         a = np.radians(inst.yaw_deg)
         wxyz = (float(np.cos(a / 2)), 0.0, 0.0, float(np.sin(a / 2)))
         size = max(0.5 * float(np.max(inst.model.bounds[1] - inst.model.bounds[0])) * inst.scale, 0.1 * self.grid_step)
-        self.gizmo = sc.add_transform_controls("/gizmo", scale=size, position=inst.point, wxyz=wxyz,
-                                               rotation_limits=((0.0, 0.0), (0.0, 0.0), (-1000.0, 1000.0)),
-                                               disable_sliders=True)
+        self.gizmo = sc.add_transform_controls(
+            "/gizmo",
+            scale=size,
+            position=inst.point,
+            wxyz=wxyz,
+            rotation_limits=((0.0, 0.0), (0.0, 0.0), (-1000.0, 1000.0)),
+            disable_sliders=True,
+        )
         self.gizmo.on_update(lambda h: self._guarded("move", self._gizmo_moved, h))
 
     # ---- clicks ---------------------------------------------------------------------------------
@@ -362,14 +405,17 @@ class Studio:
     def point_under(self, client, origin, direction) -> tuple[np.ndarray | None, str]:
         """The scene point under a click and its --at text: through the photo's pixel when looking through
         one (composite's `anchor_point` on `PHOTO:u,v`), else the view's ray on the mesh (x,y,z)."""
-        from ..composite.placement import anchor_point, photo_view
-        from ..render.placement import parse_at
 
         if self.looking_through is not None:
             p = next(p for p in self.photos if p.name == self.looking_through)
             uv = photo_pixel(p.camera, p.world_from_cam, origin, direction)
-            log.debug("click while looking through %s: ray from %s (photo centre %s), pixel %s", p.name,
-                      np.asarray(origin), p.world_from_cam[:3, 3], uv)
+            log.debug(
+                "click while looking through %s: ray from %s (photo centre %s), pixel %s",
+                p.name,
+                np.asarray(origin),
+                p.world_from_cam[:3, 3],
+                uv,
+            )
             if uv is not None:
                 view = photo_view(self.ws, p.name, "studio")
                 at = f"{p.name}:{uv[0] / view.scale:.3f},{uv[1] / view.scale:.3f}"
@@ -389,8 +435,14 @@ class Studio:
         models = [m for m in self.models.values() if m.name == model_name]
         if not models:
             raise InputError("no object to place: start the studio with --virtual OBJ")
-        inst = self.placements.add(models[0], point, at, yaw_deg=float(self.gui_yaw.value),
-                                   scale=float(self.gui_scale.value), **self._conventions())
+        inst = self.placements.add(
+            models[0],
+            point,
+            at,
+            yaw_deg=float(self.gui_yaw.value),
+            scale=float(self.gui_scale.value),
+            **self._conventions(),
+        )
         self._draw(inst.name)
         self._select(inst.name)
         self._say(f"placed {inst.name} at {at}")
@@ -423,7 +475,11 @@ class Studio:
             try:
                 self.gui_placed.value = inst.name
                 self.gui_yaw.value, self.gui_scale.value = inst.yaw_deg, inst.scale
-                self.gui_up.value, self.gui_units.value, self.gui_anchor.value = inst.obj_up, inst.obj_units, inst.anchor
+                self.gui_up.value, self.gui_units.value, self.gui_anchor.value = (
+                    inst.obj_up,
+                    inst.obj_units,
+                    inst.anchor,
+                )
             finally:
                 self._syncing = False
         self.gui_command.content = self._command_text()
@@ -431,8 +487,9 @@ class Studio:
     def _edit_selected(self) -> None:
         if getattr(self, "_syncing", False) or self.selected is None:
             return
-        inst = self.placements.update(self.selected, yaw_deg=float(self.gui_yaw.value),
-                                      scale=float(self.gui_scale.value), **self._conventions())
+        inst = self.placements.update(
+            self.selected, yaw_deg=float(self.gui_yaw.value), scale=float(self.gui_scale.value), **self._conventions()
+        )
         self._draw(inst.name)
         self._draw_gizmo()
         self._after_edit(inst)
@@ -489,8 +546,13 @@ class Studio:
         for i, p in enumerate(self.measure):
             sc.add_icosphere(f"/measure/{'ab'[i]}", radius=r, color=(230, 40, 40), position=tuple(p))
         if len(self.measure) == 2:
-            sc.add_line_segments("/measure/line", np.stack(self.measure)[None], colors=(230, 40, 40), thickness=3.0,
-                                  thickness_units="screen")
+            sc.add_line_segments(
+                "/measure/line",
+                np.stack(self.measure)[None],
+                colors=(230, 40, 40),
+                thickness=3.0,
+                thickness_units="screen",
+            )
             d = float(np.linalg.norm(self.measure[1] - self.measure[0]))
             self.gui_measure.content = f"A to B: {d:.6g} {wsscene.scene_units(self.ws)}. Type their distance."
         else:
@@ -501,13 +563,16 @@ class Studio:
             raise InputError("click two points on the mesh first (Click does: measure a distance)")
         if self.read_only:
             raise InputError("the workspace is read-only now")
-        threading.Thread(target=self._guarded, args=("set scale", self.set_scale, float(self.gui_distance.value)),
-                         daemon=True, name="studio-scale").start()
+        threading.Thread(
+            target=self._guarded,
+            args=("set scale", self.set_scale, float(self.gui_distance.value)),
+            daemon=True,
+            name="studio-scale",
+        ).start()
 
     def set_scale(self, metres: float) -> dict:
         """The two measured points `metres` apart: the alignment stage reruns with the known distance (then the
         dense stages the workspace has), and the page reloads the scene in metres."""
-        from ..pipeline.known_distance import apply_known_distance, from_scene_points
 
         a, b = self.measure
         kd = from_scene_points(self.ws, a, b, metres)
@@ -526,8 +591,10 @@ class Studio:
             del self._photos
         self._load_scene()
         self._refresh_write_controls()
-        self._say(f"the scene frame is now in metres (x{k:.6g}); stages rerun: alignment"
-                  + (", " + ", ".join(res["dense"]) if res["dense"] else ""))
+        self._say(
+            f"the scene frame is now in metres (x{k:.6g}); stages rerun: alignment"
+            + (", " + ", ".join(res["dense"]) if res["dense"] else "")
+        )
         return res
 
     # ---- photos and rendering -----------------------------------------------------------------
@@ -576,25 +643,27 @@ class Studio:
     def _start_composite(self) -> None:
         if self.read_only:
             raise InputError("the workspace is read-only now")
-        threading.Thread(target=self._guarded, args=("composite", self.composite_video), daemon=True,
-                         name="studio-composite").start()
+        threading.Thread(
+            target=self._guarded, args=("composite", self.composite_video), daemon=True, name="studio-composite"
+        ).start()
 
     def composite_video(self) -> Path:
         """`occlusar composite` of --video with the saved placement, into WS/studio/composite.mp4 (with the
         poses of the earlier composite when there are some: no tracking again), its progress in the page."""
-        from .watch import run_occlusar, video_html
 
         self.save()  # what the command reads
         out = workspace_file(self.ws.root, "composite.mp4")
         argv = composite_command(str(self.video), self.ws.root, self.placements.placed(), self.placement_path)
         poses = self.ws.stage("composite").outputs.get("poses_out") if self.frames is not None else None
-        argv += ["-o", str(out)] + (["--poses-in", str(self.ws.path(poses) if not Path(poses).is_absolute()
-                                                      else poses)] if poses else [])
+        argv += ["-o", str(out)] + (
+            ["--poses-in", str(self.ws.path(poses) if not Path(poses).is_absolute() else poses)] if poses else []
+        )
         self._say("composite: " + shlex.join(["occlusar", *argv]))
         self.gui_composite.disabled = True
         try:
-            code, last = run_occlusar(argv, lambda done, total: setattr(self.gui_progress, "value",
-                                                                          100.0 * done / max(total, 1)))
+            code, last = run_occlusar(
+                argv, lambda done, total: setattr(self.gui_progress, "value", 100.0 * done / max(total, 1))
+            )
         finally:
             self.gui_composite.disabled = False
         if code != 0:
@@ -615,8 +684,6 @@ class Studio:
         """(H, W, 3) uint8: the objects over the working copy of `photo`, occluded by the scene mesh."""
         import cv2
 
-        from ..composite.placement import photo_view
-
         view = photo_view(self.ws, photo, "render")
         bgr = cv2.imread(str(view.image_path), cv2.IMREAD_COLOR)
         if bgr is None:
@@ -625,26 +692,28 @@ class Studio:
 
     def _composite_view(self, camera, rgb: np.ndarray, cam_from_world: np.ndarray) -> np.ndarray:
         """composite.frames.composite_one of the placed objects over `rgb` seen by `camera` from cam_from_world."""
-        from ..composite.config import CompositeConfig
-        from ..composite.frames import composite_one
-        from ..composite.occluder import load_occluder
-        from ..render.virtual import Placement, load_virtual
 
         if not self.placements.items:
             raise InputError("nothing placed to render")
-        objects = [load_virtual(i.model.path, Placement(matrix=tuple(map(tuple, i.matrix()))), i.name)
-                   for i in self.placements.items.values()]
-        cfg = CompositeConfig(video=Path("."), virtual=[i.model.path for i in self.placements.items.values()],
-                              output=Path("."), workspace=self.ws.root)
+        objects = [
+            load_virtual(i.model.path, Placement(matrix=tuple(map(tuple, i.matrix()))), i.name)
+            for i in self.placements.items.values()
+        ]
+        cfg = CompositeConfig(
+            video=Path("."),
+            virtual=[i.model.path for i in self.placements.items.values()],
+            output=Path("."),
+            workspace=self.ws.root,
+        )
         occluder = load_occluder(self.ws, None, cfg.occluder_faces)[0]
-        frame, _, _ = composite_one(cfg, camera.scaled_to(rgb.shape[1], rgb.shape[0], "the view"), rgb,
-                                    cam_from_world, objects, occluder)
+        frame, _, _ = composite_one(
+            cfg, camera.scaled_to(rgb.shape[1], rgb.shape[0], "the view"), rgb, cam_from_world, objects, occluder
+        )
         return frame
 
     # ---- saving -------------------------------------------------------------------------------
     def save(self) -> Path:
         """Write the placement file (atomically, inside the workspace); returns its path."""
-        from ..render.placement_file import write_placement_file
 
         if self.read_only:
             raise InputError(f"the workspace is read-only now ({self._writer or 'the scale is being applied'})")
@@ -673,5 +742,7 @@ def host_warning(host: str) -> str | None:
     """The warning to print when the studio listens beyond this machine."""
     if is_local(host):
         return None
-    return (f"the studio listens on {host}: anyone who can reach this machine can see the workspace and save "
-            "placement files into it")
+    return (
+        f"the studio listens on {host}: anyone who can reach this machine can see the workspace and save "
+        "placement files into it"
+    )

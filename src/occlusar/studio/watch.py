@@ -16,7 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..composite.inputs import workspace_camera
 from ..errors import InputError
+from ..video_io import open_frames
 from ..workspace import Workspace
 
 
@@ -25,8 +27,6 @@ class VideoFrames:
     costs one frame and stepping back decodes from the start again."""
 
     def __init__(self, ws: Workspace, video: Path, world_from_cam: list[np.ndarray]):
-        from ..composite.inputs import workspace_camera
-        from ..video_io import open_frames
 
         self.src = open_frames(Path(video))
         self.world_from_cam = world_from_cam
@@ -65,8 +65,9 @@ def run_occlusar(argv: list[str], on_progress) -> tuple[int, str]:
     """Run `occlusar ARGV` in a child process (the real command, its own locks and atomic writes); calls
     on_progress(done, total) as its frame bar moves. Returns (exit code, its last line of output)."""
     env = {**os.environ, "OCCLUSAR_PROGRESS": "1", "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM", "egl")}
-    proc = subprocess.Popen([sys.executable, "-m", "occlusar", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "occlusar", *argv], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env
+    )
     buf, last = b"", ""
     while chunk := proc.stdout.read1(4096):
         *lines, buf = re.split(rb"[\r\n]", buf + chunk)

@@ -23,8 +23,14 @@ def _ease(u: np.ndarray | float) -> np.ndarray | float:
     return 0.5 - 0.5 * np.cos(np.pi * u)
 
 
-def close_up_path(n: int, target=CLOSE_UP_TARGET, distance: float = 0.6, slide=(0.5, 0.0, 0.0),
-                  sweep_part: float = 0.3, approach_part: float = 0.3) -> list[np.ndarray]:
+def close_up_path(
+    n: int,
+    target=CLOSE_UP_TARGET,
+    distance: float = 0.6,
+    slide=(0.5, 0.0, 0.0),
+    sweep_part: float = 0.3,
+    approach_part: float = 0.3,
+) -> list[np.ndarray]:
     """world_from_cam (4, 4) of `n` frames: the first `sweep_part` of the standard sweep, an approach over
     `approach_part` to `distance` m in front of `target` (on the back wall, looking at it square on), then a
     slide by `slide` (m) along the wall for the rest."""

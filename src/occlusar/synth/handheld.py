@@ -92,5 +92,14 @@ def video_only_config(cfg, blur_fraction: float = 0.1, rotation: int = 270):
     from dataclasses import replace
 
     w, h = cfg.video_width, cfg.video_height
-    return replace(cfg, n_photos=0, rgbd=False, video_frames=False, video_path="handheld",
-                   blur_frames=blur_fraction, video_rotation=rotation, video_width=min(w, h), video_height=max(w, h))
+    return replace(
+        cfg,
+        n_photos=0,
+        rgbd=False,
+        video_frames=False,
+        video_path="handheld",
+        blur_frames=blur_fraction,
+        video_rotation=rotation,
+        video_width=min(w, h),
+        video_height=max(w, h),
+    )

@@ -38,7 +38,9 @@ def truth_light(kind: str, seed: int, centre: np.ndarray) -> SceneLight:
         d = np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
         key = KeyLight("directional", tuple(d), warm, float(rng.uniform(0.8, 1.1)), size=0.01)
     elif kind == "lamp":
-        pos = np.array([rng.choice([-1.0, 1.0]) * rng.uniform(0.8, 1.8), rng.uniform(-1.8, -0.9), rng.uniform(1.9, 2.5)])
+        pos = np.array(
+            [rng.choice([-1.0, 1.0]) * rng.uniform(0.8, 1.8), rng.uniform(-1.8, -0.9), rng.uniform(1.9, 2.5)]
+        )
         ref = float(np.linalg.norm(pos - centre))
         d = (pos - centre) / ref
         key = KeyLight("point", tuple(d), warm, float(rng.uniform(0.9, 1.2)), tuple(pos), ref, size=0.08)
@@ -84,8 +86,9 @@ class LitRenderer:
             cols.append(seen / SHADOW_SAMPLES)
         return np.stack(cols, 1)
 
-    def render(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-               with_virtual: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    def render(
+        self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int, with_virtual: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The lit frame (H, W, 3) uint8 of the real scene; with the virtual objects (and `with_virtual`) also
         the truth frame (H, W, 3) uint8 with them physically present and a boolean (H, W) of the pixels whose
         centre sees one; else None, None."""
@@ -115,8 +118,9 @@ class LitRenderer:
         nv = _facing(vh["primitive_normals"].astype(np.float64)[vi], view[vi])
         av = self._face_albedo[vh["primitive_ids"].astype(np.int64)[vi]]
         visv = self._visibility(pv, nv, True)
-        both[vi] = shade(av, nv, pv, self.light, visv) + shade(np.zeros_like(av), nv, pv, self.light, visv,
-                                                                view[vi], SPECULAR)
+        both[vi] = shade(av, nv, pv, self.light, visv) + shade(
+            np.zeros_like(av), nv, pv, self.light, visv, view[vi], SPECULAR
+        )
         ri = np.nonzero(ok & ~on_v)[0]
         if self.light.keys:
             shadowed = np.zeros(len(ri), bool)

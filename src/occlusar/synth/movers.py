@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .scene import noise_texture, textured
+
 MOVER_SEED_OFFSET = 7919
 """The movers' generator is seeded with the scene's seed plus this (own stream: the scene stays the same)."""
 DRIFT_SEED_OFFSET = 104729
@@ -62,13 +64,11 @@ def build_movers(seed: int, n: int, texture_px: int = 256) -> list[Mover]:
     """`n` movers (see the module docstring), reproducible from the scene's `seed`."""
     import trimesh
 
-    from .scene import noise_texture, textured
-
     rng = np.random.default_rng(seed + MOVER_SEED_OFFSET)
     out = []
     for k in range(n):
         height = float(rng.uniform(1.6, 1.85))
-        width = float(rng.uniform(0.4, 0.5))    # along the walking direction (x) it is the body's depth
+        width = float(rng.uniform(0.4, 0.5))  # along the walking direction (x) it is the body's depth
         depth = float(rng.uniform(0.24, 0.32))
         if k % 4 in (1, 2):  # a capsule: rounded outline
             r = depth / 2
@@ -85,8 +85,7 @@ def build_movers(seed: int, n: int, texture_px: int = 256) -> list[Mover]:
         x0, x1 = (-span, span) if rng.random() < 0.5 else (span, -span)
         t0 = float(rng.uniform(0.0, 0.25))
         t1 = float(min(1.0, t0 + rng.uniform(0.6, 0.75)))
-        out.append(Mover(f"mover_{k}", textured(m, tex), (x0, y), (x1, y + float(rng.uniform(-0.05, 0.05))),
-                         t0, t1))
+        out.append(Mover(f"mover_{k}", textured(m, tex), (x0, y), (x1, y + float(rng.uniform(-0.05, 0.05))), t0, t1))
     return out
 
 

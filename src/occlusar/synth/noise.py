@@ -39,7 +39,9 @@ def corrupt_depth(depth: np.ndarray, rng: np.random.Generator, p: KinectNoise = 
     noisy = np.where(disp > 0, fb / np.maximum(disp, 1e-9), 0)
     # holes along depth discontinuities (and at the border of empty regions)
     zf = np.where(valid, z, 0).astype(np.float32)
-    jump = np.maximum(np.abs(cv2.Sobel(zf, cv2.CV_32F, 1, 0, ksize=1)), np.abs(cv2.Sobel(zf, cv2.CV_32F, 0, 1, ksize=1)))
+    jump = np.maximum(
+        np.abs(cv2.Sobel(zf, cv2.CV_32F, 1, 0, ksize=1)), np.abs(cv2.Sobel(zf, cv2.CV_32F, 0, 1, ksize=1))
+    )
     edges = (jump > p.edge_jump_m).astype(np.uint8)
     edges = cv2.dilate(edges, np.ones((2 * p.edge_px + 1,) * 2, np.uint8)) > 0
     # random dropouts in small blobs

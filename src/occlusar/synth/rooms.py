@@ -28,6 +28,8 @@ import trimesh
 from ..atomic import atomic_path, write_json
 from ..console import progress
 from ..geometry import invert, world_from_cam_looking_at
+from ..view.offscreen import Renderer
+from .generate import _K, _add_lights, _exif
 from .scene import SceneMesh, _quad, noise_texture, scene_geometry, textured
 
 log = logging.getLogger(__name__)
@@ -56,12 +58,14 @@ def room_meshes(rng: np.random.Generator, texture_px: int = 1024) -> list[SceneM
     """Walls, floor, ceiling and furniture of the room, each textured (world frame, metres, z up)."""
     X, Y, H = ROOM_SIZE[0] / 2, ROOM_SIZE[1] / 2, ROOM_SIZE[2]
     # every quad counter-clockwise seen from inside the room
-    parts = [("floor", _quad([[-X, -Y, 0], [X, -Y, 0], [X, Y, 0], [-X, Y, 0]])),
-             ("ceiling", _quad([[-X, -Y, H], [-X, Y, H], [X, Y, H], [X, -Y, H]])),
-             ("wall_north", _quad([[-X, Y, 0], [X, Y, 0], [X, Y, H], [-X, Y, H]])),
-             ("wall_south", _quad([[X, -Y, 0], [-X, -Y, 0], [-X, -Y, H], [X, -Y, H]])),
-             ("wall_east", _quad([[X, Y, 0], [X, -Y, 0], [X, -Y, H], [X, Y, H]])),
-             ("wall_west", _quad([[-X, -Y, 0], [-X, Y, 0], [-X, Y, H], [-X, -Y, H]]))]
+    parts = [
+        ("floor", _quad([[-X, -Y, 0], [X, -Y, 0], [X, Y, 0], [-X, Y, 0]])),
+        ("ceiling", _quad([[-X, -Y, H], [-X, Y, H], [X, Y, H], [X, -Y, H]])),
+        ("wall_north", _quad([[-X, Y, 0], [X, Y, 0], [X, Y, H], [-X, Y, H]])),
+        ("wall_south", _quad([[X, -Y, 0], [-X, -Y, 0], [-X, -Y, H], [X, -Y, H]])),
+        ("wall_east", _quad([[X, Y, 0], [X, -Y, 0], [X, -Y, H], [X, Y, H]])),
+        ("wall_west", _quad([[-X, -Y, 0], [-X, Y, 0], [-X, Y, H], [-X, -Y, H]])),
+    ]
     furniture = []
     for k in range(18):  # along the walls: boxes of cupboard to table size
         side = k % 4
@@ -125,14 +129,15 @@ def generate_room(out_dir: str | Path, cfg: RoomConfig = RoomConfig(), force: bo
     """
     from PIL import Image
 
-    from ..view.offscreen import Renderer
-    from .generate import _K, _add_lights, _exif
-
     out = Path(out_dir)
     truth = out / "truth"
     done = truth / "walk_order.json"
-    if not force and done.exists() and (truth / "config.json").exists() \
-            and json.loads((truth / "config.json").read_text()) == json.loads(json.dumps(asdict(cfg))):
+    if (
+        not force
+        and done.exists()
+        and (truth / "config.json").exists()
+        and json.loads((truth / "config.json").read_text()) == json.loads(json.dumps(asdict(cfg)))
+    ):
         return sorted((out / "photos").glob("IMG_*.jpg"))
     t0 = time.perf_counter()
     done.unlink(missing_ok=True)
@@ -162,8 +167,13 @@ def generate_room(out_dir: str | Path, cfg: RoomConfig = RoomConfig(), force: bo
     finally:
         renderer.close()
     write_json(truth / "photos_world_from_cam.json", world_from_cam)
-    write_json(truth / "intrinsics.json", {"photos": {"width": cfg.width, "height": cfg.height, "K": K.tolist()},
-                                           "convention": "COLMAP/pyrender: pixel centre at (c+0.5, r+0.5)"})
+    write_json(
+        truth / "intrinsics.json",
+        {
+            "photos": {"width": cfg.width, "height": cfg.height, "K": K.tolist()},
+            "convention": "COLMAP/pyrender: pixel centre at (c+0.5, r+0.5)",
+        },
+    )
     write_json(truth / "config.json", asdict(cfg))
     write_json(done, names)
     log.info("room scene in %s: %d photos, %.1f s", out, len(paths), time.perf_counter() - t0)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from ..atomic import atomic_path
 from ..geometry import world_from_cam_looking_at
 
 WALL_Y = 1.5
@@ -28,8 +29,10 @@ class SceneMesh:
 
 # ---- textures -----------------------------------------------------------------------------------
 
-def noise_texture(rng: np.random.Generator, size: int, kind: str = "rich",
-                  base: np.ndarray | None = None) -> np.ndarray:
+
+def noise_texture(
+    rng: np.random.Generator, size: int, kind: str = "rich", base: np.ndarray | None = None
+) -> np.ndarray:
     """Procedural RGB texture (size, size, 3) uint8.
 
     kind: "rich" = multi-scale value noise plus random coloured patches and strokes (SIFT-friendly,
@@ -48,7 +51,7 @@ def noise_texture(rng: np.random.Generator, size: int, kind: str = "rich",
     for k in octaves:
         if k > size:
             break
-        amp = (k ** -0.35) if kind == "rich" else 1.0
+        amp = (k**-0.35) if kind == "rich" else 1.0
         grid = rng.normal(0, 1, (k, k, 3)).astype(np.float32)
         grid[..., 1:] = 0.55 * grid[..., 1:] + 0.45 * grid[..., :1]  # correlated channels: luminance detail
         img += amp * cv2.resize(grid, (size, size), interpolation=cv2.INTER_CUBIC)
@@ -71,8 +74,9 @@ def noise_texture(rng: np.random.Generator, size: int, kind: str = "rich",
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def textured(mesh: trimesh.Trimesh, texture: np.ndarray, metallic: float = 0.0,
-             roughness: float = 0.9) -> trimesh.Trimesh:
+def textured(
+    mesh: trimesh.Trimesh, texture: np.ndarray, metallic: float = 0.0, roughness: float = 0.9
+) -> trimesh.Trimesh:
     """Copy of `mesh` with unmerged vertices and UVs by planar projection along each face's dominant axis.
 
     The UVs span the mesh's bounding box, so the whole texture covers the object once (no repeats).
@@ -93,8 +97,9 @@ def textured(mesh: trimesh.Trimesh, texture: np.ndarray, metallic: float = 0.0,
         vid = m.faces[f].ravel()
         uv[vid] = (m.vertices[vid][:, others] - lo[others]) / span
     uv = 0.02 + 0.96 * uv
-    mat = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(texture),
-                                              metallicFactor=metallic, roughnessFactor=roughness)
+    mat = trimesh.visual.material.PBRMaterial(
+        baseColorTexture=Image.fromarray(texture), metallicFactor=metallic, roughnessFactor=roughness
+    )
     m.visual = trimesh.visual.TextureVisuals(uv=uv, material=mat)
     return m
 
@@ -114,8 +119,14 @@ ROOM_VIDEO_RADIUS = 3.4
 wall 4.5-5.5 m, the side walls further (beyond fuse's default --max-depth of 4 m)."""
 
 
-def build_scene(rng: np.random.Generator, texture: str = "rich", specular: bool = False,
-                texture_px: int = 1024, room: bool = False, furniture: bool = False) -> list[SceneMesh]:
+def build_scene(
+    rng: np.random.Generator,
+    texture: str = "rich",
+    specular: bool = False,
+    texture_px: int = 1024,
+    room: bool = False,
+    furniture: bool = False,
+) -> list[SceneMesh]:
     """Floor, back wall and six objects, each with its own procedural texture; with `room`, also side walls,
     a ceiling and a wall behind the cameras (a closed 10 x 8 x 3 m room), and the floor reaches that wall;
     with `furniture`, also thin objects (see `furniture_parts`: a shelf, a table, a chair).
@@ -159,14 +170,16 @@ def build_scene(rng: np.random.Generator, texture: str = "rich", specular: bool 
         size = int(texture_px * 2.5) if big else texture_px // 2
         tex = noise_texture(rng, size, texture)
         shiny = specular and not big
-        out.append(SceneMesh(name, textured(m, tex, metallic=0.5 if shiny else 0.0,
-                                            roughness=0.15 if shiny else 0.9)))
+        out.append(SceneMesh(name, textured(m, tex, metallic=0.5 if shiny else 0.0, roughness=0.15 if shiny else 0.9)))
     if furniture:
         frng = np.random.default_rng(FURNITURE_SEED)
         for name, m in furniture_parts():
             tex = noise_texture(frng, texture_px // 2, texture)
-            out.append(SceneMesh(name, textured(m, tex, metallic=0.5 if specular else 0.0,
-                                                roughness=0.15 if specular else 0.9)))
+            out.append(
+                SceneMesh(
+                    name, textured(m, tex, metallic=0.5 if specular else 0.0, roughness=0.15 if specular else 0.9)
+                )
+            )
     return out
 
 
@@ -195,16 +208,24 @@ def furniture_parts() -> list[tuple[str, trimesh.Trimesh]]:
     parts: list[tuple[str, trimesh.Trimesh]] = []
     # shelf: x 1.05..1.75, depth y 1.2..1.5 (touching the wall), height 1.25
     x0, x1, y0, y1, t = 1.05, 1.75, 1.2, 1.5 - 1e-3, 0.02
-    parts += [("shelf_side_left", _slab([x0, y0, 0], [x0 + t, y1, 1.25])),
-              ("shelf_side_right", _slab([x1 - t, y0, 0], [x1, y1, 1.25]))]
+    parts += [
+        ("shelf_side_left", _slab([x0, y0, 0], [x0 + t, y1, 1.25])),
+        ("shelf_side_right", _slab([x1 - t, y0, 0], [x1, y1, 1.25])),
+    ]
     for i, z in enumerate((0.35, 0.7, 1.05)):
         parts.append((f"shelf_board_{i}", _slab([x0 + t, y0, z], [x1 - t, y1, z + t])))
     parts.append(("shelf_top", _slab([x0, y0, 1.25], [x1, y1, 1.25 + t])))
     # table: x -1.95..-1.15, y 0.35..0.95, top 0.69..0.72
     tx0, tx1, ty0, ty1, leg = -1.95, -1.15, 0.35, 0.95, 0.04
     parts.append(("table_top", _slab([tx0, ty0, 0.69], [tx1, ty1, 0.72])))
-    for i, (x, y) in enumerate(((tx0 + 0.03, ty0 + 0.03), (tx1 - 0.03 - leg, ty0 + 0.03),
-                                (tx1 - 0.03 - leg, ty1 - 0.03 - leg), (tx0 + 0.03, ty1 - 0.03 - leg))):
+    for i, (x, y) in enumerate(
+        (
+            (tx0 + 0.03, ty0 + 0.03),
+            (tx1 - 0.03 - leg, ty0 + 0.03),
+            (tx1 - 0.03 - leg, ty1 - 0.03 - leg),
+            (tx0 + 0.03, ty1 - 0.03 - leg),
+        )
+    ):
         parts.append((f"table_leg_{i}", _slab([x, y, 0], [x + leg, y + leg, 0.69])))
     # chair: seat x 1.35..1.8, y -0.55..-0.1, at 0.42..0.45; back on the +y side
     cx0, cx1, cy0, cy1, cl = 1.35, 1.8, -0.55, -0.1, 0.03
@@ -220,10 +241,12 @@ def furniture_parts() -> list[tuple[str, trimesh.Trimesh]]:
 def room_walls() -> list[tuple[str, trimesh.Trimesh]]:
     """The room variant's side walls, ceiling and wall behind the cameras, each facing into the room."""
     b, f, h = ROOM_BACK_Y, WALL_Y, 3.0
-    return [("wall_left", _quad([[-5, b, 0], [-5, f, 0], [-5, f, h], [-5, b, h]])),      # faces +x
-            ("wall_right", _quad([[5, f, 0], [5, b, 0], [5, b, h], [5, f, h]])),        # faces -x
-            ("wall_behind", _quad([[5, b, 0], [-5, b, 0], [-5, b, h], [5, b, h]])),     # faces +y
-            ("ceiling", _quad([[-5, b, h], [-5, f, h], [5, f, h], [5, b, h]]))]         # faces -z
+    return [
+        ("wall_left", _quad([[-5, b, 0], [-5, f, 0], [-5, f, h], [-5, b, h]])),  # faces +x
+        ("wall_right", _quad([[5, f, 0], [5, b, 0], [5, b, h], [5, f, h]])),  # faces -x
+        ("wall_behind", _quad([[5, b, 0], [-5, b, 0], [-5, b, h], [5, b, h]])),  # faces +y
+        ("ceiling", _quad([[-5, b, h], [-5, f, h], [5, f, h], [5, b, h]])),
+    ]  # faces -z
 
 
 def scene_geometry(meshes: list[SceneMesh]) -> trimesh.Trimesh:
@@ -241,8 +264,14 @@ MARKER_LIFT = 0.001
 """The marker's paper lies this far above the floor (metres): no depth fighting with the floor."""
 
 
-def marker_mesh(size: float, marker_id: int = 0, dictionary: str = "4x4_50", px: int = 512,
-                center_xy=MARKER_CENTER_XY, yaw_deg: float = MARKER_YAW_DEG) -> tuple[SceneMesh, np.ndarray]:
+def marker_mesh(
+    size: float,
+    marker_id: int = 0,
+    dictionary: str = "4x4_50",
+    px: int = 512,
+    center_xy=MARKER_CENTER_XY,
+    yaw_deg: float = MARKER_YAW_DEG,
+) -> tuple[SceneMesh, np.ndarray]:
     """A printed ArUco marker lying on the floor: its textured paper and the black square's corners.
 
     size : side of the black square in metres (what `--marker-size` means); the paper adds a white
@@ -267,8 +296,9 @@ def marker_mesh(size: float, marker_id: int = 0, dictionary: str = "4x4_50", px:
 
     paper = quad(size)
     mesh = trimesh.Trimesh(paper, np.array([[3, 2, 1], [3, 1, 0]]), process=False)  # counter-clockwise from +z
-    mat = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(img), metallicFactor=0.0,
-                                              roughnessFactor=0.9)
+    mat = trimesh.visual.material.PBRMaterial(
+        baseColorTexture=Image.fromarray(img), metallicFactor=0.0, roughnessFactor=0.9
+    )
     mesh.visual = trimesh.visual.TextureVisuals(uv=np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float), material=mat)
     return SceneMesh("marker", mesh), quad(0.5 * size)
 
@@ -301,16 +331,19 @@ def write_obj_with_mtl(mesh: trimesh.Trimesh, path, color) -> None:
     """Write a mesh as OBJ (v, vn, f) with a one-material .mtl next to it (diffuse colour `color`)."""
     from pathlib import Path
 
-    from ..atomic import atomic_path
-
     path = Path(path)
     mtl = path.with_suffix(".mtl")
     name = path.stem
     with atomic_path(mtl) as tmp:
-        tmp.write_text(f"newmtl {name}\nKa 0 0 0\nKd {color[0]:.4f} {color[1]:.4f} {color[2]:.4f}\n"
-                       "Ks 0.1 0.1 0.1\nNs 20\nd 1\nillum 2\n")
-    lines = [f"# occlusar synthetic virtual object {name} (world frame, metres, z up)", f"mtllib {mtl.name}",
-             f"o {name}"]
+        tmp.write_text(
+            f"newmtl {name}\nKa 0 0 0\nKd {color[0]:.4f} {color[1]:.4f} {color[2]:.4f}\n"
+            "Ks 0.1 0.1 0.1\nNs 20\nd 1\nillum 2\n"
+        )
+    lines = [
+        f"# occlusar synthetic virtual object {name} (world frame, metres, z up)",
+        f"mtllib {mtl.name}",
+        f"o {name}",
+    ]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
     lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertex_normals]
     lines.append(f"usemtl {name}")
@@ -322,8 +355,9 @@ def write_obj_with_mtl(mesh: trimesh.Trimesh, path, color) -> None:
 # ---- cameras ------------------------------------------------------------------------------------
 
 
-def photo_path(rng: np.random.Generator, n: int, radius: float = 3.0, heights=(0.9, 1.7),
-               arc_deg: float = 130.0) -> list[np.ndarray]:
+def photo_path(
+    rng: np.random.Generator, n: int, radius: float = 3.0, heights=(0.9, 1.7), arc_deg: float = 130.0
+) -> list[np.ndarray]:
     """world_from_cam of `n` photos on an arc in front of the wall at two heights, looking at the centre."""
     out = []
     per = [n - n // 2, n // 2]

@@ -23,8 +23,15 @@ from ..workspace import Workspace
 from .generate import read_truth
 
 
-def visible_points(points: np.ndarray, caster: MeshCaster, K: np.ndarray, cam_from_world: np.ndarray, width: int,
-                   height: int, tol: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+def visible_points(
+    points: np.ndarray,
+    caster: MeshCaster,
+    K: np.ndarray,
+    cam_from_world: np.ndarray,
+    width: int,
+    height: int,
+    tol: float = 1e-3,
+) -> tuple[np.ndarray, np.ndarray]:
     """Indices (M,) of points (N, 3) visible in a COLMAP-convention camera, and their pixels (M, 2).
 
     `caster` casts onto the surface that may hide them (`MeshCaster` of the true mesh)."""
@@ -42,8 +49,9 @@ def visible_points(points: np.ndarray, caster: MeshCaster, K: np.ndarray, cam_fr
     return idx[vis], uv[idx[vis]]
 
 
-def truth_model(K: np.ndarray, size: tuple[int, int], photos_world_from_cam: dict, mesh, num_points: int = 4000,
-                seed: int = 0) -> SparseModel:
+def truth_model(
+    K: np.ndarray, size: tuple[int, int], photos_world_from_cam: dict, mesh, num_points: int = 4000, seed: int = 0
+) -> SparseModel:
     """A SparseModel of the true cameras (one PINHOLE camera) and `num_points` true surface points."""
     import trimesh
 
@@ -59,8 +67,14 @@ def truth_model(K: np.ndarray, size: tuple[int, int], photos_world_from_cam: dic
         idx, uv = visible_points(pts, caster, K, cfw, w, h)
         images[i + 1] = ImageModel(i + 1, name, 1, cfw, uv, idx.astype(np.int64))
         seen_by[idx] += 1
-    return SparseModel({1: cam}, images, np.arange(len(pts), dtype=np.int64), pts,
-                       np.full((len(pts), 3), 128, np.uint8), np.zeros(len(pts)))
+    return SparseModel(
+        {1: cam},
+        images,
+        np.arange(len(pts), dtype=np.int64),
+        pts,
+        np.full((len(pts), 3), 128, np.uint8),
+        np.zeros(len(pts)),
+    )
 
 
 def truth_workspace(scene_root: str | Path, ws: Workspace, num_points: int = 4000) -> SparseModel:
@@ -78,8 +92,15 @@ def truth_workspace(scene_root: str | Path, ws: Workspace, num_points: int = 400
     return model
 
 
-def observed_truth_samples(mesh, K: np.ndarray, size: tuple[int, int], photos_world_from_cam: dict,
-                           n_samples: int = 100_000, min_views: int = 2, seed: int = 0) -> np.ndarray:
+def observed_truth_samples(
+    mesh,
+    K: np.ndarray,
+    size: tuple[int, int],
+    photos_world_from_cam: dict,
+    n_samples: int = 100_000,
+    min_views: int = 2,
+    seed: int = 0,
+) -> np.ndarray:
     """Samples (M, 3) of the true surface that at least `min_views` photos see (what stereo can recover)."""
     import trimesh
 

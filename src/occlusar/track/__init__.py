@@ -26,6 +26,17 @@ from .map import TrackingMap, build_tracking_map, load_tracking_map, map_from_mo
 from .run import TrackConfig, TrackingResult, frame_camera, run_tracking
 from .tracker import FramePose, Tracker, TrackerConfig
 
-__all__ = ["TrackingMap", "build_tracking_map", "load_tracking_map", "map_from_model", "map_from_views",
-           "TrackConfig", "TrackingResult", "frame_camera", "run_tracking",
-           "FramePose", "Tracker", "TrackerConfig"]
+__all__ = [
+    "TrackingMap",
+    "build_tracking_map",
+    "load_tracking_map",
+    "map_from_model",
+    "map_from_views",
+    "TrackConfig",
+    "TrackingResult",
+    "frame_camera",
+    "run_tracking",
+    "FramePose",
+    "Tracker",
+    "TrackerConfig",
+]

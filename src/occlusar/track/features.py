@@ -53,8 +53,9 @@ def detect_sift(img: np.ndarray, n_features: int = 2000, max_side: int | None = 
     return xy, rootsift_u8(desc)
 
 
-def match_to_map(img: np.ndarray, matcher: "MapMatcher", n_features: int, max_side: int | None,
-                 ratio: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+def match_to_map(
+    img: np.ndarray, matcher: MapMatcher, n_features: int, max_side: int | None, ratio: float = 0.8
+) -> tuple[np.ndarray, np.ndarray]:
     """SIFT of a frame matched to the whole map: xy (M, 2) OpenCV pixels, map point rows (M,) int64."""
     xy, desc = detect_sift(img, n_features, max_side)
     qi, pid = matcher.match(desc, ratio)

@@ -15,8 +15,9 @@ from .tracker import TrackerConfig
 log = logging.getLogger(__name__)
 
 
-def estimate_focal(tmap: TrackingMap, frames: list[np.ndarray], camera: Camera,
-                   min_inliers: int = 50, iterations: int = 3) -> tuple[Camera, dict]:
+def estimate_focal(
+    tmap: TrackingMap, frames: list[np.ndarray], camera: Camera, min_inliers: int = 50, iterations: int = 3
+) -> tuple[Camera, dict]:
     """`camera` with its focal length (fx = fy x its aspect) fitted to `frames`, principal point and
     distortion kept. Returns (camera, info); the initial camera when too few frames localise.
 
@@ -49,8 +50,15 @@ def estimate_focal(tmap: TrackingMap, frames: list[np.ndarray], camera: Camera,
         if len(obj) < 2:
             log.warning("focal estimation: only %d frames localised; keeping f = %.1f px", len(obj), f0)
             return camera, info
-        flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
-                 | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
+        flags = (
+            cv2.CALIB_USE_INTRINSIC_GUESS
+            | cv2.CALIB_FIX_PRINCIPAL_POINT
+            | cv2.CALIB_FIX_ASPECT_RATIO
+            | cv2.CALIB_ZERO_TANGENT_DIST
+            | cv2.CALIB_FIX_K1
+            | cv2.CALIB_FIX_K2
+            | cv2.CALIB_FIX_K3
+        )
         d = np.zeros(5)
         d[:4] = fitted.dist
         rms, K_cv, _, _, _ = cv2.calibrateCamera(obj, img, (w, h), fitted.K_opencv, d, flags=flags)
@@ -59,6 +67,11 @@ def estimate_focal(tmap: TrackingMap, frames: list[np.ndarray], camera: Camera,
             return camera, info
         fitted = fitted.with_focal(float(K_cv[0, 0]), float(K_cv[1, 1]))  # principal point was held fixed
         info.update(frames_used=len(obj), focal_px=fitted.fx, rms_px=float(rms))
-    log.info("focal length estimated on %d frames: %.1f px (initial %.1f), rms %.2f px",
-             info["frames_used"], fitted.fx, f0, info["rms_px"])
+    log.info(
+        "focal length estimated on %d frames: %.1f px (initial %.1f), rms %.2f px",
+        info["frames_used"],
+        fitted.fx,
+        f0,
+        info["rms_px"],
+    )
     return fitted, info

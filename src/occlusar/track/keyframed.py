@@ -38,8 +38,11 @@ def keyframe_record(ws: Workspace) -> dict | None:
 def is_source_video(ws: Workspace, video: Path) -> bool:
     """Whether `video` is the video file this workspace was reconstructed from (same name, size and time)."""
     video = Path(video)
-    return (ws.source.get("kind") == "video" and video.is_file()
-            and ws.source.get("fingerprint") == fingerprint_files([video]))
+    return (
+        ws.source.get("kind") == "video"
+        and video.is_file()
+        and ws.source.get("fingerprint") == fingerprint_files([video])
+    )
 
 
 def keyframe_anchors(tmap: TrackingMap, record: dict) -> dict[int, int]:
@@ -104,8 +107,7 @@ def keyframed_tracking(ws: Workspace, tmap: TrackingMap, tracker: Tracker, sourc
         return None
     anchors = keyframe_anchors(tmap, record)
     if not anchors:
-        log.warning("none of the keyframes of %s is in the reconstruction: tracking it as any other video",
-                    source.path)
+        log.warning("none of the keyframes of %s is in the reconstruction: tracking it as any other video", source.path)
         return None
     first, early = min(anchors), []
     if first > 0:
@@ -113,6 +115,9 @@ def keyframed_tracking(ws: Workspace, tmap: TrackingMap, tracker: Tracker, sourc
             early.append((i, rgb))
             if i >= first:
                 break
-    log.info("%s is this workspace's video: %d keyframes posed by the reconstruction, the frames between tracked",
-             source.path.name, len(anchors))
+    log.info(
+        "%s is this workspace's video: %d keyframes posed by the reconstruction, the frames between tracked",
+        source.path.name,
+        len(anchors),
+    )
     return KeyframedTracking(tmap, tracker, anchors, early)

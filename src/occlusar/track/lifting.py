@@ -42,8 +42,9 @@ class LiftConfig:
     """Hits nearer than this (world units) are rejected."""
 
 
-def lift_points(caster: MeshCaster, camera: Camera, cam_from_world: np.ndarray, xy: np.ndarray,
-                cfg: LiftConfig = LiftConfig()) -> tuple[np.ndarray, np.ndarray]:
+def lift_points(
+    caster: MeshCaster, camera: Camera, cam_from_world: np.ndarray, xy: np.ndarray, cfg: LiftConfig = LiftConfig()
+) -> tuple[np.ndarray, np.ndarray]:
     """3D points of the mesh seen at OpenCV pixels xy (N, 2) by a camera at `cam_from_world` (4, 4).
 
     Returns X (N, 3) float64 world frame (nan where invalid) and valid (N,) bool: a hit, not grazing

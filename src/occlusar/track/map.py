@@ -73,7 +73,7 @@ class TrackingMap:
                 np.savez_compressed(f, version=MAP_VERSION, **{k: getattr(self, k) for k in self.__dataclass_fields__})
 
     @classmethod
-    def load(cls, path: str | Path) -> "TrackingMap":
+    def load(cls, path: str | Path) -> TrackingMap:
         try:
             z = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as e:
@@ -94,15 +94,20 @@ def point_errors(tmap: TrackingMap) -> np.ndarray:
     images, starts = np.unique(tmap.obs_image[order], return_index=True)
     for k, o in zip(images, np.split(order, starts[1:])):
         cfw = tmap.image_cam_from_world[k]
-        uv = cv2.projectPoints(np.ascontiguousarray(tmap.points_xyz[tmap.obs_point[o]], np.float64),
-                               cv2.Rodrigues(cfw[:3, :3])[0], cfw[:3, 3].astype(np.float64),
-                               np.asarray(tmap.image_K[k], np.float64), dist)[0].reshape(-1, 2)
+        uv = cv2.projectPoints(
+            np.ascontiguousarray(tmap.points_xyz[tmap.obs_point[o]], np.float64),
+            cv2.Rodrigues(cfw[:3, :3])[0],
+            cfw[:3, 3].astype(np.float64),
+            np.asarray(tmap.image_K[k], np.float64),
+            dist,
+        )[0].reshape(-1, 2)
         np.add.at(err, tmap.obs_point[o], np.linalg.norm(uv - tmap.obs_xy[o], axis=1))  # COLMAP px both
     return err / np.maximum(np.bincount(tmap.obs_point, minlength=tmap.n_points), 1)
 
 
-def map_from_model(model, features: dict[str, tuple[np.ndarray, np.ndarray]],
-                   max_point_error: float = 4.0) -> TrackingMap:
+def map_from_model(
+    model, features: dict[str, tuple[np.ndarray, np.ndarray]], max_point_error: float = 4.0
+) -> TrackingMap:
     """Tracking map of a SparseModel and its database features ({name: (keypoints (N, 2), desc (N, 128))})."""
     pidx = model.point_index()
     good_pt = np.asarray(model.points_error, float) <= max_point_error
@@ -193,13 +198,17 @@ def map_from_views(views: list[dict], n_features: int = 2000) -> TrackingMap:
 
 def _map_inputs(ws: Workspace, model_dir: Path) -> dict:
     if not (model_dir / "cameras.bin").exists() and not (model_dir / "cameras.txt").exists():
-        raise InputError(f"workspace {ws.root} has no reconstruction (no model in {model_dir}); "
-                         "run `occlusar reconstruct` first")
+        raise InputError(
+            f"workspace {ws.root} has no reconstruction (no model in {model_dir}); run `occlusar reconstruct` first"
+        )
     if not ws.database_path.is_file():
         raise InputError(f"workspace {ws.root} has no COLMAP database ({ws.database_path}); rerun reconstruct")
     # The model files only: opening the database can touch its mtime, and reconstruct rewrites both together.
-    return {"model": fingerprint_files(model_dir / n for n in ("cameras.bin", "images.bin", "points3D.bin")
-                                       if (model_dir / n).is_file())}
+    return {
+        "model": fingerprint_files(
+            model_dir / n for n in ("cameras.bin", "images.bin", "points3D.bin") if (model_dir / n).is_file()
+        )
+    }
 
 
 @dataclass(frozen=True)
@@ -210,8 +219,7 @@ class TrackingMapConfig:
     """Model points whose mean reprojection error is above this (px) are left out of the map."""
 
 
-def build_tracking_map(ws: Workspace, cfg: TrackingMapConfig = TrackingMapConfig(),
-                       force: bool = False) -> TrackingMap:
+def build_tracking_map(ws: Workspace, cfg: TrackingMapConfig = TrackingMapConfig(), force: bool = False) -> TrackingMap:
     """Build (or reuse) the workspace's tracking map from its scene-frame model and database; returns it.
 
     A stage `tracking_map` in the manifest; skipped when the model and database are unchanged.

@@ -78,6 +78,7 @@ class MeshMap:
 
 # ---- the mesh ------------------------------------------------------------------------------------
 
+
 def mesh_files(path: Path) -> list[Path]:
     """The mesh file and, for an OBJ, its MTL files and the texture images they name (those that exist)."""
     path = Path(path)
@@ -159,14 +160,21 @@ def triangles(scene) -> tuple[np.ndarray, np.ndarray]:
 
 # ---- the map -------------------------------------------------------------------------------------
 
+
 def render_K(cfg: MeshMapConfig) -> np.ndarray:
     """K (3, 3) of the rendered views, COLMAP's pixel convention (principal point at the image centre)."""
     f = 0.5 * cfg.width / np.tan(np.radians(cfg.fov_deg) / 2)
     return np.array([[f, 0.0, cfg.width / 2], [0.0, f, cfg.height / 2], [0.0, 0.0, 1.0]])
 
 
-def _view_observations(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray,
-                       caster: MeshCaster, cfg: MeshMapConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _view_observations(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    cam_from_world: np.ndarray,
+    caster: MeshCaster,
+    cfg: MeshMapConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SIFT of one rendered view with their 3D points: xy (N, 2) COLMAP px, desc (N, 128) uint8, X (N, 3) world."""
     xy, desc = detect_sift(rgb, cfg.features)
     h, w = depth.shape
@@ -220,8 +228,16 @@ def map_from_mesh(scene, cfg: MeshMapConfig, renderer=None) -> tuple[TrackingMap
     try:
         r.add_mesh("mesh_map_target", scene)
         for cfw in progress(poses, desc="mesh map views", unit="view"):
-            rgb, depth = r.render(K, cfw, cfg.width, cfg.height, only=["mesh_map_target"], flat=True,
-                                  znear=0.01 * extent, zfar=100.0 * extent)
+            rgb, depth = r.render(
+                K,
+                cfw,
+                cfg.width,
+                cfg.height,
+                only=["mesh_map_target"],
+                flat=True,
+                znear=0.01 * extent,
+                zfar=100.0 * extent,
+            )
             if (depth > 0).mean() < cfg.min_coverage:
                 continue
             xy, desc, X = _view_observations(rgb, depth, K, cfw, caster, cfg)
@@ -239,8 +255,10 @@ def map_from_mesh(scene, cfg: MeshMapConfig, renderer=None) -> tuple[TrackingMap
         if own:
             r.close()
     if len(views) < 2:
-        raise StageFailed(f"mesh map: only {len(views)} rendered views show enough texture to track; "
-                          "is the mesh textured or coloured?")
+        raise StageFailed(
+            f"mesh map: only {len(views)} rendered views show enough texture to track; "
+            "is the mesh textured or coloured?"
+        )
     X, desc = np.concatenate(Xs), np.concatenate(descs)
     labels = merge_observations(X, desc, np.concatenate(radii), cfg.merge_desc)
     n_pts = int(labels.max()) + 1
@@ -249,18 +267,31 @@ def map_from_mesh(scene, cfg: MeshMapConfig, renderer=None) -> tuple[TrackingMap
     np.add.at(pts, labels, X)
     pts /= cnt[:, None]
     tmap = TrackingMap(
-        points_xyz=pts, obs_point=labels, obs_image=np.concatenate(obs_image).astype(np.int32),
-        obs_xy=np.concatenate(xys).astype(np.float32), obs_desc=desc.astype(np.uint8),
+        points_xyz=pts,
+        obs_point=labels,
+        obs_image=np.concatenate(obs_image).astype(np.int32),
+        obs_xy=np.concatenate(xys).astype(np.float32),
+        obs_desc=desc.astype(np.uint8),
         image_names=np.array([f"view_{k:03d}" for k in range(len(views))]),
-        image_cam_from_world=np.array(views, float), image_K=np.repeat(K[None], len(views), 0),
+        image_cam_from_world=np.array(views, float),
+        image_K=np.repeat(K[None], len(views), 0),
         image_size=np.tile([cfg.width, cfg.height], (len(views), 1)).astype(np.int64),
-        camera_K=K, camera_size=np.array([cfg.width, cfg.height], np.int64))
-    stats = {"views_rendered": len(poses), "views_used": len(views), "points": n_pts, "observations": len(labels),
-             "centre": [round(float(c), 4) for c in centre], "extent": round(extent, 4)}
+        camera_K=K,
+        camera_size=np.array([cfg.width, cfg.height], np.int64),
+    )
+    stats = {
+        "views_rendered": len(poses),
+        "views_used": len(views),
+        "points": n_pts,
+        "observations": len(labels),
+        "centre": [round(float(c), 4) for c in centre],
+        "extent": round(extent, 4),
+    }
     return tmap, stats
 
 
 # ---- the map folder ------------------------------------------------------------------------------
+
 
 def default_map_dir(mesh_path: Path) -> Path:
     """MESH_occlusar_map/ beside the mesh file."""
@@ -277,8 +308,9 @@ def open_map_dir(mesh_path: Path, map_dir: Path | None = None) -> Workspace:
         raise InputError(f"cannot write the map folder {root} ({e.strerror}); choose one with --map-dir") from e
 
 
-def build_mesh_map(mesh_path: Path, ws: Workspace, cfg: MeshMapConfig | None = None, force: bool = False,
-                   renderer=None) -> MeshMap:
+def build_mesh_map(
+    mesh_path: Path, ws: Workspace, cfg: MeshMapConfig | None = None, force: bool = False, renderer=None
+) -> MeshMap:
     """The tracking map of the mesh file, loaded from the map folder `ws` when one was built from the same
     mesh files (by content) and options, else built and saved there (stage `tracking_map` in its manifest).
     `cfg` None: the map last built there for this mesh, whatever its options (what `track` made is what
@@ -316,14 +348,22 @@ def build_mesh_map(mesh_path: Path, ws: Workspace, cfg: MeshMapConfig | None = N
             log.warning("rebuilding the mesh map: %s", e)
     scene = load_mesh(mesh_path)
     if appearance(scene) is None:
-        raise InputError(f"mesh {mesh_path} has no appearance (no texture, no vertex colours, or all one colour): "
-                         "tracking with a mesh alone needs a textured or coloured mesh")
+        raise InputError(
+            f"mesh {mesh_path} has no appearance (no texture, no vertex colours, or all one colour): "
+            "tracking with a mesh alone needs a textured or coloured mesh"
+        )
     with ws.run_stage(STAGE, {**config, "mesh": str(mesh_path.resolve())}, {"mesh": mesh_digest}, force=True) as st:
         tmap, stats = map_from_mesh(scene, cfg, renderer)
         ws.tracking_dir.mkdir(parents=True, exist_ok=True)
         tmap.save(path)
         st.outputs = {"map": path}
         st.stats = stats
-    log.info("mesh map: %d of %d views, %d points, %d observations -> %s", stats["views_used"],
-             stats["views_rendered"], stats["points"], stats["observations"], path)
+    log.info(
+        "mesh map: %d of %d views, %d points, %d observations -> %s",
+        stats["views_used"],
+        stats["views_rendered"],
+        stats["points"],
+        stats["observations"],
+        path,
+    )
     return MeshMap(tmap, path, True, time.perf_counter() - t0, stats)

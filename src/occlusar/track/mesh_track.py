@@ -51,28 +51,34 @@ def exif_camera(source: FrameSource) -> Camera | None:
     return Camera.from_params(f, f, w / 2, h / 2, w, h)
 
 
-def estimate_intrinsics(tmap: TrackingMap, source: FrameSource, seed: Camera | None = None,
-                        n_frames: int = 6) -> tuple[Camera, dict]:
+def estimate_intrinsics(
+    tmap: TrackingMap, source: FrameSource, seed: Camera | None = None, n_frames: int = 6
+) -> tuple[Camera, dict]:
     """Focal length fitted on early frames against the map, from `seed` or from each of FOCAL_SEEDS; the
     fit that localises the most frames (then the lowest RMS) wins. StageFailed when none localises."""
     frames = early_frames(source, n_frames)
     w, h = source.width, source.height
-    seeds = [seed] if seed is not None else [Camera.from_params(s * max(w, h), s * max(w, h), w / 2, h / 2, w, h)
-                                             for s in FOCAL_SEEDS]
+    seeds = (
+        [seed]
+        if seed is not None
+        else [Camera.from_params(s * max(w, h), s * max(w, h), w / 2, h / 2, w, h) for s in FOCAL_SEEDS]
+    )
     best = None
     for cam in seeds:
         fitted, info = estimate_focal(tmap, frames, cam)
-        if info["frames_used"] >= 2 and (best is None or (info["frames_used"], -info["rms_px"]) >
-                                         (best[1]["frames_used"], -best[1]["rms_px"])):
+        if info["frames_used"] >= 2 and (
+            best is None or (info["frames_used"], -info["rms_px"]) > (best[1]["frames_used"], -best[1]["rms_px"])
+        ):
             best = (fitted, info)
     if best is None:
-        raise StageFailed(f"cannot estimate the focal length of {source.path}: too few of its first frames "
-                          "localise against the mesh; pass --intrinsics")
+        raise StageFailed(
+            f"cannot estimate the focal length of {source.path}: too few of its first frames "
+            "localise against the mesh; pass --intrinsics"
+        )
     return best
 
 
-def video_intrinsics(tmap: TrackingMap, source: FrameSource, given: Camera | None,
-                     estimate: bool) -> VideoIntrinsics:
+def video_intrinsics(tmap: TrackingMap, source: FrameSource, given: Camera | None, estimate: bool) -> VideoIntrinsics:
     """The frames' camera: `given` (scaled to the frames), else EXIF (refined when `estimate`), else fitted."""
     if given is not None:
         return VideoIntrinsics(given.scaled_to(source.width, source.height, "--intrinsics"), "--intrinsics")
@@ -104,8 +110,13 @@ def mesh_tracker_config(cfg, width: int, height: int, map_side: int = 640):
     # errors spread over the whole RANSAC window (a relocalisation's is 1.5 x reproj_px) have an RMS of
     # about 0.6 x its size: the cap sits there rather than at the photo maps' tighter 2 px
     rms = max(cfg.max_rms_px, 0.6 * 1.5 * cfg.reproj_px) * f
-    return replace(cfg, reproj_px=cfg.reproj_px * f, max_rms_px=rms,
-                   guided_radius_px=cfg.guided_radius_px * f, sift_max_side=min(cfg.sift_max_side, map_side))
+    return replace(
+        cfg,
+        reproj_px=cfg.reproj_px * f,
+        max_rms_px=rms,
+        guided_radius_px=cfg.guided_radius_px * f,
+        sift_max_side=min(cfg.sift_max_side, map_side),
+    )
 
 
 def mesh_caster(mesh_path: Path):
@@ -115,19 +126,28 @@ def mesh_caster(mesh_path: Path):
     return MeshCaster.from_trimesh(trimesh.Trimesh(*triangles(load_mesh(mesh_path)), process=False))
 
 
-def run_mesh_tracking(mesh_path: Path, source: FrameSource, cfg: TrackConfig, poses_path: Path,
-                      map_dir: Path | None = None, map_cfg: MeshMapConfig | None = None,
-                      rebuild: bool = False, states_path: Path | None = None
-                      ) -> tuple[TrackingResult, MeshMap, VideoIntrinsics]:
+def run_mesh_tracking(
+    mesh_path: Path,
+    source: FrameSource,
+    cfg: TrackConfig,
+    poses_path: Path,
+    map_dir: Path | None = None,
+    map_cfg: MeshMapConfig | None = None,
+    rebuild: bool = False,
+    states_path: Path | None = None,
+) -> tuple[TrackingResult, MeshMap, VideoIntrinsics]:
     """`occlusar track VIDEO --mesh MESH`: the mesh's map (built or reused), the frames' intrinsics, a pose
     per frame (TUM, world_from_cam in the mesh's frame) written to `poses_path` (states CSV to `states_path`).
     With `cfg.tracker.lift`, features are lifted onto the mesh itself."""
     ws = open_map_dir(mesh_path, map_dir)
     mm = build_mesh_map(mesh_path, ws, map_cfg, force=rebuild)
     intr = video_intrinsics(mm.tmap, source, cfg.intrinsics, cfg.estimate_focal)
-    run_cfg = TrackConfig(intrinsics=intr.camera, estimate_focal=False, focal_frames=cfg.focal_frames,
-                          tracker=mesh_tracker_config(cfg.tracker, source.width, source.height,
-                                                             int(max(mm.tmap.camera_size))))
+    run_cfg = TrackConfig(
+        intrinsics=intr.camera,
+        estimate_focal=False,
+        focal_frames=cfg.focal_frames,
+        tracker=mesh_tracker_config(cfg.tracker, source.width, source.height, int(max(mm.tmap.camera_size))),
+    )
     caster = partial(mesh_caster, mesh_path) if cfg.tracker.lift else None  # read when lifting is first needed
     res = run_tracking(None, source, run_cfg, tmap=mm.tmap, mesh=caster)
     write_poses(poses_path, res)
@@ -137,29 +157,51 @@ def run_mesh_tracking(mesh_path: Path, source: FrameSource, cfg: TrackConfig, po
     return res, mm, intr
 
 
-def track_command(video: Path, mesh: Path, workspace: Path | None, poses_path: Path, camera: Camera | None,
-                  fps: float, estimate_focal: bool, smooth: bool, rebuild_map: bool, map_dir: Path | None,
-                  map_directions: int, states_path: Path | None = None, lift: bool = True) -> list[tuple[str, object]]:
+def track_command(
+    video: Path,
+    mesh: Path,
+    workspace: Path | None,
+    poses_path: Path,
+    camera: Camera | None,
+    fps: float,
+    estimate_focal: bool,
+    smooth: bool,
+    rebuild_map: bool,
+    map_dir: Path | None,
+    map_directions: int,
+    states_path: Path | None = None,
+    lift: bool = True,
+) -> list[tuple[str, object]]:
     """`occlusar track VIDEO --mesh MESH`: run it and return the summary rows."""
     if workspace is not None:
         raise InputError("give either -w WORKSPACE or --mesh MESH, not both (--mesh tracks against the mesh alone)")
     source = open_frames(video, fps=fps)
-    cfg = TrackConfig(intrinsics=camera, estimate_focal=estimate_focal,
-                      tracker=TrackerConfig(smooth=smooth, lift=lift))
-    res, mm, intr = run_mesh_tracking(mesh, source, cfg, poses_path, map_dir,
-                                      MeshMapConfig(directions=map_directions), rebuild_map, states_path)
+    cfg = TrackConfig(intrinsics=camera, estimate_focal=estimate_focal, tracker=TrackerConfig(smooth=smooth, lift=lift))
+    res, mm, intr = run_mesh_tracking(
+        mesh, source, cfg, poses_path, map_dir, MeshMapConfig(directions=map_directions), rebuild_map, states_path
+    )
     s = res.stats()
     n = s["frames"]
-    built = (f"built from {mm.stats['views_used']}/{mm.stats['views_rendered']} rendered views in "
-             f"{mm.seconds:.1f} s" if mm.built else "reused")
-    return [("frames tracked", f"{n - s['lost']}/{n}"), ("tracked", s["tracked"]),
-            ("relocalised", s["relocalised"]), ("lost (no pose)", f"{s['lost']} ({100 * s['lost'] / n:.1f} %)"),
-            ("median inliers / reprojection", f"{s['median_inliers']:.0f} / {s['median_reproj_px']:.2f} px"),
-            ("intrinsics from", intr.source + (f" ({intr.detail})" if intr.detail else "")),
-            ("intrinsics fx fy cx cy", " ".join(f"{v:.1f}" for v in res.camera.params())),
-            ("mesh map", f"{mm.tmap.n_points} points, {built}"), ("map file", mm.path),
-            ("states", summary_line(res.states)),
-            ("lifted onto the mesh", f"{s['lifted_points_used']} points used ({s['lifted_points']} lifted)"
-             if s["lifting"] else "off"),
-            ("speed", f"{s['fps']:.1f} fps (tracking alone {n / max(res.track_s, 1e-9):.1f} fps)"),
-            ("poses", poses_path)] + ([("states file", states_path)] if states_path else [])
+    built = (
+        f"built from {mm.stats['views_used']}/{mm.stats['views_rendered']} rendered views in {mm.seconds:.1f} s"
+        if mm.built
+        else "reused"
+    )
+    return [
+        ("frames tracked", f"{n - s['lost']}/{n}"),
+        ("tracked", s["tracked"]),
+        ("relocalised", s["relocalised"]),
+        ("lost (no pose)", f"{s['lost']} ({100 * s['lost'] / n:.1f} %)"),
+        ("median inliers / reprojection", f"{s['median_inliers']:.0f} / {s['median_reproj_px']:.2f} px"),
+        ("intrinsics from", intr.source + (f" ({intr.detail})" if intr.detail else "")),
+        ("intrinsics fx fy cx cy", " ".join(f"{v:.1f}" for v in res.camera.params())),
+        ("mesh map", f"{mm.tmap.n_points} points, {built}"),
+        ("map file", mm.path),
+        ("states", summary_line(res.states)),
+        (
+            "lifted onto the mesh",
+            f"{s['lifted_points_used']} points used ({s['lifted_points']} lifted)" if s["lifting"] else "off",
+        ),
+        ("speed", f"{s['fps']:.1f} fps (tracking alone {n / max(res.track_s, 1e-9):.1f} fps)"),
+        ("poses", poses_path),
+    ] + ([("states file", states_path)] if states_path else [])

@@ -34,13 +34,21 @@ def project(camera: Camera, cam_from_world: np.ndarray, X: np.ndarray) -> tuple[
     R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
     z = X @ R[2] + t[2]
     rvec = cv2.Rodrigues(R)[0]
-    uv = cv2.projectPoints(np.ascontiguousarray(X, np.float64), rvec, t.astype(np.float64),
-                           camera.K_opencv, camera.dist_array)[0]
+    uv = cv2.projectPoints(
+        np.ascontiguousarray(X, np.float64), rvec, t.astype(np.float64), camera.K_opencv, camera.dist_array
+    )[0]
     return uv.reshape(-1, 2), z
 
 
-def refine_robust(camera: Camera, X: np.ndarray, xy: np.ndarray, cam_from_world: np.ndarray, scale_px: float,
-                  sigma: np.ndarray | None = None, iters: int = 5) -> np.ndarray:
+def refine_robust(
+    camera: Camera,
+    X: np.ndarray,
+    xy: np.ndarray,
+    cam_from_world: np.ndarray,
+    scale_px: float,
+    sigma: np.ndarray | None = None,
+    iters: int = 5,
+) -> np.ndarray:
     """cam_from_world (4, 4) refined by iteratively reweighted Gauss-Newton on X (N, 3) world points seen at
     xy (N, 2) OpenCV pixels, all inliers.
 
@@ -60,7 +68,7 @@ def refine_robust(camera: Camera, X: np.ndarray, xy: np.ndarray, cam_from_world:
         J = J[:, :6]  # d(uv) / d(rvec, tvec)
         e = np.linalg.norm(r.reshape(-1, 2), axis=1)
         w = np.ones(len(e)) if scale_px <= 0 else np.minimum(1.0, scale_px / np.maximum(e, 1e-12))
-        w = np.repeat(w if sigma is None else w / sigma ** 2, 2)
+        w = np.repeat(w if sigma is None else w / sigma**2, 2)
         H = J.T @ (J * w[:, None])
         step = np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(6), -(J.T @ (w * r)))
         rvec, tvec = rvec + step[:3], tvec + step[3:]
@@ -69,9 +77,15 @@ def refine_robust(camera: Camera, X: np.ndarray, xy: np.ndarray, cam_from_world:
     return se3(cv2.Rodrigues(rvec)[0], tvec)
 
 
-def solve_pnp(camera: Camera, X: np.ndarray, xy: np.ndarray, thr: float,
-              ransac_iters: int = 1000, robust_px: float = 0.0,
-              sigma: np.ndarray | None = None) -> PnPSolution | None:
+def solve_pnp(
+    camera: Camera,
+    X: np.ndarray,
+    xy: np.ndarray,
+    thr: float,
+    ransac_iters: int = 1000,
+    robust_px: float = 0.0,
+    sigma: np.ndarray | None = None,
+) -> PnPSolution | None:
     """Pose of the camera seeing world points X (N, 3) at OpenCV pixels xy (N, 2).
 
     RANSAC over SQPnP hypotheses (inlier threshold `thr` px), then two rounds of LM refinement on the
@@ -85,8 +99,9 @@ def solve_pnp(camera: Camera, X: np.ndarray, xy: np.ndarray, thr: float,
     K, dist = camera.K_opencv, camera.dist_array
     X = np.ascontiguousarray(X, np.float64)
     x = np.ascontiguousarray(xy, np.float64).reshape(-1, 1, 2)
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(X, x, K, dist, iterationsCount=ransac_iters,
-                                             reprojectionError=thr, confidence=0.999, flags=cv2.SOLVEPNP_SQPNP)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        X, x, K, dist, iterationsCount=ransac_iters, reprojectionError=thr, confidence=0.999, flags=cv2.SOLVEPNP_SQPNP
+    )
     if not ok or inl is None or len(inl) < 6:
         return None
     mask = np.zeros(len(X), bool)
@@ -100,8 +115,14 @@ def solve_pnp(camera: Camera, X: np.ndarray, xy: np.ndarray, thr: float,
         if mask.sum() < 6:
             return None
     if robust_px > 0 or sigma is not None:
-        cfw = refine_robust(camera, X[mask], x.reshape(-1, 2)[mask], cfw, robust_px,
-                            None if sigma is None else np.asarray(sigma, np.float64)[mask])
+        cfw = refine_robust(
+            camera,
+            X[mask],
+            x.reshape(-1, 2)[mask],
+            cfw,
+            robust_px,
+            None if sigma is None else np.asarray(sigma, np.float64)[mask],
+        )
         uv, z = project(camera, cfw, X)
         err = np.linalg.norm(uv - x.reshape(-1, 2), axis=1)
     return PnPSolution(cfw, mask, float(np.sqrt(np.mean(err[mask] ** 2))), float(np.median(z[mask])))

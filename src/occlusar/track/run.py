@@ -72,14 +72,22 @@ class TrackingResult:
     def stats(self) -> dict:
         ok = [p for p in self.poses if p.cam_from_world is not None]
         measured = [p for p in ok if p.n_inliers > 0]
-        return {"frames": len(self.poses), "tracked": self.count("tracked"), "relocalised": self.count("relocalised"),
-                "keyframes": self.count("keyframe"),
-                "predicted": self.count("predicted"), "lost": self.count("lost"), "fps": round(self.fps, 2),
-                "median_inliers": float(np.median([p.n_inliers for p in measured])) if measured else 0.0,
-                "median_reproj_px": float(np.median([p.reproj_err for p in measured])) if measured else float("nan"),
-                "states": summarise(self.states), "lifting": self.lifting, "lifted_points": self.lifted,
-                "lifted_points_used": self.promoted,
-                "tracker_seconds": {k: round(v, 3) for k, v in self.seconds.items()}}
+        return {
+            "frames": len(self.poses),
+            "tracked": self.count("tracked"),
+            "relocalised": self.count("relocalised"),
+            "keyframes": self.count("keyframe"),
+            "predicted": self.count("predicted"),
+            "lost": self.count("lost"),
+            "fps": round(self.fps, 2),
+            "median_inliers": float(np.median([p.n_inliers for p in measured])) if measured else 0.0,
+            "median_reproj_px": float(np.median([p.reproj_err for p in measured])) if measured else float("nan"),
+            "states": summarise(self.states),
+            "lifting": self.lifting,
+            "lifted_points": self.lifted,
+            "lifted_points_used": self.promoted,
+            "tracker_seconds": {k: round(v, 3) for k, v in self.seconds.items()},
+        }
 
 
 def frame_camera(tmap: TrackingMap, width: int, height: int, given: Camera | None = None) -> Camera:
@@ -111,8 +119,7 @@ def load_caster(path: Path):
     return MeshCaster.from_trimesh(mesh)
 
 
-def make_tracker(ws: Workspace | None, tmap: TrackingMap, camera: Camera, cfg: TrackerConfig,
-                 mesh=None) -> Tracker:
+def make_tracker(ws: Workspace | None, tmap: TrackingMap, camera: Camera, cfg: TrackerConfig, mesh=None) -> Tracker:
     """The tracker, with the scene mesh for lifting when `cfg.lift`: `mesh` (MeshCaster, trimesh, or a
     function returning one) or, when None, the workspace's (read when lifting is first needed)."""
     if cfg.lift and mesh is None and ws is not None:
@@ -124,8 +131,9 @@ def make_tracker(ws: Workspace | None, tmap: TrackingMap, camera: Camera, cfg: T
     return Tracker(tmap, camera, cfg, mesh=mesh if cfg.lift else None)
 
 
-def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = None,
-                 tmap: TrackingMap | None = None, mesh=None) -> TrackingResult:
+def run_tracking(
+    ws: Workspace, source: FrameSource, cfg: TrackConfig | None = None, tmap: TrackingMap | None = None, mesh=None
+) -> TrackingResult:
     """Track every frame of `source` against the workspace's map (built on first use), lifting features
     onto `mesh` (default: the workspace's scene mesh) when `cfg.tracker.lift`.
 
@@ -145,8 +153,10 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     try:
         for i, t, rgb in _decoded(source):
             if rgb.shape[:2] != (source.height, source.width):
-                raise InputError(f"frame {i} of {source.path} is {rgb.shape[1]}x{rgb.shape[0]}, the first frame "
-                                 f"{source.width}x{source.height}; all frames must have one size")
+                raise InputError(
+                    f"frame {i} of {source.path} is {rgb.shape[1]}x{rgb.shape[0]}, the first frame "
+                    f"{source.width}x{source.height}; all frames must have one size"
+                )
             t1 = time.perf_counter()
             fp = tracker.process(rgb) if keyed is None else keyed.process(i, rgb)
             t_track += time.perf_counter() - t1
@@ -159,21 +169,42 @@ def run_tracking(ws: Workspace, source: FrameSource, cfg: TrackConfig | None = N
     if not poses:
         raise InputError(f"video {source.path} has no frames")
     wall = time.perf_counter() - t0
-    res = TrackingResult(np.array(times), poses, len(poses) / max(wall, 1e-9), t_track, camera,
-                         dict(tracker.seconds), tracker.n_lifted, tracker.n_promoted, tracker.lifting)
+    res = TrackingResult(
+        np.array(times),
+        poses,
+        len(poses) / max(wall, 1e-9),
+        t_track,
+        camera,
+        dict(tracker.seconds),
+        tracker.n_lifted,
+        tracker.n_promoted,
+        tracker.lifting,
+    )
     log.info("tracking states: %s", summary_line(res.states))
     if res.count("lost") == len(poses):
-        hint = "" if cfg.intrinsics is not None or cfg.estimate_focal else " (another camera or zoom: try --estimate-focal)"
-        raise StageFailed(f"0/{len(poses)} frames tracked: no frame of {source.path} could be localised in the "
-                          f"reconstruction; is it a video of the reconstructed scene?{hint}")
+        hint = (
+            ""
+            if cfg.intrinsics is not None or cfg.estimate_focal
+            else " (another camera or zoom: try --estimate-focal)"
+        )
+        raise StageFailed(
+            f"0/{len(poses)} frames tracked: no frame of {source.path} could be localised in the "
+            f"reconstruction; is it a video of the reconstructed scene?{hint}"
+        )
     return res
 
 
 STAGE = "tracking"
 
 
-def run_track_video(ws: Workspace, source: FrameSource, cfg: TrackConfig, poses_path: Path,
-                    tmap: TrackingMap | None = None, states_path: Path | None = None) -> TrackingResult:
+def run_track_video(
+    ws: Workspace,
+    source: FrameSource,
+    cfg: TrackConfig,
+    poses_path: Path,
+    tmap: TrackingMap | None = None,
+    states_path: Path | None = None,
+) -> TrackingResult:
     """`occlusar track`: track `source`, write its poses (TUM) to `poses_path` (and the per-frame states,
     CSV, to `states_path`), and record a `tracking` stage.
 
@@ -183,10 +214,13 @@ def run_track_video(ws: Workspace, source: FrameSource, cfg: TrackConfig, poses_
     """
     tmap = tmap or load_tracking_map(ws)
     files = sorted(source.path.iterdir()) if source.path.is_dir() else [source.path]
-    config = {**config_dict(cfg), "video": str(source.path), "poses": str(poses_path),
-              "states": None if states_path is None else str(states_path)}
-    with ws.run_stage(STAGE, config, {"video": fingerprint_files(files)}, force=True,
-                      upstream=("tracking_map",)) as st:
+    config = {
+        **config_dict(cfg),
+        "video": str(source.path),
+        "poses": str(poses_path),
+        "states": None if states_path is None else str(states_path),
+    }
+    with ws.run_stage(STAGE, config, {"video": fingerprint_files(files)}, force=True, upstream=("tracking_map",)) as st:
         res = run_tracking(ws, source, cfg, tmap=tmap)
         write_poses(poses_path, res)
         if states_path is not None:
@@ -236,6 +270,10 @@ def early_frames(source: FrameSource, n: int = 6) -> list:
 def fit_focal(tmap: TrackingMap, source: FrameSource, camera: Camera, n: int = 6) -> Camera:
     """`camera` with the focal length fitted on `n` frames spread over the first 2 s of the video."""
     fitted, info = estimate_focal(tmap, early_frames(source, n), camera)
-    log.info("video focal length: %.1f px (photos' camera scaled: %.1f px), %d frames used",
-             fitted.fx, camera.fx, info["frames_used"])
+    log.info(
+        "video focal length: %.1f px (photos' camera scaled: %.1f px), %d frames used",
+        fitted.fx,
+        camera.fx,
+        info["frames_used"],
+    )
     return fitted

@@ -36,8 +36,7 @@ def spread_fraction(xy: np.ndarray, width: int, height: int) -> float:
     return float(np.prod(np.maximum(hi - lo, 0.0)) / (width * height))
 
 
-def frame_state(has_pose: bool, measured: bool, n_inliers: int, spread: float,
-                cfg: StateConfig = StateConfig()) -> str:
+def frame_state(has_pose: bool, measured: bool, n_inliers: int, spread: float, cfg: StateConfig = StateConfig()) -> str:
     """State of one frame: LOST without a pose, LIMITED when predicted or weakly measured, else TRACKED."""
     if not has_pose:
         return LOST
@@ -84,5 +83,6 @@ def summary_line(states: list[str]) -> str:
     """`TRACKED 85 (94.4 %), LIMITED 3, LOST 2 (longest run 2)`."""
     c = summarise(states)
     n = max(len(states), 1)
-    return (f"TRACKED {c[TRACKED]} ({100 * c[TRACKED] / n:.1f} %), LIMITED {c[LIMITED]}, LOST {c[LOST]}"
-            + (f" (longest run {c['longest_lost_run']})" if c[LOST] else ""))
+    return f"TRACKED {c[TRACKED]} ({100 * c[TRACKED] / n:.1f} %), LIMITED {c[LIMITED]}, LOST {c[LOST]}" + (
+        f" (longest run {c['longest_lost_run']})" if c[LOST] else ""
+    )

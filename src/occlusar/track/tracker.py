@@ -208,7 +208,7 @@ class Tracker:
         if s0 <= 0 or self._n_map == 0:
             return None, float("nan")
         scale = self.camera.fx / float(self.map.camera_K[0, 0])
-        sig = np.sqrt(s0 ** 2 + (scale * point_errors(self.map)) ** 2)
+        sig = np.sqrt(s0**2 + (scale * point_errors(self.map)) ** 2)
         return sig, float(np.median(sig))
 
     @property
@@ -270,7 +270,9 @@ class Tracker:
             sol = self._track(klt_gray, pred)
             if sol is not None:
                 n = int(sol.inliers.sum())
-                if n < self.cfg.min_tracks or (self.cfg.refresh_every and self._since_refresh >= self.cfg.refresh_every):
+                if n < self.cfg.min_tracks or (
+                    self.cfg.refresh_every and self._since_refresh >= self.cfg.refresh_every
+                ):
                     sol = self._refresh(gray, sol) or sol
         if sol is None:
             status = "relocalised"
@@ -294,8 +296,7 @@ class Tracker:
         out = cfw if self._smoother is None else self._smoother(cfw, sol.depth)
         spread = spread_fraction(self._tr_xy, self.width, self.height)
         state = frame_state(True, True, n, spread, self.cfg.states)
-        return FramePose(out, status, conf, n, float(sol.rms), state, spread,
-                         int((self._tr_pid >= self._n_map).sum()))
+        return FramePose(out, status, conf, n, float(sol.rms), state, spread, int((self._tr_pid >= self._n_map).sum()))
 
     def anchor(self, rgb: np.ndarray, cam_from_world: np.ndarray, xy: np.ndarray, pid: np.ndarray) -> FramePose:
         """Take a frame whose pose is known (a keyframe of the reconstruction): its observations `xy` (M, 2),
@@ -363,9 +364,12 @@ class Tracker:
         p0 = ((xy0 + 0.5) * s - 0.5).astype(np.float32).reshape(-1, 1, 2)
         guess = self._project(pred, self._X[pid0])[0].astype(np.float32).reshape(-1, 1, 2)
         guess = (guess + 0.5) * s - 0.5
-        lk = dict(winSize=(cfg.klt_win, cfg.klt_win), maxLevel=cfg.klt_levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
-                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        lk = dict(
+            winSize=(cfg.klt_win, cfg.klt_win),
+            maxLevel=cfg.klt_levels,
+            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+        )
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self._prev_gray, gray, p0, guess.copy(), **lk)
         lk["maxLevel"] = 1  # backward check starts at the known answer: no coarse levels needed
         p0b, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self._prev_gray, p1, p0.copy(), **lk)
@@ -561,15 +565,24 @@ class Tracker:
         # Corners are found on a downscaled frame: the lifted point is that of the pixel KLT then follows,
         # so a corner need not be located precisely, and full-size detection costs ~4x at 720p.
         s = min(1.0, cfg.lift_detect_side / max(self.width, self.height))
-        small = gray if s == 1.0 else cv2.resize(gray, (round(self.width * s), round(self.height * s)),
-                                                 interpolation=cv2.INTER_AREA)
+        small = (
+            gray
+            if s == 1.0
+            else cv2.resize(gray, (round(self.width * s), round(self.height * s)), interpolation=cv2.INTER_AREA)
+        )
         mask = np.full(small.shape, 255, np.uint8)
         r = max(1, int(round(cfg.lift_min_dist_px * s)))
         for x, y in ((np.concatenate([self._tr_xy, self._cd_xy]) + 0.5) * s - 0.5).astype(int):
             cv2.circle(mask, (int(x), int(y)), r, 0, -1)
         want = min(cfg.lift_new, cfg.max_tracks - have)
-        pts = cv2.goodFeaturesToTrack(small, maxCorners=want, qualityLevel=0.01,
-                                      minDistance=max(1.0, cfg.lift_min_dist_px * s), mask=mask, blockSize=5)
+        pts = cv2.goodFeaturesToTrack(
+            small,
+            maxCorners=want,
+            qualityLevel=0.01,
+            minDistance=max(1.0, cfg.lift_min_dist_px * s),
+            mask=mask,
+            blockSize=5,
+        )
         if pts is not None:
             xy = (pts.reshape(-1, 2).astype(np.float64) + 0.5) / s - 0.5  # OpenCV pixels of the full frame
             xy = xy[self._inside(xy)]
@@ -586,8 +599,9 @@ class Tracker:
             self.n_lifted += len(rows)
         self.seconds["lift"] += time.perf_counter() - t0
 
-    def _accept(self, sol: PnPSolution, min_inliers: int, min_ratio: float, prior: np.ndarray | None,
-                jump_scale: float) -> bool:
+    def _accept(
+        self, sol: PnPSolution, min_inliers: int, min_ratio: float, prior: np.ndarray | None, jump_scale: float
+    ) -> bool:
         """Quality checks: inlier count and ratio, RMS error, and jump from the prior pose."""
         n = int(sol.inliers.sum())
         if n < min_inliers or n < min_ratio * len(sol.inliers) or sol.rms > self.cfg.max_rms_px:
@@ -625,4 +639,3 @@ class Tracker:
             keep = np.argsort(rank, kind="stable")[:n]
             xy, pid = xy[keep], pid[keep]
         self._tr_xy, self._tr_pid = xy, np.asarray(pid, np.int64)
-

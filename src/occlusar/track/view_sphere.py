@@ -16,8 +16,9 @@ def fibonacci_directions(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
 
 
-def surface_centre_and_extent(vertices: np.ndarray, faces: np.ndarray, n: int = 20000,
-                              seed: int = 0) -> tuple[np.ndarray, float]:
+def surface_centre_and_extent(
+    vertices: np.ndarray, faces: np.ndarray, n: int = 20000, seed: int = 0
+) -> tuple[np.ndarray, float]:
     """Robust centre (3,) and size of a surface: the median of area-uniform samples, and their median
     distance from it. A scene's far floor and walls hardly move either (a bounding box would be set by them).
     """

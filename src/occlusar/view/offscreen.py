@@ -45,8 +45,9 @@ def _program_cache(pyrender):
             if hasattr(self.lambert, "shader_defines"):
                 defines.update(OCCLUSAR_LIT=1, **self.lambert.shader_defines())
             elif self.lambert is not None:
-                defines.update(OCCLUSAR_LAMBERT=1, OCCLUSAR_AMBIENT=f"{self.lambert[0]:.6f}",
-                               OCCLUSAR_KEY=f"{self.lambert[1]:.6f}")
+                defines.update(
+                    OCCLUSAR_LAMBERT=1, OCCLUSAR_AMBIENT=f"{self.lambert[0]:.6f}", OCCLUSAR_KEY=f"{self.lambert[1]:.6f}"
+                )
             return self._ours.get_program("shaded.vert", "shaded.frag", None, defines)
 
         def clear(self):
@@ -69,8 +70,7 @@ class Renderer:
         self._cam_node = None
         self._light_node = None
 
-    def add_mesh(self, name: str, mesh, smooth: bool = False, pose: np.ndarray | None = None,
-                 material=None) -> None:
+    def add_mesh(self, name: str, mesh, smooth: bool = False, pose: np.ndarray | None = None, material=None) -> None:
         """Add a trimesh.Trimesh or trimesh.Scene under `name` (world frame; `pose` = world_from_mesh).
 
         `material`: a pyrender material to draw it with instead of its own (shared by meshes that share a
@@ -81,8 +81,10 @@ class Renderer:
         pr = self.pyrender
         geoms = mesh.dump() if isinstance(mesh, trimesh.Scene) else [mesh]
         pose = np.eye(4) if pose is None else pose
-        self._nodes[name] = [self.scene.add(pr.Mesh.from_trimesh(g, smooth=smooth, material=material), name=name,
-                                            pose=pose) for g in geoms]
+        self._nodes[name] = [
+            self.scene.add(pr.Mesh.from_trimesh(g, smooth=smooth, material=material), name=name, pose=pose)
+            for g in geoms
+        ]
 
     def material_of(self, name: str):
         """The pyrender material of the first primitive of mesh `name` (to share with `add_mesh`)."""
@@ -96,11 +98,20 @@ class Renderer:
         the FLAT pass writes (0, 0, 0, 0) and its depth (so does the PBR shader: black, fully metallic).
         """
         pr = self.pyrender
-        mat = pr.MetallicRoughnessMaterial(baseColorFactor=[0.0, 0.0, 0.0, 0.0], metallicFactor=1.0,
-                                           roughnessFactor=1.0, alphaMode="OPAQUE", doubleSided=True)
+        mat = pr.MetallicRoughnessMaterial(
+            baseColorFactor=[0.0, 0.0, 0.0, 0.0],
+            metallicFactor=1.0,
+            roughnessFactor=1.0,
+            alphaMode="OPAQUE",
+            doubleSided=True,
+        )
         # shared vertices and no normals: a sixth of the vertex work of pyrender's per-face copies
-        prim = pr.Primitive(positions=np.asarray(mesh.vertices, np.float32),
-                            indices=np.asarray(mesh.faces, np.uint32), material=mat, mode=pr.GLTF.TRIANGLES)
+        prim = pr.Primitive(
+            positions=np.asarray(mesh.vertices, np.float32),
+            indices=np.asarray(mesh.faces, np.uint32),
+            material=mat,
+            mode=pr.GLTF.TRIANGLES,
+        )
         pose = np.eye(4) if pose is None else pose
         self._nodes[name] = [self.scene.add(pr.Mesh([prim]), name=name, pose=pose)]
 
@@ -122,8 +133,16 @@ class Renderer:
             for n in nodes:
                 n.mesh.is_visible = names is None or name in names
 
-    def _setup(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-               light: float, znear: float, zfar: float) -> None:
+    def _setup(
+        self,
+        K: np.ndarray,
+        cam_from_world: np.ndarray,
+        width: int,
+        height: int,
+        light: float,
+        znear: float,
+        zfar: float,
+    ) -> None:
         pr = self.pyrender
         if self._r.viewport_width != width or self._r.viewport_height != height:
             self._r.viewport_width, self._r.viewport_height = width, height
@@ -137,9 +156,18 @@ class Renderer:
         self._cam_node = self.scene.add(cam, pose=pose_gl)
         self._light_node = self.scene.add(pr.DirectionalLight(color=np.ones(3), intensity=light), pose=pose_gl)
 
-    def render(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-               only: list[str] | None = None, light: float = 2.5, znear: float = 0.01, zfar: float = 1000.0,
-               flat: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def render(
+        self,
+        K: np.ndarray,
+        cam_from_world: np.ndarray,
+        width: int,
+        height: int,
+        only: list[str] | None = None,
+        light: float = 2.5,
+        znear: float = 0.01,
+        zfar: float = 1000.0,
+        flat: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Colour (H, W, 3) uint8 and depth (H, W) float32, metres along the optical axis (0 = empty).
 
         `only` restricts the drawn meshes to those names. A directional light shines from the camera;
@@ -153,9 +181,17 @@ class Renderer:
         self._set_visible(None)
         return np.ascontiguousarray(color[..., :3]), depth.astype(np.float32)
 
-    def render_rgba(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-                    only: list[str] | None = None, lambert: tuple[float, float] | None = (0.45, 0.55),
-                    znear: float = 0.01, zfar: float = 1000.0) -> tuple[np.ndarray, np.ndarray]:
+    def render_rgba(
+        self,
+        K: np.ndarray,
+        cam_from_world: np.ndarray,
+        width: int,
+        height: int,
+        only: list[str] | None = None,
+        lambert: tuple[float, float] | None = (0.45, 0.55),
+        znear: float = 0.01,
+        zfar: float = 1000.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Premultiplied colour + coverage (H, W, 4) uint8 and depth (H, W) float32 metres (0 = empty).
 
         Shading (occlusar's shader): base colour x (ambient + key x |cos(normal, optical axis)|) for
@@ -168,15 +204,24 @@ class Renderer:
         """
         self._setup(K, cam_from_world, width, height, 0.0, znear, zfar)
         self._set_visible(None if only is None else set(only))
-        self._programs.lambert = (lambert if lambert is None or hasattr(lambert, "shader_defines")
-                                  else (float(lambert[0]), float(lambert[1])))
+        self._programs.lambert = (
+            lambert if lambert is None or hasattr(lambert, "shader_defines") else (float(lambert[0]), float(lambert[1]))
+        )
         flags = self.pyrender.RenderFlags.RGBA | self.pyrender.RenderFlags.FLAT
         color, depth = self._r.render(self.scene, flags=flags)
         self._set_visible(None)
         return np.ascontiguousarray(color), depth.astype(np.float32)
 
-    def render_depth(self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int,
-                     only: list[str] | None = None, znear: float = 0.01, zfar: float = 1000.0) -> np.ndarray:
+    def render_depth(
+        self,
+        K: np.ndarray,
+        cam_from_world: np.ndarray,
+        width: int,
+        height: int,
+        only: list[str] | None = None,
+        znear: float = 0.01,
+        zfar: float = 1000.0,
+    ) -> np.ndarray:
         """Depth only (H, W) float32 metres along the optical axis, 0 where nothing was drawn."""
         self._setup(K, cam_from_world, width, height, 1.0, znear, zfar)
         self._set_visible(None if only is None else set(only))

@@ -31,7 +31,7 @@ import faulthandler
 import os
 import threading
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -125,13 +125,15 @@ class MeshCaster:
         self.faces = np.ascontiguousarray(faces, np.int64)
         self.scene = o3d.t.geometry.RaycastingScene()
         with native_call_budget(self.budget_s):
-            self.scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
-                                     o3d.core.Tensor(np.ascontiguousarray(faces, np.uint32)))
+            self.scene.add_triangles(
+                o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
+                o3d.core.Tensor(np.ascontiguousarray(faces, np.uint32)),
+            )
         self._pixel_dirs: dict = {}  # pinhole K -> directions of its pixel centres (the last one asked)
         self._camera_dirs: dict = {}  # Camera -> directions of its pixel centres (the last one asked)
 
     @classmethod
-    def from_trimesh(cls, mesh, budget_s: float = CAST_BUDGET_S) -> "MeshCaster":
+    def from_trimesh(cls, mesh, budget_s: float = CAST_BUDGET_S) -> MeshCaster:
         """Caster of a trimesh.Trimesh (or a Scene, concatenated in its world frame)."""
         import trimesh
 
@@ -212,8 +214,9 @@ class MeshCaster:
         """Depth (H, W) float32 metres along the optical axis at the pixel centres, 0 where nothing is hit."""
         return self.depth_of_rays(self.pixel_rays(K, cam_from_world, width, height), width, height)
 
-    def front_depth(self, K: np.ndarray, cam_from_world: np.ndarray, xy: np.ndarray,
-                    passes: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    def front_depth(
+        self, K: np.ndarray, cam_from_world: np.ndarray, xy: np.ndarray, passes: int = 4
+    ) -> tuple[np.ndarray, np.ndarray]:
         """xy (N, 2) COLMAP pixels -> depth (N,) along the optical axis (0 = no hit) and |cos| (N,) of the ray
         with the surface, at the first face turned towards the camera.
 
