@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 
 from .atomic import atomic_path, owner_alive, remove, tmp_sibling
-from .errors import InputError
+from .errors import InputError, OcclusarError
 
 log = logging.getLogger(__name__)
 
@@ -475,3 +475,20 @@ def _looks_like_tum(path: Path) -> bool:
     except (OSError, UnicodeDecodeError, ValueError):
         return False
     return True
+
+
+def decoded_frames(source: FrameSource) -> Iterator:
+    """source.frames(), with a decoding failure mid-video turned into a one-line InputError."""
+    it = iter(source.frames())
+    i = 0
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except OcclusarError:
+            raise
+        except Exception as e:  # PyAV raises many types for a corrupt stream
+            raise InputError(f"cannot decode frame {i} of {source.path}: {e.__class__.__name__}: {e}") from e
+        i += 1
+        yield item

@@ -25,8 +25,8 @@ import numpy as np
 
 from ..atomic import atomic_path, write_json
 from ..console import progress
-from ..errors import InputError, OcclusarError
-from ..video_io import FrameSource, open_frames
+from ..errors import InputError
+from ..video_io import FrameSource, decoded_frames, open_frames
 from ..workspace import Workspace, fingerprint_files
 from .keyframes import FrameTracks, KeyframeConfig, default_max_frames, laplacian_sharpness, select_keyframes
 
@@ -133,7 +133,7 @@ def measure_video(source: FrameSource, side: int) -> tuple[np.ndarray, np.ndarra
 
     times, sharp, tracks = [], [], []
     prev, xy, ids, next_id, diag = None, np.zeros((0, 2), np.float32), np.zeros(0, np.int64), 0, 0.0
-    for _i, t, rgb in progress(_decoded(source), total=source.count or None, desc="measure", unit="frame"):
+    for _i, t, rgb in progress(decoded_frames(source), total=source.count or None, desc="measure", unit="frame"):
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         s = min(1.0, side / max(gray.shape))
         if s < 1.0:
@@ -192,23 +192,6 @@ def _corners(gray: np.ndarray, xy: np.ndarray, n: int, diag: float) -> np.ndarra
     return np.zeros((0, 2), np.float32) if c is None else c.reshape(-1, 2).astype(np.float32)
 
 
-def _decoded(source: FrameSource):
-    """source.frames(), a decoding failure turned into a one-line InputError."""
-    it = iter(source.frames())
-    i = 0
-    while True:
-        try:
-            item = next(it)
-        except StopIteration:
-            return
-        except OcclusarError:
-            raise
-        except Exception as e:  # PyAV raises many types for a corrupt stream
-            raise InputError(f"cannot decode frame {i} of {source.path}: {e.__class__.__name__}: {e}") from e
-        i += 1
-        yield item
-
-
 def _write_frames(source: FrameSource, keyframes: list[int], folder: Path) -> None:
     """Decode the video again and write the keyframes (as shown) into `folder`."""
     from PIL import Image
@@ -217,7 +200,7 @@ def _write_frames(source: FrameSource, keyframes: list[int], folder: Path) -> No
     last = max(keyframes)
     bar = progress(total=len(keyframes), desc="keyframes", unit="img")
     try:
-        for i, _, rgb in _decoded(source):
+        for i, _, rgb in decoded_frames(source):
             if i in want:
                 Image.fromarray(rgb).save(folder / keyframe_name(i), quality=JPEG_QUALITY)
                 bar.update(1)

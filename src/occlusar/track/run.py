@@ -11,9 +11,9 @@ import numpy as np
 
 from ..camera import Camera
 from ..console import progress
-from ..errors import InputError, OcclusarError, StageFailed
+from ..errors import InputError, StageFailed
 from ..poses_io import write_tum
-from ..video_io import FrameSource, remove_leftovers
+from ..video_io import FrameSource, decoded_frames, remove_leftovers
 from ..view.raycast import MeshCaster
 from ..workspace import Workspace, config_dict, fingerprint_files
 from .focal import estimate_focal
@@ -151,7 +151,7 @@ def run_tracking(
     t0, t_track = time.perf_counter(), 0.0
     bar = progress(total=source.count or None, desc="track", unit="frame")
     try:
-        for i, t, rgb in _decoded(source):
+        for i, t, rgb in decoded_frames(source):
             if rgb.shape[:2] != (source.height, source.width):
                 raise InputError(
                     f"frame {i} of {source.path} is {rgb.shape[1]}x{rgb.shape[0]}, the first frame "
@@ -237,29 +237,12 @@ def write_poses(path: Path, res: TrackingResult) -> None:
     write_tum(path, res.times, res.world_from_cam)
 
 
-def _decoded(source: FrameSource):
-    """source.frames(), with a decoding failure mid-video turned into a one-line InputError."""
-    it = iter(source.frames())
-    i = 0
-    while True:
-        try:
-            item = next(it)
-        except StopIteration:
-            return
-        except OcclusarError:
-            raise
-        except Exception as e:  # PyAV raises many types for a corrupt stream
-            raise InputError(f"cannot decode frame {i} of {source.path}: {e.__class__.__name__}: {e}") from e
-        i += 1
-        yield item
-
-
 def early_frames(source: FrameSource, n: int = 6) -> list:
     """`n` RGB frames (H, W, 3) uint8 spread over the first 2 s of the video (all of a short folder)."""
     span = max(1, min(source.count or 60, int(round(2 * (source.fps or 30)))))
     step = max(1, span // max(n, 1))
     frames = []
-    for i, _, rgb in _decoded(source):
+    for i, _, rgb in decoded_frames(source):
         if i >= span:
             break
         if i % step == 0:
