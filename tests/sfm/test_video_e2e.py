@@ -21,7 +21,7 @@ def test_video_only_reconstruct_then_track(tmp_path):
     generate_scene(
         scene,
         video_only_config(
-            SynthConfig(seed=1, n_frames=40, video_width=320, video_height=240, truth_depth=False, texture_px=512)
+            SynthConfig(seed=1, n_frames=40, video_width=640, video_height=480, truth_depth=False, texture_px=512)
         ),
     )
     video, ws = scene / "video.mp4", tmp_path / "ws"
@@ -30,7 +30,7 @@ def test_video_only_reconstruct_then_track(tmp_path):
     rec = json.loads((ws / "keyframes.json").read_text())
     blurred = set(json.loads((scene / "truth" / "video_blur.json").read_text())["blurred_frames"])
     keys = [k["frame"] for k in rec["keyframes"]]
-    assert rec["rotation"] == 270 and (rec["width"], rec["height"]) == (240, 320) and rec["frames"] == 40
+    assert rec["rotation"] == 270 and (rec["width"], rec["height"]) == (480, 640) and rec["frames"] == 40
     assert len(keys) >= 6 and not blurred & set(keys) and blurred <= set(rec["blurred"])
     assert all(abs(k["time_s"] - k["frame"] / 30.0) < 1e-3 for k in rec["keyframes"])
     assert sorted(p.name for p in (ws / "keyframes").iterdir()) == [k["name"] for k in rec["keyframes"]]
@@ -42,7 +42,8 @@ def test_video_only_reconstruct_then_track(tmp_path):
     truth = read_truth(scene)
     assert len(est) == 40 and all(np.all(np.isfinite(T)) for T in est)  # every frame posed
     # orientations aligned (along a video path a similarity of the centres fixes the rotation loosely, and its
-    # error enters every frame: 0.36 and 0.63 deg in two runs here); 0.10 deg at this 240x320 size, 0.02 at 480x640
+    # error enters every frame: 0.36 and 0.63 deg in two runs here). The generator's renders are not bit-reproducible,
+    # so the figure varies run to run: median 0.14-0.35 deg over 6 runs at 320x240, 0.10-0.14 over 3 at this size
     true_R = [T[:3, :3] for T in truth.video_world_from_cam]
     U, _, Vt = np.linalg.svd(sum(t @ T[:3, :3].T for t, T in zip(true_R, est)))
     R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt

@@ -210,7 +210,7 @@ def test_listening_beyond_loopback_warns():
 
 @pytest.mark.slow
 def test_the_composite_button_runs_composite_with_its_progress(workspace_copy, synth_scene, monkeypatch):
-    import occlusar.studio.watch as watch
+    import occlusar.studio.server as server
     from occlusar.poses_io import read_tum, write_tum
     from occlusar.studio.server import Studio
     from occlusar.workspace import Workspace
@@ -230,9 +230,9 @@ def test_the_composite_button_runs_composite_with_its_progress(workspace_copy, s
     try:
         st.gui_up.value = "z"
         st.place("object_front", np.array([0.0, 0.0, 0.0]), "0.0,0.0,0.0")
-        seen, real = [], watch.run_occlusar
+        seen, real = [], server.run_occlusar  # the name the server module calls
         monkeypatch.setattr(
-            watch, "run_occlusar", lambda argv, cb: real(argv, lambda d, t: (seen.append((d, t)), cb(d, t)))
+            server, "run_occlusar", lambda argv, cb: real(argv, lambda d, t: (seen.append((d, t)), cb(d, t)))
         )
         out = st.composite_video()
         assert seen and seen[-1][1] == 6  # the frame bar reached the page
