@@ -321,60 +321,38 @@ def _reconstruct(
     known_distance=None,
 ) -> None:
     known_k = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
-    kd, kd_later = _known_distance(ws, known_distance, until)
-    cfg = SfmConfig(
-        str(photos.resolve()),
-        max_image_size=max_image_size,
-        camera_model=camera_model.upper(),
-        camera_mode=camera_mode,
-        intrinsics=known_k,
-        matcher=matcher,
-        max_num_features=max_features,
-        align_to=str(align_to) if align_to else None,
-        frame=frame,
-        marker_size=marker_size or 0.0,
-        marker_dict=marker_dict,
-        gcp=str(gcp) if gcp else None,
-        gcp_pixels=str(gcp_pixels) if gcp_pixels else None,
-        mapping=MappingConfig(refine_principal_point=refine_pp),
-        keyframes=keyframes,
-        known_distance=kd,
-    )
-    with ws.write_lock("reconstruct"), ex:
-        if until != "sfm":
-            ex.start()  # the dense workers' imports run beside SfM, not in the depth stage's time
-        sfm = run_sfm(ws, cfg, force=force, executor=ex)
-        print_sfm_summary(sfm)
-        if until != "sfm":
-            dense = run_dense(ws, DenseRunConfig(quality, max_faces, until, texture), force=force, executor=ex)
-            print_dense_summary(ws, dense)
-    if kd_later:  # the points are on the mesh this run built: the scale goes on now (alignment and dense again)
-        click.echo("known distance: finding A and B on the new mesh, then applying the scale")
-        return _reconstruct(
-            ex,
-            ws,
-            photos,
-            keyframes,
-            max_image_size,
-            camera_model,
-            camera_mode,
-            intrinsics,
-            refine_pp,
-            matcher,
-            max_features,
-            quality,
-            max_faces,
-            until,
-            align_to,
-            frame,
-            marker_size,
-            marker_dict,
-            gcp,
-            gcp_pixels,
-            texture,
-            force,
-            known_distance=known_distance,
+    while True:  # twice when the known distance's points are on the mesh this run builds
+        kd, kd_later = _known_distance(ws, known_distance, until)
+        cfg = SfmConfig(
+            str(photos.resolve()),
+            max_image_size=max_image_size,
+            camera_model=camera_model.upper(),
+            camera_mode=camera_mode,
+            intrinsics=known_k,
+            matcher=matcher,
+            max_num_features=max_features,
+            align_to=str(align_to) if align_to else None,
+            frame=frame,
+            marker_size=marker_size or 0.0,
+            marker_dict=marker_dict,
+            gcp=str(gcp) if gcp else None,
+            gcp_pixels=str(gcp_pixels) if gcp_pixels else None,
+            mapping=MappingConfig(refine_principal_point=refine_pp),
+            keyframes=keyframes,
+            known_distance=kd,
         )
+        with ws.write_lock("reconstruct"), ex:
+            if until != "sfm":
+                ex.start()  # the dense workers' imports run beside SfM, not in the depth stage's time
+            sfm = run_sfm(ws, cfg, force=force, executor=ex)
+            print_sfm_summary(sfm)
+            if until != "sfm":
+                dense = run_dense(ws, DenseRunConfig(quality, max_faces, until, texture), force=force, executor=ex)
+                print_dense_summary(ws, dense)
+        if not kd_later:
+            break
+        # the points are on the mesh this run built: the scale goes on now (alignment and dense again)
+        click.echo("known distance: finding A and B on the new mesh, then applying the scale")
 
     click.echo(f"workspace: {ws.root}")
 
