@@ -86,7 +86,8 @@ def test_exif_focal_matches_truth(scene):
 def test_same_seed_same_photos_and_finished_scene_is_kept(scene, tmp_path):
     cfg = SynthConfig(**{**CFG.__dict__, "n_frames": 0, "rgbd": False})
     again = generate_scene(tmp_path, cfg)
-    assert again.photos[2].read_bytes() == scene.photos[2].read_bytes()
+    # every photo byte for byte (meshes meeting at equal depth were drawn in a run-dependent order)
+    assert [p.read_bytes() for p in again.photos] == [p.read_bytes() for p in scene.photos]
     mtime = again.photos[2].stat().st_mtime_ns
     kept = generate_scene(tmp_path, cfg)
     assert kept.photos == again.photos and kept.photos[2].stat().st_mtime_ns == mtime
