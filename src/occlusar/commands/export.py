@@ -72,6 +72,13 @@ PLACEMENT_OPTIONS = ("position", "rotation", "scale", "placement", "at", "yaw", 
     help="In Blender, the scene mesh catches the objects' shadows (Cycles) instead of a plain holdout.",
 )
 @click.option(
+    "--light",
+    default="auto",
+    show_default=True,
+    help="The scene's light for Blender (sun / point lamp, the world's colour) and glTF (KHR_lights_punctual): "
+    "auto = the workspace's light.json (the light stage), none, or a light.json file.",
+)
+@click.option(
     "--chan",
     type=click.Path(path_type=Path),
     help="Write Nuke's camera channel file: frame tx ty tz rx ry rz vfov (y up, rotation order ZXY, degrees).",
@@ -105,6 +112,7 @@ def command(
     blender,
     save_blend,
     shadow_catcher,
+    light,
     chan,
     gltf,
     transforms,
@@ -144,6 +152,7 @@ def command(
         blender=blender,
         save_blend=save_blend,
         shadow_catcher=shadow_catcher,
+        light=light,
         chan=chan,
         gltf=gltf,
         transforms=transforms,
@@ -177,6 +186,9 @@ def command(
         ("scene mesh", "-" if s["mesh"] is None else s["mesh"] + (" (textured)" if s["mesh_textured"] else "")),
         ("units", f"{s['units']} (scene frame: {s['scene_frame']})"),
     ]
+    if blender or gltf:
+        keys = ", ".join(s["light_keys"]) or "ambient only"
+        rows.append(("light", f"{s['light']}" + ("" if s["light"].startswith("none") else f" ({keys})")))
     rows += [(k, v) for k, v in res.outputs.items()]
     summary("export", rows)
 

@@ -12,7 +12,10 @@ The script carries its data (camera per frame, intrinsics, file paths, placement
   marker "no pose" starts each such run;
 - the video as a movie clip: the camera's background and, behind the transparent render, the
   compositor's plate;
-- the virtual OBJs at their placement (the same world_from_object as composite's).
+- the virtual OBJs at their placement (the same world_from_object as composite's);
+- the scene's light (`--light`, `export.light`): a sun or point lamp per key light and the world's colour
+  from the ambient (a gradient over directions), so the objects and the shadow catcher are lit as in
+  composite; without a light, one default sun.
 
 Blender's world is the scene frame (z up) with no change of axes; OBJ files import with forward +y, up +z,
 so their coordinates stay scene coordinates.
@@ -28,6 +31,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..video_io import open_frames
 from .cameras import DEFAULT_SENSOR_MM, blender_lens, gl_world_from_cam
+from .light import blender_light
 from .scene import ExportScene
 
 
@@ -73,8 +77,16 @@ def script_data(
         ],
         "metric": scene.metric,
         "shadow_catcher": bool(shadow_catcher),
+        "light": None if scene.light is None else blender_light(scene.light, _centre(scene)),
         "save_blend": None if save_blend is None else str(Path(save_blend).resolve()),
     }
+
+
+def _centre(scene: ExportScene) -> np.ndarray:
+    """(3,) where a sun lamp is put (Blender ignores a sun's position): the objects' mean origin, else 0."""
+    if not scene.objects:
+        return np.zeros(3)
+    return np.mean([np.asarray(o.world_from_object, float)[:3, 3] for o in scene.objects], axis=0)
 
 
 def _clip_path(video: Path) -> Path:
@@ -318,9 +330,65 @@ def clip_range(cam, objects):
     cam.data.clip_start = max(far * 1e-4, 1e-4)
 
 
-def sun(col):
-    light = bpy.data.objects.new("occlusar_sun", bpy.data.lights.new("occlusar_sun", "SUN"))
-    col.objects.link(light)
+def world_from_ambient(scene, world_data):
+    """The world's colour: environment radiance c + G @ w per channel over directions w (clipped at 0),
+    from Texture Coordinate > Generated (a world shader's ray direction)."""
+    world = bpy.data.worlds.new("occlusar_world")
+    scene.world = world
+    world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    background = nodes["Background"]
+    background.inputs["Strength"].default_value = 1.0
+    coord = nodes.new("ShaderNodeTexCoord")
+    try:
+        combine = nodes.new("ShaderNodeCombineColor")
+    except RuntimeError:  # before Blender 3.3
+        combine = nodes.new("ShaderNodeCombineRGB")
+    for ch, (c, g) in enumerate(zip(world_data["constant"], world_data["gradient"])):
+        dot = nodes.new("ShaderNodeVectorMath")
+        dot.operation = "DOT_PRODUCT"
+        dot.inputs[1].default_value = g
+        links.new(coord.outputs["Generated"], dot.inputs[0])
+        add = nodes.new("ShaderNodeMath")
+        add.operation = "ADD"
+        add.use_clamp = False
+        add.inputs[1].default_value = c
+        links.new(dot.outputs["Value"], add.inputs[0])
+        clip = nodes.new("ShaderNodeMath")
+        clip.operation = "MAXIMUM"
+        clip.inputs[1].default_value = 0.0
+        links.new(add.outputs["Value"], clip.inputs[0])
+        links.new(clip.outputs["Value"], combine.inputs[ch])
+    links.new(combine.outputs[0], background.inputs["Color"])
+    return world
+
+
+def lights(scene, col):
+    """The estimated light (sun / point lamps and the world), else one default sun."""
+    from mathutils import Vector
+
+    data = DATA["light"]
+    if data is None:
+        light = bpy.data.objects.new("occlusar_sun", bpy.data.lights.new("occlusar_sun", "SUN"))
+        col.objects.link(light)
+        return [light]
+    world_from_ambient(scene, data["world"])
+    out = []
+    for lamp in data["lamps"]:
+        ld = bpy.data.lights.new(lamp["name"], lamp["type"])
+        ld.energy = lamp["energy"]
+        ld.color = lamp["colour"]
+        if lamp["type"] == "SUN":
+            ld.angle = lamp["angle"]
+        else:
+            ld.shadow_soft_size = lamp["radius"]
+        ob = bpy.data.objects.new(lamp["name"], ld)
+        ob.location = lamp["location"]
+        ob.rotation_mode = "QUATERNION"
+        ob.rotation_quaternion = Vector(lamp["direction"]).to_track_quat("Z", "Y")  # shines along its -z
+        col.objects.link(ob)
+        out.append(ob)
+    return out
 
 
 def main():
@@ -333,7 +401,7 @@ def main():
     mesh = scene_mesh(col)
     objects = virtual_objects(col)
     clip_range(cam, mesh + objects)
-    sun(col)
+    lights(scene, col)
     if DATA["save_blend"]:
         bpy.ops.wm.save_as_mainfile(filepath=DATA["save_blend"])
     print("occlusar: scene built: %d frames, %d objects%s" % (len(DATA["frames"]), len(DATA["objects"]),

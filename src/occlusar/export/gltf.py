@@ -6,6 +6,8 @@ the scene frame (z up) to y up, so their vertices stay scene coordinates; the ca
 with a pose, at seconds from the first frame of the pose file. Frames without a pose have no key (players
 interpolate across them); their times are listed in the camera's `extras`. A glTF camera has no principal
 point: fx, fy, cx, cy (COLMAP's convention) and the image size are in the camera's `extras` too.
+The scene's light (`--light`), when there is one: each key light a KHR_lights_punctual node under the
+scene-frame node (`export.light` for its units), the ambient in the scene's `extras`.
 Accessors are float32, as glTF asks: scene coordinates far from the origin lose precision there.
 """
 
@@ -19,9 +21,11 @@ from scipy.spatial.transform import Rotation
 from ..atomic import atomic_path
 from ..errors import InputError
 from .cameras import Y_UP_FROM_Z_UP, y_up_world_from_cam
+from .light import ambient_extras, gltf_lights, rotation_towards
 from .scene import ExportScene
 
 CAMERA_NODE = "occlusar_camera"
+LIGHTS_EXT = "KHR_lights_punctual"
 FRAME_NODE = "occlusar_scene_frame"
 
 
@@ -118,11 +122,58 @@ def write_gltf(path: Path, scene: ExportScene) -> int:
         g.AnimationChannel(sampler=1, target=g.AnimationChannelTarget(node=node, path="rotation")),
     ]
     gltf.animations.append(g.Animation(name="occlusar_camera_track", samplers=samplers, channels=channels))
+    if scene.light is not None:
+        _add_lights(gltf, g, scene)
     gltf.buffers[0].byteLength = len(blob)
     gltf.set_binary_blob(bytes(blob))
     with atomic_path(path) as tmp:
         gltf.save_binary(str(tmp))
     return len(times)
+
+
+def _add_lights(gltf, g, scene: ExportScene) -> None:
+    """The key lights as KHR_lights_punctual nodes under the scene-frame node (so their direction and
+    position are scene coordinates), the ambient in the scene's extras."""
+    entries = gltf_lights(scene.light)
+    frame = next(i for i, n in enumerate(gltf.nodes) if n.name == FRAME_NODE)
+    if entries:
+        gltf.extensionsUsed = sorted(set(gltf.extensionsUsed or []) | {LIGHTS_EXT})
+        gltf.extensions = dict(gltf.extensions or {}, **{LIGHTS_EXT: {"lights": [e["light"] for e in entries]}})
+    for i, e in enumerate(entries):
+        q = Rotation.from_matrix(rotation_towards(e["direction"])).as_quat()
+        node = g.Node(name=e["light"]["name"], rotation=q.tolist(), extensions={LIGHTS_EXT: {"light": i}})
+        if e["position"] is not None:
+            node.translation = e["position"]
+        gltf.nodes.append(node)
+        gltf.nodes[frame].children = list(gltf.nodes[frame].children or []) + [len(gltf.nodes) - 1]
+    s = gltf.scenes[gltf.scene or 0]
+    s.extras = dict(s.extras or {}, **ambient_extras(scene.light, scene.light_source))
+
+
+def read_lights(path: Path) -> list[dict]:
+    """The KHR_lights_punctual lights of a .glb this module wrote, in the scene frame (z up): [{"type",
+    "color", "intensity", "direction" (3,) towards the light, "position" (3,) | None}] (for round trips)."""
+    import pygltflib as g
+
+    gltf = g.GLTF2.load(str(path))
+    lights = ((gltf.extensions or {}).get(LIGHTS_EXT) or {}).get("lights", [])
+    out = []
+    for n in gltf.nodes:
+        ext = (n.extensions or {}).get(LIGHTS_EXT)
+        if ext is None:
+            continue
+        R = Rotation.from_quat(n.rotation or [0, 0, 0, 1]).as_matrix()
+        lt = lights[ext["light"]]
+        out.append(
+            {
+                "type": lt["type"],
+                "color": lt.get("color", [1, 1, 1]),
+                "intensity": lt.get("intensity", 1.0),
+                "direction": R[:, 2].tolist(),
+                "position": n.translation if lt["type"] == "point" else None,
+            }
+        )
+    return out
 
 
 def read_camera_keys(path: Path) -> tuple[np.ndarray, np.ndarray]:

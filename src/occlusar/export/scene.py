@@ -15,6 +15,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError
+from ..light.model import SceneLight
 from ..poses_io import read_tum
 from ..sfm.align import read_scene_frame
 from ..workspace import Workspace
@@ -78,6 +79,9 @@ class ExportScene:
     frame_source: str
     camera_from: str = "--intrinsics"
     """Where the frames' camera came from: --intrinsics, the poses file, or the workspace camera."""
+    light: SceneLight | None = None
+    """The scene's light (`--light`: the workspace's light.json, a file, or none)."""
+    light_source: str = "none"
 
 
 def read_track(poses: Path, camera: Camera, n_frames: int | None = None, fps: float | None = None) -> CameraTrack:

@@ -18,10 +18,12 @@ from pathlib import Path
 from ..camera import Camera
 from ..composite.inputs import workspace_camera as cam
 from ..errors import InputError, StageFailed
+from ..light.stage import light_path
 from ..poses_io import read_tum_camera
 from ..render.virtual import Placement
 from ..workspace import Workspace, fingerprint_files
 from .cameras import DEFAULT_SENSOR_MM, blender_lens, vertical_fov_deg
+from .light import resolve_export_light
 from .nerfstudio import IMAGES_DIR
 from .scene import ExportScene, PlacedObject, frame_units, frames_camera, read_track, scene_mesh
 
@@ -50,6 +52,9 @@ class ExportConfig:
     transforms: Path | None = None
     sensor_width_mm: float = DEFAULT_SENSOR_MM
     overwrite: bool = False
+    light: str = "auto"
+    """The scene's light for Blender and glTF: auto (the workspace's light.json, when the light stage ran),
+    none, or a light.json file (`export.light`)."""
 
     def outputs(self) -> dict[str, Path]:
         return {
@@ -142,7 +147,10 @@ def build_scene(ws: Workspace, cfg: ExportConfig) -> ExportScene:
         if not o.path.is_file():
             raise InputError(f"virtual object {o.path} does not exist")
     metric, source = frame_units(ws)
-    return ExportScene(track, mesh, textured, cfg.video, objects, metric, source, camera_from)
+    light, light_source = (
+        resolve_export_light(cfg.light, light_path(ws)) if (cfg.blender or cfg.gltf) else (None, "none")
+    )
+    return ExportScene(track, mesh, textured, cfg.video, objects, metric, source, camera_from, light, light_source)
 
 
 def write_outputs(scene: ExportScene, cfg: ExportConfig, blender_exe: str | None = None) -> dict:
@@ -164,6 +172,8 @@ def write_outputs(scene: ExportScene, cfg: ExportConfig, blender_exe: str | None
         "vfov_deg": round(vertical_fov_deg(tr.camera), 6),
         "blender_lens_mm": round(lens.lens_mm, 6),
         "blender_shift": [round(lens.shift_x, 6), round(lens.shift_y, 6)],
+        "light": scene.light_source,
+        "light_keys": [] if scene.light is None else [k.kind for k in scene.light.keys],
     }
     if cfg.blender is not None:
         from .blender_script import script_data, write_blender_script
