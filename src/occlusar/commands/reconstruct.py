@@ -413,7 +413,12 @@ def frame_rows(frame) -> list[tuple[str, str]]:
         rows = [
             (
                 "scene frame",
-                f"ground control: {len(st.get('gcp_used', []))} points, RMS residual {st.get('gcp_rms', 0):.4g}",
+                f"ground control: {len(st.get('gcp_used', []))} points, RMS residual {st.get('gcp_rms', 0):.4g}"
+                + (
+                    f" in the bundle adjustment (similarity alone {st.get('gcp_similarity_rms', 0):.4g})"
+                    if st.get("gcp_bundle")
+                    else ""
+                ),
             )
         ]
     else:

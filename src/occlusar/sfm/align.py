@@ -14,7 +14,9 @@ Modes (`source` in scene_frame.json):
             given and an ArUco marker of that size is seen in >= 2 photos (source "marker"; a marker lying
             flat on the floor also fixes the floor), else reconstruction units.
   gcp       ground control points (sfm/gcp.py): each point triangulated from its pixel measures with the
-            SfM cameras, the similarity onto their given positions (Umeyama) is the frame.
+            SfM cameras, the similarity onto their given positions (Umeyama) is the frame; then a bundle
+            adjustment with the points held at their positions and their measures as observations refines
+            poses, points, focal length, principal point and distortion (sfm/gcp_bundle.py; `gcp_bundle`).
   align-to  like COLMAP's `model_aligner`: the similarity that best maps the reconstructed camera centres
             onto known reference centres (Umeyama, least squares). The model then has metric scale and the
             reference's axes, so virtual objects modelled in that frame (e.g. the synthetic truth's
@@ -39,7 +41,7 @@ from ..errors import InputError, StageFailed
 from ..geometry import umeyama
 from ..workspace import Workspace, config_dict, fingerprint_files
 from . import colmap_adapter as colmap
-from .frame_modes import auto_frame, gcp_frame
+from .frame_modes import auto_frame, gcp_bundle, gcp_frame
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +65,9 @@ class AlignConfig:
     """gcp: control point positions (text `name x y z` or MicMac DicoAppuisFlottant XML)."""
     gcp_pixels: str | None = None
     """gcp: their pixel measures (text `photo point u v` or MicMac SetOfMesureAppuisFlottants XML)."""
+    gcp_bundle: bool = True
+    """gcp: adjust the model with the control points held at their positions (off: the similarity alone).
+    Not with `known_distance`, whose scale the held points would contradict."""
     known_distance: tuple[float, ...] | None = None
     """Any mode: (ax, ay, az, bx, by, bz, metres), two points in SfM's frame and the distance between them in
     metres: the frame found by the mode is then scaled about its origin so that they lie that far apart."""
@@ -223,6 +228,9 @@ def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> Align
         s, R, t = split_similarity(frame.scene_from_sfm)
         with atomic_path(ws.sparse_scene_dir) as tmp:
             colmap.transform_model(mapped, tmp, s, R, t)
+            if frame.source == "gcp" and cfg.gcp_bundle and cfg.known_distance is None:
+                stats = gcp_bundle(tmp, ws, cfg.gcp, cfg.gcp_pixels, frame.stats)
+                frame = SceneFrame(frame.scene_from_sfm, frame.scale, frame.source, stats)
         write_json(
             ws.scene_frame_path,
             {
@@ -238,11 +246,14 @@ def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> Align
 
 
 def _recorded_config(cfg: AlignConfig) -> dict:
-    """The config as the manifest records it: without `known_distance` when it is not given, so workspaces
-    aligned before the option existed keep their config hash (and their dense stages)."""
+    """The config as the manifest records it: without `known_distance` when it is not given and without
+    `gcp_bundle` outside the gcp mode, so workspaces aligned before those options existed keep their config
+    hash (and their dense stages)."""
     d = config_dict(cfg)
     if cfg.known_distance is None:
         d.pop("known_distance")
+    if cfg.mode != "gcp":
+        d.pop("gcp_bundle")
     return d
 
 

@@ -595,6 +595,87 @@ def transform_model(src_dir: str | Path, dst_dir: str | Path, s: float, R: np.nd
     rec.write(str(dst_dir))
 
 
+_RADIAL_FROM = {"SIMPLE_RADIAL": lambda p: [p[0], p[1], p[2], p[3], 0.0]}
+"""Camera models the control-point adjustment can widen to RADIAL, and how their parameters carry over."""
+
+
+def adjust_with_fixed_points(
+    src_dir: str | Path,
+    dst_dir: str | Path,
+    fixed: list[tuple[np.ndarray, list[tuple[str, np.ndarray]]]],
+    radial: bool = True,
+    refine_principal_point: bool = True,
+    loss_scale_px: float = 0.0,
+    max_iterations: int = 200,
+) -> dict:
+    """Global bundle adjustment of the model in `src_dir` with extra 3D points held fixed; the result, without
+    those points, goes to `dst_dir`.
+
+    fixed : [(xyz (3,) model frame, [(image name, uv (2,) COLMAP pixels), ...]), ...], e.g. ground control
+    points with their pixel measures: they fix the gauge (position, orientation and scale), so no camera is
+    held. Poses, points, focal length and distortion are refined, the principal point when asked. `radial`: a
+    SIMPLE_RADIAL camera becomes RADIAL (a second radial term starting at 0) first. Returns
+    {"cameras": {camera_id: {"model", "params" before, "params_after"}}, "usable", "final_cost_px"}.
+    """
+    pycolmap = _pycolmap()
+    rec = pycolmap.Reconstruction(str(src_dir))
+    work = pycolmap.Reconstruction(rec)
+    before = {int(cid): (str(c.model.name), [float(v) for v in c.params]) for cid, c in work.cameras.items()}
+    for cam in work.cameras.values():
+        if radial and cam.model.name in _RADIAL_FROM:
+            params = _RADIAL_FROM[cam.model.name](list(cam.params))
+            cam.model = pycolmap.CameraModelId.RADIAL
+            cam.params = params
+    by_name = {im.name: im for im in work.images.values() if im.has_pose}
+    config = pycolmap.BundleAdjustmentConfig()
+    for iid in work.reg_image_ids():
+        config.add_image(iid)
+    for xyz, obs in fixed:
+        track = pycolmap.Track()
+        for name, uv in obs:
+            im = by_name.get(name)
+            if im is None:
+                continue
+            im.points2D.append(pycolmap.Point2D(np.asarray(uv, float).reshape(2)))
+            track.add_element(im.image_id, len(im.points2D) - 1)
+        if track.length() > 0:
+            config.add_constant_point(work.add_point3D(np.asarray(xyz, float).reshape(3), track))
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = True
+    opts.refine_principal_point = bool(refine_principal_point)
+    opts.refine_extra_params = True
+    if loss_scale_px > 0:
+        opts.ceres.loss_function_type = pycolmap.LossFunctionType.SOFT_L1
+        opts.ceres.loss_function_scale = float(loss_scale_px)
+    opts.ceres.solver_options.max_num_iterations = int(max_iterations)
+    opts.print_summary = False
+    summary = pycolmap.create_default_bundle_adjuster(opts, config, work).solve()
+    # copy the solution into the model as it was (its images keep exactly their keypoints: the measures
+    # appended above must not shift anything that indexes an image's 2D points)
+    for cid, cam in work.cameras.items():
+        rec.cameras[cid].model = cam.model
+        rec.cameras[cid].params = list(cam.params)
+    for fid, frame in work.frames.items():
+        if frame.has_pose():
+            rec.frames[fid].rig_from_world = frame.rig_from_world
+    for pid in rec.points3D:
+        rec.points3D[pid].xyz = work.points3D[pid].xyz
+    rec.update_point_3d_errors()
+    Path(dst_dir).mkdir(parents=True, exist_ok=True)
+    rec.write(str(dst_dir))
+    cams = {
+        cid: {"model": before[cid][0], "params": before[cid][1], "params_after": [float(v) for v in c.params]}
+        for cid, c in rec.cameras.items()
+    }
+    for cid, c in rec.cameras.items():
+        cams[cid]["model_after"] = str(c.model.name)
+    return {
+        "cameras": cams,
+        "usable": bool(summary.is_solution_usable()),
+        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+    }
+
+
 # ---- retrieval: a vocabulary tree trained on the set's own descriptors -----------------------------------------
 
 

@@ -12,8 +12,11 @@ import logging
 
 import numpy as np
 
+from ..errors import StageFailed
 from ..workspace import Workspace
+from . import colmap_adapter as colmap
 from .gcp import fit_ground_control, read_measures, read_points, working_pixels
+from .gcp_bundle import adjust_with_control
 from .markers import detect_in_images, scale_from_markers, triangulate_markers
 from .model import SparseModel
 from .scene_frame import SPREAD_WARN_DEG, estimate_scene_frame, up_from_cameras
@@ -118,8 +121,11 @@ def _marker_scale(model, ws, names, size, dictionary, cfw):
     return ms.scale, floor_point, stats
 
 
-def gcp_frame(model: SparseModel, ws: Workspace, points_path: str, measures_path: str) -> tuple[np.ndarray, dict]:
-    """(scene_from_sfm, stats) of the ground frame given by control points (positions + pixel measures)."""
+def gcp_inputs(
+    ws: Workspace, points_path: str, measures_path: str
+) -> tuple[dict[str, np.ndarray], dict[str, dict[str, np.ndarray]]]:
+    """(points {name: (3,) ground frame}, measures {photo: {name: (2,) working-copy pixels, COLMAP convention}});
+    measures of photos that were not imported are kept as given (reported later as not registered)."""
     points = read_points(points_path)
     measures = read_measures(measures_path)
     infos = {d["name"]: d for d in json.loads(ws.image_list_path.read_text())}
@@ -127,7 +133,7 @@ def gcp_frame(model: SparseModel, ws: Workspace, points_path: str, measures_path
     for photo, m in measures.items():
         info = infos.get(photo)
         if info is None:
-            working[photo] = m  # not imported: fit_ground_control reports it as not registered
+            working[photo] = m
             continue
         orientation = _exif_orientation(info["source"])
         names = sorted(m)
@@ -138,6 +144,12 @@ def gcp_frame(model: SparseModel, ws: Workspace, points_path: str, measures_path
             (info["width"], info["height"]),
         )
         working[photo] = dict(zip(names, uv))
+    return points, working
+
+
+def gcp_frame(model: SparseModel, ws: Workspace, points_path: str, measures_path: str) -> tuple[np.ndarray, dict]:
+    """(scene_from_sfm, stats) of the ground frame given by control points (positions + pixel measures)."""
+    points, working = gcp_inputs(ws, points_path, measures_path)
     fit = fit_ground_control(points, working, model)
     stats = {
         "units": "ground control units",
@@ -150,6 +162,45 @@ def gcp_frame(model: SparseModel, ws: Workspace, points_path: str, measures_path
     }
     log.info("ground control: %d points, RMS residual %.4g (ground units)", len(fit.used), fit.rms)
     return fit.scene_from_sfm, stats
+
+
+def gcp_bundle(model_dir, ws: Workspace, points_path: str, measures_path: str, stats: dict) -> dict:
+    """Adjust the model in `model_dir` (in the ground frame already, by `gcp_frame`) with its control points
+    held at their positions (sfm/gcp_bundle.py), in place; returns `stats` with the adjusted figures: the
+    residuals and RMS of the similarity alone move to gcp_similarity_residuals / gcp_similarity_rms."""
+    points, working = gcp_inputs(ws, points_path, measures_path)
+    with colmap.colmap_log(ws.log_file("alignment")):
+        fit = adjust_with_control(model_dir, model_dir, points, working, stats["gcp_used"])
+    if not fit.usable:
+        raise StageFailed("the bundle adjustment with ground control points did not converge to a usable solution")
+    cams = {
+        str(cid): {
+            "model": c["model"],
+            "model_after": c["model_after"],
+            "focal_px_before": c["params"][0],
+            "focal_px_after": c["params_after"][0],
+            "params_after": c["params_after"],
+        }
+        for cid, c in fit.cameras.items()
+    }
+    out = {
+        **stats,
+        "gcp_bundle": True,
+        "gcp_similarity_rms": stats["gcp_rms"],
+        "gcp_similarity_residuals": stats["gcp_residuals"],
+        "gcp_rms": fit.rms,
+        "gcp_residuals": fit.residuals,
+        "gcp_reprojection_px": fit.reprojection_px,
+        "gcp_cameras": cams,
+        "gcp_bundle_reprojection_px": fit.mean_reprojection_error_px,
+    }
+    log.info(
+        "ground control in the bundle adjustment: RMS residual %.4g (similarity alone %.4g); focal %s",
+        fit.rms,
+        stats["gcp_rms"],
+        ", ".join(f"{c['focal_px_before']:.1f} -> {c['focal_px_after']:.1f} px" for c in cams.values()),
+    )
+    return out
 
 
 def _exif_orientation(path: str) -> int:

@@ -180,6 +180,30 @@ class GcpFit:
         return float(np.sqrt(np.mean(np.square(list(self.residuals.values())))))
 
 
+def triangulate_control(
+    names: list[str], measures: dict[str, dict[str, np.ndarray]], model: SparseModel
+) -> tuple[dict, dict, dict]:
+    """Each named point triangulated from its measures in the registered photos of `model`.
+
+    measures : {photo: {point: (2,) working-copy pixels, COLMAP convention}}. Returns (xyz {name: (3,) model
+    frame}, reprojection {name: RMS px}, views {name: registered photos measuring it}); points measured in
+    fewer than 2 registered photos are only in `views`.
+    """
+    by_name = {im.name: im for im in model.images.values()}
+    tri, reproj, views = {}, {}, {}
+    for name in names:
+        obs = [(by_name[ph], m[name]) for ph, m in sorted(measures.items()) if name in m and ph in by_name]
+        views[name] = len(obs)
+        if len(obs) < 2:
+            continue
+        cams = [model.cameras[im.camera_id] for im, _ in obs]
+        xn = np.array([normalized_from_pixels(c, uv)[0] for c, (_, uv) in zip(cams, obs)])
+        t = triangulate(xn, np.array([im.cam_from_world for im, _ in obs]), np.array([c.K[0, 0] for c in cams]))
+        tri[name] = t.xyz
+        reproj[name] = float(np.sqrt(np.mean(t.errors_px**2)))
+    return tri, reproj, views
+
+
 def fit_ground_control(
     points: dict[str, np.ndarray],
     measures: dict[str, dict[str, np.ndarray]],
@@ -203,17 +227,7 @@ def fit_ground_control(
     missing_photos = sorted(set(measures) - set(by_name))
     if missing_photos:
         log.warning("pixel measures in photos that are not registered (not used): %s", ", ".join(missing_photos))
-    tri, reproj, views = {}, {}, {}
-    for name in sorted(set(points) & measured):
-        obs = [(by_name[ph], m[name]) for ph, m in sorted(measures.items()) if name in m and ph in by_name]
-        views[name] = len(obs)
-        if len(obs) < 2:
-            continue
-        cams = [model.cameras[im.camera_id] for im, _ in obs]
-        xn = np.array([normalized_from_pixels(c, uv)[0] for c, (_, uv) in zip(cams, obs)])
-        t = triangulate(xn, np.array([im.cam_from_world for im, _ in obs]), np.array([c.K[0, 0] for c in cams]))
-        tri[name] = t.xyz
-        reproj[name] = float(np.sqrt(np.mean(t.errors_px**2)))
+    tri, reproj, views = triangulate_control(sorted(set(points) & measured), measures, model)
     used = sorted(tri)
     if len(used) < min_points:
         few = (
