@@ -20,7 +20,7 @@ jobs:
     dataset: micmac_mur_saint_martin
     steps: [reconstruct]
     options: {gcp: Ground-Pts3D.xml, gcp_pixels: GroundMeasure.xml}
-    gates: {min_registered: 4, max_reproj_px: 0.5, min_mesh_faces: 20000, max_gcp_rms_cm: 4.0,
+    gates: {min_registered: 4, max_reproj_px: 0.5, min_mesh_faces: 20000, max_gcp_rms_cm: 1.5,
             max_ref_centre_cm: 1.5}
   # the RGB-D path: no RGB-D sequence is bundled, so a small seeded synthetic one is rendered (about 10 s)
   - name: synthetic_rgbd

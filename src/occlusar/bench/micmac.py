@@ -1,14 +1,21 @@
 """MicMac's own solution of a photo set as a reference: camera centres of `Orientation-<photo>.xml`.
 
 MicMac (IGN/ENSG) exports one `ExportAPERO/OrientationConique` file per photo; `Externe/Centre` is the
-camera centre in MicMac's ground frame. Only the centres are compared: they do not depend on the
-camera axis convention, nor on whether the photo's EXIF rotation was applied before orienting it.
+camera centre in MicMac's ground frame. Centres are compared: they do not depend on the camera axis
+convention, nor on whether the photo's EXIF rotation was applied before orienting it.
+
+`micmac_project` reads the whole orientation (to check it against the control points' measures): a
+ground point P is p = R^T (P - C) in the camera, R the rows L1-L3 of `CodageMatr`, C the `Centre`; then
+m = PP + F (p_x, p_y) / p_z, and the radial polynomial of `AutoCal*.xml` (convention DistM2C: from ideal
+to measured pixels) m' = CDist + (m - CDist) (1 + k1 r^2 + k2 r^4 + ...), r = |m - CDist| in pixels, in
+the photo as stored (EXIF rotation not applied). It reproduces MicMac's own `Verif/Appuis` pairs.
 """
 
 from __future__ import annotations
 
 import re
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -66,4 +73,79 @@ def centre_agreement(est_centres: dict[str, np.ndarray], ref_centres: dict[str, 
         "rms_rel": rms / base if base > 0 else float("nan"),
         "scale": float(s),
         "per_item_m": {n: float(r) for n, r in zip(names, res)},
+    }
+
+
+@dataclass(frozen=True)
+class MicmacCamera:
+    """One photo's MicMac orientation: R (3, 3) rows L1-L3 of CodageMatr (camera axes in the ground frame as
+    columns), centre (3,) ground frame, and the calibration: focal F, pp (2,), cdist (2,) stored pixels,
+    radial coefficients (k,) in pixel units."""
+
+    R: np.ndarray
+    centre: np.ndarray
+    focal: float
+    pp: np.ndarray
+    cdist: np.ndarray
+    radial: np.ndarray
+
+
+def _floats(root, path: str, n: int, where) -> np.ndarray:
+    v = np.array([float(x) for x in (root.findtext(path) or "").split()], float)
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise InputError(f"{where}: no {path} with {n} finite numbers")
+    return v
+
+
+def read_micmac_cameras(folder: str | Path) -> dict[str, MicmacCamera]:
+    """{photo name: MicmacCamera} of the Orientation-*.xml in folder, with the one AutoCal*.xml beside them."""
+    folder = Path(folder)
+    cals = sorted(folder.glob("AutoCal*.xml"))
+    if not cals:
+        raise InputError(f"no AutoCal*.xml calibration in {folder}")
+    try:
+        cal = ET.parse(cals[0]).getroot()
+        cams = {}
+        for p in sorted(folder.glob("Orientation-*.xml")):
+            m = _NAME.match(p.name)
+            if not p.is_file() or not m:
+                continue
+            o = ET.parse(p).getroot()
+            R = np.stack([_floats(o, f".//CodageMatr/L{i}", 3, p) for i in (1, 2, 3)])
+            cams[m.group(1)] = MicmacCamera(
+                R,
+                _floats(o, ".//Externe/Centre", 3, p),
+                float(_floats(cal, ".//F", 1, cals[0])[0]),
+                _floats(cal, ".//PP", 2, cals[0]),
+                _floats(cal, ".//CDist", 2, cals[0]),
+                np.array([float(e.text) for e in cal.iter("CoeffDist")], float),
+            )
+    except (ET.ParseError, ValueError, TypeError) as e:
+        raise InputError(f"{folder}: not a MicMac orientation ({' '.join(str(e).split())})") from e
+    if not cams:
+        raise InputError(f"no Orientation-*.xml in {folder}")
+    return cams
+
+
+def micmac_project(cam: MicmacCamera, points: np.ndarray) -> np.ndarray:
+    """Ground points (N, 3) -> stored-photo pixels (N, 2) by MicMac's orientation (module docstring)."""
+    p = (np.asarray(points, float).reshape(-1, 3) - cam.centre) @ cam.R  # rows: R^T (P - C)
+    m = cam.pp + cam.focal * p[:, :2] / p[:, 2:3]
+    d = m - cam.cdist
+    r2 = np.sum(d * d, axis=1, keepdims=True)
+    return cam.cdist + d * (1 + sum(k * r2 ** (i + 1) for i, k in enumerate(cam.radial)))
+
+
+def verif_pairs(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(ground (N, 3), pixels (N, 2)) of an Orientation-*.xml's Verif/Appuis: MicMac's own projections."""
+    root = ET.parse(path).getroot()
+    ter = [[float(v) for v in (a.findtext("Ter") or "").split()] for a in root.iter("Appuis")]
+    im = [[float(v) for v in (a.findtext("Im") or "").split()] for a in root.iter("Appuis")]
+    return np.array(ter, float).reshape(-1, 3), np.array(im, float).reshape(-1, 2)
+
+
+def ground_centre_distances(est_centres: dict[str, np.ndarray], ref_centres: dict[str, np.ndarray]) -> dict:
+    """{photo: distance} between centres already in the same (ground) frame, no fit: for ground control."""
+    return {
+        n: float(np.linalg.norm(np.asarray(est_centres[n]) - ref_centres[n])) for n in ref_centres if n in est_centres
     }
