@@ -7,13 +7,16 @@ the workspace's data reaches the page through the studio's websocket messages, n
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
+import hashlib
 import ipaddress
 import json
 import logging
 import os
 import re
 import socket
+from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import InputError
@@ -97,3 +100,55 @@ def workspace_file(root: Path, name: str, folder: str = "studio") -> Path:
     if Path(root).resolve() not in path.parents:
         raise InputError(f"file name {name!r} leaves the workspace")
     return path
+
+
+class SavedFile:
+    """A workspace file the studio reads and saves (the placement), which other studios on the same workspace
+    (other terminals, their pages) may save too.
+
+    A save replaces the file only while it holds what this studio last read or wrote (its sha256); when
+    another studio saved in between, the save is refused with one line saying so, and the same save asked
+    again replaces it (the user has seen the line). Check and write hold an flock on a lock file beside it,
+    so two studios saving at the same moment cannot both pass the check; the write itself is atomic.
+    """
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.seen = self.digest()
+        self._refused: str | None = None
+
+    def digest(self) -> str | None:
+        """sha256 of the file's bytes, None when there is no file."""
+        try:
+            return hashlib.sha256(self.path.read_bytes()).hexdigest()
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            raise InputError(f"cannot read {self.path}: {e.strerror}") from None
+
+    def mark_read(self) -> None:
+        """The file as it is now is what this studio shows (just read, or loaded again)."""
+        self.seen, self._refused = self.digest(), None
+
+    def changed(self) -> bool:
+        """Whether someone else wrote the file since this studio last read or saved it."""
+        return self.digest() != self.seen
+
+    @contextlib.contextmanager
+    def saving(self) -> Iterator[Path]:
+        """Hold the lock, refuse (InputError) when another studio saved since, yield the path to write."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path.with_name(f".{self.path.name}.lock"), os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            now = self.digest()
+            if now != self.seen and now != self._refused:
+                self._refused = now
+                raise InputError(
+                    f"{self.path} was saved by another studio since this one read it: press Load saved to see "
+                    "it, or save again to replace it"
+                )
+            yield self.path
+            self.mark_read()
+        finally:
+            os.close(fd)  # releases the flock

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import remove_stale_temporaries
 from ..composite.config import CompositeConfig
 from ..composite.frames import composite_one
 from ..composite.occluder import load_occluder
@@ -29,7 +30,8 @@ from ..workspace import Workspace
 from . import scene as wsscene
 from .objects import Instance, Model, Placements, composite_command, equivalent_options, load_model, point_text
 from .picking import drop_point, photo_pixel, surface_point, view_focal_px
-from .safety import is_local, workspace_file, writer_of
+from .safety import SavedFile, is_local, workspace_file, writer_of
+from .transport import limited_serving
 from .watch import VideoFrames, run_occlusar, video_html
 
 log = logging.getLogger(__name__)
@@ -87,9 +89,13 @@ class Studio:
         self._frustum_click = 0.0
         self._writer: str | None = writer_of(self.ws.lock_path)
         self._busy = False
+        self._placement_changed = False
+        self._compositing = False
         self._stop = threading.Event()
+        self._lock = threading.RLock()  # viser runs callbacks on a pool of threads: one request at a time
         self.server = None
         self.placement_path = workspace_file(self.ws.root, PLACEMENT_NAME)
+        self.saved = SavedFile(self.placement_path)
         self.restored = self._restore()
 
     # ---- life ----------------------------------------------------------------------------------
@@ -97,7 +103,8 @@ class Studio:
         """Serve the page; returns its URL."""
         import viser
 
-        self.server = viser.ViserServer(host=self.host, port=self.port, label="occlusar studio", verbose=False)
+        with limited_serving(lambda line: self._say(line, error=True)):
+            self.server = viser.ViserServer(host=self.host, port=self.port, label="occlusar studio", verbose=False)
         self.server.scene.set_up_direction("+z")
         self._build_gui()
         self._load_scene()
@@ -119,10 +126,15 @@ class Studio:
     def read_only(self) -> bool:
         return self._writer is not None or self._busy
 
-    def _guarded(self, what: str, fn, *args):
-        """Run one request; a failure becomes one line in the page and the log, never a dead server."""
+    def _guarded(self, what: str, fn, *args, locked: bool = True):
+        """Run one request; a failure becomes one line in the page and the log, never a dead server.
+        Requests run one at a time (`locked`): two pages clicking at once must not both take one free object
+        name or save while the other edits; the long ones (set scale, composite) lock only their edits."""
         try:
-            return fn(*args)
+            if not locked:
+                return fn(*args)
+            with self._lock:
+                return fn(*args)
         except OcclusarError as e:
             self._say(f"{what}: {e}", error=True)
         except Exception as e:  # noqa: BLE001 - the server outlives any one request
@@ -139,6 +151,9 @@ class Studio:
     def _restore(self) -> list[str]:
         """Objects of the workspace's saved placement file (their OBJs loaded too); lines on what failed."""
 
+        if self.placement_path.parent.is_dir():
+            remove_stale_temporaries(self.placement_path.parent)  # a studio killed mid-save left its temporary
+        self.saved.mark_read()
         if not self.placement_path.is_file():
             return []
         try:
@@ -154,6 +169,24 @@ class Studio:
                 except InputError as e:
                     lines.append(str(e))
         lines += self.placements.load(objects, self.models)
+        return lines
+
+    def load_saved(self) -> list[str]:
+        """Replace the objects with those of the saved placement file (another studio may have saved it);
+        returns the lines on objects that could not be restored."""
+        if not self.placement_path.is_file():
+            raise InputError(f"no saved placement yet ({self.placement_path})")
+        for name in list(self.placements.items):
+            self.server.scene.remove_by_name(f"/objects/{_node(name)}")
+        self.selected = None
+        lines = self._restore()
+        self._placement_changed = False
+        for name in self.placements.items:
+            self._draw(name)
+        self._draw_gizmo()
+        self._sync_selected()
+        self._refresh_write_controls()
+        self._say(" ".join(lines) or f"loaded {len(self.placements.items)} objects from {self.placement_path}")
         return lines
 
     # ---- GUI ----------------------------------------------------------------------------------
@@ -188,6 +221,7 @@ class Studio:
         self._build_video_gui()
         with gui.add_folder("Save"):
             self.gui_save = gui.add_button("Save placement")
+            self.gui_load = gui.add_button("Load saved")
             self.gui_command = gui.add_markdown(self._command_text())
         self._wire_gui()
         self._sync_selected()
@@ -230,6 +264,7 @@ class Studio:
         self.gui_free.on_click(lambda ev: g("free view", self._free_view, ev.client))
         self.gui_render.on_click(lambda ev: g("render", self._render, self.gui_photo.value))
         self.gui_save.on_click(lambda _: g("save", self.save))
+        self.gui_load.on_click(lambda _: g("load", self.load_saved))
         self.gui_show_photos.on_update(lambda _: g("photos", self._show_frustums, self.looking_through))
 
     def _banner_text(self) -> str:
@@ -237,6 +272,8 @@ class Studio:
         head = f"**{self.ws.root.name}** · scene in {units}"
         if hasattr(self, "grid_step"):
             head += f" · floor grid (z = 0): cells of {self.grid_step:g} {'m' if units == 'metres' else 'units'}"
+        if self._placement_changed:
+            head += f"\n\n**{self.placement_path.name} was saved by another studio:** Load saved to see it."
         if self._writer is not None:
             return f"**Read-only:** the workspace is being written by {self._writer}.\n\n{head}"
         if self._busy:
@@ -258,10 +295,12 @@ class Studio:
         self.gui_banner.content = self._banner_text()
 
     def _watch_lock(self) -> None:
+        """Every WATCH_S: who writes the workspace, and whether another studio saved the placement."""
         while not self._stop.wait(WATCH_S):
             writer = None if self._busy else writer_of(self.ws.lock_path)
-            if writer != self._writer:
-                self._writer = writer
+            changed = self._guarded("watch", self.saved.changed)
+            if writer != self._writer or bool(changed) != self._placement_changed:
+                self._writer, self._placement_changed = writer, bool(changed)
                 self._guarded("lock", self._refresh_write_controls)
 
     # ---- the scene ----------------------------------------------------------------------------
@@ -566,6 +605,7 @@ class Studio:
         threading.Thread(
             target=self._guarded,
             args=("set scale", self.set_scale, float(self.gui_distance.value)),
+            kwargs={"locked": False},  # set_scale locks its edits, not the stages it reruns
             daemon=True,
             name="studio-scale",
         ).start()
@@ -574,27 +614,31 @@ class Studio:
         """The two measured points `metres` apart: the alignment stage reruns with the known distance (then the
         dense stages the workspace has), and the page reloads the scene in metres."""
 
-        a, b = self.measure
-        kd = from_scene_points(self.ws, a, b, metres)
-        self._busy = True
-        self._refresh_write_controls()
+        with self._lock:
+            if self._busy:
+                raise InputError("the scale is being applied already")
+            a, b = self.measure
+            kd = from_scene_points(self.ws, a, b, metres)
+            self._busy = True
+            self._refresh_write_controls()
         try:
             res = apply_known_distance(self.ws, kd, progress=lambda s: self._say(f"setting the scale: {s} ..."))
         finally:
             self._busy = False
-        k = res["factor"]
-        self.mesh = wsscene.pick_mesh(self.ws) if res["dense"] else _scaled(self.mesh, k)
-        for name, inst in list(self.placements.items.items()):
-            self.placements.update(name, point=np.asarray(inst.point) * k)
-        self.measure = [p * k for p in self.measure]
-        if hasattr(self, "_photos"):
-            del self._photos
-        self._load_scene()
-        self._refresh_write_controls()
-        self._say(
-            f"the scene frame is now in metres (x{k:.6g}); stages rerun: alignment"
-            + (", " + ", ".join(res["dense"]) if res["dense"] else "")
-        )
+        with self._lock:
+            k = res["factor"]
+            self.mesh = wsscene.pick_mesh(self.ws) if res["dense"] else _scaled(self.mesh, k)
+            for name, inst in list(self.placements.items.items()):
+                self.placements.update(name, point=np.asarray(inst.point) * k)
+            self.measure = [p * k for p in self.measure]
+            if hasattr(self, "_photos"):
+                del self._photos
+            self._load_scene()
+            self._refresh_write_controls()
+            self._say(
+                f"the scene frame is now in metres (x{k:.6g}); stages rerun: alignment"
+                + (", " + ", ".join(res["dense"]) if res["dense"] else "")
+            )
         return res
 
     # ---- photos and rendering -----------------------------------------------------------------
@@ -643,29 +687,39 @@ class Studio:
     def _start_composite(self) -> None:
         if self.read_only:
             raise InputError("the workspace is read-only now")
+        if self._compositing:
+            raise InputError("a composite of the video is running already (from this page or another)")
+        self._compositing = True
         threading.Thread(
-            target=self._guarded, args=("composite", self.composite_video), daemon=True, name="studio-composite"
+            target=self._guarded,
+            args=("composite", self.composite_video),
+            kwargs={"locked": False},  # composite_video locks its edits, not the child process it waits for
+            daemon=True,
+            name="studio-composite",
         ).start()
 
     def composite_video(self) -> Path:
         """`occlusar composite` of --video with the saved placement, into WS/studio/composite.mp4 (with the
         poses of the earlier composite when there are some: no tracking again), its progress in the page."""
 
-        self.save()  # what the command reads
-        out = workspace_file(self.ws.root, "composite.mp4")
-        argv = composite_command(str(self.video), self.ws.root, self.placements.placed(), self.placement_path)
-        poses = self.ws.stage("composite").outputs.get("poses_out") if self.frames is not None else None
-        argv += ["-o", str(out)] + (
-            ["--poses-in", str(self.ws.path(poses) if not Path(poses).is_absolute() else poses)] if poses else []
-        )
-        self._say("composite: " + shlex.join(["occlusar", *argv]))
-        self.gui_composite.disabled = True
+        self._compositing = True
         try:
+            with self._lock:
+                self.save()  # what the command reads
+                out = workspace_file(self.ws.root, "composite.mp4")
+                argv = composite_command(str(self.video), self.ws.root, self.placements.placed(), self.placement_path)
+                poses = self.ws.stage("composite").outputs.get("poses_out") if self.frames is not None else None
+            argv += ["-o", str(out)] + (
+                ["--poses-in", str(self.ws.path(poses) if not Path(poses).is_absolute() else poses)] if poses else []
+            )
+            self._say("composite: " + shlex.join(["occlusar", *argv]))
+            self.gui_composite.disabled = True
             code, last = run_occlusar(
                 argv, lambda done, total: setattr(self.gui_progress, "value", 100.0 * done / max(total, 1))
             )
         finally:
             self.gui_composite.disabled = False
+            self._compositing = False
         if code != 0:
             raise InputError(f"composite failed (exit {code}): {last}")
         self.gui_progress.value = 100.0
@@ -720,9 +774,11 @@ class Studio:
         placed = self.placements.placed()
         if not placed:
             raise InputError("nothing placed to save")
-        self.placement_path.parent.mkdir(parents=True, exist_ok=True)
-        write_placement_file(self.placement_path, placed, wsscene.scene_units(self.ws))
+        with self.saved.saving() as path:
+            write_placement_file(path, placed, wsscene.scene_units(self.ws))
+        self._placement_changed = False
         self.gui_command.content = self._command_text()
+        self.gui_banner.content = self._banner_text()
         self._say(f"saved {self.placement_path}")
         return self.placement_path
 
