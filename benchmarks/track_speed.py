@@ -8,12 +8,15 @@ photos with exact depth (truth mesh rendered), so the figure measures the tracke
 Prints decode fps, decode+track fps, tracking-alone fps and the ratio, plus pose accuracy as a sanity check,
 for each variant of the tracker (interleaved runs, the median kept): `default` (lifting onto the true mesh),
 `no-lift`, `kltN` (KLT on the frame downscaled to N px), `winN` (KLT window N px), `refreshN` (SIFT
-re-anchoring every N frames), the last three with lifting on; and the tracker's own split (klt, pnp, sift, lift).
+re-anchoring every N frames), the last three with lifting on, or any TrackerConfig fields joined by `+`
+(`klt_levels=2+refresh_every=30`); and the tracker's own split (klt, pnp, sift, lift) with the counts of
+SIFT refreshes and relocalisations.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import time
 from pathlib import Path
@@ -39,7 +42,16 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--variants", default="default,no-lift")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument(
+        "--clock",
+        choices=["wall", "cpu"],
+        default="wall",
+        help="cpu: every timer reads the process's CPU time (all its threads): steadier than wall time on a "
+        "loaded machine; figures are then CPU ms per frame",
+    )
     args = ap.parse_args()
+    if args.clock == "cpu":
+        time.perf_counter = time.process_time  # the tracker's own step timers too
     scene = args.work / "scene"
     if not (scene / "truth" / "intrinsics.json").exists():
         generate_scene(
@@ -64,12 +76,16 @@ def main() -> None:
     mesh = trimesh.load(truth.scene_ply, force="mesh")
 
     def run(name: str) -> dict:
-        cfg = TrackerConfig(
-            lift=name != "no-lift",
-            klt_max_side=int(name[3:]) if name.startswith("klt") else 0,
-            klt_win=int(name[3:]) if name.startswith("win") else TrackerConfig.klt_win,
-            refresh_every=int(name[7:]) if name.startswith("refresh") else TrackerConfig.refresh_every,
-        )
+        if "=" in name:  # TrackerConfig fields, e.g. klt_back_levels=0+refresh_every=30
+            fields = {k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in name.split("+"))}
+            cfg = TrackerConfig(**fields)
+        else:
+            cfg = TrackerConfig(
+                lift=name != "no-lift",
+                klt_max_side=int(name[3:]) if name.startswith("klt") else TrackerConfig.klt_max_side,
+                klt_win=int(name[3:]) if name.startswith("win") else TrackerConfig.klt_win,
+                refresh_every=int(name[7:]) if name.startswith("refresh") else TrackerConfig.refresh_every,
+            )
         tracker = Tracker(
             tmap,
             Camera.from_K(Kv, src.width, src.height),
@@ -85,7 +101,13 @@ def main() -> None:
             t_track += time.perf_counter() - t1
         return {
             "track_s": t_track,
-            "run": (poses, time.perf_counter() - t0, t_track, dict(tracker.seconds), tracker.n_promoted),
+            "run": (
+                poses,
+                time.perf_counter() - t0,
+                t_track,
+                {**tracker.seconds, **{f"n_{k}": v for k, v in tracker.counts.items()}},
+                tracker.n_promoted,
+            ),
         }
 
     best = {
@@ -110,14 +132,15 @@ def report(name, poses, t_all, t_track, t_dec, sec, promoted, truth) -> None:
             rot.append(rotation_error_deg(fp.cam_from_world[:3, :3], invert(wfc)[:3, :3]))
             pos.append(np.linalg.norm(camera_center(fp.cam_from_world) - wfc[:3, 3]))
     st = [p.status for p in poses]
-    split = ", ".join(f"{k} {1000 * v / n:.1f}" for k, v in sec.items())
+    split = ", ".join(f"{k} {v}" if k.startswith("n_") else f"{k} {1000 * v / n:.1f}" for k, v in sec.items())
     print(
         f"[{name}] decode + tracking {n / t_all:5.1f} fps; tracking alone {n / t_track:5.1f} fps "
         f"({1000 * t_track / n:.1f} ms/frame: {split}); tracking time / decode time = {t_track / t_dec:.2f}"
     )
     print(
         f"[{name}] status: tracked {st.count('tracked')}, relocalised {st.count('relocalised')}, lost "
-        f"{st.count('lost')}; lifted points used {promoted}; rotation error median {np.median(rot):.3f} deg "
+        f"{st.count('lost')}; inliers median {np.median([p.n_inliers for p in poses]):.0f}; lifted points used "
+        f"{promoted}; rotation error median {np.median(rot):.4f} deg "
         f"(max {np.max(rot):.3f}), position error median {1000 * np.median(pos):.1f} mm (max {1000 * np.max(pos):.1f})"
     )
 

@@ -9,7 +9,6 @@ inside the renderer, which converts with `opengl_from_opencv_pose` (the only pla
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 # OpenCV camera axes (x right, y down, z forward) -> OpenGL camera axes (x right, y up, z backward).
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -66,11 +65,15 @@ def camera_center(cam_from_world: np.ndarray) -> np.ndarray:
 
 def quat_xyzw_from_R(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w) of a rotation matrix (3, 3)."""
+    from scipy.spatial.transform import Rotation  # scipy.spatial: over a second of a command's start-up
+
     return Rotation.from_matrix(R).as_quat()
 
 
 def R_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of a quaternion (x, y, z, w)."""
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_quat(q).as_matrix()
 
 

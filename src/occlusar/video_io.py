@@ -492,3 +492,53 @@ def decoded_frames(source: FrameSource) -> Iterator:
             raise InputError(f"cannot decode frame {i} of {source.path}: {e.__class__.__name__}: {e}") from e
         i += 1
         yield item
+
+
+def read_ahead(frames: Iterator, depth: int = 4) -> Iterator:
+    """The items of `frames` (e.g. `FrameSource.frames()`), produced by a thread of their own up to `depth`
+    ahead of the consumer: PyAV's decoding and colour conversion release the GIL, so the next frames are
+    decoded while this one is worked on. An error of the producer is raised here, in order; closing the
+    returned iterator (or leaving a loop over it) stops the thread and closes `frames` there."""
+    import queue
+    import threading
+
+    items: queue.Queue = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+    end = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                items.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        it = iter(frames)
+        try:
+            for item in it:
+                if not put((None, item)):
+                    return
+            put((None, end))
+        except BaseException as e:  # handed to the consumer, in order
+            put((e, None))
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
+
+    thread = threading.Thread(target=produce, name="frame-decoder", daemon=True)
+    thread.start()
+    try:
+        while True:
+            error, item = items.get()
+            if error is not None:
+                raise error
+            if item is end:
+                return
+            yield item
+    finally:
+        stop.set()
+        thread.join()

@@ -80,3 +80,15 @@ def test_refine_patch_without_an_occlusion_edge_returns_the_patch():
 def test_sizes_scale_with_the_frame_height():
     p = EdgeRefine()
     assert p.sizes(720) == (16, 4) and p.sizes(480) == (11, 3) and p.sizes(60) == (2, 1)
+
+
+def test_the_closed_form_solve_matches_lapack_on_ill_conditioned_covariances():
+    from occlusar.render.edge_refine import _solve_sym3
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(40, 50, 3, 3)) * np.array([1.0, 0.1, 0.01])  # colour covariances of very unequal spread
+    M = A @ np.swapaxes(A, -1, -2) + 3e-4 * np.eye(3)
+    rhs = rng.normal(size=(40, 50, 3))
+    want = np.linalg.solve(M, rhs[..., None])[..., 0]
+    got = _solve_sym3({(i, j): M[..., i, j] for i in range(3) for j in range(i, 3)}, rhs)
+    assert np.allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())

@@ -123,22 +123,26 @@ def composite_frames(
     (`composite.passes`), run around each frame's compositing. Raises StageFailed, leaving no output,
     when no frame has a pose.
     """
-    setup = frame_setup(cfg, K, dist, src.width, src.height, objects, occluder, renderer)
-    occ = setup.occ
-    if setup.warp is not None:
-        log.info(
-            "lens distortion %s: rendering a %dx%d pinhole canvas, warped per patch",
-            np.round(dist, 5),
-            *setup.warp.canvas_size,
-        )
-    if occluder is not None:
-        warn_out_of_scale(objects, occ.object_hulls, np.asarray(occluder.bounds))
     tally = Tally([o.name for o in objects])
     sec = tally.seconds
-    step = setup.compositor(cfg, cfg.compare is not None, cfg.edge_refine)
     times, world_from_cam = [], []
-    t_start = time.perf_counter()
-    try:
+    first_frame_at = None  # time.time() when the first composited frame went to the writer
+    with contextlib.ExitStack() as running:
+        # the reader thread first: decoding and tracking the first frames overlap the renderer's set-up
+        posed = running.enter_context(PosedFrames(src, poses, sec))
+        setup = frame_setup(cfg, K, dist, src.width, src.height, objects, occluder, renderer)
+        occ = setup.occ
+        running.callback(occ.close)
+        if setup.warp is not None:
+            log.info(
+                "lens distortion %s: rendering a %dx%d pinhole canvas, warped per patch",
+                np.round(dist, 5),
+                *setup.warp.canvas_size,
+            )
+        if occluder is not None:
+            warn_out_of_scale(objects, occ.object_hulls, np.asarray(occluder.bounds))
+        step = setup.compositor(cfg, cfg.compare is not None, cfg.edge_refine)
+        t_start = time.perf_counter()
         for p in passes:
             p.start(PassRun(cfg, K, dist, src.width, src.height, objects, occluder, setup))
         with contextlib.ExitStack() as stack:
@@ -153,7 +157,6 @@ def composite_frames(
             stack.callback(writers.close)  # runs before the sinks close
             for p in passes:
                 stack.enter_context(p.outputs())
-            posed = stack.enter_context(PosedFrames(src, poses, sec))
             bar = stack.enter_context(progress(total=src.count, desc="composite", unit="frame"))
             for i, ti, rgb, cfw in posed:
                 times.append(ti)
@@ -162,6 +165,8 @@ def composite_frames(
                     writers.submit(*_with_passes(passes, step, FrameState(i, ti, rgb, cfw), tally))
                 else:
                     writers.submit(*step(rgb, cfw, tally))
+                if first_frame_at is None:
+                    first_frame_at = time.time()
                 tally.frames += 1
                 bar.update(1)
                 bar.set_postfix(lost=tally.lost)
@@ -172,8 +177,6 @@ def composite_frames(
                 raise StageFailed(poses.describe_failure(tally.frames))
             c = time.perf_counter()
         sec["encode"] += time.perf_counter() - c  # flushing the encoders on close
-    finally:
-        occ.close()
     camera = Camera.from_K(K, src.width, src.height, dist=dist)  # recorded with the poses, for `export`
     if cfg.poses_out is not None:
         write_tum(cfg.poses_out, np.array(times), world_from_cam, camera=camera)
@@ -198,9 +201,10 @@ def composite_frames(
         "mean_roi_fraction": round(tally.roi_px / max(tally.in_view, 1) / (src.width * src.height), 4),
         "fps": round(n / wall, 2),
         "wall_s": round(wall, 3),
+        "first_frame_s": round(first_frame_at - _process_start(), 3),
         "seconds": {k: round(v, 3) for k, v in sec.items()},
-        "seconds_note": "decode and tracking run in a reader thread, encode and write_masks in a writer "
-        "thread, overlapping rendering and compositing",
+        "seconds_note": "decoding runs in a decoder thread (decode: the reader's wait for it), tracking in a "
+        "reader thread, encode and write_masks in a writer thread, overlapping rendering and compositing",
         "depth_bias": asdict(setup.bias),
         "occlusion": cfg.occlusion,
         "occlusion_pass": ("depth-mask" if setup.one_pass else "depth-test") if cfg.occlusion else "none",
@@ -210,6 +214,13 @@ def composite_frames(
     if passes:
         stats["passes"] = {p.name: p.finish() for p in passes}
     return stats
+
+
+def _process_start() -> float:
+    """When this process started (time.time() scale; the kernel counts in 10 ms ticks)."""
+    import psutil
+
+    return psutil.Process().create_time()
 
 
 def _with_passes(passes: list[FramePass], step, frame: FrameState, tally: Tally):

@@ -57,14 +57,31 @@ def guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: float) -
     g, p = np.ascontiguousarray(guide, np.float32), np.ascontiguousarray(src, np.float32)
     mg, mp = _box(g, radius), _box(p, radius)
     cov = _box(g * p[..., None], radius) - mg * mp[..., None]
-    var = np.empty(g.shape[:2] + (3, 3), np.float32)
+    var = {}  # the colour covariance per window: a symmetric 3x3, its six entries (h, w)
     for i in range(3):
         for j in range(i, 3):
-            var[..., i, j] = var[..., j, i] = _box(g[..., i] * g[..., j], radius) - mg[..., i] * mg[..., j]
-    var += eps * np.eye(3, dtype=np.float32)
-    a = np.linalg.solve(var, cov[..., None])[..., 0]
+            v = _box(g[..., i] * g[..., j], radius) - mg[..., i] * mg[..., j]
+            var[i, j] = v.astype(np.float64) + (eps if i == j else 0.0)
+    a = _solve_sym3(var, cov.astype(np.float64)).astype(np.float32)
     b = mp - (a * mg).sum(-1)
     return (_box(a, radius) * g).sum(-1) + _box(b, radius)
+
+
+def _solve_sym3(m: dict, rhs: np.ndarray) -> np.ndarray:
+    """x (h, w, 3) with M x = rhs per pixel, M symmetric 3x3 given by its entries m[i, j] (i <= j), (h, w) each.
+
+    Cramer's rule with the adjugate, in float64: several times faster than a batched LAPACK solve of the
+    same system, as exact as float32's own rounding."""
+    a, b, c, d, e, f = m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    inv_det = 1.0 / (a * c00 + b * c01 + c * c02)
+    x, y, z = rhs[..., 0], rhs[..., 1], rhs[..., 2]
+    out = np.empty_like(rhs)
+    out[..., 0] = (c00 * x + c01 * y + c02 * z) * inv_det
+    out[..., 1] = (c01 * x + c11 * y + c12 * z) * inv_det
+    out[..., 2] = (c02 * x + c12 * y + c22 * z) * inv_det
+    return out
 
 
 def occlusion_band(visible: np.ndarray, covered: np.ndarray, band_px: int) -> np.ndarray:

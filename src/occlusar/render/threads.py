@@ -1,4 +1,5 @@
-"""The composite's two helper threads: a reader (decode + pose per frame) and a writer (encode + PNGs).
+"""The composite's helper threads: a reader (a pose per frame, from frames a decoder thread decodes ahead)
+and a writer (encode + PNGs).
 
 Decoding, tracking, H.264 encoding and PNG writing release the GIL (OpenCV, PyAV, libx264), so in
 threads they overlap the rendering of the frame in between. Each thread keeps at most a few frames
@@ -13,8 +14,11 @@ from typing import Protocol
 
 import numpy as np
 
+from ..video_io import read_ahead
+
 TIMED = ("decode", "tracking", "rendering", "compositing", "encode", "write_masks")
-"""Keys of the per-run seconds: reader (decode, tracking), main (rendering, compositing), writer (the rest)."""
+"""Keys of the per-run seconds: reader (decode: its wait for the decoder thread; tracking), main (rendering,
+compositing), writer (the rest)."""
 
 
 class PoseSource(Protocol):
@@ -58,8 +62,8 @@ class PosedFrames:
 
     def _run(self) -> None:
         sec = self.seconds
+        frames = read_ahead(self.src.frames())  # decoded in a thread of its own, overlapping the tracking
         try:
-            frames = iter(self.src.frames())
             while not self.stop.is_set():
                 c = time.perf_counter()
                 item = next(frames, None)
@@ -75,6 +79,8 @@ class PosedFrames:
         except BaseException as e:  # handed to the consumer
             self._put(e)
             return
+        finally:
+            frames.close()
         self._put(self._END)
 
     def __enter__(self):

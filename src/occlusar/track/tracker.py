@@ -54,6 +54,11 @@ class TrackerConfig:
     """Fewer tracked inliers than this triggers a SIFT refresh against the map."""
     refresh_every: int = 15
     """Re-anchor the tracks to the map with SIFT at least every this many frames (0 = only when weak)."""
+    refresh_every_healthy: int = 15
+    """... or every this many while the tracks are healthy: at least `healthy_tracks` of `max_tracks` inliers
+    spread over at least `healthy_spread` of the frame (a SIFT detection costs several frames of KLT)."""
+    healthy_tracks: float = 0.7
+    healthy_spread: float = 0.3
     sift_features: int = 1500
     """SIFT features detected per relocalisation (refreshes detect 800)."""
     sift_max_side: int = 960
@@ -84,6 +89,11 @@ class TrackerConfig:
     """A relocalisation with this many inliers is trusted even when it jumps from the prediction."""
     klt_win: int = 21
     klt_levels: int = 3
+    klt_iters: int = 30
+    klt_eps: float = 0.01
+    """KLT stops per level after `klt_iters` iterations or a step under `klt_eps` pixels."""
+    klt_back_levels: int = 1
+    """Pyramid levels above full size of the backward (consistency) KLT, which starts at the known answer."""
     klt_max_side: int = 0
     """KLT runs on the frame downscaled to this many pixels (longer side); 0 = full size. OpenCV's KLT
     differentiates whole pyramid levels, so at 720p most of its time goes to image size, not to points."""
@@ -194,6 +204,7 @@ class Tracker:
         self._n_map = tmap.n_points
         self._sigma_map, self._sigma_lifted = self._point_sigmas()
         self.seconds = dict.fromkeys(("klt", "pnp", "sift", "lift"), 0.0)
+        self.counts = dict.fromkeys(("refresh", "relocalise"), 0)  # SIFT detections of each kind
         side = max(self.width, self.height)
         self._klt_s = self.cfg.klt_max_side / side if 0 < self.cfg.klt_max_side < side else 1.0
         self.n_lifted = 0  # lifted candidates
@@ -268,12 +279,8 @@ class Tracker:
         status, sol = "tracked", None
         if pred is not None and len(self._tr_pid) >= self.cfg.min_inliers_track:
             sol = self._track(klt_gray, pred)
-            if sol is not None:
-                n = int(sol.inliers.sum())
-                if n < self.cfg.min_tracks or (
-                    self.cfg.refresh_every and self._since_refresh >= self.cfg.refresh_every
-                ):
-                    sol = self._refresh(gray, sol) or sol
+            if sol is not None and self._refresh_due(int(sol.inliers.sum())):
+                sol = self._refresh(gray, sol) or sol
         if sol is None:
             status = "relocalised"
             self._clear_candidates()  # their tracks were of the previous frame
@@ -367,11 +374,11 @@ class Tracker:
         lk = dict(
             winSize=(cfg.klt_win, cfg.klt_win),
             maxLevel=cfg.klt_levels,
-            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.klt_iters, cfg.klt_eps),
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self._prev_gray, gray, p0, guess.copy(), **lk)
-        lk["maxLevel"] = 1  # backward check starts at the known answer: no coarse levels needed
+        lk["maxLevel"] = cfg.klt_back_levels  # the backward check starts at the known answer: few levels needed
         p0b, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self._prev_gray, p1, p0.copy(), **lk)
         p1 = (p1.reshape(-1, 2) + 0.5) / s - 0.5
         p0b = (p0b.reshape(-1, 2) + 0.5) / s - 0.5
@@ -391,10 +398,25 @@ class Tracker:
         self._keep_tracks(xy[keep], pid[keep])
         return sol
 
+    def _refresh_due(self, n_inliers: int) -> bool:
+        """Re-anchor now? When the tracked inliers are few, or `refresh_every` frames after the last
+        SIFT detection (`refresh_every_healthy` while the tracks are many and spread)."""
+        cfg = self.cfg
+        if n_inliers < cfg.min_tracks:
+            return True
+        if not cfg.refresh_every:
+            return False
+        every = cfg.refresh_every
+        if cfg.refresh_every_healthy > every and n_inliers >= cfg.healthy_tracks * cfg.max_tracks:
+            if spread_fraction(self._tr_xy, self.width, self.height) >= cfg.healthy_spread:
+                every = cfg.refresh_every_healthy
+        return self._since_refresh >= every
+
     def _refresh(self, gray: np.ndarray, sol: PnPSolution) -> PnPSolution | None:
         """Match SIFT to the map, keep matches the current pose explains, re-solve with the tracks."""
         cfg = self.cfg
         self._since_refresh = 0
+        self.counts["refresh"] += 1
         xy, pid = self._guided_matches(gray, sol.cam_from_world)
         if len(pid) == 0:
             return None
@@ -428,6 +450,7 @@ class Tracker:
         """Pose from SIFT matches against the whole map; None when the checks fail."""
         cfg = self.cfg
         self._since_refresh = 0
+        self.counts["relocalise"] += 1
         xy, pid = self._sift_matches(gray)
         if len(pid) < cfg.min_inliers_reloc:
             return None

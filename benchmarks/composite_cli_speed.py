@@ -1,0 +1,153 @@
+"""`occlusar composite` with the tracker, from process start, against a plain decode + encode of the same video.
+
+    nice .venv/bin/python benchmarks/composite_cli_speed.py [--work /tmp/cli_speed] [--frames 300]
+        [--size 1280x720] [--rounds 3] [--modes bare,defaults] [--trees DIR ...]
+
+The scene (once, under WORK): the generator's scene with a printed marker (`occlusar synth --marker-size
+0.15`), its 24 photos reconstructed to a sparse model in the marker's frame (`reconstruct --until sfm`), the
+true scene mesh as the workspace's mesh, the generator's two objects in scene coordinates. Each round runs,
+interleaved: the plain decode + H.264 encode of the video (x264 superfast, as the compositor; in this
+process), then the real command `python -m occlusar composite VIDEO -w WS --virtual ... --intrinsics ...`
+once per mode: `bare` (`--moving off --no-shadows`: the composite as it was before those passes) and
+`defaults`. fps from process start = frames / the command's wall time; the time to the first composited
+frame is the stage's `first_frame_s` (seconds since the process started). With `--trees DIR ...` every
+mode runs with the `occlusar` of each source tree instead of the installed one (DIR/src first on
+PYTHONPATH: e.g. two commits from `git archive`), interleaved in the same rounds, named by the folder. The medians of the rounds are printed with the machine's load; compare
+the ratios of one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from occlusar.bench.harness import decode_encode
+from occlusar.bench.runner import run_cli
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+MODES = {"bare": ["--moving", "off", "--no-shadows"], "defaults": []}
+
+
+def scene_and_workspace(work: Path, frames: int, size: str) -> tuple[Path, Path]:
+    """(the generated scene, its sparse workspace with the true mesh), made once under `work`."""
+    scene, ws = work / "scene", work / "ws"
+    if not (scene / "video.mp4").is_file():
+        cmd = ["synth", scene, "--frames", frames, "--video-size", size, "--marker-size", "0.15"]
+        out = run_cli(
+            [str(a) for a in [*cmd, "--no-rgbd", "--no-video-frames", "--no-truth-depth"]], work / "synth.log"
+        )
+        if out.status != "ok":
+            raise SystemExit(f"synth failed: {out.error}")
+    if not (ws / "mesh" / "scene.ply").is_file():
+        cmd = ["reconstruct", scene / "photos", "-w", ws, "--until", "sfm", "--marker-size", "0.15"]
+        out = run_cli([str(a) for a in cmd], work / "reconstruct.log")
+        if out.status != "ok":
+            raise SystemExit(f"reconstruct failed: {out.error} (log {out.log})")
+        (ws / "mesh").mkdir(exist_ok=True)
+        shutil.copy(scene / "truth" / "scene.ply", ws / "mesh" / "scene.ply")
+    return scene, ws
+
+
+def composite(work: Path, scene: Path, ws: Path, name: str, extra: list[str], tree: Path | None) -> dict:
+    """One `occlusar composite` run: wall seconds from process start, first-frame seconds, pose error."""
+    out_dir = work / "runs" / name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    args = ["composite", scene / "video.mp4", "-w", ws, "-o", out_dir / "out.mp4", "--poses", out_dir / "poses.txt"]
+    for obj in sorted((scene / "virtual").glob("*.obj")):
+        args += ["--virtual", obj]
+    args += ["--intrinsics", scene / "truth" / "intrinsics.json", "--force", "--overwrite", *extra]
+    env = {"PYTHONPATH": str(tree / "src")} if tree is not None else None
+    out = run_cli([str(a) for a in args], out_dir / "composite.log", env=env)
+    if out.status != "ok":
+        raise SystemExit(f"composite {name} failed: {out.error} (log {out.log})")
+    stats = json.loads((ws / "manifest.json").read_text())["stages"]["composite"]["stats"]
+    return {
+        "wall_s": out.wall_s,
+        "peak_rss_mb": out.peak_rss_mb,
+        "loop_fps": stats["fps"],
+        "first_frame_s": stats.get("first_frame_s"),
+        "frames": stats["frames"],
+        "lost": stats["lost_frames"],
+        "rot_err_deg": rotation_error(out_dir / "poses.txt", scene),
+    }
+
+
+def rotation_error(poses: Path, scene: Path) -> float:
+    """Median rotation error (deg) of the tracked poses against the generator's truth (the marker frame is the
+    generator's world up to the marker's pose error)."""
+    from occlusar.geometry import rotation_error_deg
+    from occlusar.poses_io import read_tum
+
+    _, est = read_tum(poses)
+    _, true = read_tum(scene / "truth" / "video_world_from_cam.txt")
+    errs = [rotation_error_deg(a[:3, :3], b[:3, :3]) for a, b in zip(est, true) if np.all(np.isfinite(a))]
+    return round(float(np.median(errs)), 4) if errs else float("nan")
+
+
+def load() -> float:
+    return os.getloadavg()[0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/cli_speed"))
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--size", default="1280x720")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--modes", default="bare,defaults")
+    ap.add_argument("--trees", type=Path, nargs="+", help="source trees to compare (DIR/src), interleaved")
+    args = ap.parse_args()
+    work = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    scene, ws = scene_and_workspace(work, args.frames, args.size)
+    trees = {"": None} if not args.trees else {f"{t.name}_": t for t in args.trees}
+    rows: dict[str, list[dict]] = {}
+    loads = []
+    for r in range(args.rounds):
+        loads.append(load())
+        p = decode_encode(scene / "video.mp4", work / "plain.mp4", "superfast")
+        rows.setdefault("plain", []).append({"wall_s": p["wall_s"], "fps": p["fps"], "frames": p["frames"]})
+        for mode in args.modes.split(","):
+            for tag, tree in trees.items():
+                s = composite(work, scene, ws, f"{tag}{mode}", MODES[mode], tree)
+                s["fps"] = s["frames"] / s["wall_s"]
+                rows.setdefault(f"{tag}{mode}", []).append(s)
+                print(f"round {r + 1} {tag}{mode}: {json.dumps(s)}", flush=True)
+        loads.append(load())
+    med = lambda rs, k: statistics.median(x[k] for x in rs if x.get(k) is not None) if rs else float("nan")
+    plain_fps = med(rows["plain"], "fps")
+    print(
+        f"\n{args.size}, {rows['plain'][0]['frames']} frames, median of {args.rounds} interleaved rounds; "
+        f"load (1 min) {min(loads):.1f}-{max(loads):.1f} during the runs; git {_head()}"
+    )
+    print(f"plain decode+encode: {plain_fps:.1f} fps (rounds: {[round(x['fps'], 1) for x in rows['plain']]})")
+    for name, rs in rows.items():
+        if name == "plain":
+            continue
+        ratios = [x["fps"] / p["fps"] for x, p in zip(rs, rows["plain"])]
+        print(
+            f"{name}: {med(rs, 'fps'):.1f} fps from process start = {statistics.median(ratios):.2f} x plain "
+            f"(per round {[round(v, 2) for v in ratios]}); frame loop {med(rs, 'loop_fps'):.1f} fps; first frame "
+            f"{med(rs, 'first_frame_s')} s; peak RSS {med(rs, 'peak_rss_mb'):.0f} MiB; lost {rs[0]['lost']}; "
+            f"rotation error median {med(rs, 'rot_err_deg'):.4f} deg"
+        )
+    print(json.dumps(rows))
+
+
+def _head() -> str:
+    try:
+        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "?"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
