@@ -18,7 +18,6 @@ import numpy as np
 from ..geometry import invert
 from ..light.model import GAMMA, KeyLight, SceneLight, headlight, luminance, parse_direction, read_light
 from ..light.shading import ShaderLight
-from ..view.raycast import MeshCaster
 from .passes import FramePass, FrameState, PassRun
 from .shadows import ShadowMaps, rigid
 
@@ -27,6 +26,8 @@ log = logging.getLogger(__name__)
 LIGHT_FILE = "light.json"
 SHADOW_STEP = 3
 """The shadows are computed on a grid this many times coarser than the frame (they are soft), then resized."""
+SHADOW_PAD = 8
+"""Pixels added around the shadowed samples' image when the objects' shadowed part is redrawn."""
 QUANTUM = 32
 """The shadow region's rectangle grows to a multiple of this (fewer framebuffer reallocations)."""
 
@@ -104,12 +105,12 @@ class LightPass(FramePass):
             float(np.linalg.norm(bounds[1] - bounds[0])),
         )
         self.reach = self.maps.reach_points()
-        self.real_shadow_on_objects = self.light is not None and _any_in_real_shadow(self.maps, run.objects)
-
-        # per frame the surface points come from ray casts on a coarse grid: a depth render costs llvmpipe
-        # a fixed ~50 ms a call, casting the grid a fraction of it
-        self.scene_rays = MeshCaster.from_trimesh(run.occluder)
-        self.object_rays = MeshCaster.from_trimesh(_objects_mesh(run.objects)) if self.real_shadow_on_objects else None
+        # points of the objects' surfaces the real scene keeps the key light from (static: objects and light
+        # do not move); a frame redraws only where these are seen
+        self.shadowed_samples = _in_real_shadow(self.maps, run.objects) if self.light is not None else np.zeros((0, 3))
+        self.real_shadow_on_objects = len(self.shadowed_samples) > 0
+        # per frame the surface points come from depth renders of the run's renderer on a coarse grid (no
+        # ray-casting scene: its BVH, and Open3D's import where nothing else needs it, cost seconds a run)
         self.K, self.size = np.asarray(run.K, np.float64), (run.width, run.height)
         self.seconds += time.perf_counter() - t0
         self.setup_s = time.perf_counter() - t0
@@ -125,7 +126,7 @@ class LightPass(FramePass):
         w, h = self.size
         if len(self.reach) == 0:
             return None
-        Xc = self.reach @ cfw[:3, :3].T + cfw[:3, 3]
+        Xc = rigid(self.reach, cfw)
         if np.all(Xc[:, 2] <= 0):
             return None
         if np.any(Xc[:, 2] <= 1e-6):
@@ -168,24 +169,26 @@ class LightPass(FramePass):
         w, h = hx1 - hx0, hy1 - hy0
         K[0, 2] -= hx0
         K[1, 2] -= hy0
-        gy, gx = np.mgrid[0:h, 0:w]
-        d = np.c_[(gx.ravel() + 0.5 - K[0, 2]) / K[0, 0], (gy.ravel() + 0.5 - K[1, 2]) / K[1, 1], np.ones(w * h)]
-        wfc = invert(cfw)
-        dirs = rigid(d, wfc) - wfc[:3, 3]
-        t, _ = self.scene_rays.cast(np.broadcast_to(wfc[:3, 3], dirs.shape), dirs)  # t = depth (camera z = 1)
-        hit = np.nonzero(np.isfinite(t))[0]
-        if len(hit) == 0:
+        self.occ._set_scene_pose(np.eye(4))  # the depth-mask pass sets its own pose (its depth bias) per frame
+        chunks = self.occ._chunks_in(
+            (x0, y0, x1, y1), cfw
+        )  # the scene's chunks that reach the rectangle (frustum culling)
+        if not chunks:
             return
-        vy, vx = gy.ravel()[hit], gx.ravel()[hit]
-        f = self.maps.factor(wfc[:3, 3] + dirs[hit] * t[hit, None])
+        depth = self.occ.renderer.render_depth(K, cfw, w, h, only=chunks, znear=self.znear, zfar=self.zfar)
+        vy, vx = np.nonzero(depth > 0)
+        if len(vx) == 0:
+            return
+        z = depth[vy, vx].astype(np.float64)
+        Xc = np.c_[(vx + 0.5 - K[0, 2]) / K[0, 0] * z, (vy + 0.5 - K[1, 2]) / K[1, 1] * z, z]
+        f = self.maps.factor(rigid(Xc, invert(cfw)))
         if not np.any(f < 0.998):
             return
         full = np.ones((h, w, 3), np.float32)
-        full[vy, vx] = f
+        full[vy, vx] = f ** (1.0 / GAMMA)  # gamma on the coarse grid: the frame's values are gamma-encoded
         full = cv2.resize(full, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
-        patch = frame.rgb[y0:y1, x0:x1].astype(np.float32) * full ** (1.0 / GAMMA)
         rgb = frame.rgb.copy()
-        rgb[y0:y1, x0:x1] = np.clip(patch + 0.5, 0, 255).astype(np.uint8)
+        rgb[y0:y1, x0:x1] = cv2.multiply(frame.rgb[y0:y1, x0:x1], full, dtype=cv2.CV_8U)
         frame.rgb = rgb
         self.darkened += 1
 
@@ -201,27 +204,36 @@ class LightPass(FramePass):
         self.seconds += time.perf_counter() - t0
 
     def _shade_objects(self, frame: FrameState, ys: np.ndarray, xs: np.ndarray) -> None:
+        """Redraw, ambient-only, the objects' visible pixels in the real scene's shadow: one render of the
+        rectangle where the shadowed surface samples fall on the mask (none when they fall nowhere on it)."""
         cfw = frame.cam_from_world
-        wfc = invert(cfw)
-        d = np.c_[(xs + 0.5 - self.K[0, 2]) / self.K[0, 0], (ys + 0.5 - self.K[1, 2]) / self.K[1, 1], np.ones(len(xs))]
-        dirs = rigid(d, wfc) - wfc[:3, 3]
-        t, _ = self.object_rays.cast(np.broadcast_to(wfc[:3, 3], dirs.shape), dirs)
-        ok = np.isfinite(t)
-        shadowed = np.zeros(len(xs), bool)
-        shadowed[ok] = self.maps.in_real_shadow(wfc[:3, 3] + dirs[ok] * t[ok, None])
-        if not shadowed.any():  # nothing to redraw: no render this frame
+        W, H = self.size
+        Xc = rigid(self.shadowed_samples, cfw)
+        front = Xc[:, 2] > self.znear
+        u = np.floor(Xc[front, 0] / Xc[front, 2] * self.K[0, 0] + self.K[0, 2]).astype(np.int64)
+        v = np.floor(Xc[front, 1] / Xc[front, 2] * self.K[1, 1] + self.K[1, 2]).astype(np.int64)
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        u, v = u[inside], v[inside]
+        seen = frame.mask[v, u] > 0
+        if not seen.any():  # nothing to redraw: no render this frame
             return
-        ys, xs = ys[shadowed], xs[shadowed]
-        x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+        pad = SHADOW_PAD
+        x0, y0 = max(int(u[seen].min()) - pad, 0), max(int(v[seen].min()) - pad, 0)
+        x1, y1 = min(int(u[seen].max()) + pad + 1, W), min(int(v[seen].max()) + pad + 1, H)
         K = self.K.copy()
         K[0, 2] -= x0
         K[1, 2] -= y0
         rgba, depth = self.occ.renderer.render_rgba(
             K, cfw, x1 - x0, y1 - y0, only=self.occ.names, lambert=self.ambient_only, znear=self.znear, zfar=self.zfar
         )
-        ly, lx = ys - y0, xs - x0
+        box = (xs >= x0) & (xs < x1) & (ys >= y0) & (ys < y1)
+        ly, lx = ys[box] - y0, xs[box] - x0
         full = (rgba[ly, lx, 3] == 255) & (depth[ly, lx] > 0)  # inside the objects (edges keep their blend)
         ly, lx = ly[full], lx[full]
+        z = depth[ly, lx].astype(np.float64)
+        pts = rigid(np.c_[(lx + 0.5 - K[0, 2]) / K[0, 0] * z, (ly + 0.5 - K[1, 2]) / K[1, 1] * z, z], invert(cfw))
+        shadowed = self.maps.in_real_shadow(pts)
+        ly, lx = ly[shadowed], lx[shadowed]
         if len(lx):
             out = frame.out.copy()
             out[ly + y0, lx + x0] = rgba[ly, lx, :3]
@@ -247,33 +259,19 @@ class LightPass(FramePass):
         return out
 
 
-def _any_in_real_shadow(maps: ShadowMaps, objects: list, samples: int = 3000) -> bool:
-    """Whether the scene keeps the key light from any part of the objects (sampled on their surfaces; the
-    objects and the light are static, so frames need the test only when this is true)."""
+def _in_real_shadow(maps: ShadowMaps, objects: list, samples: int = 20000) -> np.ndarray:
+    """(M, 3) world points, sampled on the objects' surfaces, that the scene keeps the key light from (the
+    objects and the light are static: a frame needs the per-pixel test only where these are seen)."""
     import trimesh
 
+    out = [np.zeros((0, 3))]
     if maps.key_view is None:
-        return False
+        return out[0]
     for o in objects:
         for g in o.scene.dump():
             if not isinstance(g, trimesh.Trimesh) or len(g.faces) == 0:
                 continue
             pts, _ = trimesh.sample.sample_surface(g, samples, seed=0)
             pts = rigid(np.asarray(pts, np.float64), np.asarray(o.world_from_object, np.float64))
-            if maps.in_real_shadow(pts).any():
-                return True
-    return False
-
-
-def _objects_mesh(objects: list):
-    """The objects' triangles as one trimesh, world frame."""
-    import trimesh
-
-    parts = []
-    for o in objects:
-        for g in o.scene.dump():
-            if isinstance(g, trimesh.Trimesh) and len(g.faces):
-                m = g.copy()
-                m.apply_transform(np.asarray(o.world_from_object, np.float64))
-                parts.append(m)
-    return trimesh.util.concatenate(parts)
+            out.append(pts[maps.in_real_shadow(pts)])
+    return np.concatenate(out)

@@ -38,7 +38,13 @@ def sh_basis(normals: np.ndarray) -> np.ndarray:
 
 def sh_eval(sh: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """(N, 3) ambient radiance of a white surface at unit normals (N, 3) for coefficients sh (9, 3)."""
-    return sh_basis(normals) @ np.asarray(sh, np.float64).reshape(N_COEFFS, -1)
+    B = sh_basis(normals)
+    c = np.asarray(sh, np.float64).reshape(N_COEFFS, -1)
+    out = B[:, :1] * c[0]
+    for k in range(1, N_COEFFS):  # element-wise: a threaded BLAS product is slower on a busy machine
+        if np.any(c[k]):
+            out = out + B[:, k : k + 1] * c[k]
+    return out
 
 
 def constant_sh(rgb) -> np.ndarray:
