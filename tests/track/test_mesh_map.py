@@ -157,3 +157,22 @@ def test_mesh_without_appearance_is_refused(mesh_and_frames, tmp_path):
         tmp_path / "o.mp4",
     )
     assert rc == 2 and "x,y,z" in error_line(err)
+
+
+def test_a_missing_texture_is_named(mesh_and_frames, tmp_path):
+    """A texture the MTL names but that is missing is the error, by name (not "no appearance")."""
+    import shutil
+
+    from occlusar.errors import InputError
+    from occlusar.track.mesh_map import build_mesh_map, open_map_dir
+
+    _, obj = mesh_and_frames
+    shutil.copytree(obj.parent, tmp_path / "mesh")
+    gone = sorted((tmp_path / "mesh").glob("*.png"))[0]
+    gone.unlink()
+    mesh = tmp_path / "mesh" / obj.name
+    with pytest.raises(InputError, match=f"names texture {gone.name}, which is missing"):
+        build_mesh_map(mesh, open_map_dir(mesh, tmp_path / "map"))
+    (tmp_path / "mesh" / "scene.mtl").unlink()
+    with pytest.raises(InputError, match="material library scene.mtl, which is missing"):
+        build_mesh_map(mesh, open_map_dir(mesh, tmp_path / "map"))

@@ -158,6 +158,36 @@ def triangles(scene) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(vs), np.concatenate(fs)
 
 
+def missing_appearance_files(path: Path) -> list[tuple[str, str]]:
+    """The material libraries (mtllib) and colour textures (map_Kd) an OBJ names that do not exist, as
+    ("material library" | "texture", name as written); [] for other formats."""
+    path = Path(path)
+    if path.suffix.lower() != ".obj":
+        return []
+    missing, libs = [], []
+    with open(path, "rb") as f:
+        for raw in f:
+            if raw.startswith(b"mtllib"):
+                libs += raw.decode("utf-8", "replace").split()[1:]
+    for name in libs:
+        mtl = path.parent / name
+        if not mtl.is_file():
+            missing.append(("material library", name))
+            continue
+        for line in mtl.read_text(errors="replace").splitlines():
+            m = re.match(r"\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", line)
+            if m and not (mtl.parent / m.group(1)).is_file() and ("texture", m.group(1)) not in missing:
+                missing.append(("texture", m.group(1)))
+    return missing
+
+
+def _missing_text(missing: list[tuple[str, str]]) -> str:
+    """'texture scene_0.jpg, which is missing' (or several) from `missing_appearance_files`."""
+    names = ", ".join(f"{kind} {name}" for kind, name in missing[:3])
+    names += f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+    return f"{names}, which {'is' if len(missing) == 1 else 'are'} missing"
+
+
 # ---- the map -------------------------------------------------------------------------------------
 
 
@@ -316,7 +346,8 @@ def build_mesh_map(
     `cfg` None: the map last built there for this mesh, whatever its options (what `track` made is what
     `composite` uses), else one with the default options.
 
-    InputError when the mesh has no appearance (a map needs texture or colours to detect features on).
+    InputError when the mesh has no appearance (a map needs texture or colours to detect features on), naming
+    the material library or texture its OBJ names that is missing when that is why.
     """
     mesh_path = Path(mesh_path)
     if not mesh_path.is_file():
@@ -346,6 +377,9 @@ def build_mesh_map(
             return MeshMap(tmap, path, False, time.perf_counter() - t0, {"points": tmap.n_points})
         except InputError as e:  # a damaged or old map is rebuilt
             log.warning("rebuilding the mesh map: %s", e)
+    missing = missing_appearance_files(mesh_path)
+    if missing:  # without them trimesh draws a default 2 x 2 texture: nothing of the scene to track
+        raise InputError(f"mesh {mesh_path} names {_missing_text(missing)}: restore it to track with this mesh")
     scene = load_mesh(mesh_path)
     if appearance(scene) is None:
         raise InputError(
