@@ -62,7 +62,9 @@ def observed_groups(scene: Path, cfg, true, truth, n: int = 100_000) -> tuple[np
     from occlusar.geometry import invert
     from occlusar.synth.scene import build_scene, marker_mesh
 
-    parts = build_scene(np.random.default_rng(cfg.seed), texture_px=32, room=cfg.room, furniture=cfg.furniture)
+    parts = build_scene(
+        np.random.default_rng(cfg.seed), texture_px=32, room=cfg.room, furniture=cfg.furniture, relief=cfg.relief
+    )
     if cfg.marker_size > 0:
         parts.append(marker_mesh(cfg.marker_size)[0])
     ends = np.cumsum([len(m.mesh.faces) for m in parts])
@@ -152,6 +154,8 @@ def main() -> None:
     ap.add_argument("--poses", choices=("truth", "sfm", "both"), default="both")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--furniture", action="store_true", help="the scene with thin objects (shelf, table, chair)")
+    ap.add_argument("--relief", action="store_true", help="with fine relief (a carved wall panel, a bark-like trunk)")
+    ap.add_argument("--room", action="store_true", help="the closed room (side walls, ceiling)")
     ap.add_argument("--keep-scene", action="store_true", help="reuse OUT/scene when it has the same config")
     ap.add_argument(
         "--dense-set",
@@ -181,6 +185,8 @@ def main() -> None:
         photo_width=a.width,
         photo_height=a.width * 3 // 4,
         furniture=a.furniture,
+        relief=a.relief,
+        room=a.room,
     )
     generate_scene(scene, cfg)
     truth = read_truth(scene)
@@ -193,6 +199,8 @@ def main() -> None:
         "quality": a.quality,
         "seed": a.seed,
         "furniture": a.furniture,
+        "relief": a.relief,
+        "room": a.room,
         "dense_set": parse_sets(a.dense_set),
         "mesh_set": parse_sets(a.mesh_set),
         "observed_fraction_of_true_surface": round(len(observed) / 100_000, 4),

@@ -196,3 +196,45 @@ def test_snap_moves_along_the_normal_only_onto_agreeing_points():
     assert np.allclose(out[1], V[1])  # the board's other side: normals disagree
     assert np.allclose(out[2], [0.1, 0.1, 0.005])  # step clipped to max_step
     assert np.allclose(out[3], V[3])  # no point within the radius
+
+
+def _relief_cloud(voxel: float, far: bool):
+    """Oriented points on a 1.2 x 1.2 m wall with 1.5 cm deep grooves every 8 cm (z = A sin(2 pi x / P)),
+    voxel-downsampled; with `far`, a few points (0.6 %) on a patch 12 m behind it (background far away)."""
+    import open3d as o3d
+
+    g = np.arange(-0.6, 0.6, voxel / 1.5)
+    X, Y = np.meshgrid(g, g)
+    amp, per = 0.015, 0.08
+    P = np.stack([X.ravel(), Y.ravel(), amp * np.sin(2 * np.pi * X.ravel() / per)], 1)
+    slope = amp * 2 * np.pi / per * np.cos(2 * np.pi * X.ravel() / per)
+    N = np.stack([-slope, np.zeros_like(slope), np.ones_like(slope)], 1)
+    N /= np.linalg.norm(N, axis=1)[:, None]
+    if far:
+        k = len(P) // 400  # about 0.6 % after downsampling: outside a robust (1-99 %) extent
+        far_pts = np.c_[np.random.default_rng(0).uniform(-0.6, 0.6, (k, 2)), np.full(k, 12.0)]
+        P, N = np.vstack([P, far_pts]), np.vstack([N, np.tile([0, 0, 1.0], (k, 1))])
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    pcd.normals = o3d.utility.Vector3dVector(N)
+    return pcd.voxel_down_sample(voxel)
+
+
+def test_poisson_cells_stay_fine_when_far_points_stretch_the_cloud():
+    """Open3D's octree spans every point's bounding cube: with a far background 12 m behind a wall the depth
+    must follow that cube, or the cells grow past the grooves and the relief is smoothed away."""
+    from occlusar.mesh.fusion import poisson_cube, poisson_depth_for
+
+    voxel = 0.015
+    near, far = _relief_cloud(voxel, False), _relief_cloud(voxel, True)
+    for pcd in (near, far):
+        pts = np.asarray(pcd.points)
+        assert poisson_cube(pts) / 2 ** poisson_depth_for(pts, 2 * voxel) <= 2**0.5 * 2 * voxel
+    stats = {}
+    mesh = poisson_mesh(far, voxel, trim_voxels=3.0, snap_iterations=0, stats=stats)
+    assert stats["poisson_cell"] <= 2**0.5 * 2 * voxel and stats["points"] == len(far.points)
+    V = np.asarray(mesh.vertices)
+    wall = (np.abs(V[:, 0]) < 0.5) & (np.abs(V[:, 1]) < 0.5) & (np.abs(V[:, 2]) < 0.1)
+    err = V[wall, 2] - 0.015 * np.sin(2 * np.pi * V[wall, 0] / 0.08)
+    assert np.sqrt(np.mean(err**2)) < 0.004  # the grooves are there (a flat wall: 10.6 mm RMS)
+    lo, hi = np.percentile(V[wall, 2], [2, 98])
+    assert hi - lo > 0.02  # 3 cm peak to peak in the truth

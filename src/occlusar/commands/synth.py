@@ -57,6 +57,11 @@ from ..console import summary
     "legs, sides the photos see only at grazing angles).",
 )
 @click.option(
+    "--relief",
+    is_flag=True,
+    help="Fine relief too: a carved panel on the back wall and a bark-like trunk (0.5-3 cm ridges, bumps, hollows).",
+)
+@click.option(
     "--marker-size",
     type=click.FloatRange(0.0),
     default=0.0,
@@ -105,6 +110,7 @@ def command(
     texture_px,
     room,
     furniture,
+    relief,
     marker_size,
     movers,
     exposure_drift,
@@ -135,6 +141,7 @@ def command(
         marker_size=marker_size,
         room=room,
         furniture=furniture,
+        relief=relief,
         movers=movers,
         exposure_drift=exposure_drift,
         light=light,

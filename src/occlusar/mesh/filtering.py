@@ -6,6 +6,7 @@ All functions take and return an open3d.geometry.TriangleMesh (legacy), so they 
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 
@@ -83,7 +84,9 @@ def filter_mesh(
     mesh = smooth(mesh, smooth_iterations)
     mesh.compute_vertex_normals()
     n_pre = len(mesh.triangles)
+    t0 = time.perf_counter()
     mesh = decimate(mesh, max_faces)
+    t_decimate = time.perf_counter() - t0
     mesh.compute_vertex_normals()
     stats = {
         "faces_fused": n0,
@@ -93,5 +96,6 @@ def filter_mesh(
         "faces_before_decimation": n_pre,
         "faces": len(mesh.triangles),
         "vertices": len(mesh.vertices),
+        "decimate_s": round(t_decimate, 2),
     }
     return mesh, stats

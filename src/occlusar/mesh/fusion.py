@@ -6,6 +6,7 @@ edges, which moves occlusion silhouettes). TSDF fusion is the RGB-D path's (`rgb
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Iterable
 
 import numpy as np
@@ -50,11 +51,23 @@ def fused_points(frames, normals, voxel_size: float, stride: int = 1):
     return pcd.voxel_down_sample(voxel_size)
 
 
-def poisson_depth_for(points: np.ndarray, cell: float) -> int:
-    """Octree depth whose cells are about `cell` wide over the robust (1-99 %) extent of points (N, 3)."""
-    lo, hi = np.percentile(points, [1, 99], axis=0)
-    extent = float(np.max(hi - lo)) * 1.1
-    return int(np.clip(np.round(np.log2(max(extent / cell, 2.0))), 6, 11))
+POISSON_MAX_DEPTH = 12
+"""Deepest octree poisson_depth_for picks (the octree is adaptive: time and memory follow the points, not
+the cube, but a few stray points thousands of cells away would still ask for more levels than help)."""
+
+
+def poisson_cube(points: np.ndarray) -> float:
+    """Edge of the cube Open3D's Poisson octree spans: the largest side of the bounding box of all points
+    (N, 3), far ones included, x 1.1 (its `scale`)."""
+    return float(np.max(points.max(0) - points.min(0))) * 1.1
+
+
+def poisson_depth_for(points: np.ndarray, cell: float, max_depth: int = POISSON_MAX_DEPTH) -> int:
+    """Octree depth whose cells are about `cell` wide (0.7-1.4x) in the cube Open3D divides (`poisson_cube`).
+
+    The cube is the whole cloud's: a robust extent (1-99 % of the points) gave a depth too low by a level
+    or more when far background points stretch the box, and cells 1.5-3x coarser than asked."""
+    return int(np.clip(np.round(np.log2(max(poisson_cube(points) / cell, 2.0))), 6, max_depth))
 
 
 def poisson_mesh(
@@ -67,6 +80,7 @@ def poisson_mesh(
     trim_spacing: float = 0.0,
     max_trim_voxels: float = 8.0,
     snap_iterations: int = 2,
+    stats: dict | None = None,
 ):
     """Screened Poisson surface of an oriented cloud, trimmed to within `trim_voxels` voxels of the points
     and above the `density_quantile` of vertex densities; open3d.geometry.TriangleMesh with colours.
@@ -89,7 +103,12 @@ def poisson_mesh(
 
     pts = np.asarray(pcd.points)
     depth = depth or poisson_depth_for(pts, 2 * voxel_size)  # cells of 2 voxels: no loss vs 1, faster
+    t0 = time.perf_counter()
     mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, n_threads=-1)
+    t1 = time.perf_counter()
+    if stats is not None:  # Open3D's octree spans the whole cloud's bounding cube x 1.1
+        cell = poisson_cube(pts) / 2**depth
+        stats.update(poisson_depth=depth, poisson_cell=cell, points=len(pts), faces_poisson=len(mesh.triangles))
     dens = np.asarray(dens)
     tree = cKDTree(pts)
     reach = np.full(len(pts), trim_voxels * voxel_size)
@@ -113,6 +132,7 @@ def poisson_mesh(
     else:
         mesh.remove_vertices_by_mask(bad)
         log.debug("poisson depth %d: %d faces after trimming", depth, len(mesh.triangles))
+    t2 = time.perf_counter()
     normals = np.asarray(pcd.normals)
     for _ in range(snap_iterations if len(mesh.triangles) and len(normals) == len(pts) else 0):
         mesh.compute_vertex_normals()
@@ -120,6 +140,8 @@ def poisson_mesh(
             np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals), tree, pts, normals, 2 * voxel_size, voxel_size
         )
         mesh.vertices = o3d.utility.Vector3dVector(V)
+    if stats is not None:
+        stats.update(poisson_s=round(t1 - t0, 2), trim_s=round(t2 - t1, 2), snap_s=round(time.perf_counter() - t2, 2))
     return mesh
 
 

@@ -132,6 +132,7 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
             hole_fraction=cfg.hole_fraction,
             trim_spacing=cfg.trim_spacing,
             snap_iterations=cfg.snap_iterations,
+            stats=(fusion_stats := {}),
         )
         if len(mesh.triangles) == 0:
             raise StageFailed("Poisson meshing of the fused points produced an empty mesh (too few points?)")
@@ -147,7 +148,7 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
         mesh.triangle_normals = o3d.utility.Vector3dVector()  # OBJ cannot store them; vertex normals stay
         ws.mesh_dir.mkdir(parents=True, exist_ok=True)
         write_mesh(mesh, ws.scene_ply, ws.scene_obj)
-        stats.update(voxel_size=voxel, views=len(frames))
+        stats.update(voxel_size=voxel, views=len(frames), **fusion_stats)
         st.outputs = {"ply": ws.scene_ply, "obj": ws.scene_obj}
         st.stats = stats
     return MeshResult(ws.scene_ply, ws.scene_obj, st.record.stats, False)

@@ -88,6 +88,7 @@ class SynthConfig:
     blur_frames: float = 0.0  # fraction of video frames motion-blurred (synth.handheld); truth/video_blur.json
     video_rotation: int = 0  # display rotation (deg counter-clockwise) of video.mp4; frames and truth as shown
     furniture: bool = False  # thin objects too (shelf, table, chair: 2-4 cm boards and legs, grazing sides)
+    relief: bool = False  # fine relief too (a carved wall panel, a bark-like trunk: synth.relief)
     movers: int = 0  # textured person-sized things walking through the video only (synth.movers)
     exposure_drift: float = 0.0  # per-frame exposure / white-balance gain of the video, at most this far from 1
     light: str = "none"  # none | sun | lamp: lit by one key light with cast shadows (synth.lighting)
@@ -187,7 +188,9 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
     truth = out / "truth"
     done.unlink(missing_ok=True)
     rng = np.random.default_rng(cfg.seed)
-    meshes = build_scene(rng, cfg.texture, cfg.specular, cfg.texture_px, room=cfg.room, furniture=cfg.furniture)
+    meshes = build_scene(
+        rng, cfg.texture, cfg.specular, cfg.texture_px, room=cfg.room, furniture=cfg.furniture, relief=cfg.relief
+    )
     marker_corners = None
     if cfg.marker_size > 0:  # built without the seeded generator: the rest of the scene stays the same
         marker, marker_corners = marker_mesh(cfg.marker_size)

@@ -14,6 +14,7 @@ import trimesh
 
 from ..atomic import atomic_path
 from ..geometry import world_from_cam_looking_at
+from .relief import RELIEF_SEED, relief_parts
 
 WALL_Y = 1.5
 SCENE_CENTER = np.array([0.0, 0.25, 0.3])
@@ -126,10 +127,12 @@ def build_scene(
     texture_px: int = 1024,
     room: bool = False,
     furniture: bool = False,
+    relief: bool = False,
 ) -> list[SceneMesh]:
     """Floor, back wall and six objects, each with its own procedural texture; with `room`, also side walls,
     a ceiling and a wall behind the cameras (a closed 10 x 8 x 3 m room), and the floor reaches that wall;
-    with `furniture`, also thin objects (see `furniture_parts`: a shelf, a table, a chair).
+    with `furniture`, also thin objects (see `furniture_parts`: a shelf, a table, a chair); with `relief`, a
+    carved panel on the back wall and a bark-like trunk (synth.relief: 0.5-3 cm relief).
 
     texture: "rich" | "low" | "repeated" (see `noise_texture`); `specular` makes the objects shiny
     (low roughness, some metal), which gives view-dependent highlights. Furniture textures come from their
@@ -180,6 +183,11 @@ def build_scene(
                     name, textured(m, tex, metallic=0.5 if specular else 0.0, roughness=0.15 if specular else 0.9)
                 )
             )
+    if relief:
+        rrng = np.random.default_rng(RELIEF_SEED + 1)
+        for name, m in relief_parts(WALL_Y):
+            tex = noise_texture(rrng, texture_px, texture)
+            out.append(SceneMesh(name, textured(m, tex)))
     return out
 
 

@@ -1,0 +1,225 @@
+"""Benchmark: mesh detail and coverage of one workspace's depth maps under variants of the dense/mesh options.
+
+Each variant copies the workspace (SfM, undistorted photos, depth maps), reruns the stages its options touch
+(depth when a depth option changes, else depth_filter and mesh) and reports: faces before decimation, the
+Poisson octree depth and cell size actually used (Open3D's cube is the whole cloud's bounding box x 1.1),
+the fused points, the coverage of each photo by the mesh (fraction of the photo's pixels where the mesh
+renders; median over photos) and the mesh stage time. `--png-view N` renders photo | shaded mesh from photo
+N for each variant, side by side in OUT/VARIANT.png, and a crop of the centre at full size.
+
+    nice .venv/bin/python benchmarks/mesh_detail.py WS --out /tmp/mesh_detail \\
+        --variant now: --variant no_snap:mesh.snap_iterations=0 --variant no_vis:dense.free_space_margin=0
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+from occlusar.dense.config import dense_config_for_quality  # noqa: E402
+from occlusar.dense.depth import run_depth  # noqa: E402
+from occlusar.dense.filtering import run_depth_filter  # noqa: E402
+from occlusar.mesh.stage import MeshConfig, run_mesh  # noqa: E402
+from occlusar.metrics import surface_distance  # noqa: E402
+from occlusar.sfm.colmap_adapter import read_model  # noqa: E402
+from occlusar.workspace import Workspace  # noqa: E402
+
+
+def parse_variant(text: str) -> tuple[str, dict, dict]:
+    """'NAME:dense.FIELD=V,mesh.FIELD=V' -> (name, dense overrides, mesh overrides); values as JSON."""
+    name, _, rest = text.partition(":")
+    dense, mesh = {}, {}
+    for item in filter(None, rest.split(",")):
+        key, _, val = item.partition("=")
+        part, _, field = key.partition(".")
+        try:
+            v = json.loads(val)
+        except ValueError:
+            v = val
+        {"dense": dense, "mesh": mesh}[part][field] = v
+    return name, dense, mesh
+
+
+def copy_workspace(src: Path, dst: Path) -> None:
+    """The workspace's files the dense stages read (and the depth maps, reused when the key matches)."""
+    shutil.rmtree(dst, ignore_errors=True)
+    dst.mkdir(parents=True)
+    for p in src.iterdir():
+        if p.is_dir():
+            shutil.copytree(p, dst / p.name, symlinks=True)
+        else:
+            shutil.copy2(p, dst / p.name)
+
+
+def coverage(ws: Workspace, mesh_path: Path) -> tuple[list[float], object]:
+    """Per photo (sorted by name): the fraction of its pixels the mesh covers; and the views."""
+    import trimesh
+
+    from occlusar.view.offscreen import Renderer
+
+    model = read_model(ws.dense_sparse_dir, points=False)
+    mesh = trimesh.load(mesh_path, process=False)
+    out = []
+    ims = sorted(model.images.values(), key=lambda i: i.name)
+    with Renderer(64, 64) as r:
+        r.add_mesh("m", mesh)
+        for im in ims:
+            cam = model.cameras[im.camera_id]
+            s = 400 / max(cam.width, cam.height)
+            w, h = int(round(cam.width * s)), int(round(cam.height * s))
+            K = cam.K.copy()
+            K[:2] *= s
+            _, depth = r.render(K, im.cam_from_world, w, h, only=["m"], flat=True)
+            out.append(float(np.mean(np.isfinite(depth) & (depth > 0))))
+    return out, ims
+
+
+def render_pair(ws: Workspace, mesh_path: Path, view_index: int, png: Path, size: int = 1000) -> None:
+    """photo | grey shaded mesh from one undistorted photo, and a centre crop at 2x below."""
+    import cv2
+    import trimesh
+
+    from occlusar.view.offscreen import Renderer
+
+    model = read_model(ws.dense_sparse_dir, points=False)
+    im = sorted(model.images.values(), key=lambda i: i.name)[view_index]
+    cam = model.cameras[im.camera_id]
+    s = size / max(cam.width, cam.height)
+    w, h = int(round(cam.width * s)), int(round(cam.height * s))
+    K = cam.K.copy()
+    K[:2] *= s
+    mesh = trimesh.load(mesh_path, process=False)
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.full((len(mesh.vertices), 4), 210, np.uint8))
+    with Renderer(w, h) as r:
+        r.add_mesh("grey", mesh, smooth=True)
+        shaded, _ = r.render(K, im.cam_from_world, w, h, only=["grey"])
+    photo = cv2.cvtColor(cv2.resize(cv2.imread(str(ws.dense_images_dir / im.name)), (w, h)), cv2.COLOR_BGR2RGB)
+    top = np.concatenate([photo, shaded], 1)
+    y0, x0 = h // 2 - h // 8, w // 2 - w // 8
+    crop = [
+        cv2.resize(a[y0 : y0 + h // 4, x0 : x0 + w // 4], (w, h), interpolation=cv2.INTER_CUBIC)
+        for a in (photo, shaded)
+    ]
+    out = np.concatenate([top, np.concatenate(crop, 1)], 0)
+    png.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(png), cv2.cvtColor(out, cv2.COLOR_RGB2BGR))
+
+
+class Truth:
+    """A generator scene's true surface, the samples of it >= 2 photos see, and its relief objects."""
+
+    def __init__(self, scene: Path, cache: Path):
+        import trimesh
+
+        from occlusar.synth.generate import read_truth
+        from occlusar.synth.relief import relief_parts
+        from occlusar.synth.scene import WALL_Y
+        from occlusar.synth.truth_workspace import observed_truth_samples
+
+        truth = read_truth(scene)
+        self.mesh = trimesh.load(truth.scene_ply, process=False)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        if cache.exists():
+            self.observed = np.load(cache)
+        else:
+            self.observed = observed_truth_samples(
+                self.mesh, truth.K_photos, truth.photo_size, truth.photos_world_from_cam
+            )
+            np.save(cache, self.observed)
+        self.relief = trimesh.util.concatenate([m for _, m in relief_parts(WALL_Y)])
+        lo, hi = self.relief.bounds
+        near = np.all((self.observed > lo - 1e-3) & (self.observed < hi + 1e-3), 1)
+        d = np.full(len(self.observed), np.inf)
+        d[near] = surface_distance(self.observed[near], self.relief)
+        self.relief_observed = self.observed[d < 1e-3]
+
+    def score(self, mesh_path: Path) -> dict:
+        """Accuracy, completeness, P/R/F at 1/2/5 cm against the observed truth; on the relief objects: the
+        median distance of mesh samples within their box (5 cm margin) to the truth, and recall."""
+        import trimesh
+
+        from occlusar.metrics import mesh_metrics
+
+        pred = trimesh.load(mesh_path, process=False)
+        out = {
+            k: round(v, 4) if isinstance(v, float) else v
+            for k, v in mesh_metrics(pred, self.mesh, true_points=self.observed).items()
+        }
+        if len(self.relief_observed):
+            lo, hi = self.relief.bounds
+            sp, _ = trimesh.sample.sample_surface(pred, 200_000, seed=np.random.default_rng(1))
+            sp = np.asarray(sp)[np.all((np.asarray(sp) > lo - 0.05) & (np.asarray(sp) < hi + 0.05), 1)]
+            d_pt = surface_distance(sp, self.mesh)
+            d_tp = surface_distance(self.relief_observed, pred)
+            out["relief"] = {
+                "accuracy_m": round(float(np.median(d_pt)), 4),
+                "accuracy_p90_m": round(float(np.percentile(d_pt, 90)), 4),
+                "completeness_m": round(float(np.median(d_tp)), 4),
+                "recall@5mm": round(float(np.mean(d_tp < 0.005)), 4),
+                "recall@1cm": round(float(np.mean(d_tp < 0.01)), 4),
+                "precision@5mm": round(float(np.mean(d_pt < 0.005)), 4),
+            }
+        return out
+
+
+def run_variant(src: Path, out: Path, name: str, dense: dict, mesh: dict, quality: str, truth=None) -> dict:
+    dst = out / name
+    copy_workspace(src, dst)
+    ws = Workspace(dst)
+    dcfg = dense_config_for_quality(quality, **dense)
+    mcfg = dataclasses.replace(MeshConfig(), **mesh)
+    t0 = time.perf_counter()
+    run_depth(ws, dcfg)
+    t1 = time.perf_counter()
+    run_depth_filter(ws, dcfg)
+    t2 = time.perf_counter()
+    res = run_mesh(ws, mcfg, force=True)
+    t3 = time.perf_counter()
+    cov, _ = coverage(ws, res.ply)
+    scored = {} if truth is None else {"truth": truth.score(res.ply)}
+    return {
+        "dense_set": dense,
+        "mesh_set": mesh,
+        "depth_s": round(t1 - t0, 1),
+        "filter_s": round(t2 - t1, 1),
+        "mesh_s": round(t3 - t2, 1),
+        "kept_fraction": ws.stage("depth_filter").stats.get("kept_fraction"),
+        "coverage_median": round(float(np.median(cov)), 4),
+        "coverage": [round(c, 3) for c in cov],
+        **{k: v for k, v in res.stats.items() if not isinstance(v, dict)},
+        **scored,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("workspace", type=Path, help="a workspace with the depth stage done")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/mesh_detail"))
+    ap.add_argument("--quality", default="normal")
+    ap.add_argument("--variant", action="append", default=[], help="NAME:dense.F=V,mesh.F=V (repeatable)")
+    ap.add_argument("--truth", type=Path, default=None, help="the generator scene of WS: score against its truth")
+    ap.add_argument("--png-view", type=int, default=None, help="render photo | shaded mesh from this photo")
+    a = ap.parse_args()
+    report = {}
+    truth = None if a.truth is None else Truth(a.truth, a.out / "observed_truth.npy")
+    for text in a.variant or ["now:"]:
+        name, dense, mesh = parse_variant(text)
+        report[name] = run_variant(a.workspace, a.out, name, dense, mesh, a.quality, truth)
+        if a.png_view is not None:
+            ws = Workspace(a.out / name)
+            render_pair(ws, ws.scene_ply, a.png_view, a.out / f"{name}.png")
+        print(name, json.dumps(report[name]), flush=True)
+    (a.out / "report.json").write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
