@@ -158,11 +158,21 @@ def write_light(path: str | Path, light: SceneLight) -> None:
 def _vec(v, n: int, what: str, src: str) -> tuple:
     try:
         a = np.asarray(v, np.float64).reshape(-1)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         a = np.zeros(0)
     if a.size != n or not np.all(np.isfinite(a)):
         raise InputError(f"light file {src}: {what} must be {n} numbers")
     return tuple(float(x) for x in a)
+
+
+def _num(v, what: str, src: str) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError, OverflowError):
+        x = float("nan")
+    if not np.isfinite(x):
+        raise InputError(f"light file {src}: {what} must be a finite number")
+    return x
 
 
 def from_dict(d: dict, src: str = "light.json") -> SceneLight:
@@ -170,6 +180,8 @@ def from_dict(d: dict, src: str = "light.json") -> SceneLight:
     if not isinstance(d, dict) or not isinstance(d.get("ambient"), dict) or "sh" not in d["ambient"]:
         raise InputError(f"light file {src}: no ambient.sh (not an occlusar light.json)")
     sh = np.asarray(_vec(d["ambient"]["sh"], N_COEFFS * 3, "ambient.sh (9 x 3)", src)).reshape(N_COEFFS, 3)
+    if not isinstance(d.get("keys") or [], list) or not isinstance(d.get("stats") or {}, dict):
+        raise InputError(f"light file {src}: keys must be a list and stats an object")
     keys = []
     for i, k in enumerate(d.get("keys") or []):
         if not isinstance(k, dict) or k.get("kind") not in ("directional", "point"):
@@ -179,7 +191,7 @@ def from_dict(d: dict, src: str = "light.json") -> SceneLight:
             raise InputError(f"light file {src}: keys[{i}].direction is zero")
         point = k["kind"] == "point"
         pos = _vec(k.get("position"), 3, f"keys[{i}].position", src) if point else None
-        ref = float(k.get("reference_distance") or 0.0) if point else None
+        ref = _num(k.get("reference_distance") or 0.0, f"keys[{i}].reference_distance", src) if point else None
         if point and not ref > 0:
             raise InputError(f"light file {src}: keys[{i}].reference_distance must be positive")
         keys.append(
@@ -187,12 +199,12 @@ def from_dict(d: dict, src: str = "light.json") -> SceneLight:
                 k["kind"],
                 tuple(direction / np.linalg.norm(direction)),
                 _vec(k.get("colour", (1, 1, 1)), 3, f"keys[{i}].colour", src),
-                float(k.get("intensity", 1.0)),
+                _num(k.get("intensity", 1.0), f"keys[{i}].intensity", src),
                 pos,
                 ref,
-                float(k.get("size", 0.01)),
-                float(k.get("confidence", 1.0)),
-                float(k.get("relative_to_ambient", 0.0)),
+                _num(k.get("size", 0.01), f"keys[{i}].size", src),
+                _num(k.get("confidence", 1.0), f"keys[{i}].confidence", src),
+                _num(k.get("relative_to_ambient", 0.0), f"keys[{i}].relative_to_ambient", src),
             )
         )
     return SceneLight(sh, tuple(keys), str(d.get("albedo_scale", "")), dict(d.get("stats") or {}))
@@ -216,6 +228,7 @@ def parse_direction(text: str) -> np.ndarray:
         v = np.array([float(x) for x in str(text).split(",")])
     except ValueError:
         v = np.zeros(0)
-    if v.size != 3 or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-9:
+    if v.size != 3 or not np.all(np.isfinite(v)) or np.abs(v).max() < 1e-9:
         raise InputError(f"--light-dir must be three numbers x,y,z towards the light, not all zero; got {text!r}")
+    v = v / np.abs(v).max()  # the norm of 1e154-sized values overflows
     return v / np.linalg.norm(v)

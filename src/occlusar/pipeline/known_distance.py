@@ -72,7 +72,7 @@ def check_metres(metres: float) -> float:
     """`metres` as a float; InputError unless it is a positive finite number."""
     try:
         m = float(metres)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         m = float("nan")
     if not np.isfinite(m) or not m > 0:
         raise InputError(f"known distance: the distance must be a positive number of metres, got {metres!r}")
@@ -88,10 +88,12 @@ def read_known_distance(ws: Workspace) -> KnownDistance | None:
         d = json.loads(path.read_text())
         if d.get("version") != VERSION:
             raise InputError(f"{path}: version {d.get('version')!r}, this occlusar reads version {VERSION}")
-        return KnownDistance(
-            str(d["a"]), str(d["b"]), check_metres(d["metres"]), _triple(d["a_sfm"]), _triple(d["b_sfm"])
-        )
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        try:
+            metres = check_metres(d["metres"])
+        except InputError as e:
+            raise InputError(f"{path}: {e}") from e
+        return KnownDistance(str(d["a"]), str(d["b"]), metres, _triple(d["a_sfm"]), _triple(d["b_sfm"]))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, OverflowError) as e:
         raise InputError(
             f"{path} is not a known-distance file ({type(e).__name__}: {e}); remove it or set the distance again"
         ) from e

@@ -29,10 +29,24 @@ def keyframe_record(ws: Workspace) -> dict | None:
     if ws.source.get("kind") != "video" or not ws.keyframes_path.is_file():
         return None
     try:
-        return json.loads(ws.keyframes_path.read_text())
-    except (OSError, ValueError):
+        record = json.loads(ws.keyframes_path.read_text())
+        keyframes = record.get("keyframes", [])
+        if not isinstance(keyframes, list) or not all(
+            isinstance(kf, dict) and isinstance(kf.get("name"), str) and _frame_index(kf.get("frame")) is not None
+            for kf in keyframes
+        ):
+            raise ValueError("keyframes must be a list of {name, frame}")
+        return record
+    except (OSError, ValueError, AttributeError):
         log.warning("unreadable %s: the video is tracked as any other", ws.keyframes_path)
         return None
+
+
+def _frame_index(v) -> int | None:
+    """A keyframe's frame index: a non-negative integer (JSON may hold it as a whole float), else None."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0 or v != int(v):
+        return None
+    return int(v)
 
 
 def is_source_video(ws: Workspace, video: Path) -> bool:
