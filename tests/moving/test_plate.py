@@ -51,21 +51,31 @@ def test_chunks_partition_the_faces_and_keep_the_visuals():
         assert np.all(c.vertices >= box.min(0) - 1e-9) and np.all(c.vertices <= box.max(0) + 1e-9)
 
 
-def test_the_cached_mesh_is_the_mesh_and_a_new_texture_is_read_again(tmp_path):
+def test_the_plate_mesh_is_the_occluder_coloured_by_the_texture_and_a_new_texture_is_read_again(tmp_path):
     import os
 
-    from occlusar.moving.plate import cached_appearance_mesh
+    from occlusar.moving.plate import appearance_points, plate_mesh
 
     obj = _textured_obj(tmp_path / "m")
-    first = cached_appearance_mesh(obj, tmp_path / "cache")
-    again = cached_appearance_mesh(obj, tmp_path / "cache")
-    assert np.array_equal(first.vertices, again.vertices) and np.allclose(first.visual.uv, again.visual.uv)
-    assert np.array_equal(np.asarray(first.visual.material.image), np.asarray(again.visual.material.image))
+    small = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    assert plate_mesh(small, obj, None).visual.kind == "texture"  # no larger than the occluder: as it is
+    obj.write_text(obj.read_text() + "v 1 1 0\nvt 1 1\nf 2/2 4/4 3/3\n")  # two faces: the occluder's one
+    Image.fromarray(np.full((8, 8, 3), (200, 40, 10), np.uint8)).save(tmp_path / "m" / "scene_0.jpg")
+    occluder = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0.5, 1, 0]], [[0, 1, 2]])
+    v, c = appearance_points(obj)  # the numpy OBJ reader: four vertices, the texture's colour
+    assert v.shape == (4, 3) and np.abs(c.astype(int) - [200, 40, 10]).max() <= 3
+    first = plate_mesh(occluder, obj, tmp_path / "cache")
+    assert np.array_equal(first.vertices, occluder.vertices) and np.array_equal(first.faces, occluder.faces)
+    assert np.abs(first.visual.vertex_colors[:, :3].astype(int) - [200, 40, 10]).max() <= 3
+    assert len(list((tmp_path / "cache").glob("plate_*.npz"))) == 1
     Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "m" / "scene_0.jpg")
     os.utime(tmp_path / "m" / "scene_0.jpg", ns=(1, 1))  # another texture: another fingerprint
-    third = cached_appearance_mesh(obj, tmp_path / "cache")
-    assert np.asarray(third.visual.material.image).max() < 10
+    again = plate_mesh(occluder, obj, tmp_path / "cache")
+    assert again.visual.vertex_colors[:, :3].max() < 10
     assert len(list((tmp_path / "cache").glob("plate_*.npz"))) == 1
+    with pytest.raises(InputError, match="has no appearance"):
+        trimesh.creation.box().export(tmp_path / "plain.ply")
+        plate_mesh(occluder, tmp_path / "plain.ply", None)
 
 
 def test_the_plate_of_a_chunked_vertex_coloured_mesh_shows_its_colours():

@@ -19,10 +19,10 @@ from ..errors import InputError
 from ..moving.frame_pass import FrameMoving, MovingOccluders, apply_hide
 from ..moving.plate import (
     _obj_textures,
-    cached_appearance_mesh,
     check_appearance_files,
     has_appearance,
     load_appearance_mesh,
+    plate_mesh,
 )
 from ..video_io import PngFolder
 from .passes import FramePass, FrameState, PassRun
@@ -123,7 +123,7 @@ class MovingPass(FramePass):
 
     def start(self, run: PassRun) -> None:
 
-        mesh = cached_appearance_mesh(self.mesh_path, self.cache_dir)
+        mesh = plate_mesh(run.occluder, self.mesh_path, self.cache_dir)
         occ = run.setup.occ
         self.mov = MovingOccluders(occ.renderer, mesh, occ, (run.width, run.height), run.setup.warp)
         self.size = (run.height, run.width)

@@ -53,20 +53,20 @@ def _world_points(uv: np.ndarray, z: np.ndarray, K: np.ndarray, cam_from_world: 
     return (Xc - t) @ R
 
 
-def _faces_up(
-    plate_depth: np.ndarray, pinhole_uv: np.ndarray, y: int, x: int, K, cfw, up, r: int = 3, min_cos: float = 0.75
-) -> bool:
-    """Whether the plate's surface at region pixel (y, x) faces up (its normal within ~40 deg of `up`)."""
+def upward_map(
+    plate_depth: np.ndarray, pinhole_uv: np.ndarray, K, cfw, up, r: int = 3, min_cos: float = 0.75
+) -> np.ndarray:
+    """(h, w) bool: where the plate's surface faces up (its normal within ~40 deg of `up`), from the world
+    points of the pixels `r` above, below, left and right of each (edges clamped; no depth there: False)."""
     h, w = plate_depth.shape
-    ys = [min(max(y + d, 0), h - 1) for d in (-r, r, 0, 0)]
-    xs = [min(max(x + d, 0), w - 1) for d in (0, 0, -r, r)]
-    z = plate_depth[ys, xs]
-    if np.any(z <= 0):
-        return False
-    P = _world_points(pinhole_uv[ys, xs], z, K, cfw)
-    n = np.cross(P[1] - P[0], P[3] - P[2])
-    norm = np.linalg.norm(n)
-    return bool(norm > 0 and abs(n @ up) / norm >= min_cos)
+    P = _world_points(pinhole_uv.reshape(-1, 2), plate_depth.reshape(-1).astype(np.float64), K, cfw).reshape(h, w, 3)
+    iy, ix = np.arange(h), np.arange(w)
+    up_i, dn_i = np.clip(iy - r, 0, h - 1), np.clip(iy + r, 0, h - 1)
+    lf_i, rt_i = np.clip(ix - r, 0, w - 1), np.clip(ix + r, 0, w - 1)
+    n = np.cross(P[dn_i] - P[up_i], P[:, rt_i] - P[:, lf_i])
+    ok = (plate_depth[up_i] > 0) & (plate_depth[dn_i] > 0) & (plate_depth[:, lf_i] > 0) & (plate_depth[:, rt_i] > 0)
+    norm = np.linalg.norm(n, axis=-1)
+    return ok & (norm > 0) & (np.abs(n @ np.asarray(up, float)) >= min_cos * np.maximum(norm, 1e-30))
 
 
 def blob_depths(
@@ -98,23 +98,34 @@ def blob_depths(
     blobs = []
     R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
     centre = -R.T @ t
+    upward = None  # computed once, when a probe first needs it
     for k in range(1, n):
         ys, xs = np.nonzero(labels == k)
         cy, cx = int(np.median(ys)), int(np.median(xs))
         d = down_direction(K, cam_from_world, up, pinhole_uv[cy, cx])
         s = xs * d[0] + ys * d[1]
         bottom = s > s.max() - 3.0
-        contacts = []
-        for y, x in zip(ys[bottom], xs[bottom]):
-            for step in range(probe_px[0], probe_px[1] + 1):
-                qy, qx = int(round(y + step * d[1])), int(round(x + step * d[0]))
-                if not (0 <= qy < h and 0 <= qx < w):
-                    break  # the bottom leaves the region: nothing below it is seen here
-                if mask[qy, qx] or plate_depth[qy, qx] <= 0:
-                    continue
-                if _faces_up(plate_depth, pinhole_uv, qy, qx, K, cam_from_world, up):
-                    contacts.append((qy, qx))
+        by, bx = ys[bottom], xs[bottom]
+        # walk down from each bottom pixel: the first pixel off the blob with a plate depth decides (a
+        # contact when its surface faces up); leaving the region first: nothing below is seen
+        pending = np.ones(len(by), bool)
+        hit = np.zeros(len(by), bool)
+        qy_hit, qx_hit = np.zeros(len(by), int), np.zeros(len(by), int)
+        for step in range(probe_px[0], probe_px[1] + 1):
+            qy, qx = np.rint(by + step * d[1]).astype(int), np.rint(bx + step * d[0]).astype(int)
+            inside = (qy >= 0) & (qy < h) & (qx >= 0) & (qx < w)
+            pending &= inside
+            cy_, cx_ = np.clip(qy, 0, h - 1), np.clip(qx, 0, w - 1)
+            decide = pending & ~mask[cy_, cx_] & (plate_depth[cy_, cx_] > 0)
+            if upward is None and decide.any():
+                upward = upward_map(plate_depth, pinhole_uv, K, cam_from_world, up)
+            got = decide & upward[cy_, cx_] if decide.any() else decide
+            hit |= got
+            qy_hit[got], qx_hit[got] = cy_[got], cx_[got]
+            pending &= ~decide
+            if not pending.any():
                 break
+        contacts = list(zip(qy_hit[hit], qx_hit[hit]))
         depth = out[ys, xs]
         contact = None
         if len(contacts) >= max(1, min_contact * bottom.sum()):

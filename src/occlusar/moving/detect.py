@@ -169,7 +169,8 @@ def evidence(
     else:
         gain, sigma = np.asarray(gains[0], float), float(gains[1])
         agree = np.zeros(valid.shape, bool)
-    q = (p * gain.astype(np.float32)).astype(np.float32)
+    # the camera clips: a bright plate pixel under a higher exposure is white in the frame, not brighter
+    q = np.minimum(p * gain.astype(np.float32), 255.0).astype(np.float32)
     # a slight blur of both: the texture is resampled from photos, the frame is sharp and noisy
     f = cv2.GaussianBlur(f, (0, 0), 0.8)
     q = cv2.GaussianBlur(q, (0, 0), 0.8)
@@ -236,6 +237,9 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig) -> np.ndarray:
 class MoverDetector:
     """Foreground of image regions per frame, with the state carried along the video (module doc)."""
 
+    fit_pixels = 4_000
+    """At most about this many pixels (a regular subsample of the regions') fit a frame's gain."""
+
     def __init__(self, cfg: DetectConfig = DetectConfig()):
         self.cfg = cfg
         self.gain: np.ndarray | None = None
@@ -247,9 +251,11 @@ class MoverDetector:
         frames, plates: (h_i, w_i, 3) per region; valids: (h_i, w_i) bool. Started from the last frame's gain
         when that fit was trustworthy (a third of the pixels agreed).
         """
-        f = np.concatenate([np.asarray(x, np.float32).reshape(-1, 3) for x in frames])[:, None]
-        p = np.concatenate([np.asarray(x, np.float32).reshape(-1, 3) for x in plates])[:, None]
-        v = np.concatenate([x.reshape(-1) for x in valids])[:, None]
+        f = np.concatenate([np.asarray(x, np.float32).reshape(-1, 3) for x in frames])
+        p = np.concatenate([np.asarray(x, np.float32).reshape(-1, 3) for x in plates])
+        v = np.concatenate([x.reshape(-1) for x in valids])
+        step = max(1, len(v) // self.fit_pixels)  # a regular subsample: the gain has 3 unknowns
+        f, p, v = f[::step, None], p[::step, None], v[::step, None]
         gain, sigma, agree = fit_gain(f, p, v, self.gain)
         frac = float(agree.sum()) / max(int(v.sum()), 1)
         if frac > 0.3:

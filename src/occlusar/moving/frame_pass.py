@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..render.composite import Occluded
-from ..render.edge_refine import guided_filter
 from .depth import blob_depths
 from .detect import DetectConfig, MoverDetector
 from .plate import PlateRenderer, Rect
@@ -34,6 +33,9 @@ class MovingConfig:
     """...and by this share of its height below it (in the image), where a thing in front stands."""
     scale: int = 2
     """The comparison runs on every `scale`-th pixel (blobs are large); the matte comes back at full size."""
+    plate_scale: int = 2
+    """The plate is drawn on every `plate_scale`-th pixel and resized to the working scale: the software
+    rasteriser's cost follows the pixels drawn (4x multisampled), and a vertex-coloured plate is smooth."""
     merge_waste: float = 1.0
     """Regions are drawn as one when their union is at most this many times their summed areas: the plate's
     render costs per triangle drawn much more than per pixel."""
@@ -84,6 +86,43 @@ def detection_regions(rects: list[Rect | None], width: int, height: int, cfg: Mo
     q = max(1, cfg.scale)  # corners on the working scale's grid
     out = [(x0 // q * q, y0 // q * q, x1 // q * q, y1 // q * q) for x0, y0, x1, y1 in _merge(out, cfg.merge_waste)]
     return [r for r in out if r[2] - r[0] >= 4 * q and r[3] - r[1] >= 4 * q]
+
+
+def colour_guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: float) -> np.ndarray:
+    """Colour-guided filter (He et al. 2013) of `src` (h, w) float32 with `guide` (h, w, 3) float32 in 0..1,
+    the per-window 3x3 systems solved in closed form (a batched LAPACK solve costs ten times more).
+
+    Per window, src ~ a . guide + b (least squares, ridge `eps`); returns (h, w) float32, the windows'
+    models averaged.
+    """
+    import cv2
+
+    def box(x):
+        return cv2.boxFilter(x, -1, (2 * radius + 1, 2 * radius + 1), borderType=cv2.BORDER_REFLECT)
+
+    g, p = np.ascontiguousarray(guide, np.float32), np.ascontiguousarray(src, np.float32)
+    mg, mp = box(g), box(p)
+    cov = box(g * p[..., None]) - mg * mp[..., None]
+    v = {}
+    for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
+        v[i, j] = box(g[..., i] * g[..., j]) - mg[..., i] * mg[..., j] + (eps if i == j else 0.0)
+    a11, a12, a13, a22, a23, a33 = v[0, 0], v[0, 1], v[0, 2], v[1, 1], v[1, 2], v[2, 2]
+    # the inverse of the symmetric matrix by its cofactors
+    c11, c12, c13 = a22 * a33 - a23 * a23, a13 * a23 - a12 * a33, a12 * a23 - a13 * a22
+    c22, c23, c33 = a11 * a33 - a13 * a13, a12 * a13 - a11 * a23, a11 * a22 - a12 * a12
+    det = a11 * c11 + a12 * c12 + a13 * c13
+    det = np.where(np.abs(det) > 1e-12, det, 1e-12).astype(np.float32)
+    b0, b1, b2 = cov[..., 0], cov[..., 1], cov[..., 2]
+    a = np.stack(
+        [
+            (c11 * b0 + c12 * b1 + c13 * b2) / det,
+            (c12 * b0 + c22 * b1 + c23 * b2) / det,
+            (c13 * b0 + c23 * b1 + c33 * b2) / det,
+        ],
+        -1,
+    ).astype(np.float32)
+    b = mp - (a * mg).sum(-1)
+    return (box(a) * g).sum(-1) + box(b)
 
 
 @dataclass
@@ -159,12 +198,30 @@ class MovingOccluders:
         import cv2
 
         s = self.cfg.scale
-        if self.warp is None:  # no lens: the plate is drawn at the working scale directly
+        if self.warp is None:  # no lens: the plate is drawn at the plate's scale, resized to the working one
             x0, y0, x1, y1 = rect
-            K = self.occ.K.copy()
-            K[:2] /= s
             w, h = (x1 - x0) // s, (y1 - y0) // s
-            plate, depth = self.plate.render(cam_from_world, (x0 // s, y0 // s, x0 // s + w, y0 // s + h), K)
+            ps = max(self.cfg.plate_scale, s)
+            K = self.occ.K.copy()
+            K[:2] /= ps
+            pw, ph = -(-(x1 - x0) // ps), -(-(y1 - y0) // ps)
+            px0, py0 = x0 / ps, y0 / ps
+            K[0, 2] -= px0 - int(px0)  # the crop's corner on the plate's pixel grid, exactly
+            K[1, 2] -= py0 - int(py0)
+            plate, depth = self.plate.render(cam_from_world, (int(px0), int(py0), int(px0) + pw, int(py0) + ph), K)
+            if ps != s:
+                # plate pixel (i + 0.5) * ps covers working pixels (i + 0.5) * ps / s: resize by the ratio
+                f = s / ps
+                M = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5]], np.float32)
+                flags = cv2.WARP_INVERSE_MAP
+                plate = cv2.warpAffine(
+                    plate, M, (w, h), flags=cv2.INTER_LINEAR | flags, borderMode=cv2.BORDER_REPLICATE
+                )
+                depth = cv2.warpAffine(
+                    depth, M, (w, h), flags=cv2.INTER_NEAREST | flags, borderMode=cv2.BORDER_REPLICATE
+                )
+            else:
+                plate, depth = plate[:h, :w], depth[:h, :w]
             fr = (x0, y0, x0 + w * s, y0 + h * s)
             u, v = np.meshgrid(x0 + (np.arange(w) + 0.5) * s, y0 + (np.arange(h) + 0.5) * s)
             uv = np.stack([u, v], -1)
@@ -203,17 +260,25 @@ class MovingOccluders:
         import cv2
 
         K = self.occ.K.copy()
-        if self.warp is None:
+        kw = dict(only=self.occ.names, znear=self.occ.znear, zfar=self.occ.zfar)
+        if self.warp is None:  # drawn at the working scale (frame_rect's corners lie on its grid)
+            s = self.cfg.scale
             x0, y0, x1, y1 = frame_rect
-        else:
-            x0, y0, x1, y1 = rect
+            K[:2] /= s
+            K[0, 2] -= x0 // s
+            K[1, 2] -= y0 // s
+            z = self.renderer.render_depth(K, cam_from_world, (x1 - x0) // s, (y1 - y0) // s, **kw)
+            if s > 1:
+                # grown by a working pixel (the farther depth wins), so that no full-size pixel of an object's
+                # outline falls outside the coarser silhouette; outside an object a depth does no harm
+                z = cv2.resize(
+                    cv2.dilate(z, np.ones((3, 3), np.uint8)), (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST
+                )
+            return z
+        x0, y0, x1, y1 = rect
         K[0, 2] -= x0
         K[1, 2] -= y0
-        z = self.renderer.render_depth(
-            K, cam_from_world, x1 - x0, y1 - y0, only=self.occ.names, znear=self.occ.znear, zfar=self.occ.zfar
-        )
-        if self.warp is None:
-            return z
+        z = self.renderer.render_depth(K, cam_from_world, x1 - x0, y1 - y0, **kw)
         fx0, fy0, fx1, fy1 = frame_rect
         m = self.warp.map[fy0:fy1, fx0:fx1]
         return cv2.remap(
@@ -226,18 +291,28 @@ class MovingOccluders:
         )
 
     def _matte(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """(h, w) float32 in [0, 1]: the binary mask with its edges snapped to the frame's (guided filter)."""
+        """(h, w) float32 in [0, 1]: the binary mask with its edges snapped to the frame's (guided filter,
+        computed only around the edges: inside the eroded mask it is 1, outside the dilated mask 0)."""
         import cv2
 
         r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
-        q = np.clip(
-            guided_filter(frame.astype(np.float32) / 255.0, mask.astype(np.float32), r, self.cfg.snap_eps), 0.0, 1.0
-        )
         k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
-        inner = cv2.erode(mask.astype(np.uint8), k) > 0
-        outer = cv2.dilate(mask.astype(np.uint8), k) > 0
-        q[inner] = 1.0
-        q[~outer] = 0.0
+        m8 = mask.astype(np.uint8)
+        inner = cv2.erode(m8, k) > 0
+        outer = cv2.dilate(m8, k) > 0
+        q = inner.astype(np.float32)
+        ys, xs = np.nonzero(outer & ~inner)
+        if len(ys) == 0:
+            return q
+        h, w = mask.shape
+        y0, y1 = max(ys.min() - 2 * r, 0), min(ys.max() + 2 * r + 1, h)
+        x0, x1 = max(xs.min() - 2 * r, 0), min(xs.max() + 2 * r + 1, w)
+        sub = (slice(y0, y1), slice(x0, x1))
+        g = colour_guided_filter(
+            frame[sub].astype(np.float32) / 255.0, mask[sub].astype(np.float32), r, self.cfg.snap_eps
+        )
+        band = outer[sub] & ~inner[sub]
+        q[sub][band] = np.clip(g[band], 0.0, 1.0)
         return q
 
     def __call__(self, rgb: np.ndarray, cam_from_world: np.ndarray) -> FrameMoving:

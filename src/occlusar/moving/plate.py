@@ -105,48 +105,195 @@ def _sub(mesh, faces_idx: np.ndarray):
     return out
 
 
-def cached_appearance_mesh(path: Path, cache_dir: Path | None):
-    """`load_appearance_mesh(path)`, kept in `cache_dir` as arrays (+ its texture as one PNG) for the next run:
-    parsing a reconstruction's OBJ costs seconds, the arrays a fraction of one. The cache's name carries
-    the fingerprint of the mesh and of the files it names, so an edited mesh or texture is read again."""
-    import trimesh
+def vertex_colours(mesh) -> np.ndarray:
+    """(V, 3) uint8 colour per vertex of a textured or coloured trimesh: the texture (blurred slightly: a
+    plate vertex stands for a few texels) sampled at each vertex's UV, or the vertex / face colours."""
+    vis = mesh.visual
+    if vis.kind == "texture":
+        img = _texture_array(getattr(vis.material, "image", None) or vis.material.baseColorTexture)
+        return _sample(img, np.asarray(vis.uv, np.float64))
+    if vis.kind == "face":
+        faces = np.asarray(mesh.faces)
+        fc = np.repeat(np.asarray(vis.face_colors)[:, :3].astype(np.float64), 3, axis=0)
+        return _average_into(faces.reshape(-1), fc, len(mesh.vertices))[0]
+    return np.asarray(vis.vertex_colors)[:, :3].astype(np.uint8)
+
+
+def _texture_array(image) -> np.ndarray:
+    import cv2
+
+    return cv2.GaussianBlur(np.asarray(image.convert("RGB")), (0, 0), 1.0)
+
+
+def _sample(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8 texels of `img` (h, w, 3) at OBJ texture coordinates `uv` (N, 2) (v up), nearest."""
+    h, w = img.shape[:2]
+    uv = np.nan_to_num(uv)
+    x = np.clip(np.rint(uv[:, 0] * w - 0.5).astype(int), 0, w - 1)
+    y = np.clip(np.rint((1.0 - uv[:, 1]) * h - 0.5).astype(int), 0, h - 1)
+    return img[y, x]
+
+
+def _average_into(index: np.ndarray, colours: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per target k < n: the mean (n, 3) uint8 of the `colours` (M, 3) whose `index` (M,) is k, and (n,) bool
+    whether there was any."""
+    count = np.bincount(index, minlength=n)
+    acc = np.stack([np.bincount(index, colours[:, c], minlength=n) for c in range(3)], 1)
+    return np.rint(acc / np.maximum(count, 1)[:, None]).astype(np.uint8), count > 0
+
+
+def _mtl_textures(obj: Path, lines: list[bytes]) -> dict[str, Path]:
+    """Material name -> its map_Kd image, from the mtllib files an OBJ's lines name."""
+    out = {}
+    for ln in lines:
+        if ln[:7] != b"mtllib ":
+            continue
+        mtl = obj.parent / ln[7:].decode(errors="replace").strip()
+        name = None
+        for m in mtl.read_text(errors="replace").splitlines():
+            m = m.strip()
+            if m.startswith("newmtl "):
+                name = m[7:].strip()
+            elif m.startswith("map_Kd ") and name is not None:
+                out[name] = mtl.parent / m.split()[-1]
+    return out
+
+
+def _obj_vertex_colours(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices (V, 3), colours (V, 3) uint8) of a textured triangle OBJ, each vertex the mean of its
+    corners' texels, read with numpy (trimesh takes seconds for a reconstruction's OBJ); None for an OBJ this
+    reader does not cover (polygons, negative indices, no texture coordinates): load it in full then."""
     from PIL import Image
 
-    path = Path(path)
-    if cache_dir is None:
-        return load_appearance_mesh(path)
-    check_appearance_files(path)
-    named = [f for _, f in _obj_textures(path)] if path.suffix.lower() == ".obj" else []
-    key = fingerprint_files([path, *named])[:16]
-    arrays, image = Path(cache_dir) / f"plate_{key}.npz", Path(cache_dir) / f"plate_{key}.png"
-    if arrays.is_file():
+    lines = path.read_bytes().splitlines()
+    v = [ln[2:] for ln in lines if ln[:2] == b"v "]
+    vt = [ln[3:] for ln in lines if ln[:3] == b"vt "]
+    if not v or not vt:
+        return None
+    try:
+        verts = np.array(b" ".join(v).split(), np.float64).reshape(len(v), -1)[:, :3]
+        uvs = np.array(b" ".join(vt).split(), np.float64).reshape(len(vt), -1)[:, :2]
+    except ValueError:
+        return None
+    textures = _mtl_textures(path, [ln for ln in lines if ln[:7] == b"mtllib "])
+    groups: dict[bytes, list[bytes]] = {}
+    current = b""
+    for ln in lines:
+        if ln[:2] == b"f ":
+            groups.setdefault(current, []).append(ln[2:])
+        elif ln[:7] == b"usemtl ":
+            current = ln[7:].strip()
+    index, colours = [], []
+    for mat, faces in groups.items():
+        tex = textures.get(mat.decode(errors="replace"))
+        if tex is None:
+            continue
+        first = faces[0].split()
+        if len(first) != 3 or first[0].count(b"/") not in (1, 2) or b"//" in first[0]:
+            return None
+        per = first[0].count(b"/") + 1
         try:
-            with np.load(arrays) as z:
-                mesh = trimesh.Trimesh(z["vertices"], z["faces"], process=False)
-                if "uv" in z:
-                    mat = trimesh.visual.material.SimpleMaterial(image=Image.open(image).convert("RGB"))
-                    mesh.visual = trimesh.visual.TextureVisuals(uv=z["uv"], material=mat)
-                else:
-                    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=z["colors"])
-            return mesh
-        except (OSError, KeyError, ValueError) as e:  # a damaged cache is rebuilt
-            log.warning("ignoring the cached plate mesh %s: %s", arrays, e)
+            idx = np.array(b" ".join(faces).replace(b"/", b" ").split(), np.int64).reshape(len(faces), 3, per)
+        except ValueError:
+            return None
+        if idx.min() < 1 or idx[..., 0].max() > len(verts) or idx[..., 1].max() > len(uvs):
+            return None
+        img = _texture_array(Image.open(tex))
+        index.append(idx[..., 0].reshape(-1) - 1)
+        colours.append(_sample(img, uvs[idx[..., 1].reshape(-1) - 1]).astype(np.float64))
+    if not index:
+        return None
+    col, seen = _average_into(np.concatenate(index), np.concatenate(colours), len(verts))
+    return verts[seen], col[seen]
+
+
+def appearance_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The appearance of the scene mesh at `path` as coloured points: vertices (V, 3) world and colours (V, 3)
+    uint8. InputError as `load_appearance_mesh` (no such mesh, a missing texture, no appearance)."""
+    path = Path(path)
+    if path.suffix.lower() == ".obj" and path.is_file():
+        check_appearance_files(path)
+        got = _obj_vertex_colours(path)
+        if got is not None:
+            return got
     mesh = load_appearance_mesh(path)
-    Path(cache_dir).mkdir(parents=True, exist_ok=True)
-    for old in Path(cache_dir).glob("plate_*"):  # caches of earlier meshes
-        old.unlink(missing_ok=True)
-    data = {"vertices": np.asarray(mesh.vertices), "faces": np.asarray(mesh.faces)}
-    if mesh.visual.kind == "texture":
-        data["uv"] = np.asarray(mesh.visual.uv)
-        img = getattr(mesh.visual.material, "image", None) or mesh.visual.material.baseColorTexture
-        with atomic_path(image) as tmp:
-            img.convert("RGB").save(tmp, format="PNG", compress_level=1)
-    else:
-        data["colors"] = np.asarray(mesh.visual.vertex_colors)
-    with atomic_path(arrays) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **data)
-    return mesh
+    return np.asarray(mesh.vertices, np.float64), vertex_colours(mesh)
+
+
+def transfer_colours(src: np.ndarray, colours: np.ndarray, dst: np.ndarray, k: int = 4) -> np.ndarray:
+    """(M, 3) uint8 colours at points `dst` (M, 3): the inverse-distance mean of the `colours` (N, 3) of their
+    `k` nearest `src` (N, 3) points."""
+    from scipy.spatial import cKDTree
+
+    k = max(1, min(k, len(src)))
+    d, i = cKDTree(src).query(dst, k=k)
+    d, i = d.reshape(len(dst), k), i.reshape(len(dst), k)
+    w = 1.0 / np.maximum(d, 1e-9)
+    c = (colours[i].astype(np.float64) * w[..., None]).sum(1) / w.sum(1)[:, None]
+    return np.rint(c).astype(np.uint8)
+
+
+def face_count(path: Path) -> int:
+    """Triangles (faces) of the mesh file at `path`, from its text or header (an OBJ's `f` lines, a PLY's
+    face element); other formats are loaded."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        data = path.read_bytes()
+        return data.count(b"\nf ") + data.startswith(b"f ")
+    if suffix == ".ply":
+        with open(path, "rb") as fh:
+            head = fh.read(4096).split(b"end_header")[0].decode("ascii", "replace")
+        got = re.search(r"^element face (\d+)", head, flags=re.M)
+        if got:
+            return int(got.group(1))
+    return len(load_appearance_mesh(path).faces)
+
+
+def plate_mesh(occluder, path: Path, cache_dir: Path | None):
+    """The background plate's mesh: the composite's occluder (trimesh, world frame, already decimated: the
+    software rasteriser's cost per frame follows the triangles drawn) coloured from the appearance of the
+    scene mesh at `path` (its texture, or its vertex colours) at the nearest points. Returns a
+    vertex-coloured trimesh; InputError as `appearance_points`.
+
+    A mesh with no more faces than the occluder (a small or given mesh) is the plate itself, textured.
+    The colours are kept in `cache_dir` for the next run, under a name carrying the fingerprint of the mesh,
+    of the files it names and of the occluder's geometry (an edited mesh or texture is read again).
+    """
+    import hashlib
+
+    import trimesh
+
+    path = Path(path)
+    check_appearance_files(path)
+    v, f = np.asarray(occluder.vertices, np.float64), np.asarray(occluder.faces)
+    if face_count(path) <= len(f):  # a mesh as small as the occluder: drawn as it is, its texture kept
+        return load_appearance_mesh(path)
+    cached = None
+    if cache_dir is not None:
+        named = [t for _, t in _obj_textures(path)] if path.suffix.lower() == ".obj" else []
+        geometry = np.ascontiguousarray(v, np.float32).tobytes() + np.ascontiguousarray(f, np.int64).tobytes()
+        key = fingerprint_files([path, *named])[:12] + hashlib.sha1(geometry).hexdigest()[:8]
+        cached = Path(cache_dir) / f"plate_{key}.npz"
+    colours = None
+    if cached is not None and cached.is_file():
+        try:
+            with np.load(cached) as z:
+                colours = z["colors"] if len(z["colors"]) == len(v) else None
+        except (OSError, KeyError, ValueError) as e:  # a damaged cache is rebuilt
+            log.warning("ignoring the cached plate colours %s: %s", cached, e)
+    if colours is None:
+        colours = transfer_colours(*appearance_points(path), v)
+        if cached is not None:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            for old in cached.parent.glob("plate_*"):  # caches of earlier meshes
+                old.unlink(missing_ok=True)
+            with atomic_path(cached) as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, colors=colours)
+    out = trimesh.Trimesh(v, f, process=False)
+    out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=np.c_[colours, np.full(len(v), 255, np.uint8)])
+    return out
 
 
 def split_textured(mesh, max_faces: int = 8_000) -> list[tuple[object, np.ndarray]]:
@@ -193,7 +340,7 @@ class PlateRenderer:
         height: int,
         znear: float,
         zfar: float,
-        chunk_faces: int = 8_000,
+        chunk_faces: int = 20_000,
     ):
         self.renderer = renderer
         self.K = np.asarray(K, float)
