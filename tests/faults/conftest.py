@@ -299,3 +299,18 @@ def sfm_workspace(tmp_path_factory) -> SfmWorkspace:
     run = run_cli("track", root / "clip.mp4", "-w", root / "ws", "--poses", root / "clip_poses.txt")
     assert run.returncode == 0, str(run)
     return SfmWorkspace(root / "ws", root / "clip.mp4")
+
+
+def coloured_copy(src: Path, dst: Path) -> Path:
+    """`src` mesh written to `dst` with vertex colours, a grey ramp with height: an appearance for the
+    moving-occluder pass to compare the frames with (the sample's true mesh has none, so `--moving auto`
+    leaves the pass off, and one colour everywhere counts as none)."""
+    import trimesh
+
+    mesh = trimesh.load(src, process=False)
+    z = np.asarray(mesh.vertices)[:, 2]
+    grey = (64 + 128 * (z - z.min()) / max(float(np.ptp(z)), 1e-9)).astype(np.uint8)
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.c_[grey, grey, grey, np.full_like(grey, 255)])
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    mesh.export(dst)
+    return dst

@@ -25,7 +25,14 @@ from tests.faults.broken_videos import (
     image_as_video,
     packet_spans,
 )
-from tests.faults.conftest import SAMPLE, assert_one_line_error, assert_unchanged, checksums, run_cli
+from tests.faults.conftest import (
+    SAMPLE,
+    assert_one_line_error,
+    assert_unchanged,
+    checksums,
+    coloured_copy,
+    run_cli,
+)
 
 N = 12  # frames of the clip the broken copies are made from
 DECODE_WARNING = re.compile(
@@ -124,7 +131,7 @@ def scene(tmp_path) -> Path:
     return root
 
 
-def _composite(video: Path, root: Path, out: Path):
+def _composite(video: Path, root: Path, out: Path, *more):
     return run_cli(
         "composite",
         video,
@@ -142,6 +149,7 @@ def _composite(video: Path, root: Path, out: Path):
         root / "poses.txt",
         "--intrinsics",
         root / "intr.json",
+        *more,
         quiet=False,
     )
 
@@ -168,6 +176,20 @@ def test_composite_of_a_damaged_video_uses_the_frames_that_decode(videos, scene,
     assert sorted(p.name for p in (out / "masks").iterdir()) == [f"{i:06d}.png" for i in range(n)]
     assert len(np.loadtxt(out / "poses.txt", ndmin=2)) == n
     assert checksums(videos[name]) == before
+
+
+@pytest.mark.slow
+def test_composite_with_moving_occluders_of_a_cut_video_uses_the_frames_that_decode(videos, scene, tmp_path):
+    coloured_copy(SAMPLE / "truth" / "scene.ply", scene / "ws" / "mesh" / "scene.ply")  # an appearance to compare
+    out = tmp_path / "out"
+    run = _composite(videos["cut"], scene, out, "--moving", "on", "--moving-masks", out / "moving")
+    assert run.returncode == 0 and "Traceback" not in run.stderr, str(run)
+    n = _decoded_warning(run)
+    assert 1 <= n < N
+    frames = [f"{i:06d}.png" for i in range(n)]
+    assert sorted(p.name for p in (out / "masks").iterdir()) == frames
+    assert sorted(p.name for p in (out / "moving").iterdir()) == frames  # one matte per decoded frame
+    assert not [p for p in scene.rglob(".tmp-*")] + [p for p in out.rglob(".tmp-*")]
 
 
 @pytest.mark.slow

@@ -1,9 +1,10 @@
 """Composites of one workspace at the same time (two videos, and one video into two outputs), as subprocesses.
 
 What they share in the workspace: the tracking map (built on first use: here both find none and build
-it at once), the decimated occluder cache (composite/occluder_*.ply), the manifest's `composite` and
-`tracking_map` records, and the temporary names beside every output. Each run must complete with the
-same masks and poses as when it runs alone, the shared files must be those of a run alone, no
+it at once), the decimated occluder cache (composite/occluder_*.ply), the moving-occluder pass's plate
+colours (composite/plate_*.npz; every run here has `--moving on --moving-masks`), the manifest's
+`composite` and `tracking_map` records, and the temporary names beside every output. Each run must
+complete with the same masks, moving-occluder mattes and poses as when it runs alone, the shared files must be those of a run alone, no
 temporary may be left, and the composite record must list the outputs of every run (a later rerun
 into any of them replaces it without --overwrite, as after runs one at a time).
 """
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.faults.conftest import SAMPLE, run_cli
+from tests.faults.conftest import SAMPLE, coloured_copy, run_cli
 
 OBJ = SAMPLE / "virtual" / "object_front.obj"
 
@@ -49,6 +50,10 @@ def _args(video: Path, ws: Path, out: Path) -> list[str]:
             out / "poses.txt",
             "--occluder-faces",
             800,
+            "--moving",
+            "on",
+            "--moving-masks",
+            out / "moving",
         )
     ]
 
@@ -57,8 +62,8 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _masks(out: Path) -> dict[str, str]:
-    return {p.name: _sha(p) for p in sorted((out / "masks").iterdir())}
+def _masks(out: Path, folder: str = "masks") -> dict[str, str]:
+    return {p.name: _sha(p) for p in sorted((out / folder).iterdir())}
 
 
 def _temporaries(*roots: Path) -> list[Path]:
@@ -82,10 +87,10 @@ def two_videos(sfm_workspace, tmp_path) -> tuple[Path, Path]:
 
 
 def _workspace(sfm_workspace, dst: Path) -> Path:
-    """A copy of the sparse workspace with the sample's true mesh as its scene mesh and no tracking map yet."""
+    """A copy of the sparse workspace with the sample's true mesh (coloured: the moving-occluder pass compares
+    the frames with it) as its scene mesh and no tracking map yet."""
     shutil.copytree(sfm_workspace.ws, dst)
-    (dst / "mesh").mkdir(exist_ok=True)
-    shutil.copy(SAMPLE / "truth" / "scene.ply", dst / "mesh" / "scene.ply")
+    coloured_copy(SAMPLE / "truth" / "scene.ply", dst / "mesh" / "scene.ply")
     (dst / "tracking" / "map.npz").unlink()
     return dst
 
@@ -119,6 +124,7 @@ def test_composites_of_one_workspace_at_once_complete_as_alone(sfm_workspace, tw
     # each run's outputs are those of a run alone
     for name, alone in (("a1", "a1"), ("a2", "a1"), ("b", "b")):
         assert _masks(outs[name]) == _masks(tmp_path / "alone" / alone), name
+        assert _masks(outs[name], "moving") == _masks(tmp_path / "alone" / alone, "moving"), name
         got, want = (np.loadtxt(d / "poses.txt", ndmin=2) for d in (outs[name], tmp_path / "alone" / alone))
         assert got.shape == want.shape and np.allclose(got, want, equal_nan=True), name
         assert (outs[name] / "o.mp4").stat().st_size > 0
@@ -126,13 +132,17 @@ def test_composites_of_one_workspace_at_once_complete_as_alone(sfm_workspace, tw
     assert _sha(ws / "tracking" / "map.npz") == _sha(alone_ws / "tracking" / "map.npz")
     caches = [sorted((w / "composite").glob("occluder_*.ply")) for w in (ws, alone_ws)]
     assert [len(c) for c in caches] == [1, 1] and _sha(caches[0][0]) == _sha(caches[1][0])
+    plates = [sorted((w / "composite").glob("plate_*.npz")) for w in (ws, alone_ws)]  # the moving pass's cache
+    assert [len(c) for c in plates] == [1, 1]  # named by the mesh file's fingerprint: the names differ
+    with np.load(plates[0][0]) as got, np.load(plates[1][0]) as want:
+        assert np.array_equal(got["colors"], want["colors"])
     assert _temporaries(ws, tmp_path / "together") == []
     # the record knows every run's outputs
     stages = json.loads((ws / "manifest.json").read_text())["stages"]
     assert stages["composite"]["status"] == "done" and stages["tracking_map"]["status"] == "done"
     written = set(stages["composite"]["stats"]["written"])
     for name, _ in jobs:
-        assert {str((outs[name] / f).resolve()) for f in ("o.mp4", "masks", "poses.txt")} <= written, name
+        assert {str((outs[name] / f).resolve()) for f in ("o.mp4", "masks", "poses.txt", "moving")} <= written, name
     # so a rerun into any of them replaces it, as after runs one at a time
     rerun = run_cli(*_args(a, ws, outs["b"]), "--force")
     assert rerun.returncode == 0, str(rerun)
