@@ -207,3 +207,53 @@ def test_fuse_killed_at_start_mid_sequence_and_mid_write_resumes_with_the_same_o
     faces0, vertices0, area0 = _mesh(clean_ws)
     assert faces == faces0 and np.array_equal(vertices, vertices0) and area == pytest.approx(area0, rel=1e-9)
     print("fuse: seconds of the run after each kill:", {k: round(v, 1) for k, v in rerun_s.items()})
+
+
+# ---------------------------------------------------------------------------------------------- keyframes
+
+KEYFRAMES_RUN = """
+import sys
+from pathlib import Path
+from occlusar.sfm.keyframes import KeyframeConfig
+from occlusar.sfm.video_frames import run_keyframes
+from occlusar.workspace import Workspace
+
+ws = Workspace(Path(sys.argv[1]))
+with ws.write_lock("reconstruct"):  # as reconstruct VIDEO runs it: the lock removes a dead run's temporaries
+    run_keyframes(ws, Path(sys.argv[2]), KeyframeConfig())
+"""
+
+
+def _keyframes(ws: Path, video: Path, kill: str | None = None):
+    import subprocess
+    import sys
+
+    code = (kill_at(kill) if kill else "") + KEYFRAMES_RUN
+    return subprocess.run([sys.executable, "-c", code, str(ws), str(video)], capture_output=True, text=True)
+
+
+def _keyframe_files(ws: Path) -> dict:
+    return {p.name: _sha(p) for p in sorted((ws / "keyframes").iterdir())}
+
+
+@pytest.mark.slow
+def test_keyframes_killed_before_each_rename_resume_with_the_same_frames(tmp_path):
+    """The keyframes stage of `reconstruct VIDEO` killed before renaming its folder of frames, then before
+    renaming keyframes.json onto it: the rerun writes the frames and record of an uninterrupted run."""
+    from tests.faults.conftest import SAMPLE
+
+    video = SAMPLE / "video.mp4"
+    clean = _keyframes(tmp_path / "clean", video)
+    assert clean.returncode == 0, clean.stderr
+    ws = tmp_path / "ws"
+    for n, left in ((1, "no frames"), (2, "the frames, no record")):
+        run = _keyframes(ws, video, kill=f"keyframes@{n}")
+        assert run.returncode == -signal.SIGKILL, f"not killed before rename {n}: {run.stderr[-2000:]}"
+        assert _stages(ws)["keyframes"]["status"] == "running" and _temporaries(ws), left
+        assert (ws / "keyframes").is_dir() == (n == 2) and not (ws / "keyframes.json").exists(), left
+    run = _keyframes(ws, video)
+    assert run.returncode == 0 and "Traceback" not in run.stderr, run.stderr
+    assert _stages(ws)["keyframes"]["status"] == "done" and _temporaries(ws) == []
+    assert _keyframe_files(ws) == _keyframe_files(tmp_path / "clean")
+    got, want = (json.loads((w / "keyframes.json").read_text()) for w in (ws, tmp_path / "clean"))
+    assert got == want and len(got["keyframes"]) >= 2
