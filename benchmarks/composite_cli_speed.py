@@ -10,7 +10,9 @@ interleaved: the plain decode + H.264 encode of the video (x264 superfast, as th
 process), then the real command `python -m occlusar composite VIDEO -w WS --virtual ... --intrinsics ...`
 once per mode: `bare` (`--moving off --no-shadows`: the composite as it was before those passes) and
 `defaults`. fps from process start = frames / the command's wall time; the time to the first composited
-frame is the stage's `first_frame_s` (seconds since the process started). With `--trees DIR ...` every
+frame is the stage's `first_frame_s` (seconds since the process started; `first_frame_cpu_s` the CPU time
+of all its threads until then). CPU seconds of each run (the command's, the baseline's own) are printed
+beside: on a loaded machine their ratio is the steadier figure. With `--trees DIR ...` every
 mode runs with the `occlusar` of each source tree instead of the installed one (DIR/src first on
 PYTHONPATH: e.g. two commits from `git archive`), interleaved in the same rounds, named by the folder. The medians of the rounds are printed with the machine's load; compare
 the ratios of one run.
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -56,16 +59,19 @@ def scene_and_workspace(work: Path, frames: int, size: str) -> tuple[Path, Path]
     return scene, ws
 
 
-def composite(work: Path, scene: Path, ws: Path, name: str, extra: list[str], tree: Path | None) -> dict:
-    """One `occlusar composite` run: wall seconds from process start, first-frame seconds, pose error."""
+def composite(work: Path, scene: Path, ws: Path, name: str, extra: list[str], tree: tuple | None) -> dict:
+    """One `occlusar composite` run: wall seconds from process start, first-frame seconds, CPU seconds,
+    pose error. `tree`: (source folder, extra environment) or None for the installed occlusar."""
     out_dir = work / "runs" / name
     out_dir.mkdir(parents=True, exist_ok=True)
     args = ["composite", scene / "video.mp4", "-w", ws, "-o", out_dir / "out.mp4", "--poses", out_dir / "poses.txt"]
     for obj in sorted((scene / "virtual").glob("*.obj")):
         args += ["--virtual", obj]
     args += ["--intrinsics", scene / "truth" / "intrinsics.json", "--force", "--overwrite", *extra]
-    env = {"PYTHONPATH": str(tree / "src")} if tree is not None else None
+    env = {"PYTHONPATH": str(tree[0] / "src"), **tree[1]} if tree is not None else None
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = run_cli([str(a) for a in args], out_dir / "composite.log", env=env)
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if out.status != "ok":
         raise SystemExit(f"composite {name} failed: {out.error} (log {out.log})")
     stats = json.loads((ws / "manifest.json").read_text())["stages"]["composite"]["stats"]
@@ -74,6 +80,8 @@ def composite(work: Path, scene: Path, ws: Path, name: str, extra: list[str], tr
         "peak_rss_mb": out.peak_rss_mb,
         "loop_fps": stats["fps"],
         "first_frame_s": stats.get("first_frame_s"),
+        "first_frame_cpu_s": stats.get("first_frame_cpu_s"),
+        "cpu_s": round(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime, 2),
         "frames": stats["frames"],
         "lost": stats["lost_frames"],
         "rot_err_deg": rotation_error(out_dir / "poses.txt", scene),
@@ -92,6 +100,10 @@ def rotation_error(poses: Path, scene: Path) -> float:
     return round(float(np.median(errs)), 4) if errs else float("nan")
 
 
+def _or_na(med, rs: list[dict], key: str):
+    return "n/a" if not any(x.get(key) is not None for x in rs) else med(rs, key)
+
+
 def load() -> float:
     return os.getloadavg()[0]
 
@@ -103,18 +115,27 @@ def main() -> None:
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--modes", default="bare,defaults")
-    ap.add_argument("--trees", type=Path, nargs="+", help="source trees to compare (DIR/src), interleaved")
+    ap.add_argument(
+        "--trees",
+        nargs="+",
+        help="source trees to compare (DIR/src), interleaved; DIR:NAME=VALUE,... also sets that environment",
+    )
     args = ap.parse_args()
     work = args.work
     work.mkdir(parents=True, exist_ok=True)
     scene, ws = scene_and_workspace(work, args.frames, args.size)
-    trees = {"": None} if not args.trees else {f"{t.name}_": t for t in args.trees}
+    trees = {"": None} if not args.trees else dict(_tree(t) for t in args.trees)
     rows: dict[str, list[dict]] = {}
     loads = []
     for r in range(args.rounds):
         loads.append(load())
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
         p = decode_encode(scene / "video.mp4", work / "plain.mp4", "superfast")
-        rows.setdefault("plain", []).append({"wall_s": p["wall_s"], "fps": p["fps"], "frames": p["frames"]})
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
+        rows.setdefault("plain", []).append(
+            {"wall_s": p["wall_s"], "fps": p["fps"], "frames": p["frames"], "cpu_s": cpu}
+        )
         for mode in args.modes.split(","):
             for tag, tree in trees.items():
                 s = composite(work, scene, ws, f"{tag}{mode}", MODES[mode], tree)
@@ -128,7 +149,10 @@ def main() -> None:
         f"\n{args.size}, {rows['plain'][0]['frames']} frames, median of {args.rounds} interleaved rounds; "
         f"load (1 min) {min(loads):.1f}-{max(loads):.1f} during the runs; git {_head()}"
     )
-    print(f"plain decode+encode: {plain_fps:.1f} fps (rounds: {[round(x['fps'], 1) for x in rows['plain']]})")
+    print(
+        f"plain decode+encode: {plain_fps:.1f} fps (rounds: {[round(x['fps'], 1) for x in rows['plain']]}), "
+        f"CPU {med(rows['plain'], 'cpu_s'):.1f} s"
+    )
     for name, rs in rows.items():
         if name == "plain":
             continue
@@ -136,10 +160,20 @@ def main() -> None:
         print(
             f"{name}: {med(rs, 'fps'):.1f} fps from process start = {statistics.median(ratios):.2f} x plain "
             f"(per round {[round(v, 2) for v in ratios]}); frame loop {med(rs, 'loop_fps'):.1f} fps; first frame "
-            f"{med(rs, 'first_frame_s')} s; peak RSS {med(rs, 'peak_rss_mb'):.0f} MiB; lost {rs[0]['lost']}; "
-            f"rotation error median {med(rs, 'rot_err_deg'):.4f} deg"
+            f"{_or_na(med, rs, 'first_frame_s')} s ({_or_na(med, rs, 'first_frame_cpu_s')} CPU s); CPU "
+            f"{med(rs, 'cpu_s'):.1f} s = {med(rows['plain'], 'cpu_s') / med(rs, 'cpu_s'):.2f} x plain's; peak RSS "
+            f"{med(rs, 'peak_rss_mb'):.0f} MiB; lost {rs[0]['lost']}; rotation error median "
+            f"{med(rs, 'rot_err_deg'):.4f} deg"
         )
     print(json.dumps(rows))
+
+
+def _tree(spec: str) -> tuple[str, tuple[Path, dict]]:
+    """("name_", (folder, environment)) of a --trees entry DIR[:NAME=VALUE,...]."""
+    folder, _, env = spec.partition(":")
+    extra = dict(kv.split("=", 1) for kv in env.split(",") if kv)
+    name = Path(folder).name + "".join(f"_{k}={v}" for k, v in extra.items())
+    return f"{name}_", (Path(folder), extra)
 
 
 def _head() -> str:

@@ -49,6 +49,13 @@ def main() -> None:
         help="cpu: every timer reads the process's CPU time (all its threads): steadier than wall time on a "
         "loaded machine; figures are then CPU ms per frame",
     )
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        default=0,
+        help="run every variant with OpenCV's and C's RNG (RANSAC, FLANN) seeded 0..N-1, interleaved, and print the medians "
+        "over the seeds: the pose error's spread over seeds tells a change from luck",
+    )
     args = ap.parse_args()
     if args.clock == "cpu":
         time.perf_counter = time.process_time  # the tracker's own step timers too
@@ -110,6 +117,8 @@ def main() -> None:
             ),
         }
 
+    if args.seeds:
+        return seeded(run, args.variants.split(","), args.seeds, truth)
     best = {
         name: r["run"]
         for name, r in median_interleaved(
@@ -120,6 +129,51 @@ def main() -> None:
     print(f"decode only        {n_dec / t_dec:7.1f} fps ({1000 * t_dec / n_dec:.1f} ms/frame)")
     for name, (poses, t_all, t_track, sec, promoted) in best.items():
         report(name, poses, t_all, t_track, t_dec, sec, promoted, truth)
+
+
+def pose_errors(poses, truth) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation (deg) and position (m) errors of the posed frames against the truth."""
+    from occlusar.geometry import camera_center, invert, rotation_error_deg
+
+    rot, pos = [], []
+    for fp, wfc in zip(poses, truth.video_world_from_cam):
+        if fp.cam_from_world is not None:
+            rot.append(rotation_error_deg(fp.cam_from_world[:3, :3], invert(wfc)[:3, :3]))
+            pos.append(np.linalg.norm(camera_center(fp.cam_from_world) - wfc[:3, 3]))
+    return np.array(rot), np.array(pos)
+
+
+def seeded(run, variants: list[str], seeds: int, truth) -> None:
+    """Every variant once per seed of OpenCV's RNG, interleaved; per run and median over seeds: tracking ms
+    per frame, rotation error median and max, position error median, lost frames."""
+    import ctypes
+
+    import cv2
+
+    libc = ctypes.CDLL(None)  # FLANN's randomised kd-trees (the map's descriptor index) draw from C's rand()
+    rows: dict[str, list[tuple]] = {v: [] for v in variants}
+    for seed in range(seeds):
+        for v in variants:
+            cv2.setRNGSeed(seed)
+            libc.srand(seed)
+            poses, _, t_track, sec, _ = run(v)["run"]
+            rot, pos = pose_errors(poses, truth)
+            lost = sum(p.cam_from_world is None for p in poses)
+            row = (1000 * t_track / len(poses), np.median(rot), rot.max(), 1000 * np.median(pos), lost)
+            rows[v].append(row)
+            print(
+                f"[{v}] seed {seed}: {row[0]:.1f} ms/frame, rotation error median {row[1]:.4f} deg (max "
+                f"{row[2]:.3f}), position error median {row[3]:.2f} mm, lost {lost}, SIFT refreshes "
+                f"{sec.get('n_refresh')}",
+                flush=True,
+            )
+    for v, rs in rows.items():
+        a = np.array(rs)
+        print(
+            f"[{v}] median of {seeds} seeds: {np.median(a[:, 0]):.1f} ms/frame, rotation error median "
+            f"{np.median(a[:, 1]):.4f} deg (range {a[:, 1].min():.4f}-{a[:, 1].max():.4f}; max {np.median(a[:, 2]):.3f}), "
+            f"position error median {np.median(a[:, 3]):.2f} mm, lost {int(a[:, 4].max())} at most"
+        )
 
 
 def report(name, poses, t_all, t_track, t_dec, sec, promoted, truth) -> None:

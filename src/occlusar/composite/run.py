@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -130,6 +131,12 @@ def composite_frames(
     with contextlib.ExitStack() as running:
         # the reader thread first: decoding and tracking the first frames overlap the renderer's set-up
         posed = running.enter_context(PosedFrames(src, poses, sec))
+        # Mesa's software rasteriser (llvmpipe, the renderer of a machine without a GPU) rasterises in the
+        # drawing thread instead of handing tiles to threads of its own: the loop's reader and writer threads
+        # keep the cores busy, and on 2 cores the hand-offs cost about a seventh of the run's CPU time
+        # (composite of a 720p video, 300 frames: 23.9 against 27.8 CPU s). Read when the first GL context of
+        # the process is made; a value set by the user is kept; no effect on a GPU driver.
+        os.environ.setdefault("LP_NUM_THREADS", "0")
         setup = frame_setup(cfg, K, dist, src.width, src.height, objects, occluder, renderer)
         occ = setup.occ
         running.callback(occ.close)
@@ -166,7 +173,7 @@ def composite_frames(
                 else:
                     writers.submit(*step(rgb, cfw, tally))
                 if first_frame_at is None:
-                    first_frame_at = time.time()
+                    first_frame_at, first_frame_cpu = time.time(), time.process_time()
                 tally.frames += 1
                 bar.update(1)
                 bar.set_postfix(lost=tally.lost)
@@ -202,6 +209,7 @@ def composite_frames(
         "fps": round(n / wall, 2),
         "wall_s": round(wall, 3),
         "first_frame_s": round(first_frame_at - _process_start(), 3),
+        "first_frame_cpu_s": round(first_frame_cpu, 3),  # CPU time of all threads until then: steadier under load
         "seconds": {k: round(v, 3) for k, v in sec.items()},
         "seconds_note": "decoding runs in a decoder thread (decode: the reader's wait for it), tracking in a "
         "reader thread, encode and write_masks in a writer thread, overlapping rendering and compositing",

@@ -54,9 +54,10 @@ class TrackerConfig:
     """Fewer tracked inliers than this triggers a SIFT refresh against the map."""
     refresh_every: int = 15
     """Re-anchor the tracks to the map with SIFT at least every this many frames (0 = only when weak)."""
-    refresh_every_healthy: int = 15
+    refresh_every_healthy: int = 30
     """... or every this many while the tracks are healthy: at least `healthy_tracks` of `max_tracks` inliers
-    spread over at least `healthy_spread` of the frame (a SIFT detection costs several frames of KLT)."""
+    spread over at least `healthy_spread` of the frame (a SIFT detection costs several frames of KLT; on
+    the generator's 720p sweep 19 -> 10 detections in 300 frames, the pose error unchanged)."""
     healthy_tracks: float = 0.7
     healthy_spread: float = 0.3
     sift_features: int = 1500
@@ -89,14 +90,21 @@ class TrackerConfig:
     """A relocalisation with this many inliers is trusted even when it jumps from the prediction."""
     klt_win: int = 21
     klt_levels: int = 3
+    """Pyramid levels above the full-size frame; on a downscaled frame (`klt_max_side`) fewer, so that the
+    coarsest level keeps the same scale (the same reach for a motion the prediction missed)."""
     klt_iters: int = 30
     klt_eps: float = 0.01
     """KLT stops per level after `klt_iters` iterations or a step under `klt_eps` pixels."""
-    klt_back_levels: int = 1
-    """Pyramid levels above full size of the backward (consistency) KLT, which starts at the known answer."""
-    klt_max_side: int = 0
-    """KLT runs on the frame downscaled to this many pixels (longer side); 0 = full size. OpenCV's KLT
-    differentiates whole pyramid levels, so at 720p most of its time goes to image size, not to points."""
+    klt_back_levels: int = 0
+    """Pyramid levels of the backward (consistency) KLT, which starts at the known answer: none but the
+    frame KLT tracks on (one level more cost 2.6 of the 15.9 CPU ms of a 720p frame's KLT)."""
+    klt_max_side: int = 640
+    """KLT runs on the frame downscaled to this many pixels (longer side), but at most halved (the first
+    pyramid level); 0 = full size. On the generator's 720p sweep (300 frames, `benchmarks/track_speed.py
+    --clock cpu`) KLT at 640 px with two levels and a backward check on one level cost 9.1 CPU ms a frame
+    against 15.9 at full size, at the same pose error (rotation median 0.014 against 0.019 deg, position 1.1
+    against 1.4 mm): the poses are PnP over ~280 tracks, so the coarser tracks' noise averages out, while the
+    pyramid's work is per pixel and per point."""
     fb_px: float = 1.0
     """Forward-backward KLT consistency threshold."""
     ransac_iters: int = 1000
@@ -206,7 +214,8 @@ class Tracker:
         self.seconds = dict.fromkeys(("klt", "pnp", "sift", "lift"), 0.0)
         self.counts = dict.fromkeys(("refresh", "relocalise"), 0)  # SIFT detections of each kind
         side = max(self.width, self.height)
-        self._klt_s = self.cfg.klt_max_side / side if 0 < self.cfg.klt_max_side < side else 1.0
+        self._klt_s = max(0.5, self.cfg.klt_max_side / side) if 0 < self.cfg.klt_max_side < side else 1.0
+        self._klt_levels = max(1, round(self.cfg.klt_levels + np.log2(self._klt_s)))  # same coarsest scale
         self.n_lifted = 0  # lifted candidates
         self.n_promoted = 0  # ... confirmed and used for PnP
         self.reset()
@@ -373,7 +382,7 @@ class Tracker:
         guess = (guess + 0.5) * s - 0.5
         lk = dict(
             winSize=(cfg.klt_win, cfg.klt_win),
-            maxLevel=cfg.klt_levels,
+            maxLevel=self._klt_levels,
             criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.klt_iters, cfg.klt_eps),
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
