@@ -106,3 +106,27 @@ def test_focal_of_another_camera_is_estimated(synth, tmap):
     tr = Tracker(tmap, cam)
     fp = tr.process(frames[0])
     assert rotation_error_deg(fp.cam_from_world[:3, :3], synth.video_cfw[0][:3, :3]) < 0.2
+
+
+def test_focal_of_a_distorting_lens_is_estimated_with_its_radial_term(synth, tmap):
+    import cv2
+
+    from occlusar.track.focal import estimate_focal
+    from occlusar.view.offscreen import Renderer
+
+    K_true = synth.K.copy()
+    K_true[0, 0] = K_true[1, 1] = 470.0
+    k1 = -0.12  # barrel, as a compact zoom's at its wide end
+    # the distorted frame at pixel u shows the undistorted render at undistort(u)
+    grid = np.stack(np.meshgrid(np.arange(synth.w), np.arange(synth.h)), -1).reshape(-1, 1, 2).astype(np.float64)
+    und = cv2.undistortPoints(grid, K_true, np.array([k1, 0, 0, 0.0]), P=K_true).reshape(synth.h, synth.w, 2)
+    with Renderer(synth.w, synth.h) as r:
+        r.add_mesh("scene", synth.scene)
+        frames = [r.render(K_true, synth.video_cfw[i], synth.w, synth.h, flat=True)[0] for i in (0, 10, 20, 30)]
+    maps = und[..., 0].astype(np.float32), und[..., 1].astype(np.float32)
+    frames = [cv2.remap(f, *maps, cv2.INTER_LINEAR) for f in frames]
+    cam, info = estimate_focal(tmap, frames, synth.camera)
+    assert info["frames_used"] == 4
+    assert abs(cam.fx / 470.0 - 1) < 0.01 and abs(cam.dist[0] - k1) < 0.03, (cam.fx, cam.dist)
+    plain, _ = estimate_focal(tmap, frames, synth.camera, fit_radial=False)
+    assert abs(plain.fx / 470.0 - 1) > 2 * abs(cam.fx / 470.0 - 1), (plain.fx, cam.fx)

@@ -12,12 +12,14 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
+import numpy as np
+
 from ..camera import Camera
 from ..errors import InputError, StageFailed
 from ..sfm.colmap_adapter import infer_focal_from_exif
 from ..video_io import FrameSource, open_frames, remove_leftovers
 from ..view.raycast import MeshCaster
-from .focal import estimate_focal
+from .focal import calibrate_focal, frame_matches, sweep_focal
 from .map import TrackingMap
 from .mesh_map import MeshMap, MeshMapConfig, build_mesh_map, load_mesh, open_map_dir, triangles
 from .run import TrackConfig, TrackingResult, early_frames, run_tracking, write_poses
@@ -54,8 +56,9 @@ def exif_camera(source: FrameSource) -> Camera | None:
 def estimate_intrinsics(
     tmap: TrackingMap, source: FrameSource, seed: Camera | None = None, n_frames: int = 6
 ) -> tuple[Camera, dict]:
-    """Focal length fitted on early frames against the map, from `seed` or from each of FOCAL_SEEDS; the
-    fit that localises the most frames (then the lowest RMS) wins. StageFailed when none localises."""
+    """Focal length fitted on early frames against the map, from `seed`, or from each of FOCAL_SEEDS and the
+    focal length of a sweep between them that best explains the frames' matches (MSAC); the fit that
+    localises the most frames (then the lowest RMS) wins. StageFailed when none localises."""
     frames = early_frames(source, n_frames)
     w, h = source.width, source.height
     seeds = (
@@ -64,8 +67,13 @@ def estimate_intrinsics(
         else [Camera.from_params(s * max(w, h), s * max(w, h), w / 2, h / 2, w, h) for s in FOCAL_SEEDS]
     )
     best = None
+    matches = frame_matches(tmap, frames)
+    if seed is None:
+        swept = sweep_focal(matches, (w, h), max(w, h) * np.geomspace(FOCAL_SEEDS[0], FOCAL_SEEDS[-1], 16))
+        if swept is not None:
+            seeds.append(Camera.from_params(swept, swept, w / 2, h / 2, w, h))
     for cam in seeds:
-        fitted, info = estimate_focal(tmap, frames, cam)
+        fitted, info = calibrate_focal(matches, cam, (w, h), warn=False)
         if info["frames_used"] >= 2 and (
             best is None or (info["frames_used"], -info["rms_px"]) > (best[1]["frames_used"], -best[1]["rms_px"])
         ):
