@@ -17,6 +17,7 @@ from ..mesh import MeshConfig
 from ..pipeline.dense import DENSE_STAGES, TASK_MODULES, DenseRunConfig, print_dense_summary, run_dense
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
+from ..sfm.features import EXTRACTORS
 from ..sfm.intrinsics_refine import MODES as PP_MODES
 from ..sfm.intrinsics_refine import summary_text as principal_point_text
 from ..sfm.keyframes import KeyframeConfig
@@ -99,6 +100,14 @@ def default_workspace(photos: Path) -> Path:
     default=SfmConfig.max_num_features,
     show_default=True,
     help="Most SIFT features per photo.",
+)
+@click.option(
+    "--sift",
+    type=click.Choice(EXTRACTORS),
+    default=SfmConfig.extractor,
+    show_default=True,
+    help="SIFT extractor: opencv (a quarter of COLMAP's CPU time), colmap (pycolmap's own) or auto (opencv "
+    "for photos of 1 megapixel or more as imported, colmap for smaller ones).",
 )
 @click.option(
     "--quality",
@@ -220,6 +229,7 @@ def command(
     refine_pp: str,
     matcher: str,
     max_features: int,
+    sift: str,
     quality: str,
     max_faces: int,
     until: str,
@@ -273,6 +283,7 @@ def command(
             texture,
             force,
             known_distance=known_distance,
+            sift=sift,
         )
 
 
@@ -319,6 +330,7 @@ def _reconstruct(
     texture,
     force,
     known_distance=None,
+    sift=SfmConfig.extractor,
 ) -> None:
     known_k = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
     while True:  # twice when the known distance's points are on the mesh this run builds
@@ -331,6 +343,7 @@ def _reconstruct(
             intrinsics=known_k,
             matcher=matcher,
             max_num_features=max_features,
+            extractor=sift,
             align_to=str(align_to) if align_to else None,
             frame=frame,
             marker_size=marker_size or 0.0,

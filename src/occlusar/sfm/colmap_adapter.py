@@ -234,6 +234,30 @@ def import_images(
     )
 
 
+def write_features(database_path: str | Path, features: dict[str, tuple[np.ndarray, np.ndarray]]) -> int:
+    """Store {image name: (keypoints (N, 2 | 4 | 6) float32, descriptors (N, 128) uint8)} for the database's
+    images of those names (added by `import_images`, without features yet; names it lacks are left out);
+    returns the number written."""
+    pycolmap = _pycolmap()
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        ids = {im.name: im.image_id for im in db.read_all_images()}
+        written = 0
+        with pycolmap.DatabaseTransaction(db):
+            for name, (kp, desc) in features.items():
+                iid = ids.get(name)
+                if iid is None:  # a photo the image reader could not add
+                    continue
+                written += 1
+                db.write_keypoints(iid, np.ascontiguousarray(kp, np.float32))
+                db.write_descriptors(
+                    iid, pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT, np.ascontiguousarray(desc))
+                )
+        return written
+    finally:
+        db.close()
+
+
 def copy_features(database_path: str | Path, sources: list[str | Path]) -> int:
     """Copy the keypoints and descriptors of other databases' images into the database's images of the same
     name, byte for byte; returns the number of images copied. Each image must be in exactly one source."""

@@ -1,4 +1,11 @@
-"""Feature extraction stage: SIFT keypoints and descriptors of every working copy (pycolmap, CPU).
+"""Feature extraction stage: SIFT keypoints and descriptors of every working copy (OpenCV or pycolmap, CPU).
+
+`extractor`: opencv (sfm/sift.py, about a quarter of COLMAP's CPU time per photo; the photos of a camera group
+are added to the database as COLMAP's image reader adds them, then their features), colmap (pycolmap's own
+extraction, one multi-threaded call per camera group) or auto (the default): opencv for a camera group whose
+working copies have at least OPENCV_FROM_PIXELS pixels, colmap below. On large photos both register the same
+and OpenCV's saves most of the SfM's CPU time; on small ones COLMAP's (VLFeat) descriptors verify more matches
+and the time saved is small (figures in docs/benchmarks.md).
 
 The database is built under a temporary name and renamed onto `ws.database_path` when complete.
 
@@ -14,8 +21,10 @@ options) and its rerun extracts only the others; the chunks go once the database
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +34,7 @@ from ..errors import StageFailed
 from ..executors import Executor
 from ..workspace import Workspace, config_dict, digest
 from . import colmap_adapter as colmap
+from . import sift
 from .cameras import CameraInitResult
 
 log = logging.getLogger(__name__)
@@ -50,6 +60,24 @@ class FeatureConfig:
     max_num_features: int = 8192
     """Most SIFT features kept per image."""
     num_threads: int = -1
+    extractor: str = "auto"
+    """auto | opencv | colmap (see the module docstring)."""
+
+    def __post_init__(self):
+        if self.extractor not in EXTRACTORS:
+            raise ValueError(f"extractor must be one of {EXTRACTORS}")
+
+
+EXTRACTORS = ("auto", "opencv", "colmap")
+OPENCV_FROM_PIXELS = 1_000_000
+"""auto: camera groups with working copies of at least this many pixels get OpenCV's SIFT."""
+
+
+def extractor_for(cfg: FeatureConfig, width: int, height: int) -> str:
+    """The extractor (opencv | colmap) of a camera group with `width` x `height` working copies."""
+    if cfg.extractor != "auto":
+        return cfg.extractor
+    return "opencv" if width * height >= OPENCV_FROM_PIXELS else "colmap"
 
 
 @dataclass(frozen=True)
@@ -67,6 +95,7 @@ class Chunk:
     images: tuple[str, ...]
     model: str
     params: tuple[float, ...] | None
+    extractor: str
 
 
 def chunks(cameras: CameraInitResult, cfg: FeatureConfig, upstream: str, size: int = CHUNK_IMAGES) -> list[Chunk]:
@@ -79,7 +108,8 @@ def chunks(cameras: CameraInitResult, cfg: FeatureConfig, upstream: str, size: i
             key = digest(
                 {"images": images, "model": g.model, "params": params, "upstream": upstream, "config": config_dict(cfg)}
             )[:16]
-            out.append(Chunk(f"{gi:03d}-{ci // size:05d}-{key}", images, g.model, params))
+            extractor = extractor_for(cfg, g.width, g.height)
+            out.append(Chunk(f"{gi:03d}-{ci // size:05d}-{key}", images, g.model, params, extractor))
     return out
 
 
@@ -94,16 +124,26 @@ def _chunk_task(name: str, root: str, chunk: Chunk, cfg: FeatureConfig) -> dict:
     path = chunks_dir(ws) / f"{name}.db"
     path.parent.mkdir(parents=True, exist_ok=True)
     with _ONE_AT_A_TIME, atomic_path(path) as tmp, colmap.colmap_log(ws.log_file(STAGE)):
-        colmap.extract_sift(
-            tmp,
-            ws.images_dir,
-            list(chunk.images),
-            chunk.model,
-            list(chunk.params) if chunk.params is not None else None,
-            cfg.max_num_features,
-            cfg.num_threads,
-        )
+        extract(tmp, ws.images_dir, list(chunk.images), chunk.model, chunk.params, cfg, chunk.extractor)
     return {"chunk": name, "images": len(chunk.images)}
+
+
+def extract(
+    db: Path, images_dir: Path, names: list[str], model: str, params: tuple | None, cfg: FeatureConfig, extractor: str
+) -> None:
+    """SIFT of the photos `names` of one camera group (`model`, initial `params` or None) into the database
+    `db` (made when missing) by `extractor` (opencv | colmap); on opencv the photos are detected
+    `cfg.num_threads` at a time (all cores for -1: OpenCV releases the GIL)."""
+    prior = list(params) if params is not None else None
+    if extractor == "colmap":
+        colmap.extract_sift(db, images_dir, names, model, prior, cfg.max_num_features, cfg.num_threads)
+        return
+    colmap.import_images(db, images_dir, names, model, prior)
+    opts = sift.SiftOptions(max_num_features=cfg.max_num_features)
+    threads = cfg.num_threads if cfg.num_threads > 0 else (os.cpu_count() or 1)
+    with ThreadPoolExecutor(max_workers=max(1, min(threads, len(names)))) as pool:
+        found = dict(zip(names, pool.map(lambda n: sift.detect_file(images_dir / n, opts), names)))
+    colmap.write_features(db, found)
 
 
 def chunked(executor: Executor | None, num_images: int) -> bool:
@@ -182,15 +222,9 @@ def run_features(
                 with colmap.colmap_log(ws.log_file(STAGE)):
                     bar = progress(total=num_images, desc="features", unit="img")
                     for g in cameras.groups:
-                        colmap.extract_sift(
-                            tmp,
-                            ws.images_dir,
-                            list(g.images),
-                            g.model,
-                            list(g.params) if g.prior_focal else None,
-                            cfg.max_num_features,
-                            cfg.num_threads,
-                        )
+                        params = tuple(g.params) if g.prior_focal else None
+                        extractor = extractor_for(cfg, g.width, g.height)
+                        extract(tmp, ws.images_dir, list(g.images), g.model, params, cfg, extractor)
                         bar.update(len(g.images))
                     bar.close()
             colmap.number_images_by_name(tmp)
@@ -200,6 +234,7 @@ def run_features(
         if empty:
             log.warning("no SIFT features in %d photos: %s", len(empty), ", ".join(empty))
         st.outputs = {"database": ws.database_path}
+        stats["extractors"] = [extractor_for(cfg, g.width, g.height) for g in cameras.groups]  # one per group
         st.stats = dict(
             stats, keypoints=keypoints, mean_keypoints=round(sum(keypoints.values()) / max(1, len(keypoints)))
         )

@@ -45,6 +45,8 @@ class SfmConfig:
     """Known camera of the photos (see CameraInitConfig.intrinsics); the mapper then keeps the focal fixed."""
     matcher: str = MatchingConfig.matcher
     max_num_features: int = FeatureConfig.max_num_features
+    extractor: str = FeatureConfig.extractor
+    """SIFT by auto, opencv or colmap (sfm/features.py)."""
     mapping: MappingConfig = field(default_factory=MappingConfig)
     num_threads: int = -1
     seed: int = 0
@@ -144,7 +146,7 @@ def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool, executor=None) -> SfmRe
     )
     force |= note("camera_init", cameras)
     features = run_features(
-        ws, FeatureConfig(cfg.max_num_features, cfg.num_threads), cameras, force=force, executor=executor
+        ws, FeatureConfig(cfg.max_num_features, cfg.num_threads, cfg.extractor), cameras, force=force, executor=executor
     )
     force |= note("features", features)
     matching = run_matching(ws, MatchingConfig(cfg.matcher, num_threads=cfg.num_threads), features, force=force)
