@@ -46,6 +46,9 @@ GATES = {
     "max_ref_centre_cm": Gate(
         ("reference", "rms_m"), "<=", 100, "RMS camera-centre residual vs the reference solution (cm)"
     ),
+    "max_ref_ground_centre_cm": Gate(
+        ("reference", "ground_max_m"), "<=", 100, "largest camera-centre distance from the reference, ground frame (cm)"
+    ),
 }
 
 

@@ -37,7 +37,7 @@ from ..workspace import Workspace
 from . import evaluate as ev
 from .gates import check_gates, describe_failures, validate_gates
 from .harness import bare_pycolmap, decode_encode
-from .micmac import centre_agreement, read_micmac_centres
+from .micmac import centre_agreement, ground_centre_distances, read_micmac_centres
 from .runner import StepOutcome, run_cli, timed_call
 
 log = logging.getLogger(__name__)
@@ -479,6 +479,9 @@ def _photos(run: JobRun) -> None:
         agree = run.score("reference", lambda: centre_agreement(centres, read_micmac_centres(ref)))
         if agree:
             run.result["reference"] = {"source": "MicMac micmac_orientation/Orientation-*.xml", **agree}
+            if "gcp" in run.result:  # the scene frame is the control points' ground frame, as MicMac's
+                ground = ground_centre_distances(centres, read_micmac_centres(ref))
+                run.result["reference"]["ground_max_m"] = max(ground.values()) if ground else None
     par = sorted(photos.glob("*_par.txt"))
     if run.est and par:
         truth, _ = read_middlebury_par(par[0])
