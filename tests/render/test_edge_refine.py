@@ -79,7 +79,37 @@ def test_refine_patch_without_an_occlusion_edge_returns_the_patch():
 
 def test_sizes_scale_with_the_frame_height():
     p = EdgeRefine()
-    assert p.sizes(720) == (16, 4) and p.sizes(480) == (11, 3) and p.sizes(60) == (2, 1)
+    assert p.sizes(720) == (12, 4) and p.sizes(480) == (8, 3) and p.sizes(60) == (2, 1)
+
+
+def test_repeated_passes_take_a_far_off_edge_all_the_way_to_the_colour_edge():
+    """A silhouette 5 px off with an 8 px window: one pass stops short in the middle rows, four reach the edge."""
+    h, w = 80, 120
+    frame = _frame(h, w, edge_x=60)
+    cover = np.zeros((h, w), np.uint8)
+    cover[10:70, 30:100] = 255
+    vis = cover.copy()
+    vis[:, :65] = 0
+    truth = (cover >= 128) & (np.arange(w) >= 60)[None, :]
+
+    def errors(iterations):
+        params = EdgeRefine(radius_720=72, band_720=54, iterations=iterations)  # at 80 lines: radius 8, band 6
+        wrong = (refine_patch(frame, _patch(h, w, vis), _patch(h, w, cover), params).alpha >= 128) ^ truth
+        return np.count_nonzero(wrong[25:55]), np.count_nonzero(wrong)
+
+    one, four = errors(1), errors(4)
+    assert one[0] > 30 and four[0] == 0 and four[1] < one[1] / 2
+
+
+def test_the_guided_filter_of_one_guide_serves_several_inputs_as_separate_calls():
+    from occlusar.render.edge_refine import GuidedFilter
+
+    guide = _frame().astype(np.float32) / 255
+    rng = np.random.default_rng(1)
+    gf = GuidedFilter(guide, 6, 1e-3)
+    for _ in range(2):
+        src = rng.random(guide.shape[:2]).astype(np.float32)
+        assert np.array_equal(gf(src), guided_filter(guide, src, 6, 1e-3))
 
 
 def test_the_closed_form_solve_matches_lapack_on_ill_conditioned_covariances():

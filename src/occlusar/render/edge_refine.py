@@ -7,6 +7,9 @@ real outline. Along the occlusion edges only (pixels covered by an object, withi
 visible and its hidden part) the visible share of the object's coverage is passed through a colour-guided
 filter (He et al., "Guided Image Filtering", TPAMI 2013) with the frame as the guide: a locally linear
 model of the frame's colours, so the edge moves onto the nearby colour edge and comes out anti-aliased.
+The filter is then run again, `iterations` - 1 times, on its own output thresholded at one half inside the
+band (the mesh's share outside it): each pass fits the colour model to a mask nearer the real outline, so the
+edge settles on the colour edge rather than half-way between it and the mesh's silhouette.
 The objects' own outlines, and everything farther than `band_px` from an occlusion edge, are unchanged.
 
 Inputs are one patch of `OcclusionRenderer.render_occluded` and the same patch rendered without the scene
@@ -26,12 +29,13 @@ from .composite import Occluded
 class EdgeRefine:
     """Guided-filter parameters, in pixels of a 720-line frame (scaled with the frame height)."""
 
-    radius_720: float = 16.0
-    """Window radius of the guided filter. A wider window fits the colour model on more of both sides of an
-    edge, which pays while the mesh's edges are off and costs where they are exact (720p generator scene,
-    boundary IoU at radius 12 / 16 / 24: reconstructed mesh, tracked poses 0.7669 / 0.7713 / 0.7730 on a
-    fresh reconstruction, 0.7438 / 0.7506 / 0.7537 on an older one; true mesh, true poses 0.870 / 0.856 /
-    0.836)."""
+    radius_720: float = 12.0
+    """Window radius of the guided filter. With one pass a wider window paid while the mesh's edges are off
+    and cost where they are exact (720p generator scene, boundary IoU at radius 12 / 16 / 24: reconstructed
+    mesh, tracked poses 0.7669 / 0.7713 / 0.7730; true mesh, true poses 0.870 / 0.856 / 0.836); the repeated
+    passes move the edge the rest of the way, and then 12 is best (docs/benchmarks.md, Composite)."""
+    iterations: int = 4
+    """Passes of the filter; after the first, each filters the previous pass thresholded at one half."""
     band_720: float = 4.0
     """How far from an occlusion edge visibility may change."""
     eps: float = 3e-4
@@ -49,39 +53,63 @@ def _box(x: np.ndarray, r: int) -> np.ndarray:
     return cv2.boxFilter(x, -1, (2 * r + 1, 2 * r + 1), borderType=cv2.BORDER_REFLECT)
 
 
-def guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: float) -> np.ndarray:
-    """Colour-guided filter of `src` (h, w) float32 with `guide` (h, w, 3) float32 in 0..1; returns (h, w).
+class GuidedFilter:
+    """The colour-guided filter of one guide (h, w, 3) float32 in 0..1, for any number of inputs: the guide's
+    window means and its colour covariances' adjugate are computed once, each input costs 8 box filters.
 
     Per window, src ~ a . guide + b (least squares, ridge `eps`); the output averages the windows' models.
     """
-    g, p = np.ascontiguousarray(guide, np.float32), np.ascontiguousarray(src, np.float32)
-    mg, mp = _box(g, radius), _box(p, radius)
-    cov = _box(g * p[..., None], radius) - mg * mp[..., None]
-    var = {}  # the colour covariance per window: a symmetric 3x3, its six entries (h, w)
-    for i in range(3):
-        for j in range(i, 3):
-            v = _box(g[..., i] * g[..., j], radius) - mg[..., i] * mg[..., j]
-            var[i, j] = v.astype(np.float64) + (eps if i == j else 0.0)
-    a = _solve_sym3(var, cov.astype(np.float64)).astype(np.float32)
-    b = mp - (a * mg).sum(-1)
-    return (_box(a, radius) * g).sum(-1) + _box(b, radius)
+
+    def __init__(self, guide: np.ndarray, radius: int, eps: float):
+        self.g, self.radius = np.ascontiguousarray(guide, np.float32), radius
+        self.mg = _box(self.g, radius)
+        var = {}  # the colour covariance per window: a symmetric 3x3, its six entries (h, w)
+        for i in range(3):
+            for j in range(i, 3):
+                v = _box(self.g[..., i] * self.g[..., j], radius) - self.mg[..., i] * self.mg[..., j]
+                var[i, j] = v.astype(np.float64) + (eps if i == j else 0.0)
+        self._solve = _Sym3Solver(var)
+
+    def __call__(self, src: np.ndarray) -> np.ndarray:
+        """The filtered `src` (h, w) float32."""
+        g, mg, r = self.g, self.mg, self.radius
+        p = np.ascontiguousarray(src, np.float32)
+        mp = _box(p, r)
+        cov = _box(g * p[..., None], r) - mg * mp[..., None]
+        a = self._solve(cov.astype(np.float64)).astype(np.float32)
+        b = mp - (a * mg).sum(-1)
+        return (_box(a, r) * g).sum(-1) + _box(b, r)
 
 
-def _solve_sym3(m: dict, rhs: np.ndarray) -> np.ndarray:
+def guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: float) -> np.ndarray:
+    """Colour-guided filter of `src` (h, w) float32 with `guide` (h, w, 3) float32 in 0..1; returns (h, w)."""
+    return GuidedFilter(guide, radius, eps)(src)
+
+
+class _Sym3Solver:
     """x (h, w, 3) with M x = rhs per pixel, M symmetric 3x3 given by its entries m[i, j] (i <= j), (h, w) each.
 
     Cramer's rule with the adjugate, in float64: several times faster than a batched LAPACK solve of the
-    same system, as exact as float32's own rounding."""
-    a, b, c, d, e, f = m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]
-    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
-    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
-    inv_det = 1.0 / (a * c00 + b * c01 + c * c02)
-    x, y, z = rhs[..., 0], rhs[..., 1], rhs[..., 2]
-    out = np.empty_like(rhs)
-    out[..., 0] = (c00 * x + c01 * y + c02 * z) * inv_det
-    out[..., 1] = (c01 * x + c11 * y + c12 * z) * inv_det
-    out[..., 2] = (c02 * x + c12 * y + c22 * z) * inv_det
-    return out
+    same system, as exact as float32's own rounding; the adjugate is kept for further right-hand sides."""
+
+    def __init__(self, m: dict):
+        a, b, c, d, e, f = m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]
+        self.c00, self.c01, self.c02 = d * f - e * e, c * e - b * f, b * e - c * d
+        self.c11, self.c12, self.c22 = a * f - c * c, b * c - a * e, a * d - b * b
+        self.inv_det = 1.0 / (a * self.c00 + b * self.c01 + c * self.c02)
+
+    def __call__(self, rhs: np.ndarray) -> np.ndarray:
+        x, y, z = rhs[..., 0], rhs[..., 1], rhs[..., 2]
+        out = np.empty_like(rhs)
+        out[..., 0] = (self.c00 * x + self.c01 * y + self.c02 * z) * self.inv_det
+        out[..., 1] = (self.c01 * x + self.c11 * y + self.c12 * z) * self.inv_det
+        out[..., 2] = (self.c02 * x + self.c12 * y + self.c22 * z) * self.inv_det
+        return out
+
+
+def _solve_sym3(m: dict, rhs: np.ndarray) -> np.ndarray:
+    """`_Sym3Solver(m)(rhs)`: one right-hand side."""
+    return _Sym3Solver(m)(rhs)
 
 
 def occlusion_band(visible: np.ndarray, covered: np.ndarray, band_px: int) -> np.ndarray:
@@ -124,8 +152,11 @@ def refine_patch(
     sub = (slice(by0, by1), slice(bx0, bx1))
     share = np.where(cover[sub] > 0, occluded.alpha[sub].astype(np.float32) / np.maximum(cover[sub], 1), 0.0)
     guide = frame_rgb[y0 + by0 : y0 + by1, x0 + bx0 : x0 + bx1].astype(np.float32) / 255.0
-    q = np.clip(guided_filter(guide, share.astype(np.float32), radius, params.eps), 0.0, 1.0)
     b = band[sub]
+    gf = GuidedFilter(guide, radius, params.eps)
+    q = np.clip(gf(share.astype(np.float32)), 0.0, 1.0)
+    for _ in range(params.iterations - 1):  # again on the thresholded result: the edge settles on the colour edge
+        q = np.clip(gf(np.where(b, q >= 0.5, share).astype(np.float32)), 0.0, 1.0)
     alpha, rgb = occluded.alpha.copy(), occluded.rgb.copy()
     a_sub, rgb_sub = alpha[sub], rgb[sub]
     w = q[b]
