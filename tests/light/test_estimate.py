@@ -88,7 +88,9 @@ def test_key_direction_and_ratio_recovered(direction):
     d = np.array(direction) / np.linalg.norm(direction)
     true = SceneLight(constant_sh([0.25] * 3), (KeyLight("directional", tuple(d), (1.0, 0.9, 0.8), 0.75),))
     rad = _observe(true, pts, nrm, albedo)
-    est = estimate_light(rad, pts, nrm, _visibility(pts, nrm), EstimateConfig(directions=150, search_points=5000))
+    est = estimate_light(
+        rad, pts, nrm, _visibility(pts, nrm), EstimateConfig(directions=150, search_points=5000, lamp_directions=40)
+    )
     assert est.stats["key_claimed"], est.stats
     k = est.keys[0]
     assert np.degrees(np.arccos(np.clip(np.dot(k.direction, d), -1, 1))) < 3.0
@@ -101,7 +103,26 @@ def test_no_key_claimed_without_cast_shadows():
     pts, nrm, albedo = _scene(1)
     flat = SceneLight(constant_sh([0.3] * 3))
     rad = albedo * (0.3 + 0.35 * np.clip(nrm @ np.array([0.3, -0.5, 0.81]), 0, None))[:, None]
-    est = estimate_light(rad, pts, nrm, _visibility(pts, nrm), EstimateConfig(directions=120, search_points=5000))
+    est = estimate_light(
+        rad, pts, nrm, _visibility(pts, nrm), EstimateConfig(directions=120, search_points=5000, lamp_directions=40)
+    )
     assert not est.stats["key_claimed"], est.stats
     assert est.keys == ()
     assert flat.keys == ()
+
+
+def test_a_near_lamp_is_found_as_a_point_light_at_its_position():
+    """A lamp 2.4 m from the blocks casts diverging shadows: the estimate is a point light near it, and a
+    sun stays directional."""
+    pts, nrm, albedo = _scene(2)
+    lamp_at = np.array([1.2, -1.4, 2.0])
+    ref = float(np.linalg.norm(lamp_at))
+    key = KeyLight("point", tuple(lamp_at / ref), (1.0, 0.95, 0.85), 0.8, tuple(lamp_at), ref)
+    rad = _observe(SceneLight(constant_sh([0.25] * 3), (key,)), pts, nrm, albedo)
+    cfg = EstimateConfig(directions=150, search_points=5000, lamp_directions=60)
+    est = estimate_light(rad, pts, nrm, _visibility(pts, nrm), cfg)
+    assert est.stats["key_claimed"] and est.keys[0].kind == "point", est.stats
+    assert np.linalg.norm(np.asarray(est.keys[0].position) - lamp_at) < 0.3, est.keys[0].position
+    sun = KeyLight("directional", tuple(np.array([0.5, -0.4, 0.77]) / np.linalg.norm([0.5, -0.4, 0.77])), intensity=0.8)
+    rad = _observe(SceneLight(constant_sh([0.25] * 3), (sun,)), pts, nrm, albedo)
+    assert estimate_light(rad, pts, nrm, _visibility(pts, nrm), cfg).keys[0].kind == "directional"

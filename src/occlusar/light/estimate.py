@@ -15,7 +15,7 @@ with mixed normals a gradient is confounded with albedo (it came out with the wr
 scenes); with one normal per cell what remains is the cast shadows, whose depth at each orientation, key
 over ambient(n), separates the two. The SH's order-2 coefficients are left at 0. Textured surfaces vary much more than light does,
 so the fit is robust (Huber weights) and the direction is found by search: a grid over the upper half of
-the sphere, then a local refinement, then, for a lamp, a search along that direction for a position.
+the sphere, then a local refinement, then a search of a lamp's position in space.
 
 A key light is claimed only when cast shadows explain the photos: the same model with V = 1 everywhere
 (any smooth function of the normal, which also fits a flat or frontal light) must fit clearly worse on the
@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -60,6 +60,10 @@ class EstimateConfig:
     """...and its light is at least this fraction of the ambient's (luminance, facing it)."""
     lamp_gain: float = 0.01
     """A point light replaces the directional one when it lowers the residual by this fraction more."""
+    lamp_directions: int = 100
+    """Lamp search: candidate directions from the scene centre (Fibonacci grid on the upper half sphere)..."""
+    lamp_distances: tuple = (0.45, 0.65, 0.9, 1.25, 1.8)
+    """...at these distances (fractions of the observations' extent), above the scene's top."""
     size_rad: float = 0.02
     """Angular radius given to the key light (soft shadow edges); not estimated."""
     huber: float = 0.15
@@ -202,10 +206,21 @@ def estimate_light(
     scored.sort()
     best = _refine_direction(fit, normals, visibility, [np.array(d) for _, d in scored[:3]])
     d_best, (r, g, cost) = best
+    # a lamp near the scene casts diverging shadows no direction fits: search its position too
+    key_best = KeyLight("directional", tuple(d_best), size=0.0)
+    lamp = _search_lamp(fit, fit_s, normals, points, visibility, sub, centre, cfg)
+    lamp_gain = 1 - lamp[1][2] / max(cost, 1e-12) if lamp is not None else None
+    if lamp is not None and lamp_gain >= cfg.lamp_gain:
+        key_best, (r, g, cost) = lamp
     # the evidence: on the points the best key's cast shadows darken, how much better do shadows fit?
-    v_best = visibility([KeyLight("directional", tuple(d_best), size=0.0)])[0]
-    cos_best = _cos(normals, d_best)
-    shadowed = (v_best < 0.5) & (cos_best > 0.2)
+    v_best = visibility([key_best])[0]
+    cos_best = _cos(normals, key_best.towards(points)) * key_best.falloff(points)
+    facing = _cos(normals, key_best.towards(points)) > 0.2
+    shadowed = (v_best < 0.5) & facing
+    # only cells with a shadow edge tell: a cell wholly in shadow is explained by its albedo offset (a lamp's
+    # long shadows hold many such cells, which would dilute the evidence)
+    lit_in = np.bincount(cell, (v_best >= 0.5) & facing, fit.n_cells) > 0
+    shadowed &= lit_in[cell]
     fit.solve(cos_best * v_best, g_free=False)
     c_with = fit.cost(1 + r * cos_best * v_best, shadowed)
     c_without = fit.cost(1 + np.sum(normals * g0, axis=1) + r0 * _cos(normals, d0), shadowed)
@@ -220,14 +235,17 @@ def estimate_light(
         "key_ratio": round(r, 4),
         "best_direction": np.round(d_best, 4).tolist(),
         "direction_spread_deg": _spread_deg(scored, d_best),
+        "lamp_gain": None if lamp_gain is None else round(float(lamp_gain), 4),
+        "best_lamp": None if lamp is None else np.round(lamp[0].position, 3).tolist(),
     }
     claimed = gain >= cfg.min_gain and r >= cfg.min_ratio
     key = None
     if claimed:
-        key = KeyLight("directional", tuple(d_best), size=cfg.size_rad)
-        lamp = _try_lamp(fit, normals, points, visibility, d_best, centre, cost, cfg)
-        if lamp is not None:
-            key, (r, g, cost), stats["lamp_gain"] = lamp
+        if key_best.kind == "point":
+            size = cfg.size_rad * key_best.reference_distance
+            key = replace(key_best, size=size)
+        else:
+            key = replace(key_best, size=cfg.size_rad)
         cos_v = _cos(normals, key.towards(points)) * key.falloff(points) * visibility([key])[0]
     else:
         r, cos_v = 0.0, np.zeros(len(lum))
@@ -330,46 +348,57 @@ def _spread_deg(scored: list, d_best: np.ndarray) -> float:
     return round(float(np.degrees(np.mean(np.arccos(np.clip(top @ d_best, -1, 1))))), 2)
 
 
-def _try_lamp(
-    fit: _Fit, normals, points, visibility, d: np.ndarray, centre: np.ndarray, cost_dir: float, cfg: EstimateConfig
-):
-    """A point light along direction d from the scene centre, at the distance that fits best, if it beats
-    the directional light by `lamp_gain`: (KeyLight, (r, g, cost), gain) or None."""
+def _search_lamp(fit: _Fit, fit_s: _Fit, normals, points, visibility, sub, centre, cfg: EstimateConfig):
+    """The point light that fits best: a grid of positions (directions from `centre` x distances, above
+    the observations' top) scored on the search's points `sub`, the 3 best refined by a pattern search in
+    space on all points. (KeyLight (size 0), (r, g, cost)) or None when no position is above the top."""
     extent = float(np.linalg.norm(np.percentile(points, 95, 0) - np.percentile(points, 5, 0)))
-    best = None
     top = np.percentile(points[:, 2], 95)
-    for dist in extent * np.array([0.3, 0.45, 0.6, 0.8, 1.0, 1.3, 1.7, 2.2, 3.0]):
-        keys = [
-            KeyLight("point", tuple(dd), position=tuple(centre + dist * dd), reference_distance=float(dist), size=0.0)
-            for dd in _around(d, np.radians(6))
-            if (centre + dist * dd)[2] > top
-        ]
-        if not keys:
-            continue
-        for key, v in zip(keys, visibility(keys)):
-            res = fit.solve(_cos(normals, key.towards(points)) * key.falloff(points) * v, iters=4, g_free=False)
-            if best is None or res[2] < best[1][2]:
-                best = (key, res)
-    if best is None:
+    ns, ps = normals[sub], points[sub]
+    cands = [
+        _lamp(centre, centre + extent * f * d)
+        for f in cfg.lamp_distances
+        for d in fibonacci_hemisphere(cfg.lamp_directions)
+        if (centre + extent * f * d)[2] > top
+    ]
+    if not cands:
         return None
-    gain = 1 - best[1][2] / max(cost_dir, 1e-12)
-    if gain < cfg.lamp_gain:
-        return None
-    key = best[0]
-    size = cfg.size_rad * key.reference_distance
-    return (
-        KeyLight("point", key.direction, position=key.position, reference_distance=key.reference_distance, size=size),
-        best[1],
-        round(float(gain), 4),
-    )
+    scored = []
+    for b in range(0, len(cands), 25):  # one cast for 25 positions
+        batch = cands[b : b + 25]
+        for key, v in zip(batch, visibility(batch, sub)):
+            cos_v = _cos(ns, key.towards(ps)) * key.falloff(ps) * v
+            scored.append((fit_s.solve(cos_v, iters=3, g_free=False)[2], key))
+    scored.sort(key=lambda t: t[0])
+    best = None
+    for _, key in scored[:3]:
+        res = _lamp_fit(fit, normals, points, visibility, key)
+        pos = np.asarray(key.position, np.float64)
+        for step in extent * np.array([0.08, 0.04, 0.02]):
+            improved = True
+            while improved:
+                improved = False
+                moves = [pos + step * e for e in np.r_[np.eye(3), -np.eye(3)] if (pos + step * e)[2] > top]
+                keys = [_lamp(centre, m) for m in moves]
+                for m, k, v in zip(moves, keys, visibility(keys)):
+                    rc = fit.solve(_cos(normals, k.towards(points)) * k.falloff(points) * v, iters=4, g_free=False)
+                    if rc[2] < res[2] - 1e-9:
+                        pos, key, res, improved = m, k, rc, True
+        if best is None or res[2] < best[1][2]:
+            best = (key, res)
+    return best
 
 
-def _around(d: np.ndarray, step: float) -> list[np.ndarray]:
-    """d and four directions `step` radians from it."""
-    u = np.cross(d, [0, 0, 1.0] if abs(d[2]) < 0.95 else [1.0, 0, 0])
-    u /= np.linalg.norm(u)
-    v = np.cross(d, u)
-    return [d] + [d * np.cos(step) + e * np.sin(step) for e in (u, -u, v, -v)]
+def _lamp(centre: np.ndarray, position: np.ndarray) -> KeyLight:
+    """A point light at `position`, its intensity referred to `centre` (size 0: one shadow ray)."""
+    d = np.asarray(position, np.float64) - centre
+    dist = float(np.linalg.norm(d))
+    return KeyLight("point", tuple(d / dist), position=tuple(position), reference_distance=dist, size=0.0)
+
+
+def _lamp_fit(fit: _Fit, normals, points, visibility, key: KeyLight):
+    v = visibility([key])[0]
+    return fit.solve(_cos(normals, key.towards(points)) * key.falloff(points) * v, iters=4, g_free=False)
 
 
 def _absolute(
