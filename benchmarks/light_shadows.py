@@ -20,7 +20,8 @@ The sample (flat light): whether a key light is claimed, and per frame the pixel
 more than 5 % (the composite with shadows against the same without, so the objects' own edges do not count)
 outside the contact shadow's reach (the objects' footprints on the floor, grown by the contact shadow's
 size). Speed: the composite of one scene with shadows and without (--no-shadows), alternated, fps of each
-from the stage stats; the ratio of medians. Prints one JSON report and writes it to OUT/report.json.
+from the stage stats, and the CPU seconds of each run (all threads: on a loaded machine wall time mostly
+measures the wait for a core); the ratios of medians. `--scenes DIR` reuses an earlier run's scenes. Prints one JSON report and writes it to OUT/report.json.
 """
 
 from __future__ import annotations
@@ -222,15 +223,24 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--speed-rounds", type=int, default=2)
     ap.add_argument("--sample", type=Path, default=Path("data/sample_scene"))
+    ap.add_argument(
+        "--scenes", type=Path, help="Reuse the scenes an earlier run generated there (DIR/<light>_<seed>/scene)."
+    )
     args = ap.parse_args()
     rows = []
     for kind in args.lights:
         for seed in args.seeds:
             scene = args.out / f"{kind}_{seed}" / "scene"
-            generate_scene(
-                scene,
-                SynthConfig(seed=seed, light=kind, n_frames=args.frames, rgbd=False, texture_px=512, truth_depth=False),
-            )
+            old = None if args.scenes is None else args.scenes / f"{kind}_{seed}" / "scene"
+            if old is not None and len(list((old / "truth" / "lit").glob("*.png"))) == args.frames:
+                scene = old
+            else:
+                generate_scene(
+                    scene,
+                    SynthConfig(
+                        seed=seed, light=kind, n_frames=args.frames, rgbd=False, texture_px=512, truth_depth=False
+                    ),
+                )
             work = args.out / f"{kind}_{seed}"
             est = estimate(scene, work / "light.json")
             composite(scene, work / "after", str(work / "light.json"), True)
@@ -245,19 +255,21 @@ def main() -> None:
                 "after": score(scene, work / "after"),
                 "before": score(scene, work / "before"),
             }
-            rows.append(row)
             print(json.dumps(row), flush=True)
-    report = {"scenes": rows}
+            rows.append(dict(row, scene=scene))
+    report = {"scenes": [{k: v for k, v in r.items() if k != "scene"} for r in rows]}
     if rows:
         for k in ("direction_error_deg",):
             v = [r[k] for r in rows if r[k] is not None]
             report[f"{k}_max"] = max(v) if v else None
         report["shadow_iou_min_of_medians"] = min(r["after"]["shadow_iou"] or 0 for r in rows)
         report["luminance_error_max_of_medians"] = max(r["after"]["luminance_error"] or 1 for r in rows)
-        scene = args.out / f"{rows[0]['light']}_{rows[0]['seed']}" / "scene"
+        scene = rows[0]["scene"]
         fps = {"shadows": [], "no_shadows": []}
+        cpu = {"shadows": [], "no_shadows": []}
         for _ in range(args.speed_rounds):
             for key, sh in (("shadows", True), ("no_shadows", False)):
+                c0 = time.process_time()  # CPU seconds (all threads): far less load-dependent than wall time
                 fps[key].append(
                     composite(
                         scene,
@@ -267,9 +279,12 @@ def main() -> None:
                         png=False,
                     )["fps"]
                 )
+                cpu[key].append(round(time.process_time() - c0, 3))
         report["speed"] = {
             **fps,
             "ratio_of_medians": round(float(np.median(fps["shadows"]) / np.median(fps["no_shadows"])), 3),
+            "cpu_s": cpu,
+            "cpu_ratio_of_medians": round(float(np.median(cpu["no_shadows"]) / np.median(cpu["shadows"])), 3),
         }
     if args.sample and args.sample.is_dir():
         report["sample"] = sample_check(args.sample, args.out / "sample")
