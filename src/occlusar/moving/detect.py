@@ -50,10 +50,20 @@ class DetectConfig:
     """Blobs that do not touch the region's border (a thing entering it does) must have this many pixels:
     a small blob inside is more often a part of the scene the reconstruction missed (a thin object) than a
     thing that moved (set by the caller from the frame's size)."""
+    born_at_border: bool = True
+    """A blob inside the region (not touching its border) counts only when it grew from last frame's
+    foreground (`cleanup`)."""
     open_px: int = 2
     """Morphological opening radius: removes lines thinner than 2r+1 (seams, silhouettes off by a pixel)."""
     carry_px: int = 6
     """Last frame's foreground, dilated by this, may hold the weak threshold (the mover moved a little)."""
+    background_colour: float = 0.0
+    """A pixel the plate explains (`hold_px`): its colour within the plate's range, this many noise units..."""
+    background_structure: float = 0.35
+    """...and at most this share of census signs differing."""
+    hold_px: int = -1
+    """Last frame's foreground eroded by this stays foreground unless the plate explains the pixel (colour
+    in range, structure the same); -1: not held."""
 
 
 def _grey(rgb: np.ndarray) -> np.ndarray:
@@ -184,7 +194,14 @@ def evidence(
 
     strong = pooled((col > cfg.strong) & (struct > cfg.structure) | (col > cfg.very_strong)) & valid
     weak = pooled((col > cfg.weak) & (struct > cfg.structure * 0.5) | (col > cfg.strong)) & valid
-    info = {"gain": gain, "sigma": sigma, "agree_fraction": float(agree.sum()) / max(int(valid.sum()), 1)}
+    # the plate explains the pixel: its colour in range and its structure the same
+    background = ~pooled(~((col <= cfg.background_colour) & (struct <= cfg.background_structure))) | ~valid
+    info = {
+        "gain": gain,
+        "sigma": sigma,
+        "agree_fraction": float(agree.sum()) / max(int(valid.sum()), 1),
+        "background": background,
+    }
     return strong, weak, info
 
 
@@ -205,9 +222,11 @@ def hysteresis(strong: np.ndarray, weak: np.ndarray, carried: np.ndarray | None 
     return keep[labels]
 
 
-def cleanup(mask: np.ndarray, cfg: DetectConfig) -> np.ndarray:
+def cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = None) -> np.ndarray:
     """(h, w) bool: `mask` opened (thin lines go), closed, its holes filled, blobs below `min_area` (inside the
-    region: below `min_interior_px`) dropped."""
+    region: below `min_interior_px`) dropped. With `born_at_border`, a blob inside the region must also
+    overlap `carried` (last frame's foreground): a thing walks into the region, while a part of the scene
+    the reconstruction missed is there from the start."""
     import cv2
 
     m = mask.astype(np.uint8)
@@ -222,7 +241,13 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig) -> np.ndarray:
     if cfg.min_interior_px > 0:
         x, y, w, h = (st[1:, k] for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
         border = (x == 0) | (y == 0) | (x + w == m.shape[1]) | (y + h == m.shape[0])
-        keep[1:] &= border | (st[1:, cv2.CC_STAT_AREA] >= cfg.min_interior_px)
+        inside_ok = st[1:, cv2.CC_STAT_AREA] >= cfg.min_interior_px
+        if cfg.born_at_border:
+            seen = np.zeros(n, bool)
+            if carried is not None:
+                seen[np.unique(labels[carried & (m > 0)])] = True
+            inside_ok &= seen[1:]
+        keep[1:] &= border | inside_ok
     m = keep[labels].astype(np.uint8)
     # fill holes: background not connected to the region's border
     inv = 1 - m
@@ -283,6 +308,14 @@ class MoverDetector:
         carried = None
         if previous is not None and previous.any():
             k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * self.cfg.carry_px + 1,) * 2)
-            carried = cv2.dilate(previous.astype(np.uint8), k) > 0
-        mask = cleanup(hysteresis(strong, weak, carried), self.cfg)
+            prev8 = previous.astype(np.uint8)
+            carried = cv2.dilate(prev8, k) > 0
+            if self.cfg.hold_px >= 0:
+                # hysteresis in time: last frame's foreground (its core: the edges are today's) stays unless
+                # the plate explains the pixel; a mover whose texture resembles the wall behind it shows
+                # a resemblance that moves along it, not a hole that stays
+                kh = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * self.cfg.hold_px + 1,) * 2)
+                core = cv2.erode(prev8, kh) > 0 if self.cfg.hold_px > 0 else previous
+                weak = weak | (core & ~info["background"])
+        mask = cleanup(hysteresis(strong, weak, carried), self.cfg, carried)
         return mask, info
