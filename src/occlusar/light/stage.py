@@ -19,7 +19,7 @@ from ..dense.depth import load_image, undistorted_views
 from ..errors import StageFailed
 from ..workspace import Workspace
 from .estimate import EstimateConfig, estimate_light
-from .model import SceneLight, read_light, write_light
+from .model import SceneLight, read_light, to_linear, write_light
 from .observe import exposure_factor, observe_view
 from .visibility import ShadowRays
 
@@ -62,9 +62,11 @@ def run_light(ws: Workspace, cfg: LightConfig = LightConfig(), force: bool = Fal
     """Estimate the light of the workspace's scene (module doc) and write WS/light.json."""
     import trimesh
 
+    undistort = ws.stage("undistort")
+    photos_done = undistort is not None and undistort.status == "done"
     inputs = {
         "mesh": ws.require("mesh", "the light stage").fingerprint,
-        "undistort": ws.require("undistort", "the light stage").fingerprint,
+        "undistort": undistort.fingerprint if photos_done else None,
     }
     with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
         if st.skipped:
@@ -73,27 +75,70 @@ def run_light(ws: Workspace, cfg: LightConfig = LightConfig(), force: bool = Fal
         mesh = trimesh.load(ws.output("mesh", "ply", "the light stage"), process=False)
         if len(mesh.faces) == 0:
             raise StageFailed("the scene mesh is empty: no light to estimate")
-        views = list(undistorted_views(ws, cfg.max_image_size).values())
-        views = [
-            views[i]
-            for i in np.unique(np.linspace(0, len(views) - 1, min(cfg.max_views, len(views))).round().astype(int))
-        ]
-        photos = [
-            (
-                colmap_from_opencv(v.K_opencv),
-                v.cam_from_world,
-                load_image(ws, v, grey=False),
-                exposure_factor(ws.images_dir / v.name),
-            )
-            for v in views
-        ]
-        light = light_from_photos(mesh.vertices, mesh.faces, photos, cfg)
+        if not photos_done:
+            light = light_from_vertex_colours(mesh, cfg)
+        else:
+            light = _light_from_views(ws, mesh, cfg)
         stats = dict(light.stats, wall_s=round(time.perf_counter() - t0, 2))
         light = SceneLight(light.sh, light.keys, light.albedo_scale, stats)
         write_light(light_path(ws), light)
         st.outputs = {"light": light_path(ws)}
         st.stats = stats
     return LightResult(light_path(ws), light, stats, False)
+
+
+def _light_from_views(ws: Workspace, mesh, cfg: LightConfig) -> SceneLight:
+    """The light from the workspace's undistorted photos (`light_from_photos`)."""
+    views = list(undistorted_views(ws, cfg.max_image_size).values())
+    views = [
+        views[i] for i in np.unique(np.linspace(0, len(views) - 1, min(cfg.max_views, len(views))).round().astype(int))
+    ]
+    photos = [
+        (
+            colmap_from_opencv(v.K_opencv),
+            v.cam_from_world,
+            load_image(ws, v, grey=False),
+            exposure_factor(ws.images_dir / v.name),
+        )
+        for v in views
+    ]
+    return light_from_photos(mesh.vertices, mesh.faces, photos, cfg)
+
+
+def light_from_vertex_colours(mesh, cfg: LightConfig = LightConfig()) -> SceneLight:
+    """The light from the mesh's vertex colours (a trimesh.Trimesh, world frame), with a warning: for a
+    workspace without undistorted photos (e.g. a fused RGB-D mesh). The colours are the photos' radiance
+    averaged onto the vertices, so shadow edges come out softer than in the photos. StageFailed when the
+    mesh has no vertex colours either."""
+    colours = getattr(mesh.visual, "vertex_colors", None) if mesh.visual.kind == "vertex" else None
+    if colours is None or len(colours) != len(mesh.vertices):
+        raise StageFailed(
+            "the light stage needs the undistorted photos (run the undistort stage) or a mesh with vertex colours"
+        )
+    log.warning(
+        "the light stage has no undistorted photos: estimating the light from the mesh's vertex colours "
+        "(softer shadow edges: a less sure estimate)"
+    )
+    rng = np.random.default_rng(cfg.seed)
+    n_max = cfg.per_view * cfg.max_views
+    idx = rng.permutation(len(mesh.vertices))[:n_max]
+    points = np.asarray(mesh.vertices, np.float64)[idx]
+    normals = np.asarray(mesh.vertex_normals, np.float64)[idx]
+    radiance = to_linear(np.asarray(colours)[idx, :3]).astype(np.float64)
+    ok = (radiance.max(1) < 0.97) & np.all(np.isfinite(normals), axis=1)  # clipped colours say little
+    points, normals, radiance = points[ok], normals[ok], radiance[ok]
+    rays = ShadowRays(mesh.vertices, mesh.faces)
+    offset = 2e-3 * _extent(points) if len(points) else 0.0
+
+    def visibility(keys, i=None):
+        p, n = (points, normals) if i is None else (points[i], normals[i])
+        return rays.hard_visibility(p, n, keys, offset=offset)
+
+    try:
+        light = estimate_light(radiance, points, normals, visibility, cfg.estimate)
+    except ValueError as e:
+        raise StageFailed(f"light estimate: {e}") from e
+    return SceneLight(light.sh, light.keys, light.albedo_scale, dict(light.stats, source="vertex colours"))
 
 
 def light_from_photos(
