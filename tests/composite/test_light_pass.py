@@ -1,5 +1,7 @@
 """--light / --light-dir resolution: the workspace's light.json, a file, the headlight, one-line errors."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -46,3 +48,38 @@ def test_bad_input_is_one_line(tmp_path, spec, direction, message):
     with pytest.raises(InputError, match=message) as e:
         resolve_light(spec, direction, None)
     assert "\n" not in str(e.value)
+
+
+SAMPLE = Path(__file__).resolve().parents[2] / "data" / "sample_scene"
+
+
+@pytest.mark.parametrize(
+    "option, message",
+    [
+        (["--light", "{tmp}/none.json"], "cannot read light file"),
+        (["--light", "{tmp}/bad.json"], "is not JSON"),
+        (["--light-dir", "1,2"], "--light-dir must be three numbers"),
+        (["--light-dir", "0,0,0"], "--light-dir must be three numbers"),
+    ],
+)
+def test_composite_with_a_bad_light_is_one_line_and_writes_nothing(cli, tmp_path, option, message, capsys):
+    (tmp_path / "bad.json").write_text("{not json")
+    out = tmp_path / "out" / "composite.mp4"
+    code = cli(
+        "composite",
+        SAMPLE / "video.mp4",
+        "--virtual",
+        SAMPLE / "virtual" / "object_front.obj",
+        "--mesh",
+        SAMPLE / "truth" / "scene.ply",
+        "--poses-in",
+        SAMPLE / "truth" / "video_world_from_cam.txt",
+        "--intrinsics",
+        "500,500,320,240",
+        "-o",
+        out,
+        *[o.format(tmp=tmp_path) for o in option],
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0], err
+    assert not out.exists()
