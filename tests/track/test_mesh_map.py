@@ -176,3 +176,24 @@ def test_a_missing_texture_is_named(mesh_and_frames, tmp_path):
     (tmp_path / "mesh" / "scene.mtl").unlink()
     with pytest.raises(InputError, match="material library scene.mtl, which is missing"):
         build_mesh_map(mesh, open_map_dir(mesh, tmp_path / "map"))
+
+
+def test_a_mesh_too_blurred_to_track_says_so_in_one_line(tmp_path):
+    """A vertex-coloured mesh whose colours vary only from vertex to vertex: the map's error says it is too
+    blurred, with its vertex spacing, and names the textured mesh beside it."""
+    import trimesh
+
+    from occlusar.errors import StageFailed
+    from occlusar.track.mesh_map import MeshMapConfig, build_mesh_map, open_map_dir
+
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    box.visual.vertex_colors = np.random.default_rng(0).integers(0, 256, (len(box.vertices), 4)).astype(np.uint8)
+    box.export(tmp_path / "scene.ply")
+    (tmp_path / "scene_textured.obj").write_text("# the textured mesh a reconstruction writes beside it\n")
+    with pytest.raises(StageFailed) as e:
+        build_mesh_map(tmp_path / "scene.ply", open_map_dir(tmp_path / "scene.ply"), MeshMapConfig(directions=4))
+    line = str(e.value)
+    assert (
+        "\n" not in line and "too blurred to track" in line and "one colour per 1 units (median vertex spacing" in line
+    ), line
+    assert str(tmp_path / "scene_textured.obj") in line

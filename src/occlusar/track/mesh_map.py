@@ -143,6 +143,24 @@ def appearance(scene) -> str | None:
     return None
 
 
+def blur_note(scene, mesh_path: Path) -> str:
+    """Why a vertex-coloured mesh may give too few features to track ('' for a textured one): it has one colour
+    per vertex, so its colours are as blurred as its vertices are spaced (measured here: the median edge
+    length against the mesh's size); names a textured mesh beside it (a reconstruction's scene_textured.obj)."""
+    if appearance(scene) != "vertex colours":
+        return ""
+    V, F = triangles(scene)
+    edges = np.linalg.norm(V[F[:, [1, 2, 0]]] - V[F], axis=2)
+    _, extent = surface_centre_and_extent(V, F)
+    spacing = float(np.median(edges))
+    textured = Path(mesh_path).with_name(f"{Path(mesh_path).stem}_textured.obj")
+    return (
+        f"mesh {mesh_path} is vertex-coloured, one colour per {spacing:.3g} units (median vertex spacing, "
+        f"{100 * spacing / max(extent, 1e-12):.3g} % of its size): too blurred to track; track with a textured mesh"
+        + (f" ({textured})" if textured.is_file() else "")
+    )
+
+
 def triangles(scene) -> tuple[np.ndarray, np.ndarray]:
     """All triangles of the scene in its world frame: vertices (V, 3) float64, faces (F, 3) int64."""
     vs, fs, base = [], [], 0
@@ -245,8 +263,9 @@ def merge_observations(X: np.ndarray, desc: np.ndarray, radius: np.ndarray, max_
     return labels.astype(np.int32)
 
 
-def map_from_mesh(scene, cfg: MeshMapConfig, renderer=None) -> tuple[TrackingMap, dict]:
-    """The tracking map of a trimesh.Scene with appearance, and stats (views rendered / used, points)."""
+def map_from_mesh(scene, cfg: MeshMapConfig, renderer=None, mesh_path: Path | None = None) -> tuple[TrackingMap, dict]:
+    """The tracking map of a trimesh.Scene with appearance (read from `mesh_path`, named in errors), and stats
+    (views rendered / used, points)."""
     V, F = triangles(scene)
     centre, extent = surface_centre_and_extent(V, F)
     poses = view_poses(centre, extent, cfg.directions, tuple(cfg.distances))
@@ -285,9 +304,10 @@ def map_from_mesh(scene, cfg: MeshMapConfig, renderer=None) -> tuple[TrackingMap
         if own:
             r.close()
     if len(views) < 2:
+        note = blur_note(scene, mesh_path) if mesh_path is not None else ""
         raise StageFailed(
             f"mesh map: only {len(views)} rendered views show enough texture to track; "
-            "is the mesh textured or coloured?"
+            + (note or "is the mesh textured or coloured?")
         )
     X, desc = np.concatenate(Xs), np.concatenate(descs)
     labels = merge_observations(X, desc, np.concatenate(radii), cfg.merge_desc)
@@ -387,7 +407,7 @@ def build_mesh_map(
             "tracking with a mesh alone needs a textured or coloured mesh"
         )
     with ws.run_stage(STAGE, {**config, "mesh": str(mesh_path.resolve())}, {"mesh": mesh_digest}, force=True) as st:
-        tmap, stats = map_from_mesh(scene, cfg, renderer)
+        tmap, stats = map_from_mesh(scene, cfg, renderer, mesh_path)
         ws.tracking_dir.mkdir(parents=True, exist_ok=True)
         tmap.save(path)
         st.outputs = {"map": path}

@@ -21,7 +21,7 @@ from ..video_io import FrameSource, open_frames, remove_leftovers
 from ..view.raycast import MeshCaster
 from .focal import calibrate_focal, frame_matches, sweep_focal
 from .map import TrackingMap
-from .mesh_map import MeshMap, MeshMapConfig, build_mesh_map, load_mesh, open_map_dir, triangles
+from .mesh_map import MeshMap, MeshMapConfig, blur_note, build_mesh_map, load_mesh, open_map_dir, triangles
 from .run import TrackConfig, TrackingResult, early_frames, run_tracking, write_poses
 from .states import summary_line, write_states
 from .tracker import TrackerConfig
@@ -149,7 +149,11 @@ def run_mesh_tracking(
     With `cfg.tracker.lift`, features are lifted onto the mesh itself."""
     ws = open_map_dir(mesh_path, map_dir)
     mm = build_mesh_map(mesh_path, ws, map_cfg, force=rebuild)
-    intr = video_intrinsics(mm.tmap, source, cfg.intrinsics, cfg.estimate_focal)
+    try:
+        intr = video_intrinsics(mm.tmap, source, cfg.intrinsics, cfg.estimate_focal)
+    except StageFailed as e:
+        note = blur_note(load_mesh(mesh_path), mesh_path)
+        raise StageFailed(f"{e}" + (f" ({note})" if note else "")) from e
     run_cfg = TrackConfig(
         intrinsics=intr.camera,
         estimate_focal=False,
@@ -158,6 +162,13 @@ def run_mesh_tracking(
     )
     caster = partial(mesh_caster, mesh_path) if cfg.tracker.lift else None  # read when lifting is first needed
     res = run_tracking(None, source, run_cfg, tmap=mm.tmap, mesh=caster)
+    s = res.stats()
+    if s["frames"] and s["lost"] == s["frames"]:  # nothing written: one line saying why, if the mesh tells
+        note = blur_note(load_mesh(mesh_path), mesh_path)
+        raise StageFailed(
+            f"no frame of {source.path} localised against mesh {mesh_path}"
+            + (f": {note}" if note else " (does the video show it? are the intrinsics right?)")
+        )
     write_poses(poses_path, res)
     if states_path is not None:
         remove_leftovers(states_path, "poses")  # a text file, as the poses
