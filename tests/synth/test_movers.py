@@ -58,3 +58,19 @@ def test_a_mover_hides_the_virtual_objects_in_the_truth(scene):
     assert not np.any((movers == 255) & (truth > 0))  # where a mover is nearer, the virtual pixel is hidden
     # the video shows the mover where the mask says, the first frame (before any walk) has none
     assert rows[0]["present"] == [] and (cv2.imread(str(root / "truth" / "mover_masks" / "000000.png"), 0) == 0).all()
+
+
+def test_the_third_mover_is_a_door_that_swings_about_its_hinge():
+    movers = build_movers(3, 3, texture_px=16)
+    door = movers[2]
+    assert door.swing is not None and movers[0].swing is None and door.start == door.end
+    poses = [door.world_from_mover(s) for s in np.linspace(door.t0, door.t1, 5)]
+    hinge = np.asarray(door.start)
+    for T in poses:  # the hinge stays, the leaf stands upright on the floor
+        assert np.allclose(T[:2, 3], hinge) and np.allclose(T[:3, 2], [0, 0, 1])
+    yaw = [np.arctan2(T[1, 0], T[0, 0]) for T in (poses[0], poses[-1])]
+    turned = abs((yaw[1] - yaw[0] + np.pi) % (2 * np.pi) - np.pi)
+    assert np.radians(90) < turned < np.radians(180)
+    assert door.world_from_mover(door.t1 + 0.01) is None
+    tri = mover_triangles([door], 0.5 * (door.t0 + door.t1))
+    assert tri is not None and tri[0][:, 2].min() >= -1e-9 and tri[0][:, 2].max() > 1.9

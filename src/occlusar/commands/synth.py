@@ -74,7 +74,8 @@ from ..console import summary
     default=0,
     show_default=True,
     help="Textured person-sized things walking through the video only (never the photos): even ones "
-    "between the camera and the virtual objects, odd ones behind the front object; in the truth masks.",
+    "between the camera and the virtual objects, odd ones behind the front object; the third of every "
+    "four a door swinging open in front of the objects; in the truth masks.",
 )
 @click.option(
     "--exposure-drift",

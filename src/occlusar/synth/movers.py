@@ -1,7 +1,8 @@
 """Things the photos never saw: textured movers walking through the video, and a per-frame exposure drift.
 
 A mover is a person-sized textured box or capsule standing on the floor (z = 0) and walking in a straight
-line across the scene during part of the video. Movers are drawn into the video only (never the photos, so
+line across the scene during part of the video, or (every fourth, from the third on) a textured door leaf
+hinged on the floor in front of the objects, swinging open. Movers are drawn into the video only (never the photos, so
 the reconstruction does not hold them) and enter the truth: the truth depth and masks see them as real
 surfaces, so a mover nearer than a virtual object hides it.
 
@@ -43,6 +44,9 @@ class Mover:
     end: tuple[float, float]
     t0: float
     t1: float
+    swing: tuple[float, float] | None = None
+    """A door: it stands at `start` (its hinge; its leaf along its own +x) and turns about the vertical from
+    yaw swing[0] to swing[1] (radians) between t0 and t1, instead of walking."""
 
     def world_from_mover(self, s: float) -> np.ndarray | None:
         """(4, 4) world_from_mover at video time fraction `s` in [0, 1]; None while the mover is absent."""
@@ -53,6 +57,9 @@ class Mover:
         xy = a + u * (b - a)
         d = b - a
         yaw = float(np.arctan2(d[1], d[0]))
+        if self.swing is not None:
+            xy = a
+            yaw = self.swing[0] + (0.5 - 0.5 * np.cos(np.pi * u)) * (self.swing[1] - self.swing[0])  # eases in/out
         c, sn = np.cos(yaw), np.sin(yaw)
         T = np.eye(4)
         T[:2, :2] = [[c, -sn], [sn, c]]
@@ -67,6 +74,9 @@ def build_movers(seed: int, n: int, texture_px: int = 256) -> list[Mover]:
     rng = np.random.default_rng(seed + MOVER_SEED_OFFSET)
     out = []
     for k in range(n):
+        if k % 4 == 2:
+            out.append(_door(rng, k, texture_px))
+            continue
         height = float(rng.uniform(1.6, 1.85))
         width = float(rng.uniform(0.4, 0.5))  # along the walking direction (x) it is the body's depth
         depth = float(rng.uniform(0.24, 0.32))
@@ -87,6 +97,26 @@ def build_movers(seed: int, n: int, texture_px: int = 256) -> list[Mover]:
         t1 = float(min(1.0, t0 + rng.uniform(0.6, 0.75)))
         out.append(Mover(f"mover_{k}", textured(m, tex), (x0, y), (x1, y + float(rng.uniform(-0.05, 0.05))), t0, t1))
     return out
+
+
+def _door(rng, k: int, texture_px: int) -> Mover:
+    """A door leaf (0.8-0.9 m by 2.0-2.1 m, 4 cm thick) hinged on the floor between the camera and the
+    objects, swinging through a quarter turn and more during the middle of the video."""
+    import trimesh
+
+    width, height = float(rng.uniform(0.8, 0.9)), float(rng.uniform(2.0, 2.1))
+    m = trimesh.creation.box((width, 0.04, height))
+    m.apply_translation([width / 2, 0.0, height / 2])  # the hinge on the mover's own z axis
+    tex = noise_texture(rng, texture_px, "rich", base=rng.uniform(40, 210, 3))
+    side = -1.0 if rng.random() < 0.5 else 1.0
+    hinge = (side * float(rng.uniform(0.9, 1.2)), float(rng.uniform(-1.25, -1.05)))
+    # closed: the leaf lies along the walking line, away from the middle; it opens towards the camera and on
+    # across the middle, in front of the objects
+    closed = np.pi if side < 0 else 0.0
+    opened = closed - side * float(rng.uniform(2.2, 2.6))
+    t0 = float(rng.uniform(0.1, 0.25))
+    t1 = float(min(1.0, t0 + rng.uniform(0.5, 0.65)))
+    return Mover(f"mover_{k}", textured(m, tex), hinge, hinge, t0, t1, swing=(float(closed), float(opened)))
 
 
 def mover_triangles(movers: list[Mover], s: float) -> tuple[np.ndarray, np.ndarray] | None:
