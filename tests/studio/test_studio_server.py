@@ -287,3 +287,49 @@ def test_killed_mid_save_leaves_the_previous_placement(workspace_copy, synth_sce
     st = Studio(root, [obj], port=0)  # the next studio restores it and removes the dead one's temporary
     assert list(st.placements.items) == ["object_front"] and st.restored == []
     assert not [p for p in studio_dir.iterdir() if p.name.startswith(".tmp-")]
+
+
+def test_a_request_that_fails_is_one_line_and_the_server_goes_on(workspace_copy, synth_scene):
+    root, _ = workspace_copy
+    st = _studio(root, synth_scene)
+    try:
+        ws = _connect(st)
+        ws.send(_click(0.1, 0.1))
+        wait_for(lambda: len(st.placements.items) == 1, "the first object")
+        # a page sets the selected object's scale to nan (the field's own check is the page's): the studio's
+        # edit callback fails on it
+        bad = {"type": "GuiUpdateMessage", "uuid": st.gui_scale._impl.uuid, "updates": {"value": float("nan")}}
+        ws.send(msgspec.msgpack.encode(bad))
+        line = wait_for(lambda: st.gui_status.content.startswith("**error:** edit") and st.gui_status.content, "it")
+        assert "\n" not in line and "Traceback" not in line, line
+        assert st.placements.get("object_front").scale == 1.0  # the object as it was
+        assert st.gui_scale.value == 1.0  # and the field back to its value: the next click must not inherit nan
+        assert _serving(st)
+        ws.send(_click(-0.1, 0.1))  # the same page goes on
+        wait_for(lambda: len(st.placements.items) == 2, "the next object")
+        ws.close()
+    finally:
+        st.stop()
+
+
+def test_the_command_warns_when_listening_beyond_loopback(units_workspace):
+    root, _ = units_workspace
+    env = {**os.environ, "PYOPENGL_PLATFORM": "egl", "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "occlusar", "studio", "-w", str(root), "--host", "0.0.0.0", "--port", "0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        for line in proc.stdout:  # viser's banner, then the studio's line once it serves
+            if line.startswith("occlusar studio: "):
+                break
+        assert line.startswith("occlusar studio: http://0.0.0.0:"), line
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0 and "studio stopped" in out, out + err
+    warnings = [ln for ln in err.splitlines() if ln.startswith("warning: ")]
+    assert warnings == [
+        "warning: the studio listens on 0.0.0.0: anyone who can reach this machine can see the workspace and "
+        "save placement files into it"
+    ], err

@@ -58,8 +58,8 @@ def command(workspace, virtual, video, host, port):
         log.warning("%s", line)
     if studio.read_only:
         log.warning("read-only: the workspace is being written by %s", studio._writer)
-    click.echo(f"occlusar studio: {url}  (workspace {studio.ws.root}; Ctrl-C to stop)")
-    try:
+    try:  # from the line on: a Ctrl-C the moment it is printed still stops the server cleanly
+        click.echo(f"occlusar studio: {url}  (workspace {studio.ws.root}; Ctrl-C to stop)")
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:

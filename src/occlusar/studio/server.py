@@ -526,9 +526,16 @@ class Studio:
     def _edit_selected(self) -> None:
         if getattr(self, "_syncing", False) or self.selected is None:
             return
-        inst = self.placements.update(
-            self.selected, yaw_deg=float(self.gui_yaw.value), scale=float(self.gui_scale.value), **self._conventions()
-        )
+        try:
+            inst = self.placements.update(
+                self.selected,
+                yaw_deg=float(self.gui_yaw.value),
+                scale=float(self.gui_scale.value),
+                **self._conventions(),
+            )
+        except InputError:
+            self._sync_selected()  # the controls back to the object's values: a bad one would fail the next click
+            raise
         self._draw(inst.name)
         self._draw_gizmo()
         self._after_edit(inst)
