@@ -197,3 +197,22 @@ def test_a_mesh_too_blurred_to_track_says_so_in_one_line(tmp_path):
         "\n" not in line and "too blurred to track" in line and "one colour per 1 units (median vertex spacing" in line
     ), line
     assert str(tmp_path / "scene_textured.obj") in line
+
+
+def test_the_map_of_a_reconstructions_vertex_coloured_mesh_comes_from_the_textured_one_beside_it(tmp_path):
+    from occlusar.track.mesh_map import map_source
+
+    coloured, textured = tmp_path / "scene.obj", tmp_path / "scene_textured.obj"
+    coloured.write_text("v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nf 1 2 3\n")
+    assert map_source(coloured) == coloured  # nothing beside it
+    textured.write_text("mtllib scene_textured.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n")
+    (tmp_path / "scene_textured.mtl").write_text("newmtl m\nmap_Kd scene_textured_0.jpg\n")
+    assert map_source(coloured) == coloured  # its texture is missing: the mesh as given
+    (tmp_path / "scene_textured_0.jpg").write_bytes(b"")
+    assert map_source(coloured) == textured
+    assert map_source(tmp_path / "scene.ply") == textured  # the PLY of the same reconstruction too
+    assert map_source(textured) == textured
+    own = tmp_path / "own.obj"
+    own.write_text("mtllib own.mtl\n")  # a mesh with its own materials is used as given
+    (tmp_path / "own_textured.obj").write_text(textured.read_text())
+    assert map_source(own) == own

@@ -74,6 +74,8 @@ class MeshMap:
     built: bool
     seconds: float
     stats: dict = field(default_factory=dict)
+    source: Path | None = None
+    """The mesh file the map was rendered from (`map_source`: the textured one beside a vertex-coloured mesh)."""
 
 
 # ---- the mesh ------------------------------------------------------------------------------------
@@ -97,6 +99,31 @@ def mesh_files(path: Path) -> list[Path]:
             if m and (mtl.parent / m.group(1)).is_file():
                 out.append(mtl.parent / m.group(1))
     return out
+
+
+def map_source(mesh_path: Path) -> Path:
+    """The mesh to render the map from: `mesh_path`, or the textured OBJ beside it (`<stem>_textured.obj`, as
+    `occlusar reconstruct` writes mesh/scene_textured.obj beside mesh/scene.obj and scene.ply) when
+    `mesh_path` is a PLY or an OBJ naming no material library, i.e. coloured per vertex at most.
+
+    The same reconstruction in the same frame, but one colour per vertex blurs the colours to the vertex
+    spacing: on held-out generator scenes the vertex-coloured mesh tracks 0.15-0.20 deg and 10-12 mm where
+    its texture tracks 0.04 deg and 2 mm (docs/mesh-alone.md)."""
+    mesh_path = Path(mesh_path)
+    textured = mesh_path.with_name(f"{mesh_path.stem}_textured.obj")
+    if mesh_path.suffix.lower() not in (".obj", ".ply") or not textured.is_file():
+        return mesh_path
+    if mesh_path.suffix.lower() == ".obj" and _names_materials(mesh_path):
+        return mesh_path
+    if not _names_materials(textured) or missing_appearance_files(textured):  # no usable texture: as given
+        return mesh_path
+    return textured
+
+
+def _names_materials(obj: Path) -> bool:
+    """Whether the OBJ file has an mtllib line."""
+    with open(obj, "rb") as f:
+        return any(raw.startswith(b"mtllib") for raw in f)
 
 
 def content_digest(paths: list[Path]) -> str:
@@ -367,11 +394,15 @@ def build_mesh_map(
     `composite` uses), else one with the default options.
 
     InputError when the mesh has no appearance (a map needs texture or colours to detect features on), naming
-    the material library or texture its OBJ names that is missing when that is why.
+    the material library or texture its OBJ names that is missing when that is why. The map is rendered from
+    `map_source(mesh_path)`: a reconstruction's textured mesh rather than its vertex-coloured one.
     """
     mesh_path = Path(mesh_path)
     if not mesh_path.is_file():
         raise InputError(f"mesh {mesh_path} does not exist")
+    given, mesh_path = mesh_path, map_source(mesh_path)
+    if mesh_path != given:
+        log.info("mesh map: from %s, the textured mesh beside %s (sharper than vertex colours)", mesh_path, given)
     t0 = time.perf_counter()
     mesh_digest = content_digest(mesh_files(mesh_path))
     rec = ws.stage(STAGE)
@@ -381,7 +412,7 @@ def build_mesh_map(
             try:
                 tmap = TrackingMap.load(last)
                 log.info("mesh map: loaded %s (%d points)", last, tmap.n_points)
-                return MeshMap(tmap, last, False, time.perf_counter() - t0, {"points": tmap.n_points})
+                return MeshMap(tmap, last, False, time.perf_counter() - t0, {"points": tmap.n_points}, mesh_path)
             except InputError as e:
                 log.warning("rebuilding the mesh map: %s", e)
     cfg = cfg or MeshMapConfig()
@@ -394,7 +425,7 @@ def build_mesh_map(
         try:
             tmap = TrackingMap.load(path)
             log.info("mesh map: loaded %s (%d points)", path, tmap.n_points)
-            return MeshMap(tmap, path, False, time.perf_counter() - t0, {"points": tmap.n_points})
+            return MeshMap(tmap, path, False, time.perf_counter() - t0, {"points": tmap.n_points}, mesh_path)
         except InputError as e:  # a damaged or old map is rebuilt
             log.warning("rebuilding the mesh map: %s", e)
     missing = missing_appearance_files(mesh_path)
@@ -420,4 +451,4 @@ def build_mesh_map(
         stats["observations"],
         path,
     )
-    return MeshMap(tmap, path, True, time.perf_counter() - t0, stats)
+    return MeshMap(tmap, path, True, time.perf_counter() - t0, stats, mesh_path)

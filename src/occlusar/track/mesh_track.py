@@ -152,7 +152,7 @@ def run_mesh_tracking(
     try:
         intr = video_intrinsics(mm.tmap, source, cfg.intrinsics, cfg.estimate_focal)
     except StageFailed as e:
-        note = blur_note(load_mesh(mesh_path), mesh_path)
+        note = blur_note(load_mesh(mm.source), mm.source)
         raise StageFailed(f"{e}" + (f" ({note})" if note else "")) from e
     run_cfg = TrackConfig(
         intrinsics=intr.camera,
@@ -164,7 +164,7 @@ def run_mesh_tracking(
     res = run_tracking(None, source, run_cfg, tmap=mm.tmap, mesh=caster)
     s = res.stats()
     if s["frames"] and s["lost"] == s["frames"]:  # nothing written: one line saying why, if the mesh tells
-        note = blur_note(load_mesh(mesh_path), mesh_path)
+        note = blur_note(load_mesh(mm.source), mm.source)
         raise StageFailed(
             f"no frame of {source.path} localised against mesh {mesh_path}"
             + (f": {note}" if note else " (does the video show it? are the intrinsics right?)")
@@ -214,7 +214,7 @@ def track_command(
         ("median inliers / reprojection", f"{s['median_inliers']:.0f} / {s['median_reproj_px']:.2f} px"),
         ("intrinsics from", intr.source + (f" ({intr.detail})" if intr.detail else "")),
         ("intrinsics fx fy cx cy", " ".join(f"{v:.1f}" for v in res.camera.params())),
-        ("mesh map", f"{mm.tmap.n_points} points, {built}"),
+        ("mesh map", f"{mm.tmap.n_points} points, {built}" + (f" of {mm.source}" if mm.source != mesh else "")),
         ("map file", mm.path),
         ("states", summary_line(res.states)),
         (
