@@ -372,6 +372,14 @@ def _virtual_in_reconstruction(scene_dir: Path, sim, out_dir: Path) -> list[Path
     return out
 
 
+def _stage_stats(ws, stage: str) -> dict:
+    """The stats a workspace's manifest records for `stage` ({} when there are none)."""
+    try:
+        return json.loads((Path(ws) / "manifest.json").read_text())["stages"][stage].get("stats", {}) or {}
+    except (OSError, KeyError, ValueError, AttributeError):
+        return {}
+
+
 def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None) -> None:
     """composite: the reconstructed mesh as the occluder; composite_baselines: the true mesh and none."""
     wanted = [s for s in ("composite", "composite_baselines") if run.wants(s)]
@@ -423,6 +431,10 @@ def _composite(run: JobRun, ws, scene_dir: Path, truth, sim, poses: Path | None)
         if out.status != "ok":
             continue
         occ[name] = run.score(name, ev.occlusion_scores, masks, truth.masks_dir)
+        if name == "composite":  # the moving-occluder pass's figures (report.html's columns)
+            moving = _stage_stats(ws, "composite").get("passes", {}).get("moving")
+            if moving:
+                run.result["moving"] = {k: moving[k] for k in ("frames_in_front", "hidden_virtual_px") if k in moving}
         if "composite_fps" not in run.result.get("speed", {}) and name != "composite_no_occlusion" and out.wall_s > 0:
             n = truth.video_world_from_cam.shape[0]
             dec = decode_encode(

@@ -71,6 +71,8 @@ COLUMNS = [
     ("flicker %", lambda r: _f(_g(r, "occlusion", "composite", "flicker_rate"), ".2f", 100)),
     ("IoU true mesh", lambda r: _f(_g(r, "occlusion", "composite_true_mesh", "pooled_iou"), ".3f")),
     ("IoU no occl.", lambda r: _f(_g(r, "occlusion", "composite_no_occlusion", "pooled_iou"), ".3f")),
+    ("frames mover in front", lambda r: str(_g(r, "moving", "frames_in_front", default="-"))),
+    ("virtual px hidden by movers", lambda r: str(_g(r, "moving", "hidden_virtual_px", default="-"))),
     ("RGB-D ATE cm", lambda r: _f(_g(r, "rgbd", "ate_rmse_m"), ".2f", 100)),
     ("SfM s", lambda r: _f(_g(r, "speed", "sfm_s"), ".1f")),
     ("x bare pycolmap", lambda r: _f(_g(r, "speed", "sfm_over_bare"), ".2f")),
