@@ -54,10 +54,12 @@ class TrackerConfig:
     """Fewer tracked inliers than this triggers a SIFT refresh against the map."""
     refresh_every: int = 15
     """Re-anchor the tracks to the map with SIFT at least every this many frames (0 = only when weak)."""
-    refresh_every_healthy: int = 30
+    refresh_every_healthy: int = 15
     """... or every this many while the tracks are healthy: at least `healthy_tracks` of `max_tracks` inliers
-    spread over at least `healthy_spread` of the frame (a SIFT detection costs several frames of KLT; on
-    the generator's 720p sweep 19 -> 10 detections in 300 frames, the pose error unchanged)."""
+    spread over at least `healthy_spread` of the frame. Not longer by default: on the generator's 720p sweep
+    (300 frames, 3 RNG seeds, `benchmarks/track_speed.py --clock cpu --seeds 3`) 30 saved 2.0 of 16.5 CPU ms
+    a frame (10 SIFT detections instead of 19) but the rotation error median spread over 0.012-0.027 deg
+    against 0.014-0.017, position 1.40 against 1.13 mm."""
     healthy_tracks: float = 0.7
     healthy_spread: float = 0.3
     sift_features: int = 1500
@@ -97,14 +99,14 @@ class TrackerConfig:
     """KLT stops per level after `klt_iters` iterations or a step under `klt_eps` pixels."""
     klt_back_levels: int = 0
     """Pyramid levels of the backward (consistency) KLT, which starts at the known answer: none but the
-    frame KLT tracks on (one level more cost 2.6 of the 15.9 CPU ms of a 720p frame's KLT)."""
+    frame KLT tracks on (one level more cost 2.4 of the 13.9 CPU ms of a full-size 720p frame's KLT)."""
     klt_max_side: int = 640
     """KLT runs on the frame downscaled to this many pixels (longer side), but at most halved (the first
     pyramid level); 0 = full size. On the generator's 720p sweep (300 frames, `benchmarks/track_speed.py
-    --clock cpu`) KLT at 640 px with two levels and a backward check on one level cost 9.1 CPU ms a frame
-    against 15.9 at full size, at the same pose error (rotation median 0.014 against 0.019 deg, position 1.1
-    against 1.4 mm): the poses are PnP over ~280 tracks, so the coarser tracks' noise averages out, while the
-    pyramid's work is per pixel and per point."""
+    --clock cpu --seeds 3`) KLT at 640 px with two levels and a backward check on one level made tracking
+    16.5 CPU ms a frame against 25.3 at full size, at no worse pose error (rotation median 0.016 against
+    0.019 deg, position 1.13 against 1.34 mm, medians over 3 RNG seeds, two such runs): the poses are PnP over ~280
+    tracks, so the coarser tracks' noise averages out, while the pyramid's work is per pixel and per point."""
     fb_px: float = 1.0
     """Forward-backward KLT consistency threshold."""
     ransac_iters: int = 1000
