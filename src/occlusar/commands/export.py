@@ -100,6 +100,12 @@ PLACEMENT_OPTIONS = ("position", "rotation", "scale", "placement", "at", "yaw", 
     show_default=True,
     help="Camera sensor width in mm for Blender's lens (only lens / sensor matters for the image).",
 )
+@click.option(
+    "--moving-masks",
+    type=click.Path(path_type=Path),
+    help="The mattes `composite --moving-masks` wrote (one PNG per frame): in the --blender scene's "
+    "compositor the video shows where they are white (things in front of the objects the photos never saw).",
+)
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 def command(
     workspace,
@@ -117,6 +123,7 @@ def command(
     gltf,
     transforms,
     sensor_width,
+    moving_masks,
     overwrite,
     position,
     rotation,
@@ -158,6 +165,7 @@ def command(
         transforms=transforms,
         sensor_width_mm=sensor_width,
         overwrite=overwrite,
+        moving_masks=moving_masks,
     )
     if cfg.virtual:
         cfg.placements = placements_from_options(cfg.virtual, position, rotation, scale, placement)

@@ -11,7 +11,8 @@ The script carries its data (camera per frame, intrinsics, file paths, placement
   "occlusar_tracked" is keyed 0 there, the virtual objects are hidden from the render, and a timeline
   marker "no pose" starts each such run;
 - the video as a movie clip: the camera's background and, behind the transparent render, the
-  compositor's plate;
+  compositor's plate; with composite's --moving-masks mattes, the plate shows where they are white
+  (things the photos never saw, in front of the objects);
 - the virtual OBJs at their placement (the same world_from_object as composite's);
 - the scene's light (`--light`, `export.light`): a sun or point lamp per key light and the world's colour
   from the ambient (a gradient over directions), so the objects and the shadow catcher are lit as in
@@ -40,8 +41,10 @@ def script_data(
     save_blend: Path | None = None,
     shadow_catcher: bool = False,
     sensor_width_mm: float = DEFAULT_SENSOR_MM,
+    moving_masks: list[Path] | None = None,
 ) -> dict:
-    """The JSON data the script builds the scene from (absolute paths; matrices row-major)."""
+    """The JSON data the script builds the scene from (absolute paths; matrices row-major). `moving_masks`:
+    the mattes of composite --moving-masks, one PNG per frame (the compositor shows the plate there)."""
     tr = scene.track
     lens = blender_lens(tr.camera, sensor_width_mm)
     frames = []
@@ -77,6 +80,7 @@ def script_data(
         ],
         "metric": scene.metric,
         "shadow_catcher": bool(shadow_catcher),
+        "moving_masks": None if not moving_masks else [str(Path(moving_masks[0]).resolve()), len(moving_masks)],
         "light": None if scene.light is None else blender_light(scene.light, _centre(scene)),
         "save_blend": None if save_blend is None else str(Path(save_blend).resolve()),
     }
@@ -277,6 +281,21 @@ def plate(scene, cam):
     tree.links.new(clip_node.outputs["Image"], over.inputs[1])
     tree.links.new(layers.outputs["Image"], over.inputs[2])
     tree.links.new(over.outputs["Image"], out.inputs["Image"])
+    mattes = DATA.get("moving_masks")
+    if mattes and find(mattes[0]):
+        # composite --moving-masks: where a thing the photos never saw is nearer, the plate shows (the
+        # mix factor of the objects over the plate is 1 - matte)
+        img = bpy.data.images.load(find(mattes[0]))
+        img.source = "SEQUENCE"
+        node = tree.nodes.new("CompositorNodeImage")
+        node.image = img
+        node.frame_duration = mattes[1]
+        node.frame_start = scene.frame_start
+        inv = tree.nodes.new("CompositorNodeMath")
+        inv.operation = "SUBTRACT"
+        inv.inputs[0].default_value = 1.0
+        tree.links.new(node.outputs["Image"], inv.inputs[1])
+        tree.links.new(inv.outputs["Value"], over.inputs[0])
     return clip
 
 

@@ -55,6 +55,8 @@ class ExportConfig:
     light: str = "auto"
     """The scene's light for Blender and glTF: auto (the workspace's light.json, when the light stage ran),
     none, or a light.json file (`export.light`)."""
+    moving_masks: Path | None = None
+    """composite --moving-masks folder: the Blender script's compositor shows the plate where its mattes are."""
 
     def outputs(self) -> dict[str, Path]:
         return {
@@ -153,9 +155,24 @@ def build_scene(ws: Workspace, cfg: ExportConfig) -> ExportScene:
     return ExportScene(track, mesh, textured, cfg.video, objects, metric, source, camera_from, light, light_source)
 
 
+def moving_mattes(folder: Path, n_frames: int) -> list[Path]:
+    """The mattes of composite --moving-masks in `folder` (000000.png ...), one per frame of the track;
+    InputError naming the problem (no such folder, no PNG, another count of frames)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"--moving-masks {folder} is not a folder (composite --moving-masks writes one)")
+    pngs = sorted(folder.glob("*.png"))
+    if not pngs:
+        raise InputError(f"--moving-masks {folder} holds no PNG mattes")
+    if len(pngs) != n_frames:
+        raise InputError(f"--moving-masks {folder} holds {len(pngs)} mattes but the poses have {n_frames} frames")
+    return pngs
+
+
 def write_outputs(scene: ExportScene, cfg: ExportConfig, blender_exe: str | None = None) -> dict:
     """Write the outputs; returns stats (frames, keys, lens)."""
     tr = scene.track
+    mattes = moving_mattes(cfg.moving_masks, len(tr.times)) if cfg.moving_masks is not None else None
     lens = blender_lens(tr.camera, cfg.sensor_width_mm)
     stats = {
         "frames": len(tr.times),
@@ -178,7 +195,9 @@ def write_outputs(scene: ExportScene, cfg: ExportConfig, blender_exe: str | None
     if cfg.blender is not None:
         from .blender_script import script_data, write_blender_script
 
-        write_blender_script(cfg.blender, script_data(scene, cfg.save_blend, cfg.shadow_catcher, cfg.sensor_width_mm))
+        write_blender_script(
+            cfg.blender, script_data(scene, cfg.save_blend, cfg.shadow_catcher, cfg.sensor_width_mm, mattes)
+        )
         if cfg.save_blend is not None:
             run_blender(blender_exe, cfg.blender, cfg.save_blend)
     if cfg.chan is not None:
