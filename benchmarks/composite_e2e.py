@@ -146,6 +146,12 @@ def main() -> None:
         help="OpenCV's random seed for the tracker (RANSAC), set in the thread that "
         "tracks: the spread of a figure over seeds tells a change from luck",
     )
+    ap.add_argument(
+        "--moving",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="composite's --moving (the generator's static scenes have no movers: off scores the occlusion alone)",
+    )
     ap.add_argument("--tag", default="", help="suffix of this run's output names (keeps an earlier run's masks)")
     ap.add_argument(
         "--only",
@@ -245,6 +251,7 @@ def main() -> None:
     def composite(name, placement=matrix, **kw):
         name += args.tag
         kw.setdefault("edge_refine", args.edge_refine == "on")
+        kw.setdefault("moving", args.moving)
         if args.occluder_faces is not None:
             kw.setdefault("occluder_faces", args.occluder_faces)
         cfg = CompositeConfig(
