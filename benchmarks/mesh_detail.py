@@ -126,6 +126,7 @@ class Truth:
         from occlusar.synth.truth_workspace import observed_truth_samples
 
         truth = read_truth(scene)
+        self.truth = truth
         self.mesh = trimesh.load(truth.scene_ply, process=False)
         cache.parent.mkdir(parents=True, exist_ok=True)
         if cache.exists():
@@ -142,15 +143,52 @@ class Truth:
         d[near] = surface_distance(self.observed[near], self.relief)
         self.relief_observed = self.observed[d < 1e-3]
 
-    def score(self, mesh_path: Path) -> dict:
-        """Accuracy, completeness, P/R/F at 1/2/5 cm against the observed truth; on the relief objects: the
-        median distance of mesh samples within their box (5 cm margin) to the truth, and recall."""
+    def aligned(self, ws: Workspace, mesh_path: Path):
+        """The mesh in the truth frame (similarity fitted on the photos' centres: identity for true cameras),
+        the fit's median centre residual (m) and the model's focal over the true one."""
+        import trimesh
+
+        from occlusar.metrics import align_similarity
+
+        model = read_model(ws.dense_sparse_dir, points=False)  # the mesh's frame
+        names = [im.name for im in model.images.values() if im.name in self.truth.photos_world_from_cam]
+        est = np.array([model.image_by_name(n).center for n in names])
+        tru = np.array([np.asarray(self.truth.photos_world_from_cam[n])[:3, 3] for n in names])
+        s, R, t = align_similarity(est, tru)
+        mesh = trimesh.load(mesh_path, process=False)
+        mesh.vertices = s * np.asarray(mesh.vertices) @ R.T + t
+        resid = float(np.median(np.linalg.norm(s * est @ R.T + t - tru, axis=1)))
+        cam = next(iter(model.cameras.values()))
+        f_true = self.truth.K_photos[0, 0] * cam.width / self.truth.photo_size[0]
+        return mesh, {"centre_residual_m": round(resid, 4), "focal_ratio": round(float(cam.K[0, 0] / f_true), 5)}
+
+    def signed_offset(self, pred) -> float:
+        """Median signed distance (m, + in front of the true surface along its normal) of mesh samples within
+        2 cm of it: a bias of the surface as a whole (SfM scale or focal error, depth bias)."""
+        import open3d as o3d
+        import trimesh
+
+        from occlusar.view.raycast import MeshCaster
+
+        sp = np.asarray(trimesh.sample.sample_surface(pred, 50_000, seed=np.random.default_rng(2))[0])
+        ans = MeshCaster.from_trimesh(self.mesh).scene.compute_closest_points(o3d.core.Tensor(sp.astype(np.float32)))
+        closest, normal = ans["points"].numpy().astype(float), ans["primitive_normals"].numpy().astype(float)
+        dist = np.linalg.norm(sp - closest, axis=1)
+        side = np.einsum("ij,ij->i", sp - closest, normal)
+        near = dist < 0.02
+        return round(float(np.median(np.sign(side[near]) * dist[near])), 5)
+
+    def score(self, ws: Workspace, mesh_path: Path) -> dict:
+        """Accuracy, completeness, P/R/F at 1/2/5 cm against the observed truth; the signed offset; on the
+        relief objects: the median distance of mesh samples within their box (5 cm margin) to the truth, and
+        recall."""
         import trimesh
 
         from occlusar.metrics import mesh_metrics
 
-        pred = trimesh.load(mesh_path, process=False)
-        out = {
+        pred, fit = self.aligned(ws, mesh_path)
+        out = fit | {"signed_offset_m": self.signed_offset(pred)}
+        out |= {
             k: round(v, 4) if isinstance(v, float) else v
             for k, v in mesh_metrics(pred, self.mesh, true_points=self.observed).items()
         }
@@ -185,7 +223,7 @@ def run_variant(src: Path, out: Path, name: str, dense: dict, mesh: dict, qualit
     res = run_mesh(ws, mcfg, force=True)
     t3 = time.perf_counter()
     cov, _ = coverage(ws, res.ply)
-    scored = {} if truth is None else {"truth": truth.score(res.ply)}
+    scored = {} if truth is None else {"truth": truth.score(ws, res.ply)}
     return {
         "dense_set": dense,
         "mesh_set": mesh,
@@ -207,10 +245,21 @@ def main() -> None:
     ap.add_argument("--quality", default="normal")
     ap.add_argument("--variant", action="append", default=[], help="NAME:dense.F=V,mesh.F=V (repeatable)")
     ap.add_argument("--truth", type=Path, default=None, help="the generator scene of WS: score against its truth")
+    ap.add_argument("--score-only", action="store_true", help="score WS's own mesh (no variants run)")
     ap.add_argument("--png-view", type=int, default=None, help="render photo | shaded mesh from this photo")
     a = ap.parse_args()
     report = {}
     truth = None if a.truth is None else Truth(a.truth, a.out / "observed_truth.npy")
+    if a.score_only:  # the workspace's own mesh as it is
+        ws = Workspace(a.workspace)
+        cov, _ = coverage(ws, ws.scene_ply)
+        report = {"coverage_median": round(float(np.median(cov)), 4), **ws.stage("mesh").stats}
+        if truth is not None:
+            report["truth"] = truth.score(ws, ws.scene_ply)
+        print(json.dumps(report))
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / "report.json").write_text(json.dumps(report, indent=2))
+        return
     for text in a.variant or ["now:"]:
         name, dense, mesh = parse_variant(text)
         report[name] = run_variant(a.workspace, a.out, name, dense, mesh, a.quality, truth)

@@ -128,6 +128,47 @@ def test_seam_levelling_removes_an_exposure_step():
     assert steps[True] < 0.4 * steps[False]
 
 
+def test_consensus_levelling_evens_out_each_photos_vignetting():
+    """Every photo darkened towards its corners (vignetting: 70 grey levels at the corners), which seams
+    alone cannot see inside a patch: pulling the levelled colour towards the mean of the photos that see a
+    vertex brings the texture closer to the true floor colour."""
+    vertices, faces, _ = scene_mesh()
+    j, i = np.mgrid[0:H, 0:W]
+    r2 = (((i - W / 2) / (W / 2)) ** 2 + ((j - H / 2) / (H / 2)) ** 2) / 2
+    views, photos = views_and_photos()
+    photos = [np.clip(p - 70.0 * r2[..., None], 0, 255).astype(np.uint8) for p in photos]
+    err = {}
+    for w in (0.0, 0.3):
+        tex = texture_mesh(vertices, faces, views, photos, TextureConfig(page_size=512, consensus_weight=w))
+        a = tex.atlas
+        page_of = a.patch_page[a.vt_patch]
+        floor = (a.patch_label[a.vt_patch] >= 0) & (a.vt_vertex < 25 * 25)
+        col = np.zeros((len(a.vt_vertex), 3), np.float32)
+        for k, page in enumerate(tex.pages):
+            sel = page_of == k
+            col[sel] = bilinear_rgb(page, a.vt_page_xy[sel])
+        v = vertices[a.vt_vertex[floor]]
+        err[w] = float(np.abs(col[floor] - floor_colour(v[:, 0], v[:, 1])).mean())
+    assert err[0.3] < 0.99 * err[0.0]  # measured 8.87 against 9.13 grey levels
+
+
+def test_vertex_consensus_is_the_mean_of_the_photos_that_see_the_vertex():
+    from occlusar.mesh.texture import vertex_consensus
+
+    vertices, faces, n_floor = scene_mesh()
+    views, _ = views_and_photos()
+    images = [np.full((H, W, 3), v, np.uint8) for v in (60, 120, 240)]
+    visible = np.zeros((len(faces), 3), np.float32)
+    visible[:n_floor, :2] = 1  # the floor seen by photos 0 and 1
+    visible[n_floor:, 2] = 1  # the square by photo 2 alone
+    c = vertex_consensus(vertices, faces, visible, views, images)
+    n_floor_v = 25 * 25
+    assert np.allclose(c[:n_floor_v], 90.0)
+    assert np.allclose(c[n_floor_v:], 240.0)
+    visible[:] = 0
+    assert np.isnan(vertex_consensus(vertices, faces, visible, views, images)).all()
+
+
 def test_rendered_textured_obj_shows_the_photo_colours(textured, tmp_path):
     import trimesh
 

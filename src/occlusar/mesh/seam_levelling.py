@@ -6,7 +6,9 @@ Unknowns: one RGB offset g per texture vertex (a mesh vertex in one patch). Leas
     vertex's colour in the patch's photo;
   - every edge inside a patch: smoothness x (g_i - g_j) = 0, so the correction is low-frequency and spreads
     into the patch instead of a halo at its border;
-  - a small pull of every g towards 0, which fixes the free constant.
+  - a small pull of every g towards 0, which fixes the free constant; or, with a consensus colour c per vt
+    (the mean over the photos that see the vertex), a pull of f + g towards c: the whole patch moves to the
+    colour the photos agree on, not to one photo's exposure and white balance (still low-frequency).
 The offsets are then interpolated over the texels of each triangle (`raster.fill_triangles`).
 """
 
@@ -35,10 +37,19 @@ def patch_edges(atlas: Atlas) -> np.ndarray:
     return np.unique(np.sort(e, 1), axis=0)
 
 
-def seam_offsets(atlas: Atlas, colours: np.ndarray, smoothness: float, regularisation: float = 1e-3) -> np.ndarray:
+def seam_offsets(
+    atlas: Atlas,
+    colours: np.ndarray,
+    smoothness: float,
+    regularisation: float = 1e-3,
+    consensus: np.ndarray | None = None,
+    consensus_weight: float = 0.0,
+) -> np.ndarray:
     """Per-vt additive RGB correction (T, 3) float32, in the units of `colours`.
 
-    colours : (T, 3) float, each vt's colour sampled in its own patch's photo (ignored for the fill block).
+    colours : (T, 3) float, each vt's colour sampled in its own patch's photo (ignored for the fill block);
+    consensus : (T, 3) float or None, the colour the photos agree on at each vt; with consensus_weight > 0
+    each g is pulled towards consensus - colours with that weight (in place of the pull towards 0).
     """
     T = len(atlas.vt_vertex)
     seams, edges = seam_pairs(atlas), patch_edges(atlas)
@@ -63,8 +74,14 @@ def seam_offsets(atlas: Atlas, colours: np.ndarray, smoothness: float, regularis
     A = sp.vstack(rows).tocsr()
     b = np.zeros((A.shape[0], 3))
     b[: len(seams)] = colours[seams[:, 1]] - colours[seams[:, 0]]
-    M = (A.T @ A + regularisation * sp.identity(T)).tocsc()
-    rhs = A.T @ b
+    pull = np.full(T, regularisation)
+    target = np.zeros((T, 3))
+    if consensus is not None and consensus_weight > 0:
+        known = np.all(np.isfinite(consensus), 1)
+        pull[known] = consensus_weight**2
+        target[known] = consensus[known] - colours[known]
+    M = (A.T @ A + sp.diags(pull)).tocsc()
+    rhs = A.T @ b + pull[:, None] * target
     # one sparse LU (COLAMD ordering) for the three channels: about 1-2 s for 60k unknowns here, where
     # Jacobi-preconditioned conjugate gradients needed 10x that (the low-frequency modes converge slowly)
     solve = spla.factorized(M)

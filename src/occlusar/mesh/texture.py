@@ -30,7 +30,7 @@ from .raster import bilinear_rgb, fill_triangles, grow
 from .seam_levelling import seam_offsets
 from .texture_config import TextureConfig
 from .texture_views import ViewTests, view_tests_here
-from .view_selection import drop_inconsistent, select_labels
+from .view_selection import drop_inconsistent, project_vertices, select_labels
 
 log = logging.getLogger(__name__)
 
@@ -152,12 +152,17 @@ def texture_mesh(
     if cfg.level_seams and len(views) > 1:
         colours = np.zeros((len(atlas.vt_vertex), 3), np.float32)
         vt_label = atlas.patch_label[atlas.vt_patch]
-        for li, img in enumerate(images):
+        blurred = [cv2.GaussianBlur(img, (0, 0), 1.5) for img in images]  # a vertex's colour, not a pixel's
+        for li, img in enumerate(blurred):
             sel = np.flatnonzero(vt_label == li)
             if len(sel):
-                # a slightly blurred photo: a vertex's colour, not one noisy pixel's
-                colours[sel] = bilinear_rgb(cv2.GaussianBlur(img, (0, 0), 1.5), atlas.vt_view_xy[sel])
-        offsets = seam_offsets(atlas, colours, cfg.level_smoothness)
+                colours[sel] = bilinear_rgb(img, atlas.vt_view_xy[sel])
+        consensus = None
+        if cfg.consensus_weight > 0:
+            consensus = vertex_consensus(vertices, faces, visible, views, blurred)[atlas.vt_vertex]
+        offsets = seam_offsets(
+            atlas, colours, cfg.level_smoothness, consensus=consensus, consensus_weight=cfg.consensus_weight
+        )
     t["levelling"] = time.perf_counter()
     untextured = labels < 0
     fill = np.full(3, 128.0)
@@ -180,6 +185,28 @@ def texture_mesh(
     stats["times_s"] = {n: round(t[n] - t[p], 3) for p, n in zip(names, names[1:])}
     normals = np.asarray(tm.vertex_normals, np.float32)
     return TexturedMesh(vertices, normals, faces, labels, atlas, pages, stats)
+
+
+def vertex_consensus(
+    vertices: np.ndarray, faces: np.ndarray, visible: np.ndarray, views: list, blurred: list
+) -> np.ndarray:
+    """(N, 3) float64: each vertex's mean colour over the photos that see one of its faces (NaN where none).
+
+    vertices : (N, 3) world; faces : (F, 3); visible : (F, L) > 0 where a view sees a face (after the
+    consistency check); blurred : per view the (h, w, 3) photo blurred as the levelling's own samples, so
+    that with equal exposures the consensus and a patch's colour agree."""
+    acc = np.zeros((len(vertices), 3))
+    cnt = np.zeros(len(vertices))
+    for li, (view, img) in enumerate(zip(views, blurred)):
+        seen = np.zeros(len(vertices), bool)
+        seen[faces[visible[:, li] > 0].ravel()] = True
+        idx = np.flatnonzero(seen)
+        if len(idx):
+            acc[idx] += bilinear_rgb(img, project_vertices(vertices[idx], view)[0])
+            cnt[idx] += 1
+    out = np.full((len(vertices), 3), np.nan)
+    out[cnt > 0] = acc[cnt > 0] / cnt[cnt > 0, None]
+    return out
 
 
 def _lines(fmt: str, rows: np.ndarray) -> str:
