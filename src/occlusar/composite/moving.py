@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -122,12 +123,13 @@ class MovingPass(FramePass):
         }
 
     def start(self, run: PassRun) -> None:
-
+        t0 = time.perf_counter()
         mesh = plate_mesh(run.occluder, self.mesh_path, self.cache_dir)
         occ = run.setup.occ
         self.mov = MovingOccluders(occ.renderer, mesh, occ, (run.width, run.height), run.setup.warp)
         self.size = (run.height, run.width)
         log.debug("moving occluders: background plate from %s (%d faces)", self.mesh_path, len(mesh.faces))
+        self.counts["setup_s"] = round(time.perf_counter() - t0, 3)
 
     def outputs(self):
         """The mattes folder, renamed into place when the whole video is done (removed if it fails)."""
