@@ -10,6 +10,12 @@ shaded) for the README. `--split` measures as the first version of this benchmar
 second one checks the SfM stages before skipping them).
 
     nice .venv/bin/python benchmarks/dense_sceaux.py --out /tmp/dense_sceaux [--quality normal] [--split] [--png docs/sceaux_mesh.png]
+    nice .venv/bin/python benchmarks/dense_sceaux.py --out /tmp/dense_sceaux --rounds 3 [--extra --sift colmap]
+
+`--rounds N`: N rounds of (reconstruct in a fresh workspace, bare pycolmap on its working images), the order
+alternating from the second round (bare on the previous round's images first), and the medians of the
+per-round ratios, with the light stage (the default last stage) and without it (the command's wall time less
+the light stage's).
 """
 
 from __future__ import annotations
@@ -77,6 +83,45 @@ def bare_measured(ws: Workspace, out: Path) -> tuple[dict, float]:
     return bare, bare["cpu_s"]
 
 
+def one_round(a, common: list, out: Path, bare_first_images: Path | None) -> dict:
+    """One reconstruct command in a fresh workspace and one bare pycolmap SfM on its working images (before it
+    when `bare_first_images` gives the images of an earlier round's workspace, so the two alternate)."""
+    shutil.rmtree(out, ignore_errors=True)
+    wsdir = out / "ws"
+    bare = None
+    if bare_first_images is not None:
+        bare = bare_pycolmap(bare_first_images, out / "bare", out / "bare.log")
+        bare_cpu = bare["cpu_s"]
+    run, cpu = run_measured(common[:3] + [wsdir] + common[3:], out / "reconstruct.log")
+    if run.status != "ok":
+        sys.exit(f"reconstruct failed: {run.error}")
+    ws = Workspace(wsdir)
+    if bare is None:
+        bare, bare_cpu = bare_measured(ws, out)
+    stages = {k: v["wall_s"] for k, v in json.loads(ws.manifest_path.read_text())["stages"].items()}
+    light = stages.get("light", 0.0)
+    return {
+        "order": "bare first" if bare_first_images is not None else "reconstruct first",
+        "reconstruct_s": run.wall_s,
+        "reconstruct_without_light_s": round(run.wall_s - light, 2),
+        "bare_s": round(bare["total_s"], 2),
+        "bare_split_s": {k: round(bare[k], 2) for k in ("extract_s", "match_s", "map_s")},
+        "bare_registered": bare["registered"],
+        "bare_reprojection_px": round(bare["mean_reprojection_error_px"], 4),
+        "ratio": round(run.wall_s / bare["total_s"], 3),
+        "ratio_without_light": round((run.wall_s - light) / bare["total_s"], 3),
+        "reconstruct_cpu_s": round(cpu, 1),
+        "bare_cpu_s": round(bare_cpu, 1),
+        "cpu_ratio": round(cpu / bare_cpu, 3),
+        "outside_stages_s": round(run.wall_s - sum(stages.values()), 2),
+        "peak_rss_mb": run.peak_rss_mb,
+        "stage_wall_s": stages,
+        "registered": ws.stage("mapping").stats["num_registered"],
+        "reprojection_px": round(ws.stage("mapping").stats["mean_reprojection_error_px"], 4),
+        "load_average_1min": os.getloadavg()[0],
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photos", type=Path, default=PHOTOS)
@@ -89,11 +134,41 @@ def main() -> None:
         help="reconstruct --until sfm, the baseline, then the dense "
         "stages in a second reconstruct (the first benchmark's way)",
     )
+    ap.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="rounds of (reconstruct, bare pycolmap), the order alternating from the second round; medians",
+    )
+    ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="further reconstruct options (last)")
     ap.add_argument("--png", type=Path, default=None)
     a = ap.parse_args()
     if not a.photos.is_dir():
         sys.exit(f"no photos at {a.photos}")
     become_subreaper()
+    if a.rounds > 1:
+        common = ["reconstruct", a.photos, "-w", "--max-image-size", a.max_image_size, "--quality", a.quality]
+        common += a.extra
+        t0, rounds, images = time.time(), [], None
+        shutil.rmtree(a.out, ignore_errors=True)
+        for i in range(a.rounds):
+            r = one_round(a, common, a.out / f"round{i}", images if i % 2 else None)
+            images = a.out / f"round{i}" / "ws" / "images"
+            rounds.append(r)
+            print(json.dumps(r), flush=True)
+        keys = ("ratio", "ratio_without_light", "cpu_ratio", "reconstruct_s", "reconstruct_without_light_s", "bare_s")
+        report = {
+            "photos": str(a.photos),
+            "max_image_size": a.max_image_size,
+            "quality": a.quality,
+            "extra": a.extra,
+            "started_utc": time.strftime("%H:%M:%S", time.gmtime(t0)),
+            "median": {k: float(np.median([r[k] for r in rounds])) for k in keys},
+            "rounds": rounds,
+        }
+        (a.out / "report.json").write_text(json.dumps(report, indent=2))
+        print(json.dumps(report["median"], indent=2))
+        return
     shutil.rmtree(a.out, ignore_errors=True)
     wsdir = a.out / "ws"
     common = ["reconstruct", a.photos, "-w", wsdir, "--max-image-size", a.max_image_size]
