@@ -222,16 +222,17 @@ def _relief_cloud(voxel: float, far: bool):
 def test_poisson_cells_stay_fine_when_far_points_stretch_the_cloud():
     """Open3D's octree spans every point's bounding cube: with a far background 12 m behind a wall the depth
     must follow that cube, or the cells grow past the grooves and the relief is smoothed away."""
-    from occlusar.mesh.fusion import poisson_cube, poisson_depth_for
+    from occlusar.mesh.fusion import poisson_cube, poisson_octree
 
     voxel = 0.015
     near, far = _relief_cloud(voxel, False), _relief_cloud(voxel, True)
     for pcd in (near, far):
         pts = np.asarray(pcd.points)
-        assert poisson_cube(pts) / 2 ** poisson_depth_for(pts, 2 * voxel) <= 2**0.5 * 2 * voxel
+        depth, scale = poisson_octree(pts, 2 * voxel)
+        assert abs(poisson_cube(pts, scale) / 2**depth - 2 * voxel) < 1e-9 and scale >= 1.1
     stats = {}
     mesh = poisson_mesh(far, voxel, trim_voxels=3.0, snap_iterations=0, stats=stats)
-    assert stats["poisson_cell"] <= 2**0.5 * 2 * voxel and stats["points"] == len(far.points)
+    assert abs(stats["poisson_cell"] - 2 * voxel) < 1e-9 and stats["points"] == len(far.points)
     V = np.asarray(mesh.vertices)
     wall = (np.abs(V[:, 0]) < 0.5) & (np.abs(V[:, 1]) < 0.5) & (np.abs(V[:, 2]) < 0.1)
     err = V[wall, 2] - 0.015 * np.sin(2 * np.pi * V[wall, 0] / 0.08)

@@ -52,22 +52,34 @@ def fused_points(frames, normals, voxel_size: float, stride: int = 1):
 
 
 POISSON_MAX_DEPTH = 12
-"""Deepest octree poisson_depth_for picks (the octree is adaptive: time and memory follow the points, not
-the cube, but a few stray points thousands of cells away would still ask for more levels than help)."""
+"""Deepest octree poisson_octree picks (the octree is adaptive: time and memory follow the points, not the
+cube, but a few stray points thousands of cells away would still ask for more levels than help)."""
+POISSON_SCALE = 1.1
+"""Open3D's default `scale`: the cube its octree divides is this x the largest side of the points' box."""
 
 
-def poisson_cube(points: np.ndarray) -> float:
+def poisson_cube(points: np.ndarray, scale: float = POISSON_SCALE) -> float:
     """Edge of the cube Open3D's Poisson octree spans: the largest side of the bounding box of all points
-    (N, 3), far ones included, x 1.1 (its `scale`)."""
-    return float(np.max(points.max(0) - points.min(0))) * 1.1
+    (N, 3), far ones included, x `scale`."""
+    return float(np.max(points.max(0) - points.min(0))) * scale
+
+
+def poisson_octree(points: np.ndarray, cell: float, max_depth: int = POISSON_MAX_DEPTH) -> tuple[int, float]:
+    """(depth, scale) for Open3D's Poisson that make its cells `cell` wide: the depth whose cells in the
+    default cube are no wider than `cell`, and the cube widened (scale >= POISSON_SCALE) to make them exactly
+    `cell` (coarser only at max_depth).
+
+    The cube is the whole cloud's box: a depth from a robust extent (1-99 % of the points) came out a level
+    or more too low when far background points stretch the box (cells 1.5-3x coarser than asked), and a
+    depth alone can only hit the asked cell within a factor of 2."""
+    side = max(poisson_cube(points, 1.0), 1e-12)
+    depth = int(np.clip(np.ceil(np.log2(max(side * POISSON_SCALE / cell, 2.0))), 6, max_depth))
+    return depth, max(cell * 2**depth / side, POISSON_SCALE)
 
 
 def poisson_depth_for(points: np.ndarray, cell: float, max_depth: int = POISSON_MAX_DEPTH) -> int:
-    """Octree depth whose cells are about `cell` wide (0.7-1.4x) in the cube Open3D divides (`poisson_cube`).
-
-    The cube is the whole cloud's: a robust extent (1-99 % of the points) gave a depth too low by a level
-    or more when far background points stretch the box, and cells 1.5-3x coarser than asked."""
-    return int(np.clip(np.round(np.log2(max(poisson_cube(points) / cell, 2.0))), 6, max_depth))
+    """The octree depth of `poisson_octree`."""
+    return poisson_octree(points, cell, max_depth)[0]
 
 
 def poisson_mesh(
@@ -84,7 +96,7 @@ def poisson_mesh(
 ):
     """Screened Poisson surface of an oriented cloud, trimmed to within `trim_voxels` voxels of the points
     and above the `density_quantile` of vertex densities; open3d.geometry.TriangleMesh with colours.
-    `depth` 0: from the voxel size (poisson_depth_for).
+    `depth` 0: cells of 2 voxels (poisson_octree).
 
     With `trim_spacing` > 0 the reach grows where the points are sparse: a vertex is kept within
     trim_spacing x the local point spacing (distance of its nearest point to that point's 4th neighbour),
@@ -102,12 +114,14 @@ def poisson_mesh(
     from scipy.spatial import cKDTree
 
     pts = np.asarray(pcd.points)
-    depth = depth or poisson_depth_for(pts, 2 * voxel_size)  # cells of 2 voxels: no loss vs 1, faster
+    scale = POISSON_SCALE
+    if not depth:
+        depth, scale = poisson_octree(pts, 2 * voxel_size)  # cells of 2 voxels: no loss vs 1, faster
     t0 = time.perf_counter()
-    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, n_threads=-1)
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, scale=scale, n_threads=-1)
     t1 = time.perf_counter()
     if stats is not None:  # Open3D's octree spans the whole cloud's bounding cube x 1.1
-        cell = poisson_cube(pts) / 2**depth
+        cell = poisson_cube(pts, scale) / 2**depth
         stats.update(poisson_depth=depth, poisson_cell=cell, points=len(pts), faces_poisson=len(mesh.triangles))
     dens = np.asarray(dens)
     tree = cKDTree(pts)
