@@ -19,11 +19,19 @@ from pathlib import Path
 import pytest
 
 from tests.faults.conftest import CliRun, assert_one_line_error
-from tests.faults.test_kill_resume import _sha, _stages, _temporaries
+from tests.faults.reconstruct_runs import (
+    N_PHOTOS,
+    fault_env,
+    generate_photos,
+    reconstruct_argv,
+    run,
+    sha,
+    stages,
+    temporaries,
+)
 
 distributed = pytest.importorskip("distributed")
 
-N_PHOTOS = 8
 CLUSTER = """
 import sys, time
 from distributed import LocalCluster
@@ -35,31 +43,12 @@ if __name__ == "__main__":
 """
 
 
-def _env() -> dict:
-    env = {k: v for k, v in os.environ.items() if k != "OCCLUSAR_KILL_AT"}
-    return {**env, "PYOPENGL_PLATFORM": "egl", "OCCLUSAR_PROGRESS": "0"}
-
-
 def _reconstruct_args(photos: Path, ws: Path, *extra) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "occlusar",
-        "-q",
-        "reconstruct",
-        str(photos),
-        "-w",
-        str(ws),
-        "--quality",
-        "draft",
-        "--no-texture",
-        *map(str, extra),
-    ]
+    return reconstruct_argv(photos, ws, "--no-texture", *extra, quiet=True)
 
 
 def _run(args: list[str]) -> CliRun:
-    p = subprocess.run(args, capture_output=True, text=True, env=_env(), timeout=600)
-    return CliRun(args[3:], p.returncode, p.stdout, p.stderr)
+    return run(args)[0]
 
 
 class Cluster:
@@ -67,7 +56,7 @@ class Cluster:
 
     def __enter__(self):
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", CLUSTER], stdout=subprocess.PIPE, text=True, env=_env(), start_new_session=True
+            [sys.executable, "-c", CLUSTER], stdout=subprocess.PIPE, text=True, env=fault_env(), start_new_session=True
         )
         self.address = self.proc.stdout.readline().strip()
         assert self.address.startswith("tcp://"), "the cluster did not start"
@@ -97,7 +86,7 @@ def _depth(ws: Path) -> dict[str, str]:
     """sha256 of each complete depth map (not the temporaries beside them)."""
     folder = ws / "depth"
     return (
-        {p.name: _sha(p) for p in sorted(folder.glob("*.npz")) if not p.name.startswith(".tmp-")}
+        {p.name: sha(p) for p in sorted(folder.glob("*.npz")) if not p.name.startswith(".tmp-")}
         if folder.is_dir()
         else {}
     )
@@ -106,23 +95,8 @@ def _depth(ws: Path) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def sfm_done(tmp_path_factory) -> tuple[Path, Path, dict]:
     """(photos, a workspace reconstructed up to the undistorted views, the depth maps of a local run from it)."""
-    from occlusar.synth.generate import SynthConfig, generate_scene
-
     root = tmp_path_factory.mktemp("dask_faults")
-    generate_scene(
-        root,
-        SynthConfig(
-            n_photos=N_PHOTOS,
-            n_frames=1,
-            rgbd=False,
-            video_frames=False,
-            photo_width=400,
-            photo_height=300,
-            texture_px=512,
-            truth_depth=False,
-        ),
-    )
-    photos, ws = root / "photos", root / "ws"
+    photos, ws = generate_photos(root), root / "ws"
     run = _run(_reconstruct_args(photos, ws, "--until", "undistort"))
     assert run.returncode == 0, str(run)
     local = root / "local"
@@ -145,17 +119,17 @@ def test_a_worker_killed_mid_stage_is_replaced_and_the_stage_completes(sfm_done,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-            env=_env(),
+            env=fault_env(),
         )
         _first_view_then(ws, proc, lambda: os.kill(victim, signal.SIGKILL))
         out, err = proc.communicate(timeout=600)
         assert proc.returncode == 0 and "Traceback" not in err, err
         assert victim not in cluster.worker_pids()  # it really died (its nanny started another)
     assert _depth(ws) == expected
-    assert _stages(ws)["depth"]["status"] == "done"
+    assert stages(ws)["depth"]["status"] == "done"
     rerun = _run(_reconstruct_args(photos, ws, "--until", "depth"))  # every stage done: skipped
     assert rerun.returncode == 0, str(rerun)
-    assert _temporaries(ws) == []  # what the killed worker left is gone
+    assert temporaries(ws) == []  # what the killed worker left is gone
 
 
 @pytest.mark.slow
@@ -165,16 +139,16 @@ def test_the_scheduler_gone_mid_stage_is_one_line_and_a_rerun_resumes(sfm_done, 
     shutil.copytree(base, ws)
     with Cluster() as cluster:
         args = _reconstruct_args(photos, ws, "--until", "depth", "--executor", "dask", "--scheduler", cluster.address)
-        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=fault_env())
         _first_view_then(ws, proc, cluster.kill)
         out, err = proc.communicate(timeout=600)
     run = CliRun(args[3:], proc.returncode, out, err)
     assert_one_line_error(run, 3, "lost the Dask scheduler", cluster.address, "rerun to resume")
-    assert _stages(ws)["depth"]["status"] == "failed"
+    assert stages(ws)["depth"]["status"] == "failed"
     kept = _depth(ws)
     assert 1 <= len(kept) < N_PHOTOS and all(expected[n] == h for n, h in kept.items())
     rerun = _run(_reconstruct_args(photos, ws, "--until", "depth"))
     assert rerun.returncode == 0, str(rerun)
-    assert _stages(ws)["depth"]["stats"]["computed"] == N_PHOTOS - len(kept)
+    assert stages(ws)["depth"]["stats"]["computed"] == N_PHOTOS - len(kept)
     assert _depth(ws) == expected
-    assert _temporaries(ws) == []
+    assert temporaries(ws) == []

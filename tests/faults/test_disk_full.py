@@ -1,27 +1,27 @@
-"""A disk that fills during reconstruct (a depth map, the mesh, a texture page): one line naming the file,
+"""A disk that fills during reconstruct (a depth map, the mesh, a texture page, light.json): one line naming the file,
 the stage recorded failed, no temporary left, and the rerun after space is freed completes with the
 outputs of an uninterrupted run.
 
 The full disk is simulated in the command's process (`DISK_FULL_SOURCE`, run before the CLI starts): in
-the given stage, the n-th call of a writer fails as it does on a full file system (numpy's savez raises
-OSError(ENOSPC) without a file name; cv2.imwrite and Open3D's mesh writer return False), and from then on
-the file system reports no free space. `--workers 1` keeps the per-view writes in that process.
+the given stage, the n-th call of a writer fails as it does on a full file system (numpy's savez and, in
+the light stage, the JSON writer's write_text raise OSError(ENOSPC) without a file name; cv2.imwrite and
+Open3D's mesh writer return False), and from then on the file system reports no free space (the manifest,
+written outside the stage's body, still records the failure). `--workers 1` keeps the per-view writes in that process.
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
+import numpy as np
 import pytest
 
-from tests.faults.conftest import CliRun, assert_one_line_error
-from tests.faults.test_kill_resume import _outputs, _stages, _temporaries
+from occlusar.light.model import read_light
+from tests.faults.conftest import assert_one_line_error
+from tests.faults.reconstruct_runs import generate_photos, outputs, reconstruct_argv, run, stages, temporaries
 
 DISK_FULL_SOURCE = """
-import contextlib as _contextlib, errno as _errno, os as _os
+import contextlib as _contextlib, errno as _errno, os as _os, pathlib as _pathlib
 import cv2 as _cv2, numpy as _np, open3d as _o3d
 import occlusar.workspace as _workspace
 
@@ -75,39 +75,36 @@ _np.savez_compressed = _failing(_np.savez_compressed, "raise")
 _o3d.io.write_triangle_mesh = _failing(_o3d.io.write_triangle_mesh, "false")
 _cv2.imwrite = _failing(_cv2.imwrite, "false")
 _os.statvfs = _statvfs_full
+_write_text = _pathlib.Path.write_text
+
+
+def _write_text_in_stage(self, *args, **kwargs):
+    if _state["stage"] == _name and _fills_now():
+        raise OSError(_errno.ENOSPC, "No space left on device")
+    return _write_text(self, *args, **kwargs)
+
+
+if _name == "light":  # light.json (atomic.write_json); the other stages count only their own writers
+    _pathlib.Path.write_text = _write_text_in_stage
 """
 
 # (stage, its n-th write that fails, where the file it names lies in the workspace)
-POINTS = [("depth", 3, "depth/"), ("mesh", 1, "mesh/"), ("texture", 1, "mesh/scene_textured")]
+POINTS = [
+    ("depth", 3, "depth/"),
+    ("mesh", 1, "mesh/"),
+    ("texture", 1, "mesh/scene_textured"),
+    ("light", 1, "light.json"),
+]
 
 
-def _reconstruct(photos: Path, ws: Path, full: str | None = None) -> CliRun:
-    args = ["reconstruct", str(photos), "-w", str(ws), "--quality", "draft", "--workers", "1"]
-    main = "\nimport sys\nfrom occlusar.cli import main\nmain(sys.argv[1:])\n"
-    start = ["-c", DISK_FULL_SOURCE.format(target=full) + main] if full else ["-m", "occlusar"]
-    p = subprocess.run([sys.executable, *start, "-q", *args], capture_output=True, text=True, timeout=600)
-    return CliRun(["-q", *args], p.returncode, p.stdout, p.stderr)
+def _reconstruct(photos, ws, full: str | None = None):
+    inject = DISK_FULL_SOURCE.format(target=full) if full else None
+    return run(reconstruct_argv(photos, ws, "--workers", "1", inject=inject, quiet=True))[0]
 
 
 @pytest.fixture(scope="module")
-def photos(tmp_path_factory) -> Path:
-    from occlusar.synth.generate import SynthConfig, generate_scene
-
-    root = tmp_path_factory.mktemp("disk_full_scene")
-    generate_scene(
-        root,
-        SynthConfig(
-            n_photos=8,
-            n_frames=1,
-            rgbd=False,
-            video_frames=False,
-            photo_width=400,
-            photo_height=300,
-            texture_px=512,
-            truth_depth=False,
-        ),
-    )
-    return root / "photos"
+def photos(tmp_path_factory):
+    return generate_photos(tmp_path_factory.mktemp("disk_full_scene"))
 
 
 @pytest.mark.slow
@@ -120,14 +117,14 @@ def test_disk_full_in_each_dense_stage_then_rerun_completes_as_uninterrupted(pho
         run = _reconstruct(photos, ws, full=f"{stage}@{n}")
         line = assert_one_line_error(run, 1, "no space left on device", str(ws / where))
         assert ".tmp-" not in line  # the file being written, not its temporary
-        stages = _stages(ws)
-        assert stages[stage]["status"] == "failed" and "No space left on device" in stages[stage]["error"], stage
-        assert all(stages[s]["status"] == "done" for s in stages if s != stage), stages
-        assert _temporaries(ws) == [], stage
+        records = stages(ws)
+        assert records[stage]["status"] == "failed" and "No space left on device" in records[stage]["error"], stage
+        assert all(records[s]["status"] == "done" for s in records if s != stage), records
+        assert temporaries(ws) == [], stage
     rerun = _reconstruct(photos, ws)  # space freed
     assert rerun.returncode == 0, str(rerun)
-    assert all(rec["status"] == "done" for rec in _stages(ws).values())
-    got, want = _outputs(ws), _outputs(tmp_path / "ref")
+    assert all(rec["status"] == "done" for rec in stages(ws).values())
+    got, want = outputs(ws), outputs(tmp_path / "ref")
     exact = ("registered", "sparse", "depth")  # byte for byte up to the depth maps
     assert {k: got[k] for k in exact} == {k: want[k] for k in exact}
     # Poisson meshing is multi-threaded: two uninterrupted runs agree up to a face or two and ~1e-6 of the area
@@ -136,3 +133,6 @@ def test_disk_full_in_each_dense_stage_then_rerun_completes_as_uninterrupted(pho
     pages = sorted(p.name for p in (ws / "mesh").glob("scene_textured*"))
     assert pages == sorted(p.name for p in (tmp_path / "ref" / "mesh").glob("scene_textured*"))
     assert json.loads((ws / "manifest.json").read_text())["stages"]["texture"]["status"] == "done"
+    got_light, want_light = (read_light(w / "light.json") for w in (ws, tmp_path / "ref"))
+    assert len(got_light.keys) == len(want_light.keys)  # the light of the mesh it was estimated on: close
+    assert np.allclose(got_light.sh, want_light.sh, atol=0.02)
