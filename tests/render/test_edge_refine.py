@@ -80,6 +80,7 @@ def test_refine_patch_without_an_occlusion_edge_returns_the_patch():
 def test_sizes_scale_with_the_frame_height():
     p = EdgeRefine()
     assert p.sizes(720) == (12, 4) and p.sizes(480) == (8, 3) and p.sizes(60) == (2, 1)
+    assert (p.passes(720), p.passes(480), p.passes(240), p.passes(60)) == (4, 3, 1, 1)
 
 
 def test_repeated_passes_take_a_far_off_edge_all_the_way_to_the_colour_edge():
@@ -92,8 +93,9 @@ def test_repeated_passes_take_a_far_off_edge_all_the_way_to_the_colour_edge():
     vis[:, :65] = 0
     truth = (cover >= 128) & (np.arange(w) >= 60)[None, :]
 
-    def errors(iterations):
-        params = EdgeRefine(radius_720=72, band_720=54, iterations=iterations)  # at 80 lines: radius 8, band 6
+    def errors(passes):
+        params = EdgeRefine(radius_720=72, band_720=54, passes_720=9 * passes)  # at 80 lines: radius 8, band 6
+        assert params.passes(h) == passes
         wrong = (refine_patch(frame, _patch(h, w, vis), _patch(h, w, cover), params).alpha >= 128) ^ truth
         return np.count_nonzero(wrong[25:55]), np.count_nonzero(wrong)
 

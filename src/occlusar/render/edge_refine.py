@@ -7,8 +7,8 @@ real outline. Along the occlusion edges only (pixels covered by an object, withi
 visible and its hidden part) the visible share of the object's coverage is passed through a colour-guided
 filter (He et al., "Guided Image Filtering", TPAMI 2013) with the frame as the guide: a locally linear
 model of the frame's colours, so the edge moves onto the nearby colour edge and comes out anti-aliased.
-The filter is then run again, `iterations` - 1 times, on its own output thresholded at one half inside the
-band (the mesh's share outside it): each pass fits the colour model to a mask nearer the real outline, so the
+The filter is then run again (`passes_720` in all at 720 lines, fewer in smaller frames, whose edges are
+fewer pixels off), each time on its own output thresholded at one half inside the band (the mesh's share outside it): each pass fits the colour model to a mask nearer the real outline, so the
 edge settles on the colour edge rather than half-way between it and the mesh's silhouette.
 The objects' own outlines, and everything farther than `band_px` from an occlusion edge, are unchanged.
 
@@ -34,8 +34,10 @@ class EdgeRefine:
     and cost where they are exact (720p generator scene, boundary IoU at radius 12 / 16 / 24: reconstructed
     mesh, tracked poses 0.7669 / 0.7713 / 0.7730; true mesh, true poses 0.870 / 0.856 / 0.836); the repeated
     passes move the edge the rest of the way, and then 12 is best (docs/benchmarks.md, Composite)."""
-    iterations: int = 4
-    """Passes of the filter; after the first, each filters the previous pass thresholded at one half."""
+    passes_720: float = 4.0
+    """Passes of the filter at 720 lines (scaled with the frame height, at least 1); after the first, each filters
+    the previous pass thresholded at one half. At 240 lines with an exact mesh 4 passes cost pooled IoU (0.973
+    against 0.975 or more with 1 or 2: tests/render/test_composite_synth.py)."""
     band_720: float = 4.0
     """How far from an occlusion edge visibility may change."""
     eps: float = 3e-4
@@ -45,6 +47,10 @@ class EdgeRefine:
         """(radius, band) in pixels for frames `frame_height` pixels high (at least 1 and 2)."""
         s = frame_height / 720.0
         return max(2, round(self.radius_720 * s)), max(1, round(self.band_720 * s))
+
+    def passes(self, frame_height: int) -> int:
+        """Passes of the filter for frames `frame_height` pixels high (at least 1)."""
+        return max(1, round(self.passes_720 * frame_height / 720.0))
 
 
 def _box(x: np.ndarray, r: int) -> np.ndarray:
@@ -155,7 +161,9 @@ def refine_patch(
     b = band[sub]
     gf = GuidedFilter(guide, radius, params.eps)
     q = np.clip(gf(share.astype(np.float32)), 0.0, 1.0)
-    for _ in range(params.iterations - 1):  # again on the thresholded result: the edge settles on the colour edge
+    for _ in range(
+        params.passes(frame_rgb.shape[0]) - 1
+    ):  # again on the thresholded result: the edge settles on the colour edge
         q = np.clip(gf(np.where(b, q >= 0.5, share).astype(np.float32)), 0.0, 1.0)
     alpha, rgb = occluded.alpha.copy(), occluded.rgb.copy()
     a_sub, rgb_sub = alpha[sub], rgb[sub]
