@@ -138,7 +138,7 @@ def test_consensus_levelling_evens_out_each_photos_vignetting():
     views, photos = views_and_photos()
     photos = [np.clip(p - 70.0 * r2[..., None], 0, 255).astype(np.uint8) for p in photos]
     err = {}
-    for w in (0.0, 0.3):
+    for w in (0.0, 0.6):
         tex = texture_mesh(vertices, faces, views, photos, TextureConfig(page_size=512, consensus_weight=w))
         a = tex.atlas
         page_of = a.patch_page[a.vt_patch]
@@ -149,7 +149,7 @@ def test_consensus_levelling_evens_out_each_photos_vignetting():
             col[sel] = bilinear_rgb(page, a.vt_page_xy[sel])
         v = vertices[a.vt_vertex[floor]]
         err[w] = float(np.abs(col[floor] - floor_colour(v[:, 0], v[:, 1])).mean())
-    assert err[0.3] < 0.99 * err[0.0]  # measured 8.87 against 9.13 grey levels
+    assert err[0.6] < 0.99 * err[0.0]  # measured 8.84 against 9.13 grey levels
 
 
 def test_vertex_consensus_is_the_mean_of_the_photos_that_see_the_vertex():

@@ -33,7 +33,7 @@ class TextureConfig:
     """Additive colour correction across seams."""
     level_smoothness: float = 1.0
     """Weight of the correction's smoothness inside a patch against its agreement at the seams."""
-    consensus_weight: float = 0.3
+    consensus_weight: float = 0.6
     """Weight of the pull of each patch's levelled colour towards the mean of the photos that see it (their
     exposure and white balance differ; 0 = levelling only across seams)."""
     image_format: str = "jpg"
