@@ -97,16 +97,16 @@ class TrackerConfig:
     klt_iters: int = 30
     klt_eps: float = 0.01
     """KLT stops per level after `klt_iters` iterations or a step under `klt_eps` pixels."""
-    klt_back_levels: int = 0
-    """Pyramid levels of the backward (consistency) KLT, which starts at the known answer: none but the
-    frame KLT tracks on (one level more cost 2.4 of the 13.9 CPU ms of a full-size 720p frame's KLT)."""
-    klt_max_side: int = 640
+    klt_back_levels: int = 1
+    """Pyramid levels of the backward (consistency) KLT, which starts at the known answer: few are needed
+    (0 saved 2.4 of the 13.9 CPU ms of a full-size 720p frame's KLT)."""
+    klt_max_side: int = 0
     """KLT runs on the frame downscaled to this many pixels (longer side), but at most halved (the first
-    pyramid level); 0 = full size. On the generator's 720p sweep (300 frames, `benchmarks/track_speed.py
-    --clock cpu --seeds 3`) KLT at 640 px with two levels and a backward check on one level made tracking
-    16.5 CPU ms a frame against 25.3 at full size, at no worse pose error (rotation median 0.016 against
-    0.019 deg, position 1.13 against 1.34 mm, medians over 3 RNG seeds, two such runs): the poses are PnP over ~280
-    tracks, so the coarser tracks' noise averages out, while the pyramid's work is per pixel and per point."""
+    pyramid level); 0 = full size. 640 makes tracking about a third cheaper (16.5 against 25.3 CPU ms a 720p
+    frame on the generator's sweep against its true map, at no worse pose error there) but, against a
+    reconstructed mesh end to end (`benchmarks/composite_e2e.py --video-size 1280x720`), it nearly doubled the
+    pose error on 2 of 3 scenes (0.42 -> 0.72 and 0.48 -> 0.81 px mean image displacement, boundary IoU -0.04):
+    full size by default."""
     fb_px: float = 1.0
     """Forward-backward KLT consistency threshold."""
     ransac_iters: int = 1000
