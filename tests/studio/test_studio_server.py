@@ -316,7 +316,16 @@ def test_the_command_warns_when_listening_beyond_loopback(units_workspace):
     root, _ = units_workspace
     env = {**os.environ, "PYOPENGL_PLATFORM": "egl", "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "occlusar", "studio", "-w", str(root), "--host", "0.0.0.0", "--port", "0"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # A shell starting a job in the background (CI runners may) sets SIGINT to "ignore", which children
+    # inherit; the studio must see the Ctrl-C this test sends.
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         for line in proc.stdout:  # viser's banner, then the studio's line once it serves
             if line.startswith("occlusar studio: "):

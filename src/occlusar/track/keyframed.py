@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,11 @@ def keyframe_record(ws: Workspace) -> dict | None:
 
 def _frame_index(v) -> int | None:
     """A keyframe's frame index: a non-negative integer (JSON may hold it as a whole float), else None."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0 or v != int(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    if isinstance(v, float) and not math.isfinite(v):  # an int may be beyond any float or int64 (np.isfinite)
+        return None
+    if v < 0 or v != int(v):
         return None
     return int(v)
 
