@@ -158,7 +158,8 @@ class Truth:
         mesh = trimesh.load(mesh_path, process=False)
         mesh.vertices = s * np.asarray(mesh.vertices) @ R.T + t
         resid = float(np.median(np.linalg.norm(s * est @ R.T + t - tru, axis=1)))
-        cam = next(iter(model.cameras.values()))
+        # the SfM model's camera: the undistorted one is cropped, not scaled (its width is no measure of scale)
+        cam = next(iter(read_model(ws.scene_model_dir, points=False).cameras.values()))
         f_true = self.truth.K_photos[0, 0] * cam.width / self.truth.photo_size[0]
         return mesh, {"centre_residual_m": round(resid, 4), "focal_ratio": round(float(cam.K[0, 0] / f_true), 5)}
 

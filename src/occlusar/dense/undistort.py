@@ -20,7 +20,12 @@ UPSTREAM = "alignment"
 
 @dataclass(frozen=True)
 class UndistortConfig:
-    """Options of the undistort stage: none yet (pycolmap's undistortion at the photos' working size)."""
+    """Options of the undistort stage (pycolmap's undistortion at the photos' working size)."""
+
+    crop_px: int = 1
+    """Where pycolmap's rule would change the frame by at most twice this many px (almost no distortion),
+    the frames are cropped by this many px on each side instead, so the images are not resampled between
+    their pixels (colmap_adapter.whole_pixel_crop); 0 = pycolmap's rule always."""
 
 
 @dataclass(frozen=True)
@@ -62,7 +67,7 @@ def run_undistort(ws: Workspace, cfg: UndistortConfig = UndistortConfig(), force
             return UndistortResult(ws.dense_dir, int(st.record.stats["num_images"]), True)
         try:
             with atomic_path(ws.dense_dir) as tmp, colmap_adapter.colmap_log(ws.log_file(STAGE)):
-                colmap_adapter.undistort_images(model_dir, ws.images_dir, tmp)
+                colmap_adapter.undistort_images(model_dir, ws.images_dir, tmp, crop_px=cfg.crop_px)
                 n = len(list((tmp / "images").iterdir()))
         except RuntimeError as e:  # pycolmap raises RuntimeError with its own message
             raise StageFailed(f"undistortion failed: {e}") from e

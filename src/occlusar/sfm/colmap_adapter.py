@@ -556,19 +556,50 @@ def undistort_images(
     out_dir: str | Path,
     image_names: list[str] | None = None,
     max_image_size: int = -1,
+    crop_px: int = 0,
 ) -> None:
     """Undistort the registered images of the model in `sparse_dir` into a COLMAP dense folder `out_dir`.
 
     Writes out_dir/images/NAME (PINHOLE, undistorted) and out_dir/sparse/ (the model with PINHOLE cameras,
-    same world frame). `max_image_size` > 0 also downscales the undistorted images.
+    same world frame). `max_image_size` > 0 also downscales the undistorted images. `crop_px` > 0: where
+    pycolmap's rule would change no camera's width or height by more than twice that (distortion under
+    about `crop_px` at the border), the frames are instead cropped by `crop_px` on each side and not scaled
+    (see whole_pixel_crop).
     """
     pycolmap = _pycolmap()
     opts = pycolmap.UndistortCameraOptions()
     if max_image_size and max_image_size > 0:
         opts.max_image_size = int(max_image_size)
+    if crop_px > 0:
+        whole_pixel_crop(pycolmap.Reconstruction(str(sparse_dir)), opts, crop_px)
     pycolmap.undistort_images(
         str(out_dir), str(sparse_dir), str(image_dir), image_names=list(image_names or []), undistort_options=opts
     )
+
+
+def whole_pixel_crop(rec, opts, crop_px: int) -> bool:
+    """Set `opts` (pycolmap.UndistortCameraOptions) to crop every frame of `rec` (a pycolmap.Reconstruction)
+    by `crop_px` on each side at scale 1, where pycolmap's own rule (`opts` as given) changes no camera's
+    width or height by more than 2 `crop_px`; True when it did.
+
+    Its rule scales the frame so that no blank pixels appear, and scales the principal point with it: with
+    almost no distortion (generator photos, photos undistorted in the camera) an 800 x 600 photo becomes 799
+    x 599 with the principal point half a pixel off, so every image is resampled half-way between its
+    pixels, a 2 x 2 box blur (37 % of the gradient energy stereo matching works on, lost). A crop of whole
+    pixels moves the principal point by whole pixels, and the border's distortion (under `crop_px`) leaves
+    no blank pixels.
+    """
+    pycolmap = _pycolmap()
+    cams = list(rec.cameras.values())
+    for cam in cams:
+        und = pycolmap.undistort_camera(opts, cam)
+        if abs(und.width - cam.width) > 2 * crop_px or abs(und.height - cam.height) > 2 * crop_px:
+            return False
+    w, h = min(c.width for c in cams), min(c.height for c in cams)
+    opts.min_scale = opts.max_scale = 1.0
+    opts.roi_min_x, opts.roi_max_x = crop_px / w, 1.0 - crop_px / w
+    opts.roi_min_y, opts.roi_max_y = crop_px / h, 1.0 - crop_px / h
+    return True
 
 
 # ---- benchmark baseline ----------------------------------------------------------------------
