@@ -69,3 +69,40 @@ def test_depth_mask_in_the_same_pass_writes_transparent_black_and_hides_what_is_
     assert tuple(rgba[24, 40]) == (0, 0, 0, 0)  # behind the mask: nothing drawn, background untouched
     assert rgba[24, 20, 3] == 255 and rgba[24, 20, 1] > 150  # beside it: the virtual square
     r.close()
+
+
+def test_renders_at_changing_sizes_and_poses_equal_a_fresh_renderer_s():
+    """One renderer drawing patches of several sizes and poses in turn (its framebuffer grown, not re-made,
+    the camera node moved, not re-added) gives the same colour, coverage and depth, bit for bit, as a new
+    renderer for each patch."""
+    box = trimesh.creation.box((1.0, 0.6, 0.8))
+    box.visual.face_colors = [180, 90, 30, 255]
+    wall = trimesh.creation.box((3.0, 3.0, 0.05))
+    jobs = []
+    for k, (w, h) in enumerate([(64, 32), (96, 64), (32, 32), (96, 64), (64, 96), (64, 32)]):
+        K = np.array([[70.0, 0, w / 2 - 3], [0, 70.0, h / 2 + 2], [0, 0, 1]])
+        jobs.append((K, se3(np.eye(3), [0.05 * k, -0.03 * k, 3.0 + 0.1 * k]), w, h, k % 2 == 0))
+
+    def draw(r, K, cfw, w, h, with_wall):
+        only = ["box"] + (["wall"] if with_wall else [])
+        rgba, depth = r.render_rgba(K, cfw, w, h, only=only, znear=0.1, zfar=20.0)
+        return rgba, depth, r.render_depth(K, cfw, w, h, only=["box"], znear=0.1, zfar=20.0)
+
+    def scene(r):
+        r.add_mesh("box", box)
+        r.add_depth_mask("wall", wall, pose=se3(np.eye(3), [0.4, 0.0, 0.3]))
+
+    expected = []
+    for job in jobs:  # one renderer at a time (pyrender's EGL contexts do not outlive each other's deletion)
+        fresh = Renderer(job[2], job[3])
+        scene(fresh)
+        expected.append(draw(fresh, *job))
+        fresh.close()
+    one = Renderer(64, 48)
+    scene(one)
+    for job, want in zip(jobs, expected, strict=True):
+        got = draw(one, *job)
+        for a, b in zip(got, want, strict=True):
+            assert a.shape == b.shape and np.array_equal(a, b)
+        assert got[0][..., 3].any() and (got[0][..., 3] == 0).any()  # the box in view, partly hidden
+    one.close()

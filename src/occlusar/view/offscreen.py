@@ -57,6 +57,73 @@ def _program_cache(pyrender):
     return _Cache()
 
 
+class _GrowingFramebuffer:
+    """pyrender's offscreen framebuffer, made once at the largest size asked for instead of at every new size.
+
+    pyrender deletes and re-creates its framebuffers (a 4x multisample pair and a resolve pair) whenever the
+    viewport changes size, which the compositor's patches do several times a frame. Installed on a pyrender
+    `Renderer`, this keeps buffers at least as large as the viewport (grown when needed) and draws, clears
+    (scissored), resolves and reads back only the viewport's corner of them: the same pixels.
+    The depth read back is linearised as pyrender does it (same float32 arithmetic), without its masked
+    assignments.
+    """
+
+    @staticmethod
+    def install(renderer) -> None:
+        renderer._configure_main_framebuffer = lambda: _GrowingFramebuffer._configure(renderer)
+        renderer._read_main_framebuffer = lambda scene, flags: _GrowingFramebuffer._read(renderer, scene, flags)
+
+    @staticmethod
+    def _configure(r) -> None:
+        from OpenGL import GL
+
+        w, h = r.viewport_width, r.viewport_height
+        cap = r._main_fb_dims
+        if r._main_fb is not None and (w > cap[0] or h > cap[1]):
+            grown = (max(w, cap[0]), max(h, cap[1]))
+            r._delete_main_framebuffer()
+        else:
+            grown = (w, h)
+        if r._main_fb is None:
+            r.viewport_width, r.viewport_height = grown  # pyrender's own allocation, at the grown size
+            try:
+                type(r)._configure_main_framebuffer(r)
+            finally:
+                r.viewport_width, r.viewport_height = w, h
+        GL.glEnable(GL.GL_SCISSOR_TEST)  # the clear that follows touches the viewport only
+        GL.glScissor(0, 0, w, h)
+
+    @staticmethod
+    def _read(r, scene, flags):
+        from OpenGL import GL
+
+        pr = import_pyrender()
+        w, h = r.viewport_width, r.viewport_height
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, r._main_fb_ms)
+        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, r._main_fb)
+        GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
+        GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
+        GL.glDisable(GL.GL_SCISSOR_TEST)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, r._main_fb)
+        buf = GL.glReadPixels(0, 0, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
+        d = np.flip(np.frombuffer(buf, dtype=np.float32).reshape(h, w), axis=0)
+        inf = d == 1.0
+        d = 2.0 * d - 1.0
+        z_near, z_far = scene.main_camera_node.camera.znear, scene.main_camera_node.camera.zfar
+        with np.errstate(divide="ignore", invalid="ignore"):  # at the far plane (replaced by 0 below)
+            if z_far is None:
+                lin = 2 * z_near / (1.0 - d)
+            else:
+                lin = (2.0 * z_near * z_far) / (z_far + z_near - d * (z_far - z_near))
+        depth = np.where(inf, np.float32(0.0), lin).astype(np.float32, copy=False)
+        if flags & pr.RenderFlags.DEPTH_ONLY:
+            return depth
+        rgba = bool(flags & pr.RenderFlags.RGBA)
+        buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGBA if rgba else GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
+        color = np.flip(np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 4 if rgba else 3), axis=0)
+        return color, depth
+
+
 class Renderer:
     """Renders named meshes from a pinhole camera given by K (3, 3) and cam_from_world (4, 4)."""
 
@@ -65,6 +132,7 @@ class Renderer:
         self._r = self.pyrender.OffscreenRenderer(width, height)
         self._programs = _program_cache(self.pyrender)
         self._r._renderer._program_cache = self._programs  # pyrender 0.1.45's one program cache
+        _GrowingFramebuffer.install(self._r._renderer)
         self.scene = self.pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[ambient] * 3)
         self._nodes: dict[str, list] = {}
         self._cam_node = None
@@ -148,13 +216,18 @@ class Renderer:
             self._r.viewport_width, self._r.viewport_height = width, height
         # K is in COLMAP's pixel convention, like the reconstruction's cameras: pixel (i, j) covers
         # [i, i+1) x [j, j+1), its centre at (i+0.5, j+0.5). pyrender's IntrinsicsCamera uses the same.
-        cam = pr.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], znear=znear, zfar=zfar)
         pose_gl = opengl_from_opencv_pose(invert(cam_from_world))
-        if self._cam_node is not None:
-            self.scene.remove_node(self._cam_node)
-            self.scene.remove_node(self._light_node)
-        self._cam_node = self.scene.add(cam, pose=pose_gl)
-        self._light_node = self.scene.add(pr.DirectionalLight(color=np.ones(3), intensity=light), pose=pose_gl)
+        if self._cam_node is None:
+            cam = pr.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], znear=znear, zfar=zfar)
+            self._cam_node = self.scene.add(cam, pose=pose_gl)
+            self._light_node = self.scene.add(pr.DirectionalLight(color=np.ones(3), intensity=light), pose=pose_gl)
+            return
+        # the same nodes moved and re-set: adding two nodes a render cost more than the small patches' drawing
+        cam = self._cam_node.camera
+        cam.fx, cam.fy, cam.cx, cam.cy, cam.znear, cam.zfar = K[0, 0], K[1, 1], K[0, 2], K[1, 2], znear, zfar
+        self._light_node.light.intensity = light
+        self.scene.set_pose(self._cam_node, pose_gl)
+        self.scene.set_pose(self._light_node, pose_gl)
 
     def render(
         self,
