@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..errors import InputError
 from ..geometry import se3
@@ -33,6 +32,8 @@ class Placement:
 
     def world_from_object(self) -> np.ndarray:
         """(4, 4) float64 transform from OBJ coordinates to reconstruction (world) coordinates."""
+        from scipy.spatial.transform import Rotation  # scipy.spatial costs a composite's start ~0.5 CPU s
+
         T = se3(Rotation.from_euler("xyz", self.rotation_deg, degrees=True).as_matrix() * self.scale, self.position)
         if self.matrix is not None:
             T = np.asarray(self.matrix, dtype=np.float64) @ T

@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..geometry import camera_center, se3
 
@@ -55,6 +54,8 @@ class PoseSmoother:
         if self._R is None:
             self._R, self._c = R, c
             return cam_from_world.copy()
+        from scipy.spatial.transform import Rotation  # scipy.spatial is off the composite's start-up path
+
         cfg = self.cfg
         R_p = self._R @ Rotation.from_rotvec(self._w).as_matrix()
         c_p = self._c + self._v
