@@ -36,6 +36,10 @@ class MovingConfig:
     plate_scale: int = 2
     """The plate is drawn on every `plate_scale`-th pixel and resized to the working scale: the software
     rasteriser's cost follows the pixels drawn (4x multisampled), and a vertex-coloured plate is smooth."""
+    plate_chunk_faces: int = 100_000
+    """The plate mesh is drawn in spatial chunks of about this many faces, those that can reach a region: the
+    composite's plate (its occluder, 60k faces) in one, as pyrender's cost per primitive drawn (its Python
+    per draw call) exceeds what culling saves the rasteriser."""
     merge_waste: float = 1.0
     """Regions are drawn as one when their union is at most this many times their summed areas: the plate's
     render costs per triangle drawn much more than per pixel."""
@@ -183,7 +187,9 @@ class MovingOccluders:
         self.renderer, self.occ, self.warp, self.cfg = renderer, occ, warp, cfg
         self.width, self.height = int(frame_size[0]), int(frame_size[1])
         self.up = np.asarray(up, float)
-        self.plate = PlateRenderer(renderer, mesh, occ.K, occ.width, occ.height, occ.znear, occ.zfar)
+        self.plate = PlateRenderer(
+            renderer, mesh, occ.K, occ.width, occ.height, occ.znear, occ.zfar, chunk_faces=cfg.plate_chunk_faces
+        )
         interior = int(cfg.min_interior_frac * self.width * self.height / max(cfg.scale, 1) ** 2)
         self.detector = MoverDetector(dataclasses.replace(cfg.detect, min_interior_px=interior))
         self.previous = np.zeros((self.height, self.width), bool)
@@ -257,9 +263,14 @@ class MovingOccluders:
         return fr, crop, small, plate, depth, uv
 
     def _virtual_depth(self, rect: Rect, frame_rect: Rect, cam_from_world: np.ndarray) -> np.ndarray:
-        """Depth (h, w) float32 of the virtual objects alone in the frame rectangle (0 = none)."""
+        """Depth (h, w) float32 of the virtual objects in the frame rectangle (0 = none): where they are drawn
+        (the only place a thing can hide them), from the composite's own render of this pose when there is
+        one, else drawn here."""
         import cv2
 
+        drawn = self._drawn_depth(frame_rect, cam_from_world)
+        if drawn is not None:
+            return drawn
         K = self.occ.K.copy()
         kw = dict(only=self.occ.names, znear=self.occ.znear, zfar=self.occ.zfar)
         if self.warp is None:  # drawn at the working scale (frame_rect's corners lie on its grid)
@@ -290,6 +301,29 @@ class MovingOccluders:
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=0,
         )
+
+    def _drawn_depth(self, frame_rect: Rect, cam_from_world: np.ndarray) -> np.ndarray | None:
+        """The objects' depth (h, w) float32 in `frame_rect` (0 = none) where the composite drew them at this
+        pose (`OcclusionRenderer.latest`: its patches' depth where their coverage is > 0, grown by a pixel,
+        the farther depth winning, so that a silhouette pixel whose depth sample missed the object still
+        has one); None without such a render (lens distortion: its patches are the pinhole canvas's)."""
+        import cv2
+
+        latest = getattr(self.occ, "latest", None)
+        if self.warp is not None or latest is None or not np.array_equal(latest[0], cam_from_world):
+            return None
+        fx0, fy0, fx1, fy1 = frame_rect
+        z = np.zeros((fy1 - fy0, fx1 - fx0), np.float32)
+        for p in latest[1]:
+            if p.depth is None:
+                return None
+            x0, y0, x1, y1 = p.roi
+            ix0, iy0, ix1, iy1 = max(x0, fx0), max(y0, fy0), min(x1, fx1), min(y1, fy1)
+            if ix0 >= ix1 or iy0 >= iy1:
+                continue
+            src = (slice(iy0 - y0, iy1 - y0), slice(ix0 - x0, ix1 - x0))
+            z[iy0 - fy0 : iy1 - fy0, ix0 - fx0 : ix1 - fx0] = np.where(p.alpha[src] > 0, p.depth[src], 0.0)
+        return cv2.dilate(z, np.ones((3, 3), np.uint8))
 
     def _matte(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(h, w) float32 in [0, 1]: the binary mask with its edges snapped to the frame's (guided filter,

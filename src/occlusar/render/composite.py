@@ -142,6 +142,7 @@ class Occluded:
     alpha: np.ndarray  # (h, w) uint8 visible coverage (0 where hidden by the scene or empty)
     in_view: list[str]
     render_s: float = 0.0
+    depth: np.ndarray | None = None  # (h, w) float32 depth of the nearest surface drawn, 0 = none
 
 
 def blend_patches(
@@ -270,6 +271,8 @@ class OcclusionRenderer:
         near_ref = min(diag, _diagonal(scene_pts[0])) if self.has_scene else diag
         self.znear, self.zfar = 1e-4 * near_ref, 1e3 * diag
         self._corners = corners
+        self.latest: tuple[np.ndarray, list[Occluded]] | None = None
+        """The pose (4, 4) and patches of the latest `render_occluded`."""
 
     @property
     def object_hulls(self) -> list[np.ndarray]:
@@ -420,10 +423,12 @@ class OcclusionRenderer:
         for roi in self.clusters(rects):
             K, w, h = self._crop_K(roi)
             only = self.names + (self._chunks_in(roi, cam_from_world) if with_scene else [])
-            rgba, _ = r.render_rgba(K, cam_from_world, w, h, only=only, **kw)
-            out.append(Occluded(roi, rgba[..., :3], rgba[..., 3], in_view))
+            rgba, depth = r.render_rgba(K, cam_from_world, w, h, only=only, **kw)
+            out.append(Occluded(roi, rgba[..., :3], rgba[..., 3], in_view, depth=depth))
         if out:
             out[0].render_s = time.perf_counter() - t0
+        # a pass after the blend reads the objects' depth here (where alpha > 0) instead of drawing it again
+        self.latest = (np.array(cam_from_world, float), out)
         return out
 
     def close(self) -> None:

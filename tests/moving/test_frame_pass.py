@@ -1,0 +1,59 @@
+"""The moving pass's per-frame pieces that need a renderer: the objects' depth taken from the composite's render."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from occlusar.geometry import cam_from_world_looking_at
+from occlusar.moving.frame_pass import MovingOccluders
+from occlusar.render.composite import OcclusionRenderer
+from occlusar.render.virtual import VirtualObject
+from occlusar.view.offscreen import Renderer
+
+W, H = 160, 120
+
+
+@pytest.fixture
+def scene():
+    floor = trimesh.creation.box(extents=(4.0, 4.0, 0.02))
+    floor.apply_translation((0, 0, -0.01))
+    rng = np.random.default_rng(0)
+    floor.visual = trimesh.visual.ColorVisuals(floor, vertex_colors=rng.integers(0, 255, (len(floor.vertices), 4)))
+    box = trimesh.creation.box(extents=(0.4, 0.4, 0.6))
+    box.apply_translation((0, 0, 0.3))
+    obj = VirtualObject("box", None, trimesh.Scene(box), np.eye(4))
+    K = np.array([[150.0, 0, W / 2], [0, 150.0, H / 2], [0, 0, 1]])
+    cfw = cam_from_world_looking_at(np.array([0.0, -3.0, 1.2]), np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, 1.0]))
+    r = Renderer(W, H)
+    occ = OcclusionRenderer(K, W, H, [obj], floor, r)
+    mov = MovingOccluders(r, floor, occ, (W, H))
+    yield occ, mov, cfw
+    mov.close()
+    occ.close()
+    r.close()
+
+
+def test_the_objects_depth_comes_from_the_composites_render_of_the_same_pose(scene):
+    occ, mov, cfw = scene
+    rect = (0, 0, W, H)
+    exact = occ.renderer.render_depth(occ.K, cfw, W, H, only=occ.names, znear=occ.znear, zfar=occ.zfar)
+    occ.latest = None
+    assert mov._drawn_depth(rect, cfw) is None  # no render of this pose yet: the pass would draw its own
+    patches = occ.render_occluded(cfw)
+    assert mov._drawn_depth(rect, cfw) is not None
+    reused = mov._virtual_depth(rect, rect, cfw)
+    seen = np.zeros((H, W), bool)
+    for p in patches:
+        x0, y0, x1, y1 = p.roi
+        seen[y0:y1, x0:x1] |= p.alpha > 0
+    assert seen.sum() > 500
+    # wherever the composite drew the box, the reused depth is the box's, grown by a pixel (never nearer)
+    assert np.all(reused[seen] > 0)
+    both = seen & (exact > 0)
+    assert both.sum() > 0.95 * seen.sum()
+    rel = (reused[both] - exact[both]) / exact[both]
+    assert rel.min() > -2e-3 and np.median(np.abs(rel)) < 5e-3
+    # another pose: the composite's render is not this frame's, the pass draws its own
+    other = cfw.copy()
+    other[0, 3] += 0.05
+    assert mov._drawn_depth(rect, other) is None
