@@ -1,20 +1,31 @@
 """TSDF fusion with open3d's tensor VoxelBlockGrid: integrate frames, raycast model depth, extract a mesh.
 
-Integration and mesh extraction are Open3D's; the model raycast is occlusar's own (`raycast.py`).
+Block allocation and mesh extraction are Open3D's; the voxel update (`integrate.py`) and the model raycast
+(`raycast.py`) are occlusar's own kernels over Open3D's memory.
 
 The legacy ScalableTSDFVolume returned empty meshes with open3d 0.20 here; the tensor VoxelBlockGrid works.
-Depth is given as float32 metres and handed to Open3D as uint16 in units of 1/5000 m with uint8 colour (float32
-metres and float colour when max_depth does not fit in uint16 units); poses are cam_from_world.
+Depth is float32 metres, colour uint8 (stored as 0-255 floats, as Open3D's uint8 kernel does); poses are
+cam_from_world.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .integrate import integrate_blocks
 from .raycast import block_table, raycast
 
 DEPTH_UNITS = 5000.0
-"""Depth units per metre of the uint16 depth handed to Open3D's integration."""
+"""Depth units per metre of the uint16 depth handed to Open3D's own integration (`integrate_open3d`)."""
+
+
+def _integration_K(K: np.ndarray) -> np.ndarray:
+    """K for the integration kernels, which take the pixel at int(u) for a voxel projecting to u: with
+    OpenCV's pixel centres at integers the nearest pixel is round(u) = int(u + 0.5), so cx, cy + 0.5.
+    Without it the surface lands half a pixel off (tests/rgbd/test_tsdf.py)."""
+    K_int = np.array(K, np.float64)
+    K_int[:2, 2] += 0.5
+    return K_int
 
 
 class TSDFVolume:
@@ -47,27 +58,50 @@ class TSDFVolume:
         return o3c.Tensor(np.asarray(K, np.float64)), o3c.Tensor(np.asarray(cam_from_world, np.float64))
 
     def integrate(self, depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> None:
-        """Fuse depth (H, W) float32 metres and colour (H, W, 3) uint8 seen from cam_from_world (4, 4)."""
+        """Fuse depth (H, W) float32 metres and colour (H, W, 3) uint8 seen from cam_from_world (4, 4).
+
+        Open3D finds and allocates the blocks within the truncation band of the readings; the voxels are
+        updated by `integrate.integrate_blocks` (Open3D's update, in a fifth of its time)."""
         o3d, o3c = self.o3d, self.o3c
-        # Open3D 0.20's integrate takes the pixel at int(u) (truncation) for a voxel projecting to u; with
-        # OpenCV's pixel centres at integers the nearest pixel is round(u) = int(u + 0.5): shift cx, cy by
-        # +0.5. Without it the surface lands half a pixel off (tests/rgbd/test_tsdf.py).
-        K_int = np.array(K, np.float64)
-        K_int[:2, 2] += 0.5
+        depth = np.ascontiguousarray(depth, np.float32)
+        K_int = _integration_K(K)
         intr, extr = self._tensors(K_int, cam_from_world)
-        if self.max_depth * DEPTH_UNITS < 65535:
-            # Open3D's (uint16 depth, uint8 colour) kernel: no float colour image to build, faster, the same
-            # mesh (depth kept to 0.2 mm, the TUM sensor's own unit)
-            d = o3d.t.geometry.Image(o3c.Tensor(np.clip(depth * DEPTH_UNITS + 0.5, 0, 65535).astype(np.uint16)))
-            c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.uint8)))
-            scale = DEPTH_UNITS
-        else:
-            d = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth, np.float32)))
-            c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.float32) / np.float32(255.0)))
-            scale = 1.0
-        blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, scale, self.max_depth, self.trunc_voxels)
-        self.grid.integrate(blocks, d, c, intr, intr, extr, scale, self.max_depth, self.trunc_voxels)
-        self._last_blocks = blocks.numpy().copy()  # (M, 3) int32 block coordinates this frame touched
+        d = o3d.t.geometry.Image(o3c.Tensor(depth))
+        blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, 1.0, self.max_depth, self.trunc_voxels)
+        hashmap = self.grid.hashmap()
+        _, added = hashmap.activate(blocks)
+        rows, _ = hashmap.find(blocks)
+        keys = blocks.numpy()
+        # the attribute views are taken after activate, which may have reallocated the buffers
+        integrate_blocks(
+            rows.numpy(),
+            keys,
+            added.numpy(),
+            self.grid.attribute("tsdf").numpy()[..., 0],
+            self.grid.attribute("weight").numpy()[..., 0],
+            self.grid.attribute("color").numpy(),
+            depth,
+            rgb,
+            K_int,
+            cam_from_world,
+            self.voxel_size,
+            self.trunc_voxels * self.voxel_size,
+            self.max_depth,
+        )
+        self._last_blocks = keys.copy()  # (M, 3) int32 block coordinates this frame touched
+        self.frames += 1
+
+    def integrate_open3d(self, depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> None:
+        """`integrate` by Open3D's own kernel (uint16 depth in 1/5000 m, uint8 colour): the reference it matches."""
+        o3d, o3c = self.o3d, self.o3c
+        intr, extr = self._tensors(_integration_K(K), cam_from_world)
+        d = o3d.t.geometry.Image(o3c.Tensor(np.clip(depth * DEPTH_UNITS + 0.5, 0, 65535).astype(np.uint16)))
+        c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.uint8)))
+        blocks = self.grid.compute_unique_block_coordinates(
+            d, intr, extr, DEPTH_UNITS, self.max_depth, self.trunc_voxels
+        )
+        self.grid.integrate(blocks, d, c, intr, intr, extr, DEPTH_UNITS, self.max_depth, self.trunc_voxels)
+        self._last_blocks = blocks.numpy().copy()
         self.frames += 1
 
     def blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
