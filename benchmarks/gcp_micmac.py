@@ -134,6 +134,8 @@ def main() -> None:
     out["bundle"] = figures(
         colmap.read_model(ws / "sparse_scene", points=False), points, working, used, None, cams, scale, loo
     )
+    stage = json.loads((ws / "scene_frame.json").read_text())["stats"]
+    out["bundle"]["stage_loo_rms_m"] = stage.get("gcp_loo_rms")  # the alignment stage's own leave-one-out
     print(json.dumps(out, indent=1))
     for k in ("similarity", "bundle"):
         r = out[k]
@@ -141,6 +143,7 @@ def main() -> None:
             f"{k}: focal {r['focal_full_px']:.1f} px (MicMac {out['micmac_focal_full_px']:.1f}), centres "
             f"{min(r['centre_err_m'].values()) * 100:.1f}-{max(r['centre_err_m'].values()) * 100:.1f} cm from MicMac's, "
             f"control points RMS {r['residual_rms_m'] * 100:.2f} cm in the fit, {r['loo_rms_m'] * 100:.2f} cm left out"
+            + (f" (the stage's own: {r['stage_loo_rms_m'] * 100:.2f} cm)" if r.get("stage_loo_rms_m") else "")
         )
     mm = out["micmac"]
     print(

@@ -173,6 +173,10 @@ def test_reconstruct_with_ground_control_takes_its_frame(marker_scene, tmp_path)
     rec = json.loads((ws / "manifest.json").read_text())["stages"]["alignment"]
     assert rec["stats"]["source"] == "gcp" and len(rec["stats"]["gcp_used"]) == 5
     assert rec["stats"]["gcp_rms"] < 0.01
+    # each point also left out of its own adjustment: its held-out residual is reported beside the fitted one
+    assert set(rec["stats"]["gcp_loo_residuals"]) == set(rec["stats"]["gcp_used"])
+    assert rec["stats"]["gcp_rms"] <= rec["stats"]["gcp_loo_rms"] < 0.02
+    assert f"each point left out {rec['stats']['gcp_loo_rms']:.4g}" in run.stdout
     s, R, t = _truth_from_scene(scene, ws)  # the frame is the control points' own
     assert abs(s - 1) < 0.005 and np.degrees(np.arccos((np.trace(R) - 1) / 2)) < 0.2 and np.linalg.norm(t) < 0.02
     (tmp_path / "two.txt").write_text("f1 -1 -1 0\nf2 1 -0.5 0\n")

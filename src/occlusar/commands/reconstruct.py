@@ -428,7 +428,9 @@ def frame_rows(frame) -> list[tuple[str, str]]:
                 "scene frame",
                 f"ground control: {len(st.get('gcp_used', []))} points, RMS residual {st.get('gcp_rms', 0):.4g}"
                 + (
-                    f" in the bundle adjustment (similarity alone {st.get('gcp_similarity_rms', 0):.4g})"
+                    f" in the bundle adjustment (similarity alone {st.get('gcp_similarity_rms', 0):.4g}"
+                    + (f", each point left out {st['gcp_loo_rms']:.4g}" if "gcp_loo_rms" in st else "")
+                    + ")"
                     if st.get("gcp_bundle")
                     else ""
                 ),

@@ -16,7 +16,7 @@ from ..errors import StageFailed
 from ..workspace import Workspace
 from . import colmap_adapter as colmap
 from .gcp import fit_ground_control, read_measures, read_points, working_pixels
-from .gcp_bundle import adjust_with_control
+from .gcp_bundle import adjust_with_control, leave_one_out
 from .markers import detect_in_images, scale_from_markers, triangulate_markers
 from .model import SparseModel
 from .scene_frame import SPREAD_WARN_DEG, estimate_scene_frame, up_from_cameras
@@ -26,6 +26,11 @@ log = logging.getLogger(__name__)
 MAX_POINT_ERROR_PX = 2.0
 MARKER_FLAT_DEG = 10.0
 """A marker whose normal is within this of up lies on a horizontal surface."""
+LEAVE_ONE_OUT_MAX_POINTS = 20
+LEAVE_ONE_OUT_MAX_PHOTOS = 50
+"""Ground control: up to these many points and photos, each point is also left out of its own adjustment
+(one more bundle adjustment per point) to report its held-out residual (gcp_loo_residuals): the in-fit
+residuals are fitted. On the 4-photo MicMac wall the 6 extra adjustments cost about 3 s."""
 
 
 def auto_frame(
@@ -169,8 +174,14 @@ def gcp_bundle(model_dir, ws: Workspace, points_path: str, measures_path: str, s
     held at their positions (sfm/gcp_bundle.py), in place; returns `stats` with the adjusted figures: the
     residuals and RMS of the similarity alone move to gcp_similarity_residuals / gcp_similarity_rms."""
     points, working = gcp_inputs(ws, points_path, measures_path)
+    used = stats["gcp_used"]
     with colmap.colmap_log(ws.log_file("alignment")):
-        fit = adjust_with_control(model_dir, model_dir, points, working, stats["gcp_used"])
+        # each point left out before the model is replaced: the adjustments without it start from the same
+        # similarity-aligned model as the one with all points
+        photos = len(colmap.read_model(model_dir, points=False).images)
+        small = len(used) <= LEAVE_ONE_OUT_MAX_POINTS and photos <= LEAVE_ONE_OUT_MAX_PHOTOS
+        loo = leave_one_out(model_dir, points, working, used) if small else {}
+        fit = adjust_with_control(model_dir, model_dir, points, working, used)
     if not fit.usable:
         raise StageFailed("the bundle adjustment with ground control points did not converge to a usable solution")
     cams = {
@@ -194,10 +205,15 @@ def gcp_bundle(model_dir, ws: Workspace, points_path: str, measures_path: str, s
         "gcp_cameras": cams,
         "gcp_bundle_reprojection_px": fit.mean_reprojection_error_px,
     }
+    if loo:
+        out["gcp_loo_residuals"] = loo
+        out["gcp_loo_rms"] = float(np.sqrt(np.mean(np.square(list(loo.values())))))
     log.info(
-        "ground control in the bundle adjustment: RMS residual %.4g (similarity alone %.4g); focal %s",
+        "ground control in the bundle adjustment: RMS residual %.4g (similarity alone %.4g, each point left out %s); "
+        "focal %s",
         fit.rms,
         stats["gcp_rms"],
+        f"{out['gcp_loo_rms']:.4g}" if loo else "not computed",
         ", ".join(f"{c['focal_px_before']:.1f} -> {c['focal_px_after']:.1f} px" for c in cams.values()),
     )
     return out
