@@ -127,11 +127,11 @@ def poisson_mesh(
     tree = cKDTree(pts)
     reach = np.full(len(pts), trim_voxels * voxel_size)
     if trim_spacing > 0 and len(pts) > 5:
-        spacing = tree.query(pts, k=5)[0][:, -1]
+        spacing = tree.query(pts, k=5, workers=-1)[0][:, -1]  # workers: the queries run on every core
         reach = np.clip(
             trim_spacing * spacing, trim_voxels * voxel_size, max(max_trim_voxels, trim_voxels) * voxel_size
         )
-    dist, nn = tree.query(np.asarray(mesh.vertices), distance_upper_bound=2 * float(reach.max()))
+    dist, nn = tree.query(np.asarray(mesh.vertices), distance_upper_bound=2 * float(reach.max()), workers=-1)
     far = dist > reach[np.minimum(nn, len(pts) - 1)]  # nn == len(pts) where nothing is within the bound
     bad = far | (dens < np.quantile(dens, density_quantile))
     faces = np.asarray(mesh.triangles)
@@ -181,7 +181,7 @@ def snap_to_points(
     each vertex onto their local surface takes the rounding back, while averaging several points keeps
     their noise out of the flat parts. Vertices with no agreeing point stay.
     """
-    d, idx = tree.query(vertices, k=k, distance_upper_bound=radius)
+    d, idx = tree.query(vertices, k=k, distance_upper_bound=radius, workers=-1)
     ok = idx < len(points)
     idx = np.where(ok, idx, 0)
     diff = points[idx] - vertices[:, None, :]  # (V, k, 3)
