@@ -3,7 +3,8 @@
 import cv2
 import numpy as np
 
-from occlusar.dense.stereo import combine_pairs, pair_depth, rectify
+from occlusar.dense.stereo import combine_pairs, pair_depth, rectify, resize_depth
+from occlusar.dense.views import DenseView, scaled_view
 from occlusar.geometry import se3
 
 
@@ -86,3 +87,36 @@ def test_combine_pairs_lone_pair_only_where_no_other_pair_speaks():
     assert np.allclose(depth[1:], 2.0) and np.allclose(conf[1:], 1 / 3)
     depth, _ = combine_pairs([good, unknown, other], tol=0.01)  # default: two agreeing pairs needed
     assert np.isnan(depth).all()
+
+
+def test_resize_depth_bilinear_where_known_nearest_next_to_unknown():
+    h, w = 30, 40
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    depth = 2.0 + 0.01 * u + 0.02 * v  # a plane in depth: bilinear resizing is exact on it
+    depth[10:20, 10:20] = np.nan
+    up = resize_depth(depth, (80, 60))
+    assert up.shape == (60, 80)
+    ref = cv2.resize(2.0 + 0.01 * u + 0.02 * v, (80, 60), interpolation=cv2.INTER_LINEAR)
+    far_from_hole = np.ones((60, 80), bool)
+    far_from_hole[18:42, 18:42] = False
+    assert np.allclose(up[far_from_hole], ref[far_from_hole], atol=1e-5)
+    assert np.isnan(up[25:35, 25:35]).all()  # inside the hole nothing is made up
+    finite = np.isfinite(up)
+    assert (up[finite] > 1.9).all()  # no blend with the unknown pixels' 0 at the hole's rim
+    assert resize_depth(depth, (40, 30)) is depth
+
+
+def test_plane_pair_depth_at_a_smaller_stereo_scale():
+    rng = np.random.default_rng(0)
+    Z = 2.0
+    K, ref, src, img_ref, img_src = _plane_pair(rng, Z)
+    view_ref = DenseView("ref", K, ref, 320, 240, 1.0)
+    small = scaled_view(view_ref, 0.75)
+    assert (small.width, small.height) == (240, 180)
+    shrink = [cv2.resize(i, (240, 180), interpolation=cv2.INTER_AREA) for i in (img_ref, img_src)]
+    d = pair_depth(*shrink, small.K_opencv, ref, small.K_opencv, src, near=1.0, far=4.0, max_disparities=128)
+    d = resize_depth(d, (320, 240))
+    ok = np.isfinite(d)
+    assert ok.mean() > 0.65
+    err = np.abs(d[ok] - Z) / Z
+    assert np.median(err) < 0.004

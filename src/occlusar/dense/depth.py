@@ -27,8 +27,8 @@ from ..sfm import colmap_adapter
 from ..sfm.model import SparseModel
 from ..workspace import Workspace, config_dict, digest
 from .config import DenseConfig
-from .stereo import combine_pairs, pair_depth
-from .views import DenseView, dense_views, depth_range, select_neighbours, view_points
+from .stereo import combine_pairs, pair_depth, resize_depth
+from .views import DenseView, dense_views, depth_range, scaled_view, select_neighbours, view_points
 
 log = logging.getLogger(__name__)
 
@@ -149,6 +149,8 @@ FILTER_FIELDS = ("min_consistent_views", "filter_neighbours", "free_space_margin
 def view_key(cfg: DenseConfig, upstream: str) -> str:
     """Identity of a per-view depth file (the options depth estimation uses); another key is recomputed."""
     c = {k: v for k, v in config_dict(cfg).items() if k not in FILTER_FIELDS}
+    if c.get("stereo_scale") == 1.0:  # as every depth file was made before the option: those stay valid
+        del c["stereo_scale"]
     return digest({"config": c, "upstream": upstream})
 
 
@@ -157,7 +159,8 @@ def compute_view_depth(
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Depth (H, W) float32 (NaN = unknown), confidence (H, W) float32 and the partners used, for view `name`.
 
-    `load(view) -> (H, W) uint8` supplies grey images at the working scale.
+    `load(view) -> (H, W) uint8` supplies grey images at the working scale; the pairs are matched at
+    `cfg.stereo_scale` of it.
     """
     ref = scene.views[name]
     partners = select_neighbours(
@@ -165,16 +168,23 @@ def compute_view_depth(
     )
     near, far = depth_range(scene.model, name, scene.seen)
     img = load(ref)
+
+    def stereo(view: DenseView) -> tuple[DenseView, np.ndarray]:
+        v = scaled_view(view, cfg.stereo_scale)
+        im = img if view is ref else load(view)
+        return v, im if v is view else cv2.resize(im, (v.width, v.height), interpolation=cv2.INTER_AREA)
+
     depths, used = [], []
     if far > 0:
+        ref_s, img_s = stereo(ref)
         for p in partners:
             if len(used) == cfg.num_neighbours:
                 break
-            src = scene.views[p]
+            src, img_src = stereo(scene.views[p])
             d = pair_depth(
-                img,
-                load(src),
-                ref.K_opencv,
+                img_s,
+                img_src,
+                ref_s.K_opencv,
                 ref.cam_from_world,
                 src.K_opencv,
                 src.cam_from_world,
@@ -190,6 +200,9 @@ def compute_view_depth(
     if not depths:
         return np.full(img.shape, np.nan, np.float32), np.zeros(img.shape, np.float32), []
     depth, conf = combine_pairs(depths, cfg.pair_agreement, cfg.lone_pair)
+    if depth.shape != img.shape:
+        depth = resize_depth(depth, (ref.width, ref.height))
+        conf = cv2.resize(conf, (ref.width, ref.height), interpolation=cv2.INTER_NEAREST)
     if cfg.min_texture_std > 0:
         depth[~texture_mask(img, cfg.texture_window, cfg.min_texture_std)] = np.nan
     depth[(depth < near) | (depth > far)] = np.nan

@@ -192,6 +192,18 @@ def pair_depth(
     return depth.astype(np.float32)
 
 
+def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Depth (H, W) float32 (NaN = unknown) resized to `size` (width, height): bilinear where the four
+    nearest depths are known, the nearest depth elsewhere (no depth made up next to an unknown one)."""
+    if depth.shape[::-1] == tuple(size):
+        return depth
+    valid = np.isfinite(depth).astype(np.float32)
+    d_lin = cv2.resize(np.nan_to_num(depth, nan=0.0), size, interpolation=cv2.INTER_LINEAR)
+    v_lin = cv2.resize(valid, size, interpolation=cv2.INTER_LINEAR)
+    d_near = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+    return np.where(v_lin > 0.999, d_lin / np.maximum(v_lin, 1e-6), d_near).astype(np.float32)
+
+
 def _nanmedian0(D: np.ndarray) -> np.ndarray:
     """np.nanmedian(D, axis=0) for a few layers, without a warning per all-NaN pixel (NaN there)."""
     S = np.sort(D, axis=0)  # NaN last
