@@ -43,7 +43,7 @@ $(VENV)/.installed: pyproject.toml
 	@touch $@
 
 test: setup
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=25 tests  # the 25 slowest tests are listed: the suite must stay within CI's time
 
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow" tests
