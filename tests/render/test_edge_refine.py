@@ -81,6 +81,7 @@ def test_sizes_scale_with_the_frame_height():
     p = EdgeRefine()
     assert p.sizes(720) == (12, 4) and p.sizes(480) == (8, 3) and p.sizes(60) == (2, 1)
     assert (p.passes(720), p.passes(480), p.passes(240), p.passes(60)) == (4, 3, 1, 1)
+    assert (p.fine(720), p.fine(480), p.fine(240), p.fine(60)) == ((4, 6), (3, 4), (1, 2), (0, 2))
 
 
 def test_repeated_passes_take_a_far_off_edge_all_the_way_to_the_colour_edge():
@@ -101,6 +102,28 @@ def test_repeated_passes_take_a_far_off_edge_all_the_way_to_the_colour_edge():
 
     one, four = errors(1), errors(4)
     assert one[0] > 30 and four[0] == 0 and four[1] < one[1] / 2
+
+
+def test_passes_at_half_the_radius_fit_the_edge_closer_near_the_objects_own_outline():
+    """A silhouette 5 px off: after four wide passes the rows near the object's top and bottom (where the 8 px
+    window also sees the object's own outline) are still wrong; passes with a 4 px window right more of them."""
+    h, w = 80, 120
+    frame = _frame(h, w, edge_x=60)
+    cover = np.zeros((h, w), np.uint8)
+    cover[20:60, 30:100] = 255
+    vis = cover.copy()
+    vis[:, :65] = 0
+    truth = (cover >= 128) & (np.arange(w) >= 60)[None, :]
+
+    def errors(fine_passes):
+        params = EdgeRefine(radius_720=72, band_720=45, passes_720=36, fine_passes_720=9 * fine_passes)
+        assert params.passes(h) == 4 and params.fine(h) == (fine_passes, 4)  # at 80 lines: radius 8, then 4
+        wrong = (refine_patch(frame, _patch(h, w, vis), _patch(h, w, cover), params).alpha >= 128) ^ truth
+        return np.count_nonzero(wrong), np.count_nonzero(wrong[30:50])
+
+    wide, fine = errors(0), errors(4)
+    assert wide[1] == 0 and fine[1] == 0  # the middle rows are exact either way
+    assert fine[0] < 0.8 * wide[0]  # measured 73 against 107 wrong pixels
 
 
 def test_the_guided_filter_of_one_guide_serves_several_inputs_as_separate_calls():

@@ -10,6 +10,7 @@ model of the frame's colours, so the edge moves onto the nearby colour edge and 
 The filter is then run again (`passes_720` in all at 720 lines, fewer in smaller frames, whose edges are
 fewer pixels off), each time on its own output thresholded at one half inside the band (the mesh's share outside it): each pass fits the colour model to a mask nearer the real outline, so the
 edge settles on the colour edge rather than half-way between it and the mesh's silhouette.
+Then `fine_passes_720` more at half the radius fit the edge closer to it.
 The objects' own outlines, and everything farther than `band_px` from an occlusion edge, are unchanged.
 
 Inputs are one patch of `OcclusionRenderer.render_occluded` and the same patch rendered without the scene
@@ -38,6 +39,11 @@ class EdgeRefine:
     """Passes of the filter at 720 lines (scaled with the frame height, at least 1); after the first, each filters
     the previous pass thresholded at one half. At 240 lines with an exact mesh 4 passes cost pooled IoU (0.973
     against 0.975 or more with 1 or 2: tests/render/test_composite_synth.py)."""
+    fine_passes_720: float = 4.0
+    """Passes at half the radius after those (scaled with the frame height like them, none below 90 lines): the
+    wide window finds the colour edge, the narrow one fits it closer (720p generator scenes, reconstructed mesh
+    and tracked poses, boundary IoU with 0 / 2 / 4 of them: 0.8021 / 0.8077 / 0.8090 on seed 0, 0.8187 /
+    0.8222 / 0.8227 on seed 23; docs/benchmarks.md, Composite)."""
     band_720: float = 4.0
     """How far from an occlusion edge visibility may change."""
     eps: float = 3e-4
@@ -51,6 +57,12 @@ class EdgeRefine:
     def passes(self, frame_height: int) -> int:
         """Passes of the filter for frames `frame_height` pixels high (at least 1)."""
         return max(1, round(self.passes_720 * frame_height / 720.0))
+
+    def fine(self, frame_height: int) -> tuple[int, int]:
+        """(passes, radius) of the narrow window for frames `frame_height` pixels high (passes may be 0)."""
+        return round(self.fine_passes_720 * frame_height / 720.0), max(
+            2, round(self.radius_720 * frame_height / 1440.0)
+        )
 
 
 def _box(x: np.ndarray, r: int) -> np.ndarray:
@@ -165,6 +177,11 @@ def refine_patch(
         params.passes(frame_rgb.shape[0]) - 1
     ):  # again on the thresholded result: the edge settles on the colour edge
         q = np.clip(gf(np.where(b, q >= 0.5, share).astype(np.float32)), 0.0, 1.0)
+    fine_passes, fine_radius = params.fine(frame_rgb.shape[0])
+    if fine_passes > 0:
+        gf = GuidedFilter(guide, fine_radius, params.eps)
+        for _ in range(fine_passes):
+            q = np.clip(gf(np.where(b, q >= 0.5, share).astype(np.float32)), 0.0, 1.0)
     alpha, rgb = occluded.alpha.copy(), occluded.rgb.copy()
     a_sub, rgb_sub = alpha[sub], rgb[sub]
     w = q[b]
