@@ -14,13 +14,13 @@ class DenseConfig:
     max_image_size: int = 800
     """Longest side (px) of the images depth is estimated on (0 = the undistorted images as they are)."""
     num_neighbours: int = 3
-    stereo_scale: float = 1.0
-    """Stereo matching runs on the images resized by this factor (<= 1) and the merged depth is resized
-    back to the working size (stereo.resize_depth) before the texture, range and edge tests. The mesh
-    takes every 2nd pixel of the working size and cells of about 3 px (MeshConfig.point_stride,
-    voxel_px), coarser than what matching at the full working size resolves; matching costs pixels x
-    disparities, so 0.75 costs 0.42 of it."""
     """Stereo partners per reference view (rectified semi-global matching against each)."""
+    stereo_max_size: int = 0
+    """Longest side (px) of the images stereo matching runs on (0 = the working size): the merged depth is
+    resized back to the working size (stereo.resize_depth) before the texture, range and edge tests. The
+    mesh takes every 2nd pixel of the working size and cells of about 3 px (MeshConfig.point_stride,
+    voxel_px), coarser than what matching at the working size resolves; matching costs pixels x
+    disparities, so 600 px against 800 costs 0.42 of it."""
     min_angle_deg: float = 2.0
     """Smallest triangulation angle (deg) between a view and a partner, from their shared SfM points."""
     max_angle_deg: float = 45.0

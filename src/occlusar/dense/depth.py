@@ -149,8 +149,8 @@ FILTER_FIELDS = ("min_consistent_views", "filter_neighbours", "free_space_margin
 def view_key(cfg: DenseConfig, upstream: str) -> str:
     """Identity of a per-view depth file (the options depth estimation uses); another key is recomputed."""
     c = {k: v for k, v in config_dict(cfg).items() if k not in FILTER_FIELDS}
-    if c.get("stereo_scale") == 1.0:  # as every depth file was made before the option: those stay valid
-        del c["stereo_scale"]
+    if c.get("stereo_max_size") == 0:  # as every depth file was made before the option: those stay valid
+        del c["stereo_max_size"]
     return digest({"config": c, "upstream": upstream})
 
 
@@ -159,8 +159,8 @@ def compute_view_depth(
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Depth (H, W) float32 (NaN = unknown), confidence (H, W) float32 and the partners used, for view `name`.
 
-    `load(view) -> (H, W) uint8` supplies grey images at the working scale; the pairs are matched at
-    `cfg.stereo_scale` of it.
+    `load(view) -> (H, W) uint8` supplies grey images at the working scale; the pairs are matched on them
+    resized to at most `cfg.stereo_max_size` px.
     """
     ref = scene.views[name]
     partners = select_neighbours(
@@ -170,7 +170,7 @@ def compute_view_depth(
     img = load(ref)
 
     def stereo(view: DenseView) -> tuple[DenseView, np.ndarray]:
-        v = scaled_view(view, cfg.stereo_scale)
+        v = scaled_view(view, cfg.stereo_max_size / max(view.width, view.height) if cfg.stereo_max_size else 1.0)
         im = img if view is ref else load(view)
         return v, im if v is view else cv2.resize(im, (v.width, v.height), interpolation=cv2.INTER_AREA)
 
