@@ -144,6 +144,7 @@ class Tracker:
         sx, sy = self.wm / seq.width, self.hm / seq.height
         self.Km = seq.camera.scaled_by(sx, sy).K_opencv
         self.world_from_last: np.ndarray | None = None
+        self._last_depth: np.ndarray | None = None  # the depth last fused, at world_from_last
         self._model = None  # (world_from_ref, vertices, normals) of the last raycast
         self._since_raycast = 0
         self._velocity = np.eye(4)  # prev_from_cam of the last tracked step
@@ -172,7 +173,9 @@ class Tracker:
         t = time.perf_counter()
         if self._model is None or self._since_raycast >= self.cfg.model_every:
             ref = self.world_from_last
-            model = self.vol.raycast_depth(self.Km, invert(ref), self.wm, self.hm)
+            # the rays start a little in front of what the last fused frame, seen from this very pose, read
+            start = ray_starts(self._last_depth, self.wm, self.hm, 1.5 * self.cfg.trunc_voxels * self.cfg.voxel_size)
+            model = self.vol.raycast_depth(self.Km, invert(ref), self.wm, self.hm, start=start)
             Vt = vertex_map(model, self.Km)
             self._model = (ref, Vt, normal_map(Vt))
             self._since_raycast = 0
@@ -208,6 +211,17 @@ class Tracker:
         self.vol.integrate(depth, rgb, self.K_opencv, invert(world_from_cam))
         self.timing["integrate_s"] += time.perf_counter() - t
         self.world_from_last = world_from_cam
+        self._last_depth = depth
+
+
+def ray_starts(depth: np.ndarray, width: int, height: int, margin: float) -> np.ndarray:
+    """(height, width) float32 start depths for the model raycast from the pose where `depth` (H, W) float32
+    metres was fused: the nearest reading within 2 pixels (at the depth's size) less `margin` metres, 0 (the
+    ray's whole range) where there is none. The raycast restarts a ray that begins behind a surface."""
+    d = np.where(depth > 0, depth, np.float32(np.inf)).astype(np.float32)
+    d = cv2.erode(d, np.ones((5, 5), np.uint8))  # min filter
+    d = cv2.resize(d, (width, height), interpolation=cv2.INTER_NEAREST)
+    return np.where(np.isfinite(d), np.maximum(d - margin, 0), 0).astype(np.float32)
 
 
 def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):

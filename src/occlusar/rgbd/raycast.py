@@ -159,8 +159,10 @@ def _range_map(keys, res, voxel, Rcw, tcw, fx, fy, cx, cy, width, height, zmin):
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, R, o, fx, fy, cx, cy, voxel, trunc, zmin, zmax, wmin):
-    """Fill rows v0, v0 + vstep, ... of out (H, W) float32."""
+def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, start, R, o, fx, fy, cx, cy, voxel, trunc, zmin, zmax, wmin):
+    """Fill rows v0, v0 + vstep, ... of out (H, W) float32; start (H, W) float32: per-pixel start depths
+    (0 = the tile's near; a ray whose first observed sample from its start lies behind a surface restarts
+    at the tile's near)."""
     res = tsdf.shape[1]
     width = out.shape[1]
     shift = 0
@@ -175,7 +177,9 @@ def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, R, o, fx, fy, cx, cy,
             dy = R[1, 0] * ux + R[1, 1] * uy + R[1, 2]
             dz = R[2, 0] * ux + R[2, 1] * uy + R[2, 2]
             step_min = 0.5 * voxel / np.sqrt(dx * dx + dy * dy + dz * dz)  # half a voxel of ray, in depth
-            z, z_end = max(zmin, near[v // TILE, u // TILE]), min(zmax, far[v // TILE, u // TILE])
+            z_near, z_end = max(zmin, near[v // TILE, u // TILE]), min(zmax, far[v // TILE, u // TILE])
+            z = max(z_near, start[v, u])
+            guided = z > z_near  # may have skipped a surface in front: checked at the first observed sample
             have_prev, prev_f, prev_z = False, 0.0, 0.0
             cbx, cby, cbz, b = 1 << 30, 0, 0, -1  # the block of the last sample, looked up once
             while z < z_end:
@@ -206,6 +210,11 @@ def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, R, o, fx, fy, cx, cy,
                     z += 2.0 * step_min
                     continue
                 f = tsdf[b, zz, y, x]
+                if guided:
+                    guided = False
+                    if f <= 0.0:  # started behind a surface: march the whole range
+                        z = z_near
+                        continue
                 if have_prev:
                     if prev_f > 0.0 and f <= 0.0:
                         fa = _trilinear(
@@ -246,6 +255,7 @@ def raycast(
     depth_max: float,
     weight_threshold: float,
     range_keys: np.ndarray | None = None,
+    start: np.ndarray | None = None,
 ) -> np.ndarray:
     """Depth (height, width) float32 metres (z in the camera, OpenCV axes) of the first surface; 0 = none.
 
@@ -253,7 +263,10 @@ def raycast(
     projection bounds each ray's depth range (default: all; fewer, e.g. those the last frame saw, make
     rays shorter); tsdf, weight: (capacity, R, R, R) float32 [block, z, y, x];
     voxel: voxel size (m); trunc: truncation distance (m); K (3, 3) with pixel centres at integers;
-    cam_from_world (4, 4). Voxels seen with weight < weight_threshold count as unobserved.
+    cam_from_world (4, 4). Voxels seen with weight < weight_threshold count as unobserved. start: (height,
+    width) depths (m) where each ray may begin, 0 = its tile's near (e.g. a little in front of the depth a
+    frame fused from this very pose saw: rays then skip the free space in front of the surface; a ray whose
+    first observed sample lies behind a surface marches its whole range).
     """
     cam_from_world = np.asarray(cam_from_world, np.float64)
     world_from_cam = np.linalg.inv(cam_from_world)
@@ -274,6 +287,10 @@ def raycast(
         float(depth_min),
     )
     out = np.zeros((int(height), int(width)), np.float32)
+    if start is None:
+        start = np.zeros_like(out)
+    elif start.shape != out.shape:
+        raise ValueError(f"raycast: start {start.shape} is not the output's {out.shape}")
     args = (
         table[0],
         table[1],
@@ -281,6 +298,7 @@ def raycast(
         weight,
         near,
         far,
+        np.ascontiguousarray(start, np.float32),
         np.ascontiguousarray(world_from_cam[:3, :3]),
         np.ascontiguousarray(world_from_cam[:3, 3]),
         fx,

@@ -118,13 +118,20 @@ class TSDFVolume:
         return keys, buf, tsdf, weight
 
     def raycast_depth(
-        self, K: np.ndarray, cam_from_world: np.ndarray, width: int, height: int, weight_threshold: float = 1.0
+        self,
+        K: np.ndarray,
+        cam_from_world: np.ndarray,
+        width: int,
+        height: int,
+        weight_threshold: float = 1.0,
+        start: np.ndarray | None = None,
     ) -> np.ndarray:
         """Model depth (height, width) float32 metres seen from cam_from_world; 0 where no surface.
 
         occlusar's own ray marcher over every active block (`raycast.py`): Open3D 0.20's ray_cast can hang
         forever on some calls, and it reads the voxel at floor(x / voxel) where integrate stores the TSDF at
-        voxel corners (a half-voxel offset along each axis). K has pixel centres at integers.
+        voxel corners (a half-voxel offset along each axis). K has pixel centres at integers. start: optional
+        (height, width) per-ray start depths (`raycast.raycast`).
         """
         keys, buf, tsdf, weight = self.blocks()
         if len(buf) == 0:
@@ -146,6 +153,7 @@ class TSDFVolume:
             self.max_depth,
             weight_threshold,
             range_keys=self._last_blocks,
+            start=start,
         )
 
     def extract_mesh(self, weight_threshold: float = 2.0):
