@@ -8,7 +8,8 @@ Builds (unless there): WORK/ws8 = `occlusar reconstruct` of the 8 other photos (
 size as PNG (no EXIF, so the focal length is fitted). Then `occlusar -v track FRAMES --mesh ws8/mesh/MESH` on
 frames3 and on frames2 (100_7101, 100_7109), with PYTHONPATH=SRC (another tree, for a before/after in one run).
 Prints the fitted focal length against ws11's camera (same SIMPLE_RADIAL model, scaled to the frames) and the
-set's K.txt (no distortion), and the rotation and centre errors of the tracked frames against ws11 after the
+set's K.txt (no distortion: compared directly, and through the pinhole-equivalent focal length of the fitted
+camera, track/focal.pinhole_equivalent_focal, the distortion-free camera closest to it over the frame), and the rotation and centre errors of the tracked frames against ws11 after the
 similarity mapping ws8's camera centres onto ws11's (centre error as a share of the photo's median depth).
 """
 
@@ -29,10 +30,12 @@ from occlusar.geometry import invert
 from occlusar.metrics import align_similarity
 from occlusar.poses_io import read_tum
 from occlusar.sfm.colmap_adapter import read_model
+from occlusar.track.focal import pinhole_equivalent_focal
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "sceaux_castle"
 HELD_OUT = ["100_7101.JPG", "100_7105.JPG", "100_7109.JPG"]
 FOCAL_LINE = re.compile(r"estimated against the mesh: f = ([0-9.]+) px on (\d+) frames")
+K1_LINE = re.compile(r"focal length estimated on \d+ frames: [0-9.]+ px \(initial [0-9.]+\), k1 (-?[0-9.]+)")
 
 
 def prepare(work: Path) -> None:
@@ -90,9 +93,17 @@ def track(work: Path, frames: str, mesh: Path, src: Path, tag: str) -> dict:
         "focal_ws11_px": float(cam.params[0] * width / cam.width),
         "focal_K_txt_px": float(np.loadtxt(DATA / "K.txt")[0, 0] / 2),
     }
+    # K.txt gives no distortion: against it, the distortion-free camera closest to each distorting one
+    size = (width, Image.open(half).height // 2)
+    res["pinhole_equivalent_ws11_px"] = pinhole_equivalent_focal(res["focal_ws11_px"], float(cam.params[3]), size)
     if res["focal_px"]:
         res["focal_err_pct_ws11"] = 100 * (res["focal_px"] / res["focal_ws11_px"] - 1)
         res["focal_err_pct_K_txt"] = 100 * (res["focal_px"] / res["focal_K_txt_px"] - 1)
+        k1 = K1_LINE.findall(p.stdout + p.stderr)
+        if k1:
+            res["k1"] = float(k1[-1])
+            res["pinhole_equivalent_px"] = pinhole_equivalent_focal(res["focal_px"], res["k1"], size)
+            res["pinhole_equivalent_err_pct_K_txt"] = 100 * (res["pinhole_equivalent_px"] / res["focal_K_txt_px"] - 1)
     if poses.is_file():
         _, wfc = read_tum(poses)
         err = tracking_errors(

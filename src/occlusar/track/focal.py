@@ -108,15 +108,39 @@ def calibrate_focal(
         info.update(frames_used=len(obj), focal_px=fitted.fx, rms_px=float(rms), k1=fitted.dist[0], fits=it + 1)
         if abs(fitted.fx / previous - 1) < 5e-4:
             break
+    info["pinhole_equivalent_px"] = pinhole_equivalent_focal(fitted.fx, fitted.dist[0], (w, h), (fitted.cx, fitted.cy))
     log.info(
-        "focal length estimated on %d frames: %.1f px (initial %.1f), k1 %.4f, rms %.2f px",
+        "focal length estimated on %d frames: %.1f px (initial %.1f), k1 %.4f (a pinhole without it: %.1f px), "
+        "rms %.2f px",
         info["frames_used"],
         fitted.fx,
         f0,
         fitted.dist[0],
+        info["pinhole_equivalent_px"],
         info["rms_px"],
     )
     return fitted, info
+
+
+def pinhole_equivalent_focal(
+    focal: float, k1: float, size: tuple[int, int], principal: tuple[float, float] | None = None, steps: int = 64
+) -> float:
+    """The focal length (px) of a distortion-free camera that best matches, over the whole frame, a camera of
+    `focal` px and first radial term `k1` (pixel grid of `steps` x `steps` over size (w, h), least squares in
+    pixels, the same principal point, the frame's centre by default).
+
+    A camera model with a radial term and one without describe a lens with different focal lengths: with
+    barrel distortion (k1 < 0) the pinhole that fits best is shorter. Compare a fitted focal length with a
+    distortion-free reference (a camera matrix given without distortion) through this, not directly.
+    """
+    w, h = size
+    cx, cy = principal if principal is not None else (w / 2, h / 2)
+    u, v = np.meshgrid(np.linspace(0, w, steps), np.linspace(0, h, steps))
+    seen = np.stack([u.ravel() - cx, v.ravel() - cy], 1) / focal  # distorted normalised coordinates
+    ideal = seen.copy()
+    for _ in range(100):  # undistort: ideal (1 + k1 |ideal|^2) = seen
+        ideal = seen / (1 + k1 * np.sum(ideal * ideal, 1))[:, None]
+    return float(focal * np.sum(ideal * seen) / np.sum(ideal * ideal))
 
 
 def sweep_focal(matches: list, size: tuple[int, int], grid: np.ndarray, threshold_px: float = 8.0) -> float | None:
