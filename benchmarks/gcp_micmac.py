@@ -1,6 +1,7 @@
 """Ground control on MicMac's wall: the similarity alone against the control points in the bundle adjustment.
 
     python benchmarks/gcp_micmac.py --work /tmp/gcp_micmac [--max-image-size 1600] [--camera-model simple_radial]
+        [--datum-sigma-cm 0.2 0.55 [--datum-runs 12]]
 
 1. MicMac's own solution read as bench/micmac.micmac_project: its Verif/Appuis pairs (MicMac's projections)
    and the control points' measures reprojected (pixels, stored photo); the control points triangulated with
@@ -11,6 +12,8 @@
    focal length in full-size pixels against MicMac's, camera centres against MicMac's in the ground frame
    (no further fit), the control points' residuals (triangulated with the cameras against their positions:
    RMS over the points used in the fit, and leave-one-out: each point left out of the fit, then triangulated).
+3. With --datum-sigma-cm: how much the bundle's camera centres move when the control points' positions are
+   perturbed by that much (per axis, seeded, --datum-runs times): what the 6 points determine of the frame.
 """
 
 from __future__ import annotations
@@ -75,11 +78,20 @@ def figures(model, points, working, used, src_for_loo, cams, scale, loo) -> dict
         "focal_full_px": float(model.cameras[min(model.cameras)].params[0] / scale),
         "camera_model": model.cameras[min(model.cameras)].model,
         "centre_err_m": ground_centre_distances(centres, {n: c.centre for n, c in cams.items()}),
+        # the block's shape against its placement in the frame: residuals after the best similarity
+        "centre_err_after_similarity_m": shape_residuals(centres, cams),
         "residual_m": {n: float(np.linalg.norm(tri[n] - points[n])) for n in used},
         "residual_rms_m": rms(np.linalg.norm(tri[n] - points[n]) for n in used),
         "loo_m": loo,
         "loo_rms_m": rms(loo.values()),
     }
+
+
+def shape_residuals(centres, cams) -> dict:
+    names = sorted(n for n in cams if n in centres)
+    a, b = np.array([centres[n] for n in names]), np.array([cams[n].centre for n in names])
+    s, R, t = umeyama(a, b)
+    return dict(zip(names, np.linalg.norm(s * a @ R.T + t - b, axis=1).tolist()))
 
 
 def similarity_loo(model, points, working, used) -> dict:
@@ -92,12 +104,31 @@ def similarity_loo(model, points, working, used) -> dict:
     return out
 
 
+def datum_spread(src, points, working, used, names, sigma_m: float, runs: int) -> dict:
+    """How far the bundle's camera centres move when the used control points' positions are perturbed by
+    sigma_m per axis (seeded): {photo: RMS 3D distance from the mean centre over the runs}."""
+    from occlusar.sfm.gcp_bundle import adjust_with_control
+
+    rng = np.random.default_rng(0)
+    centres = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(runs):
+            moved = {n: p + rng.normal(0, sigma_m, 3) if n in used else p for n, p in points.items()}
+            adjust_with_control(src, Path(tmp) / str(k), moved, working, used)
+            m = colmap.read_model(Path(tmp) / str(k), points=False)
+            centres.append([m.image_by_name(n).center for n in names])
+    c = np.array(centres)
+    return dict(zip(names, np.sqrt(np.mean(np.sum((c - c.mean(0)) ** 2, axis=2), axis=0)).tolist()))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/gcp_micmac"))
     ap.add_argument("--max-image-size", type=int, default=None)
     ap.add_argument("--camera-model", default=None)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--datum-sigma-cm", type=float, nargs="*", default=[], help="perturb the control points by S cm")
+    ap.add_argument("--datum-runs", type=int, default=12)
     a = ap.parse_args()
     points, measures = read_points(DATA / "Ground-Pts3D.xml"), read_measures(DATA / "GroundMeasure.xml")
     cams = read_micmac_cameras(DATA / "micmac_orientation")
@@ -131,6 +162,10 @@ def main() -> None:
             sim, points, working, used, tmp, cams, scale, similarity_loo(sim, points, working, used)
         )
         loo = leave_one_out(tmp, points, working, used)
+        out["datum_spread_m"] = {
+            str(sig): datum_spread(tmp, points, working, used, sorted(cams), sig / 100, a.datum_runs)
+            for sig in a.datum_sigma_cm
+        }
     out["bundle"] = figures(
         colmap.read_model(ws / "sparse_scene", points=False), points, working, used, None, cams, scale, loo
     )
@@ -141,9 +176,15 @@ def main() -> None:
         r = out[k]
         print(
             f"{k}: focal {r['focal_full_px']:.1f} px (MicMac {out['micmac_focal_full_px']:.1f}), centres "
-            f"{min(r['centre_err_m'].values()) * 100:.1f}-{max(r['centre_err_m'].values()) * 100:.1f} cm from MicMac's, "
+            f"{min(r['centre_err_m'].values()) * 100:.1f}-{max(r['centre_err_m'].values()) * 100:.1f} cm from MicMac's "
+            f"(after a similarity {max(r['centre_err_after_similarity_m'].values()) * 100:.2f} cm at most), "
             f"control points RMS {r['residual_rms_m'] * 100:.2f} cm in the fit, {r['loo_rms_m'] * 100:.2f} cm left out"
             + (f" (the stage's own: {r['stage_loo_rms_m'] * 100:.2f} cm)" if r.get("stage_loo_rms_m") else "")
+        )
+    for sig, spread in out["datum_spread_m"].items():
+        print(
+            f"control points moved {sig} cm per axis ({a.datum_runs} runs): the bundle's camera centres move "
+            f"{min(spread.values()) * 100:.2f}-{max(spread.values()) * 100:.2f} cm (RMS)"
         )
     mm = out["micmac"]
     print(
