@@ -111,3 +111,19 @@ def test_small_blobs_inside_the_region_go_and_those_entering_it_stay():
     out = cleanup(m, cfg)
     assert not out[40:52, 40:52].any() and out[75:100, 0:8].all()
     assert cleanup(m, DetectConfig())[42:50, 42:50].all()
+
+
+def test_mover_shift_finds_the_things_own_motion_over_a_still_background():
+    from occlusar.moving.detect import _shifted, mover_shift
+
+    background = _texture(0)[..., 0]
+    thing = _texture(5)[..., 0]
+    before, now = background.copy(), background.copy()
+    mask = np.zeros(background.shape, bool)
+    mask[30:90, 40:70] = True
+    before[mask] = thing[mask]
+    moved = _shifted(mask, (5, -2))
+    now[moved] = thing[mask]  # the thing walked 5 px right and 2 up; the background stayed
+    assert mover_shift(before, now, mask, 8) == (5, -2)
+    assert mover_shift(before, now, np.zeros_like(mask), 8) is None
+    assert np.array_equal(_shifted(moved, (-5, 2)), mask)

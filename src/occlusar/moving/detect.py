@@ -64,6 +64,10 @@ class DetectConfig:
     hold_px: int = -1
     """Last frame's foreground eroded by this stays foreground unless the plate explains the pixel (colour
     in range, structure the same); -1: not held."""
+    hold_search_px: int = 0
+    """With `hold_px` and last frame's pixels: the held foreground first follows the thing's own motion,
+    found by matching last frame's foreground pixels in this frame within +-this many pixels (0: held
+    where it was, which holds the trailing edge of a thing walking away)."""
 
 
 def _grey(rgb: np.ndarray) -> np.ndarray:
@@ -259,11 +263,44 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = No
     return (m > 0) | (hole[labels] & (inv > 0))
 
 
+def mover_shift(before: np.ndarray, now: np.ndarray, mask: np.ndarray, search: int) -> tuple[int, int] | None:
+    """(dx, dy) pixels that the pixels `mask` (h, w) bool of grey image `before` (h, w) float32 moved by
+    in `now` (h, w) float32: the least sum of squared differences of those pixels over shifts within
+    +-`search`; None when too few pixels or the window leaves the image."""
+    import cv2
+
+    ys, xs = np.nonzero(mask)
+    if len(ys) < 20:
+        return None
+    h, w = mask.shape
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    sy0, sy1, sx0, sx1 = max(y0 - search, 0), min(y1 + search, h), max(x0 - search, 0), min(x1 + search, w)
+    img = np.ascontiguousarray(now[sy0:sy1, sx0:sx1], np.float32)
+    tmpl = np.ascontiguousarray(before[y0:y1, x0:x1], np.float32)
+    if img.shape[0] <= tmpl.shape[0] and img.shape[1] <= tmpl.shape[1]:
+        return None
+    res = cv2.matchTemplate(img, tmpl, cv2.TM_SQDIFF, mask=mask[y0:y1, x0:x1].astype(np.float32))
+    _, _, loc, _ = cv2.minMaxLoc(np.nan_to_num(res, nan=np.inf, posinf=np.finfo(np.float32).max))
+    return int(sx0 + loc[0] - x0), int(sy0 + loc[1] - y0)
+
+
+def _shifted(mask: np.ndarray, d: tuple[int, int]) -> np.ndarray:
+    """(h, w) bool `mask` moved by d = (dx, dy) whole pixels, what comes in empty."""
+    h, w = mask.shape
+    dx, dy = d
+    out = np.zeros_like(mask)
+    out[max(dy, 0) : h + min(dy, 0), max(dx, 0) : w + min(dx, 0)] = mask[
+        max(-dy, 0) : h + min(-dy, 0), max(-dx, 0) : w + min(-dx, 0)
+    ]
+    return out
+
+
 class MoverDetector:
     """Foreground of image regions per frame, with the state carried along the video (module doc)."""
 
-    fit_pixels = 4_000
-    """At most about this many pixels (a regular subsample of the regions') fit a frame's gain."""
+    fit_pixels = 1_500
+    """At most about this many pixels (a regular subsample of the regions') fit a frame's gain (3 unknowns;
+    the fit's medians cost more than the rest of the comparison at 4k)."""
 
     def __init__(self, cfg: DetectConfig = DetectConfig()):
         self.cfg = cfg
@@ -296,11 +333,13 @@ class MoverDetector:
         valid: np.ndarray,
         previous: np.ndarray | None = None,
         gains: tuple | None = None,
+        previous_frame: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict]:
         """Foreground (h, w) bool of `frame` (h, w, 3) against `plate` (h, w, 3) where `valid` (h, w) bool.
 
         previous: (h, w) bool, last frame's foreground over the same pixels (None: none); gains: (gain,
-        sigma) of `fit` (None: fitted on this region alone). Returns the mask and the evidence info.
+        sigma) of `fit` (None: fitted on this region alone); previous_frame: (h, w, 3) last frame's pixels
+        there (`hold_search_px`). Returns the mask and the evidence info.
         """
         import cv2
 
@@ -316,6 +355,14 @@ class MoverDetector:
                 # a resemblance that moves along it, not a hole that stays
                 kh = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * self.cfg.hold_px + 1,) * 2)
                 core = cv2.erode(prev8, kh) > 0 if self.cfg.hold_px > 0 else previous
+                if self.cfg.hold_search_px > 0 and previous_frame is not None:
+                    d = mover_shift(
+                        _grey(np.asarray(previous_frame, np.float32)),
+                        _grey(np.asarray(frame, np.float32)),
+                        previous,
+                        self.cfg.hold_search_px,
+                    )
+                    core = _shifted(core, d) if d is not None else np.zeros_like(core)
                 weak = weak | (core & ~info["background"])
         mask = cleanup(hysteresis(strong, weak, carried), self.cfg, carried)
         return mask, info

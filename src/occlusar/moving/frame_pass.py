@@ -194,6 +194,7 @@ class MovingOccluders:
         self.detector = MoverDetector(dataclasses.replace(cfg.detect, min_interior_px=interior))
         self.previous = np.zeros((self.height, self.width), bool)
         self.previous_pose: np.ndarray | None = None
+        self.previous_rgb: np.ndarray | None = None
 
     def _plate(self, rect: Rect, cam_from_world: np.ndarray, rgb: np.ndarray):
         """A region's frame crop and plate at the working scale, or None when it leaves the frame.
@@ -350,22 +351,25 @@ class MovingOccluders:
         q[sub][band] = np.clip(g[band], 0.0, 1.0)
         return q
 
-    def _carried(self, cam_from_world: np.ndarray) -> np.ndarray:
+    def _carried(self, cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """(H, W) bool: last frame's foreground carried by the camera's rotation since (the homography
         K R K^-1 of the pinhole: a thing's own walk and the translation's parallax are a few pixels, which
-        the detector's carry and today's evidence take up)."""
+        the detector's carry and today's evidence take up); and last frame's pixels (H, W, 3) carried the
+        same way when the detector follows a thing's motion (`DetectConfig.hold_search_px`), else None."""
         import cv2
 
         if self.previous_pose is None or not self.previous.any():
-            return self.previous
+            return self.previous, None
         R = cam_from_world[:3, :3] @ self.previous_pose[:3, :3].T
         K = self.occ.K.copy()
         K[:2, 2] -= 0.5  # OpenCV's pixel centres
         H = K @ R @ np.linalg.inv(K)  # with lens distortion, the pinhole's motion (near enough for a carry)
-        return (
-            cv2.warpPerspective(self.previous.astype(np.uint8), H, (self.width, self.height), flags=cv2.INTER_NEAREST)
-            > 0
-        )
+        size = (self.width, self.height)
+        mask = cv2.warpPerspective(self.previous.astype(np.uint8), H, size, flags=cv2.INTER_NEAREST) > 0
+        rgb = None
+        if self.previous_rgb is not None and self.cfg.detect.hold_px >= 0 and self.cfg.detect.hold_search_px > 0:
+            rgb = cv2.warpPerspective(self.previous_rgb, H, size, flags=cv2.INTER_LINEAR)
+        return mask, rgb
 
     def __call__(self, rgb: np.ndarray, cam_from_world: np.ndarray) -> FrameMoving:
         """What moves in frame `rgb` (H, W, 3) uint8 seen from `cam_from_world` (4, 4), near the objects.
@@ -387,11 +391,15 @@ class MovingOccluders:
             gains = self.detector.fit([g[2] for _, g in items], [g[3] for _, g in items], [g[4] > 0 for _, g in items])
         r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
         k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
-        previous = self._carried(cam_from_world)
+        previous, previous_rgb = self._carried(cam_from_world)
         for rect, ((fx0, fy0, fx1, fy1), crop, small, plate, depth, uv) in items:
             out.region_px += crop.shape[0] * crop.shape[1]
             prev = previous[fy0:fy1, fx0:fx1][s // 2 :: s, s // 2 :: s][: small.shape[0], : small.shape[1]]
-            mask, _ = self.detector.detect(small, plate, depth > 0, prev, gains[:2])
+            before = None
+            if previous_rgb is not None:
+                before = previous_rgb[fy0:fy1, fx0:fx1]
+                before = cv2.resize(before, small.shape[1::-1], interpolation=cv2.INTER_AREA) if s > 1 else before
+            mask, _ = self.detector.detect(small, plate, depth > 0, prev, gains[:2], before)
             if not mask.any():
                 continue
             z_small, blobs = blob_depths(
@@ -413,7 +421,7 @@ class MovingOccluders:
             region = (slice(fy0, fy1), slice(fx0, fx1))
             out.hide[region] = np.maximum(out.hide[region], matte * near)
             out.matte[region] = np.maximum(out.matte[region], np.rint(matte * 255).astype(np.uint8))
-        self.previous, self.previous_pose = fg_full, np.asarray(cam_from_world, float)
+        self.previous, self.previous_pose, self.previous_rgb = fg_full, np.asarray(cam_from_world, float), rgb
         out.foreground_px = int(fg_full.sum())
         out.seconds = time.perf_counter() - t0
         return out
