@@ -4,7 +4,6 @@ import cv2
 import numpy as np
 
 from occlusar.dense.stereo import combine_pairs, pair_depth, rectify, resize_depth
-from occlusar.dense.views import DenseView, scaled_view
 from occlusar.geometry import se3
 
 
@@ -106,17 +105,14 @@ def test_resize_depth_bilinear_where_known_nearest_next_to_unknown():
     assert resize_depth(depth, (40, 30)) is depth
 
 
-def test_plane_pair_depth_at_a_smaller_stereo_scale():
+def test_plane_pair_depth_matched_at_a_smaller_scale_keeps_the_full_size_precision():
     rng = np.random.default_rng(0)
     Z = 2.0
     K, ref, src, img_ref, img_src = _plane_pair(rng, Z)
-    view_ref = DenseView("ref", K, ref, 320, 240, 1.0)
-    small = scaled_view(view_ref, 0.75)
-    assert (small.width, small.height) == (240, 180)
-    shrink = [cv2.resize(i, (240, 180), interpolation=cv2.INTER_AREA) for i in (img_ref, img_src)]
-    d = pair_depth(*shrink, small.K_opencv, ref, small.K_opencv, src, near=1.0, far=4.0, max_disparities=128)
-    d = resize_depth(d, (320, 240))
+    d = pair_depth(img_ref, img_src, K, ref, K, src, near=1.0, far=4.0, max_disparities=128, match_scale=0.75)
+    assert d is not None and d.shape == img_ref.shape
     ok = np.isfinite(d)
-    assert ok.mean() > 0.65
+    assert ok.mean() > 0.7
     err = np.abs(d[ok] - Z) / Z
-    assert np.median(err) < 0.004
+    assert np.median(err) < 0.003  # as at full size: the refinement runs at full size
+    assert np.mean(err < 0.01) > 0.95

@@ -1,9 +1,8 @@
 """Neighbour selection and depth range from SfM points."""
 
-import cv2
 import numpy as np
 
-from occlusar.dense.views import DenseView, depth_range, scaled_view, select_neighbours, view_points
+from occlusar.dense.views import depth_range, select_neighbours, view_points
 from occlusar.geometry import se3
 from occlusar.sfm.model import CameraModel, ImageModel, SparseModel
 
@@ -33,24 +32,3 @@ def test_depth_range_covers_the_points_seen():
     m = _model()
     near, far = depth_range(m, "im0.jpg", view_points(m))
     assert near < 4.0 and far > 6.0 and near > 2.0 and far < 9.0
-
-
-def test_scaled_view_projects_where_cv2_resize_puts_the_pixel():
-    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
-    view = DenseView("a.jpg", K, se3(np.eye(3), np.zeros(3)), 640, 480, 1.0)
-    small = scaled_view(view, 0.75)
-    assert (small.width, small.height, small.scale) == (480, 360, 0.75)
-    assert scaled_view(view, 1.0) is view
-    X = np.array([0.31, -0.17, 2.0])
-    u, v = (K @ X / X[2])[:2]
-    us, vs = (small.K_opencv @ X / X[2])[:2]
-    img = np.zeros((480, 640), np.float32)
-    img[int(round(v)) - 2 : int(round(v)) + 3, int(round(u)) - 2 : int(round(u)) + 3] = 1.0  # a blob centred on (u, v)
-    cu, cv = int(round(u)), int(round(v))
-    shrunk = cv2.resize(img, (480, 360), interpolation=cv2.INTER_AREA)
-    yy, xx = np.mgrid[0:360, 0:480]
-    centroid = np.array([(shrunk * xx).sum(), (shrunk * yy).sum()]) / shrunk.sum()
-    # the blob's centre is pixel (cu, cv): where the scaled K puts it, less the projection's offset from it;
-    # a half-pixel slip in the convention would be 0.125 px here (the rest is the blob's sampling)
-    expected = np.array([us, vs]) - 0.75 * np.array([u - cu, v - cv])
-    assert np.allclose(centroid, expected, atol=0.05)

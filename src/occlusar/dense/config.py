@@ -16,11 +16,10 @@ class DenseConfig:
     num_neighbours: int = 3
     """Stereo partners per reference view (rectified semi-global matching against each)."""
     stereo_max_size: int = 0
-    """Longest side (px) of the images stereo matching runs on (0 = the working size): the merged depth is
-    resized back to the working size (stereo.resize_depth) before the texture, range and edge tests. The
-    mesh takes every 2nd pixel of the working size and cells of about 3 px (MeshConfig.point_stride,
-    voxel_px), coarser than what matching at the working size resolves; matching costs pixels x
-    disparities, so 600 px against 800 costs 0.42 of it."""
+    """Semi-global matching runs on each rectified pair resized as a view of this longest side (px) would be
+    (0 = the working size), the sub-pixel refinement at the working size from that disparity brought back
+    up: matching costs pixels x disparities (600 px against 800: 0.42 of it), the refinement keeps the
+    precision of the working size."""
     min_angle_deg: float = 2.0
     """Smallest triangulation angle (deg) between a view and a partner, from their shared SfM points."""
     max_angle_deg: float = 45.0

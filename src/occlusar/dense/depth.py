@@ -27,8 +27,8 @@ from ..sfm import colmap_adapter
 from ..sfm.model import SparseModel
 from ..workspace import Workspace, config_dict, digest
 from .config import DenseConfig
-from .stereo import combine_pairs, pair_depth, resize_depth
-from .views import DenseView, dense_views, depth_range, scaled_view, select_neighbours, view_points
+from .stereo import combine_pairs, pair_depth
+from .views import DenseView, dense_views, depth_range, select_neighbours, view_points
 
 log = logging.getLogger(__name__)
 
@@ -159,8 +159,8 @@ def compute_view_depth(
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Depth (H, W) float32 (NaN = unknown), confidence (H, W) float32 and the partners used, for view `name`.
 
-    `load(view) -> (H, W) uint8` supplies grey images at the working scale; the pairs are matched on them
-    resized to at most `cfg.stereo_max_size` px.
+    `load(view) -> (H, W) uint8` supplies grey images at the working scale; semi-global matching runs on
+    the pairs resized to about `cfg.stereo_max_size` px (pair_depth's match_scale).
     """
     ref = scene.views[name]
     partners = select_neighbours(
@@ -168,23 +168,18 @@ def compute_view_depth(
     )
     near, far = depth_range(scene.model, name, scene.seen)
     img = load(ref)
-
-    def stereo(view: DenseView) -> tuple[DenseView, np.ndarray]:
-        v = scaled_view(view, cfg.stereo_max_size / max(view.width, view.height) if cfg.stereo_max_size else 1.0)
-        im = img if view is ref else load(view)
-        return v, im if v is view else cv2.resize(im, (v.width, v.height), interpolation=cv2.INTER_AREA)
-
+    longest = max(ref.width, ref.height)
+    match_scale = min(cfg.stereo_max_size / longest, 1.0) if cfg.stereo_max_size else 1.0
     depths, used = [], []
     if far > 0:
-        ref_s, img_s = stereo(ref)
         for p in partners:
             if len(used) == cfg.num_neighbours:
                 break
-            src, img_src = stereo(scene.views[p])
+            src = scene.views[p]
             d = pair_depth(
-                img_s,
-                img_src,
-                ref_s.K_opencv,
+                img,
+                load(src),
+                ref.K_opencv,
                 ref.cam_from_world,
                 src.K_opencv,
                 src.cam_from_world,
@@ -193,6 +188,7 @@ def compute_view_depth(
                 cfg.max_disparities,
                 cfg.block_size,
                 cfg.uniqueness,
+                match_scale,
             )
             if d is not None:
                 depths.append(d)
@@ -200,9 +196,6 @@ def compute_view_depth(
     if not depths:
         return np.full(img.shape, np.nan, np.float32), np.zeros(img.shape, np.float32), []
     depth, conf = combine_pairs(depths, cfg.pair_agreement, cfg.lone_pair)
-    if depth.shape != img.shape:
-        depth = resize_depth(depth, (ref.width, ref.height))
-        conf = cv2.resize(conf, (ref.width, ref.height), interpolation=cv2.INTER_NEAREST)
     if cfg.min_texture_std > 0:
         depth[~texture_mask(img, cfg.texture_window, cfg.min_texture_std)] = np.nan
     depth[(depth < near) | (depth > far)] = np.nan

@@ -162,11 +162,14 @@ def pair_depth(
     max_disparities: int = 192,
     block: int = 5,
     uniqueness: int = 5,
+    match_scale: float = 1.0,
 ) -> np.ndarray | None:
     """Depth (H, W) float32 of the reference image from one partner (NaN where unknown), or None.
 
     img_ref, img_src : (H, W) uint8 grey images at the scale of K_ref / K_src. Depth is along the
-    reference optical axis, in world units.
+    reference optical axis, in world units. With `match_scale` < 1 the semi-global matching runs on the
+    rectified pair resized by it (its cost is pixels x disparities) and the sub-pixel refinement on the
+    pair at full size, from that disparity brought back up.
     """
     h, w = img_ref.shape[:2]
     pair = rectify(K_ref, cam_from_world_ref, (w, h), K_src, cam_from_world_src, img_src.shape[1::-1], near)
@@ -176,7 +179,15 @@ def pair_depth(
     left = cv2.warpPerspective(img_ref, pair.H_ref, (W, H), flags=cv2.INTER_LINEAR)
     right = cv2.warpPerspective(img_src, pair.H_src, (W, H), flags=cv2.INTER_LINEAR)
     d0, nd = disparity_bounds(pair, near, far, max_disparities)
-    disp = refine_disparity(left, right, sgbm_disparity(left, right, d0, nd, block, uniqueness))
+    if match_scale < 1:
+        Ws, Hs = max(int(round(W * match_scale)), 1), max(int(round(H * match_scale)), 1)
+        sx = Ws / W  # x' + 0.5 = sx (x + 0.5) in both images: disparities scale by sx
+        small = [cv2.resize(im, (Ws, Hs), interpolation=cv2.INTER_AREA) for im in (left, right)]
+        d0s, nds = int(np.floor(d0 * sx)), int(np.ceil(nd * sx / 16.0) * 16)
+        coarse = resize_depth(sgbm_disparity(*small, d0s, nds, block, uniqueness), (W, H)) / sx
+    else:
+        coarse = sgbm_disparity(left, right, d0, nd, block, uniqueness)
+    disp = refine_disparity(left, right, coarse)
     # every reference pixel: its place on the rectified canvas, and the homogeneous scale w of H_ref
     uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     q = pair.H_ref @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])

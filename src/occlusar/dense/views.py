@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import OPENCV, Camera
+from ..camera import Camera
 from ..geometry import camera_center
 from ..sfm.model import SparseModel
 
@@ -54,16 +54,6 @@ def dense_views(model: SparseModel, max_image_size: int) -> dict[str, DenseView]
         K = Camera.from_K(cam.K).scaled_by(w / cam.width, h / cam.height).K_opencv
         out[im.name] = DenseView(im.name, K, np.asarray(im.cam_from_world, float), w, h, s)
     return out
-
-
-def scaled_view(view: DenseView, scale: float) -> DenseView:
-    """The view with its image resized by `scale` (< 1: smaller), as cv2.resize resizes it; the view itself
-    when scale >= 1."""
-    if scale >= 1:
-        return view
-    w, h = max(int(round(view.width * scale)), 1), max(int(round(view.height * scale)), 1)
-    K = Camera.from_K(view.K_opencv, convention=OPENCV).scaled_by(w / view.width, h / view.height).K_opencv
-    return DenseView(view.name, K, view.cam_from_world, w, h, view.scale * w / view.width)
 
 
 def view_points(model: SparseModel) -> dict[str, np.ndarray]:
