@@ -147,3 +147,11 @@ def test_the_closed_form_solve_matches_lapack_on_ill_conditioned_covariances():
     want = np.linalg.solve(M, rhs[..., None])[..., 0]
     got = _solve_sym3({(i, j): M[..., i, j] for i in range(3) for j in range(i, 3)}, rhs)
     assert np.allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+
+
+def test_dot3_equals_numpy_s_sum_bit_for_bit():
+    from occlusar.render.edge_refine import _dot3
+
+    rng = np.random.default_rng(3)
+    x, y = (rng.normal(size=(37, 53, 3)).astype(np.float32) * 10.0 ** rng.integers(-3, 3) for _ in range(2))
+    assert np.array_equal(_dot3(x, y), (x * y).sum(-1))

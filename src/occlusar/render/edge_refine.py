@@ -95,8 +95,14 @@ class GuidedFilter:
         mp = _box(p, r)
         cov = _box(g * p[..., None], r) - mg * mp[..., None]
         a = self._solve(cov.astype(np.float64)).astype(np.float32)
-        b = mp - (a * mg).sum(-1)
-        return (_box(a, r) * g).sum(-1) + _box(b, r)
+        b = mp - _dot3(a, mg)
+        return _dot3(_box(a, r), g) + _box(b, r)
+
+
+def _dot3(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Per pixel x . y of (h, w, 3) float32 arrays, summed in the order of `(x * y).sum(-1)` (the same bits)
+    without numpy's slow reduction over a 3-long axis."""
+    return x[..., 0] * y[..., 0] + x[..., 1] * y[..., 1] + x[..., 2] * y[..., 2]
 
 
 def guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: float) -> np.ndarray:
