@@ -21,7 +21,7 @@ jobs:
     steps: [reconstruct]
     options: {gcp: Ground-Pts3D.xml, gcp_pixels: GroundMeasure.xml}
     gates: {min_registered: 4, max_reproj_px: 0.5, min_mesh_faces: 20000, max_gcp_rms_cm: 1.5,
-            max_ref_centre_cm: 1.5, max_ref_ground_centre_cm: 5.0}
+            max_gcp_loo_rms_cm: 2.0, max_ref_centre_cm: 1.5, max_ref_ground_centre_cm: 5.0}
   # the RGB-D path: no RGB-D sequence is bundled, so a small seeded synthetic one is rendered (about 10 s)
   - name: synthetic_rgbd
     kind: synthetic

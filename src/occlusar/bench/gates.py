@@ -43,6 +43,9 @@ GATES = {
     "max_ate_cm": Gate(("rgbd", "ate_rmse_m"), "<=", 100, "RGB-D ATE RMSE (cm)"),
     # ground units, read as metres
     "max_gcp_rms_cm": Gate(("gcp", "rms"), "<=", 100, "RMS control point residual of the ground-control fit (cm)"),
+    "max_gcp_loo_rms_cm": Gate(
+        ("gcp", "loo_rms"), "<=", 100, "RMS control point residual, each point left out of the fit (cm)"
+    ),
     "max_ref_centre_cm": Gate(
         ("reference", "rms_m"), "<=", 100, "RMS camera-centre residual vs the reference solution (cm)"
     ),

@@ -179,6 +179,7 @@ def _reconstruct(run: JobRun, photos: Path) -> Path | None:
         if "gcp_rms" in frame:  # ground control fixed the scene frame: its residuals, in ground units
             run.result["gcp"] = {
                 "rms": frame["gcp_rms"],
+                "loo_rms": frame.get("gcp_loo_rms"),  # each point left out of its own adjustment
                 "used": frame.get("gcp_used"),
                 "residuals": frame.get("gcp_residuals"),
                 "reprojection_px": frame.get("gcp_reprojection_px"),
