@@ -1,5 +1,6 @@
 """--light / --light-dir resolution: the workspace's light.json, a file, the headlight, one-line errors."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -83,3 +84,64 @@ def test_composite_with_a_bad_light_is_one_line_and_writes_nothing(cli, tmp_path
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and message in err[0], err
     assert not out.exists()
+
+
+def _shadow_run(s, out: Path, light: Path, intrinsics: str) -> tuple[np.ndarray, np.ndarray]:
+    """Frame 1 of the small scene composited under `light`: (pixels darkened by > 20 % outside the
+    objects (H, W) bool, the objects' mask (H, W) bool)."""
+    import cv2
+
+    from occlusar.light.model import luminance, to_linear
+
+    from .conftest import composite_args, run_cli
+
+    args = composite_args(s, "--light", light, "--moving", "off", "-o", out / "f", "--masks", out / "m")
+    args[args.index("--intrinsics") + 1] = intrinsics
+    assert run_cli(*args) == 0
+    name = "000001.png"
+    plate = cv2.imread(str(s["frames"] / name))
+    lit = cv2.imread(str(out / "f" / name))
+    mask = cv2.imread(str(out / "m" / name), 0) > 0
+    dark = luminance(to_linear(lit[..., ::-1])) < 0.8 * luminance(to_linear(plate[..., ::-1]))
+    return dark & ~(cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0), mask
+
+
+@pytest.mark.slow
+def test_shadows_follow_the_lens_distortion(small_scene, tmp_path):
+    """With k1 = -0.4 the shadow lands where the pinhole run's shadow lands once distorted: the distorted
+    run's shadow pixels sampled through the lens (`LensWarp.map`) from the pinhole run's, IoU >= 0.8, and
+    clearly better than the same pixels compared without the lens."""
+    import cv2
+
+    from occlusar.render.distortion import LensWarp
+
+    from .conftest import H, K, W
+
+    light = tmp_path / "sun.json"
+    key = KeyLight("directional", tuple(np.array([-0.6, -0.3, 0.74]) / np.linalg.norm([-0.6, -0.3, 0.74])))
+    write_light(light, SceneLight(constant_sh([0.15] * 3), (replace(key, intensity=0.6, size=0.02),)).with_relative())
+    # the cameras look past the box: it and its shadow stand off the lens's centre, where it bends most
+    from occlusar.geometry import cam_from_world_looking_at, invert
+    from occlusar.poses_io import write_tum
+
+    cfws = [
+        cam_from_world_looking_at([2.0 * np.sin(a), -2.0 * np.cos(a), 1.2], [0.9, -0.15, 0.8]) for a in (0, 0.1, 0.2)
+    ]
+    scene = dict(small_scene, poses=tmp_path / "poses.txt")
+    write_tum(scene["poses"], np.arange(3) / 10.0, [invert(c) for c in cfws])
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    pin, _ = _shadow_run(scene, tmp_path / "pin", light, f"{fx},{fy},{cx},{cy}")
+    dist, _ = _shadow_run(scene, tmp_path / "dist", light, f"{fx},{fy},{cx},{cy},-0.4,0,0,0")
+    warp = LensWarp(K, np.array([-0.4, 0, 0, 0]), W, H)
+    m = (warp.map + warp.offset).astype(np.float32)  # pinhole pixel (centre 0) of each distorted frame pixel
+    mx, my = np.ascontiguousarray(m[..., 0]), np.ascontiguousarray(m[..., 1])
+    through = cv2.remap(pin.astype(np.float32), mx, my, cv2.INTER_LINEAR) > 0.5
+    seen = (mx >= 0) & (mx <= W - 1) & (my >= 0) & (my <= H - 1)  # distorted pixels the pinhole frame holds
+
+    def iou(a, b):
+        return (a & b & seen).sum() / max(((a | b) & seen).sum(), 1)
+
+    assert pin.sum() > 40 and dist.sum() > 40
+    print(f"shadow IoU through the lens {iou(dist, through):.3f}, without it {iou(dist, pin):.3f}")
+    assert iou(dist, through) >= 0.8, (iou(dist, through), iou(dist, pin))
+    assert iou(dist, through) > iou(dist, pin) + 0.1

@@ -88,13 +88,14 @@ class LightPass(FramePass):
             return
         if not occ.has_scene:  # no occlusion: no scene to cast on
             return
-        if run.setup.warp is not None:
-            log.warning("shadows are drawn for pinhole cameras only (this video has lens distortion): not drawn")
-            return
         t0 = time.perf_counter()
         self.occ, self.znear, self.zfar = occ, occ.znear, occ.zfar
+        # with lens distortion the shadows are computed on the renderer's pinhole canvas, then resampled into
+        # the frame's pixels (`LensWarp.map`)
+        self.warp = run.setup.warp
+        width, height = (run.width, run.height) if self.warp is None else self.warp.canvas_size
         bounds = np.asarray(run.occluder.bounds)
-        self.half = (max(run.width // SHADOW_STEP, 1), max(run.height // SHADOW_STEP, 1))
+        self.half = (max(width // SHADOW_STEP, 1), max(height // SHADOW_STEP, 1))
         self.chunks = [n for n, _ in occ.scene_chunks]
         self.maps = ShadowMaps(
             self._map_depth,
@@ -109,9 +110,16 @@ class LightPass(FramePass):
         # do not move); a frame redraws only where these are seen
         self.shadowed_samples = _in_real_shadow(self.maps, run.objects) if self.light is not None else np.zeros((0, 3))
         self.real_shadow_on_objects = len(self.shadowed_samples) > 0
+        if self.real_shadow_on_objects and self.warp is not None:
+            log.warning(
+                "the real scene's shadow on the virtual objects is drawn for pinhole cameras only (this video has "
+                "lens distortion): the objects stay lit there"
+            )
+            self.real_shadow_on_objects = False
         # per frame the surface points come from depth renders of the run's renderer on a coarse grid (no
         # ray-casting scene: its BVH, and Open3D's import where nothing else needs it, cost seconds a run)
-        self.K, self.size = np.asarray(run.K, np.float64), (run.width, run.height)
+        self.K = np.asarray(run.K if self.warp is None else self.warp.canvas_K, np.float64)
+        self.size = (width, height)
         self.seconds += time.perf_counter() - t0
         self.setup_s = time.perf_counter() - t0
 
@@ -186,11 +194,42 @@ class LightPass(FramePass):
             return
         full = np.ones((h, w, 3), np.float32)
         full[vy, vx] = f ** (1.0 / GAMMA)  # gamma on the coarse grid: the frame's values are gamma-encoded
-        full = cv2.resize(full, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+        if self.warp is None:
+            full = cv2.resize(full, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+        else:
+            warped = self._into_frame(full, hx0, hy0)
+            if warped is None:
+                return
+            (x0, y0, x1, y1), full = warped
         rgb = frame.rgb.copy()
         rgb[y0:y1, x0:x1] = cv2.multiply(frame.rgb[y0:y1, x0:x1], full, dtype=cv2.CV_8U)
         frame.rgb = rgb
         self.darkened += 1
+
+    def _into_frame(self, grid: np.ndarray, gx0: int, gy0: int):
+        """The coarse canvas grid's factor (h, w, 3) (its pixel (0, 0) at grid pixel (gx0, gy0)) resampled into
+        the distorted frame's pixels: (frame rectangle (x0, y0, x1, y1), (y1 - y0, x1 - x0, 3)), None if the
+        grid falls outside the frame."""
+        import cv2
+
+        W, H = self.size  # the canvas
+        m = self.warp.map  # (frame H, frame W, 2): canvas pixel of each frame pixel (centre 0)
+        gx = (m[..., 0] + 0.5) * (self.half[0] / W) - 0.5 - gx0
+        gy = (m[..., 1] + 0.5) * (self.half[1] / H) - 0.5 - gy0
+        h, w = grid.shape[:2]
+        inside = (gx > -1) & (gx < w) & (gy > -1) & (gy < h)
+        rows, cols = np.nonzero(inside.any(1))[0], np.nonzero(inside.any(0))[0]
+        if len(rows) == 0:
+            return None
+        y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        out = cv2.remap(
+            grid,
+            np.ascontiguousarray(gx[y0:y1, x0:x1], np.float32),
+            np.ascontiguousarray(gy[y0:y1, x0:x1], np.float32),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,  # the grid's edge texels are 1 or the factor beside the edge
+        )
+        return (int(x0), int(y0), int(x1), int(y1)), out
 
     def after(self, frame: FrameState) -> None:
         """The real scene's shadow on the objects: their visible pixels that the scene hides from the key

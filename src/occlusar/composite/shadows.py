@@ -179,17 +179,7 @@ class ShadowMaps:
         sigma = cv2.dilate(sigma.astype(np.float32), np.ones((spread, spread), np.uint8))
         self.shadow = _variable_blur(covered.astype(np.float32), sigma)
         self.shadow[rec <= 0] = 0.0
-        X = view.unproject(rec)
-        n = _normals(X)
-        towards = (np.asarray(key.position) - X) if key.kind == "point" else np.broadcast_to(key.direction, X.shape)
-        towards = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
-        n = np.where(np.sum(n * towards, axis=-1, keepdims=True) < 0, -n, n)
-        cos = np.clip(np.sum(n * towards, axis=-1), 0, None)
-        flat = np.nan_to_num(n.reshape(-1, 3))
-        amb = np.clip(sh_eval(self.light.sh, flat), 1e-6, None).reshape(size, size, 3)
-        fall = key.falloff(np.nan_to_num(X.reshape(-1, 3))).reshape(size, size, 1) if key.kind == "point" else 1.0
-        k = key.radiance()[None, None] * fall * cos[..., None]
-        self.ratio = np.nan_to_num(k / (amb + k)).astype(np.float32)
+        self.ratio = _key_share(view, rec, key, self.light)
         self.key_view, self.receiver_depth = view, rec.astype(np.float32)
 
     def _contact_maps(self, render_depth, objects, scene, hull, centre, radius, scene_size, size):
@@ -211,11 +201,11 @@ class ShadowMaps:
         texel = (FAR * radius) / above.K[0, 0]
         w = w.reshape(size, size).astype(np.float32)
         sigma = h0 / texel
-        ao = _blur(w, sigma)
+        ao = _coarse_blur(w, sigma)
         # the blur spreads the shadow sideways; a surface standing higher than the bottoms it comes from (the
         # top of a real box next to the object) is not under them: fade it by its height above those bottoms
         zb_img = np.where(w > 0, z_bottom.reshape(size, size), 0).astype(np.float32)
-        near_bottom = _blur(zb_img * w, sigma) / np.maximum(ao, 1e-6)
+        near_bottom = _coarse_blur(zb_img * w, sigma) / np.maximum(ao, 1e-6)
         above_bottom = np.clip(np.nan_to_num(X[..., 2], nan=-np.inf) - near_bottom, 0, None)
         ao = ao * np.exp(-above_bottom / h0)
         self.contact = (CONTACT_STRENGTH * np.clip(1.5 * ao, 0, 1)).astype(np.float32)
@@ -271,10 +261,29 @@ class ShadowMaps:
         return np.clip(out, 0.0, 1.0)
 
 
+def _key_share(view: MapView, rec: np.ndarray, key: KeyLight, light: SceneLight) -> np.ndarray:
+    """(S, S, 3) float32 key x cos / (ambient SH(n) + key x cos) at the receiver texels of `rec` (S, S), the
+    scene's depth in the key's map `view` (0 where empty). Computed at every texel: on a 2x coarser grid,
+    resized, the shadow IoU of a generated sun scene fell from 0.739 to 0.730 (receiver edges)."""
+    size = view.size
+    X = view.unproject(rec)
+    n = _normals(X)
+    towards = (np.asarray(key.position) - X) if key.kind == "point" else np.broadcast_to(key.direction, X.shape)
+    towards = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
+    n = np.where(np.sum(n * towards, axis=-1, keepdims=True) < 0, -n, n)
+    cos = np.clip(np.sum(n * towards, axis=-1), 0, None)
+    flat = np.nan_to_num(n.reshape(-1, 3))
+    amb = np.clip(sh_eval(light.sh, flat), 1e-6, None).reshape(size, size, 3)
+    fall = key.falloff(np.nan_to_num(X.reshape(-1, 3))).reshape(size, size, 1) if key.kind == "point" else 1.0
+    k = key.radiance()[None, None] * fall * cos[..., None]
+    return np.nan_to_num(k / (amb + k)).astype(np.float32)
+
+
 def _variable_blur(img: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """img (S, S) blurred per texel by sigma (S, S) texels: interpolated between a stack of fixed blurs."""
+    """img (S, S) blurred per texel by sigma (S, S) texels: interpolated between a stack of fixed blurs
+    (the widest on a coarser grid, resized: a wide Gaussian of a smooth image loses nothing there)."""
     levels = [0.0, 0.75, 1.5, 3.0, 6.0, 12.0, 24.0]
-    stack = np.stack([_blur(img, s) for s in levels])
+    stack = np.stack([_coarse_blur(img, s) for s in levels])
     s = np.clip(sigma, 0, levels[-1])
     hi = np.clip(np.searchsorted(levels, s, side="right"), 1, len(levels) - 1)
     lo = hi - 1
@@ -282,6 +291,18 @@ def _variable_blur(img: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     t = np.clip((s - lv[lo]) / (lv[hi] - lv[lo]), 0, 1)
     ii, jj = np.indices(img.shape)
     return (1 - t) * stack[lo, ii, jj] + t * stack[hi, ii, jj]
+
+
+def _coarse_blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """`_blur` of img (S, S); from sigma 6 texels on, on a grid sigma / 3 times coarser (at most 4x)."""
+    import cv2
+
+    f = int(min(4, sigma // 3)) if sigma >= 6 else 1
+    if f <= 1 or min(img.shape) < 8 * f:
+        return _blur(img, sigma)
+    h, w = img.shape
+    small = cv2.resize(img, (w // f, h // f), interpolation=cv2.INTER_AREA)
+    return cv2.resize(_blur(small, sigma / f), (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def apply_factor(rgb: np.ndarray, factor: np.ndarray) -> np.ndarray:
