@@ -177,6 +177,22 @@ def test_reconstruct_with_ground_control_takes_its_frame(marker_scene, tmp_path)
     assert set(rec["stats"]["gcp_loo_residuals"]) == set(rec["stats"]["gcp_used"])
     assert rec["stats"]["gcp_rms"] <= rec["stats"]["gcp_loo_rms"] < 0.02
     assert f"each point left out {rec['stats']['gcp_loo_rms']:.4g}" in run.stdout
+    # scene_from_sfm is the similarity closest to the adjusted model, not the control points' own
+    from occlusar.sfm import colmap_adapter as colmap
+
+    frame = json.loads((ws / "scene_frame.json").read_text())
+    mapped, adjusted = colmap.read_model(ws / "sparse"), colmap.read_model(ws / "sparse_scene")
+    rows = adjusted.point_index()
+    keep = [i for i, pid in enumerate(mapped.point_ids) if int(pid) in rows]
+    target = adjusted.points_xyz[[rows[int(mapped.point_ids[i])] for i in keep]]
+
+    def off(T):
+        T = np.asarray(T)
+        return np.median(np.linalg.norm(mapped.points_xyz[keep] @ T[:3, :3].T + T[:3, 3] - target, axis=1))
+
+    st = frame["stats"]
+    assert off(frame["scene_from_sfm"]) == pytest.approx(st["gcp_bundle_similarity_residual_median"], abs=1e-6)
+    assert off(frame["scene_from_sfm"]) <= off(st["gcp_similarity_scene_from_sfm"])
     s, R, t = _truth_from_scene(scene, ws)  # the frame is the control points' own
     assert abs(s - 1) < 0.005 and np.degrees(np.arccos((np.trace(R) - 1) / 2)) < 0.2 and np.linalg.norm(t) < 0.02
     (tmp_path / "two.txt").write_text("f1 -1 -1 0\nf2 1 -0.5 0\n")

@@ -16,7 +16,9 @@ Modes (`source` in scene_frame.json):
   gcp       ground control points (sfm/gcp.py): each point triangulated from its pixel measures with the
             SfM cameras, the similarity onto their given positions (Umeyama) is the frame; then a bundle
             adjustment with the points held at their positions and their measures as observations refines
-            poses, points, focal length, principal point and distortion (sfm/gcp_bundle.py; `gcp_bundle`).
+            poses, points, focal length and distortion (sfm/gcp_bundle.py; `gcp_bundle`). That reshapes the
+            model, so scene_from_sfm is then the similarity closest to it (over the tie points), and the
+            control points' own similarity is kept in the stats (gcp_similarity_scene_from_sfm).
   align-to  like COLMAP's `model_aligner`: the similarity that best maps the reconstructed camera centres
             onto known reference centres (Umeyama, least squares). The model then has metric scale and the
             reference's axes, so virtual objects modelled in that frame (e.g. the synthetic truth's
@@ -229,8 +231,10 @@ def run_alignment(ws: Workspace, cfg: AlignConfig, force: bool = False) -> Align
         with atomic_path(ws.sparse_scene_dir) as tmp:
             colmap.transform_model(mapped, tmp, s, R, t)
             if frame.source == "gcp" and cfg.gcp_bundle and cfg.known_distance is None:
-                stats = gcp_bundle(tmp, ws, cfg.gcp, cfg.gcp_pixels, frame.stats)
-                frame = SceneFrame(frame.scene_from_sfm, frame.scale, frame.source, stats)
+                adjusted_from_similarity, stats = gcp_bundle(tmp, ws, cfg.gcp, cfg.gcp_pixels, frame.stats)
+                stats["gcp_similarity_scene_from_sfm"] = frame.scene_from_sfm.tolist()
+                T = adjusted_from_similarity @ frame.scene_from_sfm
+                frame = SceneFrame(T, split_similarity(T)[0], frame.source, stats)
         write_json(
             ws.scene_frame_path,
             {

@@ -13,6 +13,7 @@ import logging
 import numpy as np
 
 from ..errors import StageFailed
+from ..geometry import umeyama
 from ..workspace import Workspace
 from . import colmap_adapter as colmap
 from .gcp import fit_ground_control, read_measures, read_points, working_pixels
@@ -169,19 +170,35 @@ def gcp_frame(model: SparseModel, ws: Workspace, points_path: str, measures_path
     return fit.scene_from_sfm, stats
 
 
-def gcp_bundle(model_dir, ws: Workspace, points_path: str, measures_path: str, stats: dict) -> dict:
+def gcp_bundle(model_dir, ws: Workspace, points_path: str, measures_path: str, stats: dict) -> tuple[np.ndarray, dict]:
     """Adjust the model in `model_dir` (in the ground frame already, by `gcp_frame`) with its control points
-    held at their positions (sfm/gcp_bundle.py), in place; returns `stats` with the adjusted figures: the
-    residuals and RMS of the similarity alone move to gcp_similarity_residuals / gcp_similarity_rms."""
+    held at their positions (sfm/gcp_bundle.py), in place. Returns (adjusted_from_similarity, stats):
+    (4, 4) the similarity that best maps the model's tie points as the control points' similarity put them
+    onto where the adjustment moved them (it reshapes the model, so no similarity is exact), and `stats`
+    with the adjusted figures: the residuals and RMS of the similarity alone move to
+    gcp_similarity_residuals / gcp_similarity_rms."""
     points, working = gcp_inputs(ws, points_path, measures_path)
     used = stats["gcp_used"]
+    model = colmap.read_model(model_dir)
     with colmap.colmap_log(ws.log_file("alignment")):
         # each point left out before the model is replaced: the adjustments without it start from the same
         # similarity-aligned model as the one with all points
-        photos = len(colmap.read_model(model_dir, points=False).images)
-        small = len(used) <= LEAVE_ONE_OUT_MAX_POINTS and photos <= LEAVE_ONE_OUT_MAX_PHOTOS
+        small = len(used) <= LEAVE_ONE_OUT_MAX_POINTS and len(model.images) <= LEAVE_ONE_OUT_MAX_PHOTOS
         loo = leave_one_out(model_dir, points, working, used) if small else {}
         fit = adjust_with_control(model_dir, model_dir, points, working, used)
+    adjusted = colmap.read_model(model_dir)
+    # the adjustment writes its solution back into the model as it was: the same point ids
+    rows = adjusted.point_index()
+    common = [i for i, pid in enumerate(model.point_ids) if int(pid) in rows]
+    a = model.points_xyz[common]
+    b = adjusted.points_xyz[[rows[int(model.point_ids[i])] for i in common]]
+    s, R, t = umeyama(a, b)
+    moved = np.linalg.norm(s * a @ R.T + t - b, axis=1)
+    after = {im.name: im.center for im in adjusted.images.values()}
+    centre_shift = max(float(np.linalg.norm(s * R @ im.center + t - after[im.name])) for im in model.images.values())
+    adjusted_from_similarity = np.eye(4)
+    adjusted_from_similarity[:3, :3] = s * R
+    adjusted_from_similarity[:3, 3] = t
     if not fit.usable:
         raise StageFailed("the bundle adjustment with ground control points did not converge to a usable solution")
     cams = {
@@ -204,6 +221,9 @@ def gcp_bundle(model_dir, ws: Workspace, points_path: str, measures_path: str, s
         "gcp_reprojection_px": fit.reprojection_px,
         "gcp_cameras": cams,
         "gcp_bundle_reprojection_px": fit.mean_reprojection_error_px,
+        # how far the adjusted model is from the best similarity of the mapped one (scene_from_sfm)
+        "gcp_bundle_similarity_residual_median": float(np.median(moved)),
+        "gcp_bundle_similarity_residual_max_centre": centre_shift,
     }
     if loo:
         out["gcp_loo_residuals"] = loo
@@ -216,7 +236,7 @@ def gcp_bundle(model_dir, ws: Workspace, points_path: str, measures_path: str, s
         f"{out['gcp_loo_rms']:.4g}" if loo else "not computed",
         ", ".join(f"{c['focal_px_before']:.1f} -> {c['focal_px_after']:.1f} px" for c in cams.values()),
     )
-    return out
+    return adjusted_from_similarity, out
 
 
 def _exif_orientation(path: str) -> int:
