@@ -31,7 +31,7 @@ LEAVE_ONE_OUT_MAX_POINTS = 20
 LEAVE_ONE_OUT_MAX_PHOTOS = 50
 """Ground control: up to these many points and photos, each point is also left out of its own adjustment
 (one more bundle adjustment per point) to report its held-out residual (gcp_loo_residuals): the in-fit
-residuals are fitted. On the 4-photo MicMac wall the 6 extra adjustments cost about 3 s."""
+residuals are fitted. On the 4-photo MicMac wall the 6 extra adjustments take 1.0 CPU s (one: 0.17 s)."""
 
 
 def auto_frame(
