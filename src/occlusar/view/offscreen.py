@@ -57,6 +57,53 @@ def _program_cache(pyrender):
     return _Cache()
 
 
+def _cache_uniform_locations(pyrender) -> None:
+    """pyrender's `ShaderProgram.set_uniform` with each uniform's location asked of GL once per program.
+
+    pyrender looks every location up again at every call (about ten a mesh per render); the values are set
+    as before. The cache belongs to the program object (one GL context) and is dropped when its program id
+    changes (a program re-made after deletion). Installed once per process.
+    """
+    from pyrender import shader_program as sp
+
+    if getattr(sp.ShaderProgram, "_occlusar_locations", False):
+        return
+    gl = sp  # the module's own namespace (from OpenGL.GL import *)
+
+    def set_uniform(self, name, value, unsigned=False):
+        try:
+            cache = self.__dict__.get("_uniform_locations")
+            if cache is None or cache[0] != self._program_id:
+                cache = self._uniform_locations = (self._program_id, {})
+            loc = cache[1].get(name)
+            if loc is None:
+                loc = cache[1][name] = gl.glGetUniformLocation(self._program_id, name)
+            if loc == -1:
+                raise ValueError(f"Invalid shader variable: {name}")
+            if isinstance(value, np.ndarray):
+                if value.ndim == 1:
+                    if np.issubdtype(value.dtype, np.unsignedinteger) or unsigned:
+                        dtype, value = "u", value.astype(np.uint32)
+                    elif np.issubdtype(value.dtype, np.integer):
+                        dtype, value = "i", value.astype(np.int32)
+                    else:
+                        dtype, value = "f", value.astype(np.float32)
+                    self._FUNC_MAP[(value.shape[0], dtype)](loc, 1, value)
+                else:
+                    self._FUNC_MAP[(value.shape[0], value.shape[1])](loc, 1, gl.GL_TRUE, value)
+            elif isinstance(value, float):
+                gl.glUniform1f(loc, value)
+            elif isinstance(value, int):  # bool too, as pyrender (its bool branch is never reached)
+                (gl.glUniform1ui if unsigned else gl.glUniform1i)(loc, int(value))
+            else:
+                raise ValueError("Invalid data type")
+        except Exception:  # pyrender ignores a uniform a shader does not use
+            pass
+
+    sp.ShaderProgram.set_uniform = set_uniform
+    sp.ShaderProgram._occlusar_locations = True
+
+
 class _GrowingFramebuffer:
     """pyrender's offscreen framebuffer, made once at the largest size asked for instead of at every new size.
 
@@ -133,6 +180,7 @@ class Renderer:
         self._programs = _program_cache(self.pyrender)
         self._r._renderer._program_cache = self._programs  # pyrender 0.1.45's one program cache
         _GrowingFramebuffer.install(self._r._renderer)
+        _cache_uniform_locations(self.pyrender)
         self.scene = self.pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[ambient] * 3)
         self._nodes: dict[str, list] = {}
         self._cam_node = None
