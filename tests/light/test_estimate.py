@@ -6,7 +6,7 @@ Visibility is computed analytically (axis-aligned boxes), so the test needs no m
 import numpy as np
 import pytest
 
-from occlusar.light.estimate import EstimateConfig, estimate_light, fibonacci_hemisphere
+from occlusar.light.estimate import EstimateConfig, absolute_level, estimate_light, fibonacci_hemisphere
 from occlusar.light.model import KeyLight, SceneLight, luminance, shade
 from occlusar.light.sh import constant_sh
 
@@ -96,6 +96,10 @@ def test_key_direction_and_ratio_recovered(direction):
     assert np.degrees(np.arccos(np.clip(np.dot(k.direction, d), -1, 1))) < 3.0
     assert k.relative_to_ambient == pytest.approx(3.0 * luminance(np.array([1.0, 0.9, 0.8])), rel=0.15)
     assert k.colour[2] < k.colour[0]  # warm key relative to a neutral ambient
+    st = est.stats  # how the level was fixed, and the percentiles any level rule needs
+    assert st["level_rule"] == "bright" and "99.5th percentile" in est.albedo_scale
+    q = st["albedo_x_ambient"]
+    assert q["p50"] <= q["p99"] <= q["p99.5"] and st["level"] == pytest.approx(q["p99.5"] / 0.74, rel=1e-3)
 
 
 def test_no_key_claimed_without_cast_shadows():
@@ -126,3 +130,17 @@ def test_a_near_lamp_is_found_as_a_point_light_at_its_position():
     sun = KeyLight("directional", tuple(np.array([0.5, -0.4, 0.77]) / np.linalg.norm([0.5, -0.4, 0.77])), intensity=0.8)
     rad = _observe(SceneLight(constant_sh([0.25] * 3), (sun,)), pts, nrm, albedo)
     assert estimate_light(rad, pts, nrm, _visibility(pts, nrm), cfg).keys[0].kind == "directional"
+
+
+def test_the_absolute_level_from_the_brightest_surfaces_or_the_mean_albedo():
+    """albedo x A of surfaces whose albedo's 99.5th percentile is 0.74 gives A under the default rule, and
+    A x (mean albedo / 0.18) under the mean rule; the stats record the percentiles any rule needs."""
+    rng = np.random.default_rng(3)
+    albedo = np.clip(rng.lognormal(np.log(0.3), 0.45, 20000), 0, 1)
+    albedo *= 0.74 / np.percentile(albedo, 99.5)
+    A = 0.37
+    assert absolute_level(A * albedo, EstimateConfig()) == pytest.approx(A, rel=1e-9)
+    mean_rule = EstimateConfig(level="mean")
+    assert absolute_level(A * albedo, mean_rule) == pytest.approx(A * albedo.mean() / 0.18, rel=1e-9)
+    with pytest.raises(ValueError, match="unknown level rule"):
+        absolute_level(A * albedo, EstimateConfig(level="grey"))

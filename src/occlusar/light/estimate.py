@@ -21,8 +21,10 @@ A key light is claimed only when cast shadows explain the photos: the same model
 (any smooth function of the normal, which also fits a flat or frontal light) must fit clearly worse on the
 points the key's shadows darken. The
 absolute level is not observable from radiance alone (a dark room brightly lit looks like a bright room
-dimly lit): it is fixed by assuming the surfaces' mean albedo (`mean_albedo`, photographers' middle grey),
-in luminance; the ambient's colour is taken as neutral and the key's colour relative to it.
+dimly lit): it is fixed by a prior on the albedo (`absolute_level`): by default the brightest surfaces seen
+(the 99.5th percentile of albedo x ambient) are taken as albedo 0.74 (white paint, paper), which varies
+less between scenes than the mean albedo does; in luminance. The ambient's colour is taken as neutral and
+the key's colour relative to it.
 """
 
 from __future__ import annotations
@@ -47,8 +49,15 @@ those observations' points (a shadow ray against the mesh)."""
 class EstimateConfig:
     """Options of the light estimate."""
 
+    level: str = "bright"
+    """How the absolute level is fixed (`absolute_level`): "bright" (a percentile of the albedo) or "mean"."""
     mean_albedo: float = 0.18
-    """Assumed mean linear albedo of the photographed surfaces (fixes the absolute level)."""
+    """With level "mean": the assumed mean linear albedo of the photographed surfaces."""
+    bright_percentile: float = 99.5
+    """With level "bright": this percentile of the surfaces' albedo (luminance)..."""
+    bright_albedo: float = 0.74
+    """...is taken as this: the geometric mean of its true value on 15 generated lit scenes (synth --light
+    sun seeds 10-17, lamp seeds 10-16: 0.62-0.88, spread 11 % in log against 23 % for the mean albedo)."""
     cell_fraction: float = 0.04
     """Albedo cells: cubes of this fraction of the observations' extent (diagonal)."""
     directions: int = 400
@@ -278,6 +287,7 @@ def estimate_light(
         np.ones(len(lum)),
         g_free=key is not None and stats.get("gradient_fit") == "kept",
     )
+    stats.update(light.stats)
     confidence = float(np.clip(gain / (3 * cfg.min_gain), 0, 1)) if claimed else 0.0
     stats.update(
         key_claimed=bool(claimed),
@@ -415,7 +425,8 @@ def _absolute(
     shading = 1 + np.sum(normals * g, axis=1) + rel_lum * cos_v  # luminance shading relative to the ambient's mean
     albedo_times_a = luminance(radiance) / np.maximum(shading, 1e-3)
     inlier = w > 0.5
-    a = float(np.mean(albedo_times_a[inlier] if inlier.any() else albedo_times_a)) / cfg.mean_albedo
+    sample = albedo_times_a[inlier] if inlier.any() else albedo_times_a
+    a = absolute_level(sample, cfg)
     sh = np.zeros((9, 3))
     sh[0] = a / Y00
     for k, axis in zip((3, 1, 2), range(3)):  # Y_11 ~ x, Y_1-1 ~ y, Y_10 ~ z
@@ -435,4 +446,39 @@ def _absolute(
                 key.size,
             ),
         )
-    return SceneLight(sh, keys, f"mean surface albedo {cfg.mean_albedo} (luminance); ambient colour neutral")
+    q = np.percentile(sample, LEVEL_PERCENTILES) if len(sample) else np.zeros(len(LEVEL_PERCENTILES))
+    stats = {
+        "level_rule": cfg.level,
+        "level": round(a, 6),
+        # the observed albedo x ambient at these percentiles: what any level rule can be fitted on
+        "albedo_x_ambient": {
+            "mean": round(float(np.mean(sample)) if len(sample) else 0.0, 6),
+            **{f"p{p:g}": round(float(v), 6) for p, v in zip(LEVEL_PERCENTILES, q)},
+        },
+    }
+    return SceneLight(sh, keys, level_description(cfg) + "; ambient colour neutral", stats)
+
+
+LEVEL_PERCENTILES = (50, 75, 90, 95, 98, 99, 99.5)
+"""Percentiles of the observed albedo x ambient recorded in the stats."""
+
+
+def absolute_level(albedo_times_a: np.ndarray, cfg: EstimateConfig) -> float:
+    """The ambient's mean luminance A from the observations' albedo x A (M,) (luminance, inliers):
+    `cfg.level` "mean" takes their mean albedo as `mean_albedo`; "bright" takes the `bright_percentile`-th
+    percentile of their albedo as `bright_albedo` (the brightest surfaces of a scene vary less from scene to
+    scene than its mean)."""
+    if not len(albedo_times_a):
+        return 0.0
+    if cfg.level == "bright":
+        return float(np.percentile(albedo_times_a, cfg.bright_percentile)) / cfg.bright_albedo
+    if cfg.level != "mean":
+        raise ValueError(f"unknown level rule {cfg.level!r}")
+    return float(np.mean(albedo_times_a)) / cfg.mean_albedo
+
+
+def level_description(cfg: EstimateConfig) -> str:
+    """How the absolute level was fixed, in words (SceneLight.albedo_scale)."""
+    if cfg.level == "bright":
+        return f"surface albedo {cfg.bright_albedo} at its {cfg.bright_percentile:g}th percentile (luminance)"
+    return f"mean surface albedo {cfg.mean_albedo} (luminance)"
