@@ -145,3 +145,36 @@ def test_shadows_follow_the_lens_distortion(small_scene, tmp_path):
     print(f"shadow IoU through the lens {iou(dist, through):.3f}, without it {iou(dist, pin):.3f}")
     assert iou(dist, through) >= 0.8, (iou(dist, through), iou(dist, pin))
     assert iou(dist, through) > iou(dist, pin) + 0.1
+
+
+@pytest.mark.slow
+def test_preview_shows_the_light_and_the_shadows_of_the_composite(small_scene, tmp_path):
+    """--preview with a light file draws the objects' shadow where the composite's first frame has it, and
+    none with --no-shadows and the headlight."""
+    import cv2
+
+    from occlusar.light.model import luminance, to_linear
+
+    from .conftest import composite_args, run_cli
+
+    light = tmp_path / "sun.json"
+    key = KeyLight("directional", tuple(np.array([-0.6, -0.3, 0.74]) / np.linalg.norm([-0.6, -0.3, 0.74])))
+    write_light(light, SceneLight(constant_sh([0.15] * 3), (replace(key, intensity=0.6, size=0.02),)).with_relative())
+    frame0 = small_scene["frames"] / "000000.png"
+    plate = luminance(to_linear(cv2.imread(str(frame0))[..., ::-1]))
+
+    def shadow(png: Path, mask: np.ndarray) -> np.ndarray:
+        dark = luminance(to_linear(cv2.imread(str(png))[..., ::-1])) < 0.8 * plate
+        return dark & ~(cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+
+    args = ["--light", light, "--moving", "off"]
+    assert run_cli(*composite_args(small_scene, *args, "-o", tmp_path / "f", "--masks", tmp_path / "m")) == 0
+    mask = cv2.imread(str(tmp_path / "m" / "000000.png"), 0) > 0
+    assert run_cli(*composite_args(small_scene, *args, "--preview", tmp_path / "p.png")) == 0
+    plain = ["--light", "headlight", "--no-shadows", "--preview", tmp_path / "plain.png"]
+    assert run_cli(*composite_args(small_scene, *plain)) == 0
+    ours, video = shadow(tmp_path / "p.png", mask), shadow(tmp_path / "f" / "000000.png", mask)
+    iou = (ours & video).sum() / max((ours | video).sum(), 1)
+    print(f"preview shadow {ours.sum()} px, composite frame 0 {video.sum()} px, IoU {iou:.3f}")
+    assert video.sum() > 20 and iou >= 0.95
+    assert shadow(tmp_path / "plain.png", mask).sum() == 0

@@ -2,7 +2,9 @@
 
 The image is the first --at photo (a reconstructed photo, with its own pose and camera) or, without one,
 the first frame of the video with its pose from --poses-in or the tracker; it is composited as the frame
-loop composites a frame (`composite.frames.composite_one`), without the per-frame passes.
+loop composites a frame (`composite.frames.composite_one`), with the light pass when the light or the
+shadows are asked for (`--light`, `--shadows`: the objects shaded by the scene's light, their shadows on the
+image), without the other per-frame passes.
 
 The PNG carries a marker (`PREVIEW_MARK`, a tEXt chunk): a file with it was written by --preview and is
 replaced by the next preview (placements are tried one after the other); any other existing file needs
@@ -22,10 +24,12 @@ from ..errors import InputError, StageFailed
 from ..render.placement import AtPixel
 from ..video_io import is_rgbd_folder
 from .config import CompositeConfig
-from .frames import composite_one
+from .frames import FrameCompositor, Tally, composite_one, frame_setup
 from .inputs import load_objects, resolve_inputs, resolve_target
+from .light_pass import LightPass, resolve_light
 from .occluder import load_occluder
 from .outputs import claim_outputs
+from .passes import FrameState, PassRun
 from .placement import photo_view
 
 PREVIEW_MARK = ("Software", "occlusar composite --preview")
@@ -85,7 +89,13 @@ def run_preview(cfg: CompositeConfig, renderer=None) -> dict:
     h, w = rgb.shape[:2]
     camera = camera.scaled_to(w, h, "the preview camera")
     occluder = load_occluder(ws, cfg.mesh, cfg.occluder_faces)[0] if cfg.occlusion else None
-    frame, mask, in_view = composite_one(cfg, camera, rgb, cfw, objects, occluder, renderer)
+    light, source = resolve_light(cfg.light, cfg.light_dir, getattr(ws, "root", None))
+    if light is not None or cfg.shadows:
+        frame, mask, in_view = _lit(
+            cfg, camera, rgb, cfw, objects, occluder, LightPass(light, source, cfg.shadows), renderer
+        )
+    else:
+        frame, mask, in_view = composite_one(cfg, camera, rgb, cfw, objects, occluder, renderer)
     write_preview(out, frame)
     never = [o.name for o in objects if o.name not in in_view]
     return {
@@ -94,3 +104,23 @@ def run_preview(cfg: CompositeConfig, renderer=None) -> dict:
         "visible virtual pixels": int(np.count_nonzero(mask)),
         "objects outside the view": ", ".join(never) or "none",
     }
+
+
+def _lit(cfg: CompositeConfig, camera, rgb: np.ndarray, cfw: np.ndarray, objects, occluder, light: LightPass, renderer):
+    """`composite_one` with the light pass around the compositing step, as the frame loop runs it:
+    (frame (H, W, 3) uint8, mask (H, W) uint8, names of the objects in view)."""
+    h, w = rgb.shape[:2]
+    K, dist = camera.K_colmap, camera.dist_array
+    setup = frame_setup(cfg, K, dist, w, h, objects, occluder, renderer)
+    tally = Tally([o.name for o in objects])
+    try:
+        light.start(PassRun(cfg, K, dist, w, h, objects, occluder, setup))
+        state = FrameState(0, 0.0, rgb, cfw)
+        light.before(state)
+        step = FrameCompositor(setup.occ, setup.bias, setup.one_pass, cfg.occlusion, False, setup.warp)
+        state.out, state.mask, state.plain = step(state.rgb, cfw, tally)
+        light.after(state)
+    finally:
+        setup.occ.close()
+    mask = np.zeros((h, w), np.uint8) if state.mask is None else state.mask
+    return state.out, mask, {k for k, v in tally.seen.items() if v}
