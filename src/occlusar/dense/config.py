@@ -18,7 +18,7 @@ class DenseConfig:
     stereo_max_size: int = 0
     """Semi-global matching runs on each rectified pair resized as a view of this longest side (px) would be
     (0 = the working size), the sub-pixel refinement at the working size from that disparity brought back
-    up: matching costs pixels x disparities (600 px against 800: 0.42 of it), the refinement keeps the
+    up: matching costs pixels x disparities (640 px against 800: 0.51 of it), the refinement keeps the
     precision of the working size."""
     min_angle_deg: float = 2.0
     """Smallest triangulation angle (deg) between a view and a partner, from their shared SfM points."""
@@ -61,7 +61,7 @@ class DenseConfig:
 
 _PRESETS = {
     "draft": dict(max_image_size=640, num_neighbours=2, max_disparities=192),
-    "normal": dict(max_image_size=800, num_neighbours=4, max_disparities=256),
+    "normal": dict(max_image_size=800, num_neighbours=4, max_disparities=256, stereo_max_size=640),
     "high": dict(max_image_size=0, num_neighbours=5, max_disparities=384, filter_neighbours=8),
 }
 
