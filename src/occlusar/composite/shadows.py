@@ -201,11 +201,11 @@ class ShadowMaps:
         texel = (FAR * radius) / above.K[0, 0]
         w = w.reshape(size, size).astype(np.float32)
         sigma = h0 / texel
-        ao = _coarse_blur(w, sigma)
+        ao = _blur(w, sigma)
         # the blur spreads the shadow sideways; a surface standing higher than the bottoms it comes from (the
         # top of a real box next to the object) is not under them: fade it by its height above those bottoms
         zb_img = np.where(w > 0, z_bottom.reshape(size, size), 0).astype(np.float32)
-        near_bottom = _coarse_blur(zb_img * w, sigma) / np.maximum(ao, 1e-6)
+        near_bottom = _blur(zb_img * w, sigma) / np.maximum(ao, 1e-6)
         above_bottom = np.clip(np.nan_to_num(X[..., 2], nan=-np.inf) - near_bottom, 0, None)
         ao = ao * np.exp(-above_bottom / h0)
         self.contact = (CONTACT_STRENGTH * np.clip(1.5 * ao, 0, 1)).astype(np.float32)
@@ -294,7 +294,8 @@ def _variable_blur(img: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 
 
 def _coarse_blur(img: np.ndarray, sigma: float) -> np.ndarray:
-    """`_blur` of img (S, S); from sigma 6 texels on, on a grid sigma / 3 times coarser (at most 4x)."""
+    """`_blur` of img (S, S); from sigma 6 texels on, on a grid sigma / 3 times coarser (at most 4x). The
+    penumbra stack only: the contact shadow keeps the full-size blur (its tail decides the flat sample)."""
     import cv2
 
     f = int(min(4, sigma // 3)) if sigma >= 6 else 1
