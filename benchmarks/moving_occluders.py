@@ -1,9 +1,10 @@
 """Moving occluders on generator scenes: things the photos never saw must hide the virtual objects.
 
     nice .venv/bin/python benchmarks/moving_occluders.py --work /tmp/movers/bench [--seeds 0,1,2,3,4]
-        [--poses tracked|true] [--photos 16] [--frames 48] [--video-size 480x360] [--sample]
+        [--poses tracked|true] [--photos 16] [--frames 48] [--video-size 480x360] [--sample] [--movers 2]
 
-Per seed: the generator's scene with two movers (`synth --movers 2`), the same scene without them and with
+Per seed: the generator's scene with two movers (`synth --movers 2`; `--movers 3` adds the door, in its own
+scene folder beside, the photos and so the reconstruction the same), the same scene without them and with
 a +-30 % exposure / white-balance drift; ONE reconstruction of its photos (draft dense, aligned to the
 true photo poses with --align-to so the generator's virtual OBJs are in scene coordinates), reused by
 every composite of the seed. Each video is composited with `--moving auto` and `--moving off` (tracked
@@ -201,18 +202,20 @@ def main() -> None:
     ap.add_argument(
         "--speed-rounds", type=int, default=1, help="composites off/auto of the mover video timed (median ratio)"
     )
+    ap.add_argument("--movers", type=int, default=2, help="movers in the mover video (3: two walkers and a door)")
     ap.add_argument("--skip", default="", help="comma-separated videos not to run: movers,static,drift")
     args = ap.parse_args()
     skip = set(args.skip.split(","))
     summary = {}
     for seed in (int(s) for s in args.seeds.split(",")):
         base = args.work / f"seed{seed}"
-        movers = scene(base / "movers", seed, args, movers=2)
+        tag = "" if args.movers == 2 else str(args.movers)  # the photos do not show movers: one reconstruction
+        movers = scene(base / f"movers{tag}", seed, args, movers=args.movers)
         ws = reconstruct(movers, base / "ws")
         row = {}
         if "movers" not in skip:
-            st = {m: composite(movers, ws, base / "out_movers", m, args.poses) for m in ("off", "auto")}
-            row["movers"] = score_movers(movers, base / "out_movers")
+            st = {m: composite(movers, ws, base / f"out_movers{tag}", m, args.poses) for m in ("off", "auto")}
+            row["movers"] = score_movers(movers, base / f"out_movers{tag}")
             mv = st["auto"]["passes"]["moving"]
             ratios = [st["auto"]["fps"] / st["off"]["fps"]]
             for _ in range(args.speed_rounds - 1):  # off and auto in turn: the load changes along the run
