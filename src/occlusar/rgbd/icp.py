@@ -9,10 +9,7 @@ the model predicted at a reference camera (raycast of the fused volume). ICP est
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numba
 import numpy as np
@@ -129,12 +126,11 @@ def pyramid(
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _accumulate(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, step=1, y0=0, ystep=1):
+def _accumulate(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, step=1):
     """One Gauss-Newton system A (6, 6), b (6,) for the twist (w, t); also inlier count and squared error.
 
     The 21 distinct entries of A and the 6 of b are summed in scalars (registers) rather than an array:
-    about twice as fast as a 6x6 loop per pixel. Only every `step`-th pixel of every `step`-th row is used,
-    of those rows the y0-th, (y0 + ystep)-th, ... (one thread's share).
+    about twice as fast as a 6x6 loop per pixel. Only every `step`-th pixel of every `step`-th row is used.
     """
     a00 = a01 = a02 = a03 = a04 = a05 = a11 = a12 = a13 = a14 = a15 = 0.0
     a22 = a23 = a24 = a25 = a33 = a34 = a35 = a44 = a45 = a55 = 0.0
@@ -146,7 +142,7 @@ def _accumulate(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, ste
     r10, r11, r12, t1 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
     r20, r21, r22, t2 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
     d2 = dist_thr * dist_thr
-    for y in range(y0 * step, Vs.shape[0], step * ystep):
+    for y in range(0, Vs.shape[0], step):
         for x in range(0, Vs.shape[1], step):
             sz = Vs[y, x, 2]
             nsx, nsy, nsz = Ns[y, x, 0], Ns[y, x, 1], Ns[y, x, 2]
@@ -221,30 +217,6 @@ def _accumulate(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, ste
         ]
     )
     b = np.array([b0, b1, b2, b3, b4, b5])
-    return A, b, n_in, err2
-
-
-_THREADS = min(2, os.cpu_count() or 1)
-"""Threads sharing one Gauss-Newton accumulation's rows."""
-
-
-@lru_cache(maxsize=1)
-def _pool() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=_THREADS - 1, thread_name_prefix="icp")
-
-
-def _accumulate_rows(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, step):
-    """`_accumulate` with its rows shared by `_THREADS` threads (the kernel releases the GIL): the summed
-    (A, b, inliers, squared error)."""
-    args = (Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, step)
-    n = _THREADS
-    if n == 1 or Vs.shape[0] * Vs.shape[1] < 4 * 4096 * step * step:  # small levels: not worth a hand-off
-        return _accumulate(*args)
-    futures = [_pool().submit(_accumulate, *args, i, n) for i in range(1, n)]
-    A, b, n_in, err2 = _accumulate(*args, 0, n)
-    for f in futures:
-        A2, b2, n2, e2 = f.result()
-        A, b, n_in, err2 = A + A2, b + b2, n_in + n2, err2 + e2
     return A, b, n_in, err2
 
 
@@ -339,7 +311,7 @@ def icp(
         dist = cfg.dist_threshold * 2.0**lvl  # coarse levels reach further, fine levels reject more
         step = max(1, cfg.fine_step) if lvl == 0 else 1
         for _ in range(cfg.iterations[lvl]):
-            A, b, n_in, err2 = _accumulate_rows(
+            A, b, n_in, err2 = _accumulate(
                 Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy, dist, cos_thr, cfg.huber * 2.0**lvl, step
             )
             total_iters += 1
@@ -358,7 +330,7 @@ def icp(
     # quality at the finest level, at the final pose
     Vs, Ns, _ = source_pyramid[0]
     step = max(1, cfg.fine_step)
-    _, _, n_in, err2 = _accumulate_rows(
+    _, _, n_in, err2 = _accumulate(
         Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy, cfg.dist_threshold, cos_thr, cfg.huber, step
     )
     n_valid = _count_normals(Ns, step)
