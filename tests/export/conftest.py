@@ -5,6 +5,8 @@ mistake shows; frame 3 (index 3, frame number 4) has no pose.
 """
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +34,17 @@ def cams_from_world():
         cam_from_world_looking_at([2.4 * np.sin(a), -2.4 * np.cos(a), 1.1 + 0.2 * a], [0.1, 0.0, 0.35])
         for a in np.linspace(-0.6, 0.5, N)
     ]
+
+
+@pytest.fixture(scope="module")
+def blender():
+    """The blender executable; the test is skipped without it, and fails when OCCLUSAR_REQUIRE_BLENDER is set."""
+    exe = shutil.which("blender")
+    if exe is None:
+        if os.environ.get("OCCLUSAR_REQUIRE_BLENDER"):
+            pytest.fail("blender is not installed but OCCLUSAR_REQUIRE_BLENDER is set (run make setup-blender)")
+        pytest.skip("blender is not installed (make setup-blender)")
+    return exe
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,6 @@ skip becomes a failure there.
 """
 
 import json
-import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -29,16 +27,6 @@ from tests.export.silhouettes import compare
 FRAMES = (1, LOST + 1, 6, 8)
 SS = 4
 HERE = Path(__file__).parent
-
-
-@pytest.fixture(scope="module")
-def blender():
-    exe = shutil.which("blender")
-    if exe is None:
-        if os.environ.get("OCCLUSAR_REQUIRE_BLENDER"):
-            pytest.fail("blender is not installed but OCCLUSAR_REQUIRE_BLENDER is set (run make setup-blender)")
-        pytest.skip("blender is not installed (make setup-blender)")
-    return exe
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,6 @@ The Blender check is skipped without `blender` (CI sets OCCLUSAR_REQUIRE_BLENDER
 """
 
 import json
-import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -81,16 +79,6 @@ def test_a_bad_light_file_is_one_line(tracked_scene, tmp_path, capsys, content, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
     assert not (tmp_path / "x.glb").exists()
-
-
-@pytest.fixture(scope="module")
-def blender():
-    exe = shutil.which("blender")
-    if exe is None:
-        if os.environ.get("OCCLUSAR_REQUIRE_BLENDER"):
-            pytest.fail("blender is not installed but OCCLUSAR_REQUIRE_BLENDER is set (run make setup-blender)")
-        pytest.skip("blender is not installed (make setup-blender)")
-    return exe
 
 
 @pytest.mark.slow

@@ -7,8 +7,6 @@ whose shadow is where the catcher's alpha (the share of the light the objects ta
 outside the objects. Skipped without `blender` (CI sets OCCLUSAR_REQUIRE_BLENDER=1: a failure there).
 """
 
-import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -32,16 +30,6 @@ def sun_light() -> SceneLight:
     sh = gradient_sh([0.10, 0.11, 0.12], [0.22, 0.23, 0.25])
     key = KeyLight("directional", tuple(SUN / np.linalg.norm(SUN)), (1.0, 0.95, 0.85), 0.8, size=0.02)
     return SceneLight(sh, (key,), "test").with_relative()
-
-
-@pytest.fixture(scope="module")
-def blender():
-    exe = shutil.which("blender")
-    if exe is None:
-        if os.environ.get("OCCLUSAR_REQUIRE_BLENDER"):
-            pytest.fail("blender is not installed but OCCLUSAR_REQUIRE_BLENDER is set (run make setup-blender)")
-        pytest.skip("blender is not installed (make setup-blender)")
-    return exe
 
 
 def composite_frame(s, light: Path, out: Path, shadows: bool) -> tuple[np.ndarray, np.ndarray]:
