@@ -127,17 +127,7 @@ def light_from_vertex_colours(mesh, cfg: LightConfig = LightConfig()) -> SceneLi
     radiance = to_linear(np.asarray(colours)[idx, :3]).astype(np.float64)
     ok = (radiance.max(1) < 0.97) & np.all(np.isfinite(normals), axis=1)  # clipped colours say little
     points, normals, radiance = points[ok], normals[ok], radiance[ok]
-    rays = ShadowRays(mesh.vertices, mesh.faces)
-    offset = 2e-3 * _extent(points) if len(points) else 0.0
-
-    def visibility(keys, i=None):
-        p, n = (points, normals) if i is None else (points[i], normals[i])
-        return rays.hard_visibility(p, n, keys, offset=offset)
-
-    try:
-        light = estimate_light(radiance, points, normals, visibility, cfg.estimate)
-    except ValueError as e:
-        raise StageFailed(f"light estimate: {e}") from e
+    light = _estimate(ShadowRays(mesh.vertices, mesh.faces), radiance, points, normals, cfg)
     return SceneLight(light.sh, light.keys, light.albedo_scale, dict(light.stats, source="vertex colours"))
 
 
@@ -161,16 +151,7 @@ def light_from_photos(
     ]
     radiance, points, normals = (np.concatenate([o[k] for o in obs]) for k in range(3))
     t_obs = time.perf_counter() - t0
-    offset = 2e-3 * _extent(points) if len(points) else 0.0
-
-    def visibility(keys, idx=None):
-        p, n = (points, normals) if idx is None else (points[idx], normals[idx])
-        return rays.hard_visibility(p, n, keys, offset=offset)
-
-    try:
-        light = estimate_light(radiance, points, normals, visibility, cfg.estimate)
-    except ValueError as e:
-        raise StageFailed(f"light estimate: {e}") from e
+    light = _estimate(rays, radiance, points, normals, cfg)
     stats = dict(
         light.stats,
         views=len(photos),
@@ -179,6 +160,21 @@ def light_from_photos(
         estimate_s=round(time.perf_counter() - t0 - t_obs, 2),
     )
     return SceneLight(light.sh, light.keys, light.albedo_scale, stats)
+
+
+def _estimate(rays: ShadowRays, radiance: np.ndarray, points: np.ndarray, normals: np.ndarray, cfg: LightConfig):
+    """`estimate_light` of surface samples (radiance (N, 3) linear, points and normals (N, 3) world frame), the
+    key lights' visibility cast against the scene mesh in `rays`; StageFailed when it cannot be estimated."""
+    offset = 2e-3 * _extent(points) if len(points) else 0.0
+
+    def visibility(keys, idx=None):
+        p, n = (points, normals) if idx is None else (points[idx], normals[idx])
+        return rays.hard_visibility(p, n, keys, offset=offset)
+
+    try:
+        return estimate_light(radiance, points, normals, visibility, cfg.estimate)
+    except ValueError as e:
+        raise StageFailed(f"light estimate: {e}") from e
 
 
 def _extent(points: np.ndarray) -> float:

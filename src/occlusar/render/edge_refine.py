@@ -150,6 +150,14 @@ def occlusion_band(visible: np.ndarray, covered: np.ndarray, band_px: int) -> np
     return covered & near_hidden & near_visible
 
 
+def _repeat_passes(gf: GuidedFilter, q: np.ndarray, share: np.ndarray, band: np.ndarray, n: int) -> np.ndarray:
+    """`n` more passes of `gf`, each on the previous result (h, w) thresholded at one half inside `band`
+    (h, w) bool and the mesh's `share` (h, w) outside it: the edge settles on the colour edge."""
+    for _ in range(n):
+        q = np.clip(gf(np.where(band, q >= 0.5, share).astype(np.float32)), 0.0, 1.0)
+    return q
+
+
 def refine_patch(
     frame_rgb: np.ndarray, occluded: Occluded, unoccluded: Occluded, params: EdgeRefine, mask_threshold: int = 128
 ) -> Occluded:
@@ -179,15 +187,10 @@ def refine_patch(
     b = band[sub]
     gf = GuidedFilter(guide, radius, params.eps)
     q = np.clip(gf(share.astype(np.float32)), 0.0, 1.0)
-    for _ in range(
-        params.passes(frame_rgb.shape[0]) - 1
-    ):  # again on the thresholded result: the edge settles on the colour edge
-        q = np.clip(gf(np.where(b, q >= 0.5, share).astype(np.float32)), 0.0, 1.0)
+    q = _repeat_passes(gf, q, share, b, params.passes(frame_rgb.shape[0]) - 1)
     fine_passes, fine_radius = params.fine(frame_rgb.shape[0])
     if fine_passes > 0:
-        gf = GuidedFilter(guide, fine_radius, params.eps)
-        for _ in range(fine_passes):
-            q = np.clip(gf(np.where(b, q >= 0.5, share).astype(np.float32)), 0.0, 1.0)
+        q = _repeat_passes(GuidedFilter(guide, fine_radius, params.eps), q, share, b, fine_passes)
     alpha, rgb = occluded.alpha.copy(), occluded.rgb.copy()
     a_sub, rgb_sub = alpha[sub], rgb[sub]
     w = q[b]
