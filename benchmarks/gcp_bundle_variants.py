@@ -30,23 +30,18 @@ from scipy.spatial.transform import Rotation
 from occlusar.bench.micmac import ground_centre_distances, read_micmac_cameras
 from occlusar.sfm import colmap_adapter as colmap
 from occlusar.sfm.align import split_similarity
-from occlusar.sfm.gcp import fit_ground_control, read_measures, read_points, working_pixels
+from occlusar.sfm.frame_modes import gcp_inputs
+from occlusar.sfm.gcp import fit_ground_control
+from occlusar.workspace import Workspace
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "micmac_mur_saint_martin"
 
 
 def load(ws: Path):
     """(points, working measures, MicMac cameras, the mapped model in the ground frame, used point names)."""
-    points, measures = read_points(DATA / "Ground-Pts3D.xml"), read_measures(DATA / "GroundMeasure.xml")
     cams = read_micmac_cameras(DATA / "micmac_orientation")
-    infos = {d["name"]: d for d in json.loads((ws / "images.json").read_text())}
-    working = {}
-    for ph, m in measures.items():
-        i, names = infos[ph], sorted(n for n in m if n in points)
-        uv = working_pixels(
-            np.array([m[n] for n in names]), (i["source_width"], i["source_height"]), 8, (i["width"], i["height"])
-        )
-        working[ph] = dict(zip(names, uv))
+    points, working = gcp_inputs(Workspace(ws), str(DATA / "Ground-Pts3D.xml"), str(DATA / "GroundMeasure.xml"))
+    working = {ph: {n: uv for n, uv in m.items() if n in points} for ph, m in working.items()}  # as the stage reads
     mapped = colmap.read_model(ws / "sparse", points=False)
     fit = fit_ground_control(points, working, mapped)
     tmp = tempfile.mkdtemp()

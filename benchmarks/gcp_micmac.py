@@ -32,8 +32,10 @@ from occlusar.bench.micmac import ground_centre_distances, micmac_project, read_
 from occlusar.geometry import umeyama
 from occlusar.sfm import colmap_adapter as colmap
 from occlusar.sfm.align import split_similarity
-from occlusar.sfm.gcp import fit_ground_control, read_measures, read_points, triangulate_control, working_pixels
+from occlusar.sfm.frame_modes import gcp_inputs
+from occlusar.sfm.gcp import fit_ground_control, read_measures, read_points, triangulate_control
 from occlusar.sfm.gcp_bundle import leave_one_out
+from occlusar.workspace import Workspace
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "micmac_mur_saint_martin"
 
@@ -143,13 +145,8 @@ def main() -> None:
     out["command"] = " ".join(cmd[1:])
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
     infos = {d["name"]: d for d in json.loads((ws / "images.json").read_text())}
-    working = {}
-    for ph, m in measures.items():
-        i, names = infos[ph], sorted(n for n in m if n in points)
-        uv = working_pixels(
-            np.array([m[n] for n in names]), (i["source_width"], i["source_height"]), 8, (i["width"], i["height"])
-        )
-        working[ph] = dict(zip(names, uv))
+    _, working = gcp_inputs(Workspace(ws), str(DATA / "Ground-Pts3D.xml"), str(DATA / "GroundMeasure.xml"))
+    working = {ph: {n: uv for n, uv in m.items() if n in points} for ph, m in working.items()}  # as the stage reads
     scale = infos[min(infos)]["width"] / infos[min(infos)]["source_height"]  # portrait working copies of landscape
     mapped = colmap.read_model(ws / "sparse", points=False)
     fit = fit_ground_control(points, working, mapped)
