@@ -106,3 +106,40 @@ def test_renders_at_changing_sizes_and_poses_equal_a_fresh_renderer_s():
             assert a.shape == b.shape and np.array_equal(a, b)
         assert got[0][..., 3].any() and (got[0][..., 3] == 0).any()  # the box in view, partly hidden
     one.close()
+
+
+def test_lean_forward_pass_draws_what_pyrender_s_own_pass_draws():
+    """The renderer's own FLAT / depth-only pass (`_LeanForwardPass`) against pyrender's: two objects at
+    different distances, one half transparent, and a depth mask, lit and unlit, bit for bit; a colour
+    render without depth gives the same colour and None."""
+    import pyrender
+
+    near = trimesh.creation.box((0.6, 0.6, 0.6))
+    near.visual.face_colors = [200, 40, 40, 128]
+    far = trimesh.creation.icosphere(2, radius=0.7)
+    far.visual.face_colors = [40, 160, 220, 255]
+    wall = trimesh.creation.box((0.8, 3.0, 0.05))
+    K = np.array([[60.0, 0, 40], [0, 60.0, 30], [0, 0, 1]])
+    cfw = se3(np.eye(3), [0.1, -0.05, 3.0])
+
+    def draws(r):
+        r.add_mesh("near", near, pose=se3(np.eye(3), [-0.3, 0.0, -0.5]))
+        r.add_mesh("far", far, pose=se3(np.eye(3), [0.2, 0.1, 0.4]))
+        r.add_depth_mask("wall", wall, pose=se3(np.eye(3), [0.5, 0.0, -0.2]))
+        out = [r.render_rgba(K, cfw, 80, 60, lambert=lam) for lam in [(0.45, 0.55), None, (0.2, 0.3)]]
+        out.append((r.render_depth(K, cfw, 80, 60, only=["far", "wall"]),))
+        return [a for pair in out for a in pair]
+
+    lean = Renderer(80, 60)
+    got = draws(lean)
+    color, none = lean.render_rgba(K, cfw, 80, 60, depth=False)
+    lean.close()
+    own = Renderer(80, 60)
+    inner = own._r._renderer
+    inner._forward_pass = pyrender.Renderer._forward_pass.__get__(inner)  # pyrender's own pass back
+    want = draws(own)
+    own.close()
+    assert none is None and np.array_equal(color, got[0])
+    for a, b in zip(got, want, strict=True):
+        assert a.shape == b.shape and np.array_equal(a, b)
+    assert got[0][..., 3].any() and (got[0][..., 3] == 0).any() and (got[0][..., 3] == 128).any()

@@ -61,8 +61,8 @@ class FrameCompositor:
         # occlusion edges snapped to the frame's edges (depth-mask path; needs the scene and the unoccluded patches)
         self.refine = refine if one_pass and occlusion and occ.has_scene else None
 
-    def _patches(self, cfw: np.ndarray, occlusion: bool) -> list:
-        patches = self.occ.render_occluded(cfw, self.bias.rel, occlusion=occlusion)
+    def _patches(self, cfw: np.ndarray, occlusion: bool, depth: bool = True) -> list:
+        patches = self.occ.render_occluded(cfw, self.bias.rel, occlusion=occlusion, depth=depth)
         if self.warp is not None:
             patches = [q for q in (self.warp.warp(p) for p in patches) if q is not None]
         return patches
@@ -76,8 +76,11 @@ class FrameCompositor:
         refine_s = 0.0
         plain_layers = plain_patches = None
         if self.one_pass:
-            patches = self._patches(cfw, self.occlusion)
-            if patches and (self.want_plain or self.refine is not None):
+            # with a pass without the scene to follow, this one's depth is not read: the later passes that
+            # read the objects' depth (`OcclusionRenderer.latest`) find the last render's
+            plain_follows = self.want_plain or self.refine is not None
+            patches = self._patches(cfw, self.occlusion, depth=not plain_follows)
+            if patches and plain_follows:
                 plain_patches = self._patches(cfw, False)
             if patches and self.refine is not None:
                 c2 = time.perf_counter()

@@ -398,7 +398,7 @@ class OcclusionRenderer:
         return (roi, rects, *self._crop_K(roi))
 
     def render_occluded(
-        self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel, occlusion: bool = True
+        self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel, occlusion: bool = True, depth: bool = True
     ) -> list[Occluded]:
         """Virtual colour after occlusion, the GPU depth test doing the occlusion; [] when nothing is in view.
 
@@ -409,7 +409,8 @@ class OcclusionRenderer:
         premultiplied, and their coverage, so occlusion edges come out anti-aliased and the mask is
         "visible coverage >= 1/2". The relative depth bias is exact: the scene mesh is scaled by
         (1 + rel_bias) about the camera centre, which multiplies every scene depth by (1 + rel_bias) and
-        leaves its image unchanged. `occlusion=False` skips the scene.
+        leaves its image unchanged. `occlusion=False` skips the scene; `depth=False` leaves the patches'
+        depth None (neither resolved nor read back).
         """
         t0 = time.perf_counter()
         rects = self.object_rects(cam_from_world)
@@ -423,8 +424,8 @@ class OcclusionRenderer:
         for roi in self.clusters(rects):
             K, w, h = self._crop_K(roi)
             only = self.names + (self._chunks_in(roi, cam_from_world) if with_scene else [])
-            rgba, depth = r.render_rgba(K, cam_from_world, w, h, only=only, **kw)
-            out.append(Occluded(roi, rgba[..., :3], rgba[..., 3], in_view, depth=depth))
+            rgba, z = r.render_rgba(K, cam_from_world, w, h, only=only, depth=depth, **kw)
+            out.append(Occluded(roi, rgba[..., :3], rgba[..., 3], in_view, depth=z))
         if out:
             out[0].render_s = time.perf_counter() - t0
         # a pass after the blend reads the objects' depth here (where alpha > 0) instead of drawing it again

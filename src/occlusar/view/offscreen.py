@@ -112,7 +112,8 @@ class _GrowingFramebuffer:
     `Renderer`, this keeps buffers at least as large as the viewport (grown when needed) and draws, clears
     (scissored), resolves and reads back only the viewport's corner of them: the same pixels.
     The depth read back is linearised as pyrender does it (same float32 arithmetic), without its masked
-    assignments.
+    assignments; a colour render with the renderer's `occlusar_read_depth` False neither resolves nor reads
+    depth (None in its place).
     """
 
     @staticmethod
@@ -146,12 +147,25 @@ class _GrowingFramebuffer:
 
         pr = import_pyrender()
         w, h = r.viewport_width, r.viewport_height
+        want_depth = bool(flags & pr.RenderFlags.DEPTH_ONLY) or getattr(r, "occlusar_read_depth", True)
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, r._main_fb_ms)
         GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, r._main_fb)
         GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
-        GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
+        if want_depth:
+            GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
         GL.glDisable(GL.GL_SCISSOR_TEST)
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, r._main_fb)
+        depth = _GrowingFramebuffer._depth(GL, scene, w, h) if want_depth else None
+        if flags & pr.RenderFlags.DEPTH_ONLY:
+            return depth
+        rgba = bool(flags & pr.RenderFlags.RGBA)
+        buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGBA if rgba else GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
+        color = np.flip(np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 4 if rgba else 3), axis=0)
+        return color, depth
+
+    @staticmethod
+    def _depth(GL, scene, w: int, h: int) -> np.ndarray:
+        """The resolved depth buffer's (h, w) corner read back and linearised (float32, 0 = nothing drawn)."""
         buf = GL.glReadPixels(0, 0, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
         d = np.flip(np.frombuffer(buf, dtype=np.float32).reshape(h, w), axis=0)
         inf = d == 1.0
@@ -162,13 +176,86 @@ class _GrowingFramebuffer:
                 lin = 2 * z_near / (1.0 - d)
             else:
                 lin = (2.0 * z_near * z_far) / (z_far + z_near - d * (z_far - z_near))
-        depth = np.where(inf, np.float32(0.0), lin).astype(np.float32, copy=False)
-        if flags & pr.RenderFlags.DEPTH_ONLY:
-            return depth
-        rgba = bool(flags & pr.RenderFlags.RGBA)
-        buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGBA if rgba else GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
-        color = np.flip(np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 4 if rgba else 3), axis=0)
-        return color, depth
+        return np.where(inf, np.float32(0.0), lin).astype(np.float32, copy=False)
+
+
+class _LeanForwardPass:
+    """pyrender's forward pass for the unlit/occlusar-shaded (FLAT) and depth-only renders with less Python.
+
+    The same draws in the same order with the same GL state and uniforms, so the same pixels: the visible
+    mesh nodes sorted as pyrender sorts them (solid, then transparent, each farthest first; Python's sort
+    is stable, so sorting the visible nodes alone keeps their order), each node's pose computed once, each
+    primitive's program looked up once per shading (pyrender rebuilt its defines and asked GL for the
+    texture-unit count at every primitive of every render), the camera uniforms set once per program per
+    render (a program keeps its uniforms). Every other render (PBR with lights, segmentation, normals,
+    shadows) goes to pyrender's own pass.
+    """
+
+    @staticmethod
+    def install(renderer, programs) -> None:
+        pr = import_pyrender()
+        rf = pr.RenderFlags
+        other = rf.SEG | rf.VERTEX_NORMALS | rf.FACE_NORMALS | rf.SHADOWS_ALL
+        own = renderer._forward_pass
+
+        def forward(scene, flags, seg_node_map=None):
+            if not flags & (rf.FLAT | rf.DEPTH_ONLY) or flags & other or not flags & rf.OFFSCREEN:
+                return own(scene, flags, seg_node_map=seg_node_map)
+            return _LeanForwardPass._pass(renderer, programs, scene, flags)
+
+        renderer._forward_pass = forward
+
+    @staticmethod
+    def _pass(r, programs, scene, flags):
+        from OpenGL import GL
+
+        pr = import_pyrender()
+        r._configure_forward_pass_viewport(flags)
+        GL.glClearColor(*scene.bg_color)
+        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        GL.glEnable(GL.GL_MULTISAMPLE)
+        V, P = r._get_camera_matrices(scene)
+        cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
+        shading = _shading_key(programs.lambert, flags & pr.RenderFlags.DEPTH_ONLY)
+        solid, trans = [], []
+        for node in scene.mesh_nodes:
+            if node.mesh.is_visible:
+                pose = scene.get_pose(node)
+                (trans if node.mesh.is_transparent else solid).append(
+                    (-np.linalg.norm(pose[:3, 3] - cam_pos), node, pose)
+                )
+        solid.sort(key=lambda e: e[0])
+        trans.sort(key=lambda e: e[0])
+        program, ready = None, set()
+        for _, node, pose in solid + trans:
+            for primitive in node.mesh.primitives:
+                cache = primitive.__dict__.setdefault("_occlusar_programs", {})
+                program = cache.get((flags, shading))
+                if program is None or not program._in_context():
+                    program = cache[(flags, shading)] = r._get_primitive_program(
+                        primitive, flags, pr.constants.ProgramFlags.USE_MATERIAL
+                    )
+                program._bind()
+                if id(program) not in ready:
+                    program.set_uniform("V", V)
+                    program.set_uniform("P", P)
+                    program.set_uniform("cam_pos", cam_pos)
+                    ready.add(id(program))
+                r._bind_and_draw_primitive(primitive=primitive, pose=pose, program=program, flags=flags)
+                r._reset_active_textures()
+        if program is not None:
+            program._unbind()
+        GL.glFlush()
+        return r._read_main_framebuffer(scene, flags)
+
+
+def _shading_key(lambert, depth_only: bool):
+    """What selects the FLAT program besides the primitive (`_program_cache`'s `lambert`), hashable."""
+    if depth_only or lambert is None:
+        return None
+    if hasattr(lambert, "shader_defines"):
+        return tuple(sorted(lambert.shader_defines().items()))
+    return (float(lambert[0]), float(lambert[1]))
 
 
 class Renderer:
@@ -180,6 +267,7 @@ class Renderer:
         self._programs = _program_cache(self.pyrender)
         self._r._renderer._program_cache = self._programs  # pyrender 0.1.45's one program cache
         _GrowingFramebuffer.install(self._r._renderer)
+        _LeanForwardPass.install(self._r._renderer, self._programs)
         _cache_uniform_locations(self.pyrender)
         self.scene = self.pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[ambient] * 3)
         self._nodes: dict[str, list] = {}
@@ -312,8 +400,10 @@ class Renderer:
         lambert: tuple[float, float] | None = (0.45, 0.55),
         znear: float = 0.01,
         zfar: float = 1000.0,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Premultiplied colour + coverage (H, W, 4) uint8 and depth (H, W) float32 metres (0 = empty).
+        depth: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Premultiplied colour + coverage (H, W, 4) uint8 and depth (H, W) float32 metres (0 = empty; None
+        with `depth` False: not resolved nor read back).
 
         Shading (occlusar's shader): base colour x (ambient + key x |cos(normal, optical axis)|) for
         `lambert` = (ambient, key), so a face that looks at the camera shows its base colour when they
@@ -329,9 +419,13 @@ class Renderer:
             lambert if lambert is None or hasattr(lambert, "shader_defines") else (float(lambert[0]), float(lambert[1]))
         )
         flags = self.pyrender.RenderFlags.RGBA | self.pyrender.RenderFlags.FLAT
-        color, depth = self._r.render(self.scene, flags=flags)
+        self._r._renderer.occlusar_read_depth = depth
+        try:
+            color, z = self._r.render(self.scene, flags=flags)
+        finally:
+            self._r._renderer.occlusar_read_depth = True
         self._set_visible(None)
-        return np.ascontiguousarray(color), depth.astype(np.float32)
+        return np.ascontiguousarray(color), None if z is None else z.astype(np.float32)
 
     def render_depth(
         self,
