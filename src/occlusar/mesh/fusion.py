@@ -12,6 +12,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from ..dense.filtering import backproject
+from .open3d_import import open3d
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +32,7 @@ def fused_points(frames, normals, voxel_size: float, stride: int = 1):
     cam_from_world (4, 4)) per view; normals : per frame (H, W, 3) camera-frame normals (0 = unknown); every
     `stride`-th pixel in both directions is used (overlapping views keep the cloud dense).
     """
-    import open3d as o3d
+    o3d = open3d()
 
     P, N, C = [], [], []
     S = np.diag([1.0 / stride, 1.0 / stride, 1.0])
@@ -110,7 +111,7 @@ def poisson_mesh(
 
     Last, `snap_iterations` rounds of `snap_to_points` (within 2 voxels, steps of at most 1 voxel) move the
     kept vertices back onto the points, sharpening the edges Poisson rounds (0 = off)."""
-    import open3d as o3d
+    o3d = open3d()
     from scipy.spatial import cKDTree
 
     pts = np.asarray(pcd.points)

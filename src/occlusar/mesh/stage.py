@@ -17,6 +17,7 @@ from ..errors import InputError, StageFailed
 from ..workspace import Workspace
 from .filtering import filter_mesh
 from .fusion import auto_voxel_size, fused_points, poisson_mesh
+from .open3d_import import open3d
 
 log = logging.getLogger(__name__)
 
@@ -75,23 +76,26 @@ def _depth_files(ws: Workspace) -> dict[str, Path]:
     return dict(sorted(ws.output("depth_filter", "depth", "meshing").items()))
 
 
+MESH_KEYS = ("depth", "normals", "K", "cam_from_world")
+"""The arrays of a filtered depth file the stage reads (each is decompressed when read: read once, and
+not the confidence)."""
+
+
 def _frames(ws: Workspace, files: dict[str, Path], colors: bool):
+    """Per view: ((depth (H, W), rgb (H, W, 3) uint8 or None, K (3, 3), cam_from_world (4, 4)), camera-frame
+    normals (H, W, 3) float32), each depth file read once."""
     for name, path in files.items():
-        z = load_depth(path)
+        z = load_depth(path, MESH_KEYS)
         rgb = None
         if colors:
             h, w = z["depth"].shape
             rgb = load_image(ws, DenseView(name, z["K"], z["cam_from_world"], w, h, 1.0), grey=False)
-        yield z["depth"], rgb, z["K"], z["cam_from_world"]
-
-
-def _normals(path: Path) -> np.ndarray:
-    return load_depth(path)["normals"].astype(np.float32)
+        yield (z["depth"], rgb, z["K"], z["cam_from_world"]), z["normals"].astype(np.float32)
 
 
 def write_mesh(mesh, ply: Path, obj: Path) -> None:
     """Write the mesh as binary PLY and OBJ (vertex colours), each atomically."""
-    import open3d as o3d
+    o3d = open3d()
 
     for path in (ply, obj):
         # write under the final name in a scratch folder (the OBJ header records the name), then rename
@@ -115,14 +119,14 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
         if st.skipped:
             return MeshResult(ws.scene_ply, ws.scene_obj, st.record.stats, True)
         files = _depth_files(ws)
-        frames = list(progress(_frames(ws, files, cfg.colors), total=len(files), desc="loading depth", unit="view"))
+        loaded = list(progress(_frames(ws, files, cfg.colors), total=len(files), desc="loading depth", unit="view"))
+        frames, normals = [f for f, _ in loaded], [n for _, n in loaded]
         if not frames:
             raise InputError("the depth filter stage recorded no depth maps: nothing to mesh")
         focal = float(np.median([f[2][0, 0] for f in frames]))
         voxel = cfg.voxel_size or auto_voxel_size([f[0] for f in frames], focal, cfg.voxel_px)
         if voxel <= 0:
             raise StageFailed("the filtered depth maps are empty: nothing to mesh")
-        normals = [_normals(p) for p in files.values()]
         cloud = fused_points(frames, normals, voxel, cfg.point_stride)
         mesh = poisson_mesh(
             cloud,
@@ -139,7 +143,7 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
         mesh, stats = filter_mesh(
             mesh, cfg.long_edge_factor, cfg.min_component_fraction, cfg.smooth_iterations, cfg.max_faces
         )
-        import open3d as o3d
+        o3d = open3d()
 
         if cfg.colors:
             mesh.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0))
