@@ -82,9 +82,11 @@ def seam_offsets(
         target[known] = consensus[known] - colours[known]
     M = (A.T @ A + sp.diags(pull)).tocsc()
     rhs = A.T @ b + pull[:, None] * target
-    # one sparse LU (COLAMD ordering) for the three channels: about 1-2 s for 60k unknowns here, where
-    # Jacobi-preconditioned conjugate gradients needed 10x that (the low-frequency modes converge slowly)
-    solve = spla.factorized(M)
-    g = np.stack([solve(rhs[:, k]) for k in range(3)], 1)
+    # one sparse LU for the three channels, where Jacobi-preconditioned conjugate gradients needed 10x the
+    # time (the low-frequency modes converge slowly). M is symmetric positive definite: ordered on M + M^T
+    # (minimum degree) with diagonal pivots it factors in 0.7 CPU-s against COLAMD's 2.6 on Sceaux's 88k
+    # unknowns, the solutions 3e-14 apart (relative)
+    lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    g = lu.solve(np.ascontiguousarray(rhs, np.float64))
     g[atlas.patch_label[atlas.vt_patch] < 0] = 0.0
     return g.astype(np.float32)
