@@ -1,7 +1,8 @@
 """SfM benchmark: registration, reprojection error and (temple) camera errors against the ground truth.
 
     .venv/bin/python benchmarks/sfm_eval.py temple [--colmap-defaults] [--known-k --camera-model PINHOLE] [-w WS]
-        [--refine-principal-point auto|on|off] [--leave-out templeSR0003.png,templeSR0007.png,...]
+        [--refine-principal-point auto|on|off] [--distortion auto|on|off]
+        [--leave-out templeSR0003.png,templeSR0007.png,...]
     .venv/bin/python benchmarks/sfm_eval.py sceaux --max-image-size 1416 [-w WS]
 
 `--colmap-defaults` runs the mapper with COLMAP's own initial-pair / registration thresholds, to show
@@ -32,6 +33,8 @@ from occlusar.camera import OPENCV, Camera
 from occlusar.metrics import align_similarity
 from occlusar.poses_io import read_tum
 from occlusar.sfm.colmap_adapter import read_model
+from occlusar.sfm.distortion_select import MODES as DISTORTION_MODES
+from occlusar.sfm.distortion_select import summary_text as distortion_text
 from occlusar.sfm.evaluate import evaluate_against_truth, read_middlebury_par
 from occlusar.sfm.intrinsics_refine import MODES as PP_MODES
 from occlusar.sfm.intrinsics_refine import summary_text
@@ -53,6 +56,7 @@ def main() -> None:
     ap.add_argument("--known-k", action="store_true", help="temple: give the true K (templeSR_par.txt)")
     ap.add_argument("--colmap-defaults", action="store_true", help="COLMAP's mapper thresholds")
     ap.add_argument("--refine-principal-point", choices=PP_MODES, default=MappingConfig.refine_principal_point)
+    ap.add_argument("--distortion", choices=DISTORTION_MODES, default=MappingConfig.refine_distortion)
     ap.add_argument("--leave-out", default="", help="temple: comma-separated photos taken out and tracked")
     args = ap.parse_args()
     photos = DATASETS / SETS[args.dataset]
@@ -63,7 +67,7 @@ def main() -> None:
         K = read_middlebury_par(photos / "templeSR_par.txt")[1]["templeSR0001.png"]
         known_k = Camera.from_K(K, convention=OPENCV)
     mapping = COLMAP_DEFAULTS if args.colmap_defaults else MappingConfig()
-    mapping = replace(mapping, refine_principal_point=args.refine_principal_point)
+    mapping = replace(mapping, refine_principal_point=args.refine_principal_point, refine_distortion=args.distortion)
     cfg = SfmConfig(
         str(photos),
         max_image_size=args.max_image_size,
@@ -82,6 +86,7 @@ def main() -> None:
         f"{args.camera_model}{', known K' if known_k else ''})"
     )
     print(f"principal point ({args.refine_principal_point}): {summary_text(m.get('principal_point'))}")
+    print(f"distortion ({args.distortion}): {distortion_text(m.get('distortion'))}")
     print("stage times:", ", ".join(f"{k} {v:.1f} s" for k, v in res.stage_times.items()))
     if args.dataset == "temple":
         truth, _ = read_middlebury_par(photos / "templeSR_par.txt")

@@ -474,19 +474,28 @@ def global_bundle_adjustment(
     with_covariance: bool = False,
     max_iterations: int = 100,
     function_tolerance: float = 1e-6,
+    zero_extra_params: bool = False,
 ) -> IntrinsicsFit:
     """Global BA of a copy of `rec`: poses, points, focal length and extra (distortion) parameters, and the
     principal point when asked; soft-L1 loss of scale `loss_scale_px` (outliers within the mapper's
     filtering threshold otherwise pull the principal point).
+
+    zero_extra_params: every camera's extra parameters (the distortion terms) set to 0 in the copy and held
+    there (the same cameras without distortion).
 
     with_covariance: also the principal point's covariance from the BA Hessian (Schur complement, gauge
     fixed by three points); needs `refine_principal_point`.
     """
     pycolmap = _pycolmap()
     out = pycolmap.Reconstruction(rec)
+    if zero_extra_params:
+        for cam in out.cameras.values():
+            params = np.array(cam.params, float)
+            params[list(cam.extra_params_idxs())] = 0.0
+            cam.params = params
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = True
-    opts.refine_extra_params = True
+    opts.refine_extra_params = not zero_extra_params
     opts.refine_principal_point = bool(refine_principal_point)
     opts.ceres.loss_function_type = pycolmap.LossFunctionType.SOFT_L1
     opts.ceres.loss_function_scale = float(loss_scale_px)

@@ -16,7 +16,7 @@ from ..console import progress
 from ..errors import StageFailed
 from ..workspace import Workspace
 from . import colmap_adapter as colmap
-from . import intrinsics_refine
+from . import distortion_select, intrinsics_refine
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,10 @@ class MappingConfig:
     refine_principal_point: str = "auto"
     """auto | on | off: a final global adjustment with the principal point free, kept when the photos
     constrain it (auto: the test in sfm/intrinsics_refine.py), always (on) or never run (off)."""
+    refine_distortion: str = "auto"
+    """auto | on | off: the mapper's distortion terms held at 0 when the distortion they describe is within
+    the noise and an adjustment without them reprojects as well (auto: sfm/distortion_select.py), kept
+    always (on) or never (off)."""
     seed: int = 0
     num_threads: int = -1
 
@@ -51,7 +55,8 @@ class MappingResult:
     stats: dict
     """num_registered, registered (names), num_points, mean_reprojection_error_px, mean_track_length,
     others ([{"index", "num_registered", "registered"}]), unregistered ({name: reason}), principal_point
-    (the refinement's decision and figures: `intrinsics_refine.PrincipalPointResult.stats`)."""
+    (the refinement's decision and figures: `intrinsics_refine.PrincipalPointResult.stats`), distortion
+    (the distortion decision: `distortion_select.DistortionResult.stats`)."""
     skipped: bool = False
 
 
@@ -98,10 +103,15 @@ def run_mapping(
                 if not recs:
                     raise StageFailed(_nothing_message(names, neighbours))
                 pp = intrinsics_refine.refine_principal_point(recs[0], cfg.refine_principal_point)
+                dist = distortion_select.select_distortion(
+                    pp.reconstruction, cfg.refine_distortion, refine_principal_point=bool(pp.stats["refined"])
+                )
             log.debug("principal point: %s", intrinsics_refine.summary_text(pp.stats))
-            stats = colmap.reconstruction_stats(pp.reconstruction)
+            log.info("distortion: %s", distortion_select.summary_text(dist.stats))
+            stats = colmap.reconstruction_stats(dist.reconstruction)
             stats["principal_point"] = pp.stats
-            colmap.write_reconstruction(pp.reconstruction, tmp_main)
+            stats["distortion"] = dist.stats
+            colmap.write_reconstruction(dist.reconstruction, tmp_main)
             tmp_others.mkdir()
             others = []
             for i, rec in enumerate(recs[1:], start=1):

@@ -167,6 +167,8 @@ def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool, executor=None) -> SfmRe
             refine_principal_point=(
                 "off" if mapping_cfg.refine_principal_point == "auto" else mapping_cfg.refine_principal_point
             ),
+            # given distortion terms are not tested against 0
+            refine_distortion="on" if mapping_cfg.refine_distortion == "auto" else mapping_cfg.refine_distortion,
         )
     if aligned_in_place(ws):
         log.info("the model in %s was moved into a reference frame by an older occlusar: mapping again", ws.sparse_dir)
