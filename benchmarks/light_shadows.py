@@ -1,7 +1,8 @@
 """Light estimate, shading and shadows against generated lit scenes, and the flat bundled sample.
 
     nice .venv/bin/python benchmarks/light_shadows.py --out DIR [--seeds 0 1 2 3 4] [--lights sun lamp]
-        [--frames 30] [--speed-rounds 2] [--sample data/sample_scene]
+        [--frames 30] [--speed-rounds 2] [--sample data/sample_scene] [--scenes DIR] [--reuse-estimates]
+        [--truth-light]
 
 Per seed and light: `synth --light` writes photos, video frames and the truth (light.json, truth/lit/ frames
 with the virtual objects physically there); the light is estimated from the photos with the TRUE mesh and
@@ -16,12 +17,19 @@ with the fixed headlight and no shadows. Scores per scene:
   the same after one gain per scene (`luminance_error_one_gain`): the absolute level of the light is fixed
   by an assumed mean albedo (`light.estimate`), which a scene's own albedo can miss by a large factor.
 
+Where the luminance error comes from (`decompose`, per scene): the estimate's ambient level over the truth's
+(mean luminance), its key over ambient over the truth's (luminance, and per channel: the key's colour is
+measured relative to an ambient taken as neutral), and with `--truth-light` the error of a composite lit by
+truth/light.json itself (what is left when the light is exact: the shading model against the generator's).
+
 The sample (flat light): whether a key light is claimed, and per frame the pixels the shadow pass darkens by
 more than 5 % (the composite with shadows against the same without, so the objects' own edges do not count)
 outside the contact shadow's reach (the objects' footprints on the floor, grown by the contact shadow's
 size). Speed: the composite of one scene with shadows and without (--no-shadows), alternated, fps of each
 from the stage stats, and the CPU seconds of each run (all threads: on a loaded machine wall time mostly
-measures the wait for a core); the ratios of medians. `--scenes DIR` reuses an earlier run's scenes. Prints one JSON report and writes it to OUT/report.json.
+measures the wait for a core); the ratios of medians. `--scenes DIR` reuses an earlier run's scenes,
+`--reuse-estimates` an earlier run's OUT/<light>_<seed>/light.json (the estimate is seeded: the same
+photos give the same light). Prints one JSON report and writes it to OUT/report.json.
 """
 
 from __future__ import annotations
@@ -113,6 +121,18 @@ def score(scene: Path, comp: Path) -> dict:
         "luminance_error": round(float(np.median(errs)), 4) if errs else None,
         "frames": len(errs),
     }
+
+
+def decompose(est: Path, truth: Path) -> dict:
+    """The estimate against the truth light: ambient level (mean luminance), key over ambient (luminance and
+    per channel: key radiance / ambient mean, RGB), each as estimate / truth; the key's only when both have one."""
+    e, t = read_light(est), read_light(truth)
+    out = {"level_ratio": round(float(luminance(e.ambient_mean) / luminance(t.ambient_mean)), 4)}
+    if e.keys and t.keys:
+        out["key_ratio_vs_truth"] = round(e.keys[0].relative_to_ambient / t.keys[0].relative_to_ambient, 4)
+        rgb = (e.keys[0].radiance() / e.ambient_mean) / (t.keys[0].radiance() / t.ambient_mean)
+        out["key_rgb_vs_truth"] = np.round(rgb, 4).tolist()
+    return out
 
 
 def direction_error(est: Path, truth: Path) -> float | None:
@@ -226,6 +246,12 @@ def main() -> None:
     ap.add_argument(
         "--scenes", type=Path, help="Reuse the scenes an earlier run generated there (DIR/<light>_<seed>/scene)."
     )
+    ap.add_argument(
+        "--reuse-estimates", action="store_true", help="Reuse OUT/<light>_<seed>/light.json where it exists."
+    )
+    ap.add_argument(
+        "--truth-light", action="store_true", help="Also composite with truth/light.json and score it (a control)."
+    )
     args = ap.parse_args()
     rows = []
     for kind in args.lights:
@@ -242,7 +268,10 @@ def main() -> None:
                     ),
                 )
             work = args.out / f"{kind}_{seed}"
-            est = estimate(scene, work / "light.json")
+            if args.reuse_estimates and (work / "light.json").is_file():
+                est = read_light(work / "light.json").stats
+            else:
+                est = estimate(scene, work / "light.json")
             composite(scene, work / "after", str(work / "light.json"), True)
             composite(scene, work / "before", "headlight", False)
             row = {
@@ -251,10 +280,14 @@ def main() -> None:
                 "direction_error_deg": direction_error(work / "light.json", scene / "truth" / "light.json"),
                 "key_claimed": est["key_claimed"],
                 "key_ratio": est["key_ratio"],
-                "estimate_s": est["estimate_s"],
+                "estimate_s": est.get("estimate_s"),
                 "after": score(scene, work / "after"),
                 "before": score(scene, work / "before"),
+                **decompose(work / "light.json", scene / "truth" / "light.json"),
             }
+            if args.truth_light:
+                composite(scene, work / "truth_light", str(scene / "truth" / "light.json"), True)
+                row["truth_light"] = score(scene, work / "truth_light")
             print(json.dumps(row), flush=True)
             rows.append(dict(row, scene=scene))
     report = {"scenes": [{k: v for k, v in r.items() if k != "scene"} for r in rows]}
@@ -265,6 +298,7 @@ def main() -> None:
         report["shadow_iou_min_of_medians"] = min(r["after"]["shadow_iou"] or 0 for r in rows)
         report["luminance_error_max_of_medians"] = max(r["after"]["luminance_error"] or 1 for r in rows)
         scene = rows[0]["scene"]
+    if rows and args.speed_rounds > 0:
         fps = {"shadows": [], "no_shadows": []}
         cpu = {"shadows": [], "no_shadows": []}
         for _ in range(args.speed_rounds):
