@@ -68,13 +68,14 @@ class FrameCompositor:
         return patches
 
     def __call__(self, rgb: np.ndarray, cfw: np.ndarray | None, tally: Tally):
-        sec = tally.seconds
+        return self.finish(rgb, self.render(cfw, tally), tally)
+
+    def render(self, cfw: np.ndarray | None, tally: Tally) -> Rendered | None:
+        """The frame's renders (the GL part, in the thread that owns the renderer); None without a pose."""
         if cfw is None:
-            tally.lost += 1
-            return rgb, None, rgb
+            return None
         c = time.perf_counter()
-        refine_s = 0.0
-        plain_layers = plain_patches = None
+        plain_layers = plain_patches = layers = None
         if self.one_pass:
             # with a pass without the scene to follow, this one's depth is not read: the later passes that
             # read the objects' depth (`OcclusionRenderer.latest`) find the last render's
@@ -82,15 +83,24 @@ class FrameCompositor:
             patches = self._patches(cfw, self.occlusion, depth=not plain_follows)
             if patches and plain_follows:
                 plain_patches = self._patches(cfw, False)
-            if patches and self.refine is not None:
-                c2 = time.perf_counter()
-                patches = [refine_patch(rgb, p, q, self.refine) for p, q in zip(patches, plain_patches, strict=True)]
-                refine_s = time.perf_counter() - c2
-                sec["edge_refine"] = sec.get("edge_refine", 0.0) + refine_s
         else:
             layers = plain_layers = self.occ.render(cfw, occlusion=self.occlusion)
             patches = [layers] if layers is not None else []
-        sec["rendering"] += time.perf_counter() - c - refine_s
+        tally.seconds["rendering"] += time.perf_counter() - c
+        return Rendered(patches, plain_patches, layers, plain_layers)
+
+    def finish(self, rgb: np.ndarray, r: Rendered | None, tally: Tally):
+        """The frame (H, W, 3) from its renders (`render`): edge snapping, blending, counting; returns the
+        composited frame, its mask (None = nothing drawn) and the no-occlusion frame (or None)."""
+        sec = tally.seconds
+        if r is None:
+            tally.lost += 1
+            return rgb, None, rgb
+        patches, plain_patches, layers, plain_layers = r.patches, r.plain_patches, r.layers, r.plain_layers
+        if patches and self.one_pass and self.refine is not None:
+            c = time.perf_counter()
+            patches = [refine_patch(rgb, p, q, self.refine) for p, q in zip(patches, plain_patches, strict=True)]
+            sec["edge_refine"] = sec.get("edge_refine", 0.0) + time.perf_counter() - c
         if not patches:
             return rgb, None, rgb
         c = time.perf_counter()
@@ -116,6 +126,17 @@ class FrameCompositor:
         tally.visible += n_visible > 0
         sec["compositing"] += time.perf_counter() - c
         return frame, mask, plain
+
+
+@dataclass
+class Rendered:
+    """One frame's renders (`FrameCompositor.render`): the depth-mask path's patches (and those without the
+    scene, for edge snapping and the comparison), or the depth-test path's layers."""
+
+    patches: list
+    plain_patches: list | None
+    layers: object | None
+    plain_layers: object | None
 
 
 SCALE_WARN = 1e3

@@ -26,8 +26,9 @@ from ..console import progress
 from ..errors import InputError, StageFailed
 from ..geometry import invert
 from ..poses_io import write_tum
-from ..render.threads import FrameWriters, PosedFrames, PoseSource
+from ..render.threads import FrameWriters, InOrder, PosedFrames, PoseSource
 from ..render.virtual import VirtualObject
+from ..track.map import prefetch_tracking_map
 from ..track.states import write_states
 from ..video_io import FrameSink, PngFolder, is_rgbd_folder
 from ..workspace import fingerprint_files
@@ -52,6 +53,10 @@ def run_composite(cfg: CompositeConfig, renderer=None) -> CompositeResult:
         from . import rgbd  # its fuse record reader imports numba (rgbd.icp): only for an RGB-D folder
 
         return rgbd.run_rgbd_composite(cfg, renderer=renderer)
+    if cfg.workspace is not None and cfg.poses_in is None:
+        # the tracker's map and its descriptor index read while the objects and the rest load (the path:
+        # `Workspace.tracking_map_path`, without making the folder; a map that turns out stale is rebuilt)
+        prefetch_tracking_map(Path(cfg.workspace) / "tracking" / "map.npz")
     inputs = resolve_inputs(cfg)
     ws = inputs.ws
     resolve_moving(cfg, ws)  # a missing texture or a mesh without appearance fails before any work
@@ -127,8 +132,8 @@ def composite_frames(
     tally = Tally([o.name for o in objects])
     sec = tally.seconds
     times, world_from_cam = [], []
-    first_frame_at = None  # time.time() when the first composited frame went to the writer
     with contextlib.ExitStack() as running:
+        running.enter_context(_opencv_threads(1))
         # the reader thread first: decoding and tracking the first frames overlap the renderer's set-up
         posed = running.enter_context(PosedFrames(src, poses, sec))
         # Mesa's software rasteriser (llvmpipe, the renderer of a machine without a GPU) rasterises in the
@@ -162,6 +167,14 @@ def composite_frames(
             masks = stack.enter_context(PngFolder(cfg.masks_dir, fast=True)) if cfg.masks_dir is not None else None
             writers = FrameWriters(out, cmp, masks, (src.height, src.width), sec)
             stack.callback(writers.close)  # runs before the sinks close
+            # Without per-frame passes, a frame's work after its renders (edge snapping, blending) runs in a
+            # thread of its own: the renders stay in the thread that owns the GL context, and no thread of the
+            # loop carries much more than the others (on a busy machine each gets about the same share of
+            # the cores, so the busiest one sets the rate). The passes hook in around the whole step.
+            finisher = None
+            if not passes:
+                finisher = InOrder(lambda rgb, r: writers.submit(*step.finish(rgb, r, tally)), "composite-finish")
+                stack.callback(finisher.close)  # runs before the writers close
             for p in passes:
                 stack.enter_context(p.outputs())
             bar = stack.enter_context(progress(total=src.count, desc="composite", unit="frame"))
@@ -171,13 +184,14 @@ def composite_frames(
                 if passes:
                     writers.submit(*_with_passes(passes, step, FrameState(i, ti, rgb, cfw), tally))
                 else:
-                    writers.submit(*step(rgb, cfw, tally))
-                if first_frame_at is None:
-                    first_frame_at, first_frame_cpu = time.time(), time.process_time()
+                    finisher.submit(rgb, step.render(cfw, tally))
                 tally.frames += 1
                 bar.update(1)
                 bar.set_postfix(lost=tally.lost)
+            if finisher is not None:
+                finisher.drain()
             writers.drain()
+            first_frame_at, first_frame_cpu = writers.first_at or (time.time(), time.process_time())
             if tally.frames == 0:
                 raise InputError(f"no frames decoded from {cfg.video}")
             if tally.lost == tally.frames:  # nothing to composite: no output (the temporaries go)
@@ -222,6 +236,23 @@ def composite_frames(
     if passes:
         stats["passes"] = {p.name: p.finish() for p in passes}
     return stats
+
+
+@contextlib.contextmanager
+def _opencv_threads(n: int):
+    """OpenCV's own thread pool limited to `n` threads inside the block (the process-wide setting restored).
+
+    The loop already runs its stages on threads of its own, which fill the cores; OpenCV's parallel loops
+    inside one of them (the tracker's KLT and SIFT) only add hand-offs and spinning workers: more CPU time
+    for the same poses."""
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def _process_start() -> float:

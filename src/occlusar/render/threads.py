@@ -1,5 +1,5 @@
-"""The composite's helper threads: a reader (a pose per frame, from frames a decoder thread decodes ahead)
-and a writer (encode + PNGs).
+"""The composite's helper threads: a reader (a pose per frame, from frames a decoder thread decodes ahead),
+a finisher (the frame's work after its renders, `InOrder`) and a writer (encode + PNGs).
 
 Decoding, tracking, H.264 encoding and PNG writing release the GIL (OpenCV, PyAV, libx264), so in
 threads they overlap the rendering of the frame in between. Each thread keeps at most a few frames
@@ -101,6 +101,33 @@ class PosedFrames:
             yield item
 
 
+class InOrder:
+    """`fn(*args)` of each `submit(*args)`, run in order by one thread of its own.
+
+    At most `depth` calls wait; an error in the thread is raised at the next `submit` or `drain`. `close`
+    (after `drain`) shuts the thread down.
+    """
+
+    def __init__(self, fn, name: str, depth: int = 2):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.fn, self.depth = fn, depth
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix=name)
+        self.pending: deque = deque()
+
+    def submit(self, *args) -> None:
+        self.pending.append(self.pool.submit(self.fn, *args))
+        while len(self.pending) > self.depth or (self.pending and self.pending[0].done()):
+            self.pending.popleft().result()
+
+    def drain(self) -> None:
+        while self.pending:
+            self.pending.popleft().result()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
 class FrameWriters:
     """The output, comparison and mask sinks (video_io.FrameSink / PngFolder), fed in order by one thread.
 
@@ -116,6 +143,8 @@ class FrameWriters:
         self.shape, self.seconds, self.depth = shape, seconds, depth
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="composite-writer")
         self.pending: deque = deque()
+        self.first_at: tuple[float, float] | None = None
+        """(time.time(), time.process_time()) when the first frame was submitted."""
 
     def _write(self, frame, mask, plain) -> None:
         sec = self.seconds
@@ -130,6 +159,8 @@ class FrameWriters:
             sec["write_masks"] += time.perf_counter() - c
 
     def submit(self, frame, mask, plain) -> None:
+        if self.first_at is None:
+            self.first_at = (time.time(), time.process_time())
         self.pending.append(self.pool.submit(self._write, frame, mask, plain))
         while len(self.pending) > self.depth or (self.pending and self.pending[0].done()):
             self.pending.popleft().result()

@@ -62,6 +62,29 @@ def match_to_map(
     return opencv_from_colmap_px(xy[qi]), pid.astype(np.int64)
 
 
+def map_matcher(tmap, wait: bool = True):
+    """The `MapMatcher` of a tracking map's descriptors, built once per map object and shared (the focal
+    check and the tracker of one run match against the same index).
+
+    Building the index takes a large share of the first frame's time (its FLANN trees over every
+    observation); `wait=False` starts it in a background thread and returns None, so that it overlaps the
+    run's other set-up (OpenCV releases the GIL); a later call waits for it.
+    """
+    fut = tmap.__dict__.get("_matcher")
+    if fut is None:
+        from concurrent.futures import Future, ThreadPoolExecutor
+
+        if wait:
+            fut = Future()
+            fut.set_result(MapMatcher(tmap.obs_desc, tmap.obs_point))
+        else:
+            pool = ThreadPoolExecutor(1, thread_name_prefix="map-matcher")
+            fut = pool.submit(MapMatcher, tmap.obs_desc, tmap.obs_point)
+            pool.shutdown(wait=False)
+        tmap.__dict__["_matcher"] = fut
+    return fut.result() if wait else None
+
+
 class MapMatcher:
     """Nearest-neighbour search of frame descriptors among the map's observation descriptors (FLANN kd-trees).
 

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..camera import Camera
-from .features import MapMatcher, match_to_map, to_gray
+from .features import map_matcher, match_to_map, to_gray
 from .map import TrackingMap
 from .pnp import project, solve_pnp
 from .tracker import TrackerConfig
@@ -44,7 +44,7 @@ def frame_matches(tmap: TrackingMap, frames: list[np.ndarray], min_inliers: int 
     """[(points (M, 3) map frame, pixels (M, 2) OpenCV convention)] of each frame matched by SIFT against the
     whole map (frames with fewer than `min_inliers` matches left out); independent of the camera."""
     cfg = TrackerConfig()
-    matcher = MapMatcher(tmap.obs_desc, tmap.obs_point)
+    matcher = map_matcher(tmap)
     matches = []
     for rgb in frames:
         xy, pid = match_to_map(to_gray(rgb), matcher, cfg.sift_features, cfg.sift_max_side, cfg.ratio)

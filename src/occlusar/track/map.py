@@ -74,6 +74,17 @@ class TrackingMap:
 
     @classmethod
     def load(cls, path: str | Path) -> TrackingMap:
+        """The map saved at `path`; the one `prefetch_tracking_map` read of that file, if it did."""
+        fut = _PREFETCHED.pop(_file_key(path), None)
+        if fut is not None:
+            try:
+                return fut.result()
+            except Exception:  # read again here, where the error is reported as usual
+                pass
+        return cls._read(path)
+
+    @classmethod
+    def _read(cls, path: str | Path) -> TrackingMap:
         try:
             z = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as e:
@@ -81,6 +92,43 @@ class TrackingMap:
         if int(z["version"]) != MAP_VERSION:
             raise InputError(f"tracking map {path} has version {int(z['version'])}, expected {MAP_VERSION}; rebuild it")
         return cls(**{k: z[k] for k in cls.__dataclass_fields__})
+
+
+_PREFETCHED: dict = {}
+"""Maps being read ahead by `prefetch_tracking_map`: Future of the TrackingMap by `_file_key`."""
+
+
+def _file_key(path: str | Path) -> tuple | None:
+    try:
+        st = Path(path).stat()
+    except OSError:
+        return None
+    return str(Path(path).resolve()), st.st_mtime_ns, st.st_size
+
+
+def prefetch_tracking_map(path: str | Path) -> None:
+    """Start reading the map saved at `path` and building its descriptor index in a background thread; the
+    next `TrackingMap.load` of the unchanged file returns that map (its index ready or being built).
+
+    A composite's first frame is relocalised against that index, and building it is a large share of the
+    first frame's time; started before the run's other set-up (loading the objects, the renderer's), it
+    overlaps them (OpenCV releases the GIL). A missing file: nothing is done.
+    """
+    key = _file_key(path)
+    if key is None or key in _PREFETCHED:
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .features import map_matcher
+
+    def read() -> TrackingMap:
+        tmap = TrackingMap._read(key[0])
+        map_matcher(tmap)
+        return tmap
+
+    pool = ThreadPoolExecutor(1, thread_name_prefix="map-prefetch")
+    _PREFETCHED[key] = pool.submit(read)
+    pool.shutdown(wait=False)
 
 
 def point_errors(tmap: TrackingMap) -> np.ndarray:

@@ -33,7 +33,7 @@ import numpy as np
 from ..camera import Camera, opencv_from_colmap_px
 from ..geometry import camera_center, invert, rotation_error_deg
 from ..view.raycast import MeshCaster
-from .features import MapMatcher, detect_sift, match_to_map, to_gray
+from .features import MapMatcher, detect_sift, map_matcher, match_to_map, to_gray
 from .lifting import LiftConfig, lift_points
 from .map import TrackingMap, point_errors
 from .pnp import PnPSolution, project, solve_pnp
@@ -206,6 +206,7 @@ class Tracker:
         self.camera = camera
         self.width, self.height = camera.size
         self._matcher: MapMatcher | None = None
+        map_matcher(tmap, wait=False)  # the first frame relocalises against it: built while the caller sets up
         self._csr = None
         self._mesh = mesh if self.cfg.lift else None
         self.lifting = self._mesh is not None
@@ -236,7 +237,7 @@ class Tracker:
     @property
     def matcher(self) -> MapMatcher:
         if self._matcher is None:
-            self._matcher = MapMatcher(self.map.obs_desc, self.map.obs_point)
+            self._matcher = map_matcher(self.map)
         return self._matcher
 
     def reset(self) -> None:

@@ -258,10 +258,30 @@ def _shading_key(lambert, depth_only: bool):
     return (float(lambert[0]), float(lambert[1]))
 
 
+def _without_viewer() -> None:
+    """Keep pyrender's on-screen viewer out of the process: pyrender imports it with the package, and with it
+    pyglet's windowing and GLX modules, a noticeable share of a composite's start-up that an offscreen
+    renderer never uses. Only before pyrender is first imported; `pyrender.Viewer` then raises."""
+    import sys
+    import types
+
+    if "pyrender" in sys.modules or "pyrender.viewer" in sys.modules:
+        return
+    stub = types.ModuleType("pyrender.viewer")
+
+    class Viewer:
+        def __init__(self, *args, **kwargs):
+            raise RuntimeError("pyrender's viewer is not loaded in this process (offscreen rendering only)")
+
+    stub.Viewer = Viewer
+    sys.modules["pyrender.viewer"] = stub
+
+
 class Renderer:
     """Renders named meshes from a pinhole camera given by K (3, 3) and cam_from_world (4, 4)."""
 
     def __init__(self, width: int = 640, height: int = 480, ambient: float = 0.35):
+        _without_viewer()
         self.pyrender = import_pyrender()
         self._r = self.pyrender.OffscreenRenderer(width, height)
         self._programs = _program_cache(self.pyrender)
