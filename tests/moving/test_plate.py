@@ -88,10 +88,45 @@ def test_the_plate_of_a_chunked_vertex_coloured_mesh_shows_its_colours():
     K = np.array([[80.0, 0, 48], [0, 80.0, 32], [0, 0, 1]])
     r = Renderer(96, 64)
     try:
-        plate = PlateRenderer(r, floor, K, 96, 64, 0.01, 100.0, chunk_faces=200)
+        plate = PlateRenderer(r, floor, K, 96, 64, 0.01, 100.0, chunk_faces=200, cull_faces=False)
         assert len(plate.chunks) >= 4
         rgb, depth = plate.render(cam_from_world_looking_at([0.0, -2.0, 1.5], [0.0, 0.0, 0.0]), (16, 16, 80, 48))
     finally:
         r.close()
     assert rgb.shape == (32, 64, 3) and (depth > 0).all()
     assert np.abs(rgb.reshape(-1, 3).mean(0) - [200, 60, 30]).max() < 3
+
+
+def test_the_plate_drawn_from_the_patches_that_reach_the_rectangle_is_the_whole_meshs():
+    from occlusar.geometry import cam_from_world_looking_at
+    from occlusar.moving.plate import PlateRenderer, face_patches
+    from occlusar.view.offscreen import Renderer
+
+    room = trimesh.creation.box([4.0, 4.0, 2.5]).subdivide().subdivide().subdivide().subdivide()
+    room.invert()  # seen from inside
+    room.visual.vertex_colors = np.random.default_rng(2).integers(0, 255, (len(room.vertices), 4), np.uint8)
+    patch, sizes, corners = face_patches(np.asarray(room.vertices), np.asarray(room.faces), 64)
+    assert sizes.sum() == len(room.faces) and sizes.max() <= 64 and np.array_equal(np.bincount(patch), sizes)
+    v = np.asarray(room.vertices)[np.asarray(room.faces)]  # every face inside its patch's box
+    lo, hi = corners.min(1)[patch], corners.max(1)[patch]
+    assert np.all(v >= lo[:, None] - 1e-9) and np.all(v <= hi[:, None] + 1e-9)
+    K = np.array([[90.0, 0, 64], [0, 90.0, 48], [0, 0, 1]])
+    r = Renderer(128, 96)
+    try:
+        culled = PlateRenderer(r, room, K, 128, 96, 0.01, 100.0, patch_faces=64)
+        whole = PlateRenderer(r, room, K, 128, 96, 0.01, 100.0, cull_faces=False)
+        assert culled.culled and not whole.culled
+        rect = (40, 30, 90, 80)
+        for k in range(6):  # the camera turns a little per frame: the subset is kept, the pixels are the same
+            cfw = cam_from_world_looking_at([0.0, -1.5, 0.2], [0.1 * k, 0.0, 0.0])
+            culled.prepare(cfw, [rect])
+            a, da = culled.render(cfw, rect)
+            b, db = whole.render(cfw, rect)
+            assert (da > 0).all() and np.abs(da - db).max() < 1e-4
+            assert np.abs(a.astype(int) - b).max() <= 1
+            assert 0 < culled.faces_drawn < 0.5 * len(room.faces)  # a fraction of the room reaches it
+        assert culled.rebuilds < 6
+        culled.close()
+        whole.close()
+    finally:
+        r.close()

@@ -165,9 +165,10 @@ class MovingPass(FramePass):
         c["frames_in_front"] += hidden > 0
 
     def finish(self) -> dict:
-        if self.mov is not None:
-            self.mov.close()
         out = dict(self.counts)
+        if self.mov is not None:
+            out["plate_uploads"] = self.mov.plate.rebuilds  # face subsets uploaded (`PlateRenderer.prepare`)
+            self.mov.close()
         out["seconds"] = round(out["seconds"], 3)
         out["plate_mesh"] = str(self.mesh_path)
         if self.masks_dir is not None:

@@ -53,18 +53,30 @@ def _world_points(uv: np.ndarray, z: np.ndarray, K: np.ndarray, cam_from_world: 
     return (Xc - t) @ R
 
 
-def upward_map(
-    plate_depth: np.ndarray, pinhole_uv: np.ndarray, K, cfw, up, r: int = 3, min_cos: float = 0.75
+def upward_at(
+    plate_depth: np.ndarray,
+    pinhole_uv: np.ndarray,
+    K,
+    cfw,
+    up,
+    ys: np.ndarray,
+    xs: np.ndarray,
+    r: int = 3,
+    min_cos: float = 0.75,
 ) -> np.ndarray:
-    """(h, w) bool: where the plate's surface faces up (its normal within ~40 deg of `up`), from the world
-    points of the pixels `r` above, below, left and right of each (edges clamped; no depth there: False)."""
+    """(N,) bool: whether the plate's surface faces up (its normal within ~40 deg of `up`) at the pixels
+    (ys, xs) (N,), from the world points of the pixels `r` above, below, left and right of each (edges
+    clamped; no depth there: False). Only those pixels are unprojected: a blob's probes are a few dozen."""
     h, w = plate_depth.shape
-    P = _world_points(pinhole_uv.reshape(-1, 2), plate_depth.reshape(-1).astype(np.float64), K, cfw).reshape(h, w, 3)
-    iy, ix = np.arange(h), np.arange(w)
-    up_i, dn_i = np.clip(iy - r, 0, h - 1), np.clip(iy + r, 0, h - 1)
-    lf_i, rt_i = np.clip(ix - r, 0, w - 1), np.clip(ix + r, 0, w - 1)
-    n = np.cross(P[dn_i] - P[up_i], P[:, rt_i] - P[:, lf_i])
-    ok = (plate_depth[up_i] > 0) & (plate_depth[dn_i] > 0) & (plate_depth[:, lf_i] > 0) & (plate_depth[:, rt_i] > 0)
+    ys, xs = np.asarray(ys, int), np.asarray(xs, int)
+    yu, yd = np.clip(ys - r, 0, h - 1), np.clip(ys + r, 0, h - 1)
+    xl, xr = np.clip(xs - r, 0, w - 1), np.clip(xs + r, 0, w - 1)
+    qy = np.concatenate([yu, yd, ys, ys])
+    qx = np.concatenate([xs, xs, xl, xr])
+    z = plate_depth[qy, qx].astype(np.float64)
+    P = _world_points(pinhole_uv[qy, qx], z, K, cfw).reshape(4, len(ys), 3)
+    n = np.cross(P[1] - P[0], P[3] - P[2])
+    ok = (z.reshape(4, -1) > 0).all(0)
     norm = np.linalg.norm(n, axis=-1)
     return ok & (norm > 0) & (np.abs(n @ np.asarray(up, float)) >= min_cos * np.maximum(norm, 1e-30))
 
@@ -98,7 +110,6 @@ def blob_depths(
     blobs = []
     R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
     centre = -R.T @ t
-    upward = None  # computed once, when a probe first needs it
     for k in range(1, n):
         ys, xs = np.nonzero(labels == k)
         cy, cx = int(np.median(ys)), int(np.median(xs))
@@ -117,9 +128,9 @@ def blob_depths(
             pending &= inside
             cy_, cx_ = np.clip(qy, 0, h - 1), np.clip(qx, 0, w - 1)
             decide = pending & ~mask[cy_, cx_] & (plate_depth[cy_, cx_] > 0)
-            if upward is None and decide.any():
-                upward = upward_map(plate_depth, pinhole_uv, K, cam_from_world, up)
-            got = decide & upward[cy_, cx_] if decide.any() else decide
+            got = decide.copy()
+            if decide.any():
+                got[decide] = upward_at(plate_depth, pinhole_uv, K, cam_from_world, up, cy_[decide], cx_[decide])
             hit |= got
             qy_hit[got], qx_hit[got] = cy_[got], cx_[got]
             pending &= ~decide

@@ -313,11 +313,12 @@ class MoverDetector:
         frames, plates: (h_i, w_i, 3) per region; valids: (h_i, w_i) bool. Started from the last frame's gain
         when that fit was trustworthy (a third of the pixels agreed).
         """
-        f = np.concatenate([np.asarray(x, np.float32).reshape(-1, 3) for x in frames])
-        p = np.concatenate([np.asarray(x, np.float32).reshape(-1, 3) for x in plates])
         v = np.concatenate([x.reshape(-1) for x in valids])
         step = max(1, len(v) // self.fit_pixels)  # a regular subsample: the gain has 3 unknowns
-        f, p, v = f[::step, None], p[::step, None], v[::step, None]
+        # subsampled before the conversion to float: the regions' other pixels are never read
+        f = np.concatenate([np.asarray(x).reshape(-1, 3) for x in frames])[::step, None].astype(np.float32)
+        p = np.concatenate([np.asarray(x).reshape(-1, 3) for x in plates])[::step, None].astype(np.float32)
+        v = v[::step, None]
         gain, sigma, agree = fit_gain(f, p, v, self.gain)
         frac = float(agree.sum()) / max(int(v.sum()), 1)
         if frac > 0.3:

@@ -386,6 +386,8 @@ class MovingOccluders:
         )
         fg_full = np.zeros((self.height, self.width), bool)
         regions = detection_regions(self.occ.object_rects(cam_from_world), self.occ.width, self.occ.height, self.cfg)
+        ps = max(self.cfg.plate_scale, s)  # the plate's pixel grid rounds a region out by up to a pixel of it
+        self.plate.prepare(cam_from_world, [(x0 - ps, y0 - ps, x1 + ps, y1 + ps) for x0, y0, x1, y1 in regions])
         items = [(rect, got) for rect in regions if (got := self._plate(rect, cam_from_world, rgb)) is not None]
         if items:
             gains = self.detector.fit([g[2] for _, g in items], [g[3] for _, g in items], [g[4] > 0 for _, g in items])

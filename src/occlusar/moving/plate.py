@@ -2,8 +2,8 @@
 
 What the camera would see if nothing had moved: the textured reconstruction (`mesh/scene_textured.obj`),
 or a vertex-coloured mesh where there is no texture, drawn unlit (its colours are the photos' average) with
-the video's camera, only inside given image rectangles. The mesh is split into spatial chunks so a small
-rectangle draws only the chunks that can reach it.
+the video's camera, only inside given image rectangles, drawing only the faces that can reach them
+(`PlateRenderer`).
 """
 
 from __future__ import annotations
@@ -323,13 +323,105 @@ def split_textured(mesh, max_faces: int = 8_000) -> list[tuple[object, np.ndarra
     return out
 
 
+def face_patches(
+    vertices: np.ndarray, faces: np.ndarray, max_faces: int = 256
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Small spatial patches of a mesh's faces, for culling: faces split at the median centroid along the
+    longest side until a patch holds at most `max_faces`.
+
+    vertices (V, 3), faces (F, 3). Returns (patch (F,) int32 the patch of each face, sizes (C,) faces per
+    patch, corners (C, 8, 3) of each patch's bounding box).
+    """
+    cent = vertices[faces].mean(axis=1)
+    groups, todo = [], [np.arange(len(faces))]
+    while todo:
+        idx = todo.pop()
+        if len(idx) <= max_faces:
+            groups.append(idx)
+            continue
+        c = cent[idx]
+        axis = int(np.argmax(c.max(0) - c.min(0)))
+        order = idx[np.argsort(c[:, axis], kind="stable")]
+        todo += [order[: len(order) // 2], order[len(order) // 2 :]]
+    patch = np.empty(len(faces), np.int32)
+    corners = np.empty((len(groups), 8, 3))
+    for k, idx in enumerate(groups):
+        patch[idx] = k
+        p = vertices[faces[idx].ravel()]
+        a, b = p.min(0), p.max(0)
+        corners[k] = [[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])]
+    return patch, np.array([len(g) for g in groups]), corners
+
+
+_BOX_EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+"""The 12 edges of a box whose corners are numbered as `face_patches` lists them (one coordinate differs)."""
+
+
+def boxes_reaching(
+    corners: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, rects: list[Rect], znear: float
+) -> np.ndarray:
+    """(C,) bool: the boxes (C, 8, 3) of world corners (numbered as `face_patches` does) whose projection
+    can reach one of the image rectangles `rects` (pinhole pixels of K): the bounding box of their
+    projection overlaps a rectangle (a pixel of slack: multisamples). A box crossing the near plane is
+    clipped by it first (its corners in front and the points where its edges cross the plane are
+    projected), as the rasteriser clips what it holds. Conservative: what a box holds draws no pixel
+    inside the rectangles when it is not kept."""
+    cfw = np.asarray(cam_from_world, float)
+    K = np.asarray(K, float)
+    X = (corners.reshape(-1, 3) @ cfw[:3, :3].T + cfw[:3, 3]).reshape(-1, 8, 3)
+    front = X[..., 2] > znear
+    zs = np.where(front, X[..., 2], 1.0)
+    p = X @ K.T
+    u, v = p[..., 0] / zs, p[..., 1] / zs
+    inf = np.inf
+    lo_u, hi_u = np.where(front, u, inf).min(1), np.where(front, u, -inf).max(1)
+    lo_v, hi_v = np.where(front, v, inf).min(1), np.where(front, v, -inf).max(1)
+    cross = np.flatnonzero(front.any(1) & ~front.all(1))
+    if len(cross):
+        T = X[cross]
+        for a, b in _BOX_EDGES:
+            za, zb = T[:, a, 2] - znear, T[:, b, 2] - znear
+            hit = za * zb < 0
+            t = np.where(hit, za / np.where(hit, za - zb, 1.0), 0.0)
+            q = (T[:, a] + t[:, None] * (T[:, b] - T[:, a])) @ K.T
+            qu, qv = q[:, 0] / znear, q[:, 1] / znear
+            lo_u[cross] = np.where(hit, np.minimum(lo_u[cross], qu), lo_u[cross])
+            hi_u[cross] = np.where(hit, np.maximum(hi_u[cross], qu), hi_u[cross])
+            lo_v[cross] = np.where(hit, np.minimum(lo_v[cross], qv), lo_v[cross])
+            hi_v[cross] = np.where(hit, np.maximum(hi_v[cross], qv), hi_v[cross])
+    keep = np.zeros(len(X), bool)
+    for x0, y0, x1, y1 in rects:
+        keep |= (lo_u < x1 + 1) & (hi_u > x0 - 1) & (lo_v < y1 + 1) & (hi_v > y0 - 1)
+    return keep
+
+
+def _inside(a: Rect, b: Rect) -> bool:
+    return a[0] >= b[0] and a[1] >= b[1] and a[2] <= b[2] and a[3] <= b[3]
+
+
 class PlateRenderer:
     """Draws the background plate (unlit colours and depth) of one scene mesh inside image rectangles.
 
     renderer: an `occlusar` offscreen Renderer (shared with the compositor: one GL context); mesh: trimesh
     with appearance, world frame; K (3, 3) COLMAP convention and (width, height) of the pinhole image the
     rectangles refer to.
+
+    A vertex-coloured mesh (the reconstruction's plate) is drawn as the faces that can reach the frame's
+    rectangles only: the software rasteriser's cost follows the triangles submitted (a 60k-face plate
+    costs about as much in an 8x8 viewport as in a 120x90 one), while the rectangles around the objects
+    see a fraction of the scene. The faces are culled in small spatial patches (`patch_faces` each, by
+    their boxes: testing every face costs more than drawing it) and drawn as one primitive (pyrender's
+    cost per draw call exceeds a small patch's); the subset is chosen for the rectangles grown by `grow`
+    and kept (not uploaded again) while the frame's rectangles need no patch outside it: along a video it
+    changes every few frames. The pixels are those of the whole mesh drawn (no face left out can reach
+    them).
+    A textured mesh is drawn in spatial chunks (one texture, shared) culled by their boxes.
     """
+
+    grow = 0.25
+    """The subset is drawn for the rectangles grown by this share of their size (and 16 px) per side..."""
+    shrink = 4.0
+    """...and chosen again when it holds more than this many times the faces the frame needs."""
 
     def __init__(
         self,
@@ -341,12 +433,27 @@ class PlateRenderer:
         znear: float,
         zfar: float,
         chunk_faces: int = 20_000,
+        cull_faces: bool = True,
+        patch_faces: int = 256,
     ):
         self.renderer = renderer
         self.K = np.asarray(K, float)
         self.width, self.height = int(width), int(height)
         self.znear, self.zfar = znear, zfar
         self.chunks: list[tuple[str, np.ndarray]] = []
+        self.culled = cull_faces and getattr(mesh.visual, "kind", None) == "vertex"
+        self.rebuilds = 0
+        if self.culled:
+            self._vertices = np.asarray(mesh.vertices, np.float64)
+            self._faces = np.asarray(mesh.faces, np.int64)
+            self._colours = np.asarray(mesh.visual.vertex_colors, np.uint8)
+            self._patch, self._patch_faces, self._boxes = face_patches(self._vertices, self._faces, patch_faces)
+            self._drawn = np.zeros(len(self._boxes), bool)  # the patches of the subset on the GPU
+            self._present = False
+            self._pose: np.ndarray | None = None  # the pose, patches and rectangles `prepare` last checked
+            self._needed = self._drawn
+            self._rects: list[Rect] = []
+            return
         material = None  # one material (one texture upload) shared by every chunk
         for k, (chunk, box) in enumerate(split_textured(mesh, chunk_faces)):
             name = f"plate:{k}"
@@ -355,6 +462,56 @@ class PlateRenderer:
             if chunk.visual.kind == "texture":  # pyrender drops vertex colours when given a material
                 material = material or renderer.material_of(name)
             self.chunks.append((name, box))
+
+    _name = "plate:faces"
+
+    def _grown(self, rects: list[Rect]) -> list[Rect]:
+        out = []
+        for x0, y0, x1, y1 in rects:
+            g = max(16.0, self.grow * max(x1 - x0, y1 - y0))
+            out.append((max(x0 - g, 0.0), max(y0 - g, 0.0), min(x1 + g, self.width), min(y1 + g, self.height)))
+        return out
+
+    def prepare(self, cam_from_world: np.ndarray, rects: list[Rect]) -> None:
+        """Make sure the drawn subset holds every patch that can reach `rects` (pinhole pixels of K) at this
+        pose: uploads a new subset (the patches reaching the rectangles grown) only when one is missing, or
+        when the subset holds far more faces than needed. Nothing for a chunked (textured) plate."""
+        if not self.culled:
+            return
+        cam_from_world = np.asarray(cam_from_world, float)
+        needed = boxes_reaching(self._boxes, self.K, cam_from_world, rects, self.znear)
+        if self._pose is not None and np.array_equal(self._pose, cam_from_world):
+            needed |= self._needed  # another rectangle of the same frame
+            rects = self._rects + list(rects)
+        self._pose, self._needed, self._rects = cam_from_world, needed, list(rects)
+        n_needed, n_drawn = self._patch_faces[needed].sum(), self._patch_faces[self._drawn].sum()
+        if self._present and not np.any(needed & ~self._drawn) and n_drawn <= self.shrink * n_needed:
+            return
+        import trimesh
+
+        keep = needed | boxes_reaching(self._boxes, self.K, cam_from_world, self._grown(rects), self.znear)
+        if self._present:
+            self.renderer.remove_mesh(self._name)
+            self._present = False
+        self._drawn = keep
+        if not keep.any():
+            return
+        f = self._faces[keep[self._patch]]
+        used = np.zeros(len(self._vertices), bool)
+        used[f.ravel()] = True
+        index = np.cumsum(used) - 1
+        sub = trimesh.Trimesh(self._vertices[used], index[f], process=False)
+        sub.visual = trimesh.visual.ColorVisuals(sub, vertex_colors=self._colours[used])
+        self.renderer.add_mesh(self._name, sub, smooth=True)
+        self._present = True
+        self.rebuilds += 1
+
+    @property
+    def faces_drawn(self) -> int:
+        """Faces of the subset on the GPU (a culled plate), else of the whole mesh's chunks."""
+        if self.culled:
+            return int(self._patch_faces[self._drawn].sum()) if self._present else 0
+        return -1
 
     def _chunks_in(self, rect: Rect, cam_from_world: np.ndarray) -> list[str]:
         x0, y0, x1, y1 = rect
@@ -384,7 +541,14 @@ class PlateRenderer:
         scale = K[0, 0] / self.K[0, 0]
         K[0, 2] -= x0
         K[1, 2] -= y0
-        only = self._chunks_in(tuple(int(round(v / scale)) for v in rect), cam_from_world)
+        full = (x0 / scale, y0 / scale, x1 / scale, y1 / scale)  # the rectangle in pixels of self.K
+        if self.culled:
+            done = self._pose is not None and np.array_equal(self._pose, cam_from_world)
+            if not (done and any(_inside(full, r) for r in self._rects)):
+                self.prepare(cam_from_world, [full])
+            only = [self._name] if self._present else []
+        else:
+            only = self._chunks_in(tuple(int(round(v)) for v in full), cam_from_world)
         if not only:
             return np.zeros((y1 - y0, x1 - x0, 3), np.uint8), np.zeros((y1 - y0, x1 - x0), np.float32)
         return self.renderer.render(
@@ -395,3 +559,6 @@ class PlateRenderer:
         for name, _ in self.chunks:
             self.renderer.remove_mesh(name)
         self.chunks = []
+        if self.culled and self._present:
+            self.renderer.remove_mesh(self._name)
+            self._present = False
