@@ -105,7 +105,7 @@ class LightPass(FramePass):
             self.light or headlight(),
             float(np.linalg.norm(bounds[1] - bounds[0])),
         )
-        self.reach = self.maps.reach_points()
+        self.reach = _hull_vertices(self.maps.reach_points())  # their image's rectangle: the hull's
         # points of the objects' surfaces the real scene keeps the key light from (static: objects and light
         # do not move); a frame redraws only where these are seen
         self.shadowed_samples = _in_real_shadow(self.maps, run.objects) if self.light is not None else np.zeros((0, 3))
@@ -125,9 +125,15 @@ class LightPass(FramePass):
 
     def _map_depth(self, view, names) -> np.ndarray:
         self.occ._set_scene_pose(np.eye(4))  # the depth-mask pass scales it per frame (its depth bias)
-        return self.occ.renderer.render_depth(
-            view.K, view.cam_from_world, view.size, view.size, only=names, znear=view.znear, zfar=view.zfar
-        )
+        return self._depth(view.K, view.cam_from_world, view.size, view.size, names, view.znear, view.zfar)
+
+    def _depth(self, K, cfw, width: int, height: int, names: list[str], znear: float, zfar: float) -> np.ndarray:
+        """Depth (height, width) of the named meshes, 0 where empty. Read from the compositor's own colour
+        pass (its shader programs are compiled for the objects and the depth masks anyway): a depth-only
+        render compiles one more program per run, about 80 ms of llvmpipe's CPU."""
+        return self.occ.renderer.render_rgba(
+            K, cfw, width, height, only=names, lambert=self.occ.lambert, znear=znear, zfar=zfar
+        )[1]
 
     def _roi(self, cfw: np.ndarray):
         """The image rectangle (x0, y0, x1, y1) the shadows can reach at this pose, None if outside."""
@@ -149,20 +155,35 @@ class LightPass(FramePass):
         y1 = min(y0 + -(-(y1 - y0) // QUANTUM) * QUANTUM, h)
         return x0, y0, x1, y1
 
-    def before(self, frame: FrameState) -> None:
-        if self.maps is None or frame.cam_from_world is None:
-            return
-        t0 = time.perf_counter()
-        self.frames += 1
+    def _darken(self, frame: FrameState) -> None:
+        """Darken the plate in frame.out (and frame.plain) where the shadows fall, outside the objects.
+
+        Done on the composited frame rather than on the plate before compositing, so that the occlusion
+        edges are found on the frame as decoded (`render.edge_refine` guides its matte by the plate: a
+        darkened plate moved silhouette pixels far from any shadow). The objects' visible pixels (the mask)
+        keep their colour; a pixel outside the mask that an object's edge covers partly is darkened
+        whole (its coverage is under 1/2)."""
         cfw = frame.cam_from_world
         roi = self._roi(cfw)
-        if roi is not None:
-            self._darken(frame, cfw, roi)
-        self.seconds += time.perf_counter() - t0
+        if roi is None:
+            return
+        grid = self._factor_grid(cfw, roi)
+        if grid is None:
+            return
+        rect, fac = grid
+        if frame.out is not None:
+            keep = None if frame.mask is None else frame.mask[rect[1] : rect[3], rect[0] : rect[2]] > 0
+            frame.out = _multiply(frame.out, frame.rgb, rect, fac, keep)
+        if frame.plain is not None and frame.plain is not frame.out:
+            x0, y0, x1, y1 = rect
+            same = np.all(frame.plain[y0:y1, x0:x1] == frame.rgb[y0:y1, x0:x1], axis=-1)
+            frame.plain = _multiply(frame.plain, frame.rgb, rect, fac, ~same)
+        self.darkened += 1
 
-    def _darken(self, frame: FrameState, cfw: np.ndarray, roi) -> None:
-        """Darken frame.rgb inside roi: the factor is computed on a coarser grid (SHADOW_STEP) on
-        the scene mesh's depth there and resized to the frame's pixels."""
+    def _factor_grid(self, cfw: np.ndarray, roi):
+        """The shadows' factor inside roi: (frame rectangle (x0, y0, x1, y1), (y1 - y0, x1 - x0, 3) uint8
+        factor x 255, gamma-encoded), None where nothing darkens. Computed on a grid SHADOW_STEP x coarser
+        on the scene mesh's depth there, resampled into the frame's pixels only over its darkened part."""
         import cv2
 
         W, H = self.size
@@ -172,39 +193,45 @@ class LightPass(FramePass):
         x0, y0, x1, y1 = roi
         hx0, hy0 = x0 * self.half[0] // W, y0 * self.half[1] // H
         hx1, hy1 = -(-x1 * self.half[0] // W), -(-y1 * self.half[1] // H)
-        x0, y0 = hx0 * W // self.half[0], hy0 * H // self.half[1]  # the crop on the half grid, in frame pixels
-        x1, y1 = min(-(-hx1 * W // self.half[0]), W), min(-(-hy1 * H // self.half[1]), H)
+        fx0, fy0 = hx0 * W // self.half[0], hy0 * H // self.half[1]  # the crop on the coarse grid, in frame pixels
+        fx1, fy1 = min(-(-hx1 * W // self.half[0]), W), min(-(-hy1 * H // self.half[1]), H)
         w, h = hx1 - hx0, hy1 - hy0
         K[0, 2] -= hx0
         K[1, 2] -= hy0
         self.occ._set_scene_pose(np.eye(4))  # the depth-mask pass sets its own pose (its depth bias) per frame
-        chunks = self.occ._chunks_in(
-            (x0, y0, x1, y1), cfw
-        )  # the scene's chunks that reach the rectangle (frustum culling)
+        chunks = self.occ._chunks_in((fx0, fy0, fx1, fy1), cfw)  # the chunks that reach the rectangle
         if not chunks:
-            return
-        depth = self.occ.renderer.render_depth(K, cfw, w, h, only=chunks, znear=self.znear, zfar=self.zfar)
-        vy, vx = np.nonzero(depth > 0)
-        if len(vx) == 0:
-            return
-        z = depth[vy, vx].astype(np.float64)
-        Xc = np.c_[(vx + 0.5 - K[0, 2]) / K[0, 0] * z, (vy + 0.5 - K[1, 2]) / K[1, 1] * z, z]
-        f = self.maps.factor(rigid(Xc, invert(cfw)))
-        if not np.any(f < 0.998):
-            return
-        full = np.ones((h, w, 3), np.float32)
-        full[vy, vx] = f ** (1.0 / GAMMA)  # gamma on the coarse grid: the frame's values are gamma-encoded
-        if self.warp is None:
-            full = cv2.resize(full, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
-        else:
-            warped = self._into_frame(full, hx0, hy0)
-            if warped is None:
-                return
-            (x0, y0, x1, y1), full = warped
-        rgb = frame.rgb.copy()
-        rgb[y0:y1, x0:x1] = cv2.multiply(frame.rgb[y0:y1, x0:x1], full, dtype=cv2.CV_8U)
-        frame.rgb = rgb
-        self.darkened += 1
+            return None
+        depth = self._depth(K, cfw, w, h, chunks, self.znear, self.zfar)
+        dark = self.maps.darkening(depth, K, cfw)
+        if not np.any(dark > 0.002):
+            return None
+        # gamma on the coarse grid: the frame's values are gamma-encoded
+        fac = np.rint(255.0 * (1.0 - dark) ** (1.0 / GAMMA)).astype(np.uint8)
+        if self.warp is not None:
+            return self._into_frame(fac, hx0, hy0)
+        # only the grid's darkened part (one texel around it, for the bilinear edge) is resampled
+        rows, cols = np.nonzero((fac < 255).any(-1).any(1))[0], np.nonzero((fac < 255).any(-1).any(0))[0]
+        if len(rows) == 0:
+            return None
+        gy0, gy1 = max(rows[0] - 1, 0), min(rows[-1] + 2, h)
+        gx0, gx1 = max(cols[0] - 1, 0), min(cols[-1] + 2, w)
+        sx, sy = self.half[0] / W, self.half[1] / H
+        # frame pixel x (centre x + 0.5) sits at coarse x' = (x + 0.5) sx - 0.5 (coarse centres at integers)
+        X0, X1 = max(int(np.floor((hx0 + gx0 + 0.5) / sx - 0.5)), 0), min(int(np.ceil((hx0 + gx1 - 0.5) / sx + 0.5)), W)
+        Y0, Y1 = max(int(np.floor((hy0 + gy0 + 0.5) / sy - 0.5)), 0), min(int(np.ceil((hy0 + gy1 - 0.5) / sy + 0.5)), H)
+        if X1 <= X0 or Y1 <= Y0:
+            return None
+        M = np.array([[sx, 0, (X0 + 0.5) * sx - 0.5 - hx0], [0, sy, (Y0 + 0.5) * sy - 0.5 - hy0]])
+        out = cv2.warpAffine(
+            fac,
+            M,
+            (X1 - X0, Y1 - Y0),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(255, 255, 255),
+        )
+        return (X0, Y0, X1, Y1), out
 
     def _into_frame(self, grid: np.ndarray, gx0: int, gy0: int):
         """The coarse canvas grid's factor (h, w, 3) (its pixel (0, 0) at grid pixel (gx0, gy0)) resampled into
@@ -232,17 +259,19 @@ class LightPass(FramePass):
         return (int(x0), int(y0), int(x1), int(y1)), out
 
     def after(self, frame: FrameState) -> None:
-        """The real scene's shadow on the objects: their visible pixels that the scene hides from the key
-        light show their ambient-lit colour (an ambient-only render of the objects at this pose)."""
-        if self.maps is None or not self.real_shadow_on_objects or frame.mask is None or frame.cam_from_world is None:
+        """The objects' shadows on the plate (`_darken`), then the real scene's shadow on the objects: their
+        visible pixels that the scene hides from the key light show their ambient-lit colour (an
+        ambient-only render of the objects at this pose)."""
+        if self.maps is None or frame.cam_from_world is None:
             return
         t0 = time.perf_counter()
-        ys, xs = np.nonzero(frame.mask)
-        if len(xs):
-            self._shade_objects(frame, ys, xs)
+        self.frames += 1
+        self._darken(frame)
+        if self.real_shadow_on_objects and frame.mask is not None:
+            self._shade_objects(frame)
         self.seconds += time.perf_counter() - t0
 
-    def _shade_objects(self, frame: FrameState, ys: np.ndarray, xs: np.ndarray) -> None:
+    def _shade_objects(self, frame: FrameState) -> None:
         """Redraw, ambient-only, the objects' visible pixels in the real scene's shadow: one render of the
         rectangle where the shadowed surface samples fall on the mask (none when they fall nowhere on it)."""
         cfw = frame.cam_from_world
@@ -265,8 +294,7 @@ class LightPass(FramePass):
         rgba, depth = self.occ.renderer.render_rgba(
             K, cfw, x1 - x0, y1 - y0, only=self.occ.names, lambert=self.ambient_only, znear=self.znear, zfar=self.zfar
         )
-        box = (xs >= x0) & (xs < x1) & (ys >= y0) & (ys < y1)
-        ly, lx = ys[box] - y0, xs[box] - x0
+        ly, lx = np.nonzero(frame.mask[y0:y1, x0:x1])  # the visible object pixels there
         full = (rgba[ly, lx, 3] == 255) & (depth[ly, lx] > 0)  # inside the objects (edges keep their blend)
         ly, lx = ly[full], lx[full]
         z = depth[ly, lx].astype(np.float64)
@@ -274,7 +302,7 @@ class LightPass(FramePass):
         shadowed = self.maps.in_real_shadow(pts)
         ly, lx = ly[shadowed], lx[shadowed]
         if len(lx):
-            out = frame.out.copy()
+            out = frame.out if frame.out is not frame.rgb else frame.out.copy()
             out[ly + y0, lx + x0] = rgba[ly, lx, :3]
             frame.out = out
             self.objects_shadowed += 1
@@ -296,6 +324,34 @@ class LightPass(FramePass):
                 "relative_to_ambient": k.relative_to_ambient,
             }
         return out
+
+
+def _hull_vertices(P: np.ndarray) -> np.ndarray:
+    """The vertices (M, 3) of the convex hull of points P (N, 3): in front of a camera when they all are, and
+    their image's bounding rectangle is the points' (a perspective image of a convex set is convex)."""
+    if len(P) < 8:
+        return P
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:  # joggled: points on one plane (a floor) give a hull too, of input points
+        return P[ConvexHull(P, qhull_options="QJ").vertices]
+    except QhullError:
+        return P
+
+
+def _multiply(img: np.ndarray, plate: np.ndarray, rect, fac: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
+    """img (H, W, 3) uint8 times fac (h, w, 3) uint8 / 255 inside rect, except where keep (h, w) is True;
+    a copy when img is the plate itself (the decoded frame is not changed), else in place."""
+    import cv2
+
+    out = img.copy() if img is plate else img
+    x0, y0, x1, y1 = rect
+    if keep is not None and keep.any():
+        fac = fac.copy()
+        fac[keep] = 255
+    region = out[y0:y1, x0:x1]
+    cv2.multiply(region, fac, dst=region, scale=1 / 255.0)
+    return out
 
 
 def _in_real_shadow(maps: ShadowMaps, objects: list, samples: int = 20000) -> np.ndarray:

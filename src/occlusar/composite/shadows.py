@@ -31,7 +31,7 @@ from ..geometry import invert, world_from_cam_looking_at
 from ..light.model import GAMMA, KeyLight, SceneLight
 from ..light.sh import sh_eval
 
-MAP_PX = 512
+MAP_PX = 256
 """Side of the light-space maps (texels)."""
 FAR = 40.0
 """A sun's camera stands this many object radii away (its rays within 1.5 degrees of parallel)."""
@@ -146,10 +146,11 @@ class ShadowMaps:
         radius = float(np.linalg.norm(hull.max(0) - hull.min(0))) / 2
         self.object_size = 2 * radius
         self.key = light.keys[0] if (light.keys and key_shadows) else None
-        self.key_view = self.shadow = self.ratio = self.receiver_depth = None
+        self.key_view = self.shadow = self.receiver_depth = None
         if self.key is not None:
             self._key_maps(render_depth, objects, scene, centre, radius, scene_size, size)
         self._contact_maps(render_depth, objects, scene, hull, centre, radius, scene_size, size)
+        self._lookup_textures()
 
     def _key_maps(self, render_depth, objects, scene, centre, radius, scene_size, size):
         key = self.key
@@ -179,7 +180,6 @@ class ShadowMaps:
         sigma = cv2.dilate(sigma.astype(np.float32), np.ones((spread, spread), np.uint8))
         self.shadow = _variable_blur(covered.astype(np.float32), sigma)
         self.shadow[rec <= 0] = 0.0
-        self.ratio = _key_share(view, rec, key, self.light)
         self.key_view, self.receiver_depth = view, rec.astype(np.float32)
 
     def _contact_maps(self, render_depth, objects, scene, hull, centre, radius, scene_size, size):
@@ -238,44 +238,102 @@ class ShadowMaps:
         rec = _sample(self.receiver_depth, uv)
         return (rec > 0) & (z > rec * 1.01 + 1e-2 * self.object_size)
 
-    def factor(self, X: np.ndarray) -> np.ndarray:
-        """Per-channel factor (N, 3) of linear radiance at surface points X (N, 3), world frame (module doc)."""
-        out = np.ones((len(X), 3), np.float32)
+    def _lookup_textures(self) -> None:
+        """The maps packed for one bilinear lookup each per frame (`darkening`): the contact map as (S, S, 2)
+        [darkening, surface depth], and the key map as (S, S, 4) [the whole darkening (3) of the surface the
+        light sees at that texel, contact shadow included, its depth]. The contact term of a key texel is
+        looked up once here at the texel's own surface point, not per frame at every pixel's; the key's
+        share is computed only at the texels that darken."""
+        self.contact_tex = np.ascontiguousarray(np.dstack([self.contact, self.contact_top]), np.float32)
+        self.key_tex = None
+        if self.key_view is None:
+            return
+        rec = self.receiver_depth
+        dark = np.zeros(rec.shape + (3,), np.float32)
+        X = self.key_view.unproject(rec)
+        ys, xs = np.nonzero(rec > 0)
+        ao = self._contact_at(X[ys, xs])
+        some = (ao > 1e-3) | (self.shadow[ys, xs] > 1e-3)
+        ys, xs, ao = ys[some], xs[some], ao[some]
+        if len(ys):
+            rho = _key_share(X, ys, xs, self.key, self.light)
+            dark[ys, xs] = (1 - rho) * ao[:, None] + rho * self.shadow[ys, xs, None]
+        self.key_tex = np.ascontiguousarray(np.dstack([dark, rec]), np.float32)
+
+    def _contact_at(self, X: np.ndarray) -> np.ndarray:
+        """The contact shadow's darkening of the ambient (N,) at surface points X (N, 3), world frame."""
         uv, z = self.contact_view.project(X)
         top = _sample(self.contact_top, uv)
         on_top = (top > 0) & (np.abs(z - top) < 0.05 * self.object_size)
-        ao = np.where(on_top, _sample(self.contact, uv), 0.0)
-        sh = np.zeros(len(X), np.float32)
-        key_uv = None
-        if self.key_view is not None:
-            key_uv, zk = self.key_view.project(X)
-            rec = _sample(self.receiver_depth, key_uv)
-            lit = (rec > 0) & (zk <= rec * 1.01 + 1e-3 * self.object_size)  # the point is what the light sees
-            sh = np.where(lit, _sample(self.shadow, key_uv), 0.0)
-        some = np.nonzero((ao > 1e-3) | (sh > 1e-3))[0]
-        if len(some) == 0:
-            return out
-        rho = _sample(self.ratio, key_uv[some]) if key_uv is not None else np.zeros((len(some), 3), np.float32)
-        rho = np.where((sh[some] > 0)[:, None] | (rho > 0), rho, 0.0)
-        out[some] -= (1 - rho) * ao[some, None] + rho * sh[some, None]
+        return np.where(on_top, _sample(self.contact, uv), 0.0).astype(np.float32)
+
+    def darkening(self, depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> np.ndarray:
+        """The darkening (h, w, 3) float32 of linear radiance, 1 - factor (module doc), of a frame camera's
+        depth image (h, w) of the scene mesh (0 = empty; K (3, 3) COLMAP convention, cam_from_world (4, 4)).
+
+        Per pixel: its surface point is carried into each map's camera with one 4 x 4 transform and looked
+        up once (`_lookup_textures`); the key's darkening where the key's map sees that point, else the
+        contact shadow alone (rho = 0: the real scene keeps the key from the point)."""
+        h, w = depth.shape
+        z = depth.astype(np.float32)
+        x = ((np.arange(w, dtype=np.float32) + 0.5 - K[0, 2]) / K[0, 0])[None, :] * z
+        y = ((np.arange(h, dtype=np.float32) + 0.5 - K[1, 2]) / K[1, 1])[:, None] * z
+        world_from_cam = invert(cam_from_world)
+        out = np.zeros((h, w, 3), np.float32)
+        rest = z > 0  # the pixels the key's map does not explain: the contact shadow alone
+        if self.key_tex is not None:
+            tex, zk = _lookup(self.key_tex, self.key_view, self.key_view.cam_from_world @ world_from_cam, x, y, z)
+            rec = tex[..., 3]
+            lit = rest & (rec > 0) & (zk <= rec * 1.01 + 1e-3 * self.object_size)  # what the light sees
+            out[lit] = tex[..., :3][lit]
+            rest &= ~lit
+        ys, xs = np.nonzero(rest)
+        if len(ys):  # most pixels are lit where a key shines: the contact map only for the others
+            n, cols = len(ys), 1024  # remap's maps are images (at most 32767 on a side)
+            rows = -(-n // cols)
+            pts = [np.resize(a[ys, xs], rows * cols).reshape(rows, cols) for a in (x, y, z)]
+            tex, zc = _lookup(
+                self.contact_tex, self.contact_view, self.contact_view.cam_from_world @ world_from_cam, *pts
+            )
+            tex, zc = tex.reshape(rows * cols, 2)[:n], zc.reshape(-1)[:n]
+            on_top = (tex[:, 1] > 0) & (np.abs(zc - tex[:, 1]) < 0.05 * self.object_size)
+            out[ys, xs] = np.where(on_top, tex[:, 0], 0.0)[:, None]
         return np.clip(out, 0.0, 1.0)
 
 
-def _key_share(view: MapView, rec: np.ndarray, key: KeyLight, light: SceneLight) -> np.ndarray:
-    """(S, S, 3) float32 key x cos / (ambient SH(n) + key x cos) at the receiver texels of `rec` (S, S), the
-    scene's depth in the key's map `view` (0 where empty). Computed at every texel: on a 2x coarser grid,
-    resized, the shadow IoU of a generated sun scene fell from 0.739 to 0.730 (receiver edges)."""
-    size = view.size
-    X = view.unproject(rec)
-    n = _normals(X)
-    towards = (np.asarray(key.position) - X) if key.kind == "point" else np.broadcast_to(key.direction, X.shape)
+def _lookup(tex: np.ndarray, view: MapView, T: np.ndarray, x, y, z) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear samples (h, w, C) of a map's texture tex (S, S, C) at frame points (x, y, z) (each (h, w),
+    camera frame) carried into the map's camera by T (4, 4), and their depth there (h, w) (0 outside)."""
+    import cv2
+
+    T = np.asarray(T, np.float32)  # float32 throughout: the tests' tolerances are 1 % of a depth
+    zm = T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(zm > 0, 1.0 / zm, 0.0).astype(np.float32)
+    u = (T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]) * inv * view.K[0, 0] + (view.K[0, 2] - 0.5)
+    v = (T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]) * inv * view.K[1, 1] + (view.K[1, 2] - 0.5)
+    u = np.where(zm > 0, u, -10.0).astype(np.float32)
+    v = np.where(zm > 0, v, -10.0).astype(np.float32)
+    out = cv2.remap(tex, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out.reshape(u.shape + tex.shape[2:]), zm
+
+
+def _key_share(X: np.ndarray, ys: np.ndarray, xs: np.ndarray, key: KeyLight, light: SceneLight) -> np.ndarray:
+    """(N, 3) float32 key x cos / (ambient SH(n) + key x cos) at the texels (ys, xs) (N,) of a map's world
+    points X (S, S, 3) (nan where empty; the normals from their neighbours, on the texels' bounding box).
+    At every texel: on a 2x coarser grid, resized, the shadow IoU of a generated sun scene fell from 0.739
+    to 0.730 (receiver edges)."""
+    y0, y1 = max(ys.min() - 1, 0), min(ys.max() + 2, X.shape[0])
+    x0, x1 = max(xs.min() - 1, 0), min(xs.max() + 2, X.shape[1])
+    n = _normals(X[y0:y1, x0:x1])[ys - y0, xs - x0]
+    P = X[ys, xs]
+    towards = (np.asarray(key.position) - P) if key.kind == "point" else np.broadcast_to(key.direction, P.shape)
     towards = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
     n = np.where(np.sum(n * towards, axis=-1, keepdims=True) < 0, -n, n)
     cos = np.clip(np.sum(n * towards, axis=-1), 0, None)
-    flat = np.nan_to_num(n.reshape(-1, 3))
-    amb = np.clip(sh_eval(light.sh, flat), 1e-6, None).reshape(size, size, 3)
-    fall = key.falloff(np.nan_to_num(X.reshape(-1, 3))).reshape(size, size, 1) if key.kind == "point" else 1.0
-    k = key.radiance()[None, None] * fall * cos[..., None]
+    amb = np.clip(sh_eval(light.sh, np.nan_to_num(n)), 1e-6, None)
+    fall = key.falloff(P)[:, None] if key.kind == "point" else 1.0
+    k = key.radiance()[None] * fall * cos[:, None]
     return np.nan_to_num(k / (amb + k)).astype(np.float32)
 
 

@@ -1,0 +1,68 @@
+"""The shadow maps' per-frame darkening on an analytic scene (a ball resting on a floor, depth images ray-cast
+in numpy, no renderer): the key's shadow falls away from the light, the contact shadow sits under the ball,
+nothing darkens far from it."""
+
+import numpy as np
+
+from occlusar.composite.shadows import MapView, ShadowMaps
+from occlusar.geometry import cam_from_world_looking_at, invert
+from occlusar.light.model import KeyLight, SceneLight
+from occlusar.light.sh import constant_sh
+
+BALL, R = np.array([0.0, 0.0, 0.1]), 0.1
+
+
+def _depth(K: np.ndarray, cfw: np.ndarray, w: int, h: int, floor: bool, ball: bool) -> np.ndarray:
+    """Depth (h, w) along the optical axis of the floor z = 0 and / or the ball, 0 where neither."""
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    wfc = invert(cfw)
+    dw, c = d @ wfc[:3, :3].T, wfc[:3, 3]  # ray c + t dw: t is the depth (d's z is 1)
+    t = np.full((h, w), np.inf)
+    if floor:
+        tf = -c[2] / np.where(np.abs(dw[..., 2]) > 1e-12, dw[..., 2], np.nan)
+        t = np.where(np.nan_to_num(tf, nan=-1) > 0, tf, t)
+    if ball:
+        oc = c - BALL
+        a, b, q = np.sum(dw * dw, -1), 2 * dw @ oc, oc @ oc - R * R
+        disc = b * b - 4 * a * q
+        tb = (-b - np.sqrt(np.clip(disc, 0, None))) / (2 * a)
+        t = np.where((disc > 0) & (tb > 0) & (tb < t), tb, t)
+    return np.where(np.isfinite(t), t, 0).astype(np.float32)
+
+
+def _maps(light: SceneLight) -> ShadowMaps:
+    def render_depth(view: MapView, names: list[str]) -> np.ndarray:
+        return _depth(view.K, view.cam_from_world, view.size, view.size, "floor" in names, "ball" in names)
+
+    hull = BALL + R * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    return ShadowMaps(render_depth, ["ball"], ["floor"], hull, light, scene_size=4.0, size=128)
+
+
+def _frame_darkening(maps: ShadowMaps, points: np.ndarray) -> np.ndarray:
+    """The darkening (N, 3) the frame shows at floor points (N, 3) seen from a camera above and aside."""
+    cfw = cam_from_world_looking_at([1.2, -1.5, 1.4], [0.0, 0.0, 0.0])
+    K = np.array([[150.0, 0, 160], [0, 150.0, 120], [0, 0, 1]])
+    dark = maps.darkening(_depth(K, cfw, 320, 240, True, False), K, cfw)
+    Xc = points @ cfw[:3, :3].T + cfw[:3, 3]
+    uv = Xc[:, :2] / Xc[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
+    return dark[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+
+
+def test_the_key_shadow_falls_away_from_the_light_and_nothing_darkens_far_off():
+    sun = KeyLight("directional", (0.6, 0.0, 0.8), intensity=0.6, size=0.01)
+    maps = _maps(SceneLight(constant_sh([0.15] * 3), (sun,)).with_relative())
+    # the ball's shadow on the floor: centred at x = -0.1 x 0.6 / 0.8, from -0.2 to 0.05 along x
+    d = _frame_darkening(maps, np.array([[-0.12, 0.0, 0.0], [0.3, 0.0, 0.0], [-0.12, 0.4, 0.0], [1.0, 1.0, 0.0]]))
+    share = 0.6 * 0.8 / (0.15 + 0.6 * 0.8)  # the key's share of the light on the floor
+    assert np.all(d[0] > 0.8 * share), d[0]  # in the shadow, the key is gone
+    assert np.all(d[1] < 0.1) and np.all(d[2] < 0.1), (d[1], d[2])  # the lit side, beside the shadow
+    assert np.all(d[3] == 0), d[3]
+
+
+def test_without_a_key_only_the_contact_shadow_darkens_under_the_ball():
+    maps = _maps(SceneLight(constant_sh([0.3] * 3), ()))
+    assert maps.key_tex is None
+    d = _frame_darkening(maps, np.array([[0.02, 0.0, 0.0], [0.5, 0.5, 0.0]]))
+    assert np.all(d[0] > 0.2), d[0]  # where the ball touches the floor
+    assert np.all(d[1] == 0), d[1]
