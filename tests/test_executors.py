@@ -227,13 +227,3 @@ def test_a_crashed_worker_process_is_replaced_and_its_item_retried(tmp_path):
     with Executor(ExecutorConfig("local", workers=2)) as ex:
         out = ex.map(_die_once, ["a", "b", "c"], (str(tmp_path),))
     assert out == {"a": "a", "b": "b", "c": "c"}
-
-
-def test_beside_runs_in_a_pool_process_or_else_on_a_thread():
-    import threading
-
-    with Executor(ExecutorConfig("local", workers=2)) as ex:
-        assert ex.beside(os.getpid).result(timeout=120) != os.getpid()
-    with Executor(ExecutorConfig("local", workers=1)) as ex:
-        assert ex.beside(os.getpid).result(timeout=60) == os.getpid()
-        assert ex.beside(threading.get_ident).result(timeout=60) != threading.get_ident()

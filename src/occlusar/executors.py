@@ -26,7 +26,7 @@ import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,20 +162,6 @@ class Executor:
             return self._map_pool(fn, items, args, bar)
         finally:
             bar.close()
-
-    def beside(self, fn: Callable, *args) -> Future:
-        """Start `fn(*args)` beside the caller's own work and return its Future (`.result()` to wait).
-
-        A local pool of more than one process runs it in a worker (its own interpreter: no GIL shared with
-        the caller; modules the server did not preload are imported there); one process or Dask, on a
-        thread of this process. `fn` must be a top-level function and its result picklable."""
-        if self.cfg.kind == "local" and self.num_workers > 1:
-            return self._local_pool().submit(fn, *args)
-        pool = ThreadPoolExecutor(1)
-        try:
-            return pool.submit(fn, *args)
-        finally:
-            pool.shutdown(wait=False)  # the thread ends with its one call
 
     # ---- local -----------------------------------------------------------------------------------
     def _map_inline(self, fn, items, args, bar) -> dict:

@@ -4,8 +4,6 @@ depth -> scene mesh."""
 from __future__ import annotations
 
 import shutil
-import time
-from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -16,16 +14,7 @@ from ..dense.config import QUALITIES
 from ..errors import OcclusarError
 from ..executors import EXECUTORS, Executor, ExecutorConfig
 from ..mesh import MeshConfig
-from ..mesh.light_task import light_task
-from ..mesh.texture import TextureConfig, run_texture
-from ..pipeline.dense import (
-    DENSE_STAGES,
-    TASK_MODULES,
-    DenseRunConfig,
-    DenseRunResult,
-    print_dense_summary,
-    run_dense,
-)
+from ..pipeline.dense import DENSE_STAGES, TASK_MODULES, DenseRunConfig, print_dense_summary, run_dense
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
 from ..sfm.features import EXTRACTORS
@@ -371,7 +360,7 @@ def _reconstruct(
             sfm = run_sfm(ws, cfg, force=force, executor=ex)
             print_sfm_summary(sfm)
             if until != "sfm":
-                dense = dense_stages(ws, DenseRunConfig(quality, max_faces, until, texture), force, ex)
+                dense = run_dense(ws, DenseRunConfig(quality, max_faces, until, texture), force=force, executor=ex)
                 print_dense_summary(ws, dense)
         if not kd_later:
             break
@@ -379,30 +368,6 @@ def _reconstruct(
         click.echo("known distance: finding A and B on the new mesh, then applying the scale")
 
     click.echo(f"workspace: {ws.root}")
-
-
-def dense_stages(ws: Workspace, cfg: DenseRunConfig, force: bool, ex: Executor) -> DenseRunResult:
-    """`run_dense`, with the texture and light stages side by side when both are to run: both read the mesh
-    and the photos and neither reads what the other writes, so the light stage (numpy work that holds the
-    GIL most of its time) runs in one of the pool's processes while this one textures the mesh."""
-    if cfg.until != "light" or not cfg.texture:
-        return run_dense(ws, cfg, force=force, executor=ex)
-    out = run_dense(ws, replace(cfg, until="mesh"), force=force, executor=ex)
-    done = ws.stage("light")
-    if not force and "mesh" in out.skipped and done is not None and done.status == "done":
-        return run_dense(ws, cfg, executor=ex)  # a rerun: both stages are skipped, a worker would only import
-    light = ex.beside(light_task, str(ws.root), force)
-    try:
-        t0 = time.perf_counter()
-        out.results["texture"] = run_texture(ws, TextureConfig(), force=force, executor=ex)
-        out.times["texture"] = time.perf_counter() - t0
-    except BaseException:
-        light.exception()  # the light stage ends before the command does; the texture's error is the one told
-        raise
-    out.results["light"], out.times["light"] = light.result()
-    ws.reload()  # the light stage's record, written by the other process
-    out.skipped += [name for name in ("texture", "light") if out.results[name].skipped]
-    return out
 
 
 def _known_distance(ws, given, until) -> tuple[tuple | None, bool]:
