@@ -143,3 +143,17 @@ def test_lean_forward_pass_draws_what_pyrender_s_own_pass_draws():
     for a, b in zip(got, want, strict=True):
         assert a.shape == b.shape and np.array_equal(a, b)
     assert got[0][..., 3].any() and (got[0][..., 3] == 0).any() and (got[0][..., 3] == 128).any()
+
+
+def test_renderer_leaves_pyrender_s_viewer_unimported():
+    """pyrender's on-screen viewer (pyglet) is never loaded by an offscreen renderer: it costs start-up time."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from occlusar.view import offscreen; offscreen._without_viewer(); "
+        "pyrender = offscreen.import_pyrender(); print(','.join(m for m in ('pyglet', 'pyrender.trackball') if m in sys.modules), "
+        "hasattr(pyrender, 'OffscreenRenderer'))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True"], out.stdout
