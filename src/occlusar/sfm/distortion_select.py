@@ -3,9 +3,10 @@
 The mapper refines each camera's distortion terms (SIMPLE_RADIAL's k1, ...) freely. On photos without
 distortion (a rendered scene, a corrected or long lens) the term does not vanish: it takes up a small share
 of the other errors (feature localisation, the focal length, the structure) and bends the cameras a little,
-which shows in a dense mesh at the centimetre level. With tens of thousands of observations any extra
-parameter is "significant" by a likelihood test (AIC, BIC, a chi-square), because image measurements carry
-small systematic errors; what tells a real lens from an absorbed error is how much the term explains.
+which shows in a dense mesh at the millimetre level. The reprojection error alone does not tell a real lens
+from such a term: a bundle adjustment bends the structure to absorb a small radial distortion (a real k1 of
+1.6 px at the border of a seeded synthetic model reprojects as well held at 0), so the size of the
+distortion in pixels decides first.
 
 After mapping (and the principal point decision) the terms are dropped when both
 
