@@ -127,3 +127,19 @@ def test_mover_shift_finds_the_things_own_motion_over_a_still_background():
     assert mover_shift(before, now, mask, 8) == (5, -2)
     assert mover_shift(before, now, np.zeros_like(mask), 8) is None
     assert np.array_equal(_shifted(moved, (-5, 2)), mask)
+
+
+def test_column_fill_closes_a_notch_from_the_side_and_keeps_the_gap_between_the_legs():
+    from occlusar.moving.detect import column_fill
+
+    m = np.zeros((40, 30), bool)
+    m[5:30, 10:20] = True  # body
+    m[12:18, 10:14] = False  # a notch from the left side, where the colours match the wall
+    m[30:38, 10:13] = m[30:38, 17:20] = True  # legs
+    other = np.zeros_like(m)
+    other[0:3, 25:28] = other[35:38, 25:28] = True  # two blobs in one column: no run between them
+    out = column_fill(m | other)
+    assert out[12:18, 10:14].all()  # the notch is closed
+    assert not out[30:38, 13:17].any()  # the gap between the legs stays open
+    assert not out[3:35, 25:28].any() and out[0:3, 25:28].all()
+    assert np.array_equal(column_fill(np.zeros_like(m)), np.zeros_like(m))

@@ -64,6 +64,9 @@ class DetectConfig:
     hold_px: int = -1
     """Last frame's foreground eroded by this stays foreground unless the plate explains the pixel (colour
     in range, structure the same); -1: not held."""
+    column_fill: bool = True
+    """Each blob solid between its top and bottom pixel in every image column (`column_fill`): the shape of an
+    upright thing, against notches where its colours match the wall behind it."""
     hold_search_px: int = 0
     """With `hold_px` and last frame's pixels: the held foreground first follows the thing's own motion,
     found by matching last frame's foreground pixels in this frame within +-this many pixels (0: held
@@ -260,7 +263,33 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = No
     hole = np.ones(n, bool)
     hole[border] = False
     hole[0] = False
-    return (m > 0) | (hole[labels] & (inv > 0))
+    out = (m > 0) | (hole[labels] & (inv > 0))
+    return column_fill(out) if cfg.column_fill else out
+
+
+def column_fill(mask: np.ndarray) -> np.ndarray:
+    """(h, w) bool: each blob of `mask` (h, w) bool made solid in every image column between its top and
+    bottom pixel there. An upright thing (a person, a door leaf) covers each column it reaches in one run;
+    where its colours match the wall behind it the comparison leaves a notch from the side (the hole fill
+    only closes holes that do not reach the region's border), which this closes. The gap between a
+    person's legs stays open: it is below the body's lowest pixel in those columns."""
+    import cv2
+
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return mask
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    key = labels[ys, xs].astype(np.int64) * w + xs  # one run per blob and column
+    top = np.full(n * w, h, np.int64)
+    bottom = np.full(n * w, -1, np.int64)
+    np.minimum.at(top, key, ys)
+    np.maximum.at(bottom, key, ys)
+    k = np.flatnonzero(bottom >= 0)
+    runs = np.zeros((h + 1, w), np.int32)  # +1 where a run starts, -1 below its end
+    np.add.at(runs, (top[k], k % w), 1)
+    np.add.at(runs, (bottom[k] + 1, k % w), -1)
+    return np.cumsum(runs, axis=0)[:h] > 0
 
 
 def mover_shift(before: np.ndarray, now: np.ndarray, mask: np.ndarray, search: int) -> tuple[int, int] | None:
