@@ -89,6 +89,7 @@ def test_temple_ring_principal_point_refined_without_the_true_k(shared_datasets,
     out = subprocess.run(_cmd(photos, ws) + ["--until", "sfm"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "principal point" in out.stdout and "refined (-" in out.stdout
+    assert "distortion" in out.stdout and "kept (" in out.stdout  # a real lens: k1 shifts the border 2.5 px
     pp = _stages(ws)["mapping"]["stats"]["principal_point"]
     assert pp["mode"] == "auto" and pp["refined"]
     truth, K = read_middlebury_par(src / "templeSR_par.txt")

@@ -17,6 +17,7 @@ from ..mesh import MeshConfig
 from ..pipeline.dense import DENSE_STAGES, TASK_MODULES, DenseRunConfig, print_dense_summary, run_dense
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
+from ..sfm.distortion_select import summary_text as distortion_text
 from ..sfm.features import EXTRACTORS
 from ..sfm.intrinsics_refine import MODES as PP_MODES
 from ..sfm.intrinsics_refine import summary_text as principal_point_text
@@ -85,6 +86,16 @@ def default_workspace(photos: Path) -> Path:
     help="Refine the principal point (and distortion) in a final bundle adjustment: auto keeps it only "
     "when the photos constrain it (enough photos, spread of viewing directions, small uncertainty, "
     "lower reprojection error); on always; off keeps it at the image centre.",
+)
+@click.option(
+    "--distortion",
+    "refine_distortion",
+    type=click.Choice(("auto", "on", "off")),
+    default=MappingConfig.refine_distortion,
+    show_default=True,
+    help="The lens distortion terms: auto holds them at 0 when the distortion they describe is within the "
+    "reprojection noise and an adjustment without them reprojects as well (near-pinhole cameras); on always "
+    "keeps the fitted terms; off holds them at 0.",
 )
 @click.option(
     "--matcher",
@@ -227,6 +238,7 @@ def command(
     camera_mode: str,
     intrinsics: str | None,
     refine_pp: str,
+    refine_distortion: str,
     matcher: str,
     max_features: int,
     sift: str,
@@ -284,6 +296,7 @@ def command(
             force,
             known_distance=known_distance,
             sift=sift,
+            refine_distortion=refine_distortion,
         )
 
 
@@ -331,6 +344,7 @@ def _reconstruct(
     force,
     known_distance=None,
     sift=SfmConfig.extractor,
+    refine_distortion=MappingConfig.refine_distortion,
 ) -> None:
     known_k = parse_intrinsics(intrinsics, OPENCV) if intrinsics else None
     while True:  # twice when the known distance's points are on the mesh this run builds
@@ -350,7 +364,7 @@ def _reconstruct(
             marker_dict=marker_dict,
             gcp=str(gcp) if gcp else None,
             gcp_pixels=str(gcp_pixels) if gcp_pixels else None,
-            mapping=MappingConfig(refine_principal_point=refine_pp),
+            mapping=MappingConfig(refine_principal_point=refine_pp, refine_distortion=refine_distortion),
             keyframes=keyframes,
             known_distance=kd,
         )
@@ -475,6 +489,7 @@ def print_sfm_summary(sfm: SfmResult) -> None:
         ("points", m["num_points"]),
         ("mean reprojection error", f"{m['mean_reprojection_error_px']:.3f} px"),
         ("principal point", principal_point_text(m.get("principal_point"))),
+        ("distortion", distortion_text(m.get("distortion"))),
         ("cameras / matcher", f"{sfm.num_cameras} / {sfm.matcher}"),
     ]
     for name, reason in sfm.skipped_files:
