@@ -140,7 +140,7 @@ class MovingPass(FramePass):
         return self.masks
 
     def before(self, frame: FrameState) -> None:
-        self.raw = frame.rgb  # the frame as decoded: other passes may darken frame.rgb (shadows)
+        self.raw = frame.rgb  # the frame as decoded, whatever later steps draw into frame.rgb
 
     def after(self, frame: FrameState) -> None:
         found = None
