@@ -13,7 +13,7 @@ After mapping (and the principal point decision) the terms are dropped when both
 - the distortion they describe is within the measurement noise everywhere in the photo: the largest shift
   of a pixel of the image border against the pinhole of the same focal length and principal point is at
   most the noise of one coordinate (from the mapper's mean reprojection error). A real lens moves its
-  corners by pixels to tens of pixels (Sceaux's k1 -0.158: about 50 px at 1416 px); a term fitted to
+  corners by pixels to tens of pixels (Sceaux's k1 -0.156: 59 px at 1416 px); a term fitted to
   distortion-free photos by a few tenths of a pixel;
 - and it does not explain the observations: two global bundle adjustments from the same start and with
   the same robust loss, one with the terms free and one with them at 0, differ in mean reprojection error
