@@ -137,12 +137,9 @@ class FrameWriters:
     """
 
     def __init__(self, out, compare, masks, shape: tuple[int, int], seconds: dict, depth: int = 3):
-        from concurrent.futures import ThreadPoolExecutor
-
         self.out, self.cmp, self.masks = out, compare, masks
-        self.shape, self.seconds, self.depth = shape, seconds, depth
-        self.pool = ThreadPoolExecutor(1, thread_name_prefix="composite-writer")
-        self.pending: deque = deque()
+        self.shape, self.seconds = shape, seconds
+        self.writes = InOrder(self._write, "composite-writer", depth)
         self.first_at: tuple[float, float] | None = None
         """(time.time(), time.process_time()) when the first frame was submitted."""
 
@@ -161,13 +158,10 @@ class FrameWriters:
     def submit(self, frame, mask, plain) -> None:
         if self.first_at is None:
             self.first_at = (time.time(), time.process_time())
-        self.pending.append(self.pool.submit(self._write, frame, mask, plain))
-        while len(self.pending) > self.depth or (self.pending and self.pending[0].done()):
-            self.pending.popleft().result()
+        self.writes.submit(frame, mask, plain)
 
     def drain(self) -> None:
-        while self.pending:
-            self.pending.popleft().result()
+        self.writes.drain()
 
     def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.writes.close()
