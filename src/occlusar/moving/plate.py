@@ -296,44 +296,10 @@ def plate_mesh(occluder, path: Path, cache_dir: Path | None):
     return out
 
 
-def split_textured(mesh, max_faces: int = 8_000) -> list[tuple[object, np.ndarray]]:
-    """Spatial chunks of a textured or coloured trimesh, visuals kept: faces split at the median centroid
-    along the longest side until a chunk holds at most `max_faces` (chunks of equal size wherever the
-    mesh is dense, so a small rectangle draws few faces).
-
-    Returns (chunk, its bounding-box corners (8, 3) world) pairs; the chunks' faces partition the mesh's.
-    """
-    cent = np.asarray(mesh.vertices)[np.asarray(mesh.faces)].mean(axis=1)
+def _median_split(cent: np.ndarray, max_faces: int) -> list[np.ndarray]:
+    """Face index groups of at most `max_faces`: the faces of centroids `cent` (F, 3) split at the median
+    along the longest side of each group's extent, recursively (equal sizes wherever the mesh is dense)."""
     groups, todo = [], [np.arange(len(cent))]
-    while todo:
-        idx = todo.pop()
-        if len(idx) <= max_faces:
-            groups.append(np.sort(idx))
-            continue
-        c = cent[idx]
-        axis = int(np.argmax(c.max(0) - c.min(0)))
-        order = idx[np.argsort(c[:, axis], kind="stable")]
-        todo += [order[: len(order) // 2], order[len(order) // 2 :]]
-    out = []
-    for idx in groups:
-        chunk = _sub(mesh, idx)
-        a, b = chunk.bounds
-        corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
-        out.append((chunk, corners))
-    return out
-
-
-def face_patches(
-    vertices: np.ndarray, faces: np.ndarray, max_faces: int = 256
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Small spatial patches of a mesh's faces, for culling: faces split at the median centroid along the
-    longest side until a patch holds at most `max_faces`.
-
-    vertices (V, 3), faces (F, 3). Returns (patch (F,) int32 the patch of each face, sizes (C,) faces per
-    patch, corners (C, 8, 3) of each patch's bounding box).
-    """
-    cent = vertices[faces].mean(axis=1)
-    groups, todo = [], [np.arange(len(faces))]
     while todo:
         idx = todo.pop()
         if len(idx) <= max_faces:
@@ -343,13 +309,43 @@ def face_patches(
         axis = int(np.argmax(c.max(0) - c.min(0)))
         order = idx[np.argsort(c[:, axis], kind="stable")]
         todo += [order[: len(order) // 2], order[len(order) // 2 :]]
+    return groups
+
+
+def _box_corners(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of the box from `a` to `b` (3,), corner k taking b's coordinate i where bit 2-i of k is set."""
+    return np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
+
+
+def split_textured(mesh, max_faces: int = 8_000) -> list[tuple[object, np.ndarray]]:
+    """Spatial chunks of a textured or coloured trimesh, visuals kept (`_median_split`, so a small
+    rectangle draws few faces).
+
+    Returns (chunk, its bounding-box corners (8, 3) world) pairs; the chunks' faces partition the mesh's.
+    """
+    cent = np.asarray(mesh.vertices)[np.asarray(mesh.faces)].mean(axis=1)
+    out = []
+    for idx in _median_split(cent, max_faces):
+        chunk = _sub(mesh, np.sort(idx))
+        out.append((chunk, _box_corners(*chunk.bounds)))
+    return out
+
+
+def face_patches(
+    vertices: np.ndarray, faces: np.ndarray, max_faces: int = 256
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Small spatial patches of a mesh's faces, for culling (`_median_split`).
+
+    vertices (V, 3), faces (F, 3). Returns (patch (F,) int32 the patch of each face, sizes (C,) faces per
+    patch, corners (C, 8, 3) of each patch's bounding box).
+    """
+    groups = _median_split(vertices[faces].mean(axis=1), max_faces)
     patch = np.empty(len(faces), np.int32)
     corners = np.empty((len(groups), 8, 3))
     for k, idx in enumerate(groups):
         patch[idx] = k
         p = vertices[faces[idx].ravel()]
-        a, b = p.min(0), p.max(0)
-        corners[k] = [[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])]
+        corners[k] = _box_corners(p.min(0), p.max(0))
     return patch, np.array([len(g) for g in groups]), corners
 
 
