@@ -8,7 +8,9 @@ The mapped model (W/ws/sparse) is put in the ground frame by the control points'
 by Levenberg-Marquardt with the points eliminated (Schur complement): poses, tie points, the focal length and
 `nk` radial terms (k1 r^2 + k2 r^4 + ..., normalised coordinates) free, the principal point with `pp_free`,
 the control points held at their positions with their measures weighted `gcp_w` (per pixel, against 1 for a
-tie point), `loss` "huber" at `scale` px on the tie points. `micmac_intr`: true holds MicMac's focal length,
+tie point), `loss` "huber" at `scale` px on the tie points, `gcp_loss` "huber" or "cauchy" at `gcp_scale` px
+on the control measures. `shift_px`: [du, dv] added to every measure in the stored photo's pixels (a test of
+the pixel convention: MicMac's origin at the top-left pixel's corner instead of its centre is [-0.5, -0.5]). `micmac_intr`: true holds MicMac's focal length,
 principal point and 4-term polynomial; "pp" holds its principal point only. Each variant prints the focal
 length (full-size px), the camera centres' distances from MicMac's (ground frame, no fit), the control
 points' RMS residual in the fit and left out (each point adjusted without, then triangulated; `loo`:
@@ -84,9 +86,12 @@ class Problem:
         scale=1.0,
         fixed=None,
         pp=None,
+        gcp_loss="linear",
+        gcp_scale=1.0,
     ):
         self.model, self.nk, self.pp_free, self.gcp_w = model, nk, pp_free, gcp_w
         self.loss, self.fscale = loss, scale
+        self.gcp_loss, self.gcp_scale = gcp_loss, gcp_scale
         self.fixed = None if fixed is None else np.asarray(fixed, float)
         if pp is not None:
             pp_given = np.asarray(pp, float)
@@ -191,6 +196,11 @@ class Problem:
         if self.loss == "huber":
             e = np.linalg.norm(rt, axis=1)
             wt = np.where(e > self.fscale, self.fscale / np.maximum(e, 1e-12), 1.0)
+        eg, sg = np.linalg.norm(rg, axis=1), self.gcp_scale
+        if self.gcp_loss == "huber":
+            wg = wg * np.where(eg > sg, sg / np.maximum(eg, 1e-12), 1.0)
+        elif self.gcp_loss == "cauchy":
+            wg = wg / (1 + (eg / sg) ** 2)
         return wt, wg
 
     def cost(self, x):
@@ -202,7 +212,14 @@ class Problem:
             ct = np.where(e <= self.fscale, e**2, 2 * self.fscale * e - self.fscale**2).sum()
         else:
             ct = (e**2).sum()
-        return ct + self.gcp_w * (rg**2).sum()
+        eg, sg = np.linalg.norm(rg, axis=1), self.gcp_scale
+        if self.gcp_loss == "huber":
+            cg = np.where(eg <= sg, eg**2, 2 * sg * eg - sg**2).sum()
+        elif self.gcp_loss == "cauchy":
+            cg = (sg**2 * np.log1p((eg / sg) ** 2)).sum()
+        else:
+            cg = (eg**2).sum()
+        return ct + self.gcp_w * cg
 
     def solve(self, iters=100):
         x = self.x0()
@@ -267,7 +284,17 @@ class Problem:
         return least_squares(f, points[name]).x
 
 
-def run(model, points, working, used, cams, loo=True, micmac_intr=False, **kw):
+def shifted(working, model, shift_px):
+    """Working measures with [du, dv] stored-photo pixels added (the wall's photos: EXIF orientation 8,
+    1728x1152 stored, so a stored (du, dv) is (dv, -du) in the portrait working copy, times its scale)."""
+    s = model.cameras[min(model.cameras)].width / 1152
+    d = s * np.array([shift_px[1], -shift_px[0]], float)
+    return {ph: {n: np.asarray(uv, float) + d for n, uv in m.items()} for ph, m in working.items()}
+
+
+def run(model, points, working, used, cams, loo=True, micmac_intr=False, shift_px=None, **kw):
+    if shift_px is not None:
+        working = shifted(working, model, shift_px)
     if micmac_intr:
         kw = dict(kw)
         mm = micmac_working(cams, model)
