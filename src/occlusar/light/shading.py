@@ -3,7 +3,8 @@
 `ShaderLight(light)` is what `view.offscreen.Renderer.render_rgba(lambert=...)` accepts for world-frame
 lighting: the 9 SH coefficients per channel, the first key light (direction or position and reference
 distance, radiance), the modest highlight `model.SPECULAR` and the gamma. Its defines are compile-time
-constants, so one program serves a whole run (the light does not change between frames).
+constants, so one program serves a whole run (the light does not change between frames); they are
+computed once (the renderer asks for them on every program request, thousands of times a run).
 """
 
 from __future__ import annotations
@@ -23,8 +24,15 @@ class ShaderLight:
 
     def __init__(self, light: SceneLight, specular: tuple[float, float] = SPECULAR):
         self.light, self.specular = light, specular
+        self._defines = self._compute_defines()  # the light is frozen: its defines never change
+        self.defines_key = tuple(sorted(self._defines.items()))
+        """The defines as a hashable, sorted tuple (what selects the shader program)."""
 
     def shader_defines(self) -> dict[str, str]:
+        """The GLSL defines (name -> value text); a new dict each call (the caller may change it)."""
+        return dict(self._defines)
+
+    def _compute_defines(self) -> dict[str, str]:
         sh = np.asarray(self.light.sh, np.float64)
         d = {f"OCCLUSAR_SH{k}": _vec3(sh[k]) for k in range(9)}
         d["OCCLUSAR_GAMMA"] = f"{GAMMA:.4f}"
@@ -41,7 +49,7 @@ class ShaderLight:
         return d
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, ShaderLight) and self.shader_defines() == other.shader_defines()
+        return isinstance(other, ShaderLight) and self.defines_key == other.defines_key
 
     def __hash__(self) -> int:
-        return hash(tuple(sorted(self.shader_defines().items())))
+        return hash(self.defines_key)

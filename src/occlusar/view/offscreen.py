@@ -254,7 +254,8 @@ def _shading_key(lambert, depth_only: bool):
     if depth_only or lambert is None:
         return None
     if hasattr(lambert, "shader_defines"):
-        return tuple(sorted(lambert.shader_defines().items()))
+        key = getattr(lambert, "defines_key", None)  # a light that keeps its sorted defines (ShaderLight)
+        return key if key is not None else tuple(sorted(lambert.shader_defines().items()))
     return (float(lambert[0]), float(lambert[1]))
 
 
