@@ -87,7 +87,8 @@ class FrameCompositor:
             layers = plain_layers = self.occ.render(cfw, occlusion=self.occlusion)
             patches = [layers] if layers is not None else []
         tally.seconds["rendering"] += time.perf_counter() - c
-        return Rendered(patches, plain_patches, layers, plain_layers)
+        band = self.refine.sizes(self.occ.height)[1] if self.refine is not None else 0
+        return Rendered(patches, plain_patches, layers, plain_layers, self.occ.latest, band)
 
     def finish(self, rgb: np.ndarray, r: Rendered | None, tally: Tally):
         """The frame (H, W, 3) from its renders (`render`): edge snapping, blending, counting; returns the
@@ -137,6 +138,31 @@ class Rendered:
     plain_patches: list | None
     layers: object | None
     plain_layers: object | None
+    latest: tuple | None = None
+    """`OcclusionRenderer.latest` right after these renders (the renderer's own holds a later frame's once
+    the GL thread has moved on)."""
+    band_px: int = 0
+    """The edge snapping's band (`EdgeRefine.sizes`), 0 without it."""
+
+    def drawn(self, mask_threshold: int = 128) -> list[tuple[tuple[int, int, int, int], np.ndarray]]:
+        """Where the frame's mask can be, known before the blend: (roi, (h, w) bool) pairs. The visible
+        coverage's pixels (`mask_threshold`) or, with the patches without the scene, those within the edge
+        snapping's band of them that the objects cover without the scene (snapping moves an edge only in its
+        band, never above that coverage); the depth-test path's, its virtual depth. Pinhole frames."""
+        import cv2
+
+        if self.layers is not None:
+            return [(self.layers.roi, self.layers.depth > 0)]
+        out = [(p.roi, p.alpha >= mask_threshold) for p in self.patches]
+        if self.plain_patches is None:
+            return out
+        if len(self.plain_patches) != len(out):  # not one to one (a lens warp dropped one): all they cover
+            return [(q.roi, q.alpha >= mask_threshold) for q in self.plain_patches]
+        k = np.ones((2 * self.band_px + 1,) * 2, np.uint8)
+        return [
+            (roi, (cv2.dilate(vis.astype(np.uint8), k) > 0) & (q.alpha >= mask_threshold))
+            for (roi, vis), q in zip(out, self.plain_patches, strict=True)
+        ]
 
 
 SCALE_WARN = 1e3

@@ -3,14 +3,15 @@
 `resolve_light(spec, light_dir, ws_root)` turns `--light auto|headlight|FILE` and `--light-dir x,y,z` into
 a SceneLight (None: the fixed headlight); `LightPass` is the per-frame pass (`composite.passes`): at the
 start it gives the run's renderer the light (`light.shading.ShaderLight`) and computes the shadow maps
-(`composite.shadows`); before each frame is blended it darkens the plate where the objects' shadows fall.
+(`composite.shadows`); per frame it renders the scene's depth where the shadows can fall (`render`, on the
+GL thread) and, once the frame is composited, darkens the plate there (`after`, on the finisher thread).
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from ..geometry import invert
 from ..light.model import GAMMA, KeyLight, SceneLight, headlight, luminance, parse_direction, read_light
 from ..light.shading import ShaderLight
 from .passes import FramePass, FrameState, PassRun
-from .shadows import ShadowMaps, rigid
+from .shadows import ShadowMaps, render_maps, rigid
 
 log = logging.getLogger(__name__)
 
@@ -72,12 +73,16 @@ class LightPass(FramePass):
     """Shading by `light` (None: keep the headlight) and, with `shadows`, the shadows on the plate."""
 
     name = "light"
+    pipelined = True  # `render` draws what a frame needs, `after` only computes on it (`composite.passes`)
 
     def __init__(self, light: SceneLight | None, source: str, shadows: bool = True):
         self.light, self.source, self.shadows = light, source, shadows
         self.maps = None
         self.frames = self.darkened = self.objects_shadowed = 0
-        self.seconds = 0.0
+        self.seconds = 0.0  # the start's and `render`'s (GL thread)
+        self.after_seconds = 0.0  # `after`'s (the finisher thread)
+        self._renders: dict[int, _FrameRenders] = {}  # frame index -> what `render` drew for `after`
+        self._built = None  # the maps being made (`start`), a Future
 
     def start(self, run: PassRun) -> None:
         occ = run.setup.occ
@@ -97,7 +102,11 @@ class LightPass(FramePass):
         bounds = np.asarray(run.occluder.bounds)
         self.half = (max(width // SHADOW_STEP, 1), max(height // SHADOW_STEP, 1))
         self.chunks = [n for n, _ in occ.scene_chunks]
-        self.maps = ShadowMaps(
+        # per frame the surface points come from depth renders of the run's renderer on a coarse grid (no
+        # ray-casting scene: its BVH, and Open3D's import where nothing else needs it, cost seconds a run)
+        self.K = np.asarray(run.K if self.warp is None else self.warp.canvas_K, np.float64)
+        self.size = (width, height)
+        renders = render_maps(
             self._map_depth,
             occ.names,
             self.chunks,
@@ -105,23 +114,42 @@ class LightPass(FramePass):
             self.light or headlight(),
             float(np.linalg.norm(bounds[1] - bounds[0])),
         )
-        self.reach = _hull_vertices(self.maps.reach_points())  # their image's rectangle: the hull's
+        # the renders here (the renderer's thread); what is computed on them in a thread of its own, while the
+        # frame loop starts: the first frames' `render` waits for it (the frame loop holds them meanwhile when
+        # it can, `ready`)
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(1, thread_name_prefix="shadow-maps")
+        self._built = pool.submit(self._build, renders, run.objects)
+        pool.shutdown(wait=False)
+        self.seconds += time.perf_counter() - t0
+
+    def _build(self, renders, objects) -> tuple:
+        """The maps from their renders, the points where they darken, the objects' samples in the real
+        scene's shadow (`_wait` sets them as the pass's attributes)."""
+        maps = ShadowMaps.from_renders(renders)
+        reach = _hull_vertices(maps.reach_points())  # their image's rectangle: the hull's
         # points of the objects' surfaces the real scene keeps the key light from (static: objects and light
         # do not move); a frame redraws only where these are seen
-        self.shadowed_samples = _in_real_shadow(self.maps, run.objects) if self.light is not None else np.zeros((0, 3))
-        self.real_shadow_on_objects = len(self.shadowed_samples) > 0
-        if self.real_shadow_on_objects and self.warp is not None:
+        samples = _in_real_shadow(maps, objects) if self.light is not None else np.zeros((0, 3))
+        on_objects = len(samples) > 0
+        if on_objects and self.warp is not None:
             log.warning(
                 "the real scene's shadow on the virtual objects is drawn for pinhole cameras only (this video has "
                 "lens distortion): the objects stay lit there"
             )
-            self.real_shadow_on_objects = False
-        # per frame the surface points come from depth renders of the run's renderer on a coarse grid (no
-        # ray-casting scene: its BVH, and Open3D's import where nothing else needs it, cost seconds a run)
-        self.K = np.asarray(run.K if self.warp is None else self.warp.canvas_K, np.float64)
-        self.size = (width, height)
-        self.seconds += time.perf_counter() - t0
-        self.setup_s = time.perf_counter() - t0
+            on_objects = False
+        return maps, reach, samples, on_objects
+
+    def ready(self) -> bool:
+        return self._built is None or self._built.done()
+
+    def _wait(self) -> bool:
+        """Whether the pass draws shadows, once the maps are made (errors from their thread raised here)."""
+        if self._built is not None:
+            self.maps, self.reach, self.shadowed_samples, self.real_shadow_on_objects = self._built.result()
+            self._built = None
+        return self.maps is not None
 
     def _map_depth(self, view, names) -> np.ndarray:
         self.occ._set_scene_pose(np.eye(4))  # the depth-mask pass scales it per frame (its depth bias)
@@ -155,19 +183,17 @@ class LightPass(FramePass):
         y1 = min(y0 + -(-(y1 - y0) // QUANTUM) * QUANTUM, h)
         return x0, y0, x1, y1
 
-    def _darken(self, frame: FrameState) -> None:
+    def _darken(self, frame: FrameState, grid_depth) -> None:
         """Darken the plate in frame.out (and frame.plain) where the shadows fall, outside the objects.
 
         Done on the composited frame rather than on the plate before compositing, so that the occlusion
         edges are found on the frame as decoded (`render.edge_refine` guides its matte by the plate: a
         darkened plate moved silhouette pixels far from any shadow). The objects' visible pixels (the mask)
         keep their colour; a pixel outside the mask that an object's edge covers partly is darkened
-        whole (its coverage is under 1/2)."""
-        cfw = frame.cam_from_world
-        roi = self._roi(cfw)
-        if roi is None:
+        whole (its coverage is under 1/2). `grid_depth`: `_grid_depth`'s render of this pose."""
+        if grid_depth is None:
             return
-        grid = self._factor_grid(cfw, roi)
+        grid = self._factor_grid(frame.cam_from_world, grid_depth)
         if grid is None:
             return
         rect, fac = grid
@@ -180,12 +206,13 @@ class LightPass(FramePass):
             frame.plain = _multiply(frame.plain, frame.rgb, rect, fac, ~same)
         self.darkened += 1
 
-    def _factor_grid(self, cfw: np.ndarray, roi):
-        """The shadows' factor inside roi: (frame rectangle (x0, y0, x1, y1), (y1 - y0, x1 - x0, 3) uint8
-        factor x 255, gamma-encoded), None where nothing darkens. Computed on a grid SHADOW_STEP x coarser
-        on the scene mesh's depth there, resampled into the frame's pixels only over its darkened part."""
-        import cv2
-
+    def _grid_depth(self, cfw: np.ndarray):
+        """The scene mesh's depth on the coarse grid (SHADOW_STEP x coarser than the frame) over the rectangle
+        the shadows can reach at this pose (the GL part of the darkening): (K of the crop, its corner (hx0,
+        hy0) on the grid, depth (h, w) float32, 0 = none), None where the shadows cannot reach the frame."""
+        roi = self._roi(cfw)
+        if roi is None:
+            return None
         W, H = self.size
         K = self.K.copy()
         K[0] *= self.half[0] / W
@@ -204,6 +231,17 @@ class LightPass(FramePass):
             return None
         # depth only: half the CPU of the colour pass's read-back at this size (1.4 against 3.1 ms)
         depth = self.occ.renderer.render_depth(K, cfw, w, h, only=chunks, znear=self.znear, zfar=self.zfar)
+        return K, hx0, hy0, depth
+
+    def _factor_grid(self, cfw: np.ndarray, grid_depth):
+        """The shadows' factor where `_grid_depth`'s render (`grid_depth`) sees them: (frame rectangle (x0,
+        y0, x1, y1), (y1 - y0, x1 - x0, 3) uint8 factor x 255, gamma-encoded), None where nothing darkens.
+        Computed on the coarse grid, resampled into the frame's pixels only over its darkened part."""
+        import cv2
+
+        W, H = self.size
+        K, hx0, hy0, depth = grid_depth
+        h, w = depth.shape
         dark = self.maps.darkening(depth, K, cfw)
         if not np.any(dark > 0.002):
             return None
@@ -259,42 +297,99 @@ class LightPass(FramePass):
         )
         return (int(x0), int(y0), int(x1), int(y1)), out
 
+    def render(self, frame: FrameState) -> None:
+        """What `after` needs drawn at this pose: the scene's depth on the shadows' grid and, where the real
+        scene shadows the objects, their ambient-only render (`_FrameRenders`)."""
+        if frame.cam_from_world is None or not self._wait():
+            return
+        t0 = time.perf_counter()
+        cfw = frame.cam_from_world
+        shade = None
+        if self.real_shadow_on_objects and frame.rendered is not None and frame.rendered.patches:
+            # the mask, known only once blended, lies where the objects are drawn without the scene: drawn
+            # around the samples there, the rectangle holds the one `after` cuts out around those on the mask
+            shade = self._ambient_render(cfw, frame.rendered.drawn())
+        self._renders[frame.i] = _FrameRenders(self._grid_depth(cfw), shade)
+        self.seconds += time.perf_counter() - t0
+
     def after(self, frame: FrameState) -> None:
         """The objects' shadows on the plate (`_darken`), then the real scene's shadow on the objects: their
         visible pixels that the scene hides from the key light show their ambient-lit colour (an
-        ambient-only render of the objects at this pose)."""
-        if self.maps is None or frame.cam_from_world is None:
+        ambient-only render of the objects at this pose). Draws nothing when `render` ran for the frame (the
+        frame loop); else (a single image) it renders here."""
+        if frame.cam_from_world is None or not self._wait():
             return
+        drawn = self._renders.pop(frame.i, None)
         t0 = time.perf_counter()
+        if drawn is None:
+            drawn = _FrameRenders(self._grid_depth(frame.cam_from_world), None, inline=True)
         self.frames += 1
-        self._darken(frame)
+        self._darken(frame, drawn.grid_depth)
         if self.real_shadow_on_objects and frame.mask is not None:
-            self._shade_objects(frame)
-        self.seconds += time.perf_counter() - t0
+            self._shade_objects(frame, drawn)
+        self.after_seconds += time.perf_counter() - t0
 
-    def _shade_objects(self, frame: FrameState) -> None:
-        """Redraw, ambient-only, the objects' visible pixels in the real scene's shadow: one render of the
-        rectangle where the shadowed surface samples fall on the mask (none when they fall nowhere on it)."""
-        cfw = frame.cam_from_world
+    def _samples_px(self, cfw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (u, v) (int64 (M,) each) of the samples in the real scene's shadow inside the frame."""
         W, H = self.size
         Xc = rigid(self.shadowed_samples, cfw)
         front = Xc[:, 2] > self.znear
         u = np.floor(Xc[front, 0] / Xc[front, 2] * self.K[0, 0] + self.K[0, 2]).astype(np.int64)
         v = np.floor(Xc[front, 1] / Xc[front, 2] * self.K[1, 1] + self.K[1, 2]).astype(np.int64)
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-        u, v = u[inside], v[inside]
-        seen = frame.mask[v, u] > 0
-        if not seen.any():  # nothing to redraw: no render this frame
-            return
+        return u[inside], v[inside]
+
+    def _rect(self, u: np.ndarray, v: np.ndarray) -> tuple[int, int, int, int]:
+        """The rectangle (x0, y0, x1, y1) around pixels (u, v) (non-empty), SHADOW_PAD wider, in the frame."""
+        W, H = self.size
         pad = SHADOW_PAD
-        x0, y0 = max(int(u[seen].min()) - pad, 0), max(int(v[seen].min()) - pad, 0)
-        x1, y1 = min(int(u[seen].max()) + pad + 1, W), min(int(v[seen].max()) + pad + 1, H)
+        x0, y0 = max(int(u.min()) - pad, 0), max(int(v.min()) - pad, 0)
+        x1, y1 = min(int(u.max()) + pad + 1, W), min(int(v.max()) + pad + 1, H)
+        return x0, y0, x1, y1
+
+    def _ambient_render(self, cfw: np.ndarray, drawn: list | None, mask: np.ndarray | None = None):
+        """The objects' ambient-only render (rectangle, rgba (h, w, 4), depth (h, w)) around the shadowed
+        samples that fall on `drawn` ((roi, (h, w) bool) pairs: where the objects are drawn, a superset of
+        the mask) or, given `mask`, on the mask; None when none does."""
+        u, v = self._samples_px(cfw)
+        if mask is not None:
+            seen = mask[v, u] > 0
+        else:
+            seen = np.zeros(len(u), bool)
+            for (x0, y0, x1, y1), where in drawn:
+                inside = (u >= x0) & (u < x1) & (v >= y0) & (v < y1)
+                seen[inside] |= where[v[inside] - y0, u[inside] - x0]
+        if not seen.any():  # nothing to redraw: no render this frame
+            return None
+        x0, y0, x1, y1 = rect = self._rect(u[seen], v[seen])
         K = self.K.copy()
         K[0, 2] -= x0
         K[1, 2] -= y0
         rgba, depth = self.occ.renderer.render_rgba(
             K, cfw, x1 - x0, y1 - y0, only=self.occ.names, lambert=self.ambient_only, znear=self.znear, zfar=self.zfar
         )
+        return rect, rgba, depth
+
+    def _shade_objects(self, frame: FrameState, drawn: _FrameRenders) -> None:
+        """Redraw, ambient-only, the objects' visible pixels in the real scene's shadow: inside the rectangle
+        around the shadowed surface samples that fall on the mask (nothing when they fall nowhere on it),
+        from the render `render` made (a rectangle that holds this one) or, without it, one made here."""
+        cfw = frame.cam_from_world
+        if drawn.inline:
+            drawn.shade = self._ambient_render(cfw, None, frame.mask)
+        if drawn.shade is None:
+            return
+        u, v = self._samples_px(cfw)
+        seen = frame.mask[v, u] > 0
+        if not seen.any():
+            return
+        x0, y0, x1, y1 = self._rect(u[seen], v[seen])
+        (bx0, by0, _, _), rgba, depth = drawn.shade
+        crop = (slice(y0 - by0, y1 - by0), slice(x0 - bx0, x1 - bx0))
+        rgba, depth = rgba[crop], depth[crop]
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
         ly, lx = np.nonzero(frame.mask[y0:y1, x0:x1])  # the visible object pixels there
         full = (rgba[ly, lx, 3] == 255) & (depth[ly, lx] > 0)  # inside the objects (edges keep their blend)
         ly, lx = ly[full], lx[full]
@@ -309,13 +404,15 @@ class LightPass(FramePass):
             self.objects_shadowed += 1
 
     def finish(self) -> dict:
+        self._wait()
         out = {
             "source": self.source,
             "key": None,
             "shadows": self.maps is not None,
             "frames_darkened": self.darkened,
             "frames_objects_in_real_shadow": self.objects_shadowed,
-            "seconds": round(self.seconds, 3),
+            "seconds": round(self.seconds + self.after_seconds, 3),
+            "after_seconds": round(self.after_seconds, 3),  # of them on the finisher thread
         }
         if self.light is not None and self.light.keys:
             k = self.light.keys[0]
@@ -325,6 +422,16 @@ class LightPass(FramePass):
                 "relative_to_ambient": k.relative_to_ambient,
             }
         return out
+
+
+@dataclass
+class _FrameRenders:
+    """What `LightPass.render` drew of one frame for its `after`: `_grid_depth`'s result and the objects'
+    ambient-only render (`_ambient_render`'s) or None; `inline`: none made beforehand, `after` renders."""
+
+    grid_depth: tuple | None
+    shade: tuple | None
+    inline: bool = False
 
 
 def _hull_vertices(P: np.ndarray) -> np.ndarray:

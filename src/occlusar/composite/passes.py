@@ -9,15 +9,24 @@ the list `composite.pass_list.frame_passes` returns:
 * `before(frame)` for every decoded frame, before the objects are rendered and blended: the pass may
   replace `frame.rgb` (the plate the objects are blended over: e.g. a shadow darkening the real floor)
   or change what the renderer draws at this pose (e.g. a moving real object as one more occluder);
+* `render(frame)` right after the objects' renders of the frame (`frame.rendered`, before they are
+  blended), in the thread that owns the renderer: a pass's own renders of this pose go here;
 * `after(frame)` once the frame is composited: `frame.out` (H, W, 3) uint8, `frame.mask` (H, W) uint8 or
   None (nothing drawn), `frame.plain` (the frame without occlusion, for --compare) may be changed;
 * `finish()` after the last frame; its dict goes to the run's stats under "passes" / the pass's `name`;
 * `outputs()` a context manager entered with the run's outputs (a pass's own files: kept only when the
   whole video is done, removed when the run fails).
 
-Frames without a pose (`frame.cam_from_world` None) reach `before` and `after` too; they are passed
-through unchanged unless a pass changes them. Passes run on the main thread, between the reader thread
-(decode, tracking) and the writer thread (encode, masks).
+Frames without a pose (`frame.cam_from_world` None) reach `before`, `render` and `after` too; they are
+passed through unchanged unless a pass changes them. `before` and `render` run on the main thread, which
+owns the renderer (the GL context), between the reader thread (decode, tracking) and the writer thread
+(encode, masks). `after` runs there too, after the frame's edge snapping and blending, unless the pass is
+`pipelined` and so are all the passes after it in the list: their `after` hooks then run, in frame order,
+on the finisher thread (`render.threads.InOrder`), with the edge snapping and blending when every pass is
+pipelined, while the main thread renders the next frames. A pipelined pass does not render in `after` (its
+renders go to `render`) and keeps what `after` needs of a frame apart from the next frames' (their `before`
+and `render` may already have run; while a pass is not `ready`, the next frames' `before` and renders may
+even run before this frame's `render`: the compositor's render of this frame is `frame.rendered`).
 
 To add one: write a `FramePass` subclass (in its own module of this package, importing this one), and
 append it in `composite.pass_list.frame_passes` when its option is set (an option of `CompositeConfig`, recorded with the others, so a run
@@ -55,7 +64,7 @@ class PassRun:
 @dataclass
 class FrameState:
     """One frame as it goes through the loop: index `i`, time `t` (s), the plate `rgb` (H, W, 3) uint8,
-    `cam_from_world` (4, 4) or None (no pose); after compositing `out`, `mask` and `plain`."""
+    `cam_from_world` (4, 4) or None (no pose); the renders `rendered`; after compositing `out`, `mask` and `plain`."""
 
     i: int
     t: float
@@ -64,18 +73,31 @@ class FrameState:
     out: np.ndarray | None = None
     mask: np.ndarray | None = None
     plain: np.ndarray | None = None
+    rendered: object | None = None
+    """The objects' renders of this frame (`composite.frames.Rendered`; None without a pose), from `render` on."""
 
 
 class FramePass:
     """A per-frame pass (see the module docstring); every hook does nothing unless overridden."""
 
     name = "pass"
+    pipelined = False
+    """True: `after` may run on the finisher thread (module docstring): it draws nothing and reads no state
+    that a later frame's `before` or `render` changes."""
 
     def start(self, run: PassRun) -> None:
         """Once, before the first frame."""
 
     def before(self, frame: FrameState) -> None:
         """Every frame, before the objects are rendered and blended over `frame.rgb`."""
+
+    def ready(self) -> bool:
+        """False while the pass is still making, in a thread of its own, what its `render` needs: the frame
+        loop may then hold a few rendered frames instead of waiting (every pass pipelined)."""
+        return True
+
+    def render(self, frame: FrameState) -> None:
+        """Every frame, after the objects' renders (`frame.rendered`), in the thread that owns the renderer."""
 
     def after(self, frame: FrameState) -> None:
         """Every frame, after compositing (`frame.out`, `frame.mask`, `frame.plain` are set)."""

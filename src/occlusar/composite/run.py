@@ -167,29 +167,28 @@ def composite_frames(
             masks = stack.enter_context(PngFolder(cfg.masks_dir, fast=True)) if cfg.masks_dir is not None else None
             writers = FrameWriters(out, cmp, masks, (src.height, src.width), sec)
             stack.callback(writers.close)  # runs before the sinks close
-            # Without per-frame passes, a frame's work after its renders (edge snapping, blending) runs in a
-            # thread of its own: the renders stay in the thread that owns the GL context, and no thread of the
+            # A frame's work after its renders (edge snapping, blending, the pipelined passes' `after`) runs in
+            # a thread of its own: the renders stay in the thread that owns the GL context, and no thread of the
             # loop carries much more than the others (on a busy machine each gets about the same share of
-            # the cores, so the busiest one sets the rate). The passes hook in around the whole step.
-            finisher = None
-            if not passes:
-                finisher = InOrder(lambda rgb, r: writers.submit(*step.finish(rgb, r, tally)), "composite-finish")
-                stack.callback(finisher.close)  # runs before the writers close
+            # the cores, so the busiest one sets the rate). A pass that is not pipelined keeps the blending and
+            # its own `after`, and those of the passes before it, on the GL thread.
+            loop = _PassLoop(passes, step, tally)
+            finisher = InOrder(lambda frame: writers.submit(*loop.finish(frame)), "composite-finish")
+            stack.callback(finisher.close)  # runs before the writers close
             for p in passes:
                 stack.enter_context(p.outputs())
             bar = stack.enter_context(progress(total=src.count, desc="composite", unit="frame"))
             for i, ti, rgb, cfw in posed:
                 times.append(ti)
                 world_from_cam.append(None if cfw is None else invert(cfw))
-                if passes:
-                    writers.submit(*_with_passes(passes, step, FrameState(i, ti, rgb, cfw), tally))
-                else:
-                    finisher.submit(rgb, step.render(cfw, tally))
+                for rendered in loop.render(FrameState(i, ti, rgb, cfw)):
+                    finisher.submit(rendered)
                 tally.frames += 1
                 bar.update(1)
                 bar.set_postfix(lost=tally.lost)
-            if finisher is not None:
-                finisher.drain()
+            for rendered in loop.flush():
+                finisher.submit(rendered)
+            finisher.drain()
             writers.drain()
             first_frame_at, first_frame_cpu = writers.first_at or (time.time(), time.process_time())
             if tally.frames == 0:
@@ -262,14 +261,56 @@ def _process_start() -> float:
     return psutil.Process().create_time()
 
 
-def _with_passes(passes: list[FramePass], step, frame: FrameState, tally: Tally):
-    """One frame through the passes' `before` hooks, the compositing step and their `after` hooks."""
-    for p in passes:
-        p.before(frame)
-    frame.out, frame.mask, frame.plain = step(frame.rgb, frame.cam_from_world, tally)
-    for p in passes:
-        p.after(frame)
-    return frame.out, frame.mask, frame.plain
+class _PassLoop:
+    """One frame through the passes and the compositing step, in two parts: `render` on the GL thread (the
+    passes' `before`, the objects' renders, the passes' `render`; then, when a pass is not pipelined, the
+    blending and the `after` hooks up to the last such pass), `finish` on the finisher thread (the rest).
+
+    While a pipelined pass is not `ready` (still computing what its `render` needs, in a thread of its own)
+    and every pass is pipelined, up to HOLD frames are rendered and held instead of waiting for it."""
+
+    HOLD = 8
+
+    def __init__(self, passes: list[FramePass], step, tally: Tally):
+        self.passes, self.step, self.tally = list(passes), step, tally
+        # passes[:gl] run `after` on the GL thread: every pass up to the last that is not pipelined
+        self.gl = max((k + 1 for k, p in enumerate(self.passes) if not p.pipelined), default=0)
+        self.held: list[FrameState] = []
+
+    def render(self, frame: FrameState) -> list[tuple[FrameState, bool]]:
+        """The GL thread's part of a frame: the frames ready for `finish` (this one, or none while held, or
+        the held ones with it), each with whether it is blended already."""
+        for p in self.passes:
+            p.before(frame)
+        frame.rendered = self.step.render(frame.cam_from_world, self.tally)
+        self.held.append(frame)
+        if not self.gl and len(self.held) < self.HOLD and not all(p.ready() for p in self.passes):
+            return []
+        return self.flush()
+
+    def flush(self) -> list[tuple[FrameState, bool]]:
+        """The held frames through the passes' `render` (and the GL thread's `after` hooks), in order."""
+        out = []
+        for frame in self.held:
+            for p in self.passes:
+                p.render(frame)
+            if self.gl:
+                frame.out, frame.mask, frame.plain = self.step.finish(frame.rgb, frame.rendered, self.tally)
+                for p in self.passes[: self.gl]:
+                    p.after(frame)
+            out.append((frame, bool(self.gl)))
+        self.held = []
+        return out
+
+    def finish(self, rendered: tuple[FrameState, bool]) -> tuple:
+        """The finisher's part of a frame from `render`: (frame, mask, plain) for the writers."""
+        frame, blended = rendered
+        if not blended:
+            frame.out, frame.mask, frame.plain = self.step.finish(frame.rgb, frame.rendered, self.tally)
+        for p in self.passes[self.gl :]:
+            p.after(frame)
+        frame.rendered = None  # the renders are not kept with the frame
+        return frame.out, frame.mask, frame.plain
 
 
 def _fingerprints(cfg: CompositeConfig, mesh_path: Path | None) -> dict:

@@ -125,10 +125,69 @@ def _normals(X: np.ndarray) -> np.ndarray:
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
 
+@dataclass
+class MapRenders:
+    """The depth renders (S, S) float32 (0 = empty) the maps are made of (`render_maps`), with their cameras:
+    the key light's view of the objects and of the scene (None without a key), the contact views' scene seen
+    from above and objects seen from below; and what they were framed by (the objects' centre (3,), radius,
+    the scene's size, the light and its key (or None), the map side S)."""
+
+    light: SceneLight
+    key: KeyLight | None
+    centre: np.ndarray
+    radius: float
+    size: int
+    key_view: MapView | None
+    key_objects: np.ndarray | None
+    key_scene: np.ndarray | None
+    above: MapView
+    below: MapView
+    above_scene: np.ndarray
+    below_objects: np.ndarray
+
+
+def render_maps(
+    render_depth,
+    objects: list[str],
+    scene: list[str],
+    hull: np.ndarray,
+    light: SceneLight,
+    scene_size: float,
+    key_shadows: bool = True,
+    size: int = MAP_PX,
+) -> MapRenders:
+    """The maps' depth renders (the renderer's part of `ShadowMaps`, the rest is computing on them): arguments
+    as `ShadowMaps`'."""
+    centre = (hull.min(0) + hull.max(0)) / 2
+    radius = float(np.linalg.norm(hull.max(0) - hull.min(0))) / 2
+    key = light.keys[0] if (light.keys and key_shadows) else None
+    key_view = key_objects = key_scene = None
+    if key is not None:
+        eye = (
+            np.asarray(key.position, np.float64)
+            if key.kind == "point"
+            else centre + FAR * radius * np.asarray(key.direction, np.float64)
+        )
+        margin = 1.15 + 2 * np.tan(max(key.size, 0.0) if key.kind != "point" else 0.0)
+        key_view = map_view(eye, centre, radius * margin, scene_size * 2, size)
+        key_objects = render_depth(key_view, objects)
+        key_scene = render_depth(key_view, scene)
+    up = np.array([0.0, 0.0, 1.0])
+    reach = radius * (1 + 6 * CONTACT_SIZE)
+    above = map_view(centre + FAR * radius * up, centre, reach, scene_size * 2, size)
+    below = map_view(centre - FAR * radius * up, centre, reach, scene_size * 2, size)
+    above_scene = render_depth(above, scene)
+    below_objects = render_depth(below, objects)
+    return MapRenders(
+        light, key, centre, radius, size, key_view, key_objects, key_scene, above, below, above_scene, below_objects
+    )
+
+
 class ShadowMaps:
     """The light-space maps of one run (module doc). `render_depth(view, names)` renders a MapView's depth
     (S, S) of the named meshes; `objects`/`scene` are the renderer's names of the virtual objects and of
-    the scene mesh's chunks; `hull` (M, 3) the objects' hull vertices, world frame."""
+    the scene mesh's chunks; `hull` (M, 3) the objects' hull vertices, world frame. `from_renders` makes
+    them from `render_maps`' renders (the renders in the renderer's thread, the rest in another)."""
 
     def __init__(
         self,
@@ -141,28 +200,26 @@ class ShadowMaps:
         key_shadows: bool = True,
         size: int = MAP_PX,
     ):
-        self.light = light
-        centre = (hull.min(0) + hull.max(0)) / 2
-        radius = float(np.linalg.norm(hull.max(0) - hull.min(0))) / 2
-        self.object_size = 2 * radius
-        self.key = light.keys[0] if (light.keys and key_shadows) else None
+        self._build(render_maps(render_depth, objects, scene, hull, light, scene_size, key_shadows, size))
+
+    @classmethod
+    def from_renders(cls, renders: MapRenders) -> ShadowMaps:
+        maps = cls.__new__(cls)
+        maps._build(renders)
+        return maps
+
+    def _build(self, r: MapRenders) -> None:
+        self.light = r.light
+        self.object_size = 2 * r.radius
+        self.key = r.key
         self.key_view = self.shadow = self.receiver_depth = None
         if self.key is not None:
-            self._key_maps(render_depth, objects, scene, centre, radius, scene_size, size)
-        self._contact_maps(render_depth, objects, scene, hull, centre, radius, scene_size, size)
+            self._key_maps(r.key_view, r.key_objects, r.key_scene, r.size)
+        self._contact_maps(r.above, r.below, r.above_scene, r.below_objects, r.centre, r.radius, r.size)
         self._lookup_textures()
 
-    def _key_maps(self, render_depth, objects, scene, centre, radius, scene_size, size):
+    def _key_maps(self, view: MapView, occ: np.ndarray, rec: np.ndarray, size: int):
         key = self.key
-        eye = (
-            np.asarray(key.position, np.float64)
-            if key.kind == "point"
-            else centre + FAR * radius * np.asarray(key.direction, np.float64)
-        )
-        margin = 1.15 + 2 * np.tan(max(key.size, 0.0) if key.kind != "point" else 0.0)
-        view = map_view(eye, centre, radius * margin, scene_size * 2, size)
-        occ = render_depth(view, objects)
-        rec = render_depth(view, scene)
         covered = (occ > 0) & ((rec <= 0) | (occ < rec * (1 - 1e-3)))
         gap = np.where(covered, rec - occ, 0.0)
         gap[rec <= 0] = 0.0
@@ -182,13 +239,7 @@ class ShadowMaps:
         self.shadow[rec <= 0] = 0.0
         self.key_view, self.receiver_depth = view, rec.astype(np.float32)
 
-    def _contact_maps(self, render_depth, objects, scene, hull, centre, radius, scene_size, size):
-        up = np.array([0.0, 0.0, 1.0])
-        reach = radius * (1 + 6 * CONTACT_SIZE)
-        above = map_view(centre + FAR * radius * up, centre, reach, scene_size * 2, size)
-        below = map_view(centre - FAR * radius * up, centre, reach, scene_size * 2, size)
-        rec = render_depth(above, scene)
-        bottom = render_depth(below, objects)
+    def _contact_maps(self, above: MapView, below: MapView, rec: np.ndarray, bottom: np.ndarray, centre, radius, size):
         X = above.unproject(rec)
         flat = np.nan_to_num(X.reshape(-1, 3))
         uv, _ = below.project(flat)
