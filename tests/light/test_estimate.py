@@ -97,9 +97,10 @@ def test_key_direction_and_ratio_recovered(direction):
     assert k.relative_to_ambient == pytest.approx(3.0 * luminance(np.array([1.0, 0.9, 0.8])), rel=0.15)
     assert k.colour[2] < k.colour[0]  # warm key relative to a neutral ambient
     st = est.stats  # how the level was fixed, and the percentiles any level rule needs
-    assert st["level_rule"] == "bright" and "99.5th percentile" in est.albedo_scale
+    assert st["level_rule"] == "bright" and "99.7th-99.95th percentiles" in est.albedo_scale
     q = st["albedo_x_ambient"]
-    assert q["p50"] <= q["p99"] <= q["p99.5"] and st["level"] == pytest.approx(q["p99.5"] / 0.74, rel=1e-3)
+    assert q["p50"] <= q["p99"] <= q["p99.5"] <= q["p99.7"] <= q["p99.95"]
+    assert q["p99.7"] / 0.85 <= st["level"] <= q["p99.95"] / 0.85
 
 
 def test_no_key_claimed_without_cast_shadows():
@@ -133,13 +134,16 @@ def test_a_near_lamp_is_found_as_a_point_light_at_its_position():
 
 
 def test_the_absolute_level_from_the_brightest_surfaces_or_the_mean_albedo():
-    """albedo x A of surfaces whose albedo's 99.5th percentile is 0.74 gives A under the default rule, and
-    A x (mean albedo / 0.18) under the mean rule; the stats record the percentiles any rule needs."""
+    """albedo x A of surfaces whose albedo's percentiles 99.7-99.95 average (geometrically) 0.85 gives A under
+    the default rule, a single percentile's rule its own, and A x (mean albedo / 0.18) under the mean rule."""
     rng = np.random.default_rng(3)
     albedo = np.clip(rng.lognormal(np.log(0.3), 0.45, 20000), 0, 1)
-    albedo *= 0.74 / np.percentile(albedo, 99.5)
+    top = np.exp(np.mean(np.log(np.percentile(albedo, np.linspace(99.7, 99.95, 6)))))
+    albedo *= 0.85 / top
     A = 0.37
     assert absolute_level(A * albedo, EstimateConfig()) == pytest.approx(A, rel=1e-9)
+    one = EstimateConfig(bright_percentiles=(99.5, 99.5), bright_albedo=0.74)
+    assert absolute_level(A * albedo, one) == pytest.approx(A * np.percentile(albedo, 99.5) / 0.74, rel=1e-9)
     mean_rule = EstimateConfig(level="mean")
     assert absolute_level(A * albedo, mean_rule) == pytest.approx(A * albedo.mean() / 0.18, rel=1e-9)
     with pytest.raises(ValueError, match="unknown level rule"):

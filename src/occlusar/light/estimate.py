@@ -22,8 +22,10 @@ A key light is claimed only when cast shadows explain the photos: the same model
 points the key's shadows darken. The
 absolute level is not observable from radiance alone (a dark room brightly lit looks like a bright room
 dimly lit): it is fixed by a prior on the albedo (`absolute_level`): by default the brightest surfaces seen
-(the 99.5th percentile of albedo x ambient) are taken as albedo 0.74 (white paint, paper), which varies
-less between scenes than the mean albedo does; in luminance. The ambient's colour is taken as neutral and
+(the geometric mean of the 99.7th-99.95th percentiles of albedo x ambient, about the brightest 0.2 % of the
+surface seen) are taken as albedo 0.85 (white paint, paper), which varies less between scenes than the mean
+albedo or lower percentiles do; in luminance. The prior assumes that a near-white surface is among those seen,
+lit by the same light as the rest; in a room with none the light comes out too dim by their ratio. The ambient's colour is taken as neutral and
 the key's colour relative to it.
 """
 
@@ -53,11 +55,13 @@ class EstimateConfig:
     """How the absolute level is fixed (`absolute_level`): "bright" (a percentile of the albedo) or "mean"."""
     mean_albedo: float = 0.18
     """With level "mean": the assumed mean linear albedo of the photographed surfaces."""
-    bright_percentile: float = 99.5
-    """With level "bright": this percentile of the surfaces' albedo (luminance)..."""
-    bright_albedo: float = 0.74
-    """...is taken as this: the geometric mean of its true value on 15 generated lit scenes (synth --light
-    sun seeds 10-17, lamp seeds 10-16: 0.62-0.88, spread 11 % in log against 23 % for the mean albedo)."""
+    bright_percentiles: tuple = (99.7, 99.95)
+    """With level "bright": the geometric mean of the surfaces' albedo (luminance) at 6 percentiles evenly
+    spread over this range (the brightest ~0.2 %: one extreme percentile alone is noisier)..."""
+    bright_albedo: float = 0.85
+    """...is taken as this: the geometric mean of the value the estimate needs on 11 generated lit scenes
+    (synth --light sun seeds 10-15, lamp seeds 10, 11, 13-15; this estimator's own shading divided out):
+    0.75-0.96, spread 7.5 % in log, against 10.9 % for the 99.5th percentile alone (as 0.74)."""
     cell_fraction: float = 0.04
     """Albedo cells: cubes of this fraction of the observations' extent (diagonal)."""
     directions: int = 400
@@ -459,19 +463,20 @@ def _absolute(
     return SceneLight(sh, keys, level_description(cfg) + "; ambient colour neutral", stats)
 
 
-LEVEL_PERCENTILES = (50, 75, 90, 95, 98, 99, 99.5)
+LEVEL_PERCENTILES = (50, 75, 90, 95, 98, 99, 99.5, 99.7, 99.8, 99.9, 99.95)
 """Percentiles of the observed albedo x ambient recorded in the stats."""
 
 
 def absolute_level(albedo_times_a: np.ndarray, cfg: EstimateConfig) -> float:
     """The ambient's mean luminance A from the observations' albedo x A (M,) (luminance, inliers):
-    `cfg.level` "mean" takes their mean albedo as `mean_albedo`; "bright" takes the `bright_percentile`-th
-    percentile of their albedo as `bright_albedo` (the brightest surfaces of a scene vary less from scene to
-    scene than its mean)."""
+    `cfg.level` "mean" takes their mean albedo as `mean_albedo`; "bright" takes the geometric mean of their
+    albedo's percentiles over `bright_percentiles` as `bright_albedo` (the brightest surfaces of a scene vary
+    less from scene to scene than its mean)."""
     if not len(albedo_times_a):
         return 0.0
     if cfg.level == "bright":
-        return float(np.percentile(albedo_times_a, cfg.bright_percentile)) / cfg.bright_albedo
+        q = np.percentile(albedo_times_a, np.linspace(*cfg.bright_percentiles, 6))
+        return float(np.exp(np.mean(np.log(np.maximum(q, 1e-12))))) / cfg.bright_albedo
     if cfg.level != "mean":
         raise ValueError(f"unknown level rule {cfg.level!r}")
     return float(np.mean(albedo_times_a)) / cfg.mean_albedo
@@ -480,5 +485,6 @@ def absolute_level(albedo_times_a: np.ndarray, cfg: EstimateConfig) -> float:
 def level_description(cfg: EstimateConfig) -> str:
     """How the absolute level was fixed, in words (SceneLight.albedo_scale)."""
     if cfg.level == "bright":
-        return f"surface albedo {cfg.bright_albedo} at its {cfg.bright_percentile:g}th percentile (luminance)"
+        lo, hi = cfg.bright_percentiles
+        return f"surface albedo {cfg.bright_albedo} at its {lo:g}th-{hi:g}th percentiles (luminance)"
     return f"mean surface albedo {cfg.mean_albedo} (luminance)"
