@@ -15,7 +15,7 @@ with the fixed headlight and no shadows. Scores per scene:
   (truth mask or drawn mask), composite against truth frame; median over frames;
 - median relative luminance error over the objects' visible pixels (in both masks), median over frames; and
   the same after one gain per scene (`luminance_error_one_gain`): the absolute level of the light is fixed
-  by an assumed mean albedo (`light.estimate`), which a scene's own albedo can miss by a large factor.
+  by an assumed albedo of the brightest surfaces (`light.estimate`), which a scene's own can miss.
 
 Where the luminance error comes from (`decompose`, per scene): the estimate's ambient level over the truth's
 (mean luminance), its key over ambient over the truth's (luminance, and per channel: the key's colour is
