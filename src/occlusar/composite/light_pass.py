@@ -245,12 +245,18 @@ class LightPass(FramePass):
         dark = self.maps.darkening(depth, K, cfw)
         if not np.any(dark > 0.002):
             return None
-        # gamma on the coarse grid: the frame's values are gamma-encoded
-        fac = np.rint(255.0 * (1.0 - dark) ** (1.0 / GAMMA)).astype(np.uint8)
+        # gamma on the coarse grid (the frame's values are gamma-encoded), over the texels that darken by more
+        # than 1e-3 (less gives 255 x 0.99955 = 254.88 or more: 255 once rounded)
+        fac = np.full(dark.shape, 255, np.uint8)
+        some = (dark > 1e-3).any(-1)
+        r, c = np.nonzero(some.any(1))[0], np.nonzero(some.any(0))[0]
+        sub = (slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1))
+        fac[sub] = np.rint(255.0 * (1.0 - dark[sub]) ** (1.0 / GAMMA)).astype(np.uint8)
         if self.warp is not None:
             return self._into_frame(fac, hx0, hy0)
         # only the grid's darkened part (one texel around it, for the bilinear edge) is resampled
-        rows, cols = np.nonzero((fac < 255).any(-1).any(1))[0], np.nonzero((fac < 255).any(-1).any(0))[0]
+        lt = fac < 255  # (any over the 3 channels last: numpy reduces a short inner axis slowly)
+        rows, cols = np.nonzero(lt.reshape(h, -1).any(1))[0], np.nonzero(lt.any(0).any(-1))[0]
         if len(rows) == 0:
             return None
         gy0, gy1 = max(rows[0] - 1, 0), min(rows[-1] + 2, h)
@@ -455,8 +461,8 @@ def _multiply(img: np.ndarray, plate: np.ndarray, rect, fac: np.ndarray, keep: n
     out = img.copy() if img is plate else img
     x0, y0, x1, y1 = rect
     if keep is not None and keep.any():
-        fac = fac.copy()
-        fac[keep] = 255
+        fac = fac.copy()  # 255 where kept (OpenCV's masked set: a tenth of numpy's boolean assignment)
+        cv2.bitwise_or(fac, (255, 255, 255, 0), dst=fac, mask=np.ascontiguousarray(keep).view(np.uint8))
     region = out[y0:y1, x0:x1]
     cv2.multiply(region, fac, dst=region, scale=1 / 255.0)
     return out

@@ -291,7 +291,10 @@ class _PassLoop:
     def flush(self) -> list[tuple[FrameState, bool]]:
         """The held frames through the passes' `render` (and the GL thread's `after` hooks), in order."""
         out = []
+        occ = getattr(self.step, "occ", None)
         for frame in self.held:
+            if occ is not None and frame.rendered is not None and len(self.held) > 1:
+                occ.latest = frame.rendered.latest  # this frame's renders, for its passes' `render` hooks
             for p in self.passes:
                 p.render(frame)
             if self.gl:

@@ -338,6 +338,13 @@ class ShadowMaps:
             lit = rest & (rec > 0) & (zk <= rec * 1.01 + 1e-3 * self.object_size)  # what the light sees
             out[lit] = tex[..., :3][lit]
             rest &= ~lit
+        if self.key_tex is None:  # the contact shadow alone at every pixel: looked up on the grid itself
+            tex, zc = _lookup(
+                self.contact_tex, self.contact_view, self.contact_view.cam_from_world @ world_from_cam, x, y, z
+            )
+            on_top = rest & (tex[..., 1] > 0) & (np.abs(zc - tex[..., 1]) < 0.05 * self.object_size)
+            out[:] = np.where(on_top, tex[..., 0], 0.0)[..., None]
+            return np.clip(out, 0.0, 1.0)
         ys, xs = np.nonzero(rest)
         if len(ys):  # most pixels are lit where a key shines: the contact map only for the others
             n, cols = len(ys), 1024  # remap's maps are images (at most 32767 on a side)
