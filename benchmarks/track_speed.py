@@ -7,10 +7,10 @@ The generator (occlusar.synth) renders the scene's photos and a 720p video; the 
 photos with exact depth (truth mesh rendered), so the figure measures the tracker, not the reconstruction.
 Prints decode fps, decode+track fps, tracking-alone fps and the ratio, plus pose accuracy as a sanity check,
 for each variant of the tracker (interleaved runs, the median kept): `default` (lifting onto the true mesh),
-`no-lift`, `kltN` (KLT on the frame downscaled to N px), `winN` (KLT window N px), `refreshN` (SIFT
-re-anchoring every N frames), the last three with lifting on, or any TrackerConfig fields joined by `+`
-(`klt_levels=2+refresh_every=30`); and the tracker's own split (klt, pnp, sift, lift) with the counts of
-SIFT refreshes and relocalisations.
+`no-lift`, `kltN` (KLT on the frame downscaled to N px, refined at full size; `klt0`: full size throughout),
+`winN` (KLT window N px), `refreshN` (SIFT re-anchoring every N frames), the last three with lifting on, or
+any TrackerConfig fields joined by `+` (`klt_levels=2+refresh_every=30`); and the tracker's own split (klt,
+pnp, sift, lift) with the counts of SIFT refreshes and relocalisations.
 """
 
 from __future__ import annotations

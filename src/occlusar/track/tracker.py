@@ -98,15 +98,25 @@ class TrackerConfig:
     klt_eps: float = 0.01
     """KLT stops per level after `klt_iters` iterations or a step under `klt_eps` pixels."""
     klt_back_levels: int = 1
-    """Pyramid levels of the backward (consistency) KLT, which starts at the known answer: few are needed
-    (0 saved 2.4 of the 13.9 CPU ms of a full-size 720p frame's KLT)."""
-    klt_max_side: int = 0
-    """KLT runs on the frame downscaled to this many pixels (longer side), but at most halved (the first
-    pyramid level); 0 = full size. 640 makes tracking about a third cheaper (16.5 against 25.3 CPU ms a 720p
-    frame on the generator's sweep against its true map, at no worse pose error there) but, against a
-    reconstructed mesh end to end (`benchmarks/composite_e2e.py --video-size 1280x720`), it nearly doubled the
-    pose error on 2 of 3 scenes (0.42 -> 0.72 and 0.48 -> 0.81 px mean image displacement, boundary IoU -0.04):
-    full size by default."""
+    """Pyramid levels of the backward (consistency) KLT, at full size (also when `klt_refine` follows the
+    tracks on a downscaled frame), which starts at the known answer: few are needed (0 saved 2.4 of the
+    13.9 CPU ms of a full-size 720p frame's KLT; with the refinement it cost seed 0's boundary IoU 0.0026
+    end to end, below)."""
+    klt_max_side: int = 640
+    """KLT follows the tracks on the frame downscaled to this many pixels (longer side), but at most halved
+    (the first pyramid level); 0 = full size throughout. With `klt_refine` each is then refined at full size."""
+    klt_refine: bool = True
+    """On a downscaled frame, follow the tracks there with a window of the same reach in the scene
+    (`klt_win` scaled), refine each at full size (one level, `klt_win`, from the downscaled answer; one that
+    moves `fb_px` or more from it found another basin and is dropped), and check them backward at full size:
+    the full-size fixed point without the full-size pyramid's coarse levels. 720p, the generator's 300-frame sweep
+    against its sparse map: KLT 9.6-10.0 -> 7.6-8.4 thread-CPU ms a frame, rotation error median 0.0209 ->
+    0.0186 deg; end to end against reconstructed meshes (`benchmarks/composite_e2e.py --video-size 1280x720
+    --only reconstructed_mesh_tracked --moving off`) pooled / boundary IoU and mean pose error seed 0
+    0.9891 / 0.8381, 0.195 px -> 0.9892 / 0.8400, 0.182 px; seed 23 0.9871 / 0.8222, 0.414 px -> 0.9871 /
+    0.8221, 0.407 px; held-out seed 41 0.9822 / 0.7521, 0.511 px -> 0.9824 / 0.7551, 0.501 px. Without the
+    refinement the downscaled answer is kept: cheaper, but it nearly doubled the pose error end to end on 2
+    of 3 scenes (0.42 -> 0.72 and 0.48 -> 0.81 px mean image displacement, boundary IoU -0.04)."""
     fb_px: float = 1.0
     """Forward-backward KLT consistency threshold."""
     ransac_iters: int = 1000
@@ -219,6 +229,10 @@ class Tracker:
         side = max(self.width, self.height)
         self._klt_s = max(0.5, self.cfg.klt_max_side / side) if 0 < self.cfg.klt_max_side < side else 1.0
         self._klt_levels = max(1, round(self.cfg.klt_levels + np.log2(self._klt_s)))  # same coarsest scale
+        self._klt_refine = self.cfg.klt_refine and self._klt_s < 1.0
+        # refined at full size, the downscaled pass only has to land in the right basin: a window of the
+        # same reach in the scene suffices there
+        self._klt_win = (2 * round(self.cfg.klt_win * self._klt_s / 2) + 1) if self._klt_refine else self.cfg.klt_win
         self.n_lifted = 0  # lifted candidates
         self.n_promoted = 0  # ... confirmed and used for PnP
         self.reset()
@@ -243,6 +257,7 @@ class Tracker:
     def reset(self) -> None:
         """Forget tracks and motion (the next frame is relocalised)."""
         self._prev_gray = None
+        self._prev_full = None  # the previous frame at full size, for the refinement (`klt_refine`)
         self._tr_xy = np.zeros((0, 2), np.float32)
         self._tr_pid = np.zeros(0, np.int64)
         self._clear_candidates()
@@ -290,14 +305,14 @@ class Tracker:
         pred = None if self._last is None else self._vel @ self._last
         status, sol = "tracked", None
         if pred is not None and len(self._tr_pid) >= self.cfg.min_inliers_track:
-            sol = self._track(klt_gray, pred)
+            sol = self._track(klt_gray, pred, gray)
             if sol is not None and self._refresh_due(int(sol.inliers.sum())):
                 sol = self._refresh(gray, sol) or sol
         if sol is None:
             status = "relocalised"
             self._clear_candidates()  # their tracks were of the previous frame
             sol = self._relocalise(gray, pred)
-        self._prev_gray = klt_gray
+        self._prev_gray, self._prev_full = klt_gray, gray
         if sol is None:
             return self._no_measurement(pred)
         cfw = sol.cam_from_world
@@ -324,7 +339,7 @@ class Tracker:
         gray = to_gray(rgb)
         vel = self._vel if self._last is not None else np.eye(4)
         self.reset()
-        self._prev_gray = self._klt_image(gray)
+        self._prev_gray, self._prev_full = self._klt_image(gray), gray
         cfw = np.asarray(cam_from_world, np.float64)
         xy = np.asarray(xy, np.float32).reshape(-1, 2)
         inside = self._inside(xy)
@@ -367,10 +382,11 @@ class Tracker:
         size = (round(self.width * self._klt_s), round(self.height * self._klt_s))
         return cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
 
-    def _track(self, gray: np.ndarray, pred: np.ndarray) -> PnPSolution | None:
+    def _track(self, gray: np.ndarray, pred: np.ndarray, full: np.ndarray) -> PnPSolution | None:
         """KLT from the previous frame (seeded by the predicted pose), then PnP; None when it fails checks.
 
-        gray : the frame at KLT's scale (`_klt_image`); tracks are kept in full-frame OpenCV pixels."""
+        gray : the frame at KLT's scale (`_klt_image`), full : at full size (H, W) uint8, for the refinement;
+        tracks are kept in full-frame OpenCV pixels."""
         import cv2
 
         cfg = self.cfg
@@ -384,14 +400,25 @@ class Tracker:
         guess = self._project(pred, self._X[pid0])[0].astype(np.float32).reshape(-1, 1, 2)
         guess = (guess + 0.5) * s - 0.5
         lk = dict(
-            winSize=(cfg.klt_win, cfg.klt_win),
+            winSize=(self._klt_win, self._klt_win),
             maxLevel=self._klt_levels,
             criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.klt_iters, cfg.klt_eps),
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self._prev_gray, gray, p0, guess.copy(), **lk)
-        lk["maxLevel"] = cfg.klt_back_levels  # the backward check starts at the known answer: few levels needed
-        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self._prev_gray, p1, p0.copy(), **lk)
+        prev, cur = self._prev_gray, gray
+        if self._klt_refine:  # the full-size fixed point from the downscaled answer
+            p0 = np.ascontiguousarray(xy0, np.float32).reshape(-1, 1, 2)
+            p1 = (p1 + 0.5) / s - 0.5
+            lk.update(winSize=(cfg.klt_win, cfg.klt_win), maxLevel=0)
+            p1r, st3, _ = cv2.calcOpticalFlowPyrLK(self._prev_full, full, p0, p1.copy(), **lk)
+            # a refinement that wanders off from where the downscaled pass landed found another basin
+            near = np.linalg.norm((p1r - p1).reshape(-1, 2), axis=1) < cfg.fb_px
+            st = ((st.ravel() == 1) & (st3.ravel() == 1) & near).astype(np.uint8)
+            p1, prev, cur, s = p1r, self._prev_full, full, np.float32(1.0)
+        # the backward check (at full size when refined) starts at the known answer: few levels needed
+        lk["maxLevel"] = cfg.klt_back_levels
+        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, p0.copy(), **lk)
         p1 = (p1.reshape(-1, 2) + 0.5) / s - 0.5
         p0b = (p0b.reshape(-1, 2) + 0.5) / s - 0.5
         ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(p0b - xy0, axis=1) < cfg.fb_px)
