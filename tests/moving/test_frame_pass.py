@@ -38,10 +38,13 @@ def test_the_objects_depth_comes_from_the_composites_render_of_the_same_pose(sce
     rect = (0, 0, W, H)
     exact = occ.renderer.render_depth(occ.K, cfw, W, H, only=occ.names, znear=occ.znear, zfar=occ.zfar)
     occ.latest = None
-    assert mov._drawn_depth(rect, cfw) is None  # no render of this pose yet: the pass would draw its own
+    plates = mov.render_plates(cfw)
+    assert plates.latest is None  # no render of this pose yet: the objects' depth is drawn with the plates
+    assert plates.virtual is not None and len(plates.virtual) == len(plates.regions)
     patches = occ.render_occluded(cfw)
-    assert mov._drawn_depth(rect, cfw) is not None
-    reused = mov._virtual_depth(rect, rect, cfw)
+    latest = mov.render_plates(cfw).latest
+    assert latest is not None and mov._drawn_depth(rect, latest) is not None
+    reused = mov._virtual_depth(rect, rect, cfw, latest)
     seen = np.zeros((H, W), bool)
     for p in patches:
         x0, y0, x1, y1 = p.roi
@@ -56,4 +59,4 @@ def test_the_objects_depth_comes_from_the_composites_render_of_the_same_pose(sce
     # another pose: the composite's render is not this frame's, the pass draws its own
     other = cfw.copy()
     other[0, 3] += 0.05
-    assert mov._drawn_depth(rect, other) is None
+    assert mov.render_plates(other).latest is None

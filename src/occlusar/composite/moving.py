@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..moving.frame_pass import FrameMoving, MovingOccluders, apply_hide
+from ..moving.frame_pass import FrameMoving, FramePlates, MovingOccluders, apply_hide
 from ..moving.plate import (
     _obj_textures,
     check_appearance_files,
@@ -102,9 +102,14 @@ def resolve_moving(cfg, ws) -> Path | None:
 
 class MovingPass(FramePass):
     """The pass (module docstring); its stats: frames in which something moved in front of a virtual object,
-    the virtual pixels it hid, frames with anything found, the pass's seconds."""
+    the virtual pixels it hid, frames with anything found, the pass's seconds.
+
+    Pipelined (`composite.passes`) without lens distortion: the plates are drawn in `render` (the GL
+    thread), the comparison, contact, matte and hiding run in `after` (the finisher thread, in frame order).
+    With a lens the objects' depth may be drawn in `after`, so the pass keeps `after` on the GL thread."""
 
     name = "moving"
+    pipelined = True
 
     def __init__(self, mesh_path: Path, masks_dir: Path | None = None, cache_dir: Path | None = None):
         self.mesh_path = Path(mesh_path)
@@ -112,7 +117,8 @@ class MovingPass(FramePass):
         self.cache_dir = cache_dir
         self.mov: MovingOccluders | None = None
         self.masks = None
-        self.raw: np.ndarray | None = None
+        self._raw: dict[int, np.ndarray] = {}  # frame index -> the frame as decoded (`before`)
+        self._plates: dict[int, FramePlates] = {}  # frame index -> its plates (`render`), for `after`
         self.counts = {
             "frames_in_front": 0,
             "hidden_virtual_px": 0,
@@ -120,6 +126,7 @@ class MovingPass(FramePass):
             "foreground_px": 0,
             "region_px": 0,
             "seconds": 0.0,
+            "after_seconds": 0.0,
         }
 
     def start(self, run: PassRun) -> None:
@@ -128,6 +135,7 @@ class MovingPass(FramePass):
         occ = run.setup.occ
         self.mov = MovingOccluders(occ.renderer, mesh, occ, (run.width, run.height), run.setup.warp)
         self.size = (run.height, run.width)
+        self.pipelined = run.setup.warp is None  # with a lens, `find` may draw (the objects' depth)
         log.debug("moving occluders: background plate from %s (%d faces)", self.mesh_path, len(mesh.faces))
         self.counts["setup_s"] = round(time.perf_counter() - t0, 3)
 
@@ -140,17 +148,28 @@ class MovingPass(FramePass):
         return self.masks
 
     def before(self, frame: FrameState) -> None:
-        self.raw = frame.rgb  # the frame as decoded, whatever later steps draw into frame.rgb
+        self._raw[frame.i] = frame.rgb  # the frame as decoded, whatever later steps draw into frame.rgb
+
+    def render(self, frame: FrameState) -> None:
+        if frame.cam_from_world is None or self.mov is None:
+            return
+        t0 = time.perf_counter()
+        latest = getattr(frame.rendered, "latest", None)
+        self._plates[frame.i] = self.mov.render_plates(frame.cam_from_world, latest)
+        self.counts["seconds"] += time.perf_counter() - t0
 
     def after(self, frame: FrameState) -> None:
+        raw = self._raw.pop(frame.i, frame.rgb)
+        plates = self._plates.pop(frame.i, None)
         found = None
-        if frame.cam_from_world is not None and self.mov is not None:
-            found = self.mov(self.raw, frame.cam_from_world)
-            self._count(frame, found)
+        if plates is not None:
+            found = self.mov.find(raw, plates)
+            self.counts["after_seconds"] += found.seconds
+            self._count(frame, found, raw)
         if self.masks is not None:
             self.masks.write(found.matte if found is not None else np.zeros(self.size, np.uint8))
 
-    def _count(self, frame: FrameState, found: FrameMoving) -> None:
+    def _count(self, frame: FrameState, found: FrameMoving, raw: np.ndarray) -> None:
         c = self.counts
         c["seconds"] += found.seconds
         c["region_px"] += found.region_px
@@ -158,9 +177,9 @@ class MovingPass(FramePass):
         c["frames_with_movers"] += found.foreground_px > 0
         if frame.out is None or not found.hide.any():
             return
-        if frame.out is frame.rgb or frame.out is self.raw:  # nothing drawn: the frame passes through
+        if frame.out is frame.rgb or frame.out is raw:  # nothing drawn: the frame passes through
             return
-        hidden, frame.mask = apply_hide(frame.out, self.raw, frame.mask, found.hide)
+        hidden, frame.mask = apply_hide(frame.out, raw, frame.mask, found.hide)
         c["hidden_virtual_px"] += hidden
         c["frames_in_front"] += hidden > 0
 
@@ -169,7 +188,8 @@ class MovingPass(FramePass):
         if self.mov is not None:
             out["plate_uploads"] = self.mov.plate.rebuilds  # face subsets uploaded (`PlateRenderer.prepare`)
             self.mov.close()
-        out["seconds"] = round(out["seconds"], 3)
+        out["seconds"] = round(out["seconds"], 3)  # the GL thread's (`render`) and the finisher's (`after`)
+        out["after_seconds"] = round(out["after_seconds"], 3)
         out["plate_mesh"] = str(self.mesh_path)
         if self.masks_dir is not None:
             out["masks"] = str(self.masks_dir)

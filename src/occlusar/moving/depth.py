@@ -45,9 +45,11 @@ def down_direction(K: np.ndarray, cam_from_world: np.ndarray, up: np.ndarray, uv
     return np.array([0.0, 1.0]) if n < 1e-9 else d / n
 
 
-def _world_points(uv: np.ndarray, z: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> np.ndarray:
-    """World points (N, 3) of pinhole pixels uv (N, 2) at depths z (N,)."""
-    rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(K).T
+def _world_points(
+    uv: np.ndarray, z: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, K_inv: np.ndarray | None = None
+) -> np.ndarray:
+    """World points (N, 3) of pinhole pixels uv (N, 2) at depths z (N,); `K_inv`: K's inverse, if known."""
+    rays = np.c_[uv, np.ones(len(uv))] @ (np.linalg.inv(K) if K_inv is None else K_inv).T
     Xc = rays * z[:, None]
     R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
     return (Xc - t) @ R
@@ -63,6 +65,7 @@ def upward_at(
     xs: np.ndarray,
     r: int = 3,
     min_cos: float = 0.75,
+    K_inv: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N,) bool: whether the plate's surface faces up (its normal within ~40 deg of `up`) at the pixels
     (ys, xs) (N,), from the world points of the pixels `r` above, below, left and right of each (edges
@@ -74,8 +77,17 @@ def upward_at(
     qy = np.concatenate([yu, yd, ys, ys])
     qx = np.concatenate([xs, xs, xl, xr])
     z = plate_depth[qy, qx].astype(np.float64)
-    P = _world_points(pinhole_uv[qy, qx], z, K, cfw).reshape(4, len(ys), 3)
-    n = np.cross(P[1] - P[0], P[3] - P[2])
+    P = _world_points(pinhole_uv[qy, qx], z, K, cfw, K_inv).reshape(4, len(ys), 3)
+    a, b = P[1] - P[0], P[3] - P[2]
+    # the cross product written out (np.cross's axis handling costs more than the products at these sizes)
+    n = np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        -1,
+    )
     ok = (z.reshape(4, -1) > 0).all(0)
     norm = np.linalg.norm(n, axis=-1)
     return ok & (norm > 0) & (np.abs(n @ np.asarray(up, float)) >= min_cos * np.maximum(norm, 1e-30))
@@ -110,6 +122,7 @@ def blob_depths(
     blobs = []
     R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
     centre = -R.T @ t
+    K_inv = np.linalg.inv(K)
     for k in range(1, n):
         ys, xs = np.nonzero(labels == k)
         cy, cx = int(np.median(ys)), int(np.median(xs))
@@ -130,7 +143,9 @@ def blob_depths(
             decide = pending & ~mask[cy_, cx_] & (plate_depth[cy_, cx_] > 0)
             got = decide.copy()
             if decide.any():
-                got[decide] = upward_at(plate_depth, pinhole_uv, K, cam_from_world, up, cy_[decide], cx_[decide])
+                got[decide] = upward_at(
+                    plate_depth, pinhole_uv, K, cam_from_world, up, cy_[decide], cx_[decide], K_inv=K_inv
+                )
             hit |= got
             qy_hit[got], qx_hit[got] = cy_[got], cx_[got]
             pending &= ~decide
@@ -141,13 +156,13 @@ def blob_depths(
         contact = None
         if len(contacts) >= max(1, min_contact * bottom.sum()):
             q = np.array(contacts)
-            P = _world_points(pinhole_uv[q[:, 0], q[:, 1]], plate_depth[q[:, 0], q[:, 1]], K, cam_from_world)
+            P = _world_points(pinhole_uv[q[:, 0], q[:, 1]], plate_depth[q[:, 0], q[:, 1]], K, cam_from_world, K_inv)
             contact = np.median(P, axis=0)
             normal = centre - contact
             normal -= (normal @ up) * up  # vertical plane: its normal is horizontal, towards the camera
             if np.linalg.norm(normal) > 1e-9:
                 nc = R @ (normal / np.linalg.norm(normal))
-                rays = np.c_[pinhole_uv[ys, xs], np.ones(len(ys))] @ np.linalg.inv(K).T
+                rays = np.c_[pinhole_uv[ys, xs], np.ones(len(ys))] @ K_inv.T
                 denom = rays @ nc
                 z = (nc @ (R @ contact + t)) / np.where(np.abs(denom) > 1e-9, denom, np.nan)
                 depth = np.where(np.isfinite(z) & (z > 0), z, IN_FRONT).astype(np.float32)

@@ -142,6 +142,21 @@ class FrameMoving:
     seconds: float = 0.0
 
 
+@dataclass
+class FramePlates:
+    """One frame's GL work (`MovingOccluders.render_plates`): the pose (4, 4), the detection regions
+    (full-size pixels), per region its raw plate render (colour (h, w, 3) uint8, depth (h, w) float32,
+    0 = no scene), and the composite's render of the objects at this pose (`OcclusionRenderer.latest`, or
+    None); without it and without a lens, `virtual`: the objects' depth (h, w) float32 in each region's frame
+    rectangle, drawn."""
+
+    cam_from_world: np.ndarray
+    regions: list[Rect]
+    raw: list[tuple[np.ndarray, np.ndarray]]
+    latest: object = None
+    virtual: list[np.ndarray] | None = None
+
+
 def apply_hide(out: np.ndarray, frame: np.ndarray, mask: np.ndarray | None, hide: np.ndarray) -> tuple[int, np.ndarray]:
     """Show the frame where a nearer thing hides the virtual objects; returns (virtual pixels hidden, mask).
 
@@ -196,8 +211,56 @@ class MovingOccluders:
         self.previous_pose: np.ndarray | None = None
         self.previous_rgb: np.ndarray | None = None
 
-    def _plate(self, rect: Rect, cam_from_world: np.ndarray, rgb: np.ndarray):
-        """A region's frame crop and plate at the working scale, or None when it leaves the frame.
+    def _plate_grid(self, rect: Rect) -> tuple[Rect, np.ndarray]:
+        """A region's rectangle on the plate's pixel grid (pinhole, no lens) and the plate's camera K (3, 3):
+        self.occ.K scaled by 1 / `plate_scale`, its principal point moved so that the region's corner lies
+        on the plate's grid exactly."""
+        ps = max(self.cfg.plate_scale, self.cfg.scale)
+        x0, y0, x1, y1 = rect
+        K = self.occ.K.copy()
+        K[:2] /= ps
+        pw, ph = -(-(x1 - x0) // ps), -(-(y1 - y0) // ps)
+        px0, py0 = x0 / ps, y0 / ps
+        K[0, 2] -= px0 - int(px0)
+        K[1, 2] -= py0 - int(py0)
+        return (int(px0), int(py0), int(px0) + pw, int(py0) + ph), K
+
+    def render_plates(self, cam_from_world: np.ndarray, latest=None) -> FramePlates:
+        """The frame's GL work: the detection regions and their background plates drawn at this pose (raw
+        renders: the plate's scale without a lens, the pinhole canvas with one), and the composite's own
+        render of the objects at this pose kept for `find` (`latest`: `OcclusionRenderer.latest` of this
+        frame's renders, default the renderer's own). Without a lens and without such a render (or one
+        without depth), the objects' depth in every region is drawn here, so that `find` draws nothing."""
+        cam_from_world = np.asarray(cam_from_world, float)
+        s = self.cfg.scale
+        regions = detection_regions(self.occ.object_rects(cam_from_world), self.occ.width, self.occ.height, self.cfg)
+        ps = max(self.cfg.plate_scale, s)  # the plate's pixel grid rounds a region out by up to a pixel of it
+        self.plate.prepare(cam_from_world, [(x0 - ps, y0 - ps, x1 + ps, y1 + ps) for x0, y0, x1, y1 in regions])
+        if self.warp is not None:  # the pinhole canvas, warped by `_plate`
+            raw = [self.plate.render(cam_from_world, rect) for rect in regions]
+        else:
+            # one render per region, not one of their union: the software rasteriser's cost follows the
+            # triangles inside the viewport, and those between two regions are many (measured: dearer)
+            raw = [self.plate.render(cam_from_world, *self._plate_grid(rect)) for rect in regions]
+        latest = latest if latest is not None else getattr(self.occ, "latest", None)
+        if latest is not None and (
+            not np.array_equal(latest[0], cam_from_world) or any(p.depth is None for p in latest[1])
+        ):
+            latest = None
+        virtual = None
+        if self.warp is None and latest is None:
+            virtual = [self._virtual_depth(r, self._frame_rect(r), cam_from_world, None) for r in regions]
+        return FramePlates(cam_from_world, regions, raw, latest, virtual)
+
+    def _frame_rect(self, rect: Rect) -> Rect:
+        """A region's frame rectangle without a lens: its sides cut to multiples of the working scale."""
+        s = self.cfg.scale
+        x0, y0, x1, y1 = rect
+        return (x0, y0, x0 + (x1 - x0) // s * s, y0 + (y1 - y0) // s * s)
+
+    def _plate(self, rect: Rect, raw: tuple[np.ndarray, np.ndarray], rgb: np.ndarray):
+        """A region's frame crop and plate at the working scale from its raw render, or None when it leaves
+        the frame (CPU only).
 
         Returns (frame rect (full-size pixels, sides multiples of `scale`), frame crop (full size), then at
         the working scale: frame, plate colour, plate depth, pinhole uv (h, w, 2) of the pixels' centres in
@@ -206,17 +269,11 @@ class MovingOccluders:
         import cv2
 
         s = self.cfg.scale
+        plate, depth = raw
         if self.warp is None:  # no lens: the plate is drawn at the plate's scale, resized to the working one
             x0, y0, x1, y1 = rect
             w, h = (x1 - x0) // s, (y1 - y0) // s
             ps = max(self.cfg.plate_scale, s)
-            K = self.occ.K.copy()
-            K[:2] /= ps
-            pw, ph = -(-(x1 - x0) // ps), -(-(y1 - y0) // ps)
-            px0, py0 = x0 / ps, y0 / ps
-            K[0, 2] -= px0 - int(px0)  # the crop's corner on the plate's pixel grid, exactly
-            K[1, 2] -= py0 - int(py0)
-            plate, depth = self.plate.render(cam_from_world, (int(px0), int(py0), int(px0) + pw, int(py0) + ph), K)
             if ps != s:
                 # plate pixel (i + 0.5) * ps covers working pixels (i + 0.5) * ps / s: resize by the ratio
                 f = s / ps
@@ -230,11 +287,10 @@ class MovingOccluders:
                 )
             else:
                 plate, depth = plate[:h, :w], depth[:h, :w]
-            fr = (x0, y0, x0 + w * s, y0 + h * s)
+            fr = self._frame_rect(rect)
             u, v = np.meshgrid(x0 + (np.arange(w) + 0.5) * s, y0 + (np.arange(h) + 0.5) * s)
             uv = np.stack([u, v], -1)
         else:
-            plate, depth = self.plate.render(cam_from_world, rect)
             q = self.warp.warp(Occluded(rect, plate, ((depth > 0) * 255).astype(np.uint8), []))
             if q is None:
                 return None
@@ -263,13 +319,13 @@ class MovingOccluders:
         small = cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA) if s > 1 else crop
         return fr, crop, small, plate, depth, uv
 
-    def _virtual_depth(self, rect: Rect, frame_rect: Rect, cam_from_world: np.ndarray) -> np.ndarray:
+    def _virtual_depth(self, rect: Rect, frame_rect: Rect, cam_from_world: np.ndarray, latest) -> np.ndarray:
         """Depth (h, w) float32 of the virtual objects in the frame rectangle (0 = none): where they are drawn
-        (the only place a thing can hide them), from the composite's own render of this pose when there is
-        one, else drawn here."""
+        (the only place a thing can hide them), from the composite's own render of this pose (`latest`,
+        `render_plates`) when there is one, else drawn here (GL: with lens distortion only)."""
         import cv2
 
-        drawn = self._drawn_depth(frame_rect, cam_from_world)
+        drawn = self._drawn_depth(frame_rect, latest)
         if drawn is not None:
             return drawn
         K = self.occ.K.copy()
@@ -303,15 +359,15 @@ class MovingOccluders:
             borderValue=0,
         )
 
-    def _drawn_depth(self, frame_rect: Rect, cam_from_world: np.ndarray) -> np.ndarray | None:
+    def _drawn_depth(self, frame_rect: Rect, latest) -> np.ndarray | None:
         """The objects' depth (h, w) float32 in `frame_rect` (0 = none) where the composite drew them at this
-        pose (`OcclusionRenderer.latest`: its patches' depth where their coverage is > 0, grown by a pixel,
-        the farther depth winning, so that a silhouette pixel whose depth sample missed the object still
-        has one); None without such a render (lens distortion: its patches are the pinhole canvas's)."""
+        pose (`latest`: `OcclusionRenderer.latest` of this pose; its patches' depth where their coverage is
+        > 0, grown by a pixel, the farther depth winning, so that a silhouette pixel whose depth sample
+        missed the object still has one); None without such a render (lens distortion: its patches are the
+        pinhole canvas's)."""
         import cv2
 
-        latest = getattr(self.occ, "latest", None)
-        if self.warp is not None or latest is None or not np.array_equal(latest[0], cam_from_world):
+        if self.warp is not None or latest is None:
             return None
         fx0, fy0, fx1, fy1 = frame_rect
         z = np.zeros((fy1 - fy0, fx1 - fx0), np.float32)
@@ -372,29 +428,43 @@ class MovingOccluders:
         return mask, rgb
 
     def __call__(self, rgb: np.ndarray, cam_from_world: np.ndarray) -> FrameMoving:
-        """What moves in frame `rgb` (H, W, 3) uint8 seen from `cam_from_world` (4, 4), near the objects.
+        """What moves in frame `rgb` (H, W, 3) uint8 seen from `cam_from_world` (4, 4), near the objects:
+        `find(rgb, render_plates(cam_from_world))`, the GL work then the CPU work."""
+        t0 = time.perf_counter()
+        out = self.find(rgb, self.render_plates(cam_from_world))
+        out.seconds = time.perf_counter() - t0
+        return out
+
+    def find(self, rgb: np.ndarray, plates: FramePlates) -> FrameMoving:
+        """The frame's CPU work on the plates `render_plates` drew for it: comparison, contact depth, matte.
+        Frames must come in video order (the detector's state: last frame's foreground and gain).
 
         Returns the matte of what was found and `hide` (H, W) float32 in [0, 1]: how much of each pixel is a
-        thing nearer than the virtual surface there (the composite shows the frame there, `apply`).
+        thing nearer than the virtual surface there (the composite shows the frame there, `apply_hide`).
+        Touches GL only with lens distortion where a blob has a contact (the objects' depth, drawn).
         """
         import cv2
 
         t0 = time.perf_counter()
+        cam_from_world = plates.cam_from_world
         s = self.cfg.scale
         out = FrameMoving(
             np.zeros((self.height, self.width), np.uint8), np.zeros((self.height, self.width), np.float32)
         )
         fg_full = np.zeros((self.height, self.width), bool)
-        regions = detection_regions(self.occ.object_rects(cam_from_world), self.occ.width, self.occ.height, self.cfg)
-        ps = max(self.cfg.plate_scale, s)  # the plate's pixel grid rounds a region out by up to a pixel of it
-        self.plate.prepare(cam_from_world, [(x0 - ps, y0 - ps, x1 + ps, y1 + ps) for x0, y0, x1, y1 in regions])
-        items = [(rect, got) for rect in regions if (got := self._plate(rect, cam_from_world, rgb)) is not None]
+        items = [
+            (k, rect, got)
+            for k, (rect, raw) in enumerate(zip(plates.regions, plates.raw, strict=True))
+            if (got := self._plate(rect, raw, rgb)) is not None
+        ]
         if items:
-            gains = self.detector.fit([g[2] for _, g in items], [g[3] for _, g in items], [g[4] > 0 for _, g in items])
+            gains = self.detector.fit(
+                [g[2] for *_, g in items], [g[3] for *_, g in items], [g[4] > 0 for *_, g in items]
+            )
         r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
         k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
         previous, previous_rgb = self._carried(cam_from_world)
-        for rect, ((fx0, fy0, fx1, fy1), crop, small, plate, depth, uv) in items:
+        for k_region, rect, ((fx0, fy0, fx1, fy1), crop, small, plate, depth, uv) in items:
             out.region_px += crop.shape[0] * crop.shape[1]
             prev = previous[fy0:fy1, fx0:fx1][s // 2 :: s, s // 2 :: s][: small.shape[0], : small.shape[1]]
             before = None
@@ -418,7 +488,10 @@ class MovingOccluders:
             z = cv2.erode(z, k)
             near = z <= 0.0  # no visible contact: in front of everything
             if any(b.contact is not None for b in blobs):
-                zv = self._virtual_depth(rect, (fx0, fy0, fx1, fy1), cam_from_world)
+                if plates.virtual is not None:
+                    zv = plates.virtual[k_region]
+                else:
+                    zv = self._virtual_depth(rect, (fx0, fy0, fx1, fy1), cam_from_world, plates.latest)
                 near |= (zv > 0) & (z < zv)
             region = (slice(fy0, fy1), slice(fx0, fx1))
             out.hide[region] = np.maximum(out.hide[region], matte * near)

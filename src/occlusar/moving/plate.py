@@ -524,6 +524,32 @@ class PlateRenderer:
                 out.append(name)
         return out
 
+    def _full(self, rect: Rect, K: np.ndarray) -> tuple:
+        """`rect` (pixels of camera K, a scaled copy of self.K) in pixels of self.K."""
+        scale = K[0, 0] / self.K[0, 0]
+        return tuple(v / scale for v in rect)
+
+    def _only(self, cam_from_world: np.ndarray, full: tuple) -> list[str]:
+        """The meshes to draw for rectangle `full` (pixels of self.K) at this pose; a culled plate's subset
+        made to hold every patch that can reach it first (`prepare`)."""
+        if self.culled:
+            done = self._pose is not None and np.array_equal(self._pose, cam_from_world)
+            if not (done and any(_inside(full, r) for r in self._rects)):
+                self.prepare(cam_from_world, [full])
+            return [self._name] if self._present else []
+        return self._chunks_in(tuple(int(round(v)) for v in full), cam_from_world)
+
+    def _draw(self, cam_from_world: np.ndarray, rect: Rect, K: np.ndarray, only: list[str]):
+        x0, y0, x1, y1 = rect
+        if not only:
+            return np.zeros((y1 - y0, x1 - x0, 3), np.uint8), np.zeros((y1 - y0, x1 - x0), np.float32)
+        K = K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        return self.renderer.render(
+            K, cam_from_world, x1 - x0, y1 - y0, only=only, flat=True, znear=self.znear, zfar=self.zfar
+        )
+
     def render(
         self, cam_from_world: np.ndarray, rect: Rect, K: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -532,24 +558,8 @@ class PlateRenderer:
         K: the camera the rectangle refers to (default: the renderer's own; a scaled copy draws the plate at
         another resolution, `rect` then in its pixels).
         """
-        x0, y0, x1, y1 = rect
-        K = (self.K if K is None else np.asarray(K, float)).copy()
-        scale = K[0, 0] / self.K[0, 0]
-        K[0, 2] -= x0
-        K[1, 2] -= y0
-        full = (x0 / scale, y0 / scale, x1 / scale, y1 / scale)  # the rectangle in pixels of self.K
-        if self.culled:
-            done = self._pose is not None and np.array_equal(self._pose, cam_from_world)
-            if not (done and any(_inside(full, r) for r in self._rects)):
-                self.prepare(cam_from_world, [full])
-            only = [self._name] if self._present else []
-        else:
-            only = self._chunks_in(tuple(int(round(v)) for v in full), cam_from_world)
-        if not only:
-            return np.zeros((y1 - y0, x1 - x0, 3), np.uint8), np.zeros((y1 - y0, x1 - x0), np.float32)
-        return self.renderer.render(
-            K, cam_from_world, x1 - x0, y1 - y0, only=only, flat=True, znear=self.znear, zfar=self.zfar
-        )
+        K = self.K if K is None else np.asarray(K, float)
+        return self._draw(cam_from_world, rect, K, self._only(cam_from_world, self._full(rect, K)))
 
     def close(self) -> None:
         for name, _ in self.chunks:
