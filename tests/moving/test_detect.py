@@ -143,3 +143,21 @@ def test_column_fill_closes_a_notch_from_the_side_and_keeps_the_gap_between_the_
     assert not out[30:38, 13:17].any()  # the gap between the legs stays open
     assert not out[3:35, 25:28].any() and out[0:3, 25:28].all()
     assert np.array_equal(column_fill(np.zeros_like(m)), np.zeros_like(m))
+
+
+def test_gap_fill_closes_a_gap_across_a_thing_that_was_there_and_leaves_what_it_walked_out_of():
+    from occlusar.moving.detect import gap_fill
+
+    previous = np.zeros((40, 30), bool)
+    previous[5:35, 10:20] = True  # last frame: the whole thing
+    now = previous.copy()
+    now[15:19, 10:20] = False  # today a band across it matches the wall behind
+    now[:, 10:12] = False  # and it moved right: its left columns are the wall now
+    out = gap_fill(now, previous)
+    assert out[15:19, 12:20].all()  # the band closed where the thing is above and below
+    assert not out[:, 10:12].any()  # the columns it left stay background
+    legs = np.zeros((40, 30), bool)
+    legs[20:35, 10:13] = legs[20:35, 17:20] = True
+    crossed = np.zeros_like(legs)
+    crossed[20:35, 10:20] = True  # last frame the legs crossed
+    assert np.array_equal(gap_fill(legs, crossed), legs)  # the gap between the legs stays open

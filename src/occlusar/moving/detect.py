@@ -67,6 +67,10 @@ class DetectConfig:
     column_fill: bool = True
     """Each blob solid between its top and bottom pixel in every image column (`column_fill`): the shape of an
     upright thing, against notches where its colours match the wall behind it."""
+    gap_fill: bool = True
+    """A pixel that was foreground last frame, with today's foreground above and below it in its column, is
+    foreground (`gap_fill`): a gap that camouflage cuts across an upright thing for a frame, which neither
+    the hole fill (it opens to the side) nor the column fill (it splits the blob in two) closes."""
     hold_search_px: int = 0
     """With `hold_px` and last frame's pixels: the held foreground first follows the thing's own motion,
     found by matching last frame's foreground pixels in this frame within +-this many pixels (0: held
@@ -75,6 +79,17 @@ class DetectConfig:
 
 def _grey(rgb: np.ndarray) -> np.ndarray:
     return rgb @ np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def _median0(x: np.ndarray) -> np.ndarray:
+    """np.median(x, axis=0) of a (N, C) float array (N > 0, no NaN), by one partition: the same values
+    without np.median's axis handling, which costs more than the partition at a fit's sizes."""
+    n = len(x)
+    k = n // 2
+    if n % 2:
+        return np.partition(x, k, axis=0)[k]
+    part = np.partition(x, [k - 1, k], axis=0)
+    return (part[k - 1] + part[k]) / 2.0
 
 
 def fit_gain(
@@ -97,12 +112,12 @@ def fit_gain(
     if ok.sum() < 50:
         return (np.ones(3) if start is None else np.asarray(start, float)), 8.0, agree
     f, p = f[ok], p[ok]
-    gain = np.asarray(start, float).copy() if start is not None else np.median(f / p, axis=0)
+    gain = np.asarray(start, float).copy() if start is not None else _median0(f / p)
     sigma = 8.0
     inl = np.ones(len(f), bool)
     for _ in range(iterations):
         r = f - gain * p
-        mad = np.median(np.abs(r - np.median(r, 0)), 0) * 1.4826
+        mad = _median0(np.abs(r - _median0(r))) * 1.4826
         sigma = float(max(np.max(mad), 1.0))
         # capped: where a mover covers most of the region its residuals must not widen the inlier band
         cand = np.all(np.abs(r) < min(max(3.0 * sigma, 12.0), 30.0), axis=1)
@@ -113,7 +128,7 @@ def fit_gain(
     gain = np.clip(gain, 0.3, 3.0)
     # the noise of the agreeing pixels (not of all: a mover's residuals are not noise)
     r = f[inl] - gain * p[inl]
-    sigma = float(max(np.max(np.median(np.abs(r - np.median(r, 0)), 0) * 1.4826), 1.0))
+    sigma = float(max(np.max(_median0(np.abs(r - _median0(r))) * 1.4826), 1.0))
     idx = np.flatnonzero(valid.ravel())[ok]
     agree.ravel()[idx[inl]] = True
     return gain, sigma, agree
@@ -140,12 +155,14 @@ _CENSUS_OFFSETS = [(-2, -2), (-2, 0), (-2, 2), (0, -2), (0, 2), (2, -2), (2, 0),
 def _census(grey: np.ndarray, deadband: float) -> np.ndarray:
     """(8, h, w) int8 ternary census: the sign of grey(x + d) - grey(x) for 8 offsets at 2 px, 0 within
     `deadband` (edges replicated)."""
+    import cv2
+
     h, w = grey.shape
-    pad = np.pad(grey, 2, mode="edge")
+    pad = cv2.copyMakeBorder(np.ascontiguousarray(grey, np.float32), 2, 2, 2, 2, cv2.BORDER_REPLICATE)
     out = np.empty((len(_CENSUS_OFFSETS), h, w), np.int8)
     for k, (dy, dx) in enumerate(_CENSUS_OFFSETS):
         d = pad[2 + dy : 2 + dy + h, 2 + dx : 2 + dx + w] - grey
-        out[k] = np.where(d > deadband, 1, np.where(d < -deadband, -1, 0))
+        np.subtract(d > deadband, d < -deadband, out=out[k], dtype=np.int8)
     return out
 
 
@@ -292,6 +309,17 @@ def column_fill(mask: np.ndarray) -> np.ndarray:
     return np.cumsum(runs, axis=0)[:h] > 0
 
 
+def gap_fill(mask: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """(h, w) bool: `mask` (h, w) bool with the pixels of `previous` (h, w) bool (last frame's foreground,
+    carried to this frame) that have a `mask` pixel above and below them in their column added. Where an
+    upright thing was, and still is above and below, a gap across it is the comparison failing (its
+    colours match the scene behind it for a frame), not the thing moving. Along rows it is not done: the
+    gap between a walker's legs has a leg on each side and was covered when they crossed."""
+    above = np.logical_or.accumulate(mask, axis=0)
+    below = np.logical_or.accumulate(mask[::-1], axis=0)[::-1]
+    return mask | (previous & above & below)
+
+
 def mover_shift(before: np.ndarray, now: np.ndarray, mask: np.ndarray, search: int) -> tuple[int, int] | None:
     """(dx, dy) pixels that the pixels `mask` (h, w) bool of grey image `before` (h, w) float32 moved by
     in `now` (h, w) float32: the least sum of squared differences of those pixels over shifts within
@@ -395,4 +423,6 @@ class MoverDetector:
                     core = _shifted(core, d) if d is not None else np.zeros_like(core)
                 weak = weak | (core & ~info["background"])
         mask = cleanup(hysteresis(strong, weak, carried), self.cfg, carried)
+        if self.cfg.gap_fill and previous is not None and previous.any() and mask.any():
+            mask = gap_fill(mask, previous)
         return mask, info
