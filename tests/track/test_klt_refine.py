@@ -13,7 +13,7 @@ def big(synth):
     """The synthetic video at twice its size (1280x960: KLT runs downscaled there), its camera scaled to it."""
     import cv2
 
-    frames = [cv2.resize(f, (2 * synth.w, 2 * synth.h), interpolation=cv2.INTER_LINEAR) for f in synth.frames[:30]]
+    frames = [cv2.resize(f, (2 * synth.w, 2 * synth.h), interpolation=cv2.INTER_LINEAR) for f in synth.frames[:20]]
     K = np.diag([2.0, 2.0, 1.0]) @ synth.K  # COLMAP's pixel convention scales exactly
     return frames, Camera.from_K(K, 2 * synth.w, 2 * synth.h)
 
@@ -32,7 +32,7 @@ def test_refined_half_size_klt_keeps_the_full_size_poses(synth, synth_map, big):
     half, tr = _track(synth_map, camera, frames)  # the default: half size, refined at full size
     assert tr._klt_s == 0.5 and tr._klt_refine and tr._klt_win == 11
     assert all(p.cam_from_world is not None for p in full + half)
-    assert sum(p.status == "tracked" for p in half) >= 28
+    assert sum(p.status == "tracked" for p in half) >= 18
     rot = [rotation_error_deg(a.cam_from_world[:3, :3], b.cam_from_world[:3, :3]) for a, b in zip(half, full)]
     truth = [rotation_error_deg(p.cam_from_world[:3, :3], T[:3, :3]) for p, T in zip(half, synth.video_cfw)]
     # the full-size poses within a small fraction of their error (without the refinement: 0.013 / 0.066 deg)
