@@ -5,7 +5,8 @@
 RGBD_DIR defaults to ../shared/datasets/tum_fr1_rpy. Imports, then per frame PNG decode, tracking depth
 (bilateral filter), ICP pyramid, and the tracker's step split into raycast / ICP / integration, all timed
 with time.process_time (CPU of every thread of the process, so the 2-thread kernels count in full and no
-decode thread overlaps them); then mesh extraction and the PLY / OBJ writes. CPU time is far less
+decode thread overlaps them; the integration runs in line, not behind the next frame's ICP as `fuse` runs
+it, so that each part has its own CPU time); then mesh extraction and the PLY / OBJ writes. CPU time is far less
 sensitive to the machine's load than wall time; run it on the trees to compare (PYTHONPATH=TREE/src).
 """
 
@@ -21,7 +22,7 @@ from pathlib import Path  # noqa: E402
 
 import occlusar.rgbd.fuse as fuse  # noqa: E402
 from occlusar.rgbd.icp import pyramid  # noqa: E402
-from occlusar.rgbd.mesh_io import write_obj  # noqa: E402
+from occlusar.rgbd.mesh_io import write_obj, write_ply  # noqa: E402
 
 t_import = time.process_time() - t0
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "tum_fr1_rpy"
@@ -30,7 +31,7 @@ DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "tum_fr1
 def main() -> None:
     root = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT
     fuse.time = types.SimpleNamespace(perf_counter=time.process_time)  # the tracker's stage timers in CPU time
-    cfg = fuse.FuseConfig(rgbd=root)
+    cfg = fuse.FuseConfig(rgbd=root, integrate_behind=False)
     seq = fuse.open_sequence(cfg)
     tracker = fuse.Tracker(seq, cfg)
     cpu = {"decode": 0.0, "bilateral": 0.0, "pyramid": 0.0}
@@ -46,6 +47,7 @@ def main() -> None:
         cpu["decode"] += b - a
         cpu["bilateral"] += c - b
         cpu["pyramid"] += d - c
+    tracker.finish()
     n = len(seq.frames)
     cpu.update(
         raycast=tracker.timing["raycast_s"], icp=tracker.timing["icp_s"], integrate=tracker.timing["integrate_s"]
@@ -54,9 +56,9 @@ def main() -> None:
     mesh = tracker.vol.extract_mesh(cfg.mesh_weight_threshold)
     b = time.process_time()
     with tempfile.TemporaryDirectory() as tmp:
-        mesh.export(Path(tmp) / "m.ply")
+        write_ply(Path(tmp) / "m.ply", mesh.vertices, mesh.faces, mesh.rgba)
         c = time.process_time()
-        write_obj(Path(tmp) / "m.obj", mesh.vertices, mesh.faces, mesh.visual.vertex_colors[:, :3] / 255.0)
+        write_obj(Path(tmp) / "m.obj", mesh.vertices, mesh.faces, mesh.rgba[:, :3] / 255.0)
         d = time.process_time()
     print(f"{n} frames {seq.width}x{seq.height}; CPU ms a frame:")
     for k, v in cpu.items():

@@ -28,6 +28,24 @@ def test_vertex_and_normal_map_of_a_tilted_plane(scene):
     assert np.all(N[0] == 0) and np.all(N[:, -1] == 0)  # border: no neighbours
 
 
+def test_pyramid_finest_level_holds_the_grid_pixels_of_the_full_maps(scene):
+    K, planes_depth, look_at = scene
+    depth = planes_depth(K, invert(look_at((0.2, -0.4, 1.0), (0.7, 2.0, 0.3))), 320, 240)
+    depth[100:110, 50:70] = 0  # a hole
+    depth[:, 200:] += 0.5  # a silhouette
+    V, N, _, stride = pyramid(depth, K, 3, fine_step=2)[0]
+    Vf = vertex_map(depth, K)
+    Nf = normal_map(Vf, step=2)
+    assert stride == 2 and V.shape == (120, 160, 3)
+    assert np.abs(V - Vf[::2, ::2]).max() < 1e-6 and np.abs(N - Nf[::2, ::2]).max() < 1e-4
+    assert np.array_equal(np.any(N != 0, -1), np.any(Nf[::2, ::2] != 0, -1))
+    # ICP on it reads the same pixels as on the full maps with the same fine step
+    full = [(Vf, Nf, K, 1)] + pyramid(depth, K, 3)[1:]
+    a = icp(pyramid(depth, K, 3, fine_step=2), Vf, normal_map(Vf), K, np.eye(4))
+    b = icp(full, Vf, normal_map(Vf), K, np.eye(4))
+    assert abs(a.inlier_fraction - b.inlier_fraction) < 1e-3 and np.abs(a.ref_from_cam - b.ref_from_cam).max() < 1e-6
+
+
 def test_normal_map_is_empty_at_holes_and_silhouettes(scene):
     K, planes_depth, look_at = scene
     depth = np.full((40, 50), 2.0, np.float32)

@@ -51,5 +51,5 @@ def test_mesh_lies_on_the_planes_and_weight_threshold_hides_single_views(scene):
     planes = np.array([(0, 0, 1, 0.0), (0, -1, 0, 2.0), (-1, 0, 0, 0.9)])
     dist = np.min(np.abs(v @ planes[:, :3].T + planes[:, 3]), axis=1)
     assert np.median(dist) < 1e-3 and np.percentile(dist, 95) < 5e-3
-    assert np.allclose(np.asarray(mesh.visual.vertex_colors)[:, :3].mean(0), 200, atol=2)
+    assert np.allclose(mesh.rgba[:, :3].mean(0), 200, atol=2)
     assert len(vol.extract_mesh(weight_threshold=3.0).faces) == 0  # seen by 2 frames only

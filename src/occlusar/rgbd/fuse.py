@@ -11,7 +11,9 @@ ws.scene_ply and ws.scene_obj.
 from __future__ import annotations
 
 import logging
+import threading
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,12 +30,18 @@ from ..poses_io import write_tum
 from ..workspace import Workspace
 from .icp import ICPConfig, icp, normal_map, pyramid, vertex_map
 from .io import FrameError, RGBDSequence, open_rgbd
-from .mesh_io import write_obj
+from .mesh_io import write_obj, write_ply
 from .tsdf import TSDFVolume
 from .watchdog import CallBudget
 
 log = logging.getLogger(__name__)
 STAGE = "fuse"
+READ_AHEAD = 3
+"""Frames decoded (and their ICP pyramids built) ahead of the one being tracked."""
+RAY_MARGIN_TRUNC = 0.75
+"""A model ray starts this many truncation distances in front of what the last tracked frame read there."""
+RAY_FILL_PX = 12
+"""Rays through holes of the last tracked frame start in front of its nearest reading within this many pixels."""
 
 
 @dataclass(frozen=True)
@@ -57,7 +65,7 @@ class FuseConfig:
     """TSDF truncation distance in voxels."""
     mesh_weight_threshold: float = 3.0
     """Mesh only voxels observed by at least this many frames (0 keeps single-view surfaces)."""
-    model_scale: float = 0.5
+    model_scale: float = 0.4
     """Resolution of the raycast model map that frames are tracked against, relative to the frames (the map
     is kept at least 160 px wide): a smaller map raycasts faster and tracks slightly worse
     (docs/design-notes.md)."""
@@ -65,6 +73,10 @@ class FuseConfig:
     """Raycast the model map every N tracked frames (frames between are tracked against the last map,
     at its pose); 1 = every frame, as KinectFusion. 2 loses many frames over whole sequences, cause not
     found (docs/design-notes.md)."""
+    integrate_behind: bool = True
+    """Fuse a tracked frame into the volume on a worker thread while the next frame is tracked: that frame's
+    model map is raycast at the right pose from the volume without the frame just before it (ICP reads only
+    the map, so the two never touch the same memory and the run stays deterministic)."""
     constant_velocity: bool = False
     """Always also try ICP from the previous pose times the last frame-to-frame motion (else only when the
     previous-pose start fails or ends with a residual above half of `icp.max_rms`), keep the better."""
@@ -114,10 +126,10 @@ def run_fuse(ws: Workspace, cfg: FuseConfig, force: bool = False) -> FuseResult:
             raise StageFailed("fuse: the fused volume holds no surface (check --depth-scale and --max-depth)")
         write_tum(ws.trajectory_path, times, world_from_cam)
         with atomic_path(ws.scene_ply) as tmp:
-            mesh.export(tmp)
+            write_ply(tmp, mesh.vertices, mesh.faces, mesh.rgba)
         with atomic_path(ws.scene_obj) as tmp:
             # trimesh's OBJ export took 2.6 CPU s for the fr1_rpy mesh, a compiled writer 0.13 s
-            write_obj(tmp, mesh.vertices, mesh.faces, mesh.visual.vertex_colors[:, :3] / 255.0)
+            write_obj(tmp, mesh.vertices, mesh.faces, mesh.rgba[:, :3] / 255.0)
         stats.update(mesh_vertices=len(mesh.vertices), mesh_faces=len(mesh.faces))
         st.outputs = {"trajectory": ws.trajectory_path, "scene_ply": ws.scene_ply, "scene_obj": ws.scene_obj}
         st.stats = stats
@@ -148,39 +160,43 @@ class Tracker:
         self._model = None  # (world_from_ref, vertices, normals) of the last raycast
         self._since_raycast = 0
         self._velocity = np.eye(4)  # prev_from_cam of the last tracked step
-        self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0, "pyramid_s": 0.0}
+        self._queued: tuple | None = None  # (tag, depth, rgb, world_from_cam) of the last tracked frame, unfused
+        self._running: tuple | None = None  # (tag, thread, result box) of the integration running behind
+        self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0, "pyramid_s": 0.0, "integrate_wait_s": 0.0}
 
     def prepare(self, depth: np.ndarray) -> list:
         """The frame's ICP source pyramid (from the tracking depth); thread-safe, so the next frame's pyramid
         is built in the decode thread while this frame is tracked and fused (the numba kernels drop the GIL)."""
         t = time.perf_counter()
-        src = pyramid(
-            tracking_depth(depth, self.cfg.bilateral),
-            self.K_opencv,
-            len(self.cfg.icp.iterations),
-            self.cfg.icp.fine_step,
-        )
+        src = source_pyramid(depth, self.K_opencv, self.cfg)
         self.timing["pyramid_s"] += time.perf_counter() - t  # only the decode thread writes this entry
         return src
 
-    def step(self, rgb: np.ndarray, depth: np.ndarray, src: list | None = None) -> tuple[np.ndarray | None, str]:
+    def step(
+        self, rgb: np.ndarray, depth: np.ndarray, src: list | None = None, tag: str = ""
+    ) -> tuple[np.ndarray | None, str]:
         """Track one frame and fuse it; returns (world_from_cam or None, failure reason).
 
-        `src` is the frame's `prepare(depth)` when already built."""
+        `src` is the frame's `prepare(depth)` when already built. When integrating behind, the frame is fused
+        during the next step (or `finish`); `fusing` / `queued` then name it by `tag`."""
         if self.world_from_last is None:
             self._integrate(depth, rgb, np.eye(4))
+            self.world_from_last, self._last_depth = np.eye(4), depth
             return np.eye(4), ""
+        self._wait()  # the volume holds every tracked frame but the last one
         t = time.perf_counter()
         if self._model is None or self._since_raycast >= self.cfg.model_every:
             ref = self.world_from_last
             # the rays start a little in front of what the last fused frame, seen from this very pose, read
-            start = ray_starts(self._last_depth, self.wm, self.hm, 1.5 * self.cfg.trunc_voxels * self.cfg.voxel_size)
+            margin = RAY_MARGIN_TRUNC * self.cfg.trunc_voxels * self.cfg.voxel_size
+            start = ray_starts(self._last_depth, self.wm, self.hm, margin, RAY_FILL_PX)
             model = self.vol.raycast_depth(self.Km, invert(ref), self.wm, self.hm, start=start)
             Vt = vertex_map(model, self.Km)
             self._model = (ref, Vt, normal_map(Vt))
             self._since_raycast = 0
         ref, Vt, Nt = self._model
         self._since_raycast += 1
+        self._fuse_queued(wait=False)
         t1 = time.perf_counter()
         if src is None:
             src = self.prepare(depth)
@@ -203,24 +219,82 @@ class Tracker:
             return None, res.reason
         world_from_cam = ref @ res.ref_from_cam
         self._velocity = invert(self.world_from_last) @ world_from_cam
-        self._integrate(depth, rgb, world_from_cam)
+        self.world_from_last, self._last_depth = world_from_cam, depth
+        self._queued = (tag, depth, rgb, world_from_cam)
+        if not self.cfg.integrate_behind:
+            self._fuse_queued(wait=True)
         return world_from_cam, ""
+
+    @property
+    def fusing(self) -> str | None:
+        """The tag of the frame being fused behind, if any."""
+        return self._running[0] if self._running is not None else None
+
+    @property
+    def queued(self) -> str | None:
+        """The tag of the tracked frame not yet fused, if any."""
+        return self._queued[0] if self._queued is not None else None
+
+    def wait(self) -> None:
+        """Wait for the integration running behind (its error is raised here)."""
+        self._wait()
+
+    def finish(self) -> None:
+        """Fuse what is still queued or running; the volume then holds every tracked frame."""
+        self._fuse_queued(wait=True)
+
+    def _fuse_queued(self, wait: bool) -> None:
+        """Start fusing the queued frame (on a thread of its own when integrating behind), wait if asked."""
+        self._wait()
+        if self._queued is not None:
+            (tag, *job), self._queued = self._queued, None
+            if not self.cfg.integrate_behind:
+                self._integrate(*job)
+            else:
+                box: dict = {}
+                # a daemon thread: one stuck in native code must not hold up the exit (the watchdog reports
+                # it through the wait, which runs inside the frame's time budget)
+                th = threading.Thread(target=self._integrate_into, args=(box, *job), name="integrate", daemon=True)
+                th.start()
+                self._running = (tag, th, box)
+        if wait:
+            self._wait()
+
+    def _wait(self) -> None:
+        if self._running is not None:
+            t = time.perf_counter()
+            (_, th, box), self._running = self._running, None
+            th.join()
+            self.timing["integrate_wait_s"] += time.perf_counter() - t
+            if "error" in box:
+                raise box["error"]
+
+    def _integrate_into(self, box: dict, *job) -> None:
+        try:
+            self._integrate(*job)
+        except BaseException as e:  # raised in the tracking thread by _wait
+            box["error"] = e
 
     def _integrate(self, depth, rgb, world_from_cam) -> None:
         t = time.perf_counter()
         self.vol.integrate(depth, rgb, self.K_opencv, invert(world_from_cam))
-        self.timing["integrate_s"] += time.perf_counter() - t
-        self.world_from_last = world_from_cam
-        self._last_depth = depth
+        self.timing["integrate_s"] += time.perf_counter() - t  # one integration at a time
 
 
-def ray_starts(depth: np.ndarray, width: int, height: int, margin: float) -> np.ndarray:
+def ray_starts(depth: np.ndarray, width: int, height: int, margin: float, fill: int = RAY_FILL_PX) -> np.ndarray:
     """(height, width) float32 start depths for the model raycast from the pose where `depth` (H, W) float32
-    metres was fused: the nearest reading within 2 pixels (at the depth's size) less `margin` metres, 0 (the
-    ray's whole range) where there is none. The raycast restarts a ray that begins behind a surface."""
+    metres was fused: the nearest reading within 2 pixels (at the depth's size) less `margin` metres; where
+    there is none, the nearest within `fill` pixels less `margin`; 0 (the ray's whole range) where neither.
+    The raycast restarts a ray that begins behind a surface."""
     d = np.where(depth > 0, depth, np.float32(np.inf)).astype(np.float32)
     d = cv2.erode(d, np.ones((5, 5), np.uint8))  # min filter
     d = cv2.resize(d, (width, height), interpolation=cv2.INTER_NEAREST)
+    if fill > 2:
+        # a ray through a hole of the last frame marched its whole range (a fifth of the rays, two fifths
+        # of the samples): start it in front of the nearest reading around the hole instead
+        k = 2 * max(1, round(fill * width / depth.shape[1])) + 1
+        wide = cv2.erode(d, np.ones((k, k), np.uint8))
+        d = np.where(np.isfinite(d), d, wide)
     return np.where(np.isfinite(d), np.maximum(d - margin, 0), 0).astype(np.float32)
 
 
@@ -229,30 +303,39 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
     frames = seq.frames[:: max(1, cfg.stride)]
     if cfg.max_frames:
         frames = frames[: cfg.max_frames]
-    tracker = Tracker(seq, cfg)
     budget = CallBudget(cfg.timeout_s, STAGE)  # a frame that hangs stops the stage with its name
     times, poses, bad, lost = [], [], [], []
-    t_start = time.perf_counter()
     t_read = 0.0
-    # decode the next pair and build its ICP pyramid while this one is tracked and fused
+    read_timing = {"pyramid_s": 0.0}  # written by the decode thread only
+    # the tracker first: with the decode thread started before it (its volume imports Open3D meanwhile) one
+    # test run ended in "dictionary changed size during iteration" (cause not found)
+    tracker = Tracker(seq, cfg)
+    t_start = time.perf_counter()
+    # decode the next pairs and build their ICP pyramids while this one is tracked and fused
     with ThreadPoolExecutor(max_workers=1) as pool:
-        pending = pool.submit(_read, seq, frames[0], tracker) if frames else None
+        ahead = deque(pool.submit(_read, seq, f, cfg, read_timing) for f in frames[:READ_AHEAD])
         for k, frame in enumerate(progress(frames, total=len(frames), desc="fuse", unit="frame")):
             times.append(frame.timestamp)
             t = time.perf_counter()
-            rgb, depth, src, error = pending.result()
+            rgb, depth, src, error = ahead.popleft().result()
             t_read += time.perf_counter() - t
-            pending = pool.submit(_read, seq, frames[k + 1], tracker) if k + 1 < len(frames) else None
+            if k + READ_AHEAD < len(frames):
+                ahead.append(pool.submit(_read, seq, frames[k + READ_AHEAD], cfg, read_timing))
             if error:
                 bad.append(error)
                 poses.append(None)
                 continue
-            world_from_cam, reason = budget.run(
-                f"frame {k + 1}/{len(frames)} ({frame.name})", tracker.step, rgb, depth, src
-            )
+            if tracker.fusing:  # its own budget, so that a fusion that hangs is named by its frame
+                budget.run(f"fusing {tracker.fusing}", tracker.wait)
+            what = f"frame {k + 1}/{len(frames)} ({frame.name})"
+            world_from_cam, reason = budget.run(what, tracker.step, rgb, depth, src, what)
             if world_from_cam is None:
                 lost.append(f"{frame.name} ({reason})")
             poses.append(world_from_cam)
+        if tracker.fusing:
+            budget.run(f"fusing {tracker.fusing}", tracker.wait)
+        if tracker.queued:
+            budget.run(f"fusing {tracker.queued}", tracker.finish)
     budget.close()
     wall = time.perf_counter() - t_start
     if bad:
@@ -279,8 +362,9 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
         "read_wait_ms": round(1e3 * t_read / len(frames), 1),
         "raycast_ms": round(1e3 * tm["raycast_s"] / n, 1),
         "icp_ms": round(1e3 * tm["icp_s"] / n, 1),
-        "integrate_ms": round(1e3 * tm["integrate_s"] / tracked, 1),
-        "pyramid_ms": round(1e3 * tm["pyramid_s"] / len(frames), 1),  # in the decode thread, overlapped
+        "integrate_ms": round(1e3 * tm["integrate_s"] / tracked, 1),  # on the worker when integrating behind
+        "integrate_wait_ms": round(1e3 * tm["integrate_wait_s"] / n, 1),
+        "pyramid_ms": round(1e3 * read_timing["pyramid_s"] / len(frames), 1),  # in the decode thread, overlapped
         "width": seq.width,
         "height": seq.height,
         "lost_frames": lost[:20],
@@ -289,10 +373,18 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
     return np.array(times), poses, tracker.vol, stats
 
 
-def _read(seq: RGBDSequence, frame, tracker: Tracker) -> tuple:
+def source_pyramid(depth: np.ndarray, K: np.ndarray, cfg: FuseConfig) -> list:
+    """The ICP source pyramid (`icp.pyramid`) of a frame's depth (H, W) float32 metres seen with K (3, 3)."""
+    return pyramid(tracking_depth(depth, cfg.bilateral), K, len(cfg.icp.iterations), cfg.icp.fine_step)
+
+
+def _read(seq: RGBDSequence, frame, cfg: FuseConfig, timing: dict) -> tuple:
     """(rgb, depth, ICP source pyramid, "") of a frame, or (None, None, None, error)."""
     try:
         rgb, depth = seq.read(frame)
     except FrameError as e:
         return None, None, None, str(e)
-    return rgb, depth, tracker.prepare(depth), ""
+    t = time.perf_counter()
+    src = source_pyramid(depth, seq.K_opencv, cfg)
+    timing["pyramid_s"] += time.perf_counter() - t
+    return rgb, depth, src, ""

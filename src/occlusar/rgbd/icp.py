@@ -113,16 +113,77 @@ def _downsample(d, max_jump):
 
 def pyramid(
     depth: np.ndarray, K: np.ndarray, levels: int, fine_step: int = 1
-) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """[(vertices, normals, K_level)] from fine (level 0) to coarse; level 0 has normals on the fine_step grid."""
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+    """[(vertices, normals, K_level, stride)] from fine (level 0) to coarse.
+
+    With fine_step > 1 level 0 holds only every fine_step-th pixel of every fine_step-th row (stride =
+    fine_step: the pixels ICP reads there), its normals still from the full-resolution neighbours; the
+    coarser levels are whole (stride 1)."""
     out, d, Kl = [], depth, K.astype(np.float64)
     for lvl in range(levels):
         if lvl:
             d = downsample_depth(d)
             Kl = Camera.from_K(Kl, convention=OPENCV).scaled_by(0.5).K_opencv
+        if lvl == 0 and fine_step > 1:
+            d32 = np.ascontiguousarray(d, np.float32)
+            V, N = _grid_maps(d32, float(Kl[0, 0]), float(Kl[1, 1]), float(Kl[0, 2]), float(Kl[1, 2]), 0.05, fine_step)
+            out.append((V, N, Kl, fine_step))
+            continue
         V = vertex_map(d, Kl)
-        out.append((V, normal_map(V, step=fine_step if lvl == 0 else 1), Kl))
+        out.append((V, normal_map(V), Kl, 1))
     return out
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _grid_maps(d, fx, fy, cx, cy, max_jump, step):
+    """Vertices and normals (as `_vertices` and `_normals(step)`) at pixels (step * i, step * j) only:
+    (ceil(H / step), ceil(W / step), 3) each, the normal from the full-resolution neighbours."""
+    h, w = d.shape
+    hc, wc = (h + step - 1) // step, (w + step - 1) // step
+    V = np.zeros((hc, wc, 3), np.float32)
+    N = np.zeros((hc, wc, 3), np.float32)
+    ifx, ify = np.float32(1.0 / fx), np.float32(1.0 / fy)
+    fcx, fcy = np.float32(cx), np.float32(cy)
+    for i in range(hc):
+        y = i * step
+        vy = (np.float32(y) - fcy) * ify
+        for j in range(wc):
+            x = j * step
+            z = d[y, x]
+            V[i, j, 0] = z * ((np.float32(x) - fcx) * ifx)
+            V[i, j, 1] = z * vy
+            V[i, j, 2] = z
+            if y < step or x < step or y >= h - 1 or x >= w - 1 or z <= 0:
+                continue
+            zl, zr, zu, zd = d[y, x - 1], d[y, x + 1], d[y - 1, x], d[y + 1, x]
+            lim = max_jump * z
+            if (
+                zl <= 0
+                or zr <= 0
+                or zu <= 0
+                or zd <= 0
+                or abs(zl - z) > lim
+                or abs(zr - z) > lim
+                or abs(zu - z) > lim
+                or abs(zd - z) > lim
+            ):
+                continue
+            xl, xr = zl * ((np.float32(x - 1) - fcx) * ifx), zr * ((np.float32(x + 1) - fcx) * ifx)
+            yl, yr = zl * vy, zr * vy
+            vyu, vyd = (np.float32(y - 1) - fcy) * ify, (np.float32(y + 1) - fcy) * ify
+            xc = (np.float32(x) - fcx) * ifx
+            xu, xd = zu * xc, zd * xc
+            yu, yd = zu * vyu, zd * vyd
+            ax, ay, az = xr - xl, yr - yl, zr - zl
+            bx, by, bz = xd - xu, yd - yu, zd - zu
+            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if norm == 0:
+                continue
+            if nx * V[i, j, 0] + ny * V[i, j, 1] + nz * z > 0:
+                norm = -norm
+            N[i, j, 0], N[i, j, 1], N[i, j, 2] = nx / norm, ny / norm, nz / norm
+    return V, N
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
@@ -263,8 +324,11 @@ class ICPConfig:
     """Huber threshold of the point-to-plane residual (metres)."""
     fine_step: int = 2
     """Use every n-th pixel of every n-th row at the finest level (its iterations and the quality check);
-    coarser levels use every pixel. The model map is half size, so 2 still gives about one source pixel per
+    coarser levels use every pixel. The model map is at most half size, so 2 still gives a source pixel or more per
     model pixel: half the ICP time, the same accuracy (docs/design-notes.md)."""
+    coarse_step: int = 2
+    """Use every n-th pixel of every n-th row at the middle level (level 1); the coarsest uses every pixel.
+    The finest level refines what it finds: a quarter of its cost, the same accuracy (docs/design-notes.md)."""
     stop_rotation_deg: float = 0.01
     """A level stops when the update rotates less than this ..."""
     stop_translation: float = 1e-4
@@ -288,6 +352,14 @@ class ICPResult:
     reason: str = ""
 
 
+def _level(entry: tuple, lvl: int, cfg: ICPConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    """(vertices, normals, pixel step left to take) of a pyramid level under cfg's steps."""
+    V, N = entry[0], entry[1]
+    stride = entry[3] if len(entry) > 3 else 1
+    want = max(1, cfg.fine_step) if lvl == 0 else (max(1, cfg.coarse_step) if lvl == 1 else 1)
+    return V, N, max(1, want // stride)
+
+
 def icp(
     source_pyramid: list,
     target_vertices: np.ndarray,
@@ -307,9 +379,8 @@ def icp(
     total_iters, n_in, err2 = 0, 0, 0.0
     levels = min(len(cfg.iterations), len(source_pyramid))
     for lvl in reversed(range(levels)):
-        Vs, Ns, _ = source_pyramid[lvl]
+        Vs, Ns, step = _level(source_pyramid[lvl], lvl, cfg)
         dist = cfg.dist_threshold * 2.0**lvl  # coarse levels reach further, fine levels reject more
-        step = max(1, cfg.fine_step) if lvl == 0 else 1
         for _ in range(cfg.iterations[lvl]):
             A, b, n_in, err2 = _accumulate(
                 Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy, dist, cos_thr, cfg.huber * 2.0**lvl, step
@@ -327,12 +398,13 @@ def icp(
                 and np.linalg.norm(xi[3:]) < cfg.stop_translation
             ):
                 break
-    # quality at the finest level, at the final pose
-    Vs, Ns, _ = source_pyramid[0]
-    step = max(1, cfg.fine_step)
-    _, _, n_in, err2 = _accumulate(
-        Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy, cfg.dist_threshold, cos_thr, cfg.huber, step
-    )
+    # quality at the finest level: that of its last iteration, at the pose before its (last, small) update; a
+    # pass of its own at the final pose cost a fifth of the ICP time
+    Vs, Ns, step = _level(source_pyramid[0], 0, cfg)
+    if levels == 0 or cfg.iterations[0] == 0:
+        _, _, n_in, err2 = _accumulate(
+            Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy, cfg.dist_threshold, cos_thr, cfg.huber, step
+        )
     n_valid = _count_normals(Ns, step)
     frac = n_in / max(n_valid, 1)
     rms = float(np.sqrt(err2 / max(n_in, 1)))

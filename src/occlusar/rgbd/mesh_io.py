@@ -1,8 +1,10 @@
-"""Fast text OBJ writing of a fused mesh (vertex colours as OBJ's `v x y z r g b` extension).
+"""Fast writing of a fused mesh: text OBJ (vertex colours as OBJ's `v x y z r g b` extension) and binary PLY.
 
 trimesh's OBJ export formats each number in Python: about 2.6 s for the 426k faces of the TUM fr1_rpy
 mesh, as long as a third of its tracking. Here the digits are written by a compiled loop into one byte
 buffer: fixed point with 6 decimals (1 micrometre; the TSDF voxels are a centimetre), 1-based faces.
+The PLY is the layout trimesh writes (float32 x y z, uchar RGBA per vertex, uchar-counted int faces), from
+numpy records: `fuse` then never imports trimesh (about half a CPU second of its start-up).
 """
 
 from __future__ import annotations
@@ -96,3 +98,28 @@ def obj_bytes(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> by
 def write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> None:
     """Write `obj_bytes` to path (the caller makes it atomic)."""
     Path(path).write_bytes(obj_bytes(vertices, faces, colors))
+
+
+def ply_bytes(vertices: np.ndarray, faces: np.ndarray, rgba: np.ndarray) -> bytes:
+    """Binary little-endian PLY of vertices (N, 3) metres, faces (M, 3) 0-based indices, rgba (N, 4) uint8."""
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    c = np.asarray(rgba)
+    if v.ndim != 2 or v.shape[1] != 3 or c.shape != (len(v), 4) or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"ply_bytes: vertices {v.shape}, rgba {c.shape}, faces {f.shape}")
+    vert = np.empty(len(v), [("xyz", "<f4", 3), ("rgba", "u1", 4)])
+    vert["xyz"], vert["rgba"] = v, c
+    face = np.empty(len(f), [("n", "u1"), ("idx", "<i4", 3)])
+    face["n"], face["idx"] = 3, f
+    head = (
+        "ply\nformat binary_little_endian 1.0\ncomment occlusar fused mesh\n"
+        f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n"
+        f"element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    return head.encode() + vert.tobytes() + face.tobytes()
+
+
+def write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, rgba: np.ndarray) -> None:
+    """Write `ply_bytes` to path (the caller makes it atomic)."""
+    Path(path).write_bytes(ply_bytes(vertices, faces, rgba))

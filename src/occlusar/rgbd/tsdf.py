@@ -10,6 +10,8 @@ cam_from_world.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .integrate import integrate_blocks
@@ -34,9 +36,10 @@ class TSDFVolume:
     def __init__(
         self, voxel_size: float = 0.01, trunc_voxels: float = 4.0, max_depth: float = 4.0, block_count: int = 40000
     ):
-        import open3d as o3d
-        import open3d.core as o3c
+        from ..mesh.open3d_import import open3d
 
+        o3d = open3d()  # without open3d.visualization (dash, plotly: about 0.9 CPU s of the start)
+        o3c = o3d.core
         self.o3d, self.o3c = o3d, o3c
         o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # range-map reallocation chatter
         self.device = o3c.Device("CPU:0")
@@ -156,13 +159,19 @@ class TSDFVolume:
             start=start,
         )
 
-    def extract_mesh(self, weight_threshold: float = 2.0):
-        """Coloured triangle mesh (trimesh.Trimesh, world frame) of voxels seen with at least that weight."""
-        import trimesh
-
+    def extract_mesh(self, weight_threshold: float = 2.0) -> FusedMesh:
+        """Coloured triangle mesh (world frame) of voxels seen with at least that weight."""
         m = self.grid.extract_triangle_mesh(weight_threshold=weight_threshold).to_legacy()
         v = np.asarray(m.vertices)
         f = np.asarray(m.triangles)
         col = np.asarray(m.vertex_colors) if m.has_vertex_colors() else np.full((len(v), 3), 0.7)
         rgba = np.concatenate([np.clip(col * 255, 0, 255), np.full((len(v), 1), 255)], 1).astype(np.uint8)
-        return trimesh.Trimesh(v, f, vertex_colors=rgba, process=False)
+        return FusedMesh(v, f, rgba)
+
+
+class FusedMesh(NamedTuple):
+    """A fused mesh: vertices (N, 3) float64 metres (world frame), faces (M, 3) int 0-based, rgba (N, 4) uint8."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    rgba: np.ndarray
