@@ -2,12 +2,13 @@
 
     nice .venv/bin/python benchmarks/moving_occluders.py --work /tmp/movers/bench [--seeds 0,1,2,3,4]
         [--poses tracked|true] [--photos 16] [--frames 48] [--video-size 480x360] [--sample] [--movers 2]
+        [--quality draft|normal|high]
 
 Per seed: the generator's scene with two movers (`synth --movers 2`; `--movers 3` adds the door, in its own
 scene folder beside, the photos and so the reconstruction the same), the same scene without them and with
-a +-30 % exposure / white-balance drift; ONE reconstruction of its photos (draft dense, aligned to the
-true photo poses with --align-to so the generator's virtual OBJs are in scene coordinates), reused by
-every composite of the seed. Each video is composited with `--moving auto` and `--moving off` (tracked
+a +-30 % exposure / white-balance drift; ONE reconstruction of its photos (draft dense unless --quality
+says otherwise, while `reconstruct`'s own default is normal; aligned to the true photo poses with
+--align-to so the generator's virtual OBJs are in scene coordinates), reused by every composite of the seed. Each video is composited with `--moving auto` and `--moving off` (tracked
 poses, or the true ones with --poses true) and scored against the truth masks:
 
 * mover scenes: pooled occlusion IoU over the frames where a mover is in front of a virtual object
@@ -73,7 +74,7 @@ def scene(root: Path, seed: int, args, **kw) -> Path:
     return root
 
 
-def reconstruct(photos_root: Path, ws: Path) -> Path:
+def reconstruct(photos_root: Path, ws: Path, quality: str = "draft") -> Path:
     if not (ws / "mesh" / "scene_textured.obj").is_file():
         _run(
             [
@@ -83,7 +84,7 @@ def reconstruct(photos_root: Path, ws: Path) -> Path:
                 "-w",
                 ws,
                 "--quality",
-                "draft",
+                quality,
                 "--align-to",
                 photos_root / "truth" / "photos_world_from_cam.json",
                 "--frame",
@@ -203,6 +204,12 @@ def main() -> None:
         "--speed-rounds", type=int, default=1, help="composites off/auto of the mover video timed (median ratio)"
     )
     ap.add_argument("--movers", type=int, default=2, help="movers in the mover video (3: two walkers and a door)")
+    ap.add_argument(
+        "--quality",
+        default="draft",
+        help="the reconstructions' --quality (draft: the benchmark's figures; normal: `reconstruct`'s default, "
+        "in WORK/seedN/ws_normal)",
+    )
     ap.add_argument("--skip", default="", help="comma-separated videos not to run: movers,static,drift")
     args = ap.parse_args()
     skip = set(args.skip.split(","))
@@ -211,7 +218,7 @@ def main() -> None:
         base = args.work / f"seed{seed}"
         tag = "" if args.movers == 2 else str(args.movers)  # the photos do not show movers: one reconstruction
         movers = scene(base / f"movers{tag}", seed, args, movers=args.movers)
-        ws = reconstruct(movers, base / "ws")
+        ws = reconstruct(movers, base / ("ws" if args.quality == "draft" else f"ws_{args.quality}"), args.quality)
         row = {}
         if "movers" not in skip:
             st = {m: composite(movers, ws, base / f"out_movers{tag}", m, args.poses) for m in ("off", "auto")}
@@ -257,7 +264,7 @@ def main() -> None:
     if args.sample:
         repo = Path(__file__).resolve().parent.parent
         sample = repo / "data" / "sample_scene"
-        ws = reconstruct(sample, args.work / "sample_ws")
+        ws = reconstruct(sample, args.work / "sample_ws", args.quality)
         for m in ("off", "auto"):
             composite(sample, ws, args.work / "out_sample", m, "true")
         summary["sample"] = score_static(sample, args.work / "out_sample")
