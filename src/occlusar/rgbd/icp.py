@@ -51,6 +51,22 @@ def normal_map(vertices: np.ndarray, max_jump: float = 0.05, step: int = 1) -> n
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
+def _neighbours_smooth(z, zl, zr, zu, zd, lim):
+    """Whether a pixel's four neighbours (depths zl, zr, zu, zd) are all valid and within `lim` of its depth z:
+    only then is the central difference a surface's tangent and not a jump between surfaces."""
+    return not (
+        zl <= 0
+        or zr <= 0
+        or zu <= 0
+        or zd <= 0
+        or abs(zl - z) > lim
+        or abs(zr - z) > lim
+        or abs(zu - z) > lim
+        or abs(zd - z) > lim
+    )
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _normals(V, max_jump, step):
     h, w = V.shape[0], V.shape[1]
     n = np.zeros_like(V)
@@ -60,17 +76,7 @@ def _normals(V, max_jump, step):
             if z <= 0:
                 continue
             zl, zr, zu, zd = V[y, x - 1, 2], V[y, x + 1, 2], V[y - 1, x, 2], V[y + 1, x, 2]
-            lim = max_jump * z
-            if (
-                zl <= 0
-                or zr <= 0
-                or zu <= 0
-                or zd <= 0
-                or abs(zl - z) > lim
-                or abs(zr - z) > lim
-                or abs(zu - z) > lim
-                or abs(zd - z) > lim
-            ):
+            if not _neighbours_smooth(z, zl, zr, zu, zd, max_jump * z):
                 continue
             ax, ay, az = V[y, x + 1, 0] - V[y, x - 1, 0], V[y, x + 1, 1] - V[y, x - 1, 1], zr - zl
             bx, by, bz = V[y + 1, x, 0] - V[y - 1, x, 0], V[y + 1, x, 1] - V[y - 1, x, 1], zd - zu
@@ -156,17 +162,7 @@ def _grid_maps(d, fx, fy, cx, cy, max_jump, step):
             if y < step or x < step or y >= h - 1 or x >= w - 1 or z <= 0:
                 continue
             zl, zr, zu, zd = d[y, x - 1], d[y, x + 1], d[y - 1, x], d[y + 1, x]
-            lim = max_jump * z
-            if (
-                zl <= 0
-                or zr <= 0
-                or zu <= 0
-                or zd <= 0
-                or abs(zl - z) > lim
-                or abs(zr - z) > lim
-                or abs(zu - z) > lim
-                or abs(zd - z) > lim
-            ):
+            if not _neighbours_smooth(z, zl, zr, zu, zd, max_jump * z):
                 continue
             xl, xr = zl * ((np.float32(x - 1) - fcx) * ifx), zr * ((np.float32(x + 1) - fcx) * ifx)
             yl, yr = zl * vy, zr * vy
