@@ -143,8 +143,9 @@ def main() -> None:
     ap.add_argument(
         "--seed",
         type=int,
-        help="OpenCV's random seed for the tracker (RANSAC), set in the thread that "
-        "tracks: the spread of a figure over seeds tells a change from luck",
+        help="OpenCV's random seed for the tracker (RANSAC), set in the thread that tracks. "
+        "On the generator's 720p scenes seeds 1 and 2 gave figures byte-identical to no seed's, so there "
+        "the spread over seeds does not tell a change from luck",
     )
     ap.add_argument(
         "--moving",
