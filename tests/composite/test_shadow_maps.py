@@ -4,7 +4,7 @@ nothing darkens far from it."""
 
 import numpy as np
 
-from occlusar.composite.shadows import MapView, ShadowMaps
+from occlusar.composite.shadows import MapView, ShadowMaps, render_maps
 from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.light.model import KeyLight, SceneLight
 from occlusar.light.sh import constant_sh
@@ -36,7 +36,7 @@ def _maps(light: SceneLight) -> ShadowMaps:
         return _depth(view.K, view.cam_from_world, view.size, view.size, "floor" in names, "ball" in names)
 
     hull = BALL + R * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
-    return ShadowMaps(render_depth, ["ball"], ["floor"], hull, light, scene_size=4.0, size=128)
+    return ShadowMaps(render_maps(render_depth, ["ball"], ["floor"], hull, light, scene_size=4.0, size=128))
 
 
 def _frame_darkening(maps: ShadowMaps, points: np.ndarray) -> np.ndarray:

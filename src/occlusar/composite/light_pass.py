@@ -127,7 +127,7 @@ class LightPass(FramePass):
     def _build(self, renders, objects) -> tuple:
         """The maps from their renders, the points where they darken, the objects' samples in the real
         scene's shadow (`_wait` sets them as the pass's attributes)."""
-        maps = ShadowMaps.from_renders(renders)
+        maps = ShadowMaps(renders)
         reach = _hull_vertices(maps.reach_points())  # their image's rectangle: the hull's
         # points of the objects' surfaces the real scene keeps the key light from (static: objects and light
         # do not move); a frame redraws only where these are seen

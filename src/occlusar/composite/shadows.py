@@ -156,8 +156,10 @@ def render_maps(
     key_shadows: bool = True,
     size: int = MAP_PX,
 ) -> MapRenders:
-    """The maps' depth renders (the renderer's part of `ShadowMaps`, the rest is computing on them): arguments
-    as `ShadowMaps`'."""
+    """The maps' depth renders (the renderer's part of `ShadowMaps`, the rest is computing on them).
+    `render_depth(view, names)` renders a MapView's depth (S, S) of the named meshes; `objects`/`scene` are the
+    renderer's names of the virtual objects and of the scene mesh's chunks; `hull` (M, 3) the objects' hull
+    vertices, world frame; `size` S the maps' texels a side."""
     centre = (hull.min(0) + hull.max(0)) / 2
     radius = float(np.linalg.norm(hull.max(0) - hull.min(0))) / 2
     key = light.keys[0] if (light.keys and key_shadows) else None
@@ -184,29 +186,11 @@ def render_maps(
 
 
 class ShadowMaps:
-    """The light-space maps of one run (module doc). `render_depth(view, names)` renders a MapView's depth
-    (S, S) of the named meshes; `objects`/`scene` are the renderer's names of the virtual objects and of
-    the scene mesh's chunks; `hull` (M, 3) the objects' hull vertices, world frame. `from_renders` makes
-    them from `render_maps`' renders (the renders in the renderer's thread, the rest in another)."""
+    """The light-space maps of one run (module doc), computed from `render_maps`' depth renders (the renders
+    in the renderer's thread, this in any other)."""
 
-    def __init__(
-        self,
-        render_depth,
-        objects: list[str],
-        scene: list[str],
-        hull: np.ndarray,
-        light: SceneLight,
-        scene_size: float,
-        key_shadows: bool = True,
-        size: int = MAP_PX,
-    ):
-        self._build(render_maps(render_depth, objects, scene, hull, light, scene_size, key_shadows, size))
-
-    @classmethod
-    def from_renders(cls, renders: MapRenders) -> ShadowMaps:
-        maps = cls.__new__(cls)
-        maps._build(renders)
-        return maps
+    def __init__(self, renders: MapRenders):
+        self._build(renders)
 
     def _build(self, r: MapRenders) -> None:
         self.light = r.light
