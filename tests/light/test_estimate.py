@@ -100,7 +100,7 @@ def test_key_direction_and_ratio_recovered(direction):
     assert st["level_rule"] == "bright" and "99.7th-99.95th percentiles" in est.albedo_scale
     q = st["albedo_x_ambient"]
     assert q["p50"] <= q["p99"] <= q["p99.5"] <= q["p99.7"] <= q["p99.95"]
-    assert q["p99.7"] / 0.85 <= st["level"] <= q["p99.95"] / 0.85
+    assert q["p99.7"] / EstimateConfig().bright_albedo <= st["level"] <= q["p99.95"] / EstimateConfig().bright_albedo
 
 
 def test_no_key_claimed_without_cast_shadows():
@@ -134,12 +134,13 @@ def test_a_near_lamp_is_found_as_a_point_light_at_its_position():
 
 
 def test_the_absolute_level_from_the_brightest_surfaces_or_the_mean_albedo():
-    """albedo x A of surfaces whose albedo's percentiles 99.7-99.95 average (geometrically) 0.85 gives A under
-    the default rule, a single percentile's rule its own, and A x (mean albedo / 0.18) under the mean rule."""
+    """albedo x A of surfaces whose albedo's percentiles 99.7-99.95 average (geometrically) the default
+    bright_albedo gives A under the default rule, a single percentile's rule its own, and A x (mean albedo /
+    0.18) under the mean rule."""
     rng = np.random.default_rng(3)
     albedo = np.clip(rng.lognormal(np.log(0.3), 0.45, 20000), 0, 1)
     top = np.exp(np.mean(np.log(np.percentile(albedo, np.linspace(99.7, 99.95, 6)))))
-    albedo *= 0.85 / top
+    albedo *= EstimateConfig().bright_albedo / top
     A = 0.37
     assert absolute_level(A * albedo, EstimateConfig()) == pytest.approx(A, rel=1e-9)
     one = EstimateConfig(bright_percentiles=(99.5, 99.5), bright_albedo=0.74)

@@ -44,7 +44,9 @@ log = logging.getLogger(__name__)
 
 Visibility = Callable[..., np.ndarray]
 """(key lights (K), index (M,) of observations or None = all) -> (K, M) fraction of each light seen from
-those observations' points (a shadow ray against the mesh)."""
+those observations' points (shadow rays against the mesh): for a key of size 0 (the searches) one ray, for
+a key with a size (the claimed key, in the fit of its ratio and the ambient) its penumbra, as the photos show
+it; with hard shadows there the penumbra's points count as wholly lit or shadowed, which dilutes the key."""
 
 
 @dataclass(frozen=True)
@@ -58,10 +60,12 @@ class EstimateConfig:
     bright_percentiles: tuple = (99.7, 99.95)
     """With level "bright": the geometric mean of the surfaces' albedo (luminance) at 6 percentiles evenly
     spread over this range (the brightest ~0.2 %: one extreme percentile alone is noisier)..."""
-    bright_albedo: float = 0.85
+    bright_albedo: float = 0.82
     """...is taken as this: the geometric mean of the value the estimate needs on 11 generated lit scenes
     (synth --light sun seeds 10-15, lamp seeds 10, 11, 13-15; this estimator's own shading divided out):
-    0.75-0.96, spread 7.5 % in log, against 10.9 % for the 99.5th percentile alone (as 0.74)."""
+    0.85 (0.75-0.96, spread 7.5 % in log, against 10.9 % for the 99.5th percentile alone, as 0.74) with hard
+    shadows in the ratio's fit; the soft shadows of the claimed key's size there (`Visibility`) make the key
+    stronger and the band 0.968 of that on the same scenes (geometric mean, 0.92-0.99), hence 0.82."""
     cell_fraction: float = 0.04
     """Albedo cells: cubes of this fraction of the observations' extent (diagonal)."""
     directions: int = 400

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import numpy as np
 from ..camera import colmap_from_opencv
 from ..dense.depth import load_image, undistorted_views
 from ..errors import StageFailed
-from ..workspace import Workspace
+from ..workspace import Workspace, config_dict
 from .estimate import EstimateConfig, estimate_light
 from .model import SceneLight, read_light, to_linear, write_light
 from .observe import exposure_factor, observe_view
@@ -58,33 +59,70 @@ def light_path(ws: Workspace) -> Path:
     return ws.root / LIGHT_FILE
 
 
-def run_light(ws: Workspace, cfg: LightConfig = LightConfig(), force: bool = False) -> LightResult:
-    """Estimate the light of the workspace's scene (module doc) and write WS/light.json."""
-    import trimesh
-
+def _inputs(ws: Workspace) -> dict:
+    """The stage's inputs: the mesh's fingerprint and the undistorted photos' (None when there are none)."""
     undistort = ws.stage("undistort")
     photos_done = undistort is not None and undistort.status == "done"
-    inputs = {
+    return {
         "mesh": ws.require("mesh", "the light stage").fingerprint,
         "undistort": undistort.fingerprint if photos_done else None,
     }
-    with ws.run_stage(STAGE, cfg, inputs, force=force) as st:
+
+
+def light_pending(ws: Workspace, cfg: LightConfig = LightConfig(), force: bool = False) -> bool:
+    """Whether `run_light` would estimate the light (not skip the stage as done): for starting the estimate
+    beside other work only when it is needed."""
+    rec = ws.stage(STAGE)
+    return (
+        force
+        or rec is None
+        or rec.status != "done"
+        or rec.config != config_dict(cfg)
+        or rec.inputs != _inputs(ws)
+        or not light_path(ws).is_file()
+    )
+
+
+def workspace_light(ws: Workspace, cfg: LightConfig = LightConfig()) -> SceneLight:
+    """The light of the workspace's mesh and photos, as the stage estimates it, writing nothing (the stage's
+    work, so that it can run in another process beside the texture stage); `stats["wall_s"]` its time."""
+    import trimesh
+
+    t0 = time.perf_counter()
+    mesh = trimesh.load(ws.output("mesh", "ply", "the light stage"), process=False)
+    if len(mesh.faces) == 0:
+        raise StageFailed("the scene mesh is empty: no light to estimate")
+    if _inputs(ws)["undistort"] is None:
+        light = light_from_vertex_colours(mesh, cfg)
+    else:
+        light = _light_from_views(ws, mesh, cfg)
+    stats = dict(light.stats, wall_s=round(time.perf_counter() - t0, 2))
+    return SceneLight(light.sh, light.keys, light.albedo_scale, stats)
+
+
+def workspace_light_task(root: str, cfg: LightConfig) -> SceneLight:
+    """`workspace_light` of the workspace at `root`, for `Executor.beside` (a top-level function)."""
+    return workspace_light(Workspace(root), cfg)
+
+
+def run_light(
+    ws: Workspace,
+    cfg: LightConfig = LightConfig(),
+    force: bool = False,
+    computed: Callable[[], SceneLight] | None = None,
+) -> LightResult:
+    """Estimate the light of the workspace's scene (module doc) and write WS/light.json.
+
+    computed : returns the estimate made elsewhere (`workspace_light` beside the texture stage), called
+    inside the stage, so that it is recorded, written and fails in the stage's order; None estimates here."""
+    with ws.run_stage(STAGE, cfg, _inputs(ws), force=force) as st:
         if st.skipped:
             return LightResult(light_path(ws), read_light(light_path(ws)), st.record.stats, True)
-        t0 = time.perf_counter()
-        mesh = trimesh.load(ws.output("mesh", "ply", "the light stage"), process=False)
-        if len(mesh.faces) == 0:
-            raise StageFailed("the scene mesh is empty: no light to estimate")
-        if not photos_done:
-            light = light_from_vertex_colours(mesh, cfg)
-        else:
-            light = _light_from_views(ws, mesh, cfg)
-        stats = dict(light.stats, wall_s=round(time.perf_counter() - t0, 2))
-        light = SceneLight(light.sh, light.keys, light.albedo_scale, stats)
+        light = computed() if computed is not None else workspace_light(ws, cfg)
         write_light(light_path(ws), light)
         st.outputs = {"light": light_path(ws)}
-        st.stats = stats
-    return LightResult(light_path(ws), light, stats, False)
+        st.stats = light.stats
+    return LightResult(light_path(ws), light, light.stats, False)
 
 
 def _light_from_views(ws: Workspace, mesh, cfg: LightConfig) -> SceneLight:
@@ -166,15 +204,37 @@ def _estimate(rays: ShadowRays, radiance: np.ndarray, points: np.ndarray, normal
     """`estimate_light` of surface samples (radiance (N, 3) linear, points and normals (N, 3) world frame), the
     key lights' visibility cast against the scene mesh in `rays`; StageFailed when it cannot be estimated."""
     offset = 2e-3 * _extent(points) if len(points) else 0.0
+    try:
+        return estimate_light(radiance, points, normals, shadow_visibility(rays, points, normals, offset), cfg.estimate)
+    except ValueError as e:
+        raise StageFailed(f"light estimate: {e}") from e
+
+
+SOFT_SAMPLES = 16
+"""Shadow rays per point, spread over the light's disc, for a key light of non-zero size."""
+
+
+def shadow_visibility(rays: ShadowRays, points: np.ndarray, normals: np.ndarray, offset: float):
+    """The estimate's `Visibility` of surface samples (points, normals (N, 3), world frame) against the mesh in
+    `rays`, lifted `offset` along the normals: (keys, index (M,) or None) -> (K, M) float fraction seen.
+
+    A key of size 0 (the direction and lamp searches) gets one hard shadow ray per point; a key with a size
+    (the claimed one, in the fit of its ratio and the ambient) gets `SOFT_SAMPLES` rays over its disc, the
+    penumbra the composite draws: with hard shadows the penumbra's points count as wholly lit or wholly
+    shadowed, which pulls the fitted key towards the ambient."""
 
     def visibility(keys, idx=None):
         p, n = (points, normals) if idx is None else (points[idx], normals[idx])
-        return rays.hard_visibility(p, n, keys, offset=offset)
+        out = np.zeros((len(keys), len(p)))
+        hard = [j for j, k in enumerate(keys) if k.size <= 0]
+        if hard:  # one cast for all the hard keys (the searches score 25 at a time)
+            out[hard] = rays.hard_visibility(p, n, [keys[j] for j in hard], offset=offset)
+        for j, k in enumerate(keys):
+            if k.size > 0:
+                out[j] = rays.visibility(p, n, k, SOFT_SAMPLES, 0, offset)
+        return out
 
-    try:
-        return estimate_light(radiance, points, normals, visibility, cfg.estimate)
-    except ValueError as e:
-        raise StageFailed(f"light estimate: {e}") from e
+    return visibility
 
 
 def _extent(points: np.ndarray) -> float:
