@@ -2,7 +2,7 @@
 
     nice .venv/bin/python benchmarks/light_shadows.py --out DIR [--seeds 0 1 2 3 4] [--lights sun lamp]
         [--frames 30] [--speed-rounds 2] [--sample data/sample_scene] [--scenes DIR] [--reuse-estimates]
-        [--truth-light]
+        [--truth-light] [--no-before]
 
 Per seed and light: `synth --light` writes photos, video frames and the truth (light.json, truth/lit/ frames
 with the virtual objects physically there); the light is estimated from the photos with the TRUE mesh and
@@ -252,6 +252,9 @@ def main() -> None:
     ap.add_argument(
         "--truth-light", action="store_true", help="Also composite with truth/light.json and score it (a control)."
     )
+    ap.add_argument(
+        "--no-before", action="store_true", help="Skip the headlight composite without shadows (the before)."
+    )
     args = ap.parse_args()
     rows = []
     for kind in args.lights:
@@ -273,7 +276,8 @@ def main() -> None:
             else:
                 est = estimate(scene, work / "light.json")
             composite(scene, work / "after", str(work / "light.json"), True)
-            composite(scene, work / "before", "headlight", False)
+            if not args.no_before:
+                composite(scene, work / "before", "headlight", False)
             row = {
                 "light": kind,
                 "seed": seed,
@@ -282,7 +286,7 @@ def main() -> None:
                 "key_ratio": est["key_ratio"],
                 "estimate_s": est.get("estimate_s"),
                 "after": score(scene, work / "after"),
-                "before": score(scene, work / "before"),
+                "before": None if args.no_before else score(scene, work / "before"),
                 **decompose(work / "light.json", scene / "truth" / "light.json"),
             }
             if args.truth_light:
