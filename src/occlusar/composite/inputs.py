@@ -17,6 +17,7 @@ inside the stage, so that a run skipped as unchanged never loads the map.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from ..render.virtual import Placement, VirtualObject, load_virtual
 from ..sfm.colmap_adapter import read_model
 from ..track.keyframed import is_source_video
 from ..video_io import FrameSource, is_rgbd_folder, open_frames
+from ..view.gl import prepare as prepare_renderer
 from ..workspace import Workspace
 from .config import DEFAULT_FPS, CompositeConfig
 from .occluder import scene_mesh_path
@@ -235,6 +237,11 @@ def resolve_inputs(cfg: CompositeConfig, target: Target | None = None) -> Compos
     target = target or resolve_target(cfg)
     src = open_frames(cfg.video, cfg.fps or DEFAULT_FPS)
     objects = load_objects(cfg, target.placements)
+    if all(o.primitives is not None for o in objects):
+        # the renderer made (GL initialised, its programs compiled) while the tracker loads; Mesa reads
+        # LP_NUM_THREADS at the first context: the frame loop's setting (`composite.run`) first
+        os.environ.setdefault("LP_NUM_THREADS", "0")
+        prepare_renderer(src.width, src.height)
     mesh_path = scene_mesh_path(target.ws, cfg.mesh) if cfg.occlusion else None
     from_file = file_poses(cfg, src)  # bad input fails before anything is written
     if cfg.states is not None and from_file is not None:

@@ -97,6 +97,29 @@ def cached_occluder(ws: Workspace, mesh, mesh_path: Path, max_faces: int):
 
 
 def load_occluder(ws: Workspace, override: Path | None, max_faces: int):
-    """(occluder trimesh, scene mesh path, faces before decimation) for the composite's depth mask."""
+    """(occluder mesh, scene mesh path, faces before decimation) for the composite's depth mask: a plain
+    binary PLY (and its decimated copy, once cached) read with numpy (`render.ply_arrays.MeshArrays`:
+    vertices, faces, bounds), anything else a trimesh."""
+    plain = _plain_occluder(ws, scene_mesh_path(ws, override), max_faces)
+    if plain is not None:
+        return plain
     mesh, path = load_scene_mesh(ws, override)
     return cached_occluder(ws, mesh, path, max_faces), path, len(mesh.faces)
+
+
+def _plain_occluder(ws: Workspace, path: Path, max_faces: int):
+    """`load_occluder`'s answer read without trimesh, or None (another format, a bad mesh: trimesh's
+    reading and messages; no decimated copy cached yet)."""
+    from ..render.ply_arrays import read_plain_ply
+
+    mesh = read_plain_ply(path)
+    if mesh is None or mesh.faces.max() >= len(mesh.vertices) or mesh.faces.min() < 0:
+        return None
+    if not np.all(np.isfinite(mesh.vertices[np.unique(mesh.faces)])):
+        return None
+    if max_faces <= 0 or len(mesh.faces) <= max_faces:
+        return mesh, path, len(mesh.faces)
+    cached = read_plain_ply(ws.occluder_path(path, max_faces))
+    if cached is None or not 0 < len(cached.faces) <= max_faces or cached.faces.max() >= len(cached.vertices):
+        return None
+    return cached, path, len(mesh.faces)

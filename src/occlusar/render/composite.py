@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import project, se3
+from ..view.gl import ArrayRenderer, take_prepared
 from ..view.offscreen import Renderer
 
 log = logging.getLogger(__name__)
@@ -185,14 +186,14 @@ def _blend_into(
 
 
 def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]:
-    """Split a trimesh into spatial chunks of about `max_faces` faces (a grid over face centroids).
+    """Split a mesh (.vertices, .faces) into spatial chunks of about `max_faces` faces (a grid over face centroids).
 
-    Returns (chunk trimesh, its bounding-box corners (8, 3)) pairs; the chunks' faces partition the
+    Returns (chunk `MeshArrays`, its bounding-box corners (8, 3)) pairs; the chunks' faces partition the
     mesh's faces, so rendering them all renders the mesh. Lets the renderer skip, per image region,
     the chunks that cannot appear there (a whole reconstruction costs a full pass on the software
     rasteriser even when it covers a few pixels).
     """
-    import trimesh
+    from .ply_arrays import MeshArrays
 
     faces = np.asarray(mesh.faces)
     verts = np.asarray(mesh.vertices, dtype=np.float64)
@@ -209,7 +210,7 @@ def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]
     for k in np.unique(key):
         f = faces[key == k]
         used, inv = np.unique(f, return_inverse=True)
-        chunk = trimesh.Trimesh(verts[used], inv.reshape(-1, 3), process=False)
+        chunk = MeshArrays(verts[used], inv.reshape(-1, 3))
         a, b = verts[used].min(0), verts[used].max(0)
         corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
         out.append((chunk, corners))
@@ -250,11 +251,22 @@ class OcclusionRenderer:
         self.margin, self.quantum, self.lambert = margin, quantum, lambert
         self.cluster_waste = 1.5
         self.chunk_faces = chunk_faces
-        self.renderer = renderer or Renderer(self.width, self.height)
-        self._own_renderer = renderer is None
+        arrays = all(getattr(o, "primitives", None) is not None for o in self.objects)
+        if renderer is None:  # plain arrays drawn without pyrender; an object read by trimesh needs it
+            if arrays:
+                renderer = take_prepared() or ArrayRenderer(self.width, self.height)
+            else:
+                renderer = Renderer(self.width, self.height)
+            self._own_renderer = True
+        else:
+            self._own_renderer = False
+        self.renderer = renderer
         self.names = [f"virtual:{i}:{o.name}" for i, o in enumerate(self.objects)]
         for name, o in zip(self.names, self.objects):
-            self.renderer.add_mesh(name, o.scene, pose=o.world_from_object)
+            if arrays and isinstance(self.renderer, ArrayRenderer):
+                self.renderer.add_primitives(name, o.primitives, pose=o.world_from_object)
+            else:
+                self.renderer.add_mesh(name, o.scene, pose=o.world_from_object)
         self.has_scene = scene_mesh is not None
         self.scene_chunks: list[tuple[str, np.ndarray]] = []  # (node name, box corners (8, 3) world)
         if self.has_scene:  # depth only, never colour (also serves the depth-only pass of `render`)

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 from ..geometry import se3
+from .obj_arrays import read_plain_obj
 
 log = logging.getLogger(__name__)
 
@@ -32,42 +33,92 @@ class Placement:
 
     def world_from_object(self) -> np.ndarray:
         """(4, 4) float64 transform from OBJ coordinates to reconstruction (world) coordinates."""
-        from scipy.spatial.transform import Rotation  # scipy.spatial costs a composite's start ~0.5 CPU s
+        if any(self.rotation_deg):
+            from scipy.spatial.transform import Rotation  # scipy.spatial costs a composite's start ~0.5 CPU s
 
-        T = se3(Rotation.from_euler("xyz", self.rotation_deg, degrees=True).as_matrix() * self.scale, self.position)
+            R = Rotation.from_euler("xyz", self.rotation_deg, degrees=True).as_matrix()
+        else:  # what scipy gives for no rotation, exactly, without its import
+            R = np.eye(3)
+        T = se3(R * self.scale, self.position)
         if self.matrix is not None:
             T = np.asarray(self.matrix, dtype=np.float64) @ T
         return T
 
 
-@dataclass
-class VirtualObject:
-    """One loaded OBJ: its trimesh.Scene (object coordinates) and world_from_object (4, 4)."""
+HULL_POINTS = 5000
+"""Above this many vertices an object's hull is computed (scipy's Qhull); below, its vertices stand for it."""
 
-    name: str
-    path: Path
-    scene: object  # trimesh.Scene
-    world_from_object: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+class VirtualObject:
+    """One loaded OBJ: its trimesh.Scene (object coordinates) and world_from_object (4, 4).
+
+    An OBJ of the common case (`obj_arrays.read_plain_obj`) is read into arrays (`primitives`, `vertices`)
+    and its trimesh.Scene is loaded only when asked for (`scene`): the compositor draws the arrays, so its
+    first frame does not wait for trimesh's import.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        path: Path | None,
+        scene=None,
+        world_from_object: np.ndarray | None = None,
+        primitives: list | None = None,
+        vertices: np.ndarray | None = None,
+    ):
+        self.name, self.path = name, path
+        self._scene = scene
+        self.world_from_object = np.eye(4) if world_from_object is None else world_from_object
+        self.primitives = primitives
+        """`view.gl.Primitive`s of the object (object frame), or None: drawn from `scene`."""
+        self.vertices = vertices
+        """(V, 3) float64, the vertices its faces use (object frame), with `primitives`."""
+
+    @property
+    def scene(self):
+        """The trimesh.Scene of the OBJ (object coordinates), loaded on first use for an array object."""
+        if self._scene is None:
+            import trimesh
+
+            self._scene = trimesh.load(str(self.path), force="scene", process=False)
+        return self._scene
+
+    def _bounds(self) -> np.ndarray:
+        if self.vertices is not None:
+            return np.array([self.vertices.min(0), self.vertices.max(0)])
+        return np.asarray(self.scene.bounds, dtype=np.float64)
 
     def corners_world(self) -> np.ndarray:
         """The 8 corners (8, 3) of the object's bounding box, world frame."""
-        lo, hi = np.asarray(self.scene.bounds, dtype=np.float64)
+        lo, hi = self._bounds()
         c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         return c @ self.world_from_object[:3, :3].T + self.world_from_object[:3, 3]
 
     def hull_world(self) -> np.ndarray:
-        """Vertices (M, 3) of the object's convex hull, world frame: a tight bound of its image."""
-        import trimesh
+        """Points (M, 3) whose convex hull is the object's, world frame: a tight bound of its image (the
+        hull's vertices; an array object's own vertices when it has at most HULL_POINTS: the same hull,
+        the same extremes along every direction, so the same image rectangle, without scipy's import)."""
+        if self.vertices is not None and len(self.vertices) <= HULL_POINTS:
+            pts = self.vertices
+        else:
+            pts = self._hull_points()
+        return pts @ self.world_from_object[:3, :3].T + self.world_from_object[:3, 3]
+
+    def _hull_points(self) -> np.ndarray:
         from scipy.spatial import ConvexHull, QhullError
 
-        meshes = [g for g in self.scene.dump() if isinstance(g, trimesh.Trimesh)]
-        pts = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in meshes])
+        if self.vertices is not None:
+            pts = self.vertices
+        else:
+            import trimesh
+
+            meshes = [g for g in self.scene.dump() if isinstance(g, trimesh.Trimesh)]
+            pts = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in meshes])
         try:
-            pts = pts[ConvexHull(pts).vertices]
+            return pts[ConvexHull(pts).vertices]
         except (QhullError, ValueError):  # flat or degenerate: keep the box corners
             lo, hi = pts.min(0), pts.max(0)
-            pts = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        return pts @ self.world_from_object[:3, :3].T + self.world_from_object[:3, 3]
+            return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
 def load_virtual(path: str | Path, placement: Placement | None = None, name: str | None = None) -> VirtualObject:
@@ -76,11 +127,17 @@ def load_virtual(path: str | Path, placement: Placement | None = None, name: str
     A material library or texture that the OBJ names but that is missing is drawn grey (trimesh's
     fallback) with one warning naming each missing file.
     """
-    import trimesh
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"virtual object {path} does not exist")
+    T = (placement or Placement()).world_from_object()
+    plain = read_plain_obj(path)
+    if plain is not None:  # the common case, read without trimesh (its checks hold by construction)
+        v, f, prim = plain
+        used = v[np.unique(f)]
+        return VirtualObject(name or path.stem, path, None, T, primitives=[prim], vertices=used)
+    import trimesh
+
     try:
         scene = trimesh.load(str(path), force="scene", process=False)
     except IndexError as e:  # a face refers to a vertex the file does not have
@@ -105,7 +162,6 @@ def load_virtual(path: str | Path, placement: Placement | None = None, name: str
             missing,
             "grey" if kind == "material library" else "in the material's plain colour",
         )
-    T = (placement or Placement()).world_from_object()
     return VirtualObject(name or path.stem, path, scene, T)
 
 
