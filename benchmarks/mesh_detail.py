@@ -6,6 +6,8 @@ Poisson octree depth and cell size actually used (Open3D's cube is the whole clo
 the fused points, the coverage of each photo by the mesh (fraction of the photo's pixels where the mesh
 renders; median over photos) and the mesh stage time. `--png-view N` renders photo | shaded mesh from photo
 N for each variant, side by side in OUT/VARIANT.png, and a crop of the centre at full size.
+`--score-only --truth SCENE --stages` adds where a generator scene's surface is lost: the recall at 1 cm of
+the raw depth maps' points, the filtered ones' and the mesh's, per surface family and best viewing angle.
 
     nice .venv/bin/python benchmarks/mesh_detail.py WS --out /tmp/mesh_detail \\
         --variant now: --variant no_snap:mesh.snap_iterations=0 --variant no_vis:dense.free_space_margin=0
@@ -143,11 +145,9 @@ class Truth:
         d[near] = surface_distance(self.observed[near], self.relief)
         self.relief_observed = self.observed[d < 1e-3]
 
-    def aligned(self, ws: Workspace, mesh_path: Path):
-        """The mesh in the truth frame (similarity fitted on the photos' centres: identity for true cameras),
-        the fit's median centre residual (m) and the model's focal over the true one."""
-        import trimesh
-
+    def similarity(self, ws: Workspace) -> tuple[tuple[float, np.ndarray, np.ndarray], float]:
+        """((s, R (3, 3), t (3,)): truth frame = s R x + t of the workspace's scene frame, fitted on the photos'
+        centres), and its median centre residual (m)."""
         from occlusar.metrics import align_similarity
 
         model = read_model(ws.dense_sparse_dir, points=False)  # the mesh's frame
@@ -155,9 +155,16 @@ class Truth:
         est = np.array([model.image_by_name(n).center for n in names])
         tru = np.array([np.asarray(self.truth.photos_world_from_cam[n])[:3, 3] for n in names])
         s, R, t = align_similarity(est, tru)
+        return (s, R, t), float(np.median(np.linalg.norm(s * est @ R.T + t - tru, axis=1)))
+
+    def aligned(self, ws: Workspace, mesh_path: Path):
+        """The mesh in the truth frame (similarity fitted on the photos' centres: identity for true cameras),
+        the fit's median centre residual (m) and the model's focal over the true one."""
+        import trimesh
+
+        (s, R, t), resid = self.similarity(ws)
         mesh = trimesh.load(mesh_path, process=False)
         mesh.vertices = s * np.asarray(mesh.vertices) @ R.T + t
-        resid = float(np.median(np.linalg.norm(s * est @ R.T + t - tru, axis=1)))
         # the SfM model's camera: the undistorted one is cropped, not scaled (its width is no measure of scale)
         cam = next(iter(read_model(ws.scene_model_dir, points=False).cameras.values()))
         f_true = self.truth.K_photos[0, 0] * cam.width / self.truth.photo_size[0]
@@ -210,6 +217,58 @@ class Truth:
         return out
 
 
+def stage_breakdown(truth: Truth, scene: Path, ws: Workspace, mesh_path: Path) -> dict:
+    """Where the true surface >= 2 photos see is lost, stage by stage: recall at 1 and 5 cm of the raw depth
+    maps' points (every known pixel back-projected), of the filtered ones and of the mesh, and precision at
+    1 cm of the points (100k of them against the true mesh; the mesh's is by area, in `score`); the same
+    recalls per surface family and per best viewing angle (dense_synthetic.observed_groups). Separates the
+    depth maps' share of a low recall from the filter's and the fusion's."""
+    from types import SimpleNamespace
+
+    import trimesh
+    from dense_synthetic import observed_groups
+    from scipy.spatial import cKDTree
+
+    from occlusar.dense.filtering import backproject
+
+    (s, R, t), _ = truth.similarity(ws)
+    cfg = json.loads((scene / "truth" / "config.json").read_text())
+    keys = ("seed", "room", "furniture", "relief", "marker_size")
+    pts, masks = observed_groups(scene, SimpleNamespace(**{k: cfg.get(k, 0) for k in keys}), truth.mesh, truth.truth)
+    if len(pts) != len(truth.observed) or not np.allclose(pts, truth.observed):
+        raise SystemExit("the observed truth samples and the groups' samples differ")
+    dist = {}
+    out: dict = {}
+    for label, folder in (("raw_depth", ws.root / "depth"), ("filtered_depth", ws.root / "depth_filtered")):
+        P = []
+        for f in sorted(folder.glob("*.npz")):
+            with np.load(f) as z:
+                P.append(backproject(np.nan_to_num(z["depth"]), z["K"], z["cam_from_world"])[0])
+        P = s * np.concatenate(P) @ R.T + t
+        d = cKDTree(P).query(truth.observed, workers=-1)[0]
+        sub = P[np.random.default_rng(0).choice(len(P), min(len(P), 100_000), replace=False)]
+        prec = float(np.mean(surface_distance(sub, truth.mesh) <= 0.01))
+        dist[label] = d
+        out[label] = {
+            "points": len(P),
+            "recall@1cm": round(float(np.mean(d <= 0.01)), 4),
+            "recall@5cm": round(float(np.mean(d <= 0.05)), 4),
+            "precision@1cm": round(prec, 4),
+        }
+    mesh = trimesh.load(mesh_path, process=False)
+    mesh.vertices = s * np.asarray(mesh.vertices) @ R.T + t
+    dist["mesh"] = surface_distance(truth.observed, mesh)
+    out["mesh"] = {
+        k: round(float(np.mean(dist["mesh"] <= v)), 4) for k, v in (("recall@1cm", 0.01), ("recall@5cm", 0.05))
+    }
+    out["recall@1cm_by_group"] = {
+        g: {"samples": int(m.sum()), **{k: round(float(np.mean(d[m] <= 0.01)), 3) for k, d in dist.items()}}
+        for g, m in masks.items()
+        if m.any()
+    }
+    return out
+
+
 def run_variant(src: Path, out: Path, name: str, dense: dict, mesh: dict, quality: str, truth=None) -> dict:
     dst = out / name
     copy_workspace(src, dst)
@@ -248,6 +307,11 @@ def main() -> None:
     ap.add_argument("--truth", type=Path, default=None, help="the generator scene of WS: score against its truth")
     ap.add_argument("--score-only", action="store_true", help="score WS's own mesh (no variants run)")
     ap.add_argument("--png-view", type=int, default=None, help="render photo | shaded mesh from this photo")
+    ap.add_argument(
+        "--stages",
+        action="store_true",
+        help="with --score-only --truth: recall at 1 cm of the raw depth, the filtered depth and the mesh, per surface",
+    )
     a = ap.parse_args()
     report = {}
     truth = None if a.truth is None else Truth(a.truth, a.out / "observed_truth.npy")
@@ -257,6 +321,8 @@ def main() -> None:
         report = {"coverage_median": round(float(np.median(cov)), 4), **ws.stage("mesh").stats}
         if truth is not None:
             report["truth"] = truth.score(ws, ws.scene_ply)
+            if a.stages:
+                report["truth"]["stages"] = stage_breakdown(truth, a.truth, ws, ws.scene_ply)
         print(json.dumps(report))
         a.out.mkdir(parents=True, exist_ok=True)
         (a.out / "report.json").write_text(json.dumps(report, indent=2))
