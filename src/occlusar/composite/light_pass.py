@@ -248,7 +248,8 @@ class LightPass(FramePass):
         # gamma on the coarse grid (the frame's values are gamma-encoded), over the texels that darken by more
         # than 1e-3 (less gives 255 x 0.99955 = 254.88 or more: 255 once rounded)
         fac = np.full(dark.shape, 255, np.uint8)
-        some = (dark > 1e-3).any(-1)
+        # the largest channel by two maximums: numpy's any() over the short last axis costs ten times more
+        some = np.maximum(np.maximum(dark[..., 0], dark[..., 1]), dark[..., 2]) > 1e-3
         r, c = np.nonzero(some.any(1))[0], np.nonzero(some.any(0))[0]
         sub = (slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1))
         fac[sub] = np.rint(255.0 * (1.0 - dark[sub]) ** (1.0 / GAMMA)).astype(np.uint8)

@@ -320,7 +320,7 @@ class ShadowMaps:
             tex, zk = _lookup(self.key_tex, self.key_view, self.key_view.cam_from_world @ world_from_cam, x, y, z)
             rec = tex[..., 3]
             lit = rest & (rec > 0) & (zk <= rec * 1.01 + 1e-3 * self.object_size)  # what the light sees
-            out[lit] = tex[..., :3][lit]
+            np.copyto(out, tex[..., :3], where=lit[..., None])  # one pass (a masked gather costs 3x)
             rest &= ~lit
         if self.key_tex is None:  # the contact shadow alone at every pixel: looked up on the grid itself
             tex, zc = _lookup(
@@ -328,7 +328,7 @@ class ShadowMaps:
             )
             on_top = rest & (tex[..., 1] > 0) & (np.abs(zc - tex[..., 1]) < 0.05 * self.object_size)
             out[:] = np.where(on_top, tex[..., 0], 0.0)[..., None]
-            return np.clip(out, 0.0, 1.0)
+            return np.clip(out, 0.0, 1.0, out=out)
         ys, xs = np.nonzero(rest)
         if len(ys):  # most pixels are lit where a key shines: the contact map only for the others
             n, cols = len(ys), 1024  # remap's maps are images (at most 32767 on a side)
@@ -340,7 +340,7 @@ class ShadowMaps:
             tex, zc = tex.reshape(rows * cols, 2)[:n], zc.reshape(-1)[:n]
             on_top = (tex[:, 1] > 0) & (np.abs(zc - tex[:, 1]) < 0.05 * self.object_size)
             out[ys, xs] = np.where(on_top, tex[:, 0], 0.0)[:, None]
-        return np.clip(out, 0.0, 1.0)
+        return np.clip(out, 0.0, 1.0, out=out)
 
 
 def _lookup(tex: np.ndarray, view: MapView, T: np.ndarray, x, y, z) -> tuple[np.ndarray, np.ndarray]:
