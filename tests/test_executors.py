@@ -227,3 +227,23 @@ def test_a_crashed_worker_process_is_replaced_and_its_item_retried(tmp_path):
     with Executor(ExecutorConfig("local", workers=2)) as ex:
         out = ex.map(_die_once, ["a", "b", "c"], (str(tmp_path),))
     assert out == {"a": "a", "b": "b", "c": "c"}
+
+
+def _pid_and(value):
+    if value == "fail":
+        raise StageFailed("the estimate failed")
+    return os.getpid(), value
+
+
+def test_beside_runs_in_a_worker_with_a_pool_and_here_in_order_without():
+    with Executor(ExecutorConfig("local", workers=2)) as ex:
+        wait = ex.beside(_pid_and, 7)
+        pid, value = wait()
+        assert value == 7 and pid != os.getpid()  # another interpreter: no GIL shared with this one
+        with pytest.raises(StageFailed, match="the estimate failed"):
+            ex.beside(_pid_and, "fail")()  # what it raised reaches the caller as it was
+    _calls.clear()
+    with Executor(ExecutorConfig("local", workers=1)) as ex:
+        wait = ex.beside(_flaky, "x", {})
+        assert _calls == {}  # one process: nothing runs until the result is asked for, keeping the order
+        assert wait() == "X" and wait() == "X" and _calls == {"x": 1}  # run once, here

@@ -163,6 +163,36 @@ class Executor:
         finally:
             bar.close()
 
+    def beside(self, fn: Callable, *args) -> Callable[[], object]:
+        """Start `fn(*args)` beside the caller's own work; returns a function that waits for its result (and
+        raises what `fn` raised).
+
+        A local pool of more than one process runs it in one of its workers now (its own interpreter: no GIL
+        shared with the caller); otherwise (one process, Dask) it runs in this process when its result is
+        first asked for, so the work keeps its serial order. `fn` must be a top-level function, its result
+        picklable, and it should write nothing: what it computes is for the caller to record and write (a
+        worker is not the command's process, where its fault handling and tests' hooks live)."""
+        if self.cfg.kind == "local" and self.num_workers > 1:
+            future = self._local_pool().submit(fn, *args)
+
+            def waited():
+                try:
+                    return future.result()
+                except BrokenProcessPool:  # its worker died (killed, out of memory): once more, here
+                    log.warning("the worker of %s died; running it in this process", getattr(fn, "__name__", fn))
+                    self._pool = None
+                    return fn(*args)
+
+            return waited
+        done: list = []
+
+        def result():
+            if not done:
+                done.append(fn(*args))
+            return done[0]
+
+        return result
+
     # ---- local -----------------------------------------------------------------------------------
     def _map_inline(self, fn, items, args, bar) -> dict:
         out = {}

@@ -14,7 +14,14 @@ from ..dense.config import QUALITIES
 from ..errors import OcclusarError
 from ..executors import EXECUTORS, Executor, ExecutorConfig
 from ..mesh import MeshConfig
-from ..pipeline.dense import DENSE_STAGES, TASK_MODULES, DenseRunConfig, print_dense_summary, run_dense
+from ..pipeline.dense import (
+    DENSE_STAGES,
+    TASK_MODULES,
+    DenseRunConfig,
+    import_libraries_beside,
+    print_dense_summary,
+    run_dense,
+)
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
 from ..sfm.distortion_select import summary_text as distortion_text
@@ -369,9 +376,15 @@ def _reconstruct(
             known_distance=kd,
         )
         with ws.write_lock("reconstruct"), ex:
+            imports = []  # the mesh, texture and light stages' libraries, imported beside the mapper
             if until != "sfm":
                 ex.start()  # the dense workers' imports run beside SfM, not in the depth stage's time
-            sfm = run_sfm(ws, cfg, force=force, executor=ex)
+            on_mapping = None
+            if until in ("mesh", "texture", "light"):
+                on_mapping = lambda: imports.append(import_libraries_beside())  # noqa: B023, E731 - called in this iteration
+            sfm = run_sfm(ws, cfg, force=force, executor=ex, on_mapping=on_mapping)
+            for thread in imports:
+                thread.join()
             print_sfm_summary(sfm)
             if until != "sfm":
                 dense = run_dense(ws, DenseRunConfig(quality, max_faces, until, texture), force=force, executor=ex)

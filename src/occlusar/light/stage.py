@@ -101,7 +101,12 @@ def workspace_light(ws: Workspace, cfg: LightConfig = LightConfig()) -> SceneLig
 
 
 def workspace_light_task(root: str, cfg: LightConfig) -> SceneLight:
-    """`workspace_light` of the workspace at `root`, for `Executor.beside` (a top-level function)."""
+    """`workspace_light` of the workspace at `root`, for `Executor.beside` (a top-level function). Open3D (its
+    ray casts) is imported without its visualization package, as the command's own process has it from the
+    mesh stage: a plain `import open3d` would load dash and plotly too (about 0.9 CPU-s)."""
+    from ..mesh.open3d_import import open3d
+
+    open3d()
     return workspace_light(Workspace(root), cfg)
 
 

@@ -5,12 +5,18 @@ dense/ does not import mesh/.
 
 `run_dense(ws, DenseRunConfig(quality, max_faces, until, texture))` runs the stages in order (each skipped when
 done with the same config and inputs) and stops after `until`; `texture=False` leaves the texture stage out.
+
+The light stage reads the mesh and the photos, not the texture: when both are to run, its estimate is made in
+one of the executor's worker processes while this one textures the mesh (`Executor.beside`; in this process,
+in order, with one process or Dask), and the light stage records and writes it after the texture stage, so
+the stages still finish, fail and resume in their order.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -20,7 +26,7 @@ from ..dense.depth import run_depth
 from ..dense.filtering import run_depth_filter
 from ..dense.undistort import UndistortConfig, run_undistort
 from ..executors import Executor
-from ..light.stage import LightConfig, run_light
+from ..light.stage import LightConfig, light_pending, run_light, workspace_light_task
 from ..light.stage import summary_rows as light_rows
 from ..mesh import MeshConfig, run_mesh
 from ..mesh.texture import TextureConfig, run_texture
@@ -29,9 +35,34 @@ from ..workspace import Workspace
 log = logging.getLogger(__name__)
 
 DENSE_STAGES = ("undistort", "depth", "depth_filter", "mesh", "texture", "light")
-TASK_MODULES = (run_depth.__module__, run_depth_filter.__module__)
-"""The modules of the executor's per-view tasks: `Executor(cfg, preload=TASK_MODULES).start()` has a local
-pool's workers import them while the caller does other work (reconstruct: while SfM runs)."""
+TASK_MODULES = (run_depth.__module__, run_depth_filter.__module__, run_light.__module__)
+"""The modules of the executor's tasks (the per-view ones, and the light estimate made beside the texture
+stage): `Executor(cfg, preload=TASK_MODULES).start()` has a local pool's workers import them while the caller
+does other work (reconstruct: while SfM runs)."""
+
+
+def import_libraries_beside() -> threading.Thread:
+    """Import the libraries the mesh, texture and light stages load on first use (Open3D, trimesh, SciPy's
+    KD-tree, sparse solver and image filters: about 1 CPU-s) on a thread started now; join it before
+    `run_dense`. reconstruct starts it as mapping begins: COLMAP's mapper releases the GIL and, on so few
+    photos, leaves a core free."""
+
+    def imports() -> None:
+        try:
+            import scipy.ndimage  # noqa: F401
+            import scipy.sparse.linalg  # noqa: F401
+            import scipy.spatial  # noqa: F401
+            import trimesh  # noqa: F401
+
+            from ..mesh.open3d_import import open3d
+
+            open3d()
+        except Exception as e:  # noqa: BLE001 - the stage that needs it imports it again and reports it
+            log.debug("importing the dense stages' libraries beside mapping failed: %s", e)
+
+    thread = threading.Thread(target=imports, name="dense-imports")
+    thread.start()
+    return thread
 
 
 @dataclass(frozen=True)
@@ -72,13 +103,15 @@ def run_dense(
     `executor` (default: a local process pool)."""
     dcfg = dense_config_for_quality(cfg.quality)
     mcfg = cfg.mesh_config()
+    lcfg = LightConfig()
+    light = None  # waits for the light's estimate when it was started beside the texture stage
     steps = {
         "undistort": lambda: run_undistort(ws, UndistortConfig(), force=force),
         "depth": lambda: run_depth(ws, dcfg, force=force, executor=executor),
         "depth_filter": lambda: run_depth_filter(ws, dcfg, force=force, executor=executor),
         "mesh": lambda: run_mesh(ws, mcfg, force=force),
         "texture": lambda: run_texture(ws, TextureConfig(), force=force, executor=executor),
-        "light": lambda: run_light(ws, LightConfig(), force=force),
+        "light": lambda: run_light(ws, lcfg, force=force, computed=light),
     }
     out = DenseRunResult()
     with ws.write_lock("reconstruct"), contextlib.ExitStack() as stack:
@@ -88,6 +121,8 @@ def run_dense(
                 if cfg.until == "texture":
                     break
                 continue
+            if name == "texture" and cfg.until == "light" and light_pending(ws, lcfg, force):
+                light = executor.beside(workspace_light_task, str(ws.root), lcfg)
             t0 = time.perf_counter()
             res = steps[name]()
             out.results[name], out.times[name] = res, time.perf_counter() - t0

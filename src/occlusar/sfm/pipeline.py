@@ -8,6 +8,7 @@ stage reruns, every later stage reruns too (they read the database it rewrote).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -106,12 +107,15 @@ class SfmResult:
     """A video's keyframe record (sfm/video_frames.py: frame index and time of each), None for photos."""
 
 
-def run_sfm(ws: Workspace, cfg: SfmConfig, force: bool = False, executor=None) -> SfmResult:
+def run_sfm(
+    ws: Workspace, cfg: SfmConfig, force: bool = False, executor=None, on_mapping: Callable[[], object] | None = None
+) -> SfmResult:
     """Run (or resume) SfM on `cfg.photos_dir` in `ws` under its write lock; the largest model ends in
     `ws.sparse_dir` (SfM's frame) and, moved into the scene frame, in `result.sparse_dir`. A Dask
-    `executor` extracts the features in chunks of photos (same database, see sfm/features.py)."""
+    `executor` extracts the features in chunks of photos (same database, see sfm/features.py).
+    `on_mapping` is called as the mapping stage begins (run or skipped): work to start beside the mapper."""
     with ws.write_lock("reconstruct"):
-        return _run_sfm(ws, cfg, force, executor)
+        return _run_sfm(ws, cfg, force, executor, on_mapping)
 
 
 def aligned_in_place(ws: Workspace) -> bool:
@@ -121,7 +125,7 @@ def aligned_in_place(ws: Workspace) -> bool:
     return rec is not None and rec.outputs.get("sparse") == "sparse"
 
 
-def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool, executor=None) -> SfmResult:
+def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool, executor=None, on_mapping=None) -> SfmResult:
     times, skipped = {}, []
 
     def note(stage: str, result) -> bool:
@@ -173,6 +177,8 @@ def _run_sfm(ws: Workspace, cfg: SfmConfig, force: bool, executor=None) -> SfmRe
     if aligned_in_place(ws):
         log.info("the model in %s was moved into a reference frame by an older occlusar: mapping again", ws.sparse_dir)
         ws.invalidate(["mapping", "alignment"])
+    if on_mapping is not None:
+        on_mapping()
     mapping = run_mapping(ws, mapping_cfg, features.keypoints, verification.neighbours, force=force)
     force |= note("mapping", mapping)
     alignment = run_alignment(ws, align_config(cfg), force=force)
