@@ -115,8 +115,6 @@ def _source(name: str) -> str:
 class _Egl:
     """A surfaceless EGL context (OpenGL 4.1 core) on the first EGL device, as pyrender's EGL platform."""
 
-    live = 0  # contexts of this class not closed yet
-
     def __init__(self):
         os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
         from OpenGL import EGL as egl
@@ -151,7 +149,6 @@ class _Egl:
         if not egl.eglBindAPI(egl.EGL_OPENGL_API):
             raise RuntimeError("EGL: cannot bind the OpenGL API")
         self.context = egl.eglCreateContext(self.display, configs[0], egl.EGL_NO_CONTEXT, context_attributes)
-        _Egl.live += 1
         self.make_current()
 
     def _func(self, name: str, restype, *argtypes):
@@ -188,19 +185,19 @@ class _Egl:
             raise RuntimeError("EGL: cannot make the context current")
 
     def close(self) -> None:
-        """Destroy the context; the display (one per device, shared by every context of the process) is
-        terminated with the last of these contexts."""
+        """Destroy the context. The display (one per device, shared by every context of the process, also
+        pyrender's) is left initialised: terminating it would end the other renderers' contexts; one of
+        pyrender's renderers closing may have ended it already, with this context (nothing left to free)."""
+        from OpenGL.error import GLError
+
         egl = self.egl
-        if self.display is not None:
-            if self.context is not None:
-                if egl.eglGetCurrentContext() == self.context:
-                    egl.eglMakeCurrent(self.display, egl.EGL_NO_SURFACE, egl.EGL_NO_SURFACE, egl.EGL_NO_CONTEXT)
+        if self.display is not None and self.context is not None:
+            try:
+                egl.eglMakeCurrent(self.display, egl.EGL_NO_SURFACE, egl.EGL_NO_SURFACE, egl.EGL_NO_CONTEXT)
                 egl.eglDestroyContext(self.display, self.context)
-                self.context = None
-            _Egl.live -= 1
-            if _Egl.live == 0:
-                egl.eglTerminate(self.display)
-            self.display = None
+            except GLError:
+                pass
+        self.context = self.display = None
 
 
 class _GpuPrimitive:
@@ -611,13 +608,13 @@ class ArrayRenderer:
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fb[0])
         depth = None
         if want_depth or depth_only:
-            buf = GL.glReadPixels(0, 0, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
-            d = np.flip(np.frombuffer(buf, dtype=np.float32).reshape(h, w), axis=0)
+            GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+            d = np.flip(_read_pixels(w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT, np.float32, 1), axis=0)
             depth = _linear_depth(d, znear, zfar)
         if depth_only:
             return depth
-        buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE)
-        color = np.ascontiguousarray(np.flip(np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 4), axis=0))
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+        color = np.ascontiguousarray(np.flip(_read_pixels(w, h, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, np.uint8, 4), axis=0))
         return color, depth
 
     def _warm_up(self, lambert) -> None:
@@ -703,8 +700,23 @@ def take_prepared() -> ArrayRenderer | None:
 
 
 def _matrix(GL, loc: int, m: np.ndarray) -> None:
+    """A mat4 uniform from a (4, 4) row-major matrix (as float32), through the raw entry point with a
+    pointer: PyOpenGL's wrapper converts the array at every call (about 8x the cost)."""
     if loc != -1:
-        GL.glUniformMatrix4fv(loc, 1, GL.GL_TRUE, np.ascontiguousarray(m, np.float32))
+        from OpenGL.raw.GL.VERSION.GL_2_0 import glUniformMatrix4fv
+
+        m = np.ascontiguousarray(m, np.float32)
+        glUniformMatrix4fv(loc, 1, GL.GL_TRUE, m.ctypes.data_as(ctypes.POINTER(ctypes.c_float)))
+
+
+def _read_pixels(w: int, h: int, fmt: int, kind: int, dtype, channels: int) -> np.ndarray:
+    """glReadPixels of the bound read framebuffer's w x h corner into a new (h, w[, channels]) array,
+    bottom row first (the raw entry point: PyOpenGL's wrapper copies through bytes)."""
+    from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels
+
+    out = np.empty((h, w, channels) if channels > 1 else (h, w), dtype)
+    glReadPixels(0, 0, w, h, fmt, kind, ctypes.c_void_p(out.ctypes.data))
+    return out
 
 
 def _projection(K: np.ndarray, w: int, h: int, znear: float, zfar: float) -> np.ndarray:
