@@ -120,5 +120,6 @@ def test_a_mesh_off_by_2cm_does_not_drag_the_pose(synth, full_map):
     tr = Tracker(_thinned(full_map, keep), synth.camera, mesh=bad)
     poses = [tr.process(f) for f in synth.frames[:30]]
     rot, pos = _errors(poses, synth.video_cfw)
-    assert tr.n_lifted > 100
+    # lifted points abound, and PnP leans on them
+    assert tr.n_lifted > 60 and max(p.n_lifted for p in poses) > 30, (tr.n_lifted, max(p.n_lifted for p in poses))
     assert len(rot) == len(poses) and np.median(rot) < 0.3 and np.median(pos) < 0.01 * synth.distance

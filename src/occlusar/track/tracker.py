@@ -48,18 +48,24 @@ log = logging.getLogger(__name__)
 class TrackerConfig:
     """Options of the model tracker (pixel values are in the video frame's pixels)."""
 
-    max_tracks: int = 300
-    """KLT tracks kept per frame (spread over a grid)."""
+    max_tracks: int = 200
+    """KLT tracks kept per frame (spread over a grid). 300 before the refreshes replaced the tracks
+    (`refresh_replace`): with fewer, the fresh SIFT positions make more of each frame's tracks (they go
+    first into a full cell), and KLT and PnP cost less, which pays for refreshing every 8 frames."""
     min_tracks: int = 80
     """Fewer tracked inliers than this triggers a SIFT refresh against the map."""
-    refresh_every: int = 15
-    """Re-anchor the tracks to the map with SIFT at least every this many frames (0 = only when weak)."""
-    refresh_every_healthy: int = 15
+    refresh_every: int = 8
+    """Re-anchor the tracks to the map with SIFT at least every this many frames (0 = only when weak). A
+    track's position drifts from its map point's as the view changes (KLT follows the texture, the map point
+    is where SIFT found the blob in the photos): on a 720p generator video the fresh SIFT position differs
+    from the tracked one by 0.23 px median after 7 frames, 0.47 after 17 and 0.9 after 26, so the pose
+    drifts between refreshes (mean image error from 0.2 to 1.2 px in 14 frames at 15)."""
+    refresh_every_healthy: int = 8
     """... or every this many while the tracks are healthy: at least `healthy_tracks` of `max_tracks` inliers
-    spread over at least `healthy_spread` of the frame. Not longer by default: on the generator's 720p sweep
-    (300 frames, 3 RNG seeds, `benchmarks/track_speed.py --clock cpu --seeds 3`) 30 saved 2.0 of 16.5 CPU ms
-    a frame (10 SIFT detections instead of 19) but the rotation error median spread over 0.012-0.027 deg
-    against 0.014-0.017, position 1.40 against 1.13 mm."""
+    spread over at least `healthy_spread` of the frame. On the generator's 720p sweep (300 frames, 3 RNG
+    seeds, `benchmarks/track_speed.py --clock cpu --seeds 3`, with 15 and 300 tracks) 30 saved 2.0 of 16.5
+    CPU ms a frame (10 SIFT detections instead of 19) but the rotation error median spread over
+    0.012-0.027 deg against 0.014-0.017, position 1.40 against 1.13 mm."""
     healthy_tracks: float = 0.7
     healthy_spread: float = 0.3
     sift_features: int = 1500
@@ -119,6 +125,13 @@ class TrackerConfig:
     of 3 scenes (0.42 -> 0.72 and 0.48 -> 0.81 px mean image displacement, boundary IoU -0.04)."""
     fb_px: float = 1.0
     """Forward-backward KLT consistency threshold."""
+    refresh_replace: bool = True
+    """At a refresh, a tracked point that SIFT matches again takes the fresh SIFT position (see
+    `refresh_every`); off, the tracked position is kept and SIFT only adds untracked points, so a refresh
+    corrects little. With `max_tracks` 200 and `refresh_every` 8 (from 300 and 15), end to end at 720p
+    (`benchmarks/composite_e2e.py --video-size 1280x720 --only reconstructed_mesh_tracked --moving off`)
+    the mean pose error on the hardest generator scene went 0.501 -> 0.275 px (boundary IoU 0.755 ->
+    0.799); the figures of every scene and the tracker's CPU are in docs/tracking.md."""
     ransac_iters: int = 1000
     robust_px: float = 1.0
     """Scale (px) of a last Huber-weighted refinement of each pose on its inliers (`pnp.refine_robust`);
@@ -459,9 +472,13 @@ class Tracker:
         xy, pid = self._guided_matches(gray, sol.cam_from_world)
         if len(pid) == 0:
             return None
-        new = ~np.isin(pid, self._tr_pid)
-        xy = np.concatenate([self._tr_xy, xy[new].astype(np.float32)])
-        pid = np.concatenate([self._tr_pid, pid[new]])
+        xy = xy.astype(np.float32)
+        if cfg.refresh_replace:  # the fresh SIFT positions first: `_keep_tracks` favours them in full cells
+            old = ~np.isin(self._tr_pid, pid)
+            xy, pid = np.concatenate([xy, self._tr_xy[old]]), np.concatenate([pid, self._tr_pid[old]])
+        else:
+            new = ~np.isin(pid, self._tr_pid)
+            xy, pid = np.concatenate([self._tr_xy, xy[new]]), np.concatenate([self._tr_pid, pid[new]])
         sol2, keep = self._solve_tracks(xy, pid, cfg.reproj_px)
         if sol2 is None or not self._accept(sol2, cfg.min_inliers_track, 0.5, sol.cam_from_world, 0.5):
             return None
@@ -686,7 +703,7 @@ class Tracker:
         return (xy[:, 0] >= m) & (xy[:, 1] >= m) & (xy[:, 0] < self.width - 1 - m) & (xy[:, 1] < self.height - 1 - m)
 
     def _keep_tracks(self, xy: np.ndarray, pid: np.ndarray) -> None:
-        """Keep at most max_tracks tracks, spread over a grid of cells."""
+        """Keep at most max_tracks tracks, spread over a grid of cells (the first ones of a full cell)."""
         n = self.cfg.max_tracks
         xy = np.asarray(xy, np.float32)
         if len(pid) > n:
