@@ -161,3 +161,18 @@ def test_gap_fill_closes_a_gap_across_a_thing_that_was_there_and_leaves_what_it_
     crossed = np.zeros_like(legs)
     crossed[20:35, 10:20] = True  # last frame the legs crossed
     assert np.array_equal(gap_fill(legs, crossed), legs)  # the gap between the legs stays open
+
+
+def test_range_difference_is_the_largest_channel_outside_the_plates_window_range():
+    # the definition written with numpy (per-channel min/max over the window, the largest excess, 0 inside)
+    plate = _texture(3, 37, 53)
+    frame = _frame(plate, (1.2, 0.9, 1.0), shift=(2, -1), noise=4.0).astype(np.float32)
+    t = 2
+    pad = np.pad(plate, ((t, t), (t, t), (0, 0)), mode="constant", constant_values=np.nan)
+    win = np.stack([pad[dy : dy + 37, dx : dx + 53] for dy in range(2 * t + 1) for dx in range(2 * t + 1)])
+    lo, hi = np.nanmin(win, 0), np.nanmax(win, 0)
+    want = np.maximum(np.maximum(lo - frame, frame - hi).max(-1), 0.0)
+    got = range_difference(frame, plate, t)
+    assert got.dtype == np.float32 and got.shape == (37, 53)
+    assert np.array_equal(got, want.astype(np.float32))
+    assert (got > 0).mean() > 0.1  # the shifted, re-exposed frame leaves the range in places

@@ -60,3 +60,32 @@ def test_the_objects_depth_comes_from_the_composites_render_of_the_same_pose(sce
     other = cfw.copy()
     other[0, 3] += 0.05
     assert mov.render_plates(other).latest is None
+
+
+def test_colour_guided_filter_equals_the_per_window_least_squares():
+    # He et al.'s guided filter written with numpy's reductions (a batched solve per pixel): the same values
+    import cv2
+
+    from occlusar.moving.frame_pass import colour_guided_filter
+
+    rng = np.random.default_rng(4)
+    guide = cv2.GaussianBlur(rng.uniform(0, 1, (41, 57, 3)).astype(np.float32), (0, 0), 1.5)
+    src = (rng.uniform(size=(41, 57)) > 0.5).astype(np.float32)
+    r, eps = 3, 1e-3
+
+    def box(x):
+        return cv2.boxFilter(x, -1, (2 * r + 1, 2 * r + 1), borderType=cv2.BORDER_REFLECT)
+
+    mg, mp = box(guide), box(src)
+    cov = box(guide * src[..., None]) - mg * mp[..., None]
+    S = np.empty(guide.shape[:2] + (3, 3), np.float64)
+    for i in range(3):
+        for j in range(3):
+            S[..., i, j] = box(guide[..., i] * guide[..., j]) - mg[..., i] * mg[..., j] + (eps if i == j else 0.0)
+    a = np.linalg.solve(S, cov[..., None].astype(np.float64))[..., 0]
+    b = mp - (a * mg).sum(-1)
+    want = (box(a.astype(np.float32)) * guide).sum(-1) + box(b.astype(np.float32))
+    got = colour_guided_filter(guide, src, r, eps)
+    assert got.shape == src.shape and got.dtype == np.float32
+    assert np.allclose(got, want, atol=1e-4)
+    assert got.min() < 0.2 and got.max() > 0.8  # it follows the source, not its mean

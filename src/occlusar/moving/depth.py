@@ -45,11 +45,28 @@ def down_direction(K: np.ndarray, cam_from_world: np.ndarray, up: np.ndarray, uv
     return np.array([0.0, 1.0]) if n < 1e-9 else d / n
 
 
+def _median(a: np.ndarray):
+    """np.median of a 1-D array without NaN (n > 0), by one partition: the same value (the middle one, or
+    the mean of the middle two in the array's own arithmetic), without np.median's general machinery."""
+    k = len(a) // 2
+    if len(a) % 2:
+        return np.partition(a, k)[k]
+    part = np.partition(a, [k - 1, k])
+    return (part[k - 1] + part[k]) / 2
+
+
+def _homogeneous(uv: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 [u, v, 1] of pixels uv (N, 2) (`np.c_[uv, 1]` without its index machinery)."""
+    out = np.ones((len(uv), 3))
+    out[:, :2] = uv
+    return out
+
+
 def _world_points(
     uv: np.ndarray, z: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, K_inv: np.ndarray | None = None
 ) -> np.ndarray:
     """World points (N, 3) of pinhole pixels uv (N, 2) at depths z (N,); `K_inv`: K's inverse, if known."""
-    rays = np.c_[uv, np.ones(len(uv))] @ (np.linalg.inv(K) if K_inv is None else K_inv).T
+    rays = _homogeneous(uv) @ (np.linalg.inv(K) if K_inv is None else K_inv).T
     Xc = rays * z[:, None]
     R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
     return (Xc - t) @ R
@@ -125,7 +142,7 @@ def blob_depths(
     K_inv = np.linalg.inv(K)
     for k in range(1, n):
         ys, xs = np.nonzero(labels == k)
-        cy, cx = int(np.median(ys)), int(np.median(xs))
+        cy, cx = int(_median(ys)), int(_median(xs))
         d = down_direction(K, cam_from_world, up, pinhole_uv[cy, cx])
         s = xs * d[0] + ys * d[1]
         bottom = s > s.max() - 3.0
@@ -162,7 +179,7 @@ def blob_depths(
             normal -= (normal @ up) * up  # vertical plane: its normal is horizontal, towards the camera
             if np.linalg.norm(normal) > 1e-9:
                 nc = R @ (normal / np.linalg.norm(normal))
-                rays = np.c_[pinhole_uv[ys, xs], np.ones(len(ys))] @ K_inv.T
+                rays = _homogeneous(pinhole_uv[ys, xs]) @ K_inv.T
                 denom = rays @ nc
                 z = (nc @ (R @ contact + t)) / np.where(np.abs(denom) > 1e-9, denom, np.nan)
                 depth = np.where(np.isfinite(z) & (z > 0), z, IN_FRONT).astype(np.float32)
@@ -171,7 +188,7 @@ def blob_depths(
         if contact is None:
             depth = np.full(len(ys), IN_FRONT, np.float32)
         out[ys, xs] = depth
-        blobs.append(Blob(len(ys), contact, float(np.median(depth))))
+        blobs.append(Blob(len(ys), contact, float(_median(depth))))
     return out, blobs
 
 

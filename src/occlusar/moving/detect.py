@@ -92,6 +92,16 @@ def _median0(x: np.ndarray) -> np.ndarray:
     return (part[k - 1] + part[k]) / 2.0
 
 
+def _cmax(x: np.ndarray) -> np.ndarray:
+    """(N,) the largest of the 3 columns of x (N, 3)."""
+    return np.maximum(np.maximum(x[:, 0], x[:, 1]), x[:, 2])
+
+
+def _cmin(x: np.ndarray) -> np.ndarray:
+    """(N,) the smallest of the 3 columns of x (N, 3)."""
+    return np.minimum(np.minimum(x[:, 0], x[:, 1]), x[:, 2])
+
+
 def fit_gain(
     frame: np.ndarray, plate: np.ndarray, valid: np.ndarray, start: np.ndarray | None = None, iterations: int = 3
 ) -> tuple[np.ndarray, float, np.ndarray]:
@@ -107,7 +117,8 @@ def fit_gain(
     """
     f = frame[valid].astype(np.float64)
     p = plate[valid].astype(np.float64)
-    ok = (f.max(1) < 250) & (f.min(1) > 3) & (p.max(1) < 252) & (p.min(1) > 8)  # saturated or black: no gain
+    # saturated or black: no gain (the 3 channels compared one by one: a reduction over a short axis is slow)
+    ok = (_cmax(f) < 250) & (_cmin(f) > 3) & (_cmax(p) < 252) & (_cmin(p) > 8)
     agree = np.zeros(valid.shape, bool)
     if ok.sum() < 50:
         return (np.ones(3) if start is None else np.asarray(start, float)), 8.0, agree
@@ -120,7 +131,7 @@ def fit_gain(
         mad = _median0(np.abs(r - _median0(r))) * 1.4826
         sigma = float(max(np.max(mad), 1.0))
         # capped: where a mover covers most of the region its residuals must not widen the inlier band
-        cand = np.all(np.abs(r) < min(max(3.0 * sigma, 12.0), 30.0), axis=1)
+        cand = _cmax(np.abs(r)) < min(max(3.0 * sigma, 12.0), 30.0)
         if cand.sum() < 30:
             break
         inl = cand
@@ -145,8 +156,11 @@ def range_difference(frame: np.ndarray, plate: np.ndarray, tolerance_px: int) ->
 
     k = np.ones((2 * tolerance_px + 1,) * 2, np.uint8)
     lo, hi = cv2.erode(plate, k), cv2.dilate(plate, k)
-    d = np.maximum(lo - frame, frame - hi)
-    return np.maximum(d.max(-1), 0.0).astype(np.float32)
+    d = cv2.max(cv2.subtract(lo, frame), cv2.subtract(frame, hi))
+    # the largest channel by OpenCV's reduction over the pixels' 3 values (numpy's max over a short inner
+    # axis costs ten times more); the same float32 values
+    d = cv2.reduce(np.ascontiguousarray(d).reshape(-1, d.shape[-1]), 1, cv2.REDUCE_MAX).reshape(d.shape[:2])
+    return np.maximum(d, 0.0).astype(np.float32)
 
 
 _CENSUS_OFFSETS = [(-2, -2), (-2, 0), (-2, 2), (0, -2), (0, 2), (2, -2), (2, 0), (2, 2)]

@@ -117,16 +117,13 @@ def colour_guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: f
     det = a11 * c11 + a12 * c12 + a13 * c13
     det = np.where(np.abs(det) > 1e-12, det, 1e-12).astype(np.float32)
     b0, b1, b2 = cov[..., 0], cov[..., 1], cov[..., 2]
-    a = np.stack(
-        [
-            (c11 * b0 + c12 * b1 + c13 * b2) / det,
-            (c12 * b0 + c22 * b1 + c23 * b2) / det,
-            (c13 * b0 + c23 * b1 + c33 * b2) / det,
-        ],
-        -1,
-    ).astype(np.float32)
-    b = mp - (a * mg).sum(-1)
-    return (box(a) * g).sum(-1) + box(b)
+    a0 = ((c11 * b0 + c12 * b1 + c13 * b2) / det).astype(np.float32)
+    a1 = ((c12 * b0 + c22 * b1 + c23 * b2) / det).astype(np.float32)
+    a2 = ((c13 * b0 + c23 * b1 + c33 * b2) / det).astype(np.float32)
+    # per channel, the sums over the 3 written out: the same float32 values in the same order as numpy's
+    # reduction over a short last axis (and a 3-channel box filter), at a fraction of their cost
+    b = mp - (a0 * mg[..., 0] + a1 * mg[..., 1] + a2 * mg[..., 2])
+    return box(a0) * g[..., 0] + box(a1) * g[..., 1] + box(a2) * g[..., 2] + box(b)
 
 
 @dataclass
