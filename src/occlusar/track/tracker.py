@@ -58,8 +58,8 @@ class TrackerConfig:
     """Re-anchor the tracks to the map with SIFT at least every this many frames (0 = only when weak). A
     track's position drifts from its map point's as the view changes (KLT follows the texture, the map point
     is where SIFT found the blob in the photos): on a 720p generator video the fresh SIFT position differs
-    from the tracked one by 0.23 px median after 7 frames, 0.47 after 17 and 0.9 after 26, so the pose
-    drifts between refreshes (mean image error from 0.2 to 1.2 px in 14 frames at 15)."""
+    from the tracked one by 0.23 px median after 7 frames, 0.47 after 17 and 0.6-0.9 after 20-32, so the pose
+    drifts between refreshes (mean image error from 0.3 to 1.2 px within 13 frames at 15)."""
     refresh_every_healthy: int = 8
     """... or every this many while the tracks are healthy: at least `healthy_tracks` of `max_tracks` inliers
     spread over at least `healthy_spread` of the frame. On the generator's 720p sweep (300 frames, 3 RNG
