@@ -130,3 +130,34 @@ def test_the_plate_drawn_from_the_patches_that_reach_the_rectangle_is_the_whole_
         whole.close()
     finally:
         r.close()
+
+
+def test_the_plate_drawn_by_the_array_renderer_is_pyrenders_pixel_for_pixel():
+    from occlusar.geometry import cam_from_world_looking_at
+    from occlusar.moving.plate import PlateRenderer
+    from occlusar.view.gl import ArrayRenderer
+    from occlusar.view.offscreen import Renderer
+
+    room = trimesh.creation.box([4.0, 4.0, 2.5]).subdivide().subdivide().subdivide()
+    room.invert()  # seen from inside
+    room.visual.vertex_colors = np.random.default_rng(3).integers(0, 255, (len(room.vertices), 4), np.uint8)
+    room.visual.vertex_colors[:, 3] = 255
+    K = np.array([[90.0, 0, 64], [0, 90.0, 48], [0, 0, 1]])
+    arrays, pyr = ArrayRenderer(128, 96), Renderer(128, 96)
+    try:
+        a = PlateRenderer(arrays, room, K, 128, 96, 0.01, 100.0, patch_faces=64)
+        b = PlateRenderer(pyr, room, K, 128, 96, 0.01, 100.0, patch_faces=64)
+        half = K / [[2.0], [2.0], [1.0]]  # the plate's grid at half the resolution, as the pass draws it
+        for k in range(4):
+            cfw = cam_from_world_looking_at([0.0, -1.5, 0.2], [0.2 * k, 0.0, 0.1 * k])
+            for rect, cam in (((40, 30, 90, 80), K), ((0, 0, 64, 48), K), ((10, 8, 40, 30), half)):
+                ca, da = a.render(cfw, rect, cam)
+                cb, db = b.render(cfw, rect, cam)
+                assert (da > 0).any()
+                assert np.array_equal(ca, cb) and np.array_equal(da, db)
+        assert arrays._other is None  # drawn by the array renderer itself, not by a pyrender renderer of its own
+        a.close()
+        b.close()
+    finally:
+        arrays.close()
+        pyr.close()

@@ -398,8 +398,9 @@ def _inside(a: Rect, b: Rect) -> bool:
 class PlateRenderer:
     """Draws the background plate (unlit colours and depth) of one scene mesh inside image rectangles.
 
-    renderer: an `occlusar` offscreen Renderer (shared with the compositor: one GL context); mesh: trimesh
-    with appearance, world frame; K (3, 3) COLMAP convention and (width, height) of the pinhole image the
+    renderer: the compositor's renderer (`view.gl.ArrayRenderer` or `view.offscreen.Renderer`; the culled
+    plate goes to an array renderer as arrays, so it is drawn in the frame's own GL context without pyrender:
+    about a quarter less CPU a plate render); mesh: trimesh with appearance, world frame; K (3, 3) COLMAP convention and (width, height) of the pinhole image the
     rectangles refer to.
 
     A vertex-coloured mesh (the reconstruction's plate) is drawn as the faces that can reach the frame's
@@ -443,6 +444,7 @@ class PlateRenderer:
             self._vertices = np.asarray(mesh.vertices, np.float64)
             self._faces = np.asarray(mesh.faces, np.int64)
             self._colours = np.asarray(mesh.visual.vertex_colors, np.uint8)
+            self._colours_f: np.ndarray | None = None  # as float32 in [0, 1], for a renderer of arrays
             self._patch, self._patch_faces, self._boxes = face_patches(self._vertices, self._faces, patch_faces)
             self._drawn = np.zeros(len(self._boxes), bool)  # the patches of the subset on the GPU
             self._present = False
@@ -483,8 +485,6 @@ class PlateRenderer:
         n_needed, n_drawn = self._patch_faces[needed].sum(), self._patch_faces[self._drawn].sum()
         if self._present and not np.any(needed & ~self._drawn) and n_drawn <= self.shrink * n_needed:
             return
-        import trimesh
-
         keep = needed | boxes_reaching(self._boxes, self.K, cam_from_world, self._grown(rects), self.znear)
         if self._present:
             self.renderer.remove_mesh(self._name)
@@ -496,11 +496,33 @@ class PlateRenderer:
         used = np.zeros(len(self._vertices), bool)
         used[f.ravel()] = True
         index = np.cumsum(used) - 1
-        sub = trimesh.Trimesh(self._vertices[used], index[f], process=False)
-        sub.visual = trimesh.visual.ColorVisuals(sub, vertex_colors=self._colours[used])
-        self.renderer.add_mesh(self._name, sub, smooth=True)
+        if hasattr(self.renderer, "add_primitives"):  # a renderer of arrays: the frame's renders' own context
+            self.renderer.add_primitives(self._name, [self._primitive(used, index[f])])
+        else:
+            import trimesh
+
+            sub = trimesh.Trimesh(self._vertices[used], index[f], process=False)
+            sub.visual = trimesh.visual.ColorVisuals(sub, vertex_colors=self._colours[used])
+            self.renderer.add_mesh(self._name, sub, smooth=True)
         self._present = True
         self.rebuilds += 1
+
+    def _primitive(self, used: np.ndarray, faces: np.ndarray):
+        """The subset's `view.gl.Primitive`: vertices `used` (V,) bool, `faces` (F, 3) indexing the used ones.
+        What pyrender draws for the vertex-coloured trimesh of them (`add_mesh(smooth=True)`), so the same
+        pixels: float32 positions, colours / 255 as float32, alpha blending, back faces culled; no normals
+        (an unlit render does not read them)."""
+        from ..view.gl import Primitive
+
+        if self._colours_f is None:
+            self._colours_f = (self._colours / 255.0).astype(np.float32)
+        return Primitive(
+            positions=self._vertices[used].astype(np.float32),
+            colors=self._colours_f[used],
+            indices=faces.astype(np.uint32),
+            blend=True,
+            double_sided=False,
+        )
 
     @property
     def faces_drawn(self) -> int:
