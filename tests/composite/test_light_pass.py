@@ -178,3 +178,26 @@ def test_preview_shows_the_light_and_the_shadows_of_the_composite(small_scene, t
     print(f"preview shadow {ours.sum()} px, composite frame 0 {video.sum()} px, IoU {iou:.3f}")
     assert video.sum() > 20 and iou >= 0.95
     assert shadow(tmp_path / "plain.png", mask).sum() == 0
+
+
+def test_surface_samples_are_trimeshs_and_an_array_objects_triangles_its_scenes(tmp_path):
+    import trimesh
+
+    from occlusar.composite.light_pass import _object_triangles, _surface_samples
+    from occlusar.render.virtual import load_virtual
+
+    for mesh in (trimesh.creation.icosphere(2), trimesh.creation.box([1.0, 2.0, 0.5])):
+        want, _ = trimesh.sample.sample_surface(mesh, 5000, seed=0)
+        got = _surface_samples(np.asarray(mesh.vertices)[np.asarray(mesh.faces)], 5000, seed=0)
+        assert np.array_equal(got, want)
+    obj = tmp_path / "o.obj"
+    (tmp_path / "o.mtl").write_text("newmtl m\nKd 0.8 0.2 0.1\n")
+    mesh = trimesh.creation.icosphere(1)
+    mesh.vertices = mesh.vertices * [0.3, 0.2, 0.1] + [1.0 / 3, 0.1, 0.7]  # coordinates not exact in float32
+    lines = ["mtllib o.mtl", "usemtl m"] + [f"v {x!r} {y!r} {z!r}" for x, y, z in mesh.vertices.tolist()]
+    obj.write_text("\n".join(lines + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces.tolist()]) + "\n")
+    o = load_virtual(obj)
+    assert o.primitives is not None  # read as arrays: its triangles come from the file again, in float64
+    (tri,) = _object_triangles(o)
+    (g,) = o.scene.dump()
+    assert np.array_equal(tri, np.asarray(g.vertices)[np.asarray(g.faces)])

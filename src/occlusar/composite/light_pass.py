@@ -128,7 +128,11 @@ class LightPass(FramePass):
         """The maps from their renders, the points where they darken, the objects' samples in the real
         scene's shadow (`_wait` sets them as the pass's attributes)."""
         maps = ShadowMaps(renders)
-        reach = _hull_vertices(maps.reach_points())  # their image's rectangle: the hull's
+        # their image's rectangle is the frame's region (`_roi`): that of their convex hull, the points
+        # themselves standing for it (a perspective image of a convex set is convex, its extremes at the hull's
+        # vertices; a few thousand points project in a fraction of a millisecond a frame, and SciPy's Qhull,
+        # whose import cost the first frame ~0.2 CPU s, is not needed)
+        reach = maps.reach_points()
         # points of the objects' surfaces the real scene keeps the key light from (static: objects and light
         # do not move); a frame redraws only where these are seen
         samples = _in_real_shadow(maps, objects) if self.light is not None else np.zeros((0, 3))
@@ -441,19 +445,6 @@ class _FrameRenders:
     inline: bool = False
 
 
-def _hull_vertices(P: np.ndarray) -> np.ndarray:
-    """The vertices (M, 3) of the convex hull of points P (N, 3): in front of a camera when they all are, and
-    their image's bounding rectangle is the points' (a perspective image of a convex set is convex)."""
-    if len(P) < 8:
-        return P
-    from scipy.spatial import ConvexHull, QhullError
-
-    try:  # joggled: points on one plane (a floor) give a hull too, of input points
-        return P[ConvexHull(P, qhull_options="QJ").vertices]
-    except QhullError:
-        return P
-
-
 def _multiply(img: np.ndarray, plate: np.ndarray, rect, fac: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
     """img (H, W, 3) uint8 times fac (h, w, 3) uint8 / 255 inside rect, except where keep (h, w) is True;
     a copy when img is the plate itself (the decoded frame is not changed), else in place."""
@@ -472,16 +463,51 @@ def _multiply(img: np.ndarray, plate: np.ndarray, rect, fac: np.ndarray, keep: n
 def _in_real_shadow(maps: ShadowMaps, objects: list, samples: int = 20000) -> np.ndarray:
     """(M, 3) world points, sampled on the objects' surfaces, that the scene keeps the key light from (the
     objects and the light are static: a frame needs the per-pixel test only where these are seen)."""
-    import trimesh
-
     out = [np.zeros((0, 3))]
     if maps.key_view is None:
         return out[0]
     for o in objects:
-        for g in o.scene.dump():
-            if not isinstance(g, trimesh.Trimesh) or len(g.faces) == 0:
-                continue
-            pts, _ = trimesh.sample.sample_surface(g, samples, seed=0)
-            pts = rigid(np.asarray(pts, np.float64), np.asarray(o.world_from_object, np.float64))
+        for tri in _object_triangles(o):
+            pts = _surface_samples(tri, samples, seed=0)
+            pts = rigid(pts, np.asarray(o.world_from_object, np.float64))
             out.append(pts[maps.in_real_shadow(pts)])
     return np.concatenate(out)
+
+
+def _object_triangles(o) -> list[np.ndarray]:
+    """The triangles (F, 3, 3) float64 (object frame, the file's face order) of each mesh of a virtual object
+    with faces: an array object's read again from its plain OBJ (`render.obj_arrays`, a few ms; its
+    primitive holds float32 copies), else its trimesh.Scene's geometries."""
+    if getattr(o, "primitives", None) is not None and getattr(o, "path", None) is not None:
+        from ..render.obj_arrays import read_plain_obj
+
+        plain = read_plain_obj(o.path)
+        if plain is not None:
+            v, f, _ = plain
+            return [v[f]] if len(f) else []
+    import trimesh
+
+    return [
+        np.asarray(g.vertices, np.float64)[np.asarray(g.faces)]
+        for g in o.scene.dump()
+        if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0
+    ]
+
+
+def _surface_samples(tri: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
+    """(count, 3) points on the triangles tri (F, 3, 3), area-weighted: `trimesh.sample.sample_surface`'s
+    method with its arithmetic and random stream (`np.random.default_rng(seed)`), so the same points,
+    without trimesh's import (about 0.5 CPU s before the first frame)."""
+    vectors = tri[:, 1:, :] - tri[:, :2, :]
+    cross = np.cross(vectors[:, 0], vectors[:, 1])
+    weight_cum = np.cumsum(np.sqrt((cross**2).sum(axis=1)) / 2.0)
+    random = np.random.default_rng(seed).random
+    face_index = np.searchsorted(weight_cum, random(count) * weight_cum[-1])
+    origins = tri[:, 0]
+    edges = tri[:, 1:].copy()
+    edges -= np.tile(origins, (1, 2)).reshape((-1, 2, 3))
+    origins, edges = origins[face_index], edges[face_index]
+    lengths = random((len(edges), 2, 1))
+    lengths[lengths.sum(axis=1).reshape(-1) > 1.0] -= 1.0  # outside the triangle: folded back into it
+    lengths = np.abs(lengths)
+    return (edges * lengths).sum(axis=1) + origins
