@@ -26,7 +26,9 @@ from ..errors import InputError
 from ..render.placement import AtPixel
 from ..render.virtual import Placement, VirtualObject, load_virtual
 from ..sfm.colmap_adapter import read_model
+from ..track.features import detect_sift_ahead
 from ..track.keyframed import is_source_video
+from ..track.tracker import TrackerConfig
 from ..video_io import FrameSource, is_rgbd_folder, open_frames
 from ..view.gl import prepare as prepare_renderer
 from ..workspace import Workspace
@@ -231,6 +233,19 @@ class CompositeInputs:
         return poses, poses.camera
 
 
+def _first_frame_sift_ahead(cfg: CompositeConfig, ws: Workspace, src: FrameSource) -> None:
+    """The tracker relocalises the video's first frame with SIFT against the map: that SIFT detected from
+    here, in a thread of its own (`track.features.detect_sift_ahead`). Not for the workspace's own video,
+    whose first frames are posed from its keyframes."""
+    try:
+        if cfg.intrinsics is None and is_source_video(ws, src.path):
+            return
+    except InputError:  # an unreadable manifest fails later, where the run reads it
+        return
+    tcfg = cfg.tracker or TrackerConfig()
+    detect_sift_ahead(src.frames(), tcfg.sift_features, tcfg.sift_max_side)
+
+
 def resolve_inputs(cfg: CompositeConfig, target: Target | None = None) -> CompositeInputs:
     """The inputs of a composite of a video or a folder of frames (not an RGB-D folder: `composite.rgbd`);
     InputError on the first one missing or unusable, before any output is touched."""
@@ -242,6 +257,9 @@ def resolve_inputs(cfg: CompositeConfig, target: Target | None = None) -> Compos
         # LP_NUM_THREADS at the first context: the frame loop's setting (`composite.run`) first
         os.environ.setdefault("LP_NUM_THREADS", "0")
         prepare_renderer(src.width, src.height)
+    if cfg.poses_in is None and not target.mesh_alone:
+        # after the renderer's start: the longer of the two, and the first frame waits for both
+        _first_frame_sift_ahead(cfg, target.ws, src)
     mesh_path = scene_mesh_path(target.ws, cfg.mesh) if cfg.occlusion else None
     from_file = file_poses(cfg, src)  # bad input fails before anything is written
     if cfg.states is not None and from_file is not None:

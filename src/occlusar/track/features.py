@@ -7,6 +7,9 @@ import numpy as np
 from ..camera import colmap_from_opencv_px, opencv_from_colmap_px
 
 _SIFT = {}
+_AHEAD: dict = {}
+"""(n_features, max_side) -> Future of (gray (H, W) uint8, xy, desc): one frame's SIFT detected ahead
+(`detect_sift_ahead`), taken by the next `detect_sift` with those settings, if of an equal frame."""
 
 
 def _sift(n_features: int):
@@ -39,9 +42,22 @@ def detect_sift(img: np.ndarray, n_features: int = 2000, max_side: int | None = 
     Returns xy (N, 2) float64 in the full image's pixels, COLMAP convention (top-left pixel centre = 0.5),
     and desc (N, 128) uint8 RootSIFT as stored in COLMAP's database.
     """
+    gray = to_gray(img)
+    ahead = _AHEAD.pop((n_features, max_side), None) if _AHEAD else None
+    if ahead is not None:
+        try:
+            g, xy, desc = ahead.result()
+        except Exception:  # the frame could not be read there: detected here, as without it
+            g = None
+        if g is not None and g.shape == gray.shape and np.array_equal(g, gray):
+            return xy, desc
+    return _detect(gray, n_features, max_side)
+
+
+def _detect(gray: np.ndarray, n_features: int, max_side: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """`detect_sift` of a gray (H, W) uint8 image, without looking for a result detected ahead."""
     import cv2
 
-    gray = to_gray(img)
     s = 1.0
     if max_side and max(gray.shape) > max_side:
         s = max_side / max(gray.shape)
@@ -51,6 +67,70 @@ def detect_sift(img: np.ndarray, n_features: int = 2000, max_side: int | None = 
         return np.zeros((0, 2)), np.zeros((0, 128), np.uint8)
     xy = colmap_from_opencv_px(np.array([k.pt for k in kps], float)) / s  # COLMAP's convention scales exactly
     return xy, rootsift_u8(desc)
+
+
+def detect_sift_ahead(frames, n_features: int, max_side: int | None) -> None:
+    """Start detecting SIFT on the first frame of `frames` (an iterator of (index, time, rgb), e.g.
+    `FrameSource.frames()`, closed after that frame) in a thread of its own: the next `detect_sift` with
+    these settings returns that result when its frame equals this one, and detects as usual otherwise.
+
+    A tracked video's first frame is relocalised with SIFT of the whole frame, which is most of the time to
+    the first composited frame once the set-up is done; OpenCV releases the GIL, so detected ahead it
+    overlaps the set-up instead of following it. The result does not depend on the thread (OpenCV sorts
+    the keypoints before keeping the strongest)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def first():
+        it = iter(frames)
+        try:
+            _, _, rgb = next(it)
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()  # the decoder of that one frame
+        gray = to_gray(rgb)
+        return (gray, *_detect(gray, n_features, max_side))
+
+    pool = ThreadPoolExecutor(1, thread_name_prefix="sift-ahead")
+    _AHEAD[(n_features, max_side)] = pool.submit(first)
+    pool.shutdown(wait=False)
+
+
+def pairs_within(queries: np.ndarray, points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair of a query (Q, 2) and a point (P, 2) at most `radius` apart: (query rows (M,), point rows
+    (M,)) int64, by query, then point; the same pairs and order as a kd-tree's sorted ball queries
+    concatenated (scipy's `cKDTree.query_ball_point`, whose import alone costs ~0.5 CPU s and holds the GIL).
+
+    A grid of cells a little over `radius` wide: a point within `radius` of a query lies in the query's cell
+    or one of its 8 neighbours; the squared distance is compared with `radius` squared, as the tree does."""
+    q = np.asarray(queries, np.float64).reshape(-1, 2)
+    p = np.asarray(points, np.float64).reshape(-1, 2)
+    none = np.zeros(0, np.int64)
+    if len(q) == 0 or len(p) == 0 or not radius >= 0:
+        return none, none
+    cell = max(radius, 1e-6) * 1.0001  # wider than the radius: a rounded division cannot skip a cell
+    pc = np.floor(p / cell).astype(np.int64)
+    qc = np.floor(q / cell).astype(np.int64)
+    lo = np.minimum(pc.min(0), qc.min(0) - 1)
+    pc, qc = pc - lo, qc - lo  # every neighbour cell of a query at >= 0
+    width = int(max(pc[:, 0].max(), qc[:, 0].max() + 1)) + 1
+    order = np.argsort(pc[:, 1] * width + pc[:, 0], kind="stable")
+    keys = (pc[:, 1] * width + pc[:, 0])[order]
+    qi_parts, pj_parts = [], []
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            k = (qc[:, 1] + dy) * width + qc[:, 0] + dx
+            a, b = np.searchsorted(keys, k, "left"), np.searchsorted(keys, k, "right")
+            n = b - a
+            offs = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+            qi_parts.append(np.repeat(np.arange(len(q)), n))
+            pj_parts.append(order[np.repeat(a, n) + offs])
+    qi, pj = np.concatenate(qi_parts), np.concatenate(pj_parts)
+    d = q[qi] - p[pj]
+    keep = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= radius * radius
+    qi, pj = qi[keep], pj[keep]
+    o = np.lexsort((pj, qi))
+    return qi[o].astype(np.int64), pj[o].astype(np.int64)
 
 
 def match_to_map(

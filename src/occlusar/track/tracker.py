@@ -33,7 +33,7 @@ import numpy as np
 from ..camera import Camera, opencv_from_colmap_px
 from ..geometry import camera_center, invert, rotation_error_deg
 from ..view.raycast import MeshCaster
-from .features import MapMatcher, detect_sift, map_matcher, match_to_map, to_gray
+from .features import MapMatcher, detect_sift, map_matcher, match_to_map, pairs_within, to_gray
 from .lifting import LiftConfig, lift_points
 from .map import TrackingMap, point_errors
 from .pnp import PnPSolution, project, solve_pnp
@@ -542,8 +542,6 @@ class Tracker:
             self.seconds["sift"] += time.perf_counter() - t0
 
     def _guided(self, gray: np.ndarray, cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from scipy.spatial import cKDTree
-
         cfg = self.cfg
         xy, desc = detect_sift(gray, 800, cfg.refresh_max_side)
         if len(xy) == 0:
@@ -553,11 +551,10 @@ class Tracker:
         vis = np.flatnonzero((z > 0) & self._inside(uv))
         if len(vis) == 0:
             return np.zeros((0, 2)), np.zeros(0, np.int64)
-        near = cKDTree(uv[vis]).query_ball_point(xy, cfg.guided_radius_px)
-        kp = np.repeat(np.arange(len(xy)), [len(n) for n in near])
+        kp, near = pairs_within(xy, uv[vis], cfg.guided_radius_px)
         if len(kp) == 0:
             return np.zeros((0, 2)), np.zeros(0, np.int64)
-        pts = vis[np.concatenate([np.asarray(n, int) for n in near])]
+        pts = vis[near]
         order, start = self._obs_by_point()
         cnt = start[pts + 1] - start[pts]
         pair = np.repeat(np.arange(len(kp)), cnt)  # one row per (keypoint, observation of a candidate point)
