@@ -151,3 +151,21 @@ def test_plain_ply_reads_what_trimesh_writes(tmp_path):
     assert np.array_equal(got.bounds, ref.bounds) and np.isclose(got.area, ref.area)
     m.export(tmp_path / "a.ply", encoding="ascii")
     assert read_plain_ply(tmp_path / "a.ply") is None  # not binary: trimesh reads it
+
+
+def test_renderer_calls_skip_pyopengls_check_but_errors_still_raise():
+    from OpenGL import GL
+    from OpenGL.error import GLError
+
+    r = gl.ArrayRenderer(W, H)
+    try:
+        quiet = r.GL.glEnable
+        assert quiet is not GL.glEnable and quiet.errcheck is None
+        r.GL.glEnable(0x7FFF)  # an invalid capability: GL_INVALID_ENUM, not raised by the call itself
+        with pytest.raises(GLError):
+            r.GL.check()
+        r.GL.check()  # the error was read: none left
+        with pytest.raises(GLError):
+            GL.glEnable(0x7FFF)  # PyOpenGL's own entry point (pyrender's) still checks every call
+    finally:
+        r.close()

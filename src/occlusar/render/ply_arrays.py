@@ -20,6 +20,14 @@ _SCALARS = {
 }  # fmt: skip
 
 
+def used_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The rows of `vertices` (N, 3) that `faces` (M, 3) use, in index order: `vertices[np.unique(faces)]`
+    without `np.unique`, whose first call imports `numpy.ma` (~0.03 CPU s, holding the GIL) on numpy 2."""
+    used = np.zeros(len(vertices), bool)
+    used[np.asarray(faces).ravel()] = True
+    return vertices[used]
+
+
 class MeshArrays:
     """A triangle mesh: vertices (N, 3) float64 and faces (M, 3) int64 (world frame unless said)."""
 
@@ -30,7 +38,7 @@ class MeshArrays:
     @property
     def bounds(self) -> np.ndarray:
         """(2, 3): the smallest and largest coordinates of the vertices the faces use."""
-        used = self.vertices[np.unique(self.faces)] if len(self.faces) else self.vertices
+        used = used_vertices(self.vertices, self.faces) if len(self.faces) else self.vertices
         return np.array([used.min(0), used.max(0)])
 
     @property

@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import se3
 from .obj_arrays import read_plain_obj
+from .ply_arrays import used_vertices
 
 log = logging.getLogger(__name__)
 
@@ -134,7 +135,7 @@ def load_virtual(path: str | Path, placement: Placement | None = None, name: str
     plain = read_plain_obj(path)
     if plain is not None:  # the common case, read without trimesh (its checks hold by construction)
         v, f, prim = plain
-        used = v[np.unique(f)]
+        used = used_vertices(v, f)
         return VirtualObject(name or path.stem, path, None, T, primitives=[prim], vertices=used)
     import trimesh
 

@@ -319,7 +319,7 @@ class ArrayRenderer:
         self._egl = _Egl()
         from OpenGL import GL
 
-        self.GL = GL
+        self.GL = _UncheckedGL(GL)
         self.ambient = ambient
         self._nodes: dict[str, _Node] = {}
         self._programs: dict[tuple, _Program] = {}
@@ -554,7 +554,9 @@ class ArrayRenderer:
                 self._draw_primitive(GL, program, gp, node.pose, depth_only)
         GL.glUseProgram(0)
         GL.glFlush()
-        return self._read(w, h, znear, zfar, depth_only, want_depth)
+        out = self._read(w, h, znear, zfar, depth_only, want_depth)
+        GL.check()
+        return out
 
     @staticmethod
     def _draw_primitive(GL, program: _Program, gp: _GpuPrimitive, pose: np.ndarray, depth_only: bool) -> None:
@@ -590,7 +592,8 @@ class ArrayRenderer:
             GL.glPolygonMode(GL.GL_FRONT_AND_BACK, GL.GL_FILL)
         GL.glDisable(GL.GL_PROGRAM_POINT_SIZE)
         if prim.indices is not None:
-            GL.glDrawElementsInstanced(GL.GL_TRIANGLES, gp.count, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0), 1)
+            draw = GL.raw("GL_3_1", "glDrawElementsInstanced")  # PyOpenGL's wrapper converts the offset
+            draw(GL.GL_TRIANGLES, gp.count, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0), 1)
         else:
             GL.glDrawArraysInstanced(GL.GL_TRIANGLES, 0, gp.count, 1)
         GL.glBindVertexArray(0)
@@ -609,12 +612,14 @@ class ArrayRenderer:
         depth = None
         if want_depth or depth_only:
             GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
-            d = np.flip(_read_pixels(w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT, np.float32, 1), axis=0)
+            d = np.flip(_read_pixels(GL, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT, np.float32, 1), axis=0)
             depth = _linear_depth(d, znear, zfar)
         if depth_only:
             return depth
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
-        color = np.ascontiguousarray(np.flip(_read_pixels(w, h, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, np.uint8, 4), axis=0))
+        color = np.ascontiguousarray(
+            np.flip(_read_pixels(GL, w, h, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, np.uint8, 4), axis=0)
+        )
         return color, depth
 
     def _warm_up(self, lambert) -> None:
@@ -625,10 +630,11 @@ class ArrayRenderer:
         self.add_primitives("warm:object", [Primitive(tri, normals=normals, base_color=np.ones(4, np.float32))])
         self.add_primitives("warm:mask", [depth_mask_primitive(tri * [1, 1, 2], np.array([[0, 1, 2]]))])
         names = ["warm:object", "warm:mask"]
-        w, h = self._fb_dims  # once over the whole framebuffer: its memory and the rasteriser's bins touched
-        for size, depth in (((w, h), True), ((16, 16), False)):
-            K = np.array([[size[0], 0.0, size[0] / 2], [0.0, size[0], size[1] / 2], [0.0, 0.0, 1.0]])
-            self.render_rgba(K, np.eye(4), *size, only=names, lambert=lambert, znear=0.01, zfar=100.0, depth=depth)
+        # tiny draws: llvmpipe generates each pipeline state's code at its first draw, whatever its size (a
+        # draw over the whole framebuffer costs more, and the first frame's renders no less after it)
+        K = np.array([[16.0, 0.0, 8.0], [0.0, 16.0, 8.0], [0.0, 0.0, 1.0]])
+        for depth in (True, False):
+            self.render_rgba(K, np.eye(4), 16, 16, only=names, lambert=lambert, znear=0.01, zfar=100.0, depth=depth)
         self.render_depth(K, np.eye(4), 16, 16, only=names, znear=0.01, zfar=100.0)
         for name in names:
             self.remove_mesh(name)
@@ -699,23 +705,79 @@ def take_prepared() -> ArrayRenderer | None:
     return r
 
 
+class _UncheckedGL:
+    """PyOpenGL's `OpenGL.GL` for this renderer's own calls, without the glGetError PyOpenGL makes after
+    every call (~3.5 us each, ~240 calls a composited frame): an entry point that is a plain ctypes function
+    is a copy of it without that check; wrappers, constants and the rest are PyOpenGL's own. `check()`
+    makes the check once, after each render, so an error still raises. PyOpenGL's functions themselves
+    (pyrender's) keep their checks: the check is an attribute of each function object, and the copies are
+    this namespace's alone."""
+
+    def __init__(self, GL):
+        self._GL = GL
+
+    def __getattr__(self, name: str):
+        value = _without_check(getattr(self._GL, name))
+        setattr(self, name, value)  # looked up once
+        return value
+
+    def raw(self, module: str, name: str):
+        """The entry point `name` of `OpenGL.raw.GL.VERSION.<module>` (no argument conversion), unchecked."""
+        key = f"raw:{name}"
+        f = self.__dict__.get(key)
+        if f is None:
+            import importlib
+
+            f = _without_check(getattr(importlib.import_module(f"OpenGL.raw.GL.VERSION.{module}"), name))
+            self.__dict__[key] = f
+        return f
+
+    def check(self) -> None:
+        """Raise PyOpenGL's GLError if a call since the last check failed."""
+        err = self.glGetError()
+        if err != self._GL.GL_NO_ERROR:
+            from OpenGL.error import GLError
+
+            raise GLError(err, (), description=f"OpenGL error 0x{err:04x} in a render")
+
+
+def _without_check(f):
+    """PyOpenGL's entry point `f` as a new ctypes function of the same signature and address without the
+    error check; anything else (a wrapper that converts arrays, a constant) as it is.
+
+    An entry point is either a ctypes function, or (most of `OpenGL.GL`'s) a placeholder that PyOpenGL
+    resolves at its first call with a current context (`_NullFunctionPointer.load`): that is resolved
+    here the same way, with no error checker."""
+    from OpenGL.platform import PLATFORM, baseplatform
+
+    if isinstance(f, ctypes._CFuncPtr):
+        g = type(f)(ctypes.cast(f, ctypes.c_void_p).value)
+        g.argtypes, g.restype = f.argtypes, f.restype
+        return g
+    if type(f).__mro__[1] is baseplatform._NullFunctionPointer:  # not a deprecated one
+        try:
+            return PLATFORM.constructFunction(
+                f.__name__, f.DLL, resultType=f.restype, argTypes=f.argtypes, doc=f.doc, argNames=f.argNames,
+                extension=f.extension, error_checker=None,
+            )  # fmt: skip
+        except AttributeError:  # not in this driver: PyOpenGL's placeholder raises when called
+            return f
+    return f
+
+
 def _matrix(GL, loc: int, m: np.ndarray) -> None:
     """A mat4 uniform from a (4, 4) row-major matrix (as float32), through the raw entry point with a
     pointer: PyOpenGL's wrapper converts the array at every call (about 8x the cost)."""
     if loc != -1:
-        from OpenGL.raw.GL.VERSION.GL_2_0 import glUniformMatrix4fv
-
         m = np.ascontiguousarray(m, np.float32)
-        glUniformMatrix4fv(loc, 1, GL.GL_TRUE, m.ctypes.data_as(ctypes.POINTER(ctypes.c_float)))
+        GL.raw("GL_2_0", "glUniformMatrix4fv")(loc, 1, GL.GL_TRUE, m.ctypes.data_as(ctypes.POINTER(ctypes.c_float)))
 
 
-def _read_pixels(w: int, h: int, fmt: int, kind: int, dtype, channels: int) -> np.ndarray:
+def _read_pixels(GL, w: int, h: int, fmt: int, kind: int, dtype, channels: int) -> np.ndarray:
     """glReadPixels of the bound read framebuffer's w x h corner into a new (h, w[, channels]) array,
     bottom row first (the raw entry point: PyOpenGL's wrapper copies through bytes)."""
-    from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels
-
     out = np.empty((h, w, channels) if channels > 1 else (h, w), dtype)
-    glReadPixels(0, 0, w, h, fmt, kind, ctypes.c_void_p(out.ctypes.data))
+    GL.raw("GL_1_0", "glReadPixels")(0, 0, w, h, fmt, kind, ctypes.c_void_p(out.ctypes.data))
     return out
 
 
