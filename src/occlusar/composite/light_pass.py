@@ -130,8 +130,8 @@ class LightPass(FramePass):
         maps = ShadowMaps(renders)
         # their image's rectangle is the frame's region (`_roi`): that of their convex hull, the points
         # themselves standing for it (a perspective image of a convex set is convex, its extremes at the hull's
-        # vertices; a few thousand points project in a fraction of a millisecond a frame, and SciPy's Qhull,
-        # whose import cost the first frame ~0.2 CPU s, is not needed)
+        # vertices; a few thousand points project in about 0.1 ms a frame, and SciPy's Qhull, whose import
+        # cost the first frame ~0.2 CPU s, is not needed)
         reach = maps.reach_points()
         # points of the objects' surfaces the real scene keeps the key light from (static: objects and light
         # do not move); a frame redraws only where these are seen
@@ -152,6 +152,7 @@ class LightPass(FramePass):
         """Whether the pass draws shadows, once the maps are made (errors from their thread raised here)."""
         if self._built is not None:
             self.maps, self.reach, self.shadowed_samples, self.real_shadow_on_objects = self._built.result()
+            self._reach_columns = [np.ascontiguousarray(self.reach[:, k], np.float64) for k in range(3)]
             self._built = None
         return self.maps is not None
 
@@ -172,14 +173,18 @@ class LightPass(FramePass):
         w, h = self.size
         if len(self.reach) == 0:
             return None
-        Xc = rigid(self.reach, cfw)
-        if np.all(Xc[:, 2] <= 0):
+        # `rigid`'s arithmetic on the points' coordinate columns (contiguous: a few thousand points), and the
+        # extremes of x / z and y / z before the intrinsics (monotonic: the same extremes as of the pixels)
+        X, R, t = self._reach_columns, cfw[:3, :3], cfw[:3, 3]
+        x, y, z = (X[0] * R[k, 0] + X[1] * R[k, 1] + X[2] * R[k, 2] + t[k] for k in range(3))
+        if np.all(z <= 0):
             return None
-        if np.any(Xc[:, 2] <= 1e-6):
+        if np.any(z <= 1e-6):
             return 0, 0, w, h
-        uv = Xc[:, :2] / Xc[:, 2:] * [self.K[0, 0], self.K[1, 1]] + [self.K[0, 2], self.K[1, 2]]
-        x0, y0 = np.floor(uv.min(0)).astype(int) - 2
-        x1, y1 = np.ceil(uv.max(0)).astype(int) + 2
+        u, v = x / z, y / z
+        f, c = np.array([self.K[0, 0], self.K[1, 1]]), np.array([self.K[0, 2], self.K[1, 2]])
+        x0, y0 = np.floor(np.array([u.min(), v.min()]) * f + c).astype(int) - 2
+        x1, y1 = np.ceil(np.array([u.max(), v.max()]) * f + c).astype(int) + 2
         x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
         if x1 <= x0 or y1 <= y0:
             return None
