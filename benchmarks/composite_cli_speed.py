@@ -11,7 +11,9 @@ process), then the real command `python -m occlusar composite VIDEO -w WS --virt
 once per mode: `bare` (`--moving off --no-shadows`: the composite as it was before those passes) and
 `defaults`. fps from process start = frames / the command's wall time; the time to the first composited
 frame is the stage's `first_frame_s` (seconds since the process started; `first_frame_cpu_s` the CPU time
-of all its threads until then). CPU seconds of each run (the command's, the baseline's own) are printed
+of all its threads until then), which counts from psutil's `create_time`: on Linux that can be up to a second
+early (the boot time it adds comes in whole seconds), so the offset is measured here and the first frame is
+also printed less it (`psutil_start_bias`). CPU seconds of each run (the command's, the baseline's own) are printed
 beside: on a loaded machine their ratio is the steadier figure. With `--trees DIR ...` every
 mode runs with the `occlusar` of each source tree instead of the installed one (DIR/src first on
 PYTHONPATH: e.g. two commits from `git archive`), interleaved in the same rounds, named by the folder. The medians of the rounds are printed with the machine's load; compare
@@ -100,6 +102,26 @@ def rotation_error(poses: Path, scene: Path) -> float:
     return round(float(np.median(errs)), 4) if errs else float("nan")
 
 
+def psutil_start_bias() -> float:
+    """How many seconds before its true start psutil's `create_time` puts a process on this machine (it adds
+    the boot time, which Linux gives in whole seconds, to the start after boot), from this process: its start
+    after boot (/proc/self/stat) against the time since boot (/proc/uptime), one clock. The stage's
+    `first_frame_s` counts from `create_time` (`composite.run._process_start`), so it includes this; 0 off
+    Linux."""
+    import time
+
+    try:
+        import psutil
+
+        with open("/proc/self/stat") as f:
+            started = int(f.read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        with open("/proc/uptime") as f:
+            up = float(f.read().split()[0])
+        return round((time.time() - (up - started)) - psutil.Process().create_time(), 3)
+    except (OSError, ValueError, IndexError, ImportError):
+        return 0.0
+
+
 def _or_na(med, rs: list[dict], key: str):
     return "n/a" if not any(x.get(key) is not None for x in rs) else med(rs, key)
 
@@ -145,9 +167,11 @@ def main() -> None:
         loads.append(load())
     med = lambda rs, k: statistics.median(x[k] for x in rs if x.get(k) is not None) if rs else float("nan")
     plain_fps = med(rows["plain"], "fps")
+    bias = psutil_start_bias()
     print(
         f"\n{args.size}, {rows['plain'][0]['frames']} frames, median of {args.rounds} interleaved rounds; "
-        f"load (1 min) {min(loads):.1f}-{max(loads):.1f} during the runs; git {_head()}"
+        f"load (1 min) {min(loads):.1f}-{max(loads):.1f} during the runs; git {_head()}; psutil's process start "
+        f"{bias:.3f} s early here (first frame: as the stage records it, then less that)"
     )
     print(
         f"plain decode+encode: {plain_fps:.1f} fps (rounds: {[round(x['fps'], 1) for x in rows['plain']]}), "
@@ -160,12 +184,18 @@ def main() -> None:
         print(
             f"{name}: {med(rs, 'fps'):.1f} fps from process start = {statistics.median(ratios):.2f} x plain "
             f"(per round {[round(v, 2) for v in ratios]}); frame loop {med(rs, 'loop_fps'):.1f} fps; first frame "
-            f"{_or_na(med, rs, 'first_frame_s')} s ({_or_na(med, rs, 'first_frame_cpu_s')} CPU s); CPU "
+            f"{_or_na(med, rs, 'first_frame_s')} s, {_first_less(med, rs, bias)} s from the true start "
+            f"({_or_na(med, rs, 'first_frame_cpu_s')} CPU s); CPU "
             f"{med(rs, 'cpu_s'):.1f} s = {med(rows['plain'], 'cpu_s') / med(rs, 'cpu_s'):.2f} x plain's; peak RSS "
             f"{med(rs, 'peak_rss_mb'):.0f} MiB; lost {rs[0]['lost']}; rotation error median "
             f"{med(rs, 'rot_err_deg'):.4f} deg"
         )
     print(json.dumps(rows))
+
+
+def _first_less(med, rs: list[dict], bias: float):
+    v = _or_na(med, rs, "first_frame_s")
+    return v if v == "n/a" else round(v - bias, 3)
 
 
 def _tree(spec: str) -> tuple[str, tuple[Path, dict]]:
