@@ -10,7 +10,6 @@ from ..camera import COLMAP, intrinsics_help, parse_intrinsics
 from ..composite.config import DEFAULT_DEPTH_BIAS, DEFAULT_OCCLUDER_FACES, CompositeConfig
 from ..composite.inputs import default_output
 from ..composite.light_pass import resolve_light
-from ..composite.preview import run_preview
 from ..composite.run import run_composite
 from ..console import summary
 from ..errors import InputError
@@ -334,6 +333,8 @@ def command(
     if light not in ("auto", "headlight") or light_dir is not None:  # a bad file or direction: one line, early
         resolve_light(light, light_dir, None)
     if preview is not None:
+        from ..composite.preview import run_preview  # PIL: only for the preview image, not a video's first frame
+
         summary("composite preview", list(run_preview(cfg).items()))
         return
     _summary(run_composite(cfg))
