@@ -161,10 +161,12 @@ class TSDFVolume:
 
     def extract_mesh(self, weight_threshold: float = 2.0) -> FusedMesh:
         """Coloured triangle mesh (world frame) of voxels seen with at least that weight."""
-        m = self.grid.extract_triangle_mesh(weight_threshold=weight_threshold).to_legacy()
-        v = np.asarray(m.vertices)
-        f = np.asarray(m.triangles)
-        col = np.asarray(m.vertex_colors) if m.has_vertex_colors() else np.full((len(v), 3), 0.7)
+        m = self.grid.extract_triangle_mesh(weight_threshold=weight_threshold)
+        # read the tensors in place: to_legacy() copied them into Eigen vectors (50 ms of the fr1_rpy mesh);
+        # the same values as its float64 arrays
+        v = m.vertex.positions.numpy().astype(np.float64)
+        f = m.triangle.indices.numpy().astype(np.int64) if "indices" in m.triangle else np.zeros((0, 3), np.int64)
+        col = m.vertex.colors.numpy().astype(np.float64) if "colors" in m.vertex else np.full((len(v), 3), 0.7)
         rgba = np.concatenate([np.clip(col * 255, 0, 255), np.full((len(v), 1), 255)], 1).astype(np.uint8)
         return FusedMesh(v, f, rgba)
 
