@@ -153,6 +153,7 @@ class LightPass(FramePass):
         if self._built is not None:
             self.maps, self.reach, self.shadowed_samples, self.real_shadow_on_objects = self._built.result()
             self._reach_columns = [np.ascontiguousarray(self.reach[:, k], np.float64) for k in range(3)]
+            self._sample_columns = [np.ascontiguousarray(self.shadowed_samples[:, k], np.float64) for k in range(3)]
             self._built = None
         return self.maps is not None
 
@@ -320,12 +321,13 @@ class LightPass(FramePass):
             return
         t0 = time.perf_counter()
         cfw = frame.cam_from_world
-        shade = None
+        shade = px = None
         if self.real_shadow_on_objects and frame.rendered is not None and frame.rendered.patches:
             # the mask, known only once blended, lies where the objects are drawn without the scene: drawn
             # around the samples there, the rectangle holds the one `after` cuts out around those on the mask
-            shade = self._ambient_render(cfw, frame.rendered.drawn())
-        self._renders[frame.i] = _FrameRenders(self._grid_depth(cfw), shade)
+            px = self._samples_px(cfw)  # for `after` too (the same pose)
+            shade = self._ambient_render(cfw, frame.rendered.drawn(), px=px)
+        self._renders[frame.i] = _FrameRenders(self._grid_depth(cfw), shade, px=px)
         self.seconds += time.perf_counter() - t0
 
     def after(self, frame: FrameState) -> None:
@@ -348,10 +350,12 @@ class LightPass(FramePass):
     def _samples_px(self, cfw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (u, v) (int64 (M,) each) of the samples in the real scene's shadow inside the frame."""
         W, H = self.size
-        Xc = rigid(self.shadowed_samples, cfw)
-        front = Xc[:, 2] > self.znear
-        u = np.floor(Xc[front, 0] / Xc[front, 2] * self.K[0, 0] + self.K[0, 2]).astype(np.int64)
-        v = np.floor(Xc[front, 1] / Xc[front, 2] * self.K[1, 1] + self.K[1, 2]).astype(np.int64)
+        X, R, t = self._sample_columns, cfw[:3, :3], cfw[:3, 3]  # `rigid`'s arithmetic, column by column
+        x, y, z = (X[0] * R[k, 0] + X[1] * R[k, 1] + X[2] * R[k, 2] + t[k] for k in range(3))
+        front = z > self.znear
+        x, y, z = x[front], y[front], z[front]
+        u = np.floor(x / z * self.K[0, 0] + self.K[0, 2]).astype(np.int64)
+        v = np.floor(y / z * self.K[1, 1] + self.K[1, 2]).astype(np.int64)
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
         return u[inside], v[inside]
 
@@ -363,11 +367,11 @@ class LightPass(FramePass):
         x1, y1 = min(int(u.max()) + pad + 1, W), min(int(v.max()) + pad + 1, H)
         return x0, y0, x1, y1
 
-    def _ambient_render(self, cfw: np.ndarray, drawn: list | None, mask: np.ndarray | None = None):
+    def _ambient_render(self, cfw: np.ndarray, drawn: list | None, mask: np.ndarray | None = None, px=None):
         """The objects' ambient-only render (rectangle, rgba (h, w, 4), depth (h, w)) around the shadowed
         samples that fall on `drawn` ((roi, (h, w) bool) pairs: where the objects are drawn, a superset of
-        the mask) or, given `mask`, on the mask; None when none does."""
-        u, v = self._samples_px(cfw)
+        the mask) or, given `mask`, on the mask; None when none does. `px`: `_samples_px(cfw)` if known."""
+        u, v = self._samples_px(cfw) if px is None else px
         if mask is not None:
             seen = mask[v, u] > 0
         else:
@@ -395,7 +399,7 @@ class LightPass(FramePass):
             drawn.shade = self._ambient_render(cfw, None, frame.mask)
         if drawn.shade is None:
             return
-        u, v = self._samples_px(cfw)
+        u, v = self._samples_px(cfw) if drawn.px is None else drawn.px
         seen = frame.mask[v, u] > 0
         if not seen.any():
             return
@@ -448,6 +452,8 @@ class _FrameRenders:
     grid_depth: tuple | None
     shade: tuple | None
     inline: bool = False
+    px: tuple | None = None
+    """`LightPass._samples_px` of the frame's pose when `render` computed it, for `after`."""
 
 
 def _multiply(img: np.ndarray, plate: np.ndarray, rect, fac: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
