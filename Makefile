@@ -40,6 +40,7 @@ $(VENV)/.installed: pyproject.toml
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq python3-venv && python3 -m venv $(VENV); }
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m occlusar.mesh.texture  # fills numba's cache: a first reconstruct's texture stage need not compile (~12 CPU-s)
 	@touch $@
 
 test: setup

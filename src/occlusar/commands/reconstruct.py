@@ -17,8 +17,8 @@ from ..mesh import MeshConfig
 from ..pipeline.dense import (
     DENSE_STAGES,
     TASK_MODULES,
+    BesideMapping,
     DenseRunConfig,
-    import_libraries_beside,
     print_dense_summary,
     run_dense,
 )
@@ -376,19 +376,22 @@ def _reconstruct(
             known_distance=kd,
         )
         with ws.write_lock("reconstruct"), ex:
-            imports = []  # the mesh, texture and light stages' libraries, imported beside the mapper
+            beside = []  # the dense stages' imports and the texture's kernels, beside the mapper
             if until != "sfm":
                 ex.start()  # the dense workers' imports run beside SfM, not in the depth stage's time
             on_mapping = None
             if until in ("mesh", "texture", "light"):
-                on_mapping = lambda: imports.append(import_libraries_beside())  # noqa: B023, E731 - called in this iteration
+                textured = texture and until != "mesh"
+                on_mapping = lambda: beside.append(BesideMapping(textured))  # noqa: B023, E731 - called in this iteration
             sfm = run_sfm(ws, cfg, force=force, executor=ex, on_mapping=on_mapping)
-            for thread in imports:
-                thread.join()
+            for work in beside:
+                work.wait_imports()
             print_sfm_summary(sfm)
             if until != "sfm":
                 dense = run_dense(ws, DenseRunConfig(quality, max_faces, until, texture), force=force, executor=ex)
                 print_dense_summary(ws, dense)
+            for work in beside:
+                work.join()
         if not kd_later:
             break
         # the points are on the mesh this run built: the scale goes on now (alignment and dense again)

@@ -363,3 +363,37 @@ def run_texture(
             views_tested_by_executor=computed,
         )
     return TextureResult(ws.scene_textured_obj, mtl, pages, st.record.stats, False)
+
+
+def warm_kernels() -> float:
+    """Compile the stage's numba rasterisers, or load them from numba's on-disk cache, by texturing a tiny
+    scene (a 4 x 4 floor grid seen by two 64 x 48 views): the same calls as the stage makes, so the same
+    argument types. Uncached, the compile costs about 12 CPU-s (a first `reconstruct`, a fresh checkout:
+    `make setup` runs this once); cached, about 0.9 CPU-s of loading. reconstruct runs it on a thread beside
+    COLMAP's mapper, which leaves a core idle. Returns the seconds it took."""
+    from ..dense.views import DenseView
+    from ..geometry import cam_from_world_looking_at
+
+    t0 = time.perf_counter()
+    w, h, f = 64, 48, 50.0
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    u = np.linspace(-1.0, 1.0, 5)
+    x, y = np.meshgrid(u, u)
+    vertices = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
+    i = np.arange(16).reshape(4, 4)
+    i = (i // 4) * 5 + i % 4
+    faces = np.concatenate(
+        [np.stack([i, i + 1, i + 6], -1).reshape(-1, 3), np.stack([i, i + 6, i + 5], -1).reshape(-1, 3)]
+    )
+    views = [
+        DenseView(f"warm{k}.jpg", K, cam_from_world_looking_at(c, (0, 0, 0)), w, h, 1.0)
+        for k, c in enumerate([(-1.0, -2.0, 2.5), (1.0, -2.0, 2.5)])
+    ]
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 255, (h, w, 3), dtype=np.uint8) for _ in views]
+    texture_mesh(vertices, faces, views, images, TextureConfig(page_size=128))
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":  # `python -m occlusar.mesh.texture`: fill numba's cache (make setup)
+    print(f"texture kernels ready in {warm_kernels():.1f} s")

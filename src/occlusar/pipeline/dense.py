@@ -41,13 +41,24 @@ stage): `Executor(cfg, preload=TASK_MODULES).start()` has a local pool's workers
 does other work (reconstruct: while SfM runs)."""
 
 
-def import_libraries_beside() -> threading.Thread:
-    """Import the libraries the mesh, texture and light stages load on first use (Open3D, trimesh, SciPy's
-    KD-tree, sparse solver and image filters: about 1 CPU-s) on a thread started now; join it before
-    `run_dense`. reconstruct starts it as mapping begins: COLMAP's mapper releases the GIL and, on so few
-    photos, leaves a core free."""
+class BesideMapping:
+    """Work for the core COLMAP's mapper leaves idle (it releases the GIL and, on so few photos, runs on one
+    core), on a thread started as mapping begins: the imports of the libraries the mesh, texture and light
+    stages load on first use (Open3D, trimesh, SciPy's KD-tree, sparse solver and image filters: about 1
+    CPU-s), then, when the texture stage is to run, its numba kernels (`mesh.texture.warm_kernels`: about
+    0.9 CPU-s from numba's cache, about 12 CPU-s to compile on a first run).
 
-    def imports() -> None:
+    `wait_imports()` before `run_dense`; `join()` after it. A kernel still compiling when the texture stage
+    calls it makes that call wait for it (numba compiles under one lock), never compile twice. Not a daemon
+    thread: a command that fails after mapping began exits when it is done (a daemon thread inside LLVM or
+    an extension's import at interpreter exit can crash the exit)."""
+
+    def __init__(self, texture: bool = True):
+        self._imported = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(texture,), name="beside-mapping")
+        self._thread.start()
+
+    def _run(self, texture: bool) -> None:
         try:
             import scipy.ndimage  # noqa: F401
             import scipy.sparse.linalg  # noqa: F401
@@ -59,10 +70,34 @@ def import_libraries_beside() -> threading.Thread:
             open3d()
         except Exception as e:  # noqa: BLE001 - the stage that needs it imports it again and reports it
             log.debug("importing the dense stages' libraries beside mapping failed: %s", e)
+        finally:
+            self._imported.set()
+        if texture:
+            try:
+                from ..mesh.texture import warm_kernels
 
-    thread = threading.Thread(target=imports, name="dense-imports")
-    thread.start()
-    return thread
+                log.debug("texture kernels ready beside mapping in %.1f s", warm_kernels())
+            except Exception as e:  # noqa: BLE001 - the texture stage compiles them itself and reports errors
+                log.debug("compiling the texture kernels beside mapping failed: %s", e)
+
+    def wait_imports(self) -> None:
+        self._imported.wait()
+
+    def join(self) -> None:
+        self._thread.join()
+
+
+def light_worker_imports() -> None:
+    """Import in a pool worker what the light's estimate (`light.stage.workspace_light_task`) loads on first use:
+    Open3D without its visualization, trimesh, pycolmap (about 1.2 CPU-s). run_dense starts it on each worker
+    as the mesh stage begins, when the pool is idle, so that the estimate, which then runs beside the texture
+    stage and finishes after it, starts computing at once."""
+    import pycolmap  # noqa: F401
+    import trimesh  # noqa: F401
+
+    from ..mesh.open3d_import import open3d
+
+    open3d()
 
 
 @dataclass(frozen=True)
@@ -121,6 +156,9 @@ def run_dense(
                 if cfg.until == "texture":
                     break
                 continue
+            if name == "mesh" and cfg.until == "light" and cfg.texture:
+                for _ in range(executor.num_workers):  # idle during the mesh stage: one each (never waited for)
+                    executor.beside(light_worker_imports)
             if name == "texture" and cfg.until == "light" and light_pending(ws, lcfg, force):
                 light = executor.beside(workspace_light_task, str(ws.root), lcfg)
             t0 = time.perf_counter()
