@@ -8,7 +8,7 @@ import click
 
 from ..camera import OPENCV, intrinsics_help
 from ..console import summary
-from ..rgbd.fuse import FuseConfig
+from ..rgbd.config import FuseConfig  # not rgbd.fuse: its compiled kernels are imported later
 
 
 @click.command("fuse")
@@ -75,7 +75,8 @@ def command(
     """Track an RGB-D sequence by point-to-plane ICP against the fused model and fuse it into a TSDF mesh."""
     from ..camera import parse_intrinsics
     from ..errors import InputError
-    from ..rgbd.fuse import run_fuse
+    from ..rgbd.config import open_sequence, selected_frames
+    from ..rgbd.early import EarlyDecode
     from ..workspace import Workspace
 
     if voxel_size <= 0 or stride < 1 or max_frames < 0:
@@ -95,7 +96,12 @@ def command(
     )
     ws = Workspace(workspace)
     with ws.write_lock("fuse"):
-        res = run_fuse(ws, cfg, force=force)
+        seq = open_sequence(cfg)
+        # the first frames decode on a thread of their own while the tracker's kernels and Open3D import
+        early = EarlyDecode(seq, selected_frames(seq, cfg))
+        from ..rgbd.fuse import run_fuse
+
+        res = run_fuse(ws, cfg, force=force, early=early)
     s = res.stats
     rows = [
         ("frames", f"{s['tracked']} tracked of {s['frames']} ({s['lost']} lost, {s['skipped']} unusable)"),

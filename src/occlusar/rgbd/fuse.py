@@ -15,21 +15,22 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ..atomic import atomic_path
-from ..camera import Camera
 from ..console import progress
 from ..errors import StageFailed
 from ..geometry import invert
 from ..poses_io import write_tum
 from ..workspace import Workspace
-from .icp import ICPConfig, icp, normal_map, pyramid, vertex_map
-from .io import FrameError, RGBDSequence, open_rgbd
+from .config import FuseConfig, open_sequence, selected_frames
+from .early import EarlyDecode
+from .icp import icp, normal_map, pyramid, vertex_map
+from .io import FrameError, RGBDSequence
 from .mesh_io import write_obj, write_ply
 from .tsdf import TSDFVolume
 from .watchdog import CallBudget
@@ -45,55 +46,6 @@ RAY_FILL_PX = 12
 
 
 @dataclass(frozen=True)
-class FuseConfig:
-    """Options of `occlusar fuse`."""
-
-    rgbd: Path
-    """RGB-D folder (TUM: rgb.txt, depth.txt, rgb/, depth/; Redwood: color/, depth/)."""
-    layout: str = "auto"
-    """tum, redwood or auto."""
-    intrinsics: Camera | None = None
-    """The sensor's camera (`camera.parse_intrinsics`, OpenCV pixel convention); default: the folder's
-    intrinsics.json, else per layout (`rgbd.io.DEFAULT_INTRINSICS`)."""
-    depth_scale: float | None = None
-    """Depth units per metre; default 5000 (TUM) or 1000 (Redwood)."""
-    max_depth: float = 4.0
-    """Depth readings beyond this (metres) are ignored."""
-    voxel_size: float = 0.01
-    """TSDF voxel size (metres)."""
-    trunc_voxels: float = 4.0
-    """TSDF truncation distance in voxels."""
-    mesh_weight_threshold: float = 3.0
-    """Mesh only voxels observed by at least this many frames (0 keeps single-view surfaces)."""
-    model_scale: float = 0.4
-    """Resolution of the raycast model map that frames are tracked against, relative to the frames (the map
-    is kept at least 160 px wide): a smaller map raycasts faster and tracks slightly worse
-    (docs/design-notes.md)."""
-    model_every: int = 1
-    """Raycast the model map every N tracked frames (frames between are tracked against the last map,
-    at its pose); 1 = every frame, as KinectFusion. 2 loses many frames over whole sequences, cause not
-    found (docs/design-notes.md)."""
-    integrate_behind: bool = True
-    """Fuse a tracked frame into the volume on a worker thread while the next frame is tracked: that frame's
-    model map is raycast at the right pose from the volume without the frame just before it (ICP reads only
-    the map, so the two never touch the same memory and the run stays deterministic)."""
-    constant_velocity: bool = False
-    """Always also try ICP from the previous pose times the last frame-to-frame motion (else only when the
-    previous-pose start fails or ends with a residual above half of `icp.max_rms`), keep the better."""
-    icp: ICPConfig = field(default_factory=ICPConfig)
-    """Point-to-plane ICP settings."""
-    bilateral: bool = True
-    """Bilateral-filter the depth used for tracking (the raw depth is fused)."""
-    max_frames: int = 0
-    """Use only the first N frames (0 = all)."""
-    stride: int = 1
-    """Use every N-th frame."""
-    timeout_s: float = 120.0
-    """Seconds one frame (tracking and fusion) or the final mesh extraction may take; past it the stage stops
-    with an error naming the frame, rather than waiting forever on a library call that hangs (0 = no limit)."""
-
-
-@dataclass(frozen=True)
 class FuseResult:
     """Paths and figures of a finished fuse stage."""
 
@@ -104,14 +56,20 @@ class FuseResult:
     skipped: bool = False
 
 
-def open_sequence(cfg: FuseConfig) -> RGBDSequence:
-    """The RGB-D sequence named by the config."""
-    return open_rgbd(cfg.rgbd, cfg.layout, cfg.intrinsics, cfg.depth_scale, cfg.max_depth)
+def run_fuse(ws: Workspace, cfg: FuseConfig, force: bool = False, early: EarlyDecode | None = None) -> FuseResult:
+    """Track and fuse the sequence into `ws`; skipped when done with the same config and input.
+
+    `early`: the sequence's first frames already decoding (`EarlyDecode` of `open_sequence(cfg)`'s
+    `selected_frames`), as the command starts it before importing this module."""
+    try:
+        return _run_fuse(ws, cfg, force, early)
+    finally:
+        if early is not None:
+            early.stop()
 
 
-def run_fuse(ws: Workspace, cfg: FuseConfig, force: bool = False) -> FuseResult:
-    """Track and fuse the sequence into `ws`; skipped when done with the same config and input."""
-    seq = open_sequence(cfg)
+def _run_fuse(ws: Workspace, cfg: FuseConfig, force: bool, early: EarlyDecode | None) -> FuseResult:
+    seq = early.seq if early is not None else open_sequence(cfg)
     fp = seq.fingerprint()
     ws.bind_source("rgbd", cfg.rgbd, fp, force)
     inputs = {"rgbd": fp}
@@ -119,7 +77,7 @@ def run_fuse(ws: Workspace, cfg: FuseConfig, force: bool = False) -> FuseResult:
         if st.skipped:
             log.info("fuse: up to date, skipped (use --force to redo)")
             return FuseResult(ws.trajectory_path, ws.scene_ply, ws.scene_obj, st.record.stats, skipped=True)
-        times, world_from_cam, vol, stats = track_and_fuse(seq, cfg)
+        times, world_from_cam, vol, stats = track_and_fuse(seq, cfg, early)
         with CallBudget(cfg.timeout_s, STAGE) as budget:
             mesh = budget.run("mesh extraction", vol.extract_mesh, cfg.mesh_weight_threshold)
         if len(mesh.faces) == 0:
@@ -298,11 +256,11 @@ def ray_starts(depth: np.ndarray, width: int, height: int, margin: float, fill: 
     return np.where(np.isfinite(d), np.maximum(d - margin, 0), 0).astype(np.float32)
 
 
-def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
-    """Run the tracker over the sequence: (times (N,), [world_from_cam or None], TSDFVolume, stats)."""
-    frames = seq.frames[:: max(1, cfg.stride)]
-    if cfg.max_frames:
-        frames = frames[: cfg.max_frames]
+def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig, early: EarlyDecode | None = None):
+    """Run the tracker over the sequence: (times (N,), [world_from_cam or None], TSDFVolume, stats).
+
+    `early`: the first frames decoding already (an `EarlyDecode` of this sequence's `selected_frames`)."""
+    frames = selected_frames(seq, cfg)
     budget = CallBudget(cfg.timeout_s, STAGE)  # a frame that hangs stops the stage with its name
     times, poses, bad, lost = [], [], [], []
     t_read = 0.0
@@ -313,14 +271,15 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
     t_start = time.perf_counter()
     # decode the next pairs and build their ICP pyramids while this one is tracked and fused
     with ThreadPoolExecutor(max_workers=1) as pool:
-        ahead = deque(pool.submit(_read, seq, f, cfg, read_timing) for f in frames[:READ_AHEAD])
+        ahead = deque(pool.submit(_read, seq, k, f, cfg, read_timing, early) for k, f in enumerate(frames[:READ_AHEAD]))
         for k, frame in enumerate(progress(frames, total=len(frames), desc="fuse", unit="frame")):
             times.append(frame.timestamp)
             t = time.perf_counter()
             rgb, depth, src, error = ahead.popleft().result()
             t_read += time.perf_counter() - t
             if k + READ_AHEAD < len(frames):
-                ahead.append(pool.submit(_read, seq, frames[k + READ_AHEAD], cfg, read_timing))
+                j = k + READ_AHEAD
+                ahead.append(pool.submit(_read, seq, j, frames[j], cfg, read_timing, early))
             if error:
                 bad.append(error)
                 poses.append(None)
@@ -375,13 +334,14 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig):
 
 def source_pyramid(depth: np.ndarray, K: np.ndarray, cfg: FuseConfig) -> list:
     """The ICP source pyramid (`icp.pyramid`) of a frame's depth (H, W) float32 metres seen with K (3, 3)."""
-    return pyramid(tracking_depth(depth, cfg.bilateral), K, len(cfg.icp.iterations), cfg.icp.fine_step)
+    td = tracking_depth(depth, cfg.bilateral)
+    return pyramid(td, K, len(cfg.icp.iterations), cfg.icp.fine_step, cfg.icp.coarse_step)
 
 
-def _read(seq: RGBDSequence, frame, cfg: FuseConfig, timing: dict) -> tuple:
-    """(rgb, depth, ICP source pyramid, "") of a frame, or (None, None, None, error)."""
+def _read(seq: RGBDSequence, k: int, frame, cfg: FuseConfig, timing: dict, early: EarlyDecode | None) -> tuple:
+    """(rgb, depth, ICP source pyramid, "") of frame k, or (None, None, None, error)."""
     try:
-        rgb, depth = seq.read(frame)
+        rgb, depth = early.take(k) if early is not None and k < early.count else seq.read(frame)
     except FrameError as e:
         return None, None, None, str(e)
     t = time.perf_counter()

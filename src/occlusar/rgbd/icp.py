@@ -15,6 +15,7 @@ import numba
 import numpy as np
 
 from ..camera import OPENCV, Camera
+from .config import ICPConfig
 
 
 def vertex_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -118,22 +119,23 @@ def _downsample(d, max_jump):
 
 
 def pyramid(
-    depth: np.ndarray, K: np.ndarray, levels: int, fine_step: int = 1
+    depth: np.ndarray, K: np.ndarray, levels: int, fine_step: int = 1, coarse_step: int = 1
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
     """[(vertices, normals, K_level, stride)] from fine (level 0) to coarse.
 
     With fine_step > 1 level 0 holds only every fine_step-th pixel of every fine_step-th row (stride =
-    fine_step: the pixels ICP reads there), its normals still from the full-resolution neighbours; the
-    coarser levels are whole (stride 1)."""
+    fine_step: the pixels ICP reads there), its normals still from the full-resolution neighbours; with
+    coarse_step > 1 level 1 likewise (`ICPConfig.coarse_step`); the other levels are whole (stride 1)."""
     out, d, Kl = [], depth, K.astype(np.float64)
     for lvl in range(levels):
         if lvl:
             d = downsample_depth(d)
             Kl = Camera.from_K(Kl, convention=OPENCV).scaled_by(0.5).K_opencv
-        if lvl == 0 and fine_step > 1:
+        step = fine_step if lvl == 0 else (coarse_step if lvl == 1 else 1)
+        if step > 1:
             d32 = np.ascontiguousarray(d, np.float32)
-            V, N = _grid_maps(d32, float(Kl[0, 0]), float(Kl[1, 1]), float(Kl[0, 2]), float(Kl[1, 2]), 0.05, fine_step)
-            out.append((V, N, Kl, fine_step))
+            V, N = _grid_maps(d32, float(Kl[0, 0]), float(Kl[1, 1]), float(Kl[0, 2]), float(Kl[1, 2]), 0.05, step)
+            out.append((V, N, Kl, step))
             continue
         V = vertex_map(d, Kl)
         out.append((V, normal_map(V), Kl, 1))
@@ -305,38 +307,6 @@ def twist_to_se3(xi: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class ICPConfig:
-    """Point-to-plane ICP settings."""
-
-    iterations: tuple[int, ...] = (3, 5, 8)
-    """Gauss-Newton iterations per pyramid level, fine to coarse (the length is the number of levels).
-    Iterating at the finest level matters on clean-geometry scenes, not on noisy sensor depth
-    (docs/design-notes.md)."""
-    dist_threshold: float = 0.10
-    """Correspondences further apart than this (metres) are rejected at the finest level (x2 per coarser level)."""
-    angle_threshold_deg: float = 30.0
-    """Correspondences whose normals differ by more than this are rejected."""
-    huber: float = 0.02
-    """Huber threshold of the point-to-plane residual (metres)."""
-    fine_step: int = 2
-    """Use every n-th pixel of every n-th row at the finest level (its iterations and the quality check);
-    coarser levels use every pixel. The model map is at most half size, so 2 still gives a source pixel or more per
-    model pixel: half the ICP time, the same accuracy (docs/design-notes.md)."""
-    coarse_step: int = 2
-    """Use every n-th pixel of every n-th row at the middle level (level 1); the coarsest uses every pixel.
-    The finest level refines what it finds: a quarter of its cost, the same accuracy (docs/design-notes.md)."""
-    stop_rotation_deg: float = 0.01
-    """A level stops when the update rotates less than this ..."""
-    stop_translation: float = 1e-4
-    """... and translates less than this (metres)."""
-    min_inlier_fraction: float = 0.15
-    """Tracking fails when fewer of the frame's valid pixels find a correspondence at the finest level."""
-    max_rms: float = 0.04
-    """Tracking fails when the finest level's RMS point-to-plane residual exceeds this (metres). Real Kinect
-    frames with motion blur reach 2-2.5 cm (tum_fr1_rpy) while tracked well; a lost frame is far above."""
-
-
-@dataclass(frozen=True)
 class ICPResult:
     """Estimated ref_from_cam (4, 4) and quality of the finest level."""
 
@@ -362,13 +332,15 @@ def icp(
     target_normals: np.ndarray,
     K_target: np.ndarray,
     init_ref_from_cam: np.ndarray,
-    cfg: ICPConfig = ICPConfig(),
+    cfg: ICPConfig | None = None,
 ) -> ICPResult:
     """Align the source pyramid (from `pyramid`) to the target maps seen by a camera with K_target.
 
     `init_ref_from_cam` (4, 4) is the initial guess (e.g. the previous frame's pose). Correspondences are
     found by projecting each transformed source vertex into the target map (projective association).
+    `cfg`: default `ICPConfig()`.
     """
+    cfg = ICPConfig() if cfg is None else cfg
     T = np.asarray(init_ref_from_cam, np.float64).copy()
     fx, fy, cx, cy = K_target[0, 0], K_target[1, 1], K_target[0, 2], K_target[1, 2]
     cos_thr = float(np.cos(np.radians(cfg.angle_threshold_deg)))

@@ -95,6 +95,14 @@ class RGBDSequence:
 
         Raises FrameError when the pair cannot be used.
         """
+        rgb, depth_raw = self.read_raw(frame)
+        return rgb, self.depth_metres(frame, depth_raw)
+
+    def read_raw(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
+        """The decoded files: colour (H, W, 3) uint8 RGB and depth (H, W) uint16 in the sequence's units.
+
+        Raises FrameError when the pair cannot be used.
+        """
         depth_raw = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
         if depth_raw is None:
             raise FrameError(f"{frame.depth_path.name}: unreadable depth image")
@@ -111,11 +119,15 @@ class RGBDSequence:
                 f"{frame.name}: size {depth_raw.shape[::-1]} / {rgb.shape[1::-1]} differs from the "
                 f"sequence's {self.width}x{self.height}"
             )
+        return rgb, depth_raw
+
+    def depth_metres(self, frame: RGBDFrame, depth_raw: np.ndarray) -> np.ndarray:
+        """(H, W) float32 metres of a frame's `read_raw` depth; FrameError when no reading is in range."""
         depth = depth_raw.astype(np.float32) / np.float32(self.depth_scale)
         depth[depth > self.max_depth] = 0.0
         if not np.any(depth > 0):
             raise FrameError(f"{frame.name}: empty depth frame (no reading within {self.max_depth} m)")
-        return rgb, depth
+        return depth
 
 
 def _read_rgb(path: Path) -> np.ndarray | None:

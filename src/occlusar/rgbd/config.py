@@ -1,0 +1,105 @@
+"""The settings of `occlusar fuse` (`FuseConfig`, `ICPConfig`) and the frames they select.
+
+Kept apart from the tracker so that the command reads its defaults, opens the sequence and starts decoding
+frames (`rgbd.early`) before the compiled kernels are imported (numba alone is about a second of the start).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..camera import Camera
+from .io import RGBDFrame, RGBDSequence, open_rgbd
+
+
+@dataclass(frozen=True)
+class ICPConfig:
+    """Point-to-plane ICP settings."""
+
+    iterations: tuple[int, ...] = (3, 5, 8)
+    """Gauss-Newton iterations per pyramid level, fine to coarse (the length is the number of levels).
+    Iterating at the finest level matters on clean-geometry scenes, not on noisy sensor depth
+    (docs/design-notes.md)."""
+    dist_threshold: float = 0.10
+    """Correspondences further apart than this (metres) are rejected at the finest level (x2 per coarser level)."""
+    angle_threshold_deg: float = 30.0
+    """Correspondences whose normals differ by more than this are rejected."""
+    huber: float = 0.02
+    """Huber threshold of the point-to-plane residual (metres)."""
+    fine_step: int = 2
+    """Use every n-th pixel of every n-th row at the finest level (its iterations and the quality check);
+    coarser levels use every pixel. The model map is at most half size, so 2 still gives a source pixel or more per
+    model pixel: half the ICP time, the same accuracy (docs/design-notes.md)."""
+    coarse_step: int = 2
+    """Use every n-th pixel of every n-th row at the middle level (level 1); the coarsest uses every pixel.
+    The finest level refines what it finds: a quarter of its cost, the same accuracy (docs/design-notes.md)."""
+    stop_rotation_deg: float = 0.01
+    """A level stops when the update rotates less than this ..."""
+    stop_translation: float = 1e-4
+    """... and translates less than this (metres)."""
+    min_inlier_fraction: float = 0.15
+    """Tracking fails when fewer of the frame's valid pixels find a correspondence at the finest level."""
+    max_rms: float = 0.04
+    """Tracking fails when the finest level's RMS point-to-plane residual exceeds this (metres). Real Kinect
+    frames with motion blur reach 2-2.5 cm (tum_fr1_rpy) while tracked well; a lost frame is far above."""
+
+
+@dataclass(frozen=True)
+class FuseConfig:
+    """Options of `occlusar fuse`."""
+
+    rgbd: Path
+    """RGB-D folder (TUM: rgb.txt, depth.txt, rgb/, depth/; Redwood: color/, depth/)."""
+    layout: str = "auto"
+    """tum, redwood or auto."""
+    intrinsics: Camera | None = None
+    """The sensor's camera (`camera.parse_intrinsics`, OpenCV pixel convention); default: the folder's
+    intrinsics.json, else per layout (`rgbd.io.DEFAULT_INTRINSICS`)."""
+    depth_scale: float | None = None
+    """Depth units per metre; default 5000 (TUM) or 1000 (Redwood)."""
+    max_depth: float = 4.0
+    """Depth readings beyond this (metres) are ignored."""
+    voxel_size: float = 0.01
+    """TSDF voxel size (metres)."""
+    trunc_voxels: float = 4.0
+    """TSDF truncation distance in voxels."""
+    mesh_weight_threshold: float = 3.0
+    """Mesh only voxels observed by at least this many frames (0 keeps single-view surfaces)."""
+    model_scale: float = 0.4
+    """Resolution of the raycast model map that frames are tracked against, relative to the frames (the map
+    is kept at least 160 px wide): a smaller map raycasts faster and tracks slightly worse
+    (docs/design-notes.md)."""
+    model_every: int = 1
+    """Raycast the model map every N tracked frames (frames between are tracked against the last map,
+    at its pose); 1 = every frame, as KinectFusion. 2 loses many frames over whole sequences, cause not
+    found (docs/design-notes.md)."""
+    integrate_behind: bool = True
+    """Fuse a tracked frame into the volume on a worker thread while the next frame is tracked: that frame's
+    model map is raycast at the right pose from the volume without the frame just before it (ICP reads only
+    the map, so the two never touch the same memory and the run stays deterministic)."""
+    constant_velocity: bool = False
+    """Always also try ICP from the previous pose times the last frame-to-frame motion (else only when the
+    previous-pose start fails or ends with a residual above half of `icp.max_rms`), keep the better."""
+    icp: ICPConfig = field(default_factory=ICPConfig)
+    """Point-to-plane ICP settings."""
+    bilateral: bool = True
+    """Bilateral-filter the depth used for tracking (the raw depth is fused)."""
+    max_frames: int = 0
+    """Use only the first N frames (0 = all)."""
+    stride: int = 1
+    """Use every N-th frame."""
+    timeout_s: float = 120.0
+    """Seconds one frame (tracking and fusion) or the final mesh extraction may take; past it the stage stops
+    with an error naming the frame, rather than waiting forever on a library call that hangs (0 = no limit)."""
+
+
+def open_sequence(cfg: FuseConfig) -> RGBDSequence:
+    """The RGB-D sequence named by the config."""
+    return open_rgbd(cfg.rgbd, cfg.layout, cfg.intrinsics, cfg.depth_scale, cfg.max_depth)
+
+
+def selected_frames(seq: RGBDSequence, cfg: FuseConfig) -> list[RGBDFrame]:
+    """The frames fuse tracks: every `stride`-th, the first `max_frames` of them (0 = all)."""
+    frames = seq.frames[:: max(1, cfg.stride)]
+    return frames[: cfg.max_frames] if cfg.max_frames else frames
