@@ -41,7 +41,7 @@ def main() -> None:
         b = time.process_time()
         td = fuse.tracking_depth(depth, cfg.bilateral)
         c = time.process_time()
-        src = pyramid(td, seq.K_opencv, len(cfg.icp.iterations), cfg.icp.fine_step)
+        src = pyramid(td, seq.K_opencv, len(cfg.icp.iterations), cfg.icp.fine_step, cfg.icp.coarse_step)
         d = time.process_time()
         tracker.step(rgb, depth, src)
         cpu["decode"] += b - a

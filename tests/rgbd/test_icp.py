@@ -46,6 +46,28 @@ def test_pyramid_finest_level_holds_the_grid_pixels_of_the_full_maps(scene):
     assert abs(a.inlier_fraction - b.inlier_fraction) < 1e-3 and np.abs(a.ref_from_cam - b.ref_from_cam).max() < 1e-6
 
 
+def test_pyramid_middle_level_on_the_coarse_grid_gives_the_same_alignment(scene):
+    K, planes_depth, look_at = scene
+    depth = planes_depth(K, invert(look_at((0.2, -0.4, 1.0), (0.7, 2.0, 0.3))), 320, 240)
+    depth[100:110, 50:70] = 0  # a hole
+    depth[:, 200:] += 0.5  # a silhouette
+    grid = pyramid(depth, K, 3, fine_step=2, coarse_step=2)
+    whole = pyramid(depth, K, 3, fine_step=2)
+    V, N, K1, stride = grid[1]
+    Vw, Nw, K1w, _ = whole[1]
+    assert stride == 2 and V.shape == (60, 80, 3) and np.array_equal(K1, K1w)
+    assert np.abs(V - Vw[::2, ::2]).max() < 1e-6 and np.abs(N - Nw[::2, ::2]).max() < 1e-4
+    assert np.array_equal(np.any(N != 0, -1), np.any(Nw[::2, ::2] != 0, -1))
+    # ICP (coarse_step 2 by default) reads the same level-1 pixels from either pyramid
+    moved = look_at((0.22, -0.38, 1.01), (0.7, 2.0, 0.3))
+    dt = planes_depth(K, invert(moved), 320, 240)
+    Vt = vertex_map(dt, K)
+    a = icp(grid, Vt, normal_map(Vt), K, np.eye(4))
+    b = icp(whole, Vt, normal_map(Vt), K, np.eye(4))
+    assert a.ok and b.ok and a.iterations == b.iterations
+    assert np.abs(a.ref_from_cam - b.ref_from_cam).max() < 1e-6
+
+
 def test_normal_map_is_empty_at_holes_and_silhouettes(scene):
     K, planes_depth, look_at = scene
     depth = np.full((40, 50), 2.0, np.float32)
