@@ -119,7 +119,7 @@ def poisson_mesh(
     if not depth:
         depth, scale = poisson_octree(pts, 2 * voxel_size)  # cells of 2 voxels: no loss vs 1, faster
     t0 = time.perf_counter()
-    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, scale=scale, n_threads=-1)
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, scale=scale, n_threads=1)
     t1 = time.perf_counter()
     if stats is not None:  # Open3D's octree spans the whole cloud's bounding cube x 1.1
         cell = poisson_cube(pts, scale) / 2**depth
