@@ -402,6 +402,12 @@ def verified_pairs(database_path: str | Path) -> list[tuple[str, str, int]]:
 
 MIN_MODEL_SIZE = 3
 """Smallest separate model kept (COLMAP's default, 10, would drop small groups of photos unreported)."""
+BA_THREADS_FROM_RESIDUALS = 200_000
+"""The mapper's bundle adjustments use threads from this many residuals (COLMAP's default, 50,000). Ceres'
+threaded sums depend on which thread finishes first: Sceaux's last adjustments (about 54,000 residuals) on
+threads gave 5,982 points at 0.3642 px or 5,979 at 0.3648 px from the same database (2 of 12 runs with a busy
+thread beside the mapper, 3 of 9 reconstructs under load), and different meshes; on one thread 10 of 10 gave
+the first, in the same time (mapping 5.5 / 5.2 s against 5.6 / 5.2)."""
 
 
 def incremental_mapping(
@@ -420,6 +426,7 @@ def incremental_mapping(
     opts.num_threads = options.num_threads
     opts.random_seed = options.seed
     opts.min_model_size = MIN_MODEL_SIZE
+    opts.ba_min_num_residuals_for_cpu_multi_threading = BA_THREADS_FROM_RESIDUALS
     opts.ba_refine_focal_length = options.refine_focal_length
     opts.ba_refine_extra_params = options.refine_extra_params
     opts.mapper.init_min_num_inliers = options.init_min_num_inliers
