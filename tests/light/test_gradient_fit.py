@@ -1,4 +1,4 @@
-"""The final fit's ambient gradient: its horizontal parts pinned, its vertical part free.
+"""The final fit's ambient gradient and its pull towards 0 (`EstimateConfig.gradient_ridge`), per axis.
 
 Synthetic cells of one normal each (a floor and two uprights), each with its own albedo and a cast shadow's
 edge across it; the ambient brighter from above (1 + 0.3 n.z) and a key light 3x the ambient.
@@ -28,19 +28,29 @@ def _cells(seed=0, per_cell=60, n_cells=90):
 def test_the_vertical_gradient_and_the_key_are_recovered_with_the_horizontal_pinned():
     y, cell, nrm, cos_v, r_true, g_true = _cells()
     fit = _Fit(y, cell, nrm, EstimateConfig().huber)
-    fit.g_ridge = EstimateConfig().gradient_ridge
+    fit.g_ridge = (0.01, 0.01, 3e-5)
     r, g, _ = fit.solve(cos_v, iters=12)
     assert g[2] == pytest.approx(g_true[2], abs=0.05)
     assert r == pytest.approx(r_true, rel=0.05)
     assert abs(g[0]) < 0.02 and abs(g[1]) < 0.02
 
 
-def test_an_equal_pull_on_all_three_parts_weakens_the_gradient_and_the_key():
-    """The rule before: 3e-4 on each part. One-normal cells carry little of the gradient, so the pull wins:
-    the floor's shadow depth goes to a weaker key over a weaker gradient."""
+def test_the_default_equal_pull_weakens_the_gradient_and_the_key():
+    """The default, 3e-4 on each part: one-normal cells carry little of the gradient, so the pull wins and
+    the floor's shadow depth goes to a weaker key over a weaker, tilted gradient."""
     y, cell, nrm, cos_v, r_true, g_true = _cells()
     fit = _Fit(y, cell, nrm, EstimateConfig().huber)
-    fit.g_ridge = 3e-4
+    fit.g_ridge = EstimateConfig().gradient_ridge
     r, g, _ = fit.solve(cos_v, iters=12)
     assert g[2] < 0.7 * g_true[2]
     assert r < 0.95 * r_true
+
+
+def test_one_pull_is_the_same_pull_on_each_axis():
+    y, cell, nrm, cos_v, _, _ = _cells(1)
+    out = []
+    for ridge in (3e-4, (3e-4, 3e-4, 3e-4)):
+        fit = _Fit(y, cell, nrm, EstimateConfig().huber)
+        fit.g_ridge = ridge
+        out.append(fit.solve(cos_v, iters=6))
+    assert out[0][0] == out[1][0] and np.array_equal(out[0][1], out[1][1])

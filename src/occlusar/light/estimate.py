@@ -65,9 +65,7 @@ class EstimateConfig:
     (synth --light sun seeds 10-15, lamp seeds 10, 11, 13-15; this estimator's own shading divided out):
     0.85 (0.75-0.96, spread 7.5 % in log, against 10.9 % for the 99.5th percentile alone, as 0.74) with hard
     shadows in the ratio's fit; the soft shadows of the claimed key's size there (`Visibility`) make the key
-    stronger and the band 0.968 of that on the same scenes (geometric mean, 0.92-0.99), hence 0.82; with the
-    gradient's horizontal parts pinned (`gradient_ridge`) the geometric mean over 29 generated scenes (those
-    11, sun and lamp seeds 0-4 and 20-24) is 0.819 (spread 9.1 % in log), so 0.82 stays."""
+    stronger and the band 0.968 of that on the same scenes (geometric mean, 0.92-0.99), hence 0.82."""
     cell_fraction: float = 0.04
     """Albedo cells: cubes of this fraction of the observations' extent (diagonal)."""
     directions: int = 400
@@ -91,15 +89,9 @@ class EstimateConfig:
     """Observations the direction grid search uses (a random subset; the refinement uses all)."""
     final_cell_fraction: float = 0.02
     """Cells of the final fit of ratio and ambient gradient (split by normal direction as well)."""
-    gradient_ridge: tuple = (0.01, 0.01, 3e-5)
-    """Pull of the ambient gradient's x, y and z parts towards 0 in that fit, per unit weight of the
-    observations. A shadow's depth on a surface measures the key over the ambient facing that way, so the
-    floor's and the uprights' shadows give the key and the vertical gradient, but each horizontal direction
-    of the gradient is one more unknown: those parts are pinned to 0 (an ambient symmetric about the
-    vertical: sky or ceiling above, floor below) and the vertical part is pulled only weakly (it stays
-    determined where no upright shows a shadow). An equal pull of 3e-4 on all three split the floor's shadow
-    depth between a weaker key and a weaker, tilted gradient (0.02-0.25 upwards against the generator's 0.30),
-    and the objects' faces that the key reaches less came out too bright."""
+    gradient_ridge: float | tuple = 0.0003
+    """Pull of the ambient gradient towards 0 in that fit, per unit weight of the observations: one value, or
+    one per axis (x, y, z)."""
     min_gradient_agreement: float = 0.75
     """That fit is kept when its key ratio is at least this fraction of the search's."""
 
