@@ -1,13 +1,15 @@
 """`occlusar fuse` from process start on TUM fr1_rpy: fps and ATE, source trees A/B in the same rounds.
 
     git archive COMMIT src | tar -x -C /tmp/before
-    nice .venv/bin/python benchmarks/fuse_cli_speed.py [RGBD_DIR] --trees /tmp/before . [--rounds 3]
+    python -m compileall -q /tmp/before/src src
+    .venv/bin/python benchmarks/fuse_cli_speed.py [RGBD_DIR] --trees /tmp/before . [--rounds 3]
 
 Each round runs the real command `python -m occlusar fuse RGBD_DIR -w WORK/<tree> --force` once per tree
 (DIR/src first on PYTHONPATH), alternating, and reads the trajectory it wrote: fps from process start
 (frames / the command's wall time), the stage's own fps, its CPU seconds, ATE RMSE against groundtruth.txt
 (TUM's definition, `metrics.ate_by_time`). Medians of the rounds with the machine's load; compare the
-figures of one run.
+figures of one run. First each tree fuses 5 frames, untimed, so that its numba cache is warm (--no-warm skips
+it); compile each tree's Python first (this environment writes no bytecode), or its imports count in full.
 """
 
 from __future__ import annotations
@@ -26,9 +28,10 @@ from occlusar.poses_io import read_tum
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "tum_fr1_rpy"
 
 
-def fuse_once(rgbd: Path, ws: Path, tree: Path, log: Path) -> dict:
+def fuse_once(rgbd: Path, ws: Path, tree: Path, log: Path, extra: tuple = ()) -> dict:
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    out = run_cli(["fuse", str(rgbd), "-w", str(ws), "--force"], log, env={"PYTHONPATH": str(tree.resolve() / "src")})
+    env = {"PYTHONPATH": str(tree.resolve() / "src")}
+    out = run_cli(["fuse", str(rgbd), "-w", str(ws), "--force", *extra], log, env=env)
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if out.status != "ok":
         raise SystemExit(f"fuse failed: {out.error} (log {out.log})")
@@ -54,7 +57,11 @@ def main() -> None:
     ap.add_argument("--trees", type=Path, nargs="+", required=True)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--work", type=Path, default=Path("/tmp/fuse_cli_speed"))
+    ap.add_argument("--no-warm", action="store_true", help="skip the untimed 5-frame run per tree")
     args = ap.parse_args()
+    if not args.no_warm:
+        for i, tree in enumerate(args.trees):
+            fuse_once(args.rgbd, args.work / f"ws{i}", tree, args.work / f"warm{i}.log", ("--max-frames", "5"))
     rows: dict[str, list[dict]] = {}
     loads = []
     for r in range(args.rounds):
