@@ -19,6 +19,7 @@ from ..pipeline.dense import (
     TASK_MODULES,
     BesideMapping,
     DenseRunConfig,
+    light_worker_imports,
     print_dense_summary,
     run_dense,
 )
@@ -382,7 +383,13 @@ def _reconstruct(
             on_mapping = None
             if until in ("mesh", "texture", "light"):
                 textured = texture and until != "mesh"
-                on_mapping = lambda: beside.append(BesideMapping(textured))  # noqa: B023, E731 - called in this iteration
+
+                def on_mapping(textured: bool = textured, beside: list = beside) -> None:
+                    beside.append(BesideMapping(textured))
+                    if textured and until == "light":  # the light's estimate will run beside the texture
+                        for _ in range(ex.num_workers):  # one each, on the idle pool (never waited for)
+                            ex.beside(light_worker_imports)
+
             sfm = run_sfm(ws, cfg, force=force, executor=ex, on_mapping=on_mapping)
             for work in beside:
                 work.wait_imports()

@@ -89,9 +89,11 @@ class BesideMapping:
 
 def light_worker_imports() -> None:
     """Import in a pool worker what the light's estimate (`light.stage.workspace_light_task`) loads on first use:
-    Open3D without its visualization, trimesh, pycolmap (about 1.2 CPU-s). run_dense starts it on each worker
-    as the mesh stage begins, when the pool is idle, so that the estimate, which then runs beside the texture
-    stage and finishes after it, starts computing at once."""
+    Open3D without its visualization, trimesh, pycolmap (about 1.2 CPU-s). reconstruct starts it on each worker
+    as mapping begins (`Executor.beside`, never waited for), when the pool is idle and COLMAP's mapper leaves a
+    core free, so that the estimate, which runs beside the texture stage and finishes after it, starts
+    computing at once. (Started as the mesh stage began, it slowed that stage's own one-core work by about
+    0.9 s.)"""
     import pycolmap  # noqa: F401
     import trimesh  # noqa: F401
 
@@ -156,9 +158,6 @@ def run_dense(
                 if cfg.until == "texture":
                     break
                 continue
-            if name == "mesh" and cfg.until == "light" and cfg.texture:
-                for _ in range(executor.num_workers):  # idle during the mesh stage: one each (never waited for)
-                    executor.beside(light_worker_imports)
             if name == "texture" and cfg.until == "light" and light_pending(ws, lcfg, force):
                 light = executor.beside(workspace_light_task, str(ws.root), lcfg)
             t0 = time.perf_counter()
