@@ -11,9 +11,9 @@ process), then the real command `python -m occlusar composite VIDEO -w WS --virt
 once per mode: `bare` (`--moving off --no-shadows`: the composite as it was before those passes) and
 `defaults`. fps from process start = frames / the command's wall time; the time to the first composited
 frame is the stage's `first_frame_s` (seconds since the process started; `first_frame_cpu_s` the CPU time
-of all its threads until then), which counts from psutil's `create_time`: on Linux that can be up to a second
-early (the boot time it adds comes in whole seconds), so the offset is measured here and the first frame is
-also printed less it (`psutil_start_bias`). CPU seconds of each run (the command's, the baseline's own) are printed
+of all its threads until then). Trees before the stage recorded `first_frame_clock` counted from psutil's
+`create_time`, which on Linux can be up to a second early (the boot time it adds comes in whole seconds): the
+offset is measured here and their first frame is also printed less it (`psutil_start_bias`). CPU seconds of each run (the command's, the baseline's own) are printed
 beside: on a loaded machine their ratio is the steadier figure. With `--trees DIR ...` every
 mode runs with the `occlusar` of each source tree instead of the installed one (DIR/src first on
 PYTHONPATH: e.g. two commits from `git archive`), interleaved in the same rounds, named by the folder. The medians of the rounds are printed with the machine's load; compare
@@ -82,6 +82,7 @@ def composite(work: Path, scene: Path, ws: Path, name: str, extra: list[str], tr
         "peak_rss_mb": out.peak_rss_mb,
         "loop_fps": stats["fps"],
         "first_frame_s": stats.get("first_frame_s"),
+        "first_frame_clock": stats.get("first_frame_clock", "psutil"),  # trees before 'proc' counted with psutil
         "first_frame_cpu_s": stats.get("first_frame_cpu_s"),
         "cpu_s": round(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime, 2),
         "frames": stats["frames"],
@@ -106,8 +107,7 @@ def psutil_start_bias() -> float:
     """How many seconds before its true start psutil's `create_time` puts a process on this machine (it adds
     the boot time, which Linux gives in whole seconds, to the start after boot), from this process: its start
     after boot (/proc/self/stat) against the time since boot (/proc/uptime), one clock. The stage's
-    `first_frame_s` counts from `create_time` (`composite.run._process_start`), so it includes this; 0 off
-    Linux."""
+    `first_frame_s` of older trees counted from `create_time`, so it includes this; 0 off Linux."""
     import time
 
     try:
@@ -194,8 +194,13 @@ def main() -> None:
 
 
 def _first_less(med, rs: list[dict], bias: float):
-    v = _or_na(med, rs, "first_frame_s")
-    return v if v == "n/a" else round(v - bias, 3)
+    """Median first frame from the true start: less the psutil bias only where the stage counted from psutil."""
+    v = [
+        x["first_frame_s"] - (bias if x.get("first_frame_clock") == "psutil" else 0.0)
+        for x in rs
+        if x.get("first_frame_s") is not None
+    ]
+    return "n/a" if not v else round(statistics.median(v), 3)
 
 
 def _tree(spec: str) -> tuple[str, tuple[Path, dict]]:

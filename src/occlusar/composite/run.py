@@ -210,6 +210,7 @@ def composite_frames(
         )
     wall = time.perf_counter() - t_start
     n = tally.frames
+    started, start_clock = _process_start()
     stats = {
         "frames": n,
         "frames_with_pose": n - tally.lost,
@@ -221,7 +222,8 @@ def composite_frames(
         "mean_roi_fraction": round(tally.roi_px / max(tally.in_view, 1) / (src.width * src.height), 4),
         "fps": round(n / wall, 2),
         "wall_s": round(wall, 3),
-        "first_frame_s": round(first_frame_at - _process_start(), 3),
+        "first_frame_s": round(first_frame_at - started, 3),
+        "first_frame_clock": start_clock,
         "first_frame_cpu_s": round(first_frame_cpu, 3),  # CPU time of all threads until then: steadier under load
         "seconds": {k: round(v, 3) for k, v in sec.items()},
         "seconds_note": "decoding runs in a decoder thread (decode: the reader's wait for it), tracking in a "
@@ -254,11 +256,23 @@ def _opencv_threads(n: int):
         cv2.setNumThreads(before)
 
 
-def _process_start() -> float:
-    """When this process started (time.time() scale; the kernel counts in 10 ms ticks)."""
-    import psutil
+def _process_start() -> tuple[float, str]:
+    """When this process started (time.time() scale, within the kernel's 10 ms ticks), and from which clock.
 
-    return psutil.Process().create_time()
+    Linux ("proc"): the process's start after boot (/proc/self/stat) against the time since boot now
+    (/proc/uptime), one clock. psutil's `create_time` ("psutil", elsewhere) adds the boot time instead, which
+    the kernel gives in whole seconds and which drifts from the wall clock: on one machine it put a process
+    started 0.05 s ago 0.81 s back."""
+    try:
+        with open("/proc/self/stat") as f:
+            started = int(f.read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        with open("/proc/uptime") as f:
+            up = float(f.read().split()[0])
+        return time.time() - (up - started), "proc"
+    except (OSError, ValueError, IndexError):
+        import psutil
+
+        return psutil.Process().create_time(), "psutil"
 
 
 class _PassLoop:
