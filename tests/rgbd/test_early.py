@@ -7,17 +7,12 @@ from occlusar.rgbd.config import FuseConfig, open_sequence, selected_frames
 from occlusar.rgbd.early import EarlyDecode
 from occlusar.rgbd.io import FrameError
 
-from .test_watchdog import _write_tum
+from .test_watchdog import small_sequence
 
 
 @pytest.fixture
 def sequence(scene, tmp_path):
-    K, planes_depth, look_at = scene
-    K = K.copy()
-    K[:2] *= 0.5
-    K[:2, 2] = (np.array([159.5, 119.5]) + 0.5) * 0.5 - 0.5  # the 320x240 camera at 160x120
-    cams = [look_at((0.1 + 0.01 * i, -0.5, 1.0), (0.7, 2.0, 0.3)) for i in range(6)]
-    _write_tum(tmp_path / "rgbd", K, cams, planes_depth)
+    small_sequence(scene, tmp_path / "rgbd")
     return tmp_path / "rgbd"
 
 

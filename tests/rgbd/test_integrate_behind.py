@@ -6,17 +6,7 @@ import pytest
 from occlusar.rgbd import fuse
 from occlusar.rgbd.tsdf import TSDFVolume
 
-from .test_watchdog import _write_tum
-
-
-def _sequence(scene, root):
-    K, planes_depth, look_at = scene
-    K = K.copy()
-    K[:2] *= 0.5
-    K[:2, 2] = (np.array([159.5, 119.5]) + 0.5) * 0.5 - 0.5  # the 320x240 camera at 160x120
-    cams = [look_at((0.1 + 0.01 * i, -0.5, 1.0), (0.7, 2.0, 0.3)) for i in range(6)]
-    _write_tum(root, K, cams, planes_depth)
-    return cams
+from .test_watchdog import small_sequence
 
 
 def _run(root, behind: bool):
@@ -26,7 +16,7 @@ def _run(root, behind: bool):
 
 
 def test_fusing_behind_tracks_as_in_line_and_fuses_every_frame(scene, tmp_path):
-    cams = _sequence(scene, tmp_path / "rgbd")
+    cams = small_sequence(scene, tmp_path / "rgbd")
     poses_b, vol_b, stats_b = _run(tmp_path / "rgbd", True)
     poses_l, vol_l, _ = _run(tmp_path / "rgbd", False)
     assert stats_b["tracked"] == 6 and vol_b.frames == vol_l.frames == 6  # the last frame fused too
@@ -39,7 +29,7 @@ def test_fusing_behind_tracks_as_in_line_and_fuses_every_frame(scene, tmp_path):
 
 
 def test_an_error_while_fusing_behind_reaches_the_caller(scene, tmp_path, monkeypatch):
-    _sequence(scene, tmp_path / "rgbd")
+    small_sequence(scene, tmp_path / "rgbd")
     real, calls = TSDFVolume.integrate, []
 
     def integrate(self, *a):

@@ -64,13 +64,19 @@ def _write_tum(root, K, world_from_cams, planes_depth, size=(160, 120)):
     (root / "intrinsics.json").write_text(json.dumps({"K": K.tolist()}))
 
 
-def test_fuse_stops_with_one_line_naming_the_frame_that_hangs(scene, tmp_path, capsys, monkeypatch, hang):
+def small_sequence(scene, root):
+    """Six 160x120 frames of the planes scene in TUM layout under `root`; their world_from_cam poses (6, 4, 4)."""
     K, planes_depth, look_at = scene
     K = K.copy()
     K[:2] *= 0.5
     K[:2, 2] = (np.array([159.5, 119.5]) + 0.5) * 0.5 - 0.5  # the 320x240 camera at 160x120
     cams = [look_at((0.1 + 0.01 * i, -0.5, 1.0), (0.7, 2.0, 0.3)) for i in range(6)]
-    _write_tum(tmp_path / "rgbd", K, cams, planes_depth)
+    _write_tum(root, K, cams, planes_depth)
+    return cams
+
+
+def test_fuse_stops_with_one_line_naming_the_frame_that_hangs(scene, tmp_path, capsys, monkeypatch, hang):
+    small_sequence(scene, tmp_path / "rgbd")
 
     from occlusar.rgbd.tsdf import TSDFVolume
 
