@@ -105,21 +105,15 @@ def rotation_error(poses: Path, scene: Path) -> float:
 
 def psutil_start_bias() -> float:
     """How many seconds before its true start psutil's `create_time` puts a process on this machine (it adds
-    the boot time, which Linux gives in whole seconds, to the start after boot), from this process: its start
-    after boot (/proc/self/stat) against the time since boot (/proc/uptime), one clock. The stage's
-    `first_frame_s` of older trees counted from `create_time`, so it includes this; 0 off Linux."""
-    import time
+    the boot time, which Linux gives in whole seconds, to the start after boot), from this process: the
+    stage's own clock (`composite.run._process_start`, /proc) against psutil's. The stage's `first_frame_s`
+    of older trees counted from `create_time`, so it includes this; 0 where the stage's clock is psutil's."""
+    import psutil
 
-    try:
-        import psutil
+    from occlusar.composite.run import _process_start
 
-        with open("/proc/self/stat") as f:
-            started = int(f.read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
-        with open("/proc/uptime") as f:
-            up = float(f.read().split()[0])
-        return round((time.time() - (up - started)) - psutil.Process().create_time(), 3)
-    except (OSError, ValueError, IndexError, ImportError):
-        return 0.0
+    start, clock = _process_start()
+    return round(start - psutil.Process().create_time(), 3) if clock == "proc" else 0.0
 
 
 def _or_na(med, rs: list[dict], key: str):
