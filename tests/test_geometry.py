@@ -1,11 +1,17 @@
+import subprocess
+import sys
+
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from occlusar.geometry import (
+    R_from_quat_xyzw,
     apply_similarity_to_cam_from_world,
     camera_center,
     invert,
     project,
+    quat_xyzw_from_R,
     rotation_error_deg,
     se3,
     umeyama,
@@ -49,3 +55,49 @@ def test_looking_at_directions_and_axes():
     K = np.array([[500, 0, 320], [0, 500, 240], [0, 0, 1.0]])
     uv, z = project(K, invert(T), np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.5]]))
     assert np.allclose(uv[0], [320, 240]) and z[0] == 3.0 and uv[1][1] < 240  # higher in the world = up
+
+
+def _quaternion_cases():
+    """Random rotations, rotations near and at 180 degrees (where the trace formula cancels), near the
+    identity, slightly non-orthogonal matrices (scipy orthogonalises them first)."""
+    rng = np.random.default_rng(7)
+    out = list(Rotation.random(300, random_state=8).as_matrix())
+    for _ in range(200):
+        ax = rng.normal(size=3)
+        ax /= np.linalg.norm(ax)
+        out.append(Rotation.from_rotvec(ax * (np.pi - 10 ** rng.uniform(-12, -1))).as_matrix())
+        out.append(Rotation.from_rotvec(ax * np.pi).as_matrix())
+        out.append(Rotation.from_rotvec(ax * 10 ** rng.uniform(-14, -2)).as_matrix())
+    out += [Rotation.from_rotvec(e * np.pi).as_matrix() for e in np.eye(3)] + [np.eye(3)]
+    out += [R + rng.normal(scale=1e-6, size=(3, 3)) for R in Rotation.random(50, random_state=9).as_matrix()]
+    return out
+
+
+def test_quaternions_equal_scipys_to_the_bit():
+    cases = _quaternion_cases()
+    for R in cases:
+        q = quat_xyzw_from_R(R)
+        assert np.array_equal(q, Rotation.from_matrix(R).as_quat()), R
+        assert np.array_equal(R_from_quat_xyzw(q), Rotation.from_quat(q).as_matrix()), q
+    rng = np.random.default_rng(10)
+    for q in rng.normal(size=(300, 4)) * 10 ** rng.uniform(-3, 3, size=(300, 1)):  # not normalised
+        assert np.array_equal(R_from_quat_xyzw(q), Rotation.from_quat(q).as_matrix()), q
+    # a round trip near 180 degrees keeps the rotation
+    R = Rotation.from_rotvec(np.array([0.6, 0.0, 0.8]) * (np.pi - 1e-9)).as_matrix()
+    assert rotation_error_deg(R_from_quat_xyzw(quat_xyzw_from_R(R)), R) < 1e-9
+
+
+def test_quaternion_rejects_what_is_no_rotation():
+    with pytest.raises(ValueError):
+        quat_xyzw_from_R(np.diag([1.0, 1.0, -1.0]))  # a reflection
+    with pytest.raises(ValueError):
+        R_from_quat_xyzw(np.zeros(4))
+
+
+def test_geometry_quaternions_do_not_import_scipy():
+    code = (
+        "import sys; import numpy as np; from occlusar.geometry import quat_xyzw_from_R, R_from_quat_xyzw; "
+        "R_from_quat_xyzw(quat_xyzw_from_R(np.eye(3))); print('scipy' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

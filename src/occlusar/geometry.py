@@ -8,6 +8,8 @@ inside the renderer, which converts with `opengl_from_opencv_pose` (the only pla
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # OpenCV camera axes (x right, y down, z forward) -> OpenGL camera axes (x right, y up, z backward).
@@ -64,17 +66,69 @@ def camera_center(cam_from_world: np.ndarray) -> np.ndarray:
 
 
 def quat_xyzw_from_R(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (3, 3)."""
-    from scipy.spatial.transform import Rotation  # scipy.spatial: over a second of a command's start-up
+    """Unit quaternion (x, y, z, w) (4,) of a rotation matrix (3, 3).
 
-    return Rotation.from_matrix(R).as_quat()
+    scipy's `Rotation.from_matrix(R).as_quat()` to the bit, without importing scipy (its import holds the
+    GIL for about half a CPU second, at the end of every run that writes poses): a matrix whose Gram matrix
+    is not the identity (scipy's test: within 1e-12, diagonal 1e-5 more) is first replaced by the nearest
+    orthogonal one (U V^T of its SVD); then the largest of the diagonal and the trace picks the formula
+    (Shepperd's, no cancellation near 180 degrees), evaluated in scipy's order of operations; then the norm
+    divides it out. ValueError for a matrix of determinant <= 0, as scipy."""
+    M = np.array(R, dtype=np.float64)
+    if M.shape != (3, 3):
+        raise ValueError(f"expected a (3, 3) rotation matrix, got shape {M.shape}")
+    if not np.linalg.det(M) > 0:
+        raise ValueError(f"Non-positive determinant (left-handed or null coordinate frame) in rotation matrix: {M}")
+    if not np.all(np.isclose(M @ M.T, np.eye(3), atol=1e-12)):
+        U, _, Vt = np.linalg.svd(M, full_matrices=False)
+        M = U @ Vt
+    m = M.tolist()  # Python floats: IEEE doubles, the arithmetic below as scipy's compiled loop does it
+    trace = m[0][0] + m[1][1] + m[2][2]
+    decision = (m[0][0], m[1][1], m[2][2], trace)
+    choice = 0
+    for c in (1, 2, 3):  # the first largest, as argmax
+        if decision[c] > decision[choice]:
+            choice = c
+    q = [0.0, 0.0, 0.0, 0.0]
+    if choice != 3:
+        i = choice
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        q[i] = 1 - trace + 2 * m[i][i]
+        q[j] = m[j][i] + m[i][j]
+        q[k] = m[k][i] + m[i][k]
+        q[3] = m[k][j] - m[j][k]
+    else:
+        q[0] = m[2][1] - m[1][2]
+        q[1] = m[0][2] - m[2][0]
+        q[2] = m[1][0] - m[0][1]
+        q[3] = 1 + trace
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return np.array([v / norm for v in q])
 
 
 def R_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a quaternion (x, y, z, w)."""
-    from scipy.spatial.transform import Rotation
+    """Rotation matrix (3, 3) of a quaternion (x, y, z, w) (4,), normalised first.
 
-    return Rotation.from_quat(q).as_matrix()
+    scipy's `Rotation.from_quat(q).as_matrix()` to the bit, without importing scipy (see `quat_xyzw_from_R`);
+    ValueError for a quaternion of norm 0 or not finite."""
+    a = np.asarray(q, dtype=np.float64)
+    if a.shape != (4,):
+        raise ValueError(f"expected a quaternion of 4 values, got shape {a.shape}")
+    x, y, z, w = a.tolist()
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if not (norm > 0 and math.isfinite(norm)):
+        raise ValueError(f"quaternion {a} has no direction (norm {norm})")
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.array(
+        [
+            [x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)],
+            [2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)],
+            [2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2],
+        ]
+    )
 
 
 def project(K: np.ndarray, cam_from_world: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
