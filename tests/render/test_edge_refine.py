@@ -155,3 +155,51 @@ def test_dot3_equals_numpy_s_sum_bit_for_bit():
     rng = np.random.default_rng(3)
     x, y = (rng.normal(size=(37, 53, 3)).astype(np.float32) * 10.0 ** rng.integers(-3, 3) for _ in range(2))
     assert np.array_equal(_dot3(x, y), (x * y).sum(-1))
+
+
+def test_the_filter_equals_its_formulas_written_as_expressions_bit_for_bit():
+    """The in-place, plane-by-plane arithmetic of the filter is the same operations in the same order as its
+    formulas written as plain numpy expressions (float32 boxes, the solve in float64), so the same bits."""
+    import cv2
+
+    from occlusar.render.edge_refine import GuidedFilter
+
+    def box(x, r):
+        return cv2.boxFilter(x, -1, (2 * r + 1, 2 * r + 1), borderType=cv2.BORDER_REFLECT)
+
+    def reference(g, p, r, eps):
+        mg, mp = box(g, r), box(p, r)
+        v = {
+            (i, j): (box(g[..., i] * g[..., j], r) - mg[..., i] * mg[..., j]).astype(np.float64) + (eps * (i == j))
+            for i in range(3)
+            for j in range(i, 3)
+        }
+        a, b, c, d, e, f = v[0, 0], v[0, 1], v[0, 2], v[1, 1], v[1, 2], v[2, 2]
+        c00, c01, c02, c11, c12, c22 = (
+            d * f - e * e,
+            c * e - b * f,
+            b * e - c * d,
+            a * f - c * c,
+            b * c - a * e,
+            a * d - b * b,
+        )
+        inv_det = 1.0 / (a * c00 + b * c01 + c * c02)
+        rhs = (box(g * p[..., None], r) - mg * mp[..., None]).astype(np.float64)
+        x, y, z = rhs[..., 0], rhs[..., 1], rhs[..., 2]
+        A = np.stack(
+            [
+                (c00 * x + c01 * y + c02 * z) * inv_det,
+                (c01 * x + c11 * y + c12 * z) * inv_det,
+                (c02 * x + c12 * y + c22 * z) * inv_det,
+            ],
+            axis=-1,
+        ).astype(np.float32)
+        bb = mp - (A * mg).sum(-1)
+        return (box(A, r) * g).sum(-1) + box(bb, r)
+
+    rng = np.random.default_rng(4)
+    guide = _frame().astype(np.float32) / 255
+    guide[:20] = 0.5  # a flat part: nearly singular covariances, where rounding shows first
+    for radius in (3, 8):
+        src = (rng.random(guide.shape[:2]) > 0.5).astype(np.float32)
+        assert np.array_equal(GuidedFilter(guide, radius, 3e-4)(src), reference(guide, src, radius, 3e-4))

@@ -81,11 +81,17 @@ class GuidedFilter:
     def __init__(self, guide: np.ndarray, radius: int, eps: float):
         self.g, self.radius = np.ascontiguousarray(guide, np.float32), radius
         self.mg = _box(self.g, radius)
+        g = [np.ascontiguousarray(self.g[..., i]) for i in range(3)]  # planes: the products stream through memory
+        mg = [np.ascontiguousarray(self.mg[..., i]) for i in range(3)]
         var = {}  # the colour covariance per window: a symmetric 3x3, its six entries (h, w)
         for i in range(3):
             for j in range(i, 3):
-                v = _box(self.g[..., i] * self.g[..., j], radius) - self.mg[..., i] * self.mg[..., j]
-                var[i, j] = v.astype(np.float64) + (eps if i == j else 0.0)
+                v = _box(g[i] * g[j], radius)
+                v -= mg[i] * mg[j]
+                v64 = v.astype(np.float64)
+                if i == j:
+                    v64 += eps
+                var[i, j] = v64
         self._solve = _Sym3Solver(var)
 
     def __call__(self, src: np.ndarray) -> np.ndarray:
@@ -94,7 +100,7 @@ class GuidedFilter:
         p = np.ascontiguousarray(src, np.float32)
         mp = _box(p, r)
         cov = _box(g * p[..., None], r) - mg * mp[..., None]
-        a = self._solve(cov.astype(np.float64)).astype(np.float32)
+        a = self._solve(cov, np.float32)  # in float64
         b = mp - _dot3(a, mg)
         return _dot3(_box(a, r), g) + _box(b, r)
 
@@ -114,21 +120,41 @@ class _Sym3Solver:
     """x (h, w, 3) with M x = rhs per pixel, M symmetric 3x3 given by its entries m[i, j] (i <= j), (h, w) each.
 
     Cramer's rule with the adjugate, in float64: several times faster than a batched LAPACK solve of the
-    same system, as exact as float32's own rounding; the adjugate is kept for further right-hand sides."""
+    same system, as exact as float32's own rounding; the adjugate is kept for further right-hand sides.
+    Each product and sum is one numpy operation into a reused plane (the same operations in the same order
+    as `(c00 * x + c01 * y + c02 * z) * inv_det`, so the same bits): the temporaries of that expression and
+    the strided (h, w, 3) layout cost about 5x the arithmetic."""
 
     def __init__(self, m: dict):
         a, b, c, d, e, f = m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]
-        self.c00, self.c01, self.c02 = d * f - e * e, c * e - b * f, b * e - c * d
-        self.c11, self.c12, self.c22 = a * f - c * c, b * c - a * e, a * d - b * b
-        self.inv_det = 1.0 / (a * self.c00 + b * self.c01 + c * self.c02)
+        t = np.empty_like(a)
+        self.c00, self.c01, self.c02 = _sub_prod(d, f, e, e, t), _sub_prod(c, e, b, f, t), _sub_prod(b, e, c, d, t)
+        self.c11, self.c12, self.c22 = _sub_prod(a, f, c, c, t), _sub_prod(b, c, a, e, t), _sub_prod(a, d, b, b, t)
+        det = np.multiply(a, self.c00)
+        det += np.multiply(b, self.c01, out=t)
+        det += np.multiply(c, self.c02, out=t)
+        self.inv_det = np.divide(1.0, det, out=det)
 
-    def __call__(self, rhs: np.ndarray) -> np.ndarray:
-        x, y, z = rhs[..., 0], rhs[..., 1], rhs[..., 2]
-        out = np.empty_like(rhs)
-        out[..., 0] = (self.c00 * x + self.c01 * y + self.c02 * z) * self.inv_det
-        out[..., 1] = (self.c01 * x + self.c11 * y + self.c12 * z) * self.inv_det
-        out[..., 2] = (self.c02 * x + self.c12 * y + self.c22 * z) * self.inv_det
+    def __call__(self, rhs: np.ndarray, dtype=None) -> np.ndarray:
+        """x (h, w, 3) of rhs (h, w, 3), computed in float64; returned as `dtype` (default rhs's)."""
+        x, y, z = (rhs[..., k].astype(np.float64) for k in range(3))
+        out = np.empty(rhs.shape, dtype or rhs.dtype)
+        acc, t = np.empty_like(x), np.empty_like(x)
+        rows = ((self.c00, self.c01, self.c02), (self.c01, self.c11, self.c12), (self.c02, self.c12, self.c22))
+        for k, (ca, cb, cc) in enumerate(rows):
+            np.multiply(ca, x, out=acc)
+            acc += np.multiply(cb, y, out=t)
+            acc += np.multiply(cc, z, out=t)
+            acc *= self.inv_det
+            out[..., k] = acc
         return out
+
+
+def _sub_prod(p: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """p * q - r * s (a new array), with `t` as scratch."""
+    out = np.multiply(p, q)
+    out -= np.multiply(r, s, out=t)
+    return out
 
 
 def _solve_sym3(m: dict, rhs: np.ndarray) -> np.ndarray:
