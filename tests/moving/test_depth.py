@@ -3,7 +3,7 @@
 import numpy as np
 
 from occlusar.geometry import invert, world_from_cam_looking_at
-from occlusar.moving.depth import IN_FRONT, NO_MOVER, blob_depths, down_direction, pinhole_grid
+from occlusar.moving.depth import IN_FRONT, NO_MOVER, blob_depths, column_groups, down_direction, pinhole_grid
 
 W, H = 160, 120
 K = np.array([[120.0, 0, W / 2], [0, 120.0, H / 2], [0, 0, 1]])
@@ -68,3 +68,38 @@ def test_a_blob_above_a_wall_is_in_front():
     wall = np.full((H, W), 3.0, np.float32)  # a fronto-parallel wall below it: no upward-facing contact
     z, blobs = blob_depths(mask, wall, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1])
     assert blobs[0].contact is None and np.all(z[mask] == IN_FRONT)
+
+
+def test_two_things_found_as_one_blob_get_their_own_contact():
+    """A near thing cut by the frame's bottom touching, in the image, one that stands on the floor: one
+    blob, no contact as a whole; its columns' runs are looked at again and the standing one is placed."""
+    floor = _floor_depth()
+    foot, _ = _project(np.array([0.0, 0.0, 0.0]))
+    head, _ = _project(np.array([0.0, 0.0, 1.0]))
+    mask = np.zeros((H, W), bool)
+    x0, x1 = int(foot[0]) - 8, int(foot[0]) + 8
+    mask[int(head[1]) : int(foot[1]), x0:x1] = True  # standing at the origin
+    mask[int(head[1]) :, x0 - 20 : x0] = True  # beside it, reaching the bottom of the image
+    standing = mask.copy()
+    standing[:, :x0] = False
+    plate = floor  # the reconstruction knows neither thing: the plate shows the floor under both
+    z_old, blobs_old = blob_depths(mask, plate, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1])
+    assert len(blobs_old) == 1 and blobs_old[0].contact is None and np.all(z_old[mask] == IN_FRONT)
+    z, blobs = blob_depths(mask, plate, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1], split_jump=0.15)
+    assert len(blobs) == 1 and blobs[0].contact is not None
+    assert abs(blobs[0].contact[2]) < 0.05 and np.linalg.norm(blobs[0].contact[:2]) < 0.1
+    # the standing part at its plane's depth (the camera is 3 m away), the one cut by the bottom in front
+    assert np.all(np.abs(z[standing] - 3.0) < 0.3)
+    assert np.all(z[mask & ~standing] == IN_FRONT)
+
+
+def test_column_groups_split_where_the_lowest_pixel_jumps():
+    mask = np.zeros((40, 30), bool)
+    mask[5:40, 0:10] = True  # lowest pixel 39
+    mask[5:25, 10:20] = True  # lowest pixel 24: a jump of 15
+    mask[5:27, 20:30] = True  # 26: a step of 2
+    ys, xs = np.nonzero(mask)
+    groups = column_groups(ys, xs, jump=5)
+    assert [sorted(set(xs[g])) for g in groups] == [list(range(10)), list(range(10, 30))]
+    assert sum(len(g) for g in groups) == len(ys)
+    assert len(column_groups(ys, xs, jump=20)) == 1

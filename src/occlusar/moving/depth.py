@@ -110,6 +110,91 @@ def upward_at(
     return ok & (norm > 0) & (np.abs(n @ np.asarray(up, float)) >= min_cos * np.maximum(norm, 1e-30))
 
 
+def _contact(
+    ys: np.ndarray,
+    xs: np.ndarray,
+    mask: np.ndarray,
+    plate_depth: np.ndarray,
+    pinhole_uv: np.ndarray,
+    K: np.ndarray,
+    K_inv: np.ndarray,
+    cam_from_world: np.ndarray,
+    up: np.ndarray,
+    probe_px: tuple[int, int],
+    min_contact: float,
+) -> np.ndarray | None:
+    """The contact (3,) world point of the thing whose pixels are (ys, xs) (N,), or None: probes walk down
+    from its bottom pixels (along the image's down at its median pixel); the first pixel off the `mask`
+    with a plate depth decides (a contact when its surface faces up); leaving the region first: nothing
+    below is seen. A contact needs at least `min_contact` of the bottom pixels to reach one."""
+    h, w = mask.shape
+    cy, cx = int(_median(ys)), int(_median(xs))
+    d = down_direction(K, cam_from_world, up, pinhole_uv[cy, cx])
+    s = xs * d[0] + ys * d[1]
+    bottom = s > s.max() - 3.0
+    by, bx = ys[bottom], xs[bottom]
+    pending = np.ones(len(by), bool)
+    hit = np.zeros(len(by), bool)
+    qy_hit, qx_hit = np.zeros(len(by), int), np.zeros(len(by), int)
+    for step in range(probe_px[0], probe_px[1] + 1):
+        qy, qx = np.rint(by + step * d[1]).astype(int), np.rint(bx + step * d[0]).astype(int)
+        inside = (qy >= 0) & (qy < h) & (qx >= 0) & (qx < w)
+        pending &= inside
+        cy_, cx_ = np.clip(qy, 0, h - 1), np.clip(qx, 0, w - 1)
+        decide = pending & ~mask[cy_, cx_] & (plate_depth[cy_, cx_] > 0)
+        got = decide.copy()
+        if decide.any():
+            got[decide] = upward_at(
+                plate_depth, pinhole_uv, K, cam_from_world, up, cy_[decide], cx_[decide], K_inv=K_inv
+            )
+        hit |= got
+        qy_hit[got], qx_hit[got] = cy_[got], cx_[got]
+        pending &= ~decide
+        if not pending.any():
+            break
+    if hit.sum() < max(1, min_contact * bottom.sum()):
+        return None
+    qy, qx = qy_hit[hit], qx_hit[hit]
+    P = _world_points(pinhole_uv[qy, qx], plate_depth[qy, qx], K, cam_from_world, K_inv)
+    return np.median(P, axis=0)
+
+
+def _plane_depth(
+    contact: np.ndarray, ys: np.ndarray, xs: np.ndarray, pinhole_uv, K_inv, cam_from_world, up
+) -> np.ndarray | None:
+    """(N,) float32 depth of pixels (ys, xs) on the vertical plane through `contact` (3,) facing the camera
+    (IN_FRONT where the ray misses it); None when the camera stands above the contact (no such plane)."""
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    normal = -R.T @ t - contact
+    normal -= (normal @ up) * up  # vertical plane: its normal is horizontal, towards the camera
+    if np.linalg.norm(normal) <= 1e-9:
+        return None
+    nc = R @ (normal / np.linalg.norm(normal))
+    rays = _homogeneous(pinhole_uv[ys, xs]) @ K_inv.T
+    denom = rays @ nc
+    z = (nc @ (R @ contact + t)) / np.where(np.abs(denom) > 1e-9, denom, np.nan)
+    return np.where(np.isfinite(z) & (z > 0), z, IN_FRONT).astype(np.float32)
+
+
+def column_groups(ys: np.ndarray, xs: np.ndarray, jump: float) -> list[np.ndarray]:
+    """The pixels (ys, xs) (N,) of one blob split into runs of adjacent image columns whose lowest pixel
+    steps by at most `jump` pixels from one column to the next: (indices into ys) per run, left to right.
+    Two upright things side by side in the image, one standing farther up the picture than the other
+    reaches down (a near one cut by the frame's bottom, a farther one on the floor), are one blob whose
+    columns' bottoms jump where one ends and the other begins."""
+    x0 = xs.min()
+    cols = xs - x0
+    bottom = np.full(cols.max() + 1, -1, np.int64)
+    np.maximum.at(bottom, cols, ys)
+    present = bottom >= 0
+    step = np.ones(len(bottom), bool)  # a run starts at the first column, after a gap, or after a jump
+    step[1:] = ~present[:-1] | (np.abs(np.diff(bottom)) > jump)
+    run = np.cumsum(step) - 1
+    order = np.argsort(run[cols], kind="stable")
+    starts = np.searchsorted(run[cols][order], np.unique(run[cols]))
+    return np.split(order, starts[1:])
+
+
 def blob_depths(
     mask: np.ndarray,
     plate_depth: np.ndarray,
@@ -119,6 +204,7 @@ def blob_depths(
     up,
     probe_px: tuple[int, int] = (3, 10),
     min_contact: float = 0.4,
+    split_jump: float = 0.0,
 ) -> tuple[np.ndarray, list[Blob]]:
     """Per-pixel depth (h, w) float32 of the foreground blobs of one region, and the blobs.
 
@@ -129,64 +215,37 @@ def blob_depths(
     blob without a visible contact, else the depth of the contact's vertical plane (module docstring).
     Probes step `probe_px` pixels beyond each bottom pixel along the image's down; a contact needs at least
     `min_contact` of the bottom pixels to reach an upward-facing surface.
+
+    split_jump > 0: a blob without a contact is looked at again as runs of columns (`column_groups`, the
+    lowest pixel stepping by more than this share of the blob's height between runs): each run that has a
+    contact of its own gets its plane's depth, the others stay in front. The blob's `contact` is then the
+    first run's that has one.
     """
     import cv2
 
     up = np.asarray(up, float) / np.linalg.norm(up)
-    h, w = mask.shape
-    out = np.full((h, w), NO_MOVER, np.float32)
+    out = np.full(mask.shape, NO_MOVER, np.float32)
     n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     blobs = []
-    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
-    centre = -R.T @ t
     K_inv = np.linalg.inv(K)
+    args = (mask, plate_depth, pinhole_uv, K, K_inv, cam_from_world, up, probe_px, min_contact)
     for k in range(1, n):
         ys, xs = np.nonzero(labels == k)
-        cy, cx = int(_median(ys)), int(_median(xs))
-        d = down_direction(K, cam_from_world, up, pinhole_uv[cy, cx])
-        s = xs * d[0] + ys * d[1]
-        bottom = s > s.max() - 3.0
-        by, bx = ys[bottom], xs[bottom]
-        # walk down from each bottom pixel: the first pixel off the blob with a plate depth decides (a
-        # contact when its surface faces up); leaving the region first: nothing below is seen
-        pending = np.ones(len(by), bool)
-        hit = np.zeros(len(by), bool)
-        qy_hit, qx_hit = np.zeros(len(by), int), np.zeros(len(by), int)
-        for step in range(probe_px[0], probe_px[1] + 1):
-            qy, qx = np.rint(by + step * d[1]).astype(int), np.rint(bx + step * d[0]).astype(int)
-            inside = (qy >= 0) & (qy < h) & (qx >= 0) & (qx < w)
-            pending &= inside
-            cy_, cx_ = np.clip(qy, 0, h - 1), np.clip(qx, 0, w - 1)
-            decide = pending & ~mask[cy_, cx_] & (plate_depth[cy_, cx_] > 0)
-            got = decide.copy()
-            if decide.any():
-                got[decide] = upward_at(
-                    plate_depth, pinhole_uv, K, cam_from_world, up, cy_[decide], cx_[decide], K_inv=K_inv
-                )
-            hit |= got
-            qy_hit[got], qx_hit[got] = cy_[got], cx_[got]
-            pending &= ~decide
-            if not pending.any():
-                break
-        contacts = list(zip(qy_hit[hit], qx_hit[hit]))
-        depth = out[ys, xs]
-        contact = None
-        if len(contacts) >= max(1, min_contact * bottom.sum()):
-            q = np.array(contacts)
-            P = _world_points(pinhole_uv[q[:, 0], q[:, 1]], plate_depth[q[:, 0], q[:, 1]], K, cam_from_world, K_inv)
-            contact = np.median(P, axis=0)
-            normal = centre - contact
-            normal -= (normal @ up) * up  # vertical plane: its normal is horizontal, towards the camera
-            if np.linalg.norm(normal) > 1e-9:
-                nc = R @ (normal / np.linalg.norm(normal))
-                rays = _homogeneous(pinhole_uv[ys, xs]) @ K_inv.T
-                denom = rays @ nc
-                z = (nc @ (R @ contact + t)) / np.where(np.abs(denom) > 1e-9, denom, np.nan)
-                depth = np.where(np.isfinite(z) & (z > 0), z, IN_FRONT).astype(np.float32)
-            else:
-                contact = None
+        contact = _contact(ys, xs, *args)
+        depth = None
+        if contact is not None:
+            depth = _plane_depth(contact, ys, xs, pinhole_uv, K_inv, cam_from_world, up)
+            contact = None if depth is None else contact
         if contact is None:
             depth = np.full(len(ys), IN_FRONT, np.float32)
+            if split_jump > 0:
+                groups = column_groups(ys, xs, split_jump * (ys.max() - ys.min() + 1))
+                for g in groups if len(groups) > 1 else []:
+                    c = _contact(ys[g], xs[g], *args)
+                    z = None if c is None else _plane_depth(c, ys[g], xs[g], pinhole_uv, K_inv, cam_from_world, up)
+                    if z is not None:
+                        depth[g] = z
+                        contact = c if contact is None else contact
         out[ys, xs] = depth
         blobs.append(Blob(len(ys), contact, float(_median(depth))))
     return out, blobs

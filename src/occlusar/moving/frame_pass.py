@@ -48,6 +48,10 @@ class MovingConfig:
     snap_eps: float = 1e-3
     min_interior_frac: float = 0.005
     """A blob inside its region (not entering it) must cover this share of the frame (`DetectConfig`)."""
+    split_jump: float = 0.15
+    """A blob without a visible contact is looked at again as runs of image columns whose lowest pixel
+    steps by more than this share of its height between them (`moving.depth.blob_depths`): two things
+    side by side, a near one cut by the frame's bottom and one standing on the floor, found as one blob."""
     detect: DetectConfig = field(default_factory=DetectConfig)
 
 
@@ -472,7 +476,14 @@ class MovingOccluders:
             if not mask.any():
                 continue
             z_small, blobs = blob_depths(
-                mask, depth, uv, self.occ.K, cam_from_world, self.up, probe_px=(max(1, 3 // s), max(2, 10 // s))
+                mask,
+                depth,
+                uv,
+                self.occ.K,
+                cam_from_world,
+                self.up,
+                probe_px=(max(1, 3 // s), max(2, 10 // s)),
+                split_jump=self.cfg.split_jump,
             )
             z = np.where(np.isfinite(z_small), z_small, 1e30).astype(np.float32)
             if s > 1:
