@@ -66,3 +66,28 @@ def test_without_a_key_only_the_contact_shadow_darkens_under_the_ball():
     d = _frame_darkening(maps, np.array([[0.02, 0.0, 0.0], [0.5, 0.5, 0.0]]))
     assert np.all(d[0] > 0.2), d[0]  # where the ball touches the floor
     assert np.all(d[1] == 0), d[1]
+
+
+def test_the_maps_column_arithmetic_equals_numpys_on_arrays():
+    """The maps' row-wise helpers and projection give numpy's (N, 3) / (N, 2) results bit for bit, and the
+    contact lookup sampled only near its non-zero texels equals the lookup everywhere."""
+    from occlusar.composite import shadows
+
+    rng = np.random.default_rng(3)
+    a, b = rng.standard_normal((5000, 3)) * 7, rng.standard_normal((5000, 3))
+    assert np.array_equal(shadows._dots(a, b), np.sum(a * b, axis=-1))
+    assert np.array_equal(shadows._norms(a), np.linalg.norm(a, axis=-1))
+    sun = KeyLight("directional", (0.6, 0.0, 0.8), intensity=0.6, size=0.01)
+    maps = _maps(SceneLight(constant_sh([0.15] * 3), (sun,)).with_relative())
+    X = np.c_[rng.uniform(-0.6, 0.6, (4000, 2)), rng.uniform(-0.01, 0.05, 4000)]
+    view = maps.key_view
+    Xc = shadows.rigid(X, view.cam_from_world)
+    uv = Xc[:, :2] / Xc[:, 2][:, None] * [view.K[0, 0], view.K[1, 1]] + [view.K[0, 2], view.K[1, 2]] - 0.5
+    got, z = view.project(X)
+    assert np.array_equal(got, uv) and np.array_equal(z, Xc[:, 2])
+    uv, z = maps.contact_view.project(X)
+    top = shadows._sample(maps.contact_top, uv)
+    on_top = (top > 0) & (np.abs(z - top) < 0.05 * maps.object_size)
+    everywhere = np.where(on_top, shadows._sample(maps.contact, uv), 0.0).astype(np.float32)
+    assert np.count_nonzero(everywhere) > 100  # the points reach the contact shadow
+    assert np.array_equal(maps._contact_at(X), everywhere)

@@ -519,6 +519,8 @@ def _surface_samples(tri: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
     edges -= np.tile(origins, (1, 2)).reshape((-1, 2, 3))
     origins, edges = origins[face_index], edges[face_index]
     lengths = random((len(edges), 2, 1))
-    lengths[lengths.sum(axis=1).reshape(-1) > 1.0] -= 1.0  # outside the triangle: folded back into it
-    lengths = np.abs(lengths)
-    return (edges * lengths).sum(axis=1) + origins
+    # the sums over the axis of 2 written out (numpy's reduction of two values is their sum, in that order; a
+    # reduction over a short middle axis costs several times more)
+    fold = lengths[:, 0, 0] + lengths[:, 1, 0] > 1.0  # outside the triangle: folded back into it
+    lengths = np.abs(np.where(fold[:, None, None], lengths - 1.0, lengths))
+    return edges[:, 0] * lengths[:, 0] + edges[:, 1] * lengths[:, 1] + origins

@@ -53,11 +53,13 @@ class MapView:
 
     def project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Points (N, 3) world -> texel coordinates (N, 2) (array index convention) and depth z (N,)."""
-        Xc = rigid(X, self.cam_from_world)
-        z = Xc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = Xc[:, :2] / z[:, None] * [self.K[0, 0], self.K[1, 1]] + [self.K[0, 2], self.K[1, 2]] - 0.5
-        return uv, z
+        x, y, z = _rigid_columns(X, self.cam_from_world)
+        K = self.K
+        out = np.empty((len(z), 2))
+        with np.errstate(divide="ignore", invalid="ignore"):  # column by column, the same arithmetic as on (N, 2)
+            out[:, 0] = x / z * K[0, 0] + K[0, 2] - 0.5
+            out[:, 1] = y / z * K[1, 1] + K[1, 2] - 0.5
+        return out, z
 
     def unproject(self, depth: np.ndarray) -> np.ndarray:
         """World points (S, S, 3) of a depth map (S, S) of this camera (nan where empty)."""
@@ -72,8 +74,14 @@ class MapView:
 def rigid(X: np.ndarray, T: np.ndarray) -> np.ndarray:
     """T (4, 4) applied to points X (N, 3), column by column: a (N, 3) x (3, 3) product through a threaded
     BLAS costs far more than it computes on a busy machine."""
+    return np.stack(_rigid_columns(X, T), 1)
+
+
+def _rigid_columns(X: np.ndarray, T: np.ndarray) -> list[np.ndarray]:
+    """`rigid`'s three result columns (N,) each, unstacked."""
     R, t = T[:3, :3], T[:3, 3]
-    return np.stack([X[:, 0] * R[k, 0] + X[:, 1] * R[k, 1] + X[:, 2] * R[k, 2] + t[k] for k in range(3)], 1)
+    x, y, z = X[:, 0], X[:, 1], X[:, 2]
+    return [x * R[k, 0] + y * R[k, 1] + z * R[k, 2] + t[k] for k in range(3)]
 
 
 def map_view(eye: np.ndarray, target: np.ndarray, radius: float, reach: float, size: int = MAP_PX) -> MapView:
@@ -225,6 +233,7 @@ class ShadowMaps:
 
     def _contact_maps(self, above: MapView, below: MapView, rec: np.ndarray, bottom: np.ndarray, centre, radius, size):
         X = above.unproject(rec)
+        self._above_points = X  # for `reach_points`
         flat = np.nan_to_num(X.reshape(-1, 3))
         uv, _ = below.project(flat)
         zb = _sample(np.where(bottom > 0, bottom, 0).astype(np.float32), uv)
@@ -250,15 +259,14 @@ class ShadowMaps:
         """World points (N, 3) (at most 4000) of where the frame can darken: texels of either map with an
         effect; their image is the region each frame renders."""
         pts = []
-        for view, effect, rec in (
-            (self.key_view, self.shadow, self.receiver_depth),
-            (self.contact_view, self.contact, self.contact_top),
+        for view, effect, rec, X in (
+            (self.key_view, self.shadow, self.receiver_depth, self._key_points),
+            (self.contact_view, self.contact, self.contact_top, self._above_points),
         ):
             if view is None:
                 continue
             m = (effect > 0.01) & (rec > 0)
-            if m.any():
-                X = view.unproject(np.where(m, rec, 0))
+            if m.any():  # the maps' own points (`unproject` of rec, computed once in `_build`): the same there
                 pts.append(X[m])
         if not pts:
             return np.zeros((0, 3))
@@ -280,12 +288,12 @@ class ShadowMaps:
         looked up once here at the texel's own surface point, not per frame at every pixel's; the key's
         share is computed only at the texels that darken."""
         self.contact_tex = np.ascontiguousarray(np.dstack([self.contact, self.contact_top]), np.float32)
-        self.key_tex = None
+        self.key_tex = self._key_points = None
         if self.key_view is None:
             return
         rec = self.receiver_depth
         dark = np.zeros(rec.shape + (3,), np.float32)
-        X = self.key_view.unproject(rec)
+        X = self._key_points = self.key_view.unproject(rec)
         ys, xs = np.nonzero(rec > 0)
         ao = self._contact_at(X[ys, xs])
         some = (ao > 1e-3) | (self.shadow[ys, xs] > 1e-3)
@@ -298,9 +306,26 @@ class ShadowMaps:
     def _contact_at(self, X: np.ndarray) -> np.ndarray:
         """The contact shadow's darkening of the ambient (N,) at surface points X (N, 3), world frame."""
         uv, z = self.contact_view.project(X)
+        out = np.zeros(len(X), np.float32)
+        # sampled only where a bilinear sample of the contact map can be non-zero (its non-zero texels' box,
+        # one texel wider): elsewhere the sample is 0 and so is the result
+        ys, xs = np.nonzero(self.contact > 0)
+        if len(ys) == 0:
+            return out
+        near = (
+            (uv[:, 0] > xs.min() - 1)
+            & (uv[:, 0] < xs.max() + 1)
+            & (uv[:, 1] > ys.min() - 1)
+            & (uv[:, 1] < ys.max() + 1)
+        )
+        idx = np.nonzero(near)[0]
+        if len(idx) == 0:
+            return out
+        uv, z = uv[idx], z[idx]
         top = _sample(self.contact_top, uv)
         on_top = (top > 0) & (np.abs(z - top) < 0.05 * self.object_size)
-        return np.where(on_top, _sample(self.contact, uv), 0.0).astype(np.float32)
+        out[idx] = np.where(on_top, _sample(self.contact, uv), 0.0)
+        return out
 
     def darkening(self, depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> np.ndarray:
         """The darkening (h, w, 3) float32 of linear radiance, 1 - factor (module doc), of a frame camera's
@@ -370,13 +395,26 @@ def _key_share(X: np.ndarray, ys: np.ndarray, xs: np.ndarray, key: KeyLight, lig
     n = _normals(X[y0:y1, x0:x1])[ys - y0, xs - x0]
     P = X[ys, xs]
     towards = (np.asarray(key.position) - P) if key.kind == "point" else np.broadcast_to(key.direction, P.shape)
-    towards = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
-    n = np.where(np.sum(n * towards, axis=-1, keepdims=True) < 0, -n, n)
-    cos = np.clip(np.sum(n * towards, axis=-1), 0, None)
+    towards = towards / _norms(towards)[:, None]
+    # n . towards once: with n turned to face the light it is |n . towards| (negation is exact); the sums
+    # over the last axis of 3 written out in numpy's order (a reduction over a short axis costs far more)
+    dot = _dots(n, towards)
+    n = np.where((dot < 0)[:, None], -n, n)
+    cos = np.clip(np.where(dot < 0, -dot, dot), 0, None)
     amb = np.clip(sh_eval(light.sh, np.nan_to_num(n)), 1e-6, None)
     fall = key.falloff(P)[:, None] if key.kind == "point" else 1.0
     k = key.radiance()[None] * fall * cos[:, None]
     return np.nan_to_num(k / (amb + k)).astype(np.float32)
+
+
+def _dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) row-wise dot products of a, b (N, 3): `np.sum(a * b, axis=-1)` (the same order: (0 + 1) + 2)."""
+    return (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]) + a[:, 2] * b[:, 2]
+
+
+def _norms(a: np.ndarray) -> np.ndarray:
+    """(N,) row lengths of a (N, 3): `np.linalg.norm(a, axis=-1)`, the same arithmetic."""
+    return np.sqrt(_dots(a, a))
 
 
 def _variable_blur(img: np.ndarray, sigma: np.ndarray) -> np.ndarray:
