@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from occlusar.dense.depth import depth_normals
 from occlusar.dense.filtering import filter_depth
+from occlusar.dense.normals import depth_normals
 from occlusar.dense.views import DenseView
 from occlusar.geometry import se3
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from occlusar.dense.depth import depth_normals
+from occlusar.dense.normals import depth_normals
 from occlusar.geometry import se3
 from occlusar.mesh.fusion import fused_points, poisson_mesh, trimmed_faces_to_keep_as_holes
 

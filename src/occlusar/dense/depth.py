@@ -120,29 +120,6 @@ def texture_mask(grey: np.ndarray, block: int, min_std: float) -> np.ndarray:
     return np.sqrt(np.maximum(v, 0)) >= min_std
 
 
-def depth_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Normals (H, W, 3) float32, camera frame, facing the camera (0 where depth is unknown).
-
-    depth : (H, W) float32, NaN or 0 = unknown; K : (3, 3) index convention.
-    """
-    h, w = depth.shape
-    d = np.where(depth > 0, depth, np.nan).astype(np.float32)
-    uu, vv = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    P = np.stack([(uu - K[0, 2]) / K[0, 0] * d, (vv - K[1, 2]) / K[1, 1] * d, d], -1)
-    du = np.zeros_like(P)
-    dv = np.zeros_like(P)
-    du[:, 1:-1] = P[:, 2:] - P[:, :-2]
-    dv[1:-1] = P[2:] - P[:-2]
-    n = np.cross(dv, du)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = n / norm
-    flip = np.sum(n * P, -1) > 0  # must face the camera: n . P < 0
-    n[flip] *= -1
-    n[~np.isfinite(n).all(-1)] = 0
-    return n.astype(np.float32)
-
-
 FILTER_FIELDS = ("min_consistent_views", "filter_neighbours", "free_space_margin", "free_space_views")  # filter only
 
 
@@ -220,19 +197,36 @@ def near_side_of_jumps(depth: np.ndarray, radius: int, jump: float) -> np.ndarra
 
 def save_depth(path: Path, view: DenseView, depth: np.ndarray, confidence: np.ndarray, key: str, **extra) -> None:
     """Write one view's depth npz atomically (depth 0 = unknown; normals from the depth)."""
+    from .normals import depth_normals  # numba: imported by the stages that write depth, not by their readers
+
     d = np.nan_to_num(depth, nan=0.0).astype(np.float32)
+    arrays = {
+        "depth": d,
+        "confidence": confidence.astype(np.float32),
+        "normals": depth_normals(d, view.K_opencv).astype(np.float16),
+        "K": view.K_opencv,
+        "cam_from_world": view.cam_from_world,
+        "key": np.array(key),
+        **extra,
+    }
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(
-                f,
-                depth=d,
-                confidence=confidence.astype(np.float32),
-                normals=depth_normals(d, view.K_opencv).astype(np.float16),
-                K=view.K_opencv,
-                cam_from_world=view.cam_from_world,
-                key=np.array(key),
-                **extra,
-            )
+        write_npz(tmp, arrays)
+
+
+NPZ_LEVEL = 1
+"""zlib level of the depth files. NumPy's `savez_compressed` uses zlib's default, 6: level 1 compresses a
+depth file's three maps in about 60 % of its CPU time, and the file is about 4 % larger."""
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """`np.savez_compressed(path, **arrays)` at zlib level `NPZ_LEVEL`: the same members ("NAME.npy"), read back
+    by `np.load` as the same arrays."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=NPZ_LEVEL) as zf:
+        for name, a in arrays.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as out:
+                np.lib.format.write_array(out, np.asanyarray(a), allow_pickle=False)
 
 
 def load_depth(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
