@@ -262,7 +262,9 @@ class LightPass(FramePass):
         some = np.maximum(np.maximum(dark[..., 0], dark[..., 1]), dark[..., 2]) > 1e-3
         r, c = np.nonzero(some.any(1))[0], np.nonzero(some.any(0))[0]
         sub = (slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1))
-        fac[sub] = np.rint(255.0 * (1.0 - dark[sub]) ** (1.0 / GAMMA)).astype(np.uint8)
+        d, f = dark[sub], fac[sub]
+        big = d > 1e-3  # the values the gamma takes below 255, the others stay 255
+        f[big] = np.rint(255.0 * (1.0 - d[big]) ** (1.0 / GAMMA)).astype(np.uint8)
         if self.warp is not None:
             return self._into_frame(fac, hx0, hy0)
         # only the grid's darkened part (one texel around it, for the bilinear edge) is resampled

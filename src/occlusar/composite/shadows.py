@@ -375,12 +375,19 @@ def _lookup(tex: np.ndarray, view: MapView, T: np.ndarray, x, y, z) -> tuple[np.
 
     T = np.asarray(T, np.float32)  # float32 throughout: the tests' tolerances are 1 % of a depth
     zm = T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(zm > 0, 1.0 / zm, 0.0).astype(np.float32)
-    u = (T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]) * inv * view.K[0, 0] + (view.K[0, 2] - 0.5)
-    v = (T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]) * inv * view.K[1, 1] + (view.K[1, 2] - 0.5)
-    u = np.where(zm > 0, u, -10.0).astype(np.float32)
-    v = np.where(zm > 0, v, -10.0).astype(np.float32)
+    front = zm > 0
+    behind = ~front
+    inv = np.zeros(zm.shape, np.float32)
+    np.divide(1.0, zm, out=inv, where=front)  # 1 / zm in front, 0 behind
+    # K's entries are float64: the texel coordinates are computed in float64, then stored as float32
+    u = ((T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]) * inv * view.K[0, 0] + (view.K[0, 2] - 0.5)).astype(
+        np.float32
+    )
+    v = ((T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]) * inv * view.K[1, 1] + (view.K[1, 2] - 0.5)).astype(
+        np.float32
+    )
+    u[behind] = -10.0
+    v[behind] = -10.0
     out = cv2.remap(tex, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return out.reshape(u.shape + tex.shape[2:]), zm
 
