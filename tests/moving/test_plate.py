@@ -51,6 +51,29 @@ def test_chunks_partition_the_faces_and_keep_the_visuals():
         assert np.all(c.vertices >= box.min(0) - 1e-9) and np.all(c.vertices <= box.max(0) + 1e-9)
 
 
+def test_the_plate_cache_keeps_the_patches_and_a_cached_plate_counts_no_faces(tmp_path, monkeypatch):
+    import occlusar.moving.plate as plate
+
+    obj = _textured_obj(tmp_path / "m")
+    obj.write_text(obj.read_text() + "v 1 1 0\nvt 1 1\nf 2/2 4/4 3/3\n")  # two faces, the occluder one
+    occluder = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0.5, 1, 0]], [[0, 1, 2]])
+    first = plate.plate_mesh(occluder, obj, tmp_path / "cache", patch_faces=1)
+    expected = plate.face_patches(np.asarray(occluder.vertices, float), np.asarray(occluder.faces), 1)
+    got = first.metadata["face_patches"]
+    assert got[0] == 1 and all(np.array_equal(a, b) for a, b in zip(got[1:], expected, strict=True))
+
+    def no_count(path):
+        raise AssertionError("a cached plate counted the mesh's faces again")
+
+    monkeypatch.setattr(plate, "face_count", no_count)
+    monkeypatch.setattr(plate, "face_patches", lambda *a: (_ for _ in ()).throw(AssertionError("patches again")))
+    again = plate.plate_mesh(occluder, obj, tmp_path / "cache", patch_faces=1)
+    assert np.array_equal(again.visual.vertex_colors, first.visual.vertex_colors)
+    assert all(np.array_equal(a, b) for a, b in zip(again.metadata["face_patches"][1:], expected, strict=True))
+    with pytest.raises(AssertionError, match="patches again"):  # another patch size: the colours only
+        plate.plate_mesh(occluder, obj, tmp_path / "cache", patch_faces=2)
+
+
 def test_the_plate_mesh_is_the_occluder_coloured_by_the_texture_and_a_new_texture_is_read_again(tmp_path):
     import os
 

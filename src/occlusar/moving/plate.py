@@ -250,7 +250,11 @@ def face_count(path: Path) -> int:
     return len(load_appearance_mesh(path).faces)
 
 
-def plate_mesh(occluder, path: Path, cache_dir: Path | None):
+PATCH_FACES = 256
+"""Faces per patch of the culled plate (`face_patches`, `PlateRenderer`)."""
+
+
+def plate_mesh(occluder, path: Path, cache_dir: Path | None, patch_faces: int = PATCH_FACES):
     """The background plate's mesh: the composite's occluder (trimesh, world frame, already decimated: the
     software rasteriser's cost per frame follows the triangles drawn) coloured from the appearance of the
     scene mesh at `path` (its texture, or its vertex colours) at the nearest points. Returns a
@@ -258,7 +262,11 @@ def plate_mesh(occluder, path: Path, cache_dir: Path | None):
 
     A mesh with no more faces than the occluder (a small or given mesh) is the plate itself, textured.
     The colours are kept in `cache_dir` for the next run, under a name carrying the fingerprint of the mesh,
-    of the files it names and of the occluder's geometry (an edited mesh or texture is read again).
+    of the files it names and of the occluder's geometry (an edited mesh or texture is read again), with
+    the occluder's patches for culling (`face_patches` of `patch_faces`: the same for the same geometry),
+    which the returned mesh carries in `metadata["face_patches"]` for `PlateRenderer`. A cache that is
+    there also says the mesh is larger than the occluder (it is written only then): its faces are not
+    counted again (a reconstruction's OBJ is tens of MB).
     """
     import hashlib
 
@@ -267,32 +275,46 @@ def plate_mesh(occluder, path: Path, cache_dir: Path | None):
     path = Path(path)
     check_appearance_files(path)
     v, f = np.asarray(occluder.vertices, np.float64), np.asarray(occluder.faces)
-    if face_count(path) <= len(f):  # a mesh as small as the occluder: drawn as it is, its texture kept
-        return load_appearance_mesh(path)
     cached = None
     if cache_dir is not None:
         named = [t for _, t in _obj_textures(path)] if path.suffix.lower() == ".obj" else []
         geometry = np.ascontiguousarray(v, np.float32).tobytes() + np.ascontiguousarray(f, np.int64).tobytes()
         key = fingerprint_files([path, *named])[:12] + hashlib.sha1(geometry).hexdigest()[:8]
         cached = Path(cache_dir) / f"plate_{key}.npz"
-    colours = None
+    colours = patches = None
     if cached is not None and cached.is_file():
         try:
             with np.load(cached) as z:
                 colours = z["colors"] if len(z["colors"]) == len(v) else None
+                if colours is not None and "patch" in z.files and int(z["patch_faces"]) == patch_faces:
+                    patches = (z["patch"], z["patch_sizes"], z["patch_corners"])
+                    patches = patches if len(patches[0]) == len(f) else None
         except (OSError, KeyError, ValueError) as e:  # a damaged cache is rebuilt
             log.warning("ignoring the cached plate colours %s: %s", cached, e)
-    if colours is None:
-        colours = transfer_colours(*appearance_points(path), v)
+            colours = None
+    if colours is None and face_count(path) <= len(f):  # as small as the occluder: drawn as it is, textured
+        return load_appearance_mesh(path)
+    if colours is None or patches is None:
+        if colours is None:
+            colours = transfer_colours(*appearance_points(path), v)
+        patches = face_patches(v, f, patch_faces)
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)
             for old in cached.parent.glob("plate_*"):  # caches of earlier meshes
                 old.unlink(missing_ok=True)
             with atomic_path(cached) as tmp:
                 with open(tmp, "wb") as fh:
-                    np.savez(fh, colors=colours)
+                    np.savez(
+                        fh,
+                        colors=colours,
+                        patch=patches[0],
+                        patch_sizes=patches[1],
+                        patch_corners=patches[2],
+                        patch_faces=patch_faces,
+                    )
     out = trimesh.Trimesh(v, f, process=False)
     out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=np.c_[colours, np.full(len(v), 255, np.uint8)])
+    out.metadata["face_patches"] = (patch_faces, *patches)
     return out
 
 
@@ -431,7 +453,7 @@ class PlateRenderer:
         zfar: float,
         chunk_faces: int = 20_000,
         cull_faces: bool = True,
-        patch_faces: int = 256,
+        patch_faces: int = PATCH_FACES,
     ):
         self.renderer = renderer
         self.K = np.asarray(K, float)
@@ -445,7 +467,11 @@ class PlateRenderer:
             self._faces = np.asarray(mesh.faces, np.int64)
             self._colours = np.asarray(mesh.visual.vertex_colors, np.uint8)
             self._colours_f: np.ndarray | None = None  # as float32 in [0, 1], for a renderer of arrays
-            self._patch, self._patch_faces, self._boxes = face_patches(self._vertices, self._faces, patch_faces)
+            known = getattr(mesh, "metadata", {}).get("face_patches")  # `plate_mesh`'s, from its cache
+            if known is not None and known[0] == patch_faces and len(known[1]) == len(self._faces):
+                self._patch, self._patch_faces, self._boxes = known[1:]
+            else:
+                self._patch, self._patch_faces, self._boxes = face_patches(self._vertices, self._faces, patch_faces)
             self._drawn = np.zeros(len(self._boxes), bool)  # the patches of the subset on the GPU
             self._present = False
             self._pose: np.ndarray | None = None  # the pose, patches and rectangles `prepare` last checked
