@@ -604,7 +604,8 @@ class ArrayRenderer:
         GL = self.GL
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fb[3])
         GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._fb[0])
-        GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
+        if not depth_only:  # a depth-only render's colour is never read: not resolved either
+            GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
         if want_depth or depth_only:
             GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
         GL.glDisable(GL.GL_SCISSOR_TEST)
