@@ -97,7 +97,7 @@ def command(
     ws = Workspace(workspace)
     with ws.write_lock("fuse"):
         seq = open_sequence(cfg)
-        # the first frames decode on a thread of their own while the tracker's kernels and Open3D import
+        # the first frames decode on a thread of their own while the tracker's kernels import
         early = EarlyDecode(seq, selected_frames(seq, cfg))
         from ..rgbd.fuse import run_fuse
 

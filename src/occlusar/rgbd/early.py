@@ -1,7 +1,7 @@
 """The first frames of a sequence decoded on a thread of its own, from the command's start.
 
 `occlusar fuse` spends its first second or so on one core, importing its compiled kernels (numba) and
-Open3D. Decoding the PNGs (about 12 CPU ms a 640x480 pair, inside OpenCV, which releases the GIL) fills the
+setting numba up. Decoding the PNGs (about 12 CPU ms a 640x480 pair, inside OpenCV, which releases the GIL) fills the
 other core meanwhile. The decoded pairs wait, as the files' uint8 colour and uint16 depth, until the
 tracker's read-ahead takes them. At most `EARLY_BYTES` of them are decoded, so the memory does not grow
 with the sequence; the tracker's own read-ahead decodes the rest.

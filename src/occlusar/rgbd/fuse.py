@@ -265,7 +265,7 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig, early: EarlyDecode | None
     times, poses, bad, lost = [], [], [], []
     t_read = 0.0
     read_timing = {"pyramid_s": 0.0}  # written by the decode thread only
-    # the tracker first: with the decode thread started before it (its volume imports Open3D meanwhile) one
+    # the tracker first: with the decode thread started before it (its volume then imported Open3D meanwhile) one
     # test run ended in "dictionary changed size during iteration" (cause not found)
     tracker = Tracker(seq, cfg)
     t_start = time.perf_counter()

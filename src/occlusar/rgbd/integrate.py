@@ -1,4 +1,4 @@
-"""Projective TSDF integration into Open3D's VoxelBlockGrid memory, compiled with numba.
+"""Projective TSDF integration into the block volume (`TSDFVolume`, Open3D's VoxelBlockGrid layout), in numba.
 
 The same update as Open3D 0.20's `VoxelBlockGrid.integrate` (its CPU kernel: each voxel of the given blocks
 projected to the nearest depth pixel, sdf = depth - z_cam, skipped below -trunc, clipped to +trunc, running

@@ -1,6 +1,6 @@
 """Ray casting of a sparse block TSDF (KinectFusion's model prediction), compiled with numba.
 
-The volume is Open3D's VoxelBlockGrid memory read in place (`TSDFVolume.blocks`): `keys` (N, 3) int32 block
+The volume is `TSDFVolume`'s memory read in place (`TSDFVolume.blocks`, Open3D's VoxelBlockGrid layout): `keys` (N, 3) int32 block
 coordinates, `tsdf` and `weight` (capacity, R, R, R) float32 indexed [block, z, y, x], the TSDF of voxel
 (i, j, k) = block * R + (x, y, z) stored at the voxel CORNER (i, j, k) * voxel (world frame, metres), as a
 fraction of the truncation distance in [-1, 1]. Open3D's own `VoxelBlockGrid.ray_cast` is not used: it can

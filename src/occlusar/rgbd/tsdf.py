@@ -1,11 +1,16 @@
-"""TSDF fusion with open3d's tensor VoxelBlockGrid: integrate frames, raycast model depth, extract a mesh.
+"""The sparse TSDF volume with colour: integrate frames, raycast model depth, extract a mesh.
 
-Block allocation and mesh extraction are Open3D's; the voxel update (`integrate.py`) and the model raycast
-(`raycast.py`) are occlusar's own kernels over Open3D's memory.
+All of it is occlusar's own, compiled with numba, in numpy arrays: block allocation (`blocks.py`, the
+blocks Open3D 0.20's `VoxelBlockGrid` allocates), the voxel update (`integrate.py`, Open3D's update), the
+model raycast (`raycast.py`) and the mesh (`marching.py`, Open3D's vertices). Open3D is not imported: its
+import took about 0.6 CPU s of every `fuse`'s start, its block allocation about 3 ms a frame, and its mesh
+extraction 0.3 s on one core holding the GIL. The layout is the one those kernels read: tsdf, weight
+(C, R, R, R) and color (C, R, R, R, 3) float32 [row, z, y, x], R = 8 voxels a block side, the TSDF as a
+fraction of the truncation distance and the colour as 0-255 floats, voxel (i, j, k) = block * R + (x, y, z)
+at world position (i, j, k) * voxel (metres). The arrays double when the blocks outgrow them, so the memory
+follows the scene (Open3D reserved 40,000 blocks, 400 MB, up front).
 
-The legacy ScalableTSDFVolume returned empty meshes with open3d 0.20 here; the tensor VoxelBlockGrid works.
-Depth is float32 metres, colour uint8 (stored as 0-255 floats, as Open3D's uint8 kernel does); poses are
-cam_from_world.
+Depth is float32 metres, colour uint8; poses are cam_from_world.
 """
 
 from __future__ import annotations
@@ -14,11 +19,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .blocks import BlockTable, neighbours
 from .integrate import integrate_blocks
-from .raycast import block_table, raycast
+from .raycast import raycast
 
-DEPTH_UNITS = 5000.0
-"""Depth units per metre of the uint16 depth handed to Open3D's own integration (`integrate_open3d`)."""
+RES = 8
+"""Voxels along a block's side."""
 
 
 def _integration_K(K: np.ndarray) -> np.ndarray:
@@ -31,94 +37,70 @@ def _integration_K(K: np.ndarray) -> np.ndarray:
 
 
 class TSDFVolume:
-    """A sparse TSDF volume with colour (voxel size in metres, truncation = `trunc_voxels` voxels)."""
+    """A sparse TSDF volume with colour (voxel size in metres, truncation = `trunc_voxels` voxels);
+    `block_count`: the blocks room is made for at first (it grows)."""
 
     def __init__(
-        self, voxel_size: float = 0.01, trunc_voxels: float = 4.0, max_depth: float = 4.0, block_count: int = 40000
+        self, voxel_size: float = 0.01, trunc_voxels: float = 4.0, max_depth: float = 4.0, block_count: int = 4096
     ):
-        from ..mesh.open3d_import import open3d
-
-        o3d = open3d()  # without open3d.visualization (dash, plotly: about 0.9 CPU s of the start)
-        o3c = o3d.core
-        self.o3d, self.o3c = o3d, o3c
-        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # range-map reallocation chatter
-        self.device = o3c.Device("CPU:0")
         self.voxel_size, self.trunc_voxels, self.max_depth = voxel_size, trunc_voxels, max_depth
-        self.grid = o3d.t.geometry.VoxelBlockGrid(
-            attr_names=("tsdf", "weight", "color"),
-            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-            attr_channels=((1), (1), (3)),
-            voxel_size=voxel_size,
-            block_resolution=8,
-            block_count=block_count,
-            device=self.device,
-        )
+        cap = max(int(block_count), 16)
+        self.tsdf = np.zeros((cap, RES, RES, RES), np.float32)
+        self.weight = np.zeros((cap, RES, RES, RES), np.float32)
+        self.color = np.zeros((cap, RES, RES, RES, 3), np.float32)
+        self.table = BlockTable(cap, self._grow)
         self.frames = 0
         self._last_blocks: np.ndarray | None = None
 
-    def _tensors(self, K: np.ndarray, cam_from_world: np.ndarray):
-        o3c = self.o3c
-        return o3c.Tensor(np.asarray(K, np.float64)), o3c.Tensor(np.asarray(cam_from_world, np.float64))
+    def _grow(self, capacity: int) -> None:
+        """Room for `capacity` blocks: the row arrays copied into larger zeroed ones (new blocks start at 0)."""
+        n = self.table.n
+        for name in ("tsdf", "weight", "color"):
+            old = getattr(self, name)
+            new = np.zeros((capacity,) + old.shape[1:], np.float32)
+            new[:n] = old[:n]
+            setattr(self, name, new)
 
     def integrate(self, depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> None:
         """Fuse depth (H, W) float32 metres and colour (H, W, 3) uint8 seen from cam_from_world (4, 4).
 
-        Open3D finds and allocates the blocks within the truncation band of the readings; the voxels are
-        updated by `integrate.integrate_blocks` (Open3D's update, in a fifth of its time)."""
-        o3d, o3c = self.o3d, self.o3c
+        The blocks within the truncation band of the readings are found and allocated (`blocks.py`), then
+        their voxels updated (`integrate.integrate_blocks`)."""
         depth = np.ascontiguousarray(depth, np.float32)
         K_int = _integration_K(K)
-        intr, extr = self._tensors(K_int, cam_from_world)
-        d = o3d.t.geometry.Image(o3c.Tensor(depth))
-        blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, 1.0, self.max_depth, self.trunc_voxels)
-        hashmap = self.grid.hashmap()
-        _, added = hashmap.activate(blocks)
-        rows, _ = hashmap.find(blocks)
-        keys = blocks.numpy()
-        # the attribute views are taken after activate, which may have reallocated the buffers
+        T = np.asarray(cam_from_world, np.float64)
+        world_from_cam = np.eye(4)  # as Open3D inverts the extrinsic, before its float32 ray set-up
+        world_from_cam[:3, :3] = T[:3, :3].T
+        world_from_cam[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+        trunc = self.trunc_voxels * self.voxel_size
+        rows = self.table.touch(depth, K_int, world_from_cam, trunc, self.max_depth, RES * self.voxel_size)
+        keys = self.table.keys[rows]
+        # the arrays are read after touch, which may have grown them
         integrate_blocks(
-            rows.numpy(),
+            rows,
             keys,
-            added.numpy(),
-            self.grid.attribute("tsdf").numpy()[..., 0],
-            self.grid.attribute("weight").numpy()[..., 0],
-            self.grid.attribute("color").numpy(),
+            np.zeros(len(rows), np.bool_),  # new blocks are zeros already
+            self.tsdf,
+            self.weight,
+            self.color,
             depth,
             rgb,
             K_int,
-            cam_from_world,
+            T,
             self.voxel_size,
-            self.trunc_voxels * self.voxel_size,
+            trunc,
             self.max_depth,
         )
-        self._last_blocks = keys.copy()  # (M, 3) int32 block coordinates this frame touched
-        self.frames += 1
-
-    def integrate_open3d(self, depth: np.ndarray, rgb: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> None:
-        """`integrate` by Open3D's own kernel (uint16 depth in 1/5000 m, uint8 colour): the reference it matches."""
-        o3d, o3c = self.o3d, self.o3c
-        intr, extr = self._tensors(_integration_K(K), cam_from_world)
-        d = o3d.t.geometry.Image(o3c.Tensor(np.clip(depth * DEPTH_UNITS + 0.5, 0, 65535).astype(np.uint16)))
-        c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, np.uint8)))
-        blocks = self.grid.compute_unique_block_coordinates(
-            d, intr, extr, DEPTH_UNITS, self.max_depth, self.trunc_voxels
-        )
-        self.grid.integrate(blocks, d, c, intr, intr, extr, DEPTH_UNITS, self.max_depth, self.trunc_voxels)
-        self._last_blocks = blocks.numpy().copy()
+        self._last_blocks = keys  # (M, 3) int32 block coordinates this frame touched
         self.frames += 1
 
     def blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The volume's memory, read in place: (keys (N, 3) int32 block coordinates of the active blocks,
+        """The volume's memory in place: (keys (N, 3) int32 block coordinates of the allocated blocks,
         buf (N,) int32 their rows, tsdf, weight (capacity, R, R, R) float32 [row, z, y, x]).
 
-        The arrays are views of Open3D's buffers, valid until the next integrate (which may reallocate them).
-        """
-        hashmap = self.grid.hashmap()
-        buf = hashmap.active_buf_indices().numpy().astype(np.int32)
-        keys = hashmap.key_tensor().numpy()[buf]
-        tsdf = self.grid.attribute("tsdf").numpy()[..., 0]
-        weight = self.grid.attribute("weight").numpy()[..., 0]
-        return keys, buf, tsdf, weight
+        The arrays are the volume's own, valid until the next integrate (which may grow them)."""
+        n = self.table.n
+        return self.table.keys[:n], np.arange(n, dtype=np.int32), self.tsdf, self.weight
 
     def raycast_depth(
         self,
@@ -136,16 +118,16 @@ class TSDFVolume:
         voxel corners (a half-voxel offset along each axis). K has pixel centres at integers. start: optional
         (height, width) per-ray start depths (`raycast.raycast`).
         """
-        keys, buf, tsdf, weight = self.blocks()
-        if len(buf) == 0:
+        if self.table.n == 0:
             return np.zeros((height, width), np.float32)
+        n = self.table.n
         # the blocks the last integrated frame touched bound the rays (the model near the pose we predict
         # from, as Open3D's SLAM pipeline does); the march itself reads every block
         return raycast(
-            keys,
-            block_table(keys, buf),
-            tsdf,
-            weight,
+            self.table.keys[:n],
+            (self.table.table_keys, self.table.table_rows),
+            self.tsdf,
+            self.weight,
             self.voxel_size,
             self.trunc_voxels * self.voxel_size,
             K,
@@ -160,15 +142,16 @@ class TSDFVolume:
         )
 
     def extract_mesh(self, weight_threshold: float = 2.0) -> FusedMesh:
-        """Coloured triangle mesh (world frame) of voxels seen with at least that weight."""
-        m = self.grid.extract_triangle_mesh(weight_threshold=weight_threshold)
-        # read the tensors in place: to_legacy() copied them into Eigen vectors (50 ms of the fr1_rpy mesh);
-        # the same values as its float64 arrays
-        v = m.vertex.positions.numpy().astype(np.float64)
-        f = m.triangle.indices.numpy().astype(np.int64) if "indices" in m.triangle else np.zeros((0, 3), np.int64)
-        col = m.vertex.colors.numpy().astype(np.float64) if "colors" in m.vertex else np.full((len(v), 3), 0.7)
-        rgba = np.concatenate([np.clip(col * 255, 0, 255), np.full((len(v), 1), 255)], 1).astype(np.uint8)
-        return FusedMesh(v, f, rgba)
+        """Coloured triangle mesh (world frame) of voxels seen with more than that weight (`marching.py`)."""
+        from .marching import marching_cubes
+
+        n = self.table.n
+        keys = self.table.keys[:n]
+        nb = neighbours(self.table.table_keys, self.table.table_rows, keys, n)
+        v, f, col = marching_cubes(self.tsdf, self.weight, self.color, keys, nb, self.voxel_size, weight_threshold)
+        # the colours as Open3D's float32 [0, 1] would be read back: clipped and truncated to bytes
+        rgba = np.concatenate([np.clip(col.astype(np.float64) * 255, 0, 255), np.full((len(v), 1), 255)], 1)
+        return FusedMesh(v.astype(np.float64), f.astype(np.int64), rgba.astype(np.uint8))
 
 
 class FusedMesh(NamedTuple):

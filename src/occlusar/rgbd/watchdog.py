@@ -4,7 +4,7 @@ A call stuck in C++ cannot be interrupted from Python: no exception reaches a th
 the interpreter. So `CallBudget.run` runs each call in a worker thread and waits for it at most the budget;
 past it the caller gets StageFailed naming what hung, and the normal error path follows (the stage recorded
 "failed" in the manifest, one line to the user, exit code 3). This works because the calls it guards release
-the GIL while they run (Open3D's tensor TSDF calls and occlusar's numba kernels do), so the waiting thread
+the GIL while they run (occlusar's numba kernels do, as did Open3D's tensor TSDF calls), so the waiting thread
 keeps running. The stuck worker is a daemon thread, and since a process with a thread stuck in a native
 library may then block in the library's teardown at exit, the process ends with os._exit at interpreter
 exit while such a thread is still alive (after the standard streams and log handlers are flushed).
