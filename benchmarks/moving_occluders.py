@@ -13,7 +13,9 @@ poses, or the true ones with --poses true) and scored against the truth masks:
 
 * mover scenes: pooled occlusion IoU over the frames where a mover is in front of a virtual object
   (truth/mover_masks has a 255 pixel), pooled IoU over all frames, and the virtual pixels drawn over a
-  nearer mover (predicted visible where truth/mover_masks is 255) as a share of those pixels;
+  nearer mover (predicted visible where truth/mover_masks is 255) as a share of those pixels; and both
+  IoUs of a perfect mover pass on the same composite (the `off` masks less every pixel a truth mover
+  hides: the cap that the static occlusion's own errors set);
 * videos without movers (static, exposure drift; with --sample also data/sample_scene): pooled IoU auto
   minus off, and false foreground: matte pixels (--moving-masks > 127) inside the objects' image
   rectangles (their vertices projected with the true pose) over the rectangles' area;
@@ -177,6 +179,12 @@ def score_movers(root: Path, out: Path) -> dict:
         res[f"iou_all_{mode}"] = pooled_iou(pred, truth)
         over = sum(int(((p > 0) & (m == 255)).sum()) for p, m in zip(pred, movers))
         res[f"drawn_over_mover_{mode}"] = over / max(sum(int((m == 255).sum()) for m in movers), 1)
+    # what a perfect mover pass would reach on this composite: the `off` masks less every pixel a truth mover
+    # hides (the static occlusion's own errors left as they are), the cap the pass works under
+    off = _masks(out / "off_masks")
+    perfect = [np.where(m == 255, 0, p) for p, m in zip(off, movers, strict=True)]
+    res["iou_front_perfect_pass"] = pooled_iou([perfect[i] for i in front], [truth[i] for i in front])
+    res["iou_all_perfect_pass"] = pooled_iou(perfect, truth)
     return res
 
 
@@ -241,7 +249,9 @@ def main() -> None:
                 f"{row['movers']['iou_front_off']:.4f}, {row['movers']['frames_mover_in_front']} frames), all "
                 f"{row['movers']['iou_all_auto']:.4f} (off {row['movers']['iou_all_off']:.4f}), drawn over a "
                 f"nearer mover {100 * row['movers']['drawn_over_mover_auto']:.2f} % (off "
-                f"{100 * row['movers']['drawn_over_mover_off']:.2f} %), speed {row['movers']['speed_ratio']:.2f}x "
+                f"{100 * row['movers']['drawn_over_mover_off']:.2f} %), a perfect mover pass "
+                f"{row['movers']['iou_front_perfect_pass']:.4f} / {row['movers']['iou_all_perfect_pass']:.4f}, "
+                f"speed {row['movers']['speed_ratio']:.2f}x "
                 f"({st['auto']['fps']} / {st['off']['fps']} fps)",
                 flush=True,
             )
@@ -278,6 +288,7 @@ def main() -> None:
     for video, key in (
         ("movers", "iou_front_auto"),
         ("movers", "iou_all_auto"),
+        ("movers", "iou_all_perfect_pass"),
         ("movers", "drawn_over_mover_auto"),
         ("movers", "speed_ratio"),
         ("static", "iou_auto_minus_off"),
