@@ -427,13 +427,20 @@ class ArrayRenderer:
         znear: float = 0.01,
         zfar: float = 1000.0,
         depth: bool = True,
-    ) -> tuple[np.ndarray, np.ndarray | None]:
+        colour: bool = True,
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Premultiplied colour + coverage (H, W, 4) uint8 and depth (H, W) float32; see
-        `offscreen.Renderer.render_rgba`."""
+        `offscreen.Renderer.render_rgba`. `colour=False`: the depth alone is read back (colour None), of the
+        same draw (its programs, so the same depth values and driver state)."""
         if self._routed(only):
-            return self._other.render_rgba(K, cam_from_world, width, height, only, lambert, znear, zfar, depth)
+            out = self._other.render_rgba(
+                K, cam_from_world, width, height, only, lambert, znear, zfar, depth or not colour
+            )
+            return out if colour else (None, out[1])
         if lambert is not None and not hasattr(lambert, "shader_defines"):
             lambert = (float(lambert[0]), float(lambert[1]))
+        if not colour:
+            return None, self._draw(K, cam_from_world, width, height, only, znear, zfar, "rgba", lambert, True, False)
         return self._draw(K, cam_from_world, width, height, only, znear, zfar, "rgba", lambert, depth)
 
     def render_depth(
@@ -513,7 +520,7 @@ class ArrayRenderer:
             )
         return program
 
-    def _draw(self, K, cam_from_world, w, h, only, znear, zfar, kind, lambert, want_depth):
+    def _draw(self, K, cam_from_world, w, h, only, znear, zfar, kind, lambert, want_depth, want_colour=True):
         GL = self.GL
         self._current()
         w, h = int(w), int(h)
@@ -554,7 +561,7 @@ class ArrayRenderer:
                 self._draw_primitive(GL, program, gp, node.pose, depth_only)
         GL.glUseProgram(0)
         GL.glFlush()
-        out = self._read(w, h, znear, zfar, depth_only, want_depth)
+        out = self._read(w, h, znear, zfar, depth_only or not want_colour, want_depth)
         GL.check()
         return out
 
