@@ -201,3 +201,25 @@ def test_surface_samples_are_trimeshs_and_an_array_objects_triangles_its_scenes(
     (tri,) = _object_triangles(o)
     (g,) = o.scene.dump()
     assert np.array_equal(tri, np.asarray(g.vertices)[np.asarray(g.faces)])
+
+
+def test_the_maps_depth_only_read_is_the_colour_renders_depth():
+    """The shadow maps' renders read back depth alone from the compositor's colour pass: the same depth as that
+    render's (colour None), the colour pass's own state (a depth mask drawn double-sided)."""
+    from occlusar.light.shading import ShaderLight
+    from occlusar.view.gl import ArrayRenderer, Primitive, depth_mask_primitive
+
+    tri = np.array([[0.0, 1.0, 3.0], [1.0, -1.0, 3.0], [-1.0, -1.0, 3.0]], np.float32)  # facing the camera
+    lit = ShaderLight(SceneLight(constant_sh([0.3] * 3), (KeyLight("directional", (0.0, 0.0, -1.0), intensity=0.5),)))
+    K = np.array([[40.0, 0.0, 32.0], [0.0, 40.0, 24.0], [0.0, 0.0, 1.0]])
+    with ArrayRenderer(64, 48) as r:
+        normals = np.tile(np.array([0.0, 0.0, -1.0], np.float32), (3, 1))
+        r.add_primitives("object", [Primitive(tri, normals=normals)])
+        r.add_primitives("mask", [depth_mask_primitive(tri[::-1] * [1.5, 1.5, 1.2], np.array([[0, 1, 2]]))])
+        for names in (["object"], ["mask"], ["object", "mask"]):
+            rgba, depth = r.render_rgba(K, np.eye(4), 64, 48, only=names, lambert=lit, znear=0.1, zfar=10.0)
+            none, alone = r.render_rgba(
+                K, np.eye(4), 64, 48, only=names, lambert=lit, znear=0.1, zfar=10.0, colour=False
+            )
+            assert none is None and np.count_nonzero(alone) > 100
+            assert np.array_equal(alone, depth)

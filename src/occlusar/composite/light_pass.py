@@ -162,11 +162,15 @@ class LightPass(FramePass):
         return self._depth(view.K, view.cam_from_world, view.size, view.size, names, view.znear, view.zfar)
 
     def _depth(self, K, cfw, width: int, height: int, names: list[str], znear: float, zfar: float) -> np.ndarray:
-        """Depth (height, width) of the named meshes, 0 where empty, read from the compositor's own colour
-        pass: at the start its shader programs are compiled here instead of in the first frame's render
-        (about 80 ms of llvmpipe's CPU, paid once either way)."""
-        return self.occ.renderer.render_rgba(
-            K, cfw, width, height, only=names, lambert=self.occ.lambert, znear=znear, zfar=zfar
+        """Depth (height, width) of the named meshes, 0 where empty, drawn by the compositor's own colour
+        pass (only its depth read back): at the start its shader programs are compiled here instead of in the
+        first frame's render (about 80 ms of llvmpipe's CPU, paid once either way)."""
+        from ..view.gl import ArrayRenderer
+
+        r = self.occ.renderer
+        only_depth = {"colour": False} if isinstance(r, ArrayRenderer) else {}  # pyrender's reads both
+        return r.render_rgba(
+            K, cfw, width, height, only=names, lambert=self.occ.lambert, znear=znear, zfar=zfar, **only_depth
         )[1]
 
     def _roi(self, cfw: np.ndarray):
