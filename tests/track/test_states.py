@@ -68,3 +68,21 @@ def test_coasting_reports_the_prediction_as_limited(synth, synth_map):
     # constant-velocity prediction of a smooth video: close to the truth
     assert rotation_error_deg(poses[6].cam_from_world[:3, :3], synth.video_cfw[6][:3, :3]) < 1.0
     assert poses[9].cam_from_world is not None and poses[10].state == TRACKED
+
+
+def test_spread_percentiles_equal_numpys_to_the_bit():
+    from occlusar.track.states import _percentiles_10_90
+
+    rng = np.random.default_rng(5)
+    for k in range(600):
+        n = int(rng.integers(2, 400))
+        xy = (rng.random((n, 2)) * [1280, 720]).astype(np.float32 if k % 2 else np.float64)
+        if k % 3 == 0:
+            xy = np.round(xy)  # ties
+        if k % 5 == 0:
+            xy[:, 1] = xy[0, 1]  # a line of points: no height
+        lo, hi = _percentiles_10_90(xy)
+        assert np.array_equal(lo, np.percentile(xy, 10, axis=0)) and lo.dtype == np.percentile(xy, 10, axis=0).dtype
+        assert np.array_equal(hi, np.percentile(xy, 90, axis=0))
+    ints = rng.integers(0, 700, (50, 2))
+    assert np.array_equal(_percentiles_10_90(ints)[1], np.percentile(ints, 90, axis=0))

@@ -7,6 +7,7 @@ pose (the frame is passed through unchanged by the compositor).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,10 +31,29 @@ class StateConfig:
 
 def spread_fraction(xy: np.ndarray, width: int, height: int) -> float:
     """Fraction of the frame covered by the 10-90 percentile box of pixel positions xy (N, 2)."""
-    if len(xy) < 4:
+    n = len(xy)
+    if n < 4:
         return 0.0
-    lo, hi = np.percentile(xy, 10, axis=0), np.percentile(xy, 90, axis=0)
+    lo, hi = _percentiles_10_90(np.asarray(xy))
     return float(np.prod(np.maximum(hi - lo, 0.0)) / (width * height))
+
+
+def _percentiles_10_90(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`np.percentile(xy, 10, axis=0)` and `(xy, 90, axis=0)` of xy (N, 2), N >= 2, to the bit, for a tenth
+    of the time (the tracker asks a few times a frame; numpy's general path costs ~70 us a call): one sort,
+    then numpy's own linear interpolation (`_lerp`: the index (n - 1) q, its fraction a Python float, so
+    the arithmetic stays in the array's float type, from the upper neighbour when the fraction is >= 0.5)."""
+    s = np.sort(xy if xy.dtype.kind == "f" else xy.astype(np.float64), axis=0)
+    n = len(s)
+    out = []
+    for q in (0.1, 0.9):
+        v = (n - 1) * q
+        i = math.floor(v)
+        g = v - i
+        a, b = s[i], s[min(i + 1, n - 1)]
+        d = b - a
+        out.append(b - d * (1 - g) if g >= 0.5 else a + d * g)
+    return out[0], out[1]
 
 
 def frame_state(has_pose: bool, measured: bool, n_inliers: int, spread: float, cfg: StateConfig = StateConfig()) -> str:
