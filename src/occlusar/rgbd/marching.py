@@ -104,34 +104,50 @@ def cube_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @numba.njit(cache=True, nogil=True)
 def _cubes(t0, tstep, n, tsdf, weight, nb, thr, count, tri, edge, cube, vid):
     """Each cube's configuration into cube (n, R, R, R) uint8 (0 where a corner is missing or too light), and
-    -2 into vid (n, R, R, R, 3) int32 at the edges its triangles use (by the edge's lower voxel and axis)."""
+    -2 into vid (n, R, R, R, 3) int32 at the edges its triangles use (by the edge's lower voxel and axis).
+    R is a power of two (block coordinates by shifts and masks)."""
     res = tsdf.shape[1]
+    shift = 0
+    while (1 << shift) < res:
+        shift += 1
+    low = res - 1
     for b in range(t0, n, tstep):
         for z in range(res):
             for y in range(res):
                 for x in range(res):
-                    cfg = 0
+                    if weight[b, z, y, x] <= thr:  # corner 0: most voxels stop here
+                        continue
+                    cfg = 1 if tsdf[b, z, y, x] < 0 else 0
                     ok = True
-                    for i in range(8):
-                        cx, cy, cz = x + (i & 1), y + ((i >> 1) & 1), z + ((i >> 2) & 1)
-                        r = nb[b, (cx // res) + 2 * (cy // res) + 4 * (cz // res)]
-                        if r < 0:
-                            ok = False
-                            break
-                        lx, ly, lz = cx % res, cy % res, cz % res
-                        if weight[r, lz, ly, lx] <= thr:
-                            ok = False
-                            break
-                        if tsdf[r, lz, ly, lx] < 0:
-                            cfg |= 1 << i
+                    if x < low and y < low and z < low:  # all 8 corners in this block
+                        for i in range(1, 8):
+                            cx, cy, cz = x + (i & 1), y + ((i >> 1) & 1), z + ((i >> 2) & 1)
+                            if weight[b, cz, cy, cx] <= thr:
+                                ok = False
+                                break
+                            if tsdf[b, cz, cy, cx] < 0:
+                                cfg |= 1 << i
+                    else:
+                        for i in range(1, 8):
+                            cx, cy, cz = x + (i & 1), y + ((i >> 1) & 1), z + ((i >> 2) & 1)
+                            r = nb[b, (cx >> shift) + 2 * (cy >> shift) + 4 * (cz >> shift)]
+                            if r < 0:
+                                ok = False
+                                break
+                            lx, ly, lz = cx & low, cy & low, cz & low
+                            if weight[r, lz, ly, lx] <= thr:
+                                ok = False
+                                break
+                            if tsdf[r, lz, ly, lx] < 0:
+                                cfg |= 1 << i
                     if not ok:
                         continue
                     cube[b, z, y, x] = cfg
                     for k in range(3 * count[cfg]):
                         e = tri[cfg, k]
                         cx, cy, cz = x + edge[e, 0], y + edge[e, 1], z + edge[e, 2]
-                        r = nb[b, (cx // res) + 2 * (cy // res) + 4 * (cz // res)]
-                        vid[r, cz % res, cy % res, cx % res, edge[e, 3]] = -2
+                        r = nb[b, (cx >> shift) + 2 * (cy >> shift) + 4 * (cz >> shift)]
+                        vid[r, cz & low, cy & low, cx & low, edge[e, 3]] = -2
 
 
 @numba.njit(cache=True, nogil=True)
@@ -152,6 +168,10 @@ def _count_vertices(t0, tstep, n, vid, out):
 def _vertices(t0, tstep, n, tsdf, color, keys, nb, voxel, base, vid, verts, cols):
     """Number the marked edges from base[b] in block b and put their vertex (world, metres) and colour."""
     res = tsdf.shape[1]
+    shift = 0
+    while (1 << shift) < res:
+        shift += 1
+    low = res - 1
     for b in range(t0, n, tstep):
         k = base[b]
         for z in range(res):
@@ -162,8 +182,8 @@ def _vertices(t0, tstep, n, tsdf, color, keys, nb, voxel, base, vid, verts, cols
                             continue
                         vid[b, z, y, x, a] = k
                         ex, ey, ez = x + (a == 0), y + (a == 1), z + (a == 2)
-                        r = nb[b, (ex // res) + 2 * (ey // res) + 4 * (ez // res)]
-                        ex, ey, ez = ex % res, ey % res, ez % res
+                        r = nb[b, (ex >> shift) + 2 * (ey >> shift) + 4 * (ez >> shift)]
+                        ex, ey, ez = ex & low, ey & low, ez & low
                         to = tsdf[b, z, y, x]
                         ratio = (np.float32(0.0) - to) / (tsdf[r, ez, ey, ex] - to)
                         gx = np.float32(keys[b, 0] * res + x) + (ratio if a == 0 else np.float32(0.0))
@@ -192,6 +212,10 @@ def _count_triangles(t0, tstep, n, cube, count, out):
 @numba.njit(cache=True, nogil=True)
 def _triangles(t0, tstep, n, cube, nb, count, tri, edge, vid, base, faces):
     res = cube.shape[1]
+    shift = 0
+    while (1 << shift) < res:
+        shift += 1
+    low = res - 1
     for b in range(t0, n, tstep):
         k = base[b]
         for z in range(res):
@@ -201,8 +225,8 @@ def _triangles(t0, tstep, n, cube, nb, count, tri, edge, vid, base, faces):
                     for j in range(3 * count[cfg]):
                         e = tri[cfg, j]
                         cx, cy, cz = x + edge[e, 0], y + edge[e, 1], z + edge[e, 2]
-                        r = nb[b, (cx // res) + 2 * (cy // res) + 4 * (cz // res)]
-                        faces[k + j // 3, j % 3] = vid[r, cz % res, cy % res, cx % res, edge[e, 3]]
+                        r = nb[b, (cx >> shift) + 2 * (cy >> shift) + 4 * (cz >> shift)]
+                        faces[k + j // 3, j % 3] = vid[r, cz & low, cy & low, cx & low, edge[e, 3]]
                     k += count[cfg]
 
 
