@@ -28,19 +28,20 @@ def _cells(seed=0, per_cell=60, n_cells=90):
 def test_the_vertical_gradient_and_the_key_are_recovered_with_the_horizontal_pinned():
     y, cell, nrm, cos_v, r_true, g_true = _cells()
     fit = _Fit(y, cell, nrm, EstimateConfig().huber)
-    fit.g_ridge = (0.01, 0.01, 3e-5)
+    fit.g_ridge = EstimateConfig().gradient_ridge  # the default: (0.01, 0.01, 3e-5)
+    assert fit.g_ridge == (0.01, 0.01, 3e-5)
     r, g, _ = fit.solve(cos_v, iters=12)
     assert g[2] == pytest.approx(g_true[2], abs=0.05)
     assert r == pytest.approx(r_true, rel=0.05)
     assert abs(g[0]) < 0.02 and abs(g[1]) < 0.02
 
 
-def test_the_default_equal_pull_weakens_the_gradient_and_the_key():
-    """The default, 3e-4 on each part: one-normal cells carry little of the gradient, so the pull wins and
-    the floor's shadow depth goes to a weaker key over a weaker, tilted gradient."""
+def test_one_equal_pull_weakens_the_gradient_and_the_key():
+    """The earlier default, 3e-4 on each part: one-normal cells carry little of the gradient, so the pull
+    wins and the floor's shadow depth goes to a weaker key over a weaker, tilted gradient."""
     y, cell, nrm, cos_v, r_true, g_true = _cells()
     fit = _Fit(y, cell, nrm, EstimateConfig().huber)
-    fit.g_ridge = EstimateConfig().gradient_ridge
+    fit.g_ridge = 3e-4
     r, g, _ = fit.solve(cos_v, iters=12)
     assert g[2] < 0.7 * g_true[2]
     assert r < 0.95 * r_true

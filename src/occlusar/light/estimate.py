@@ -60,12 +60,12 @@ class EstimateConfig:
     bright_percentiles: tuple = (99.7, 99.95)
     """With level "bright": the geometric mean of the surfaces' albedo (luminance) at 6 percentiles evenly
     spread over this range (the brightest ~0.2 %: one extreme percentile alone is noisier)..."""
-    bright_albedo: float = 0.82
-    """...is taken as this: the geometric mean of the value the estimate needs on 11 generated lit scenes
-    (synth --light sun seeds 10-15, lamp seeds 10, 11, 13-15; this estimator's own shading divided out):
-    0.85 (0.75-0.96, spread 7.5 % in log, against 10.9 % for the 99.5th percentile alone, as 0.74) with hard
-    shadows in the ratio's fit; the soft shadows of the claimed key's size there (`Visibility`) make the key
-    stronger and the band 0.968 of that on the same scenes (geometric mean, 0.92-0.99), hence 0.82."""
+    bright_albedo: float = 0.775
+    """...is taken as this: the geometric mean of the value the estimate needs on 35 generated lit scenes
+    (synth --light sun and lamp, seeds 0-4, 10-15, 20-24 and 30-32; this estimator's own shading divided
+    out), 0.66-0.94, with the final fit below (cells of 0.03, the gradient's horizontal parts pinned). With
+    the earlier final fit (cells of 0.02, one equal pull on the gradient) it was 0.82: a weaker upward gradient
+    divides less out of the floor's brightest surfaces, and the constant follows the fit it is used with."""
     cell_fraction: float = 0.04
     """Albedo cells: cubes of this fraction of the observations' extent (diagonal)."""
     directions: int = 400
@@ -87,11 +87,16 @@ class EstimateConfig:
     """Huber scale of the log-radiance residuals."""
     search_points: int = 12000
     """Observations the direction grid search uses (a random subset; the refinement uses all)."""
-    final_cell_fraction: float = 0.02
-    """Cells of the final fit of ratio and ambient gradient (split by normal direction as well)."""
-    gradient_ridge: float | tuple = 0.0003
+    final_cell_fraction: float = 0.03
+    """Cells of the final fit of ratio and ambient gradient (split by normal direction as well). At 0.02 a
+    cell across a shadow's edge held few points on each side, and texture that happened to change where the
+    shadow fell read as a shallower shadow (on one generated room's back wall, a key 0.7 of the truth)."""
+    gradient_ridge: float | tuple = (0.01, 0.01, 3e-5)
     """Pull of the ambient gradient towards 0 in that fit, per unit weight of the observations: one value, or
-    one per axis (x, y, z)."""
+    one per axis (x, y, z). The horizontal parts are pinned and the vertical part is almost free: the
+    shadows' depth on the floor and on the walls tells only how much brighter the ambient is on one than on
+    the other, and one equal pull splits that between a vertical and a horizontal gradient (a weaker key
+    over a weaker, tilted gradient)."""
     min_gradient_agreement: float = 0.75
     """That fit is kept when its key ratio is at least this fraction of the search's."""
 
