@@ -53,3 +53,25 @@ def test_mesh_lies_on_the_planes_and_weight_threshold_hides_single_views(scene):
     assert np.median(dist) < 1e-3 and np.percentile(dist, 95) < 5e-3
     assert np.allclose(mesh.rgba[:, :3].mean(0), 200, atol=2)
     assert len(vol.extract_mesh(weight_threshold=3.0).faces) == 0  # seen by 2 frames only
+
+
+def test_the_volume_runs_without_importing_open3d():
+    import subprocess
+    import sys
+
+    # Open3D's import was about 0.6 CPU s of every fuse's start; the volume's kernels are occlusar's own
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "import occlusar.rgbd.fuse\n"
+        "from occlusar.rgbd.tsdf import TSDFVolume\n"
+        "K = np.array([[300.0, 0, 159.5], [0, 300, 119.5], [0, 0, 1]])\n"
+        "vol = TSDFVolume(0.01, 4.0, 4.0, 64)\n"
+        "vol.integrate(np.full((240, 320), 2.0, np.float32), np.zeros((240, 320, 3), np.uint8), K, np.eye(4))\n"
+        "vol.raycast_depth(K, np.eye(4), 320, 240)\n"
+        "assert len(vol.extract_mesh(0.5).faces) > 0\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'open3d'))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip() == "[]"
