@@ -66,6 +66,13 @@ def test_without_a_key_only_the_contact_shadow_darkens_under_the_ball():
     d = _frame_darkening(maps, np.array([[0.02, 0.0, 0.0], [0.5, 0.5, 0.0]]))
     assert np.all(d[0] > 0.2), d[0]  # where the ball touches the floor
     assert np.all(d[1] == 0), d[1]
+    # grey: one channel, equal to each of the three
+    cfw = cam_from_world_looking_at([1.2, -1.5, 1.4], [0.0, 0.0, 0.0])
+    K = np.array([[150.0, 0, 160], [0, 150.0, 120], [0, 0, 1]])
+    depth = _depth(K, cfw, 320, 240, True, False)
+    three, grey = maps.darkening(depth, K, cfw), maps.darkening(depth, K, cfw, grey=True)
+    assert grey.shape == (240, 320, 1) and np.count_nonzero(grey) > 100
+    assert all(np.array_equal(three[..., k], grey[..., 0]) for k in range(3))
 
 
 def test_the_maps_column_arithmetic_equals_numpys_on_arrays():

@@ -256,21 +256,26 @@ class LightPass(FramePass):
         W, H = self.size
         K, hx0, hy0, depth = grid_depth
         h, w = depth.shape
-        dark = self.maps.darkening(depth, K, cfw)
+        # (h, w, 3), or (h, w, 1) without a key light: the contact shadow is grey, its channels equal, and
+        # everything below is per channel (the bilinear resampling of uint8 in integer arithmetic): one
+        # channel is computed and copied into three at the end
+        dark = self.maps.darkening(depth, K, cfw, grey=True)
         if not np.any(dark > 0.002):
             return None
         # gamma on the coarse grid (the frame's values are gamma-encoded), over the texels that darken by more
         # than 1e-3 (less gives 255 x 0.99955 = 254.88 or more: 255 once rounded)
         fac = np.full(dark.shape, 255, np.uint8)
         # the largest channel by two maximums: numpy's any() over the short last axis costs ten times more
-        some = np.maximum(np.maximum(dark[..., 0], dark[..., 1]), dark[..., 2]) > 1e-3
+        some = (
+            dark[..., 0] if dark.shape[2] == 1 else np.maximum(np.maximum(dark[..., 0], dark[..., 1]), dark[..., 2])
+        ) > 1e-3
         r, c = np.nonzero(some.any(1))[0], np.nonzero(some.any(0))[0]
         sub = (slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1))
         d, f = dark[sub], fac[sub]
         big = d > 1e-3  # the values the gamma takes below 255, the others stay 255
         f[big] = np.rint(255.0 * (1.0 - d[big]) ** (1.0 / GAMMA)).astype(np.uint8)
         if self.warp is not None:
-            return self._into_frame(fac, hx0, hy0)
+            return self._into_frame(np.repeat(fac, 3, axis=2) if fac.shape[2] == 1 else fac, hx0, hy0)
         # only the grid's darkened part (one texel around it, for the bilinear edge) is resampled
         lt = fac < 255  # (any over the 3 channels last: numpy reduces a short inner axis slowly)
         rows, cols = np.nonzero(lt.reshape(h, -1).any(1))[0], np.nonzero(lt.any(0).any(-1))[0]
@@ -293,6 +298,8 @@ class LightPass(FramePass):
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=(255, 255, 255),
         )
+        if out.ndim == 2:  # one channel resampled (OpenCV drops its axis): the grey factor in three
+            out = cv2.merge([out, out, out])
         return (X0, Y0, X1, Y1), out
 
     def _into_frame(self, grid: np.ndarray, gx0: int, gy0: int):

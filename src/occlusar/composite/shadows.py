@@ -327,9 +327,11 @@ class ShadowMaps:
         out[idx] = np.where(on_top, _sample(self.contact, uv), 0.0)
         return out
 
-    def darkening(self, depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray) -> np.ndarray:
+    def darkening(self, depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, grey: bool = False) -> np.ndarray:
         """The darkening (h, w, 3) float32 of linear radiance, 1 - factor (module doc), of a frame camera's
         depth image (h, w) of the scene mesh (0 = empty; K (3, 3) COLMAP convention, cam_from_world (4, 4)).
+        `grey`: without a key light (the contact shadow alone, the same in every channel) one channel,
+        (h, w, 1).
 
         Per pixel: its surface point is carried into each map's camera with one 4 x 4 transform and looked
         up once (`_lookup_textures`); the key's darkening where the key's map sees that point, else the
@@ -339,7 +341,7 @@ class ShadowMaps:
         x = ((np.arange(w, dtype=np.float32) + 0.5 - K[0, 2]) / K[0, 0])[None, :] * z
         y = ((np.arange(h, dtype=np.float32) + 0.5 - K[1, 2]) / K[1, 1])[:, None] * z
         world_from_cam = invert(cam_from_world)
-        out = np.zeros((h, w, 3), np.float32)
+        out = np.zeros((h, w, 1 if grey and self.key_tex is None else 3), np.float32)
         rest = z > 0  # the pixels the key's map does not explain: the contact shadow alone
         if self.key_tex is not None:
             tex, zk = _lookup(self.key_tex, self.key_view, self.key_view.cam_from_world @ world_from_cam, x, y, z)
