@@ -65,7 +65,13 @@ class TrackerConfig:
     spread over at least `healthy_spread` of the frame. On the generator's 720p sweep (300 frames, 3 RNG
     seeds, `benchmarks/track_speed.py --clock cpu --seeds 3`, with 15 and 300 tracks) 30 saved 2.0 of 16.5
     CPU ms a frame (10 SIFT detections instead of 19) but the rotation error median spread over
-    0.012-0.027 deg against 0.014-0.017, position 1.40 against 1.13 mm."""
+    0.012-0.027 deg against 0.014-0.017, position 1.40 against 1.13 mm. 12 (200 tracks, refreshes replacing
+    them): on the composite's 300-frame 720p sweep 24 refreshes instead of 37, the tracker 20.1 -> 15.6
+    thread-CPU ms a frame, rotation error median 0.0174 -> 0.0170 deg, but end to end at 720p
+    (`benchmarks/composite_e2e.py --video-size 1280x720 --only reconstructed_mesh_tracked --moving off`) the
+    boundary IoU fell on every scene scored, seed 0 0.8401 -> 0.8389, 23 0.8500 -> 0.8412, 67 0.8436 ->
+    0.8340, 73 0.8175 -> 0.7968 (mean pose error 0.172 -> 0.230, 0.272 -> 0.319, 0.188 -> 0.215, 0.289 ->
+    0.350 px): the drift between refreshes shows."""
     healthy_tracks: float = 0.7
     healthy_spread: float = 0.3
     sift_features: int = 1500
