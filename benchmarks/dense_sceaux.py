@@ -171,7 +171,7 @@ def main() -> None:
         return
     shutil.rmtree(a.out, ignore_errors=True)
     wsdir = a.out / "ws"
-    common = ["reconstruct", a.photos, "-w", wsdir, "--max-image-size", a.max_image_size]
+    common = ["reconstruct", a.photos, "-w", wsdir, "--max-image-size", a.max_image_size, *a.extra]
     t0 = time.time()
     runs, cpu = {}, {}
     if a.split:
@@ -193,6 +193,7 @@ def main() -> None:
         "max_image_size": a.max_image_size,
         "quality": a.quality,
         "mode": "split: --until sfm, then the dense stages" if a.split else "one reconstruct command",
+        "extra": a.extra,
         "bare_pycolmap_sfm_s": round(bare["total_s"], 1),
         "bare_registered": bare["registered"],
         "bare_cpu_s": round(bare_cpu, 1),
