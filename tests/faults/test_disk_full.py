@@ -3,10 +3,11 @@ the stage recorded failed, no temporary left, and the rerun after space is freed
 outputs of an uninterrupted run.
 
 The full disk is simulated in the command's process (`DISK_FULL_SOURCE`, run before the CLI starts): in
-the given stage, the n-th call of a writer fails as it does on a full file system (numpy's savez and, in
-the light stage, the JSON writer's write_text raise OSError(ENOSPC) without a file name; cv2.imwrite and
-Open3D's mesh writer return False), and from then on the file system reports no free space (the manifest,
-written outside the stage's body, still records the failure). `--workers 1` keeps the per-view writes in that process.
+the given stage, the n-th call of a writer fails as it does on a full file system (numpy's savez, the depth
+files' `write_npz` and, in the light stage, the JSON writer's write_text raise OSError(ENOSPC) without a
+file name; cv2.imwrite and Open3D's mesh writer return False), and from then on the file system reports no
+free space (the manifest, written outside the stage's body, still records the failure). `--workers 1`
+keeps the per-view writes in that process.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from tests.faults.reconstruct_runs import generate_photos, outputs, reconstruct_
 DISK_FULL_SOURCE = """
 import contextlib as _contextlib, errno as _errno, os as _os, pathlib as _pathlib
 import cv2 as _cv2, numpy as _np, open3d as _o3d
+import occlusar.dense.depth as _depth
 import occlusar.workspace as _workspace
 
 _name, _, _n = {target!r}.partition("@")
@@ -72,6 +74,7 @@ def _statvfs_full(path):
 
 _workspace.Workspace.run_stage = _run_stage_noting
 _np.savez_compressed = _failing(_np.savez_compressed, "raise")
+_depth.write_npz = _failing(_depth.write_npz, "raise")
 _o3d.io.write_triangle_mesh = _failing(_o3d.io.write_triangle_mesh, "false")
 _cv2.imwrite = _failing(_cv2.imwrite, "false")
 _os.statvfs = _statvfs_full
