@@ -117,6 +117,6 @@ def _parse_line(line: str, where: str) -> tuple[float, np.ndarray]:
     m = float(np.abs(vals[4:8]).max())
     q = vals[4:8] / m if m > 0 else vals[4:8]  # scaled first: the norm of 1e200-sized values overflows
     n = m * np.linalg.norm(q)
-    if not n > 1e-6:  # scipy would fail on it; a quaternion of norm 0 is no rotation at all
+    if not n > 1e-6:  # R_from_quat_xyzw would fail on it; a quaternion of norm 0 is no rotation at all
         raise InputError(f"{where}: zero quaternion (qx qy qz qw = {' '.join(parts[4:8])}): not a rotation")
     return vals[0], se3(R_from_quat_xyzw(q / np.linalg.norm(q)), vals[1:4])
