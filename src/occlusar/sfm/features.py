@@ -57,10 +57,8 @@ _ONE_AT_A_TIME = threading.Lock()
 class FeatureConfig:
     """Options of the feature extraction stage."""
 
-    max_num_features: int = 4096
-    """Most SIFT features kept per image. 4096, not COLMAP's 8192: matching costs the square of it and
-    mapping follows the points; on the dense synthetic scenes at 1600 px the mesh and the cameras held
-    (figures in docs/benchmarks.md)."""
+    max_num_features: int = 8192
+    """Most SIFT features kept per image."""
     num_threads: int = -1
     extractor: str = "auto"
     """auto | opencv | colmap (see the module docstring)."""
