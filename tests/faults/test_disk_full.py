@@ -13,6 +13,7 @@ keeps the per-view writes in that process.
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -100,9 +101,9 @@ POINTS = [
 ]
 
 
-def _reconstruct(photos, ws, full: str | None = None):
+def _reconstruct(photos, ws, full: str | None = None, until: str = "light"):
     inject = DISK_FULL_SOURCE.format(target=full) if full else None
-    return run(reconstruct_argv(photos, ws, "--workers", "1", inject=inject, quiet=True))[0]
+    return run(reconstruct_argv(photos, ws, "--workers", "1", "--until", until, inject=inject, quiet=True))[0]
 
 
 @pytest.fixture(scope="module")
@@ -112,10 +113,16 @@ def photos(tmp_path_factory):
 
 @pytest.mark.slow
 def test_disk_full_in_each_dense_stage_then_rerun_completes_as_uninterrupted(photos, tmp_path):
+    # the sparse half once, shared by both runs: pycolmap's CPU matcher (faiss) is not bit-reproducible run to run
+    # (1-2 matches of a few pairs differ between two runs from the same descriptors), and the stages under test
+    # are the dense ones
+    ws = tmp_path / "ws"
+    sfm = _reconstruct(photos, ws, until="sfm")
+    assert sfm.returncode == 0, str(sfm)
+    shutil.copytree(ws, tmp_path / "ref")
     ref = _reconstruct(photos, tmp_path / "ref")
     assert ref.returncode == 0, str(ref)
 
-    ws = tmp_path / "ws"
     for stage, n, where in POINTS:
         run = _reconstruct(photos, ws, full=f"{stage}@{n}")
         line = assert_one_line_error(run, 1, "no space left on device", str(ws / where))
