@@ -443,6 +443,33 @@ class ArrayRenderer:
             return None, self._draw(K, cam_from_world, width, height, only, znear, zfar, "rgba", lambert, True, False)
         return self._draw(K, cam_from_world, width, height, only, znear, zfar, "rgba", lambert, depth)
 
+    def render_rgba_then(
+        self,
+        K: np.ndarray,
+        cam_from_world: np.ndarray,
+        width: int,
+        height: int,
+        only: list[str],
+        then: list[str],
+        lambert=(0.45, 0.55),
+        znear: float = 0.01,
+        zfar: float = 1000.0,
+        depth: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """`render_rgba` of `only` (colour (H, W, 4), depth or None) and of `only` + `then` (colour), the
+        second drawn over the first's multisample buffer instead of from scratch: `then` with the depth test
+        <= (what a render of both gives where `then` is drawn first with <, the same samples). For solid
+        meshes (depth masks in `then`); a transparent one or a trimesh mesh renders both from scratch."""
+        names = list(only) + list(then)
+        if self._routed(names) or any(n in self._nodes and self._nodes[n].transparent for n in names):
+            first = self.render_rgba(K, cam_from_world, width, height, only, lambert, znear, zfar, depth)
+            return (*first, self.render_rgba(K, cam_from_world, width, height, names, lambert, znear, zfar, False)[0])
+        if lambert is not None and not hasattr(lambert, "shader_defines"):
+            lambert = (float(lambert[0]), float(lambert[1]))
+        rgba, z = self._draw(K, cam_from_world, width, height, only, znear, zfar, "rgba", lambert, depth)
+        over = self._draw(K, cam_from_world, width, height, then, znear, zfar, "rgba", lambert, False, over=True)[0]
+        return rgba, z, over
+
     def render_depth(
         self,
         K: np.ndarray,
@@ -520,7 +547,10 @@ class ArrayRenderer:
             )
         return program
 
-    def _draw(self, K, cam_from_world, w, h, only, znear, zfar, kind, lambert, want_depth, want_colour=True):
+    def _draw(
+        self, K, cam_from_world, w, h, only, znear, zfar, kind, lambert, want_depth, want_colour=True, over=False
+    ):
+        """`over`: drawn over the multisample buffer's last draw (not cleared), with the depth test <=."""
         GL = self.GL
         self._current()
         w, h = int(w), int(h)
@@ -529,10 +559,11 @@ class ArrayRenderer:
         GL.glViewport(0, 0, w, h)
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glDepthMask(GL.GL_TRUE)
-        GL.glDepthFunc(GL.GL_LESS)
+        GL.glDepthFunc(GL.GL_LEQUAL if over else GL.GL_LESS)
         GL.glDepthRange(0.0, 1.0)
         GL.glClearColor(0.0, 0.0, 0.0, 0.0)
-        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        if not over:
+            GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
         GL.glEnable(GL.GL_MULTISAMPLE)
         pose_gl = opengl_from_opencv_pose(invert(cam_from_world))
         V = np.linalg.inv(pose_gl)
