@@ -33,6 +33,7 @@ from ..view.offscreen import Renderer
 from ..view.raycast import MeshCaster
 from .camera_paths import camera_path
 from .handheld import blur_plan, motion_blur
+from .layout import place_objects, sweep
 from .lighting import LIGHTS, LitRenderer, truth_light
 from .movers import apply_gain, build_movers, exposure_gains, mover_triangles
 from .noise import KinectNoise, corrupt_depth
@@ -92,6 +93,7 @@ class SynthConfig:
     movers: int = 0  # textured person-sized things walking through the video only (synth.movers)
     exposure_drift: float = 0.0  # per-frame exposure / white-balance gain of the video, at most this far from 1
     light: str = "none"  # none | sun | lamp: lit by one key light with cast shadows (synth.lighting)
+    layout: int = -1  # -1: the one layout; N >= 0: real objects moved / turned, video sweep drawn (synth.layout)
 
 
 @dataclass(frozen=True)
@@ -191,6 +193,7 @@ def generate_scene(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), force:
     meshes = build_scene(
         rng, cfg.texture, cfg.specular, cfg.texture_px, room=cfg.room, furniture=cfg.furniture, relief=cfg.relief
     )
+    place_objects(meshes, cfg.layout)  # its own generator: textures and photo path unchanged
     marker_corners = None
     if cfg.marker_size > 0:  # built without the seeded generator: the rest of the scene stays the same
         marker, marker_corners = marker_mesh(cfg.marker_size)
@@ -328,7 +331,7 @@ def _write_video(renderer, out: Path, cfg: SynthConfig, K, geometry, virtual: di
     poses = (
         video_path(n, radius=ROOM_VIDEO_RADIUS, height=1.3)
         if cfg.room
-        else camera_path(cfg.video_path, n, video_path, cfg.seed, cfg.fps)
+        else camera_path(cfg.video_path, n, sweep(cfg.layout, video_path), cfg.seed, cfg.fps)
     )
     blur = blur_plan(n, cfg.blur_frames, cfg.seed, w)
     times = np.arange(n) / cfg.fps
