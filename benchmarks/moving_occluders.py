@@ -2,14 +2,17 @@
 
     nice .venv/bin/python benchmarks/moving_occluders.py --work /tmp/movers/bench [--seeds 0,1,2,3,4]
         [--poses tracked|true] [--photos 16] [--frames 48] [--video-size 480x360] [--sample] [--movers 2]
-        [--quality draft|normal|high]
+        [--quality draft|normal|high] [--layout]
 
 Per seed: the generator's scene with two movers (`synth --movers 2`; `--movers 3` adds the door, in its own
 scene folder beside, the photos and so the reconstruction the same), the same scene without them and with
 a +-30 % exposure / white-balance drift; ONE reconstruction of its photos (draft dense unless --quality
 says otherwise, while `reconstruct`'s own default is normal; aligned to the true photo poses with
---align-to so the generator's virtual OBJs are in scene coordinates), reused by every composite of the seed. Each video is composited with `--moving auto` and `--moving off` (tracked
-poses, or the true ones with --poses true) and scored against the truth masks:
+--align-to so the generator's virtual OBJs are in scene coordinates), reused by every composite of the seed.
+Without --layout every seed has the same geometry and camera path (only the textures differ); with it the
+seed also moves and turns the real objects and draws the video's sweep (`synth.layout`; in WORK/seedN_layout).
+Each video is composited with `--moving auto` and `--moving off` (tracked poses, or the true ones with
+--poses true) and scored against the truth masks:
 
 * mover scenes: pooled occlusion IoU over the frames where a mover is in front of a virtual object
   (truth/mover_masks has a 255 pixel), pooled IoU over all frames, and the virtual pixels drawn over a
@@ -70,6 +73,7 @@ def scene(root: Path, seed: int, args, **kw) -> Path:
             texture_px=512,
             rgbd=False,
             video_frames=False,
+            layout=seed if args.layout else -1,
             **kw,
         ),
     )
@@ -218,12 +222,18 @@ def main() -> None:
         help="the reconstructions' --quality (draft: the benchmark's figures; normal: `reconstruct`'s default, "
         "in WORK/seedN/ws_normal)",
     )
+    ap.add_argument(
+        "--layout",
+        action="store_true",
+        help="the seed also moves and turns the real objects and draws the video's sweep (WORK/seedN_layout); "
+        "without it all seeds share one geometry and camera path",
+    )
     ap.add_argument("--skip", default="", help="comma-separated videos not to run: movers,static,drift")
     args = ap.parse_args()
     skip = set(args.skip.split(","))
     summary = {}
     for seed in (int(s) for s in args.seeds.split(",")):
-        base = args.work / f"seed{seed}"
+        base = args.work / (f"seed{seed}_layout" if args.layout else f"seed{seed}")
         tag = "" if args.movers == 2 else str(args.movers)  # the photos do not show movers: one reconstruction
         movers = scene(base / f"movers{tag}", seed, args, movers=args.movers)
         ws = reconstruct(movers, base / ("ws" if args.quality == "draft" else f"ws_{args.quality}"), args.quality)
