@@ -55,14 +55,21 @@ class FrameCompositor:
         want_plain: bool,
         warp=None,
         refine: EdgeRefine | None = None,
+        objects_depth: bool = True,
     ):
         self.occ, self.bias, self.one_pass, self.occlusion, self.want_plain = occ, bias, one_pass, occlusion, want_plain
+        # the objects' depth read back for the passes after the blend (`OcclusionRenderer.latest`); a pass that
+        # finds it missing draws it itself
+        self.objects_depth = objects_depth
         self.warp = warp
         # occlusion edges snapped to the frame's edges (depth-mask path; needs the scene and the unoccluded patches)
         self.refine = refine if one_pass and occlusion and occ.has_scene else None
 
     def _patches(self, cfw: np.ndarray, occlusion: bool, depth: bool = True) -> list:
-        patches = self.occ.render_occluded(cfw, self.bias.rel, occlusion=occlusion, depth=depth)
+        return self._warped(self.occ.render_occluded(cfw, self.bias.rel, occlusion=occlusion, depth=depth))
+
+    def _warped(self, patches: list) -> list:
+        """The patches through the lens warp (those it drops left out), or as they are for a pinhole camera."""
         if self.warp is not None:
             patches = [q for q in (self.warp.warp(p) for p in patches) if q is not None]
         return patches
@@ -80,9 +87,14 @@ class FrameCompositor:
             # with a pass without the scene to follow, this one's depth is not read: the later passes that
             # read the objects' depth (`OcclusionRenderer.latest`) find the last render's
             plain_follows = self.want_plain or self.refine is not None
-            patches = self._patches(cfw, self.occlusion, depth=not plain_follows)
-            if patches and plain_follows:
-                plain_patches = self._patches(cfw, False)
+            if plain_follows and self.occlusion:  # the objects drawn once for both (the same pixels)
+                patches, plain_patches = self.occ.render_occluded_and_plain(cfw, self.bias.rel, self.objects_depth)
+                patches, plain_patches = self._warped(patches), self._warped(plain_patches)
+                plain_patches = plain_patches if patches else None
+            else:
+                patches = self._patches(cfw, self.occlusion, depth=not plain_follows)
+                if patches and plain_follows:
+                    plain_patches = self._patches(cfw, False, self.objects_depth)
         else:
             layers = plain_layers = self.occ.render(cfw, occlusion=self.occlusion)
             patches = [layers] if layers is not None else []
@@ -208,9 +220,12 @@ class FrameSetup:
     one_pass: bool
 
     def compositor(self, cfg: CompositeConfig, want_plain: bool, refine: bool) -> FrameCompositor:
-        """The per-frame step; `want_plain`: also the frame without occlusion; `refine`: edge snapping."""
+        """The per-frame step; `want_plain`: also the frame without occlusion; `refine`: edge snapping. The
+        objects' depth is read back for the moving occluders' pass only (`moving` off: not read)."""
+        refine = EdgeRefine() if refine else None
+        objects_depth = cfg.moving != "off"
         return FrameCompositor(
-            self.occ, self.bias, self.one_pass, cfg.occlusion, want_plain, self.warp, EdgeRefine() if refine else None
+            self.occ, self.bias, self.one_pass, cfg.occlusion, want_plain, self.warp, refine, objects_depth
         )
 
 

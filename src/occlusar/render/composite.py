@@ -444,6 +444,37 @@ class OcclusionRenderer:
         self.latest = (np.array(cam_from_world, float), out)
         return out
 
+    def render_occluded_and_plain(
+        self, cam_from_world: np.ndarray, rel_bias: float = DepthBias().rel, depth: bool = True
+    ) -> tuple[list[Occluded], list[Occluded]]:
+        """`render_occluded(..., depth=False)` and `render_occluded(..., occlusion=False, depth=depth)` of one
+        pose, as (occluded, plain) patch lists of the same rectangles: where the renderer can, each rectangle's
+        objects are drawn once and the scene mask over them (`ArrayRenderer.render_rgba_then`), the same
+        samples as the two renders from scratch. `latest` is the plain patches, as after those two."""
+        then = getattr(self.renderer, "render_rgba_then", None)
+        if then is None or not self.has_scene:
+            occluded = self.render_occluded(cam_from_world, rel_bias, depth=False)
+            if not occluded:
+                return occluded, []
+            return occluded, self.render_occluded(cam_from_world, rel_bias, occlusion=False, depth=depth)
+        t0 = time.perf_counter()
+        rects = self.object_rects(cam_from_world)
+        in_view = [o.name for o, rc in zip(self.objects, rects) if rc is not None]
+        kw = dict(znear=self.znear, zfar=self.zfar, lambert=self.lambert)
+        C = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+        self._set_scene_pose(se3(np.eye(3) * (1.0 + rel_bias), -rel_bias * C))
+        occluded, plain = [], []
+        for roi in self.clusters(rects):
+            K, w, h = self._crop_K(roi)
+            chunks = self._chunks_in(roi, cam_from_world)
+            rgba, z, over = then(K, cam_from_world, w, h, self.names, chunks, depth=depth, **kw)
+            occluded.append(Occluded(roi, over[..., :3], over[..., 3], in_view))
+            plain.append(Occluded(roi, rgba[..., :3], rgba[..., 3], in_view, depth=z))
+        if occluded:
+            occluded[0].render_s = plain[0].render_s = time.perf_counter() - t0
+        self.latest = (np.array(cam_from_world, float), plain)
+        return occluded, plain
+
     def close(self) -> None:
         for name in self.names:
             self.renderer.remove_mesh(name)
