@@ -153,6 +153,13 @@ def main() -> None:
         default="auto",
         help="composite's --moving (the generator's static scenes have no movers: off scores the occlusion alone)",
     )
+    ap.add_argument(
+        "--shadows",
+        choices=["on", "off"],
+        default="on",
+        help="composite's --shadows/--no-shadows (off with --moving off: the bare composite, whose video is "
+        "reproducible byte for byte)",
+    )
     ap.add_argument("--tag", default="", help="suffix of this run's output names (keeps an earlier run's masks)")
     ap.add_argument(
         "--only",
@@ -253,6 +260,7 @@ def main() -> None:
         name += args.tag
         kw.setdefault("edge_refine", args.edge_refine == "on")
         kw.setdefault("moving", args.moving)
+        kw.setdefault("shadows", args.shadows == "on")
         if args.occluder_faces is not None:
             kw.setdefault("occluder_faces", args.occluder_faces)
         cfg = CompositeConfig(
