@@ -136,49 +136,87 @@ class _Fit:
         self.w = np.ones(len(y))
         self.g_ridge: float | tuple = 0.0  # per unit weight, one value or one per axis (x, y, z)
 
-    def _demean(self, v: np.ndarray, w: np.ndarray) -> np.ndarray:
-        s = np.bincount(self.cell, v * w, self.n_cells)
-        c = np.bincount(self.cell, w, self.n_cells)
-        return v - (s / np.maximum(c, 1e-12))[self.cell]
+    def _demean(self, v: np.ndarray, w: np.ndarray, idx: np.ndarray | None = None, counts=None) -> np.ndarray:
+        """v less its weighted mean per cell, for v and w (N,) or (K, N) (K fits side by side, each its own
+        cells, `idx` (K N,) = cell + n_cells x k: one bincount over K x n_cells bins adds each bin's values in
+        the same order as K calls). `counts`: the bincount of w over those bins, when already made."""
+        if v.ndim == 1:
+            s = np.bincount(self.cell, v * w, self.n_cells)
+            c = np.bincount(self.cell, w, self.n_cells)
+            return v - (s / np.maximum(c, 1e-12))[self.cell]
+        bins = len(v) * self.n_cells
+        s = np.bincount(idx, (v * w).reshape(-1), bins)
+        c = counts if counts is not None else np.bincount(idx, np.broadcast_to(w, v.shape).reshape(-1), bins)
+        return v - (s / np.maximum(c, 1e-12))[idx].reshape(v.shape)
+
+    def _huber_cost(self, r: np.ndarray) -> np.ndarray:
+        """Mean Huber loss of residuals r (..., M) over the last axis."""
+        a, h = np.abs(r), self.huber
+        return np.mean(np.where(a < h, 0.5 * a * a, h * (a - 0.5 * h)), axis=-1)
 
     def cost(self, shading: np.ndarray, subset: np.ndarray | None = None) -> float:
         """Robust cost (mean Huber loss) of a relative shading (N,) > 0, cell offsets eliminated; over
         `subset` (bool (N,)) of the points only if given."""
         r = self._demean(self.y - np.log(np.maximum(shading, 1e-6)), self.w)
-        a = np.abs(r) if subset is None else np.abs(r[subset])
-        h = self.huber
-        return float(np.mean(np.where(a < h, 0.5 * a * a, h * (a - 0.5 * h)))) if len(a) else 0.0
+        r = r if subset is None else r[subset]
+        return float(self._huber_cost(r)) if len(r) else 0.0
 
     def solve(self, cos_v: np.ndarray, iters: int = 6, g_free: bool = True) -> tuple[float, np.ndarray, float]:
         """Best key ratio r >= 0 (and, if `g_free`, ambient gradient g (3,)) for the key term cos_v (N,) =
-        max(0, n.l) V: Gauss-Newton on log(1 + g.n + r cos_v) with Huber reweighting. Returns (r, g, cost).
+        max(0, n.l) V: Gauss-Newton on log(1 + g.n + r cos_v) with Huber reweighting. Returns (r, g, cost)."""
+        return self.solve_many(cos_v[None], iters, g_free)[0]
+
+    def solve_many(
+        self, cos_v: np.ndarray, iters: int = 6, g_free: bool = True
+    ) -> list[tuple[float, np.ndarray, float]]:
+        """`solve` of K candidate key terms cos_v (K, N) side by side, each as if alone (the same operations on
+        each row, in the same order: the same values as K calls, in a fraction of their NumPy overhead). The
+        weights left in `w` are the last candidate's.
 
         Sums are element-wise (no BLAS matrix products: those are tiny here, and a threaded BLAS on a busy
         machine spends far longer waking its threads than multiplying)."""
-        r, g = 1.0, np.zeros(3)
-        self.w = np.ones(len(self.y))
-        n = self.n
+        n_k = len(cos_v)
+        r, g = np.ones(n_k), np.zeros((n_k, 3))
+        w = np.ones(cos_v.shape)
+        idx = (self.cell[None, :] + self.n_cells * np.arange(n_k)[:, None]).reshape(-1)
+        bins = n_k * self.n_cells
+        counts = np.bincount(idx, w.reshape(-1), bins)  # of the current weights, shared by their demeans
+        n0, n1, n2 = (self.n[:, k][None, :] for k in range(3))
+
+        def shading():  # with g fixed at 0, 1 + n.g is exactly 1 and is not computed
+            if not g_free:
+                return np.maximum(1 + r[:, None] * cos_v, 1e-3)
+            return np.maximum(1 + n0 * g[:, :1] + n1 * g[:, 1:2] + n2 * g[:, 2:] + r[:, None] * cos_v, 1e-3)
+
         for _ in range(iters):
-            s = np.maximum(1 + n[:, 0] * g[0] + n[:, 1] * g[1] + n[:, 2] * g[2] + r * cos_v, 1e-3)
-            res = self._demean(self.y - np.log(s), self.w)
+            s = shading()
+            res = self._demean(self.y - np.log(s), w, idx, counts)
             a = np.abs(res)
-            self.w = np.where(a < self.huber, 1.0, self.huber / np.maximum(a, 1e-12))
-            cols = [cos_v / s] + ([n[:, k] / s for k in range(3)] if g_free else [])
-            Jd = [self._demean(c, self.w) for c in cols]
+            w = np.where(a < self.huber, 1.0, self.huber / np.maximum(a, 1e-12))
+            counts = np.bincount(idx, w.reshape(-1), bins)
+            cols = [cos_v / s] + ([nk / s for nk in (n0, n1, n2)] if g_free else [])
+            Jd = [self._demean(c, w, idx, counts) for c in cols]
+            wJ = [w * j for j in Jd]  # w x Jd_i x Jd_j in that order: the same products as element-wise sums
             k = len(Jd)
-            A = np.array([[np.sum(self.w * Jd[i] * Jd[j]) for j in range(k)] for i in range(k)]) + 1e-6 * np.eye(k)
-            b = np.array([np.sum(self.w * Jd[i] * res) for i in range(k)])
+            A = np.empty((n_k, k, k))
+            for i in range(k):
+                for j in range(k):
+                    A[:, i, j] = np.sum(wJ[i] * Jd[j], axis=1)
+            A += 1e-6 * np.eye(k)
+            b = np.stack([np.sum(wJ[i] * res, axis=1) for i in range(k)], 1)
             if g_free:  # a pull of g towards 0 per axis: directions the shadows leave undetermined stay at 0
-                lam = np.broadcast_to(np.asarray(self.g_ridge, np.float64), (3,)) * float(np.sum(self.w))
-                A[1:, 1:] += np.diag(lam)
-                b[1:] -= lam * g
-            step = np.linalg.solve(A, b)
-            r = float(np.clip(r + step[0], 0.0, 50.0))
+                lam = np.broadcast_to(np.asarray(self.g_ridge, np.float64), (3,))[None, :] * np.sum(w, axis=1)[:, None]
+                A[:, 1:, 1:] += lam[:, :, None] * np.eye(3)
+                b[:, 1:] -= lam * g
+            step = np.linalg.solve(A, b[:, :, None])[:, :, 0]
+            r = np.clip(r + step[:, 0], 0.0, 50.0)
             if g_free:
-                g = g + step[1:]
-                g *= min(1.0, 0.9 / max(float(np.linalg.norm(g)), 1e-12))  # ambient stays positive
-        s = np.maximum(1 + n[:, 0] * g[0] + n[:, 1] * g[1] + n[:, 2] * g[2] + r * cos_v, 1e-3)
-        return r, g, self.cost(s)
+                g = g + step[:, 1:]
+                for c in range(n_k):  # ambient stays positive
+                    g[c] *= min(1.0, 0.9 / max(float(np.linalg.norm(g[c])), 1e-12))
+        self.w = w[-1]
+        cost = self._huber_cost(self._demean(self.y - np.log(shading()), w, idx, counts))  # shading() >= 1e-3
+        return [(float(r[c]), g[c].copy(), float(cost[c])) for c in range(n_k)]
 
 
 def _cos(normals: np.ndarray, towards: np.ndarray) -> np.ndarray:
@@ -215,7 +253,9 @@ def estimate_light(
     fit_s = _Fit(np.log(lum[sub]), cell[sub], normals[sub], cfg.huber)
 
     # without cast shadows: the best smooth function of the normal (the baseline a key must beat)
-    flat = [(fit_s.solve(_cos(normals[sub], d), iters=3)[2], d) for d in dirs[:: max(1, len(dirs) // 60)]]
+    flat_dirs = dirs[:: max(1, len(dirs) // 60)]
+    flat_fits = fit_s.solve_many(np.stack([_cos(normals[sub], d) for d in flat_dirs]), iters=3)
+    flat = [(f[2], d) for f, d in zip(flat_fits, flat_dirs)]
     d0 = min(flat, key=lambda t: t[0])[1]
     r0, g0, cost0 = fit.solve(_cos(normals, d0))
     # with cast shadows: search the direction, then refine it
@@ -223,9 +263,8 @@ def estimate_light(
     for b in range(0, len(dirs), 25):  # one cast for 25 directions
         batch = dirs[b : b + 25]
         vis = visibility([KeyLight("directional", tuple(d), size=0.0) for d in batch], sub)
-        scored += [
-            (fit_s.solve(_cos(normals[sub], d) * v, iters=3, g_free=False)[2], tuple(d)) for d, v in zip(batch, vis)
-        ]
+        fits = fit_s.solve_many(np.stack([_cos(normals[sub], d) for d in batch]) * vis, iters=3, g_free=False)
+        scored += [(f[2], tuple(d)) for f, d in zip(fits, batch)]
     scored.sort()
     best = _refine_direction(fit, normals, visibility, [np.array(d) for _, d in scored[:3]])
     d_best, (r, g, cost) = best
@@ -356,9 +395,11 @@ def _refine_direction(fit: _Fit, normals, visibility, starts: list[np.ndarray], 
                 u /= np.linalg.norm(u)
                 v = np.cross(cur, u)
                 cands = [c for c in (cur * np.cos(step) + e * np.sin(step) for e in (u, -u, v, -v)) if c[2] > 0.02]
+                if not cands:
+                    continue
                 vis = visibility([KeyLight("directional", tuple(c), size=0.0) for c in cands])
-                for cand, vc in zip(cands, vis):
-                    rc = fit.solve(_cos(normals, cand) * vc, g_free=False)
+                fits = fit.solve_many(np.stack([_cos(normals, c) for c in cands]) * vis, g_free=False)
+                for cand, rc in zip(cands, fits):
                     if rc[2] < res[2] - 1e-9:
                         cur, res, improved = cand, rc, True
         if best is None or res[2] < best[1][2]:
@@ -390,9 +431,8 @@ def _search_lamp(fit: _Fit, fit_s: _Fit, normals, points, visibility, sub, centr
     scored = []
     for b in range(0, len(cands), 25):  # one cast for 25 positions
         batch = cands[b : b + 25]
-        for key, v in zip(batch, visibility(batch, sub)):
-            cos_v = _cos(ns, key.towards(ps)) * key.falloff(ps) * v
-            scored.append((fit_s.solve(cos_v, iters=3, g_free=False)[2], key))
+        cos_v = np.stack([_cos(ns, key.towards(ps)) * key.falloff(ps) for key in batch]) * visibility(batch, sub)
+        scored += [(f[2], key) for f, key in zip(fit_s.solve_many(cos_v, iters=3, g_free=False), batch)]
     scored.sort(key=lambda t: t[0])
     best = None
     for _, key in scored[:3]:
@@ -403,9 +443,12 @@ def _search_lamp(fit: _Fit, fit_s: _Fit, normals, points, visibility, sub, centr
             while improved:
                 improved = False
                 moves = [pos + step * e for e in np.r_[np.eye(3), -np.eye(3)] if (pos + step * e)[2] > top]
+                if not moves:
+                    continue
                 keys = [_lamp(centre, m) for m in moves]
-                for m, k, v in zip(moves, keys, visibility(keys)):
-                    rc = fit.solve(_cos(normals, k.towards(points)) * k.falloff(points) * v, iters=4, g_free=False)
+                cos_v = np.stack([_cos(normals, k.towards(points)) * k.falloff(points) for k in keys])
+                fits = fit.solve_many(cos_v * visibility(keys), iters=4, g_free=False)
+                for m, k, rc in zip(moves, keys, fits):
                     if rc[2] < res[2] - 1e-9:
                         pos, key, res, improved = m, k, rc, True
         if best is None or res[2] < best[1][2]:
