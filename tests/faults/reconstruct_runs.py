@@ -84,6 +84,46 @@ def sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def sfm_inputs(ws: Path) -> dict:
+    """What the SfM stages before matching wrote, in a form two runs can be compared by (byte-equal between
+    runs): sha256 of each working image, of the image list and the cameras, and of each photo's keypoints and
+    descriptors in the database."""
+    import sqlite3
+
+    con = sqlite3.connect(f"file:{ws / 'database.db'}?mode=ro", uri=True)
+    try:
+        names = dict(con.execute("SELECT image_id, name FROM images"))
+        tables = {
+            t: {names[i]: hashlib.sha256(d).hexdigest() for i, d in con.execute(f"SELECT image_id, data FROM {t}")}
+            for t in ("keypoints", "descriptors")
+        }
+    finally:
+        con.close()
+    return {
+        "images": {p.name: sha(p) for p in sorted((ws / "images").iterdir())},
+        "lists": [sha(ws / n) for n in ("images.json", "cameras.json")],
+        **tables,
+    }
+
+
+def raw_matches(ws: Path) -> dict[tuple[str, str], set[tuple[int, int]]]:
+    """The database's raw (unverified) matches: {(name1, name2): {(keypoint in name1, keypoint in name2)}}."""
+    import sqlite3
+
+    import numpy as np
+
+    con = sqlite3.connect(f"file:{ws / 'database.db'}?mode=ro", uri=True)
+    try:
+        names = dict(con.execute("SELECT image_id, name FROM images"))
+        out = {}
+        for pair_id, data in con.execute("SELECT pair_id, data FROM matches"):
+            a, b = divmod(int(pair_id), 2147483647)  # COLMAP's pair id: id1 * 2^31 - 1 + id2, id1 < id2
+            out[names[a], names[b]] = set(map(tuple, np.frombuffer(data or b"", np.uint32).reshape(-1, 2).tolist()))
+        return out
+    finally:
+        con.close()
+
+
 def outputs(ws: Path) -> dict:
     """What a reconstruct produced, in a form two runs can be compared by: the registered photos, the sparse
     model's and the depth maps' sha256 (byte-equal between runs), the mesh's face count and area (within
