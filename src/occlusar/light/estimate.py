@@ -5,10 +5,12 @@ point (N, 3) and unit normal (N, 3) turned towards the camera, world frame. Thei
 
     radiance = albedo x A x (1 + g . n + r x max(0, n . l) x V_l(p))      (per channel for A, g, r)
 
-with the albedo unknown per point. Albedo is taken as shared within small cells of space (`cells`): a
-cell's log albedo is the mean log residual of its points, so what fits the light is how radiance changes
-inside a cell: with the normal (the key's cosine) and across the edges of cast shadows (V_l: shadow rays
-towards l against the mesh). The search fits a uniform ambient; once the key is found, the ambient's
+with the albedo unknown per point. Albedo is taken as shared within small cells of space split by the
+normal's dominant axis (`normal_cells`): a cell's log albedo is the mean log residual of its points, so what
+fits the light is how radiance changes inside a cell: across the edges of cast shadows (V_l: shadow rays
+towards l against the mesh) and with the normal on curved surfaces (the key's cosine). Cells of space alone
+would also hold the places where one surface meets another, whose albedos differ, and the key's cosine
+would be fitted to that albedo step. The search fits a uniform ambient; once the key is found, the ambient's
 gradient g over the normal (SH order 1) and the key's ratio are fitted together on cells split by normal
 direction too: a cell's normals change mostly where one object meets another, whose albedos differ, so
 with mixed normals a gradient is confounded with albedo (it came out with the wrong sign on generated
@@ -67,7 +69,16 @@ class EstimateConfig:
     the earlier final fit (cells of 0.02, one equal pull on the gradient) it was 0.82: a weaker upward gradient
     divides less out of the floor's brightest surfaces, and the constant follows the fit it is used with."""
     cell_fraction: float = 0.04
-    """Albedo cells: cubes of this fraction of the observations' extent (diagonal)."""
+    """Albedo cells of the search and of the claim: cubes of this fraction of the observations' extent
+    (diagonal)..."""
+    search_cells: str = "normal"
+    """...split by the normal's dominant axis and sign ("normal", `normal_cells`) or not ("space"). A cube where
+    a wall meets the floor holds two albedos and two orientations, and the key's cosine is then fitted to the
+    albedo step as well as to the shadows: such cubes set the key's ratio and direction as much as the cast
+    shadows do. On generated rooms with cubes alone, the search put one sun 21 deg too high and one lamp 1.8 m
+    above its height, and a sun found within 1 deg came with a ratio that made its shadows 0.3 (log) deeper
+    than the photos', so that none of the three was claimed. With one orientation per cell, the shadows and
+    the curved surfaces set both."""
     directions: int = 400
     """Candidate key directions on the upper half sphere (Fibonacci grid) in the search."""
     min_gain: float = 0.25
@@ -245,7 +256,13 @@ def estimate_light(
 
     if len(lum) < 200:
         raise ValueError(f"only {len(lum)} usable observations")
-    cell = cells(points, cfg.cell_fraction)
+    if cfg.search_cells not in ("normal", "space"):
+        raise ValueError(f"unknown search cells {cfg.search_cells!r}")
+    cell = (
+        normal_cells(points, normals, cfg.cell_fraction)
+        if cfg.search_cells == "normal"
+        else cells(points, cfg.cell_fraction)
+    )
     fit = _Fit(np.log(lum), cell, normals, cfg.huber)
     centre = np.median(points, axis=0)
     dirs = fibonacci_hemisphere(cfg.directions)
