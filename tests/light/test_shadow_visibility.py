@@ -5,7 +5,7 @@ import trimesh
 
 from occlusar.light.model import KeyLight
 from occlusar.light.stage import shadow_visibility
-from occlusar.light.visibility import ShadowRays
+from occlusar.light.visibility import ShadowRays, _disc_offsets, _in_plane
 
 
 def _scene():
@@ -41,3 +41,49 @@ def test_hard_for_size_zero_soft_for_a_sized_key():
     # subsets by index give the same rows
     idx = np.array([3, 40, 60])
     assert np.array_equal(vis([KeyLight("directional", up, size=0.2)], idx)[0], soft[idx])
+
+
+def _closest_hit_reference(rays: ShadowRays, pts, nrm, key, offset, off=(0.0, 0.0)):
+    """One sample's visibility by closest-hit casting (the caster's `cast_rays`): what the any-hit query must give."""
+    p = pts + offset * nrm
+    r = np.empty((len(p), 6), np.float32)
+    r[:, :3] = p
+    if key.kind == "point":
+        r[:, 3:] = np.asarray(key.position) - p
+        return ~(rays.caster.cast_rays(r)["t_hit"] < 0.999)
+    r[:, 3:] = key.direction
+    return ~np.isfinite(rays.caster.cast_rays(r)["t_hit"])
+
+
+def test_any_hit_queries_in_spatial_order_answer_as_closest_hit_casts():
+    rays, _, _, _ = _scene()
+    rng = np.random.default_rng(3)
+    pts = np.c_[rng.uniform(-2, 2, (3000, 2)), np.zeros(3000)]  # the floor, in no order
+    nrm = np.tile([0.0, 0, 1], (len(pts), 1))
+    keys = [
+        KeyLight("point", (0.0, 0, 1), position=(0.3, -0.2, 2.0005), size=0.0),  # just above the box's top
+        KeyLight("directional", (0.0, 0.6, 0.8), size=0.0),
+        KeyLight("point", (0.0, 0, 1), position=(1.5, 1.0, 1.2), size=0.0),
+        KeyLight("directional", (0.6, 0.0, 0.8), size=0.0),
+    ]
+    got = rays.hard_visibility(pts, nrm, keys, 1e-3)
+    want = np.stack([_closest_hit_reference(rays, pts, nrm, k, 1e-3) for k in keys])
+    assert 0.05 < want.mean() < 0.95 and np.array_equal(got, want)
+    # a sized key's samples: each sample as one closest-hit cast, summed in sample order
+    sized = (
+        KeyLight("point", (0.0, 0, 1), position=(0.3, -0.2, 2.5), size=0.3),
+        KeyLight("directional", (0.0, 0.6, 0.8), size=0.2),
+    )
+    for key in sized:
+        seen = np.zeros(len(pts), np.float32)
+        for off in _disc_offsets(8, 0):
+            if key.kind == "point":
+                axis = np.asarray(key.position) - (pts + 1e-3 * nrm).mean(0)
+                k = KeyLight("point", key.direction, position=tuple(key.position + key.size * _in_plane(axis, off)))
+            else:
+                d = np.asarray(key.direction) + np.tan(key.size) * _in_plane(np.asarray(key.direction), off)
+                k = KeyLight("directional", tuple(d / np.linalg.norm(d)))
+            seen += _closest_hit_reference(rays, pts, nrm, k, 1e-3)
+        soft = rays.visibility(pts, nrm, key, 8, 0, 1e-3)
+        assert soft.dtype == np.float32 and 0 < soft.mean() < 1 and np.array_equal(soft, seen / 8)
+    assert rays.hard_visibility(pts[:0], nrm[:0], keys, 1e-3).shape == (4, 0)

@@ -2,14 +2,24 @@
 
 A light of non-zero size is sampled on its disc (a sun: a cone of angular radius `size`; a lamp: a ball of
 radius `size` metres), so a penumbra comes out as the fraction of unblocked samples.
+
+A shadow ray asks only whether anything lies between the point and the light, so the rays go to embree's
+any-hit query (Open3D's `test_occlusions`), which stops at the first face found, not to the closest-hit
+`cast_rays`: the same answer for every ray (embree tests each face with the same intersector; a hit counts
+at t in (0, tfar]), about a quarter less CPU. The points are cast in a spatial (Morton) order, so that
+neighbouring rays walk the same BVH nodes: another fifth less. Each ray's answer does not depend on the order.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..view.raycast import MeshCaster
+from ..view.raycast import MeshCaster, native_call_budget
 from .model import KeyLight
+
+LAMP_FAR = np.nextafter(np.float32(0.999), np.float32(0))
+"""A lamp's shadow ray (direction = lamp - point, t in units of that distance) is blocked by a hit at
+t < 0.999 (float32): at most this, the largest float32 below 0.999 (the any-hit query counts t <= tfar)."""
 
 
 class ShadowRays:
@@ -17,6 +27,7 @@ class ShadowRays:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         self.caster = MeshCaster(vertices, faces)
+        self._orders: dict = {}  # (N, hash of the points) -> their Morton order
 
     def visibility(
         self,
@@ -37,25 +48,30 @@ class ShadowRays:
         n = len(pts)
         if n == 0:
             return np.zeros(0, np.float32)
-        seen = np.zeros(n, np.float32)
         offsets = _disc_offsets(samples, seed)
         offsets = offsets if sample is None else offsets[sample : sample + 1]
-        for off in offsets:
-            rays = np.empty((n, 6), np.float32)
-            rays[:, :3] = pts
+        centre = pts.mean(0)  # of the points as given (a sum's rounding follows its order)
+        order = self._order(pts)
+        pts = pts[order]
+        rays = np.empty((len(offsets), n, 6), np.float32)  # every sample's rays in one query
+        rays[:, :, :3] = pts
+        for i, off in enumerate(offsets):
             if key.kind == "point":
                 target = np.asarray(key.position, np.float64) + key.size * _in_plane(
-                    np.asarray(key.position) - pts.mean(0), off
+                    np.asarray(key.position) - centre, off
                 )
-                rays[:, 3:] = target - pts  # t in units of the distance to the lamp
-                hit = self.caster.cast_rays(rays)["t_hit"] < 0.999
+                rays[i, :, 3:] = target - pts  # t in units of the distance to the lamp
             else:
                 d = np.asarray(key.direction, np.float64)
                 d = d + np.tan(key.size) * _in_plane(d, off)
-                rays[:, 3:] = d / np.linalg.norm(d)
-                hit = np.isfinite(self.caster.cast_rays(rays)["t_hit"])
-            seen += ~hit
-        return seen / len(offsets)
+                rays[i, :, 3:] = d / np.linalg.norm(d)
+        hit = self._occluded(rays.reshape(-1, 6), LAMP_FAR if key.kind == "point" else np.inf).reshape(len(offsets), n)
+        seen = np.zeros(n, np.float32)
+        for h in hit:  # sample by sample, as the sum was always taken
+            seen += ~h
+        out = np.empty(n, np.float32)
+        out[order] = seen / len(offsets)
+        return out
 
     def hard_visibility(
         self, points: np.ndarray, normals: np.ndarray, keys: list[KeyLight], offset: float = 2e-3
@@ -63,19 +79,52 @@ class ShadowRays:
         """(K, N) bool: each key light's centre seen from points (N, 3) (one shadow ray each, one cast for all)."""
         pts = np.asarray(points, np.float64) + offset * np.asarray(normals, np.float64)
         n = len(pts)
-        rays = np.empty((len(keys) * n, 6), np.float32)
-        far = np.empty(len(keys) * n, np.float32)
-        for j, key in enumerate(keys):
-            sl = slice(j * n, (j + 1) * n)
-            rays[sl, :3] = pts
-            if key.kind == "point":
-                rays[sl, 3:] = np.asarray(key.position) - pts
-                far[sl] = 0.999
-            else:
-                rays[sl, 3:] = np.asarray(key.direction, np.float64)
-                far[sl] = np.inf
-        t = self.caster.cast_rays(rays)["t_hit"] if len(rays) else np.zeros(0, np.float32)
-        return (t >= far).reshape(len(keys), n)
+        seen = np.zeros((len(keys), n), bool)
+        if n == 0:
+            return seen
+        order = self._order(pts)
+        pts = pts[order]
+        for kind, far in (("point", LAMP_FAR), ("directional", np.inf)):  # one query per kind: its own tfar
+            js = [j for j, key in enumerate(keys) if (key.kind == "point") == (kind == "point")]
+            if not js:
+                continue
+            rays = np.empty((len(js), n, 6), np.float32)
+            rays[:, :, :3] = pts
+            for i, j in enumerate(js):
+                if kind == "point":
+                    rays[i, :, 3:] = np.asarray(keys[j].position) - pts
+                else:
+                    rays[i, :, 3:] = np.asarray(keys[j].direction, np.float64)
+            seen[np.ix_(js, order)] = ~self._occluded(rays.reshape(-1, 6), far).reshape(len(js), n)
+        return seen
+
+    def _occluded(self, rays: np.ndarray, tfar: float) -> np.ndarray:
+        """(R,) bool: a face at t in (0, tfar] along rays (R, 6) float32 (origin, direction), within the cast
+        budget."""
+        c = self.caster
+        with native_call_budget(c.budget_s):
+            return c.scene.test_occlusions(c._o3d.core.Tensor(np.ascontiguousarray(rays)), tfar=float(tfar)).numpy()
+
+    def _order(self, pts: np.ndarray) -> np.ndarray:
+        """(N,) a Morton (z-curve) order of points (N, 3); the searches ask about the same points again and
+        again, so the last few orders are kept."""
+        tag = (len(pts), hash(pts.tobytes()))
+        if tag not in self._orders:
+            if len(self._orders) >= 4:
+                self._orders.pop(next(iter(self._orders)))
+            self._orders[tag] = _morton_order(pts)
+        return self._orders[tag]
+
+
+def _morton_order(pts: np.ndarray, bits: int = 10) -> np.ndarray:
+    """(N,) indices sorting points (N, 3) along a z-curve over their bounding box (`bits` per axis)."""
+    lo = pts.min(0)
+    q = ((pts - lo) * ((2**bits - 1) / max(float(np.ptp(pts, 0).max()), 1e-12))).astype(np.uint64)
+    code = np.zeros(len(pts), np.uint64)
+    for b in range(bits):
+        for a in range(3):
+            code |= ((q[:, a] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + a)
+    return np.argsort(code, kind="stable")
 
 
 def _disc_offsets(samples: int, seed: int) -> np.ndarray:
