@@ -89,3 +89,33 @@ def test_colour_guided_filter_equals_the_per_window_least_squares():
     assert got.shape == src.shape and got.dtype == np.float32
     assert np.allclose(got, want, atol=1e-4)
     assert got.min() < 0.2 and got.max() > 0.8  # it follows the source, not its mean
+
+
+def test_the_mask_is_shrunk_by_shrink_px_before_its_edges_are_snapped(scene):
+    import dataclasses
+
+    occ, mov, cfw = scene
+    plates = mov.render_plates(cfw)
+    x0, y0, x1, y1 = plates.regions[0]
+    # the frame: the region's plate at full size (the scene as reconstructed), with a flat magenta thing
+    # standing in front of the box
+    import cv2
+
+    colour = plates.raw[0][0]
+    frame = np.zeros((H, W, 3), np.uint8)
+    big = cv2.resize(colour, (2 * colour.shape[1], 2 * colour.shape[0]), interpolation=cv2.INTER_LINEAR)
+    frame[y0:y1, x0:x1] = big[: y1 - y0, : x1 - x0]
+    cx, cy = (x0 + x1) // 2, (y0 + y1) // 2
+    frame[cy - 30 : y1, cx - 12 : cx + 12] = (255, 0, 255)
+    areas = []
+    for px in (0, 1):
+        mov.cfg = dataclasses.replace(mov.cfg, shrink_px=px)
+        mov.previous = np.zeros((H, W), bool)
+        found = mov.find(frame, plates)
+        areas.append(int((found.matte > 127).sum()))
+        assert found.foreground_px > 0
+    # a 24 px wide thing: the matte one pixel in on each side (the frame's edges are sharp, the snap keeps
+    # the shrunk mask's edge), and the detector's state is the mask as found in both
+    assert areas[0] > areas[1] > 0
+    ring = 24 + 2 * (y1 - cy + 30)  # the thing's outline in the region, one pixel wide
+    assert 0.5 * ring < areas[0] - areas[1] < 2 * ring

@@ -43,8 +43,10 @@ class MovingConfig:
     merge_waste: float = 1.0
     """Regions are drawn as one when their union is at most this many times their summed areas: the plate's
     render costs per triangle drawn much more than per pixel."""
-    snap_radius_720: float = 6.0
-    """Guided-filter radius (pixels of a 720-line frame) snapping the matte's edges to the frame's."""
+    snap_radius_720: float = 12.0
+    """Guided-filter radius (pixels of a 720-line frame) snapping the matte's edges to the frame's: wide
+    enough that a window at a mask standing a few pixels proud of a thing holds more of the scene beside it
+    than of the band (6 at 360 lines)."""
     snap_eps: float = 1e-3
     min_interior_frac: float = 0.005
     """A blob inside its region (not entering it) must cover this share of the frame (`DetectConfig`)."""
@@ -52,7 +54,18 @@ class MovingConfig:
     """A blob without a visible contact is looked at again as runs of image columns whose lowest pixel
     steps by more than this share of its height between them (`moving.depth.blob_depths`): two things
     side by side, a near one cut by the frame's bottom and one standing on the floor, found as one blob."""
+    shrink_px: int = 1
+    """Full-size pixels the mask of what was found is eroded by before its edges are snapped: the comparison's
+    blur and pooling at the working scale carry a thing's colour about a working pixel out over the scene
+    beside it, so the mask stands that much proud of the thing's outline (0: as found)."""
     detect: DetectConfig = field(default_factory=DetectConfig)
+
+
+def _disc(radius: int) -> np.ndarray:
+    """(2r+1, 2r+1) uint8 elliptic structuring element."""
+    import cv2
+
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
 
 
 def _merge(rects: list[Rect], waste: float = 1.0) -> list[Rect]:
@@ -490,7 +503,9 @@ class MovingOccluders:
                 size = (fx1 - fx0, fy1 - fy0)
                 mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_LINEAR) > 0.5
                 z = cv2.resize(z, size, interpolation=cv2.INTER_NEAREST)
-            fg_full[fy0:fy1, fx0:fx1] |= mask
+            fg_full[fy0:fy1, fx0:fx1] |= mask  # the detector's state: what was found, not shrunk
+            if self.cfg.shrink_px > 0:
+                mask = cv2.erode(mask.astype(np.uint8), _disc(self.cfg.shrink_px)) > 0
             matte = self._matte(crop, mask)
             # the matte reaches a little beyond the mask: the nearest blob's depth holds there too (min filter)
             z = cv2.erode(z, k)
