@@ -207,7 +207,7 @@ def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]
     cell = np.minimum(((cent - lo) / ext * g).astype(int), g - 1)
     key = (cell[:, 0] * g[1] + cell[:, 1]) * g[2] + cell[:, 2]
     out = []
-    for k in np.unique(key):
+    for k in np.flatnonzero(np.bincount(key)):  # np.unique's values (key >= 0) without its numpy.ma import
         f = faces[key == k]
         used, inv = np.unique(f, return_inverse=True)
         chunk = MeshArrays(verts[used], inv.reshape(-1, 3))

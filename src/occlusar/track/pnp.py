@@ -12,6 +12,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..geometry import se3
+from .median import median
 
 
 @dataclass
@@ -125,4 +126,4 @@ def solve_pnp(
         )
         uv, z = project(camera, cfw, X)
         err = np.linalg.norm(uv - x.reshape(-1, 2), axis=1)
-    return PnPSolution(cfw, mask, float(np.sqrt(np.mean(err[mask] ** 2))), float(np.median(z[mask])))
+    return PnPSolution(cfw, mask, float(np.sqrt(np.mean(err[mask] ** 2))), float(median(z[mask])))

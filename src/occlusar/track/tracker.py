@@ -36,10 +36,11 @@ from ..view.raycast import MeshCaster
 from .features import MapMatcher, detect_sift, map_matcher, match_to_map, pairs_within, to_gray
 from .lifting import LiftConfig, lift_points
 from .map import TrackingMap, point_errors
+from .median import median
 from .pnp import PnPSolution, project, solve_pnp
 from .smoothing import PoseSmoother
 from .states import LOST as STATE_LOST
-from .states import StateConfig, frame_state, spread_fraction
+from .states import StateConfig, _percentiles_10_90, frame_state, spread_fraction
 
 log = logging.getLogger(__name__)
 
@@ -265,7 +266,7 @@ class Tracker:
             return None, float("nan")
         scale = self.camera.fx / float(self.map.camera_K[0, 0])
         sig = np.sqrt(s0**2 + (scale * point_errors(self.map)) ** 2)
-        return sig, float(np.median(sig))
+        return sig, float(median(sig))
 
     @property
     def matcher(self) -> MapMatcher:
@@ -389,7 +390,7 @@ class Tracker:
     def _median_depth(self, cam_from_world: np.ndarray) -> float:
         z = self.map.points_xyz[:: max(1, self.map.n_points // 500)] @ cam_from_world[2, :3] + cam_from_world[2, 3]
         z = z[z > 0]
-        return float(np.median(z)) if len(z) else 1.0
+        return float(median(z)) if len(z) else 1.0
 
     # ---- steps ---------------------------------------------------------------------------------
     def _klt_image(self, gray: np.ndarray) -> np.ndarray:
@@ -698,7 +699,10 @@ class Tracker:
 
     def _spread_ok(self, xy: np.ndarray) -> bool:
         """Inliers must cover a fair part of the frame (a cluster of chance matches does not)."""
-        lo, hi = np.percentile(xy, 10, axis=0), np.percentile(xy, 90, axis=0)
+        if len(xy) < 2:
+            lo, hi = np.percentile(xy, 10, axis=0), np.percentile(xy, 90, axis=0)
+        else:  # numpy's values, without its percentile's np.unique (whose first call imports numpy.ma)
+            lo, hi = _percentiles_10_90(np.asarray(xy))
         return bool((hi - lo).prod() > 0.02 * self.width * self.height)
 
     def _inside(self, xy: np.ndarray) -> np.ndarray:
