@@ -73,8 +73,6 @@ def decimate_occluder(mesh, max_faces: int):
 
 def cached_occluder(ws: Workspace, mesh, mesh_path: Path, max_faces: int):
     """`decimate_occluder(mesh, max_faces)`, kept in the workspace (`ws.occluder_path`) for the next run."""
-    import trimesh
-
     if max_faces <= 0 or len(mesh.faces) <= max_faces:
         return mesh
     path = ws.occluder_path(mesh_path, max_faces)
@@ -82,8 +80,8 @@ def cached_occluder(ws: Workspace, mesh, mesh_path: Path, max_faces: int):
         remove_stale_temporaries(path.parent)
     if path.is_file():
         try:
-            cached = trimesh.load(str(path), force="mesh", process=False)
-            if isinstance(cached, trimesh.Trimesh) and 0 < len(cached.faces) <= max_faces:
+            cached = _read_cache(path, max_faces)
+            if cached is not None:
                 return cached
         except Exception as e:  # a damaged cache is rebuilt
             log.warning("ignoring the cached occluder %s: %s", path, e)
@@ -93,7 +91,18 @@ def cached_occluder(ws: Workspace, mesh, mesh_path: Path, max_faces: int):
         old.unlink(missing_ok=True)
     with atomic_path(path) as tmp:
         out.export(str(tmp), file_type="ply")
-    return out
+    # this run draws the cache as every later run reads it: the decimation's float64 vertices are not the
+    # file's float32 ones (the first run's scene bounds, depth range and shadows' depths would differ)
+    cached = _read_cache(path, max_faces)
+    return cached if cached is not None else out
+
+
+def _read_cache(path: Path, max_faces: int):
+    """The cached occluder (trimesh.Trimesh) at `path`, None when it is not a usable one."""
+    import trimesh
+
+    cached = trimesh.load(str(path), force="mesh", process=False)
+    return cached if isinstance(cached, trimesh.Trimesh) and 0 < len(cached.faces) <= max_faces else None
 
 
 def load_occluder(ws: Workspace, override: Path | None, max_faces: int):
@@ -104,7 +113,10 @@ def load_occluder(ws: Workspace, override: Path | None, max_faces: int):
     if plain is not None:
         return plain
     mesh, path = load_scene_mesh(ws, override)
-    return cached_occluder(ws, mesh, path, max_faces), path, len(mesh.faces)
+    occluder = cached_occluder(ws, mesh, path, max_faces)
+    # a cache written just now: read as the next run reads it (the same arrays, so the same pixels)
+    plain = _plain_occluder(ws, path, max_faces)
+    return plain if plain is not None else (occluder, path, len(mesh.faces))
 
 
 def _plain_occluder(ws: Workspace, path: Path, max_faces: int):
