@@ -18,6 +18,7 @@ from ..workspace import Workspace
 from .filtering import filter_mesh
 from .fusion import auto_voxel_size, fused_points, poisson_mesh
 from .open3d_import import open3d
+from .scene_obj import write_obj
 
 log = logging.getLogger(__name__)
 
@@ -101,14 +102,18 @@ def write_mesh(mesh, ply: Path, obj: Path) -> None:
         # write under the final name in a scratch folder (the OBJ header records the name), then rename
         with scratch_dir(path.parent, path.name) as tmp_dir:
             tmp = tmp_dir / path.name
-            if not o3d.io.write_triangle_mesh(
-                str(tmp),
-                mesh,
-                write_ascii=False,
-                write_vertex_normals=True,
-                write_vertex_colors=True,
-                print_progress=False,
-            ):
+            if path == obj:  # Open3D's bytes, without its flush after every line (scene_obj.py)
+                ok = write_obj(mesh, tmp)
+            else:
+                ok = o3d.io.write_triangle_mesh(
+                    str(tmp),
+                    mesh,
+                    write_ascii=False,
+                    write_vertex_normals=True,
+                    write_vertex_colors=True,
+                    print_progress=False,
+                )
+            if not ok:
                 raise write_failed(path)
             replace(tmp, path)
 
