@@ -3,7 +3,7 @@
 import numpy as np
 import open3d as o3d
 
-from occlusar.mesh.filtering import decimate, filter_mesh, remove_long_edges, remove_small_components
+from occlusar.mesh.filtering import decimate, edge_components, filter_mesh, remove_long_edges, remove_small_components
 
 
 def _sphere(radius, centre, resolution):
@@ -53,3 +53,23 @@ def test_filter_mesh_end_to_end_stats():
     assert st["faces"] <= 3000 and st["faces"] == len(out.triangles)
     r = np.linalg.norm(np.asarray(out.vertices), axis=1)
     assert np.abs(r - 1).max() < 0.03  # smoothing kept the shape
+
+
+def test_edge_components_are_open3ds_partition():
+    # spheres of different sizes, one touching another at a single vertex only (not joined), one sharing an
+    # edge through an extra face (joined), a lone face, and a face repeated
+    parts = [o3d.geometry.TriangleMesh.create_sphere(r, resolution=res) for r, res in ((1.0, 10), (0.5, 6), (0.2, 4))]
+    v, f, off = [], [], 0
+    for k, m in enumerate(parts):
+        v.append(np.asarray(m.vertices) + [3.0 * k, 0, 0])
+        f.append(np.asarray(m.triangles) + off)
+        off += len(m.vertices)
+    f = np.concatenate(f)
+    f = np.r_[f, [[f[0, 0], off, off + 1]], [[f[0, 0], f[0, 1], off + 2]], [[off + 3, off + 4, off + 5]], f[:1]]
+    v = np.concatenate(v + [np.random.default_rng(0).uniform(-1, 1, (6, 3))])
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f))
+    want, want_counts, _ = mesh.cluster_connected_triangles()
+    got, counts = edge_components(f, len(v))
+    pairs = np.unique(np.c_[np.asarray(want), got], axis=0)
+    assert len(counts) == len(want_counts) == len(pairs) >= 5  # one-to-one: the same partition
+    assert sorted(counts) == sorted(np.asarray(want_counts))

@@ -43,14 +43,35 @@ def remove_small_components(mesh, min_fraction: float) -> tuple[int, int]:
     """
     if len(mesh.triangles) == 0:
         return 0, 0
-    labels, counts, _ = mesh.cluster_connected_triangles()
-    labels, counts = np.asarray(labels), np.asarray(counts)
+    labels, counts = edge_components(np.asarray(mesh.triangles), len(mesh.vertices))
     small = counts < min_fraction * counts.max()
     bad = small[labels]
     if bad.any():
         mesh.remove_triangles_by_mask(bad)
         mesh.remove_unreferenced_vertices()
     return int(small.sum()), int(bad.sum())
+
+
+def edge_components(faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Faces (F, 3) joined through shared edges (not shared vertices alone), Open3D's
+    `cluster_connected_triangles` partition: (labels (F,), faces per component (C,)).
+
+    The same components as Open3D's (its numbering aside) from a sort of the edges, in a fraction of its
+    time: Open3D builds a hash set of neighbours per face and the components' areas, unused here."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = np.asarray(faces, np.int64)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e.sort(axis=1)
+    key = e[:, 0] * max(int(num_vertices), 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, face = key[order], np.tile(np.arange(len(f)), 3)[order]
+    same = key[1:] == key[:-1]  # the faces of one edge lie next to each other: join each to the next
+    a, b = face[:-1][same], face[1:][same]
+    graph = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(len(f), len(f)))
+    _, labels = connected_components(graph, directed=False)
+    return labels, np.bincount(labels)
 
 
 def smooth(mesh, iterations: int):
