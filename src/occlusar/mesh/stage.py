@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,15 +84,21 @@ not the confidence)."""
 
 
 def _frames(ws: Workspace, files: dict[str, Path], colors: bool):
-    """Per view: ((depth (H, W), rgb (H, W, 3) uint8 or None, K (3, 3), cam_from_world (4, 4)), camera-frame
-    normals (H, W, 3) float32), each depth file read once."""
-    for name, path in files.items():
+    """Per view, in the files' order: ((depth (H, W), rgb (H, W, 3) uint8 or None, K (3, 3), cam_from_world
+    (4, 4)), camera-frame normals (H, W, 3) float32), each depth file read once. Read on two threads: zlib's
+    decompression and OpenCV's decoding release the GIL."""
+
+    def one(item):
+        name, path = item
         z = load_depth(path, MESH_KEYS)
         rgb = None
         if colors:
             h, w = z["depth"].shape
             rgb = load_image(ws, DenseView(name, z["K"], z["cam_from_world"], w, h, 1.0), grey=False)
-        yield (z["depth"], rgb, z["K"], z["cam_from_world"]), z["normals"].astype(np.float32)
+        return (z["depth"], rgb, z["K"], z["cam_from_world"]), z["normals"].astype(np.float32)
+
+    with ThreadPoolExecutor(2, thread_name_prefix="mesh-load") as pool:
+        yield from pool.map(one, files.items())
 
 
 def write_mesh(mesh, ply: Path, obj: Path) -> None:
