@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from ..geometry import invert
 from ..light.model import GAMMA, KeyLight, SceneLight, headlight, luminance, parse_direction, read_light
 from ..light.shading import ShaderLight
@@ -67,6 +68,21 @@ def resolve_light(spec: str, light_dir: str | None, ws_root: Path | None) -> tup
             "directional", tuple(direction), (1.0, 1.0, 1.0), 2.0 * float(luminance(light.ambient_mean)), size=0.02
         )
     return replace(light, keys=(key,) + tuple(light.keys[1:])).with_relative(), f"{source} + --light-dir"
+
+
+def prepared_shadings(spec: str, light_dir: str | None, ws_root: Path | None, shadows: bool) -> tuple:
+    """The shadings `LightPass.start` gives the run's renderer (the light's `ShaderLight` and, with a key
+    light's shadows, the objects' ambient-only one), for `view.gl.prepare` to make their programs before
+    the run; () for the headlight or a light that does not resolve (the pass reports that at its start)."""
+    try:
+        light, _ = resolve_light(spec, light_dir, ws_root)
+    except InputError:
+        return ()
+    if light is None:
+        return ()
+    if not (shadows and light.keys):  # no key light: nothing in the real scene's shadow to redraw
+        return (ShaderLight(light),)
+    return ShaderLight(light), ShaderLight(replace(light, keys=()))
 
 
 class LightPass(FramePass):

@@ -661,9 +661,10 @@ class ArrayRenderer:
         )
         return color, depth
 
-    def _warm_up(self, lambert) -> None:
+    def _warm_up(self, lambert, more=()) -> None:
         """Draw a triangle with an object's layout and one with a depth mask's, in each kind of render the
-        compositor asks for first (see `prepare`), then forget them."""
+        compositor asks for first (see `prepare`), and in colour renders shaded by each of `more` (other
+        `lambert` values: a light's shaders), then forget them."""
         tri = np.array([[-4.0, -4.0, 1.0], [4.0, -4.0, 1.0], [0.0, 4.0, 1.0]], np.float32)
         normals = np.tile(np.array([0.0, 0.0, -1.0], np.float32), (3, 1))
         self.add_primitives("warm:object", [Primitive(tri, normals=normals, base_color=np.ones(4, np.float32))])
@@ -674,6 +675,8 @@ class ArrayRenderer:
         K = np.array([[16.0, 0.0, 8.0], [0.0, 16.0, 8.0], [0.0, 0.0, 1.0]])
         for depth in (True, False):
             self.render_rgba(K, np.eye(4), 16, 16, only=names, lambert=lambert, znear=0.01, zfar=100.0, depth=depth)
+        for shading in more:  # the same draws in other programs: one each (the reads and resolves are made)
+            self.render_rgba(K, np.eye(4), 16, 16, only=names, lambert=shading, znear=0.01, zfar=100.0)
         self.render_depth(K, np.eye(4), 16, 16, only=names, znear=0.01, zfar=100.0)
         for name in names:
             self.remove_mesh(name)
@@ -700,9 +703,10 @@ class ArrayRenderer:
 _PREPARED: dict = {}
 
 
-def prepare(width: int, height: int, lambert=(0.45, 0.55)) -> None:
+def prepare(width: int, height: int, lambert=(0.45, 0.55), more=()) -> None:
     """Start making an `ArrayRenderer` (framebuffer width x height) in a thread of its own, for
-    `take_prepared` to hand over.
+    `take_prepared` to hand over. `more`: other shadings (`lambert` values: a light's `ShaderLight`s) whose
+    programs are made and drawn there too (else at the run's first draw in them, on its clock).
 
     The thread imports OpenGL, initialises EGL and Mesa's rasteriser, links the programs of an object
     (normals, `lambert` shading) and of a depth mask, and draws each once (a tiny colour + depth render
@@ -722,7 +726,7 @@ def prepare(width: int, height: int, lambert=(0.45, 0.55)) -> None:
     def work():
         try:
             r = ArrayRenderer(width, height)
-            r._warm_up(lambert)
+            r._warm_up(lambert, more)
             r._egl.release()
             future.set_result(r)
         except BaseException as e:  # no EGL here, or a driver error: `take_prepared` makes one itself
