@@ -256,7 +256,10 @@ def resolve_inputs(cfg: CompositeConfig, target: Target | None = None) -> Compos
         # the renderer made (GL initialised, its programs compiled) while the tracker loads; Mesa reads
         # LP_NUM_THREADS at the first context: the frame loop's setting (`composite.run`) first
         os.environ.setdefault("LP_NUM_THREADS", "0")
-        prepare_renderer(src.width, src.height)
+        from .light_pass import prepared_shadings  # the light's programs made there too
+
+        ws_root = getattr(target.ws, "root", None)
+        prepare_renderer(src.width, src.height, more=prepared_shadings(cfg.light, cfg.light_dir, ws_root, cfg.shadows))
     if cfg.poses_in is None and not target.mesh_alone:
         # after the renderer's start: the longer of the two, and the first frame waits for both
         _first_frame_sift_ahead(cfg, target.ws, src)
