@@ -85,7 +85,8 @@ def test_a_cast_past_its_budget_ends_the_process_instead_of_hanging():
         m = trimesh.creation.icosphere(subdivisions=5)
         rays = np.zeros((4_000_000, 6), np.float32)
         rays[:, 2], rays[:, 5] = -5, 1
-        c = MeshCaster(m.vertices, m.faces, budget_s=0.02)
+        c = MeshCaster(m.vertices, m.faces, budget_s=0)  # an unguarded BVH build: only the cast is timed
+        c.budget_s = 0.02
         c.cast_rays(rays)
         print("finished")
     """)
