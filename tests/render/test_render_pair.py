@@ -3,41 +3,21 @@ the scene mask over them) equal the two renders from scratch, pixel for pixel.""
 
 import numpy as np
 import pytest
-import trimesh
 
-from occlusar.geometry import cam_from_world_looking_at, se3
+from occlusar.geometry import cam_from_world_looking_at
 from occlusar.render.composite import OcclusionRenderer
-from occlusar.render.virtual import load_virtual
 from occlusar.view import gl
 from occlusar.view.offscreen import Renderer
+from tests.gl_scene import objects_and_real
 
 W, H = 96, 72
 K = np.array([[80.0, 0, 48.0], [0, 80.0, 36.0], [0, 0, 1]])
 EYES = ([1.6, -1.4, 1.0], [-1.2, -1.5, 0.6], [0.2, 1.8, 1.4], [1.9, 0.3, 0.4], [0.1, -1.9, 0.5])
 
 
-def _write_obj(folder, name, mesh, kd):
-    (folder / f"{name}.mtl").write_text(f"newmtl m\nKd {kd[0]} {kd[1]} {kd[2]}\nKs 0.1 0.1 0.1\nNs 20\nd 1\n")
-    lines = [f"mtllib {name}.mtl", f"o {name}"] + [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
-    lines += ["usemtl m"] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces]
-    path = folder / f"{name}.obj"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("objs")
-    ball = trimesh.creation.icosphere(2, 0.3)
-    ball.apply_translation([0.1, 0.0, 0.3])
-    box = trimesh.creation.box((0.4, 0.3, 0.5), transform=se3(np.eye(3), [-0.5, 0.3, 0.25]))
-    objects = [
-        load_virtual(_write_obj(folder, "ball", ball, (0.1, 0.35, 0.95))),
-        load_virtual(_write_obj(folder, "box", box, (0.9, 0.15, 0.1))),
-    ]
-    floor = trimesh.creation.box((4, 4, 0.1), transform=se3(np.eye(3), [0, 0, -0.05])).subdivide()
-    wall = trimesh.creation.box((0.2, 1.0, 0.6), transform=se3(np.eye(3), [0.0, -0.45, 0.3]))
-    return objects, trimesh.util.concatenate([floor, wall])
+    return objects_and_real(tmp_path_factory.mktemp("objs"))
 
 
 def _same(a, b):
