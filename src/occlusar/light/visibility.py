@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..view.raycast import MeshCaster, native_call_budget
+from ..view.raycast import MeshCaster
 from .model import KeyLight
 
 LAMP_FAR = np.nextafter(np.float32(0.999), np.float32(0))
@@ -65,7 +65,9 @@ class ShadowRays:
                 d = np.asarray(key.direction, np.float64)
                 d = d + np.tan(key.size) * _in_plane(d, off)
                 rays[i, :, 3:] = d / np.linalg.norm(d)
-        hit = self._occluded(rays.reshape(-1, 6), LAMP_FAR if key.kind == "point" else np.inf).reshape(len(offsets), n)
+        hit = self.caster.occluded(rays.reshape(-1, 6), LAMP_FAR if key.kind == "point" else np.inf).reshape(
+            len(offsets), n
+        )
         seen = np.zeros(n, np.float32)
         for h in hit:  # sample by sample, as the sum was always taken
             seen += ~h
@@ -95,15 +97,8 @@ class ShadowRays:
                     rays[i, :, 3:] = np.asarray(keys[j].position) - pts
                 else:
                     rays[i, :, 3:] = np.asarray(keys[j].direction, np.float64)
-            seen[np.ix_(js, order)] = ~self._occluded(rays.reshape(-1, 6), far).reshape(len(js), n)
+            seen[np.ix_(js, order)] = ~self.caster.occluded(rays.reshape(-1, 6), far).reshape(len(js), n)
         return seen
-
-    def _occluded(self, rays: np.ndarray, tfar: float) -> np.ndarray:
-        """(R,) bool: a face at t in (0, tfar] along rays (R, 6) float32 (origin, direction), within the cast
-        budget."""
-        c = self.caster
-        with native_call_budget(c.budget_s):
-            return c.scene.test_occlusions(c._o3d.core.Tensor(np.ascontiguousarray(rays)), tfar=float(tfar)).numpy()
 
     def _order(self, pts: np.ndarray) -> np.ndarray:
         """(N,) a Morton (z-curve) order of points (N, 3); the searches ask about the same points again and

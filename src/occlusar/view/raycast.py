@@ -150,6 +150,16 @@ class MeshCaster:
             ans = self.scene.cast_rays(self._o3d.core.Tensor(np.ascontiguousarray(rays, np.float32)))
         return {k: v.numpy() for k, v in ans.items()}
 
+    def occluded(self, rays: np.ndarray, tfar: float = np.inf) -> np.ndarray:
+        """(N,) bool: a face at t in (0, tfar] along rays (N, 6) float32 (origin, direction), within the budget.
+        Embree's any-hit query (Open3D's `test_occlusions`): it stops at the first face found, so it costs less
+        than `cast_rays` where only whether something is hit matters."""
+        with native_call_budget(self.budget_s):
+            ans = self.scene.test_occlusions(
+                self._o3d.core.Tensor(np.ascontiguousarray(rays, np.float32)), tfar=float(tfar)
+            )
+        return ans.numpy()
+
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """First hits of rays (N, 3) + (N, 3): t (N,) float64 in units of |dir| (inf = no hit), unit face
         normals (N, 3) float64, world frame."""
