@@ -71,7 +71,7 @@ def test_coasting_reports_the_prediction_as_limited(synth, synth_map):
 
 
 def test_spread_percentiles_equal_numpys_to_the_bit():
-    from occlusar.track.states import _percentiles_10_90
+    from occlusar.track.states import percentiles_10_90
 
     rng = np.random.default_rng(5)
     for k in range(600):
@@ -81,8 +81,8 @@ def test_spread_percentiles_equal_numpys_to_the_bit():
             xy = np.round(xy)  # ties
         if k % 5 == 0:
             xy[:, 1] = xy[0, 1]  # a line of points: no height
-        lo, hi = _percentiles_10_90(xy)
+        lo, hi = percentiles_10_90(xy)
         assert np.array_equal(lo, np.percentile(xy, 10, axis=0)) and lo.dtype == np.percentile(xy, 10, axis=0).dtype
         assert np.array_equal(hi, np.percentile(xy, 90, axis=0))
     ints = rng.integers(0, 700, (50, 2))
-    assert np.array_equal(_percentiles_10_90(ints)[1], np.percentile(ints, 90, axis=0))
+    assert np.array_equal(percentiles_10_90(ints)[1], np.percentile(ints, 90, axis=0))

@@ -34,11 +34,11 @@ def spread_fraction(xy: np.ndarray, width: int, height: int) -> float:
     n = len(xy)
     if n < 4:
         return 0.0
-    lo, hi = _percentiles_10_90(np.asarray(xy))
+    lo, hi = percentiles_10_90(np.asarray(xy))
     return float(np.prod(np.maximum(hi - lo, 0.0)) / (width * height))
 
 
-def _percentiles_10_90(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def percentiles_10_90(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`np.percentile(xy, 10, axis=0)` and `(xy, 90, axis=0)` of xy (N, 2), N >= 2, to the bit, for a tenth
     of the time (the tracker asks a few times a frame; numpy's general path costs ~70 us a call): one sort,
     then numpy's own linear interpolation (`_lerp`: the index (n - 1) q, its fraction a Python float, so

@@ -40,7 +40,7 @@ from .median import median
 from .pnp import PnPSolution, project, solve_pnp
 from .smoothing import PoseSmoother
 from .states import LOST as STATE_LOST
-from .states import StateConfig, _percentiles_10_90, frame_state, spread_fraction
+from .states import StateConfig, frame_state, percentiles_10_90, spread_fraction
 
 log = logging.getLogger(__name__)
 
@@ -702,7 +702,7 @@ class Tracker:
         if len(xy) < 2:
             lo, hi = np.percentile(xy, 10, axis=0), np.percentile(xy, 90, axis=0)
         else:  # numpy's values, without its percentile's np.unique (whose first call imports numpy.ma)
-            lo, hi = _percentiles_10_90(np.asarray(xy))
+            lo, hi = percentiles_10_90(np.asarray(xy))
         return bool((hi - lo).prod() > 0.02 * self.width * self.height)
 
     def _inside(self, xy: np.ndarray) -> np.ndarray:
