@@ -28,6 +28,14 @@ def scene_mesh_path(ws: Workspace, override: Path | None) -> Path:
     return path
 
 
+def _used_finite(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Whether every vertex (V, 3) that a face (F, 3) uses has finite coordinates (unused ones may not).
+    A mask of the used vertices, not np.unique: that imports numpy.ma on the first frame's path."""
+    used = np.zeros(len(vertices), bool)
+    used[np.asarray(faces).ravel()] = True
+    return bool(np.all(np.isfinite(np.asarray(vertices)[used])))
+
+
 def load_scene_mesh(ws: Workspace, override: Path | None):
     """(trimesh.Trimesh, its path): `override` or the workspace's mesh/scene.ply; InputError if unusable."""
     import trimesh
@@ -44,7 +52,7 @@ def load_scene_mesh(ws: Workspace, override: Path | None):
         raise InputError(
             f"scene mesh {path}: a face refers to vertex {int(faces.max())}, but there are {len(vertices)} vertices"
         )
-    if not np.all(np.isfinite(vertices[np.unique(faces)])):  # float32 overflow reads as inf
+    if not _used_finite(vertices, faces):  # float32 overflow reads as inf
         raise InputError(f"scene mesh {path} has non-finite vertex coordinates")
     return mesh, path
 
@@ -127,7 +135,7 @@ def _plain_occluder(ws: Workspace, path: Path, max_faces: int):
     mesh = read_plain_ply(path)
     if mesh is None or mesh.faces.max() >= len(mesh.vertices) or mesh.faces.min() < 0:
         return None
-    if not np.all(np.isfinite(mesh.vertices[np.unique(mesh.faces)])):
+    if not _used_finite(mesh.vertices, mesh.faces):
         return None
     if max_faces <= 0 or len(mesh.faces) <= max_faces:
         return mesh, path, len(mesh.faces)
