@@ -78,6 +78,15 @@ from ..console import summary
     "four a door swinging open in front of the objects; in the truth masks.",
 )
 @click.option(
+    "--layout",
+    type=click.IntRange(-1),
+    default=-1,
+    show_default=True,
+    help="Another layout of the real objects and video path, drawn from this number: each real object moved "
+    "on the floor by up to 12 cm and turned by up to 30 deg, the video sweep's radius, height, arc and "
+    "direction drawn (textures as the seed's); -1: the one layout, the same for every seed.",
+)
+@click.option(
     "--exposure-drift",
     type=click.FloatRange(0.0, 0.9),
     default=0.0,
@@ -114,6 +123,7 @@ def command(
     relief,
     marker_size,
     movers,
+    layout,
     exposure_drift,
     light,
 ):
@@ -144,6 +154,7 @@ def command(
         furniture=furniture,
         relief=relief,
         movers=movers,
+        layout=layout,
         exposure_drift=exposure_drift,
         light=light,
     )
