@@ -227,25 +227,30 @@ def test_the_maps_depth_only_read_is_the_colour_renders_depth():
 
 def test_the_prepared_renderer_holds_the_light_pass_programs(tmp_path):
     """`prepared_shadings` names the shadings the pass gives the renderer (the light's, and with a key's
-    shadows its ambient alone); a renderer warmed up with them draws an object and a depth mask in each
-    without making a program, where one warmed up with the headlight alone makes two for each."""
+    shadows its ambient alone) and, with shadows, the maps of the shadows' factor program; a renderer warmed
+    up with them draws an object and a depth mask in each shading, and the factor on a depth mask, without
+    making a program, where one warmed up with the headlight alone makes two for each shading and one for
+    the factor."""
     from occlusar.composite.light_pass import prepared_shadings
     from occlusar.light.shading import ShaderLight
-    from occlusar.view.gl import ArrayRenderer, Primitive, depth_mask_primitive
+    from occlusar.view.gl import ArrayRenderer, FactorMaps, Primitive, depth_mask_primitive, warm_up_factor_maps
 
     key = KeyLight("directional", (0.0, 0.0, 1.0), (1.0, 1.0, 1.0), 0.6)
     light = SceneLight(constant_sh([0.2] * 3), (key,))
     write_light(tmp_path / "light.json", light)
-    assert prepared_shadings("headlight", None, tmp_path, True) == ()
+    assert prepared_shadings("headlight", None, tmp_path, False) == ()
+    (factor,) = prepared_shadings("headlight", None, tmp_path, True)  # the contact shadow's factor
+    assert isinstance(factor, FactorMaps)
     assert prepared_shadings(str(tmp_path / "missing.json"), None, tmp_path, True) == ()  # the pass says it
-    lit, ambient = prepared_shadings("auto", None, tmp_path, True)
+    lit, ambient, factor = prepared_shadings("auto", None, tmp_path, True)
     resolved = resolve_light("auto", None, tmp_path)[0]
     assert lit == ShaderLight(resolved) and ambient == ShaderLight(replace(resolved, keys=()))
+    assert isinstance(factor, FactorMaps)
     assert prepared_shadings("auto", None, tmp_path, False) == (lit,)
     tri = np.array([[0.0, 1.0, 3.0], [1.0, -1.0, 3.0], [-1.0, -1.0, 3.0]], np.float32)
     K = np.array([[40.0, 0.0, 32.0], [0.0, 40.0, 24.0], [0.0, 0.0, 1.0]])
     made = []
-    for more in ((lit, ambient), ()):
+    for more in ((lit, ambient, factor), ()):
         with ArrayRenderer(64, 48) as r:
             r._warm_up((0.45, 0.55), more)
             normals = np.tile(np.array([0.0, 0.0, -1.0], np.float32), (3, 1))
@@ -254,5 +259,6 @@ def test_the_prepared_renderer_holds_the_light_pass_programs(tmp_path):
             before = len(r._programs)
             for shading in (lit, ambient):
                 r.render_rgba(K, np.eye(4), 64, 48, only=["object", "mask"], lambert=shading, znear=0.1, zfar=10.0)
+            r.render_factor(K, np.eye(4), 64, 48, ["mask"], warm_up_factor_maps(), 0.1, 10.0)
             made.append(len(r._programs) - before)
-    assert made == [0, 4]
+    assert made == [0, 5]

@@ -98,3 +98,60 @@ def test_the_maps_column_arithmetic_equals_numpys_on_arrays():
     everywhere = np.where(on_top, shadows._sample(maps.contact, uv), 0.0).astype(np.float32)
     assert np.count_nonzero(everywhere) > 100  # the points reach the contact shadow
     assert np.array_equal(maps._contact_at(X), everywhere)
+
+
+def test_the_gpus_factor_is_the_darkening_gamma_encoded():
+    """`ArrayRenderer.render_factor` (the darkening drawn by a shader from the maps as float textures) gives
+    the CPU's factor, 255 x (1 - darkening) ** (1 / gamma) of `ShadowMaps.darkening` at the floor's pixel
+    centres, to a level or two (GL's bilinear weights against OpenCV's), with and without a key light; 255
+    where no mesh is drawn."""
+    from occlusar.composite.light_pass import _factor_maps
+    from occlusar.light.model import GAMMA
+    from occlusar.view.gl import ArrayRenderer, depth_mask_primitive
+
+    cfw = cam_from_world_looking_at([1.2, -1.5, 1.4], [0.0, 0.0, 0.0])
+    K = np.array([[150.0, 0, 160], [0, 150.0, 120], [0, 0, 1]])
+    floor = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]])
+    depth = _depth(K, cfw, 320, 240, True, False)
+    depth[np.abs(_floor_xy(K, cfw, 320, 240)).max(-1) > 1.0] = 0  # the quad's extent
+    sun = KeyLight("directional", (0.6, 0.0, 0.8), intensity=0.6, size=0.01)
+    with ArrayRenderer(320, 240) as r:
+        r.add_primitives("floor", [depth_mask_primitive(floor, np.array([[0, 1, 2], [0, 2, 3]]))])
+        for light in (
+            SceneLight(constant_sh([0.15] * 3), (sun,)).with_relative(),
+            SceneLight(constant_sh([0.3] * 3), ()),
+        ):
+            maps = _maps(light)
+            grey = maps.key_tex is None
+            gpu = r.render_factor(K, cfw, 320, 240, ["floor"], _factor_maps(maps, r), 0.01, 100.0, grey=grey)
+            assert gpu.shape == (240, 320, 1 if grey else 3)
+            dark = maps.darkening(depth, K, cfw, grey=grey)
+            cpu = np.rint(255.0 * (1.0 - dark) ** (1.0 / GAMMA))
+            on = depth > 0
+            diff = np.abs(gpu.astype(float) - cpu).max(-1)[on]
+            shaded = (cpu < 250).any(-1)[on]
+            assert shaded.sum() > 100  # the shadows are in view
+            assert np.mean(diff <= 2) > 0.99 and np.mean(diff[shaded] <= 2) > 0.97, (
+                np.percentile(diff, [99, 100]),
+                shaded.sum(),
+            )
+            # the rim of the quad aside, nothing is drawn outside it
+            off = ~(cv2_dilate(on) > 0)
+            assert off.sum() > 1000 and np.all(gpu[off] == 255)
+
+
+def _floor_xy(K, cfw, w, h):
+    """World (x, y) (h, w, 2) where each pixel's ray meets the floor z = 0 (inf where it does not)."""
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    wfc = invert(cfw)
+    dw, c = d @ wfc[:3, :3].T, wfc[:3, 3]
+    t = -c[2] / dw[..., 2]
+    p = c + t[..., None] * dw
+    return np.where((t > 0)[..., None], p[..., :2], np.inf)
+
+
+def cv2_dilate(mask: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8))

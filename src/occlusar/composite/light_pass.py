@@ -78,11 +78,14 @@ def prepared_shadings(spec: str, light_dir: str | None, ws_root: Path | None, sh
         light, _ = resolve_light(spec, light_dir, ws_root)
     except InputError:
         return ()
+    from ..view.gl import warm_up_factor_maps
+
+    factor = (warm_up_factor_maps(),) if shadows else ()  # the shadows' factor program
     if light is None:
-        return ()
+        return factor
     if not (shadows and light.keys):  # no key light: nothing in the real scene's shadow to redraw
-        return (ShaderLight(light),)
-    return ShaderLight(light), ShaderLight(replace(light, keys=()))
+        return (ShaderLight(light),) + factor
+    return (ShaderLight(light), ShaderLight(replace(light, keys=()))) + factor
 
 
 class LightPass(FramePass):
@@ -99,6 +102,7 @@ class LightPass(FramePass):
         self.after_seconds = 0.0  # `after`'s (the finisher thread)
         self._renders: dict[int, _FrameRenders] = {}  # frame index -> what `render` drew for `after`
         self._built = None  # the maps being made (`start`), a Future
+        self._factor_maps = None  # the maps as the renderer's `render_factor` takes them (None: on the CPU)
 
     def start(self, run: PassRun) -> None:
         occ = run.setup.occ
@@ -171,6 +175,7 @@ class LightPass(FramePass):
             self._reach_columns = [np.ascontiguousarray(self.reach[:, k], np.float64) for k in range(3)]
             self._sample_columns = [np.ascontiguousarray(self.shadowed_samples[:, k], np.float64) for k in range(3)]
             self._built = None
+            self._factor_maps = _factor_maps(self.maps, self.occ.renderer)
         return self.maps is not None
 
     def _map_depth(self, view, names) -> np.ndarray:
@@ -239,7 +244,10 @@ class LightPass(FramePass):
     def _grid_depth(self, cfw: np.ndarray):
         """The scene mesh's depth on the coarse grid (SHADOW_STEP x coarser than the frame) over the rectangle
         the shadows can reach at this pose (the GL part of the darkening): (K of the crop, its corner (hx0,
-        hy0) on the grid, depth (h, w) float32, 0 = none), None where the shadows cannot reach the frame."""
+        hy0) on the grid, depth (h, w) float32 (0 = none) or None, factor (h, w, C) uint8 or None), None where
+        the shadows cannot reach the frame. With the array renderer the GPU draws the factor itself from
+        the maps (`view.gl.ArrayRenderer.render_factor`; the depth is None), else the depth is read back and
+        `_factor_grid` computes the factor (`ShadowMaps.darkening`)."""
         roi = self._roi(cfw)
         if roi is None:
             return None
@@ -259,9 +267,14 @@ class LightPass(FramePass):
         chunks = self.occ._chunks_in((fx0, fy0, fx1, fy1), cfw)  # the chunks that reach the rectangle
         if not chunks:
             return None
+        r = self.occ.renderer
+        if self._factor_maps is not None:  # the factor itself, drawn by the GPU from the maps (`_factor_grid`)
+            grey = self.maps.key_tex is None
+            fac = r.render_factor(K, cfw, w, h, chunks, self._factor_maps, self.znear, self.zfar, grey=grey)
+            return K, hx0, hy0, None, fac
         # depth only: half the CPU of the colour pass's read-back at this size (1.4 against 3.1 ms)
-        depth = self.occ.renderer.render_depth(K, cfw, w, h, only=chunks, znear=self.znear, zfar=self.zfar)
-        return K, hx0, hy0, depth
+        depth = r.render_depth(K, cfw, w, h, only=chunks, znear=self.znear, zfar=self.zfar)
+        return K, hx0, hy0, depth, None
 
     def _factor_grid(self, cfw: np.ndarray, grid_depth):
         """The shadows' factor where `_grid_depth`'s render (`grid_depth`) sees them: (frame rectangle (x0,
@@ -270,26 +283,17 @@ class LightPass(FramePass):
         import cv2
 
         W, H = self.size
-        K, hx0, hy0, depth = grid_depth
-        h, w = depth.shape
+        K, hx0, hy0, depth, fac = grid_depth
         # (h, w, 3), or (h, w, 1) without a key light: the contact shadow is grey, its channels equal, and
         # everything below is per channel (the bilinear resampling of uint8 in integer arithmetic): one
         # channel is computed and copied into three at the end
-        dark = self.maps.darkening(depth, K, cfw, grey=True)
-        if not np.any(dark > 0.002):
+        if fac is None:
+            fac = self._cpu_factor(depth, K, cfw)
+        elif self.warp is not None and not np.any(fac < 255):  # (without a lens: found below)
+            fac = None
+        if fac is None:
             return None
-        # gamma on the coarse grid (the frame's values are gamma-encoded), over the texels that darken by more
-        # than 1e-3 (less gives 255 x 0.99955 = 254.88 or more: 255 once rounded)
-        fac = np.full(dark.shape, 255, np.uint8)
-        # the largest channel by two maximums: numpy's any() over the short last axis costs ten times more
-        some = (
-            dark[..., 0] if dark.shape[2] == 1 else np.maximum(np.maximum(dark[..., 0], dark[..., 1]), dark[..., 2])
-        ) > 1e-3
-        r, c = np.nonzero(some.any(1))[0], np.nonzero(some.any(0))[0]
-        sub = (slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1))
-        d, f = dark[sub], fac[sub]
-        big = d > 1e-3  # the values the gamma takes below 255, the others stay 255
-        f[big] = np.rint(255.0 * (1.0 - d[big]) ** (1.0 / GAMMA)).astype(np.uint8)
+        h, w = fac.shape[:2]
         if self.warp is not None:
             return self._into_frame(np.repeat(fac, 3, axis=2) if fac.shape[2] == 1 else fac, hx0, hy0)
         # only the grid's darkened part (one texel around it, for the bilinear edge) is resampled
@@ -317,6 +321,26 @@ class LightPass(FramePass):
         if out.ndim == 2:  # one channel resampled (OpenCV drops its axis): the grey factor in three
             out = cv2.merge([out, out, out])
         return (X0, Y0, X1, Y1), out
+
+    def _cpu_factor(self, depth: np.ndarray, K: np.ndarray, cfw: np.ndarray) -> np.ndarray | None:
+        """`_factor_grid`'s factor (h, w, C) uint8 of a grid depth render (h, w) computed here (a renderer
+        without `render_factor`); None where nothing darkens."""
+        dark = self.maps.darkening(depth, K, cfw, grey=True)
+        if not np.any(dark > 0.002):
+            return None
+        # gamma on the coarse grid (the frame's values are gamma-encoded), over the texels that darken by more
+        # than 1e-3 (less gives 255 x 0.99955 = 254.88 or more: 255 once rounded)
+        fac = np.full(dark.shape, 255, np.uint8)
+        # the largest channel by two maximums: numpy's any() over the short last axis costs ten times more
+        some = (
+            dark[..., 0] if dark.shape[2] == 1 else np.maximum(np.maximum(dark[..., 0], dark[..., 1]), dark[..., 2])
+        ) > 1e-3
+        r, c = np.nonzero(some.any(1))[0], np.nonzero(some.any(0))[0]
+        sub = (slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1))
+        d, f = dark[sub], fac[sub]
+        big = d > 1e-3  # the values the gamma takes below 255, the others stay 255
+        f[big] = np.rint(255.0 * (1.0 - d[big]) ** (1.0 / GAMMA)).astype(np.uint8)
+        return fac
 
     def _into_frame(self, grid: np.ndarray, gx0: int, gy0: int):
         """The coarse canvas grid's factor (h, w, 3) (its pixel (0, 0) at grid pixel (gx0, gy0)) resampled into
@@ -483,6 +507,26 @@ class _FrameRenders:
     inline: bool = False
     px: tuple | None = None
     """`LightPass._samples_px` of the frame's pose when `render` computed it, for `after`."""
+
+
+def _factor_maps(maps: ShadowMaps | None, renderer):
+    """`maps` for `view.gl.ArrayRenderer.render_factor` (the darkening drawn by the GPU), None for a renderer
+    without it (pyrender's: the factor is computed from a depth render, `ShadowMaps.darkening`)."""
+    from ..view.gl import ArrayRenderer, FactorMaps
+
+    if maps is None or not isinstance(renderer, ArrayRenderer):
+        return None
+    key = maps.key_view
+    return FactorMaps(
+        maps.contact_tex,
+        maps.contact_view.K,
+        maps.contact_view.cam_from_world,
+        maps.key_tex,
+        None if key is None else key.K,
+        None if key is None else key.cam_from_world,
+        float(maps.object_size),
+        GAMMA,
+    )
 
 
 def _multiply(img: np.ndarray, plate: np.ndarray, rect, fac: np.ndarray, keep: np.ndarray | None) -> np.ndarray:

@@ -18,7 +18,8 @@ Per frame (`ShadowCaster.factor`): the scene mesh's depth in the image region th
 each pixel's surface point (so only surfaces visible in the frame darken, real things in front included);
 the point is looked up in both maps and the frame there is multiplied by
 ``(1 - rho) (1 - ao) + rho (1 - shadow)`` per channel (rho: the key's share; 0 where the real scene already
-keeps the key from that point), in linear radiance.
+keeps the key from that point), in linear radiance. With the array renderer those lookups run in a shader
+(`view.gl.ArrayRenderer.render_factor`, the maps as float textures), `darkening` being their reference.
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@
 `ArrayRenderer` draws what the compositor draws: virtual objects given as `Primitive` arrays (positions,
 normals, vertex colours, a base colour, optionally a texture) and the scene as depth masks (vertices and
 faces), with occlusar's own shader (`shaders/shaded.*`) for `render_rgba` and flat `render`, and the
-depth-only shader for `render_depth`. It draws exactly what `offscreen.Renderer` draws for the same meshes:
+depth-only shader for `render_depth`; `render_factor` draws the shadows' factor on the scene's depth masks
+(`shaders/factor.*`, the compositor's light pass). It draws exactly what `offscreen.Renderer` draws for the same meshes:
 the same shader sources (pyrender's preprocessor rules), vertex layout, GL state per draw (blending, face
 culling), draw order (solid then transparent, each farthest first, ties in insertion order), 4x multisample
 framebuffer grown to the largest viewport asked for, resolve and depth linearisation. It saves the start-up
@@ -69,6 +70,31 @@ def depth_mask_primitive(vertices: np.ndarray, faces: np.ndarray) -> Primitive:
     )
 
 
+@dataclass(eq=False)
+class FactorMaps:
+    """The light-space maps `ArrayRenderer.render_factor` looks each pixel's surface point up in (see
+    `composite.shadows.ShadowMaps.darkening`, the same lookups): the contact map (S, S, 2) float32
+    [darkening, surface depth] and the key light's (S', S', 4) float32 [darkening (3), surface depth] or
+    None, each with its camera (K (3, 3) COLMAP convention, cam_from_world (4, 4)); the objects' size (m,
+    the depth tests' tolerances) and the frame's gamma. Uploaded as float textures at their first render."""
+
+    contact: np.ndarray
+    contact_K: np.ndarray
+    contact_cam_from_world: np.ndarray
+    key: np.ndarray | None
+    key_K: np.ndarray | None
+    key_cam_from_world: np.ndarray | None
+    object_size: float
+    gamma: float
+
+
+def warm_up_factor_maps() -> FactorMaps:
+    """Tiny maps for `prepare(more=...)`: the factor's program made and drawn once before the run."""
+    K = np.array([[2.0, 0.0, 1.0], [0.0, 2.0, 1.0], [0.0, 0.0, 1.0]])
+    key = np.zeros((2, 2, 4), np.float32)
+    return FactorMaps(np.zeros((2, 2, 2), np.float32), K, np.eye(4), key, K, np.eye(4), 1.0, 2.2)
+
+
 def _preprocess(text: str, defines: dict) -> str:
     """pyrender's shader preprocessing: #ifdef/#ifndef of the define names, then each name replaced by its
     value in the text (the same source, so the same compiled program)."""
@@ -104,7 +130,7 @@ _SOURCES: dict[str, str] = {}
 
 def _source(name: str) -> str:
     if name not in _SOURCES:
-        if name.startswith("shaded."):
+        if name.startswith(("shaded.", "factor.")):
             with open(os.path.join(SHADER_DIR, name)) as f:
                 _SOURCES[name] = f.read()
         else:
@@ -277,6 +303,24 @@ def _upload_texture(GL, image: np.ndarray) -> int:
     return tex
 
 
+def _upload_float_texture(GL, image: np.ndarray) -> int:
+    """A (S, S, 2 or 4) float32 map as a float texture (row 0 at t = 0, as the array's row 0 is the map's
+    v = 0): bilinear filtering, no mipmaps, 0 outside (OpenCV's remap with a constant 0 border)."""
+    image = np.ascontiguousarray(image, np.float32)
+    internal, fmt = (GL.GL_RG32F, GL.GL_RG) if image.shape[2] == 2 else (GL.GL_RGBA32F, GL.GL_RGBA)
+    tex = GL.glGenTextures(1)
+    GL.glBindTexture(GL.GL_TEXTURE_2D, tex)
+    GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 4)
+    GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, internal, image.shape[1], image.shape[0], 0, fmt, GL.GL_FLOAT, image.ravel())
+    GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR)
+    GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
+    GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_WRAP_S, GL.GL_CLAMP_TO_BORDER)
+    GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_WRAP_T, GL.GL_CLAMP_TO_BORDER)
+    GL.glTexParameterfv(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_BORDER_COLOR, np.zeros(4, np.float32))
+    GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+    return tex
+
+
 class _Program:
     """A linked program and its uniform locations (asked of GL once)."""
 
@@ -327,6 +371,7 @@ class ArrayRenderer:
         self._fb_dims = (0, 0)
         self._other: object | None = None  # offscreen.Renderer for trimesh meshes, made on first use
         self._other_names: set[str] = set()
+        self._factor_held = None  # (FactorMaps, its textures) of `render_factor`, uploaded once
         self._resize(width, height)
 
     # -- meshes --------------------------------------------------------------------------------------
@@ -485,6 +530,103 @@ class ArrayRenderer:
             return self._other.render_depth(K, cam_from_world, width, height, only, znear, zfar)
         return self._draw(K, cam_from_world, width, height, only, znear, zfar, "depth", None, True)
 
+    def render_factor(
+        self,
+        K: np.ndarray,
+        cam_from_world: np.ndarray,
+        width: int,
+        height: int,
+        only: list[str],
+        maps: FactorMaps,
+        znear: float = 0.01,
+        zfar: float = 1000.0,
+        grey: bool = False,
+    ) -> np.ndarray:
+        """The shadows' factor (H, W, 3) uint8 (x 255, gamma-encoded; (H, W, 1) with `grey`: the red channel
+        alone) of the meshes `only` (the scene's depth masks) looked up in `maps` (`FactorMaps`), 255 where
+        nothing is drawn. Drawn without multisampling: each pixel's point is the surface at its centre, as
+        a depth render's pixel unprojected. Array meshes only."""
+        GL = self.GL
+        self._current()
+        w, h = int(width), int(height)
+        self._resize(w, h)
+        key_tex, contact_tex = self._factor_textures(maps)
+        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._fb[0])  # the single-sample buffer, drawn directly
+        GL.glViewport(0, 0, w, h)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthMask(GL.GL_TRUE)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glDepthRange(0.0, 1.0)
+        GL.glClearColor(1.0, 1.0, 1.0, 1.0)
+        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        pose_gl = opengl_from_opencv_pose(invert(cam_from_world))
+        V = np.linalg.inv(pose_gl)
+        P = _projection(K, w, h, znear, zfar)
+        cam_pos = pose_gl[:3, 3]
+        wanted = set(only)
+        nodes = [(-np.linalg.norm(n.pose[:3, 3] - cam_pos), n) for n in self._nodes.values() if n.name in wanted]
+        nodes.sort(key=lambda e: e[0])  # the depth render's order (equal depths: the first drawn stays)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, key_tex)
+        GL.glActiveTexture(GL.GL_TEXTURE1)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, contact_tex)
+        ready: set[int] = set()
+        for _, node in nodes:
+            for gp in node.primitives:
+                program = self._program(gp, "factor", None)
+                GL.glUseProgram(program.id)
+                if id(program) not in ready:
+                    _matrix(GL, program.location(GL, "V"), V)
+                    _matrix(GL, program.location(GL, "P"), P)
+                    self._factor_uniforms(program, maps)
+                    ready.add(id(program))
+                self._draw_primitive(GL, program, gp, node.pose, True)
+        GL.glUseProgram(0)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        GL.glFlush()
+        GL.glDisable(GL.GL_SCISSOR_TEST)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fb[0])
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+        if grey:
+            out = _read_pixels(GL, w, h, GL.GL_RED, GL.GL_UNSIGNED_BYTE, np.uint8, 1)[..., None]
+        else:
+            out = _read_pixels(GL, w, h, GL.GL_RGB, GL.GL_UNSIGNED_BYTE, np.uint8, 3)
+        GL.check()
+        return np.ascontiguousarray(np.flip(out, axis=0))
+
+    def _factor_textures(self, maps: FactorMaps) -> tuple[int, int]:
+        """The key and contact textures of `maps` (uploaded at its first render, the previous maps' freed);
+        without a key map, a 1 x 1 one of zeros (the same sampler formats: one program state)."""
+        held = self._factor_held
+        if held is not None and held[0] is maps:
+            return held[1]
+        if held is not None:
+            self.GL.glDeleteTextures(list(held[1]))
+        key = maps.key if maps.key is not None else np.zeros((1, 1, 4), np.float32)
+        textures = (_upload_float_texture(self.GL, key), _upload_float_texture(self.GL, maps.contact))
+        self._factor_held = (maps, textures)
+        return textures
+
+    def _factor_uniforms(self, program: _Program, maps: FactorMaps) -> None:
+        GL = self.GL
+
+        def camera(prefix: str, K, cfw, side: int) -> None:
+            _matrix(GL, program.location(GL, f"{prefix}_from_world"), np.asarray(cfw, np.float64))
+            k = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]], np.float64) / side
+            GL.glUniform4f(program.location(GL, f"{prefix}_k"), *k)
+
+        has_key = maps.key is not None
+        GL.glUniform1i(program.location(GL, "has_key"), int(has_key))
+        if has_key:
+            camera("key", maps.key_K, maps.key_cam_from_world, maps.key.shape[0])
+        camera("contact", maps.contact_K, maps.contact_cam_from_world, maps.contact.shape[0])
+        GL.glUniform1i(program.location(GL, "key_tex"), 0)
+        GL.glUniform1i(program.location(GL, "contact_tex"), 1)
+        GL.glUniform1f(program.location(GL, "object_size"), float(maps.object_size))
+        GL.glUniform1f(program.location(GL, "inv_gamma"), 1.0 / float(maps.gamma))
+
     def _current(self) -> None:
         self._egl.make_current()  # another renderer's context may be the current one (Mesa: cheap if not)
 
@@ -520,7 +662,7 @@ class ArrayRenderer:
 
     def _program(self, gp: _GpuPrimitive, kind: str, lambert) -> _Program:
         """The program of a primitive for a render kind ("rgba" / "flat": occlusar's shader, "depth")."""
-        if kind == "depth":
+        if kind in ("depth", "factor"):
             key = (kind, gp.locations["INST_M_LOC"])
         else:
             key = (kind, tuple(sorted(gp.locations.items())), _shading_key(lambert))
@@ -531,6 +673,8 @@ class ArrayRenderer:
             defines.update(MAX_DIRECTIONAL_LIGHTS=0, MAX_SPOT_LIGHTS=0, MAX_POINT_LIGHTS=0)
             if kind == "depth":
                 vs, fs = "mesh_depth.vert", "mesh_depth.frag"
+            elif kind == "factor":
+                vs, fs = "factor.vert", "factor.frag"
             else:
                 vs, fs = "shaded.vert", "shaded.frag"
                 if "HAS_BASE_COLOR_TEX" in gp.locations:
@@ -664,7 +808,8 @@ class ArrayRenderer:
     def _warm_up(self, lambert, more=()) -> None:
         """Draw a triangle with an object's layout and one with a depth mask's, in each kind of render the
         compositor asks for first (see `prepare`), and in colour renders shaded by each of `more` (other
-        `lambert` values: a light's shaders), then forget them."""
+        `lambert` values: a light's shaders; a `FactorMaps`: the shadows' factor on the depth mask), then
+        forget them."""
         tri = np.array([[-4.0, -4.0, 1.0], [4.0, -4.0, 1.0], [0.0, 4.0, 1.0]], np.float32)
         normals = np.tile(np.array([0.0, 0.0, -1.0], np.float32), (3, 1))
         self.add_primitives("warm:object", [Primitive(tri, normals=normals, base_color=np.ones(4, np.float32))])
@@ -676,6 +821,9 @@ class ArrayRenderer:
         for depth in (True, False):
             self.render_rgba(K, np.eye(4), 16, 16, only=names, lambert=lambert, znear=0.01, zfar=100.0, depth=depth)
         for shading in more:  # the same draws in other programs: one each (the reads and resolves are made)
+            if isinstance(shading, FactorMaps):  # the shadows' factor on the scene's depth masks
+                self.render_factor(K, np.eye(4), 16, 16, ["warm:mask"], shading, znear=0.01, zfar=100.0)
+                continue
             self.render_rgba(K, np.eye(4), 16, 16, only=names, lambert=shading, znear=0.01, zfar=100.0)
         self.render_depth(K, np.eye(4), 16, 16, only=names, znear=0.01, zfar=100.0)
         for name in names:
@@ -705,8 +853,9 @@ _PREPARED: dict = {}
 
 def prepare(width: int, height: int, lambert=(0.45, 0.55), more=()) -> None:
     """Start making an `ArrayRenderer` (framebuffer width x height) in a thread of its own, for
-    `take_prepared` to hand over. `more`: other shadings (`lambert` values: a light's `ShaderLight`s) whose
-    programs are made and drawn there too (else at the run's first draw in them, on its clock).
+    `take_prepared` to hand over. `more`: other shadings (`lambert` values: a light's `ShaderLight`s; a
+    `FactorMaps`, for `render_factor`'s program) whose programs are made and drawn there too (else at the
+    run's first draw in them, on its clock).
 
     The thread imports OpenGL, initialises EGL and Mesa's rasteriser, links the programs of an object
     (normals, `lambert` shading) and of a depth mask, and draws each once (a tiny colour + depth render
