@@ -119,3 +119,21 @@ def test_the_mask_is_shrunk_by_shrink_px_before_its_edges_are_snapped(scene):
     assert areas[0] > areas[1] > 0
     ring = 24 + 2 * (y1 - cy + 30)  # the thing's outline in the region, one pixel wide
     assert 0.5 * ring < areas[0] - areas[1] < 2 * ring
+
+
+def test_apply_hide_within_its_box_is_apply_hide_over_the_frame():
+    from occlusar.moving.frame_pass import apply_hide
+
+    rng = np.random.default_rng(5)
+    out = rng.integers(0, 255, (H, W, 3), np.uint8)
+    frame = rng.integers(0, 255, (H, W, 3), np.uint8)
+    mask = np.where(rng.random((H, W)) < 0.5, 255, 0).astype(np.uint8)
+    hide = np.zeros((H, W), np.float32)
+    hide[30:70, 50:90] = rng.random((40, 40)) * (rng.random((40, 40)) < 0.7)
+    box = (40, 20, 100, 80)  # holds every nonzero hide value, larger than their rectangle
+    a, b = out.copy(), out.copy()
+    na, ma = apply_hide(a, frame, mask, hide)
+    nb, mb = apply_hide(b, frame, mask, hide, box)
+    assert na == nb > 0 and np.array_equal(a, b) and np.array_equal(ma, mb) and not np.array_equal(a, out)
+    assert np.array_equal(mask, np.where(mask > 0, 255, 0))  # the mask given is not changed
+    assert apply_hide(out.copy(), frame, mask, hide, (0, 0, 20, 20)) == (0, mask)  # an empty box: nothing

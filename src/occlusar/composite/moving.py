@@ -175,11 +175,11 @@ class MovingPass(FramePass):
         c["region_px"] += found.region_px
         c["foreground_px"] += found.foreground_px
         c["frames_with_movers"] += found.foreground_px > 0
-        if frame.out is None or not found.hide.any():
+        if frame.out is None or found.hide_box is None:
             return
         if frame.out is frame.rgb or frame.out is raw:  # nothing drawn: the frame passes through
             return
-        hidden, frame.mask = apply_hide(frame.out, raw, frame.mask, found.hide)
+        hidden, frame.mask = apply_hide(frame.out, raw, frame.mask, found.hide, found.hide_box)
         c["hidden_virtual_px"] += hidden
         c["frames_in_front"] += hidden > 0
 

@@ -147,13 +147,15 @@ def colour_guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: f
 class FrameMoving:
     """What the pass found in one frame: the matte (H, W) uint8 of the things found (255 = all thing), `hide`
     (H, W) float32 in [0, 1] (the share of each pixel that is a thing nearer than the virtual surface), the
-    foreground and detection-region pixel counts and the pass's seconds."""
+    foreground and detection-region pixel counts, the pass's seconds, and `hide_box`: a rectangle (x0, y0,
+    x1, y1) outside which `hide` is 0 (the regions it was written in; None: 0 everywhere)."""
 
     matte: np.ndarray
     hide: np.ndarray
     foreground_px: int = 0
     region_px: int = 0
     seconds: float = 0.0
+    hide_box: Rect | None = None
 
 
 @dataclass
@@ -171,26 +173,30 @@ class FramePlates:
     virtual: list[np.ndarray] | None = None
 
 
-def apply_hide(out: np.ndarray, frame: np.ndarray, mask: np.ndarray | None, hide: np.ndarray) -> tuple[int, np.ndarray]:
+def apply_hide(
+    out: np.ndarray, frame: np.ndarray, mask: np.ndarray | None, hide: np.ndarray, box: Rect | None = None
+) -> tuple[int, np.ndarray]:
     """Show the frame where a nearer thing hides the virtual objects; returns (virtual pixels hidden, mask).
 
     out: (H, W, 3) uint8 composited frame, changed in place to (1 - hide) * out + hide * frame: the same as
     blending the virtual layer with its coverage times (1 - hide); frame: (H, W, 3) uint8 the frame under
-    it; mask: (H, W) uint8 visibility mask (255 = visible virtual pixel) or None; hide: (H, W) float32.
-    The mask's pixels hidden by half or more are cleared (a new array; `mask` is not changed).
+    it; mask: (H, W) uint8 visibility mask (255 = visible virtual pixel) or None; hide: (H, W) float32;
+    box: (x0, y0, x1, y1) outside which `hide` is 0 (`FrameMoving.hide_box`; None: anywhere), so that only
+    it is searched. The mask's pixels hidden by half or more are cleared (a new array; `mask` is not changed).
     """
-    ys, xs = np.nonzero(hide > 0)
+    bx0, by0, bx1, by1 = box if box is not None else (0, 0, hide.shape[1], hide.shape[0])
+    ys, xs = np.nonzero(hide[by0:by1, bx0:bx1] > 0)
     if len(ys) == 0:
         return 0, mask
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    y0, y1, x0, x1 = by0 + ys.min(), by0 + ys.max() + 1, bx0 + xs.min(), bx0 + xs.max() + 1
     h = hide[y0:y1, x0:x1, None]
     o = out[y0:y1, x0:x1].astype(np.float32)
     out[y0:y1, x0:x1] = np.rint(o * (1.0 - h) + frame[y0:y1, x0:x1].astype(np.float32) * h).astype(np.uint8)
     if mask is None:
         return 0, mask
-    gone = (mask > 0) & (hide >= 0.5)
+    gone = (mask[y0:y1, x0:x1] > 0) & (hide[y0:y1, x0:x1] >= 0.5)
     new = mask.copy()
-    new[gone] = 0
+    new[y0:y1, x0:x1][gone] = 0
     return int(gone.sum()), new
 
 
@@ -518,6 +524,10 @@ class MovingOccluders:
                 near |= (zv > 0) & (z < zv)
             region = (slice(fy0, fy1), slice(fx0, fx1))
             out.hide[region] = np.maximum(out.hide[region], matte * near)
+            b = out.hide_box
+            out.hide_box = (
+                (fx0, fy0, fx1, fy1) if b is None else (min(b[0], fx0), min(b[1], fy0), max(b[2], fx1), max(b[3], fy1))
+            )
             out.matte[region] = np.maximum(out.matte[region], np.rint(matte * 255).astype(np.uint8))
         self.previous, self.previous_pose, self.previous_rgb = fg_full, np.asarray(cam_from_world, float), rgb
         out.foreground_px = int(fg_full.sum())
