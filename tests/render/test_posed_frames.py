@@ -56,3 +56,24 @@ def test_leaving_early_stops_the_thread():
                 break
     assert not pf.thread.is_alive()
     assert len(poses.calls) < 10  # it read at most a few frames ahead
+
+
+class AheadPoses(Poses):
+    """A pose source with `ahead`: records (frame, k, poses asked so far) of each early look."""
+
+    def __init__(self):
+        super().__init__()
+        self.looks = []
+
+    def ahead(self, rgb, k):
+        self.looks.append((int(rgb[0, 0, 0]), k, len(self.calls)))
+
+
+def test_a_source_with_ahead_sees_each_frame_k_poses_early():
+    poses = AheadPoses()
+    with PosedFrames(Frames(), poses, dict.fromkeys(TIMED, 0.0), lookahead=3) as posed:
+        out = list(posed)
+    assert [o[0] for o in out] == list(range(50))
+    assert [j for j, _, _ in poses.looks] == list(range(2, 50))  # once each; the first two never held up
+    assert all(1 <= k <= 3 and asked == j - k for j, k, asked in poses.looks)
+    assert [k for j, k, _ in poses.looks if j >= 5] == [3] * 45

@@ -100,6 +100,10 @@ class TrackedPoses:
             self.reproj.append(fp.reproj_err)
         return np.asarray(fp.cam_from_world, dtype=np.float64)
 
+    def ahead(self, rgb: np.ndarray, k: int) -> None:
+        """A frame whose pose is asked for after `k` more frames (`Tracker.ahead`: its refresh SIFT early)."""
+        self.tracker.ahead(rgb, k)
+
     def describe_failure(self, n: int) -> str:
         return (
             f"0/{n} frames tracked: no frame of {self.path} could be localised in the reconstruction; "

@@ -31,20 +31,29 @@ class PoseSource(Protocol):
         """The one-line reason when none of the `n` frames got a pose, starting with "0/n frames"."""
 
 
+def _ahead_hook(poses):
+    """The pose source's `ahead(rgb, k)` (optional: a frame that comes after `k` more `cam_from_world`
+    calls, for work the source can start early, e.g. the tracker's refresh SIFT), or None."""
+    return getattr(poses, "ahead", None)
+
+
 class PosedFrames:
     """Decoded frames with their poses, (i, time, rgb, cam_from_world | None), from a reader thread.
 
     At most `depth` frames wait. Iterate inside `with`: leaving it stops the thread. An error in the
-    thread is raised by the iteration.
+    thread is raised by the iteration. When the pose source has `ahead(rgb, k)`, the reader keeps the next
+    `lookahead` decoded frames beside the one it asks a pose for (from the second frame on: the first is
+    not held up) and shows each to the source once, `k` frames before its pose is asked for.
     """
 
     _END = object()
 
-    def __init__(self, src, poses: PoseSource, seconds: dict, depth: int = 2):
+    def __init__(self, src, poses: PoseSource, seconds: dict, depth: int = 2, lookahead: int = 3):
         import queue
         import threading
 
         self.src, self.poses, self.seconds = src, poses, seconds
+        self.lookahead = lookahead
         self.queue: queue.Queue = queue.Queue(maxsize=depth)
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, name="composite-reader", daemon=True)
@@ -63,14 +72,25 @@ class PosedFrames:
     def _run(self) -> None:
         sec = self.seconds
         frames = read_ahead(self.src.frames())  # decoded in a thread of its own, overlapping the tracking
+        ahead = _ahead_hook(self.poses)
+        held: deque = deque()  # decoded frames not yet posed, in order
+        ended, first = False, True
         try:
             while not self.stop.is_set():
                 c = time.perf_counter()
-                item = next(frames, None)
+                while not ended and (not held or (ahead is not None and not first and len(held) <= self.lookahead)):
+                    item = next(frames, None)
+                    if item is None:
+                        ended = True
+                    else:
+                        held.append(item)
+                        if len(held) > 1:
+                            ahead(item[2], len(held) - 1)
                 sec["decode"] += time.perf_counter() - c
-                if item is None:
+                if not held:
                     break
-                i, ti, rgb = item
+                i, ti, rgb = held.popleft()
+                first = False
                 c = time.perf_counter()
                 cfw = self.poses.cam_from_world(i, rgb)
                 sec["tracking"] += time.perf_counter() - c

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +34,7 @@ import numpy as np
 from ..camera import Camera, opencv_from_colmap_px
 from ..geometry import camera_center, invert, rotation_error_deg
 from ..view.raycast import MeshCaster
-from .features import MapMatcher, detect_sift, map_matcher, match_to_map, pairs_within, to_gray
+from .features import MapMatcher, _detect, detect_sift, map_matcher, match_to_map, pairs_within, to_gray
 from .lifting import LiftConfig, lift_points
 from .map import TrackingMap, point_errors
 from .median import median
@@ -255,6 +256,9 @@ class Tracker:
         self._klt_win = (2 * round(self.cfg.klt_win * self._klt_s / 2) + 1) if self._klt_refine else self.cfg.klt_win
         self.n_lifted = 0  # lifted candidates
         self.n_promoted = 0  # ... confirmed and used for PnP
+        self._n_frames = 0  # frames given so far (`process`, `anchor`): the index of the next one
+        self._ahead: deque = deque()  # (frame index, Future of (gray, xy, desc)): refresh SIFT started early
+        self._ahead_pool = None
         self.reset()
 
     def _point_sigmas(self) -> tuple[np.ndarray | None, float]:
@@ -316,8 +320,37 @@ class Tracker:
         self._cd_ok = np.zeros(0, np.int64)  # ... consecutive frames they reprojected well
 
     # ---- public --------------------------------------------------------------------------------
+    def ahead(self, rgb: np.ndarray, k: int) -> None:
+        """A frame that comes after `k` (>= 1) more frames, rgb (H, W, 3) uint8 (or gray (H, W)): when its
+        refresh will be due by the count of frames alone (`refresh_every` after the last SIFT detection, the
+        tracks staying healthy until then), its SIFT is detected now, in a thread of its own.
+
+        The refresh SIFT is most of a refresh frame's work; OpenCV releases the GIL, so detected ahead it
+        overlaps the tracking of the frames before. The poses do not depend on it: a refresh takes the result
+        only for its own frame (equal pixels) and detects as usual otherwise (a refresh triggered by weak
+        tracks, or a guess that did not come true: then that detection is wasted CPU time)."""
+        every = self.cfg.refresh_every
+        if not every or k < 1:
+            return
+        # the counter after the next frame: 1 more while tracking, 0 after a relocalisation
+        since = self._since_refresh if self._last is not None else -1
+        if since + k + 1 != every:
+            return
+        if self._ahead_pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="sift-refresh")
+        side = self.cfg.refresh_max_side
+
+        def detect():
+            gray = to_gray(rgb)  # OpenCV's detection keeps no state between calls: safe beside the tracker's
+            return (gray, *_detect(gray, 800, side))
+
+        self._ahead.append((self._n_frames + k, self._ahead_pool.submit(detect)))
+
     def process(self, rgb: np.ndarray) -> FramePose:
         """Pose of the next frame: rgb (H, W, 3) uint8 (or gray (H, W))."""
+        self._n_frames += 1
         gray = to_gray(rgb)
         if gray.shape != (self.height, self.width):
             raise ValueError(f"frame is {gray.shape[1]}x{gray.shape[0]}, tracker expects {self.width}x{self.height}")
@@ -356,6 +389,7 @@ class Tracker:
         """Take a frame whose pose is known (a keyframe of the reconstruction): its observations `xy` (M, 2),
         OpenCV pixels of this frame, of map points `pid` (M,) become the tracks and `cam_from_world` (4, 4)
         the pose, reported as it is; the next frames are tracked on from here (no relocalisation)."""
+        self._n_frames += 1
         gray = to_gray(rgb)
         vel = self._vel if self._last is not None else np.eye(4)
         self.reset()
@@ -548,9 +582,25 @@ class Tracker:
         finally:
             self.seconds["sift"] += time.perf_counter() - t0
 
+    def _refresh_sift(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`detect_sift(gray, 800, refresh_max_side)` of this frame: the result detected ahead (`ahead`) when
+        there is one for it, else detected now."""
+        now = self._n_frames - 1  # this frame's index
+        while self._ahead and self._ahead[0][0] <= now:
+            at, fut = self._ahead.popleft()
+            if at != now:
+                continue  # a guess that did not come true: its detection is not waited for
+            try:
+                g, xy, desc = fut.result()
+            except Exception:  # detected here, as without it
+                break
+            if g.shape == gray.shape and np.array_equal(g, gray):
+                return xy, desc
+        return detect_sift(gray, 800, self.cfg.refresh_max_side)
+
     def _guided(self, gray: np.ndarray, cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.cfg
-        xy, desc = detect_sift(gray, 800, cfg.refresh_max_side)
+        xy, desc = self._refresh_sift(gray)
         if len(xy) == 0:
             return np.zeros((0, 2)), np.zeros(0, np.int64)
         xy = opencv_from_colmap_px(xy)
