@@ -15,7 +15,8 @@ gradient g over the normal (SH order 1) and the key's ratio are fitted together 
 direction too: a cell's normals change mostly where one object meets another, whose albedos differ, so
 with mixed normals a gradient is confounded with albedo (it came out with the wrong sign on generated
 scenes); with one normal per cell what remains is the cast shadows, whose depth at each orientation, key
-over ambient(n), separates the two. The SH's order-2 coefficients are left at 0. Textured surfaces vary much more than light does,
+over ambient(n), separates the two; its vertical part is bounded below at 0 (an ambient no brighter from below than
+from above). The SH's order-2 coefficients are left at 0. Textured surfaces vary much more than light does,
 so the fit is robust (Huber weights) and the direction is found by search: a grid over the upper half of
 the sphere, then a local refinement, then a search of a lamp's position in space.
 
@@ -110,6 +111,14 @@ class EstimateConfig:
     over a weaker, tilted gradient)."""
     min_gradient_agreement: float = 0.75
     """That fit is kept when its key ratio is at least this fraction of the search's."""
+    min_vertical_gradient: float | None = 0.0
+    """Lower bound on the vertical part of that gradient (None: unbounded): the ambient is taken as no
+    brighter from below than from above (sky, ceiling and windows above; the floor's bounce below). Where few
+    shadows fall on upright surfaces, the gradient is set by the cosine's variation inside wholly lit cells
+    (walls' relief, curved objects), whose textures can pull it below 0; with only the floor's shadows left,
+    r / (1 + g_z) is what is measured, and a negative g_z then takes a weaker key over a brighter level
+    (on one generated room g_z came out -0.13 against the truth's +0.30, the key 0.66 x the truth and the
+    level 1.37 x)."""
 
 
 def cells(points: np.ndarray, fraction: float) -> np.ndarray:
@@ -146,6 +155,7 @@ class _Fit:
         self.n_cells = int(cell.max()) + 1 if len(cell) else 0
         self.w = np.ones(len(y))
         self.g_ridge: float | tuple = 0.0  # per unit weight, one value or one per axis (x, y, z)
+        self.g_min_z: float | None = None  # lower bound on g's vertical part (projected Gauss-Newton)
 
     def _demean(self, v: np.ndarray, w: np.ndarray, idx: np.ndarray | None = None, counts=None) -> np.ndarray:
         """v less its weighted mean per cell, for v and w (N,) or (K, N) (K fits side by side, each its own
@@ -220,6 +230,14 @@ class _Fit:
                 A[:, 1:, 1:] += lam[:, :, None] * np.eye(3)
                 b[:, 1:] -= lam * g
             step = np.linalg.solve(A, b[:, :, None])[:, :, 0]
+            if g_free and self.g_min_z is not None:  # a step below the bound: to the bound, the rest refitted
+                low = g[:, 2] + step[:, 3] < self.g_min_z
+                if low.any():
+                    dz = self.g_min_z - g[low, 2]
+                    A2, b2 = A[low].copy(), b[low] - A[low][:, :, 3] * dz[:, None]
+                    A2[:, 3, :], A2[:, :, 3], b2[:, 3] = 0.0, 0.0, dz
+                    A2[:, 3, 3] = 1.0
+                    step[low] = np.linalg.solve(A2, b2[:, :, None])[:, :, 0]
             r = np.clip(r + step[:, 0], 0.0, 50.0)
             if g_free:
                 g = g + step[:, 1:]
@@ -333,6 +351,7 @@ def estimate_light(
     if key is not None:
         fit_n = _Fit(np.log(lum), cell_n, normals, cfg.huber)
         fit_n.g_ridge = cfg.gradient_ridge
+        fit_n.g_min_z = cfg.min_vertical_gradient
         r_n, g_n, _ = fit_n.solve(cos_v, iters=12)
         # a noisy mesh (a reconstruction's normals) leaves its small one-normal cells little to fit: when the
         # key comes out much weaker there than in the search's cells, keep the uniform ambient and the search's
@@ -494,6 +513,7 @@ def _absolute(
         for c in range(3):
             fc = _Fit(np.log(np.maximum(radiance[:, c], 1e-5)), cell, normals, cfg.huber)
             fc.g_ridge = cfg.gradient_ridge
+            fc.g_min_z = cfg.min_vertical_gradient
             ratios[c], grads[c], _ = fc.solve(cos_v, iters=10, g_free=g_free)
     rel_lum = float(luminance(ratios)) if key is not None else 0.0
     shading = 1 + np.sum(normals * g, axis=1) + rel_lum * cos_v  # luminance shading relative to the ambient's mean
