@@ -19,8 +19,10 @@ with the fixed headlight and no shadows. Scores per scene:
 
 Where the luminance error comes from (`decompose`, per scene): the estimate's ambient level over the truth's
 (mean luminance), its key over ambient over the truth's (luminance, and per channel: the key's colour is
-measured relative to an ambient taken as neutral), and with `--truth-light` the error of a composite lit by
-truth/light.json itself (what is left when the light is exact: the shading model against the generator's).
+measured relative to an ambient taken as neutral; for a lamp also both keys at the truth's scene centre,
+`key_at_truth_centre_vs_truth`, as each lamp's intensity holds at its own reference distance), and with
+`--truth-light` the error of a composite lit by truth/light.json itself (what is left when the light is exact:
+the shading model against the generator's).
 
 The sample (flat light): whether a key light is claimed, and per frame the pixels the shadow pass darkens by
 more than 5 % (the composite with shadows against the same without, so the objects' own edges do not count)
@@ -130,6 +132,15 @@ def decompose(est: Path, truth: Path) -> dict:
     out = {"level_ratio": round(float(luminance(e.ambient_mean) / luminance(t.ambient_mean)), 4)}
     if e.keys and t.keys:
         out["key_ratio_vs_truth"] = round(e.keys[0].relative_to_ambient / t.keys[0].relative_to_ambient, 4)
+        ke, kt = e.keys[0], t.keys[0]
+        # each lamp's intensity holds at its own reference distance from its own centre: compare at the truth's
+        if kt.kind == "point":
+            c = np.asarray(kt.position, np.float64) - kt.reference_distance * np.asarray(kt.direction, np.float64)
+
+            def at(k, light):
+                return float(luminance(k.radiance()) * k.falloff(c[None])[0] / luminance(light.ambient_mean))
+
+            out["key_at_truth_centre_vs_truth"] = round(at(ke, e) / at(kt, t), 4)
         rgb = (e.keys[0].radiance() / e.ambient_mean) / (t.keys[0].radiance() / t.ambient_mean)
         out["key_rgb_vs_truth"] = np.round(rgb, 4).tolist()
     return out
