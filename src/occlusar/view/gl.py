@@ -451,14 +451,18 @@ class ArrayRenderer:
         znear: float = 0.01,
         zfar: float = 1000.0,
         flat: bool = False,
+        multisample: bool = True,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Colour (H, W, 3) uint8 and depth (H, W) float32 (0 = empty), unlit base colours (`flat`); the
-        lit (PBR) render is `offscreen.Renderer`'s alone."""
+        lit (PBR) render is `offscreen.Renderer`'s alone. `multisample=False`: drawn into the single-sample
+        buffer, one sample at each pixel's centre (no resolve; a trimesh mesh's render is pyrender's, as is)."""
         if self._routed(only):
             return self._other.render(K, cam_from_world, width, height, only, light, znear, zfar, flat)
         if not flat:
             raise NotImplementedError("ArrayRenderer draws flat and occlusar-shaded renders only")
-        color, depth = self._draw(K, cam_from_world, width, height, only, znear, zfar, "flat", None, True)
+        color, depth = self._draw(
+            K, cam_from_world, width, height, only, znear, zfar, "flat", None, True, multisample=multisample
+        )
         return np.ascontiguousarray(color[..., :3]), depth
 
     def render_rgba(
@@ -692,14 +696,28 @@ class ArrayRenderer:
         return program
 
     def _draw(
-        self, K, cam_from_world, w, h, only, znear, zfar, kind, lambert, want_depth, want_colour=True, over=False
+        self,
+        K,
+        cam_from_world,
+        w,
+        h,
+        only,
+        znear,
+        zfar,
+        kind,
+        lambert,
+        want_depth,
+        want_colour=True,
+        over=False,
+        multisample=True,
     ):
-        """`over`: drawn over the multisample buffer's last draw (not cleared), with the depth test <=."""
+        """`over`: drawn over the multisample buffer's last draw (not cleared), with the depth test <=;
+        `multisample=False`: drawn into the single-sample buffer and read from it (no resolve)."""
         GL = self.GL
         self._current()
         w, h = int(w), int(h)
         self._resize(w, h)
-        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._fb[3])
+        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._fb[3 if multisample else 0])
         GL.glViewport(0, 0, w, h)
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glDepthMask(GL.GL_TRUE)
@@ -736,7 +754,7 @@ class ArrayRenderer:
                 self._draw_primitive(GL, program, gp, node.pose, depth_only)
         GL.glUseProgram(0)
         GL.glFlush()
-        out = self._read(w, h, znear, zfar, depth_only or not want_colour, want_depth)
+        out = self._read(w, h, znear, zfar, depth_only or not want_colour, want_depth, multisample)
         GL.check()
         return out
 
@@ -780,16 +798,18 @@ class ArrayRenderer:
             GL.glDrawArraysInstanced(GL.GL_TRIANGLES, 0, gp.count, 1)
         GL.glBindVertexArray(0)
 
-    def _read(self, w: int, h: int, znear: float, zfar: float, depth_only: bool, want_depth: bool):
+    def _read(self, w: int, h: int, znear: float, zfar: float, depth_only: bool, want_depth: bool, multisample=True):
         """The multisample buffer's w x h corner resolved and read back: colour (h, w, 4) uint8 (None for a
-        depth-only render) and depth linearised as pyrender does it (None unless asked for)."""
+        depth-only render) and depth linearised as pyrender does it (None unless asked for);
+        `multisample=False`: the single-sample buffer's, drawn directly, read as it is."""
         GL = self.GL
-        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fb[3])
-        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._fb[0])
-        if not depth_only:  # a depth-only render's colour is never read: not resolved either
-            GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
-        if want_depth or depth_only:
-            GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
+        if multisample:
+            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fb[3])
+            GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._fb[0])
+            if not depth_only:  # a depth-only render's colour is never read: not resolved either
+                GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
+            if want_depth or depth_only:
+                GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
         GL.glDisable(GL.GL_SCISSOR_TEST)
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fb[0])
         depth = None
