@@ -4,12 +4,12 @@
 normals, vertex colours, a base colour, optionally a texture) and the scene as depth masks (vertices and
 faces), with occlusar's own shader (`shaders/shaded.*`) for `render_rgba` and flat `render`, and the
 depth-only shader for `render_depth`; `render_factor` draws the shadows' factor on the scene's depth masks
-(`shaders/factor.*`, the compositor's light pass). It draws exactly what `offscreen.Renderer` draws for the same meshes:
-the same shader sources (pyrender's preprocessor rules), vertex layout, GL state per draw (blending, face
-culling), draw order (solid then transparent, each farthest first, ties in insertion order), 4x multisample
-framebuffer grown to the largest viewport asked for, resolve and depth linearisation. It saves the start-up
-the compositor's first frame waited for (importing trimesh and pyrender, ~1 CPU s) and pyrender's scene
-traversal at every render.
+(`shaders/factor.*`, the compositor's light pass). It draws exactly what `offscreen.Renderer` draws for the
+same meshes: the same shader sources (pyrender's preprocessor rules), vertex layout, GL state per draw
+(blending, face culling), draw order (solid then transparent, each farthest first, ties in insertion order),
+4x multisample framebuffer grown to the largest viewport asked for, resolve and depth linearisation. It saves
+the start-up the compositor's first frame waited for (importing trimesh and pyrender, ~1 CPU s) and
+pyrender's scene traversal at every render.
 
 A mesh given as a trimesh (`add_mesh`: the moving pass's textured plates) is drawn by an `offscreen.Renderer`
 made on first use, in a GL context of its own: a render then asks for names of one renderer only.

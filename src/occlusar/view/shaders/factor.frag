@@ -4,13 +4,12 @@
 // whole darkening of the surface that light sees, its depth) and, where that map does not see the point,
 // in the contact map (darkening, surface depth); written as 1 - darkening, gamma-encoded.
 
-in vec3 world;
+in vec3 key_point;  // the pixel's surface point in the key map's camera frame
+in vec3 contact_point;  // and in the contact map's
 
 uniform int has_key;
-uniform mat4 key_from_world;
 uniform vec4 key_k;  // fx, fy, cx, cy of the key map's camera, divided by the map's side
 uniform sampler2D key_tex;  // rgb: darkening, a: surface depth (0 = none)
-uniform mat4 contact_from_world;
 uniform vec4 contact_k;
 uniform sampler2D contact_tex;  // r: darkening, g: surface depth (0 = none)
 uniform float object_size;
@@ -22,26 +21,25 @@ void main()
 {
     vec3 dark = vec3(0.0);
     bool rest = true;
-    if (has_key != 0) {
-        vec4 p = key_from_world * vec4(world, 1.0);
-        if (p.z > 0.0) {
-            vec4 t = texture(key_tex, vec2(p.x / p.z * key_k.x + key_k.z, p.y / p.z * key_k.y + key_k.w));
-            if (t.a > 0.0 && p.z <= t.a * 1.01 + 1e-3 * object_size) {
-                dark = t.rgb;
-                rest = false;
-            }
+    vec3 p = key_point;
+    if (has_key != 0 && p.z > 0.0) {
+        vec4 t = texture(key_tex, p.xy / p.z * key_k.xy + key_k.zw);
+        if (t.a > 0.0 && p.z <= t.a * 1.01 + 1e-3 * object_size) {
+            dark = t.rgb;
+            rest = false;
         }
     }
-    if (rest) {
-        vec4 q = contact_from_world * vec4(world, 1.0);
-        if (q.z > 0.0) {
-            vec4 c = texture(contact_tex, vec2(q.x / q.z * contact_k.x + contact_k.z, q.y / q.z * contact_k.y + contact_k.w));
-            if (c.g > 0.0 && abs(q.z - c.g) < 0.05 * object_size) {
-                dark = vec3(c.r);
-            }
+    vec3 q = contact_point;
+    if (rest && q.z > 0.0) {
+        vec4 c = texture(contact_tex, q.xy / q.z * contact_k.xy + contact_k.zw);
+        if (c.g > 0.0 && abs(q.z - c.g) < 0.05 * object_size) {
+            dark = vec3(c.r);
         }
     }
-    dark = clamp(dark, 0.0, 1.0);
-    // below 1e-3 the factor rounds to 1 (255) either way; pow(0, x) is undefined for x <= 0 only
-    frag_color = vec4(pow(vec3(1.0) - dark, vec3(inv_gamma)), 1.0);
+    // at or below 1e-3 the factor rounds to 1 (255): the gamma only above (most pixels darken by nothing)
+    if (any(greaterThan(dark, vec3(1e-3)))) {
+        frag_color = vec4(pow(vec3(1.0) - clamp(dark, 0.0, 1.0), vec3(inv_gamma)), 1.0);
+    } else {
+        frag_color = vec4(1.0);
+    }
 }
