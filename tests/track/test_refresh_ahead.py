@@ -70,3 +70,16 @@ def test_an_early_detection_of_other_pixels_is_not_used(synth, synth_map):
     got += [tr.process(f).cam_from_world for f in synth.frames[1:5]]
     assert tr.counts["refresh"] == 1 and not tr._ahead
     assert all(np.array_equal(a, b) for a, b in zip(got, want))
+
+
+def test_guesses_for_frames_gone_by_are_dropped(synth, synth_map):
+    cfg = TrackerConfig(refresh_every=4, refresh_every_healthy=4, lift=False)
+    tr = Tracker(synth_map, synth.camera, cfg)
+    tr.process(synth.frames[0])
+    tr.ahead(synth.frames[4], 3)  # frame 4's refresh, by the count
+    for f in synth.frames[1:4]:
+        tr.process(f)
+    tr.reset()  # frame 4 relocalises instead: no refresh takes the guess
+    tr.process(synth.frames[4])
+    tr.ahead(synth.frames[8], 3)  # the next guess drops the stale one
+    assert [at for at, _ in tr._ahead] == [8]

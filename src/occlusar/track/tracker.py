@@ -346,6 +346,8 @@ class Tracker:
             gray = to_gray(rgb)  # OpenCV's detection keeps no state between calls: safe beside the tracker's
             return (gray, *_detect(gray, 800, side))
 
+        while self._ahead and self._ahead[0][0] < self._n_frames:  # guesses for frames gone by (no refresh)
+            self._ahead.popleft()[1].cancel()
         self._ahead.append((self._n_frames + k, self._ahead_pool.submit(detect)))
 
     def process(self, rgb: np.ndarray) -> FramePose:
@@ -589,7 +591,8 @@ class Tracker:
         while self._ahead and self._ahead[0][0] <= now:
             at, fut = self._ahead.popleft()
             if at != now:
-                continue  # a guess that did not come true: its detection is not waited for
+                fut.cancel()  # a guess that did not come true: not waited for (not run, if not started)
+                continue
             try:
                 g, xy, desc = fut.result()
             except Exception:  # detected here, as without it
