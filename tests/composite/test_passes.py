@@ -61,3 +61,32 @@ def test_a_pass_sees_every_frame_and_its_changes_reach_the_outputs(small_scene, 
         assert np.array_equal(a, cv2.imread(str(tmp_path / "plain_m" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED))
     rec_stats = Workspace(s["ws"]).stage("composite").stats
     assert rec_stats["passes"] == {"recorder": {"frames": N}}
+
+
+def test_the_objects_depth_is_read_only_for_the_moving_pass(small_scene, tmp_path, monkeypatch):
+    """`--moving auto` on a scene mesh without appearance turns the moving pass off: the frames' renders then
+    read no objects' depth back (no pass reads it); `--moving on` would need an appearance, so a pass named
+    "moving" stands for it and the depth is read."""
+    from occlusar.composite.frames import FrameCompositor
+
+    seen = []
+    render = FrameCompositor.render
+
+    def spy(self, cfw, tally):
+        seen.append(self.objects_depth)
+        return render(self, cfw, tally)
+
+    monkeypatch.setattr(FrameCompositor, "render", spy)
+    assert run_cli(*composite_args(small_scene, "--moving", "auto", "-o", tmp_path / "a")) == 0
+    assert seen and not any(seen)  # the mesh has no colours: the pass is off, nothing reads the depth
+
+    class Moving(FramePass):
+        name = "moving"
+
+        def finish(self) -> dict:  # what the summary prints of the moving pass
+            return {"frames_in_front": 0, "hidden_virtual_px": 0, "frames_with_movers": 0, "seconds": 0.0}
+
+    monkeypatch.setattr(run, "frame_passes", lambda inputs: [Moving()])
+    seen.clear()
+    assert run_cli(*composite_args(small_scene, "--moving", "auto", "-o", tmp_path / "b", "--force")) == 0
+    assert seen and all(seen)

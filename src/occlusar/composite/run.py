@@ -154,6 +154,9 @@ def composite_frames(
         if occluder is not None:
             warn_out_of_scale(objects, occ.object_hulls, np.asarray(occluder.bounds))
         step = setup.compositor(cfg, cfg.compare is not None, cfg.edge_refine)
+        # the objects' depth is read back for the moving occluders' pass alone: where `--moving auto` turned it
+        # off (a scene mesh without appearance) no pass reads it (0.7 ms a frame at 720p)
+        step.objects_depth = step.objects_depth and any(p.name == "moving" for p in passes)
         t_start = time.perf_counter()
         for p in passes:
             p.start(PassRun(cfg, K, dist, src.width, src.height, objects, occluder, setup))
