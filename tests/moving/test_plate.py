@@ -184,3 +184,39 @@ def test_the_plate_drawn_by_the_array_renderer_is_pyrenders_pixel_for_pixel():
     finally:
         arrays.close()
         pyr.close()
+
+
+def test_the_plate_drawn_without_multisampling_has_one_sample_a_pixel():
+    from occlusar.geometry import cam_from_world_looking_at
+    from occlusar.moving.plate import PlateRenderer
+    from occlusar.view.gl import ArrayRenderer
+    from occlusar.view.offscreen import Renderer
+
+    floor = trimesh.creation.box([4.0, 4.0, 0.02]).subdivide().subdivide()
+    floor.visual.vertex_colors = [200, 40, 40, 255]
+    box = trimesh.creation.box([0.5, 0.5, 0.5]).subdivide()
+    box.apply_translation([0.0, 0.0, 0.26])
+    box.visual.vertex_colors = [30, 60, 220, 255]
+    scene = trimesh.util.concatenate([floor, box])
+    K = np.array([[90.0, 0, 64], [0, 90.0, 48], [0, 0, 1]])
+    cfw = cam_from_world_looking_at([0.3, -2.0, 1.0], [0.0, 0.0, 0.2])
+    rect = (20, 10, 110, 90)
+    arrays, pyr = ArrayRenderer(128, 96), Renderer(128, 96)
+    try:
+        one, four = (PlateRenderer(arrays, scene, K, 128, 96, 0.01, 100.0, multisample=m) for m in (False, True))
+        c1, d1 = one.render(cfw, rect)
+        c4, d4 = four.render(cfw, rect)
+        pure = {(200, 40, 40), (30, 60, 220)}
+        colours1 = {tuple(c) for c in c1[d1 > 0]}
+        assert colours1 <= pure and len(colours1) == 2  # no pixel mixes the box and the floor
+        assert len({tuple(c) for c in c4[d4 > 0]} - pure) > 0  # the multisampled silhouette blends them
+        both = (d1 > 0) & (d4 > 0) & (c1 == c4).all(-1)
+        assert both.sum() > 0.9 * (d1 > 0).sum() and np.median(np.abs(d1[both] / d4[both] - 1)) < 0.02
+        # a pyrender renderer draws its own way: the option is not passed to it
+        p1, p4 = (PlateRenderer(pyr, scene, K, 128, 96, 0.01, 100.0, multisample=m) for m in (False, True))
+        assert all(np.array_equal(x, y) for x, y in zip(p1.render(cfw, rect), p4.render(cfw, rect), strict=True))
+        for p in (one, four, p1, p4):
+            p.close()
+    finally:
+        arrays.close()
+        pyr.close()

@@ -36,6 +36,11 @@ class MovingConfig:
     plate_scale: int = 2
     """The plate is drawn on every `plate_scale`-th pixel and resized to the working scale: the software
     rasteriser's cost follows the pixels drawn (4x multisampled), and a vertex-coloured plate is smooth."""
+    plate_multisample: bool = False
+    """The (culled, vertex-coloured) plate drawn with one sample at each pixel's centre, not 4x multisampled:
+    the comparison forgives a pixel or two of misregistration (`DetectConfig.tolerance_px`), and the software
+    rasteriser's multisample buffer costs about as much as the plate's triangles (its resolve and samples:
+    half the plate's render time in a composite)."""
     plate_chunk_faces: int = 100_000
     """The plate mesh is drawn in spatial chunks of about this many faces, those that can reach a region: the
     composite's plate (its occluder, 60k faces) in one, as pyrender's cost per primitive drawn (its Python
@@ -223,7 +228,15 @@ class MovingOccluders:
         self.width, self.height = int(frame_size[0]), int(frame_size[1])
         self.up = np.asarray(up, float)
         self.plate = PlateRenderer(
-            renderer, mesh, occ.K, occ.width, occ.height, occ.znear, occ.zfar, chunk_faces=cfg.plate_chunk_faces
+            renderer,
+            mesh,
+            occ.K,
+            occ.width,
+            occ.height,
+            occ.znear,
+            occ.zfar,
+            chunk_faces=cfg.plate_chunk_faces,
+            multisample=cfg.plate_multisample,
         )
         interior = int(cfg.min_interior_frac * self.width * self.height / max(cfg.scale, 1) ** 2)
         self.detector = MoverDetector(dataclasses.replace(cfg.detect, min_interior_px=interior))

@@ -454,6 +454,7 @@ class PlateRenderer:
         chunk_faces: int = 20_000,
         cull_faces: bool = True,
         patch_faces: int = PATCH_FACES,
+        multisample: bool = True,
     ):
         self.renderer = renderer
         self.K = np.asarray(K, float)
@@ -461,6 +462,8 @@ class PlateRenderer:
         self.znear, self.zfar = znear, zfar
         self.chunks: list[tuple[str, np.ndarray]] = []
         self.culled = cull_faces and getattr(mesh.visual, "kind", None) == "vertex"
+        # the culled plate's renders (a renderer of arrays) without multisampling: `multisample`=False
+        self._render_kw = {} if multisample else {"multisample": False}
         self.rebuilds = 0
         if self.culled:
             self._vertices = np.asarray(mesh.vertices, np.float64)
@@ -594,8 +597,9 @@ class PlateRenderer:
         K = K.copy()
         K[0, 2] -= x0
         K[1, 2] -= y0
+        kw = self._render_kw if self.culled and hasattr(self.renderer, "add_primitives") else {}
         return self.renderer.render(
-            K, cam_from_world, x1 - x0, y1 - y0, only=only, flat=True, znear=self.znear, zfar=self.zfar
+            K, cam_from_world, x1 - x0, y1 - y0, only=only, flat=True, znear=self.znear, zfar=self.zfar, **kw
         )
 
     def render(
