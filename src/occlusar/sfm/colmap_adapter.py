@@ -410,14 +410,22 @@ thread beside the mapper, 3 of 9 reconstructs under load), and different meshes;
 the first, in the same time (mapping 5.5 / 5.2 s against 5.6 / 5.2)."""
 
 
+GLOBAL_BA_GROWTH = 1.4
+"""The mapper adjusts the whole model again once its registered frames or its points have grown by this factor
+since the last global adjustment. COLMAP's default, 1.1, adjusts the whole model after every photo of a small
+set; local adjustments still follow every registration, and the models measured ended with the same photos,
+points and reprojection error within noise, in less time (figures: docs/benchmarks.md, tenth round)."""
+
+
 def incremental_mapping(
     database_path: str | Path, image_dir: str | Path, out_dir: str | Path, options, on_image=None
 ) -> list:
     """Incremental SfM with bundle adjustment; returns the pycolmap reconstructions, largest first.
 
     options: the mapping stage's `sfm.mapping.MappingConfig` (init_min_num_inliers, init_min_tri_angle,
-    abs_pose_min_num_inliers, refine_focal_length, refine_extra_params, seed, num_threads); COLMAP's
-    other mapper options keep their defaults. on_image: called with no argument each time an image is
+    abs_pose_min_num_inliers, refine_focal_length, refine_extra_params, seed, num_threads); global
+    adjustments at GLOBAL_BA_GROWTH, threaded ones from BA_THREADS_FROM_RESIDUALS; COLMAP's other mapper
+    options keep their defaults. on_image: called with no argument each time an image is
     registered (for a progress bar).
     """
     pycolmap = _pycolmap()
@@ -427,6 +435,8 @@ def incremental_mapping(
     opts.random_seed = options.seed
     opts.min_model_size = MIN_MODEL_SIZE
     opts.ba_min_num_residuals_for_cpu_multi_threading = BA_THREADS_FROM_RESIDUALS
+    opts.ba_global_frames_ratio = GLOBAL_BA_GROWTH
+    opts.ba_global_points_ratio = GLOBAL_BA_GROWTH
     opts.ba_refine_focal_length = options.refine_focal_length
     opts.ba_refine_extra_params = options.refine_extra_params
     opts.mapper.init_min_num_inliers = options.init_min_num_inliers
