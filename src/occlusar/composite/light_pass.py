@@ -174,8 +174,8 @@ class LightPass(FramePass):
             self.maps, self.reach, self.shadowed_samples, self.real_shadow_on_objects = self._built.result()
             self._reach_columns = [np.ascontiguousarray(self.reach[:, k], np.float64) for k in range(3)]
             self._sample_columns = [np.ascontiguousarray(self.shadowed_samples[:, k], np.float64) for k in range(3)]
-            self._built = None
             self._factor_maps = _factor_maps(self.maps, self.occ.renderer)
+            self._built = None  # last: a thread that finds it None finds everything above set
         return self.maps is not None
 
     def _map_depth(self, view, names) -> np.ndarray:
