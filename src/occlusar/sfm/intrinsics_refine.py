@@ -203,3 +203,49 @@ def summary_text(stats: dict | None) -> str:
         return f"refined {shifts}" + (f" ({stats['reason']})" if stats.get("reason") else "")
     where = "at centre" if stats.get("at_centre", True) else "as given"
     return f"kept {where} ({stats.get('reason') or 'not refined'})"
+
+
+@dataclass(frozen=True)
+class FinalAdjustmentResult:
+    reconstruction: object
+    """The adjusted model, or the input itself (untouched) when off or when the adjustment failed."""
+    stats: dict
+    """noise_scale, loss_scale_px (None when off), error_before_px, error_px (mean reprojection errors),
+    focal_before / focal_after ({camera id: px}), reason (None when adjusted)."""
+
+
+def final_adjustment(
+    rec, noise_scale: float = 1.0, refine_principal_point: bool = False, zero_extra_params: bool = False
+) -> FinalAdjustmentResult:
+    """One last global bundle adjustment of `rec` (poses, points, focal, distortion unless held at 0, and the
+    principal point when it was refined) with the soft-L1 loss at `noise_scale` x the noise of one coordinate.
+
+    Why: the mapper's own adjustments use a plain squared loss, the decisions above a 1 px soft-L1. The heavy
+    tail of the residuals (near-misses the mapper's 4 px filter keeps) then pulls the focal, and with it the
+    depth of the whole model, away from where the bulk of the observations put it (figures in docs/dense.md).
+    A scale tied to the noise keeps the same reach on photos of any sharpness. `noise_scale` 0 turns it off;
+    `rec` is never changed."""
+    stats: dict = {"noise_scale": float(noise_scale), "loss_scale_px": None, "reason": None}
+    if not noise_scale > 0:
+        stats["reason"] = "off"
+        return FinalAdjustmentResult(rec, stats)
+    before = float(rec.compute_mean_reprojection_error())
+    scale = noise_scale * before / _RAYLEIGH_MEAN
+    stats.update(loss_scale_px=scale, error_before_px=before, focal_before=_focals(rec))
+    try:
+        fit = colmap.global_bundle_adjustment(
+            rec, refine_principal_point, loss_scale_px=scale, zero_extra_params=zero_extra_params
+        )
+    except (ValueError, RuntimeError) as e:  # a failed check inside COLMAP: the model before it stands
+        log.warning("final adjustment failed (%s); kept the model before it", e)
+        stats["reason"] = f"the adjustment failed: {e}"
+        return FinalAdjustmentResult(rec, stats)
+    if not fit.usable:
+        stats["reason"] = "the adjustment failed"
+        return FinalAdjustmentResult(rec, stats)
+    stats.update(error_px=fit.mean_reprojection_error_px, focal_after=_focals(fit.reconstruction))
+    return FinalAdjustmentResult(fit.reconstruction, stats)
+
+
+def _focals(rec) -> dict[str, float]:
+    return {str(cid): float(cam.focal_length_x) for cid, cam in rec.cameras.items()}
