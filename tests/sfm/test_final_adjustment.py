@@ -45,3 +45,18 @@ def test_off_returns_the_input():
     res = final_adjustment(rec, 0.0)
     assert res.reconstruction is rec and res.stats["reason"] == "off" and res.stats["loss_scale_px"] is None
 
+
+@pytest.mark.parametrize("free_focal", [True, False])
+def test_mapping_runs_it_unless_the_focal_is_held(tmp_path, free_focal):
+    from occlusar.sfm.mapping import MappingConfig, run_mapping
+    from tests.sfm.test_mapping_synthetic import _workspace_with_db
+
+    ws, _, names = _workspace_with_db(tmp_path, num_images=6, seed=3, noise=0.5)
+    cfg = MappingConfig(num_threads=1, refine_focal_length=free_focal)
+    res = run_mapping(ws, cfg, {n: 100 for n in names}, {n: 5 for n in names})
+    fa = res.stats["final_adjustment"]
+    if free_focal:  # 0.5 px of noise: a loss scale about 0.5 px, and the model written is the adjusted one
+        assert fa["reason"] is None and 0.3 < fa["loss_scale_px"] < 0.7, fa
+        assert res.stats["mean_reprojection_error_px"] == pytest.approx(fa["error_px"], abs=1e-6)
+    else:  # given intrinsics keep their focal: no adjustment
+        assert fa["reason"] == "off" and fa["loss_scale_px"] is None

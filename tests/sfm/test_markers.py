@@ -190,9 +190,15 @@ def test_reconstruct_with_ground_control_takes_its_frame(marker_scene, tmp_path)
         T = np.asarray(T)
         return np.median(np.linalg.norm(mapped.points_xyz[keep] @ T[:3, :3].T + T[:3, 3] - target, axis=1))
 
+    def rms(T):
+        T = np.asarray(T)
+        d = mapped.points_xyz[keep] @ T[:3, :3].T + T[:3, 3] - target
+        return np.sqrt(np.mean(np.sum(d**2, axis=1)))
+
     st = frame["stats"]
     assert off(frame["scene_from_sfm"]) == pytest.approx(st["gcp_bundle_similarity_residual_median"], abs=1e-6)
-    assert off(frame["scene_from_sfm"]) <= off(st["gcp_similarity_scene_from_sfm"])
+    # the least-squares similarity: the closest in RMS over the tie points (its median need not be the lower)
+    assert rms(frame["scene_from_sfm"]) <= rms(st["gcp_similarity_scene_from_sfm"])
     s, R, t = _truth_from_scene(scene, ws)  # the frame is the control points' own
     assert abs(s - 1) < 0.005 and np.degrees(np.arccos((np.trace(R) - 1) / 2)) < 0.2 and np.linalg.norm(t) < 0.02
     (tmp_path / "two.txt").write_text("f1 -1 -1 0\nf2 1 -0.5 0\n")

@@ -45,6 +45,9 @@ class MappingConfig:
     """auto | on | off: the mapper's distortion terms held at 0 when the distortion they describe is within
     the noise and an adjustment without them reprojects as well (auto: sfm/distortion_select.py), kept
     always (on) or never (off)."""
+    final_loss_noise: float = 1.0
+    """Soft-L1 scale of one last global adjustment after both decisions, in units of the observation noise of
+    one coordinate (sfm/intrinsics_refine.final_adjustment); 0: none. Never run when the focal is held."""
     seed: int = 0
     num_threads: int = -1
 
@@ -56,7 +59,8 @@ class MappingResult:
     """num_registered, registered (names), num_points, mean_reprojection_error_px, mean_track_length,
     others ([{"index", "num_registered", "registered"}]), unregistered ({name: reason}), principal_point
     (the refinement's decision and figures: `intrinsics_refine.PrincipalPointResult.stats`), distortion
-    (the distortion decision: `distortion_select.DistortionResult.stats`)."""
+    (the distortion decision: `distortion_select.DistortionResult.stats`), final_adjustment
+    (`intrinsics_refine.FinalAdjustmentResult.stats`)."""
     skipped: bool = False
 
 
@@ -106,12 +110,19 @@ def run_mapping(
                 dist = distortion_select.select_distortion(
                     pp.reconstruction, cfg.refine_distortion, refine_principal_point=bool(pp.stats["refined"])
                 )
+                final = intrinsics_refine.final_adjustment(
+                    dist.reconstruction,
+                    cfg.final_loss_noise if cfg.refine_focal_length else 0.0,
+                    refine_principal_point=bool(pp.stats["refined"]),
+                    zero_extra_params=not dist.stats["kept"],
+                )
             log.debug("principal point: %s", intrinsics_refine.summary_text(pp.stats))
             log.info("distortion: %s", distortion_select.summary_text(dist.stats))
-            stats = colmap.reconstruction_stats(dist.reconstruction)
+            stats = colmap.reconstruction_stats(final.reconstruction)
             stats["principal_point"] = pp.stats
             stats["distortion"] = dist.stats
-            colmap.write_reconstruction(dist.reconstruction, tmp_main)
+            stats["final_adjustment"] = final.stats
+            colmap.write_reconstruction(final.reconstruction, tmp_main)
             tmp_others.mkdir()
             others = []
             for i, rec in enumerate(recs[1:], start=1):
