@@ -49,6 +49,18 @@ def test_a_term_fitted_to_distortion_free_photos_is_dropped():
     assert summary_text(res.stats).startswith("held at 0 (fitted +0.002")
 
 
+def test_a_term_over_the_noise_on_distortion_free_photos_goes_to_the_adjustments():
+    # 0.8 px at the corners, 1-3 x the noise: the size alone would keep it, the adjustments drop it
+    rec = _model(0.0, start_k1=0.005)
+    shift, sigma0 = border_shift_px(rec.cameras[1]), select_distortion(rec, "auto").stats["sigma0_px"]
+    assert sigma0 < shift < 3 * sigma0
+    old = select_distortion(rec, "auto", rule=DistortionRule(max_shift_sigma=1.0))
+    assert old.stats["kept"] and "error_free_px" not in old.stats
+    res = select_distortion(rec, "auto")
+    assert not res.stats["kept"] and "under 0.5%" in res.stats["reason"], res.stats["reason"]
+    assert _k1(res.reconstruction) == 0.0
+
+
 def test_a_lens_term_is_kept_without_an_adjustment():
     rec = _model(-0.05)  # about 8 px at the corners
     res = select_distortion(rec, "auto")

@@ -10,16 +10,16 @@ distortion in pixels decides first.
 
 After mapping (and the principal point decision) the terms are dropped when both
 
-- the distortion they describe is within the measurement noise everywhere in the photo: the largest shift
-  of a pixel of the image border against the pinhole of the same focal length and principal point is at
-  most the noise of one coordinate (from the mapper's mean reprojection error). A real lens moves its
-  corners by pixels to tens of pixels (Sceaux's k1 -0.156: 59 px at 1416 px); a term fitted to
-  distortion-free photos by a few tenths of a pixel;
+- the distortion they describe is within a few times the measurement noise everywhere in the photo: the
+  largest shift of a pixel of the image border against the pinhole of the same focal length and principal
+  point is at most `max_shift_sigma` (3) x the noise of one coordinate (from the mapper's mean reprojection
+  error). A real lens moves its corners by pixels to tens of pixels (Sceaux's k1 -0.156: 59 px at 1416 px);
+  a term fitted to distortion-free photos by a few tenths of a pixel, up to about 2 x the noise;
 - and it does not explain the observations: two global bundle adjustments from the same start and with
   the same robust loss, one with the terms free and one with them at 0, differ in mean reprojection error
   by less than `min_error_drop` (the relative drop the principal point must earn).
 
-The cheap test first: a term larger than the noise costs no adjustment, and the mapper's model is returned
+The cheap test first: a term larger than that costs no adjustment, and the mapper's model is returned
 untouched whenever the terms are kept; when dropped, the adjustment with the terms at 0 is.
 
 `mode` "on" keeps the mapper's distortion without a test, "off" always holds it at 0.
@@ -47,8 +47,9 @@ _RAYLEIGH_MEAN = math.sqrt(math.pi / 2)
 class DistortionRule:
     """Thresholds of the decision (auto mode)."""
 
-    max_shift_sigma: float = 1.0
-    """Largest shift of a border pixel by the terms, in units of the noise of one coordinate, that may drop them."""
+    max_shift_sigma: float = 3.0
+    """Largest shift of a border pixel by the terms, in units of the noise of one coordinate, that may drop them
+    (up to it the adjustments decide: a term fitted to distortion-free photos reaches about 2 noise)."""
     min_error_drop: float = 0.005
     """Relative drop of the mean reprojection error, free terms against terms at 0, that keeps them."""
 
