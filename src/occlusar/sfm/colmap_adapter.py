@@ -520,6 +520,8 @@ def global_bundle_adjustment(
     # stop at a relative cost change of 1e-6 (Ceres' default; COLMAP's 0 runs every iteration on large sets)
     opts.ceres.solver_options.function_tolerance = float(function_tolerance)
     opts.print_summary = False
+    # threads from the mapper's threshold: Ceres' threaded sums differ from run to run (BA_THREADS_FROM_RESIDUALS)
+    opts.ceres.min_num_residuals_for_cpu_multi_threading = BA_THREADS_FROM_RESIDUALS
     config = pycolmap.BundleAdjustmentConfig()
     for iid in out.reg_image_ids():
         config.add_image(iid)
