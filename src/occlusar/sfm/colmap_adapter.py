@@ -414,7 +414,7 @@ GLOBAL_BA_GROWTH = 1.4
 """The mapper adjusts the whole model again once its registered frames or its points have grown by this factor
 since the last global adjustment. COLMAP's default, 1.1, adjusts the whole model after every photo of a small
 set; local adjustments still follow every registration, and the models measured ended with the same photos,
-points and reprojection error within noise, in less time (figures: docs/benchmarks.md, tenth round)."""
+points and reprojection error within noise, in less time (figures: docs/benchmarks.md, "Whole reconstruct")."""
 
 
 def incremental_mapping(
