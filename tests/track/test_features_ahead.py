@@ -54,8 +54,8 @@ def test_first_frame_sift_detected_ahead_is_taken_once_for_that_frame():
     fut.result(timeout=30)
     assert closed  # the one-frame decoder was closed
     calls = []
-    real = features._detect
-    features._detect = lambda *args: calls.append(1) or real(*args)
+    real = features.detect_sift_gray
+    features.detect_sift_gray = lambda *args: calls.append(1) or real(*args)
     try:
         xy, desc = detect_sift(b, 300, 320)  # another frame: detected here
         assert len(calls) == 1
@@ -68,4 +68,4 @@ def test_first_frame_sift_detected_ahead_is_taken_once_for_that_frame():
         detect_sift(a, 300, 320)  # taken once: the next call detects
         assert len(calls) == 1
     finally:
-        features._detect = real
+        features.detect_sift_gray = real

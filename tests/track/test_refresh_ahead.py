@@ -16,7 +16,7 @@ def _track(synth, tmap, lookahead):
     cv2.setRNGSeed(0)  # PnP's RANSAC draws from OpenCV's generator of the calling thread
     tr = Tracker(tmap, synth.camera, TrackerConfig(refresh_every=4, refresh_every_healthy=4, lift=False))
     here, threads = [], set()
-    real_detect, real_ahead = tracker_mod.detect_sift, tracker_mod._detect
+    real_detect, real_ahead = tracker_mod.detect_sift, tracker_mod.detect_sift_gray
 
     def detect_here(*a):
         here.append(1)
@@ -26,7 +26,7 @@ def _track(synth, tmap, lookahead):
         threads.add(threading.current_thread().name)
         return real_ahead(*a)
 
-    tracker_mod.detect_sift, tracker_mod._detect = detect_here, detect_ahead
+    tracker_mod.detect_sift, tracker_mod.detect_sift_gray = detect_here, detect_ahead
     try:
         frames = synth.frames[:30]
         poses = []
@@ -38,7 +38,7 @@ def _track(synth, tmap, lookahead):
                 tr.ahead(frames[i + lookahead], lookahead)
             poses.append(tr.process(f))
     finally:
-        tracker_mod.detect_sift, tracker_mod._detect = real_detect, real_ahead
+        tracker_mod.detect_sift, tracker_mod.detect_sift_gray = real_detect, real_ahead
     return poses, tr.counts["refresh"], len(here), threads
 
 

@@ -51,10 +51,10 @@ def detect_sift(img: np.ndarray, n_features: int = 2000, max_side: int | None = 
             g = None
         if g is not None and g.shape == gray.shape and np.array_equal(g, gray):
             return xy, desc
-    return _detect(gray, n_features, max_side)
+    return detect_sift_gray(gray, n_features, max_side)
 
 
-def _detect(gray: np.ndarray, n_features: int, max_side: int | None) -> tuple[np.ndarray, np.ndarray]:
+def detect_sift_gray(gray: np.ndarray, n_features: int, max_side: int | None) -> tuple[np.ndarray, np.ndarray]:
     """`detect_sift` of a gray (H, W) uint8 image, without looking for a result detected ahead."""
     import cv2
 
@@ -89,7 +89,7 @@ def detect_sift_ahead(frames, n_features: int, max_side: int | None) -> None:
             if close is not None:
                 close()  # the decoder of that one frame
         gray = to_gray(rgb)
-        return (gray, *_detect(gray, n_features, max_side))
+        return (gray, *detect_sift_gray(gray, n_features, max_side))
 
     pool = ThreadPoolExecutor(1, thread_name_prefix="sift-ahead")
     _AHEAD[(n_features, max_side)] = pool.submit(first)

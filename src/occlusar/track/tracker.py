@@ -34,7 +34,7 @@ import numpy as np
 from ..camera import Camera, opencv_from_colmap_px
 from ..geometry import camera_center, invert, rotation_error_deg
 from ..view.raycast import MeshCaster
-from .features import MapMatcher, _detect, detect_sift, map_matcher, match_to_map, pairs_within, to_gray
+from .features import MapMatcher, detect_sift, detect_sift_gray, map_matcher, match_to_map, pairs_within, to_gray
 from .lifting import LiftConfig, lift_points
 from .map import TrackingMap, point_errors
 from .median import median
@@ -344,7 +344,7 @@ class Tracker:
 
         def detect():
             gray = to_gray(rgb)  # OpenCV's detection keeps no state between calls: safe beside the tracker's
-            return (gray, *_detect(gray, 800, side))
+            return (gray, *detect_sift_gray(gray, 800, side))
 
         while self._ahead and self._ahead[0][0] < self._n_frames:  # guesses for frames gone by (no refresh)
             self._ahead.popleft()[1].cancel()
