@@ -555,37 +555,26 @@ class ArrayRenderer:
         w, h = int(width), int(height)
         self._resize(w, h)
         key_tex, contact_tex = self._factor_textures(maps)
-        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._fb[0])  # the single-sample buffer, drawn directly
-        GL.glViewport(0, 0, w, h)
-        GL.glEnable(GL.GL_DEPTH_TEST)
-        GL.glDepthMask(GL.GL_TRUE)
-        GL.glDepthFunc(GL.GL_LESS)
-        GL.glDepthRange(0.0, 1.0)
-        GL.glClearColor(1.0, 1.0, 1.0, 1.0)
-        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
-        pose_gl = opengl_from_opencv_pose(invert(cam_from_world))
-        V = np.linalg.inv(pose_gl)
-        P = _projection(K, w, h, znear, zfar)
-        cam_pos = pose_gl[:3, 3]
-        wanted = set(only)
-        nodes = [(-np.linalg.norm(n.pose[:3, 3] - cam_pos), n) for n in self._nodes.values() if n.name in wanted]
-        nodes.sort(key=lambda e: e[0])  # the depth render's order (equal depths: the first drawn stays)
         GL.glActiveTexture(GL.GL_TEXTURE0)
         GL.glBindTexture(GL.GL_TEXTURE_2D, key_tex)
         GL.glActiveTexture(GL.GL_TEXTURE1)
         GL.glBindTexture(GL.GL_TEXTURE_2D, contact_tex)
-        ready: set[int] = set()
-        for _, node in nodes:
-            for gp in node.primitives:
-                program = self._program(gp, "factor", None)
-                GL.glUseProgram(program.id)
-                if id(program) not in ready:
-                    _matrix(GL, program.location(GL, "V"), V)
-                    _matrix(GL, program.location(GL, "P"), P)
-                    self._factor_uniforms(program, maps)
-                    ready.add(id(program))
-                self._draw_primitive(GL, program, gp, node.pose, True)
-        GL.glUseProgram(0)
+        # the single-sample buffer, drawn directly; cleared to 1 (no darkening where nothing is drawn)
+        self._draw_nodes(
+            K,
+            cam_from_world,
+            w,
+            h,
+            only,
+            znear,
+            zfar,
+            "factor",
+            None,
+            False,
+            self._fb[0],
+            (1.0, 1.0, 1.0, 1.0),
+            lambda program: self._factor_uniforms(program, maps),
+        )
         GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
         GL.glActiveTexture(GL.GL_TEXTURE0)
         GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
@@ -713,17 +702,45 @@ class ArrayRenderer:
     ):
         """`over`: drawn over the multisample buffer's last draw (not cleared), with the depth test <=;
         `multisample=False`: drawn into the single-sample buffer and read from it (no resolve)."""
-        GL = self.GL
         self._current()
         w, h = int(w), int(h)
         self._resize(w, h)
-        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._fb[3 if multisample else 0])
+        self._draw_nodes(
+            K, cam_from_world, w, h, only, znear, zfar, kind, lambert, over, self._fb[3 if multisample else 0]
+        )
+        GL = self.GL
+        GL.glFlush()
+        out = self._read(w, h, znear, zfar, kind == "depth" or not want_colour, want_depth, multisample)
+        GL.check()
+        return out
+
+    def _draw_nodes(
+        self,
+        K,
+        cam_from_world,
+        w,
+        h,
+        only,
+        znear,
+        zfar,
+        kind,
+        lambert,
+        over,
+        framebuffer,
+        clear=(0.0, 0.0, 0.0, 0.0),
+        uniforms=None,
+    ) -> None:
+        """Draw the meshes `only` (None: all) into `framebuffer` (w x h): solid then transparent, each
+        farthest first (ties in insertion order), with `kind`'s programs; `over`: not cleared, the depth test
+        <= (else cleared to `clear`, <); `uniforms(program)`: a program's own uniforms, set once per draw."""
+        GL = self.GL
+        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, framebuffer)
         GL.glViewport(0, 0, w, h)
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glDepthMask(GL.GL_TRUE)
         GL.glDepthFunc(GL.GL_LEQUAL if over else GL.GL_LESS)
         GL.glDepthRange(0.0, 1.0)
-        GL.glClearColor(0.0, 0.0, 0.0, 0.0)
+        GL.glClearColor(*clear)
         if not over:
             GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
         GL.glEnable(GL.GL_MULTISAMPLE)
@@ -750,13 +767,11 @@ class ArrayRenderer:
                     loc = program.location(GL, "cam_pos")
                     if loc != -1:
                         GL.glUniform3f(loc, *cam_pos)
+                    if uniforms is not None:
+                        uniforms(program)
                     ready.add(id(program))
-                self._draw_primitive(GL, program, gp, node.pose, depth_only)
+                self._draw_primitive(GL, program, gp, node.pose, depth_only or kind == "factor")
         GL.glUseProgram(0)
-        GL.glFlush()
-        out = self._read(w, h, znear, zfar, depth_only or not want_colour, want_depth, multisample)
-        GL.check()
-        return out
 
     @staticmethod
     def _draw_primitive(GL, program: _Program, gp: _GpuPrimitive, pose: np.ndarray, depth_only: bool) -> None:
