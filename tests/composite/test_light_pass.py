@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from occlusar.composite.light_pass import resolve_light
+from occlusar.composite.light_pass import LightPass, resolve_light
 from occlusar.errors import InputError
 from occlusar.light.model import KeyLight, SceneLight, write_light
 from occlusar.light.sh import constant_sh
@@ -203,8 +203,32 @@ def test_surface_samples_are_trimeshs_and_an_array_objects_triangles_its_scenes(
     assert np.array_equal(tri, np.asarray(g.vertices)[np.asarray(g.faces)])
 
 
-def test_the_maps_depth_only_read_is_the_colour_renders_depth():
-    """The shadow maps' renders read back depth alone from the compositor's colour pass: the same depth as that
+def test_the_maps_depth_render_draws_the_colour_passs_faces():
+    """The shadow maps' depth renders (`LightPass._depth`, the depth-only program) draw the faces the
+    compositor's colour pass draws: a depth mask seen from behind is drawn (its both sides), where a culled
+    depth render draws nothing; the depth is the colour render's up to rounding, the same pixels."""
+    from occlusar.view.gl import ArrayRenderer, Primitive, depth_mask_primitive
+
+    tri = np.array([[0.0, 1.0, 3.0], [1.0, -1.0, 3.0], [-1.0, -1.0, 3.0]], np.float32)  # facing the camera
+    K = np.array([[40.0, 0.0, 32.0], [0.0, 40.0, 24.0], [0.0, 0.0, 1.0]])
+    with ArrayRenderer(64, 48) as r:
+        normals = np.tile(np.array([0.0, 0.0, -1.0], np.float32), (3, 1))
+        r.add_primitives("object", [Primitive(tri, normals=normals)])
+        back = depth_mask_primitive(tri[::-1] * [1.5, 1.5, 1.2], np.array([[0, 1, 2]]))  # its back to the camera
+        r.add_primitives("mask", [back])
+        p = LightPass(None, "headlight")
+        p.occ = type("Occ", (), {"renderer": r, "lambert": (0.45, 0.55)})()
+        for names in (["object"], ["mask"], ["object", "mask"]):
+            colour = r.render_rgba(K, np.eye(4), 64, 48, only=names, znear=0.1, zfar=10.0)[1]
+            depth = p._depth(K, np.eye(4), 64, 48, names, 0.1, 10.0)
+            assert np.count_nonzero(depth) > 100
+            assert np.array_equal(depth > 0, colour > 0)
+            np.testing.assert_allclose(depth, colour, rtol=1e-4)  # a depth step or two
+        assert np.count_nonzero(r.render_depth(K, np.eye(4), 64, 48, only=["mask"], znear=0.1, zfar=10.0)) == 0
+
+
+def test_the_colour_renders_depth_alone_is_its_depth():
+    """`render_rgba(colour=False)` reads back depth alone from the colour pass: the same depth as that
     render's (colour None), the colour pass's own state (a depth mask drawn double-sided)."""
     from occlusar.light.shading import ShaderLight
     from occlusar.view.gl import ArrayRenderer, Primitive, depth_mask_primitive

@@ -183,16 +183,17 @@ class LightPass(FramePass):
         return self._depth(view.K, view.cam_from_world, view.size, view.size, names, view.znear, view.zfar)
 
     def _depth(self, K, cfw, width: int, height: int, names: list[str], znear: float, zfar: float) -> np.ndarray:
-        """Depth (height, width) of the named meshes, 0 where empty, drawn by the compositor's own colour
-        pass (only its depth read back): at the start its shader programs are compiled here instead of in the
-        first frame's render (about 80 ms of llvmpipe's CPU, paid once either way)."""
+        """Depth (height, width) of the named meshes, 0 where empty, of the faces the compositor's colour
+        pass draws (a depth mask's both sides). The array renderer draws it with its depth-only program (made
+        before the run, in the renderer's prepare thread): at 256 x 256 a quarter to a half of the CPU of the
+        colour pass's render with its depth alone read back, whose shader shades every texel; pyrender's
+        colour pass reads both."""
         from ..view.gl import ArrayRenderer
 
         r = self.occ.renderer
-        only_depth = {"colour": False} if isinstance(r, ArrayRenderer) else {}  # pyrender's reads both
-        return r.render_rgba(
-            K, cfw, width, height, only=names, lambert=self.occ.lambert, znear=znear, zfar=zfar, **only_depth
-        )[1]
+        if isinstance(r, ArrayRenderer):
+            return r.render_depth(K, cfw, width, height, only=names, znear=znear, zfar=zfar, culled=False)
+        return r.render_rgba(K, cfw, width, height, only=names, lambert=self.occ.lambert, znear=znear, zfar=zfar)[1]
 
     def _roi(self, cfw: np.ndarray):
         """The image rectangle (x0, y0, x1, y1) the shadows can reach at this pose, None if outside."""

@@ -528,11 +528,14 @@ class ArrayRenderer:
         only: list[str] | None = None,
         znear: float = 0.01,
         zfar: float = 1000.0,
+        culled: bool = True,
     ) -> np.ndarray:
-        """Depth only (H, W) float32 metres along the optical axis, 0 where nothing was drawn."""
+        """Depth only (H, W) float32 metres along the optical axis, 0 where nothing was drawn. `culled`: every
+        back face culled; False: the faces a colour render draws (a double-sided mesh's both sides, a depth
+        mask's among them), the same depth as `render_rgba`'s up to rounding, without its shading."""
         if self._routed(only):
             return self._other.render_depth(K, cam_from_world, width, height, only, znear, zfar)
-        return self._draw(K, cam_from_world, width, height, only, znear, zfar, "depth", None, True)
+        return self._draw(K, cam_from_world, width, height, only, znear, zfar, "depth", None, True, culled=culled)
 
     def render_factor(
         self,
@@ -699,14 +702,27 @@ class ArrayRenderer:
         want_colour=True,
         over=False,
         multisample=True,
+        culled=True,
     ):
         """`over`: drawn over the multisample buffer's last draw (not cleared), with the depth test <=;
-        `multisample=False`: drawn into the single-sample buffer and read from it (no resolve)."""
+        `multisample=False`: drawn into the single-sample buffer and read from it (no resolve); `culled`
+        (a depth render): every back face culled, else as in a colour render."""
         self._current()
         w, h = int(w), int(h)
         self._resize(w, h)
         self._draw_nodes(
-            K, cam_from_world, w, h, only, znear, zfar, kind, lambert, over, self._fb[3 if multisample else 0]
+            K,
+            cam_from_world,
+            w,
+            h,
+            only,
+            znear,
+            zfar,
+            kind,
+            lambert,
+            over,
+            self._fb[3 if multisample else 0],
+            culled=culled,
         )
         GL = self.GL
         GL.glFlush()
@@ -729,10 +745,12 @@ class ArrayRenderer:
         framebuffer,
         clear=(0.0, 0.0, 0.0, 0.0),
         uniforms=None,
+        culled=True,
     ) -> None:
         """Draw the meshes `only` (None: all) into `framebuffer` (w x h): solid then transparent, each
         farthest first (ties in insertion order), with `kind`'s programs; `over`: not cleared, the depth test
-        <= (else cleared to `clear`, <); `uniforms(program)`: a program's own uniforms, set once per draw."""
+        <= (else cleared to `clear`, <); `uniforms(program)`: a program's own uniforms, set once per draw;
+        `culled=False`: a depth render culls the back faces a colour render culls, not every one."""
         GL = self.GL
         GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, framebuffer)
         GL.glViewport(0, 0, w, h)
@@ -770,11 +788,13 @@ class ArrayRenderer:
                     if uniforms is not None:
                         uniforms(program)
                     ready.add(id(program))
-                self._draw_primitive(GL, program, gp, node.pose, depth_only or kind == "factor")
+                self._draw_primitive(GL, program, gp, node.pose, depth_only or kind == "factor", culled)
         GL.glUseProgram(0)
 
     @staticmethod
-    def _draw_primitive(GL, program: _Program, gp: _GpuPrimitive, pose: np.ndarray, depth_only: bool) -> None:
+    def _draw_primitive(
+        GL, program: _Program, gp: _GpuPrimitive, pose: np.ndarray, depth_only: bool, culled: bool = True
+    ) -> None:
         _matrix(GL, program.location(GL, "M"), pose)
         GL.glBindVertexArray(gp.vao)
         prim = gp.prim
@@ -800,7 +820,10 @@ class ArrayRenderer:
                 GL.glEnable(GL.GL_CULL_FACE)
                 GL.glCullFace(GL.GL_BACK)
         else:
-            GL.glEnable(GL.GL_CULL_FACE)
+            if culled or not prim.double_sided:
+                GL.glEnable(GL.GL_CULL_FACE)
+            else:
+                GL.glDisable(GL.GL_CULL_FACE)
             GL.glEnable(GL.GL_BLEND)
             GL.glCullFace(GL.GL_BACK)
             GL.glBlendFunc(GL.GL_ONE, GL.GL_ZERO)
