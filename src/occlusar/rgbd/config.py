@@ -38,6 +38,9 @@ class ICPConfig:
     """A level stops when the update rotates less than this ..."""
     stop_translation: float = 1e-4
     """... and translates less than this (metres)."""
+    stop_growth: float = 1.0
+    """Both stop thresholds are multiplied by this at each coarser level (level l: stop_growth ** l): a coarse
+    level need not converge further than what the next finer level corrects anyway."""
     min_inlier_fraction: float = 0.15
     """Tracking fails when fewer of the frame's valid pixels find a correspondence at the finest level."""
     max_rms: float = 0.04

@@ -292,18 +292,92 @@ def _count_normals(N, step):
 
 def twist_to_se3(xi: np.ndarray) -> np.ndarray:
     """Exponential map of a twist (wx, wy, wz, tx, ty, tz) -> (4, 4)."""
-    w, t = xi[:3], xi[3:]
-    th = np.linalg.norm(w)
-    Wx = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    return _twist_to_se3(np.ascontiguousarray(xi, np.float64))
+
+
+@numba.njit(cache=True, nogil=True)
+def _twist_to_se3(xi):
+    """`twist_to_se3`: R = I + a W + b W^2, t = (I + b W + c W^2) t_xi (Rodrigues; first order below 1e-12)."""
+    w0, w1, w2 = xi[0], xi[1], xi[2]
+    th = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    W = np.zeros((3, 3))
+    W[0, 1], W[0, 2], W[1, 0], W[1, 2], W[2, 0], W[2, 1] = -w2, w1, w2, -w0, -w1, w0
+    W2 = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            W2[i, j] = W[i, 0] * W[0, j] + W[i, 1] * W[1, j] + W[i, 2] * W[2, j]
     if th < 1e-12:
-        R, Vm = np.eye(3) + Wx, np.eye(3)
+        a, bb, c, b2 = 1.0, 0.0, 0.0, 0.0  # R = I + W, V = I
     else:
         a, bb = np.sin(th) / th, (1 - np.cos(th)) / th**2
-        R = np.eye(3) + a * Wx + bb * Wx @ Wx
-        Vm = np.eye(3) + bb * Wx + (th - np.sin(th)) / th**3 * Wx @ Wx
+        c, b2 = (th - np.sin(th)) / th**3, bb
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, Vm @ t
+    for i in range(3):
+        for j in range(3):
+            eye = 1.0 if i == j else 0.0
+            T[i, j] = eye + a * W[i, j] + b2 * W2[i, j]
+        v = 0.0
+        for j in range(3):
+            eye = 1.0 if i == j else 0.0
+            v += (eye + bb * W[i, j] + c * W2[i, j]) * xi[3 + j]
+        T[i, 3] = v
     return T
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve6(A, b):
+    """x with A x = b for A (6, 6), by Gaussian elimination with partial pivoting (LAPACK's gesv does the
+    same: its values differ in the last bits); (x, False) when a pivot is exactly zero (singular)."""
+    n = 6
+    M = A.copy()
+    x = b.copy()
+    for k in range(n):
+        p = k
+        for i in range(k + 1, n):
+            if abs(M[i, k]) > abs(M[p, k]):
+                p = i
+        if M[p, k] == 0.0:
+            return x, False
+        if p != k:
+            for j in range(n):
+                M[k, j], M[p, j] = M[p, j], M[k, j]
+            x[k], x[p] = x[p], x[k]
+        for i in range(k + 1, n):
+            f = M[i, k] / M[k, k]
+            for j in range(k, n):
+                M[i, j] -= f * M[k, j]
+            x[i] -= f * x[k]
+    for k in range(n - 1, -1, -1):
+        s = x[k]
+        for j in range(k + 1, n):
+            s -= M[k, j] * x[j]
+        x[k] = s / M[k, k]
+    return x, True
+
+
+@numba.njit(cache=True, nogil=True)
+def _gauss_newton(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, step, iters, stop_rot, stop_t):
+    """Up to `iters` Gauss-Newton steps of one level from T (4, 4) ref_from_cam: (T, steps taken, inliers and
+    squared error of the last step's system). A step needs 6 inliers and a regular system; the level stops
+    when the update rotates less than stop_rot (radians) and translates less than stop_t (metres)."""
+    T = T.copy()
+    n_in, err2, done = 0, 0.0, 0
+    for _ in range(iters):
+        A, b, n_in, err2 = _accumulate(Vs, Ns, T, Vt, Nt, fx, fy, cx, cy, dist_thr, cos_thr, huber, step)
+        done += 1
+        if n_in < 6:
+            break
+        for i in range(6):
+            A[i, i] += 1e-9
+        xi, ok = _solve6(A, -b)
+        if not ok:
+            break
+        T = _twist_to_se3(xi) @ T
+        rot = np.sqrt(xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2])
+        tr = np.sqrt(xi[3] * xi[3] + xi[4] * xi[4] + xi[5] * xi[5])
+        if rot < stop_rot and tr < stop_t:
+            break
+    return T, done, n_in, err2
 
 
 @dataclass(frozen=True)
@@ -344,28 +418,34 @@ def icp(
     T = np.asarray(init_ref_from_cam, np.float64).copy()
     fx, fy, cx, cy = K_target[0, 0], K_target[1, 1], K_target[0, 2], K_target[1, 2]
     cos_thr = float(np.cos(np.radians(cfg.angle_threshold_deg)))
+    stop_rot = float(np.radians(cfg.stop_rotation_deg))
     total_iters, n_in, err2 = 0, 0, 0.0
     levels = min(len(cfg.iterations), len(source_pyramid))
     for lvl in reversed(range(levels)):
         Vs, Ns, step = _level(source_pyramid[lvl], lvl, cfg)
         dist = cfg.dist_threshold * 2.0**lvl  # coarse levels reach further, fine levels reject more
-        for _ in range(cfg.iterations[lvl]):
-            A, b, n_in, err2 = _accumulate(
-                Vs, Ns, T, target_vertices, target_normals, fx, fy, cx, cy, dist, cos_thr, cfg.huber * 2.0**lvl, step
-            )
-            total_iters += 1
-            if n_in < 6:
-                break
-            try:
-                xi = np.linalg.solve(A + 1e-9 * np.eye(6), -b)
-            except np.linalg.LinAlgError:
-                break
-            T = twist_to_se3(xi) @ T
-            if (
-                np.degrees(np.linalg.norm(xi[:3])) < cfg.stop_rotation_deg
-                and np.linalg.norm(xi[3:]) < cfg.stop_translation
-            ):
-                break
+        if cfg.iterations[lvl] <= 0:
+            continue
+        # the level's Gauss-Newton iterations in one compiled call (one Python round trip, not 3 a step)
+        T, iters, n_in, err2 = _gauss_newton(
+            Vs,
+            Ns,
+            T,
+            target_vertices,
+            target_normals,
+            fx,
+            fy,
+            cx,
+            cy,
+            dist,
+            cos_thr,
+            cfg.huber * 2.0**lvl,
+            step,
+            cfg.iterations[lvl],
+            stop_rot * cfg.stop_growth**lvl,
+            cfg.stop_translation * cfg.stop_growth**lvl,
+        )
+        total_iters += iters
     # quality at the finest level: that of its last iteration, at the pose before its (last, small) update; a
     # pass of its own at the final pose cost a fifth of the ICP time
     Vs, Ns, step = _level(source_pyramid[0], 0, cfg)
