@@ -99,6 +99,9 @@ def command(
         seq = open_sequence(cfg)
         # the first frames decode on a thread of their own while the tracker's kernels import
         early = EarlyDecode(seq, selected_frames(seq, cfg))
+        from ..rgbd.blas_preload import preload_cython_blas
+
+        preload_cython_blas()  # numba's BLAS check without importing scipy.linalg: about 0.3 s of the start
         from ..rgbd.fuse import run_fuse
 
         res = run_fuse(ws, cfg, force=force, early=early)
