@@ -180,10 +180,11 @@ def test_preview_shows_the_light_and_the_shadows_of_the_composite(small_scene, t
     assert shadow(tmp_path / "plain.png", mask).sum() == 0
 
 
-def test_surface_samples_are_trimeshs_and_an_array_objects_triangles_its_scenes(tmp_path):
+def test_surface_samples_are_trimeshs_and_an_array_objects_triangles_its_scenes(tmp_path, monkeypatch):
     import trimesh
 
-    from occlusar.composite.light_pass import _object_triangles, _surface_samples
+    from occlusar.composite.light_pass import _array_triangles, _object_triangles, _surface_samples
+    from occlusar.render import obj_arrays
     from occlusar.render.virtual import load_virtual
 
     for mesh in (trimesh.creation.icosphere(2), trimesh.creation.box([1.0, 2.0, 0.5])):
@@ -197,10 +198,24 @@ def test_surface_samples_are_trimeshs_and_an_array_objects_triangles_its_scenes(
     lines = ["mtllib o.mtl", "usemtl m"] + [f"v {x!r} {y!r} {z!r}" for x, y, z in mesh.vertices.tolist()]
     obj.write_text("\n".join(lines + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces.tolist()]) + "\n")
     o = load_virtual(obj)
-    assert o.primitives is not None  # read as arrays: its triangles come from the file again, in float64
-    (tri,) = _object_triangles(o)
+    assert o.primitives is not None  # read as arrays: its triangles from its float64 vertices, not the file
     (g,) = o.scene.dump()
-    assert np.array_equal(tri, np.asarray(g.vertices)[np.asarray(g.faces)])
+    want = np.asarray(g.vertices)[np.asarray(g.faces)]
+    with monkeypatch.context() as m:
+        m.setattr(obj_arrays, "read_plain_obj", lambda path: 1 / 0)
+        (tri,) = _object_triangles(o)
+    assert np.array_equal(tri, want)
+    # two vertices of one float32 value: the corners do not tell them apart, the file is read again
+    x = float(np.float32(0.25))
+    near = [x, float(np.nextafter(x, 1.0))]  # one float32, two float64
+    lines = ["mtllib o.mtl", "usemtl m", *(f"v {a!r} 0.0 0.0" for a in near), "v 0.0 1.0 0.0", "v 0.0 0.0 1.0"]
+    obj.write_text("\n".join(lines + ["f 1 3 4", "f 2 4 3"]) + "\n")
+    o = load_virtual(obj)
+    assert _array_triangles(o) is None
+    read, real = [], obj_arrays.read_plain_obj
+    monkeypatch.setattr(obj_arrays, "read_plain_obj", lambda path: read.append(path) or real(path))
+    (tri,) = _object_triangles(o)
+    assert read and tri[0, 0, 0] == near[0] and tri[1, 0, 0] == near[1]
 
 
 def test_the_maps_depth_render_draws_the_colour_passs_faces():

@@ -561,8 +561,12 @@ def _in_real_shadow(maps: ShadowMaps, objects: list, samples: int = 20000) -> np
 
 def _object_triangles(o) -> list[np.ndarray]:
     """The triangles (F, 3, 3) float64 (object frame, the file's face order) of each mesh of a virtual object
-    with faces: an array object's read again from its plain OBJ (`render.obj_arrays`, a few ms; its
-    primitive holds float32 copies), else its trimesh.Scene's geometries."""
+    with faces: an array object's from its float64 vertices (`_array_triangles`) or, failing that, read
+    again from its plain OBJ (`render.obj_arrays`); else its trimesh.Scene's geometries."""
+    if getattr(o, "primitives", None) is not None:
+        tri = _array_triangles(o)
+        if tri is not None:
+            return [tri]
     if getattr(o, "primitives", None) is not None and getattr(o, "path", None) is not None:
         from ..render.obj_arrays import read_plain_obj
 
@@ -577,6 +581,32 @@ def _object_triangles(o) -> list[np.ndarray]:
         for g in o.scene.dump()
         if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0
     ]
+
+
+def _array_triangles(o) -> np.ndarray | None:
+    """An array object's triangles (F, 3, 3) float64, the file's own values in its face order, without
+    reading the file again (its pure-Python parse cost ~8 ms for a 642-vertex sphere): the one primitive's
+    corners (float32, face order) matched to the object's float64 vertices (`vertices`, those the faces use)
+    by their float32 values. None where that is not one to one (two vertices of one float32 value) or the
+    object is not one primitive of corners."""
+    v, prims = getattr(o, "vertices", None), o.primitives
+    if v is None or len(prims) != 1 or prims[0].indices is not None:
+        return None
+    pos = np.ascontiguousarray(prims[0].positions, np.float32)
+    if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) % 3 or len(v) == 0:
+        return None
+    v = np.asarray(v, np.float64)
+    as_bytes = np.dtype((np.void, 12))  # a float32 triple's bits: equal exactly when the values are
+    keys = np.ascontiguousarray(v.astype(np.float32)).view(as_bytes).ravel()
+    order = np.argsort(keys, kind="stable")
+    ranked = keys[order]
+    if np.any(ranked[1:] == ranked[:-1]):
+        return None
+    corners = pos.view(as_bytes).ravel()
+    at = np.minimum(np.searchsorted(ranked, corners), len(ranked) - 1)
+    if not np.array_equal(ranked[at], corners):
+        return None
+    return v[order[at]].reshape(-1, 3, 3)
 
 
 def _surface_samples(tri: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
