@@ -163,6 +163,38 @@ def test_gap_fill_closes_a_gap_across_a_thing_that_was_there_and_leaves_what_it_
     assert np.array_equal(gap_fill(legs, crossed), legs)  # the gap between the legs stays open
 
 
+def test_gap_fill_top_closes_a_notch_open_to_the_regions_top_only_for_a_thing_that_goes_on_above_it():
+    from occlusar.moving.detect import gap_fill
+
+    previous = np.zeros((40, 30), bool)
+    previous[0:35, 0:25] = True  # last frame: a thing that goes on above the region and beyond its left side
+    now = previous.copy()
+    now[:, 22:25] = False  # it moved left: its right columns are the wall now
+    now[0:12, 0:14] = False  # and its top left matches the wall behind: a notch open to the top and the side
+    assert np.array_equal(gap_fill(now, previous), now)  # no foreground above the notch: the plain fill adds nothing
+    out = gap_fill(now, previous, top=True)
+    assert out[0:12, 0:14].all()  # the notch closed down from the top row
+    assert np.array_equal(out[:, 14:], now[:, 14:])  # the columns it left stay background
+    ducked = np.zeros_like(previous)
+    ducked[10:35, 0:25] = True  # today the whole top is below the region's top row: it ducked
+    assert np.array_equal(gap_fill(ducked, previous, top=True), ducked)
+    broken = previous.copy()
+    broken[3, 8:10] = False  # last frame's foreground did not run from the top down to the thing there
+    out = gap_fill(now, broken, top=True)
+    assert np.array_equal(out, now)  # nor beside those columns: the rows' runs there end at the scene
+    # a leaning thing walked left: the strip its upper part left beside its side is the scene, not a notch
+    lean = np.zeros_like(previous)
+    for r in range(35):
+        lean[r, 8 + r // 4 : 18 + r // 4] = True
+    walked = np.zeros_like(lean)
+    for r in range(35):
+        walked[r, 6 + r // 4 : 16 + r // 4] = True
+    walked[0:10, 10:14] = False  # and camouflage took the top of its middle
+    out = gap_fill(walked, lean, top=True)
+    assert not (out & ~walked)[:, 16:].any()  # the columns on its right are not held
+    assert out[0:10, 10:14].all()  # the notch, between the thing on both sides, closed
+
+
 def test_range_difference_is_the_largest_channel_outside_the_plates_window_range():
     # the definition written with numpy (per-channel min/max over the window, the largest excess, 0 inside)
     plate = _texture(3, 37, 53)

@@ -71,6 +71,11 @@ class DetectConfig:
     """A pixel that was foreground last frame, with today's foreground above and below it in its column, is
     foreground (`gap_fill`): a gap that camouflage cuts across an upright thing for a frame, which neither
     the hole fill (it opens to the side) nor the column fill (it splits the blob in two) closes."""
+    gap_fill_top: bool = True
+    """With `gap_fill`: for a blob that reaches the region's top row, that row counts as foreground above
+    (`gap_fill`'s `top`): a thing standing above the region loses its top to camouflage in a notch open to
+    the region's top (and to its side at a corner), which only last frame's foreground, there up to the top,
+    can close."""
     hold_search_px: int = 0
     """With `hold_px` and last frame's pixels: the held foreground first follows the thing's own motion,
     found by matching last frame's foreground pixels in this frame within +-this many pixels (0: held
@@ -323,15 +328,54 @@ def column_fill(mask: np.ndarray) -> np.ndarray:
     return np.cumsum(runs, axis=0)[:h] > 0
 
 
-def gap_fill(mask: np.ndarray, previous: np.ndarray) -> np.ndarray:
+def gap_fill(mask: np.ndarray, previous: np.ndarray, top: bool = False) -> np.ndarray:
     """(h, w) bool: `mask` (h, w) bool with the pixels of `previous` (h, w) bool (last frame's foreground,
     carried to this frame) that have a `mask` pixel above and below them in their column added. Where an
     upright thing was, and still is above and below, a gap across it is the comparison failing (its
     colours match the scene behind it for a frame), not the thing moving. Along rows it is not done: the
-    gap between a walker's legs has a leg on each side and was covered when they crossed."""
+    gap between a walker's legs has a leg on each side and was covered when they crossed.
+
+    top: the region's top row also counts as above, for a blob of `mask` that reaches that row somewhere
+    (the thing goes on above the region): in a column of that blob where `previous` ran without a break
+    from the top row down to the blob, those pixels are added where their run along the row ends at `mask`
+    or at the region's border on both sides. A thing standing above the region loses its top to camouflage
+    in a notch open to the top (and to its side at a corner), which last frame's foreground closes; a thing
+    that left a column, ducked below the top, or leans and walked out of the strip beside its side, is not
+    held there.
+    """
     above = np.logical_or.accumulate(mask, axis=0)
     below = np.logical_or.accumulate(mask[::-1], axis=0)[::-1]
-    return mask | (previous & above & below)
+    out = mask | (previous & above & below)
+    if top and mask[0].any() and previous[0].any():
+        import cv2
+
+        _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+        reach = np.zeros(labels.max() + 1, bool)
+        reach[labels[0][mask[0]]] = True
+        reach[0] = False
+        h = mask.shape[0]
+        first = np.argmax(mask, axis=0)  # today's topmost pixel in each column (0 where none: not reached)
+        # in each column, the rows from the top down to today's topmost pixel all foreground last frame
+        unbroken = np.logical_and.accumulate(previous | mask, axis=0)
+        run = np.where(unbroken[-1], h, np.argmin(unbroken, axis=0))
+        ok = reach[labels[first, np.arange(mask.shape[1])]] & (run >= first)
+        add = ok[None, :] & (np.arange(h)[:, None] < first[None, :]) & ~mask
+        out |= add & _closed_along_rows(add, mask)
+    return out
+
+
+def _closed_along_rows(add: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(h, w) bool: the pixels of `add` (h, w) bool whose run along their row ends, on each side, at a `mask`
+    (h, w) bool pixel or at the region's border (not at the scene): a notch in a thing, not the strip beside
+    a leaning thing's side that it walked out of."""
+    h, w = add.shape
+    idx = np.broadcast_to(np.arange(w), (h, w))
+    left = np.maximum.accumulate(np.where(add, -1, idx), axis=1)  # the nearest pixel not in `add` on the left
+    right = np.minimum.accumulate(np.where(add, w, idx)[:, ::-1], axis=1)[:, ::-1]  # ... on the right
+    rows = np.arange(h)[:, None]
+    left_ok = (left < 0) | mask[rows, np.maximum(left, 0)]
+    right_ok = (right >= w) | mask[rows, np.minimum(right, w - 1)]
+    return add & left_ok & right_ok
 
 
 def mover_shift(before: np.ndarray, now: np.ndarray, mask: np.ndarray, search: int) -> tuple[int, int] | None:
@@ -438,5 +482,5 @@ class MoverDetector:
                 weak = weak | (core & ~info["background"])
         mask = cleanup(hysteresis(strong, weak, carried), self.cfg, carried)
         if self.cfg.gap_fill and previous is not None and previous.any() and mask.any():
-            mask = gap_fill(mask, previous)
+            mask = gap_fill(mask, previous, self.cfg.gap_fill_top)
         return mask, info
