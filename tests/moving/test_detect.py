@@ -55,6 +55,33 @@ def test_range_and_census_differences_forgive_a_pixel_of_misregistration():
     assert np.median(census_difference(other, plate, 6.0)) > 0.4
 
 
+def test_census_difference_counts_the_differing_ternary_signs_at_the_plates_best_shift():
+    # the definition written with numpy: per offset the sign of grey(x + d) - grey(x) (0 within the deadband,
+    # edges replicated), the share of the 8 that differ, the least over the plate's shifts within a pixel
+    def grey(rgb):
+        return rgb @ np.array([0.299, 0.587, 0.114], np.float32)
+
+    def signs(g, band):
+        pad = np.pad(g, 2, mode="edge")
+        h, w = g.shape
+        d = [pad[2 + dy : 2 + dy + h, 2 + dx : 2 + dx + w] - g for dy in (-2, 0, 2) for dx in (-2, 0, 2) if dy or dx]
+        return np.stack([(x > band).astype(int) - (x < -band) for x in d])
+
+    plate = _texture(3, 41, 57)
+    frame = _frame(plate, shift=(1, -1), noise=6.0).astype(np.float32)
+    frame[10:30, 15:40] = _texture(4, 41, 57)[10:30, 15:40]
+    sf, sp = signs(grey(frame), 6.0), signs(grey(plate), 6.0)
+    pad = np.pad(sp, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    h, w = plate.shape[:2]
+    want = np.min(
+        [(pad[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] != sf).sum(0) for dy in (-1, 0, 1) for dx in (-1, 0, 1)],
+        axis=0,
+    ) / np.float32(8)
+    got = census_difference(frame, plate, 6.0)
+    assert got.dtype == np.float32 and np.array_equal(got, want.astype(np.float32))
+    assert got[12:28, 17:38].mean() > 0.3 and got[32:, :].mean() < 0.2  # the test separates something
+
+
 def test_no_mover_under_exposure_change_noise_and_misregistration():
     plate = _texture(0)
     frame = _frame(plate, (1.3, 1.2, 0.75), shift=(1, 1), noise=3.0)

@@ -133,29 +133,23 @@ def _contact(
     s = xs * d[0] + ys * d[1]
     bottom = s > s.max() - 3.0
     by, bx = ys[bottom], xs[bottom]
-    pending = np.ones(len(by), bool)
+    # every probe's steps at once (S, N): a probe is decided at its first step off the mask with a plate depth,
+    # before any step leaves the region (then nothing below is seen)
+    steps = np.arange(probe_px[0], probe_px[1] + 1)[:, None]
+    qy, qx = np.rint(by + steps * d[1]).astype(int), np.rint(bx + steps * d[0]).astype(int)
+    alive = np.logical_and.accumulate((qy >= 0) & (qy < h) & (qx >= 0) & (qx < w), axis=0)
+    cy_, cx_ = np.clip(qy, 0, h - 1), np.clip(qx, 0, w - 1)
+    decide = alive & ~mask[cy_, cx_] & (plate_depth[cy_, cx_] > 0)
+    decided = decide.any(0)
+    first = np.argmax(decide, axis=0)[decided]
+    qy_hit, qx_hit = cy_[first, decided], cx_[first, decided]
     hit = np.zeros(len(by), bool)
-    qy_hit, qx_hit = np.zeros(len(by), int), np.zeros(len(by), int)
-    for step in range(probe_px[0], probe_px[1] + 1):
-        qy, qx = np.rint(by + step * d[1]).astype(int), np.rint(bx + step * d[0]).astype(int)
-        inside = (qy >= 0) & (qy < h) & (qx >= 0) & (qx < w)
-        pending &= inside
-        cy_, cx_ = np.clip(qy, 0, h - 1), np.clip(qx, 0, w - 1)
-        decide = pending & ~mask[cy_, cx_] & (plate_depth[cy_, cx_] > 0)
-        got = decide.copy()
-        if decide.any():
-            got[decide] = upward_at(
-                plate_depth, pinhole_uv, K, cam_from_world, up, cy_[decide], cx_[decide], K_inv=K_inv
-            )
-        hit |= got
-        qy_hit[got], qx_hit[got] = cy_[got], cx_[got]
-        pending &= ~decide
-        if not pending.any():
-            break
+    if decided.any():
+        hit[decided] = upward_at(plate_depth, pinhole_uv, K, cam_from_world, up, qy_hit, qx_hit, K_inv=K_inv)
+    qy_hit, qx_hit = qy_hit[hit[decided]], qx_hit[hit[decided]]
     if hit.sum() < max(1, min_contact * bottom.sum()):
         return None
-    qy, qx = qy_hit[hit], qx_hit[hit]
-    P = _world_points(pinhole_uv[qy, qx], plate_depth[qy, qx], K, cam_from_world, K_inv)
+    P = _world_points(pinhole_uv[qy_hit, qx_hit], plate_depth[qy_hit, qx_hit], K, cam_from_world, K_inv)
     return np.median(P, axis=0)
 
 

@@ -171,18 +171,25 @@ def range_difference(frame: np.ndarray, plate: np.ndarray, tolerance_px: int) ->
 _CENSUS_OFFSETS = [(-2, -2), (-2, 0), (-2, 2), (0, -2), (0, 2), (2, -2), (2, 0), (2, 2)]
 
 
-def _census(grey: np.ndarray, deadband: float) -> np.ndarray:
-    """(8, h, w) int8 ternary census: the sign of grey(x + d) - grey(x) for 8 offsets at 2 px, 0 within
-    `deadband` (edges replicated)."""
+_BITS = np.arange(len(_CENSUS_OFFSETS), dtype=np.uint8)[:, None, None]
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+"""Set bits of each byte value."""
+
+
+def _census(grey: np.ndarray, deadband: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ternary census of `grey` (h, w): the sign of grey(x + d) - grey(x) for the 8 offsets at 2 px (edges
+    replicated), 0 within `deadband`, packed as two (h, w) uint8 bit planes (bit k of the first: offset k's
+    sign is +, of the second: -). Two signs differ exactly where one of the planes' bits does."""
     import cv2
 
     h, w = grey.shape
     pad = cv2.copyMakeBorder(np.ascontiguousarray(grey, np.float32), 2, 2, 2, 2, cv2.BORDER_REPLICATE)
-    out = np.empty((len(_CENSUS_OFFSETS), h, w), np.int8)
+    d = np.empty((len(_CENSUS_OFFSETS), h, w), np.float32)
     for k, (dy, dx) in enumerate(_CENSUS_OFFSETS):
-        d = pad[2 + dy : 2 + dy + h, 2 + dx : 2 + dx + w] - grey
-        np.subtract(d > deadband, d < -deadband, out=out[k], dtype=np.int8)
-    return out
+        np.subtract(pad[2 + dy : 2 + dy + h, 2 + dx : 2 + dx + w], grey, out=d[k])
+    more = np.bitwise_or.reduce((d > deadband).view(np.uint8) << _BITS, axis=0)
+    less = np.bitwise_or.reduce((d < -deadband).view(np.uint8) << _BITS, axis=0)
+    return more, less
 
 
 def census_difference(frame: np.ndarray, plate: np.ndarray, deadband: float, shift_px: int = 1) -> np.ndarray:
@@ -191,16 +198,19 @@ def census_difference(frame: np.ndarray, plate: np.ndarray, deadband: float, shi
 
     frame, plate: (h, w, 3) float32 (plate normalised).
     """
-    cf = _census(_grey(frame), deadband)
-    cp = _census(_grey(plate), deadband)
-    h, w = cf.shape[1:]
+    import cv2
+
+    fm, fl = _census(_grey(frame), deadband)
+    pm, pl = _census(_grey(plate), deadband)
+    h, w = fm.shape
     s = shift_px
-    pad = np.pad(cp, ((0, 0), (s, s), (s, s)), mode="edge")
-    best = np.full((h, w), len(_CENSUS_OFFSETS), np.int16)
+    pm = cv2.copyMakeBorder(pm, s, s, s, s, cv2.BORDER_REPLICATE)
+    pl = cv2.copyMakeBorder(pl, s, s, s, s, cv2.BORDER_REPLICATE)
+    best = np.full((h, w), len(_CENSUS_OFFSETS), np.uint8)
     for dy in range(-s, s + 1):
         for dx in range(-s, s + 1):
-            sh = pad[:, s + dy : s + dy + h, s + dx : s + dx + w]
-            best = np.minimum(best, (sh != cf).sum(0, dtype=np.int16))
+            sl = (slice(s + dy, s + dy + h), slice(s + dx, s + dx + w))
+            np.minimum(best, cv2.LUT((pm[sl] ^ fm) | (pl[sl] ^ fl), _POPCOUNT), out=best)
     return best.astype(np.float32) / len(_CENSUS_OFFSETS)
 
 

@@ -127,25 +127,50 @@ def colour_guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: f
         return cv2.boxFilter(x, -1, (2 * radius + 1, 2 * radius + 1), borderType=cv2.BORDER_REFLECT)
 
     g, p = np.ascontiguousarray(guide, np.float32), np.ascontiguousarray(src, np.float32)
-    mg, mp = box(g), box(p)
-    cov = box(g * p[..., None]) - mg * mp[..., None]
+    # the guide's channels as contiguous planes, and the products written into their own temporaries: the
+    # same float32 operations in the same order as on the (h, w, 3) array, with fewer strided passes and copies
+    gc = cv2.split(g)
+    mg = [box(x) for x in gc]
+    mp = box(p)
+    cov = [box(x * p) - m * mp for x, m in zip(gc, mg)]
+
+    def minus(a, b, c, d):  # a * b - c * d
+        out = a * b
+        out -= c * d
+        return out
+
     v = {}
     for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
-        v[i, j] = box(g[..., i] * g[..., j]) - mg[..., i] * mg[..., j] + (eps if i == j else 0.0)
+        v[i, j] = box(gc[i] * gc[j])
+        v[i, j] -= mg[i] * mg[j]
+        if i == j:
+            v[i, j] += np.float32(eps)
     a11, a12, a13, a22, a23, a33 = v[0, 0], v[0, 1], v[0, 2], v[1, 1], v[1, 2], v[2, 2]
     # the inverse of the symmetric matrix by its cofactors
-    c11, c12, c13 = a22 * a33 - a23 * a23, a13 * a23 - a12 * a33, a12 * a23 - a13 * a22
-    c22, c23, c33 = a11 * a33 - a13 * a13, a12 * a13 - a11 * a23, a11 * a22 - a12 * a12
-    det = a11 * c11 + a12 * c12 + a13 * c13
-    det = np.where(np.abs(det) > 1e-12, det, 1e-12).astype(np.float32)
-    b0, b1, b2 = cov[..., 0], cov[..., 1], cov[..., 2]
-    a0 = ((c11 * b0 + c12 * b1 + c13 * b2) / det).astype(np.float32)
-    a1 = ((c12 * b0 + c22 * b1 + c23 * b2) / det).astype(np.float32)
-    a2 = ((c13 * b0 + c23 * b1 + c33 * b2) / det).astype(np.float32)
-    # per channel, the sums over the 3 written out: the same float32 values in the same order as numpy's
-    # reduction over a short last axis (and a 3-channel box filter), at a fraction of their cost
-    b = mp - (a0 * mg[..., 0] + a1 * mg[..., 1] + a2 * mg[..., 2])
-    return box(a0) * g[..., 0] + box(a1) * g[..., 1] + box(a2) * g[..., 2] + box(b)
+    c11, c12, c13 = minus(a22, a33, a23, a23), minus(a13, a23, a12, a33), minus(a12, a23, a13, a22)
+    c22, c23, c33 = minus(a11, a33, a13, a13), minus(a12, a13, a11, a23), minus(a11, a22, a12, a12)
+    det = a11 * c11
+    det += a12 * c12
+    det += a13 * c13
+    det[~(np.abs(det) > 1e-12)] = np.float32(1e-12)
+
+    def solve(x, y, z):  # (x b0 + y b1 + z b2) / det
+        out = x * cov[0]
+        out += y * cov[1]
+        out += z * cov[2]
+        out /= det
+        return out
+
+    a0, a1, a2 = solve(c11, c12, c13), solve(c12, c22, c23), solve(c13, c23, c33)
+    b = a0 * mg[0]
+    b += a1 * mg[1]
+    b += a2 * mg[2]
+    b = mp - b
+    out = box(a0) * gc[0]
+    out += box(a1) * gc[1]
+    out += box(a2) * gc[2]
+    out += box(b)
+    return out
 
 
 @dataclass
