@@ -357,20 +357,25 @@ def gap_fill(mask: np.ndarray, previous: np.ndarray, top: bool = False) -> np.nd
     below = np.logical_or.accumulate(mask[::-1], axis=0)[::-1]
     out = mask | (previous & above & below)
     if top and mask[0].any() and previous[0].any():
+        h = mask.shape[0]
+        first = np.argmax(mask, axis=0)  # today's topmost pixel in each column (0 where none: nothing to add)
+        # in each column, the rows from the top down to today's topmost pixel all foreground last frame
+        unbroken = np.logical_and.accumulate(previous | mask, axis=0)
+        run = np.where(unbroken[-1], h, np.argmin(unbroken, axis=0))
+        cols = np.flatnonzero((first > 0) & (run >= first))
+        if len(cols) == 0:  # the usual frame: nothing to close (the blobs are only labelled when there is)
+            return out
         import cv2
 
         _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
         reach = np.zeros(labels.max() + 1, bool)
         reach[labels[0][mask[0]]] = True
         reach[0] = False
-        h = mask.shape[0]
-        first = np.argmax(mask, axis=0)  # today's topmost pixel in each column (0 where none: not reached)
-        # in each column, the rows from the top down to today's topmost pixel all foreground last frame
-        unbroken = np.logical_and.accumulate(previous | mask, axis=0)
-        run = np.where(unbroken[-1], h, np.argmin(unbroken, axis=0))
-        ok = reach[labels[first, np.arange(mask.shape[1])]] & (run >= first)
-        add = ok[None, :] & (np.arange(h)[:, None] < first[None, :]) & ~mask
-        out |= add & _closed_along_rows(add, mask)
+        ok = np.zeros(mask.shape[1], bool)
+        ok[cols] = reach[labels[first[cols], cols]]
+        add = ok[None, :] & (np.arange(h)[:, None] < first[None, :])
+        if add.any():
+            out |= _closed_along_rows(add, mask)
     return out
 
 
