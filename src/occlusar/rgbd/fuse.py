@@ -32,7 +32,7 @@ from .early import EarlyDecode
 from .icp import icp, normal_map, pyramid, vertex_map
 from .io import FrameError, RGBDSequence
 from .mesh_io import write_obj, write_ply
-from .tsdf import TSDFVolume
+from .tsdf import TSDFVolume, warm_mesh_kernels
 from .watchdog import CallBudget
 
 log = logging.getLogger(__name__)
@@ -288,6 +288,8 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig, early: EarlyDecode | None
                 budget.run(f"fusing {tracker.fusing}", tracker.wait)
             what = f"frame {k + 1}/{len(frames)} ({frame.name})"
             world_from_cam, reason = budget.run(what, tracker.step, rgb, depth, src, what)
+            if k == 1:
+                _warm_mesh_behind()
             if world_from_cam is None:
                 lost.append(f"{frame.name} ({reason})")
             poses.append(world_from_cam)
@@ -330,6 +332,19 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig, early: EarlyDecode | None
         "skipped_frames": bad[:20],
     }
     return np.array(times), poses, tracker.vol, stats
+
+
+def _warm_mesh_behind() -> None:
+    """Load the mesh kernels (`tsdf.warm_mesh_kernels`) on a daemon thread; best effort: a failure there
+    shows again, with its cause, at the real extraction."""
+
+    def run():
+        try:
+            warm_mesh_kernels()
+        except Exception as e:  # noqa: BLE001
+            log.debug("mesh kernels not loaded ahead: %s", e)
+
+    threading.Thread(target=run, name="warm-mesh", daemon=True).start()
 
 
 def source_pyramid(depth: np.ndarray, K: np.ndarray, cfg: FuseConfig) -> list:

@@ -154,6 +154,16 @@ class TSDFVolume:
         return FusedMesh(v.astype(np.float64), f.astype(np.int64), rgba.astype(np.uint8))
 
 
+def warm_mesh_kernels() -> None:
+    """Load the mesh's compiled kernels (marching cubes, the block neighbours, the OBJ writer) from numba's
+    cache by meshing an empty volume: about 0.15 s that would otherwise come after the last frame. `fuse`
+    runs it on a thread during tracking, where it shares the cores rather than adding to the stage's end."""
+    from .mesh_io import obj_bytes
+
+    mesh = TSDFVolume(block_count=16).extract_mesh(1.0)
+    obj_bytes(mesh.vertices, mesh.faces, mesh.rgba[:, :3] / 255.0)
+
+
 class FusedMesh(NamedTuple):
     """A fused mesh: vertices (N, 3) float64 metres (world frame), faces (M, 3) int 0-based, rgba (N, 4) uint8."""
 
