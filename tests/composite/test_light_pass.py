@@ -278,13 +278,13 @@ def test_the_prepared_renderer_holds_the_light_pass_programs(tmp_path):
     light = SceneLight(constant_sh([0.2] * 3), (key,))
     write_light(tmp_path / "light.json", light)
     assert prepared_shadings("headlight", None, tmp_path, False) == ()
-    (factor,) = prepared_shadings("headlight", None, tmp_path, True)  # the contact shadow's factor
-    assert isinstance(factor, FactorMaps)
+    (contact,) = prepared_shadings("headlight", None, tmp_path, True)  # the contact shadow's factor alone
+    assert isinstance(contact, FactorMaps) and contact.key is None
     assert prepared_shadings(str(tmp_path / "missing.json"), None, tmp_path, True) == ()  # the pass says it
     lit, ambient, factor = prepared_shadings("auto", None, tmp_path, True)
     resolved = resolve_light("auto", None, tmp_path)[0]
     assert lit == ShaderLight(resolved) and ambient == ShaderLight(replace(resolved, keys=()))
-    assert isinstance(factor, FactorMaps)
+    assert isinstance(factor, FactorMaps) and factor.key is not None
     assert prepared_shadings("auto", None, tmp_path, False) == (lit,)
     tri = np.array([[0.0, 1.0, 3.0], [1.0, -1.0, 3.0], [-1.0, -1.0, 3.0]], np.float32)
     K = np.array([[40.0, 0.0, 32.0], [0.0, 40.0, 24.0], [0.0, 0.0, 1.0]])
@@ -301,3 +301,12 @@ def test_the_prepared_renderer_holds_the_light_pass_programs(tmp_path):
             r.render_factor(K, np.eye(4), 64, 48, ["mask"], warm_up_factor_maps(), 0.1, 10.0)
             made.append(len(r._programs) - before)
     assert made == [0, 5]
+    made = []
+    for more in ((contact,), (factor,)):  # the contact shadow's program is its own
+        with ArrayRenderer(64, 48) as r:
+            r._warm_up((0.45, 0.55), more)
+            r.add_primitives("mask", [depth_mask_primitive(tri[::-1] * [1.5, 1.5, 1.2], np.array([[0, 1, 2]]))])
+            before = len(r._programs)
+            r.render_factor(K, np.eye(4), 64, 48, ["mask"], warm_up_factor_maps(key=False), 0.1, 10.0, grey=True)
+            made.append(len(r._programs) - before)
+    assert made == [0, 1]

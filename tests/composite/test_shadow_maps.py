@@ -140,6 +140,33 @@ def test_the_gpus_factor_is_the_darkening_gamma_encoded():
             assert off.sum() > 1000 and np.all(gpu[off] == 255)
 
 
+def test_the_contact_shadows_own_factor_program_gives_the_key_programs_factor():
+    """Without a key light the factor is drawn by a program without the key map's lookup: the same bytes as
+    the key light's program drawing the same contact shadow with a key map that sees nothing (every pixel
+    then takes the contact path), by two programs."""
+    from dataclasses import replace
+
+    from occlusar.composite.light_pass import _factor_maps
+    from occlusar.view.gl import ArrayRenderer, depth_mask_primitive
+
+    cfw = cam_from_world_looking_at([1.2, -1.5, 1.4], [0.0, 0.0, 0.0])
+    K = np.array([[150.0, 0, 160], [0, 150.0, 120], [0, 0, 1]])
+    floor = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]])
+    with ArrayRenderer(320, 240) as r:
+        r.add_primitives("floor", [depth_mask_primitive(floor, np.array([[0, 1, 2], [0, 2, 3]]))])
+        contact = _factor_maps(_maps(SceneLight(constant_sh([0.3] * 3), ())), r)
+        assert contact.key is None
+        blind = replace(contact, key=np.zeros((2, 2, 4), np.float32), key_K=contact.contact_K)
+        blind = replace(blind, key_cam_from_world=contact.contact_cam_from_world)
+        out = []
+        for maps in (contact, blind):
+            before = len(r._programs)
+            out.append(r.render_factor(K, cfw, 320, 240, ["floor"], maps, 0.01, 100.0))
+            assert len(r._programs) == before + 1  # a program each
+        assert (out[0] < 250).sum() > 100  # the contact shadow is in view
+        assert np.array_equal(out[0], out[1])
+
+
 def _floor_xy(K, cfw, w, h):
     """World (x, y) (h, w, 2) where each pixel's ray meets the floor z = 0 (inf where it does not)."""
     u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)

@@ -80,7 +80,8 @@ def prepared_shadings(spec: str, light_dir: str | None, ws_root: Path | None, sh
         return ()
     from ..view.gl import warm_up_factor_maps
 
-    factor = (warm_up_factor_maps(),) if shadows else ()  # the shadows' factor program
+    # the shadows' factor program: the contact shadow's alone without a key light (the maps have no key map)
+    factor = (warm_up_factor_maps(key=bool(light is not None and light.keys)),) if shadows else ()
     if light is None:
         return factor
     if not (shadows and light.keys):  # no key light: nothing in the real scene's shadow to redraw

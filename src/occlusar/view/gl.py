@@ -88,11 +88,14 @@ class FactorMaps:
     gamma: float
 
 
-def warm_up_factor_maps() -> FactorMaps:
-    """Tiny maps for `prepare(more=...)`: the factor's program made and drawn once before the run."""
+def warm_up_factor_maps(key: bool = True) -> FactorMaps:
+    """Tiny maps for `prepare(more=...)`: the factor's program made and drawn once before the run; `key`:
+    with a key light's map (else the contact shadow's alone: its own program)."""
     K = np.array([[2.0, 0.0, 1.0], [0.0, 2.0, 1.0], [0.0, 0.0, 1.0]])
-    key = np.zeros((2, 2, 4), np.float32)
-    return FactorMaps(np.zeros((2, 2, 2), np.float32), K, np.eye(4), key, K, np.eye(4), 1.0, 2.2)
+    contact = np.zeros((2, 2, 2), np.float32)
+    if not key:
+        return FactorMaps(contact, K, np.eye(4), None, None, None, 1.0, 2.2)
+    return FactorMaps(contact, K, np.eye(4), np.zeros((2, 2, 4), np.float32), K, np.eye(4), 1.0, 2.2)
 
 
 def _preprocess(text: str, defines: dict) -> str:
@@ -571,7 +574,7 @@ class ArrayRenderer:
             only,
             znear,
             zfar,
-            "factor",
+            "factor" if maps.key is not None else "factor_contact",
             None,
             False,
             self._fb[0],
@@ -658,7 +661,7 @@ class ArrayRenderer:
 
     def _program(self, gp: _GpuPrimitive, kind: str, lambert) -> _Program:
         """The program of a primitive for a render kind ("rgba" / "flat": occlusar's shader, "depth")."""
-        if kind in ("depth", "factor"):
+        if kind in ("depth", "factor", "factor_contact"):
             key = (kind, gp.locations["INST_M_LOC"])
         else:
             key = (kind, tuple(sorted(gp.locations.items())), _shading_key(lambert))
@@ -669,8 +672,10 @@ class ArrayRenderer:
             defines.update(MAX_DIRECTIONAL_LIGHTS=0, MAX_SPOT_LIGHTS=0, MAX_POINT_LIGHTS=0)
             if kind == "depth":
                 vs, fs = "mesh_depth.vert", "mesh_depth.frag"
-            elif kind == "factor":
+            elif kind in ("factor", "factor_contact"):
                 vs, fs = "factor.vert", "factor.frag"
+                if kind == "factor_contact":  # no key map: its lookup compiled out (llvmpipe runs both sides)
+                    defines["CONTACT_ONLY"] = 1
             else:
                 vs, fs = "shaded.vert", "shaded.frag"
                 if "HAS_BASE_COLOR_TEX" in gp.locations:
@@ -788,7 +793,7 @@ class ArrayRenderer:
                     if uniforms is not None:
                         uniforms(program)
                     ready.add(id(program))
-                self._draw_primitive(GL, program, gp, node.pose, depth_only or kind == "factor", culled)
+                self._draw_primitive(GL, program, gp, node.pose, depth_only or kind.startswith("factor"), culled)
         GL.glUseProgram(0)
 
     @staticmethod
