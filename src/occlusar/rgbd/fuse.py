@@ -43,6 +43,9 @@ RAY_MARGIN_TRUNC = 0.75
 """A model ray starts this many truncation distances in front of what the last tracked frame read there."""
 RAY_FILL_PX = 12
 """Rays through holes of the last tracked frame start in front of its nearest reading within this many pixels."""
+RAY_SPAN_TRUNC = 3.0
+"""A model ray from such a start ends this many truncation distances beyond it: a tenth of the rays found no
+surface there and marched on, a fifth of all samples, for 0.6 % of the map's depths (fr1_rpy frame 80)."""
 
 
 @dataclass(frozen=True)
@@ -148,7 +151,8 @@ class Tracker:
             # the rays start a little in front of what the last fused frame, seen from this very pose, read
             margin = RAY_MARGIN_TRUNC * self.cfg.trunc_voxels * self.cfg.voxel_size
             start = ray_starts(self._last_depth, self.wm, self.hm, margin, RAY_FILL_PX)
-            model = self.vol.raycast_depth(self.Km, invert(ref), self.wm, self.hm, start=start)
+            span = RAY_SPAN_TRUNC * self.cfg.trunc_voxels * self.cfg.voxel_size
+            model = self.vol.raycast_depth(self.Km, invert(ref), self.wm, self.hm, start=start, span=span)
             Vt = vertex_map(model, self.Km)
             self._model = (ref, Vt, normal_map(Vt))
             self._since_raycast = 0

@@ -159,10 +159,12 @@ def _range_map(keys, res, voxel, Rcw, tcw, fx, fy, cx, cy, width, height, zmin):
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, start, R, o, fx, fy, cx, cy, voxel, trunc, zmin, zmax, wmin):
+def _cast(
+    out, v0, vstep, tk, tb, tsdf, weight, near, far, start, R, o, fx, fy, cx, cy, voxel, trunc, zmin, zmax, wmin, span
+):
     """Fill rows v0, v0 + vstep, ... of out (H, W) float32; start (H, W) float32: per-pixel start depths
     (0 = the tile's near; a ray whose first observed sample from its start lies behind a surface restarts
-    at the tile's near)."""
+    at the tile's near); a ray from its own start ends `span` beyond it (unless it restarts)."""
     res = tsdf.shape[1]
     width = out.shape[1]
     shift = 0
@@ -180,9 +182,10 @@ def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, start, R, o, fx, fy, 
             z_near, z_end = max(zmin, near[v // TILE, u // TILE]), min(zmax, far[v // TILE, u // TILE])
             z = max(z_near, start[v, u])
             guided = z > z_near  # may have skipped a surface in front: checked at the first observed sample
+            z_stop = min(z_end, z + span) if guided else z_end
             have_prev, prev_f, prev_z = False, 0.0, 0.0
             cbx, cby, cbz, b = 1 << 30, 0, 0, -1  # the block of the last sample, looked up once
-            while z < z_end:
+            while z < z_stop:
                 gx, gy, gz = (o[0] + z * dx) * inv_v, (o[1] + z * dy) * inv_v, (o[2] + z * dz) * inv_v
                 i, j, k = _floor(gx + 0.5), _floor(gy + 0.5), _floor(gz + 0.5)
                 bx, by, bz = i >> shift, j >> shift, k >> shift
@@ -191,7 +194,7 @@ def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, start, R, o, fx, fy, 
                     b = _find(tk, tb, bx, by, bz)
                 if b < 0:
                     # jump to where the ray leaves this block's nearest-voxel cells
-                    z_exit = z_end
+                    z_exit = z_stop
                     for a in range(3):
                         da = dx if a == 0 else (dy if a == 1 else dz)
                         if da == 0.0:
@@ -213,7 +216,7 @@ def _cast(out, v0, vstep, tk, tb, tsdf, weight, near, far, start, R, o, fx, fy, 
                 if guided:
                     guided = False
                     if f <= 0.0:  # started behind a surface: march the whole range
-                        z = z_near
+                        z, z_stop = z_near, z_end
                         continue
                 if have_prev:
                     if prev_f > 0.0 and f <= 0.0:
@@ -256,6 +259,7 @@ def raycast(
     weight_threshold: float,
     range_keys: np.ndarray | None = None,
     start: np.ndarray | None = None,
+    span: float = np.inf,
 ) -> np.ndarray:
     """Depth (height, width) float32 metres (z in the camera, OpenCV axes) of the first surface; 0 = none.
 
@@ -266,7 +270,9 @@ def raycast(
     cam_from_world (4, 4). Voxels seen with weight < weight_threshold count as unobserved. start: (height,
     width) depths (m) where each ray may begin, 0 = its tile's near (e.g. a little in front of the depth a
     frame fused from this very pose saw: rays then skip the free space in front of the surface; a ray whose
-    first observed sample lies behind a surface marches its whole range).
+    first observed sample lies behind a surface marches its whole range). span: a ray begun at its start
+    ends this far (m) beyond it without a surface (most such rays pass through holes of the model: they
+    would march on to their tile's far end); one that restarts marches its whole range.
     """
     cam_from_world = np.asarray(cam_from_world, np.float64)
     world_from_cam = np.linalg.inv(cam_from_world)
@@ -310,6 +316,7 @@ def raycast(
         float(depth_min),
         float(depth_max),
         float(weight_threshold),
+        float(span),
     )
     # the kernel releases the GIL: every other row on a second thread (disjoint rows of one array)
     n = _THREADS

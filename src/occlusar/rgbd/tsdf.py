@@ -110,13 +110,14 @@ class TSDFVolume:
         height: int,
         weight_threshold: float = 1.0,
         start: np.ndarray | None = None,
+        span: float = np.inf,
     ) -> np.ndarray:
         """Model depth (height, width) float32 metres seen from cam_from_world; 0 where no surface.
 
         occlusar's own ray marcher over every active block (`raycast.py`): Open3D 0.20's ray_cast can hang
         forever on some calls, and it reads the voxel at floor(x / voxel) where integrate stores the TSDF at
         voxel corners (a half-voxel offset along each axis). K has pixel centres at integers. start: optional
-        (height, width) per-ray start depths (`raycast.raycast`).
+        (height, width) per-ray start depths, span: how far beyond its start a ray marches (`raycast.raycast`).
         """
         if self.table.n == 0:
             return np.zeros((height, width), np.float32)
@@ -139,6 +140,7 @@ class TSDFVolume:
             weight_threshold,
             range_keys=self._last_blocks,
             start=start,
+            span=span,
         )
 
     def extract_mesh(self, weight_threshold: float = 2.0) -> FusedMesh:
