@@ -126,6 +126,35 @@ def test_passes_at_half_the_radius_fit_the_edge_closer_near_the_objects_own_outl
     assert fine[0] < 0.8 * wide[0]  # measured 73 against 107 wrong pixels
 
 
+def test_the_median_takes_out_a_one_pixel_notch_where_the_filter_follows_the_scene_s_texture():
+    """A streak of the occluder's colour one pixel wide beside its outline: the colour model follows it and
+    hides the object along it; the median of the result restores it, and leaves the straight edge exact."""
+    h, w = 80, 120
+    frame = _frame(h, w, edge_x=60)
+    frame[30:50, 63] = frame[40, 10]  # the streak, 3 px right of the outline, on the visible side
+    cover = np.zeros((h, w), np.uint8)
+    cover[20:60, 30:100] = 255
+    vis = cover.copy()
+    vis[:, :62] = 0
+    truth = (cover >= 128) & (np.arange(w) >= 60)[None, :]
+
+    def wrong(median_720):
+        params = EdgeRefine(radius_720=72, band_720=45, median_720=median_720)  # at 80 lines: radius 8, band 5
+        out = refine_patch(frame, _patch(h, w, vis), _patch(h, w, cover), params).alpha >= 128
+        return out ^ truth
+
+    without, with_median = wrong(0.0), wrong(27.0)  # 27 at 720 lines: 3 px at 80
+    assert without[30:50, 63].all()  # the notch: hidden along the streak
+    assert not with_median[30:50].any()
+    assert np.count_nonzero(with_median) < np.count_nonzero(without)
+
+
+def test_the_median_s_window_scales_with_the_frame_height():
+    p = EdgeRefine()
+    assert (p.median(720), p.median(1080), p.median(1440), p.median(480), p.median(240)) == (3, 5, 5, 0, 0)
+    assert EdgeRefine(median_720=0.0).median(1440) == 0
+
+
 def test_the_guided_filter_of_one_guide_serves_several_inputs_as_separate_calls():
     from occlusar.render.edge_refine import GuidedFilter
 

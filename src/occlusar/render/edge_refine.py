@@ -10,7 +10,9 @@ model of the frame's colours, so the edge moves onto the nearby colour edge and 
 The filter is then run again (`passes_720` in all at 720 lines, fewer in smaller frames, whose edges are
 fewer pixels off), each time on its own output thresholded at one half inside the band (the mesh's share outside it): each pass fits the colour model to a mask nearer the real outline, so the
 edge settles on the colour edge rather than half-way between it and the mesh's silhouette.
-Then `fine_passes_720` more at half the radius fit the edge closer to it.
+Then `fine_passes_720` more at half the radius fit the edge closer to it, and a small median of the result
+inside the band takes out the notches and spurs a pixel or two wide where the filter followed the scene's
+texture.
 The objects' own outlines, and everything farther than `band_px` from an occlusion edge, are unchanged.
 
 Inputs are one patch of `OcclusionRenderer.render_occluded` and the same patch rendered without the scene
@@ -46,6 +48,13 @@ class EdgeRefine:
     0.8222 / 0.8227 on seed 23; docs/benchmarks.md, Composite)."""
     band_720: float = 4.0
     """How far from an occlusion edge visibility may change."""
+    median_720: float = 3.0
+    """Window of a median of the final visible share inside the band (scaled with the frame height like the
+    others, none below 3 px, at most 5): the colour model also follows the real scene's texture near its
+    edges, into notches and spurs a pixel or two wide that the real outline does not have; the median removes
+    them. 720p generator scenes, reconstructed mesh and tracked poses, boundary IoU without / with: seed 0
+    0.8401 / 0.8427, seed 23 0.8500 / 0.8537, seed 41 0.7991 / 0.8017 (a median of each pass's thresholded
+    input instead: 0.8398 / 0.8509 / 0.8000; docs/benchmarks.md, Composite)."""
     eps: float = 3e-4
     """Regularisation (colour variance, colours in 0..1): smaller follows weaker edges."""
 
@@ -57,6 +66,11 @@ class EdgeRefine:
     def passes(self, frame_height: int) -> int:
         """Passes of the filter for frames `frame_height` pixels high (at least 1)."""
         return max(1, round(self.passes_720 * frame_height / 720.0))
+
+    def median(self, frame_height: int) -> int:
+        """The median's window in pixels for frames `frame_height` pixels high: 3 or 5, 0 = none."""
+        k = round(self.median_720 * frame_height / 720.0)
+        return 0 if k < 3 else min(5, k | 1)  # odd; OpenCV's float median takes 3 and 5
 
     def fine(self, frame_height: int) -> tuple[int, int]:
         """(passes, radius) of the narrow window for frames `frame_height` pixels high (passes may be 0)."""
@@ -217,6 +231,11 @@ def refine_patch(
     fine_passes, fine_radius = params.fine(frame_rgb.shape[0])
     if fine_passes > 0:
         q = _repeat_passes(GuidedFilter(guide, fine_radius, params.eps), q, share, b, fine_passes)
+    k = params.median(frame_rgb.shape[0])
+    if k:
+        import cv2
+
+        q = np.where(b, cv2.medianBlur(np.ascontiguousarray(q, np.float32), k), q)
     alpha, rgb = occluded.alpha.copy(), occluded.rgb.copy()
     a_sub, rgb_sub = alpha[sub], rgb[sub]
     w = q[b]
