@@ -14,8 +14,9 @@ with the fixed headlight and no shadows. Scores per scene:
 - shadow IoU: pixels darkened by more than 20 % (linear luminance against the plate) outside the objects
   (truth mask or drawn mask), composite against truth frame; median over frames;
 - median relative luminance error over the objects' visible pixels (in both masks), median over frames; and
-  the same after one gain per scene (`luminance_error_one_gain`): the absolute level of the light is fixed
-  by an assumed albedo of the brightest surfaces (`light.estimate`), which a scene's own can miss.
+  the same after one gain per scene (`luminance_error_one_gain`; the gain, truth over composite, the median
+  over the scene's object pixels, is `luminance_gain`): the absolute level of the light is fixed by an assumed
+  albedo of the brightest surfaces (`light.estimate`), which a scene's own can miss.
 
 Where the luminance error comes from (`decompose`, per scene): the estimate's ambient level over the truth's
 (mean luminance), its key over ambient over the truth's (luminance, and per channel: the key's colour is
@@ -113,12 +114,14 @@ def score(scene: Path, comp: Path) -> dict:
             errs.append(float(np.median(np.abs(Lo[vis] - Lt[vis]) / np.maximum(Lt[vis], 1e-4))))
             ratios.append(Lt[vis] / np.maximum(Lo[vis], 1e-4))
             pairs.append((Lo[vis], Lt[vis]))
+    gain = None
     if pairs:  # the same error after one gain for the whole scene: the shading's shape, apart from its level
         gain = float(np.median(np.concatenate(ratios)))
         errs_gain = [float(np.median(np.abs(gain * lo - lt) / np.maximum(lt, 1e-4))) for lo, lt in pairs]
     return {
         "shadow_iou": round(float(np.median(ious)), 4) if ious else None,
         "luminance_error_one_gain": round(float(np.median(errs_gain)), 4) if errs_gain else None,
+        "luminance_gain": round(gain, 4) if gain is not None else None,
         "shadow_iou_min": round(float(np.min(ious)), 4) if ious else None,
         "luminance_error": round(float(np.median(errs)), 4) if errs else None,
         "frames": len(errs),
