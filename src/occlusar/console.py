@@ -2,23 +2,55 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
-from tqdm import tqdm
+
+
+class SilentBar:
+    """What `progress` returns when the bar is hidden: the calls the pipeline makes on a tqdm bar, doing
+    nothing. Importing tqdm (and the importlib.metadata it reads its version with) costs tens of CPU
+    milliseconds before a command's first frame; a hidden bar needs neither."""
+
+    def __init__(self, iterable=None):
+        self._iterable = iterable
+
+    def __iter__(self):
+        return iter(self._iterable if self._iterable is not None else ())
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def update(self, n: int = 1) -> None:
+        return None
+
+    def set_postfix(self, *args, **kwargs) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+def progress_shown() -> bool:
+    """Whether bars are drawn: stderr is a terminal, or OCCLUSAR_PROGRESS=1 (the studio reads the bar)."""
+    return sys.stderr.isatty() or os.environ.get("OCCLUSAR_PROGRESS") == "1"
 
 
 def progress(iterable=None, total: int | None = None, desc: str = "", unit: str = "it", **kw):
-    """A tqdm bar on stderr, hidden when stderr is not a terminal unless OCCLUSAR_PROGRESS=1."""
-    import os
+    """A tqdm bar on stderr when `progress_shown()`, else a `SilentBar` over the same iterable."""
+    if not progress_shown():
+        return SilentBar(iterable)
+    from tqdm import tqdm
 
-    disable = not (sys.stderr.isatty() or os.environ.get("OCCLUSAR_PROGRESS") == "1")
     return tqdm(
         iterable,
         total=total,
         desc=desc,
         unit=unit,
-        disable=disable,
         leave=False,
         dynamic_ncols=True,
         file=sys.stderr,

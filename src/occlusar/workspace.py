@@ -64,7 +64,6 @@ import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field, is_dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +97,11 @@ def fingerprint_files(paths: Iterable[Path]) -> str:
 
 
 def library_versions() -> dict[str, str]:
+    """The installed versions of TRACKED_LIBRARIES, for a stage's record. importlib.metadata is imported
+    here, when a stage ends, not when the workspace module loads: it is tens of CPU milliseconds that
+    would otherwise come before a composite's first frame."""
+    from importlib import metadata
+
     out = {}
     for name in TRACKED_LIBRARIES:
         try:
