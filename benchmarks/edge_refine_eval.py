@@ -61,11 +61,11 @@ def dump(work: Path, poses: Path, mesh: Path | None) -> None:
     out.mkdir(exist_ok=True)
     matrix = tuple(map(tuple, _rec_from_true(scene, work / "ws")))
     state = {"frame": -1}
-    call = frames.FrameCompositor.__call__
+    call = frames.FrameCompositor.finish  # called once per frame, in order, where the refinement runs
 
-    def counted(self, rgb, cfw, tally):
+    def counted(self, rgb, r, tally):
         state["frame"] += 1
-        return call(self, rgb, cfw, tally)
+        return call(self, rgb, r, tally)
 
     def keep(frame_rgb, occluded, unoccluded, params):
         x0, y0, x1, y1 = occluded.roi
@@ -75,7 +75,7 @@ def dump(work: Path, poses: Path, mesh: Path | None) -> None:
             pickle.dump(rec, f)
         return occluded
 
-    frames.FrameCompositor.__call__ = counted
+    frames.FrameCompositor.finish = counted
     frames.refine_patch = keep
     cfg = CompositeConfig(
         video=scene / "video.mp4",
@@ -117,9 +117,9 @@ def _masks(work: Path, refine):
             if refine is not None:
                 frame = np.zeros(rec["shape"], np.uint8)
                 frame[y0:y1, x0:x1] = rec["guide"]
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 occ = refine(frame, occ, unocc)
-                seconds += time.perf_counter() - t0
+                seconds += time.process_time() - t0
             assert isinstance(occ, Occluded)
             mask[y0:y1, x0:x1][occ.alpha >= 128] = 255
         preds.append(mask)
