@@ -227,7 +227,7 @@ class LightPass(FramePass):
         edges are found on the frame as decoded (`render.edge_refine` guides its matte by the plate: a
         darkened plate moved silhouette pixels far from any shadow). The objects' visible pixels (the mask)
         keep their colour; a pixel outside the mask that an object's edge covers partly is darkened
-        whole (its coverage is at most 1/2). `grid_depth`: `_grid_depth`'s render of this pose."""
+        whole (its coverage is under 1/2). `grid_depth`: `_grid_depth`'s render of this pose."""
         if grid_depth is None:
             return
         grid = self._factor_grid(frame.cam_from_world, grid_depth)

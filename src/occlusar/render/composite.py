@@ -163,8 +163,7 @@ def blend_premultiplied(
     """Blend a premultiplied layer (h, w) placed at `roi` over the frame: ``rgb + (1 - a) * frame``.
 
     Returns the frame (H, W, 3) uint8 and the mask (H, W) uint8: 255 where the visible coverage is
-    over `mask_threshold`/255 (half the pixel by default), 0 where under; a pixel exactly at it (2 of a
-    4-sample pixel's samples) is 255 where its 3x3 neighbourhood's mean coverage is at least half (`_mask_of`).
+    at least `mask_threshold`/255 (half the pixel by default), 0 elsewhere.
     """
     out = frame_rgb.copy()
     mask = np.zeros(frame_rgb.shape[:2], np.uint8)
@@ -183,22 +182,7 @@ def _blend_into(
     inv = cv2.merge([255 - alpha] * 3)  # (h, w, 3) uint8
     # rgb + round(frame * (255 - a) / 255), saturated: the same as the integer formula, faster than masking
     cv2.add(np.ascontiguousarray(rgb), cv2.multiply(region, inv, scale=1 / 255.0), dst=region)
-    mask[y0:y1, x0:x1][_mask_of(alpha, mask_threshold)] = 255
-
-
-def _mask_of(alpha: np.ndarray, mask_threshold: int) -> np.ndarray:
-    """The visible pixels (h, w) bool of a coverage (h, w) uint8. A pixel at exactly the threshold (half of
-    it: 2 of 4 samples) does not say on which side of its centre the edge passes, and the truth splits such
-    pixels about half and half; the 3x3 neighbourhood's mean coverage does (a straight edge's side), so it
-    decides them."""
-    import cv2
-
-    visible = alpha >= mask_threshold
-    tie = alpha == mask_threshold
-    if tie.any():
-        mean = cv2.blur(alpha.astype(np.float32), (3, 3), borderType=cv2.BORDER_CONSTANT)
-        visible &= ~tie | (mean >= mask_threshold - 0.5)
-    return visible
+    mask[y0:y1, x0:x1][alpha >= mask_threshold] = 255
 
 
 def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]:
