@@ -37,7 +37,11 @@ class SilentBar:
 
 def progress_shown() -> bool:
     """Whether bars are drawn: stderr is a terminal, or OCCLUSAR_PROGRESS=1 (the studio reads the bar)."""
-    return sys.stderr.isatty() or os.environ.get("OCCLUSAR_PROGRESS") == "1"
+    try:
+        tty = sys.stderr.isatty()
+    except (AttributeError, ValueError):  # no stderr, or a closed one: nowhere to draw a bar
+        tty = False
+    return tty or os.environ.get("OCCLUSAR_PROGRESS") == "1"
 
 
 def progress(iterable=None, total: int | None = None, desc: str = "", unit: str = "it", **kw):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -136,13 +137,28 @@ CAMERA_MODELS = {
 }
 
 
+_LOG_REDIRECT = threading.RLock()
+"""Held for a `colmap_log` context's whole span: file descriptors 1 and 2 and `sys.stderr` are the process's,
+so two contexts in different threads must not interleave (one leaving would restore, and close, what the
+other had set up)."""
+
+
 @contextlib.contextmanager
 def colmap_log(log_path: str | Path, threads: int | None = None) -> Iterator[None]:
     """Send COLMAP's console output (glog and Ceres write to file descriptors 1 and 2) to `log_path`.
 
     Python's `sys.stderr` is pointed at a copy of the terminal's stderr meanwhile, so progress bars
-    drawn from callbacks still reach the user. Seeds pycolmap's PRNG when entering.
+    drawn from callbacks still reach the user. Seeds pycolmap's PRNG when entering. One context at a time
+    in the process (`_LOG_REDIRECT`; nested in one thread is fine); `sys.stderr` is never left on a closed
+    file when it ends.
     """
+    with _LOG_REDIRECT:
+        with _colmap_log(log_path):
+            yield
+
+
+@contextlib.contextmanager
+def _colmap_log(log_path: str | Path) -> Iterator[None]:
     pycolmap = _pycolmap()
     pycolmap.logging.logtostderr = True  # no glog files in /tmp: everything through fd 2, i.e. the log
     pycolmap.logging.minloglevel = 0
@@ -159,7 +175,8 @@ def colmap_log(log_path: str | Path, threads: int | None = None) -> Iterator[Non
         sys.stderr = term
         yield
     finally:
-        sys.stderr = py_stderr
+        if sys.stderr is term:
+            sys.stderr = py_stderr if not getattr(py_stderr, "closed", False) else sys.__stderr__
         term.close()
         os.dup2(saved[0], 1)
         os.dup2(saved[1], 2)
