@@ -182,3 +182,22 @@ def cv2_dilate(mask: np.ndarray) -> np.ndarray:
     import cv2
 
     return cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8))
+
+
+def test_a_maps_unprojection_is_its_rays_times_the_depth_carried_into_the_world():
+    view = MapView(
+        np.array([[90.0, 0, 31.5], [0, 95.0, 30.25], [0, 0, 1]]),
+        cam_from_world_looking_at([0.4, -1.1, 2.0], [0.0, 0.1, 0.0]),
+        64,
+        0.1,
+        10.0,
+    )
+    depth = np.random.default_rng(3).uniform(0.5, 3.0, (64, 64)).astype(np.float32)
+    depth[5:9, 20:40] = 0
+    u, v = np.meshgrid(np.arange(64) + 0.5, np.arange(64) + 0.5)
+    d = np.stack([(u - view.K[0, 2]) / view.K[0, 0], (v - view.K[1, 2]) / view.K[1, 1], np.ones_like(u)], -1)
+    wfc = invert(view.cam_from_world)
+    want = (d * depth[..., None]) @ wfc[:3, :3].T + wfc[:3, 3]
+    got = view.unproject(depth)
+    assert np.all(np.isnan(got[depth <= 0]))
+    assert np.array_equal(got[depth > 0], want[depth > 0])  # the same arithmetic, bit for bit

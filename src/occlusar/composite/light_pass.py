@@ -620,12 +620,15 @@ def _surface_samples(tri: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
     random = np.random.default_rng(seed).random
     face_index = np.searchsorted(weight_cum, random(count) * weight_cum[-1])
     origins = tri[:, 0]
-    edges = tri[:, 1:].copy()
-    edges -= np.tile(origins, (1, 2)).reshape((-1, 2, 3))
+    edges = tri[:, 1:] - origins[:, None, :]
     origins, edges = origins[face_index], edges[face_index]
     lengths = random((len(edges), 2, 1))
     # the sums over the axis of 2 written out (numpy's reduction of two values is their sum, in that order; a
     # reduction over a short middle axis costs several times more)
     fold = lengths[:, 0, 0] + lengths[:, 1, 0] > 1.0  # outside the triangle: folded back into it
-    lengths = np.abs(np.where(fold[:, None, None], lengths - 1.0, lengths))
-    return edges[:, 0] * lengths[:, 0] + edges[:, 1] * lengths[:, 1] + origins
+    lengths[fold] -= 1.0  # in place: the same values as trimesh's np.where of two whole copies
+    np.abs(lengths, out=lengths)
+    out = edges[:, 0] * lengths[:, 0]
+    out += edges[:, 1] * lengths[:, 1]
+    out += origins
+    return out

@@ -64,10 +64,16 @@ class MapView:
 
     def unproject(self, depth: np.ndarray) -> np.ndarray:
         """World points (S, S, 3) of a depth map (S, S) of this camera (nan where empty)."""
-        s = self.size
-        u, v = np.meshgrid(np.arange(s) + 0.5, np.arange(s) + 0.5)
-        d = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1], np.ones_like(u)], -1)
-        X = (d * depth[..., None]) @ invert(self.cam_from_world)[:3, :3].T + invert(self.cam_from_world)[:3, 3]
+        s, K = self.size, self.K
+        # the rays filled in place (a meshgrid and a stack of the same values cost a third of the call)
+        d = np.empty((s, s, 3))
+        d[..., 0] = ((np.arange(s) + 0.5 - K[0, 2]) / K[0, 0])[None, :]
+        d[..., 1] = ((np.arange(s) + 0.5 - K[1, 2]) / K[1, 1])[:, None]
+        d[..., 2] = 1.0
+        d *= depth[..., None]
+        world_from_cam = invert(self.cam_from_world)
+        X = d @ world_from_cam[:3, :3].T
+        X += world_from_cam[:3, 3]
         X[depth <= 0] = np.nan
         return X
 
@@ -293,16 +299,20 @@ class ShadowMaps:
         if self.key_view is None:
             return
         rec = self.receiver_depth
-        dark = np.zeros(rec.shape + (3,), np.float32)
+        tex = np.zeros(rec.shape + (4,), np.float32)  # [darkening (3), depth]
         X = self._key_points = self.key_view.unproject(rec)
-        ys, xs = np.nonzero(rec > 0)
-        ao = self._contact_at(X[ys, xs])
-        some = (ao > 1e-3) | (self.shadow[ys, xs] > 1e-3)
-        ys, xs, ao = ys[some], xs[some], ao[some]
-        if len(ys):
-            rho = _key_share(X, ys, xs, self.key, self.light)
-            dark[ys, xs] = (1 - rho) * ao[:, None] + rho * self.shadow[ys, xs, None]
-        self.key_tex = np.ascontiguousarray(np.dstack([dark, rec]), np.float32)
+        # flat texel indices: a gather or scatter by one index array costs a fraction of one by two
+        at = np.flatnonzero(rec > 0)
+        points, shadow = X.reshape(-1, 3), self.shadow.reshape(-1)
+        ao = self._contact_at(points[at])
+        some = (ao > 1e-3) | (shadow[at] > 1e-3)
+        at, ao = at[some], ao[some]
+        if len(at):
+            ys, xs = np.divmod(at, rec.shape[1])
+            rho = _key_share(X, ys, xs, points[at], self.key, self.light)
+            tex.reshape(-1, 4)[at, :3] = (1 - rho) * ao[:, None] + rho * shadow[at, None]
+        tex[..., 3] = rec
+        self.key_tex = tex
 
     def _contact_at(self, X: np.ndarray) -> np.ndarray:
         """The contact shadow's darkening of the ambient (N,) at surface points X (N, 3), world frame."""
@@ -395,15 +405,16 @@ def _lookup(tex: np.ndarray, view: MapView, T: np.ndarray, x, y, z) -> tuple[np.
     return out.reshape(u.shape + tex.shape[2:]), zm
 
 
-def _key_share(X: np.ndarray, ys: np.ndarray, xs: np.ndarray, key: KeyLight, light: SceneLight) -> np.ndarray:
+def _key_share(
+    X: np.ndarray, ys: np.ndarray, xs: np.ndarray, P: np.ndarray, key: KeyLight, light: SceneLight
+) -> np.ndarray:
     """(N, 3) float32 key x cos / (ambient SH(n) + key x cos) at the texels (ys, xs) (N,) of a map's world
-    points X (S, S, 3) (nan where empty; the normals from their neighbours, on the texels' bounding box).
-    At every texel: on a 2x coarser grid, resized, the shadow IoU of a generated sun scene fell from 0.739
-    to 0.730 (receiver edges)."""
+    points X (S, S, 3) (nan where empty), P = X[ys, xs] (the normals from their neighbours, on the texels'
+    bounding box). At every texel: on a 2x coarser grid, resized, the shadow IoU of a generated sun scene
+    fell from 0.739 to 0.730 (receiver edges)."""
     y0, y1 = max(ys.min() - 1, 0), min(ys.max() + 2, X.shape[0])
     x0, x1 = max(xs.min() - 1, 0), min(xs.max() + 2, X.shape[1])
     n = _normals(X[y0:y1, x0:x1])[ys - y0, xs - x0]
-    P = X[ys, xs]
     towards = (np.asarray(key.position) - P) if key.kind == "point" else np.broadcast_to(key.direction, P.shape)
     towards = towards / _norms(towards)[:, None]
     # n . towards once: with n turned to face the light it is |n . towards| (negation is exact); the sums
@@ -437,8 +448,8 @@ def _variable_blur(img: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     lo = hi - 1
     lv = np.asarray(levels)
     t = np.clip((s - lv[lo]) / (lv[hi] - lv[lo]), 0, 1)
-    ii, jj = np.indices(img.shape)
-    return (1 - t) * stack[lo, ii, jj] + t * stack[hi, ii, jj]
+    # the two levels of each texel gathered along the stack's axis (three index arrays cost several times more)
+    return (1 - t) * np.take_along_axis(stack, lo[None], 0)[0] + t * np.take_along_axis(stack, hi[None], 0)[0]
 
 
 def _coarse_blur(img: np.ndarray, sigma: float) -> np.ndarray:
