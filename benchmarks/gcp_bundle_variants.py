@@ -15,7 +15,16 @@ principal point and 4-term polynomial; "pp" holds its principal point only. Each
 length (full-size px), the camera centres' distances from MicMac's (ground frame, no fit), the control
 points' RMS residual in the fit and left out (each point adjusted without, then triangulated; `loo`:
 false skips it). With {"nk": 2} it reproduces the alignment stage's pycolmap adjustment. `--vce`: the
-weight from the two observation groups' variance components, re-estimated until it settles.
+weight from the two observation groups' variance components, re-estimated until it settles; {"vce": true}
+runs a variant with that weight. `gcp_sigma` (ground units): the control points become parameters held by a
+prior of that standard deviation per axis (MicMac's `Incertitude`), their measures tie observations weighted
+`gcp_w`, against 1 px for a tie point; without it they are held fixed.
+
+`--json F` writes each variant's figures: the left-out residual of every point, the tie points' RMS and the
+measures reprojected from the points' given positions (full-size pixels: median, per axis median / min /
+max), the principal point's offset from the image centre, whether the radial profile rises to the corners,
+and the centres' distances from MicMac's. `--blind` leaves the distances out of the printed line, so a
+choice can be made on the other figures before they are seen.
 """
 
 from __future__ import annotations
@@ -88,6 +97,7 @@ class Problem:
         pp=None,
         gcp_loss="linear",
         gcp_scale=1.0,
+        gcp_sigma=None,
     ):
         self.model, self.nk, self.pp_free, self.gcp_w = model, nk, pp_free, gcp_w
         self.loss, self.fscale = loss, scale
@@ -120,7 +130,24 @@ class Problem:
                     g_i.append(i)
                     g_X.append(points[n])
                     g_uv.append(working[nm][n])
-        self.g_i, self.g_X, self.g_uv = np.array(g_i), np.array(g_X), np.array(g_uv)
+        self.g_i, self.g_X, self.g_uv = np.array(g_i, int), np.array(g_X).reshape(-1, 3), np.array(g_uv).reshape(-1, 2)
+        # gcp_sigma: the control points are parameters held by a prior of that many ground units per axis
+        # (their measures join the tie observations, weighted gcp_w); None: held fixed
+        self.n_tie_pts = len(self.X0)
+        self.is_g = np.zeros(len(self.obs_i), bool)
+        self.prior_P = np.zeros((0, 3))
+        self.prior_w = 0.0
+        if gcp_sigma is not None:
+            pid = {n: self.n_tie_pts + k for k, n in enumerate(used)}
+            gp = np.array([pid[n] for n in used for nm in self.names if n in working.get(nm, {})], int)
+            self.obs_i = np.concatenate([self.obs_i, self.g_i])
+            self.obs_p = np.concatenate([self.obs_p, gp])
+            self.obs_uv = np.concatenate([self.obs_uv, self.g_uv])
+            self.is_g = np.concatenate([self.is_g, np.ones(len(gp), bool)])
+            self.prior_P = np.array([points[n] for n in used], float)
+            self.prior_w = 1.0 / float(gcp_sigma) ** 2
+            self.X0 = np.concatenate([self.X0, self.prior_P])
+            self.g_i, self.g_X, self.g_uv = np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 2))
         self.rv0 = np.array([Rotation.from_matrix(im.cam_from_world[:3, :3]).as_rotvec() for im in self.imgs])
         self.t0 = np.array([im.cam_from_world[:3, 3] for im in self.imgs])
         self.ni, self.np_ = len(self.imgs), len(self.X0)
@@ -196,6 +223,7 @@ class Problem:
         if self.loss == "huber":
             e = np.linalg.norm(rt, axis=1)
             wt = np.where(e > self.fscale, self.fscale / np.maximum(e, 1e-12), 1.0)
+        wt[self.is_g] = self.gcp_w
         eg, sg = np.linalg.norm(rg, axis=1), self.gcp_scale
         if self.gcp_loss == "huber":
             wg = wg * np.where(eg > sg, sg / np.maximum(eg, 1e-12), 1.0)
@@ -209,9 +237,11 @@ class Problem:
         rg = project(intr, self.nk, rv[self.g_i], t[self.g_i], self.g_X, self.pp()) - self.g_uv
         e = np.linalg.norm(rt, axis=1)
         if self.loss == "huber":
-            ct = np.where(e <= self.fscale, e**2, 2 * self.fscale * e - self.fscale**2).sum()
+            ct = np.where(e <= self.fscale, e**2, 2 * self.fscale * e - self.fscale**2)
         else:
-            ct = (e**2).sum()
+            ct = e**2
+        ct = ct[~self.is_g].sum() + self.gcp_w * (e[self.is_g] ** 2).sum()
+        ct += self.prior_w * np.sum((X[self.n_tie_pts :] - self.prior_P) ** 2)
         eg, sg = np.linalg.norm(rg, axis=1), self.gcp_scale
         if self.gcp_loss == "huber":
             cg = np.where(eg <= sg, eg**2, 2 * sg * eg - sg**2).sum()
@@ -241,6 +271,10 @@ class Problem:
             np.add.at(V, self.obs_p, Vo)
             np.add.at(W, self.obs_p, Wo)
             np.add.at(gp, self.obs_p, go)
+            if self.prior_w:
+                k = self.n_tie_pts
+                V[k:] += self.prior_w * np.eye(3)[None]
+                gp[k:] += self.prior_w * (self.unpack(x)[3][k:] - self.prior_P)
             while True:
                 Ud = U + lam * np.diag(np.diag(U))
                 Vd = V + lam * np.einsum("pii->pi", V)[:, :, None] * np.eye(3)[None]
@@ -292,7 +326,74 @@ def shifted(working, model, shift_px):
     return {ph: {n: np.asarray(uv, float) + d for n, uv in m.items()} for ph, m in working.items()}
 
 
-def run(model, points, working, used, cams, loo=True, micmac_intr=False, shift_px=None, **kw):
+def vce_weight(model, points, working, used, rounds=6, **kw) -> float:
+    """The control measures' weight from the two observation groups' variance components (`vce`), settled."""
+    w = 1.0
+    for _ in range(rounds):
+        pb = Problem(model, points, working, used, **{**kw, "gcp_w": w})
+        pb.solve()
+        s2t, s2g, _, _ = vce(pb)
+        w = s2t / s2g
+    return float(w)
+
+
+def centre_sigma(pb) -> dict:
+    """{photo: standard deviation (ground units, 3D: sqrt of the trace) of its camera centre} after
+    pb.solve(), from the normal equations scaled by the a-posteriori unit variance. The control points'
+    positions count as exact (or as their prior), so this is what the measures' noise alone leaves."""
+    rt, rg, Jc_t, Jc_g, Jp = pb._blocks(pb.x)
+    ni = len(pb.intr0())
+    nc = ni + 6 * pb.ni
+    wt, wg = pb._weights(rt, rg)
+    U = np.einsum("o,oai,oaj->ij", wt, Jc_t, Jc_t) + np.einsum("o,oai,oaj->ij", wg, Jc_g, Jc_g)
+    V = np.zeros((pb.np_, 3, 3))
+    W = np.zeros((pb.np_, nc, 3))
+    np.add.at(V, pb.obs_p, np.einsum("o,oai,oaj->oij", wt, Jp, Jp))
+    np.add.at(W, pb.obs_p, np.einsum("o,oai,oaj->oij", wt, Jc_t, Jp))
+    V[pb.n_tie_pts :] += pb.prior_w * np.eye(3)[None]
+    X = pb.unpack(pb.x)[3]
+    ssr = float(np.sum(wt[:, None] * rt**2) + np.sum(wg[:, None] * rg**2))
+    ssr += pb.prior_w * float(np.sum((X[pb.n_tie_pts :] - pb.prior_P) ** 2))
+    n_obs = 2 * (len(rt) + len(rg)) + 3 * len(pb.prior_P)
+    s2 = ssr / (n_obs - nc - 3 * pb.np_)
+    C = s2 * np.linalg.inv(U - np.einsum("pci,pij,pdj->cd", W, np.linalg.inv(V), W))
+    _, rv, t, _ = pb.unpack(pb.x)
+    out = {}
+    for i, name in enumerate(pb.names):
+        idx = [ni + 3 * i + k for k in range(3)] + [ni + 3 * pb.ni + 3 * i + k for k in range(3)]
+
+        def centre(q, i=i):
+            return -Rotation.from_rotvec(q[:3]).as_matrix().T @ q[3:]
+
+        q0 = np.concatenate([rv[i], t[i]])
+        J = np.stack([(centre(q0 + 1e-7 * e) - centre(q0)) / 1e-7 for e in np.eye(6)], axis=1)
+        out[name] = float(np.sqrt(np.trace(J @ C[np.ix_(idx, idx)] @ J.T)))
+    return out
+
+
+def physical(pb, scale) -> dict:
+    """The intrinsics' physical sense: principal point offset from the image centre (fraction of each side),
+    and whether the radial profile r (1 + k1 r^2 + ...) rises all the way to the image's corners."""
+    intr = pb.unpack(pb.x)[0]
+    cam = pb.model.cameras[min(pb.model.cameras)]
+    pp = np.asarray(pb.pp() if pb.pp() is not None else intr[1:3], float)
+    ks = intr[3 : 3 + pb.nk] if pb.pp() is None else intr[1 : 1 + pb.nk]
+    size = np.array([cam.width, cam.height], float)
+    corners = np.array([[0, 0], [cam.width, 0], [0, cam.height], [cam.width, cam.height]], float)
+    r_max = float(np.max(np.linalg.norm(corners - pp, axis=1)) / intr[0])
+    r = np.linspace(0, r_max, 400)
+    prof = r * (1 + sum(k * r ** (2 * (i + 1)) for i, k in enumerate(ks)))
+    return {
+        "pp_offset_frac": ((pp - size / 2) / size).tolist(),
+        "pp_full_px": (pp / scale).tolist(),
+        "radial_monotone": bool(np.all(np.diff(prof) > 0)),
+        "radial_at_corner_px": float((prof[-1] - r_max) * intr[0] / scale),
+    }
+
+
+def run(model, points, working, used, cams, loo=True, micmac_intr=False, shift_px=None, vce=False, **kw):
+    """One variant's figures. Pixels in the stored photo's size (full size); lengths in ground units."""
+    scale = model.cameras[min(model.cameras)].width / 1152
     if shift_px is not None:
         working = shifted(working, model, shift_px)
     if micmac_intr:
@@ -304,19 +405,46 @@ def run(model, points, working, used, cams, loo=True, micmac_intr=False, shift_p
             kw["fixed"] = np.concatenate([mm[:1], mm[3:]])
             kw["pp"] = mm[1:3]
             kw["nk"] = 4
+    if vce:
+        kw = {**kw, "gcp_w": vce_weight(model, points, working, used, **kw)}
     pb = Problem(model, points, working, used, **kw)
     pb.solve()
     intr = pb.unpack(pb.x)[0]
     ce = ground_centre_distances(pb.centres(), {n: c.centre for n, c in cams.items()})
     res = {n: float(np.linalg.norm(pb.triangulate(n, working, points) - points[n])) for n in used}
-    tie = pb._blocks(pb.x)[0]
+    tie = pb._blocks(pb.x)[0][~pb.is_g]
+    # the measures reprojected from the points' given positions by the adjusted cameras
+    _, rv, t, _ = pb.unpack(pb.x)
+    mi = [(i, n) for n in used for i, nm in enumerate(pb.names) if n in working.get(nm, {})]
+    ii = np.array([i for i, _ in mi])
+    d = (
+        project(intr, pb.nk, rv[ii], t[ii], np.array([points[n] for _, n in mi]), pb.pp())
+        - np.array([working[pb.names[i]][n] for i, n in mi])
+    ) / scale
     out = {
+        "config": {k: v for k, v in kw.items() if k not in ("fixed", "pp")},
         "focal": intr[0],
+        "focal_full_px": float(intr[0] / scale),
         "intr": [float(v) for v in intr],
         "centres": ce,
+        "residuals": res,
         "rms": float(np.sqrt(np.mean(np.square(list(res.values()))))),
         "tie_rms_px": float(np.sqrt(np.mean(np.sum(tie**2, 1)))),
+        "tie_rms_full_px": float(np.sqrt(np.mean(np.sum(tie**2, 1))) / scale),
+        "measures_full_px": {
+            "median": float(np.median(np.linalg.norm(d, axis=1))),
+            "rms": float(np.sqrt(np.mean(np.sum(d**2, 1)))),
+            "axis_median": float(np.median(np.abs(d))),
+            "axis_min": float(np.abs(d).min()),
+            "axis_max": float(np.abs(d).max()),
+        },
+        "physical": physical(pb, scale),
+        "centre_sigma": centre_sigma(pb),
     }
+    if pb.prior_w:
+        out["points_moved"] = {
+            n: float(np.linalg.norm(pb.unpack(pb.x)[3][pb.n_tie_pts + k] - points[n])) for k, n in enumerate(used)
+        }
     if loo:
         lo = {}
         for n in used:
@@ -370,6 +498,8 @@ def main() -> None:
     ap.add_argument("ws", type=Path)
     ap.add_argument("configs", nargs="?", default='[{"nk": 2}]')
     ap.add_argument("--vce", action="store_true")
+    ap.add_argument("--json", type=Path, default=None, help="write every variant's figures here")
+    ap.add_argument("--blind", action="store_true", help="print no distance to MicMac's centres (JSON keeps them)")
     a = ap.parse_args()
     points, working, cams, model, used = load(a.ws)
     scale = model.cameras[min(model.cameras)].width / 1152  # portrait working copies of 1728x1152 photos
@@ -388,14 +518,21 @@ def main() -> None:
             )
             w = s2t / s2g
         return
+    outs = []
     for kw in json.loads(a.configs):
         o = run(model, points, working, used, cams, **kw)
+        outs.append({"variant": kw, **o})
+        if a.json:
+            a.json.write_text(json.dumps(outs, indent=1))
         c = list(o["centres"].values())
+        centres = f"centres {min(c) * 100:.2f}-{max(c) * 100:.2f} cm [{' '.join(f'{v * 100:.2f}' for v in c)}], "
         print(
             json.dumps(kw),
-            f"focal {o['focal'] / scale:.1f} px, centres {min(c) * 100:.2f}-{max(c) * 100:.2f} cm "
-            f"[{' '.join(f'{v * 100:.2f}' for v in c)}], control points RMS {o['rms'] * 100:.3f} cm in the fit, "
-            f"{o.get('loo_rms', float('nan')) * 100:.3f} cm left out; tie points {o['tie_rms_px']:.3f} px; "
+            f"focal {o['focal'] / scale:.1f} px, {'' if a.blind else centres}"
+            f"control points RMS {o['rms'] * 100:.3f} cm in the fit, "
+            f"{o.get('loo_rms', float('nan')) * 100:.3f} cm left out; tie points {o['tie_rms_full_px']:.3f} px; "
+            f"measures median {o['measures_full_px']['median']:.3f} px; centres' standard deviation "
+            f"{' '.join(f'{v * 100:.2f}' for v in o['centre_sigma'].values())} cm; "
             f"intrinsics {np.round(o['intr'][1:], 4).tolist()}",
             flush=True,
         )

@@ -4,8 +4,8 @@
         [--datum-sigma-cm 0.2 0.55 [--datum-runs 12]]
 
 1. MicMac's own solution read as bench/micmac.micmac_project: its Verif/Appuis pairs (MicMac's projections)
-   and the control points' measures reprojected (pixels, stored photo); the control points triangulated with
-   MicMac's cameras (the residual MicMac itself leaves).
+   and the control points' measures reprojected (pixels, stored photo: as distances, and |du|, |dv| pooled
+   per axis); the control points triangulated with MicMac's cameras (the residual MicMac itself leaves).
 2. `occlusar reconstruct DATA -w WS --until sfm --gcp Ground-Pts3D.xml --gcp-pixels GroundMeasure.xml`, then,
    from the same mapped model: "similarity" (the control points triangulated with the SfM cameras and the
    similarity onto them, the frame before the bundle) and "bundle" (the workspace's scene model). For each:
@@ -49,12 +49,16 @@ def micmac_figures(points, measures, cams) -> dict:
     for p in sorted((DATA / "micmac_orientation").glob("Orientation-*.xml")):
         ter, im = verif_pairs(p)
         verif += list(np.linalg.norm(micmac_project(cams[p.name[12:-4]], ter) - im, axis=1))
-    err = [
-        float(np.linalg.norm(micmac_project(cams[ph], points[n])[0] - uv))
-        for ph, m in measures.items()
-        for n, uv in m.items()
-        if n in points
-    ]
+    diff = np.array(
+        [
+            micmac_project(cams[ph], points[n])[0] - uv
+            for ph, m in measures.items()
+            for n, uv in m.items()
+            if n in points
+        ]
+    )
+    err = np.linalg.norm(diff, axis=1).tolist()
+    axis = np.abs(diff)
     from scipy.optimize import least_squares
 
     tri = {}
@@ -68,6 +72,12 @@ def micmac_figures(points, measures, cams) -> dict:
     return {
         "verif_max_px": float(max(verif)),
         "gcp_reprojection_px": {"median": float(np.median(err)), "rms": rms(err), "min": min(err), "max": max(err)},
+        # |du| and |dv| pooled: the per-axis reading of the same residuals
+        "gcp_reprojection_axis_px": {
+            "median": float(np.median(axis)),
+            "min": float(axis.min()),
+            "max": float(axis.max()),
+        },
         "gcp_triangulated_residual_m": tri,
         "gcp_triangulated_rms_m": rms(tri.values()),
     }
@@ -187,7 +197,9 @@ def main() -> None:
     print(
         f"MicMac: Verif pairs within {mm['verif_max_px']:.1e} px; measures reprojected median "
         f"{mm['gcp_reprojection_px']['median']:.2f} px ({mm['gcp_reprojection_px']['min']:.2f}-"
-        f"{mm['gcp_reprojection_px']['max']:.2f}); control points triangulated by its cameras RMS "
+        f"{mm['gcp_reprojection_px']['max']:.2f}; per axis median {mm['gcp_reprojection_axis_px']['median']:.2f}, "
+        f"{mm['gcp_reprojection_axis_px']['min']:.2f}-{mm['gcp_reprojection_axis_px']['max']:.2f}); "
+        "control points triangulated by its cameras RMS "
         f"{mm['gcp_triangulated_rms_m'] * 100:.2f} cm"
     )
     if a.json:
