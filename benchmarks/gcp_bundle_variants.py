@@ -18,7 +18,8 @@ false skips it). With {"nk": 2} it reproduces the alignment stage's pycolmap adj
 weight from the two observation groups' variance components, re-estimated until it settles; {"vce": true}
 runs a variant with that weight. `gcp_sigma` (ground units): the control points become parameters held by a
 prior of that standard deviation per axis (MicMac's `Incertitude`), their measures tie observations weighted
-`gcp_w`, against 1 px for a tie point; without it they are held fixed.
+`gcp_w`, against 1 px for a tie point; without it they are held fixed. {"vce3": true}: `gcp_w` and
+`gcp_sigma` from three variance components (tie points, measures, the points' positions), 8 rounds.
 
 `--json F` writes each variant's figures: the left-out residual of every point, the tie points' RMS and the
 measures reprojected from the points' given positions (full-size pixels: median, per axis median / min /
@@ -326,6 +327,59 @@ def shifted(working, model, shift_px):
     return {ph: {n: np.asarray(uv, float) + d for n, uv in m.items()} for ph, m in working.items()}
 
 
+def vce3(pb):
+    """Variance components of three groups after pb.solve() with control points held by a prior
+    (gcp_sigma): (s2_tie px^2, s2_measures px^2, s2_positions ground units^2 per axis), each group's squared
+    residuals over its redundancy (the hat matrix's share, with the points' and cameras' covariance)."""
+    rt, _, Jc_t, _, Jp = pb._blocks(pb.x)
+    ni = len(pb.intr0())
+    nc = ni + 6 * pb.ni
+    wt = np.where(pb.is_g, pb.gcp_w, 1.0)
+    U = np.einsum("o,oai,oaj->ij", wt, Jc_t, Jc_t)
+    V = np.zeros((pb.np_, 3, 3))
+    W = np.zeros((pb.np_, nc, 3))
+    np.add.at(V, pb.obs_p, np.einsum("o,oai,oaj->oij", wt, Jp, Jp))
+    np.add.at(W, pb.obs_p, np.einsum("o,oai,oaj->oij", wt, Jc_t, Jp))
+    k0 = pb.n_tie_pts
+    V[k0:] += pb.prior_w * np.eye(3)[None]
+    Vinv = np.linalg.inv(V)
+    C = np.linalg.inv(U - np.einsum("pci,pij,pdj->cd", W, Vinv, W))
+    red_g, red_x = 0.0, 0.0
+    cov_pp, cov_cp = {}, {}
+    for p in range(k0, pb.np_):
+        WV = W[p] @ Vinv[p]
+        cov_pp[p] = Vinv[p] + WV.T @ C @ WV
+        cov_cp[p] = -C @ WV
+        red_x += 3 - pb.prior_w * np.trace(cov_pp[p])
+    for o in np.flatnonzero(pb.is_g):
+        p, Jc, Jq = pb.obs_p[o], Jc_t[o], Jp[o]
+        h = np.trace(Jc @ C @ Jc.T) + 2 * np.trace(Jc @ cov_cp[p] @ Jq.T) + np.trace(Jq @ cov_pp[p] @ Jq.T)
+        red_g += 2 - pb.gcp_w * h
+    red_t = 2 * len(rt) + 3 * (pb.np_ - k0) - nc - 3 * pb.np_ - red_g - red_x
+    X = pb.unpack(pb.x)[3][k0:]
+    s2t = float(np.sum(rt[~pb.is_g] ** 2) / red_t)
+    s2g = float(np.sum(rt[pb.is_g] ** 2) / red_g)
+    s2x = float(np.sum((X - pb.prior_P) ** 2) / red_x)
+    return s2t, s2g, s2x, float(red_t), float(red_g), float(red_x)
+
+
+def vce3_weights(model, points, working, used, rounds=8, **kw) -> tuple[float, float]:
+    """(gcp_w, gcp_sigma) from three variance components (`vce3`), re-estimated `rounds` times."""
+    w, sig = 1.0, 0.01
+    for _ in range(rounds):
+        pb = Problem(model, points, working, used, **{**kw, "gcp_w": w, "gcp_sigma": sig})
+        pb.solve()
+        s2t, s2g, s2x, rt, rg, rx = vce3(pb)
+        print(
+            f"  weight {w:.4f}, sigma {sig * 100:.3f} cm: tie points {np.sqrt(s2t):.3f} px, measures "
+            f"{np.sqrt(s2g):.3f} px, positions {np.sqrt(s2x) * 100:.3f} cm per axis (redundancy {rt:.1f} / "
+            f"{rg:.2f} / {rx:.2f})",
+            flush=True,
+        )
+        w, sig = s2t / s2g, float(np.sqrt(s2x / s2t))
+    return float(w), float(sig)
+
+
 def vce_weight(model, points, working, used, rounds=6, **kw) -> float:
     """The control measures' weight from the two observation groups' variance components (`vce`), settled."""
     w = 1.0
@@ -391,7 +445,7 @@ def physical(pb, scale) -> dict:
     }
 
 
-def run(model, points, working, used, cams, loo=True, micmac_intr=False, shift_px=None, vce=False, **kw):
+def run(model, points, working, used, cams, loo=True, micmac_intr=False, shift_px=None, vce=False, vce3=False, **kw):
     """One variant's figures. Pixels in the stored photo's size (full size); lengths in ground units."""
     scale = model.cameras[min(model.cameras)].width / 1152
     if shift_px is not None:
@@ -407,6 +461,9 @@ def run(model, points, working, used, cams, loo=True, micmac_intr=False, shift_p
             kw["nk"] = 4
     if vce:
         kw = {**kw, "gcp_w": vce_weight(model, points, working, used, **kw)}
+    if vce3:
+        w, sig = vce3_weights(model, points, working, used, **kw)
+        kw = {**kw, "gcp_w": w, "gcp_sigma": sig}
     pb = Problem(model, points, working, used, **kw)
     pb.solve()
     intr = pb.unpack(pb.x)[0]
