@@ -45,6 +45,22 @@ def test_fit_gain_from_the_last_frame_holds_when_a_mover_covers_most():
     assert np.allclose(gain, 0.75, atol=0.02)
 
 
+def test_a_mover_filling_the_view_fits_no_gain_and_the_detector_keeps_the_last_noise():
+    plate = _texture(0)
+    valid = np.ones(plate.shape[:2], bool)
+    det = MoverDetector()
+    gain1, sigma1, frac1 = det.fit([_frame(plate, (0.9, 0.9, 0.9))], [plate], [valid])
+    assert frac1 > 0.9 and sigma1 < 5
+    # a thing of another colour over every pixel: no pixel within 30 grey levels of the last exposure
+    mover = _frame(plate, (0.9, 0.9, 0.9)).astype(np.float32)
+    mover[..., 0] += np.where(plate[..., 0] > 120, -70.0, 70.0)
+    gain, sigma, agree = fit_gain(mover, plate, valid, start=gain1)
+    assert not agree.any() and sigma == 8.0 and np.array_equal(gain, gain1)
+    gain2, sigma2, frac2 = det.fit([mover.astype(np.uint8)], [plate], [valid])
+    # its residuals are not the noise: the next frames keep the last exposure's thresholds
+    assert frac2 == 0.0 and sigma2 == sigma1 and det.sigma == sigma1 and np.array_equal(gain2, gain1)
+
+
 def test_range_and_census_differences_forgive_a_pixel_of_misregistration():
     plate = _texture(0)
     shifted = np.roll(plate, (1, -1), axis=(0, 1))

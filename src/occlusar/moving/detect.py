@@ -118,19 +118,22 @@ def fit_gain(
     disagree). Each iteration keeps the pixels within 3 robust sigmas (12 to 30 grey levels) in every
     channel and solves least squares on them. A gain alone, no offset: an offset fitted on a small or
     low-contrast region trades against the gain and runs away. Returns gain (3,), the residual sigma (grey
-    levels) and the (h, w) bool mask of the agreeing pixels.
+    levels) and the (h, w) bool mask of the agreeing pixels. Where fewer than 30 pixels agree with the start
+    (a mover fills the view), there is no fit: the start (else 1), sigma 8 and no agreeing pixel, so that the
+    caller keeps the last frame's exposure and noise.
     """
     f = frame[valid].astype(np.float64)
     p = plate[valid].astype(np.float64)
     # saturated or black: no gain (the 3 channels compared one by one: a reduction over a short axis is slow)
     ok = (_cmax(f) < 250) & (_cmin(f) > 3) & (_cmax(p) < 252) & (_cmin(p) > 8)
     agree = np.zeros(valid.shape, bool)
+    failed = (np.ones(3) if start is None else np.asarray(start, float)), 8.0, agree
     if ok.sum() < 50:
-        return (np.ones(3) if start is None else np.asarray(start, float)), 8.0, agree
+        return failed
     f, p = f[ok], p[ok]
     gain = np.asarray(start, float).copy() if start is not None else _median0(f / p)
     sigma = 8.0
-    inl = np.ones(len(f), bool)
+    inl = None
     for _ in range(iterations):
         r = f - gain * p
         mad = _median0(np.abs(r - _median0(r))) * 1.4826
@@ -141,6 +144,10 @@ def fit_gain(
             break
         inl = cand
         gain = (f[inl] * p[inl]).sum(0) / np.maximum((p[inl] ** 2).sum(0), 1e-9)
+    if inl is None:
+        # not even the first step found 30 pixels that agree (a mover fills the view): no fit, and none of
+        # the pixels agree; their residuals are the mover's, not noise, and must not become the sigma
+        return failed
     gain = np.clip(gain, 0.3, 3.0)
     # the noise of the agreeing pixels (not of all: a mover's residuals are not noise)
     r = f[inl] - gain * p[inl]
