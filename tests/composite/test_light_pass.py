@@ -310,3 +310,38 @@ def test_the_prepared_renderer_holds_the_light_pass_programs(tmp_path):
             r.render_factor(K, np.eye(4), 64, 48, ["mask"], warm_up_factor_maps(key=False), 0.1, 10.0, grey=True)
             made.append(len(r._programs) - before)
     assert made == [0, 1]
+
+
+@pytest.mark.slow
+def test_the_maps_made_before_the_runs_renderer_give_the_same_frames(small_scene, tmp_path, monkeypatch):
+    """With a key light the shadow maps are rendered and built from the inputs while the run's renderer is
+    made (`LightPass.early`, a renderer of the maps' thread): the frames are those of maps rendered at the
+    loop's start by the run's renderer, byte for byte, and the early path does not render them again."""
+    import cv2
+
+    from .conftest import composite_args, run_cli
+
+    light = tmp_path / "sun.json"
+    key = KeyLight("directional", tuple(np.array([-0.6, -0.3, 0.74]) / np.linalg.norm([-0.6, -0.3, 0.74])))
+    write_light(light, SceneLight(constant_sh([0.15] * 3), (replace(key, intensity=0.6, size=0.02),)).with_relative())
+    import trimesh
+
+    box = trimesh.creation.box([0.4, 0.4, 0.4]).apply_translation([0, 0, 0.2])
+    (tmp_path / "o.mtl").write_text("newmtl m\nKd 0.8 0.2 0.1\n")  # a plain OBJ: an array object
+    lines = ["mtllib o.mtl", "usemtl m"] + [f"v {x!r} {y!r} {z!r}" for x, y, z in box.vertices.tolist()]
+    (tmp_path / "o.obj").write_text("\n".join(lines + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in box.faces.tolist()]))
+    scene = dict(small_scene, virt=tmp_path / "o.obj")
+    args = ["--light", light, "--moving", "off"]
+    with monkeypatch.context() as m:  # the early maps: the run's renderer never renders them
+        m.setattr(LightPass, "_renders_here", lambda self: pytest.fail("the maps were rendered at the start"))
+        assert run_cli(*composite_args(scene, *args, "-o", tmp_path / "early")) == 0
+    with monkeypatch.context() as m:  # no early maps: rendered at the loop's start
+        m.setattr(LightPass, "early", lambda self, *a: None)
+        assert run_cli(*composite_args(scene, *args, "-o", tmp_path / "start")) == 0
+    names = sorted(p.name for p in (tmp_path / "start").glob("*.png"))
+    assert len(names) == 3
+    plate = cv2.imread(str(small_scene["frames"] / names[0]))
+    darker = (cv2.imread(str(tmp_path / "start" / names[0])).astype(int) < plate.astype(int) - 20).all(-1)
+    assert darker.sum() > 20  # a shadow is drawn (the comparison below is not of plain frames)
+    for name in names:
+        assert np.array_equal(cv2.imread(str(tmp_path / "early" / name)), cv2.imread(str(tmp_path / "start" / name)))

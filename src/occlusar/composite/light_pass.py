@@ -21,6 +21,7 @@ from ..geometry import invert
 from ..light.model import GAMMA, KeyLight, SceneLight, headlight, luminance, parse_direction, read_light
 from ..light.shading import ShaderLight
 from .passes import FramePass, FrameState, PassRun
+from .shadows import MAP_PX as MAP_SIDE
 from .shadows import ShadowMaps, render_maps, rigid
 
 log = logging.getLogger(__name__)
@@ -104,6 +105,74 @@ class LightPass(FramePass):
         self._renders: dict[int, _FrameRenders] = {}  # frame index -> what `render` drew for `after`
         self._built = None  # the maps being made (`start`), a Future
         self._factor_maps = None  # the maps as the renderer's `render_factor` takes them (None: on the CPU)
+        self._pool = None  # the maps' thread, kept for the poses' projections (`before`)
+        self._ahead: dict = {}  # frame index -> Future of `_pose_work`'s (rectangle, samples' pixels)
+        self._early = None  # the maps made before the run's renderer is (`early`), a Future
+
+    def early(self, objects: list, occluder, own_renderer: bool) -> None:
+        """The shadow maps made from the inputs alone, in the maps' thread, while the run's renderer is still
+        being made (`view.gl.prepare`: the frame loop's thread waits for it, about a quarter of a second on
+        2 cores): their depth renders by a small renderer of that thread's own (the same driver and
+        programs: the same depths), then `_build`. Only where the run draws array objects with a renderer
+        of its own (an `view.gl.ArrayRenderer`), and for a key light: that renderer's first render costs ~65
+        ms of CPU (llvmpipe generates the code of its draw and of the multisample resolve), more than the
+        contact shadow's maps alone take to make in the frame loop (two renders and no key map); elsewhere
+        `start` renders them with the run's renderer."""
+        arrays = all(getattr(o, "primitives", None) is not None for o in objects)
+        key = self.light is not None and bool(self.light.keys)
+        if not (self.shadows and key and own_renderer and arrays and occluder is not None and objects):
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="shadow-maps")
+        self._early = self._pool.submit(self._early_maps, list(objects), occluder)
+
+    def _early_maps(self, objects: list, occluder) -> tuple | None:
+        """`_build` on the maps' renders by a renderer of this thread's own; None where it cannot be made
+        (`start` then renders them with the run's renderer)."""
+        from ..view.gl import ArrayRenderer
+
+        try:
+            r = ArrayRenderer(MAP_SIDE, MAP_SIDE)
+        except Exception as e:  # no second GL context here: the run's renderer draws them
+            log.debug("shadow maps: no renderer of their own (%s)", e)
+            return None
+        try:
+            names = [f"object:{i}" for i in range(len(objects))]
+            for name, o in zip(names, objects):
+                r.add_primitives(name, o.primitives, pose=o.world_from_object)
+            r.add_depth_mask("scene", occluder)  # one mesh: a depth render is the nearest surface, in any order
+            renders = self._render_maps(
+                lambda view, only: r.render_depth(
+                    view.K,
+                    view.cam_from_world,
+                    view.size,
+                    view.size,
+                    only=only,
+                    znear=view.znear,
+                    zfar=view.zfar,
+                    culled=False,
+                ),
+                names,
+                ["scene"],
+                [o.hull_world() for o in objects],
+                occluder,
+            )
+        finally:
+            r.close()
+        return self._build(renders, objects)
+
+    def _render_maps(self, render_depth, objects: list[str], scene: list[str], hulls: list, occluder):
+        """`render_maps` of this light for the objects (renderer names, hulls (M, 3) each) and scene."""
+        bounds = np.asarray(occluder.bounds)
+        return render_maps(
+            render_depth,
+            objects,
+            scene,
+            np.concatenate(hulls),
+            self.light or headlight(),
+            float(np.linalg.norm(bounds[1] - bounds[0])),
+        )
 
     def start(self, run: PassRun) -> None:
         occ = run.setup.occ
@@ -120,34 +189,60 @@ class LightPass(FramePass):
         # the frame's pixels (`LensWarp.map`)
         self.warp = run.setup.warp
         width, height = (run.width, run.height) if self.warp is None else self.warp.canvas_size
-        bounds = np.asarray(run.occluder.bounds)
         self.half = (max(width // SHADOW_STEP, 1), max(height // SHADOW_STEP, 1))
         self.chunks = [n for n, _ in occ.scene_chunks]
         # per frame the surface points come from depth renders of the run's renderer on a coarse grid (no
         # ray-casting scene: its BVH, and Open3D's import where nothing else needs it, cost seconds a run)
         self.K = np.asarray(run.K if self.warp is None else self.warp.canvas_K, np.float64)
         self.size = (width, height)
-        renders = render_maps(
-            self._map_depth,
-            occ.names,
-            self.chunks,
-            np.concatenate(occ.object_hulls),
-            self.light or headlight(),
-            float(np.linalg.norm(bounds[1] - bounds[0])),
-        )
+        self._objects, self._occluder = run.objects, run.occluder  # for `_wait`'s renders, if the early ones fail
+        if self._early is not None:  # made, or being made, from the inputs (`early`)
+            self._built, self._early = self._early, None
+            self.seconds += time.perf_counter() - t0
+            return
+        renders = self._renders_here()
         # the renders here (the renderer's thread); what is computed on them in a thread of its own, while the
         # frame loop starts: the first frames' `render` waits for it (the frame loop holds them meanwhile when
         # it can, `ready`)
         from concurrent.futures import ThreadPoolExecutor
 
-        pool = ThreadPoolExecutor(1, thread_name_prefix="shadow-maps")
-        self._built = pool.submit(self._build, renders, run.objects)
-        pool.shutdown(wait=False)
+        self._pool = self._pool or ThreadPoolExecutor(1, thread_name_prefix="shadow-maps")
+        self._built = self._pool.submit(self._build, renders, run.objects)
         self.seconds += time.perf_counter() - t0
+
+    def _renders_here(self):
+        """The maps' renders by the run's renderer (its thread)."""
+        return self._render_maps(self._map_depth, self.occ.names, self.chunks, self.occ.object_hulls, self._occluder)
+
+    def before(self, frame: FrameState) -> None:
+        """Once the maps are made: the pose's projections that `render` needs (`_pose_work`) computed on the
+        maps' thread while the GL thread renders the frame's objects (numpy on a few thousand points, ~0.6
+        ms a frame the GL thread, the loop's busiest, no longer spends)."""
+        if self._pool is None or frame.cam_from_world is None or not self.ready() or not self._wait():
+            return
+        self._ahead[frame.i] = self._pool.submit(self._pose_work, frame.cam_from_world)
+
+    def _pose_work(self, cfw: np.ndarray) -> tuple:
+        """(`_roi`, `_samples_px` or None) of a pose: what `render` computes first, without the GL."""
+        return self._roi(cfw), self._samples_px(cfw) if self.real_shadow_on_objects else None
+
+    def outputs(self):
+        import contextlib
+
+        @contextlib.contextmanager
+        def pool_closed():  # the maps' thread ends with the run, failed or not
+            try:
+                yield
+            finally:
+                if self._pool is not None:
+                    self._pool.shutdown(wait=False)
+                    self._pool = None
+
+        return pool_closed()
 
     def _build(self, renders, objects) -> tuple:
         """The maps from their renders, the points where they darken, the objects' samples in the real
-        scene's shadow (`_wait` sets them as the pass's attributes)."""
+        scene's shadow (`_wait` sets them as the pass's attributes). Needs nothing of the run's renderer."""
         maps = ShadowMaps(renders)
         # their image's rectangle is the frame's region (`_roi`): that of their convex hull, the points
         # themselves standing for it (a perspective image of a convex set is convex, its extremes at the hull's
@@ -157,14 +252,7 @@ class LightPass(FramePass):
         # points of the objects' surfaces the real scene keeps the key light from (static: objects and light
         # do not move); a frame redraws only where these are seen
         samples = _in_real_shadow(maps, objects) if self.light is not None else np.zeros((0, 3))
-        on_objects = len(samples) > 0
-        if on_objects and self.warp is not None:
-            log.warning(
-                "the real scene's shadow on the virtual objects is drawn for pinhole cameras only (this video has "
-                "lens distortion): the objects stay lit there"
-            )
-            on_objects = False
-        return maps, reach, samples, on_objects
+        return maps, reach, samples
 
     def ready(self) -> bool:
         return self._built is None or self._built.done()
@@ -172,7 +260,18 @@ class LightPass(FramePass):
     def _wait(self) -> bool:
         """Whether the pass draws shadows, once the maps are made (errors from their thread raised here)."""
         if self._built is not None:
-            self.maps, self.reach, self.shadowed_samples, self.real_shadow_on_objects = self._built.result()
+            built = self._built.result()
+            if built is None:  # the early renders could not be made: the run's renderer draws them now
+                built = self._build(self._renders_here(), self._objects)
+            self.maps, self.reach, self.shadowed_samples = built
+            on_objects = len(self.shadowed_samples) > 0
+            if on_objects and self.warp is not None:
+                log.warning(
+                    "the real scene's shadow on the virtual objects is drawn for pinhole cameras only (this video "
+                    "has lens distortion): the objects stay lit there"
+                )
+                on_objects = False
+            self.real_shadow_on_objects = on_objects
             self._reach_columns = [np.ascontiguousarray(self.reach[:, k], np.float64) for k in range(3)]
             self._sample_columns = [np.ascontiguousarray(self.shadowed_samples[:, k], np.float64) for k in range(3)]
             self._factor_maps = _factor_maps(self.maps, self.occ.renderer)
@@ -243,14 +342,14 @@ class LightPass(FramePass):
             frame.plain = _multiply(frame.plain, frame.rgb, rect, fac, ~same)
         self.darkened += 1
 
-    def _grid_depth(self, cfw: np.ndarray):
+    def _grid_depth(self, cfw: np.ndarray, roi=False):
         """The scene mesh's depth on the coarse grid (SHADOW_STEP x coarser than the frame) over the rectangle
         the shadows can reach at this pose (the GL part of the darkening): (K of the crop, its corner (hx0,
         hy0) on the grid, depth (h, w) float32 (0 = none) or None, factor (h, w, C) uint8 or None), None where
         the shadows cannot reach the frame. With the array renderer the GPU draws the factor itself from
         the maps (`view.gl.ArrayRenderer.render_factor`; the depth is None), else the depth is read back and
-        `_factor_grid` computes the factor (`ShadowMaps.darkening`)."""
-        roi = self._roi(cfw)
+        `_factor_grid` computes the factor (`ShadowMaps.darkening`). `roi`: `_roi(cfw)` if known."""
+        roi = self._roi(cfw) if roi is False else roi
         if roi is None:
             return None
         W, H = self.size
@@ -376,13 +475,17 @@ class LightPass(FramePass):
             return
         t0 = time.perf_counter()
         cfw = frame.cam_from_world
-        shade = px = None
+        ahead = self._ahead.pop(frame.i, None)  # `before`'s projections (none for the frames held meanwhile)
+        roi, px = ahead.result() if ahead is not None else (False, None)
+        shade = None
         if self.real_shadow_on_objects and frame.rendered is not None and frame.rendered.patches:
             # the mask, known only once blended, lies where the objects are drawn without the scene: drawn
             # around the samples there, the rectangle holds the one `after` cuts out around those on the mask
-            px = self._samples_px(cfw)  # for `after` too (the same pose)
+            px = self._samples_px(cfw) if px is None else px  # for `after` too (the same pose)
             shade = self._ambient_render(cfw, frame.rendered.drawn(), px=px)
-        self._renders[frame.i] = _FrameRenders(self._grid_depth(cfw), shade, px=px)
+        else:
+            px = None
+        self._renders[frame.i] = _FrameRenders(self._grid_depth(cfw, roi), shade, px=px)
         self.seconds += time.perf_counter() - t0
 
     def after(self, frame: FrameState) -> None:

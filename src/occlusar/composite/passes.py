@@ -3,6 +3,8 @@
 A pass is a `FramePass` object; the frame loop (`composite.run.composite_frames`) calls, in the order of
 the list `composite.pass_list.frame_passes` returns:
 
+* `early(objects, occluder, own_renderer)` once, first, while the run's renderer is still being made (a
+  pass may start there, in a thread of its own, what needs only the inputs);
 * `start(run)` once before the first frame, with the run's `PassRun` (options, camera, frame size, the
   placed objects, the occluder mesh, and `setup.occ`, the `render.composite.OcclusionRenderer` that
   draws the objects and the occluder: a pass may add to what it draws);
@@ -84,6 +86,11 @@ class FramePass:
     pipelined = False
     """True: `after` may run on the finisher thread (module docstring): it draws nothing and reads no state
     that a later frame's `before` or `render` changes."""
+
+    def early(self, objects: list[VirtualObject], occluder, own_renderer: bool) -> None:
+        """Once, first, before the run's renderer is made: the placed objects, the occluder (trimesh of the
+        scene, or None) and whether the run makes its renderer itself (else a caller's is used). A pass may
+        start, in a thread of its own, work that needs only these (its `start` then takes it)."""
 
     def start(self, run: PassRun) -> None:
         """Once, before the first frame."""

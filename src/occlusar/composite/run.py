@@ -142,6 +142,8 @@ def composite_frames(
         # (composite of a 720p video, 300 frames: 23.9 against 27.8 CPU s). Read when the first GL context of
         # the process is made; a value set by the user is kept; no effect on a GPU driver.
         os.environ.setdefault("LP_NUM_THREADS", "0")
+        for p in passes:  # while the renderer is made (`frame_setup` waits for `view.gl.prepare`'s)
+            p.early(objects, occluder if cfg.occlusion else None, renderer is None)
         setup = frame_setup(cfg, K, dist, src.width, src.height, objects, occluder, renderer)
         occ = setup.occ
         running.callback(occ.close)
