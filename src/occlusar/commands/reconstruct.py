@@ -13,16 +13,8 @@ from ..console import summary
 from ..dense.config import QUALITIES
 from ..errors import OcclusarError
 from ..executors import EXECUTORS, Executor, ExecutorConfig
-from ..mesh import MeshConfig
-from ..pipeline.dense import (
-    DENSE_STAGES,
-    TASK_MODULES,
-    BesideMapping,
-    DenseRunConfig,
-    light_worker_imports,
-    print_dense_summary,
-    run_dense,
-)
+from ..pipeline.beside import BesideMapping, light_worker_imports
+from ..pipeline.names import DENSE_STAGES, MAX_FACES, TASK_MODULES
 from ..sfm.cameras import CAMERA_MODES
 from ..sfm.colmap_adapter import CAMERA_MODELS
 from ..sfm.distortion_select import summary_text as distortion_text
@@ -138,7 +130,7 @@ def default_workspace(photos: Path) -> Path:
 @click.option(
     "--max-faces",
     type=click.IntRange(0),
-    default=MeshConfig.max_faces,
+    default=MAX_FACES,
     show_default=True,
     help="Decimate the scene mesh to at most this many triangles (0: keep all).",
 )
@@ -395,6 +387,9 @@ def _reconstruct(
                 work.wait_imports()
             print_sfm_summary(sfm)
             if until != "sfm":
+                # imported here: beside the mapper (BesideMapping) when it ran, never on the start-up's path
+                from ..pipeline.dense import DenseRunConfig, print_dense_summary, run_dense
+
                 dense = run_dense(ws, DenseRunConfig(quality, max_faces, until, texture), force=force, executor=ex)
                 print_dense_summary(ws, dense)
             for work in beside:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -31,75 +30,10 @@ from ..light.stage import summary_rows as light_rows
 from ..mesh import MeshConfig, run_mesh
 from ..mesh.texture import TextureConfig, run_texture
 from ..workspace import Workspace
+from .beside import BesideMapping, light_worker_imports  # noqa: F401 - re-exported
+from .names import DENSE_STAGES, TASK_MODULES  # noqa: F401 - re-exported
 
 log = logging.getLogger(__name__)
-
-DENSE_STAGES = ("undistort", "depth", "depth_filter", "mesh", "texture", "light")
-TASK_MODULES = (run_depth.__module__, run_depth_filter.__module__, run_light.__module__)
-"""The modules of the executor's tasks (the per-view ones, and the light estimate made beside the texture
-stage): `Executor(cfg, preload=TASK_MODULES).start()` has a local pool's workers import them while the caller
-does other work (reconstruct: while SfM runs)."""
-
-
-class BesideMapping:
-    """Work for the core COLMAP's mapper leaves idle (it releases the GIL and, on so few photos, runs on one
-    core), on a thread started as mapping begins: the imports of the libraries the mesh, texture and light
-    stages load on first use (Open3D, trimesh, SciPy's KD-tree, sparse solver and image filters: about 1
-    CPU-s), then, when the texture stage is to run, its numba kernels (`mesh.texture.warm_kernels`: about
-    0.9 CPU-s from numba's cache, about 12 CPU-s to compile on a first run).
-
-    `wait_imports()` before `run_dense`; `join()` after it. A kernel still compiling when the texture stage
-    calls it makes that call wait for it (numba compiles under one lock), never compile twice. Not a daemon
-    thread: a command that fails after mapping began exits when it is done (a daemon thread inside LLVM or
-    an extension's import at interpreter exit can crash the exit)."""
-
-    def __init__(self, texture: bool = True):
-        self._imported = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(texture,), name="beside-mapping")
-        self._thread.start()
-
-    def _run(self, texture: bool) -> None:
-        try:
-            import scipy.ndimage  # noqa: F401
-            import scipy.sparse.linalg  # noqa: F401
-            import scipy.spatial  # noqa: F401
-            import trimesh  # noqa: F401
-
-            from ..mesh.open3d_import import open3d
-
-            open3d()
-        except Exception as e:  # noqa: BLE001 - the stage that needs it imports it again and reports it
-            log.debug("importing the dense stages' libraries beside mapping failed: %s", e)
-        finally:
-            self._imported.set()
-        if texture:
-            try:
-                from ..mesh.texture import warm_kernels
-
-                log.debug("texture kernels ready beside mapping in %.1f s", warm_kernels())
-            except Exception as e:  # noqa: BLE001 - the texture stage compiles them itself and reports errors
-                log.debug("compiling the texture kernels beside mapping failed: %s", e)
-
-    def wait_imports(self) -> None:
-        self._imported.wait()
-
-    def join(self) -> None:
-        self._thread.join()
-
-
-def light_worker_imports() -> None:
-    """Import in a pool worker what the light's estimate (`light.stage.workspace_light_task`) loads on first use:
-    Open3D without its visualization, trimesh, pycolmap (about 1.2 CPU-s). reconstruct starts it on each worker
-    as mapping begins (`Executor.beside`, never waited for), when the pool is idle and COLMAP's mapper leaves a
-    core free, so that the estimate, which runs beside the texture stage and finishes after it, starts
-    computing at once. (Started as the mesh stage began, it slowed that stage's own one-core work by about
-    0.9 s.)"""
-    import pycolmap  # noqa: F401
-    import trimesh  # noqa: F401
-
-    from ..mesh.open3d_import import open3d
-
-    open3d()
 
 
 @dataclass(frozen=True)

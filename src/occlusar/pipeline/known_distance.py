@@ -23,14 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_json
-from ..composite.occluder import load_scene_mesh
-from ..composite.placement import anchor_point
 from ..dense.config import QUALITIES, dense_config_for_quality
 from ..errors import InputError
-from ..pipeline.dense import DENSE_STAGES, DenseRunConfig, run_dense
+from ..pipeline.names import DENSE_STAGES
 from ..render.placement import parse_at
-from ..sfm.align import read_scene_frame, recorded_align_config, run_alignment
 from ..workspace import Workspace, config_dict
+
+# The mesh, the alignment and the dense stages are imported where they are used: `reconstruct` reads the
+# recorded distance before SfM, and those modules (numba, Open3D, the composite's occluder) are not needed
+# there.
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +116,8 @@ def save_known_distance(ws: Workspace, kd: KnownDistance) -> Path:
 def scene_to_sfm(ws: Workspace, points) -> np.ndarray:
     """Scene-frame points (N, 3) in SfM's frame (N, 3), through the alignment stage's scene_from_sfm."""
 
+    from ..sfm.align import read_scene_frame
+
     T = np.linalg.inv(np.asarray(read_scene_frame(ws).scene_from_sfm, np.float64))  # a similarity, not rigid
     P = np.asarray(points, np.float64).reshape(-1, 3)
     return P @ T[:3, :3].T + T[:3, 3]
@@ -146,6 +149,9 @@ def resolve_known_distance(ws: Workspace, a: str, b: str, metres: float) -> Know
             f"--known-distance {a} {b}: workspace {ws.root} has no scene mesh to find the points "
             "on; run `occlusar reconstruct` once without --known-distance first"
         )
+    from ..composite.occluder import load_scene_mesh
+    from ..composite.placement import anchor_point
+
     mesh, _ = load_scene_mesh(ws, None)
     pa, pb = (anchor_point(ws, at, mesh) for at in (at_a, at_b))
     return from_scene_points(ws, pa, pb, m, str(at_a), str(at_b))
@@ -155,6 +161,7 @@ def apply_known_distance(ws: Workspace, kd: KnownDistance, progress=None) -> dic
     """Record `kd` and rerun the alignment stage with it (the mode and options of its last run), then the dense
     stages this workspace has, with their recorded settings, so the mesh is in metres too. `progress(text)`
     hears each step. Returns {"scale": the new frame's scale, "factor": new / old, "dense": stages rerun}."""
+    from ..sfm.align import read_scene_frame, recorded_align_config, run_alignment
 
     cfg = recorded_align_config(ws)
     if cfg is None:
@@ -171,6 +178,7 @@ def apply_known_distance(ws: Workspace, kd: KnownDistance, progress=None) -> dic
 
 def _rerun_dense(ws: Workspace, say) -> list[str]:
     """The dense stages the workspace had, run again with their recorded quality, faces and texture."""
+    from ..pipeline.dense import DenseRunConfig, run_dense
 
     had = [s for s in DENSE_STAGES if ws.stage(s) is not None]
     if not had:
