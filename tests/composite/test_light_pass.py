@@ -345,3 +345,21 @@ def test_the_maps_made_before_the_runs_renderer_give_the_same_frames(small_scene
     assert darker.sum() > 20  # a shadow is drawn (the comparison below is not of plain frames)
     for name in names:
         assert np.array_equal(cv2.imread(str(tmp_path / "early" / name)), cv2.imread(str(tmp_path / "start" / name)))
+
+
+def test_the_half_covered_pixels_the_matte_left_out_keep_the_objects_colours():
+    """`_covered`, what the darkening keeps and the real shadow recolours: the mask plus `Rendered.half_lost`
+    (the tie rule's pixels outside the matte), the frame's mask itself unchanged; the mask alone without
+    them or without renders."""
+    from occlusar.composite.frames import Rendered
+    from occlusar.composite.light_pass import _covered
+    from occlusar.composite.passes import FrameState
+
+    mask = np.zeros((4, 5), np.uint8)
+    mask[1, 1:3] = 255
+    frame = FrameState(0, 0.0, np.zeros((4, 5, 3), np.uint8), np.eye(4), mask=mask)
+    assert _covered(frame) is mask
+    frame.rendered = Rendered([], None, None, None, half_lost=(np.array([1, 2]), np.array([3, 0])))
+    covered = _covered(frame)
+    assert np.array_equal(np.argwhere(covered > 0).tolist(), [[1, 1], [1, 2], [1, 3], [2, 0]])
+    assert np.count_nonzero(frame.mask) == 2

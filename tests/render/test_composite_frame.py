@@ -66,10 +66,46 @@ def test_blend_premultiplied_places_layer_and_thresholds_coverage_at_half():
     from occlusar.render.composite import blend_premultiplied
 
     frame = np.full((3, 6, 3), 100, np.uint8)
-    alpha = np.array([[0, 64, 128, 191, 255]], np.uint8)
+    alpha = np.array([[0, 64, 127, 129, 255]], np.uint8)
     rgb = np.repeat(alpha[..., None], 3, axis=2)  # white, premultiplied
     out, mask = blend_premultiplied(frame, rgb, alpha, roi=(1, 1, 6, 2))
-    assert mask[1].tolist() == [0, 0, 0, 255, 255, 255] and mask[0].max() == 0 and mask[2].max() == 0
+    assert mask[1].tolist() == [0, 0, 0, 0, 255, 255] and mask[0].max() == 0 and mask[2].max() == 0
     expect = [100] + [round(a + 100 * (255 - a) / 255) for a in alpha[0].astype(int)]
     assert np.abs(out[1, :, 0].astype(int) - expect).max() <= 1
     assert np.all(out[0] == 100) and np.all(out[2] == 100)
+
+
+def test_a_pixel_at_exactly_half_is_decided_by_its_neighbourhood():
+    """2 of 4 samples covered: inside the object's side of the edge where the 3x3 mean coverage is at least
+    half, outside where it is less."""
+    from occlusar.render.composite import blend_premultiplied
+
+    frame = np.zeros((3, 3, 3), np.uint8)
+    for alpha, centre in [
+        ([[255, 255, 255], [255, 128, 0], [255, 0, 0]], 255),  # mean 156: the covered side
+        ([[0, 0, 0], [255, 128, 0], [0, 0, 0]], 0),  # mean 43: a spur into the empty side
+    ]:
+        a = np.array(alpha, np.uint8)
+        _, mask = blend_premultiplied(frame, np.repeat(a[..., None], 3, axis=2), a, roi=(0, 0, 3, 3))
+        assert mask[1, 1] == centre
+        assert np.array_equal(mask[a != 128] > 0, a[a != 128] >= 128)  # the others by the threshold alone
+
+
+def test_blend_patches_lists_the_half_covered_pixels_the_mask_left_out():
+    """The pixels at exactly half coverage that the tie rule put outside the mask come back in `half_lost`
+    (frame coordinates), and no others: a pass that keeps the objects' colours needs them."""
+    from occlusar.render.composite import Occluded, blend_patches
+
+    frame = np.zeros((7, 8, 3), np.uint8)
+    a = np.zeros((5, 5), np.uint8)
+    a[0:3, 0:3] = 255
+    a[1, 1] = 128  # inside a covered neighbourhood: in the mask
+    a[4, 1] = 128  # a lone spur: left out
+    patch = Occluded((2, 1, 7, 6), np.repeat(a[..., None], 3, axis=2), a, [])
+    lost: list = []
+    _, mask = blend_patches(frame, [patch], half_lost=lost)
+    assert len(lost) == 1
+    ys, xs = lost[0]
+    assert list(zip(ys.tolist(), xs.tolist())) == [(5, 3)]
+    assert mask[5, 3] == 0 and mask[2, 3] == 255
+    assert np.array_equal(mask[1:6, 2:7] > 0, (a >= 128) & ~((a == 128) & (np.arange(5)[:, None] == 4)))

@@ -121,7 +121,9 @@ class FrameCompositor:
         for name in patches[0].in_view:
             tally.seen[name] += 1
         if self.one_pass:
-            frame, mask = blend_patches(rgb, patches)
+            lost: list = []
+            frame, mask = blend_patches(rgb, patches, half_lost=lost)
+            r.half_lost = tuple(np.concatenate(c) for c in zip(*lost)) if lost else None
         else:
             frame, mask = composite_frame(
                 rgb, layers.rgb, layers.depth, layers.real_depth, self.bias, layers.alpha, layers.roi
@@ -155,6 +157,10 @@ class Rendered:
     the GL thread has moved on)."""
     band_px: int = 0
     """The edge snapping's band (`EdgeRefine.sizes`), 0 without it."""
+    half_lost: tuple[np.ndarray, np.ndarray] | None = None
+    """After `finish`: the frame's (ys, xs) of the pixels half covered by the objects that the mask's tie
+    rule left out (`render.composite.blend_patches`), None for none. The mask is the matte; a pass that
+    recolours the objects' pixels or keeps them from a shadow counts these as the objects' too."""
 
     def drawn(self, mask_threshold: int = 128) -> list[tuple[tuple[int, int, int, int], np.ndarray]]:
         """Where the frame's mask can be, known before the blend: (roi, (h, w) bool) pairs. The visible

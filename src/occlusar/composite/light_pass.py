@@ -325,8 +325,9 @@ class LightPass(FramePass):
         Done on the composited frame rather than on the plate before compositing, so that the occlusion
         edges are found on the frame as decoded (`render.edge_refine` guides its matte by the plate: a
         darkened plate moved silhouette pixels far from any shadow). The objects' visible pixels (the mask)
-        keep their colour; a pixel outside the mask that an object's edge covers partly is darkened
-        whole (its coverage is under 1/2). `grid_depth`: `_grid_depth`'s render of this pose."""
+        keep their colour, and so do the half-covered pixels the mask's tie rule left out (`_covered`); a
+        pixel an object's edge covers less than half is darkened whole. `grid_depth`: `_grid_depth`'s
+        render of this pose."""
         if grid_depth is None:
             return
         grid = self._factor_grid(frame.cam_from_world, grid_depth)
@@ -334,7 +335,8 @@ class LightPass(FramePass):
             return
         rect, fac = grid
         if frame.out is not None:
-            keep = None if frame.mask is None else frame.mask[rect[1] : rect[3], rect[0] : rect[2]] > 0
+            covered = _covered(frame)
+            keep = None if covered is None else covered[rect[1] : rect[3], rect[0] : rect[2]] > 0
             frame.out = _multiply(frame.out, frame.rgb, rect, fac, keep)
         if frame.plain is not None and frame.plain is not frame.out:
             x0, y0, x1, y1 = rect
@@ -502,7 +504,7 @@ class LightPass(FramePass):
         self.frames += 1
         self._darken(frame, drawn.grid_depth)
         if self.real_shadow_on_objects and frame.mask is not None:
-            self._shade_objects(frame, drawn)
+            self._shade_objects(frame, drawn, _covered(frame))
         self.after_seconds += time.perf_counter() - t0
 
     def _samples_px(self, cfw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -548,17 +550,18 @@ class LightPass(FramePass):
         )
         return rect, rgba, depth
 
-    def _shade_objects(self, frame: FrameState, drawn: _FrameRenders) -> None:
+    def _shade_objects(self, frame: FrameState, drawn: _FrameRenders, covered: np.ndarray) -> None:
         """Redraw, ambient-only, the objects' visible pixels in the real scene's shadow: inside the rectangle
-        around the shadowed surface samples that fall on the mask (nothing when they fall nowhere on it),
-        from the render `render` made (a rectangle that holds this one) or, without it, one made here."""
+        around the shadowed surface samples that fall on `covered` (`_covered`: nothing when they fall
+        nowhere on it), from the render `render` made (a rectangle that holds this one) or, without it, one
+        made here."""
         cfw = frame.cam_from_world
         if drawn.inline:
-            drawn.shade = self._ambient_render(cfw, None, frame.mask)
+            drawn.shade = self._ambient_render(cfw, None, covered)
         if drawn.shade is None:
             return
         u, v = self._samples_px(cfw) if drawn.px is None else drawn.px
-        seen = frame.mask[v, u] > 0
+        seen = covered[v, u] > 0
         if not seen.any():
             return
         x0, y0, x1, y1 = self._rect(u[seen], v[seen])
@@ -568,7 +571,7 @@ class LightPass(FramePass):
         K = self.K.copy()
         K[0, 2] -= x0
         K[1, 2] -= y0
-        ly, lx = np.nonzero(frame.mask[y0:y1, x0:x1])  # the visible object pixels there
+        ly, lx = np.nonzero(covered[y0:y1, x0:x1])  # the visible object pixels there
         full = (rgba[ly, lx, 3] == 255) & (depth[ly, lx] > 0)  # inside the objects (edges keep their blend)
         ly, lx = ly[full], lx[full]
         z = depth[ly, lx].astype(np.float64)
@@ -632,6 +635,19 @@ def _factor_maps(maps: ShadowMaps | None, renderer):
         float(maps.object_size),
         GAMMA,
     )
+
+
+def _covered(frame: FrameState) -> np.ndarray | None:
+    """(H, W) uint8, nonzero where the objects cover at least half of a pixel: the mask, plus the pixels at
+    exactly half that its tie rule left out of the matte (`Rendered.half_lost`); None without a mask. The
+    matte follows the truth's split of such pixels; the colours (a shadow kept off them, their shading)
+    follow the coverage, as they did before the tie rule."""
+    lost = getattr(frame.rendered, "half_lost", None)
+    if frame.mask is None or lost is None:
+        return frame.mask
+    covered = frame.mask.copy()
+    covered[lost] = 255
+    return covered
 
 
 def _multiply(img: np.ndarray, plate: np.ndarray, rect, fac: np.ndarray, keep: np.ndarray | None) -> np.ndarray:

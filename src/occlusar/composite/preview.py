@@ -118,7 +118,8 @@ def _lit(cfg: CompositeConfig, camera, rgb: np.ndarray, cfw: np.ndarray, objects
         state = FrameState(0, 0.0, rgb, cfw)
         light.before(state)
         step = FrameCompositor(setup.occ, setup.bias, setup.one_pass, cfg.occlusion, False, setup.warp)
-        state.out, state.mask, state.plain = step(state.rgb, cfw, tally)
+        state.rendered = step.render(cfw, tally)  # the light pass reads the half-covered pixels off it
+        state.out, state.mask, state.plain = step.finish(state.rgb, state.rendered, tally)
         light.after(state)
     finally:
         setup.occ.close()

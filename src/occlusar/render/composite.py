@@ -147,13 +147,17 @@ class Occluded:
 
 
 def blend_patches(
-    frame_rgb: np.ndarray, patches: list[Occluded], mask_threshold: int = 128
+    frame_rgb: np.ndarray, patches: list[Occluded], mask_threshold: int = 128, half_lost: list | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """`blend_premultiplied` for disjoint patches: the composited frame and the full-frame mask."""
+    """`blend_premultiplied` for disjoint patches: the composited frame and the full-frame mask. `half_lost`,
+    a list, gets each patch's (ys, xs) int arrays of the pixels at exactly the threshold that the mask left
+    out (`_mask_of`): they are still half covered, which the passes that recolour the frame need."""
     out = frame_rgb.copy()
     mask = np.zeros(frame_rgb.shape[:2], np.uint8)
     for p in patches:
-        _blend_into(out, mask, p.rgb, p.alpha, p.roi, mask_threshold)
+        lost = _blend_into(out, mask, p.rgb, p.alpha, p.roi, mask_threshold)
+        if half_lost is not None and lost is not None:
+            half_lost.append(lost)
     return out, mask
 
 
@@ -163,7 +167,8 @@ def blend_premultiplied(
     """Blend a premultiplied layer (h, w) placed at `roi` over the frame: ``rgb + (1 - a) * frame``.
 
     Returns the frame (H, W, 3) uint8 and the mask (H, W) uint8: 255 where the visible coverage is
-    at least `mask_threshold`/255 (half the pixel by default), 0 elsewhere.
+    over `mask_threshold`/255 (half the pixel by default), 0 where under; a pixel exactly at it (2 of a
+    4-sample pixel's samples) is 255 where its 3x3 neighbourhood's mean coverage is at least half (`_mask_of`).
     """
     out = frame_rgb.copy()
     mask = np.zeros(frame_rgb.shape[:2], np.uint8)
@@ -173,8 +178,9 @@ def blend_premultiplied(
 
 def _blend_into(
     out: np.ndarray, mask: np.ndarray, rgb: np.ndarray, alpha: np.ndarray, roi: Roi, mask_threshold: int
-) -> None:
-    """`blend_premultiplied` in place: `out` (H, W, 3) and `mask` (H, W) are written inside `roi`."""
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """`blend_premultiplied` in place: `out` (H, W, 3) and `mask` (H, W) are written inside `roi`. Returns
+    the frame's (ys, xs) int arrays of the pixels at exactly the threshold left out of the mask, or None."""
     import cv2
 
     x0, y0, x1, y1 = roi
@@ -182,7 +188,28 @@ def _blend_into(
     inv = cv2.merge([255 - alpha] * 3)  # (h, w, 3) uint8
     # rgb + round(frame * (255 - a) / 255), saturated: the same as the integer formula, faster than masking
     cv2.add(np.ascontiguousarray(rgb), cv2.multiply(region, inv, scale=1 / 255.0), dst=region)
-    mask[y0:y1, x0:x1][alpha >= mask_threshold] = 255
+    visible, tie = _mask_of(alpha, mask_threshold)
+    mask[y0:y1, x0:x1][visible] = 255
+    if tie is None:
+        return None
+    ys, xs = np.nonzero(tie & ~visible)
+    return (ys + y0, xs + x0) if len(ys) else None
+
+
+def _mask_of(alpha: np.ndarray, mask_threshold: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """The visible pixels (h, w) bool of a coverage (h, w) uint8, and those exactly at the threshold (or None
+    when there are none). A pixel at exactly the threshold (half of it: 2 of 4 samples) does not say on
+    which side of its centre the edge passes, and the truth splits such pixels about half and half; the 3x3
+    neighbourhood's mean coverage does (a straight edge's side), so it decides them."""
+    import cv2
+
+    visible = alpha >= mask_threshold
+    tie = alpha == mask_threshold
+    if not tie.any():
+        return visible, None
+    mean = cv2.blur(alpha.astype(np.float32), (3, 3), borderType=cv2.BORDER_CONSTANT)
+    visible &= ~tie | (mean >= mask_threshold - 0.5)
+    return visible, tie
 
 
 def split_mesh(mesh, max_faces: int = 20_000) -> list[tuple[object, np.ndarray]]:
