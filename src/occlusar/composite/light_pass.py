@@ -479,15 +479,24 @@ class LightPass(FramePass):
         cfw = frame.cam_from_world
         ahead = self._ahead.pop(frame.i, None)  # `before`'s projections (none for the frames held meanwhile)
         roi, px = ahead.result() if ahead is not None else (False, None)
-        shade = None
+        shade = seen = None
         if self.real_shadow_on_objects and frame.rendered is not None and frame.rendered.patches:
             # the mask, known only once blended, lies where the objects are drawn without the scene: drawn
             # around the samples there, the rectangle holds the one `after` cuts out around those on the mask
             px = self._samples_px(cfw) if px is None else px  # for `after` too (the same pose)
-            shade = self._ambient_render(cfw, frame.rendered.drawn(), px=px)
+            # which samples fall there: on the maps' thread while this one draws the factor (each render reads
+            # back only what it drew: their order changes no pixel)
+            seen = (
+                _done(_seen_on, frame.rendered, px)
+                if self._pool is None
+                else self._pool.submit(_seen_on, frame.rendered, px)
+            )
         else:
             px = None
-        self._renders[frame.i] = _FrameRenders(self._grid_depth(cfw, roi), shade, px=px)
+        grid = self._grid_depth(cfw, roi)
+        if seen is not None:
+            shade = self._ambient_render(cfw, None, px=px, seen=seen.result())
+        self._renders[frame.i] = _FrameRenders(grid, shade, px=px)
         self.seconds += time.perf_counter() - t0
 
     def after(self, frame: FrameState) -> None:
@@ -527,18 +536,14 @@ class LightPass(FramePass):
         x1, y1 = min(int(u.max()) + pad + 1, W), min(int(v.max()) + pad + 1, H)
         return x0, y0, x1, y1
 
-    def _ambient_render(self, cfw: np.ndarray, drawn: list | None, mask: np.ndarray | None = None, px=None):
+    def _ambient_render(self, cfw: np.ndarray, drawn: list | None, mask: np.ndarray | None = None, px=None, seen=None):
         """The objects' ambient-only render (rectangle, rgba (h, w, 4), depth (h, w)) around the shadowed
         samples that fall on `drawn` ((roi, (h, w) bool) pairs: where the objects are drawn, a superset of
-        the mask) or, given `mask`, on the mask; None when none does. `px`: `_samples_px(cfw)` if known."""
+        the mask) or, given `mask`, on the mask; None when none does. `px`: `_samples_px(cfw)` if known;
+        `seen`: which of them fall there (`_seen_on`), if known."""
         u, v = self._samples_px(cfw) if px is None else px
-        if mask is not None:
-            seen = mask[v, u] > 0
-        else:
-            seen = np.zeros(len(u), bool)
-            for (x0, y0, x1, y1), where in drawn:
-                inside = (u >= x0) & (u < x1) & (v >= y0) & (v < y1)
-                seen[inside] |= where[v[inside] - y0, u[inside] - x0]
+        if seen is None:
+            seen = mask[v, u] > 0 if mask is not None else _seen_in(drawn, u, v)
         if not seen.any():  # nothing to redraw: no render this frame
             return None
         x0, y0, x1, y1 = rect = self._rect(u[seen], v[seen])
@@ -615,6 +620,29 @@ class _FrameRenders:
     inline: bool = False
     px: tuple | None = None
     """`LightPass._samples_px` of the frame's pose when `render` computed it, for `after`."""
+
+
+def _seen_in(drawn: list, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(M,) bool: the pixels (u, v) (M,) each that fall on `drawn` ((roi, (h, w) bool) pairs)."""
+    seen = np.zeros(len(u), bool)
+    for (x0, y0, x1, y1), where in drawn:
+        inside = (u >= x0) & (u < x1) & (v >= y0) & (v < y1)
+        seen[inside] |= where[v[inside] - y0, u[inside] - x0]
+    return seen
+
+
+def _seen_on(rendered, px: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """`_seen_in` of where a frame's renders (`composite.frames.Rendered`) draw the objects."""
+    return _seen_in(rendered.drawn(), *px)
+
+
+def _done(f, *args):
+    """f(*args) as a finished Future."""
+    from concurrent.futures import Future
+
+    out = Future()
+    out.set_result(f(*args))
+    return out
 
 
 def _factor_maps(maps: ShadowMaps | None, renderer):

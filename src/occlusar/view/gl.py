@@ -338,6 +338,7 @@ class _Program:
         GL.glBindVertexArray(0)
         GL.glDeleteVertexArrays(1, [vao])
         self._locations: dict[str, int] = {}
+        self.factor_maps = None  # the `FactorMaps` whose uniforms a factor program holds (`_factor_uniforms`)
 
     def location(self, GL, name: str) -> int:
         loc = self._locations.get(name)
@@ -609,6 +610,11 @@ class ArrayRenderer:
         return textures
 
     def _factor_uniforms(self, program: _Program, maps: FactorMaps) -> None:
+        """The maps' uniforms of a factor program: set once per program and maps (a program keeps its
+        uniforms' values; the same maps are drawn every frame of a run)."""
+        if program.factor_maps is maps:
+            return
+        program.factor_maps = maps
         GL = self.GL
 
         def camera(prefix: str, K, cfw, side: int) -> None:
