@@ -88,9 +88,12 @@ def test_key_direction_and_ratio_recovered(direction):
     d = np.array(direction) / np.linalg.norm(direction)
     true = SceneLight(constant_sh([0.25] * 3), (KeyLight("directional", tuple(d), (1.0, 0.9, 0.8), 0.75),))
     rad = _observe(true, pts, nrm, albedo)
-    est = estimate_light(
-        rad, pts, nrm, _visibility(pts, nrm), EstimateConfig(directions=150, search_points=5000, lamp_directions=40)
+    # the per-channel measurement of the key (its colour and strength), as written until the twelfth round: the
+    # default gives the key the ambient's colour and the luminance fit's strength
+    cfg = EstimateConfig(
+        directions=150, search_points=5000, lamp_directions=40, key_colour_weight=1.0, key_strength="channels"
     )
+    est = estimate_light(rad, pts, nrm, _visibility(pts, nrm), cfg)
     assert est.stats["key_claimed"], est.stats
     k = est.keys[0]
     assert np.degrees(np.arccos(np.clip(np.dot(k.direction, d), -1, 1))) < 3.0

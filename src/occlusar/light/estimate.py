@@ -28,8 +28,11 @@ dimly lit): it is fixed by a prior on the albedo (`absolute_level`): by default 
 (the geometric mean of the 99.7th-99.95th percentiles of albedo x ambient, about the brightest 0.2 % of the
 surface seen) are taken as albedo 0.85 (white paint, paper), which varies less between scenes than the mean
 albedo or lower percentiles do; in luminance. The prior assumes that a near-white surface is among those seen,
-lit by the same light as the rest; in a room with none the light comes out too dim by their ratio. The ambient's colour is taken as neutral and
-the key's colour relative to it.
+lit by the same light as the rest; in a room with none the light comes out too dim by their ratio. The ambient's colour is taken as neutral, and
+by default the key's as well (`key_colour_weight`); the key's strength is the luminance fit's (the one the
+claim and the direction were decided on), not the luminance of per-channel fits: each channel's robust fit
+weighs its own texture's edges, their luminance came out 0.93-1.11 x the luminance fit's, and the level's
+shading then carried that error, the level taking the opposite one (the brightest surfaces are mostly lit).
 """
 
 from __future__ import annotations
@@ -111,6 +114,20 @@ class EstimateConfig:
     over a weaker, tilted gradient)."""
     min_gradient_agreement: float = 0.75
     """That fit is kept when its key ratio is at least this fraction of the search's."""
+    key_colour_weight: float = 0.0
+    """The key's colour relative to the ambient's (its per-channel ratios over their luminance, one fit per
+    channel) is taken to this power: 1 keeps the fits' colour, 0.5 goes halfway in log, 0 gives the key the
+    ambient's colour (both neutral: a white-balanced camera's view). Each channel's fit reads its own texture's
+    edges: on 36 generated lit scenes the key's red and blue over the truth's came out 0.79-1.26 and 0.77-1.41
+    (rms log 0.11 and 0.13), and a coloured object's luminance follows its dominant channel. Scored through
+    the composite on 18 of them (luminance error within 8 %): 1 gives 9, 0.5 12, 0 14."""
+    key_strength: str = "luminance"
+    """The key's ratio to the ambient written out and used by the level: "luminance", the luminance fit's (the
+    final fit, the one the claim and the direction were decided on), or "channels", the luminance of the three
+    per-channel fits' ratios (until the twelfth round). On 36 generated lit scenes the first is 0.966 x the
+    truth's in the median with std(log) 0.095, the second 0.977 x with 0.117; on a scene of saturated
+    per-cell colours under a coloured key (the single-ratio model of luminance is then only approximate) the
+    first reads weaker."""
     min_vertical_gradient: float | None = 0.0
     """Lower bound on the vertical part of that gradient (None: unbounded): the ambient is taken as no
     brighter from below than from above (sky, ceiling and windows above; the floor's bounce below). Where few
@@ -274,6 +291,8 @@ def estimate_light(
 
     if len(lum) < 200:
         raise ValueError(f"only {len(lum)} usable observations")
+    if cfg.key_strength not in ("luminance", "channels"):
+        raise ValueError(f"unknown key strength {cfg.key_strength!r}")
     if cfg.search_cells not in ("normal", "space"):
         raise ValueError(f"unknown search cells {cfg.search_cells!r}")
     cell = (
@@ -375,6 +394,7 @@ def estimate_light(
         cfg,
         np.ones(len(lum)),
         g_free=key is not None and stats.get("gradient_fit") == "kept",
+        ratio=r if key is not None and cfg.key_strength == "luminance" else None,
     )
     stats.update(light.stats)
     confidence = float(np.clip(gain / (3 * cfg.min_gain), 0, 1)) if claimed else 0.0
@@ -505,9 +525,24 @@ def _lamp_fit(fit: _Fit, normals, points, visibility, key: KeyLight):
 
 
 def _absolute(
-    radiance, normals, cos_v, cell, g, key: KeyLight | None, cfg: EstimateConfig, w, g_free: bool = True
+    radiance,
+    normals,
+    cos_v,
+    cell,
+    g,
+    key: KeyLight | None,
+    cfg: EstimateConfig,
+    w,
+    g_free: bool = True,
+    ratio: float | None = None,
 ) -> SceneLight:
-    """Per-channel key ratios with the direction fixed, then the absolute level from the mean albedo."""
+    """Per-channel key ratios with the direction fixed, then the absolute level from the brightest albedo.
+
+    radiance (N, 3) linear, normals (N, 3), cos_v (N,) the key's max(0, n.l) x falloff x V, cell (N,) the
+    albedo cells, g (3,) the luminance fit's ambient gradient. `ratio`: the luminance fit's key ratio; when
+    given, the per-channel ratios become that ratio times their colour to the power `cfg.key_colour_weight`
+    (luminance 1), and the level's shading uses it: on generated lit scenes the luminance of the three
+    channels' own ratios came out 0.93-1.11 x the luminance fit's, and the level then the other way."""
     ratios, grads = np.zeros(3), np.tile(g, (3, 1))
     if key is not None:
         for c in range(3):
@@ -515,6 +550,12 @@ def _absolute(
             fc.g_ridge = cfg.gradient_ridge
             fc.g_min_z = cfg.min_vertical_gradient
             ratios[c], grads[c], _ = fc.solve(cos_v, iters=10, g_free=g_free)
+        strength = float(luminance(ratios)) if ratio is None else ratio
+        if float(luminance(ratios)) > 1e-9 and cfg.key_colour_weight != 1.0:  # the colour damped
+            colour = np.maximum(ratios / float(luminance(ratios)), 1e-6) ** cfg.key_colour_weight
+            ratios = strength * colour / float(luminance(colour))
+        elif ratio is not None and float(luminance(ratios)) > 1e-9:  # the channels' own colour
+            ratios = ratios * (ratio / float(luminance(ratios)))
     rel_lum = float(luminance(ratios)) if key is not None else 0.0
     shading = 1 + np.sum(normals * g, axis=1) + rel_lum * cos_v  # luminance shading relative to the ambient's mean
     albedo_times_a = luminance(radiance) / np.maximum(shading, 1e-3)
