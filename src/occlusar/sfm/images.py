@@ -71,7 +71,8 @@ class ImportResult:
 def scan_photos(folder: Path) -> tuple[list[Path], list[tuple[str, str]]]:
     """Readable photos of `folder` (sorted by name) and (name, reason) for every other file.
 
-    A file counts as a photo when PIL can decode it fully (truncated JPEGs fail here).
+    A file counts as a photo when PIL can decode it fully (truncated JPEGs fail here; a JPEG is decoded at 1/8
+    scale in the DCT, which still reads every coded byte, at about half the CPU).
     """
     if not folder.exists():
         raise InputError(f"photo folder {folder} does not exist")
@@ -98,6 +99,8 @@ def _threads() -> int:
 def _unreadable_reason(path: Path) -> str | None:
     try:
         with Image.open(path) as im:
+            if im.format == "JPEG":  # decoded at 1/8 scale (in the DCT): every coded byte is still read
+                im.draft(im.mode, (max(1, im.width // 8), max(1, im.height // 8)))
             im.load()
     except UnidentifiedImageError:
         return "not an image"
@@ -141,7 +144,7 @@ def _import_one(src: Path, out_dir: Path, max_size: int) -> ImageInfo:
     with Image.open(src) as im:
         exif = im.getexif()
         sw, sh = im.size
-        oriented = ImageOps.exif_transpose(im)
+        oriented = ImageOps.exif_transpose(im, in_place=True) or im  # no copy when nothing turns
         ow, oh = oriented.size
         scale = min(1.0, max_size / max(ow, oh)) if max_size > 0 else 1.0
         dst = out_dir / src.name
