@@ -238,6 +238,51 @@ def test_gap_fill_top_closes_a_notch_open_to_the_regions_top_only_for_a_thing_th
     assert out[0:10, 10:14].all()  # the notch, between the thing on both sides, closed
 
 
+def test_side_fill_closes_a_notch_cut_into_a_things_side_below_the_top_unless_the_plate_explains_it():
+    from occlusar.moving.detect import side_fill
+
+    thing = np.zeros((40, 30), bool)
+    thing[0:35, 6:20] = True  # an upright thing standing above the region
+    now = thing.copy()
+    now[0:15, 6:13] = False  # camouflage cut its top left: a notch open to the top, 7 px deep
+    nothing = np.zeros_like(now)
+    valid = np.ones_like(now)
+    out = side_fill(now, nothing, valid, 4, 0.5)
+    assert np.array_equal(out, thing)  # the notch closed out to the outline below it, nothing beyond
+    mirrored = side_fill(now[:, ::-1], nothing, valid, 4, 0.5)
+    assert np.array_equal(mirrored, thing[:, ::-1])  # the same on the right side
+    wall = np.zeros_like(now)
+    wall[0:15, 6:13] = True
+    wall[0:15, 6:9] = False  # the plate explains 4 / 7 of the notch's pixels: the wall as reconstructed
+    assert np.array_equal(side_fill(now, wall, valid, 4, 0.5), now)
+    assert np.array_equal(side_fill(now, nothing, valid, 8, 0.5), now)  # a step below step_px: not a notch
+    assert np.array_equal(side_fill(now[5:], nothing[5:], valid[5:], 4, 0.5), thing[5:])  # notch rows 0-9 there
+    below = np.zeros((40, 30), bool)
+    below[3:38] = now[0:35]  # the same blob not reaching the region's top: its top is its own
+    assert np.array_equal(side_fill(below, nothing, valid, 4, 0.5), below)
+    lean = np.zeros_like(now)
+    for r in range(35):
+        lean[r, 6 + r // 2 : 18 + r // 2] = True  # a leaning thing: its outline moves a pixel every other row
+    assert np.array_equal(side_fill(lean, nothing, valid, 4, 0.5), lean)
+
+
+def test_the_holes_that_the_gap_fills_enclose_are_filled():
+    from occlusar.moving.detect import fill_holes, gap_fill
+
+    now = np.zeros((30, 40), bool)
+    now[:, 0:12] = True  # a box filling the region's left, standing above it
+    now[0:4, 30:40] = now[20:30, 12:40] = True  # and its right and bottom; camouflage took its middle
+    now[0:4, 12:30] = False  # open to the top there
+    previous = np.zeros_like(now)
+    previous[:, 0:34] = True  # last frame it was found whole (its right edge walked out of the strip 34-40)
+    out = gap_fill(now, previous, top=True)
+    hole = ~out[4:20, 12:30]
+    assert hole.all() and out[0:4].all()  # the fills closed the notch's mouth and left its middle open
+    assert fill_holes(out)[4:20, 12:30].all()  # which the refill closes
+    assert np.array_equal(fill_holes(now), now)  # a notch open to the region's border is not a hole
+    assert not fill_holes(out)[4:20, 34:40].any()  # nor is the strip the thing left
+
+
 def test_range_difference_is_the_largest_channel_outside_the_plates_window_range():
     # the definition written with numpy (per-channel min/max over the window, the largest excess, 0 inside)
     plate = _texture(3, 37, 53)

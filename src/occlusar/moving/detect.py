@@ -76,6 +76,14 @@ class DetectConfig:
     (`gap_fill`'s `top`): a thing standing above the region loses its top to camouflage in a notch open to
     the region's top (and to its side at a corner), which only last frame's foreground, there up to the top,
     can close."""
+    side_step_px: int = 4
+    """For a blob that reaches the region's top row: where its outline on one side steps inward by at least
+    this many pixels from one row to the row above (`side_fill`), the rows above are filled out to the
+    outline below, if the plate explains at most `side_explained` of the pixels added (0: not done)."""
+    side_explained: float = 0.5
+    """The largest share of a side fill's pixels that the plate may explain (`evidence`'s background)."""
+    refill_holes: bool = True
+    """After the gap and side fills, the holes their additions enclose are filled too (`fill_holes`)."""
     hold_search_px: int = 0
     """With `hold_px` and last frame's pixels: the held foreground first follows the thing's own motion,
     found by matching last frame's foreground pixels in this frame within +-this many pixels (0: held
@@ -308,16 +316,22 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = No
                 seen[np.unique(labels[carried & (m > 0)])] = True
             inside_ok &= seen[1:]
         keep[1:] &= border | inside_ok
-    m = keep[labels].astype(np.uint8)
-    # fill holes: background not connected to the region's border
-    inv = 1 - m
+    out = fill_holes(keep[labels].astype(np.uint8))
+    return column_fill(out) if cfg.column_fill else out
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """(h, w) bool: `mask` (h, w) bool or uint8 with its holes filled (background not 4-connected to the
+    region's border)."""
+    import cv2
+
+    inv = (np.asarray(mask) == 0).astype(np.uint8)
     n, labels = cv2.connectedComponents(inv, connectivity=4)
     border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
     hole = np.ones(n, bool)
     hole[border] = False
     hole[0] = False
-    out = (m > 0) | (hole[labels] & (inv > 0))
-    return column_fill(out) if cfg.column_fill else out
+    return (inv == 0) | (hole[labels] & (inv > 0))
 
 
 def column_fill(mask: np.ndarray) -> np.ndarray:
@@ -384,6 +398,57 @@ def gap_fill(mask: np.ndarray, previous: np.ndarray, top: bool = False) -> np.nd
         if add.any():
             out |= _closed_along_rows(add, mask)
     return out
+
+
+def side_fill(
+    mask: np.ndarray, background: np.ndarray, valid: np.ndarray, step_px: int, explained: float
+) -> np.ndarray:
+    """(h, w) bool: `mask` (h, w) bool with the notches cut into the sides of its blobs that reach the region's
+    top row closed. An upright thing standing above the region keeps its outline up to the top; where its
+    colours match the wall behind it, the comparison cuts a notch into its side, open to the top, which the
+    column fill cannot close (the notch holds no foreground above it) and which last frame's foreground
+    does not cover when the camouflage lasts two frames. Such a notch shows as a step inward of the
+    outline, going up, of at least `step_px` pixels (a leaning thing's outline moves a pixel a row): the
+    rows above are filled from the outline below the step to the blob. Kept only where the plate explains
+    (background (h, w) bool: `evidence`'s) at most `explained` of the pixels added where it shows the scene
+    (valid (h, w) bool): beside a head, or where a thing left, the wall shows as it was reconstructed; a
+    camouflaged thing differs from it, below the colour thresholds but not by nothing."""
+    if step_px <= 0 or not mask[0].any():
+        return mask
+    import cv2
+
+    _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    out = mask.copy()
+    for b in np.unique(labels[0][mask[0]]):
+        blob = labels == b
+        for flip in (False, True):
+            add = _side_add(blob[:, ::-1] if flip else blob, step_px)
+            if add is None:
+                continue
+            add = (add[:, ::-1] if flip else add) & ~mask
+            n = int((add & valid).sum())
+            if n and int((add & valid & background).sum()) <= explained * n:
+                out |= add
+    return out
+
+
+def _side_add(blob: np.ndarray, step_px: int) -> np.ndarray | None:
+    """(h, w) bool: for one blob (h, w) bool, the pixels between its left outline and the outline's column
+    below its lowest inward step of >= `step_px` (going up), in the rows above that step up to the first
+    row that reaches that column; None where its outline has no such step."""
+    h, w = blob.shape
+    has = blob.any(axis=1)
+    left = np.where(has, np.argmax(blob, axis=1), w)
+    steps = np.flatnonzero(has[1:] & (left[:-1] - left[1:] >= step_px))
+    if len(steps) == 0:
+        return None
+    y = int(steps.max())  # the lowest step: row y steps inward from row y + 1
+    xb = int(left[y + 1])
+    run = np.logical_and.accumulate((left[: y + 1] > xb)[::-1])[::-1]  # from row y up, while inside
+    cols = np.arange(w)[None, :]
+    add = np.zeros_like(blob)
+    add[: y + 1] = run[:, None] & (cols >= xb) & (cols < left[: y + 1, None])
+    return add
 
 
 def _closed_along_rows(add: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -503,6 +568,13 @@ class MoverDetector:
                     core = _shifted(core, d) if d is not None else np.zeros_like(core)
                 weak = weak | (core & ~info["background"])
         mask = cleanup(hysteresis(strong, weak, carried), self.cfg, carried)
+        filled = mask
         if self.cfg.gap_fill and previous is not None and previous.any() and mask.any():
             mask = gap_fill(mask, previous, self.cfg.gap_fill_top)
+        if self.cfg.side_step_px > 0 and mask.any():
+            mask = side_fill(mask, info["background"], valid, self.cfg.side_step_px, self.cfg.side_explained)
+        if self.cfg.refill_holes and mask is not filled and (mask ^ filled).any():
+            # the fills' additions can close a notch's mouth (the top fill holds its top rows, a camouflaged
+            # box's middle is left open below them): what they enclose is the thing too
+            mask = fill_holes(mask)
         return mask, info
