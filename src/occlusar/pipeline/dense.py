@@ -30,7 +30,6 @@ from ..light.stage import summary_rows as light_rows
 from ..mesh import MeshConfig, run_mesh
 from ..mesh.texture import TextureConfig, run_texture
 from ..workspace import Workspace
-from .beside import BesideMapping, light_worker_imports  # noqa: F401 - re-exported
 from .names import DENSE_STAGES, TASK_MODULES  # noqa: F401 - re-exported
 
 log = logging.getLogger(__name__)
