@@ -391,10 +391,10 @@ def vce_weight(model, points, working, used, rounds=6, **kw) -> float:
     return float(w)
 
 
-def centre_sigma(pb) -> dict:
-    """{photo: standard deviation (ground units, 3D: sqrt of the trace) of its camera centre} after
-    pb.solve(), from the normal equations scaled by the a-posteriori unit variance. The control points'
-    positions count as exact (or as their prior), so this is what the measures' noise alone leaves."""
+def _normal_blocks(pb):
+    """After pb.solve(): the residuals (rt, rg), the control measures' camera Jacobian Jc_g, their weights (wt,
+    wg), the number of intrinsics ni and of camera parameters nc, and the normal equations' blocks U (nc, nc)
+    cameras, V (points, 3, 3) points (no prior), W (points, nc, 3)."""
     rt, rg, Jc_t, Jc_g, Jp = pb._blocks(pb.x)
     ni = len(pb.intr0())
     nc = ni + 6 * pb.ni
@@ -404,6 +404,14 @@ def centre_sigma(pb) -> dict:
     W = np.zeros((pb.np_, nc, 3))
     np.add.at(V, pb.obs_p, np.einsum("o,oai,oaj->oij", wt, Jp, Jp))
     np.add.at(W, pb.obs_p, np.einsum("o,oai,oaj->oij", wt, Jc_t, Jp))
+    return rt, rg, Jc_g, wt, wg, ni, nc, U, V, W
+
+
+def centre_sigma(pb) -> dict:
+    """{photo: standard deviation (ground units, 3D: sqrt of the trace) of its camera centre} after
+    pb.solve(), from the normal equations scaled by the a-posteriori unit variance. The control points'
+    positions count as exact (or as their prior), so this is what the measures' noise alone leaves."""
+    rt, rg, Jc_g, wt, wg, ni, nc, U, V, W = _normal_blocks(pb)
     V[pb.n_tie_pts :] += pb.prior_w * np.eye(3)[None]
     X = pb.unpack(pb.x)[3]
     ssr = float(np.sum(wt[:, None] * rt**2) + np.sum(wg[:, None] * rg**2))
@@ -528,15 +536,7 @@ def micmac_working(cams, model):
 
 def vce(pb):
     """Variance components of tie and control observations after pb.solve(): (s2_tie, s2_gcp, red_tie, red_gcp)."""
-    rt, rg, Jc_t, Jc_g, Jp = pb._blocks(pb.x)
-    ni = len(pb.intr0())
-    nc = ni + 6 * pb.ni
-    wt, wg = pb._weights(rt, rg)
-    U = np.einsum("o,oai,oaj->ij", wt, Jc_t, Jc_t) + np.einsum("o,oai,oaj->ij", wg, Jc_g, Jc_g)
-    V = np.zeros((pb.np_, 3, 3))
-    W = np.zeros((pb.np_, nc, 3))
-    np.add.at(V, pb.obs_p, np.einsum("o,oai,oaj->oij", wt, Jp, Jp))
-    np.add.at(W, pb.obs_p, np.einsum("o,oai,oaj->oij", wt, Jc_t, Jp))
+    rt, rg, Jc_g, wt, wg, ni, nc, U, V, W = _normal_blocks(pb)
     Vinv = np.linalg.inv(V)
     S = U - np.einsum("pci,pij,pdj->cd", W, Vinv, W)
     C = np.linalg.inv(S)
