@@ -7,6 +7,14 @@ centres). Writes OUT/scaling.json and OUT/scaling.png.
 
     python benchmarks/scaling.py --out /tmp/scaling --photos 25 100 300 [--until mapping] [--width 400]
     python benchmarks/scaling.py --out /tmp/scaling --speedup WS --rounds 3   # dense stage, 1 vs 2 local processes
+    python benchmarks/scaling.py --out /tmp/scaling --photos 300 100 --bare --rounds 2   # against bare pycolmap
+
+`--bare`: each scene's reconstruct is timed against a bare pycolmap SfM of the same photos with the same
+matching (pycolmap's extract_features, then for retrieval a visual index trained on the set's own sample by
+occlusar's rule and pycolmap's `match_vocabtree` with the same neighbours per photo, or `match_exhaustive`;
+then `incremental_mapping`, every other option pycolmap's default), in this process; `--rounds` rounds, the
+order of the two alternating (reconstruct first in the first round), each reconstruct in a fresh workspace;
+the bare model's registration and camera errors against the truth too.
 
 CPU seconds count the command and every process under it: this process is made a child subreaper, so
 the local pool's forkserver and workers, orphaned for a moment when the command exits, are reaped here
@@ -83,14 +91,80 @@ def score(scene: Path, ws_root: Path) -> dict:
     return out
 
 
-def run_scene(n: int, out: Path, args) -> dict:
+def bare_same_options(images: Path, work: Path, matcher: str, num_neighbours: int = 15) -> dict:
+    """Bare pycolmap SfM of `images` in this process: extract_features, then retrieval (a visual index trained on
+    the set's own descriptors as occlusar trains it, pycolmap's match_vocabtree with `num_neighbours` per photo)
+    or exhaustive matching, then incremental_mapping; pycolmap's defaults otherwise. Stage times, wall and CPU
+    seconds (every thread of this process), and the model that registered the most photos."""
+    from occlusar.sfm import colmap_adapter as colmap
+    from occlusar.sfm import retrieval
+
+    pycolmap = colmap._pycolmap()
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    db = work / "database.db"
+    t0, c0 = time.perf_counter(), time.process_time()
+    with colmap.colmap_log(work / "bare.log"):
+        pycolmap.extract_features(str(db), str(images), device=pycolmap.Device.cpu)
+        t1 = time.perf_counter()
+        if matcher == "exhaustive":
+            pycolmap.match_exhaustive(str(db), device=pycolmap.Device.cpu)
+        else:
+            feats = colmap.read_features(db)
+            sample = retrieval.sample_descriptors({k: d for k, (_, d) in feats.items()})
+            del feats
+            tree = work / "vocab_tree.bin"
+            colmap.build_vocab_tree(sample, tree, retrieval.num_words(len(sample)))
+            pairing = pycolmap.VocabTreePairingOptions()
+            pairing.vocab_tree_path = str(tree)
+            pairing.num_images = min(num_neighbours, len(list(images.iterdir())) - 1) + 1  # the query comes back too
+            pycolmap.match_vocabtree(str(db), pairing_options=pairing, device=pycolmap.Device.cpu)
+        t2 = time.perf_counter()
+        (work / "sparse").mkdir()
+        recs = pycolmap.incremental_mapping(str(db), str(images), str(work / "sparse"))
+        t3 = time.perf_counter()
+    cpu = time.process_time() - c0
+    best = max(recs, key=lambda k: recs[k].num_reg_images()) if recs else None
+    return {
+        "wall_s": round(t3 - t0, 2),
+        "cpu_s": round(cpu, 2),
+        "extract_s": round(t1 - t0, 2),
+        "match_s": round(t2 - t1, 2),
+        "map_s": round(t3 - t2, 2),
+        "best_model": str(work / "sparse" / str(best)) if best is not None else None,
+    }
+
+
+def score_bare(scene: Path, model_dir: str | None) -> dict:
+    """Registration and camera errors of the bare model against the room's truth."""
+    from occlusar.bench.evaluate import camera_errors, sfm_model_summary
+
+    if model_dir is None:
+        return {"registered": 0}
+    truth = {
+        k: np.array(v) for k, v in json.loads((scene / "truth" / "photos_world_from_cam.json").read_text()).items()
+    }
+    summary, est = sfm_model_summary(Path(model_dir))
+    errs, _ = camera_errors(est, truth)
+    return {
+        "registered": summary["registered"],
+        "mean_reprojection_error_px": summary["mean_reprojection_error_px"],
+        "median_rotation_error_deg": errs.get("median_rotation_error_deg"),
+        "median_center_error_m": errs.get("median_center_error_m"),
+    }
+
+
+def run_scene(n: int, out: Path, args, bare_first: bool = False) -> dict:
     from occlusar.synth.rooms import RoomConfig, generate_room
     from occlusar.workspace import Workspace
 
     scene = out / f"room{n}"
     generate_room(scene, RoomConfig(n_photos=n, seed=n, width=args.width, height=args.width * 3 // 4))
     ws_root = out / f"ws{n}"
-    if args.fresh and not args.collect:
+    bare = None
+    if args.bare and bare_first:  # the photos themselves: at this size the working copies are their copies
+        bare = bare_same_options(scene / "photos", out / f"bare{n}", args.matcher)
+    if (args.fresh or args.bare) and not args.collect:
         shutil.rmtree(ws_root, ignore_errors=True)
     cmd = [
         sys.executable,
@@ -131,6 +205,15 @@ def run_scene(n: int, out: Path, args) -> dict:
         "rss_mb_every_2s": [round(r / 2**20) for _, r in samples[::10]],
     }
     res.update(score(scene, ws_root))
+    if args.bare:
+        if bare is None:
+            bare = bare_same_options(scene / "photos", out / f"bare{n}", args.matcher)
+        bare["load_average"] = os.getloadavg()
+        bare.update(score_bare(scene, bare["best_model"]))
+        res["bare"] = bare
+        res["order"] = "bare first" if bare_first else "reconstruct first"
+        res["ratio_to_bare"] = round(wall / bare["wall_s"], 3)
+        res["cpu_ratio_to_bare"] = round(cpu / bare["cpu_s"], 3)
     print(json.dumps({k: v for k, v in res.items() if k != "command"}, default=float), flush=True)
     return res
 
@@ -256,6 +339,9 @@ def main() -> None:
     ap.add_argument(
         "--speedup", type=Path, default=None, help="a finished workspace: time its dense stage at 1 and 2 processes"
     )
+    ap.add_argument(
+        "--bare", action="store_true", help="time each reconstruct against bare pycolmap SfM of the same photos"
+    )
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--quality", default="draft", help="--speedup: the dense preset (draft, as the scenes above)")
     args = ap.parse_args()
@@ -267,9 +353,25 @@ def main() -> None:
         print(json.dumps(res, indent=2))
         return
     results = []
-    for n in args.photos:
-        results.append(run_scene(n, args.out, args))
-        (args.out / "scaling.json").write_text(json.dumps(results, indent=2, default=float))
+    if args.bare:
+        for i in range(args.rounds):
+            for n in args.photos:
+                results.append(run_scene(n, args.out, args, bare_first=bool(i % 2)))
+                (args.out / "scaling.json").write_text(json.dumps(results, indent=2, default=float))
+        summary = {
+            n: {
+                k: float(np.median([r[k] for r in results if r["photos"] == n]))
+                for k in ("ratio_to_bare", "cpu_ratio_to_bare", "wall_s", "cpu_s")
+            }
+            for n in args.photos
+        }
+        (args.out / "bare_summary.json").write_text(json.dumps(summary, indent=2))
+        print(json.dumps(summary, indent=2))
+        results = results[-len(args.photos) :]  # the plot: the last round
+    else:
+        for n in args.photos:
+            results.append(run_scene(n, args.out, args))
+            (args.out / "scaling.json").write_text(json.dumps(results, indent=2, default=float))
     plot(results, args.out / "scaling.png")
     print(f"wrote {args.out / 'scaling.json'} and {args.out / 'scaling.png'}")
 
