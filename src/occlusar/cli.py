@@ -33,7 +33,7 @@ EXIT_INTERRUPTED = 130
 
 # Output-like parameters of the commands, named in a disk-full message when the OSError has no path.
 _OUTPUT_PARAMS = ("output", "out", "workspace", "masks_dir", "poses_out", "poses_path", "compare")
-_run: dict = {"verbose": 0, "params": {}}
+_run: dict = {"verbose": 0, "params": {}, "end_promptly": False}
 _NO_ARGS_IS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())  # click >= 8.2
 
 
@@ -88,6 +88,27 @@ def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
     ctx.obj["quiet"] = quiet
     _run["verbose"] = 0 if quiet else verbose
     _configure_logging(-1 if quiet else verbose)
+
+
+def end_promptly() -> None:
+    """Called by a command when everything it writes is written and closed, no thread or process of its own is
+    left and nothing it needs runs at exit: when the command line is the process's own entry (`main()` without
+    arguments: the console script, `python -m occlusar`), the process then ends with `os._exit` once the
+    command returns, after flushing stdout, stderr and the log handlers, instead of tearing the interpreter down
+    (freeing every module of OpenCV, pycolmap, Open3D, numba, SciPy: a few tenths of a CPU second after
+    reconstruct's last stage). A `main(argv)` call inside a process (the tests) returns as before."""
+    _run["end_promptly"] = True
+
+
+def _exit_now(code: int) -> None:
+    """Flush what the process wrote, then end it with `code` without the interpreter's teardown."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(code)
 
 
 def _fail(message: str, code: int, color: str = "red") -> None:
@@ -147,15 +168,20 @@ def _shell_completion() -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Console entry point: runs the group; every failure becomes one line on stderr and an exit code."""
+    """Console entry point: runs the group; every failure becomes one line on stderr and an exit code.
+
+    Without `argv` (the process's entry) a command that asked for it (`end_promptly`) and succeeded ends the
+    process at once."""
     args = sys.argv[1:] if argv is None else list(argv)
-    _run.update(verbose=0, params={})
+    _run.update(verbose=0, params={}, end_promptly=False)
     _shell_completion()
     try:
         # Not cli.main(): it turns KeyboardInterrupt and EOFError alike into click's Abort, so an
         # unexpected EOFError (a truncated file) would read as an interruption.
         with cli.make_context("occlusar", args) as ctx:
             cli.invoke(ctx)
+        if argv is None and _run["end_promptly"]:
+            _exit_now(0)
     except OcclusarError as e:
         _fail(f"error: {e}", e.exit_code)
     except KeyboardInterrupt:

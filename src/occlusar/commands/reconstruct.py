@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from ..camera import OPENCV, intrinsics_help, parse_intrinsics
+from ..cli import end_promptly
 from ..console import summary
 from ..dense.config import QUALITIES
 from ..errors import OcclusarError
@@ -298,6 +299,10 @@ def command(
             sift=sift,
             refine_distortion=refine_distortion,
         )
+    # Every output is written (atomically) and the manifest too, the pool and the threads beside the mapper
+    # are joined: the process may end without tearing the interpreter down (about 0.5 CPU-s of freeing
+    # pycolmap, Open3D, numba and SciPy after the last stage).
+    end_promptly()
 
 
 class _removed_if_failed:
