@@ -315,7 +315,7 @@ def test_the_prepared_renderer_holds_the_light_pass_programs(tmp_path):
 @pytest.mark.slow
 def test_the_maps_made_before_the_runs_renderer_give_the_same_frames(small_scene, tmp_path, monkeypatch):
     """With a key light the shadow maps are rendered and built from the inputs while the run's renderer is
-    made (`LightPass.early`, a renderer of the maps' thread): the frames are those of maps rendered at the
+    made (`LightPass.early`: by that renderer, in its thread): the frames are those of maps rendered at the
     loop's start by the run's renderer, byte for byte, and the early path does not render them again."""
     import cv2
 

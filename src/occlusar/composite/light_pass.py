@@ -21,7 +21,6 @@ from ..geometry import invert
 from ..light.model import GAMMA, KeyLight, SceneLight, headlight, luminance, parse_direction, read_light
 from ..light.shading import ShaderLight
 from .passes import FramePass, FrameState, PassRun
-from .shadows import MAP_PX as MAP_SIDE
 from .shadows import ShadowMaps, render_maps, rigid
 
 log = logging.getLogger(__name__)
@@ -110,39 +109,53 @@ class LightPass(FramePass):
         self._early = None  # the maps made before the run's renderer is (`early`), a Future
 
     def early(self, objects: list, occluder, own_renderer: bool) -> None:
-        """The shadow maps made from the inputs alone, in the maps' thread, while the run's renderer is still
-        being made (`view.gl.prepare`: the frame loop's thread waits for it, about a quarter of a second on
-        2 cores): their depth renders by a small renderer of that thread's own (the same driver and
-        programs: the same depths), then `_build`. Only where the run draws array objects with a renderer
-        of its own (an `view.gl.ArrayRenderer`), and for a key light: that renderer's first render costs ~65
-        ms of CPU (llvmpipe generates the code of its draw and of the multisample resolve), more than the
-        contact shadow's maps alone take to make in the frame loop (two renders and no key map); elsewhere
-        `start` renders them with the run's renderer."""
+        """The shadow maps made from the inputs alone while the run's renderer is still being made
+        (`view.gl.prepare`: the frame loop's thread waits for it, about a quarter of a second on 2 cores):
+        their depth renders by that renderer itself, in its thread, once made (`view.gl.on_prepared`: its
+        programs, the same depths as `start`'s renders; a GL context of the maps' own, made and drawn in for
+        the first time, its draws' code generated again, cost ~0.15 CPU s more a run), then `_build` in the
+        maps' thread, beside the renderer's warm-up.
+        Only where the run draws array objects with the renderer `prepare` makes (elsewhere, and where a
+        job comes too late for it, `start` renders them with the run's renderer); the contact shadow alone
+        (the headlight) too: its two maps."""
         arrays = all(getattr(o, "primitives", None) is not None for o in objects)
-        key = self.light is not None and bool(self.light.keys)
-        if not (self.shadows and key and own_renderer and arrays and occluder is not None and objects):
+        if not (self.shadows and own_renderer and arrays and occluder is not None and objects):
             return
-        from concurrent.futures import ThreadPoolExecutor
+        from concurrent.futures import Future, ThreadPoolExecutor
 
+        from ..view.gl import on_prepared
+
+        renders: Future = Future()
+        objects = list(objects)
+
+        def job(renderer) -> None:  # in the renderer's thread; None: no renderer, `start` renders them
+            try:
+                renders.set_result(None if renderer is None else self._renders_on(renderer, objects, occluder))
+            except Exception as e:  # a driver error: the run's renderer draws them at the start instead
+                log.debug("shadow maps: not rendered before the run (%s)", e)
+                renders.set_result(None)
+
+        if not on_prepared(job):
+            return
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="shadow-maps")
-        self._early = self._pool.submit(self._early_maps, list(objects), occluder)
+        self._early = self._pool.submit(self._early_maps, renders, objects)
 
-    def _early_maps(self, objects: list, occluder) -> tuple | None:
-        """`_build` on the maps' renders by a renderer of this thread's own; None where it cannot be made
-        (`start` then renders them with the run's renderer)."""
-        from ..view.gl import ArrayRenderer
+    def _early_maps(self, renders, objects: list) -> tuple | None:
+        """`_build` on the maps' renders made before the run (`early`), once they are; None where they could
+        not be made (`start` then renders them with the run's renderer)."""
+        renders = renders.result()
+        return None if renders is None else self._build(renders, objects)
 
+    def _renders_on(self, r, objects: list, occluder):
+        """The maps' depth renders by renderer `r` (an `view.gl.ArrayRenderer`, its context current), the
+        objects and the scene added under names of their own and removed after."""
+        names = [f"shadow-maps:object:{i}" for i in range(len(objects))]
         try:
-            r = ArrayRenderer(MAP_SIDE, MAP_SIDE)
-        except Exception as e:  # no second GL context here: the run's renderer draws them
-            log.debug("shadow maps: no renderer of their own (%s)", e)
-            return None
-        try:
-            names = [f"object:{i}" for i in range(len(objects))]
             for name, o in zip(names, objects):
                 r.add_primitives(name, o.primitives, pose=o.world_from_object)
-            r.add_depth_mask("scene", occluder)  # one mesh: a depth render is the nearest surface, in any order
-            renders = self._render_maps(
+            # one mesh: a depth render is the nearest surface, in any order (the run's chunks give the same)
+            r.add_depth_mask("shadow-maps:scene", occluder)
+            return self._render_maps(
                 lambda view, only: r.render_depth(
                     view.K,
                     view.cam_from_world,
@@ -154,13 +167,13 @@ class LightPass(FramePass):
                     culled=False,
                 ),
                 names,
-                ["scene"],
+                ["shadow-maps:scene"],
                 [o.hull_world() for o in objects],
                 occluder,
             )
         finally:
-            r.close()
-        return self._build(renders, objects)
+            for name in names + ["shadow-maps:scene"]:
+                r.remove_mesh(name)
 
     def _render_maps(self, render_depth, objects: list[str], scene: list[str], hulls: list, occluder):
         """`render_maps` of this light for the objects (renderer names, hulls (M, 3) each) and scene."""
@@ -335,9 +348,7 @@ class LightPass(FramePass):
             return
         rect, fac = grid
         if frame.out is not None:
-            covered = _covered(frame)
-            keep = None if covered is None else covered[rect[1] : rect[3], rect[0] : rect[2]] > 0
-            frame.out = _multiply(frame.out, frame.rgb, rect, fac, keep)
+            frame.out = _multiply(frame.out, frame.rgb, rect, fac, _covered_in(frame, rect))
         if frame.plain is not None and frame.plain is not frame.out:
             x0, y0, x1, y1 = rect
             same = np.all(frame.plain[y0:y1, x0:x1] == frame.rgb[y0:y1, x0:x1], axis=-1)
@@ -512,8 +523,8 @@ class LightPass(FramePass):
             drawn = _FrameRenders(self._grid_depth(frame.cam_from_world), None, inline=True)
         self.frames += 1
         self._darken(frame, drawn.grid_depth)
-        if self.real_shadow_on_objects and frame.mask is not None:
-            self._shade_objects(frame, drawn, _covered(frame))
+        if self.real_shadow_on_objects and frame.mask is not None and (drawn.inline or drawn.shade is not None):
+            self._shade_objects(frame, drawn, _covered(frame))  # (nothing to redraw without its render)
         self.after_seconds += time.perf_counter() - t0
 
     def _samples_px(self, cfw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -675,6 +686,20 @@ def _covered(frame: FrameState) -> np.ndarray | None:
         return frame.mask
     covered = frame.mask.copy()
     covered[lost] = 255
+    return covered
+
+
+def _covered_in(frame: FrameState, rect) -> np.ndarray | None:
+    """`_covered(frame)`'s rectangle (x0, y0, x1, y1) as (h, w) bool, without copying the whole mask."""
+    if frame.mask is None:
+        return None
+    x0, y0, x1, y1 = rect
+    covered = frame.mask[y0:y1, x0:x1] > 0
+    lost = getattr(frame.rendered, "half_lost", None)
+    if lost is not None:
+        ys, xs = lost
+        inside = (ys >= y0) & (ys < y1) & (xs >= x0) & (xs < x1)
+        covered[ys[inside] - y0, xs[inside] - x0] = True
     return covered
 
 

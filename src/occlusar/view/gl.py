@@ -939,22 +939,69 @@ def prepare(width: int, height: int, lambert=(0.45, 0.55), more=()) -> None:
     if "future" in _PREPARED:
         return
     future: Future = Future()
+    jobs = _PREPARED["jobs"] = _Jobs()
     _PREPARED["future"] = future
 
     def work():
+        r = None
         try:
             r = ArrayRenderer(width, height)
+            jobs.run(r)  # those asked for by now first: their work in other threads overlaps the warm-up
             r._warm_up(lambert, more)
+            jobs.run(r, last=True)
             r._egl.release()
             future.set_result(r)
         except BaseException as e:  # no EGL here, or a driver error: `take_prepared` makes one itself
+            jobs.run(None, last=True)
             future.set_exception(e)
 
     threading.Thread(target=work, name="gl-prepare", daemon=True).start()
 
 
+def on_prepared(job) -> bool:
+    """Have `job(renderer)` run in `prepare`'s thread, its context current, on the renderer it is making,
+    before `take_prepared` hands that over: right after the renderer is made when asked for by then, else
+    once its programs are warmed up (`job(None)` if it cannot be made). True when taken; False where no
+    renderer is being prepared (none asked for, or already handed over): the caller does the work itself.
+    The job removes what it adds and raises nothing (an exception is dropped). A depth render there is
+    the run's renderer's own: the same driver state, programs and pixels, without a second GL context
+    (whose first draws generate their code again) or a wait on the run's GL thread."""
+    jobs = _PREPARED.get("jobs")
+    return jobs is not None and jobs.add(job)
+
+
+class _Jobs:
+    """`on_prepared`'s jobs of one `prepare`: taken until its last `run`."""
+
+    def __init__(self):
+        import threading
+
+        self.lock, self.todo, self.open = threading.Lock(), [], True
+
+    def add(self, job) -> bool:
+        with self.lock:
+            if self.open:
+                self.todo.append(job)
+            return self.open
+
+    def run(self, renderer, last: bool = False) -> None:
+        while True:
+            with self.lock:
+                todo, self.todo = self.todo, []
+                if last and not todo:
+                    self.open = False
+            if not todo:
+                return
+            for job in todo:
+                try:
+                    job(renderer)
+                except Exception:  # the job's own fallback covers it
+                    pass
+
+
 def take_prepared() -> ArrayRenderer | None:
     """The renderer `prepare` made (waited for, made current in the calling thread), or None."""
+    _PREPARED.pop("jobs", None)
     future = _PREPARED.pop("future", None)
     if future is None:
         return None
