@@ -20,8 +20,12 @@ W, H, N = 96, 64, 3
 @pytest.fixture
 def no_prepared():
     """No renderer left prepared by an earlier test, none left for a later one."""
-    gl.take_prepared()
+    _drop_prepared()
     yield
+    _drop_prepared()
+
+
+def _drop_prepared():
     r = gl.take_prepared()
     if r is not None:
         r.close()
