@@ -41,7 +41,9 @@ def main() -> None:
         b = time.process_time()
         td = fuse.tracking_depth(depth, cfg.bilateral)
         c = time.process_time()
-        src = pyramid(td, seq.K_opencv, len(cfg.icp.iterations), cfg.icp.fine_step, cfg.icp.coarse_step)
+        icp = tracker.cfg.icp  # the steps fuse takes at this frame size (older trees have no coarsest_step)
+        steps = (icp.fine_step, icp.coarse_step) + ((icp.coarsest_step,) if hasattr(icp, "coarsest_step") else ())
+        src = pyramid(td, seq.K_opencv, len(icp.iterations), *steps)
         d = time.process_time()
         tracker.step(rgb, depth, src)
         cpu["decode"] += b - a

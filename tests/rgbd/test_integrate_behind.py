@@ -10,7 +10,10 @@ from .test_watchdog import small_sequence
 
 
 def _run(root, behind: bool):
-    cfg = fuse.FuseConfig(rgbd=root, integrate_behind=behind, voxel_size=0.02)
+    # every frame fused (the frames are 1 cm apart, at the default limits of leaving one out)
+    cfg = fuse.FuseConfig(
+        rgbd=root, integrate_behind=behind, voxel_size=0.02, integrate_min_rotation_deg=0, integrate_min_translation=0
+    )
     times, poses, vol, stats = fuse.track_and_fuse(fuse.open_sequence(cfg), cfg)
     return poses, vol, stats
 

@@ -27,13 +27,17 @@ class ICPConfig:
     """Correspondences whose normals differ by more than this are rejected."""
     huber: float = 0.02
     """Huber threshold of the point-to-plane residual (metres)."""
-    fine_step: int = 2
-    """Use every n-th pixel of every n-th row at the finest level (its iterations and the quality check);
-    coarser levels use every pixel. The model map is at most half size, so 2 still gives a source pixel or more per
-    model pixel: half the ICP time, the same accuracy (docs/design-notes.md)."""
+    fine_step: int = 3
+    """Use every n-th pixel of every n-th row at the finest level (its iterations and the quality check).
+    The model map is 0.4 of the frame's size, so 3 still gives about 0.7 source pixels per model pixel: 2 was
+    half the ICP time of 1 at the same accuracy, 3 a further third of the finest level's (docs/rgbd.md). `fuse`
+    takes no larger step than frame width / map width, rounded up (2 at 320x240, 1 at 160x120)."""
     coarse_step: int = 2
-    """Use every n-th pixel of every n-th row at the middle level (level 1); the coarsest uses every pixel.
+    """Use every n-th pixel of every n-th row at the middle level (level 1); the coarser ones: `coarsest_step`.
     The finest level refines what it finds: a quarter of its cost, the same accuracy (docs/design-notes.md)."""
+    coarsest_step: int = 2
+    """Use every n-th pixel of every n-th row at the levels below the middle one: the coarsest level's 8
+    iterations over every pixel of its 160x120 were a third of the ICP's work (docs/rgbd.md)."""
     stop_rotation_deg: float = 0.01
     """A level stops when the update rotates less than this ..."""
     stop_translation: float = 1e-4
@@ -81,6 +85,14 @@ class FuseConfig:
     """Fuse a tracked frame into the volume on a worker thread while the next frame is tracked: that frame's
     model map is raycast at the right pose from the volume without the frame just before it (ICP reads only
     the map, so the two never touch the same memory and the run stays deterministic)."""
+    integrate_min_rotation_deg: float = 2.0
+    """A tracked frame is fused only when it has turned more than this (degrees) ..."""
+    integrate_min_translation: float = 0.008
+    """... or moved more than this (metres) since the last frame fused, or when `integrate_max_skip` frames
+    in a row were left out; 0 and 0 fuse every frame (KinectFusion). A frame left out is still tracked
+    (its pose is written) and guides the next map's rays; its depth adds nothing the volume lacks."""
+    integrate_max_skip: int = 1
+    """Most tracked frames in a row left out of the volume by the two limits above."""
     constant_velocity: bool = False
     """Always also try ICP from the previous pose times the last frame-to-frame motion (else only when the
     previous-pose start fails or ends with a residual above half of `icp.max_rms`), keep the better."""

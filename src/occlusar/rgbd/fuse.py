@@ -11,11 +11,12 @@ ws.scene_ply and ws.scene_obj.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -109,11 +110,15 @@ class Tracker:
     """Frame-to-model tracking state: the volume, the last tracked pose and the model map raycast there."""
 
     def __init__(self, seq: RGBDSequence, cfg: FuseConfig):
-        self.cfg, self.K_opencv = cfg, seq.K_opencv
+        self.K_opencv = seq.K_opencv
         self.vol = TSDFVolume(cfg.voxel_size, cfg.trunc_voxels, cfg.max_depth)
         # the model map: model_scale of the frame, but not under 160 px wide (a smaller map loses tracking)
         scale = min(1.0, max(cfg.model_scale, 160 / seq.width))
         self.wm, self.hm = round(seq.width * scale), round(seq.height * scale)
+        # the finest level's step at most frame width / map width, rounded up: a small frame's map is the
+        # frame's own size, and a sparser grid than that lost accuracy (tests/rgbd/test_integrate_behind.py)
+        fine = min(cfg.icp.fine_step, max(1, math.ceil(seq.width / self.wm - 1e-6)))
+        self.cfg = cfg if fine == cfg.icp.fine_step else replace(cfg, icp=replace(cfg.icp, fine_step=fine))
         sx, sy = self.wm / seq.width, self.hm / seq.height
         self.Km = seq.camera.scaled_by(sx, sy).K_opencv
         self.world_from_last: np.ndarray | None = None
@@ -121,6 +126,9 @@ class Tracker:
         self._model = None  # (world_from_ref, vertices, normals) of the last raycast
         self._since_raycast = 0
         self._velocity = np.eye(4)  # prev_from_cam of the last tracked step
+        self._fused_pose: np.ndarray | None = None  # world_from_cam of the last frame fused (or queued)
+        self._skipped = 0  # tracked frames in a row left out of the volume
+        self.skipped_fusions = 0
         self._queued: tuple | None = None  # (tag, depth, rgb, world_from_cam) of the last tracked frame, unfused
         self._running: tuple | None = None  # (tag, thread, result box) of the integration running behind
         self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0, "pyramid_s": 0.0, "integrate_wait_s": 0.0}
@@ -142,7 +150,7 @@ class Tracker:
         during the next step (or `finish`); `fusing` / `queued` then name it by `tag`."""
         if self.world_from_last is None:
             self._integrate(depth, rgb, np.eye(4))
-            self.world_from_last, self._last_depth = np.eye(4), depth
+            self.world_from_last, self._last_depth, self._fused_pose = np.eye(4), depth, np.eye(4)
             return np.eye(4), ""
         self._wait()  # the volume holds every tracked frame but the last one
         t = time.perf_counter()
@@ -182,10 +190,29 @@ class Tracker:
         world_from_cam = ref @ res.ref_from_cam
         self._velocity = invert(self.world_from_last) @ world_from_cam
         self.world_from_last, self._last_depth = world_from_cam, depth
+        if self._skip_fusion(world_from_cam):
+            self._skipped += 1
+            self.skipped_fusions += 1
+            return world_from_cam, ""
+        self._skipped, self._fused_pose = 0, world_from_cam
         self._queued = (tag, depth, rgb, world_from_cam)
         if not self.cfg.integrate_behind:
             self._fuse_queued(wait=True)
         return world_from_cam, ""
+
+    def _skip_fusion(self, world_from_cam: np.ndarray) -> bool:
+        """Whether a tracked frame stays out of the volume: it barely moved from the last frame fused
+        (`FuseConfig.integrate_min_rotation_deg`, `integrate_min_translation`)."""
+        cfg = self.cfg
+        if cfg.integrate_min_rotation_deg <= 0 and cfg.integrate_min_translation <= 0:
+            return False
+        if self._fused_pose is None or self._skipped >= cfg.integrate_max_skip:
+            return False
+        d = invert(self._fused_pose) @ world_from_cam
+        cos = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+        turned = np.degrees(np.arccos(cos)) > cfg.integrate_min_rotation_deg
+        moved = np.linalg.norm(d[:3, 3]) > cfg.integrate_min_translation
+        return not (turned or moved)
 
     @property
     def fusing(self) -> str | None:
@@ -272,6 +299,7 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig, early: EarlyDecode | None
     # the tracker first: with the decode thread started before it (its volume then imported Open3D meanwhile) one
     # test run ended in "dictionary changed size during iteration" (cause not found)
     tracker = Tracker(seq, cfg)
+    cfg = tracker.cfg  # its ICP steps for this frame size
     t_start = time.perf_counter()
     # decode the next pairs and build their ICP pyramids while this one is tracked and fused
     with ThreadPoolExecutor(max_workers=1) as pool:
@@ -321,6 +349,7 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig, early: EarlyDecode | None
         "frames": len(frames),
         "tracked": tracked,
         "lost": len(lost),
+        "unfused": tracker.skipped_fusions,  # tracked frames left out of the volume (barely moved)
         "skipped": len(bad),
         "fps": round(len(frames) / wall, 2),
         "wall_s": round(wall, 2),
@@ -354,7 +383,7 @@ def _warm_mesh_behind() -> None:
 def source_pyramid(depth: np.ndarray, K: np.ndarray, cfg: FuseConfig) -> list:
     """The ICP source pyramid (`icp.pyramid`) of a frame's depth (H, W) float32 metres seen with K (3, 3)."""
     td = tracking_depth(depth, cfg.bilateral)
-    return pyramid(td, K, len(cfg.icp.iterations), cfg.icp.fine_step, cfg.icp.coarse_step)
+    return pyramid(td, K, len(cfg.icp.iterations), cfg.icp.fine_step, cfg.icp.coarse_step, cfg.icp.coarsest_step)
 
 
 def _read(seq: RGBDSequence, k: int, frame, cfg: FuseConfig, timing: dict, early: EarlyDecode | None) -> tuple:

@@ -119,19 +119,20 @@ def _downsample(d, max_jump):
 
 
 def pyramid(
-    depth: np.ndarray, K: np.ndarray, levels: int, fine_step: int = 1, coarse_step: int = 1
+    depth: np.ndarray, K: np.ndarray, levels: int, fine_step: int = 1, coarse_step: int = 1, coarsest_step: int = 1
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
     """[(vertices, normals, K_level, stride)] from fine (level 0) to coarse.
 
     With fine_step > 1 level 0 holds only every fine_step-th pixel of every fine_step-th row (stride =
     fine_step: the pixels ICP reads there), its normals still from the full-resolution neighbours; with
-    coarse_step > 1 level 1 likewise (`ICPConfig.coarse_step`); the other levels are whole (stride 1)."""
+    coarse_step > 1 level 1 likewise (`ICPConfig.coarse_step`), and the coarser levels with coarsest_step > 1
+    (`ICPConfig.coarsest_step`)."""
     out, d, Kl = [], depth, K.astype(np.float64)
     for lvl in range(levels):
         if lvl:
             d = downsample_depth(d)
             Kl = Camera.from_K(Kl, convention=OPENCV).scaled_by(0.5).K_opencv
-        step = fine_step if lvl == 0 else (coarse_step if lvl == 1 else 1)
+        step = fine_step if lvl == 0 else (coarse_step if lvl == 1 else coarsest_step)
         if step > 1:
             d32 = np.ascontiguousarray(d, np.float32)
             V, N = _grid_maps(d32, float(Kl[0, 0]), float(Kl[1, 1]), float(Kl[0, 2]), float(Kl[1, 2]), 0.05, step)
@@ -396,7 +397,7 @@ def _level(entry: tuple, lvl: int, cfg: ICPConfig) -> tuple[np.ndarray, np.ndarr
     """(vertices, normals, pixel step left to take) of a pyramid level under cfg's steps."""
     V, N = entry[0], entry[1]
     stride = entry[3] if len(entry) > 3 else 1
-    want = max(1, cfg.fine_step) if lvl == 0 else (max(1, cfg.coarse_step) if lvl == 1 else 1)
+    want = max(1, cfg.fine_step if lvl == 0 else (cfg.coarse_step if lvl == 1 else cfg.coarsest_step))
     return V, N, max(1, want // stride)
 
 
