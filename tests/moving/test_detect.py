@@ -61,6 +61,30 @@ def test_a_mover_filling_the_view_fits_no_gain_and_the_detector_keeps_the_last_n
     assert frac2 == 0.0 and sigma2 == sigma1 and det.sigma == sigma1 and np.array_equal(gain2, gain1)
 
 
+def test_the_frame_fit_leaves_out_the_excluded_pixels_and_counts_them_as_not_agreeing():
+    plate = _texture(0)
+    valid = np.ones(plate.shape[:2], bool)
+    frame = _frame(plate, (0.9, 0.9, 0.9))
+    det = MoverDetector()
+    gain1, _, _ = det.fit([frame], [plate], [valid])
+    # a thing over the left 60 %, its colours the plate's under another gain: a fit on every pixel
+    # (started from the last gain, capped band) takes many of its pixels for the scene and leans towards it
+    thing = frame.astype(np.float32)
+    thing[:, :96] = np.clip(plate[:, :96] * np.float32([0.8, 1.05, 0.8]), 0, 255)
+    thing = thing.astype(np.uint8)
+    found = np.zeros_like(valid)
+    found[:, :90] = True  # last frame's foreground, carried: most of the thing
+    det_all = MoverDetector()
+    det_all.fit([frame], [plate], [valid])
+    g_all, _, _ = det_all.fit([thing], [plate], [valid])
+    g_ex, _, frac = det.fit([thing], [plate], [valid], [found])
+    assert np.abs(g_ex - gain1).max() < 0.01 < np.abs(g_all - gain1).max()
+    assert frac < 0.45  # the share of all valid pixels that agree: the excluded ones are not counted in
+    # nothing excluded: the fit of before, the same numbers
+    a, b = MoverDetector().fit([thing], [plate], [valid], [None]), MoverDetector().fit([thing], [plate], [valid])
+    assert np.array_equal(a[0], b[0]) and a[1:] == b[1:]
+
+
 def test_range_and_census_differences_forgive_a_pixel_of_misregistration():
     plate = _texture(0)
     shifted = np.roll(plate, (1, -1), axis=(0, 1))

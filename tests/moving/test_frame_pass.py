@@ -137,3 +137,36 @@ def test_apply_hide_within_its_box_is_apply_hide_over_the_frame():
     assert na == nb > 0 and np.array_equal(a, b) and np.array_equal(ma, mb) and not np.array_equal(a, out)
     assert np.array_equal(mask, np.where(mask > 0, 255, 0))  # the mask given is not changed
     assert apply_hide(out.copy(), frame, mask, hide, (0, 0, 20, 20)) == (0, mask)  # an empty box: nothing
+
+
+def test_the_exposure_fit_leaves_out_last_frames_foreground_so_a_thing_covering_the_view_stays_found(scene):
+    import cv2
+
+    occ, mov, cfw = scene
+    plates = mov.render_plates(cfw)
+    x0, y0, x1, y1 = plates.regions[0]
+    colour = plates.raw[0][0]
+    big = cv2.resize(colour, (2 * colour.shape[1], 2 * colour.shape[0]), interpolation=cv2.INTER_LINEAR)
+    still = np.zeros((H, W, 3), np.float32)
+    still[y0:y1, x0:x1] = big[: y1 - y0, : x1 - x0]
+    # a thing whose colours lie near the scene's (the scene's own colours, turned and greener) walks in
+    # from the region's left and covers all of it: some of its pixels agree with the plate under a gain
+    # that leans towards it, so a fit on every pixel follows it frame by frame
+    thing = still[y0:y1, x0:x1][::-1, ::-1] * np.float32([0.8, 1.12, 0.8])
+    rng = np.random.default_rng(0)
+    found, gains = [], []
+    for share in (0.0, 0.2, 0.4, 0.55, 0.7, 0.85, 1.0):
+        frame = still.copy()
+        c = int(share * (x1 - x0))
+        frame[y0:y1, x0 : x0 + c] = thing[:, :c]
+        frame = np.clip(frame + rng.normal(0, 2.5, frame.shape), 0, 255).astype(np.uint8)
+        out = mov.find(frame, plates)
+        truth = np.zeros((H, W), bool)
+        truth[y0:y1, x0 : x0 + c] = True
+        assert not (out.matte > 127)[~truth].any()
+        found.append(int((out.matte > 127).sum()) / max(int(truth.sum()), 1))
+        gains.append(mov.detector.gain.copy())
+    # the exposure did not change: the gain stays the one fitted before the thing came (a fit on every pixel
+    # reached 0.3-0.6, every threshold then wrong, and found a sixth of the thing at the end)
+    assert np.abs(np.array(gains) - gains[0]).max() < 0.02
+    assert found[1] > 0.1 and found[-1] > 0.3

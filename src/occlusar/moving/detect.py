@@ -509,11 +509,20 @@ class MoverDetector:
         self.gain: np.ndarray | None = None
         self.sigma = 8.0
 
-    def fit(self, frames: list[np.ndarray], plates: list[np.ndarray], valids: list[np.ndarray]) -> tuple:
+    def fit(
+        self,
+        frames: list[np.ndarray],
+        plates: list[np.ndarray],
+        valids: list[np.ndarray],
+        excluded: list[np.ndarray | None] | None = None,
+    ) -> tuple:
         """One gain for the frame (one exposure), over all its regions: (gain (3,), sigma, agree fraction).
 
-        frames, plates: (h_i, w_i, 3) per region; valids: (h_i, w_i) bool. Started from the last frame's gain
-        when that fit was trustworthy (a third of the pixels agreed).
+        frames, plates: (h_i, w_i, 3) per region; valids: (h_i, w_i) bool; excluded: (h_i, w_i) bool or None
+        per region, pixels the fit must not use (last frame's foreground, carried: a thing found there is
+        not the scene, and where it covers much of the view and its colours lie near the plate's, the fit
+        follows it frame by frame). Started from the last frame's gain when that fit was trustworthy (a third
+        of the valid pixels, excluded ones counted, agreed).
         """
         v = np.concatenate([x.reshape(-1) for x in valids])
         step = max(1, len(v) // self.fit_pixels)  # a regular subsample: the gain has 3 unknowns
@@ -521,7 +530,16 @@ class MoverDetector:
         f = np.concatenate([np.asarray(x).reshape(-1, 3) for x in frames])[::step, None].astype(np.float32)
         p = np.concatenate([np.asarray(x).reshape(-1, 3) for x in plates])[::step, None].astype(np.float32)
         v = v[::step, None]
-        gain, sigma, agree = fit_gain(f, p, v, self.gain)
+        use = v
+        if excluded is not None and any(e is not None and e.any() for e in excluded):
+            e = np.concatenate(
+                [
+                    (np.zeros(x.size, bool) if e is None else e.reshape(-1))
+                    for x, e in zip(valids, excluded, strict=True)
+                ]
+            )
+            use = v & ~e[::step, None]
+        gain, sigma, agree = fit_gain(f, p, use, self.gain)
         frac = float(agree.sum()) / max(int(v.sum()), 1)
         if frac > 0.3:
             self.gain, self.sigma = gain, sigma

@@ -485,6 +485,16 @@ class MovingOccluders:
             rgb = cv2.warpPerspective(self.previous_rgb, H, size, flags=cv2.INTER_LINEAR)
         return mask, rgb
 
+    def _fit_excluded(self, prev: np.ndarray) -> np.ndarray | None:
+        """(h, w) bool: the pixels of a region that the frame's exposure fit leaves out, last frame's
+        foreground there `prev` (h, w) bool (carried) grown by the detector's carry (the thing walked); None
+        where there was none."""
+        import cv2
+
+        if not prev.any():
+            return None
+        return cv2.dilate(prev.astype(np.uint8), _disc(self.cfg.detect.carry_px)) > 0
+
     def __call__(self, rgb: np.ndarray, cam_from_world: np.ndarray) -> FrameMoving:
         """What moves in frame `rgb` (H, W, 3) uint8 seen from `cam_from_world` (4, 4), near the objects:
         `find(rgb, render_plates(cam_from_world))`, the GL work then the CPU work."""
@@ -515,16 +525,24 @@ class MovingOccluders:
             for k, (rect, raw) in enumerate(zip(plates.regions, plates.raw, strict=True))
             if (got := self._plate(rect, raw, rgb)) is not None
         ]
+        previous, previous_rgb = self._carried(cam_from_world)
+        prevs = [
+            previous[fy0:fy1, fx0:fx1][s // 2 :: s, s // 2 :: s][: small.shape[0], : small.shape[1]]
+            for *_, ((fx0, fy0, fx1, fy1), _, small, *_) in items
+        ]
         if items:
             gains = self.detector.fit(
-                [g[2] for *_, g in items], [g[3] for *_, g in items], [g[4] > 0 for *_, g in items]
+                [g[2] for *_, g in items],
+                [g[3] for *_, g in items],
+                [g[4] > 0 for *_, g in items],
+                [self._fit_excluded(p) for p in prevs],
             )
         r = max(2, round(self.cfg.snap_radius_720 * self.height / 720.0))
         k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
-        previous, previous_rgb = self._carried(cam_from_world)
-        for k_region, rect, ((fx0, fy0, fx1, fy1), crop, small, plate, depth, uv) in items:
+        for (k_region, rect, ((fx0, fy0, fx1, fy1), crop, small, plate, depth, uv)), prev in zip(
+            items, prevs, strict=True
+        ):
             out.region_px += crop.shape[0] * crop.shape[1]
-            prev = previous[fy0:fy1, fx0:fx1][s // 2 :: s, s // 2 :: s][: small.shape[0], : small.shape[1]]
             before = None
             if previous_rgb is not None:
                 before = previous_rgb[fy0:fy1, fx0:fx1]
