@@ -4,7 +4,13 @@ import numpy as np
 
 from occlusar.dense.normals import depth_normals
 from occlusar.geometry import se3
-from occlusar.mesh.fusion import fused_points, poisson_mesh, trimmed_faces_to_keep_as_holes
+from occlusar.mesh.fusion import (
+    carve_holes,
+    fused_points,
+    poisson_mesh,
+    seen_past,
+    trimmed_faces_to_keep_as_holes,
+)
 
 W, H = 120, 90
 K = np.array([[100.0, 0, 59.5], [0, 100.0, 44.5], [0, 0, 1]])
@@ -83,6 +89,70 @@ def test_poisson_spans_a_hole_the_points_leave_inside_a_wall():
     V = np.asarray(filled.vertices)
     assert np.abs(V[np.hypot(V[:, 0], V[:, 1]) < 0.15, 2] - 2.0).max() < 2 * voxel  # spanned flat, on the wall
     assert V[:, 0].max() - V[:, 0].min() < 3.0  # and no extrapolation beyond the wall
+
+
+def _wall_with_a_gap(seen_through: float):
+    """The wall of _frames with no depth on a disc of 0.25 m around (0, 0, 2) (the cloud), and the views the
+    hole rule is given: depth `seen_through` on the disc (0: unknown, a side no photo sees; 2.5: a surface
+    behind, seen through the gap)."""
+    cloud_frames, views = [], []
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    for depth, rgb, k, pose in _frames():
+        X = (u + 0.5 - K[0, 2]) / K[0, 0] * 2.0 - pose[0, 3]
+        Y = (v + 0.5 - K[1, 2]) / K[1, 1] * 2.0
+        disc = np.hypot(X, Y) < 0.25
+        cloud_frames.append((np.where(disc, 0, depth).astype(np.float32), rgb, k, pose))
+        views.append((np.where(disc, seen_through, depth).astype(np.float32), k, pose))
+    voxel = 0.02
+    cloud = fused_points(cloud_frames, [depth_normals(f[0], K) for f in cloud_frames], voxel)
+    return cloud, views, voxel
+
+
+def test_a_hole_the_photos_see_through_is_carved_and_one_they_do_not_see_stays():
+    def centre_z(seen_through, views=True):
+        cloud, vs, voxel = _wall_with_a_gap(seen_through)
+        mesh = poisson_mesh(cloud, voxel, depth=7, trim_voxels=1.5, views=vs if views else None, carve_steps=12)
+        V = np.asarray(mesh.vertices)
+        return V[np.hypot(V[:, 0], V[:, 1]) < 0.15, 2], V, voxel
+
+    z_unseen, _, voxel = centre_z(0.0)
+    assert len(z_unseen) > 10 and np.abs(z_unseen - 2.0).max() < 2 * voxel  # no photo sees past: spanned, flat
+    z_plain, _, _ = centre_z(2.5, views=False)
+    assert np.abs(z_plain - 2.0).max() < 2 * voxel  # without views: the hole rule alone
+    z_seen, V, _ = centre_z(2.5)
+    # seen through: pushed back from the camera, 12 voxels at most, to where the photos allow
+    assert len(z_seen) > 10 and z_seen.min() > 2.0 + 6 * voxel and z_seen.max() < 2.0 + 12.5 * voxel
+    wall = np.hypot(V[:, 0], V[:, 1]) > 0.4
+    assert np.abs(V[wall, 2] - 2.0).max() < 2 * voxel  # the wall around it stays
+
+
+def test_seen_past_needs_known_depth_farther_than_the_tolerance():
+    depth = np.full((H, W), 2.0, np.float32)
+    depth[:, : W // 2] = 0  # left half unknown
+    pose = se3(np.eye(3), np.zeros(3))
+    # points on the optical axis row at x = +-0.3 (right half known, left unknown), at several depths
+    P = np.array([[0.3, 0.0, 1.5], [0.3, 0.0, 1.97], [0.3, 0.0, 2.0], [0.3, 0.0, 2.5], [-0.3, 0.0, 1.5]])
+    assert seen_past(P, [(depth, K, pose)]).tolist() == [True, False, False, False, False]
+    assert not seen_past(P, []).any()
+
+
+def test_carve_moves_a_membrane_back_and_leaves_its_rim():
+    faces, c = _grid(10)
+    V = np.stack(np.meshgrid(np.arange(11.0), np.arange(11.0)), -1).reshape(-1, 2) * 0.04 - 0.2
+    V = np.concatenate([V, np.full((len(V), 1), 1.8)], 1)  # a 0.4 m membrane at z = 1.8, its normal -z
+    N = np.tile([0.0, 0.0, -1.0], (len(V), 1))
+    rim = (c.min(1) < 1) | (c.max(1) > 9)
+    view = (np.full((H, W), 2.0, np.float32), K, se3(np.eye(3), np.zeros(3)))  # the wall behind, at 2 m
+    moved, n = carve_holes(V, N, faces, ~rim, rim, [view], voxel_size=0.02, max_steps=20)
+    inner = np.ones(len(V), bool)
+    inner[faces[rim].ravel()] = False
+    assert n == inner.sum() > 0
+    assert np.all(moved[~inner] == V[~inner])  # the rim, on kept faces, stays
+    # carved until the photo no longer sees past: z (1 + 2 %) >= 2
+    assert np.all(moved[inner, 2] >= 2.0 / 1.02 - 1e-9) and np.all(moved[inner, 2] <= 2.0 + 1e-9)
+    assert np.allclose(moved[:, :2], V[:, :2])
+    unseen = (np.zeros((H, W), np.float32), K, view[2])
+    assert carve_holes(V, N, faces, ~rim, rim, [unseen], 0.02)[1] == 0
 
 
 def _plane_cloud(dense: float, sparse: float):

@@ -94,6 +94,8 @@ def poisson_mesh(
     max_trim_voxels: float = 8.0,
     snap_iterations: int = 2,
     stats: dict | None = None,
+    views=None,
+    carve_steps: int = 12,
 ):
     """Screened Poisson surface of an oriented cloud, trimmed to within `trim_voxels` voxels of the points
     and above the `density_quantile` of vertex densities; open3d.geometry.TriangleMesh with colours.
@@ -108,6 +110,11 @@ def poisson_mesh(
     `hole_fraction` x the kept faces is the Poisson surface spanning a gap the points leave inside a
     surface (typically an object's side that the photos see only at grazing angles), not the surface
     Poisson extrapolates beyond the data, which is one large patch around the whole scene.
+
+    With `views` (per photo (depth (H, W) 0 = unknown, K (3, 3) index convention, cam_from_world (4, 4)); the
+    fused frames' first, third and fourth items), the holes' inner vertices are carved (`carve_holes`, at most
+    `carve_steps` voxels inward): where Poisson bridges a gap between two objects or bulges past an object's
+    side, the photos see the surface behind through the kept hole, and it hid what stands behind the gap.
 
     Last, `snap_iterations` rounds of `snap_to_points` (within 2 voxels, steps of at most 1 voxel) move the
     kept vertices back onto the points, sharpening the edges Poisson rounds (0 = off)."""
@@ -139,6 +146,21 @@ def poisson_mesh(
     if hole_fraction > 0 and len(faces):
         keep_face = ~trimmed_faces_to_keep_as_holes(faces, bad[faces].any(axis=1), hole_fraction)
         n_holes = int((~keep_face).sum())
+        if views and carve_steps > 0 and n_holes:
+            mesh.compute_vertex_normals()
+            V, moved = carve_holes(
+                np.asarray(mesh.vertices),
+                np.asarray(mesh.vertex_normals),
+                faces,
+                ~keep_face,
+                ~bad[faces].any(axis=1),
+                views,
+                voxel_size,
+                carve_steps,
+            )
+            mesh.vertices = o3d.utility.Vector3dVector(V)
+            if stats is not None:
+                stats.update(hole_vertices_carved=moved)
         # faces to drop: trimmed and not a hole; vertices used only by them go
         drop = bad[faces].any(axis=1) & keep_face
         mesh.remove_triangles_by_mask(drop)
@@ -228,3 +250,89 @@ def trimmed_faces_to_keep_as_holes(faces: np.ndarray, trimmed: np.ndarray, hole_
     small = size <= hole_fraction * (F - len(idx))
     out[idx] = (touches & small)[label]
     return out
+
+
+CARVE_TOL = 0.02
+"""A photo sees past a point when its depth there is farther than the point's by more than this (relative;
+twice the depth stages' 1 % agreement, `pair_agreement`): the depth maps' own noise and a point a voxel or
+two off the surface it stands for do not count (1 % moved more vertices for the same ray-cast occlusion on
+layout 33 and seed 0, carving without the spread)."""
+
+
+def seen_past(points: np.ndarray, views, tol: float = CARVE_TOL) -> np.ndarray:
+    """Bool (N,): some view's depth at the projection of each point (N, 3) is known and farther than the
+    point's own depth by more than `tol` (relative): that photo sees a surface behind the point, through it.
+
+    views : (depth (H, W) 0 = unknown, K (3, 3) index convention, cam_from_world (4, 4)) per photo. The
+    nearest pixel only: a test over the pixels around it never fired at the gaps (the depth maps leave
+    object edges unknown), and unknown depth is no evidence."""
+    past = np.zeros(len(points), bool)
+    for depth, K, cam_from_world in views:
+        h, w = depth.shape
+        X = points @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+        z = X[:, 2]
+        front = z > 1e-9
+        zs = np.where(front, z, 1.0)
+        u = np.rint(K[0, 0] * X[:, 0] / zs + K[0, 2])
+        v = np.rint(K[1, 1] * X[:, 1] / zs + K[1, 2])
+        ok = front & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+        d = np.zeros(len(points))
+        d[ok] = depth[v[ok].astype(int), u[ok].astype(int)]
+        past |= ok & (d > z * (1 + tol))
+    return past
+
+
+def carve_holes(
+    vertices: np.ndarray,
+    vertex_normals: np.ndarray,
+    faces: np.ndarray,
+    hole: np.ndarray,
+    kept: np.ndarray,
+    views,
+    voxel_size: float,
+    max_steps: int = 12,
+    spread: int = 2,
+    tol: float = CARVE_TOL,
+) -> tuple[np.ndarray, int]:
+    """Vertices (V, 3) with the hole patches' inner vertices moved inward, onto what the photos see as empty;
+    and how many moved.
+
+    faces (F, 3); hole (F,) bool: the trimmed faces kept as holes; kept (F,) bool: the untrimmed faces (their
+    vertices stay, the patches' rims with them). Each step moves every inner vertex that some photo sees
+    past (`seen_past`) one voxel against its normal, then `spread` rounds give each inner vertex at least
+    the mean inward move of its neighbours (the vertices beside a carved one, which no photo happens to see
+    past, follow instead of standing up as spikes), at most `max_steps` voxels in all.
+
+    A hole is kept because Poisson's surface over a gap in the points is usually the object's unseen side
+    (cutting it opens the object: the video sees through it). But where Poisson bridges the gap between two
+    objects, or bulges several voxels past a side seen only at grazing angles, the photos see the wall or
+    floor behind through it; the kept surface then hides whatever is placed behind the gap. Moving it until
+    no photo sees past it leaves it closed but at the boundary of the space the photos saw empty: the
+    nearest the photos allow to the true side (generator layout 33, gap between a box and a cylinder; seed
+    0, a box's side 5 cm out)."""
+    from scipy.sparse import coo_matrix
+
+    V = np.array(vertices, dtype=np.float64, copy=True)
+    inner = np.unique(faces[hole])
+    on_kept = np.zeros(len(V), bool)
+    on_kept[faces[kept].ravel()] = True
+    free = ~on_kept[inner]
+    if not free.any() or not len(views):
+        return V, 0
+    pos = np.full(len(V), -1)
+    pos[inner] = np.arange(len(inner))
+    e = pos[faces[hole][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)]
+    A = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(inner), len(inner))).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64)
+    deg = np.maximum(np.asarray(A.sum(1)).ravel(), 1.0)
+    P0, N = V[inner], vertex_normals[inner]
+    s = np.zeros(len(inner))  # inward move in voxels; the rim (on kept faces) stays at 0
+    for _ in range(max_steps):
+        past = free & (s < max_steps) & seen_past(P0 - (s * voxel_size)[:, None] * N, views, tol)
+        if not past.any():
+            break
+        s[past] += 1.0
+        for _ in range(spread):
+            s = np.where(free, np.minimum(np.maximum(s, A @ s / deg), max_steps), 0.0)
+    V[inner] = P0 - (s * voxel_size)[:, None] * N
+    return V, int((s > 0).sum())

@@ -43,6 +43,9 @@ class MeshConfig:
     trim_spacing: float = 1.5
     """Where the fused points are sparser than the voxels (far or grazing surfaces), faces within this
     many local point spacings of the points are kept too (at most 8 voxels); 0 = the fixed reach only."""
+    carve_steps: int = 12
+    """Holes kept in the surface are carved inward, one voxel a step and at most this many, where a photo
+    sees past them (a gap Poisson bridges between two objects); 0 = off."""
     snap_iterations: int = 2
     """Rounds of moving each vertex along its normal onto the nearby fused points (Poisson rounds
     edges off, which moves occlusion silhouettes); 0 = none."""
@@ -149,6 +152,8 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
             trim_spacing=cfg.trim_spacing,
             snap_iterations=cfg.snap_iterations,
             stats=(fusion_stats := {}),
+            views=[(f[0], f[2], f[3]) for f in frames],
+            carve_steps=cfg.carve_steps,
         )
         if len(mesh.triangles) == 0:
             raise StageFailed("Poisson meshing of the fused points produced an empty mesh (too few points?)")
