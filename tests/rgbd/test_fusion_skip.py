@@ -46,3 +46,33 @@ def test_the_finest_icp_step_is_at_most_the_frame_to_map_ratio(scene, tmp_path):
     tracker = fuse.Tracker(seq, fuse.FuseConfig(rgbd=tmp_path / "rgbd"))
     assert (tracker.wm, tracker.hm) == (160, 120) and tracker.cfg.icp.fine_step == 1
     assert fuse.FuseConfig(rgbd=tmp_path).icp.fine_step == 3  # at 640x480 (a 256x192 map) the default holds
+
+
+def test_a_map_is_tracked_against_again_while_the_pose_stays_within_the_limits_of_its_own(scene, tmp_path, monkeypatch):
+    cams = small_sequence(scene, tmp_path / "rgbd")  # six frames 1 cm apart, turning by about 0.2 deg each
+    truth = [np.linalg.inv(cams[0]) @ c for c in cams]
+    calls = []
+    raycast = fuse.TSDFVolume.raycast_depth
+
+    def counted(self, *a, **kw):
+        calls.append(1)
+        return raycast(self, *a, **kw)
+
+    monkeypatch.setattr(fuse.TSDFVolume, "raycast_depth", counted)
+    # 1.5 cm, once: frame 2 reuses frame 1's map (raycast at frame 0, 1 cm away), frame 3 raycasts (at most
+    # one reuse), frame 4 reuses that, frame 5 raycasts: 3 maps for 5 tracked frames
+    poses, _, stats = _run(tmp_path / "rgbd", model_reuse_rotation_deg=1.0, model_reuse_translation=0.015)
+    assert stats["tracked"] == 6 and stats["reused_maps"] == 2 and len(calls) == 3
+    assert max(np.abs(p[:3, 3] - t[:3, 3]).max() for p, t in zip(poses, truth)) < 1e-2
+    # 2.5 cm, up to 3 in a row: frames 2 and 3 track against frame 1's map (pose 2 is 2 cm from pose 0),
+    # frame 4 raycasts at pose 3 (3 cm from 0), frame 5 reuses that
+    calls.clear()
+    _, _, stats = _run(
+        tmp_path / "rgbd", model_reuse_rotation_deg=1.0, model_reuse_translation=0.025, model_reuse_max=3
+    )
+    assert stats["reused_maps"] == 3 and len(calls) == 2
+    # a turn past its limit raycasts however little the camera moved; limits of 0 raycast every frame
+    for rot, move in ((0.05, 0.025), (0.0, 0.0)):
+        calls.clear()
+        _, _, stats = _run(tmp_path / "rgbd", model_reuse_rotation_deg=rot, model_reuse_translation=move)
+        assert stats["reused_maps"] == 0 and len(calls) == 5

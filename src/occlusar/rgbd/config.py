@@ -81,6 +81,16 @@ class FuseConfig:
     """Raycast the model map every N tracked frames (frames between are tracked against the last map,
     at its pose); 1 = every frame, as KinectFusion. 2 loses many frames over whole sequences, cause not
     found (docs/design-notes.md)."""
+    model_reuse_rotation_deg: float = 0.0
+    """A frame is tracked against the last frame's map again (no raycast) when the last tracked pose turned
+    less than this (degrees) ..."""
+    model_reuse_translation: float = 0.0
+    """... and moved less than this (metres) from the map's pose, at most `model_reuse_max` frames in a row;
+    0 and 0 (the default) raycast every `model_every` frames. At 1.25 degrees and 7 mm fr1_rpy reuses 25 of
+    149 maps, ATE 1.369 -> 1.362 cm, but only 3.4 % less CPU in the tracking loop (the reused maps are the
+    cheap ones to raycast); 2 degrees lost 4 mm of ATE (docs/rgbd.md)."""
+    model_reuse_max: int = 1
+    """Most frames in a row tracked against a map raycast for an earlier frame under the two limits above."""
     integrate_behind: bool = True
     """Fuse a tracked frame into the volume on a worker thread while the next frame is tracked: that frame's
     model map is raycast at the right pose from the volume without the frame just before it (ICP reads only

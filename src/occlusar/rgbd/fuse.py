@@ -129,6 +129,7 @@ class Tracker:
         self._fused_pose: np.ndarray | None = None  # world_from_cam of the last frame fused (or queued)
         self._skipped = 0  # tracked frames in a row left out of the volume
         self.skipped_fusions = 0
+        self.reused_models = 0  # frames tracked against an earlier frame's map (`_reuse_model`)
         self._queued: tuple | None = None  # (tag, depth, rgb, world_from_cam) of the last tracked frame, unfused
         self._running: tuple | None = None  # (tag, thread, result box) of the integration running behind
         self.timing = {"icp_s": 0.0, "raycast_s": 0.0, "integrate_s": 0.0, "pyramid_s": 0.0, "integrate_wait_s": 0.0}
@@ -154,7 +155,7 @@ class Tracker:
             return np.eye(4), ""
         self._wait()  # the volume holds every tracked frame but the last one
         t = time.perf_counter()
-        if self._model is None or self._since_raycast >= self.cfg.model_every:
+        if self._model is None or (self._since_raycast >= self.cfg.model_every and not self._reuse_model()):
             ref = self.world_from_last
             # the rays start a little in front of what the last fused frame, seen from this very pose, read
             margin = RAY_MARGIN_TRUNC * self.cfg.trunc_voxels * self.cfg.voxel_size
@@ -200,6 +201,21 @@ class Tracker:
             self._fuse_queued(wait=True)
         return world_from_cam, ""
 
+    def _reuse_model(self) -> bool:
+        """Whether this frame is tracked against the last map again, not a new one raycast at the last tracked
+        pose: that pose barely moved from the map's (`FuseConfig.model_reuse_rotation_deg`,
+        `model_reuse_translation`), so the new map would differ little, and the raycast is the largest part of
+        a frame's CPU; at most `model_reuse_max` frames in a row, so the map lags the volume by little."""
+        cfg = self.cfg
+        if cfg.model_reuse_rotation_deg <= 0 and cfg.model_reuse_translation <= 0:
+            return False
+        if self._since_raycast > cfg.model_reuse_max:
+            return False
+        if _moved_past(self._model[0], self.world_from_last, cfg.model_reuse_rotation_deg, cfg.model_reuse_translation):
+            return False
+        self.reused_models += 1
+        return True
+
     def _skip_fusion(self, world_from_cam: np.ndarray) -> bool:
         """Whether a tracked frame stays out of the volume: it barely moved from the last frame fused
         (`FuseConfig.integrate_min_rotation_deg`, `integrate_min_translation`)."""
@@ -208,11 +224,9 @@ class Tracker:
             return False
         if self._fused_pose is None or self._skipped >= cfg.integrate_max_skip:
             return False
-        d = invert(self._fused_pose) @ world_from_cam
-        cos = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
-        turned = np.degrees(np.arccos(cos)) > cfg.integrate_min_rotation_deg
-        moved = np.linalg.norm(d[:3, 3]) > cfg.integrate_min_translation
-        return not (turned or moved)
+        return not _moved_past(
+            self._fused_pose, world_from_cam, cfg.integrate_min_rotation_deg, cfg.integrate_min_translation
+        )
 
     @property
     def fusing(self) -> str | None:
@@ -268,6 +282,13 @@ class Tracker:
         t = time.perf_counter()
         self.vol.integrate(depth, rgb, self.K_opencv, invert(world_from_cam))
         self.timing["integrate_s"] += time.perf_counter() - t  # one integration at a time
+
+
+def _moved_past(a: np.ndarray, b: np.ndarray, degrees: float, metres: float) -> bool:
+    """Whether pose b (4, 4) turned more than `degrees` or moved more than `metres` from pose a."""
+    d = invert(a) @ b
+    cos = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return bool(np.degrees(np.arccos(cos)) > degrees or np.linalg.norm(d[:3, 3]) > metres)
 
 
 def ray_starts(depth: np.ndarray, width: int, height: int, margin: float, fill: int = RAY_FILL_PX) -> np.ndarray:
@@ -350,6 +371,7 @@ def track_and_fuse(seq: RGBDSequence, cfg: FuseConfig, early: EarlyDecode | None
         "tracked": tracked,
         "lost": len(lost),
         "unfused": tracker.skipped_fusions,  # tracked frames left out of the volume (barely moved)
+        "reused_maps": tracker.reused_models,  # frames tracked against the map of an earlier frame
         "skipped": len(bad),
         "fps": round(len(frames) / wall, 2),
         "wall_s": round(wall, 2),
