@@ -106,7 +106,7 @@ def bare_same_options(images: Path, work: Path, matcher: str, num_neighbours: in
     t0, c0 = time.perf_counter(), time.process_time()
     with colmap.colmap_log(work / "bare.log"):
         pycolmap.extract_features(str(db), str(images), device=pycolmap.Device.cpu)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         if matcher == "exhaustive":
             pycolmap.match_exhaustive(str(db), device=pycolmap.Device.cpu)
         else:
@@ -119,7 +119,7 @@ def bare_same_options(images: Path, work: Path, matcher: str, num_neighbours: in
             pairing.vocab_tree_path = str(tree)
             pairing.num_images = min(num_neighbours, len(list(images.iterdir())) - 1) + 1  # the query comes back too
             pycolmap.match_vocabtree(str(db), pairing_options=pairing, device=pycolmap.Device.cpu)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         (work / "sparse").mkdir()
         recs = pycolmap.incremental_mapping(str(db), str(images), str(work / "sparse"))
         t3 = time.perf_counter()
@@ -131,6 +131,7 @@ def bare_same_options(images: Path, work: Path, matcher: str, num_neighbours: in
         "extract_s": round(t1 - t0, 2),
         "match_s": round(t2 - t1, 2),
         "map_s": round(t3 - t2, 2),
+        "cpu_split_s": {"extract": round(c1 - c0, 2), "match": round(c2 - c1, 2), "map": round(c0 + cpu - c2, 2)},
         "best_model": str(work / "sparse" / str(best)) if best is not None else None,
     }
 
