@@ -3,14 +3,12 @@ and intrinsics, a virtual box standing on the floor in view of every frame."""
 
 import json
 
-import cv2
 import numpy as np
 import pytest
 import trimesh
 
 from occlusar.cli import main
-from occlusar.geometry import cam_from_world_looking_at, invert
-from occlusar.poses_io import write_tum
+from tests.gl_scene import write_posed_frames
 
 W, H, N = 96, 64, 3
 K = np.array([[80.0, 0.0, 48.0], [0.0, 80.0, 32.0], [0.0, 0.0, 1.0]])
@@ -25,15 +23,7 @@ def small_scene(tmp_path_factory):
     virt = trimesh.creation.box([0.4, 0.4, 0.4]).apply_translation([0, 0, 0.2])
     virt.visual.face_colors = [220, 40, 40, 255]
     virt.export(d / "virt.obj")
-    (d / "frames").mkdir()
-    rng = np.random.default_rng(0)
-    for i in range(N):
-        cv2.imwrite(str(d / "frames" / f"{i:06d}.png"), rng.integers(60, 120, (H, W, 3), dtype=np.uint8))
-    cfws = [
-        cam_from_world_looking_at([2.0 * np.sin(a), -2.0 * np.cos(a), 1.2], [0, 0, 0.2])
-        for a in np.linspace(-0.3, 0.3, N)
-    ]
-    write_tum(d / "poses.txt", np.arange(N) / 10.0, [invert(c) for c in cfws])
+    write_posed_frames(d, N, W, H)
     (d / "intr.json").write_text(json.dumps({"K": K.tolist(), "width": W, "height": H}))
     return {
         "root": d,

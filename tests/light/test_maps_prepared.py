@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from occlusar.geometry import cam_from_world_looking_at, invert
 from occlusar.light.model import KeyLight, SceneLight, write_light
 from occlusar.light.sh import constant_sh
-from occlusar.poses_io import write_tum
 from occlusar.view import gl
+from tests.gl_scene import write_posed_frames
 
 W, H, N = 96, 64, 3
 
@@ -62,15 +61,7 @@ def _scene(d):
     (d / "o.mtl").write_text("newmtl m\nKd 0.8 0.2 0.1\n")
     lines = ["mtllib o.mtl", "usemtl m"] + [f"v {x!r} {y!r} {z!r}" for x, y, z in box.vertices.tolist()]
     (d / "o.obj").write_text("\n".join(lines + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in box.faces.tolist()]))
-    (d / "frames").mkdir()
-    rng = np.random.default_rng(0)
-    for i in range(N):
-        cv2.imwrite(str(d / "frames" / f"{i:06d}.png"), rng.integers(60, 120, (H, W, 3), dtype=np.uint8))
-    cfws = [
-        cam_from_world_looking_at([2.0 * np.sin(a), -2.0 * np.cos(a), 1.2], [0, 0, 0.2])
-        for a in np.linspace(-0.3, 0.3, N)
-    ]
-    write_tum(d / "poses.txt", np.arange(N) / 10.0, [invert(c) for c in cfws])
+    write_posed_frames(d, N, W, H)
     key = KeyLight("directional", tuple(np.array([-0.6, -0.3, 0.74]) / np.linalg.norm([-0.6, -0.3, 0.74])))
     light = SceneLight(constant_sh([0.15] * 3), (replace(key, intensity=0.6, size=0.02),)).with_relative()
     write_light(d / "sun.json", light)
