@@ -30,6 +30,22 @@ def studio_page(browser, root, virtual=()):
         st.stop()
 
 
+def live_client(st, page, timeout: float = 120.0):
+    """The page's client connected now. A page whose websocket drops (a missed keep-alive on a loaded machine)
+    connects again as a new client, and the old handle's messages are never delivered; a page left with no
+    client is reloaded."""
+
+    def newest():
+        clients = st.server.get_clients()
+        return clients[max(clients)] if clients else None
+
+    try:
+        return wait_for(newest, "the page's connection", 30.0)
+    except AssertionError:
+        page.reload()
+        return wait_for(newest, "the reloaded page's connection", timeout)
+
+
 def wait_for(fn, what: str, timeout: float = 60.0):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:

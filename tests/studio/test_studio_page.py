@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from .browsing import OBJ, VIEW_AT, VIEW_FROM, canvas, look, pixel_ray, studio_page, true_point, wait_for
+from .browsing import OBJ, VIEW_AT, VIEW_FROM, canvas, live_client, look, pixel_ray, studio_page, true_point, wait_for
 from .conftest import UNITS
 
 
@@ -20,7 +20,8 @@ def units_page(browser, units_workspace, synth_scene):
 
 
 def test_the_page_draws_the_mesh(units_page, tmp_path):
-    st, page, client = units_page
+    st, page, _ = units_page
+    client = live_client(st, page)
     look(client, VIEW_FROM, VIEW_AT)
     st.mesh_handle.visible = False
     time.sleep(1.0)
@@ -34,9 +35,21 @@ def test_the_page_draws_the_mesh(units_page, tmp_path):
     assert changed > 0.15, f"the mesh covers only {changed:.1%} of the page"
 
 
+def test_a_page_that_connects_again_answers_through_its_new_client(units_page):
+    st, page, _ = units_page
+    before = live_client(st, page)
+    page.reload()  # the page's old connection closes and a new one opens, as after a dropped websocket
+    wait_for(lambda: before.client_id not in st.server.get_clients(), "the old connection to close")
+    client = live_client(st, page)
+    assert client.client_id != before.client_id
+    pos, _, _ = look(client, VIEW_FROM + [0.0, 1e-3, 0.0], VIEW_AT)
+    np.testing.assert_allclose(pos, VIEW_FROM + [0.0, 1e-3, 0.0], atol=1e-6)
+
+
 def test_a_click_stands_the_object_on_the_mesh_point_under_it(units_page, units_workspace):
     _, mesh = units_workspace
-    st, page, client = units_page
+    st, page, _ = units_page
+    client = live_client(st, page)  # the module's page may have connected again since the last test
     # a new view (the previous test's is the same point): the page reports it back
     pos, R, fov = look(client, VIEW_FROM + [0.0, 0.0, 1e-3], VIEW_AT)
     for px, py in [(400, 330), (250, 420)]:
