@@ -93,10 +93,11 @@ class GuidedFilter:
     """
 
     def __init__(self, guide: np.ndarray, radius: int, eps: float):
-        self.g, self.radius = np.ascontiguousarray(guide, np.float32), radius
-        self.mg = _box(self.g, radius)
-        g = [np.ascontiguousarray(self.g[..., i]) for i in range(3)]  # planes: the products stream through memory
-        mg = [np.ascontiguousarray(self.mg[..., i]) for i in range(3)]
+        self.radius = radius
+        guide = np.asarray(guide, np.float32)
+        g = [np.ascontiguousarray(guide[..., i]) for i in range(3)]  # planes: the products stream through memory
+        mg = [_box(x, radius) for x in g]  # the box filter sums each channel on its own: the (h, w, 3) box's bits
+        self.planes, self.mean_planes = g, mg
         var = {}  # the colour covariance per window: a symmetric 3x3, its six entries (h, w)
         for i in range(3):
             for j in range(i, 3):
@@ -109,20 +110,38 @@ class GuidedFilter:
         self._solve = _Sym3Solver(var)
 
     def __call__(self, src: np.ndarray) -> np.ndarray:
-        """The filtered `src` (h, w) float32."""
-        g, mg, r = self.g, self.mg, self.radius
+        """The filtered `src` (h, w) float32.
+
+        Plane by plane: the colour channels' products, boxes and sums are the (h, w, 3) expressions'
+        (`_box(g * p[..., None], r) - mg * mp[..., None]`, the solve, `mp - _dot3(a, mg)`, `_dot3(_box(a, r),
+        g) + _box(b, r)`) element for element, in the same order (the box filter sums each channel on its
+        own), so the same bits, without the strided channel reads and the interleaving copies."""
+        g, mg, r = self.planes, self.mean_planes, self.radius
         p = np.ascontiguousarray(src, np.float32)
         mp = _box(p, r)
-        cov = _box(g * p[..., None], r) - mg * mp[..., None]
-        a = self._solve(cov, np.float32)  # in float64
-        b = mp - _dot3(a, mg)
-        return _dot3(_box(a, r), g) + _box(b, r)
+        t = np.empty_like(mp)
+        cov = []
+        for k in range(3):
+            c = _box(np.multiply(g[k], p, out=t), r)
+            c -= np.multiply(mg[k], mp, out=t)
+            cov.append(c)
+        a = self._solve.planes(cov, np.float32)  # in float64
+        b = mp - _dot3_planes(a, mg, t)
+        return _dot3_planes([_box(x, r) for x in a], g, t) + _box(b, r)
 
 
 def _dot3(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Per pixel x . y of (h, w, 3) float32 arrays, summed in the order of `(x * y).sum(-1)` (the same bits)
     without numpy's slow reduction over a 3-long axis."""
     return x[..., 0] * y[..., 0] + x[..., 1] * y[..., 1] + x[..., 2] * y[..., 2]
+
+
+def _dot3_planes(x: list, y: list, t: np.ndarray) -> np.ndarray:
+    """`_dot3` of (h, w, 3) arrays given as their three (h, w) planes each (the same bits); `t` scratch."""
+    out = np.multiply(x[0], y[0])
+    out += np.multiply(x[1], y[1], out=t)
+    out += np.multiply(x[2], y[2], out=t)
+    return out
 
 
 def guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: float) -> np.ndarray:
@@ -151,16 +170,23 @@ class _Sym3Solver:
 
     def __call__(self, rhs: np.ndarray, dtype=None) -> np.ndarray:
         """x (h, w, 3) of rhs (h, w, 3), computed in float64; returned as `dtype` (default rhs's)."""
-        x, y, z = (rhs[..., k].astype(np.float64) for k in range(3))
         out = np.empty(rhs.shape, dtype or rhs.dtype)
+        for k, plane in enumerate(self.planes([rhs[..., k] for k in range(3)], dtype or rhs.dtype)):
+            out[..., k] = plane
+        return out
+
+    def planes(self, rhs: list, dtype) -> list:
+        """`__call__` of rhs given as its three (h, w) planes, x returned as three planes of `dtype`."""
+        x, y, z = (v.astype(np.float64) for v in rhs)
         acc, t = np.empty_like(x), np.empty_like(x)
         rows = ((self.c00, self.c01, self.c02), (self.c01, self.c11, self.c12), (self.c02, self.c12, self.c22))
-        for k, (ca, cb, cc) in enumerate(rows):
+        out = []
+        for ca, cb, cc in rows:
             np.multiply(ca, x, out=acc)
             acc += np.multiply(cb, y, out=t)
             acc += np.multiply(cc, z, out=t)
             acc *= self.inv_det
-            out[..., k] = acc
+            out.append(acc.astype(dtype))
         return out
 
 
