@@ -14,7 +14,8 @@ frame is the stage's `first_frame_s` (seconds since the process started; `first_
 of all its threads until then). Trees before the stage recorded `first_frame_clock` counted from psutil's
 `create_time`, which on Linux can be up to a second early (the boot time it adds comes in whole seconds): the
 offset is measured here and their first frame is also printed less it (`psutil_start_bias`). CPU seconds of each run (the command's, the baseline's own) are printed
-beside: on a loaded machine their ratio is the steadier figure. With `--trees DIR ...` every
+beside (on a loaded machine their ratio is the steadier figure), with the command's CPU by thread (read
+from /proc while it runs; the threads' names: `occlusar.thread_names`). With `--trees DIR ...` every
 mode runs with the `occlusar` of each source tree instead of the installed one (DIR/src first on
 PYTHONPATH: e.g. two commits from `git archive`), interleaved in the same rounds, named by the folder. The medians of the rounds are printed with the machine's load; compare
 the ratios of one run.
@@ -30,6 +31,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +74,8 @@ def composite(work: Path, scene: Path, ws: Path, name: str, extra: list[str], tr
     args += ["--intrinsics", scene / "truth" / "intrinsics.json", "--force", "--overwrite", *extra]
     env = {"PYTHONPATH": str(tree[0] / "src"), **tree[1]} if tree is not None else None
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    out = run_cli([str(a) for a in args], out_dir / "composite.log", env=env)
+    with ThreadCpu() as threads:
+        out = run_cli([str(a) for a in args], out_dir / "composite.log", env=env)
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if out.status != "ok":
         raise SystemExit(f"composite {name} failed: {out.error} (log {out.log})")
@@ -88,7 +91,58 @@ def composite(work: Path, scene: Path, ws: Path, name: str, extra: list[str], tr
         "frames": stats["frames"],
         "lost": stats["lost_frames"],
         "rot_err_deg": rotation_error(out_dir / "poses.txt", scene),
+        "threads_cpu_s": threads.by_name(),
     }
+
+
+class ThreadCpu:
+    """CPU seconds of each thread of this process's child (the command), read from /proc every 0.1 s while
+    it runs (a thread's last 0.1 s before it ends may be missed), summed by the thread's kernel name
+    (`occlusar.thread_names`: a pool's "_0" dropped; the main thread "main"; unnamed native threads, x264's
+    among them, "python"; FFmpeg's decoding threads "av:h264:*" as "av:h264"). Empty where /proc is not."""
+
+    def __init__(self, every: float = 0.1):
+        self.every, self.stop, self.last = every, threading.Event(), {}
+
+    def _sample(self) -> None:
+        import psutil
+
+        for child in psutil.Process().children():
+            task = Path(f"/proc/{child.pid}/task")
+            for tid in task.glob("*") if task.is_dir() else ():
+                try:
+                    stat = (tid / "stat").read_text()
+                except OSError:
+                    continue
+                comm = stat[stat.index("(") + 1 : stat.rindex(")")]
+                fields = stat.rsplit(")", 1)[1].split()
+                name = "main" if int(tid.name) == child.pid else comm
+                self.last[(child.pid, int(tid.name))] = (name, (int(fields[11]) + int(fields[12])) / _TICK)
+
+    def _run(self) -> None:
+        while not self.stop.wait(self.every):
+            self._sample()
+
+    def __enter__(self):
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join()
+
+    def by_name(self) -> dict[str, float]:
+        import re
+
+        out: dict[str, float] = {}
+        for name, cpu in self.last.values():
+            name = "av:h264" if name.startswith("av:h264") else re.sub(r"_\d+$", "", name)
+            out[name] = round(out.get(name, 0.0) + cpu, 2)
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
 def rotation_error(poses: Path, scene: Path) -> float:
@@ -184,6 +238,14 @@ def main() -> None:
             f"{med(rs, 'peak_rss_mb'):.0f} MiB; lost {rs[0]['lost']}; rotation error median "
             f"{med(rs, 'rot_err_deg'):.4f} deg"
         )
+        names = sorted(
+            {k for x in rs for k in x.get("threads_cpu_s", {})}, key=lambda k: -rs[0]["threads_cpu_s"].get(k, 0)
+        )
+        if names:
+            per = {k: statistics.median(x.get("threads_cpu_s", {}).get(k, 0.0) for x in rs) for k in names}
+            print(
+                f"  {name} threads' CPU s (medians): " + ", ".join(f"{k} {v:.2f}" for k, v in per.items() if v >= 0.01)
+            )
     print(json.dumps(rows))
 
 

@@ -516,6 +516,9 @@ def read_ahead(frames: Iterator, depth: int = 4) -> Iterator:
         return False
 
     def produce() -> None:
+        from .thread_names import name_native
+
+        name_native()
         it = iter(frames)
         try:
             for item in it:

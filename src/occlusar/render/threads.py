@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ..thread_names import name_native
 from ..video_io import read_ahead
 
 TIMED = ("decode", "tracking", "rendering", "compositing", "encode", "write_masks")
@@ -70,6 +71,7 @@ class PosedFrames:
         return False
 
     def _run(self) -> None:
+        name_native()
         sec = self.seconds
         frames = read_ahead(self.src.frames())  # decoded in a thread of its own, overlapping the tracking
         ahead = _ahead_hook(self.poses)
@@ -132,7 +134,7 @@ class InOrder:
         from concurrent.futures import ThreadPoolExecutor
 
         self.fn, self.depth = fn, depth
-        self.pool = ThreadPoolExecutor(1, thread_name_prefix=name)
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix=name, initializer=name_native)
         self.pending: deque = deque()
 
     def submit(self, *args) -> None:

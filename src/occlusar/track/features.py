@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..camera import colmap_from_opencv_px, opencv_from_colmap_px
+from ..thread_names import name_native
 
 _SIFT = {}
 _AHEAD: dict = {}
@@ -91,7 +92,7 @@ def detect_sift_ahead(frames, n_features: int, max_side: int | None) -> None:
         gray = to_gray(rgb)
         return (gray, *detect_sift_gray(gray, n_features, max_side))
 
-    pool = ThreadPoolExecutor(1, thread_name_prefix="sift-ahead")
+    pool = ThreadPoolExecutor(1, thread_name_prefix="sift-ahead", initializer=name_native)
     _AHEAD[(n_features, max_side)] = pool.submit(first)
     pool.shutdown(wait=False)
 
@@ -158,7 +159,7 @@ def map_matcher(tmap, wait: bool = True):
             fut = Future()
             fut.set_result(MapMatcher(tmap.obs_desc, tmap.obs_point))
         else:
-            pool = ThreadPoolExecutor(1, thread_name_prefix="map-matcher")
+            pool = ThreadPoolExecutor(1, thread_name_prefix="map-matcher", initializer=name_native)
             fut = pool.submit(MapMatcher, tmap.obs_desc, tmap.obs_point)
             pool.shutdown(wait=False)
         tmap.__dict__["_matcher"] = fut

@@ -17,6 +17,7 @@ from ..atomic import atomic_path, remove_stale_temporaries
 from ..camera import Camera, camera_from_colmap
 from ..errors import InputError, StageFailed
 from ..sfm.colmap_adapter import read_features, read_model
+from ..thread_names import name_native
 from ..workspace import Workspace, config_dict, fingerprint_files
 from .features import detect_sift
 
@@ -126,7 +127,7 @@ def prefetch_tracking_map(path: str | Path) -> None:
         map_matcher(tmap)
         return tmap
 
-    pool = ThreadPoolExecutor(1, thread_name_prefix="map-prefetch")
+    pool = ThreadPoolExecutor(1, thread_name_prefix="map-prefetch", initializer=name_native)
     _PREFETCHED[key] = pool.submit(read)
     pool.shutdown(wait=False)
 

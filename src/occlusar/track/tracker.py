@@ -33,6 +33,7 @@ import numpy as np
 
 from ..camera import Camera, opencv_from_colmap_px
 from ..geometry import camera_center, invert, rotation_error_deg
+from ..thread_names import name_native
 from ..view.raycast import MeshCaster
 from .features import MapMatcher, detect_sift, detect_sift_gray, map_matcher, match_to_map, pairs_within, to_gray
 from .lifting import LiftConfig, lift_points
@@ -297,7 +298,7 @@ class Tracker:
         if callable(self._mesh) and not isinstance(self._mesh, MeshCaster):
             from concurrent.futures import ThreadPoolExecutor
 
-            pool = ThreadPoolExecutor(1, thread_name_prefix="lift-mesh")
+            pool = ThreadPoolExecutor(1, thread_name_prefix="lift-mesh", initializer=name_native)
             self._mesh = pool.submit(self._mesh)
             pool.shutdown(wait=False)
 
@@ -339,7 +340,7 @@ class Tracker:
         if self._ahead_pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
-            self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="sift-refresh")
+            self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="sift-refresh", initializer=name_native)
         side = self.cfg.refresh_max_side
 
         def detect():

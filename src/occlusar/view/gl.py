@@ -943,6 +943,9 @@ def prepare(width: int, height: int, lambert=(0.45, 0.55), more=()) -> None:
     _PREPARED["future"] = future
 
     def work():
+        from ..thread_names import name_native
+
+        name_native()
         r = None
         try:
             r = ArrayRenderer(width, height)
