@@ -8,6 +8,7 @@ from occlusar.moving.detect import (
     MoverDetector,
     census_difference,
     cleanup,
+    edge_difference,
     fit_gain,
     hysteresis,
     range_difference,
@@ -320,3 +321,61 @@ def test_range_difference_is_the_largest_channel_outside_the_plates_window_range
     assert got.dtype == np.float32 and got.shape == (37, 53)
     assert np.array_equal(got, want.astype(np.float32))
     assert (got > 0).mean() > 0.1  # the shifted, re-exposed frame leaves the range in places
+
+
+def _edge_plate(h=48, w=64, at=30):
+    # a light surface meeting a dark one (a box's outline on the wall), softened as a render's edge is
+    plate = np.zeros((h, w, 3), np.float32)
+    plate[:, :at] = (200, 170, 120)
+    plate[:, at:] = (110, 118, 64)
+    return cv2.GaussianBlur(plate, (0, 0), 0.8)
+
+
+def test_a_thing_of_a_colour_between_the_two_sides_of_a_plate_edge_is_found_up_to_its_outline():
+    # the thing stands over the dark side, its outline a pixel from the edge; its colour lies inside each
+    # channel's range of the two sides (the range over the window spans both beside the edge, so its outer
+    # columns matched it) but off the segment between them, which a blend of the two would lie on
+    plate = _edge_plate()
+    frame = _frame(plate, noise=1.5)
+    frame[:, 31:46] = (175, 160, 75)
+    valid = np.ones(plate.shape[:2], bool)
+    mask, _ = MoverDetector().detect(frame, plate.astype(np.uint8), valid, gains=(np.ones(3), 3.0))
+    assert mask[4:-4, 31:45].all()  # out to its outline (the range alone: from column 32 or 33 on)
+    assert not mask[:, :29].any() and not mask[:, 48:].any()
+
+
+def test_a_plate_edge_off_by_two_pixels_is_not_a_thing():
+    # misregistration: the frame shows the same edge two pixels over, its pixels blends of the two sides
+    plate = _edge_plate()
+    frame = _frame(_edge_plate(at=32), noise=1.5)
+    valid = np.ones(plate.shape[:2], bool)
+    mask, _ = MoverDetector().detect(frame, plate.astype(np.uint8), valid, gains=(np.ones(3), 3.0))
+    assert not mask.any()
+    f = cv2.GaussianBlur(frame.astype(np.float32), (0, 0), 0.8)
+    q = cv2.GaussianBlur(plate, (0, 0), 0.8)
+    d = range_difference(f, q, 2)
+    assert (edge_difference(f, q, d, 2, 30.0, 8.0, 10.0) < 10.0).all()  # below the noise floor
+
+
+def test_edge_difference_lies_between_the_range_and_the_nearest_window_colour():
+    # never less than the range's difference, never more than the distance to the window's nearest colour
+    # (the definition of the latter written with numpy), and the range's own where the window spans no edge
+    plate = _edge_plate(37, 53, 20) + 0.15 * (_texture(3, 37, 53) - 120)  # an edge, faint texture either side
+    plate[25:, 40:] = _texture(4, 37, 53)[25:, 40:]  # and a strong texture: no edge along one line
+    frame = _frame(plate, (1.1, 0.9, 1.0), shift=(1, -2), noise=4.0).astype(np.float32)
+    frame[8:20, 21:30] = (175, 160, 75)
+    t = 2
+    pad = np.pad(plate, ((t, t), (t, t), (0, 0)), mode="edge")
+    win = np.stack([pad[dy : dy + 37, dx : dx + 53] for dy in range(2 * t + 1) for dx in range(2 * t + 1)])
+    near = np.abs(win - frame[None]).max(-1).min(0)
+    d = range_difference(frame, plate, t)
+    got = edge_difference(frame, plate, d, t, 30.0, 8.0, 10.0)
+    assert got.dtype == np.float32 and got.shape == d.shape
+    assert (got >= d).all() and (got <= near + 1e-3).all()
+    assert (got > d).any()  # raised somewhere beside the edge
+    flat = (win.max(0) - win.min(0)).max(-1) <= 30.0
+    assert np.array_equal(got[flat], d[flat])
+    where = np.zeros(d.shape, bool)
+    where[:, :22] = True  # only there
+    part = edge_difference(frame, plate, d, t, 30.0, 8.0, 10.0, where=where)
+    assert np.array_equal(part[where], got[where]) and np.array_equal(part[~where], d[~where])

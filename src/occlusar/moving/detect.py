@@ -6,8 +6,9 @@ the reconstruction and the real frame when nothing moved:
 * exposure and white balance (a phone changes them along a video; the texture is an average of photos):
   a per-channel gain fitted robustly on the pixels that agree (`fit_gain`);
 * a pixel or two of misregistration (tracking, mesh): the frame is compared with the range of the plate
-  over a small window, not with the plate pixel (`range_difference`), and the local structure (a census
-  of signs of grey differences) with the best of the plate's small shifts (`census_difference`);
+  over a small window, not with the plate pixel (`range_difference`; beside a strong edge of the plate,
+  with the segment between its two sides, `edge_difference`), and the local structure (a census of
+  signs of grey differences) with the best of the plate's small shifts (`census_difference`);
 * texture seams, specular highlights and noise: a pixel is foreground only where colour and structure both
   differ (or colour differs very strongly), evidence is pooled over a window, and thin or small blobs are
   removed (`cleanup`).
@@ -30,6 +31,16 @@ class DetectConfig:
 
     tolerance_px: int = 2
     """Misregistration the comparison forgives: the plate's min/max over a (2t+1)^2 window."""
+    edge_span: float = 30.0
+    """Where the plate's colours over the window span more than this (grey levels, a channel) along one
+    segment, the frame is compared with that segment (`edge_difference`); 0: not done."""
+    edge_line: float = 8.0
+    """The window's plate colours must lie within this (grey levels, RMS) of that segment: an edge between
+    two surfaces, not a texture."""
+    edge_spill: float = 0.5
+    """That comparison counts only where it is at least this share of the largest `range_difference` among
+    the pixel's 8 neighbours: beside a thing of a very different colour the blur carries a little of it
+    into the scene's pixels, off the segment too."""
     noise_grey: float = 10.0
     """Grey levels (0-255) of difference that are never foreground (encoder noise, texture blur)."""
     strong: float = 3.0
@@ -183,6 +194,93 @@ def range_difference(frame: np.ndarray, plate: np.ndarray, tolerance_px: int) ->
     return np.maximum(d, 0.0).astype(np.float32)
 
 
+def edge_difference(
+    frame: np.ndarray,
+    plate: np.ndarray,
+    d: np.ndarray,
+    tolerance_px: int,
+    span: float,
+    line: float,
+    floor: float = 0.0,
+    spill: float = 0.0,
+    where: np.ndarray | None = None,
+) -> np.ndarray:
+    """(h, w) float32: `d` (`range_difference` of frame and plate) raised where the window spans an edge.
+
+    Beside an edge of the plate between two surfaces (a light and a dark one) each channel's range over
+    the window spans both, and a thing of a colour in between (most are) lies inside it: its outline is
+    cut back by the tolerance wherever it stands by such an edge. A plate off by a pixel or two shows the
+    frame a blend of the two surfaces, a colour on the segment between them; a thing's colour lies off
+    it. Where the window's colours span more than `span` grey levels in a channel and lie along one line
+    (their spread off the range's diagonal, the diagonal whose channels rise together as they do in the
+    window, at most `line` grey levels RMS: an edge between two surfaces, not a texture), the difference
+    is the frame's distance to that diagonal's segment (the largest channel of the residual), or to the
+    nearest of the window's colours where that is less. It replaces `d` where it is more than `d`, than
+    `floor` (the caller's noise floor, below which a difference counts as none) and than `spill` times
+    the largest `d` among the pixel's 8 neighbours: beside a thing of a very different colour the blur
+    carries a little of it into the scene's pixels, which then lie off the segment too. Only at the
+    pixels `where` (h, w) bool holds (None: everywhere). frame, plate: (h, w, 3) float32; d: (h, w) float32.
+    """
+    import cv2
+
+    t = tolerance_px
+    n = 2 * t + 1
+    k = np.ones((n, n), np.uint8)
+    lo, hi = cv2.erode(plate, k), cv2.dilate(plate, k)
+    frame = np.ascontiguousarray(frame, np.float32)
+    wide = cv2.reduce((hi - lo).reshape(-1, 3), 1, cv2.REDUCE_MAX).reshape(d.shape)
+    # the nearest of the window's colours is no farther than the plate's own pixel: where that is within
+    # the floor, so is the result
+    near0 = cv2.reduce(cv2.absdiff(frame, plate).reshape(-1, 3), 1, cv2.REDUCE_MAX).reshape(d.shape)
+    cand = (wide > span) & (near0 >= floor) & (near0 > d)
+    if where is not None:
+        cand &= where
+    if spill > 0:
+        # beside a pixel that differs far more (a thing of a very different colour), a pixel's difference
+        # is its colour carried over by the blur, not a thing's own (the result is at most near0)
+        big = cv2.dilate(d, np.ones((3, 3), np.uint8))
+        cand &= near0 >= spill * big
+    ys, xs = np.nonzero(cand)
+    if len(ys) == 0:
+        return d
+    # the window's colours at those pixels, one (m, n * n) array per channel
+    h, w = d.shape
+    pad = cv2.copyMakeBorder(np.ascontiguousarray(plate, np.float32), t, t, t, t, cv2.BORDER_REPLICATE)
+    wp = w + 2 * t
+    at = (ys * wp + xs)[:, None] + (np.arange(n)[:, None] * wp + np.arange(n)[None, :]).reshape(1, -1)
+    win = [x.reshape(-1)[at] for x in cv2.split(pad)]
+    f = [x[ys, xs] for x in cv2.split(frame)]
+    mean = [x.mean(axis=1) for x in win]
+    c = {}
+    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (1, 2), (2, 0)):  # the window's colour covariance
+        c[i, j] = c[j, i] = (win[i] * win[j]).mean(axis=1) - mean[i] * mean[j]
+    grey = (0.299, 0.587, 0.114)
+    v, c0 = [], []
+    for i in range(3):
+        # the channel's covariance with grey: whether it rises or falls along the edge from dark to light
+        falls = grey[0] * c[i, 0] + grey[1] * c[i, 1] + grey[2] * c[i, 2] < 0
+        lo_i, hi_i = lo[ys, xs, i], hi[ys, xs, i]
+        v.append(np.where(falls, lo_i - hi_i, hi_i - lo_i))
+        c0.append(np.where(falls, hi_i, lo_i))
+    vv = np.maximum(v[0] * v[0] + v[1] * v[1] + v[2] * v[2], np.float32(1e-6))
+    along = sum(v[i] * v[j] * c[i, j] for i in range(3) for j in range(3)) / vv
+    edge = c[0, 0] + c[1, 1] + c[2, 2] - along <= line * line
+    rel = [f[i] - c0[i] for i in range(3)]
+    s = np.clip((rel[0] * v[0] + rel[1] * v[1] + rel[2] * v[2]) / vv, 0.0, 1.0)
+    res = np.maximum(np.maximum(np.abs(rel[0] - s * v[0]), np.abs(rel[1] - s * v[1])), np.abs(rel[2] - s * v[2]))
+    # no more than the distance to the nearest of the window's colours (a texture's colour off the line)
+    near = np.maximum(
+        np.maximum(np.abs(win[0] - f[0][:, None]), np.abs(win[1] - f[1][:, None])), np.abs(win[2] - f[2][:, None])
+    ).min(axis=1)
+    new = np.minimum(res, near)
+    sel = edge & (new > d[ys, xs]) & (new >= floor)
+    if spill > 0:
+        sel &= new >= spill * big[ys, xs]
+    out = d.copy()
+    out[ys[sel], xs[sel]] = new[sel]
+    return out
+
+
 _CENSUS_OFFSETS = [(-2, -2), (-2, 0), (-2, 2), (0, -2), (0, 2), (2, -2), (2, 0), (2, 2)]
 
 
@@ -252,16 +350,36 @@ def evidence(
     # a slight blur of both: the texture is resampled from photos, the frame is sharp and noisy
     f = cv2.GaussianBlur(f, (0, 0), 0.8)
     q = cv2.GaussianBlur(q, (0, 0), 0.8)
-    col = range_difference(f, q, cfg.tolerance_px) / np.float32(max(sigma, cfg.noise_grey / 3.0))
-    col[col * max(sigma, cfg.noise_grey / 3.0) < cfg.noise_grey] = 0.0
+    d = range_difference(f, q, cfg.tolerance_px)
     struct = census_difference(f, q, cfg.census_deadband)
     k = 2 * cfg.pool_px + 1
+    scale = np.float32(max(sigma, cfg.noise_grey / 3.0))
 
     def pooled(b):
         return cv2.blur(b.astype(np.float32), (k, k)) > 0.5
 
-    strong = pooled((col > cfg.strong) & (struct > cfg.structure) | (col > cfg.very_strong)) & valid
-    weak = pooled((col > cfg.weak) & (struct > cfg.structure * 0.5) | (col > cfg.strong)) & valid
+    def strong_weak(d):
+        col = d / scale
+        col[col * scale < cfg.noise_grey] = 0.0
+        seed = (col > cfg.strong) & (struct > cfg.structure) | (col > cfg.very_strong)
+        strong = pooled(seed) & valid
+        weak = pooled((col > cfg.weak) & (struct > cfg.structure * 0.5) | (col > cfg.strong)) & valid
+        return col, seed, strong, weak
+
+    col, seed, strong, weak = strong_weak(d)
+    if cfg.edge_span > 0 and strong.any():
+        # beside a strong edge of the plate the range spans both sides, and a thing of a colour in between
+        # matched it: there, within a few pixels of what the range found, the frame is compared with the
+        # segment between them (where nothing was found it adds nothing: a thing is not all outline; a
+        # pixel that is a seed already is one whatever more it differs by)
+        r = cfg.tolerance_px + 1
+        near = cv2.dilate(weak.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
+        where = (near > 0) & ~seed
+        d2 = edge_difference(
+            f, q, d, cfg.tolerance_px, cfg.edge_span, cfg.edge_line, cfg.noise_grey, cfg.edge_spill, where
+        )
+        if d2 is not d:
+            col, _, strong, weak = strong_weak(d2)
     # the plate explains the pixel: its colour in range and its structure the same
     background = ~pooled(~((col <= cfg.background_colour) & (struct <= cfg.background_structure))) | ~valid
     info = {
