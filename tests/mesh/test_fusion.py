@@ -309,3 +309,53 @@ def test_poisson_cells_stay_fine_when_far_points_stretch_the_cloud():
     assert np.sqrt(np.mean(err**2)) < 0.004  # the grooves are there (a flat wall: 10.6 mm RMS)
     lo, hi = np.percentile(V[wall, 2], [2, 98])
     assert hi - lo > 0.02  # 3 cm peak to peak in the truth
+
+
+def test_trim_far_is_the_reach_rule_with_the_spacing_of_the_nearest_points_only():
+    """trim_far computes the point spacing only where a vertex's nearest point needs it; the verdict is that of
+    the reach computed for every point (distance to the nearest point against its reach, nothing in range far)."""
+    from scipy.spatial import cKDTree
+
+    from occlusar.mesh.fusion import trim_far
+
+    rng = np.random.default_rng(0)
+    dense = rng.uniform(0, 0.5, (4000, 2))
+    sparse = rng.uniform(0.5, 1.0, (300, 2))
+    pts = np.concatenate([np.c_[dense, np.zeros(len(dense))], np.c_[sparse, np.zeros(len(sparse))]])
+    verts = np.c_[rng.uniform(-0.2, 1.2, (3000, 2)), rng.normal(0, 0.03, 3000)]
+    tree, voxel = cKDTree(pts), 0.01
+    for trim_voxels, trim_spacing, max_voxels in ((1.5, 1.5, 8.0), (3.0, 0.0, 8.0), (1.0, 2.0, 4.0)):
+        reach = np.full(len(pts), trim_voxels * voxel)
+        if trim_spacing > 0:
+            spacing = tree.query(pts, k=5)[0][:, -1]
+            reach = np.clip(trim_spacing * spacing, trim_voxels * voxel, max(max_voxels, trim_voxels) * voxel)
+        dist, nn = tree.query(verts)
+        expected = dist > reach[nn]
+        got = trim_far(tree, pts, verts, voxel, trim_voxels, trim_spacing, max_voxels)
+        assert got.dtype == bool and np.array_equal(got, expected)
+        assert 0 < expected.sum() < len(verts)
+
+
+def test_poisson_cell_widens_only_where_the_mesh_would_exceed_the_cap_by_far():
+    from occlusar.mesh.fusion import (
+        POISSON_FACES_OVER_CAP,
+        POISSON_FACES_PER_CELL,
+        POISSON_MAX_CELL_VOXELS,
+        poisson_cell_voxels,
+    )
+
+    pcd = _plane_cloud(0.01, 0.01)  # 100 x 100 points at 1 cm: 50 x 50 cells of 2 voxels
+    pts, voxel = np.asarray(pcd.points), 0.01
+    cell, predicted = poisson_cell_voxels(pts, voxel, 0)
+    assert (cell, predicted) == (2.0, 0)  # no cap: 2 voxels
+    cell, predicted = poisson_cell_voxels(pts, voxel, 300_000)
+    assert cell == 2.0 and predicted == int(POISSON_FACES_PER_CELL * 2500)
+    cap = int(predicted / POISSON_FACES_OVER_CAP / 1.1**2)  # 1.1x the cell brings it down to the cap's share
+    assert np.isclose(poisson_cell_voxels(pts, voxel, cap)[0], 2.2, atol=1e-3)
+    assert poisson_cell_voxels(pts, voxel, 100)[0] == POISSON_MAX_CELL_VOXELS
+    st_cap, st_free = {}, {}
+    few = poisson_mesh(pcd, voxel, trim_voxels=1.5, hole_fraction=0, max_faces=100, stats=st_cap)
+    many = poisson_mesh(pcd, voxel, trim_voxels=1.5, hole_fraction=0, stats=st_free)
+    assert st_free["poisson_cell_voxels"] == 2.0 and np.isclose(st_free["poisson_cell"], 2 * voxel)
+    assert np.isclose(st_cap["poisson_cell"], POISSON_MAX_CELL_VOXELS * voxel)
+    assert len(few.triangles) < len(many.triangles)

@@ -78,6 +78,35 @@ def poisson_octree(points: np.ndarray, cell: float, max_depth: int = POISSON_MAX
     return depth, max(cell * 2**depth / side, POISSON_SCALE)
 
 
+POISSON_CELL_VOXELS = 2.0
+"""Poisson's cell in voxels of the fused points: no loss against 1 voxel, and faster."""
+POISSON_FACES_PER_CELL = 2.2
+"""Faces screened Poisson makes per occupied cell of its finest level (the fused cloud counted on a grid of
+the cell's size): 2.16 on the 100-photo scaling room and the synthetic seed 0, 2.5 with thin furniture
+(both sides), 1.45 on the 300-photo room (more views: a thicker shell of points fills more cells)."""
+POISSON_FACES_OVER_CAP = 1.4
+"""The face count Poisson is asked for at most, as a multiple of the decimation cap: quadric decimation
+spends the cap where the shape needs it, so a finer Poisson mesh than this only costs (its time, the
+trim's and the decimation's)."""
+POISSON_MAX_CELL_VOXELS = 2.3
+"""The coarsest cell the cap may ask for: at 2.3 voxels the 100-photo scaling room's mesh was as accurate
+against the truth as at 2 (precision at 2 cm 0.3 points lower), at 2.6 its kept holes bulged more (0.7 lower)."""
+
+
+def poisson_cell_voxels(points: np.ndarray, voxel_size: float, max_faces: int = 0) -> tuple[float, int]:
+    """(cell in voxels, predicted faces at POISSON_CELL_VOXELS): POISSON_CELL_VOXELS, widened where the
+    cloud (N, 3) would give Poisson more than POISSON_FACES_OVER_CAP x `max_faces` faces (0 = no cap): the
+    face count falls with the square of the cell, up to POISSON_MAX_CELL_VOXELS."""
+    cell = POISSON_CELL_VOXELS * voxel_size
+    if max_faces <= 0 or len(points) == 0 or not cell > 0:
+        return POISSON_CELL_VOXELS, 0
+    ijk = np.floor((points - points.min(0)) / cell).astype(np.int64)
+    occupied = len(np.unique(np.ravel_multi_index(ijk.T, tuple(ijk.max(0) + 1))))
+    predicted = int(POISSON_FACES_PER_CELL * occupied)
+    grow = np.sqrt(predicted / (POISSON_FACES_OVER_CAP * max_faces))
+    return float(np.clip(POISSON_CELL_VOXELS * grow, POISSON_CELL_VOXELS, POISSON_MAX_CELL_VOXELS)), predicted
+
+
 def poisson_depth_for(points: np.ndarray, cell: float, max_depth: int = POISSON_MAX_DEPTH) -> int:
     """The octree depth of `poisson_octree`."""
     return poisson_octree(points, cell, max_depth)[0]
@@ -96,10 +125,12 @@ def poisson_mesh(
     stats: dict | None = None,
     views=None,
     carve_steps: int = 12,
+    max_faces: int = 0,
 ):
     """Screened Poisson surface of an oriented cloud, trimmed to within `trim_voxels` voxels of the points
     and above the `density_quantile` of vertex densities; open3d.geometry.TriangleMesh with colours.
-    `depth` 0: cells of 2 voxels (poisson_octree).
+    `depth` 0: cells of 2 voxels (poisson_octree), or coarser where the mesh would exceed the decimation cap
+    `max_faces` by far (`poisson_cell_voxels`; 0 = no cap).
 
     With `trim_spacing` > 0 the reach grows where the points are sparse: a vertex is kept within
     trim_spacing x the local point spacing (distance of its nearest point to that point's 4th neighbour),
@@ -124,7 +155,10 @@ def poisson_mesh(
     pts = np.asarray(pcd.points)
     scale = POISSON_SCALE
     if not depth:
-        depth, scale = poisson_octree(pts, 2 * voxel_size)  # cells of 2 voxels: no loss vs 1, faster
+        cell_voxels, predicted = poisson_cell_voxels(pts, voxel_size, max_faces)
+        depth, scale = poisson_octree(pts, cell_voxels * voxel_size)
+        if stats is not None:
+            stats.update(poisson_cell_voxels=round(cell_voxels, 3), faces_predicted=predicted)
     t0 = time.perf_counter()
     mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, scale=scale, n_threads=1)
     t1 = time.perf_counter()
@@ -133,14 +167,7 @@ def poisson_mesh(
         stats.update(poisson_depth=depth, poisson_cell=cell, points=len(pts), faces_poisson=len(mesh.triangles))
     dens = np.asarray(dens)
     tree = cKDTree(pts)
-    reach = np.full(len(pts), trim_voxels * voxel_size)
-    if trim_spacing > 0 and len(pts) > 5:
-        spacing = tree.query(pts, k=5, workers=-1)[0][:, -1]  # workers: the queries run on every core
-        reach = np.clip(
-            trim_spacing * spacing, trim_voxels * voxel_size, max(max_trim_voxels, trim_voxels) * voxel_size
-        )
-    dist, nn = tree.query(np.asarray(mesh.vertices), distance_upper_bound=2 * float(reach.max()), workers=-1)
-    far = dist > reach[np.minimum(nn, len(pts) - 1)]  # nn == len(pts) where nothing is within the bound
+    far = trim_far(tree, pts, np.asarray(mesh.vertices), voxel_size, trim_voxels, trim_spacing, max_trim_voxels)
     bad = far | (dens < np.quantile(dens, density_quantile))
     faces = np.asarray(mesh.triangles)
     if hole_fraction > 0 and len(faces):
@@ -180,6 +207,27 @@ def poisson_mesh(
     if stats is not None:
         stats.update(poisson_s=round(t1 - t0, 2), trim_s=round(t2 - t1, 2), snap_s=round(time.perf_counter() - t2, 2))
     return mesh
+
+
+def trim_far(tree, points, vertices, voxel_size, trim_voxels, trim_spacing, max_trim_voxels) -> np.ndarray:
+    """Bool (V,): vertices farther from their nearest point (of `points`, in cKDTree `tree`) than that point's
+    reach: `trim_voxels` voxels, or `trim_spacing` x its spacing (distance to its 4th neighbour) where that is
+    more, at most `max_trim_voxels` voxels.
+
+    The spacing is computed only for the points nearest to some vertex within the largest reach: the others
+    decide nothing (a vertex beyond every reach is far whatever the spacing)."""
+    lo = trim_voxels * voxel_size
+    hi = max(max_trim_voxels, trim_voxels) * voxel_size if trim_spacing > 0 else lo
+    dist, nn = tree.query(vertices, distance_upper_bound=hi, workers=-1)  # workers: the queries run on every core
+    near = nn < len(points)  # nn == len(points) where nothing is within the bound: far
+    far = ~near
+    if trim_spacing > 0 and len(points) > 5:
+        used, inv = np.unique(nn[near], return_inverse=True)
+        spacing = tree.query(points[used], k=5, workers=-1)[0][:, -1]
+        far[near] = dist[near] > np.clip(trim_spacing * spacing, lo, hi)[inv]
+    else:
+        far[near] = dist[near] > lo
+    return far
 
 
 def snap_to_points(

@@ -32,7 +32,8 @@ class MeshConfig:
     """Options of fusion and mesh filtering."""
 
     poisson_depth: int = 0
-    """Poisson octree depth (0 = cells of about 2 voxels over the scene extent)."""
+    """Poisson octree depth (0 = cells of 2 voxels over the scene extent, up to 2.3 where the mesh would exceed
+    max_faces by far)."""
     point_stride: int = 2
     """Use every n-th pixel of each depth map (the views overlap, so 2 loses nothing)."""
     trim_voxels: float = 1.5
@@ -154,6 +155,7 @@ def run_mesh(ws: Workspace, cfg: MeshConfig, force: bool = False) -> MeshResult:
             stats=(fusion_stats := {}),
             views=[(f[0], f[2], f[3]) for f in frames],
             carve_steps=cfg.carve_steps,
+            max_faces=cfg.max_faces,
         )
         if len(mesh.triangles) == 0:
             raise StageFailed("Poisson meshing of the fused points produced an empty mesh (too few points?)")
