@@ -93,6 +93,48 @@ def test_two_things_found_as_one_blob_get_their_own_contact():
     assert np.all(z[mask & ~standing] == IN_FRONT)
 
 
+def test_a_thing_standing_farther_back_beside_a_nearer_one_gets_its_own_contact():
+    """A near thing standing on the floor touching, in the image, one that stands farther back: one blob,
+    whose contact (its lowest pixels) is the near one's; the farther one's columns, whose bottom stands
+    higher up the picture, are placed on their own contact, not on the near one's plane."""
+    floor = _floor_depth()
+    near_foot, _ = _project(np.array([0.0, -1.0, 0.0]))  # 2 m from the camera
+    near_head, _ = _project(np.array([0.0, -1.0, 1.3]))
+    far_foot, _ = _project(np.array([0.0, 0.0, 0.0]))  # 3 m
+    mask = np.zeros((H, W), bool)
+    x0 = int(near_foot[0])
+    mask[max(int(near_head[1]), 0) : int(near_foot[1]), x0 - 25 : x0] = True  # the near one
+    mask[max(int(near_head[1]), 0) : int(far_foot[1]), x0 : x0 + 20] = True  # the far one beside it
+    far = mask.copy()
+    far[:, :x0] = False
+    z, blobs = blob_depths(mask, floor, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1], split_jump=0.15)
+    assert len(blobs) == 1 and blobs[0].contact is not None
+    assert abs(blobs[0].contact[1] + 1.0) < 0.1  # the blob's contact: the near one's
+    assert np.all(np.abs(z[mask & ~far] - 2.0) < 0.3)
+    assert np.all(np.abs(z[far] - 3.0) < 0.3)
+    # without the split (as before) the farther one stood on the nearer one's plane
+    z_old, _ = blob_depths(mask, floor, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1])
+    assert np.all(np.abs(z_old[far] - 2.0) < 0.3)
+
+
+def test_a_narrow_run_of_columns_beside_a_standing_thing_keeps_its_plane():
+    """A step of one thing's outline (a slanted or rounded corner, a notch the comparison cut) is a run of
+    a few columns whose bottom stands higher: below it the plate shows the floor behind the thing, a
+    contact too far back. Runs narrower than a fifth of the blob keep the blob's plane."""
+    floor = _floor_depth()
+    near_foot, _ = _project(np.array([0.0, -1.0, 0.0]))
+    near_head, _ = _project(np.array([0.0, -1.0, 1.3]))
+    far_foot, _ = _project(np.array([0.0, 0.0, 0.0]))
+    mask = np.zeros((H, W), bool)
+    x0 = int(near_foot[0])
+    mask[max(int(near_head[1]), 0) : int(near_foot[1]), x0 - 25 : x0] = True
+    mask[max(int(near_head[1]), 0) : int(far_foot[1]), x0 : x0 + 4] = True  # 4 of 29 columns
+    z, blobs = blob_depths(mask, floor, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1], split_jump=0.15)
+    assert blobs[0].contact is not None and np.all(np.abs(z[mask] - 2.0) < 0.3)
+    z, _ = blob_depths(mask, floor, pinhole_grid(0, 0, W, H), K, CFW, [0, 0, 1], split_jump=0.15, split_min_share=0.1)
+    assert np.all(np.abs(z[:, x0 : x0 + 4][mask[:, x0 : x0 + 4]] - 3.0) < 0.3)  # a wide enough run: its own
+
+
 def test_column_groups_split_where_the_lowest_pixel_jumps():
     mask = np.zeros((40, 30), bool)
     mask[5:40, 0:10] = True  # lowest pixel 39

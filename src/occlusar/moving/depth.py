@@ -199,6 +199,7 @@ def blob_depths(
     probe_px: tuple[int, int] = (3, 10),
     min_contact: float = 0.4,
     split_jump: float = 0.0,
+    split_min_share: float = 0.2,
 ) -> tuple[np.ndarray, list[Blob]]:
     """Per-pixel depth (h, w) float32 of the foreground blobs of one region, and the blobs.
 
@@ -213,7 +214,9 @@ def blob_depths(
     split_jump > 0: a blob without a contact is looked at again as runs of columns (`column_groups`, the
     lowest pixel stepping by more than this share of the blob's height between runs): each run that has a
     contact of its own gets its plane's depth, the others stay in front. The blob's `contact` is then the
-    first run's that has one.
+    first run's that has one. A blob with a contact is looked at the same way: the runs other than the one
+    holding its lowest pixel, at least `split_min_share` of its width, get their own contact's plane where
+    they have one (a thing standing farther back beside a nearer one), else keep the blob's.
     """
     import cv2
 
@@ -230,16 +233,31 @@ def blob_depths(
         if contact is not None:
             depth = _plane_depth(contact, ys, xs, pinhole_uv, K_inv, cam_from_world, up)
             contact = None if depth is None else contact
+        groups = column_groups(ys, xs, split_jump * (ys.max() - ys.min() + 1)) if split_jump > 0 else []
         if contact is None:
             depth = np.full(len(ys), IN_FRONT, np.float32)
-            if split_jump > 0:
-                groups = column_groups(ys, xs, split_jump * (ys.max() - ys.min() + 1))
-                for g in groups if len(groups) > 1 else []:
-                    c = _contact(ys[g], xs[g], *args)
-                    z = None if c is None else _plane_depth(c, ys[g], xs[g], pinhole_uv, K_inv, cam_from_world, up)
-                    if z is not None:
-                        depth[g] = z
-                        contact = c if contact is None else contact
+            for g in groups if len(groups) > 1 else []:
+                c = _contact(ys[g], xs[g], *args)
+                z = None if c is None else _plane_depth(c, ys[g], xs[g], pinhole_uv, K_inv, cam_from_world, up)
+                if z is not None:
+                    depth[g] = z
+                    contact = c if contact is None else contact
+        elif len(groups) > 1:
+            # a thing standing farther back beside a nearer one, found as one blob: the blob's contact is
+            # the nearer one's (its bottom is the lowest); the other runs of columns, whose bottoms stand
+            # higher up the picture, are placed on contacts of their own where they have one. Only runs
+            # at least `split_min_share` of the blob's width: a slanted or rounded corner of one outline
+            # splits into runs of 1-5 columns, whose probes land on the thing's own unfound pixels (the
+            # plate shows the floor behind it there: a contact too far back)
+            lowest = int(np.argmax(ys))
+            width = xs.max() - xs.min() + 1
+            for g in groups:
+                if np.any(g == lowest) or xs[g].max() - xs[g].min() + 1 < split_min_share * width:
+                    continue
+                c = _contact(ys[g], xs[g], *args)
+                z = None if c is None else _plane_depth(c, ys[g], xs[g], pinhole_uv, K_inv, cam_from_world, up)
+                if z is not None:
+                    depth[g] = z
         out[ys, xs] = depth
         blobs.append(Blob(len(ys), contact, float(_median(depth))))
     return out, blobs
