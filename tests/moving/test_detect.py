@@ -379,3 +379,45 @@ def test_edge_difference_lies_between_the_range_and_the_nearest_window_colour():
     where[:, :22] = True  # only there
     part = edge_difference(frame, plate, d, t, 30.0, 8.0, 10.0, where=where)
     assert np.array_equal(part[where], got[where]) and np.array_equal(part[~where], d[~where])
+
+
+def test_two_things_found_apart_stay_apart_and_a_things_own_crack_is_closed():
+    m = np.zeros((60, 40), bool)
+    m[0:50, 4:14] = True  # a near thing, on from above the region
+    m[0:30, 18:30] = True  # a farther one beside it, its bottom higher up the picture
+    m[44:50, 14:24] = True  # the near one's foot, reaching under the farther one
+    out = cleanup(m, DetectConfig())
+    assert not out[0:30, 14:18].any()  # the scene seen between them through a 4 px gap stays
+    assert not out[30:44, 18:24].any()  # and below the farther one: no column filled down to the foot
+    assert out[0:50, 6:12].all() and out[2:28, 20:28].all()
+    from occlusar.moving.detect import close_apart
+
+    one = np.zeros((60, 40), np.uint8)
+    one[5:50, 5:30] = 1
+    one[20:23, 5:20] = 0  # a crack into one thing
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+    assert np.array_equal(close_apart(one, 3), cv2.morphologyEx(one, cv2.MORPH_CLOSE, k))
+    assert close_apart(one, 3)[20:23, 8:20].all()
+    two = one.copy()
+    two[:, 34:38] = 1  # another thing, 4 px to the right: each closed on its own
+    assert close_apart(two, 3)[20:23, 8:20].all() and not close_apart(two, 3)[:, 30:34].any()
+    stacked = np.zeros((60, 40), np.uint8)
+    stacked[5:25, 10:20] = stacked[29:50, 10:20] = 1  # a band across one thing matched the wall
+    assert close_apart(stacked, 3)[25:29, 10:20].all()  # its pieces, one above the other, are joined
+
+
+def test_gap_fill_top_does_not_close_the_gap_between_two_things_found_as_one_last_frame():
+    from occlusar.moving.detect import gap_fill
+
+    previous = np.zeros((60, 40), bool)
+    previous[:, 0:31] = True  # last frame: two things found as one blob, the gap between them closed
+    now = np.zeros_like(previous)
+    now[:, 0:11] = True  # the near one, on above the region, leaning: its lower part reaches under the gap
+    for r in range(20, 60):
+        now[r, 11 : 11 + (r - 20) // 4] = True
+    now[0:40, 18:31] = True  # the farther one beside it, its bottom higher up (it stands farther back)
+    out = gap_fill(now, previous, top=True)
+    assert not (out & ~now)[0:40].any()  # the scene between them stays
+    notch = now.copy()
+    notch[0:10, 4:8] = False  # a notch open to the top inside the near one: still closed
+    assert gap_fill(notch, previous, top=True)[0:10, 4:8].all()

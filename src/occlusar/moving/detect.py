@@ -66,6 +66,9 @@ class DetectConfig:
     foreground (`cleanup`)."""
     open_px: int = 2
     """Morphological opening radius: removes lines thinner than 2r+1 (seams, silhouettes off by a pixel)."""
+    close_px: int = 3
+    """Morphological closing radius, each blob on its own (`close_apart`): fills a thing's cracks and notches
+    narrower than 2r+1."""
     carry_px: int = 6
     """Last frame's foreground, dilated by this, may hold the weak threshold (the mover moved a little)."""
     background_colour: float = 0.0
@@ -419,7 +422,7 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = No
     if cfg.open_px > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.open_px + 1,) * 2)
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
-    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7)))
+    m = close_apart(m, cfg.close_px)
     n, labels, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
     min_px = cfg.min_area * m.size
     keep = np.zeros(n, bool)
@@ -436,6 +439,38 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = No
         keep[1:] &= border | inside_ok
     out = fill_holes(keep[labels].astype(np.uint8))
     return column_fill(out) if cfg.column_fill else out
+
+
+def close_apart(mask: np.ndarray, close_px: int = 3) -> np.ndarray:
+    """(h, w) uint8: `mask` (h, w) uint8 closed with a disc of radius `close_px`, each blob (8-connected) on
+    its own, and closed with a vertical line of that length across blobs. The disc fills a thing's own
+    notches and cracks; the line joins pieces of an upright thing one above the other (a band across it
+    matched the wall behind), which the column fill then makes one. Two blobs beside each other, the scene
+    showing between them through a gap of a few pixels, are two things and stay apart: closed together,
+    their gap was filled, and the column fill then filled the gap's columns from one thing's top down to
+    the other's bottom."""
+    import cv2
+
+    if close_px <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * close_px + 1,) * 2)
+    n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 2:  # one blob or none: the same as closing the whole mask
+        return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)
+    h, w = mask.shape
+    # the line only bridges between pixels: beyond the region's border is not foreground (the default
+    # border would extend every blob within `close_px` of the top or bottom row out to it)
+    line = np.ones((2 * close_px + 1, 1), np.uint8)
+    out = mask | cv2.morphologyEx(mask, cv2.MORPH_CLOSE, line, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    pad = 2 * close_px + 1  # the disc's dilation and then its erosion stay inside the box
+    for i in range(1, n):
+        x, y, bw, bh = (
+            int(st[i, c]) for c in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
+        )
+        x0, y0, x1, y1 = max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h)
+        blob = (labels[y0:y1, x0:x1] == i).astype(np.uint8)
+        out[y0:y1, x0:x1] |= cv2.morphologyEx(blob, cv2.MORPH_CLOSE, k)
+    return out
 
 
 def fill_holes(mask: np.ndarray) -> np.ndarray:
@@ -514,7 +549,7 @@ def gap_fill(mask: np.ndarray, previous: np.ndarray, top: bool = False) -> np.nd
         ok[cols] = reach[labels[first[cols], cols]]
         add = ok[None, :] & (np.arange(h)[:, None] < first[None, :])
         if add.any():
-            out |= _closed_along_rows(add, mask)
+            out |= _closed_along_rows(add, mask, (labels, first))
     return out
 
 
@@ -569,18 +604,38 @@ def _side_add(blob: np.ndarray, step_px: int) -> np.ndarray | None:
     return add
 
 
-def _closed_along_rows(add: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def _closed_along_rows(
+    add: np.ndarray, mask: np.ndarray, apart: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
     """(h, w) bool: the pixels of `add` (h, w) bool whose run along their row ends, on each side, at a `mask`
     (h, w) bool pixel or at the region's border (not at the scene): a notch in a thing, not the strip beside
-    a leaning thing's side that it walked out of."""
+    a leaning thing's side that it walked out of.
+
+    apart: (labels (h, w) int, the blobs of `mask`; first (w,) int, the row below each column's `add`). A run
+    that ends at two different blobs that both reach down to that row in its end columns is not a notch: two
+    things stand beside each other there and the scene shows between them (last frame they were found as
+    one blob, the gap between them closed). A blob that ends higher up is a piece of the same thing that
+    camouflage cut off."""
     h, w = add.shape
     idx = np.broadcast_to(np.arange(w), (h, w))
     left = np.maximum.accumulate(np.where(add, -1, idx), axis=1)  # the nearest pixel not in `add` on the left
     right = np.minimum.accumulate(np.where(add, w, idx)[:, ::-1], axis=1)[:, ::-1]  # ... on the right
     rows = np.arange(h)[:, None]
-    left_ok = (left < 0) | mask[rows, np.maximum(left, 0)]
-    right_ok = (right >= w) | mask[rows, np.minimum(right, w - 1)]
-    return add & left_ok & right_ok
+    lc, rc = np.maximum(left, 0), np.minimum(right, w - 1)
+    left_ok = (left < 0) | mask[rows, lc]
+    right_ok = (right >= w) | mask[rows, rc]
+    ok = add & left_ok & right_ok
+    if apart is not None and ok.any():
+        labels, first = apart
+        ys, xs = np.nonzero(labels)
+        bottom = np.full(int(labels.max()) + 1, -1, np.int64)
+        np.maximum.at(bottom, labels[ys, xs], ys)
+        la, lb = labels[rows, lc], labels[rows, rc]
+        # the shallower of the run's two end columns: how far down the gap goes between the blobs
+        need = np.minimum(first[np.minimum(left + 1, w - 1)], first[np.maximum(right - 1, 0)]) - 1
+        beside = (left >= 0) & (right < w) & (la != lb) & (bottom[la] >= need) & (bottom[lb] >= need)
+        ok &= ~beside
+    return ok
 
 
 def mover_shift(before: np.ndarray, now: np.ndarray, mask: np.ndarray, search: int) -> tuple[int, int] | None:
