@@ -44,3 +44,16 @@ def test_refined_half_size_klt_keeps_the_full_size_poses(synth, synth_map, big):
 def test_no_refinement_at_or_below_the_klt_side(synth, synth_map):
     tr = Tracker(synth_map, synth.camera, TrackerConfig(klt_max_side=640))
     assert tr._klt_s == 1.0 and not tr._klt_refine and tr._klt_win == TrackerConfig.klt_win
+
+
+def test_the_backward_check_at_full_size_alone_keeps_the_poses(synth, synth_map, big):
+    """The backward KLT starts at the known answer: without a pyramid level above the frame (the default)
+    it keeps the poses of the two-level check."""
+    assert TrackerConfig().klt_back_levels == 0
+    frames, camera = big
+    one, _ = _track(synth_map, camera, frames, klt_back_levels=1)
+    none, _ = _track(synth_map, camera, frames)
+    assert all(p.cam_from_world is not None for p in one + none)
+    rot = [rotation_error_deg(a.cam_from_world[:3, :3], b.cam_from_world[:3, :3]) for a, b in zip(none, one)]
+    assert np.median(rot) < 0.003 and max(rot) < 0.02
+    assert np.median([p.n_inliers for p in none]) >= 0.95 * np.median([p.n_inliers for p in one])

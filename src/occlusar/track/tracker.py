@@ -112,11 +112,16 @@ class TrackerConfig:
     klt_iters: int = 30
     klt_eps: float = 0.01
     """KLT stops per level after `klt_iters` iterations or a step under `klt_eps` pixels."""
-    klt_back_levels: int = 1
+    klt_back_levels: int = 0
     """Pyramid levels of the backward (consistency) KLT, at full size (also when `klt_refine` follows the
-    tracks on a downscaled frame), which starts at the known answer: few are needed (0 saved 2.4 of the
-    13.9 CPU ms of a full-size 720p frame's KLT; with the refinement it cost seed 0's boundary IoU 0.0026
-    end to end, below)."""
+    tracks on a downscaled frame), which starts at the known answer: none above the frame is needed there.
+    1 before: on the composite's 300-frame 720p sweep the reader thread 2.68 -> 2.16 CPU s (medians of 5
+    interleaved rounds, lower in each), rotation error median 0.0153 deg both (poses within 0.005 deg);
+    end to end (`benchmarks/composite_e2e.py --frames 60 --video-size 1280x720 --only
+    reconstructed_mesh_tracked --moving off`, generator scenes 0, 23, 5) the same poses on 0 and 23 (0.9909 /
+    0.8678, 0.9901 / 0.8628 pooled / boundary IoU), on 5 0.9901 / 0.8555 -> 0.9901 / 0.8559 (mean pose error
+    0.196 -> 0.194 px). An earlier tracker, without the fresh SIFT positions at each refresh, lost 0.0026 of
+    seed 0's boundary IoU with 0."""
     klt_max_side: int = 640
     """KLT follows the tracks on the frame downscaled to this many pixels (longer side), but at most halved
     (the first pyramid level); 0 = full size throughout. With `klt_refine` each is then refined at full size."""
