@@ -121,6 +121,29 @@ def test_the_mask_is_shrunk_by_shrink_px_before_its_edges_are_snapped(scene):
     assert 0.5 * ring < areas[0] - areas[1] < 2 * ring
 
 
+def test_the_mask_is_shrunk_only_near_strong_evidence():
+    # the blur carries a thing's colour out only where it differs strongly: a mask whose edge is held by
+    # weak evidence alone (the thing's colour close to the scene's) stands at its outline and is kept
+    from occlusar.moving.frame_pass import shrink_found
+
+    mask = np.zeros((40, 60), bool)
+    mask[10:30, 10:50] = True  # full size
+    strong = np.zeros((20, 30), bool)
+    strong[5:15, 5:14] = True  # working scale (2x): the left part of the thing differs strongly
+    got = shrink_found(mask, strong, 1)
+    assert not (got & ~mask).any()
+    # near the strong evidence the outline comes in by a pixel; away from it the mask is as found
+    assert not got[10:30, 10].any() and got[11:29, 11].all()
+    assert got[10:30, 49].all() and got[10, 32:50].all() and got[29, 32:50].all()
+    assert not got[10, 11:28].any() and not got[29, 11:28].any()
+    # strong evidence everywhere: the plain erosion
+    import cv2
+
+    everywhere = shrink_found(mask, np.ones((20, 30), bool), 1)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    assert np.array_equal(everywhere, cv2.erode(mask.astype(np.uint8), disc) > 0)
+
+
 def test_apply_hide_within_its_box_is_apply_hide_over_the_frame():
     from occlusar.moving.frame_pass import apply_hide
 

@@ -337,7 +337,7 @@ def evidence(
 
     frame, plate: (h, w, 3) uint8 or float32 RGB; valid: (h, w) bool where the plate shows the scene;
     gains: (gain (3,), sigma) fitted beforehand (`fit_gain` over the whole frame's regions), else fitted
-    here. Returns (strong, weak, info) with info = {"gain", "sigma", "agree_fraction"}.
+    here. Returns (strong, weak, info) with info = {"gain", "sigma", "agree_fraction", "background", "strong"}.
     """
     import cv2
 
@@ -390,6 +390,7 @@ def evidence(
         "sigma": sigma,
         "agree_fraction": float(agree.sum()) / max(int(valid.sum()), 1),
         "background": background,
+        "strong": strong,
     }
     return strong, weak, info
 

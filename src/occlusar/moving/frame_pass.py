@@ -62,7 +62,8 @@ class MovingConfig:
     shrink_px: int = 1
     """Full-size pixels the mask of what was found is eroded by before its edges are snapped: the comparison's
     blur and pooling at the working scale carry a thing's colour about a working pixel out over the scene
-    beside it, so the mask stands that much proud of the thing's outline (0: as found)."""
+    beside it, so the mask stands that much proud of the thing's outline (0: as found); only near strong
+    evidence (`shrink_found`)."""
     detect: DetectConfig = field(default_factory=DetectConfig)
 
 
@@ -71,6 +72,23 @@ def _disc(radius: int) -> np.ndarray:
     import cv2
 
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+
+
+def shrink_found(mask: np.ndarray, strong: np.ndarray, px: int) -> np.ndarray:
+    """(h, w) bool: the found `mask` (full size) eroded by a disc of `px`, but only within two working pixels
+    of the detector's strong evidence `strong` (working scale, resized to the mask's shape).
+
+    The comparison's blur and pooling carry a thing's colour out over the scene beside it only where it
+    differs strongly from the plate; where the mask's edge is held by weak evidence alone (the thing's
+    colour close to the scene's), nothing was carried out, the mask stands at or inside the outline, and
+    eroding it draws the object over the thing's edge.
+    """
+    import cv2
+
+    near = cv2.dilate(strong.astype(np.uint8), np.ones((5, 5), np.uint8))
+    if near.shape != mask.shape:
+        near = cv2.resize(near, mask.shape[::-1], interpolation=cv2.INTER_NEAREST)
+    return (cv2.erode(mask.astype(np.uint8), _disc(px)) > 0) | (mask & (near == 0))
 
 
 def _merge(rects: list[Rect], waste: float = 1.0) -> list[Rect]:
@@ -547,7 +565,7 @@ class MovingOccluders:
             if previous_rgb is not None:
                 before = previous_rgb[fy0:fy1, fx0:fx1]
                 before = cv2.resize(before, small.shape[1::-1], interpolation=cv2.INTER_AREA) if s > 1 else before
-            mask, _ = self.detector.detect(small, plate, depth > 0, prev, gains[:2], before)
+            mask, info = self.detector.detect(small, plate, depth > 0, prev, gains[:2], before)
             if not mask.any():
                 continue
             z_small, blobs = blob_depths(
@@ -567,7 +585,7 @@ class MovingOccluders:
                 z = cv2.resize(z, size, interpolation=cv2.INTER_NEAREST)
             fg_full[fy0:fy1, fx0:fx1] |= mask  # the detector's state: what was found, not shrunk
             if self.cfg.shrink_px > 0:
-                mask = cv2.erode(mask.astype(np.uint8), _disc(self.cfg.shrink_px)) > 0
+                mask = shrink_found(mask, info["strong"], self.cfg.shrink_px)
             matte = self._matte(crop, mask)
             # the matte reaches a little beyond the mask: the nearest blob's depth holds there too (min filter)
             z = cv2.erode(z, k)
