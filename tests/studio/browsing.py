@@ -59,12 +59,24 @@ def wait_for(fn, what: str, timeout: float = 60.0):
 def look(client, position, look_at, fov=0.9):
     """Point the page's camera; returns once the page reports it back (position, R world_from_cam, fov)."""
     position, look_at = np.asarray(position, float), np.asarray(look_at, float)
+    page_reports(client)  # listening before the page can answer
     with client.atomic():
         client.camera.fov = fov
         client.camera.position = position
         client.camera.look_at = look_at
         client.camera.up_direction = (0.0, 0.0, 1.0)
     return reported(client, position, look_at)
+
+
+def page_reports(client) -> list:
+    """The cameras the page has reported since this was first called on `client`, in arrival order, each
+    (position (3,), look_at (3,)). The handle's own fields change as soon as the test sets them, before the
+    page has moved; only these reports are the page's."""
+    log = getattr(client, "_page_camera_reports", None)
+    if log is None:
+        log = client._page_camera_reports = []
+        client.camera.on_update(lambda cam: log.append((np.array(cam.position), np.array(cam.look_at))))
+    return log
 
 
 def reported(client, position, look_at=None):
@@ -76,12 +88,12 @@ def reported(client, position, look_at=None):
         c = client.camera
         return np.r_[c.position, c.wxyz, c.fov]
 
-    t_set = time.time()
+    log = page_reports(client)
     wait_for(
         lambda: (
-            client.camera._state.update_timestamp > t_set + 0.2
-            and np.allclose(client.camera.position, position, atol=1e-6)
-            and (look_at is None or np.allclose(client.camera.look_at, look_at, atol=1e-5))
+            bool(log)
+            and np.allclose(log[-1][0], position, atol=1e-6)
+            and (look_at is None or np.allclose(log[-1][1], look_at, atol=1e-5))
         ),
         "the page's camera",
     )
