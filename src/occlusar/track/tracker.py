@@ -114,14 +114,8 @@ class TrackerConfig:
     """KLT stops per level after `klt_iters` iterations or a step under `klt_eps` pixels."""
     klt_back_levels: int = 0
     """Pyramid levels of the backward (consistency) KLT, at full size (also when `klt_refine` follows the
-    tracks on a downscaled frame), which starts at the known answer: none above the frame is needed there.
-    1 before: on the composite's 300-frame 720p sweep the reader thread 2.68 -> 2.16 CPU s (medians of 5
-    interleaved rounds, lower in each), rotation error median 0.0153 deg both (poses within 0.005 deg);
-    end to end (`benchmarks/composite_e2e.py --frames 60 --video-size 1280x720 --only
-    reconstructed_mesh_tracked --moving off`, generator scenes 0, 23, 5) the same poses on 0 and 23 (0.9909 /
-    0.8678, 0.9901 / 0.8628 pooled / boundary IoU), on 5 0.9901 / 0.8555 -> 0.9901 / 0.8559 (mean pose error
-    0.196 -> 0.194 px). An earlier tracker, without the fresh SIFT positions at each refresh, lost 0.0026 of
-    seed 0's boundary IoU with 0."""
+    tracks on a downscaled frame). It starts at the known answer, so no level above the frame is needed: a
+    level there only cost CPU for the same poses (docs/tracking.md, fourteenth round)."""
     klt_max_side: int = 640
     """KLT follows the tracks on the frame downscaled to this many pixels (longer side), but at most halved
     (the first pyramid level); 0 = full size throughout. With `klt_refine` each is then refined at full size."""
