@@ -55,6 +55,18 @@ def _median(a: np.ndarray):
     return (part[k - 1] + part[k]) / 2
 
 
+def _median_columns(P: np.ndarray) -> np.ndarray:
+    """np.median(P, axis=0) of a (N, C) float array without NaN (N > 0): each column's middle value (or the
+    mean of the middle two) by one partition along the rows of its contiguous transpose, without
+    np.median's general machinery."""
+    x = np.ascontiguousarray(P.T)
+    k = x.shape[1] // 2
+    if x.shape[1] % 2:
+        return np.partition(x, k, axis=1)[:, k]
+    part = np.partition(x, [k - 1, k], axis=1)
+    return (part[:, k - 1] + part[:, k]) / 2
+
+
 def _homogeneous(uv: np.ndarray) -> np.ndarray:
     """(N, 3) float64 [u, v, 1] of pixels uv (N, 2) (`np.c_[uv, 1]` without its index machinery)."""
     out = np.ones((len(uv), 3))
@@ -150,7 +162,7 @@ def _contact(
     if hit.sum() < max(1, min_contact * bottom.sum()):
         return None
     P = _world_points(pinhole_uv[qy_hit, qx_hit], plate_depth[qy_hit, qx_hit], K, cam_from_world, K_inv)
-    return np.median(P, axis=0)
+    return _median_columns(P)
 
 
 def _plane_depth(
@@ -185,8 +197,9 @@ def column_groups(ys: np.ndarray, xs: np.ndarray, jump: float) -> list[np.ndarra
     step[1:] = ~present[:-1] | (np.abs(np.diff(bottom)) > jump)
     run = np.cumsum(step) - 1
     order = np.argsort(run[cols], kind="stable")
-    starts = np.searchsorted(run[cols][order], np.unique(run[cols]))
-    return np.split(order, starts[1:])
+    ordered = run[cols][order]
+    starts = np.flatnonzero(ordered[1:] != ordered[:-1]) + 1  # where each run after the first begins
+    return np.split(order, starts)
 
 
 def blob_depths(

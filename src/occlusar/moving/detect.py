@@ -108,15 +108,30 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
     return rgb @ np.array([0.299, 0.587, 0.114], np.float32)
 
 
-def _median0(x: np.ndarray) -> np.ndarray:
-    """np.median(x, axis=0) of a (N, C) float array (N > 0, no NaN), by one partition: the same values
-    without np.median's axis handling, which costs more than the partition at a fit's sizes."""
-    n = len(x)
+def _median_rows(x: np.ndarray) -> np.ndarray:
+    """np.median(x, axis=1) of a (C, N) float array (N > 0, no NaN), by one partition along the rows: the
+    same values (the middle one, or the mean of the middle two) without np.median's axis handling, which
+    costs more than the partition at a fit's sizes."""
+    n = x.shape[1]
     k = n // 2
     if n % 2:
-        return np.partition(x, k, axis=0)[k]
-    part = np.partition(x, [k - 1, k], axis=0)
-    return (part[k - 1] + part[k]) / 2.0
+        return np.partition(x, k, axis=1)[:, k]
+    part = np.partition(x, [k - 1, k], axis=1)
+    return (part[:, k - 1] + part[:, k]) / 2.0
+
+
+def _sum_rows(x: np.ndarray) -> np.ndarray:
+    """(C,) the sums of the rows of x (C, N), each taken in the order of its elements (a running sum): the
+    same values as the sums down the columns of x.T (N, C), which numpy takes row after row, at a fraction
+    of their cost (numpy's own sum along a row adds in pairs, another rounding)."""
+    return np.add.accumulate(x, axis=1)[:, -1]
+
+
+def _channel_max(x: np.ndarray) -> np.ndarray:
+    """(h, w) the largest of the 3 channels of x (h, w, 3): the same values as OpenCV's reduction over the
+    pixels' 3 values (exact), at a quarter of its cost on a region (numpy's max over a short inner axis costs
+    ten times more)."""
+    return np.maximum(np.maximum(x[..., 0], x[..., 1]), x[..., 2])
 
 
 def _cmax(x: np.ndarray) -> np.ndarray:
@@ -124,9 +139,14 @@ def _cmax(x: np.ndarray) -> np.ndarray:
     return np.maximum(np.maximum(x[:, 0], x[:, 1]), x[:, 2])
 
 
-def _cmin(x: np.ndarray) -> np.ndarray:
-    """(N,) the smallest of the 3 columns of x (N, 3)."""
-    return np.minimum(np.minimum(x[:, 0], x[:, 1]), x[:, 2])
+def _max_of_rows(x: np.ndarray) -> np.ndarray:
+    """(N,) the largest of the 3 rows of x (3, N)."""
+    return np.maximum(np.maximum(x[0], x[1]), x[2])
+
+
+def _min_of_rows(x: np.ndarray) -> np.ndarray:
+    """(N,) the smallest of the 3 rows of x (3, N)."""
+    return np.minimum(np.minimum(x[0], x[1]), x[2])
 
 
 def fit_gain(
@@ -144,36 +164,40 @@ def fit_gain(
     (a mover fills the view), there is no fit: the start (else 1), sigma 8 and no agreeing pixel, so that the
     caller keeps the last frame's exposure and noise.
     """
-    f = frame[valid].astype(np.float64)
-    p = plate[valid].astype(np.float64)
+    # the pixels as (3, N), a row per channel: the medians' partitions and the sums run along contiguous
+    # memory, with the same values (order statistics are exact; the sums are running sums in the pixels'
+    # order, as numpy sums the columns of an (N, 3) array)
+    f = np.ascontiguousarray(frame[valid].T, np.float64)
+    p = np.ascontiguousarray(plate[valid].T, np.float64)
     # saturated or black: no gain (the 3 channels compared one by one: a reduction over a short axis is slow)
-    ok = (_cmax(f) < 250) & (_cmin(f) > 3) & (_cmax(p) < 252) & (_cmin(p) > 8)
+    ok = (_max_of_rows(f) < 250) & (_min_of_rows(f) > 3) & (_max_of_rows(p) < 252) & (_min_of_rows(p) > 8)
     agree = np.zeros(valid.shape, bool)
     failed = (np.ones(3) if start is None else np.asarray(start, float)), 8.0, agree
     if ok.sum() < 50:
         return failed
-    f, p = f[ok], p[ok]
-    gain = np.asarray(start, float).copy() if start is not None else _median0(f / p)
+    f, p = f[:, ok], p[:, ok]
+    gain = np.asarray(start, float).copy() if start is not None else _median_rows(f / p)
     sigma = 8.0
     inl = None
     for _ in range(iterations):
-        r = f - gain * p
-        mad = _median0(np.abs(r - _median0(r))) * 1.4826
+        r = f - gain[:, None] * p
+        mad = _median_rows(np.abs(r - _median_rows(r)[:, None])) * 1.4826
         sigma = float(max(np.max(mad), 1.0))
         # capped: where a mover covers most of the region its residuals must not widen the inlier band
-        cand = _cmax(np.abs(r)) < min(max(3.0 * sigma, 12.0), 30.0)
+        cand = _max_of_rows(np.abs(r)) < min(max(3.0 * sigma, 12.0), 30.0)
         if cand.sum() < 30:
             break
         inl = cand
-        gain = (f[inl] * p[inl]).sum(0) / np.maximum((p[inl] ** 2).sum(0), 1e-9)
+        pi = p[:, inl]
+        gain = _sum_rows(f[:, inl] * pi) / np.maximum(_sum_rows(pi**2), 1e-9)
     if inl is None:
         # not even the first step found 30 pixels that agree (a mover fills the view): no fit, and none of
         # the pixels agree; their residuals are the mover's, not noise, and must not become the sigma
         return failed
     gain = np.clip(gain, 0.3, 3.0)
     # the noise of the agreeing pixels (not of all: a mover's residuals are not noise)
-    r = f[inl] - gain * p[inl]
-    sigma = float(max(np.max(_median0(np.abs(r - _median0(r))) * 1.4826), 1.0))
+    r = f[:, inl] - gain[:, None] * p[:, inl]
+    sigma = float(max(np.max(_median_rows(np.abs(r - _median_rows(r)[:, None])) * 1.4826), 1.0))
     idx = np.flatnonzero(valid.ravel())[ok]
     agree.ravel()[idx[inl]] = True
     return gain, sigma, agree
@@ -186,15 +210,17 @@ def range_difference(frame: np.ndarray, plate: np.ndarray, tolerance_px: int) ->
     over a (2t+1)^2 window, so a plate off by up to t pixels still contains the frame's value at an edge.
     The largest channel's distance, 0 inside the range.
     """
+    return _range_difference(frame, plate, tolerance_px)[0]
+
+
+def _range_difference(frame: np.ndarray, plate: np.ndarray, tolerance_px: int) -> tuple:
+    """`range_difference` and the window's range it used: (d (h, w), lo (h, w, 3), hi (h, w, 3)) float32."""
     import cv2
 
     k = np.ones((2 * tolerance_px + 1,) * 2, np.uint8)
     lo, hi = cv2.erode(plate, k), cv2.dilate(plate, k)
-    d = cv2.max(cv2.subtract(lo, frame), cv2.subtract(frame, hi))
-    # the largest channel by OpenCV's reduction over the pixels' 3 values (numpy's max over a short inner
-    # axis costs ten times more); the same float32 values
-    d = cv2.reduce(np.ascontiguousarray(d).reshape(-1, d.shape[-1]), 1, cv2.REDUCE_MAX).reshape(d.shape[:2])
-    return np.maximum(d, 0.0).astype(np.float32)
+    d = _channel_max(cv2.max(cv2.subtract(lo, frame), cv2.subtract(frame, hi)))
+    return np.maximum(d, 0.0).astype(np.float32), lo, hi
 
 
 def edge_difference(
@@ -207,6 +233,7 @@ def edge_difference(
     floor: float = 0.0,
     spill: float = 0.0,
     where: np.ndarray | None = None,
+    window: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """(h, w) float32: `d` (`range_difference` of frame and plate) raised where the window spans an edge.
 
@@ -222,63 +249,78 @@ def edge_difference(
     `floor` (the caller's noise floor, below which a difference counts as none) and than `spill` times
     the largest `d` among the pixel's 8 neighbours: beside a thing of a very different colour the blur
     carries a little of it into the scene's pixels, which then lie off the segment too. Only at the
-    pixels `where` (h, w) bool holds (None: everywhere). frame, plate: (h, w, 3) float32; d: (h, w) float32.
+    pixels `where` (h, w) bool holds (None: everywhere). frame, plate: (h, w, 3) float32; d: (h, w) float32;
+    window: the plate's (lo, hi) (h, w, 3) float32 over the window, as `range_difference` found them (None:
+    found here).
     """
     import cv2
 
     t = tolerance_px
     n = 2 * t + 1
-    k = np.ones((n, n), np.uint8)
-    lo, hi = cv2.erode(plate, k), cv2.dilate(plate, k)
+    if window is None:
+        k = np.ones((n, n), np.uint8)
+        lo, hi = cv2.erode(plate, k), cv2.dilate(plate, k)
+    else:
+        lo, hi = window
     frame = np.ascontiguousarray(frame, np.float32)
-    wide = cv2.reduce((hi - lo).reshape(-1, 3), 1, cv2.REDUCE_MAX).reshape(d.shape)
+    if where is None:
+        ys, xs = np.nonzero(np.ones(d.shape, bool))
+    else:
+        ys, xs = np.nonzero(where)  # (the tests below only there: the same values as over the whole region)
+    lo_at, hi_at = lo[ys, xs], hi[ys, xs]
+    wide = _cmax(hi_at - lo_at)
     # the nearest of the window's colours is no farther than the plate's own pixel: where that is within
     # the floor, so is the result
-    near0 = cv2.reduce(cv2.absdiff(frame, plate).reshape(-1, 3), 1, cv2.REDUCE_MAX).reshape(d.shape)
-    cand = (wide > span) & (near0 >= floor) & (near0 > d)
-    if where is not None:
-        cand &= where
+    near0 = _cmax(np.abs(frame[ys, xs] - plate[ys, xs]))
+    d_at = d[ys, xs]
+    cand = (wide > span) & (near0 >= floor) & (near0 > d_at)
     if spill > 0:
         # beside a pixel that differs far more (a thing of a very different colour), a pixel's difference
         # is its colour carried over by the blur, not a thing's own (the result is at most near0)
-        big = cv2.dilate(d, np.ones((3, 3), np.uint8))
+        big = cv2.dilate(d, np.ones((3, 3), np.uint8))[ys, xs]
         cand &= near0 >= spill * big
-    ys, xs = np.nonzero(cand)
+        big = big[cand]
+    ys, xs, lo_at, hi_at, d_at = ys[cand], xs[cand], lo_at[cand].T, hi_at[cand].T, d_at[cand]
     if len(ys) == 0:
         return d
-    # the window's colours at those pixels, one (m, n * n) array per channel
+    # the window's colours at those pixels, (3, m, n * n): one row of the window per channel and pixel, each
+    # row contiguous (the means below sum along it as a per-channel (m, n * n) array would)
     h, w = d.shape
     pad = cv2.copyMakeBorder(np.ascontiguousarray(plate, np.float32), t, t, t, t, cv2.BORDER_REPLICATE)
     wp = w + 2 * t
     at = (ys * wp + xs)[:, None] + (np.arange(n)[:, None] * wp + np.arange(n)[None, :]).reshape(1, -1)
-    win = [x.reshape(-1)[at] for x in cv2.split(pad)]
-    f = [x[ys, xs] for x in cv2.split(frame)]
-    mean = [x.mean(axis=1) for x in win]
-    c = {}
-    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (1, 2), (2, 0)):  # the window's colour covariance
-        c[i, j] = c[j, i] = (win[i] * win[j]).mean(axis=1) - mean[i] * mean[j]
-    grey = (0.299, 0.587, 0.114)
-    v, c0 = [], []
-    for i in range(3):
-        # the channel's covariance with grey: whether it rises or falls along the edge from dark to light
-        falls = grey[0] * c[i, 0] + grey[1] * c[i, 1] + grey[2] * c[i, 2] < 0
-        lo_i, hi_i = lo[ys, xs, i], hi[ys, xs, i]
-        v.append(np.where(falls, lo_i - hi_i, hi_i - lo_i))
-        c0.append(np.where(falls, hi_i, lo_i))
+    win = np.ascontiguousarray(pad.transpose(2, 0, 1).reshape(3, -1)[:, at])
+    f = frame[ys, xs].T  # (3, m)
+    mean = win.mean(axis=2)
+    # the window's colour covariance, pairs (0, 0), (1, 1), (2, 2), (0, 1), (1, 2), (2, 0)
+    i, j = [0, 1, 2, 0, 1, 2], [0, 1, 2, 1, 2, 0]
+    cov = (win[i] * win[j]).mean(axis=2) - mean[i] * mean[j]
+    pair = {(0, 0): 0, (1, 1): 1, (2, 2): 2, (0, 1): 3, (1, 2): 4, (2, 0): 5}
+    c = np.empty((3, 3, len(ys)), np.float32)  # c[i, j]: the covariance of channels i and j
+    for (i, j), k in pair.items():
+        c[i, j] = c[j, i] = cov[k]
+    # each channel's covariance with grey: whether it rises or falls along the edge from dark to light
+    falls = 0.299 * c[:, 0] + 0.587 * c[:, 1] + 0.114 * c[:, 2] < 0
+    v = np.where(falls, lo_at - hi_at, hi_at - lo_at)  # (3, m)
+    c0 = np.where(falls, hi_at, lo_at)
     vv = np.maximum(v[0] * v[0] + v[1] * v[1] + v[2] * v[2], np.float32(1e-6))
-    along = sum(v[i] * v[j] * c[i, j] for i in range(3) for j in range(3)) / vv
+    terms = (v[[0, 0, 0, 1, 1, 1, 2, 2, 2]] * v[[0, 1, 2, 0, 1, 2, 0, 1, 2]]) * c.reshape(9, -1)
+    along = terms[0]
+    for k in range(1, 9):  # summed in turn, as the terms' sum over (i, j) reads
+        along = along + terms[k]
+    along = along / vv
     edge = c[0, 0] + c[1, 1] + c[2, 2] - along <= line * line
-    rel = [f[i] - c0[i] for i in range(3)]
+    rel = f - c0
     s = np.clip((rel[0] * v[0] + rel[1] * v[1] + rel[2] * v[2]) / vv, 0.0, 1.0)
-    res = np.maximum(np.maximum(np.abs(rel[0] - s * v[0]), np.abs(rel[1] - s * v[1])), np.abs(rel[2] - s * v[2]))
+    r = np.abs(rel - s * v)
+    res = np.maximum(np.maximum(r[0], r[1]), r[2])
     # no more than the distance to the nearest of the window's colours (a texture's colour off the line)
-    near = np.maximum(
-        np.maximum(np.abs(win[0] - f[0][:, None]), np.abs(win[1] - f[1][:, None])), np.abs(win[2] - f[2][:, None])
-    ).min(axis=1)
+    dist = np.abs(win - f[:, :, None])
+    near = np.maximum(np.maximum(dist[0], dist[1]), dist[2]).min(axis=1)
     new = np.minimum(res, near)
-    sel = edge & (new > d[ys, xs]) & (new >= floor)
+    sel = edge & (new > d_at) & (new >= floor)
     if spill > 0:
-        sel &= new >= spill * big[ys, xs]
+        sel &= new >= spill * big
     out = d.copy()
     out[ys[sel], xs[sel]] = new[sel]
     return out
@@ -349,17 +391,20 @@ def evidence(
         gain, sigma = np.asarray(gains[0], float), float(gains[1])
         agree = np.zeros(valid.shape, bool)
     # the camera clips: a bright plate pixel under a higher exposure is white in the frame, not brighter
-    q = np.minimum(p * gain.astype(np.float32), 255.0).astype(np.float32)
+    # (the gain as a diagonal colour transform: each channel's product alone, exactly p * gain in float32,
+    # at a sixth of numpy's cost over a short inner axis)
+    q = np.minimum(cv2.transform(p, np.diag(gain.astype(np.float32))), np.float32(255.0))
     # a slight blur of both: the texture is resampled from photos, the frame is sharp and noisy
     f = cv2.GaussianBlur(f, (0, 0), 0.8)
     q = cv2.GaussianBlur(q, (0, 0), 0.8)
-    d = range_difference(f, q, cfg.tolerance_px)
+    d, lo, hi = _range_difference(f, q, cfg.tolerance_px)
     struct = census_difference(f, q, cfg.census_deadband)
     k = 2 * cfg.pool_px + 1
     scale = np.float32(max(sigma, cfg.noise_grey / 3.0))
 
     def pooled(b):
-        return cv2.blur(b.astype(np.float32), (k, k)) > 0.5
+        # the majority of the window: more than half of its k * k pixels (a count, exact)
+        return cv2.boxFilter(b.view(np.uint8), -1, (k, k), normalize=False) > (k * k) // 2
 
     def strong_weak(d):
         col = d / scale
@@ -379,7 +424,7 @@ def evidence(
         near = cv2.dilate(weak.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
         where = (near > 0) & ~seed
         d2 = edge_difference(
-            f, q, d, cfg.tolerance_px, cfg.edge_span, cfg.edge_line, cfg.noise_grey, cfg.edge_spill, where
+            f, q, d, cfg.tolerance_px, cfg.edge_span, cfg.edge_line, cfg.noise_grey, cfg.edge_spill, where, (lo, hi)
         )
         if d2 is not d:
             col, _, strong, weak = strong_weak(d2)
@@ -405,9 +450,9 @@ def hysteresis(strong: np.ndarray, weak: np.ndarray, carried: np.ndarray | None 
     if n <= 1:
         return np.zeros(strong.shape, bool)
     keep = np.zeros(n, bool)
-    keep[np.unique(labels[strong])] = True
+    keep[labels[strong]] = True  # (marked at each pixel's label: no sort of the labels)
     if carried is not None:
-        keep[np.unique(labels[carried & (grow > 0)])] = True
+        keep[labels[carried & (grow > 0)]] = True
     keep[0] = False
     return keep[labels]
 
@@ -435,7 +480,7 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = No
         if cfg.born_at_border:
             seen = np.zeros(n, bool)
             if carried is not None:
-                seen[np.unique(labels[carried & (m > 0)])] = True
+                seen[labels[carried & (m > 0)]] = True
             inside_ok &= seen[1:]
         keep[1:] &= border | inside_ok
     out = fill_holes(keep[labels].astype(np.uint8))
@@ -481,9 +526,9 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
 
     inv = (np.asarray(mask) == 0).astype(np.uint8)
     n, labels = cv2.connectedComponents(inv, connectivity=4)
-    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
     hole = np.ones(n, bool)
-    hole[border] = False
+    for side in (labels[0], labels[-1], labels[:, 0], labels[:, -1]):
+        hole[side] = False
     hole[0] = False
     return (inv == 0) | (hole[labels] & (inv > 0))
 
