@@ -144,6 +144,37 @@ def test_the_mask_is_shrunk_only_near_strong_evidence():
     assert np.array_equal(everywhere, cv2.erode(mask.astype(np.uint8), disc) > 0)
 
 
+def test_the_shrink_keeps_the_pixels_whose_colour_is_the_things_own():
+    # near strong evidence the mask stands proud of a thing where the blur carried its colour out over the
+    # scene: those pixels show the scene at full size and go; where the mask already stands at the thing's
+    # outline its edge pixels show the thing and stay
+    from occlusar.moving.frame_pass import shrink_found
+
+    mask = np.zeros((40, 60), bool)
+    mask[10:30, 10:50] = True  # full size
+    strong = np.ones((20, 30), bool)  # working scale: strong evidence all along the outline
+    eroded = shrink_found(mask, strong, 1)
+    assert eroded.sum() < mask.sum()
+    rng = np.random.default_rng(0)
+    scene = np.clip(rng.normal((90, 160, 135), 3, (40, 60, 3)), 0, 255).astype(np.uint8)
+    thing = np.array((140, 60, 160), np.uint8)
+    at_outline = scene.copy()
+    at_outline[10:30, 10:50] = thing
+    assert np.array_equal(shrink_found(mask, strong, 1, at_outline, 0.5), mask)
+    proud = scene.copy()
+    proud[11:29, 11:49] = thing  # the mask one pixel out over the scene all round
+    assert np.array_equal(shrink_found(mask, strong, 1, proud, 0.5), eroded)
+    # half of each: the left side at the outline, the right side proud
+    half = scene.copy()
+    half[10:30, 10:30] = thing
+    half[11:29, 30:49] = thing
+    got = shrink_found(mask, strong, 1, half, 0.5)
+    assert got[10:30, 10].all() and got[10, 10:28].all()
+    assert not got[:, 49].any() and not got[10, 32:50].any() and got[11:29, 48].all()
+    # without the frame (or keep 0): the erosion near strong evidence, as before
+    assert np.array_equal(shrink_found(mask, strong, 1, at_outline, 0.0), eroded)
+
+
 def test_apply_hide_within_its_box_is_apply_hide_over_the_frame():
     from occlusar.moving.frame_pass import apply_hide
 

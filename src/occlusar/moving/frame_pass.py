@@ -64,6 +64,11 @@ class MovingConfig:
     blur and pooling at the working scale carry a thing's colour about a working pixel out over the scene
     beside it, so the mask stands that much proud of the thing's outline (0: as found); only near strong
     evidence (`shrink_found`)."""
+    shrink_keep: float = 0.5
+    """A pixel the shrink would take stays where its colour in the frame is nearer the thing's own (the mean of
+    the mask's pixels a few pixels inside, nearby) than this share of its distance to the scene's beside it (the
+    mean of the pixels a few pixels outside): the thing's own edge shows the thing, a pixel its colour was
+    carried over shows the scene (`shrink_found`; 0: the shrink takes every pixel near strong evidence)."""
     detect: DetectConfig = field(default_factory=DetectConfig)
 
 
@@ -74,7 +79,15 @@ def _disc(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
 
 
-def shrink_found(mask: np.ndarray, strong: np.ndarray, px: int) -> np.ndarray:
+def shrink_found(
+    mask: np.ndarray,
+    strong: np.ndarray,
+    px: int,
+    frame: np.ndarray | None = None,
+    keep: float = 0.0,
+    radius: int = 4,
+    gap: int = 3,
+) -> np.ndarray:
     """(h, w) bool: the found `mask` (full size) eroded by a disc of `px`, but only within two working pixels
     of the detector's strong evidence `strong` (working scale, resized to the mask's shape).
 
@@ -82,13 +95,47 @@ def shrink_found(mask: np.ndarray, strong: np.ndarray, px: int) -> np.ndarray:
     differs strongly from the plate; where the mask's edge is held by weak evidence alone (the thing's
     colour close to the scene's), nothing was carried out, the mask stands at or inside the outline, and
     eroding it draws the object over the thing's edge.
+
+    frame: (h, w, 3) the region's full-size pixels, with `keep` > 0: a pixel the erosion would take stays
+    where its colour's distance to the thing's (the mean of the mask's pixels `gap` or more inside it within
+    `radius`) is less than `keep` times its distance to the scene's (the mean of the pixels `gap` or more
+    outside). A pixel the blur carried the thing's colour over shows the scene at full size; where the mask
+    already stands at the outline (a thing whose colour is close to the scene's only along its edge, the
+    strong evidence inside), the pixel is the thing's own and the erosion drew the object over it.
     """
     import cv2
 
     near = cv2.dilate(strong.astype(np.uint8), np.ones((5, 5), np.uint8))
     if near.shape != mask.shape:
         near = cv2.resize(near, mask.shape[::-1], interpolation=cv2.INTER_NEAREST)
-    return (cv2.erode(mask.astype(np.uint8), _disc(px)) > 0) | (mask & (near == 0))
+    out = (cv2.erode(mask.astype(np.uint8), _disc(px)) > 0) | (mask & (near == 0))
+    if frame is None or keep <= 0:
+        return out
+    ys, xs = np.nonzero(mask & ~out)
+    if len(ys) == 0:
+        return out
+    # the two means at those pixels only, from integral images of the rectangle around them (their windows and
+    # the reach of the inner and outer masks)
+    h, w = mask.shape
+    e = radius + gap + 1
+    y0, y1, x0, x1 = max(ys.min() - e, 0), min(ys.max() + e + 1, h), max(xs.min() - e, 0), min(xs.max() + e + 1, w)
+    m8 = mask[y0:y1, x0:x1].astype(np.uint8)
+    img = np.ascontiguousarray(frame[y0:y1, x0:x1])
+    ly, lx = ys - y0, xs - x0
+    r0, r1 = np.maximum(ly - radius, 0), np.minimum(ly + radius + 1, y1 - y0)
+    c0, c1 = np.maximum(lx - radius, 0), np.minimum(lx + radius + 1, x1 - x0)
+    f = img[ly, lx].astype(np.float64)
+    dist, seen = [], []
+    for sel in (cv2.erode(m8, _disc(gap)), 1 - cv2.dilate(m8, _disc(gap))):  # inside, outside: 0 / 1
+        n_ii = cv2.integral(sel)
+        c_ii = cv2.integral(cv2.bitwise_and(img, img, mask=sel))
+        n = n_ii[r1, c1] - n_ii[r0, c1] - n_ii[r1, c0] + n_ii[r0, c0]
+        c = (c_ii[r1, c1] - c_ii[r0, c1] - c_ii[r1, c0] + c_ii[r0, c0]).astype(np.float64)
+        dist.append(((f - c / np.maximum(n, 1)[:, None]) ** 2).sum(-1))
+        seen.append(n > 0)
+    stay = seen[0] & seen[1] & (dist[0] < keep * keep * dist[1])
+    out[ys[stay], xs[stay]] = True
+    return out
 
 
 def _merge(rects: list[Rect], waste: float = 1.0) -> list[Rect]:
@@ -585,7 +632,7 @@ class MovingOccluders:
                 z = cv2.resize(z, size, interpolation=cv2.INTER_NEAREST)
             fg_full[fy0:fy1, fx0:fx1] |= mask  # the detector's state: what was found, not shrunk
             if self.cfg.shrink_px > 0:
-                mask = shrink_found(mask, info["strong"], self.cfg.shrink_px)
+                mask = shrink_found(mask, info["strong"], self.cfg.shrink_px, crop, self.cfg.shrink_keep)
             matte = self._matte(crop, mask)
             # the matte reaches a little beyond the mask: the nearest blob's depth holds there too (min filter)
             z = cv2.erode(z, k)
