@@ -11,9 +11,12 @@ from occlusar.moving.detect import (
     DetectConfig,
     MoverDetector,
     census_difference,
+    cleanup,
+    column_fill,
     edge_difference,
     evidence,
     fit_gain,
+    hysteresis,
     range_difference,
 )
 
@@ -194,6 +197,102 @@ def _plain_evidence(
     return (strong, weak, info)
 
 
+def _plain_hysteresis(strong: np.ndarray, weak: np.ndarray, carried: np.ndarray | None = None) -> np.ndarray:
+    import cv2
+
+    grow = (weak | strong).astype(np.uint8)
+    n, labels = cv2.connectedComponents(grow, connectivity=8)
+    if n <= 1:
+        return np.zeros(strong.shape, bool)
+    keep = np.zeros(n, bool)
+    keep[np.unique(labels[strong])] = True
+    if carried is not None:
+        keep[np.unique(labels[carried & (grow > 0)])] = True
+    keep[0] = False
+    return keep[labels]
+
+
+def _plain_cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = None) -> np.ndarray:
+    import cv2
+
+    m = mask.astype(np.uint8)
+    if cfg.open_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.open_px + 1,) * 2)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    m = _plain_close_apart(m, cfg.close_px)
+    n, labels, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    min_px = cfg.min_area * m.size
+    keep = np.zeros(n, bool)
+    keep[1:] = st[1:, cv2.CC_STAT_AREA] >= min_px
+    if cfg.min_interior_px > 0:
+        x, y, w, h = (st[1:, k] for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+        border = (x == 0) | (y == 0) | (x + w == m.shape[1]) | (y + h == m.shape[0])
+        inside_ok = st[1:, cv2.CC_STAT_AREA] >= cfg.min_interior_px
+        if cfg.born_at_border:
+            seen = np.zeros(n, bool)
+            if carried is not None:
+                seen[np.unique(labels[carried & (m > 0)])] = True
+            inside_ok &= seen[1:]
+        keep[1:] &= border | inside_ok
+    out = _plain_fill_holes(keep[labels].astype(np.uint8))
+    return _plain_column_fill(out) if cfg.column_fill else out
+
+
+def _plain_close_apart(mask: np.ndarray, close_px: int = 3) -> np.ndarray:
+    import cv2
+
+    if close_px <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * close_px + 1,) * 2)
+    n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 2:
+        return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)
+    h, w = mask.shape
+    line = np.ones((2 * close_px + 1, 1), np.uint8)
+    out = mask | cv2.morphologyEx(mask, cv2.MORPH_CLOSE, line, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    pad = 2 * close_px + 1
+    for i in range(1, n):
+        x, y, bw, bh = (
+            int(st[i, c]) for c in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
+        )
+        x0, y0, x1, y1 = (max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h))
+        blob = (labels[y0:y1, x0:x1] == i).astype(np.uint8)
+        out[y0:y1, x0:x1] |= cv2.morphologyEx(blob, cv2.MORPH_CLOSE, k)
+    return out
+
+
+def _plain_fill_holes(mask: np.ndarray) -> np.ndarray:
+    import cv2
+
+    inv = (np.asarray(mask) == 0).astype(np.uint8)
+    n, labels = cv2.connectedComponents(inv, connectivity=4)
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    hole = np.ones(n, bool)
+    hole[border] = False
+    hole[0] = False
+    return (inv == 0) | hole[labels] & (inv > 0)
+
+
+def _plain_column_fill(mask: np.ndarray) -> np.ndarray:
+    import cv2
+
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return mask
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    key = labels[ys, xs].astype(np.int64) * w + xs
+    top = np.full(n * w, h, np.int64)
+    bottom = np.full(n * w, -1, np.int64)
+    np.minimum.at(top, key, ys)
+    np.maximum.at(bottom, key, ys)
+    k = np.flatnonzero(bottom >= 0)
+    runs = np.zeros((h + 1, w), np.int32)
+    np.add.at(runs, (top[k], k % w), 1)
+    np.add.at(runs, (bottom[k] + 1, k % w), -1)
+    return np.cumsum(runs, axis=0)[:h] > 0
+
+
 def _plain_column_groups(ys, xs, jump):
     x0 = xs.min()
     cols = xs - x0
@@ -299,3 +398,23 @@ def test_the_contacts_helpers_give_the_plain_computations_values():
             want = _plain_column_groups(ys, xs, jump)
             got = depth_mod.column_groups(ys, xs, jump)
             assert len(want) == len(got) and all(np.array_equal(a, b) for a, b in zip(want, got))
+
+
+def test_the_cleanup_gives_the_plain_computations_bits_on_random_masks():
+    # blobs of random sizes, some touching the border, some inside, cracks, holes, several per region
+    cfgs = (DetectConfig(), DetectConfig(min_interior_px=40), DetectConfig(min_interior_px=40, born_at_border=False))
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        h, w = int(rng.integers(30, 140)), int(rng.integers(30, 90))
+        m = np.zeros((h, w), bool)
+        for _ in range(int(rng.integers(1, 6))):
+            y0, x0 = int(rng.integers(-5, h)), int(rng.integers(-5, w))
+            m[max(y0, 0) : y0 + int(rng.integers(3, 40)), max(x0, 0) : x0 + int(rng.integers(3, 25))] = True
+        m &= rng.random((h, w)) > 0.08  # speckle: holes and cracks
+        carried = np.zeros((h, w), bool)
+        carried[: h // 2] = rng.random() < 0.5
+        strong = m & (rng.random((h, w)) > 0.97)
+        assert np.array_equal(hysteresis(strong, m, carried), _plain_hysteresis(strong, m, carried))
+        assert np.array_equal(column_fill(m), _plain_column_fill(m))
+        for cfg in cfgs:
+            assert np.array_equal(cleanup(m, cfg, carried), _plain_cleanup(m, cfg, carried))

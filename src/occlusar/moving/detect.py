@@ -469,14 +469,19 @@ def cleanup(mask: np.ndarray, cfg: DetectConfig, carried: np.ndarray | None = No
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.open_px + 1,) * 2)
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
     m = close_apart(m, cfg.close_px)
-    n, labels, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    # the blobs' areas and whether they touch the border from the labels alone (OpenCV's statistics cost
+    # four times the labelling at a region's size)
+    n, labels = cv2.connectedComponents(m, connectivity=8)
+    area = np.bincount(labels.ravel(), minlength=n)[1:]
     min_px = cfg.min_area * m.size
     keep = np.zeros(n, bool)
-    keep[1:] = st[1:, cv2.CC_STAT_AREA] >= min_px
+    keep[1:] = area >= min_px
     if cfg.min_interior_px > 0:
-        x, y, w, h = (st[1:, k] for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
-        border = (x == 0) | (y == 0) | (x + w == m.shape[1]) | (y + h == m.shape[0])
-        inside_ok = st[1:, cv2.CC_STAT_AREA] >= cfg.min_interior_px
+        border = np.zeros(n, bool)
+        for side in (labels[0], labels[-1], labels[:, 0], labels[:, -1]):
+            border[side] = True
+        border = border[1:]
+        inside_ok = area >= cfg.min_interior_px
         if cfg.born_at_border:
             seen = np.zeros(n, bool)
             if carried is not None:
@@ -500,7 +505,7 @@ def close_apart(mask: np.ndarray, close_px: int = 3) -> np.ndarray:
     if close_px <= 0:
         return mask
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * close_px + 1,) * 2)
-    n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, labels = cv2.connectedComponents(mask, connectivity=8)
     if n <= 2:  # one blob or none: the same as closing the whole mask
         return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)
     h, w = mask.shape
@@ -510,9 +515,7 @@ def close_apart(mask: np.ndarray, close_px: int = 3) -> np.ndarray:
     out = mask | cv2.morphologyEx(mask, cv2.MORPH_CLOSE, line, borderType=cv2.BORDER_CONSTANT, borderValue=0)
     pad = 2 * close_px + 1  # the disc's dilation and then its erosion stay inside the box
     for i in range(1, n):
-        x, y, bw, bh = (
-            int(st[i, c]) for c in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
-        )
+        x, y, bw, bh = cv2.boundingRect((labels == i).view(np.uint8))
         x0, y0, x1, y1 = max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h)
         blob = (labels[y0:y1, x0:x1] == i).astype(np.uint8)
         out[y0:y1, x0:x1] |= cv2.morphologyEx(blob, cv2.MORPH_CLOSE, k)
@@ -552,10 +555,10 @@ def column_fill(mask: np.ndarray) -> np.ndarray:
     np.minimum.at(top, key, ys)
     np.maximum.at(bottom, key, ys)
     k = np.flatnonzero(bottom >= 0)
-    runs = np.zeros((h + 1, w), np.int32)  # +1 where a run starts, -1 below its end
-    np.add.at(runs, (top[k], k % w), 1)
-    np.add.at(runs, (bottom[k] + 1, k % w), -1)
-    return np.cumsum(runs, axis=0)[:h] > 0
+    # +1 where a run starts, -1 below its end (counted, not added at: numpy's ufunc.at is slow)
+    size = (h + 1) * w
+    runs = np.bincount(top[k] * w + k % w, minlength=size) - np.bincount((bottom[k] + 1) * w + k % w, minlength=size)
+    return np.cumsum(runs.reshape(h + 1, w), axis=0, dtype=np.int32)[:h] > 0  # (int32: not widened to int64)
 
 
 def gap_fill(mask: np.ndarray, previous: np.ndarray, top: bool = False) -> np.ndarray:
