@@ -363,3 +363,36 @@ def test_the_half_covered_pixels_the_matte_left_out_keep_the_objects_colours():
     covered = _covered(frame)
     assert np.array_equal(np.argwhere(covered > 0).tolist(), [[1, 1], [1, 2], [1, 3], [2, 0]])
     assert np.count_nonzero(frame.mask) == 2
+
+
+def test_the_shadows_rectangles_one_per_group_apart_and_merged_when_near():
+    """`_roi`: a rectangle for each group of the maps' points that darken, in the frame; two groups whose
+    rectangles lie near one another (or whose joint rectangle adds little) are drawn as one, and so is
+    everything with lens distortion; a group behind the camera is left out."""
+    from occlusar.composite import light_pass as lp_mod
+    from occlusar.geometry import cam_from_world_looking_at
+
+    lp = LightPass(None, "test")
+    lp.size, lp.warp = (640, 480), None
+    lp.K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    ring = 0.25 * np.array([[np.cos(a), np.sin(a), 0.0] for a in np.linspace(0, 2 * np.pi, 24)])
+
+    def reach(*centres):
+        lp._set_reach([ring + c for c in centres])
+
+    cfw = cam_from_world_looking_at([0.0, -3.0, 2.0], [0.0, 0.0, 0.0])
+    reach([-1.2, 0.0, 0.0], [1.2, 0.0, 0.0])
+    rects = lp._roi(cfw)
+    assert len(rects) == 2 and all(x1 - x0 < 150 and y1 - y0 < 100 for x0, y0, x1, y1 in rects), rects
+    (a, b) = sorted(rects)
+    assert a[2] < 320 < b[0]  # left and right of the centre
+    reach([-0.3, 0.0, 0.0], [0.3, 0.0, 0.0])  # overlapping: one
+    assert len(lp._roi(cfw)) == 1
+    reach([-1.2, 0.0, 0.0], [1.2, 0.0, 0.0], [0.0, -4.5, 3.0])  # the third behind the camera
+    assert len(lp._roi(cfw)) == 2
+    lp.warp = object()
+    assert lp._roi(cfw) == [(min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))]
+    # near (closer than SHADOW_GAP) or adding at most MERGE_PX: merged; else apart
+    assert lp_mod._merged([(0, 0, 50, 50), (55, 0, 100, 50)]) == [(0, 0, 100, 50)]
+    assert len(lp_mod._merged([(0, 0, 50, 50), (300, 300, 350, 350)])) == 2
+    assert len(lp_mod._merged([(0, 0, 50, 50), (300, 300, 350, 350)], single=True)) == 1

@@ -201,3 +201,56 @@ def test_a_maps_unprojection_is_its_rays_times_the_depth_carried_into_the_world(
     got = view.unproject(depth)
     assert np.all(np.isnan(got[depth <= 0]))
     assert np.array_equal(got[depth > 0], want[depth > 0])  # the same arithmetic, bit for bit
+
+
+def test_darkening_fainter_than_a_grey_level_is_not_drawn():
+    """The contact shadow's blur and the penumbra fade out through values that leave the gamma-encoded factor
+    at 254 / 255 or above: the maps' textures hold none of them (0 or at least `FAINT`), while the shadow and
+    its contact shadow are still there, and the frame's darkening is 0 or at least `FAINT` at every pixel."""
+    from occlusar.composite.shadows import FAINT
+    from occlusar.light.model import GAMMA
+
+    assert np.rint(255 * (1 - FAINT) ** (1 / GAMMA)) == 254 and np.rint(255 * (1 - 1.01 * FAINT) ** (1 / GAMMA)) == 253
+    sun = KeyLight("directional", (0.6, 0.0, 0.8), intensity=0.6, size=0.03)
+    for light in (SceneLight(constant_sh([0.15] * 3), (sun,)).with_relative(), SceneLight(constant_sh([0.3] * 3), ())):
+        maps = _maps(light)
+        contact = maps.contact_tex[..., 0]
+        assert np.count_nonzero(contact >= FAINT) > 50 and not np.any((contact > 0) & (contact < FAINT))
+        assert np.count_nonzero((maps.contact > 0) & (maps.contact < FAINT)) > 50  # what was left out
+        if maps.key_tex is not None:
+            dark = maps.key_tex[..., :3].max(-1)
+            assert np.count_nonzero(dark > 0.5) > 20 and not np.any((dark > 0) & (dark < FAINT))
+
+
+def _two_balls_maps(light: SceneLight, apart: float) -> ShadowMaps:
+    """`_maps` of two balls resting on the floor `apart` along x (the first at BALL)."""
+    other = BALL + [apart, 0.0, 0.0]
+
+    def render_depth(view: MapView, names: list[str]) -> np.ndarray:
+        K, cfw, s = view.K, view.cam_from_world, view.size
+        if "ball" not in names:
+            return _depth(K, cfw, s, s, True, False)
+        # the second ball: the first one's depth seen from a camera moved by -apart along x
+        shift = np.eye(4)
+        shift[:3, 3] = [apart, 0.0, 0.0]
+        a, b = _depth(K, cfw, s, s, False, True), _depth(K, cfw @ shift, s, s, False, True)
+        return np.where((a > 0) & ((b <= 0) | (a < b)), a, b)
+
+    c = [BALL, other]
+    hull = np.concatenate([p + R * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) for p in c])
+    return ShadowMaps(render_maps(render_depth, ["ball"], ["floor"], hull, light, scene_size=4.0, size=128))
+
+
+def test_the_reach_is_grouped_by_object_apart():
+    """Two balls far apart darken the floor in groups of points each around one ball (each frame renders a
+    rectangle around each group); side by side, their shadows touch: one group holds both."""
+    sun = KeyLight("directional", (0.0, 0.6, 0.8), intensity=0.6, size=0.02)
+    light = SceneLight(constant_sh([0.15] * 3), (sun,)).with_relative()
+    groups = _two_balls_maps(light, 1.2).reach_groups()
+    # each group around one ball (the key's map and the contact map group apart: each map its own)
+    near = [int(np.argmin([abs(np.mean(g[:, 0]) - c) for c in (0.0, 1.2)])) for g in groups]
+    assert sorted(set(near)) == [0, 1], [np.mean(g[:, 0]) for g in groups]
+    for g, k in zip(groups, near):
+        assert np.ptp(g[:, 0]) < 0.6 and np.all(np.abs(g[:, 0] - 1.2 * k) < 0.4) and g[:, 2].max() < 0.05
+    assert sum(len(g) for g in groups) <= 4000 + 16
+    assert any(g[:, 0].min() < 0.0 and g[:, 0].max() > 0.25 for g in _two_balls_maps(light, 0.25).reach_groups())

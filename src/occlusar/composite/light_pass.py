@@ -30,8 +30,12 @@ SHADOW_STEP = 3
 """The shadows are computed on a grid this many times coarser than the frame (they are soft), then resized."""
 SHADOW_PAD = 8
 """Pixels added around the shadowed samples' image when the objects' shadowed part is redrawn."""
-QUANTUM = 32
-"""The shadow region's rectangle grows to a multiple of this (fewer framebuffer reallocations)."""
+SHADOW_GAP = 4 * SHADOW_STEP
+"""The shadows' rectangles of a frame nearer to one another than this many pixels are drawn as one (their
+coarse grids, resampled with a texel around what darkens, then never overlap)."""
+MERGE_PX = 9000
+"""Two of a frame's shadow rectangles are drawn as one where that adds at most this many pixels: a draw's own
+cost (its clear, read-back and state, ~0.1 ms) is about that of 1,000 texels of the coarse grid."""
 
 
 def resolve_light(spec: str, light_dir: str | None, ws_root: Path | None) -> tuple[SceneLight | None, str]:
@@ -257,11 +261,11 @@ class LightPass(FramePass):
         """The maps from their renders, the points where they darken, the objects' samples in the real
         scene's shadow (`_wait` sets them as the pass's attributes). Needs nothing of the run's renderer."""
         maps = ShadowMaps(renders)
-        # their image's rectangle is the frame's region (`_roi`): that of their convex hull, the points
-        # themselves standing for it (a perspective image of a convex set is convex, its extremes at the hull's
-        # vertices; a few thousand points project in about 0.1 ms a frame, and SciPy's Qhull, whose import
-        # cost the first frame ~0.2 CPU s, is not needed)
-        reach = maps.reach_points()
+        # each group's image's rectangle is one of the frame's regions (`_roi`): that of the group's convex
+        # hull, the points themselves standing for it (a perspective image of a convex set is convex, its
+        # extremes at the hull's vertices; a few thousand points project in about 0.1 ms a frame, and SciPy's
+        # Qhull, whose import cost the first frame ~0.2 CPU s, is not needed)
+        reach = maps.reach_groups()
         # points of the objects' surfaces the real scene keeps the key light from (static: objects and light
         # do not move); a frame redraws only where these are seen
         samples = _in_real_shadow(maps, objects) if self.light is not None else np.zeros((0, 3))
@@ -285,7 +289,7 @@ class LightPass(FramePass):
                 )
                 on_objects = False
             self.real_shadow_on_objects = on_objects
-            self._reach_columns = [np.ascontiguousarray(self.reach[:, k], np.float64) for k in range(3)]
+            self._set_reach(self.reach)
             self._sample_columns = [np.ascontiguousarray(self.shadowed_samples[:, k], np.float64) for k in range(3)]
             self._factor_maps = _factor_maps(self.maps, self.occ.renderer)
             self._built = None  # last: a thread that finds it None finds everything above set
@@ -308,29 +312,43 @@ class LightPass(FramePass):
             return r.render_depth(K, cfw, width, height, only=names, znear=znear, zfar=zfar, culled=False)
         return r.render_rgba(K, cfw, width, height, only=names, lambert=self.occ.lambert, znear=znear, zfar=zfar)[1]
 
+    def _set_reach(self, groups: list[np.ndarray]) -> None:
+        """The reach groups (`ShadowMaps.reach_groups`) as `_roi` takes them: their points one after another,
+        column by column, and where each group starts."""
+        reach = np.concatenate(groups) if groups else np.zeros((0, 3))
+        self._reach_columns = [np.ascontiguousarray(reach[:, k], np.float64) for k in range(3)]
+        self._reach_starts = np.cumsum([0] + [len(g) for g in groups[:-1]]).astype(np.intp)
+
     def _roi(self, cfw: np.ndarray):
-        """The image rectangle (x0, y0, x1, y1) the shadows can reach at this pose, None if outside."""
+        """The image rectangles [(x0, y0, x1, y1), ...] the shadows can reach at this pose, one per group of
+        the maps' texels that darken (`ShadowMaps.reach_groups`), those near one another drawn as one
+        (`_merged`); None if none is in the frame."""
         w, h = self.size
-        if len(self.reach) == 0:
+        if len(self._reach_columns[0]) == 0:
             return None
         # `rigid`'s arithmetic on the points' coordinate columns (contiguous: a few thousand points), and the
-        # extremes of x / z and y / z before the intrinsics (monotonic: the same extremes as of the pixels)
+        # extremes of x / z and y / z before the intrinsics (monotonic: the same extremes as of the pixels),
+        # each group's by one reduction over all of them
         X, R, t = self._reach_columns, cfw[:3, :3], cfw[:3, 3]
         x, y, z = (X[0] * R[k, 0] + X[1] * R[k, 1] + X[2] * R[k, 2] + t[k] for k in range(3))
-        if np.all(z <= 0):
+        at = self._reach_starts
+        front = np.maximum.reduceat(z, at) > 0  # groups wholly behind the camera are left out
+        if not front.any():
             return None
-        if np.any(z <= 1e-6):
-            return 0, 0, w, h
-        u, v = x / z, y / z
-        f, c = np.array([self.K[0, 0], self.K[1, 1]]), np.array([self.K[0, 2], self.K[1, 2]])
-        x0, y0 = np.floor(np.array([u.min(), v.min()]) * f + c).astype(int) - 2
-        x1, y1 = np.ceil(np.array([u.max(), v.max()]) * f + c).astype(int) + 2
-        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-        if x1 <= x0 or y1 <= y0:
+        if np.any(np.minimum.reduceat(z, at)[front] <= 1e-6):  # a group around the camera: the whole frame
+            return [(0, 0, w, h)]
+        with np.errstate(divide="ignore", invalid="ignore"):  # (the groups behind: not used)
+            u, v = x / z, y / z
+        f, c = self.K[[0, 1], [0, 1]], self.K[[0, 1], [2, 2]]
+        lo = np.floor(np.c_[np.minimum.reduceat(u, at), np.minimum.reduceat(v, at)][front] * f + c)
+        hi = np.ceil(np.c_[np.maximum.reduceat(u, at), np.maximum.reduceat(v, at)][front] * f + c)
+        lo = np.maximum(lo.astype(int) - 2, 0)
+        hi = np.minimum(hi.astype(int) + 2, (w, h))
+        rects = [(int(a), int(b), int(c), int(d)) for (a, b), (c, d) in zip(lo, hi) if c > a and d > b]
+        if not rects:
             return None
-        x1 = min(x0 + -(-(x1 - x0) // QUANTUM) * QUANTUM, w)
-        y1 = min(y0 + -(-(y1 - y0) // QUANTUM) * QUANTUM, h)
-        return x0, y0, x1, y1
+        # with lens distortion one rectangle: each grid is resampled into the frame with its edge replicated
+        return _merged(rects, single=self.warp is not None)
 
     def _darken(self, frame: FrameState, grid_depth) -> None:
         """Darken the plate in frame.out (and frame.plain) where the shadows fall, outside the objects.
@@ -340,31 +358,38 @@ class LightPass(FramePass):
         darkened plate moved silhouette pixels far from any shadow). The objects' visible pixels (the mask)
         keep their colour, and so do the half-covered pixels the mask's tie rule left out (`_covered`); a
         pixel an object's edge covers less than half is darkened whole. `grid_depth`: `_grid_depth`'s
-        render of this pose."""
-        if grid_depth is None:
-            return
-        grid = self._factor_grid(frame.cam_from_world, grid_depth)
-        if grid is None:
-            return
-        rect, fac = grid
-        if frame.out is not None:
-            frame.out = _multiply(frame.out, frame.rgb, rect, fac, _covered_in(frame, rect))
-        if frame.plain is not None and frame.plain is not frame.out:
-            x0, y0, x1, y1 = rect
-            same = np.all(frame.plain[y0:y1, x0:x1] == frame.rgb[y0:y1, x0:x1], axis=-1)
-            frame.plain = _multiply(frame.plain, frame.rgb, rect, fac, ~same)
-        self.darkened += 1
+        renders of this pose (one per rectangle, `_roi`: they darken pixels apart)."""
+        darkened = False
+        for one in grid_depth or ():
+            grid = self._factor_grid(frame.cam_from_world, one)
+            if grid is None:
+                continue
+            rect, fac = grid
+            if frame.out is not None:
+                frame.out = _multiply(frame.out, frame.rgb, rect, fac, _covered_in(frame, rect))
+            if frame.plain is not None and frame.plain is not frame.out:
+                x0, y0, x1, y1 = rect
+                same = np.all(frame.plain[y0:y1, x0:x1] == frame.rgb[y0:y1, x0:x1], axis=-1)
+                frame.plain = _multiply(frame.plain, frame.rgb, rect, fac, ~same)
+            darkened = True
+        self.darkened += darkened
 
     def _grid_depth(self, cfw: np.ndarray, roi=False):
-        """The scene mesh's depth on the coarse grid (SHADOW_STEP x coarser than the frame) over the rectangle
-        the shadows can reach at this pose (the GL part of the darkening): (K of the crop, its corner (hx0,
-        hy0) on the grid, depth (h, w) float32 (0 = none) or None, factor (h, w, C) uint8 or None), None where
-        the shadows cannot reach the frame. With the array renderer the GPU draws the factor itself from
-        the maps (`view.gl.ArrayRenderer.render_factor`; the depth is None), else the depth is read back and
-        `_factor_grid` computes the factor (`ShadowMaps.darkening`). `roi`: `_roi(cfw)` if known."""
+        """`_grid_rect`'s renders of the rectangles the shadows can reach at this pose (a list), None where
+        they cannot reach the frame. `roi`: `_roi(cfw)` if known."""
         roi = self._roi(cfw) if roi is False else roi
         if roi is None:
             return None
+        out = [g for g in (self._grid_rect(cfw, rect) for rect in roi) if g is not None]
+        return out or None
+
+    def _grid_rect(self, cfw: np.ndarray, roi: tuple):
+        """The scene mesh's depth on the coarse grid (SHADOW_STEP x coarser than the frame) over a rectangle
+        the shadows can reach at this pose (the GL part of the darkening): (K of the crop, its corner (hx0,
+        hy0) on the grid, depth (h, w) float32 (0 = none) or None, factor (h, w, C) uint8 or None), None where
+        no scene chunk reaches it. With the array renderer the GPU draws the factor itself from the maps
+        (`view.gl.ArrayRenderer.render_factor`; the depth is None), else the depth is read back and
+        `_factor_grid` computes the factor (`ShadowMaps.darkening`)."""
         W, H = self.size
         K = self.K.copy()
         K[0] *= self.half[0] / W
@@ -626,11 +651,34 @@ class _FrameRenders:
     """What `LightPass.render` drew of one frame for its `after`: `_grid_depth`'s result and the objects'
     ambient-only render (`_ambient_render`'s) or None; `inline`: none made beforehand, `after` renders."""
 
-    grid_depth: tuple | None
+    grid_depth: list | None
     shade: tuple | None
     inline: bool = False
     px: tuple | None = None
     """`LightPass._samples_px` of the frame's pose when `render` computed it, for `after`."""
+
+
+def _merged(rects: list, single: bool = False) -> list:
+    """Rectangles (x0, y0, x1, y1) with those nearer than SHADOW_GAP to one another, or whose bounding
+    rectangle adds at most MERGE_PX pixels to theirs, replaced by that (all of them by one with `single`)."""
+    rects = [tuple(r) for r in rects]
+    while len(rects) > 1:
+        pairs = ((i, j) for i in range(len(rects)) for j in range(i + 1, len(rects)))
+        for i, j in pairs:
+            a, b = rects[i], rects[j]
+            u = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+            g = SHADOW_GAP
+            near = a[0] - g < b[2] and b[0] - g < a[2] and a[1] - g < b[3] and b[1] - g < a[3]
+            if single or near or _area(u) <= _area(a) + _area(b) + MERGE_PX:
+                rects = [r for k, r in enumerate(rects) if k not in (i, j)] + [u]
+                break
+        else:
+            break
+    return rects
+
+
+def _area(r) -> int:
+    return (r[2] - r[0]) * (r[3] - r[1])
 
 
 def _seen_in(drawn: list, u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -40,6 +40,13 @@ CONTACT_STRENGTH = 0.45
 """The contact shadow's darkening of the ambient where an object touches the surface."""
 CONTACT_SIZE = 0.15
 """Its blur, and the gap over which it fades, as a fraction of the objects' size."""
+FAINT = 1.0 - (253.5 / 255.0) ** GAMMA
+"""Darkening (linear radiance) below this is not drawn: the gamma-encoded factor stays at 254 / 255 or above,
+a pixel moves by at most one grey level. The contact shadow's blur and the key's penumbra fade through such
+values over a wide ring (about three quarters of the darkened pixels of the generated lamp and sun scenes),
+which every frame rendered and resampled for nothing visible."""
+GROUP_GAP = 9
+"""Texels of a map that darken and lie within this many of one another form one group (`reach_groups`)."""
 
 
 @dataclass(frozen=True)
@@ -240,7 +247,7 @@ class ShadowMaps:
 
     def _contact_maps(self, above: MapView, below: MapView, rec: np.ndarray, bottom: np.ndarray, centre, radius, size):
         X = above.unproject(rec)
-        self._above_points = X  # for `reach_points`
+        self._above_points = X  # for `reach_groups`
         flat = np.nan_to_num(X.reshape(-1, 3))
         uv, _ = below.project(flat)
         zb = _sample(np.where(bottom > 0, bottom, 0).astype(np.float32), uv)
@@ -262,23 +269,54 @@ class ShadowMaps:
         self.contact = (CONTACT_STRENGTH * np.clip(1.5 * ao, 0, 1)).astype(np.float32)
         self.contact_view, self.contact_top = above, rec.astype(np.float32)
 
-    def reach_points(self) -> np.ndarray:
-        """World points (N, 3) (at most 4000) of where the frame can darken: texels of either map with an
-        effect; their image is the region each frame renders."""
-        pts = []
-        for view, effect, rec, X in (
-            (self.key_view, self.shadow, self.receiver_depth, self._key_points),
-            (self.contact_view, self.contact, self.contact_top, self._above_points),
+    def reach_groups(self, count: int = 4000) -> list[np.ndarray]:
+        """World points (N_i, 3) (about `count` in all) of where the frame can darken, one array per group of
+        texels: the texels of either map whose darkening is drawn (`FAINT` or more) and their neighbours,
+        grouped where they lie within `GROUP_GAP` texels of one another in their map (each object's shadow
+        and contact shadow apart from another's far away: their image is one rectangle each frame renders,
+        not the one around them all)."""
+        import cv2
+
+        groups = []
+        for view, tex, rec, X in (
+            (self.key_view, self.key_tex, self.receiver_depth, self._key_points),
+            (self.contact_view, self.contact_tex, self.contact_top, self._above_points),
         ):
             if view is None:
                 continue
-            m = (effect > 0.01) & (rec > 0)
-            if m.any():  # the maps' own points (`unproject` of rec, computed once in `_build`): the same there
-                pts.append(X[m])
-        if not pts:
-            return np.zeros((0, 3))
-        P = np.concatenate(pts)
-        return P[np.random.default_rng(0).permutation(len(P))[:4000]]
+            # the texels whose darkening is drawn and their neighbours (a bilinear lookup between such a texel
+            # and the next one darkens)
+            drawn = (tex[..., :-1].max(-1) if tex.shape[-1] > 2 else tex[..., 0]) > 0
+            if tex is self.contact_tex and self.key_tex is not None:
+                # with a key the contact map darkens only the points the key's map does not see (`darkening`):
+                # elsewhere the key's texels hold it, times the ambient's share
+                drawn &= ~self._key_sees(X)
+            m = _grown(drawn) & (rec > 0)
+            if not m.any():
+                continue
+            near = cv2.dilate(m.view(np.uint8), np.ones((GROUP_GAP, GROUP_GAP), np.uint8))
+            _, labels = cv2.connectedComponents(near, connectivity=8)
+            labels = labels[m]
+            P = X[m]  # the maps' own points (`unproject` of rec, computed once in `_build`): the same there
+            order = np.argsort(labels, kind="stable")
+            cuts = np.flatnonzero(np.diff(labels[order])) + 1
+            groups += np.split(P[order], cuts)
+        if not groups:
+            return []
+        # a random subset of `count` points in all, in proportion, and a few of every group
+        total = sum(len(g) for g in groups)
+        rng = np.random.default_rng(0)
+        return [g[rng.permutation(len(g))[: max(-(-count * len(g) // total), min(len(g), 8))]] for g in groups]
+
+    def _key_sees(self, X: np.ndarray) -> np.ndarray:
+        """(S, S) bool: the key's map sees the world points X (S, S, 3) (nan: no point), `darkening`'s test,
+        shrunk by one texel (the points beside those it does not see count as unseen)."""
+        flat = X.reshape(-1, 3)
+        ok = np.isfinite(flat).all(1)
+        uv, z = self.key_view.project(np.where(ok[:, None], flat, 0.0))
+        rec = _sample(self.key_tex[..., 3], uv)
+        seen = ok & (rec > 0) & (z > 0) & (z <= rec * 1.01 + 1e-3 * self.object_size)
+        return ~_grown(~seen.reshape(X.shape[:2]))
 
     def in_real_shadow(self, X: np.ndarray) -> np.ndarray:
         """(N,) bool: the scene mesh keeps the key light from points X (N, 3) (world frame) of the objects."""
@@ -294,7 +332,8 @@ class ShadowMaps:
         light sees at that texel, contact shadow included, its depth]. The contact term of a key texel is
         looked up once here at the texel's own surface point, not per frame at every pixel's; the key's
         share is computed only at the texels that darken."""
-        self.contact_tex = np.ascontiguousarray(np.dstack([self.contact, self.contact_top]), np.float32)
+        faint = np.where(self.contact >= FAINT, self.contact, 0.0)  # (`FAINT`: not drawn)
+        self.contact_tex = np.ascontiguousarray(np.dstack([faint, self.contact_top]), np.float32)
         self.key_tex = self._key_points = None
         if self.key_view is None:
             return
@@ -310,7 +349,9 @@ class ShadowMaps:
         if len(at):
             ys, xs = np.divmod(at, rec.shape[1])
             rho = _key_share(X, ys, xs, points[at], self.key, self.light)
-            tex.reshape(-1, 4)[at, :3] = (1 - rho) * ao[:, None] + rho * shadow[at, None]
+            dark = (1 - rho) * ao[:, None] + rho * shadow[at, None]
+            dark[np.maximum(np.maximum(dark[:, 0], dark[:, 1]), dark[:, 2]) < FAINT] = 0.0  # (`FAINT`)
+            tex.reshape(-1, 4)[at, :3] = dark
         tex[..., 3] = rec
         self.key_tex = tex
 
@@ -379,6 +420,13 @@ class ShadowMaps:
             on_top = (tex[:, 1] > 0) & (np.abs(zc - tex[:, 1]) < 0.05 * self.object_size)
             out[ys, xs] = np.where(on_top, tex[:, 0], 0.0)[:, None]
         return np.clip(out, 0.0, 1.0, out=out)
+
+
+def _grown(m: np.ndarray) -> np.ndarray:
+    """(S, S) bool m grown by one texel (its 8 neighbours)."""
+    import cv2
+
+    return cv2.dilate(m.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
 
 
 def _lookup(tex: np.ndarray, view: MapView, T: np.ndarray, x, y, z) -> tuple[np.ndarray, np.ndarray]:
