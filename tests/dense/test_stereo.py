@@ -116,3 +116,45 @@ def test_plane_pair_depth_matched_at_a_smaller_scale_keeps_the_full_size_precisi
     err = np.abs(d[ok] - Z) / Z
     assert np.median(err) < 0.003  # as at full size: the refinement runs at full size
     assert np.mean(err < 0.01) > 0.95
+
+
+def _refine_by_the_formulas(left, right, disp, window=5, iterations=2):
+    """The sub-pixel step as its docstring states it, array by array (refine_disparity works in place)."""
+    h, w = disp.shape
+    L, R = left.astype(np.float32), right.astype(np.float32)
+    gx = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8.0)
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    ok = np.isfinite(disp)
+    d = np.where(ok, disp, 0).astype(np.float32)
+    for _ in range(iterations):
+        Rw = cv2.remap(R, xs - d, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        Gw = cv2.remap(gx, xs - d, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        e = Rw - L
+        num = cv2.boxFilter(Gw * e, -1, (window, window), normalize=False)
+        den = cv2.boxFilter(Gw * Gw, -1, (window, window), normalize=False)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(den > 1e-3, num / den, 0).astype(np.float32)
+        step[np.abs(step) > 1.0] = 0
+        d = d + step
+    out = np.where(ok, d, np.nan).astype(np.float32)
+    bad = ok & (np.abs(out - disp) > 1.0)
+    out[bad] = disp[bad]
+    return out
+
+
+def test_refine_disparity_is_its_formulas_bit_for_bit():
+    rng = np.random.default_rng(3)
+    K, ref, src, img_ref, img_src = _plane_pair(rng, 2.0)
+    pair = rectify(K, ref, (320, 240), K, src, (320, 240), 1.0)
+    W, H = pair.size
+    left = cv2.warpPerspective(img_ref, pair.H_ref, (W, H), flags=cv2.INTER_LINEAR)
+    right = cv2.warpPerspective(img_src, pair.H_src, (W, H), flags=cv2.INTER_LINEAR)
+    disp = (300.0 * 0.25 / 2.0 + rng.normal(0, 0.6, (H, W))).astype(np.float32)
+    disp[rng.random((H, W)) < 0.2] = np.nan  # unknown pixels, and steps rejected over 1 px
+    flat = np.zeros_like(left)  # den <= 1e-3 everywhere: no step
+    from occlusar.dense.stereo import refine_disparity
+
+    for a, b in ((left, right), (flat, flat)):
+        new, old = refine_disparity(a, b, disp.copy()), _refine_by_the_formulas(a, b, disp.copy())
+        assert new.dtype == np.float32 and np.array_equal(new, old, equal_nan=True)
+    assert not np.array_equal(refine_disparity(left, right, disp), disp, equal_nan=True)  # it did move

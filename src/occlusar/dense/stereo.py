@@ -9,6 +9,7 @@ All K here use the array-index pixel convention (see dense.views).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -130,21 +131,26 @@ def refine_disparity(
     L = left.astype(np.float32)
     R = right.astype(np.float32)
     gx = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8.0)
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs = np.arange(w, dtype=np.float32)[None, :]
+    ys = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
     ok = np.isfinite(disp)
-    d = np.where(ok, disp, 0).astype(np.float32)
+    d = np.where(ok, disp, np.float32(0)).astype(np.float32, copy=False)
+    # the same float32 arithmetic as the formulas below, in place: a pair's canvas is about a million pixels
+    mx, prod, step, big = (np.empty((h, w), t) for t in (np.float32, np.float32, np.float32, bool))
     for _ in range(iterations):
-        mx = xs - d
+        np.subtract(xs, d, out=mx)  # mx = x - d
         Rw = cv2.remap(R, mx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         Gw = cv2.remap(gx, mx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        e = Rw - L
-        num = cv2.boxFilter(Gw * e, -1, (window, window), normalize=False)
-        den = cv2.boxFilter(Gw * Gw, -1, (window, window), normalize=False)
+        e = np.subtract(Rw, L, out=Rw)
+        num = cv2.boxFilter(np.multiply(Gw, e, out=prod), -1, (window, window), normalize=False)
+        den = cv2.boxFilter(np.multiply(Gw, Gw, out=prod), -1, (window, window), normalize=False)
         with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.where(den > 1e-3, num / den, 0).astype(np.float32)
-        step[np.abs(step) > 1.0] = 0
-        d = d + step
-    out = np.where(ok, d, np.nan).astype(np.float32)
+            np.divide(num, den, out=step)
+        step[den <= 1e-3] = 0  # step = num / den where den > 1e-3, else 0
+        step[np.greater(np.abs(step, out=prod), 1.0, out=big)] = 0
+        np.add(d, step, out=d)
+    out = d
+    out[~ok] = np.nan
     bad = ok & (np.abs(out - disp) > 1.0)
     out[bad] = disp[bad]
     return out
@@ -189,8 +195,7 @@ def pair_depth(
         coarse = sgbm_disparity(left, right, d0, nd, block, uniqueness)
     disp = refine_disparity(left, right, coarse)
     # every reference pixel: its place on the rectified canvas, and the homogeneous scale w of H_ref
-    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    q = pair.H_ref @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
+    q = pair.H_ref @ _pixel_grid(w, h)
     qx, qy = (q[0] / q[2]).reshape(h, w).astype(np.float32), (q[1] / q[2]).reshape(h, w).astype(np.float32)
     valid = np.isfinite(disp).astype(np.float32)
     d_lin = cv2.remap(np.nan_to_num(disp), qx, qy, cv2.INTER_LINEAR, borderValue=0)
@@ -201,6 +206,15 @@ def pair_depth(
         depth = pair.K_rect[0, 0] * pair.baseline / (d_ref * q[2].reshape(h, w))
     depth[~(depth > 0) | (d_ref <= 0)] = np.nan
     return depth.astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def _pixel_grid(w: int, h: int) -> np.ndarray:
+    """(3, h w) float64, read-only: every pixel (u, v, 1) of a w x h image, row by row (a view's pairs share it)."""
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    g = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
+    g.flags.writeable = False
+    return g
 
 
 def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
