@@ -224,3 +224,28 @@ def test_the_exposure_fit_leaves_out_last_frames_foreground_so_a_thing_covering_
     # reached 0.3-0.6, every threshold then wrong, and found a sixth of the thing at the end)
     assert np.abs(np.array(gains) - gains[0]).max() < 0.02
     assert found[1] > 0.1 and found[-1] > 0.3
+
+
+def test_the_carried_mask_and_the_foreground_count_are_the_plain_computations(scene):
+    import cv2
+
+    occ, mov, cfw = scene
+    rng = np.random.default_rng(3)
+    mov.previous = rng.random((H, W)) < 0.2
+    mov.previous_pose = cfw
+    turned = cfw.copy()
+    turned[:3, :3] = cv2.Rodrigues(np.array([0.01, -0.02, 0.015]))[0] @ cfw[:3, :3]
+    mask, _ = mov._carried(turned)
+    K = occ.K.copy()
+    K[:2, 2] -= 0.5
+    Hm = K @ turned[:3, :3] @ cfw[:3, :3].T @ np.linalg.inv(K)
+    plain = cv2.warpPerspective(mov.previous.astype(np.uint8), Hm, (W, H), flags=cv2.INTER_NEAREST) > 0
+    assert mask.dtype == bool and np.array_equal(mask, plain) and 0 < mask.sum() < mask.size
+    # the count over the regions written is the count over the frame
+    plates = mov.render_plates(cfw)
+    x0, y0, x1, y1 = plates.regions[0]
+    frame = np.zeros((H, W, 3), np.uint8)
+    frame[y0:y1, x0:x1] = (255, 0, 255)
+    mov.previous, mov.previous_pose = np.zeros((H, W), bool), None
+    found = mov.find(frame, plates)
+    assert found.foreground_px == int(mov.previous.sum()) > 0

@@ -411,8 +411,9 @@ class MovingOccluders:
             else:
                 plate, depth = plate[:h, :w], depth[:h, :w]
             fr = self._frame_rect(rect)
-            u, v = np.meshgrid(x0 + (np.arange(w) + 0.5) * s, y0 + (np.arange(h) + 0.5) * s)
-            uv = np.stack([u, v], -1)
+            uv = np.empty((h, w, 2))  # the meshgrid of the centres, written in place
+            uv[..., 0] = x0 + (np.arange(w) + 0.5) * s
+            uv[..., 1] = (y0 + (np.arange(h) + 0.5) * s)[:, None]
         else:
             q = self.warp.warp(Occluded(rect, plate, ((depth > 0) * 255).astype(np.uint8), []))
             if q is None:
@@ -544,7 +545,9 @@ class MovingOccluders:
         K[:2, 2] -= 0.5  # OpenCV's pixel centres
         H = K @ R @ np.linalg.inv(K)  # with lens distortion, the pinhole's motion (near enough for a carry)
         size = (self.width, self.height)
-        mask = cv2.warpPerspective(self.previous.astype(np.uint8), H, size, flags=cv2.INTER_NEAREST) > 0
+        # the bool mask's bytes warped as 0 / 1 and read back as bool (a nearest warp only copies them): no
+        # full-frame conversion either way
+        mask = cv2.warpPerspective(self.previous.view(np.uint8), H, size, flags=cv2.INTER_NEAREST).view(bool)
         rgb = None
         if self.previous_rgb is not None and self.cfg.detect.hold_px >= 0 and self.cfg.detect.hold_search_px > 0:
             rgb = cv2.warpPerspective(self.previous_rgb, H, size, flags=cv2.INTER_LINEAR)
@@ -651,7 +654,8 @@ class MovingOccluders:
             )
             out.matte[region] = np.maximum(out.matte[region], np.rint(matte * 255).astype(np.uint8))
         self.previous, self.previous_pose, self.previous_rgb = fg_full, np.asarray(cam_from_world, float), rgb
-        out.foreground_px = int(fg_full.sum())
+        b = out.hide_box  # the foreground lies in the regions written, all inside it
+        out.foreground_px = 0 if b is None else int(np.count_nonzero(fg_full[b[1] : b[3], b[0] : b[2]]))
         out.seconds = time.perf_counter() - t0
         return out
 
