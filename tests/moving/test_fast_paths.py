@@ -19,6 +19,7 @@ from occlusar.moving.detect import (
     hysteresis,
     range_difference,
 )
+from occlusar.moving.medians import median_last
 
 
 def _plain__median0(x: np.ndarray) -> np.ndarray:
@@ -388,7 +389,7 @@ def test_the_contacts_helpers_give_the_plain_computations_values():
     rng = np.random.default_rng(0)
     for n in (1, 2, 7, 8, 101):
         P = rng.normal(0, 3, (n, 3))
-        assert np.array_equal(depth_mod._median_columns(P), np.median(P, axis=0))
+        assert np.array_equal(median_last(np.ascontiguousarray(P.T)), np.median(P, axis=0))  # the contact's
     for seed in range(20):
         r = np.random.default_rng(seed)
         m = r.random((40, 30)) < 0.3

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from occlusar.moving.medians import median_last
+
 IN_FRONT = 0.0
 """Depth of a blob without a visible contact: nearer than anything."""
 NO_MOVER = np.inf
@@ -43,28 +45,6 @@ def down_direction(K: np.ndarray, cam_from_world: np.ndarray, up: np.ndarray, uv
     d = p2 - uv
     n = np.linalg.norm(d)
     return np.array([0.0, 1.0]) if n < 1e-9 else d / n
-
-
-def _median(a: np.ndarray):
-    """np.median of a 1-D array without NaN (n > 0), by one partition: the same value (the middle one, or
-    the mean of the middle two in the array's own arithmetic), without np.median's general machinery."""
-    k = len(a) // 2
-    if len(a) % 2:
-        return np.partition(a, k)[k]
-    part = np.partition(a, [k - 1, k])
-    return (part[k - 1] + part[k]) / 2
-
-
-def _median_columns(P: np.ndarray) -> np.ndarray:
-    """np.median(P, axis=0) of a (N, C) float array without NaN (N > 0): each column's middle value (or the
-    mean of the middle two) by one partition along the rows of its contiguous transpose, without
-    np.median's general machinery."""
-    x = np.ascontiguousarray(P.T)
-    k = x.shape[1] // 2
-    if x.shape[1] % 2:
-        return np.partition(x, k, axis=1)[:, k]
-    part = np.partition(x, [k - 1, k], axis=1)
-    return (part[:, k - 1] + part[:, k]) / 2
 
 
 def _homogeneous(uv: np.ndarray) -> np.ndarray:
@@ -140,7 +120,7 @@ def _contact(
     with a plate depth decides (a contact when its surface faces up); leaving the region first: nothing
     below is seen. A contact needs at least `min_contact` of the bottom pixels to reach one."""
     h, w = mask.shape
-    cy, cx = int(_median(ys)), int(_median(xs))
+    cy, cx = int(median_last(ys)), int(median_last(xs))
     d = down_direction(K, cam_from_world, up, pinhole_uv[cy, cx])
     s = xs * d[0] + ys * d[1]
     bottom = s > s.max() - 3.0
@@ -162,7 +142,7 @@ def _contact(
     if hit.sum() < max(1, min_contact * bottom.sum()):
         return None
     P = _world_points(pinhole_uv[qy_hit, qx_hit], plate_depth[qy_hit, qx_hit], K, cam_from_world, K_inv)
-    return _median_columns(P)
+    return median_last(np.ascontiguousarray(P.T))  # each coordinate's median over the points
 
 
 def _plane_depth(
@@ -272,7 +252,7 @@ def blob_depths(
                 if z is not None:
                     depth[g] = z
         out[ys, xs] = depth
-        blobs.append(Blob(len(ys), contact, float(_median(depth))))
+        blobs.append(Blob(len(ys), contact, float(median_last(depth))))
     return out, blobs
 
 

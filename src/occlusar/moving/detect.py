@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from occlusar.moving.medians import median_last
+
 
 @dataclass(frozen=True)
 class DetectConfig:
@@ -108,18 +110,6 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
     return rgb @ np.array([0.299, 0.587, 0.114], np.float32)
 
 
-def _median_rows(x: np.ndarray) -> np.ndarray:
-    """np.median(x, axis=1) of a (C, N) float array (N > 0, no NaN), by one partition along the rows: the
-    same values (the middle one, or the mean of the middle two) without np.median's axis handling, which
-    costs more than the partition at a fit's sizes."""
-    n = x.shape[1]
-    k = n // 2
-    if n % 2:
-        return np.partition(x, k, axis=1)[:, k]
-    part = np.partition(x, [k - 1, k], axis=1)
-    return (part[:, k - 1] + part[:, k]) / 2.0
-
-
 def _sum_rows(x: np.ndarray) -> np.ndarray:
     """(C,) the sums of the rows of x (C, N), each taken in the order of its elements (a running sum): the
     same values as the sums down the columns of x.T (N, C), which numpy takes row after row, at a fraction
@@ -128,15 +118,10 @@ def _sum_rows(x: np.ndarray) -> np.ndarray:
 
 
 def _channel_max(x: np.ndarray) -> np.ndarray:
-    """(h, w) the largest of the 3 channels of x (h, w, 3): the same values as OpenCV's reduction over the
+    """(...) the largest of the 3 channels of x (..., 3), e.g. (h, w, 3) or (N, 3): the same values as OpenCV's reduction over the
     pixels' 3 values (exact), at a quarter of its cost on a region (numpy's max over a short inner axis costs
     ten times more)."""
     return np.maximum(np.maximum(x[..., 0], x[..., 1]), x[..., 2])
-
-
-def _cmax(x: np.ndarray) -> np.ndarray:
-    """(N,) the largest of the 3 columns of x (N, 3)."""
-    return np.maximum(np.maximum(x[:, 0], x[:, 1]), x[:, 2])
 
 
 def _max_of_rows(x: np.ndarray) -> np.ndarray:
@@ -176,12 +161,12 @@ def fit_gain(
     if ok.sum() < 50:
         return failed
     f, p = f[:, ok], p[:, ok]
-    gain = np.asarray(start, float).copy() if start is not None else _median_rows(f / p)
+    gain = np.asarray(start, float).copy() if start is not None else median_last(f / p)
     sigma = 8.0
     inl = None
     for _ in range(iterations):
         r = f - gain[:, None] * p
-        mad = _median_rows(np.abs(r - _median_rows(r)[:, None])) * 1.4826
+        mad = median_last(np.abs(r - median_last(r)[:, None])) * 1.4826
         sigma = float(max(np.max(mad), 1.0))
         # capped: where a mover covers most of the region its residuals must not widen the inlier band
         cand = _max_of_rows(np.abs(r)) < min(max(3.0 * sigma, 12.0), 30.0)
@@ -197,7 +182,7 @@ def fit_gain(
     gain = np.clip(gain, 0.3, 3.0)
     # the noise of the agreeing pixels (not of all: a mover's residuals are not noise)
     r = f[:, inl] - gain[:, None] * p[:, inl]
-    sigma = float(max(np.max(_median_rows(np.abs(r - _median_rows(r)[:, None])) * 1.4826), 1.0))
+    sigma = float(max(np.max(median_last(np.abs(r - median_last(r)[:, None])) * 1.4826), 1.0))
     idx = np.flatnonzero(valid.ravel())[ok]
     agree.ravel()[idx[inl]] = True
     return gain, sigma, agree
@@ -268,10 +253,10 @@ def edge_difference(
     else:
         ys, xs = np.nonzero(where)  # (the tests below only there: the same values as over the whole region)
     lo_at, hi_at = lo[ys, xs], hi[ys, xs]
-    wide = _cmax(hi_at - lo_at)
+    wide = _channel_max(hi_at - lo_at)
     # the nearest of the window's colours is no farther than the plate's own pixel: where that is within
     # the floor, so is the result
-    near0 = _cmax(np.abs(frame[ys, xs] - plate[ys, xs]))
+    near0 = _channel_max(np.abs(frame[ys, xs] - plate[ys, xs]))
     d_at = d[ys, xs]
     cand = (wide > span) & (near0 >= floor) & (near0 > d_at)
     if spill > 0:
