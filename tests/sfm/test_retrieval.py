@@ -66,11 +66,11 @@ def test_vocabulary_tree_of_a_shuffled_room_finds_the_photos_taken_next_to_each_
     walk = json.loads((scene / "truth" / "walk_order.json").read_text())
     db = tmp_path / "db.db"
     colmap.extract_sift(db, scene / "photos", sorted(walk), "SIMPLE_RADIAL", None, 2000, num_threads=1)
-    nb = retrieval_neighbours(db, tmp_path, 3, num_threads=1)
+    nb = retrieval_neighbours(db, tmp_path, 3)
+    assert retrieval_neighbours(db, tmp_path, 3) == nb  # the same photos, the same neighbours in the same order
     step = {n: i for i, n in enumerate(walk)}
     near = [abs(step[m] - step[n]) <= 3 for n in walk for m in nb[n]]
     assert all(len(nb[n]) == 3 for n in walk)
-    # the vocabulary's k-means is not seeded by pycolmap, so the ranking varies a little from run to run
     assert np.mean(near) >= 0.6  # of the neighbours found, taken within 3 steps along the walk (random: 0.35)
     assert np.mean([abs(step[nb[n][0]] - step[n]) <= 2 for n in walk]) >= 0.75  # the best one (random: 0.3)
     assert capture_order(sorted(walk), nb, scene / "photos")[1] == "none"  # shuffled names: no order

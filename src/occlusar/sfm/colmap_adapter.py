@@ -780,13 +780,21 @@ def adjust_with_fixed_points(
 
 
 def build_vocab_tree(
-    descriptors: np.ndarray, tree_path: str | Path, num_words: int, num_threads: int = -1, iterations: int = 10
+    descriptors: np.ndarray,
+    tree_path: str | Path,
+    num_words: int,
+    num_threads: int = -1,
+    iterations: int = 10,
+    seed: int = 0,
 ) -> None:
     """Train COLMAP's visual index (k-means vocabulary + Hamming embedding) on SIFT descriptors; write it.
 
-    descriptors : (N, 128) SIFT descriptors (uint8 or float), a sample of the set's own features.
+    descriptors : (N, 128) SIFT descriptors (uint8 or float), a sample of the set's own features. The Hamming
+    embedding's random projection comes from COLMAP's generator of the calling thread, seeded with `seed` here
+    (otherwise it would follow whatever drew from it before in this process).
     """
     pycolmap = _pycolmap()
+    pycolmap.set_random_seed(seed)
     index = pycolmap.VisualIndex.create(128, 64)
     opts = pycolmap.VisualIndex.BuildOptions()
     opts.num_visual_words = int(num_words)

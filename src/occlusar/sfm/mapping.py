@@ -49,7 +49,11 @@ class MappingConfig:
     """Soft-L1 scale of one last global adjustment after both decisions, in units of the observation noise of
     one coordinate (sfm/intrinsics_refine.final_adjustment); 0: none. Never run when the focal is held."""
     seed: int = 0
-    num_threads: int = -1
+    num_threads: int = 1
+    """Threads of COLMAP's incremental pipeline. On threads the same database gave one of two models from run
+    to run (the 100-photo scaling room: 9,886 or 9,891 points, the second in 3 of 9 runs). On one thread it
+    gives the same model every run, in the same time: its bundle adjustments run on one thread anyway below
+    `colmap_adapter.BA_THREADS_FROM_RESIDUALS`."""
 
 
 @dataclass(frozen=True)

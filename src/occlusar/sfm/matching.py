@@ -140,7 +140,7 @@ def _video_pairs(ws: Workspace, cfg: MatchingConfig, names: list[str]) -> tuple[
     if len(names) <= 2 * cfg.window + 1:
         return video_pairs(names, len(names), None), {"num_neighbours": 0}
     k = min(cfg.num_neighbours, len(names) - 1)
-    neighbours = retrieval.retrieval_neighbours(ws.database_path, ws.root, k, cfg.num_threads)
+    neighbours = retrieval.retrieval_neighbours(ws.database_path, ws.root, k)
     pairs = video_pairs(names, cfg.window, neighbours)
     log.info(
         "video: %d keyframes, window %d, %d retrieval neighbours each: %d pairs", len(names), cfg.window, k, len(pairs)
@@ -151,7 +151,7 @@ def _video_pairs(ws: Workspace, cfg: MatchingConfig, names: list[str]) -> tuple[
 def _retrieval_pairs(ws: Workspace, cfg: MatchingConfig, names: list[str]) -> tuple[list[tuple[str, str]], dict]:
     """Retrieval pairs of the workspace's photos and stats on how they were chosen."""
     k = min(cfg.num_neighbours, len(names) - 1)
-    neighbours = retrieval.retrieval_neighbours(ws.database_path, ws.root, k, cfg.num_threads)
+    neighbours = retrieval.retrieval_neighbours(ws.database_path, ws.root, k)
     photos = ws.source.get("path")
     order, source = retrieval.capture_order(names, neighbours, Path(photos) if photos else None)
     log.info("retrieval: %d neighbours per photo; capture order from %s", k, source)

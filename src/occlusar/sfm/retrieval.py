@@ -25,6 +25,10 @@ into 2k words took longer than matching the pairs it chose, for no better pairs 
 DESCRIPTORS_PER_WORD = 50
 """Training descriptors per visual word (k-means wants about 40 or more)."""
 WORDS_RANGE = (256, 1024)
+RETRIEVAL_THREADS = 1
+"""The visual index is trained and queried on one thread: on threads the same photos got other pairs from run
+to run (9 of the 100-photo scaling room's 856), and so other models; the same index file queried twice on
+threads gave two neighbour lists. One thread costs about 2.5 s of wall time there and no CPU time."""
 ORDER_NEIGHBOURS = 5
 """Retrieval neighbours that count when checking whether consecutive file names are consecutive photos."""
 
@@ -52,7 +56,7 @@ def num_words(num_descriptors: int) -> int:
 
 
 def retrieval_neighbours(
-    database_path: Path, work_dir: Path, num_neighbours: int, num_threads: int = -1, seed: int = 0
+    database_path: Path, work_dir: Path, num_neighbours: int, seed: int = 0
 ) -> dict[str, list[str]]:
     """{name: its `num_neighbours` most similar photos, best first}, with a vocabulary trained on this set.
 
@@ -65,8 +69,8 @@ def retrieval_neighbours(
     log.info("vocabulary of %d words from %d descriptors", words, len(sample))
     with scratch_dir(work_dir, "vocab") as tmp:
         tree = tmp / "vocab_tree.bin"
-        colmap.build_vocab_tree(sample, tree, words, num_threads)
-        return colmap.vocab_tree_neighbours(database_path, tree, num_neighbours, num_threads)
+        colmap.build_vocab_tree(sample, tree, words, RETRIEVAL_THREADS, seed=seed)
+        return colmap.vocab_tree_neighbours(database_path, tree, num_neighbours, RETRIEVAL_THREADS)
 
 
 def exif_capture_times(photos_dir: Path, names: list[str]) -> dict[str, str] | None:
