@@ -6,7 +6,10 @@ Model I/O lives here; the SfM stages (features, matching, mapping) add their pyc
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
+import sqlite3
+import subprocess
 import sys
 import threading
 from collections.abc import Iterator
@@ -15,8 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import scratch_dir
 from ..errors import InputError
 from .model import CameraModel, ImageModel, SparseModel
+
+log = logging.getLogger(__name__)
 
 
 def _pycolmap():
@@ -369,23 +375,83 @@ def database_images(database_path: str | Path) -> dict[str, dict]:
         db.close()
 
 
+MIN_PAIRS_PER_PROCESS = 16
+"""Fewer pairs than this per process are matched in this one: a process costs about 0.5 s to start."""
+
+
 def match_features(database_path: str | Path, pairs_path: str | Path | None, num_threads: int = -1) -> None:
     """Match SIFT descriptors (mutual nearest neighbours, ratio test) without geometric verification.
 
-    pairs_path: a text file with one "name1 name2" pair a line, or None for all pairs (exhaustive).
+    pairs_path: a text file with one "name1 name2" pair a line, or None for all pairs (exhaustive, in image id
+    order). Each pair is matched on one thread: COLMAP's matcher on threads lost some pairs' matches from run
+    to run (on the 100-photo scaling room, 2 of 4 runs gave 2 pairs of 855 with 36-70 matches instead of
+    135-173), and on one thread it gives the same matches every run. The pairs are split into `num_threads`
+    consecutive parts (-1: one per core, fewer below MIN_PAIRS_PER_PROCESS pairs each), each matched by its
+    own process into a copy of the database and merged back: the same matches as one thread, in about the
+    time of COLMAP's threads. A part whose process fails is matched here instead.
     """
+    database_path = Path(database_path)
+    if pairs_path is None:
+        db = _pycolmap().Database.open(str(database_path))
+        try:
+            names = [im.name for im in sorted(db.read_all_images(), key=lambda im: im.image_id)]
+        finally:
+            db.close()
+        lines = [f"{a} {b}\n" for i, a in enumerate(names) for b in names[i + 1 :]]
+    else:
+        lines = [ln if ln.endswith("\n") else ln + "\n" for ln in Path(pairs_path).read_text().splitlines(True)]
+        lines = [ln for ln in lines if ln.strip()]
+    cores = os.cpu_count() or 1
+    parts = max(1, min(cores if num_threads <= 0 else num_threads, len(lines) // MIN_PAIRS_PER_PROCESS))
+    with scratch_dir(database_path.parent, "match") as tmp:
+        step = -(-len(lines) // parts)
+        chunks = [lines[k * step : (k + 1) * step] for k in range(parts)]
+        files = []
+        for k, chunk in enumerate(chunks):
+            f = tmp / f"pairs{k}.txt"
+            f.write_text("".join(chunk))
+            files.append(f)
+        children = []
+        try:
+            for k in range(1, parts):
+                copy = tmp / f"part{k}.db"
+                with contextlib.closing(sqlite3.connect(database_path)) as src:
+                    with contextlib.closing(sqlite3.connect(copy)) as dst:
+                        src.backup(dst)
+                cmd = [sys.executable, "-m", "occlusar.sfm.match_part", str(copy), str(files[k])]
+                children.append((k, copy, subprocess.Popen(cmd)))  # its COLMAP log: the same fds as ours
+            match_listed_pairs(database_path, files[0])
+            failed = []
+            for k, copy, proc in children:
+                if proc.wait() != 0:
+                    failed.append(k)
+                    continue
+                with contextlib.closing(sqlite3.connect(database_path)) as con:
+                    con.execute("ATTACH DATABASE ? AS part", (str(copy),))
+                    for table in ("matches", "two_view_geometries"):
+                        con.execute(f"INSERT OR REPLACE INTO {table} SELECT * FROM part.{table}")
+                    con.commit()
+            for k in failed:
+                log.warning("matching: the process of part %d of %d failed; matching its pairs here", k + 1, parts)
+                match_listed_pairs(database_path, files[k])
+        finally:
+            for _, _, proc in children:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+
+
+def match_listed_pairs(database_path: str | Path, pairs_path: str | Path) -> None:
+    """COLMAP's CPU matcher on the pairs listed in `pairs_path`, on one thread."""
     pycolmap = _pycolmap()
     opts = pycolmap.FeatureMatchingOptions()
-    opts.num_threads = num_threads
+    opts.num_threads = 1
     opts.skip_geometric_verification = True
-    if pairs_path is None:
-        pycolmap.match_exhaustive(str(database_path), matching_options=opts, device=pycolmap.Device.cpu)
-    else:
-        pairing = pycolmap.ImportedPairingOptions()
-        pairing.match_list_path = str(pairs_path)
-        pycolmap.match_image_pairs(
-            str(database_path), matching_options=opts, pairing_options=pairing, device=pycolmap.Device.cpu
-        )
+    pairing = pycolmap.ImportedPairingOptions()
+    pairing.match_list_path = str(pairs_path)
+    pycolmap.match_image_pairs(
+        str(database_path), matching_options=opts, pairing_options=pairing, device=pycolmap.Device.cpu
+    )
 
 
 def verify_matches(database_path: str | Path, min_num_inliers: int = 15, num_threads: int = -1, seed: int = 0) -> None:
