@@ -2,6 +2,7 @@
 tree trained on a shuffled room's own features finding the photos taken next to each other."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -58,7 +59,7 @@ def test_descriptor_sample_and_vocabulary_size():
 
 
 @pytest.mark.slow
-def test_vocabulary_tree_of_a_shuffled_room_finds_the_photos_taken_next_to_each_other(tmp_path):
+def test_vocabulary_tree_of_a_shuffled_room_finds_the_photos_taken_next_to_each_other(tmp_path, monkeypatch, caplog):
     from occlusar.synth.rooms import RoomConfig, generate_room
 
     scene = tmp_path / "room"
@@ -68,6 +69,12 @@ def test_vocabulary_tree_of_a_shuffled_room_finds_the_photos_taken_next_to_each_
     colmap.extract_sift(db, scene / "photos", sorted(walk), "SIMPLE_RADIAL", None, 2000, num_threads=1)
     nb = retrieval_neighbours(db, tmp_path, 3)
     assert retrieval_neighbours(db, tmp_path, 3) == nb  # the same photos, the same neighbours in the same order
+    monkeypatch.setattr(colmap, "MIN_QUERIES_PER_PROCESS", 4)
+    monkeypatch.setattr(colmap.os, "cpu_count", lambda: 2)  # 16 photos: two parts, on any machine
+    assert retrieval_neighbours(db, tmp_path, 3) == nb  # the queries split over processes: the same lists
+    monkeypatch.setattr(colmap.sys, "executable", shutil.which("false"))  # a part's process fails
+    assert retrieval_neighbours(db, tmp_path, 3) == nb  # its photos are queried here
+    assert "failed; querying it here" in caplog.text
     step = {n: i for i, n in enumerate(walk)}
     near = [abs(step[m] - step[n]) <= 3 for n in walk for m in nb[n]]
     assert all(len(nb[n]) == 3 for n in walk)

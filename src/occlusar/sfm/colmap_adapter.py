@@ -6,6 +6,7 @@ Model I/O lives here; the SfM stages (features, matching, mapping) add their pyc
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import sqlite3
@@ -876,23 +877,88 @@ def build_vocab_tree(
     index.write(str(tree_path))
 
 
+MIN_QUERIES_PER_PROCESS = 50
+"""Fewer photos than this a process are queried in this one: each process reads and indexes every photo again
+(2.4 s of the 4.8 s that the 100-photo scaling room's queries take on one thread)."""
+
+
 def vocab_tree_neighbours(
-    database_path: str | Path, tree_path: str | Path, num_neighbours: int, num_threads: int = -1
+    database_path: str | Path, tree_path: str | Path, num_neighbours: int, processes: int = -1
 ) -> dict[str, list[str]]:
-    """{image name: the `num_neighbours` most similar other images, best first} by the vocabulary tree."""
+    """{image name: the `num_neighbours` most similar other images, best first} by the vocabulary tree.
+
+    Each query runs on one thread: on threads the same index gave other neighbours from run to run. The photos
+    are split into `processes` consecutive parts (-1: one per core, at least MIN_QUERIES_PER_PROCESS photos a
+    part), each queried by its own process (`python -m occlusar.sfm.vocab_part`) against every photo: the same
+    lists as one process. A part whose process fails is queried in this one.
+    """
+    pycolmap = _pycolmap()
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        names = {int(im.image_id): im.name for im in db.read_all_images()}
+    finally:
+        db.close()
+    cores = os.cpu_count() or 1
+    parts = max(1, min(cores if processes <= 0 else processes, len(names) // MIN_QUERIES_PER_PROCESS))
+    if parts == 1:
+        pairs = vocab_tree_pairs(database_path, tree_path, num_neighbours)
+    else:
+        pairs = _vocab_tree_pairs_in_parts(
+            database_path, tree_path, num_neighbours, [names[i] for i in sorted(names)], parts
+        )
+    out: dict[str, list[str]] = {n: [] for n in names.values()}
+    for q, m in pairs:
+        if q != m and len(out[names[q]]) < num_neighbours:
+            out[names[q]].append(names[m])
+    return out
+
+
+def vocab_tree_pairs(
+    database_path: str | Path, tree_path: str | Path, num_neighbours: int, query_list: str | Path | None = None
+) -> list[tuple[int, int]]:
+    """(query image id, retrieved image id) pairs, each query's best first, on one thread: every photo in the
+    database queried, or those named one a line in `query_list`."""
     pycolmap = _pycolmap()
     opts = pycolmap.VocabTreePairingOptions()
     opts.vocab_tree_path = str(tree_path)
     opts.num_images = int(num_neighbours) + 1  # the query image itself comes back first
-    opts.num_threads = num_threads
+    opts.num_threads = 1
+    if query_list is not None:
+        opts.match_list_path = str(query_list)
     db = pycolmap.Database.open(str(database_path))
     try:
-        names = {int(im.image_id): im.name for im in db.read_all_images()}
-        pairs = pycolmap.VocabTreePairGenerator(opts, db).all_pairs()
+        return [(int(q), int(m)) for q, m in pycolmap.VocabTreePairGenerator(opts, db).all_pairs()]
     finally:
         db.close()
-    out: dict[str, list[str]] = {n: [] for n in names.values()}
-    for q, m in pairs:
-        if q != m and len(out[names[int(q)]]) < num_neighbours:
-            out[names[int(q)]].append(names[int(m)])
-    return out
+
+
+def _vocab_tree_pairs_in_parts(database_path, tree_path, num_neighbours: int, names: list[str], parts: int) -> list:
+    """`vocab_tree_pairs` of `names` (image id order) cut into `parts` consecutive parts, the first queried here
+    and the others by processes of their own at the same time."""
+    with scratch_dir(Path(tree_path).parent, "queries") as tmp:
+        step = -(-len(names) // parts)
+        lists = []
+        for k in range(parts):
+            f = tmp / f"queries{k}.txt"
+            f.write_text("".join(f"{n}\n" for n in names[k * step : (k + 1) * step]))
+            lists.append(f)
+        children = []
+        try:
+            for k in range(1, parts):
+                out = tmp / f"pairs{k}.json"
+                cmd = [sys.executable, "-m", "occlusar.sfm.vocab_part", str(database_path), str(tree_path)]
+                cmd += [str(num_neighbours), str(lists[k]), str(out)]
+                children.append((k, out, subprocess.Popen(cmd)))  # its COLMAP log: the same fds as ours
+            pairs = vocab_tree_pairs(database_path, tree_path, num_neighbours, lists[0])
+            for k, out, proc in children:
+                if proc.wait() == 0 and out.is_file():
+                    pairs += [tuple(p) for p in json.loads(out.read_text())]
+                else:
+                    log.warning("retrieval: the process of part %d of %d failed; querying it here", k + 1, parts)
+                    pairs += vocab_tree_pairs(database_path, tree_path, num_neighbours, lists[k])
+        finally:
+            for _, _, proc in children:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+    return pairs

@@ -25,10 +25,10 @@ into 2k words took longer than matching the pairs it chose, for no better pairs 
 DESCRIPTORS_PER_WORD = 50
 """Training descriptors per visual word (k-means wants about 40 or more)."""
 WORDS_RANGE = (256, 1024)
-RETRIEVAL_THREADS = 1
-"""The visual index is trained and queried on one thread: on threads the same photos got other pairs from run
-to run (9 of the 100-photo scaling room's 856), and so other models; the same index file queried twice on
-threads gave two neighbour lists. One thread costs about 2.5 s of wall time there and no CPU time."""
+TRAINING_THREADS = 1
+"""The visual index is trained on one thread, and queried on one thread a process (`colmap_adapter.
+vocab_tree_neighbours`): on threads the same photos got other pairs from run to run (9 of the 100-photo
+scaling room's 856), and so other models, and the same index file queried twice gave two neighbour lists."""
 ORDER_NEIGHBOURS = 5
 """Retrieval neighbours that count when checking whether consecutive file names are consecutive photos."""
 
@@ -69,8 +69,8 @@ def retrieval_neighbours(
     log.info("vocabulary of %d words from %d descriptors", words, len(sample))
     with scratch_dir(work_dir, "vocab") as tmp:
         tree = tmp / "vocab_tree.bin"
-        colmap.build_vocab_tree(sample, tree, words, RETRIEVAL_THREADS, seed=seed)
-        return colmap.vocab_tree_neighbours(database_path, tree, num_neighbours, RETRIEVAL_THREADS)
+        colmap.build_vocab_tree(sample, tree, words, TRAINING_THREADS, seed=seed)
+        return colmap.vocab_tree_neighbours(database_path, tree, num_neighbours)
 
 
 def exif_capture_times(photos_dir: Path, names: list[str]) -> dict[str, str] | None:
