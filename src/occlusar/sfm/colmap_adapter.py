@@ -388,8 +388,9 @@ def match_features(database_path: str | Path, pairs_path: str | Path | None, num
     to run (on the 100-photo scaling room, 2 of 4 runs gave 2 pairs of 855 with 36-70 matches instead of
     135-173), and on one thread it gives the same matches every run. The pairs are split into `num_threads`
     consecutive parts (-1: one per core, fewer below MIN_PAIRS_PER_PROCESS pairs each), each matched by its
-    own process into a copy of the database and merged back: the same matches as one thread, in about the
-    time of COLMAP's threads. A part whose process fails is matched here instead.
+    own process into a copy of the database and merged back: the same matches as one thread, and alone about
+    as fast as COLMAP's threads (Sceaux's 55 pairs: 5.9 s against 6.2 s; 10.3 s on one thread). A part whose
+    process fails is matched here instead.
     """
     database_path = Path(database_path)
     if pairs_path is None:
