@@ -45,6 +45,8 @@ class MatchingConfig:
     num_neighbours: int = 15
     """Retrieval: most similar photos matched with each photo."""
     num_threads: int = -1
+    """Processes matching at once, each on one thread (-1: one per core): the same matches every run
+    (`colmap_adapter.match_features`)."""
 
 
 @dataclass(frozen=True)
