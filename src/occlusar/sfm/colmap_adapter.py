@@ -380,6 +380,33 @@ MIN_PAIRS_PER_PROCESS = 16
 """Fewer pairs than this per process are matched in this one: a process costs about 0.5 s to start."""
 
 
+def _consecutive(items: list, parts: int) -> list[list]:
+    """`items` cut into `parts` consecutive runs of (nearly) equal length."""
+    step = -(-len(items) // parts)
+    return [items[k * step : (k + 1) * step] for k in range(parts)]
+
+
+def _parts_in_processes(parts: int, command, here, collect, what: str, redo: str) -> None:
+    """Part 0 done here (`here(0)`) while parts 1.. run at the same time as `python -m *command(k)` processes
+    (`command(k)` also prepares the part's inputs; the processes write COLMAP's log to the same fds as this
+    one). A part whose process exits 0 is `collect(k)`ed (False: its result is missing); a part whose process
+    failed is done here too, with a warning ("WHAT: the process of part K of N failed; REDO")."""
+    children = []
+    try:
+        for k in range(1, parts):
+            children.append((k, subprocess.Popen([sys.executable, "-m", *command(k)])))
+        here(0)
+        failed = [k for k, proc in children if proc.wait() != 0 or not collect(k)]
+        for k in failed:
+            log.warning("%s: the process of part %d of %d failed; %s", what, k + 1, parts, redo)
+            here(k)
+    finally:
+        for _, proc in children:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
 def match_features(database_path: str | Path, pairs_path: str | Path | None, num_threads: int = -1) -> None:
     """Match SIFT descriptors (mutual nearest neighbours, ratio test) without geometric verification.
 
@@ -394,53 +421,42 @@ def match_features(database_path: str | Path, pairs_path: str | Path | None, num
     """
     database_path = Path(database_path)
     if pairs_path is None:
-        db = _pycolmap().Database.open(str(database_path))
-        try:
-            names = [im.name for im in sorted(db.read_all_images(), key=lambda im: im.image_id)]
-        finally:
-            db.close()
+        images = database_images(database_path)
+        names = sorted(images, key=lambda n: images[n]["image_id"])
         lines = [f"{a} {b}\n" for i, a in enumerate(names) for b in names[i + 1 :]]
     else:
-        lines = [ln if ln.endswith("\n") else ln + "\n" for ln in Path(pairs_path).read_text().splitlines(True)]
-        lines = [ln for ln in lines if ln.strip()]
+        lines = [f"{ln.strip()}\n" for ln in Path(pairs_path).read_text().splitlines() if ln.strip()]
     cores = os.cpu_count() or 1
     parts = max(1, min(cores if num_threads <= 0 else num_threads, len(lines) // MIN_PAIRS_PER_PROCESS))
     with scratch_dir(database_path.parent, "match") as tmp:
-        step = -(-len(lines) // parts)
-        chunks = [lines[k * step : (k + 1) * step] for k in range(parts)]
         files = []
-        for k, chunk in enumerate(chunks):
-            f = tmp / f"pairs{k}.txt"
-            f.write_text("".join(chunk))
-            files.append(f)
-        children = []
-        try:
-            for k in range(1, parts):
-                copy = tmp / f"part{k}.db"
-                with contextlib.closing(sqlite3.connect(database_path)) as src:
-                    with contextlib.closing(sqlite3.connect(copy)) as dst:
-                        src.backup(dst)
-                cmd = [sys.executable, "-m", "occlusar.sfm.match_part", str(copy), str(files[k])]
-                children.append((k, copy, subprocess.Popen(cmd)))  # its COLMAP log: the same fds as ours
-            match_listed_pairs(database_path, files[0])
-            failed = []
-            for k, copy, proc in children:
-                if proc.wait() != 0:
-                    failed.append(k)
-                    continue
-                with contextlib.closing(sqlite3.connect(database_path)) as con:
-                    con.execute("ATTACH DATABASE ? AS part", (str(copy),))
-                    for table in ("matches", "two_view_geometries"):
-                        con.execute(f"INSERT OR REPLACE INTO {table} SELECT * FROM part.{table}")
-                    con.commit()
-            for k in failed:
-                log.warning("matching: the process of part %d of %d failed; matching its pairs here", k + 1, parts)
-                match_listed_pairs(database_path, files[k])
-        finally:
-            for _, _, proc in children:
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
+        for k, chunk in enumerate(_consecutive(lines, parts)):
+            files.append(tmp / f"pairs{k}.txt")
+            files[-1].write_text("".join(chunk))
+        copies = [tmp / f"part{k}.db" for k in range(parts)]
+
+        def command(k: int) -> list[str]:
+            with contextlib.closing(sqlite3.connect(database_path)) as src:
+                with contextlib.closing(sqlite3.connect(copies[k])) as dst:
+                    src.backup(dst)  # before this process matches into the database
+            return ["occlusar.sfm.match_part", str(copies[k]), str(files[k])]
+
+        def collect(k: int) -> bool:
+            with contextlib.closing(sqlite3.connect(database_path)) as con:
+                con.execute("ATTACH DATABASE ? AS part", (str(copies[k]),))
+                for table in ("matches", "two_view_geometries"):
+                    con.execute(f"INSERT OR REPLACE INTO {table} SELECT * FROM part.{table}")
+                con.commit()
+            return True
+
+        _parts_in_processes(
+            parts,
+            command,
+            lambda k: match_listed_pairs(database_path, files[k]),
+            collect,
+            "matching",
+            "matching its pairs here",
+        )
 
 
 def match_listed_pairs(database_path: str | Path, pairs_path: str | Path) -> None:
@@ -936,30 +952,25 @@ def vocab_tree_pairs(
 def _vocab_tree_pairs_in_parts(database_path, tree_path, num_neighbours: int, names: list[str], parts: int) -> list:
     """`vocab_tree_pairs` of `names` (image id order) cut into `parts` consecutive parts, the first queried here
     and the others by processes of their own at the same time."""
+    found: list[list] = [[] for _ in range(parts)]
     with scratch_dir(Path(tree_path).parent, "queries") as tmp:
-        step = -(-len(names) // parts)
-        lists = []
-        for k in range(parts):
-            f = tmp / f"queries{k}.txt"
-            f.write_text("".join(f"{n}\n" for n in names[k * step : (k + 1) * step]))
-            lists.append(f)
-        children = []
-        try:
-            for k in range(1, parts):
-                out = tmp / f"pairs{k}.json"
-                cmd = [sys.executable, "-m", "occlusar.sfm.vocab_part", str(database_path), str(tree_path)]
-                cmd += [str(num_neighbours), str(lists[k]), str(out)]
-                children.append((k, out, subprocess.Popen(cmd)))  # its COLMAP log: the same fds as ours
-            pairs = vocab_tree_pairs(database_path, tree_path, num_neighbours, lists[0])
-            for k, out, proc in children:
-                if proc.wait() == 0 and out.is_file():
-                    pairs += [tuple(p) for p in json.loads(out.read_text())]
-                else:
-                    log.warning("retrieval: the process of part %d of %d failed; querying it here", k + 1, parts)
-                    pairs += vocab_tree_pairs(database_path, tree_path, num_neighbours, lists[k])
-        finally:
-            for _, _, proc in children:
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
-    return pairs
+        lists, outs = [], [tmp / f"pairs{k}.json" for k in range(parts)]
+        for k, part in enumerate(_consecutive(names, parts)):
+            lists.append(tmp / f"queries{k}.txt")
+            lists[-1].write_text("".join(f"{n}\n" for n in part))
+
+        def here(k: int) -> None:
+            found[k] = vocab_tree_pairs(database_path, tree_path, num_neighbours, lists[k])
+
+        def collect(k: int) -> bool:
+            if not outs[k].is_file():
+                return False
+            found[k] = [tuple(p) for p in json.loads(outs[k].read_text())]
+            return True
+
+        def command(k: int) -> list[str]:
+            args = (database_path, tree_path, num_neighbours, lists[k], outs[k])
+            return ["occlusar.sfm.vocab_part", *map(str, args)]
+
+        _parts_in_processes(parts, command, here, collect, "retrieval", "querying it here")
+    return [p for part in found for p in part]
