@@ -4,6 +4,7 @@ import numpy as np
 import pycolmap
 import pytest
 
+from occlusar.sfm import colmap_adapter as colmap
 from occlusar.sfm.distortion_select import (
     DistortionRule,
     border_shift_px,
@@ -92,3 +93,19 @@ def test_decide():
     rule = DistortionRule()
     assert decide(0.50, 0.60, rule) is None
     assert "under 0.5%" in decide(0.599, 0.600, rule)
+
+
+def test_an_adjustment_already_made_with_free_terms_is_not_made_again(monkeypatch):
+    # the mapping stage hands on the principal point test's adjustment with the point held: the same call
+    rec = _model(0.0, start_k1=0.005)  # reaches both adjustments
+    fit = colmap.global_bundle_adjustment(rec, refine_principal_point=False)
+    calls = []
+    real = colmap.global_bundle_adjustment
+    monkeypatch.setattr(colmap, "global_bundle_adjustment", lambda *a, **k: calls.append(k) or real(*a, **k))
+    again = select_distortion(rec, "auto")
+    assert len(calls) == 2
+    calls.clear()
+    reused = select_distortion(rec, "auto", free_fit=fit)
+    assert [k.get("zero_extra_params") for k in calls] == [True]  # only the adjustment with the terms at 0
+    assert reused.stats == again.stats and not reused.stats["kept"]  # on one thread: the same figures
+    assert _k1(reused.reconstruction) == 0.0

@@ -41,6 +41,7 @@ def test_offset_principal_point_is_found_and_kept():
     assert cam["significance"] > 10 and cam["sigma_px"] < 2.0
     assert res.stats["error_free_px"] < res.stats["error_fixed_px"]
     assert summary_text(res.stats).startswith("refined (+2")
+    assert res.fixed.mean_reprojection_error_px == res.stats["error_fixed_px"]  # handed on with the result
 
 
 def test_centred_principal_point_stays_at_the_centre():
@@ -50,6 +51,7 @@ def test_centred_principal_point_stays_at_the_centre():
     assert "within noise" in res.stats["reason"]
     assert res.reconstruction is rec and np.allclose(_pp(rec), (W / 2, H / 2))
     assert summary_text(res.stats).startswith("kept at centre (shift")
+    assert res.fixed is None  # rejected on the shift: no adjustment with the point held
 
 
 def test_on_refines_and_off_does_nothing():

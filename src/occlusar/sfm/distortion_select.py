@@ -108,11 +108,18 @@ def decide(error_free_px: float, error_zero_px: float, rule: DistortionRule) -> 
 
 
 def select_distortion(
-    rec, mode: str = "auto", refine_principal_point: bool = False, rule: DistortionRule = DistortionRule()
+    rec,
+    mode: str = "auto",
+    refine_principal_point: bool = False,
+    rule: DistortionRule = DistortionRule(),
+    free_fit=None,
 ) -> DistortionResult:
     """Keep or drop the distortion terms of the mapper's model `rec` (pycolmap.Reconstruction); see the module
     docstring. `refine_principal_point`: whether both adjustments free the principal point (as the principal
-    point decision left it). `rec` itself is never changed."""
+    point decision left it). `free_fit`: `colmap.global_bundle_adjustment(rec, refine_principal_point)`
+    where it was already made (the principal point test's adjustment with the point held, from this `rec`),
+    used instead of the same adjustment again (at 300 photos one global adjustment is about 5 s). `rec`
+    itself is never changed."""
     if mode not in MODES:
         raise ValueError(f"distortion mode {mode!r} not in {MODES}")
     cams = extra_params(rec)
@@ -137,7 +144,7 @@ def select_distortion(
         if mode == "off":
             stats.update(kept=False, reason="off", error_zero_px=zero.mean_reprojection_error_px)
             return DistortionResult(zero.reconstruction, stats)
-        free = colmap.global_bundle_adjustment(rec, refine_principal_point)
+        free = free_fit if free_fit is not None else colmap.global_bundle_adjustment(rec, refine_principal_point)
     except (ValueError, RuntimeError) as e:  # a failed check inside COLMAP: the mapper's model stands
         log.warning("distortion test failed (%s); kept the mapper's model", e)
         stats["reason"] = f"the adjustment failed: {e}"

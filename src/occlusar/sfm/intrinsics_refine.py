@@ -135,6 +135,9 @@ class PrincipalPointResult:
     """mode, refined (bool), reason (None when refined in auto), at_centre (the input's point), cameras
     ({id: camera_figures}), error_free_px, error_fixed_px (mean reprojection errors of the two adjustments),
     sigma0_px."""
+    fixed: object | None = None
+    """The adjustment with the point held (`colmap.IntrinsicsFit`, from the input), where the test made it:
+    the distortion test's adjustment with free terms is the same call on the same model."""
 
 
 def refine_principal_point(
@@ -177,6 +180,7 @@ def refine_principal_point(
         why = decide_shift(fig, rule)
         if why:
             reasons.append(label(cid, why))
+    fixed = None
     if mode == "auto" and not reasons:
         # the same adjustment with the point fixed: the error drop must come from the point alone
         fixed = colmap.global_bundle_adjustment(rec, refine_principal_point=False)
@@ -187,9 +191,9 @@ def refine_principal_point(
     if (mode == "on" and free.usable) or not reasons:
         stats["refined"] = True
         stats["reason"] = None if not reasons else "on; auto would keep it: " + "; ".join(reasons)
-        return PrincipalPointResult(free.reconstruction, stats)
+        return PrincipalPointResult(free.reconstruction, stats, fixed)
     stats["reason"] = "; ".join(reasons)
-    return PrincipalPointResult(rec, stats)
+    return PrincipalPointResult(rec, stats, fixed)
 
 
 def summary_text(stats: dict | None) -> str:

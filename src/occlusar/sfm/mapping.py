@@ -112,7 +112,12 @@ def run_mapping(
                     raise StageFailed(_nothing_message(names, neighbours))
                 pp = intrinsics_refine.refine_principal_point(recs[0], cfg.refine_principal_point)
                 dist = distortion_select.select_distortion(
-                    pp.reconstruction, cfg.refine_distortion, refine_principal_point=bool(pp.stats["refined"])
+                    pp.reconstruction,
+                    cfg.refine_distortion,
+                    refine_principal_point=bool(pp.stats["refined"]),
+                    # held, the point leaves the mapper's model as it was: the adjustment it was tested
+                    # against is the distortion test's own with the terms free
+                    free_fit=pp.fixed if pp.reconstruction is recs[0] else None,
                 )
                 final = intrinsics_refine.final_adjustment(
                     dist.reconstruction,
