@@ -32,6 +32,8 @@ def test_global_adjustment_growth_reaches_the_mapper(tmp_path, monkeypatch):
     assert opts.ba_global_frames_ratio == pytest.approx(GLOBAL_BA_GROWTH)
     assert opts.ba_global_points_ratio == pytest.approx(GLOBAL_BA_GROWTH)
     assert opts.ba_min_num_residuals_for_cpu_multi_threading == colmap_adapter.BA_THREADS_FROM_RESIDUALS
+    # COLMAP's 0 runs each global adjustment to its gradient tolerance or iteration cap
+    assert opts.ba_global_function_tolerance == colmap_adapter.GLOBAL_BA_FUNCTION_TOLERANCE > 0
 
 
 def test_twelve_views_recovered_with_fewer_global_adjustments(tmp_path):

@@ -518,6 +518,16 @@ set; local adjustments still follow every registration, and the models measured 
 points and reprojection error within noise, in less time (figures: docs/benchmarks.md, "Whole reconstruct")."""
 
 
+GLOBAL_BA_FUNCTION_TOLERANCE = 1e-6
+"""The mapper's global adjustments stop once an iteration changes the cost by less than this share (Ceres'
+default; COLMAP's 0 runs them to the gradient tolerance or the iteration cap). On the 300-photo scaling room,
+the same database mapped three times each way, alternated: its global adjustments took 24.0 / 36.8 / 23.1 s
+against 31.1 / 40.5 / 34.3 s, the mapper 52.0 / 76.7 / 47.6 s against 61.5 / 78.8 / 70.0 s, for 17,510 points
+against 17,509, median rotation error 0.04896 against 0.04895 deg and centre error 1.595 mm both (after the
+stage's adjustments). The 100-photo room: 9,891 points and 0.05235 deg both, mapper 11.4 / 8.6 s against 12.4 /
+11.7; Sceaux: 5,980 points and 0.3440 px both."""
+
+
 def incremental_mapping(
     database_path: str | Path, image_dir: str | Path, out_dir: str | Path, options, on_image=None
 ) -> list:
@@ -525,7 +535,8 @@ def incremental_mapping(
 
     options: the mapping stage's `sfm.mapping.MappingConfig` (init_min_num_inliers, init_min_tri_angle,
     abs_pose_min_num_inliers, refine_focal_length, refine_extra_params, seed, num_threads); global
-    adjustments at GLOBAL_BA_GROWTH, threaded ones from BA_THREADS_FROM_RESIDUALS; COLMAP's other mapper
+    adjustments at GLOBAL_BA_GROWTH to GLOBAL_BA_FUNCTION_TOLERANCE, threaded ones from
+    BA_THREADS_FROM_RESIDUALS; COLMAP's other mapper
     options keep their defaults. on_image: called with no argument each time an image is
     registered (for a progress bar).
     """
@@ -538,6 +549,7 @@ def incremental_mapping(
     opts.ba_min_num_residuals_for_cpu_multi_threading = BA_THREADS_FROM_RESIDUALS
     opts.ba_global_frames_ratio = GLOBAL_BA_GROWTH
     opts.ba_global_points_ratio = GLOBAL_BA_GROWTH
+    opts.ba_global_function_tolerance = GLOBAL_BA_FUNCTION_TOLERANCE
     opts.ba_refine_focal_length = options.refine_focal_length
     opts.ba_refine_extra_params = options.refine_extra_params
     opts.mapper.init_min_num_inliers = options.init_min_num_inliers
