@@ -525,7 +525,7 @@ the same database mapped three times each way, alternated: its global adjustment
 against 31.1 / 40.5 / 34.3 s, the mapper 52.0 / 76.7 / 47.6 s against 61.5 / 78.8 / 70.0 s, for 17,510 points
 against 17,509, median rotation error 0.04896 against 0.04895 deg and centre error 1.595 mm both (after the
 stage's adjustments). The 100-photo room: 9,891 points and 0.05235 deg both, mapper 11.4 / 8.6 s against 12.4 /
-11.7; Sceaux: 5,980 points and 0.3440 px both."""
+11.7; Sceaux: 5,980 points and 0.3440 px both (docs/scaling.md, "The adjustments after the mapper")."""
 
 
 def incremental_mapping(
@@ -535,10 +535,9 @@ def incremental_mapping(
 
     options: the mapping stage's `sfm.mapping.MappingConfig` (init_min_num_inliers, init_min_tri_angle,
     abs_pose_min_num_inliers, refine_focal_length, refine_extra_params, seed, num_threads); global
-    adjustments at GLOBAL_BA_GROWTH to GLOBAL_BA_FUNCTION_TOLERANCE, threaded ones from
-    BA_THREADS_FROM_RESIDUALS; COLMAP's other mapper
-    options keep their defaults. on_image: called with no argument each time an image is
-    registered (for a progress bar).
+    adjustments at GLOBAL_BA_GROWTH, each to GLOBAL_BA_FUNCTION_TOLERANCE, threaded ones from
+    BA_THREADS_FROM_RESIDUALS; COLMAP's other mapper options keep their defaults. on_image: called with no
+    argument each time an image is registered (for a progress bar).
     """
     pycolmap = _pycolmap()
     pycolmap.set_random_seed(options.seed)
